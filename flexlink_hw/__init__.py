@@ -1,0 +1,1 @@
+"""flexlink_hw."""

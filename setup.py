@@ -1,0 +1,54 @@
+"""ament_python package `flexlink`.
+
+`colcon build` installs the node executables into ``install/flexlink/lib/flexlink/`` (see
+setup.cfg), which is where ``ros2 run flexlink <node>`` looks. ``pip install -e .`` into the
+project's ``.venv`` installs the same entry points into ``.venv/bin``.
+"""
+from setuptools import find_packages, setup
+
+PACKAGE = "flexlink"
+
+NODES = {
+    "sim_node": "flexlink_sim.sim_node:main",
+    "estimator_node": "flexlink_control.estimator_node:main",
+    "mpc_node": "flexlink_control.mpc_node:main",
+    "lq_node": "flexlink_control.lq_node:main",
+    "scenario_node": "flexlink_bringup.scenario_node:main",
+    "recorder_node": "flexlink_bringup.recorder_node:main",
+    "hw_bridge_node": "flexlink_hw.hw_bridge_node:main",
+    "udp_emulator": "flexlink_hw.udp_emulator:main",
+}
+
+COMMANDS = {
+    "flexlink-modes": "flexlink_model.modes_cli:main",
+    "flexlink-simulate": "flexlink_sim.simulate_cli:main",
+    "flexlink-experiment": "flexlink_sim.experiment_cli:main",
+    "flexlink-bringup": "flexlink_bringup.bringup:main",
+    "flexlink-report": "flexlink_bringup.report_cli:main",
+}
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*", "bench", "bench.*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/config", [
+            "config/link_table1.yaml",
+            "config/mpc_test1.yaml",
+            "config/mpc_test2.yaml",
+            "config/lq.yaml",
+        ]),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=False,
+    maintainer="flexlink developers",
+    maintainer_email="flexlink@example.org",
+    description="Flexible-link manipulator model, simulator, estimators, MPC/LQ control and hardware bridge.",
+    license="Apache-2.0",
+    tests_require=["pytest"],
+    entry_points={
+        "console_scripts": [f"{name} = {target}" for name, target in {**NODES, **COMMANDS}.items()],
+    },
+)
