@@ -1,1 +1,6 @@
-"""flexlink_sim."""
+"""flexlink_sim: the simulated rig (model + sensors + actuator) and, in sim_node, its ROS node."""
+from .rig import RigConfig, Sample, SimulatedRig, SimulationDiverged
+from .sensors import COUNTS_PER_REV, EncoderModel, StrainGaugeModel, StrainNoise, VelocityFilter
+
+__all__ = ["RigConfig", "Sample", "SimulatedRig", "SimulationDiverged", "COUNTS_PER_REV",
+           "EncoderModel", "StrainGaugeModel", "StrainNoise", "VelocityFilter"]

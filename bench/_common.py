@@ -1,0 +1,296 @@
+"""Shared helpers for the benchmarks in ``bench/``.
+
+Benchmarks print numbers; they never pass or fail on time. This module holds what every bench
+needs: robust statistics (percentiles, not means), one-line JSON output, the middleware
+environment a bench runs in, the QoS the loop uses, CPU accounting of child processes read from
+``/proc`` (no psutil), and start-up/shut-down of the child processes a bench measures.
+
+Child processes talk to their harness with lines ``@@ {json}`` on stdout, so their ordinary log
+output can be shown or ignored without confusing the protocol.
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import queue
+import random
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Iterable, Optional
+
+import numpy as np
+
+__all__ = [
+    "MARK",
+    "summarize",
+    "emit_json",
+    "emit_event",
+    "bench_env",
+    "machine_info",
+    "loop_qos",
+    "ProcCpu",
+    "self_cpu_seconds",
+    "Child",
+    "start_child",
+]
+
+#: Prefix of the protocol lines a child process prints for its harness.
+MARK = "@@ "
+
+#: Percentiles reported everywhere. p99 and max matter for a real-time loop; the median alone hides
+#: the tail that makes a 1 kHz loop miss deadlines.
+PERCENTILES = (50, 90, 99, 99.9)
+
+
+def summarize(values: Iterable[float], scale: float = 1.0, prefix: str = "") -> dict[str, float]:
+    """Robust summary of a sample: count, min, percentiles, max, mean and standard deviation.
+
+    Parameters
+    ----------
+    values : iterable of float
+        The samples (for example round-trip times in seconds).
+    scale : float
+        Factor applied to every statistic (``1e3`` turns seconds into milliseconds).
+    prefix : str
+        Prepended to each key (``"rtt_"`` gives ``rtt_p50`` ...).
+
+    Returns
+    -------
+    dict
+        ``n``, ``min``, ``p50``, ``p90``, ``p99``, ``p99.9``, ``max``, ``mean``, ``std``;
+        all NaN except ``n`` when the sample is empty.
+    """
+    a = np.asarray(list(values) if not isinstance(values, np.ndarray) else values, dtype=float)
+    if a.ndim != 1:
+        raise ValueError(f"summarize expects a 1-D sample, got shape {a.shape}")
+    out: dict[str, float] = {f"{prefix}n": int(a.size)}
+    if a.size == 0:
+        for k in ("min", *[f"p{p:g}" for p in PERCENTILES], "max", "mean", "std"):
+            out[f"{prefix}{k}"] = float("nan")
+        return out
+    out[f"{prefix}min"] = float(a.min() * scale)
+    for p, v in zip(PERCENTILES, np.percentile(a, PERCENTILES)):
+        out[f"{prefix}p{p:g}"] = float(v * scale)
+    out[f"{prefix}max"] = float(a.max() * scale)
+    out[f"{prefix}mean"] = float(a.mean() * scale)
+    out[f"{prefix}std"] = float(a.std() * scale)
+    return out
+
+
+def _round(obj: Any, digits: int = 4) -> Any:
+    if isinstance(obj, float):
+        return round(obj, digits) if np.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _round(v, digits) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_round(v, digits) for v in obj]
+    return obj
+
+
+def emit_json(obj: dict, stream=None) -> None:
+    """Print ``obj`` as one JSON line (floats rounded, NaN as null) and flush."""
+    stream = stream or sys.stdout
+    stream.write(json.dumps(_round(obj), sort_keys=False) + "\n")
+    stream.flush()
+
+
+def emit_event(event: str, **fields: Any) -> None:
+    """Print a protocol line ``@@ {"event": ..., ...}`` for the harness (child side)."""
+    sys.stdout.write(MARK + json.dumps({"event": event, **fields}) + "\n")
+    sys.stdout.flush()
+
+
+def bench_env(domain_id: Optional[int] = None, extra: Optional[dict] = None) -> dict[str, str]:
+    """Environment for the child processes of one bench run.
+
+    Each run gets its own ROS domain (so parallel test sessions on this machine are neither
+    disturbed nor measured) and localhost-only discovery, like the test suite.
+    """
+    env = dict(os.environ)
+    if domain_id is None:
+        # Same range as test/conftest.py (0-101 are safe for Fast DDS on Linux); benches also put
+        # their topics in a run-unique namespace, so a collision with a test session is harmless.
+        domain_id = random.Random(os.getpid() ^ time.time_ns()).randint(1, 100)
+    env["ROS_DOMAIN_ID"] = str(domain_id)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    env["PYTHONUNBUFFERED"] = "1"
+    if extra:
+        env.update({k: str(v) for k, v in extra.items()})
+    return env
+
+
+def machine_info() -> dict[str, Any]:
+    """Settings that qualify every number: cores, load at start, Python, rclpy, middleware."""
+    try:
+        load1, load5, _ = os.getloadavg()
+    except OSError:
+        load1 = load5 = float("nan")
+    try:
+        from importlib.metadata import version
+        rclpy_version = version("ros-jazzy-rclpy")
+    except Exception:  # noqa: BLE001 - informative only
+        rclpy_version = "unknown"
+    return {
+        "cpus": os.cpu_count(),
+        "loadavg_1min": load1,
+        "loadavg_5min": load5,
+        "python": platform.python_version(),
+        "rclpy": rclpy_version,
+        "rmw": os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp"),
+        "time": time.strftime("%Y-%m-%dT%H:%M:%S"),
+    }
+
+
+def loop_qos(reliable: bool = True, depth: int = 10):
+    """The QoS of the control-loop topics: keep-last, volatile, reliable by default.
+
+    Imported lazily so that modules using only the statistics helpers do not need rclpy.
+    """
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.VOLATILE,
+    )
+
+
+_CLK_TCK = os.sysconf("SC_CLK_TCK")
+
+
+@dataclass
+class CpuSample:
+    """CPU time of a process (user + system, all threads) at a wall-clock instant."""
+
+    wall: float
+    user: float
+    system: float
+    voluntary_ctxt: int
+    involuntary_ctxt: int
+
+
+class ProcCpu:
+    """CPU accounting of a (child) process from ``/proc/PID/stat`` and ``/proc/PID/status``.
+
+    ``mark()`` takes a sample; ``since(sample)`` gives the CPU share (percent of one core) and the
+    context switches between that sample and now. Works for any pid we may read, so the harness
+    measures its children without their cooperation.
+    """
+
+    def __init__(self, pid: int):
+        self.pid = int(pid)
+
+    def mark(self) -> CpuSample:
+        with open(f"/proc/{self.pid}/stat", "rb") as f:
+            raw = f.read().decode()
+        # The command name (field 2) may contain spaces; the fields after its ')' are fixed.
+        fields = raw[raw.rindex(")") + 2:].split()
+        utime, stime = int(fields[11]), int(fields[12])
+        vol = invol = 0
+        with open(f"/proc/{self.pid}/status") as f:
+            for line in f:
+                if line.startswith("voluntary_ctxt_switches"):
+                    vol = int(line.split()[1])
+                elif line.startswith("nonvoluntary_ctxt_switches"):
+                    invol = int(line.split()[1])
+        return CpuSample(time.monotonic(), utime / _CLK_TCK, stime / _CLK_TCK, vol, invol)
+
+    @staticmethod
+    def between(a: CpuSample, b: CpuSample) -> dict[str, float]:
+        """CPU use between two samples: percent of one core (user, system, total), switches/s."""
+        dt = max(b.wall - a.wall, 1e-9)
+        user = (b.user - a.user) / dt * 100.0
+        system = (b.system - a.system) / dt * 100.0
+        return {
+            "cpu_pct": user + system,
+            "cpu_user_pct": user,
+            "cpu_sys_pct": system,
+            "ctxt_vol_per_s": (b.voluntary_ctxt - a.voluntary_ctxt) / dt,
+            "ctxt_invol_per_s": (b.involuntary_ctxt - a.involuntary_ctxt) / dt,
+        }
+
+
+def self_cpu_seconds() -> float:
+    """CPU seconds (user + system) used so far by this process, from ``resource.getrusage``."""
+    import resource
+
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return ru.ru_utime + ru.ru_stime
+
+
+@dataclass
+class Child:
+    """A measured child process whose ``@@`` protocol lines are collected by a reader thread."""
+
+    name: str
+    proc: subprocess.Popen
+    events: "queue.Queue[dict]" = field(default_factory=queue.Queue)
+    log: list = field(default_factory=list)
+    echo: bool = False
+
+    def _reader(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            if line.startswith(MARK):
+                try:
+                    self.events.put(json.loads(line[len(MARK):]))
+                except json.JSONDecodeError:
+                    self.log.append(line.rstrip())
+            else:
+                self.log.append(line.rstrip())
+                if self.echo:
+                    sys.stderr.write(f"[{self.name}] {line}")
+
+    def wait_event(self, event: str, timeout: float) -> dict:
+        """Block until the child reports ``event``; raise with the child's log if it does not."""
+        deadline = time.monotonic() + timeout
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise TimeoutError(f"{self.name}: no '{event}' within {timeout:.0f} s; "
+                                   f"log tail: {self.log[-10:]}")
+            try:
+                ev = self.events.get(timeout=min(remaining, 0.2))
+            except queue.Empty:
+                if self.proc.poll() is not None and self.events.empty():
+                    time.sleep(0.2)  # let the reader drain the last lines
+                    if self.events.empty():
+                        raise RuntimeError(f"{self.name} exited with {self.proc.returncode} before "
+                                           f"'{event}'; log tail: {self.log[-15:]}")
+                continue
+            if ev.get("event") == event:
+                return ev
+            if ev.get("event") == "error":
+                raise RuntimeError(f"{self.name} reported an error: {ev}")
+
+    @property
+    def cpu(self) -> ProcCpu:
+        return ProcCpu(self.proc.pid)
+
+    def stop(self, timeout: float = 5.0) -> int:
+        """SIGINT, then SIGTERM, then SIGKILL after timeouts, like launch does."""
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+            if self.proc.poll() is not None:
+                break
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                continue
+        return self.proc.wait()
+
+
+def start_child(name: str, argv: list[str], env: dict[str, str], echo: bool = False) -> Child:
+    """Start ``argv`` with ``env``, collecting its protocol lines in a background thread."""
+    proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, bufsize=1)
+    child = Child(name=name, proc=proc, echo=echo)
+    threading.Thread(target=child._reader, name=f"reader-{name}", daemon=True).start()
+    return child

@@ -1,0 +1,87 @@
+"""scenario_node: plays timed hub-angle set-points on ``reference``.
+
+Parameters: ``scenario`` (preset name ``test1`` | ``test2`` | ``lq-vs-mpc`` or a YAML file, see
+:mod:`flexlink_bringup.scenario_presets`), ``duration`` (override, -1 = the scenario's own),
+``exit_at_end``. The first set-point is published at once on a transient-local topic, so a
+controller that starts later still gets it. Each later set-point is published when the node's
+clock reaches its time: with ``use_sim_time`` that is the simulator's time (lock-step runs are
+deterministic: the scenario's t = 0 is sim time 0); otherwise the wall-clock time since start.
+
+At the end of the scenario the node logs it and exits with code 0 (``exit_at_end``), which is
+how ``flexlink-bringup`` knows the run is complete.
+"""
+from __future__ import annotations
+
+import sys
+
+from rclpy.node import Node
+from std_msgs.msg import Float64
+
+from flexlink_ros import qos, topics
+from flexlink_ros.node_main import run
+from flexlink_ros.params import ParameterSpec, declare_parameters
+
+from .scenario_presets import PRESETS, load_scenario
+
+__all__ = ["ScenarioNode", "main"]
+
+PARAMETERS = [
+    ParameterSpec("scenario", "test1",
+                  f"preset ({', '.join(PRESETS)}) or path of a scenario YAML file"),
+    ParameterSpec("duration", -1.0, "scenario length override [s]; -1 uses the scenario's own",
+                  min_value=-1.0, max_value=86400.0),
+    ParameterSpec("exit_at_end", True, "exit with code 0 when the scenario ends"),
+]
+
+
+class ScenarioNode(Node):
+    """Publishes the scenario's set-points at their times, then finishes."""
+
+    def __init__(self, **node_kwargs):
+        super().__init__("scenario_node", **node_kwargs)
+        values = declare_parameters(self, PARAMETERS)
+        self.scenario = load_scenario(values["scenario"])
+        self.duration = values["duration"] if values["duration"] >= 0 else self.scenario.duration
+        self.exit_at_end = values["exit_at_end"]
+        self.exit_code = None
+        self._publisher = self.create_publisher(Float64, topics.REFERENCE, qos.REFERENCE)
+        use_sim_time = self.get_parameter("use_sim_time").value
+        # Sim time: scenario t = sim time (the simulator starts at 0). Wall clock: t = since now.
+        self._t0 = 0.0 if use_sim_time else self._now()
+        self._next = 0          # index of the next set-point to publish
+        self._timer = None
+        self.get_logger().info(
+            f"scenario {self.scenario.name!r}: {len(self.scenario.setpoints)} set-points over "
+            f"{self.duration:g} s ({'sim' if use_sim_time else 'wall-clock'} time)")
+        self._advance()
+
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _advance(self) -> None:
+        """Publish every set-point that is due, then wait (one-shot timer) for the next event."""
+        if self._timer is not None:
+            self.destroy_timer(self._timer)
+            self._timer = None
+        t = self._now() - self._t0
+        points = self.scenario.setpoints
+        while self._next < len(points) and points[self._next][0] <= t:
+            ts, q = points[self._next]
+            self._publisher.publish(Float64(data=q))
+            self.get_logger().info(f"t = {t:.3f} s: reference {q:+.5f} rad (scheduled {ts:g} s)")
+            self._next += 1
+        if t >= self.duration:
+            self.get_logger().info(f"scenario {self.scenario.name!r} ended at t = {t:.3f} s")
+            if self.exit_at_end:
+                self.exit_code = 0
+            return
+        due = points[self._next][0] if self._next < len(points) else self.duration
+        self._timer = self.create_timer(max(due - t, 1e-6), self._advance)
+
+
+def main(args=None) -> int:
+    return run(ScenarioNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

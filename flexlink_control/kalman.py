@@ -1,0 +1,180 @@
+"""Steady-state (asymptotic) Kalman observer of the flexible link, paper section V, eq. (17).
+
+The observer runs on the discretised linear model in deviation coordinates and is fed only by the
+hub angle (encoder) and the torque actually applied, as in the paper: the noisy strain gauge is not
+used, it only serves to check the estimate.
+
+Observer model, with s = [dx; d; x_m]:
+
+    dx(k+1)  = A dx(k) + B (dz(k) + d(k)) + w_x      (plant, deviation from the equilibrium)
+    d(k+1)   = d(k) + w_d                             (optional torque offset: offset-free estimate)
+    x_m(k+1) = a x_m(k) + w_m                         (optional coloured measurement noise, eq. 17)
+    y_m(k)   = q_e + c_q dx(k) + x_m(k) + v(k)        (hub angle)
+
+The gain is the stationary Kalman gain L = P H' (H P H' + V)^-1 with P the stabilising solution of
+the discrete algebraic Riccati equation (`scipy.linalg.solve_discrete_are`). Each `update` is the
+predictor-corrector of eq. (17): predict with the torque applied over the last period, then
+correct with the new angle.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+
+from .kalman_settings import KalmanSettings
+from .plant_matrices import plant_matrices
+
+__all__ = ["KalmanObserver", "observer_model"]
+
+
+def observer_model(plant, settings: KalmanSettings):
+    """Augmented observer matrices (F, G, H, W, V) of the module docstring.
+
+    Returns
+    -------
+    F : ndarray (na, na)
+    G : ndarray (na,)      torque-increment input
+    H : ndarray (na,)      measurement row
+    W : ndarray (na, na)   process-noise covariance
+    V : float              measurement-noise variance
+    """
+    n = plant.n
+    nd, nm = settings.n_disturbance, settings.n_noise_states
+    na = n + nd + nm
+    F = np.zeros((na, na))
+    F[:n, :n] = plant.A
+    G = np.zeros(na)
+    G[:n] = plant.B
+    H = np.zeros(na)
+    H[:n] = plant.q_row
+    W = np.zeros((na, na))
+    W[:n, :n] = settings.torque_noise_std ** 2 * np.outer(plant.B, plant.B) \
+        + settings.state_noise_std ** 2 * np.eye(n)
+    if nd:
+        F[:n, n] = plant.B
+        F[n, n] = 1.0
+        W[n, n] = settings.disturbance_noise_std ** 2
+    if nm:
+        F[n + nd, n + nd] = settings.measurement_noise_pole
+        H[n + nd] = 1.0
+        W[n + nd, n + nd] = settings.measurement_noise_colour_std ** 2
+    V = settings.position_noise_std ** 2
+    return F, G, H, W, V
+
+
+class KalmanObserver:
+    """Stationary Kalman observer from hub angle and applied torque.
+
+    Parameters
+    ----------
+    dlin : DiscreteLinearModel
+        Discretised linear model (``A, B, C, x_e, z_e, y_e, C_strain, strain_e``).
+    settings : KalmanSettings, optional
+
+    Attributes
+    ----------
+    gain : ndarray, shape (na,)
+        Kalman gain L of eq. (17).
+    covariance : ndarray, shape (na, na)
+        Stationary a-priori error covariance P.
+    state_labels : tuple of str
+        Layout of the vector `update` returns: the plant states, then ``"torque_offset"`` [N m]
+        if the disturbance option is on, then ``"measurement_noise"`` [rad] if coloured noise is on.
+    """
+
+    def __init__(self, dlin: Any, settings: KalmanSettings | None = None) -> None:
+        self.settings = settings if settings is not None else KalmanSettings()
+        if not isinstance(self.settings, KalmanSettings):
+            raise TypeError(f"settings: expected KalmanSettings, got {type(self.settings).__name__}")
+        self.plant = plant_matrices(dlin)
+        self.n_state = self.plant.n
+        F, G, H, W, V = observer_model(self.plant, self.settings)
+        self._F, self._G, self._H = F, G, H
+        P = scipy.linalg.solve_discrete_are(F.T, H[:, None], W, np.array([[V]]))
+        self.covariance = P
+        self.gain = P @ H / (H @ P @ H + V)
+        self.n_augmented = F.shape[0]
+        names = list(getattr(dlin, "state_names", ()) or [f"x{i}" for i in range(self.n_state)])
+        if len(names) != self.n_state:
+            names = [f"x{i}" for i in range(self.n_state)]
+        if self.settings.disturbance:
+            names.append("torque_offset")
+        if self.settings.n_noise_states:
+            names.append("measurement_noise")
+        self.state_labels = tuple(names)
+        self._out = np.empty(self.n_augmented)
+        self.reset()
+
+    def reset(self, x0: Any = None, torque_offset: float = 0.0) -> np.ndarray:
+        """Restart from the absolute state ``x0`` (default: the linearisation's equilibrium).
+
+        ``x0`` is taken as the prior at the first sample: the first `update` only corrects.
+        """
+        n = self.n_state
+        s = np.zeros(self.n_augmented)
+        if x0 is not None:
+            x0 = np.asarray(x0, dtype=float).reshape(-1)
+            if x0.shape != (n,) or not np.all(np.isfinite(x0)):
+                raise ValueError(f"x0: expected {n} finite numbers (absolute state), got shape {x0.shape}")
+            s[:n] = x0 - self.plant.x_e
+        if self.settings.disturbance:
+            if not math.isfinite(torque_offset):
+                raise ValueError(f"torque_offset: expected a finite number, got {torque_offset}")
+            s[n] = torque_offset
+        self._s = s
+        self._fresh = True
+        return self.state
+
+    @property
+    def state(self) -> np.ndarray:
+        """Current estimate: absolute plant state, then the extra states (see `state_labels`)."""
+        out = self._out
+        n = self.n_state
+        out[:n] = self._s[:n] + self.plant.x_e
+        out[n:] = self._s[n:]
+        return out.copy()
+
+    def update(self, position: float, torque_applied: float) -> np.ndarray:
+        """Take one sample and return the corrected estimate x_hat(k|k).
+
+        Parameters
+        ----------
+        position : float
+            Measured hub angle at this sample [rad].
+        torque_applied : float
+            Torque actually applied over the period that ended at this sample [N m] (the
+            ``effort`` of ``joint_states``). Ignored on the first update after `reset`.
+
+        Returns
+        -------
+        ndarray, shape (n_augmented,)
+
+        Raises
+        ------
+        ValueError
+            If an input is not finite; the estimate is left unchanged.
+        """
+        position = float(position)
+        torque_applied = float(torque_applied)
+        if not (math.isfinite(position) and math.isfinite(torque_applied)):
+            raise ValueError(f"position and torque_applied must be finite, got {position}, "
+                             f"{torque_applied}; the estimate is unchanged")
+        s = self._s
+        if not self._fresh:
+            s = self._F @ s
+            s += self._G * (torque_applied - self.plant.z_e)
+        self._fresh = False
+        innovation = (position - self.plant.y_e[1]) - self._H @ s
+        s += self.gain * innovation
+        self._s = s
+        self.last_innovation = innovation
+        return self.state
+
+    def strain_estimate(self) -> float:
+        """Surface strain at the gauge computed from the estimate (model's C_strain row)."""
+        if self.plant.C_strain is None:
+            raise ValueError("the linear model has no C_strain row, so no strain estimate")
+        return float(self.plant.strain_e + self.plant.C_strain @ self._s[: self.n_state])

@@ -1,0 +1,383 @@
+"""Incremental-form model predictive control of the flexible link (paper section IV, eq. 8-16).
+
+The plant model is the discretised linearisation in deviation coordinates,
+dx(k+1) = A dx(k) + B dz(k), y = y_e + C dx, rewritten in the incremental form of eq. (8) with the
+augmented state xi(k) = [x(k) - x(k-1); y(k)]:
+
+    xi(k+1) = [[A, 0], [C A, I]] xi(k) + [[B], [C B]] dz(k),   y(k) = [0 I] xi(k).
+
+Because only increments enter, a constant offset (gravity-model error, a torque bias) does not
+bias the prediction: at rest the predicted y stays at the measured y(k) and the cost pulls it to
+the reference, which gives zero steady-state error without an explicit integrator.
+
+The decision variables are the Hc torque increments dZ plus one slack per output for the soft
+output bounds. The prediction matrices Gamma and Phi (eq. 14) and the condensed QP (Hessian,
+constraint matrix, the gradient's linear maps) are built once in the constructor; every step only
+writes the gradient vector and the bounds into preallocated arrays and calls OSQP, which was set up
+once with fixed sparsity and is warm-started from the previous solution.
+
+Failure policy (also in ``docs/control.md``): when OSQP does not return a solution (any status other
+than solved / solved-inaccurate: iteration or time budget hit, infeasible, numerical trouble) or the
+input is not finite, the controller
+
+1. applies the next move of the last successful plan while one is left (status ``previous_plan``),
+2. then holds the last torque (status ``hold``),
+3. and once ``fallback_after_failures`` consecutive steps have failed, applies the unconstrained
+   closed-form MPC move (a fixed, stabilising linear law; status ``fallback``), or holds if even that
+   is not finite.
+
+The torque is always clipped to the torque-rate bounds and then to the torque bounds (the actuator
+limit wins when both cannot hold, e.g. after a reset outside the limits). `step` never raises on
+numerical trouble.
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import Any, Callable
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from .control_result import ControlResult
+from .mpc_settings import MPCSettings
+from .plant_matrices import PlantMatrices, plant_matrices
+
+__all__ = ["IncrementalMPC", "linear_output_reference"]
+
+_SUCCESS = {osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE}
+_STATUS_NAMES = {int(v): k.removeprefix("OSQP_").lower() for k, v in osqp.SolverStatus.__members__.items()}
+# A dual variable above this magnitude counts its constraint as active (diagnostics only).
+_ACTIVE_DUAL_TOL = 1e-7
+
+
+def linear_output_reference(plant: PlantMatrices, q_ref: float) -> np.ndarray:
+    """Steady output [u_mid, q] of the *linear* model holding the hub at ``q_ref``.
+
+    Solves ``(A - I) dx + B dz = 0, q_e + c_q dx = q_ref`` for the equilibrium shift, so the
+    vibration reference includes the static gravity bending at the new angle.
+
+    Parameters
+    ----------
+    plant : PlantMatrices
+    q_ref : float
+        Hub angle set-point [rad].
+
+    Returns
+    -------
+    ndarray, shape (2,)
+    """
+    n = plant.n
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n] = plant.A - np.eye(n)
+    M[:n, n] = plant.B
+    M[n, :n] = plant.q_row
+    rhs = np.zeros(n + 1)
+    rhs[n] = q_ref - plant.y_e[1]
+    sol = np.linalg.lstsq(M, rhs, rcond=None)[0]
+    return plant.y_e + plant.C @ sol[:n]
+
+
+class IncrementalMPC:
+    """Constrained incremental MPC solved with OSQP.
+
+    Parameters
+    ----------
+    dlin : DiscreteLinearModel
+        Discretised linear model (fields ``A (n,n), B (n,1), C (2,n), x_e, z_e, y_e``), see
+        ``docs/interfaces.md``.
+    settings : MPCSettings, optional
+        Horizons, weights, limits and solver budget.
+    reference : callable, optional
+        ``reference(q_ref) -> (2,)`` output reference [u_mid, q] at the set-point, e.g. the
+        nonlinear gravity equilibrium ``model.outputs(model.equilibrium(q_ref).x)``. It is called
+        only when the set-point changes. Default: `linear_output_reference`.
+
+    Notes
+    -----
+    ``step(x_hat, q_ref)`` takes the *absolute* estimated state; trailing entries beyond the
+    plant's n states (observer disturbance states) are ignored.
+    """
+
+    def __init__(self, dlin: Any, settings: MPCSettings | None = None,
+                 reference: Callable[[float], Any] | None = None) -> None:
+        self.settings = settings if settings is not None else MPCSettings()
+        if not isinstance(self.settings, MPCSettings):
+            raise TypeError(f"settings: expected MPCSettings, got {type(self.settings).__name__}")
+        self.plant = plant_matrices(dlin)
+        self._reference_fn = reference
+        s = self.settings
+        n, hp, hc = self.plant.n, s.prediction_horizon, s.control_horizon
+        self.n_state = n
+        na = n + 2
+        A, B, C = self.plant.A, self.plant.B, self.plant.C
+
+        # Incremental model, eq. (8).
+        Aa = np.zeros((na, na))
+        Aa[:n, :n] = A
+        Aa[n:, :n] = C @ A
+        Aa[n:, n:] = np.eye(2)
+        Ba = np.concatenate([B, C @ B])
+
+        # Prediction matrices, eq. (14): Gamma_j = C' A'^j, Phi_{j,i} = C' A'^(j-1-i) B'.
+        gamma = np.empty((hp, 2, na))
+        markov = np.empty((hp, 2))
+        M = np.zeros((2, na))
+        M[:, n:] = np.eye(2)  # C' = [0 I]
+        for j in range(hp):
+            markov[j] = M @ Ba
+            M = M @ Aa
+            gamma[j] = M
+        phi = np.zeros((hp, 2, hc))
+        for i in range(hc):
+            phi[i:, :, i] = markov[: hp - i]
+        Gamma = gamma.reshape(2 * hp, na)
+        Phi = phi.reshape(2 * hp, hc)
+        self.Gamma, self.Phi = Gamma, Phi
+
+        # Condensed cost 1/2 v'Pv + q'v, eq. (15): P = 2(Phi'Q Phi + R I), q = F_x xi - F_r r.
+        qdiag = np.tile(np.asarray(s.q_weights), hp)
+        PhiQ = Phi.T * qdiag
+        H = 2.0 * (PhiQ @ Phi + s.r_weight * np.eye(hc))
+        self._F_x = 2.0 * PhiQ @ Gamma
+        self._F_r = 2.0 * PhiQ @ np.tile(np.eye(2), (hp, 1))
+        self._H = H
+        # Closed-form unconstrained move (the floor of the bench and the fallback law).
+        H_inv = np.linalg.inv(H)
+        self._K_x = -(H_inv @ self._F_x)
+        self._K_r = H_inv @ self._F_r
+
+        # Output bounds at a subset of the horizon (every `stride` steps, always including Hp).
+        steps = np.arange(s.output_constraint_stride - 1, hp, s.output_constraint_stride)
+        if steps.size == 0 or steps[-1] != hp - 1:
+            steps = np.append(steps, hp - 1)
+        self._con_steps = steps
+        rows = (2 * steps[:, None] + np.arange(2)[None, :]).reshape(-1)
+        self._Gamma_s = Gamma[rows]
+        Phi_s = Phi[rows]
+        m_out = rows.size
+        slack_of_row = np.tile(np.eye(2), (steps.size, 1))  # (m_out, 2)
+
+        nv = hc + 2
+        self._nv = nv
+        tril = np.tril(np.ones((hc, hc)))
+        A_con = np.zeros((2 * hc + 2 * m_out + 2, nv))
+        A_con[:hc, :hc] = np.eye(hc)                          # rate bounds
+        A_con[hc:2 * hc, :hc] = tril                          # torque bounds (cumulative moves)
+        A_con[2 * hc:2 * hc + m_out, :hc] = Phi_s             # y <= y_max + s
+        A_con[2 * hc:2 * hc + m_out, hc:] = -slack_of_row
+        A_con[2 * hc + m_out:2 * hc + 2 * m_out, :hc] = Phi_s  # y >= y_min - s
+        A_con[2 * hc + m_out:2 * hc + 2 * m_out, hc:] = slack_of_row
+        A_con[-2:, hc:] = np.eye(2)                           # s >= 0
+        self._slices = {
+            "rate": slice(0, hc), "torque": slice(hc, 2 * hc),
+            "output_upper": slice(2 * hc, 2 * hc + m_out),
+            "output_lower": slice(2 * hc + m_out, 2 * hc + 2 * m_out),
+            "slack": slice(2 * hc + 2 * m_out, 2 * hc + 2 * m_out + 2),
+        }
+        P_full = np.zeros((nv, nv))
+        P_full[:hc, :hc] = H
+        P_full[hc:, hc:] = 2.0 * s.slack_weight_quadratic * np.eye(2)
+        self._y_max_rows = np.tile(np.asarray(s.output_max), steps.size)
+        self._y_min_rows = np.tile(np.asarray(s.output_min), steps.size)
+
+        # Preallocated per-step vectors.
+        self._q = np.zeros(nv)
+        self._q[hc:] = s.slack_weight_linear
+        self._l = np.full(A_con.shape[0], -np.inf)
+        self._u = np.full(A_con.shape[0], np.inf)
+        self._l[:hc] = s.torque_rate_min
+        self._u[:hc] = s.torque_rate_max
+        self._l[-2:] = 0.0
+        self._xi = np.zeros(na)
+
+        self._solver = osqp.OSQP()
+        settings_kw: dict[str, Any] = dict(
+            verbose=False, warm_starting=True, polishing=False, max_iter=s.solver_max_iter,
+            eps_abs=s.solver_eps_abs, eps_rel=s.solver_eps_rel, check_termination=5,
+            adaptive_rho=True,
+        )
+        if s.solver_time_limit_s > 0:
+            settings_kw["time_limit"] = s.solver_time_limit_s
+        self._solver.setup(sp.triu(sp.csc_matrix(P_full), format="csc"), self._q.copy(),
+                           sp.csc_matrix(A_con), self._l.copy(), self._u.copy(), **settings_kw)
+        self._A_con = A_con
+        self.reset(self.plant.z_e)
+
+    # ----------------------------------------------------------------- state
+    def reset(self, z_prev: float, x_prev: Any = None) -> None:
+        """Start a new run.
+
+        Parameters
+        ----------
+        z_prev : float
+            Torque applied before the first step [N m] (usually the equilibrium torque at the
+            start angle), the base of the first increment.
+        x_prev : array_like, shape (n,), optional
+            Previous state estimate; when omitted the first step assumes the link at rest
+            (x(k) - x(k-1) = 0).
+        """
+        z_prev = float(z_prev)
+        if not math.isfinite(z_prev):
+            raise ValueError(f"z_prev: expected a finite torque, got {z_prev}")
+        self._z_prev = z_prev
+        if x_prev is None:
+            self._x_prev = None
+        else:
+            x_prev = np.asarray(x_prev, dtype=float).reshape(-1)
+            if x_prev.size < self.n_state:
+                raise ValueError(f"x_prev: expected at least {self.n_state} entries, got {x_prev.size}")
+            self._x_prev = x_prev[: self.n_state].copy()
+        self._plan = np.zeros(self.settings.control_horizon)
+        self._plan_index = self.settings.control_horizon  # no plan yet
+        self._failures = 0
+        self._cached_q_ref: float | None = None
+        self._cached_y_ref = self.plant.y_e.copy()
+        self._solver.warm_start(x=np.zeros(self._nv), y=np.zeros(self._A_con.shape[0]))
+
+    @property
+    def last_torque(self) -> float:
+        """Torque applied by the last step (or the reset value) [N m]."""
+        return self._z_prev
+
+    def output_reference(self, q_ref: float) -> np.ndarray:
+        """Output reference [u_mid, q] at the set-point ``q_ref`` (cached per set-point)."""
+        if q_ref != self._cached_q_ref:
+            if self._reference_fn is None:
+                y_ref = linear_output_reference(self.plant, q_ref)
+            else:
+                y_ref = np.asarray(self._reference_fn(q_ref), dtype=float).reshape(-1)
+                if y_ref.shape != (2,) or not np.all(np.isfinite(y_ref)):
+                    raise ValueError(f"reference({q_ref}) must return 2 finite numbers [u_mid, q], "
+                                     f"got {y_ref}")
+            self._cached_y_ref = y_ref
+            self._cached_q_ref = q_ref
+        return self._cached_y_ref
+
+    def _augmented_state(self, x_hat: Any) -> np.ndarray:
+        x = np.asarray(x_hat, dtype=float)
+        if x.ndim != 1 or x.size < self.n_state:
+            raise ValueError(f"x_hat: expected shape ({self.n_state},) (extra trailing entries "
+                             f"allowed), got {x.shape}")
+        x = x[: self.n_state]
+        n = self.n_state
+        xi = self._xi
+        if not np.all(np.isfinite(x)):
+            # Keep the last good estimate as the base of the next increment; the caller sees a
+            # non-finite xi and takes the failure policy.
+            xi[:] = np.nan
+            return xi
+        if self._x_prev is None:
+            xi[:n] = 0.0
+            self._x_prev = x.copy()
+        else:
+            np.subtract(x, self._x_prev, out=xi[:n])
+            self._x_prev[:] = x
+        # y = y_e + C (x - x_e)
+        xi[n:] = self.plant.y_e + self.plant.C @ (x - self.plant.x_e)
+        return xi
+
+    # ------------------------------------------------------------------ step
+    def unconstrained_move(self, xi: np.ndarray, y_ref: np.ndarray) -> float:
+        """First torque increment of the unconstrained optimum (closed form), no limits."""
+        return float(self._K_x[0] @ xi + self._K_r[0] @ y_ref)
+
+    def step_unconstrained(self, x_hat: Any, q_ref: float) -> ControlResult:
+        """Closed-form unconstrained MPC step (the cost floor), clipped to the limits."""
+        t0 = time.perf_counter()
+        xi = self._augmented_state(x_hat)
+        dz = self.unconstrained_move(xi, self.output_reference(float(q_ref)))
+        torque = self._apply(dz)
+        return ControlResult(torque, "solved", time.perf_counter() - t0, 0, {"policy": "unconstrained"})
+
+    def _apply(self, dz: float) -> float:
+        s = self.settings
+        if not math.isfinite(dz):
+            dz = 0.0
+        dz = min(max(dz, s.torque_rate_min), s.torque_rate_max)
+        z = min(max(self._z_prev + dz, s.torque_min), s.torque_max)
+        self._z_prev = z
+        return z
+
+    def step(self, x_hat: Any, q_ref: float) -> ControlResult:
+        """Compute the torque for this sample.
+
+        Parameters
+        ----------
+        x_hat : array_like, shape (n,) (or longer)
+            Absolute state estimate at this sample.
+        q_ref : float
+            Hub angle set-point [rad].
+
+        Returns
+        -------
+        ControlResult
+            ``status`` is ``"solved"``, or the failure-policy branch taken. ``diagnostics`` holds
+            ``qp_status``, ``consecutive_failures``, the number of active ``rate``/``torque``/
+            ``output`` constraints, ``max_slack`` and ``policy``.
+        """
+        t0 = time.perf_counter()
+        s = self.settings
+        hc = s.control_horizon
+        xi = self._augmented_state(x_hat)
+        q_ref = float(q_ref)
+        finite = math.isfinite(q_ref) and bool(np.all(np.isfinite(xi)))
+        qp_status = "not_run"
+        iterations = 0
+        diag: dict[str, Any] = {}
+        if finite:
+            y_ref = self.output_reference(q_ref)
+            q = self._q
+            q[:hc] = self._F_x @ xi
+            q[:hc] -= self._F_r @ y_ref
+            g = self._Gamma_s @ xi
+            sl = self._slices
+            self._u[sl["torque"]] = s.torque_max - self._z_prev
+            self._l[sl["torque"]] = s.torque_min - self._z_prev
+            np.subtract(self._y_max_rows, g, out=self._u[sl["output_upper"]])
+            np.subtract(self._y_min_rows, g, out=self._l[sl["output_lower"]])
+            try:
+                self._solver.update(q=q, l=self._l, u=self._u)
+                res = self._solver.solve(raise_error=False)
+                status_val = res.info.status_val
+                qp_status = _STATUS_NAMES.get(int(status_val), str(status_val))
+                iterations = int(res.info.iter)
+                solved = status_val in _SUCCESS and bool(np.all(np.isfinite(res.x)))
+            except Exception as exc:  # never raise in the loop: any solver error is a failure
+                qp_status = f"error: {exc}"
+                solved = False
+            if solved:
+                x = res.x
+                self._plan[:] = x[:hc]
+                self._plan_index = 1
+                self._failures = 0
+                y = res.y
+                diag["active_rate"] = int(np.count_nonzero(np.abs(y[sl["rate"]]) > _ACTIVE_DUAL_TOL))
+                diag["active_torque"] = int(np.count_nonzero(np.abs(y[sl["torque"]]) > _ACTIVE_DUAL_TOL))
+                diag["active_output"] = int(
+                    np.count_nonzero(np.abs(y[sl["output_upper"]]) > _ACTIVE_DUAL_TOL)
+                    + np.count_nonzero(np.abs(y[sl["output_lower"]]) > _ACTIVE_DUAL_TOL))
+                diag["max_slack"] = float(max(x[hc], x[hc + 1], 0.0))
+                torque = self._apply(float(x[0]))
+                status = "solved"
+        else:
+            qp_status = "invalid_input"
+            solved = False
+        if not solved:
+            self._failures += 1
+            if self._failures >= s.fallback_after_failures:
+                dz = self.unconstrained_move(xi, self.output_reference(q_ref)) if finite else 0.0
+                status = "fallback" if math.isfinite(dz) and finite else "hold"
+            elif self._plan_index < hc:
+                dz = float(self._plan[self._plan_index])
+                self._plan_index += 1
+                status = "previous_plan"
+            else:
+                dz = 0.0
+                status = "hold"
+            torque = self._apply(dz)
+        diag["qp_status"] = qp_status
+        diag["consecutive_failures"] = self._failures
+        diag["policy"] = status
+        return ControlResult(torque, status, time.perf_counter() - t0, iterations, diag)

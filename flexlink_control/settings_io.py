@@ -1,0 +1,66 @@
+"""Reading flat settings dataclasses from mappings and YAML files, with errors that name the key.
+
+Used by `KalmanSettings` and `LQSettings` (`MPCSettings` has the same behaviour built in).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Any, Mapping, TypeVar
+
+import yaml
+
+__all__ = ["settings_from_mapping", "settings_from_yaml", "settings_to_dict", "require"]
+
+T = TypeVar("T")
+
+
+def settings_from_mapping(cls: type[T], data: Any, label: str) -> T:
+    """Build the dataclass ``cls`` from ``data``; unknown keys raise `ValueError` listing the allowed."""
+    if data is None:
+        data = {}
+    if not isinstance(data, Mapping):
+        raise ValueError(f"{label}: expected a mapping of field -> value, got {type(data).__name__}")
+    allowed = [f.name for f in dataclasses.fields(cls)]
+    unknown = sorted(set(data) - set(allowed))
+    if unknown:
+        raise ValueError(f"{label}: unknown key(s) {unknown}; allowed: {allowed}")
+    return cls(**dict(data))
+
+
+def settings_from_yaml(cls: type[T], path: str | Path, label: str) -> T:
+    """Load a flat YAML mapping into ``cls``; errors are prefixed with the file name."""
+    path = Path(path)
+    with path.open("r", encoding="utf-8") as stream:
+        data = yaml.safe_load(stream)
+    try:
+        return settings_from_mapping(cls, data, label)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
+
+
+def settings_to_dict(obj: Any) -> dict[str, Any]:
+    """Plain mapping of a settings dataclass (tuples become lists) for YAML/JSON."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        out[f.name] = list(value) if isinstance(value, tuple) else value
+    return out
+
+
+def require(name: str, value: Any, *, low: float | None = None, high: float | None = None,
+            low_open: bool = False, integer: bool = False) -> float:
+    """Check one numeric field; raise `ValueError` naming it and the allowed range."""
+    ok_type = isinstance(value, int) if integer else isinstance(value, (int, float))
+    if isinstance(value, bool) or not ok_type or not math.isfinite(value):
+        kind = "an integer" if integer else "a finite number"
+        raise ValueError(f"{name}: expected {kind}, got {value!r}")
+    lo_txt = "-inf" if low is None else f"{low}"
+    hi_txt = "inf" if high is None else f"{high}"
+    rng = f"{'(' if low_open else '['}{lo_txt}, {hi_txt}]"
+    if low is not None and (value <= low if low_open else value < low):
+        raise ValueError(f"{name}: must be in {rng}, got {value}")
+    if high is not None and value > high:
+        raise ValueError(f"{name}: must be in {rng}, got {value}")
+    return value

@@ -1,0 +1,88 @@
+"""The device driver interface the hardware bridge talks to.
+
+A driver hides one kind of DAQ hardware behind four calls::
+
+    driver.open()                      # connect / create tasks; raises DriverError
+    sample = driver.read_sample()      # -> RawSample, blocks at most the driver's timeout
+    driver.write_torque(torque_nm)     # hub torque [N m]; the driver does its own scaling
+    driver.close()                     # best effort zero torque, then release the device
+
+Every failure a caller should handle (device missing, not answering, I/O error) is raised as
+:class:`DriverError` with a message that says what went wrong and what to do. Raw samples carry
+the *unprocessed* sensor values (counter register, amplifier volts); the bridge turns them into
+physical quantities (:mod:`flexlink_hw.encoder`, strain bias and gain), so the conversion is the
+same whichever driver is used.
+"""
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass, field
+
+__all__ = ["Driver", "DriverError", "RawSample"]
+
+
+class DriverError(RuntimeError):
+    """A device problem: missing package or board, no answer, I/O error. The message says which."""
+
+
+@dataclass(frozen=True)
+class RawSample:
+    """One sample as the device delivered it.
+
+    Attributes
+    ----------
+    time_s : float
+        Sample instant [s] on the device's (or the host's) steady clock.
+    encoder_count : int
+        Raw quadrature counter value (wraps at the counter width).
+    strain_volts : float
+        Strain gauge amplifier output [V].
+    status : int
+        Device status bits (:mod:`flexlink_hw.udp_protocol` ``STATUS_*``; 0 when not reported).
+    fault : str
+        Non-empty when the device reports a fault that makes this sample or the drive unusable.
+    seq : int
+        Device sequence number (0 when the device has none).
+    """
+
+    time_s: float
+    encoder_count: int
+    strain_volts: float
+    status: int = 0
+    fault: str = ""
+    seq: int = 0
+
+
+class Driver(abc.ABC):
+    """Abstract device driver (see module docstring)."""
+
+    #: Short name for diagnostics, e.g. "udp 127.0.0.1:47000".
+    name: str = "driver"
+
+    @abc.abstractmethod
+    def open(self) -> None:
+        """Connect to the device. Raises :class:`DriverError`."""
+
+    @abc.abstractmethod
+    def read_sample(self) -> RawSample:
+        """Return the next sample. Raises :class:`DriverError` on timeout or I/O error."""
+
+    @abc.abstractmethod
+    def write_torque(self, torque_nm: float) -> None:
+        """Send a hub torque [N m] to the drive. Raises :class:`DriverError`."""
+
+    @abc.abstractmethod
+    def close(self) -> None:
+        """Write zero torque (best effort) and release the device. Never raises."""
+
+    def statistics(self) -> dict:
+        """Counters for diagnostics (packets lost, malformed, ...). Empty by default."""
+        return {}
+
+    def __enter__(self):
+        self.open()
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False

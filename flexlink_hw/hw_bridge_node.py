@@ -1,0 +1,322 @@
+"""``hw_bridge_node``: the real rig behind the same topics as ``sim_node``.
+
+Publishes ``joint_states`` (joint ``hub``: position [rad], velocity [rad/s], effort = torque
+actually sent after the safety limits [N m]; header stamp = sample time) and ``strain`` (bias
+removed), subscribes ``torque_command``, offers the ``estop`` and ``reset_estop`` services
+(std_srvs/Trigger) and reports on ``diagnostics``.
+
+Threads
+-------
+A dedicated loop thread owns the device: for each sample it decodes the encoder and the strain,
+publishes, and writes the safe torque. The UDP device paces the loop with its own fixed-rate
+sampling; the NI-DAQmx board is read on the host's steady clock (absolute deadlines). The
+executor thread handles commands and services; when the command that answers a sample arrives it
+is written at once (at most once per sample), so the device applies it in the next period, the
+one-sample computation delay of the simulator, instead of two. A lock serialises writes.
+
+Safety (rules in :mod:`flexlink_hw.safety`): watchdog, limits, NaN/Inf rejection, e-stop latch;
+zero torque while the strain bias is measured, when the driver reports an error (and the loop
+keeps trying, with a throttled error and an ERROR diagnostic: no crash loop), on an unexpected
+exception (the node then stops with exit code 1), and on shutdown (``on_shutdown``).
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import rclpy
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
+
+from flexlink_ros import node_main, qos, topics
+from flexlink_ros.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, LoopStatistics
+from flexlink_ros.params import ParameterConfigError, declare_parameters
+
+from .bridge_parameters import BRIDGE_PARAMETERS
+from .driver import Driver, DriverError
+from .encoder import EncoderConfig, EncoderDecoder
+from .safety import SafetyLimits, SafetySupervisor
+from .strain import StrainBiasEstimator, strain_from_volts
+
+__all__ = ["HwBridgeNode", "main", "make_driver"]
+
+
+def make_driver(p: dict) -> Driver:
+    """Build the driver named by parameter ``driver`` from the declared parameter values."""
+    if p["driver"] == "udp":
+        from .udp_driver import UdpConfig, UdpDriver
+        return UdpDriver(UdpConfig(device_host=p["udp.device_host"], device_port=p["udp.device_port"],
+                                   local_host=p["udp.local_host"], local_port=p["udp.local_port"],
+                                   timeout_s=p["udp.timeout"]))
+    from .nidaqmx_driver import DriveScaling, NidaqmxConfig, NidaqmxDriver
+    return NidaqmxDriver(NidaqmxConfig(
+        ao_channel=p["nidaqmx.ao_channel"], ai_channel=p["nidaqmx.ai_channel"],
+        counter_channel=p["nidaqmx.counter_channel"], ai_terminal=p["nidaqmx.ai_terminal"],
+        ai_range_volts=p["nidaqmx.ai_range_volts"],
+        lines_per_rev=p["encoder.lines_per_rev"], decoding=p["encoder.decoding"],
+        scaling=DriveScaling(nm_per_volt=p["nidaqmx.drive_nm_per_volt"],
+                             offset_volts=p["nidaqmx.drive_offset_volts"],
+                             limit_volts=p["nidaqmx.ao_limit_volts"])))
+
+
+class HwBridgeNode(Node):
+    """See the module docstring."""
+
+    def __init__(self, **node_kwargs):
+        super().__init__("hw_bridge_node", **node_kwargs)
+        p = declare_parameters(self, BRIDGE_PARAMETERS)
+        self.params = p
+        self.period = float(p["control_period"])
+        try:
+            self.safety = SafetySupervisor(SafetyLimits(
+                torque_limit=p["torque_limit"], torque_rate_limit=p["torque_rate_limit"],
+                command_reject_limit=p["command_reject_limit"], position_min=p["position_min"],
+                position_max=p["position_max"], watchdog_timeout=p["watchdog_timeout"],
+                period=self.period))
+            self.encoder = EncoderDecoder(EncoderConfig(
+                lines_per_rev=p["encoder.lines_per_rev"], decoding=p["encoder.decoding"],
+                counter_bits=p["encoder.counter_bits"], sign=p["encoder.sign"],
+                offset_rad=p["initial_angle"], velocity_cutoff_hz=p["encoder.velocity_cutoff_hz"],
+                period_s=self.period))
+            self.driver = make_driver(p)
+        except ValueError as exc:
+            raise ParameterConfigError(f"hw_bridge_node parameters: {exc}") from None
+        self.bias = StrainBiasEstimator(max(1, round(p["strain_bias_duration"] / self.period)),
+                                        p["rest_tolerance_counts"])
+        self.exit_code = None
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._stopping = False
+        self._torque_sent = 0.0
+        self._position = math.nan
+        self._answered_since_sample = True
+        self._driver_error = ""
+        self._driver_errors = 0
+        self._device_fault = ""
+        self._last_sample_steady: float | None = None
+        self._last_device_time: float | None = None
+        self._clock_offset: float | None = None   # host steady - device time, min-filtered
+        self.period_stats = LoopStatistics(target_period=1.5 * self.period)
+        self.compute_stats = LoopStatistics(target_period=self.period)
+        self.samples_published = 0
+
+        self._js_pub = self.create_publisher(JointState, topics.JOINT_STATES, qos.SAMPLES)
+        self._strain_pub = self.create_publisher(Float64, topics.STRAIN, qos.SAMPLES)
+        self.create_subscription(Float64, topics.TORQUE_COMMAND, self._on_command, qos.COMMAND)
+        self.create_service(Trigger, "estop", self._on_estop)
+        self.create_service(Trigger, "reset_estop", self._on_reset_estop)
+        self.diagnostics = DiagnosticsPublisher(self, self._status, hardware_id=self.driver.name)
+
+        try:
+            self.driver.open()
+        except DriverError as exc:
+            # Missing package, missing NI driver, a port in use: a set-up problem, not a fault.
+            raise ParameterConfigError(f"hardware driver '{p['driver']}' cannot start: {exc}") from None
+        self.get_logger().info(
+            f"driver {self.driver.name}; measuring the strain bias for "
+            f"{p['strain_bias_duration']:g} s with the link at rest, zero torque meanwhile")
+        self._thread = threading.Thread(target=self._run_loop, name="hw_bridge_loop", daemon=True)
+        self._thread.start()
+
+    # -- executor thread ----------------------------------------------------------------------
+    def _on_command(self, msg: Float64) -> None:
+        now = time.monotonic()
+        with self._lock:
+            verdict = self.safety.submit_command(msg.data, now)
+            if not verdict.accepted:
+                self.get_logger().warning(f"rejected torque_command: {verdict.reason}",
+                                          throttle_duration_sec=1.0)
+                return
+            if self._answered_since_sample or not self.bias.done:
+                return
+            self._answered_since_sample = True
+            self._write_locked(self.safety.output(self._position, now).torque)
+
+    def _on_estop(self, _request, response):
+        with self._lock:
+            self.safety.trigger_estop("e-stop service called")
+            self._write_locked(0.0)
+        self.get_logger().error("EMERGENCY STOP latched: zero torque until reset_estop")
+        response.success, response.message = True, "e-stop latched: zero torque until reset_estop"
+        return response
+
+    def _on_reset_estop(self, _request, response):
+        with self._lock:
+            response.success, response.message = self.safety.reset_estop()
+        self.get_logger().warning(f"reset_estop: {response.message}")
+        return response
+
+    # -- loop thread --------------------------------------------------------------------------
+    def _write_locked(self, torque: float) -> None:
+        """Write a torque to the driver (lock held). A driver error becomes a fault."""
+        if self._stopping:
+            torque = 0.0
+        try:
+            self.driver.write_torque(torque)
+            self._torque_sent = torque
+        except DriverError as exc:
+            self._set_driver_error(str(exc))
+
+    def _set_driver_error(self, message: str) -> None:
+        if message and message != self._driver_error:
+            self._driver_errors += 1
+        self._driver_error = message
+        self.safety.set_fault(message or self._device_fault)
+
+    def _run_loop(self) -> None:
+        next_deadline = time.monotonic()
+        paced_by_device = getattr(self.driver, "self_paced", False)
+        while not self._stop.is_set():
+            if not paced_by_device:
+                next_deadline += self.period
+                delay = next_deadline - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                elif delay < -self.period:
+                    next_deadline = time.monotonic()   # fell behind: resynchronise, counted below
+            try:
+                raw = self.driver.read_sample()
+            except DriverError as exc:
+                with self._lock:
+                    self._set_driver_error(str(exc))
+                    self._write_locked(0.0)   # best effort: the device may still listen
+                self.get_logger().error(f"driver error, zero torque: {exc}", throttle_duration_sec=2.0)
+                if not paced_by_device:
+                    time.sleep(self.period)
+                continue
+            except Exception as exc:  # a bug: make the rig safe, then stop the node
+                self._fail(exc)
+                return
+            try:
+                self._process(raw)
+            except Exception as exc:
+                self._fail(exc)
+                return
+
+    def _process(self, raw) -> None:
+        start = time.monotonic()
+        period = self.period_stats.tick(start)
+        if period is not None and period > self.period_stats.target_period:
+            self.diagnostics.warn_deadline_miss("sample period", period, self.period)
+        dt = None
+        if self._last_device_time is not None:
+            dt = raw.time_s - self._last_device_time
+            dt = dt if dt > 0 else None
+        self._last_device_time = raw.time_s
+        self._last_sample_steady = start
+        reading = self.encoder.update(raw.encoder_count, dt)
+        with self._lock:
+            if self._driver_error:
+                self.get_logger().info("driver answering again")
+            self._device_fault = raw.fault
+            self._set_driver_error("")
+            self._position = reading.position
+            self._answered_since_sample = False
+            calibrated_before = self.bias.done
+            if not calibrated_before:
+                if self.bias.add(raw.strain_volts, reading.count):
+                    self.get_logger().info(f"strain bias {self.bias.bias_volts:.6f} V; running")
+                self._write_locked(0.0)
+                return
+            effort = self._torque_sent
+        stamp = self._stamp(raw.time_s, start)
+        js = JointState()
+        js.header.stamp = stamp
+        js.name = [topics.JOINT_NAME]
+        js.position = [reading.position]
+        js.velocity = [reading.velocity]
+        js.effort = [effort]
+        self._js_pub.publish(js)
+        self._strain_pub.publish(Float64(data=strain_from_volts(
+            raw.strain_volts, self.bias.bias_volts, self.params["strain_gauge_gain"])))
+        self.samples_published += 1
+        with self._lock:
+            out = self.safety.output(reading.position, time.monotonic())
+            self._write_locked(out.torque)
+        if out.watchdog_tripped and self.safety.counters.commands_accepted:
+            self.get_logger().warning(
+                f"watchdog: no valid torque_command for {self.safety.command_age(time.monotonic()) * 1e3:.0f} ms "
+                f"(> {self.params['watchdog_timeout'] * 1e3:.0f} ms): zero torque", throttle_duration_sec=1.0)
+        if out.position_limited:
+            self.get_logger().warning(
+                f"hub angle {math.degrees(reading.position):.2f} deg beyond the soft limits: torque "
+                f"pushing further out refused", throttle_duration_sec=1.0)
+        duration = time.monotonic() - start
+        if self.compute_stats.add(duration):
+            self.diagnostics.warn_deadline_miss("bridge loop iteration", duration, self.period)
+
+    def _stamp(self, device_time_s: float, steady_now: float):
+        """Sample time as a ROS time: device clock mapped onto the host clock.
+
+        The offset host - device is the smallest seen (the least delayed packet); it is reset if a
+        sample would be stamped more than 50 ms before its arrival (device restart or drift).
+        """
+        offset = steady_now - device_time_s
+        if self._clock_offset is None or offset < self._clock_offset or offset - self._clock_offset > 0.05:
+            self._clock_offset = offset
+        sample_steady = device_time_s + self._clock_offset
+        age_ns = int(max(0.0, steady_now - sample_steady) * 1e9)
+        now = self.get_clock().now()
+        return rclpy.time.Time(nanoseconds=now.nanoseconds - age_ns,
+                               clock_type=now.clock_type).to_msg()
+
+    def _fail(self, exc: BaseException) -> None:
+        with self._lock:
+            self.safety.set_fault(f"internal error: {exc!r}")
+            self._write_locked(0.0)
+        self.get_logger().fatal(f"unexpected error in the bridge loop, zero torque, stopping: {exc!r}")
+        import traceback
+        traceback.print_exc()
+        self.exit_code = 1
+
+    # -- diagnostics and shutdown -------------------------------------------------------------
+    def _status(self):
+        now = time.monotonic()
+        s = self.safety
+        values = {"driver": self.driver.name, "torque_sent": f"{self._torque_sent:.6g}",
+                  "estop": s.estop_latched, "watchdog_tripped": s.watchdog_tripped,
+                  "command_age_s": f"{s.command_age(now):.4g}", "driver_ok": not self._driver_error,
+                  "driver_error": self._driver_error, "driver_errors": self._driver_errors,
+                  "device_fault": self._device_fault, "strain_bias_volts": f"{self.bias.bias_volts:.6g}",
+                  "calibrated": self.bias.done, "samples_published": self.samples_published,
+                  "position": f"{self._position:.6g}"}
+        values.update(self.period_stats.as_key_values("period"))
+        values.update(self.compute_stats.as_key_values("compute"))
+        values["overruns"] = self.period_stats.overruns + self.compute_stats.overruns
+        values.update({f"safety.{k}": v for k, v in s.counters.as_dict().items()})
+        values.update({f"driver.{k}": v for k, v in self.driver.statistics().items()})
+        if self._driver_error:
+            return ERROR, f"driver error, zero torque: {self._driver_error}", values
+        if self._device_fault:
+            return ERROR, f"device fault, zero torque: {self._device_fault}", values
+        if s.estop_latched:
+            return ERROR, f"e-stop latched ({s.estop_reason}): zero torque until reset_estop", values
+        if not self.bias.done:
+            return WARN, "measuring strain bias (link must be at rest): zero torque", values
+        if s.watchdog_tripped:
+            return WARN, (f"watchdog: no valid torque_command for more than "
+                          f"{self.params['watchdog_timeout'] * 1e3:.0f} ms: zero torque"), values
+        return OK, "running", values
+
+    def on_shutdown(self) -> None:
+        """Zero torque, stop the loop, release the device (called by node_main.run)."""
+        with self._lock:
+            self._stopping = True
+            self._write_locked(0.0)
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        with self._lock:
+            self._write_locked(0.0)
+            self.driver.close()
+        self.get_logger().info("stopped: zero torque sent, driver closed")
+
+
+def main(args=None) -> int:
+    return node_main.run(HwBridgeNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

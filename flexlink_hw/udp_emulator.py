@@ -1,0 +1,222 @@
+"""``udp_emulator``: a device that speaks the flexlink UDP protocol, backed by the simulated rig.
+
+It behaves like the microcontroller of a real rig: it samples the plant (``SimulatedRig``: the
+nonlinear model with encoder quantisation, strain noise and torque saturation) at its own fixed
+rate on the steady clock, streams one sample packet per period to the address of the latest valid
+command, and applies the latest commanded torque in the next period. Like firmware should, it
+has its own command watchdog (``--device-timeout``): no valid command for that long -> zero torque
+and ``STATUS_COMMAND_TIMEOUT``; it also clamps to its own torque limit and only accepts commands
+from ``--allow-host`` (default 127.0.0.1).
+
+Evidence for tests: ``--log FILE`` writes one JSON line per event, with ``t`` the host's
+``time.monotonic()`` (CLOCK_MONOTONIC is system-wide, so a test process can compare it with its
+own clock)::
+
+    {"event": "command", "t": ..., "seq": 12, "torque": 0.5}        every valid command received
+    {"event": "malformed", "t": ..., "reason": "CRC mismatch ..."}  every bad command packet
+    {"event": "step", "t": ..., "k": 100, "q": 0.01, "applied": 0.5}  every --log-steps-th step
+    {"event": "ready", "t": ..., "port": 47000}  /  {"event": "stopped", ...}
+
+Fault injection (deterministic, by sample index k >= 1): ``--drop-every N`` (never send sample
+k when k % N == 0), ``--duplicate-every N``, ``--reorder-every N`` (hold sample k back and send
+it after k+1), ``--corrupt-every N`` (flip a byte), ``--silence-after S --silence-for D`` (send
+nothing for D seconds, keep receiving), ``--stop-after S`` (exit after S seconds).
+
+It binds to 127.0.0.1 unless ``--bind`` says otherwise; ``--port 0`` picks a free port, which is
+printed on stdout as ``udp_emulator listening on HOST:PORT`` and logged in the ``ready`` event.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import select
+import signal
+import socket
+import sys
+import time
+
+from . import udp_protocol as proto
+
+__all__ = ["main", "build_parser"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="udp_emulator", description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--bind", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+    ap.add_argument("--port", type=int, default=47000, help="UDP port (0 = any free port)")
+    ap.add_argument("--allow-host", default="127.0.0.1",
+                    help="only commands from this IPv4 address are accepted")
+    ap.add_argument("--period", type=float, default=1e-3, help="sample period [s]")
+    ap.add_argument("--params", default=None, help="link parameter YAML (default: Table I)")
+    ap.add_argument("--initial-position", type=float, default=0.0, help="hub angle at rest [rad]")
+    ap.add_argument("--seed", type=int, default=0, help="sensor noise seed")
+    ap.add_argument("--counter-bits", type=int, default=32, help="encoder counter width")
+    ap.add_argument("--encoder-start", type=int, default=0,
+                    help="counter value at the initial position (to exercise wrap-around)")
+    ap.add_argument("--device-timeout", type=float, default=0.2,
+                    help="device-side command watchdog [s] (0 disables)")
+    ap.add_argument("--torque-limit", type=float, default=None,
+                    help="device torque clamp [N m] (default: the model's torque_limit)")
+    ap.add_argument("--log", default=None, help="JSON-lines event log (see module doc)")
+    ap.add_argument("--log-steps", type=int, default=0,
+                    help="log every N-th plant step (0: none)")
+    for name in ("drop", "duplicate", "reorder", "corrupt"):
+        ap.add_argument(f"--{name}-every", type=int, default=0, metavar="N",
+                        help=f"{name} every N-th sample packet (0: never)")
+    ap.add_argument("--silence-after", type=float, default=None, metavar="S")
+    ap.add_argument("--silence-for", type=float, default=0.0, metavar="D")
+    ap.add_argument("--stop-after", type=float, default=None, metavar="S")
+    return ap
+
+
+class _EventLog:
+    def __init__(self, path):
+        self._f = open(path, "a", buffering=1) if path else None
+
+    def write(self, event: str, **fields):
+        if self._f is not None:
+            self._f.write(json.dumps({"event": event, "t": time.monotonic(), **fields}) + "\n")
+
+    def close(self):
+        if self._f is not None:
+            self._f.close()
+
+
+def _make_rig(args):
+    from flexlink_model import FlexibleLinkModel, LinkParameters, load_parameters
+    from flexlink_sim import RigConfig, SimulatedRig
+    params = load_parameters(args.params) if args.params else LinkParameters()
+    rig = SimulatedRig(FlexibleLinkModel(params), RigConfig(dt=args.period, seed=args.seed))
+    return rig, params
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    if not (math.isfinite(args.period) and 1e-4 <= args.period <= 0.1):
+        print(f"udp_emulator: --period must be in [1e-4, 0.1] s, got {args.period}", file=sys.stderr)
+        return 2
+    for name in ("drop_every", "duplicate_every", "reorder_every", "corrupt_every"):
+        if getattr(args, name) < 0:
+            print(f"udp_emulator: --{name.replace('_', '-')} must be >= 0", file=sys.stderr)
+            return 2
+    stop = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda s, _f: stop.append(s))
+
+    rig, params = _make_rig(args)
+    torque_limit = params.torque_limit if args.torque_limit is None else args.torque_limit
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.bind((args.bind, args.port))
+    except OSError as exc:
+        print(f"udp_emulator: cannot bind {args.bind}:{args.port}: {exc}", file=sys.stderr)
+        return 2
+    sock.setblocking(False)
+    host, port = sock.getsockname()
+    log = _EventLog(args.log)
+    log.write("ready", port=port, host=host)
+    print(f"udp_emulator listening on {host}:{port}", flush=True)
+
+    counter_mod = 1 << args.counter_bits
+    sample = rig.reset(args.initial_position)
+    peer = None
+    commanded, applied = 0.0, 0.0
+    last_cmd_seq, last_cmd_time = 0, None
+    malformed = foreign = 0
+    held = None     # a sample packet held back for reordering
+    t0 = time.monotonic()
+    next_deadline = t0
+    k = 0
+    try:
+        while not stop:
+            now = time.monotonic()
+            if args.stop_after is not None and now - t0 >= args.stop_after:
+                break
+            # 1. receive every pending command (never block: the plant does not wait).
+            while True:
+                try:
+                    data, addr = sock.recvfrom(2048)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except ConnectionRefusedError:
+                    continue   # ICMP from a host that went away
+                if addr[0] != args.allow_host:
+                    foreign += 1
+                    continue
+                try:
+                    cmd = proto.decode_command(data)
+                except proto.ProtocolError as exc:
+                    malformed += 1
+                    log.write("malformed", reason=str(exc))
+                    continue
+                peer = addr
+                commanded = max(-torque_limit, min(torque_limit, cmd.torque))
+                last_cmd_seq, last_cmd_time = cmd.seq, time.monotonic()
+                log.write("command", seq=cmd.seq, torque=cmd.torque)
+            # 2. device watchdog, then one plant step with the torque in force now.
+            status = proto.STATUS_DRIVE_ENABLED
+            timed_out = args.device_timeout > 0 and (
+                last_cmd_time is None or time.monotonic() - last_cmd_time > args.device_timeout)
+            if timed_out:
+                applied = 0.0
+                status |= proto.STATUS_COMMAND_TIMEOUT
+            else:
+                applied = commanded
+            if abs(applied) >= torque_limit:
+                status |= proto.STATUS_TORQUE_SATURATED
+            sample = rig.step(applied)
+            k += 1
+            if args.log_steps and k % args.log_steps == 0:
+                log.write("step", k=k, q=float(sample.position),
+                          applied=applied, commanded=commanded)
+            # 3. stream the sample (with fault injection) to whoever commands us.
+            packet = proto.encode_sample(proto.SamplePacket(
+                seq=k % (1 << 32), device_time_us=int(round(sample.t * 1e6)),
+                encoder_count=(int(sample.encoder_count) + args.encoder_start) % counter_mod,
+                strain_volts=float(sample.strain_volts), status=status,
+                last_command_seq=last_cmd_seq, applied_torque=float(sample.effort)))
+            silent = (args.silence_after is not None
+                      and args.silence_after <= now - t0 < args.silence_after + args.silence_for)
+            if peer is not None and not silent:
+                outgoing = _inject(packet, k, args)
+                if held is not None:
+                    outgoing = outgoing + [held]
+                    held = None
+                if args.reorder_every and k % args.reorder_every == 0 and outgoing == [packet]:
+                    held, outgoing = packet, []
+                for data in outgoing:
+                    try:
+                        sock.sendto(data, peer)
+                    except OSError:
+                        pass   # host gone: keep sampling, like a device would
+            # 4. wait for the next period on the steady clock (absolute deadlines).
+            next_deadline += args.period
+            delay = next_deadline - time.monotonic()
+            if delay > 0:
+                select.select([], [], [], delay)
+            elif delay < -10 * args.period:
+                next_deadline = time.monotonic()   # far behind (machine stalled): resynchronise
+    finally:
+        log.write("stopped", steps=k, malformed=malformed, foreign=foreign)
+        log.close()
+        sock.close()
+    return 0
+
+
+def _inject(packet: bytes, k: int, args) -> list[bytes]:
+    """Apply the drop / duplicate / corrupt faults for sample k."""
+    if args.drop_every and k % args.drop_every == 0:
+        return []
+    if args.corrupt_every and k % args.corrupt_every == 0:
+        mid = len(packet) // 2
+        return [packet[:mid] + bytes([packet[mid] ^ 0xFF]) + packet[mid + 1:]]
+    if args.duplicate_every and k % args.duplicate_every == 0:
+        return [packet, packet]
+    return [packet]
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,119 @@
+"""Fixed-step integrator for the nonlinear link model: generalised-alpha (Chung & Hulbert 1993).
+
+Why this scheme: with 4 elements the axial and highest bending modes of the mesh are at 1-7.5 kHz
+(omega * dt up to 47 at dt = 1 ms), so any explicit scheme (RK4 included) is unstable at the
+control period, and the trapezoidal rule, although A-stable, keeps the stiff, over-damped mesh
+modes ringing at the Nyquist rate. Generalised-alpha is the structural-dynamics standard for this:
+implicit, second-order accurate, unconditionally stable, with a user-set spectral radius
+``rho_inf`` at infinite frequency that damps the mesh modes while leaving the low modes (the
+physical 4-120 Hz ones, omega * dt <= 0.75) almost untouched.
+
+Each step solves the equations of motion at the end of the step with a few Newton iterations that
+reuse one iteration matrix, factorised once from the model at rest (modified Newton). Only the
+mass matrix's small dependence on u (the rigid/elastic coupling, about 1 % at the largest
+deflections) and the gravity/velocity terms are missing from it, so each iteration contracts the
+error by about 100: two iterations reach the implicit solution to ~1e-4 of the step's change.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import scipy.linalg
+
+from . import _kernels
+
+__all__ = ["FixedStepIntegrator"]
+
+
+class FixedStepIntegrator:
+    """Generalised-alpha stepping of ``FlexibleLinkModel`` at a fixed time step.
+
+    Parameters
+    ----------
+    model : FlexibleLinkModel
+        The nonlinear model (immutable).
+    dt : float
+        Time step [s]; the torque is held constant over a step (zero-order hold).
+    rho_inf : float, optional
+        Spectral radius at infinite frequency, 0 <= rho_inf <= 1. 1 is the trapezoidal rule (no
+        numerical damping); 0 annihilates the highest frequencies in one step. The default 0.8
+        damps the kHz mesh modes and changes the amplitude of a 100 Hz mode by < 0.1 % per second.
+    newton_iterations : int, optional
+        Modified-Newton iterations per step (>= 1).
+
+    Notes
+    -----
+    The integrator is stateful (it carries the acceleration history the scheme needs); call
+    :meth:`reset` after changing the state from outside. :meth:`step` takes and returns the model
+    state ``[u, q, u', q']``.
+    """
+
+    def __init__(self, model, dt: float, *, rho_inf: float = 0.8, newton_iterations: int = 2):
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+        if not (0.0 <= rho_inf <= 1.0):
+            raise ValueError(f"rho_inf must be in [0, 1], got {rho_inf!r}")
+        if int(newton_iterations) != newton_iterations or newton_iterations < 1:
+            raise ValueError(f"newton_iterations must be an integer >= 1, got {newton_iterations!r}")
+        self.model = model
+        self.dt = float(dt)
+        self.newton_iterations = int(newton_iterations)
+        self.alpha_m = (2.0 * rho_inf - 1.0) / (rho_inf + 1.0)
+        self.alpha_f = rho_inf / (rho_inf + 1.0)
+        self.gamma = 0.5 + self.alpha_f - self.alpha_m
+        self.beta = 0.25 * (self.gamma + 0.5) ** 2
+        h = self.dt
+        scale = (1.0 - self.alpha_f) / (1.0 - self.alpha_m)
+        # d(position)/d(acceleration) and d(velocity)/d(acceleration) at the end of the step.
+        self._dpos = h * h * self.beta * scale
+        self._dvel = h * self.gamma * scale
+        nd, n = model.n_dof, model.n_elastic
+        mats = model.matrices
+        stiffness = np.zeros((nd, nd))
+        stiffness[:n, :n] = mats.stiffness
+        damping = np.zeros((nd, nd))
+        damping[:n, :n] = mats.damping
+        iteration_matrix = (model.mass_matrix(np.zeros(n)) + self._dvel * damping
+                            + self._dpos * stiffness)
+        # A dense inverse: one 13x13 matrix-vector product per iteration is the cheapest solve
+        # at this size, and the matrix is symmetric positive definite, well conditioned.
+        self._iteration_inverse = scipy.linalg.inv(iteration_matrix)
+        self._packed = _kernels.pack(model, h * h * self.beta, h * self.gamma, scale, h, self.beta,
+                                     self.gamma, self.alpha_m, self.alpha_f)
+        self._mass_inverse = np.ascontiguousarray(scipy.linalg.inv(mats.mass))
+        self._torque = 0.0     # torque held over the previous step
+        self._acc = None       # true acceleration at the current time
+        self._acc_like = None  # the scheme's acceleration-like variable a_n
+
+    def reset(self, x: np.ndarray | None = None, torque: float = 0.0) -> None:
+        """Forget the acceleration history; it restarts from the accelerations at ``x``."""
+        if x is None:
+            self._acc = self._acc_like = None
+            return
+        acc = self.model.accelerations(x, torque)
+        self._acc = acc
+        self._acc_like = acc.copy()
+        self._torque = float(torque)
+
+    def step(self, x: np.ndarray, torque: float) -> np.ndarray:
+        """Advance the state ``x`` by one step ``dt`` under the constant hub torque ``torque``.
+
+        Returns a new state array; raises ``FloatingPointError`` if the step produced a
+        non-finite state (a diverging simulation must stop, not propagate NaN).
+        """
+        model = self.model
+        nd = model.n_dof
+        if x.shape != (model.n_state,):
+            raise ValueError(f"state must have shape ({model.n_state},), got {x.shape}")
+        torque = float(torque)
+        if self._acc is None:
+            self.reset(x, torque)
+        state, acc, a_next = _kernels.generalized_alpha_step(
+            x, self._acc, self._acc_like, torque, torque - self._torque, self.newton_iterations,
+            self._iteration_inverse, self._mass_inverse, *self._packed)
+        if not math.isfinite(state.sum()):
+            raise FloatingPointError("the simulation diverged: the integrator produced a "
+                                     "non-finite state")
+        self._acc, self._acc_like, self._torque = acc, a_next, torque
+        return state

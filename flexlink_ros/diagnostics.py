@@ -1,0 +1,137 @@
+"""Loop statistics (ROS-free) and a ~1 Hz ``diagnostic_msgs/DiagnosticArray`` publisher.
+
+:class:`LoopStatistics` is plain Python/numpy so benches and tests use it without ROS.
+:class:`DiagnosticsPublisher` imports ROS lazily; it publishes on a *steady* (wall-clock) timer,
+so diagnostics keep coming about once a second whether the node runs on sim time in lock-step
+(where sim time may run much faster than the wall clock, or stand still) or on the wall clock.
+The header stamp is the node's clock (sim time if ``use_sim_time``) so the report can align
+diagnostics with the data.
+"""
+from __future__ import annotations
+
+from collections import deque
+from typing import Callable, Mapping
+
+import numpy as np
+
+__all__ = ["LoopStatistics", "DiagnosticsPublisher", "OK", "WARN", "ERROR"]
+
+OK, WARN, ERROR = 0, 1, 2     # diagnostic_msgs/DiagnosticStatus levels (bytes in the message)
+
+
+class LoopStatistics:
+    """Sliding-window statistics of a loop's period or of a duration (e.g. a solve time).
+
+    Parameters
+    ----------
+    target_period : float
+        The deadline [s]; a value above it counts as an overrun.
+    window : int
+        Number of most recent values kept for mean / p50 / p99 / max.
+
+    Examples
+    --------
+    >>> stats = LoopStatistics(target_period=1e-3)
+    >>> for t in (0.0, 0.001, 0.002, 0.0045):
+    ...     stats.tick(t)
+    >>> stats.overruns
+    1
+    """
+
+    def __init__(self, target_period: float, window: int = 1000):
+        if not target_period > 0:
+            raise ValueError(f"target_period must be > 0 s, got {target_period!r}")
+        if int(window) < 1:
+            raise ValueError(f"window must be >= 1, got {window!r}")
+        self.target_period = float(target_period)
+        self._values: deque[float] = deque(maxlen=int(window))
+        self._last_tick: float | None = None
+        self.count = 0        # values recorded since start (not only in the window)
+        self.overruns = 0     # values above target_period since start
+
+    def tick(self, now: float) -> float | None:
+        """Record the time [s] of one loop iteration; returns the period, None on the first."""
+        last, self._last_tick = self._last_tick, float(now)
+        if last is None:
+            return None
+        period = self._last_tick - last
+        self.add(period)
+        return period
+
+    def add(self, value: float) -> bool:
+        """Record one period or duration [s]; returns True if it overran the target."""
+        value = float(value)
+        self._values.append(value)
+        self.count += 1
+        overrun = value > self.target_period
+        self.overruns += overrun
+        return overrun
+
+    def summary(self) -> dict[str, float]:
+        """``mean``, ``p50``, ``p99``, ``max`` over the window [s], plus ``count``, ``overruns``.
+
+        Statistics are nan while the window is empty.
+        """
+        v = np.fromiter(self._values, dtype=float)
+        if v.size:
+            mean, p50, p99, vmax = v.mean(), *np.percentile(v, [50, 99]), v.max()
+        else:
+            mean = p50 = p99 = vmax = float("nan")
+        return {"mean": float(mean), "p50": float(p50), "p99": float(p99), "max": float(vmax),
+                "count": self.count, "overruns": self.overruns,
+                "target": self.target_period}
+
+    def as_key_values(self, prefix: str) -> dict[str, str]:
+        """Summary as diagnostics key/values: ``"<prefix>.p99": "0.00123"`` ..."""
+        return {f"{prefix}.{k}": (f"{v:.6g}" if isinstance(v, float) else str(v))
+                for k, v in self.summary().items()}
+
+
+class DiagnosticsPublisher:
+    """Publishes one ``DiagnosticStatus`` for a node on ``diagnostics`` about once a second.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+    status_fn : callable
+        Returns ``(level, message, {key: value})`` with level OK / WARN / ERROR; values are
+        converted with ``str``.
+    period_s : float
+        Wall-clock publishing period.
+    hardware_id : str
+    """
+
+    def __init__(self, node, status_fn: Callable[[], tuple[int, str, Mapping[str, object]]],
+                 period_s: float = 1.0, hardware_id: str = "flexlink"):
+        from rclpy.clock import Clock, ClockType
+
+        from . import qos, topics
+        from diagnostic_msgs.msg import DiagnosticArray
+        self._node = node
+        self._status_fn = status_fn
+        self._hardware_id = hardware_id
+        self._publisher = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
+                                                qos.DIAGNOSTICS)
+        self._timer = node.create_timer(period_s, self.publish_now,
+                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.published = 0
+
+    def publish_now(self) -> None:
+        """Publish the current status (also called by the timer)."""
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+        level, message, values = self._status_fn()
+        status = DiagnosticStatus(
+            level=bytes([int(level)]), name=self._node.get_fully_qualified_name(),
+            message=str(message), hardware_id=self._hardware_id,
+            values=[KeyValue(key=str(k), value=str(v)) for k, v in values.items()])
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self._node.get_clock().now().to_msg()
+        self._publisher.publish(array)
+        self.published += 1
+
+    def warn_deadline_miss(self, what: str, value_s: float, target_s: float,
+                           throttle_s: float = 1.0) -> None:
+        """Throttled warning that ``what`` took ``value_s`` against a deadline ``target_s``."""
+        self._node.get_logger().warning(
+            f"{what} took {value_s * 1e3:.3f} ms, deadline {target_s * 1e3:.3f} ms",
+            throttle_duration_sec=throttle_s)

@@ -1,0 +1,140 @@
+"""``run(node_factory)``: the ``main()`` of every flexlink node.
+
+What it does, in order:
+
+1. ``rclpy.init(args)`` *without* rclpy's own signal handlers, then installs Python handlers for
+   SIGINT and SIGTERM that only set a flag. rclpy's handlers would shut the context down at once,
+   and then a plant node could no longer zero its torque or a recorder flush its bag.
+2. Builds the node(s). A configuration error (``ParameterConfigError``, ``ValueError``,
+   ``FileNotFoundError``, ...) is logged and the process exits with code 2: nothing was started.
+3. Spins (``SingleThreadedExecutor`` by default, ``rclpy.experimental.EventsExecutor`` with
+   ``executor="events"`` or ``FLEXLINK_EXECUTOR=events``) in ``spin_once(timeout)`` steps, so a
+   signal is handled within ``timeout`` (0.1 s).
+4. Stops when a signal arrived, when a node sets ``node.exit_code`` (a node that finishes by
+   itself, like the scenario player), or when a callback raises (exit code 1).
+5. Calls each node's optional ``on_shutdown()`` hook (make outputs safe, close files), destroys
+   the nodes, shuts rclpy down, and returns the exit code: 0 after a signal (an orderly stop
+   is a success), the node's ``exit_code`` if it set one, 1 if a callback raised, 2 for a
+   configuration error.
+
+``run_composed`` does the same for several nodes on one executor (``flexlink-bringup
+--composed``).
+"""
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import traceback
+from typing import Callable, Sequence
+
+__all__ = ["run", "run_composed", "CONFIG_ERROR_EXIT"]
+
+CONFIG_ERROR_EXIT = 2
+SPIN_TIMEOUT_S = 0.1
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def _configuration_errors():
+    """Exceptions from building a node that mean "bad configuration", not "bug"."""
+    from rclpy.exceptions import ParameterException
+
+    from .params import ParameterConfigError
+    return (ParameterConfigError, ParameterException, ValueError, TypeError, KeyError,
+            OSError)
+
+
+def _make_executor(kind: str, context):
+    import rclpy.executors
+    kind = kind or os.environ.get("FLEXLINK_EXECUTOR", "single")
+    if kind == "single":
+        return rclpy.executors.SingleThreadedExecutor(context=context)
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    raise ValueError(f"executor must be 'single' or 'events', got {kind!r}")
+
+
+def run(node_factory: Callable[[], object], args: Sequence[str] | None = None,
+        executor: str | None = None) -> int:
+    """Run one node until it finishes or the process is signalled; return the exit code.
+
+    Parameters
+    ----------
+    node_factory : callable
+        Builds the node (usually the Node subclass itself); called after ``rclpy.init``.
+    args : sequence of str, optional
+        Command-line arguments (``sys.argv`` if None), including ``--ros-args ...``.
+    executor : {"single", "events"}, optional
+    """
+    return run_composed([(node_factory, {})], args=args, executor=executor)
+
+
+def run_composed(factories: Sequence[tuple[Callable[..., object], dict]],
+                 args: Sequence[str] | None = None, executor: str | None = None) -> int:
+    """Build ``factory(**kwargs)`` for each entry and spin them all on one executor.
+
+    The process stops when any node sets ``exit_code`` (its value is returned) or on a signal.
+    """
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    received: list[int] = []
+
+    def _on_signal(signum, _frame):
+        received.append(signum)
+
+    previous = {s: signal.signal(s, _on_signal) for s in _STOP_SIGNALS}
+    context = rclpy.Context()
+    rclpy.init(args=list(sys.argv if args is None else args), context=context,
+               signal_handler_options=SignalHandlerOptions.NO)
+    nodes = []
+    code = 0
+    try:
+        try:
+            for factory, kwargs in factories:
+                nodes.append(factory(context=context, **kwargs))
+        except _configuration_errors() as exc:
+            name = getattr(factory, "__name__", str(factory))
+            msg = f"{name}: configuration error: {exc}"
+            if nodes:
+                nodes[-1].get_logger().error(msg)
+            print(msg, file=sys.stderr, flush=True)
+            return CONFIG_ERROR_EXIT
+        ex = _make_executor(executor, context)
+        for node in nodes:
+            ex.add_node(node)
+        try:
+            while not received and context.ok():
+                ex.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+                finished = [n for n in nodes if getattr(n, "exit_code", None) is not None]
+                if finished:
+                    code = max(int(n.exit_code) for n in finished)
+                    break
+            else:
+                if received:
+                    code = 0  # stopping on SIGINT / SIGTERM is an orderly, successful end
+        except Exception:  # a callback raised: report it, then shut down cleanly
+            traceback.print_exc()
+            code = 1
+        finally:
+            for node in nodes:
+                hook = getattr(node, "on_shutdown", None)
+                if hook is not None:
+                    try:
+                        hook()
+                    except Exception:
+                        traceback.print_exc()
+                        code = code or 1
+            ex.shutdown(timeout_sec=1.0)
+        return code
+    finally:
+        for node in nodes:
+            try:
+                node.destroy_node()
+            except Exception:
+                traceback.print_exc()
+        if context.ok():
+            rclpy.try_shutdown(context=context)
+        for s, handler in previous.items():
+            signal.signal(s, handler)

@@ -1,0 +1,219 @@
+"""Declared ROS parameters with descriptors, range checks and clear messages.
+
+Every tunable of a flexlink node is declared from a :class:`ParameterSpec`, which becomes a
+``rcl_interfaces/ParameterDescriptor`` (type, description, ``FloatingPointRange`` /
+``IntegerRange``), so ``ros2 param describe`` shows the allowed values.
+
+rclpy already enforces descriptor ranges: at declare time an out-of-range override (from
+``--ros-args -p`` or ``--params-file``) raises ``InvalidParameterValueException`` with a message
+that does not say what the parameter is for, and a wrong type raises
+``InvalidParameterTypeException``; at run time ``set_parameters`` is refused with a reason.
+Allowed *choices* (for strings) have no descriptor field, so they are checked here. This module
+turns all of these into one kind of message, ``"parameter 'NAME' = VALUE is not allowed: must be
+RANGE (DESCRIPTION)"``, raised as :class:`ParameterConfigError` at start-up (``node_main.run``
+logs it and exits with code 2) and returned as the refusal reason at run time.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                ParameterType, SetParametersResult)
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+
+__all__ = ["ParameterSpec", "ParameterConfigError", "declare_parameters", "check_value"]
+
+_INT64_MIN, _INT64_MAX = -2**63, 2**63 - 1
+
+_TYPE_OF = {
+    bool: ParameterType.PARAMETER_BOOL,
+    int: ParameterType.PARAMETER_INTEGER,
+    float: ParameterType.PARAMETER_DOUBLE,
+    str: ParameterType.PARAMETER_STRING,
+}
+_TYPE_NAME = {bool: "bool", int: "integer", float: "double", str: "string"}
+
+
+class ParameterConfigError(ValueError):
+    """A parameter value is not allowed (wrong type, out of range, not one of the choices)."""
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """One declared parameter.
+
+    Parameters
+    ----------
+    name : str
+        Parameter name (dots allowed for groups, e.g. ``"mpc.horizon"``).
+    default : bool | int | float | str | list
+        Default value; its Python type is the parameter's type unless ``type`` is given.
+    description : str
+        What it is, with its unit, e.g. ``"control period [s]"``.
+    min_value, max_value : float or int, optional
+        Inclusive bounds (either may be left open). Only for int and float parameters.
+    choices : sequence, optional
+        Allowed values (typically for strings).
+    type : type, optional
+        ``bool``, ``int``, ``float``, ``str`` or ``list`` (defaults to ``type(default)``).
+    read_only : bool
+        If true the value can only be set at start-up.
+    """
+
+    name: str
+    default: Any
+    description: str
+    min_value: float | int | None = None
+    max_value: float | int | None = None
+    choices: Sequence[Any] | None = None
+    type: type | None = None
+    read_only: bool = False
+
+    def __post_init__(self):
+        ptype = self.value_type
+        if ptype not in (bool, int, float, str, list):
+            raise TypeError(f"parameter spec {self.name!r}: unsupported type {ptype!r}")
+        if (self.min_value is not None or self.max_value is not None) and ptype not in (int, float):
+            raise TypeError(f"parameter spec {self.name!r}: a range needs an int or float type")
+        if self.choices is not None:
+            object.__setattr__(self, "choices", tuple(self.choices))
+        problem = _problem(self, self.default)
+        if problem:
+            raise ValueError(f"parameter spec {self.name!r}: default {self.default!r} {problem}")
+
+    @property
+    def value_type(self) -> type:
+        return self.type if self.type is not None else type(self.default)
+
+    def allowed(self) -> str:
+        """Human-readable description of the allowed values."""
+        if self.choices is not None:
+            return "one of " + ", ".join(repr(c) for c in self.choices)
+        lo = "-inf" if self.min_value is None else repr(self.min_value)
+        hi = "inf" if self.max_value is None else repr(self.max_value)
+        if self.min_value is None and self.max_value is None:
+            return f"a {_TYPE_NAME.get(self.value_type, 'list')}"
+        return f"a {_TYPE_NAME[self.value_type]} in [{lo}, {hi}]"
+
+    def descriptor(self) -> ParameterDescriptor:
+        ptype = self.value_type
+        d = ParameterDescriptor(description=self.description, read_only=self.read_only)
+        if self.choices is not None:
+            d.additional_constraints = self.allowed()
+        if ptype is float and (self.min_value is not None or self.max_value is not None):
+            d.floating_point_range = [FloatingPointRange(
+                from_value=-math.inf if self.min_value is None else float(self.min_value),
+                to_value=math.inf if self.max_value is None else float(self.max_value),
+                step=0.0)]
+        elif ptype is int and (self.min_value is not None or self.max_value is not None):
+            d.integer_range = [IntegerRange(
+                from_value=_INT64_MIN if self.min_value is None else int(self.min_value),
+                to_value=_INT64_MAX if self.max_value is None else int(self.max_value),
+                step=1)]
+        return d
+
+
+def _problem(spec: ParameterSpec, value: Any) -> str | None:
+    """Return why ``value`` is not allowed for ``spec``, or None if it is."""
+    ptype = spec.value_type
+    if ptype is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            return f"is not a number: must be {spec.allowed()}"
+        if not math.isfinite(value):
+            return f"is not finite: must be {spec.allowed()}"
+    elif ptype is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            return f"is not an integer: must be {spec.allowed()}"
+    elif ptype is not list and not isinstance(value, ptype):
+        return f"has the wrong type: must be {spec.allowed()}"
+    if spec.min_value is not None and value < spec.min_value:
+        return f"is out of range: must be {spec.allowed()}"
+    if spec.max_value is not None and value > spec.max_value:
+        return f"is out of range: must be {spec.allowed()}"
+    if spec.choices is not None and value not in spec.choices:
+        return f"is not allowed: must be {spec.allowed()}"
+    return None
+
+
+def _message(spec: ParameterSpec, value: Any, problem: str) -> str:
+    return f"parameter '{spec.name}' = {value!r} {problem} ({spec.description})"
+
+
+def _override(node, name: str):
+    """The value given for ``name`` on the command line / in a params file (for messages)."""
+    # rclpy keeps overrides in a private dict; fall back to a placeholder if that changes.
+    param = getattr(node, "_parameter_overrides", {}).get(name)
+    return param.value if param is not None else "<override>"
+
+
+def check_value(spec: ParameterSpec, value: Any) -> None:
+    """Raise :class:`ParameterConfigError` if ``value`` is not allowed for ``spec``."""
+    problem = _problem(spec, value)
+    if problem:
+        raise ParameterConfigError(_message(spec, value, problem))
+
+
+def declare_parameters(node, specs: Iterable[ParameterSpec],
+                       on_change: Callable[[Mapping[str, Any]], None] | None = None
+                       ) -> dict[str, Any]:
+    """Declare ``specs`` on ``node`` and return their start-up values by name.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+    specs : iterable of ParameterSpec
+    on_change : callable, optional
+        Called with ``{name: new_value}`` after a run-time change of these parameters was
+        accepted. Without it, nodes read ``node.get_parameter(name).value`` when they need it.
+
+    Returns
+    -------
+    dict
+        ``{name: value}`` after overrides from the command line / params file.
+
+    Raises
+    ------
+    ParameterConfigError
+        If an override has the wrong type or is out of range / not one of the choices; the
+        message names the parameter, the value and what is allowed.
+    """
+    specs = list(specs)
+    by_name = {s.name: s for s in specs}
+    values = {}
+    for spec in specs:
+        try:
+            param = node.declare_parameter(spec.name, spec.default, spec.descriptor())
+        except InvalidParameterValueException:
+            # rclpy refused an out-of-range override (command line or params file).
+            raise ParameterConfigError(_message(
+                spec, _override(node, spec.name),
+                f"is out of range: must be {spec.allowed()}")) from None
+        except InvalidParameterTypeException:
+            hint = " (write a double with a decimal point, e.g. 1.0)" if spec.value_type is float else ""
+            raise ParameterConfigError(_message(
+                spec, _override(node, spec.name),
+                f"has the wrong type: must be {spec.allowed()}{hint}")) from None
+        check_value(spec, param.value)
+        values[spec.name] = param.value
+
+    def _on_set(params) -> SetParametersResult:
+        for p in params:
+            spec = by_name.get(p.name)
+            if spec is None:
+                continue
+            problem = _problem(spec, p.value)
+            if problem:
+                return SetParametersResult(successful=False,
+                                           reason=_message(spec, p.value, problem))
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(_on_set)
+    if on_change is not None:
+        def _post_set(params):
+            changed = {p.name: p.value for p in params if p.name in by_name}
+            if changed:
+                on_change(changed)
+        node.add_post_set_parameters_callback(_post_set)
+    return values

@@ -1,0 +1,52 @@
+"""QoS profiles, one per kind of data on the rig.
+
+Why these choices:
+
+- Samples (``joint_states``, ``strain``) and commands (``torque_command``) are RELIABLE. In
+  lock-step mode the simulator waits for the command that answers each sample: one lost sample or
+  command would stall the loop, and the recorder must see every message so the bag is complete.
+  The depth (1000, one second at 1 kHz) is the writer's resend buffer: a subscriber that falls
+  behind for less than that (the recorder writing to disk, a loaded machine) catches up without
+  loss. Fast DDS drops the oldest sample of a full KEEP_LAST history even if it is unacknowledged,
+  so the depth is what bounds loss, not reliability alone. VOLATILE: a late joiner must not act
+  on old samples.
+- ``reference`` is RELIABLE + TRANSIENT_LOCAL with depth 1, like a latched topic: a controller that
+  starts after the scenario node still gets the current set-point at once.
+- ``estimated_state`` / ``estimated_strain`` follow the samples (reliable, same depth), since the
+  controller is event-driven by the estimate and lock-step depends on every one arriving.
+- ``diagnostics`` is RELIABLE, depth 10, volatile: about 1 Hz, for people and the recorder.
+
+Publisher and subscriber use the same profile, so they are always compatible (a TRANSIENT_LOCAL
+subscriber would not match a VOLATILE publisher).
+"""
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+__all__ = ["SAMPLES", "COMMAND", "REFERENCE", "ESTIMATE", "DIAGNOSTICS", "CLOCK", "SAMPLE_DEPTH"]
+
+SAMPLE_DEPTH = 1000
+
+SAMPLES = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=SAMPLE_DEPTH,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+COMMAND = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=SAMPLE_DEPTH,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+REFERENCE = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+ESTIMATE = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=SAMPLE_DEPTH,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+DIAGNOSTICS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=10,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+# /clock: reliable so lock-step subscribers see every tick (rclpy's own /clock subscription uses
+# its default profile; this one is for the simulator's publisher and the recorder).
+CLOCK = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=SAMPLE_DEPTH,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)

@@ -1,0 +1,33 @@
+"""Topic names of one rig (the contract in DESIGN.md).
+
+All names are relative, so ``--ros-args -r __ns:=/rig1`` puts a whole rig in a namespace and two
+rigs never see each other's data. ``/clock`` is the one absolute name (it belongs to ROS, not to
+the rig; ``flexlink-bringup --namespace`` remaps it for lock-step runs).
+"""
+
+__all__ = [
+    "JOINT_STATES", "STRAIN", "TORQUE_COMMAND", "REFERENCE", "ESTIMATED_STATE",
+    "ESTIMATED_STRAIN", "DIAGNOSTICS", "CLOCK", "JOINT_NAME", "RIG_TOPICS",
+]
+
+JOINT_STATES = "joint_states"        # sensor_msgs/JointState: joint 'hub' position [rad], velocity [rad/s], effort [N m] applied
+STRAIN = "strain"                    # std_msgs/Float64: measured strain at the gauge (dimensionless, bias removed)
+TORQUE_COMMAND = "torque_command"    # std_msgs/Float64: requested hub torque [N m]
+REFERENCE = "reference"              # std_msgs/Float64: hub angle set-point [rad]
+ESTIMATED_STATE = "estimated_state"  # std_msgs/Float64MultiArray: see flexlink_ros.state_msg
+ESTIMATED_STRAIN = "estimated_strain"  # std_msgs/Float64: strain at the gauge from the estimate
+DIAGNOSTICS = "diagnostics"          # diagnostic_msgs/DiagnosticArray
+CLOCK = "/clock"                     # rosgraph_msgs/Clock, published by the simulator in lock-step mode
+
+JOINT_NAME = "hub"
+
+# topic -> ROS message type, for the recorder and the report (type names as rosbags spells them).
+RIG_TOPICS = {
+    JOINT_STATES: "sensor_msgs/msg/JointState",
+    STRAIN: "std_msgs/msg/Float64",
+    TORQUE_COMMAND: "std_msgs/msg/Float64",
+    REFERENCE: "std_msgs/msg/Float64",
+    ESTIMATED_STATE: "std_msgs/msg/Float64MultiArray",
+    ESTIMATED_STRAIN: "std_msgs/msg/Float64",
+    DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
+}

@@ -1,0 +1,177 @@
+"""The simulated rig: the nonlinear link model with the rig's actuator and sensors (ROS-free).
+
+One :meth:`SimulatedRig.step` is one control period: the commanded torque is saturated (and, as
+an option, delayed by one sample, as a real-time loop that computes while it samples would be),
+held over the period (zero-order hold, like the DAQ's analog output), the model is integrated
+over the period in ``substeps`` generalised-alpha steps, and the sensors are sampled at the end.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flexlink_model import FlexibleLinkModel
+from flexlink_model.integrator import FixedStepIntegrator
+
+from .sensors import EncoderModel, StrainGaugeModel, StrainNoise, VelocityFilter
+
+__all__ = ["RigConfig", "Sample", "SimulatedRig", "SimulationDiverged"]
+
+
+class SimulationDiverged(RuntimeError):
+    """The plant's integration produced a non-finite or physically impossible state."""
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    """Settings of the simulated rig.
+
+    Attributes
+    ----------
+    dt : float
+        Control (sample) period [s], default 1 ms.
+    substeps : int
+        Integrator steps per period. 2 (0.5 ms) keeps the error of the 50-150 Hz modes' strain
+        within ~2 % of the reference solution (docs/model.md); 1 is twice as fast.
+    seed : int
+        Seed of the sensor noise, so runs are reproducible.
+    strain_noise : bool
+        Add the strain channel's white noise and periodic burst.
+    computation_delay : bool
+        Apply each command one sample late.
+    velocity_cutoff_hz : float
+        Cut-off of the velocity filter.
+    divergence_limit_m : float
+        An elastic displacement beyond this [m] (or a non-finite state) stops the simulation with
+        :class:`SimulationDiverged`: a 1.5 m steel rod cannot bend that far elastically.
+    """
+
+    dt: float = 1e-3
+    substeps: int = 2
+    seed: int = 0
+    strain_noise: bool = True
+    computation_delay: bool = False
+    velocity_cutoff_hz: float = 50.0
+    divergence_limit_m: float = 0.5
+    noise: StrainNoise = field(default_factory=StrainNoise)
+
+    def __post_init__(self):
+        if not (isinstance(self.dt, (int, float)) and math.isfinite(self.dt) and 0 < self.dt <= 0.1):
+            raise ValueError(f"dt = {self.dt!r} s is out of range: allowed 0 < dt <= 0.1")
+        if isinstance(self.substeps, bool) or not isinstance(self.substeps, int) or not (
+                1 <= self.substeps <= 64):
+            raise ValueError(f"substeps = {self.substeps!r} is out of range: allowed integers 1..64")
+        if not (self.divergence_limit_m > 0):
+            raise ValueError(f"divergence_limit_m must be > 0, got {self.divergence_limit_m!r}")
+
+
+@dataclass(frozen=True)
+class Sample:
+    """What the rig's sensors report at the end of a period (and the truth, for evaluation)."""
+
+    t: float
+    encoder_count: int
+    position: float
+    velocity: float
+    effort: float
+    strain: float
+    strain_volts: float
+    true_state: np.ndarray
+    true_strain: float
+
+
+class SimulatedRig:
+    """Plant + sensors + actuator. Mutable; the model it wraps is not.
+
+    Parameters
+    ----------
+    model : FlexibleLinkModel
+    config : RigConfig
+    """
+
+    def __init__(self, model: FlexibleLinkModel, config: RigConfig | None = None):
+        self.model = model
+        self.config = config if config is not None else RigConfig()
+        cfg = self.config
+        self.integrator = FixedStepIntegrator(model, cfg.dt / cfg.substeps)
+        self.encoder = EncoderModel()
+        self.torque_limit = model.params.torque_limit
+        self.t = 0.0
+        self.true_state = None
+        self._pending_torque = 0.0
+        self._applied = 0.0
+        self._bias_volts = 0.0
+        self.reset(0.0)
+
+    def reset(self, q0: float = 0.0) -> Sample:
+        """Start at rest in the gravity equilibrium at hub angle ``q0`` [rad], with the strain
+        bias taken there (as the hardware bridge does at start-up) and the torque that holds it
+        applied (so the link stays put until the controller takes over)."""
+        if not math.isfinite(q0):
+            raise ValueError(f"initial angle must be finite, got {q0!r}")
+        cfg = self.config
+        eq = self.model.equilibrium(q0)
+        self.true_state = eq.x.copy()
+        self.t = 0.0
+        hold = float(np.clip(eq.torque, -self.torque_limit, self.torque_limit))
+        self._applied = self._pending_torque = hold
+        self.integrator.reset(self.true_state, hold)
+        self._rng = np.random.default_rng(cfg.seed)
+        self.strain_gauge = StrainGaugeModel(self.model.params.strain_gauge_gain,
+                                             cfg.noise if cfg.strain_noise else None, self._rng)
+        self.velocity_filter = VelocityFilter(cfg.dt, cfg.velocity_cutoff_hz)
+        self._bias_volts = self.model.params.strain_gauge_gain * self.model.strain(self.true_state)
+        position = self.encoder.angle(self.encoder.counts(q0))
+        self.velocity_filter.reset(position)
+        return self._sample()
+
+    def saturate(self, torque: float) -> float:
+        return float(min(max(torque, -self.torque_limit), self.torque_limit))
+
+    def step(self, torque_command: float) -> Sample:
+        """Apply ``torque_command`` [N m] for one period and return the sample at its end.
+
+        A non-finite command is not applied: the previous torque is held (the ROS node rejects
+        such messages before they get here; this is the last line of defence).
+        """
+        if math.isfinite(torque_command):
+            command = self.saturate(torque_command)
+        else:
+            command = self._pending_torque
+        if self.config.computation_delay:
+            self._applied, self._pending_torque = self._pending_torque, command
+        else:
+            self._applied = self._pending_torque = command
+        x = self.true_state
+        try:
+            for _ in range(self.config.substeps):
+                x = self.integrator.step(x, self._applied)
+        except FloatingPointError as exc:
+            raise SimulationDiverged(f"at t = {self.t:.4f} s: {exc}") from exc
+        if np.max(np.abs(x[:self.model.n_elastic])) > self.config.divergence_limit_m:
+            raise SimulationDiverged(
+                f"at t = {self.t:.4f} s an elastic displacement reached "
+                f"{np.max(np.abs(x[:self.model.n_elastic])):.3g} m "
+                f"(limit {self.config.divergence_limit_m} m): the simulation is not physical")
+        self.true_state = x
+        self.t += self.config.dt
+        return self._sample()
+
+    @property
+    def applied_torque(self) -> float:
+        return self._applied
+
+    def _sample(self) -> Sample:
+        x = self.true_state
+        q = float(x[self.model.q_index])
+        count = self.encoder.counts(q)
+        position = self.encoder.angle(count)
+        true_strain = self.model.strain(x)
+        volts = self.strain_gauge.volts(true_strain, self.t)
+        gain = self.model.params.strain_gauge_gain
+        return Sample(t=self.t, encoder_count=count, position=position,
+                      velocity=self.velocity_filter.update(position), effort=self._applied,
+                      strain=(volts - self._bias_volts) / gain, strain_volts=volts,
+                      true_state=x.copy(), true_strain=true_strain)

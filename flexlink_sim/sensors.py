@@ -1,0 +1,109 @@
+"""Sensor and actuator models of the rig (paper section III), shared with the hardware bridge.
+
+- Encoder: 4000 cycles per revolution read in x4 quadrature = 16 000 counts/rev
+  (0.0225 deg per count); the angle is the count times the resolution (truncation, as a counter
+  does).
+- Velocity: the hub velocity is not measured; like the hardware bridge we publish a filtered
+  difference of the encoder angle: a first-order low-pass (default cut-off 50 Hz) on the
+  backward difference. One count per 1 ms sample is 0.39 rad/s, so the raw difference is far
+  too coarse to use unfiltered.
+- Strain gauge: the amplifier gives gain * strain volts plus white noise and, every 1.2 s, a
+  decaying burst from the motor's power electronics (paper section VII: "a periodic disturbance
+  which occurs every 1.2 seconds"). The bias is removed at start-up with the link at rest, so the
+  published strain is relative to the start-up configuration.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["COUNTS_PER_REV", "EncoderModel", "VelocityFilter", "StrainNoise", "StrainGaugeModel"]
+
+#: 4000 cpr quadrature encoder decoded x4.
+COUNTS_PER_REV = 16000
+
+
+class EncoderModel:
+    """Angle [rad] to counts and back, with the truncation of a real counter."""
+
+    def __init__(self, counts_per_rev: int = COUNTS_PER_REV):
+        if int(counts_per_rev) != counts_per_rev or counts_per_rev < 1:
+            raise ValueError(f"counts_per_rev must be a positive integer, got {counts_per_rev!r}")
+        self.counts_per_rev = int(counts_per_rev)
+        self.resolution = 2.0 * math.pi / self.counts_per_rev
+
+    def counts(self, angle: float) -> int:
+        return math.floor(angle / self.resolution)
+
+    def angle(self, counts: int) -> float:
+        return counts * self.resolution
+
+
+class VelocityFilter:
+    """First-order low-pass on the backward difference of a sampled angle.
+
+    Parameters
+    ----------
+    dt : float
+        Sample period [s].
+    cutoff_hz : float
+        -3 dB frequency of the low-pass [Hz], 0 < cutoff < 1 / (2 dt).
+    """
+
+    def __init__(self, dt: float, cutoff_hz: float = 50.0):
+        if not (dt > 0 and math.isfinite(dt)):
+            raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+        if not (0 < cutoff_hz < 0.5 / dt):
+            raise ValueError(f"cutoff_hz must be in (0, {0.5 / dt:g}) Hz for dt = {dt} s, "
+                             f"got {cutoff_hz!r}")
+        self.dt = dt
+        # Exact discretisation of the continuous first-order filter's pole.
+        self._keep = math.exp(-2.0 * math.pi * cutoff_hz * dt)
+        self._last = None
+        self.value = 0.0
+
+    def reset(self, angle: float, velocity: float = 0.0) -> None:
+        self._last = angle
+        self.value = velocity
+
+    def update(self, angle: float) -> float:
+        if self._last is None:
+            self.reset(angle)
+            return self.value
+        raw = (angle - self._last) / self.dt
+        self._last = angle
+        self.value = self._keep * self.value + (1.0 - self._keep) * raw
+        return self.value
+
+
+@dataclass(frozen=True)
+class StrainNoise:
+    """Strain-channel disturbances, all in amplifier volts."""
+
+    white_std_v: float = 0.02
+    burst_amplitude_v: float = 0.15
+    burst_period_s: float = 1.2
+    burst_frequency_hz: float = 50.0
+    burst_decay_s: float = 0.05
+
+
+class StrainGaugeModel:
+    """Amplifier voltage for a true strain, with noise and the periodic burst (seeded)."""
+
+    def __init__(self, gain_v_per_strain: float, noise: StrainNoise | None, rng: np.random.Generator):
+        self.gain = float(gain_v_per_strain)
+        self.noise = noise
+        self.rng = rng
+
+    def volts(self, strain: float, t: float) -> float:
+        v = self.gain * strain
+        if self.noise is None:
+            return v
+        n = self.noise
+        v += n.white_std_v * self.rng.standard_normal()
+        phase = t % n.burst_period_s
+        v += (n.burst_amplitude_v * math.exp(-phase / n.burst_decay_s)
+              * math.sin(2.0 * math.pi * n.burst_frequency_hz * phase))
+        return v

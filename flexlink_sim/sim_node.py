@@ -1,0 +1,319 @@
+"""sim_node: the simulated rig (nonlinear model + sensors + actuator) behind the rig's topics.
+
+A drop-in for ``hw_bridge_node``: publishes ``joint_states`` (joint ``hub``: position [rad],
+velocity [rad/s], effort = torque actually applied [N m]; header stamp = sample time) and
+``strain``, subscribes ``torque_command``. All the physics is in
+:class:`flexlink_sim.rig.SimulatedRig`; this node only converts messages and keeps time.
+
+Two modes (parameter ``lockstep``):
+
+Real-time
+    A wall-clock timer at ``control_period``. Each tick applies the latest *valid* command for
+    one period (``SimulatedRig.step``) and publishes the new sample. Watchdog, as in the
+    hardware bridge: before the first valid command, and whenever no valid command arrived for
+    ``watchdog_timeout``, the torque applied is zero (a throttled warning is logged and the trip
+    is counted); it recovers as soon as commands return.
+
+Lock-step
+    The simulated time is published on ``/clock``. Sample k is published, then the node waits
+    for the command answering it and only then steps: deterministic, and as fast as the CPU and
+    the middleware allow. Start: sample 0 is published only when ``joint_states`` has at least
+    ``lockstep_min_subscribers`` matched subscriptions and ``torque_command`` a matched
+    publisher. Re-publish policy: if no command arrives within ``lockstep_timeout`` of wall
+    time (a message lost before discovery completed along the chain, or a controller waiting
+    for its first reference), sample k is published *again with the same stamp*; the estimator
+    answers a repeated stamp with its previous estimate without updating, and a controller
+    answers each stamp at most once, so a re-publish can never make two commands for one
+    sample (which would shift every later command by one sample). The simulated time never
+    advances without a command, so no torque is ever applied that nobody commanded; if the
+    controller is gone the sim waits (and says so, throttled) until stopped.
+
+In both modes, ``torque_command`` messages that are NaN/Inf are rejected and counted (seen on
+``diagnostics``), never applied; in-range checking is the rig's actuator saturation (the
+effort published is the torque actually applied). ``max_duration`` > 0 stops the node (exit
+code 0) when the simulated time reaches it. ``on_shutdown`` zeroes the torque.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+from builtin_interfaces.msg import Time
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+
+from flexlink_ros import qos, topics, validation
+from flexlink_ros.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, LoopStatistics
+from flexlink_ros.node_main import run
+from flexlink_ros.params import ParameterSpec, declare_parameters
+
+__all__ = ["SimNode", "PARAMETERS", "main"]
+
+PARAMETERS = [
+    ParameterSpec("link_parameters_file", "",
+                  "YAML file of link parameters (flexlink_model); empty = paper Table I defaults",
+                  read_only=True),
+    ParameterSpec("control_period", 1.0e-3, "sample and control period [s]",
+                  min_value=1.0e-4, max_value=0.1, read_only=True),
+    ParameterSpec("lockstep", False,
+                  "lock-step mode: publish /clock and step once per received command",
+                  read_only=True),
+    ParameterSpec("initial_angle", 0.0,
+                  "hub angle at start [rad]; the link starts at rest in its gravity equilibrium",
+                  min_value=-math.pi, max_value=math.pi, read_only=True),
+    ParameterSpec("seed", 0, "seed of the sensor noise generators", min_value=0,
+                  max_value=2**31 - 1, read_only=True),
+    ParameterSpec("sensor_noise", True, "strain gauge noise and periodic disturbance on/off",
+                  read_only=True),
+    ParameterSpec("computation_delay", False,
+                  "apply each command one sample late (the rig's one-sample computation delay)",
+                  read_only=True),
+    ParameterSpec("watchdog_timeout", 0.05,
+                  "real-time mode: no valid command for this long -> zero torque [s]",
+                  min_value=1.0e-3, max_value=10.0),
+    ParameterSpec("max_duration", 0.0,
+                  "stop (exit code 0) at this simulated time [s]; 0 = run until stopped",
+                  min_value=0.0, max_value=1.0e6),
+    ParameterSpec("lockstep_timeout", 0.5,
+                  "lock-step mode: re-publish the sample if no command came for this long "
+                  "(wall clock) [s]", min_value=0.01, max_value=60.0),
+    ParameterSpec("lockstep_min_subscribers", 1,
+                  "lock-step mode: matched joint_states subscriptions needed before sample 0 "
+                  "(2 when a recorder must see it too)", min_value=1, max_value=100),
+]
+
+
+def _time_msg(seconds: float) -> Time:
+    """Seconds -> builtin_interfaces/Time (rounded to the nanosecond, so stamps compare exactly)."""
+    ns = int(round(seconds * 1e9))
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+class SimNode(Node):
+    """The simulated plant as a ROS node (see the module docstring for the two modes)."""
+
+    def __init__(self, **node_kwargs):
+        super().__init__("sim_node", **node_kwargs)
+        from flexlink_model import FlexibleLinkModel, LinkParameters, load_parameters
+
+        from .rig import RigConfig, SimulatedRig
+
+        p = declare_parameters(self, PARAMETERS, on_change=self._on_parameters_changed)
+        self.exit_code = None
+        self._period = p["control_period"]
+        self._lockstep = p["lockstep"]
+        self._watchdog_timeout = p["watchdog_timeout"]
+        self._max_duration = p["max_duration"]
+        self._lockstep_timeout = p["lockstep_timeout"]
+        self._min_subscribers = p["lockstep_min_subscribers"]
+
+        link = (load_parameters(p["link_parameters_file"]) if p["link_parameters_file"]
+                else LinkParameters())
+        self._rig = SimulatedRig(FlexibleLinkModel(link), RigConfig(
+            dt=self._period, seed=p["seed"], noise=p["sensor_noise"],
+            computation_delay=p["computation_delay"]))
+        self._sample = self._rig.reset(p["initial_angle"])
+
+        self._joint_pub = self.create_publisher(JointState, topics.JOINT_STATES, qos.SAMPLES)
+        self._strain_pub = self.create_publisher(Float64, topics.STRAIN, qos.SAMPLES)
+        self._clock_pub = (self.create_publisher(ClockMsg, topics.CLOCK, qos.CLOCK)
+                           if self._lockstep else None)
+        self._command_sub = self.create_subscription(
+            Float64, topics.TORQUE_COMMAND, self._on_command, qos.COMMAND)
+
+        self._rejections = validation.RejectionCounter(self.get_logger())
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._command = 0.0                 # latest valid command [N m]
+        self._last_command_time = None      # perf_counter of the latest valid command
+        self._watchdog_tripped = True       # no command yet: zero torque
+        self._watchdog_trips = 0
+        self._commands = 0
+        self._published_at = None           # perf_counter when the current sample went out
+        self._answered = True               # the current sample got its first command
+        self._unanswered = 0                # real-time: samples whose period ended without one
+        self._latency = LoopStatistics(target_period=self._period)   # sample -> command
+        self._period_stats = LoopStatistics(target_period=self._period)
+        self._republished = 0
+        self._unexpected_commands = 0       # lock-step: a command while none was awaited
+        self._awaiting = False              # lock-step: sample out, its command not yet in
+        self._started = False
+        self._stopped = False
+        self._diagnostics = DiagnosticsPublisher(self, self._status)
+
+        if self._lockstep:
+            # Wall-clock (steady) timer: polls the start condition, then watches for a stall.
+            self._lockstep_timer = self.create_timer(
+                min(0.05, self._lockstep_timeout / 2), self._lockstep_watch, clock=self._steady)
+        else:
+            self._timer = self.create_timer(self._period, self._realtime_tick, clock=self._steady)
+        self.get_logger().info(
+            f"simulated rig: {link.n_elements} elements, period {self._period * 1e3:g} ms, "
+            f"{'lock-step' if self._lockstep else 'real-time'} mode, "
+            f"initial angle {math.degrees(p['initial_angle']):g} deg")
+
+    # ------------------------------------------------------------------ parameters
+    def _on_parameters_changed(self, changed):
+        self._watchdog_timeout = changed.get("watchdog_timeout", self._watchdog_timeout)
+        self._max_duration = changed.get("max_duration", self._max_duration)
+        self._lockstep_timeout = changed.get("lockstep_timeout", self._lockstep_timeout)
+        self._min_subscribers = changed.get("lockstep_min_subscribers", self._min_subscribers)
+
+    # ------------------------------------------------------------------ commands
+    def _on_command(self, msg: Float64) -> None:
+        torque = self._rejections.accept(validation.finite_float, msg, what="torque_command")
+        if torque is None:
+            return                                   # rejected: counted, never applied
+        now = time.perf_counter()
+        self._commands += 1
+        self._command = torque
+        self._last_command_time = now
+        if not self._answered and self._published_at is not None:
+            self._latency.add(now - self._published_at)
+            self._answered = True
+        if self._lockstep:
+            if not self._awaiting:
+                # E.g. a command from a controller answering nothing we sent; never stepped on.
+                self._unexpected_commands += 1
+                return
+            self._awaiting = False
+            self._step_and_publish(torque)
+
+    # ------------------------------------------------------------------ real-time mode
+    def _realtime_tick(self) -> None:
+        if self._stopped:
+            return
+        self._period_stats.tick(time.perf_counter())
+        if not self._started:
+            self._started = True
+            self._publish_sample()                   # sample 0: the initial state
+            return
+        if not self._answered:
+            self._unanswered += 1
+        self._step_and_publish(self._watchdog_torque())
+
+    def _watchdog_torque(self) -> float:
+        """The latest valid command, or zero if it is older than ``watchdog_timeout``."""
+        fresh = (self._last_command_time is not None
+                 and time.perf_counter() - self._last_command_time <= self._watchdog_timeout)
+        if fresh:
+            if self._watchdog_tripped:
+                self._watchdog_tripped = False
+                self.get_logger().info("commands arriving: applying them")
+            return self._command
+        if not self._watchdog_tripped:
+            self._watchdog_tripped = True
+            self._watchdog_trips += 1
+        if self._last_command_time is not None:
+            self.get_logger().warning(
+                f"no valid torque_command for more than {self._watchdog_timeout:g} s: "
+                "applying zero torque", throttle_duration_sec=1.0)
+        return 0.0
+
+    # ------------------------------------------------------------------ lock-step mode
+    def _lockstep_watch(self) -> None:
+        if self._stopped:
+            return
+        if not self._started:
+            subscribers = self._joint_pub.get_subscription_count()
+            publishers = self._command_sub.get_publisher_count()
+            if subscribers >= self._min_subscribers and publishers >= 1:
+                self._started = True
+                self.get_logger().info(
+                    f"lock-step: {subscribers} joint_states subscriber(s) and {publishers} "
+                    "torque_command publisher(s) matched; publishing sample 0")
+                self._publish_sample()
+                self._awaiting = True
+            else:
+                self.get_logger().info(
+                    f"lock-step: waiting for joint_states subscribers ({subscribers}/"
+                    f"{self._min_subscribers}) and a torque_command publisher ({publishers}/1)",
+                    throttle_duration_sec=5.0)
+            return
+        if self._awaiting and time.perf_counter() - self._published_at > self._lockstep_timeout:
+            self._republished += 1
+            self.get_logger().warning(
+                f"lock-step: no command for sample t = {self._sample.t:.4f} s within "
+                f"{self._lockstep_timeout:g} s; re-publishing it (same stamp) "
+                f"[{self._republished} re-publications so far]", throttle_duration_sec=2.0)
+            self._publish_sample()
+
+    # ------------------------------------------------------------------ common
+    def _step_and_publish(self, torque: float) -> None:
+        if self._lockstep:
+            self._period_stats.tick(time.perf_counter())
+        self._sample = self._rig.step(torque)
+        if self._max_duration > 0 and self._sample.t >= self._max_duration - 1e-9:
+            self._finish()
+            return
+        self._publish_sample()
+        if self._lockstep:
+            self._awaiting = True
+
+    def _publish_sample(self) -> None:
+        s = self._sample
+        stamp = (_time_msg(s.t) if self._lockstep else self.get_clock().now().to_msg())
+        if self._clock_pub is not None:
+            self._clock_pub.publish(ClockMsg(clock=stamp))
+        msg = JointState()
+        msg.header.stamp = stamp
+        msg.name = [topics.JOINT_NAME]
+        msg.position = [float(s.position)]
+        msg.velocity = [float(s.velocity)]
+        msg.effort = [float(s.effort)]
+        self._joint_pub.publish(msg)
+        self._strain_pub.publish(Float64(data=float(s.strain)))
+        self._published_at = time.perf_counter()
+        self._answered = False
+
+    def _finish(self) -> None:
+        self._stopped = True
+        self._awaiting = False
+        self._command = 0.0
+        self.get_logger().info(f"max_duration {self._max_duration:g} s of simulated time "
+                               "reached: stopping")
+        self.exit_code = 0
+
+    def on_shutdown(self) -> None:
+        """Zero the torque: whatever happens next, nothing keeps pushing the link."""
+        self._stopped = True
+        self._awaiting = False
+        self._command = 0.0
+        self._last_command_time = None
+        self.get_logger().info(f"shutting down at t = {self._sample.t:.3f} s: torque zeroed")
+
+    def _status(self):
+        values = {
+            "mode": "lockstep" if self._lockstep else "realtime",
+            "sim_time_s": f"{self._sample.t:.6f}",
+            "commands": self._commands,
+            "applied_torque_nm": f"{self._sample.effort:.6g}",
+            "watchdog_tripped": self._watchdog_tripped,
+            "watchdog_trips": self._watchdog_trips,
+            "unanswered_samples": self._unanswered,
+            "lockstep_republished": self._republished,
+            "unexpected_commands": self._unexpected_commands,
+        }
+        values.update(self._period_stats.as_key_values("period"))
+        values.update(self._latency.as_key_values("latency"))
+        values.update(self._rejections.as_key_values())
+        level, message = OK, "running"
+        if self._lockstep and not self._started:
+            level, message = WARN, "lock-step: waiting for subscribers"
+        elif self._rejections.total:
+            level, message = WARN, f"{self._rejections.total} command(s) rejected"
+        if not self._lockstep and self._started and self._watchdog_tripped:
+            level, message = WARN, "watchdog: no valid command, zero torque"
+        if self._stopped:
+            level, message = OK, "stopped, torque zero"
+        return level, message, values
+
+
+def main(args=None) -> int:
+    return run(SimNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
