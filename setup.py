@@ -4,6 +4,8 @@
 setup.cfg), which is where ``ros2 run flexlink <node>`` looks. ``pip install -e .`` into the
 project's ``.venv`` installs the same entry points into ``.venv/bin``.
 """
+import glob
+
 from setuptools import find_packages, setup
 
 PACKAGE = "flexlink"
@@ -34,12 +36,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
-        (f"share/{PACKAGE}/config", [
-            "config/link_table1.yaml",
-            "config/mpc_test1.yaml",
-            "config/mpc_test2.yaml",
-            "config/lq.yaml",
-        ]),
+        (f"share/{PACKAGE}/config", sorted(glob.glob("config/*.yaml"))),
     ],
     install_requires=["setuptools"],
     zip_safe=False,

@@ -1,7 +1,7 @@
 """scenario_node: plays timed hub-angle set-points on ``reference``.
 
-Parameters: ``scenario`` (preset name ``test1`` | ``test2`` | ``lq-vs-mpc`` or a YAML file, see
-:mod:`flexlink_bringup.scenario_presets`), ``duration`` (override, -1 = the scenario's own),
+Parameters: ``scenario`` (preset name ``test1`` | ``test2`` | ``lq-vs-mpc`` or a YAML/JSON file;
+the definitions are those of the offline experiment, :mod:`flexlink_sim.scenarios`), ``duration`` (override, -1 = the scenario's own),
 ``exit_at_end``. The first set-point is published at once on a transient-local topic, so a
 controller that starts later still gets it. Each later set-point is published when the node's
 clock reaches its time: with ``use_sim_time`` that is the simulator's time (lock-step runs are
@@ -21,7 +21,7 @@ from flexlink_ros import qos, topics
 from flexlink_ros.node_main import run
 from flexlink_ros.params import ParameterSpec, declare_parameters
 
-from .scenario_presets import PRESETS, load_scenario
+from flexlink_sim.scenarios import PRESETS, get_scenario
 
 __all__ = ["ScenarioNode", "main"]
 
@@ -40,8 +40,8 @@ class ScenarioNode(Node):
     def __init__(self, **node_kwargs):
         super().__init__("scenario_node", **node_kwargs)
         values = declare_parameters(self, PARAMETERS)
-        self.scenario = load_scenario(values["scenario"])
-        self.duration = values["duration"] if values["duration"] >= 0 else self.scenario.duration
+        self.scenario = get_scenario(values["scenario"])
+        self.duration = values["duration"] if values["duration"] >= 0 else self.scenario.duration_s
         self.exit_at_end = values["exit_at_end"]
         self.exit_code = None
         self._publisher = self.create_publisher(Float64, topics.REFERENCE, qos.REFERENCE)
@@ -51,7 +51,7 @@ class ScenarioNode(Node):
         self._next = 0          # index of the next set-point to publish
         self._timer = None
         self.get_logger().info(
-            f"scenario {self.scenario.name!r}: {len(self.scenario.setpoints)} set-points over "
+            f"scenario {self.scenario.name!r}: {len(self.scenario.steps)} set-points over "
             f"{self.duration:g} s ({'sim' if use_sim_time else 'wall-clock'} time)")
         self._advance()
 
@@ -64,8 +64,9 @@ class ScenarioNode(Node):
             self.destroy_timer(self._timer)
             self._timer = None
         t = self._now() - self._t0
-        points = self.scenario.setpoints
-        while self._next < len(points) and points[self._next][0] <= t:
+        points = self.scenario.steps
+        # Same tolerance as the offline experiment (Scenario.reference): due at t + 1 ns >= ts.
+        while self._next < len(points) and points[self._next][0] <= t + 1e-9:
             ts, q = points[self._next]
             self._publisher.publish(Float64(data=q))
             self.get_logger().info(f"t = {t:.3f} s: reference {q:+.5f} rad (scheduled {ts:g} s)")

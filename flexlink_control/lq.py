@@ -53,8 +53,8 @@ class LQSettings:
         Add the equilibrium torque at the set-point (gravity compensation).
     """
 
-    q_weights: tuple[float, float] = (0.0, 3.0e4)
-    integral_weight: float = 1.0e5
+    q_weights: tuple[float, float] = (0.0, 1365.6)
+    integral_weight: float = 4552.0
     r_weight: float = 1.0
     torque_min: float = -10.0
     torque_max: float = 10.0

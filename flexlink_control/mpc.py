@@ -17,7 +17,7 @@ writes the gradient vector and the bounds into preallocated arrays and calls OSQ
 once with fixed sparsity and is warm-started from the previous solution.
 
 Failure policy (also in ``docs/control.md``): when OSQP does not return a solution (any status other
-than solved / solved-inaccurate: iteration or time budget hit, infeasible, numerical trouble) or the
+than solved: solved-inaccurate, iteration or time budget hit, infeasible, numerical trouble) or the
 input is not finite, the controller
 
 1. applies the next move of the last successful plan while one is left (status ``previous_plan``),
@@ -46,7 +46,9 @@ from .plant_matrices import PlantMatrices, plant_matrices
 
 __all__ = ["IncrementalMPC", "linear_output_reference"]
 
-_SUCCESS = {osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE}
+# Only a converged solution is applied: OSQP also returns "solved inaccurate" for problems that are
+# in fact infeasible (seen on a torque reset outside the bounds), so that counts as a failure.
+_SUCCESS = {osqp.SolverStatus.OSQP_SOLVED}
 _STATUS_NAMES = {int(v): k.removeprefix("OSQP_").lower() for k, v in osqp.SolverStatus.__members__.items()}
 # A dual variable above this magnitude counts its constraint as active (diagnostics only).
 _ACTIVE_DUAL_TOL = 1e-7
@@ -194,7 +196,7 @@ class IncrementalMPC:
 
         self._solver = osqp.OSQP()
         settings_kw: dict[str, Any] = dict(
-            verbose=False, warm_starting=True, polishing=False, max_iter=s.solver_max_iter,
+            verbose=False, warm_starting=True, polishing=True, max_iter=s.solver_max_iter,
             eps_abs=s.solver_eps_abs, eps_rel=s.solver_eps_rel, check_termination=5,
             adaptive_rho=True,
         )

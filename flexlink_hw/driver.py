@@ -4,7 +4,7 @@ A driver hides one kind of DAQ hardware behind four calls::
 
     driver.open()                      # connect / create tasks; raises DriverError
     sample = driver.read_sample()      # -> RawSample, blocks at most the driver's timeout
-    driver.write_torque(torque_nm)     # hub torque [N m]; the driver does its own scaling
+    driver.write_torque(torque_nm, enable=True)  # hub torque [N m]; the driver scales it
     driver.close()                     # best effort zero torque, then release the device
 
 Every failure a caller should handle (device missing, not answering, I/O error) is raised as
@@ -16,7 +16,7 @@ same whichever driver is used.
 from __future__ import annotations
 
 import abc
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 __all__ = ["Driver", "DriverError", "RawSample"]
 
@@ -68,8 +68,12 @@ class Driver(abc.ABC):
         """Return the next sample. Raises :class:`DriverError` on timeout or I/O error."""
 
     @abc.abstractmethod
-    def write_torque(self, torque_nm: float) -> None:
-        """Send a hub torque [N m] to the drive. Raises :class:`DriverError`."""
+    def write_torque(self, torque_nm: float, enable: bool = True) -> None:
+        """Send a hub torque [N m] to the drive. Raises :class:`DriverError`.
+
+        ``enable=False`` asks for the drive to be disabled (no torque); a driver whose hardware
+        has no enable line writes zero torque instead.
+        """
 
     @abc.abstractmethod
     def close(self) -> None:

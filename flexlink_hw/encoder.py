@@ -7,12 +7,17 @@ unwraps them by assuming the hub moves less than half a counter range between tw
 32-bit counter would need 2^31 counts = 134 000 revolutions in one period; a 16-bit one 2 rev).
 
 Velocity is a filtered difference: the backward difference of the unwrapped angle, smoothed by a
-first-order low-pass filter. A raw difference at 1 kHz is quantised in steps of
-``0.0225 deg / 1 ms = 0.39 rad/s``, which is larger than most of the motion; the low-pass
-(default corner 50 Hz, so it passes the first flexible modes and attenuates the quantisation
-noise) trades that noise for a small lag. The filter is designed with :func:`scipy.signal.butter`
-(first order, bilinear transform) and applied with its two-term difference equation per sample,
-which is what :func:`scipy.signal.lfilter` would do for one sample at a fraction of the cost.
+first-order low-pass filter ``v[k] = a v[k-1] + (1 - a) (q[k] - q[k-1]) / dt`` with the exactly
+discretised pole ``a = exp(-2 pi f_c T)``. A raw difference at 1 kHz is quantised in steps of
+``0.0225 deg / 1 ms = 0.39 rad/s``, larger than most of the motion; the low-pass (default corner
+50 Hz) trades that noise for a small lag. This is the same filter as the simulator's
+:class:`flexlink_sim.sensors.VelocityFilter`, so ``joint_states`` means the same thing from the
+simulator and from the rig; in addition ``dt`` follows the device's time stamps, so a lost packet
+(dt = 2 T) does not double the apparent velocity.
+
+The incremental encoder knows no absolute angle: with ``zero_at_start`` (the default) the first
+sample is taken as ``offset_rad`` (the link hangs at rest at a known angle at start-up, like the
+strain bias measurement assumes).
 
 ROS-free: a test or a notebook can import it in milliseconds.
 """
@@ -20,8 +25,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-
-from scipy import signal
 
 __all__ = ["EncoderConfig", "EncoderDecoder", "EncoderReading"]
 
@@ -41,7 +44,9 @@ class EncoderConfig:
     sign : int
         +1 or -1: direction so that counter-clockwise hub motion is positive.
     zero_count : int
-        Raw count at which the hub angle is ``offset_rad`` (counter value at the reference).
+        Unwrapped count at which the hub angle is ``offset_rad``; ignored with ``zero_at_start``.
+    zero_at_start : bool
+        Take the first sample's count as ``zero_count``.
     offset_rad : float
         Hub angle [rad] at ``zero_count``.
     velocity_cutoff_hz : float
@@ -55,6 +60,7 @@ class EncoderConfig:
     counter_bits: int = 32
     sign: int = 1
     zero_count: int = 0
+    zero_at_start: bool = True
     offset_rad: float = 0.0
     velocity_cutoff_hz: float = 50.0
     period_s: float = 1e-3
@@ -103,7 +109,7 @@ class EncoderDecoder:
 
     Examples
     --------
-    >>> dec = EncoderDecoder(EncoderConfig(counter_bits=16))
+    >>> dec = EncoderDecoder(EncoderConfig(counter_bits=16, zero_at_start=False))
     >>> dec.update(65535).count      # first sample: -1 in 16-bit two's complement
     -1
     >>> dec.update(2).count          # wrapped forward by 3 counts
@@ -114,9 +120,7 @@ class EncoderDecoder:
         self.config = config
         self._modulus = 1 << int(config.counter_bits)
         self._half = self._modulus >> 1
-        b, a = signal.butter(1, config.velocity_cutoff_hz, btype="low", fs=1.0 / config.period_s)
-        # y[k] = b0 x[k] + b1 x[k-1] - a1 y[k-1]  (a0 = 1 after butter's normalisation)
-        self._b0, self._b1, self._a1 = float(b[0]), float(b[1]), float(a[1])
+        self._omega = 2.0 * math.pi * config.velocity_cutoff_hz
         self.reset()
 
     def reset(self) -> None:
@@ -124,8 +128,8 @@ class EncoderDecoder:
         self._last_raw: int | None = None
         self._count = 0
         self._last_position: float | None = None
-        self._last_raw_velocity = 0.0
         self._velocity = 0.0
+        self._zero = int(self.config.zero_count)
 
     def _signed(self, raw: int) -> int:
         """Interpret a raw counter value as two's complement of the counter width."""
@@ -150,6 +154,8 @@ class EncoderDecoder:
         raw = int(raw_count)
         if self._last_raw is None:
             self._count = self._signed(raw)
+            if self.config.zero_at_start:
+                self._zero = self._count
         else:
             delta = (raw - self._last_raw) % self._modulus
             if delta >= self._half:
@@ -157,16 +163,12 @@ class EncoderDecoder:
             self._count += delta
         self._last_raw = raw % self._modulus
         cfg = self.config
-        position = cfg.offset_rad + cfg.sign * (self._count - cfg.zero_count) * cfg.rad_per_count
-        if self._last_position is None:
-            raw_velocity = 0.0
-        else:
+        position = cfg.offset_rad + cfg.sign * (self._count - self._zero) * cfg.rad_per_count
+        if self._last_position is not None:
             step = cfg.period_s if dt is None else float(dt)
             if not (math.isfinite(step) and step > 0.0):
                 raise ValueError(f"dt must be a finite positive number of seconds, got {dt!r}")
-            raw_velocity = (position - self._last_position) / step
-        self._velocity = (self._b0 * raw_velocity + self._b1 * self._last_raw_velocity
-                          - self._a1 * self._velocity)
-        self._last_raw_velocity = raw_velocity
+            keep = math.exp(-self._omega * step)
+            self._velocity = keep * self._velocity + (1.0 - keep) * (position - self._last_position) / step
         self._last_position = position
         return EncoderReading(count=self._count, position=position, velocity=self._velocity)

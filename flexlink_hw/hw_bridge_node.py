@@ -90,6 +90,7 @@ class HwBridgeNode(Node):
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._stopping = False
+        self._controller_seen = False   # drive enabled once a command arrived after calibration
         self._torque_sent = 0.0
         self._position = math.nan
         self._answered_since_sample = True
@@ -130,6 +131,8 @@ class HwBridgeNode(Node):
                 self.get_logger().warning(f"rejected torque_command: {verdict.reason}",
                                           throttle_duration_sec=1.0)
                 return
+            if self.bias.done:
+                self._controller_seen = True
             if self._answered_since_sample or not self.bias.done:
                 return
             self._answered_since_sample = True
@@ -152,10 +155,12 @@ class HwBridgeNode(Node):
     # -- loop thread --------------------------------------------------------------------------
     def _write_locked(self, torque: float) -> None:
         """Write a torque to the driver (lock held). A driver error becomes a fault."""
-        if self._stopping:
+        enable = (self.bias.done and self._controller_seen and not self._stopping
+                  and not self.safety.estop_latched)
+        if not enable:
             torque = 0.0
         try:
-            self.driver.write_torque(torque)
+            self.driver.write_torque(torque, enable=enable)
             self._torque_sent = torque
         except DriverError as exc:
             self._set_driver_error(str(exc))

@@ -102,8 +102,8 @@ class UdpDriver(Driver):
             raise DriverError(f"cannot bind UDP socket to {self.config.local_host}:"
                               f"{self.config.local_port}: {exc}") from exc
         self._sock = sock
-        # Tell the device where to stream, with a torque nobody can object to.
-        self.write_torque(0.0)
+        # Tell the device where to stream, drive disabled: a command nobody can object to.
+        self.write_torque(0.0, enable=False)
 
     @property
     def local_address(self) -> tuple[str, int]:
@@ -163,13 +163,15 @@ class UdpDriver(Driver):
                              fault=_status_fault(packet.status),
                              seq=packet.seq)
 
-    def write_torque(self, torque_nm: float) -> None:
+    def write_torque(self, torque_nm: float, enable: bool = True) -> None:
+        """Send a torque [N m]; ``enable=False`` keeps the drive disabled (no torque at all)."""
         sock = self._require_open()
         with self._send_lock:
             self._cmd_seq = (self._cmd_seq + 1) % (1 << 32)
             try:
                 data = proto.encode_command(proto.CommandPacket(
-                    self._cmd_seq, time.monotonic_ns() // 1000, float(torque_nm)))
+                    self._cmd_seq, time.monotonic_ns() // 1000, float(torque_nm),
+                    proto.COMMAND_ENABLE if enable else 0))
             except proto.ProtocolError as exc:
                 raise DriverError(f"refusing to send torque {torque_nm!r}: {exc}") from exc
             try:
@@ -184,7 +186,7 @@ class UdpDriver(Driver):
         if self._sock is None:
             return
         try:
-            self.write_torque(0.0)
+            self.write_torque(0.0, enable=False)
         except DriverError:
             pass
         self._sock.close()

@@ -12,7 +12,7 @@ Evidence for tests: ``--log FILE`` writes one JSON line per event, with ``t`` th
 ``time.monotonic()`` (CLOCK_MONOTONIC is system-wide, so a test process can compare it with its
 own clock)::
 
-    {"event": "command", "t": ..., "seq": 12, "torque": 0.5}        every valid command received
+    {"event": "command", "t": ..., "seq": 12, "torque": 0.5, "enabled": true}  every valid command
     {"event": "malformed", "t": ..., "reason": "CRC mismatch ..."}  every bad command packet
     {"event": "step", "t": ..., "k": 100, "q": 0.01, "applied": 0.5}  every --log-steps-th step
     {"event": "ready", "t": ..., "port": 47000}  /  {"event": "stopped", ...}
@@ -53,6 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--params", default=None, help="link parameter YAML (default: Table I)")
     ap.add_argument("--initial-position", type=float, default=0.0, help="hub angle at rest [rad]")
     ap.add_argument("--seed", type=int, default=0, help="sensor noise seed")
+    ap.add_argument("--no-sensor-noise", action="store_true", help="strain noise off")
     ap.add_argument("--counter-bits", type=int, default=32, help="encoder counter width")
     ap.add_argument("--encoder-start", type=int, default=0,
                     help="counter value at the initial position (to exercise wrap-around)")
@@ -89,7 +90,8 @@ def _make_rig(args):
     from flexlink_model import FlexibleLinkModel, LinkParameters, load_parameters
     from flexlink_sim import RigConfig, SimulatedRig
     params = load_parameters(args.params) if args.params else LinkParameters()
-    rig = SimulatedRig(FlexibleLinkModel(params), RigConfig(dt=args.period, seed=args.seed))
+    rig = SimulatedRig(FlexibleLinkModel(params), RigConfig(dt=args.period, seed=args.seed,
+                                                            strain_noise=not args.no_sensor_noise))
     return rig, params
 
 
@@ -123,6 +125,9 @@ def main(argv=None) -> int:
     counter_mod = 1 << args.counter_bits
     sample = rig.reset(args.initial_position)
     peer = None
+    # Like sim_node, the link starts at rest at the initial angle, held there (by the start-up
+    # torque SimulatedRig.reset applies) until the host first enables the drive.
+    hold_torque, holding, enabled = rig.applied_torque, True, False
     commanded, applied = 0.0, 0.0
     last_cmd_seq, last_cmd_time = 0, None
     malformed = foreign = 0
@@ -153,18 +158,25 @@ def main(argv=None) -> int:
                     log.write("malformed", reason=str(exc))
                     continue
                 peer = addr
-                commanded = max(-torque_limit, min(torque_limit, cmd.torque))
+                enabled = cmd.enabled
+                holding = holding and not enabled
+                commanded = max(-torque_limit, min(torque_limit, cmd.torque)) if enabled else 0.0
                 last_cmd_seq, last_cmd_time = cmd.seq, time.monotonic()
-                log.write("command", seq=cmd.seq, torque=cmd.torque)
+                log.write("command", seq=cmd.seq, torque=cmd.torque, enabled=enabled)
             # 2. device watchdog, then one plant step with the torque in force now.
             status = proto.STATUS_DRIVE_ENABLED
             timed_out = args.device_timeout > 0 and (
                 last_cmd_time is None or time.monotonic() - last_cmd_time > args.device_timeout)
-            if timed_out:
+            if holding:
+                applied = hold_torque
+            elif timed_out or not enabled:
                 applied = 0.0
-                status |= proto.STATUS_COMMAND_TIMEOUT
+                if timed_out:
+                    status |= proto.STATUS_COMMAND_TIMEOUT
             else:
                 applied = commanded
+            if not enabled:
+                status &= ~proto.STATUS_DRIVE_ENABLED
             if abs(applied) >= torque_limit:
                 status |= proto.STATUS_TORQUE_SATURATED
             sample = rig.step(applied)

@@ -21,7 +21,7 @@ Sample packet (device -> host), 40 bytes::
     32     4    f32   applied_torque     torque the device is applying [N m]
     36     4    u32   crc32
 
-Command packet (host -> device), 24 bytes::
+Command packet (host -> device), 28 bytes::
 
      0     2    2s    magic              b"FX"
      2     1    u8    version            1
@@ -29,7 +29,13 @@ Command packet (host -> device), 24 bytes::
      4     4    u32   seq                command sequence number, +1 per command, wraps
      8     8    u64   host_time_us       host steady clock when sent [us]
     16     4    f32   torque             requested hub torque [N m]
-    20     4    u32   crc32
+    20     2    u16   flags              bit 0 COMMAND_ENABLE: drive enabled (else no torque)
+    22     2    u16   reserved           0
+    24     4    u32   crc32
+
+The host sends commands without COMMAND_ENABLE while it measures the strain bias and until a
+controller has commanded (the drive stays disabled: no torque); the device applies ``torque`` only
+with the flag set.
 
 The device must apply only finite torques within its own limit and fall back to zero torque when
 no command arrived for its own timeout (STATUS_COMMAND_TIMEOUT); the host's safety logic is the
@@ -45,7 +51,7 @@ from dataclasses import dataclass
 __all__ = [
     "MAGIC", "VERSION", "KIND_SAMPLE", "KIND_COMMAND", "SAMPLE_SIZE", "COMMAND_SIZE",
     "STATUS_DRIVE_ENABLED", "STATUS_DRIVE_FAULT", "STATUS_ENCODER_ERROR", "STATUS_ADC_OVERRANGE",
-    "STATUS_COMMAND_TIMEOUT", "STATUS_TORQUE_SATURATED",
+    "STATUS_COMMAND_TIMEOUT", "STATUS_TORQUE_SATURATED", "COMMAND_ENABLE",
     "SamplePacket", "CommandPacket", "ProtocolError",
     "encode_sample", "decode_sample", "encode_command", "decode_command", "seq_delta",
 ]
@@ -61,11 +67,12 @@ STATUS_ENCODER_ERROR = 1 << 2
 STATUS_ADC_OVERRANGE = 1 << 3
 STATUS_COMMAND_TIMEOUT = 1 << 4
 STATUS_TORQUE_SATURATED = 1 << 5
+COMMAND_ENABLE = 1 << 0
 #: Status bits that mean the sample cannot be trusted / the drive cannot apply torque.
 STATUS_FAULT_MASK = STATUS_DRIVE_FAULT | STATUS_ENCODER_ERROR
 
 _SAMPLE_BODY = struct.Struct("<2sBBIQIfHHIf")
-_COMMAND_BODY = struct.Struct("<2sBBIQf")
+_COMMAND_BODY = struct.Struct("<2sBBIQfHH")
 _CRC = struct.Struct("<I")
 SAMPLE_SIZE = _SAMPLE_BODY.size + _CRC.size
 COMMAND_SIZE = _COMMAND_BODY.size + _CRC.size
@@ -93,6 +100,11 @@ class CommandPacket:
     seq: int
     host_time_us: int
     torque: float
+    flags: int = COMMAND_ENABLE
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self.flags & COMMAND_ENABLE)
 
 
 def _with_crc(body: bytes) -> bytes:
@@ -151,17 +163,19 @@ def encode_command(p: CommandPacket) -> bytes:
         raise ProtocolError(f"torque must be finite, got {torque}")
     if not 0 <= int(p.host_time_us) < _U64:
         raise ProtocolError(f"host_time_us must be in [0, 2**64), got {p.host_time_us}")
+    if not 0 <= int(p.flags) <= 0xFFFF:
+        raise ProtocolError(f"flags must be a 16-bit field, got {p.flags}")
     return _with_crc(_COMMAND_BODY.pack(MAGIC, VERSION, KIND_COMMAND, _u32("seq", p.seq),
-                                        int(p.host_time_us), torque))
+                                        int(p.host_time_us), torque, int(p.flags), 0))
 
 
 def decode_command(data: bytes) -> CommandPacket:
     """Parse and validate a command packet; raise :class:`ProtocolError` if malformed."""
     _check_frame(data, COMMAND_SIZE, KIND_COMMAND)
-    _, _, _, seq, t_us, torque = _COMMAND_BODY.unpack_from(data)
+    _, _, _, seq, t_us, torque, flags, _reserved = _COMMAND_BODY.unpack_from(data)
     if not math.isfinite(torque):
         raise ProtocolError(f"non-finite torque {torque}")
-    return CommandPacket(seq, t_us, torque)
+    return CommandPacket(seq, t_us, torque, flags)
 
 
 def seq_delta(new: int, old: int) -> int:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Mapping
@@ -193,6 +194,18 @@ def _validate_field(f: dataclasses.Field, value: Any) -> None:
                              f"{_range_text(md)}")
 
 
+class _Yaml12FloatLoader(yaml.SafeLoader):
+    """SafeLoader that also reads floats written without a dot or with an unsigned exponent
+    (``1e-2``, ``2.3e11``): PyYAML follows YAML 1.1, which reads those as strings, so a value
+    written the way a person writes it would be rejected as "not a number"."""
+
+
+_Yaml12FloatLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"))
+
+
 def load_parameters(path: str | Path) -> LinkParameters:
     """Load link parameters from a YAML file.
 
@@ -206,7 +219,7 @@ def load_parameters(path: str | Path) -> LinkParameters:
     except OSError as exc:
         raise ParameterError(f"cannot read parameter file {path}: {exc.strerror}") from exc
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_Yaml12FloatLoader)
     except yaml.YAMLError as exc:
         raise ParameterError(f"{path}: not valid YAML: {exc}") from exc
     if data is None:

@@ -78,7 +78,7 @@ class Sample:
     effort: float
     strain: float
     strain_volts: float
-    true_state: np.ndarray
+    true_state: np.ndarray  # the integrator returns a fresh array each period: never mutated
     true_strain: float
 
 
@@ -97,6 +97,7 @@ class SimulatedRig:
         cfg = self.config
         self.integrator = FixedStepIntegrator(model, cfg.dt / cfg.substeps)
         self.encoder = EncoderModel()
+        self._strain_row = model.matrices.strain_row
         self.torque_limit = model.params.torque_limit
         self.t = 0.0
         self.true_state = None
@@ -168,10 +169,11 @@ class SimulatedRig:
         q = float(x[self.model.q_index])
         count = self.encoder.counts(q)
         position = self.encoder.angle(count)
-        true_strain = self.model.strain(x)
+        # strain_row @ u directly: this runs every sample, model.strain's checks cost as much
+        true_strain = float(self._strain_row @ x[:self.model.n_elastic])
         volts = self.strain_gauge.volts(true_strain, self.t)
         gain = self.model.params.strain_gauge_gain
         return Sample(t=self.t, encoder_count=count, position=position,
                       velocity=self.velocity_filter.update(position), effort=self._applied,
                       strain=(volts - self._bias_volts) / gain, strain_volts=volts,
-                      true_state=x.copy(), true_strain=true_strain)
+                      true_state=x, true_strain=true_strain)

@@ -46,7 +46,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
 from flexlink_ros import qos, topics, validation
-from flexlink_ros.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, LoopStatistics
+from flexlink_ros.diagnostics import OK, WARN, DiagnosticsPublisher, LoopStatistics
 from flexlink_ros.node_main import run
 from flexlink_ros.params import ParameterSpec, declare_parameters
 
@@ -113,7 +113,7 @@ class SimNode(Node):
         link = (load_parameters(p["link_parameters_file"]) if p["link_parameters_file"]
                 else LinkParameters())
         self._rig = SimulatedRig(FlexibleLinkModel(link), RigConfig(
-            dt=self._period, seed=p["seed"], noise=p["sensor_noise"],
+            dt=self._period, seed=p["seed"], strain_noise=p["sensor_noise"],
             computation_delay=p["computation_delay"]))
         self._sample = self._rig.reset(p["initial_angle"])
 

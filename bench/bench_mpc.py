@@ -1,0 +1,88 @@
+"""One MPC step (gradient update + OSQP solve) for Hp = 400, Hc = 10 with torque, rate and output
+constraints, next to the unconstrained closed form (the floor) and cvxpy on the same QP.
+
+    .venv/bin/python bench/bench_mpc.py [--steps N]
+
+Prints settings and median / p99 per step in microseconds. Not a test: numbers, no pass/fail.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import numpy as np
+
+from flexlink_control.mpc import IncrementalMPC
+from flexlink_control.mpc_settings import MPCSettings
+from flexlink_model import FlexibleLinkModel, LinkParameters
+from flexlink_model.integrator import FixedStepIntegrator
+from flexlink_sim.experiment import run_closed_loop
+from flexlink_sim.scenarios import PRESETS, config_path
+
+
+def _trajectory(model, steps):
+    """Closed-loop states of a 25 deg move (so the bench sees saturated and quiet phases)."""
+    d = model.linearize(0.0).discretize(1e-3)
+    mpc = IncrementalMPC(d, MPCSettings.from_yaml(config_path("mpc_test1")),
+                         reference=lambda q: model.outputs(model.equilibrium(q).x))
+    eq = model.equilibrium(math.radians(15))
+    x, integ, xs = eq.x.copy(), FixedStepIntegrator(model, 1e-3), []
+    mpc.reset(eq.torque)
+    for _ in range(steps):
+        xs.append(x.copy())
+        x = integ.step(x, mpc.step(x, math.radians(-10)).torque)
+    return d, xs, eq.torque
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--cvxpy-steps", type=int, default=100)
+    args = ap.parse_args()
+    model = FlexibleLinkModel(LinkParameters())
+    settings = MPCSettings.from_yaml(config_path("mpc_test1"))
+    d, xs, z0 = _trajectory(model, args.steps)
+    ref = lambda q: model.outputs(model.equilibrium(q).x)
+    print(f"settings: Hp={settings.prediction_horizon} Hc={settings.control_horizon} "
+          f"output constraints every {settings.output_constraint_stride} steps, "
+          f"OSQP max_iter={settings.solver_max_iter} eps={settings.solver_eps_abs}, states {len(xs)}")
+    for label, fn in (("OSQP constrained step", "step"), ("unconstrained closed form", "step_unconstrained")):
+        mpc = IncrementalMPC(d, settings, reference=ref)
+        mpc.reset(z0)
+        times = []
+        for x in xs:
+            t0 = time.perf_counter()
+            getattr(mpc, fn)(x, math.radians(-10))
+            times.append(time.perf_counter() - t0)
+        t = np.array(times) * 1e6
+        print(f"{label:28s} median {np.median(t):8.1f} us   p99 {np.percentile(t, 99):8.1f} us")
+    try:
+        import cvxpy as cp
+        mpc = IncrementalMPC(d, settings, reference=ref)
+        mpc.reset(z0)
+        s, hc = settings, settings.control_horizon
+        v = cp.Variable(hc + 2)
+        qp, lp, up = cp.Parameter(hc + 2), cp.Parameter(mpc._A_con.shape[0]), cp.Parameter(mpc._A_con.shape[0])
+        P = np.zeros((hc + 2, hc + 2)); P[:hc, :hc] = mpc._H; P[hc:, hc:] = 2 * s.slack_weight_quadratic * np.eye(2)
+        big = 1e9
+        prob = cp.Problem(cp.Minimize(0.5 * cp.quad_form(v, cp.psd_wrap(P)) + qp @ v),
+                          [mpc._A_con @ v >= lp, mpc._A_con @ v <= up])
+        times = []
+        for x in xs[: args.cvxpy_steps]:
+            t0 = time.perf_counter()
+            mpc.step(x, math.radians(-10))  # fills the same q, l, u
+            qp.value = mpc._q; lp.value = np.maximum(mpc._l, -big); up.value = np.minimum(mpc._u, big)
+            prob.solve(solver=cp.OSQP, warm_start=True)
+            times.append(time.perf_counter() - t0)
+        t = np.array(times) * 1e6
+        print(f"{'cvxpy (OSQP backend)':28s} median {np.median(t):8.1f} us   p99 {np.percentile(t, 99):8.1f} us"
+              f"   ({args.cvxpy_steps} steps, includes our step)")
+    except Exception as exc:  # cvxpy missing or failing: say so, the rest still counts
+        print(f"cvxpy: not measured ({exc})")
+    r = run_closed_loop(PRESETS["test1"], "mpc")
+    print(f"offline Test 1, 10 s at 1 ms (rig + observer + MPC): {r.wall_time_s:.2f} s wall")
+
+
+if __name__ == "__main__":
+    main()

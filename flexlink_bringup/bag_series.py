@@ -1,0 +1,132 @@
+"""Time series of a flexlink run read back from a rosbag2 (ROS-free: ``rosbags`` only).
+
+Any of our bags (sqlite3 or mcap, any namespace) is read with the Jazzy typestore. Sample times
+come from the messages themselves where they carry one (``joint_states`` header stamp,
+``estimated_state`` stamp entry); topics without a stamp that are published once per sample by
+the same node (``strain`` with ``joint_states``; ``estimated_strain`` and, in lock-step,
+``torque_command`` with ``estimated_state``) get the stamps of their partner when the counts
+match, else their bag (reception) times.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from rosbags.rosbag2 import Reader
+from rosbags.typesys import Stores, get_typestore
+
+__all__ = ["RunSeries", "read_bag"]
+
+
+@dataclass
+class RunSeries:
+    """Arrays of one run. Times [s]; each ``*_t`` has the length of its values."""
+
+    t: np.ndarray                 # joint_states sample times
+    position: np.ndarray          # hub angle [rad]
+    effort: np.ndarray            # torque actually applied [N m]
+    strain: np.ndarray            # measured strain (aligned with t when counts match)
+    strain_t: np.ndarray
+    reference_t: np.ndarray
+    reference: np.ndarray         # [rad]
+    command_t: np.ndarray
+    command: np.ndarray           # torque_command [N m]
+    estimate_t: np.ndarray        # stamps of the estimates (sample times they belong to)
+    estimated_strain: np.ndarray
+    estimated_strain_t: np.ndarray
+    diagnostics: dict = field(default_factory=dict)   # node name -> {key: [(t, value)]}
+    counts: dict = field(default_factory=dict)        # topic -> message count
+    namespace: str = "/"
+
+    def reference_at(self, times: np.ndarray) -> np.ndarray:
+        """The set-point in force at ``times`` (held; before the first one: the first one)."""
+        if self.reference.size == 0:
+            raise ValueError("the bag has no reference message")
+        idx = np.searchsorted(self.reference_t, times, side="right") - 1
+        return self.reference[np.clip(idx, 0, None)]
+
+    def on_samples(self, times: np.ndarray, values: np.ndarray) -> np.ndarray:
+        """``values`` at times ``times`` held onto the sample times ``t`` (zero-order hold)."""
+        if values.size == 0:
+            return np.full(self.t.shape, np.nan)
+        idx = np.searchsorted(times, self.t, side="right") - 1
+        out = values[np.clip(idx, 0, None)].astype(float)
+        out[idx < 0] = np.nan
+        return out
+
+
+def _stamp(s) -> float:
+    return s.sec + 1e-9 * s.nanosec
+
+
+def _find(topics: dict, name: str, namespace: str | None) -> str | None:
+    if namespace is not None:
+        full = namespace.rstrip("/") + "/" + name
+        return full if full in topics else None
+    matches = sorted(t for t in topics if t.rsplit("/", 1)[-1] == name)
+    if len(matches) > 1:
+        raise ValueError(f"the bag holds several rigs ({matches}); choose a namespace")
+    return matches[0] if matches else None
+
+
+def read_bag(path: str | Path, namespace: str | None = None) -> RunSeries:
+    """Read a flexlink bag into :class:`RunSeries`.
+
+    Raises
+    ------
+    ValueError
+        If the bag has no ``joint_states`` (not a flexlink run) or several rigs and no namespace.
+    """
+    path = Path(path)
+    if not (path / "metadata.yaml").is_file():
+        raise FileNotFoundError(f"{path} is not a complete rosbag2 (no metadata.yaml)")
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    raw: dict[str, list] = {}
+    with Reader(path) as reader:
+        types = {c.topic: c.msgtype for c in reader.connections}
+        counts = {}
+        for c in reader.connections:
+            counts[c.topic] = counts.get(c.topic, 0) + c.msgcount
+        names = {n: _find(types, n, namespace) for n in (
+            "joint_states", "strain", "reference", "torque_command", "estimated_state",
+            "estimated_strain", "diagnostics")}
+        if names["joint_states"] is None:
+            raise ValueError(f"{path}: no joint_states topic, topics are {sorted(types)}")
+        wanted = {v: k for k, v in names.items() if v is not None}
+        conns = [c for c in reader.connections if c.topic in wanted]
+        for conn, t_ns, data in reader.messages(connections=conns):
+            raw.setdefault(wanted[conn.topic], []).append(
+                (t_ns * 1e-9, typestore.deserialize_cdr(data, conn.msgtype)))
+
+    def plain(key):
+        items = raw.get(key, [])
+        return (np.array([t for t, _ in items]), np.array([m.data for _, m in items], dtype=float))
+
+    js = raw["joint_states"]
+    hub = [m.name.index("hub") if "hub" in m.name else None for _, m in js]
+    js = [(t, m, i) for (t, m), i in zip(js, hub) if i is not None]
+    t = np.array([_stamp(m.header.stamp) for _, m, _ in js])
+    position = np.array([m.position[i] for _, m, i in js])
+    effort = np.array([m.effort[i] for _, m, i in js])
+    strain_bag_t, strain = plain("strain")
+    strain_t = t if strain.size == t.size else strain_bag_t
+    ref_t, ref = plain("reference")
+    cmd_bag_t, cmd = plain("torque_command")
+    est = raw.get("estimated_state", [])
+    est_t = np.array([m.data[0] for _, m in est], dtype=float)
+    est_strain_bag_t, est_strain = plain("estimated_strain")
+    est_strain_t = est_t if est_strain.size == est_t.size else est_strain_bag_t
+    cmd_t = est_t if cmd.size == est_t.size else cmd_bag_t
+    diagnostics: dict[str, dict[str, list]] = {}
+    for t_bag, msg in raw.get("diagnostics", []):
+        for status in msg.status:
+            node = diagnostics.setdefault(status.name, {})
+            for kv in status.values:
+                try:
+                    node.setdefault(kv.key, []).append((t_bag, float(kv.value)))
+                except ValueError:
+                    continue
+    ns = names["joint_states"].rsplit("/", 1)[0] or "/"
+    return RunSeries(t, position, effort, strain, strain_t, ref_t, ref, cmd_t, cmd, est_t,
+                     est_strain, est_strain_t, diagnostics, counts, ns)

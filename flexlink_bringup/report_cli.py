@@ -1,0 +1,161 @@
+"""flexlink-report BAGDIR: metrics JSON and PNG plots of a recorded run.
+
+Reads any flexlink bag (:mod:`flexlink_bringup.bag_series`), computes the same metrics as the
+offline experiment with :func:`flexlink_control.metrics.step_metrics`, and writes
+
+- ``metrics.json``: the ``step_metrics`` fields, plus ``bag`` (path, namespace, message counts,
+  samples) and ``controller_diagnostics`` (last solve-time statistics the controller reported),
+- ``response.png``: hub angle and set-point, torque, strain (measured and estimated),
+- ``solve_time.png``: the controller's solve-time p50/p99/max over the run (if reported).
+
+Differences from the offline experiment, by necessity: the bag has what the rig publishes, so
+the angle is the encoder's (quantised) and the strain the measured one (noisy); the offline run
+can use the true values. ``estimation_error_rms`` compares the estimate with the *measured*
+strain here. Solve times come from the 1 Hz diagnostics summaries (the median of the reported
+p50s and the largest reported p99), not from every step.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .bag_series import RunSeries, read_bag
+
+__all__ = ["make_report", "compute_metrics", "main"]
+
+DETECTION_BAND_VOLTS = 0.070   # paper section VII: +-70 mV detection band of the strain signal
+
+
+def _controller_diagnostics(series: RunSeries) -> tuple[str | None, dict]:
+    for name, values in series.diagnostics.items():
+        if name.rsplit("/", 1)[-1] in ("mpc_node", "lq_node"):
+            return name, values
+    return None, {}
+
+
+def compute_metrics(series: RunSeries, link_parameters=None) -> dict:
+    """The metrics JSON content for ``series`` (see the module docstring)."""
+    from flexlink_control.metrics import step_metrics
+    from flexlink_model import LinkParameters
+    params = link_parameters or LinkParameters()
+    if series.t.size < 2:
+        raise ValueError(f"only {series.t.size} samples in the bag: nothing to evaluate")
+    order = np.argsort(series.t, kind="stable")
+    t = series.t[order]
+    keep = np.concatenate([[True], np.diff(t) > 0])   # a re-published sample has the same stamp
+    idx = order[keep]
+    series_t = series.t[idx]
+    q_ref = series.reference_at(series_t)
+    strain = (series.strain[idx] if series.strain.size == series.t.size
+              else series.on_samples(series.strain_t, series.strain)[idx])
+    est = series.on_samples(series.estimated_strain_t, series.estimated_strain)[idx]
+    name, diag = _controller_diagnostics(series)
+    p50 = [v for _, v in diag.get("solve_time.p50", []) if math.isfinite(v)]
+    p99 = [v for _, v in diag.get("solve_time.p99", []) if math.isfinite(v)]
+    failures = sum(int(vals[-1][1]) for key, vals in diag.items()
+                   if key.startswith("status.") and key != "status.solved" and vals)
+    metrics = step_metrics(
+        series_t, series.position[idx], q_ref, series.effort[idx],
+        None if np.isnan(strain).all() else strain,
+        strain_estimate=None if np.isnan(est).any() else est,
+        solve_times_s=None, qp_failures=failures, torque_limit=params.torque_limit,
+        strain_band=DETECTION_BAND_VOLTS / params.strain_gauge_gain)
+    if p50:
+        metrics["solve_time_us_median"] = float(np.median(p50) * 1e6)
+        metrics["solve_time_us_p99"] = float(max(p99) * 1e6)
+    metrics["bag"] = {"namespace": series.namespace, "samples": int(series_t.size),
+                      "duplicate_samples": int(series.t.size - series_t.size),
+                      "message_counts": series.counts}
+    metrics["controller_diagnostics"] = {
+        "node": name, **{k: v[-1][1] for k, v in diag.items() if k.startswith("solve_time.")}}
+    return metrics
+
+
+def _plots(series: RunSeries, out: Path) -> list[Path]:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    files = []
+    fig, ax = plt.subplots(3, 1, sharex=True, figsize=(9, 8))
+    ax[0].plot(series.t, np.degrees(series.position), label="hub angle q")
+    if series.reference.size:
+        ax[0].step(series.t, np.degrees(series.reference_at(series.t)), where="post",
+                   label="set-point", linestyle="--")
+    ax[0].set_ylabel("angle [deg]")
+    ax[0].legend(loc="best")
+    ax[1].plot(series.t, series.effort, label="applied")
+    if series.command.size:
+        ax[1].plot(series.command_t, series.command, label="commanded", alpha=0.6)
+    ax[1].set_ylabel("torque [N m]")
+    ax[1].legend(loc="best")
+    if series.strain.size:
+        ax[2].plot(series.strain_t, series.strain * 1e6, label="measured", alpha=0.6)
+    if series.estimated_strain.size:
+        ax[2].plot(series.estimated_strain_t, series.estimated_strain * 1e6, label="estimated")
+    ax[2].set_ylabel("strain [µε]")
+    ax[2].set_xlabel("time [s]")
+    ax[2].legend(loc="best")
+    fig.tight_layout()
+    files.append(out / "response.png")
+    fig.savefig(files[-1], dpi=100)
+    plt.close(fig)
+    name, diag = _controller_diagnostics(series)
+    keys = [k for k in ("solve_time.p50", "solve_time.p99", "solve_time.max") if diag.get(k)]
+    if keys:
+        fig, ax = plt.subplots(figsize=(9, 4))
+        for k in keys:
+            tt, vv = zip(*diag[k])
+            ax.plot(tt, np.array(vv) * 1e3, marker=".", label=k.split(".")[1])
+        ax.set_ylabel("solve time [ms]")
+        ax.set_xlabel("bag time [s]")
+        ax.set_title(f"{name}: solve time (1 s windows)")
+        ax.legend(loc="best")
+        fig.tight_layout()
+        files.append(out / "solve_time.png")
+        fig.savefig(files[-1], dpi=100)
+        plt.close(fig)
+    return files
+
+
+def make_report(bag: str | Path, out: str | Path | None = None, namespace: str | None = None,
+                link_parameters=None) -> list[Path]:
+    """Write ``metrics.json`` and the plots for ``bag`` into ``out``; return the files."""
+    bag = Path(bag)
+    out = Path(out) if out is not None else bag.parent / "report"
+    series = read_bag(bag, namespace)
+    out.mkdir(parents=True, exist_ok=True)
+    metrics = compute_metrics(series, link_parameters)
+    metrics["bag"]["path"] = str(bag.resolve())
+    path = out / "metrics.json"
+    path.write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
+    return [path, *_plots(series, out)]
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="flexlink-report", description=__doc__.split("\n")[0])
+    parser.add_argument("bag", help="rosbag2 directory written by recorder_node")
+    parser.add_argument("--out", help="output folder (default: BAG/../report)")
+    parser.add_argument("--namespace", help="rig namespace, if the bag holds several")
+    parser.add_argument("--link-params", help="link parameters YAML (torque limit, gauge gain)")
+    args = parser.parse_args(argv)
+    link = None
+    try:
+        if args.link_params:
+            from flexlink_model import load_parameters
+            link = load_parameters(args.link_params)
+        files = make_report(args.bag, args.out, args.namespace, link)
+    except (OSError, ValueError) as exc:
+        print(f"flexlink-report: {exc}", file=sys.stderr)
+        return 2
+    for f in files:
+        print(f)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

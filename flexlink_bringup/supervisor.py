@@ -1,0 +1,236 @@
+"""Process supervision for ``flexlink-bringup`` (ROS-free; any commands).
+
+Starts child processes, each in its own session (so a terminal's Ctrl-C reaches only the
+supervisor, which then stops the children *in order*), prefixes every output line with the
+child's name, and watches them. It stops everything when
+
+- the supervisor gets SIGINT or SIGTERM (Ctrl-C),
+- a child marked ``finishes_run`` exits with code 0 (the scenario has ended), or
+- any other child exits (a node died), or
+- the run takes longer than ``max_duration`` (a stalled lock-step loop; counts as a failure).
+
+Stopping is like ``ros2 launch``: for each child in ``stop_order``, SIGINT, then SIGTERM after
+``sigint_timeout``, then SIGKILL after ``sigterm_timeout``. The result says why it stopped and
+whether every child ended cleanly (exit code 0 after our SIGINT or by itself).
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Sequence, TextIO
+
+__all__ = ["ChildSpec", "Supervisor", "RunResult"]
+
+
+@dataclass
+class ChildSpec:
+    """One child process.
+
+    Attributes
+    ----------
+    name : str
+        Output prefix and name in messages.
+    command : list of str
+    finishes_run : bool
+        Its exit with code 0 means "the run is complete" (the scenario node).
+    ready_text : str, optional
+        If given, ``start`` waits (up to ``ready_timeout``) for this text in the child's output
+        before starting the next child (the recorder must be listening before data flows).
+    """
+
+    name: str
+    command: list
+    finishes_run: bool = False
+    ready_text: str | None = None
+    ready_timeout: float = 30.0
+    env: dict = field(default_factory=dict)
+
+
+@dataclass
+class RunResult:
+    reason: str          # "finished", "interrupted", "child-exited", "start-failed", "timeout"
+    exit_codes: dict                   # name -> exit code (negative: killed by that signal)
+    failed: list                       # names of children that failed
+    killed: list                       # names that needed SIGTERM/SIGKILL
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed and self.reason in ("finished", "interrupted")
+
+    @property
+    def exit_status(self) -> int:
+        return 0 if self.ok else 1
+
+
+class _Child:
+    def __init__(self, spec: ChildSpec, out: TextIO, lock: threading.Lock):
+        self.spec = spec
+        self.ready = threading.Event()
+        self.proc = subprocess.Popen(
+            spec.command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            bufsize=1, start_new_session=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1", **spec.env})
+        self._thread = threading.Thread(target=self._pump, args=(out, lock), daemon=True)
+        self._thread.start()
+        self.signalled = False      # we asked it to stop
+        self.escalated = False      # it needed SIGTERM or SIGKILL
+
+    def _pump(self, out: TextIO, lock: threading.Lock) -> None:
+        for line in self.proc.stdout:
+            if self.spec.ready_text and self.spec.ready_text in line:
+                self.ready.set()
+            with lock:
+                out.write(f"[{self.spec.name}] {line}" if line.endswith("\n")
+                          else f"[{self.spec.name}] {line}\n")
+                out.flush()
+
+    def join_output(self, timeout: float = 2.0) -> None:
+        self._thread.join(timeout)
+
+
+class Supervisor:
+    """Runs and supervises a set of child processes.
+
+    Parameters
+    ----------
+    children : sequence of ChildSpec
+        In start order.
+    stop_order : sequence of str, optional
+        Names in the order to stop them (default: reverse start order).
+    sigint_timeout, sigterm_timeout : float
+        Seconds to wait after SIGINT before SIGTERM, and after SIGTERM before SIGKILL.
+    out : text stream
+        Where prefixed output goes (default stdout).
+    """
+
+    def __init__(self, children: Sequence[ChildSpec], stop_order: Sequence[str] | None = None,
+                 sigint_timeout: float = 5.0, sigterm_timeout: float = 5.0,
+                 out: TextIO | None = None, poll_s: float = 0.05,
+                 max_duration: float | None = None):
+        self.specs = list(children)
+        names = [c.name for c in self.specs]
+        if len(set(names)) != len(names):
+            raise ValueError(f"child names must be unique, got {names}")
+        self.stop_order = list(stop_order) if stop_order is not None else names[::-1]
+        if sorted(self.stop_order) != sorted(names):
+            raise ValueError(f"stop_order {self.stop_order} must name each child once ({names})")
+        self.sigint_timeout = sigint_timeout
+        self.sigterm_timeout = sigterm_timeout
+        self.out = out or sys.stdout
+        self.poll_s = poll_s
+        self.max_duration = max_duration
+        self._lock = threading.Lock()
+        self._children: dict[str, _Child] = {}
+        self._signals: list[int] = []
+
+    def say(self, text: str) -> None:
+        with self._lock:
+            self.out.write(f"[bringup] {text}\n")
+            self.out.flush()
+
+    def run(self) -> RunResult:
+        """Start the children, wait for the end of the run, stop them all; never raises on a
+        child failure (it is in the result)."""
+        previous = {s: signal.signal(s, lambda signum, _f: self._signals.append(signum))
+                    for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            reason = self._start_all()
+            if reason is None:
+                reason = self._watch()
+            return self._stop_all(reason)
+        finally:
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+
+    def _start_all(self) -> str | None:
+        for spec in self.specs:
+            if self._signals:
+                return "interrupted"
+            try:
+                child = _Child(spec, self.out, self._lock)
+            except OSError as exc:
+                self.say(f"cannot start {spec.name} ({spec.command[0]}): {exc}")
+                return "start-failed"
+            self._children[spec.name] = child
+            self.say(f"started {spec.name} (pid {child.proc.pid}): {' '.join(spec.command)}")
+            if spec.ready_text:
+                deadline = time.monotonic() + spec.ready_timeout
+                while not child.ready.wait(self.poll_s):
+                    if child.proc.poll() is not None or self._signals:
+                        break
+                    if time.monotonic() > deadline:
+                        self.say(f"{spec.name} not ready after {spec.ready_timeout:g} s")
+                        return "start-failed"
+                if child.proc.poll() is not None:
+                    return "child-exited"
+        return None
+
+    def _watch(self) -> str:
+        deadline = None if self.max_duration is None else time.monotonic() + self.max_duration
+        while True:
+            if deadline is not None and time.monotonic() > deadline:
+                self.say(f"run exceeded {self.max_duration:g} s, stopping")
+                return "timeout"
+            if self._signals:
+                self.say(f"got signal {signal.Signals(self._signals[0]).name}, stopping")
+                return "interrupted"
+            for name, child in self._children.items():
+                rc = child.proc.poll()
+                if rc is None:
+                    continue
+                if child.spec.finishes_run and rc == 0:
+                    self.say(f"{name} finished the run, stopping the others")
+                    return "finished"
+                self.say(f"{name} exited with code {rc}, stopping the others")
+                return "child-exited"
+            time.sleep(self.poll_s)
+
+    def _stop_one(self, child: _Child) -> None:
+        if child.proc.poll() is not None:
+            return
+        child.signalled = True
+        for sig, timeout in ((signal.SIGINT, self.sigint_timeout),
+                             (signal.SIGTERM, self.sigterm_timeout), (signal.SIGKILL, None)):
+            if sig != signal.SIGINT:
+                child.escalated = True
+                self.say(f"{child.spec.name} did not stop, sending {sig.name}")
+            try:
+                # SIGKILL the whole session (the child may have started its own children).
+                if sig == signal.SIGKILL:
+                    os.killpg(child.proc.pid, sig)
+                else:
+                    child.proc.send_signal(sig)
+            except ProcessLookupError:
+                return
+            try:
+                child.proc.wait(timeout)
+                return
+            except subprocess.TimeoutExpired:
+                continue
+
+    def _stop_all(self, reason: str) -> RunResult:
+        first_exit = {n: c.proc.poll() for n, c in self._children.items()}
+        for name in self.stop_order:
+            child = self._children.get(name)
+            if child is not None:
+                self._stop_one(child)
+        for child in self._children.values():
+            child.join_output()
+        codes = {n: c.proc.returncode for n, c in self._children.items()}
+        failed = []
+        for name, child in self._children.items():
+            rc = codes[name]
+            died_by_itself = first_exit[name] is not None and not (
+                child.spec.finishes_run and rc == 0)
+            if rc != 0 or child.escalated or died_by_itself:
+                failed.append(name)
+        killed = [n for n, c in self._children.items() if c.escalated]
+        result = RunResult(reason, codes, failed, killed)
+        self.say(f"stopped ({reason}); exit codes {codes}"
+                 + (f"; failed: {', '.join(failed)}" if failed else ""))
+        return result

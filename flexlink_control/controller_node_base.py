@@ -1,0 +1,218 @@
+"""What ``mpc_node`` and ``lq_node`` share: the estimate/reference in, the torque out.
+
+A controller node is event-driven by ``estimated_state`` (no timer in the chain): each estimate
+is decoded (labels and size checked, NaN/Inf rejected and counted), handed with the latest
+``reference`` to the ROS-free controller's ``step(x_hat, q_ref)``, and the torque it returns is
+published on ``torque_command``. Subclasses only say how to build the controller.
+
+Policies (why):
+
+- No reference yet -> no command. The node does not invent a set-point; it counts the estimate
+  (``waiting_for_reference``) and warns. The plant's watchdog (real time) holds zero torque,
+  and the lock-step simulator re-publishes the sample, which is answered once the reference is
+  in.
+- Each sample stamp is answered at most once. An estimate with the stamp already answered is a
+  re-delivery (the lock-step simulator re-publishing a sample): it is counted and ignored, so a
+  re-publication can never produce a second command for one sample. If the previous command
+  for that stamp went out while nobody was subscribed (it may have been lost), it is
+  re-published unchanged instead; the controller is not stepped twice.
+- An estimate older than the last one answered is out of order: rejected and counted.
+- The first estimate resets the controller with the equilibrium torque at the estimated angle
+  (the link starts at rest), so the first increment starts from the torque holding it there.
+"""
+from __future__ import annotations
+
+import math
+import time
+from collections import Counter, deque
+
+from rclpy.node import Node
+from std_msgs.msg import Float64, Float64MultiArray
+
+from flexlink_ros import qos, state_msg, topics, validation
+from flexlink_ros.diagnostics import OK, WARN, DiagnosticsPublisher, LoopStatistics
+from flexlink_ros.params import ParameterSpec, declare_parameters
+
+__all__ = ["ControllerNode", "COMMON_PARAMETERS"]
+
+COMMON_PARAMETERS = [
+    ParameterSpec("link_parameters_file", "",
+                  "YAML file of link parameters (flexlink_model); empty = paper Table I defaults",
+                  read_only=True),
+    ParameterSpec("control_period", 1.0e-3, "sample and control period [s] (same as the plant's)",
+                  min_value=1.0e-4, max_value=0.1, read_only=True),
+    ParameterSpec("linearization_angle", 0.0,
+                  "hub angle of the equilibrium the linear model is taken at [rad]",
+                  min_value=-math.pi, max_value=math.pi, read_only=True),
+    # settings_file: declared by each node with its own default preset (see DEFAULT_SETTINGS).
+]
+
+
+class ControllerNode(Node):
+    """Base class: subclasses implement :meth:`build_controller`.
+
+    Parameters
+    ----------
+    node_name : str
+    extra_parameters : list of ParameterSpec
+        Parameters specific to the controller, declared after :data:`COMMON_PARAMETERS`.
+    **node_kwargs
+        Passed to ``rclpy.node.Node`` (``context``, ``cli_args``, ``namespace``...).
+    """
+
+    #: Preset in config/ used when ``settings_file`` is not given (the offline experiment's default).
+    DEFAULT_SETTINGS = ""
+
+    def __init__(self, node_name: str, extra_parameters=(), **node_kwargs):
+        super().__init__(node_name, **node_kwargs)
+        from flexlink_model import FlexibleLinkModel, LinkParameters, load_parameters
+
+        settings_spec = ParameterSpec(
+            "settings_file", self.DEFAULT_SETTINGS,
+            "controller settings: a preset name in config/ (e.g. 'mpc_test1', 'mpc_test2', 'lq') "
+            "or a YAML file path", read_only=True)
+        self.params = declare_parameters(
+            self, list(COMMON_PARAMETERS) + [settings_spec] + list(extra_parameters))
+        p = self.params
+        link = (load_parameters(p["link_parameters_file"]) if p["link_parameters_file"]
+                else LinkParameters())
+        self.model = FlexibleLinkModel(link)
+        self.dlin = self.model.linearize(p["linearization_angle"]).discretize(p["control_period"])
+        self.controller = self.build_controller()
+        self._state_names = state_msg.state_names(self.model.n_elastic)
+
+        self._publisher = self.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
+        self.create_subscription(Float64MultiArray, topics.ESTIMATED_STATE, self._on_estimate,
+                                 qos.ESTIMATE)
+        self.create_subscription(Float64, topics.REFERENCE, self._on_reference, qos.REFERENCE)
+
+        self._rejections = validation.RejectionCounter(self.get_logger())
+        self._q_ref: float | None = None
+        self._last_stamp: float | None = None
+        self._last_torque: float | None = None
+        self._last_delivered = True          # the last command had a matched subscriber
+        self._initialised = False
+        self._steps = 0
+        self._duplicates = 0
+        self._waiting_for_reference = 0
+        self._status_counts: Counter[str] = Counter()
+        self._qp_status_counts: Counter[str] = Counter()
+        self._solve_time = LoopStatistics(target_period=p["control_period"])
+        self._period = LoopStatistics(target_period=p["control_period"])
+        self._last_diagnostics: dict = {}
+        # (sample stamp, q_ref) each time a new set-point was first used: shows exactly which
+        # sample a reference change took effect at (lock-step runs are compared with the offline
+        # experiment on this), bounded so diagnostics stay small.
+        self._reference_changes: deque[tuple[float, float]] = deque(maxlen=20)
+        self._applied_q_ref: float | None = None
+        self._diagnostics = DiagnosticsPublisher(self, self._status)
+        self.get_logger().info(f"{type(self.controller).__name__} ready "
+                               f"(linearised at {math.degrees(p['linearization_angle']):g} deg)")
+
+    def build_controller(self):
+        """Return the ROS-free controller (``reset(z_prev)``, ``step(x_hat, q_ref)``)."""
+        raise NotImplementedError
+
+    def reset_controller(self, x_hat) -> None:
+        """Start from rest: the previous torque is the equilibrium torque at the estimated angle."""
+        q = float(x_hat[self.model.n_elastic])
+        self.controller.reset(self.model.equilibrium(q).torque)
+
+    # ------------------------------------------------------------------ inputs
+    def _on_reference(self, msg: Float64) -> None:
+        q_ref = self._rejections.accept(validation.finite_float, msg, what="reference")
+        if q_ref is None:
+            return
+        if self._q_ref != q_ref:
+            self.get_logger().info(f"reference {math.degrees(q_ref):.4g} deg")
+        self._q_ref = q_ref
+
+    def _decode(self, msg):
+        estimate = state_msg.decode_state(msg)
+        if estimate.names[:len(self._state_names)] != tuple(self._state_names):
+            raise state_msg.StateLayoutError(
+                f"labels start with {','.join(estimate.names[:4])}..., expected the model's "
+                f"state {','.join(self._state_names[:4])}... ({len(self._state_names)} entries)",
+                reason="wrong_layout")
+        return estimate
+
+    def _on_estimate(self, msg: Float64MultiArray) -> None:
+        estimate = self._rejections.accept(self._decode, msg, what="estimated_state")
+        if estimate is None:
+            return                                    # rejected: counted, never acted on
+        if self._last_stamp is not None and estimate.stamp <= self._last_stamp:
+            if estimate.stamp < self._last_stamp:
+                self._rejections.reject("estimated_state", validation.MessageRejected(
+                    "out_of_order", f"stamp {estimate.stamp:.6f} s is older than the last "
+                    f"answered {self._last_stamp:.6f} s"))
+                return
+            self._duplicates += 1
+            if not self._last_delivered:               # it may have been lost: send it again
+                self._publish(self._last_torque)
+            return
+        if self._q_ref is None:
+            self._waiting_for_reference += 1
+            self.get_logger().warning("estimate received but no reference yet: no command",
+                                      throttle_duration_sec=2.0)
+            return
+        x_hat = estimate.values
+        reference_changed = self._q_ref != self._applied_q_ref
+        if reference_changed:
+            self._applied_q_ref = self._q_ref
+            self._reference_changes.append((estimate.stamp, self._q_ref))
+        if not self._initialised:
+            self.reset_controller(x_hat)
+            self._initialised = True
+        self._period.tick(time.perf_counter())
+        result = self.controller.step(x_hat, self._q_ref)
+        self._steps += 1
+        self._solve_time.add(result.solve_time_s)
+        self._status_counts[result.status] += 1
+        qp_status = result.diagnostics.get("qp_status")
+        if qp_status is not None:
+            self._qp_status_counts[str(qp_status)] += 1
+        self._last_diagnostics = result.diagnostics
+        torque = float(result.torque)
+        if not math.isfinite(torque):
+            # The controllers promise a finite, limited torque; if that were ever broken, send
+            # nothing (the plant's watchdog zeroes the torque) rather than pass it on.
+            self._rejections.reject("controller output", validation.MessageRejected(
+                "non_finite_output", f"controller returned torque {torque!r}"))
+            return
+        self._last_stamp = estimate.stamp
+        self._last_torque = torque
+        self._publish(torque)
+        if reference_changed:
+            self._diagnostics.publish_now()
+
+    def _publish(self, torque: float) -> None:
+        self._last_delivered = self._publisher.get_subscription_count() > 0
+        self._publisher.publish(Float64(data=torque))
+
+    # ------------------------------------------------------------------ diagnostics
+    def _status(self):
+        values = {
+            "steps": self._steps,
+            "reference_rad": "none" if self._q_ref is None else f"{self._q_ref:.6g}",
+            "last_torque_nm": "none" if self._last_torque is None else f"{self._last_torque:.6g}",
+            "duplicate_estimates": self._duplicates,
+            "waiting_for_reference": self._waiting_for_reference,
+            # "stamp:q_ref;..." [s]:[rad], full precision (repr) so a test can replay it exactly.
+            "reference_changes": ";".join(f"{t!r}:{q!r}" for t, q in self._reference_changes),
+        }
+        values.update(self._solve_time.as_key_values("solve_time"))
+        values.update(self._period.as_key_values("period"))
+        values.update({f"status.{k}": v for k, v in sorted(self._status_counts.items())})
+        values.update({f"qp_status.{k}": v for k, v in sorted(self._qp_status_counts.items())})
+        values.update({f"last.{k}": v for k, v in self._last_diagnostics.items()
+                       if isinstance(v, (int, float, str, bool))})
+        values.update(self._rejections.as_key_values())
+        level, message = OK, "running"
+        failures = sum(v for k, v in self._status_counts.items() if k != "solved")
+        if self._q_ref is None:
+            level, message = WARN, "waiting for a reference"
+        elif failures:
+            level, message = WARN, f"{failures} step(s) used the failure policy"
+        elif self._rejections.total:
+            level, message = WARN, f"{self._rejections.total} message(s) rejected"
+        return level, message, values

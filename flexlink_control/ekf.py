@@ -1,0 +1,156 @@
+"""Extended Kalman filter on the nonlinear link model (the "extended Kalman filter" of the abstract).
+
+Prediction propagates the estimate through the model's own fixed-step integrator (the same
+generalised-alpha scheme the simulator uses), so large motions are predicted with the nonlinear
+gravity and inertia terms. The covariance is propagated with the discrete Jacobian of the
+linearisation at the equilibrium of the current estimated angle: at the control period the
+velocity-dependent (centrifugal/Coriolis) part of the Jacobian is small next to the elastic and
+gravity terms, and linearisations are cached on a grid of angles (``jacobian_grid_deg``) because a
+linearisation plus ZOH discretisation costs about 10 ms. The measurement (hub angle) is linear, so
+the correction is the ordinary Kalman update, in Joseph form for a covariance that stays symmetric
+positive definite. Same interface as `KalmanObserver`; the optional torque-offset state works the
+same way.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from .kalman_settings import KalmanSettings
+from .plant_matrices import plant_matrices
+
+__all__ = ["ExtendedKalmanFilter"]
+
+
+class ExtendedKalmanFilter:
+    """EKF from hub angle and applied torque on ``FlexibleLinkModel``.
+
+    Parameters
+    ----------
+    model : FlexibleLinkModel
+    dt : float
+        Sample period [s].
+    settings : KalmanSettings, optional
+        Same noise model as the steady-state observer (coloured measurement noise is not
+        supported here and raises `ValueError`).
+    jacobian_grid_deg : float
+        Spacing of the cached linearisation angles [deg].
+    """
+
+    def __init__(self, model: Any, dt: float, settings: KalmanSettings | None = None,
+                 jacobian_grid_deg: float = 1.0) -> None:
+        from flexlink_model.integrator import FixedStepIntegrator
+
+        self.settings = settings if settings is not None else KalmanSettings()
+        if self.settings.n_noise_states:
+            raise ValueError("measurement_noise_pole: the EKF supports white measurement noise only (0)")
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt: expected a positive sample period in s, got {dt}")
+        if not (math.isfinite(jacobian_grid_deg) and jacobian_grid_deg > 0):
+            raise ValueError(f"jacobian_grid_deg: expected > 0, got {jacobian_grid_deg}")
+        self.model = model
+        self.dt = float(dt)
+        self._grid = math.radians(jacobian_grid_deg)
+        self._integrator = FixedStepIntegrator(model, self.dt)
+        self.n_state = model.n_state
+        self._nd = self.settings.n_disturbance
+        self.n_augmented = self.n_state + self._nd
+        self._q_index = model.q_index
+        self._cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        lin0 = self._linear(0.0)
+        self.plant = lin0[2]
+        names = list(model.state_names())
+        if self._nd:
+            names.append("torque_offset")
+        self.state_labels = tuple(names)
+        self.reset()
+
+    def _linear(self, q: float):
+        key = int(round(q / self._grid))
+        hit = self._cache.get(key)
+        if hit is None:
+            d = self.model.linearize(key * self._grid).discretize(self.dt)
+            plant = plant_matrices(d)
+            n, nd = self.n_state, self._nd
+            F = np.eye(n + nd)
+            F[:n, :n] = plant.A
+            if nd:
+                F[:n, n] = plant.B
+            W = np.zeros((n + nd, n + nd))
+            W[:n, :n] = self.settings.torque_noise_std ** 2 * np.outer(plant.B, plant.B) \
+                + self.settings.state_noise_std ** 2 * np.eye(n)
+            if nd:
+                W[n, n] = self.settings.disturbance_noise_std ** 2
+            hit = (F, W, plant)
+            self._cache[key] = hit
+        return hit
+
+    def reset(self, x0: Any = None, torque_offset: float = 0.0) -> np.ndarray:
+        """Restart from the absolute state ``x0`` (default: equilibrium at q = 0) with the
+        stationary covariance of the steady-state observer at that angle as the prior."""
+        from .kalman import KalmanObserver
+
+        if x0 is None:
+            x0 = self.model.equilibrium(0.0).x
+        x0 = np.asarray(x0, dtype=float).reshape(-1)
+        if x0.shape != (self.n_state,) or not np.all(np.isfinite(x0)):
+            raise ValueError(f"x0: expected {self.n_state} finite numbers, got shape {x0.shape}")
+        if not math.isfinite(torque_offset):
+            raise ValueError(f"torque_offset: expected a finite number, got {torque_offset}")
+        self._x = x0.copy()
+        self._d = float(torque_offset)
+        plant = self._linear(float(x0[self._q_index]))[2]
+        self._P = KalmanObserver(plant, self.settings).covariance.copy()
+        self._H = np.zeros(self.n_augmented)
+        self._H[self._q_index] = 1.0
+        self._integrator.reset(self._x, 0.0)
+        self._fresh = True
+        self._last_torque = 0.0
+        return self.state
+
+    @property
+    def state(self) -> np.ndarray:
+        if self._nd:
+            return np.concatenate([self._x, [self._d]])
+        return self._x.copy()
+
+    @property
+    def covariance(self) -> np.ndarray:
+        return self._P.copy()
+
+    def update(self, position: float, torque_applied: float) -> np.ndarray:
+        """Predict with the torque applied over the last period, correct with ``position``.
+
+        Raises
+        ------
+        ValueError
+            If an input is not finite (the estimate is unchanged).
+        """
+        position = float(position)
+        torque_applied = float(torque_applied)
+        if not (math.isfinite(position) and math.isfinite(torque_applied)):
+            raise ValueError(f"position and torque_applied must be finite, got {position}, "
+                             f"{torque_applied}; the estimate is unchanged")
+        if not self._fresh:
+            F, W, _ = self._linear(float(self._x[self._q_index]))
+            self._integrator.reset(self._x, torque_applied + self._d)
+            self._x = self._integrator.step(self._x, torque_applied + self._d)
+            self._P = F @ self._P @ F.T + W
+        self._fresh = False
+        P, H = self._P, self._H
+        S = P[self._q_index, self._q_index] + self.settings.position_noise_std ** 2
+        K = P[:, self._q_index] / S
+        innovation = position - self._x[self._q_index]
+        self._x += K[: self.n_state] * innovation
+        if self._nd:
+            self._d += K[self.n_state] * innovation
+        IKH = np.eye(self.n_augmented) - np.outer(K, H)
+        self._P = IKH @ P @ IKH.T + self.settings.position_noise_std ** 2 * np.outer(K, K)
+        self.last_innovation = innovation
+        return self.state
+
+    def strain_estimate(self) -> float:
+        """Strain at the gauge from the estimate, with the nonlinear model's strain map."""
+        return float(self.model.strain(self._x))

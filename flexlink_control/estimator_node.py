@@ -1,0 +1,155 @@
+"""estimator_node: the Kalman observer behind ``joint_states`` -> ``estimated_state``.
+
+Thin: each ``joint_states`` sample (joint ``hub``; only the measured angle and the torque
+actually applied are used, as in the paper) goes to the ROS-free observer, steady-state
+:class:`flexlink_control.kalman.KalmanObserver` or :class:`flexlink_control.ekf.ExtendedKalmanFilter`
+(parameter ``estimator_type``), and the estimate is published on ``estimated_state`` (labelled
+layout, first entry the sample stamp, see :mod:`flexlink_ros.state_msg`) with the strain at the
+gauge computed from it on ``estimated_strain``. Event-driven: no timer in the chain.
+
+Policies (why):
+
+- The first sample resets the observer to rest in the gravity equilibrium at the measured angle
+  (the plant starts at rest), then updates it.
+- A sample with the stamp of the previous one is a re-delivery (the lock-step simulator
+  re-publishing a sample whose command never came): the previous estimate is published again
+  and the observer is *not* updated, so re-publication cannot change the estimate. A sample
+  older than the previous one is out of order: rejected and counted.
+- Malformed samples (wrong joint name, sizes that do not match the names, NaN/Inf) are rejected
+  and counted, never fed to the observer.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, Float64MultiArray
+
+from flexlink_ros import qos, state_msg, topics, validation
+from flexlink_ros.diagnostics import OK, WARN, DiagnosticsPublisher, LoopStatistics
+from flexlink_ros.node_main import run
+from flexlink_ros.params import ParameterSpec, declare_parameters
+
+__all__ = ["EstimatorNode", "PARAMETERS", "main"]
+
+PARAMETERS = [
+    ParameterSpec("estimator_type", "steady",
+                  "observer: 'steady' (stationary Kalman gain, paper eq. 17) or 'ekf' "
+                  "(extended Kalman filter on the nonlinear model)",
+                  choices=("steady", "ekf"), read_only=True),
+    ParameterSpec("link_parameters_file", "",
+                  "YAML file of link parameters (flexlink_model); empty = paper Table I defaults",
+                  read_only=True),
+    ParameterSpec("control_period", 1.0e-3, "sample period [s] (same as the plant's)",
+                  min_value=1.0e-4, max_value=0.1, read_only=True),
+    ParameterSpec("linearization_angle", 0.0,
+                  "hub angle of the equilibrium the steady-state observer's model is taken at [rad]",
+                  min_value=-math.pi, max_value=math.pi, read_only=True),
+    ParameterSpec("settings_file", "kalman",
+                  "observer noise settings: a preset name in config/ (e.g. 'kalman', the offline "
+                  "experiment's default) or a YAML file path", read_only=True),
+]
+
+
+class EstimatorNode(Node):
+    """Kalman observer as a node (see the module docstring)."""
+
+    def __init__(self, **node_kwargs):
+        super().__init__("estimator_node", **node_kwargs)
+        from flexlink_model import FlexibleLinkModel, LinkParameters, load_parameters
+
+        p = declare_parameters(self, PARAMETERS)
+        link = (load_parameters(p["link_parameters_file"]) if p["link_parameters_file"]
+                else LinkParameters())
+        self.model = FlexibleLinkModel(link)
+        self.observer = self._build_observer(p)
+        n = self.model.n_state
+        extra = tuple(getattr(self.observer, "state_labels", ())[n:])
+        self._names = state_msg.state_names(self.model.n_elastic, extra)
+
+        self._state_pub = self.create_publisher(Float64MultiArray, topics.ESTIMATED_STATE,
+                                                qos.ESTIMATE)
+        self._strain_pub = self.create_publisher(Float64, topics.ESTIMATED_STRAIN, qos.ESTIMATE)
+        self.create_subscription(JointState, topics.JOINT_STATES, self._on_sample, qos.SAMPLES)
+
+        self._rejections = validation.RejectionCounter(self.get_logger())
+        self._last_stamp: float | None = None
+        self._last_messages = None
+        self._updates = 0
+        self._duplicates = 0
+        self._update_time = LoopStatistics(target_period=p["control_period"])
+        self._period = LoopStatistics(target_period=p["control_period"])
+        self._diagnostics = DiagnosticsPublisher(self, self._status)
+        self.get_logger().info(f"{type(self.observer).__name__} ready "
+                               f"({len(self._names)} estimated entries)")
+
+    def _build_observer(self, p):
+        from flexlink_sim.scenarios import config_path
+
+        from .kalman_settings import KalmanSettings
+
+        # Same construction as flexlink_sim.experiment.run_closed_loop, so a lock-step run through
+        # topics reproduces the offline experiment.
+        settings = KalmanSettings.from_yaml(config_path(p["settings_file"]))
+        if p["estimator_type"] == "steady":
+            from .kalman import KalmanObserver
+            dlin = self.model.linearize(p["linearization_angle"]).discretize(p["control_period"])
+            return KalmanObserver(dlin, settings)
+        from .ekf import ExtendedKalmanFilter
+        return ExtendedKalmanFilter(self.model, p["control_period"], settings)
+
+    def _on_sample(self, msg: JointState) -> None:
+        sample = self._rejections.accept(validation.hub_joint_state, msg, what="joint_states")
+        if sample is None:
+            return                                  # rejected: counted, never fed to the observer
+        if self._last_stamp is not None and sample.stamp <= self._last_stamp:
+            if sample.stamp < self._last_stamp:
+                self._rejections.reject("joint_states", validation.MessageRejected(
+                    "out_of_order", f"stamp {sample.stamp:.6f} s is older than the previous "
+                    f"{self._last_stamp:.6f} s"))
+                return
+            self._duplicates += 1                   # re-delivery: answer, do not update
+            for publisher, message in zip((self._state_pub, self._strain_pub),
+                                          self._last_messages):
+                publisher.publish(message)
+            return
+        t0 = time.perf_counter()
+        self._period.tick(t0)
+        if self._last_stamp is None:
+            self.observer.reset(self.model.equilibrium(sample.position).x)
+        try:
+            x_hat = self.observer.update(sample.position, sample.effort)
+        except ValueError as exc:                   # the observer refused it: state unchanged
+            self._rejections.reject("joint_states", validation.MessageRejected("observer", str(exc)))
+            return
+        messages = (state_msg.encode_state(sample.stamp, x_hat, self._names),
+                    Float64(data=float(self.observer.strain_estimate())))
+        self._state_pub.publish(messages[0])
+        self._strain_pub.publish(messages[1])
+        self._last_stamp = sample.stamp
+        self._last_messages = messages
+        self._updates += 1
+        self._update_time.add(time.perf_counter() - t0)
+
+    def _status(self):
+        values = {"updates": self._updates, "duplicate_samples": self._duplicates,
+                  "last_stamp_s": "none" if self._last_stamp is None else f"{self._last_stamp:.6f}"}
+        values.update(self._update_time.as_key_values("update_time"))
+        values.update(self._period.as_key_values("period"))
+        values.update(self._rejections.as_key_values())
+        level, message = OK, "running"
+        if self._updates == 0:
+            level, message = WARN, "no sample yet"
+        elif self._rejections.total:
+            level, message = WARN, f"{self._rejections.total} sample(s) rejected"
+        return level, message, values
+
+
+def main(args=None) -> int:
+    return run(EstimatorNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,211 @@
+"""Closed-loop experiments in one process: simulated rig + observer + controller (no ROS).
+
+The loop is the one the ROS nodes run, in the same order: the rig publishes a sample (encoder
+angle, torque actually applied, strain), the observer takes angle and torque, the controller takes
+the estimate and the set-point, and its torque goes to the rig for the next period.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+
+from flexlink_control.control_result import ControlResult
+from flexlink_control.ekf import ExtendedKalmanFilter
+from flexlink_control.kalman import KalmanObserver
+from flexlink_control.kalman_settings import KalmanSettings
+from flexlink_control.lq import LQIntegral, LQSettings
+from flexlink_control.metrics import step_metrics
+from flexlink_control.mpc import IncrementalMPC
+from flexlink_control.mpc_settings import MPCSettings
+from flexlink_model import FlexibleLinkModel, LinkParameters
+
+from .rig import RigConfig, SimulatedRig
+from .scenarios import Scenario, config_path
+
+__all__ = ["RunResult", "run_closed_loop", "run_scenario", "tune_lq_rise_time",
+           "DETECTION_BAND_VOLTS", "load_mpc_settings", "load_lq_settings"]
+
+#: Half-width of the strain signal's detection band (paper section VII: +-70 mV).
+DETECTION_BAND_VOLTS = 0.070
+
+
+@dataclass
+class RunResult:
+    """Recorded signals of one closed-loop run (one row per control period) and its metrics."""
+
+    controller: str
+    t: np.ndarray
+    q: np.ndarray               # true hub angle [rad]
+    position: np.ndarray        # encoder angle [rad]
+    q_ref: np.ndarray
+    torque: np.ndarray          # torque command (already inside the limits) [N m]
+    strain_true: np.ndarray
+    strain_measured: np.ndarray  # bias removed at the start, as the bridge does
+    strain_estimate: np.ndarray
+    solve_time_s: np.ndarray
+    statuses: list[str]
+    wall_time_s: float
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+
+def load_mpc_settings(preset: str | MPCSettings | None) -> MPCSettings:
+    if isinstance(preset, MPCSettings):
+        return preset
+    return MPCSettings.from_yaml(config_path(preset or "mpc_test1"))
+
+
+def load_lq_settings(preset: str | LQSettings | None) -> LQSettings:
+    if isinstance(preset, LQSettings):
+        return preset
+    return LQSettings.from_yaml(config_path(preset or "lq"))
+
+
+def _progress(total: int, enabled: bool, label: str):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+    return tqdm(total=total, desc=label, unit="step", mininterval=0.5, leave=False)
+
+
+def run_closed_loop(scenario: Scenario, controller: str = "mpc", *, model: FlexibleLinkModel | None = None,
+                    mpc_settings: str | MPCSettings | None = None, lq_settings: str | LQSettings | None = None,
+                    kalman_settings: KalmanSettings | None = None, estimator: str = "steady",
+                    rig_config: RigConfig | None = None, linearization_angle: float = 0.0,
+                    duration_s: float | None = None, progress: bool = False) -> RunResult:
+    """Run ``scenario`` with one controller on the simulated rig and compute its metrics.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    controller : {"mpc", "lq"}
+    model : FlexibleLinkModel, optional
+        Default: Table I parameters.
+    mpc_settings, lq_settings : preset name, path or settings object, optional
+        Default: the scenario's MPC preset and ``config/lq.yaml``.
+    kalman_settings : KalmanSettings, optional
+        Default: ``config/kalman.yaml``.
+    estimator : {"steady", "ekf"}
+    rig_config : RigConfig, optional
+    linearization_angle : float
+        Angle [rad] of the equilibrium the controller's and observer's linear model is built at.
+    duration_s : float, optional
+        Override of the scenario's duration.
+    progress : bool
+        Show a tqdm progress bar.
+    """
+    if controller not in ("mpc", "lq"):
+        raise ValueError(f"controller: expected 'mpc' or 'lq', got {controller!r}")
+    if estimator not in ("steady", "ekf"):
+        raise ValueError(f"estimator: expected 'steady' or 'ekf', got {estimator!r}")
+    model = model if model is not None else FlexibleLinkModel(LinkParameters())
+    rig = SimulatedRig(model, rig_config if rig_config is not None else RigConfig())
+    dt = rig.config.dt
+    dlin = model.linearize(linearization_angle).discretize(dt)
+    if kalman_settings is None:
+        kalman_settings = KalmanSettings.from_yaml(config_path("kalman"))
+    if estimator == "steady":
+        observer = KalmanObserver(dlin, kalman_settings)
+    else:
+        observer = ExtendedKalmanFilter(model, dt, kalman_settings)
+
+    def output_reference(q_ref: float) -> np.ndarray:
+        return model.outputs(model.equilibrium(q_ref).x)
+
+    def equilibrium(q_ref: float):
+        eq = model.equilibrium(q_ref)
+        return eq.x, eq.torque
+
+    if controller == "mpc":
+        ctrl: Any = IncrementalMPC(dlin, load_mpc_settings(mpc_settings or scenario.mpc_preset),
+                                   reference=output_reference)
+        limit = ctrl.settings.torque_max
+    else:
+        ctrl = LQIntegral(dlin, load_lq_settings(lq_settings), equilibrium=equilibrium)
+        limit = ctrl.settings.torque_max
+
+    duration = scenario.duration_s if duration_s is None else float(duration_s)
+    n_steps = int(round(duration / dt))
+    q0 = scenario.initial_angle
+    sample = rig.reset(q0)
+    eq0 = model.equilibrium(q0)
+    observer.reset(eq0.x)
+    ctrl.reset(eq0.torque)
+
+    rec = np.empty((n_steps, 9))
+    statuses: list[str] = []
+    q_index = model.q_index
+    bar = _progress(n_steps, progress, f"{scenario.name}/{controller}")
+    wall0 = time.perf_counter()
+    times = [s[0] for s in scenario.steps]
+    values = [s[1] for s in scenario.steps]
+    step_i = 0
+    for k in range(n_steps):
+        t_k = sample.t
+        while step_i + 1 < len(times) and t_k + 1e-9 >= times[step_i + 1]:
+            step_i += 1
+        q_ref = values[step_i]
+        x_hat = observer.update(sample.position, sample.effort)
+        result: ControlResult = ctrl.step(x_hat, q_ref)
+        rec[k] = (t_k, sample.true_state[q_index], sample.position, q_ref, result.torque,
+                  sample.true_strain, sample.strain, observer.strain_estimate(), result.solve_time_s)
+        statuses.append(result.status)
+        sample = rig.step(result.torque)
+        if bar is not None and k % 500 == 0:
+            bar.update(min(500, n_steps - k))
+    wall = time.perf_counter() - wall0
+    if bar is not None:
+        bar.close()
+    res = RunResult(controller, rec[:, 0], rec[:, 1], rec[:, 2], rec[:, 3], rec[:, 4], rec[:, 5],
+                    rec[:, 6], rec[:, 7], rec[:, 8], statuses, wall)
+    band = DETECTION_BAND_VOLTS / model.params.strain_gauge_gain
+    res.metrics = step_metrics(
+        res.t, res.q, res.q_ref, res.torque, res.strain_true, strain_estimate=res.strain_estimate,
+        solve_times_s=res.solve_time_s, qp_failures=sum(s != "solved" for s in statuses),
+        torque_limit=min(limit, model.params.torque_limit), strain_band=band)
+    res.metrics["wall_time_s"] = wall
+    return res
+
+
+def run_scenario(scenario: Scenario, controllers: Sequence[str] | None = None, **kwargs: Any) -> dict[str, RunResult]:
+    """Run every controller of the scenario (or ``controllers``); keyword arguments go to
+    `run_closed_loop`."""
+    return {c: run_closed_loop(scenario, c, **kwargs) for c in (controllers or scenario.controllers)}
+
+
+def tune_lq_rise_time(target_rise_s: float, scenario: Scenario, base: LQSettings | None = None, *,
+                      model: FlexibleLinkModel | None = None, iterations: int = 10,
+                      **kwargs: Any) -> tuple[LQSettings, float]:
+    """Scale the LQ angle and integral weights so the rise time matches ``target_rise_s``.
+
+    Bisection on log(scale) with both weights multiplied by the scale (a higher weight on the
+    angle error gives a faster rise). Each trial is a full closed-loop run on the rig.
+
+    Returns
+    -------
+    settings : LQSettings
+    rise_time_s : float
+        Rise time the returned settings give.
+    """
+    base = base if base is not None else load_lq_settings(None)
+    model = model if model is not None else FlexibleLinkModel(LinkParameters())
+    lo, hi = math.log(1e-3), math.log(1e3)
+    best = (base, math.inf, math.inf)
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        scale = math.exp(mid)
+        trial = LQSettings(**{**base.to_dict(), "q_weights": (base.q_weights[0] * scale, base.q_weights[1] * scale),
+                              "integral_weight": base.integral_weight * scale})
+        res = run_closed_loop(scenario, "lq", model=model, lq_settings=trial, **kwargs)
+        rise = res.metrics["rise_time_s"]
+        rise = math.inf if rise is None else rise
+        if abs(rise - target_rise_s) < best[2]:
+            best = (trial, rise, abs(rise - target_rise_s))
+        if rise > target_rise_s:
+            lo = mid  # too slow: heavier weights
+        else:
+            hi = mid
+    return best[0], best[1]

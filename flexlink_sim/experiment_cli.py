@@ -1,0 +1,118 @@
+"""``flexlink-experiment``: run a scenario closed loop offline, write metrics JSON and plots.
+
+Example::
+
+    flexlink-experiment --scenario test1 --json out/test1.json --plot out/test1.png
+    flexlink-experiment --scenario lq-vs-mpc --json out/cmp.json --plot out/cmp.png --tune-lq
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .experiment import DETECTION_BAND_VOLTS, RunResult, load_lq_settings, run_closed_loop, tune_lq_rise_time
+from .scenarios import PRESETS, get_scenario
+
+__all__ = ["main", "plot_runs"]
+
+
+def plot_runs(runs: dict[str, RunResult], path: str | Path, title: str, gauge_gain: float) -> None:
+    """Hub angle, strain (measured and estimated) and torque, one colour per controller."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, 1, figsize=(9, 9), sharex=True)
+    colours = {"mpc": "tab:blue", "lq": "tab:red"}
+    first = next(iter(runs.values()))
+    axes[0].plot(first.t, np.degrees(first.q_ref), "k--", lw=1, label="reference")
+    for name, r in runs.items():
+        c = colours.get(name, None)
+        axes[0].plot(r.t, np.degrees(r.q), color=c, label=f"{name.upper()} hub angle")
+        axes[1].plot(r.t, r.strain_measured * gauge_gain, color=c, alpha=0.35, lw=0.7,
+                     label=f"{name.upper()} measured")
+        est = (r.strain_estimate - r.strain_estimate[0]) * gauge_gain  # same bias removal as the gauge
+        axes[1].plot(r.t, est, color=c, lw=1.2, label=f"{name.upper()} estimated")
+        axes[2].plot(r.t, r.torque, color=c, label=f"{name.upper()} torque")
+    for sign in (-1, 1):
+        axes[1].axhline(sign * DETECTION_BAND_VOLTS + 0 * 1, color="grey", ls=":", lw=1)
+    axes[0].set_ylabel("q [deg]")
+    axes[1].set_ylabel("strain gauge [V]\n(bias removed)")
+    axes[2].set_ylabel("torque [N m]")
+    axes[2].set_xlabel("t [s]")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize=8)
+    axes[0].set_title(title)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _jsonable(value):
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="flexlink-experiment", description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", required=True,
+                        help=f"preset ({', '.join(sorted(PRESETS))}) or a .yaml/.json steps file")
+    parser.add_argument("--json", dest="json_path", help="write the metrics JSON here")
+    parser.add_argument("--plot", help="write the PNG plot here")
+    parser.add_argument("--controllers", nargs="+", choices=["mpc", "lq"],
+                        help="override the scenario's controllers")
+    parser.add_argument("--estimator", choices=["steady", "ekf"], default="steady")
+    parser.add_argument("--mpc-settings", help="MPC preset name in config/ or YAML path")
+    parser.add_argument("--lq-settings", help="LQ preset name in config/ or YAML path")
+    parser.add_argument("--duration", type=float, help="override the scenario duration [s]")
+    parser.add_argument("--tune-lq", action="store_true",
+                        help="search the LQ weights for the MPC's rise time (lq-vs-mpc)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = parser.parse_args(argv)
+    try:
+        scenario = get_scenario(args.scenario)
+        controllers = args.controllers or list(scenario.controllers)
+        if args.duration is not None and not (math.isfinite(args.duration) and args.duration > scenario.steps[-1][0]):
+            raise ValueError(f"--duration must be > the last step time {scenario.steps[-1][0]} s")
+        common = dict(estimator=args.estimator, duration_s=args.duration, progress=not args.no_progress)
+        runs: dict[str, RunResult] = {}
+        if "mpc" in controllers:
+            runs["mpc"] = run_closed_loop(scenario, "mpc", mpc_settings=args.mpc_settings, **common)
+        if "lq" in controllers:
+            lq = load_lq_settings(args.lq_settings)
+            if args.tune_lq and "mpc" in runs and runs["mpc"].metrics["rise_time_s"]:
+                lq, rise = tune_lq_rise_time(runs["mpc"].metrics["rise_time_s"], scenario, lq,
+                                             estimator=args.estimator, duration_s=args.duration)
+                print(f"LQ tuned to rise time {rise:.3f} s: {lq.to_dict()}", file=sys.stderr)
+            runs["lq"] = run_closed_loop(scenario, "lq", lq_settings=lq, **common)
+    except ValueError as exc:
+        print(f"flexlink-experiment: error: {exc}", file=sys.stderr)
+        return 2
+    metrics = {name: {k: _jsonable(v) for k, v in r.metrics.items()} for name, r in runs.items()}
+    text = json.dumps(metrics, indent=2)
+    if args.json_path:
+        Path(args.json_path).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json_path).write_text(text + "\n", encoding="utf-8")
+    else:
+        print(text)
+    if args.plot:
+        from flexlink_model import LinkParameters
+        plot_runs(runs, args.plot, f"scenario {scenario.name}", LinkParameters().strain_gauge_gain)
+    for name, r in runs.items():
+        m = r.metrics
+        print(f"{name}: rise {m['rise_time_s']} s, overshoot {m['overshoot_pct']:.2f} %, settling "
+              f"{m['settling_time_s']} s, sse {m['steady_state_error_deg']:.4f} deg, vibration settled "
+              f"{m['vibration_settling_time_s']} s, wall {r.wall_time_s:.2f} s", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

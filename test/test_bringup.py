@@ -1,0 +1,156 @@
+"""flexlink-bringup: process supervision (with simple child commands) and the real system
+(real node processes over the middleware, lock-step, short scenario)."""
+import json
+import os
+import re
+import signal
+import sys
+import textwrap
+
+import pytest
+from rosbags.rosbag2 import Reader
+
+from flexlink_bringup.supervisor import ChildSpec, Supervisor
+from ros_process import NodeProcess
+
+# A child that runs until SIGINT/SIGTERM, then says so and exits 0 (like our nodes).
+POLITE = textwrap.dedent("""
+    import signal, sys, time
+    name = sys.argv[1]
+    def stop(signum, frame):
+        print("stopped", name, flush=True); sys.exit(0)
+    signal.signal(signal.SIGINT, stop); signal.signal(signal.SIGTERM, stop)
+    print("up", name, flush=True)
+    while True: time.sleep(0.05)
+""")
+STUBBORN = "import signal, time\nsignal.signal(signal.SIGINT, signal.SIG_IGN)\n" \
+           "signal.signal(signal.SIGTERM, signal.SIG_IGN)\nprint('up', flush=True)\n" \
+           "while True: time.sleep(0.05)\n"
+
+
+def _polite(name):
+    return ChildSpec(name, [sys.executable, "-c", POLITE, name], ready_text="up")
+
+
+class _Out:
+    def __init__(self):
+        self.text = ""
+
+    def write(self, s):
+        self.text += s
+
+    def flush(self):
+        pass
+
+
+def test_finisher_ends_the_run_and_others_stop_in_order():
+    out = _Out()
+    children = [_polite("a"), _polite("b"),
+                ChildSpec("scenario", [sys.executable, "-c", "import time; time.sleep(0.5)"],
+                          finishes_run=True)]
+    result = Supervisor(children, stop_order=["b", "a", "scenario"], out=out).run()
+    assert result.reason == "finished" and result.ok and result.exit_status == 0
+    assert result.exit_codes == {"a": 0, "b": 0, "scenario": 0}
+    # every output line carries its child's name; "b" was stopped before "a"
+    assert "[a] up a" in out.text and "[b] stopped b" in out.text
+    assert out.text.index("[b] stopped b") < out.text.index("[a] stopped a")
+
+
+def test_a_dying_child_stops_the_others_and_fails_the_run():
+    out = _Out()
+    children = [_polite("a"),
+                ChildSpec("crash", [sys.executable, "-c", "import time; time.sleep(0.3); exit(3)"]),
+                ChildSpec("scenario", [sys.executable, "-c", "import time; time.sleep(60)"],
+                          finishes_run=True)]
+    result = Supervisor(children, out=out, sigint_timeout=2.0).run()
+    assert result.reason == "child-exited" and not result.ok and result.exit_status == 1
+    assert result.exit_codes["crash"] == 3 and "crash" in result.failed
+    assert result.exit_codes["a"] == 0 and "[a] stopped a" in out.text
+    assert result.exit_codes["scenario"] == -signal.SIGINT   # plain python: killed by SIGINT
+
+
+def test_stubborn_child_gets_sigterm_then_sigkill():
+    out = _Out()
+    children = [ChildSpec("stubborn", [sys.executable, "-c", STUBBORN], ready_text="up"),
+                ChildSpec("scenario", [sys.executable, "-c", "pass"], finishes_run=True)]
+    result = Supervisor(children, out=out, sigint_timeout=0.5, sigterm_timeout=0.5).run()
+    assert result.exit_codes["stubborn"] == -signal.SIGKILL
+    assert result.killed == ["stubborn"] and not result.ok
+    assert "sending SIGTERM" in out.text and "sending SIGKILL" in out.text
+
+
+# ------------------------------------------------------------------------- the real system
+SCENARIO = "steps:\n  - {t: 0.0, q_ref_deg: 0.0}\n  - {t: 0.1, q_ref_deg: 3.0}\nduration_s: %s\n"
+
+
+def _bringup(tmp_path, duration="0.6", extra=()):
+    scenario = tmp_path / "short.yaml"
+    scenario.write_text(SCENARIO % duration)
+    return NodeProcess(["flexlink-bringup", "--controller", "lq", "--lockstep",
+                        "--scenario", str(scenario), "--record", str(tmp_path / "runs"),
+                        "--timeout", "240", *extra])
+
+
+def _bag_dir(output):
+    return re.search(r"\[bringup\] bag: (\S+)", output).group(1)
+
+
+def _counts(bag):
+    with Reader(bag) as reader:
+        return {c.topic: c.msgcount for c in reader.connections}
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(300)
+def test_short_lockstep_run_records_a_consistent_bag_and_report(tmp_path):
+    from flexlink_control.metrics import METRIC_FIELDS
+    with _bringup(tmp_path) as run:
+        assert run.wait(240) == 0, run.output[-4000:]
+    bag = _bag_dir(run.output)
+    counts = _counts(bag)
+    # Lock-step: every sample is answered by exactly one estimate and one command, except the
+    # last sample (published when the run stopped). At 1 ms, 0.6 s is about 600 samples.
+    n = counts["/joint_states"]
+    assert n >= 600, counts
+    assert counts["/strain"] == n
+    assert counts["/estimated_state"] == counts["/estimated_strain"]
+    assert n - 1 <= counts["/torque_command"] <= n
+    assert counts["/estimated_state"] in (counts["/torque_command"], counts["/torque_command"] + 1)
+    assert counts["/reference"] == 2 and counts["/clock"] >= n
+    report = os.path.join(os.path.dirname(bag), "report")
+    metrics = json.loads(open(os.path.join(report, "metrics.json")).read())
+    assert set(METRIC_FIELDS) <= set(metrics)
+    assert metrics["step_to_deg"] == pytest.approx(3.0)
+    assert os.path.getsize(os.path.join(report, "response.png")) > 10_000
+    assert "[bringup] report:" in run.output
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(300)
+def test_sigint_mid_run_stops_cleanly_with_readable_bag(tmp_path):
+    with _bringup(tmp_path, duration="60.0") as run:
+        assert run.wait_for_output("publishing sample 0", 120), run.output[-4000:]
+        # mid-run: after the scenario's step at t = 0.1 s (3 deg = 0.05236 rad)
+        assert run.wait_for_output("reference +0.05236 rad", 120), run.output[-4000:]
+        run.send_signal(signal.SIGINT)
+        assert run.wait(120) == 0, run.output[-4000:]
+    assert "stopped (interrupted)" in run.output
+    counts = _counts(_bag_dir(run.output))
+    assert counts["/joint_states"] >= 1 and counts["/torque_command"] >= 1
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(300)
+def test_killing_one_node_stops_the_rest_and_fails(tmp_path):
+    with _bringup(tmp_path, duration="60.0", extra=("--no-report",)) as run:
+        assert run.wait_for_output("publishing sample 0", 120), run.output[-4000:]
+        pid = int(re.search(r"started estimator_node \(pid (\d+)\)", run.output).group(1))
+        os.kill(pid, signal.SIGKILL)
+        assert run.wait(120) == 1, run.output[-4000:]
+    assert "estimator_node exited with code -9" in run.output
+    codes = re.search(r"exit codes (\{.*\})", run.output).group(1)
+    for node in ("sim_node", "mpc_node", "lq_node", "recorder_node", "scenario_node"):
+        if node in codes:
+            assert f"'{node}': 0" in codes, codes     # the others stopped in order, cleanly
+    # the bag of the failed run is still complete and readable
+    assert _counts(_bag_dir(run.output))["/joint_states"] >= 1

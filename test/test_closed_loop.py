@@ -1,0 +1,221 @@
+"""The closed loop through topics (sim in lock-step + estimator + MPC + scenario, four processes
+over the real middleware) reproduces the offline experiment (:mod:`flexlink_sim.experiment`,
+the same classes in one process) for the same scenario.
+
+Scenario: Test 1's angles and MPC preset (+15 deg, then -10 deg, ``config/mpc_test1.yaml``) on a
+shorter time base (step at 0.5 s, 3 s in all) so the test stays short: a lock-step round trip
+through three processes costs about 2-3 ms of wall time on this machine, so the paper-length
+10 s run (10 000 round trips) would take ~25-30 s; 3000 round trips take ~8 s. The MPC settles
+well within the 2.5 s after the step (docs/control.md), so the metrics are those of a complete
+step response.
+
+What can differ between the two runs, and why the comparison is still nearly exact:
+
+- *When* the set-point change takes effect. The scenario node publishes it when ``/clock``
+  passes 0.5 s; it reaches the controller on another path than the sample it should go with,
+  so it may take effect one or a few samples late. The MPC node reports the stamp of the sample
+  at which each new set-point was first used (``reference_changes`` on ``diagnostics``); the
+  offline run is given the step at exactly that sample, so this difference is removed, not
+  tolerated.
+- The start. The nodes initialise from what a real rig can know: the observer from the
+  equilibrium at the first *measured* (encoder-quantised, 4000 cpr x4 = 0.0225 deg) angle and the
+  MPC from the equilibrium torque at the estimated angle; the offline loop uses the true start
+  angle for both. From 15 deg exactly (666.67 counts) the observer would start 1/3 count
+  (1.3e-4 rad) off, and through the quantised encoder that changes the torque by up to ~0.3 N m
+  at single samples later on (a count flips one sample earlier or later; measured while
+  writing this test) although the responses look the same. So the run starts on an encoder
+  count, +15.0075 deg (count 667), where measured and true start angle are the same number.
+
+Then everything (model, rig and its noise seed, observer, controller, loop order, floating-point
+operations) is the same code with the same inputs, and the run through topics must give the
+*same numbers* as the offline run: any difference is a bug in the nodes (a lost or duplicated
+message, a sample answered twice, a wrong conversion).
+"""
+from __future__ import annotations
+
+import math
+import textwrap
+
+import numpy as np
+import pytest
+
+from ros_process import NodeProcess, RosProbe
+
+pytestmark = pytest.mark.ros
+
+START_TIMEOUT_S = 60.0
+RUN_TIMEOUT_S = 240.0        # 3000 lock-step round trips; bounds a hang, does not time anything
+DT = 1e-3
+DURATION_S = 3.0
+STEP_TIME_S = 0.5
+ENCODER_COUNT_RAD = 2 * math.pi / 16000     # 4000 cpr, x4 decoding
+# Test 1 starts at +15 deg, 666.67 encoder counts. We start at count 667 (+15.0075 deg) so the
+# measured start angle is the true one (see the module docstring), then step to -10 deg.
+Q0_RAD = 667 * ENCODER_COUNT_RAD
+Q0_DEG, Q1_DEG = math.degrees(Q0_RAD), -10.0
+
+
+def _stamp(msg) -> float:
+    return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+
+
+def _parse_reference_changes(text: str) -> list[tuple[float, float]]:
+    pairs = [item.split(":") for item in text.split(";") if item]
+    return [(float(t), float(q)) for t, q in pairs]
+
+
+@pytest.fixture(scope="module")
+def lockstep_run(tmp_path_factory):
+    """Run the loop through topics once; return what the test process recorded."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+
+    from flexlink_ros import qos, topics
+
+    folder = tmp_path_factory.mktemp("closed_loop")
+    scenario_file = folder / "short_test1.yaml"
+    scenario_file.write_text(textwrap.dedent(f"""\
+        duration_s: {DURATION_S}
+        mpc_preset: mpc_test1
+        steps:
+          - {{t: 0.0, q_ref_deg: {Q0_DEG}}}
+          - {{t: {STEP_TIME_S}, q_ref_deg: {Q1_DEG}}}
+        """))
+    with RosProbe("closed_loop_probe") as probe:
+        rec = {"joint_states": [], "strain": [], "torque": [], "estimated_strain": [],
+               "mpc_diag": {}}
+        node = probe.node
+        node.create_subscription(JointState, topics.JOINT_STATES,
+                                 lambda m: rec["joint_states"].append(
+                                     (_stamp(m), m.position[0], m.effort[0])), qos.SAMPLES)
+        node.create_subscription(Float64, topics.STRAIN,
+                                 lambda m: rec["strain"].append(m.data), qos.SAMPLES)
+        node.create_subscription(Float64, topics.TORQUE_COMMAND,
+                                 lambda m: rec["torque"].append(m.data), qos.COMMAND)
+        node.create_subscription(Float64, topics.ESTIMATED_STRAIN,
+                                 lambda m: rec["estimated_strain"].append(m.data), qos.ESTIMATE)
+
+        def on_diagnostics(msg):
+            for status in msg.status:
+                if status.name.endswith("mpc_node"):
+                    rec["mpc_diag"] = {kv.key: kv.value for kv in status.values}
+
+        node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diagnostics,
+                                 qos.DIAGNOSTICS)
+        procs = [
+            NodeProcess(["estimator_node"]),
+            NodeProcess(["mpc_node", "--ros-args", "-p", "settings_file:=mpc_test1"]),
+            NodeProcess(["scenario_node", "--ros-args", "-p", "use_sim_time:=true",
+                         "-p", f"scenario:={scenario_file}"]),
+            # Two joint_states subscribers (estimator + this test) before sample 0, so the test
+            # sees every sample; the run ends by itself at max_duration.
+            NodeProcess(["sim_node", "--ros-args", "-p", "lockstep:=true",
+                         "-p", f"initial_angle:={Q0_RAD!r}",
+                         "-p", f"max_duration:={DURATION_S}",
+                         "-p", "lockstep_min_subscribers:=2"]),
+        ]
+        sim = procs[-1]
+        try:
+            finished = probe.spin_until(lambda: sim.proc.poll() is not None, RUN_TIMEOUT_S)
+            assert finished, "lock-step run did not finish\n" + "\n".join(p.output for p in procs)
+            assert sim.proc.returncode == 0, sim.output
+            # Let the last messages and one more diagnostics round (1 Hz) arrive.
+            n_torque = len(rec["torque"])
+            probe.spin_until(lambda: len(rec["torque"]) >= n_torque and
+                             rec["mpc_diag"].get("steps") == str(len(rec["torque"])), 5.0)
+        finally:
+            for proc in procs:
+                if proc.proc.poll() is None:
+                    proc.stop()
+        rec["outputs"] = {p.command[0].rsplit("/", 1)[-1]: p.output for p in procs}
+        rec["scenario_file"] = scenario_file
+        return rec
+
+
+@pytest.fixture(scope="module")
+def offline_run(lockstep_run):
+    """The offline experiment, with the set-point change at the sample where the MPC node used it."""
+    from flexlink_sim.experiment import run_closed_loop
+    from flexlink_sim.scenarios import Scenario, load_scenario
+
+    changes = _parse_reference_changes(lockstep_run["mpc_diag"].get("reference_changes", ""))
+    assert len(changes) == 2, f"expected the start set-point and one change, got {changes}"
+    (t0, q0), (t1, q1) = changes
+    assert t0 == 0.0 and q0 == Q0_RAD, "the scenario's start set-point must be count 667 exactly"
+    assert q1 == pytest.approx(math.radians(Q1_DEG), abs=1e-12)
+    # The set-point is published when /clock passes 0.5 s; it can only take effect then or later.
+    assert STEP_TIME_S - 1e-9 <= t1 < STEP_TIME_S + 0.2, t1
+    base = load_scenario(lockstep_run["scenario_file"])
+    # Half a period before the stamp: the first sample with t >= the step time is that sample.
+    scenario = Scenario(base.name, ((0.0, q0), (t1 - DT / 2, q1)), base.duration_s,
+                        mpc_preset=base.mpc_preset)
+    return run_closed_loop(scenario, "mpc"), t1
+
+
+def test_no_message_lost_or_duplicated(lockstep_run):
+    """Each of the 3000 samples (t = 0 .. 2.999 s) was seen once and answered by one command."""
+    stamps = np.array([s[0] for s in lockstep_run["joint_states"]])
+    n = int(round(DURATION_S / DT))
+    unique = np.unique(stamps)
+    # Re-published samples (lock-step re-publication after a timeout) carry the same stamp;
+    # there should be none in a healthy run, but they would not be an error.
+    assert unique.size == n, f"{unique.size} distinct sample stamps, expected {n}"
+    np.testing.assert_allclose(unique, np.arange(n) * DT, atol=1e-9)
+    assert len(lockstep_run["torque"]) == n, "one command per sample"
+    assert len(lockstep_run["estimated_strain"]) >= n
+    assert lockstep_run["mpc_diag"].get("rejected") == "0"
+
+
+def test_lockstep_loop_reproduces_the_offline_experiment(lockstep_run, offline_run):
+    from flexlink_control.metrics import step_metrics
+    from flexlink_sim.experiment import DETECTION_BAND_VOLTS
+    from flexlink_model import LinkParameters
+
+    offline, t_step = offline_run
+    n = int(round(DURATION_S / DT))
+    samples = np.array(lockstep_run["joint_states"])
+    _, first = np.unique(samples[:, 0], return_index=True)
+    samples = samples[first]
+    t, position, effort = samples[:, 0], samples[:, 1], samples[:, 2]
+    torque = np.asarray(lockstep_run["torque"][:n])
+    strain = np.asarray(lockstep_run["strain"][:n]) if len(lockstep_run["strain"]) >= n else None
+    estimated = np.asarray(lockstep_run["estimated_strain"][:n])
+    q_ref = np.where(t + 1e-9 >= t_step, math.radians(Q1_DEG), math.radians(Q0_DEG))
+
+    np.testing.assert_allclose(t, offline.t, atol=1e-9)
+    np.testing.assert_array_equal(q_ref, offline.q_ref)
+    # The effort of sample k+1 is the command answering sample k (no computation delay): the
+    # plant applied exactly what the controller sent, after no conversion.
+    np.testing.assert_array_equal(effort[1:], torque[:-1])
+
+    # Same code, same inputs, same order: the same numbers. (Float64 messages carry the
+    # doubles unchanged, so there is no conversion error to allow for.)
+    dz = np.abs(torque - offline.torque)
+    assert dz.max() == 0.0, f"max torque difference {dz.max():.3g} N m at t = {t[dz.argmax()]:.3f} s"
+    np.testing.assert_array_equal(position, offline.position)
+    np.testing.assert_array_equal(estimated, offline.strain_estimate)
+    if strain is not None:
+        np.testing.assert_array_equal(strain, offline.strain_measured)
+
+    # Metrics of the same kind of signals (what a bag holds: measured angle and strain).
+    band = DETECTION_BAND_VOLTS / LinkParameters().strain_gauge_gain
+    kwargs = dict(torque_limit=10.0, strain_band=band)
+    online_m = step_metrics(t, position, q_ref, torque, strain, strain_estimate=estimated, **kwargs)
+    offline_m = step_metrics(offline.t, offline.position, offline.q_ref, offline.torque,
+                             offline.strain_measured, strain_estimate=offline.strain_estimate,
+                             **kwargs)
+    print("metrics through topics:", online_m)
+    print("metrics offline:       ", offline_m)
+    # Time metrics within two samples (2 ms): they are read off sampled, encoder-quantised
+    # signals, where a one-count difference moves a threshold crossing by a sample or two.
+    for key in ("rise_time_s", "settling_time_s"):
+        assert online_m[key] is not None and offline_m[key] is not None, key
+        assert online_m[key] == pytest.approx(offline_m[key], abs=2 * DT), key
+    # Overshoot within 0.1 percentage points (one encoder count on the 25 deg step is 0.09 %).
+    assert online_m["overshoot_pct"] == pytest.approx(offline_m["overshoot_pct"], abs=0.1)
+    # Steady-state error within one encoder count (0.0225 deg).
+    assert online_m["steady_state_error_deg"] == pytest.approx(
+        offline_m["steady_state_error_deg"], abs=0.0225)
+    assert online_m["peak_torque_nm"] == pytest.approx(offline_m["peak_torque_nm"], abs=0.05)
+    assert online_m["torque_limit_exceeded"] == offline_m["torque_limit_exceeded"] is False

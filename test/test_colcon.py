@@ -1,0 +1,67 @@
+"""ROS 2 packaging: `colcon build` of the repository in a temporary folder installs the node
+executables in install/flexlink/lib/flexlink (where `ros2 run` looks), registered in the ament
+index; one of them is found through ament_index_python and started."""
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from ros_process import NodeProcess
+
+REPO = Path(__file__).resolve().parent.parent
+VENV_BIN = Path(sys.executable).parent
+NODES = ("sim_node", "estimator_node", "mpc_node", "lq_node", "scenario_node", "recorder_node",
+         "hw_bridge_node", "udp_emulator")
+
+pytestmark = [pytest.mark.ros, pytest.mark.timeout(300)]
+
+
+@pytest.fixture(scope="module")
+def colcon_install(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("colcon")
+    env = {**os.environ, "PATH": f"{VENV_BIN}{os.pathsep}{os.environ['PATH']}"}
+    proc = subprocess.run(
+        [str(VENV_BIN / "colcon"), "--log-base", str(tmp / "log"), "build",
+         "--base-paths", str(REPO), "--build-base", str(tmp / "build"),
+         "--install-base", str(tmp / "install")],
+        cwd=tmp, env=env, capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    # The repository root is the one package; colcon does not crawl below a package, so the
+    # .venv, bench/, docs/ ... are never mistaken for packages.
+    assert "Summary: 1 package finished" in proc.stdout, proc.stdout[-2000:]
+    return tmp / "install"
+
+
+def _ament_env(install):
+    site = next((install / "flexlink" / "lib").glob("python3*/site-packages"))
+    return {"AMENT_PREFIX_PATH": str(install / "flexlink"),
+            "PYTHONPATH": f"{site}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+
+
+def test_executables_installed_and_registered(colcon_install):
+    lib = colcon_install / "flexlink" / "lib" / "flexlink"
+    for name in NODES:
+        assert (lib / name).is_file() and os.access(lib / name, os.X_OK), name
+    index = colcon_install / "flexlink" / "share" / "ament_index" / "resource_index" / "packages"
+    assert (index / "flexlink").is_file()
+    assert (colcon_install / "flexlink" / "share" / "flexlink" / "package.xml").is_file()
+
+
+def test_node_found_through_ament_index_and_started(colcon_install):
+    env = _ament_env(colcon_install)
+    # Look the executable up in the ament index the way `ros2 run flexlink scenario_node` does.
+    lookup = subprocess.run(
+        [sys.executable, "-c",
+         "from flexlink_bringup.node_executables import find_executable;"
+         "from ament_index_python.packages import get_package_prefix;"
+         "print(get_package_prefix('flexlink')); print(find_executable('scenario_node'))"],
+        env={**os.environ, **env}, capture_output=True, text=True, timeout=60)
+    assert lookup.returncode == 0, lookup.stderr
+    prefix, exe = lookup.stdout.split()
+    assert prefix == str(colcon_install / "flexlink")
+    assert exe == str(colcon_install / "flexlink" / "lib" / "flexlink" / "scenario_node")
+    with NodeProcess([exe, "--ros-args", "-p", "duration:=0.3"], env=env) as node:
+        assert node.wait(60) == 0, node.output
+    assert "scenario 'test1' ended" in node.output

@@ -1,0 +1,243 @@
+"""hw_bridge_node + udp_emulator as real processes over real UDP on 127.0.0.1 and real ROS.
+
+Every safety property is checked on what the emulator actually received (its command log), not
+on what the bridge says it did.
+"""
+import math
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from test_hw_support import (BIN, STARTUP_TIMEOUT_S, BridgeTestNode, commands, read_log,
+                             start_bridge, start_emulator, stop, wait_for)
+
+pytestmark = [pytest.mark.ros, pytest.mark.timeout(120)]
+
+PERIOD = 1e-3
+TORQUE_LIMIT = 2.0
+RATE_LIMIT = 200.0          # N m/s -> at most 0.2 N m between two writes (capped at one period)
+WATCHDOG = 0.05
+POS_LIMIT = 0.1             # rad
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("hw")
+    log = tmp / "emulator.jsonl"
+    emu, port = start_emulator(log, "--log-steps", "1")
+    bridge = start_bridge(port, tmp / "bridge.out", torque_limit=TORQUE_LIMIT,
+                          torque_rate_limit=RATE_LIMIT, watchdog_timeout=WATCHDOG,
+                          position_min=-POS_LIMIT, position_max=POS_LIMIT, command_reject_limit=50.0)
+    node = BridgeTestNode()
+    try:
+        wait_for(lambda: node.joint_states, STARTUP_TIMEOUT_S, "joint_states from the bridge")
+        yield dict(log=log, emu=emu, bridge=bridge, node=node, tmp=tmp)
+    finally:
+        node.close()
+        stop(bridge)
+        stop(emu)
+
+
+def enabled_torques(log, since):
+    return [(c["t"], c["torque"]) for c in commands(log) if c["t"] >= since and c["enabled"]]
+
+
+def test_torque_and_rate_limits_and_bad_commands(rig):
+    node, log = rig["node"], rig["log"]
+    t0 = time.monotonic()
+    for _ in range(100):                    # 0.2 s: a huge request, NaN, Inf and an absurd value
+        node.publish(20.0)
+        node.publish(float("nan"))
+        node.publish(float("inf"))
+        node.publish(1000.0)
+        time.sleep(0.002)
+    got = enabled_torques(log, t0)
+    assert len(got) > 50, "the emulator received too few commands to judge"
+    torques = [t for _, t in got]
+    assert all(math.isfinite(t) for t in torques)
+    # float32 on the wire: 2.0 is exact, so the clamp must hold exactly (tiny epsilon for f32).
+    assert max(abs(t) for t in torques) <= TORQUE_LIMIT + 1e-6
+    assert max(torques) == pytest.approx(TORQUE_LIMIT, abs=1e-6)   # it did reach the limit
+    # Rate: every step between two received commands is within rate * period, except a drop to
+    # exactly zero (position limit / watchdog remove torque at once by design).
+    steps = [abs(b - a) for a, b in zip(torques, torques[1:]) if b != 0.0]
+    assert max(steps) <= RATE_LIMIT * PERIOD + 1e-6
+    wait_for(lambda: node.diag_value("safety.rejected_nonfinite") >= 200, 5, "NaN/Inf counted")
+    assert node.diag_value("safety.rejected_out_of_range") >= 100
+    assert rig["bridge"].poll() is None
+
+
+def test_position_limits_refuse_outward_torque(rig):
+    node, log = rig["node"], rig["log"]
+    t0 = time.monotonic()
+    node.command_for(TORQUE_LIMIT, 1.5)       # pushes the link up and out past +0.1 rad
+    steps = [e for e in read_log(log) if e["event"] == "step" and e["t"] >= t0]
+    assert max(e["q"] for e in steps) > POS_LIMIT + 0.02, "the link never left the soft limit"
+    # The bridge decides on a sample that is one or two periods old, and on a loaded 2-core
+    # machine a process can be starved for tens of ms, so allow 50 ms after the link crossed the
+    # limit; later than that every step beyond the limit must have had no outward torque. The
+    # link overshoots for hundreds of ms (low damping), so this is far from vacuous.
+    LATENCY_ALLOWANCE = 0.05
+    last_inside, judged = None, []
+    for e in steps:
+        if e["q"] <= POS_LIMIT:
+            last_inside = e["t"]
+        elif last_inside is not None and e["t"] - last_inside > LATENCY_ALLOWANCE:
+            judged.append(e)
+    assert len(judged) > 50, "too few samples beyond the limit to judge"
+    assert all(e["commanded"] <= 0.0 for e in judged)
+    assert node.diag_value("safety.position_limited") > 0
+    node.command_for(0.0, 1.0)                 # let it settle a little before the next test
+
+
+def test_watchdog_when_the_controller_process_is_killed(rig):
+    log = rig["log"]
+    stamps = rig["tmp"] / "controller_publish_times.txt"
+    controller = subprocess.Popen([sys.executable, "-c", CONTROLLER, "0.3", str(stamps)])
+    try:
+        wait_for(lambda: any(abs(t - 0.3) < 1e-6 for _, t in enabled_torques(log, time.monotonic() - 0.5)),
+                 STARTUP_TIMEOUT_S, "the controller's torque reaching the emulator")
+        time.sleep(0.3)
+        t_kill = time.monotonic()
+        controller.send_signal(signal.SIGKILL)
+        controller.wait(5)
+        time.sleep(WATCHDOG + 0.3)
+    finally:
+        if controller.poll() is None:
+            controller.kill()
+    # The controller wrote each publication time (time.monotonic, system-wide) before publishing.
+    t_last = float(stamps.read_text().split()[-1])
+    after = [(c["t"], c["torque"]) for c in commands(log) if c["t"] >= t_last]
+    first_zero = next(t for t, q in after if q == 0.0)
+    assert all(q == 0.0 for t, q in after if t >= first_zero)
+    delay = first_zero - t_last
+    print(f"\nwatchdog: zero torque at the emulator {delay * 1e3:.1f} ms after the controller's "
+          f"last command (watchdog {WATCHDOG * 1e3:.0f} ms + period {PERIOD * 1e3:.0f} ms); "
+          f"{(first_zero - t_kill) * 1e3:.1f} ms after SIGKILL")
+    # The bridge counts the age from receipt (>= publication), so zero cannot come before the
+    # watchdog time; it must come within watchdog + one period, plus 30 ms of scheduling slack
+    # for a loaded 2-core CI machine (the measured value is printed above).
+    assert WATCHDOG - 1e-3 <= delay <= WATCHDOG + PERIOD + 0.03
+
+
+CONTROLLER = """
+import sys, time, rclpy
+from std_msgs.msg import Float64
+from flexlink_ros import qos, topics
+rclpy.init()
+node = rclpy.create_node("fake_controller")
+pub = node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
+torque = float(sys.argv[1])
+with open(sys.argv[2], "w", buffering=1) as stamps:
+    for _ in range(30000):          # bounded: at most 60 s
+        stamps.write(f"{time.monotonic()}\n")
+        pub.publish(Float64(data=torque))
+        time.sleep(0.002)
+"""
+
+
+def test_estop_latches_and_reset_restores(rig):
+    node, log = rig["node"], rig["log"]
+    node.command_for(0.2, 0.3)
+    assert node.call_trigger("estop").success
+    t_stop = time.monotonic()
+    node.command_for(0.2, 0.5)
+    during = [c for c in commands(log) if c["t"] > t_stop + 0.01]
+    assert during and all(c["torque"] == 0.0 and not c["enabled"] for c in during)
+    assert node.diag_message.startswith("e-stop") or wait_for(
+        lambda: node.diag_message.startswith("e-stop"), 3, "e-stop diagnostic")
+    reply = node.call_trigger("reset_estop")
+    assert reply.success and "new torque command" in reply.message
+    t_reset = time.monotonic()
+    node.command_for(0.2, 0.3)
+    # Torque flows again (not necessarily 0.2 every time: the link may swing past the soft limit).
+    assert any(t != 0.0 for _, t in enabled_torques(log, t_reset))
+
+
+def test_sigterm_leaves_zero_torque(rig):
+    node, log = rig["node"], rig["log"]
+    node.command_for(0.5, 0.3)
+    # Torque was flowing just before the signal (the link may still swing beyond the soft
+    # limit from the earlier tests, so not every command is 0.5: any non-zero one will do).
+    assert any(t != 0.0 for _, t in enabled_torques(log, time.monotonic() - 0.3))
+    stop(rig["bridge"], signal.SIGTERM)
+    assert rig["bridge"].returncode == 0
+    time.sleep(0.1)
+    last = commands(log)[-1]
+    assert last["torque"] == 0.0 and not last["enabled"]
+
+
+def test_packet_faults_counted_and_sigint_zeroes(tmp_path):
+    log = tmp_path / "emulator.jsonl"
+    emu, port = start_emulator(log, "--drop-every", "50", "--duplicate-every", "70",
+                               "--reorder-every", "90", "--corrupt-every", "110")
+    bridge = start_bridge(port, tmp_path / "bridge.out")
+    node = BridgeTestNode("hw_test_faults")
+    try:
+        wait_for(lambda: node.joint_states, STARTUP_TIMEOUT_S, "joint_states")
+        node.command_for(0.1, 2.0)
+        wait_for(lambda: node.diag_value("driver.malformed") > 0, 5, "diagnostics with counters")
+        for key in ("driver.lost", "driver.late", "driver.duplicated", "driver.malformed"):
+            assert node.diag_value(key) > 0, key
+        n = len(node.joint_states)
+        time.sleep(0.5)
+        # A loaded machine may deliver far fewer than 500 samples in 0.5 s to a Python subscriber;
+        # the point is that samples keep coming after the faults.
+        assert len(node.joint_states) > n + 20, "the bridge stopped publishing"
+        assert stop(bridge, signal.SIGINT) == 0
+        time.sleep(0.1)
+        last = commands(log)[-1]
+        assert last["torque"] == 0.0 and not last["enabled"]
+    finally:
+        node.close()
+        stop(bridge)
+        stop(emu)
+
+
+def test_device_not_answering_zero_torque_and_recovery(tmp_path):
+    log = tmp_path / "emulator.jsonl"
+    emu, port = start_emulator(log, "--silence-after", "4.0", "--silence-for", "1.5")
+    bridge = start_bridge(port, tmp_path / "bridge.out")
+    node = BridgeTestNode("hw_test_silent")
+    try:
+        wait_for(lambda: node.joint_states, STARTUP_TIMEOUT_S, "joint_states")
+        ready = next(e for e in read_log(log) if e["event"] == "ready")["t"]
+        # Command through the silence (the emulator starts it 4 s after its start).
+        wait_for(lambda: time.monotonic() > ready + 4.6, 20, "silence")
+        node.command_for(0.3, 0.3)
+        assert wait_for(lambda: node.diag_level == 2 and "not answering" in node.diag_message,
+                        5, "an ERROR diagnostic saying the device is not answering")
+        silent = [c for c in commands(log) if ready + 4.3 < c["t"] < ready + 5.4]
+        assert silent and all(c["torque"] == 0.0 for c in silent)
+        assert bridge.poll() is None, "the bridge must keep running"
+        wait_for(lambda: time.monotonic() > ready + 5.8, 20, "end of silence")
+        node.command_for(0.3, 0.5)
+        assert any(abs(c["torque"] - 0.3) < 1e-6 for c in commands(log) if c["t"] > ready + 5.6)
+        wait_for(lambda: node.diag_level == 0, 5, "diagnostics OK again")
+    finally:
+        node.close()
+        stop(bridge)
+        stop(emu)
+
+
+def test_no_device_at_all_is_an_error_not_a_crash_loop(tmp_path):
+    # A port nobody listens on (bound, then closed; loopback only).
+    import socket
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    bridge = start_bridge(port, tmp_path / "bridge.out")
+    node = BridgeTestNode("hw_test_nodevice")
+    try:
+        wait_for(lambda: node.diag_level == 2, STARTUP_TIMEOUT_S, "an ERROR diagnostic")
+        assert "not answering" in node.diag_message
+        time.sleep(1.0)
+        assert bridge.poll() is None
+        assert node.diag_value("driver_errors") >= 1
+    finally:
+        node.close()
+        assert stop(bridge) == 0

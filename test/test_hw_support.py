@@ -1,0 +1,155 @@
+"""Helpers (no tests) for the hardware-bridge tests: start the UDP emulator and the bridge as real processes
+on loopback, and a test-side rclpy node that commands torque and watches topics and diagnostics.
+"""
+from __future__ import annotations
+
+import json
+import os
+import select
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+BIN = Path(sys.executable).parent
+STARTUP_TIMEOUT_S = 30.0   # rclpy + model start-up on a loaded 2-core machine takes seconds
+
+
+def start_emulator(log_path: Path, *extra: str) -> tuple[subprocess.Popen, int]:
+    """Start `udp_emulator --port 0` on 127.0.0.1; return the process and its port."""
+    proc = subprocess.Popen([str(BIN / "udp_emulator"), "--bind", "127.0.0.1", "--port", "0",
+                             "--log", str(log_path), *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + STARTUP_TIMEOUT_S
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([proc.stdout], [], [], 0.5)
+        if ready:
+            line = proc.stdout.readline()
+            if "listening on" in line:
+                return proc, int(line.rsplit(":", 1)[1])
+            if not line and proc.poll() is not None:
+                break
+    stop(proc)
+    raise RuntimeError("udp_emulator did not start")
+
+
+def start_bridge(port: int, out_path: Path, **params) -> subprocess.Popen:
+    args = [str(BIN / "hw_bridge_node"), "--ros-args", "-p", f"udp.device_port:={port}"]
+    for name, value in params.items():
+        args += ["-p", f"{name}:={value!r}" if isinstance(value, float) else f"{name}:={value}"]
+    return subprocess.Popen(args, stdout=open(out_path, "w"), stderr=subprocess.STDOUT)
+
+
+def stop(proc: subprocess.Popen, sig=signal.SIGINT, timeout=10.0) -> int:
+    """Signal a process we started and wait for it (SIGKILL only as a last resort)."""
+    if proc.poll() is None:
+        proc.send_signal(sig)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+    return proc.returncode
+
+
+def read_log(path: Path) -> list[dict]:
+    events = []
+    for line in Path(path).read_text().splitlines():
+        try:
+            events.append(json.loads(line))
+        except json.JSONDecodeError:
+            pass   # the line being written right now
+    return events
+
+
+def commands(path: Path) -> list[dict]:
+    """Every command packet the emulator accepted, in arrival order."""
+    return [e for e in read_log(path) if e["event"] == "command"]
+
+
+def wait_for(predicate, timeout: float, what: str, poll: float = 0.02):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(poll)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+class BridgeTestNode:
+    """A test-side node on its own context and executor thread."""
+
+    def __init__(self, name="hw_test"):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.executors import SingleThreadedExecutor
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64
+
+        from flexlink_ros import qos, topics
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node(name, context=self.context)
+        self.pub = self.node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
+        self.joint_states = []
+        self.diag = {}
+        self.diag_level = None
+        self.diag_message = ""
+        self._lock = threading.Lock()
+        self.node.create_subscription(JointState, topics.JOINT_STATES, self._on_js, qos.SAMPLES)
+        self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, qos.DIAGNOSTICS)
+        self._Float64 = Float64
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._running = True
+        self._thread.start()
+
+    def _spin(self):
+        while self._running and self.context.ok():
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def _on_js(self, msg):
+        with self._lock:
+            self.joint_states.append((time.monotonic(), msg.position[0], msg.effort[0]))
+
+    def _on_diag(self, msg):
+        for status in msg.status:
+            if "hw_bridge_node" in status.name:
+                with self._lock:
+                    self.diag = {kv.key: kv.value for kv in status.values}
+                    self.diag_level = status.level[0] if isinstance(status.level, bytes) else status.level
+                    self.diag_message = status.message
+
+    def publish(self, torque: float):
+        self.pub.publish(self._Float64(data=float(torque)))
+
+    def command_for(self, torque: float, seconds: float, rate_hz: float = 500.0):
+        """Publish a constant torque for `seconds` (bounded loop)."""
+        n = max(1, int(seconds * rate_hz))
+        for _ in range(n):
+            self.publish(torque)
+            time.sleep(1.0 / rate_hz)
+
+    def call_trigger(self, service: str, timeout: float = 10.0):
+        from std_srvs.srv import Trigger
+        client = self.node.create_client(Trigger, service)
+        assert client.wait_for_service(timeout_sec=timeout), f"service {service} not available"
+        future = client.call_async(Trigger.Request())
+        wait_for(future.done, timeout, f"{service} response")
+        return future.result()
+
+    def diag_value(self, key: str) -> float:
+        with self._lock:
+            return float(self.diag.get(key, "nan"))
+
+    def close(self):
+        import rclpy
+        self._running = False
+        self._thread.join(2.0)
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)

@@ -1,0 +1,93 @@
+"""Steady-state Kalman observer and EKF, fed only by encoder angle and applied torque."""
+import math
+
+import numpy as np
+import pytest
+
+from flexlink_control.ekf import ExtendedKalmanFilter
+from flexlink_control.kalman import KalmanObserver
+from flexlink_control.kalman_settings import KalmanSettings
+from flexlink_model import FlexibleLinkModel, LinkParameters
+from flexlink_sim import RigConfig, SimulatedRig
+
+
+@pytest.fixture(scope="module")
+def model():
+    return FlexibleLinkModel(LinkParameters())
+
+
+def _run_open_loop(model, observer, seconds=2.0):
+    """Torque pulses around the hold torque on the noisy rig; returns true and estimated strain."""
+    rig = SimulatedRig(model, RigConfig(seed=3))
+    s = rig.reset(0.0)
+    eq = model.equilibrium(0.0)
+    observer.reset(eq.x)
+    true, est = [], []
+    for k in range(int(seconds / 1e-3)):
+        observer.update(s.position, s.effort)
+        true.append(s.true_strain)
+        est.append(observer.strain_estimate())
+        torque = eq.torque + (1.0 if (k // 150) % 2 == 0 and k < 900 else 0.0)
+        s = rig.step(torque)
+    return np.array(true), np.array(est)
+
+
+def test_gain_gives_a_stable_error_dynamics(model):
+    obs = KalmanObserver(model.linearize(0.0).discretize(1e-3), KalmanSettings())
+    F, H = obs._F, obs._H
+    rho = np.abs(np.linalg.eigvals(F - np.outer(obs.gain, H @ F))).max()
+    assert rho < 1.0
+
+
+@pytest.mark.parametrize("disturbance", [False, True])
+def test_estimated_strain_follows_true_strain(model, disturbance):
+    obs = KalmanObserver(model.linearize(0.0).discretize(1e-3), KalmanSettings(disturbance=disturbance))
+    true, est = _run_open_loop(model, obs)
+    dev = true - true.mean()
+    rel = np.sqrt(np.mean((est - true) ** 2)) / np.sqrt(np.mean(dev ** 2))
+    # Encoder-only estimation of a 16 Hz bending mode: 20 % relative RMS is what the paper's
+    # Fig. 7/8 show as "good accuracy"; we measure about 5-10 % here.
+    assert rel < 0.2, rel
+
+
+def test_disturbance_state_removes_a_torque_offset(model):
+    """A constant 0.3 N m torque the observer is not told about: with the offset state the
+    angle estimate converges to the true angle, and the offset is estimated."""
+    dlin = model.linearize(0.0).discretize(1e-3)
+    obs = KalmanObserver(dlin, KalmanSettings(disturbance=True))
+    rig = SimulatedRig(model, RigConfig(seed=1, strain_noise=False))
+    s = rig.reset(0.0)
+    obs.reset(model.equilibrium(0.0).x)
+    for _ in range(8000):
+        xh = obs.update(s.position, s.effort)
+        s = rig.step(0.3)  # the observer will be told 0.0 below
+        s = type(s)(**{**s.__dict__, "effort": 0.0})
+    assert xh[-1] == pytest.approx(0.3, rel=0.05)  # 5 %: random-walk noise on d
+    assert abs(xh[model.q_index] - s.true_state[model.q_index]) < math.radians(0.05)
+
+
+def test_bad_inputs_raise_and_leave_the_estimate_unchanged(model):
+    obs = KalmanObserver(model.linearize(0.0).discretize(1e-3))
+    before = obs.update(0.0, 0.0)
+    with pytest.raises(ValueError, match="finite"):
+        obs.update(float("nan"), 0.0)
+    np.testing.assert_array_equal(obs.state, before)
+    with pytest.raises(ValueError, match="x0"):
+        obs.reset(np.zeros(3))
+    with pytest.raises(ValueError, match="measurement_noise_pole"):
+        KalmanSettings(measurement_noise_pole=1.0)
+
+
+def test_coloured_measurement_noise_option_builds_a_stable_observer(model):
+    s = KalmanSettings(measurement_noise_pole=0.9, measurement_noise_colour_std=5e-5)
+    obs = KalmanObserver(model.linearize(0.0).discretize(1e-3), s)
+    assert obs.state_labels[-1] == "measurement_noise"
+    F, H = obs._F, obs._H
+    assert np.abs(np.linalg.eigvals(F - np.outer(obs.gain, H @ F))).max() < 1.0
+
+
+def test_ekf_estimated_strain_follows_true_strain(model):
+    ekf = ExtendedKalmanFilter(model, 1e-3, KalmanSettings())
+    true, est = _run_open_loop(model, ekf, seconds=1.5)
+    rel = np.sqrt(np.mean((est - true) ** 2)) / np.sqrt(np.mean((true - true.mean()) ** 2))
+    assert rel < 0.2, rel  # same bound as the steady-state observer

@@ -1,0 +1,166 @@
+"""IncrementalMPC on the real linearised link model (and the nonlinear plant)."""
+import math
+
+import numpy as np
+import pytest
+
+from flexlink_control.mpc import IncrementalMPC, linear_output_reference
+from flexlink_control.mpc_settings import MPCSettings
+from flexlink_control.plant_matrices import plant_matrices
+from flexlink_model import FlexibleLinkModel, LinkParameters
+
+
+@pytest.fixture(scope="module")
+def model():
+    return FlexibleLinkModel(LinkParameters())
+
+
+@pytest.fixture(scope="module")
+def dlin(model):
+    return model.linearize(0.0).discretize(1e-3)
+
+
+def _simulate_linear(dlin, mpc, x0, q_ref, steps):
+    """Run the MPC on the linear model itself (deviation dynamics), full state known."""
+    p = plant_matrices(dlin)
+    x = np.array(x0, dtype=float)
+    out = []
+    for _ in range(steps):
+        r = mpc.step(x, q_ref)
+        out.append(r)
+        x = p.x_e + p.A @ (x - p.x_e) + p.B * (r.torque - p.z_e)
+    return x, out
+
+
+def test_prediction_matrices_match_a_direct_simulation(dlin):
+    s = MPCSettings(prediction_horizon=30, control_horizon=4)
+    mpc = IncrementalMPC(dlin, s)
+    p = plant_matrices(dlin)
+    rng = np.random.default_rng(1)
+    dx = rng.normal(size=p.n) * 1e-3
+    y0 = np.array([1e-3, 0.1])
+    dZ = rng.normal(size=4)
+    # Direct recursion of eq. (8): dx(k+1) = A dx(k) + B dz(k), y(k+1) = y(k) + C dx(k+1).
+    y, d = y0.copy(), dx.copy()
+    ys = []
+    for j in range(30):
+        d = p.A @ d + p.B * (dZ[j] if j < 4 else 0.0)
+        y = y + p.C @ d
+        ys.append(y.copy())
+    pred = mpc.Gamma @ np.concatenate([dx, y0]) + mpc.Phi @ dZ
+    np.testing.assert_allclose(pred, np.concatenate(ys), rtol=1e-9, atol=1e-12)
+
+
+def test_unconstrained_closed_form_equals_qp_when_no_bound_is_active(dlin):
+    # Tiny reference change: nothing saturates, so OSQP's answer is the closed form (to its tolerance).
+    mpc = IncrementalMPC(dlin, MPCSettings())
+    p = plant_matrices(dlin)
+    mpc.reset(p.z_e)
+    r = mpc.step(p.x_e, 1e-4)
+    assert r.status == "solved" and r.diagnostics["active_rate"] == 0
+    xi = np.concatenate([np.zeros(p.n), p.y_e])
+    dz = mpc.unconstrained_move(xi, linear_output_reference(p, 1e-4))
+    # eps 1e-5 relative on a gradient of this size: agreement to 1 % of the move is ample.
+    assert r.torque - p.z_e == pytest.approx(dz, rel=1e-2)
+
+
+def test_reaches_set_point_without_steady_state_error_on_the_linear_model(dlin):
+    mpc = IncrementalMPC(dlin, MPCSettings())
+    p = plant_matrices(dlin)
+    mpc.reset(p.z_e)
+    x, _ = _simulate_linear(dlin, mpc, p.x_e, math.radians(5), 3000)
+    q = p.y_e[1] + p.q_row @ (x - p.x_e)
+    # Incremental form + equilibrium reference: exact in the linear world (1e-6 deg is numerics).
+    assert abs(math.degrees(q) - 5.0) < 1e-4
+
+
+def test_all_constraints_active_never_exceed_torque_or_rate_bounds(dlin):
+    # Tight limits so that torque, rate and output bounds are all hit on a 20 deg move.
+    s = MPCSettings(torque_min=-3.0, torque_max=3.0, torque_rate_min=-0.05, torque_rate_max=0.05,
+                    output_min=(-0.002, -0.3), output_max=(0.002, 0.3))
+    mpc = IncrementalMPC(dlin, s)
+    p = plant_matrices(dlin)
+    mpc.reset(p.z_e)
+    _, results = _simulate_linear(dlin, mpc, p.x_e, math.radians(20), 1500)
+    torque = np.array([r.torque for r in results])
+    rate = np.diff(np.concatenate([[p.z_e], torque]))
+    assert np.all(torque <= 3.0 + 1e-12) and np.all(torque >= -3.0 - 1e-12)
+    assert np.all(np.abs(rate) <= 0.05 + 1e-12)
+    assert max(r.diagnostics.get("active_rate", 0) for r in results) > 0
+    assert max(r.diagnostics.get("active_torque", 0) for r in results) > 0
+    assert max(r.diagnostics.get("max_slack", 0.0) for r in results) > 0  # output bound was soft-violated
+
+
+def test_infeasible_setup_follows_the_failure_policy_without_raising(dlin):
+    # Previous torque 9 N m above the bound with a rate limit of 0.1 N m per sample: no move
+    # sequence satisfies both, so the first QP has no solution.
+    s = MPCSettings(torque_min=-1.0, torque_max=1.0, torque_rate_min=-0.1, torque_rate_max=0.1)
+    mpc = IncrementalMPC(dlin, s)
+    p = plant_matrices(dlin)
+    mpc.reset(10.0)
+    r = mpc.step(p.x_e, 0.0)
+    assert r.diagnostics["qp_status"] != "solved"
+    # No plan yet -> hold, and the actuator bound wins over the rate bound.
+    assert r.status == "hold" and r.torque == 1.0
+    # From inside the bounds the problem is feasible again and the MPC takes over (the solver may
+    # need a step or two to recover from the infeasible iterate it is warm-started from).
+    later = [mpc.step(p.x_e, 0.0) for _ in range(5)]
+    assert "solved" in [x.status for x in later]
+    assert all(-1.0 <= x.torque <= 1.0 for x in later)
+
+
+def test_repeated_solver_failures_end_in_the_safe_fallback(dlin):
+    # A one-iteration budget with tight tolerances: OSQP never converges (max_iter_reached).
+    s = MPCSettings(solver_max_iter=1, solver_eps_abs=1e-9, solver_eps_rel=1e-9, fallback_after_failures=3)
+    mpc = IncrementalMPC(dlin, s)
+    p = plant_matrices(dlin)
+    mpc.reset(p.z_e)
+    statuses, torques = [], [p.z_e]
+    for _ in range(6):
+        r = mpc.step(p.x_e, math.radians(10))
+        statuses.append(r.status)
+        torques.append(r.torque)
+        assert r.diagnostics["qp_status"] == "max_iter_reached"
+    assert statuses == ["hold", "hold", "fallback", "fallback", "fallback", "fallback"]
+    rate = np.diff(torques)
+    assert np.all(np.abs(rate) <= 0.5 + 1e-12) and np.all(np.abs(torques) <= 10.0)
+    assert rate[2] > 0  # the fallback law moves toward the +10 deg set-point
+
+
+def test_previous_plan_is_used_when_the_solver_fails_after_a_success(dlin):
+    s = MPCSettings(fallback_after_failures=4)
+    mpc = IncrementalMPC(dlin, s)
+    p = plant_matrices(dlin)
+    mpc.reset(p.z_e)
+    first = mpc.step(p.x_e, math.radians(2))
+    assert first.status == "solved"
+    plan = mpc._plan.copy()
+    z = first.torque
+    r = mpc.step(np.full(p.n, np.nan), math.radians(2))  # a NaN estimate is a failure, not a crash
+    assert r.status == "previous_plan" and r.diagnostics["qp_status"] == "invalid_input"
+    assert r.torque == pytest.approx(np.clip(z + np.clip(plan[1], -0.5, 0.5), -10, 10))
+
+
+def test_mpc_on_nonlinear_plant_holds_large_move_without_error(model, dlin):
+    """Full-state MPC on the nonlinear model: the gravity-equilibrium reference removes the offset."""
+    from flexlink_model.integrator import FixedStepIntegrator
+
+    ref = lambda q: model.outputs(model.equilibrium(q).x)
+    mpc = IncrementalMPC(dlin, MPCSettings(), reference=ref)
+    eq0 = model.equilibrium(math.radians(15))
+    x = eq0.x.copy()
+    mpc.reset(eq0.torque)
+    integ = FixedStepIntegrator(model, 1e-3)
+    for _ in range(3000):
+        x = integ.step(x, mpc.step(x, math.radians(-10)).torque)
+    # Linear model at 0 deg, plant at -10 deg: the increments still converge; 1e-3 deg margin.
+    assert abs(math.degrees(x[model.q_index]) + 10.0) < 1e-3
+
+
+def test_bad_model_shape_is_reported():
+    from types import SimpleNamespace
+
+    bad = SimpleNamespace(A=np.eye(3), B=np.ones(2), C=np.zeros((2, 3)), x_e=np.zeros(3), z_e=0.0,
+                          y_e=np.zeros(2))
+    with pytest.raises(ValueError, match="B must have shape"):
+        IncrementalMPC(bad, MPCSettings(prediction_horizon=10, control_horizon=2, output_constraint_stride=5))

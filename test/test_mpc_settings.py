@@ -1,0 +1,43 @@
+"""MPCSettings: Table II presets load, bad values raise errors that name the field."""
+import pytest
+
+from flexlink_control.mpc_settings import MPCSettings
+from flexlink_sim.scenarios import config_path
+
+
+def test_table_ii_presets_load_with_the_paper_values():
+    t1 = MPCSettings.from_yaml(config_path("mpc_test1"))
+    t2 = MPCSettings.from_yaml(config_path("mpc_test2"))
+    # y = [u_mid, q]: paper's Q(2,2) (vibration) first, Q(1,1) (angle) second.
+    assert (t1.prediction_horizon, t1.control_horizon, t1.q_weights, t1.r_weight) == (400, 10, (3000.0, 300.0), 1.0)
+    assert (t2.prediction_horizon, t2.control_horizon, t2.q_weights, t2.r_weight) == (500, 10, (4000.0, 200.0), 1.0)
+
+
+def test_round_trip_through_dict():
+    s = MPCSettings(prediction_horizon=50, control_horizon=5)
+    assert MPCSettings.from_dict(s.to_dict()) == s
+
+
+@pytest.mark.parametrize("changes, field", [
+    ({"control_horizon": 401}, "control_horizon"),          # Hc > Hp
+    ({"control_horizon": 0}, "control_horizon"),            # Hc < 1
+    ({"q_weights": [-1.0, 300.0]}, "q_weights"),
+    ({"r_weight": -1.0}, "r_weight"),
+    ({"torque_min": 5.0, "torque_max": 1.0}, "torque_min"),
+    ({"output_min": [0.1, 0.0], "output_max": [0.0, 0.1]}, "output_min"),
+    ({"q_weights": [1.0]}, "q_weights"),
+    ({"prediction_horizon": 10.5}, "prediction_horizon"),
+    ({"slack_weight_linear": -1.0}, "slack_weight_linear"),
+    ({"torque_rate_min": 0.1}, "torque_rate_min"),
+])
+def test_invalid_values_name_the_field(changes, field):
+    with pytest.raises(ValueError, match=field):
+        MPCSettings.from_dict(changes)
+
+
+def test_unknown_key_is_rejected_with_the_allowed_list(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("prediction_horizon: 100\nHp: 400\n")
+    with pytest.raises(ValueError, match=r"unknown key\(s\) \['Hp'\].*allowed") as info:
+        MPCSettings.from_yaml(path)
+    assert str(path) in str(info.value)

@@ -1,0 +1,344 @@
+"""The algorithm nodes (sim, estimator, MPC, LQ) as real processes over the real middleware:
+bad parameters and bad messages are rejected with clear messages, counted, never acted on, and
+the nodes keep running.
+
+Every node here is started as its console script in its own process; the test talks to it from
+an rclpy node in the test process (:class:`ros_process.RosProbe`). Timeouts only bound how long
+a failing test hangs (start-up takes 1-2 s, more on a loaded machine); nothing is timed.
+"""
+from __future__ import annotations
+
+import math
+import textwrap
+
+import numpy as np
+import pytest
+
+from ros_process import NodeProcess, RosProbe
+
+pytestmark = pytest.mark.ros
+
+START_TIMEOUT_S = 60.0   # generous: two cores shared with other test sessions
+
+
+# ----------------------------------------------------------------------------- helpers
+def _diagnostics_listener(probe: RosProbe, node_name: str) -> dict:
+    """Subscribe to ``diagnostics``; the returned dict always holds the latest key/values of
+    ``node_name`` (its DiagnosticStatus name is the fully qualified node name)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from flexlink_ros import qos, topics
+
+    latest: dict = {}
+
+    def on_diagnostics(msg):
+        for status in msg.status:
+            if status.name.rstrip("/").endswith(node_name):
+                latest.clear()
+                latest.update({kv.key: kv.value for kv in status.values})
+                latest["_message"] = status.message
+
+    probe.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diagnostics,
+                                   qos.DIAGNOSTICS)
+    return latest
+
+
+def _count(diag: dict, key: str) -> int:
+    return int(diag.get(key, "0"))
+
+
+def _joint_state(stamp_s: float, name="hub", position=(0.1,), velocity=(0.0,), effort=(0.5,)):
+    from builtin_interfaces.msg import Time
+    from sensor_msgs.msg import JointState
+    msg = JointState()
+    ns = int(round(stamp_s * 1e9))
+    msg.header.stamp = Time(sec=ns // 10**9, nanosec=ns % 10**9)
+    msg.name = [name] if isinstance(name, str) else list(name)
+    msg.position, msg.velocity, msg.effort = list(position), list(velocity), list(effort)
+    return msg
+
+
+def _start_all(commands):
+    """Start several node processes at once (their start-ups overlap)."""
+    return [NodeProcess(c) for c in commands]
+
+
+# ----------------------------------------------------------------------------- parameters
+def test_bad_parameters_at_startup_exit_with_a_clear_message(tmp_path):
+    """Out-of-range values, wrong types and unknown choices, from the command line and from a
+    params file: the node does not start (exit code 2, nothing was built, no torque) and says
+    which parameter, the value and what is allowed."""
+    params_file = tmp_path / "bad.yaml"
+    params_file.write_text(textwrap.dedent("""\
+        mpc_node:
+          ros__parameters:
+            control_period: 1      # an integer where a double is required
+        """))
+    cases = [
+        (["sim_node", "--ros-args", "-p", "control_period:=5.0"],
+         ["'control_period'", "5.0", "out of range", "[0.0001, 0.1]"]),
+        (["sim_node", "--ros-args", "-p", "watchdog_timeout:=-1.0"],
+         ["'watchdog_timeout'", "out of range", "[0.001, 10.0]"]),
+        (["sim_node", "--ros-args", "-p", "lockstep:=3"],
+         ["'lockstep'", "wrong type", "bool"]),
+        (["estimator_node", "--ros-args", "-p", "estimator_type:=kalman"],
+         ["'estimator_type'", "'kalman'", "'steady'", "'ekf'"]),
+        (["mpc_node", "--ros-args", "--params-file", str(params_file)],
+         ["'control_period'", "wrong type", "double"]),
+        (["lq_node", "--ros-args", "-p", "settings_file:=/nonexistent/lq.yaml"],
+         ["/nonexistent/lq.yaml"]),
+    ]
+    procs = _start_all([c for c, _ in cases])
+    try:
+        for proc, (command, expected) in zip(procs, cases):
+            rc = proc.wait(START_TIMEOUT_S)
+            out = proc.output
+            assert rc == 2, f"{command}: exit code {rc}, expected 2 (configuration error)\n{out}"
+            for text in expected:
+                assert text in out, f"{command}: {text!r} missing from the message:\n{out}"
+    finally:
+        for proc in procs:
+            if proc.proc.poll() is None:
+                proc.stop()
+
+
+def test_bad_parameters_at_run_time_are_refused_and_the_node_keeps_running():
+    """Through rclpy's parameter service client: an out-of-range value, a wrong type and a
+    read-only parameter are refused with a reason naming the parameter and the allowed range;
+    a good value is taken; the simulator keeps publishing samples throughout."""
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+    from sensor_msgs.msg import JointState
+
+    from flexlink_ros import qos, topics
+
+    with NodeProcess(["sim_node"]) as sim, RosProbe("param_probe") as probe:
+        samples = []
+        probe.node.create_subscription(JointState, topics.JOINT_STATES, samples.append,
+                                       qos.SAMPLES)
+        assert probe.spin_until(lambda: len(samples) > 10, START_TIMEOUT_S), sim.output
+        client = AsyncParameterClient(probe.node, "sim_node")
+        assert client.wait_for_services(timeout_sec=START_TIMEOUT_S)
+
+        def set_one(name, value):
+            future = client.set_parameters([Parameter(name, value=value)])
+            assert probe.spin_until(future.done, START_TIMEOUT_S)
+            return future.result().results[0]
+
+        out_of_range = set_one("watchdog_timeout", -1.0)
+        assert not out_of_range.successful
+        # rclpy's own descriptor check answers first ("Parameter watchdog_timeout out of range
+        # Min: 0.001, Max: 10.0, value: -1.0"): it names the parameter, the value and the range.
+        for text in ("watchdog_timeout", "0.001", "10.0", "-1.0"):
+            assert text in out_of_range.reason, out_of_range.reason
+
+        wrong_type = set_one("watchdog_timeout", "fast")
+        assert not wrong_type.successful
+        # rclpy's type check runs before any on-set callback and answers "Wrong parameter type,
+        # expected 'Type.DOUBLE' got 'Type.STRING'" (the parameter is the one that was set; the
+        # message does not repeat its name).
+        assert "DOUBLE" in wrong_type.reason and "STRING" in wrong_type.reason, wrong_type.reason
+
+        read_only = set_one("control_period", 2e-3)
+        assert not read_only.successful, "control_period is fixed at start-up"
+        assert "control_period" in read_only.reason or "read-only" in read_only.reason.lower(), \
+            read_only.reason
+
+        good = set_one("watchdog_timeout", 0.2)
+        assert good.successful, good.reason
+        future = client.get_parameters(["watchdog_timeout", "control_period"])
+        assert probe.spin_until(future.done, START_TIMEOUT_S)
+        values = [v.double_value for v in future.result().values]
+        assert values == [0.2, 1e-3]     # the refused sets changed nothing
+
+        before = len(samples)
+        assert probe.spin_until(lambda: len(samples) > before + 10, START_TIMEOUT_S)
+        assert sim.proc.poll() is None, "the simulator must keep running\n" + sim.output
+
+
+# ----------------------------------------------------------------------------- bad messages
+def test_sim_lockstep_rejects_bad_commands_and_never_steps_on_them():
+    """In lock-step mode every simulated step is caused by exactly one valid command, so a NaN
+    or Inf command that were acted on would show up as a new sample. The test plays the
+    controller: after sample 0 it sends NaN and Inf (no step may follow; the sample is only
+    re-published with its own stamp after ``lockstep_timeout``), then a valid 2 N m command,
+    which must produce sample 1 with effort 2 N m. The rejections are seen on diagnostics."""
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+
+    from flexlink_ros import qos, topics
+
+    with NodeProcess(["sim_node", "--ros-args", "-p", "lockstep:=true",
+                      "-p", "lockstep_timeout:=0.2"]) as sim, RosProbe("lockstep_probe") as probe:
+        samples = []
+        probe.node.create_subscription(JointState, topics.JOINT_STATES, samples.append,
+                                       qos.SAMPLES)
+        diag = _diagnostics_listener(probe, "sim_node")
+        command = probe.node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
+        assert probe.spin_until(lambda: samples, START_TIMEOUT_S), sim.output
+
+        def stamp(msg):
+            return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+
+        assert stamp(samples[0]) == 0.0
+        for bad in (math.nan, math.inf, -math.inf):
+            command.publish(Float64(data=bad))
+        # Longer than the re-publish timeout (0.2 s): re-publications of sample 0 arrive, no step.
+        probe.spin_for(1.0)
+        assert all(stamp(m) == 0.0 for m in samples), \
+            f"the simulator stepped on a rejected command: stamps {[stamp(m) for m in samples]}"
+        assert len(samples) >= 2, "sample 0 should have been re-published after lockstep_timeout"
+
+        command.publish(Float64(data=2.0))
+        assert probe.spin_until(lambda: stamp(samples[-1]) > 0.0, START_TIMEOUT_S), sim.output
+        assert stamp(samples[-1]) == pytest.approx(1e-3, abs=1e-9)
+        assert samples[-1].effort[0] == 2.0       # the valid command, applied as sent
+        assert probe.spin_until(lambda: _count(diag, "rejected.non_finite") == 3
+                                and _count(diag, "commands") == 1, START_TIMEOUT_S), diag
+        assert _count(diag, "lockstep_republished") >= 1, diag
+        assert sim.proc.poll() is None, sim.output
+
+
+def test_sim_realtime_watchdog_zeroes_torque_and_bad_commands_are_not_applied():
+    """Real-time mode: a steady 1.5 N m command is applied; NaN/Inf in between are rejected and
+    counted and never show in the applied torque (``effort``); when the commands stop, the
+    watchdog zeroes the torque."""
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+
+    from flexlink_ros import qos, topics
+
+    with NodeProcess(["sim_node", "--ros-args", "-p", "watchdog_timeout:=0.3"]) as sim, \
+            RosProbe("watchdog_probe") as probe:
+        efforts = []
+        probe.node.create_subscription(JointState, topics.JOINT_STATES,
+                                       lambda m: efforts.append(m.effort[0]), qos.SAMPLES)
+        diag = _diagnostics_listener(probe, "sim_node")
+        command = probe.node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
+        assert probe.spin_until(lambda: efforts, START_TIMEOUT_S), sim.output
+        assert probe.wait_for_subscribers(command)
+        n_bad = 0
+        for i in range(60):                       # ~0.6 s of 1.5 N m with bad values mixed in
+            command.publish(Float64(data=1.5))
+            if i % 10 == 5:
+                command.publish(Float64(data=math.nan if i % 20 == 5 else math.inf))
+                n_bad += 1
+            probe.spin_for(0.01)
+        assert probe.spin_until(lambda: efforts[-1] == 1.5, 5.0), efforts[-20:]
+        applied = np.asarray(efforts)
+        assert np.all(np.isfinite(applied))
+        assert set(np.unique(applied[applied != 0.0])) <= {1.5, float(applied[0])}, \
+            "only the initial holding torque, zero and the valid command may ever be applied"
+        n_before_stop = len(efforts)
+        # Stop commanding: within the watchdog timeout (0.3 s) the torque must go to zero.
+        assert probe.spin_until(lambda: efforts[-1] == 0.0, START_TIMEOUT_S), efforts[-10:]
+        assert len(efforts) > n_before_stop
+        assert probe.spin_until(lambda: _count(diag, "rejected.non_finite") == n_bad
+                                and diag.get("watchdog_tripped") == "True", START_TIMEOUT_S), diag
+        assert sim.proc.poll() is None, sim.output
+
+
+def test_estimator_rejects_malformed_samples_and_answers_duplicates_without_updating():
+    """Wrong joint name, sizes that do not match the names, NaN position: rejected, counted,
+    no estimate published. A good sample gives one estimate with its stamp; the same stamp
+    again re-sends that estimate unchanged (lock-step re-publication); an older stamp is
+    rejected as out of order."""
+    from std_msgs.msg import Float64MultiArray
+    from sensor_msgs.msg import JointState
+
+    from flexlink_ros import qos, state_msg, topics
+
+    with NodeProcess(["estimator_node"]) as est, RosProbe("estimator_probe") as probe:
+        estimates = []
+        probe.node.create_subscription(Float64MultiArray, topics.ESTIMATED_STATE,
+                                       estimates.append, qos.ESTIMATE)
+        diag = _diagnostics_listener(probe, "estimator_node")
+        samples = probe.node.create_publisher(JointState, topics.JOINT_STATES, qos.SAMPLES)
+        assert probe.wait_for_subscribers(samples, timeout=START_TIMEOUT_S), est.output
+        assert est.wait_for_output("ready", START_TIMEOUT_S), est.output
+
+        samples.publish(_joint_state(0.001, name="elbow"))
+        samples.publish(_joint_state(0.002, position=(0.1, 0.2)))
+        samples.publish(_joint_state(0.003, position=(math.nan,)))
+        assert probe.spin_until(lambda: _count(diag, "rejected") == 3, START_TIMEOUT_S), diag
+        assert _count(diag, "rejected.missing_joint") == 1
+        assert _count(diag, "rejected.wrong_size") == 1
+        assert _count(diag, "rejected.non_finite") == 1
+        assert estimates == [], "a rejected sample must not produce an estimate"
+
+        samples.publish(_joint_state(0.010, position=(0.1,)))
+        assert probe.spin_until(lambda: len(estimates) == 1, START_TIMEOUT_S)
+        first = state_msg.decode_state(estimates[0])
+        assert first.stamp == pytest.approx(0.010, abs=1e-9)
+        assert first.names[:13][-1] == "q" and first.values[12] == pytest.approx(0.1, abs=1e-3)
+
+        samples.publish(_joint_state(0.010, position=(0.3,)))   # same stamp: a re-delivery
+        assert probe.spin_until(lambda: len(estimates) == 2, START_TIMEOUT_S)
+        assert list(estimates[1].data) == list(estimates[0].data), \
+            "a re-delivered sample must not update the observer"
+        samples.publish(_joint_state(0.005, position=(0.1,)))   # older: out of order
+        assert probe.spin_until(lambda: _count(diag, "rejected.out_of_order") == 1
+                                and _count(diag, "duplicate_samples") == 1, START_TIMEOUT_S), diag
+        assert len(estimates) == 2
+        assert est.proc.poll() is None, est.output
+
+
+@pytest.mark.parametrize("controller", ["mpc_node", "lq_node"])
+def test_controller_rejects_bad_estimates_and_answers_each_sample_once(controller):
+    """Wrong-size / wrongly labelled / NaN estimates and a NaN reference are rejected and
+    counted and produce no command; a good estimate produces exactly one finite command; the
+    same stamp again produces none (at most one command per sample); an older stamp is
+    rejected as out of order."""
+    from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
+
+    from flexlink_model import FlexibleLinkModel, LinkParameters
+    from flexlink_ros import qos, state_msg, topics
+
+    model = FlexibleLinkModel(LinkParameters())
+    names = state_msg.state_names(model.n_elastic, ("torque_offset",))
+    x_rest = np.append(model.equilibrium(0.05).x, 0.0)
+
+    with NodeProcess([controller]) as ctrl, RosProbe(f"{controller}_probe") as probe:
+        commands = []
+        probe.node.create_subscription(Float64, topics.TORQUE_COMMAND,
+                                       lambda m: commands.append(m.data), qos.COMMAND)
+        diag = _diagnostics_listener(probe, controller)
+        estimate = probe.node.create_publisher(Float64MultiArray, topics.ESTIMATED_STATE,
+                                               qos.ESTIMATE)
+        reference = probe.node.create_publisher(Float64, topics.REFERENCE, qos.REFERENCE)
+        assert probe.wait_for_subscribers(estimate, timeout=START_TIMEOUT_S), ctrl.output
+        assert probe.wait_for_subscribers(reference, timeout=START_TIMEOUT_S), ctrl.output
+        assert ctrl.wait_for_output("ready", START_TIMEOUT_S), ctrl.output
+
+        # No reference yet: a good estimate gets no command (the node does not invent one).
+        estimate.publish(state_msg.encode_state(0.001, x_rest, names))
+        assert probe.spin_until(lambda: _count(diag, "waiting_for_reference") == 1,
+                                START_TIMEOUT_S), diag
+        reference.publish(Float64(data=math.nan))
+        wrong_size = state_msg.encode_state(0.002, x_rest, names)
+        wrong_size.data = list(wrong_size.data)[:-3]
+        wrong_labels = state_msg.encode_state(0.003, x_rest[::-1], names[::-1])
+        nan_state = state_msg.encode_state(0.004, x_rest, names)
+        nan_state.data = [math.nan if i == 13 else v for i, v in enumerate(nan_state.data)]
+        unlabelled = Float64MultiArray(data=[0.005] + x_rest.tolist())
+        for msg in (wrong_size, wrong_labels, nan_state, unlabelled):
+            estimate.publish(msg)
+        assert probe.spin_until(lambda: _count(diag, "rejected") == 5, START_TIMEOUT_S), diag
+        assert _count(diag, "rejected.non_finite") == 2, diag        # NaN reference + NaN state
+        assert commands == [], "a rejected message must not produce a command"
+
+        reference.publish(Float64(data=0.05))
+        probe.spin_for(0.5)                       # let the reference arrive before the estimate
+        estimate.publish(state_msg.encode_state(0.010, x_rest, names))
+        assert probe.spin_until(lambda: len(commands) == 1, START_TIMEOUT_S), ctrl.output
+        # At rest in the equilibrium of the set-point, the answer is about the holding torque.
+        assert math.isfinite(commands[0])
+        assert commands[0] == pytest.approx(model.equilibrium(0.05).torque, abs=0.5)
+        estimate.publish(state_msg.encode_state(0.010, x_rest, names))    # same stamp
+        estimate.publish(state_msg.encode_state(0.008, x_rest, names))    # older
+        assert probe.spin_until(lambda: _count(diag, "duplicate_estimates") == 1
+                                and _count(diag, "rejected.out_of_order") == 1,
+                                START_TIMEOUT_S), diag
+        probe.spin_for(0.3)
+        assert len(commands) == 1, f"one command per sample stamp, got {commands}"
+        assert ctrl.proc.poll() is None, ctrl.output

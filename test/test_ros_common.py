@@ -1,0 +1,97 @@
+"""flexlink_ros helpers that need no node process: validation, state layout, loop statistics,
+parameter specs. (Parameter handling inside real node processes: test_ros_common_params.py.)"""
+import math
+
+import numpy as np
+import pytest
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, Float64MultiArray
+
+from flexlink_ros import state_msg, validation
+from flexlink_ros.diagnostics import LoopStatistics
+from flexlink_ros.params import ParameterConfigError, ParameterSpec, check_value
+
+
+def _js(name=("hub",), position=(0.1,), velocity=(0.0,), effort=(1.5,)):
+    return JointState(name=list(name), position=list(position), velocity=list(velocity),
+                      effort=list(effort))
+
+
+def test_hub_joint_state_accepts_good_and_rejects_each_bad_kind():
+    s = validation.hub_joint_state(_js())
+    assert (s.position, s.effort) == (0.1, 1.5)
+    cases = {
+        "missing_joint": _js(name=("elbow",)),
+        "wrong_size": _js(effort=()),
+        "non_finite": _js(position=(math.nan,)),
+    }
+    counter = validation.RejectionCounter()
+    for reason, msg in cases.items():
+        assert counter.accept(validation.hub_joint_state, msg) is None
+        assert counter.counts[reason] == 1, reason
+    assert counter.total == 3
+    assert counter.accept(validation.finite_float, Float64(data=math.inf)) is None
+    assert counter.counts["non_finite"] == 2
+    assert counter.accept(validation.finite_float, Float64(data=2.0)) == 2.0
+
+
+def test_float_array_size_and_finiteness():
+    msg = Float64MultiArray(data=[1.0, 2.0, 3.0])
+    np.testing.assert_array_equal(validation.float_array(msg, 3), [1.0, 2.0, 3.0])
+    with pytest.raises(validation.MessageRejected, match="expected 4"):
+        validation.float_array(msg, 4)
+    with pytest.raises(validation.MessageRejected) as err:
+        validation.float_array(Float64MultiArray(data=[1.0, math.nan]), 2)
+    assert err.value.reason == "non_finite"
+
+
+def test_state_message_round_trip_and_layout_errors():
+    names = state_msg.state_names(12)
+    assert names[:2] == ["u1", "u2"] and names[12] == "q" and names[-1] == "dq" and len(names) == 26
+    x = np.arange(26.0)
+    msg = state_msg.encode_state(1.234, x, names)
+    assert msg.layout.dim[0].label.startswith("stamp,u1,")
+    est = state_msg.decode_state(msg, names)
+    assert est.stamp == 1.234
+    np.testing.assert_array_equal(est.state(26), x)
+    bad = state_msg.encode_state(0.0, x, names)
+    bad.data = bad.data[:-1]
+    with pytest.raises(state_msg.StateLayoutError, match="26 values"):
+        state_msg.decode_state(bad)
+    with pytest.raises(state_msg.StateLayoutError, match="differ"):
+        state_msg.decode_state(msg, state_msg.state_names(8))
+    nan = state_msg.encode_state(0.0, np.full(26, np.nan), names)
+    with pytest.raises(state_msg.StateLayoutError, match="non-finite") as err:
+        state_msg.decode_state(nan)
+    assert err.value.reason == "non_finite"     # counted like any other rejection
+
+
+def test_loop_statistics_window_and_overruns():
+    stats = LoopStatistics(target_period=1e-3, window=4)
+    for t in (0.0, 0.001, 0.002, 0.0045, 0.0055, 0.0065, 0.0075):
+        stats.tick(t)
+    s = stats.summary()
+    assert s["count"] == 6 and s["overruns"] == 1          # one 2.5 ms period
+    # window of 4: periods 2.5, 1, 1, 1 ms
+    assert s["max"] == pytest.approx(2.5e-3)
+    assert s["p50"] == pytest.approx(1e-3)
+    assert s["mean"] == pytest.approx((2.5e-3 + 3e-3) / 4)
+    with pytest.raises(ValueError, match="target_period"):
+        LoopStatistics(0.0)
+    assert math.isnan(LoopStatistics(1.0).summary()["p99"])
+
+
+def test_parameter_spec_messages_name_parameter_value_and_range():
+    spec = ParameterSpec("gain", 1.0, "loop gain [-]", min_value=0.0, max_value=10.0)
+    with pytest.raises(ParameterConfigError) as err:
+        check_value(spec, 11.0)
+    assert "'gain' = 11.0" in str(err.value) and "[0.0, 10.0]" in str(err.value)
+    with pytest.raises(ParameterConfigError, match="not finite"):
+        check_value(spec, math.nan)
+    choice = ParameterSpec("mode", "a", "mode", choices=["a", "b"])
+    with pytest.raises(ParameterConfigError, match="one of 'a', 'b'"):
+        check_value(choice, "c")
+    with pytest.raises(ValueError, match="default"):
+        ParameterSpec("bad", 20.0, "x", max_value=10.0)
+    d = spec.descriptor()
+    assert d.floating_point_range[0].to_value == 10.0 and d.description == "loop gain [-]"
