@@ -13,7 +13,7 @@ import sys
 from importlib.metadata import PackageNotFoundError, distribution
 from pathlib import Path
 
-__all__ = ["PACKAGE", "find_executable", "node_class", "config_dir"]
+__all__ = ["PACKAGE", "find_executable", "node_class"]
 
 PACKAGE = "flexlink"
 
@@ -70,16 +70,3 @@ def node_class(name: str):
         raise TypeError(f"{module.__name__} must define exactly one Node subclass (or set "
                         f"NODE_CLASS) to be composed; found {[c.__name__ for c in classes]}")
     return classes[0]
-
-
-def config_dir() -> Path | None:
-    """The ``config/`` folder: installed share/flexlink/config, or the source checkout's."""
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        path = Path(get_package_share_directory(PACKAGE)) / "config"
-        if path.is_dir():
-            return path
-    except Exception:  # not in an ament prefix: fall back to the checkout
-        pass
-    path = Path(__file__).resolve().parent.parent / "config"
-    return path if path.is_dir() else None

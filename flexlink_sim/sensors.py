@@ -80,10 +80,16 @@ class VelocityFilter:
 
 @dataclass(frozen=True)
 class StrainNoise:
-    """Strain-channel disturbances, all in amplifier volts."""
+    """Strain-channel disturbances, all in amplifier volts.
 
-    white_std_v: float = 0.02
-    burst_amplitude_v: float = 0.15
+    The paper gives no amplitudes. It calls the signal "very noisy" and still reads vibration
+    against a +-70 mV "minimum detectable amplitude" band, so the band sits above the noise
+    floor: white noise of 12 mV rms (a 5.8-sigma margin) and a burst of 50 mV keep the
+    disturbances inside it, together below 70 mV but for rare noise peaks.
+    """
+
+    white_std_v: float = 0.012
+    burst_amplitude_v: float = 0.05
     burst_period_s: float = 1.2
     burst_frequency_hz: float = 50.0
     burst_decay_s: float = 0.05

@@ -154,3 +154,14 @@ def test_killing_one_node_stops_the_rest_and_fails(tmp_path):
             assert f"'{node}': 0" in codes, codes     # the others stopped in order, cleanly
     # the bag of the failed run is still complete and readable
     assert _counts(_bag_dir(run.output))["/joint_states"] >= 1
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(300)
+def test_composed_run_in_one_process(tmp_path):
+    with _bringup(tmp_path, duration="0.3", extra=("--composed",)) as run:
+        assert run.wait(240) == 0, run.output[-4000:]
+    assert "[bringup] started" not in run.output          # no child processes
+    counts = _counts(_bag_dir(run.output))
+    n = counts["/joint_states"]
+    assert n >= 300 and n - 1 <= counts["/torque_command"] <= n, counts

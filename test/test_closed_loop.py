@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 import textwrap
+from collections import Counter
 
 import numpy as np
 import pytest
@@ -69,7 +70,7 @@ def lockstep_run(tmp_path_factory):
     """Run the loop through topics once; return what the test process recorded."""
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64
+    from std_msgs.msg import Float64, Float64MultiArray
 
     from flexlink_ros import qos, topics
 
@@ -93,6 +94,9 @@ def lockstep_run(tmp_path_factory):
                                  lambda m: rec["strain"].append(m.data), qos.SAMPLES)
         node.create_subscription(Float64, topics.TORQUE_COMMAND,
                                  lambda m: rec["torque"].append(m.data), qos.COMMAND)
+        rec["estimate_stamps"] = []
+        node.create_subscription(Float64MultiArray, topics.ESTIMATED_STATE,
+                                 lambda m: rec["estimate_stamps"].append(m.data[0]), qos.ESTIMATE)
         node.create_subscription(Float64, topics.ESTIMATED_STRAIN,
                                  lambda m: rec["estimated_strain"].append(m.data), qos.ESTIMATE)
 
@@ -163,7 +167,9 @@ def test_no_message_lost_or_duplicated(lockstep_run):
     assert unique.size == n, f"{unique.size} distinct sample stamps, expected {n}"
     np.testing.assert_allclose(unique, np.arange(n) * DT, atol=1e-9)
     assert len(lockstep_run["torque"]) == n, "one command per sample"
-    assert len(lockstep_run["estimated_strain"]) >= n
+    assert len(lockstep_run["strain"]) == stamps.size
+    assert np.unique(lockstep_run["estimate_stamps"]).size == n
+    assert len(lockstep_run["estimated_strain"]) == len(lockstep_run["estimate_stamps"])
     assert lockstep_run["mpc_diag"].get("rejected") == "0"
 
 
@@ -174,13 +180,16 @@ def test_lockstep_loop_reproduces_the_offline_experiment(lockstep_run, offline_r
 
     offline, t_step = offline_run
     n = int(round(DURATION_S / DT))
+    # A re-published sample (and the estimator's re-sent answer) repeats its stamp: keep the
+    # first of each. The i-th strain / estimated_strain message goes with the i-th joint_states /
+    # estimated_state message (published together, and each topic keeps its order).
     samples = np.array(lockstep_run["joint_states"])
     _, first = np.unique(samples[:, 0], return_index=True)
-    samples = samples[first]
-    t, position, effort = samples[:, 0], samples[:, 1], samples[:, 2]
-    torque = np.asarray(lockstep_run["torque"][:n])
-    strain = np.asarray(lockstep_run["strain"][:n]) if len(lockstep_run["strain"]) >= n else None
-    estimated = np.asarray(lockstep_run["estimated_strain"][:n])
+    t, position, effort = samples[first, 0], samples[first, 1], samples[first, 2]
+    strain = np.asarray(lockstep_run["strain"])[first]
+    _, first_estimate = np.unique(np.asarray(lockstep_run["estimate_stamps"]), return_index=True)
+    estimated = np.asarray(lockstep_run["estimated_strain"])[first_estimate]
+    torque = np.asarray(lockstep_run["torque"])
     q_ref = np.where(t + 1e-9 >= t_step, math.radians(Q1_DEG), math.radians(Q0_DEG))
 
     np.testing.assert_allclose(t, offline.t, atol=1e-9)
@@ -195,27 +204,53 @@ def test_lockstep_loop_reproduces_the_offline_experiment(lockstep_run, offline_r
     assert dz.max() == 0.0, f"max torque difference {dz.max():.3g} N m at t = {t[dz.argmax()]:.3f} s"
     np.testing.assert_array_equal(position, offline.position)
     np.testing.assert_array_equal(estimated, offline.strain_estimate)
-    if strain is not None:
-        np.testing.assert_array_equal(strain, offline.strain_measured)
+    np.testing.assert_array_equal(strain, offline.strain_measured)
 
-    # Metrics of the same kind of signals (what a bag holds: measured angle and strain).
+    # Metrics of the same signals (what a bag holds: measured angle and strain). The only
+    # difference left is the time base: stamps are rounded to the nanosecond, the offline loop
+    # adds up dt in floating point, so times differ by ~1e-13 s.
+    # The MPC node counts its step outcomes on diagnostics ("status.solved", "status.hold"...);
+    # they must be those of the offline run, step for step the same solver.
+    diag = lockstep_run["mpc_diag"]
+    online_status = {k.split(".", 1)[1]: int(v) for k, v in diag.items() if k.startswith("status.")}
+    assert online_status == dict(Counter(offline.statuses)), (online_status, Counter(offline.statuses))
     band = DETECTION_BAND_VOLTS / LinkParameters().strain_gauge_gain
     kwargs = dict(torque_limit=10.0, strain_band=band)
-    online_m = step_metrics(t, position, q_ref, torque, strain, strain_estimate=estimated, **kwargs)
+    online_m = step_metrics(t, position, q_ref, torque, strain, strain_estimate=estimated,
+                            qp_failures=sum(v for k, v in online_status.items() if k != "solved"),
+                            **kwargs)
     offline_m = step_metrics(offline.t, offline.position, offline.q_ref, offline.torque,
                              offline.strain_measured, strain_estimate=offline.strain_estimate,
-                             **kwargs)
-    print("metrics through topics:", online_m)
-    print("metrics offline:       ", offline_m)
-    # Time metrics within two samples (2 ms): they are read off sampled, encoder-quantised
-    # signals, where a one-count difference moves a threshold crossing by a sample or two.
+                             qp_failures=sum(s != "solved" for s in offline.statuses), **kwargs)
+    print("\nmetrics through topics:", online_m)
+    print("same, offline:         ", offline_m)
+    print("offline experiment:    ", offline.metrics)
+    assert online_m.keys() == offline_m.keys()
+    for key, value in online_m.items():
+        if isinstance(value, float):
+            assert value == pytest.approx(offline_m[key], rel=1e-9, abs=1e-9), key
+        else:
+            assert value == offline_m[key], key
+
+    # And against the offline experiment's own metrics, which it computes from the *true* hub
+    # angle (the bag only has the encoder angle, quantised to one count = 0.0225 deg):
+    truth = offline.metrics
+    # A threshold crossing of the quantised angle can be up to one count away from that of the
+    # true angle: in time, one count divided by the hub's speed at the crossing (slow near the
+    # end of settling), plus one sample for the sampling of the crossing itself.
+    speed = np.abs(np.gradient(offline.q, offline.t))
     for key in ("rise_time_s", "settling_time_s"):
-        assert online_m[key] is not None and offline_m[key] is not None, key
-        assert online_m[key] == pytest.approx(offline_m[key], abs=2 * DT), key
-    # Overshoot within 0.1 percentage points (one encoder count on the 25 deg step is 0.09 %).
-    assert online_m["overshoot_pct"] == pytest.approx(offline_m["overshoot_pct"], abs=0.1)
-    # Steady-state error within one encoder count (0.0225 deg).
+        k = int(np.searchsorted(offline.t, t_step + truth[key]))
+        hub_speed = speed[max(k - 5, 0):k + 5].mean()
+        tolerance = ENCODER_COUNT_RAD / hub_speed + DT
+        print(f"{key}: {online_m[key]:.4f} s from topics, {truth[key]:.4f} s offline "
+              f"(true angle); allowed difference {tolerance * 1e3:.2f} ms")
+        assert online_m[key] == pytest.approx(truth[key], abs=tolerance), key
+    # one count is 0.09 % of the 25 deg step
+    assert online_m["overshoot_pct"] == pytest.approx(truth["overshoot_pct"], abs=0.1)
     assert online_m["steady_state_error_deg"] == pytest.approx(
-        offline_m["steady_state_error_deg"], abs=0.0225)
-    assert online_m["peak_torque_nm"] == pytest.approx(offline_m["peak_torque_nm"], abs=0.05)
-    assert online_m["torque_limit_exceeded"] == offline_m["torque_limit_exceeded"] is False
+        truth["steady_state_error_deg"], abs=math.degrees(ENCODER_COUNT_RAD))
+    # the torque is the same signal in both
+    assert online_m["peak_torque_nm"] == truth["peak_torque_nm"]
+    assert online_m["torque_limit_exceeded"] == truth["torque_limit_exceeded"] is False
+    assert online_m["qp_failures"] == truth["qp_failures"]

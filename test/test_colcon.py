@@ -30,7 +30,9 @@ def colcon_install(tmp_path_factory):
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     # The repository root is the one package; colcon does not crawl below a package, so the
     # .venv, bench/, docs/ ... are never mistaken for packages.
-    assert "Summary: 1 package finished" in proc.stdout, proc.stdout[-2000:]
+    started = [line for line in proc.stdout.splitlines() if line.startswith("Starting >>>")]
+    assert started == ["Starting >>> flexlink"], started
+    assert "Finished <<< flexlink" in proc.stdout
     return tmp / "install"
 
 

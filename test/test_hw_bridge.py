@@ -88,7 +88,9 @@ def test_position_limits_refuse_outward_torque(rig):
         elif last_inside is not None and e["t"] - last_inside > LATENCY_ALLOWANCE:
             judged.append(e)
     assert len(judged) > 50, "too few samples beyond the limit to judge"
-    assert all(e["commanded"] <= 0.0 for e in judged)
+    offenders = [e for e in judged if e["commanded"] > 0.0]
+    assert not offenders, (f"{len(offenders)} of {len(judged)} steps beyond the limit had outward "
+                           f"torque, first: {offenders[:3]}")
     assert node.diag_value("safety.position_limited") > 0
     node.command_for(0.0, 1.0)                 # let it settle a little before the next test
 
@@ -123,7 +125,7 @@ def test_watchdog_when_the_controller_process_is_killed(rig):
     assert WATCHDOG - 1e-3 <= delay <= WATCHDOG + PERIOD + 0.03
 
 
-CONTROLLER = """
+CONTROLLER = r"""
 import sys, time, rclpy
 from std_msgs.msg import Float64
 from flexlink_ros import qos, topics

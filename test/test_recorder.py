@@ -93,7 +93,7 @@ def test_every_message_recorded_and_bag_complete_after_signal(tmp_path, storage,
     assert math.isclose(data["/reference"][0].data, 0.25)
 
 
-def test_namespace_and_existing_bag_rejected(tmp_path):
+def test_existing_bag_and_bad_storage_rejected(tmp_path):
     bag = tmp_path / "bag"
     bag.mkdir()
     with NodeProcess(["recorder_node", str(bag)]) as rec:
