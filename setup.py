@@ -39,6 +39,8 @@ setup(
         (f"share/{PACKAGE}/config", sorted(glob.glob("config/*.yaml"))),
     ],
     install_requires=["setuptools"],
+    # The NI boards need NI-DAQmx (the driver from NI) and its Python API; optional.
+    extras_require={"nidaqmx": ["nidaqmx==1.7.0"]},
     zip_safe=False,
     maintainer="flexlink developers",
     maintainer_email="flexlink@example.org",

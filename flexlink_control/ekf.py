@@ -136,7 +136,12 @@ class ExtendedKalmanFilter:
         if not self._fresh:
             F, W, _ = self._linear(float(self._x[self._q_index]))
             self._integrator.reset(self._x, torque_applied + self._d)
-            self._x = self._integrator.step(self._x, torque_applied + self._d)
+            try:
+                x_predicted = self._integrator.step(self._x, torque_applied + self._d)
+            except FloatingPointError as exc:   # an absurd torque (e.g. 1e300 N m) diverged
+                raise ValueError(f"torque_applied {torque_applied} makes the prediction diverge "
+                                 f"({exc}); the estimate is unchanged") from None
+            self._x = x_predicted
             self._P = F @ self._P @ F.T + W
         self._fresh = False
         P, H = self._P, self._H

@@ -162,13 +162,17 @@ class KalmanObserver:
         if not (math.isfinite(position) and math.isfinite(torque_applied)):
             raise ValueError(f"position and torque_applied must be finite, got {position}, "
                              f"{torque_applied}; the estimate is unchanged")
-        s = self._s
+        s = self._s.copy()   # work on a copy: a refused sample must leave the estimate as it was
         if not self._fresh:
             s = self._F @ s
             s += self._G * (torque_applied - self.plant.z_e)
-        self._fresh = False
         innovation = (position - self.plant.y_e[1]) - self._H @ s
         s += self.gain * innovation
+        if not np.all(np.isfinite(s)):
+            # finite but absurd input (e.g. 1e308 rad) overflowed: refuse it like a NaN
+            raise ValueError(f"position {position} / torque_applied {torque_applied} make the "
+                             "estimate overflow; the estimate is unchanged")
+        self._fresh = False
         self._s = s
         self.last_innovation = innovation
         return self.state

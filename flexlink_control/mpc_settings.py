@@ -24,7 +24,12 @@ _DEG = math.pi / 180.0
 
 
 def _finite(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if not isinstance(value, (int, float)) or isinstance(value, bool):
+        return False
+    try:
+        return math.isfinite(value)
+    except OverflowError:  # an int too large for a float
+        return False
 
 
 @dataclass(frozen=True)
@@ -161,7 +166,7 @@ class MPCSettings:
         """
         if not isinstance(data, Mapping):
             raise ValueError(f"MPC settings: expected a mapping of field -> value, got {type(data).__name__}")
-        unknown = sorted(set(data) - set(cls.field_names()))
+        unknown = sorted(set(data) - set(cls.field_names()), key=repr)  # YAML keys may mix types
         if unknown:
             raise ValueError(f"MPC settings: unknown key(s) {unknown}; allowed: {list(cls.field_names())}")
         return cls(**dict(data))
@@ -170,8 +175,11 @@ class MPCSettings:
     def from_yaml(cls, path: str | Path) -> "MPCSettings":
         """Load a preset such as ``config/mpc_test1.yaml`` (a flat mapping of fields)."""
         path = Path(path)
-        with path.open("r", encoding="utf-8") as stream:
-            data = yaml.safe_load(stream)
+        try:
+            with path.open("r", encoding="utf-8") as stream:
+                data = yaml.safe_load(stream)
+        except yaml.YAMLError as exc:  # a ValueError names the file; nodes exit 2 on it
+            raise ValueError(f"{path}: not valid YAML: {exc}") from None
         if data is None:
             data = {}
         try:

@@ -23,7 +23,7 @@ def settings_from_mapping(cls: type[T], data: Any, label: str) -> T:
     if not isinstance(data, Mapping):
         raise ValueError(f"{label}: expected a mapping of field -> value, got {type(data).__name__}")
     allowed = [f.name for f in dataclasses.fields(cls)]
-    unknown = sorted(set(data) - set(allowed))
+    unknown = sorted(set(data) - set(allowed), key=repr)  # YAML keys may mix types
     if unknown:
         raise ValueError(f"{label}: unknown key(s) {unknown}; allowed: {allowed}")
     return cls(**dict(data))
@@ -32,8 +32,11 @@ def settings_from_mapping(cls: type[T], data: Any, label: str) -> T:
 def settings_from_yaml(cls: type[T], path: str | Path, label: str) -> T:
     """Load a flat YAML mapping into ``cls``; errors are prefixed with the file name."""
     path = Path(path)
-    with path.open("r", encoding="utf-8") as stream:
-        data = yaml.safe_load(stream)
+    try:
+        with path.open("r", encoding="utf-8") as stream:
+            data = yaml.safe_load(stream)
+    except yaml.YAMLError as exc:  # a ValueError names the file; nodes exit 2 on it
+        raise ValueError(f"{path}: not valid YAML: {exc}") from None
     try:
         return settings_from_mapping(cls, data, label)
     except ValueError as exc:
@@ -53,7 +56,11 @@ def require(name: str, value: Any, *, low: float | None = None, high: float | No
             low_open: bool = False, integer: bool = False) -> float:
     """Check one numeric field; raise `ValueError` naming it and the allowed range."""
     ok_type = isinstance(value, int) if integer else isinstance(value, (int, float))
-    if isinstance(value, bool) or not ok_type or not math.isfinite(value):
+    try:
+        finite = ok_type and math.isfinite(value)
+    except OverflowError:  # an int too large for a float (a YAML value with 400 digits)
+        finite = False
+    if isinstance(value, bool) or not ok_type or not finite:
         kind = "an integer" if integer else "a finite number"
         raise ValueError(f"{name}: expected {kind}, got {value!r}")
     lo_txt = "-inf" if low is None else f"{low}"

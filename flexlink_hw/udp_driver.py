@@ -13,7 +13,9 @@ Packet checks, each counted in :meth:`UdpDriver.statistics` and never fatal:
 - ``late``: older than the last accepted sample, i.e. it arrived out of order (dropped, because
   the newer sample has already been used);
 - ``lost``: gaps in the sequence numbers of accepted samples (a reordered packet therefore counts
-  once as lost when it is skipped and once as late when it arrives).
+  once as lost when it is skipped and once as late when it arrives);
+- ``skipped_backlog``: valid samples passed over because a newer one was already queued (the
+  host fell behind): the bridge always acts on the newest sample.
 
 :meth:`UdpDriver.read_sample` blocks until the next accepted sample, at most ``timeout_s``; the
 device's sampling is what paces the bridge loop (``self_paced = True``). No sample within the
@@ -86,7 +88,7 @@ class UdpDriver(Driver):
         self._cmd_seq = 0
         self._last_seq: int | None = None
         self._stats = dict(samples=0, lost=0, late=0, duplicated=0, malformed=0, foreign=0,
-                           commands_sent=0, send_errors=0, timeouts=0)
+                           commands_sent=0, send_errors=0, timeouts=0, skipped_backlog=0)
         self.last_malformed_reason = ""
         self.last_sample: proto.SamplePacket | None = None
 
@@ -156,6 +158,13 @@ class UdpDriver(Driver):
             self._last_seq = packet.seq
             self._stats["samples"] += 1
             self.last_sample = packet
+            if select.select([sock], [], [], 0.0)[0]:
+                # More datagrams queued: the host fell behind (a starved process). Acting on old
+                # samples would delay every safety decision by the backlog, so skip to the
+                # newest one; the skipped samples are counted, not silently lost.
+                self._stats["skipped_backlog"] += 1
+                deadline = time.monotonic() + self.config.timeout_s
+                continue
             return RawSample(time_s=packet.device_time_us * 1e-6,
                              encoder_count=packet.encoder_count,
                              strain_volts=packet.strain_volts,

@@ -140,7 +140,7 @@ class LinkParameters:
             raise ParameterError(f"{source}: expected a mapping of parameter names to values, "
                                  f"got {type(data).__name__}")
         known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
+        unknown = sorted(set(data) - known, key=repr)  # YAML keys may mix types (1, 'a')
         if unknown:
             raise ParameterError(f"{source}: unknown parameter(s) {unknown}; allowed: "
                                  f"{sorted(known)}")
@@ -170,6 +170,15 @@ def _range_text(md: Mapping[str, Any]) -> str:
     return f"{lo}value{hi}" if (lo or hi) else "any finite value"
 
 
+def _finite_number(value: Any) -> bool:
+    """math.isfinite that says False (instead of raising OverflowError) for an int too large
+    for a float, e.g. a YAML value written with 400 digits."""
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
+
+
 def _validate_field(f: dataclasses.Field, value: Any) -> None:
     md = f.metadata
     name = f.name
@@ -184,7 +193,7 @@ def _validate_field(f: dataclasses.Field, value: Any) -> None:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ParameterError(f"{name} = {value!r} must be a number in {md['unit']} "
                                  f"({_range_text(md)})")
-        if not math.isfinite(value):
+        if not _finite_number(value):
             raise ParameterError(f"{name} = {value!r} must be finite ({_range_text(md)})")
     low, high = md["low"], md["high"]
     too_low = low is not None and (value <= low if md["low_open"] else value < low)

@@ -137,7 +137,7 @@ def load_scenario(path: str | Path) -> Scenario:
         data = {"steps": data}
     if not isinstance(data, dict):
         raise ValueError(f"{path}: expected a list of steps or a mapping with 'steps'")
-    unknown = sorted(set(data) - _FILE_KEYS)
+    unknown = sorted(set(data) - _FILE_KEYS, key=repr)  # YAML keys may mix types
     if unknown:
         raise ValueError(f"{path}: unknown key(s) {unknown}; allowed: {sorted(_FILE_KEYS)}")
     raw = data.get("steps")
@@ -151,11 +151,15 @@ def load_scenario(path: str | Path) -> Scenario:
         for key, value in (("t", t), ("q_ref_deg", q)):
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise ValueError(f"{path}: steps[{i}].{key}: expected a number, got {value!r}")
+            if isinstance(value, int) and abs(value) > 1e300:  # float() would overflow
+                raise ValueError(f"{path}: steps[{i}].{key}: {value!r} is too large")
         pairs.append((float(t), float(q)))
     steps = _deg_steps(pairs)
     duration = data.get("duration_s", steps[-1][0] + 5.0)
     if isinstance(duration, bool) or not isinstance(duration, (int, float)):
         raise ValueError(f"{path}: duration_s: expected a number of seconds, got {duration!r}")
+    if isinstance(duration, int) and abs(duration) > 1e300:  # float() would overflow
+        raise ValueError(f"{path}: duration_s: {duration!r} is too large (at most 600 s)")
     controllers = data.get("controllers", ["mpc"])
     if isinstance(controllers, str):
         controllers = [controllers]

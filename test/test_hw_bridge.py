@@ -45,6 +45,53 @@ def enabled_torques(log, since):
     return [(c["t"], c["torque"]) for c in commands(log) if c["t"] >= since and c["enabled"]]
 
 
+def test_watchdog_when_the_controller_process_is_killed(rig):
+    log = rig["log"]
+    stamps = rig["tmp"] / "controller_publish_times.txt"
+    controller = subprocess.Popen([sys.executable, "-c", CONTROLLER, "0.3", str(stamps)])
+    try:
+        wait_for(lambda: any(abs(t - 0.3) < 1e-6 for _, t in enabled_torques(log, time.monotonic() - 0.5)),
+                 STARTUP_TIMEOUT_S, "the controller's torque reaching the emulator")
+        time.sleep(0.3)
+        t_kill = time.monotonic()
+        controller.send_signal(signal.SIGKILL)
+        controller.wait(5)
+        time.sleep(WATCHDOG + 1.5)   # then watch it stay zero for 1.5 s
+    finally:
+        if controller.poll() is None:
+            controller.kill()
+    # The controller wrote each publication time (time.monotonic, system-wide) before publishing.
+    t_last = float(stamps.read_text().split()[-1])
+    after = [(c["t"], c["torque"]) for c in commands(log) if c["t"] >= t_last]
+    first_zero = next(t for t, q in after if q == 0.0)
+    assert all(q == 0.0 for t, q in after if t >= first_zero)
+    delay = first_zero - t_last
+    print(f"\nwatchdog: zero torque at the emulator {delay * 1e3:.1f} ms after the controller's "
+          f"last command (watchdog {WATCHDOG * 1e3:.0f} ms + period {PERIOD * 1e3:.0f} ms); "
+          f"{(first_zero - t_kill) * 1e3:.1f} ms after SIGKILL")
+    # Zero must come within watchdog + one period of the last command, plus 30 ms of scheduling
+    # slack for a loaded 2-core CI machine (the measured value is printed above), and stay zero.
+    # (It may come earlier if the soft position limit refuses the torque first; this test runs
+    # first in the module, with the link at rest, so that is unlikely.)
+    assert delay <= WATCHDOG + PERIOD + 0.03
+
+
+CONTROLLER = r"""
+import sys, time, rclpy
+from std_msgs.msg import Float64
+from flexlink_ros import qos, topics
+rclpy.init()
+node = rclpy.create_node("fake_controller")
+pub = node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
+torque = float(sys.argv[1])
+with open(sys.argv[2], "w", buffering=1) as stamps:
+    for _ in range(30000):          # bounded: at most 60 s
+        stamps.write(f"{time.monotonic()}\n")
+        pub.publish(Float64(data=torque))
+        time.sleep(0.002)
+"""
+
+
 def test_torque_and_rate_limits_and_bad_commands(rig):
     node, log = rig["node"], rig["log"]
     t0 = time.monotonic()
@@ -95,52 +142,6 @@ def test_position_limits_refuse_outward_torque(rig):
     node.command_for(0.0, 1.0)                 # let it settle a little before the next test
 
 
-def test_watchdog_when_the_controller_process_is_killed(rig):
-    log = rig["log"]
-    stamps = rig["tmp"] / "controller_publish_times.txt"
-    controller = subprocess.Popen([sys.executable, "-c", CONTROLLER, "0.3", str(stamps)])
-    try:
-        wait_for(lambda: any(abs(t - 0.3) < 1e-6 for _, t in enabled_torques(log, time.monotonic() - 0.5)),
-                 STARTUP_TIMEOUT_S, "the controller's torque reaching the emulator")
-        time.sleep(0.3)
-        t_kill = time.monotonic()
-        controller.send_signal(signal.SIGKILL)
-        controller.wait(5)
-        time.sleep(WATCHDOG + 0.3)
-    finally:
-        if controller.poll() is None:
-            controller.kill()
-    # The controller wrote each publication time (time.monotonic, system-wide) before publishing.
-    t_last = float(stamps.read_text().split()[-1])
-    after = [(c["t"], c["torque"]) for c in commands(log) if c["t"] >= t_last]
-    first_zero = next(t for t, q in after if q == 0.0)
-    assert all(q == 0.0 for t, q in after if t >= first_zero)
-    delay = first_zero - t_last
-    print(f"\nwatchdog: zero torque at the emulator {delay * 1e3:.1f} ms after the controller's "
-          f"last command (watchdog {WATCHDOG * 1e3:.0f} ms + period {PERIOD * 1e3:.0f} ms); "
-          f"{(first_zero - t_kill) * 1e3:.1f} ms after SIGKILL")
-    # The bridge counts the age from receipt (>= publication), so zero cannot come before the
-    # watchdog time; it must come within watchdog + one period, plus 30 ms of scheduling slack
-    # for a loaded 2-core CI machine (the measured value is printed above).
-    assert WATCHDOG - 1e-3 <= delay <= WATCHDOG + PERIOD + 0.03
-
-
-CONTROLLER = r"""
-import sys, time, rclpy
-from std_msgs.msg import Float64
-from flexlink_ros import qos, topics
-rclpy.init()
-node = rclpy.create_node("fake_controller")
-pub = node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
-torque = float(sys.argv[1])
-with open(sys.argv[2], "w", buffering=1) as stamps:
-    for _ in range(30000):          # bounded: at most 60 s
-        stamps.write(f"{time.monotonic()}\n")
-        pub.publish(Float64(data=torque))
-        time.sleep(0.002)
-"""
-
-
 def test_estop_latches_and_reset_restores(rig):
     node, log = rig["node"], rig["log"]
     node.command_for(0.2, 0.3)
@@ -161,10 +162,11 @@ def test_estop_latches_and_reset_restores(rig):
 
 def test_sigterm_leaves_zero_torque(rig):
     node, log = rig["node"], rig["log"]
-    node.command_for(0.5, 0.3)
-    # Torque was flowing just before the signal (the link may still swing beyond the soft
-    # limit from the earlier tests, so not every command is 0.5: any non-zero one will do).
-    assert any(t != 0.0 for _, t in enabled_torques(log, time.monotonic() - 0.3))
+    t0 = time.monotonic()
+    node.command_for(0.05, 1.0)
+    # Torque was flowing before the signal (the link may still swing beyond the soft limit
+    # from the earlier tests, so not every command gets through: any non-zero one will do).
+    assert any(t != 0.0 for _, t in enabled_torques(log, t0))
     stop(rig["bridge"], signal.SIGTERM)
     assert rig["bridge"].returncode == 0
     time.sleep(0.1)
@@ -218,7 +220,9 @@ def test_device_not_answering_zero_torque_and_recovery(tmp_path):
         wait_for(lambda: time.monotonic() > ready + 5.8, 20, "end of silence")
         node.command_for(0.3, 0.5)
         assert any(abs(c["torque"] - 0.3) < 1e-6 for c in commands(log) if c["t"] > ready + 5.6)
-        wait_for(lambda: node.diag_level == 0, 5, "diagnostics OK again")
+        # Recovered: no longer ERROR (WARN is fine: the watchdog trips once commands stop).
+        wait_for(lambda: node.diag_level in (0, 1) and "not answering" not in node.diag_message,
+                 5, "the driver error to clear")
     finally:
         node.close()
         stop(bridge)

@@ -1,5 +1,6 @@
 """The UDP protocol codec and the UDP driver's packet checks, over real loopback sockets."""
 import socket
+import time
 import struct
 import zlib
 
@@ -76,10 +77,11 @@ def test_driver_counts_lost_late_duplicated_malformed_and_foreign(device):
         send(5)                                                   # 3 and 4 lost
         send(4)                                                   # late (out of order)
         send(6)
-        got = [drv.read_sample().seq for _ in range(4)]
-        assert got == [1, 2, 5, 6]
+        time.sleep(0.05)                 # let all datagrams arrive: the driver sees a backlog
+        assert drv.read_sample().seq == 6  # it skips to the newest valid sample
         st = drv.statistics()
         assert (st["lost"], st["late"], st["duplicated"], st["malformed"], st["foreign"]) == (2, 1, 1, 1, 1)
+        assert st["skipped_backlog"] == 3  # samples 1, 2 and 5 were valid but superseded
         assert "bytes" in drv.last_malformed_reason
         stranger.close()
     finally:

@@ -1,0 +1,42 @@
+# Parameters of the flexlink algorithm nodes, with their default values, in the format of
+# `--ros-args --params-file` (flexlink-bringup --params FILE passes files through as that).
+# Copy this file and change what you need; every value is checked at start-up against the
+# declared range of the parameter (out of range or wrong type: the node exits with a message
+# naming the parameter and what is allowed). Write doubles with a decimal point (1.0, not 1).
+# test/test_nodes_config.py checks that this file matches the defaults declared in the code.
+
+sim_node:
+  ros__parameters:
+    link_parameters_file: ""       # YAML of link parameters; "" = paper Table I defaults
+    control_period: 0.001          # [s], 1e-4 .. 0.1; must equal the estimator's / controller's
+    lockstep: false                # true: publish /clock, step once per received command
+    initial_angle: 0.0             # [rad], -pi .. pi; start at rest in the gravity equilibrium
+    seed: 0                        # sensor noise seed
+    sensor_noise: true             # strain gauge noise and periodic disturbance
+    computation_delay: false       # apply each command one sample late
+    watchdog_timeout: 0.05         # [s], 0.001 .. 10; real time: no valid command -> zero torque
+    max_duration: 0.0              # [s] of simulated time, then exit 0; 0 = until stopped
+    lockstep_timeout: 0.5          # [s] wall clock; re-publish the sample if no command came
+    lockstep_min_subscribers: 1    # joint_states subscribers needed before sample 0 (2 with a recorder)
+
+estimator_node:
+  ros__parameters:
+    estimator_type: steady         # steady (stationary Kalman gain, eq. 17) | ekf
+    link_parameters_file: ""
+    control_period: 0.001
+    linearization_angle: 0.0       # [rad], equilibrium of the steady-state observer's model
+    settings_file: kalman          # preset in config/ or a YAML path (KalmanSettings)
+
+mpc_node:
+  ros__parameters:
+    link_parameters_file: ""
+    control_period: 0.001
+    linearization_angle: 0.0
+    settings_file: mpc_test1       # mpc_test1 | mpc_test2 (paper Table II) or a YAML path
+
+lq_node:
+  ros__parameters:
+    link_parameters_file: ""
+    control_period: 0.001
+    linearization_angle: 0.0
+    settings_file: lq              # preset in config/ or a YAML path (LQSettings)

@@ -1,0 +1,211 @@
+"""Property-based tests (hypothesis) of message decoding: the estimated-state layout
+(``flexlink_ros.state_msg``), the incoming-message checks (``flexlink_ros.validation``) and the
+UDP device protocol (``flexlink_hw.udp_protocol``).
+
+The property: any content decodes to plain finite values or is refused with the module's own
+error (``MessageRejected`` with a counter ``reason`` / ``ProtocolError``); nothing else escapes,
+so a node can count the rejection and keep running. Messages are real ROS message objects
+(``sensor_msgs/JointState``...), built without a ROS context.
+"""
+from __future__ import annotations
+
+import math
+import struct
+import zlib
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
+
+from flexlink_hw import udp_protocol as proto
+from flexlink_ros import state_msg, validation
+
+PROPERTY = settings(max_examples=150, deadline=None)
+
+any_float = st.floats(allow_nan=True, allow_infinity=True, width=64)
+float_lists = st.lists(any_float, max_size=4)
+names = st.lists(st.sampled_from(["hub", "other", "", "HUB", "hub "]), max_size=3)
+
+REASONS = {"missing_joint", "wrong_size", "non_finite", "bad_layout", "wrong_layout",
+           "out_of_order"}
+
+
+# ----------------------------------------------------------------------------- validation
+@PROPERTY
+@given(names, float_lists, float_lists, float_lists, st.integers(0, 2**31 - 1),
+       st.integers(0, 999_999_999))
+def test_hub_joint_state_any_message(joint_names, pos, vel, eff, sec, nsec):
+    msg = JointState(name=joint_names, position=pos, velocity=vel, effort=eff)
+    msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nsec
+    try:
+        s = validation.hub_joint_state(msg)
+    except validation.MessageRejected as exc:
+        assert exc.reason in REASONS and exc.detail
+        return
+    i = joint_names.index("hub")
+    assert (s.position, s.effort) == (pos[i], eff[i])
+    assert math.isfinite(s.position) and math.isfinite(s.effort)
+    assert math.isnan(s.velocity) if not vel else s.velocity == vel[i]
+    assert s.stamp == sec + 1e-9 * nsec
+
+
+@PROPERTY
+@given(any_float)
+def test_finite_float(value):
+    try:
+        assert validation.finite_float(Float64(data=value)) == value
+    except validation.MessageRejected as exc:
+        assert exc.reason == "non_finite" and not math.isfinite(value)
+
+
+@PROPERTY
+@given(st.lists(any_float, max_size=6), st.integers(0, 6))
+def test_float_array(data, n):
+    try:
+        out = validation.float_array(Float64MultiArray(data=data), n)
+    except validation.MessageRejected as exc:
+        assert exc.reason in ("wrong_size", "non_finite")
+        assert len(data) != n or not all(map(math.isfinite, data))
+        return
+    assert out.shape == (n,) and np.all(np.isfinite(out))
+
+
+@PROPERTY
+@given(st.lists(st.sampled_from(["a", "b"]), max_size=3))
+def test_rejection_counter_counts_every_rejection(kinds):
+    counter = validation.RejectionCounter()        # no logger: counting only
+    good = 0
+    for kind in kinds:
+        value = counter.accept(validation.finite_float,
+                               Float64(data=1.0 if kind == "a" else math.nan))
+        good += value is not None
+    assert counter.total == kinds.count("b") and good == kinds.count("a")
+    assert counter.as_key_values()["rejected"] == str(kinds.count("b"))
+
+
+# ----------------------------------------------------------------------------- state_msg
+N_ELASTIC = 12
+NAMES = state_msg.state_names(N_ELASTIC, ("torque_offset",))
+
+
+@PROPERTY
+@given(any_float, st.lists(st.floats(-1e6, 1e6), min_size=len(NAMES), max_size=len(NAMES)))
+def test_state_roundtrip(stamp, values):
+    try:
+        msg = state_msg.encode_state(stamp, values, NAMES)
+    except state_msg.StateLayoutError:
+        raise AssertionError("encode must accept any values of the right size")
+    try:
+        decoded = state_msg.decode_state(msg, NAMES)
+    except state_msg.StateLayoutError as exc:
+        assert exc.reason == "non_finite" and not math.isfinite(stamp)
+        return
+    assert decoded.stamp == stamp and decoded.names == tuple(NAMES)
+    np.testing.assert_array_equal(decoded.values, values)
+    np.testing.assert_array_equal(decoded.state(2 * N_ELASTIC + 2), values[:2 * N_ELASTIC + 2])
+
+
+labels = st.one_of(
+    st.just(",".join(["stamp"] + NAMES)), st.just("stamp"), st.just(""), st.text(max_size=20),
+    st.lists(st.sampled_from(["stamp", "q", "dq", "u1", ""]), max_size=5).map(",".join))
+
+
+@PROPERTY
+@given(st.lists(st.tuples(labels, st.integers(0, 2**32 - 1)), max_size=2),
+       st.lists(any_float, max_size=len(NAMES) + 3), st.booleans())
+def test_decode_state_any_message(dims, data, expect_names):
+    msg = Float64MultiArray(data=data)
+    msg.layout.dim = [MultiArrayDimension(label=lab, size=size, stride=size) for lab, size in dims]
+    try:
+        decoded = state_msg.decode_state(msg, NAMES if expect_names else None)
+    except validation.MessageRejected as exc:     # StateLayoutError is one
+        assert exc.reason in REASONS and exc.detail
+        return
+    assert np.all(np.isfinite(decoded.values)) and math.isfinite(decoded.stamp)
+    assert len(decoded.names) == len(decoded.values) == len(data) - 1
+
+
+# ----------------------------------------------------------------------------- UDP protocol
+@PROPERTY
+@given(st.binary(max_size=64))
+def test_decode_random_bytes(data):
+    for decode in (proto.decode_sample, proto.decode_command):
+        try:
+            packet = decode(data)
+        except proto.ProtocolError as exc:
+            assert str(exc)
+            continue
+        # A random packet that passes the CRC and header checks is still internally valid.
+        assert len(data) in (proto.SAMPLE_SIZE, proto.COMMAND_SIZE) and packet is not None
+
+
+u32 = st.integers(0, 2**32 - 1)
+f32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
+samples = st.builds(proto.SamplePacket, u32, st.integers(0, 2**64 - 1), u32, f32,
+                    st.integers(0, 0xFFFF), u32, f32)
+
+
+@PROPERTY
+@given(samples, st.integers(0, proto.SAMPLE_SIZE * 8 - 1))
+def test_sample_roundtrip_and_any_bit_flip_is_rejected(packet, bit):
+    data = proto.encode_sample(packet)
+    assert proto.decode_sample(data) == packet
+    corrupted = bytearray(data)
+    corrupted[bit // 8] ^= 1 << (bit % 8)
+    try:
+        proto.decode_sample(bytes(corrupted))
+    except proto.ProtocolError:
+        return
+    raise AssertionError("CRC-32 detects every single-bit error; this one passed")
+
+
+F32_MAX = 3.4028234663852886e38
+wire_torques = st.one_of(st.floats(-F32_MAX, F32_MAX), st.sampled_from([math.nan, math.inf,
+                                                                        -math.inf]))
+
+
+@PROPERTY
+@given(u32, st.integers(0, 2**64 - 1), wire_torques, st.integers(0, 0xFFFF))
+def test_command_encode_refuses_non_finite(seq, t_us, torque, flags):
+    try:
+        data = proto.encode_command(proto.CommandPacket(seq, t_us, torque, flags))
+    except proto.ProtocolError:
+        assert not math.isfinite(torque)
+        return
+    back = proto.decode_command(data)
+    # f32 on the wire: the torque comes back rounded to single precision (or overflowed to inf,
+    # which decode refuses; so the encoder must not accept values beyond the f32 range either).
+    assert math.isfinite(back.torque)
+    assert back.torque == struct.unpack("<f", struct.pack("<f", torque))[0]
+
+
+@PROPERTY
+@given(st.integers(0, 2**32 - 1), st.integers(-2**31 + 1, 2**31 - 1))
+def test_seq_delta_is_the_signed_modular_distance(old, delta):
+    assert proto.seq_delta((old + delta) % 2**32, old) == delta
+
+
+def test_forged_crc_with_nan_payload_is_rejected():
+    """A packet with a *correct* CRC but a NaN torque (a buggy device) is still refused."""
+    body = struct.pack("<2sBBIQfHH", proto.MAGIC, proto.VERSION, proto.KIND_COMMAND, 1, 0,
+                       math.nan, proto.COMMAND_ENABLE, 0)
+    data = body + struct.pack("<I", zlib.crc32(body))
+    try:
+        proto.decode_command(data)
+    except proto.ProtocolError as exc:
+        assert "non-finite" in str(exc)
+    else:
+        raise AssertionError("NaN torque accepted")
+
+
+@pytest.mark.xfail(strict=True, reason="defect: encode_command lets struct raise OverflowError "
+                   "('float too large to pack with f format') for a finite torque beyond the f32 "
+                   "range (|torque| > 3.4e38) instead of ProtocolError. Harmless today (the bridge "
+                   "clamps to torque_limit first) but breaks the module's error contract; fix: "
+                   "check abs(torque) <= F32_MAX in encode_command (flexlink_hw owner).")
+def test_command_encode_refuses_torque_beyond_f32_range():
+    with pytest.raises(proto.ProtocolError):
+        proto.encode_command(proto.CommandPacket(1, 0, 1e39, proto.COMMAND_ENABLE))
