@@ -147,19 +147,21 @@ def machine_info() -> dict[str, Any]:
     }
 
 
-def loop_qos(reliable: bool = True, depth: int = 10):
-    """The QoS of the control-loop topics: keep-last, volatile, reliable by default.
+def loop_qos(reliable: bool = True, depth: Optional[int] = None):
+    """The QoS of the control-loop topics (``flexlink_ros.qos.SAMPLES``: reliable, keep-last
+    1000, volatile), optionally best-effort or with another depth, for comparisons.
 
     Imported lazily so that modules using only the statistics helpers do not need rclpy.
     """
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
 
+    from flexlink_ros import qos
+
+    base = qos.SAMPLES
     return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
-        depth=depth,
+        history=base.history, depth=base.depth if depth is None else int(depth),
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-        durability=DurabilityPolicy.VOLATILE,
-    )
+        durability=base.durability)
 
 
 _CLK_TCK = os.sysconf("SC_CLK_TCK")

@@ -93,9 +93,10 @@ def spin(node: Node, kind: str, until: Callable[[], bool], poll_s: float = 0.05,
                     break
             return
         ex = make_executor(kind)
-        ex.add_node(node)
-        # A short timer wakes the executor to check ``until``; the EventsExecutor has no
-        # spin_once timeout of its own that returns on idle in every version, a timer does.
+        # A short timer wakes the executor to check ``until``. Order and timeout matter: with the
+        # timer added after add_node and a timeout-less spin_until_future_complete, the Jazzy
+        # 7.1.6 EventsExecutor busy-spun, never ran the subscription and ignored SIGTERM (seen
+        # here); timer first, then add_node, then spins with a timeout works.
         done = Future()
 
         def check() -> None:
@@ -103,12 +104,13 @@ def spin(node: Node, kind: str, until: Callable[[], bool], poll_s: float = 0.05,
                 done.set_result(True)
 
         check_timer = node.create_timer(poll_s, check)
+        ex.add_node(node)
         try:
-            ex.spin_until_future_complete(done)
+            while not done.done() and rclpy.ok(context=node.context):
+                ex.spin_until_future_complete(done, timeout_sec=1.0)
         finally:
-            node.destroy_timer(check_timer)
-            ex.remove_node(node) if hasattr(ex, "remove_node") else None
             ex.shutdown()
+            node.destroy_timer(check_timer)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
 

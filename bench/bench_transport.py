@@ -117,6 +117,11 @@ def run_ping(args) -> int:
         state["sent"] = i + 1
         t_send[i] = time.perf_counter_ns()
         pub.publish(msgs[i])
+        if i == total - 1:
+            # The CPU window closes with the last send, not after the tail wait for answers.
+            state["end_cpu"] = self_cpu_seconds()
+            state["end_t"] = time.monotonic()
+            emit_event("window_end")
 
     def on_pong(msg) -> None:
         now = time.perf_counter_ns()
@@ -151,7 +156,13 @@ def run_ping(args) -> int:
 
     deadline = time.monotonic() + args.timeout
     period = 1.0 / args.rate if args.rate > 0 else 0.0
-    finished = lambda: state["received"] >= total or time.monotonic() > deadline  # noqa: E731
+    def finished() -> bool:
+        # Done when every sample is answered, or 0.5 s after the last one was sent: with
+        # keep-last QoS a stalled reader drops the oldest samples (even when reliable), and
+        # those answers never come; they are counted as lost.
+        if state["received"] >= total or time.monotonic() > deadline:
+            return True
+        return state["sent"] >= total and time.perf_counter_ns() - t_send[total - 1] > 5e8
 
     if args.rate == 0:
         send_next()
@@ -164,7 +175,9 @@ def run_ping(args) -> int:
             now = time.perf_counter()
             if now >= t_next:
                 send_next()
-                t_next += period
+                # Missed periods are skipped, not caught up with a burst (a burst overflows the
+                # reader's keep-last queue and is not what a real-time loop should do either).
+                t_next = max(t_next + period, now)
                 continue
             if not loop.run_once(t_next - now):
                 break
@@ -176,7 +189,7 @@ def run_ping(args) -> int:
         def pacer() -> None:
             t_next = time.perf_counter()
             while not finished() and state["sent"] < total:
-                t_next += period
+                t_next = max(t_next + period, time.perf_counter())  # skip missed periods
                 dt = t_next - time.perf_counter()
                 if dt > 0:
                     time.sleep(dt)
@@ -188,9 +201,11 @@ def run_ping(args) -> int:
         spin(node, args.executor, until=finished)
         th.join(timeout=1.0)
 
-    cpu_s = self_cpu_seconds() - (state["window_cpu"] or 0.0)
-    wall = time.monotonic() - (state["window_t"] or time.monotonic())
-    emit_event("window_end")
+    if "end_t" not in state:  # timed out before the last send
+        state["end_cpu"], state["end_t"] = self_cpu_seconds(), time.monotonic()
+        emit_event("window_end")
+    cpu_s = state["end_cpu"] - (state["window_cpu"] or state["end_cpu"])
+    wall = state["end_t"] - (state["window_t"] or state["end_t"])
     ok = (t_send >= 0) & (t_recv >= 0)
     ok[: args.warmup] = False
     rtt_us = (t_recv[ok] - t_send[ok]) / 1e3

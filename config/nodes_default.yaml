@@ -17,6 +17,7 @@ sim_node:
     watchdog_timeout: 0.05         # [s], 0.001 .. 10; real time: no valid command -> zero torque
     max_duration: 0.0              # [s] of simulated time, then exit 0; 0 = until stopped
     lockstep_timeout: 0.5          # [s] wall clock; re-publish the sample if no command came
+    lockstep_start_delay: 0.5      # [s] wall clock between subscribers matched and sample 0
     lockstep_min_subscribers: 1    # joint_states subscribers needed before sample 0 (2 with a recorder)
 
 estimator_node:

@@ -48,6 +48,25 @@ COMMON_PARAMETERS = [
 ]
 
 
+def publisher_profile(profile):
+    """``profile`` with TRANSIENT_LOCAL durability, for our publishers.
+
+    A transient-local publisher still matches the volatile subscribers of the contract, and it
+    also lets a TRANSIENT_LOCAL subscriber (a recorder, a test) receive what was published just
+    before its side of discovery completed: a volatile reliable reader drops the samples that
+    arrive before it has matched the writer, even though the writer already counted it as
+    matched (seen as a lock-step recording missing sample 0). The history kept is the
+    profile's depth, which the reliable publisher keeps anyway.
+    Same as :func:`flexlink_sim.sim_node.publisher_profile`.
+    """
+    import copy
+
+    from rclpy.qos import DurabilityPolicy
+    out = copy.copy(profile)
+    out.durability = DurabilityPolicy.TRANSIENT_LOCAL
+    return out
+
+
 class ControllerNode(Node):
     """Base class: subclasses implement :meth:`build_controller`.
 
@@ -81,7 +100,8 @@ class ControllerNode(Node):
         self.controller = self.build_controller()
         self._state_names = state_msg.state_names(self.model.n_elastic)
 
-        self._publisher = self.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
+        self._publisher = self.create_publisher(Float64, topics.TORQUE_COMMAND,
+                                                publisher_profile(qos.COMMAND))
         self.create_subscription(Float64MultiArray, topics.ESTIMATED_STATE, self._on_estimate,
                                  qos.ESTIMATE)
         self.create_subscription(Float64, topics.REFERENCE, self._on_reference, qos.REFERENCE)

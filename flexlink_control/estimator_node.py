@@ -32,6 +32,8 @@ from flexlink_ros.diagnostics import OK, WARN, DiagnosticsPublisher, LoopStatist
 from flexlink_ros.node_main import run
 from flexlink_ros.params import ParameterSpec, declare_parameters
 
+from .controller_node_base import publisher_profile
+
 __all__ = ["EstimatorNode", "PARAMETERS", "main"]
 
 PARAMETERS = [
@@ -69,9 +71,11 @@ class EstimatorNode(Node):
         extra = tuple(getattr(self.observer, "state_labels", ())[n:])
         self._names = state_msg.state_names(self.model.n_elastic, extra)
 
+        # Transient-local so a recorder that joins late still gets the first estimates.
         self._state_pub = self.create_publisher(Float64MultiArray, topics.ESTIMATED_STATE,
-                                                qos.ESTIMATE)
-        self._strain_pub = self.create_publisher(Float64, topics.ESTIMATED_STRAIN, qos.ESTIMATE)
+                                                publisher_profile(qos.ESTIMATE))
+        self._strain_pub = self.create_publisher(Float64, topics.ESTIMATED_STRAIN,
+                                                 publisher_profile(qos.ESTIMATE))
         self.create_subscription(JointState, topics.JOINT_STATES, self._on_sample, qos.SAMPLES)
 
         self._rejections = validation.RejectionCounter(self.get_logger())

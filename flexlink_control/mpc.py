@@ -236,7 +236,12 @@ class IncrementalMPC:
         self._failures = 0
         self._cached_q_ref: float | None = None
         self._cached_y_ref = self.plant.y_e.copy()
-        self._solver.warm_start(x=np.zeros(self._nv), y=np.zeros(self._A_con.shape[0]))
+        # Warm start at "no move, no output bound active": the duals of the s >= 0 rows are then
+        # -slack_weight_linear, not 0. Starting them at 0 made OSQP hit max_iter on the first
+        # step of every run at rest (found by test_properties_controllers).
+        y0 = np.zeros(self._A_con.shape[0])
+        y0[self._slices["slack"]] = -self.settings.slack_weight_linear
+        self._solver.warm_start(x=np.zeros(self._nv), y=y0)
 
     @property
     def last_torque(self) -> float:

@@ -19,7 +19,10 @@ Lock-step
     for the command answering it and only then steps: deterministic, and as fast as the CPU and
     the middleware allow. Start: sample 0 is published only when ``joint_states`` has at least
     ``lockstep_min_subscribers`` matched subscriptions and ``torque_command`` a matched
-    publisher. Re-publish policy: if no command arrives within ``lockstep_timeout`` of wall
+    publisher, and then only after ``lockstep_start_delay``: the publisher sees a subscription
+    matched before the subscriber has matched the publisher, and a volatile reliable subscriber
+    drops what was sent before its side matched (seen as a recorder missing the first ~15
+    samples); the delay lets discovery finish on both sides. Re-publish policy: if no command arrives within ``lockstep_timeout`` of wall
     time (a message lost before discovery completed along the chain, or a controller waiting
     for its first reference), sample k is published *again with the same stamp*; the estimator
     answers a repeated stamp with its previous estimate without updating, and a controller
@@ -31,7 +34,14 @@ Lock-step
 In both modes, ``torque_command`` messages that are NaN/Inf are rejected and counted (seen on
 ``diagnostics``), never applied; in-range checking is the rig's actuator saturation (the
 effort published is the torque actually applied). ``max_duration`` > 0 stops the node (exit
-code 0) when the simulated time reaches it. ``on_shutdown`` zeroes the torque.
+code 0) when the simulated time reaches it; a diverging simulation stops it with an error and
+exit code 1. ``on_shutdown`` zeroes the torque.
+
+Diagnostics (about 1 Hz) include ``period.*`` (wall time between samples), ``latency.*`` (from
+publishing a sample to the arrival of the first command after it [s]; in lock-step the round
+trip through estimator and controller), ``unanswered_samples`` (real time: a period ended
+without a command), ``watchdog_tripped``/``watchdog_trips``, ``lockstep_republished``,
+``commands`` and ``rejected.*``.
 """
 from __future__ import annotations
 
@@ -50,7 +60,9 @@ from flexlink_ros.diagnostics import OK, WARN, DiagnosticsPublisher, LoopStatist
 from flexlink_ros.node_main import run
 from flexlink_ros.params import ParameterSpec, declare_parameters
 
-__all__ = ["SimNode", "PARAMETERS", "main"]
+from .rig import SimulationDiverged
+
+__all__ = ["SimNode", "PARAMETERS", "publisher_profile", "main"]
 
 PARAMETERS = [
     ParameterSpec("link_parameters_file", "",
@@ -80,10 +92,33 @@ PARAMETERS = [
     ParameterSpec("lockstep_timeout", 0.5,
                   "lock-step mode: re-publish the sample if no command came for this long "
                   "(wall clock) [s]", min_value=0.01, max_value=60.0),
+    ParameterSpec("lockstep_start_delay", 0.5,
+                  "lock-step mode: wait this long (wall clock) after the subscribers matched "
+                  "before sample 0, so discovery completes on their side too [s]",
+                  min_value=0.0, max_value=60.0, read_only=True),
     ParameterSpec("lockstep_min_subscribers", 1,
                   "lock-step mode: matched joint_states subscriptions needed before sample 0 "
                   "(2 when a recorder must see it too)", min_value=1, max_value=100),
 ]
+
+
+def publisher_profile(profile):
+    """``profile`` with TRANSIENT_LOCAL durability, for our publishers.
+
+    A transient-local publisher still matches the volatile subscribers of the contract, and it
+    also lets a TRANSIENT_LOCAL subscriber (a recorder, a test) receive what was published just
+    before its side of discovery completed: a volatile reliable reader drops the samples that
+    arrive before it has matched the writer, even though the writer already counted it as
+    matched (seen as a lock-step recording missing sample 0). The history kept is the
+    profile's depth, which the reliable publisher keeps anyway.
+    (TODO for flexlink_ros.qos: this belongs there, next to the profiles.)
+    """
+    import copy
+
+    from rclpy.qos import DurabilityPolicy
+    out = copy.copy(profile)
+    out.durability = DurabilityPolicy.TRANSIENT_LOCAL
+    return out
 
 
 def _time_msg(seconds: float) -> Time:
@@ -109,6 +144,8 @@ class SimNode(Node):
         self._max_duration = p["max_duration"]
         self._lockstep_timeout = p["lockstep_timeout"]
         self._min_subscribers = p["lockstep_min_subscribers"]
+        self._start_delay = p["lockstep_start_delay"]
+        self._matched_at = None             # lock-step: when the start condition was first met
 
         link = (load_parameters(p["link_parameters_file"]) if p["link_parameters_file"]
                 else LinkParameters())
@@ -117,8 +154,10 @@ class SimNode(Node):
             computation_delay=p["computation_delay"]))
         self._sample = self._rig.reset(p["initial_angle"])
 
-        self._joint_pub = self.create_publisher(JointState, topics.JOINT_STATES, qos.SAMPLES)
-        self._strain_pub = self.create_publisher(Float64, topics.STRAIN, qos.SAMPLES)
+        self._joint_pub = self.create_publisher(JointState, topics.JOINT_STATES,
+                                                publisher_profile(qos.SAMPLES))
+        self._strain_pub = self.create_publisher(Float64, topics.STRAIN,
+                                                 publisher_profile(qos.SAMPLES))
         self._clock_pub = (self.create_publisher(ClockMsg, topics.CLOCK, qos.CLOCK)
                            if self._lockstep else None)
         self._command_sub = self.create_subscription(
@@ -219,7 +258,12 @@ class SimNode(Node):
         if not self._started:
             subscribers = self._joint_pub.get_subscription_count()
             publishers = self._command_sub.get_publisher_count()
-            if subscribers >= self._min_subscribers and publishers >= 1:
+            matched = subscribers >= self._min_subscribers and publishers >= 1
+            if matched and self._matched_at is None:
+                self._matched_at = time.perf_counter()
+            if not matched:
+                self._matched_at = None
+            elif time.perf_counter() - self._matched_at >= self._start_delay:
                 self._started = True
                 self.get_logger().info(
                     f"lock-step: {subscribers} joint_states subscriber(s) and {publishers} "
@@ -244,7 +288,14 @@ class SimNode(Node):
     def _step_and_publish(self, torque: float) -> None:
         if self._lockstep:
             self._period_stats.tick(time.perf_counter())
-        self._sample = self._rig.step(torque)
+        try:
+            self._sample = self._rig.step(torque)
+        except SimulationDiverged as exc:
+            # Numerical trouble is a fault of the simulation, not of the caller: stop safely
+            # with a clear message and a non-zero exit code, rather than publish garbage.
+            self.get_logger().error(f"simulation diverged, stopping: {exc}")
+            self._finish(exit_code=1)
+            return
         if self._max_duration > 0 and self._sample.t >= self._max_duration - 1e-9:
             self._finish()
             return
@@ -268,13 +319,14 @@ class SimNode(Node):
         self._published_at = time.perf_counter()
         self._answered = False
 
-    def _finish(self) -> None:
+    def _finish(self, exit_code: int = 0) -> None:
         self._stopped = True
         self._awaiting = False
         self._command = 0.0
-        self.get_logger().info(f"max_duration {self._max_duration:g} s of simulated time "
-                               "reached: stopping")
-        self.exit_code = 0
+        if exit_code == 0:
+            self.get_logger().info(f"max_duration {self._max_duration:g} s of simulated time "
+                                   "reached: stopping")
+        self.exit_code = exit_code
 
     def on_shutdown(self) -> None:
         """Zero the torque: whatever happens next, nothing keeps pushing the link."""

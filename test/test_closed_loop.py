@@ -73,6 +73,13 @@ def lockstep_run(tmp_path_factory):
     from std_msgs.msg import Float64, Float64MultiArray
 
     from flexlink_ros import qos, topics
+    from flexlink_sim.sim_node import publisher_profile
+
+    # The nodes publish transient-local (see publisher_profile); subscribing transient-local
+    # makes sure this test gets every message from the first, whatever the discovery timing.
+    samples_qos = publisher_profile(qos.SAMPLES)
+    command_qos = publisher_profile(qos.COMMAND)
+    estimate_qos = publisher_profile(qos.ESTIMATE)
 
     folder = tmp_path_factory.mktemp("closed_loop")
     scenario_file = folder / "short_test1.yaml"
@@ -89,16 +96,16 @@ def lockstep_run(tmp_path_factory):
         node = probe.node
         node.create_subscription(JointState, topics.JOINT_STATES,
                                  lambda m: rec["joint_states"].append(
-                                     (_stamp(m), m.position[0], m.effort[0])), qos.SAMPLES)
+                                     (_stamp(m), m.position[0], m.effort[0])), samples_qos)
         node.create_subscription(Float64, topics.STRAIN,
-                                 lambda m: rec["strain"].append(m.data), qos.SAMPLES)
+                                 lambda m: rec["strain"].append(m.data), samples_qos)
         node.create_subscription(Float64, topics.TORQUE_COMMAND,
-                                 lambda m: rec["torque"].append(m.data), qos.COMMAND)
+                                 lambda m: rec["torque"].append(m.data), command_qos)
         rec["estimate_stamps"] = []
         node.create_subscription(Float64MultiArray, topics.ESTIMATED_STATE,
-                                 lambda m: rec["estimate_stamps"].append(m.data[0]), qos.ESTIMATE)
+                                 lambda m: rec["estimate_stamps"].append(m.data[0]), estimate_qos)
         node.create_subscription(Float64, topics.ESTIMATED_STRAIN,
-                                 lambda m: rec["estimated_strain"].append(m.data), qos.ESTIMATE)
+                                 lambda m: rec["estimated_strain"].append(m.data), estimate_qos)
 
         def on_diagnostics(msg):
             for status in msg.status:

@@ -1,0 +1,287 @@
+#!/usr/bin/env python3
+"""The closed loop through ROS 2: sim (real time) -> estimator -> controller -> sim, as processes.
+
+Starts ``sim_node`` in real-time mode at ``--rate`` Hz plus either the real ``estimator_node`` and
+``mpc_node`` (``--chain nodes``, the default) or two stand-in relays that do no computation
+(``--chain relay``: joint_states -> a zero estimate -> a zero torque; the pure cost of the
+three-process chain). The harness publishes the reference (0 rad, the rest position) and reads
+the nodes' ``diagnostics``; the loop numbers come from the sim node, which knows when it
+published sample k and when the first command after it arrived.
+
+Before the loop, the transport floor is measured in the same run (``bench_transport``: a
+JointState/Float64 ping-pong between two fresh processes with the same executor and QoS), so the
+loop latency can be given as a ratio to the middleware's own round trip.
+
+Output (``--json``: one line) includes ``loop_rate_hz``, ``overrun_pct`` (periods whose sample got
+no command before the next tick), ``latency_p50_ms`` / ``latency_p99_ms`` (sample published ->
+command arrived), ``transport_rtt_p50_ms`` and CPU per node (percent of one core, from /proc).
+
+How the percentiles are pooled: sim_node publishes, about once a second, p50/p99/max over its
+last 1000 latencies (a sliding window, one second at 1 kHz). The bench reports the median over
+the run of the windows' p50 and p99, and the worst window's p99 and max; the counts (samples,
+unanswered, latencies above one period) are exact, from the node's cumulative counters.
+
+Example
+-------
+    .venv/bin/python bench/bench_loop.py --rate 1000 --duration 60 --json
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import threading
+import time
+import uuid
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _common import ProcCpu, bench_env, emit_event, emit_json, machine_info, start_child  # noqa: E402
+
+CHAINS = ("nodes", "relay")
+EXECUTORS = ("single", "events")
+
+
+# ------------------------------------------------------------------------------ stand-in relays
+def run_relay(args) -> int:
+    """A zero-computation stand-in for the estimator or the controller (same topics, same QoS)."""
+    import rclpy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64, Float64MultiArray
+
+    from _rclpy_loops import spin
+    from flexlink_ros import qos, state_msg, topics
+
+    rclpy.init()
+    node = rclpy.create_node(f"relay_{args.role}", namespace=args.namespace)
+    if args.role == "estimator":
+        names = state_msg.state_names(12)
+        zeros = np.zeros(len(names))
+        pub = node.create_publisher(Float64MultiArray, topics.ESTIMATED_STATE, qos.ESTIMATE)
+
+        def on_sample(msg: JointState) -> None:
+            stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+            pub.publish(state_msg.encode_state(stamp, zeros, names))
+
+        node.create_subscription(JointState, topics.JOINT_STATES, on_sample, qos.SAMPLES)
+    else:
+        pub = node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
+        zero = Float64(data=0.0)
+        node.create_subscription(Float64MultiArray, topics.ESTIMATED_STATE,
+                                 lambda _msg: pub.publish(zero), qos.ESTIMATE)
+    emit_event("ready")
+    spin(node, args.executor, until=lambda: False)
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return 0
+
+
+# ------------------------------------------------------------------------------------- harness
+class DiagnosticsListener:
+    """Harness-side node: publishes the reference and keeps every diagnostics status it sees."""
+
+    def __init__(self, namespace: str, env: dict):
+        os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from std_msgs.msg import Float64
+
+        from flexlink_ros import qos, topics
+
+        self._rclpy = rclpy
+        rclpy.init()
+        self.node = rclpy.create_node("bench_loop_harness", namespace=namespace)
+        self.reference_pub = self.node.create_publisher(Float64, topics.REFERENCE, qos.REFERENCE)
+        self.reference_pub.publish(Float64(data=0.0))
+        self.lock = threading.Lock()
+        self.statuses: list[tuple[float, str, dict]] = []   # (wall time, node name, values)
+        self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag,
+                                      qos.DIAGNOSTICS)
+        self._executor = rclpy.executors.SingleThreadedExecutor()
+        self._executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        try:
+            while self._rclpy.ok():
+                self._executor.spin_once(timeout_sec=0.1)
+        except Exception:  # noqa: BLE001 - shutdown races end the thread
+            pass
+
+    def _on_diag(self, msg) -> None:
+        now = time.monotonic()
+        with self.lock:
+            for st in msg.status:
+                self.statuses.append((now, st.name, {kv.key: kv.value for kv in st.values}))
+
+    def latest(self, name_suffix: str) -> dict | None:
+        with self.lock:
+            for t, name, values in reversed(self.statuses):
+                if name.endswith(name_suffix):
+                    return values
+        return None
+
+    def between(self, name_suffix: str, t0: float, t1: float) -> list[tuple[float, dict]]:
+        with self.lock:
+            return [(t, v) for t, n, v in self.statuses if n.endswith(name_suffix) and t0 <= t <= t1]
+
+    def close(self) -> None:
+        self._rclpy.try_shutdown()
+        self._thread.join(timeout=2.0)
+
+
+def _f(values: dict, key: str) -> float:
+    try:
+        return float(values[key])
+    except (KeyError, TypeError, ValueError):
+        return float("nan")
+
+
+def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str = "single",
+             floor_samples: int = 3000, settle_s: float = 3.0, echo: bool = False) -> dict:
+    """Run the closed loop once and return its numbers (see the module docstring)."""
+    if rate <= 0 or rate > 10000:
+        raise ValueError(f"rate must be in (0, 10000] Hz, got {rate}")
+    if duration <= 0:
+        raise ValueError(f"duration must be > 0 s, got {duration}")
+    if chain not in CHAINS:
+        raise ValueError(f"chain must be one of {CHAINS}, got {chain!r}")
+    if executor not in EXECUTORS:
+        raise ValueError(f"executor must be one of {EXECUTORS}, got {executor!r}")
+    period = 1.0 / rate
+    out: dict = {"rate_hz": rate, "duration_s": duration, "chain": chain, "executor": executor}
+
+    # 1. The floor, measured now, before the loop starts (running it alongside would load it).
+    if floor_samples > 0:
+        from bench_transport import measure_rtt
+
+        floor = measure_rtt(executor=executor, msg="jointstate", rate=rate,
+                            samples=floor_samples, warmup=min(500, floor_samples // 5))
+        out.update({"transport_rtt_p50_ms": floor["rtt_ms_p50"],
+                    "transport_rtt_p99_ms": floor["rtt_ms_p99"],
+                    "transport_lost": floor["lost"]})
+
+    # 2. The loop.
+    env = bench_env(extra={"FLEXLINK_EXECUTOR": executor})
+    ns = "/bench_" + uuid.uuid4().hex[:8]
+    ros_common = ["--ros-args", "-r", f"__ns:={ns}", "-p", f"control_period:={period!r}"]
+    bindir = os.path.dirname(sys.executable)
+    me = os.path.abspath(__file__)
+    if chain == "nodes":
+        specs = [("estimator", [os.path.join(bindir, "estimator_node"), *ros_common]),
+                 ("mpc", [os.path.join(bindir, "mpc_node"), *ros_common])]
+    else:
+        specs = [(role, [sys.executable, me, "--role", role, "--namespace", ns,
+                         "--executor", executor]) for role in ("estimator", "controller")]
+    specs.append(("sim", [os.path.join(bindir, "sim_node"), *ros_common,
+                          "-p", "lockstep:=false", "-p", "sensor_noise:=true"]))
+    harness = DiagnosticsListener(ns, env)
+    children = {}
+    try:
+        for name, argv in specs:
+            children[name] = start_child(name, argv, env, echo)
+        sim_name = "sim_node"
+        # Wait for the loop to close: the sim reports commands and its watchdog released.
+        deadline = time.monotonic() + 90.0
+        while True:
+            v = harness.latest(sim_name)
+            if v is not None and int(_f(v, "commands") or 0) > 0 and v.get("watchdog_tripped") == "False":
+                break
+            for name, ch in children.items():
+                if ch.proc.poll() is not None:
+                    raise RuntimeError(f"{name} exited with {ch.proc.returncode} during start-up; "
+                                       f"log tail: {ch.log[-15:]}")
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"loop did not close within 90 s; sim diagnostics: {v}; "
+                                   + "; ".join(f"{n}: {c.log[-5:]}" for n, c in children.items()))
+            time.sleep(0.2)
+        time.sleep(settle_s)  # let start-up transients (JIT-free but cache/alloc warm-up) pass
+        t0 = time.monotonic()
+        cpu0 = {n: c.cpu.mark() for n, c in children.items()}
+        time.sleep(duration)
+        t1 = time.monotonic()
+        cpu1 = {n: c.cpu.mark() for n, c in children.items()}
+        time.sleep(1.5)  # the diagnostics covering the end of the window
+        windows = harness.between(sim_name, t0, t1 + 1.2)
+        mpc_windows = harness.between("mpc_node" if chain == "nodes" else "-", t0, t1 + 1.2)
+    finally:
+        for ch in children.values():
+            ch.stop()
+        harness.close()
+    if len(windows) < 2:
+        raise RuntimeError(f"too few sim diagnostics in the window ({len(windows)})")
+    first, last = windows[0][1], windows[-1][1]
+    dt_wall = windows[-1][0] - windows[0][0]
+    d_periods = _f(last, "period.count") - _f(first, "period.count")
+    d_unanswered = _f(last, "unanswered_samples") - _f(first, "unanswered_samples")
+    d_lat = _f(last, "latency.count") - _f(first, "latency.count")
+    d_lat_over = _f(last, "latency.overruns") - _f(first, "latency.overruns")
+    d_per_over = _f(last, "period.overruns") - _f(first, "period.overruns")
+    d_sim_t = _f(last, "sim_time_s") - _f(first, "sim_time_s")
+    lat_p50 = np.array([_f(v, "latency.p50") for _, v in windows[1:]]) * 1e3
+    lat_p99 = np.array([_f(v, "latency.p99") for _, v in windows[1:]]) * 1e3
+    lat_max = np.array([_f(v, "latency.max") for _, v in windows[1:]]) * 1e3
+    per_p99 = np.array([_f(v, "period.p99") for _, v in windows[1:]]) * 1e3
+    per_max = np.array([_f(v, "period.max") for _, v in windows[1:]]) * 1e3
+    out.update({
+        "loop_rate_hz": d_periods / dt_wall,
+        "real_time_factor": d_sim_t / dt_wall,
+        "overrun_pct": 100.0 * d_unanswered / max(d_periods, 1.0),
+        "latency_p50_ms": float(np.nanmedian(lat_p50)),
+        "latency_p99_ms": float(np.nanmedian(lat_p99)),
+        "latency_p99_worst_window_ms": float(np.nanmax(lat_p99)),
+        "latency_max_ms": float(np.nanmax(lat_max)),
+        "latency_over_period_pct": 100.0 * d_lat_over / max(d_lat, 1.0),
+        "period_p99_ms": float(np.nanmedian(per_p99)),
+        "period_max_ms": float(np.nanmax(per_max)),
+        # sim_node counts every period longer than T as an overrun (jitter of a few us counts).
+        "period_over_target_pct": 100.0 * d_per_over / max(d_periods, 1.0),
+        "samples": int(d_periods),
+        "diagnostic_windows": len(windows) - 1,
+    })
+    if "transport_rtt_p50_ms" in out and out["transport_rtt_p50_ms"]:
+        out["latency_p50_over_rtt"] = out["latency_p50_ms"] / out["transport_rtt_p50_ms"]
+    if mpc_windows:
+        out["mpc_solve_p50_ms"] = float(np.nanmedian([_f(v, "solve_time.p50") for _, v in mpc_windows])) * 1e3
+        out["mpc_solve_p99_ms"] = float(np.nanmedian([_f(v, "solve_time.p99") for _, v in mpc_windows])) * 1e3
+    for name in children:
+        c = ProcCpu.between(cpu0[name], cpu1[name])
+        out[f"cpu_{name}_pct"] = c["cpu_pct"]
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--role", default="harness", choices=("harness", "estimator", "controller"),
+                    help=argparse.SUPPRESS)
+    ap.add_argument("--namespace", default="/bench", help=argparse.SUPPRESS)
+    ap.add_argument("--rate", type=float, default=1000.0, help="loop rate [Hz] (default 1000)")
+    ap.add_argument("--duration", type=float, default=60.0, help="measured time [s] (default 60)")
+    ap.add_argument("--chain", default="nodes", choices=CHAINS,
+                    help="nodes: the real estimator_node + mpc_node; relay: zero-computation stand-ins")
+    ap.add_argument("--executor", default="single", choices=EXECUTORS,
+                    help="executor of every process (FLEXLINK_EXECUTOR for the nodes)")
+    ap.add_argument("--floor-samples", type=int, default=3000,
+                    help="ping-pong round trips for the transport floor (0: skip)")
+    ap.add_argument("--json", action="store_true", help="print one JSON line")
+    ap.add_argument("--echo", action="store_true", help="show the nodes' log output")
+    args = ap.parse_args(argv)
+    if args.role != "harness":
+        return run_relay(args)
+    info = machine_info()
+    res = run_loop(args.rate, args.duration, args.chain, args.executor, args.floor_samples,
+                   echo=args.echo)
+    res["loadavg_1min_at_start"] = info["loadavg_1min"]
+    if args.json:
+        emit_json(res)
+    else:
+        print(f"# bench_loop {info}")
+        for k, v in res.items():
+            print(f"{k:32} {v:.4g}" if isinstance(v, float) else f"{k:32} {v}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
