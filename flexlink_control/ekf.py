@@ -5,8 +5,9 @@ generalised-alpha scheme the simulator uses), so large motions are predicted wit
 gravity and inertia terms. The covariance is propagated with the discrete Jacobian of the
 linearisation at the equilibrium of the current estimated angle: at the control period the
 velocity-dependent (centrifugal/Coriolis) part of the Jacobian is small next to the elastic and
-gravity terms, and linearisations are cached on a grid of angles (``jacobian_grid_deg``) because a
-linearisation plus ZOH discretisation costs about 10 ms. The measurement (hub angle) is linear, so
+gravity terms, and linearisations are cached on a grid of angles (``jacobian_grid_deg``),
+computed at construction over +-35 deg, because a linearisation plus ZOH discretisation costs
+about 10 ms (about 0.7 s of start-up; an update then costs ~75 us median). The measurement (hub angle) is linear, so
 the correction is the ordinary Kalman update, in Joseph form for a covariance that stays symmetric
 positive definite. Same interface as `KalmanObserver`; the optional torque-offset state works the
 same way.
@@ -39,6 +40,9 @@ class ExtendedKalmanFilter:
         Spacing of the cached linearisation angles [deg].
     """
 
+    #: Angles [deg] either side of 0 whose linearisations are computed at construction.
+    PRECOMPUTED_RANGE_DEG = 35.0
+
     def __init__(self, model: Any, dt: float, settings: KalmanSettings | None = None,
                  jacobian_grid_deg: float = 1.0) -> None:
         from flexlink_model.integrator import FixedStepIntegrator
@@ -59,6 +63,12 @@ class ExtendedKalmanFilter:
         self.n_augmented = self.n_state + self._nd
         self._q_index = model.q_index
         self._cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        # Fill the cache over the rig's range (+-25 deg, with margin) now: a miss costs a
+        # linearisation and a matrix exponential (~10 ms), which must not happen inside the 1 kHz
+        # loop while the link moves. Angles beyond the range are still served, lazily.
+        span = int(math.ceil(math.radians(self.PRECOMPUTED_RANGE_DEG) / self._grid))
+        for key in range(-span, span + 1):
+            self._linear(key * self._grid)
         lin0 = self._linear(0.0)
         self.plant = lin0[2]
         names = list(model.state_names())

@@ -122,14 +122,18 @@ class EstimatorNode(Node):
         t0 = time.perf_counter()
         self._period.tick(t0)
         if self._last_stamp is None:
-            self.observer.reset(self.model.equilibrium(sample.position).x)
+            start = self.model.equilibrium(sample.position).x
+            self.observer.reset(start)
+            # `strain` is relative to the start-up rest configuration (bias removed there), so
+            # the estimate is published relative to the same zero.
+            self._strain_zero = self.model.strain(start)
         try:
             x_hat = self.observer.update(sample.position, sample.effort)
         except ValueError as exc:                   # the observer refused it: state unchanged
             self._rejections.reject("joint_states", validation.MessageRejected("observer", str(exc)))
             return
         messages = (state_msg.encode_state(sample.stamp, x_hat, self._names),
-                    Float64(data=float(self.observer.strain_estimate())))
+                    Float64(data=float(self.observer.strain_estimate() - self._strain_zero)))
         self._state_pub.publish(messages[0])
         self._strain_pub.publish(messages[1])
         self._last_stamp = sample.stamp

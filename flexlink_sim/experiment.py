@@ -43,9 +43,9 @@ class RunResult:
     position: np.ndarray        # encoder angle [rad]
     q_ref: np.ndarray
     torque: np.ndarray          # torque command (already inside the limits) [N m]
-    strain_true: np.ndarray
+    strain_true: np.ndarray      # relative to the start-up rest configuration, like the others
     strain_measured: np.ndarray  # bias removed at the start, as the bridge does
-    strain_estimate: np.ndarray
+    strain_estimate: np.ndarray  # relative to the strain of the start-up equilibrium
     solve_time_s: np.ndarray
     statuses: list[str]
     wall_time_s: float
@@ -131,9 +131,15 @@ def run_closed_loop(scenario: Scenario, controller: str = "mpc", *, model: Flexi
     n_steps = int(round(duration / dt))
     q0 = scenario.initial_angle
     sample = rig.reset(q0)
-    eq0 = model.equilibrium(q0)
+    # Start the observer and controller from what the sensors say, as the nodes must: the rest
+    # equilibrium at the measured (encoder-quantised) angle.
+    eq0 = model.equilibrium(sample.position)
     observer.reset(eq0.x)
     ctrl.reset(eq0.torque)
+    # Strain is reported relative to the start-up rest configuration (the gauge's bias is removed
+    # there), so the estimate is referred to the same zero: the strain of that equilibrium.
+    strain_zero = model.strain(eq0.x)
+    true_strain_zero = sample.true_strain
 
     rec = np.empty((n_steps, 9))
     statuses: list[str] = []
@@ -151,7 +157,8 @@ def run_closed_loop(scenario: Scenario, controller: str = "mpc", *, model: Flexi
         x_hat = observer.update(sample.position, sample.effort)
         result: ControlResult = ctrl.step(x_hat, q_ref)
         rec[k] = (t_k, sample.true_state[q_index], sample.position, q_ref, result.torque,
-                  sample.true_strain, sample.strain, observer.strain_estimate(), result.solve_time_s)
+                  sample.true_strain - true_strain_zero, sample.strain,
+                  observer.strain_estimate() - strain_zero, result.solve_time_s)
         statuses.append(result.status)
         sample = rig.step(result.torque)
         if bar is not None and k % 500 == 0:

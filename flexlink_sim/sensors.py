@@ -84,12 +84,12 @@ class StrainNoise:
 
     The paper gives no amplitudes. It calls the signal "very noisy" and still reads vibration
     against a +-70 mV "minimum detectable amplitude" band, so the band sits above the noise
-    floor: white noise of 12 mV rms (a 5.8-sigma margin) and a burst of 50 mV keep the
+    floor: white noise of 12 mV rms (a 5.8-sigma margin) and a burst of 30 mV keep the
     disturbances inside it, together below 70 mV but for rare noise peaks.
     """
 
     white_std_v: float = 0.012
-    burst_amplitude_v: float = 0.05
+    burst_amplitude_v: float = 0.03
     burst_period_s: float = 1.2
     burst_frequency_hz: float = 50.0
     burst_decay_s: float = 0.05
