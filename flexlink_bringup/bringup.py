@@ -40,6 +40,9 @@ class NodeLaunch:
     parameters: dict = field(default_factory=dict)  # -p name:=value
     finishes_run: bool = False
     ready_text: str | None = None
+    ros: bool = True                                  # a ROS node (False: udp_emulator)
+    # Parameters whose value another child prints when it is ready: name -> (child, parse).
+    late_parameters: dict = field(default_factory=dict)
 
     def ros_args(self, common: list) -> list:
         """``--ros-args`` part: remaps / params files common to all nodes, then this node's -p."""
@@ -71,9 +74,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run all nodes in this process on one executor")
     p.add_argument("--executor", choices=("single", "events"), default="single",
                    help="executor for --composed")
-    p.add_argument("--driver", help="hardware driver for --plant hw (hw_bridge_node 'driver')")
+    p.add_argument("--driver", choices=("udp", "nidaqmx"),
+                   help="hardware driver for --plant hw (hw_bridge_node 'driver'; default: the "
+                        "bridge's parameters, udp to the configured device)")
     p.add_argument("--emulate", action="store_true",
-                   help="with --plant hw: also start udp_emulator (a software rig)")
+                   help="with --plant hw --driver udp: also start udp_emulator (a software rig "
+                        "on 127.0.0.1, free port); without it only the configured device is used")
     p.add_argument("--timeout", type=float, default=None, metavar="S",
                    help="stop (as a failure) if the run takes longer than S wall-clock seconds")
     p.add_argument("--no-report", action="store_true", help="do not write the report")
@@ -98,31 +104,88 @@ def plan_nodes(args, scenario, bag: Path | None) -> list[NodeLaunch]:
     (estimator, plus the recorder) before the first sample, so the bag misses nothing.
     Parameters set here are the system's wiring (modes, start angle, settings files); everything
     else comes from ``--params`` files.
+
+    Real time (no ``--lockstep``: the hardware, or the simulator's wall-clock mode): the
+    estimator and the controller must be up before the plant's first sample (they log
+    "... ready"; the MPC builds its QP matrices for seconds), and the scenario's clock starts
+    with the plant's first sample (``start_on_first_sample``), since the hardware bridge
+    publishes nothing while it measures the strain bias.
     """
     sim_time = {"use_sim_time": True} if args.lockstep else {}
+    realtime = not args.lockstep
     nodes = []
     if bag is not None:
         nodes.append(NodeLaunch("recorder_node", [str(bag), "--storage", args.storage],
                                 dict(sim_time), ready_text="recording"))
-    nodes.append(NodeLaunch("scenario_node", [], {"scenario": args.scenario, **sim_time},
-                            finishes_run=True))
-    nodes.append(NodeLaunch("estimator_node", [], {"estimator_type": args.estimator, **sim_time}))
+    scenario_params = {"scenario": args.scenario, **sim_time}
+    if realtime:
+        scenario_params["start_on_first_sample"] = True
+    nodes.append(NodeLaunch("scenario_node", [], scenario_params, finishes_run=True))
+    nodes.append(NodeLaunch("estimator_node", [], {"estimator_type": args.estimator, **sim_time},
+                            ready_text=" ready" if realtime else None))
     controller = {**sim_time}
     settings = controller_settings_file(args.controller, scenario)
     if settings is not None:
         controller["settings_file"] = str(settings)
-    nodes.append(NodeLaunch(f"{args.controller}_node", [], controller))
+    nodes.append(NodeLaunch(f"{args.controller}_node", [], controller,
+                            ready_text=" ready" if realtime else None))
+    initial_angle = float(scenario.initial_angle)
     if args.plant == "sim":
-        sim = {"lockstep": bool(args.lockstep), "initial_angle": float(scenario.initial_angle)}
+        sim = {"lockstep": bool(args.lockstep), "initial_angle": initial_angle}
         if args.lockstep:
             sim["lockstep_min_subscribers"] = 2 if bag is not None else 1
         nodes.append(NodeLaunch("sim_node", [], sim))
     else:
+        # The encoder is incremental: the bridge zeroes it at initial_angle, so the (emulated)
+        # link must start there. Bad input is rejected by the bridge's parameter ranges.
+        hw = {"initial_angle": initial_angle}
+        if args.driver:
+            hw["driver"] = args.driver
+        late = {}
         if args.emulate:
-            nodes.append(NodeLaunch("udp_emulator", [], {}))
-        hw = {"driver": args.driver} if args.driver else {}
-        nodes.append(NodeLaunch("hw_bridge_node", [], hw))
+            nodes.append(NodeLaunch(
+                "udp_emulator", ["--bind", "127.0.0.1", "--port", "0",
+                                 "--initial-position", repr(initial_angle)],
+                ready_text=EMULATOR_READY_TEXT, ros=False))
+            hw["udp.device_host"] = "127.0.0.1"
+            late["udp.device_port"] = ("udp_emulator", emulator_port)
+        nodes.append(NodeLaunch("hw_bridge_node", [], hw, late_parameters=late))
     return nodes
+
+
+EMULATOR_READY_TEXT = "udp_emulator listening on"
+
+
+def emulator_port(ready_line: str) -> int:
+    """The port in the emulator's ``udp_emulator listening on HOST:PORT`` line."""
+    try:
+        return int(ready_line.rsplit(":", 1)[1])
+    except (AttributeError, IndexError, ValueError):
+        raise ValueError(f"cannot read the emulator's port from {ready_line!r} (expected "
+                         f"'{EMULATOR_READY_TEXT} HOST:PORT')") from None
+
+
+def check_plant_options(args) -> str | None:
+    """What is wrong with the plant/driver options (a message), or None."""
+    if args.plant != "hw":
+        if args.driver or args.emulate:
+            return "--driver/--emulate need --plant hw"
+        return None
+    if args.lockstep:
+        return "--lockstep is a simulator mode; the hardware (--plant hw) runs in real time"
+    if args.emulate and args.driver not in (None, "udp"):
+        return f"--emulate starts a UDP device emulator; it cannot stand in for --driver {args.driver}"
+    if args.emulate and args.composed:
+        return ("--emulate with --composed is not supported (the emulator is a separate process, "
+                "not a node): run without --composed")
+    if args.driver == "nidaqmx":
+        from flexlink_hw.driver import DriverError
+        from flexlink_hw.nidaqmx_driver import _import_nidaqmx
+        try:
+            _import_nidaqmx()
+        except DriverError as exc:
+            return f"--driver nidaqmx: {exc}"
+    return None
 
 
 def _common_ros_args(args, params_files: list[Path]) -> list[str]:
@@ -141,6 +204,8 @@ def _run_composed(nodes: list[NodeLaunch], common: list, executor: str) -> int:
     from flexlink_ros.node_main import run_composed
     factories = []
     for n in nodes:
+        if not n.ros:
+            raise ValueError(f"{n.name} is not a node and cannot be composed")
         launch = n
         if n.name == "recorder_node":   # positional arguments become parameters
             launch = NodeLaunch(n.name, [], {"bag_path": n.arguments[0], "storage":
@@ -153,6 +218,23 @@ def _run_composed(nodes: list[NodeLaunch], common: list, executor: str) -> int:
     return run_composed(factories_stop_first, args=["flexlink-bringup"], executor=executor)
 
 
+def _command(n: NodeLaunch, executable: str, common: list):
+    """The command of one child: a list, or (``late_parameters``) a function of the ready lines
+    of the children started before it (see :class:`flexlink_bringup.supervisor.ChildSpec`)."""
+    if not n.ros:
+        return [executable, *n.arguments]
+    if not n.late_parameters:
+        return [executable, *n.arguments, *n.ros_args(common)]
+
+    def command(ready_lines: dict, dry_run: bool = False) -> list:
+        params = dict(n.parameters)
+        for name, (child, parse) in n.late_parameters.items():
+            params[name] = f"<port from {child}>" if dry_run else parse(ready_lines[child])
+        return [executable, *n.arguments,
+                *NodeLaunch(n.name, n.arguments, params).ros_args(common)]
+    return command
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -162,8 +244,9 @@ def main(argv=None) -> int:
         return 2
     if Path(args.scenario).suffix in (".yaml", ".yml", ".json"):
         args.scenario = str(Path(args.scenario).resolve())
-    if args.plant != "hw" and (args.driver or args.emulate):
-        print("flexlink-bringup: --driver/--emulate need --plant hw", file=sys.stderr)
+    problem = check_plant_options(args)
+    if problem:
+        print(f"flexlink-bringup: {problem}", file=sys.stderr)
         return 2
     params_files = [Path(f) for f in args.params]
     missing = [str(f) for f in params_files if not f.is_file()]
@@ -180,8 +263,7 @@ def main(argv=None) -> int:
     nodes = plan_nodes(args, scenario, bag)
     common = _common_ros_args(args, params_files)
     try:
-        commands = {n.name: [find_executable(n.name), *n.arguments, *n.ros_args(common)]
-                    for n in nodes}
+        commands = {n.name: _command(n, find_executable(n.name), common) for n in nodes}
     except FileNotFoundError as exc:
         print(f"flexlink-bringup: {exc}", file=sys.stderr)
         return 2
@@ -190,7 +272,11 @@ def main(argv=None) -> int:
           f"{', lock-step' if args.lockstep else ''}; params: "
           f"{', '.join(map(str, params_files)) or 'node defaults'}", flush=True)
     if args.dry_run:
-        for cmd in commands.values():
+        for n in nodes:
+            cmd = commands[n.name]
+            if callable(cmd):   # shown with what it will get from the earlier child
+                cmd = cmd({child: f"<{child} ready line>" for child, _ in
+                           n.late_parameters.values()}, dry_run=True)
             print(" ".join(cmd))
         return 0
     if run_dir is not None:

@@ -2,10 +2,14 @@
 
 Parameters: ``scenario`` (preset name ``test1`` | ``test2`` | ``lq-vs-mpc`` or a YAML/JSON file;
 the definitions are those of the offline experiment, :mod:`flexlink_sim.scenarios`), ``duration`` (override, -1 = the scenario's own),
-``exit_at_end``. The first set-point is published at once on a transient-local topic, so a
+``exit_at_end``, ``start_on_first_sample``. The first set-point is published at once on a transient-local topic, so a
 controller that starts later still gets it. Each later set-point is published when the node's
 clock reaches its time: with ``use_sim_time`` that is the simulator's time (lock-step runs are
-deterministic: the scenario's t = 0 is sim time 0); otherwise the wall-clock time since start.
+deterministic: the scenario's t = 0 is sim time 0); otherwise the wall-clock time since start,
+or, with ``start_on_first_sample``, since the first ``joint_states`` sample arrived. That is what
+a real-time plant needs: the hardware bridge publishes nothing while it measures the strain bias
+(about 0.5 s) and the nodes take seconds to start, so a clock started with this node would play
+the first step before the loop has run at all.
 
 At the end of the scenario the node logs it and exits with code 0 (``exit_at_end``), which is
 how ``flexlink-bringup`` knows the run is complete.
@@ -15,6 +19,7 @@ from __future__ import annotations
 import sys
 
 from rclpy.node import Node
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
 from flexlink_ros import qos, topics
@@ -31,6 +36,9 @@ PARAMETERS = [
     ParameterSpec("duration", -1.0, "scenario length override [s]; -1 uses the scenario's own",
                   min_value=-1.0, max_value=86400.0),
     ParameterSpec("exit_at_end", True, "exit with code 0 when the scenario ends"),
+    ParameterSpec("start_on_first_sample", False,
+                  "wall-clock runs: the scenario's t = 0 is the arrival of the first joint_states "
+                  "sample (the plant is running), not the start of this node", read_only=True),
 ]
 
 
@@ -46,13 +54,38 @@ class ScenarioNode(Node):
         self.exit_code = None
         self._publisher = self.create_publisher(Float64, topics.REFERENCE, qos.REFERENCE)
         use_sim_time = self.get_parameter("use_sim_time").value
-        # Sim time: scenario t = sim time (the simulator starts at 0). Wall clock: t = since now.
+        # Sim time: scenario t = sim time (the simulator starts at 0). Wall clock: t = since now,
+        # or since the first sample.
         self._t0 = 0.0 if use_sim_time else self._now()
         self._next = 0          # index of the next set-point to publish
         self._timer = None
+        self._sample_sub = None
+        wait_for_plant = values["start_on_first_sample"] and not use_sim_time
         self.get_logger().info(
             f"scenario {self.scenario.name!r}: {len(self.scenario.steps)} set-points over "
-            f"{self.duration:g} s ({'sim' if use_sim_time else 'wall-clock'} time)")
+            f"{self.duration:g} s ({'sim' if use_sim_time else 'wall-clock'} time"
+            f"{', from the first plant sample' if wait_for_plant else ''})")
+        if wait_for_plant:
+            # The first set-point goes out at once (the controller needs it to answer the first
+            # sample); the scenario's clock starts with that sample.
+            points = self.scenario.steps
+            while self._next < len(points) and points[self._next][0] <= 1e-9:
+                self._publisher.publish(Float64(data=points[self._next][1]))
+                self.get_logger().info(f"reference {points[self._next][1]:+.5f} rad "
+                                       "(start set-point); waiting for the plant's first sample")
+                self._next += 1
+            self._sample_sub = self.create_subscription(
+                JointState, topics.JOINT_STATES, self._on_first_sample, qos.SAMPLES)
+        else:
+            self._advance()
+
+    def _on_first_sample(self, _msg) -> None:
+        if self._sample_sub is None:
+            return                         # a sample already queued when we unsubscribed
+        self.destroy_subscription(self._sample_sub)
+        self._sample_sub = None
+        self._t0 = self._now()
+        self.get_logger().info("first plant sample: scenario clock started")
         self._advance()
 
     def _now(self) -> float:

@@ -35,7 +35,11 @@ class ChildSpec:
     ----------
     name : str
         Output prefix and name in messages.
-    command : list of str
+    command : list of str, or callable
+        The command, or a function ``command(ready_lines) -> list of str`` called just before the
+        child starts, with the ready line (the output line that held ``ready_text``) of each
+        child started so far: a child can then use what an earlier one printed (the UDP port
+        the emulator picked).
     finishes_run : bool
         Its exit with code 0 means "the run is complete" (the scenario node).
     ready_text : str, optional
@@ -68,11 +72,13 @@ class RunResult:
 
 
 class _Child:
-    def __init__(self, spec: ChildSpec, out: TextIO, lock: threading.Lock):
+    def __init__(self, spec: ChildSpec, command: list, out: TextIO, lock: threading.Lock):
         self.spec = spec
+        self.command = command
         self.ready = threading.Event()
+        self.ready_line: str | None = None
         self.proc = subprocess.Popen(
-            spec.command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
             bufsize=1, start_new_session=True,
             env={**os.environ, "PYTHONUNBUFFERED": "1", **spec.env})
         self._thread = threading.Thread(target=self._pump, args=(out, lock), daemon=True)
@@ -82,7 +88,8 @@ class _Child:
 
     def _pump(self, out: TextIO, lock: threading.Lock) -> None:
         for line in self.proc.stdout:
-            if self.spec.ready_text and self.spec.ready_text in line:
+            if self.spec.ready_text and self.spec.ready_text in line and not self.ready.is_set():
+                self.ready_line = line.rstrip("\n")
                 self.ready.set()
             with lock:
                 out.write(f"[{self.spec.name}] {line}" if line.endswith("\n")
@@ -152,12 +159,14 @@ class Supervisor:
             if self._signals:
                 return "interrupted"
             try:
-                child = _Child(spec, self.out, self._lock)
-            except OSError as exc:
-                self.say(f"cannot start {spec.name} ({spec.command[0]}): {exc}")
+                command = (spec.command({n: c.ready_line for n, c in self._children.items()})
+                           if callable(spec.command) else list(spec.command))
+                child = _Child(spec, command, self.out, self._lock)
+            except (OSError, ValueError) as exc:
+                self.say(f"cannot start {spec.name}: {exc}")
                 return "start-failed"
             self._children[spec.name] = child
-            self.say(f"started {spec.name} (pid {child.proc.pid}): {' '.join(spec.command)}")
+            self.say(f"started {spec.name} (pid {child.proc.pid}): {' '.join(command)}")
             if spec.ready_text:
                 deadline = time.monotonic() + spec.ready_timeout
                 while not child.ready.wait(self.poll_s):

@@ -17,8 +17,9 @@ Policies (why):
   for that stamp went out while nobody was subscribed (it may have been lost), it is
   re-published unchanged instead; the controller is not stepped twice.
 - An estimate older than the last one answered is out of order: rejected and counted.
-- The first estimate resets the controller with the equilibrium torque at the estimated angle
-  (the link starts at rest), so the first increment starts from the torque holding it there.
+- The first estimate resets the controller with the torque the plant applied at that sample
+  (carried in the estimate), so the first increment starts from it: no jump beyond the rate
+  bound when a controller is started, or restarted, while the plant runs.
 """
 from __future__ import annotations
 
@@ -46,25 +47,6 @@ COMMON_PARAMETERS = [
                   min_value=-math.pi, max_value=math.pi, read_only=True),
     # settings_file: declared by each node with its own default preset (see DEFAULT_SETTINGS).
 ]
-
-
-def publisher_profile(profile):
-    """``profile`` with TRANSIENT_LOCAL durability, for our publishers.
-
-    A transient-local publisher still matches the volatile subscribers of the contract, and it
-    also lets a TRANSIENT_LOCAL subscriber (a recorder, a test) receive what was published just
-    before its side of discovery completed: a volatile reliable reader drops the samples that
-    arrive before it has matched the writer, even though the writer already counted it as
-    matched (seen as a lock-step recording missing sample 0). The history kept is the
-    profile's depth, which the reliable publisher keeps anyway.
-    Same as :func:`flexlink_sim.sim_node.publisher_profile`.
-    """
-    import copy
-
-    from rclpy.qos import DurabilityPolicy
-    out = copy.copy(profile)
-    out.durability = DurabilityPolicy.TRANSIENT_LOCAL
-    return out
 
 
 class ControllerNode(Node):
@@ -101,9 +83,11 @@ class ControllerNode(Node):
         self._state_names = state_msg.state_names(self.model.n_elastic)
 
         self._publisher = self.create_publisher(Float64, topics.TORQUE_COMMAND,
-                                                publisher_profile(qos.COMMAND))
+                                                qos.publisher_profile(qos.COMMAND))
+        # Newest only: in real time a controller that fell behind answers the latest estimate
+        # instead of a backlog of stale ones (see flexlink_ros.qos.newest_only).
         self.create_subscription(Float64MultiArray, topics.ESTIMATED_STATE, self._on_estimate,
-                                 qos.ESTIMATE)
+                                 qos.newest_only(qos.ESTIMATE))
         self.create_subscription(Float64, topics.REFERENCE, self._on_reference, qos.REFERENCE)
 
         self._rejections = validation.RejectionCounter(self.get_logger())
@@ -133,10 +117,15 @@ class ControllerNode(Node):
         """Return the ROS-free controller (``reset(z_prev)``, ``step(x_hat, q_ref)``)."""
         raise NotImplementedError
 
-    def reset_controller(self, x_hat) -> None:
-        """Start from rest: the previous torque is the equilibrium torque at the estimated angle."""
-        q = float(x_hat[self.model.n_elastic])
-        self.controller.reset(self.model.equilibrium(q).torque)
+    def reset_controller(self, estimate) -> None:
+        """Start from the torque the plant is applying (the estimate's ``applied_torque`` entry),
+        so a controller started or restarted mid-run moves on from it within its rate bound; if
+        the estimator does not send it, from the equilibrium torque at the estimated angle."""
+        if state_msg.APPLIED_TORQUE in estimate.names:
+            z_prev = float(estimate.values[estimate.names.index(state_msg.APPLIED_TORQUE)])
+        else:
+            z_prev = self.model.equilibrium(float(estimate.values[self.model.n_elastic])).torque
+        self.controller.reset(z_prev)
 
     # ------------------------------------------------------------------ inputs
     def _on_reference(self, msg: Float64) -> None:
@@ -181,7 +170,7 @@ class ControllerNode(Node):
             self._applied_q_ref = self._q_ref
             self._reference_changes.append((estimate.stamp, self._q_ref))
         if not self._initialised:
-            self.reset_controller(x_hat)
+            self.reset_controller(estimate)
             self._initialised = True
         self._period.tick(time.perf_counter())
         result = self.controller.step(x_hat, self._q_ref)

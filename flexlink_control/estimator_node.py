@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 import time
 
+import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
@@ -32,7 +33,6 @@ from flexlink_ros.diagnostics import OK, WARN, DiagnosticsPublisher, LoopStatist
 from flexlink_ros.node_main import run
 from flexlink_ros.params import ParameterSpec, declare_parameters
 
-from .controller_node_base import publisher_profile
 
 __all__ = ["EstimatorNode", "PARAMETERS", "main"]
 
@@ -69,13 +69,15 @@ class EstimatorNode(Node):
         self.observer = self._build_observer(p)
         n = self.model.n_state
         extra = tuple(getattr(self.observer, "state_labels", ())[n:])
-        self._names = state_msg.state_names(self.model.n_elastic, extra)
+        # The torque the plant applied at the sample goes with the estimate, so a controller that
+        # (re)starts mid-run continues from the torque actually applied, not from a guess.
+        self._names = state_msg.state_names(self.model.n_elastic, extra + (state_msg.APPLIED_TORQUE,))
 
         # Transient-local so a recorder that joins late still gets the first estimates.
         self._state_pub = self.create_publisher(Float64MultiArray, topics.ESTIMATED_STATE,
-                                                publisher_profile(qos.ESTIMATE))
+                                                qos.publisher_profile(qos.ESTIMATE))
         self._strain_pub = self.create_publisher(Float64, topics.ESTIMATED_STRAIN,
-                                                 publisher_profile(qos.ESTIMATE))
+                                                 qos.publisher_profile(qos.ESTIMATE))
         self.create_subscription(JointState, topics.JOINT_STATES, self._on_sample, qos.SAMPLES)
 
         self._rejections = validation.RejectionCounter(self.get_logger())
@@ -132,7 +134,8 @@ class EstimatorNode(Node):
         except ValueError as exc:                   # the observer refused it: state unchanged
             self._rejections.reject("joint_states", validation.MessageRejected("observer", str(exc)))
             return
-        messages = (state_msg.encode_state(sample.stamp, x_hat, self._names),
+        messages = (state_msg.encode_state(sample.stamp, np.append(x_hat, sample.effort),
+                                           self._names),
                     Float64(data=float(self.observer.strain_estimate() - self._strain_zero)))
         self._state_pub.publish(messages[0])
         self._strain_pub.publish(messages[1])

@@ -100,13 +100,20 @@ class HwBridgeNode(Node):
         self._last_sample_steady: float | None = None
         self._last_device_time: float | None = None
         self._clock_offset: float | None = None   # host steady - device time, min-filtered
+        self._last_stamp_ns = 0                   # last published sample stamp (ROS time)
         self.period_stats = LoopStatistics(target_period=1.5 * self.period)
         self.compute_stats = LoopStatistics(target_period=self.period)
         self.samples_published = 0
 
-        self._js_pub = self.create_publisher(JointState, topics.JOINT_STATES, qos.SAMPLES)
-        self._strain_pub = self.create_publisher(Float64, topics.STRAIN, qos.SAMPLES)
-        self.create_subscription(Float64, topics.TORQUE_COMMAND, self._on_command, qos.COMMAND)
+        # Transient-local like sim_node (see flexlink_ros.qos.publisher_profile): a recorder gets
+        # the first samples too.
+        self._js_pub = self.create_publisher(JointState, topics.JOINT_STATES,
+                                             qos.publisher_profile(qos.SAMPLES))
+        self._strain_pub = self.create_publisher(Float64, topics.STRAIN,
+                                                 qos.publisher_profile(qos.SAMPLES))
+        # Newest only: a backlog of commands is stale; the newest is the one to apply.
+        self.create_subscription(Float64, topics.TORQUE_COMMAND, self._on_command,
+                                 qos.newest_only(qos.COMMAND))
         self.create_service(Trigger, "estop", self._on_estop)
         self.create_service(Trigger, "reset_estop", self._on_reset_estop)
         self.diagnostics = DiagnosticsPublisher(self, self._status, hardware_id=self.driver.name)
@@ -265,8 +272,12 @@ class HwBridgeNode(Node):
         sample_steady = device_time_s + self._clock_offset
         age_ns = int(max(0.0, steady_now - sample_steady) * 1e9)
         now = self.get_clock().now()
-        return rclpy.time.Time(nanoseconds=now.nanoseconds - age_ns,
-                               clock_type=now.clock_type).to_msg()
+        # Strictly increasing: when the offset is re-taken after a delayed burst, a later, less
+        # delayed packet would map before its predecessor, and the estimator rejects samples
+        # that go back in time (seen on a loaded machine).
+        stamp_ns = max(now.nanoseconds - age_ns, self._last_stamp_ns + 1000)
+        self._last_stamp_ns = stamp_ns
+        return rclpy.time.Time(nanoseconds=stamp_ns, clock_type=now.clock_type).to_msg()
 
     def _fail(self, exc: BaseException) -> None:
         with self._lock:

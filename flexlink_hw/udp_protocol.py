@@ -156,11 +156,18 @@ def decode_sample(data: bytes) -> SamplePacket:
     return SamplePacket(seq, t_us, count, volts, status, last_cmd, applied)
 
 
+#: Largest finite IEEE-754 single-precision value (the torque field's type).
+_F32_MAX = 3.4028234663852886e38
+
+
 def encode_command(p: CommandPacket) -> bytes:
     """Serialise a command packet (the host side). The torque must be finite."""
     torque = float(p.torque)
     if not math.isfinite(torque):
         raise ProtocolError(f"torque must be finite, got {torque}")
+    if abs(torque) > _F32_MAX:
+        raise ProtocolError(f"torque {torque} N m does not fit the packet's 32-bit float "
+                            f"(|torque| <= {_F32_MAX:.3e})")
     if not 0 <= int(p.host_time_us) < _U64:
         raise ProtocolError(f"host_time_us must be in [0, 2**64), got {p.host_time_us}")
     if not 0 <= int(p.flags) <= 0xFFFF:

@@ -16,8 +16,12 @@ logs it and exits with code 2) and returned as the refusal reason at run time.
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
+
+import yaml
 
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType, SetParametersResult)
@@ -209,6 +213,7 @@ def declare_parameters(node, specs: Iterable[ParameterSpec],
                                            reason=_message(spec, p.value, problem))
         return SetParametersResult(successful=True)
 
+    _refuse_unknown_keys(node, set(by_name))
     node.add_on_set_parameters_callback(_on_set)
     if on_change is not None:
         def _post_set(params):
@@ -217,3 +222,50 @@ def declare_parameters(node, specs: Iterable[ParameterSpec],
                 on_change(changed)
         node.add_post_set_parameters_callback(_post_set)
     return values
+
+
+#: Parameters rclpy declares on every node by itself.
+_BUILTIN = ("use_sim_time", "start_type_description_service")
+
+
+def _params_files(argv: Sequence[str]) -> list[str]:
+    return [argv[i + 1] for i, arg in enumerate(argv[:-1]) if arg == "--params-file"]
+
+
+def _flatten(mapping: Mapping[str, Any], prefix: str = "") -> list[str]:
+    keys = []
+    for key, value in mapping.items():
+        name = f"{prefix}{key}"
+        keys.extend(_flatten(value, name + ".") if isinstance(value, Mapping) else [name])
+    return keys
+
+
+def _refuse_unknown_keys(node, declared: set[str], argv: Sequence[str] | None = None) -> None:
+    """Refuse a key in this node's own section of a params file that the node does not declare.
+
+    rclpy silently ignores such overrides, so a typo ('watchdog_timout') would leave a safety
+    parameter at its default. Only the node's own section is checked: ``/**`` sections are
+    shared by all nodes (``flexlink-bringup --params``), so keys there may belong to another.
+    """
+    argv = sys.argv if argv is None else argv
+    own = {node.get_name(), node.get_fully_qualified_name().lstrip("/")}
+    for path in _params_files(argv):
+        try:
+            data = yaml.safe_load(Path(path).read_text()) or {}
+        except (OSError, yaml.YAMLError):
+            continue   # rcl has already parsed (or refused) the file itself
+        if not isinstance(data, Mapping):
+            continue
+        for section, body in data.items():
+            if str(section).lstrip("/") not in own or not isinstance(body, Mapping):
+                continue
+            params = body.get("ros__parameters", {})
+            if not isinstance(params, Mapping):
+                continue
+            unknown = sorted(k for k in _flatten(params) if k not in declared
+                             and k not in _BUILTIN and not k.startswith("qos_overrides."))
+            if unknown:
+                raise ParameterConfigError(
+                    f"{path}: unknown parameter(s) {unknown} for node '{node.get_name()}' "
+                    f"(a typo would silently leave the default in force); declared: "
+                    f"{sorted(declared)}")

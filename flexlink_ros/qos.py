@@ -16,12 +16,17 @@ Why these choices:
   controller is event-driven by the estimate and lock-step depends on every one arriving.
 - ``diagnostics`` is RELIABLE, depth 10, volatile: about 1 Hz, for people and the recorder.
 
-Publisher and subscriber use the same profile, so they are always compatible (a TRANSIENT_LOCAL
-subscriber would not match a VOLATILE publisher).
+Subscribers use these profiles; our publishers of samples, commands and estimates offer the
+same profile with TRANSIENT_LOCAL durability (:func:`publisher_profile`), which matches the volatile
+subscribers of the contract and also lets a TRANSIENT_LOCAL subscriber (the recorder, a test) get
+what was published before its side of discovery completed. (A TRANSIENT_LOCAL subscriber does not
+match a VOLATILE publisher, so subscribers that want the history must check what is offered.)
 """
+import copy
+
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-__all__ = ["SAMPLES", "COMMAND", "REFERENCE", "ESTIMATE", "DIAGNOSTICS", "CLOCK", "SAMPLE_DEPTH"]
+__all__ = ["publisher_profile", "newest_only", "SAMPLES", "COMMAND", "REFERENCE", "ESTIMATE", "DIAGNOSTICS", "CLOCK", "SAMPLE_DEPTH"]
 
 SAMPLE_DEPTH = 1000
 
@@ -50,3 +55,55 @@ DIAGNOSTICS = QoSProfile(
 CLOCK = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=SAMPLE_DEPTH,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+
+def publisher_profile(profile: QoSProfile) -> QoSProfile:
+    """A copy of ``profile`` with TRANSIENT_LOCAL durability, for the publishers of our nodes.
+
+    Why: a volatile reliable reader drops the samples that arrive before it has matched the
+    writer, although the writer already counts it as matched (seen as a lock-step recording
+    missing sample 0). A transient-local writer keeps its last ``profile.depth`` messages (which
+    a reliable writer keeps for resending anyway) and hands them to a transient-local reader when
+    it matches; it still matches the volatile subscribers of the contract, which get nothing old.
+
+    Parameters
+    ----------
+    profile : rclpy.qos.QoSProfile
+        One of the profiles above (``SAMPLES``, ``COMMAND``, ``ESTIMATE``).
+
+    Returns
+    -------
+    rclpy.qos.QoSProfile
+        A new profile; ``profile`` is not changed.
+    """
+    if not isinstance(profile, QoSProfile):
+        raise TypeError(f"publisher_profile needs an rclpy QoSProfile, got {type(profile).__name__}")
+    out = copy.copy(profile)
+    out.durability = DurabilityPolicy.TRANSIENT_LOCAL
+    return out
+
+
+def newest_only(profile: QoSProfile) -> QoSProfile:
+    """A copy of ``profile`` with KEEP_LAST depth 1, for subscribers that act on the newest only.
+
+    Why: a real-time controller that falls behind (a loaded machine, a slow QP) must answer the
+    newest estimate, not work through a queue of stale ones, each answer older than the last
+    (the backlog would add its length to the loop delay and never shrink). Likewise a plant
+    applies the newest command. Lock-step loses nothing: there is only one message in flight.
+    Compatible with every publisher (depth is not part of QoS matching).
+
+    Parameters
+    ----------
+    profile : rclpy.qos.QoSProfile
+
+    Returns
+    -------
+    rclpy.qos.QoSProfile
+        A new profile; ``profile`` is not changed.
+    """
+    if not isinstance(profile, QoSProfile):
+        raise TypeError(f"newest_only needs an rclpy QoSProfile, got {type(profile).__name__}")
+    out = copy.copy(profile)
+    out.history = HistoryPolicy.KEEP_LAST
+    out.depth = 1
+    return out

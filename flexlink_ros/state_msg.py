@@ -15,7 +15,8 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from .validation import MessageRejected
 
-__all__ = ["StateLayoutError", "EstimatedState", "state_names", "encode_state", "decode_state"]
+__all__ = ["StateLayoutError", "EstimatedState", "APPLIED_TORQUE", "state_names", "encode_state",
+           "decode_state"]
 
 STAMP = "stamp"
 
@@ -40,6 +41,10 @@ class EstimatedState(NamedTuple):
         if self.values.shape[0] < n_state:
             raise StateLayoutError(f"estimate has {self.values.shape[0]} entries, need {n_state}")
         return self.values[:n_state]
+
+
+#: Name of the trailing entry the estimator adds: the torque the plant applied at that sample.
+APPLIED_TORQUE = "applied_torque"
 
 
 def state_names(n_elastic: int, extra: Sequence[str] = ()) -> list[str]:

@@ -135,7 +135,7 @@ def run_closed_loop(scenario: Scenario, controller: str = "mpc", *, model: Flexi
     # equilibrium at the measured (encoder-quantised) angle.
     eq0 = model.equilibrium(sample.position)
     observer.reset(eq0.x)
-    ctrl.reset(eq0.torque)
+    ctrl.reset(sample.effort)          # the torque actually applied, as the nodes do
     # Strain is reported relative to the start-up rest configuration (the gauge's bias is removed
     # there), so the estimate is referred to the same zero: the strain of that equilibrium.
     strain_zero = model.strain(eq0.x)

@@ -62,7 +62,7 @@ from flexlink_ros.params import ParameterSpec, declare_parameters
 
 from .rig import SimulationDiverged
 
-__all__ = ["SimNode", "PARAMETERS", "publisher_profile", "main"]
+__all__ = ["SimNode", "PARAMETERS", "main"]
 
 PARAMETERS = [
     ParameterSpec("link_parameters_file", "",
@@ -102,25 +102,6 @@ PARAMETERS = [
 ]
 
 
-def publisher_profile(profile):
-    """``profile`` with TRANSIENT_LOCAL durability, for our publishers.
-
-    A transient-local publisher still matches the volatile subscribers of the contract, and it
-    also lets a TRANSIENT_LOCAL subscriber (a recorder, a test) receive what was published just
-    before its side of discovery completed: a volatile reliable reader drops the samples that
-    arrive before it has matched the writer, even though the writer already counted it as
-    matched (seen as a lock-step recording missing sample 0). The history kept is the
-    profile's depth, which the reliable publisher keeps anyway.
-    (TODO for flexlink_ros.qos: this belongs there, next to the profiles.)
-    """
-    import copy
-
-    from rclpy.qos import DurabilityPolicy
-    out = copy.copy(profile)
-    out.durability = DurabilityPolicy.TRANSIENT_LOCAL
-    return out
-
-
 def _time_msg(seconds: float) -> Time:
     """Seconds -> builtin_interfaces/Time (rounded to the nanosecond, so stamps compare exactly)."""
     ns = int(round(seconds * 1e9))
@@ -155,9 +136,9 @@ class SimNode(Node):
         self._sample = self._rig.reset(p["initial_angle"])
 
         self._joint_pub = self.create_publisher(JointState, topics.JOINT_STATES,
-                                                publisher_profile(qos.SAMPLES))
+                                                qos.publisher_profile(qos.SAMPLES))
         self._strain_pub = self.create_publisher(Float64, topics.STRAIN,
-                                                 publisher_profile(qos.SAMPLES))
+                                                 qos.publisher_profile(qos.SAMPLES))
         self._clock_pub = (self.create_publisher(ClockMsg, topics.CLOCK, qos.CLOCK)
                            if self._lockstep else None)
         self._command_sub = self.create_subscription(

@@ -73,7 +73,7 @@ def lockstep_run(tmp_path_factory):
     from std_msgs.msg import Float64, Float64MultiArray
 
     from flexlink_ros import qos, topics
-    from flexlink_sim.sim_node import publisher_profile
+    from flexlink_ros.qos import publisher_profile
 
     # The nodes publish transient-local (see publisher_profile); subscribing transient-local
     # makes sure this test gets every message from the first, whatever the discovery timing.

@@ -91,12 +91,8 @@ def test_every_node_refuses_a_bad_params_file(tmp_path):
         assert samples == [], "a node with a bad configuration published a sample"
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "defect: a params-file key that no node declares (a typo such as 'watchdog_timout') is "
-    "silently ignored by rclpy, so the node runs with the default. A fix needs a check of "
-    "node._parameter_overrides against the declared names in flexlink_ros (params/node_main); "
-    "'/**' sections shared by all nodes (flexlink-bringup --params) must stay allowed, so the "
-    "check can only apply to keys in the node's own section. Owner: flexlink_ros."))
+# A key in the node's own section that it does not declare is refused (rclpy alone would ignore
+# it); keys in '/**' sections stay allowed, they are shared by all nodes.
 @pytest.mark.timeout(120)
 def test_unknown_key_in_a_params_file_is_refused(tmp_path):
     path = tmp_path / "typo.yaml"

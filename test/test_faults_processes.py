@@ -116,14 +116,8 @@ def test_killed_controller_or_estimator_zero_the_torque(victim):
                 proc.stop()
     assert sim.proc.returncode == 0, sim.output     # the plant itself never failed
 
-@pytest.mark.xfail(strict=True, reason=(
-    "defect: a restarted controller does not start from the torque actually applied. After the "
-    "watchdog zeroed the torque, the new mpc_node resets from the model's equilibrium torque at "
-    "the estimated angle (ControllerNode.reset_controller) and its first command jumped 1.5 and "
-    "2.8 N m from 0 in two runs (rate limit 0.5 N m/sample); the sim applies commands without a "
-    "rate limit. Fix (flexlink_control/controller_node_base.py, owner of the nodes): reset from "
-    "the latest joint_states effort, or ramp; the hw bridge's own torque_rate_limit is the "
-    "backstop on the rig."))
+# A restarted controller starts from the torque actually applied (carried in the estimate), so
+# it resumes within its rate bound; before that fix it jumped 1.5-7.4 N m from 0.
 @pytest.mark.timeout(300)
 def test_restarted_controller_resumes_without_a_torque_jump():
     from std_msgs.msg import Float64

@@ -156,9 +156,12 @@ def test_mpc_settings_horizons_checked(hp, hc, r):
     try:
         s = MPCSettings(prediction_horizon=hp, control_horizon=hc, r_weight=r)
     except ValueError as exc:
-        assert ("control_horizon" in str(exc) and hc > hp) or ("r_weight" in str(exc) and r <= 0)
+        # the default output_constraint_stride (20) must also fit in the horizon
+        assert ("control_horizon" in str(exc) and hc > hp) or ("r_weight" in str(exc) and r <= 0) \
+            or ("output_constraint_stride" in str(exc) and hp < 20), str(exc)
         return
     assert 1 <= s.control_horizon <= s.prediction_horizon and s.r_weight > 0
+    assert s.output_constraint_stride <= s.prediction_horizon
 
 
 # ----------------------------------------------------------------------------- scenarios

@@ -201,11 +201,9 @@ def test_forged_crc_with_nan_payload_is_rejected():
         raise AssertionError("NaN torque accepted")
 
 
-@pytest.mark.xfail(strict=True, reason="defect: encode_command lets struct raise OverflowError "
-                   "('float too large to pack with f format') for a finite torque beyond the f32 "
-                   "range (|torque| > 3.4e38) instead of ProtocolError. Harmless today (the bridge "
-                   "clamps to torque_limit first) but breaks the module's error contract; fix: "
-                   "check abs(torque) <= F32_MAX in encode_command (flexlink_hw owner).")
+# A finite torque beyond the f32 range must be a ProtocolError, not struct's OverflowError.
 def test_command_encode_refuses_torque_beyond_f32_range():
     with pytest.raises(proto.ProtocolError):
         proto.encode_command(proto.CommandPacket(1, 0, 1e39, proto.COMMAND_ENABLE))
+    # the largest f32 itself still fits
+    proto.encode_command(proto.CommandPacket(1, 0, 3.4028234663852886e38, proto.COMMAND_ENABLE))
