@@ -139,8 +139,44 @@ def _f(values: dict, key: str) -> float:
         return float("nan")
 
 
+def start_profilers(children: dict, profile_dir: str | None, seconds: float) -> list:
+    """py-spy (sampling, 200 Hz, non-blocking) on every node for ``seconds``; raw stacks files."""
+    if not profile_dir:
+        return []
+    import subprocess
+
+    os.makedirs(profile_dir, exist_ok=True)
+    pyspy = os.path.join(os.path.dirname(sys.executable), "py-spy")
+    return [subprocess.Popen([pyspy, "record", "--nonblocking", "-r", "200", "-d", str(int(seconds)),
+                              "-f", "raw", "-o", os.path.join(profile_dir, f"{name}.txt"),
+                              "--pid", str(ch.proc.pid)],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            for name, ch in children.items()]
+
+
+def summarize_profile(path: str, top: int = 8) -> dict:
+    """Share of samples per innermost Python function (self time) from a py-spy raw file."""
+    from collections import Counter
+
+    self_time: Counter = Counter()
+    total = 0
+    try:
+        with open(path) as f:
+            for line in f:
+                stack, _, count = line.rstrip().rpartition(" ")
+                if not stack:
+                    continue
+                n = int(count)
+                total += n
+                self_time[stack.split(";")[-1]] += n
+    except FileNotFoundError:
+        return {}
+    return {frame: round(100.0 * n / total, 1) for frame, n in self_time.most_common(top)}
+
+
 def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str = "single",
-             floor_samples: int = 3000, settle_s: float = 3.0, echo: bool = False) -> dict:
+             floor_samples: int = 3000, settle_s: float = 3.0, echo: bool = False,
+             profile_dir: str | None = None, env_extra: dict | None = None) -> dict:
     """Run the closed loop once and return its numbers (see the module docstring)."""
     if rate <= 0 or rate > 10000:
         raise ValueError(f"rate must be in (0, 10000] Hz, got {rate}")
@@ -158,13 +194,16 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
         from bench_transport import measure_rtt
 
         floor = measure_rtt(executor=executor, msg="jointstate", rate=rate,
-                            samples=floor_samples, warmup=min(500, floor_samples // 5))
+                            samples=floor_samples, warmup=min(500, floor_samples // 5),
+                            env_extra=env_extra)
         out.update({"transport_rtt_p50_ms": floor["rtt_ms_p50"],
                     "transport_rtt_p99_ms": floor["rtt_ms_p99"],
                     "transport_lost": floor["lost"]})
 
     # 2. The loop.
-    env = bench_env(extra={"FLEXLINK_EXECUTOR": executor})
+    env = bench_env(extra={"FLEXLINK_EXECUTOR": executor, **(env_extra or {})})
+    if env_extra:
+        out["env"] = dict(env_extra)
     ns = "/bench_" + uuid.uuid4().hex[:8]
     ros_common = ["--ros-args", "-r", f"__ns:={ns}", "-p", f"control_period:={period!r}"]
     bindir = os.path.dirname(sys.executable)
@@ -184,7 +223,7 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
             children[name] = start_child(name, argv, env, echo)
         sim_name = "sim_node"
         # Wait for the loop to close: the sim reports commands and its watchdog released.
-        deadline = time.monotonic() + 90.0
+        deadline = time.monotonic() + 180.0  # start-up takes minutes when the machine is swamped
         while True:
             v = harness.latest(sim_name)
             if v is not None and int(_f(v, "commands") or 0) > 0 and v.get("watchdog_tripped") == "False":
@@ -194,22 +233,28 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
                     raise RuntimeError(f"{name} exited with {ch.proc.returncode} during start-up; "
                                        f"log tail: {ch.log[-15:]}")
             if time.monotonic() > deadline:
-                raise TimeoutError(f"loop did not close within 90 s; sim diagnostics: {v}; "
+                raise TimeoutError(f"loop did not close within 180 s; sim diagnostics: {v}; "
                                    + "; ".join(f"{n}: {c.log[-5:]}" for n, c in children.items()))
             time.sleep(0.2)
         time.sleep(settle_s)  # let start-up transients (JIT-free but cache/alloc warm-up) pass
         t0 = time.monotonic()
         cpu0 = {n: c.cpu.mark() for n, c in children.items()}
+        profilers = start_profilers(children, profile_dir, min(duration, 10.0))
         time.sleep(duration)
         t1 = time.monotonic()
         cpu1 = {n: c.cpu.mark() for n, c in children.items()}
         time.sleep(1.5)  # the diagnostics covering the end of the window
         windows = harness.between(sim_name, t0, t1 + 1.2)
         mpc_windows = harness.between("mpc_node" if chain == "nodes" else "-", t0, t1 + 1.2)
+        for prof in profilers:
+            prof.wait(timeout=60)
     finally:
         for ch in children.values():
             ch.stop()
         harness.close()
+    if profile_dir:
+        for name in children:
+            out[f"profile_{name}_top"] = summarize_profile(os.path.join(profile_dir, f"{name}.txt"))
     if len(windows) < 2:
         raise RuntimeError(f"too few sim diagnostics in the window ({len(windows)})")
     first, last = windows[0][1], windows[-1][1]
@@ -265,6 +310,11 @@ def main(argv=None) -> int:
                     help="executor of every process (FLEXLINK_EXECUTOR for the nodes)")
     ap.add_argument("--floor-samples", type=int, default=3000,
                     help="ping-pong round trips for the transport floor (0: skip)")
+    ap.add_argument("--profile", metavar="DIR",
+                    help="also profile every node with py-spy (10 s of the window) into DIR")
+    ap.add_argument("--env", action="append", default=[], metavar="KEY=VALUE",
+                    help="extra environment for every process, e.g. "
+                         "RMW_FASTRTPS_PUBLICATION_MODE=ASYNCHRONOUS (repeatable)")
     ap.add_argument("--json", action="store_true", help="print one JSON line")
     ap.add_argument("--echo", action="store_true", help="show the nodes' log output")
     args = ap.parse_args(argv)
@@ -272,7 +322,8 @@ def main(argv=None) -> int:
         return run_relay(args)
     info = machine_info()
     res = run_loop(args.rate, args.duration, args.chain, args.executor, args.floor_samples,
-                   echo=args.echo)
+                   echo=args.echo, profile_dir=args.profile,
+                   env_extra=dict(kv.split("=", 1) for kv in args.env) or None)
     res["loadavg_1min_at_start"] = info["loadavg_1min"]
     if args.json:
         emit_json(res)

@@ -320,6 +320,9 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=1, help="runs per configuration")
     ap.add_argument("--timeout", type=float, default=120.0, help=argparse.SUPPRESS)
     ap.add_argument("--discovery-timeout", type=float, default=30.0, help=argparse.SUPPRESS)
+    ap.add_argument("--env", action="append", default=[], metavar="KEY=VALUE",
+                    help="extra environment for both processes, e.g. "
+                         "RMW_FASTRTPS_PUBLICATION_MODE=ASYNCHRONOUS (repeatable)")
     ap.add_argument("--json", action="store_true", help="print one JSON line per run")
     ap.add_argument("--echo", action="store_true", help="show the children's log output")
     args = ap.parse_args(argv)
@@ -339,7 +342,10 @@ def main(argv=None) -> int:
     for _ in range(args.repeat):
         for ex in executors:
             r = measure_rtt(ex, args.msg, args.rate, args.samples, args.warmup, args.qos,
-                            args.pacer, echo=args.echo, timeout=args.timeout)
+                            args.pacer, env_extra=dict(kv.split("=", 1) for kv in args.env) or None,
+                            echo=args.echo, timeout=args.timeout)
+            if args.env:
+                r["env"] = dict(kv.split("=", 1) for kv in args.env)
             r["loadavg_1min_at_start"] = info["loadavg_1min"]
             rows.append(r)
             if args.json:

@@ -9,8 +9,14 @@ or the parameters ``bag_path``, ``storage``, ``commit_period``, ``record_clock``
 - Subscribes to the rig topics of :data:`flexlink_ros.topics.RIG_TOPICS` (relative names, so in
   the node's namespace) with ``raw=True`` and writes the CDR bytes as received, stamped with the
   node's clock at reception (sim time when ``use_sim_time``).
-- QoS per topic is the one in :mod:`flexlink_ros.qos` (reliable; ``reference`` transient-local so
-  the current set-point is recorded even if it was published before the recorder started).
+- QoS per topic is the one in :mod:`flexlink_ros.qos` (reliable), with the durability the
+  publishers offer: a rig topic is subscribed once it has a publisher (polled every
+  ``match_poll_period``), TRANSIENT_LOCAL if every publisher offers it (our nodes do, see
+  :func:`flexlink_ros.qos.publisher_profile`: then the first samples, sent before discovery
+  completed on the recorder's side, are recorded too, and ``reference`` is recorded even if it
+  was published before the recorder started), else VOLATILE (a transient-local reader would not
+  match a volatile writer). A volatile publisher that joins a topic already subscribed
+  transient-local cannot be matched: that is logged (once per topic).
 - ``record_clock`` adds ``/clock`` (lock-step runs). ``discover`` adds, once a second, any other
   topic in the namespace whose type the Jazzy typestore knows (e.g. hardware-bridge extras).
 - Commits sqlite every ``commit_period`` seconds (bounded loss on SIGKILL, see
@@ -20,6 +26,7 @@ or the parameters ``bag_path``, ``storage``, ``commit_period``, ``record_clock``
 from __future__ import annotations
 
 import argparse
+import copy
 import sys
 
 from rclpy.clock import Clock, ClockType
@@ -45,6 +52,9 @@ PARAMETERS = [
                   min_value=0.05, max_value=3600.0),
     ParameterSpec("record_clock", True, "also record /clock (lock-step runs)"),
     ParameterSpec("discover", True, "also record other topics that appear in the namespace"),
+    ParameterSpec("match_poll_period", 0.02,
+                  "how often to look for the publishers of rig topics not yet subscribed [s]",
+                  min_value=0.001, max_value=10.0, read_only=True),
 ]
 
 _QOS_OF = {topics.REFERENCE: rig_qos.REFERENCE, topics.DIAGNOSTICS: rig_qos.DIAGNOSTICS,
@@ -76,12 +86,17 @@ class RecorderNode(Node):
         self.bag = RawBagWriter(values["bag_path"], values["storage"])
         self.exit_code = None
         self._subscriptions_by_topic = {}
+        self._pending = {}          # topic -> (type, profile): registered, no publisher seen yet
+        self._mismatch_warned = set()
         for name, msgtype in topics.RIG_TOPICS.items():
-            self._record(self.resolve_topic_name(name), msgtype, _QOS_OF.get(name, rig_qos.SAMPLES))
+            self._register(self.resolve_topic_name(name), msgtype,
+                           _QOS_OF.get(name, rig_qos.SAMPLES))
         if values["record_clock"]:
-            self._record(self.resolve_topic_name(topics.CLOCK), "rosgraph_msgs/msg/Clock",
-                         rig_qos.CLOCK)
+            self._register(self.resolve_topic_name(topics.CLOCK), "rosgraph_msgs/msg/Clock",
+                           rig_qos.CLOCK)
         wall = Clock(clock_type=ClockType.STEADY_TIME)
+        self._match_timer = self.create_timer(values["match_poll_period"], self._match_publishers,
+                                              clock=wall)
         self._commit_timer = self.create_timer(values["commit_period"], self.bag.commit, clock=wall)
         if values["discover"]:
             self._discover_timer = self.create_timer(1.0, self._discover, clock=wall)
@@ -89,10 +104,45 @@ class RecorderNode(Node):
         self.get_logger().info(f"recording {len(self._subscriptions_by_topic)} topics to "
                                f"{self.bag.path} ({self.bag.storage})")
 
+    def _register(self, topic: str, msgtype: str, profile: QoSProfile) -> None:
+        """Put ``topic`` in the bag now; subscribe when its first publisher shows up."""
+        self.bag.add_topic(topic, msgtype, [_bag_qos(profile)])
+        self._pending[topic] = (msgtype, profile)
+
+    def _match_publishers(self) -> None:
+        for topic, (msgtype, profile) in list(self._pending.items()):
+            infos = self.get_publishers_info_by_topic(topic)
+            if not infos:
+                continue
+            offered = copy.copy(profile)
+            offered.durability = (
+                DurabilityPolicy.TRANSIENT_LOCAL
+                if all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
+                else DurabilityPolicy.VOLATILE)
+            del self._pending[topic]
+            self._subscribe(topic, msgtype, offered)
+        for topic, sub in self._subscriptions_by_topic.items():
+            if topic in self._mismatch_warned or \
+                    sub.qos_profile.durability != DurabilityPolicy.TRANSIENT_LOCAL:
+                continue
+            volatile = [i.node_name for i in self.get_publishers_info_by_topic(topic)
+                        if i.qos_profile.durability != DurabilityPolicy.TRANSIENT_LOCAL]
+            if volatile:
+                self._mismatch_warned.add(topic)
+                self.get_logger().warning(
+                    f"{topic}: publisher(s) {', '.join(volatile)} offer VOLATILE durability; the "
+                    "recorder subscribed TRANSIENT_LOCAL (what the first publishers offered) and "
+                    "cannot record them: publish with flexlink_ros.qos.publisher_profile")
+        if not self._pending:
+            self._match_timer.cancel()
+
     def _record(self, topic: str, msgtype: str, profile: QoSProfile) -> None:
+        self.bag.add_topic(topic, msgtype, [_bag_qos(profile)])
+        self._subscribe(topic, msgtype, profile)
+
+    def _subscribe(self, topic: str, msgtype: str, profile: QoSProfile) -> None:
         module, _, name = msgtype.partition("/msg/")
         msg_class = getattr(__import__(f"{module}.msg", fromlist=[name]), name)
-        self.bag.add_topic(topic, msgtype, [_bag_qos(profile)])
 
         def on_message(cdr: bytes, _topic=topic):
             self.bag.write(_topic, self.get_clock().now().nanoseconds, cdr)
@@ -103,7 +153,7 @@ class RecorderNode(Node):
     def _discover(self) -> None:
         namespace = self.get_namespace().rstrip("/") + "/"
         for topic, types in self.get_topic_names_and_types():
-            if (topic in self._subscriptions_by_topic or topic in _IGNORED
+            if (topic in self._subscriptions_by_topic or topic in self._pending or topic in _IGNORED
                     or not topic.startswith(namespace) or len(types) != 1):
                 continue
             if not self.bag.knows_type(types[0]):

@@ -12,7 +12,10 @@ Each step solves the equations of motion at the end of the step with a few Newto
 reuse one iteration matrix, factorised once from the model at rest (modified Newton). Only the
 mass matrix's small dependence on u (the rigid/elastic coupling, about 1 % at the largest
 deflections) and the gravity/velocity terms are missing from it, so each iteration contracts the
-error by about 100: two iterations reach the implicit solution to ~1e-4 of the step's change.
+error by about 100. The iteration count still matters for the energy of an undamped link: with two
+iterations and rho_inf > 0.8 the unconverged remainder can feed energy into the mesh modes (19 %
+over 20 s at rho_inf = 0.9, divergence at 1.0; tests in test_model_energy.py), with three the
+scheme is dissipative for every rho_inf tried, so three is the default (0.4 us more per step).
 """
 from __future__ import annotations
 
@@ -49,7 +52,7 @@ class FixedStepIntegrator:
     state ``[u, q, u', q']``.
     """
 
-    def __init__(self, model, dt: float, *, rho_inf: float = 0.8, newton_iterations: int = 2):
+    def __init__(self, model, dt: float, *, rho_inf: float = 0.8, newton_iterations: int = 3):
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
         if not (0.0 <= rho_inf <= 1.0):
@@ -107,6 +110,11 @@ class FixedStepIntegrator:
         if x.shape != (model.n_state,):
             raise ValueError(f"state must have shape ({model.n_state},), got {x.shape}")
         torque = float(torque)
+        if not math.isfinite(x.sum() + torque):
+            # checked here too: before the first step, reset() would fail on it with a
+            # misleading "singular matrix"
+            raise FloatingPointError("the simulation diverged: step was given a non-finite "
+                                     "state or torque")
         if self._acc is None:
             self.reset(x, torque)
         state, acc, a_next = _kernels.generalized_alpha_step(

@@ -154,3 +154,87 @@ class RosProbe:
     def __exit__(self, *exc):
         self.close()
         return False
+
+
+# ---------------------------------------------------------------- lock-step closed loop
+def parse_reference_changes(text: str) -> list[tuple[float, float]]:
+    """The controller's ``reference_changes`` diagnostic ("stamp:q_ref;...") as (stamp, q_ref)."""
+    pairs = [item.split(":") for item in text.split(";") if item]
+    return [(float(t), float(q)) for t, q in pairs]
+
+
+def header_stamp(msg) -> float:
+    return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+
+
+def run_lockstep_loop(controller: str, scenario_file: Path, initial_angle: float,
+                      duration_s: float, settings_file: str, run_timeout_s: float = 240.0,
+                      probe_name: str = "closed_loop_probe") -> dict:
+    """Run sim (lock-step) + estimator + ``<controller>_node`` + scenario as four processes and
+    record, in this process, every sample, strain, command and estimate, and the controller's
+    last diagnostics. Returns a dict: ``joint_states`` [(stamp, position, effort)], ``strain``,
+    ``torque``, ``estimate_stamps``, ``estimated_strain``, ``controller_diag`` (key -> value),
+    ``outputs`` (node -> output text).
+
+    The test's subscriptions are transient-local (:func:`flexlink_ros.qos.publisher_profile`,
+    what the nodes offer), so it gets every message from the first whatever the discovery
+    timing; the sim waits for two ``joint_states`` subscribers (estimator + this probe).
+    """
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64, Float64MultiArray
+
+    from flexlink_ros import qos, topics
+    from flexlink_ros.qos import publisher_profile
+
+    samples_qos = publisher_profile(qos.SAMPLES)
+    command_qos = publisher_profile(qos.COMMAND)
+    estimate_qos = publisher_profile(qos.ESTIMATE)
+    node_name = f"{controller}_node"
+    with RosProbe(probe_name) as probe:
+        rec = {"joint_states": [], "strain": [], "torque": [], "estimate_stamps": [],
+               "estimated_strain": [], "controller_diag": {}}
+        node = probe.node
+        node.create_subscription(JointState, topics.JOINT_STATES,
+                                 lambda m: rec["joint_states"].append(
+                                     (header_stamp(m), m.position[0], m.effort[0])), samples_qos)
+        node.create_subscription(Float64, topics.STRAIN,
+                                 lambda m: rec["strain"].append(m.data), samples_qos)
+        node.create_subscription(Float64, topics.TORQUE_COMMAND,
+                                 lambda m: rec["torque"].append(m.data), command_qos)
+        node.create_subscription(Float64MultiArray, topics.ESTIMATED_STATE,
+                                 lambda m: rec["estimate_stamps"].append(m.data[0]), estimate_qos)
+        node.create_subscription(Float64, topics.ESTIMATED_STRAIN,
+                                 lambda m: rec["estimated_strain"].append(m.data), estimate_qos)
+
+        def on_diagnostics(msg):
+            for status in msg.status:
+                if status.name.endswith(node_name):
+                    rec["controller_diag"] = {kv.key: kv.value for kv in status.values}
+
+        node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diagnostics,
+                                 qos.DIAGNOSTICS)
+        procs = [
+            NodeProcess(["estimator_node"]),
+            NodeProcess([node_name, "--ros-args", "-p", f"settings_file:={settings_file}"]),
+            NodeProcess(["scenario_node", "--ros-args", "-p", "use_sim_time:=true",
+                         "-p", f"scenario:={scenario_file}"]),
+            NodeProcess(["sim_node", "--ros-args", "-p", "lockstep:=true",
+                         "-p", f"initial_angle:={initial_angle!r}",
+                         "-p", f"max_duration:={duration_s}",
+                         "-p", "lockstep_min_subscribers:=2"]),
+        ]
+        sim = procs[-1]
+        try:
+            finished = probe.spin_until(lambda: sim.proc.poll() is not None, run_timeout_s)
+            assert finished, "lock-step run did not finish\n" + "\n".join(p.output for p in procs)
+            assert sim.proc.returncode == 0, sim.output
+            # Let the last messages and one more diagnostics round (1 Hz) arrive.
+            probe.spin_until(lambda: rec["controller_diag"].get("steps") == str(len(rec["torque"])),
+                             5.0)
+        finally:
+            for proc in procs:
+                if proc.proc.poll() is None:
+                    proc.stop()
+        rec["outputs"] = {p.command[0].rsplit("/", 1)[-1]: p.output for p in procs}
+        return rec

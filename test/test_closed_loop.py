@@ -40,7 +40,7 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from ros_process import NodeProcess, RosProbe
+from ros_process import parse_reference_changes, run_lockstep_loop
 
 pytestmark = pytest.mark.ros
 
@@ -56,31 +56,9 @@ Q0_RAD = 667 * ENCODER_COUNT_RAD
 Q0_DEG, Q1_DEG = math.degrees(Q0_RAD), -10.0
 
 
-def _stamp(msg) -> float:
-    return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-
-
-def _parse_reference_changes(text: str) -> list[tuple[float, float]]:
-    pairs = [item.split(":") for item in text.split(";") if item]
-    return [(float(t), float(q)) for t, q in pairs]
-
-
 @pytest.fixture(scope="module")
 def lockstep_run(tmp_path_factory):
     """Run the loop through topics once; return what the test process recorded."""
-    from diagnostic_msgs.msg import DiagnosticArray
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64, Float64MultiArray
-
-    from flexlink_ros import qos, topics
-    from flexlink_ros.qos import publisher_profile
-
-    # The nodes publish transient-local (see publisher_profile); subscribing transient-local
-    # makes sure this test gets every message from the first, whatever the discovery timing.
-    samples_qos = publisher_profile(qos.SAMPLES)
-    command_qos = publisher_profile(qos.COMMAND)
-    estimate_qos = publisher_profile(qos.ESTIMATE)
-
     folder = tmp_path_factory.mktemp("closed_loop")
     scenario_file = folder / "short_test1.yaml"
     scenario_file.write_text(textwrap.dedent(f"""\
@@ -90,58 +68,11 @@ def lockstep_run(tmp_path_factory):
           - {{t: 0.0, q_ref_deg: {Q0_DEG}}}
           - {{t: {STEP_TIME_S}, q_ref_deg: {Q1_DEG}}}
         """))
-    with RosProbe("closed_loop_probe") as probe:
-        rec = {"joint_states": [], "strain": [], "torque": [], "estimated_strain": [],
-               "mpc_diag": {}}
-        node = probe.node
-        node.create_subscription(JointState, topics.JOINT_STATES,
-                                 lambda m: rec["joint_states"].append(
-                                     (_stamp(m), m.position[0], m.effort[0])), samples_qos)
-        node.create_subscription(Float64, topics.STRAIN,
-                                 lambda m: rec["strain"].append(m.data), samples_qos)
-        node.create_subscription(Float64, topics.TORQUE_COMMAND,
-                                 lambda m: rec["torque"].append(m.data), command_qos)
-        rec["estimate_stamps"] = []
-        node.create_subscription(Float64MultiArray, topics.ESTIMATED_STATE,
-                                 lambda m: rec["estimate_stamps"].append(m.data[0]), estimate_qos)
-        node.create_subscription(Float64, topics.ESTIMATED_STRAIN,
-                                 lambda m: rec["estimated_strain"].append(m.data), estimate_qos)
-
-        def on_diagnostics(msg):
-            for status in msg.status:
-                if status.name.endswith("mpc_node"):
-                    rec["mpc_diag"] = {kv.key: kv.value for kv in status.values}
-
-        node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diagnostics,
-                                 qos.DIAGNOSTICS)
-        procs = [
-            NodeProcess(["estimator_node"]),
-            NodeProcess(["mpc_node", "--ros-args", "-p", "settings_file:=mpc_test1"]),
-            NodeProcess(["scenario_node", "--ros-args", "-p", "use_sim_time:=true",
-                         "-p", f"scenario:={scenario_file}"]),
-            # Two joint_states subscribers (estimator + this test) before sample 0, so the test
-            # sees every sample; the run ends by itself at max_duration.
-            NodeProcess(["sim_node", "--ros-args", "-p", "lockstep:=true",
-                         "-p", f"initial_angle:={Q0_RAD!r}",
-                         "-p", f"max_duration:={DURATION_S}",
-                         "-p", "lockstep_min_subscribers:=2"]),
-        ]
-        sim = procs[-1]
-        try:
-            finished = probe.spin_until(lambda: sim.proc.poll() is not None, RUN_TIMEOUT_S)
-            assert finished, "lock-step run did not finish\n" + "\n".join(p.output for p in procs)
-            assert sim.proc.returncode == 0, sim.output
-            # Let the last messages and one more diagnostics round (1 Hz) arrive.
-            n_torque = len(rec["torque"])
-            probe.spin_until(lambda: len(rec["torque"]) >= n_torque and
-                             rec["mpc_diag"].get("steps") == str(len(rec["torque"])), 5.0)
-        finally:
-            for proc in procs:
-                if proc.proc.poll() is None:
-                    proc.stop()
-        rec["outputs"] = {p.command[0].rsplit("/", 1)[-1]: p.output for p in procs}
-        rec["scenario_file"] = scenario_file
-        return rec
+    rec = run_lockstep_loop("mpc", scenario_file, Q0_RAD, DURATION_S, "mpc_test1",
+                            run_timeout_s=RUN_TIMEOUT_S)
+    rec["mpc_diag"] = rec["controller_diag"]
+    rec["scenario_file"] = scenario_file
+    return rec
 
 
 @pytest.fixture(scope="module")
@@ -150,7 +81,7 @@ def offline_run(lockstep_run):
     from flexlink_sim.experiment import run_closed_loop
     from flexlink_sim.scenarios import Scenario, load_scenario
 
-    changes = _parse_reference_changes(lockstep_run["mpc_diag"].get("reference_changes", ""))
+    changes = parse_reference_changes(lockstep_run["mpc_diag"].get("reference_changes", ""))
     assert len(changes) == 2, f"expected the start set-point and one change, got {changes}"
     (t0, q0), (t1, q1) = changes
     assert t0 == 0.0 and q0 == Q0_RAD, "the scenario's start set-point must be count 667 exactly"

@@ -11,8 +11,8 @@ import pytest
 from flexlink_sim import simulate_cli
 
 BIN = Path(sys.executable).parent
-# Start-up imports numpy/scipy/numba (~1-2 s); generous for a loaded 2-core machine.
-TIMEOUT = 120
+# Start-up imports numpy/scipy/numba (~1-2 s idle; over 60 s was seen at load 40 on 2 cores).
+TIMEOUT = 300
 
 
 def run(tool, *args):

@@ -1,0 +1,180 @@
+"""The hardware path end to end: ``flexlink-bringup --plant hw --driver udp --emulate`` (UDP
+emulator + hw_bridge_node + estimator + MPC + scenario + recorder, real processes, UDP on
+127.0.0.1) completes a shortened Test 1 and its metrics (from the bag, via flexlink-report) are
+close to the simulator's offline run of the same scenario.
+
+Scenario: Test 1's angles and MPC preset (+15 deg at encoder count 667, then -10 deg) on a shorter
+time base: step at 0.5 s, 3.5 s in all (the paper's is 10 s; the MPC settles within 0.7 s of
+the step, so this is a complete step response).
+
+Unlike the lock-step tests this loop runs in real time, 1 kHz, six Python processes on two
+cores, so it is *not* expected to give the offline numbers exactly:
+- the bridge writes the command answering sample k when it arrives, and the emulator applies it
+  in the next period, like the simulator's one-sample delay; a late command (a loaded machine)
+  adds a sample of delay, and a missed period repeats the previous torque;
+- the scenario's step happens on the wall clock, not on a sample;
+- the emulator's clock and the bridge's are different clocks.
+Tolerances (see ``test_metrics_close_to_the_offline_run``) are what a few such one-sample
+events can change and nothing like what an unstable or badly delayed loop does (measured
+while writing this: a starved loop overshoots > 30 % and ends tens of degrees off).
+
+Whether the loop kept up is decided from the bridge's own diagnostics in the bag (watchdog trips,
+samples dropped as backlog). If it did not (the machine is shared with other test runs: at load
+5 on 2 cores the loop gets a fraction of the CPU it needs), the metric comparison is skipped with
+those numbers, because it would then measure the machine, not the code; the safety and plumbing
+checks of the first test hold either way.
+"""
+from __future__ import annotations
+
+import json
+import math
+import re
+import textwrap
+from pathlib import Path
+
+import pytest
+from rosbags.rosbag2 import Reader
+from rosbags.typesys import Stores, get_typestore
+
+from ros_process import NodeProcess
+
+pytestmark = [pytest.mark.ros, pytest.mark.timeout(300)]
+
+RUN_TIMEOUT_S = 180.0       # bounds a hang; the run itself takes ~15 s of wall time
+DURATION_S = 3.5
+STEP_TIME_S = 0.5
+TORQUE_LIMIT_NM = 10.0
+ENCODER_COUNT_RAD = 2 * math.pi / 16000
+Q0_RAD = 667 * ENCODER_COUNT_RAD
+Q0_DEG, Q1_DEG = math.degrees(Q0_RAD), -10.0
+
+
+def _last_status(bag_dir, node_suffix):
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    last = {}
+    with Reader(bag_dir) as reader:
+        conns = [c for c in reader.connections if c.topic.endswith("/diagnostics")]
+        for conn, _t, raw in reader.messages(connections=conns):
+            for status in ts.deserialize_cdr(raw, conn.msgtype).status:
+                if status.name.endswith(node_suffix):
+                    last = {kv.key: kv.value for kv in status.values}
+    return last
+
+
+@pytest.fixture(scope="module")
+def hw_run(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("hw_closed_loop")
+    scenario_file = folder / "short_test1.yaml"
+    scenario_file.write_text(textwrap.dedent(f"""\
+        duration_s: {DURATION_S}
+        mpc_preset: mpc_test1
+        steps:
+          - {{t: 0.0, q_ref_deg: {Q0_DEG!r}}}
+          - {{t: {STEP_TIME_S}, q_ref_deg: {Q1_DEG}}}
+        """))
+    with NodeProcess(["flexlink-bringup", "--plant", "hw", "--driver", "udp", "--emulate",
+                      "--scenario", str(scenario_file), "--record", str(folder / "runs"),
+                      "--timeout", str(RUN_TIMEOUT_S - 30)]) as bringup:
+        rc = bringup.wait(RUN_TIMEOUT_S)
+    out = bringup.output
+    bag = re.search(r"\[bringup\] bag: (\S+)", out)
+    report = re.search(r"\[bringup\] report: (\S+)", out)
+    return {"rc": rc, "output": out, "scenario_file": scenario_file,
+            "bag": bag.group(1) if bag else None, "report": report.group(1) if report else None}
+
+
+def test_bringup_runs_the_hardware_path_and_stays_safe(hw_run):
+    out = hw_run["output"]
+    assert hw_run["rc"] == 0, out[-4000:]
+    # The emulator picked a free loopback port and the bridge was pointed at exactly it, from the
+    # scenario's start angle on both sides (the encoder is incremental).
+    port = re.search(r"udp_emulator listening on 127\.0\.0\.1:(\d+)", out)
+    assert port, out[-4000:]
+    bridge_cmd = re.search(r"started hw_bridge_node \(pid \d+\): (.*)", out).group(1)
+    emulator_cmd = re.search(r"started udp_emulator \(pid \d+\): (.*)", out).group(1)
+    assert f"udp.device_port:={port.group(1)}" in bridge_cmd
+    start = re.search(r"--initial-position (\S+)", emulator_cmd).group(1)
+    assert f"initial_angle:={start}" in bridge_cmd and float(start) == pytest.approx(Q0_RAD)
+    # Real time: the scenario's clock starts with the plant's first sample, i.e. after the
+    # bridge has measured the strain bias (it publishes nothing before).
+    assert out.index("strain bias") < out.index("first plant sample: scenario clock started") \
+        < out.index("reference -0.17453 rad")
+    assert hw_run["report"], out[-4000:]
+    metrics = json.loads((Path(hw_run["report"]) / "metrics.json").read_text())
+    counts = metrics["bag"]["message_counts"]
+    # How many of the 3500 periods made it depends on the machine's load (the bridge drops
+    # backlogged samples rather than publish stale ones), so only "the loop ran" is asserted.
+    assert counts["/joint_states"] > 0 and counts["/estimated_state"] > 0, counts
+    assert counts["/torque_command"] > 0 and counts["/reference"] == 2, counts
+    # The torque the bridge reports as applied never exceeds the limit, whatever the loop did.
+    assert metrics["peak_torque_nm"] <= TORQUE_LIMIT_NM + 1e-9
+    assert metrics["torque_limit_exceeded"] is False
+    bridge = _last_status(hw_run["bag"], "hw_bridge_node")
+    assert bridge["driver.malformed"] == "0" and bridge["driver.foreign"] == "0", bridge
+    print("\nbridge diagnostics:", {k: v for k, v in bridge.items()
+                                    if k.startswith(("period.", "compute.", "safety.", "driver."))})
+
+
+def test_metrics_close_to_the_offline_run(hw_run):
+    from flexlink_sim.experiment import run_closed_loop
+    from flexlink_sim.scenarios import load_scenario
+
+    if hw_run["report"] is None:
+        pytest.fail("no report: " + hw_run["output"][-3000:])
+    bridge = _last_status(hw_run["bag"], "hw_bridge_node")
+    mpc = _last_status(hw_run["bag"], "mpc_node")
+    trips = int(bridge["safety.watchdog_trips"])
+    samples = int(bridge["driver.samples"])
+    skipped = int(bridge["driver.skipped_backlog"])
+    health = (f"watchdog trips {trips}, samples dropped as backlog {skipped}/{samples}, "
+              f"bridge period p99 {float(bridge['period.p99']) * 1e3:.2f} ms, MPC solve p99 "
+              f"{float(mpc.get('solve_time.p99', 'nan')) * 1e3:.2f} ms")
+    print("\nloop health:", health)
+    if trips > 0 or skipped > 0.05 * samples:
+        pytest.skip(f"the real-time loop did not keep up on this machine ({health}): the metrics "
+                    "would measure the machine's load, not the code")
+
+    metrics = json.loads((Path(hw_run["report"]) / "metrics.json").read_text())
+    offline = run_closed_loop(load_scenario(hw_run["scenario_file"]), "mpc").metrics
+    print("hardware path:", {k: metrics[k] for k in offline if k in metrics and k != "bag"})
+    print("offline:      ", offline)
+    # Rise time: a few one-sample delays and the wall-clock step time shift it by milliseconds;
+    # 30 ms is 10 % of the 0.29 s rise, where a starved loop is off by far more.
+    assert metrics["rise_time_s"] == pytest.approx(offline["rise_time_s"], abs=0.03)
+    # Overshoot: offline 4.5 %; an extra sample of delay adds damping loss of a fraction of a
+    # percent; 3 points is generous but far below a destabilised loop (> 30 %).
+    assert metrics["overshoot_pct"] == pytest.approx(offline["overshoot_pct"], abs=3.0)
+    # No steady-state error in either: within 4 encoder counts (0.09 deg) of the offline value.
+    assert abs(metrics["steady_state_error_deg"] - offline["steady_state_error_deg"]) \
+        <= 4 * math.degrees(ENCODER_COUNT_RAD)
+    assert metrics["settling_time_s"] is not None
+    assert metrics["torque_limit_exceeded"] is False and metrics["qp_failures"] == 0
+
+
+def test_without_emulate_only_the_configured_device_is_used(capsys):
+    """No stand-in is ever started silently: the plan has no emulator, and the bridge keeps its
+    configured device address (no port or host is injected)."""
+    from flexlink_bringup.bringup import main
+    assert main(["--plant", "hw", "--driver", "udp", "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert "udp_emulator" not in out
+    bridge = next(line for line in out.splitlines() if "hw_bridge_node" in line)
+    assert "udp.device_port" not in bridge and "udp.device_host" not in bridge
+    assert "driver:=udp" in bridge and "initial_angle:=" in bridge
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--driver", "nidaqmx"], "pip install nidaqmx"),
+    (["--driver", "nidaqmx", "--emulate"], "cannot stand in for --driver nidaqmx"),
+    (["--lockstep"], "runs in real time"),
+    (["--driver", "udp", "--emulate", "--composed"], "--emulate with --composed"),
+])
+def test_impossible_hardware_options_fail_before_starting_anything(argv, message, capsys,
+                                                                   monkeypatch):
+    import sys as _sys
+    from flexlink_bringup.bringup import main
+    # As on a machine without NI's package (it is not installed here either; this makes sure).
+    monkeypatch.setitem(_sys.modules, "nidaqmx", None)
+    assert main(["--plant", "hw", *argv]) == 2
+    captured = capsys.readouterr()
+    assert message in captured.err and "started" not in captured.out

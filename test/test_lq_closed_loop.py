@@ -1,0 +1,120 @@
+"""The LQ controller through topics (sim in lock-step + estimator + lq_node + scenario, four
+processes over the real middleware) reproduces the offline experiment
+``run_closed_loop(..., controller="lq")`` for the same scenario.
+
+Same set-up and reasoning as test/test_closed_loop.py (the MPC one), whose helpers this reuses
+(:func:`ros_process.run_lockstep_loop`): Test 1's angles (+15 deg at encoder count 667, where the
+measured and true start angles are the same number, then -10 deg) on a shortened time base (step at
+0.5 s, 3 s in all), the LQ settings of ``config/lq.yaml`` in both runs, and the offline run given
+the set-point change at the sample where lq_node reports it took effect (``reference_changes``).
+Then model, rig, noise seed, observer, controller and loop order are the same code with the same
+inputs, so the tolerance is *none* on the signals: any difference is a bug in the nodes (a lost or
+duplicated message, a sample answered twice, a conversion). The LQ's rise is slower than the MPC's
+and it overshoots (docs/control.md), but 2.5 s after the step cover its rise and overshoot, which
+is what the metrics compared here need; its settling (about 3 s in the paper) may not fit, and
+then both runs must say so (None) alike.
+"""
+from __future__ import annotations
+
+import math
+import textwrap
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from ros_process import parse_reference_changes, run_lockstep_loop
+
+pytestmark = pytest.mark.ros
+
+RUN_TIMEOUT_S = 240.0        # 3000 lock-step round trips; bounds a hang, does not time anything
+DT = 1e-3
+DURATION_S = 3.0
+STEP_TIME_S = 0.5
+ENCODER_COUNT_RAD = 2 * math.pi / 16000     # 4000 cpr, x4 decoding
+Q0_RAD = 667 * ENCODER_COUNT_RAD            # +15.0075 deg, an encoder count (see module doc)
+Q0_DEG, Q1_DEG = math.degrees(Q0_RAD), -10.0
+
+
+@pytest.fixture(scope="module")
+def lq_runs(tmp_path_factory):
+    from flexlink_sim.experiment import run_closed_loop
+    from flexlink_sim.scenarios import Scenario, load_scenario
+
+    scenario_file = tmp_path_factory.mktemp("lq_closed_loop") / "short_test1.yaml"
+    scenario_file.write_text(textwrap.dedent(f"""\
+        duration_s: {DURATION_S}
+        mpc_preset: mpc_test1
+        steps:
+          - {{t: 0.0, q_ref_deg: {Q0_DEG}}}
+          - {{t: {STEP_TIME_S}, q_ref_deg: {Q1_DEG}}}
+        """))
+    online = run_lockstep_loop("lq", scenario_file, Q0_RAD, DURATION_S, "lq",
+                               run_timeout_s=RUN_TIMEOUT_S, probe_name="lq_loop_probe")
+    changes = parse_reference_changes(online["controller_diag"].get("reference_changes", ""))
+    assert len(changes) == 2, f"expected the start set-point and one change, got {changes}"
+    (t0, q0), (t1, q1) = changes
+    assert t0 == 0.0 and q0 == Q0_RAD
+    assert q1 == pytest.approx(math.radians(Q1_DEG), abs=1e-12)
+    # Published when /clock passes 0.5 s: it can only take effect then or a few samples later.
+    assert STEP_TIME_S - 1e-9 <= t1 < STEP_TIME_S + 0.2, t1
+    base = load_scenario(scenario_file)
+    # Half a period before the stamp: the first sample with t >= the step time is that sample.
+    scenario = Scenario(base.name, ((0.0, q0), (t1 - DT / 2, q1)), base.duration_s,
+                        mpc_preset=base.mpc_preset)
+    return online, run_closed_loop(scenario, "lq"), t1
+
+
+def test_lq_loop_through_topics_reproduces_the_offline_experiment(lq_runs):
+    from flexlink_control.metrics import step_metrics
+    from flexlink_model import LinkParameters
+    from flexlink_sim.experiment import DETECTION_BAND_VOLTS
+
+    online, offline, t_step = lq_runs
+    n = int(round(DURATION_S / DT))
+    samples = np.array(online["joint_states"])
+    # A re-published lock-step sample repeats its stamp: keep the first of each.
+    _, first = np.unique(samples[:, 0], return_index=True)
+    assert first.size == n, f"{first.size} distinct samples, expected {n}"
+    t, position, effort = samples[first, 0], samples[first, 1], samples[first, 2]
+    strain = np.asarray(online["strain"])[first]
+    torque = np.asarray(online["torque"])
+    assert torque.size == n, "one command per sample"
+    _, first_estimate = np.unique(np.asarray(online["estimate_stamps"]), return_index=True)
+    estimated = np.asarray(online["estimated_strain"])[first_estimate]
+
+    np.testing.assert_allclose(t, offline.t, atol=1e-9)
+    q_ref = np.where(t + 1e-9 >= t_step, math.radians(Q1_DEG), math.radians(Q0_DEG))
+    np.testing.assert_array_equal(q_ref, offline.q_ref)
+    # The plant applied exactly what lq_node sent, one sample later (no conversion, no loss).
+    np.testing.assert_array_equal(effort[1:], torque[:-1])
+    # Same code, same inputs: the same doubles.
+    dz = np.abs(torque - offline.torque)
+    assert dz.max() == 0.0, f"max torque difference {dz.max():.3g} N m at t = {t[dz.argmax()]:.3f} s"
+    np.testing.assert_array_equal(position, offline.position)
+    np.testing.assert_array_equal(strain, offline.strain_measured)
+    np.testing.assert_array_equal(estimated, offline.strain_estimate)
+
+    diag = online["controller_diag"]
+    online_status = {k.split(".", 1)[1]: int(v) for k, v in diag.items() if k.startswith("status.")}
+    assert online_status == dict(Counter(offline.statuses))
+    assert diag.get("rejected") == "0"
+
+    # Metrics of the same signals must then be the same numbers; this is what a user compares.
+    band = DETECTION_BAND_VOLTS / LinkParameters().strain_gauge_gain
+    kwargs = dict(torque_limit=10.0, strain_band=band)
+    online_m = step_metrics(t, position, q_ref, torque, strain, strain_estimate=estimated, **kwargs)
+    offline_m = step_metrics(offline.t, offline.position, offline.q_ref, offline.torque,
+                             offline.strain_measured, strain_estimate=offline.strain_estimate,
+                             **kwargs)
+    print("\nLQ metrics through topics:", online_m)
+    print("LQ offline experiment:    ", offline.metrics)
+    for key, value in online_m.items():
+        if isinstance(value, float):
+            # Only the time base differs (stamps rounded to the ns vs dt summed): ~1e-13 s.
+            assert value == pytest.approx(offline_m[key], rel=1e-9, abs=1e-9), key
+        else:
+            assert value == offline_m[key], key
+    # The LQ response is a real step response here, not a degenerate one.
+    assert online_m["rise_time_s"] is not None and online_m["rise_time_s"] < 1.0
+    assert online_m["torque_limit_exceeded"] is False
