@@ -23,6 +23,7 @@ __all__ = [
     "ParameterError",
     "MOUNTINGS",
     "load_parameters",
+    "REQUIRED_IN_FILE",
     "save_parameters",
 ]
 
@@ -215,12 +216,20 @@ _Yaml12FloatLoader.add_implicit_resolver(
     list("-+0123456789"))
 
 
+#: Fields a parameter file must give: the physical description of the link (paper Table I).
+REQUIRED_IN_FILE = ("length", "young_modulus", "flexural_stiffness", "width", "thickness",
+                    "mass_per_length", "sensor_position", "rayleigh_alpha", "rayleigh_beta")
+
+
 def load_parameters(path: str | Path) -> LinkParameters:
     """Load link parameters from a YAML file.
 
     The file holds a mapping of field names to values, optionally under a top-level ``link:``
-    key. Missing fields take their defaults; unknown fields, wrong types and out-of-range values
-    raise :class:`ParameterError` naming the field and the allowed range.
+    key. The link's own description (the Table I fields, :data:`REQUIRED_IN_FILE`) is required:
+    a file that forgets one must not silently describe the paper's steel rod instead. The other
+    fields (mesh, hub, mounting, actuator, amplifier) take their documented defaults. Missing
+    required fields, unknown fields, wrong types and out-of-range values raise
+    :class:`ParameterError` naming the field and the allowed range.
     """
     path = Path(path)
     try:
@@ -235,7 +244,14 @@ def load_parameters(path: str | Path) -> LinkParameters:
         data = {}
     if isinstance(data, Mapping) and set(data) == {"link"}:
         data = data["link"]
-    return LinkParameters.from_dict(data, source=str(path))
+    # Values first (an unknown or out-of-range field is the more specific error), then presence.
+    params = LinkParameters.from_dict(data, source=str(path))
+    missing = [name for name in REQUIRED_IN_FILE if name not in data]
+    if missing:
+        raise ParameterError(
+            f"{path}: missing required parameter(s) {missing}: a link file must give the "
+            f"link's Table I data ({', '.join(REQUIRED_IN_FILE)}); the others are optional")
+    return params
 
 
 def save_parameters(params: LinkParameters, path: str | Path) -> None:

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 
+from flexlink_model import LinkParameters
+from flexlink_model.parameters import REQUIRED_IN_FILE
 from flexlink_sim import simulate_cli
 
 BIN = Path(sys.executable).parent
@@ -131,7 +133,8 @@ def test_simulate_bad_parameter_file_and_divergence(tmp_path):
     assert res.returncode == 2
     assert "mounting = 'sideways' is not allowed: one of 'below', 'above', 'horizontal'" in res.stderr
     absurd = tmp_path / "absurd.yaml"
-    absurd.write_text("torque_limit: 1.0e6\n")
+    table_one = "".join(f"{k}: {getattr(LinkParameters(), k)!r}\n" for k in REQUIRED_IN_FILE)
+    absurd.write_text(table_one + "torque_limit: 1.0e6\n")
     res = run("flexlink-simulate", "--params", absurd, "--torque-pulse", 1e6, 2, "--duration", 2)
     assert res.returncode == 1
     assert "the simulation diverged" in res.stderr

@@ -9,6 +9,7 @@ import re
 import pytest
 
 from flexlink_model import LinkParameters, ParameterError, load_parameters, save_parameters
+from flexlink_model.parameters import REQUIRED_IN_FILE
 from flexlink_model.parameters import MOUNTINGS
 
 from pathlib import Path
@@ -41,19 +42,32 @@ def test_yaml_round_trip(tmp_path):
     assert load_parameters(tmp_path / "p.yaml") == p
 
 
-def test_missing_keys_take_table_one_defaults(tmp_path):
-    """Design decision (docs/model.md): every field has a documented default, so a file only
-    states what differs from Table I; a top-level `link:` key is optional."""
-    (tmp_path / "p.yaml").write_text("n_elements: 8\n")
+TABLE_ONE = "".join(f"{k}: {getattr(LinkParameters(), k)!r}\n" for k in REQUIRED_IN_FILE)
+
+
+def test_table_one_fields_are_required_the_others_default(tmp_path):
+    """A file must describe the link (Table I fields); mesh, hub, mounting, actuator and
+    amplifier fields take their documented defaults; a top-level `link:` key is optional."""
+    (tmp_path / "p.yaml").write_text(TABLE_ONE + "n_elements: 8\n")
     assert load_parameters(tmp_path / "p.yaml") == LinkParameters(n_elements=8)
-    (tmp_path / "q.yaml").write_text("link:\n  hub_inertia: 0.0\n")
+    indented = "".join("  " + line + "\n" for line in TABLE_ONE.splitlines())
+    (tmp_path / "q.yaml").write_text("link:\n" + indented + "  hub_inertia: 0.0\n")
     assert load_parameters(tmp_path / "q.yaml") == LinkParameters(hub_inertia=0.0)
+
+
+def test_missing_required_key_is_named(tmp_path):
+    text = "".join(line + "\n" for line in TABLE_ONE.splitlines() if not line.startswith("thickness"))
+    (tmp_path / "p.yaml").write_text(text)
+    with pytest.raises(ParameterError, match=r"missing required parameter\(s\) \['thickness'\]"):
+        load_parameters(tmp_path / "p.yaml")
 
 
 def test_yaml_floats_in_exponent_notation(tmp_path):
     """PyYAML's YAML 1.1 resolver reads `1e-2` or `2.3e11` as strings; the loader must read
     them as the numbers a person means."""
-    (tmp_path / "p.yaml").write_text("young_modulus: 2.3e11\nwidth: 1e-2\nrayleigh_beta: 4.2e-5\n")
+    rest = "".join(line + "\n" for line in TABLE_ONE.splitlines()
+                   if line.split(":")[0] not in ("young_modulus", "width", "rayleigh_beta"))
+    (tmp_path / "p.yaml").write_text(rest + "young_modulus: 2.3e11\nwidth: 1e-2\nrayleigh_beta: 4.2e-5\n")
     p = load_parameters(tmp_path / "p.yaml")
     assert (p.young_modulus, p.width, p.rayleigh_beta) == (2.3e11, 1e-2, 4.2e-5)
     assert isinstance(p.n_elements, int)
