@@ -39,7 +39,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from _common import ProcCpu, bench_env, emit_event, emit_json, machine_info, start_child  # noqa: E402
 
-CHAINS = ("nodes", "relay")
+CHAINS = ("nodes", "relay", "composed")
 EXECUTORS = ("single", "events")
 
 
@@ -75,6 +75,21 @@ def run_relay(args) -> int:
     node.destroy_node()
     rclpy.try_shutdown()
     return 0
+
+
+def run_composed_chain(args) -> int:
+    """sim_node + estimator_node + mpc_node in this one process on one executor (bring-up's
+    ``--composed`` mode), each node with its own command-line arguments."""
+    from flexlink_bringup.node_executables import node_class
+    from flexlink_ros.node_main import run_composed
+
+    common = ["--ros-args", "-r", f"__ns:={args.namespace}", "-p", f"control_period:={args.period!r}"]
+    factories = [
+        (node_class("sim_node"), {"cli_args": common + ["-p", "lockstep:=false"]}),
+        (node_class("estimator_node"), {"cli_args": common}),
+        (node_class("mpc_node"), {"cli_args": common}),
+    ]
+    return run_composed(factories, args=["bench_loop"], executor=args.executor)
 
 
 # ------------------------------------------------------------------------------------- harness
@@ -208,14 +223,18 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
     ros_common = ["--ros-args", "-r", f"__ns:={ns}", "-p", f"control_period:={period!r}"]
     bindir = os.path.dirname(sys.executable)
     me = os.path.abspath(__file__)
-    if chain == "nodes":
+    if chain == "composed":
+        specs = [("composed", [sys.executable, me, "--role", "composed", "--namespace", ns,
+                               "--executor", executor, "--period", repr(period)])]
+    elif chain == "nodes":
         specs = [("estimator", [os.path.join(bindir, "estimator_node"), *ros_common]),
                  ("mpc", [os.path.join(bindir, "mpc_node"), *ros_common])]
     else:
         specs = [(role, [sys.executable, me, "--role", role, "--namespace", ns,
                          "--executor", executor]) for role in ("estimator", "controller")]
-    specs.append(("sim", [os.path.join(bindir, "sim_node"), *ros_common,
-                          "-p", "lockstep:=false", "-p", "sensor_noise:=true"]))
+    if chain != "composed":
+        specs.append(("sim", [os.path.join(bindir, "sim_node"), *ros_common,
+                              "-p", "lockstep:=false", "-p", "sensor_noise:=true"]))
     harness = DiagnosticsListener(ns, env)
     children = {}
     try:
@@ -245,7 +264,7 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
         cpu1 = {n: c.cpu.mark() for n, c in children.items()}
         time.sleep(1.5)  # the diagnostics covering the end of the window
         windows = harness.between(sim_name, t0, t1 + 1.2)
-        mpc_windows = harness.between("mpc_node" if chain == "nodes" else "-", t0, t1 + 1.2)
+        mpc_windows = harness.between("mpc_node" if chain != "relay" else "-", t0, t1 + 1.2)
         for prof in profilers:
             prof.wait(timeout=60)
     finally:
@@ -299,13 +318,17 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--role", default="harness", choices=("harness", "estimator", "controller"),
+    ap.add_argument("--role", default="harness",
+                    choices=("harness", "estimator", "controller", "composed"),
                     help=argparse.SUPPRESS)
     ap.add_argument("--namespace", default="/bench", help=argparse.SUPPRESS)
+    ap.add_argument("--period", type=float, default=1e-3, help=argparse.SUPPRESS)
     ap.add_argument("--rate", type=float, default=1000.0, help="loop rate [Hz] (default 1000)")
     ap.add_argument("--duration", type=float, default=60.0, help="measured time [s] (default 60)")
     ap.add_argument("--chain", default="nodes", choices=CHAINS,
-                    help="nodes: the real estimator_node + mpc_node; relay: zero-computation stand-ins")
+                    help="nodes: the real sim/estimator/mpc nodes as 3 processes; relay: "
+                         "zero-computation stand-ins for estimator and MPC; composed: the 3 real "
+                         "nodes in one process on one executor")
     ap.add_argument("--executor", default="single", choices=EXECUTORS,
                     help="executor of every process (FLEXLINK_EXECUTOR for the nodes)")
     ap.add_argument("--floor-samples", type=int, default=3000,
@@ -318,6 +341,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true", help="print one JSON line")
     ap.add_argument("--echo", action="store_true", help="show the nodes' log output")
     args = ap.parse_args(argv)
+    if args.role == "composed":
+        return run_composed_chain(args)
     if args.role != "harness":
         return run_relay(args)
     info = machine_info()

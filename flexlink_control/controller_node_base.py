@@ -84,10 +84,8 @@ class ControllerNode(Node):
 
         self._publisher = self.create_publisher(Float64, topics.TORQUE_COMMAND,
                                                 qos.publisher_profile(qos.COMMAND))
-        # Newest only: in real time a controller that fell behind answers the latest estimate
-        # instead of a backlog of stale ones (see flexlink_ros.qos.newest_only).
         self.create_subscription(Float64MultiArray, topics.ESTIMATED_STATE, self._on_estimate,
-                                 qos.newest_only(qos.ESTIMATE))
+                                 qos.ESTIMATE)
         self.create_subscription(Float64, topics.REFERENCE, self._on_reference, qos.REFERENCE)
 
         self._rejections = validation.RejectionCounter(self.get_logger())

@@ -111,9 +111,7 @@ class HwBridgeNode(Node):
                                              qos.publisher_profile(qos.SAMPLES))
         self._strain_pub = self.create_publisher(Float64, topics.STRAIN,
                                                  qos.publisher_profile(qos.SAMPLES))
-        # Newest only: a backlog of commands is stale; the newest is the one to apply.
-        self.create_subscription(Float64, topics.TORQUE_COMMAND, self._on_command,
-                                 qos.newest_only(qos.COMMAND))
+        self.create_subscription(Float64, topics.TORQUE_COMMAND, self._on_command, qos.COMMAND)
         self.create_service(Trigger, "estop", self._on_estop)
         self.create_service(Trigger, "reset_estop", self._on_reset_estop)
         self.diagnostics = DiagnosticsPublisher(self, self._status, hardware_id=self.driver.name)

@@ -26,7 +26,7 @@ import copy
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-__all__ = ["publisher_profile", "newest_only", "SAMPLES", "COMMAND", "REFERENCE", "ESTIMATE", "DIAGNOSTICS", "CLOCK", "SAMPLE_DEPTH"]
+__all__ = ["publisher_profile", "SAMPLES", "COMMAND", "REFERENCE", "ESTIMATE", "DIAGNOSTICS", "CLOCK", "SAMPLE_DEPTH"]
 
 SAMPLE_DEPTH = 1000
 
@@ -82,28 +82,3 @@ def publisher_profile(profile: QoSProfile) -> QoSProfile:
     out.durability = DurabilityPolicy.TRANSIENT_LOCAL
     return out
 
-
-def newest_only(profile: QoSProfile) -> QoSProfile:
-    """A copy of ``profile`` with KEEP_LAST depth 1, for subscribers that act on the newest only.
-
-    Why: a real-time controller that falls behind (a loaded machine, a slow QP) must answer the
-    newest estimate, not work through a queue of stale ones, each answer older than the last
-    (the backlog would add its length to the loop delay and never shrink). Likewise a plant
-    applies the newest command. Lock-step loses nothing: there is only one message in flight.
-    Compatible with every publisher (depth is not part of QoS matching).
-
-    Parameters
-    ----------
-    profile : rclpy.qos.QoSProfile
-
-    Returns
-    -------
-    rclpy.qos.QoSProfile
-        A new profile; ``profile`` is not changed.
-    """
-    if not isinstance(profile, QoSProfile):
-        raise TypeError(f"newest_only needs an rclpy QoSProfile, got {type(profile).__name__}")
-    out = copy.copy(profile)
-    out.history = HistoryPolicy.KEEP_LAST
-    out.depth = 1
-    return out
