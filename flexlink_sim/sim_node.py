@@ -86,6 +86,10 @@ PARAMETERS = [
     ParameterSpec("watchdog_timeout", 0.05,
                   "real-time mode: no valid command for this long -> zero torque [s]",
                   min_value=1.0e-3, max_value=10.0),
+    ParameterSpec("torque_rate_limit", 1000.0,
+                  "real-time mode: hub torque rate limit [N m/s], as the hardware bridge applies "
+                  "it (a drop to zero by the watchdog is not limited)", min_value=1.0,
+                  max_value=1.0e6, read_only=True),
     ParameterSpec("max_duration", 0.0,
                   "stop (exit code 0) at this simulated time [s]; 0 = run until stopped",
                   min_value=0.0, max_value=1.0e6),
@@ -122,6 +126,7 @@ class SimNode(Node):
         self._period = p["control_period"]
         self._lockstep = p["lockstep"]
         self._watchdog_timeout = p["watchdog_timeout"]
+        self._max_torque_step = p["torque_rate_limit"] * self._period
         self._max_duration = p["max_duration"]
         self._lockstep_timeout = p["lockstep_timeout"]
         self._min_subscribers = p["lockstep_min_subscribers"]
@@ -212,7 +217,15 @@ class SimNode(Node):
             return
         if not self._answered:
             self._unanswered += 1
-        self._step_and_publish(self._watchdog_torque())
+        torque = self._watchdog_torque()
+        if not self._watchdog_tripped:
+            # Commands arrive asynchronously here: two answers landing in one period would
+            # apply two controller increments at once, so the plant limits the rate itself,
+            # like the hardware bridge. (Lock-step needs no such limit: one command per sample.)
+            step = self._max_torque_step
+            applied = self._rig.applied_torque
+            torque = min(max(torque, applied - step), applied + step)
+        self._step_and_publish(torque)
 
     def _watchdog_torque(self) -> float:
         """The latest valid command, or zero if it is older than ``watchdog_timeout``."""

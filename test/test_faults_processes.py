@@ -124,7 +124,11 @@ def test_restarted_controller_resumes_without_a_torque_jump():
 
     from flexlink_ros import qos, topics
 
-    sim = NodeProcess(["sim_node", "--ros-args", "-p", f"watchdog_timeout:={WATCHDOG_S}"])
+    # The plant's own rate limit set to the MPC's bound (0.5 N m per 1 ms sample): in real time
+    # two commands can land in one period, so only the plant can promise a per-period bound; the
+    # restarted controller itself starts from the applied torque (carried in the estimate).
+    sim = NodeProcess(["sim_node", "--ros-args", "-p", f"watchdog_timeout:={WATCHDOG_S}",
+                       "-p", f"torque_rate_limit:={RATE_LIMIT_NM / 1e-3}"])
     procs = [sim, NodeProcess(["estimator_node"]), NodeProcess(["mpc_node"])]
     controller = procs[-1]
     try:
