@@ -15,6 +15,7 @@ sim_node:
     sensor_noise: true             # strain gauge noise and periodic disturbance
     computation_delay: false       # apply each command one sample late
     watchdog_timeout: 0.05         # [s], 0.001 .. 10; real time: no valid command -> zero torque
+    torque_rate_limit: 1000.0      # [N m/s], 1 .. 1e6; real time: plant-side rate limit, as the bridge
     max_duration: 0.0              # [s] of simulated time, then exit 0; 0 = until stopped
     lockstep_timeout: 0.5          # [s] wall clock; re-publish the sample if no command came
     lockstep_start_delay: 0.5      # [s] wall clock between subscribers matched and sample 0

@@ -24,6 +24,7 @@ Policies (why):
 from __future__ import annotations
 
 import math
+import signal
 import time
 from collections import Counter, deque
 
@@ -178,6 +179,11 @@ class ControllerNode(Node):
         qp_status = result.diagnostics.get("qp_status")
         if qp_status is not None:
             self._qp_status_counts[str(qp_status)] += 1
+            if str(qp_status) == "sigint":
+                # OSQP catches SIGINT while it solves (and reports "sigint"), so our handler never
+                # saw the Ctrl-C / the bring-up's stop: deliver it again, now that OSQP's handler
+                # is gone, so the node stops in order instead of waiting for SIGTERM.
+                signal.raise_signal(signal.SIGINT)
         self._last_diagnostics = result.diagnostics
         torque = float(result.torque)
         if not math.isfinite(torque):

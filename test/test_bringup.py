@@ -95,6 +95,16 @@ def _bag_dir(output):
     return re.search(r"\[bringup\] bag: (\S+)", output).group(1)
 
 
+def _joint_state_stamps(bag):
+    from rosbags.typesys import Stores, get_typestore
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    with Reader(bag) as reader:
+        conns = [c for c in reader.connections if c.topic.endswith("joint_states")]
+        return [(m.header.stamp.sec, m.header.stamp.nanosec)
+                for m in (ts.deserialize_cdr(raw, c.msgtype)
+                          for c, _t, raw in reader.messages(connections=conns))]
+
+
 def _counts(bag):
     with Reader(bag) as reader:
         return {c.topic: c.msgcount for c in reader.connections}
@@ -110,12 +120,17 @@ def test_short_lockstep_run_records_a_consistent_bag_and_report(tmp_path):
     counts = _counts(bag)
     # Lock-step: every sample is answered by exactly one estimate and one command, except the
     # last sample (published when the run stopped). At 1 ms, 0.6 s is about 600 samples.
-    n = counts["/joint_states"]
+    # A sample the sim re-publishes (no command within lockstep_timeout, e.g. a start-up race
+    # on a loaded machine) repeats its stamp: it is answered by a repeated estimate, never by
+    # a second command. So commands are counted against the distinct sample stamps.
+    stamps = _joint_state_stamps(bag)
+    n = len(set(stamps))
+    assert len(stamps) == counts["/joint_states"]
     assert n >= 600, counts
-    assert counts["/strain"] == n
+    assert counts["/strain"] == len(stamps)
     assert counts["/estimated_state"] == counts["/estimated_strain"]
-    assert n - 1 <= counts["/torque_command"] <= n
-    assert counts["/estimated_state"] in (counts["/torque_command"], counts["/torque_command"] + 1)
+    assert n - 1 <= counts["/torque_command"] <= n, (counts, len(stamps) - n)
+    assert counts["/torque_command"] <= counts["/estimated_state"] <= len(stamps)
     assert counts["/reference"] == 2 and counts["/clock"] >= n
     report = os.path.join(os.path.dirname(bag), "report")
     metrics = json.loads(open(os.path.join(report, "metrics.json")).read())

@@ -208,7 +208,10 @@ def test_sim_realtime_watchdog_zeroes_torque_and_bad_commands_are_not_applied():
 
     from flexlink_ros import qos, topics
 
-    with NodeProcess(["sim_node", "--ros-args", "-p", "watchdog_timeout:=0.3"]) as sim, \
+    # torque_rate_limit high enough that the plant's rate limiter lets each command through
+    # in one period: this test is about which torques may ever be applied, not about slew.
+    with NodeProcess(["sim_node", "--ros-args", "-p", "watchdog_timeout:=0.3",
+                      "-p", "torque_rate_limit:=1000000.0"]) as sim, \
             RosProbe("watchdog_probe") as probe:
         efforts = []
         probe.node.create_subscription(JointState, topics.JOINT_STATES,
