@@ -95,6 +95,8 @@ class ControllerNode(Node):
         self._last_torque: float | None = None
         self._last_delivered = True          # the last command had a matched subscriber
         self._initialised = False
+        self._recent_commands: deque[float] = deque(maxlen=2)   # our last two commands
+        self._torque_resyncs = 0
         self._steps = 0
         self._duplicates = 0
         self._waiting_for_reference = 0
@@ -125,6 +127,29 @@ class ControllerNode(Node):
         else:
             z_prev = self.model.equilibrium(float(estimate.values[self.model.n_elastic])).torque
         self.controller.reset(z_prev)
+
+    #: An applied torque farther than this from both of our last two commands means the plant
+    #: overrode them [N m] (the bridge sends float32 over UDP: 1e-5 N m is far above its
+    #: rounding at 10 N m, ~5e-7, and far below any real override).
+    OVERRIDE_TOLERANCE_NM = 1e-5
+
+    def _resync_if_overridden(self, estimate) -> None:
+        """Continue from the applied torque when the plant did not apply what we commanded.
+
+        The applied torque at a sample is our previous command, or the one before it when the
+        plant applies commands a sample late; anything else is the plant's watchdog, limits or
+        e-stop. Continuing from our own last command then would add the next increment to a
+        torque that was never applied, which is a jump when the plant hands control back.
+        """
+        if state_msg.APPLIED_TORQUE not in estimate.names or len(self._recent_commands) < 2:
+            return
+        applied = float(estimate.values[estimate.names.index(state_msg.APPLIED_TORQUE)])
+        if all(abs(applied - c) > self.OVERRIDE_TOLERANCE_NM for c in self._recent_commands):
+            self.controller.resync_torque(applied)
+            self._torque_resyncs += 1
+            self.get_logger().warning(
+                f"the plant applied {applied:.4g} N m, not our command: continuing from it "
+                "(plant-side watchdog, limit or e-stop)", throttle_duration_sec=1.0)
 
     # ------------------------------------------------------------------ inputs
     def _on_reference(self, msg: Float64) -> None:
@@ -171,6 +196,8 @@ class ControllerNode(Node):
         if not self._initialised:
             self.reset_controller(estimate)
             self._initialised = True
+        else:
+            self._resync_if_overridden(estimate)
         self._period.tick(time.perf_counter())
         result = self.controller.step(x_hat, self._q_ref)
         self._steps += 1
@@ -194,6 +221,7 @@ class ControllerNode(Node):
             return
         self._last_stamp = estimate.stamp
         self._last_torque = torque
+        self._recent_commands.append(torque)
         self._publish(torque)
         if reference_changed:
             self._diagnostics.publish_now()
@@ -209,6 +237,7 @@ class ControllerNode(Node):
             "reference_rad": "none" if self._q_ref is None else f"{self._q_ref:.6g}",
             "last_torque_nm": "none" if self._last_torque is None else f"{self._last_torque:.6g}",
             "duplicate_estimates": self._duplicates,
+            "torque_resyncs": self._torque_resyncs,
             "waiting_for_reference": self._waiting_for_reference,
             # "stamp:q_ref;..." [s]:[rad], full precision (repr) so a test can replay it exactly.
             "reference_changes": ";".join(f"{t!r}:{q!r}" for t, q in self._reference_changes),

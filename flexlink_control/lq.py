@@ -171,6 +171,15 @@ class LQIntegral:
         self._x_ref = self.plant.x_e
         self._z_ref = self.plant.z_e
 
+    def resync_torque(self, z_applied: float) -> None:
+        """Continue from the torque the plant actually applied when it differs from ours (the
+        plant's watchdog, limits or e-stop overrode the command), so the next increment and the
+        rate bound start from it instead of from a torque that was never applied."""
+        z_applied = float(z_applied)
+        if not math.isfinite(z_applied):
+            raise ValueError(f"z_applied: expected a finite torque, got {z_applied}")
+        self._z_prev = z_applied
+
     def _reference(self, q_ref: float) -> tuple[np.ndarray, float]:
         if q_ref != self._cached_q_ref:
             if self._equilibrium_fn is None:

@@ -243,6 +243,15 @@ class IncrementalMPC:
         y0[self._slices["slack"]] = -self.settings.slack_weight_linear
         self._solver.warm_start(x=np.zeros(self._nv), y=y0)
 
+    def resync_torque(self, z_applied: float) -> None:
+        """Continue from the torque the plant actually applied when it differs from ours (the
+        plant's watchdog, limits or e-stop overrode the command), so the next increment and the
+        rate bound start from it instead of from a torque that was never applied."""
+        z_applied = float(z_applied)
+        if not math.isfinite(z_applied):
+            raise ValueError(f"z_applied: expected a finite torque, got {z_applied}")
+        self._z_prev = z_applied
+
     @property
     def last_torque(self) -> float:
         """Torque applied by the last step (or the reset value) [N m]."""

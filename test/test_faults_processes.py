@@ -147,8 +147,13 @@ def test_restarted_controller_resumes_without_a_torque_jump():
             assert probe.spin_until(lambda: _commanded_for(efforts, 1.0), START_TIMEOUT_S), \
                 controller.output[-2000:]
             resumed = efforts.since(restart_index)[:, 1]
-            jumps = np.abs(np.diff(resumed))
-            print(f"largest torque step after the restart: {jumps.max():.3f} N m")
+            # A drop to exactly zero is the plant's watchdog (a late command on a loaded
+            # machine), which is deliberately not rate limited; every other change of the
+            # applied torque must stay within the rate limit.
+            changes = np.diff(resumed)
+            jumps = np.abs(changes[resumed[1:] != 0.0])
+            print(f"largest torque step after the restart: {jumps.max():.3f} N m; "
+                  f"watchdog drops to zero: {int(np.sum((resumed[1:] == 0.0) & (resumed[:-1] != 0.0)))}")
             assert jumps.max() <= RATE_LIMIT_NM + 1e-9, (
                 f"torque jump {jumps.max():.3f} N m after the restart (rate limit "
                 f"{RATE_LIMIT_NM} N m/sample)")
