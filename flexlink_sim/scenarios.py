@@ -26,6 +26,10 @@ import yaml
 __all__ = ["Scenario", "PRESETS", "HUB_RANGE_DEG", "load_scenario", "get_scenario", "config_path",
            "CONTROLLERS"]
 
+#: Smallest spacing of two set-point times [s] (1 us: far above the 1 ns look-up tolerance,
+#: far below any control period).
+MIN_STEP_SPACING_S = 1e-6
+
 #: Mechanical range of the rig around the vertical (paper section III).
 HUB_RANGE_DEG = 25.0
 CONTROLLERS = ("mpc", "lq")
@@ -41,7 +45,7 @@ class Scenario:
     ----------
     name : str
     steps : tuple of (float, float)
-        (time [s], set-point [rad]); times start at 0 and increase strictly.
+        (time [s], set-point [rad]); times start at 0 and increase by at least 1 us.
     duration_s : float
         Length of the run [s], after the last step.
     controllers : tuple of str
@@ -69,8 +73,11 @@ class Scenario:
             if abs(math.degrees(q)) > HUB_RANGE_DEG:
                 raise ValueError(f"scenario {self.name!r}: steps[{i}]: q_ref = {math.degrees(q):.3g} deg "
                                  f"is outside the rig's range [-{HUB_RANGE_DEG}, {HUB_RANGE_DEG}] deg")
-        if any(b <= a for a, b in zip(times, times[1:])):
-            raise ValueError(f"scenario {self.name!r}: steps: times must increase strictly, got {times}")
+        # Set-points are looked up with a 1 ns tolerance (float round-off of sample times), so
+        # two of them closer than that could not both be played; no rig samples that fast.
+        if any(b - a < MIN_STEP_SPACING_S for a, b in zip(times, times[1:])):
+            raise ValueError(f"scenario {self.name!r}: steps: times must increase by at least "
+                             f"{MIN_STEP_SPACING_S:g} s from one set-point to the next, got {times}")
         if not (math.isfinite(self.duration_s) and self.duration_s > times[-1]):
             raise ValueError(f"scenario {self.name!r}: duration_s must be > the last step time "
                              f"{times[-1]} s, got {self.duration_s}")

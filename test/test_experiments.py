@@ -51,7 +51,7 @@ def test_cli_writes_json_and_plot(tmp_path):
 @pytest.mark.parametrize("text, match", [
     ("steps:\n  - {t: 0.0, q_ref_deg: 40.0}\n", "outside the rig's range"),
     ("steps:\n  - {t: 0.5, q_ref_deg: 1.0}\n", "first step must be at t = 0"),
-    ("steps:\n  - {t: 0.0, q_ref_deg: 1.0}\n  - {t: 0.0, q_ref_deg: 2.0}\n", "increase strictly"),
+    ("steps:\n  - {t: 0.0, q_ref_deg: 1.0}\n  - {t: 0.0, q_ref_deg: 2.0}\n", "increase by at least"),
     ("steps: []\n", "non-empty"),
     ("stepz: []\n", "unknown key"),
     ("steps:\n  - {t: 0.0, angle: 1.0}\n", "exactly the keys"),
