@@ -61,6 +61,7 @@ _QOS_OF = {topics.REFERENCE: rig_qos.REFERENCE, topics.DIAGNOSTICS: rig_qos.DIAG
            topics.TORQUE_COMMAND: rig_qos.COMMAND, topics.ESTIMATED_STATE: rig_qos.ESTIMATE,
            topics.ESTIMATED_STRAIN: rig_qos.ESTIMATE}
 _IGNORED = {"/rosout", "/parameter_events"}
+_KNOWN_DURABILITY = (DurabilityPolicy.TRANSIENT_LOCAL, DurabilityPolicy.VOLATILE)
 _ZERO = QosTime(0, 0)
 
 
@@ -114,6 +115,10 @@ class RecorderNode(Node):
             infos = self.get_publishers_info_by_topic(topic)
             if not infos:
                 continue
+            if any(i.qos_profile.durability not in _KNOWN_DURABILITY for i in infos):
+                # Discovery has not told us this publisher's durability yet (UNKNOWN): choosing
+                # VOLATILE now would miss what a transient-local publisher already sent. Wait.
+                continue
             offered = copy.copy(profile)
             offered.durability = (
                 DurabilityPolicy.TRANSIENT_LOCAL
@@ -121,6 +126,9 @@ class RecorderNode(Node):
                 else DurabilityPolicy.VOLATILE)
             del self._pending[topic]
             self._subscribe(topic, msgtype, offered)
+            self.get_logger().info(
+                f"subscribed {topic} ({offered.durability.name}; publishers: "
+                f"{', '.join(i.node_name for i in infos)})")
         for topic, sub in self._subscriptions_by_topic.items():
             if topic in self._mismatch_warned or \
                     sub.qos_profile.durability != DurabilityPolicy.TRANSIENT_LOCAL:
