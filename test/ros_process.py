@@ -200,12 +200,15 @@ def run_lockstep_loop(controller: str, scenario_file: Path, initial_angle: float
                                      (header_stamp(m), m.position[0], m.effort[0])), samples_qos)
         node.create_subscription(Float64, topics.STRAIN,
                                  lambda m: rec["strain"].append(m.data), samples_qos)
-        node.create_subscription(Float64, topics.TORQUE_COMMAND,
-                                 lambda m: rec["torque"].append(m.data), command_qos)
-        node.create_subscription(Float64MultiArray, topics.ESTIMATED_STATE,
-                                 lambda m: rec["estimate_stamps"].append(m.data[0]), estimate_qos)
-        node.create_subscription(Float64, topics.ESTIMATED_STRAIN,
-                                 lambda m: rec["estimated_strain"].append(m.data), estimate_qos)
+        upstream = [
+            node.create_subscription(Float64, topics.TORQUE_COMMAND,
+                                     lambda m: rec["torque"].append(m.data), command_qos),
+            node.create_subscription(Float64MultiArray, topics.ESTIMATED_STATE,
+                                     lambda m: rec["estimate_stamps"].append(m.data[0]),
+                                     estimate_qos),
+            node.create_subscription(Float64, topics.ESTIMATED_STRAIN,
+                                     lambda m: rec["estimated_strain"].append(m.data),
+                                     estimate_qos)]
 
         def on_diagnostics(msg):
             for status in msg.status:
@@ -219,13 +222,21 @@ def run_lockstep_loop(controller: str, scenario_file: Path, initial_angle: float
             NodeProcess([node_name, "--ros-args", "-p", f"settings_file:={settings_file}"]),
             NodeProcess(["scenario_node", "--ros-args", "-p", "use_sim_time:=true",
                          "-p", f"scenario:={scenario_file}"]),
-            NodeProcess(["sim_node", "--ros-args", "-p", "lockstep:=true",
-                         "-p", f"initial_angle:={initial_angle!r}",
-                         "-p", f"max_duration:={duration_s}",
-                         "-p", "lockstep_min_subscribers:=2"]),
         ]
-        sim = procs[-1]
         try:
+            # Start the plant only once this probe has matched the estimator's and the
+            # controller's publishers: the sim waits for its own subscribers, not for ours, and
+            # Fast DDS sometimes discovers a participant only after > 1 s, by when more than the
+            # publishers' 1000-message history would have gone by.
+            matched = probe.spin_until(
+                lambda: all(sub.get_publisher_count() >= 1 for sub in upstream), run_timeout_s)
+            assert matched, "the probe never matched the estimator/controller publishers\n" + \
+                "\n".join(p.output for p in procs)
+            procs.append(NodeProcess(["sim_node", "--ros-args", "-p", "lockstep:=true",
+                                      "-p", f"initial_angle:={initial_angle!r}",
+                                      "-p", f"max_duration:={duration_s}",
+                                      "-p", "lockstep_min_subscribers:=2"]))
+            sim = procs[-1]
             finished = probe.spin_until(lambda: sim.proc.poll() is not None, run_timeout_s)
             assert finished, "lock-step run did not finish\n" + "\n".join(p.output for p in procs)
             assert sim.proc.returncode == 0, sim.output
