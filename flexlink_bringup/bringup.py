@@ -41,6 +41,7 @@ class NodeLaunch:
     finishes_run: bool = False
     ready_text: str | None = None
     ros: bool = True                                  # a ROS node (False: udp_emulator)
+    start_after: tuple = ()                           # (child, text) printed before it starts
     # Parameters whose value another child prints when it is ready: name -> (child, parse).
     late_parameters: dict = field(default_factory=dict)
 
@@ -134,7 +135,8 @@ def plan_nodes(args, scenario, bag: Path | None) -> list[NodeLaunch]:
         sim = {"lockstep": bool(args.lockstep), "initial_angle": initial_angle}
         if args.lockstep:
             sim["lockstep_min_subscribers"] = 2 if bag is not None else 1
-        nodes.append(NodeLaunch("sim_node", [], sim))
+        nodes.append(NodeLaunch("sim_node", [], sim,
+                                start_after=_recorder_subscribed(args, bag is not None)))
     else:
         # The encoder is incremental: the bridge zeroes it at initial_angle, so the (emulated)
         # link must start there. Bad input is rejected by the bridge's parameter ranges.
@@ -149,11 +151,27 @@ def plan_nodes(args, scenario, bag: Path | None) -> list[NodeLaunch]:
                 ready_text=EMULATOR_READY_TEXT, ros=False))
             hw["udp.device_host"] = "127.0.0.1"
             late["udp.device_port"] = ("udp_emulator", emulator_port)
-        nodes.append(NodeLaunch("hw_bridge_node", [], hw, late_parameters=late))
+        nodes.append(NodeLaunch("hw_bridge_node", [], hw, late_parameters=late,
+                                start_after=_recorder_subscribed(args, bag is not None)))
     return nodes
 
 
 EMULATOR_READY_TEXT = "udp_emulator listening on"
+
+
+#: Topics published by the nodes that start before the plant; the recorder must have subscribed
+#: them before the plant starts. Fast DDS sometimes discovers a participant only after > 1 s,
+#: and the scenario's `reference` keeps only its latest set-point, so without this wait a bag
+#: could miss the first set-point (seen once in the demo).
+UPSTREAM_TOPICS = ("reference", "estimated_state", "estimated_strain", "torque_command")
+
+
+def _recorder_subscribed(args, recording: bool) -> tuple:
+    if not recording:
+        return ()
+    ns = "/" + args.namespace.strip("/") if getattr(args, "namespace", None) else ""
+    # recorder_node logs "subscribed /ns/topic (DURABILITY; publishers: ...)"
+    return tuple(("recorder_node", f"subscribed {ns}/{t} (") for t in UPSTREAM_TOPICS)
 
 
 def emulator_port(ready_line: str) -> int:
@@ -287,7 +305,7 @@ def main(argv=None) -> int:
     else:
         supervisor = Supervisor(
             [ChildSpec(n.name, commands[n.name], finishes_run=n.finishes_run,
-                       ready_text=n.ready_text) for n in nodes],
+                       ready_text=n.ready_text, start_after=n.start_after) for n in nodes],
             stop_order=[name for name in STOP_ORDER if name in commands],
             max_duration=args.timeout)
         result = supervisor.run()

@@ -45,6 +45,8 @@ class ChildSpec:
     ready_text : str, optional
         If given, ``start`` waits (up to ``ready_timeout``) for this text in the child's output
         before starting the next child (the recorder must be listening before data flows).
+    start_after : tuple of (str, str)
+        Texts that earlier children must have printed before this one starts.
     """
 
     name: str
@@ -53,6 +55,10 @@ class ChildSpec:
     ready_text: str | None = None
     ready_timeout: float = 30.0
     env: dict = field(default_factory=dict)
+    #: ``(child name, text)`` pairs: start this child only once each named child has printed its
+    #: text (up to ``ready_timeout``), e.g. the plant only once the recorder has subscribed the
+    #: topics of the nodes already running.
+    start_after: tuple = ()
 
 
 @dataclass
@@ -72,11 +78,14 @@ class RunResult:
 
 
 class _Child:
-    def __init__(self, spec: ChildSpec, command: list, out: TextIO, lock: threading.Lock):
+    def __init__(self, spec: ChildSpec, command: list, out: TextIO, lock: threading.Lock,
+                 watch: Sequence[str] = ()):
         self.spec = spec
         self.command = command
         self.ready = threading.Event()
         self.ready_line: str | None = None
+        self._watch = tuple(watch)       # texts later children wait for (start_after)
+        self.seen: set = set()
         self.proc = subprocess.Popen(
             command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
             bufsize=1, start_new_session=True,
@@ -91,6 +100,9 @@ class _Child:
             if self.spec.ready_text and self.spec.ready_text in line and not self.ready.is_set():
                 self.ready_line = line.rstrip("\n")
                 self.ready.set()
+            for text in self._watch:
+                if text in line:
+                    self.seen.add(text)
             with lock:
                 out.write(f"[{self.spec.name}] {line}" if line.endswith("\n")
                           else f"[{self.spec.name}] {line}\n")
@@ -158,10 +170,15 @@ class Supervisor:
         for spec in self.specs:
             if self._signals:
                 return "interrupted"
+            waited = self._wait_for_texts(spec)
+            if waited is not None:
+                return waited
             try:
                 command = (spec.command({n: c.ready_line for n, c in self._children.items()})
                            if callable(spec.command) else list(spec.command))
-                child = _Child(spec, command, self.out, self._lock)
+                watch = [text for later in self.specs for name, text in later.start_after
+                         if name == spec.name]
+                child = _Child(spec, command, self.out, self._lock, watch)
             except (OSError, ValueError) as exc:
                 self.say(f"cannot start {spec.name}: {exc}")
                 return "start-failed"
@@ -177,6 +194,25 @@ class Supervisor:
                         return "start-failed"
                 if child.proc.poll() is not None:
                     return "child-exited"
+        return None
+
+    def _wait_for_texts(self, spec: ChildSpec) -> str | None:
+        """Wait until the children named in ``spec.start_after`` printed their texts."""
+        deadline = time.monotonic() + spec.ready_timeout
+        for name, text in spec.start_after:
+            child = self._children.get(name)
+            if child is None:
+                continue                  # not part of this run (e.g. no recorder)
+            while text not in child.seen:
+                if child.proc.poll() is not None:
+                    return "child-exited"
+                if self._signals:
+                    return "interrupted"
+                if time.monotonic() > deadline:
+                    self.say(f"{name} did not print {text!r} within {spec.ready_timeout:g} s; "
+                             f"not starting {spec.name}")
+                    return "start-failed"
+                time.sleep(self.poll_s)
         return None
 
     def _watch(self) -> str:

@@ -6,6 +6,7 @@ import re
 import signal
 import sys
 import textwrap
+import time
 
 import pytest
 from rosbags.rosbag2 import Reader
@@ -54,6 +55,26 @@ def test_finisher_ends_the_run_and_others_stop_in_order():
     # every output line carries its child's name; "b" was stopped before "a"
     assert "[a] up a" in out.text and "[b] stopped b" in out.text
     assert out.text.index("[b] stopped b") < out.text.index("[a] stopped a")
+
+
+def test_a_child_starts_only_after_an_earlier_child_printed_its_texts():
+    """start_after: the plant must not start before the recorder subscribed the upstream topics.
+    'slow' prints its two texts 0.4 s and 0.8 s after it started; 'late' records when it began."""
+    out = _Out()
+    slow = ("import time, sys; print('up', flush=True); time.sleep(0.4); "
+            "print('subscribed /a (', flush=True); time.sleep(0.4); "
+            "print('subscribed /b (', flush=True); time.sleep(60)")
+    late = "import time; print('began', time.monotonic(), flush=True)"
+    t0 = time.monotonic()
+    children = [ChildSpec("slow", [sys.executable, "-c", slow], ready_text="up"),
+                ChildSpec("late", [sys.executable, "-c", late], finishes_run=True,
+                          start_after=(("slow", "subscribed /a ("), ("slow", "subscribed /b ("))),
+                ]
+    result = Supervisor(children, out=out, sigint_timeout=2.0).run()
+    assert result.reason == "finished", out.text
+    began = float(re.search(r"\[late\] began (\S+)", out.text).group(1))
+    # 0.8 s after 'slow' started (which is after t0): the wait really happened.
+    assert began - t0 >= 0.8, out.text
 
 
 def test_a_dying_child_stops_the_others_and_fails_the_run():
