@@ -27,7 +27,7 @@ import numpy as np
 import scipy.linalg
 
 from .control_result import ControlResult
-from .plant_matrices import PlantMatrices, plant_matrices
+from .plant_matrices import PlantMatrices, linear_equilibrium, plant_matrices
 from .settings_io import require, settings_from_mapping, settings_from_yaml, settings_to_dict
 
 __all__ = ["LQSettings", "LQIntegral", "lq_integral_problem", "linear_equilibrium"]
@@ -113,19 +113,6 @@ def lq_integral_problem(plant: PlantMatrices, settings: LQSettings):
     Q_a[:n, :n] = plant.C.T @ np.diag(settings.q_weights) @ plant.C
     Q_a[n, n] = settings.integral_weight
     return A_a, B_a, Q_a, np.array([[settings.r_weight]])
-
-
-def linear_equilibrium(plant: PlantMatrices, q_ref: float) -> tuple[np.ndarray, float]:
-    """Absolute equilibrium (x_ref, z_ref) of the *linear* model at hub angle ``q_ref``."""
-    n = plant.n
-    M = np.zeros((n + 1, n + 1))
-    M[:n, :n] = plant.A - np.eye(n)
-    M[:n, n] = plant.B
-    M[n, :n] = plant.q_row
-    rhs = np.zeros(n + 1)
-    rhs[n] = q_ref - plant.y_e[1]
-    sol = np.linalg.lstsq(M, rhs, rcond=None)[0]
-    return plant.x_e + sol[:n], plant.z_e + float(sol[n])
 
 
 class LQIntegral:

@@ -42,7 +42,7 @@ import scipy.sparse as sp
 
 from .control_result import ControlResult
 from .mpc_settings import MPCSettings
-from .plant_matrices import PlantMatrices, plant_matrices
+from .plant_matrices import PlantMatrices, linear_equilibrium, plant_matrices
 
 __all__ = ["IncrementalMPC", "linear_output_reference"]
 
@@ -70,15 +70,8 @@ def linear_output_reference(plant: PlantMatrices, q_ref: float) -> np.ndarray:
     -------
     ndarray, shape (2,)
     """
-    n = plant.n
-    M = np.zeros((n + 1, n + 1))
-    M[:n, :n] = plant.A - np.eye(n)
-    M[:n, n] = plant.B
-    M[n, :n] = plant.q_row
-    rhs = np.zeros(n + 1)
-    rhs[n] = q_ref - plant.y_e[1]
-    sol = np.linalg.lstsq(M, rhs, rcond=None)[0]
-    return plant.y_e + plant.C @ sol[:n]
+    x_ref, _ = linear_equilibrium(plant, q_ref)
+    return plant.y_e + plant.C @ (x_ref - plant.x_e)
 
 
 class IncrementalMPC:

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["PlantMatrices", "plant_matrices"]
+__all__ = ["PlantMatrices", "plant_matrices", "linear_equilibrium"]
 
 
 @dataclass(frozen=True)
@@ -91,3 +91,16 @@ def plant_matrices(model: Any) -> PlantMatrices:
     Ts = getattr(model, "Ts", None)
     Ts = None if Ts is None else float(Ts)
     return PlantMatrices(A, B, C, x_e, z_e, y_e, C_strain, strain_e, Ts)
+
+
+def linear_equilibrium(plant: PlantMatrices, q_ref: float) -> tuple[np.ndarray, float]:
+    """Absolute equilibrium (x_ref, z_ref) of the *linear* model at hub angle ``q_ref``."""
+    n = plant.n
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n] = plant.A - np.eye(n)
+    M[:n, n] = plant.B
+    M[n, :n] = plant.q_row
+    rhs = np.zeros(n + 1)
+    rhs[n] = q_ref - plant.y_e[1]
+    sol = np.linalg.lstsq(M, rhs, rcond=None)[0]
+    return plant.x_e + sol[:n], plant.z_e + float(sol[n])
