@@ -29,6 +29,7 @@ import scipy.linalg
 from .control_result import ControlResult
 from .plant_matrices import PlantMatrices, linear_equilibrium, plant_matrices
 from .settings_io import require, settings_from_mapping, settings_from_yaml, settings_to_dict
+from .torque_resync import ResyncsAppliedTorque
 
 __all__ = ["LQSettings", "LQIntegral", "lq_integral_problem", "linear_equilibrium"]
 
@@ -115,7 +116,7 @@ def lq_integral_problem(plant: PlantMatrices, settings: LQSettings):
     return A_a, B_a, Q_a, np.array([[settings.r_weight]])
 
 
-class LQIntegral:
+class LQIntegral(ResyncsAppliedTorque):
     """Discrete LQ state feedback with integral action on the hub angle.
 
     Parameters
@@ -157,15 +158,6 @@ class LQIntegral:
         self._cached_q_ref: float | None = None
         self._x_ref = self.plant.x_e
         self._z_ref = self.plant.z_e
-
-    def resync_torque(self, z_applied: float) -> None:
-        """Continue from the torque the plant actually applied when it differs from ours (the
-        plant's watchdog, limits or e-stop overrode the command), so the next increment and the
-        rate bound start from it instead of from a torque that was never applied."""
-        z_applied = float(z_applied)
-        if not math.isfinite(z_applied):
-            raise ValueError(f"z_applied: expected a finite torque, got {z_applied}")
-        self._z_prev = z_applied
 
     def _reference(self, q_ref: float) -> tuple[np.ndarray, float]:
         if q_ref != self._cached_q_ref:

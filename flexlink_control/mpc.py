@@ -43,6 +43,7 @@ import scipy.sparse as sp
 from .control_result import ControlResult
 from .mpc_settings import MPCSettings
 from .plant_matrices import PlantMatrices, linear_equilibrium, plant_matrices
+from .torque_resync import ResyncsAppliedTorque
 
 __all__ = ["IncrementalMPC", "linear_output_reference"]
 
@@ -74,7 +75,7 @@ def linear_output_reference(plant: PlantMatrices, q_ref: float) -> np.ndarray:
     return plant.y_e + plant.C @ (x_ref - plant.x_e)
 
 
-class IncrementalMPC:
+class IncrementalMPC(ResyncsAppliedTorque):
     """Constrained incremental MPC solved with OSQP.
 
     Parameters
@@ -235,15 +236,6 @@ class IncrementalMPC:
         y0 = np.zeros(self._A_con.shape[0])
         y0[self._slices["slack"]] = -self.settings.slack_weight_linear
         self._solver.warm_start(x=np.zeros(self._nv), y=y0)
-
-    def resync_torque(self, z_applied: float) -> None:
-        """Continue from the torque the plant actually applied when it differs from ours (the
-        plant's watchdog, limits or e-stop overrode the command), so the next increment and the
-        rate bound start from it instead of from a torque that was never applied."""
-        z_applied = float(z_applied)
-        if not math.isfinite(z_applied):
-            raise ValueError(f"z_applied: expected a finite torque, got {z_applied}")
-        self._z_prev = z_applied
 
     @property
     def last_torque(self) -> float:

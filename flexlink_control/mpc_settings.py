@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
-import yaml
+from .settings_io import settings_from_yaml, settings_to_dict
 
 __all__ = ["MPCSettings"]
 
@@ -174,26 +174,11 @@ class MPCSettings:
     @classmethod
     def from_yaml(cls, path: str | Path) -> "MPCSettings":
         """Load a preset such as ``config/mpc_test1.yaml`` (a flat mapping of fields)."""
-        path = Path(path)
-        try:
-            with path.open("r", encoding="utf-8") as stream:
-                data = yaml.safe_load(stream)
-        except yaml.YAMLError as exc:  # a ValueError names the file; nodes exit 2 on it
-            raise ValueError(f"{path}: not valid YAML: {exc}") from None
-        if data is None:
-            data = {}
-        try:
-            return cls.from_dict(data)
-        except ValueError as exc:
-            raise ValueError(f"{path}: {exc}") from None
+        return settings_from_yaml(cls, path, "MPC settings")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-Python mapping (lists for tuples) that `from_dict` reads back."""
-        out: dict[str, Any] = {}
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            out[f.name] = list(value) if isinstance(value, tuple) else value
-        return out
+        return settings_to_dict(self)
 
     def replace(self, **changes: Any) -> "MPCSettings":
         """Validated copy with some fields changed."""

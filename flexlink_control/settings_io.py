@@ -1,6 +1,6 @@
 """Reading flat settings dataclasses from mappings and YAML files, with errors that name the key.
 
-Used by `KalmanSettings` and `LQSettings` (`MPCSettings` has the same behaviour built in).
+Used by `KalmanSettings`, `LQSettings` and `MPCSettings`.
 """
 from __future__ import annotations
 
