@@ -1,7 +1,8 @@
 """One MPC step (gradient update + OSQP solve) for Hp = 400, Hc = 10 with torque, rate and output
-constraints, next to the unconstrained closed form (the floor) and cvxpy on the same QP.
+constraints, next to the unconstrained closed form (the floor) and cvxpy on the same QP; and the
+wall time of the 10 s offline Test 1 (plant + observer + MPC), over several runs.
 
-    .venv/bin/python bench/bench_mpc.py [--steps N]
+    .venv/bin/python bench/bench_mpc.py [--steps N] [--offline-runs N]
 
 Prints settings and median / p99 per step in microseconds. Not a test: numbers, no pass/fail.
 """
@@ -39,6 +40,8 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--cvxpy-steps", type=int, default=100)
+    ap.add_argument("--offline-runs", type=int, default=7,
+                    help="repetitions of the 10 s offline Test 1 (median, min, max reported)")
     args = ap.parse_args()
     model = FlexibleLinkModel(LinkParameters())
     settings = MPCSettings.from_yaml(config_path("mpc_test1"))
@@ -80,8 +83,11 @@ def main() -> None:
               f"   ({args.cvxpy_steps} steps, includes our step)")
     except Exception as exc:  # cvxpy missing or failing: say so, the rest still counts
         print(f"cvxpy: not measured ({exc})")
-    r = run_closed_loop(PRESETS["test1"], "mpc")
-    print(f"offline Test 1, 10 s at 1 ms (rig + observer + MPC): {r.wall_time_s:.2f} s wall")
+    run_closed_loop(PRESETS["test1"], "mpc", duration_s=0.2)   # imports, numba cache load
+    walls = np.array([run_closed_loop(PRESETS["test1"], "mpc").wall_time_s
+                      for _ in range(args.offline_runs)])
+    print(f"offline Test 1, 10 s at 1 ms (rig + observer + MPC), {args.offline_runs} runs: "
+          f"median {np.median(walls):.2f} s, min {walls.min():.2f} s, max {walls.max():.2f} s wall")
 
 
 if __name__ == "__main__":

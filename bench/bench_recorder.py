@@ -36,7 +36,7 @@ def run_publisher(args) -> int:
 
     rclpy.init()
     node = rclpy.create_node("bench_recorder_source", namespace=args.namespace)
-    pub = node.create_publisher(JointState, topics.JOINT_STATES, qos.SAMPLES)
+    pub = node.create_publisher(JointState, topics.JOINT_STATES, qos.publisher_profile(qos.SAMPLES))
     t0 = time.monotonic()
     while pub.get_subscription_count() < 1:
         if time.monotonic() - t0 > 30:

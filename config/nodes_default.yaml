@@ -18,8 +18,8 @@ sim_node:
     torque_rate_limit: 1000.0      # [N m/s], 1 .. 1e6; real time: plant-side rate limit, as the bridge
     max_duration: 0.0              # [s] of simulated time, then exit 0; 0 = until stopped
     lockstep_timeout: 0.5          # [s] wall clock; re-publish the sample if no command came
-    lockstep_start_delay: 0.5      # [s] wall clock between subscribers matched and sample 0
-    lockstep_min_subscribers: 1    # joint_states subscribers needed before sample 0 (2 with a recorder)
+    start_delay: 0.5               # [s] wall clock between the loop matched and sample 0 (both modes)
+    start_min_subscribers: 1       # joint_states subscribers needed before sample 0 (2 with a recorder)
 
 estimator_node:
   ros__parameters:
@@ -28,6 +28,8 @@ estimator_node:
     control_period: 0.001
     linearization_angle: 0.0       # [rad], equilibrium of the steady-state observer's model
     settings_file: kalman          # preset in config/ or a YAML path (KalmanSettings)
+    strain_zero: first_sample      # first_sample | angle: zero of estimated_strain (angle: a restart keeps the plant's)
+    strain_zero_angle: 0.0         # [rad], -pi .. pi; with strain_zero angle: the plant's initial_angle
 
 mpc_node:
   ros__parameters:
@@ -35,6 +37,7 @@ mpc_node:
     control_period: 0.001
     linearization_angle: 0.0
     settings_file: mpc_test1       # mpc_test1 | mpc_test2 (paper Table II) or a YAML path
+    stale_after_periods: 3.0       # an estimate older than this (in periods) on arrival is observed, not answered
 
 lq_node:
   ros__parameters:
@@ -42,3 +45,5 @@ lq_node:
     control_period: 0.001
     linearization_angle: 0.0
     settings_file: lq              # preset in config/ or a YAML path (LQSettings)
+    stale_after_periods: 3.0       # an estimate older than this (in periods) on arrival is observed, not answered
+

@@ -4,7 +4,10 @@
 process (or all in one process with ``--composed``), prefixes their output with the node name,
 watches them, and stops everything in order at the end of the scenario, on Ctrl-C, or when a
 node dies (SIGINT, then SIGTERM, then SIGKILL, see :mod:`flexlink_bringup.supervisor`). With
-``--record DIR`` it records a bag and then writes the report next to it.
+``--restart-policy restart`` a dead estimator or controller is started again instead (at most
+``--max-restarts`` times each); the plant, the recorder, the scenario and the emulator never are
+(see :data:`RESTARTABLE`). With ``--record DIR`` it records a bag and then writes the report
+next to it.
 
 Example (the main job)::
 
@@ -14,6 +17,7 @@ Example (the main job)::
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from dataclasses import dataclass, field
@@ -29,6 +33,21 @@ __all__ = ["main", "build_parser", "plan_nodes", "NodeLaunch"]
 # The recorder last, so it records until everything else has stopped.
 STOP_ORDER = ("sim_node", "hw_bridge_node", "mpc_node", "lq_node", "estimator_node",
               "scenario_node", "udp_emulator", "recorder_node")
+
+#: Nodes ``--restart-policy restart`` may start again. They hold no state that the run depends
+#: on: a new estimator starts from the measured angle, the reported velocity and the applied
+#: torque (and keeps the plant's strain zero), a new controller from the applied torque, and the
+#: plant's watchdog holds zero torque in between. Never restarted:
+#: - the plant (sim_node, hw_bridge_node): a new simulator starts the link again at rest at the
+#:   initial angle (a jump of the "physical" state), and a new bridge would zero the incremental
+#:   encoder at initial_angle wherever the link is and measure the strain bias with the link
+#:   possibly moving, so every later angle and strain would be wrong;
+#: - the recorder: a new one cannot append to the bag (it would need a second bag, and after a
+#:   SIGKILL the first has no metadata), and the record is what the run is for;
+#: - the scenario: it would play the set-points again from t = 0;
+#: - the UDP emulator: it is the device (a new one starts at rest, on another port).
+RESTARTABLE = ("estimator_node", "mpc_node", "lq_node")
+DEFAULT_MAX_RESTARTS = 3
 
 
 @dataclass
@@ -69,6 +88,10 @@ def build_parser() -> argparse.ArgumentParser:
                    "new run folder under DIR")
     p.add_argument("--storage", choices=("sqlite3", "mcap"), default="sqlite3")
     p.add_argument("--namespace", metavar="NS", help="put the whole rig in this namespace")
+    p.add_argument("--rate", type=float, default=None, metavar="HZ",
+                   help="sample and control rate of the whole loop (control_period of plant, "
+                        "estimator and controller, and the emulator's period); default: the "
+                        "nodes' own, 1000 Hz")
     p.add_argument("--lockstep", action="store_true",
                    help="simulator lock-step mode: sim time on /clock, deterministic")
     p.add_argument("--composed", action="store_true",
@@ -81,6 +104,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--emulate", action="store_true",
                    help="with --plant hw --driver udp: also start udp_emulator (a software rig "
                         "on 127.0.0.1, free port); without it only the configured device is used")
+    p.add_argument("--restart-policy", choices=("stop", "restart"), default="stop",
+                   help="when a node dies mid-run: stop everything (default, the safe choice) "
+                        "or start the estimator / controller again (never the plant, recorder, "
+                        "scenario or emulator); the plant's watchdog holds zero torque meanwhile")
+    p.add_argument("--max-restarts", type=int, default=None, metavar="N",
+                   help=f"with --restart-policy restart: restarts per node, 1..100 (default "
+                        f"{DEFAULT_MAX_RESTARTS}); one more death stops the run")
     p.add_argument("--timeout", type=float, default=None, metavar="S",
                    help="stop (as a failure) if the run takes longer than S wall-clock seconds")
     p.add_argument("--no-report", action="store_true", help="do not write the report")
@@ -101,8 +131,9 @@ def plan_nodes(args, scenario, bag: Path | None) -> list[NodeLaunch]:
     """The nodes of the system, in start order (recorder, scenario, estimator, controller, plant).
 
     The plant starts last: it drives the loop, so everyone who listens to it is up by then; in
-    lock-step mode it also waits for ``lockstep_min_subscribers`` on ``joint_states``
-    (estimator, plus the recorder) before the first sample, so the bag misses nothing.
+    both modes, and the hardware bridge too, it also waits for ``start_min_subscribers`` on
+    ``joint_states`` (estimator, plus the recorder) and a ``torque_command`` publisher before
+    the first sample, so the bag misses nothing and the loop is closed from the first sample.
     Parameters set here are the system's wiring (modes, start angle, settings files); everything
     else comes from ``--params`` files.
 
@@ -113,6 +144,9 @@ def plan_nodes(args, scenario, bag: Path | None) -> list[NodeLaunch]:
     publishes nothing while it measures the strain bias.
     """
     sim_time = {"use_sim_time": True} if args.lockstep else {}
+    # One period for the whole loop: the observer's and the controller's models are discretised
+    # with it, so it must be the plant's.
+    period = {"control_period": 1.0 / args.rate} if getattr(args, "rate", None) else {}
     realtime = not args.lockstep
     nodes = []
     if bag is not None:
@@ -122,56 +156,67 @@ def plan_nodes(args, scenario, bag: Path | None) -> list[NodeLaunch]:
     if realtime:
         scenario_params["start_on_first_sample"] = True
     nodes.append(NodeLaunch("scenario_node", [], scenario_params, finishes_run=True))
-    nodes.append(NodeLaunch("estimator_node", [], {"estimator_type": args.estimator, **sim_time},
+    initial_angle = float(scenario.initial_angle)
+    # The estimated strain is referred to the plant's start (where it takes its strain bias),
+    # not to the estimator's first sample, so an estimator restarted mid-run keeps that zero.
+    estimator = {"estimator_type": args.estimator, "strain_zero": "angle",
+                 "strain_zero_angle": initial_angle, **sim_time, **period}
+    nodes.append(NodeLaunch("estimator_node", [], estimator,
                             ready_text=" ready" if realtime else None))
-    controller = {**sim_time}
+    controller = {**sim_time, **period}
     settings = controller_settings_file(args.controller, scenario)
     if settings is not None:
         controller["settings_file"] = str(settings)
     nodes.append(NodeLaunch(f"{args.controller}_node", [], controller,
                             ready_text=" ready" if realtime else None))
-    initial_angle = float(scenario.initial_angle)
+    # The plant's first sample waits for every joint_states subscriber of the system (its start
+    # gate), and for the controller to have matched the estimator (its log line): otherwise a
+    # real-time plant runs while Fast DDS still discovers a participant (seen: 1.9 s of a run
+    # with no command, the link held, when only the scenario and recorder counted).
+    joint_states_readers = 1 + (bag is not None) + realtime   # estimator, recorder, scenario
+    plant_after = _recorder_matched(args, bag is not None) + (
+        (f"{args.controller}_node", "matched estimated_state ("),)
     if args.plant == "sim":
-        sim = {"lockstep": bool(args.lockstep), "initial_angle": initial_angle}
-        if args.lockstep:
-            sim["lockstep_min_subscribers"] = 2 if bag is not None else 1
-        nodes.append(NodeLaunch("sim_node", [], sim,
-                                start_after=_recorder_subscribed(args, bag is not None)))
+        sim = {"lockstep": bool(args.lockstep), "initial_angle": initial_angle,
+               "start_min_subscribers": joint_states_readers, **period}
+        nodes.append(NodeLaunch("sim_node", [], sim, start_after=plant_after))
     else:
         # The encoder is incremental: the bridge zeroes it at initial_angle, so the (emulated)
         # link must start there. Bad input is rejected by the bridge's parameter ranges.
-        hw = {"initial_angle": initial_angle}
+        hw = {"initial_angle": initial_angle, "start_min_subscribers": joint_states_readers,
+              **period}
         if args.driver:
             hw["driver"] = args.driver
         late = {}
         if args.emulate:
             nodes.append(NodeLaunch(
                 "udp_emulator", ["--bind", "127.0.0.1", "--port", "0",
-                                 "--initial-position", repr(initial_angle)],
+                                 "--initial-position", repr(initial_angle)]
+                + (["--period", repr(period["control_period"])] if period else []),
                 ready_text=EMULATOR_READY_TEXT, ros=False))
             hw["udp.device_host"] = "127.0.0.1"
             late["udp.device_port"] = ("udp_emulator", emulator_port)
         nodes.append(NodeLaunch("hw_bridge_node", [], hw, late_parameters=late,
-                                start_after=_recorder_subscribed(args, bag is not None)))
+                                start_after=plant_after))
     return nodes
 
 
 EMULATOR_READY_TEXT = "udp_emulator listening on"
 
 
-#: Topics published by the nodes that start before the plant; the recorder must have subscribed
-#: them before the plant starts. Fast DDS sometimes discovers a participant only after > 1 s,
-#: and the scenario's `reference` keeps only its latest set-point, so without this wait a bag
-#: could miss the first set-point (seen once in the demo).
+#: Topics published by the nodes that start before the plant; the recorder must have matched
+#: their publishers before the plant starts. Fast DDS sometimes discovers a participant only
+#: after > 1 s, and the scenario's `reference` keeps only its latest set-point, so without this
+#: wait a bag could miss the first set-point (seen once in the demo).
 UPSTREAM_TOPICS = ("reference", "estimated_state", "estimated_strain", "torque_command")
 
 
-def _recorder_subscribed(args, recording: bool) -> tuple:
+def _recorder_matched(args, recording: bool) -> tuple:
     if not recording:
         return ()
     ns = "/" + args.namespace.strip("/") if getattr(args, "namespace", None) else ""
-    # recorder_node logs "subscribed /ns/topic (DURABILITY; publishers: ...)"
-    return tuple(("recorder_node", f"subscribed {ns}/{t} (") for t in UPSTREAM_TOPICS)
+    # recorder_node logs "matched /ns/topic (N publisher(s))"
+    return tuple(("recorder_node", f"matched {ns}/{t} (") for t in UPSTREAM_TOPICS)
 
 
 def emulator_port(ready_line: str) -> int:
@@ -181,6 +226,37 @@ def emulator_port(ready_line: str) -> int:
     except (AttributeError, IndexError, ValueError):
         raise ValueError(f"cannot read the emulator's port from {ready_line!r} (expected "
                          f"'{EMULATOR_READY_TEXT} HOST:PORT')") from None
+
+
+def check_restart_options(args) -> str | None:
+    """What is wrong with ``--restart-policy`` / ``--max-restarts`` (a message), or None; sets
+    ``args.max_restarts`` to the default when it was not given."""
+    if args.max_restarts is not None and args.restart_policy != "restart":
+        return ("--max-restarts needs --restart-policy restart (with the default policy 'stop' "
+                "nothing is restarted)")
+    if args.max_restarts is None:
+        args.max_restarts = DEFAULT_MAX_RESTARTS
+    if not 1 <= args.max_restarts <= 100:
+        return f"--max-restarts {args.max_restarts}: must be an integer in 1..100"
+    if args.restart_policy == "restart" and args.composed:
+        return ("--restart-policy restart needs separate processes: with --composed every node "
+                "runs in one process, which cannot restart one of them")
+    return None
+
+
+#: Allowed --rate [Hz]: the nodes' control_period range is 1e-4 .. 0.1 s.
+RATE_RANGE_HZ = (10.0, 10000.0)
+
+
+def check_rate_option(args) -> str | None:
+    """What is wrong with ``--rate`` (a message), or None."""
+    rate = getattr(args, "rate", None)
+    if rate is None:
+        return None
+    low, high = RATE_RANGE_HZ
+    if not (math.isfinite(rate) and low <= rate <= high):
+        return f"--rate {rate:g}: must be a sample rate in {low:g}..{high:g} Hz"
+    return None
 
 
 def check_plant_options(args) -> str | None:
@@ -262,7 +338,7 @@ def main(argv=None) -> int:
         return 2
     if Path(args.scenario).suffix in (".yaml", ".yml", ".json"):
         args.scenario = str(Path(args.scenario).resolve())
-    problem = check_plant_options(args)
+    problem = check_plant_options(args) or check_rate_option(args) or check_restart_options(args)
     if problem:
         print(f"flexlink-bringup: {problem}", file=sys.stderr)
         return 2
@@ -285,9 +361,11 @@ def main(argv=None) -> int:
     except FileNotFoundError as exc:
         print(f"flexlink-bringup: {exc}", file=sys.stderr)
         return 2
+    restart = (f", restart policy restart (at most {args.max_restarts} per node)"
+               if args.restart_policy == "restart" else "")
     print(f"[bringup] scenario {scenario.name!r} ({scenario.duration_s:g} s), plant {args.plant}, "
           f"controller {args.controller}, estimator {args.estimator}"
-          f"{', lock-step' if args.lockstep else ''}; params: "
+          f"{', lock-step' if args.lockstep else ''}{restart}; params: "
           f"{', '.join(map(str, params_files)) or 'node defaults'}", flush=True)
     if args.dry_run:
         for n in nodes:
@@ -305,9 +383,11 @@ def main(argv=None) -> int:
     else:
         supervisor = Supervisor(
             [ChildSpec(n.name, commands[n.name], finishes_run=n.finishes_run,
-                       ready_text=n.ready_text, start_after=n.start_after) for n in nodes],
+                       ready_text=n.ready_text, start_after=n.start_after,
+                       restartable=n.name in RESTARTABLE) for n in nodes],
             stop_order=[name for name in STOP_ORDER if name in commands],
-            max_duration=args.timeout)
+            max_duration=args.timeout, restart_policy=args.restart_policy,
+            max_restarts=args.max_restarts)
         result = supervisor.run()
         status = result.exit_status
 

@@ -9,14 +9,20 @@ or the parameters ``bag_path``, ``storage``, ``commit_period``, ``record_clock``
 - Subscribes to the rig topics of :data:`flexlink_ros.topics.RIG_TOPICS` (relative names, so in
   the node's namespace) with ``raw=True`` and writes the CDR bytes as received, stamped with the
   node's clock at reception (sim time when ``use_sim_time``).
-- QoS per topic is the one in :mod:`flexlink_ros.qos` (reliable), with the durability the
-  publishers offer: a rig topic is subscribed once it has a publisher (polled every
-  ``match_poll_period``), TRANSIENT_LOCAL if every publisher offers it (our nodes do, see
-  :func:`flexlink_ros.qos.publisher_profile`: then the first samples, sent before discovery
-  completed on the recorder's side, are recorded too, and ``reference`` is recorded even if it
-  was published before the recorder started), else VOLATILE (a transient-local reader would not
-  match a volatile writer). A volatile publisher that joins a topic already subscribed
-  transient-local cannot be matched: that is logged (once per topic).
+- QoS per topic is the one in :mod:`flexlink_ros.qos` (reliable) with TRANSIENT_LOCAL durability,
+  which the topic contract asks of every rig publisher (:func:`flexlink_ros.qos.publisher_profile`;
+  ``ros2 topic pub`` offers it by default too). The rig topics are subscribed at start-up, before
+  any publisher exists: the middleware then matches each publisher as soon as its participant is
+  discovered, and a transient-local publisher hands over its history (up to its depth) on
+  matching, so what was published before matching is recorded too. (Waiting until the ROS graph
+  shows a publisher, as this node first did, lost up to 2.5 s of ``joint_states`` in the
+  hardware bring-up: the graph learned of the bridge seconds after its data already flowed.)
+  When the first publisher of a topic is matched, the node logs
+  ``matched /ns/topic (N publisher(s))``; the bring-up waits for those lines before it starts the
+  plant. A VOLATILE publisher cannot match a transient-local reader: it is reported (a warning
+  once per topic) and not recorded. The exception is ``diagnostics``, subscribed VOLATILE so
+  that any diagnostics publisher (ROS tools publish it volatile) is recorded; a status sent
+  before matching is not, which costs at most the first of a 1 Hz series.
 - ``record_clock`` adds ``/clock`` (lock-step runs). ``discover`` adds, once a second, any other
   topic in the namespace whose type the Jazzy typestore knows (e.g. hardware-bridge extras).
 - Commits sqlite every ``commit_period`` seconds (bounded loss on SIGKILL, see
@@ -26,7 +32,6 @@ or the parameters ``bag_path``, ``storage``, ``commit_period``, ``record_clock``
 from __future__ import annotations
 
 import argparse
-import copy
 import sys
 
 from rclpy.clock import Clock, ClockType
@@ -53,7 +58,7 @@ PARAMETERS = [
     ParameterSpec("record_clock", True, "also record /clock (lock-step runs)"),
     ParameterSpec("discover", True, "also record other topics that appear in the namespace"),
     ParameterSpec("match_poll_period", 0.02,
-                  "how often to look for the publishers of rig topics not yet subscribed [s]",
+                  "how often to look for the first matched publisher of each rig topic [s]",
                   min_value=0.001, max_value=10.0, read_only=True),
 ]
 
@@ -61,7 +66,6 @@ _QOS_OF = {topics.REFERENCE: rig_qos.REFERENCE, topics.DIAGNOSTICS: rig_qos.DIAG
            topics.TORQUE_COMMAND: rig_qos.COMMAND, topics.ESTIMATED_STATE: rig_qos.ESTIMATE,
            topics.ESTIMATED_STRAIN: rig_qos.ESTIMATE}
 _IGNORED = {"/rosout", "/parameter_events"}
-_KNOWN_DURABILITY = (DurabilityPolicy.TRANSIENT_LOCAL, DurabilityPolicy.VOLATILE)
 _ZERO = QosTime(0, 0)
 
 
@@ -87,16 +91,16 @@ class RecorderNode(Node):
         self.bag = RawBagWriter(values["bag_path"], values["storage"])
         self.exit_code = None
         self._subscriptions_by_topic = {}
-        self._pending = {}          # topic -> (type, profile): registered, no publisher seen yet
+        self._unmatched = set()     # rig topics whose first publisher is not matched yet
         self._mismatch_warned = set()
         for name, msgtype in topics.RIG_TOPICS.items():
-            self._register(self.resolve_topic_name(name), msgtype,
-                           _QOS_OF.get(name, rig_qos.SAMPLES))
+            self._record_rig_topic(self.resolve_topic_name(name), msgtype,
+                                   _QOS_OF.get(name, rig_qos.SAMPLES))
         if values["record_clock"]:
-            self._register(self.resolve_topic_name(topics.CLOCK), "rosgraph_msgs/msg/Clock",
-                           rig_qos.CLOCK)
+            self._record_rig_topic(self.resolve_topic_name(topics.CLOCK),
+                                   "rosgraph_msgs/msg/Clock", rig_qos.CLOCK)
         wall = Clock(clock_type=ClockType.STEADY_TIME)
-        self._match_timer = self.create_timer(values["match_poll_period"], self._match_publishers,
+        self._match_timer = self.create_timer(values["match_poll_period"], self._check_matches,
                                               clock=wall)
         self._commit_timer = self.create_timer(values["commit_period"], self.bag.commit, clock=wall)
         if values["discover"]:
@@ -105,44 +109,32 @@ class RecorderNode(Node):
         self.get_logger().info(f"recording {len(self._subscriptions_by_topic)} topics to "
                                f"{self.bag.path} ({self.bag.storage})")
 
-    def _register(self, topic: str, msgtype: str, profile: QoSProfile) -> None:
-        """Put ``topic`` in the bag now; subscribe when its first publisher shows up."""
-        self.bag.add_topic(topic, msgtype, [_bag_qos(profile)])
-        self._pending[topic] = (msgtype, profile)
+    def _record_rig_topic(self, topic: str, msgtype: str, profile: QoSProfile) -> None:
+        """Subscribe a topic of the contract now (see the module doc for the durability)."""
+        if profile is not rig_qos.DIAGNOSTICS:
+            profile = rig_qos.publisher_profile(profile)
+        self._record(topic, msgtype, profile)
+        self._unmatched.add(topic)
 
-    def _match_publishers(self) -> None:
-        for topic, (msgtype, profile) in list(self._pending.items()):
-            infos = self.get_publishers_info_by_topic(topic)
-            if not infos:
-                continue
-            if any(i.qos_profile.durability not in _KNOWN_DURABILITY for i in infos):
-                # Discovery has not told us this publisher's durability yet (UNKNOWN): choosing
-                # VOLATILE now would miss what a transient-local publisher already sent. Wait.
-                continue
-            offered = copy.copy(profile)
-            offered.durability = (
-                DurabilityPolicy.TRANSIENT_LOCAL
-                if all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
-                else DurabilityPolicy.VOLATILE)
-            del self._pending[topic]
-            self._subscribe(topic, msgtype, offered)
-            self.get_logger().info(
-                f"subscribed {topic} ({offered.durability.name}; publishers: "
-                f"{', '.join(i.node_name for i in infos)})")
+    def _check_matches(self) -> None:
+        """Log each rig topic's first matched publisher; warn about volatile ones."""
+        for topic in sorted(self._unmatched):
+            matched = self._subscriptions_by_topic[topic].get_publisher_count()
+            if matched:
+                self._unmatched.discard(topic)
+                self.get_logger().info(f"matched {topic} ({matched} publisher(s))")
         for topic, sub in self._subscriptions_by_topic.items():
             if topic in self._mismatch_warned or \
                     sub.qos_profile.durability != DurabilityPolicy.TRANSIENT_LOCAL:
                 continue
             volatile = [i.node_name for i in self.get_publishers_info_by_topic(topic)
-                        if i.qos_profile.durability != DurabilityPolicy.TRANSIENT_LOCAL]
+                        if i.qos_profile.durability == DurabilityPolicy.VOLATILE]
             if volatile:
                 self._mismatch_warned.add(topic)
                 self.get_logger().warning(
-                    f"{topic}: publisher(s) {', '.join(volatile)} offer VOLATILE durability; the "
-                    "recorder subscribed TRANSIENT_LOCAL (what the first publishers offered) and "
-                    "cannot record them: publish with flexlink_ros.qos.publisher_profile")
-        if not self._pending:
-            self._match_timer.cancel()
+                    f"{topic}: publisher(s) {', '.join(volatile)} offer VOLATILE durability and "
+                    "cannot match the recorder's TRANSIENT_LOCAL subscription: they are NOT "
+                    "recorded. Publish with flexlink_ros.qos.publisher_profile")
 
     def _record(self, topic: str, msgtype: str, profile: QoSProfile) -> None:
         self.bag.add_topic(topic, msgtype, [_bag_qos(profile)])
@@ -161,7 +153,7 @@ class RecorderNode(Node):
     def _discover(self) -> None:
         namespace = self.get_namespace().rstrip("/") + "/"
         for topic, types in self.get_topic_names_and_types():
-            if (topic in self._subscriptions_by_topic or topic in self._pending or topic in _IGNORED
+            if (topic in self._subscriptions_by_topic or topic in _IGNORED
                     or not topic.startswith(namespace) or len(types) != 1):
                 continue
             if not self.bag.knows_type(types[0]):
@@ -217,7 +209,10 @@ def _argv_to_ros_args(argv: list[str]) -> list[str]:
 
 def main(args=None) -> int:
     argv = list(sys.argv if args is None else args)
-    return run(RecorderNode, _argv_to_ros_args(argv))
+    # The events executor: the recorder only takes messages in and is not in the control loop;
+    # with it the recorder needs ~5x less CPU (bench_recorder: 15 % instead of 79 % at
+    # 5000 msg/s), CPU the 1 kHz loop on a 2-core machine does not have to spare.
+    return run(RecorderNode, _argv_to_ros_args(argv), default_executor="events")
 
 
 if __name__ == "__main__":

@@ -6,8 +6,17 @@ child's name, and watches them. It stops everything when
 
 - the supervisor gets SIGINT or SIGTERM (Ctrl-C),
 - a child marked ``finishes_run`` exits with code 0 (the scenario has ended), or
-- any other child exits (a node died), or
+- any other child exits (a node died), unless the restart policy starts it again (below), or
 - the run takes longer than ``max_duration`` (a stalled lock-step loop; counts as a failure).
+
+Restart policy (``restart_policy``): ``"stop"`` (default) stops the run when a child dies.
+``"restart"`` starts a child marked ``restartable`` again with the same command when it exits
+while the run is under way, at most ``max_restarts`` times per child; the next exit after that
+stops the run as under ``"stop"``. Not restarted, whatever the policy: an exit with code 2 (a
+configuration error: it would fail again the same way), a death during start-up, and children
+not marked ``restartable``. A restarted child is not waited for (``ready_text``), and the run's
+result lists each restart (``RunResult.restarts``); the run itself succeeds if it then ends
+normally.
 
 Stopping is like ``ros2 launch``: for each child in ``stop_order``, SIGINT, then SIGTERM after
 ``sigint_timeout``, then SIGKILL after ``sigterm_timeout``. The result says why it stopped and
@@ -59,6 +68,8 @@ class ChildSpec:
     #: text (up to ``ready_timeout``), e.g. the plant only once the recorder has subscribed the
     #: topics of the nodes already running.
     start_after: tuple = ()
+    #: With ``restart_policy="restart"``, start it again if it dies mid-run.
+    restartable: bool = False
 
 
 @dataclass
@@ -67,6 +78,7 @@ class RunResult:
     exit_codes: dict                   # name -> exit code (negative: killed by that signal)
     failed: list                       # names of children that failed
     killed: list                       # names that needed SIGTERM/SIGKILL
+    restarts: dict = field(default_factory=dict)   # name -> exit codes of the replaced processes
 
     @property
     def ok(self) -> bool:
@@ -125,12 +137,35 @@ class Supervisor:
         Seconds to wait after SIGINT before SIGTERM, and after SIGTERM before SIGKILL.
     out : text stream
         Where prefixed output goes (default stdout).
+    restart_policy : {"stop", "restart"}
+        What to do when a ``restartable`` child dies mid-run (module docstring).
+    max_restarts : int
+        With ``"restart"``: restarts allowed per child (>= 1).
+
+    Raises
+    ------
+    ValueError
+        Duplicate names, a ``stop_order`` that does not name each child once, an unknown
+        ``restart_policy`` or a ``max_restarts`` that is not an integer >= 1.
     """
+
+    RESTART_POLICIES = ("stop", "restart")
+    #: Exit code of a node that refused its configuration (flexlink_ros.node_main): not restarted.
+    CONFIG_ERROR_EXIT = 2
 
     def __init__(self, children: Sequence[ChildSpec], stop_order: Sequence[str] | None = None,
                  sigint_timeout: float = 5.0, sigterm_timeout: float = 5.0,
                  out: TextIO | None = None, poll_s: float = 0.05,
-                 max_duration: float | None = None):
+                 max_duration: float | None = None, restart_policy: str = "stop",
+                 max_restarts: int = 3):
+        if restart_policy not in self.RESTART_POLICIES:
+            raise ValueError(f"restart_policy must be one of {self.RESTART_POLICIES}, got "
+                             f"{restart_policy!r}")
+        if isinstance(max_restarts, bool) or not isinstance(max_restarts, int) or max_restarts < 1:
+            raise ValueError(f"max_restarts must be an integer >= 1, got {max_restarts!r}")
+        self.restart_policy = restart_policy
+        self.max_restarts = max_restarts
+        self._restarts: dict[str, list] = {}
         self.specs = list(children)
         names = [c.name for c in self.specs]
         if len(set(names)) != len(names):
@@ -174,16 +209,12 @@ class Supervisor:
             if waited is not None:
                 return waited
             try:
-                command = (spec.command({n: c.ready_line for n, c in self._children.items()})
-                           if callable(spec.command) else list(spec.command))
-                watch = [text for later in self.specs for name, text in later.start_after
-                         if name == spec.name]
-                child = _Child(spec, command, self.out, self._lock, watch)
+                child = self._spawn(spec)
             except (OSError, ValueError) as exc:
                 self.say(f"cannot start {spec.name}: {exc}")
                 return "start-failed"
             self._children[spec.name] = child
-            self.say(f"started {spec.name} (pid {child.proc.pid}): {' '.join(command)}")
+            self.say(f"started {spec.name} (pid {child.proc.pid}): {' '.join(child.command)}")
             if spec.ready_text:
                 deadline = time.monotonic() + spec.ready_timeout
                 while not child.ready.wait(self.poll_s):
@@ -195,6 +226,38 @@ class Supervisor:
                 if child.proc.poll() is not None:
                     return "child-exited"
         return None
+
+    def _spawn(self, spec: ChildSpec) -> _Child:
+        command = (spec.command({n: c.ready_line for n, c in self._children.items()})
+                   if callable(spec.command) else list(spec.command))
+        watch = [text for later in self.specs for name, text in later.start_after
+                 if name == spec.name]
+        return _Child(spec, command, self.out, self._lock, watch)
+
+    def _restart(self, name: str, child: _Child, rc: int) -> bool:
+        """Start ``name`` again if the policy allows it; False if the run must stop."""
+        spec = child.spec
+        if self.restart_policy != "restart" or not spec.restartable:
+            return False
+        done = self._restarts.setdefault(name, [])
+        if rc == self.CONFIG_ERROR_EXIT:
+            self.say(f"{name} exited with code {rc} (configuration error): not restarted")
+            return False
+        if len(done) >= self.max_restarts:
+            self.say(f"{name} exited with code {rc}; it was restarted {len(done)} time(s) "
+                     f"already (--max-restarts {self.max_restarts}): not restarted again")
+            return False
+        child.join_output()
+        try:
+            new = self._spawn(spec)
+        except (OSError, ValueError) as exc:
+            self.say(f"cannot restart {name}: {exc}")
+            return False
+        done.append(rc)
+        self._children[name] = new
+        self.say(f"{name} exited with code {rc}; restarted it (pid {new.proc.pid}, restart "
+                 f"{len(done)} of at most {self.max_restarts})")
+        return True
 
     def _wait_for_texts(self, spec: ChildSpec) -> str | None:
         """Wait until the children named in ``spec.start_after`` printed their texts."""
@@ -224,13 +287,15 @@ class Supervisor:
             if self._signals:
                 self.say(f"got signal {signal.Signals(self._signals[0]).name}, stopping")
                 return "interrupted"
-            for name, child in self._children.items():
+            for name, child in list(self._children.items()):
                 rc = child.proc.poll()
                 if rc is None:
                     continue
                 if child.spec.finishes_run and rc == 0:
                     self.say(f"{name} finished the run, stopping the others")
                     return "finished"
+                if self._restart(name, child, rc):
+                    continue
                 self.say(f"{name} exited with code {rc}, stopping the others")
                 return "child-exited"
             time.sleep(self.poll_s)
@@ -275,7 +340,11 @@ class Supervisor:
             if rc != 0 or child.escalated or died_by_itself:
                 failed.append(name)
         killed = [n for n, c in self._children.items() if c.escalated]
-        result = RunResult(reason, codes, failed, killed)
+        restarts = {n: list(codes_) for n, codes_ in self._restarts.items() if codes_}
+        result = RunResult(reason, codes, failed, killed, restarts)
         self.say(f"stopped ({reason}); exit codes {codes}"
-                 + (f"; failed: {', '.join(failed)}" if failed else ""))
+                 + (f"; failed: {', '.join(failed)}" if failed else "")
+                 + (f"; restarted: " + ", ".join(f"{n} {len(c)}x (exit codes {c})"
+                                                 for n, c in restarts.items())
+                    if restarts else ""))
         return result

@@ -17,6 +17,14 @@ Policies (why):
   for that stamp went out while nobody was subscribed (it may have been lost), it is
   re-published unchanged instead; the controller is not stepped twice.
 - An estimate older than the last one answered is out of order: rejected and counted.
+- An estimate older than ``stale_after_periods`` control periods when it arrives (the node fell
+  behind: a backlog on a loaded machine; or a restarted node handed the estimator's history) gets
+  no command: the controller only *observes* it (or, before its first command, ignores it)
+  (``observe``: the MPC moves the base of its state increment on, the LQ runs its integral); the
+  plant holds the previous torque, and the node catches up with the estimates queued behind it.
+  Answering a backlog one by one (the first version) sent commands computed for samples up to
+  a second old, and the real-time loop at 1 kHz on a loaded machine went unstable; a node that
+  cannot keep up now stops commanding, and the plant's watchdog zeroes the torque.
 - The first estimate resets the controller with the torque the plant applied at that sample
   (carried in the estimate), so the first increment starts from it: no jump beyond the rate
   bound when a controller is started, or restarted, while the plant runs.
@@ -28,6 +36,7 @@ import signal
 import time
 from collections import Counter, deque
 
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from std_msgs.msg import Float64, Float64MultiArray
 
@@ -43,6 +52,10 @@ COMMON_PARAMETERS = [
                   read_only=True),
     ParameterSpec("control_period", 1.0e-3, "sample and control period [s] (same as the plant's)",
                   min_value=1.0e-4, max_value=0.1, read_only=True),
+    ParameterSpec("stale_after_periods", 3.0,
+                  "an estimate older than this many control periods on arrival is observed, "
+                  "not answered (the node is behind; see the module doc)",
+                  min_value=1.0, max_value=1.0e6),
     ParameterSpec("linearization_angle", 0.0,
                   "hub angle of the equilibrium the linear model is taken at [rad]",
                   min_value=-math.pi, max_value=math.pi, read_only=True),
@@ -85,8 +98,12 @@ class ControllerNode(Node):
 
         self._publisher = self.create_publisher(Float64, topics.TORQUE_COMMAND,
                                                 qos.publisher_profile(qos.COMMAND))
-        self.create_subscription(Float64MultiArray, topics.ESTIMATED_STATE, self._on_estimate,
-                                 qos.ESTIMATE)
+        self._estimate_sub = self.create_subscription(
+            Float64MultiArray, topics.ESTIMATED_STATE, self._on_estimate, qos.ESTIMATE)
+        # Say once when the estimator is matched: the bring-up starts the plant only then
+        # (Fast DDS may discover the estimator seconds late; the plant must not run meanwhile).
+        self._match_timer = self.create_timer(0.02, self._log_estimator_matched,
+                                              clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.create_subscription(Float64, topics.REFERENCE, self._on_reference, qos.REFERENCE)
 
         self._rejections = validation.RejectionCounter(self.get_logger())
@@ -95,10 +112,12 @@ class ControllerNode(Node):
         self._last_torque: float | None = None
         self._last_delivered = True          # the last command had a matched subscriber
         self._initialised = False
-        self._recent_commands: deque[float] = deque(maxlen=2)   # our last two commands
+        self._recent_commands: deque[float] = deque(maxlen=self.RECENT_COMMANDS)
         self._torque_resyncs = 0
+        self._unmatched_applied = 0          # consecutive samples not applying any recent command
         self._steps = 0
         self._duplicates = 0
+        self._stale = 0
         self._waiting_for_reference = 0
         self._status_counts: Counter[str] = Counter()
         self._qp_status_counts: Counter[str] = Counter()
@@ -128,28 +147,83 @@ class ControllerNode(Node):
             z_prev = self.model.equilibrium(float(estimate.values[self.model.n_elastic])).torque
         self.controller.reset(z_prev)
 
-    #: An applied torque farther than this from both of our last two commands means the plant
+    #: An applied torque farther than this from each of our recent commands means the plant
     #: overrode them [N m] (the bridge sends float32 over UDP: 1e-5 N m is far above its
     #: rounding at 10 N m, ~5e-7, and far below any real override).
     OVERRIDE_TOLERANCE_NM = 1e-5
+    #: How many of our last commands the applied torque is compared with. In lock-step it is
+    #: the previous one; in real time a command is applied one period after it arrives and,
+    #: on a loaded machine, several periods after its sample, so the applied torque can be a
+    #: command a few periods old. With only the last two compared (the first version), every
+    #: such late command counted as an override and the controller restarted from that old
+    #: torque, throwing away its newer moves: the real-time loop at 500 Hz then never reached
+    #: the set-point. 50 periods is the plant's 50 ms watchdog at 1 kHz: a real override (zero
+    #: torque, a limit) lasts longer than that and is then still seen.
+    RECENT_COMMANDS = 50
+    #: Consecutive samples whose applied torque matches none of the recent commands before it
+    #: counts as an override. A real-time plant limits the torque rate (two answers landing in
+    #: one period would otherwise apply two increments at once), so it applies an intermediate
+    #: torque for a period or two and then reaches our command; restarting from that transient
+    #: (the first version did, at once) threw away the command already on its way and, at
+    #: 500 Hz after a 0.3 s stall, drove the loop into a limit cycle at the rate bound (686
+    #: resyncs in 2 s). A watchdog, e-stop or limit override lasts far longer than 5 samples.
+    OVERRIDE_PERSISTENCE = 5
 
     def _resync_if_overridden(self, estimate) -> None:
         """Continue from the applied torque when the plant did not apply what we commanded.
 
-        The applied torque at a sample is our previous command, or the one before it when the
-        plant applies commands a sample late; anything else is the plant's watchdog, limits or
-        e-stop. Continuing from our own last command then would add the next increment to a
-        torque that was never applied, which is a jump when the plant hands control back.
+        The applied torque at a sample is one of our recent commands (the previous one in
+        lock-step, an older one when the plant applies commands late, see
+        ``RECENT_COMMANDS``); anything else, for ``OVERRIDE_PERSISTENCE`` samples in a row, or
+        exactly zero at once, is the plant's watchdog, limits or e-stop. Continuing from our own last command then would
+        add the next increment to a torque that was never applied, which is a jump when the
+        plant hands control back.
         """
         if state_msg.APPLIED_TORQUE not in estimate.names or len(self._recent_commands) < 2:
             return
         applied = float(estimate.values[estimate.names.index(state_msg.APPLIED_TORQUE)])
-        if all(abs(applied - c) > self.OVERRIDE_TOLERANCE_NM for c in self._recent_commands):
+        if any(abs(applied - c) <= self.OVERRIDE_TOLERANCE_NM for c in self._recent_commands):
+            self._unmatched_applied = 0
+            return
+        self._unmatched_applied += 1
+        # Zero torque is what every override applies (watchdog, e-stop, disabled drive, driver
+        # error): taken at once, so the controller restarts from 0 within its own rate bound
+        # instead of ramping on from its pre-gap command while the plant applies nothing.
+        if applied == 0.0 or self._unmatched_applied >= self.OVERRIDE_PERSISTENCE:
+            self._unmatched_applied = 0
             self.controller.resync_torque(applied)
             self._torque_resyncs += 1
             self.get_logger().warning(
                 f"the plant applied {applied:.4g} N m, not our command: continuing from it "
                 "(plant-side watchdog, limit or e-stop)", throttle_duration_sec=1.0)
+
+    #: An estimate "older" than this [s] is on another clock, not late.
+    CLOCK_MISMATCH_S = 3600.0
+
+    def _is_stale(self, estimate) -> bool:
+        """Older than ``stale_after_periods`` on arrival (node clock: sim time in lock-step)."""
+        age = self.get_clock().now().nanoseconds * 1e-9 - estimate.stamp
+        if abs(age) > self.CLOCK_MISMATCH_S:
+            # Stamps on another time base (e.g. lock-step sim time while this node runs on the
+            # wall clock): age means nothing, and calling everything stale would stop the loop.
+            self.get_logger().error(
+                f"estimate stamps are {age:.0f} s from this node's clock: not the same clock "
+                "(use_sim_time must match the plant's mode); staleness not checked",
+                throttle_duration_sec=10.0)
+            return False
+        if age <= self.params["stale_after_periods"] * self.params["control_period"]:
+            return False
+        self._stale += 1
+        self.get_logger().warning(
+            f"estimate {age * 1e3:.1f} ms old on arrival: observed, not answered (the node is "
+            "behind; the plant holds the previous torque)", throttle_duration_sec=1.0)
+        return True
+
+    def _log_estimator_matched(self) -> None:
+        publishers = self._estimate_sub.get_publisher_count()
+        if publishers:
+            self.get_logger().info(f"matched estimated_state ({publishers} publisher(s))")
+            self._match_timer.cancel()
 
     # ------------------------------------------------------------------ inputs
     def _on_reference(self, msg: Float64) -> None:
@@ -189,6 +263,13 @@ class ControllerNode(Node):
                                       throttle_duration_sec=2.0)
             return
         x_hat = estimate.values
+        if self._is_stale(estimate):
+            if self._initialised:
+                self.controller.observe(x_hat, self._q_ref)
+            # else: not even a start from it (a restarted node may be handed the estimator's
+            # history, seconds old): the controller starts on the first fresh estimate.
+            self._last_stamp = estimate.stamp
+            return
         reference_changed = self._q_ref != self._applied_q_ref
         if reference_changed:
             self._applied_q_ref = self._q_ref
@@ -237,6 +318,7 @@ class ControllerNode(Node):
             "reference_rad": "none" if self._q_ref is None else f"{self._q_ref:.6g}",
             "last_torque_nm": "none" if self._last_torque is None else f"{self._last_torque:.6g}",
             "duplicate_estimates": self._duplicates,
+            "stale_estimates": self._stale,
             "torque_resyncs": self._torque_resyncs,
             "waiting_for_reference": self._waiting_for_reference,
             # "stamp:q_ref;..." [s]:[rad], full precision (repr) so a test can replay it exactly.

@@ -9,8 +9,23 @@ gauge computed from it on ``estimated_strain``. Event-driven: no timer in the ch
 
 Policies (why):
 
-- The first sample resets the observer to rest in the gravity equilibrium at the measured angle
-  (the plant starts at rest), then updates it.
+- The first sample resets the observer to the gravity equilibrium at the measured angle with the
+  hub velocity the plant reports (:func:`flexlink_control.kalman.start_state`: zero when the
+  plant starts at rest; right when the estimator is restarted while the link moves), then
+  updates it with the sample's angle and applied torque, which goes out with the estimate.
+- Until the first sample is taken, samples older than ``START_MAX_AGE_S`` (by the node's wall
+  clock, when the plant stamps with it: real time) are skipped and counted
+  (``skipped_at_start``): a subscriber that joins a running plant may be handed the
+  publisher's transient-local history (up to 1000 samples, 1-2.4 s old, measured) although it
+  subscribes VOLATILE, and an estimator restarted mid-run must start at the plant's present,
+  not replay the past to a controller that would answer it. Lock-step (sim time) and stamps
+  on another clock than the node's are never skipped.
+- ``estimated_strain`` is referred to the zero of the measured ``strain`` (the plant removes its
+  strain bias at start-up, at rest at its initial angle): by default the rest configuration at
+  the first sample's angle, which is that start when the estimator starts with the plant. A
+  restarted estimator's first sample is somewhere else, so ``strain_zero:=angle`` with
+  ``strain_zero_angle`` = the plant's ``initial_angle`` (``flexlink-bringup`` sets both) keeps
+  the plant's zero.
 - A sample with the stamp of the previous one is a re-delivery (the lock-step simulator
   re-publishing a sample whose command never came): the previous estimate is published again
   and the observer is *not* updated, so re-publication cannot change the estimate. A sample
@@ -33,6 +48,8 @@ from flexlink_ros.diagnostics import OK, WARN, DiagnosticsPublisher, LoopStatist
 from flexlink_ros.node_main import run
 from flexlink_ros.params import ParameterSpec, declare_parameters
 
+from .kalman import start_state
+
 
 __all__ = ["EstimatorNode", "PARAMETERS", "main"]
 
@@ -52,11 +69,29 @@ PARAMETERS = [
     ParameterSpec("settings_file", "kalman",
                   "observer noise settings: a preset name in config/ (e.g. 'kalman', the offline "
                   "experiment's default) or a YAML file path", read_only=True),
+    ParameterSpec("strain_zero", "first_sample",
+                  "zero of estimated_strain: the rest configuration at the first sample's angle "
+                  "('first_sample', right when the estimator starts with the plant) or at "
+                  "strain_zero_angle ('angle': the plant's initial_angle, so a restarted "
+                  "estimator keeps the plant's zero)", choices=("first_sample", "angle"),
+                  read_only=True),
+    ParameterSpec("strain_zero_angle", 0.0,
+                  "with strain_zero 'angle': hub angle at which the plant took its strain bias "
+                  "(its initial_angle) [rad]", min_value=-math.pi, max_value=math.pi,
+                  read_only=True),
 ]
 
 
 class EstimatorNode(Node):
     """Kalman observer as a node (see the module docstring)."""
+
+    #: A first sample older than this [s] is history, not the plant's present (module docstring).
+    #: 0.2 s: far above the transport latency of a live sample (< 2 ms, docs/performance.md) and
+    #: below the age of the history a new subscriber was seen to get (1.2-2.4 s).
+    START_MAX_AGE_S = 0.2
+    #: Stamps further than this from the node's clock [s] are on another clock (sim time while the
+    #: node runs on the wall clock, e.g. a lock-step test harness): never judged by age.
+    SAME_CLOCK_S = 86400.0
 
     def __init__(self, **node_kwargs):
         super().__init__("estimator_node", **node_kwargs)
@@ -67,6 +102,9 @@ class EstimatorNode(Node):
                 else LinkParameters())
         self.model = FlexibleLinkModel(link)
         self.observer = self._build_observer(p)
+        # The strain the plant's zero stands for; None: take it at the first sample.
+        self._strain_zero = (self.model.strain(self.model.equilibrium(p["strain_zero_angle"]).x)
+                             if p["strain_zero"] == "angle" else None)
         n = self.model.n_state
         extra = tuple(getattr(self.observer, "state_labels", ())[n:])
         # The torque the plant applied at the sample goes with the estimate, so a controller that
@@ -85,6 +123,8 @@ class EstimatorNode(Node):
         self._last_messages = None
         self._updates = 0
         self._duplicates = 0
+        self._skipped_at_start = 0
+        self._use_sim_time = bool(self.get_parameter("use_sim_time").value)
         self._update_time = LoopStatistics(target_period=p["control_period"])
         self._period = LoopStatistics(target_period=p["control_period"])
         self._diagnostics = DiagnosticsPublisher(self, self._status)
@@ -121,14 +161,23 @@ class EstimatorNode(Node):
                                           self._last_messages):
                 publisher.publish(message)
             return
+        if self._last_stamp is None and self._is_history(sample.stamp):
+            self._skipped_at_start += 1
+            return
         t0 = time.perf_counter()
         self._period.tick(t0)
         if self._last_stamp is None:
-            start = self.model.equilibrium(sample.position).x
+            if self._skipped_at_start:
+                self.get_logger().info(
+                    f"skipped {self._skipped_at_start} sample(s) older than "
+                    f"{self.START_MAX_AGE_S:g} s at start (a publisher's history): starting at "
+                    "the plant's present")
+            start = start_state(self.model, sample.position, sample.velocity)
             self.observer.reset(start)
-            # `strain` is relative to the start-up rest configuration (bias removed there), so
-            # the estimate is published relative to the same zero.
-            self._strain_zero = self.model.strain(start)
+            if self._strain_zero is None:
+                # `strain` is relative to the start-up rest configuration (bias removed there),
+                # so the estimate is published relative to the same zero.
+                self._strain_zero = self.model.strain(self.model.equilibrium(sample.position).x)
         try:
             x_hat = self.observer.update(sample.position, sample.effort)
         except ValueError as exc:                   # the observer refused it: state unchanged
@@ -144,8 +193,16 @@ class EstimatorNode(Node):
         self._updates += 1
         self._update_time.add(time.perf_counter() - t0)
 
+    def _is_history(self, stamp: float) -> bool:
+        """True for a sample that is too old to start from (see ``START_MAX_AGE_S``)."""
+        if self._use_sim_time:
+            return False
+        age = self.get_clock().now().nanoseconds * 1e-9 - stamp
+        return self.START_MAX_AGE_S < age < self.SAME_CLOCK_S
+
     def _status(self):
         values = {"updates": self._updates, "duplicate_samples": self._duplicates,
+                  "skipped_at_start": self._skipped_at_start,
                   "last_stamp_s": "none" if self._last_stamp is None else f"{self._last_stamp:.6f}"}
         values.update(self._update_time.as_key_values("update_time"))
         values.update(self._period.as_key_values("period"))

@@ -177,6 +177,22 @@ class LQIntegral(ResyncsAppliedTorque):
         """Current integral of the angle error w [rad s]."""
         return self._w
 
+    def observe(self, x_hat: Any, q_ref: float) -> None:
+        """A sample that gets no command (it came too late to answer): the plant holds the
+        previous torque through it; the integral of the angle error still runs, as in ``step``
+        for an unsaturated law. Non-finite input is ignored."""
+        x = np.asarray(x_hat, dtype=float)
+        if x.ndim != 1 or x.size < self.n_state:
+            raise ValueError(f"x_hat: expected shape ({self.n_state},) (extra trailing entries "
+                             f"allowed), got {x.shape}")
+        x = x[: self.n_state]
+        q_ref = float(q_ref)
+        if math.isfinite(q_ref) and np.all(np.isfinite(x)):
+            self._w += self.plant.Ts * self._angle_error(x, q_ref)
+
+    def _angle_error(self, x: np.ndarray, q_ref: float) -> float:
+        return q_ref - float(self.plant.q_row @ (x - self.plant.x_e)) - self.plant.y_e[1]
+
     def step(self, x_hat: Any, q_ref: float) -> ControlResult:
         """Torque for this sample from the absolute estimate ``x_hat`` (extra trailing entries,
         e.g. observer disturbance states, are ignored) and the set-point ``q_ref`` [rad]."""
@@ -196,7 +212,7 @@ class LQIntegral(ResyncsAppliedTorque):
         z_raw = z_ff - float(self._K_x @ (x - x_ref)) - self._K_w * self._w
         z = min(max(z_raw, self._z_prev - s.torque_rate_max), self._z_prev + s.torque_rate_max)
         z = min(max(z, s.torque_min), s.torque_max)
-        error = q_ref - float(self.plant.q_row @ (x - self.plant.x_e)) - self.plant.y_e[1]
+        error = self._angle_error(x, q_ref)
         saturated = z != z_raw
         # Conditional integration: freeze w while saturation holds the torque back from the law.
         if not saturated or (z_raw - z) * (-self._K_w * error) < 0:

@@ -44,6 +44,7 @@ from .control_result import ControlResult
 from .mpc_settings import MPCSettings
 from .plant_matrices import PlantMatrices, linear_equilibrium, plant_matrices
 from .torque_resync import ResyncsAppliedTorque
+from .warm_qp import WarmQP
 
 __all__ = ["IncrementalMPC", "linear_output_reference"]
 
@@ -188,7 +189,6 @@ class IncrementalMPC(ResyncsAppliedTorque):
         self._l[-2:] = 0.0
         self._xi = np.zeros(na)
 
-        self._solver = osqp.OSQP()
         settings_kw: dict[str, Any] = dict(
             verbose=False, warm_starting=True, polishing=True, max_iter=s.solver_max_iter,
             eps_abs=s.solver_eps_abs, eps_rel=s.solver_eps_rel, check_termination=5,
@@ -196,8 +196,8 @@ class IncrementalMPC(ResyncsAppliedTorque):
         )
         if s.solver_time_limit_s > 0:
             settings_kw["time_limit"] = s.solver_time_limit_s
-        self._solver.setup(sp.triu(sp.csc_matrix(P_full), format="csc"), self._q.copy(),
-                           sp.csc_matrix(A_con), self._l.copy(), self._u.copy(), **settings_kw)
+        self._solver = WarmQP(sp.triu(sp.csc_matrix(P_full), format="csc"), self._q.copy(),
+                              sp.csc_matrix(A_con), self._l, self._u, **settings_kw)
         self._A_con = A_con
         self.reset(self.plant.z_e)
 
@@ -280,6 +280,19 @@ class IncrementalMPC(ResyncsAppliedTorque):
         return xi
 
     # ------------------------------------------------------------------ step
+    def observe(self, x_hat: Any, q_ref: float) -> None:
+        """A sample that gets no command (it came too late to answer): the plant holds the
+        previous torque through it, so only the base of the next state increment moves on.
+
+        Parameters
+        ----------
+        x_hat : array_like, shape (n,) (or longer)
+            Absolute state estimate at that sample; non-finite is ignored.
+        q_ref : float
+            Set-point (unused: same signature as ``LQIntegral.observe``).
+        """
+        self._augmented_state(x_hat)
+
     def unconstrained_move(self, xi: np.ndarray, y_ref: np.ndarray) -> float:
         """First torque increment of the unconstrained optimum (closed form), no limits."""
         return float(self._K_x[0] @ xi + self._K_r[0] @ y_ref)
@@ -339,11 +352,10 @@ class IncrementalMPC(ResyncsAppliedTorque):
             np.subtract(self._y_max_rows, g, out=self._u[sl["output_upper"]])
             np.subtract(self._y_min_rows, g, out=self._l[sl["output_lower"]])
             try:
-                self._solver.update(q=q, l=self._l, u=self._u)
-                res = self._solver.solve(raise_error=False)
-                status_val = res.info.status_val
+                res = self._solver.solve(q, self._l, self._u)
+                status_val = res.status_val
                 qp_status = _STATUS_NAMES.get(int(status_val), str(status_val))
-                iterations = int(res.info.iter)
+                iterations = int(res.iterations)
                 solved = status_val in _SUCCESS and bool(np.all(np.isfinite(res.x)))
             except Exception as exc:  # never raise in the loop: any solver error is a failure
                 qp_status = f"error: {exc}"

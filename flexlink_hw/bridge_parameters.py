@@ -1,5 +1,6 @@
 """The declared parameters of ``hw_bridge_node`` (names shared with ``sim_node`` where they mean
-the same thing: ``control_period``, ``watchdog_timeout``, ``torque_limit``, ``initial_position``).
+the same thing: ``control_period``, ``watchdog_timeout``, ``torque_limit``, ``initial_angle``,
+``start_delay``, ``start_min_subscribers``).
 
 Grouped names (``udp.*``, ``encoder.*``, ``nidaqmx.*``) are nested mappings in a params file::
 
@@ -13,6 +14,7 @@ from __future__ import annotations
 import math
 
 from flexlink_ros.params import ParameterSpec
+from flexlink_ros.start_gate import START_PARAMETERS
 
 __all__ = ["BRIDGE_PARAMETERS"]
 
@@ -42,6 +44,7 @@ BRIDGE_PARAMETERS = [
                   "torque is refused", -math.pi, math.pi),
     _spec("position_max", _DEG25, "soft upper hub angle limit [rad]: above it positive "
                   "torque is refused", -math.pi, math.pi),
+    *START_PARAMETERS,            # as sim_node: stream only once the loop is connected
     _spec("initial_angle", 0.0, "hub angle [rad] of the link at rest at start-up "
                   "(the incremental encoder is zeroed there)", -math.pi, math.pi),
     # strain

@@ -14,6 +14,10 @@ executor thread handles commands and services; when the command that answers a s
 is written at once (at most once per sample), so the device applies it in the next period, the
 one-sample computation delay of the simulator, instead of two. A lock serialises writes.
 
+Start: the strain bias is measured first (zero torque); then, like ``sim_node``, nothing is
+published and the drive stays disabled until the loop is connected
+(:class:`flexlink_ros.start_gate.LoopStartGate`).
+
 Safety (rules in :mod:`flexlink_hw.safety`): watchdog, limits, NaN/Inf rejection, e-stop latch;
 zero torque while the strain bias is measured, when the driver reports an error (and the loop
 keeps trying, with a throttled error and an ERROR diagnostic: no crash loop), on an unexpected
@@ -34,6 +38,7 @@ from std_srvs.srv import Trigger
 from flexlink_ros import node_main, qos, topics
 from flexlink_ros.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, LoopStatistics
 from flexlink_ros.params import ParameterConfigError, declare_parameters
+from flexlink_ros.start_gate import LoopStartGate
 
 from .bridge_parameters import BRIDGE_PARAMETERS
 from .driver import Driver, DriverError
@@ -111,7 +116,10 @@ class HwBridgeNode(Node):
                                              qos.publisher_profile(qos.SAMPLES))
         self._strain_pub = self.create_publisher(Float64, topics.STRAIN,
                                                  qos.publisher_profile(qos.SAMPLES))
-        self.create_subscription(Float64, topics.TORQUE_COMMAND, self._on_command, qos.COMMAND)
+        command_sub = self.create_subscription(Float64, topics.TORQUE_COMMAND, self._on_command,
+                                               qos.COMMAND)
+        self._start_gate = LoopStartGate(self, self._js_pub, command_sub,
+                                         p["start_min_subscribers"], p["start_delay"])
         self.create_service(Trigger, "estop", self._on_estop)
         self.create_service(Trigger, "reset_estop", self._on_reset_estop)
         self.diagnostics = DiagnosticsPublisher(self, self._status, hardware_id=self.driver.name)
@@ -136,9 +144,10 @@ class HwBridgeNode(Node):
                 self.get_logger().warning(f"rejected torque_command: {verdict.reason}",
                                           throttle_duration_sec=1.0)
                 return
-            if self.bias.done:
+            running = self.bias.done and self._start_gate.opened
+            if running:
                 self._controller_seen = True
-            if self._answered_since_sample or not self.bias.done:
+            if self._answered_since_sample or not running:
                 return
             self._answered_since_sample = True
             self._write_locked(self.safety.output(self._position, now).torque)
@@ -230,6 +239,9 @@ class HwBridgeNode(Node):
                 if self.bias.add(raw.strain_volts, reading.count):
                     self.get_logger().info(f"strain bias {self.bias.bias_volts:.6f} V; running")
                 self._write_locked(0.0)
+                return
+            if not self._start_gate.ready():
+                self._write_locked(0.0)   # drive disabled until the loop is connected
                 return
             effort = self._torque_sent
         stamp = self._stamp(raw.time_s, start)

@@ -3,7 +3,14 @@
 It behaves like the microcontroller of a real rig: it samples the plant (``SimulatedRig``: the
 nonlinear model with encoder quantisation, strain noise and torque saturation) at its own fixed
 rate on the steady clock, streams one sample packet per period to the address of the latest valid
-command, and applies the latest commanded torque in the next period. Like firmware should, it
+command, and applies the latest commanded torque in the next period.
+
+The plant's time is the wall clock, as a real link's is: when this process is descheduled for a
+few periods (a loaded host), it integrates every period it missed with the torque in force (the
+drive holds it) and sends only the newest sample, so the samples it could not send on time look
+to the host like lost packets (a gap in the sequence numbers), never like a link that slowed
+down. Only a stall longer than ``MAX_CATCH_UP_S`` (the machine was suspended) restarts the
+schedule, logged as a ``stall`` event. Like firmware should, it
 has its own command watchdog (``--device-timeout``): no valid command for that long -> zero torque
 and ``STATUS_COMMAND_TIMEOUT``; it also clamps to its own torque limit and only accepts commands
 from ``--allow-host`` (default 127.0.0.1).
@@ -15,6 +22,7 @@ own clock)::
     {"event": "command", "t": ..., "seq": 12, "torque": 0.5, "enabled": true}  every valid command
     {"event": "malformed", "t": ..., "reason": "CRC mismatch ..."}  every bad command packet
     {"event": "step", "t": ..., "k": 100, "q": 0.01, "applied": 0.5}  every --log-steps-th step
+    {"event": "stall", "t": ..., "k": 100, "behind_s": 2.5}  a stall beyond MAX_CATCH_UP_S
     {"event": "ready", "t": ..., "port": 47000}  /  {"event": "stopped", ...}
 
 Fault injection (deterministic, by sample index k >= 1): ``--drop-every N`` (never send sample
@@ -39,7 +47,11 @@ import time
 
 from . import udp_protocol as proto
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "build_parser", "MAX_CATCH_UP_S"]
+
+#: Longest stall [s] the emulated plant catches up on; beyond it the schedule restarts (a
+#: suspended machine, not a busy one: catching up on it would integrate for seconds in a burst).
+MAX_CATCH_UP_S = 1.0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -130,7 +142,7 @@ def main(argv=None) -> int:
     hold_torque, holding, enabled = rig.applied_torque, True, False
     commanded, applied = 0.0, 0.0
     last_cmd_seq, last_cmd_time = 0, None
-    malformed = foreign = 0
+    malformed = foreign = late_steps = 0   # late_steps: integrated in a catch-up, not sent
     held = None     # a sample packet held back for reordering
     t0 = time.monotonic()
     next_deadline = t0
@@ -179,11 +191,20 @@ def main(argv=None) -> int:
                 status &= ~proto.STATUS_DRIVE_ENABLED
             if abs(applied) >= torque_limit:
                 status |= proto.STATUS_TORQUE_SATURATED
-            sample = rig.step(applied)
-            k += 1
-            if args.log_steps and k % args.log_steps == 0:
-                log.write("step", k=k, q=float(sample.position),
-                          applied=applied, commanded=commanded)
+            # The periods that are due by now (more than one after a stall of this process):
+            # the link kept moving under the held torque, so integrate them all.
+            due = 1 + max(0, int((time.monotonic() - next_deadline) / args.period))
+            if due * args.period > MAX_CATCH_UP_S:
+                log.write("stall", k=k, behind_s=(due - 1) * args.period)
+                next_deadline, due = time.monotonic(), 1
+            for _ in range(due):
+                sample = rig.step(applied)
+                k += 1
+                if args.log_steps and k % args.log_steps == 0:
+                    log.write("step", k=k, q=float(sample.position),
+                              applied=applied, commanded=commanded)
+            late_steps += due - 1
+            next_deadline += (due - 1) * args.period
             # 3. stream the sample (with fault injection) to whoever commands us.
             packet = proto.encode_sample(proto.SamplePacket(
                 seq=k % (1 << 32), device_time_us=int(round(sample.t * 1e6)),
@@ -209,10 +230,8 @@ def main(argv=None) -> int:
             delay = next_deadline - time.monotonic()
             if delay > 0:
                 select.select([], [], [], delay)
-            elif delay < -10 * args.period:
-                next_deadline = time.monotonic()   # far behind (machine stalled): resynchronise
     finally:
-        log.write("stopped", steps=k, malformed=malformed, foreign=foreign)
+        log.write("stopped", steps=k, late_steps=late_steps, malformed=malformed, foreign=foreign)
         log.close()
         sock.close()
     return 0

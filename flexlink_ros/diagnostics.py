@@ -129,6 +129,21 @@ class DiagnosticsPublisher:
         self._publisher.publish(array)
         self.published += 1
 
+    def publish_final(self, timeout_s: float = 1.0) -> bool:
+        """Publish the current status now and wait (up to ``timeout_s``) until every matched
+        subscriber (a recorder) acknowledged it: for the last status of a node that is about to
+        exit, which would otherwise go down with the process before a reliable resend.
+
+        Returns
+        -------
+        bool
+            True if all acknowledged within ``timeout_s``.
+        """
+        from rclpy.duration import Duration
+        self.publish_now()
+        return bool(self._publisher.wait_for_all_acked(
+            Duration(nanoseconds=int(max(0.0, timeout_s) * 1e9))))
+
     def warn_deadline_miss(self, what: str, value_s: float, target_s: float,
                            throttle_s: float = 1.0) -> None:
         """Throttled warning that ``what`` took ``value_s`` against a deadline ``target_s``."""

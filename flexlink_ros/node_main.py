@@ -8,8 +8,8 @@ What it does, in order:
 2. Builds the node(s). A configuration error (``ParameterConfigError``, ``ValueError``,
    ``FileNotFoundError``, ...) is logged and the process exits with code 2: nothing was started.
 3. Spins (``SingleThreadedExecutor`` by default, ``rclpy.experimental.EventsExecutor`` with
-   ``executor="events"`` or ``FLEXLINK_EXECUTOR=events``) in ``spin_once(timeout)`` steps, so a
-   signal is handled within ``timeout`` (0.1 s).
+   ``executor="events"`` or ``FLEXLINK_EXECUTOR=events``, or a node's ``default_executor``) in
+   ``spin_once(timeout)`` steps, so a signal is handled within ``timeout`` (0.1 s).
 4. Stops when a signal arrived, when a node sets ``node.exit_code`` (a node that finishes by
    itself, like the scenario player), or when a callback raises (exit code 1).
 5. Calls each node's optional ``on_shutdown()`` hook (make outputs safe, close files), destroys
@@ -44,9 +44,9 @@ def _configuration_errors():
             OSError)
 
 
-def _make_executor(kind: str, context):
+def _make_executor(kind: str | None, context, default: str = "single"):
     import rclpy.executors
-    kind = kind or os.environ.get("FLEXLINK_EXECUTOR", "single")
+    kind = kind or os.environ.get("FLEXLINK_EXECUTOR") or default
     if kind == "single":
         return rclpy.executors.SingleThreadedExecutor(context=context)
     if kind == "events":
@@ -56,7 +56,7 @@ def _make_executor(kind: str, context):
 
 
 def run(node_factory: Callable[[], object], args: Sequence[str] | None = None,
-        executor: str | None = None) -> int:
+        executor: str | None = None, default_executor: str = "single") -> int:
     """Run one node until it finishes or the process is signalled; return the exit code.
 
     Parameters
@@ -66,12 +66,17 @@ def run(node_factory: Callable[[], object], args: Sequence[str] | None = None,
     args : sequence of str, optional
         Command-line arguments (``sys.argv`` if None), including ``--ros-args ...``.
     executor : {"single", "events"}, optional
+        Overrides ``FLEXLINK_EXECUTOR``, which overrides ``default_executor``.
+    default_executor : {"single", "events"}
+        The node's own choice when neither says otherwise.
     """
-    return run_composed([(node_factory, {})], args=args, executor=executor)
+    return run_composed([(node_factory, {})], args=args, executor=executor,
+                        default_executor=default_executor)
 
 
 def run_composed(factories: Sequence[tuple[Callable[..., object], dict]],
-                 args: Sequence[str] | None = None, executor: str | None = None) -> int:
+                 args: Sequence[str] | None = None, executor: str | None = None,
+                 default_executor: str = "single") -> int:
     """Build ``factory(**kwargs)`` for each entry and spin them all on one executor.
 
     The process stops when any node sets ``exit_code`` (its value is returned) or on a signal.
@@ -101,7 +106,7 @@ def run_composed(factories: Sequence[tuple[Callable[..., object], dict]],
                 nodes[-1].get_logger().error(msg)
             print(msg, file=sys.stderr, flush=True)
             return CONFIG_ERROR_EXIT
-        ex = _make_executor(executor, context)
+        ex = _make_executor(executor, context, default_executor)
         for node in nodes:
             ex.add_node(node)
         try:

@@ -7,6 +7,10 @@ velocity [rad/s], effort = torque actually applied [N m]; header stamp = sample 
 
 Two modes (parameter ``lockstep``):
 
+Start (both modes): the link rests at ``initial_angle`` and time does not run until the loop is
+connected (:class:`flexlink_ros.start_gate.LoopStartGate`: ``start_min_subscribers`` matched
+``joint_states`` subscriptions and a ``torque_command`` publisher, for ``start_delay``).
+
 Real-time
     A wall-clock timer at ``control_period``. Each tick applies the latest *valid* command for
     one period (``SimulatedRig.step``) and publishes the new sample. Watchdog, as in the
@@ -17,12 +21,7 @@ Real-time
 Lock-step
     The simulated time is published on ``/clock``. Sample k is published, then the node waits
     for the command answering it and only then steps: deterministic, and as fast as the CPU and
-    the middleware allow. Start: sample 0 is published only when ``joint_states`` has at least
-    ``lockstep_min_subscribers`` matched subscriptions and ``torque_command`` a matched
-    publisher, and then only after ``lockstep_start_delay``: the publisher sees a subscription
-    matched before the subscriber has matched the publisher, and a volatile reliable subscriber
-    drops what was sent before its side matched (seen as a recorder missing the first ~15
-    samples); the delay lets discovery finish on both sides. Re-publish policy: if no command arrives within ``lockstep_timeout`` of wall
+    the middleware allow. Re-publish policy: if no command arrives within ``lockstep_timeout`` of wall
     time (a message lost before discovery completed along the chain, or a controller waiting
     for its first reference), sample k is published *again with the same stamp*; the estimator
     answers a repeated stamp with its previous estimate without updating, and a controller
@@ -34,8 +33,9 @@ Lock-step
 In both modes, ``torque_command`` messages that are NaN/Inf are rejected and counted (seen on
 ``diagnostics``), never applied; in-range checking is the rig's actuator saturation (the
 effort published is the torque actually applied). ``max_duration`` > 0 stops the node (exit
-code 0) when the simulated time reaches it; a diverging simulation stops it with an error and
-exit code 1. ``on_shutdown`` zeroes the torque.
+code 0) when the simulated time reaches it; a diverging simulation stops it with an error, a
+final ``diagnostics`` status at ERROR level saying so (waited for until acknowledged, up to 1 s,
+so a recorder has it in the bag) and exit code 1. ``on_shutdown`` zeroes the torque.
 
 Diagnostics (about 1 Hz) include ``period.*`` (wall time between samples), ``latency.*`` (from
 publishing a sample to the arrival of the first command after it [s]; in lock-step the round
@@ -56,9 +56,10 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
 from flexlink_ros import qos, topics, validation
-from flexlink_ros.diagnostics import OK, WARN, DiagnosticsPublisher, LoopStatistics
+from flexlink_ros.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, LoopStatistics
 from flexlink_ros.node_main import run
 from flexlink_ros.params import ParameterSpec, declare_parameters
+from flexlink_ros.start_gate import START_PARAMETERS, LoopStartGate
 
 from .rig import SimulationDiverged
 
@@ -96,13 +97,7 @@ PARAMETERS = [
     ParameterSpec("lockstep_timeout", 0.5,
                   "lock-step mode: re-publish the sample if no command came for this long "
                   "(wall clock) [s]", min_value=0.01, max_value=60.0),
-    ParameterSpec("lockstep_start_delay", 0.5,
-                  "lock-step mode: wait this long (wall clock) after the subscribers matched "
-                  "before sample 0, so discovery completes on their side too [s]",
-                  min_value=0.0, max_value=60.0, read_only=True),
-    ParameterSpec("lockstep_min_subscribers", 1,
-                  "lock-step mode: matched joint_states subscriptions needed before sample 0 "
-                  "(2 when a recorder must see it too)", min_value=1, max_value=100),
+    *START_PARAMETERS,
 ]
 
 
@@ -129,9 +124,6 @@ class SimNode(Node):
         self._max_torque_step = p["torque_rate_limit"] * self._period
         self._max_duration = p["max_duration"]
         self._lockstep_timeout = p["lockstep_timeout"]
-        self._min_subscribers = p["lockstep_min_subscribers"]
-        self._start_delay = p["lockstep_start_delay"]
-        self._matched_at = None             # lock-step: when the start condition was first met
 
         link = (load_parameters(p["link_parameters_file"]) if p["link_parameters_file"]
                 else LinkParameters())
@@ -144,10 +136,13 @@ class SimNode(Node):
                                                 qos.publisher_profile(qos.SAMPLES))
         self._strain_pub = self.create_publisher(Float64, topics.STRAIN,
                                                  qos.publisher_profile(qos.SAMPLES))
-        self._clock_pub = (self.create_publisher(ClockMsg, topics.CLOCK, qos.CLOCK)
+        self._clock_pub = (self.create_publisher(ClockMsg, topics.CLOCK,
+                                                 qos.publisher_profile(qos.CLOCK))
                            if self._lockstep else None)
         self._command_sub = self.create_subscription(
             Float64, topics.TORQUE_COMMAND, self._on_command, qos.COMMAND)
+        self._start_gate = LoopStartGate(self, self._joint_pub, self._command_sub,
+                                         p["start_min_subscribers"], p["start_delay"])
 
         self._rejections = validation.RejectionCounter(self.get_logger())
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -166,6 +161,7 @@ class SimNode(Node):
         self._awaiting = False              # lock-step: sample out, its command not yet in
         self._started = False
         self._stopped = False
+        self._fault: str | None = None      # why the simulation stopped by itself (divergence)
         self._diagnostics = DiagnosticsPublisher(self, self._status)
 
         if self._lockstep:
@@ -184,7 +180,6 @@ class SimNode(Node):
         self._watchdog_timeout = changed.get("watchdog_timeout", self._watchdog_timeout)
         self._max_duration = changed.get("max_duration", self._max_duration)
         self._lockstep_timeout = changed.get("lockstep_timeout", self._lockstep_timeout)
-        self._min_subscribers = changed.get("lockstep_min_subscribers", self._min_subscribers)
 
     # ------------------------------------------------------------------ commands
     def _on_command(self, msg: Float64) -> None:
@@ -210,11 +205,12 @@ class SimNode(Node):
     def _realtime_tick(self) -> None:
         if self._stopped:
             return
-        self._period_stats.tick(time.perf_counter())
         if not self._started:
-            self._started = True
-            self._publish_sample()                   # sample 0: the initial state
+            if self._start_gate.ready():
+                self._started = True
+                self._publish_sample()               # sample 0: the initial state
             return
+        self._period_stats.tick(time.perf_counter())
         if not self._answered:
             self._unanswered += 1
         torque = self._watchdog_torque()
@@ -250,25 +246,10 @@ class SimNode(Node):
         if self._stopped:
             return
         if not self._started:
-            subscribers = self._joint_pub.get_subscription_count()
-            publishers = self._command_sub.get_publisher_count()
-            matched = subscribers >= self._min_subscribers and publishers >= 1
-            if matched and self._matched_at is None:
-                self._matched_at = time.perf_counter()
-            if not matched:
-                self._matched_at = None
-            elif time.perf_counter() - self._matched_at >= self._start_delay:
+            if self._start_gate.ready():
                 self._started = True
-                self.get_logger().info(
-                    f"lock-step: {subscribers} joint_states subscriber(s) and {publishers} "
-                    "torque_command publisher(s) matched; publishing sample 0")
                 self._publish_sample()
                 self._awaiting = True
-            else:
-                self.get_logger().info(
-                    f"lock-step: waiting for joint_states subscribers ({subscribers}/"
-                    f"{self._min_subscribers}) and a torque_command publisher ({publishers}/1)",
-                    throttle_duration_sec=5.0)
             return
         if self._awaiting and time.perf_counter() - self._published_at > self._lockstep_timeout:
             self._republished += 1
@@ -286,9 +267,15 @@ class SimNode(Node):
             self._sample = self._rig.step(torque)
         except SimulationDiverged as exc:
             # Numerical trouble is a fault of the simulation, not of the caller: stop safely
-            # with a clear message and a non-zero exit code, rather than publish garbage.
+            # with a clear message and a non-zero exit code, rather than publish garbage. The
+            # last diagnostics status says so at ERROR level, and is waited for (acknowledged)
+            # before the node exits, so a recorder has it in the bag, not only the log.
+            self._fault = f"simulation diverged, stopped, torque zero: {exc}"
             self.get_logger().error(f"simulation diverged, stopping: {exc}")
             self._finish(exit_code=1)
+            if not self._diagnostics.publish_final(timeout_s=1.0):
+                self.get_logger().warning("the final ERROR diagnostics status was not "
+                                          "acknowledged by every subscriber within 1 s")
             return
         if self._max_duration > 0 and self._sample.t >= self._max_duration - 1e-9:
             self._finish()
@@ -354,6 +341,9 @@ class SimNode(Node):
             level, message = WARN, "watchdog: no valid command, zero torque"
         if self._stopped:
             level, message = OK, "stopped, torque zero"
+        if self._fault is not None:
+            level, message = ERROR, self._fault
+            values["fault"] = self._fault
         return level, message, values
 
 

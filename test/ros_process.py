@@ -235,7 +235,7 @@ def run_lockstep_loop(controller: str, scenario_file: Path, initial_angle: float
             procs.append(NodeProcess(["sim_node", "--ros-args", "-p", "lockstep:=true",
                                       "-p", f"initial_angle:={initial_angle!r}",
                                       "-p", f"max_duration:={duration_s}",
-                                      "-p", "lockstep_min_subscribers:=2"]))
+                                      "-p", "start_min_subscribers:=2"]))
             sim = procs[-1]
             finished = probe.spin_until(lambda: sim.proc.poll() is not None, run_timeout_s)
             assert finished, "lock-step run did not finish\n" + "\n".join(p.output for p in procs)

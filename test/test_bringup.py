@@ -8,6 +8,7 @@ import sys
 import textwrap
 import time
 
+import numpy as np
 import pytest
 from rosbags.rosbag2 import Reader
 
@@ -100,6 +101,104 @@ def test_stubborn_child_gets_sigterm_then_sigkill():
     assert "sending SIGTERM" in out.text and "sending SIGKILL" in out.text
 
 
+# Dies (exit 3) 0.3 s after its first start, runs politely when started again (a marker file
+# tells the two apart).
+DIES_ONCE = textwrap.dedent("""
+    import os, signal, sys, time
+    marker = sys.argv[1]
+    if not os.path.exists(marker):
+        open(marker, "w").close(); print("up, will die", flush=True); time.sleep(0.3); sys.exit(3)
+    def stop(signum, frame):
+        print("stopped again", flush=True); sys.exit(0)
+    signal.signal(signal.SIGINT, stop); signal.signal(signal.SIGTERM, stop)
+    print("up again", flush=True)
+    while True: time.sleep(0.05)
+""")
+
+
+def test_restart_policy_starts_a_dead_restartable_child_again(tmp_path):
+    out = _Out()
+    children = [_polite("plant"),
+                ChildSpec("controller", [sys.executable, "-c", DIES_ONCE, str(tmp_path / "m")],
+                          restartable=True),
+                ChildSpec("scenario", [sys.executable, "-c", "import time; time.sleep(1.5)"],
+                          finishes_run=True)]
+    result = Supervisor(children, out=out, sigint_timeout=2.0, restart_policy="restart").run()
+    assert result.reason == "finished" and result.ok and result.exit_status == 0, out.text
+    assert result.restarts == {"controller": [3]}
+    assert "[controller] up again" in out.text and "[controller] stopped again" in out.text
+    assert "controller exited with code 3; restarted it" in out.text
+    assert result.exit_codes == {"plant": 0, "controller": 0, "scenario": 0}
+
+
+def test_restart_budget_then_stop_and_never_a_plant_or_a_configuration_error():
+    # Dies at once, every time: restarted max_restarts times, the next death stops the run.
+    out = _Out()
+    crash = [sys.executable, "-c", "import time; time.sleep(0.1); exit(1)"]
+    children = [_polite("plant"), ChildSpec("controller", crash, restartable=True),
+                ChildSpec("scenario", [sys.executable, "-c", "import time; time.sleep(60)"],
+                          finishes_run=True)]
+    result = Supervisor(children, out=out, sigint_timeout=2.0, restart_policy="restart",
+                        max_restarts=2).run()
+    assert result.reason == "child-exited" and not result.ok and result.exit_status == 1
+    assert result.restarts == {"controller": [1, 1]} and "controller" in result.failed
+    assert "restarted 2 time(s) already (--max-restarts 2): not restarted again" in out.text
+    # A child that is not restartable (the plant) stops the run under either policy ...
+    out = _Out()
+    children = [ChildSpec("plant", crash),
+                ChildSpec("scenario", [sys.executable, "-c", "import time; time.sleep(60)"],
+                          finishes_run=True)]
+    result = Supervisor(children, out=out, sigint_timeout=2.0, restart_policy="restart").run()
+    assert result.reason == "child-exited" and result.restarts == {} and "plant" in result.failed
+    # ... and so does a configuration error (exit 2): a restart would fail the same way.
+    out = _Out()
+    children = [ChildSpec("controller", [sys.executable, "-c", "import time; time.sleep(0.2); "
+                                         "exit(2)"], restartable=True),
+                ChildSpec("scenario", [sys.executable, "-c", "import time; time.sleep(60)"],
+                          finishes_run=True)]
+    result = Supervisor(children, out=out, sigint_timeout=2.0, restart_policy="restart").run()
+    assert result.reason == "child-exited" and result.restarts == {}
+    assert "(configuration error): not restarted" in out.text
+
+
+@pytest.mark.parametrize("kwargs,message", [
+    ({"restart_policy": "always"}, "restart_policy must be one of"),
+    ({"max_restarts": 0}, "max_restarts must be an integer >= 1"),
+    ({"max_restarts": 2.5}, "max_restarts must be an integer >= 1"),
+    ({"max_restarts": True}, "max_restarts must be an integer >= 1"),
+])
+def test_supervisor_refuses_bad_restart_settings(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        Supervisor([_polite("a")], **kwargs)
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["--restart-policy", "always"], "invalid choice: 'always'"),
+    (["--restart-policy", "restart", "--max-restarts", "two"], "invalid int value: 'two'"),
+    (["--restart-policy", "restart", "--max-restarts", "0"], "--max-restarts 0: must be an "
+                                                             "integer in 1..100"),
+    (["--restart-policy", "restart", "--max-restarts", "101"], "must be an integer in 1..100"),
+    (["--max-restarts", "2"], "--max-restarts needs --restart-policy restart"),
+    (["--restart-policy", "restart", "--composed"], "with --composed every node runs in one "
+                                                    "process"),
+])
+def test_bringup_refuses_bad_restart_options_with_exit_2(argv, message, capsys):
+    from flexlink_bringup.bringup import main
+    try:
+        code = main([*argv, "--dry-run"])
+    except SystemExit as exc:                    # argparse: choices and types
+        code = exc.code
+    assert code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_bringup_marks_only_estimator_and_controllers_restartable(capsys):
+    from flexlink_bringup import bringup
+    assert bringup.main(["--restart-policy", "restart", "--dry-run"]) == 0
+    assert "restart policy restart (at most 3 per node)" in capsys.readouterr().out
+    assert set(bringup.RESTARTABLE) == {"estimator_node", "mpc_node", "lq_node"}
+
+
 # ------------------------------------------------------------------------- the real system
 SCENARIO = "steps:\n  - {t: 0.0, q_ref_deg: 0.0}\n  - {t: 0.1, q_ref_deg: 3.0}\nduration_s: %s\n"
 
@@ -165,7 +264,7 @@ def test_short_lockstep_run_records_a_consistent_bag_and_report(tmp_path):
 @pytest.mark.timeout(300)
 def test_sigint_mid_run_stops_cleanly_with_readable_bag(tmp_path):
     with _bringup(tmp_path, duration="60.0") as run:
-        assert run.wait_for_output("publishing sample 0", 120), run.output[-4000:]
+        assert run.wait_for_output("publishing the first sample", 120), run.output[-4000:]
         # mid-run: after the scenario's step at t = 0.1 s (3 deg = 0.05236 rad)
         assert run.wait_for_output("reference +0.05236 rad", 120), run.output[-4000:]
         run.send_signal(signal.SIGINT)
@@ -179,7 +278,7 @@ def test_sigint_mid_run_stops_cleanly_with_readable_bag(tmp_path):
 @pytest.mark.timeout(300)
 def test_killing_one_node_stops_the_rest_and_fails(tmp_path):
     with _bringup(tmp_path, duration="60.0", extra=("--no-report",)) as run:
-        assert run.wait_for_output("publishing sample 0", 120), run.output[-4000:]
+        assert run.wait_for_output("publishing the first sample", 120), run.output[-4000:]
         pid = int(re.search(r"started estimator_node \(pid (\d+)\)", run.output).group(1))
         os.kill(pid, signal.SIGKILL)
         assert run.wait(120) == 1, run.output[-4000:]
@@ -190,6 +289,65 @@ def test_killing_one_node_stops_the_rest_and_fails(tmp_path):
             assert f"'{node}': 0" in codes, codes     # the others stopped in order, cleanly
     # the bag of the failed run is still complete and readable
     assert _counts(_bag_dir(run.output))["/joint_states"] >= 1
+
+
+def _efforts(bag):
+    """(stamp, applied torque) of every joint_states sample in the bag."""
+    from rosbags.typesys import Stores, get_typestore
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    with Reader(bag) as reader:
+        conns = [c for c in reader.connections if c.topic.endswith("joint_states")]
+        rows = [(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, m.effort[0])
+                for m in (ts.deserialize_cdr(raw, c.msgtype)
+                          for c, _t, raw in reader.messages(connections=conns))]
+    return rows
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(300)
+def test_restart_policy_restarts_a_killed_controller_and_the_bag_shows_the_gap(tmp_path):
+    """Real time (the plant's watchdog acts only there), LQ controller (it keeps up with 1 kHz
+    on this machine; see test_faults_processes.py). The controller is SIGKILLed ~1 s into a
+    10 s run; the bring-up starts it again, the run completes (exit 0), and the bag holds the
+    whole run: torque applied, then exactly zero while no controller ran (the watchdog), then
+    applied again. 10 s leaves room for a restart (measured 2.0 s) on a loaded machine."""
+    scenario = tmp_path / "restart.yaml"
+    scenario.write_text(SCENARIO % "10.0")
+    with NodeProcess(["flexlink-bringup", "--controller", "lq", "--scenario", str(scenario),
+                      "--record", str(tmp_path / "runs"), "--no-report", "--timeout", "240",
+                      "--restart-policy", "restart", "--max-restarts", "1"]) as run:
+        assert run.wait_for_output("commands arriving", 120), run.output[-4000:]
+        time.sleep(1.0)
+        pid = int(re.search(r"started lq_node \(pid (\d+)\)", run.output).group(1))
+        kill_time = time.time()       # the real-time sim stamps samples with the system clock
+        os.kill(pid, signal.SIGKILL)
+        assert run.wait(120) == 0, run.output[-4000:]
+    assert "lq_node exited with code -9; restarted it" in run.output
+    assert "stopped (finished)" in run.output
+    assert "restarted: lq_node 1x (exit codes [-9])" in run.output
+    codes = re.search(r"exit codes (\{.*?\})", run.output).group(1)
+    assert "failed" not in run.output.split("stopped (finished)")[1].splitlines()[0], codes
+    samples = np.asarray(_efforts(_bag_dir(run.output)))
+    stamps, applied = samples[:, 0], samples[:, 1]
+    after = stamps >= kill_time
+    # Before the kill the controller's torque is applied (the hold at 3 deg needs ~0.45 N m).
+    assert np.any(applied[~after] != 0.0)
+    # After it: a stretch of exactly zero torque (no controller: the watchdog) ...
+    zero = after & (applied == 0.0)
+    assert zero.any(), "no watchdog gap in the bag"
+    gap_start = stamps[np.flatnonzero(zero)[0]]
+    resumed = after & (stamps > gap_start) & (applied != 0.0)
+    assert resumed.any(), "the restarted controller's torque never reached the plant"
+    gap_end = stamps[np.flatnonzero(resumed)[0]]
+    # ... as long as the restart took: more than 0.5 s (a node process cannot start faster:
+    # rclpy and the model take ~1 s), and no torque in it at all ...
+    assert gap_end - gap_start > 0.5, (gap_start - kill_time, gap_end - gap_start)
+    assert np.all(applied[(stamps >= gap_start) & (stamps < gap_end)] == 0.0)
+    # ... and the samples kept coming through it (the plant ran on, recorded without a hole
+    # longer than 0.5 s: the sim's ticks are late by at most 0.24 s, docs/performance.md).
+    assert np.max(np.diff(stamps)) < 0.5
+    print(f"watchdog gap in the bag: from {gap_start - kill_time:.3f} s after the kill, "
+          f"{gap_end - gap_start:.2f} s long; {int(resumed.sum())} samples with torque after it")
 
 
 @pytest.mark.ros

@@ -5,15 +5,25 @@ conftest.py).
   SIGKILL the controller -> the sim applies zero torque within its watchdog time (measured on
   the sim's own sample stamps in ``joint_states``); restart the controller -> it resumes
   without a torque jump beyond its rate limit; SIGKILL the estimator -> zero torque again.
+- Restart the estimator while sim and controller (lq_node, 500 Hz) run -> it resynchronises
+  (within 3 encoder counts from 1 s of sample time on) and the controller resumes within the
+  rate limit. A subscriber that joins while a publisher runs may be handed up to the
+  publisher's 1000-sample transient-local history although it subscribes VOLATILE (seen in 3 of
+  4 estimator starts next to a running sim: the first sample was 1.2-2.4 s old); the estimator
+  now skips such samples at start (``EstimatorNode.START_MAX_AGE_S``).
 - The recorder killed with SIGTERM / SIGINT (bag complete) and with SIGKILL (what is left on
   disk, exactly: sqlite3 rows up to the last commit; mcap: see the test).
-- A torque_command storm at 10x the loop rate: the sim keeps its loop, counts every command,
-  and its queues are bounded by the QoS depth.
-Timeouts bound how long a failing test hangs; the only time measured is the watchdog reaction,
-on the plant's own stamps, with a generous margin for a loaded machine.
+- A diverging simulation (10 N m held): the sim's last diagnostics status, ERROR, is in the bag.
+- A torque_command storm at 10x the loop rate, into the sim and into the hardware bridge (UDP
+  emulator): the loop keeps running, only valid commands are applied, everything is counted,
+  and the queues are bounded by the QoS depth.
+Timeouts bound how long a failing test hangs; what is timed (the watchdog reaction, the
+backlog after a storm) is measured on the plant's own stamps or the device's log, with margins
+for a loaded machine stated where they are used.
 """
 from __future__ import annotations
 
+import math
 import signal
 import sqlite3
 import time
@@ -47,14 +57,20 @@ def _stamp(msg) -> float:
 class _Efforts:
     """(sample stamp, applied torque) of every joint_states sample the probe receives."""
 
-    def __init__(self, probe):
+    def __init__(self, probe, positions: bool = False):
         from sensor_msgs.msg import JointState
 
         from flexlink_ros import qos, topics
         self.samples: list[tuple[float, float]] = []
-        probe.node.create_subscription(
-            JointState, topics.JOINT_STATES,
-            lambda m: self.samples.append((_stamp(m), m.effort[0])), qos.SAMPLES)
+        self.positions: dict[float, float] = {}     # stamp (rounded to 1 ns) -> encoder angle
+
+        def on_sample(msg):
+            stamp = _stamp(msg)
+            self.samples.append((stamp, msg.effort[0]))
+            if positions:
+                self.positions[round(stamp, 9)] = msg.position[0]
+        # One subscription per topic, and little work in it: the probe must keep up with 1 kHz.
+        probe.node.create_subscription(JointState, topics.JOINT_STATES, on_sample, qos.SAMPLES)
 
     def since(self, index: int) -> np.ndarray:
         return np.asarray(self.samples[index:]).reshape(-1, 2)
@@ -79,6 +95,31 @@ def _zero_reaction(efforts: _Efforts, kill_time: float) -> float:
     start = 0 if nonzero.size == 0 else nonzero[-1] + 1
     assert start < s.shape[0], "torque never went to zero"
     return float(s[start, 0] - kill_time)
+
+
+def _throttled(predicate, period_s: float = 0.05):
+    """``predicate`` evaluated at most every ``period_s``: spin_until calls it after every
+    callback, and an O(n) check there makes the probe fall behind a 1 kHz loop."""
+    state = {"next": 0.0, "value": False}
+
+    def check():
+        now = time.monotonic()
+        if now >= state["next"]:
+            state["next"], state["value"] = now + period_s, bool(predicate())
+        return state["value"]
+    return check
+
+
+def _rate_steps(efforts: _Efforts, index: int, period_s: float = 1e-3):
+    """Changes of the applied torque between consecutive samples from ``index`` on, except drops
+    to exactly zero (the watchdog removes torque at once, by design). Only pairs less than 1.5
+    periods apart are judged: the probe may miss a sample on a loaded machine, and two steps
+    seen as one would look like a jump (the sim's ticks are on a 1 ms grid, so a missed sample
+    shows as a 2 ms gap)."""
+    s = efforts.since(index)
+    consecutive = np.diff(s[:, 0]) < 1.5 * period_s
+    to_nonzero = s[1:, 1] != 0.0
+    return np.abs(np.diff(s[:, 1]))[consecutive & to_nonzero]
 
 
 @pytest.mark.timeout(300)
@@ -136,24 +177,26 @@ def test_restarted_controller_resumes_without_a_torque_jump():
             efforts = _Efforts(probe)
             reference = probe.node.create_publisher(Float64, topics.REFERENCE, qos.REFERENCE)
             reference.publish(Float64(data=Q_REF))
-            assert probe.spin_until(lambda: _commanded_for(efforts, 1.0), START_TIMEOUT_S), \
-                controller.output[-2000:]
+            assert probe.spin_until(_throttled(lambda: _commanded_for(efforts, 1.0)),
+                                    START_TIMEOUT_S), controller.output[-2000:]
             controller.proc.send_signal(signal.SIGKILL)
             assert probe.spin_until(lambda: efforts.samples[-1][1] == 0.0, START_TIMEOUT_S)
             # Restart it while the rest runs: it must resume with no jump beyond the rate limit.
             restart_index = len(efforts.samples)
             controller = NodeProcess(["mpc_node"])
             procs.append(controller)
-            assert probe.spin_until(lambda: _commanded_for(efforts, 1.0), START_TIMEOUT_S), \
-                controller.output[-2000:]
+            assert probe.spin_until(_throttled(lambda: _commanded_for(efforts, 1.0)),
+                                    START_TIMEOUT_S), controller.output[-2000:]
             resumed = efforts.since(restart_index)[:, 1]
             # A drop to exactly zero is the plant's watchdog (a late command on a loaded
             # machine), which is deliberately not rate limited; every other change of the
-            # applied torque must stay within the rate limit.
-            changes = np.diff(resumed)
-            jumps = np.abs(changes[resumed[1:] != 0.0])
-            print(f"largest torque step after the restart: {jumps.max():.3f} N m; "
-                  f"watchdog drops to zero: {int(np.sum((resumed[1:] == 0.0) & (resumed[:-1] != 0.0)))}")
+            # applied torque between consecutive samples must stay within the rate limit
+            # (_rate_steps: pairs the probe saw back to back; the probe may miss samples).
+            jumps = _rate_steps(efforts, restart_index)
+            print(f"largest torque step after the restart: {jumps.max():.3f} N m over "
+                  f"{jumps.size} consecutive samples; watchdog drops to zero: "
+                  f"{int(np.sum((resumed[1:] == 0.0) & (resumed[:-1] != 0.0)))}")
+            assert jumps.size > 500, jumps.size
             assert jumps.max() <= RATE_LIMIT_NM + 1e-9, (
                 f"torque jump {jumps.max():.3f} N m after the restart (rate limit "
                 f"{RATE_LIMIT_NM} N m/sample)")
@@ -165,6 +208,152 @@ def test_restarted_controller_resumes_without_a_torque_jump():
                 proc.stop()
 
 
+# A restarted estimator starts from the measured angle, the reported hub velocity and the applied
+# torque of its first sample (flexlink_control.kalman.start_state), so it resynchronises while the
+# plant runs on. Tolerance from the physics: with zero torque (the watchdog, while no estimator
+# runs) the link swings about the hanging position (0.3-0.4 rad/s measured at the restart).
+# Recorded 1 kHz runs of this set-up, replayed through KalmanObserver (the node's estimates were
+# bit-identical to the replay), were within 8-10 counts of the encoder during the first 0.2 s,
+# 3.3 counts at 0.5 s and 0.9 counts from 1 s on with a prior at rest; with the velocity prior,
+# at 500 Hz here: at most 2.2 counts in the first second and 0.72 after (4 runs). The encoder
+# truncates, so the measurement is itself up to one count below the angle. Hence: within
+# CONVERGED_COUNTS from CONVERGENCE_S of sample time after the first estimate the probe got.
+COUNT_RAD = 2 * np.pi / 16000
+CONVERGENCE_S = 1.0
+CONVERGED_COUNTS = 3.0
+
+
+class _Estimates:
+    """(stamp, q_hat, applied_torque) of every estimated_state the probe receives, and every
+    torque_command in arrival order. Transient-local, as the recorder: a new estimator's first
+    estimates are received even if discovery completes after they went out."""
+
+    def __init__(self, probe):
+        from std_msgs.msg import Float64, Float64MultiArray
+
+        from flexlink_ros import qos, state_msg, topics
+        self.estimates: list[tuple[float, float, float]] = []
+        self.commands: list[float] = []
+        index = {}
+
+        def on_estimate(msg):
+            if not index:                           # the layout is fixed: decode it once
+                names = state_msg.decode_state(msg).names
+                index.update(q=1 + names.index("q"),
+                             applied=1 + names.index(state_msg.APPLIED_TORQUE))
+            d = msg.data
+            self.estimates.append((d[0], d[index["q"]], d[index["applied"]]))
+
+        probe.node.create_subscription(Float64MultiArray, topics.ESTIMATED_STATE, on_estimate,
+                                       qos.publisher_profile(qos.ESTIMATE))
+        probe.node.create_subscription(Float64, topics.TORQUE_COMMAND,
+                                       lambda m: self.commands.append(m.data), qos.COMMAND)
+
+    def rows(self, start: int, efforts: _Efforts) -> np.ndarray:
+        """(stamp, q_hat, encoder angle of that sample, applied torque) of the estimates received
+        from index ``start`` on whose sample the probe also received."""
+        rows = [(s, q, efforts.positions[round(s, 9)], a) for s, q, a in self.estimates[start:]
+                if round(s, 9) in efforts.positions]
+        return np.asarray(rows).reshape(-1, 4)
+
+
+# The controller is lq_node and the loop runs at 500 Hz: measured on this 2-core machine under
+# the load of other users (load average 3.5), neither mpc_node nor lq_node kept up with 1 kHz in
+# real time (700-900 and 500-1000 steps/s against 1000 samples/s): their queue of estimates grew
+# towards its 1000-deep history, the loop's delay with it, and the delayed loop oscillated, once
+# until the link spun round (47 rad), before or after the restart alike (docs/reliability.md).
+# At 500 Hz the three nodes need half the CPU. The estimator and LQ are designed for whatever
+# control_period they are given (discretised model, Riccati gains).
+PERIOD_S = 2e-3
+
+
+@pytest.mark.timeout(300)
+def test_restarted_estimator_resynchronises_and_the_controller_resumes_smoothly():
+    from std_msgs.msg import Float64
+
+    from flexlink_ros import qos, topics
+
+    period = ["-p", f"control_period:={PERIOD_S}"]
+    sim = NodeProcess(["sim_node", "--ros-args", *period, "-p", f"watchdog_timeout:={WATCHDOG_S}",
+                       "-p", f"torque_rate_limit:={RATE_LIMIT_NM / PERIOD_S}"])
+    estimator_cmd = ["estimator_node", "--ros-args", *period, "-p", "strain_zero:=angle",
+                     "-p", "strain_zero_angle:=0.0"]      # as flexlink-bringup starts it
+    procs = [sim, NodeProcess(estimator_cmd), NodeProcess(["lq_node", "--ros-args", *period])]
+    controller = procs[2]
+    try:
+        with RosProbe("estimator_restart_probe") as probe:
+            efforts = _Efforts(probe, positions=True)
+            seen = _Estimates(probe)
+            reference = probe.node.create_publisher(Float64, topics.REFERENCE, qos.REFERENCE)
+            reference.publish(Float64(data=Q_REF))
+            assert probe.spin_until(_throttled(lambda: _commanded_for(efforts, 1.0)),
+                                    START_TIMEOUT_S), controller.output[-2000:]
+            procs[1].proc.send_signal(signal.SIGKILL)
+            assert probe.spin_until(lambda: efforts.samples[-1][1] == 0.0, START_TIMEOUT_S)
+            # Let the stale backlog drain (see STALE_BACKLOG_S): from now on, no command at all.
+            probe.spin_for(0.5)
+            assert efforts.samples[-1][1] == 0.0
+            last_command, gap_commands = seen.commands[-1], len(seen.commands)
+            restart_index, first_new = len(efforts.samples), len(seen.estimates)
+            estimator = NodeProcess(estimator_cmd)
+            procs.append(estimator)
+
+            def long_enough():
+                # the new estimator covered CONVERGENCE_S + 1 s of samples and the controller
+                # answers again (watchdog drops on a loaded machine do not matter here)
+                new = seen.estimates[first_new:]
+                return (len(new) > 1 and new[-1][0] - new[0][0] >= CONVERGENCE_S + 1.0
+                        and len(seen.commands) > gap_commands + 100)
+            assert probe.spin_until(_throttled(long_enough), START_TIMEOUT_S), (
+                len(seen.estimates) - first_new, len(seen.commands) - gap_commands,
+                estimator.output[-2000:], controller.output[-2000:])
+
+            rows = seen.rows(first_new, efforts)
+            assert rows.shape[0] > 300, rows.shape
+            # (That the first estimate sits at its sample's angle with its velocity and torque,
+            # and that old samples are skipped, is checked deterministically in test_nodes.py;
+            # here the probe may miss the first estimates if it discovers the new publisher
+            # only after more than the 1000 its history keeps went out.)
+            first = rows[0]
+            error_counts = np.abs(rows[:, 1] - rows[:, 2]) / COUNT_RAD
+            settled = rows[:, 0] >= first[0] + CONVERGENCE_S
+            q_max = np.abs(rows[:, 2]).max()
+            print(f"restarted estimator: |q_hat - encoder| max {error_counts[~settled].max():.2f} "
+                  f"counts in the first {CONVERGENCE_S:g} s, {error_counts[settled].max():.2f} "
+                  f"counts after ({int(settled.sum())} estimates); |q| up to {q_max:.3f} rad; "
+                  f"{'it skipped old samples at start' if 'skipped' in estimator.output else 'no old samples at start'}")
+            # The tolerance assumes the link stayed in the rig's range (+-25 deg), which the
+            # observer is built for; after the gap the controller kicks it (measured up to
+            # 0.35 rad), an overloaded loop may throw it further: then nothing can be judged.
+            assert q_max < math.radians(25.0), (
+                f"the real-time loop did not keep the link in the rig's range (|q| up to "
+                f"{q_max:.2f} rad): the machine is too loaded to judge the resynchronisation")
+            assert settled.sum() > 200, settled.sum()
+            assert error_counts[settled].max() <= CONVERGED_COUNTS
+
+            # The controller kept running. Its first command after the gap builds on its own
+            # last command (it resyncs to the applied torque only after OVERRIDE_PERSISTENCE
+            # samples that do not match its commands) or on the applied torque (zero, the
+            # watchdog): within one rate step of one of them ...
+            resumed = seen.commands[gap_commands:]
+            assert resumed, "no command after the restart"
+            assert min(abs(resumed[0]), abs(resumed[0] - last_command)) <= RATE_LIMIT_NM + 1e-9, \
+                (last_command, resumed[:5])
+            # ... and the torque the plant applied never jumps beyond the rate limit.
+            steps = _rate_steps(efforts, restart_index, PERIOD_S)
+            print(f"largest applied torque step after the estimator restart: {steps.max():.3f} "
+                  f"N m over {steps.size} consecutive samples; first commands "
+                  f"{np.round(resumed[:3], 3)} (last before the gap {last_command:.3f})")
+            assert steps.size > 200
+            assert steps.max() <= RATE_LIMIT_NM + 1e-9
+            assert controller.proc.poll() is None and sim.proc.poll() is None
+    finally:
+        for proc in procs:
+            if proc.proc.poll() is None:
+                proc.stop()
+    assert sim.proc.returncode == 0, sim.output
+
+
 # ----------------------------------------------------------------------------- recorder
 N = 200
 
@@ -173,7 +362,7 @@ def _publish_strain(probe, n):
     from std_msgs.msg import Float64
 
     from flexlink_ros import qos, topics
-    pub = probe.node.create_publisher(Float64, topics.STRAIN, qos.SAMPLES)
+    pub = probe.node.create_publisher(Float64, topics.STRAIN, qos.publisher_profile(qos.SAMPLES))
     assert probe.wait_for_subscribers(pub)
     for i in range(n):
         pub.publish(Float64(data=float(i)))
@@ -258,6 +447,81 @@ def test_recorder_sigkill_what_is_recoverable(tmp_path, storage):
         assert recovered.count("/strain") == 0, "update docs/reliability.md: mcap kept data"
 
 
+# ----------------------------------------------------------------------------- divergence
+def _bag_statuses(bag, node: str):
+    """(level, message) of every DiagnosticStatus of ``node`` in the bag, in order."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    out = []
+    with Reader(bag) as reader:
+        conns = [c for c in reader.connections if c.topic == "/diagnostics"]
+        for c, _t, raw in reader.messages(connections=conns):
+            for status in ts.deserialize_cdr(raw, c.msgtype).status:
+                if status.name.endswith(node):
+                    out.append((int(status.level), status.message))
+    return out
+
+
+@pytest.mark.timeout(300)
+def test_diverging_simulation_reports_error_on_diagnostics_into_the_bag(tmp_path):
+    """A real input makes the real simulator diverge: 10 N m (the actuator's limit) held, which
+    swings the link round until the elastic displacement passes the rig's 0.5 m plausibility
+    limit (test_faults_numerics.py: ~2.3 s of simulated time). The node must stop (exit 1) and
+    its last diagnostics status, at ERROR level, must say so and reach the recorder's bag. (Here
+    the integrator goes non-finite at t = 2.325 s before the displacement check trips; both are
+    SimulationDiverged.)"""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rosbags.rosbag2 import Reader
+    from std_msgs.msg import Float64
+
+    from flexlink_ros import qos, topics
+    from flexlink_ros.diagnostics import ERROR
+
+    bag = tmp_path / "bag"
+    rec = NodeProcess(["recorder_node", str(bag)])
+    # Watchdog 1 s: the test need not publish at the loop rate to hold the torque.
+    sim = NodeProcess(["sim_node", "--ros-args", "-p", "watchdog_timeout:=1.0"])
+    try:
+        assert rec.wait_for_output("recording", START_TIMEOUT_S), rec.output
+        with RosProbe("divergence_probe") as probe:
+            efforts = _Efforts(probe)
+            live = []
+
+            def on_diag(msg):
+                live.extend((int.from_bytes(st.level, "little") if isinstance(st.level, bytes)
+                             else int(st.level), st.message)
+                            for st in msg.status if st.name.endswith("sim_node"))
+            probe.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag,
+                                           qos.DIAGNOSTICS)
+            command = probe.node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
+            assert probe.spin_until(lambda: efforts.samples, START_TIMEOUT_S), sim.output
+            # Hold 10 N m until the simulator stops by itself (bounded: 60 s of wall time).
+            deadline = time.monotonic() + 60.0
+            while sim.proc.poll() is None and time.monotonic() < deadline:
+                command.publish(Float64(data=10.0))
+                probe.spin_for(0.005)
+            assert sim.wait(10.0) == 1, sim.output[-3000:]
+            probe.spin_for(0.5)
+            assert live and live[-1][0] == ERROR and "diverged" in live[-1][1], live[-3:]
+        rec.send_signal(signal.SIGINT)
+        assert rec.wait() == 0, rec.output
+    finally:
+        for proc in (sim, rec):
+            if proc.proc.poll() is None:
+                proc.stop()
+    assert "simulation diverged, stopping" in sim.output
+    assert "at t = 2." in live[-1][1]       # it says when (10 N m diverges after ~2.3 s)
+    statuses = _bag_statuses(bag, "sim_node")
+    # The bag has the simulator's running statuses and, last, the ERROR that it diverged.
+    assert len(statuses) >= 2 and statuses[-1][0] == ERROR, statuses[-3:]
+    assert "simulation diverged" in statuses[-1][1] and "torque zero" in statuses[-1][1]
+    assert all(level != ERROR for level, _ in statuses[:-1])
+    with Reader(bag) as reader:                            # and the bag is complete
+        assert {c.topic: c.msgcount for c in reader.connections}["/joint_states"] > 1000
+    print(f"final sim status in the bag: {statuses[-1][1]}")
+
+
 # ----------------------------------------------------------------------------- storm
 @pytest.mark.timeout(300)
 def test_command_storm_is_counted_and_the_loop_keeps_running():
@@ -308,3 +572,91 @@ def test_command_storm_is_counted_and_the_loop_keeps_running():
         assert sim.proc.poll() is None, sim.output
         print(f"storm: {sent} commands sent in {time.monotonic() - t0:.2f} s, {counted} taken "
               "by the sim")
+
+
+# A storm through the hardware bridge and the UDP emulator (test_hw_bridge.py's set-up): 10
+# commands per millisecond for 1 s, 6 valid (0.2 N m) and 4 the bridge must refuse (NaN, +Inf,
+# and 150 / -1e6 N m, beyond command_reject_limit 100), interleaved so the latest accepted
+# command is always 0.2 N m. What reaches the device is read from the emulator's own log.
+STORM_PATTERN = (0.2, math.nan, 0.2, 150.0, 0.2, math.inf, 0.2, -1e6, 0.2, 0.2)
+
+
+@pytest.mark.timeout(300)
+def test_hw_bridge_command_storm_keeps_its_loop_and_applies_only_valid_commands(tmp_path):
+    from test_hw_support import (STARTUP_TIMEOUT_S as HW_START_S, BridgeTestNode, commands,
+                                 start_bridge, start_emulator, stop, wait_for)
+
+    log = tmp_path / "emulator.jsonl"
+    emu, port = start_emulator(log)
+    # The bridge's defaults (command_reject_limit 100 N m, torque_limit 10 N m, rate 1 N m per
+    # ms) but the watchdog: WATCHDOG_S, as for the sim above, so the bounds are the same.
+    bridge = start_bridge(port, tmp_path / "bridge.out", watchdog_timeout=WATCHDOG_S)
+    node = BridgeTestNode("hw_storm_probe")
+    try:
+        wait_for(lambda: node.joint_states, HW_START_S, "joint_states from the bridge")
+        wait_for(lambda: node.pub.get_subscription_count() > 0, HW_START_S, "the bridge")
+        wait_for(lambda: node.diag, HW_START_S, "bridge diagnostics")
+        published_before = node.diag_value("samples_published")
+        sent = {"valid": 0, "nonfinite": 0, "out_of_range": 0}
+        t0 = time.monotonic()
+        for k in range(10_000):
+            value = STORM_PATTERN[k % len(STORM_PATTERN)]
+            node.publish(value)
+            sent["valid" if value == 0.2 else "nonfinite" if not math.isfinite(value)
+                 else "out_of_range"] += 1
+            ahead = t0 + (k + 1) / 10_000 - time.monotonic()
+            if ahead > 5e-4:                      # paced at 10 kHz, in bursts of ~0.5 ms
+                time.sleep(ahead)
+        t_last = time.monotonic()
+        # Long enough for the backlog, the watchdog, one more diagnostics period and 0.5 s of
+        # quiet loop after that (the bound asserted below, plus 0.5 s).
+        time.sleep(WATCHDOG_S + STALE_BACKLOG_S + REACTION_MARGIN_S + 0.5)
+        assert bridge.poll() is None, (tmp_path / "bridge.out").read_text()[-3000:]
+        storm_s = t_last - t0
+        got = [c for c in commands(log) if t0 <= c["t"] <= t_last]
+        before = [c for c in commands(log) if t0 - 0.5 <= c["t"] < t0]
+        after = [c for c in commands(log) if c["t"] > t_last]
+        counted = {"valid": node.diag_value("safety.commands_accepted"),
+                   "nonfinite": node.diag_value("safety.rejected_nonfinite"),
+                   "out_of_range": node.diag_value("safety.rejected_out_of_range")}
+        published = node.diag_value("samples_published") - published_before
+    finally:
+        node.close()
+        stop(bridge)
+        stop(emu)
+    torques = [c["torque"] for c in got if c["enabled"]]
+    first_zero = next((c["t"] for c in after if c["torque"] == 0.0), None)
+    print(f"bridge storm: {sum(sent.values())} commands in {storm_s:.2f} s; the bridge counted "
+          f"{counted}; the device got {len(got)} writes in the storm "
+          f"({len(got) / storm_s:.0f}/s; {len(before)} in the 0.5 s before it); "
+          f"{published:.0f} samples published in the window; "
+          f"zero torque {1e3 * (first_zero - t_last):.0f} ms after the last command")
+    # Only in-range commands reached the device: every write finite and within [0, 0.2] N m
+    # (0 before the drive is enabled / ramps; float32 on the wire: 1e-6), and 0.2 was applied.
+    assert torques and all(math.isfinite(t) and -1e-6 <= t <= 0.2 + 1e-6 for t in torques)
+    assert max(torques) == pytest.approx(0.2, abs=1e-6)
+    # The device was not flooded: the bridge writes once per sample and at most once more per
+    # sample when a command arrives, so at most 2 writes per 1 ms period whatever the command
+    # rate (10 per period here). The loop kept running through the storm: at least a quarter
+    # of its 1 kHz writes (measured 736-1419 writes/s; the executor thread taking the storm
+    # competes with the loop thread for the interpreter on 2 loaded cores; a stalled loop
+    # writes nothing) ...
+    assert 0.25 * storm_s * 1000 <= len(got) <= 2 * storm_s * 1000 + 10, len(got)
+    # ... and its pace came back once the storm was over: in the 0.5 s after the torque went
+    # to zero at least half the writes of the 0.5 s before the storm (the same loop, same
+    # machine; half allows for the load changing between the two windows).
+    quiet = [c for c in after if first_zero is not None and first_zero < c["t"] <= first_zero + 0.5]
+    assert len(before) > 50 and len(quiet) >= 0.5 * len(before), (len(before), len(quiet))
+    # Every kind of command was counted, none more often than it was sent (the DDS KEEP_LAST
+    # 1000 history may drop the oldest under a storm: bounded memory, newest kept).
+    for kind, n in sent.items():
+        assert 0 < counted[kind] <= n, (kind, counted[kind], n)
+    # The backlog is bounded: the torque is zero within the watchdog plus the time to drain the
+    # queues (at most the subscriber's and the publisher's 1000-deep histories). Measured: the
+    # bridge took the commands at 0.36-1.3 ms each during and after the storm, and zero torque
+    # came 0.39-2.04 s after the last command with a 50 ms watchdog, 0.72-0.74 s with 200 ms:
+    # bounded by the queue depth times that cost, not by the watchdog alone
+    # (docs/reliability.md); the bound is the one used for the sim's backlog above.
+    assert first_zero is not None
+    assert first_zero - t_last <= WATCHDOG_S + STALE_BACKLOG_S + REACTION_MARGIN_S
+

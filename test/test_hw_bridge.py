@@ -247,3 +247,55 @@ def test_no_device_at_all_is_an_error_not_a_crash_loop(tmp_path):
     finally:
         node.close()
         assert stop(bridge) == 0
+
+
+
+def test_bridge_streams_and_enables_the_drive_only_once_the_loop_is_connected(tmp_path):
+    """The bridge measures the strain bias, then publishes nothing and keeps the drive disabled
+    (zero torque, not enabled, at the device) until joint_states has a subscriber and
+    torque_command a publisher; then it runs. In its own namespace, so the module's running
+    rig (whose test node publishes torque_command) is not part of this loop."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+
+    from flexlink_ros import qos, topics
+
+    log = tmp_path / "emulator.jsonl"
+    emu, port = start_emulator(log)
+    out = tmp_path / "bridge.out"
+    bridge = subprocess.Popen([str(BIN / "hw_bridge_node"), "--ros-args", "-r", "__ns:=/gate",
+                               "-p", f"udp.device_port:={port}"],
+                              stdout=open(out, "w"), stderr=subprocess.STDOUT)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("gate_listener", namespace="/gate", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    samples = []
+    node.create_subscription(JointState, topics.JOINT_STATES, samples.append, qos.SAMPLES)
+
+    def spin(seconds):
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.02)
+
+    try:
+        wait_for(lambda: "torque_command publisher (0/1)" in out.read_text(), STARTUP_TIMEOUT_S,
+                 "the bridge waiting for a command publisher")
+        spin(1.0)                                 # > start_delay: it would have started by now
+        assert samples == [], "the bridge published before the loop was connected"
+        sent = commands(log)
+        assert sent and all(c["torque"] == 0.0 and not c["enabled"] for c in sent), sent[-3:]
+        node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
+        deadline = time.monotonic() + STARTUP_TIMEOUT_S
+        while not samples and time.monotonic() < deadline:
+            spin(0.1)
+        assert samples, out.read_text()
+        assert "publishing the first sample" in out.read_text()
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+        stop(bridge)
+        stop(emu)

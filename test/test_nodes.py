@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import textwrap
+import time
 
 import numpy as np
 import pytest
@@ -109,6 +110,7 @@ def test_bad_parameters_at_run_time_are_refused_and_the_node_keeps_running():
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
     from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
 
     from flexlink_ros import qos, topics
 
@@ -116,6 +118,8 @@ def test_bad_parameters_at_run_time_are_refused_and_the_node_keeps_running():
         samples = []
         probe.node.create_subscription(JointState, topics.JOINT_STATES, samples.append,
                                        qos.SAMPLES)
+        # The plant streams only once its loop is connected (a command publisher too).
+        probe.node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
         assert probe.spin_until(lambda: len(samples) > 10, START_TIMEOUT_S), sim.output
         client = AsyncParameterClient(probe.node, "sim_node")
         assert client.wait_for_services(timeout_sec=START_TIMEOUT_S)
@@ -284,6 +288,59 @@ def test_estimator_rejects_malformed_samples_and_answers_duplicates_without_upda
                                 and _count(diag, "duplicate_samples") == 1, START_TIMEOUT_S), diag
         assert len(estimates) == 2
         assert est.proc.poll() is None, est.output
+        # Nothing was corrupted by the refused samples: the next, newer one is an update again.
+        samples.publish(_joint_state(0.011, position=(0.1,)))
+        assert probe.spin_until(lambda: len(estimates) == 3, START_TIMEOUT_S)
+        assert state_msg.decode_state(estimates[2]).stamp == pytest.approx(0.011, abs=1e-9)
+        assert _count(diag, "rejected") == 4 and est.proc.poll() is None
+
+
+def test_estimator_starts_from_the_reported_velocity_and_keeps_the_plants_strain_zero():
+    """An estimator (re)started while the plant runs: a first sample older than 0.2 s on its
+    clock (a publisher's history) is skipped; the first current sample's angle and velocity are
+    the prior (start_state), and with strain_zero:=angle (as flexlink-bringup starts it) the
+    estimated strain is referred to the plant's start-up configuration, not to that sample.
+
+    Expected values from the model: at rest the first update only corrects a prior that is
+    already at the measured angle, so the estimated strain is the equilibrium strain at 0.05 rad
+    minus the one at the plant's start (0 rad), 2.7e-6, exact but for round-off (the linear
+    strain row is exact in the deflection; offline the difference was 6e-21)."""
+    from std_msgs.msg import Float64, Float64MultiArray
+    from sensor_msgs.msg import JointState
+
+    from flexlink_model import FlexibleLinkModel, LinkParameters
+    from flexlink_ros import qos, state_msg, topics
+
+    model = FlexibleLinkModel(LinkParameters())
+    q, velocity = 0.05, 0.3                          # mid-swing, as after a restart
+    hold = model.equilibrium(q).torque
+    expected = model.strain(model.equilibrium(q).x) - model.strain(model.equilibrium(0.0).x)
+    with NodeProcess(["estimator_node", "--ros-args", "-p", "strain_zero:=angle",
+                      "-p", "strain_zero_angle:=0.0"]) as est, \
+            RosProbe("estimator_zero_probe") as probe:
+        estimates, strains = [], []
+        probe.node.create_subscription(Float64MultiArray, topics.ESTIMATED_STATE,
+                                       estimates.append, qos.ESTIMATE)
+        probe.node.create_subscription(Float64, topics.ESTIMATED_STRAIN,
+                                       lambda m: strains.append(m.data), qos.ESTIMATE)
+        samples = probe.node.create_publisher(JointState, topics.JOINT_STATES, qos.SAMPLES)
+        assert probe.wait_for_subscribers(samples, timeout=START_TIMEOUT_S), est.output
+        assert est.wait_for_output("ready", START_TIMEOUT_S), est.output
+        probe.spin_for(0.5)                          # let discovery finish on the node's side
+        # A sample 1 s old on the node's (wall) clock is history, not the present: skipped.
+        now = time.time()
+        samples.publish(_joint_state(now - 1.0, position=(-0.2,), effort=(0.0,)))
+        samples.publish(_joint_state(now, position=(q,), velocity=(velocity,), effort=(hold,)))
+        assert probe.spin_until(lambda: estimates and strains, START_TIMEOUT_S), est.output
+        assert len(estimates) == 1
+        assert est.wait_for_output("skipped 1 sample(s) older than 0.2 s", 10.0), est.output
+        first = state_msg.decode_state(estimates[0])
+        names = list(first.names)
+        assert first.values[names.index("q")] == pytest.approx(q, abs=1e-12)
+        # The velocity is the prior; the correction by an angle that matches it is zero.
+        assert first.values[names.index("dq")] == pytest.approx(velocity, abs=1e-12)
+        assert first.values[names.index(state_msg.APPLIED_TORQUE)] == hold
+        assert strains[0] == pytest.approx(expected, abs=1e-12) and expected > 2e-6
 
 
 @pytest.mark.parametrize("controller", ["mpc_node", "lq_node"])
@@ -345,3 +402,79 @@ def test_controller_rejects_bad_estimates_and_answers_each_sample_once(controlle
         probe.spin_for(0.3)
         assert len(commands) == 1, f"one command per sample stamp, got {commands}"
         assert ctrl.proc.poll() is None, ctrl.output
+
+
+@pytest.mark.parametrize("controller", ["mpc_node", "lq_node"])
+def test_controller_observes_but_does_not_answer_a_stale_estimate(controller):
+    """An estimate that arrives more than ``stale_after_periods`` (3) periods after its sample
+    gets no command, counted as ``stale_estimates``: before the first command it is ignored (a
+    restarted controller may be handed the estimator's history), afterwards it is observed; the
+    next fresh one is answered. Stamps are on the wall clock, as a real-time plant stamps its
+    samples; stale ones are 0.5 s old (500 periods), fresh ones a few ms at most (loopback
+    latency, well under the 3 ms limit, see docs/performance.md)."""
+    import time
+
+    from std_msgs.msg import Float64, Float64MultiArray
+
+    from flexlink_model import FlexibleLinkModel, LinkParameters
+    from flexlink_ros import qos, state_msg, topics
+
+    model = FlexibleLinkModel(LinkParameters())
+    names = state_msg.state_names(model.n_elastic, ("torque_offset",))
+    x_rest = np.append(model.equilibrium(0.05).x, 0.0)
+
+    with NodeProcess([controller]) as ctrl, RosProbe(f"{controller}_stale_probe") as probe:
+        commands = []
+        probe.node.create_subscription(Float64, topics.TORQUE_COMMAND,
+                                       lambda m: commands.append(m.data), qos.COMMAND)
+        diag = _diagnostics_listener(probe, controller)
+        estimate = probe.node.create_publisher(Float64MultiArray, topics.ESTIMATED_STATE,
+                                               qos.ESTIMATE)
+        reference = probe.node.create_publisher(Float64, topics.REFERENCE, qos.REFERENCE)
+        assert probe.wait_for_subscribers(estimate, timeout=START_TIMEOUT_S), ctrl.output
+        assert probe.wait_for_subscribers(reference, timeout=START_TIMEOUT_S), ctrl.output
+        assert ctrl.wait_for_output("ready", START_TIMEOUT_S), ctrl.output
+        reference.publish(Float64(data=0.05))
+        probe.spin_for(0.5)
+        # Each stamp must be newer than the last (else it is out of order), so a stale one
+        # after a fresh one needs time to pass: 0.5 s between them.
+        estimate.publish(state_msg.encode_state(time.time() - 0.5, x_rest, names))   # stale, first
+        assert probe.spin_until(lambda: _count(diag, "stale_estimates") == 1, START_TIMEOUT_S), diag
+        first_fresh = time.time()
+        estimate.publish(state_msg.encode_state(first_fresh, x_rest, names))
+        assert probe.spin_until(lambda: len(commands) == 1, START_TIMEOUT_S), ctrl.output
+        probe.spin_for(0.5)
+        estimate.publish(state_msg.encode_state(first_fresh + 0.001, x_rest, names))  # now stale
+        assert probe.spin_until(lambda: _count(diag, "stale_estimates") == 2, START_TIMEOUT_S), diag
+        assert len(commands) == 1, "a stale estimate must not be answered"
+        estimate.publish(state_msg.encode_state(time.time(), x_rest, names))          # fresh
+        assert probe.spin_until(lambda: len(commands) == 2, START_TIMEOUT_S), ctrl.output
+        assert "observed, not answered" in ctrl.output
+
+
+def test_realtime_sim_starts_only_when_the_loop_is_connected():
+    """Real time: with a joint_states subscriber but no torque_command publisher the simulator
+    publishes nothing (its time does not run: the link rests at its initial angle); once a
+    command publisher appears, samples flow, starting at the initial angle at rest."""
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+
+    from flexlink_ros import qos, topics
+
+    q0 = 0.2
+    with NodeProcess(["sim_node", "--ros-args", "-p", f"initial_angle:={q0}"]) as sim, \
+            RosProbe("gate_probe") as probe:
+        samples = []
+        probe.node.create_subscription(JointState, topics.JOINT_STATES, samples.append,
+                                       qos.SAMPLES)
+        assert sim.wait_for_output("waiting for joint_states subscribers (1/1) and a "
+                                   "torque_command publisher (0/1)", START_TIMEOUT_S), sim.output
+        probe.spin_for(1.0)   # > start_delay (0.5 s): it would have started by now if it could
+        assert samples == [], "published before the loop was connected"
+        probe.node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
+        assert probe.spin_until(lambda: len(samples) > 10, START_TIMEOUT_S), sim.output
+        # The first sample is the rest state at the initial angle: time had not run (the
+        # encoder quantises to 2 pi / 16000 rad).
+        assert abs(samples[0].position[0] - q0) <= 2 * math.pi / 16000
+        assert abs(samples[0].velocity[0]) < 1e-9
+        assert "publishing the first sample" in sim.output

@@ -36,9 +36,11 @@ def _publish_and_wait(probe, expected_total):
 
     from flexlink_ros import qos, topics
     node = probe.node
-    js_pub = node.create_publisher(JointState, topics.JOINT_STATES, qos.SAMPLES)
-    strain_pub = node.create_publisher(Float64, topics.STRAIN, qos.SAMPLES)
-    torque_pub = node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
+    # The contract's publisher QoS (transient-local), as every rig node uses.
+    js_pub = node.create_publisher(JointState, topics.JOINT_STATES, qos.publisher_profile(qos.SAMPLES))
+    strain_pub = node.create_publisher(Float64, topics.STRAIN, qos.publisher_profile(qos.SAMPLES))
+    torque_pub = node.create_publisher(Float64, topics.TORQUE_COMMAND,
+                                       qos.publisher_profile(qos.COMMAND))
     ref_pub = node.create_publisher(Float64, topics.REFERENCE, qos.REFERENCE)
     totals = []
     node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS,
@@ -112,8 +114,9 @@ def test_records_in_namespace(tmp_path):
     with NodeProcess(["recorder_node", str(bag), "--ros-args", "-r", "__ns:=/rig7"]) as rec:
         assert rec.wait_for_output("recording"), rec.output
         with RosProbe(namespace="/rig7") as probe, RosProbe("other") as other:
-            pub = probe.node.create_publisher(Float64, topics.STRAIN, qos.SAMPLES)
-            stray = other.node.create_publisher(Float64, topics.STRAIN, qos.SAMPLES)  # /strain
+            profile = qos.publisher_profile(qos.SAMPLES)
+            pub = probe.node.create_publisher(Float64, topics.STRAIN, profile)
+            stray = other.node.create_publisher(Float64, topics.STRAIN, profile)  # /strain
             assert probe.wait_for_subscribers(pub)
             for i in range(10):
                 pub.publish(Float64(data=float(i)))
@@ -124,3 +127,43 @@ def test_records_in_namespace(tmp_path):
     counts, data = _read(bag)
     assert counts["/rig7/strain"] == 10
     assert "/strain" not in counts   # the other rig's topic is not in our namespace
+
+
+def test_samples_published_before_the_recorder_matched_are_recorded(tmp_path):
+    """A plant that streams before the recorder is matched loses nothing within its history.
+
+    The publisher sends 500 samples (< its 1000-sample transient-local history) *before* the
+    recorder process even starts, then 100 more; the bag must hold all 600 in order. This is
+    the hardware bring-up's case: the bridge streams as soon as it runs, and discovery of it can
+    take seconds.
+    """
+    from std_msgs.msg import Float64
+
+    from flexlink_ros import qos, topics
+    bag = tmp_path / "bag"
+    with RosProbe() as probe:
+        pub = probe.node.create_publisher(Float64, topics.STRAIN, qos.publisher_profile(qos.SAMPLES))
+        for i in range(500):
+            pub.publish(Float64(data=float(i)))
+        with NodeProcess(["recorder_node", str(bag)]) as rec:
+            assert rec.wait_for_output("matched /strain ("), rec.output
+            for i in range(500, 600):
+                pub.publish(Float64(data=float(i)))
+            probe.spin_for(1.5)   # > commit and delivery time of 100 messages on loopback
+            assert rec.stop() == 0, rec.output
+    _counts, data = _read(bag)
+    np.testing.assert_array_equal([m.data for m in data["/strain"]], np.arange(600.0))
+
+
+def test_volatile_publisher_is_reported_not_silently_dropped(tmp_path):
+    """A publisher that breaks the contract (VOLATILE) cannot match: the recorder says so."""
+    from std_msgs.msg import Float64
+
+    from flexlink_ros import qos, topics
+    with NodeProcess(["recorder_node", str(tmp_path / "bag")]) as rec:
+        assert rec.wait_for_output("recording"), rec.output
+        with RosProbe() as probe:
+            probe.node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)  # volatile
+            assert rec.wait_for_output("offer VOLATILE durability", timeout=15), rec.output
+        assert rec.stop() == 0, rec.output
+    assert "are NOT recorded" in rec.output

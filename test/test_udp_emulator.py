@@ -1,0 +1,76 @@
+"""udp_emulator keeps its plant on the wall clock, like a real link, when its own process stalls.
+
+A real device samples on its own clock whatever the host does; our emulator is a process on a
+shared machine and can be descheduled. The test stops it (SIGSTOP) for 0.3 s while a raw UDP host
+socket (no ROS, no bridge: the protocol only) keeps commanding, resumes it (SIGCONT), and checks
+what the host receives: the first sample after the stall carries a device time about 0.3 s after
+the one before (the missed periods were integrated, not skipped) and a sequence number that
+jumped by as many periods (the unsent samples look like lost packets), and the emulator logs
+those integrated-but-unsent periods as ``late_steps``.
+"""
+import os
+import signal
+import socket
+import time
+
+import pytest
+
+from flexlink_hw import udp_protocol as proto
+from test_hw_support import read_log, start_emulator, stop
+
+PERIOD_S = 1e-3
+STALL_S = 0.3
+
+
+def _receive_all(sock, seconds):
+    """Every sample packet that arrives within ``seconds`` (decoded), in arrival order."""
+    out, deadline = [], time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        try:
+            out.append(proto.decode_sample(sock.recv(2048)))
+        except socket.timeout:
+            pass
+    return out
+
+
+def test_a_stalled_emulator_catches_up_on_the_wall_clock(tmp_path):
+    log = tmp_path / "emulator.jsonl"
+    emulator, port = start_emulator(log, "--device-timeout", "0")
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(0.01)
+    seq = 0
+
+    def command():
+        nonlocal seq
+        seq += 1
+        sock.sendto(proto.encode_command(proto.CommandPacket(seq=seq, host_time_us=0, torque=0.0)),
+                    ("127.0.0.1", port))
+
+    try:
+        command()                                   # the emulator streams to whoever commands
+        before = _receive_all(sock, 0.5)
+        assert len(before) > 100, "the emulator did not stream"
+        os.kill(emulator.pid, signal.SIGSTOP)
+        time.sleep(STALL_S)
+        os.kill(emulator.pid, signal.SIGCONT)
+        after = _receive_all(sock, 0.5)
+        command()
+    finally:
+        stop(emulator)
+        sock.close()
+    # Samples queued in the socket before the stop arrive first; find the jump in device time.
+    samples = before + after
+    gaps = [(b.device_time_us - a.device_time_us, b.seq - a.seq, i)
+            for i, (a, b) in enumerate(zip(samples, samples[1:]))]
+    dt_us, dseq, _ = max(gaps)
+    # The stall is 0.3 s of wall clock plus signal delivery and rescheduling (a few ms, up to
+    # tens on a loaded machine): device time must advance by at least the stall (it would
+    # advance by one period if the emulator had just resumed its schedule) and the sequence by
+    # as many periods (1 ms each, rounding of the period count: +-2).
+    assert dt_us >= STALL_S * 1e6, gaps[-5:]
+    assert dt_us <= (STALL_S + 0.2) * 1e6, "more than the stall went missing"
+    assert abs(dseq - dt_us / (PERIOD_S * 1e6)) <= 2
+    stopped = [e for e in read_log(log) if e["event"] == "stopped"][-1]
+    assert stopped["late_steps"] >= 0.9 * STALL_S / PERIOD_S, stopped
+    assert not [e for e in read_log(log) if e["event"] == "stall"], "0.3 s is below MAX_CATCH_UP_S"
