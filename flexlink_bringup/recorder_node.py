@@ -20,9 +20,11 @@ or the parameters ``bag_path``, ``storage``, ``commit_period``, ``record_clock``
   When the first publisher of a topic is matched, the node logs
   ``matched /ns/topic (N publisher(s))``; the bring-up waits for those lines before it starts the
   plant. A VOLATILE publisher cannot match a transient-local reader: it is reported (a warning
-  once per topic) and not recorded. The exception is ``diagnostics``, subscribed VOLATILE so
-  that any diagnostics publisher (ROS tools publish it volatile) is recorded; a status sent
-  before matching is not, which costs at most the first of a 1 Hz series.
+  once per topic) and not recorded. That includes ``diagnostics``: our nodes publish it
+  transient-local (depth 10), so a late match still records a plant's last statuses (seen: a
+  simulator that diverged 2.3 s after its start, before the recorder had matched it, was
+  missing from the bag when this topic was subscribed VOLATILE); a third-party volatile
+  diagnostics publisher is reported and not recorded.
 - ``record_clock`` adds ``/clock`` (lock-step runs). ``discover`` adds, once a second, any other
   topic in the namespace whose type the Jazzy typestore knows (e.g. hardware-bridge extras).
 - Commits sqlite every ``commit_period`` seconds (bounded loss on SIGKILL, see
@@ -111,9 +113,7 @@ class RecorderNode(Node):
 
     def _record_rig_topic(self, topic: str, msgtype: str, profile: QoSProfile) -> None:
         """Subscribe a topic of the contract now (see the module doc for the durability)."""
-        if profile is not rig_qos.DIAGNOSTICS:
-            profile = rig_qos.publisher_profile(profile)
-        self._record(topic, msgtype, profile)
+        self._record(topic, msgtype, rig_qos.publisher_profile(profile))
         self._unmatched.add(topic)
 
     def _check_matches(self) -> None:

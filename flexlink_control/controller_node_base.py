@@ -24,7 +24,11 @@ Policies (why):
   plant holds the previous torque, and the node catches up with the estimates queued behind it.
   Answering a backlog one by one (the first version) sent commands computed for samples up to
   a second old, and the real-time loop at 1 kHz on a loaded machine went unstable; a node that
-  cannot keep up now stops commanding, and the plant's watchdog zeroes the torque.
+  cannot keep up now stops commanding, and the plant's watchdog zeroes the torque. The default,
+  50 periods (the plants' 50 ms watchdog at 1 kHz), only catches real backlogs: with 3 periods
+  (tried first) the ~1 Hz hiccups of a shared machine (estimates 7-110 ms late) went
+  unanswered, and the 500 Hz loop, which answering them late does not harm, lost its match
+  with the lock-step run (rise 0.44-0.70 s instead of 0.51 s).
 - The first estimate resets the controller with the torque the plant applied at that sample
   (carried in the estimate), so the first increment starts from it: no jump beyond the rate
   bound when a controller is started, or restarted, while the plant runs.
@@ -43,6 +47,7 @@ from std_msgs.msg import Float64, Float64MultiArray
 from flexlink_ros import qos, state_msg, topics, validation
 from flexlink_ros.diagnostics import OK, WARN, DiagnosticsPublisher, LoopStatistics
 from flexlink_ros.params import ParameterSpec, declare_parameters
+from flexlink_ros.throttle import Throttle
 
 __all__ = ["ControllerNode", "COMMON_PARAMETERS"]
 
@@ -107,6 +112,7 @@ class ControllerNode(Node):
         self.create_subscription(Float64, topics.REFERENCE, self._on_reference, qos.REFERENCE)
 
         self._rejections = validation.RejectionCounter(self.get_logger())
+        self._throttle = Throttle()
         self._q_ref: float | None = None
         self._last_stamp: float | None = None
         self._last_torque: float | None = None
@@ -193,9 +199,10 @@ class ControllerNode(Node):
             self._unmatched_applied = 0
             self.controller.resync_torque(applied)
             self._torque_resyncs += 1
-            self.get_logger().warning(
-                f"the plant applied {applied:.4g} N m, not our command: continuing from it "
-                "(plant-side watchdog, limit or e-stop)", throttle_duration_sec=1.0)
+            if self._throttle.ready("resync", 1.0):
+                self.get_logger().warning(
+                    f"the plant applied {applied:.4g} N m, not our command: continuing from it "
+                    "(plant-side watchdog, limit or e-stop)")
 
     #: An estimate "older" than this [s] is on another clock, not late.
     CLOCK_MISMATCH_S = 3600.0
@@ -206,17 +213,18 @@ class ControllerNode(Node):
         if abs(age) > self.CLOCK_MISMATCH_S:
             # Stamps on another time base (e.g. lock-step sim time while this node runs on the
             # wall clock): age means nothing, and calling everything stale would stop the loop.
-            self.get_logger().error(
-                f"estimate stamps are {age:.0f} s from this node's clock: not the same clock "
-                "(use_sim_time must match the plant's mode); staleness not checked",
-                throttle_duration_sec=10.0)
+            if self._throttle.ready("clock_mismatch", 10.0):
+                self.get_logger().error(
+                    f"estimate stamps are {age:.0f} s from this node's clock: not the same "
+                    "clock (use_sim_time must match the plant's mode); staleness not checked")
             return False
         if age <= self.params["stale_after_periods"] * self.params["control_period"]:
             return False
         self._stale += 1
-        self.get_logger().warning(
-            f"estimate {age * 1e3:.1f} ms old on arrival: observed, not answered (the node is "
-            "behind; the plant holds the previous torque)", throttle_duration_sec=1.0)
+        if self._throttle.ready("stale", 1.0):
+            self.get_logger().warning(
+                f"estimate {age * 1e3:.1f} ms old on arrival: observed, not answered (the node "
+                "is behind; the plant holds the previous torque)")
         return True
 
     def _log_estimator_matched(self) -> None:
@@ -259,8 +267,8 @@ class ControllerNode(Node):
             return
         if self._q_ref is None:
             self._waiting_for_reference += 1
-            self.get_logger().warning("estimate received but no reference yet: no command",
-                                      throttle_duration_sec=2.0)
+            if self._throttle.ready("no_reference", 2.0):
+                self.get_logger().warning("estimate received but no reference yet: no command")
             return
         x_hat = estimate.values
         if self._is_stale(estimate):

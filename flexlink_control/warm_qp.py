@@ -42,7 +42,8 @@ class WarmQP:
     q : ndarray, shape (n,)
     A : scipy.sparse matrix, shape (m, n)
     l, u : ndarray, shape (m,)
-        Bounds; +-inf allowed (clipped to OSQP's infinity, as ``osqp.OSQP.update`` does).
+        Bounds; +-inf allowed: clipped *in place* to OSQP's infinity (as ``osqp.OSQP.update``
+        does), so arrays the caller keeps updating stay valid without clipping every step.
     public_api_only : bool
         Use only ``osqp.OSQP``'s public methods (for the equivalence test).
     **settings
@@ -60,8 +61,8 @@ class WarmQP:
         self.n, self.m = n, m
         self._infinity = float(osqp.constant("OSQP_INFTY"))
         self._osqp = osqp.OSQP()
-        self._osqp.setup(P, np.asarray(q, float), A, self._clip(np.array(l, float)),
-                         self._clip(np.array(u, float)), **settings)
+        self._osqp.setup(P, np.asarray(q, float), A, self.clip_bounds(l), self.clip_bounds(u),
+                         **settings)
         compiled = getattr(self._osqp, "_solver", None)
         has_api = all(hasattr(compiled, a) for a in ("update_data_vec", "solve", "info",
                                                      "solution"))
@@ -72,7 +73,10 @@ class WarmQP:
         """True when steps go straight to OSQP's compiled solver object."""
         return self._compiled is not None
 
-    def _clip(self, bound: np.ndarray) -> np.ndarray:
+    def clip_bounds(self, bound: np.ndarray) -> np.ndarray:
+        """Clip a float array to +-OSQP_INFTY in place (and return it)."""
+        if not (isinstance(bound, np.ndarray) and bound.dtype == np.float64):
+            raise TypeError("WarmQP: bounds must be float64 numpy arrays (clipped in place)")
         return np.clip(bound, -self._infinity, self._infinity, out=bound)
 
     def warm_start(self, x: np.ndarray, y: np.ndarray) -> None:
@@ -80,11 +84,13 @@ class WarmQP:
         self._osqp.warm_start(x=x, y=y)
 
     def solve(self, q: np.ndarray, l: np.ndarray, u: np.ndarray) -> QPResult:
-        """New ``q``, ``l``, ``u`` (``l`` and ``u`` are clipped in place), then solve.
+        """New ``q``, ``l``, ``u``, then solve.
 
-        Raises whatever OSQP raises for bad data; the caller treats that as a failed solve.
+        ``l`` and ``u`` must be within +-OSQP_INFTY: entries that were infinite at set-up were
+        clipped there in place; new infinite values need :meth:`clip_bounds` (not done here on
+        every step: it cost ~10 us). Raises whatever OSQP raises for bad data; the caller treats
+        that as a failed solve.
         """
-        l, u = self._clip(l), self._clip(u)
         if self._compiled is not None:
             self._compiled.update_data_vec(q=q, l=l, u=u)
             self._compiled.solve()

@@ -39,6 +39,7 @@ from flexlink_ros import node_main, qos, topics
 from flexlink_ros.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, LoopStatistics
 from flexlink_ros.params import ParameterConfigError, declare_parameters
 from flexlink_ros.start_gate import LoopStartGate
+from flexlink_ros.throttle import Throttle
 
 from .bridge_parameters import BRIDGE_PARAMETERS
 from .driver import Driver, DriverError
@@ -93,6 +94,7 @@ class HwBridgeNode(Node):
                                         p["rest_tolerance_counts"])
         self.exit_code = None
         self._lock = threading.Lock()
+        self._throttle = Throttle()
         self._stop = threading.Event()
         self._stopping = False
         self._controller_seen = False   # drive enabled once a command arrived after calibration
@@ -117,7 +119,7 @@ class HwBridgeNode(Node):
         self._strain_pub = self.create_publisher(Float64, topics.STRAIN,
                                                  qos.publisher_profile(qos.SAMPLES))
         command_sub = self.create_subscription(Float64, topics.TORQUE_COMMAND, self._on_command,
-                                               qos.COMMAND)
+                                               qos.COMMAND_LATEST)
         self._start_gate = LoopStartGate(self, self._js_pub, command_sub,
                                          p["start_min_subscribers"], p["start_delay"])
         self.create_service(Trigger, "estop", self._on_estop)
@@ -141,8 +143,8 @@ class HwBridgeNode(Node):
         with self._lock:
             verdict = self.safety.submit_command(msg.data, now)
             if not verdict.accepted:
-                self.get_logger().warning(f"rejected torque_command: {verdict.reason}",
-                                          throttle_duration_sec=1.0)
+                if self._throttle.ready("rejected", 1.0):
+                    self.get_logger().warning(f"rejected torque_command: {verdict.reason}")
                 return
             running = self.bias.done and self._start_gate.opened
             if running:
@@ -202,7 +204,8 @@ class HwBridgeNode(Node):
                 with self._lock:
                     self._set_driver_error(str(exc))
                     self._write_locked(0.0)   # best effort: the device may still listen
-                self.get_logger().error(f"driver error, zero torque: {exc}", throttle_duration_sec=2.0)
+                if self._throttle.ready("driver_error", 2.0):
+                    self.get_logger().error(f"driver error, zero torque: {exc}")
                 if not paced_by_device:
                     time.sleep(self.period)
                 continue
@@ -258,14 +261,16 @@ class HwBridgeNode(Node):
         with self._lock:
             out = self.safety.output(reading.position, time.monotonic())
             self._write_locked(out.torque)
-        if out.watchdog_tripped and self.safety.counters.commands_accepted:
+        if (out.watchdog_tripped and self.safety.counters.commands_accepted
+                and self._throttle.ready("watchdog", 1.0)):
             self.get_logger().warning(
-                f"watchdog: no valid torque_command for {self.safety.command_age(time.monotonic()) * 1e3:.0f} ms "
-                f"(> {self.params['watchdog_timeout'] * 1e3:.0f} ms): zero torque", throttle_duration_sec=1.0)
-        if out.position_limited:
+                f"watchdog: no valid torque_command for "
+                f"{self.safety.command_age(time.monotonic()) * 1e3:.0f} ms "
+                f"(> {self.params['watchdog_timeout'] * 1e3:.0f} ms): zero torque")
+        if out.position_limited and self._throttle.ready("position_limit", 1.0):
             self.get_logger().warning(
                 f"hub angle {math.degrees(reading.position):.2f} deg beyond the soft limits: torque "
-                f"pushing further out refused", throttle_duration_sec=1.0)
+                f"pushing further out refused")
         duration = time.monotonic() - start
         if self.compute_stats.add(duration):
             self.diagnostics.warn_deadline_miss("bridge loop iteration", duration, self.period)

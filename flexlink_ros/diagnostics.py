@@ -14,6 +14,8 @@ from typing import Callable, Mapping
 
 import numpy as np
 
+from .throttle import Throttle
+
 __all__ = ["LoopStatistics", "DiagnosticsPublisher", "OK", "WARN", "ERROR"]
 
 OK, WARN, ERROR = 0, 1, 2     # diagnostic_msgs/DiagnosticStatus levels (bytes in the message)
@@ -108,10 +110,13 @@ class DiagnosticsPublisher:
         from . import qos, topics
         from diagnostic_msgs.msg import DiagnosticArray
         self._node = node
+        self._throttle = Throttle()
         self._status_fn = status_fn
         self._hardware_id = hardware_id
+        # Transient-local like every rig publisher: a recorder matched late (Fast DDS discovery
+        # can take seconds) still gets the last statuses (depth 10), e.g. a plant's final ERROR.
         self._publisher = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
-                                                qos.DIAGNOSTICS)
+                                                qos.publisher_profile(qos.DIAGNOSTICS))
         self._timer = node.create_timer(period_s, self.publish_now,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.published = 0
@@ -147,6 +152,6 @@ class DiagnosticsPublisher:
     def warn_deadline_miss(self, what: str, value_s: float, target_s: float,
                            throttle_s: float = 1.0) -> None:
         """Throttled warning that ``what`` took ``value_s`` against a deadline ``target_s``."""
-        self._node.get_logger().warning(
-            f"{what} took {value_s * 1e3:.3f} ms, deadline {target_s * 1e3:.3f} ms",
-            throttle_duration_sec=throttle_s)
+        if self._throttle.ready(what, throttle_s):
+            self._node.get_logger().warning(
+                f"{what} took {value_s * 1e3:.3f} ms, deadline {target_s * 1e3:.3f} ms")

@@ -15,6 +15,8 @@ Why these choices:
 - ``estimated_state`` / ``estimated_strain`` follow the samples (reliable, same depth), since the
   controller is event-driven by the estimate and lock-step depends on every one arriving.
 - ``diagnostics`` is RELIABLE, depth 10, volatile: about 1 Hz, for people and the recorder.
+- The plants subscribe ``torque_command`` with depth 1 (``COMMAND_LATEST``): they apply only the
+  newest command, and a queue would keep feeding their watchdog after the sender has stopped.
 
 Subscribers use these profiles; our publishers of samples, commands and estimates offer the
 same profile with TRANSIENT_LOCAL durability (:func:`publisher_profile`), which matches the volatile
@@ -26,7 +28,7 @@ import copy
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-__all__ = ["publisher_profile", "SAMPLES", "COMMAND", "REFERENCE", "ESTIMATE", "DIAGNOSTICS", "CLOCK", "SAMPLE_DEPTH"]
+__all__ = ["publisher_profile", "SAMPLES", "COMMAND", "COMMAND_LATEST", "REFERENCE", "ESTIMATE", "DIAGNOSTICS", "CLOCK", "SAMPLE_DEPTH"]
 
 SAMPLE_DEPTH = 1000
 
@@ -36,6 +38,16 @@ SAMPLES = QoSProfile(
 
 COMMAND = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=SAMPLE_DEPTH,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+# The plants' own subscription to torque_command: only the newest command matters to a plant
+# (it applies the latest), and a queue would feed its watchdog with commands long after their
+# sender stopped: after a 10 kHz storm into the bridge, zero torque came 0.4-2.0 s after the
+# last command with a 50 ms watchdog while 1000 queued commands were drained. Lock-step has at
+# most one command outstanding (the next sample is published only after it), so depth 1 loses
+# nothing there. The recorder keeps COMMAND (every command in the bag).
+COMMAND_LATEST = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 
 REFERENCE = QoSProfile(

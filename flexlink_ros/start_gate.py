@@ -17,6 +17,7 @@ from __future__ import annotations
 import time
 
 from .params import ParameterSpec
+from .throttle import Throttle
 
 __all__ = ["LoopStartGate", "START_PARAMETERS"]
 
@@ -61,6 +62,7 @@ class LoopStartGate:
         self._min_subscribers = int(min_subscribers)
         self._delay = float(delay_s)
         self._matched_at: float | None = None
+        self._throttle = Throttle()
         self.opened = False
 
     def ready(self) -> bool:
@@ -71,9 +73,10 @@ class LoopStartGate:
         publishers = self._subscription.get_publisher_count()
         if subscribers < self._min_subscribers or publishers < 1:
             self._matched_at = None
-            self._node.get_logger().info(
-                f"waiting for joint_states subscribers ({subscribers}/{self._min_subscribers}) "
-                f"and a torque_command publisher ({publishers}/1)", throttle_duration_sec=5.0)
+            if self._throttle.ready("waiting", 5.0):
+                self._node.get_logger().info(
+                    f"waiting for joint_states subscribers ({subscribers}/"
+                    f"{self._min_subscribers}) and a torque_command publisher ({publishers}/1)")
             return False
         now = time.monotonic()
         if self._matched_at is None:

@@ -19,6 +19,7 @@ from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
+from .throttle import Throttle
 from .topics import JOINT_NAME
 
 __all__ = ["MessageRejected", "RejectionCounter", "HubSample", "finite_float",
@@ -112,6 +113,7 @@ class RejectionCounter:
         self.counts: Counter[str] = Counter()
         self._logger = logger
         self._throttle_s = throttle_s
+        self._throttle = Throttle()
 
     @property
     def total(self) -> int:
@@ -120,10 +122,9 @@ class RejectionCounter:
     def reject(self, what: str, error: MessageRejected) -> None:
         """Count ``error`` and warn (throttled)."""
         self.counts[error.reason] += 1
-        if self._logger is not None:
+        if self._logger is not None and self._throttle.ready("rejected", self._throttle_s):
             self._logger.warning(
-                f"rejected {what} message ({error}); total rejected {self.total}",
-                throttle_duration_sec=self._throttle_s)
+                f"rejected {what} message ({error}); total rejected {self.total}")
 
     def accept(self, check: Callable[..., Any], msg, *args, what: str | None = None):
         """Run ``check(msg, *args)``; return its value, or ``None`` if it rejected the message."""

@@ -60,6 +60,7 @@ from flexlink_ros.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, Loop
 from flexlink_ros.node_main import run
 from flexlink_ros.params import ParameterSpec, declare_parameters
 from flexlink_ros.start_gate import START_PARAMETERS, LoopStartGate
+from flexlink_ros.throttle import Throttle
 
 from .rig import SimulationDiverged
 
@@ -140,11 +141,12 @@ class SimNode(Node):
                                                  qos.publisher_profile(qos.CLOCK))
                            if self._lockstep else None)
         self._command_sub = self.create_subscription(
-            Float64, topics.TORQUE_COMMAND, self._on_command, qos.COMMAND)
+            Float64, topics.TORQUE_COMMAND, self._on_command, qos.COMMAND_LATEST)
         self._start_gate = LoopStartGate(self, self._joint_pub, self._command_sub,
                                          p["start_min_subscribers"], p["start_delay"])
 
         self._rejections = validation.RejectionCounter(self.get_logger())
+        self._throttle = Throttle()
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._command = 0.0                 # latest valid command [N m]
         self._last_command_time = None      # perf_counter of the latest valid command
@@ -235,10 +237,10 @@ class SimNode(Node):
         if not self._watchdog_tripped:
             self._watchdog_tripped = True
             self._watchdog_trips += 1
-        if self._last_command_time is not None:
+        if self._last_command_time is not None and self._throttle.ready("watchdog", 1.0):
             self.get_logger().warning(
                 f"no valid torque_command for more than {self._watchdog_timeout:g} s: "
-                "applying zero torque", throttle_duration_sec=1.0)
+                "applying zero torque")
         return 0.0
 
     # ------------------------------------------------------------------ lock-step mode
@@ -253,10 +255,11 @@ class SimNode(Node):
             return
         if self._awaiting and time.perf_counter() - self._published_at > self._lockstep_timeout:
             self._republished += 1
-            self.get_logger().warning(
-                f"lock-step: no command for sample t = {self._sample.t:.4f} s within "
-                f"{self._lockstep_timeout:g} s; re-publishing it (same stamp) "
-                f"[{self._republished} re-publications so far]", throttle_duration_sec=2.0)
+            if self._throttle.ready("republish", 2.0):
+                self.get_logger().warning(
+                    f"lock-step: no command for sample t = {self._sample.t:.4f} s within "
+                    f"{self._lockstep_timeout:g} s; re-publishing it (same stamp) "
+                    f"[{self._republished} re-publications so far]")
             self._publish_sample()
 
     # ------------------------------------------------------------------ common

@@ -660,3 +660,70 @@ def test_hw_bridge_command_storm_keeps_its_loop_and_applies_only_valid_commands(
     assert first_zero is not None
     assert first_zero - t_last <= WATCHDOG_S + STALE_BACKLOG_S + REACTION_MARGIN_S
 
+
+
+# ----------------------------------------------------------------------------- stalled publisher
+@pytest.mark.timeout(300)
+def test_stalled_controller_zeroes_the_torque_and_resumes_without_answering_its_backlog():
+    """The controller process stalls (SIGSTOP for 1 s) mid-run, then continues (SIGCONT): the
+    sim zeroes the torque within its watchdog; meanwhile about 1000 estimates queue up for the
+    stopped controller (bounded by its KEEP_LAST depth); after SIGCONT it observes them without
+    answering (counted ``stale_estimates``: each is far more than 3 periods old), so no burst of
+    commands computed for samples up to a second old reaches the plant, and then it commands
+    again from the torque actually applied (zero), within its rate bound."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from std_msgs.msg import Float64
+
+    from flexlink_ros import qos, topics
+
+    sim = NodeProcess(["sim_node", "--ros-args", "-p", f"watchdog_timeout:={WATCHDOG_S}",
+                       "-p", f"torque_rate_limit:={RATE_LIMIT_NM / 1e-3}"])
+    procs = [sim, NodeProcess(["estimator_node"]), NodeProcess(["mpc_node"])]
+    controller = procs[2]
+    stale = []
+    try:
+        with RosProbe("stall_probe") as probe:
+            efforts = _Efforts(probe)
+
+            def on_diag(msg):
+                for st in msg.status:
+                    if st.name.endswith("mpc_node"):
+                        stale.extend(int(kv.value) for kv in st.values
+                                     if kv.key == "stale_estimates")
+            probe.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag,
+                                           qos.DIAGNOSTICS)
+            reference = probe.node.create_publisher(Float64, topics.REFERENCE, qos.REFERENCE)
+            reference.publish(Float64(data=Q_REF))
+            assert probe.spin_until(lambda: _commanded_for(efforts, 1.0), START_TIMEOUT_S), \
+                controller.output[-2000:]
+            stall_time = time.time()
+            controller.proc.send_signal(signal.SIGSTOP)
+            probe.spin_for(1.0)
+            controller.proc.send_signal(signal.SIGCONT)
+            resume_index = len(efforts.samples)
+            assert probe.spin_until(_throttled(lambda: _commanded_for(efforts, 1.0)),
+                                    START_TIMEOUT_S), controller.output[-2000:]
+            probe.spin_for(1.5)                         # a diagnostics period or more
+            assert sim.proc.poll() is None and controller.proc.poll() is None
+    finally:
+        for proc in procs:
+            if proc.proc.poll() is None:
+                proc.proc.send_signal(signal.SIGCONT)
+                proc.stop()
+    s = efforts.since(0)
+    during = s[s[:, 0] >= stall_time]
+    zero = np.flatnonzero(during[:, 1] == 0.0)
+    assert zero.size, "the torque never went to zero while the controller was stopped"
+    reaction = float(during[zero[0], 0] - stall_time)
+    print(f"stalled controller: zero torque {reaction * 1e3:.0f} ms after SIGSTOP "
+          f"(watchdog {WATCHDOG_S * 1e3:.0f} ms); stale estimates observed {max(stale or [0])}")
+    # The sim's watchdog, plus one diagnostics-free margin for a loaded machine.
+    assert reaction <= WATCHDOG_S + REACTION_MARGIN_S, reaction
+    # The backlog was observed, not answered: hundreds of stale estimates (1 s at 1 kHz queued;
+    # at least a third of them, the rest may have been dropped by the history or answered
+    # before the stop took effect).
+    assert stale and max(stale) >= 300, stale[-3:]
+    # After the stall the applied torque never jumps beyond the rate bound (drops to zero by
+    # the watchdog excepted): no burst of old commands, a restart from the applied torque.
+    steps = _rate_steps(efforts, resume_index)
+    assert steps.size > 500 and steps.max() <= RATE_LIMIT_NM + 1e-9, steps.max()

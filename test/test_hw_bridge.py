@@ -95,12 +95,13 @@ with open(sys.argv[2], "w", buffering=1) as stamps:
 def test_torque_and_rate_limits_and_bad_commands(rig):
     node, log = rig["node"], rig["log"]
     t0 = time.monotonic()
-    for _ in range(100):                    # 0.2 s: a huge request, NaN, Inf and an absurd value
-        node.publish(20.0)
-        node.publish(float("nan"))
-        node.publish(float("inf"))
-        node.publish(1000.0)
-        time.sleep(0.002)
+    # 0.8 s: a huge request, NaN, Inf and an absurd value, 2 ms apart each: the bridge keeps only
+    # the newest command (qos.COMMAND_LATEST), so commands sent back to back would reach it as
+    # the last of each burst only.
+    for _ in range(100):
+        for value in (20.0, float("nan"), float("inf"), 1000.0):
+            node.publish(value)
+            time.sleep(0.002)
     got = enabled_torques(log, t0)
     assert len(got) > 50, "the emulator received too few commands to judge"
     torques = [t for _, t in got]
@@ -112,8 +113,10 @@ def test_torque_and_rate_limits_and_bad_commands(rig):
     # exactly zero (position limit / watchdog remove torque at once by design).
     steps = [abs(b - a) for a, b in zip(torques, torques[1:]) if b != 0.0]
     assert max(steps) <= RATE_LIMIT * PERIOD + 1e-6
-    wait_for(lambda: node.diag_value("safety.rejected_nonfinite") >= 200, 5, "NaN/Inf counted")
-    assert node.diag_value("safety.rejected_out_of_range") >= 100
+    # 200 NaN/Inf and 100 absurd values were sent; one is missed only if the bridge's executor
+    # stalls for the 2 ms until the next replaces it: at least three quarters must be counted.
+    wait_for(lambda: node.diag_value("safety.rejected_nonfinite") >= 150, 5, "NaN/Inf counted")
+    assert node.diag_value("safety.rejected_out_of_range") >= 75
     assert rig["bridge"].poll() is None
 
 

@@ -185,10 +185,13 @@ def test_sim_lockstep_rejects_bad_commands_and_never_steps_on_them():
             return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
 
         assert stamp(samples[0]) == 0.0
+        # One at a time: the plant keeps only the newest command (qos.COMMAND_LATEST), so a
+        # burst would reach it as its last message only.
         for bad in (math.nan, math.inf, -math.inf):
             command.publish(Float64(data=bad))
+            probe.spin_for(0.1)
         # Longer than the re-publish timeout (0.2 s): re-publications of sample 0 arrive, no step.
-        probe.spin_for(1.0)
+        probe.spin_for(0.7)
         assert all(stamp(m) == 0.0 for m in samples), \
             f"the simulator stepped on a rejected command: stamps {[stamp(m) for m in samples]}"
         assert len(samples) >= 2, "sample 0 should have been re-published after lockstep_timeout"
@@ -406,12 +409,12 @@ def test_controller_rejects_bad_estimates_and_answers_each_sample_once(controlle
 
 @pytest.mark.parametrize("controller", ["mpc_node", "lq_node"])
 def test_controller_observes_but_does_not_answer_a_stale_estimate(controller):
-    """An estimate that arrives more than ``stale_after_periods`` (3) periods after its sample
+    """An estimate that arrives more than ``stale_after_periods`` (50, i.e. 50 ms) after its sample
     gets no command, counted as ``stale_estimates``: before the first command it is ignored (a
     restarted controller may be handed the estimator's history), afterwards it is observed; the
     next fresh one is answered. Stamps are on the wall clock, as a real-time plant stamps its
     samples; stale ones are 0.5 s old (500 periods), fresh ones a few ms at most (loopback
-    latency, well under the 3 ms limit, see docs/performance.md)."""
+    latency, well under the 50 ms limit, see docs/performance.md)."""
     import time
 
     from std_msgs.msg import Float64, Float64MultiArray

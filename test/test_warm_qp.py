@@ -26,13 +26,14 @@ def test_compiled_path_matches_the_public_api_over_a_warm_started_sequence():
     rng = np.random.default_rng(3)
     P, q, A, l, u = _problem(rng)
     fast = WarmQP(P, q, A, l.copy(), u.copy(), verbose=False, polishing=True)
+    l = fast.clip_bounds(l.copy())
     public = WarmQP(P, q, A, l.copy(), u.copy(), public_api_only=True, verbose=False,
                     polishing=True)
     assert fast.uses_compiled_solver and not public.uses_compiled_solver
     for _ in range(30):
         q = q + 0.1 * rng.normal(size=q.size)
         u_new = u * rng.uniform(0.8, 1.2, size=u.size)
-        l_new = np.where(np.isfinite(l), -u_new, -np.inf)
+        l_new = np.where(l > -1e30, -u_new, -1e30)
         a = fast.solve(q.copy(), l_new.copy(), u_new.copy())
         b = public.solve(q.copy(), l_new.copy(), u_new.copy())
         assert a.status_val == b.status_val == 1
@@ -44,10 +45,10 @@ def test_compiled_path_matches_the_public_api_over_a_warm_started_sequence():
 def test_infinite_bounds_are_clipped_to_osqp_infinity_in_place():
     rng = np.random.default_rng(4)
     P, q, A, l, u = _problem(rng)
-    qp = WarmQP(P, q, A, l.copy(), u.copy(), verbose=False)
-    l_step = l.copy()
-    qp.solve(q, l_step, u.copy())
-    assert np.all(np.isfinite(l_step)) and l_step.min() == -1e30
+    WarmQP(P, q, A, l, u, verbose=False)
+    assert np.all(np.isfinite(l)) and l.min() == -1e30   # the caller's array, clipped at set-up
+    with pytest.raises(TypeError, match="float64"):
+        WarmQP(P, q, A, l.tolist(), u, verbose=False)
 
 
 @pytest.mark.parametrize("bad", ["q", "l", "P"])
