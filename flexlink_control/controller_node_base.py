@@ -24,11 +24,10 @@ Policies (why):
   plant holds the previous torque, and the node catches up with the estimates queued behind it.
   Answering a backlog one by one (the first version) sent commands computed for samples up to
   a second old, and the real-time loop at 1 kHz on a loaded machine went unstable; a node that
-  cannot keep up now stops commanding, and the plant's watchdog zeroes the torque. The default,
-  50 periods (the plants' 50 ms watchdog at 1 kHz), only catches real backlogs: with 3 periods
-  (tried first) the ~1 Hz hiccups of a shared machine (estimates 7-110 ms late) went
-  unanswered, and the 500 Hz loop, which answering them late does not harm, lost its match
-  with the lock-step run (rise 0.44-0.70 s instead of 0.51 s).
+  cannot keep up now stops commanding, and the plant's watchdog zeroes the torque. Default 3
+  periods: 50 (the plants' 50 ms watchdog at 1 kHz) was tried; the ~1 Hz stalls of 7-110 ms of a
+  shared VM were then answered late and the 500 Hz loop went unstable (overshoot 84-91 %),
+  where with 3 they are skipped (rise 0.44-0.70 s instead of the lock-step 0.51 s).
 - The first estimate resets the controller with the torque the plant applied at that sample
   (carried in the estimate), so the first increment starts from it: no jump beyond the rate
   bound when a controller is started, or restarted, while the plant runs.

@@ -409,12 +409,12 @@ def test_controller_rejects_bad_estimates_and_answers_each_sample_once(controlle
 
 @pytest.mark.parametrize("controller", ["mpc_node", "lq_node"])
 def test_controller_observes_but_does_not_answer_a_stale_estimate(controller):
-    """An estimate that arrives more than ``stale_after_periods`` (50, i.e. 50 ms) after its sample
+    """An estimate that arrives more than ``stale_after_periods`` (3) periods after its sample
     gets no command, counted as ``stale_estimates``: before the first command it is ignored (a
     restarted controller may be handed the estimator's history), afterwards it is observed; the
     next fresh one is answered. Stamps are on the wall clock, as a real-time plant stamps its
     samples; stale ones are 0.5 s old (500 periods), fresh ones a few ms at most (loopback
-    latency, well under the 50 ms limit, see docs/performance.md)."""
+    latency, well under the 3 ms limit, see docs/performance.md)."""
     import time
 
     from std_msgs.msg import Float64, Float64MultiArray
