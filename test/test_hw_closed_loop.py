@@ -11,7 +11,7 @@ Rate: 500 Hz (``--rate 500``), and the offline run it is compared with uses the 
 At 1 kHz the six processes of this path need more than the two cores of the CI machine (measured
 with top: recorder 27 %, estimator 53 %, MPC 47 %, bridge 33 %, emulator 20 %, scenario 20 %),
 the controller falls behind and the comparison would measure the machine; at 500 Hz the loop
-keeps up with room to spare. The same MPC weights at 2 ms give a slower step (rise 0.51 s
+keeps up when the machine is quiet (see the skip below). The same MPC weights at 2 ms give a slower step (rise 0.51 s
 instead of 0.29 s at 1 ms): that is the tuning's, and the offline reference has it too.
 
 Unlike the lock-step tests this loop runs in real time, six Python processes on two cores, so it
