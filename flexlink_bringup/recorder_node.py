@@ -104,6 +104,8 @@ class RecorderNode(Node):
         wall = Clock(clock_type=ClockType.STEADY_TIME)
         self._match_timer = self.create_timer(values["match_poll_period"], self._check_matches,
                                               clock=wall)
+        # A volatile publisher can appear at any time; the graph query is not free, so 1 Hz.
+        self._volatile_timer = self.create_timer(1.0, self._warn_volatile_publishers, clock=wall)
         self._commit_timer = self.create_timer(values["commit_period"], self.bag.commit, clock=wall)
         if values["discover"]:
             self._discover_timer = self.create_timer(1.0, self._discover, clock=wall)
@@ -117,12 +119,17 @@ class RecorderNode(Node):
         self._unmatched.add(topic)
 
     def _check_matches(self) -> None:
-        """Log each rig topic's first matched publisher; warn about volatile ones."""
+        """Log each rig topic's first matched publisher (the bring-up waits for these lines)."""
         for topic in sorted(self._unmatched):
             matched = self._subscriptions_by_topic[topic].get_publisher_count()
             if matched:
                 self._unmatched.discard(topic)
                 self.get_logger().info(f"matched {topic} ({matched} publisher(s))")
+        if not self._unmatched:
+            self._match_timer.cancel()
+
+    def _warn_volatile_publishers(self) -> None:
+        """Warn once per topic about publishers that cannot match (VOLATILE)."""
         for topic, sub in self._subscriptions_by_topic.items():
             if topic in self._mismatch_warned or \
                     sub.qos_profile.durability != DurabilityPolicy.TRANSIENT_LOCAL:

@@ -45,15 +45,13 @@ from std_msgs.msg import Float64, Float64MultiArray
 
 from flexlink_ros import qos, state_msg, topics, validation
 from flexlink_ros.diagnostics import OK, WARN, DiagnosticsPublisher, LoopStatistics
-from flexlink_ros.params import ParameterSpec, declare_parameters
+from flexlink_ros.params import LINK_PARAMETERS_FILE, ParameterSpec, declare_parameters
 from flexlink_ros.throttle import Throttle
 
 __all__ = ["ControllerNode", "COMMON_PARAMETERS"]
 
 COMMON_PARAMETERS = [
-    ParameterSpec("link_parameters_file", "",
-                  "YAML file of link parameters (flexlink_model); empty = paper Table I defaults",
-                  read_only=True),
+    LINK_PARAMETERS_FILE,
     ParameterSpec("control_period", 1.0e-3, "sample and control period [s] (same as the plant's)",
                   min_value=1.0e-4, max_value=0.1, read_only=True),
     ParameterSpec("stale_after_periods", 3.0,
@@ -84,7 +82,7 @@ class ControllerNode(Node):
 
     def __init__(self, node_name: str, extra_parameters=(), **node_kwargs):
         super().__init__(node_name, **node_kwargs)
-        from flexlink_model import FlexibleLinkModel, LinkParameters, load_parameters
+        from flexlink_model import FlexibleLinkModel, link_parameters
 
         settings_spec = ParameterSpec(
             "settings_file", self.DEFAULT_SETTINGS,
@@ -93,8 +91,7 @@ class ControllerNode(Node):
         self.params = declare_parameters(
             self, list(COMMON_PARAMETERS) + [settings_spec] + list(extra_parameters))
         p = self.params
-        link = (load_parameters(p["link_parameters_file"]) if p["link_parameters_file"]
-                else LinkParameters())
+        link = link_parameters(p["link_parameters_file"])
         self.model = FlexibleLinkModel(link)
         self.dlin = self.model.linearize(p["linearization_angle"]).discretize(p["control_period"])
         self.controller = self.build_controller()

@@ -46,7 +46,7 @@ from std_msgs.msg import Float64, Float64MultiArray
 from flexlink_ros import qos, state_msg, topics, validation
 from flexlink_ros.diagnostics import OK, WARN, DiagnosticsPublisher, LoopStatistics
 from flexlink_ros.node_main import run
-from flexlink_ros.params import ParameterSpec, declare_parameters
+from flexlink_ros.params import LINK_PARAMETERS_FILE, ParameterSpec, declare_parameters
 
 from .kalman import start_state
 
@@ -58,9 +58,7 @@ PARAMETERS = [
                   "observer: 'steady' (stationary Kalman gain, paper eq. 17) or 'ekf' "
                   "(extended Kalman filter on the nonlinear model)",
                   choices=("steady", "ekf"), read_only=True),
-    ParameterSpec("link_parameters_file", "",
-                  "YAML file of link parameters (flexlink_model); empty = paper Table I defaults",
-                  read_only=True),
+    LINK_PARAMETERS_FILE,
     ParameterSpec("control_period", 1.0e-3, "sample period [s] (same as the plant's)",
                   min_value=1.0e-4, max_value=0.1, read_only=True),
     ParameterSpec("linearization_angle", 0.0,
@@ -95,11 +93,10 @@ class EstimatorNode(Node):
 
     def __init__(self, **node_kwargs):
         super().__init__("estimator_node", **node_kwargs)
-        from flexlink_model import FlexibleLinkModel, LinkParameters, load_parameters
+        from flexlink_model import FlexibleLinkModel, link_parameters
 
         p = declare_parameters(self, PARAMETERS)
-        link = (load_parameters(p["link_parameters_file"]) if p["link_parameters_file"]
-                else LinkParameters())
+        link = link_parameters(p["link_parameters_file"])
         self.model = FlexibleLinkModel(link)
         self.observer = self._build_observer(p)
         # The strain the plant's zero stands for; None: take it at the first sample.

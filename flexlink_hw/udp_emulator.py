@@ -99,9 +99,9 @@ class _EventLog:
 
 
 def _make_rig(args):
-    from flexlink_model import FlexibleLinkModel, LinkParameters, load_parameters
+    from flexlink_model import FlexibleLinkModel, link_parameters
     from flexlink_sim import RigConfig, SimulatedRig
-    params = load_parameters(args.params) if args.params else LinkParameters()
+    params = link_parameters(args.params)
     rig = SimulatedRig(FlexibleLinkModel(params), RigConfig(dt=args.period, seed=args.seed,
                                                             strain_noise=not args.no_sensor_noise))
     return rig, params

@@ -11,7 +11,7 @@ import sys
 from .analytic import (CLAMPED_FREE_BETA_L, PINNED_FREE_BETA_L, beam_frequencies_hz)
 from .dynamics import FlexibleLinkModel
 from .modes import hub_clamped_modes, hub_free_modes
-from .parameters import LinkParameters, ParameterError, load_parameters
+from .parameters import ParameterError, link_parameters
 
 
 def _positive_int(text: str) -> int:
@@ -35,9 +35,7 @@ def main(argv=None) -> int:
                         help="how many modes to print in the table (default 4)")
     args = parser.parse_args(argv)
     try:
-        params = load_parameters(args.params) if args.params else LinkParameters()
-        if args.elements is not None:
-            params = params.replace(n_elements=args.elements)
+        params = link_parameters(args.params, args.elements)
     except ParameterError as exc:
         print(f"flexlink-modes: {exc}", file=sys.stderr)
         return 2

@@ -23,6 +23,7 @@ __all__ = [
     "ParameterError",
     "MOUNTINGS",
     "load_parameters",
+    "link_parameters",
     "REQUIRED_IN_FILE",
     "save_parameters",
 ]
@@ -252,6 +253,19 @@ def load_parameters(path: str | Path) -> LinkParameters:
             f"{path}: missing required parameter(s) {missing}: a link file must give the "
             f"link's Table I data ({', '.join(REQUIRED_IN_FILE)}); the others are optional")
     return params
+
+
+def link_parameters(path: str | Path | None = None, n_elements: int | None = None) -> LinkParameters:
+    """The link of every command and node: the YAML file ``path`` (see :func:`load_parameters`),
+    or the Table I defaults when ``path`` is empty or None; ``n_elements`` overrides the mesh.
+
+    Raises
+    ------
+    ParameterError
+        As :func:`load_parameters`, or for an ``n_elements`` out of range.
+    """
+    params = load_parameters(path) if path else LinkParameters()
+    return params if n_elements is None else params.replace(n_elements=n_elements)
 
 
 def save_parameters(params: LinkParameters, path: str | Path) -> None:

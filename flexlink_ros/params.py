@@ -27,7 +27,8 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
                                 ParameterType, SetParametersResult)
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 
-__all__ = ["ParameterSpec", "ParameterConfigError", "declare_parameters", "check_value"]
+__all__ = ["ParameterSpec", "ParameterConfigError", "declare_parameters", "check_value",
+           "LINK_PARAMETERS_FILE"]
 
 _INT64_MIN, _INT64_MAX = -2**63, 2**63 - 1
 
@@ -150,6 +151,13 @@ def _override(node, name: str):
     # rclpy keeps overrides in a private dict; fall back to a placeholder if that changes.
     param = getattr(node, "_parameter_overrides", {}).get(name)
     return param.value if param is not None else "<override>"
+
+
+#: The link model of a node (sim, estimator, controllers): the same parameter in each.
+LINK_PARAMETERS_FILE = ParameterSpec(
+    "link_parameters_file", "",
+    "YAML file of link parameters (flexlink_model); empty = paper Table I defaults",
+    read_only=True)
 
 
 def check_value(spec: ParameterSpec, value: Any) -> None:

@@ -58,7 +58,7 @@ from std_msgs.msg import Float64
 from flexlink_ros import qos, topics, validation
 from flexlink_ros.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, LoopStatistics
 from flexlink_ros.node_main import run
-from flexlink_ros.params import ParameterSpec, declare_parameters
+from flexlink_ros.params import LINK_PARAMETERS_FILE, ParameterSpec, declare_parameters
 from flexlink_ros.start_gate import START_PARAMETERS, LoopStartGate
 from flexlink_ros.throttle import Throttle
 
@@ -67,9 +67,7 @@ from .rig import SimulationDiverged
 __all__ = ["SimNode", "PARAMETERS", "main"]
 
 PARAMETERS = [
-    ParameterSpec("link_parameters_file", "",
-                  "YAML file of link parameters (flexlink_model); empty = paper Table I defaults",
-                  read_only=True),
+    LINK_PARAMETERS_FILE,
     ParameterSpec("control_period", 1.0e-3, "sample and control period [s]",
                   min_value=1.0e-4, max_value=0.1, read_only=True),
     ParameterSpec("lockstep", False,
@@ -113,7 +111,7 @@ class SimNode(Node):
 
     def __init__(self, **node_kwargs):
         super().__init__("sim_node", **node_kwargs)
-        from flexlink_model import FlexibleLinkModel, LinkParameters, load_parameters
+        from flexlink_model import FlexibleLinkModel, link_parameters
 
         from .rig import RigConfig, SimulatedRig
 
@@ -126,8 +124,7 @@ class SimNode(Node):
         self._max_duration = p["max_duration"]
         self._lockstep_timeout = p["lockstep_timeout"]
 
-        link = (load_parameters(p["link_parameters_file"]) if p["link_parameters_file"]
-                else LinkParameters())
+        link = link_parameters(p["link_parameters_file"])
         self._rig = SimulatedRig(FlexibleLinkModel(link), RigConfig(
             dt=self._period, seed=p["seed"], strain_noise=p["sensor_noise"],
             computation_delay=p["computation_delay"]))

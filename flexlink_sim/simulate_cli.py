@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flexlink_model import FlexibleLinkModel, LinkParameters, ParameterError, load_parameters
+from flexlink_model import FlexibleLinkModel, LinkParameters, ParameterError, link_parameters
 
 from .rig import RigConfig, SimulatedRig, SimulationDiverged
 
@@ -185,9 +185,7 @@ def main(argv=None) -> int:
         parser.error(f"--duration ({args.duration:g} s) must be at least one period --dt "
                      f"({args.dt:g} s)")
     try:
-        params = load_parameters(args.params) if args.params else LinkParameters()
-        if args.elements is not None:
-            params = params.replace(n_elements=args.elements)
+        params = link_parameters(args.params, args.elements)
     except ParameterError as exc:
         print(f"flexlink-simulate: {exc}", file=sys.stderr)
         return 2
