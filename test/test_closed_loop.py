@@ -35,11 +35,12 @@ from __future__ import annotations
 
 import math
 import textwrap
-from collections import Counter
 
 import numpy as np
 import pytest
 
+from offline_comparison import (assert_metrics_equal, assert_signals_equal_offline,
+                                lockstep_signals)
 from ros_process import parse_reference_changes, run_lockstep_loop
 
 pytestmark = pytest.mark.ros
@@ -118,40 +119,13 @@ def test_lockstep_loop_reproduces_the_offline_experiment(lockstep_run, offline_r
 
     offline, t_step = offline_run
     n = int(round(DURATION_S / DT))
-    # A re-published sample (and the estimator's re-sent answer) repeats its stamp: keep the
-    # first of each. The i-th strain / estimated_strain message goes with the i-th joint_states /
-    # estimated_state message (published together, and each topic keeps its order).
-    samples = np.array(lockstep_run["joint_states"])
-    _, first = np.unique(samples[:, 0], return_index=True)
-    t, position, effort = samples[first, 0], samples[first, 1], samples[first, 2]
-    strain = np.asarray(lockstep_run["strain"])[first]
-    _, first_estimate = np.unique(np.asarray(lockstep_run["estimate_stamps"]), return_index=True)
-    estimated = np.asarray(lockstep_run["estimated_strain"])[first_estimate]
-    torque = np.asarray(lockstep_run["torque"])
-    q_ref = np.where(t + 1e-9 >= t_step, math.radians(Q1_DEG), math.radians(Q0_DEG))
+    sig = lockstep_signals(lockstep_run)
+    q_ref, online_status = assert_signals_equal_offline(sig, offline, t_step, Q0_DEG, Q1_DEG,
+                                                        lockstep_run["mpc_diag"])
+    t, position, torque = sig["t"], sig["position"], sig["torque"]
+    strain, estimated = sig["strain"], sig["estimated"]
 
-    np.testing.assert_allclose(t, offline.t, atol=1e-9)
-    np.testing.assert_array_equal(q_ref, offline.q_ref)
-    # The effort of sample k+1 is the command answering sample k (no computation delay): the
-    # plant applied exactly what the controller sent, after no conversion.
-    np.testing.assert_array_equal(effort[1:], torque[:-1])
-
-    # Same code, same inputs, same order: the same numbers. (Float64 messages carry the
-    # doubles unchanged, so there is no conversion error to allow for.)
-    dz = np.abs(torque - offline.torque)
-    assert dz.max() == 0.0, f"max torque difference {dz.max():.3g} N m at t = {t[dz.argmax()]:.3f} s"
-    np.testing.assert_array_equal(position, offline.position)
-    np.testing.assert_array_equal(estimated, offline.strain_estimate)
-    np.testing.assert_array_equal(strain, offline.strain_measured)
-
-    # Metrics of the same signals (what a bag holds: measured angle and strain). The only
-    # difference left is the time base: stamps are rounded to the nanosecond, the offline loop
-    # adds up dt in floating point, so times differ by ~1e-13 s.
-    # The MPC node counts its step outcomes on diagnostics ("status.solved", "status.hold"...);
-    # they must be those of the offline run, step for step the same solver.
-    diag = lockstep_run["mpc_diag"]
-    online_status = {k.split(".", 1)[1]: int(v) for k, v in diag.items() if k.startswith("status.")}
-    assert online_status == dict(Counter(offline.statuses)), (online_status, Counter(offline.statuses))
+    # Metrics of the same signals (what a bag holds: measured angle and strain).
     band = DETECTION_BAND_VOLTS / LinkParameters().strain_gauge_gain
     kwargs = dict(torque_limit=10.0, strain_band=band)
     online_m = step_metrics(t, position, q_ref, torque, strain, strain_estimate=estimated,
@@ -163,12 +137,7 @@ def test_lockstep_loop_reproduces_the_offline_experiment(lockstep_run, offline_r
     print("\nmetrics through topics:", online_m)
     print("same, offline:         ", offline_m)
     print("offline experiment:    ", offline.metrics)
-    assert online_m.keys() == offline_m.keys()
-    for key, value in online_m.items():
-        if isinstance(value, float):
-            assert value == pytest.approx(offline_m[key], rel=1e-9, abs=1e-9), key
-        else:
-            assert value == offline_m[key], key
+    assert_metrics_equal(online_m, offline_m)
 
     # And against the offline experiment's own metrics, which it computes from the *true* hub
     # angle (the bag only has the encoder angle, quantised to one count = 0.0225 deg):

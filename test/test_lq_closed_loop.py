@@ -18,11 +18,11 @@ from __future__ import annotations
 
 import math
 import textwrap
-from collections import Counter
 
-import numpy as np
 import pytest
 
+from offline_comparison import (assert_metrics_equal, assert_signals_equal_offline,
+                                lockstep_signals)
 from ros_process import parse_reference_changes, run_lockstep_loop
 
 pytestmark = pytest.mark.ros
@@ -72,33 +72,14 @@ def test_lq_loop_through_topics_reproduces_the_offline_experiment(lq_runs):
 
     online, offline, t_step = lq_runs
     n = int(round(DURATION_S / DT))
-    samples = np.array(online["joint_states"])
-    # A re-published lock-step sample repeats its stamp: keep the first of each.
-    _, first = np.unique(samples[:, 0], return_index=True)
-    assert first.size == n, f"{first.size} distinct samples, expected {n}"
-    t, position, effort = samples[first, 0], samples[first, 1], samples[first, 2]
-    strain = np.asarray(online["strain"])[first]
-    torque = np.asarray(online["torque"])
-    assert torque.size == n, "one command per sample"
-    _, first_estimate = np.unique(np.asarray(online["estimate_stamps"]), return_index=True)
-    estimated = np.asarray(online["estimated_strain"])[first_estimate]
-
-    np.testing.assert_allclose(t, offline.t, atol=1e-9)
-    q_ref = np.where(t + 1e-9 >= t_step, math.radians(Q1_DEG), math.radians(Q0_DEG))
-    np.testing.assert_array_equal(q_ref, offline.q_ref)
-    # The plant applied exactly what lq_node sent, one sample later (no conversion, no loss).
-    np.testing.assert_array_equal(effort[1:], torque[:-1])
-    # Same code, same inputs: the same doubles.
-    dz = np.abs(torque - offline.torque)
-    assert dz.max() == 0.0, f"max torque difference {dz.max():.3g} N m at t = {t[dz.argmax()]:.3f} s"
-    np.testing.assert_array_equal(position, offline.position)
-    np.testing.assert_array_equal(strain, offline.strain_measured)
-    np.testing.assert_array_equal(estimated, offline.strain_estimate)
-
-    diag = online["controller_diag"]
-    online_status = {k.split(".", 1)[1]: int(v) for k, v in diag.items() if k.startswith("status.")}
-    assert online_status == dict(Counter(offline.statuses))
-    assert diag.get("rejected") == "0"
+    sig = lockstep_signals(online)
+    assert sig["t"].size == n, f"{sig['t'].size} distinct samples, expected {n}"
+    assert sig["torque"].size == n, "one command per sample"
+    q_ref, _ = assert_signals_equal_offline(sig, offline, t_step, Q0_DEG, Q1_DEG,
+                                            online["controller_diag"])
+    assert online["controller_diag"].get("rejected") == "0"
+    t, position, torque = sig["t"], sig["position"], sig["torque"]
+    strain, estimated = sig["strain"], sig["estimated"]
 
     # Metrics of the same signals must then be the same numbers; this is what a user compares.
     band = DETECTION_BAND_VOLTS / LinkParameters().strain_gauge_gain
@@ -109,12 +90,7 @@ def test_lq_loop_through_topics_reproduces_the_offline_experiment(lq_runs):
                              **kwargs)
     print("\nLQ metrics through topics:", online_m)
     print("LQ offline experiment:    ", offline.metrics)
-    for key, value in online_m.items():
-        if isinstance(value, float):
-            # Only the time base differs (stamps rounded to the ns vs dt summed): ~1e-13 s.
-            assert value == pytest.approx(offline_m[key], rel=1e-9, abs=1e-9), key
-        else:
-            assert value == offline_m[key], key
+    assert_metrics_equal(online_m, offline_m)
     # The LQ response is a real step response here, not a degenerate one.
     assert online_m["rise_time_s"] is not None and online_m["rise_time_s"] < 1.0
     assert online_m["torque_limit_exceeded"] is False

@@ -346,32 +346,49 @@ def test_estimator_starts_from_the_reported_velocity_and_keeps_the_plants_strain
         assert strains[0] == pytest.approx(expected, abs=1e-12) and expected > 2e-6
 
 
+def _rest_estimate():
+    """(model, estimate labels, x at rest at 0.05 rad with a zero torque offset)."""
+    from flexlink_model import FlexibleLinkModel, LinkParameters
+    from flexlink_ros import state_msg
+
+    model = FlexibleLinkModel(LinkParameters())
+    names = state_msg.state_names(model.n_elastic, ("torque_offset",))
+    return model, names, np.append(model.equilibrium(0.05).x, 0.0)
+
+
+def _controller_harness(probe, ctrl, controller):
+    """Wire the probe to a controller process: (commands it sent, its diagnostics, estimate
+    publisher, reference publisher), once the controller is ready and both are matched."""
+    from std_msgs.msg import Float64, Float64MultiArray
+
+    from flexlink_ros import qos, topics
+    commands = []
+    probe.node.create_subscription(Float64, topics.TORQUE_COMMAND,
+                                   lambda m: commands.append(m.data), qos.COMMAND)
+    diag = _diagnostics_listener(probe, controller)
+    estimate = probe.node.create_publisher(Float64MultiArray, topics.ESTIMATED_STATE,
+                                           qos.ESTIMATE)
+    reference = probe.node.create_publisher(Float64, topics.REFERENCE, qos.REFERENCE)
+    assert probe.wait_for_subscribers(estimate, timeout=START_TIMEOUT_S), ctrl.output
+    assert probe.wait_for_subscribers(reference, timeout=START_TIMEOUT_S), ctrl.output
+    assert ctrl.wait_for_output("ready", START_TIMEOUT_S), ctrl.output
+    return commands, diag, estimate, reference
+
+
 @pytest.mark.parametrize("controller", ["mpc_node", "lq_node"])
 def test_controller_rejects_bad_estimates_and_answers_each_sample_once(controller):
     """Wrong-size / wrongly labelled / NaN estimates and a NaN reference are rejected and
     counted and produce no command; a good estimate produces exactly one finite command; the
     same stamp again produces none (at most one command per sample); an older stamp is
     rejected as out of order."""
-    from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
+    from std_msgs.msg import Float64, Float64MultiArray
 
-    from flexlink_model import FlexibleLinkModel, LinkParameters
-    from flexlink_ros import qos, state_msg, topics
+    from flexlink_ros import state_msg
 
-    model = FlexibleLinkModel(LinkParameters())
-    names = state_msg.state_names(model.n_elastic, ("torque_offset",))
-    x_rest = np.append(model.equilibrium(0.05).x, 0.0)
+    model, names, x_rest = _rest_estimate()
 
     with NodeProcess([controller]) as ctrl, RosProbe(f"{controller}_probe") as probe:
-        commands = []
-        probe.node.create_subscription(Float64, topics.TORQUE_COMMAND,
-                                       lambda m: commands.append(m.data), qos.COMMAND)
-        diag = _diagnostics_listener(probe, controller)
-        estimate = probe.node.create_publisher(Float64MultiArray, topics.ESTIMATED_STATE,
-                                               qos.ESTIMATE)
-        reference = probe.node.create_publisher(Float64, topics.REFERENCE, qos.REFERENCE)
-        assert probe.wait_for_subscribers(estimate, timeout=START_TIMEOUT_S), ctrl.output
-        assert probe.wait_for_subscribers(reference, timeout=START_TIMEOUT_S), ctrl.output
-        assert ctrl.wait_for_output("ready", START_TIMEOUT_S), ctrl.output
+        commands, diag, estimate, reference = _controller_harness(probe, ctrl, controller)
 
         # No reference yet: a good estimate gets no command (the node does not invent one).
         estimate.publish(state_msg.encode_state(0.001, x_rest, names))
@@ -409,34 +426,26 @@ def test_controller_rejects_bad_estimates_and_answers_each_sample_once(controlle
 
 @pytest.mark.parametrize("controller", ["mpc_node", "lq_node"])
 def test_controller_observes_but_does_not_answer_a_stale_estimate(controller):
-    """An estimate that arrives more than ``stale_after_periods`` (3) periods after its sample
+    """An estimate that arrives more than ``stale_after_periods`` periods after its sample
     gets no command, counted as ``stale_estimates``: before the first command it is ignored (a
     restarted controller may be handed the estimator's history), afterwards it is observed; the
     next fresh one is answered. Stamps are on the wall clock, as a real-time plant stamps its
     samples; stale ones are 0.5 s old (500 periods), fresh ones a few ms at most (loopback
-    latency, well under the 3 ms limit, see docs/performance.md)."""
+    latency, well under the 50 ms limit set here, see docs/performance.md)."""
     import time
 
-    from std_msgs.msg import Float64, Float64MultiArray
+    from std_msgs.msg import Float64
 
-    from flexlink_model import FlexibleLinkModel, LinkParameters
-    from flexlink_ros import qos, state_msg, topics
+    from flexlink_ros import state_msg
 
-    model = FlexibleLinkModel(LinkParameters())
-    names = state_msg.state_names(model.n_elastic, ("torque_offset",))
-    x_rest = np.append(model.equilibrium(0.05).x, 0.0)
+    _model, names, x_rest = _rest_estimate()
 
-    with NodeProcess([controller]) as ctrl, RosProbe(f"{controller}_stale_probe") as probe:
-        commands = []
-        probe.node.create_subscription(Float64, topics.TORQUE_COMMAND,
-                                       lambda m: commands.append(m.data), qos.COMMAND)
-        diag = _diagnostics_listener(probe, controller)
-        estimate = probe.node.create_publisher(Float64MultiArray, topics.ESTIMATED_STATE,
-                                               qos.ESTIMATE)
-        reference = probe.node.create_publisher(Float64, topics.REFERENCE, qos.REFERENCE)
-        assert probe.wait_for_subscribers(estimate, timeout=START_TIMEOUT_S), ctrl.output
-        assert probe.wait_for_subscribers(reference, timeout=START_TIMEOUT_S), ctrl.output
-        assert ctrl.wait_for_output("ready", START_TIMEOUT_S), ctrl.output
+    # 50 periods (50 ms) instead of the default 3: the fresh estimates must not be judged stale
+    # by a delivery hiccup of the loaded test machine (seen once with 3 ms); 0.5 s is still
+    # ten times the limit.
+    with NodeProcess([controller, "--ros-args", "-p", "stale_after_periods:=50.0"]) as ctrl, \
+            RosProbe(f"{controller}_stale_probe") as probe:
+        commands, diag, estimate, reference = _controller_harness(probe, ctrl, controller)
         reference.publish(Float64(data=0.05))
         probe.spin_for(0.5)
         # Each stamp must be newer than the last (else it is out of order), so a stale one
