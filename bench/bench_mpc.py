@@ -2,7 +2,7 @@
 constraints, next to the unconstrained closed form (the floor) and cvxpy on the same QP; and the
 wall time of the 10 s offline Test 1 (plant + observer + MPC), over several runs.
 
-    .venv/bin/python bench/bench_mpc.py [--steps N] [--offline-runs N]
+    .venv/bin/python bench/bench_mpc.py [--steps N] [--repeats N] [--offline-runs N]
 
 Prints settings and median / p99 per step in microseconds. Not a test: numbers, no pass/fail.
 """
@@ -39,6 +39,8 @@ def _trajectory(model, steps):
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--repeats", type=int, default=5,
+                    help="runs of the step trajectory (median of the per-run median and p99 reported)")
     ap.add_argument("--cvxpy-steps", type=int, default=100)
     ap.add_argument("--offline-runs", type=int, default=7,
                     help="repetitions of the 10 s offline Test 1 (median, min, max reported)")
@@ -51,15 +53,36 @@ def main() -> None:
           f"output constraints every {settings.output_constraint_stride} steps, "
           f"OSQP max_iter={settings.solver_max_iter} eps={settings.solver_eps_abs}, states {len(xs)}")
     for label, fn in (("OSQP constrained step", "step"), ("unconstrained closed form", "step_unconstrained")):
-        mpc = IncrementalMPC(d, settings, reference=ref)
-        mpc.reset(z0)
-        times = []
-        for x in xs:
-            t0 = time.perf_counter()
-            getattr(mpc, fn)(x, math.radians(-10))
-            times.append(time.perf_counter() - t0)
-        t = np.array(times) * 1e6
-        print(f"{label:28s} median {np.median(t):8.1f} us   p99 {np.percentile(t, 99):8.1f} us")
+        # The same trajectory `--repeats` times with a fresh controller: a per-run p99 is the
+        # 20th-slowest of 2000 steps, so one preemption by another process moves it; the median
+        # over runs of the per-run figures is what the docs report, the worst run next to it.
+        medians, p99s, iterations, shortcut, osqp_times = [], [], [], 0, []
+        for _ in range(args.repeats):
+            mpc = IncrementalMPC(d, settings, reference=ref)
+            mpc.reset(z0)
+            times = []
+            for x in xs:
+                t0 = time.perf_counter()
+                result = getattr(mpc, fn)(x, math.radians(-10))
+                times.append(time.perf_counter() - t0)
+                iterations.append(result.iterations)
+                if result.diagnostics.get("qp_status") == "unconstrained_optimum":
+                    shortcut += 1
+                else:
+                    osqp_times.append(times[-1])
+            t = np.array(times) * 1e6
+            medians.append(np.median(t))
+            p99s.append(np.percentile(t, 99))
+        line = (f"{label:28s} median {np.median(medians):8.1f} us   p99 {np.median(p99s):8.1f} us "
+                f"(median of {args.repeats} runs; worst run: median {max(medians):.1f}, p99 {max(p99s):.1f})")
+        if fn == "step":
+            its = np.array(iterations)
+            line += (f"\n{'':28s} OSQP iterations p50 {np.percentile(its, 50):.0f} p99 "
+                     f"{np.percentile(its, 99):.0f} max {its.max()}; unconstrained optimum feasible "
+                     f"(no OSQP call) in {100 * shortcut / its.size:.1f} % of the steps"
+                     f"\n{'':28s} steps that called OSQP: median {np.median(osqp_times) * 1e6:.1f} us, "
+                     f"p99 {np.percentile(osqp_times, 99) * 1e6:.1f} us, max {max(osqp_times) * 1e6:.1f} us")
+        print(line)
     try:
         import cvxpy as cp
         mpc = IncrementalMPC(d, settings, reference=ref)

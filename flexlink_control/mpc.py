@@ -56,6 +56,10 @@ _STATUS_NAMES = {int(v): k.removeprefix("OSQP_").lower() for k, v in osqp.Solver
 _ACTIVE_DUAL_TOL = 1e-7
 
 
+def _count_active(duals: np.ndarray) -> int:
+    return int(np.count_nonzero(np.abs(duals) > _ACTIVE_DUAL_TOL))
+
+
 def linear_output_reference(plant: PlantMatrices, q_ref: float) -> np.ndarray:
     """Steady output [u_mid, q] of the *linear* model holding the hub at ``q_ref``.
 
@@ -144,6 +148,7 @@ class IncrementalMPC(ResyncsAppliedTorque):
         H_inv = np.linalg.inv(H)
         self._K_x = -(H_inv @ self._F_x)
         self._K_r = H_inv @ self._F_r
+        self._neg_H_inv = -H_inv
 
         # Output bounds at a subset of the horizon (every `stride` steps, always including Hp).
         steps = np.arange(s.output_constraint_stride - 1, hp, s.output_constraint_stride)
@@ -188,11 +193,18 @@ class IncrementalMPC(ResyncsAppliedTorque):
         self._u[:hc] = s.torque_rate_max
         self._l[-2:] = 0.0
         self._xi = np.zeros(na)
+        self._v_unc = np.zeros(nv)       # unconstrained optimum, slacks 0
+        self._A_v_unc = np.zeros(2 * hc + 2 * m_out + 2)
+        self._y_unc = np.zeros(2 * hc + 2 * m_out + 2)  # its duals: only the s >= 0 rows active
+        self._y_unc[self._slices["slack"]] = -s.slack_weight_linear
+        self._osqp_behind = False         # OSQP's iterate predates the last shortcut step
 
         settings_kw: dict[str, Any] = dict(
             verbose=False, warm_starting=True, polishing=True, max_iter=s.solver_max_iter,
             eps_abs=s.solver_eps_abs, eps_rel=s.solver_eps_rel, check_termination=5,
-            adaptive_rho=True,
+            # rho adapted every 25 iterations rather than OSQP's default rule: p99 of the
+            # iterations 140 instead of 170 on bench_mpc's trajectory, p99 step 350 vs 387 us.
+            adaptive_rho=True, adaptive_rho_interval=25,
         )
         if s.solver_time_limit_s > 0:
             settings_kw["time_limit"] = s.solver_time_limit_s
@@ -233,9 +245,8 @@ class IncrementalMPC(ResyncsAppliedTorque):
         # Warm start at "no move, no output bound active": the duals of the s >= 0 rows are then
         # -slack_weight_linear, not 0. Starting them at 0 made OSQP hit max_iter on the first
         # step of every run at rest (found by test_properties_controllers).
-        y0 = np.zeros(self._A_con.shape[0])
-        y0[self._slices["slack"]] = -self.settings.slack_weight_linear
-        self._solver.warm_start(x=np.zeros(self._nv), y=y0)
+        self._solver.warm_start(x=np.zeros(self._nv), y=self._y_unc)
+        self._osqp_behind = False
 
     @property
     def last_torque(self) -> float:
@@ -351,27 +362,44 @@ class IncrementalMPC(ResyncsAppliedTorque):
             self._l[sl["torque"]] = s.torque_min - self._z_prev
             np.subtract(self._y_max_rows, g, out=self._u[sl["output_upper"]])
             np.subtract(self._y_min_rows, g, out=self._l[sl["output_lower"]])
-            try:
-                res = self._solver.solve(q, self._l, self._u)
-                status_val = res.status_val
-                qp_status = _STATUS_NAMES.get(int(status_val), str(status_val))
-                iterations = int(res.iterations)
-                solved = status_val in _SUCCESS and bool(np.all(np.isfinite(res.x)))
-            except Exception as exc:  # never raise in the loop: any solver error is a failure
-                qp_status = f"error: {exc}"
-                solved = False
+            # The unconstrained optimum (slacks 0) solves the QP whenever it meets every bound:
+            # the KKT conditions then hold with only the s >= 0 rows active. Checking costs a few
+            # us, a warm OSQP solve 25-40 us, and at rest (most of a run) no bound is active.
+            v = self._v_unc
+            np.dot(self._neg_H_inv, q[:hc], out=v[:hc])
+            np.dot(self._A_con, v, out=self._A_v_unc)
+            if (self._A_v_unc >= self._l).all() and (self._A_v_unc <= self._u).all():
+                x, y, solved = v, self._y_unc, True
+                qp_status = "unconstrained_optimum"
+                self._osqp_behind = True
+            else:
+                if self._osqp_behind:
+                    # OSQP's own iterate is older than the last plan: start from that plan.
+                    self._solver.warm_start(x=np.concatenate([self._plan, np.zeros(2)]),
+                                            y=self._y_unc)
+                    self._osqp_behind = False
+                try:
+                    res = self._solver.solve(q, self._l, self._u)
+                    status_val = res.status_val
+                    qp_status = _STATUS_NAMES.get(int(status_val), str(status_val))
+                    iterations = int(res.iterations)
+                    x, y = res.x, res.y
+                    solved = status_val in _SUCCESS and bool(np.all(np.isfinite(x)))
+                except Exception as exc:  # never raise in the loop: any solver error is a failure
+                    qp_status = f"error: {exc}"
+                    solved = False
             if solved:
-                x = res.x
                 self._plan[:] = x[:hc]
                 self._plan_index = 1
                 self._failures = 0
-                y = res.y
-                diag["active_rate"] = int(np.count_nonzero(np.abs(y[sl["rate"]]) > _ACTIVE_DUAL_TOL))
-                diag["active_torque"] = int(np.count_nonzero(np.abs(y[sl["torque"]]) > _ACTIVE_DUAL_TOL))
-                diag["active_output"] = int(
-                    np.count_nonzero(np.abs(y[sl["output_upper"]]) > _ACTIVE_DUAL_TOL)
-                    + np.count_nonzero(np.abs(y[sl["output_lower"]]) > _ACTIVE_DUAL_TOL))
-                diag["max_slack"] = float(max(x[hc], x[hc + 1], 0.0))
+                if y is self._y_unc:
+                    diag.update(active_rate=0, active_torque=0, active_output=0, max_slack=0.0)
+                else:
+                    diag["active_rate"] = _count_active(y[sl["rate"]])
+                    diag["active_torque"] = _count_active(y[sl["torque"]])
+                    diag["active_output"] = (_count_active(y[sl["output_upper"]])
+                                             + _count_active(y[sl["output_lower"]]))
+                    diag["max_slack"] = float(max(x[hc], x[hc + 1], 0.0))
                 torque = self._apply(float(x[0]))
                 status = "solved"
         else:

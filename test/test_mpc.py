@@ -51,17 +51,42 @@ def test_prediction_matrices_match_a_direct_simulation(dlin):
     np.testing.assert_allclose(pred, np.concatenate(ys), rtol=1e-9, atol=1e-12)
 
 
-def test_unconstrained_closed_form_equals_qp_when_no_bound_is_active(dlin):
-    # Tiny reference change: nothing saturates, so OSQP's answer is the closed form (to its tolerance).
-    mpc = IncrementalMPC(dlin, MPCSettings())
-    p = plant_matrices(dlin)
-    mpc.reset(p.z_e)
-    r = mpc.step(p.x_e, 1e-4)
-    assert r.status == "solved" and r.diagnostics["active_rate"] == 0
-    xi = np.concatenate([np.zeros(p.n), p.y_e])
-    dz = mpc.unconstrained_move(xi, linear_output_reference(p, 1e-4))
-    # eps 1e-5 relative on a gradient of this size: agreement to 1 % of the move is ample.
-    assert r.torque - p.z_e == pytest.approx(dz, rel=1e-2)
+def test_unconstrained_optimum_is_taken_only_when_it_is_the_qp_solution(model, dlin):
+    """Steps whose unconstrained optimum meets every bound skip OSQP; on each of those, OSQP
+    solving the very same QP from scratch (tight tolerances) gives the same move, and on the steps
+    that went to OSQP the unconstrained optimum would have broken a bound."""
+    import osqp
+    import scipy.sparse as sp
+    from flexlink_model.integrator import FixedStepIntegrator
+
+    mpc = IncrementalMPC(dlin, MPCSettings(), reference=lambda q: model.outputs(model.equilibrium(q).x))
+    eq0 = model.equilibrium(math.radians(5))
+    x, integ = eq0.x.copy(), FixedStepIntegrator(model, 1e-3)
+    mpc.reset(eq0.torque)
+    P = np.zeros((mpc._nv, mpc._nv))
+    P[:10, :10] = mpc._H
+    P[10:, 10:] = 2 * mpc.settings.slack_weight_quadratic * np.eye(2)
+    kinds = {"unconstrained_optimum": 0, "solved": 0}
+    for k in range(600):  # the move (rate bound active) and the settling after it
+        z_prev = mpc.last_torque
+        r = mpc.step(x, math.radians(-5))
+        kind = r.diagnostics["qp_status"]
+        kinds[kind] += 1
+        if kind == "unconstrained_optimum" or k % 10 == 0:
+            qp = osqp.OSQP()
+            qp.setup(sp.csc_matrix(np.triu(P)), mpc._q.copy(), sp.csc_matrix(mpc._A_con),
+                     np.maximum(mpc._l, -1e30), np.minimum(mpc._u, 1e30), eps_abs=1e-10,
+                     eps_rel=1e-10, max_iter=200000, verbose=False, polishing=True)
+            ref = qp.solve(raise_error=True).x
+            # 1e-6 N m: the reference solve's own accuracy on a move of up to 0.5 N m.
+            assert r.torque - z_prev == pytest.approx(ref[0], abs=1e-6), (k, kind)
+        if kind == "solved":
+            v = np.concatenate([mpc._neg_H_inv @ mpc._q[:10], np.zeros(2)])
+            Av = mpc._A_con @ v
+            assert np.any(Av < mpc._l) or np.any(Av > mpc._u), k
+        x = integ.step(x, r.torque)
+    # Both paths were exercised: the 10 deg move saturates the rate, the settled link does not.
+    assert kinds["unconstrained_optimum"] > 100 and kinds["solved"] > 10, kinds
 
 
 def test_reaches_set_point_without_steady_state_error_on_the_linear_model(dlin):
