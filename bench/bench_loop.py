@@ -13,13 +13,25 @@ JointState/Float64 ping-pong between two fresh processes with the same executor 
 loop latency can be given as a ratio to the middleware's own round trip.
 
 Output (``--json``: one line) includes ``loop_rate_hz``, ``overrun_pct`` (periods whose sample got
-no command before the next tick), ``latency_p50_ms`` / ``latency_p99_ms`` (sample published ->
-command arrived), ``transport_rtt_p50_ms`` and CPU per node (percent of one core, from /proc).
+no answer within one period), ``latency_p50_ms`` / ``latency_p99_ms`` (sample published ->
+answering command published), ``transport_rtt_p50_ms`` and CPU per node (percent of one core,
+from /proc).
 
-How the percentiles are pooled: sim_node publishes, about once a second, p50/p99/max over its
-last 1000 latencies (a sliding window, one second at 1 kHz). The bench reports the median over
+Where the latency comes from: ``torque_command`` is a bare Float64, so the plant cannot tell
+which sample a command answers; its own ``latency.*`` is "first command after the sample", and a
+late answer to sample k-1 arriving in period k passes for k's answer (reported here as
+``plant_*``, biased low once answers are late: at 1 kHz it showed p99 0.85 ms while 17 % of the
+answers were in fact later than a period). The controller knows the stamp of the sample it
+answers, so ``mpc_node``'s ``answer_latency.*`` (stamp -> command published, real time only) is
+exact per sample and is what ``latency_*`` and ``overrun_pct`` report for ``--chain nodes``. It
+ends at the publication: the command's delivery to the plant, one hop (about half of
+``transport_rtt_p50_ms``), is not in it. The relay chain has no controller diagnostics and
+reports the plant's view.
+
+How the percentiles are pooled: the nodes publish, about once a second, p50/p99/max over their
+last 1000 values (a sliding window, one second at 1 kHz). The bench reports the median over
 the run of the windows' p50 and p99, and the worst window's p99 and max; the counts (samples,
-unanswered, latencies above one period) are exact, from the node's cumulative counters.
+answered, latencies above one period) are exact, from the nodes' cumulative counters.
 
 Example
 -------
@@ -292,12 +304,14 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
     out.update({
         "loop_rate_hz": d_periods / dt_wall,
         "real_time_factor": d_sim_t / dt_wall,
-        "overrun_pct": 100.0 * d_unanswered / max(d_periods, 1.0),
-        "latency_p50_ms": float(np.nanmedian(lat_p50)),
-        "latency_p99_ms": float(np.nanmedian(lat_p99)),
-        "latency_p99_worst_window_ms": float(np.nanmax(lat_p99)),
-        "latency_max_ms": float(np.nanmax(lat_max)),
-        "latency_over_period_pct": 100.0 * d_lat_over / max(d_lat, 1.0),
+        # The plant's own view (a Float64 command carries no stamp, so the plant can only time
+        # the first command after each sample): a late answer to sample k-1 arriving in period
+        # k is taken for k's answer, so these are biased low once answers come late.
+        "plant_unanswered_pct": 100.0 * d_unanswered / max(d_periods, 1.0),
+        "plant_first_command_latency_p50_ms": float(np.nanmedian(lat_p50)),
+        "plant_first_command_latency_p99_ms": float(np.nanmedian(lat_p99)),
+        "plant_first_command_latency_max_ms": float(np.nanmax(lat_max)),
+        "plant_first_command_latency_over_period_pct": 100.0 * d_lat_over / max(d_lat, 1.0),
         "period_p99_ms": float(np.nanmedian(per_p99)),
         "period_max_ms": float(np.nanmax(per_max)),
         # sim_node counts every period longer than T as an overrun (jitter of a few us counts).
@@ -305,11 +319,37 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
         "samples": int(d_periods),
         "diagnostic_windows": len(windows) - 1,
     })
-    if "transport_rtt_p50_ms" in out and out["transport_rtt_p50_ms"]:
-        out["latency_p50_over_rtt"] = out["latency_p50_ms"] / out["transport_rtt_p50_ms"]
     if mpc_windows:
         out["mpc_solve_p50_ms"] = float(np.nanmedian([_f(v, "solve_time.p50") for _, v in mpc_windows])) * 1e3
         out["mpc_solve_p99_ms"] = float(np.nanmedian([_f(v, "solve_time.p99") for _, v in mpc_windows])) * 1e3
+        # The headline numbers: exact per sample, from the controller, which knows the stamp
+        # (the plant's clock as it published) of the sample each command answers. They end at
+        # the command's publication; its delivery to the plant (one hop, ~transport_rtt/2) is
+        # not included. A period overran when its sample got no answer within one period
+        # (answered late, or not at all: an estimate skipped as stale).
+        m_first, m_last = mpc_windows[0][1], mpc_windows[-1][1]
+        d_ans = _f(m_last, "answer_latency.count") - _f(m_first, "answer_latency.count")
+        d_ans_over = _f(m_last, "answer_latency.overruns") - _f(m_first, "answer_latency.overruns")
+        ans = lambda key: np.array([_f(v, key) for _, v in mpc_windows[1:]]) * 1e3
+        out.update({
+            "latency_source": "controller: sample stamp -> answering command published",
+            "overrun_pct": 100.0 * (1.0 - (d_ans - d_ans_over) / max(d_periods, 1.0)),
+            "answered_pct": 100.0 * d_ans / max(d_periods, 1.0),
+            "latency_p50_ms": float(np.nanmedian(ans("answer_latency.p50"))),
+            "latency_p99_ms": float(np.nanmedian(ans("answer_latency.p99"))),
+            "latency_p99_worst_window_ms": float(np.nanmax(ans("answer_latency.p99"))),
+            "latency_max_ms": float(np.nanmax(ans("answer_latency.max"))),
+        })
+    else:  # relay chain: no controller diagnostics, only the plant's (biased) view
+        out.update({
+            "latency_source": "plant: first command after the sample (biased low when late)",
+            "overrun_pct": out["plant_unanswered_pct"],
+            "latency_p50_ms": out["plant_first_command_latency_p50_ms"],
+            "latency_p99_ms": out["plant_first_command_latency_p99_ms"],
+            "latency_max_ms": out["plant_first_command_latency_max_ms"],
+        })
+    if out.get("transport_rtt_p50_ms"):
+        out["latency_p50_over_rtt"] = out["latency_p50_ms"] / out["transport_rtt_p50_ms"]
     for name in children:
         c = ProcCpu.between(cpu0[name], cpu1[name])
         out[f"cpu_{name}_pct"] = c["cpu_pct"]

@@ -219,7 +219,7 @@ def main(args=None) -> int:
     # The events executor: the recorder only takes messages in and is not in the control loop;
     # with it the recorder needs ~5x less CPU (bench_recorder: 15 % instead of 79 % at
     # 5000 msg/s), CPU the 1 kHz loop on a 2-core machine does not have to spare.
-    return run(RecorderNode, _argv_to_ros_args(argv), default_executor="events")
+    return run(RecorderNode, _argv_to_ros_args(argv))
 
 
 if __name__ == "__main__":

@@ -114,7 +114,10 @@ class ScenarioNode(Node):
 
 
 def main(args=None) -> int:
-    return run(ScenarioNode, args)
+    # The single-threaded executor: this node creates a one-shot timer per set-point at run
+    # time, which the EventsExecutor is not trusted with (see flexlink_ros/node_main.py); it is
+    # not on the loop's path.
+    return run(ScenarioNode, args, default_executor="single")
 
 
 if __name__ == "__main__":

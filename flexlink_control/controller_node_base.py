@@ -125,6 +125,11 @@ class ControllerNode(Node):
         self._qp_status_counts: Counter[str] = Counter()
         self._solve_time = LoopStatistics(target_period=p["control_period"])
         self._period = LoopStatistics(target_period=p["control_period"])
+        # Real time only: from the sample's stamp (taken by the plant as it published) to this
+        # node's command going out, exact per sample (a Float64 command carries no stamp, so the
+        # plant itself can only time "the first command after the sample").
+        self._use_sim_time = bool(self.get_parameter("use_sim_time").value)
+        self._answer_latency = LoopStatistics(target_period=p["control_period"])
         self._last_diagnostics: dict = {}
         # (sample stamp, q_ref) each time a new set-point was first used: shows exactly which
         # sample a reference change took effect at (lock-step runs are compared with the offline
@@ -184,7 +189,10 @@ class ControllerNode(Node):
         if state_msg.APPLIED_TORQUE not in estimate.names or len(self._recent_commands) < 2:
             return
         applied = float(estimate.values[estimate.names.index(state_msg.APPLIED_TORQUE)])
-        if any(abs(applied - c) <= self.OVERRIDE_TOLERANCE_NM for c in self._recent_commands):
+        # Newest first: the match is nearly always the newest command or the one before it
+        # (scanning all 50 from the oldest cost ~15 us per step).
+        tolerance = self.OVERRIDE_TOLERANCE_NM
+        if any(abs(applied - c) <= tolerance for c in reversed(self._recent_commands)):
             self._unmatched_applied = 0
             return
         self._unmatched_applied += 1
@@ -285,6 +293,19 @@ class ControllerNode(Node):
             self._resync_if_overridden(estimate)
         self._period.tick(time.perf_counter())
         result = self.controller.step(x_hat, self._q_ref)
+        torque = float(result.torque)
+        if not math.isfinite(torque):
+            # The controllers promise a finite, limited torque; if that were ever broken, send
+            # nothing (the plant's watchdog zeroes the torque) rather than pass it on.
+            self._rejections.reject("controller output", validation.MessageRejected(
+                "non_finite_output", f"controller returned torque {torque!r}"))
+        else:
+            self._publish(torque)             # first: the plant is waiting; bookkeeping after
+            if not self._use_sim_time:
+                self._answer_latency.add(self.get_clock().now().nanoseconds * 1e-9 - estimate.stamp)
+            self._last_stamp = estimate.stamp
+            self._last_torque = torque
+            self._recent_commands.append(torque)
         self._steps += 1
         self._solve_time.add(result.solve_time_s)
         self._status_counts[result.status] += 1
@@ -297,23 +318,12 @@ class ControllerNode(Node):
                 # is gone, so the node stops in order instead of waiting for SIGTERM.
                 signal.raise_signal(signal.SIGINT)
         self._last_diagnostics = result.diagnostics
-        torque = float(result.torque)
-        if not math.isfinite(torque):
-            # The controllers promise a finite, limited torque; if that were ever broken, send
-            # nothing (the plant's watchdog zeroes the torque) rather than pass it on.
-            self._rejections.reject("controller output", validation.MessageRejected(
-                "non_finite_output", f"controller returned torque {torque!r}"))
-            return
-        self._last_stamp = estimate.stamp
-        self._last_torque = torque
-        self._recent_commands.append(torque)
-        self._publish(torque)
         if reference_changed:
             self._diagnostics.publish_now()
 
     def _publish(self, torque: float) -> None:
-        self._last_delivered = self._publisher.get_subscription_count() > 0
         self._publisher.publish(Float64(data=torque))
+        self._last_delivered = self._publisher.get_subscription_count() > 0
 
     # ------------------------------------------------------------------ diagnostics
     def _status(self):
@@ -330,6 +340,7 @@ class ControllerNode(Node):
         }
         values.update(self._solve_time.as_key_values("solve_time"))
         values.update(self._period.as_key_values("period"))
+        values.update(self._answer_latency.as_key_values("answer_latency"))
         values.update({f"status.{k}": v for k, v in sorted(self._status_counts.items())})
         values.update({f"qp_status.{k}": v for k, v in sorted(self._qp_status_counts.items())})
         values.update({f"last.{k}": v for k, v in self._last_diagnostics.items()

@@ -180,10 +180,9 @@ class EstimatorNode(Node):
         except ValueError as exc:                   # the observer refused it: state unchanged
             self._rejections.reject("joint_states", validation.MessageRejected("observer", str(exc)))
             return
-        messages = (state_msg.encode_state(sample.stamp, np.append(x_hat, sample.effort),
-                                           self._names),
-                    Float64(data=float(self.observer.strain_estimate() - self._strain_zero)))
-        self._state_pub.publish(messages[0])
+        state = state_msg.encode_state(sample.stamp, np.append(x_hat, sample.effort), self._names)
+        self._state_pub.publish(state)         # first: the controller is waiting for it
+        messages = (state, Float64(data=float(self.observer.strain_estimate() - self._strain_zero)))
         self._strain_pub.publish(messages[1])
         self._last_stamp = sample.stamp
         self._last_messages = messages

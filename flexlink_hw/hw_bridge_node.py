@@ -38,6 +38,7 @@ from std_srvs.srv import Trigger
 from flexlink_ros import node_main, qos, topics
 from flexlink_ros.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, LoopStatistics
 from flexlink_ros.params import ParameterConfigError, declare_parameters
+from flexlink_ros.pacer import Pacer, lower_timer_slack
 from flexlink_ros.start_gate import LoopStartGate
 from flexlink_ros.throttle import Throttle
 
@@ -188,16 +189,12 @@ class HwBridgeNode(Node):
         self.safety.set_fault(message or self._device_fault)
 
     def _run_loop(self) -> None:
-        next_deadline = time.monotonic()
         paced_by_device = getattr(self.driver, "self_paced", False)
+        pacer = None if paced_by_device else Pacer(self.period)  # far behind: restart, counted below
+        lower_timer_slack()
         while not self._stop.is_set():
-            if not paced_by_device:
-                next_deadline += self.period
-                delay = next_deadline - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
-                elif delay < -self.period:
-                    next_deadline = time.monotonic()   # fell behind: resynchronise, counted below
+            if pacer is not None:
+                pacer.wait()
             try:
                 raw = self.driver.read_sample()
             except DriverError as exc:

@@ -7,9 +7,12 @@ What it does, in order:
    and then a plant node could no longer zero its torque or a recorder flush its bag.
 2. Builds the node(s). A configuration error (``ParameterConfigError``, ``ValueError``,
    ``FileNotFoundError``, ...) is logged and the process exits with code 2: nothing was started.
-3. Spins (``SingleThreadedExecutor`` by default, ``rclpy.experimental.EventsExecutor`` with
-   ``executor="events"`` or ``FLEXLINK_EXECUTOR=events``, or a node's ``default_executor``) in
-   ``spin_once(timeout)`` steps, so a signal is handled within ``timeout`` (0.1 s).
+3. Spins (``rclpy.experimental.EventsExecutor`` by default, ``SingleThreadedExecutor`` with
+   ``executor="single"`` or ``FLEXLINK_EXECUTOR=single``) in ``spin_once(timeout)`` steps, so a
+   signal is handled within ``timeout`` (0.1 s). Why events: on the 1 kHz loop it cut the
+   overruns from 92 % to 24 % and the CPU per node by a third (docs/performance.md). Rule that
+   comes with it: create every timer in the node's constructor (before ``add_node``): a timer
+   created later, with a timeout-less spin, made Jazzy's EventsExecutor busy-spin.
 4. Stops when a signal arrived, when a node sets ``node.exit_code`` (a node that finishes by
    itself, like the scenario player), or when a callback raises (exit code 1).
 5. Calls each node's optional ``on_shutdown()`` hook (make outputs safe, close files), destroys
@@ -56,7 +59,7 @@ def _make_executor(kind: str | None, context, default: str = "single"):
 
 
 def run(node_factory: Callable[[], object], args: Sequence[str] | None = None,
-        executor: str | None = None, default_executor: str = "single") -> int:
+        executor: str | None = None, default_executor: str = "events") -> int:
     """Run one node until it finishes or the process is signalled; return the exit code.
 
     Parameters
@@ -76,7 +79,7 @@ def run(node_factory: Callable[[], object], args: Sequence[str] | None = None,
 
 def run_composed(factories: Sequence[tuple[Callable[..., object], dict]],
                  args: Sequence[str] | None = None, executor: str | None = None,
-                 default_executor: str = "single") -> int:
+                 default_executor: str = "events") -> int:
     """Build ``factory(**kwargs)`` for each entry and spin them all on one executor.
 
     The process stops when any node sets ``exit_code`` (its value is returned) or on a signal.

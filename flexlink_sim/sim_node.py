@@ -12,7 +12,9 @@ connected (:class:`flexlink_ros.start_gate.LoopStartGate`: ``start_min_subscribe
 ``joint_states`` subscriptions and a ``torque_command`` publisher, for ``start_delay``).
 
 Real-time
-    A wall-clock timer at ``control_period``. Each tick applies the latest *valid* command for
+    A dedicated loop thread on absolute deadlines every ``control_period`` of the steady clock
+    (:class:`flexlink_ros.pacer.Pacer`; a tick more than a period late restarts the schedule,
+    counted as ``schedule_restarts``). Commands arrive on the executor thread. Each tick applies the latest *valid* command for
     one period (``SimulatedRig.step``) and publishes the new sample. Watchdog, as in the
     hardware bridge: before the first valid command, and whenever no valid command arrived for
     ``watchdog_timeout``, the torque applied is zero (a throttled warning is logged and the trip
@@ -46,7 +48,9 @@ without a command), ``watchdog_tripped``/``watchdog_trips``, ``lockstep_republis
 from __future__ import annotations
 
 import math
+import threading
 import time
+import traceback
 
 from builtin_interfaces.msg import Time
 from rclpy.clock import Clock, ClockType
@@ -58,6 +62,7 @@ from std_msgs.msg import Float64
 from flexlink_ros import qos, topics, validation
 from flexlink_ros.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, LoopStatistics
 from flexlink_ros.node_main import run
+from flexlink_ros.pacer import Pacer, lower_timer_slack
 from flexlink_ros.params import LINK_PARAMETERS_FILE, ParameterSpec, declare_parameters
 from flexlink_ros.start_gate import START_PARAMETERS, LoopStartGate
 from flexlink_ros.throttle import Throttle
@@ -161,6 +166,11 @@ class SimNode(Node):
         self._started = False
         self._stopped = False
         self._fault: str | None = None      # why the simulation stopped by itself (divergence)
+        # The real-time loop thread and the executor thread (commands, diagnostics) share the
+        # state above; re-entrant because a final diagnostics status is built inside a tick.
+        self._lock = threading.RLock()
+        self._pacer = Pacer(self._period)
+        self._loop_stop = threading.Event()
         self._diagnostics = DiagnosticsPublisher(self, self._status)
 
         if self._lockstep:
@@ -168,7 +178,11 @@ class SimNode(Node):
             self._lockstep_timer = self.create_timer(
                 min(0.05, self._lockstep_timeout / 2), self._lockstep_watch, clock=self._steady)
         else:
-            self._timer = self.create_timer(self._period, self._realtime_tick, clock=self._steady)
+            # A dedicated thread on absolute deadlines, not an rclpy timer (which fires late and
+            # drifts at 1 kHz: see flexlink_ros/pacer.py), like hw_bridge_node's loop.
+            self._loop_thread = threading.Thread(target=self._realtime_loop, name="sim_loop",
+                                                 daemon=True)
+            self._loop_thread.start()
         self.get_logger().info(
             f"simulated rig: {link.n_elements} elements, period {self._period * 1e3:g} ms, "
             f"{'lock-step' if self._lockstep else 'real-time'} mode, "
@@ -182,6 +196,10 @@ class SimNode(Node):
 
     # ------------------------------------------------------------------ commands
     def _on_command(self, msg: Float64) -> None:
+        with self._lock:
+            self._take_command(msg)
+
+    def _take_command(self, msg: Float64) -> None:
         torque = self._rejections.accept(validation.finite_float, msg, what="torque_command")
         if torque is None:
             return                                   # rejected: counted, never applied
@@ -201,6 +219,21 @@ class SimNode(Node):
             self._step_and_publish(torque)
 
     # ------------------------------------------------------------------ real-time mode
+    def _realtime_loop(self) -> None:
+        lower_timer_slack()
+        try:
+            while not self._loop_stop.is_set() and not self._stopped:
+                self._pacer.wait()
+                with self._lock:
+                    self._realtime_tick()
+        except Exception as exc:  # a bug: make the plant safe, then let the node stop (exit 1)
+            traceback.print_exc()
+            with self._lock:
+                self._stopped = True
+                self._command = 0.0
+            self.get_logger().error(f"real-time loop failed, torque zeroed, stopping: {exc!r}")
+            self.exit_code = 1
+
     def _realtime_tick(self) -> None:
         if self._stopped:
             return
@@ -311,13 +344,21 @@ class SimNode(Node):
 
     def on_shutdown(self) -> None:
         """Zero the torque: whatever happens next, nothing keeps pushing the link."""
-        self._stopped = True
-        self._awaiting = False
-        self._command = 0.0
-        self._last_command_time = None
+        self._loop_stop.set()
+        with self._lock:
+            self._stopped = True
+            self._awaiting = False
+            self._command = 0.0
+            self._last_command_time = None
+        if not self._lockstep:
+            self._loop_thread.join(timeout=1.0)
         self.get_logger().info(f"shutting down at t = {self._sample.t:.3f} s: torque zeroed")
 
     def _status(self):
+        with self._lock:
+            return self._status_locked()
+
+    def _status_locked(self):
         values = {
             "mode": "lockstep" if self._lockstep else "realtime",
             "sim_time_s": f"{self._sample.t:.6f}",
@@ -328,6 +369,7 @@ class SimNode(Node):
             "unanswered_samples": self._unanswered,
             "lockstep_republished": self._republished,
             "unexpected_commands": self._unexpected_commands,
+            "schedule_restarts": self._pacer.restarts,
         }
         values.update(self._period_stats.as_key_values("period"))
         values.update(self._latency.as_key_values("latency"))

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from flexlink_control.mpc import IncrementalMPC, linear_output_reference
+from flexlink_control.mpc import IncrementalMPC
 from flexlink_control.mpc_settings import MPCSettings
 from flexlink_control.plant_matrices import plant_matrices
 from flexlink_model import FlexibleLinkModel, LinkParameters

@@ -1,0 +1,79 @@
+"""``Pacer``: a fixed-rate schedule for a dedicated loop thread (absolute deadlines, steady clock).
+
+Why a thread and not an rclpy timer: at 1 kHz an rclpy timer fires late and drifts (measured with
+an otherwise idle node, lateness against the ideal schedule: EventsExecutor p50 1.9 ms and growing,
+SingleThreadedExecutor p50 1.0 ms, p99 13 ms), because the executor wakes for timers and messages
+alike and the timer restarts from its late call. A thread sleeping to absolute deadlines on
+``time.monotonic`` (Python 3.11 sleeps with ``clock_nanosleep``) keeps the phase: lateness p50 90 us,
+p99 ~200 us; with the thread's timer slack lowered from Linux's default 50 us to 1 ns (``prctl``),
+p50 40 us. ``bench/bench_loop.py`` measures the effect on the closed loop (docs/performance.md).
+"""
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import sys
+import time
+
+__all__ = ["Pacer", "lower_timer_slack"]
+
+_PR_SET_TIMERSLACK = 29
+
+
+def lower_timer_slack(nanoseconds: int = 1) -> bool:
+    """Set the calling thread's timer slack (Linux; a no-op elsewhere). True if it was set.
+
+    The kernel may delay a sleeping thread's wake-up by up to its timer slack (default 50 us) to
+    batch wake-ups; a 1 kHz loop would lose 5 % of its period to that.
+    """
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
+        return libc.prctl(_PR_SET_TIMERSLACK, int(nanoseconds), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+class Pacer:
+    """Sleeps until deadlines ``start + k * period``; restarts the schedule when far behind.
+
+    Parameters
+    ----------
+    period : float
+        Loop period [s], > 0.
+    max_lag_periods : float
+        When a deadline is already this many periods in the past, the schedule restarts from now
+        (counted in ``restarts``) instead of running the missed iterations back to back.
+
+    Examples
+    --------
+    >>> pacer = Pacer(0.001)
+    >>> lateness = pacer.wait()     # call at the top of each iteration
+    """
+
+    def __init__(self, period: float, max_lag_periods: float = 1.0):
+        if not period > 0:
+            raise ValueError(f"period must be > 0 s, got {period!r}")
+        if not max_lag_periods > 0:
+            raise ValueError(f"max_lag_periods must be > 0, got {max_lag_periods!r}")
+        self.period = float(period)
+        self._max_lag = float(max_lag_periods) * self.period
+        self._next: float | None = None
+        self.restarts = 0
+
+    def wait(self) -> float:
+        """Sleep until the next deadline; return how late [s] this iteration starts (>= 0)."""
+        now = time.monotonic()
+        if self._next is None:
+            self._next = now
+            return 0.0
+        self._next += self.period
+        delay = self._next - now
+        if delay > 0:
+            time.sleep(delay)
+            return max(0.0, time.monotonic() - self._next)
+        if -delay > self._max_lag:
+            self.restarts += 1
+            self._next = now
+        return -delay
