@@ -45,6 +45,8 @@ class Pacer:
     max_lag_periods : float
         When a deadline is already this many periods in the past, the schedule restarts from now
         (counted in ``restarts``) instead of running the missed iterations back to back.
+    clock, sleep : callable, optional
+        ``time.monotonic`` and ``time.sleep`` unless given (tests pass a simulated clock).
 
     Examples
     --------
@@ -52,27 +54,29 @@ class Pacer:
     >>> lateness = pacer.wait()     # call at the top of each iteration
     """
 
-    def __init__(self, period: float, max_lag_periods: float = 1.0):
+    def __init__(self, period: float, max_lag_periods: float = 1.0, clock=time.monotonic,
+                 sleep=time.sleep):
         if not period > 0:
             raise ValueError(f"period must be > 0 s, got {period!r}")
         if not max_lag_periods > 0:
             raise ValueError(f"max_lag_periods must be > 0, got {max_lag_periods!r}")
         self.period = float(period)
         self._max_lag = float(max_lag_periods) * self.period
+        self._clock, self._sleep = clock, sleep
         self._next: float | None = None
         self.restarts = 0
 
     def wait(self) -> float:
         """Sleep until the next deadline; return how late [s] this iteration starts (>= 0)."""
-        now = time.monotonic()
+        now = self._clock()
         if self._next is None:
             self._next = now
             return 0.0
         self._next += self.period
         delay = self._next - now
         if delay > 0:
-            time.sleep(delay)
-            return max(0.0, time.monotonic() - self._next)
+            self._sleep(delay)
+            return max(0.0, self._clock() - self._next)
         if -delay > self._max_lag:
             self.restarts += 1
             self._next = now

@@ -25,11 +25,16 @@ Tolerances (see ``test_metrics_close_to_the_offline_run``) are what a few such o
 events can change and nothing like what an unstable or badly delayed loop does (measured
 while writing this: a starved loop overshoots > 30 % and ends tens of degrees off).
 
-Whether the loop kept up is decided from the bridge's own diagnostics in the bag (watchdog trips,
-samples dropped as backlog). If it did not (the machine is shared with other test runs: at load
-5 on 2 cores the loop gets a fraction of the CPU it needs), the metric comparison is skipped with
-those numbers, because it would then measure the machine, not the code; the safety and plumbing
-checks of the first test hold either way.
+Whether the loop kept up is decided from the nodes' own diagnostics in the bag, from the three
+signs of a stalled process: a watchdog trip of the bridge, samples the bridge dropped as backlog
+(it publishes only the newest after a stall), and estimates that reached the MPC more than 3
+periods late. Measured on a quiet machine (2026-12-13, five runs): 0 trips, 10-19 backlog drops
+(while the loop connects), 0-14 late estimates of ~1750 samples; in runs with a stall of some
+process: 130-486 drops or late estimates, or watchdog trips. So a run counts as disturbed at any
+trip or above 1 % drops or late estimates. The bring-up is then run again, up to
+``MAX_ATTEMPTS`` times, and the metrics are compared on the first undisturbed run; if none is,
+the comparison is skipped with every run's numbers, because it would measure the machine, not the
+code. The safety and plumbing checks of the first test hold on every run.
 """
 from __future__ import annotations
 
@@ -48,6 +53,8 @@ from ros_process import NodeProcess
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(300)]
 
 RUN_TIMEOUT_S = 180.0       # bounds a hang; the run itself takes ~15 s of wall time
+MAX_ATTEMPTS = 3            # bring-ups until one runs undisturbed (see the module docstring)
+DISTURBED_FRACTION = 0.01   # backlog drops or late estimates above this share of the samples
 RATE_HZ = 500.0
 DURATION_S = 3.5
 STEP_TIME_S = 0.5
@@ -69,17 +76,7 @@ def _last_status(bag_dir, node_suffix):
     return last
 
 
-@pytest.fixture(scope="module")
-def hw_run(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("hw_closed_loop")
-    scenario_file = folder / "short_test1.yaml"
-    scenario_file.write_text(textwrap.dedent(f"""\
-        duration_s: {DURATION_S}
-        mpc_preset: mpc_test1
-        steps:
-          - {{t: 0.0, q_ref_deg: {Q0_DEG!r}}}
-          - {{t: {STEP_TIME_S}, q_ref_deg: {Q1_DEG}}}
-        """))
+def _bringup(folder: Path, scenario_file: Path) -> dict:
     with NodeProcess(["flexlink-bringup", "--plant", "hw", "--driver", "udp", "--emulate",
                       "--rate", str(RATE_HZ), "--scenario", str(scenario_file), "--record", str(folder / "runs"),
                       "--timeout", str(RUN_TIMEOUT_S - 30)]) as bringup:
@@ -91,7 +88,54 @@ def hw_run(tmp_path_factory):
             "bag": bag.group(1) if bag else None, "report": report.group(1) if report else None}
 
 
-def test_bringup_runs_the_hardware_path_and_stays_safe(hw_run):
+def _loop_health(run: dict) -> tuple[bool, str]:
+    """(disturbed, a one-line account) from the bridge's and the MPC's last diagnostics."""
+    bridge = _last_status(run["bag"], "hw_bridge_node")
+    mpc = _last_status(run["bag"], "mpc_node")
+    trips = int(bridge["safety.watchdog_trips"])
+    stale = int(mpc.get("stale_estimates", "0"))
+    samples = int(bridge["driver.samples"])
+    skipped = int(bridge["driver.skipped_backlog"])
+    text = (f"watchdog trips {trips}, samples dropped as backlog {skipped}/{samples}, "
+            f"estimates the MPC got too late to answer {stale}, torque resyncs "
+            f"{mpc.get('torque_resyncs', '0')}, bridge period p99 "
+            f"{float(bridge['period.p99']) * 1e3:.2f} ms, MPC solve p99 "
+            f"{float(mpc.get('solve_time.p99', 'nan')) * 1e3:.2f} ms")
+    limit = DISTURBED_FRACTION * samples
+    return trips > 0 or skipped > limit or stale > limit, text
+
+
+@pytest.fixture(scope="module")
+def hw_runs(tmp_path_factory):
+    """The bring-up, run until one run is undisturbed (at most MAX_ATTEMPTS); every run."""
+    folder = tmp_path_factory.mktemp("hw_closed_loop")
+    scenario_file = folder / "short_test1.yaml"
+    scenario_file.write_text(textwrap.dedent(f"""\
+        duration_s: {DURATION_S}
+        mpc_preset: mpc_test1
+        steps:
+          - {{t: 0.0, q_ref_deg: {Q0_DEG!r}}}
+          - {{t: {STEP_TIME_S}, q_ref_deg: {Q1_DEG}}}
+        """))
+    runs = []
+    for attempt in range(MAX_ATTEMPTS):
+        run = _bringup(folder / f"attempt{attempt}", scenario_file)
+        runs.append(run)
+        if run["rc"] != 0 or run["report"] is None:
+            break                        # a failure, not a disturbance: the first test shows it
+        run["disturbed"], run["health"] = _loop_health(run)
+        print(f"\nattempt {attempt + 1}: {run['health']}")
+        if not run["disturbed"]:
+            break
+    return runs
+
+
+def test_bringup_runs_the_hardware_path_and_stays_safe(hw_runs):
+    for hw_run in hw_runs:               # every bring-up, disturbed or not
+        _check_plumbing_and_safety(hw_run)
+
+
+def _check_plumbing_and_safety(hw_run: dict) -> None:
     out = hw_run["output"]
     assert hw_run["rc"] == 0, out[-4000:]
     # The emulator picked a free loopback port and the bridge was pointed at exactly it, from the
@@ -123,35 +167,21 @@ def test_bringup_runs_the_hardware_path_and_stays_safe(hw_run):
                                     if k.startswith(("period.", "compute.", "safety.", "driver."))})
 
 
-def test_metrics_close_to_the_offline_run(hw_run):
+def test_metrics_close_to_the_offline_run(hw_runs):
     from flexlink_sim import RigConfig
     from flexlink_sim.experiment import run_closed_loop
     from flexlink_sim.scenarios import load_scenario
 
-    if hw_run["report"] is None:
-        pytest.fail("no report: " + hw_run["output"][-3000:])
-    bridge = _last_status(hw_run["bag"], "hw_bridge_node")
+    hw_run = hw_runs[-1]
+    if hw_run["rc"] != 0 or hw_run["report"] is None:
+        pytest.fail(f"bring-up exit code {hw_run['rc']}: " + hw_run["output"][-3000:])
+    if hw_run["disturbed"]:
+        accounts = "; ".join(f"run {i + 1}: {r['health']}" for i, r in enumerate(hw_runs))
+        pytest.skip(f"the real-time loop was disturbed in all {len(hw_runs)} runs on this machine "
+                    f"({accounts}): the metrics would measure the machine's load, not the code")
+    print("\nloop health:", hw_run["health"])
     mpc = _last_status(hw_run["bag"], "mpc_node")
-    trips = int(bridge["safety.watchdog_trips"])
-    stale = int(mpc.get("stale_estimates", "0"))
-    resyncs = int(mpc.get("torque_resyncs", "0"))
-    samples = int(bridge["driver.samples"])
-    skipped = int(bridge["driver.skipped_backlog"])
-    health = (f"watchdog trips {trips}, samples dropped as backlog {skipped}/{samples}, "
-              f"estimates the MPC got too late to answer {stale}, torque resyncs {resyncs}, "
-              f"bridge period p99 {float(bridge['period.p99']) * 1e3:.2f} ms, MPC solve p99 "
-              f"{float(mpc.get('solve_time.p99', 'nan')) * 1e3:.2f} ms")
-    print("\nloop health:", health)
-    # Compared only when the loop ran undisturbed: no watchdog trip, no estimate reaching the
-    # MPC more than 3 periods late, no controller resync, < 5 % of the samples dropped. Each
-    # of those is a stall of some process on a shared machine (seen: ~1 Hz stalls of 7-110 ms
-    # on this VM), and one is enough to change the run: 11 late estimates and 2 resyncs left a
-    # QP solved inaccurately (a failure, offline 0) in a run whose metrics matched otherwise;
-    # more late estimates moved the rise time by 45 ms.
-    if trips > 0 or stale > 0 or resyncs > 0 or skipped > 0.05 * samples:
-        pytest.skip(f"the real-time loop did not keep up on this machine ({health}): the metrics "
-                    "would measure the machine's load, not the code")
-
+    print("MPC statuses:", {k: v for k, v in mpc.items() if k.startswith(("status.", "qp_status."))})
     metrics = json.loads((Path(hw_run["report"]) / "metrics.json").read_text())
     offline = run_closed_loop(load_scenario(hw_run["scenario_file"]), "mpc",
                               rig_config=RigConfig(dt=1.0 / RATE_HZ)).metrics

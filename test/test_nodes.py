@@ -455,13 +455,22 @@ def test_controller_observes_but_does_not_answer_a_stale_estimate(controller):
         first_fresh = time.time()
         estimate.publish(state_msg.encode_state(first_fresh, x_rest, names))
         assert probe.spin_until(lambda: len(commands) == 1, START_TIMEOUT_S), ctrl.output
+        # Seen here after the command arrived: an upper bound of its publication time.
+        latency_bounds = [time.time() - first_fresh]
         probe.spin_for(0.5)
         estimate.publish(state_msg.encode_state(first_fresh + 0.001, x_rest, names))  # now stale
         assert probe.spin_until(lambda: _count(diag, "stale_estimates") == 2, START_TIMEOUT_S), diag
         assert len(commands) == 1, "a stale estimate must not be answered"
-        estimate.publish(state_msg.encode_state(time.time(), x_rest, names))          # fresh
+        last_fresh = time.time()
+        estimate.publish(state_msg.encode_state(last_fresh, x_rest, names))          # fresh
         assert probe.spin_until(lambda: len(commands) == 2, START_TIMEOUT_S), ctrl.output
+        latency_bounds.append(time.time() - last_fresh)
         assert "observed, not answered" in ctrl.output
+        # answer_latency (stamp -> command published) covers exactly the answered estimates,
+        # and each lies between 0 and the time the test saw the command (same machine clock).
+        assert probe.spin_until(lambda: _count(diag, "answer_latency.count") == 2,
+                                START_TIMEOUT_S), diag
+        assert 0.0 <= float(diag["answer_latency.max"]) <= max(latency_bounds), diag
 
 
 def test_realtime_sim_starts_only_when_the_loop_is_connected():

@@ -1,0 +1,75 @@
+"""flexlink_ros.pacer.Pacer on a simulated clock: deadlines keep their phase whatever an
+iteration costs, a small delay is made up, a large one restarts the schedule (counted)."""
+import pytest
+
+from flexlink_ros.pacer import Pacer, lower_timer_slack
+
+
+class FakeClock:
+    """time.monotonic/time.sleep stand-ins: sleeping advances the clock exactly; ``work``
+    models an iteration's computing time."""
+
+    def __init__(self):
+        self.now = 100.0
+        self.sleeps = []
+
+    def __call__(self):
+        return self.now
+
+    def sleep(self, seconds):
+        assert seconds > 0
+        self.sleeps.append(seconds)
+        self.now += seconds
+
+    def work(self, seconds):
+        self.now += seconds
+
+
+def test_deadlines_keep_their_phase_whatever_each_iteration_costs():
+    clock = FakeClock()
+    pacer = Pacer(0.001, clock=clock, sleep=clock.sleep)
+    starts = []
+    for cost in [0.0002, 0.0009, 0.0, 0.0005] * 5:
+        assert pacer.wait() == pytest.approx(0.0, abs=1e-12)
+        starts.append(clock.now)
+        clock.work(cost)
+    # Iteration k starts at start + k * period exactly (1e-9 s: float rounding of 100 s + k ms).
+    assert starts == pytest.approx([100.0 + k * 0.001 for k in range(20)], abs=1e-9)
+    assert pacer.restarts == 0
+
+
+def test_a_late_iteration_is_made_up_and_a_very_late_one_restarts_the_schedule():
+    clock = FakeClock()
+    pacer = Pacer(0.001, clock=clock, sleep=clock.sleep)
+    pacer.wait()                      # t = 100.000: the schedule starts
+    clock.work(0.0015)                # overran by half a period
+    assert pacer.wait() == pytest.approx(0.0005)      # next deadline 100.001 already passed
+    assert pacer.wait() == pytest.approx(0.0)         # ... and the one after is on time again
+    assert clock.now == pytest.approx(100.002)
+    clock.work(0.0035)                # 2.5 periods late: not run back to back, restarted
+    assert pacer.wait() == pytest.approx(0.0025)
+    assert pacer.restarts == 1
+    assert pacer.wait() == pytest.approx(0.0)
+    assert clock.now == pytest.approx(100.0055 + 0.001)   # the new phase is the restart time
+
+
+@pytest.mark.parametrize("kwargs", [{"period": 0.0}, {"period": -1e-3},
+                                    {"period": 1e-3, "max_lag_periods": 0.0}])
+def test_bad_settings_are_refused_with_the_value(kwargs):
+    with pytest.raises(ValueError, match="must be > 0"):
+        Pacer(**kwargs)
+
+
+def test_timer_slack_is_lowered_on_linux_and_harmless_elsewhere():
+    import subprocess
+    import sys
+    # In a fresh process, on its main thread: /proc/self/timerslack_ns shows that thread's
+    # slack (Linux default 50000 ns).
+    code = ("from flexlink_ros.pacer import lower_timer_slack; ok = lower_timer_slack(1); "
+            "import sys; slack = open('/proc/self/timerslack_ns').read().strip() "
+            "if sys.platform.startswith('linux') else '-'; print(ok, slack)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    if sys.platform.startswith("linux"):
+        assert out.stdout.split() == ["True", "1"], out
+    else:
+        assert out.stdout.split() == ["False", "-"], out
