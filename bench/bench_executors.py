@@ -7,13 +7,18 @@ CLOCK_MONOTONIC time of every tick:
 
 ``single-timer``   an rclpy timer (steady clock) on the SingleThreadedExecutor
 ``events-timer``   an rclpy timer (steady clock) on the experimental EventsExecutor
-``thread-sleep``   a dedicated thread sleeping to absolute deadlines (``time.sleep``), while the
-                   main thread spins a SingleThreadedExecutor for the subscription
+``thread-sleep``   a dedicated thread sleeping to absolute deadlines, ``flexlink_ros.pacer.Pacer``
+                   with the thread's timer slack lowered (what ``sim_node`` and
+                   ``hw_bridge_node`` run), while the main thread spins an EventsExecutor for
+                   the subscription
 ``waitset``        a dedicated loop: one thread waits on the rcl wait set with the time left to
                    the next deadline as timeout (no executor), and ticks when it is due
 
 Reported: the period's p50/p99/max, the share of periods longer than 1.5 T ("late"), the
-achieved rate, and the process's CPU use (percent of one core, ``resource.getrusage``).
+achieved rate, how far each tick is behind the ideal schedule ``t0 + k T``
+(``late_vs_schedule_ms_*``: a loop that loses ticks or restarts late falls behind the wall
+clock, which a period statistic does not show), and the process's CPU use (percent of one core,
+``resource.getrusage``).
 
 Example
 -------
@@ -65,18 +70,18 @@ def run_variant(variant: str, rate: float, duration: float) -> dict:
         node.create_timer(period, tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
         spin(node, "single" if variant == "single-timer" else "events", until=done, poll_s=0.05)
     elif variant == "thread-sleep":
+        from flexlink_ros.pacer import Pacer, lower_timer_slack
+
         def loop() -> None:
-            t_next = time.perf_counter()
+            lower_timer_slack()
+            pacer = Pacer(period)
             while not done():
+                pacer.wait()
                 tick()
-                t_next = max(t_next + period, time.perf_counter())  # skip missed periods, no burst
-                dt = t_next - time.perf_counter()
-                if dt > 0:
-                    time.sleep(dt)
 
         th = threading.Thread(target=loop, daemon=True)
         th.start()
-        spin(node, "single", until=done, poll_s=0.05)
+        spin(node, "events", until=done, poll_s=0.05)
         th.join(timeout=1.0)
     elif variant == "waitset":
         ws = WaitSetLoop(node)
@@ -95,6 +100,8 @@ def run_variant(variant: str, rate: float, duration: float) -> dict:
     n = min(count[0], ticks.size)
     periods = np.diff(ticks[:n]) / 1e9
     s = summarize(periods, scale=1e3, prefix="period_ms_")
+    behind = (ticks[:n] - ticks[0]) / 1e9 - np.arange(n) * period
+    b = summarize(behind, scale=1e3, prefix="late_vs_schedule_ms_")
     node.destroy_node()
     rclpy.try_shutdown()
     return {
@@ -103,6 +110,8 @@ def run_variant(variant: str, rate: float, duration: float) -> dict:
         **{k: s[k] for k in ("period_ms_n", "period_ms_p50", "period_ms_p99", "period_ms_p99.9",
                              "period_ms_max", "period_ms_std")},
         "late_pct": float(100.0 * np.mean(periods > 1.5 * period)) if periods.size else float("nan"),
+        **{k: b[k] for k in ("late_vs_schedule_ms_p50", "late_vs_schedule_ms_p99",
+                             "late_vs_schedule_ms_max")},
         "cpu_pct": cpu,
     }
 
@@ -126,7 +135,7 @@ def main(argv=None) -> int:
     if not args.json:
         print(f"# bench_executors {info}")
         print(f"{'variant':14} {'Hz':>8} {'p50 ms':>8} {'p99 ms':>8} {'p99.9':>8} {'max ms':>8} "
-              f"{'late%':>6} {'cpu%':>6}")
+              f"{'late%':>6} {'behind p50/p99 ms':>18} {'cpu%':>6}")
     for _ in range(args.repeat):
         for v in variants:
             cp = subprocess.run([sys.executable, os.path.abspath(__file__), "--child", "--variant", v,
@@ -146,7 +155,9 @@ def main(argv=None) -> int:
             else:
                 print(f"{r['variant']:14} {r['achieved_hz']:8.1f} {r['period_ms_p50']:8.3f} "
                       f"{r['period_ms_p99']:8.3f} {r['period_ms_p99.9']:8.3f} "
-                      f"{r['period_ms_max']:8.3f} {r['late_pct']:6.2f} {r['cpu_pct']:6.1f}")
+                      f"{r['period_ms_max']:8.3f} {r['late_pct']:6.2f} "
+                      f"{r['late_vs_schedule_ms_p50']:8.3f}/{r['late_vs_schedule_ms_p99']:8.3f} "
+                      f"{r['cpu_pct']:6.1f}")
     return 0
 
 

@@ -327,14 +327,20 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
         # the command's publication; its delivery to the plant (one hop, ~transport_rtt/2) is
         # not included. A period overran when its sample got no answer within one period
         # (answered late, or not at all: an estimate skipped as stale).
+        # The controller's counters span its own diagnostics windows, not the plant's: its
+        # answers per second are compared with the plant's samples per second.
         m_first, m_last = mpc_windows[0][1], mpc_windows[-1][1]
         d_ans = _f(m_last, "answer_latency.count") - _f(m_first, "answer_latency.count")
         d_ans_over = _f(m_last, "answer_latency.overruns") - _f(m_first, "answer_latency.overruns")
+        answered = (d_ans / max(mpc_windows[-1][0] - mpc_windows[0][0], 1e-9)) / out["loop_rate_hz"]
+        answered = min(answered, 1.0)    # the two window spans differ by a fraction of a sample
+        on_time = answered * (1.0 - d_ans_over / max(d_ans, 1.0))
         ans = lambda key: np.array([_f(v, key) for _, v in mpc_windows[1:]]) * 1e3
         out.update({
             "latency_source": "controller: sample stamp -> answering command published",
-            "overrun_pct": 100.0 * (1.0 - (d_ans - d_ans_over) / max(d_periods, 1.0)),
-            "answered_pct": 100.0 * d_ans / max(d_periods, 1.0),
+            "overrun_pct": 100.0 * (1.0 - on_time),
+            "answered_pct": 100.0 * answered,
+            "answered_late_pct": 100.0 * d_ans_over / max(d_ans, 1.0),
             "latency_p50_ms": float(np.nanmedian(ans("answer_latency.p50"))),
             "latency_p99_ms": float(np.nanmedian(ans("answer_latency.p99"))),
             "latency_p99_worst_window_ms": float(np.nanmax(ans("answer_latency.p99"))),

@@ -2,7 +2,7 @@
 constraints, next to the unconstrained closed form (the floor) and cvxpy on the same QP; and the
 wall time of the 10 s offline Test 1 (plant + observer + MPC), over several runs.
 
-    .venv/bin/python bench/bench_mpc.py [--steps N] [--repeats N] [--offline-runs N]
+    .venv/bin/python bench/bench_mpc.py [--steps N] [--repeats N] [--offline-runs N] [--sweep]
 
 Prints settings and median / p99 per step in microseconds. Not a test: numbers, no pass/fail.
 """
@@ -36,12 +36,63 @@ def _trajectory(model, steps):
     return d, xs, eq.torque
 
 
+def time_steps(d, settings, ref, xs, z0, repeats: int, fn: str = "step") -> dict:
+    """Time ``mpc.<fn>`` over the trajectory ``repeats`` times, each with a fresh controller.
+
+    A per-run p99 is the 20th-slowest of 2000 steps, so one preemption by another process moves
+    it; the median over runs of the per-run figures is what the docs report, the worst run next
+    to it.
+    """
+    medians, p99s, iterations, shortcut, osqp_times = [], [], [], 0, []
+    for _ in range(repeats):
+        mpc = IncrementalMPC(d, settings, reference=ref)
+        mpc.reset(z0)
+        times = []
+        for x in xs:
+            t0 = time.perf_counter()
+            result = getattr(mpc, fn)(x, math.radians(-10))
+            times.append(time.perf_counter() - t0)
+            iterations.append(result.iterations)
+            if result.diagnostics.get("qp_status") == "unconstrained_optimum":
+                shortcut += 1
+            else:
+                osqp_times.append(times[-1])
+        t = np.array(times) * 1e6
+        medians.append(np.median(t))
+        p99s.append(np.percentile(t, 99))
+    osqp = np.array(osqp_times or [np.nan]) * 1e6
+    return {"median_us": float(np.median(medians)), "p99_us": float(np.median(p99s)),
+            "worst_median_us": float(max(medians)), "worst_p99_us": float(max(p99s)),
+            "iterations": np.array(iterations), "shortcut_pct": 100.0 * shortcut / len(iterations),
+            "osqp_median_us": float(np.median(osqp)), "osqp_p99_us": float(np.percentile(osqp, 99)),
+            "osqp_max_us": float(np.max(osqp))}
+
+
+def sweep(d, settings, ref, xs, z0, repeats: int) -> None:
+    """Step cost vs Hp (100-500) and Hc (5-20), with and without the output constraints."""
+    print(f"sweep over Hp and Hc (same trajectory, {repeats} runs each; median / p99 per step):")
+    print(f"{'Hp':>4} {'Hc':>3} {'output bounds':>13} {'median us':>10} {'p99 us':>8} "
+          f"{'its p99':>8} {'no-OSQP %':>9}")
+    for hp in (100, 200, 300, 400, 500):
+        for hc in (5, 10, 20):
+            for outputs in (True, False):
+                s = settings.replace(prediction_horizon=hp, control_horizon=hc,
+                                     output_constraints=outputs)
+                r = time_steps(d, s, ref, xs, z0, repeats)
+                print(f"{hp:4d} {hc:3d} {'yes' if outputs else 'no':>13} {r['median_us']:10.1f} "
+                      f"{r['p99_us']:8.1f} {np.percentile(r['iterations'], 99):8.0f} "
+                      f"{r['shortcut_pct']:9.1f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--repeats", type=int, default=5,
                     help="runs of the step trajectory (median of the per-run median and p99 reported)")
     ap.add_argument("--cvxpy-steps", type=int, default=100)
+    ap.add_argument("--sweep", action="store_true",
+                    help="also the step cost vs Hp (100-500) and Hc (5-20), with and without output bounds")
+    ap.add_argument("--sweep-repeats", type=int, default=3)
     ap.add_argument("--offline-runs", type=int, default=7,
                     help="repetitions of the 10 s offline Test 1 (median, min, max reported)")
     args = ap.parse_args()
@@ -53,36 +104,20 @@ def main() -> None:
           f"output constraints every {settings.output_constraint_stride} steps, "
           f"OSQP max_iter={settings.solver_max_iter} eps={settings.solver_eps_abs}, states {len(xs)}")
     for label, fn in (("OSQP constrained step", "step"), ("unconstrained closed form", "step_unconstrained")):
-        # The same trajectory `--repeats` times with a fresh controller: a per-run p99 is the
-        # 20th-slowest of 2000 steps, so one preemption by another process moves it; the median
-        # over runs of the per-run figures is what the docs report, the worst run next to it.
-        medians, p99s, iterations, shortcut, osqp_times = [], [], [], 0, []
-        for _ in range(args.repeats):
-            mpc = IncrementalMPC(d, settings, reference=ref)
-            mpc.reset(z0)
-            times = []
-            for x in xs:
-                t0 = time.perf_counter()
-                result = getattr(mpc, fn)(x, math.radians(-10))
-                times.append(time.perf_counter() - t0)
-                iterations.append(result.iterations)
-                if result.diagnostics.get("qp_status") == "unconstrained_optimum":
-                    shortcut += 1
-                else:
-                    osqp_times.append(times[-1])
-            t = np.array(times) * 1e6
-            medians.append(np.median(t))
-            p99s.append(np.percentile(t, 99))
-        line = (f"{label:28s} median {np.median(medians):8.1f} us   p99 {np.median(p99s):8.1f} us "
-                f"(median of {args.repeats} runs; worst run: median {max(medians):.1f}, p99 {max(p99s):.1f})")
+        r = time_steps(d, settings, ref, xs, z0, args.repeats, fn)
+        line = (f"{label:28s} median {r['median_us']:8.1f} us   p99 {r['p99_us']:8.1f} us "
+                f"(median of {args.repeats} runs; worst run: median {r['worst_median_us']:.1f}, "
+                f"p99 {r['worst_p99_us']:.1f})")
         if fn == "step":
-            its = np.array(iterations)
+            its = r["iterations"]
             line += (f"\n{'':28s} OSQP iterations p50 {np.percentile(its, 50):.0f} p99 "
                      f"{np.percentile(its, 99):.0f} max {its.max()}; unconstrained optimum feasible "
-                     f"(no OSQP call) in {100 * shortcut / its.size:.1f} % of the steps"
-                     f"\n{'':28s} steps that called OSQP: median {np.median(osqp_times) * 1e6:.1f} us, "
-                     f"p99 {np.percentile(osqp_times, 99) * 1e6:.1f} us, max {max(osqp_times) * 1e6:.1f} us")
+                     f"(no OSQP call) in {r['shortcut_pct']:.1f} % of the steps"
+                     f"\n{'':28s} steps that called OSQP: median {r['osqp_median_us']:.1f} us, "
+                     f"p99 {r['osqp_p99_us']:.1f} us, max {r['osqp_max_us']:.1f} us")
         print(line)
+    if args.sweep:
+        sweep(d, settings, ref, xs, z0, args.sweep_repeats)
     try:
         import cvxpy as cp
         mpc = IncrementalMPC(d, settings, reference=ref)

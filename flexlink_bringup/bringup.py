@@ -96,8 +96,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="simulator lock-step mode: sim time on /clock, deterministic")
     p.add_argument("--composed", action="store_true",
                    help="run all nodes in this process on one executor")
-    p.add_argument("--executor", choices=("single", "events"), default="single",
-                   help="executor for --composed")
+    p.add_argument("--executor", choices=("single", "events"), default="events",
+                   help="executor for --composed (events: at 1 kHz 0.9 %% of the periods overran "
+                        "instead of 93 %%, docs/performance.md)")
     p.add_argument("--driver", choices=("udp", "nidaqmx"),
                    help="hardware driver for --plant hw (hw_bridge_node 'driver'; default: the "
                         "bridge's parameters, udp to the configured device)")

@@ -154,6 +154,8 @@ class IncrementalMPC(ResyncsAppliedTorque):
         steps = np.arange(s.output_constraint_stride - 1, hp, s.output_constraint_stride)
         if steps.size == 0 or steps[-1] != hp - 1:
             steps = np.append(steps, hp - 1)
+        if not s.output_constraints:
+            steps = steps[:0]     # no output rows; the two slacks stay (at 0) so the layout holds
         self._con_steps = steps
         rows = (2 * steps[:, None] + np.arange(2)[None, :]).reshape(-1)
         self._Gamma_s = Gamma[rows]

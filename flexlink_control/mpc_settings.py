@@ -54,6 +54,9 @@ class MPCSettings:
     output_min, output_max : tuple of 2 float
         Soft bounds on y = [u_mid (rad), q (rad)] over the horizon (eq. 16): hub range about
         +-25 deg from vertical (paper section III), mid-span rotation a few 1e-2 rad.
+    output_constraints : bool
+        Impose the output bounds at all (default). False leaves only the torque and rate bounds
+        (the bench's "without output constraints").
     output_constraint_stride : int
         The output bounds are imposed at prediction steps stride, 2 stride, ..., Hp only: this
         keeps the QP small (the outputs are smooth on that time scale) and is why a step of the MPC
@@ -82,6 +85,7 @@ class MPCSettings:
     torque_rate_max: float = 0.5
     output_min: tuple[float, float] = (-0.03, -25.0 * _DEG)
     output_max: tuple[float, float] = (0.03, 25.0 * _DEG)
+    output_constraints: bool = True
     output_constraint_stride: int = 20
     slack_weight_linear: float = 1.0e3
     slack_weight_quadratic: float = 1.0e5
@@ -110,6 +114,8 @@ class MPCSettings:
             if f.type == "float":
                 object.__setattr__(self, f.name, float(getattr(self, f.name)))
 
+        if not isinstance(self.output_constraints, bool):
+            raise ValueError(f"output_constraints: expected true or false, got {self.output_constraints!r}")
         hp, hc = self.prediction_horizon, self.control_horizon
         if not 1 <= hp <= 5000:
             raise ValueError(f"prediction_horizon: must be in [1, 5000], got {hp}")

@@ -1,12 +1,13 @@
 """``Pacer``: a fixed-rate schedule for a dedicated loop thread (absolute deadlines, steady clock).
 
-Why a thread and not an rclpy timer: at 1 kHz an rclpy timer fires late and drifts (measured with
-an otherwise idle node, lateness against the ideal schedule: EventsExecutor p50 1.9 ms and growing,
-SingleThreadedExecutor p50 1.0 ms, p99 13 ms), because the executor wakes for timers and messages
-alike and the timer restarts from its late call. A thread sleeping to absolute deadlines on
-``time.monotonic`` (Python 3.11 sleeps with ``clock_nanosleep``) keeps the phase: lateness p50 90 us,
-p99 ~200 us; with the thread's timer slack lowered from Linux's default 50 us to 1 ns (``prctl``),
-p50 40 us. ``bench/bench_loop.py`` measures the effect on the closed loop (docs/performance.md).
+Why a thread and not an rclpy timer: the loop's tick then does not wait behind the executor's other
+work (commands, diagnostics), keeps its phase within a period, and wakes with a timer slack of 1 ns
+instead of Linux's default 50 us. What it bought, measured in the closed loop (``bench_loop.py``
+at 1 kHz, EventsExecutor, the rclpy-timer version of ``sim_node`` and this one run alternately,
+2026-12-13): loop rate 998.3 / 998.4 Hz instead of 994.5 / 993.9 Hz, overruns 15.8 / 28.1 %
+instead of 17.7 / 34.9 %, sim CPU 41-44 % instead of 43-46 %. A modest gain; the rate the chain
+answers at is the limit, not the tick (docs/performance.md). An idle 1 kHz tick
+(``bench_executors.py``) is about as steady either way (period p99 1.18 / 1.19 ms).
 """
 from __future__ import annotations
 

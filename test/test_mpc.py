@@ -189,3 +189,26 @@ def test_bad_model_shape_is_reported():
                           y_e=np.zeros(2))
     with pytest.raises(ValueError, match="B must have shape"):
         IncrementalMPC(bad, MPCSettings(prediction_horizon=10, control_horizon=2, output_constraint_stride=5))
+
+
+def test_without_output_constraints_only_torque_and_rate_bounds_remain(dlin):
+    """``output_constraints: false``: no output rows; with output bounds so tight that the
+    constrained MPC must use its slack, this one never does, and it still respects the torque
+    and rate bounds."""
+    tight = dict(output_min=(-0.002, -0.3), output_max=(0.002, 0.3))
+    p = plant_matrices(dlin)
+    runs = {}
+    for flag in (True, False):
+        mpc = IncrementalMPC(dlin, MPCSettings(output_constraints=flag, **tight))
+        mpc.reset(p.z_e)
+        _, results = _simulate_linear(dlin, mpc, p.x_e, math.radians(20), 800)
+        runs[flag] = (mpc, results)
+    mpc_free, free = runs[False]
+    assert mpc_free._A_con.shape[0] == 2 * 10 + 2        # rate, torque, s >= 0 rows only
+    assert max(r.diagnostics.get("max_slack", 0.0) for r in runs[True][1]) > 0
+    # The slacks are then free variables with a positive cost: 0 up to OSQP's tolerance.
+    assert max(r.diagnostics.get("max_slack", 0.0) for r in free) < 1e-6
+    assert all(r.diagnostics.get("active_output", 0) == 0 for r in free)
+    torque = np.array([r.torque for r in free])
+    assert np.all(np.abs(torque) <= 10.0 + 1e-12)
+    assert np.all(np.abs(np.diff(np.concatenate([[p.z_e], torque]))) <= 0.5 + 1e-12)

@@ -22,6 +22,7 @@ def test_round_trip_through_dict():
     ({"control_horizon": 401}, "control_horizon"),          # Hc > Hp
     ({"control_horizon": 0}, "control_horizon"),            # Hc < 1
     ({"q_weights": [-1.0, 300.0]}, "q_weights"),
+    ({"output_constraints": "yes"}, "output_constraints"),  # a string is not a boolean
     ({"r_weight": -1.0}, "r_weight"),
     ({"torque_min": 5.0, "torque_max": 1.0}, "torque_min"),
     ({"output_min": [0.1, 0.0], "output_max": [0.0, 0.1]}, "output_min"),
