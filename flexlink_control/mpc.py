@@ -13,8 +13,9 @@ the reference, which gives zero steady-state error without an explicit integrato
 The decision variables are the Hc torque increments dZ plus one slack per output for the soft
 output bounds. The prediction matrices Gamma and Phi (eq. 14) and the condensed QP (Hessian,
 constraint matrix, the gradient's linear maps) are built once in the constructor; every step only
-writes the gradient vector and the bounds into preallocated arrays and calls OSQP, which was set up
-once with fixed sparsity and is warm-started from the previous solution.
+writes the gradient vector and the bounds into preallocated arrays. If the unconstrained optimum
+meets every bound it is the solution (``qp_status`` ``unconstrained_optimum``, no solver call);
+otherwise OSQP, set up once with fixed sparsity, solves the QP warm-started from the last plan.
 
 Failure policy (also in ``docs/control.md``): when OSQP does not return a solution (any status other
 than solved: solved-inaccurate, iteration or time budget hit, infeasible, numerical trouble) or the

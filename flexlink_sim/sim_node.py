@@ -14,11 +14,11 @@ connected (:class:`flexlink_ros.start_gate.LoopStartGate`: ``start_min_subscribe
 Real-time
     A dedicated loop thread on absolute deadlines every ``control_period`` of the steady clock
     (:class:`flexlink_ros.pacer.Pacer`; a tick more than a period late restarts the schedule,
-    counted as ``schedule_restarts``). Commands arrive on the executor thread. Each tick applies the latest *valid* command for
-    one period (``SimulatedRig.step``) and publishes the new sample. Watchdog, as in the
-    hardware bridge: before the first valid command, and whenever no valid command arrived for
-    ``watchdog_timeout``, the torque applied is zero (a throttled warning is logged and the trip
-    is counted); it recovers as soon as commands return.
+    counted as ``schedule_restarts``); commands arrive on the executor thread. Each tick applies
+    the latest *valid* command for one period (``SimulatedRig.step``) and publishes the new
+    sample. Watchdog, as in the hardware bridge: before the first valid command, and whenever no
+    valid command arrived for ``watchdog_timeout``, the torque applied is zero (a throttled
+    warning is logged and the trip is counted); it recovers as soon as commands return.
 
 Lock-step
     The simulated time is published on ``/clock``. Sample k is published, then the node waits
@@ -178,8 +178,9 @@ class SimNode(Node):
             self._lockstep_timer = self.create_timer(
                 min(0.05, self._lockstep_timeout / 2), self._lockstep_watch, clock=self._steady)
         else:
-            # A dedicated thread on absolute deadlines, not an rclpy timer (which fires late and
-            # drifts at 1 kHz: see flexlink_ros/pacer.py), like hw_bridge_node's loop.
+            # A dedicated thread on absolute deadlines, like hw_bridge_node's loop, not an rclpy
+            # timer: the tick then waits behind no other callback (the gain measured in the loop
+            # is in flexlink_ros/pacer.py).
             self._loop_thread = threading.Thread(target=self._realtime_loop, name="sim_loop",
                                                  daemon=True)
             self._loop_thread.start()
