@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 import signal
+import re
 import sqlite3
 import time
 
@@ -468,9 +469,10 @@ def test_diverging_simulation_reports_error_on_diagnostics_into_the_bag(tmp_path
     """A real input makes the real simulator diverge: 10 N m (the actuator's limit) held, which
     swings the link round until the elastic displacement passes the rig's 0.5 m plausibility
     limit (test_faults_numerics.py: ~2.3 s of simulated time). The node must stop (exit 1) and
-    its last diagnostics status, at ERROR level, must say so and reach the recorder's bag. (Here
-    the integrator goes non-finite at t = 2.325 s before the displacement check trips; both are
-    SimulationDiverged.)"""
+    its last diagnostics status, at ERROR level, must say so and reach the recorder's bag, with
+    every sample before it. (The integrator going non-finite and the displacement check are
+    both SimulationDiverged; which trips first depends on when the commands start, at
+    t = 2.3-2.4 s.)"""
     from diagnostic_msgs.msg import DiagnosticArray
     from rosbags.rosbag2 import Reader
     from std_msgs.msg import Float64
@@ -480,8 +482,12 @@ def test_diverging_simulation_reports_error_on_diagnostics_into_the_bag(tmp_path
 
     bag = tmp_path / "bag"
     rec = NodeProcess(["recorder_node", str(bag)])
-    # Watchdog 1 s: the test need not publish at the loop rate to hold the torque.
-    sim = NodeProcess(["sim_node", "--ros-args", "-p", "watchdog_timeout:=1.0"])
+    # Watchdog 1 s: the test need not publish at the loop rate to hold the torque. Two
+    # joint_states subscribers (the probe and the recorder) before the first sample, as the
+    # bring-up does: with the default 1 the probe alone opened the gate, and on a loaded machine
+    # the recorder matched after the run (1000 or 259 of ~2300 samples in the bag).
+    sim = NodeProcess(["sim_node", "--ros-args", "-p", "watchdog_timeout:=1.0",
+                       "-p", "start_min_subscribers:=2"])
     try:
         assert rec.wait_for_output("recording", START_TIMEOUT_S), rec.output
         with RosProbe("divergence_probe") as probe:
@@ -517,9 +523,13 @@ def test_diverging_simulation_reports_error_on_diagnostics_into_the_bag(tmp_path
     assert len(statuses) >= 2 and statuses[-1][0] == ERROR, statuses[-3:]
     assert "simulation diverged" in statuses[-1][1] and "torque zero" in statuses[-1][1]
     assert all(level != ERROR for level, _ in statuses[:-1])
-    with Reader(bag) as reader:                            # and the bag is complete
-        assert {c.topic: c.msgcount for c in reader.connections}["/joint_states"] > 1000
-    print(f"final sim status in the bag: {statuses[-1][1]}")
+    # ... and the bag is complete: every sample, t = 0, 1 ms, ..., up to the last one before
+    # the divergence (the diverged step itself is not published).
+    t_stop = float(re.search(r"shutting down at t = (\d+\.\d+) s", sim.output).group(1))
+    with Reader(bag) as reader:
+        count = {c.topic: c.msgcount for c in reader.connections}["/joint_states"]
+    assert count == round(t_stop / 1e-3) + 1, (count, t_stop)
+    print(f"final sim status in the bag: {statuses[-1][1]}; {count} samples up to t = {t_stop} s")
 
 
 # ----------------------------------------------------------------------------- storm
