@@ -217,9 +217,7 @@ class HwBridgeNode(Node):
 
     def _process(self, raw) -> None:
         start = time.monotonic()
-        period = self.period_stats.tick(start)
-        if period is not None and period > self.period_stats.target_period:
-            self.diagnostics.warn_deadline_miss("sample period", period, self.period)
+        self.diagnostics.warn_missed_tick(self.period_stats.tick(start), self.period)
         dt = None
         if self._last_device_time is not None:
             dt = raw.time_s - self._last_device_time

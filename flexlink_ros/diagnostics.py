@@ -120,6 +120,8 @@ class DiagnosticsPublisher:
         self._timer = node.create_timer(period_s, self.publish_now,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.published = 0
+        self._missed_ticks = 0          # since the last missed-tick warning
+        self._worst_period = 0.0
 
     def publish_now(self) -> None:
         """Publish the current status (also called by the timer)."""
@@ -148,6 +150,25 @@ class DiagnosticsPublisher:
         self.publish_now()
         return bool(self._publisher.wait_for_all_acked(
             Duration(nanoseconds=int(max(0.0, timeout_s) * 1e9))))
+
+    #: A loop period counts as a missed deadline (a lost tick) above this many target periods:
+    #: scheduling jitter of a few microseconds puts half of all periods just above 1 T.
+    MISSED_TICK_FACTOR = 1.5
+
+    def warn_missed_tick(self, period_s: float | None, target_s: float) -> None:
+        """Count a loop period above ``MISSED_TICK_FACTOR`` target periods; warn (at most once
+        a second) with how many there were since the last warning and the worst one, so that a
+        long stall is not hidden behind a small miss that used up the throttle."""
+        if period_s is None or period_s <= self.MISSED_TICK_FACTOR * target_s:
+            return
+        self._missed_ticks += 1
+        self._worst_period = max(self._worst_period, period_s)
+        if self._throttle.ready("missed_tick", 1.0):
+            self._node.get_logger().warning(
+                f"missed deadline: {self._missed_ticks} sample period(s) over "
+                f"{self.MISSED_TICK_FACTOR * target_s * 1e3:.3f} ms since the last report, worst "
+                f"{self._worst_period * 1e3:.3f} ms (period {target_s * 1e3:.3f} ms)")
+            self._missed_ticks, self._worst_period = 0, 0.0
 
     def warn_deadline_miss(self, what: str, value_s: float, target_s: float,
                            throttle_s: float = 1.0) -> None:

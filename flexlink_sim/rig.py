@@ -105,6 +105,11 @@ class SimulatedRig:
         self._applied = 0.0
         self._bias_volts = 0.0
         self.reset(0.0)
+        # The first integrator step in a process loads (or compiles) the numba kernel, ~170 ms:
+        # taken here on a throwaway integrator, so that a real-time run's first period is not.
+        warm_up = FixedStepIntegrator(model, cfg.dt / cfg.substeps)
+        warm_up.reset(self.true_state, 0.0)
+        warm_up.step(self.true_state.copy(), 0.0)
 
     def reset(self, q0: float = 0.0) -> Sample:
         """Start at rest in the gravity equilibrium at hub angle ``q0`` [rad], with the strain

@@ -243,7 +243,8 @@ class SimNode(Node):
                 self._started = True
                 self._publish_sample()               # sample 0: the initial state
             return
-        self._period_stats.tick(time.perf_counter())
+        self._diagnostics.warn_missed_tick(self._period_stats.tick(time.perf_counter()),
+                                           self._period)
         if not self._answered:
             self._unanswered += 1
         torque = self._watchdog_torque()

@@ -8,6 +8,7 @@ a failing test hangs (start-up takes 1-2 s, more on a loaded machine); nothing i
 """
 from __future__ import annotations
 
+import re
 import math
 import textwrap
 import time
@@ -499,3 +500,41 @@ def test_realtime_sim_starts_only_when_the_loop_is_connected():
         assert abs(samples[0].position[0] - q0) <= 2 * math.pi / 16000
         assert abs(samples[0].velocity[0]) < 1e-9
         assert "publishing the first sample" in sim.output
+
+
+def test_realtime_sim_warns_of_a_missed_deadline_and_restarts_its_schedule():
+    """A stalled plant process (SIGSTOP 0.3 s, i.e. 300 periods) misses its deadlines: on
+    resuming it says so (a warning at most once a second, with the worst period since the last
+    one, so the stall shows even behind smaller misses), restarts its schedule
+    instead of running 300 ticks back to back (counted as ``schedule_restarts``) and goes on
+    publishing at its rate."""
+    import signal
+
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+
+    from flexlink_ros import qos, topics
+
+    with NodeProcess(["sim_node"]) as sim, RosProbe("stall_probe") as probe:
+        samples = []
+        probe.node.create_subscription(JointState, topics.JOINT_STATES,
+                                       lambda m: samples.append(time.monotonic()), qos.SAMPLES)
+        probe.node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
+        diag = _diagnostics_listener(probe, "sim_node")
+        assert probe.spin_until(lambda: len(samples) > 200, START_TIMEOUT_S), sim.output
+        sim.send_signal(signal.SIGSTOP)
+        time.sleep(0.3)
+        sim.send_signal(signal.SIGCONT)
+        resumed = time.monotonic()
+        pattern = r"missed deadline: \d+ sample period\(s\) over 1\.500 ms since the last report, " \
+                  r"worst (\d+\.\d+) ms \(period 1\.000 ms\)"
+        assert probe.spin_until(lambda: any(float(v) >= 250.0 for v in re.findall(
+            pattern, sim.output)), START_TIMEOUT_S), sim.output[-2000:]
+        assert probe.spin_until(lambda: _count(diag, "schedule_restarts") >= 1,
+                                START_TIMEOUT_S), diag
+        # No burst of the missed ticks: in the second after the stall about 1000 samples
+        # arrive, not 1300 (the 300 missed ones on top); 1150 leaves room for delivery jitter,
+        # 500 for a loaded machine.
+        probe.spin_for(1.2)
+        after = [t for t in samples if resumed <= t < resumed + 1.0]
+        assert 500 <= len(after) <= 1150, len(after)
