@@ -33,6 +33,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Sequence, TextIO
 
+from flexlink_ros.node_main import CONFIG_ERROR_EXIT
+
 __all__ = ["ChildSpec", "Supervisor", "RunResult"]
 
 
@@ -150,8 +152,6 @@ class Supervisor:
     """
 
     RESTART_POLICIES = ("stop", "restart")
-    #: Exit code of a node that refused its configuration (flexlink_ros.node_main): not restarted.
-    CONFIG_ERROR_EXIT = 2
 
     def __init__(self, children: Sequence[ChildSpec], stop_order: Sequence[str] | None = None,
                  sigint_timeout: float = 5.0, sigterm_timeout: float = 5.0,
@@ -240,7 +240,7 @@ class Supervisor:
         if self.restart_policy != "restart" or not spec.restartable:
             return False
         done = self._restarts.setdefault(name, [])
-        if rc == self.CONFIG_ERROR_EXIT:
+        if rc == CONFIG_ERROR_EXIT:       # a node that refused its configuration
             self.say(f"{name} exited with code {rc} (configuration error): not restarted")
             return False
         if len(done) >= self.max_restarts:

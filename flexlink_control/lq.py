@@ -181,14 +181,18 @@ class LQIntegral(ResyncsAppliedTorque):
         """A sample that gets no command (it came too late to answer): the plant holds the
         previous torque through it; the integral of the angle error still runs, as in ``step``
         for an unsaturated law. Non-finite input is ignored."""
+        x = self._plant_state(x_hat)
+        q_ref = float(q_ref)
+        if math.isfinite(q_ref) and np.all(np.isfinite(x)):
+            self._w += self.plant.Ts * self._angle_error(x, q_ref)
+
+    def _plant_state(self, x_hat: Any) -> np.ndarray:
+        """The plant's n states of an estimate (trailing observer states dropped), shape-checked."""
         x = np.asarray(x_hat, dtype=float)
         if x.ndim != 1 or x.size < self.n_state:
             raise ValueError(f"x_hat: expected shape ({self.n_state},) (extra trailing entries "
                              f"allowed), got {x.shape}")
-        x = x[: self.n_state]
-        q_ref = float(q_ref)
-        if math.isfinite(q_ref) and np.all(np.isfinite(x)):
-            self._w += self.plant.Ts * self._angle_error(x, q_ref)
+        return x[: self.n_state]
 
     def _angle_error(self, x: np.ndarray, q_ref: float) -> float:
         return q_ref - float(self.plant.q_row @ (x - self.plant.x_e)) - self.plant.y_e[1]
@@ -197,11 +201,7 @@ class LQIntegral(ResyncsAppliedTorque):
         """Torque for this sample from the absolute estimate ``x_hat`` (extra trailing entries,
         e.g. observer disturbance states, are ignored) and the set-point ``q_ref`` [rad]."""
         t0 = time.perf_counter()
-        x = np.asarray(x_hat, dtype=float)
-        if x.ndim != 1 or x.size < self.n_state:
-            raise ValueError(f"x_hat: expected shape ({self.n_state},) (extra trailing entries "
-                             f"allowed), got {x.shape}")
-        x = x[: self.n_state]
+        x = self._plant_state(x_hat)
         s = self.settings
         q_ref = float(q_ref)
         if not (math.isfinite(q_ref) and np.all(np.isfinite(x))):

@@ -8,7 +8,7 @@ builds two ``SimpleNamespace`` objects from every info field. At 1 kHz that was 
 each step goes straight to the solver object the wrapper itself drives (``osqp.OSQP._solver``,
 the compiled ``OSQPSolver``), with the same arguments the wrapper passes; set-up and warm start
 still go through the public class. If an OSQP release no longer has that object, the public
-methods are used (slower, same results): ``test_mpc.py`` checks that both give the same steps.
+methods are used (slower, same results): ``test_warm_qp.py`` checks that both give the same steps.
 """
 from __future__ import annotations
 

@@ -47,7 +47,7 @@ def _configuration_errors():
             OSError)
 
 
-def _make_executor(kind: str | None, context, default: str = "single"):
+def _make_executor(kind: str | None, context, default: str):
     import rclpy.executors
     kind = kind or os.environ.get("FLEXLINK_EXECUTOR") or default
     if kind == "single":

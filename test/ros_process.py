@@ -163,6 +163,21 @@ def parse_reference_changes(text: str) -> list[tuple[float, float]]:
     return [(float(t), float(q)) for t, q in pairs]
 
 
+def bag_diagnostics(bag, node_suffix: str) -> list:
+    """Every ``DiagnosticStatus`` of the node whose name ends with ``node_suffix`` recorded on a
+    ``.../diagnostics`` topic of the bag, in order (rosbags, no ROS needed)."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    out = []
+    with Reader(bag) as reader:
+        conns = [c for c in reader.connections if c.topic.endswith("/diagnostics")]
+        for conn, _t, raw in reader.messages(connections=conns):
+            out.extend(status for status in ts.deserialize_cdr(raw, conn.msgtype).status
+                       if status.name.endswith(node_suffix))
+    return out
+
+
 def header_stamp(msg) -> float:
     return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
 

@@ -32,7 +32,7 @@ import time
 import numpy as np
 import pytest
 
-from ros_process import NodeProcess, RosProbe
+from ros_process import NodeProcess, RosProbe, bag_diagnostics
 
 pytestmark = pytest.mark.ros
 
@@ -449,21 +449,6 @@ def test_recorder_sigkill_what_is_recoverable(tmp_path, storage):
 
 
 # ----------------------------------------------------------------------------- divergence
-def _bag_statuses(bag, node: str):
-    """(level, message) of every DiagnosticStatus of ``node`` in the bag, in order."""
-    from rosbags.rosbag2 import Reader
-    from rosbags.typesys import Stores, get_typestore
-    ts = get_typestore(Stores.ROS2_JAZZY)
-    out = []
-    with Reader(bag) as reader:
-        conns = [c for c in reader.connections if c.topic == "/diagnostics"]
-        for c, _t, raw in reader.messages(connections=conns):
-            for status in ts.deserialize_cdr(raw, c.msgtype).status:
-                if status.name.endswith(node):
-                    out.append((int(status.level), status.message))
-    return out
-
-
 @pytest.mark.timeout(300)
 def test_diverging_simulation_reports_error_on_diagnostics_into_the_bag(tmp_path):
     """A real input makes the real simulator diverge: 10 N m (the actuator's limit) held, which
@@ -518,7 +503,7 @@ def test_diverging_simulation_reports_error_on_diagnostics_into_the_bag(tmp_path
                 proc.stop()
     assert "simulation diverged, stopping" in sim.output
     assert "at t = 2." in live[-1][1]       # it says when (10 N m diverges after ~2.3 s)
-    statuses = _bag_statuses(bag, "sim_node")
+    statuses = [(int(s.level), s.message) for s in bag_diagnostics(bag, "sim_node")]
     # The bag has the simulator's running statuses and, last, the ERROR that it diverged.
     assert len(statuses) >= 2 and statuses[-1][0] == ERROR, statuses[-3:]
     assert "simulation diverged" in statuses[-1][1] and "torque zero" in statuses[-1][1]

@@ -45,10 +45,8 @@ import textwrap
 from pathlib import Path
 
 import pytest
-from rosbags.rosbag2 import Reader
-from rosbags.typesys import Stores, get_typestore
 
-from ros_process import NodeProcess
+from ros_process import NodeProcess, bag_diagnostics
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(300)]
 
@@ -65,15 +63,9 @@ Q0_DEG, Q1_DEG = math.degrees(Q0_RAD), -10.0
 
 
 def _last_status(bag_dir, node_suffix):
-    ts = get_typestore(Stores.ROS2_JAZZY)
-    last = {}
-    with Reader(bag_dir) as reader:
-        conns = [c for c in reader.connections if c.topic.endswith("/diagnostics")]
-        for conn, _t, raw in reader.messages(connections=conns):
-            for status in ts.deserialize_cdr(raw, conn.msgtype).status:
-                if status.name.endswith(node_suffix):
-                    last = {kv.key: kv.value for kv in status.values}
-    return last
+    """Key/values of the node's last diagnostics status in the bag ({} if none)."""
+    statuses = bag_diagnostics(bag_dir, node_suffix)
+    return {kv.key: kv.value for kv in statuses[-1].values} if statuses else {}
 
 
 def _bringup(folder: Path, scenario_file: Path) -> dict:
