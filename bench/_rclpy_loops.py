@@ -82,9 +82,21 @@ class WaitSetLoop:
 
 def spin(node: Node, kind: str, until: Callable[[], bool], poll_s: float = 0.05,
          on_idle: Optional[Callable[[], None]] = None) -> None:
-    """Run ``node``'s callbacks with executor ``kind`` until ``until()`` is true or SIGINT."""
+    """Run ``node``'s callbacks with executor ``kind`` until ``until()`` is true or SIGINT.
+
+    Freezes the start-up objects and applies ``FLEXLINK_RT_PRIORITY`` / ``FLEXLINK_CPUS`` as
+    the nodes' ``node_main`` does, so a bench's own processes (relays, ping/pong) run like the
+    nodes.
+    """
+    from flexlink_ros.gc_pauses import freeze_startup_objects
+    from flexlink_ros.realtime import apply_realtime, request_from_environment
+
     if kind not in EXECUTOR_KINDS:
         raise ValueError(f"executor kind must be one of {EXECUTOR_KINDS}, got {kind!r}")
+    freeze_startup_objects()
+    outcome = apply_realtime(request_from_environment())
+    if not outcome.ok:
+        raise RuntimeError("; ".join(outcome.errors))
     try:
         if kind == "waitset":
             loop = WaitSetLoop(node)

@@ -201,9 +201,10 @@ def summarize_profile(path: str, top: int = 8) -> dict:
     return {frame: round(100.0 * n / total, 1) for frame, n in self_time.most_common(top)}
 
 
-def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str = "single",
+def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str = "events",
              floor_samples: int = 3000, settle_s: float = 3.0, echo: bool = False,
-             profile_dir: str | None = None, env_extra: dict | None = None) -> dict:
+             profile_dir: str | None = None, env_extra: dict | None = None,
+             cpus: dict | None = None) -> dict:
     """Run the closed loop once and return its numbers (see the module docstring)."""
     if rate <= 0 or rate > 10000:
         raise ValueError(f"rate must be in (0, 10000] Hz, got {rate}")
@@ -231,6 +232,8 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
     env = bench_env(extra={"FLEXLINK_EXECUTOR": executor, **(env_extra or {})})
     if env_extra:
         out["env"] = dict(env_extra)
+    if cpus:
+        out["cpus"] = dict(cpus)
     ns = "/bench_" + uuid.uuid4().hex[:8]
     ros_common = ["--ros-args", "-r", f"__ns:={ns}", "-p", f"control_period:={period!r}"]
     bindir = os.path.dirname(sys.executable)
@@ -247,11 +250,16 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
     if chain != "composed":
         specs.append(("sim", [os.path.join(bindir, "sim_node"), *ros_common,
                               "-p", "lockstep:=false", "-p", "sensor_noise:=true"]))
+    unknown = set(cpus or ()) - {name for name, _ in specs}
+    if unknown:
+        raise ValueError(f"--cpus names {sorted(unknown)}; the {chain} chain's processes are "
+                         f"{[name for name, _ in specs]}")
     harness = DiagnosticsListener(ns, env)
     children = {}
     try:
         for name, argv in specs:
-            children[name] = start_child(name, argv, env, echo)
+            child_env = {**env, "FLEXLINK_CPUS": cpus[name]} if cpus and name in cpus else env
+            children[name] = start_child(name, argv, child_env, echo)
         sim_name = "sim_node"
         # Wait for the loop to close: the sim reports commands and its watchdog released.
         deadline = time.monotonic() + 180.0  # start-up takes minutes when the machine is swamped
@@ -277,6 +285,7 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
         time.sleep(1.5)  # the diagnostics covering the end of the window
         windows = harness.between(sim_name, t0, t1 + 1.2)
         mpc_windows = harness.between("mpc_node" if chain != "relay" else "-", t0, t1 + 1.2)
+        est_windows = harness.between("estimator_node" if chain != "relay" else "-", t0, t1 + 1.2)
         for prof in profilers:
             prof.wait(timeout=60)
     finally:
@@ -341,11 +350,23 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
             "overrun_pct": 100.0 * (1.0 - on_time),
             "answered_pct": 100.0 * answered,
             "answered_late_pct": 100.0 * d_ans_over / max(d_ans, 1.0),
+            # Estimates older than stale_after_periods on arrival: observed, never answered.
+            "stale_pct": 100.0 * (_f(m_last, "stale_estimates") - _f(m_first, "stale_estimates"))
+                         / max(d_ans, 1.0),
             "latency_p50_ms": float(np.nanmedian(ans("answer_latency.p50"))),
             "latency_p99_ms": float(np.nanmedian(ans("answer_latency.p99"))),
             "latency_p99_worst_window_ms": float(np.nanmax(ans("answer_latency.p99"))),
             "latency_max_ms": float(np.nanmax(ans("answer_latency.max"))),
+            # Where the latency goes (medians of the 1-s windows' p50 / p99): the sample's stamp
+            # -> the estimator's callback (plant publish + one hop), -> the controller's
+            # callback (+ estimator + one hop); the rest of latency_* is the controller.
+            "controller_receive_p50_ms": float(np.nanmedian(ans("receive_latency.p50"))),
+            "controller_receive_p99_ms": float(np.nanmedian(ans("receive_latency.p99"))),
         })
+        if est_windows:
+            est = lambda key: np.array([_f(v, key) for _, v in est_windows[1:]]) * 1e3
+            out["estimator_receive_p50_ms"] = float(np.nanmedian(est("receive_latency.p50")))
+            out["estimator_receive_p99_ms"] = float(np.nanmedian(est("receive_latency.p99")))
     else:  # relay chain: no controller diagnostics, only the plant's (biased) view
         out.update({
             "latency_source": "plant: first command after the sample (biased low when late)",
@@ -354,6 +375,15 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
             "latency_p99_ms": out["plant_first_command_latency_p99_ms"],
             "latency_max_ms": out["plant_first_command_latency_max_ms"],
         })
+    # How each node ran (from its diagnostics): scheduling, and the garbage collector's cost.
+    for short, windows_of in (("sim", windows), ("estimator", est_windows), ("mpc", mpc_windows)):
+        if windows_of:
+            last_status = windows_of[-1][1]
+            out[f"sched_{short}"] = (f"{last_status.get('sched_policy')} "
+                                     f"{last_status.get('sched_priority')} cpus "
+                                     f"{last_status.get('cpus')} dma_latency "
+                                     f"{last_status.get('cpu_dma_latency_request_us')}")
+            out[f"gc_pause_max_{short}_ms"] = _f(last_status, "gc_pause_max_ms")
     if out.get("transport_rtt_p50_ms"):
         out["latency_p50_over_rtt"] = out["latency_p50_ms"] / out["transport_rtt_p50_ms"]
     for name in children:
@@ -375,7 +405,7 @@ def main(argv=None) -> int:
                     help="nodes: the real sim/estimator/mpc nodes as 3 processes; relay: "
                          "zero-computation stand-ins for estimator and MPC; composed: the 3 real "
                          "nodes in one process on one executor")
-    ap.add_argument("--executor", default="single", choices=EXECUTORS,
+    ap.add_argument("--executor", default="events", choices=EXECUTORS,
                     help="executor of every process (FLEXLINK_EXECUTOR for the nodes)")
     ap.add_argument("--floor-samples", type=int, default=3000,
                     help="ping-pong round trips for the transport floor (0: skip)")
@@ -384,6 +414,9 @@ def main(argv=None) -> int:
     ap.add_argument("--env", action="append", default=[], metavar="KEY=VALUE",
                     help="extra environment for every process, e.g. "
                          "RMW_FASTRTPS_PUBLICATION_MODE=ASYNCHRONOUS (repeatable)")
+    ap.add_argument("--cpus", action="append", default=[], metavar="PROCESS=CPULIST",
+                    help="pin one process (sim, estimator, mpc, controller or composed) to CPUs, "
+                         "e.g. sim=0 (FLEXLINK_CPUS; repeatable)")
     ap.add_argument("--json", action="store_true", help="print one JSON line")
     ap.add_argument("--echo", action="store_true", help="show the nodes' log output")
     args = ap.parse_args(argv)
@@ -391,10 +424,11 @@ def main(argv=None) -> int:
         return run_composed_chain(args)
     if args.role != "harness":
         return run_relay(args)
+    cpus = dict(kv.split("=", 1) for kv in args.cpus)
     info = machine_info()
     res = run_loop(args.rate, args.duration, args.chain, args.executor, args.floor_samples,
                    echo=args.echo, profile_dir=args.profile,
-                   env_extra=dict(kv.split("=", 1) for kv in args.env) or None)
+                   env_extra=dict(kv.split("=", 1) for kv in args.env) or None, cpus=cpus or None)
     res["loadavg_1min_at_start"] = info["loadavg_1min"]
     if args.json:
         emit_json(res)

@@ -15,6 +15,7 @@ HERE = Path(__file__).resolve().parent
 BENCHES = [
     ["bench_model.py"],
     ["bench_mpc.py"],
+    ["bench_cpu_gaps.py"],
     ["bench_transport.py"],
     ["bench_executors.py"],
     ["bench_loop.py", "--rate", "1000", "--duration", "20"],

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -47,6 +48,11 @@ STOP_ORDER = ("sim_node", "hw_bridge_node", "mpc_node", "lq_node", "estimator_no
 #: - the scenario: it would play the set-points again from t = 0;
 #: - the UDP emulator: it is the device (a new one starts at rest, on another port).
 RESTARTABLE = ("estimator_node", "mpc_node", "lq_node")
+
+#: Nodes on the sample's path, which ``--rt-priority`` / ``--cpu-dma-latency`` apply to. The
+#: recorder and the scenario player stay normal processes: at a real-time priority a recorder
+#: writing a burst would hold a CPU the loop needs; it catches up from its queue instead.
+LOOP_NODES = ("sim_node", "hw_bridge_node", "estimator_node", "mpc_node", "lq_node")
 DEFAULT_MAX_RESTARTS = 3
 
 
@@ -99,6 +105,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--executor", choices=("single", "events"), default="events",
                    help="executor for --composed (events: at 1 kHz 0.9 %% of the periods overran "
                         "instead of 93 %%, docs/performance.md)")
+    p.add_argument("--rt-priority", type=int, default=0, metavar="1-99",
+                   help="run the loop nodes (plant, estimator, controller) at this SCHED_FIFO "
+                        "priority (needs CAP_SYS_NICE; 0: off). At 1 kHz it cut the late "
+                        "periods from 19-28 %% to ~5 %% (docs/performance.md)")
+    p.add_argument("--cpu-dma-latency", type=int, default=None, metavar="US",
+                   help="hold the kernel's CPU wake-up latency limit (/dev/cpu_dma_latency) at "
+                        "US microseconds while the loop nodes run; 0 keeps idle CPUs polling "
+                        "(needs root; idle CPUs spin). With --rt-priority 50 at 1 kHz: 0.7-1.0 %% "
+                        "of the periods late (docs/performance.md)")
     p.add_argument("--driver", choices=("udp", "nidaqmx"),
                    help="hardware driver for --plant hw (hw_bridge_node 'driver'; default: the "
                         "bridge's parameters, udp to the configured device)")
@@ -249,6 +264,27 @@ def check_restart_options(args) -> str | None:
 RATE_RANGE_HZ = (10.0, 10000.0)
 
 
+def realtime_environment(args) -> dict[str, str]:
+    """The environment that asks ``node_main`` for the real-time set-up of ``args``."""
+    from flexlink_ros import realtime
+    env = {}
+    if args.rt_priority:
+        env[realtime.PRIORITY_ENV] = str(args.rt_priority)
+    if args.cpu_dma_latency is not None:
+        env[realtime.DMA_LATENCY_ENV] = str(args.cpu_dma_latency)
+    return env
+
+
+def check_realtime_options(args) -> str | None:
+    """What is wrong with ``--rt-priority`` / ``--cpu-dma-latency`` (a message), or None."""
+    from flexlink_ros.realtime import RealtimeRequest
+    try:
+        RealtimeRequest(priority=args.rt_priority, cpu_dma_latency_us=args.cpu_dma_latency)
+    except ValueError as exc:
+        return f"--rt-priority / --cpu-dma-latency: {exc}"
+    return None
+
+
 def check_rate_option(args) -> str | None:
     """What is wrong with ``--rate`` (a message), or None."""
     rate = getattr(args, "rate", None)
@@ -339,7 +375,8 @@ def main(argv=None) -> int:
         return 2
     if Path(args.scenario).suffix in (".yaml", ".yml", ".json"):
         args.scenario = str(Path(args.scenario).resolve())
-    problem = check_plant_options(args) or check_rate_option(args) or check_restart_options(args)
+    problem = (check_plant_options(args) or check_rate_option(args)
+               or check_restart_options(args) or check_realtime_options(args))
     if problem:
         print(f"flexlink-bringup: {problem}", file=sys.stderr)
         return 2
@@ -368,24 +405,28 @@ def main(argv=None) -> int:
           f"controller {args.controller}, estimator {args.estimator}"
           f"{', lock-step' if args.lockstep else ''}{restart}; params: "
           f"{', '.join(map(str, params_files)) or 'node defaults'}", flush=True)
+    realtime_env = realtime_environment(args)
     if args.dry_run:
         for n in nodes:
             cmd = commands[n.name]
             if callable(cmd):   # shown with what it will get from the earlier child
                 cmd = cmd({child: f"<{child} ready line>" for child, _ in
                            n.late_parameters.values()}, dry_run=True)
-            print(" ".join(cmd))
+            env = realtime_env if n.name in LOOP_NODES else {}
+            print(" ".join([f"{k}={v}" for k, v in env.items()] + list(cmd)))
         return 0
     if run_dir is not None:
         run_dir.mkdir(parents=True, exist_ok=False)
 
     if args.composed:
+        os.environ.update(realtime_env)     # one process: the recorder shares its set-up
         status = _run_composed(nodes, common, args.executor)
     else:
         supervisor = Supervisor(
             [ChildSpec(n.name, commands[n.name], finishes_run=n.finishes_run,
                        ready_text=n.ready_text, start_after=n.start_after,
-                       restartable=n.name in RESTARTABLE) for n in nodes],
+                       restartable=n.name in RESTARTABLE,
+                       env=realtime_env if n.name in LOOP_NODES else {}) for n in nodes],
             stop_order=[name for name in STOP_ORDER if name in commands],
             max_duration=args.timeout, restart_policy=args.restart_policy,
             max_restarts=args.max_restarts)

@@ -130,6 +130,9 @@ class ControllerNode(Node):
         # plant itself can only time "the first command after the sample").
         self._use_sim_time = bool(self.get_parameter("use_sim_time").value)
         self._answer_latency = LoopStatistics(target_period=p["control_period"])
+        # Same clock, up to this node having decoded the estimate: the answer latency minus this
+        # is the node's own share (docs/performance.md splits the loop's latency this way).
+        self._receive_latency = LoopStatistics(target_period=p["control_period"])
         self._last_diagnostics: dict = {}
         # (sample stamp, q_ref) each time a new set-point was first used: shows exactly which
         # sample a reference change took effect at (lock-step runs are compared with the offline
@@ -211,9 +214,9 @@ class ControllerNode(Node):
     #: An estimate "older" than this [s] is on another clock, not late.
     CLOCK_MISMATCH_S = 3600.0
 
-    def _is_stale(self, estimate) -> bool:
-        """Older than ``stale_after_periods`` on arrival (node clock: sim time in lock-step)."""
-        age = self.get_clock().now().nanoseconds * 1e-9 - estimate.stamp
+    def _is_stale(self, stamp: float, arrival: float) -> bool:
+        """Older than ``stale_after_periods`` at ``arrival`` (node clock: sim time in lock-step)."""
+        age = arrival - stamp
         if abs(age) > self.CLOCK_MISMATCH_S:
             # Stamps on another time base (e.g. lock-step sim time while this node runs on the
             # wall clock): age means nothing, and calling everything stale would stop the loop.
@@ -274,8 +277,11 @@ class ControllerNode(Node):
             if self._throttle.ready("no_reference", 2.0):
                 self.get_logger().warning("estimate received but no reference yet: no command")
             return
+        arrival = self.get_clock().now().nanoseconds * 1e-9
+        if not self._use_sim_time:
+            self._receive_latency.add(arrival - estimate.stamp)
         x_hat = estimate.values
-        if self._is_stale(estimate):
+        if self._is_stale(estimate.stamp, arrival):
             if self._initialised:
                 self.controller.observe(x_hat, self._q_ref)
             # else: not even a start from it (a restarted node may be handed the estimator's
@@ -341,6 +347,7 @@ class ControllerNode(Node):
         values.update(self._solve_time.as_key_values("solve_time"))
         values.update(self._period.as_key_values("period"))
         values.update(self._answer_latency.as_key_values("answer_latency"))
+        values.update(self._receive_latency.as_key_values("receive_latency"))
         values.update({f"status.{k}": v for k, v in sorted(self._status_counts.items())})
         values.update({f"qp_status.{k}": v for k, v in sorted(self._qp_status_counts.items())})
         values.update({f"last.{k}": v for k, v in self._last_diagnostics.items()

@@ -123,6 +123,7 @@ class EstimatorNode(Node):
         self._skipped_at_start = 0
         self._use_sim_time = bool(self.get_parameter("use_sim_time").value)
         self._update_time = LoopStatistics(target_period=p["control_period"])
+        self._receive_latency = LoopStatistics(target_period=p["control_period"])
         self._period = LoopStatistics(target_period=p["control_period"])
         self._diagnostics = DiagnosticsPublisher(self, self._status)
         self.get_logger().info(f"{type(self.observer).__name__} ready "
@@ -163,6 +164,9 @@ class EstimatorNode(Node):
             return
         t0 = time.perf_counter()
         self._period.tick(t0)
+        if not self._use_sim_time:
+            # The plant's stamp -> this callback: the first hop of the loop's latency.
+            self._receive_latency.add(self.get_clock().now().nanoseconds * 1e-9 - sample.stamp)
         if self._last_stamp is None:
             if self._skipped_at_start:
                 self.get_logger().info(
@@ -201,6 +205,7 @@ class EstimatorNode(Node):
                   "skipped_at_start": self._skipped_at_start,
                   "last_stamp_s": "none" if self._last_stamp is None else f"{self._last_stamp:.6f}"}
         values.update(self._update_time.as_key_values("update_time"))
+        values.update(self._receive_latency.as_key_values("receive_latency"))
         values.update(self._period.as_key_values("period"))
         values.update(self._rejections.as_key_values())
         level, message = OK, "running"

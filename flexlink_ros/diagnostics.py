@@ -126,7 +126,11 @@ class DiagnosticsPublisher:
     def publish_now(self) -> None:
         """Publish the current status (also called by the timer)."""
         from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+        from .gc_pauses import pause_summary
+        from .realtime import current_scheduling
         level, message, values = self._status_fn()
+        # How the process was scheduled and what the collector cost, in the bag with the rest.
+        values = {**values, **current_scheduling(), **pause_summary()}
         status = DiagnosticStatus(
             level=bytes([int(level)]), name=self._node.get_fully_qualified_name(),
             message=str(message), hardware_id=self._hardware_id,

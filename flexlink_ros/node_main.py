@@ -13,6 +13,11 @@ What it does, in order:
    overruns from 92 % to 24 % and the CPU per node by a third (docs/performance.md). Rule that
    comes with it: create every timer in the node's constructor (before ``add_node``): a timer
    created later, with a timeout-less spin, made Jazzy's EventsExecutor busy-spin.
+   Before it spins, it freezes the start-up objects out of the garbage collector's reach
+   (:mod:`flexlink_ros.gc_pauses`) and applies the real-time set-up asked for by
+   ``FLEXLINK_RT_PRIORITY``, ``FLEXLINK_CPUS`` and ``FLEXLINK_CPU_DMA_LATENCY_US``
+   (:mod:`flexlink_ros.realtime`): a malformed value is a configuration error (exit 2), a
+   refusal by the kernel a warning.
 4. Stops when a signal arrived, when a node sets ``node.exit_code`` (a node that finishes by
    itself, like the scenario player), or when a callback raises (exit code 1).
 5. Calls each node's optional ``on_shutdown()`` hook (make outputs safe, close files), destroys
@@ -58,6 +63,26 @@ def _make_executor(kind: str | None, context, default: str):
     raise ValueError(f"executor must be 'single' or 'events', got {kind!r}")
 
 
+def _report_realtime(node, request, outcome) -> None:
+    """Log what the real-time set-up did; a refusal is a warning, the node runs on without it."""
+    if not request.requested:
+        return
+    if outcome.ok:
+        applied = []
+        if request.priority:
+            applied.append(f"SCHED_FIFO priority {request.priority}")
+        if request.cpus is not None:
+            applied.append(f"CPUs {','.join(map(str, sorted(request.cpus)))}")
+        if applied:
+            applied[-1] += f" on {outcome.threads} threads"
+        if request.cpu_dma_latency_us is not None:
+            applied.append(f"CPU DMA latency {request.cpu_dma_latency_us} us")
+        node.get_logger().info("real-time set-up: " + ", ".join(applied))
+    else:
+        node.get_logger().warning("real-time set-up not (fully) applied, running on without it: "
+                                  + "; ".join(outcome.errors))
+
+
 def run(node_factory: Callable[[], object], args: Sequence[str] | None = None,
         executor: str | None = None, default_executor: str = "events") -> int:
     """Run one node until it finishes or the process is signalled; return the exit code.
@@ -87,6 +112,14 @@ def run_composed(factories: Sequence[tuple[Callable[..., object], dict]],
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
+    from . import gc_pauses
+    from .realtime import apply_realtime, request_from_environment
+
+    try:
+        realtime = request_from_environment()
+    except ValueError as exc:
+        print(f"configuration error: {exc}", file=sys.stderr, flush=True)
+        return CONFIG_ERROR_EXIT
     received: list[int] = []
 
     def _on_signal(signum, _frame):
@@ -109,9 +142,15 @@ def run_composed(factories: Sequence[tuple[Callable[..., object], dict]],
                 nodes[-1].get_logger().error(msg)
             print(msg, file=sys.stderr, flush=True)
             return CONFIG_ERROR_EXIT
+        # Everything built so far (modules, models, matrices, nodes) lives as long as the
+        # process: move it out of the collector's reach. A full collection otherwise walks
+        # 80 000-96 000 objects and took 29-34 ms, about once a minute in each node: the longest
+        # pause of the 1 kHz loop (docs/performance.md, section 0).
+        gc_pauses.freeze_startup_objects()
         ex = _make_executor(executor, context, default_executor)
         for node in nodes:
             ex.add_node(node)
+        _report_realtime(nodes[0], realtime, apply_realtime(realtime))
         try:
             while not received and context.ok():
                 ex.spin_once(timeout_sec=SPIN_TIMEOUT_S)

@@ -181,6 +181,9 @@ def test_supervisor_refuses_bad_restart_settings(kwargs, message):
     (["--max-restarts", "2"], "--max-restarts needs --restart-policy restart"),
     (["--restart-policy", "restart", "--composed"], "with --composed every node runs in one "
                                                     "process"),
+    (["--rt-priority", "100"], "real-time priority must be an integer 0-99 (0: off), got 100"),
+    (["--rt-priority", "high"], "invalid int value: 'high'"),
+    (["--cpu-dma-latency", "-1"], "CPU DMA latency must be an integer 0-2000000000 us, got -1"),
 ])
 def test_bringup_refuses_bad_restart_options_with_exit_2(argv, message, capsys):
     from flexlink_bringup.bringup import main
@@ -197,6 +200,24 @@ def test_bringup_marks_only_estimator_and_controllers_restartable(capsys):
     assert bringup.main(["--restart-policy", "restart", "--dry-run"]) == 0
     assert "restart policy restart (at most 3 per node)" in capsys.readouterr().out
     assert set(bringup.RESTARTABLE) == {"estimator_node", "mpc_node", "lq_node"}
+
+
+def test_bringup_gives_the_real_time_set_up_to_the_loop_nodes_only(capsys):
+    """The plant, estimator and controller get the environment that node_main applies
+    (test_realtime.py checks that a node does); the scenario player and the recorder stay
+    normal processes."""
+    from flexlink_bringup import bringup
+    assert bringup.main(["--rt-priority", "40", "--cpu-dma-latency", "0", "--record", "/tmp/x",
+                         "--dry-run"]) == 0
+    lines = [line for line in capsys.readouterr().out.splitlines() if "/" in line.split()[0]
+             or line.startswith("FLEXLINK_")]
+    by_node = {next(w for w in line.split() if w.endswith("_node")).rsplit("/", 1)[-1]: line
+               for line in lines}
+    assert set(by_node) == {"scenario_node", "estimator_node", "mpc_node", "sim_node",
+                            "recorder_node"}
+    for name, line in by_node.items():
+        tuned = line.startswith("FLEXLINK_RT_PRIORITY=40 FLEXLINK_CPU_DMA_LATENCY_US=0 ")
+        assert tuned == (name in bringup.LOOP_NODES), line
 
 
 # ------------------------------------------------------------------------- the real system

@@ -472,6 +472,10 @@ def test_controller_observes_but_does_not_answer_a_stale_estimate(controller):
         assert probe.spin_until(lambda: _count(diag, "answer_latency.count") == 2,
                                 START_TIMEOUT_S), diag
         assert 0.0 <= float(diag["answer_latency.max"]) <= max(latency_bounds), diag
+        # receive_latency (stamp -> callback) covers every estimate judged by its age, stale
+        # or not (4); the stale ones were >= 0.5 s old when they were published.
+        assert _count(diag, "receive_latency.count") == 4, diag
+        assert float(diag["receive_latency.max"]) >= 0.5, diag
 
 
 def test_realtime_sim_starts_only_when_the_loop_is_connected():
