@@ -301,10 +301,13 @@ def test_restarted_estimator_resynchronises_and_the_controller_resumes_smoothly(
 
             def long_enough():
                 # the new estimator covered CONVERGENCE_S + 1 s of samples and the controller
-                # answers again (watchdog drops on a loaded machine do not matter here)
+                # answered 300 of them (watchdog drops on a loaded machine do not matter here):
+                # enough for the > 200 rate steps judged below even if the probe misses some.
+                # (It waited for 100 answers once, while that check asked for 200 steps: a run
+                # whose estimator was slow to catch up with its backlog failed with 102.)
                 new = seen.estimates[first_new:]
                 return (len(new) > 1 and new[-1][0] - new[0][0] >= CONVERGENCE_S + 1.0
-                        and len(seen.commands) > gap_commands + 100)
+                        and len(seen.commands) > gap_commands + 300)
             assert probe.spin_until(_throttled(long_enough), START_TIMEOUT_S), (
                 len(seen.estimates) - first_new, len(seen.commands) - gap_commands,
                 estimator.output[-2000:], controller.output[-2000:])
