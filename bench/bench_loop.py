@@ -350,7 +350,8 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
             "overrun_pct": 100.0 * (1.0 - on_time),
             "answered_pct": 100.0 * answered,
             "answered_late_pct": 100.0 * d_ans_over / max(d_ans, 1.0),
-            # Estimates older than stale_after_periods on arrival: observed, never answered.
+            # Estimates older than stale_after_periods on arrival (observed, never answered),
+            # per answered estimate, like answered_late_pct.
             "stale_pct": 100.0 * (_f(m_last, "stale_estimates") - _f(m_first, "stale_estimates"))
                          / max(d_ans, 1.0),
             "latency_p50_ms": float(np.nanmedian(ans("answer_latency.p50"))),

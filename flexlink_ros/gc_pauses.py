@@ -1,7 +1,7 @@
 """Python's cyclic garbage collector in a loop process: keep its pauses short, and count them.
 
-A full (generation 2) collection walks every tracked object. A node process holds ~100 000 of
-them after start-up (numpy, scipy, rclpy, the model), and one full collection took 29-34 ms:
+A full (generation 2) collection walks every tracked object. A node process holds 80 000-96 000
+of them after start-up (numpy, scipy, rclpy, the model), and one full collection took 29-34 ms:
 thirty missed periods at 1 kHz. :func:`freeze_startup_objects` moves everything that exists at
 that moment into the permanent generation (``gc.freeze``), so later collections only walk what
 the loop itself allocated; the loop allocates little that survives (a few dozen collections of

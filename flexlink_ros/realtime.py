@@ -28,9 +28,10 @@ Requested through the environment (so it works the same for every node, composed
 
 Without the privilege (CAP_SYS_NICE, or an RLIMIT_RTPRIO at least the priority) the request is
 refused by the kernel; :func:`apply_realtime` then reports it and leaves what was refused as
-it was, and the node runs on as a normal process (with a warning, like ros2_control does). A SCHED_FIFO
-process that never sleeps would starve the machine; the kernel's real-time throttling
-(``/proc/sys/kernel/sched_rt_runtime_us``, 95 % by default) keeps 5 % for everything else.
+it was, and the node runs on as a normal process (with a warning, like ros2_control does). A
+SCHED_FIFO process that never sleeps would starve the machine; the kernel's real-time
+throttling (``/proc/sys/kernel/sched_rt_runtime_us``, 95 % by default) keeps 5 % for everything
+else.
 """
 from __future__ import annotations
 
@@ -194,13 +195,16 @@ def _hold_cpu_dma_latency(latency_us: int, outcome: RealtimeOutcome) -> None:
     _pm_qos = (fd, latency_us)
 
 
+_POLICY_NAMES = {os.SCHED_OTHER: "SCHED_OTHER", os.SCHED_FIFO: "SCHED_FIFO",
+                 os.SCHED_RR: "SCHED_RR", os.SCHED_BATCH: "SCHED_BATCH",
+                 os.SCHED_IDLE: "SCHED_IDLE"}
+
+
 def current_scheduling() -> dict[str, str]:
     """The calling thread's policy, priority and CPUs, for diagnostics."""
     policy = os.sched_getscheduler(0)
-    names = {os.SCHED_OTHER: "SCHED_OTHER", os.SCHED_FIFO: "SCHED_FIFO",
-             os.SCHED_RR: "SCHED_RR", os.SCHED_BATCH: "SCHED_BATCH", os.SCHED_IDLE: "SCHED_IDLE"}
     cpus = sorted(os.sched_getaffinity(0))
-    return {"sched_policy": names.get(policy, str(policy)),
+    return {"sched_policy": _POLICY_NAMES.get(policy, str(policy)),
             "sched_priority": str(os.sched_getparam(0).sched_priority),
             "cpus": ",".join(map(str, cpus)),
             "cpu_dma_latency_request_us": "none" if _pm_qos is None else str(_pm_qos[1])}
