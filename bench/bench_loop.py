@@ -13,7 +13,8 @@ JointState/Float64 ping-pong between two fresh processes with the same executor 
 loop latency can be given as a ratio to the middleware's own round trip.
 
 Output (``--json``: one line) includes ``loop_rate_hz``, ``overrun_pct`` (periods whose sample got
-no answer within one period), ``latency_p50_ms`` / ``latency_p99_ms`` (sample published ->
+no answer within one period, or that never ran: ``lost_periods_pct``, the plant's schedule
+restarted after a stall), ``latency_p50_ms`` / ``latency_p99_ms`` (sample published ->
 answering command published), ``transport_rtt_p50_ms`` and CPU per node (percent of one core,
 from /proc).
 
@@ -305,6 +306,10 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
     d_lat_over = _f(last, "latency.overruns") - _f(first, "latency.overruns")
     d_per_over = _f(last, "period.overruns") - _f(first, "period.overruns")
     d_sim_t = _f(last, "sim_time_s") - _f(first, "sim_time_s")
+    # Periods the plant never ran (its schedule restarted after a stall): they overran too, so
+    # every overrun figure below is over the nominal periods, run + lost.
+    d_lost = _f(last, "lost_periods") - _f(first, "lost_periods")
+    run_share = d_periods / max(d_periods + d_lost, 1.0)
     lat_p50 = np.array([_f(v, "latency.p50") for _, v in windows[1:]]) * 1e3
     lat_p99 = np.array([_f(v, "latency.p99") for _, v in windows[1:]]) * 1e3
     lat_max = np.array([_f(v, "latency.max") for _, v in windows[1:]]) * 1e3
@@ -323,8 +328,10 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
         "plant_first_command_latency_over_period_pct": 100.0 * d_lat_over / max(d_lat, 1.0),
         "period_p99_ms": float(np.nanmedian(per_p99)),
         "period_max_ms": float(np.nanmax(per_max)),
-        # sim_node counts every period longer than T as an overrun (jitter of a few us counts).
-        "period_over_target_pct": 100.0 * d_per_over / max(d_periods, 1.0),
+        # Periods over 1.5 T (sim_node's missed ticks; until 2026-12-13 it counted every period
+        # over T, so jitter of a few us made half of them "overruns").
+        "period_missed_tick_pct": 100.0 * d_per_over / max(d_periods, 1.0),
+        "lost_periods_pct": 100.0 * (1.0 - run_share),
         "samples": int(d_periods),
         "diagnostic_windows": len(windows) - 1,
     })
@@ -335,7 +342,8 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
         # (the plant's clock as it published) of the sample each command answers. They end at
         # the command's publication; its delivery to the plant (one hop, ~transport_rtt/2) is
         # not included. A period overran when its sample got no answer within one period
-        # (answered late, or not at all: an estimate skipped as stale).
+        # (answered late, or not at all: an estimate skipped as stale), or when the plant
+        # never ran it (run_share).
         # The controller's counters span its own diagnostics windows, not the plant's: its
         # answers per second are compared with the plant's samples per second.
         m_first, m_last = mpc_windows[0][1], mpc_windows[-1][1]
@@ -347,7 +355,7 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
         ans = lambda key: np.array([_f(v, key) for _, v in mpc_windows[1:]]) * 1e3
         out.update({
             "latency_source": "controller: sample stamp -> answering command published",
-            "overrun_pct": 100.0 * (1.0 - on_time),
+            "overrun_pct": 100.0 * (1.0 - on_time * run_share),
             "answered_pct": 100.0 * answered,
             "answered_late_pct": 100.0 * d_ans_over / max(d_ans, 1.0),
             # Estimates older than stale_after_periods on arrival (observed, never answered),
@@ -371,7 +379,7 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
     else:  # relay chain: no controller diagnostics, only the plant's (biased) view
         out.update({
             "latency_source": "plant: first command after the sample (biased low when late)",
-            "overrun_pct": out["plant_unanswered_pct"],
+            "overrun_pct": 100.0 * (1.0 - (1.0 - out["plant_unanswered_pct"] / 100.0) * run_share),
             "latency_p50_ms": out["plant_first_command_latency_p50_ms"],
             "latency_p99_ms": out["plant_first_command_latency_p99_ms"],
             "latency_max_ms": out["plant_first_command_latency_max_ms"],

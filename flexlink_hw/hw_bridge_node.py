@@ -109,9 +109,13 @@ class HwBridgeNode(Node):
         self._last_device_time: float | None = None
         self._clock_offset: float | None = None   # host steady - device time, min-filtered
         self._last_stamp_ns = 0                   # last published sample stamp (ROS time)
-        self.period_stats = LoopStatistics(target_period=1.5 * self.period)
+        self.period_stats = LoopStatistics(
+            target_period=DiagnosticsPublisher.MISSED_TICK_FACTOR * self.period)
         self.compute_stats = LoopStatistics(target_period=self.period)
         self.samples_published = 0
+        # A self-paced device (the UDP emulator) keeps its own schedule; otherwise the bridge
+        # sleeps to absolute deadlines, restarting the schedule when far behind.
+        self._pacer = None if getattr(self.driver, "self_paced", False) else Pacer(self.period)
 
         # Transient-local like sim_node (see flexlink_ros.qos.publisher_profile): a recorder gets
         # the first samples too.
@@ -189,12 +193,10 @@ class HwBridgeNode(Node):
         self.safety.set_fault(message or self._device_fault)
 
     def _run_loop(self) -> None:
-        paced_by_device = getattr(self.driver, "self_paced", False)
-        pacer = None if paced_by_device else Pacer(self.period)  # far behind: restart, counted below
         lower_timer_slack()
         while not self._stop.is_set():
-            if pacer is not None:
-                pacer.wait()
+            if self._pacer is not None:
+                self._pacer.wait()
             try:
                 raw = self.driver.read_sample()
             except DriverError as exc:
@@ -203,7 +205,7 @@ class HwBridgeNode(Node):
                     self._write_locked(0.0)   # best effort: the device may still listen
                 if self._throttle.ready("driver_error", 2.0):
                     self.get_logger().error(f"driver error, zero torque: {exc}")
-                if not paced_by_device:
+                if self._pacer is not None:
                     time.sleep(self.period)
                 continue
             except Exception as exc:  # a bug: make the rig safe, then stop the node
@@ -312,6 +314,9 @@ class HwBridgeNode(Node):
         values.update(self.period_stats.as_key_values("period"))
         values.update(self.compute_stats.as_key_values("compute"))
         values["overruns"] = self.period_stats.overruns + self.compute_stats.overruns
+        if self._pacer is not None:
+            values["schedule_restarts"] = self._pacer.restarts
+            values["lost_periods"] = f"{self._pacer.lost_periods:.1f}"
         values.update({f"safety.{k}": v for k, v in s.counters.as_dict().items()})
         values.update({f"driver.{k}": v for k, v in self.driver.statistics().items()})
         if self._driver_error:

@@ -45,7 +45,8 @@ class Pacer:
         Loop period [s], > 0.
     max_lag_periods : float
         When a deadline is already this many periods in the past, the schedule restarts from now
-        (counted in ``restarts``) instead of running the missed iterations back to back.
+        (counted in ``restarts``) instead of running the missed iterations back to back. What
+        the restarts cost the schedule is in ``lost_periods``.
     clock, sleep : callable, optional
         ``time.monotonic`` and ``time.sleep`` unless given (tests pass a simulated clock).
 
@@ -66,6 +67,17 @@ class Pacer:
         self._clock, self._sleep = clock, sleep
         self._next: float | None = None
         self.restarts = 0
+        self._lost_time = 0.0
+
+    @property
+    def lost_periods(self) -> float:
+        """Periods of the nominal schedule that got no iteration (the lateness at each restart,
+        summed, in periods; fractional, since a restart also shifts the phase).
+
+        Over a window, iterations + lost periods = window / period, up to one period at each end:
+        a loop's overrun count must include these, or a stall hides in a lower loop rate.
+        """
+        return self._lost_time / self.period
 
     def wait(self) -> float:
         """Sleep until the next deadline; return how late [s] this iteration starts (>= 0)."""
@@ -80,5 +92,8 @@ class Pacer:
             return max(0.0, self._clock() - self._next)
         if -delay > self._max_lag:
             self.restarts += 1
+            # The new schedule runs `-delay` behind the old one for good: that many periods of
+            # the nominal rate never get an iteration.
+            self._lost_time += -delay
             self._next = now
         return -delay

@@ -14,11 +14,12 @@ connected (:class:`flexlink_ros.start_gate.LoopStartGate`: ``start_min_subscribe
 Real-time
     A dedicated loop thread on absolute deadlines every ``control_period`` of the steady clock
     (:class:`flexlink_ros.pacer.Pacer`; a tick more than a period late restarts the schedule,
-    counted as ``schedule_restarts``); commands arrive on the executor thread. Each tick applies
-    the latest *valid* command for one period (``SimulatedRig.step``) and publishes the new
-    sample. Watchdog, as in the hardware bridge: before the first valid command, and whenever no
-    valid command arrived for ``watchdog_timeout``, the torque applied is zero (a throttled
-    warning is logged and the trip is counted); it recovers as soon as commands return.
+    counted as ``schedule_restarts``, and the periods that never ran as ``lost_periods``);
+    commands arrive on the executor thread. Each tick applies the latest *valid* command for one
+    period (``SimulatedRig.step``) and publishes the new sample. Watchdog, as in the hardware
+    bridge: before the first valid command, and whenever no valid command arrived for
+    ``watchdog_timeout``, the torque applied is zero (a throttled warning is logged and the trip
+    is counted); it recovers as soon as commands return.
 
 Lock-step
     The simulated time is published on ``/clock``. Sample k is published, then the node waits
@@ -159,7 +160,10 @@ class SimNode(Node):
         self._answered = True               # the current sample got its first command
         self._unanswered = 0                # real-time: samples whose period ended without one
         self._latency = LoopStatistics(target_period=self._period)   # sample -> command
-        self._period_stats = LoopStatistics(target_period=self._period)
+        # period.overruns counts missed ticks (over 1.5 T), as the warning does: against T
+        # itself, microseconds of jitter made half of all periods "overruns".
+        self._period_stats = LoopStatistics(
+            target_period=DiagnosticsPublisher.MISSED_TICK_FACTOR * self._period)
         self._republished = 0
         self._unexpected_commands = 0       # lock-step: a command while none was awaited
         self._awaiting = False              # lock-step: sample out, its command not yet in
@@ -372,6 +376,7 @@ class SimNode(Node):
             "lockstep_republished": self._republished,
             "unexpected_commands": self._unexpected_commands,
             "schedule_restarts": self._pacer.restarts,
+            "lost_periods": f"{self._pacer.lost_periods:.1f}",
         }
         values.update(self._period_stats.as_key_values("period"))
         values.update(self._latency.as_key_values("latency"))

@@ -510,8 +510,8 @@ def test_realtime_sim_warns_of_a_missed_deadline_and_restarts_its_schedule():
     """A stalled plant process (SIGSTOP 0.3 s, i.e. 300 periods) misses its deadlines: on
     resuming it says so (a warning at most once a second, with the worst period since the last
     one, so the stall shows even behind smaller misses), restarts its schedule
-    instead of running 300 ticks back to back (counted as ``schedule_restarts``) and goes on
-    publishing at its rate."""
+    instead of running 300 ticks back to back (counted as ``schedule_restarts``, the ticks as
+    ``lost_periods``) and goes on publishing at its rate."""
     import signal
 
     from sensor_msgs.msg import JointState
@@ -525,7 +525,15 @@ def test_realtime_sim_warns_of_a_missed_deadline_and_restarts_its_schedule():
                                        lambda m: samples.append(time.monotonic()), qos.SAMPLES)
         probe.node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
         diag = _diagnostics_listener(probe, "sim_node")
-        assert probe.spin_until(lambda: len(samples) > 200, START_TIMEOUT_S), sim.output
+        assert probe.spin_until(lambda: len(samples) > 200 and "lost_periods" in diag,
+                                START_TIMEOUT_S), sim.output
+        lost_before = float(diag["lost_periods"])
+        restarts_before = _count(diag, "schedule_restarts")   # start-up may have had one
+        # period.overruns counts missed ticks (periods over 1.5 T), not jitter: against T
+        # itself about half of all periods counted. On this VM a tick over 1.5 ms comes about
+        # once a second (docs/performance.md); 10 % leaves room for a loaded machine.
+        assert _count(diag, "period.overruns") < 0.1 * _count(diag, "period.count"), diag
+        missed_before = _count(diag, "period.overruns")
         sim.send_signal(signal.SIGSTOP)
         time.sleep(0.3)
         sim.send_signal(signal.SIGCONT)
@@ -534,8 +542,16 @@ def test_realtime_sim_warns_of_a_missed_deadline_and_restarts_its_schedule():
                   r"worst (\d+\.\d+) ms \(period 1\.000 ms\)"
         assert probe.spin_until(lambda: any(float(v) >= 250.0 for v in re.findall(
             pattern, sim.output)), START_TIMEOUT_S), sim.output[-2000:]
-        assert probe.spin_until(lambda: _count(diag, "schedule_restarts") >= 1,
+        assert probe.spin_until(lambda: _count(diag, "schedule_restarts") > restarts_before,
                                 START_TIMEOUT_S), diag
+        # The 300 periods the stall took are counted as lost, not hidden in a lower rate: at
+        # least 250 (SIGSTOP/SIGCONT land within a few ms of the 0.3 s sleep; 50 ms leaves
+        # room for a loaded machine) and no more than the worst period reported (in ms, i.e.
+        # periods at 1 kHz) plus the small stalls of the second since (20 periods).
+        worst_ms = max(float(v) for v in re.findall(pattern, sim.output))
+        lost = float(diag["lost_periods"]) - lost_before
+        assert 250.0 <= lost <= worst_ms + 20.0, (lost, worst_ms, lost_before)
+        assert _count(diag, "period.overruns") > missed_before, diag   # the stall was one
         # No burst of the missed ticks: in the second after the stall about 1000 samples
         # arrive, not 1300 (the 300 missed ones on top); 1150 leaves room for delivery jitter,
         # 500 for a loaded machine.

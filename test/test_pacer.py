@@ -49,8 +49,32 @@ def test_a_late_iteration_is_made_up_and_a_very_late_one_restarts_the_schedule()
     clock.work(0.0035)                # 2.5 periods late: not run back to back, restarted
     assert pacer.wait() == pytest.approx(0.0025)
     assert pacer.restarts == 1
+    assert pacer.lost_periods == pytest.approx(2.5)   # the schedule now runs 2.5 periods behind
     assert pacer.wait() == pytest.approx(0.0)
     assert clock.now == pytest.approx(100.0055 + 0.001)   # the new phase is the restart time
+
+
+def test_iterations_and_lost_periods_add_up_to_the_window_whatever_the_stalls():
+    # Random work per iteration, now and then a stall of up to 12 periods (a VM's host takes
+    # the CPU away): every period of the window is either run or counted lost. The bound is one
+    # period at each end of the window (where the last iteration falls in its period).
+    import random
+    rng = random.Random(7)
+    clock = FakeClock()
+    period = 0.002
+    pacer = Pacer(period, clock=clock, sleep=clock.sleep)
+    start = clock.now
+    iterations = 0
+    for _ in range(20000):
+        pacer.wait()
+        iterations += 1
+        stall = rng.random() < 0.003
+        clock.work(rng.uniform(1.0, 12.0) * period if stall else rng.uniform(0.0, 1.4) * period)
+    window = clock.now - start
+    assert pacer.restarts > 20          # the stalls did restart the schedule
+    assert iterations + pacer.lost_periods == pytest.approx(window / period, abs=2.0)
+    # Without the lost periods the count would be off by far more than the bound.
+    assert window / period - iterations > 50
 
 
 @pytest.mark.parametrize("kwargs", [{"period": 0.0}, {"period": -1e-3},
