@@ -107,13 +107,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "instead of 93 %%, docs/performance.md)")
     p.add_argument("--rt-priority", type=int, default=0, metavar="1-99",
                    help="run the loop nodes (plant, estimator, controller) at this SCHED_FIFO "
-                        "priority (needs CAP_SYS_NICE; 0: off). At 1 kHz it cut the late "
-                        "periods from 19-28 %% to ~5 %% (docs/performance.md)")
+                        "priority (needs CAP_SYS_NICE; 0: off). At 1 kHz it cut the overrun "
+                        "periods from 29-50 %% to 12-24 %% (docs/performance.md)")
     p.add_argument("--cpu-dma-latency", type=int, default=None, metavar="US",
                    help="hold the kernel's CPU wake-up latency limit (/dev/cpu_dma_latency) at "
                         "US microseconds while the loop nodes run; 0 keeps idle CPUs polling "
-                        "(needs root; idle CPUs spin). With --rt-priority 50 at 1 kHz: 0.7-1.0 %% "
-                        "of the periods late (docs/performance.md)")
+                        "(needs root; idle CPUs spin). With --rt-priority 50 at 1 kHz: 0.7-2.0 %% "
+                        "of the periods overrun, as the VM's host allows (docs/performance.md)")
     p.add_argument("--driver", choices=("udp", "nidaqmx"),
                    help="hardware driver for --plant hw (hw_bridge_node 'driver'; default: the "
                         "bridge's parameters, udp to the configured device)")

@@ -38,7 +38,7 @@ from std_srvs.srv import Trigger
 from flexlink_ros import node_main, qos, topics
 from flexlink_ros.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, LoopStatistics
 from flexlink_ros.params import ParameterConfigError, declare_parameters
-from flexlink_ros.pacer import Pacer, lower_timer_slack
+from flexlink_ros.pacer import Pacer, lower_timer_slack, shorten_gil_switch_interval
 from flexlink_ros.start_gate import LoopStartGate
 from flexlink_ros.throttle import Throttle
 
@@ -194,6 +194,7 @@ class HwBridgeNode(Node):
 
     def _run_loop(self) -> None:
         lower_timer_slack()
+        shorten_gil_switch_interval()
         while not self._stop.is_set():
             if self._pacer is not None:
                 self._pacer.wait()

@@ -9,16 +9,44 @@ diagnostics with the data.
 """
 from __future__ import annotations
 
-from collections import deque
 from typing import Callable, Mapping
 
 import numpy as np
 
 from .throttle import Throttle
 
-__all__ = ["LoopStatistics", "DiagnosticsPublisher", "OK", "WARN", "ERROR"]
+__all__ = ["LoopStatistics", "percentiles", "DiagnosticsPublisher", "OK", "WARN", "ERROR"]
 
 OK, WARN, ERROR = 0, 1, 2     # diagnostic_msgs/DiagnosticStatus levels (bytes in the message)
+
+
+def percentiles(values: np.ndarray, q) -> np.ndarray:
+    """``np.percentile(values, q)`` (its default, linear interpolation) by partial sorting.
+
+    Parameters
+    ----------
+    values : ndarray, shape (n,), n >= 1
+    q : sequence of float
+        Percentiles in [0, 100].
+
+    Returns
+    -------
+    ndarray, shape (len(q),)
+
+    Why: np.percentile sorts its input, ~31 us for 1000 values here; partitioning around the
+    two ranks needed costs ~5 us. Equal to np.percentile to rounding (test_ros_common.py).
+    """
+    values = np.asarray(values, dtype=float)
+    if values.ndim != 1 or values.size == 0:
+        raise ValueError(f"values must be a non-empty 1-D array, got shape {values.shape}")
+    q = np.asarray(q, dtype=float)
+    if np.any((q < 0.0) | (q > 100.0)):
+        raise ValueError(f"percentiles must be in [0, 100], got {q.tolist()}")
+    position = q / 100.0 * (values.size - 1)
+    below = np.floor(position).astype(int)
+    above = np.minimum(below + 1, values.size - 1)
+    ranked = np.partition(values, np.unique(np.concatenate([below, above])))
+    return ranked[below] + (position - below) * (ranked[above] - ranked[below])
 
 
 class LoopStatistics:
@@ -35,7 +63,7 @@ class LoopStatistics:
     --------
     >>> stats = LoopStatistics(target_period=1e-3)
     >>> for t in (0.0, 0.001, 0.002, 0.0045):
-    ...     stats.tick(t)
+    ...     _ = stats.tick(t)
     >>> stats.overruns
     1
     """
@@ -46,7 +74,12 @@ class LoopStatistics:
         if int(window) < 1:
             raise ValueError(f"window must be >= 1, got {window!r}")
         self.target_period = float(target_period)
-        self._values: deque[float] = deque(maxlen=int(window))
+        # A numpy ring (order is irrelevant to the statistics): summary() then reads it without
+        # converting 1000 Python floats. summary() runs on the loop's executor thread once a
+        # second, so its cost is a pause of the loop.
+        self._values = np.empty(int(window))
+        self._filled = 0
+        self._next = 0
         self._last_tick: float | None = None
         self.count = 0        # values recorded since start (not only in the window)
         self.overruns = 0     # values above target_period since start
@@ -63,7 +96,9 @@ class LoopStatistics:
     def add(self, value: float) -> bool:
         """Record one period or duration [s]; returns True if it overran the target."""
         value = float(value)
-        self._values.append(value)
+        self._values[self._next] = value
+        self._next = (self._next + 1) % self._values.size
+        self._filled = min(self._filled + 1, self._values.size)
         self.count += 1
         overrun = value > self.target_period
         self.overruns += overrun
@@ -74,9 +109,9 @@ class LoopStatistics:
 
         Statistics are nan while the window is empty.
         """
-        v = np.fromiter(self._values, dtype=float)
+        v = self._values[:self._filled]
         if v.size:
-            mean, p50, p99, vmax = v.mean(), *np.percentile(v, [50, 99]), v.max()
+            mean, p50, p99, vmax = v.mean(), *percentiles(v, (50.0, 99.0)), v.max()
         else:
             mean = p50 = p99 = vmax = float("nan")
         return {"mean": float(mean), "p50": float(p50), "p99": float(p99), "max": float(vmax),

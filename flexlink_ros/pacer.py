@@ -16,7 +16,7 @@ import ctypes.util
 import sys
 import time
 
-__all__ = ["Pacer", "lower_timer_slack"]
+__all__ = ["Pacer", "lower_timer_slack", "shorten_gil_switch_interval", "LOOP_SWITCH_INTERVAL_S"]
 
 _PR_SET_TIMERSLACK = 29
 
@@ -34,6 +34,25 @@ def lower_timer_slack(nanoseconds: int = 1) -> bool:
         return libc.prctl(_PR_SET_TIMERSLACK, int(nanoseconds), 0, 0, 0) == 0
     except (OSError, AttributeError):
         return False
+
+
+#: GIL switch interval [s] for a process that runs a loop thread (Python's default is 5 ms).
+LOOP_SWITCH_INTERVAL_S = 2e-4
+
+
+def shorten_gil_switch_interval(seconds: float = LOOP_SWITCH_INTERVAL_S) -> float:
+    """Lower the process's GIL switch interval to ``seconds`` (never raise it); returns it.
+
+    A loop thread waking for its deadline needs the GIL. While another thread runs Python (the
+    executor computing a diagnostics status, say), it gets the GIL only when that thread blocks
+    or, at the latest, after the switch interval. With the default 5 ms, ``sim_node``'s
+    once-a-second status made its tick 1-3 ms late, a missed deadline at the same phase every
+    second (docs/performance.md). Forced switches cost only while two threads contend.
+    """
+    if not seconds > 0:
+        raise ValueError(f"seconds must be > 0, got {seconds!r}")
+    sys.setswitchinterval(min(sys.getswitchinterval(), float(seconds)))
+    return sys.getswitchinterval()
 
 
 class Pacer:

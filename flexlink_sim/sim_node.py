@@ -63,7 +63,7 @@ from std_msgs.msg import Float64
 from flexlink_ros import qos, topics, validation
 from flexlink_ros.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, LoopStatistics
 from flexlink_ros.node_main import run
-from flexlink_ros.pacer import Pacer, lower_timer_slack
+from flexlink_ros.pacer import Pacer, lower_timer_slack, shorten_gil_switch_interval
 from flexlink_ros.params import LINK_PARAMETERS_FILE, ParameterSpec, declare_parameters
 from flexlink_ros.start_gate import START_PARAMETERS, LoopStartGate
 from flexlink_ros.throttle import Throttle
@@ -226,6 +226,7 @@ class SimNode(Node):
     # ------------------------------------------------------------------ real-time mode
     def _realtime_loop(self) -> None:
         lower_timer_slack()
+        shorten_gil_switch_interval()
         try:
             while not self._loop_stop.is_set() and not self._stopped:
                 self._pacer.wait()

@@ -97,3 +97,59 @@ def test_timer_slack_is_lowered_on_linux_and_harmless_elsewhere():
         assert out.stdout.split() == ["True", "1"], out
     else:
         assert out.stdout.split() == ["False", "-"], out
+
+
+_GIL_PROBE = """
+import statistics, sys, threading, time
+from flexlink_ros.pacer import shorten_gil_switch_interval
+if sys.argv[1] == "short":
+    shorten_gil_switch_interval()
+def busy(stop):                  # pure Python: holds the GIL until forced to drop it
+    while not stop.is_set():
+        pass
+lateness = []
+for _ in range(15):
+    stop = threading.Event()
+    worker = threading.Thread(target=busy, args=(stop,))
+    worker.start()
+    time.sleep(0.002)            # the worker is spinning now
+    deadline = time.perf_counter() + 0.001
+    time.sleep(0.001)            # releases the GIL; waking up needs it back
+    lateness.append(time.perf_counter() - deadline)
+    stop.set()
+    worker.join()
+print(sys.getswitchinterval(), statistics.median(lateness))
+"""
+
+
+def test_a_short_gil_switch_interval_lets_a_waking_loop_thread_in_while_another_runs_python():
+    # A thread sleeping to its deadline while another thread spins in Python: with Python's
+    # default 5 ms switch interval it gets the GIL back only after ~5 ms; after
+    # shorten_gil_switch_interval() (0.2 ms) within a fraction of a millisecond. Medians of 15
+    # trials; the bounds (>= 3 ms, < 1.5 ms) leave room for a loaded machine's scheduling.
+    import subprocess
+    import sys
+    runs = {}
+    for mode in ("default", "short"):
+        out = subprocess.run([sys.executable, "-c", _GIL_PROBE, mode], capture_output=True,
+                             text=True, check=True, timeout=60)
+        interval, late = map(float, out.stdout.split())
+        runs[mode] = (interval, late)
+    assert runs["default"][0] == pytest.approx(0.005)
+    assert runs["short"][0] == pytest.approx(2e-4, abs=2e-6)   # stored in whole microseconds
+    assert runs["default"][1] >= 3e-3, runs
+    assert runs["short"][1] < 1.5e-3, runs
+
+
+def test_the_gil_switch_interval_is_never_raised_and_a_bad_value_is_refused():
+    import sys
+    from flexlink_ros.pacer import shorten_gil_switch_interval
+    before = sys.getswitchinterval()
+    try:
+        sys.setswitchinterval(1e-4)
+        # Kept, not raised (Python stores the interval in whole microseconds: 1e-4 reads 99 us).
+        assert shorten_gil_switch_interval(2e-4) == pytest.approx(1e-4, abs=2e-6)
+        with pytest.raises(ValueError, match="must be > 0, got 0.0"):
+            shorten_gil_switch_interval(0.0)
+    finally:
+        sys.setswitchinterval(before)

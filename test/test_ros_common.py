@@ -8,7 +8,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
 
 from flexlink_ros import state_msg, validation
-from flexlink_ros.diagnostics import LoopStatistics
+from flexlink_ros.diagnostics import LoopStatistics, percentiles
 from flexlink_ros.params import ParameterConfigError, ParameterSpec, check_value
 
 
@@ -79,6 +79,25 @@ def test_loop_statistics_window_and_overruns():
     with pytest.raises(ValueError, match="target_period"):
         LoopStatistics(0.0)
     assert math.isnan(LoopStatistics(1.0).summary()["p99"])
+
+
+@pytest.mark.parametrize("size", [1, 2, 3, 10, 999, 1000])
+def test_percentiles_by_partition_equal_numpys_linear_percentiles(size):
+    # Same definition as np.percentile's default; the only difference allowed is the rounding
+    # of the interpolation (a few ulps of values ~1e-3 s).
+    rng = np.random.default_rng(size)
+    values = rng.exponential(1e-3, size)
+    values[: size // 3] = values[0]          # ties, as in quantised clock readings
+    q = [0.0, 1.0, 50.0, 90.0, 99.0, 99.9, 100.0]
+    np.testing.assert_allclose(percentiles(values, q), np.percentile(values, q),
+                               rtol=1e-12, atol=0.0)
+
+
+def test_percentiles_refuse_empty_input_and_out_of_range_percentiles():
+    with pytest.raises(ValueError, match=r"non-empty 1-D array, got shape \(0,\)"):
+        percentiles(np.array([]), [50.0])
+    with pytest.raises(ValueError, match=r"in \[0, 100\], got \[50.0, 101.0\]"):
+        percentiles(np.ones(3), [50.0, 101.0])
 
 
 def test_parameter_spec_messages_name_parameter_value_and_range():
