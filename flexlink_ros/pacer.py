@@ -98,6 +98,17 @@ class Pacer:
         """
         return self._lost_time / self.period
 
+    def resync(self) -> None:
+        """Start the schedule, and its counts, anew at the next :meth:`wait`.
+
+        For a loop whose periods start to count only now: e.g. the plant's, whose time runs
+        from the moment the loop is connected. Before that, start-up pauses (node_main's 30 ms
+        garbage collection, discovery) would be counted as lost periods of a loop not yet running.
+        """
+        self._next = None
+        self.restarts = 0
+        self._lost_time = 0.0
+
     def wait(self) -> float:
         """Sleep until the next deadline; return how late [s] this iteration starts (>= 0)."""
         now = self._clock()

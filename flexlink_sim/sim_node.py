@@ -14,12 +14,12 @@ connected (:class:`flexlink_ros.start_gate.LoopStartGate`: ``start_min_subscribe
 Real-time
     A dedicated loop thread on absolute deadlines every ``control_period`` of the steady clock
     (:class:`flexlink_ros.pacer.Pacer`; a tick more than a period late restarts the schedule,
-    counted as ``schedule_restarts``, and the periods that never ran as ``lost_periods``);
-    commands arrive on the executor thread. Each tick applies the latest *valid* command for one
-    period (``SimulatedRig.step``) and publishes the new sample. Watchdog, as in the hardware
-    bridge: before the first valid command, and whenever no valid command arrived for
-    ``watchdog_timeout``, the torque applied is zero (a throttled warning is logged and the trip
-    is counted); it recovers as soon as commands return.
+    counted as ``schedule_restarts``, and the periods that never ran as ``lost_periods``, both
+    from the moment the loop starts); commands arrive on the executor thread. Each tick applies
+    the latest *valid* command for one period (``SimulatedRig.step``) and publishes the new
+    sample. Watchdog, as in the hardware bridge: before the first valid command, and whenever
+    no valid command arrived for ``watchdog_timeout``, the torque applied is zero (a throttled
+    warning is logged and the trip is counted); it recovers as soon as commands return.
 
 Lock-step
     The simulated time is published on ``/clock``. Sample k is published, then the node waits
@@ -246,6 +246,7 @@ class SimNode(Node):
         if not self._started:
             if self._start_gate.ready():
                 self._started = True
+                self._pacer.resync()                 # the plant's periods count from here
                 self._publish_sample()               # sample 0: the initial state
             return
         self._diagnostics.warn_missed_tick(self._period_stats.tick(time.perf_counter()),

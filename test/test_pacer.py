@@ -54,6 +54,21 @@ def test_a_late_iteration_is_made_up_and_a_very_late_one_restarts_the_schedule()
     assert clock.now == pytest.approx(100.0055 + 0.001)   # the new phase is the restart time
 
 
+def test_resync_starts_the_schedule_anew_without_counting_the_pause_before():
+    clock = FakeClock()
+    pacer = Pacer(0.001, clock=clock, sleep=clock.sleep)
+    pacer.wait()
+    clock.work(0.0305)                # a 30 ms pause before the loop proper starts ...
+    pacer.wait()
+    assert pacer.restarts == 1        # ... counted by the schedule then running
+    pacer.resync()
+    assert pacer.wait() == 0.0        # the new schedule starts now ...
+    start = clock.now
+    assert pacer.wait() == pytest.approx(0.0)
+    assert clock.now == pytest.approx(start + 0.001)   # ... and keeps its phase from here
+    assert pacer.restarts == 0 and pacer.lost_periods == 0.0
+
+
 def test_iterations_and_lost_periods_add_up_to_the_window_whatever_the_stalls():
     # Random work per iteration, now and then a stall of up to 12 periods (a VM's host takes
     # the CPU away): every period of the window is either run or counted lost. The bound is one
