@@ -167,6 +167,12 @@ def _f(values: dict, key: str) -> float:
         return float("nan")
 
 
+def _windows_ms(windows: list, key: str) -> np.ndarray:
+    """``key`` [s] of every 1-s diagnostics window but the first (its second precedes the measured
+    window; it only serves as the baseline of the counts), in ms."""
+    return np.array([_f(v, key) for _, v in windows[1:]]) * 1e3
+
+
 def start_profilers(children: dict, profile_dir: str | None, seconds: float) -> list:
     """py-spy (sampling, 200 Hz, non-blocking) on every node for ``seconds``; raw stacks files."""
     if not profile_dir:
@@ -310,11 +316,9 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
     # every overrun figure below is over the nominal periods, run + lost.
     d_lost = _f(last, "lost_periods") - _f(first, "lost_periods")
     run_share = d_periods / max(d_periods + d_lost, 1.0)
-    lat_p50 = np.array([_f(v, "latency.p50") for _, v in windows[1:]]) * 1e3
-    lat_p99 = np.array([_f(v, "latency.p99") for _, v in windows[1:]]) * 1e3
-    lat_max = np.array([_f(v, "latency.max") for _, v in windows[1:]]) * 1e3
-    per_p99 = np.array([_f(v, "period.p99") for _, v in windows[1:]]) * 1e3
-    per_max = np.array([_f(v, "period.max") for _, v in windows[1:]]) * 1e3
+    lat_p50, lat_p99, lat_max, per_p99, per_max = (
+        _windows_ms(windows, key) for key in
+        ("latency.p50", "latency.p99", "latency.max", "period.p99", "period.max"))
     out.update({
         "loop_rate_hz": d_periods / dt_wall,
         "real_time_factor": d_sim_t / dt_wall,
@@ -352,7 +356,7 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
         answered = (d_ans / max(mpc_windows[-1][0] - mpc_windows[0][0], 1e-9)) / out["loop_rate_hz"]
         answered = min(answered, 1.0)    # the two window spans differ by a fraction of a sample
         on_time = answered * (1.0 - d_ans_over / max(d_ans, 1.0))
-        ans = lambda key: np.array([_f(v, key) for _, v in mpc_windows[1:]]) * 1e3
+        ans = lambda key: _windows_ms(mpc_windows, key)
         out.update({
             "latency_source": "controller: sample stamp -> answering command published",
             "overrun_pct": 100.0 * (1.0 - on_time * run_share),
@@ -373,7 +377,7 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
             "controller_receive_p99_ms": float(np.nanmedian(ans("receive_latency.p99"))),
         })
         if est_windows:
-            est = lambda key: np.array([_f(v, key) for _, v in est_windows[1:]]) * 1e3
+            est = lambda key: _windows_ms(est_windows, key)
             out["estimator_receive_p50_ms"] = float(np.nanmedian(est("receive_latency.p50")))
             out["estimator_receive_p99_ms"] = float(np.nanmedian(est("receive_latency.p99")))
     else:  # relay chain: no controller diagnostics, only the plant's (biased) view
