@@ -18,7 +18,7 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 	@touch $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/flexlink-bringup --plant sim --controller mpc --estimator steady --scenario test1 --lockstep --record $(OUT)
+	$(VENV)/bin/flexlink-bringup --plant sim --controller mpc --estimator kalman --scenario test1 --lockstep --record $(OUT)
 
 test: $(STAMP)
 	$(PY) -m pytest

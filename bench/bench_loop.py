@@ -115,13 +115,15 @@ class DiagnosticsListener:
         from diagnostic_msgs.msg import DiagnosticArray
         from std_msgs.msg import Float64
 
-        from flexlink_ros import qos, topics
+        from flexlink_ros import qos, reference_msg, topics
+        from trajectory_msgs.msg import JointTrajectory
 
         self._rclpy = rclpy
         rclpy.init()
         self.node = rclpy.create_node("bench_loop_harness", namespace=namespace)
-        self.reference_pub = self.node.create_publisher(Float64, topics.REFERENCE, qos.REFERENCE)
-        self.reference_pub.publish(Float64(data=0.0))
+        self.reference_pub = self.node.create_publisher(JointTrajectory, topics.REFERENCE_TRAJECTORY,
+                                                         qos.REFERENCE_TRAJECTORY)
+        self.reference_pub.publish(reference_msg.constant_message(0.0))
         self.lock = threading.Lock()
         self.statuses: list[tuple[float, str, dict]] = []   # (wall time, node name, values)
         self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag,

@@ -23,7 +23,7 @@ sim_node:
 
 estimator_node:
   ros__parameters:
-    estimator_type: steady         # steady (stationary Kalman gain, eq. 17) | ekf
+    estimator_type: kalman         # kalman (stationary Kalman gain, eq. 17) | ekf
     link_parameters_file: ""
     control_period: 0.001
     linearization_angle: 0.0       # [rad], equilibrium of the steady-state observer's model

@@ -28,7 +28,7 @@ class RunSeries:
     effort: np.ndarray            # torque actually applied [N m]
     strain: np.ndarray            # measured strain (aligned with t when counts match)
     strain_t: np.ndarray
-    reference_t: np.ndarray
+    reference_t: np.ndarray       # when each set-point came into force
     reference: np.ndarray         # [rad]
     command_t: np.ndarray
     command: np.ndarray           # torque_command [N m]
@@ -70,6 +70,36 @@ def _find(topics: dict, name: str, namespace: str | None) -> str | None:
     return matches[0] if matches else None
 
 
+def _references(constant, trajectories) -> tuple[np.ndarray, np.ndarray]:
+    """Set-points in force from each time on: ``reference`` messages from their bag time, the
+    points of each ``reference_trajectory`` from its stamp + time_from_start (a newer message
+    replaces the rest of an older schedule)."""
+    events = [(t, "constant", q) for t, q in zip(*constant)]
+    for t_bag, msg in trajectories:
+        events.append((t_bag, "schedule", msg))
+    events.sort(key=lambda e: e[0])
+    times: list[float] = []
+    values: list[float] = []
+    for t_bag, kind, item in events:
+        if kind == "constant":
+            start_points = [(t_bag, float(item))]
+        else:
+            start = _stamp(item.header.stamp)
+            start_points = [(start + _stamp(p.time_from_start), float(p.positions[0]))
+                            for p in item.points if len(p.positions) == 1]
+            if start_points:
+                # A schedule holds its first set-point from the moment it is given.
+                start_points[0] = (min(start_points[0][0], t_bag), start_points[0][1])
+        first = start_points[0][0] if start_points else t_bag
+        while times and times[-1] >= first:
+            times.pop()
+            values.pop()
+        for t, q in start_points:
+            times.append(t)
+            values.append(q)
+    return np.array(times, dtype=float), np.array(values, dtype=float)
+
+
 def read_bag(path: str | Path, namespace: str | None = None) -> RunSeries:
     """Read a flexlink bag into :class:`RunSeries`.
 
@@ -89,7 +119,8 @@ def read_bag(path: str | Path, namespace: str | None = None) -> RunSeries:
         for c in reader.connections:
             counts[c.topic] = counts.get(c.topic, 0) + c.msgcount
         names = {n: _find(types, n, namespace) for n in (
-            "joint_states", "strain", "reference", "torque_command", "estimated_state",
+            "joint_states", "strain", "reference", "reference_trajectory", "torque_command",
+            "estimated_state",
             "estimated_strain", "diagnostics")}
         if names["joint_states"] is None:
             raise ValueError(f"{path}: no joint_states topic, topics are {sorted(types)}")
@@ -111,7 +142,7 @@ def read_bag(path: str | Path, namespace: str | None = None) -> RunSeries:
     effort = np.array([m.effort[i] for _, m, i in js])
     strain_bag_t, strain = plain("strain")
     strain_t = t if strain.size == t.size else strain_bag_t
-    ref_t, ref = plain("reference")
+    ref_t, ref = _references(plain("reference"), raw.get("reference_trajectory", []))
     cmd_bag_t, cmd = plain("torque_command")
     est = raw.get("estimated_state", [])
     est_t = np.array([m.data[0] for _, m in est], dtype=float)

@@ -11,7 +11,7 @@ next to it.
 
 Example (the main job)::
 
-    flexlink-bringup --plant sim --controller mpc --estimator steady --scenario test1 \\
+    flexlink-bringup --plant sim --controller mpc --estimator kalman --scenario test1 \\
         --lockstep --record out/demo
 """
 from __future__ import annotations
@@ -25,14 +25,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .node_executables import find_executable, node_class
-from flexlink_sim.scenarios import PRESETS, config_path, get_scenario
+from flexlink_control.construction import CONTROLLERS, ESTIMATORS
+from flexlink_ros.config_files import config_path
+from flexlink_control.scenarios import PRESETS, get_scenario
 from .supervisor import ChildSpec, Supervisor
 
 __all__ = ["main", "build_parser", "plan_nodes", "NodeLaunch"]
 
 # Plant first: on shutdown it zeroes the torque it applies, before anyone else goes away.
 # The recorder last, so it records until everything else has stopped.
-STOP_ORDER = ("sim_node", "hw_bridge_node", "mpc_node", "lq_node", "estimator_node",
+_CONTROLLER_NODES = tuple(kind.node for kind in CONTROLLERS.values())
+STOP_ORDER = ("sim_node", "hw_bridge_node", *_CONTROLLER_NODES, "estimator_node",
               "scenario_node", "udp_emulator", "recorder_node")
 
 #: Nodes ``--restart-policy restart`` may start again. They hold no state that the run depends
@@ -47,12 +50,12 @@ STOP_ORDER = ("sim_node", "hw_bridge_node", "mpc_node", "lq_node", "estimator_no
 #:   SIGKILL the first has no metadata), and the record is what the run is for;
 #: - the scenario: it would play the set-points again from t = 0;
 #: - the UDP emulator: it is the device (a new one starts at rest, on another port).
-RESTARTABLE = ("estimator_node", "mpc_node", "lq_node")
+RESTARTABLE = ("estimator_node", *_CONTROLLER_NODES)
 
 #: Nodes on the sample's path, which ``--rt-priority`` / ``--cpu-dma-latency`` apply to. The
 #: recorder and the scenario player stay normal processes: at a real-time priority a recorder
 #: writing a burst would hold a CPU the loop needs; it catches up from its queue instead.
-LOOP_NODES = ("sim_node", "hw_bridge_node", "estimator_node", "mpc_node", "lq_node")
+LOOP_NODES = ("sim_node", "hw_bridge_node", "estimator_node", *_CONTROLLER_NODES)
 DEFAULT_MAX_RESTARTS = 3
 
 
@@ -83,8 +86,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="flexlink-bringup", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--plant", choices=("sim", "hw"), default="sim")
-    p.add_argument("--controller", choices=("mpc", "lq"), default="mpc")
-    p.add_argument("--estimator", choices=("steady", "ekf"), default="steady")
+    p.add_argument("--controller", choices=sorted(CONTROLLERS), default="mpc",
+                   help="; ".join(f"{k}: {v.description}" for k, v in CONTROLLERS.items()))
+    p.add_argument("--estimator", choices=sorted(ESTIMATORS), default="kalman",
+                   help="; ".join(f"{k}: {v.description}" for k, v in ESTIMATORS.items()))
     p.add_argument("--scenario", default="test1",
                    help=f"preset ({', '.join(PRESETS)}) or a scenario YAML file")
     p.add_argument("--params", nargs="+", default=[], metavar="FILE",
@@ -138,7 +143,9 @@ def controller_settings_file(controller: str, scenario) -> Path | None:
     """The shipped settings file of the controller for this scenario (MPC: the scenario's Table II
     preset; LQ: ``config/lq.yaml``), or None if it is not there (the node then uses its defaults)."""
     try:
-        return config_path(scenario.mpc_preset if controller == "mpc" else "lq").resolve()
+        preset = (scenario.mpc_preset if controller == "mpc"
+                  else CONTROLLERS[controller].default_settings)
+        return config_path(preset).resolve()
     except ValueError:
         return None
 
@@ -183,7 +190,7 @@ def plan_nodes(args, scenario, bag: Path | None) -> list[NodeLaunch]:
     settings = controller_settings_file(args.controller, scenario)
     if settings is not None:
         controller["settings_file"] = str(settings)
-    nodes.append(NodeLaunch(f"{args.controller}_node", [], controller,
+    nodes.append(NodeLaunch(CONTROLLERS[args.controller].node, [], controller,
                             ready_text=" ready" if realtime else None))
     # The plant's first sample waits for every joint_states subscriber of the system (its start
     # gate), and for the controller to have matched the estimator (its log line): otherwise a
@@ -191,7 +198,7 @@ def plan_nodes(args, scenario, bag: Path | None) -> list[NodeLaunch]:
     # with no command, the link held, when only the scenario and recorder counted).
     joint_states_readers = 1 + (bag is not None) + realtime   # estimator, recorder, scenario
     plant_after = _recorder_matched(args, bag is not None) + (
-        (f"{args.controller}_node", "matched estimated_state ("),)
+        (CONTROLLERS[args.controller].node, "matched estimated_state ("),)
     if args.plant == "sim":
         sim = {"lockstep": bool(args.lockstep), "initial_angle": initial_angle,
                "start_min_subscribers": joint_states_readers, **period}

@@ -65,6 +65,7 @@ PARAMETERS = [
 ]
 
 _QOS_OF = {topics.REFERENCE: rig_qos.REFERENCE, topics.DIAGNOSTICS: rig_qos.DIAGNOSTICS,
+           topics.REFERENCE_TRAJECTORY: rig_qos.REFERENCE_TRAJECTORY,
            topics.TORQUE_COMMAND: rig_qos.COMMAND, topics.ESTIMATED_STATE: rig_qos.ESTIMATE,
            topics.ESTIMATED_STRAIN: rig_qos.ESTIMATE}
 _IGNORED = {"/rosout", "/parameter_events"}

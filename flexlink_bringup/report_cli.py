@@ -28,19 +28,18 @@ from .bag_series import RunSeries, read_bag
 
 __all__ = ["make_report", "compute_metrics", "main"]
 
-DETECTION_BAND_VOLTS = 0.070   # paper section VII: +-70 mV detection band of the strain signal
-
 
 def _controller_diagnostics(series: RunSeries) -> tuple[str | None, dict]:
+    from flexlink_control.construction import controller_for_node
     for name, values in series.diagnostics.items():
-        if name.rsplit("/", 1)[-1] in ("mpc_node", "lq_node"):
+        if controller_for_node(name.rsplit("/", 1)[-1]) is not None:
             return name, values
     return None, {}
 
 
 def compute_metrics(series: RunSeries, link_parameters=None) -> dict:
     """The metrics JSON content for ``series`` (see the module docstring)."""
-    from flexlink_control.metrics import step_metrics
+    from flexlink_control.metrics import DETECTION_BAND_VOLTS, step_metrics
     from flexlink_model import LinkParameters
     params = link_parameters or LinkParameters()
     if series.t.size < 2:

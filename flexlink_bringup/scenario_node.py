@@ -1,15 +1,18 @@
-"""scenario_node: plays timed hub-angle set-points on ``reference``.
+"""scenario_node: plays timed hub-angle set-points on ``reference_trajectory``.
 
 Parameters: ``scenario`` (preset name ``test1`` | ``test2`` | ``lq-vs-mpc`` or a YAML/JSON file;
-the definitions are those of the offline experiment, :mod:`flexlink_sim.scenarios`), ``duration`` (override, -1 = the scenario's own),
-``exit_at_end``, ``start_on_first_sample``. The first set-point is published at once on a transient-local topic, so a
-controller that starts later still gets it. Each later set-point is published when the node's
-clock reaches its time: with ``use_sim_time`` that is the simulator's time (lock-step runs are
-deterministic: the scenario's t = 0 is sim time 0); otherwise the wall-clock time since start,
-or, with ``start_on_first_sample``, since the first ``joint_states`` sample arrived. That is what
-a real-time plant needs: the hardware bridge publishes nothing while it measures the strain bias
-(about 0.5 s) and the nodes take seconds to start, so a clock started with this node would play
-the first step before the loop has run at all.
+the definitions are those of the offline experiment, :mod:`flexlink_control.scenarios`), ``duration`` (override, -1 = the scenario's own),
+``exit_at_end``, ``start_on_first_sample``. The whole schedule is published once, as a
+``trajectory_msgs/JointTrajectory`` (:mod:`flexlink_ros.reference_msg`) on a transient-local
+topic, so a controller that starts later still gets it; each set-point is in force from its
+time on, by the stamps of the samples, so a lock-step run applies every change at the same
+sample whatever order messages arrive in. The scenario's t = 0 is: with ``use_sim_time``, sim
+time 0 (the simulator starts there); otherwise the start of this node or, with
+``start_on_first_sample``, the stamp of the first ``joint_states`` sample. That is what a
+real-time plant needs: the hardware bridge publishes nothing while it measures the strain bias
+and the nodes take seconds to start, so a clock started with this node would play the first
+step before the loop has run at all. Until that first sample, only the start set-point is
+published (in force for every sample).
 
 At the end of the scenario the node logs it and exits with code 0 (``exit_at_end``), which is
 how ``flexlink-bringup`` knows the run is complete.
@@ -20,13 +23,13 @@ import sys
 
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64
+from trajectory_msgs.msg import JointTrajectory
 
-from flexlink_ros import qos, topics
+from flexlink_ros import qos, reference_msg, topics
 from flexlink_ros.node_main import run
 from flexlink_ros.params import ParameterSpec, declare_parameters
 
-from flexlink_sim.scenarios import PRESETS, get_scenario
+from flexlink_control.scenarios import PRESETS, get_scenario
 
 __all__ = ["ScenarioNode", "main"]
 
@@ -52,7 +55,8 @@ class ScenarioNode(Node):
         self.duration = values["duration"] if values["duration"] >= 0 else self.scenario.duration_s
         self.exit_at_end = values["exit_at_end"]
         self.exit_code = None
-        self._publisher = self.create_publisher(Float64, topics.REFERENCE, qos.REFERENCE)
+        self._publisher = self.create_publisher(JointTrajectory, topics.REFERENCE_TRAJECTORY,
+                                                qos.REFERENCE_TRAJECTORY)
         use_sim_time = self.get_parameter("use_sim_time").value
         # Sim time: scenario t = sim time (the simulator starts at 0). Wall clock: t = since now,
         # or since the first sample.
@@ -66,25 +70,30 @@ class ScenarioNode(Node):
             f"{self.duration:g} s ({'sim' if use_sim_time else 'wall-clock'} time"
             f"{', from the first plant sample' if wait_for_plant else ''})")
         if wait_for_plant:
-            # The first set-point goes out at once (the controller needs it to answer the first
-            # sample); the scenario's clock starts with that sample.
-            points = self.scenario.steps
-            while self._next < len(points) and points[self._next][0] <= 1e-9:
-                self._publisher.publish(Float64(data=points[self._next][1]))
-                self.get_logger().info(f"reference {points[self._next][1]:+.5f} rad "
-                                       "(start set-point); waiting for the plant's first sample")
-                self._next += 1
+            # The start set-point goes out at once (the controller needs it to answer the first
+            # sample); the schedule starts with that sample's stamp.
+            q0 = self.scenario.steps[0][1]
+            self._publisher.publish(reference_msg.constant_message(q0))
+            self.get_logger().info(f"reference {q0:+.5f} rad (start set-point); waiting for the "
+                                   "plant's first sample")
             self._sample_sub = self.create_subscription(
                 JointState, topics.JOINT_STATES, self._on_first_sample, qos.SAMPLES)
         else:
+            self._publish_schedule(self._t0)
             self._advance()
 
-    def _on_first_sample(self, _msg) -> None:
+    def _publish_schedule(self, start: float) -> None:
+        self._publisher.publish(reference_msg.schedule_message(start, self.scenario.steps))
+
+    def _on_first_sample(self, msg) -> None:
         if self._sample_sub is None:
             return                         # a sample already queued when we unsubscribed
         self.destroy_subscription(self._sample_sub)
         self._sample_sub = None
-        self._t0 = self._now()
+        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        self._publish_schedule(stamp)
+        # The node's clock runs from now on; the schedule itself is in sample stamps.
+        self._t0 = min(self._now(), stamp)
         self.get_logger().info("first plant sample: scenario clock started")
         self._advance()
 
@@ -92,7 +101,8 @@ class ScenarioNode(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _advance(self) -> None:
-        """Publish every set-point that is due, then wait (one-shot timer) for the next event."""
+        """Log every set-point that is due (the schedule itself is already out), then wait
+        (one-shot timer) for the next event or the end."""
         if self._timer is not None:
             self.destroy_timer(self._timer)
             self._timer = None
@@ -101,7 +111,6 @@ class ScenarioNode(Node):
         # Same tolerance as the offline experiment (Scenario.reference): due at t + 1 ns >= ts.
         while self._next < len(points) and points[self._next][0] <= t + 1e-9:
             ts, q = points[self._next]
-            self._publisher.publish(Float64(data=q))
             self.get_logger().info(f"t = {t:.3f} s: reference {q:+.5f} rad (scheduled {ts:g} s)")
             self._next += 1
         if t >= self.duration:

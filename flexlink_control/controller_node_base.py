@@ -1,54 +1,72 @@
-"""What ``mpc_node`` and ``lq_node`` share: the estimate/reference in, the torque out.
+"""What ``mpc_node`` and ``lq_node`` share: the estimate and set-point in, the torque out.
 
 A controller node is event-driven by ``estimated_state`` (no timer in the chain): each estimate
-is decoded (labels and size checked, NaN/Inf rejected and counted), handed with the latest
-``reference`` to the ROS-free controller's ``step(x_hat, q_ref)``, and the torque it returns is
-published on ``torque_command``. Subclasses only say how to build the controller.
+is decoded (labels and size checked, NaN/Inf rejected and counted), handed with the set-point in
+force at its stamp to the ROS-free controller's ``step(x_hat, q_ref)``, and the torque it
+returns is published on ``torque_command``. Subclasses only name their controller (a key of
+:data:`flexlink_control.construction.CONTROLLERS`).
 
-Policies (why):
+Set-point: ``reference`` (std_msgs/Float64, subscribed VOLATILE so it matches any publisher,
+default-QoS ones included; in force from the next estimate) or ``reference_trajectory``
+(trajectory_msgs/JointTrajectory, joint ``hub``, TRANSIENT_LOCAL: a controller that starts late
+gets the scenario player's schedule; each point is in force from ``header.stamp +
+time_from_start``, looked up by the estimate's stamp, so lock-step runs are deterministic). The
+newest one given wins (:class:`flexlink_control.reference_schedule.ReferenceSchedule`).
 
-- No reference yet -> no command. The node does not invent a set-point; it counts the estimate
-  (``waiting_for_reference``) and warns. The plant's watchdog (real time) holds zero torque,
-  and the lock-step simulator re-publishes the sample, which is answered once the reference is
-  in.
-- Each sample stamp is answered at most once. An estimate with the stamp already answered is a
-  re-delivery (the lock-step simulator re-publishing a sample): it is counted and ignored, so a
-  re-publication can never produce a second command for one sample. If the previous command
-  for that stamp went out while nobody was subscribed (it may have been lost), it is
-  re-published unchanged instead; the controller is not stepped twice.
-- An estimate older than the last one answered is out of order: rejected and counted.
-- An estimate older than ``stale_after_periods`` control periods when it arrives (the node fell
-  behind: a backlog on a loaded machine; or a restarted node handed the estimator's history) gets
-  no command: the controller only *observes* it (or, before its first command, ignores it)
-  (``observe``: the MPC moves the base of its state increment on, the LQ runs its integral); the
-  plant holds the previous torque, and the node catches up with the estimates queued behind it.
-  Answering a backlog one by one (the first version) sent commands computed for samples up to
-  a second old, and the real-time loop at 1 kHz on a loaded machine went unstable; a node that
-  cannot keep up now stops commanding, and the plant's watchdog zeroes the torque. Default 3
-  periods: 50 (the plants' 50 ms watchdog at 1 kHz) was tried; the ~1 Hz stalls of 7-110 ms of a
-  shared VM were then answered late and the 500 Hz loop went unstable (overshoot 84-91 %),
-  where with 3 they are skipped (rise 0.44-0.70 s instead of the lock-step 0.51 s).
-- The first estimate resets the controller with the torque the plant applied at that sample
-  (carried in the estimate), so the first increment starts from it: no jump beyond the rate
-  bound when a controller is started, or restarted, while the plant runs.
+Settings: every key of the controller's settings (``q_weights``, ``r_weight``, horizons,
+bounds, slack weights ...) is a parameter of the same name. ``settings_file`` gives their
+start-up values, explicit parameters override it. A run-time change is validated as a whole
+(refused with the reason), the new controller is built on a worker thread while the old one
+keeps commanding, and it takes over between two steps from the torque last commanded, so the
+torque moves on within the rate bound.
+
+Policies (ROS-free, :mod:`flexlink_control.estimate_gate`,
+:mod:`flexlink_control.override_detector`, :mod:`flexlink_control.sample_period_check`):
+
+- No set-point yet: no command (counted as ``waiting_for_reference``). The plant's watchdog
+  holds zero torque; the lock-step simulator re-publishes the sample.
+- Each stamp is answered at most once; a re-delivered stamp is counted and ignored (if the
+  previous command for it went out while nobody was subscribed, it is re-published unchanged);
+  an older stamp is out of order: rejected.
+- An estimate older than ``stale_after_periods`` periods on arrival is observed, not answered
+  (the node is behind; answering a backlog sends commands computed for old samples).
+- The first estimate resets the controller with the torque the plant applied at that sample, so
+  a controller (re)started while the plant runs moves on from it within its rate bound.
+- An applied torque that is none of our recent commands is the plant overriding us: continue
+  from it.
+- The plant's sample period, measured from the stamps, must equal ``control_period``: otherwise
+  the node stops commanding, reports ERROR and exits with code 2.
 """
 from __future__ import annotations
 
 import math
 import signal
+import threading
 import time
 from collections import Counter, deque
+from dataclasses import fields
 
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rcl_interfaces.msg import SetParametersResult
 from std_msgs.msg import Float64, Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory
 
-from flexlink_ros import qos, state_msg, topics, validation
-from flexlink_ros.diagnostics import OK, WARN, DiagnosticsPublisher, LoopStatistics
+from flexlink_ros import qos, reference_msg, state_msg, topics, validation
+from flexlink_ros.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, LoopStatistics
 from flexlink_ros.params import LINK_PARAMETERS_FILE, ParameterSpec, declare_parameters
 from flexlink_ros.throttle import Throttle
 
-__all__ = ["ControllerNode", "COMMON_PARAMETERS"]
+from . import construction
+from .estimate_gate import Age, EstimateGate, Order
+from .override_detector import OverrideDetector
+from .reference_schedule import ReferenceSchedule
+from .sample_period_check import SamplePeriodCheck
+
+__all__ = ["ControllerNode", "COMMON_PARAMETERS", "settings_parameter_specs"]
+
+#: Exit code of a node that refuses to run as configured (as node_main's configuration errors).
+MISCONFIGURED_EXIT = 2
 
 COMMON_PARAMETERS = [
     LINK_PARAMETERS_FILE,
@@ -56,46 +74,71 @@ COMMON_PARAMETERS = [
                   min_value=1.0e-4, max_value=0.1, read_only=True),
     ParameterSpec("stale_after_periods", 3.0,
                   "an estimate older than this many control periods on arrival is observed, "
-                  "not answered (the node is behind; see the module doc)",
-                  min_value=1.0, max_value=1.0e6),
+                  "not answered (the node is behind)", min_value=1.0, max_value=1.0e6),
     ParameterSpec("linearization_angle", 0.0,
                   "hub angle of the equilibrium the linear model is taken at [rad]",
                   min_value=-math.pi, max_value=math.pi, read_only=True),
-    # settings_file: declared by each node with its own default preset (see DEFAULT_SETTINGS).
 ]
 
 
+def settings_parameter_specs(settings) -> list[ParameterSpec]:
+    """One writable parameter per field of a settings dataclass, named like its YAML key, with
+    the value of ``settings`` as default (tuples become double arrays)."""
+    specs = []
+    for f in fields(settings):
+        value = getattr(settings, f.name)
+        if isinstance(value, tuple):
+            value = [float(v) for v in value]
+        elif f.type in ("float", float) and not isinstance(value, bool):
+            value = float(value)
+        doc = (f"controller setting '{f.name}' (see docs/control.md); validated with the "
+               "others, applied between two steps")
+        specs.append(ParameterSpec(f.name, value, doc))
+    return specs
+
+
 class ControllerNode(Node):
-    """Base class: subclasses implement :meth:`build_controller`.
+    """Base class of the controller nodes.
 
     Parameters
     ----------
     node_name : str
-    extra_parameters : list of ParameterSpec
-        Parameters specific to the controller, declared after :data:`COMMON_PARAMETERS`.
+    controller : str
+        Key of :data:`flexlink_control.construction.CONTROLLERS`.
     **node_kwargs
         Passed to ``rclpy.node.Node`` (``context``, ``cli_args``, ``namespace``...).
     """
 
-    #: Preset in config/ used when ``settings_file`` is not given (the offline experiment's default).
-    DEFAULT_SETTINGS = ""
-
-    def __init__(self, node_name: str, extra_parameters=(), **node_kwargs):
+    def __init__(self, node_name: str, controller: str, **node_kwargs):
         super().__init__(node_name, **node_kwargs)
         from flexlink_model import FlexibleLinkModel, link_parameters
 
+        self.kind = construction.controller_kind(controller)
         settings_spec = ParameterSpec(
-            "settings_file", self.DEFAULT_SETTINGS,
-            "controller settings: a preset name in config/ (e.g. 'mpc_test1', 'mpc_test2', 'lq') "
-            "or a YAML file path", read_only=True)
-        self.params = declare_parameters(
-            self, list(COMMON_PARAMETERS) + [settings_spec] + list(extra_parameters))
+            "settings_file", self.kind.default_settings,
+            "start-up values of the controller settings: a preset name in config/ (e.g. "
+            "'mpc_test1', 'mpc_test2', 'lq') or a YAML file path", read_only=True)
+        first = declare_parameters(self, list(COMMON_PARAMETERS) + [settings_spec],
+                                   on_change=self._on_common_changed, refuse_unknown=False)
+        file_settings = construction.load_controller_settings(controller, first["settings_file"])
+        setting_specs = settings_parameter_specs(file_settings)
+        given = declare_parameters(self, setting_specs, on_change=self._on_settings_changed)
+        self.params = {**first, **given}
         p = self.params
+        self._setting_names = tuple(s.name for s in setting_specs)
+        self.settings = self._settings_from(file_settings, given)
         link = link_parameters(p["link_parameters_file"])
         self.model = FlexibleLinkModel(link)
         self.dlin = self.model.linearize(p["linearization_angle"]).discretize(p["control_period"])
-        self.controller = self.build_controller()
+        self.controller = construction.build_controller(controller, self.model, self.settings,
+                                                        p["control_period"], dlin=self.dlin)
         self._state_names = state_msg.state_names(self.model.n_elastic)
+        self.add_on_set_parameters_callback(self._validate_settings)
+        self._rebuild_lock = threading.Lock()
+        self._pending = None                  # (settings, controller) built, not yet in use
+        self._building = False
+        self._settings_changes = 0
+        self._settings_refused = 0
 
         self._publisher = self.create_publisher(Float64, topics.TORQUE_COMMAND,
                                                 qos.publisher_profile(qos.COMMAND))
@@ -106,17 +149,22 @@ class ControllerNode(Node):
         self._match_timer = self.create_timer(0.02, self._log_estimator_matched,
                                               clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.create_subscription(Float64, topics.REFERENCE, self._on_reference, qos.REFERENCE)
+        self.create_subscription(JointTrajectory, topics.REFERENCE_TRAJECTORY,
+                                 self._on_reference_trajectory, qos.REFERENCE_TRAJECTORY)
 
         self._rejections = validation.RejectionCounter(self.get_logger())
         self._throttle = Throttle()
-        self._q_ref: float | None = None
-        self._last_stamp: float | None = None
+        self._reference = ReferenceSchedule()
+        self._gate = EstimateGate(p["stale_after_periods"] * p["control_period"])
+        self._use_sim_time = bool(self.get_parameter("use_sim_time").value)
+        self._period_check = SamplePeriodCheck(p["control_period"],
+                                               window=1 if self._use_sim_time else 15)
+        self._overrides = OverrideDetector()
         self._last_torque: float | None = None
         self._last_delivered = True          # the last command had a matched subscriber
         self._initialised = False
-        self._recent_commands: deque[float] = deque(maxlen=self.RECENT_COMMANDS)
-        self._torque_resyncs = 0
-        self._unmatched_applied = 0          # consecutive samples not applying any recent command
+        self.exit_code = None
+        self._fault: str | None = None
         self._steps = 0
         self._duplicates = 0
         self._stale = 0
@@ -128,25 +176,85 @@ class ControllerNode(Node):
         # Real time only: from the sample's stamp (taken by the plant as it published) to this
         # node's command going out, exact per sample (a Float64 command carries no stamp, so the
         # plant itself can only time "the first command after the sample").
-        self._use_sim_time = bool(self.get_parameter("use_sim_time").value)
         self._answer_latency = LoopStatistics(target_period=p["control_period"])
         # Same clock, up to this node having decoded the estimate: the answer latency minus this
-        # is the node's own share (docs/performance.md splits the loop's latency this way).
+        # is the node's own share of the loop's latency.
         self._receive_latency = LoopStatistics(target_period=p["control_period"])
         self._last_diagnostics: dict = {}
         # (sample stamp, q_ref) each time a new set-point was first used: shows exactly which
-        # sample a reference change took effect at (lock-step runs are compared with the offline
-        # experiment on this), bounded so diagnostics stay small.
+        # sample a set-point change took effect at, bounded so diagnostics stay small.
         self._reference_changes: deque[tuple[float, float]] = deque(maxlen=20)
         self._applied_q_ref: float | None = None
-        self._diagnostics = DiagnosticsPublisher(self, self._status)
+        self._diagnostics = DiagnosticsPublisher(self, self._status,
+                                                 hardware_id=f"{controller} controller")
         self.get_logger().info(f"{type(self.controller).__name__} ready "
                                f"(linearised at {math.degrees(p['linearization_angle']):g} deg)")
 
-    def build_controller(self):
-        """Return the ROS-free controller (``reset(z_prev)``, ``step(x_hat, q_ref)``)."""
-        raise NotImplementedError
+    # ------------------------------------------------------------------ settings
+    def _on_common_changed(self, changed: dict) -> None:
+        if "stale_after_periods" in changed:
+            self._gate.max_age_s = changed["stale_after_periods"] * self.params["control_period"]
 
+    def _settings_from(self, base, values: dict):
+        changes = {k: (tuple(v) if isinstance(getattr(base, k), tuple) else v)
+                   for k, v in values.items() if k in self._setting_names}
+        return base.replace(**changes) if hasattr(base, "replace") else type(base)(
+            **{**base.to_dict(), **changes})
+
+    def _validate_settings(self, params) -> SetParametersResult:
+        changes = {p.name: p.value for p in params if p.name in self._setting_names}
+        if not changes:
+            return SetParametersResult(successful=True)
+        if self._building or self._pending is not None:
+            self._settings_refused += 1
+            return SetParametersResult(successful=False, reason=(
+                "a settings change is still being applied; try again once it is in use"))
+        try:
+            self._settings_from(self.settings, changes)
+        except (ValueError, TypeError) as exc:
+            self._settings_refused += 1
+            return SetParametersResult(successful=False, reason=f"settings refused: {exc}")
+        return SetParametersResult(successful=True)
+
+    def _on_settings_changed(self, changed: dict) -> None:
+        candidate = self._settings_from(self.settings, changed)
+        self._building = True
+
+        def build():
+            try:
+                ctrl = construction.build_controller(
+                    self.kind.name, self.model, candidate, self.params["control_period"],
+                    dlin=self.dlin)
+                with self._rebuild_lock:
+                    self._pending = (candidate, ctrl)
+            except Exception as exc:   # validated before: a failure here is a bug, say so
+                self.get_logger().error(f"building the controller with the new settings failed "
+                                        f"({exc!r}); the previous settings stay in force")
+            finally:
+                self._building = False
+
+        threading.Thread(target=build, name="controller_rebuild", daemon=True).start()
+        self.get_logger().info(f"new settings {sorted(changed)}: building the controller; the "
+                               "current one commands until it is ready")
+
+    def _take_pending_controller(self) -> None:
+        with self._rebuild_lock:
+            pending, self._pending = self._pending, None
+        if pending is None:
+            return
+        settings, ctrl = pending
+        start = self._last_torque
+        if start is None:
+            ctrl.reset()
+        elif hasattr(self.controller, "integral"):
+            ctrl.reset(start, integral=self.controller.integral)
+        else:
+            ctrl.reset(start)
+        self.controller, self.settings = ctrl, settings
+        self._settings_changes += 1
+        self.get_logger().info("new settings in use")
+
+    # ------------------------------------------------------------------ helpers
     def reset_controller(self, estimate) -> None:
         """Start from the torque the plant is applying (the estimate's ``applied_torque`` entry),
         so a controller started or restarted mid-run moves on from it within its rate bound; if
@@ -157,82 +265,42 @@ class ControllerNode(Node):
             z_prev = self.model.equilibrium(float(estimate.values[self.model.n_elastic])).torque
         self.controller.reset(z_prev)
 
-    #: An applied torque farther than this from each of our recent commands means the plant
-    #: overrode them [N m] (the bridge sends float32 over UDP: 1e-5 N m is far above its
-    #: rounding at 10 N m, ~5e-7, and far below any real override).
-    OVERRIDE_TOLERANCE_NM = 1e-5
-    #: How many of our last commands the applied torque is compared with. In lock-step it is
-    #: the previous one; in real time a command is applied one period after it arrives and,
-    #: on a loaded machine, several periods after its sample, so the applied torque can be a
-    #: command a few periods old. With only the last two compared (the first version), every
-    #: such late command counted as an override and the controller restarted from that old
-    #: torque, throwing away its newer moves: the real-time loop at 500 Hz then never reached
-    #: the set-point. 50 periods is the plant's 50 ms watchdog at 1 kHz: a real override (zero
-    #: torque, a limit) lasts longer than that and is then still seen.
-    RECENT_COMMANDS = 50
-    #: Consecutive samples whose applied torque matches none of the recent commands before it
-    #: counts as an override. A real-time plant limits the torque rate (two answers landing in
-    #: one period would otherwise apply two increments at once), so it applies an intermediate
-    #: torque for a period or two and then reaches our command; restarting from that transient
-    #: (the first version did, at once) threw away the command already on its way and, at
-    #: 500 Hz after a 0.3 s stall, drove the loop into a limit cycle at the rate bound (686
-    #: resyncs in 2 s). A watchdog, e-stop or limit override lasts far longer than 5 samples.
-    OVERRIDE_PERSISTENCE = 5
-
     def _resync_if_overridden(self, estimate) -> None:
-        """Continue from the applied torque when the plant did not apply what we commanded.
-
-        The applied torque at a sample is one of our recent commands (the previous one in
-        lock-step, an older one when the plant applies commands late, see
-        ``RECENT_COMMANDS``); anything else, for ``OVERRIDE_PERSISTENCE`` samples in a row, or
-        exactly zero at once, is the plant's watchdog, limits or e-stop. Continuing from our own last command then would
-        add the next increment to a torque that was never applied, which is a jump when the
-        plant hands control back.
-        """
-        if state_msg.APPLIED_TORQUE not in estimate.names or len(self._recent_commands) < 2:
+        if state_msg.APPLIED_TORQUE not in estimate.names:
             return
         applied = float(estimate.values[estimate.names.index(state_msg.APPLIED_TORQUE)])
-        # Newest first: the match is nearly always the newest command or the one before it
-        # (scanning all 50 from the oldest cost ~15 us per step).
-        tolerance = self.OVERRIDE_TOLERANCE_NM
-        if any(abs(applied - c) <= tolerance for c in reversed(self._recent_commands)):
-            self._unmatched_applied = 0
-            return
-        self._unmatched_applied += 1
-        # Zero torque is what every override applies (watchdog, e-stop, disabled drive, driver
-        # error): taken at once, so the controller restarts from 0 within its own rate bound
-        # instead of ramping on from its pre-gap command while the plant applies nothing.
-        if applied == 0.0 or self._unmatched_applied >= self.OVERRIDE_PERSISTENCE:
-            self._unmatched_applied = 0
-            self.controller.resync_torque(applied)
-            self._torque_resyncs += 1
+        resync = self._overrides.check(applied)
+        if resync is not None:
+            self.controller.resync_torque(resync)
             if self._throttle.ready("resync", 1.0):
                 self.get_logger().warning(
                     f"the plant applied {applied:.4g} N m, not our command: continuing from it "
                     "(plant-side watchdog, limit or e-stop)")
 
-    #: An estimate "older" than this [s] is on another clock, not late.
-    CLOCK_MISMATCH_S = 3600.0
-
     def _is_stale(self, stamp: float, arrival: float) -> bool:
-        """Older than ``stale_after_periods`` at ``arrival`` (node clock: sim time in lock-step)."""
-        age = arrival - stamp
-        if abs(age) > self.CLOCK_MISMATCH_S:
-            # Stamps on another time base (e.g. lock-step sim time while this node runs on the
-            # wall clock): age means nothing, and calling everything stale would stop the loop.
+        age = self._gate.age(stamp, arrival)
+        if age is Age.OTHER_CLOCK:
             if self._throttle.ready("clock_mismatch", 10.0):
                 self.get_logger().error(
-                    f"estimate stamps are {age:.0f} s from this node's clock: not the same "
-                    "clock (use_sim_time must match the plant's mode); staleness not checked")
+                    f"estimate stamps are {arrival - stamp:.0f} s from this node's clock: not "
+                    "the same clock (use_sim_time must match the plant's mode); staleness not "
+                    "checked")
             return False
-        if age <= self.params["stale_after_periods"] * self.params["control_period"]:
+        if age is Age.FRESH:
             return False
         self._stale += 1
         if self._throttle.ready("stale", 1.0):
             self.get_logger().warning(
-                f"estimate {age * 1e3:.1f} ms old on arrival: observed, not answered (the node "
-                "is behind; the plant holds the previous torque)")
+                f"estimate {(arrival - stamp) * 1e3:.1f} ms old on arrival: observed, not "
+                "answered (the node is behind; the plant holds the previous torque)")
         return True
+
+    def _refuse(self, message: str) -> None:
+        """Stop commanding for good: ERROR on diagnostics, exit code 2."""
+        self._fault = message
+        self.get_logger().error(f"{message}; not commanding")
+        self.exit_code = MISCONFIGURED_EXIT
+        self._diagnostics.publish_final(timeout_s=1.0)
 
     def _log_estimator_matched(self) -> None:
         publishers = self._estimate_sub.get_publisher_count()
@@ -245,9 +313,21 @@ class ControllerNode(Node):
         q_ref = self._rejections.accept(validation.finite_float, msg, what="reference")
         if q_ref is None:
             return
-        if self._q_ref != q_ref:
-            self.get_logger().info(f"reference {math.degrees(q_ref):.4g} deg")
-        self._q_ref = q_ref
+        self._reference.set_constant(q_ref)
+        self.get_logger().info(f"reference {math.degrees(q_ref):.4g} deg")
+
+    def _on_reference_trajectory(self, msg: JointTrajectory) -> None:
+        schedule = self._rejections.accept(reference_msg.decode_schedule, msg,
+                                           what="reference_trajectory")
+        if schedule is None:
+            return
+        try:
+            self._reference.set_schedule(*schedule)
+        except ValueError as exc:
+            self._rejections.reject("reference_trajectory",
+                                    validation.MessageRejected("bad_schedule", str(exc)))
+            return
+        self.get_logger().info(f"reference trajectory: {len(schedule[1])} set-point(s)")
 
     def _decode(self, msg):
         estimate = state_msg.decode_state(msg)
@@ -259,23 +339,31 @@ class ControllerNode(Node):
         return estimate
 
     def _on_estimate(self, msg: Float64MultiArray) -> None:
+        if self._fault is not None:
+            return
         estimate = self._rejections.accept(self._decode, msg, what="estimated_state")
         if estimate is None:
             return                                    # rejected: counted, never acted on
-        if self._last_stamp is not None and estimate.stamp <= self._last_stamp:
-            if estimate.stamp < self._last_stamp:
-                self._rejections.reject("estimated_state", validation.MessageRejected(
-                    "out_of_order", f"stamp {estimate.stamp:.6f} s is older than the last "
-                    f"answered {self._last_stamp:.6f} s"))
-                return
-            self._duplicates += 1
-            if not self._last_delivered:               # it may have been lost: send it again
-                self._publish(self._last_torque)
+        order = self._gate.order(estimate.stamp)
+        if order is Order.OUT_OF_ORDER:
+            self._rejections.reject("estimated_state", validation.MessageRejected(
+                "out_of_order", f"stamp {estimate.stamp:.6f} s is older than the last "
+                f"answered {self._gate.last_stamp:.6f} s"))
             return
-        if self._q_ref is None:
+        if order is Order.DUPLICATE:
+            self._duplicates += 1
+            if not self._last_delivered and self._last_torque is not None:
+                self._publish(self._last_torque)       # it may have been lost: send it again
+            return
+        q_ref = self._reference.at(estimate.stamp)
+        if q_ref is None:
             self._waiting_for_reference += 1
             if self._throttle.ready("no_reference", 2.0):
                 self.get_logger().warning("estimate received but no reference yet: no command")
+            return
+        error = self._period_check.add(estimate.stamp)
+        if error is not None:
+            self._refuse(error)
             return
         arrival = self.get_clock().now().nanoseconds * 1e-9
         if not self._use_sim_time:
@@ -283,22 +371,23 @@ class ControllerNode(Node):
         x_hat = estimate.values
         if self._is_stale(estimate.stamp, arrival):
             if self._initialised:
-                self.controller.observe(x_hat, self._q_ref)
+                self.controller.observe(x_hat, q_ref)
             # else: not even a start from it (a restarted node may be handed the estimator's
             # history, seconds old): the controller starts on the first fresh estimate.
-            self._last_stamp = estimate.stamp
+            self._gate.take(estimate.stamp)
             return
-        reference_changed = self._q_ref != self._applied_q_ref
+        self._take_pending_controller()
+        reference_changed = q_ref != self._applied_q_ref
         if reference_changed:
-            self._applied_q_ref = self._q_ref
-            self._reference_changes.append((estimate.stamp, self._q_ref))
+            self._applied_q_ref = q_ref
+            self._reference_changes.append((estimate.stamp, q_ref))
         if not self._initialised:
             self.reset_controller(estimate)
             self._initialised = True
         else:
             self._resync_if_overridden(estimate)
         self._period.tick(time.perf_counter())
-        result = self.controller.step(x_hat, self._q_ref)
+        result = self.controller.step(x_hat, q_ref)
         torque = float(result.torque)
         if not math.isfinite(torque):
             # The controllers promise a finite, limited torque; if that were ever broken, send
@@ -309,9 +398,9 @@ class ControllerNode(Node):
             self._publish(torque)             # first: the plant is waiting; bookkeeping after
             if not self._use_sim_time:
                 self._answer_latency.add(self.get_clock().now().nanoseconds * 1e-9 - estimate.stamp)
-            self._last_stamp = estimate.stamp
+            self._gate.take(estimate.stamp)
             self._last_torque = torque
-            self._recent_commands.append(torque)
+            self._overrides.commanded(torque)
         self._steps += 1
         self._solve_time.add(result.solve_time_s)
         self._status_counts[result.status] += 1
@@ -333,14 +422,19 @@ class ControllerNode(Node):
 
     # ------------------------------------------------------------------ diagnostics
     def _status(self):
+        q_now = self._applied_q_ref
         values = {
             "steps": self._steps,
-            "reference_rad": "none" if self._q_ref is None else f"{self._q_ref:.6g}",
+            "reference_rad": "none" if q_now is None else f"{q_now:.6g}",
             "last_torque_nm": "none" if self._last_torque is None else f"{self._last_torque:.6g}",
             "duplicate_estimates": self._duplicates,
             "stale_estimates": self._stale,
-            "torque_resyncs": self._torque_resyncs,
+            "torque_resyncs": self._overrides.overrides,
             "waiting_for_reference": self._waiting_for_reference,
+            "settings_changes": self._settings_changes,
+            "settings_refused": self._settings_refused,
+            "plant_period_s": ("unknown" if self._period_check.measured is None
+                               else f"{self._period_check.measured:.6g}"),
             # "stamp:q_ref;..." [s]:[rad], full precision (repr) so a test can replay it exactly.
             "reference_changes": ";".join(f"{t!r}:{q!r}" for t, q in self._reference_changes),
         }
@@ -355,7 +449,9 @@ class ControllerNode(Node):
         values.update(self._rejections.as_key_values())
         level, message = OK, "running"
         failures = sum(v for k, v in self._status_counts.items() if k != "solved")
-        if self._q_ref is None:
+        if self._fault is not None:
+            level, message = ERROR, self._fault
+        elif self._reference.empty:
             level, message = WARN, "waiting for a reference"
         elif failures:
             level, message = WARN, f"{failures} step(s) used the failure policy"

@@ -3,7 +3,8 @@
 Thin: each ``joint_states`` sample (joint ``hub``; only the measured angle and the torque
 actually applied are used, as in the paper) goes to the ROS-free observer, steady-state
 :class:`flexlink_control.kalman.KalmanObserver` or :class:`flexlink_control.ekf.ExtendedKalmanFilter`
-(parameter ``estimator_type``), and the estimate is published on ``estimated_state`` (labelled
+(parameter ``estimator_type``, a key of :data:`flexlink_control.construction.ESTIMATORS`,
+built as the offline experiment builds it), and the estimate is published on ``estimated_state`` (labelled
 layout, first entry the sample stamp, see :mod:`flexlink_ros.state_msg`) with the strain at the
 gauge computed from it on ``estimated_strain``. Event-driven: no timer in the chain.
 
@@ -29,7 +30,11 @@ Policies (why):
 - A sample with the stamp of the previous one is a re-delivery (the lock-step simulator
   re-publishing a sample whose command never came): the previous estimate is published again
   and the observer is *not* updated, so re-publication cannot change the estimate. A sample
-  older than the previous one is out of order: rejected and counted.
+  older than the previous one is out of order: rejected and counted
+  (:class:`flexlink_control.estimate_gate.EstimateGate`, shared with the controllers).
+- The plant's sample period, measured from the stamps, must equal ``control_period``
+  (:class:`flexlink_control.sample_period_check.SamplePeriodCheck`): otherwise the node stops
+  publishing estimates, reports ERROR and exits with code 2.
 - Malformed samples (wrong joint name, sizes that do not match the names, NaN/Inf) are rejected
   and counted, never fed to the observer.
 """
@@ -44,20 +49,23 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
 
 from flexlink_ros import qos, state_msg, topics, validation
-from flexlink_ros.diagnostics import OK, WARN, DiagnosticsPublisher, LoopStatistics
+from flexlink_ros.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, LoopStatistics
 from flexlink_ros.node_main import run
 from flexlink_ros.params import LINK_PARAMETERS_FILE, ParameterSpec, declare_parameters
 
+from . import construction
+from .estimate_gate import Age, EstimateGate, Order
 from .kalman import start_state
+from .sample_period_check import SamplePeriodCheck
 
 
 __all__ = ["EstimatorNode", "PARAMETERS", "main"]
 
 PARAMETERS = [
-    ParameterSpec("estimator_type", "steady",
-                  "observer: 'steady' (stationary Kalman gain, paper eq. 17) or 'ekf' "
-                  "(extended Kalman filter on the nonlinear model)",
-                  choices=("steady", "ekf"), read_only=True),
+    ParameterSpec("estimator_type", "kalman",
+                  "observer: " + "; ".join(f"'{k}': {v.description}"
+                                           for k, v in construction.ESTIMATORS.items()),
+                  choices=tuple(construction.ESTIMATORS), read_only=True),
     LINK_PARAMETERS_FILE,
     ParameterSpec("control_period", 1.0e-3, "sample period [s] (same as the plant's)",
                   min_value=1.0e-4, max_value=0.1, read_only=True),
@@ -84,12 +92,9 @@ class EstimatorNode(Node):
     """Kalman observer as a node (see the module docstring)."""
 
     #: A first sample older than this [s] is history, not the plant's present (module docstring).
-    #: 0.2 s: far above the transport latency of a live sample (< 2 ms, docs/performance.md) and
-    #: below the age of the history a new subscriber was seen to get (1.2-2.4 s).
+    #: 0.2 s: far above the transport latency of a live sample (a few ms) and below the age of
+    #: the history a new subscriber can be handed (seconds).
     START_MAX_AGE_S = 0.2
-    #: Stamps further than this from the node's clock [s] are on another clock (sim time while the
-    #: node runs on the wall clock, e.g. a lock-step test harness): never judged by age.
-    SAME_CLOCK_S = 86400.0
 
     def __init__(self, **node_kwargs):
         super().__init__("estimator_node", **node_kwargs)
@@ -98,7 +103,9 @@ class EstimatorNode(Node):
         p = declare_parameters(self, PARAMETERS)
         link = link_parameters(p["link_parameters_file"])
         self.model = FlexibleLinkModel(link)
-        self.observer = self._build_observer(p)
+        self.observer = construction.build_estimator(
+            p["estimator_type"], self.model, p["settings_file"], p["control_period"],
+            linearization_angle=p["linearization_angle"])
         # The strain the plant's zero stands for; None: take it at the first sample.
         self._strain_zero = (self.model.strain(self.model.equilibrium(p["strain_zero_angle"]).x)
                              if p["strain_zero"] == "angle" else None)
@@ -116,58 +123,58 @@ class EstimatorNode(Node):
         self.create_subscription(JointState, topics.JOINT_STATES, self._on_sample, qos.SAMPLES)
 
         self._rejections = validation.RejectionCounter(self.get_logger())
-        self._last_stamp: float | None = None
+        self._gate = EstimateGate(self.START_MAX_AGE_S)
+        self._use_sim_time = bool(self.get_parameter("use_sim_time").value)
+        self._period_check = SamplePeriodCheck(p["control_period"],
+                                               window=1 if self._use_sim_time else 15)
+        self._fault: str | None = None
+        self.exit_code = None
         self._last_messages = None
         self._updates = 0
         self._duplicates = 0
         self._skipped_at_start = 0
-        self._use_sim_time = bool(self.get_parameter("use_sim_time").value)
         self._update_time = LoopStatistics(target_period=p["control_period"])
         self._receive_latency = LoopStatistics(target_period=p["control_period"])
         self._period = LoopStatistics(target_period=p["control_period"])
-        self._diagnostics = DiagnosticsPublisher(self, self._status)
+        self._diagnostics = DiagnosticsPublisher(self, self._status,
+                                                 hardware_id=f"{p['estimator_type']} estimator")
         self.get_logger().info(f"{type(self.observer).__name__} ready "
                                f"({len(self._names)} estimated entries)")
 
-    def _build_observer(self, p):
-        from flexlink_sim.scenarios import config_path
-
-        from .kalman_settings import KalmanSettings
-
-        # Same construction as flexlink_sim.experiment.run_closed_loop, so a lock-step run through
-        # topics reproduces the offline experiment.
-        settings = KalmanSettings.from_yaml(config_path(p["settings_file"]))
-        if p["estimator_type"] == "steady":
-            from .kalman import KalmanObserver
-            dlin = self.model.linearize(p["linearization_angle"]).discretize(p["control_period"])
-            return KalmanObserver(dlin, settings)
-        from .ekf import ExtendedKalmanFilter
-        return ExtendedKalmanFilter(self.model, p["control_period"], settings)
-
     def _on_sample(self, msg: JointState) -> None:
+        if self._fault is not None:
+            return
         sample = self._rejections.accept(validation.hub_joint_state, msg, what="joint_states")
         if sample is None:
             return                                  # rejected: counted, never fed to the observer
-        if self._last_stamp is not None and sample.stamp <= self._last_stamp:
-            if sample.stamp < self._last_stamp:
-                self._rejections.reject("joint_states", validation.MessageRejected(
-                    "out_of_order", f"stamp {sample.stamp:.6f} s is older than the previous "
-                    f"{self._last_stamp:.6f} s"))
-                return
+        order = self._gate.order(sample.stamp)
+        if order is Order.OUT_OF_ORDER:
+            self._rejections.reject("joint_states", validation.MessageRejected(
+                "out_of_order", f"stamp {sample.stamp:.6f} s is older than the previous "
+                f"{self._gate.last_stamp:.6f} s"))
+            return
+        if order is Order.DUPLICATE:
             self._duplicates += 1                   # re-delivery: answer, do not update
             for publisher, message in zip((self._state_pub, self._strain_pub),
                                           self._last_messages):
                 publisher.publish(message)
             return
-        if self._last_stamp is None and self._is_history(sample.stamp):
+        if self._gate.last_stamp is None and self._is_history(sample.stamp):
             self._skipped_at_start += 1
+            return
+        error = self._period_check.add(sample.stamp)
+        if error is not None:
+            self._fault = error
+            self.get_logger().error(f"{error}; not estimating")
+            self.exit_code = 2
+            self._diagnostics.publish_final(timeout_s=1.0)
             return
         t0 = time.perf_counter()
         self._period.tick(t0)
         if not self._use_sim_time:
             # The plant's stamp -> this callback: the first hop of the loop's latency.
             self._receive_latency.add(self.get_clock().now().nanoseconds * 1e-9 - sample.stamp)
-        if self._last_stamp is None:
+        if self._gate.last_stamp is None:
             if self._skipped_at_start:
                 self.get_logger().info(
                     f"skipped {self._skipped_at_start} sample(s) older than "
@@ -188,7 +195,7 @@ class EstimatorNode(Node):
         self._state_pub.publish(state)         # first: the controller is waiting for it
         messages = (state, Float64(data=float(self.observer.strain_estimate() - self._strain_zero)))
         self._strain_pub.publish(messages[1])
-        self._last_stamp = sample.stamp
+        self._gate.take(sample.stamp)
         self._last_messages = messages
         self._updates += 1
         self._update_time.add(time.perf_counter() - t0)
@@ -197,19 +204,23 @@ class EstimatorNode(Node):
         """True for a sample that is too old to start from (see ``START_MAX_AGE_S``)."""
         if self._use_sim_time:
             return False
-        age = self.get_clock().now().nanoseconds * 1e-9 - stamp
-        return self.START_MAX_AGE_S < age < self.SAME_CLOCK_S
+        return self._gate.age(stamp, self.get_clock().now().nanoseconds * 1e-9) is Age.OLD
 
     def _status(self):
         values = {"updates": self._updates, "duplicate_samples": self._duplicates,
                   "skipped_at_start": self._skipped_at_start,
-                  "last_stamp_s": "none" if self._last_stamp is None else f"{self._last_stamp:.6f}"}
+                  "last_stamp_s": ("none" if self._gate.last_stamp is None
+                                   else f"{self._gate.last_stamp:.6f}"),
+                  "plant_period_s": ("unknown" if self._period_check.measured is None
+                                     else f"{self._period_check.measured:.6g}")}
         values.update(self._update_time.as_key_values("update_time"))
         values.update(self._receive_latency.as_key_values("receive_latency"))
         values.update(self._period.as_key_values("period"))
         values.update(self._rejections.as_key_values())
         level, message = OK, "running"
-        if self._updates == 0:
+        if self._fault is not None:
+            level, message = ERROR, self._fault
+        elif self._updates == 0:
             level, message = WARN, "no sample yet"
         elif self._rejections.total:
             level, message = WARN, f"{self._rejections.total} sample(s) rejected"

@@ -149,6 +149,11 @@ class LQIntegral(ResyncsAppliedTorque):
         self._equilibrium_fn = equilibrium
         self.reset()
 
+    @property
+    def integral(self) -> float:
+        """The integral of the angle error w [rad s] (handed to a re-tuned controller)."""
+        return self._w
+
     def reset(self, z_prev: float | None = None, integral: float = 0.0) -> None:
         """Start a new run with the integral ``integral`` and the previous torque ``z_prev``."""
         self._w = float(integral)

@@ -10,7 +10,10 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["step_metrics", "METRIC_FIELDS"]
+__all__ = ["step_metrics", "METRIC_FIELDS", "DETECTION_BAND_VOLTS"]
+
+#: Half-width of the strain signal's detection band [V] (paper section VII: +-70 mV).
+DETECTION_BAND_VOLTS = 0.070
 
 METRIC_FIELDS = (
     "rise_time_s", "overshoot_pct", "settling_time_s", "steady_state_error_deg", "peak_torque_nm",

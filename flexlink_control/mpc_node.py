@@ -1,10 +1,10 @@
 """mpc_node: the incremental MPC (paper section IV) behind ``estimated_state`` -> ``torque_command``.
 
-Thin: builds :class:`flexlink_control.mpc.IncrementalMPC` from the parameters (``settings_file``:
-a preset of ``config/`` such as ``mpc_test1`` (default) or ``mpc_test2``, or a YAML path), as
-:func:`flexlink_sim.experiment.run_closed_loop` does, and lets :class:`ControllerNode` do the message
-handling. The output reference at a set-point is the nonlinear gravity equilibrium
-``[u_mid_e(q_ref), q_ref]``, so the hub reaches the set-point without steady-state error.
+Thin: the controller is built by :mod:`flexlink_control.construction` (as the offline
+experiment builds it) from ``settings_file`` (default preset ``mpc_test1``) and the setting
+parameters; :class:`ControllerNode` does the message handling. The output reference at a
+set-point is the nonlinear gravity equilibrium ``[u_mid_e(q_ref), q_ref]``, so the hub reaches
+the set-point without steady-state error.
 """
 from __future__ import annotations
 
@@ -16,23 +16,10 @@ __all__ = ["MPCNode", "main"]
 
 
 class MPCNode(ControllerNode):
-    """``IncrementalMPC`` as a node (parameters: see ``COMMON_PARAMETERS``)."""
-
-    DEFAULT_SETTINGS = "mpc_test1"
+    """``IncrementalMPC`` as a node (parameters: see :mod:`flexlink_control.controller_node_base`)."""
 
     def __init__(self, **node_kwargs):
-        super().__init__("mpc_node", **node_kwargs)
-
-    def build_controller(self):
-        from flexlink_sim.scenarios import config_path
-
-        from .mpc import IncrementalMPC
-        from .mpc_settings import MPCSettings
-
-        settings = MPCSettings.from_yaml(config_path(self.params["settings_file"]))
-        model = self.model
-        return IncrementalMPC(self.dlin, settings,
-                              reference=lambda q_ref: model.outputs(model.equilibrium(q_ref).x))
+        super().__init__("mpc_node", "mpc", **node_kwargs)
 
 
 def main(args=None) -> int:

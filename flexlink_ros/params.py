@@ -168,8 +168,8 @@ def check_value(spec: ParameterSpec, value: Any) -> None:
 
 
 def declare_parameters(node, specs: Iterable[ParameterSpec],
-                       on_change: Callable[[Mapping[str, Any]], None] | None = None
-                       ) -> dict[str, Any]:
+                       on_change: Callable[[Mapping[str, Any]], None] | None = None,
+                       refuse_unknown: bool = True) -> dict[str, Any]:
     """Declare ``specs`` on ``node`` and return their start-up values by name.
 
     Parameters
@@ -179,6 +179,10 @@ def declare_parameters(node, specs: Iterable[ParameterSpec],
     on_change : callable, optional
         Called with ``{name: new_value}`` after a run-time change of these parameters was
         accepted. Without it, nodes read ``node.get_parameter(name).value`` when they need it.
+    refuse_unknown : bool
+        Check the node's params-file section for undeclared names (default). A node that
+        declares its parameters in several calls passes False to all but the last, which then
+        checks against everything declared on the node.
 
     Returns
     -------
@@ -221,7 +225,9 @@ def declare_parameters(node, specs: Iterable[ParameterSpec],
                                            reason=_message(spec, p.value, problem))
         return SetParametersResult(successful=True)
 
-    _refuse_unknown_keys(node, set(by_name))
+    if refuse_unknown:
+        _refuse_unknown_keys(node, set(by_name) | {
+            name for name in getattr(node, "_parameters", {})})
     node.add_on_set_parameters_callback(_on_set)
     if on_change is not None:
         def _post_set(params):

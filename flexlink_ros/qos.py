@@ -10,8 +10,11 @@ Why these choices:
   loss. Fast DDS drops the oldest sample of a full KEEP_LAST history even if it is unacknowledged,
   so the depth is what bounds loss, not reliability alone. VOLATILE: a late joiner must not act
   on old samples.
-- ``reference`` is RELIABLE + TRANSIENT_LOCAL with depth 1, like a latched topic: a controller that
-  starts after the scenario node still gets the current set-point at once.
+- ``reference`` is subscribed RELIABLE + VOLATILE with depth 10, the ROS default, so a user's
+  default-QoS publisher reaches the controllers; our own publishers offer TRANSIENT_LOCAL (a
+  recorder gets the last set-point). ``reference_trajectory`` (the scenario player's schedule) is
+  RELIABLE + TRANSIENT_LOCAL with depth 1, like a latched topic: a controller that starts after
+  the scenario player still gets the schedule, and with it the current set-point.
 - ``estimated_state`` / ``estimated_strain`` follow the samples (reliable, same depth), since the
   controller is event-driven by the estimate and lock-step depends on every one arriving.
 - ``diagnostics`` is RELIABLE, depth 10, volatile: about 1 Hz, for people and the recorder.
@@ -28,7 +31,7 @@ import copy
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-__all__ = ["publisher_profile", "SAMPLES", "COMMAND", "COMMAND_LATEST", "REFERENCE", "ESTIMATE", "DIAGNOSTICS", "CLOCK", "SAMPLE_DEPTH"]
+__all__ = ["publisher_profile", "SAMPLES", "COMMAND", "COMMAND_LATEST", "REFERENCE", "REFERENCE_TRAJECTORY", "ESTIMATE", "DIAGNOSTICS", "CLOCK", "SAMPLE_DEPTH"]
 
 SAMPLE_DEPTH = 1000
 
@@ -51,6 +54,10 @@ COMMAND_LATEST = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 
 REFERENCE = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=10,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+REFERENCE_TRAJECTORY = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=1,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 

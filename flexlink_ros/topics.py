@@ -6,7 +6,7 @@ the rig; ``flexlink-bringup --namespace`` remaps it for lock-step runs).
 """
 
 __all__ = [
-    "JOINT_STATES", "STRAIN", "TORQUE_COMMAND", "REFERENCE", "ESTIMATED_STATE",
+    "JOINT_STATES", "STRAIN", "TORQUE_COMMAND", "REFERENCE", "REFERENCE_TRAJECTORY", "ESTIMATED_STATE",
     "ESTIMATED_STRAIN", "DIAGNOSTICS", "CLOCK", "JOINT_NAME", "RIG_TOPICS",
 ]
 
@@ -14,6 +14,7 @@ JOINT_STATES = "joint_states"        # sensor_msgs/JointState: joint 'hub' posit
 STRAIN = "strain"                    # std_msgs/Float64: measured strain at the gauge (dimensionless, bias removed)
 TORQUE_COMMAND = "torque_command"    # std_msgs/Float64: requested hub torque [N m]
 REFERENCE = "reference"              # std_msgs/Float64: hub angle set-point [rad]
+REFERENCE_TRAJECTORY = "reference_trajectory"  # trajectory_msgs/JointTrajectory: scheduled set-points of joint 'hub'
 ESTIMATED_STATE = "estimated_state"  # std_msgs/Float64MultiArray: see flexlink_ros.state_msg
 ESTIMATED_STRAIN = "estimated_strain"  # std_msgs/Float64: strain at the gauge from the estimate
 DIAGNOSTICS = "diagnostics"          # diagnostic_msgs/DiagnosticArray
@@ -27,6 +28,7 @@ RIG_TOPICS = {
     STRAIN: "std_msgs/msg/Float64",
     TORQUE_COMMAND: "std_msgs/msg/Float64",
     REFERENCE: "std_msgs/msg/Float64",
+    REFERENCE_TRAJECTORY: "trajectory_msgs/msg/JointTrajectory",
     ESTIMATED_STATE: "std_msgs/msg/Float64MultiArray",
     ESTIMATED_STRAIN: "std_msgs/msg/Float64",
     DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",

@@ -13,28 +13,23 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from flexlink_control import construction
 from flexlink_control.control_result import ControlResult
-from flexlink_control.ekf import ExtendedKalmanFilter
-from flexlink_control.kalman import KalmanObserver
 from flexlink_control.kalman_settings import KalmanSettings
-from flexlink_control.lq import LQIntegral, LQSettings
-from flexlink_control.metrics import step_metrics
-from flexlink_control.mpc import IncrementalMPC
+from flexlink_control.lq import LQSettings
+from flexlink_control.metrics import DETECTION_BAND_VOLTS, step_metrics
 from flexlink_control.mpc_settings import MPCSettings
+from flexlink_control.scenarios import Scenario
 from flexlink_model import FlexibleLinkModel, LinkParameters
 
 from .rig import RigConfig, SimulatedRig
-from .scenarios import Scenario, config_path
 
-__all__ = ["RunResult", "run_closed_loop", "run_scenario", "tune_lq_rise_time",
-           "DETECTION_BAND_VOLTS", "load_mpc_settings", "load_lq_settings"]
-
-#: Half-width of the strain signal's detection band (paper section VII: +-70 mV).
-DETECTION_BAND_VOLTS = 0.070
+__all__ = ["ClosedLoopRun", "run_closed_loop", "run_scenario", "tune_lq_rise_time",
+           "load_mpc_settings", "load_lq_settings"]
 
 
 @dataclass
-class RunResult:
+class ClosedLoopRun:
     """Recorded signals of one closed-loop run (one row per control period) and its metrics."""
 
     controller: str
@@ -53,15 +48,13 @@ class RunResult:
 
 
 def load_mpc_settings(preset: str | MPCSettings | None) -> MPCSettings:
-    if isinstance(preset, MPCSettings):
-        return preset
-    return MPCSettings.from_yaml(config_path(preset or "mpc_test1"))
+    """MPC settings from a preset name, a YAML path or an object (None: the default preset)."""
+    return construction.load_controller_settings("mpc", preset)
 
 
 def load_lq_settings(preset: str | LQSettings | None) -> LQSettings:
-    if isinstance(preset, LQSettings):
-        return preset
-    return LQSettings.from_yaml(config_path(preset or "lq"))
+    """LQ settings from a preset name, a YAML path or an object (None: the default preset)."""
+    return construction.load_controller_settings("lq", preset)
 
 
 def _progress(total: int, enabled: bool, label: str):
@@ -73,22 +66,24 @@ def _progress(total: int, enabled: bool, label: str):
 
 def run_closed_loop(scenario: Scenario, controller: str = "mpc", *, model: FlexibleLinkModel | None = None,
                     mpc_settings: str | MPCSettings | None = None, lq_settings: str | LQSettings | None = None,
-                    kalman_settings: KalmanSettings | None = None, estimator: str = "steady",
+                    kalman_settings: KalmanSettings | None = None, estimator: str = "kalman",
                     rig_config: RigConfig | None = None, linearization_angle: float = 0.0,
-                    duration_s: float | None = None, progress: bool = False) -> RunResult:
+                    duration_s: float | None = None, progress: bool = False) -> ClosedLoopRun:
     """Run ``scenario`` with one controller on the simulated rig and compute its metrics.
 
     Parameters
     ----------
     scenario : Scenario
-    controller : {"mpc", "lq"}
+    controller : str
+        A key of :data:`flexlink_control.construction.CONTROLLERS`.
     model : FlexibleLinkModel, optional
         Default: Table I parameters.
     mpc_settings, lq_settings : preset name, path or settings object, optional
         Default: the scenario's MPC preset and ``config/lq.yaml``.
     kalman_settings : KalmanSettings, optional
         Default: ``config/kalman.yaml``.
-    estimator : {"steady", "ekf"}
+    estimator : str
+        A key of :data:`flexlink_control.construction.ESTIMATORS`.
     rig_config : RigConfig, optional
     linearization_angle : float
         Angle [rad] of the equilibrium the controller's and observer's linear model is built at.
@@ -97,35 +92,19 @@ def run_closed_loop(scenario: Scenario, controller: str = "mpc", *, model: Flexi
     progress : bool
         Show a tqdm progress bar.
     """
-    if controller not in ("mpc", "lq"):
-        raise ValueError(f"controller: expected 'mpc' or 'lq', got {controller!r}")
-    if estimator not in ("steady", "ekf"):
-        raise ValueError(f"estimator: expected 'steady' or 'ekf', got {estimator!r}")
+    construction.controller_kind(controller)          # a clear error for an unknown name
+    construction.estimator_kind(estimator)
     model = model if model is not None else FlexibleLinkModel(LinkParameters())
     rig = SimulatedRig(model, rig_config if rig_config is not None else RigConfig())
     dt = rig.config.dt
     dlin = model.linearize(linearization_angle).discretize(dt)
-    if kalman_settings is None:
-        kalman_settings = KalmanSettings.from_yaml(config_path("kalman"))
-    if estimator == "steady":
-        observer = KalmanObserver(dlin, kalman_settings)
-    else:
-        observer = ExtendedKalmanFilter(model, dt, kalman_settings)
-
-    def output_reference(q_ref: float) -> np.ndarray:
-        return model.outputs(model.equilibrium(q_ref).x)
-
-    def equilibrium(q_ref: float):
-        eq = model.equilibrium(q_ref)
-        return eq.x, eq.torque
-
+    observer = construction.build_estimator(estimator, model, kalman_settings, dt, dlin=dlin)
     if controller == "mpc":
-        ctrl: Any = IncrementalMPC(dlin, load_mpc_settings(mpc_settings or scenario.mpc_preset),
-                                   reference=output_reference)
-        limit = ctrl.settings.torque_max
+        settings: Any = mpc_settings or scenario.mpc_preset
     else:
-        ctrl = LQIntegral(dlin, load_lq_settings(lq_settings), equilibrium=equilibrium)
-        limit = ctrl.settings.torque_max
+        settings = lq_settings
+    ctrl: Any = construction.build_controller(controller, model, settings, dt, dlin=dlin)
+    limit = ctrl.settings.torque_max
 
     duration = scenario.duration_s if duration_s is None else float(duration_s)
     n_steps = int(round(duration / dt))
@@ -166,7 +145,7 @@ def run_closed_loop(scenario: Scenario, controller: str = "mpc", *, model: Flexi
     wall = time.perf_counter() - wall0
     if bar is not None:
         bar.close()
-    res = RunResult(controller, rec[:, 0], rec[:, 1], rec[:, 2], rec[:, 3], rec[:, 4], rec[:, 5],
+    res = ClosedLoopRun(controller, rec[:, 0], rec[:, 1], rec[:, 2], rec[:, 3], rec[:, 4], rec[:, 5],
                     rec[:, 6], rec[:, 7], rec[:, 8], statuses, wall)
     band = DETECTION_BAND_VOLTS / model.params.strain_gauge_gain
     res.metrics = step_metrics(
@@ -177,7 +156,7 @@ def run_closed_loop(scenario: Scenario, controller: str = "mpc", *, model: Flexi
     return res
 
 
-def run_scenario(scenario: Scenario, controllers: Sequence[str] | None = None, **kwargs: Any) -> dict[str, RunResult]:
+def run_scenario(scenario: Scenario, controllers: Sequence[str] | None = None, **kwargs: Any) -> dict[str, ClosedLoopRun]:
     """Run every controller of the scenario (or ``controllers``); keyword arguments go to
     `run_closed_loop`."""
     return {c: run_closed_loop(scenario, c, **kwargs) for c in (controllers or scenario.controllers)}

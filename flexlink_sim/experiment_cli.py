@@ -15,13 +15,16 @@ from pathlib import Path
 
 import numpy as np
 
-from .experiment import DETECTION_BAND_VOLTS, RunResult, load_lq_settings, run_closed_loop, tune_lq_rise_time
-from .scenarios import PRESETS, get_scenario
+from flexlink_control.construction import CONTROLLERS, ESTIMATORS
+from flexlink_control.metrics import DETECTION_BAND_VOLTS
+from flexlink_control.scenarios import PRESETS, get_scenario
+
+from .experiment import ClosedLoopRun, load_lq_settings, run_closed_loop, tune_lq_rise_time
 
 __all__ = ["main", "plot_runs"]
 
 
-def plot_runs(runs: dict[str, RunResult], path: str | Path, title: str, gauge_gain: float) -> None:
+def plot_runs(runs: dict[str, ClosedLoopRun], path: str | Path, title: str, gauge_gain: float) -> None:
     """Hub angle, strain (measured and estimated) and torque, one colour per controller."""
     import matplotlib
     matplotlib.use("Agg")
@@ -67,9 +70,10 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"preset ({', '.join(sorted(PRESETS))}) or a .yaml/.json steps file")
     parser.add_argument("--json", dest="json_path", help="write the metrics JSON here")
     parser.add_argument("--plot", help="write the PNG plot here")
-    parser.add_argument("--controllers", nargs="+", choices=["mpc", "lq"],
+    parser.add_argument("--controllers", nargs="+", choices=sorted(CONTROLLERS),
                         help="override the scenario's controllers")
-    parser.add_argument("--estimator", choices=["steady", "ekf"], default="steady")
+    parser.add_argument("--estimator", choices=sorted(ESTIMATORS), default="kalman",
+                        help="; ".join(f"{k}: {v.description}" for k, v in ESTIMATORS.items()))
     parser.add_argument("--mpc-settings", help="MPC preset name in config/ or YAML path")
     parser.add_argument("--lq-settings", help="LQ preset name in config/ or YAML path")
     parser.add_argument("--duration", type=float, help="override the scenario duration [s]")
@@ -83,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.duration is not None and not (math.isfinite(args.duration) and args.duration > scenario.steps[-1][0]):
             raise ValueError(f"--duration must be > the last step time {scenario.steps[-1][0]} s")
         common = dict(estimator=args.estimator, duration_s=args.duration, progress=not args.no_progress)
-        runs: dict[str, RunResult] = {}
+        runs: dict[str, ClosedLoopRun] = {}
         if "mpc" in controllers:
             runs["mpc"] = run_closed_loop(scenario, "mpc", mpc_settings=args.mpc_settings, **common)
         if "lq" in controllers:

@@ -80,7 +80,7 @@ def lockstep_run(tmp_path_factory):
 def offline_run(lockstep_run):
     """The offline experiment, with the set-point change at the sample where the MPC node used it."""
     from flexlink_sim.experiment import run_closed_loop
-    from flexlink_sim.scenarios import Scenario, load_scenario
+    from flexlink_control.scenarios import Scenario, load_scenario
 
     changes = parse_reference_changes(lockstep_run["mpc_diag"].get("reference_changes", ""))
     assert len(changes) == 2, f"expected the start set-point and one change, got {changes}"

@@ -6,7 +6,7 @@ import pytest
 
 from flexlink_sim.experiment import run_closed_loop
 from flexlink_sim.experiment_cli import main
-from flexlink_sim.scenarios import PRESETS, load_scenario
+from flexlink_control.scenarios import PRESETS, load_scenario
 
 TWO_COUNTS_DEG = 2 * 360.0 / 16000  # 0.045 deg
 

@@ -29,7 +29,7 @@ CASES = {
     "estimator_node": ("""\
         estimator_type: 7            # wrong type: a string is required
         control_period: -1.0
-        """, ["'estimator_type'", "wrong type", "'steady'", "'ekf'"]),
+        """, ["'estimator_type'", "wrong type", "'kalman'", "'ekf'"]),
     "mpc_node": ("""\
         control_period: 1            # an integer where a double is required
         linearization_angle: 10.0

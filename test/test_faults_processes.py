@@ -128,7 +128,8 @@ def _rate_steps(efforts: _Efforts, index: int, period_s: float = 1e-3):
 def test_killed_controller_or_estimator_zero_the_torque(victim):
     from std_msgs.msg import Float64
 
-    from flexlink_ros import qos, topics
+    from flexlink_ros import qos, reference_msg, topics
+    from trajectory_msgs.msg import JointTrajectory
 
     sim = NodeProcess(["sim_node", "--ros-args", "-p", f"watchdog_timeout:={WATCHDOG_S}"])
     nodes = {"estimator_node": NodeProcess(["estimator_node"]),
@@ -137,8 +138,9 @@ def test_killed_controller_or_estimator_zero_the_torque(victim):
     try:
         with RosProbe("fault_probe") as probe:
             efforts = _Efforts(probe)
-            reference = probe.node.create_publisher(Float64, topics.REFERENCE, qos.REFERENCE)
-            reference.publish(Float64(data=Q_REF))       # transient-local: late joiners get it
+            reference = probe.node.create_publisher(JointTrajectory, topics.REFERENCE_TRAJECTORY,
+                                                     qos.REFERENCE_TRAJECTORY)
+            reference.publish(reference_msg.constant_message(Q_REF))       # transient-local: late joiners get it
             assert probe.spin_until(lambda: _commanded_for(efforts, 1.0), START_TIMEOUT_S), \
                 nodes["mpc_node"].output[-2000:]
             # SIGKILL: no on_shutdown, no last message. The plant must cut the torque by itself.
@@ -164,7 +166,8 @@ def test_killed_controller_or_estimator_zero_the_torque(victim):
 def test_restarted_controller_resumes_without_a_torque_jump():
     from std_msgs.msg import Float64
 
-    from flexlink_ros import qos, topics
+    from flexlink_ros import qos, reference_msg, topics
+    from trajectory_msgs.msg import JointTrajectory
 
     # The plant's own rate limit set to the MPC's bound (0.5 N m per 1 ms sample): in real time
     # two commands can land in one period, so only the plant can promise a per-period bound; the
@@ -176,8 +179,9 @@ def test_restarted_controller_resumes_without_a_torque_jump():
     try:
         with RosProbe("restart_probe") as probe:
             efforts = _Efforts(probe)
-            reference = probe.node.create_publisher(Float64, topics.REFERENCE, qos.REFERENCE)
-            reference.publish(Float64(data=Q_REF))
+            reference = probe.node.create_publisher(JointTrajectory, topics.REFERENCE_TRAJECTORY,
+                                                     qos.REFERENCE_TRAJECTORY)
+            reference.publish(reference_msg.constant_message(Q_REF))
             assert probe.spin_until(_throttled(lambda: _commanded_for(efforts, 1.0)),
                                     START_TIMEOUT_S), controller.output[-2000:]
             controller.proc.send_signal(signal.SIGKILL)
@@ -272,7 +276,8 @@ PERIOD_S = 2e-3
 def test_restarted_estimator_resynchronises_and_the_controller_resumes_smoothly():
     from std_msgs.msg import Float64
 
-    from flexlink_ros import qos, topics
+    from flexlink_ros import qos, reference_msg, topics
+    from trajectory_msgs.msg import JointTrajectory
 
     period = ["-p", f"control_period:={PERIOD_S}"]
     sim = NodeProcess(["sim_node", "--ros-args", *period, "-p", f"watchdog_timeout:={WATCHDOG_S}",
@@ -285,8 +290,9 @@ def test_restarted_estimator_resynchronises_and_the_controller_resumes_smoothly(
         with RosProbe("estimator_restart_probe") as probe:
             efforts = _Efforts(probe, positions=True)
             seen = _Estimates(probe)
-            reference = probe.node.create_publisher(Float64, topics.REFERENCE, qos.REFERENCE)
-            reference.publish(Float64(data=Q_REF))
+            reference = probe.node.create_publisher(JointTrajectory, topics.REFERENCE_TRAJECTORY,
+                                                     qos.REFERENCE_TRAJECTORY)
+            reference.publish(reference_msg.constant_message(Q_REF))
             assert probe.spin_until(_throttled(lambda: _commanded_for(efforts, 1.0)),
                                     START_TIMEOUT_S), controller.output[-2000:]
             procs[1].proc.send_signal(signal.SIGKILL)
@@ -672,7 +678,8 @@ def test_stalled_controller_zeroes_the_torque_and_resumes_without_answering_its_
     from diagnostic_msgs.msg import DiagnosticArray
     from std_msgs.msg import Float64
 
-    from flexlink_ros import qos, topics
+    from flexlink_ros import qos, reference_msg, topics
+    from trajectory_msgs.msg import JointTrajectory
 
     sim = NodeProcess(["sim_node", "--ros-args", "-p", f"watchdog_timeout:={WATCHDOG_S}",
                        "-p", f"torque_rate_limit:={RATE_LIMIT_NM / 1e-3}"])
@@ -690,8 +697,9 @@ def test_stalled_controller_zeroes_the_torque_and_resumes_without_answering_its_
                                      if kv.key == "stale_estimates")
             probe.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag,
                                            qos.DIAGNOSTICS)
-            reference = probe.node.create_publisher(Float64, topics.REFERENCE, qos.REFERENCE)
-            reference.publish(Float64(data=Q_REF))
+            reference = probe.node.create_publisher(JointTrajectory, topics.REFERENCE_TRAJECTORY,
+                                                     qos.REFERENCE_TRAJECTORY)
+            reference.publish(reference_msg.constant_message(Q_REF))
             assert probe.spin_until(lambda: _commanded_for(efforts, 1.0), START_TIMEOUT_S), \
                 controller.output[-2000:]
             stall_time = time.time()

@@ -162,7 +162,7 @@ def _check_plumbing_and_safety(hw_run: dict) -> None:
 def test_metrics_close_to_the_offline_run(hw_runs):
     from flexlink_sim import RigConfig
     from flexlink_sim.experiment import run_closed_loop
-    from flexlink_sim.scenarios import load_scenario
+    from flexlink_control.scenarios import load_scenario
 
     hw_run = hw_runs[-1]
     if hw_run["rc"] != 0 or hw_run["report"] is None:

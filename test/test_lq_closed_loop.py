@@ -39,7 +39,7 @@ Q0_DEG, Q1_DEG = math.degrees(Q0_RAD), -10.0
 @pytest.fixture(scope="module")
 def lq_runs(tmp_path_factory):
     from flexlink_sim.experiment import run_closed_loop
-    from flexlink_sim.scenarios import Scenario, load_scenario
+    from flexlink_control.scenarios import Scenario, load_scenario
 
     scenario_file = tmp_path_factory.mktemp("lq_closed_loop") / "short_test1.yaml"
     scenario_file.write_text(textwrap.dedent(f"""\

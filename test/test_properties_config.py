@@ -22,7 +22,7 @@ from flexlink_control.kalman_settings import KalmanSettings
 from flexlink_control.lq import LQSettings
 from flexlink_control.mpc_settings import MPCSettings
 from flexlink_model import LinkParameters, ParameterError, load_parameters
-from flexlink_sim.scenarios import HUB_RANGE_DEG, Scenario, load_scenario
+from flexlink_control.scenarios import HUB_RANGE_DEG, Scenario, load_scenario
 
 PROPERTY = settings(max_examples=120, deadline=None,
                     suppress_health_check=[HealthCheck.function_scoped_fixture])

@@ -20,11 +20,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import yaml
 
-__all__ = ["Scenario", "PRESETS", "HUB_RANGE_DEG", "load_scenario", "get_scenario", "config_path",
-           "CONTROLLERS"]
+from .construction import CONTROLLERS
+
+__all__ = ["Scenario", "PRESETS", "HUB_RANGE_DEG", "load_scenario", "get_scenario"]
 
 #: Smallest spacing of two set-point times [s] (1 us: far above the 1 ns look-up tolerance,
 #: far below any control period).
@@ -32,7 +32,6 @@ MIN_STEP_SPACING_S = 1e-6
 
 #: Mechanical range of the rig around the vertical (paper section III).
 HUB_RANGE_DEG = 25.0
-CONTROLLERS = ("mpc", "lq")
 _STEP_KEYS = {"t", "q_ref_deg"}
 _FILE_KEYS = {"steps", "duration_s", "controllers", "mpc_preset"}
 
@@ -49,7 +48,7 @@ class Scenario:
     duration_s : float
         Length of the run [s], after the last step.
     controllers : tuple of str
-        Controllers to run, from ``CONTROLLERS``.
+        Controllers to run: keys of :data:`flexlink_control.construction.CONTROLLERS`.
     mpc_preset : str
         MPC settings preset: a file name in ``config/`` (without ``.yaml``) or a path.
     """
@@ -86,7 +85,7 @@ class Scenario:
         bad = [c for c in self.controllers if c not in CONTROLLERS]
         if not self.controllers or bad:
             raise ValueError(f"scenario {self.name!r}: controllers: expected a non-empty list from "
-                             f"{list(CONTROLLERS)}, got {list(self.controllers)}")
+                             f"{sorted(CONTROLLERS)}, got {list(self.controllers)}")
 
     @property
     def initial_angle(self) -> float:
@@ -102,13 +101,6 @@ class Scenario:
             else:
                 break
         return q
-
-    def reference_array(self, t: np.ndarray) -> np.ndarray:
-        """Set-points at the times ``t`` (vectorised `reference`)."""
-        times = np.array([s[0] for s in self.steps])
-        values = np.array([s[1] for s in self.steps])
-        idx = np.searchsorted(times, np.asarray(t) + 1e-9, side="right") - 1
-        return values[np.clip(idx, 0, None)]
 
 
 def _deg_steps(pairs) -> tuple[tuple[float, float], ...]:
@@ -171,7 +163,7 @@ def load_scenario(path: str | Path) -> Scenario:
     if isinstance(controllers, str):
         controllers = [controllers]
     if not isinstance(controllers, list):
-        raise ValueError(f"{path}: controllers: expected a list from {list(CONTROLLERS)}")
+        raise ValueError(f"{path}: controllers: expected a list from {sorted(CONTROLLERS)}")
     preset = data.get("mpc_preset", "mpc_test1")
     if not isinstance(preset, str):
         raise ValueError(f"{path}: mpc_preset: expected a preset name or path, got {preset!r}")
@@ -192,22 +184,3 @@ def get_scenario(name_or_path: str) -> Scenario:
         return load_scenario(path)
     raise ValueError(f"unknown scenario {name_or_path!r}: use one of {sorted(PRESETS)} or a "
                      f".yaml/.json file")
-
-
-def config_path(name: str) -> Path:
-    """Path of a preset file: ``name`` itself if it is a file, else ``config/<name>.yaml`` of the
-    source tree, else of the installed package's share directory."""
-    direct = Path(name)
-    if direct.suffix in (".yaml", ".yml") and direct.is_file():
-        return direct
-    file_name = name if name.endswith((".yaml", ".yml")) else f"{name}.yaml"
-    candidates = [Path(__file__).resolve().parent.parent / "config" / file_name]
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        candidates.append(Path(get_package_share_directory("flexlink")) / "config" / file_name)
-    except Exception:  # the ament index is optional for offline use
-        pass
-    for candidate in candidates:
-        if candidate.is_file():
-            return candidate
-    raise ValueError(f"preset {name!r} not found (looked in {[str(c) for c in candidates]})")

@@ -1,0 +1,75 @@
+"""The set-point in force at a sample's stamp (ROS-free).
+
+Two sources, the newest one given wins:
+
+- a constant set-point (``reference``, std_msgs/Float64): in force from the next sample on;
+- a schedule (``reference_trajectory``, trajectory_msgs/JointTrajectory): piecewise-constant
+  set-points, each in force from ``start + time_from_start`` on, looked up by the sample's
+  stamp. The scenario player publishes its scenario this way, so in lock-step a set-point
+  change takes effect at the same sample in every run, whatever order the messages arrive in.
+"""
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+__all__ = ["ReferenceSchedule", "LOOKUP_TOLERANCE_S"]
+
+#: A step at time ts is in force for a stamp t when t + tolerance >= ts (float round-off of
+#: sample times; the scenario player and the offline experiment use the same 1 ns).
+LOOKUP_TOLERANCE_S = 1e-9
+
+
+class ReferenceSchedule:
+    """The latest set-point or schedule given."""
+
+    def __init__(self):
+        self._constant: float | None = None
+        self._times: list[float] = []
+        self._values: list[float] = []
+
+    @property
+    def empty(self) -> bool:
+        return self._constant is None and not self._times
+
+    def set_constant(self, value: float) -> None:
+        """A set-point [rad] in force from now on (replaces any schedule)."""
+        if not math.isfinite(value):
+            raise ValueError(f"set-point must be finite, got {value!r}")
+        self._constant = float(value)
+        self._times, self._values = [], []
+
+    def set_schedule(self, start: float, offsets: Sequence[float], values: Sequence[float]) -> None:
+        """Set-points ``values`` [rad] from ``start + offsets`` [s] on (replaces what was given).
+
+        Raises
+        ------
+        ValueError
+            If the lengths differ, the list is empty, a value is not finite, or the offsets do
+            not increase.
+        """
+        if len(offsets) != len(values) or not offsets:
+            raise ValueError(f"schedule: need as many times as values, at least one; got "
+                             f"{len(offsets)} times and {len(values)} values")
+        if not all(math.isfinite(v) for v in (*offsets, *values, start)):
+            raise ValueError("schedule: times and values must be finite")
+        if any(b <= a for a, b in zip(offsets, offsets[1:])):
+            raise ValueError(f"schedule: times must increase, got {list(offsets)}")
+        self._constant = None
+        self._times = [float(start) + float(o) for o in offsets]
+        self._values = [float(v) for v in values]
+
+    def at(self, stamp: float) -> float | None:
+        """The set-point in force at ``stamp`` [s], or None if none was given. Before a
+        schedule's first time its first value holds (it is the start set-point)."""
+        if self._constant is not None:
+            return self._constant
+        if not self._times:
+            return None
+        value = self._values[0]
+        for t, v in zip(self._times, self._values):
+            if stamp + LOOKUP_TOLERANCE_S >= t:
+                value = v
+            else:
+                break
+        return value
