@@ -229,9 +229,9 @@ EMULATOR_READY_TEXT = "udp_emulator listening on"
 
 #: Topics published by the nodes that start before the plant; the recorder must have matched
 #: their publishers before the plant starts. Fast DDS sometimes discovers a participant only
-#: after > 1 s, and the scenario's `reference` keeps only its latest set-point, so without this
-#: wait a bag could miss the first set-point (seen once in the demo).
-UPSTREAM_TOPICS = ("reference", "estimated_state", "estimated_strain", "torque_command")
+#: after > 1 s, and the scenario player's schedule is published once, so without this wait a
+#: bag could miss the set-points.
+UPSTREAM_TOPICS = ("reference_trajectory", "estimated_state", "estimated_strain", "torque_command")
 
 
 def _recorder_matched(args, recording: bool) -> tuple:

@@ -272,7 +272,7 @@ def test_short_lockstep_run_records_a_consistent_bag_and_report(tmp_path):
     assert counts["/estimated_state"] == counts["/estimated_strain"]
     assert n - 1 <= counts["/torque_command"] <= n, (counts, len(stamps) - n)
     assert counts["/torque_command"] <= counts["/estimated_state"] <= len(stamps)
-    assert counts["/reference"] == 2 and counts["/clock"] >= n
+    assert counts["/reference_trajectory"] == 1 and counts["/clock"] >= n
     report = os.path.join(os.path.dirname(bag), "report")
     metrics = json.loads(open(os.path.join(report, "metrics.json")).read())
     assert set(METRIC_FIELDS) <= set(metrics)
