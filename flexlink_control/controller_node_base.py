@@ -341,15 +341,9 @@ class ControllerNode(Node):
     def _on_estimate(self, msg: Float64MultiArray) -> None:
         if self._fault is not None:
             return
-        estimate = self._rejections.accept(self._decode, msg, what="estimated_state")
+        estimate, order = self._gate.admit(self._rejections, self._decode, msg, "estimated_state")
         if estimate is None:
             return                                    # rejected: counted, never acted on
-        order = self._gate.order(estimate.stamp)
-        if order is Order.OUT_OF_ORDER:
-            self._rejections.reject("estimated_state", validation.MessageRejected(
-                "out_of_order", f"stamp {estimate.stamp:.6f} s is older than the last "
-                f"answered {self._gate.last_stamp:.6f} s"))
-            return
         if order is Order.DUPLICATE:
             self._duplicates += 1
             if not self._last_delivered and self._last_torque is not None:

@@ -67,6 +67,23 @@ class EstimateGate:
             return Order.NEW
         return Order.DUPLICATE if stamp == self.last_stamp else Order.OUT_OF_ORDER
 
+    def admit(self, rejections, check, msg, what: str):
+        """Decode ``msg`` with ``check`` and order it: ``(decoded, Order.NEW or
+        Order.DUPLICATE)``, or ``(None, None)`` when it was rejected (malformed, or out of
+        order), counted by ``rejections`` (a :class:`flexlink_ros.validation.RejectionCounter`).
+        ``decoded`` must have a ``stamp`` [s]."""
+        from flexlink_ros.validation import MessageRejected
+        decoded = rejections.accept(check, msg, what=what)
+        if decoded is None:
+            return None, None
+        order = self.order(decoded.stamp)
+        if order is Order.OUT_OF_ORDER:
+            rejections.reject(what, MessageRejected(
+                "out_of_order", f"stamp {decoded.stamp:.6f} s is older than the last one "
+                f"taken, {self.last_stamp:.6f} s"))
+            return None, None
+        return decoded, order
+
     def age(self, stamp: float, now: float) -> Age:
         """Judge the age ``now - stamp`` [s] (both on the node's clock)."""
         age = now - stamp

@@ -144,15 +144,10 @@ class EstimatorNode(Node):
     def _on_sample(self, msg: JointState) -> None:
         if self._fault is not None:
             return
-        sample = self._rejections.accept(validation.hub_joint_state, msg, what="joint_states")
+        sample, order = self._gate.admit(self._rejections, validation.hub_joint_state, msg,
+                                         "joint_states")
         if sample is None:
             return                                  # rejected: counted, never fed to the observer
-        order = self._gate.order(sample.stamp)
-        if order is Order.OUT_OF_ORDER:
-            self._rejections.reject("joint_states", validation.MessageRejected(
-                "out_of_order", f"stamp {sample.stamp:.6f} s is older than the previous "
-                f"{self._gate.last_stamp:.6f} s"))
-            return
         if order is Order.DUPLICATE:
             self._duplicates += 1                   # re-delivery: answer, do not update
             for publisher, message in zip((self._state_pub, self._strain_pub),

@@ -140,3 +140,23 @@ def test_newest_source_wins():
 def test_bad_schedules_are_refused(offsets, values, match):
     with pytest.raises(ValueError, match=match):
         ReferenceSchedule().set_schedule(0.0, offsets, values)
+
+
+def test_gate_admit_counts_malformed_and_out_of_order_messages():
+    from types import SimpleNamespace
+
+    from flexlink_ros.validation import MessageRejected, RejectionCounter
+
+    def check(msg):
+        if msg is None:
+            raise MessageRejected("malformed", "no message")
+        return SimpleNamespace(stamp=msg)
+
+    gate, counter = EstimateGate(3 * T), RejectionCounter()
+    assert gate.admit(counter, check, 1.0, "x")[1] is Order.NEW
+    gate.take(1.0)
+    assert gate.admit(counter, check, 1.0, "x")[1] is Order.DUPLICATE
+    assert gate.admit(counter, check, 0.5, "x") == (None, None)
+    assert gate.admit(counter, check, None, "x") == (None, None)
+    assert counter.total == 2
+    assert set(counter.as_key_values()) >= {"rejected.out_of_order", "rejected.malformed"}
