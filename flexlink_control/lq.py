@@ -41,7 +41,9 @@ class LQSettings:
     Parameters
     ----------
     q_weights : tuple of 2 float
-        Q_y on y = [u_mid, q] (eq. 29), >= 0.
+        Q_y on y = [u_mid, q] (eq. 29), >= 0 [1/rad^2]. The default weights the elastic
+        displacement ten times the angle (the MPC's Test 1 ratio), tuned to the MPC's rise time
+        (``config/lq.yaml``); ``config/lq_angle_only.yaml`` is the variant with u_mid weight 0.
     integral_weight : float
         Q_w on the integral of the angle error [1/(rad s)^2], > 0.
     r_weight : float
@@ -54,8 +56,8 @@ class LQSettings:
         Add the equilibrium torque at the set-point (gravity compensation).
     """
 
-    q_weights: tuple[float, float] = (0.0, 1365.6)
-    integral_weight: float = 4552.0
+    q_weights: tuple[float, float] = (16946.0, 1694.6)
+    integral_weight: float = 5648.7
     r_weight: float = 1.0
     torque_min: float = -10.0
     torque_max: float = 10.0

@@ -2,6 +2,19 @@
 
 A pure function of arrays, shared by the offline experiment (`flexlink_sim.experiment`) and the
 report of recorded bags, so both give the same numbers for the same signals.
+
+What is measured, and against what (docs/fidelity.md):
+
+- The angle metrics use ``q``, the angle the rig reports (the encoder), as the paper's figures
+  do. In simulation the true angle ``q_true`` can be passed too: its steady-state error is
+  reported beside the measured one. A 4000 cpr encoder with x4 decoding cannot resolve less than
+  one count (0.0225 deg); half a count, `ENCODER_HALF_COUNT_DEG`, is the floor under which a
+  measured steady-state error says nothing about the controller.
+- The vibration metric uses ``strain``, the measured strain (noise and all), because the paper
+  reads its +-70 mV band on the measured signal; ``strain_true`` (simulation only) gives the
+  same metric on the noise-free strain beside it.
+- Every set-point step of a multi-step run is reported in ``steps``; the top-level step fields
+  are those of the last step (as the report of a single-step run expects).
 """
 from __future__ import annotations
 
@@ -10,22 +23,40 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["step_metrics", "METRIC_FIELDS"]
+__all__ = ["step_metrics", "METRIC_FIELDS", "STEP_FIELDS", "ENCODER_HALF_COUNT_DEG",
+           "HUB_RANGE_DEG"]
+
+#: Half a count of a 4000 cpr encoder with x4 decoding [deg]: 360 / 16000 / 2.
+ENCODER_HALF_COUNT_DEG = 360.0 / 16000.0 / 2.0
+#: Default mechanical range of the hub around the vertical [deg] (paper section III: about +-25).
+HUB_RANGE_DEG = 25.0
+
+#: Fields of one set-point step (an entry of ``steps``, and the top level for the last step).
+STEP_FIELDS = (
+    "step_time_s", "step_from_deg", "step_to_deg", "rise_time_s", "overshoot_pct",
+    "settling_time_s", "steady_state_error_deg", "peak_torque_nm", "vibration_settling_time_s",
+    "strain_rms",
+)
 
 METRIC_FIELDS = (
     "rise_time_s", "overshoot_pct", "settling_time_s", "steady_state_error_deg", "peak_torque_nm",
     "torque_limit_exceeded", "vibration_settling_time_s", "strain_rms", "estimation_error_rms",
-    "solve_time_us_median", "solve_time_us_p99", "qp_failures",
+    "solve_time_us_median", "solve_time_us_p99", "qp_failures", "steps", "range_exceeded",
+    "max_abs_angle_deg", "encoder_resolution_floor_deg",
 )
 
 
 def _vector(name: str, value: Any, n: int | None) -> np.ndarray:
-    arr = np.asarray(value, dtype=float).reshape(-1) if value is not None else None
-    if arr is None:
+    if value is None:
         raise ValueError(f"{name}: required")
+    arr = np.asarray(value, dtype=float).reshape(-1)
     if n is not None and arr.shape != (n,):
         raise ValueError(f"{name}: expected shape ({n},) like t, got {arr.shape}")
     return arr
+
+
+def _optional_vector(name: str, value: Any, n: int) -> np.ndarray | None:
+    return None if value is None else _vector(name, value, n)
 
 
 def _first_time_inside_for_good(t: np.ndarray, inside: np.ndarray) -> float | None:
@@ -42,73 +73,24 @@ def _clean(value: float | None) -> float | None:
     return float(value)
 
 
-def step_metrics(t: Any, q: Any, q_ref: Any, torque: Any, strain: Any = None, *,
-                 strain_estimate: Any = None, solve_times_s: Any = None, qp_failures: int = 0,
-                 torque_limit: float = math.inf, strain_band: float = 1.4e-5,
-                 settle_band: float = 0.02, steady_window_s: float = 0.5) -> dict[str, Any]:
-    """Metrics of the *last* set-point step of a run.
+def _vibration(ta: np.ndarray, strain: np.ndarray, window: np.ndarray, band: float):
+    """(settling time into the +-band around the final mean, RMS about that mean)."""
+    centre = float(np.mean(strain[window]))
+    dev = strain - centre
+    settle = _clean(_first_time_inside_for_good(ta, np.abs(dev) <= band))
+    return settle, float(np.sqrt(np.mean(dev ** 2))), dev
 
-    Parameters
-    ----------
-    t : array_like, shape (N,)
-        Sample times [s], increasing.
-    q, q_ref : array_like, shape (N,)
-        Hub angle and its set-point [rad].
-    torque : array_like, shape (N,)
-        Applied torque [N m].
-    strain : array_like, shape (N,), optional
-        Strain at the gauge (true or measured) [-].
-    strain_estimate : array_like, shape (N,), optional
-        The observer's strain estimate, compared with ``strain`` after the step.
-    solve_times_s : array_like, optional
-        Controller step times [s].
-    qp_failures : int
-        Number of steps where the failure policy was used.
-    torque_limit : float
-        Actuator limit [N m]; ``torque_limit_exceeded`` when ``|torque|`` goes above it (+1e-9).
-    strain_band : float
-        Half-width of the vibration detection band [-] (paper: +-70 mV, i.e. 0.07 V divided by
-        the gauge gain in V per unit strain). The band is centred on the mean strain over the last
-        ``steady_window_s`` (the static gravity bending at the new angle).
-    settle_band : float
-        Settling band as a fraction of the step size (0.02: the 2 % band).
-    steady_window_s : float
-        Length of the final window that gives the steady-state values.
 
-    Returns
-    -------
-    dict
-        ``rise_time_s`` (10-90 %), ``overshoot_pct`` (of the step size), ``settling_time_s``
-        (2 % band), ``steady_state_error_deg`` (mean |error| over the final window),
-        ``peak_torque_nm``, ``torque_limit_exceeded``, ``vibration_settling_time_s``,
-        ``strain_rms`` (about the final value, after the step), ``estimation_error_rms``
-        (RMS of estimate - true over RMS of true strain deviation, after the step),
-        ``solve_time_us_median``, ``solve_time_us_p99``, ``qp_failures``, plus ``step_time_s``,
-        ``step_from_deg`` and ``step_to_deg``. Times are measured from the step; a value is None
-        when the response never got there.
-    """
-    t = _vector("t", t, None)
-    n = t.size
-    if n < 2 or not np.all(np.diff(t) > 0):
-        raise ValueError("t: expected at least 2 strictly increasing sample times")
-    q = _vector("q", q, n)
-    q_ref = _vector("q_ref", q_ref, n)
-    torque = _vector("torque", torque, n)
-    if not 0 < settle_band < 1:
-        raise ValueError(f"settle_band: must be in (0, 1), got {settle_band}")
-    if not strain_band > 0:
-        raise ValueError(f"strain_band: must be > 0, got {strain_band}")
-
-    changes = np.flatnonzero(np.diff(q_ref) != 0)
-    k0 = int(changes[-1] + 1) if changes.size else 0
+def _one_step(t, q, q_ref, torque, k0, k1, r_from, *, q_true, strain, strain_true,
+              strain_band, settle_band, steady_window_s) -> dict[str, Any]:
+    """Metrics of the step at sample k0, over the samples [k0, k1) until the next step."""
+    seg = slice(k0, k1)
     t_step = float(t[k0])
-    r_from = float(q_ref[k0 - 1]) if k0 > 0 else float(q[0])
-    r_to = float(q_ref[-1])
-    after = slice(k0, n)
-    ta, qa = t[after] - t_step, q[after]
+    ta, qa = t[seg] - t_step, q[seg]
+    r_to = float(q_ref[k0])
     step = r_to - r_from
-    window = t >= t[-1] - steady_window_s
-
+    # The steady state is the last steady_window_s of this step (all of it if it is shorter).
+    window = ta >= ta[-1] - steady_window_s
     out: dict[str, Any] = {"step_time_s": t_step, "step_from_deg": math.degrees(r_from),
                            "step_to_deg": math.degrees(r_to)}
     if step != 0:
@@ -123,26 +105,129 @@ def step_metrics(t: Any, q: Any, q_ref: Any, torque: Any, strain: Any = None, *,
         out["rise_time_s"] = None
         out["overshoot_pct"] = 0.0
         out["settling_time_s"] = 0.0
-    out["steady_state_error_deg"] = float(np.degrees(np.mean(np.abs(q[window] - q_ref[window]))))
+    out["steady_state_error_deg"] = float(np.degrees(np.mean(np.abs(qa[window] - r_to))))
+    if q_true is not None:
+        out["steady_state_error_true_deg"] = float(
+            np.degrees(np.mean(np.abs(q_true[seg][window] - r_to))))
+    out["peak_torque_nm"] = float(np.max(np.abs(torque[seg])))
+    if strain is not None:
+        settle, rms, _ = _vibration(ta, strain[seg], window, strain_band)
+        out["vibration_settling_time_s"], out["strain_rms"] = settle, rms
+    else:
+        out["vibration_settling_time_s"] = out["strain_rms"] = None
+    if strain_true is not None:
+        settle, rms, _ = _vibration(ta, strain_true[seg], window, strain_band)
+        out["vibration_settling_time_true_s"], out["strain_rms_true"] = settle, rms
+    return out
+
+
+def step_metrics(t: Any, q: Any, q_ref: Any, torque: Any, strain: Any = None, *,
+                 strain_estimate: Any = None, solve_times_s: Any = None, qp_failures: int = 0,
+                 torque_limit: float = math.inf, strain_band: float = 1.4e-5,
+                 settle_band: float = 0.02, steady_window_s: float = 0.5,
+                 q_true: Any = None, strain_true: Any = None,
+                 hub_range_deg: float = HUB_RANGE_DEG) -> dict[str, Any]:
+    """Metrics of every set-point step of a run; the top level holds the last step's.
+
+    Parameters
+    ----------
+    t : array_like, shape (N,)
+        Sample times [s], increasing.
+    q : array_like, shape (N,)
+        Hub angle as measured (encoder) [rad]: all angle metrics use it.
+    q_ref : array_like, shape (N,)
+        Set-point [rad]; each change starts a step.
+    torque : array_like, shape (N,)
+        Applied torque [N m].
+    strain : array_like, shape (N,), optional
+        Measured strain at the gauge (bias removed) [-]: ``vibration_settling_time_s``.
+    strain_estimate : array_like, shape (N,), optional
+        The observer's strain estimate, compared with ``strain_true`` if given, else ``strain``,
+        after the last step.
+    solve_times_s : array_like, optional
+        Controller step times [s].
+    qp_failures : int
+        Number of steps where the failure policy was used.
+    torque_limit : float
+        Actuator limit [N m]; ``torque_limit_exceeded`` when ``|torque|`` goes above it (+1e-9).
+    strain_band : float
+        Half-width of the vibration detection band [-] (paper: +-70 mV, i.e. 0.07 V divided by
+        the gauge gain in V per unit strain). The band is centred on the mean strain over the last
+        ``steady_window_s`` of the step (the static gravity bending at the new angle).
+    settle_band : float
+        Settling band as a fraction of the step size (0.02: the 2 % band).
+    steady_window_s : float
+        Length of the final window of each step that gives its steady-state values.
+    q_true : array_like, shape (N,), optional
+        True hub angle (simulation) [rad]: adds ``steady_state_error_true_deg``.
+    strain_true : array_like, shape (N,), optional
+        Noise-free strain (simulation) [-]: adds ``vibration_settling_time_true_s`` and
+        ``strain_rms_true``.
+    hub_range_deg : float
+        Mechanical range [deg]: ``range_exceeded`` when ``|q|`` (and ``|q_true|``) left it.
+
+    Returns
+    -------
+    dict
+        Per step (``STEP_FIELDS``, in the list ``steps`` and, for the last step, at the top level):
+        ``rise_time_s`` (10-90 %), ``overshoot_pct`` (of the step size), ``settling_time_s``
+        (2 % band), ``steady_state_error_deg`` (mean |error| of ``q`` over the final window;
+        ``steady_state_error_true_deg`` of ``q_true``), ``peak_torque_nm`` (over the step),
+        ``vibration_settling_time_s`` (last exit of the measured strain from the band),
+        ``strain_rms`` (about the final value). Over the run: ``peak_torque_nm``,
+        ``torque_limit_exceeded``, ``range_exceeded``, ``max_abs_angle_deg``,
+        ``encoder_resolution_floor_deg`` (half a count), ``estimation_error_rms`` (RMS of
+        estimate - true over RMS of the true strain deviation, after the last step),
+        ``solve_time_us_median``, ``solve_time_us_p99``, ``qp_failures``. Times are measured
+        from the step; a value is None when the response never got there.
+    """
+    t = _vector("t", t, None)
+    n = t.size
+    if n < 2 or not np.all(np.diff(t) > 0):
+        raise ValueError("t: expected at least 2 strictly increasing sample times")
+    q = _vector("q", q, n)
+    q_ref = _vector("q_ref", q_ref, n)
+    torque = _vector("torque", torque, n)
+    q_true = _optional_vector("q_true", q_true, n)
+    strain = _optional_vector("strain", strain, n)
+    strain_true = _optional_vector("strain_true", strain_true, n)
+    if not 0 < settle_band < 1:
+        raise ValueError(f"settle_band: must be in (0, 1), got {settle_band}")
+    if not strain_band > 0:
+        raise ValueError(f"strain_band: must be > 0, got {strain_band}")
+    if not (steady_window_s > 0 and math.isfinite(steady_window_s)):
+        raise ValueError(f"steady_window_s: must be a finite number > 0, got {steady_window_s}")
+    if not hub_range_deg > 0:
+        raise ValueError(f"hub_range_deg: must be > 0, got {hub_range_deg}")
+
+    changes = np.flatnonzero(np.diff(q_ref) != 0) + 1
+    starts = [int(k) for k in changes] if changes.size else [0]
+    ends = starts[1:] + [n]
+    steps = []
+    for k0, k1 in zip(starts, ends):
+        r_from = float(q_ref[k0 - 1]) if k0 > 0 else float(q[0])
+        steps.append(_one_step(t, q, q_ref, torque, k0, k1, r_from, q_true=q_true, strain=strain,
+                               strain_true=strain_true, strain_band=strain_band,
+                               settle_band=settle_band, steady_window_s=steady_window_s))
+
+    out: dict[str, Any] = dict(steps[-1])
     out["peak_torque_nm"] = float(np.max(np.abs(torque)))
     out["torque_limit_exceeded"] = bool(np.max(np.abs(torque)) > torque_limit + 1e-9)
+    angles = np.abs(q) if q_true is None else np.maximum(np.abs(q), np.abs(q_true))
+    out["max_abs_angle_deg"] = float(np.degrees(angles.max()))
+    out["range_exceeded"] = bool(out["max_abs_angle_deg"] > hub_range_deg)
+    out["encoder_resolution_floor_deg"] = ENCODER_HALF_COUNT_DEG
 
-    if strain is not None:
-        strain = _vector("strain", strain, n)
-        centre = float(np.mean(strain[window]))
-        dev = strain[after] - centre
-        out["vibration_settling_time_s"] = _clean(_first_time_inside_for_good(ta, np.abs(dev) <= strain_band))
-        out["strain_rms"] = float(np.sqrt(np.mean(dev ** 2)))
-        if strain_estimate is not None:
-            est = _vector("strain_estimate", strain_estimate, n)
-            err = est[after] - strain[after]
-            ref = float(np.sqrt(np.mean(dev ** 2)))
-            out["estimation_error_rms"] = float(np.sqrt(np.mean(err ** 2)) / ref) if ref > 0 else None
-        else:
-            out["estimation_error_rms"] = None
+    reference = strain_true if strain_true is not None else strain
+    if strain_estimate is not None and reference is not None:
+        est = _vector("strain_estimate", strain_estimate, n)
+        after = slice(starts[-1], n)
+        window = t[after] >= t[-1] - steady_window_s
+        dev = reference[after] - float(np.mean(reference[after][window]))
+        err = est[after] - reference[after]
+        ref = float(np.sqrt(np.mean(dev ** 2)))
+        out["estimation_error_rms"] = float(np.sqrt(np.mean(err ** 2)) / ref) if ref > 0 else None
     else:
-        out["vibration_settling_time_s"] = None
-        out["strain_rms"] = None
         out["estimation_error_rms"] = None
 
     if solve_times_s is not None and np.asarray(solve_times_s).size:
@@ -153,4 +238,5 @@ def step_metrics(t: Any, q: Any, q_ref: Any, torque: Any, strain: Any = None, *,
         out["solve_time_us_median"] = None
         out["solve_time_us_p99"] = None
     out["qp_failures"] = int(qp_failures)
+    out["steps"] = steps
     return out

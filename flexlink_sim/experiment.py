@@ -24,7 +24,7 @@ from flexlink_control.mpc_settings import MPCSettings
 from flexlink_model import FlexibleLinkModel, LinkParameters
 
 from .rig import RigConfig, SimulatedRig
-from .scenarios import Scenario, config_path
+from .scenarios import HUB_RANGE_DEG, Scenario, config_path
 
 __all__ = ["RunResult", "run_closed_loop", "run_scenario", "tune_lq_rise_time",
            "DETECTION_BAND_VOLTS", "load_mpc_settings", "load_lq_settings"]
@@ -74,6 +74,7 @@ def _progress(total: int, enabled: bool, label: str):
 def run_closed_loop(scenario: Scenario, controller: str = "mpc", *, model: FlexibleLinkModel | None = None,
                     mpc_settings: str | MPCSettings | None = None, lq_settings: str | LQSettings | None = None,
                     kalman_settings: KalmanSettings | None = None, estimator: str = "steady",
+                    controller_model: FlexibleLinkModel | None = None,
                     rig_config: RigConfig | None = None, linearization_angle: float = 0.0,
                     duration_s: float | None = None, progress: bool = False) -> RunResult:
     """Run ``scenario`` with one controller on the simulated rig and compute its metrics.
@@ -83,12 +84,15 @@ def run_closed_loop(scenario: Scenario, controller: str = "mpc", *, model: Flexi
     scenario : Scenario
     controller : {"mpc", "lq"}
     model : FlexibleLinkModel, optional
-        Default: Table I parameters.
+        The plant (the simulated rig). Default: Table I parameters.
     mpc_settings, lq_settings : preset name, path or settings object, optional
         Default: the scenario's MPC preset and ``config/lq.yaml``.
     kalman_settings : KalmanSettings, optional
         Default: ``config/kalman.yaml``.
     estimator : {"steady", "ekf"}
+    controller_model : FlexibleLinkModel, optional
+        The model the observer and controller are built on. Default: ``model`` (no mismatch);
+        a different one simulates model error (e.g. a wrong hub inertia or stiffness).
     rig_config : RigConfig, optional
     linearization_angle : float
         Angle [rad] of the equilibrium the controller's and observer's linear model is built at.
@@ -104,6 +108,8 @@ def run_closed_loop(scenario: Scenario, controller: str = "mpc", *, model: Flexi
     model = model if model is not None else FlexibleLinkModel(LinkParameters())
     rig = SimulatedRig(model, rig_config if rig_config is not None else RigConfig())
     dt = rig.config.dt
+    plant_model = model
+    model = controller_model if controller_model is not None else plant_model
     dlin = model.linearize(linearization_angle).discretize(dt)
     if kalman_settings is None:
         kalman_settings = KalmanSettings.from_yaml(config_path("kalman"))
@@ -143,7 +149,7 @@ def run_closed_loop(scenario: Scenario, controller: str = "mpc", *, model: Flexi
 
     rec = np.empty((n_steps, 9))
     statuses: list[str] = []
-    q_index = model.q_index
+    q_index = plant_model.q_index
     bar = _progress(n_steps, progress, f"{scenario.name}/{controller}")
     wall0 = time.perf_counter()
     times = [s[0] for s in scenario.steps]
@@ -168,11 +174,14 @@ def run_closed_loop(scenario: Scenario, controller: str = "mpc", *, model: Flexi
         bar.close()
     res = RunResult(controller, rec[:, 0], rec[:, 1], rec[:, 2], rec[:, 3], rec[:, 4], rec[:, 5],
                     rec[:, 6], rec[:, 7], rec[:, 8], statuses, wall)
-    band = DETECTION_BAND_VOLTS / model.params.strain_gauge_gain
+    band = DETECTION_BAND_VOLTS / plant_model.params.strain_gauge_gain
+    # Measured angle and strain, as the paper's figures show them; the truth beside them.
     res.metrics = step_metrics(
-        res.t, res.q, res.q_ref, res.torque, res.strain_true, strain_estimate=res.strain_estimate,
+        res.t, res.position, res.q_ref, res.torque, res.strain_measured,
+        strain_estimate=res.strain_estimate, q_true=res.q, strain_true=res.strain_true,
         solve_times_s=res.solve_time_s, qp_failures=sum(s != "solved" for s in statuses),
-        torque_limit=min(limit, model.params.torque_limit), strain_band=band)
+        torque_limit=min(limit, plant_model.params.torque_limit), strain_band=band,
+        hub_range_deg=HUB_RANGE_DEG)
     res.metrics["wall_time_s"] = wall
     return res
 
@@ -186,10 +195,14 @@ def run_scenario(scenario: Scenario, controllers: Sequence[str] | None = None, *
 def tune_lq_rise_time(target_rise_s: float, scenario: Scenario, base: LQSettings | None = None, *,
                       model: FlexibleLinkModel | None = None, iterations: int = 10,
                       **kwargs: Any) -> tuple[LQSettings, float]:
-    """Scale the LQ angle and integral weights so the rise time matches ``target_rise_s``.
+    """Scale the LQ weights so the rise time matches ``target_rise_s``.
 
-    Bisection on log(scale) with both weights multiplied by the scale (a higher weight on the
-    angle error gives a faster rise). Each trial is a full closed-loop run on the rig.
+    What is tuned: one common factor on Q_y = diag(q_weights) and Q_w, with R fixed. The ratios
+    u_mid : q : integral of ``base`` stay as they are, so the paper's variant (a weight on the
+    elastic displacement, ``config/lq.yaml``) and the angle-only one (u_mid weight 0,
+    ``config/lq_angle_only.yaml``) are each tuned within their own family; a zero stays zero.
+    Bisection on log(scale), a higher weight giving a faster rise. Each trial is a full
+    closed-loop run on the rig (keyword arguments go to `run_closed_loop`).
 
     Returns
     -------

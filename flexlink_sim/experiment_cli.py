@@ -4,6 +4,7 @@ Example::
 
     flexlink-experiment --scenario test1 --json out/test1.json --plot out/test1.png
     flexlink-experiment --scenario lq-vs-mpc --json out/cmp.json --plot out/cmp.png --tune-lq
+    flexlink-experiment --scenario test1 --params my_link.yaml --model-params nominal.yaml
 """
 from __future__ import annotations
 
@@ -16,6 +17,9 @@ from pathlib import Path
 import numpy as np
 
 from .experiment import DETECTION_BAND_VOLTS, RunResult, load_lq_settings, run_closed_loop, tune_lq_rise_time
+from flexlink_model import FlexibleLinkModel
+from flexlink_model.parameters import link_parameters
+
 from .scenarios import PRESETS, get_scenario
 
 __all__ = ["main", "plot_runs"]
@@ -56,6 +60,11 @@ def plot_runs(runs: dict[str, RunResult], path: str | Path, title: str, gauge_ga
 
 
 def _jsonable(value):
+    """``value`` with non-finite floats as None, through the lists and dicts of ``steps``."""
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
@@ -73,8 +82,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--mpc-settings", help="MPC preset name in config/ or YAML path")
     parser.add_argument("--lq-settings", help="LQ preset name in config/ or YAML path")
     parser.add_argument("--duration", type=float, help="override the scenario duration [s]")
+    parser.add_argument("--params", help="link parameter YAML of the plant, and (unless "
+                        "--model-params is given) of the observer's and controllers' model "
+                        "(default: Table I, config/link_table1.yaml)")
+    parser.add_argument("--model-params", help="link parameter YAML of the observer's and "
+                        "controllers' model only, when it differs from the plant (model mismatch)")
     parser.add_argument("--tune-lq", action="store_true",
-                        help="search the LQ weights for the MPC's rise time (lq-vs-mpc)")
+                        help="scale the LQ's weights Q_y and Q_w by one common factor (R and the "
+                        "ratios between them fixed: a zero weight stays zero) until its rise "
+                        "time equals the MPC's")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     try:
@@ -82,7 +98,12 @@ def main(argv: list[str] | None = None) -> int:
         controllers = args.controllers or list(scenario.controllers)
         if args.duration is not None and not (math.isfinite(args.duration) and args.duration > scenario.steps[-1][0]):
             raise ValueError(f"--duration must be > the last step time {scenario.steps[-1][0]} s")
-        common = dict(estimator=args.estimator, duration_s=args.duration, progress=not args.no_progress)
+        plant_params = link_parameters(args.params)
+        plant = FlexibleLinkModel(plant_params)
+        controller_model = (FlexibleLinkModel(link_parameters(args.model_params))
+                            if args.model_params else None)
+        common = dict(estimator=args.estimator, duration_s=args.duration, progress=not args.no_progress,
+                      model=plant, controller_model=controller_model)
         runs: dict[str, RunResult] = {}
         if "mpc" in controllers:
             runs["mpc"] = run_closed_loop(scenario, "mpc", mpc_settings=args.mpc_settings, **common)
@@ -90,13 +111,14 @@ def main(argv: list[str] | None = None) -> int:
             lq = load_lq_settings(args.lq_settings)
             if args.tune_lq and "mpc" in runs and runs["mpc"].metrics["rise_time_s"]:
                 lq, rise = tune_lq_rise_time(runs["mpc"].metrics["rise_time_s"], scenario, lq,
-                                             estimator=args.estimator, duration_s=args.duration)
+                                             estimator=args.estimator, duration_s=args.duration,
+                                             model=plant, controller_model=controller_model)
                 print(f"LQ tuned to rise time {rise:.3f} s: {lq.to_dict()}", file=sys.stderr)
             runs["lq"] = run_closed_loop(scenario, "lq", lq_settings=lq, **common)
-    except ValueError as exc:
+    except (ValueError, OSError) as exc:
         print(f"flexlink-experiment: error: {exc}", file=sys.stderr)
         return 2
-    metrics = {name: {k: _jsonable(v) for k, v in r.metrics.items()} for name, r in runs.items()}
+    metrics = {name: _jsonable(r.metrics) for name, r in runs.items()}
     text = json.dumps(metrics, indent=2)
     if args.json_path:
         Path(args.json_path).parent.mkdir(parents=True, exist_ok=True)
@@ -104,13 +126,17 @@ def main(argv: list[str] | None = None) -> int:
     else:
         print(text)
     if args.plot:
-        from flexlink_model import LinkParameters
-        plot_runs(runs, args.plot, f"scenario {scenario.name}", LinkParameters().strain_gauge_gain)
+        plot_runs(runs, args.plot, f"scenario {scenario.name}", plant_params.strain_gauge_gain)
     for name, r in runs.items():
         m = r.metrics
         print(f"{name}: rise {m['rise_time_s']} s, overshoot {m['overshoot_pct']:.2f} %, settling "
-              f"{m['settling_time_s']} s, sse {m['steady_state_error_deg']:.4f} deg, vibration settled "
-              f"{m['vibration_settling_time_s']} s, wall {r.wall_time_s:.2f} s", file=sys.stderr)
+              f"{m['settling_time_s']} s, sse {m['steady_state_error_deg']:.4f} deg measured / "
+              f"{m['steady_state_error_true_deg']:.4f} deg true (encoder floor "
+              f"{m['encoder_resolution_floor_deg']:.5f} deg), vibration settled "
+              f"{m['vibration_settling_time_s']} s measured / {m['vibration_settling_time_true_s']} s "
+              f"noise-free, {len(m['steps'])} step(s)"
+              f"{', LEFT THE HUB RANGE' if m['range_exceeded'] else ''}, wall {r.wall_time_s:.2f} s",
+              file=sys.stderr)
     return 0
 
 

@@ -2,8 +2,11 @@
 import json
 import math
 
+import numpy as np
 import pytest
 
+from flexlink_model import FlexibleLinkModel, LinkParameters
+from flexlink_model.parameters import save_parameters
 from flexlink_sim.experiment import run_closed_loop
 from flexlink_sim.experiment_cli import main
 from flexlink_sim.scenarios import PRESETS, load_scenario
@@ -13,14 +16,20 @@ TWO_COUNTS_DEG = 2 * 360.0 / 16000  # 0.045 deg
 
 @pytest.fixture(scope="module")
 def lq_vs_mpc():
+    """The MPC and both LQ variants (eq. 29 with the elastic weight, and angle-only), each
+    preset tuned to the MPC's rise time with --tune-lq."""
     sc = PRESETS["lq-vs-mpc"]
-    return {c: run_closed_loop(sc, c).metrics for c in ("mpc", "lq")}
+    out = {c: run_closed_loop(sc, c).metrics for c in ("mpc", "lq")}
+    out["lq_angle_only"] = run_closed_loop(sc, "lq", lq_settings="lq_angle_only").metrics
+    return out
 
 
 @pytest.mark.parametrize("name", ["test1", "test2"])
 def test_table_ii_tests_meet_the_paper_claims(name):
     m = run_closed_loop(PRESETS[name], "mpc", duration_s=5.0).metrics
-    assert m["steady_state_error_deg"] < TWO_COUNTS_DEG
+    assert len(m["steps"]) == 1 and m["range_exceeded"] is False
+    assert m["steady_state_error_deg"] < TWO_COUNTS_DEG          # measured (encoder)
+    assert m["steady_state_error_true_deg"] < TWO_COUNTS_DEG
     assert m["overshoot_pct"] < 10.0        # "very small overshoot": we see ~2-5 %
     assert m["torque_limit_exceeded"] is False
     assert m["vibration_settling_time_s"] is not None and m["vibration_settling_time_s"] < 3.0
@@ -28,13 +37,43 @@ def test_table_ii_tests_meet_the_paper_claims(name):
     assert m["qp_failures"] <= 5
 
 
-def test_mpc_beats_lq_at_equal_rise_time(lq_vs_mpc):
-    mpc, lq = lq_vs_mpc["mpc"], lq_vs_mpc["lq"]
-    # config/lq.yaml was tuned to the MPC's rise time; 20 % covers later retuning drift.
+@pytest.mark.parametrize("variant", ["lq", "lq_angle_only"])
+def test_mpc_beats_lq_on_overshoot_and_settling_at_equal_rise_time(lq_vs_mpc, variant):
+    mpc, lq = lq_vs_mpc["mpc"], lq_vs_mpc[variant]
+    # Both LQ presets were tuned to the MPC's rise time; 20 % covers later retuning drift.
     assert lq["rise_time_s"] == pytest.approx(mpc["rise_time_s"], rel=0.2)
     assert mpc["overshoot_pct"] < lq["overshoot_pct"]
     assert mpc["settling_time_s"] < lq["settling_time_s"]
-    assert mpc["vibration_settling_time_s"] < lq["vibration_settling_time_s"]
+
+
+def test_the_elastic_weight_is_what_damps_the_lq_vibration(lq_vs_mpc):
+    """Eq. 29's weight on u_mid is what damps the link: at the same rise time the paper's LQ
+    settles its noise-free strain faster than the angle-only one, and faster than the MPC, so
+    the paper's "MPC damps vibration faster" does not reproduce on the noise-free strain
+    (docs/fidelity.md); on the measured strain the noise floor brings the times together."""
+    mpc, lq, angle = lq_vs_mpc["mpc"], lq_vs_mpc["lq"], lq_vs_mpc["lq_angle_only"]
+    assert lq["vibration_settling_time_true_s"] < angle["vibration_settling_time_true_s"]
+    assert lq["vibration_settling_time_true_s"] < mpc["vibration_settling_time_true_s"]
+    for m in (mpc, lq, angle):
+        assert m["vibration_settling_time_s"] is not None
+
+
+def test_a_multi_step_run_reports_every_step_and_a_hub_that_left_the_range(tmp_path):
+    """0 -> +20 -> -22 -> +3 deg: three steps reported; the LQ overshoots the -22 deg step by
+    ~18 % of its 42 deg, past the rig's -25 deg stop, and the flag says so (checked against the
+    recorded true angle)."""
+    steps = tmp_path / "multi.yaml"
+    steps.write_text("duration_s: 6.0\ncontrollers: [lq]\nsteps:\n  - {t: 0.0, q_ref_deg: 0.0}\n"
+                     "  - {t: 0.5, q_ref_deg: 20.0}\n  - {t: 2.5, q_ref_deg: -22.0}\n"
+                     "  - {t: 4.5, q_ref_deg: 3.0}\n")
+    res = run_closed_loop(load_scenario(steps), "lq")
+    m = res.metrics
+    assert [round(s["step_to_deg"], 6) for s in m["steps"]] == [20.0, -22.0, 3.0]
+    assert [round(s["step_from_deg"], 6) for s in m["steps"]] == [0.0, 20.0, -22.0]
+    assert m["steps"][-1]["rise_time_s"] == m["rise_time_s"]
+    true_max = float(np.degrees(np.abs(res.q)).max())
+    assert true_max > 25.0 and m["range_exceeded"] is True
+    assert m["max_abs_angle_deg"] >= true_max
 
 
 def test_cli_writes_json_and_plot(tmp_path):
@@ -45,7 +84,28 @@ def test_cli_writes_json_and_plot(tmp_path):
     assert main(["--scenario", str(steps), "--json", str(out), "--plot", str(png), "--no-progress"]) == 0
     data = json.loads(out.read_text())
     assert set(data) == {"mpc", "lq"} and "rise_time_s" in data["mpc"]
+    assert len(data["mpc"]["steps"]) == 1 and data["mpc"]["range_exceeded"] is False
     assert png.stat().st_size > 10_000
+
+
+def test_cli_params_and_model_params_run_another_link_and_a_mismatched_model(tmp_path):
+    """--params sets the plant and the controllers' model; --model-params only the model. A
+    heavier hub in the plant than in the controller's model must change the response."""
+    steps = tmp_path / "steps.yaml"
+    steps.write_text("duration_s: 1.5\nsteps:\n  - {t: 0.0, q_ref_deg: 0.0}\n"
+                     "  - {t: 0.2, q_ref_deg: 3.0}\n")
+    nominal, heavy = tmp_path / "nominal.yaml", tmp_path / "heavy.yaml"
+    save_parameters(LinkParameters(), nominal)
+    save_parameters(LinkParameters(hub_inertia=0.05), heavy)
+    results = {}
+    for name, args in {"nominal": ["--params", nominal],
+                       "mismatch": ["--params", heavy, "--model-params", nominal]}.items():
+        out = tmp_path / f"{name}.json"
+        assert main(["--scenario", str(steps), "--json", str(out), "--no-progress", *map(str, args)]) == 0
+        results[name] = json.loads(out.read_text())["mpc"]
+    # The same controller on a hub ten times heavier than it thinks: a different response.
+    assert results["mismatch"]["rise_time_s"] != results["nominal"]["rise_time_s"]
+    assert main(["--scenario", str(steps), "--no-progress", "--params", str(tmp_path / "no.yaml")]) == 2
 
 
 @pytest.mark.parametrize("text, match", [

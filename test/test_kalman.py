@@ -3,6 +3,7 @@ import math
 
 import numpy as np
 import pytest
+import scipy.linalg
 
 from flexlink_control.ekf import ExtendedKalmanFilter
 from flexlink_control.kalman import KalmanObserver
@@ -91,3 +92,50 @@ def test_ekf_estimated_strain_follows_true_strain(model):
     true, est = _run_open_loop(model, ekf, seconds=1.5)
     rel = np.sqrt(np.mean((est - true) ** 2)) / np.sqrt(np.mean((true - true.mean()) ** 2))
     assert rel < 0.2, rel  # same bound as the steady-state observer
+
+
+def _observer_problem(dlin, s):
+    """The observer's noise model built here from the model's fields (module docstring of
+    flexlink_control.kalman): plant, then a random-walk torque offset entering like the torque."""
+    A = np.asarray(dlin.A, dtype=float)
+    B = np.asarray(dlin.B, dtype=float).reshape(-1)
+    n = A.shape[0]
+    F = np.block([[A, B[:, None]], [np.zeros((1, n)), np.ones((1, 1))]])
+    H = np.concatenate([np.asarray(dlin.C, dtype=float)[1], [0.0]])[None, :]
+    W = scipy.linalg.block_diag(s.torque_noise_std ** 2 * np.outer(B, B)
+                                + s.state_noise_std ** 2 * np.eye(n),
+                                [[s.disturbance_noise_std ** 2]])
+    V = np.array([[s.position_noise_std ** 2]])
+    return F, H, W, V
+
+
+def test_gain_is_the_optimal_kalman_gain_of_an_independently_built_model(model):
+    """python-control's dlqe gives the predictor gain L_p = F P H' (H P H' + V)^-1 of the same
+    noise model; the observer's corrector gain L = P H' (H P H' + V)^-1 must satisfy
+    L_p = F L. Optimality without a Riccati solver: for any predictor gain G the stationary
+    a-priori covariance solves P = (F - G H) P (F - G H)' + W + G V G' (a Lyapunov equation),
+    and no nearby G gives a smaller one."""
+    import control
+    dlin = model.linearize(0.0).discretize(1e-3)
+    s = KalmanSettings()
+    obs = KalmanObserver(dlin, s)
+    F, H, W, V = _observer_problem(dlin, s)
+    L_p, P_ref, _ = control.dlqe(F, np.eye(F.shape[0]), H, W, V)
+    # Same Riccati equation solved by two libraries; 1e-6 relative covers their rounding.
+    np.testing.assert_allclose(F @ obs.gain, L_p[:, 0], rtol=1e-6, atol=1e-9 * np.abs(L_p).max())
+    np.testing.assert_allclose(obs.covariance, P_ref, rtol=1e-6, atol=1e-9 * np.abs(P_ref).max())
+
+    def stationary_covariance(G):
+        Fc = F - G @ H
+        assert np.abs(np.linalg.eigvals(Fc)).max() < 1.0
+        return scipy.linalg.solve_discrete_lyapunov(Fc, W + G @ V @ G.T)
+
+    G0 = (F @ obs.gain)[:, None]
+    P0 = stationary_covariance(G0)
+    rng = np.random.default_rng(5)
+    for _ in range(4):
+        G = G0 * (1.0 + 0.05 * rng.standard_normal(G0.shape))
+        diff = stationary_covariance(G) - P0
+        # Positive semi-definite up to the Lyapunov solver's rounding (1e-9 of |P|).
+        assert np.trace(diff) > 0
+        assert np.linalg.eigvalsh(0.5 * (diff + diff.T)).min() > -1e-9 * np.abs(P0).max()

@@ -31,10 +31,13 @@ def test_modes_json_lists_flexible_modes_ascending():
     clamped, free = data["hub_clamped_hz"], data["hub_free_hz"]
     assert clamped == sorted(clamped) and free == sorted(free)
     # Flexible modes only: the rigid-body mode (0 Hz) is left out; 4 elements give 8 bending
-    # modes; the first ones are the values docs/model.md reports (3.88 / 16.55 Hz).
+    # modes. Each family beside its analytic column: clamped-free, and the beam on a hub of the
+    # link's inertia (test_model_modes solves that one independently); 4 cubic elements are
+    # within 0.1 % on mode 1 (measured 0.0 % and 0.05 %).
     assert len(clamped) == len(free) == 8 and min(free) > 1.0
-    assert math.isclose(clamped[0], 3.879, rel_tol=1e-3)
-    assert math.isclose(free[0], 16.55, rel_tol=1e-3)
+    assert math.isclose(clamped[0], data["analytic_clamped_free_hz"][0], rel_tol=1e-3)
+    assert math.isclose(free[0], data["analytic_hub_inertia_hz"][0], rel_tol=1e-3)
+    assert data["paper_hz"] == [23.0, 63.0, 124.0, 206.0]     # Table I: the paper's rod
 
 
 def test_modes_elements_option_and_table():
@@ -43,6 +46,26 @@ def test_modes_elements_option_and_table():
     table = run("flexlink-modes")
     assert table.returncode == 0
     assert "clamped [Hz]" in table.stdout and "23.00" in table.stdout   # the paper column
+
+
+def test_modes_of_another_link_have_no_paper_column_and_their_own_analytic_values(tmp_path):
+    """A link that is not Table I's rod gets no paper column; with no hub inertia its free-hub
+    analytic column is the pinned-free beam, f = (beta L)^2 / (2 pi L^2) sqrt(EJ / m)."""
+    from flexlink_model.analytic import PINNED_FREE_BETA_L
+    from flexlink_model.parameters import save_parameters
+    other = LinkParameters(length=1.2, hub_inertia=0.0)
+    path = tmp_path / "short.yaml"
+    save_parameters(other, path)
+    table = run("flexlink-modes", "--params", path)
+    assert table.returncode == 0, table.stderr
+    assert "paper" not in table.stdout.splitlines()[1] and "23.00" not in table.stdout
+    assert "not the paper's Table I rod" in table.stdout
+    data = json.loads(run("flexlink-modes", "--json", "--params", path).stdout)
+    assert data["paper_hz"] is None
+    expected = [b**2 / (2 * math.pi * 1.2**2) * math.sqrt(other.flexural_stiffness
+                                                         / other.mass_per_length)
+                for b in PINNED_FREE_BETA_L]
+    assert data["analytic_hub_inertia_hz"][:3] == pytest.approx(expected, rel=1e-6)
 
 
 @pytest.mark.parametrize("args, message", [

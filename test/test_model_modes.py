@@ -11,9 +11,11 @@ the pinned-free modes 1-2 within 0.6 % (0.06 %, 0.53 %) and mode 3 within 2 % (1
 import numpy as np
 import pytest
 import scipy.linalg
+import scipy.optimize
 
 from flexlink_model import FlexibleLinkModel, LinkParameters
-from flexlink_model.analytic import CLAMPED_FREE_BETA_L, PINNED_FREE_BETA_L, beam_frequencies_hz
+from flexlink_model.analytic import (CLAMPED_FREE_BETA_L, PINNED_FREE_BETA_L, beam_frequencies_hz,
+                                     pinned_hub_inertia_beta_l)
 from flexlink_model.modes import hub_clamped_modes, hub_free_modes
 
 BASE = LinkParameters(gravity=0.0)
@@ -87,7 +89,56 @@ def test_hub_inertia_moves_free_modes_from_pinned_free_to_clamped():
     # The default 0.005 kg m^2 (0.56 % of the link inertia) already lowers mode 3 by 22 %:
     # the free modes are very sensitive to the unknown rotor inertia (docs/model.md).
     default = free[inertias.index(5e-3)]
-    assert np.allclose(default[:3], [16.55, 49.59, 91.09], rtol=1e-3)
+    assert default[2] < 0.8 * free[0][2], default
+
+
+def _hub_inertia_roots(hub_inertia, count):
+    """beta_n L of the Euler-Bernoulli beam on a free hub of inertia J_h, written here from the
+    four boundary conditions on w = a cos + b sin + c cosh + d sinh (beta x):
+    w(0) = 0, EJ w''(0) + J_h omega^2 w'(0) = 0 (with omega^2 = EJ beta^4 / m), w''(L) = 0,
+    w'''(L) = 0. Roots of the 4 x 4 determinant (the tip rows scaled by e^-bL so they stay
+    O(1)), bracketed on a 0.005 grid and refined with brentq."""
+    m, L = BASE.mass_per_length, BASE.length
+
+    def det(bl):
+        g = hub_inertia * bl**3 / (m * L**3)      # J_h omega^2 / (EJ beta), beta in units of 1/L
+        c, s, ch, sh = np.cos(bl), np.sin(bl), np.cosh(bl), np.sinh(bl)
+        e = np.exp(-bl)
+        rows = np.array([
+            [1.0, 0.0, 1.0, 0.0],                          # w(0)
+            [-1.0, g, 1.0, g],                             # w''(0) + g w'(0), over beta^2
+            [-c * e, -s * e, ch * e, sh * e],              # w''(L)
+            [s * e, -c * e, sh * e, ch * e],               # w'''(L)
+        ])
+        return np.linalg.det(rows)
+
+    grid = np.arange(0.5, 20.0, 0.005)
+    vals = np.array([det(b) for b in grid])
+    idx = np.flatnonzero(np.sign(vals[:-1]) * np.sign(vals[1:]) < 0)
+    return np.array([scipy.optimize.brentq(det, grid[i], grid[i + 1], xtol=1e-14)
+                     for i in idx[:count]])
+
+
+def test_free_hub_modes_converge_to_the_analytic_beam_with_hub_inertia():
+    """The hub-free FE frequencies with the default hub inertia (0.005 kg m^2) against the
+    Euler-Bernoulli beam on that hub (solved above). Sixteen elements: the first three modes
+    within 0.015 % (cubic elements, error ~ N^-4: 4 elements gave up to 1 %, 16 elements
+    1/256 of that). Four elements over-estimate (Rayleigh-Ritz), within 1 % for modes 1-3.
+    The zero- and infinite-inertia limits of the same equation are the pinned-free and
+    clamped-free roots, a check of the equation itself."""
+    exact = beam_frequencies_hz(_hub_inertia_roots(BASE.hub_inertia, 3), BASE.length,
+                                BASE.flexural_stiffness, BASE.mass_per_length)
+    np.testing.assert_allclose(_hub_inertia_roots(0.0, 3), PINNED_FREE_BETA_L, rtol=1e-8)
+    np.testing.assert_allclose(_hub_inertia_roots(1e9, 3), CLAMPED_FREE_BETA_L[:3], rtol=1e-6)
+    fine = hub_free_modes(model(n_elements=16)).bending_hz[:3]
+    assert np.all(np.abs(fine - exact) / exact < 1.5e-4), (fine, exact)
+    coarse = hub_free_modes(model()).bending_hz[:3]
+    err = (coarse - exact) / exact
+    assert np.all(err > -1e-9) and np.all(err < 0.01), err
+    # The CLI's analytic column (flexlink_model.analytic) solves the same problem its own way.
+    np.testing.assert_allclose(pinned_hub_inertia_beta_l(BASE.hub_inertia, BASE.length,
+                                                         BASE.mass_per_length, 3),
+                               _hub_inertia_roots(BASE.hub_inertia, 3), rtol=1e-9)
 
 
 def test_axial_modes_are_separated():
