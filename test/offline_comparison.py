@@ -56,10 +56,15 @@ def assert_signals_equal_offline(sig: dict, offline, t_step: float, q0_deg: floa
 
 
 def assert_metrics_equal(online_m: dict, offline_m: dict) -> None:
-    """Metrics of the same signals: the same keys, floats to 1e-9 (the time base), others exact."""
+    """Metrics of the same signals: the same keys, floats to 1e-9 (the time base), others exact;
+    the per-step dicts of ``steps`` alike."""
     assert online_m.keys() == offline_m.keys()
     for key, value in online_m.items():
-        if isinstance(value, float):
+        if key == "steps":
+            assert len(value) == len(offline_m[key]), key
+            for online_step, offline_step in zip(value, offline_m[key]):
+                assert_metrics_equal(online_step, offline_step)
+        elif isinstance(value, float):
             assert value == pytest.approx(offline_m[key], rel=1e-9, abs=1e-9), key
         else:
             assert value == offline_m[key], key

@@ -65,12 +65,18 @@ def test_metrics_equal_step_metrics_of_the_recorded_signals(tmp_path, storage):
     p = LinkParameters()
     expected = step_metrics(t, q, q_ref, torque, strain, torque_limit=p.torque_limit,
                             strain_band=0.070 / p.strain_gauge_gain)
-    for key, value in expected.items():
-        if value is None:
-            assert metrics[key] is None, key
-        else:
-            # the bag stores float64 and ns stamps: times come back to 1 ns, values exactly
-            assert metrics[key] == pytest.approx(value, rel=1e-9, abs=1e-9), key
+    # Every step's fields too (one step here); the bag stores float64 and ns stamps: times
+    # come back to 1 ns, values exactly.
+    assert len(metrics["steps"]) == len(expected["steps"]) == 1
+    pairs = [(metrics, expected)] + list(zip(metrics["steps"], expected["steps"]))
+    for got, want in pairs:
+        for key, value in want.items():
+            if key == "steps":
+                continue
+            if value is None:
+                assert got[key] is None, key
+            else:
+                assert got[key] == pytest.approx(value, rel=1e-9, abs=1e-9), key
     assert metrics["overshoot_pct"] > 0 and metrics["rise_time_s"] > 0   # a real step was seen
     assert metrics["bag"]["namespace"] == "/rig2" and metrics["bag"]["samples"] == N
 
