@@ -13,7 +13,8 @@ moves about three times faster. This script runs Test 1 with one assumption chan
 plus the combinations that come closest, and writes a JSON of the metrics and paper-style
 figures (hub angle, strain gauge signal, torque, as the paper's Fig. 9-11).
 
-    .venv/bin/python tools/test1_sensitivity.py --out docs/figures --json docs/notes/test1_sensitivity.json
+    .venv/bin/python tools/test1_sensitivity.py --out docs/figures \
+        --json docs/notes/2026-12-16-test1-sensitivity.json
 
 Each case is a full offline closed-loop run (`flexlink_sim.experiment.run_closed_loop`: the
 nonlinear plant with encoder and noisy strain gauge, the Kalman observer, the MPC).
@@ -61,7 +62,7 @@ def cases() -> list[Case]:
     base = dict(group="baseline")
     out = [Case("baseline", label="Table II as we read it: 1 ms, rad, Q(1,1) on q, 10 N m, 500 N m/s",
                 **base)]
-    for dt in (2e-3, 5e-3, 10e-3):
+    for dt in (2e-3, 3e-3, 4e-3, 5e-3, 10e-3):
         out.append(Case(f"ts_{dt * 1e3:g}ms", "sample time", f"Ts = {dt * 1e3:g} ms "
                         f"(Hp 400 = {400 * dt:g} s)", dt=dt))
     out.append(Case("weights_deg", "units", "weights on angles in deg (x 3283 in rad)",
@@ -73,9 +74,9 @@ def cases() -> list[Case]:
     out.append(Case("q_swapped", "Q order", "Q(1,1) = 300 on u6, Q(2,2) = 3000 on q",
                     q_weights=(300.0, 3000.0)))
     out.append(Case("target_-15", "target", "text's +15 -> -15 deg (30 deg)", target_deg=-15.0))
-    out.append(Case("ts_10ms_target_-15", "combined", "Ts = 10 ms, +15 -> -15 deg", dt=10e-3,
+    out.append(Case("ts_3ms_target_-15", "combined", "Ts = 3 ms, +15 -> -15 deg", dt=3e-3,
                     target_deg=-15.0))
-    out.append(Case("ts_5ms_target_-15", "combined", "Ts = 5 ms, +15 -> -15 deg", dt=5e-3,
+    out.append(Case("ts_4ms_target_-15", "combined", "Ts = 4 ms, +15 -> -15 deg", dt=4e-3,
                     target_deg=-15.0))
     return out
 
@@ -164,15 +165,16 @@ def main(argv=None) -> int:
     out = Path(args.out)
     groups = {
         "test1_sensitivity_sample_time.png": ("Test 1 vs the sample time (Hp = 400 samples)",
-                                              ["baseline", "ts_2ms", "ts_5ms", "ts_10ms"]),
+                                              ["baseline", "ts_2ms", "ts_3ms", "ts_4ms",
+                                               "ts_5ms", "ts_10ms"]),
         "test1_sensitivity_weights.png": ("Test 1 vs the weights: units and the index order of Q",
                                           ["baseline", "weights_deg", "q_swapped"]),
         "test1_sensitivity_bounds.png": ("Test 1 vs the torque and torque-rate bounds",
                                          ["baseline", "torque_5", "torque_3.5", "rate_50", "rate_10"]),
         "test1_sensitivity_target.png": ("Test 1: Table II's -10 deg, the text's -15 deg, and the "
                                          "closest readings",
-                                         ["baseline", "target_-15", "ts_5ms_target_-15",
-                                          "ts_10ms_target_-15"]),
+                                         ["baseline", "target_-15", "ts_3ms_target_-15",
+                                          "ts_4ms_target_-15"]),
     }
     for file_name, (title, names) in groups.items():
         names = [n for n in names if n in results]
