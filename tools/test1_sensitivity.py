@@ -132,7 +132,9 @@ def _figure_group(results, names, title, path, gain):
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default="docs/figures", help="directory for the PNG figures")
+    parser.add_argument("--out", default=None, help="directory for the PNG figures (default "
+                        "docs/figures; with --only, no figures unless --out is given, so a partial "
+                        "run does not overwrite the study's figures)")
     parser.add_argument("--json", default=None, help="write the metrics of every case here")
     parser.add_argument("--duration", type=float, default=6.0,
                         help="run length [s]; the step is at 0.5 s (default 6)")
@@ -162,7 +164,9 @@ def main(argv=None) -> int:
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(table, indent=2) + "\n", encoding="utf-8")
-    out = Path(args.out)
+    if args.out is None and args.only:
+        return 0
+    out = Path(args.out or "docs/figures")
     groups = {
         "test1_sensitivity_sample_time.png": ("Test 1 vs the sample time (Hp = 400 samples)",
                                               ["baseline", "ts_2ms", "ts_3ms", "ts_4ms",
