@@ -122,3 +122,26 @@ def test_bad_scenario_files_are_rejected(tmp_path, text, match):
     with pytest.raises(ValueError, match=match):
         load_scenario(path)
     assert main(["--scenario", str(path), "--no-progress"]) == 2
+
+
+@pytest.mark.parametrize("base_weights", [(0.0, 1000.0), (10000.0, 1000.0)])
+def test_tune_lq_scales_all_weights_by_one_factor(tmp_path, base_weights):
+    """--tune-lq tunes one common factor on Q_y and Q_w: the u_mid : q : integral ratios and R
+    of the preset it starts from stay (a zero u_mid weight stays zero), and the rise time moves
+    towards a target 40 % faster than the preset's (three bisection steps, 3 deg step): that
+    needs heavier weights, a scale above 1."""
+    from flexlink_control.lq import LQSettings
+    from flexlink_sim.experiment import tune_lq_rise_time
+    steps = tmp_path / "short.yaml"
+    steps.write_text("duration_s: 1.2\ncontrollers: [lq]\nsteps:\n  - {t: 0.0, q_ref_deg: 0.0}\n"
+                     "  - {t: 0.2, q_ref_deg: 3.0}\n")
+    scenario = load_scenario(steps)
+    base = LQSettings(q_weights=base_weights, integral_weight=3000.0)
+    base_rise = run_closed_loop(scenario, "lq", lq_settings=base).metrics["rise_time_s"]
+    target = 0.6 * base_rise
+    tuned, rise = tune_lq_rise_time(target, scenario, base, iterations=3)
+    scale = tuned.q_weights[1] / base.q_weights[1]
+    assert scale > 1.0 and tuned.r_weight == base.r_weight
+    assert tuned.q_weights[0] == pytest.approx(base.q_weights[0] * scale, rel=1e-12)
+    assert tuned.integral_weight == pytest.approx(base.integral_weight * scale, rel=1e-12)
+    assert abs(rise - target) < abs(base_rise - target)
