@@ -16,10 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .experiment import DETECTION_BAND_VOLTS, RunResult, load_lq_settings, run_closed_loop, tune_lq_rise_time
 from flexlink_model import FlexibleLinkModel
 from flexlink_model.parameters import link_parameters
 
+from .experiment import DETECTION_BAND_VOLTS, RunResult, load_lq_settings, run_closed_loop, tune_lq_rise_time
 from .scenarios import PRESETS, get_scenario
 
 __all__ = ["main", "plot_runs"]
@@ -98,6 +98,9 @@ def main(argv: list[str] | None = None) -> int:
         controllers = args.controllers or list(scenario.controllers)
         if args.duration is not None and not (math.isfinite(args.duration) and args.duration > scenario.steps[-1][0]):
             raise ValueError(f"--duration must be > the last step time {scenario.steps[-1][0]} s")
+        if args.tune_lq and not {"mpc", "lq"} <= set(controllers):
+            raise ValueError(f"--tune-lq tunes the LQ to the MPC's rise time: it needs both mpc "
+                             f"and lq in the controllers, got {controllers}")
         plant_params = link_parameters(args.params)
         plant = FlexibleLinkModel(plant_params)
         controller_model = (FlexibleLinkModel(link_parameters(args.model_params))
@@ -109,7 +112,10 @@ def main(argv: list[str] | None = None) -> int:
             runs["mpc"] = run_closed_loop(scenario, "mpc", mpc_settings=args.mpc_settings, **common)
         if "lq" in controllers:
             lq = load_lq_settings(args.lq_settings)
-            if args.tune_lq and "mpc" in runs and runs["mpc"].metrics["rise_time_s"]:
+            if args.tune_lq:
+                if runs["mpc"].metrics["rise_time_s"] is None:
+                    raise ValueError("--tune-lq: the MPC's response has no rise time to tune to "
+                                     "(the last step is zero or never reached 90 %)")
                 lq, rise = tune_lq_rise_time(runs["mpc"].metrics["rise_time_s"], scenario, lq,
                                              estimator=args.estimator, duration_s=args.duration,
                                              model=plant, controller_model=controller_model)

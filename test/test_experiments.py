@@ -145,3 +145,9 @@ def test_tune_lq_scales_all_weights_by_one_factor(tmp_path, base_weights):
     assert tuned.q_weights[0] == pytest.approx(base.q_weights[0] * scale, rel=1e-12)
     assert tuned.integral_weight == pytest.approx(base.integral_weight * scale, rel=1e-12)
     assert abs(rise - target) < abs(base_rise - target)
+
+
+def test_cli_refuses_tune_lq_without_both_controllers(capsys):
+    """--tune-lq without an MPC to tune to, or without an LQ to tune, could not take effect."""
+    assert main(["--scenario", "lq-vs-mpc", "--controllers", "lq", "--tune-lq", "--no-progress"]) == 2
+    assert "needs both mpc and lq" in capsys.readouterr().err
