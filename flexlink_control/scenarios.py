@@ -23,6 +23,7 @@ from typing import Any
 import yaml
 
 from .construction import CONTROLLERS
+from .metrics import HUB_RANGE_DEG
 
 __all__ = ["Scenario", "PRESETS", "HUB_RANGE_DEG", "load_scenario", "get_scenario"]
 
@@ -30,8 +31,6 @@ __all__ = ["Scenario", "PRESETS", "HUB_RANGE_DEG", "load_scenario", "get_scenari
 #: far below any control period).
 MIN_STEP_SPACING_S = 1e-6
 
-#: Mechanical range of the rig around the vertical (paper section III).
-HUB_RANGE_DEG = 25.0
 _STEP_KEYS = {"t", "q_ref_deg"}
 _FILE_KEYS = {"steps", "duration_s", "controllers", "mpc_preset"}
 
