@@ -114,7 +114,7 @@ def test_no_message_lost_or_duplicated(lockstep_run):
 
 def test_lockstep_loop_reproduces_the_offline_experiment(lockstep_run, offline_run):
     from flexlink_control.metrics import step_metrics
-    from flexlink_sim.experiment import DETECTION_BAND_VOLTS
+    from flexlink_control.metrics import DETECTION_BAND_VOLTS
     from flexlink_model import LinkParameters
 
     offline, t_step = offline_run

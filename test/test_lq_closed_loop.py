@@ -68,7 +68,7 @@ def lq_runs(tmp_path_factory):
 def test_lq_loop_through_topics_reproduces_the_offline_experiment(lq_runs):
     from flexlink_control.metrics import step_metrics
     from flexlink_model import LinkParameters
-    from flexlink_sim.experiment import DETECTION_BAND_VOLTS
+    from flexlink_control.metrics import DETECTION_BAND_VOLTS
 
     online, offline, t_step = lq_runs
     n = int(round(DURATION_S / DT))
