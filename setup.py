@@ -27,6 +27,7 @@ COMMANDS = {
     "flexlink-experiment": "flexlink_sim.experiment_cli:main",
     "flexlink-bringup": "flexlink_bringup.bringup:main",
     "flexlink-report": "flexlink_bringup.report_cli:main",
+    "flexlink-device-check": "flexlink_hw.device_check:main",
 }
 
 setup(

@@ -205,8 +205,16 @@ def plan_nodes(args, scenario, bag: Path | None) -> list[NodeLaunch]:
             hw["driver"] = args.driver
         late = {}
         if args.emulate:
+            # A fresh key per run, mode 0600 in a private temporary folder: both sides get only
+            # its path (the key never appears on a command line or in a parameter).
+            import atexit
+            import shutil
+            from flexlink_hw.key_file import write_run_key_file
+            key_path = write_run_key_file()
+            atexit.register(shutil.rmtree, key_path.parent, ignore_errors=True)
+            hw["udp.key_file"] = str(key_path)
             nodes.append(NodeLaunch(
-                "udp_emulator", ["--bind", "127.0.0.1", "--port", "0",
+                "udp_emulator", ["--bind", "127.0.0.1", "--port", "0", "--key-file", str(key_path),
                                  "--initial-position", repr(initial_angle)]
                 + (["--period", repr(period["control_period"])] if period else []),
                 ready_text=EMULATOR_READY_TEXT, ros=False))

@@ -71,6 +71,9 @@ BRIDGE_PARAMETERS = [
     _spec("udp.device_port", 47000, "device UDP port", 1, 65535),
     _spec("udp.local_host", "127.0.0.1", "local IPv4 address to bind"),
     _spec("udp.local_port", 0, "local UDP port (0 = any free port)", 0, 65535),
+    _spec("udp.key_file", "", "path of the pre-shared key file of protocol v2 (64 hex "
+                  "characters on one line, mode 0600; required with driver udp). Only the path "
+                  "is a parameter, never the key"),
     _spec("udp.timeout", 0.1, "no sample for this long [s] -> device not answering: "
                   "zero torque and an ERROR diagnostic", 1e-3, 10.0),
     # NI-DAQmx

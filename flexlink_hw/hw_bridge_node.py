@@ -54,10 +54,12 @@ __all__ = ["HwBridgeNode", "main", "make_driver"]
 def make_driver(p: dict) -> Driver:
     """Build the driver named by parameter ``driver`` from the declared parameter values."""
     if p["driver"] == "udp":
+        from .key_file import load_key
         from .udp_driver import UdpConfig, UdpDriver
         return UdpDriver(UdpConfig(device_host=p["udp.device_host"], device_port=p["udp.device_port"],
                                    local_host=p["udp.local_host"], local_port=p["udp.local_port"],
-                                   timeout_s=p["udp.timeout"]))
+                                   timeout_s=p["udp.timeout"],
+                                   key=load_key(p["udp.key_file"])))   # KeyFileError: ValueError
     from .nidaqmx_driver import DriveScaling, NidaqmxConfig, NidaqmxDriver
     return NidaqmxDriver(NidaqmxConfig(
         ao_channel=p["nidaqmx.ao_channel"], ai_channel=p["nidaqmx.ai_channel"],

@@ -1,19 +1,30 @@
-"""UDP driver: the host side of the flexlink UDP device protocol (:mod:`flexlink_hw.udp_protocol`).
+"""UDP driver: the host side of the flexlink UDP device protocol v2 (:mod:`flexlink_hw.udp_protocol`).
 
-The device streams one sample packet per period to the address that sent it the latest command,
-so the driver sends a zero-torque command as soon as it opens (that tells the device where to
-stream, and keeps the device's own command watchdog fed with a harmless value).
+At :meth:`UdpDriver.open` the host picks its **session** (the wall clock in microseconds, so a
+restarted host has a larger one than any before it) and sends a zero-torque command with the
+drive disabled: the device switches to the new session, restarts its command sequence, and
+streams samples that echo the session to its configured host. Every packet is authenticated with
+HMAC-SHA256 under the pre-shared key (``UdpConfig.key``, read from the key file; it is never
+printed).
 
-Packet checks, each counted in :meth:`UdpDriver.statistics` and never fatal:
+Packet checks, each counted in :meth:`UdpDriver.statistics` (``driver.*`` on the bridge's
+diagnostics) and never fatal:
 
-- ``foreign``: a datagram from any address other than the configured device address and port
-  (dropped: only the configured device may move the link);
-- ``malformed``: wrong size, magic, version, kind, CRC or a non-finite value (dropped);
-- ``duplicated``: the same sequence number as the last accepted sample (dropped);
-- ``late``: older than the last accepted sample, i.e. it arrived out of order (dropped, because
-  the newer sample has already been used);
-- ``lost``: gaps in the sequence numbers of accepted samples (a reordered packet therefore counts
-  once as lost when it is skipped and once as late when it arrives);
+- ``foreign``: a datagram from any address other than the configured device address and port;
+- ``malformed``: wrong size, magic, version or kind, or a non-finite value;
+- ``unauthenticated``: the MAC does not match the key (forged, corrupted, another key);
+- ``wrong_session``: authenticated, but for another host session (a sample sent before the device
+  saw this host's first command, or a replay from an earlier run);
+- ``duplicated``: the sequence number of the last accepted sample (a network duplicate or a
+  replay);
+- ``late``: up to ``SEQ_WINDOW`` behind the last accepted sample (reordered or replayed): dropped,
+  the newer sample has been used;
+- ``out_of_window``: more than ``SEQ_WINDOW`` ahead of or behind the last accepted sample: dropped,
+  so one stray sample far ahead cannot make the real ones look late;
+- ``resyncs``: ``RESYNC_AFTER`` consecutive out-of-window samples with consecutive sequence
+  numbers and nothing accepted in between (the device rebooted, or caught up on a long stall of
+  its own): the driver follows them. The loop then misses at most ``RESYNC_AFTER`` periods;
+- ``lost``: gaps in the sequence numbers of accepted samples;
 - ``skipped_backlog``: valid samples passed over because a newer one was already queued (the
   host fell behind): the bridge always acts on the newest sample.
 
@@ -29,12 +40,19 @@ import select
 import socket
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from .driver import Driver, DriverError, RawSample
 from . import udp_protocol as proto
 
-__all__ = ["UdpConfig", "UdpDriver"]
+__all__ = ["UdpConfig", "UdpDriver", "SEQ_WINDOW", "RESYNC_AFTER"]
+
+#: Largest sequence distance [samples] from the last accepted sample that is judged normally
+#: (accepted ahead, ``late`` behind); beyond it a sample is ``out_of_window``.
+SEQ_WINDOW = 64
+#: Consecutive out-of-window samples with consecutive sequence numbers that make the driver
+#: resynchronise on them (the bound on how many periods one jump of the device can cost).
+RESYNC_AFTER = 3
 
 
 @dataclass(frozen=True)
@@ -51,6 +69,10 @@ class UdpConfig:
     timeout_s : float
         How long :meth:`UdpDriver.read_sample` waits for a sample before reporting the device as
         not answering.
+    key : bytes
+        The 32-byte pre-shared key (:func:`flexlink_hw.key_file.load_key`); not shown in repr.
+    session : int or None
+        The host session (u64, > 0); None: the wall clock in microseconds at :meth:`UdpDriver.open`.
     """
 
     device_host: str = "127.0.0.1"
@@ -58,6 +80,8 @@ class UdpConfig:
     local_host: str = "127.0.0.1"
     local_port: int = 0
     timeout_s: float = 0.1
+    key: bytes = field(default=b"", repr=False)
+    session: int | None = None
 
     def __post_init__(self):
         for name in ("device_host", "local_host"):
@@ -72,6 +96,11 @@ class UdpConfig:
             raise ValueError(f"local_port must be in [0, 65535] (0 = any free port), got {self.local_port!r}")
         if not (math.isfinite(self.timeout_s) and 0.0 < self.timeout_s <= 10.0):
             raise ValueError(f"timeout_s must be in (0, 10] s, got {self.timeout_s!r}")
+        if not isinstance(self.key, bytes) or len(self.key) != proto.KEY_SIZE:
+            raise ValueError(f"key must be the {proto.KEY_SIZE}-byte pre-shared key from the key "
+                             f"file (protocol v2 authenticates every packet)")
+        if self.session is not None and not 0 < int(self.session) < 1 << 64:
+            raise ValueError(f"session must be in [1, 2**64), got {self.session!r}")
 
 
 class UdpDriver(Driver):
@@ -79,15 +108,19 @@ class UdpDriver(Driver):
 
     self_paced = True
 
-    def __init__(self, config: UdpConfig = UdpConfig()):
+    def __init__(self, config: UdpConfig):
         self.config = config
         self.name = f"udp {config.device_host}:{config.device_port}"
         self._device = (config.device_host, int(config.device_port))
         self._sock: socket.socket | None = None
         self._send_lock = threading.Lock()
+        self._key = config.key
         self._cmd_seq = 0
+        self.session = 0
         self._last_seq: int | None = None
+        self._candidate: tuple[int, int] | None = None   # (seq, run length) of out-of-window samples
         self._stats = dict(samples=0, lost=0, late=0, duplicated=0, malformed=0, foreign=0,
+                           unauthenticated=0, wrong_session=0, out_of_window=0, resyncs=0,
                            commands_sent=0, send_errors=0, timeouts=0, skipped_backlog=0)
         self.last_malformed_reason = ""
         self.last_sample: proto.SamplePacket | None = None
@@ -104,7 +137,10 @@ class UdpDriver(Driver):
             raise DriverError(f"cannot bind UDP socket to {self.config.local_host}:"
                               f"{self.config.local_port}: {exc}") from exc
         self._sock = sock
-        # Tell the device where to stream, drive disabled: a command nobody can object to.
+        self.session = (int(self.config.session) if self.config.session is not None
+                        else time.time_ns() // 1000)
+        self._cmd_seq, self._last_seq, self._candidate = 0, None, None
+        # Start the session, drive disabled: a command nobody can object to.
         self.write_torque(0.0, enable=False)
 
     @property
@@ -141,20 +177,19 @@ class UdpDriver(Driver):
                 self._stats["foreign"] += 1
                 continue
             try:
-                packet = proto.decode_sample(data)
+                packet = proto.decode_sample(data, self._key)
+            except proto.AuthenticationError:
+                self._stats["unauthenticated"] += 1
+                continue
             except proto.ProtocolError as exc:
                 self._stats["malformed"] += 1
                 self.last_malformed_reason = str(exc)
                 continue
-            if self._last_seq is not None:
-                delta = proto.seq_delta(packet.seq, self._last_seq)
-                if delta == 0:
-                    self._stats["duplicated"] += 1
-                    continue
-                if delta < 0:
-                    self._stats["late"] += 1
-                    continue
-                self._stats["lost"] += delta - 1
+            if packet.session != self.session:
+                self._stats["wrong_session"] += 1
+                continue
+            if not self._in_sequence(packet.seq):
+                continue
             self._last_seq = packet.seq
             self._stats["samples"] += 1
             self.last_sample = packet
@@ -172,6 +207,32 @@ class UdpDriver(Driver):
                              fault=_status_fault(packet.status),
                              seq=packet.seq)
 
+    def _in_sequence(self, seq: int) -> bool:
+        """Apply the sequence window and the resynchronisation rule; count what is dropped."""
+        if self._last_seq is None:
+            return True
+        delta = proto.seq_delta(seq, self._last_seq)
+        if 0 < delta <= SEQ_WINDOW:
+            self._stats["lost"] += delta - 1
+            self._candidate = None
+            return True
+        if delta == 0:
+            self._stats["duplicated"] += 1
+            return False
+        if -SEQ_WINDOW <= delta < 0:
+            self._stats["late"] += 1
+            return False
+        self._stats["out_of_window"] += 1
+        run = 1
+        if self._candidate is not None and proto.seq_delta(seq, self._candidate[0]) == 1:
+            run = self._candidate[1] + 1
+        if run < RESYNC_AFTER:
+            self._candidate = (seq, run)
+            return False
+        self._candidate = None
+        self._stats["resyncs"] += 1
+        return True
+
     def write_torque(self, torque_nm: float, enable: bool = True) -> None:
         """Send a torque [N m]; ``enable=False`` keeps the drive disabled (no torque at all)."""
         sock = self._require_open()
@@ -180,7 +241,7 @@ class UdpDriver(Driver):
             try:
                 data = proto.encode_command(proto.CommandPacket(
                     self._cmd_seq, time.monotonic_ns() // 1000, float(torque_nm),
-                    proto.COMMAND_ENABLE if enable else 0))
+                    proto.COMMAND_ENABLE if enable else 0, self.session), self._key)
             except proto.ProtocolError as exc:
                 raise DriverError(f"refusing to send torque {torque_nm!r}: {exc}") from exc
             try:

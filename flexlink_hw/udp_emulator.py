@@ -2,26 +2,32 @@
 
 It behaves like the microcontroller of a real rig: it samples the plant (``SimulatedRig``: the
 nonlinear model with encoder quantisation, strain noise and torque saturation) at its own fixed
-rate on the steady clock, streams one sample packet per period to the address of the latest valid
-command, and applies the latest commanded torque in the next period.
+rate on the steady clock, streams one sample packet per period to its configured host, and
+applies the latest accepted torque in the next period. It implements the device side of protocol
+v2 (docs/hardware.md, "The device protocol"): every packet authenticated with HMAC-SHA256 under
+the key in ``--key-file``, host sessions, the command sequence rule, the device-side command
+timeout and position limit.
 
 The plant's time is the wall clock, as a real link's is: when this process is descheduled for a
 few periods (a loaded host), it integrates every period it missed with the torque in force (the
 drive holds it) and sends only the newest sample, so the samples it could not send on time look
 to the host like lost packets (a gap in the sequence numbers), never like a link that slowed
 down. Only a stall longer than ``MAX_CATCH_UP_S`` (the machine was suspended) restarts the
-schedule, logged as a ``stall`` event. Like firmware should, it
-has its own command watchdog (``--device-timeout``): no valid command for that long -> zero torque
-and ``STATUS_COMMAND_TIMEOUT``; it also clamps to its own torque limit and only accepts commands
-from ``--allow-host`` (default 127.0.0.1).
+schedule, logged as a ``stall`` event. Like firmware should, it has its own command timeout
+(``--device-timeout``, the contract's 0.1 s): no accepted command for that long -> zero torque,
+drive disabled and ``STATUS_COMMAND_TIMEOUT``; it clamps to its own torque limit, refuses torque
+pushing beyond ``--position-limit``, and only accepts commands from, and streams only to,
+``--allow-host`` (the configured host; the port is that of the latest accepted command).
 
 Evidence for tests: ``--log FILE`` writes one JSON line per event, with ``t`` the host's
 ``time.monotonic()`` (CLOCK_MONOTONIC is system-wide, so a test process can compare it with its
 own clock)::
 
     {"event": "command", "t": ..., "seq": 12, "torque": 0.5, "enabled": true}  every valid command
-    {"event": "malformed", "t": ..., "reason": "CRC mismatch ..."}  every bad command packet
-    {"event": "step", "t": ..., "k": 100, "q": 0.01, "applied": 0.5}  every --log-steps-th step
+    {"event": "malformed", "t": ..., "reason": "packet has 3 bytes ..."}  every malformed packet
+    {"event": "rejected", "t": ..., "why": "unauthenticated"}  also replayed, stale_session, foreign
+    {"event": "step", "t": ..., "k": 100, "q": 0.01, "applied": 0.5, "status": 1}  every
+        --log-steps-th step
     {"event": "stall", "t": ..., "k": 100, "behind_s": 2.5}  a stall beyond MAX_CATCH_UP_S
     {"event": "ready", "t": ..., "port": 47000}  /  {"event": "stopped", ...}
 
@@ -29,6 +35,11 @@ Fault injection (deterministic, by sample index k >= 1): ``--drop-every N`` (nev
 k when k % N == 0), ``--duplicate-every N``, ``--reorder-every N`` (hold sample k back and send
 it after k+1), ``--corrupt-every N`` (flip a byte), ``--silence-after S --silence-for D`` (send
 nothing for D seconds, keep receiving), ``--stop-after S`` (exit after S seconds).
+
+Deliberate defects, to show that ``flexlink-device-check`` catches them (never on a rig):
+``--defect accept-bad-mac`` (MACs are not checked), ``--defect accept-replay`` (the command
+sequence is not checked), ``--defect stream-to-sender`` (samples go to the sender of the latest
+datagram, as protocol v1 did), and ``--device-timeout 0`` (no device-side timeout).
 
 It binds to 127.0.0.1 unless ``--bind`` says otherwise; ``--port 0`` picks a free port, which is
 printed on stdout as ``udp_emulator listening on HOST:PORT`` and logged in the ``ready`` event.
@@ -46,8 +57,12 @@ import sys
 import time
 
 from . import udp_protocol as proto
+from .key_file import KeyFileError, load_key
 
-__all__ = ["main", "build_parser", "MAX_CATCH_UP_S"]
+__all__ = ["main", "build_parser", "MAX_CATCH_UP_S", "DEFECTS"]
+
+#: Names accepted by ``--defect``.
+DEFECTS = ("accept-bad-mac", "accept-replay", "stream-to-sender")
 
 #: Longest stall [s] the emulated plant catches up on; beyond it the schedule restarts (a
 #: suspended machine, not a busy one: catching up on it would integrate for seconds in a burst).
@@ -59,8 +74,11 @@ def build_parser() -> argparse.ArgumentParser:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--bind", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
     ap.add_argument("--port", type=int, default=47000, help="UDP port (0 = any free port)")
-    ap.add_argument("--allow-host", default="127.0.0.1",
-                    help="only commands from this IPv4 address are accepted")
+    ap.add_argument("--key-file", required=True,
+                    help="pre-shared key: 64 hex characters on one line, mode 0600")
+    ap.add_argument("--allow-host", "--host", dest="allow_host", default="127.0.0.1",
+                    help="the configured host (IPv4): only its commands are accepted and only it "
+                         "gets samples")
     ap.add_argument("--period", type=float, default=1e-3, help="sample period [s]")
     ap.add_argument("--params", default=None, help="link parameter YAML (default: Table I)")
     ap.add_argument("--initial-position", type=float, default=0.0, help="hub angle at rest [rad]")
@@ -69,8 +87,13 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--counter-bits", type=int, default=32, help="encoder counter width")
     ap.add_argument("--encoder-start", type=int, default=0,
                     help="counter value at the initial position (to exercise wrap-around)")
-    ap.add_argument("--device-timeout", type=float, default=0.2,
-                    help="device-side command watchdog [s] (0 disables)")
+    ap.add_argument("--device-timeout", type=float, default=proto.DEVICE_TIMEOUT_S,
+                    help="device-side command timeout [s] (default: the contract's value; "
+                         "0 disables it, a deliberate defect)")
+    ap.add_argument("--position-limit", type=float, default=proto.DEVICE_POSITION_LIMIT_RAD,
+                    help="device-side hub angle limit [rad] (default: the contract's value)")
+    ap.add_argument("--defect", action="append", default=[], choices=DEFECTS,
+                    help="deliberate protocol defect, for testing flexlink-device-check")
     ap.add_argument("--torque-limit", type=float, default=None,
                     help="device torque clamp [N m] (default: the model's torque_limit)")
     ap.add_argument("--log", default=None, help="JSON-lines event log (see module doc)")
@@ -116,6 +139,16 @@ def main(argv=None) -> int:
         if getattr(args, name) < 0:
             print(f"udp_emulator: --{name.replace('_', '-')} must be >= 0", file=sys.stderr)
             return 2
+    try:
+        key = load_key(args.key_file)
+    except KeyFileError as exc:
+        print(f"udp_emulator: {exc}", file=sys.stderr)
+        return 2
+    if not (math.isfinite(args.device_timeout) and 0.0 <= args.device_timeout <= 10.0):
+        print(f"udp_emulator: --device-timeout must be in [0, 10] s, got {args.device_timeout}",
+              file=sys.stderr)
+        return 2
+    defects = set(args.defect)
     stop = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda s, _f: stop.append(s))
@@ -141,8 +174,9 @@ def main(argv=None) -> int:
     # torque SimulatedRig.reset applies) until the host first enables the drive.
     hold_torque, holding, enabled = rig.applied_torque, True, False
     commanded, applied = 0.0, 0.0
-    last_cmd_seq, last_cmd_time = 0, None
-    malformed = foreign = late_steps = 0   # late_steps: integrated in a catch-up, not sent
+    session, last_cmd_seq, last_cmd_time = 0, 0, None
+    late_steps = 0   # integrated in a catch-up, not sent
+    rejected = dict(malformed=0, foreign=0, unauthenticated=0, replayed=0, stale_session=0)
     held = None     # a sample packet held back for reordering
     t0 = time.monotonic()
     next_deadline = t0
@@ -160,16 +194,21 @@ def main(argv=None) -> int:
                     break
                 except ConnectionRefusedError:
                     continue   # ICMP from a host that went away
-                if addr[0] != args.allow_host:
-                    foreign += 1
+                if "stream-to-sender" in defects:
+                    peer = addr
+                why, cmd = _accept(data, addr, key, args.allow_host, session, last_cmd_seq, defects)
+                if cmd is None:
+                    rejected[why] += 1
+                    if why == "malformed":
+                        log.write("malformed", reason=str(cmd_error(data, key)))
+                    else:
+                        log.write("rejected", why=why)
                     continue
-                try:
-                    cmd = proto.decode_command(data)
-                except proto.ProtocolError as exc:
-                    malformed += 1
-                    log.write("malformed", reason=str(exc))
-                    continue
-                peer = addr
+                if cmd.session != session:
+                    log.write("session", session=cmd.session, previous=session)
+                    session = cmd.session
+                if "stream-to-sender" not in defects:
+                    peer = (args.allow_host, addr[1])
                 enabled = cmd.enabled
                 holding = holding and not enabled
                 commanded = max(-torque_limit, min(torque_limit, cmd.torque)) if enabled else 0.0
@@ -184,11 +223,19 @@ def main(argv=None) -> int:
             elif timed_out or not enabled:
                 applied = 0.0
                 if timed_out:
+                    # The contract: zero torque and the drive disabled until a new command
+                    # enables it, not just until any datagram arrives.
                     status |= proto.STATUS_COMMAND_TIMEOUT
+                    commanded = 0.0
+                    enabled = False
             else:
                 applied = commanded
             if not enabled:
                 status &= ~proto.STATUS_DRIVE_ENABLED
+            q = float(sample.position)
+            if args.position_limit > 0 and abs(q) > args.position_limit and applied * q > 0:
+                applied = 0.0     # the device's own limit: no torque pushing further out
+                status |= proto.STATUS_POSITION_LIMIT
             if abs(applied) >= torque_limit:
                 status |= proto.STATUS_TORQUE_SATURATED
             # The periods that are due by now (more than one after a stall of this process):
@@ -202,7 +249,7 @@ def main(argv=None) -> int:
                 k += 1
                 if args.log_steps and k % args.log_steps == 0:
                     log.write("step", k=k, q=float(sample.position),
-                              applied=applied, commanded=commanded)
+                              applied=applied, commanded=commanded, status=status)
             late_steps += due - 1
             next_deadline += (due - 1) * args.period
             # 3. stream the sample (with fault injection) to whoever commands us.
@@ -210,7 +257,8 @@ def main(argv=None) -> int:
                 seq=k % (1 << 32), device_time_us=int(round(sample.t * 1e6)),
                 encoder_count=(int(sample.encoder_count) + args.encoder_start) % counter_mod,
                 strain_volts=float(sample.strain_volts), status=status,
-                last_command_seq=last_cmd_seq, applied_torque=float(sample.effort)))
+                last_command_seq=last_cmd_seq, applied_torque=float(sample.effort),
+                session=session), key)
             silent = (args.silence_after is not None
                       and args.silence_after <= now - t0 < args.silence_after + args.silence_for)
             if peer is not None and not silent:
@@ -231,10 +279,40 @@ def main(argv=None) -> int:
             if delay > 0:
                 select.select([], [], [], delay)
     finally:
-        log.write("stopped", steps=k, late_steps=late_steps, malformed=malformed, foreign=foreign)
+        log.write("stopped", steps=k, late_steps=late_steps, **rejected)
         log.close()
         sock.close()
     return 0
+
+
+def _accept(data: bytes, addr, key: bytes, host: str, session: int, last_seq: int, defects):
+    """The contract's acceptance rule for one datagram: ``(reason, None)`` or ``("", command)``."""
+    if addr[0] != host:
+        return "foreign", None
+    try:
+        cmd = proto.decode_command(data, key)
+    except proto.AuthenticationError:
+        if "accept-bad-mac" not in defects:
+            return "unauthenticated", None
+        body = data[:-proto.MAC_SIZE]
+        cmd = proto.decode_command(body + proto.mac(key, body), key)
+    except proto.ProtocolError:
+        return "malformed", None
+    if cmd.session > session:
+        return "", cmd              # a new (restarted) host: its sequence starts afresh
+    if cmd.session < session:
+        return "stale_session", None
+    if proto.seq_delta(cmd.seq, last_seq) <= 0 and "accept-replay" not in defects:
+        return "replayed", None
+    return "", cmd
+
+
+def cmd_error(data: bytes, key: bytes) -> str:
+    try:
+        proto.decode_command(data, key)
+    except proto.ProtocolError as exc:
+        return str(exc)
+    return ""
 
 
 def _inject(packet: bytes, k: int, args) -> list[bytes]:

@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from test_hw_support import (BIN, STARTUP_TIMEOUT_S, BridgeTestNode, commands, read_log,
+from test_hw_support import (BIN, STARTUP_TIMEOUT_S, BridgeTestNode, commands, key_file, read_log,
                              start_bridge, start_emulator, stop, wait_for)
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(120)]
@@ -186,8 +186,9 @@ def test_packet_faults_counted_and_sigint_zeroes(tmp_path):
     try:
         wait_for(lambda: node.joint_states, STARTUP_TIMEOUT_S, "joint_states")
         node.command_for(0.1, 2.0)
-        wait_for(lambda: node.diag_value("driver.malformed") > 0, 5, "diagnostics with counters")
-        for key in ("driver.lost", "driver.late", "driver.duplicated", "driver.malformed"):
+        # A flipped byte fails the MAC: protocol v2 counts it as unauthenticated.
+        wait_for(lambda: node.diag_value("driver.unauthenticated") > 0, 5, "diagnostics with counters")
+        for key in ("driver.lost", "driver.late", "driver.duplicated", "driver.unauthenticated"):
             assert node.diag_value(key) > 0, key
         n = len(node.joint_states)
         time.sleep(0.5)
@@ -269,7 +270,8 @@ def test_bridge_streams_and_enables_the_drive_only_once_the_loop_is_connected(tm
     emu, port = start_emulator(log)
     out = tmp_path / "bridge.out"
     bridge = subprocess.Popen([str(BIN / "hw_bridge_node"), "--ros-args", "-r", "__ns:=/gate",
-                               "-p", f"udp.device_port:={port}"],
+                               "-p", f"udp.device_port:={port}",
+                               "-p", f"udp.key_file:={key_file(tmp_path)}"],
                               stdout=open(out, "w"), stderr=subprocess.STDOUT)
     context = rclpy.Context()
     rclpy.init(context=context)

@@ -17,9 +17,20 @@ BIN = Path(sys.executable).parent
 STARTUP_TIMEOUT_S = 30.0   # rclpy + model start-up on a loaded 2-core machine takes seconds
 
 
+def key_file(folder: Path) -> Path:
+    """The test's pre-shared key file in ``folder`` (created once, mode 0600)."""
+    from flexlink_hw.key_file import write_key_file
+    path = Path(folder) / "udp.key"
+    if not path.exists():
+        write_key_file(path)
+    return path
+
+
 def start_emulator(log_path: Path, *extra: str) -> tuple[subprocess.Popen, int]:
-    """Start `udp_emulator --port 0` on 127.0.0.1; return the process and its port."""
+    """Start `udp_emulator --port 0` on 127.0.0.1 with the key file beside ``log_path``; return
+    the process and its port."""
     proc = subprocess.Popen([str(BIN / "udp_emulator"), "--bind", "127.0.0.1", "--port", "0",
+                             "--key-file", str(key_file(Path(log_path).parent)),
                              "--log", str(log_path), *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     deadline = time.monotonic() + STARTUP_TIMEOUT_S
@@ -36,6 +47,8 @@ def start_emulator(log_path: Path, *extra: str) -> tuple[subprocess.Popen, int]:
 
 
 def start_bridge(port: int, out_path: Path, **params) -> subprocess.Popen:
+    """Start hw_bridge_node on ``port`` with the key file beside ``out_path`` (as the emulator's)."""
+    params.setdefault("udp.key_file", key_file(Path(out_path).parent))
     args = [str(BIN / "hw_bridge_node"), "--ros-args", "-p", f"udp.device_port:={port}"]
     for name, value in params.items():
         args += ["-p", f"{name}:={value!r}" if isinstance(value, float) else f"{name}:={value}"]

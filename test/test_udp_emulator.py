@@ -16,18 +16,19 @@ import time
 import pytest
 
 from flexlink_hw import udp_protocol as proto
-from test_hw_support import read_log, start_emulator, stop
+from flexlink_hw.key_file import load_key
+from test_hw_support import key_file, read_log, start_emulator, stop
 
 PERIOD_S = 1e-3
 STALL_S = 0.3
 
 
-def _receive_all(sock, seconds):
+def _receive_all(sock, seconds, key):
     """Every sample packet that arrives within ``seconds`` (decoded), in arrival order."""
     out, deadline = [], time.monotonic() + seconds
     while time.monotonic() < deadline:
         try:
-            out.append(proto.decode_sample(sock.recv(2048)))
+            out.append(proto.decode_sample(sock.recv(2048), key))
         except socket.timeout:
             pass
     return out
@@ -36,6 +37,7 @@ def _receive_all(sock, seconds):
 def test_a_stalled_emulator_catches_up_on_the_wall_clock(tmp_path):
     log = tmp_path / "emulator.jsonl"
     emulator, port = start_emulator(log, "--device-timeout", "0")
+    key = load_key(key_file(tmp_path))
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
     sock.settimeout(0.01)
@@ -44,17 +46,17 @@ def test_a_stalled_emulator_catches_up_on_the_wall_clock(tmp_path):
     def command():
         nonlocal seq
         seq += 1
-        sock.sendto(proto.encode_command(proto.CommandPacket(seq=seq, host_time_us=0, torque=0.0)),
-                    ("127.0.0.1", port))
+        sock.sendto(proto.encode_command(proto.CommandPacket(seq=seq, host_time_us=0, torque=0.0,
+                                                             session=1), key), ("127.0.0.1", port))
 
     try:
-        command()                                   # the emulator streams to whoever commands
-        before = _receive_all(sock, 0.5)
+        command()                                   # the emulator streams to its host's port
+        before = _receive_all(sock, 0.5, key)
         assert len(before) > 100, "the emulator did not stream"
         os.kill(emulator.pid, signal.SIGSTOP)
         time.sleep(STALL_S)
         os.kill(emulator.pid, signal.SIGCONT)
-        after = _receive_all(sock, 0.5)
+        after = _receive_all(sock, 0.5, key)
         command()
     finally:
         stop(emulator)
