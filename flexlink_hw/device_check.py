@@ -29,9 +29,10 @@ from .key_file import KeyFileError, load_key
 
 __all__ = ["main", "build_parser", "run_checks", "CheckResult", "TIMEOUT_MARGIN_S"]
 
-#: Allowed lateness [s] of the device-side timeout beyond the contract's value, as seen by the
-#: checker: a few sample periods (the device notices at its next period, the sample telling us
-#: comes one more period later) plus the checking host's own scheduling (tens of ms on a busy PC).
+#: Allowed lateness [s] of the device-side timeout beyond the contract's value, on the device's
+#: clock: the device notices at its next period and the acknowledging sample may come one period
+#: after the command arrived, so a few periods of a 1-10 ms device; 50 ms leaves room for a
+#: device that checks its timeout at a slower, 10-20 ms housekeeping rate.
 TIMEOUT_MARGIN_S = 0.05
 #: How many samples after a refused packet the device must keep showing it was refused.
 _JUDGE_SAMPLES = 5
@@ -157,7 +158,7 @@ def run_checks(device: tuple[str, int], key: bytes, bind: str = "0.0.0.0",
                                 f"session {bad[0].session:#x})")
         else:
             record(name, True, f"{what}: dropped; {len(window)} samples after it still show "
-                               f"seq {window[-1].last_command_seq}")
+                               f"seq {window[-1][1].last_command_seq}")
 
     try:
         # 1. session start: a disabled, zero-torque first command.
@@ -267,9 +268,13 @@ def run_checks(device: tuple[str, int], key: bytes, bind: str = "0.0.0.0",
                 record("device timeout", False, f"no COMMAND_TIMEOUT with zero torque and the drive "
                        f"disabled within {(bound + 1.0) * 1e3:.0f} ms of the last command")
             else:
-                late = hit[0] - t_last
+                # Judged on the device's own clock, from the first sample that acknowledged the
+                # last command to the first that shows the timeout, so the checking host's
+                # scheduling does not count against the device.
+                late = (hit[1].device_time_us - got[1].device_time_us) * 1e-6
                 record("device timeout", late <= bound,
-                       f"zero torque, drive disabled {late * 1e3:.0f} ms after the last command "
+                       f"zero torque, drive disabled {late * 1e3:.0f} ms (device clock; "
+                       f"{(hit[0] - t_last) * 1e3:.0f} ms here) after the last command "
                        f"(contract {proto.DEVICE_TIMEOUT_S * 1e3:.0f} ms + "
                        f"{TIMEOUT_MARGIN_S * 1e3:.0f} ms margin)")
     finally:

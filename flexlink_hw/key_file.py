@@ -30,11 +30,11 @@ def load_key(path: str | os.PathLike) -> bytes:
     KeyFileError
         With a message naming the file and the problem (never the key).
     """
-    path = Path(path)
-    if not str(path):
+    if not os.fspath(path):
         raise KeyFileError("no key file given: protocol v2 authenticates every packet with a "
                            "pre-shared key; give the path of a file holding 64 hex characters, "
                            "mode 0600")
+    path = Path(path)
     try:
         st = path.stat()
     except OSError as exc:

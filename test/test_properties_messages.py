@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import math
 import struct
-import zlib
+import hashlib
+import hmac
 
 import numpy as np
 import pytest
@@ -21,6 +22,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 
 from flexlink_hw import udp_protocol as proto
+
+KEY = bytes(range(32))   # any 32 bytes: the properties hold for every key
 from flexlink_ros import state_msg, validation
 
 PROPERTY = settings(max_examples=150, deadline=None)
@@ -130,36 +133,36 @@ def test_decode_state_any_message(dims, data, expect_names):
 
 # ----------------------------------------------------------------------------- UDP protocol
 @PROPERTY
-@given(st.binary(max_size=64))
+@given(st.binary(max_size=96))
 def test_decode_random_bytes(data):
     for decode in (proto.decode_sample, proto.decode_command):
         try:
-            packet = decode(data)
+            packet = decode(data, KEY)
         except proto.ProtocolError as exc:
             assert str(exc)
             continue
-        # A random packet that passes the CRC and header checks is still internally valid.
+        # A random packet that passes the MAC and header checks is still internally valid.
         assert len(data) in (proto.SAMPLE_SIZE, proto.COMMAND_SIZE) and packet is not None
 
 
 u32 = st.integers(0, 2**32 - 1)
 f32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
 samples = st.builds(proto.SamplePacket, u32, st.integers(0, 2**64 - 1), u32, f32,
-                    st.integers(0, 0xFFFF), u32, f32)
+                    st.integers(0, 0xFFFF), u32, f32, st.integers(0, 2**64 - 1))
 
 
 @PROPERTY
 @given(samples, st.integers(0, proto.SAMPLE_SIZE * 8 - 1))
 def test_sample_roundtrip_and_any_bit_flip_is_rejected(packet, bit):
-    data = proto.encode_sample(packet)
-    assert proto.decode_sample(data) == packet
+    data = proto.encode_sample(packet, KEY)
+    assert proto.decode_sample(data, KEY) == packet
     corrupted = bytearray(data)
     corrupted[bit // 8] ^= 1 << (bit % 8)
     try:
-        proto.decode_sample(bytes(corrupted))
+        proto.decode_sample(bytes(corrupted), KEY)
     except proto.ProtocolError:
         return
-    raise AssertionError("CRC-32 detects every single-bit error; this one passed")
+    raise AssertionError("HMAC-SHA256 over every byte detects every single-bit error; this one passed")
 
 
 F32_MAX = 3.4028234663852886e38
@@ -171,11 +174,11 @@ wire_torques = st.one_of(st.floats(-F32_MAX, F32_MAX), st.sampled_from([math.nan
 @given(u32, st.integers(0, 2**64 - 1), wire_torques, st.integers(0, 0xFFFF))
 def test_command_encode_refuses_non_finite(seq, t_us, torque, flags):
     try:
-        data = proto.encode_command(proto.CommandPacket(seq, t_us, torque, flags))
+        data = proto.encode_command(proto.CommandPacket(seq, t_us, torque, flags), KEY)
     except proto.ProtocolError:
         assert not math.isfinite(torque)
         return
-    back = proto.decode_command(data)
+    back = proto.decode_command(data, KEY)
     # f32 on the wire: the torque comes back rounded to single precision (or overflowed to inf,
     # which decode refuses; so the encoder must not accept values beyond the f32 range either).
     assert math.isfinite(back.torque)
@@ -188,13 +191,13 @@ def test_seq_delta_is_the_signed_modular_distance(old, delta):
     assert proto.seq_delta((old + delta) % 2**32, old) == delta
 
 
-def test_forged_crc_with_nan_payload_is_rejected():
-    """A packet with a *correct* CRC but a NaN torque (a buggy device) is still refused."""
-    body = struct.pack("<2sBBIQfHH", proto.MAGIC, proto.VERSION, proto.KIND_COMMAND, 1, 0,
+def test_valid_mac_with_nan_payload_is_rejected():
+    """A packet with a *correct* MAC but a NaN torque (a buggy host) is still refused."""
+    body = struct.pack("<2sBBQIQfHH", proto.MAGIC, proto.VERSION, proto.KIND_COMMAND, 1, 1, 0,
                        math.nan, proto.COMMAND_ENABLE, 0)
-    data = body + struct.pack("<I", zlib.crc32(body))
+    data = body + hmac.new(KEY, body, hashlib.sha256).digest()
     try:
-        proto.decode_command(data)
+        proto.decode_command(data, KEY)
     except proto.ProtocolError as exc:
         assert "non-finite" in str(exc)
     else:
@@ -204,6 +207,6 @@ def test_forged_crc_with_nan_payload_is_rejected():
 # A finite torque beyond the f32 range must be a ProtocolError, not struct's OverflowError.
 def test_command_encode_refuses_torque_beyond_f32_range():
     with pytest.raises(proto.ProtocolError):
-        proto.encode_command(proto.CommandPacket(1, 0, 1e39, proto.COMMAND_ENABLE))
+        proto.encode_command(proto.CommandPacket(1, 0, 1e39, proto.COMMAND_ENABLE), KEY)
     # the largest f32 itself still fits
-    proto.encode_command(proto.CommandPacket(1, 0, 3.4028234663852886e38, proto.COMMAND_ENABLE))
+    proto.encode_command(proto.CommandPacket(1, 0, 3.4028234663852886e38, proto.COMMAND_ENABLE), KEY)

@@ -1,0 +1,152 @@
+"""The firmware contract in docs/hardware.md, tested as a document.
+
+- Its test vectors are checked against the implementation (``flexlink_hw.udp_protocol``) and
+  against an HMAC computed here with the standard library from the documented rule.
+- ``test/contract_device.py``, a device written from the document alone (no flexlink_hw code),
+  passes ``flexlink-device-check`` and drives the real ``hw_bridge_node`` over real UDP.
+- Stray samples far ahead (+1000) or half the sequence space away (+2^31), and a device that
+  really jumps, do not stop the bridge's loop for more than the contract's 5 periods: judged on
+  the commands the device received, one per accepted sample.
+"""
+import hashlib
+import hmac
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from flexlink_hw import udp_protocol as proto
+from flexlink_hw.key_file import write_key_file
+from test_hw_support import BIN, STARTUP_TIMEOUT_S, key_file, read_log, start_bridge, stop, wait_for
+
+DOC = Path(__file__).resolve().parent.parent / "docs" / "hardware.md"
+DEVICE = Path(__file__).resolve().parent / "contract_device.py"
+PERIOD = 0.01          # the contract device's period: 10 ms, so one period is well above the
+                       # ~8 ms a loaded VM takes a vCPU away (DESIGN.md, measured floors)
+RESYNC_BOUND_PERIODS = 5   # the contract: one jump costs the loop at most 5 periods
+
+
+def _vectors() -> dict[str, str]:
+    block = re.search(r"```text test-vectors\n(.*?)```", DOC.read_text(), re.S)
+    assert block, "docs/hardware.md has no test-vectors block"
+    return dict(re.match(r"(\S+)\s*=\s*(.*)$", line).groups()
+                for line in block.group(1).strip().splitlines())
+
+
+def _fields(text: str) -> dict:
+    return {k: float(v) if "." in v else int(v) for k, v in (f.split("=") for f in text.split())}
+
+
+@pytest.mark.parametrize("name", ["command1", "command2", "sample1"])
+def test_the_documented_test_vectors_match_the_implementation(name):
+    v = _vectors()
+    key = bytes.fromhex(v["key"])
+    body, mac = bytes.fromhex(v[f"{name}.body"]), bytes.fromhex(v[f"{name}.mac"])
+    # The MAC rule of the document, computed here with the standard library.
+    assert hmac.new(key, body, hashlib.sha256).digest() == mac
+    fields = _fields(v[name])
+    if name.startswith("command"):
+        packet = proto.CommandPacket(**fields)
+        assert proto.encode_command(packet, key) == body + mac
+        assert proto.decode_command(body + mac, key) == packet
+    else:
+        packet = proto.SamplePacket(**fields)
+        assert proto.encode_sample(packet, key) == body + mac
+        assert proto.decode_sample(body + mac, key) == packet
+    # Byte offsets in the document's tables: session at 4, seq at 12 (both kinds).
+    assert int.from_bytes(body[4:12], "little") == fields["session"]
+    assert int.from_bytes(body[12:16], "little") == fields["seq"]
+    assert len(body) + len(mac) == (proto.COMMAND_SIZE if name.startswith("command") else proto.SAMPLE_SIZE)
+
+
+def start_device(tmp: Path, *extra: str):
+    log = tmp / "device.jsonl"
+    proc = subprocess.Popen([sys.executable, str(DEVICE), "--key-file", str(key_file(tmp)),
+                             "--period", repr(PERIOD), "--log", str(log), *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    line = proc.stdout.readline()
+    assert "listening on" in line, line + proc.stdout.read()
+    return proc, int(line.rsplit(":", 1)[1]), log
+
+
+def test_the_checker_passes_a_device_written_from_the_contract(tmp_path):
+    device, port, _ = start_device(tmp_path)
+    try:
+        out = subprocess.run([str(BIN / "flexlink-device-check"), f"127.0.0.1:{port}",
+                              "--key-file", str(key_file(tmp_path))],
+                             capture_output=True, text=True, timeout=120)
+    finally:
+        stop(device)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "FAIL" not in out.stdout and "16 of 16 checks passed" in out.stdout
+
+
+def _max_unanswered(events: list[dict], t_from: float, t_to: float) -> int:
+    """The most samples the device sent between two commands it received, less the one the
+    second command answers: the periods the bridge's loop was down while the device streamed
+    (a pause of the device itself, a descheduled process, does not count against the bridge)."""
+    commands = [e["t"] for e in events if e["event"] == "command" and t_from <= e["t"] <= t_to]
+    sent = [e["t"] for e in events if e["event"] == "sample" and t_from <= e["t"] <= t_to]
+    assert len(commands) > 10, "too few commands to judge"
+    return max(sum(a < t < b for t in sent) - 1 for a, b in zip(commands, commands[1:]))
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("option, jump", [("--stray-at", 1000), ("--stray-at", 2**31),
+                                          ("--jump-at", 1000), ("--jump-at", -5000)])
+def test_a_far_sample_or_a_real_jump_stops_the_bridge_loop_at_most_5_periods(tmp_path, option, jump):
+    at = 150   # samples sent before the event: the bridge is in its strain-bias phase or
+               # past it, writing one (zero, disabled) command per accepted sample either way
+    device, port, log = start_device(tmp_path, option, f"{at}:{jump}")
+    bridge = start_bridge(port, tmp_path / "bridge.out", control_period=PERIOD,
+                          **{"encoder.velocity_cutoff_hz": 20.0})   # below Nyquist at 10 ms
+
+    def done():
+        assert bridge.poll() is None, (tmp_path / "bridge.out").read_text()
+        return sum(e["event"] == "sample" for e in read_log(log)) >= at + 100
+
+    try:
+        wait_for(done,
+                 STARTUP_TIMEOUT_S + (at + 100) * PERIOD * 3, "100 samples after the event")
+    finally:
+        stop(bridge)
+        stop(device)
+    events = read_log(log)
+    samples = [e for e in events if e["event"] == "sample"]
+    t_event = samples[at - 1]["t"]
+    sessions = {e["session"] for e in events if e["event"] == "command"}
+    assert len(sessions) == 1, f"one bridge, one session: {sessions}"
+    down = _max_unanswered(events, t_event - 0.2, samples[at + 80]["t"])
+    # Without the event a command answers each sample; protocol v1 left 999 samples unanswered
+    # at +1000 and every one after +2^31. Bound: the contract's 5 periods plus 10 (100 ms: the
+    # bridge process alone reported stalls of up to 88 ms on this loaded 2-core machine, with
+    # nothing injected). The exact cost (0 samples for a stray one, RESYNC_AFTER for a real
+    # jump) is asserted in lock-step on the driver, in test_udp_protocol.py.
+    print(f"\n{option} {jump}: at most {down} samples in a row unanswered")
+    assert down <= RESYNC_BOUND_PERIODS + 10
+    # And the loop runs on after it: commands keep arriving to the end of the window.
+    assert any(e["event"] == "command" and e["t"] > samples[at + 90]["t"] for e in events)
+
+
+def test_the_bridge_refuses_a_key_file_others_can_read(tmp_path):
+    path = write_key_file(tmp_path / "open.key")
+    os.chmod(path, 0o644)
+    out = subprocess.run([str(BIN / "hw_bridge_node"), "--ros-args", "-p", f"udp.key_file:={path}"],
+                         capture_output=True, text=True, timeout=STARTUP_TIMEOUT_S * 2)
+    assert out.returncode == 2, out.stdout + out.stderr
+    text = out.stdout + out.stderr
+    assert "group or others (mode 0644)" in text and "chmod 600" in text
+    assert path.read_text().strip() not in text            # the path is named, never the key
+
+
+def test_the_bridge_refuses_to_start_without_a_key_file(tmp_path):
+    out = subprocess.run([str(BIN / "hw_bridge_node")],
+                         capture_output=True, text=True,
+                         timeout=STARTUP_TIMEOUT_S * 2)
+    assert out.returncode == 2, out.stdout + out.stderr
+    assert "no key file given" in out.stdout + out.stderr
