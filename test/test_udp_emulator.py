@@ -76,3 +76,63 @@ def test_a_stalled_emulator_catches_up_on_the_wall_clock(tmp_path):
     stopped = [e for e in read_log(log) if e["event"] == "stopped"][-1]
     assert stopped["late_steps"] >= 0.9 * STALL_S / PERIOD_S, stopped
     assert not [e for e in read_log(log) if e["event"] == "stall"], "0.3 s is below MAX_CATCH_UP_S"
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(120)
+def test_a_bridge_killed_with_sigkill_leaves_no_torque_past_the_device_timeout(tmp_path):
+    """The host cannot act on SIGKILL: the device's own timeout (the contract's 100 ms) must zero
+    the torque and disable the drive. Judged on the torque the emulated device applied in each
+    plant step (its step log), not on anything the bridge reports."""
+    import threading
+
+    from test_hw_support import STARTUP_TIMEOUT_S, BridgeTestNode, commands, start_bridge, wait_for
+
+    log = tmp_path / "emulator.jsonl"
+    emulator, port = start_emulator(log, "--log-steps", "1")
+    bridge = start_bridge(port, tmp_path / "bridge.out")
+    node = BridgeTestNode("sigkill_commander")
+    publishing = threading.Event()
+    publishing.set()
+
+    def commander():
+        while publishing.is_set():
+            node.publish(0.1)
+            time.sleep(0.002)
+
+    thread = threading.Thread(target=commander, daemon=True)
+    try:
+        wait_for(lambda: node.joint_states, STARTUP_TIMEOUT_S, "joint_states from the bridge")
+        thread.start()
+        wait_for(lambda: any(e["event"] == "step" and abs(e["applied"] - 0.1) < 1e-6
+                             for e in read_log(log)[-200:]), STARTUP_TIMEOUT_S,
+                 "the commanded torque applied by the device")
+        wait_for(lambda: node.diag, 10, "bridge diagnostics")
+        diag = dict(node.diag)
+        t_kill = time.monotonic()
+        bridge.send_signal(signal.SIGKILL)
+        bridge.wait(5)
+        wait_for(lambda: read_log(log)[-1]["t"] > t_kill + 0.5, 10, "0.5 s of steps after the kill")
+    finally:
+        publishing.clear()
+        node.close()
+        stop(bridge)
+        stop(emulator)
+    key = load_key(key_file(tmp_path)).hex()
+    assert "driver.unauthenticated" in diag and not any(key in str(v) for v in diag.values())
+    t_last = commands(log)[-1]["t"]              # the last command the device received
+    # Logged when the emulator reads it: it reads its socket once a period, and a datagram sent
+    # just before the kill may wait there for a descheduled emulator (tens of ms when loaded).
+    assert t_last <= t_kill + 0.1
+    after = [e for e in read_log(log) if e["event"] == "step" and e["t"] > t_last]
+    first_zero = next(e for e in after if e["applied"] == 0.0)
+    delay = first_zero["t"] - t_last
+    print(f"\ndevice timeout: zero torque {delay * 1e3:.1f} ms after the last command "
+          f"(contract {proto.DEVICE_TIMEOUT_S * 1e3:.0f} ms)")
+    # The contract's 100 ms, plus one period (the device checks once per period) and 30 ms of
+    # scheduling slack on a loaded 2-core machine (as test_hw_bridge's watchdog test).
+    assert delay <= proto.DEVICE_TIMEOUT_S + PERIOD_S + 0.03
+    later = [e for e in after if e["t"] >= first_zero["t"]]
+    assert all(e["applied"] == 0.0 for e in later), "torque came back with nobody commanding"
+    assert all(e["status"] & proto.STATUS_COMMAND_TIMEOUT
+               and not e["status"] & proto.STATUS_DRIVE_ENABLED for e in later)
