@@ -13,4 +13,5 @@ hw_bridge_node:
       device_port: 47000
       local_host: 127.0.0.1
       local_port: 0
+      key_file: ""             # required: path of the rig's key file (mode 0600), see docs/hardware.md
       timeout: 0.1

@@ -39,7 +39,7 @@ nothing for D seconds, keep receiving), ``--stop-after S`` (exit after S seconds
 Deliberate defects, to show that ``flexlink-device-check`` catches them (never on a rig):
 ``--defect accept-bad-mac`` (MACs are not checked), ``--defect accept-replay`` (the command
 sequence is not checked), ``--defect stream-to-sender`` (samples go to the sender of the latest
-datagram, as protocol v1 did), and ``--device-timeout 0`` (no device-side timeout).
+datagram, even a forged one: the rule the contract forbids), and ``--device-timeout 0`` (no device-side timeout).
 
 It binds to 127.0.0.1 unless ``--bind`` says otherwise; ``--port 0`` picks a free port, which is
 printed on stdout as ``udp_emulator listening on HOST:PORT`` and logged in the ``ready`` event.

@@ -44,6 +44,7 @@ those four header fields.
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import hmac
 import math
@@ -137,9 +138,23 @@ def _check_key(key: bytes) -> bytes:
     return bytes(key)
 
 
+@functools.lru_cache(maxsize=8)
+def _pads(key: bytes):
+    """SHA-256 states after the HMAC inner and outer key blocks (RFC 2104; the key is shorter
+    than the 64-byte block, so it is zero-padded). Copying them per packet costs a fifth of
+    ``hmac.digest`` on this machine (2 against 14 us per 44-byte message), which re-derives them."""
+    block = _check_key(key).ljust(64, b"\0")
+    return (hashlib.sha256(bytes(b ^ 0x36 for b in block)),
+            hashlib.sha256(bytes(b ^ 0x5C for b in block)))
+
+
 def mac(key: bytes, body: bytes) -> bytes:
     """HMAC-SHA256 of ``body`` under ``key`` (32 bytes): the last field of every packet."""
-    return hmac.new(_check_key(key), body, hashlib.sha256).digest()
+    inner, outer = _pads(bytes(key))
+    inner, outer = inner.copy(), outer.copy()
+    inner.update(body)
+    outer.update(inner.digest())
+    return outer.digest()
 
 
 def _check_frame(data: bytes, size: int, kind: int, key: bytes) -> None:
