@@ -7,19 +7,13 @@ import subprocess
 import pytest
 
 from flexlink_hw.key_file import write_key_file
-from test_hw_support import BIN, key_file, start_emulator, stop
+from test_hw_support import BIN, key_file, run_device_check, start_emulator
 
 pytestmark = pytest.mark.timeout(180)
 
 
 def check(tmp_path, *emulator_args):
-    emu, port = start_emulator(tmp_path / "emulator.jsonl", *emulator_args)
-    try:
-        out = subprocess.run([str(BIN / "flexlink-device-check"), f"127.0.0.1:{port}",
-                              "--key-file", str(key_file(tmp_path))],
-                             capture_output=True, text=True, timeout=120)
-    finally:
-        stop(emu)
+    out = run_device_check(*start_emulator(tmp_path / "emulator.jsonl", *emulator_args), tmp_path)
     failed = {line.split("  ")[2].strip() for line in out.stdout.splitlines()
               if line.strip().startswith("FAIL")}
     return out, failed

@@ -21,7 +21,8 @@ import pytest
 
 from flexlink_hw import udp_protocol as proto
 from flexlink_hw.key_file import write_key_file
-from test_hw_support import BIN, STARTUP_TIMEOUT_S, key_file, read_log, start_bridge, stop, wait_for
+from test_hw_support import (BIN, STARTUP_TIMEOUT_S, key_file, read_log, run_device_check,
+                             start_bridge, stop, wait_for)
 
 DOC = Path(__file__).resolve().parent.parent / "docs" / "hardware.md"
 DEVICE = Path(__file__).resolve().parent / "contract_device.py"
@@ -75,12 +76,7 @@ def start_device(tmp: Path, *extra: str):
 
 def test_the_checker_passes_a_device_written_from_the_contract(tmp_path):
     device, port, _ = start_device(tmp_path)
-    try:
-        out = subprocess.run([str(BIN / "flexlink-device-check"), f"127.0.0.1:{port}",
-                              "--key-file", str(key_file(tmp_path))],
-                             capture_output=True, text=True, timeout=120)
-    finally:
-        stop(device)
+    out = run_device_check(device, port, tmp_path)
     assert out.returncode == 0, out.stdout + out.stderr
     assert "FAIL" not in out.stdout and "16 of 16 checks passed" in out.stdout
 
