@@ -21,8 +21,8 @@ diagnostics) and never fatal:
   the newer sample has been used;
 - ``out_of_window``: more than ``SEQ_WINDOW`` ahead of or behind the last accepted sample: dropped,
   so one stray sample far ahead cannot make the real ones look late;
-- ``resyncs``: ``RESYNC_AFTER`` consecutive out-of-window samples with consecutive sequence
-  numbers and nothing accepted in between (the device rebooted, or caught up on a long stall of
+- ``resyncs``: ``RESYNC_AFTER`` consecutive out-of-window samples, each 1..``SEQ_WINDOW`` ahead
+  of the one before, and nothing accepted in between (the device rebooted, or caught up on a long stall of
   its own): the driver follows them. The loop then misses at most ``RESYNC_AFTER`` periods;
 - ``lost``: gaps in the sequence numbers of accepted samples;
 - ``skipped_backlog``: valid samples passed over because a newer one was already queued (the
@@ -49,9 +49,11 @@ __all__ = ["UdpConfig", "UdpDriver", "SEQ_WINDOW", "RESYNC_AFTER"]
 
 #: Largest sequence distance [samples] from the last accepted sample that is judged normally
 #: (accepted ahead, ``late`` behind); beyond it a sample is ``out_of_window``.
-SEQ_WINDOW = 64
-#: Consecutive out-of-window samples with consecutive sequence numbers that make the driver
-#: resynchronise on them (the bound on how many periods one jump of the device can cost).
+SEQ_WINDOW = 256
+#: Consecutive out-of-window samples, each 1..SEQ_WINDOW ahead of the one before, that make the
+#: driver resynchronise on them (the bound on how many periods one jump of the device can cost).
+#: Not "+1 each": a device that falls behind (the emulator on a loaded host) sends only its
+#: newest sample, so its own sequence has gaps.
 RESYNC_AFTER = 3
 
 
@@ -224,7 +226,8 @@ class UdpDriver(Driver):
             return False
         self._stats["out_of_window"] += 1
         run = 1
-        if self._candidate is not None and proto.seq_delta(seq, self._candidate[0]) == 1:
+        if (self._candidate is not None
+                and 0 < proto.seq_delta(seq, self._candidate[0]) <= SEQ_WINDOW):
             run = self._candidate[1] + 1
         if run < RESYNC_AFTER:
             self._candidate = (seq, run)

@@ -146,3 +146,53 @@ def test_the_bridge_refuses_to_start_without_a_key_file(tmp_path):
                          timeout=STARTUP_TIMEOUT_S * 2)
     assert out.returncode == 2, out.stdout + out.stderr
     assert "no key file given" in out.stdout + out.stderr
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(120)
+def test_a_restarted_bridge_is_recognised_by_its_new_session(tmp_path):
+    """The v1 failure: a restarted host began again at sequence 1 and a device that drops
+    non-newer sequences ignored it. Bridge A is SIGKILLed, bridge B starts: the device (written
+    from the contract) must take B's larger session, B's sequence from 1, and stream to B."""
+    device, port, log = start_device(tmp_path)
+    params = dict(control_period=PERIOD, **{"encoder.velocity_cutoff_hz": 20.0})
+
+    def commands_of(session=None):
+        return [e for e in read_log(log) if e["event"] == "command"
+                and (session is None or e["session"] == session)]
+
+    try:
+        first = start_bridge(port, tmp_path / "a.out", **params)
+        wait_for(lambda: len(commands_of()) >= 20, STARTUP_TIMEOUT_S, "bridge A commanding")
+        first.kill()
+        first.wait(5)
+        session_a = commands_of()[-1]["session"]
+        second = start_bridge(port, tmp_path / "b.out", **params)
+        try:
+            wait_for(lambda: len([c for c in commands_of() if c["session"] != session_a]) >= 50,
+                     STARTUP_TIMEOUT_S, "bridge B commanding")
+        finally:
+            stop(second)
+    finally:
+        stop(device)
+    later = [c for c in commands_of() if c["session"] != session_a]
+    assert later[0]["session"] > session_a
+    assert [c["seq"] for c in later[:50]] == list(range(1, 51))   # every one accepted, from 1
+    # Commands 2..50 answer samples: the device streamed to B (it sends to the port of the latest
+    # accepted command), so B's hello was enough to move the stream to it.
+    assert sum(e["event"] == "sample" and e["t"] > later[0]["t"] for e in read_log(log)) >= 49
+
+
+def test_bringup_emulate_gives_both_sides_one_private_key_file_and_removes_it(tmp_path):
+    out = subprocess.run([str(BIN / "flexlink-bringup"), "--plant", "hw", "--driver", "udp",
+                          "--emulate", "--dry-run", "--scenario", "test1"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    emulator = next(line for line in out.stdout.splitlines() if "udp_emulator" in line)
+    bridge = next(line for line in out.stdout.splitlines() if "hw_bridge_node" in line)
+    path = re.search(r"--key-file (\S+)", emulator).group(1)
+    assert f"udp.key_file:={path}" in bridge
+    assert re.search(r"flexlink-key-[^/]+/udp\.key$", path)
+    # A run's key lives as long as the run: the folder is gone once the bring-up has exited.
+    assert not Path(path).exists() and not Path(path).parent.exists()
+    assert not re.search(r"\b[0-9a-f]{64}\b", out.stdout + out.stderr), "a key was printed"

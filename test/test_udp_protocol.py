@@ -217,14 +217,26 @@ def test_a_genuine_jump_is_followed_within_the_resync_bound(link, jump):
     assert RESYNC_AFTER <= 5           # the bound docs/hardware.md promises
 
 
+def test_a_jump_with_gaps_is_followed_too(link):
+    """A device that is behind sends only its newest sample (gaps in its sequence): a jump seen
+    through such a stream is followed after RESYNC_AFTER samples all the same."""
+    drv, send, _ = link
+    _stream(drv, send, range(1, 11))
+    seqs = [5000, 5003, 5004, 5010, 5011, 5012]
+    for s in seqs[:RESYNC_AFTER - 1]:
+        send(sample(s))
+    assert _stream(drv, send, seqs[RESYNC_AFTER - 1:]) == seqs[RESYNC_AFTER - 1:]
+    assert drv.statistics()["resyncs"] == 1
+
+
 def test_interleaved_strays_never_force_a_resync(link):
-    """Stray samples that do not form a consecutive run (a real one accepted in between) never
-    add up to a resynchronisation."""
+    """Strays that would form a run never add up to a resynchronisation while real samples are
+    accepted between them."""
     drv, send, _ = link
     _stream(drv, send, range(1, 3))
     for s in range(3, 40):
-        send(sample(100000 + 3 * s))            # strays, 3 apart: never a consecutive run
-        send(sample(s))
+        send(sample(100000 + 3 * s))            # strays that would form a run, each one
+        send(sample(s))                         # followed by a real sample
         assert drv.read_sample().seq == s
     assert drv.statistics()["resyncs"] == 0
 
