@@ -200,7 +200,7 @@ def main(argv=None) -> int:
                 if cmd is None:
                     rejected[why] += 1
                     if why == "malformed":
-                        log.write("malformed", reason=str(cmd_error(data, key)))
+                        log.write("malformed", reason=_malformed_reason(data, key))
                     else:
                         log.write("rejected", why=why)
                     continue
@@ -307,7 +307,7 @@ def _accept(data: bytes, addr, key: bytes, host: str, session: int, last_seq: in
     return "", cmd
 
 
-def cmd_error(data: bytes, key: bytes) -> str:
+def _malformed_reason(data: bytes, key: bytes) -> str:
     try:
         proto.decode_command(data, key)
     except proto.ProtocolError as exc:
