@@ -57,6 +57,10 @@ class RawBagWriter:
         """True if the typestore has ``msgtype`` (e.g. ``"std_msgs/msg/Float64"``)."""
         return msgtype in self.typestore.fielddefs
 
+    def has_topic(self, topic: str) -> bool:
+        """True once ``topic`` was registered with :meth:`add_topic`."""
+        return topic in self._connections
+
     def add_topic(self, topic: str, msgtype: str, qos: Sequence[Qos] = ()) -> None:
         """Register ``topic`` (absolute name) with its type before writing to it."""
         if topic in self._connections:

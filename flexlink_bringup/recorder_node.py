@@ -6,39 +6,46 @@ Usage::
 
 or the parameters ``bag_path``, ``storage``, ``commit_period``, ``record_clock``, ``discover``.
 
-- Subscribes to the rig topics of :data:`flexlink_ros.topics.RIG_TOPICS` (relative names, so in
-  the node's namespace) with ``raw=True`` and writes the CDR bytes as received, stamped with the
-  node's clock at reception (sim time when ``use_sim_time``).
-- QoS per topic is the one in :mod:`flexlink_ros.qos` (reliable) with TRANSIENT_LOCAL durability,
-  which the topic contract asks of every rig publisher (:func:`flexlink_ros.qos.publisher_profile`;
-  ``ros2 topic pub`` offers it by default too). The rig topics are subscribed at start-up, before
-  any publisher exists: the middleware then matches each publisher as soon as its participant is
-  discovered, and a transient-local publisher hands over its history (up to its depth) on
-  matching, so what was published before matching is recorded too. (Waiting until the ROS graph
-  shows a publisher, as this node first did, lost up to 2.5 s of ``joint_states`` in the
-  hardware bring-up: the graph learned of the bridge seconds after its data already flowed.)
-  When the first publisher of a topic is matched, the node logs
-  ``matched /ns/topic (N publisher(s))``; the bring-up waits for those lines before it starts the
-  plant. A VOLATILE publisher cannot match a transient-local reader: it is reported (a warning
-  once per topic) and not recorded. That includes ``diagnostics``: our nodes publish it
-  transient-local (depth 10), so a late match still records a plant's last statuses (seen: a
-  simulator that diverged 2.3 s after its start, before the recorder had matched it, was
-  missing from the bag when this topic was subscribed VOLATILE); a third-party volatile
-  diagnostics publisher is reported and not recorded.
+- Records the rig topics of :data:`flexlink_ros.topics.RIG_TOPICS` (relative names, so in the
+  node's namespace, plus the absolute ``/diagnostics``) with ``raw=True`` and writes the CDR
+  bytes as received, stamped with the node's clock at reception (sim time when
+  ``use_sim_time``).
+- QoS follows what the publishers offer, as rosbag2's recorder does
+  (``rosbag2_transport/qos.cpp``): reliability and history depth are those of
+  :mod:`flexlink_ros.qos`, durability is TRANSIENT_LOCAL for transient-local publishers (our
+  nodes, :func:`flexlink_ros.qos.publisher_profile`) and VOLATILE for volatile ones (a user's
+  default-QoS tool). Why two subscriptions instead of one adapted after discovery: the rig
+  topics are subscribed transient-local at start-up, before any publisher exists, so each of our
+  publishers hands over its history (up to its depth) the moment it is matched, and nothing
+  published before the match is lost (waiting for the ROS graph to show a publisher lost up to
+  2.5 s of ``joint_states`` in the hardware bring-up). A transient-local reader cannot match a
+  volatile writer, so a VOLATILE subscription is added beside it: from the start for the
+  low-rate topics (``reference``, ``/diagnostics``), and within ``adapt_period`` of a volatile
+  or best-effort publisher appearing on any other topic. A transient-local publisher matches
+  both subscriptions; its messages are written once (the two copies are paired by their bytes;
+  a message that only one subscription received is always written).
+- The bag's ``offered_qos_profiles`` of a topic are the QoS profiles its publishers offer (from
+  the ROS graph when the topic's first message arrives; a topic with no message gets those
+  known when the bag is closed).
+- When the first publisher of a rig topic is matched, the node logs
+  ``matched /ns/topic (N publisher(s))``; the bring-up waits for those lines before it starts
+  the plant.
 - ``record_clock`` adds ``/clock`` (lock-step runs). ``discover`` adds, once a second, any other
-  topic in the namespace whose type the Jazzy typestore knows (e.g. hardware-bridge extras).
+  topic in the namespace whose type the Jazzy typestore knows (e.g. hardware-bridge extras),
+  with durability and reliability adapted to its publishers.
 - Commits sqlite every ``commit_period`` seconds (bounded loss on SIGKILL, see
   :mod:`flexlink_bringup.bag_writer`) and closes the bag on SIGINT/SIGTERM and in ``finally``.
-- Publishes per-topic message counts on ``diagnostics`` (``count./ns/topic``).
+- Publishes per-topic message counts on ``/diagnostics`` (``count./ns/topic``).
 """
 from __future__ import annotations
 
 import argparse
+import collections
 import sys
 
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.utilities import remove_ros_args
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
@@ -50,35 +57,104 @@ from flexlink_ros.params import ParameterSpec, declare_parameters
 
 from .bag_writer import STORAGES, RawBagWriter
 
-__all__ = ["RecorderNode", "main"]
+__all__ = ["RecorderNode", "main", "bag_qos"]
 
 PARAMETERS = [
-    ParameterSpec("bag_path", "", "directory of the new bag (must not exist)"),
-    ParameterSpec("storage", "sqlite3", "rosbag2 storage plugin", choices=tuple(STORAGES)),
+    ParameterSpec("bag_path", "", "directory of the new bag (must not exist)", read_only=True),
+    ParameterSpec("storage", "sqlite3", "rosbag2 storage plugin", choices=tuple(STORAGES),
+                  read_only=True),
     ParameterSpec("commit_period", 1.0, "sqlite commit period [s]: bounds what a SIGKILL loses",
-                  min_value=0.05, max_value=3600.0),
-    ParameterSpec("record_clock", True, "also record /clock (lock-step runs)"),
-    ParameterSpec("discover", True, "also record other topics that appear in the namespace"),
+                  min_value=0.05, max_value=3600.0, read_only=True),
+    ParameterSpec("record_clock", True, "also record /clock (lock-step runs)", read_only=True),
+    ParameterSpec("discover", True, "also record other topics that appear in the namespace",
+                  read_only=True),
     ParameterSpec("match_poll_period", 0.02,
                   "how often to look for the first matched publisher of each rig topic [s]",
                   min_value=0.001, max_value=10.0, read_only=True),
+    ParameterSpec("adapt_period", 0.25,
+                  "how often to look for volatile or best-effort publishers to subscribe to [s]",
+                  min_value=0.01, max_value=10.0, read_only=True),
 ]
 
 _QOS_OF = {topics.REFERENCE: rig_qos.REFERENCE, topics.DIAGNOSTICS: rig_qos.DIAGNOSTICS,
            topics.TORQUE_COMMAND: rig_qos.COMMAND, topics.ESTIMATED_STATE: rig_qos.ESTIMATE,
            topics.ESTIMATED_STRAIN: rig_qos.ESTIMATE}
+#: Low-rate topics that get their VOLATILE subscription from the start, so a volatile
+#: publisher's first message is recorded once it is matched (the duplicate check costs little
+#: at these rates; on the 1 kHz topics it would double the recorder's callbacks).
+_VOLATILE_FROM_START = {topics.REFERENCE, topics.DIAGNOSTICS}
 _IGNORED = {"/rosout", "/parameter_events"}
 _ZERO = QosTime(0, 0)
+_HISTORY = {HistoryPolicy.KEEP_LAST: QosHistory.KEEP_LAST,
+            HistoryPolicy.KEEP_ALL: QosHistory.KEEP_ALL,
+            HistoryPolicy.SYSTEM_DEFAULT: QosHistory.SYSTEM_DEFAULT}
+_RELIABILITY = {ReliabilityPolicy.RELIABLE: QosReliability.RELIABLE,
+                ReliabilityPolicy.BEST_EFFORT: QosReliability.BEST_EFFORT,
+                ReliabilityPolicy.SYSTEM_DEFAULT: QosReliability.SYSTEM_DEFAULT}
+_DURABILITY = {DurabilityPolicy.TRANSIENT_LOCAL: QosDurability.TRANSIENT_LOCAL,
+               DurabilityPolicy.VOLATILE: QosDurability.VOLATILE,
+               DurabilityPolicy.SYSTEM_DEFAULT: QosDurability.SYSTEM_DEFAULT}
+#: Keys remembered per topic to recognise the second copy of a message that reached both
+#: subscriptions: the copies arrive within a few messages of each other, the depth bounds it.
+_DUPLICATE_WINDOW = 4 * rig_qos.SAMPLE_DEPTH
 
 
-def _bag_qos(profile: QoSProfile) -> Qos:
-    """The subscription's QoS in rosbags' form (stored so a player can offer the same)."""
-    return Qos(QosHistory.KEEP_LAST, profile.depth,
-               QosReliability.RELIABLE if profile.reliability == ReliabilityPolicy.RELIABLE
-               else QosReliability.BEST_EFFORT,
-               QosDurability.TRANSIENT_LOCAL
-               if profile.durability == DurabilityPolicy.TRANSIENT_LOCAL else QosDurability.VOLATILE,
-               _ZERO, _ZERO, QosLiveliness.AUTOMATIC, _ZERO, False)
+def _time(duration) -> QosTime:
+    ns = int(duration.nanoseconds)
+    return QosTime(ns // 1_000_000_000, ns % 1_000_000_000)
+
+
+def bag_qos(profile: QoSProfile) -> Qos:
+    """An rclpy QoS profile (a publisher's offered one) in rosbags' form for the bag metadata."""
+    from rclpy.qos import LivelinessPolicy
+    liveliness = {LivelinessPolicy.AUTOMATIC: QosLiveliness.AUTOMATIC,
+                  LivelinessPolicy.MANUAL_BY_TOPIC: QosLiveliness.MANUAL_BY_TOPIC,
+                  LivelinessPolicy.SYSTEM_DEFAULT: QosLiveliness.SYSTEM_DEFAULT}
+    return Qos(_HISTORY.get(profile.history, QosHistory.UNKNOWN), int(profile.depth),
+               _RELIABILITY.get(profile.reliability, QosReliability.UNKNOWN),
+               _DURABILITY.get(profile.durability, QosDurability.UNKNOWN),
+               _time(profile.deadline), _time(profile.lifespan),
+               liveliness.get(profile.liveliness, QosLiveliness.UNKNOWN),
+               _time(profile.liveliness_lease_duration),
+               bool(profile.avoid_ros_namespace_conventions))
+
+
+class _Topic:
+    """One recorded topic: its subscriptions (by durability) and the duplicate check."""
+
+    def __init__(self, name: str, msgtype: str, profile: QoSProfile):
+        self.name = name
+        self.msgtype = msgtype
+        self.profile = profile             # reliability and depth of its subscriptions
+        self.subscriptions = {}            # DurabilityPolicy -> Subscription
+        self.offered = {}                  # publisher endpoint gid -> rosbags Qos
+        self._pending = {}                 # durability -> Counter of bytes written from it
+        self._order = collections.deque()  # (durability, bytes), oldest first, for expiry
+
+    def is_duplicate(self, durability, cdr: bytes) -> bool:
+        """True if this message is the second copy of one the other subscription wrote.
+
+        Why bytes: rclpy's message info (publisher sequence number) does not reach callbacks
+        under the EventsExecutor this node runs on. Copies are paired one to one, so equal
+        messages (a repeated 0.0 torque) keep their count.
+        """
+        if len(self.subscriptions) < 2:
+            return False
+        other = next(d for d in self.subscriptions if d != durability)
+        pending = self._pending.setdefault(other, collections.Counter())
+        if pending[cdr] > 0:
+            pending[cdr] -= 1
+            return True
+        self._pending.setdefault(durability, collections.Counter())[cdr] += 1
+        self._order.append((durability, cdr))
+        if len(self._order) > _DUPLICATE_WINDOW:
+            old_durability, old = self._order.popleft()
+            counter = self._pending[old_durability]
+            if counter[old] > 0:
+                counter[old] -= 1
+            if not counter[old]:
+                del counter[old]
+        return False
 
 
 class RecorderNode(Node):
@@ -92,91 +168,131 @@ class RecorderNode(Node):
                              "(recorder_node BAG_DIR or -p bag_path:=DIR)")
         self.bag = RawBagWriter(values["bag_path"], values["storage"])
         self.exit_code = None
-        self._subscriptions_by_topic = {}
+        self._topics: dict[str, _Topic] = {}
         self._unmatched = set()     # rig topics whose first publisher is not matched yet
-        self._mismatch_warned = set()
         for name, msgtype in topics.RIG_TOPICS.items():
-            self._record_rig_topic(self.resolve_topic_name(name), msgtype,
-                                   _QOS_OF.get(name, rig_qos.SAMPLES))
+            topic = self._add_topic(self.resolve_topic_name(name), msgtype,
+                                    _QOS_OF.get(name, rig_qos.SAMPLES))
+            self._subscribe(topic, DurabilityPolicy.TRANSIENT_LOCAL)
+            if name in _VOLATILE_FROM_START:
+                self._subscribe(topic, DurabilityPolicy.VOLATILE)
+            self._unmatched.add(topic.name)
         if values["record_clock"]:
-            self._record_rig_topic(self.resolve_topic_name(topics.CLOCK),
-                                   "rosgraph_msgs/msg/Clock", rig_qos.CLOCK)
+            topic = self._add_topic(self.resolve_topic_name(topics.CLOCK),
+                                    "rosgraph_msgs/msg/Clock", rig_qos.CLOCK)
+            self._subscribe(topic, DurabilityPolicy.TRANSIENT_LOCAL)
+            self._unmatched.add(topic.name)
         wall = Clock(clock_type=ClockType.STEADY_TIME)
         self._match_timer = self.create_timer(values["match_poll_period"], self._check_matches,
                                               clock=wall)
-        # A volatile publisher can appear at any time; the graph query is not free, so 1 Hz.
-        self._volatile_timer = self.create_timer(1.0, self._warn_volatile_publishers, clock=wall)
+        self._adapt_timer = self.create_timer(values["adapt_period"], self._adapt_to_publishers,
+                                              clock=wall)
         self._commit_timer = self.create_timer(values["commit_period"], self.bag.commit, clock=wall)
         if values["discover"]:
             self._discover_timer = self.create_timer(1.0, self._discover, clock=wall)
-        self._diagnostics = DiagnosticsPublisher(self, self._status)
-        self.get_logger().info(f"recording {len(self._subscriptions_by_topic)} topics to "
+        self._diagnostics = DiagnosticsPublisher(self, self._status, hardware_id="rosbag2 recorder")
+        self.get_logger().info(f"recording {len(self._topics)} topics to "
                                f"{self.bag.path} ({self.bag.storage})")
 
-    def _record_rig_topic(self, topic: str, msgtype: str, profile: QoSProfile) -> None:
-        """Subscribe a topic of the contract now (see the module doc for the durability)."""
-        self._record(topic, msgtype, rig_qos.publisher_profile(profile))
-        self._unmatched.add(topic)
+    def _add_topic(self, name: str, msgtype: str, profile: QoSProfile) -> _Topic:
+        topic = _Topic(name, msgtype, profile)
+        self._topics[name] = topic
+        return topic
+
+    def _subscribe(self, topic: _Topic, durability: DurabilityPolicy,
+                   reliability: ReliabilityPolicy | None = None) -> None:
+        """Add ``topic``'s subscription of this durability (see the module doc)."""
+        module, _, name = topic.msgtype.partition("/msg/")
+        msg_class = getattr(__import__(f"{module}.msg", fromlist=[name]), name)
+        profile = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=topic.profile.depth,
+                             reliability=reliability or topic.profile.reliability,
+                             durability=durability)
+
+        def on_message(cdr):
+            if topic.is_duplicate(durability, cdr):
+                return
+            if not self.bag.has_topic(topic.name):
+                self._note_publishers(topic)
+                self.bag.add_topic(topic.name, topic.msgtype, self._offered(topic))
+            self.bag.write(topic.name, self.get_clock().now().nanoseconds, cdr)
+
+        topic.subscriptions[durability] = self.create_subscription(
+            msg_class, topic.name, on_message, profile, raw=True)
+
+    def _offered(self, topic: _Topic) -> list:
+        if topic.offered:
+            return list(topic.offered.values())
+        # No publisher in the graph yet (the graph can lag the data): what we subscribed with.
+        sub = next(iter(topic.subscriptions.values()))
+        return [bag_qos(sub.qos_profile)]
+
+    def _note_publishers(self, topic: _Topic) -> list:
+        """Remember the QoS each publisher of ``topic`` offers; return the publishers' infos."""
+        infos = self.get_publishers_info_by_topic(topic.name)
+        for info in infos:
+            topic.offered.setdefault(bytes(info.endpoint_gid), bag_qos(info.qos_profile))
+        return infos
 
     def _check_matches(self) -> None:
         """Log each rig topic's first matched publisher (the bring-up waits for these lines)."""
-        for topic in sorted(self._unmatched):
-            matched = self._subscriptions_by_topic[topic].get_publisher_count()
+        for name in sorted(self._unmatched):
+            matched = max(s.get_publisher_count()
+                          for s in self._topics[name].subscriptions.values())
             if matched:
-                self._unmatched.discard(topic)
-                self.get_logger().info(f"matched {topic} ({matched} publisher(s))")
+                self._unmatched.discard(name)
+                self.get_logger().info(f"matched {name} ({matched} publisher(s))")
         if not self._unmatched:
             self._match_timer.cancel()
 
-    def _warn_volatile_publishers(self) -> None:
-        """Warn once per topic about publishers that cannot match (VOLATILE)."""
-        for topic, sub in self._subscriptions_by_topic.items():
-            if topic in self._mismatch_warned or \
-                    sub.qos_profile.durability != DurabilityPolicy.TRANSIENT_LOCAL:
-                continue
-            volatile = [i.node_name for i in self.get_publishers_info_by_topic(topic)
-                        if i.qos_profile.durability == DurabilityPolicy.VOLATILE]
-            if volatile:
-                self._mismatch_warned.add(topic)
-                self.get_logger().warning(
-                    f"{topic}: publisher(s) {', '.join(volatile)} offer VOLATILE durability and "
-                    "cannot match the recorder's TRANSIENT_LOCAL subscription: they are NOT "
-                    "recorded. Publish with flexlink_ros.qos.publisher_profile")
-
-    def _record(self, topic: str, msgtype: str, profile: QoSProfile) -> None:
-        self.bag.add_topic(topic, msgtype, [_bag_qos(profile)])
-        self._subscribe(topic, msgtype, profile)
-
-    def _subscribe(self, topic: str, msgtype: str, profile: QoSProfile) -> None:
-        module, _, name = msgtype.partition("/msg/")
-        msg_class = getattr(__import__(f"{module}.msg", fromlist=[name]), name)
-
-        def on_message(cdr: bytes, _topic=topic):
-            self.bag.write(_topic, self.get_clock().now().nanoseconds, cdr)
-
-        self._subscriptions_by_topic[topic] = self.create_subscription(
-            msg_class, topic, on_message, profile, raw=True)
+    def _adapt_to_publishers(self) -> None:
+        """Subscribe VOLATILE where a volatile or best-effort publisher appeared."""
+        for topic in list(self._topics.values()):
+            infos = self._note_publishers(topic)
+            volatile = [i for i in infos if i.qos_profile.durability != DurabilityPolicy.TRANSIENT_LOCAL]
+            best_effort = any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+                              for i in infos)
+            reliable = topic.profile.reliability == ReliabilityPolicy.RELIABLE
+            if best_effort and reliable:
+                # A reliable reader never matches a best-effort writer: downgrade this topic's
+                # volatile subscription (rosbag2 does the same), which matches every writer.
+                old = topic.subscriptions.pop(DurabilityPolicy.VOLATILE, None)
+                if old is not None:
+                    self.destroy_subscription(old)
+                topic.profile = QoSProfile(depth=topic.profile.depth,
+                                           reliability=ReliabilityPolicy.BEST_EFFORT)
+                self._subscribe(topic, DurabilityPolicy.VOLATILE, ReliabilityPolicy.BEST_EFFORT)
+                self.get_logger().info(f"{topic.name}: a publisher offers BEST_EFFORT, "
+                                       "subscribing best-effort as well")
+            elif volatile and DurabilityPolicy.VOLATILE not in topic.subscriptions:
+                self._subscribe(topic, DurabilityPolicy.VOLATILE)
+                self.get_logger().info(
+                    f"{topic.name}: publisher(s) {', '.join(i.node_name for i in volatile)} "
+                    "offer VOLATILE durability, subscribing volatile as well")
 
     def _discover(self) -> None:
         namespace = self.get_namespace().rstrip("/") + "/"
-        for topic, types in self.get_topic_names_and_types():
-            if (topic in self._subscriptions_by_topic or topic in _IGNORED
-                    or not topic.startswith(namespace) or len(types) != 1):
+        for name, types in self.get_topic_names_and_types():
+            if (name in self._topics or name in _IGNORED
+                    or not name.startswith(namespace) or len(types) != 1):
                 continue
             if not self.bag.knows_type(types[0]):
                 continue
-            infos = self.get_publishers_info_by_topic(topic)
+            infos = self.get_publishers_info_by_topic(name)
             if not infos:
                 continue
-            # Match the publishers: a reliable reader never matches a best-effort writer.
-            best_effort = any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
-                              for i in infos)
-            profile = QoSProfile(
-                depth=rig_qos.SAMPLE_DEPTH,
-                reliability=ReliabilityPolicy.BEST_EFFORT if best_effort
-                else ReliabilityPolicy.RELIABLE)
-            self.get_logger().info(f"discovered {topic} ({types[0]}), recording it")
-            self._record(topic, types[0], profile)
+            # As rosbag2: transient-local only if every publisher is, reliable only if every
+            # publisher is (a reliable reader never matches a best-effort writer).
+            durability = (DurabilityPolicy.TRANSIENT_LOCAL
+                          if all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                                 for i in infos) else DurabilityPolicy.VOLATILE)
+            reliability = (ReliabilityPolicy.BEST_EFFORT
+                           if any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+                                  for i in infos) else ReliabilityPolicy.RELIABLE)
+            self.get_logger().info(f"discovered {name} ({types[0]}), recording it")
+            topic = self._add_topic(name, types[0], QoSProfile(depth=rig_qos.SAMPLE_DEPTH,
+                                                               reliability=reliability))
+            self._note_publishers(topic)
+            self._subscribe(topic, durability)
 
     def _status(self):
         values = {f"count.{t}": n for t, n in self.bag.counts.items()}
@@ -188,6 +304,9 @@ class RecorderNode(Node):
         """Close the bag (writes metadata.yaml); called by node_main on SIGINT/SIGTERM."""
         bag = getattr(self, "bag", None)   # absent if the constructor failed
         if bag is not None and not bag.closed:
+            for topic in getattr(self, "_topics", {}).values():
+                if not bag.has_topic(topic.name):   # no message: listed, with what was offered
+                    bag.add_topic(topic.name, topic.msgtype, self._offered(topic))
             bag.close()
             counts = ", ".join(f"{t}: {n}" for t, n in self.bag.counts.items())
             # print, not the logger: the logger may be gone when the process is stopping.

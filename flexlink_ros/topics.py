@@ -1,8 +1,10 @@
 """Topic names of one rig (the contract in DESIGN.md).
 
 All names are relative, so ``--ros-args -r __ns:=/rig1`` puts a whole rig in a namespace and two
-rigs never see each other's data. ``/clock`` is the one absolute name (it belongs to ROS, not to
-the rig; ``flexlink-bringup --namespace`` remaps it for lock-step runs).
+rigs never see each other's data. Two names are absolute, because they belong to ROS, not to the
+rig: ``/clock`` (``flexlink-bringup --namespace`` remaps it for lock-step runs) and
+``/diagnostics`` (where aggregators and ``rqt_robot_monitor`` look; each status name carries the
+node's fully qualified name, namespace included, so rigs stay apart).
 """
 
 __all__ = [
@@ -16,7 +18,7 @@ TORQUE_COMMAND = "torque_command"    # std_msgs/Float64: requested hub torque [N
 REFERENCE = "reference"              # std_msgs/Float64: hub angle set-point [rad]
 ESTIMATED_STATE = "estimated_state"  # std_msgs/Float64MultiArray: see flexlink_ros.state_msg
 ESTIMATED_STRAIN = "estimated_strain"  # std_msgs/Float64: strain at the gauge from the estimate
-DIAGNOSTICS = "diagnostics"          # diagnostic_msgs/DiagnosticArray
+DIAGNOSTICS = "/diagnostics"         # diagnostic_msgs/DiagnosticArray, absolute as ROS tools expect
 CLOCK = "/clock"                     # rosgraph_msgs/Clock, published by the simulator in lock-step mode
 
 JOINT_NAME = "hub"

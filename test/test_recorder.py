@@ -155,15 +155,59 @@ def test_samples_published_before_the_recorder_matched_are_recorded(tmp_path):
     np.testing.assert_array_equal([m.data for m in data["/strain"]], np.arange(600.0))
 
 
-def test_volatile_publisher_is_reported_not_silently_dropped(tmp_path):
-    """A publisher that breaks the contract (VOLATILE) cannot match: the recorder says so."""
+def _wait_acked(probe, pub):
+    from rclpy.duration import Duration
+    # A default-QoS writer keeps only 10 messages: wait for the recorder's acknowledgements
+    # before the next batch so no message is overwritten before it was delivered.
+    assert probe.spin_until(lambda: pub.wait_for_all_acked(Duration(seconds=0.05)), timeout=30)
+
+
+def test_default_qos_and_transient_local_publishers_both_recorded(tmp_path):
+    """As rosbag2: a user's default-QoS (volatile, reliable, depth 10) publisher is recorded
+    beside a transient-local one, on the same topic and alone on another, each message once,
+    and the bag lists the QoS each publisher offers."""
+    from rclpy.qos import QoSProfile
+    from rosbags.highlevel import AnyReader
+    from rosbags.interfaces import QosDurability, QosReliability
     from std_msgs.msg import Float64
 
     from flexlink_ros import qos, topics
-    with NodeProcess(["recorder_node", str(tmp_path / "bag")]) as rec:
+    bag = tmp_path / "bag"
+    n = 50
+    with NodeProcess(["recorder_node", str(bag)]) as rec:
         assert rec.wait_for_output("recording"), rec.output
         with RosProbe() as probe:
-            probe.node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)  # volatile
-            assert rec.wait_for_output("offer VOLATILE durability", timeout=15), rec.output
+            default_qos = QoSProfile(depth=10)          # what `ros2 topic pub` and most tools use
+            user = probe.node.create_publisher(Float64, topics.TORQUE_COMMAND, default_qos)
+            ours = probe.node.create_publisher(Float64, topics.TORQUE_COMMAND,
+                                               qos.publisher_profile(qos.COMMAND))
+            user_only = probe.node.create_publisher(Float64, topics.STRAIN, default_qos)
+            for pub in (user, ours, user_only):
+                assert probe.wait_for_subscribers(pub), rec.output
+            assert rec.wait_for_output("offer VOLATILE durability, subscribing volatile"), \
+                rec.output
+            for batch in range(0, n, 10):
+                for i in range(batch, batch + 10):
+                    # Equal values from both publishers too: each must be recorded once each.
+                    user.publish(Float64(data=float(i % 5)))
+                    ours.publish(Float64(data=1000.0 + i if i % 2 else float(i % 5)))
+                    user_only.publish(Float64(data=-float(i)))
+                for pub in (user, ours, user_only):
+                    _wait_acked(probe, pub)
         assert rec.stop() == 0, rec.output
-    assert "are NOT recorded" in rec.output
+    with AnyReader([bag]) as reader:
+        conns = {c.topic: c for c in reader.connections}
+        data = {}
+        wanted = [c for c in reader.connections if c.topic in ("/torque_command", "/strain")]
+        for conn, _t, raw in reader.messages(connections=wanted):
+            data.setdefault(conn.topic, []).append(reader.deserialize(raw, conn.msgtype).data)
+    expected_torque = sorted([float(i % 5) for i in range(n)]
+                             + [1000.0 + i if i % 2 else float(i % 5) for i in range(n)])
+    assert sorted(data["/torque_command"]) == expected_torque
+    assert data["/strain"] == [-float(i) for i in range(n)]
+    offered = sorted((q.durability.name, q.reliability.name)
+                     for q in conns["/torque_command"].ext.offered_qos_profiles)
+    assert offered == sorted([(QosDurability.VOLATILE.name, QosReliability.RELIABLE.name),
+                              (QosDurability.TRANSIENT_LOCAL.name, QosReliability.RELIABLE.name)])
+    assert [(q.durability, q.reliability) for q in conns["/strain"].ext.offered_qos_profiles] \
+        == [(QosDurability.VOLATILE, QosReliability.RELIABLE)]
