@@ -6,6 +6,11 @@ come from the messages themselves where they carry one (``joint_states`` header 
 the same node (``strain`` with ``joint_states``; ``estimated_strain`` and, in lock-step,
 ``torque_command`` with ``estimated_state``) get the stamps of their partner when the counts
 match, else their bag (reception) times.
+
+Every time counts from the first ``joint_states`` sample (``t[0] == 0``), in both modes: a
+lock-step bag is stamped with sim time, a real-time one with the wall clock (epoch seconds).
+``start_time_s`` keeps that first stamp. Diagnostics come from the absolute ``/diagnostics``
+(older bags: ``<namespace>/diagnostics``), only the statuses of the rig's namespace.
 """
 from __future__ import annotations
 
@@ -16,7 +21,7 @@ import numpy as np
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
-__all__ = ["RunSeries", "read_bag"]
+__all__ = ["RunSeries", "read_bag", "REQUIRED_TOPICS"]
 
 
 @dataclass
@@ -38,6 +43,7 @@ class RunSeries:
     diagnostics: dict = field(default_factory=dict)   # node name -> {key: [(t, value)]}
     counts: dict = field(default_factory=dict)        # topic -> message count
     namespace: str = "/"
+    start_time_s: float = 0.0     # stamp of the first joint_states sample (sim or epoch time)
 
     def reference_at(self, times: np.ndarray) -> np.ndarray:
         """The set-point in force at ``times`` (held; before the first one: the first one)."""
@@ -56,8 +62,13 @@ class RunSeries:
         return out
 
 
-def _stamp(s) -> float:
-    return s.sec + 1e-9 * s.nanosec
+def _stamp_ns(s) -> int:
+    return int(s.sec) * 1_000_000_000 + int(s.nanosec)
+
+
+#: Topics a report cannot do without, and why.
+REQUIRED_TOPICS = {"joint_states": "the plant's samples (hub angle, applied torque)",
+                   "reference": "the set-point the response is measured against"}
 
 
 def _find(topics: dict, name: str, namespace: str | None) -> str | None:
@@ -76,7 +87,8 @@ def read_bag(path: str | Path, namespace: str | None = None) -> RunSeries:
     Raises
     ------
     ValueError
-        If the bag has no ``joint_states`` (not a flexlink run) or several rigs and no namespace.
+        If the bag lacks a required topic or its messages (:data:`REQUIRED_TOPICS`), or holds
+        several rigs and no namespace was given.
     """
     path = Path(path)
     if not (path / "metadata.yaml").is_file():
@@ -90,23 +102,38 @@ def read_bag(path: str | Path, namespace: str | None = None) -> RunSeries:
             counts[c.topic] = counts.get(c.topic, 0) + c.msgcount
         names = {n: _find(types, n, namespace) for n in (
             "joint_states", "strain", "reference", "torque_command", "estimated_state",
-            "estimated_strain", "diagnostics")}
-        if names["joint_states"] is None:
-            raise ValueError(f"{path}: no joint_states topic, topics are {sorted(types)}")
+            "estimated_strain")}
+        for name, why in REQUIRED_TOPICS.items():
+            if names[name] is None or not counts.get(names[name]):
+                state = "no messages on" if names[name] else "no"
+                raise ValueError(
+                    f"{path}: {state} {name} topic ({why}); a report needs "
+                    f"{' and '.join(REQUIRED_TOPICS)}; topics in the bag: "
+                    + ", ".join(f"{t} ({counts.get(t, 0)})" for t in sorted(types)))
+        rig_ns = names["joint_states"].rsplit("/", 1)[0]
+        names["diagnostics"] = ("/diagnostics" if "/diagnostics" in types
+                                else _find(types, "diagnostics", rig_ns or "/"))
         wanted = {v: k for k, v in names.items() if v is not None}
         conns = [c for c in reader.connections if c.topic in wanted]
         for conn, t_ns, data in reader.messages(connections=conns):
             raw.setdefault(wanted[conn.topic], []).append(
-                (t_ns * 1e-9, typestore.deserialize_cdr(data, conn.msgtype)))
+                (t_ns, typestore.deserialize_cdr(data, conn.msgtype)))
+    js = [(t, m) for t, m in raw["joint_states"] if "hub" in m.name]
+    if not js:
+        raise ValueError(f"{path}: no joint_states sample has the joint 'hub'")
+    # Integer nanoseconds until t0 is removed: epoch stamps in float64 would round to 0.24 us.
+    t0_ns = min(_stamp_ns(m.header.stamp) for _, m in js)
+
+    def seconds(t_ns) -> float:
+        return (int(t_ns) - t0_ns) * 1e-9
 
     def plain(key):
         items = raw.get(key, [])
-        return (np.array([t for t, _ in items]), np.array([m.data for _, m in items], dtype=float))
+        return (np.array([seconds(t) for t, _ in items], dtype=float),
+                np.array([m.data for _, m in items], dtype=float))
 
-    js = raw["joint_states"]
-    hub = [m.name.index("hub") if "hub" in m.name else None for _, m in js]
-    js = [(t, m, i) for (t, m), i in zip(js, hub) if i is not None]
-    t = np.array([_stamp(m.header.stamp) for _, m, _ in js])
+    js = [(t, m, m.name.index("hub")) for t, m in js]
+    t = np.array([seconds(_stamp_ns(m.header.stamp)) for _, m, _ in js])
     position = np.array([m.position[i] for _, m, i in js])
     effort = np.array([m.effort[i] for _, m, i in js])
     strain_bag_t, strain = plain("strain")
@@ -114,19 +141,23 @@ def read_bag(path: str | Path, namespace: str | None = None) -> RunSeries:
     ref_t, ref = plain("reference")
     cmd_bag_t, cmd = plain("torque_command")
     est = raw.get("estimated_state", [])
-    est_t = np.array([m.data[0] for _, m in est], dtype=float)
+    # The stamp entry is the sample time in seconds (flexlink_ros.state_msg).
+    est_t = np.array([m.data[0] for _, m in est], dtype=float) - t0_ns * 1e-9
     est_strain_bag_t, est_strain = plain("estimated_strain")
     est_strain_t = est_t if est_strain.size == est_t.size else est_strain_bag_t
     cmd_t = est_t if cmd.size == est_t.size else cmd_bag_t
     diagnostics: dict[str, dict[str, list]] = {}
+    prefix = rig_ns + "/"
     for t_bag, msg in raw.get("diagnostics", []):
         for status in msg.status:
+            if not status.name.startswith(prefix) or "/" in status.name[len(prefix):]:
+                continue   # another rig's node on the shared /diagnostics
             node = diagnostics.setdefault(status.name, {})
             for kv in status.values:
                 try:
-                    node.setdefault(kv.key, []).append((t_bag, float(kv.value)))
+                    node.setdefault(kv.key, []).append((seconds(t_bag), float(kv.value)))
                 except ValueError:
                     continue
-    ns = names["joint_states"].rsplit("/", 1)[0] or "/"
     return RunSeries(t, position, effort, strain, strain_t, ref_t, ref, cmd_t, cmd, est_t,
-                     est_strain, est_strain_t, diagnostics, counts, ns)
+                     est_strain, est_strain_t, diagnostics, counts, rig_ns or "/",
+                     start_time_s=t0_ns * 1e-9)

@@ -3,8 +3,9 @@
 Reads any flexlink bag (:mod:`flexlink_bringup.bag_series`), computes the same metrics as the
 offline experiment with :func:`flexlink_control.metrics.step_metrics`, and writes
 
-- ``metrics.json``: the ``step_metrics`` fields, plus ``bag`` (path, namespace, message counts,
-  samples) and ``controller_diagnostics`` (last solve-time statistics the controller reported),
+- ``metrics.json``: the ``step_metrics`` fields (times from the first sample, in lock-step and
+  real-time bags alike), plus ``bag`` (path, namespace, message counts, samples, the first
+  sample's absolute stamp ``start_time_s``) and ``controller_diagnostics`` (last solve-time statistics the controller reported),
 - ``response.png``: hub angle and set-point, torque, strain (measured and estimated),
 - ``solve_time.png``: the controller's solve-time p50/p99/max over the run (if reported).
 
@@ -69,6 +70,7 @@ def compute_metrics(series: RunSeries, link_parameters=None) -> dict:
         metrics["solve_time_us_median"] = float(np.median(p50) * 1e6)
         metrics["solve_time_us_p99"] = float(max(p99) * 1e6)
     metrics["bag"] = {"namespace": series.namespace, "samples": int(series_t.size),
+                      "start_time_s": series.start_time_s,
                       "duplicate_samples": int(series.t.size - series_t.size),
                       "message_counts": series.counts}
     metrics["controller_diagnostics"] = {
@@ -98,7 +100,7 @@ def _plots(series: RunSeries, out: Path) -> list[Path]:
     if series.estimated_strain.size:
         ax[2].plot(series.estimated_strain_t, series.estimated_strain * 1e6, label="estimated")
     ax[2].set_ylabel("strain [µε]")
-    ax[2].set_xlabel("time [s]")
+    ax[2].set_xlabel("time since the first sample [s]")
     ax[2].legend(loc="best")
     fig.tight_layout()
     files.append(out / "response.png")
@@ -112,7 +114,7 @@ def _plots(series: RunSeries, out: Path) -> list[Path]:
             tt, vv = zip(*diag[k])
             ax.plot(tt, np.array(vv) * 1e3, marker=".", label=k.split(".")[1])
         ax.set_ylabel("solve time [ms]")
-        ax.set_xlabel("bag time [s]")
+        ax.set_xlabel("time since the first sample [s]")
         ax.set_title(f"{name}: solve time (1 s windows)")
         ax.legend(loc="best")
         fig.tight_layout()
