@@ -321,10 +321,15 @@ class RecorderNode(Node):
 
 def _argv_to_ros_args(argv: list[str]) -> list[str]:
     """Turn ``[BAG_DIR] [--storage S]`` in front of ``--ros-args`` into parameter overrides."""
-    parser = argparse.ArgumentParser(prog="recorder_node", description=__doc__.split("\n")[0])
+    # No argparse help: node_main answers -h/--help with the usage and every parameter.
+    parser = argparse.ArgumentParser(prog="recorder_node", description=__doc__.split("\n")[0],
+                                     add_help=False)
     parser.add_argument("bag_path", nargs="?", help="directory of the new bag")
     parser.add_argument("--storage", choices=tuple(STORAGES))
-    ns = parser.parse_args(remove_ros_args(argv)[1:])
+    ns, _help = parser.parse_known_args(remove_ros_args(argv)[1:])
+    unexpected = [a for a in _help if a not in ("-h", "--help")]
+    if unexpected:
+        parser.error(f"unrecognized arguments: {' '.join(unexpected)}")
     extra = []
     if ns.bag_path:
         extra += ["-p", f"bag_path:={ns.bag_path}"]

@@ -13,9 +13,22 @@ the first step before the loop has run at all.
 
 At the end of the scenario the node logs it and exits with code 0 (``exit_at_end``), which is
 how ``flexlink-bringup`` knows the run is complete.
+
+Run-time parameters, each of which takes effect at once:
+
+- ``duration``: moves the end of the scenario (a value already passed ends it now);
+- ``exit_at_end``: set it to true after the end and the node exits now; false keeps the node
+  up after the last set-point, as a set-point server;
+- ``set_point`` [rad]: a new value is published on ``reference`` at once, e.g.
+  ``ros2 param set /scenario_node set_point 0.1``; the scenario's next step (if any) replaces it.
+  The start-up value is not published (the scenario's first set-point is).
+
+``scenario`` and ``start_on_first_sample`` are read-only: they decide the whole schedule at
+start-up.
 """
 from __future__ import annotations
 
+import math
 import sys
 
 from rclpy.node import Node
@@ -32,10 +45,15 @@ __all__ = ["ScenarioNode", "main"]
 
 PARAMETERS = [
     ParameterSpec("scenario", "test1",
-                  f"preset ({', '.join(PRESETS)}) or path of a scenario YAML file"),
-    ParameterSpec("duration", -1.0, "scenario length override [s]; -1 uses the scenario's own",
-                  min_value=-1.0, max_value=86400.0),
-    ParameterSpec("exit_at_end", True, "exit with code 0 when the scenario ends"),
+                  f"preset ({', '.join(PRESETS)}) or path of a scenario YAML file",
+                  read_only=True),
+    ParameterSpec("duration", -1.0, "scenario length override [s]; -1 uses the scenario's own; "
+                  "at run time it moves the end", min_value=-1.0, max_value=86400.0),
+    ParameterSpec("exit_at_end", True, "exit with code 0 when the scenario ends (set at run "
+                  "time after the end: exit now)"),
+    ParameterSpec("set_point", 0.0, "run time: publish this hub-angle set-point [rad] at once "
+                  "(until the scenario's next step); the start-up value is not published",
+                  min_value=-math.pi, max_value=math.pi),
     ParameterSpec("start_on_first_sample", False,
                   "wall-clock runs: the scenario's t = 0 is the arrival of the first joint_states "
                   "sample (the plant is running), not the start of this node", read_only=True),
@@ -47,8 +65,9 @@ class ScenarioNode(Node):
 
     def __init__(self, **node_kwargs):
         super().__init__("scenario_node", **node_kwargs)
-        values = declare_parameters(self, PARAMETERS)
+        values = declare_parameters(self, PARAMETERS, on_change=self._on_parameters_changed)
         self.scenario = get_scenario(values["scenario"])
+        self._ended = False
         self.duration = values["duration"] if values["duration"] >= 0 else self.scenario.duration_s
         self.exit_at_end = values["exit_at_end"]
         self.exit_code = None
@@ -79,6 +98,21 @@ class ScenarioNode(Node):
         else:
             self._advance()
 
+    def _on_parameters_changed(self, changed) -> None:
+        if "set_point" in changed:
+            q = float(changed["set_point"])
+            self._publisher.publish(Float64(data=q))
+            self.get_logger().info(f"reference {q:+.5f} rad (set_point parameter)")
+        if "exit_at_end" in changed:
+            self.exit_at_end = bool(changed["exit_at_end"])
+            if self._ended and self.exit_at_end:
+                self.exit_code = 0
+        if "duration" in changed:
+            value = float(changed["duration"])
+            self.duration = value if value >= 0 else self.scenario.duration_s
+            if not self._ended and self._sample_sub is None:
+                self._advance()          # reschedule: the end may now come earlier or later
+
     def _on_first_sample(self, _msg) -> None:
         if self._sample_sub is None:
             return                         # a sample already queued when we unsubscribed
@@ -105,6 +139,7 @@ class ScenarioNode(Node):
             self.get_logger().info(f"t = {t:.3f} s: reference {q:+.5f} rad (scheduled {ts:g} s)")
             self._next += 1
         if t >= self.duration:
+            self._ended = True
             self.get_logger().info(f"scenario {self.scenario.name!r} ended at t = {t:.3f} s")
             if self.exit_at_end:
                 self.exit_code = 0

@@ -139,7 +139,7 @@ class ControllerNode(Node):
         # experiment on this), bounded so diagnostics stay small.
         self._reference_changes: deque[tuple[float, float]] = deque(maxlen=20)
         self._applied_q_ref: float | None = None
-        self._diagnostics = DiagnosticsPublisher(self, self._status)
+        self._diagnostics = DiagnosticsPublisher(self, self._status, hardware_id=f"{type(self.controller).__name__} controller")
         self.get_logger().info(f"{type(self.controller).__name__} ready "
                                f"(linearised at {math.degrees(p['linearization_angle']):g} deg)")
 

@@ -125,7 +125,7 @@ class EstimatorNode(Node):
         self._update_time = LoopStatistics(target_period=p["control_period"])
         self._receive_latency = LoopStatistics(target_period=p["control_period"])
         self._period = LoopStatistics(target_period=p["control_period"])
-        self._diagnostics = DiagnosticsPublisher(self, self._status)
+        self._diagnostics = DiagnosticsPublisher(self, self._status, hardware_id=f"{type(self.observer).__name__} observer")
         self.get_logger().info(f"{type(self.observer).__name__} ready "
                                f"({len(self._names)} estimated entries)")
 

@@ -5,7 +5,10 @@
 so diagnostics keep coming about once a second whether the node runs on sim time in lock-step
 (where sim time may run much faster than the wall clock, or stand still) or on the wall clock.
 The header stamp is the node's clock (sim time if ``use_sim_time``) so the report can align
-diagnostics with the data.
+diagnostics with the data; a node that makes the time itself (the simulator in lock-step, which
+publishes ``/clock`` and does not listen to it) passes ``stamp_ns``, so that in one mode every
+node stamps on one time base. Statuses go to the absolute ``/diagnostics`` (where aggregators
+look), named by the node's fully qualified name (namespace included).
 """
 from __future__ import annotations
 
@@ -125,7 +128,7 @@ class LoopStatistics:
 
 
 class DiagnosticsPublisher:
-    """Publishes one ``DiagnosticStatus`` for a node on ``diagnostics`` about once a second.
+    """Publishes one ``DiagnosticStatus`` for a node on ``/diagnostics`` about once a second.
 
     Parameters
     ----------
@@ -135,11 +138,17 @@ class DiagnosticsPublisher:
         converted with ``str``.
     period_s : float
         Wall-clock publishing period.
-    hardware_id : str
+    hardware_id : str, optional
+        What the status is about, as ``diagnostic_msgs`` means it: the plant's device
+        (``"simulated rig"``, the driver), the controller or observer type. Default: the node's
+        name.
+    stamp_ns : callable, optional
+        Returns the header stamp [ns]; default the node's clock.
     """
 
     def __init__(self, node, status_fn: Callable[[], tuple[int, str, Mapping[str, object]]],
-                 period_s: float = 1.0, hardware_id: str = "flexlink"):
+                 period_s: float = 1.0, hardware_id: str | None = None,
+                 stamp_ns: Callable[[], int] | None = None):
         from rclpy.clock import Clock, ClockType
 
         from . import qos, topics
@@ -147,7 +156,10 @@ class DiagnosticsPublisher:
         self._node = node
         self._throttle = Throttle()
         self._status_fn = status_fn
-        self._hardware_id = hardware_id
+        if not (period_s > 0):
+            raise ValueError(f"period_s must be > 0 s, got {period_s!r}")
+        self._hardware_id = str(hardware_id) if hardware_id else node.get_name()
+        self._stamp_ns = stamp_ns
         # Transient-local like every rig publisher: a recorder matched late (Fast DDS discovery
         # can take seconds) still gets the last statuses (depth 10), e.g. a plant's final ERROR.
         self._publisher = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
@@ -171,7 +183,11 @@ class DiagnosticsPublisher:
             message=str(message), hardware_id=self._hardware_id,
             values=[KeyValue(key=str(k), value=str(v)) for k, v in values.items()])
         array = DiagnosticArray(status=[status])
-        array.header.stamp = self._node.get_clock().now().to_msg()
+        if self._stamp_ns is None:
+            array.header.stamp = self._node.get_clock().now().to_msg()
+        else:
+            array.header.stamp.sec, array.header.stamp.nanosec = divmod(
+                int(self._stamp_ns()), 1_000_000_000)
         self._publisher.publish(array)
         self.published += 1
 

@@ -27,6 +27,12 @@ What it does, in order:
 
 ``run_composed`` does the same for several nodes on one executor (``flexlink-bringup
 --composed``).
+
+``-h`` / ``--help`` (before ``--ros-args``) prints the node's parameters (name, type, default,
+allowed values, read-only or not, description; :func:`node_parameters`) and exits 0: the node's
+constructor stops at its ``declare_parameters`` call, before it opens a device or starts a loop,
+in a context with discovery off. A bad ``__ns`` / ``__node`` remap is a configuration error
+(exit 2, one line) rather than an rcl traceback.
 """
 from __future__ import annotations
 
@@ -36,7 +42,7 @@ import sys
 import traceback
 from typing import Callable, Sequence
 
-__all__ = ["run", "run_composed", "CONFIG_ERROR_EXIT"]
+__all__ = ["run", "run_composed", "CONFIG_ERROR_EXIT", "node_parameters", "help_text"]
 
 CONFIG_ERROR_EXIT = 2
 SPIN_TIMEOUT_S = 0.1
@@ -45,11 +51,61 @@ _STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 def _configuration_errors():
     """Exceptions from building a node that mean "bad configuration", not "bug"."""
-    from rclpy.exceptions import ParameterException
+    from rclpy.exceptions import NameValidationException, ParameterException
 
     from .params import ParameterConfigError
-    return (ParameterConfigError, ParameterException, ValueError, TypeError, KeyError,
-            OSError)
+    return (ParameterConfigError, ParameterException, NameValidationException, ValueError,
+            TypeError, KeyError, OSError)
+
+
+def node_parameters(node_factory: Callable[..., object]) -> list:
+    """The :class:`~flexlink_ros.params.ParameterSpec` list a node declares, without running it.
+
+    Builds the node in :class:`flexlink_ros.params.describing` mode in its own context with
+    discovery off (nobody sees it), and returns what it passed to ``declare_parameters``
+    (``[]`` if it declares nothing).
+    """
+    import rclpy
+
+    from .params import ParametersDescribed, describing
+    saved = os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE")
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "OFF"
+    context = rclpy.Context()
+    try:
+        rclpy.init(args=[], context=context)
+        with describing():
+            try:
+                node = node_factory(context=context)
+            except ParametersDescribed as described:
+                return described.specs
+        node.destroy_node()
+        return []
+    finally:
+        if context.ok():
+            rclpy.try_shutdown(context=context)
+        if saved is None:
+            os.environ.pop("ROS_AUTOMATIC_DISCOVERY_RANGE", None)
+        else:
+            os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = saved
+
+
+def help_text(node_factory: Callable[..., object], prog: str) -> str:
+    """``--help`` of a node executable: what it is, how to set parameters, its parameters."""
+    from .params import format_parameters
+    module = sys.modules.get(getattr(node_factory, "__module__", ""), None)
+    doc = (getattr(module, "__doc__", None) or "").strip().split("\n")[0]
+    specs = node_parameters(node_factory)
+    return (f"usage: {prog} [--ros-args [-p NAME:=VALUE ...] [--params-file FILE] "
+            f"[-r __ns:=/NAMESPACE]]\n\n{doc}\n\nparameters "
+            f"(ros2 param describe shows the same; read-only ones only at start-up):\n"
+            f"{format_parameters(specs) if specs else '  (none)'}\n")
+
+
+def _wants_help(argv: Sequence[str]) -> bool:
+    before_ros = list(argv)[1:]
+    if "--ros-args" in before_ros:
+        before_ros = before_ros[:before_ros.index("--ros-args")]
+    return "-h" in before_ros or "--help" in before_ros
 
 
 def _make_executor(kind: str | None, context, default: str):
@@ -115,6 +171,12 @@ def run_composed(factories: Sequence[tuple[Callable[..., object], dict]],
     from . import gc_pauses
     from .realtime import apply_realtime, request_from_environment
 
+    argv = list(sys.argv if args is None else args)
+    if len(factories) == 1 and _wants_help(argv):
+        prog = os.path.basename(argv[0]) if argv else "node"
+        print(help_text(factories[0][0], prog), end="", flush=True)
+        return 0
+
     try:
         realtime = request_from_environment()
     except ValueError as exc:
@@ -127,8 +189,14 @@ def run_composed(factories: Sequence[tuple[Callable[..., object], dict]],
 
     previous = {s: signal.signal(s, _on_signal) for s in _STOP_SIGNALS}
     context = rclpy.Context()
-    rclpy.init(args=list(sys.argv if args is None else args), context=context,
-               signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=argv, context=context, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:   # rcl refused the arguments (e.g. a malformed remap)
+        print(f"configuration error: bad ROS arguments {argv[1:]}: {exc}", file=sys.stderr,
+              flush=True)
+        for s_, handler in previous.items():
+            signal.signal(s_, handler)
+        return CONFIG_ERROR_EXIT
     nodes = []
     code = 0
     try:

@@ -28,7 +28,8 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 
 __all__ = ["ParameterSpec", "ParameterConfigError", "declare_parameters", "check_value",
-           "LINK_PARAMETERS_FILE"]
+           "LINK_PARAMETERS_FILE", "ParametersDescribed", "describing", "format_parameters",
+           "command_line_parameters"]
 
 _INT64_MIN, _INT64_MAX = -2**63, 2**63 - 1
 
@@ -39,6 +40,10 @@ _TYPE_OF = {
     str: ParameterType.PARAMETER_STRING,
 }
 _TYPE_NAME = {bool: "bool", int: "integer", float: "double", str: "string"}
+
+
+def _article(word: str) -> str:
+    return ("an " if word[0] in "aeiou" else "a ") + word
 
 
 class ParameterConfigError(ValueError):
@@ -99,8 +104,8 @@ class ParameterSpec:
         lo = "-inf" if self.min_value is None else repr(self.min_value)
         hi = "inf" if self.max_value is None else repr(self.max_value)
         if self.min_value is None and self.max_value is None:
-            return f"a {_TYPE_NAME.get(self.value_type, 'list')}"
-        return f"a {_TYPE_NAME[self.value_type]} in [{lo}, {hi}]"
+            return _article(_TYPE_NAME.get(self.value_type, "list"))
+        return f"{_article(_TYPE_NAME[self.value_type])} in [{lo}, {hi}]"
 
     def descriptor(self) -> ParameterDescriptor:
         ptype = self.value_type
@@ -167,6 +172,72 @@ def check_value(spec: ParameterSpec, value: Any) -> None:
         raise ParameterConfigError(_message(spec, value, problem))
 
 
+class ParametersDescribed(Exception):
+    """Raised by :func:`declare_parameters` in :func:`describing` mode, carrying the specs: the
+    node's constructor stops there, before it opens a device or starts a loop."""
+
+    def __init__(self, specs: Sequence[ParameterSpec]):
+        super().__init__(f"{len(specs)} parameter specs")
+        self.specs = list(specs)
+
+
+_DESCRIBING = []
+
+
+class describing:
+    """Context manager: while active, :func:`declare_parameters` raises
+    :class:`ParametersDescribed` instead of declaring (``--help``, docs/nodes.md). A node
+    declares all its parameters in one call, first thing after ``Node.__init__``."""
+
+    def __enter__(self):
+        _DESCRIBING.append(True)
+        return self
+
+    def __exit__(self, *exc):
+        _DESCRIBING.pop()
+        return False
+
+
+def _default_text(spec: ParameterSpec) -> str:
+    if spec.value_type is bool:
+        return str(spec.default).lower()
+    if spec.value_type is str:
+        return repr(spec.default) if spec.default else "''"
+    return repr(spec.default)
+
+
+def format_parameters(specs: Sequence[ParameterSpec]) -> str:
+    """The parameters as plain text for ``--help``: name, type, default, allowed values,
+    whether it can change at run time, and the description."""
+    lines = []
+    for spec in specs:
+        kind = _TYPE_NAME.get(spec.value_type, "list")
+        mode = "read-only" if spec.read_only else "writable at run time"
+        lines.append(f"  {spec.name} ({kind}, default {_default_text(spec)}, {mode})")
+        allowed = spec.allowed()
+        if spec.choices is not None or spec.min_value is not None or spec.max_value is not None:
+            lines.append(f"      allowed: {allowed}")
+        lines.append(f"      {spec.description}")
+    return "\n".join(lines)
+
+
+def command_line_parameters(argv: Sequence[str]) -> list[tuple[str, str]]:
+    """``(name, value)`` of every ``-p name:=value`` / ``--param name:=value`` in the
+    ``--ros-args`` sections of ``argv``."""
+    out, in_ros = [], False
+    argv = list(argv)
+    for i, arg in enumerate(argv):
+        if arg == "--ros-args":
+            in_ros = True
+        elif arg == "--":
+            in_ros = False
+        elif in_ros and arg in ("-p", "--param") and i + 1 < len(argv):
+            name, sep, value = argv[i + 1].partition(":=")
+            if sep:
+                out.append((name, value))
+    return out
+
+
 def declare_parameters(node, specs: Iterable[ParameterSpec],
                        on_change: Callable[[Mapping[str, Any]], None] | None = None
                        ) -> dict[str, Any]:
@@ -192,6 +263,8 @@ def declare_parameters(node, specs: Iterable[ParameterSpec],
         message names the parameter, the value and what is allowed.
     """
     specs = list(specs)
+    if _DESCRIBING:
+        raise ParametersDescribed(specs)
     by_name = {s.name: s for s in specs}
     values = {}
     for spec in specs:
@@ -222,6 +295,7 @@ def declare_parameters(node, specs: Iterable[ParameterSpec],
         return SetParametersResult(successful=True)
 
     _refuse_unknown_keys(node, set(by_name))
+    _refuse_unknown_command_line(node, set(by_name))
     node.add_on_set_parameters_callback(_on_set)
     if on_change is not None:
         def _post_set(params):
@@ -277,3 +351,18 @@ def _refuse_unknown_keys(node, declared: set[str], argv: Sequence[str] | None = 
                     f"{path}: unknown parameter(s) {unknown} for node '{node.get_name()}' "
                     f"(a typo would silently leave the default in force); declared: "
                     f"{sorted(declared)}")
+
+
+def _refuse_unknown_command_line(node, declared: set[str], argv: Sequence[str] | None = None
+                                 ) -> None:
+    """Refuse ``-p name:=value`` for a name this node does not declare (rclpy ignores it, so a
+    typo would leave the default in force, as in a params file)."""
+    argv = sys.argv if argv is None else argv
+    unknown = sorted({name for name, _ in command_line_parameters(argv)
+                      if name not in declared and name not in _BUILTIN
+                      and not name.startswith("qos_overrides.")})
+    if unknown:
+        raise ParameterConfigError(
+            f"unknown parameter(s) {unknown} in -p for node '{node.get_name()}' (a typo would "
+            f"silently leave the default in force); declared: {sorted(declared)} "
+            f"(see {node.get_name()} --help)")

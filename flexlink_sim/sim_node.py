@@ -175,7 +175,7 @@ class SimNode(Node):
         self._lock = threading.RLock()
         self._pacer = Pacer(self._period)
         self._loop_stop = threading.Event()
-        self._diagnostics = DiagnosticsPublisher(self, self._status)
+        self._diagnostics = DiagnosticsPublisher(self, self._status, hardware_id="simulated rig", stamp_ns=(lambda: round(self._sample.t * 1e9)) if self._lockstep else None)
 
         if self._lockstep:
             # Wall-clock (steady) timer: polls the start condition, then watches for a stall.

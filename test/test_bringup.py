@@ -246,6 +246,20 @@ def _joint_state_stamps(bag):
                           for c, _t, raw in reader.messages(connections=conns))]
 
 
+def _diagnostics_with_stamps(bag):
+    """(header stamp [s], status) of every status on the bag's /diagnostics."""
+    from rosbags.typesys import Stores, get_typestore
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    out = []
+    with Reader(bag) as reader:
+        conns = [c for c in reader.connections if c.topic == "/diagnostics"]
+        for conn, _t, raw in reader.messages(connections=conns):
+            msg = ts.deserialize_cdr(raw, conn.msgtype)
+            stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+            out.extend((stamp, status) for status in msg.status)
+    return out
+
+
 def _counts(bag):
     with Reader(bag) as reader:
         return {c.topic: c.msgcount for c in reader.connections}
@@ -255,7 +269,8 @@ def _counts(bag):
 @pytest.mark.timeout(300)
 def test_short_lockstep_run_records_a_consistent_bag_and_report(tmp_path):
     from flexlink_control.metrics import METRIC_FIELDS
-    with _bringup(tmp_path) as run:
+    ns = "/rig_a"
+    with _bringup(tmp_path, extra=("--namespace", ns)) as run:
         assert run.wait(240) == 0, run.output[-4000:]
     bag = _bag_dir(run.output)
     counts = _counts(bag)
@@ -266,19 +281,32 @@ def test_short_lockstep_run_records_a_consistent_bag_and_report(tmp_path):
     # a second command. So commands are counted against the distinct sample stamps.
     stamps = _joint_state_stamps(bag)
     n = len(set(stamps))
-    assert len(stamps) == counts["/joint_states"]
+    assert len(stamps) == counts[ns + "/joint_states"]
     assert n >= 600, counts
-    assert counts["/strain"] == len(stamps)
-    assert counts["/estimated_state"] == counts["/estimated_strain"]
-    assert n - 1 <= counts["/torque_command"] <= n, (counts, len(stamps) - n)
-    assert counts["/torque_command"] <= counts["/estimated_state"] <= len(stamps)
-    assert counts["/reference"] == 2 and counts["/clock"] >= n
+    assert counts[ns + "/strain"] == len(stamps)
+    assert counts[ns + "/estimated_state"] == counts[ns + "/estimated_strain"]
+    assert n - 1 <= counts[ns + "/torque_command"] <= n, (counts, len(stamps) - n)
+    assert counts[ns + "/torque_command"] <= counts[ns + "/estimated_state"] <= len(stamps)
+    assert counts[ns + "/reference"] == 2 and counts[ns + "/clock"] >= n
     report = os.path.join(os.path.dirname(bag), "report")
     metrics = json.loads(open(os.path.join(report, "metrics.json")).read())
     assert set(METRIC_FIELDS) <= set(metrics)
     assert metrics["step_to_deg"] == pytest.approx(3.0)
     assert os.path.getsize(os.path.join(report, "response.png")) > 10_000
     assert "[bringup] report:" in run.output
+    # Diagnostics: on the absolute /diagnostics, named by node and namespace, each with what
+    # it is about, and in lock-step every node stamps with sim time (the run is < 1 s of sim
+    # time; a wall-clock stamp would be ~1.8e9 s).
+    statuses = _diagnostics_with_stamps(bag)
+    assert counts["/diagnostics"] >= 4, counts
+    hardware = {}
+    for stamp, status in statuses:
+        assert status.name.startswith(ns + "/"), status.name
+        assert 0.0 <= stamp <= 0.6 + 0.1, (status.name, stamp)   # scenario length + 100 periods
+        hardware[status.name] = status.hardware_id
+    assert hardware[ns + "/sim_node"] == "simulated rig"
+    assert hardware[ns + "/lq_node"].endswith(" controller"), hardware
+    assert hardware[ns + "/estimator_node"].endswith(" observer"), hardware
 
 
 @pytest.mark.ros

@@ -52,3 +52,50 @@ def test_every_node_starts_with_the_defaults_file():
     finally:
         for proc in procs:
             assert proc.stop() == 0, proc.output   # SIGINT: an orderly stop is exit code 0
+
+
+ROS_NODES = ("sim_node", "estimator_node", "mpc_node", "lq_node", "scenario_node",
+             "recorder_node", "hw_bridge_node")
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("node", ROS_NODES)
+def test_every_node_answers_help_with_its_parameters_without_starting(node):
+    from flexlink_bringup.node_executables import node_class
+    from flexlink_ros.node_main import node_parameters
+    specs = node_parameters(node_class(node))
+    assert specs, f"{node} declares no parameters?"
+    with NodeProcess([node, "--help"]) as proc:
+        assert proc.wait(60) == 0, proc.output
+    out = proc.output
+    assert out.startswith(f"usage: {node}"), out
+    for spec in specs:
+        assert f"  {spec.name} (" in out, (spec.name, out)
+        assert ("read-only" if spec.read_only else "writable at run time") in out
+    # Nothing started: no node logged (a started node logs through rcl: "[INFO] [...]").
+    assert "[INFO]" not in out and "Traceback" not in out, out
+
+
+def test_help_lists_what_the_module_declares():
+    """Two paths to one list: the module's own PARAMETERS and what the constructor declares."""
+    from flexlink_control import estimator_node
+    from flexlink_ros.node_main import node_parameters
+    from flexlink_sim import sim_node
+    assert node_parameters(sim_node.SimNode) == list(sim_node.PARAMETERS)
+    assert node_parameters(estimator_node.EstimatorNode) == list(estimator_node.PARAMETERS)
+
+
+@pytest.mark.ros
+def test_unknown_command_line_parameter_is_refused():
+    with NodeProcess(["scenario_node", "--ros-args", "-p", "scenaro:=test2"]) as proc:
+        assert proc.wait(60) == 2, proc.output
+    assert "unknown parameter(s) ['scenaro'] in -p" in proc.output, proc.output
+    assert "'scenario'" in proc.output      # the declared names are listed
+
+
+@pytest.mark.ros
+def test_bad_namespace_is_a_configuration_error_not_a_traceback():
+    with NodeProcess(["scenario_node", "--ros-args", "-r", "__ns:=/rig-1"]) as proc:
+        assert proc.wait(60) == 2, proc.output
+    assert "configuration error: bad ROS arguments" in proc.output, proc.output
+    assert "Traceback" not in proc.output

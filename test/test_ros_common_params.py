@@ -26,31 +26,67 @@ def test_bad_choice_at_start_up(tmp_path):
         in node.output
 
 
-def test_run_time_out_of_range_rejected_and_node_keeps_running(tmp_path):
+def _param_setter(probe, node_name):
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters
-    with NodeProcess(["recorder_node", str(tmp_path / "b")]) as node, RosProbe() as probe:
-        assert node.wait_for_output("recording"), node.output
-        client = probe.node.create_client(SetParameters, "/recorder_node/set_parameters")
-        assert probe.spin_until(lambda: client.service_is_ready())
+    client = probe.node.create_client(SetParameters, f"/{node_name}/set_parameters")
+    assert probe.spin_until(lambda: client.service_is_ready())
 
-        def set_param(name, value):
-            kind = (ParameterType.PARAMETER_DOUBLE if isinstance(value, float)
-                    else ParameterType.PARAMETER_STRING)
-            pv = (ParameterValue(type=kind, double_value=value) if isinstance(value, float)
-                  else ParameterValue(type=kind, string_value=value))
-            future = client.call_async(SetParameters.Request(
-                parameters=[Parameter(name=name, value=pv)]))
-            assert probe.spin_until(future.done)
-            return future.result().results[0]
+    def set_param(name, value):
+        if isinstance(value, bool):
+            pv = ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=value)
+        elif isinstance(value, float):
+            pv = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
+        else:
+            pv = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value)
+        future = client.call_async(SetParameters.Request(
+            parameters=[Parameter(name=name, value=pv)]))
+        assert probe.spin_until(future.done)
+        return future.result().results[0]
+    return set_param
 
-        too_small = set_param("commit_period", 0.001)
+
+LONG_SCENARIO = "steps:\n  - {t: 0.0, q_ref_deg: 0.0}\n  - {t: 500.0, q_ref_deg: 5.0}\nduration_s: 600.0\n"
+
+
+def test_run_time_out_of_range_rejected_and_node_keeps_running(tmp_path):
+    scenario = tmp_path / "long.yaml"
+    scenario.write_text(LONG_SCENARIO)
+    with NodeProcess(["scenario_node", "--ros-args", "-p", f"scenario:={scenario}"]) as node, \
+            RosProbe() as probe:
+        assert node.wait_for_output("set-points over"), node.output
+        set_param = _param_setter(probe, "scenario_node")
+        too_small = set_param("duration", -5.0)
         assert not too_small.successful
-        assert "commit_period" in too_small.reason and "0.05" in too_small.reason
-        nan = set_param("commit_period", math.nan)
-        assert not nan.successful and "commit_period" in nan.reason
-        choice = set_param("storage", "tape")
-        assert not choice.successful and "one of 'sqlite3', 'mcap'" in choice.reason
-        assert set_param("commit_period", 2.0).successful
+        assert "duration" in too_small.reason and "-1.0" in too_small.reason
+        nan = set_param("duration", math.nan)
+        assert not nan.successful and "duration" in nan.reason
+        read_only = set_param("scenario", "test2")   # cannot take effect mid-run: refused
+        assert not read_only.successful and "read-only" in read_only.reason
         assert node.proc.poll() is None                # still running after the rejections
         assert node.stop() == 0
+
+
+def test_scenario_player_parameters_take_effect_at_run_time(tmp_path):
+    """set_point publishes at once; exit_at_end and duration change when the node ends."""
+    from std_msgs.msg import Float64
+
+    from flexlink_ros import qos, topics
+    scenario = tmp_path / "long.yaml"
+    scenario.write_text(LONG_SCENARIO)
+    with NodeProcess(["scenario_node", "--ros-args", "-p", f"scenario:={scenario}",
+                      "-p", "exit_at_end:=false"]) as node, RosProbe() as probe:
+        got = []
+        probe.node.create_subscription(Float64, topics.REFERENCE, lambda m: got.append(m.data),
+                                       qos.REFERENCE)
+        assert probe.spin_until(lambda: got == [0.0]), got     # the scenario's first set-point
+        set_param = _param_setter(probe, "scenario_node")
+        assert not set_param("set_point", 4.0).successful      # outside [-pi, pi]
+        assert set_param("set_point", 0.1).successful
+        assert probe.spin_until(lambda: got[-1:] == [0.1]), got
+        assert set_param("duration", 0.0).successful           # the end moves to now
+        assert node.wait_for_output("ended at"), node.output
+        assert node.proc.poll() is None                         # exit_at_end is false
+        assert set_param("exit_at_end", True).successful        # after the end: exit now
+        assert node.wait(30) == 0, node.output
+    assert got == [0.0, 0.1]                                    # the 500 s step never came
