@@ -93,27 +93,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--record", metavar="DIR", help="record a bag (and write the report) in a "
                    "new run folder under DIR")
     p.add_argument("--storage", choices=("sqlite3", "mcap"), default="sqlite3")
-    p.add_argument("--namespace", metavar="NS", help="put the whole rig in this namespace")
+    p.add_argument("--namespace", metavar="NS", help="put the whole rig in this namespace (a ROS "
+                   "name: letters, digits and _, tokens separated by /, not starting with a digit)")
     p.add_argument("--rate", type=float, default=None, metavar="HZ",
                    help="sample and control rate of the whole loop (control_period of plant, "
                         "estimator and controller, and the emulator's period); default: the "
                         "nodes' own, 1000 Hz")
     p.add_argument("--lockstep", action="store_true",
-                   help="simulator lock-step mode: sim time on /clock, deterministic")
+                   help="simulator lock-step mode: sim time on /clock, the simulator waits for "
+                        "the command that answers each sample")
     p.add_argument("--composed", action="store_true",
                    help="run all nodes in this process on one executor")
     p.add_argument("--executor", choices=("single", "events"), default="events",
-                   help="executor for --composed (events: at 1 kHz 0.9 %% of the periods overran "
-                        "instead of 93 %%, docs/performance.md)")
+                   help="executor for --composed (events: far fewer overruns at 1 kHz, see "
+                        "docs/performance.md)")
     p.add_argument("--rt-priority", type=int, default=0, metavar="1-99",
                    help="run the loop nodes (plant, estimator, controller) at this SCHED_FIFO "
-                        "priority (needs CAP_SYS_NICE; 0: off). At 1 kHz it cut the overrun "
-                        "periods from 29-50 %% to 12-24 %% (docs/performance.md)")
+                        "priority (needs CAP_SYS_NICE; 0: off); what it gains at 1 kHz: "
+                        "docs/performance.md")
     p.add_argument("--cpu-dma-latency", type=int, default=None, metavar="US",
                    help="hold the kernel's CPU wake-up latency limit (/dev/cpu_dma_latency) at "
                         "US microseconds while the loop nodes run; 0 keeps idle CPUs polling "
-                        "(needs root; idle CPUs spin). With --rt-priority 50 at 1 kHz: 0.7-2.0 %% "
-                        "of the periods overrun, as the VM's host allows (docs/performance.md)")
+                        "(needs root; idle CPUs spin); with --rt-priority, see "
+                        "docs/performance.md")
     p.add_argument("--driver", choices=("udp", "nidaqmx"),
                    help="hardware driver for --plant hw (hw_bridge_node 'driver'; default: the "
                         "bridge's parameters, udp to the configured device)")
@@ -319,6 +321,76 @@ def check_plant_options(args) -> str | None:
     return None
 
 
+def check_namespace(args) -> str | None:
+    """What is wrong with ``--namespace`` as a ROS namespace (a message), or None."""
+    if not getattr(args, "namespace", None):
+        return None
+    from rclpy.exceptions import InvalidNamespaceException
+    from rclpy.validate_namespace import validate_namespace
+    ns = "/" + args.namespace.strip("/")
+    try:
+        validate_namespace(ns)
+    except InvalidNamespaceException as exc:
+        reason = str(exc).splitlines()[0]
+        return (f"--namespace {args.namespace!r} is not a valid ROS namespace ({reason}); use "
+                "letters, digits and '_', tokens separated by '/', none starting with a digit, "
+                "e.g. rig_1")
+    return None
+
+
+def _params_file_values(path: Path) -> dict:
+    """``{section: {name: value}}`` of a ROS params file (flattened names, dots for groups)."""
+    import yaml
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise ValueError(f"{path}: not a YAML parameter file: {exc}") from None
+    out = {}
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: a parameter file maps node names to ros__parameters")
+
+    def flatten(mapping, prefix=""):
+        for key, value in mapping.items():
+            if isinstance(value, dict):
+                yield from flatten(value, f"{prefix}{key}.")
+            else:
+                yield f"{prefix}{key}", value
+    for section, body in data.items():
+        if isinstance(body, dict) and isinstance(body.get("ros__parameters"), dict):
+            out[str(section)] = dict(flatten(body["ros__parameters"]))
+    return out
+
+
+def _same_value(a, b) -> bool:
+    if isinstance(a, bool) or isinstance(b, bool):
+        return a is b
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)):
+        return math.isclose(float(a), float(b), rel_tol=1e-12, abs_tol=0.0)
+    return str(a) == str(b)
+
+
+def wiring_conflicts(nodes: list, params_files: list[Path], namespace: str | None) -> list[str]:
+    """Where a ``--params`` file sets a parameter that the bring-up wires itself to another
+    value (its ``-p`` would silently win). Sections that apply to a node: its name, its fully
+    qualified name, ``/**`` and ``**``."""
+    ns = "/" + namespace.strip("/") if namespace else ""
+    problems = []
+    files = [(f, _params_file_values(f)) for f in params_files]
+    for n in nodes:
+        if not n.ros:
+            continue
+        sections = {n.name, f"{ns}/{n.name}", f"{ns}/{n.name}".lstrip("/"), "/**", "**"}
+        for f, values in files:
+            for section, params in values.items():
+                if section not in sections:
+                    continue
+                for key, wired in n.parameters.items():
+                    if key in params and not _same_value(params[key], wired):
+                        problems.append(f"{f} [{section}] sets {n.name} {key} = {params[key]!r}, "
+                                        f"but the bring-up sets it to {wired!r}")
+    return problems
+
+
 def _common_ros_args(args, params_files: list[Path]) -> list[str]:
     common = []
     if args.namespace:
@@ -375,7 +447,7 @@ def main(argv=None) -> int:
         return 2
     if Path(args.scenario).suffix in (".yaml", ".yml", ".json"):
         args.scenario = str(Path(args.scenario).resolve())
-    problem = (check_plant_options(args) or check_rate_option(args)
+    problem = (check_namespace(args) or check_plant_options(args) or check_rate_option(args)
                or check_restart_options(args) or check_realtime_options(args))
     if problem:
         print(f"flexlink-bringup: {problem}", file=sys.stderr)
@@ -393,6 +465,16 @@ def main(argv=None) -> int:
         run_dir = Path(args.record) / f"{time.strftime('%Y%m%d-%H%M%S')}-{scenario.name}"
         bag = run_dir / "bag"
     nodes = plan_nodes(args, scenario, bag)
+    try:
+        conflicts = wiring_conflicts(nodes, params_files, args.namespace)
+    except (OSError, ValueError) as exc:
+        print(f"flexlink-bringup: {exc}", file=sys.stderr)
+        return 2
+    if conflicts:
+        print("flexlink-bringup: --params conflicts with the bring-up's own settings (from "
+              "--scenario, --lockstep, --rate, --controller, ...); remove these keys from the "
+              "file or change the option:\n  " + "\n  ".join(conflicts), file=sys.stderr)
+        return 2
     common = _common_ros_args(args, params_files)
     try:
         commands = {n.name: _command(n, find_executable(n.name), common) for n in nodes}

@@ -1,6 +1,7 @@
 """flexlink-bringup: process supervision (with simple child commands) and the real system
 (real node processes over the middleware, lock-step, short scenario)."""
 import json
+import math
 import os
 import re
 import signal
@@ -193,6 +194,38 @@ def test_bringup_refuses_bad_restart_options_with_exit_2(argv, message, capsys):
         code = exc.code
     assert code == 2
     assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("namespace", ["rig-1", "1rig", "rig//a", "rig a"])
+def test_bringup_refuses_an_invalid_namespace_before_anything_starts(namespace, capsys):
+    from flexlink_bringup.bringup import main
+    assert main(["--namespace", namespace, "--dry-run"]) == 2
+    err = capsys.readouterr().err
+    assert f"--namespace {namespace!r} is not a valid ROS namespace" in err
+
+
+def test_bringup_accepts_valid_namespaces(capsys):
+    from flexlink_bringup.bringup import main
+    assert main(["--namespace", "lab/rig_1", "--dry-run"]) == 0
+    assert "__ns:=/lab/rig_1" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("section", ["sim_node", "/**", "/rig_b/sim_node"])
+def test_bringup_refuses_params_that_its_own_wiring_would_override(tmp_path, section, capsys):
+    """test1 starts at +15 deg: a file asking sim_node for 0 deg would silently be overridden."""
+    from flexlink_bringup.bringup import main
+    params = tmp_path / "p.yaml"
+    params.write_text(f"'{section}':\n  ros__parameters:\n    initial_angle: 0.0\n    seed: 3\n")
+    assert main(["--scenario", "test1", "--namespace", "rig_b", "--params", str(params),
+                 "--dry-run"]) == 2
+    err = capsys.readouterr().err
+    assert f"[{section}] sets sim_node initial_angle = 0.0, but the bring-up sets it to " \
+           f"{math.radians(15.0)!r}" in err
+    # The same value, or a key the bring-up does not set, is no conflict.
+    params.write_text(f"'{section}':\n  ros__parameters:\n    initial_angle: "
+                      f"{math.radians(15.0)!r}\n    seed: 3\n")
+    assert main(["--scenario", "test1", "--namespace", "rig_b", "--params", str(params),
+                 "--dry-run"]) == 0
 
 
 def test_bringup_marks_only_estimator_and_controllers_restartable(capsys):
