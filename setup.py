@@ -27,6 +27,7 @@ COMMANDS = {
     "flexlink-experiment": "flexlink_sim.experiment_cli:main",
     "flexlink-bringup": "flexlink_bringup.bringup:main",
     "flexlink-report": "flexlink_bringup.report_cli:main",
+    "flexlink-node-reference": "flexlink_bringup.node_reference:main",
 }
 
 setup(
@@ -40,7 +41,8 @@ setup(
     ],
     install_requires=["setuptools"],
     # The NI boards need NI-DAQmx (the driver from NI) and its Python API; optional.
-    extras_require={"nidaqmx": ["nidaqmx==1.7.0"]},
+    # "test": colcon test runs pytest when the package declares it as a test dependency.
+    extras_require={"nidaqmx": ["nidaqmx==1.7.0"], "test": ["pytest"]},
     zip_safe=False,
     maintainer="flexlink developers",
     maintainer_email="flexlink@example.org",

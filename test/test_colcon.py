@@ -67,3 +67,27 @@ def test_node_found_through_ament_index_and_started(colcon_install):
     with NodeProcess([exe, "--ros-args", "-p", "duration:=0.3"], env=env) as node:
         assert node.wait(60) == 0, node.output
     assert "scenario 'test1' ended" in node.output
+
+
+def test_colcon_test_runs_the_pytest_suite(colcon_install):
+    """`colcon test` picks pytest (setup.py's "test" extra) and reports its results; one ROS-free
+    test file keeps this quick, `colcon test` without --pytest-args runs the whole suite."""
+    build = colcon_install.parent / "build"
+    env = {**os.environ, "PATH": f"{VENV_BIN}{os.pathsep}{os.environ['PATH']}"}
+    proc = subprocess.run(
+        [str(VENV_BIN / "colcon"), "--log-base", str(colcon_install.parent / "log"), "test",
+         "--base-paths", str(REPO), "--build-base", str(build),
+         "--install-base", str(colcon_install), "--pytest-args", "test/test_report.py"],
+        cwd=colcon_install.parent, env=env, capture_output=True, text=True, timeout=280)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    result = subprocess.run(
+        [str(VENV_BIN / "colcon"), "test-result", "--test-result-base", str(build), "--all"],
+        env=env, capture_output=True, text=True, timeout=60)
+    summary = result.stdout.strip().splitlines()[-1]
+    tests = int(summary.split("Summary: ")[1].split(" tests")[0])
+    collected = subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-q",
+                                "test/test_report.py"], cwd=REPO, capture_output=True,
+                               text=True, timeout=120)
+    # The count colcon reports is the count pytest collects in the same file.
+    assert f"{tests} tests collected" in collected.stdout, (summary, collected.stdout[-500:])
+    assert tests > 0 and "0 errors, 0 failures" in summary, summary

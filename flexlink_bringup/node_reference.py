@@ -1,0 +1,157 @@
+"""flexlink-node-reference: writes docs/nodes.md, the reference of every node.
+
+The parameter tables come from what each node declares (its ``declare_parameters`` call, read
+without running the node: :func:`flexlink_ros.node_main.node_parameters`), so they cannot drift
+from the code; the topic and service tables are written here from :mod:`flexlink_ros.topics` and
+:mod:`flexlink_ros.qos`. ``test_node_reference.py`` fails when docs/nodes.md differs from what
+this module writes; after changing a node's parameters run::
+
+    flexlink-node-reference docs/nodes.md
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+from flexlink_ros import qos, topics
+
+__all__ = ["NODES", "render", "main"]
+
+
+def _qos_text(profile: QoSProfile) -> str:
+    rel = "reliable" if profile.reliability == ReliabilityPolicy.RELIABLE else "best effort"
+    dur = ("transient-local" if profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+           else "volatile")
+    return f"{rel}, {dur}, depth {profile.depth}"
+
+
+_PUB = qos.publisher_profile
+_JS = (topics.JOINT_STATES, topics.RIG_TOPICS[topics.JOINT_STATES])
+_STRAIN = (topics.STRAIN, topics.RIG_TOPICS[topics.STRAIN])
+_CMD = (topics.TORQUE_COMMAND, topics.RIG_TOPICS[topics.TORQUE_COMMAND])
+_REF = (topics.REFERENCE, topics.RIG_TOPICS[topics.REFERENCE])
+_EST = (topics.ESTIMATED_STATE, topics.RIG_TOPICS[topics.ESTIMATED_STATE])
+_EST_STRAIN = (topics.ESTIMATED_STRAIN, topics.RIG_TOPICS[topics.ESTIMATED_STRAIN])
+_DIAG = (topics.DIAGNOSTICS, topics.RIG_TOPICS[topics.DIAGNOSTICS], _PUB(qos.DIAGNOSTICS),
+         "about 1 Hz status; name = the node's full name")
+_CLOCK = (topics.CLOCK, "rosgraph_msgs/msg/Clock")
+
+#: node executable -> (module:class, what it is, [(direction, topic, type, qos, note)],
+#: [(service, type, meaning)])
+NODES = {
+    "sim_node": ("flexlink_sim.sim_node:SimNode", "The simulated rig (nonlinear model, sensors, "
+                 "actuator). Real-time mode paces itself on the wall clock; lock-step mode "
+                 "publishes `/clock` and steps once per command.", [
+                     ("pub", *_JS, _PUB(qos.SAMPLES), "joint `hub`; effort = applied torque"),
+                     ("pub", *_STRAIN, _PUB(qos.SAMPLES), "measured strain at the gauge"),
+                     ("pub", *_CLOCK, _PUB(qos.CLOCK), "lock-step only"),
+                     ("pub", *_DIAG),
+                     ("sub", *_CMD, qos.COMMAND_LATEST, "only the newest command is applied")],
+                 []),
+    "hw_bridge_node": ("flexlink_hw.hw_bridge_node:HwBridgeNode", "The bridge to the real rig "
+                       "(UDP device or NI-DAQmx boards), same topics as the simulator.", [
+                           ("pub", *_JS, _PUB(qos.SAMPLES), "joint `hub`; effort = applied torque"),
+                           ("pub", *_STRAIN, _PUB(qos.SAMPLES), "strain, bias removed"),
+                           ("pub", *_DIAG),
+                           ("sub", *_CMD, qos.COMMAND_LATEST, "only the newest is applied")],
+                       [("estop", "std_srvs/srv/Trigger", "latch zero torque"),
+                        ("reset_estop", "std_srvs/srv/Trigger", "release the latch")]),
+    "estimator_node": ("flexlink_control.estimator_node:EstimatorNode", "Kalman observer "
+                       "(steady-state or extended) from hub angle and applied torque.", [
+                           ("sub", *_JS, qos.SAMPLES, ""),
+                           ("pub", *_EST, _PUB(qos.ESTIMATE), "layout in the message label"),
+                           ("pub", *_EST_STRAIN, _PUB(qos.ESTIMATE), "strain from the estimate"),
+                           ("pub", *_DIAG)], []),
+    "mpc_node": ("flexlink_control.mpc_node:MPCNode", "Incremental MPC (paper section IV).", [
+        ("sub", *_EST, qos.ESTIMATE, "each estimate is answered by one command"),
+        ("sub", *_REF, qos.REFERENCE, "hub-angle set-point [rad]"),
+        ("pub", *_CMD, _PUB(qos.COMMAND), "requested hub torque [N m]"),
+        ("pub", *_DIAG)], []),
+    "lq_node": ("flexlink_control.lq_node:LQNode", "LQ with integral action (paper eq. 26-30).", [
+        ("sub", *_EST, qos.ESTIMATE, "each estimate is answered by one command"),
+        ("sub", *_REF, qos.REFERENCE, "hub-angle set-point [rad]"),
+        ("pub", *_CMD, _PUB(qos.COMMAND), "requested hub torque [N m]"),
+        ("pub", *_DIAG)], []),
+    "scenario_node": ("flexlink_bringup.scenario_node:ScenarioNode", "Plays a scenario's timed "
+                      "set-points; `set_point` sets one at run time.", [
+                          ("pub", *_REF, qos.REFERENCE, "a late subscriber gets the current one"),
+                          ("sub", *_JS, qos.SAMPLES, "only with start_on_first_sample, until "
+                           "the first sample")], []),
+    "recorder_node": ("flexlink_bringup.recorder_node:RecorderNode", "Records the rig's topics "
+                      "to a rosbag2 (sqlite3 or mcap), matching each publisher's QoS.", [
+                          ("sub", "(every rig topic)", "", None, "transient-local, plus volatile "
+                           "where a publisher offers it (see docs/recording.md)"),
+                          ("sub", *_CLOCK, qos.CLOCK, "with record_clock"),
+                          ("pub", *_DIAG)], []),
+}
+
+
+def _cell(text: str) -> str:
+    return str(text).replace("|", "\\|").replace("\n", " ")
+
+
+def _parameter_table(specs) -> list[str]:
+    from flexlink_ros.params import _default_text   # the same rendering as --help
+    rows = ["| parameter | type | default | allowed | run time | description |",
+            "|---|---|---|---|---|---|"]
+    for s in specs:
+        kind = {bool: "bool", int: "integer", float: "double", str: "string"}.get(
+            s.value_type, "list")
+        bounded = s.choices is not None or s.min_value is not None or s.max_value is not None
+        rows.append(f"| `{s.name}` | {kind} | `{_default_text(s)}` | "
+                    f"{_cell(s.allowed()) if bounded else 'any'} | "
+                    f"{'read-only' if s.read_only else 'writable'} | {_cell(s.description)} |")
+    return rows
+
+
+def render() -> str:
+    """The whole of docs/nodes.md."""
+    import importlib
+
+    from flexlink_ros.node_main import node_parameters
+    out = ["# Node reference",
+           "",
+           "Generated by `flexlink-node-reference docs/nodes.md` from the nodes' declared "
+           "parameters; do not edit by hand. Topic names are relative (a namespace holds one "
+           "rig) except `/clock` and `/diagnostics`. Every node also answers `--help` with its "
+           "parameters. *writable* parameters can be changed at run time "
+           "(`ros2 param set`) and take effect at once; *read-only* ones only at start-up "
+           "(`-p name:=value` or `--params-file`). An unknown name, a wrong type or a value "
+           "outside its range stops the node at start-up with exit code 2, and is refused "
+           "with a reason at run time.",
+           ""]
+    for name, (target, about, endpoints, services) in NODES.items():
+        module, _, cls = target.partition(":")
+        specs = node_parameters(getattr(importlib.import_module(module), cls))
+        out += [f"## {name}", "", about, "", "| | topic | type | QoS | note |", "|---|---|---|---|---|"]
+        for direction, topic, msgtype, profile, note in endpoints:
+            out.append(f"| {direction} | `{topic}` | {msgtype and f'`{msgtype}`'} | "
+                       f"{_qos_text(profile) if profile is not None else ''} | {_cell(note)} |")
+        out.append("")
+        if services:
+            out += ["| service | type | meaning |", "|---|---|---|"]
+            out += [f"| `{s}` | `{t}` | {m} |" for s, t, m in services]
+            out.append("")
+        out += _parameter_table(specs) if specs else ["(no parameters)"]
+        out.append("")
+    return "\n".join(out)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="flexlink-node-reference",
+                                     description=__doc__.split("\n")[0])
+    parser.add_argument("out", nargs="?", help="file to write (default: print)")
+    args = parser.parse_args(argv)
+    text = render()
+    if args.out:
+        Path(args.out).write_text(text)
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
