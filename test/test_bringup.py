@@ -328,14 +328,16 @@ def test_short_lockstep_run_records_a_consistent_bag_and_report(tmp_path):
     assert os.path.getsize(os.path.join(report, "response.png")) > 10_000
     assert "[bringup] report:" in run.output
     # Diagnostics: on the absolute /diagnostics, named by node and namespace, each with what
-    # it is about, and in lock-step every node stamps with sim time (the run is < 1 s of sim
-    # time; a wall-clock stamp would be ~1.8e9 s).
+    # it is about, and in lock-step every node stamps with sim time: no later than the last
+    # sample (+ one 1 ms period: the simulator's current sample may not be out yet); a
+    # wall-clock stamp would be ~1.8e9 s.
+    last_sample = max(sec + 1e-9 * nsec for sec, nsec in stamps)
     statuses = _diagnostics_with_stamps(bag)
     assert counts["/diagnostics"] >= 4, counts
     hardware = {}
     for stamp, status in statuses:
         assert status.name.startswith(ns + "/"), status.name
-        assert 0.0 <= stamp <= 0.6 + 0.1, (status.name, stamp)   # scenario length + 100 periods
+        assert 0.0 <= stamp <= last_sample + 1e-3, (status.name, stamp, last_sample)
         hardware[status.name] = status.hardware_id
     assert hardware[ns + "/sim_node"] == "simulated rig"
     assert hardware[ns + "/lq_node"].endswith(" controller"), hardware

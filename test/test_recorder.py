@@ -211,3 +211,26 @@ def test_default_qos_and_transient_local_publishers_both_recorded(tmp_path):
                               (QosDurability.TRANSIENT_LOCAL.name, QosReliability.RELIABLE.name)])
     assert [(q.durability, q.reliability) for q in conns["/strain"].ext.offered_qos_profiles] \
         == [(QosDurability.VOLATILE, QosReliability.RELIABLE)]
+
+
+def test_copies_reaching_both_subscriptions_are_written_once_and_equal_messages_kept():
+    """The pairing the recorder uses when a topic has a transient-local and a volatile
+    subscription: each copy arriving on the other subscription is dropped, a message that only
+    one subscription got is always written, and equal messages keep their count."""
+    from rclpy.qos import DurabilityPolicy
+
+    from flexlink_bringup.recorder_node import _Topic
+    from flexlink_ros import qos
+    TL, V = DurabilityPolicy.TRANSIENT_LOCAL, DurabilityPolicy.VOLATILE
+    topic = _Topic("/torque_command", "std_msgs/msg/Float64", qos.COMMAND)
+    topic.subscriptions = {TL: object()}
+    assert not topic.is_duplicate(TL, b"a")        # one subscription: nothing is a duplicate
+    assert not topic.is_duplicate(TL, b"a")
+    topic.subscriptions[V] = object()
+    # Arrivals: a transient-local publisher's x (both), y (both, volatile copy first), twice the
+    # equal z (both), and a volatile publisher's own z (volatile only), interleaved.
+    arrivals = [(TL, b"x"), (V, b"y"), (V, b"x"), (TL, b"z"), (V, b"z"), (TL, b"y"),
+                (V, b"z"), (TL, b"z"), (V, b"z")]
+    written = [cdr for durability, cdr in arrivals if not topic.is_duplicate(durability, cdr)]
+    # x, y once each; z: two from the transient-local publisher + one from the volatile one.
+    assert sorted(written) == [b"x", b"y", b"z", b"z", b"z"]
