@@ -1,6 +1,7 @@
 """flexlink-bringup: process supervision (with simple child commands) and the real system
 (real node processes over the middleware, lock-step, short scenario)."""
 import json
+import math
 import os
 import re
 import signal
@@ -195,6 +196,38 @@ def test_bringup_refuses_bad_restart_options_with_exit_2(argv, message, capsys):
     assert message in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("namespace", ["rig-1", "1rig", "rig//a", "rig a"])
+def test_bringup_refuses_an_invalid_namespace_before_anything_starts(namespace, capsys):
+    from flexlink_bringup.bringup import main
+    assert main(["--namespace", namespace, "--dry-run"]) == 2
+    err = capsys.readouterr().err
+    assert f"--namespace {namespace!r} is not a valid ROS namespace" in err
+
+
+def test_bringup_accepts_valid_namespaces(capsys):
+    from flexlink_bringup.bringup import main
+    assert main(["--namespace", "lab/rig_1", "--dry-run"]) == 0
+    assert "__ns:=/lab/rig_1" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("section", ["sim_node", "/**", "/rig_b/sim_node"])
+def test_bringup_refuses_params_that_its_own_wiring_would_override(tmp_path, section, capsys):
+    """test1 starts at +15 deg: a file asking sim_node for 0 deg would silently be overridden."""
+    from flexlink_bringup.bringup import main
+    params = tmp_path / "p.yaml"
+    params.write_text(f"'{section}':\n  ros__parameters:\n    initial_angle: 0.0\n    seed: 3\n")
+    assert main(["--scenario", "test1", "--namespace", "rig_b", "--params", str(params),
+                 "--dry-run"]) == 2
+    err = capsys.readouterr().err
+    assert f"[{section}] sets sim_node initial_angle = 0.0, but the bring-up sets it to " \
+           f"{math.radians(15.0)!r}" in err
+    # The same value, or a key the bring-up does not set, is no conflict.
+    params.write_text(f"'{section}':\n  ros__parameters:\n    initial_angle: "
+                      f"{math.radians(15.0)!r}\n    seed: 3\n")
+    assert main(["--scenario", "test1", "--namespace", "rig_b", "--params", str(params),
+                 "--dry-run"]) == 0
+
+
 def test_bringup_marks_only_estimator_and_controllers_restartable(capsys):
     from flexlink_bringup import bringup
     assert bringup.main(["--restart-policy", "restart", "--dry-run"]) == 0
@@ -246,6 +279,20 @@ def _joint_state_stamps(bag):
                           for c, _t, raw in reader.messages(connections=conns))]
 
 
+def _diagnostics_with_stamps(bag):
+    """(header stamp [s], status) of every status on the bag's /diagnostics."""
+    from rosbags.typesys import Stores, get_typestore
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    out = []
+    with Reader(bag) as reader:
+        conns = [c for c in reader.connections if c.topic == "/diagnostics"]
+        for conn, _t, raw in reader.messages(connections=conns):
+            msg = ts.deserialize_cdr(raw, conn.msgtype)
+            stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+            out.extend((stamp, status) for status in msg.status)
+    return out
+
+
 def _counts(bag):
     with Reader(bag) as reader:
         return {c.topic: c.msgcount for c in reader.connections}
@@ -255,7 +302,8 @@ def _counts(bag):
 @pytest.mark.timeout(300)
 def test_short_lockstep_run_records_a_consistent_bag_and_report(tmp_path):
     from flexlink_control.metrics import METRIC_FIELDS
-    with _bringup(tmp_path) as run:
+    ns = "/rig_a"
+    with _bringup(tmp_path, extra=("--namespace", ns)) as run:
         assert run.wait(240) == 0, run.output[-4000:]
     bag = _bag_dir(run.output)
     counts = _counts(bag)
@@ -266,19 +314,34 @@ def test_short_lockstep_run_records_a_consistent_bag_and_report(tmp_path):
     # a second command. So commands are counted against the distinct sample stamps.
     stamps = _joint_state_stamps(bag)
     n = len(set(stamps))
-    assert len(stamps) == counts["/joint_states"]
+    assert len(stamps) == counts[ns + "/joint_states"]
     assert n >= 600, counts
-    assert counts["/strain"] == len(stamps)
-    assert counts["/estimated_state"] == counts["/estimated_strain"]
-    assert n - 1 <= counts["/torque_command"] <= n, (counts, len(stamps) - n)
-    assert counts["/torque_command"] <= counts["/estimated_state"] <= len(stamps)
-    assert counts["/reference_trajectory"] == 1 and counts["/clock"] >= n
+    assert counts[ns + "/strain"] == len(stamps)
+    assert counts[ns + "/estimated_state"] == counts[ns + "/estimated_strain"]
+    assert n - 1 <= counts[ns + "/torque_command"] <= n, (counts, len(stamps) - n)
+    assert counts[ns + "/torque_command"] <= counts[ns + "/estimated_state"] <= len(stamps)
+    assert counts[ns + "/reference_trajectory"] == 1 and counts[ns + "/clock"] >= n
     report = os.path.join(os.path.dirname(bag), "report")
     metrics = json.loads(open(os.path.join(report, "metrics.json")).read())
     assert set(METRIC_FIELDS) <= set(metrics)
     assert metrics["step_to_deg"] == pytest.approx(3.0)
     assert os.path.getsize(os.path.join(report, "response.png")) > 10_000
     assert "[bringup] report:" in run.output
+    # Diagnostics: on the absolute /diagnostics, named by node and namespace, each with what
+    # it is about, and in lock-step every node stamps with sim time: no later than the last
+    # sample (+ one 1 ms period: the simulator's current sample may not be out yet); a
+    # wall-clock stamp would be ~1.8e9 s.
+    last_sample = max(sec + 1e-9 * nsec for sec, nsec in stamps)
+    statuses = _diagnostics_with_stamps(bag)
+    assert counts["/diagnostics"] >= 4, counts
+    hardware = {}
+    for stamp, status in statuses:
+        assert status.name.startswith(ns + "/"), status.name
+        assert 0.0 <= stamp <= last_sample + 1e-3, (status.name, stamp, last_sample)
+        hardware[status.name] = status.hardware_id
+    assert hardware[ns + "/sim_node"] == "simulated rig"
+    assert hardware[ns + "/lq_node"].endswith(" controller"), hardware
+    assert hardware[ns + "/estimator_node"].endswith(" observer"), hardware
 
 
 @pytest.mark.ros
