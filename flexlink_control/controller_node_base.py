@@ -40,6 +40,7 @@ Policies (ROS-free, :mod:`flexlink_control.estimate_gate`,
 from __future__ import annotations
 
 import math
+import re
 import signal
 import threading
 import time
@@ -81,18 +82,44 @@ COMMON_PARAMETERS = [
 ]
 
 
+def _field_docs(cls) -> dict[str, str]:
+    """``{field: first sentence}`` from the numpy-style Parameters section of ``cls``'s docstring."""
+    docs, names, text = {}, [], []
+    lines = (cls.__doc__ or "").splitlines()
+    in_params = False
+    for line in lines:
+        stripped = line.strip()
+        if stripped == "Parameters":
+            in_params = True
+            continue
+        if not in_params or set(stripped) == {"-"}:
+            continue
+        if stripped and not line.startswith(" " * 8) and " : " in stripped:
+            for name in names:
+                docs[name] = " ".join(text)
+            names = [n.strip() for n in stripped.split(" : ")[0].split(",")]
+            text = []
+        elif stripped:
+            text.append(stripped)
+    for name in names:
+        docs[name] = " ".join(text)
+    return {k: re.split(r"\.\s+(?=[A-Z])", v)[0].rstrip(".") for k, v in docs.items()}
+
+
 def settings_parameter_specs(settings) -> list[ParameterSpec]:
     """One writable parameter per field of a settings dataclass, named like its YAML key, with
-    the value of ``settings`` as default (tuples become double arrays)."""
+    the value of ``settings`` as default (tuples become double arrays) and the description
+    from the class's docstring."""
     specs = []
+    described = _field_docs(type(settings))
     for f in fields(settings):
         value = getattr(settings, f.name)
         if isinstance(value, tuple):
             value = [float(v) for v in value]
         elif f.type in ("float", float) and not isinstance(value, bool):
             value = float(value)
-        doc = (f"controller setting '{f.name}' (see docs/control.md); validated with the "
-               "others, applied between two steps")
+        doc = (f"{described.get(f.name, f'controller setting {f.name!r}')} (a setting: "
+               "validated with the others, in force from the next step)")
         specs.append(ParameterSpec(f.name, value, doc))
     return specs
 

@@ -129,4 +129,4 @@ def test_bag_without_a_required_topic_gets_a_clear_error(tmp_path, capsys):
     meta.write_text(yaml.safe_dump(data))
     assert report_main([str(bag2)]) == 2
     err = capsys.readouterr().err
-    assert "no reference topic (the set-point" in err
+    assert "no reference or reference_trajectory topic (the set-point" in err

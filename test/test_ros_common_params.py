@@ -68,25 +68,30 @@ def test_run_time_out_of_range_rejected_and_node_keeps_running(tmp_path):
 
 
 def test_scenario_player_parameters_take_effect_at_run_time(tmp_path):
-    """set_point publishes at once; exit_at_end and duration change when the node ends."""
-    from std_msgs.msg import Float64
+    """The schedule is published once; set_point publishes a new one at once (replacing the
+    rest); exit_at_end and duration change when the node ends."""
+    from trajectory_msgs.msg import JointTrajectory
 
-    from flexlink_ros import qos, topics
+    from flexlink_ros import qos, reference_msg, topics
     scenario = tmp_path / "long.yaml"
     scenario.write_text(LONG_SCENARIO)
     with NodeProcess(["scenario_node", "--ros-args", "-p", f"scenario:={scenario}",
                       "-p", "exit_at_end:=false"]) as node, RosProbe() as probe:
-        got = []
-        probe.node.create_subscription(Float64, topics.REFERENCE, lambda m: got.append(m.data),
-                                       qos.REFERENCE)
-        assert probe.spin_until(lambda: got == [0.0]), got     # the scenario's first set-point
+        schedules = []       # set-points of each reference_trajectory message
+        probe.node.create_subscription(
+            JointTrajectory, topics.REFERENCE_TRAJECTORY,
+            lambda m: schedules.append(reference_msg.decode_schedule(m)[2]),
+            qos.REFERENCE_TRAJECTORY)
+        assert probe.spin_until(lambda: len(schedules) == 1), schedules
+        assert schedules[0] == [0.0, pytest.approx(math.radians(5.0))], schedules
         set_param = _param_setter(probe, "scenario_node")
         assert not set_param("set_point", 4.0).successful      # outside [-pi, pi]
         assert set_param("set_point", 0.1).successful
-        assert probe.spin_until(lambda: got[-1:] == [0.1]), got
+        assert probe.spin_until(lambda: len(schedules) == 2), schedules
+        assert schedules[1] == [0.1]
         assert set_param("duration", 0.0).successful           # the end moves to now
         assert node.wait_for_output("ended at"), node.output
         assert node.proc.poll() is None                         # exit_at_end is false
         assert set_param("exit_at_end", True).successful        # after the end: exit now
         assert node.wait(30) == 0, node.output
-    assert got == [0.0, 0.1]                                    # the 500 s step never came
+    assert len(schedules) == 2                                  # nothing else was published
