@@ -19,6 +19,8 @@ NODES = {
     "recorder_node": "flexlink_bringup.recorder_node:main",
     "hw_bridge_node": "flexlink_hw.hw_bridge_node:main",
     "udp_emulator": "flexlink_hw.udp_emulator:main",
+    "description_node": "flexlink_bringup.description_node:main",
+    "visualizer_node": "flexlink_bringup.visualizer_node:main",
 }
 
 COMMANDS = {

@@ -33,7 +33,8 @@ __all__ = ["main", "build_parser", "plan_nodes", "NodeLaunch"]
 # Plant first: on shutdown it zeroes the torque it applies, before anyone else goes away.
 # The recorder last, so it records until everything else has stopped.
 STOP_ORDER = ("sim_node", "hw_bridge_node", "mpc_node", "lq_node", "estimator_node",
-              "scenario_node", "udp_emulator", "recorder_node")
+              "scenario_node", "udp_emulator", "visualizer_node", "description_node",
+              "recorder_node")
 
 #: Nodes ``--restart-policy restart`` may start again. They hold no state that the run depends
 #: on: a new estimator starts from the measured angle, the reported velocity and the applied
@@ -129,6 +130,10 @@ def build_parser() -> argparse.ArgumentParser:
                         f"{DEFAULT_MAX_RESTARTS}); one more death stops the run")
     p.add_argument("--timeout", type=float, default=None, metavar="S",
                    help="stop (as a failure) if the run takes longer than S wall-clock seconds")
+    p.add_argument("--visualize", action="store_true",
+                   help="also start description_node (robot_description) and visualizer_node "
+                        "(link markers, hub transform; with the simulator also the true state), "
+                        "recorded with the rest (docs/visualization.md)")
     p.add_argument("--no-report", action="store_true", help="do not write the report")
     p.add_argument("--dry-run", action="store_true", help="print the commands and exit")
     return p
@@ -214,7 +219,30 @@ def plan_nodes(args, scenario, bag: Path | None) -> list[NodeLaunch]:
             late["udp.device_port"] = ("udp_emulator", emulator_port)
         nodes.append(NodeLaunch("hw_bridge_node", [], hw, late_parameters=late,
                                 start_after=plant_after))
+    if getattr(args, "visualize", False):
+        add_display_nodes(nodes, sim_time)
     return nodes
+
+
+# ---------------------------------------------------------------- display (visualizer) nodes
+#: Display rate of the markers and of the simulator's true state [Hz] (wall clock).
+DISPLAY_RATE_HZ = 30.0
+
+
+def add_display_nodes(nodes: list, sim_time: dict) -> None:
+    """Put description_node and visualizer_node in front of the plant (``--visualize``).
+
+    Off the loop: the plant does not wait for them (they are not in its start gate) and nothing
+    in the loop reads what they publish. With the simulator, its ``true_state_rate`` is set so
+    the visualiser draws the true link beside the estimate.
+    """
+    plant = nodes[-1]
+    if plant.name == "sim_node":
+        plant.parameters["true_state_rate"] = DISPLAY_RATE_HZ
+    nodes[-1:-1] = [
+        NodeLaunch("description_node", [], dict(sim_time)),
+        NodeLaunch("visualizer_node", [], {"display_rate": DISPLAY_RATE_HZ, **sim_time},
+                   ready_text="visualizer ready")]
 
 
 EMULATOR_READY_TEXT = "udp_emulator listening on"

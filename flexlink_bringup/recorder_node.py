@@ -6,7 +6,8 @@ Usage::
 
 or the parameters ``bag_path``, ``storage``, ``commit_period``, ``record_clock``, ``discover``.
 
-- Subscribes to the rig topics of :data:`flexlink_ros.topics.RIG_TOPICS` (relative names, so in
+- Subscribes to the rig topics of :data:`flexlink_ros.topics.RIG_TOPICS` and the display topics
+  of :data:`flexlink_ros.topics.DISPLAY_TOPICS` (relative names, so in
   the node's namespace) with ``raw=True`` and writes the CDR bytes as received, stamped with the
   node's clock at reception (sim time when ``use_sim_time``).
 - QoS per topic is the one in :mod:`flexlink_ros.qos` (reliable) with TRANSIENT_LOCAL durability,
@@ -66,7 +67,8 @@ PARAMETERS = [
 
 _QOS_OF = {topics.REFERENCE: rig_qos.REFERENCE, topics.DIAGNOSTICS: rig_qos.DIAGNOSTICS,
            topics.TORQUE_COMMAND: rig_qos.COMMAND, topics.ESTIMATED_STATE: rig_qos.ESTIMATE,
-           topics.ESTIMATED_STRAIN: rig_qos.ESTIMATE}
+           topics.ESTIMATED_STRAIN: rig_qos.ESTIMATE,
+           topics.ROBOT_DESCRIPTION: rig_qos.REFERENCE}
 _IGNORED = {"/rosout", "/parameter_events"}
 _ZERO = QosTime(0, 0)
 
@@ -98,6 +100,10 @@ class RecorderNode(Node):
         for name, msgtype in topics.RIG_TOPICS.items():
             self._record_rig_topic(self.resolve_topic_name(name), msgtype,
                                    _QOS_OF.get(name, rig_qos.SAMPLES))
+        # Display topics: recorded when someone publishes them; the start-up waits for none.
+        for name, msgtype in topics.DISPLAY_TOPICS.items():
+            self._record(self.resolve_topic_name(name), msgtype,
+                         rig_qos.publisher_profile(_QOS_OF.get(name, rig_qos.SAMPLES)))
         if values["record_clock"]:
             self._record_rig_topic(self.resolve_topic_name(topics.CLOCK),
                                    "rosgraph_msgs/msg/Clock", rig_qos.CLOCK)

@@ -8,6 +8,7 @@ the rig; ``flexlink-bringup --namespace`` remaps it for lock-step runs).
 __all__ = [
     "JOINT_STATES", "STRAIN", "TORQUE_COMMAND", "REFERENCE", "ESTIMATED_STATE",
     "ESTIMATED_STRAIN", "DIAGNOSTICS", "CLOCK", "JOINT_NAME", "RIG_TOPICS",
+    "ROBOT_DESCRIPTION", "LINK_MARKERS", "HUB_TRANSFORM", "TRUE_STATE", "DISPLAY_TOPICS",
 ]
 
 JOINT_STATES = "joint_states"        # sensor_msgs/JointState: joint 'hub' position [rad], velocity [rad/s], effort [N m] applied
@@ -30,4 +31,16 @@ RIG_TOPICS = {
     ESTIMATED_STATE: "std_msgs/msg/Float64MultiArray",
     ESTIMATED_STRAIN: "std_msgs/msg/Float64",
     DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
+}
+
+# Display topics (docs/visualization.md): not part of the loop; the recorder records them too.
+ROBOT_DESCRIPTION = "robot_description"  # std_msgs/String: the URDF, transient-local, depth 1
+LINK_MARKERS = "link_markers"        # visualization_msgs/MarkerArray: the deflected link (frame "base")
+HUB_TRANSFORM = "hub_transform"      # geometry_msgs/TransformStamped: base -> link at the hub angle
+TRUE_STATE = "true_state"            # std_msgs/Float64MultiArray: the simulator's true state (optional)
+DISPLAY_TOPICS = {
+    ROBOT_DESCRIPTION: "std_msgs/msg/String",
+    LINK_MARKERS: "visualization_msgs/msg/MarkerArray",
+    HUB_TRANSFORM: "geometry_msgs/msg/TransformStamped",
+    TRUE_STATE: "std_msgs/msg/Float64MultiArray",
 }

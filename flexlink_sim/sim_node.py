@@ -58,7 +58,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64
+from std_msgs.msg import Float64, Float64MultiArray
 
 from flexlink_ros import qos, topics, validation
 from flexlink_ros.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, LoopStatistics
@@ -102,6 +102,10 @@ PARAMETERS = [
     ParameterSpec("lockstep_timeout", 0.5,
                   "lock-step mode: re-publish the sample if no command came for this long "
                   "(wall clock) [s]", min_value=0.01, max_value=60.0),
+    ParameterSpec("true_state_rate", 0.0,
+                  "publish the true state on 'true_state' at this wall-clock rate [Hz], off the "
+                  "loop (for the visualiser); 0 = off", min_value=0.0, max_value=200.0,
+                  read_only=True),
     *START_PARAMETERS,
 ]
 
@@ -176,6 +180,15 @@ class SimNode(Node):
         self._pacer = Pacer(self._period)
         self._loop_stop = threading.Event()
         self._diagnostics = DiagnosticsPublisher(self, self._status)
+        if p["true_state_rate"] > 0:
+            # A timer on the executor, not in the loop: it reads the latest sample (immutable).
+            from flexlink_ros.state_msg import encode_state, state_names
+            names = state_names(self._rig.model.n_elastic)
+            pub = self.create_publisher(Float64MultiArray, topics.TRUE_STATE,
+                                        qos.publisher_profile(qos.DIAGNOSTICS))
+            self._true_state_timer = self.create_timer(
+                1.0 / p["true_state_rate"], lambda: pub.publish(encode_state(
+                    self._sample.t, self._sample.true_state, names)), clock=self._steady)
 
         if self._lockstep:
             # Wall-clock (steady) timer: polls the start condition, then watches for a stall.

@@ -1,0 +1,156 @@
+"""The rig as a URDF, and the transforms robot_state_publisher would compute from it (ROS-free).
+
+Frames (z up, as ROS expects):
+
+- ``base``: fixed; the hub axis passes through its origin. The plane of motion is the base's x-z
+  plane for a vertical rig (``mounting`` below or above), its x-y plane for ``horizontal``
+  (``flexlink_model.deflection.plane_axes``).
+- ``link``: the ERLS, the rigid frame the hub turns. Its x axis runs along the undeformed link,
+  y across it in the plane of motion, z is the hub axis. Joint ``hub`` (revolute about z) carries
+  it; its angle is the ``joint_states`` position of joint ``hub``.
+- ``gauge``: fixed on ``link`` at the strain gauge (sensor_position along x, on the surface).
+
+The link is drawn rigid here (a box along ``link``'s x); its deflection is what the visualiser's
+markers add. The URDF names the mesh nothing: only boxes and a cylinder, so any viewer renders it.
+"""
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from flexlink_model.deflection import plane_axes
+from flexlink_model.parameters import LinkParameters
+
+__all__ = ["BASE_FRAME", "LINK_FRAME", "GAUGE_FRAME", "HUB_JOINT", "DescriptionSettings",
+           "make_urdf", "Transform", "hub_transform", "gauge_transform"]
+
+BASE_FRAME = "base"
+LINK_FRAME = "link"
+GAUGE_FRAME = "gauge"
+HUB_JOINT = "hub"          # the joint name of joint_states (flexlink_ros.topics.JOINT_NAME)
+
+#: The rig's range from the vertical (paper section III); the link file does not carry it.
+RIG_RANGE_RAD = math.radians(25.0)
+
+
+@dataclass(frozen=True)
+class DescriptionSettings:
+    """What the URDF needs beyond the link file.
+
+    Attributes
+    ----------
+    angle_limit : float
+        Hub joint range is [-angle_limit, +angle_limit] [rad], 0 < angle_limit <= pi. The link
+        file has no angle range; the default is the rig's +-25 deg (paper section III).
+    velocity_limit : float
+        URDF requires a velocity limit on a revolute joint [rad/s], > 0. Nothing in the link file
+        or the rig sets one; viewers ignore it.
+    """
+
+    angle_limit: float = RIG_RANGE_RAD
+    velocity_limit: float = 10.0
+
+    def __post_init__(self):
+        if not (math.isfinite(self.angle_limit) and 0.0 < self.angle_limit <= math.pi):
+            raise ValueError(f"angle_limit must be in (0, pi] rad, got {self.angle_limit}")
+        if not (math.isfinite(self.velocity_limit) and self.velocity_limit > 0.0):
+            raise ValueError(f"velocity_limit must be > 0 rad/s, got {self.velocity_limit}")
+
+
+def _fmt(*values: float) -> str:
+    return " ".join(repr(float(v)) for v in values)
+
+
+def _joint_rpy(mounting: str) -> np.ndarray:
+    # URDF rpy = fixed-axis roll, pitch, yaw (R = Rz Ry Rx): scipy's extrinsic "xyz".
+    return Rotation.from_matrix(plane_axes(mounting)).as_euler("xyz")
+
+
+def make_urdf(params: LinkParameters, settings: DescriptionSettings | None = None,
+              name: str = "flexlink") -> str:
+    """The URDF (XML text) of the rig described by ``params``.
+
+    Joint ``hub``: revolute about the ``link`` frame's z, limits ``lower``/``upper`` from
+    ``settings.angle_limit``, ``effort`` = ``params.torque_limit`` (the link file's actuator
+    limit), ``velocity`` from ``settings``. Link ``link``: a box ``length`` x ``thickness`` x
+    ``width`` starting at the hub, mass ``mass_per_length * length``.
+    """
+    if not isinstance(params, LinkParameters):
+        raise TypeError(f"params must be LinkParameters, got {type(params).__name__}")
+    settings = settings if settings is not None else DescriptionSettings()
+    length, a, b = params.length, params.width, params.thickness
+    mass = params.mass_per_length * length
+    robot = ET.Element("robot", name=name)
+
+    base = ET.SubElement(robot, "link", name=BASE_FRAME)
+    visual = ET.SubElement(base, "visual")
+    ET.SubElement(visual, "origin", xyz=_fmt(0, 0, 0), rpy=_fmt(*_joint_rpy(params.mounting)))
+    geometry = ET.SubElement(visual, "geometry")
+    # The motor: a cylinder along the hub axis, sized to the link's section so it stays in scale.
+    ET.SubElement(geometry, "cylinder", radius=repr(6.0 * b), length=repr(8.0 * a))
+    material = ET.SubElement(visual, "material", name="motor")
+    ET.SubElement(material, "color", rgba="0.3 0.3 0.3 1")
+
+    link = ET.SubElement(robot, "link", name=LINK_FRAME)
+    inertial = ET.SubElement(link, "inertial")
+    ET.SubElement(inertial, "origin", xyz=_fmt(length / 2, 0, 0), rpy=_fmt(0, 0, 0))
+    ET.SubElement(inertial, "mass", value=repr(mass))
+    # Solid box about its centre: I = m (s1^2 + s2^2) / 12 for the two other sides.
+    ET.SubElement(inertial, "inertia", ixx=repr(mass * (a * a + b * b) / 12),
+                  iyy=repr(mass * (length ** 2 + a * a) / 12),
+                  izz=repr(mass * (length ** 2 + b * b) / 12), ixy="0", ixz="0", iyz="0")
+    visual = ET.SubElement(link, "visual")
+    ET.SubElement(visual, "origin", xyz=_fmt(length / 2, 0, 0), rpy=_fmt(0, 0, 0))
+    geometry = ET.SubElement(visual, "geometry")
+    ET.SubElement(geometry, "box", size=_fmt(length, b, a))
+    material = ET.SubElement(visual, "material", name="steel")
+    ET.SubElement(material, "color", rgba="0.7 0.7 0.75 0.4")
+
+    joint = ET.SubElement(robot, "joint", name=HUB_JOINT, type="revolute")
+    ET.SubElement(joint, "parent", link=BASE_FRAME)
+    ET.SubElement(joint, "child", link=LINK_FRAME)
+    ET.SubElement(joint, "origin", xyz=_fmt(0, 0, 0), rpy=_fmt(*_joint_rpy(params.mounting)))
+    ET.SubElement(joint, "axis", xyz=_fmt(0, 0, 1))
+    ET.SubElement(joint, "limit", lower=repr(-settings.angle_limit), upper=repr(settings.angle_limit),
+                  effort=repr(float(params.torque_limit)), velocity=repr(settings.velocity_limit))
+
+    ET.SubElement(robot, "link", name=GAUGE_FRAME)
+    fixed = ET.SubElement(robot, "joint", name="gauge_mount", type="fixed")
+    ET.SubElement(fixed, "parent", link=LINK_FRAME)
+    ET.SubElement(fixed, "child", link=GAUGE_FRAME)
+    ET.SubElement(fixed, "origin", xyz=_fmt(params.sensor_position, b / 2, 0), rpy=_fmt(0, 0, 0))
+
+    ET.indent(robot)
+    return '<?xml version="1.0"?>\n' + ET.tostring(robot, encoding="unicode") + "\n"
+
+
+@dataclass(frozen=True)
+class Transform:
+    """A rigid transform parent -> child: translation [m] (3,), quaternion (x, y, z, w) (4,)."""
+
+    parent: str
+    child: str
+    translation: np.ndarray
+    rotation: np.ndarray
+
+
+def hub_transform(q: float, mounting: str) -> Transform:
+    """``base`` -> ``link`` at hub angle ``q`` [rad]: joint origin, then a turn q about z.
+
+    This is what robot_state_publisher computes for a revolute joint from the URDF above.
+    """
+    if not math.isfinite(q):
+        raise ValueError(f"hub angle must be finite, got {q}")
+    r = Rotation.from_matrix(plane_axes(mounting)) * Rotation.from_rotvec([0.0, 0.0, float(q)])
+    return Transform(BASE_FRAME, LINK_FRAME, np.zeros(3), r.as_quat())
+
+
+def gauge_transform(params: LinkParameters) -> Transform:
+    """``link`` -> ``gauge``, fixed (the static part of the tree)."""
+    return Transform(LINK_FRAME, GAUGE_FRAME,
+                     np.array([params.sensor_position, params.thickness / 2, 0.0]),
+                     np.array([0.0, 0.0, 0.0, 1.0]))
