@@ -16,6 +16,7 @@ markers add. The URDF names the mesh nothing: only boxes and a cylinder, so any 
 from __future__ import annotations
 
 import math
+import warnings
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 
@@ -66,8 +67,12 @@ def _fmt(*values: float) -> str:
 
 
 def _joint_rpy(mounting: str) -> np.ndarray:
-    # URDF rpy = fixed-axis roll, pitch, yaw (R = Rz Ry Rx): scipy's extrinsic "xyz".
-    return Rotation.from_matrix(plane_axes(mounting)).as_euler("xyz")
+    # URDF rpy = fixed-axis roll, pitch, yaw (R = Rz Ry Rx): scipy's extrinsic "xyz". A vertical
+    # rig has pitch +-90 deg (gimbal lock): roll and yaw are then not unique, scipy warns and
+    # picks one pair, which gives the same rotation (the tests rebuild it from the rpy).
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        return Rotation.from_matrix(plane_axes(mounting)).as_euler("xyz")
 
 
 def make_urdf(params: LinkParameters, settings: DescriptionSettings | None = None,
