@@ -142,6 +142,9 @@ def main(argv=None) -> int:
     parser.add_argument("--out", help="output folder (default: BAG/../report)")
     parser.add_argument("--namespace", help="rig namespace, if the bag holds several")
     parser.add_argument("--link-params", help="link parameters YAML (torque limit, gauge gain)")
+    parser.add_argument("--animate", nargs="?", const="gif", choices=("gif", "mp4"),
+                        help="also write animation.gif (or .mp4, needs ffmpeg): the deflected "
+                             "link beside the hub angle (docs/visualization.md)")
     args = parser.parse_args(argv)
     link = None
     try:
@@ -149,6 +152,16 @@ def main(argv=None) -> int:
             from flexlink_model import load_parameters
             link = load_parameters(args.link_params)
         files = make_report(args.bag, args.out, args.namespace, link)
+        if args.animate:
+            from flexlink_model import LinkParameters
+
+            from .animation import animation_from_bag
+            out = Path(args.out) if args.out else Path(args.bag).parent / "report"
+            info = animation_from_bag(args.bag, out / f"animation.{args.animate}",
+                                      link or LinkParameters(), args.namespace)
+            print(f"animation: {info['frames']} frames, deflection x{info['magnification']:g}, "
+                  f"{info['bytes'] / 1e6:.1f} MB", file=sys.stderr)
+            files.append(Path(info["path"]))
     except (OSError, ValueError) as exc:
         print(f"flexlink-report: {exc}", file=sys.stderr)
         return 2

@@ -50,6 +50,7 @@ class RunResult:
     statuses: list[str]
     wall_time_s: float
     metrics: dict[str, Any] = field(default_factory=dict)
+    states: np.ndarray | None = None   # (N, n_state) true states, one row per period (animation)
 
 
 def load_mpc_settings(preset: str | MPCSettings | None) -> MPCSettings:
@@ -142,6 +143,7 @@ def run_closed_loop(scenario: Scenario, controller: str = "mpc", *, model: Flexi
     true_strain_zero = sample.true_strain
 
     rec = np.empty((n_steps, 9))
+    states = np.empty((n_steps, model.n_state))
     statuses: list[str] = []
     q_index = model.q_index
     bar = _progress(n_steps, progress, f"{scenario.name}/{controller}")
@@ -160,6 +162,7 @@ def run_closed_loop(scenario: Scenario, controller: str = "mpc", *, model: Flexi
                   sample.true_strain - true_strain_zero, sample.strain,
                   observer.strain_estimate() - strain_zero, result.solve_time_s)
         statuses.append(result.status)
+        states[k] = sample.true_state
         sample = rig.step(result.torque)
         if bar is not None and k % 500 == 0:
             bar.update(min(500, n_steps - k))
@@ -167,7 +170,7 @@ def run_closed_loop(scenario: Scenario, controller: str = "mpc", *, model: Flexi
     if bar is not None:
         bar.close()
     res = RunResult(controller, rec[:, 0], rec[:, 1], rec[:, 2], rec[:, 3], rec[:, 4], rec[:, 5],
-                    rec[:, 6], rec[:, 7], rec[:, 8], statuses, wall)
+                    rec[:, 6], rec[:, 7], rec[:, 8], statuses, wall, states=states)
     band = DETECTION_BAND_VOLTS / model.params.strain_gauge_gain
     res.metrics = step_metrics(
         res.t, res.q, res.q_ref, res.torque, res.strain_true, strain_estimate=res.strain_estimate,

@@ -61,6 +61,20 @@ def _jsonable(value):
     return value
 
 
+def _animate(runs: dict[str, RunResult], path: Path) -> None:
+    """One animation per run, of its true states (flexlink_bringup.animation)."""
+    from .link_animation import AnimationInput, write_animation
+    from flexlink_model import LinkParameters
+    for name, r in runs.items():
+        out = path if len(runs) == 1 else path.with_name(f"{path.stem}_{name}{path.suffix}")
+        changes = np.flatnonzero(np.diff(r.q_ref)) + 1
+        ref_idx = np.concatenate([[0], changes])
+        data = AnimationInput(r.t, r.states, r.t, r.position, r.t[ref_idx], r.q_ref[ref_idx])
+        info = write_animation(out, LinkParameters(), data)
+        print(f"{name}: animation {info['path']}: {info['frames']} frames, deflection "
+              f"x{info['magnification']:g}, {info['bytes'] / 1e6:.1f} MB", file=sys.stderr)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="flexlink-experiment", description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", required=True,
@@ -76,6 +90,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--tune-lq", action="store_true",
                         help="search the LQ weights for the MPC's rise time (lq-vs-mpc)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--animate", metavar="FILE",
+                        help="write an animation of each run (FILE.gif, or .mp4 with ffmpeg; "
+                             "with several controllers the name gets _mpc / _lq)")
     args = parser.parse_args(argv)
     try:
         scenario = get_scenario(args.scenario)
@@ -106,6 +123,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.plot:
         from flexlink_model import LinkParameters
         plot_runs(runs, args.plot, f"scenario {scenario.name}", LinkParameters().strain_gauge_gain)
+    if args.animate:
+        try:
+            _animate(runs, Path(args.animate))
+        except ValueError as exc:
+            print(f"flexlink-experiment: error: {exc}", file=sys.stderr)
+            return 2
     for name, r in runs.items():
         m = r.metrics
         print(f"{name}: rise {m['rise_time_s']} s, overshoot {m['overshoot_pct']:.2f} %, settling "

@@ -1,0 +1,60 @@
+"""``flexlink-report BAG --animate``: the animation of a recorded run (ROS-free: rosbags).
+
+The states drawn are the recorded ``estimated_state`` and, if the simulator's ``true_state``
+was recorded (``flexlink-bringup --visualize``), the true link beside it; the renderer is
+:mod:`flexlink_sim.link_animation`.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from flexlink_model.parameters import LinkParameters
+from flexlink_sim.link_animation import AnimationInput, write_animation
+
+__all__ = ["animation_from_bag"]
+
+
+def _states_from_bag(bag: Path, topic_name: str, namespace: str | None, n_state: int):
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    from .bag_series import _find
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    with Reader(bag) as reader:
+        topic = _find({c.topic: c.msgtype for c in reader.connections}, topic_name, namespace)
+        if topic is None:
+            return np.empty(0), np.empty((0, n_state))
+        conns = [c for c in reader.connections if c.topic == topic]
+        rows = [ts.deserialize_cdr(raw, c.msgtype).data for c, _t, raw in reader.messages(connections=conns)]
+    rows = [r for r in rows if r.shape[0] >= n_state + 1]
+    if not rows:
+        return np.empty(0), np.empty((0, n_state))
+    arr = np.array([r[:n_state + 1] for r in rows], dtype=float)
+    order = np.argsort(arr[:, 0], kind="stable")
+    return arr[order, 0], arr[order, 1:]
+
+
+def animation_from_bag(bag: str | Path, path: str | Path, params: LinkParameters,
+                       namespace: str | None = None, dpi: int = 70) -> dict:
+    """Animate a recorded run: its ``estimated_state`` (and ``true_state`` if recorded)."""
+    from .bag_series import read_bag
+
+    bag = Path(bag)
+    series = read_bag(bag, namespace)
+    n_state = 2 * (3 * params.n_elements + 1)
+    t, states = _states_from_bag(bag, "estimated_state", namespace, n_state)
+    if t.size == 0:
+        raise ValueError(f"{bag}: no estimated_state with {n_state} state entries to animate "
+                         f"(link file with {params.n_elements} elements)")
+    true_t, true_states = _states_from_bag(bag, "true_state", namespace, n_state)
+    true_on_t = None
+    if true_t.size:
+        # The true state is published at a display rate: hold the latest one at each estimate.
+        k = np.clip(np.searchsorted(true_t, t, side="right") - 1, 0, true_t.size - 1)
+        true_on_t = true_states[k]
+    data = AnimationInput(t, states, series.t, series.position, series.reference_t,
+                          series.reference, true_on_t)
+    return write_animation(path, params, data, dpi=dpi)
