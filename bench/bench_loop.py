@@ -211,8 +211,11 @@ def summarize_profile(path: str, top: int = 8) -> dict:
 def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str = "events",
              floor_samples: int = 3000, settle_s: float = 3.0, echo: bool = False,
              profile_dir: str | None = None, env_extra: dict | None = None,
-             cpus: dict | None = None) -> dict:
-    """Run the closed loop once and return its numbers (see the module docstring)."""
+             cpus: dict | None = None, extra_children=None, sim_args: tuple = ()) -> dict:
+    """Run the closed loop once and return its numbers (see the module docstring).
+
+    ``extra_children(ros_args)`` may return more ``(name, argv)`` processes to run beside the
+    loop in its namespace (``bench_visualizer``); ``sim_args`` are appended to sim_node's."""
     if rate <= 0 or rate > 10000:
         raise ValueError(f"rate must be in (0, 10000] Hz, got {rate}")
     if duration <= 0:
@@ -254,9 +257,12 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
     else:
         specs = [(role, [sys.executable, me, "--role", role, "--namespace", ns,
                          "--executor", executor]) for role in ("estimator", "controller")]
+    if extra_children is not None:
+        specs += list(extra_children(["--ros-args", "-r", f"__ns:={ns}"]))
     if chain != "composed":
         specs.append(("sim", [os.path.join(bindir, "sim_node"), *ros_common,
-                              "-p", "lockstep:=false", "-p", "sensor_noise:=true"]))
+                              "-p", "lockstep:=false", "-p", "sensor_noise:=true",
+                              *sim_args]))
     unknown = set(cpus or ()) - {name for name, _ in specs}
     if unknown:
         raise ValueError(f"--cpus names {sorted(unknown)}; the {chain} chain's processes are "
