@@ -14,9 +14,10 @@ since the last tick:
   (:func:`flexlink_bringup.robot_description.hub_transform`). It is not on ``/tf``:
   tf2_msgs has no PyPI wheel (docs/visualization.md).
 
-Off the control loop by construction: its own process, nothing it publishes is read by the
-loop, and the subscriptions take the CDR bytes only (``raw=True``, depth 1); a message is
-decoded only when a tick draws it. A malformed state is counted and skipped, never drawn.
+Off the control loop by construction: its own process, and nothing it publishes is read by the
+loop. The subscriptions are never spun: each tick takes the newest message (depth 1, CDR
+bytes) and decodes only that, so the node's work follows the display rate, not the sample
+rate. A malformed state is counted and skipped, never drawn.
 """
 from __future__ import annotations
 
@@ -88,7 +89,6 @@ class VisualizerNode(Node):
                                     p["strain_full_scale"])
         self._names = tuple(state_names(self._display.n_elastic))
         self._line_width = p["line_width"]
-        self._pending = {"estimate": None, "true": None, "joint": None}   # raw CDR bytes
         self._drawn = {"estimate": 0, "true": 0, "joint": 0}
         self._rejected = 0
         self._last_problem = ""
@@ -97,13 +97,16 @@ class VisualizerNode(Node):
                                                   qos.publisher_profile(DISPLAY_QOS))
         self._tf_pub = self.create_publisher(TransformStamped, topics.HUB_TRANSFORM,
                                              qos.publisher_profile(DISPLAY_QOS))
-        self.create_subscription(Float64MultiArray, topics.ESTIMATED_STATE,
-                                 lambda b: self._pending.__setitem__("estimate", b), _LATEST,
-                                 raw=True)
-        self.create_subscription(Float64MultiArray, topics.TRUE_STATE,
-                                 lambda b: self._pending.__setitem__("true", b), _LATEST, raw=True)
-        self.create_subscription(JointState, topics.JOINT_STATES,
-                                 lambda b: self._pending.__setitem__("joint", b), _LATEST, raw=True)
+        # The subscriptions live on a second node that no executor spins: no callback runs per
+        # message (at 1 kHz that was ~13 % of a core); each tick takes the newest one, raw.
+        self._inbox = Node(f"{self.get_name()}_inbox", namespace=self.get_namespace(),
+                           context=self.context, start_parameter_services=False)
+        self._subs = {
+            key: self._inbox.create_subscription(msg_type, topic, lambda _m: None, _LATEST,
+                                                 raw=True)
+            for key, msg_type, topic in (("estimate", Float64MultiArray, topics.ESTIMATED_STATE),
+                                         ("true", Float64MultiArray, topics.TRUE_STATE),
+                                         ("joint", JointState, topics.JOINT_STATES))}
         wall = Clock(clock_type=ClockType.STEADY_TIME)
         self._timer = self.create_timer(1.0 / p["display_rate"], self._tick, clock=wall)
         self._diagnostics = DiagnosticsPublisher(self, self._status)
@@ -113,8 +116,15 @@ class VisualizerNode(Node):
 
     # ------------------------------------------------------------------ drawing
     def _take(self, key: str):
-        data, self._pending[key] = self._pending[key], None
-        return data
+        """The newest message of ``key`` not drawn yet (CDR bytes), or None."""
+        sub = self._subs[key]
+        with sub.handle:
+            taken = sub.handle.take_message(sub.msg_type, True)
+        return None if taken is None else taken[0]
+
+    def destroy_node(self):
+        self._inbox.destroy_node()
+        super().destroy_node()
 
     def _tick(self) -> None:
         markers = []
