@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from flexlink_model.deflection import LinkShape, to_base_frame
+from flexlink_model.deflection import LinkShape, plane_axes
 from flexlink_model.parameters import LinkParameters
 
 __all__ = ["LinkDisplay"]
@@ -48,6 +48,7 @@ class LinkDisplay:
         self.strain_full_scale = float(strain_full_scale)
         self.n_elastic = 3 * params.n_elements
         self.n_state = 2 * (self.n_elastic + 1)
+        self._axes = plane_axes(params.mounting)[:, :2]   # plane (x, y) -> base, hub at origin
 
     def _split(self, x) -> tuple[np.ndarray, float]:
         x = np.asarray(x, dtype=float)
@@ -59,8 +60,7 @@ class LinkDisplay:
     def points(self, x) -> np.ndarray:
         """Points along the link in the ``base`` frame, shape (3, P) [m]."""
         u, q = self._split(x)
-        plane = self.shape.points(self.magnification * u, q)
-        return to_base_frame(plane, self.params.mounting)
+        return self._axes @ self.shape.points(self.magnification * u, q)
 
     def colors(self, x, rgb_plain=(0.2, 0.8, 0.2)) -> np.ndarray:
         """RGB per point, shape (P, 3): by surface strain, or ``rgb_plain`` everywhere."""

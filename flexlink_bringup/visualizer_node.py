@@ -171,11 +171,13 @@ class VisualizerNode(Node):
         m.type, m.action = Marker.LINE_STRIP, Marker.ADD
         m.pose.orientation.w = 1.0
         m.scale.x = self._line_width
-        pts = self._display.points(x)
-        m.points = [Point(x=float(a), y=float(b), z=float(c)) for a, b, c in pts.T]
-        rgb = self._display.colors(x, _COLOURS[ns])
-        m.colors = [ColorRGBA(r=float(r), g=float(g), b=float(b), a=1.0) for r, g, b in rgb]
-        m.color = m.colors[0]
+        # Plain Python floats (tolist): rosidl's setters check each numpy scalar, 6x slower.
+        m.points = [Point(x=a, y=b, z=c) for a, b, c in self._display.points(x).T.tolist()]
+        r, g, b = _COLOURS[ns]
+        m.color = ColorRGBA(r=r, g=g, b=b, a=1.0)
+        if self._display.strain_full_scale > 0.0:
+            m.colors = [ColorRGBA(r=r, g=g, b=b, a=1.0)
+                        for r, g, b in self._display.colors(x).tolist()]
         self._drawn[ns] += 1
         return m
 
