@@ -18,6 +18,7 @@ sim_node:
     torque_rate_limit: 1000.0      # [N m/s], 1 .. 1e6; real time: plant-side rate limit, as the bridge
     max_duration: 0.0              # [s] of simulated time, then exit 0; 0 = until stopped
     lockstep_timeout: 0.5          # [s] wall clock; re-publish the sample if no command came
+    true_state_rate: 0.0           # [Hz] wall clock, 0 .. 200; true state on true_state (visualiser); 0 = off
     start_delay: 0.5               # [s] wall clock between the loop matched and sample 0 (both modes)
     start_min_subscribers: 1       # joint_states subscribers needed before sample 0 (2 with a recorder)
 
