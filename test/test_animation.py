@@ -10,12 +10,12 @@ import math
 
 import numpy as np
 import pytest
-import scipy.linalg
 from PIL import Image
 from rosbags.rosbag2 import Writer
 from rosbags.typesys import Stores, get_typestore
 
 from flexlink_bringup.report_cli import main as report_main
+from link_states import first_mode_state
 from flexlink_model import FlexibleLinkModel, LinkParameters
 from flexlink_model.deflection import LinkShape
 from flexlink_sim.experiment_cli import main as experiment_main
@@ -25,21 +25,13 @@ from flexlink_sim.link_animation import (TIP_COLOUR, AnimationInput, LinkFigure,
 TS = get_typestore(Stores.ROS2_JAZZY)
 
 
-def _first_mode(model, q, tip):
-    m = model.matrices
-    _, v = scipy.linalg.eigh(m.stiffness, m.mass)
-    x = model.equilibrium(q).x.copy()
-    x[:model.n_elastic] += v[:, 0] / v[-2, 0] * tip
-    return x
-
-
 def _run(model, duration, dt=1e-3):
     """A swinging, vibrating link: q moves 10 -> -5 deg, the first mode decays."""
     t = np.arange(int(round(duration / dt)) + 1) * dt
     states = np.empty((t.size, model.n_state))
     for k, tk in enumerate(t):
         q = math.radians(10.0 - 15.0 * min(tk / duration, 1.0))
-        states[k] = _first_mode(model, q, 0.03 * math.exp(-tk) * math.cos(2 * math.pi * 4 * tk))
+        states[k] = first_mode_state(model, q, 0.03 * math.exp(-tk) * math.cos(2 * math.pi * 4 * tk))
     return t, states
 
 
@@ -74,7 +66,7 @@ def test_magnification_draws_the_largest_deflection_at_a_tenth_of_the_length():
 @pytest.mark.parametrize("mounting", ["below", "above"])
 def test_one_frame_shows_the_tip_where_the_model_puts_it(mounting):
     model = FlexibleLinkModel(LinkParameters(mounting=mounting))
-    x = _first_mode(model, math.radians(20.0), 0.02)
+    x = first_mode_state(model, math.radians(20.0), 0.02)
     data = AnimationInput(np.array([0.0]), x[None, :], np.array([0.0]), np.array([x[12]]),
                           np.array([0.0]), np.array([x[12]]))
     mag = 10.0

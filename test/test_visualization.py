@@ -17,11 +17,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import scipy.linalg
 
 from flexlink_bringup.link_display import LinkDisplay
 from flexlink_bringup.robot_description import (DescriptionSettings, gauge_transform,
                                                 hub_transform, make_urdf)
+from link_states import first_mode_state
 from flexlink_model import FlexibleLinkModel, LinkParameters, load_parameters
 from flexlink_model.deflection import LinkShape, plane_axes, tip_position, to_base_frame
 from flexlink_model.dynamics import gravity_vector
@@ -43,22 +43,12 @@ def _erls_tip(params, u, q):
     return _rot(q) @ np.array([params.length + u[-3], u[-2]])
 
 
-def _first_mode_state(model, q, tip_amplitude):
-    """Gravity equilibrium at q plus the first clamped mode scaled to a tip deflection [m]."""
-    m = model.matrices
-    _, vectors = scipy.linalg.eigh(m.stiffness, m.mass)
-    mode = vectors[:, 0] / vectors[-2, 0] * tip_amplitude   # tip transverse DOF = amplitude
-    x = model.equilibrium(q).x.copy()
-    x[:model.n_elastic] += mode
-    return x
-
-
 def _states():
     model = FlexibleLinkModel(load_parameters(LINK_FILE))
     return model, {
         "rest at 0": model.equilibrium(0.0).x,
         "rest at 15 deg": model.equilibrium(math.radians(15.0)).x,
-        "first mode at -10 deg": _first_mode_state(model, math.radians(-10.0), 0.05),
+        "first mode at -10 deg": first_mode_state(model, math.radians(-10.0), 0.05),
     }
 
 

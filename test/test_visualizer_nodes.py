@@ -14,8 +14,8 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
-import scipy.linalg
 
+from link_states import first_mode_state
 from ros_process import NodeProcess, RosProbe
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(240)]
@@ -24,14 +24,6 @@ pytestmark = [pytest.mark.ros, pytest.mark.timeout(240)]
 def _model():
     from flexlink_model import FlexibleLinkModel, LinkParameters
     return FlexibleLinkModel(LinkParameters())
-
-
-def _first_mode_state(model, q, tip):
-    m = model.matrices
-    _, v = scipy.linalg.eigh(m.stiffness, m.mass)
-    x = model.equilibrium(q).x.copy()
-    x[:model.n_elastic] += v[:, 0] / v[-2, 0] * tip
-    return x
 
 
 def _expected_tip_base(model, x):
@@ -53,7 +45,7 @@ def test_markers_and_hub_transform_from_known_states():
 
     model = _model()
     estimate = model.equilibrium(math.radians(12.0)).x            # rest in gravity equilibrium
-    true = _first_mode_state(model, math.radians(-7.0), 0.04)      # first mode excited
+    true = first_mode_state(model, math.radians(-7.0), 0.04)      # first mode excited
     names = state_names(model.n_elastic, ["applied_torque"])
     q_joint = 0.1234567
     markers, transforms = {}, []
