@@ -18,6 +18,9 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from flexlink_ros import qos, topics
 
+from .description_node import DESCRIPTION_QOS as _DESCRIPTION_QOS
+from .visualizer_node import _LATEST, DISPLAY_QOS as _DISPLAY_QOS
+
 __all__ = ["NODES", "render", "main"]
 
 
@@ -33,6 +36,7 @@ _JS = (topics.JOINT_STATES, topics.RIG_TOPICS[topics.JOINT_STATES])
 _STRAIN = (topics.STRAIN, topics.RIG_TOPICS[topics.STRAIN])
 _CMD = (topics.TORQUE_COMMAND, topics.RIG_TOPICS[topics.TORQUE_COMMAND])
 _REF = (topics.REFERENCE, topics.RIG_TOPICS[topics.REFERENCE])
+_TRAJ = (topics.REFERENCE_TRAJECTORY, topics.RIG_TOPICS[topics.REFERENCE_TRAJECTORY])
 _EST = (topics.ESTIMATED_STATE, topics.RIG_TOPICS[topics.ESTIMATED_STATE])
 _EST_STRAIN = (topics.ESTIMATED_STRAIN, topics.RIG_TOPICS[topics.ESTIMATED_STRAIN])
 _DIAG = (topics.DIAGNOSTICS, topics.RIG_TOPICS[topics.DIAGNOSTICS], _PUB(qos.DIAGNOSTICS),
@@ -67,19 +71,42 @@ NODES = {
                            ("pub", *_DIAG)], []),
     "mpc_node": ("flexlink_control.mpc_node:MPCNode", "Incremental MPC (paper section IV).", [
         ("sub", *_EST, qos.ESTIMATE, "each estimate is answered by one command"),
-        ("sub", *_REF, qos.REFERENCE, "hub-angle set-point [rad]"),
+        ("sub", *_REF, qos.REFERENCE, "hub-angle set-point [rad], from the next estimate"),
+        ("sub", *_TRAJ, qos.REFERENCE_TRAJECTORY, "scheduled set-points, by sample stamp; "
+         "the newest of the two wins"),
         ("pub", *_CMD, _PUB(qos.COMMAND), "requested hub torque [N m]"),
         ("pub", *_DIAG)], []),
     "lq_node": ("flexlink_control.lq_node:LQNode", "LQ with integral action (paper eq. 26-30).", [
         ("sub", *_EST, qos.ESTIMATE, "each estimate is answered by one command"),
-        ("sub", *_REF, qos.REFERENCE, "hub-angle set-point [rad]"),
+        ("sub", *_REF, qos.REFERENCE, "hub-angle set-point [rad], from the next estimate"),
+        ("sub", *_TRAJ, qos.REFERENCE_TRAJECTORY, "scheduled set-points, by sample stamp; "
+         "the newest of the two wins"),
         ("pub", *_CMD, _PUB(qos.COMMAND), "requested hub torque [N m]"),
         ("pub", *_DIAG)], []),
     "scenario_node": ("flexlink_bringup.scenario_node:ScenarioNode", "Plays a scenario's timed "
                       "set-points; `set_point` sets one at run time.", [
-                          ("pub", *_REF, qos.REFERENCE, "a late subscriber gets the current one"),
+                          ("pub", *_TRAJ, qos.REFERENCE_TRAJECTORY, "the whole schedule, once; "
+                           "a late subscriber gets it"),
                           ("sub", *_JS, qos.SAMPLES, "only with start_on_first_sample, until "
                            "the first sample")], []),
+    "description_node": ("flexlink_bringup.description_node:DescriptionNode", "Publishes the "
+                         "rig's URDF, generated from the link file (docs/visualization.md).", [
+                             ("pub", topics.ROBOT_DESCRIPTION,
+                              topics.DISPLAY_TOPICS[topics.ROBOT_DESCRIPTION], _DESCRIPTION_QOS,
+                              "a late subscriber gets it"),
+                             ("pub", *_DIAG)], []),
+    "visualizer_node": ("flexlink_bringup.visualizer_node:VisualizerNode", "The deflected link "
+                        "as markers and the hub transform, at a display rate, off the loop.", [
+                            ("sub", *_EST, _LATEST, "newest only, taken on each display tick"),
+                            ("sub", topics.TRUE_STATE, topics.DISPLAY_TOPICS[topics.TRUE_STATE],
+                             _LATEST, "the simulator's true state (sim_node true_state_rate)"),
+                            ("sub", *_JS, _LATEST, "newest only"),
+                            ("pub", topics.LINK_MARKERS, topics.DISPLAY_TOPICS[topics.LINK_MARKERS],
+                             _PUB(_DISPLAY_QOS), "namespaces `estimate` and `true`"),
+                            ("pub", topics.HUB_TRANSFORM,
+                             topics.DISPLAY_TOPICS[topics.HUB_TRANSFORM], _PUB(_DISPLAY_QOS),
+                             "base -> link, as robot_state_publisher would"),
+                            ("pub", *_DIAG)], []),
     "recorder_node": ("flexlink_bringup.recorder_node:RecorderNode", "Records the rig's topics "
                       "to a rosbag2 (sqlite3 or mcap), matching each publisher's QoS.", [
                           ("sub", "(every rig topic)", "", None, "transient-local, plus volatile "

@@ -7,7 +7,8 @@ Usage::
 or the parameters ``bag_path``, ``storage``, ``commit_period``, ``record_clock``, ``discover``.
 
 - Records the rig topics of :data:`flexlink_ros.topics.RIG_TOPICS` (relative names, so in the
-  node's namespace, plus the absolute ``/diagnostics``) with ``raw=True`` and writes the CDR
+  node's namespace, plus the absolute ``/diagnostics``) and, when someone publishes them, the
+  display topics of :data:`flexlink_ros.topics.DISPLAY_TOPICS` with ``raw=True`` and writes the CDR
   bytes as received, stamped with the node's clock at reception (sim time when
   ``use_sim_time``).
 - QoS follows what the publishers offer, as rosbag2's recorder does
@@ -79,7 +80,8 @@ PARAMETERS = [
 _QOS_OF = {topics.REFERENCE: rig_qos.REFERENCE, topics.DIAGNOSTICS: rig_qos.DIAGNOSTICS,
            topics.REFERENCE_TRAJECTORY: rig_qos.REFERENCE_TRAJECTORY,
            topics.TORQUE_COMMAND: rig_qos.COMMAND, topics.ESTIMATED_STATE: rig_qos.ESTIMATE,
-           topics.ESTIMATED_STRAIN: rig_qos.ESTIMATE}
+           topics.ESTIMATED_STRAIN: rig_qos.ESTIMATE,
+           topics.ROBOT_DESCRIPTION: rig_qos.REFERENCE_TRAJECTORY}
 #: Low-rate topics that get their VOLATILE subscription from the start, so a volatile
 #: publisher's first message is recorded once it is matched (the duplicate check costs little
 #: at these rates; on the 1 kHz topics it would double the recorder's callbacks).
@@ -178,6 +180,11 @@ class RecorderNode(Node):
             if name in _VOLATILE_FROM_START:
                 self._subscribe(topic, DurabilityPolicy.VOLATILE)
             self._unmatched.add(topic.name)
+        # Display topics: recorded when someone publishes them; the start-up waits for none.
+        for name, msgtype in topics.DISPLAY_TOPICS.items():
+            topic = self._add_topic(self.resolve_topic_name(name), msgtype,
+                                    _QOS_OF.get(name, rig_qos.SAMPLES))
+            self._subscribe(topic, DurabilityPolicy.TRANSIENT_LOCAL)
         if values["record_clock"]:
             topic = self._add_topic(self.resolve_topic_name(topics.CLOCK),
                                     "rosgraph_msgs/msg/Clock", rig_qos.CLOCK)

@@ -45,6 +45,7 @@ class ClosedLoopRun:
     statuses: list[str]
     wall_time_s: float
     metrics: dict[str, Any] = field(default_factory=dict)
+    states: np.ndarray | None = None   # (N, n_state) true states, one row per period (animation)
 
 
 def load_mpc_settings(preset: str | MPCSettings | None) -> MPCSettings:
@@ -127,6 +128,7 @@ def run_closed_loop(scenario: Scenario, controller: str = "mpc", *, model: Flexi
     true_strain_zero = sample.true_strain
 
     rec = np.empty((n_steps, 9))
+    states = np.empty((n_steps, model.n_state))
     statuses: list[str] = []
     q_index = plant_model.q_index
     bar = _progress(n_steps, progress, f"{scenario.name}/{controller}")
@@ -145,6 +147,7 @@ def run_closed_loop(scenario: Scenario, controller: str = "mpc", *, model: Flexi
                   sample.true_strain - true_strain_zero, sample.strain,
                   observer.strain_estimate() - strain_zero, result.solve_time_s)
         statuses.append(result.status)
+        states[k] = sample.true_state
         sample = rig.step(result.torque)
         if bar is not None and k % 500 == 0:
             bar.update(min(500, n_steps - k))
@@ -152,7 +155,7 @@ def run_closed_loop(scenario: Scenario, controller: str = "mpc", *, model: Flexi
     if bar is not None:
         bar.close()
     res = ClosedLoopRun(controller, rec[:, 0], rec[:, 1], rec[:, 2], rec[:, 3], rec[:, 4], rec[:, 5],
-                    rec[:, 6], rec[:, 7], rec[:, 8], statuses, wall)
+                    rec[:, 6], rec[:, 7], rec[:, 8], statuses, wall, states=states)
     band = DETECTION_BAND_VOLTS / plant_model.params.strain_gauge_gain
     # Measured angle and strain, as the paper's figures show them; the truth beside them.
     res.metrics = step_metrics(
