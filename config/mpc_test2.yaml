@@ -18,6 +18,11 @@ output_max: [0.03, 0.436332]
 output_constraint_stride: 20
 slack_weight_linear: 1000.0
 slack_weight_quadratic: 100000.0
+# QP solver: daqp (dual active set, the default: fastest at the p99, exact), osqp or proxsuite;
+# docs/control.md, "QP back-ends". Every solution is checked against the KKT conditions to
+# qp_certificate_tol (scaled residuals) and counted on diagnostics when it fails.
+qp_backend: daqp
+qp_certificate_tol: 1.0e-6
 solver_max_iter: 1000
 solver_time_limit_s: 0.0
 solver_eps_abs: 1.0e-5

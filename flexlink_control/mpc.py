@@ -15,11 +15,17 @@ output bounds. The prediction matrices Gamma and Phi (eq. 14) and the condensed 
 constraint matrix, the gradient's linear maps) are built once in the constructor; every step only
 writes the gradient vector and the bounds into preallocated arrays. If the unconstrained optimum
 meets every bound it is the solution (``qp_status`` ``unconstrained_optimum``, no solver call);
-otherwise OSQP, set up once with fixed sparsity, solves the QP warm-started from the last plan.
+otherwise the QP back-end chosen by ``MPCSettings.qp_backend`` (`flexlink_control.qp_backends`:
+DAQP, OSQP or ProxQP), set up once, solves it warm-started from the last step.
 
-Failure policy (also in ``docs/control.md``): when OSQP does not return a solution (any status other
-than solved: solved-inaccurate, iteration or time budget hit, infeasible, numerical trouble) or the
-input is not finite, the controller
+Every solution that is applied is certified first (`flexlink_control.qp_certificate`): primal
+feasibility, stationarity and complementarity to ``qp_certificate_tol``. A solution that fails the
+certificate is still applied (the failure policy is unchanged), but it is counted:
+``diagnostics["certified"]`` per step and ``uncertified_total`` over the run.
+
+Failure policy (also in ``docs/control.md``): when the back-end does not return a solution (any
+status other than optimal: for OSQP also solved-inaccurate, iteration or time budget hit,
+infeasible, numerical trouble, a solver exception) or the input is not finite, the controller
 
 1. applies the next move of the last successful plan while one is left (status ``previous_plan``),
 2. then holds the last torque (status ``hold``),
@@ -38,21 +44,16 @@ import time
 from typing import Any, Callable
 
 import numpy as np
-import osqp
-import scipy.sparse as sp
 
 from .control_result import ControlResult
 from .mpc_settings import MPCSettings
 from .plant_matrices import PlantMatrices, linear_equilibrium, plant_matrices
+from .qp_backends import make_backend
+from .qp_certificate import is_certified
 from .torque_resync import ResyncsAppliedTorque
-from .warm_qp import WarmQP
 
 __all__ = ["IncrementalMPC", "linear_output_reference"]
 
-# Only a converged solution is applied: OSQP also returns "solved inaccurate" for problems that are
-# in fact infeasible (seen on a torque reset outside the bounds), so that counts as a failure.
-_SUCCESS = {osqp.SolverStatus.OSQP_SOLVED}
-_STATUS_NAMES = {int(v): k.removeprefix("OSQP_").lower() for k, v in osqp.SolverStatus.__members__.items()}
 # A dual variable above this magnitude counts its constraint as active (diagnostics only).
 _ACTIVE_DUAL_TOL = 1e-7
 
@@ -82,7 +83,7 @@ def linear_output_reference(plant: PlantMatrices, q_ref: float) -> np.ndarray:
 
 
 class IncrementalMPC(ResyncsAppliedTorque):
-    """Constrained incremental MPC solved with OSQP.
+    """Constrained incremental MPC solved as a dense QP (back-end per ``settings.qp_backend``).
 
     Parameters
     ----------
@@ -167,53 +168,52 @@ class IncrementalMPC(ResyncsAppliedTorque):
         nv = hc + 2
         self._nv = nv
         tril = np.tril(np.ones((hc, hc)))
-        A_con = np.zeros((2 * hc + 2 * m_out + 2, nv))
-        A_con[:hc, :hc] = np.eye(hc)                          # rate bounds
-        A_con[hc:2 * hc, :hc] = tril                          # torque bounds (cumulative moves)
-        A_con[2 * hc:2 * hc + m_out, :hc] = Phi_s             # y <= y_max + s
-        A_con[2 * hc:2 * hc + m_out, hc:] = -slack_of_row
-        A_con[2 * hc + m_out:2 * hc + 2 * m_out, :hc] = Phi_s  # y >= y_min - s
-        A_con[2 * hc + m_out:2 * hc + 2 * m_out, hc:] = slack_of_row
-        A_con[-2:, hc:] = np.eye(2)                           # s >= 0
+        # Row order: the simple bounds first (rate bounds on dZ, s >= 0: together the identity on
+        # v, which DAQP takes as bounds), then the general rows.
+        m_con = nv + hc + 2 * m_out
+        A_con = np.zeros((m_con, nv))
+        A_con[:nv, :nv] = np.eye(nv)                          # rate bounds, then s >= 0
+        o = nv
+        A_con[o:o + hc, :hc] = tril                           # torque bounds (cumulative moves)
+        A_con[o + hc:o + hc + m_out, :hc] = Phi_s             # y <= y_max + s
+        A_con[o + hc:o + hc + m_out, hc:] = -slack_of_row
+        A_con[o + hc + m_out:, :hc] = Phi_s                   # y >= y_min - s
+        A_con[o + hc + m_out:, hc:] = slack_of_row
         self._slices = {
-            "rate": slice(0, hc), "torque": slice(hc, 2 * hc),
-            "output_upper": slice(2 * hc, 2 * hc + m_out),
-            "output_lower": slice(2 * hc + m_out, 2 * hc + 2 * m_out),
-            "slack": slice(2 * hc + 2 * m_out, 2 * hc + 2 * m_out + 2),
+            "rate": slice(0, hc), "slack": slice(hc, nv), "torque": slice(nv, nv + hc),
+            "output_upper": slice(nv + hc, nv + hc + m_out),
+            "output_lower": slice(nv + hc + m_out, m_con),
         }
         P_full = np.zeros((nv, nv))
         P_full[:hc, :hc] = H
         P_full[hc:, hc:] = 2.0 * s.slack_weight_quadratic * np.eye(2)
+        self._P = P_full
         self._y_max_rows = np.tile(np.asarray(s.output_max), steps.size)
         self._y_min_rows = np.tile(np.asarray(s.output_min), steps.size)
 
         # Preallocated per-step vectors.
         self._q = np.zeros(nv)
         self._q[hc:] = s.slack_weight_linear
-        self._l = np.full(A_con.shape[0], -np.inf)
-        self._u = np.full(A_con.shape[0], np.inf)
+        self._l = np.full(m_con, -np.inf)
+        self._u = np.full(m_con, np.inf)
         self._l[:hc] = s.torque_rate_min
         self._u[:hc] = s.torque_rate_max
-        self._l[-2:] = 0.0
+        self._l[self._slices["slack"]] = 0.0
         self._xi = np.zeros(na)
         self._v_unc = np.zeros(nv)       # unconstrained optimum, slacks 0
-        self._A_v_unc = np.zeros(2 * hc + 2 * m_out + 2)
-        self._y_unc = np.zeros(2 * hc + 2 * m_out + 2)  # its duals: only the s >= 0 rows active
+        self._A_v_unc = np.zeros(m_con)
+        self._y_unc = np.zeros(m_con)    # its duals: only the s >= 0 rows active
         self._y_unc[self._slices["slack"]] = -s.slack_weight_linear
-        self._osqp_behind = False         # OSQP's iterate predates the last shortcut step
+        self._solver_behind = False      # the back-end's warm start predates the last shortcut
 
-        settings_kw: dict[str, Any] = dict(
-            verbose=False, warm_starting=True, polishing=True, max_iter=s.solver_max_iter,
-            eps_abs=s.solver_eps_abs, eps_rel=s.solver_eps_rel, check_termination=5,
-            # rho adapted every 25 iterations rather than OSQP's default rule: p99 of the
-            # iterations 140 instead of 170 on bench_mpc's trajectory, p99 step 350 vs 387 us.
-            adaptive_rho=True, adaptive_rho_interval=25,
-        )
-        if s.solver_time_limit_s > 0:
-            settings_kw["time_limit"] = s.solver_time_limit_s
-        self._solver = WarmQP(sp.triu(sp.csc_matrix(P_full), format="csc"), self._q.copy(),
-                              sp.csc_matrix(A_con), self._l, self._u, **settings_kw)
         self._A_con = A_con
+        self._solver = make_backend(s.qp_backend, P_full, A_con, self._l.copy(), self._u.copy(),
+                                    n_simple=nv, max_iter=s.solver_max_iter,
+                                    time_limit_s=s.solver_time_limit_s,
+                                    eps_abs=s.solver_eps_abs, eps_rel=s.solver_eps_rel)
+        self.backend = s.qp_backend
+        self._uncertified = 0
+        self._qp_failures = 0
         self.reset(self.plant.z_e)
 
     # ----------------------------------------------------------------- state
@@ -243,13 +243,13 @@ class IncrementalMPC(ResyncsAppliedTorque):
         self._plan = np.zeros(self.settings.control_horizon)
         self._plan_index = self.settings.control_horizon  # no plan yet
         self._failures = 0
+        self.last_qp_move: float | None = None
         self._cached_q_ref: float | None = None
         self._cached_y_ref = self.plant.y_e.copy()
         # Warm start at "no move, no output bound active": the duals of the s >= 0 rows are then
-        # -slack_weight_linear, not 0. Starting them at 0 made OSQP hit max_iter on the first
-        # step of every run at rest (found by test_properties_controllers).
+        # -slack_weight_linear, not 0 (with 0, OSQP hit max_iter on the first step at rest).
         self._solver.warm_start(x=np.zeros(self._nv), y=self._y_unc)
-        self._osqp_behind = False
+        self._solver_behind = False
 
     @property
     def last_torque(self) -> float:
@@ -342,8 +342,12 @@ class IncrementalMPC(ResyncsAppliedTorque):
         -------
         ControlResult
             ``status`` is ``"solved"``, or the failure-policy branch taken. ``diagnostics`` holds
-            ``qp_status``, ``consecutive_failures``, the number of active ``rate``/``torque``/
-            ``output`` constraints, ``max_slack`` and ``policy``.
+            ``qp_status`` (the back-end's status, or ``unconstrained_optimum``), ``qp_backend``,
+            ``consecutive_failures``, ``policy``, the run totals ``qp_failures_total`` and
+            ``uncertified_total``; after a solution also ``certified``, ``kkt_residual`` (the
+            largest scaled KKT residual), the number of active ``rate``/``torque``/``output``
+            constraints and ``max_slack``. ``last_qp_move`` is the QP's first increment before
+            the clipping to the limits (None when the failure policy acted).
         """
         t0 = time.perf_counter()
         s = self.settings
@@ -367,31 +371,37 @@ class IncrementalMPC(ResyncsAppliedTorque):
             np.subtract(self._y_min_rows, g, out=self._l[sl["output_lower"]])
             # The unconstrained optimum (slacks 0) solves the QP whenever it meets every bound:
             # the KKT conditions then hold with only the s >= 0 rows active. Checking costs a few
-            # us, a warm OSQP solve 25-40 us, and at rest (most of a run) no bound is active.
+            # us, a solve more, and at rest (most of a run) no bound is active.
             v = self._v_unc
             np.dot(self._neg_H_inv, q[:hc], out=v[:hc])
             np.dot(self._A_con, v, out=self._A_v_unc)
             if (self._A_v_unc >= self._l).all() and (self._A_v_unc <= self._u).all():
                 x, y, solved = v, self._y_unc, True
                 qp_status = "unconstrained_optimum"
-                self._osqp_behind = True
+                self._solver_behind = True
             else:
-                if self._osqp_behind:
-                    # OSQP's own iterate is older than the last plan: start from that plan.
-                    self._solver.warm_start(x=np.concatenate([self._plan, np.zeros(2)]),
-                                            y=self._y_unc)
-                    self._osqp_behind = False
+                if self._solver_behind:
+                    # The back-end's warm start is older than the last plan: start from that plan.
+                    self._solver.warm_start(np.concatenate([self._plan, np.zeros(2)]), self._y_unc)
+                    self._solver_behind = False
                 try:
                     res = self._solver.solve(q, self._l, self._u)
-                    status_val = res.status_val
-                    qp_status = _STATUS_NAMES.get(int(status_val), str(status_val))
-                    iterations = int(res.iterations)
+                    qp_status = res.status
+                    iterations = res.iterations
                     x, y = res.x, res.y
-                    solved = status_val in _SUCCESS and bool(np.all(np.isfinite(x)))
+                    solved = res.solved and bool(np.all(np.isfinite(x)))
                 except Exception as exc:  # never raise in the loop: any solver error is a failure
                     qp_status = f"error: {exc}"
                     solved = False
+                if not solved:
+                    self._qp_failures += 1
             if solved:
+                certified, residual = is_certified(self._P, q, self._A_con, self._l, self._u,
+                                                   x, y, s.qp_certificate_tol)
+                if not certified:
+                    self._uncertified += 1
+                diag["certified"] = certified
+                diag["kkt_residual"] = residual
                 self._plan[:] = x[:hc]
                 self._plan_index = 1
                 self._failures = 0
@@ -403,12 +413,14 @@ class IncrementalMPC(ResyncsAppliedTorque):
                     diag["active_output"] = (_count_active(y[sl["output_upper"]])
                                              + _count_active(y[sl["output_lower"]]))
                     diag["max_slack"] = float(max(x[hc], x[hc + 1], 0.0))
+                self.last_qp_move = float(x[0])
                 torque = self._apply(float(x[0]))
                 status = "solved"
         else:
             qp_status = "invalid_input"
             solved = False
         if not solved:
+            self.last_qp_move = None
             self._failures += 1
             if self._failures >= s.fallback_after_failures:
                 dz = self.unconstrained_move(xi, self.output_reference(q_ref)) if finite else 0.0
@@ -422,6 +434,9 @@ class IncrementalMPC(ResyncsAppliedTorque):
                 status = "hold"
             torque = self._apply(dz)
         diag["qp_status"] = qp_status
+        diag["qp_backend"] = self.backend
         diag["consecutive_failures"] = self._failures
+        diag["qp_failures_total"] = self._qp_failures
+        diag["uncertified_total"] = self._uncertified
         diag["policy"] = status
         return ControlResult(torque, status, time.perf_counter() - t0, iterations, diag)

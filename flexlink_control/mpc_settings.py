@@ -18,9 +18,13 @@ from typing import Any, Mapping
 
 from .settings_io import settings_from_yaml, settings_to_dict
 
-__all__ = ["MPCSettings"]
+__all__ = ["MPCSettings", "QP_BACKENDS"]
 
 _DEG = math.pi / 180.0
+
+#: Accepted values of ``qp_backend`` (the classes are in `flexlink_control.qp_backends`; listed
+#: here so the settings load without importing any solver).
+QP_BACKENDS = ("daqp", "osqp", "proxsuite")
 
 
 def _finite(value: Any) -> bool:
@@ -64,12 +68,19 @@ class MPCSettings:
     slack_weight_linear, slack_weight_quadratic : float
         Penalty on the slack of the soft output bounds, rho_1 s + rho_2 s^2, one slack per output.
         The linear term makes the penalty exact (no violation while a feasible plan exists).
+    qp_backend : str
+        QP solver, one of ``QP_BACKENDS``: ``"daqp"`` (dual active set, dense; the default: the
+        fastest at the p99 and exact, see ``docs/control.md``), ``"osqp"`` (ADMM), ``"proxsuite"``
+        (ProxQP, dense).
+    qp_certificate_tol : float
+        Tolerance of the KKT certificate checked after every solve (scaled residuals, see
+        `flexlink_control.qp_certificate`); a solution above it is counted as uncertified.
     solver_max_iter : int
-        OSQP iteration budget per step.
+        Iteration budget per step (of the chosen back-end).
     solver_time_limit_s : float
-        OSQP time budget per step [s]; 0 disables it.
+        Time budget per step [s] (DAQP and OSQP); 0 disables it.
     solver_eps_abs, solver_eps_rel : float
-        OSQP tolerances.
+        Tolerances of the first-order back-ends (OSQP, ProxQP); DAQP solves to round-off.
     fallback_after_failures : int
         Number of consecutive failed solves after which the safe fallback law is used (see
         ``docs/control.md``, failure policy).
@@ -89,6 +100,8 @@ class MPCSettings:
     output_constraint_stride: int = 20
     slack_weight_linear: float = 1.0e3
     slack_weight_quadratic: float = 1.0e5
+    qp_backend: str = "daqp"
+    qp_certificate_tol: float = 1.0e-6
     solver_max_iter: int = 1000
     solver_time_limit_s: float = 0.0
     solver_eps_abs: float = 1.0e-5
@@ -114,6 +127,10 @@ class MPCSettings:
             if f.type == "float":
                 object.__setattr__(self, f.name, float(getattr(self, f.name)))
 
+        if not isinstance(self.qp_backend, str) or self.qp_backend not in QP_BACKENDS:
+            raise ValueError(f"qp_backend: expected one of {list(QP_BACKENDS)}, got {self.qp_backend!r}")
+        if not 0 < self.qp_certificate_tol <= 1e-2:
+            raise ValueError(f"qp_certificate_tol: must be in (0, 1e-2], got {self.qp_certificate_tol}")
         if not isinstance(self.output_constraints, bool):
             raise ValueError(f"output_constraints: expected true or false, got {self.output_constraints!r}")
         hp, hc = self.prediction_horizon, self.control_horizon

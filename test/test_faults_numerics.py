@@ -77,15 +77,16 @@ def test_iteration_budget_exhausted_uses_previous_plan_then_fallback():
 
 
 def test_time_budget_exceeded_is_a_failure_with_a_bounded_torque():
-    s = BASE.replace(solver_time_limit_s=1e-9)
-    mpc = _mpc(solver_time_limit_s=1e-9)
+    # OSQP: it checks its clock between iterations, so 1 ns is always exceeded; DAQP checks it
+    # only every few dozen iterations, more than these QPs need.
+    s = BASE.replace(solver_time_limit_s=1e-9, qp_backend="osqp")
+    mpc = _mpc(solver_time_limit_s=1e-9, qp_backend="osqp")
     mpc.reset(0.0)
     x = X_EQ.copy()
     x[MODEL.n_elastic] = 0.05
     previous = 0.0
     for _ in range(3):
         r = mpc.step(x, 0.0)
-        # OSQP checks its clock between iterations: 1 ns is always exceeded.
         assert r.diagnostics["qp_status"] == "time_limit_reached", r.diagnostics
         assert r.status in ("hold", "fallback")
         _within(r, s, previous)
