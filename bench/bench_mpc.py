@@ -1,14 +1,21 @@
-"""One MPC step (gradient update + OSQP solve) for Hp = 400, Hc = 10 with torque, rate and output
-constraints, next to the unconstrained closed form (the floor) and cvxpy on the same QP; and the
-wall time of the 10 s offline Test 1 (plant + observer + MPC), over several runs.
+"""One MPC step (gradient update + QP solve + certificate) for Hp = 400, Hc = 10 with torque, rate
+and output constraints, per QP back-end, next to the unconstrained closed form (the floor, same
+run) and cvxpy on the same QP; and the wall time of the 10 s offline Test 1 (plant + observer +
+MPC), over several runs.
 
-    .venv/bin/python bench/bench_mpc.py [--steps N] [--repeats N] [--offline-runs N] [--sweep]
+    .venv/bin/python bench/bench_mpc.py [--backend NAME | --all-backends] [--json]
+                                        [--steps N] [--repeats N] [--offline-runs N] [--sweep]
 
-Prints settings and median / p99 per step in microseconds. Not a test: numbers, no pass/fail.
+"Constrained steps" are the steps whose unconstrained optimum breaks a bound, so the back-end is
+called; their percentiles are pooled over all repeats. ``--json`` prints one JSON line per back-end
+(``backend``, ``constrained_step_p50_us``, ``constrained_step_p99_us``,
+``unconstrained_step_p99_us``, ``qp_failures``, ...) instead of the text. Not a test: numbers, no
+pass/fail.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import time
 
@@ -44,6 +51,7 @@ def time_steps(d, settings, ref, xs, z0, repeats: int, fn: str = "step") -> dict
     to it.
     """
     medians, p99s, iterations, shortcut, osqp_times = [], [], [], 0, []
+    failures = uncertified = 0
     for _ in range(repeats):
         mpc = IncrementalMPC(d, settings, reference=ref)
         mpc.reset(z0)
@@ -53,10 +61,13 @@ def time_steps(d, settings, ref, xs, z0, repeats: int, fn: str = "step") -> dict
             result = getattr(mpc, fn)(x, math.radians(-10))
             times.append(time.perf_counter() - t0)
             iterations.append(result.iterations)
-            if result.diagnostics.get("qp_status") == "unconstrained_optimum":
+            status = result.diagnostics.get("qp_status")
+            if status == "unconstrained_optimum":
                 shortcut += 1
-            else:
+            elif status is not None:
                 osqp_times.append(times[-1])
+        failures += result.diagnostics.get("qp_failures_total", 0)
+        uncertified += result.diagnostics.get("uncertified_total", 0)
         t = np.array(times) * 1e6
         medians.append(np.median(t))
         p99s.append(np.percentile(t, 99))
@@ -65,7 +76,8 @@ def time_steps(d, settings, ref, xs, z0, repeats: int, fn: str = "step") -> dict
             "worst_median_us": float(max(medians)), "worst_p99_us": float(max(p99s)),
             "iterations": np.array(iterations), "shortcut_pct": 100.0 * shortcut / len(iterations),
             "osqp_median_us": float(np.median(osqp)), "osqp_p99_us": float(np.percentile(osqp, 99)),
-            "osqp_max_us": float(np.max(osqp))}
+            "osqp_max_us": float(np.max(osqp)), "qp_failures": int(failures),
+            "uncertified": int(uncertified), "constrained_steps": len(osqp_times)}
 
 
 def sweep(d, settings, ref, xs, z0, repeats: int) -> None:
@@ -84,8 +96,22 @@ def sweep(d, settings, ref, xs, z0, repeats: int) -> None:
                       f"{r['shortcut_pct']:9.1f}")
 
 
+def offline_test1(runs: int, settings) -> np.ndarray:
+    """Wall time [s] of ``runs`` 10 s offline Test 1 runs (after one short warm-up run)."""
+    run_closed_loop(PRESETS["test1"], "mpc", mpc_settings=settings, duration_s=0.2)
+    return np.array([run_closed_loop(PRESETS["test1"], "mpc", mpc_settings=settings).wall_time_s
+                     for _ in range(runs)])
+
+
 def main() -> None:
+    from flexlink_control.qp_backends import BACKENDS
+
     ap = argparse.ArgumentParser()
+    ap.add_argument("--backend", choices=sorted(BACKENDS), default=None,
+                    help="QP back-end (default: the preset's qp_backend)")
+    ap.add_argument("--all-backends", action="store_true", help="every back-end, one after another")
+    ap.add_argument("--json", action="store_true",
+                    help="one JSON line per back-end instead of the text report")
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--repeats", type=int, default=5,
                     help="runs of the step trajectory (median of the per-run median and p99 reported)")
@@ -97,35 +123,63 @@ def main() -> None:
                     help="repetitions of the 10 s offline Test 1 (median, min, max reported)")
     args = ap.parse_args()
     model = FlexibleLinkModel(LinkParameters())
-    settings = MPCSettings.from_yaml(config_path("mpc_test1"))
+    preset = MPCSettings.from_yaml(config_path("mpc_test1"))
+    backends = sorted(BACKENDS) if args.all_backends else [args.backend or preset.qp_backend]
     d, xs, z0 = _trajectory(model, args.steps)
     ref = lambda q: model.outputs(model.equilibrium(q).x)
-    print(f"settings: Hp={settings.prediction_horizon} Hc={settings.control_horizon} "
-          f"output constraints every {settings.output_constraint_stride} steps, "
-          f"OSQP max_iter={settings.solver_max_iter} eps={settings.solver_eps_abs}, states {len(xs)}")
-    for label, fn in (("OSQP constrained step", "step"), ("unconstrained closed form", "step_unconstrained")):
-        r = time_steps(d, settings, ref, xs, z0, args.repeats, fn)
-        line = (f"{label:28s} median {r['median_us']:8.1f} us   p99 {r['p99_us']:8.1f} us "
-                f"(median of {args.repeats} runs; worst run: median {r['worst_median_us']:.1f}, "
-                f"p99 {r['worst_p99_us']:.1f})")
-        if fn == "step":
-            its = r["iterations"]
-            line += (f"\n{'':28s} OSQP iterations p50 {np.percentile(its, 50):.0f} p99 "
-                     f"{np.percentile(its, 99):.0f} max {its.max()}; unconstrained optimum feasible "
-                     f"(no OSQP call) in {r['shortcut_pct']:.1f} % of the steps"
-                     f"\n{'':28s} steps that called OSQP: median {r['osqp_median_us']:.1f} us, "
-                     f"p99 {r['osqp_p99_us']:.1f} us, max {r['osqp_max_us']:.1f} us")
-        print(line)
-    if args.sweep:
-        sweep(d, settings, ref, xs, z0, args.sweep_repeats)
+    for backend in backends:
+        settings = preset.replace(qp_backend=backend)
+        con = time_steps(d, settings, ref, xs, z0, args.repeats, "step")
+        unc = time_steps(d, settings, ref, xs, z0, args.repeats, "step_unconstrained")
+        walls = offline_test1(args.offline_runs, settings) if args.offline_runs > 0 else np.array([np.nan])
+        its = con["iterations"][con["iterations"] > 0]
+        its = its if its.size else np.zeros(1)
+        if args.json:
+            print(json.dumps({
+                "backend": backend, "states": len(xs), "repeats": args.repeats,
+                "constrained_steps": con["constrained_steps"],
+                "constrained_step_p50_us": round(con["osqp_median_us"], 2),
+                "constrained_step_p99_us": round(con["osqp_p99_us"], 2),
+                "constrained_step_max_us": round(con["osqp_max_us"], 2),
+                "step_p50_us": round(con["median_us"], 2), "step_p99_us": round(con["p99_us"], 2),
+                "unconstrained_step_p50_us": round(unc["median_us"], 2),
+                "unconstrained_step_p99_us": round(unc["p99_us"], 2),
+                "constrained_p99_over_unconstrained_p99": round(con["osqp_p99_us"] / unc["p99_us"], 2),
+                "shortcut_pct": round(con["shortcut_pct"], 1),
+                "iterations_p50": float(np.percentile(its, 50)),
+                "iterations_p99": float(np.percentile(its, 99)), "iterations_max": int(its.max()),
+                "qp_failures": con["qp_failures"], "uncertified": con["uncertified"],
+                "offline_test1_wall_s_median": round(float(np.median(walls)), 3),
+                "offline_test1_wall_s_max": round(float(np.max(walls)), 3),
+            }), flush=True)
+            continue
+        print(f"back-end {backend}: Hp={settings.prediction_horizon} Hc={settings.control_horizon} "
+              f"output constraints every {settings.output_constraint_stride} steps, "
+              f"max_iter={settings.solver_max_iter} eps={settings.solver_eps_abs}, states {len(xs)}")
+        for label, r in (("constrained MPC step", con), ("unconstrained closed form", unc)):
+            print(f"{label:28s} median {r['median_us']:8.1f} us   p99 {r['p99_us']:8.1f} us "
+                  f"(median of {args.repeats} runs; worst run: median {r['worst_median_us']:.1f}, "
+                  f"p99 {r['worst_p99_us']:.1f})")
+        print(f"{'':28s} iterations p50 {np.percentile(its, 50):.0f} p99 {np.percentile(its, 99):.0f} "
+              f"max {its.max()}; no solver call in {con['shortcut_pct']:.1f} % of the steps\n"
+              f"{'':28s} steps that called the solver: median {con['osqp_median_us']:.1f} us, "
+              f"p99 {con['osqp_p99_us']:.1f} us, max {con['osqp_max_us']:.1f} us; failures "
+              f"{con['qp_failures']}, uncertified {con['uncertified']}")
+        print(f"offline Test 1, 10 s at 1 ms (rig + observer + MPC), {args.offline_runs} runs: "
+              f"median {np.median(walls):.2f} s, min {walls.min():.2f} s, max {walls.max():.2f} s wall")
+        if args.sweep:
+            sweep(d, settings, ref, xs, z0, args.sweep_repeats)
+    if args.json:
+        return
     try:
         import cvxpy as cp
+        settings = preset
         mpc = IncrementalMPC(d, settings, reference=ref)
         mpc.reset(z0)
         s, hc = settings, settings.control_horizon
         v = cp.Variable(hc + 2)
         qp, lp, up = cp.Parameter(hc + 2), cp.Parameter(mpc._A_con.shape[0]), cp.Parameter(mpc._A_con.shape[0])
-        P = np.zeros((hc + 2, hc + 2)); P[:hc, :hc] = mpc._H; P[hc:, hc:] = 2 * s.slack_weight_quadratic * np.eye(2)
+        P = mpc._P
         big = 1e9
         prob = cp.Problem(cp.Minimize(0.5 * cp.quad_form(v, cp.psd_wrap(P)) + qp @ v),
                           [mpc._A_con @ v >= lp, mpc._A_con @ v <= up])
@@ -141,11 +195,6 @@ def main() -> None:
               f"   ({args.cvxpy_steps} steps, includes our step)")
     except Exception as exc:  # cvxpy missing or failing: say so, the rest still counts
         print(f"cvxpy: not measured ({exc})")
-    run_closed_loop(PRESETS["test1"], "mpc", duration_s=0.2)   # imports, numba cache load
-    walls = np.array([run_closed_loop(PRESETS["test1"], "mpc").wall_time_s
-                      for _ in range(args.offline_runs)])
-    print(f"offline Test 1, 10 s at 1 ms (rig + observer + MPC), {args.offline_runs} runs: "
-          f"median {np.median(walls):.2f} s, min {walls.min():.2f} s, max {walls.max():.2f} s wall")
 
 
 if __name__ == "__main__":

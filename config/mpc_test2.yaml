@@ -18,7 +18,7 @@ output_max: [0.03, 0.436332]
 output_constraint_stride: 20
 slack_weight_linear: 1000.0
 slack_weight_quadratic: 100000.0
-# QP solver: daqp (dual active set, the default: fastest at the p99, exact), osqp or proxsuite;
+# QP solver: daqp (dual active set, the default: fastest at the p99, exact) or osqp;
 # docs/control.md, "QP back-ends". Every solution is checked against the KKT conditions to
 # qp_certificate_tol (scaled residuals) and counted on diagnostics when it fails.
 qp_backend: daqp

@@ -16,7 +16,7 @@ constraint matrix, the gradient's linear maps) are built once in the constructor
 writes the gradient vector and the bounds into preallocated arrays. If the unconstrained optimum
 meets every bound it is the solution (``qp_status`` ``unconstrained_optimum``, no solver call);
 otherwise the QP back-end chosen by ``MPCSettings.qp_backend`` (`flexlink_control.qp_backends`:
-DAQP, OSQP or ProxQP), set up once, solves it warm-started from the last step.
+DAQP or OSQP), set up once, solves it warm-started from the last step.
 
 Every solution that is applied is certified first (`flexlink_control.qp_certificate`): primal
 feasibility, stationarity and complementarity to ``qp_certificate_tol``. A solution that fails the
@@ -328,6 +328,56 @@ class IncrementalMPC(ResyncsAppliedTorque):
         self._z_prev = z
         return z
 
+    def _fill_qp(self, xi: np.ndarray, y_ref: np.ndarray, z_prev: float) -> None:
+        """Write the QP's gradient and bounds for this step into the preallocated q, l, u."""
+        s = self.settings
+        hc = s.control_horizon
+        q = self._q
+        q[:hc] = self._F_x @ xi
+        q[:hc] -= self._F_r @ y_ref
+        g = self._Gamma_s @ xi
+        sl = self._slices
+        self._u[sl["torque"]] = s.torque_max - z_prev
+        self._l[sl["torque"]] = s.torque_min - z_prev
+        np.subtract(self._y_max_rows, g, out=self._u[sl["output_upper"]])
+        np.subtract(self._y_min_rows, g, out=self._l[sl["output_lower"]])
+
+    def qp_vectors(self, xi: Any, y_ref: Any, z_prev: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The QP's gradient and bounds for an augmented state (copies; for tests and tools).
+
+        The QP is ``min 1/2 v'Pv + q'v  s.t.  l <= A v <= u`` with ``v = [dZ (Hc); s (2)]``,
+        ``P`` = ``qp_matrices()[0]`` and ``A`` = ``qp_matrices()[1]``.
+
+        Parameters
+        ----------
+        xi : array_like, shape (n + 2,)
+            Augmented state [x(k) - x(k-1); y(k)] of eq. (8).
+        y_ref : array_like, shape (2,)
+            Output reference [u_mid, q].
+        z_prev : float
+            Torque applied before this step [N m].
+
+        Returns
+        -------
+        q : ndarray, shape (Hc + 2,)
+        l, u : ndarray, shape (m,)
+        """
+        xi = np.asarray(xi, dtype=float)
+        y_ref = np.asarray(y_ref, dtype=float)
+        if xi.shape != (self.n_state + 2,) or y_ref.shape != (2,):
+            raise ValueError(f"qp_vectors: xi must have shape ({self.n_state + 2},) and y_ref (2,), "
+                             f"got {xi.shape}, {y_ref.shape}")
+        saved = self._q.copy(), self._l.copy(), self._u.copy()
+        self._fill_qp(xi, y_ref, float(z_prev))
+        out = self._q.copy(), self._l.copy(), self._u.copy()
+        self._q[:], self._l[:], self._u[:] = saved
+        return out
+
+    def qp_matrices(self) -> tuple[np.ndarray, np.ndarray]:
+        """The QP's constant Hessian ``P`` (Hc + 2, Hc + 2) and constraint matrix ``A`` (m, Hc + 2)
+        (copies). Row order of ``A``: rate bounds, s >= 0, torque, output upper, output lower."""
+        return self._P.copy(), self._A_con.copy()
+
     def step(self, x_hat: Any, q_ref: float) -> ControlResult:
         """Compute the torque for this sample.
 
@@ -360,15 +410,9 @@ class IncrementalMPC(ResyncsAppliedTorque):
         diag: dict[str, Any] = {}
         if finite:
             y_ref = self.output_reference(q_ref)
+            self._fill_qp(xi, y_ref, self._z_prev)
             q = self._q
-            q[:hc] = self._F_x @ xi
-            q[:hc] -= self._F_r @ y_ref
-            g = self._Gamma_s @ xi
             sl = self._slices
-            self._u[sl["torque"]] = s.torque_max - self._z_prev
-            self._l[sl["torque"]] = s.torque_min - self._z_prev
-            np.subtract(self._y_max_rows, g, out=self._u[sl["output_upper"]])
-            np.subtract(self._y_min_rows, g, out=self._l[sl["output_lower"]])
             # The unconstrained optimum (slacks 0) solves the QP whenever it meets every bound:
             # the KKT conditions then hold with only the s >= 0 rows active. Checking costs a few
             # us, a solve more, and at rest (most of a run) no bound is active.

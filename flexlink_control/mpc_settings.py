@@ -24,7 +24,7 @@ _DEG = math.pi / 180.0
 
 #: Accepted values of ``qp_backend`` (the classes are in `flexlink_control.qp_backends`; listed
 #: here so the settings load without importing any solver).
-QP_BACKENDS = ("daqp", "osqp", "proxsuite")
+QP_BACKENDS = ("daqp", "osqp")
 
 
 def _finite(value: Any) -> bool:
@@ -70,8 +70,7 @@ class MPCSettings:
         The linear term makes the penalty exact (no violation while a feasible plan exists).
     qp_backend : str
         QP solver, one of ``QP_BACKENDS``: ``"daqp"`` (dual active set, dense; the default: the
-        fastest at the p99 and exact, see ``docs/control.md``), ``"osqp"`` (ADMM), ``"proxsuite"``
-        (ProxQP, dense).
+        fastest at the p99 and exact, see ``docs/control.md``) or ``"osqp"`` (ADMM).
     qp_certificate_tol : float
         Tolerance of the KKT certificate checked after every solve (scaled residuals, see
         `flexlink_control.qp_certificate`); a solution above it is counted as uncertified.
@@ -80,7 +79,7 @@ class MPCSettings:
     solver_time_limit_s : float
         Time budget per step [s] (DAQP and OSQP); 0 disables it.
     solver_eps_abs, solver_eps_rel : float
-        Tolerances of the first-order back-ends (OSQP, ProxQP); DAQP solves to round-off.
+        Tolerances of OSQP; DAQP solves to round-off.
     fallback_after_failures : int
         Number of consecutive failed solves after which the safe fallback law is used (see
         ``docs/control.md``, failure policy).
@@ -131,6 +130,11 @@ class MPCSettings:
             raise ValueError(f"qp_backend: expected one of {list(QP_BACKENDS)}, got {self.qp_backend!r}")
         if not 0 < self.qp_certificate_tol <= 1e-2:
             raise ValueError(f"qp_certificate_tol: must be in (0, 1e-2], got {self.qp_certificate_tol}")
+        if self.qp_backend == "daqp" and (self.solver_eps_abs, self.solver_eps_rel) != (1.0e-5, 1.0e-5):
+            raise ValueError(
+                "solver_eps_abs/solver_eps_rel: tolerances of OSQP only; DAQP solves to round-off, "
+                f"so leave them at 1e-5 or set qp_backend: osqp (got {self.solver_eps_abs}, "
+                f"{self.solver_eps_rel})")
         if not isinstance(self.output_constraints, bool):
             raise ValueError(f"output_constraints: expected true or false, got {self.output_constraints!r}")
         hp, hc = self.prediction_horizon, self.control_horizon

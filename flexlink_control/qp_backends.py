@@ -21,9 +21,10 @@ Back-ends (``BACKENDS``):
 ``osqp``
     OSQP (ADMM, first order), through `flexlink_control.warm_qp.WarmQP`; warm-started from the
     last primal/dual iterate, solutions polished.
-``proxsuite``
-    ProxQP (proxsuite, dense primal-dual proximal augmented Lagrangian), warm-started from the
-    last solution.
+
+ProxQP (proxsuite 0.8.0, dense) was tried and left out: on the MPC's QP (bounds at +-1e30) its
+first solve ran 69 s to its iteration limit, and a bench run ended in a segmentation fault
+(docs/notes/2026-12-16-qp-backends.md).
 
 Infinite bounds are passed as +-``QP_INFINITY`` (every solver here treats 1e30 as no bound).
 """
@@ -221,49 +222,10 @@ class OSQPBackend(QPBackend):
                         int(res.iterations), res.x, res.y)
 
 
-class ProxQPBackend(QPBackend):
-    """ProxQP (proxsuite, dense back-end), warm-started from the previous solution."""
-
-    name = "proxsuite"
-
-    def __init__(self, P, A, l, u, **kw: Any) -> None:
-        super().__init__(P, A, l, u, **kw)
-        import proxsuite
-
-        self._ps = proxsuite.proxqp
-        self._qp = proxsuite.proxqp.dense.QP(self.n, 0, self.m)
-        self._l = np.clip(np.asarray(l, float), -QP_INFINITY, QP_INFINITY)
-        self._u = np.clip(np.asarray(u, float), -QP_INFINITY, QP_INFINITY)
-        self._qp.settings.eps_abs = self.eps_abs
-        self._qp.settings.eps_rel = self.eps_rel
-        self._qp.settings.max_iter = self.max_iter
-        self._qp.settings.verbose = False
-        self._qp.settings.initial_guess = \
-            proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
-        self._qp.init(self.P, np.zeros(self.n), None, None, self.A, self._l, self._u)
-        self._y = np.zeros(self.m)
-
-    def warm_start(self, x, y) -> None:
-        # ProxQP restarts from its last result; an explicit start is not needed for correctness.
-        pass
-
-    def solve(self, q, l, u) -> QPResult:
-        np.clip(l, -QP_INFINITY, QP_INFINITY, out=self._l)
-        np.clip(u, -QP_INFINITY, QP_INFINITY, out=self._u)
-        self._qp.update(g=q, l=self._l, u=self._u)
-        self._qp.solve()
-        info, res = self._qp.results.info, self._qp.results
-        solved = info.status == self._ps.QPSolverOutput.PROXQP_SOLVED
-        self._y[:] = res.z
-        name = str(info.status).rsplit(".", 1)[-1].lower().removeprefix("proxqp_")
-        return QPResult(bool(solved), name, int(info.iter), res.x, self._y)
-
-
 #: Back-end names accepted by ``MPCSettings.qp_backend``, and their classes.
 BACKENDS: dict[str, type[QPBackend]] = {
     "daqp": DAQPBackend,
     "osqp": OSQPBackend,
-    "proxsuite": ProxQPBackend,
 }
 
 

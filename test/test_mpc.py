@@ -8,6 +8,7 @@ from flexlink_control.mpc import IncrementalMPC
 from flexlink_control.mpc_settings import MPCSettings
 from flexlink_control.plant_matrices import plant_matrices
 from flexlink_model import FlexibleLinkModel, LinkParameters
+from qp_reference import ReferenceQP
 
 
 @pytest.fixture(scope="module")
@@ -20,14 +21,17 @@ def dlin(model):
     return model.linearize(0.0).discretize(1e-3)
 
 
-def _simulate_linear(dlin, mpc, x0, q_ref, steps):
-    """Run the MPC on the linear model itself (deviation dynamics), full state known."""
+def _simulate_linear(dlin, mpc, x0, q_ref, steps, moves=None):
+    """Run the MPC on the linear model itself (deviation dynamics), full state known; the QP's
+    first move before clipping goes to ``moves`` when given."""
     p = plant_matrices(dlin)
     x = np.array(x0, dtype=float)
     out = []
     for _ in range(steps):
         r = mpc.step(x, q_ref)
         out.append(r)
+        if moves is not None:
+            moves.append(mpc.last_qp_move)
         x = p.x_e + p.A @ (x - p.x_e) + p.B * (r.torque - p.z_e)
     return x, out
 
@@ -51,40 +55,76 @@ def test_prediction_matrices_match_a_direct_simulation(dlin):
     np.testing.assert_allclose(pred, np.concatenate(ys), rtol=1e-9, atol=1e-12)
 
 
-def test_unconstrained_optimum_is_taken_only_when_it_is_the_qp_solution(model, dlin):
-    """Steps whose unconstrained optimum meets every bound skip OSQP; on each of those, OSQP
-    solving the very same QP from scratch (tight tolerances) gives the same move, and on the steps
-    that went to OSQP the unconstrained optimum would have broken a bound."""
-    import osqp
-    import scipy.sparse as sp
+def _closed_loop_states(model, dlin, settings, steps=600):
+    """(xi, y_ref, z_prev, result) of every step of a -5 -> +5 deg move on the nonlinear plant
+    (rate bound active during the move, quiet afterwards)."""
     from flexlink_model.integrator import FixedStepIntegrator
 
-    mpc = IncrementalMPC(dlin, MPCSettings(), reference=lambda q: model.outputs(model.equilibrium(q).x))
+    mpc = IncrementalMPC(dlin, settings, reference=lambda q: model.outputs(model.equilibrium(q).x))
     eq0 = model.equilibrium(math.radians(5))
     x, integ = eq0.x.copy(), FixedStepIntegrator(model, 1e-3)
     mpc.reset(eq0.torque)
-    P = np.zeros((mpc._nv, mpc._nv))
-    P[:10, :10] = mpc._H
-    P[10:, 10:] = 2 * mpc.settings.slack_weight_quadratic * np.eye(2)
-    kinds = {"unconstrained_optimum": 0, "solved": 0}
-    for k in range(600):  # the move (rate bound active) and the settling after it
+    out = []
+    for _ in range(steps):
         z_prev = mpc.last_torque
         r = mpc.step(x, math.radians(-5))
+        out.append((mpc._xi.copy(), mpc.output_reference(math.radians(-5)).copy(), z_prev, r,
+                    mpc.last_qp_move))
+        x = integ.step(x, r.torque)
+    return mpc, out
+
+
+def test_cost_and_constraints_match_the_independent_formulation(model, dlin):
+    """The MPC's condensed QP (P, q, A, l, u) is eq. 12-16 as written out independently in
+    qp_reference (prediction from the torque step response, cost and bounds as in the paper):
+    at random points v = (dZ, s), the two costs differ by the same constant (the terms without
+    v), and the two sets of constraint residuals are the same numbers (the rows may be ordered
+    differently, so they are compared sorted)."""
+    settings = MPCSettings()
+    mpc, states = _closed_loop_states(model, dlin, settings, steps=300)
+    ref = ReferenceQP(plant_matrices(dlin), settings)
+    P, A = mpc.qp_matrices()
+    rng = np.random.default_rng(18)
+    hc = settings.control_horizon
+    for xi, y_ref, z_prev, _, _ in states[::30]:
+        q, l, u = mpc.qp_vectors(xi, y_ref, z_prev)
+        offsets = []
+        for _ in range(5):
+            v = np.concatenate([rng.uniform(-0.5, 0.5, hc), rng.uniform(0, 0.01, 2)])
+            ours = 0.5 * v @ P @ v + q @ v
+            theirs = ref.cost(xi, y_ref, z_prev, v[:hc], v[hc:])
+            offsets.append(theirs - ours)
+            Av = A @ v
+            g_ours = np.concatenate([(Av - u)[u < 1e29], (l - Av)[l > -1e29]])
+            g_ref = ref.residuals(xi, y_ref, z_prev, v[:hc], v[hc:])
+            assert g_ours.size == g_ref.size
+            # 1e-9: round-off of sums over 400 predicted samples of values up to ~10.
+            np.testing.assert_allclose(np.sort(g_ours), np.sort(g_ref), rtol=0, atol=1e-9)
+        # Cost values reach ~1e4; the constant agrees to round-off of such sums (1e-7 relative).
+        scale = max(1.0, abs(offsets[0]))
+        assert np.ptp(offsets) <= 1e-7 * scale, offsets
+
+
+def test_unconstrained_optimum_is_taken_only_when_it_is_the_qp_solution(model, dlin):
+    """Steps whose unconstrained optimum meets every bound skip the solver; on every 4th of those
+    (and every 10th other step) the independent formulation solved by HiGHS gives the same move, and on
+    the steps that called the solver the unconstrained optimum would have broken a bound."""
+    mpc, states = _closed_loop_states(model, dlin, MPCSettings())
+    ref = ReferenceQP(plant_matrices(dlin), mpc.settings)
+    P, A = mpc.qp_matrices()
+    kinds = {"unconstrained_optimum": 0, "solved": 0}
+    for k, (xi, y_ref, z_prev, r, move) in enumerate(states):
         kind = r.diagnostics["qp_status"]
         kinds[kind] += 1
-        if kind == "unconstrained_optimum" or k % 10 == 0:
-            qp = osqp.OSQP()
-            qp.setup(sp.csc_matrix(np.triu(P)), mpc._q.copy(), sp.csc_matrix(mpc._A_con),
-                     np.maximum(mpc._l, -1e30), np.minimum(mpc._u, 1e30), eps_abs=1e-10,
-                     eps_rel=1e-10, max_iter=200000, verbose=False, polishing=True)
-            ref = qp.solve(raise_error=True).x
+        if (kind == "unconstrained_optimum" and k % 4 == 0) or k % 10 == 0:
+            dz, _ = ref.solve(xi, y_ref, z_prev)
             # 1e-6 N m: the reference solve's own accuracy on a move of up to 0.5 N m.
-            assert r.torque - z_prev == pytest.approx(ref[0], abs=1e-6), (k, kind)
+            assert move == pytest.approx(dz[0], abs=1e-6), (k, kind)
         if kind == "solved":
-            v = np.concatenate([mpc._neg_H_inv @ mpc._q[:10], np.zeros(2)])
-            Av = mpc._A_con @ v
-            assert np.any(Av < mpc._l) or np.any(Av > mpc._u), k
-        x = integ.step(x, r.torque)
+            q, l, u = mpc.qp_vectors(xi, y_ref, z_prev)
+            v = np.concatenate([-np.linalg.solve(P[:10, :10], q[:10]), np.zeros(2)])
+            Av = A @ v
+            assert np.any(Av < l) or np.any(Av > u), k
     # Both paths were exercised: the 10 deg move saturates the rate, the settled link does not.
     assert kinds["unconstrained_optimum"] > 100 and kinds["solved"] > 10, kinds
 
@@ -106,11 +146,19 @@ def test_all_constraints_active_never_exceed_torque_or_rate_bounds(dlin):
     mpc = IncrementalMPC(dlin, s)
     p = plant_matrices(dlin)
     mpc.reset(p.z_e)
-    _, results = _simulate_linear(dlin, mpc, p.x_e, math.radians(20), 1500)
+    mpc_moves = []
+    _, results = _simulate_linear(dlin, mpc, p.x_e, math.radians(20), 1500, moves=mpc_moves)
     torque = np.array([r.torque for r in results])
     rate = np.diff(np.concatenate([[p.z_e], torque]))
     assert np.all(torque <= 3.0 + 1e-12) and np.all(torque >= -3.0 - 1e-12)
     assert np.all(np.abs(rate) <= 0.05 + 1e-12)
+    # The same bounds on the QP's own answer, before _apply clips it: every step was solved,
+    # and its move met the rate and torque bounds (1e-9: DAQP meets active bounds to round-off).
+    assert all(r.status == "solved" and r.diagnostics["certified"] for r in results)
+    z_prev = np.concatenate([[p.z_e], torque[:-1]])
+    moves = np.array(mpc_moves)
+    assert np.all(np.abs(moves) <= 0.05 + 1e-9)
+    assert np.all(np.abs(z_prev + moves) <= 3.0 + 1e-9)
     assert max(r.diagnostics.get("active_rate", 0) for r in results) > 0
     assert max(r.diagnostics.get("active_torque", 0) for r in results) > 0
     assert max(r.diagnostics.get("max_slack", 0.0) for r in results) > 0  # output bound was soft-violated
@@ -127,16 +175,19 @@ def test_infeasible_setup_follows_the_failure_policy_without_raising(dlin):
     assert r.diagnostics["qp_status"] != "solved"
     # No plan yet -> hold, and the actuator bound wins over the rate bound.
     assert r.status == "hold" and r.torque == 1.0
-    # From inside the bounds the problem is feasible again and the MPC takes over (the solver may
-    # need a step or two to recover from the infeasible iterate it is warm-started from).
+    # From inside the bounds the problem is feasible again and the MPC takes over (a first-order
+    # solver may need a step or two to recover from the infeasible iterate it is warm-started from).
     later = [mpc.step(p.x_e, 0.0) for _ in range(5)]
     assert "solved" in [x.status for x in later]
     assert all(-1.0 <= x.torque <= 1.0 for x in later)
 
 
-def test_repeated_solver_failures_end_in_the_safe_fallback(dlin):
-    # A one-iteration budget with tight tolerances: OSQP never converges (max_iter_reached).
-    s = MPCSettings(solver_max_iter=1, solver_eps_abs=1e-9, solver_eps_rel=1e-9, fallback_after_failures=3)
+@pytest.mark.parametrize("backend", ["daqp", "osqp"])
+def test_repeated_solver_failures_end_in_the_safe_fallback(dlin, backend):
+    # A one-iteration budget (with tight tolerances for OSQP): a 10 deg move from rest needs
+    # several rate bounds in the working set, so neither solver converges (max_iter_reached).
+    tight = dict(solver_eps_abs=1e-9, solver_eps_rel=1e-9) if backend == "osqp" else {}
+    s = MPCSettings(qp_backend=backend, solver_max_iter=1, fallback_after_failures=3, **tight)
     mpc = IncrementalMPC(dlin, s)
     p = plant_matrices(dlin)
     mpc.reset(p.z_e)
@@ -206,7 +257,7 @@ def test_without_output_constraints_only_torque_and_rate_bounds_remain(dlin):
     mpc_free, free = runs[False]
     assert mpc_free._A_con.shape[0] == 2 * 10 + 2        # rate, torque, s >= 0 rows only
     assert max(r.diagnostics.get("max_slack", 0.0) for r in runs[True][1]) > 0
-    # The slacks are then free variables with a positive cost: 0 up to OSQP's tolerance.
+    # The slacks are then free variables with a positive cost: 0 up to the solver's tolerance.
     assert max(r.diagnostics.get("max_slack", 0.0) for r in free) < 1e-6
     assert all(r.diagnostics.get("active_output", 0) == 0 for r in free)
     torque = np.array([r.torque for r in free])

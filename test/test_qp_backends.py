@@ -1,0 +1,177 @@
+"""The QP test set: every MPC back-end against an independent solve of the paper's eq. 12-16.
+
+The test set is every QP the MPC meets in the offline closed loop of Test 1, Test 2, lq-vs-mpc, a
+multi-step move across the +-25 deg range (0 -> +20 -> -22 -> +3 deg) and the aluminium link
+(1.0 m x 20 x 3 mm, E 70 GPa, rho 2700) under the Test 1 preset; plus random states near the
+bounds. Each QP is recorded as the MPC's augmented state xi = [x(k) - x(k-1); y(k)], its output
+reference and the torque before the step, and re-solved:
+
+- by every back-end (`flexlink_control.qp_backends`), always calling the solver (no shortcut);
+- by an independent formulation of eq. 12-16 (test/qp_reference.py), solved by cvxpy with HiGHS
+  (an active-set QP solver, none of the back-ends). Its prediction is not the MPC's Gamma/Phi: the
+  forced response of move i is the torque *step* response of the absolute model (A, B, C) started
+  at sample i, the free response sums A^t dx(k); cost and bounds are written out as the paper
+  states them (tracking over Hp, R on the increments, rate and torque bounds, soft output bounds
+  at every stride-th step with linear + quadratic slack penalty).
+
+The comparison is on the torque increments (N m), to 1e-6: the reduced Hessian is at least
+2 R = 2 (R = 1), so a solution error of 1e-6 N m needs a gradient error of 2e-6, far above
+the round-off of HiGHS' and DAQP's active-set solutions (they agree to ~5e-8); OSQP runs here at 1e-9 tolerances for that
+reason (at the presets' 1e-5 its certificate fails on a few percent of the constrained steps:
+docs/control.md).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import flexlink_sim.experiment as experiment
+from flexlink_control.mpc import IncrementalMPC
+from flexlink_control.mpc_settings import QP_BACKENDS, MPCSettings
+from flexlink_control.plant_matrices import plant_matrices
+from flexlink_control.qp_backends import BACKENDS, make_backend
+from flexlink_control.qp_certificate import kkt_residuals
+from flexlink_model import FlexibleLinkModel, LinkParameters
+from flexlink_sim.scenarios import PRESETS, Scenario, config_path
+from qp_reference import ReferenceQP
+
+TOL = 1e-6
+
+
+def aluminium_link() -> LinkParameters:
+    w, t, E, rho, L = 0.020, 0.003, 70e9, 2700.0, 1.0
+    return LinkParameters().replace(length=L, width=w, thickness=t, young_modulus=E,
+                                    flexural_stiffness=E * w * t ** 3 / 12.0,
+                                    mass_per_length=rho * w * t, sensor_position=L / 2)
+
+
+class _Recorder(IncrementalMPC):
+    """The MPC of the offline loop, recording every QP it meets (the loop calls only step)."""
+
+    records: list = []
+
+    def step(self, x_hat, q_ref):
+        z_prev = self._z_prev
+        r = super().step(x_hat, q_ref)
+        if r.diagnostics["qp_status"] != "invalid_input":
+            _Recorder.records.append(dict(
+                xi=self._xi.copy(), y_ref=self._cached_y_ref.copy(), z_prev=z_prev,
+                q=self._q.copy(), l=self._l.copy(), u=self._u.copy(),
+                shortcut=r.diagnostics["qp_status"] == "unconstrained_optimum",
+                certified=r.diagnostics.get("certified"), status=r.status,
+                move=self.last_qp_move))
+        return r
+
+
+SCENARIOS = {
+    "test1": (PRESETS["test1"], None),
+    "test2": (PRESETS["test2"], None),
+    "lq-vs-mpc": (PRESETS["lq-vs-mpc"], None),
+    "multistep": (Scenario("multistep", tuple((t, math.radians(q)) for t, q in
+                                              ((0.0, 0.0), (0.5, 20.0), (3.0, -22.0), (6.0, 3.0))),
+                           9.0), None),
+    "aluminium": (PRESETS["test1"], aluminium_link()),
+}
+
+
+@pytest.fixture(scope="module")
+def recorded(request):
+    """{scenario: (mpc settings, discrete linear model, records, run result)}, default back-end."""
+    mp = pytest.MonkeyPatch()
+    mp.setattr(experiment, "IncrementalMPC", _Recorder)
+    out = {}
+    try:
+        for name, (scenario, params) in SCENARIOS.items():
+            _Recorder.records = []
+            model = FlexibleLinkModel(params if params is not None else LinkParameters())
+            res = experiment.run_closed_loop(scenario, "mpc", model=model)
+            settings = MPCSettings.from_yaml(config_path(scenario.mpc_preset))
+            out[name] = (settings, model.linearize(0.0).discretize(1e-3), _Recorder.records, res)
+    finally:
+        mp.undo()
+    return out
+
+
+def _backends(mpc):
+    """Every back-end on the MPC's QP; OSQP at tight tolerances (see the module docstring)."""
+    out = {}
+    for name in BACKENDS:
+        kw = dict(n_simple=mpc._nv, max_iter=mpc.settings.solver_max_iter)
+        if name == "osqp":
+            kw.update(eps_abs=1e-9, eps_rel=1e-9, max_iter=200000)
+        out[name] = make_backend(name, mpc._P, mpc._A_con, mpc._l.copy(), mpc._u.copy(), **kw)
+    return out
+
+
+def test_backend_lists_agree():
+    assert tuple(sorted(BACKENDS)) == tuple(sorted(QP_BACKENDS))
+
+
+def test_closed_loop_runs_have_no_qp_failure_and_every_solution_is_certified(recorded):
+    """Targets of issue 17: 0 failures in the offline runs of the scenarios, with the default
+    back-end; every applied solution passed its KKT certificate."""
+    for name, (settings, _, records, res) in recorded.items():
+        assert settings.qp_backend == "daqp"
+        assert res.metrics["qp_failures"] == 0, name
+        assert all(r["status"] == "solved" for r in records), name
+        assert all(r["certified"] for r in records), name
+        # The bounds held on the QP's own answer, before _apply's clipping (1e-9: round-off of a
+        # solution DAQP returns with the active bounds met exactly).
+        s = settings
+        for r in records:
+            assert s.torque_rate_min - 1e-9 <= r["move"] <= s.torque_rate_max + 1e-9, name
+            assert s.torque_min - 1e-9 <= r["z_prev"] + r["move"] <= s.torque_max + 1e-9, name
+        # The test set exercises the constraints: the transients call the solver.
+        assert sum(not r["shortcut"] for r in records) > 50, name
+
+
+@pytest.mark.parametrize("scenario", list(SCENARIOS))
+def test_every_backend_matches_the_independent_formulation(recorded, scenario):
+    settings, dlin, records, _ = recorded[scenario]
+    ref = ReferenceQP(plant_matrices(dlin), settings)
+    mpc = IncrementalMPC(dlin, settings)
+    backends = _backends(mpc)
+    hc = settings.control_horizon
+    # All constrained QPs, and every 50th of the others (their answer is the closed form, which
+    # the shortcut test of test_mpc checks on its own).
+    chosen = [r for k, r in enumerate(records) if not r["shortcut"] or k % 50 == 0]
+    assert len(chosen) > 50
+    worst = {name: 0.0 for name in backends}
+    for r in chosen:
+        dz_ref, _ = ref.solve(r["xi"], r["y_ref"], r["z_prev"])
+        for name, be in backends.items():
+            res = be.solve(r["q"].copy(), r["l"].copy(), r["u"].copy())
+            assert res.solved, (name, res.status)
+            worst[name] = max(worst[name], float(np.abs(res.x[:hc] - dz_ref).max()))
+            if name == "daqp":
+                assert max(kkt_residuals(mpc._P, r["q"], mpc._A_con, r["l"], r["u"], res.x,
+                                         res.y)) <= settings.qp_certificate_tol
+    assert max(worst.values()) <= TOL, worst
+
+
+def test_random_states_near_the_bounds(recorded):
+    """Random increments, outputs within 10 % of their bounds and torques within 5 % of the
+    actuator limits: every back-end agrees with the independent solve."""
+    settings, dlin, records, _ = recorded["test1"]
+    plant = plant_matrices(dlin)
+    ref = ReferenceQP(plant, settings)
+    mpc = IncrementalMPC(dlin, settings)
+    backends = _backends(mpc)
+    rng = np.random.default_rng(17)
+    s, hc, n = settings, settings.control_horizon, plant.n
+    xi_scale = np.abs(np.array([r["xi"][:n] for r in records])).max(axis=0)
+    for _ in range(40):
+        xi = np.empty(n + 2)
+        xi[:n] = rng.uniform(-1, 1, n) * xi_scale
+        y_hi, y_lo = np.asarray(s.output_max), np.asarray(s.output_min)
+        xi[n:] = np.where(rng.random(2) < 0.5, y_hi, y_lo) * rng.uniform(0.9, 1.0, 2)
+        y_ref = np.array([0.0, rng.uniform(-1, 1) * y_hi[1]])
+        z_prev = rng.choice([-1, 1]) * rng.uniform(0.95, 1.0) * s.torque_max
+        q, l, u = mpc.qp_vectors(xi, y_ref, z_prev)
+        dz_ref, _ = ref.solve(xi, y_ref, z_prev)
+        for name, be in backends.items():
+            res = be.solve(q.copy(), l.copy(), u.copy())
+            assert res.solved, (name, res.status)
+            assert np.abs(res.x[:hc] - dz_ref).max() <= TOL, name
