@@ -50,22 +50,25 @@ def time_steps(d, settings, ref, xs, z0, repeats: int, fn: str = "step") -> dict
     it; the median over runs of the per-run figures is what the docs report, the worst run next
     to it.
     """
-    medians, p99s, iterations, shortcut, osqp_times = [], [], [], 0, []
+    medians, p99s, iterations, shortcut, osqp_times, osqp_cpu, all_cpu = [], [], [], 0, [], [], []
     failures = uncertified = 0
     for _ in range(repeats):
         mpc = IncrementalMPC(d, settings, reference=ref)
         mpc.reset(z0)
         times = []
         for x in xs:
+            c0 = time.thread_time_ns()
             t0 = time.perf_counter()
             result = getattr(mpc, fn)(x, math.radians(-10))
             times.append(time.perf_counter() - t0)
+            all_cpu.append(time.thread_time_ns() - c0)
             iterations.append(result.iterations)
             status = result.diagnostics.get("qp_status")
             if status == "unconstrained_optimum":
                 shortcut += 1
             elif status is not None:
                 osqp_times.append(times[-1])
+                osqp_cpu.append(all_cpu[-1])
         failures += result.diagnostics.get("qp_failures_total", 0)
         uncertified += result.diagnostics.get("uncertified_total", 0)
         t = np.array(times) * 1e6
@@ -77,7 +80,12 @@ def time_steps(d, settings, ref, xs, z0, repeats: int, fn: str = "step") -> dict
             "iterations": np.array(iterations), "shortcut_pct": 100.0 * shortcut / len(iterations),
             "osqp_median_us": float(np.median(osqp)), "osqp_p99_us": float(np.percentile(osqp, 99)),
             "osqp_max_us": float(np.max(osqp)), "qp_failures": int(failures),
-            "uncertified": int(uncertified), "constrained_steps": len(osqp_times)}
+            "uncertified": int(uncertified), "constrained_steps": len(osqp_times),
+            # CPU time of this thread per step: not inflated by preemption on a loaded machine
+            "cpu_p50_us": float(np.percentile(all_cpu, 50)) / 1e3,
+            "cpu_p99_us": float(np.percentile(all_cpu, 99)) / 1e3,
+            "osqp_cpu_p50_us": float(np.percentile(osqp_cpu or [np.nan], 50)) / 1e3,
+            "osqp_cpu_p99_us": float(np.percentile(osqp_cpu or [np.nan], 99)) / 1e3}
 
 
 def sweep(d, settings, ref, xs, z0, repeats: int) -> None:
@@ -145,6 +153,10 @@ def main() -> None:
                 "unconstrained_step_p50_us": round(unc["median_us"], 2),
                 "unconstrained_step_p99_us": round(unc["p99_us"], 2),
                 "constrained_p99_over_unconstrained_p99": round(con["osqp_p99_us"] / unc["p99_us"], 2),
+                "constrained_step_cpu_p50_us": round(con["osqp_cpu_p50_us"], 2),
+                "constrained_step_cpu_p99_us": round(con["osqp_cpu_p99_us"], 2),
+                "unconstrained_step_cpu_p99_us": round(unc["cpu_p99_us"], 2),
+                "cpu_ratio_p99": round(con["osqp_cpu_p99_us"] / unc["cpu_p99_us"], 2),
                 "shortcut_pct": round(con["shortcut_pct"], 1),
                 "iterations_p50": float(np.percentile(its, 50)),
                 "iterations_p99": float(np.percentile(its, 99)), "iterations_max": int(its.max()),

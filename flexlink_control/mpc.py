@@ -48,7 +48,7 @@ import numpy as np
 from .control_result import ControlResult
 from .mpc_settings import MPCSettings
 from .plant_matrices import PlantMatrices, linear_equilibrium, plant_matrices
-from .qp_backends import make_backend
+from .qp_backends import QP_INFINITY, make_backend
 from .qp_certificate import is_certified
 from .torque_resync import ResyncsAppliedTorque
 
@@ -194,11 +194,16 @@ class IncrementalMPC(ResyncsAppliedTorque):
         # Preallocated per-step vectors.
         self._q = np.zeros(nv)
         self._q[hc:] = s.slack_weight_linear
-        self._l = np.full(m_con, -np.inf)
-        self._u = np.full(m_con, np.inf)
+        # "No bound" is the back-ends' +-QP_INFINITY, not inf: then they take these arrays as
+        # they are, with no clipping per step (two np.clip calls cost ~6 us).
+        self._l = np.full(m_con, -QP_INFINITY)
+        self._u = np.full(m_con, QP_INFINITY)
         self._l[:hc] = s.torque_rate_min
         self._u[:hc] = s.torque_rate_max
         self._l[self._slices["slack"]] = 0.0
+        self._torque_rows = self._slices["torque"]
+        self._u_out_upper = self._u[self._slices["output_upper"]]   # views, written in place
+        self._l_out_lower = self._l[self._slices["output_lower"]]
         self._xi = np.zeros(na)
         self._v_unc = np.zeros(nv)       # unconstrained optimum, slacks 0
         self._A_v_unc = np.zeros(m_con)
@@ -336,11 +341,11 @@ class IncrementalMPC(ResyncsAppliedTorque):
         q[:hc] = self._F_x @ xi
         q[:hc] -= self._F_r @ y_ref
         g = self._Gamma_s @ xi
-        sl = self._slices
-        self._u[sl["torque"]] = s.torque_max - z_prev
-        self._l[sl["torque"]] = s.torque_min - z_prev
-        np.subtract(self._y_max_rows, g, out=self._u[sl["output_upper"]])
-        np.subtract(self._y_min_rows, g, out=self._l[sl["output_lower"]])
+        t = self._torque_rows
+        self._u[t] = s.torque_max - z_prev
+        self._l[t] = s.torque_min - z_prev
+        np.subtract(self._y_max_rows, g, out=self._u_out_upper)
+        np.subtract(self._y_min_rows, g, out=self._l_out_lower)
 
     def qp_vectors(self, xi: Any, y_ref: Any, z_prev: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The QP's gradient and bounds for an augmented state (copies; for tests and tools).

@@ -26,7 +26,9 @@ ProxQP (proxsuite 0.8.0, dense) was tried and left out: on the MPC's QP (bounds 
 first solve ran 69 s to its iteration limit, and a bench run ended in a segmentation fault
 (docs/notes/2026-12-16-qp-backends.md).
 
-Infinite bounds are passed as +-``QP_INFINITY`` (every solver here treats 1e30 as no bound).
+"No bound" is +-``QP_INFINITY`` (1e30, what both solvers take as none). The bounds given to
+``solve`` must already lie within +-``QP_INFINITY`` (the MPC keeps its arrays that way): clipping
+them on every step cost ~6 us.
 """
 from __future__ import annotations
 
@@ -118,8 +120,9 @@ class QPBackend:
         raise NotImplementedError
 
     def solve(self, q: np.ndarray, l: np.ndarray, u: np.ndarray) -> QPResult:
-        """New ``q``, ``l``, ``u`` (arrays of the set-up shapes), then solve. May raise on bad
-        data; the caller treats that as a failed solve."""
+        """New ``q``, ``l``, ``u`` (float64 arrays of the set-up shapes, bounds within
+        +-QP_INFINITY), then solve. May raise on bad data; the caller treats that as a failed
+        solve."""
         raise NotImplementedError
 
 
@@ -138,14 +141,11 @@ class DAQPBackend(QPBackend):
         import daqp
 
         self._A_gen = np.ascontiguousarray(self.A[self.n_simple:])
-        self._bu = np.empty(self.m)
-        self._bl = np.empty(self.m)
-        self._perm = None
-        self._copy_bounds(l, u)
-        self._sense_cold = np.zeros(self.m, dtype=np.int32)
+        bu = np.clip(np.asarray(u, dtype=float), -QP_INFINITY, QP_INFINITY)
+        bl = np.clip(np.asarray(l, dtype=float), -QP_INFINITY, QP_INFINITY)
         self._model = daqp.Model()
         flag, _ = self._model.setup(np.ascontiguousarray(self.P), np.zeros(self.n), self._A_gen,
-                                    self._bu, self._bl, self._sense_cold.copy())
+                                    bu, bl, np.zeros(self.m, dtype=np.int32))
         if flag < 0:
             raise ValueError(f"daqp: set-up failed (exit flag {flag}): the Hessian must be "
                              "positive definite")
@@ -154,10 +154,6 @@ class DAQPBackend(QPBackend):
             settings["time_limit"] = self.time_limit_s
         self._model.settings = settings
         self._y = np.zeros(self.m)
-
-    def _copy_bounds(self, l: np.ndarray, u: np.ndarray) -> None:
-        np.clip(u, -QP_INFINITY, QP_INFINITY, out=self._bu)
-        np.clip(l, -QP_INFINITY, QP_INFINITY, out=self._bl)
 
     def warm_start(self, x: np.ndarray, y: np.ndarray) -> None:
         # Working set from the sign of the duals (DAQP's own rule for dual_start): sense bit 1
@@ -169,8 +165,7 @@ class DAQPBackend(QPBackend):
         self._model.update(sense=sense)
 
     def solve(self, q, l, u) -> QPResult:
-        self._copy_bounds(l, u)
-        self._model.update(f=q, bupper=self._bu, blower=self._bl)
+        self._model.update(f=q, bupper=u, blower=l)
         x, _, flag, info = self._model.solve()
         lam = info["lam"]
         self._y[:] = lam
@@ -202,19 +197,15 @@ class OSQPBackend(QPBackend):
         )
         if self.time_limit_s > 0:
             settings["time_limit"] = self.time_limit_s
-        self._l = np.array(l, dtype=float)
-        self._u = np.array(u, dtype=float)
         self._qp = WarmQP(sp.triu(sp.csc_matrix(self.P), format="csc"), np.zeros(self.n),
-                          sp.csc_matrix(self.A), self._l, self._u, **settings)
+                          sp.csc_matrix(self.A), np.array(l, dtype=float), np.array(u, dtype=float),
+                          **settings)
 
     def warm_start(self, x, y) -> None:
         self._qp.warm_start(x=np.asarray(x, float), y=np.asarray(y, float))
 
     def solve(self, q, l, u) -> QPResult:
-        # WarmQP wants bounds within +-OSQP_INFTY (1e30, the same as QP_INFINITY).
-        np.clip(l, -QP_INFINITY, QP_INFINITY, out=self._l)
-        np.clip(u, -QP_INFINITY, QP_INFINITY, out=self._u)
-        res = self._qp.solve(q, self._l, self._u)
+        res = self._qp.solve(q, l, u)   # OSQP_INFTY is 1e30, the same as QP_INFINITY
         status = int(res.status_val)
         # Only "solved" counts: OSQP also returns "solved inaccurate" for problems that are in
         # fact infeasible (seen on a torque reset outside the bounds).

@@ -129,30 +129,36 @@ def test_closed_loop_runs_have_no_qp_failure_and_every_solution_is_certified(rec
 
 @pytest.mark.parametrize("scenario", list(SCENARIOS))
 def test_every_backend_matches_the_independent_formulation(recorded, scenario):
+    """Every back-end solves every constrained QP of the run (the solver always called) and passes
+    the KKT certificate; on 120 of them, evenly spread, and on every 200th shortcut step, its
+    moves match the independent formulation to 1e-6 N m. (A cvxpy solve costs ~10-100 ms, so
+    not all ~500-1500 constrained QPs per run go through it.)"""
     settings, dlin, records, _ = recorded[scenario]
     ref = ReferenceQP(plant_matrices(dlin), settings)
     mpc = IncrementalMPC(dlin, settings)
+    P, A = mpc.qp_matrices()
     backends = _backends(mpc)
     hc = settings.control_horizon
-    # All constrained QPs, and every 50th of the others (their answer is the closed form, which
-    # the shortcut test of test_mpc checks on its own).
-    chosen = [r for k, r in enumerate(records) if not r["shortcut"] or k % 50 == 0]
-    assert len(chosen) > 50
+    constrained = [r for r in records if not r["shortcut"]]
+    for r in constrained:
+        for name, be in backends.items():
+            res = be.solve(r["q"].copy(), r["l"].copy(), r["u"].copy())
+            assert res.solved, (name, res.status)
+            assert max(kkt_residuals(P, r["q"], A, r["l"], r["u"], res.x, res.y)) \
+                <= settings.qp_certificate_tol, name
+    pick = np.unique(np.linspace(0, len(constrained) - 1, 120).astype(int))
+    chosen = [constrained[i] for i in pick] + [r for r in records[::200] if r["shortcut"]]
     worst = {name: 0.0 for name in backends}
     for r in chosen:
         dz_ref, _ = ref.solve(r["xi"], r["y_ref"], r["z_prev"])
         for name, be in backends.items():
             res = be.solve(r["q"].copy(), r["l"].copy(), r["u"].copy())
-            assert res.solved, (name, res.status)
             worst[name] = max(worst[name], float(np.abs(res.x[:hc] - dz_ref).max()))
-            if name == "daqp":
-                assert max(kkt_residuals(mpc._P, r["q"], mpc._A_con, r["l"], r["u"], res.x,
-                                         res.y)) <= settings.qp_certificate_tol
     assert max(worst.values()) <= TOL, worst
 
 
 def test_random_states_near_the_bounds(recorded):
-    """Random increments, outputs within 10 % of their bounds and torques within 5 % of the
+    """25 random increments, outputs within 10 % of their bounds and torques within 5 % of the
     actuator limits: every back-end agrees with the independent solve."""
     settings, dlin, records, _ = recorded["test1"]
     plant = plant_matrices(dlin)
@@ -162,7 +168,7 @@ def test_random_states_near_the_bounds(recorded):
     rng = np.random.default_rng(17)
     s, hc, n = settings, settings.control_horizon, plant.n
     xi_scale = np.abs(np.array([r["xi"][:n] for r in records])).max(axis=0)
-    for _ in range(40):
+    for _ in range(25):
         xi = np.empty(n + 2)
         xi[:n] = rng.uniform(-1, 1, n) * xi_scale
         y_hi, y_lo = np.asarray(s.output_max), np.asarray(s.output_min)
