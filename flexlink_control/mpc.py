@@ -257,6 +257,16 @@ class IncrementalMPC(ResyncsAppliedTorque):
         self._solver_behind = False
 
     @property
+    def uncertified_solutions(self) -> int:
+        """Applied QP solutions that failed the KKT certificate since construction."""
+        return self._uncertified
+
+    @property
+    def qp_failures(self) -> int:
+        """Solver calls without an optimal solution since construction (invalid input excluded)."""
+        return self._qp_failures
+
+    @property
     def last_torque(self) -> float:
         """Torque applied by the last step (or the reset value) [N m]."""
         return self._z_prev

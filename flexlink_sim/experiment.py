@@ -174,6 +174,8 @@ def run_closed_loop(scenario: Scenario, controller: str = "mpc", *, model: Flexi
         solve_times_s=res.solve_time_s, qp_failures=sum(s != "solved" for s in statuses),
         torque_limit=min(limit, model.params.torque_limit), strain_band=band)
     res.metrics["wall_time_s"] = wall
+    if controller == "mpc":   # KKT certificate failures of applied QP solutions (docs/control.md)
+        res.metrics["qp_uncertified"] = ctrl.uncertified_solutions
     return res
 
 

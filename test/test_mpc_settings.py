@@ -42,3 +42,22 @@ def test_unknown_key_is_rejected_with_the_allowed_list(tmp_path):
     with pytest.raises(ValueError, match=r"unknown key\(s\) \['Hp'\].*allowed") as info:
         MPCSettings.from_yaml(path)
     assert str(path) in str(info.value)
+
+
+def test_qp_backend_is_validated_with_the_choices_listed():
+    with pytest.raises(ValueError, match=r"qp_backend: expected one of \['daqp', 'osqp'\], got 'cplex'"):
+        MPCSettings.from_dict({"qp_backend": "cplex"})
+    assert MPCSettings.from_dict({"qp_backend": "osqp"}).qp_backend == "osqp"
+
+
+def test_osqp_tolerances_are_refused_with_daqp():
+    """DAQP has no eps: a changed tolerance could not take effect, so it is refused."""
+    with pytest.raises(ValueError, match="solver_eps_abs/solver_eps_rel: tolerances of OSQP only"):
+        MPCSettings(qp_backend="daqp", solver_eps_abs=1e-8)
+    assert MPCSettings(qp_backend="osqp", solver_eps_abs=1e-8).solver_eps_abs == 1e-8
+
+
+@pytest.mark.parametrize("tol", [0.0, -1e-6, 0.1])
+def test_certificate_tolerance_range(tol):
+    with pytest.raises(ValueError, match="qp_certificate_tol"):
+        MPCSettings(qp_certificate_tol=tol)

@@ -115,6 +115,7 @@ def test_closed_loop_runs_have_no_qp_failure_and_every_solution_is_certified(rec
     for name, (settings, _, records, res) in recorded.items():
         assert settings.qp_backend == "daqp"
         assert res.metrics["qp_failures"] == 0, name
+        assert res.metrics["qp_uncertified"] == 0, name
         assert all(r["status"] == "solved" for r in records), name
         assert all(r["certified"] for r in records), name
         # The bounds held on the QP's own answer, before _apply's clipping (1e-9: round-off of a
