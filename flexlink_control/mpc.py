@@ -58,10 +58,6 @@ __all__ = ["IncrementalMPC", "linear_output_reference"]
 _ACTIVE_DUAL_TOL = 1e-7
 
 
-def _count_active(duals: np.ndarray) -> int:
-    return int(np.count_nonzero(np.abs(duals) > _ACTIVE_DUAL_TOL))
-
-
 def linear_output_reference(plant: PlantMatrices, q_ref: float) -> np.ndarray:
     """Steady output [u_mid, q] of the *linear* model holding the hub at ``q_ref``.
 
@@ -202,6 +198,9 @@ class IncrementalMPC(ResyncsAppliedTorque):
         self._u[:hc] = s.torque_rate_max
         self._l[self._slices["slack"]] = 0.0
         self._torque_rows = self._slices["torque"]
+        # Group of each row (0 rate, 1 slack, 2 torque, 3 output upper, 4 output lower), to count
+        # the active rows per group with one bincount.
+        self._row_group = np.repeat(np.arange(5), [hc, 2, hc, m_out, m_out])
         self._u_out_upper = self._u[self._slices["output_upper"]]   # views, written in place
         self._l_out_lower = self._l[self._slices["output_lower"]]
         self._xi = np.zeros(na)
@@ -448,7 +447,9 @@ class IncrementalMPC(ResyncsAppliedTorque):
                     qp_status = res.status
                     iterations = res.iterations
                     x, y = res.x, res.y
-                    solved = res.solved and bool(np.all(np.isfinite(x)))
+                    # A sum is finite only when every entry is (a NaN or inf anywhere propagates);
+                    # one reduction instead of isfinite + all.
+                    solved = res.solved and math.isfinite(float(x.sum()))
                 except Exception as exc:  # never raise in the loop: any solver error is a failure
                     qp_status = f"error: {exc}"
                     solved = False
@@ -467,10 +468,12 @@ class IncrementalMPC(ResyncsAppliedTorque):
                 if y is self._y_unc:
                     diag.update(active_rate=0, active_torque=0, active_output=0, max_slack=0.0)
                 else:
-                    diag["active_rate"] = _count_active(y[sl["rate"]])
-                    diag["active_torque"] = _count_active(y[sl["torque"]])
-                    diag["active_output"] = (_count_active(y[sl["output_upper"]])
-                                             + _count_active(y[sl["output_lower"]]))
+                    rate, _, torque_n, upper, lower = np.bincount(
+                        self._row_group, weights=np.abs(y) > _ACTIVE_DUAL_TOL,
+                        minlength=5).astype(int).tolist()
+                    diag["active_rate"] = rate
+                    diag["active_torque"] = torque_n
+                    diag["active_output"] = upper + lower
                     diag["max_slack"] = float(max(x[hc], x[hc + 1], 0.0))
                 self.last_qp_move = float(x[0])
                 torque = self._apply(float(x[0]))

@@ -39,6 +39,11 @@ from qp_reference import ReferenceQP
 
 TOL = 1e-6
 
+# The module fixture runs 47 s of simulated closed loop (five runs, ~4 s of CPU on a quiet
+# machine) and the cvxpy solves ~10 s more; with a load average of 22 on 2 cores the fixture alone
+# took over 300 s (pytest-timeout's default here), so this module gets 1200 s.
+pytestmark = pytest.mark.timeout(1200)
+
 
 def aluminium_link() -> LinkParameters:
     w, t, E, rho, L = 0.020, 0.003, 70e9, 2700.0, 1.0
