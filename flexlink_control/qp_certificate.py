@@ -21,9 +21,8 @@ The QP being strictly convex (P positive definite), a point that passes is the u
 that accuracy: the certificate does not trust the solver's own status. What it bounds is the KKT
 residual, not the distance to the optimum: that is about the unscaled stationarity residual over
 the smallest eigenvalue of P. On the MPC's QP (smallest eigenvalue 2 R = 2, gradients up to
-~1e5 on the aluminium link) a scaled residual of 1e-6 still allows moves ~0.05 N m off; DAQP's
-solutions have residuals ~1e-15, OSQP's at its tolerances up to the tolerance
-(docs/control.md, "QP back-ends"). The check runs after every
+~1e5 on the aluminium link) a scaled residual of 1e-6 could allow moves ~0.05 N m off; DAQP's
+solutions have residuals ~1e-15, OSQP's up to its tolerance (docs/control.md, "QP back-ends"). The check runs after every
 solve of the MPC, so it is compiled (numba): a few microseconds on the 12 x 102 MPC QP.
 """
 from __future__ import annotations

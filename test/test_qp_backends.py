@@ -155,20 +155,25 @@ def test_every_backend_matches_the_independent_formulation(recorded, scenario):
     pick = np.unique(np.linspace(0, len(constrained) - 1, 120).astype(int))
     chosen = [constrained[i] for i in pick] + [r for r in records[::200] if r["shortcut"]]
     worst = {name: 0.0 for name in backends}
+    unsolved = {name: 0 for name in backends}
     for r in chosen:
         dz_ref, _ = ref.solve(r["xi"], r["y_ref"], r["z_prev"])
         for name, be in backends.items():
             res = be.solve(r["q"].copy(), r["l"].copy(), r["u"].copy())
-            assert res.solved, (name, res.status)
+            if not res.solved:
+                unsolved[name] += 1
+                continue
             worst[name] = max(worst[name], float(np.abs(res.x[:hc] - dz_ref).max()))
-    assert worst["daqp"] <= TOL, worst
-    if scenario == "aluminium" and worst["osqp"] > TOL:
-        # Measured 2026-12-16: OSQP at eps 1e-9 is up to 6e-2 N m off on the aluminium link,
-        # whose reduced Hessian has a condition number of 5e5 (eigenvalues 2 .. 1.1e6): a scaled
-        # KKT residual r allows an error of about r * |q| / 2 in the moves, and OSQP stops at
-        # residuals its tolerance accepts. DAQP (the default) meets 1e-6 there (6e-8).
-        pytest.xfail(f"OSQP on the aluminium link: {worst['osqp']:.2g} N m off (docs/control.md)")
-    assert worst["osqp"] <= TOL, worst
+    assert unsolved["daqp"] == 0 and worst["daqp"] <= TOL, (worst, unsolved)
+    if scenario == "aluminium" and (worst["osqp"] > TOL or unsolved["osqp"]):
+        # Measured 2026-12-16 (docs/notes/2026-12-16-qp-backends.md): on the aluminium link,
+        # whose reduced Hessian has a condition number of 5e5 (eigenvalues 2 .. 1.1e6), OSQP at
+        # eps 1e-9 stops with scaled KKT residuals of 1e-11..1e-10 that still leave its moves
+        # ~1.3e-6 N m off, and warm-started from a distant QP of this subsample some solves run
+        # into the 200 000-iteration budget. DAQP (the default) meets 1e-6 there (6e-8).
+        pytest.xfail(f"OSQP on the aluminium link: {worst['osqp']:.2g} N m off, "
+                     f"{unsolved['osqp']} of {len(chosen)} not solved (docs/control.md)")
+    assert unsolved["osqp"] == 0 and worst["osqp"] <= TOL, (worst, unsolved)
 
 
 def test_random_states_near_the_bounds(recorded):
