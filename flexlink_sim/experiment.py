@@ -165,6 +165,8 @@ def run_closed_loop(scenario: Scenario, controller: str = "mpc", *, model: Flexi
         torque_limit=min(limit, plant_model.params.torque_limit), strain_band=band,
         hub_range_deg=HUB_RANGE_DEG)
     res.metrics["wall_time_s"] = wall
+    if controller == "mpc":   # KKT certificate failures of applied QP solutions (docs/control.md)
+        res.metrics["qp_uncertified"] = ctrl.uncertified_solutions
     return res
 
 
