@@ -17,8 +17,10 @@ __all__ = ["residual", "generalized_alpha_step", "pack"]
 
 
 @numba.njit(cache=True, fastmath=False)
-def residual(n, pos, vel, acc, torque, K, Cd, G, M, D, c, b, d0, inertia0, g):
-    """M(u) acc - h(pos, vel, torque), shape (n + 1,)."""
+def residual(n, pos, vel, acc, torque, K, Cd, G, M, D, c, b, d0, inertia0, g, viscous=0.0,
+             coulomb=0.0, coulomb_velocity=1.0):
+    """M(u) acc - h(pos, vel, torque), shape (n + 1,); hub friction viscous * q' +
+    coulomb * tanh(q' / coulomb_velocity) as ``FlexibleLinkModel.hub_friction``."""
     u = pos[:n]
     q = pos[n]
     du = vel[:n]
@@ -67,7 +69,8 @@ def residual(n, pos, vel, acc, torque, K, Cd, G, M, D, c, b, d0, inertia0, g):
     # g_local^T J s with J s = [-s_y, s_x], s = d0 + D u
     sx = d0[0] + dux
     sy = d0[1] + duy
-    hq = torque - 2.0 * dq * (cdu + mu_du) + (-gx * sy + gy * sx)
+    hq = (torque - 2.0 * dq * (cdu + mu_du) + (-gx * sy + gy * sx)
+          - (viscous * dq + coulomb * math.tanh(dq / coulomb_velocity)))
     out[n] = coup_ddu + inertia * ddq - hq
     return out
 
@@ -81,7 +84,9 @@ def pack(model, hhbeta, hgamma, scale, h, beta, gamma, alpha_m, alpha_f):
                                              m.first_moment[0], m.first_moment[1]]))
     constants = np.array([m.rigid_first_moment[0], m.rigid_first_moment[1],
                           m.rigid_inertia + model.params.hub_inertia, model.g[0], model.g[1],
-                          hhbeta, hgamma, scale, h, beta, gamma, alpha_m, alpha_f])
+                          hhbeta, hgamma, scale, h, beta, gamma, alpha_m, alpha_f,
+                          model.params.hub_viscous_friction, model.params.hub_coulomb_friction,
+                          model.params.hub_coulomb_velocity])
     return matrices, vectors, constants
 
 
@@ -107,6 +112,7 @@ def generalized_alpha_step(x, acc_n, a_n, torque, torque_jump, iterations, itera
     hhbeta, hgamma, scale, h, beta, gamma, am, af = (constants[5], constants[6], constants[7],
                                                      constants[8], constants[9], constants[10],
                                                      constants[11], constants[12])
+    viscous, coulomb, coulomb_velocity = constants[13], constants[14], constants[15]
     acc_n = acc_n.copy()
     a_n = a_n.copy()
     if torque_jump != 0.0:
@@ -147,13 +153,27 @@ def generalized_alpha_step(x, acc_n, a_n, torque, torque_jump, iterations, itera
             a_next[i] = a_base[i] + scale * acc[i]
             pos[i] = pos_base[i] + hhbeta * a_next[i]
             vel[i] = vel_base[i] + hgamma * a_next[i]
-        r = residual(n, pos, vel, acc, torque, K, Cd, G, M, D, c, b, d0, inertia0, g)
+        r = residual(n, pos, vel, acc, torque, K, Cd, G, M, D, c, b, d0, inertia0, g, viscous,
+                     coulomb, coulomb_velocity)
         new_acc = np.empty(nd)
+        step = np.empty(nd)
         for i in range(nd):
             s = 0.0
             for j in range(nd):
                 s += iteration_inverse[i, j] * r[j]
-            new_acc[i] = acc[i] - s
+            step[i] = s
+        if viscous != 0.0 or coulomb != 0.0:
+            # The hub friction's slope d(friction)/dq' changes by F_c / v_s within a few v_s:
+            # far too much for the fixed iteration matrix. Its exact current value enters as a
+            # rank-one update of that matrix (Sherman-Morrison, on the symmetric inverse), so
+            # the friction term converges as in a full Newton iteration.
+            th = math.tanh(vel[n] / coulomb_velocity)
+            k = hgamma * scale * (viscous + coulomb / coulomb_velocity * (1.0 - th * th))
+            factor = k * step[n] / (1.0 + k * iteration_inverse[n, n])
+            for i in range(nd):
+                step[i] -= factor * iteration_inverse[i, n]
+        for i in range(nd):
+            new_acc[i] = acc[i] - step[i]
         acc = new_acc
     state = np.empty(2 * nd)
     for i in range(nd):

@@ -19,7 +19,9 @@ them all, so the model is an exact Lagrangian system: without damping it conserv
 the tests check.
 
 Damping is Rayleigh's, C = alpha M + beta K, acting on the elastic coordinates through a
-dissipation function (always dissipative). The paper's eq. (5) also feeds S^T alpha M u' into the
+dissipation function (always dissipative). The hub sees friction, viscous plus smoothed Coulomb
+(``hub_friction``), on the right-hand side of its equation; a payload at the tip is part of the
+assembled matrices (``fem``). The paper's eq. (5) also feeds S^T alpha M u' into the
 hub equation; that term is not dissipative in general and is left out (docs/model.md).
 """
 from __future__ import annotations
@@ -83,6 +85,8 @@ class FlexibleLinkModel:
         self.g = gravity_vector(self.params)
         mats = self.matrices
         self._hub_inertia0 = mats.rigid_inertia + self.params.hub_inertia
+        self._friction = (self.params.hub_viscous_friction, self.params.hub_coulomb_friction,
+                          self.params.hub_coulomb_velocity)
         # Stacked constant matrices so one product gives every u-dependent vector an evaluation
         # needs (numpy call overhead, not flops, dominates at this size).
         self._stack = np.vstack([mats.stiffness, mats.damping, mats.gyro, mats.mass,
@@ -142,8 +146,19 @@ class FlexibleLinkModel:
         h[:n] = -ku - cdu + dq * dq * centrifugal + 2.0 * dq * gdu + m.first_moment.T @ g_local
         # g^T R J s = (R^T g)^T J s = g_local^T J s
         js = _J @ (m.rigid_first_moment + du_first)
-        h[n] = (torque - 2.0 * dq * (cdu_scalar + mdu @ u) + g_local @ js)
+        h[n] = (torque - 2.0 * dq * (cdu_scalar + mdu @ u) + g_local @ js
+                - self.hub_friction(dq))
         return h
+
+    def hub_friction(self, dq: float) -> float:
+        """Friction torque [N m] opposing the hub at speed ``dq`` [rad/s]:
+        c_v dq + F_c tanh(dq / v_s) (exactly 0.0 when both coefficients are 0)."""
+        viscous, coulomb, v_s = self._friction
+        return viscous * dq + coulomb * math.tanh(dq / v_s)
+
+    def applied_torque(self, command: float) -> float:
+        """Torque the drive applies at the hub for ``command`` [N m] (its calibration)."""
+        return self.params.applied_torque(command)
 
     def accelerations(self, x, torque: float) -> np.ndarray:
         """[u'', q''] at state x under hub torque ``torque`` [N m], shape (n+1,)."""

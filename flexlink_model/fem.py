@@ -116,6 +116,8 @@ def assemble(params: LinkParameters) -> LinkMatrices:
         b[idx] += ints.rotation_moment
         d[:, idx] += ints.first_moment
 
+    if params.tip_mass > 0.0 or params.tip_inertia > 0.0:
+        _add_tip_payload(params, mass, gyro, c, b, d)
     mid = _field_row(params, 0.5 * params.length, lambda xi, l: shape_derivatives(xi, l)[1])
 
     def strain_of_element(xi, l):
@@ -136,12 +138,47 @@ def assemble(params: LinkParameters) -> LinkMatrices:
         axial_moment=c[free],
         rotation_moment=b[free],
         first_moment=d[:, free],
-        rigid_first_moment=np.array([m_len * params.length**2 / 2.0, 0.0]),
-        rigid_inertia=m_len * params.length**3 / 3.0,
+        rigid_first_moment=np.array([m_len * params.length**2 / 2.0 + params.tip_mass * params.length,
+                                     0.0]),
+        rigid_inertia=(m_len * params.length**3 / 3.0 + params.tip_mass * params.length**2
+                       + params.tip_inertia),
         mid_rotation_row=mid[free],
         strain_row=strain[free],
         node_positions=np.linspace(0.0, params.length, n_el + 1),
     )
+
+
+def _add_tip_payload(params: LinkParameters, mass, gyro, c, b, d) -> None:
+    """Add the payload at the tip node to the assembled (hub-included) arrays, in place.
+
+    The point mass ``tip_mass`` moves with the tip node, s = r0(l) + N(l) u, so its terms are
+    the element integrands of ``element_integrals`` evaluated once at x = l with weight
+    tip_mass instead of integrated with m dx: exact, not an approximation. Its gravity load
+    enters through D, its rigid moment and inertia through d0 and I0 (in :func:`assemble`).
+
+    The payload's own inertia ``tip_inertia`` turns with the tip cross-section, at q + theta_tip
+    (theta_tip the tip rotation DOF), so its kinetic energy 1/2 J_t (q' + theta')^2 adds J_t to
+    M[theta, theta], to the coupling b[theta] and to I0. Through the ERLS structure of the hub
+    inertia, J(u) = I0 + 2 c^T u + u^T M u, it also adds J_t theta^2 to the hub inertia, a
+    term the exact kinetic energy lacks: relative size theta^2 (< 1e-3 for any tip rotation
+    below 1.8 deg). The model stays an exact Lagrangian system of that kinetic energy.
+    """
+    n_el, length = params.n_elements, params.length
+    idx = _element_dofs(n_el - 1)
+    shape = shape_functions(1.0, params.element_length)
+    r0 = np.array([length, 0.0])
+    m_t = params.tip_mass
+    mass[np.ix_(idx, idx)] += m_t * shape.T @ shape
+    gyro[np.ix_(idx, idx)] += m_t * shape.T @ _J.T @ shape
+    c[idx] += m_t * shape.T @ r0
+    b[idx] += m_t * shape.T @ (_J @ r0)
+    d[:, idx] += m_t * shape
+    rotation = 3 * n_el + 2     # the tip node's rotation DOF, hub DOFs included
+    mass[rotation, rotation] += params.tip_inertia
+    b[rotation] += params.tip_inertia
+
+
+_J = np.array([[0.0, -1.0], [1.0, 0.0]])
 
 
 def displacement_field(params: LinkParameters, u: np.ndarray, x: np.ndarray) -> np.ndarray:

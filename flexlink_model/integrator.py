@@ -77,6 +77,8 @@ class FixedStepIntegrator:
         stiffness[:n, :n] = mats.stiffness
         damping = np.zeros((nd, nd))
         damping[:n, :n] = mats.damping
+        # The hub friction is not in this matrix: the kernel adds its current slope to it at
+        # every iteration (a rank-one update), since that slope varies by F_c / v_s.
         iteration_matrix = (model.mass_matrix(np.zeros(n)) + self._dvel * damping
                             + self._dpos * stiffness)
         # A dense inverse: one 13x13 matrix-vector product per iteration is the cheapest solve

@@ -4,7 +4,8 @@ At an equilibrium the velocities are zero and h(x_e, z_e) = 0, so the derivative
 accelerations M(u)^-1 h reduces to M(u_e)^-1 dh/dx: the quadratic velocity terms (centrifugal,
 Coriolis) and the derivative of the mass matrix drop out. What is left is the paper's A_lin, B_lin:
 the elastic stiffness K, the damping C, the gravity coupling dh/dq (their B_14, B_24) and the
-hub torque input.
+hub torque input, and the viscous hub friction. Left out: the Coulomb friction and the drive's
+calibration (gain and offset), which a controller's model does not know.
 """
 from __future__ import annotations
 
@@ -96,6 +97,10 @@ def linearize(model, q_e: float = 0.0) -> LinearModel:
     h_pos[n, n] = -g_local @ (mats.rigid_first_moment + mats.first_moment @ u_e)
     h_vel = np.zeros((nd, nd))
     h_vel[:n, :n] = -mats.damping
+    # Viscous hub friction is linear and kept; the Coulomb friction is not (its slope at rest,
+    # F_c / v_s, is an artefact of the smoothing, and away from rest it is a constant torque).
+    if model.params.hub_viscous_friction:
+        h_vel[n, n] = -model.params.hub_viscous_friction
     m_e = model.mass_matrix(u_e)
     m_inv = np.linalg.inv(m_e)
     A = np.zeros((2 * nd, 2 * nd))

@@ -98,6 +98,33 @@ class LinkParameters:
                                          "amplifier range 10 V at 1 mV/V: 2*5/4 V * 10/1e-3 / 5 = "
                                          "5000 V per strain, so the paper's +-70 mV detection band "
                                          "is +-14 microstrain")
+    # -- rig effects: all zero (or 1 for the gain) by default, which is the paper's model --------
+    hub_viscous_friction: float = _spec(0.0, unit="N m s/rad", low=0.0, high=100.0,
+                                        doc="viscous friction at the hub (bearing, drive): torque "
+                                            "-c_v q' on the hub")
+    hub_coulomb_friction: float = _spec(0.0, unit="N m", low=0.0, high=100.0,
+                                        doc="Coulomb (dry) friction at the hub: torque "
+                                            "-F_c tanh(q' / v_s) on the hub, v_s = "
+                                            "hub_coulomb_velocity; must be below torque_limit, "
+                                            "or the drive could never break it loose")
+    hub_coulomb_velocity: float = _spec(0.01, unit="rad/s", low=0.0, low_open=True, high=10.0,
+                                        doc="smoothing velocity v_s of the Coulomb friction: the "
+                                            "friction reaches 76 % of F_c at v_s (tanh 1); below "
+                                            "it the hub creeps instead of sticking. A true "
+                                            "discontinuity would stall the implicit integrator's "
+                                            "Newton iteration")
+    tip_mass: float = _spec(0.0, unit="kg", low=0.0, high=1000.0,
+                            doc="payload at the free end, a point mass at the tip node (in the "
+                                "FEM mass matrix, the inertia coupling and gravity)")
+    tip_inertia: float = _spec(0.0, unit="kg m^2", low=0.0, high=100.0,
+                               doc="payload's own moment of inertia about its centre (at the "
+                                   "tip), turning with the tip's cross-section")
+    torque_gain: float = _spec(1.0, unit="-", low=0.0, low_open=True, high=10.0,
+                               doc="drive calibration: applied torque = torque_gain * command + "
+                                   "torque_offset; 1 is a perfectly calibrated drive")
+    torque_offset: float = _spec(0.0, unit="N m", low=-100.0, high=100.0,
+                                 doc="drive calibration offset (see torque_gain); its magnitude "
+                                     "must be below torque_limit")
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -106,6 +133,16 @@ class LinkParameters:
             raise ParameterError(
                 f"sensor_position = {self.sensor_position} m lies beyond the link: allowed "
                 f"0 <= sensor_position <= length ({self.length} m)")
+        if self.hub_coulomb_friction >= self.torque_limit:
+            raise ParameterError(
+                f"hub_coulomb_friction = {self.hub_coulomb_friction} N m is not below "
+                f"torque_limit = {self.torque_limit} N m: the drive could never move the hub; "
+                f"allowed 0 <= hub_coulomb_friction < torque_limit")
+        if abs(self.torque_offset) >= self.torque_limit:
+            raise ParameterError(
+                f"torque_offset = {self.torque_offset} N m: its magnitude must be below "
+                f"torque_limit = {self.torque_limit} N m (allowed -torque_limit < torque_offset "
+                f"< torque_limit)")
         # EJ and E fix the second moment of area; it must match the section geometry it was
         # taken from, or the strain (which uses thickness/2) would disagree with the stiffness.
         second_moment = self.width * self.thickness ** 3 / 12.0
@@ -129,6 +166,17 @@ class LinkParameters:
     def link_inertia(self) -> float:
         """Rigid-link inertia about the hub, m l^3 / 3 [kg m^2]."""
         return self.mass_per_length * self.length ** 3 / 3.0
+
+    @property
+    def rigid_inertia(self) -> float:
+        """Inertia about the motor axis of everything turning with it, link held straight:
+        hub + m l^3 / 3 + tip_mass l^2 + tip_inertia [kg m^2]."""
+        return (self.hub_inertia + self.link_inertia + self.tip_mass * self.length ** 2
+                + self.tip_inertia)
+
+    def applied_torque(self, command: float) -> float:
+        """Torque the drive applies for ``command`` [N m]: torque_gain * command + torque_offset."""
+        return self.torque_gain * command + self.torque_offset
 
     # -- conversions --------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:

@@ -121,9 +121,9 @@ class SimulatedRig:
         eq = self.model.equilibrium(q0)
         self.true_state = eq.x.copy()
         self.t = 0.0
-        hold = float(np.clip(eq.torque, -self.torque_limit, self.torque_limit))
+        hold = float(np.clip(self._command_for(eq.torque), -self.torque_limit, self.torque_limit))
         self._applied = self._pending_torque = hold
-        self.integrator.reset(self.true_state, hold)
+        self.integrator.reset(self.true_state, self.model.applied_torque(hold))
         self._rng = np.random.default_rng(cfg.seed)
         self.strain_gauge = StrainGaugeModel(self.model.params.strain_gauge_gain,
                                              cfg.noise if cfg.strain_noise else None, self._rng)
@@ -132,6 +132,14 @@ class SimulatedRig:
         position = self.encoder.angle(self.encoder.counts(q0))
         self.velocity_filter.reset(position)
         return self._sample()
+
+    def _command_for(self, torque: float) -> float:
+        """The command whose applied torque (drive calibration) is ``torque``: the rig starts at
+        rest, held by the drive."""
+        params = self.model.params
+        if params.torque_gain == 1.0 and params.torque_offset == 0.0:
+            return torque
+        return (torque - params.torque_offset) / params.torque_gain
 
     def saturate(self, torque: float) -> float:
         return float(min(max(torque, -self.torque_limit), self.torque_limit))
@@ -151,9 +159,12 @@ class SimulatedRig:
         else:
             self._applied = self._pending_torque = command
         x = self.true_state
+        # The drive turns the command into torque through its calibration; the command is what
+        # the rig reports as effort, as the real bridge can only report what it asked for.
+        drive_torque = self.model.applied_torque(self._applied)
         try:
             for _ in range(self.config.substeps):
-                x = self.integrator.step(x, self._applied)
+                x = self.integrator.step(x, drive_torque)
         except FloatingPointError as exc:
             raise SimulationDiverged(f"at t = {self.t:.4f} s: {exc}") from exc
         if np.max(np.abs(x[:self.model.n_elastic])) > self.config.divergence_limit_m:
@@ -167,6 +178,8 @@ class SimulatedRig:
 
     @property
     def applied_torque(self) -> float:
+        """The torque command in force (after saturation and delay) [N m]; the hub receives
+        ``model.applied_torque`` of it."""
         return self._applied
 
     def _sample(self) -> Sample:

@@ -126,7 +126,7 @@ def test_compiled_residual_equals_numpy_model(model):
                                 model.g)
         scale = np.max(np.abs(mats.stiffness @ x[:n]))
         assert np.max(np.abs(got - expected)) < 1e-9 * scale
-    assert packed_m.shape == (4, n, n) and packed_v.shape == (4, n) and consts.shape == (13,)
+    assert packed_m.shape == (4, n, n) and packed_v.shape == (4, n) and consts.shape == (16,)
 
 
 @pytest.mark.parametrize("kwargs, match", [
