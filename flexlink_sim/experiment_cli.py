@@ -4,6 +4,7 @@ Example::
 
     flexlink-experiment --scenario test1 --json out/test1.json --plot out/test1.png
     flexlink-experiment --scenario lq-vs-mpc --json out/cmp.json --plot out/cmp.png --tune-lq
+    flexlink-experiment --scenario test1 --monte-carlo 20 --uncertainty unc.yaml --json mc.json
 """
 from __future__ import annotations
 
@@ -76,7 +77,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--tune-lq", action="store_true",
                         help="search the LQ weights for the MPC's rise time (lq-vs-mpc)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    # -- Monte Carlo robustness check (flexlink_sim.sweeps) --
+    mc = parser.add_argument_group("Monte Carlo robustness check")
+    mc.add_argument("--monte-carlo", type=int, metavar="N",
+                    help="run N closed loops per controller on links drawn from --uncertainty")
+    mc.add_argument("--uncertainty", metavar="FILE",
+                    help="YAML of relative intervals per link parameter (see docs/your-rig.md)")
+    mc.add_argument("--scheduler", metavar="ADDRESS",
+                    help="run the sweep on this Dask scheduler (tcp://host:8786) instead of a "
+                         "local process pool")
+    mc.add_argument("--workers", type=int, help="processes of the local pool (default: CPUs)")
+    mc.add_argument("--seed", type=int, default=0, help="seed of the parameter draws and noise")
     args = parser.parse_args(argv)
+    if args.monte_carlo is not None or args.uncertainty or args.scheduler or args.workers:
+        return _monte_carlo(args)
     try:
         scenario = get_scenario(args.scenario)
         controllers = args.controllers or list(scenario.controllers)
@@ -111,6 +125,63 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name}: rise {m['rise_time_s']} s, overshoot {m['overshoot_pct']:.2f} %, settling "
               f"{m['settling_time_s']} s, sse {m['steady_state_error_deg']:.4f} deg, vibration settled "
               f"{m['vibration_settling_time_s']} s, wall {r.wall_time_s:.2f} s", file=sys.stderr)
+    return 0
+
+
+def _monte_carlo(args) -> int:
+    """--monte-carlo N --uncertainty FILE: N seeded runs per controller, summary JSON."""
+    from flexlink_model import link_parameters
+
+    from .sweeps import RunSpec, load_uncertainty, run_sweep, sample_parameters, summarize
+    try:
+        if args.monte_carlo is None or args.uncertainty is None:
+            raise ValueError("--monte-carlo N and --uncertainty FILE go together (and "
+                             "--scheduler, --workers, --seed only with them)")
+        if args.monte_carlo < 1:
+            raise ValueError(f"--monte-carlo must be >= 1, got {args.monte_carlo}")
+        if args.tune_lq:
+            raise ValueError("--tune-lq cannot be combined with --monte-carlo")
+        if args.plot:
+            raise ValueError("--plot cannot be combined with --monte-carlo (one plot per run "
+                             "would be thousands); use --json for the summary")
+        scenario = get_scenario(args.scenario)
+        if args.estimator != "steady":
+            raise ValueError("--monte-carlo runs the steady-state observer only")
+        nominal = link_parameters(getattr(args, "params", None))
+        links = sample_parameters(nominal, load_uncertainty(args.uncertainty), args.monte_carlo,
+                                  seed=args.seed)
+        controllers = args.controllers or list(scenario.controllers)
+        specs = [RunSpec(scenario, c, link=p.to_dict(), mpc_settings=args.mpc_settings,
+                         lq_settings=args.lq_settings, seed=args.seed + i,
+                         duration_s=args.duration, tag={"sample": i})
+                 for c in controllers for i, p in enumerate(links)]
+        result = run_sweep(specs, scheduler=args.scheduler, workers=args.workers,
+                           progress=not args.no_progress, label="monte-carlo")
+    except (ValueError, OSError) as exc:
+        print(f"flexlink-experiment: error: {exc}", file=sys.stderr)
+        return 2
+    report = {"engine": result.engine, "runs_per_second": result.runs_per_second,
+              "wall_time_s": result.wall_time_s, "seed": args.seed, "samples": args.monte_carlo}
+    for c in controllers:
+        outs = [o for o, s in zip(result.outcomes, specs) if s.controller == c]
+        report[c] = summarize(outs)
+        report[c]["runs_detail"] = [{"sample": o.tag.get("sample"), "error": o.error,
+                                     **{k: _jsonable(v) for k, v in o.metrics.items()}}
+                                    for o in outs]
+    text = json.dumps(report, indent=2, default=_jsonable)
+    if args.json_path:
+        Path(args.json_path).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json_path).write_text(text + "\n", encoding="utf-8")
+    else:
+        print(text)
+    for c in controllers:
+        r = report[c]
+        print(f"{c}: {r['runs']} runs, {r['failed_runs']} failed; overshoot max "
+              f"{r['overshoot_pct']['max']} %, settling max {r['settling_time_s']['max']} s "
+              f"({r['settling_time_s']['unmet']} unsettled), QP failures max "
+              f"{r['qp_failures']['max']}", file=sys.stderr)
+    print(f"{len(specs)} runs on {result.engine} in {result.wall_time_s:.1f} s: "
+          f"{result.runs_per_second:.2f} runs/s", file=sys.stderr)
     return 0
 
 
