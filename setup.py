@@ -25,6 +25,8 @@ COMMANDS = {
     "flexlink-modes": "flexlink_model.modes_cli:main",
     "flexlink-simulate": "flexlink_sim.simulate_cli:main",
     "flexlink-experiment": "flexlink_sim.experiment_cli:main",
+    "flexlink-identify": "flexlink_sim.identify_cli:main",
+    "flexlink-identify-runs": "flexlink_sim.identify_cli:main_runs",
     "flexlink-bringup": "flexlink_bringup.bringup:main",
     "flexlink-report": "flexlink_bringup.report_cli:main",
 }

@@ -13,7 +13,7 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["residual", "generalized_alpha_step", "pack"]
+__all__ = ["residual", "generalized_alpha_step", "pack", "run_held_torques"]
 
 
 @numba.njit(cache=True, fastmath=False)
@@ -181,3 +181,33 @@ def generalized_alpha_step(x, acc_n, a_n, torque, torque_jump, iterations, itera
         state[i] = pos_base[i] + hhbeta * a_next[i]
         state[nd + i] = vel_base[i] + hgamma * a_next[i]
     return state, acc, a_next
+
+
+@numba.njit(cache=True, fastmath=False)
+def run_held_torques(x, acc_n, a_n, previous_torque, torques, substeps, iterations,
+                     iteration_inverse, mass_inverse, matrices, vectors, constants, strain_row):
+    """Step through a sequence of torques, each held for ``substeps`` steps; returns the hub
+    angle and the gauge strain at the start of every period, shape (len(torques),) each, and
+    the final state. The same steps as calling ``generalized_alpha_step`` from Python, without
+    its per-call overhead (output-error fits simulate whole recordings many times)."""
+    nd = acc_n.shape[0]
+    n = nd - 1
+    count = torques.shape[0]
+    q = np.empty(count)
+    strain = np.empty(count)
+    prev = previous_torque
+    for k in range(count):
+        q[k] = x[n]
+        s = 0.0
+        for i in range(n):
+            s += strain_row[i] * x[i]
+        strain[k] = s
+        tk = torques[k]
+        for _ in range(substeps):
+            x, acc_n, a_n = generalized_alpha_step(x, acc_n, a_n, tk, tk - prev, iterations,
+                                                   iteration_inverse, mass_inverse, matrices,
+                                                   vectors, constants)
+            prev = tk
+        if not np.isfinite(x.sum()):
+            break
+    return q, strain, x

@@ -127,3 +127,34 @@ class FixedStepIntegrator:
                                      "non-finite state")
         self._acc, self._acc_like, self._torque = acc, a_next, torque
         return state
+
+    def run(self, x: np.ndarray, torques: np.ndarray, substeps: int,
+            strain_row: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Hold each of ``torques`` for ``substeps`` steps from state ``x``.
+
+        Returns
+        -------
+        q, strain : (len(torques),) arrays
+            Hub angle and ``strain_row @ u`` at the start of each period.
+        x : (n_state,) array
+            The final state.
+
+        Raises ``FloatingPointError`` if the simulation diverged. Same steps as :meth:`step`.
+        """
+        torques = np.ascontiguousarray(torques, dtype=float)
+        if torques.ndim != 1 or not np.all(np.isfinite(torques)):
+            raise ValueError("torques must be a 1-D array of finite values [N m]")
+        if x.shape != (self.model.n_state,):
+            raise ValueError(f"state must have shape ({self.model.n_state},), got {x.shape}")
+        if self._acc is None:
+            self.reset(x, float(torques[0]) if len(torques) else 0.0)
+        q, strain, x_end = _kernels.run_held_torques(
+            np.ascontiguousarray(x, dtype=float), self._acc, self._acc_like, self._torque, torques,
+            int(substeps), self.newton_iterations, self._iteration_inverse, self._mass_inverse,
+            *self._packed, np.ascontiguousarray(strain_row, dtype=float))
+        if not math.isfinite(x_end.sum()):
+            raise FloatingPointError("the simulation diverged: the integrator produced a "
+                                     "non-finite state")
+        # The acceleration history is not handed back by the kernel: the next call restarts it.
+        self._acc = None
+        return q, strain, x_end

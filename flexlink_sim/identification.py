@@ -1,0 +1,320 @@
+"""Identification experiments: free decay, torque chirp, PRBS around an operating angle (ROS-free).
+
+Each experiment holds the hub at an operating angle with a soft PD hold (a holding controller)
+and adds an excitation torque to the hold's command:
+
+- ``decay``: a short torque pulse (a tap), then the hold alone: the link rings down freely;
+- ``chirp``: a sine sweeping logarithmically from ``f0`` to ``f1``;
+- ``prbs``: a pseudo-random binary sequence (maximum-length, 9-bit LFSR, seeded start).
+
+The amplitudes come from the link: each signal is first run through the linear model with the
+hold closed around it (``amplitude_for``) and scaled so that the hub stays within ``+-q_margin_deg``
+of +-20 deg and the strain within half of the gauge's range; the torque (hold + excitation) stays
+inside the torque limit, which the rig (or the hardware bridge) enforces anyway.
+
+:func:`run_experiment` runs one on the simulated rig and returns the recorded samples;
+:func:`write_bag` stores them as a rosbag2 with the topics the plant publishes (``joint_states``,
+``strain``), so ``flexlink-identify`` reads offline runs and recorded rig runs alike;
+:func:`read_bag` reads either back.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from flexlink_model import FlexibleLinkModel
+
+__all__ = ["Experiment", "IDENTIFY_PRESET", "HoldController", "excitation", "amplitude_for",
+           "run_experiment", "Recording", "write_bag", "read_bag", "HUB_LIMIT_DEG",
+           "GAUGE_RANGE_VOLTS", "run_preset"]
+
+#: The identification runs keep the hub inside +-20 deg (the rig's range is +-25 deg).
+HUB_LIMIT_DEG = 20.0
+#: Output range of the strain amplifier [V] (HBM KWS 3073 class: +-10 V).
+GAUGE_RANGE_VOLTS = 10.0
+KINDS = ("decay", "chirp", "prbs")
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """One identification experiment.
+
+    Attributes
+    ----------
+    kind : {"decay", "chirp", "prbs"}
+    q_op_deg : float
+        Operating angle the hold keeps [deg], |q_op| < 20.
+    duration_s : float
+    f0_hz, f1_hz : float
+        Chirp band (chirp) or PRBS bit rate f1 (prbs, bit time 1 / f1).
+    pulse_s : float
+        Pulse length of the decay's tap [s].
+    amplitude_nm : float or None
+        Excitation amplitude [N m]; None: chosen from the link by :func:`amplitude_for`.
+    seed : int
+        PRBS start state (1..511).
+    """
+
+    kind: str
+    q_op_deg: float = 5.0
+    duration_s: float = 6.0
+    f0_hz: float = 0.3
+    f1_hz: float = 60.0
+    pulse_s: float = 0.01
+    amplitude_nm: float | None = None
+    seed: int = 1
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise ValueError(f"experiment kind {self.kind!r}: expected one of {KINDS}")
+        if not (math.isfinite(self.q_op_deg) and abs(self.q_op_deg) < HUB_LIMIT_DEG):
+            raise ValueError(f"q_op_deg = {self.q_op_deg}: must lie inside +-{HUB_LIMIT_DEG} deg")
+        if not (math.isfinite(self.duration_s) and 0.5 <= self.duration_s <= 600):
+            raise ValueError(f"duration_s = {self.duration_s}: allowed 0.5 <= duration_s <= 600")
+        if not (0 < self.f0_hz < self.f1_hz <= 500):
+            raise ValueError(f"f0_hz = {self.f0_hz}, f1_hz = {self.f1_hz}: allowed "
+                             f"0 < f0_hz < f1_hz <= 500")
+        if not (0 < self.pulse_s < self.duration_s):
+            raise ValueError(f"pulse_s = {self.pulse_s}: allowed 0 < pulse_s < duration_s")
+        if self.amplitude_nm is not None and not (math.isfinite(self.amplitude_nm)
+                                                  and self.amplitude_nm > 0):
+            raise ValueError(f"amplitude_nm = {self.amplitude_nm}: must be > 0 (or None: "
+                             f"chosen from the link)")
+        if not (1 <= int(self.seed) <= 511):
+            raise ValueError(f"seed = {self.seed}: the PRBS start state must be in 1..511")
+
+
+#: The preset ``identify``: a tap at one angle, then a chirp and a PRBS at two others, so that
+#: the gravity moment (known from geometry and mass) separates torque gain, offset and inertia.
+IDENTIFY_PRESET: tuple[Experiment, ...] = (
+    Experiment("decay", q_op_deg=0.0, duration_s=4.0),
+    Experiment("chirp", q_op_deg=8.0, duration_s=8.0),
+    Experiment("prbs", q_op_deg=-8.0, duration_s=6.0, f1_hz=100.0, seed=77),
+)
+
+
+class HoldController:
+    """PD hold around ``q_op`` plus its gravity feed-forward, on the measured angle and speed.
+
+    Tuned from the link's rigid inertia J: natural frequency ``hold_hz`` (1 Hz: well below the
+    first bending mode of any link we expect, so the hold does not fight the vibration) and
+    damping ratio 0.5. The speed gain acts, at high frequency, on the hub's own small inertia
+    through the sample-and-hold: where the sampled loop (linear model at ``q_op``, period
+    ``dt``) would be unstable, the speed gain is halved until it is not.
+    """
+
+    def __init__(self, model: FlexibleLinkModel, q_op: float, hold_hz: float = 1.0,
+                 zeta: float = 0.5, dt: float = 1e-3):
+        p = model.params
+        j = p.rigid_inertia
+        w = 2 * math.pi * hold_hz
+        self.kp = j * w * w
+        self.kd = 2 * zeta * j * w
+        self.q_op = q_op
+        self.feed_forward = model.equilibrium(q_op).torque
+        lin = model.linearize(q_op).discretize(dt)
+        nq = model.q_index
+        for _ in range(8):
+            gain = np.zeros(lin.A.shape[0])
+            gain[nq], gain[-1] = self.kp, self.kd
+            if np.max(np.abs(np.linalg.eigvals(lin.A - np.outer(lin.B[:, 0], gain)))) < 0.99999:
+                break
+            self.kd *= 0.5
+        else:
+            raise ValueError("no stable hold found for this link at this sample time")
+
+    def command(self, position: float, velocity: float) -> float:
+        return self.feed_forward - self.kp * (position - self.q_op) - self.kd * velocity
+
+
+def _prbs(n: int, bit_steps: int, seed: int) -> np.ndarray:
+    """+-1 maximum-length sequence from a 9-bit Fibonacci LFSR (taps 9, 5), each bit held for
+    ``bit_steps`` samples."""
+    state = int(seed) & 0x1FF or 1
+    out = np.empty(n)
+    bit = 1.0
+    for k in range(n):
+        if k % bit_steps == 0:
+            new = ((state >> 8) ^ (state >> 4)) & 1
+            state = ((state << 1) | new) & 0x1FF
+            bit = 1.0 if new else -1.0
+        out[k] = bit
+    return out
+
+
+def excitation(exp: Experiment, dt: float, amplitude: float = 1.0) -> np.ndarray:
+    """The excitation torque [N m] at the samples k dt, k = 0 .. duration/dt - 1."""
+    n = int(round(exp.duration_s / dt))
+    t = np.arange(n) * dt
+    if exp.kind == "decay":
+        # The tap comes after 0.2 s of hold, so the record starts at rest.
+        return np.where((t >= 0.2) & (t < 0.2 + exp.pulse_s), amplitude, 0.0)
+    if exp.kind == "chirp":
+        # Logarithmic sweep: equal time per octave, so the low (rigid) and high (bending)
+        # frequencies get the same share. Ramped in and out over 0.1 s (no step at the ends).
+        k = math.log(exp.f1_hz / exp.f0_hz) / exp.duration_s
+        phase = 2 * math.pi * exp.f0_hz * (np.exp(k * t) - 1.0) / k
+        ramp = np.clip(np.minimum(t, exp.duration_s - t) / 0.1, 0.0, 1.0)
+        return amplitude * ramp * np.sin(phase)
+    bit_steps = max(1, int(round(1.0 / (exp.f1_hz * dt))))
+    sig = _prbs(n, bit_steps, exp.seed)
+    sig[t < 0.2] = 0.0
+    return amplitude * sig
+
+
+def _linear_peaks(model: FlexibleLinkModel, exp: Experiment, dt: float) -> tuple[float, float]:
+    """Peak |q - q_op| [rad] and peak |strain change| for a unit excitation, through the
+    linear model at q_op with the PD hold closed around it."""
+    q_op = math.radians(exp.q_op_deg)
+    lin = model.linearize(q_op).discretize(dt)
+    hold = HoldController(model, q_op, dt=dt)
+    nq = model.q_index
+    x = np.zeros(lin.A.shape[0])
+    sig = excitation(exp, dt, 1.0)
+    peak_q = peak_s = 0.0
+    for u_ex in sig:
+        u = -hold.kp * x[nq] - hold.kd * x[-1] + u_ex
+        x = lin.A @ x + lin.B[:, 0] * u
+        peak_q = max(peak_q, abs(x[nq]))
+        peak_s = max(peak_s, abs(float(lin.C_strain[0] @ x)))
+    return peak_q, peak_s
+
+
+def amplitude_for(model: FlexibleLinkModel, exp: Experiment, dt: float = 1e-3) -> float:
+    """Excitation amplitude [N m] for ``exp`` on this link: the largest that keeps, in the
+    linear model with the hold, the hub within half the room to +-20 deg, the strain within
+    half the gauge's range, and hold + excitation within 80 % of the torque limit. The halves
+    leave room for what the linear model misses (friction, calibration, nonlinearity)."""
+    p = model.params
+    peak_q, peak_s = _linear_peaks(model, exp, dt)
+    room_q = 0.5 * (math.radians(HUB_LIMIT_DEG) - abs(math.radians(exp.q_op_deg)))
+    strain_range = GAUGE_RANGE_VOLTS / p.strain_gauge_gain
+    hold = abs(model.equilibrium(math.radians(exp.q_op_deg)).torque)
+    room_torque = 0.8 * p.torque_limit - hold
+    if room_torque <= 0:
+        raise ValueError(f"holding {exp.q_op_deg} deg takes {hold:.3g} N m, too close to the "
+                         f"torque limit {p.torque_limit} N m to add an excitation")
+    limits = [room_torque, room_q / peak_q if peak_q > 0 else math.inf,
+              0.5 * strain_range / peak_s if peak_s > 0 else math.inf]
+    return float(min(limits))
+
+
+@dataclass
+class Recording:
+    """Samples of one experiment as the plant reports them (what a bag holds)."""
+
+    t: np.ndarray          # sample times [s]
+    position: np.ndarray   # encoder angle [rad]
+    velocity: np.ndarray   # filtered speed [rad/s]
+    effort: np.ndarray     # torque commanded to the drive [N m] (held over the next period)
+    strain: np.ndarray     # measured strain, bias removed
+    meta: dict = field(default_factory=dict)
+
+
+def run_experiment(model: FlexibleLinkModel, exp: Experiment, *, rig_config=None) -> Recording:
+    """Run ``exp`` on the simulated rig (hold + excitation) and record what the plant reports."""
+    from .rig import RigConfig, SimulatedRig
+    rig = SimulatedRig(model, rig_config if rig_config is not None else RigConfig())
+    dt = rig.config.dt
+    q_op = math.radians(exp.q_op_deg)
+    amp = exp.amplitude_nm if exp.amplitude_nm is not None else amplitude_for(model, exp, dt)
+    sig = excitation(exp, dt, amp)
+    hold = HoldController(model, q_op, dt=dt)
+    s = rig.reset(q_op)
+    n = len(sig)
+    rec = np.empty((n, 5))
+    for k in range(n):
+        cmd = rig.saturate(hold.command(s.position, s.velocity) + sig[k])
+        # The sample and the command that answers it: effort is the command held over the next
+        # period (the plant reports it with the next sample; here it is aligned with its input).
+        rec[k] = (s.t, s.position, s.velocity, cmd, s.strain)
+        s = rig.step(cmd)
+    return Recording(rec[:, 0], rec[:, 1], rec[:, 2], rec[:, 3], rec[:, 4],
+                     meta={"kind": exp.kind, "q_op_deg": exp.q_op_deg, "amplitude_nm": amp,
+                           "dt": dt})
+
+
+def write_bag(rec: Recording, path: str | Path, namespace: str = "") -> None:
+    """Write ``rec`` as a rosbag2 (sqlite3) with ``joint_states`` and ``strain``, as the plant
+    publishes them: each sample carries the torque in force during the period that ends at it,
+    so the command ``effort[k]`` (applied over [t_k, t_k+1)) goes with sample k + 1."""
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    JointState = ts.types["sensor_msgs/msg/JointState"]
+    Header = ts.types["std_msgs/msg/Header"]
+    Time = ts.types["builtin_interfaces/msg/Time"]
+    Float64 = ts.types["std_msgs/msg/Float64"]
+    prefix = f"/{namespace.strip('/')}" if namespace.strip("/") else ""
+    writer = Writer(Path(path), version=9)
+    writer.open()
+    try:
+        js = writer.add_connection(f"{prefix}/joint_states", JointState.__msgtype__, typestore=ts)
+        st = writer.add_connection(f"{prefix}/strain", Float64.__msgtype__, typestore=ts)
+        applied = np.concatenate([[rec.effort[0]], rec.effort[:-1]])
+        for k in range(len(rec.t)):
+            ns = int(round(rec.t[k] * 1e9))
+            msg = JointState(header=Header(stamp=Time(sec=ns // 10**9, nanosec=ns % 10**9),
+                                           frame_id=""),
+                             name=["hub"], position=np.array([rec.position[k]]),
+                             velocity=np.array([rec.velocity[k]]), effort=np.array([applied[k]]))
+            writer.write(js, ns, ts.serialize_cdr(msg, JointState.__msgtype__))
+            writer.write(st, ns, ts.serialize_cdr(Float64(data=float(rec.strain[k])),
+                                                  Float64.__msgtype__))
+    finally:
+        writer.close()
+
+
+def read_bag(path: str | Path) -> Recording:
+    """Read ``joint_states`` and ``strain`` of a plant's bag (any namespace) back into a
+    :class:`Recording`, with ``effort[k]`` re-aligned as the command applied after sample k."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    path = Path(path)
+    if not path.exists():
+        raise ValueError(f"bag {path} does not exist")
+    t, pos, vel, eff, strain = [], [], [], [], []
+    with Reader(path) as reader:
+        names = {c.topic for c in reader.connections}
+        js = [c for c in reader.connections if c.topic.endswith("/joint_states")
+              or c.topic == "joint_states"]
+        sc = [c for c in reader.connections if c.topic.split("/")[-1] == "strain"]
+        if len(js) != 1 or len(sc) != 1:
+            raise ValueError(f"bag {path}: expected one joint_states and one strain topic, "
+                             f"found {sorted(names)}")
+        for conn, _, raw in reader.messages(connections=js + sc):
+            msg = ts.deserialize_cdr(raw, conn.msgtype)
+            if conn in js:
+                t.append(msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec)
+                pos.append(float(msg.position[0]))
+                vel.append(float(msg.velocity[0]) if len(msg.velocity) else math.nan)
+                eff.append(float(msg.effort[0]))
+            else:
+                strain.append(float(msg.data))
+    if len(strain) != len(t) or len(t) < 10:
+        raise ValueError(f"bag {path}: {len(t)} joint_states and {len(strain)} strain messages: "
+                         f"expected one strain per sample and at least 10 samples")
+    eff = np.array(eff)
+    command = np.concatenate([eff[1:], eff[-1:]])
+    return Recording(np.array(t), np.array(pos), np.array(vel), command, np.array(strain),
+                     meta={"bag": str(path)})
+
+
+def run_preset(model: FlexibleLinkModel, out_dir: str | Path,
+               experiments: Sequence[Experiment] = IDENTIFY_PRESET, *, seed: int = 0) -> list[Path]:
+    """Run the ``identify`` sequence offline and write one bag per experiment under ``out_dir``."""
+    from .rig import RigConfig
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for i, exp in enumerate(experiments):
+        rec = run_experiment(model, exp, rig_config=RigConfig(seed=seed + i))
+        p = out_dir / f"{i:02d}-{exp.kind}"
+        write_bag(rec, p)
+        paths.append(p)
+    return paths

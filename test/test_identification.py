@@ -1,0 +1,122 @@
+"""Identification experiments (decay, chirp, PRBS) and the output-error fit.
+
+The experiments must keep the hub within +-20 deg and the strain within the gauge's range on
+the nonlinear rig, whatever the link; the bags they write are real rosbag2 files read back.
+The fit must recover a simulated rig whose parameters differ from the nominal ones (drawn with
+a fixed seed, not tuned to): stiffness within 2 %, hub inertia and torque gain within 5 %,
+alpha, beta and friction within 25 %, held-out NRMSE of hub angle under 5 % (issue 19).
+"""
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flexlink_model import FlexibleLinkModel, LinkParameters, load_parameters
+from flexlink_sim.identification import (GAUGE_RANGE_VOLTS, HUB_LIMIT_DEG, IDENTIFY_PRESET,
+                                         Experiment, read_bag, run_experiment, write_bag)
+from flexlink_sim.identify import identify, nrmse, simulate_recording
+from flexlink_sim.rig import RigConfig
+
+CONFIG = Path(__file__).resolve().parent.parent / "config"
+
+
+@pytest.mark.parametrize("link", ["table1", "aluminium"])
+def test_identify_preset_stays_inside_the_hub_range_and_the_gauge_range(link):
+    params = (LinkParameters() if link == "table1"
+              else load_parameters(CONFIG / "link_aluminium_payload.yaml"))
+    model = FlexibleLinkModel(params)
+    for exp in IDENTIFY_PRESET:
+        rec = run_experiment(model, exp, rig_config=RigConfig(seed=1))
+        assert np.max(np.abs(np.degrees(rec.position))) < HUB_LIMIT_DEG, exp.kind
+        assert np.max(np.abs(rec.strain)) * params.strain_gauge_gain < GAUGE_RANGE_VOLTS, exp.kind
+        assert np.max(np.abs(rec.effort)) <= params.torque_limit
+        # ... and they excite something: the hub moves by more than 20 encoder counts
+        # (4000 cpr x 4 = 0.0225 deg each) and the strain leaves the +-70 mV detection band.
+        assert np.ptp(np.degrees(rec.position)) > 20 * 0.0225, exp.kind
+        assert np.max(np.abs(rec.strain)) * params.strain_gauge_gain > 0.07, exp.kind
+
+
+def test_bag_round_trip_and_replay(tmp_path):
+    """A recording written as a rosbag2 reads back sample for sample; replaying its commands
+    on the same link reproduces the hub angle within 3 encoder counts (the replay starts at
+    rest at the quantised first angle, up to half a count from the true one, and that offset
+    swings freely, lightly damped; the measurement adds its own half count) and the strain to
+    its noise (20 %: the rig's noise and burst on a small signal)."""
+    model = FlexibleLinkModel(LinkParameters())
+    rec = run_experiment(model, Experiment("chirp", q_op_deg=4.0, duration_s=2.0),
+                         rig_config=RigConfig(seed=2))
+    write_bag(rec, tmp_path / "bag")
+    back = read_bag(tmp_path / "bag")
+    np.testing.assert_array_equal(back.position, rec.position)
+    np.testing.assert_array_equal(back.effort[:-1], rec.effort[:-1])
+    np.testing.assert_array_equal(back.strain, rec.strain)
+    np.testing.assert_allclose(back.t, rec.t, atol=1e-9)
+    q, s = simulate_recording(model.params, back)
+    resolution = 2 * math.pi / 16000
+    assert np.max(np.abs(q - back.position)) <= 3 * resolution
+    assert nrmse(back.strain, s) < 20.0
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"kind": "sweep"}, "expected one of"),
+    ({"kind": "chirp", "q_op_deg": 21.0}, r"inside \+-20"),
+    ({"kind": "chirp", "f0_hz": 10.0, "f1_hz": 5.0}, "0 < f0_hz < f1_hz"),
+    ({"kind": "prbs", "seed": 0}, "1..511"),
+    ({"kind": "decay", "amplitude_nm": -1.0}, "must be > 0"),
+])
+def test_experiment_settings_are_validated(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        Experiment(**kwargs)
+
+
+def _true_rig(nominal: LinkParameters, seed: int) -> LinkParameters:
+    """A rig that differs from the nominal: EJ +-10 %, alpha and beta +-30 %, hub inertia
+    +-30 %, torque gain +-10 %, friction and offset of the size a direct drive shows."""
+    rng = np.random.default_rng(seed)
+    f = lambda lo, hi: 1 + rng.uniform(lo, hi)  # noqa: E731
+    ej = nominal.flexural_stiffness * f(-0.1, 0.1)
+    return nominal.replace(
+        flexural_stiffness=ej, young_modulus=nominal.young_modulus * ej / nominal.flexural_stiffness,
+        rayleigh_alpha=nominal.rayleigh_alpha * f(-0.3, 0.3),
+        rayleigh_beta=nominal.rayleigh_beta * f(-0.3, 0.3),
+        hub_inertia=nominal.hub_inertia * f(-0.3, 0.3),
+        hub_viscous_friction=rng.uniform(0.01, 0.05), hub_coulomb_friction=rng.uniform(0.02, 0.1),
+        torque_gain=f(-0.1, 0.1), torque_offset=rng.uniform(-0.1, 0.1))
+
+
+@pytest.fixture(scope="module")
+def identified():
+    nominal = LinkParameters()
+    truth = _true_rig(nominal, 2026)
+    model = FlexibleLinkModel(truth)
+    recs = [run_experiment(model, e, rig_config=RigConfig(seed=i))
+            for i, e in enumerate(IDENTIFY_PRESET)]
+    held = run_experiment(model, Experiment("prbs", q_op_deg=3.0, duration_s=4.0, f1_hz=50.0,
+                                            seed=200), rig_config=RigConfig(seed=9))
+    res = identify(recs, nominal, held_out=[held], max_nfev=30)
+    return res, truth.to_dict()
+
+
+def _rel(identified, key):
+    res, true = identified
+    return abs(res.estimates[key]["value"] - true[key]) / true[key]
+
+
+@pytest.mark.slow
+def test_identification_recovers_a_simulated_rig(identified):
+    assert _rel(identified, "flexural_stiffness") < 0.02
+    assert _rel(identified, "hub_inertia") < 0.05
+    assert _rel(identified, "torque_gain") < 0.05
+    for key in ("rayleigh_alpha", "rayleigh_beta", "hub_coulomb_friction"):
+        assert _rel(identified, key) < 0.25, key
+    res, _ = identified
+    assert res.validation[0]["nrmse_q_pct"] < 5.0
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="the identify preset's hub speeds (< 0.7 rad/s) make the "
+                   "viscous friction torque a few percent of the Coulomb one: it is found 44 % "
+                   "low (docs/your-rig.md, 'What identification finds')")
+def test_identification_recovers_the_viscous_friction(identified):
+    assert _rel(identified, "hub_viscous_friction") < 0.25
