@@ -152,7 +152,8 @@ def identify(recordings: Sequence[Recording], nominal: LinkParameters, *,
         if "flexural_stiffness" in changes:
             changes["young_modulus"] = (start_dict["young_modulus"] * changes["flexural_stiffness"]
                                         / start_dict["flexural_stiffness"])
-        return start.replace(**changes)
+        # plain floats: the link is written to YAML, which does not know numpy scalars
+        return start.replace(**{k: float(v) for k, v in changes.items()})
 
     lower, upper = [], []
     for key in keys:

@@ -120,3 +120,27 @@ def test_identification_recovers_a_simulated_rig(identified):
                    "low (docs/your-rig.md, 'What identification finds')")
 def test_identification_recovers_the_viscous_friction(identified):
     assert _rel(identified, "hub_viscous_friction") < 0.25
+
+
+def test_identify_cli_writes_report_link_and_plots(tmp_path, capsys):
+    import json
+
+    from flexlink_sim.identify_cli import main
+    model = FlexibleLinkModel(LinkParameters())
+    bags = []
+    for i, exp in enumerate([Experiment("chirp", q_op_deg=4.0, duration_s=1.5),
+                             Experiment("prbs", q_op_deg=-4.0, duration_s=1.5, f1_hz=50.0)]):
+        write_bag(run_experiment(model, exp, rig_config=RigConfig(seed=i)), tmp_path / f"b{i}")
+        bags.append(str(tmp_path / f"b{i}"))
+    out = tmp_path / "link.yaml"
+    rc = main(bags + ["--params", str(CONFIG / "link_table1.yaml"), "--max-evaluations", "1",
+                      "--json", str(tmp_path / "id.json"), "--output", str(out),
+                      "--plot", str(tmp_path / "plots")])
+    assert rc == 0
+    report = json.loads((tmp_path / "id.json").read_text())
+    assert set(report["parameters"]) >= {"flexural_stiffness", "torque_gain", "hub_coulomb_friction"}
+    assert report["held_out_bags"] == bags[-1:] and len(report["validation"]) == 1
+    assert all(Path(p).exists() for p in report["plots"])
+    assert load_parameters(out).length == 1.5          # a link file the nodes accept
+    assert main([str(tmp_path / "nope"), "--params", str(CONFIG / "link_table1.yaml")]) == 2
+    assert "does not exist" in capsys.readouterr().err

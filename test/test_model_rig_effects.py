@@ -234,3 +234,26 @@ def test_rig_with_a_miscalibrated_drive_starts_at_rest():
         s = rig.step(held)
     assert abs(s.true_state[model.q_index] - math.radians(10)) < 1e-9
     assert math.isclose(1.2 * held - 0.3, model.equilibrium(math.radians(10)).torque, rel_tol=1e-12)
+
+
+def test_compiled_run_equals_stepping_one_period_at_a_time():
+    """FixedStepIntegrator.run (one compiled loop over a recording) takes exactly the steps of
+    step() called from Python: identical states, bit for bit, with friction on."""
+    p = LinkParameters(hub_coulomb_friction=0.2, hub_viscous_friction=0.05, torque_gain=0.9)
+    model = FlexibleLinkModel(p)
+    x0 = model.equilibrium(0.1).x
+    torques = np.sin(np.arange(300) * 0.05) * 2.0
+    a = FixedStepIntegrator(model, 5e-4)
+    a.reset(x0, torques[0])
+    q, strain, x_end = a.run(x0.copy(), torques, 2, model.matrices.strain_row)
+    b = FixedStepIntegrator(model, 5e-4)
+    b.reset(x0, torques[0])
+    x = x0.copy()
+    qs = []
+    for tk in torques:
+        qs.append(x[model.q_index])
+        x = b.step(b.step(x, tk), tk)
+    np.testing.assert_array_equal(q, np.array(qs))
+    np.testing.assert_array_equal(x_end, x)
+    with pytest.raises(ValueError, match="finite"):
+        a.run(x0.copy(), np.array([0.0, np.nan]), 2, model.matrices.strain_row)
