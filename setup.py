@@ -27,6 +27,7 @@ COMMANDS = {
     "flexlink-experiment": "flexlink_sim.experiment_cli:main",
     "flexlink-identify": "flexlink_sim.identify_cli:main",
     "flexlink-identify-runs": "flexlink_sim.identify_cli:main_runs",
+    "flexlink-tune": "flexlink_sim.tune_cli:main",
     "flexlink-bringup": "flexlink_bringup.bringup:main",
     "flexlink-report": "flexlink_bringup.report_cli:main",
 }

@@ -1,0 +1,184 @@
+"""Controller tuning on a given link against a spec, robust over an uncertainty set (ROS-free).
+
+Each candidate (a settings mapping: MPC weights and horizon, or LQ weights) runs the scenario on
+the nominal link and on links drawn from the uncertainty set, as one sweep
+(:mod:`flexlink_sim.sweeps`: local pool or Dask). A candidate's score is its worst case over the
+links; it meets the spec when the worst case does, with the torque inside its limits and no QP
+failure always required. The trade-off printed and plotted is worst settling time against worst
+vibration settling time, with its Pareto front; the chosen candidate is the feasible one that
+settles first.
+"""
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import yaml
+
+from flexlink_model import LinkParameters
+
+from .sweeps import RunSpec, run_sweep, sample_parameters
+
+__all__ = ["SPEC_KEYS", "load_spec", "violations", "mpc_candidates", "lq_candidates", "tune",
+           "TuneResult", "pareto_front", "plot_tradeoff"]
+
+#: Spec keys: the metric each bounds from above.
+SPEC_KEYS = {"rise_time_s_max": "rise_time_s", "overshoot_pct_max": "overshoot_pct",
+             "settling_time_s_max": "settling_time_s",
+             "vibration_settling_time_s_max": "vibration_settling_time_s"}
+
+
+def load_spec(source: str | Path | Mapping[str, Any]) -> dict[str, float]:
+    """Read a spec (YAML file or mapping) of upper bounds, e.g. ``settling_time_s_max: 1.5``."""
+    where = str(source) if isinstance(source, (str, Path)) else "spec"
+    if isinstance(source, (str, Path)):
+        try:
+            data = yaml.safe_load(Path(source).read_text())
+        except OSError as exc:
+            raise ValueError(f"cannot read spec file {source}: {exc.strerror}") from exc
+    else:
+        data = source
+    if isinstance(data, Mapping) and set(data) == {"spec"}:
+        data = data["spec"]
+    if not isinstance(data, Mapping) or not data:
+        raise ValueError(f"{where}: expected a non-empty mapping of {sorted(SPEC_KEYS)} to bounds")
+    out = {}
+    for key, value in data.items():
+        if key not in SPEC_KEYS:
+            raise ValueError(f"{where}: unknown spec key {key!r}; allowed: {sorted(SPEC_KEYS)} "
+                             f"(torque within limits and 0 QP failures are always required)")
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+                math.isfinite(value) and value >= 0):
+            raise ValueError(f"{where}: {key} = {value!r}: must be a finite number >= 0")
+        out[key] = float(value)
+    return out
+
+
+def violations(metrics: Mapping[str, Any], spec: Mapping[str, float]) -> list[str]:
+    """What in ``metrics`` breaks ``spec`` (empty: it meets it). A metric that is None (never
+    rose, never settled) breaks its bound."""
+    out = []
+    for key, bound in spec.items():
+        value = metrics.get(SPEC_KEYS[key])
+        if value is None or not (value <= bound):
+            out.append(f"{SPEC_KEYS[key]} = {value} > {bound}")
+    if metrics.get("torque_limit_exceeded"):
+        out.append("torque outside its limits")
+    if metrics.get("qp_failures"):
+        out.append(f"{metrics['qp_failures']} QP failures")
+    return out
+
+
+def mpc_candidates(base: Mapping[str, Any], angle_scales: Sequence[float],
+                   vibration_scales: Sequence[float], horizons: Sequence[int]) -> list[dict]:
+    """Grid of MPC settings: the base's q_weights = [Q(u_mid), Q(q)] scaled, and Hp."""
+    out = []
+    for sa, sv, hp in itertools.product(angle_scales, vibration_scales, horizons):
+        qv, qa = base["q_weights"]
+        out.append({**base, "q_weights": [float(qv * sv), float(qa * sa)],
+                    "prediction_horizon": int(hp)})
+    return out
+
+
+def lq_candidates(base: Mapping[str, Any], angle_scales: Sequence[float],
+                  vibration_weights: Sequence[float]) -> list[dict]:
+    """Grid of LQ settings: angle and integral weights scaled together, and Q(u_mid)."""
+    out = []
+    for sa, qv in itertools.product(angle_scales, vibration_weights):
+        out.append({**base, "q_weights": [float(qv), float(base["q_weights"][1] * sa)],
+                    "integral_weight": float(base["integral_weight"] * sa)})
+    return out
+
+
+@dataclass
+class TuneResult:
+    candidates: list[dict]
+    worst: list[dict]            # worst-case metrics of each candidate over the links
+    broken: list[list[str]]      # spec violations of each (empty: meets the spec)
+    chosen: int | None
+    front: list[int]
+    runs_per_second: float
+    engine: str
+
+
+def _worst(outcomes) -> dict:
+    if any(o.error for o in outcomes):
+        return {"error": next(o.error for o in outcomes if o.error), "qp_failures": 1}
+    worst: dict[str, Any] = {}
+    for key in set(SPEC_KEYS.values()) | {"qp_failures", "peak_torque_nm"}:
+        vals = [o.metrics.get(key) for o in outcomes]
+        worst[key] = None if any(v is None for v in vals) else max(vals)
+    worst["torque_limit_exceeded"] = any(o.metrics.get("torque_limit_exceeded") for o in outcomes)
+    return worst
+
+
+def pareto_front(points: Sequence[tuple[float, float]]) -> list[int]:
+    """Indices of the points no other point beats in both coordinates (lower is better)."""
+    return [i for i, (a, b) in enumerate(points)
+            if not any((c <= a and d <= b) and (c < a or d < b) for c, d in points)]
+
+
+def tune(controller: str, link: LinkParameters, spec: Mapping[str, float], scenario,
+         candidates: Sequence[Mapping[str, Any]], *, uncertainty=None, samples: int = 0,
+         seed: int = 0, scheduler=None, workers: int | None = None, duration_s=None,
+         progress: bool = True) -> TuneResult:
+    """Run every candidate on the nominal link and ``samples`` links drawn from ``uncertainty``."""
+    if controller not in ("mpc", "lq"):
+        raise ValueError(f"controller: expected 'mpc' or 'lq', got {controller!r}")
+    if not candidates:
+        raise ValueError("tune: no candidates given")
+    if samples and not uncertainty:
+        raise ValueError("tune: samples > 0 needs an uncertainty set")
+    links = [link] + (sample_parameters(link, uncertainty, samples, seed=seed) if samples else [])
+    specs = []
+    for ci, cand in enumerate(candidates):
+        for li, p in enumerate(links):
+            settings = {"mpc_settings": dict(cand)} if controller == "mpc" else {"lq_settings": dict(cand)}
+            specs.append(RunSpec(scenario, controller, link=p.to_dict(), seed=seed + li,
+                                 duration_s=duration_s, tag={"candidate": ci, "link": li}, **settings))
+    sweep = run_sweep(specs, scheduler=scheduler, workers=workers, progress=progress, label="tune")
+    worst, broken = [], []
+    for ci in range(len(candidates)):
+        w = _worst([o for o in sweep.outcomes if o.tag["candidate"] == ci])
+        worst.append(w)
+        broken.append([w["error"]] if "error" in w else violations(w, spec))
+    inf = math.inf
+    points = [(w.get("settling_time_s") if w.get("settling_time_s") is not None else inf,
+               w.get("vibration_settling_time_s") if w.get("vibration_settling_time_s") is not None
+               else inf) for w in worst]
+    feasible = [i for i, b in enumerate(broken) if not b]
+    chosen = min(feasible, key=lambda i: points[i]) if feasible else None
+    return TuneResult(list(map(dict, candidates)), worst, broken, chosen, pareto_front(points),
+                      sweep.runs_per_second, sweep.engine)
+
+
+def plot_tradeoff(result: TuneResult, path: str | Path, title: str) -> None:
+    """Worst settling time against worst vibration settling time, feasible candidates filled,
+    the Pareto front joined, the chosen one ringed."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(7, 5))
+    pts = [(w.get("settling_time_s"), w.get("vibration_settling_time_s")) for w in result.worst]
+    for i, (a, b) in enumerate(pts):
+        if a is None or b is None:
+            continue
+        ok = not result.broken[i]
+        ax.plot(a, b, "o", color="tab:green" if ok else "tab:red", mfc=None if ok else "none")
+    front = sorted((pts[i] for i in result.front if None not in pts[i]), key=lambda p: p[0])
+    if front:
+        ax.plot([p[0] for p in front], [p[1] for p in front], "k--", lw=1, label="Pareto front")
+    if result.chosen is not None and None not in pts[result.chosen]:
+        ax.plot(*pts[result.chosen], "o", ms=14, mfc="none", mec="k", label="chosen")
+    ax.set_xlabel("worst settling time [s]")
+    ax.set_ylabel("worst vibration settling time [s]")
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -1,0 +1,53 @@
+"""flexlink-tune: candidates are judged by their worst case over the uncertain links, the spec
+check is re-done here on an independent run of the chosen preset, and the preset is a file the
+controllers read."""
+import math
+
+import pytest
+
+from flexlink_control.lq import LQSettings
+from flexlink_model import FlexibleLinkModel, LinkParameters
+from flexlink_sim.experiment import run_closed_loop
+from flexlink_sim.scenarios import Scenario
+from flexlink_sim.tune import load_spec, pareto_front, violations
+
+SHORT = Scenario("short", ((0.0, 0.0), (0.05, math.radians(2.0))), 1.0, ("lq",))
+
+
+def test_tune_cli_lq_picks_a_candidate_that_meets_the_spec(tmp_path, capsys):
+    from flexlink_sim.tune_cli import main
+    scen = tmp_path / "s.yaml"
+    scen.write_text("duration_s: 1.0\ncontrollers: [lq]\nsteps:\n  - {t: 0.0, q_ref_deg: 0.0}\n"
+                    "  - {t: 0.05, q_ref_deg: 2.0}\n")
+    spec = tmp_path / "spec.yaml"
+    # On this 2 deg step the config/lq.yaml weights overshoot ~30 %; 1/100 of them leaves the
+    # feed-forward nearly alone against a weak feedback and overshoots ~59 %: a 40 % bound
+    # separates them (both rise within 0.4 s).
+    spec.write_text("rise_time_s_max: 0.4\novershoot_pct_max: 40\n")
+    unc = tmp_path / "u.yaml"
+    unc.write_text("flexural_stiffness: 0.05\nhub_inertia: 0.1\n")
+    out = tmp_path / "lq_tuned.yaml"
+    rc = main(["--controller", "lq", "--spec", str(spec), "--output", str(out), "--scenario",
+               str(scen), "--angle-scales", "0.01", "1.0", "--vibration-scales", "0.0",
+               "--uncertainty", str(unc), "--samples", "1", "--workers", "2", "--no-progress",
+               "--plot", str(tmp_path / "tradeoff.png")])
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    assert (tmp_path / "tradeoff.png").exists()
+    chosen = LQSettings.from_yaml(out)
+    assert chosen.q_weights[1] == pytest.approx(1365.6)       # the fast candidate
+    res = run_closed_loop(SHORT, "lq", model=FlexibleLinkModel(LinkParameters()), lq_settings=chosen)
+    assert not violations(res.metrics, load_spec(spec))
+    assert "overshoot_pct = " in err and "meets the spec" in err
+
+
+def test_spec_and_pareto():
+    with pytest.raises(ValueError, match="unknown spec key 'rise_time'"):
+        load_spec({"rise_time": 1.0})
+    with pytest.raises(ValueError, match="must be a finite number >= 0"):
+        load_spec({"overshoot_pct_max": -1})
+    spec = load_spec({"settling_time_s_max": 1.0})
+    assert violations({"settling_time_s": None, "qp_failures": 0}, spec)
+    assert violations({"settling_time_s": 0.5, "qp_failures": 2}, spec) == ["2 QP failures"]
+    assert not violations({"settling_time_s": 0.5, "qp_failures": 0}, spec)
+    assert pareto_front([(1, 3), (2, 2), (3, 1), (2, 3), (math.inf, 0.5)]) == [0, 1, 2, 4]
