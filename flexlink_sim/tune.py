@@ -175,9 +175,12 @@ def plot_tradeoff(result: TuneResult, path: str | Path, title: str) -> None:
         ax.plot(*pts[result.chosen], "o", ms=14, mfc="none", mec="k", label="chosen")
     ax.set_xlabel("worst settling time [s]")
     ax.set_ylabel("worst vibration settling time [s]")
-    ax.set_title(title)
+    unsettled = sum(1 for a, b in pts if a is None or b is None)
+    ax.set_title(title + (f" ({unsettled} candidates never settled: not shown)" if unsettled else ""),
+                 fontsize=9)
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8)
     fig.tight_layout()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100)
