@@ -21,7 +21,7 @@ import numpy as np
 
 from flexlink_control.mpc_settings import QP_BACKENDS
 from flexlink_sim.experiment import load_mpc_settings, run_closed_loop
-from flexlink_sim.scenarios import PRESETS
+from flexlink_control.scenarios import PRESETS
 
 
 def main() -> None:

@@ -203,8 +203,9 @@ def _monte_carlo(args) -> int:
             raise ValueError("--plot cannot be combined with --monte-carlo (one plot per run "
                              "would be thousands); use --json for the summary")
         scenario = get_scenario(args.scenario)
-        if args.estimator != "steady":
-            raise ValueError("--monte-carlo runs the steady-state observer only")
+        if args.estimator != "kalman":
+            raise ValueError("--monte-carlo runs the stationary Kalman filter only "
+                             "(--estimator kalman)")
         nominal = link_parameters(args.params)
         links = sample_parameters(nominal, load_uncertainty(args.uncertainty), args.monte_carlo,
                                   seed=args.seed)

@@ -43,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     from flexlink_model import ParameterError, link_parameters
 
     from .experiment import load_lq_settings, load_mpc_settings
-    from .scenarios import get_scenario
+    from flexlink_control.scenarios import get_scenario
     from .sweeps import load_uncertainty
     from .tune import load_spec, lq_candidates, mpc_candidates, plot_tradeoff, tune
     try:

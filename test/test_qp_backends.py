@@ -28,13 +28,15 @@ import numpy as np
 import pytest
 
 import flexlink_sim.experiment as experiment
+from flexlink_control import mpc as mpc_module
 from flexlink_control.mpc import IncrementalMPC
 from flexlink_control.mpc_settings import QP_BACKENDS, MPCSettings
 from flexlink_control.plant_matrices import plant_matrices
 from flexlink_control.qp_backends import BACKENDS, make_backend
 from flexlink_control.qp_certificate import kkt_residuals
 from flexlink_model import FlexibleLinkModel, LinkParameters
-from flexlink_sim.scenarios import PRESETS, Scenario, config_path
+from flexlink_control.scenarios import PRESETS, Scenario
+from flexlink_ros.config_files import config_path
 from qp_reference import ReferenceQP
 
 TOL = 1e-6
@@ -85,7 +87,9 @@ SCENARIOS = {
 def recorded(request):
     """{scenario: (mpc settings, discrete linear model, records, run result)}, default back-end."""
     mp = pytest.MonkeyPatch()
-    mp.setattr(experiment, "IncrementalMPC", _Recorder)
+    # The offline loop builds its MPC through flexlink_control.construction, which looks the
+    # class up in flexlink_control.mpc when it builds one.
+    mp.setattr(mpc_module, "IncrementalMPC", _Recorder)
     out = {}
     try:
         for name, (scenario, params) in SCENARIOS.items():

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from flexlink_model import LinkParameters
-from flexlink_sim.scenarios import Scenario
+from flexlink_control.scenarios import Scenario
 from flexlink_sim.sweeps import (RunSpec, load_uncertainty, run_spec, run_sweep, sample_parameters,
                                  summarize)
 

@@ -8,7 +8,7 @@ import pytest
 from flexlink_control.lq import LQSettings
 from flexlink_model import FlexibleLinkModel, LinkParameters
 from flexlink_sim.experiment import run_closed_loop
-from flexlink_sim.scenarios import Scenario
+from flexlink_control.scenarios import Scenario
 from flexlink_sim.tune import load_spec, pareto_front, violations
 
 SHORT = Scenario("short", ((0.0, 0.0), (0.05, math.radians(2.0))), 1.0, ("lq",))
@@ -35,7 +35,9 @@ def test_tune_cli_lq_picks_a_candidate_that_meets_the_spec(tmp_path, capsys):
     assert rc == 0, err
     assert (tmp_path / "tradeoff.png").exists()
     chosen = LQSettings.from_yaml(out)
-    assert chosen.q_weights[1] == pytest.approx(1365.6)       # the fast candidate
+    from flexlink_ros.config_files import config_path
+    base = LQSettings.from_yaml(config_path("lq"))
+    assert chosen.q_weights[1] == pytest.approx(base.q_weights[1])   # the fast candidate (x1)
     res = run_closed_loop(SHORT, "lq", model=FlexibleLinkModel(LinkParameters()), lq_settings=chosen)
     assert not violations(res.metrics, load_spec(spec))
     assert "overshoot_pct = " in err and "meets the spec" in err
