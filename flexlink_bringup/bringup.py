@@ -310,7 +310,7 @@ def check_plant_options(args) -> str | None:
         return ("--emulate with --composed is not supported (the emulator is a separate process, "
                 "not a node): run without --composed")
     if args.driver == "nidaqmx":
-        from flexlink_hw.driver import DriverError
+        from flexlink_ros.driver import DriverError
         from flexlink_hw.nidaqmx_driver import _import_nidaqmx
         try:
             _import_nidaqmx()

@@ -73,6 +73,9 @@ BRIDGE_PARAMETERS = [
     _spec("udp.local_port", 0, "local UDP port (0 = any free port)", 0, 65535),
     _spec("udp.timeout", 0.1, "no sample for this long [s] -> device not answering: "
                   "zero torque and an ERROR diagnostic", 1e-3, 10.0),
+    _spec("device_silence_latch", 0.5, "a device error (not answering, I/O) lasting this "
+                  "long [s] once the drive was enabled latches the stop: zero torque, drive "
+                  "disabled until reset_estop", 1e-3, 60.0),
     # NI-DAQmx
     _spec("nidaqmx.ao_channel", "Dev1/ao0", "PCI-6259 analog output: drive torque "
                   "reference"),

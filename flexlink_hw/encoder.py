@@ -10,8 +10,8 @@ Velocity is a filtered difference: the backward difference of the unwrapped angl
 first-order low-pass filter ``v[k] = a v[k-1] + (1 - a) (q[k] - q[k-1]) / dt`` with the exactly
 discretised pole ``a = exp(-2 pi f_c T)``. A raw difference at 1 kHz is quantised in steps of
 ``0.0225 deg / 1 ms = 0.39 rad/s``, larger than most of the motion; the low-pass (default corner
-50 Hz) trades that noise for a small lag. This is the same filter as the simulator's
-:class:`flexlink_sim.sensors.VelocityFilter`, so ``joint_states`` means the same thing from the
+50 Hz) trades that noise for a small lag. This is the one filter both plants use
+(:class:`flexlink_ros.velocity_filter.VelocityFilter`), so ``joint_states`` means the same thing from the
 simulator and from the rig; in addition ``dt`` follows the device's time stamps, so a lost packet
 (dt = 2 T) does not double the apparent velocity.
 
@@ -25,6 +25,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+
+from flexlink_ros.velocity_filter import VelocityFilter
 
 __all__ = ["EncoderConfig", "EncoderDecoder", "EncoderReading"]
 
@@ -120,15 +122,14 @@ class EncoderDecoder:
         self.config = config
         self._modulus = 1 << int(config.counter_bits)
         self._half = self._modulus >> 1
-        self._omega = 2.0 * math.pi * config.velocity_cutoff_hz
+        self._velocity = VelocityFilter(config.period_s, config.velocity_cutoff_hz)
         self.reset()
 
     def reset(self) -> None:
         """Forget the history: the next raw value starts a new unwrapped track at rest."""
         self._last_raw: int | None = None
         self._count = 0
-        self._last_position: float | None = None
-        self._velocity = 0.0
+        self._velocity.reset()
         self._zero = int(self.config.zero_count)
 
     def _signed(self, raw: int) -> int:
@@ -164,11 +165,5 @@ class EncoderDecoder:
         self._last_raw = raw % self._modulus
         cfg = self.config
         position = cfg.offset_rad + cfg.sign * (self._count - self._zero) * cfg.rad_per_count
-        if self._last_position is not None:
-            step = cfg.period_s if dt is None else float(dt)
-            if not (math.isfinite(step) and step > 0.0):
-                raise ValueError(f"dt must be a finite positive number of seconds, got {dt!r}")
-            keep = math.exp(-self._omega * step)
-            self._velocity = keep * self._velocity + (1.0 - keep) * (position - self._last_position) / step
-        self._last_position = position
-        return EncoderReading(count=self._count, position=position, velocity=self._velocity)
+        velocity = self._velocity.update(position, dt)
+        return EncoderReading(count=self._count, position=position, velocity=velocity)

@@ -18,10 +18,13 @@ Start: the strain bias is measured first (zero torque); then, like ``sim_node``,
 published and the drive stays disabled until the loop is connected
 (:class:`flexlink_ros.start_gate.LoopStartGate`).
 
-Safety (rules in :mod:`flexlink_hw.safety`): watchdog, limits, NaN/Inf rejection, e-stop latch;
-zero torque while the strain bias is measured, when the driver reports an error (and the loop
-keeps trying, with a throttled error and an ERROR diagnostic: no crash loop), on an unexpected
-exception (the node then stops with exit code 1), and on shutdown (``on_shutdown``).
+Safety (rules in :mod:`flexlink_ros.safety`, shared with ``sim_node``): watchdog, limits, NaN/Inf
+rejection, no stale command after a stall (:mod:`flexlink_ros.stale_command`), and a latched stop
+(zero torque, drive disabled) on e-stop, a drive fault, a device error (e.g. silent longer than
+``udp.timeout``) lasting ``device_silence_latch``, or a soft-limit violation, released only by a successful ``reset_estop`` (refused,
+naming the condition, while it persists). Zero torque too while the strain bias is measured, on
+an unexpected exception (the node then stops with exit code 1), and on shutdown
+(``on_shutdown``).
 """
 from __future__ import annotations
 
@@ -36,16 +39,18 @@ from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
 from flexlink_ros import node_main, qos, topics
-from flexlink_ros.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, LoopStatistics
+from flexlink_ros.diagnostics import ERROR, WARN, DiagnosticsPublisher, LoopStatistics
 from flexlink_ros.params import ParameterConfigError, declare_parameters
 from flexlink_ros.pacer import Pacer, lower_timer_slack, shorten_gil_switch_interval
 from flexlink_ros.start_gate import LoopStartGate
 from flexlink_ros.throttle import Throttle
 
 from .bridge_parameters import BRIDGE_PARAMETERS
-from .driver import Driver, DriverError
+from flexlink_ros.driver import Driver, DriverError
 from .encoder import EncoderConfig, EncoderDecoder
-from .safety import SafetyLimits, SafetySupervisor
+from flexlink_ros.message_info import with_message_info
+from flexlink_ros.plant_loop import PlantSafety
+from flexlink_ros.safety import SafetyLimits
 from .strain import StrainBiasEstimator, strain_from_volts
 
 __all__ = ["HwBridgeNode", "main", "make_driver"]
@@ -78,11 +83,12 @@ class HwBridgeNode(Node):
         self.params = p
         self.period = float(p["control_period"])
         try:
-            self.safety = SafetySupervisor(SafetyLimits(
+            self.plant = PlantSafety(SafetyLimits(
                 torque_limit=p["torque_limit"], torque_rate_limit=p["torque_rate_limit"],
                 command_reject_limit=p["command_reject_limit"], position_min=p["position_min"],
                 position_max=p["position_max"], watchdog_timeout=p["watchdog_timeout"],
                 period=self.period))
+            self.safety = self.plant.supervisor
             self.encoder = EncoderDecoder(EncoderConfig(
                 lines_per_rev=p["encoder.lines_per_rev"], decoding=p["encoder.decoding"],
                 counter_bits=p["encoder.counter_bits"], sign=p["encoder.sign"],
@@ -103,6 +109,7 @@ class HwBridgeNode(Node):
         self._position = math.nan
         self._answered_since_sample = True
         self._driver_error = ""
+        self._driver_error_since = 0.0   # steady time the current driver error began
         self._driver_errors = 0
         self._device_fault = ""
         self._last_sample_steady: float | None = None
@@ -123,7 +130,8 @@ class HwBridgeNode(Node):
                                              qos.publisher_profile(qos.SAMPLES))
         self._strain_pub = self.create_publisher(Float64, topics.STRAIN,
                                                  qos.publisher_profile(qos.SAMPLES))
-        command_sub = self.create_subscription(Float64, topics.TORQUE_COMMAND, self._on_command,
+        command_sub = self.create_subscription(Float64, topics.TORQUE_COMMAND,
+                                               with_message_info(self._on_command),
                                                qos.COMMAND_LATEST)
         self._start_gate = LoopStartGate(self, self._js_pub, command_sub,
                                          p["start_min_subscribers"], p["start_delay"])
@@ -143,10 +151,10 @@ class HwBridgeNode(Node):
         self._thread.start()
 
     # -- executor thread ----------------------------------------------------------------------
-    def _on_command(self, msg: Float64) -> None:
+    def _on_command(self, msg: Float64, info) -> None:
         now = time.monotonic()
         with self._lock:
-            verdict = self.safety.submit_command(msg.data, now)
+            verdict = self.plant.take_command(msg.data, info.get("source_timestamp"), now)
             if not verdict.accepted:
                 if self._throttle.ready("rejected", 1.0):
                     self.get_logger().warning(f"rejected torque_command: {verdict.reason}")
@@ -161,15 +169,14 @@ class HwBridgeNode(Node):
 
     def _on_estop(self, _request, response):
         with self._lock:
-            self.safety.trigger_estop("e-stop service called")
+            response.success, response.message = self.plant.estop()
             self._write_locked(0.0)
         self.get_logger().error("EMERGENCY STOP latched: zero torque until reset_estop")
-        response.success, response.message = True, "e-stop latched: zero torque until reset_estop"
         return response
 
     def _on_reset_estop(self, _request, response):
         with self._lock:
-            response.success, response.message = self.safety.reset_estop()
+            response.success, response.message = self.plant.reset()
         self.get_logger().warning(f"reset_estop: {response.message}")
         return response
 
@@ -187,10 +194,18 @@ class HwBridgeNode(Node):
             self._set_driver_error(str(exc))
 
     def _set_driver_error(self, message: str) -> None:
+        now = time.monotonic()
         if message and message != self._driver_error:
             self._driver_errors += 1
+        if message and not self._driver_error:
+            self._driver_error_since = now
         self._driver_error = message
-        self.safety.set_fault(message or self._device_fault)
+        # Zero torque at once while it lasts; it latches once it lasted device_silence_latch
+        # with the drive enabled before (a device still starting needs no reset, and a host
+        # starved for a moment on a loaded machine looks like a short silence).
+        latch = (self._controller_seen and bool(message)
+                 and now - self._driver_error_since >= self.params["device_silence_latch"])
+        self.safety.set_condition("device", message, latch=latch)
 
     def _run_loop(self) -> None:
         lower_timer_slack()
@@ -220,6 +235,8 @@ class HwBridgeNode(Node):
 
     def _process(self, raw) -> None:
         start = time.monotonic()
+        with self._lock:
+            self.plant.tick(start, time.time_ns())
         self.diagnostics.warn_missed_tick(self.period_stats.tick(start), self.period)
         dt = None
         if self._last_device_time is not None:
@@ -232,6 +249,7 @@ class HwBridgeNode(Node):
             if self._driver_error:
                 self.get_logger().info("driver answering again")
             self._device_fault = raw.fault
+            self.safety.set_condition("drive_fault", raw.fault, latch=self._controller_seen)
             self._set_driver_error("")
             self._position = reading.position
             self._answered_since_sample = False
@@ -266,9 +284,9 @@ class HwBridgeNode(Node):
                 f"{self.safety.command_age(time.monotonic()) * 1e3:.0f} ms "
                 f"(> {self.params['watchdog_timeout'] * 1e3:.0f} ms): zero torque")
         if out.position_limited and self._throttle.ready("position_limit", 1.0):
-            self.get_logger().warning(
-                f"hub angle {math.degrees(reading.position):.2f} deg beyond the soft limits: torque "
-                f"pushing further out refused")
+            self.get_logger().error(
+                f"soft limit: {self.safety.latched.get('soft_limit', '')}: zero torque, drive "
+                "disabled until reset_estop")
         duration = time.monotonic() - start
         if self.compute_stats.add(duration):
             self.diagnostics.warn_deadline_miss("bridge loop iteration", duration, self.period)
@@ -318,20 +336,16 @@ class HwBridgeNode(Node):
         if self._pacer is not None:
             values["schedule_restarts"] = self._pacer.restarts
             values["lost_periods"] = f"{self._pacer.lost_periods:.1f}"
-        values.update({f"safety.{k}": v for k, v in s.counters.as_dict().items()})
+        values.update(self.plant.key_values())
         values.update({f"driver.{k}": v for k, v in self.driver.statistics().items()})
         if self._driver_error:
             return ERROR, f"driver error, zero torque: {self._driver_error}", values
         if self._device_fault:
             return ERROR, f"device fault, zero torque: {self._device_fault}", values
-        if s.estop_latched:
-            return ERROR, f"e-stop latched ({s.estop_reason}): zero torque until reset_estop", values
-        if not self.bias.done:
+        if not self.bias.done and not s.estop_latched:
             return WARN, "measuring strain bias (link must be at rest): zero torque", values
-        if s.watchdog_tripped:
-            return WARN, (f"watchdog: no valid torque_command for more than "
-                          f"{self.params['watchdog_timeout'] * 1e3:.0f} ms: zero torque"), values
-        return OK, "running", values
+        level, message = self.plant.level()
+        return level, message, values
 
     def on_shutdown(self) -> None:
         """Zero torque, stop the loop, release the device (called by node_main.run)."""

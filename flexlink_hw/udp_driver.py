@@ -19,7 +19,7 @@ Packet checks, each counted in :meth:`UdpDriver.statistics` and never fatal:
 
 :meth:`UdpDriver.read_sample` blocks until the next accepted sample, at most ``timeout_s``; the
 device's sampling is what paces the bridge loop (``self_paced = True``). No sample within the
-timeout raises :class:`~flexlink_hw.driver.DriverError` saying the device is not answering.
+timeout raises :class:`~flexlink_ros.driver.DriverError` saying the device is not answering.
 """
 from __future__ import annotations
 
@@ -31,7 +31,7 @@ import threading
 import time
 from dataclasses import dataclass
 
-from .driver import Driver, DriverError, RawSample
+from flexlink_ros.driver import Driver, DriverError, RawSample
 from . import udp_protocol as proto
 
 __all__ = ["UdpConfig", "UdpDriver"]

@@ -3,10 +3,8 @@
 - Encoder: 4000 cycles per revolution read in x4 quadrature = 16 000 counts/rev
   (0.0225 deg per count); the angle is the count times the resolution (truncation, as a counter
   does).
-- Velocity: the hub velocity is not measured; like the hardware bridge we publish a filtered
-  difference of the encoder angle: a first-order low-pass (default cut-off 50 Hz) on the
-  backward difference. One count per 1 ms sample is 0.39 rad/s, so the raw difference is far
-  too coarse to use unfiltered.
+- Velocity: not measured; the filtered difference of the encoder angle that the hardware bridge
+  publishes too (:class:`flexlink_ros.velocity_filter.VelocityFilter`, re-exported here).
 - Strain gauge: the amplifier gives gain * strain volts plus white noise and, every 1.2 s, a
   decaying burst from the motor's power electronics (paper section VII: "a periodic disturbance
   which occurs every 1.2 seconds"). The bias is removed at start-up with the link at rest, so the
@@ -18,6 +16,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from flexlink_ros.velocity_filter import VelocityFilter
 
 __all__ = ["COUNTS_PER_REV", "EncoderModel", "VelocityFilter", "StrainNoise", "StrainGaugeModel"]
 
@@ -39,43 +39,6 @@ class EncoderModel:
 
     def angle(self, counts: int) -> float:
         return counts * self.resolution
-
-
-class VelocityFilter:
-    """First-order low-pass on the backward difference of a sampled angle.
-
-    Parameters
-    ----------
-    dt : float
-        Sample period [s].
-    cutoff_hz : float
-        -3 dB frequency of the low-pass [Hz], 0 < cutoff < 1 / (2 dt).
-    """
-
-    def __init__(self, dt: float, cutoff_hz: float = 50.0):
-        if not (dt > 0 and math.isfinite(dt)):
-            raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
-        if not (0 < cutoff_hz < 0.5 / dt):
-            raise ValueError(f"cutoff_hz must be in (0, {0.5 / dt:g}) Hz for dt = {dt} s, "
-                             f"got {cutoff_hz!r}")
-        self.dt = dt
-        # Exact discretisation of the continuous first-order filter's pole.
-        self._keep = math.exp(-2.0 * math.pi * cutoff_hz * dt)
-        self._last = None
-        self.value = 0.0
-
-    def reset(self, angle: float, velocity: float = 0.0) -> None:
-        self._last = angle
-        self.value = velocity
-
-    def update(self, angle: float) -> float:
-        if self._last is None:
-            self.reset(angle)
-            return self.value
-        raw = (angle - self._last) / self.dt
-        self._last = angle
-        self.value = self._keep * self.value + (1.0 - self._keep) * raw
-        return self.value
 
 
 @dataclass(frozen=True)

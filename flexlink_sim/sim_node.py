@@ -33,9 +33,17 @@ Lock-step
     advances without a command, so no torque is ever applied that nobody commanded; if the
     controller is gone the sim waits (and says so, throttled) until stopped.
 
-In both modes, ``torque_command`` messages that are NaN/Inf are rejected and counted (seen on
-``diagnostics``), never applied; in-range checking is the rig's actuator saturation (the
-effort published is the torque actually applied). ``max_duration`` > 0 stops the node (exit
+In both modes every command passes the safety path the hardware bridge uses
+(:class:`flexlink_ros.plant_loop.PlantSafety`): NaN/Inf and values beyond
+``command_reject_limit`` are rejected and counted (``safety.*`` on ``diagnostics``, WARN until a
+valid command arrives), never applied; values inside it are clamped to the actuator limit (the
+link's ``torque_limit``; the effort published is the torque actually applied). The ``estop`` /
+``reset_estop`` services (std_srvs/Trigger) mean what they mean on the bridge: zero torque until
+a reset succeeds, then a new command is needed (in lock-step the simulated time still advances,
+one sample per command, with zero torque). In real-time mode the watchdog, the torque-rate
+limit, the soft position limits (``position_min`` / ``position_max``, latching) and the
+no-stale-command rule after a stall apply as on the bridge; lock-step has none of them, so it
+stays the offline run (:mod:`flexlink_sim.experiment`) bit for bit. ``max_duration`` > 0 stops the node (exit
 code 0) when the simulated time reaches it; a diverging simulation stops it with an error, a
 final ``diagnostics`` status at ERROR level saying so (waited for until acknowledged, up to 1 s,
 so a recorder has it in the bag) and exit code 1. ``on_shutdown`` zeroes the torque.
@@ -44,7 +52,7 @@ Diagnostics (about 1 Hz) include ``period.*`` (wall time between samples), ``lat
 publishing a sample to the arrival of the first command after it [s]; in lock-step the round
 trip through estimator and controller), ``unanswered_samples`` (real time: a period ended
 without a command), ``watchdog_tripped``/``watchdog_trips``, ``lockstep_republished``,
-``commands`` and ``rejected.*``.
+``commands`` and the bridge's ``safety.*`` counters.
 """
 from __future__ import annotations
 
@@ -59,12 +67,17 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
 
-from flexlink_ros import qos, topics, validation
+from flexlink_ros import qos, topics
 from flexlink_ros.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, LoopStatistics
 from flexlink_ros.node_main import run
 from flexlink_ros.pacer import Pacer, lower_timer_slack, shorten_gil_switch_interval
-from flexlink_ros.params import LINK_PARAMETERS_FILE, ParameterSpec, declare_parameters
+from flexlink_ros.params import (LINK_PARAMETERS_FILE, ParameterConfigError, ParameterSpec,
+                                 declare_parameters)
+from flexlink_ros.message_info import with_message_info
+from flexlink_ros.plant_loop import PlantSafety
+from flexlink_ros.safety import SafetyLimits
 from flexlink_ros.start_gate import START_PARAMETERS, LoopStartGate
 from flexlink_ros.throttle import Throttle
 
@@ -91,7 +104,17 @@ PARAMETERS = [
                   read_only=True),
     ParameterSpec("watchdog_timeout", 0.05,
                   "real-time mode: no valid command for this long -> zero torque [s]",
-                  min_value=1.0e-3, max_value=10.0),
+                  min_value=1.0e-3, max_value=10.0, read_only=True),
+    ParameterSpec("command_reject_limit", 100.0,
+                  "commands with |torque| above this [N m] are implausible: rejected and "
+                  "counted, not clamped (must be >= the link's torque_limit)",
+                  min_value=0.0, max_value=1.0e6, read_only=True),
+    ParameterSpec("position_min", -math.pi,
+                  "real-time mode: soft lower hub angle limit [rad]; outside: latched stop",
+                  min_value=-math.pi, max_value=math.pi, read_only=True),
+    ParameterSpec("position_max", math.pi,
+                  "real-time mode: soft upper hub angle limit [rad]; outside: latched stop",
+                  min_value=-math.pi, max_value=math.pi, read_only=True),
     ParameterSpec("torque_rate_limit", 1000.0,
                   "real-time mode: hub torque rate limit [N m/s], as the hardware bridge applies "
                   "it (a drop to zero by the watchdog is not limited)", min_value=1.0,
@@ -126,7 +149,6 @@ class SimNode(Node):
         self._period = p["control_period"]
         self._lockstep = p["lockstep"]
         self._watchdog_timeout = p["watchdog_timeout"]
-        self._max_torque_step = p["torque_rate_limit"] * self._period
         self._max_duration = p["max_duration"]
         self._lockstep_timeout = p["lockstep_timeout"]
 
@@ -135,6 +157,15 @@ class SimNode(Node):
             dt=self._period, seed=p["seed"], strain_noise=p["sensor_noise"],
             computation_delay=p["computation_delay"]))
         self._sample = self._rig.reset(p["initial_angle"])
+        try:
+            self._plant = PlantSafety(SafetyLimits(
+                torque_limit=self._rig.torque_limit, torque_rate_limit=p["torque_rate_limit"],
+                command_reject_limit=p["command_reject_limit"], position_min=p["position_min"],
+                position_max=p["position_max"], watchdog_timeout=p["watchdog_timeout"],
+                period=self._period))
+        except ValueError as exc:
+            raise ParameterConfigError(f"sim_node parameters: {exc}") from None
+        self._safety = self._plant.supervisor
 
         self._joint_pub = self.create_publisher(JointState, topics.JOINT_STATES,
                                                 qos.publisher_profile(qos.SAMPLES))
@@ -144,18 +175,13 @@ class SimNode(Node):
                                                  qos.publisher_profile(qos.CLOCK))
                            if self._lockstep else None)
         self._command_sub = self.create_subscription(
-            Float64, topics.TORQUE_COMMAND, self._on_command, qos.COMMAND_LATEST)
+            Float64, topics.TORQUE_COMMAND, with_message_info(self._on_command),
+            qos.COMMAND_LATEST)
         self._start_gate = LoopStartGate(self, self._joint_pub, self._command_sub,
                                          p["start_min_subscribers"], p["start_delay"])
 
-        self._rejections = validation.RejectionCounter(self.get_logger())
         self._throttle = Throttle()
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._command = 0.0                 # latest valid command [N m]
-        self._last_command_time = None      # perf_counter of the latest valid command
-        self._watchdog_tripped = True       # no command yet: zero torque
-        self._watchdog_trips = 0
-        self._commands = 0
         self._published_at = None           # perf_counter when the current sample went out
         self._answered = True               # the current sample got its first command
         self._unanswered = 0                # real-time: samples whose period ended without one
@@ -176,6 +202,8 @@ class SimNode(Node):
         self._pacer = Pacer(self._period)
         self._loop_stop = threading.Event()
         self._diagnostics = DiagnosticsPublisher(self, self._status)
+        self.create_service(Trigger, "estop", self._on_estop)
+        self.create_service(Trigger, "reset_estop", self._on_reset_estop)
 
         if self._lockstep:
             # Wall-clock (steady) timer: polls the start condition, then watches for a stall.
@@ -195,23 +223,21 @@ class SimNode(Node):
 
     # ------------------------------------------------------------------ parameters
     def _on_parameters_changed(self, changed):
-        self._watchdog_timeout = changed.get("watchdog_timeout", self._watchdog_timeout)
         self._max_duration = changed.get("max_duration", self._max_duration)
         self._lockstep_timeout = changed.get("lockstep_timeout", self._lockstep_timeout)
 
     # ------------------------------------------------------------------ commands
-    def _on_command(self, msg: Float64) -> None:
+    def _on_command(self, msg: Float64, info) -> None:
         with self._lock:
-            self._take_command(msg)
+            self._take_command(msg, info.get("source_timestamp"))
 
-    def _take_command(self, msg: Float64) -> None:
-        torque = self._rejections.accept(validation.finite_float, msg, what="torque_command")
-        if torque is None:
+    def _take_command(self, msg: Float64, published_ns: int | None) -> None:
+        verdict = self._plant.take_command(msg.data, published_ns, time.monotonic())
+        if not verdict.accepted:
+            if self._throttle.ready("rejected", 1.0):
+                self.get_logger().warning(f"rejected torque_command: {verdict.reason}")
             return                                   # rejected: counted, never applied
         now = time.perf_counter()
-        self._commands += 1
-        self._command = torque
-        self._last_command_time = now
         if not self._answered and self._published_at is not None:
             self._latency.add(now - self._published_at)
             self._answered = True
@@ -221,7 +247,21 @@ class SimNode(Node):
                 self._unexpected_commands += 1
                 return
             self._awaiting = False
-            self._step_and_publish(torque)
+            # The rig saturates at the actuator limit exactly as the supervisor's clamp would,
+            # so the applied torque is the offline run's; a latched stop applies zero.
+            self._step_and_publish(0.0 if self._safety.estop_latched else float(msg.data))
+
+    def _on_estop(self, _request, response):
+        with self._lock:
+            response.success, response.message = self._plant.estop()
+        self.get_logger().error("EMERGENCY STOP latched: zero torque until reset_estop")
+        return response
+
+    def _on_reset_estop(self, _request, response):
+        with self._lock:
+            response.success, response.message = self._plant.reset()
+        self.get_logger().warning(f"reset_estop: {response.message}")
+        return response
 
     # ------------------------------------------------------------------ real-time mode
     def _realtime_loop(self) -> None:
@@ -236,7 +276,6 @@ class SimNode(Node):
             traceback.print_exc()
             with self._lock:
                 self._stopped = True
-                self._command = 0.0
             self.get_logger().error(f"real-time loop failed, torque zeroed, stopping: {exc!r}")
             self.exit_code = 1
 
@@ -253,33 +292,21 @@ class SimNode(Node):
                                            self._period)
         if not self._answered:
             self._unanswered += 1
-        torque = self._watchdog_torque()
-        if not self._watchdog_tripped:
-            # Commands arrive asynchronously here: two answers landing in one period would
-            # apply two controller increments at once, so the plant limits the rate itself,
-            # like the hardware bridge. (Lock-step needs no such limit: one command per sample.)
-            step = self._max_torque_step
-            applied = self._rig.applied_torque
-            torque = min(max(torque, applied - step), applied + step)
-        self._step_and_publish(torque)
-
-    def _watchdog_torque(self) -> float:
-        """The latest valid command, or zero if it is older than ``watchdog_timeout``."""
-        fresh = (self._last_command_time is not None
-                 and time.perf_counter() - self._last_command_time <= self._watchdog_timeout)
-        if fresh:
-            if self._watchdog_tripped:
-                self._watchdog_tripped = False
-                self.get_logger().info("commands arriving: applying them")
-            return self._command
-        if not self._watchdog_tripped:
-            self._watchdog_tripped = True
-            self._watchdog_trips += 1
-        if self._last_command_time is not None and self._throttle.ready("watchdog", 1.0):
+        now = time.monotonic()
+        self._plant.tick(now, time.time_ns())
+        # Commands arrive asynchronously here: two answers landing in one period would apply two
+        # controller increments at once, so the plant limits the rate itself, like the bridge.
+        # (Lock-step needs no such limit: one command per sample.)
+        out = self._plant.output(self._sample.position, now)
+        if (out.watchdog_tripped and self._safety.counters.commands_accepted
+                and self._throttle.ready("watchdog", 1.0)):
             self.get_logger().warning(
                 f"no valid torque_command for more than {self._watchdog_timeout:g} s: "
                 "applying zero torque")
-        return 0.0
+        if out.position_limited and self._throttle.ready("position_limit", 1.0):
+            self.get_logger().error(f"soft limit: {self._safety.latched.get('soft_limit', '')}: "
+                                    "zero torque until reset_estop")
+        self._step_and_publish(out.torque)
 
     # ------------------------------------------------------------------ lock-step mode
     def _lockstep_watch(self) -> None:
@@ -344,7 +371,6 @@ class SimNode(Node):
     def _finish(self, exit_code: int = 0) -> None:
         self._stopped = True
         self._awaiting = False
-        self._command = 0.0
         if exit_code == 0:
             self.get_logger().info(f"max_duration {self._max_duration:g} s of simulated time "
                                    "reached: stopping")
@@ -356,8 +382,6 @@ class SimNode(Node):
         with self._lock:
             self._stopped = True
             self._awaiting = False
-            self._command = 0.0
-            self._last_command_time = None
         if not self._lockstep:
             self._loop_thread.join(timeout=1.0)
         self.get_logger().info(f"shutting down at t = {self._sample.t:.3f} s: torque zeroed")
@@ -370,10 +394,10 @@ class SimNode(Node):
         values = {
             "mode": "lockstep" if self._lockstep else "realtime",
             "sim_time_s": f"{self._sample.t:.6f}",
-            "commands": self._commands,
+            "commands": self._safety.counters.commands_accepted,
             "applied_torque_nm": f"{self._sample.effort:.6g}",
-            "watchdog_tripped": self._watchdog_tripped,
-            "watchdog_trips": self._watchdog_trips,
+            "watchdog_tripped": (not self._lockstep) and self._safety.watchdog_tripped,
+            "watchdog_trips": self._safety.counters.watchdog_trips,
             "unanswered_samples": self._unanswered,
             "lockstep_republished": self._republished,
             "unexpected_commands": self._unexpected_commands,
@@ -382,14 +406,10 @@ class SimNode(Node):
         }
         values.update(self._period_stats.as_key_values("period"))
         values.update(self._latency.as_key_values("latency"))
-        values.update(self._rejections.as_key_values())
-        level, message = OK, "running"
-        if self._lockstep and not self._started:
+        values.update(self._plant.key_values())
+        level, message = self._plant.level(watchdog=self._started and not self._lockstep)
+        if self._lockstep and not self._started and level == OK:
             level, message = WARN, "lock-step: waiting for subscribers"
-        elif self._rejections.total:
-            level, message = WARN, f"{self._rejections.total} command(s) rejected"
-        if not self._lockstep and self._started and self._watchdog_tripped:
-            level, message = WARN, "watchdog: no valid command, zero torque"
         if self._stopped:
             level, message = OK, "stopped, torque zero"
         if self._fault is not None:

@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from test_hw_support import (BIN, STARTUP_TIMEOUT_S, BridgeTestNode, commands, read_log,
+from test_hw_support import (BIN, STARTUP_TIMEOUT_S, BridgeTestNode, commands,
                              start_bridge, start_emulator, stop, wait_for)
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(120)]
@@ -20,7 +20,13 @@ PERIOD = 1e-3
 TORQUE_LIMIT = 2.0
 RATE_LIMIT = 200.0          # N m/s -> at most 0.2 N m between two writes (capped at one period)
 WATCHDOG = 0.05
-POS_LIMIT = 0.1             # rad
+# The module's rig: its pushes (2 N m) swing the freely hanging link past 40 deg, and a
+# violation latches the stop, so the soft limits here are out of reach (they are tested in
+# test_plant_faults.py).
+RIG_POS_LIMIT = 3.0
+# A device error latches only after lasting this long: longer than the emulator process is
+# starved on a 2-core machine shared by many (hundreds of ms seen). Latching is tested on its own.
+RIG_SILENCE_LATCH = 5.0
 
 
 @pytest.fixture(scope="module")
@@ -30,7 +36,8 @@ def rig(tmp_path_factory):
     emu, port = start_emulator(log, "--log-steps", "1")
     bridge = start_bridge(port, tmp / "bridge.out", torque_limit=TORQUE_LIMIT,
                           torque_rate_limit=RATE_LIMIT, watchdog_timeout=WATCHDOG,
-                          position_min=-POS_LIMIT, position_max=POS_LIMIT, command_reject_limit=50.0)
+                          position_min=-RIG_POS_LIMIT, position_max=RIG_POS_LIMIT,
+                          command_reject_limit=50.0, device_silence_latch=RIG_SILENCE_LATCH)
     node = BridgeTestNode()
     try:
         wait_for(lambda: node.joint_states, STARTUP_TIMEOUT_S, "joint_states from the bridge")
@@ -120,31 +127,6 @@ def test_torque_and_rate_limits_and_bad_commands(rig):
     assert rig["bridge"].poll() is None
 
 
-def test_position_limits_refuse_outward_torque(rig):
-    node, log = rig["node"], rig["log"]
-    t0 = time.monotonic()
-    node.command_for(TORQUE_LIMIT, 1.5)       # pushes the link up and out past +0.1 rad
-    steps = [e for e in read_log(log) if e["event"] == "step" and e["t"] >= t0]
-    assert max(e["q"] for e in steps) > POS_LIMIT + 0.02, "the link never left the soft limit"
-    # The bridge decides on a sample that is one or two periods old, and on a loaded 2-core
-    # machine a process can be starved for tens of ms, so allow 50 ms after the link crossed the
-    # limit; later than that every step beyond the limit must have had no outward torque. The
-    # link overshoots for hundreds of ms (low damping), so this is far from vacuous.
-    LATENCY_ALLOWANCE = 0.05
-    last_inside, judged = None, []
-    for e in steps:
-        if e["q"] <= POS_LIMIT:
-            last_inside = e["t"]
-        elif last_inside is not None and e["t"] - last_inside > LATENCY_ALLOWANCE:
-            judged.append(e)
-    assert len(judged) > 50, "too few samples beyond the limit to judge"
-    offenders = [e for e in judged if e["commanded"] > 0.0]
-    assert not offenders, (f"{len(offenders)} of {len(judged)} steps beyond the limit had outward "
-                           f"torque, first: {offenders[:3]}")
-    assert node.diag_value("safety.position_limited") > 0
-    node.command_for(0.0, 1.0)                 # let it settle a little before the next test
-
-
 def test_estop_latches_and_reset_restores(rig):
     node, log = rig["node"], rig["log"]
     node.command_for(0.2, 0.3)
@@ -153,13 +135,12 @@ def test_estop_latches_and_reset_restores(rig):
     node.command_for(0.2, 0.5)
     during = [c for c in commands(log) if c["t"] > t_stop + 0.01]
     assert during and all(c["torque"] == 0.0 and not c["enabled"] for c in during)
-    assert node.diag_message.startswith("e-stop") or wait_for(
-        lambda: node.diag_message.startswith("e-stop"), 3, "e-stop diagnostic")
+    assert wait_for(lambda: node.diag_level == 2 and "estop" in node.diag_message, 3,
+                    "an ERROR diagnostic naming the e-stop")
     reply = node.call_trigger("reset_estop")
     assert reply.success and "new torque command" in reply.message
     t_reset = time.monotonic()
     node.command_for(0.2, 0.3)
-    # Torque flows again (not necessarily 0.2 every time: the link may swing past the soft limit).
     assert any(t != 0.0 for _, t in enabled_torques(log, t_reset))
 
 
@@ -167,8 +148,6 @@ def test_sigterm_leaves_zero_torque(rig):
     node, log = rig["node"], rig["log"]
     t0 = time.monotonic()
     node.command_for(0.05, 1.0)
-    # Torque was flowing before the signal (the link may still swing beyond the soft limit
-    # from the earlier tests, so not every command gets through: any non-zero one will do).
     assert any(t != 0.0 for _, t in enabled_torques(log, t0))
     stop(rig["bridge"], signal.SIGTERM)
     assert rig["bridge"].returncode == 0
@@ -198,34 +177,6 @@ def test_packet_faults_counted_and_sigint_zeroes(tmp_path):
         time.sleep(0.1)
         last = commands(log)[-1]
         assert last["torque"] == 0.0 and not last["enabled"]
-    finally:
-        node.close()
-        stop(bridge)
-        stop(emu)
-
-
-def test_device_not_answering_zero_torque_and_recovery(tmp_path):
-    log = tmp_path / "emulator.jsonl"
-    emu, port = start_emulator(log, "--silence-after", "4.0", "--silence-for", "1.5")
-    bridge = start_bridge(port, tmp_path / "bridge.out")
-    node = BridgeTestNode("hw_test_silent")
-    try:
-        wait_for(lambda: node.joint_states, STARTUP_TIMEOUT_S, "joint_states")
-        ready = next(e for e in read_log(log) if e["event"] == "ready")["t"]
-        # Command through the silence (the emulator starts it 4 s after its start).
-        wait_for(lambda: time.monotonic() > ready + 4.6, 20, "silence")
-        node.command_for(0.3, 0.3)
-        assert wait_for(lambda: node.diag_level == 2 and "not answering" in node.diag_message,
-                        5, "an ERROR diagnostic saying the device is not answering")
-        silent = [c for c in commands(log) if ready + 4.3 < c["t"] < ready + 5.4]
-        assert silent and all(c["torque"] == 0.0 for c in silent)
-        assert bridge.poll() is None, "the bridge must keep running"
-        wait_for(lambda: time.monotonic() > ready + 5.8, 20, "end of silence")
-        node.command_for(0.3, 0.5)
-        assert any(abs(c["torque"] - 0.3) < 1e-6 for c in commands(log) if c["t"] > ready + 5.6)
-        # Recovered: no longer ERROR (WARN is fine: the watchdog trips once commands stop).
-        wait_for(lambda: node.diag_level in (0, 1) and "not answering" not in node.diag_message,
-                 5, "the driver error to clear")
     finally:
         node.close()
         stop(bridge)

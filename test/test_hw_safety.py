@@ -4,7 +4,7 @@ import math
 import pytest
 
 from flexlink_hw.encoder import EncoderConfig, EncoderDecoder
-from flexlink_hw.safety import SafetyLimits, SafetySupervisor
+from flexlink_ros.safety import SafetyLimits, SafetySupervisor
 from flexlink_hw.strain import StrainBiasEstimator, strain_from_volts
 
 T = 1e-3
@@ -81,16 +81,21 @@ def test_watchdog_trips_then_recovers_with_ramp():
     assert [o.torque for o in out] == pytest.approx([1.0, 2.0, 3.0, 3.0])
 
 
-def test_position_limits_refuse_only_outward_torque():
+def test_soft_limit_violation_latches_until_reset_inside_the_limits():
     sup = SafetySupervisor(LIMITS)
-    run(sup, 1.0, 2, position=0.0)
-    assert sup.output(0.41, 0.0025).torque == 0.0          # beyond max, pushing out: refused
-    sup.submit_command(-1.0, 0.0026)
-    assert sup.output(0.41, 0.0027).torque < 0.0           # pulling back in: allowed
-    sup.submit_command(-1.0, 0.0028)
-    assert sup.output(-0.41, 0.0029).torque == 0.0         # beyond min, pushing out: refused
-    assert sup.counters.position_limited == 2
-    assert sup.output(math.nan, 0.0030).torque == 0.0      # unknown angle: no torque
+    _, t = run(sup, 1.0, 2, position=0.0)
+    out = sup.output(0.41, t + T)                          # beyond max: latched stop
+    assert out.torque == 0.0 and out.position_limited and not sup.drive_enabled
+    sup.submit_command(-1.0, t + 2 * T)
+    assert sup.output(0.39, t + 3 * T).torque == 0.0       # back inside: still latched
+    sup.output(0.41, t + 4 * T)
+    ok, msg = sup.reset_estop()
+    assert not ok and "soft_limit" in msg and "23.49 deg" in msg   # 0.41 rad, named
+    sup.output(0.0, t + 5 * T)
+    ok, msg = sup.reset_estop()
+    assert ok and "soft_limit" in msg and sup.drive_enabled
+    assert sup.output(math.nan, t + 6 * T).torque == 0.0   # unknown angle: latched too
+    assert "not finite" in sup.latched["soft_limit"]
 
 
 def test_estop_latches_until_reset_and_then_needs_a_new_command():
@@ -106,14 +111,46 @@ def test_estop_latches_until_reset_and_then_needs_a_new_command():
     assert out[-1].torque == pytest.approx(1.0)
 
 
-def test_fault_zeroes_torque_while_it_lasts():
+@pytest.mark.parametrize("name, message", [
+    ("drive_fault", "drive reports a fault"),
+    ("device", "device not answering for 0.1 s"),
+])
+def test_fault_latches_and_reset_is_refused_while_it_persists(name, message):
     sup = SafetySupervisor(LIMITS)
     _, t = run(sup, 1.0, 3)
-    sup.set_fault("device not answering")
-    assert sup.output(0.0, t + T).torque == 0.0
-    sup.set_fault("")
-    out, _ = run(sup, 1.0, 1, t0=t + T)
+    sup.set_condition(name, message)
+    assert sup.output(0.0, t + T).torque == 0.0 and not sup.drive_enabled
+    ok, msg = sup.reset_estop()
+    assert not ok and name in msg and message in msg
+    sup.set_condition(name, "")                            # gone, but still latched:
+    out, t = run(sup, 1.0, 3, t0=t + T)                    # fresh commands give no torque
+    assert all(o.torque == 0.0 for o in out)
+    ok, msg = sup.reset_estop()
+    assert ok and name in msg
+    assert sup.output(0.0, t + T).torque == 0.0            # the old command does not come back
+    out, _ = run(sup, 1.0, 1, t0=t + 2 * T)
     assert out[0].torque == pytest.approx(1.0)             # ramps from zero: 1 N m per period
+
+
+def test_condition_before_the_drive_was_enabled_blocks_without_latching():
+    sup = SafetySupervisor(LIMITS)
+    sup.set_condition("device", "not answering yet", latch=False)
+    out, t = run(sup, 1.0, 2)
+    assert all(o.torque == 0.0 for o in out)
+    assert not sup.reset_estop()[0]
+    sup.set_condition("device", "")
+    out, _ = run(sup, 1.0, 1, t0=t)
+    assert out[0].torque == pytest.approx(1.0)
+
+
+def test_last_rejection_lasts_until_a_valid_command():
+    sup = SafetySupervisor(LIMITS)
+    sup.submit_command(math.inf, 0.0)
+    assert "not finite" in sup.last_rejection
+    sup.submit_command(1e6, 0.0)
+    assert "outside the accepted range" in sup.last_rejection
+    sup.submit_command(0.5, 0.0)
+    assert sup.last_rejection == ""
 
 
 @pytest.mark.parametrize("kwargs, word", [

@@ -201,7 +201,7 @@ def test_sim_lockstep_rejects_bad_commands_and_never_steps_on_them():
         assert probe.spin_until(lambda: stamp(samples[-1]) > 0.0, START_TIMEOUT_S), sim.output
         assert stamp(samples[-1]) == pytest.approx(1e-3, abs=1e-9)
         assert samples[-1].effort[0] == 2.0       # the valid command, applied as sent
-        assert probe.spin_until(lambda: _count(diag, "rejected.non_finite") == 3
+        assert probe.spin_until(lambda: _count(diag, "safety.rejected_nonfinite") == 3
                                 and _count(diag, "commands") == 1, START_TIMEOUT_S), diag
         assert _count(diag, "lockstep_republished") >= 1, diag
         assert sim.proc.poll() is None, sim.output
@@ -244,7 +244,7 @@ def test_sim_realtime_watchdog_zeroes_torque_and_bad_commands_are_not_applied():
         # Stop commanding: within the watchdog timeout (0.3 s) the torque must go to zero.
         assert probe.spin_until(lambda: efforts[-1] == 0.0, START_TIMEOUT_S), efforts[-10:]
         assert len(efforts) > n_before_stop
-        assert probe.spin_until(lambda: _count(diag, "rejected.non_finite") == n_bad
+        assert probe.spin_until(lambda: _count(diag, "safety.rejected_nonfinite") == n_bad
                                 and diag.get("watchdog_tripped") == "True", START_TIMEOUT_S), diag
         assert sim.proc.poll() is None, sim.output
 

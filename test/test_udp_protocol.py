@@ -7,7 +7,7 @@ import zlib
 import pytest
 
 from flexlink_hw import udp_protocol as proto
-from flexlink_hw.driver import DriverError
+from flexlink_ros.driver import DriverError
 from flexlink_hw.udp_driver import UdpConfig, UdpDriver
 
 

@@ -1,28 +1,35 @@
-"""The bridge's safety logic: what torque may reach the drive, given what was commanded.
+"""The plant's safety logic: what torque may reach the actuator, given what was commanded.
 
-Kept free of ROS so every rule can be unit-tested with a fake clock. The node calls
+Shared by both plants (``sim_node`` and ``hw_bridge_node``), so a command means the same thing
+to each. Kept free of ROS so every rule can be unit-tested with a fake clock. The node calls
 :meth:`SafetySupervisor.submit_command` for every incoming ``torque_command`` and
 :meth:`SafetySupervisor.output` once per control period; only the value returned by ``output`` is
 ever written to the driver.
 
 Rules, in the order they are applied each period
 ------------------------------------------------
-1. **Fault / e-stop**: a driver fault (:meth:`set_fault`) or a latched emergency stop gives zero
-   torque at once (no rate limit: removing torque is always allowed).  The e-stop stays latched
-   until :meth:`reset_estop`; after a reset a *new* command is needed before torque flows again.
+1. **Latched stop**: an e-stop (:meth:`trigger_estop`), a fault condition (:meth:`set_condition`:
+   a drive fault, the device silent longer than its timeout, an internal error) or a soft
+   position limit violation (rule 4) gives zero torque at once (no rate limit: removing torque
+   is always allowed) with the drive disabled (:attr:`SafetySupervisor.drive_enabled`), and
+   *latches*: torque stays zero after the condition clears, until :meth:`reset_estop` succeeds.
+   The reset is refused, with a message naming it, while any condition is still present; after
+   a reset a *new* command is needed before torque flows again.
 2. **Watchdog**: no valid command for longer than ``watchdog_timeout`` gives zero torque at once;
    when valid commands return the torque ramps up again under the rate limit.
 3. **Torque limit**: the command is clamped to ``[-torque_limit, torque_limit]``.
-4. **Soft position limits**: beyond ``position_max`` torque pushing further out (positive) is
-   refused (set to 0 at once), likewise negative torque below ``position_min``. Torque pulling
-   back in is allowed, and gravity pulls the link back anyway.
+4. **Soft position limits**: a hub angle outside ``[position_min, position_max]`` (or not finite:
+   the limits cannot be checked) is a violation: it latches the stop of rule 1. With the drive
+   disabled gravity brings a hanging link back inside, and the reset is then accepted.
 5. **Torque-rate limit**: the change from the previous output is bounded by
    ``torque_rate_limit * dt``, with dt the time since the previous output capped at ``period``
    (the node may write twice in one period: once when the answering command arrives, once on the
    tick; the bound holds between any two writes).
 
 Commands that are NaN/Inf, or whose magnitude exceeds ``command_reject_limit`` (an implausible
-value, not a controller that saturates), are rejected, counted, and do not feed the watchdog.
+value, not a controller that saturates), are rejected, counted, and do not feed the watchdog;
+:attr:`SafetySupervisor.last_rejection` says why until the next valid command (the plants report
+WARN meanwhile).
 Commands between ``torque_limit`` and ``command_reject_limit`` are clamped (rule 3), so a QP
 solution a hair outside its bound is not thrown away.
 """
@@ -31,7 +38,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-__all__ = ["SafetyLimits", "SafetySupervisor", "SafetyOutput", "CommandVerdict"]
+__all__ = ["SafetyLimits", "SafetySupervisor", "SafetyOutput", "CommandVerdict", "SOFT_LIMIT"]
+
+#: Name of the soft position limit condition (the others are named by the caller).
+SOFT_LIMIT = "soft_limit"
 
 
 @dataclass(frozen=True)
@@ -99,6 +109,7 @@ class SafetyCounters:
     position_limited: int = 0
     rate_limited: int = 0
     estop_triggers: int = 0
+    latches: int = 0
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -115,9 +126,9 @@ class SafetySupervisor:
         self._last_output = 0.0
         self._last_output_time: float | None = None
         self._watchdog_tripped = True  # nothing commanded yet: zero torque
-        self._estop = False
-        self._estop_reason = ""
-        self._fault = ""
+        self._present: dict[str, str] = {}   # conditions present now: name -> message
+        self._latched: dict[str, str] = {}   # what latched the stop since the last reset
+        self._last_rejection = ""
 
     # -- inputs -------------------------------------------------------------------------------
     def submit_command(self, torque, now: float) -> CommandVerdict:
@@ -125,64 +136,109 @@ class SafetySupervisor:
         try:
             value = float(torque)
         except (TypeError, ValueError):
-            self.counters.rejected_nonfinite += 1
-            return CommandVerdict(False, f"torque command {torque!r} is not a number")
+            return self._reject("nonfinite", f"torque command {torque!r} is not a number")
         if not math.isfinite(value):
-            self.counters.rejected_nonfinite += 1
-            return CommandVerdict(False, f"torque command {value!r} is not finite (NaN/Inf)")
+            return self._reject("nonfinite", f"torque command {value!r} is not finite (NaN/Inf)")
         if abs(value) > self.limits.command_reject_limit:
-            self.counters.rejected_out_of_range += 1
-            return CommandVerdict(
-                False, f"torque command {value:g} N m is outside the accepted range "
-                       f"[-{self.limits.command_reject_limit:g}, {self.limits.command_reject_limit:g}] N m")
+            return self._reject(
+                "out_of_range", f"torque command {value:g} N m is outside the accepted range "
+                f"[-{self.limits.command_reject_limit:g}, {self.limits.command_reject_limit:g}] N m")
         self._command = value
         self._command_time = float(now)
+        self._last_rejection = ""
         self.counters.commands_accepted += 1
         return CommandVerdict(True)
 
+    def _reject(self, kind: str, reason: str) -> CommandVerdict:
+        if kind == "nonfinite":
+            self.counters.rejected_nonfinite += 1
+        else:
+            self.counters.rejected_out_of_range += 1
+        self._last_rejection = reason
+        return CommandVerdict(False, reason)
+
     def trigger_estop(self, reason: str = "e-stop requested") -> None:
-        """Latch the emergency stop: zero torque until :meth:`reset_estop`."""
-        if not self._estop:
+        """Latch the emergency stop: zero torque, drive disabled, until :meth:`reset_estop`."""
+        if "estop" not in self._latched:
             self.counters.estop_triggers += 1
-        self._estop = True
-        self._estop_reason = reason
+        self._latch("estop", reason)
+
+    def set_condition(self, name: str, message: str, latch: bool = True) -> None:
+        """A fault condition ``name`` is present (``message`` says what) or gone (``""``).
+
+        Its appearance latches the stop; its disappearance alone releases nothing. ``latch=False``
+        (before the drive was ever enabled, e.g. a device not answering yet at start-up) only
+        blocks torque and the reset while it lasts.
+        """
+        if message:
+            self._present[name] = message
+            if latch:
+                self._latch(name, message)
+        else:
+            self._present.pop(name, None)
+
+    def set_fault(self, message: str) -> None:
+        """Shorthand for :meth:`set_condition` ``("fault", message)``."""
+        self.set_condition("fault", message)
+
+    def _latch(self, name: str, message: str) -> None:
+        if not self._latched:
+            self.counters.latches += 1
+        self._latched[name] = message
         self._last_output = 0.0
 
     def reset_estop(self) -> tuple[bool, str]:
-        """Release the e-stop. Torque flows again only after a new command arrives."""
-        if not self._estop:
-            return True, "e-stop was not latched"
-        self._estop = False
-        self._estop_reason = ""
+        """Release the latched stop, unless a condition is still present (then it says which).
+
+        Torque flows again only after a new command arrives.
+        """
+        if self._present:
+            still = "; ".join(f"{name}: {msg}" for name, msg in sorted(self._present.items()))
+            return False, f"reset refused, still present: {still}"
+        if not self._latched:
+            return True, "nothing was latched"
+        released = ", ".join(sorted(self._latched))
+        self._latched.clear()
         self._command = None
         self._command_time = None
-        return True, "e-stop released; waiting for a new torque command"
+        return True, f"released ({released}); waiting for a new torque command"
 
-    def set_fault(self, message: str) -> None:
-        """Driver (or other) fault: zero torque while it lasts. ``""`` clears it."""
-        self._fault = message
-        if message:
-            self._last_output = 0.0
+    @property
+    def latched(self) -> dict:
+        """What latched the stop since the last reset (name -> message); empty when running."""
+        return dict(self._latched)
+
+    @property
+    def present(self) -> dict:
+        """Fault conditions present now (name -> message)."""
+        return dict(self._present)
+
+    @property
+    def drive_enabled(self) -> bool:
+        """False while the stop is latched: the drive must be disabled."""
+        return not self._latched
 
     @property
     def estop_latched(self) -> bool:
-        return self._estop
+        """True while any stop is latched (e-stop, fault or soft limit)."""
+        return bool(self._latched)
 
     @property
     def estop_reason(self) -> str:
-        return self._estop_reason
+        return "; ".join(f"{name}: {msg}" for name, msg in sorted(self._latched.items()))
 
     @property
     def fault(self) -> str:
-        return self._fault
+        return "; ".join(self._present.values())
+
+    @property
+    def last_rejection(self) -> str:
+        """Why the latest command was rejected, until a valid one arrives ("" otherwise)."""
+        return self._last_rejection
 
     @property
     def watchdog_tripped(self) -> bool:
         return self._watchdog_tripped
-
-    @property
-    def last_output(self) -> float:
-        return self._last_output
 
     def command_age(self, now: float) -> float:
         """Seconds since the last accepted command (inf if none)."""
@@ -195,10 +251,22 @@ class SafetySupervisor:
         now = float(now)
         dt = lim.period if self._last_output_time is None else min(max(now - self._last_output_time, 0.0), lim.period)
         self._last_output_time = now
-        if self._estop or self._fault:
+        if not math.isfinite(position):
+            self.set_condition(SOFT_LIMIT, "hub angle unknown (not finite)")
+        elif not lim.position_min <= position <= lim.position_max:
+            self.set_condition(SOFT_LIMIT, (
+                f"hub angle {math.degrees(position):.2f} deg outside the soft limits "
+                f"[{math.degrees(lim.position_min):.2f}, {math.degrees(lim.position_max):.2f}] deg"))
+        elif SOFT_LIMIT in self._present:
+            self.set_condition(SOFT_LIMIT, "")
+        if self._latched or self._present:
+            if SOFT_LIMIT in self._present:
+                self.counters.position_limited += 1
             self._last_output = 0.0
-            return SafetyOutput(0.0, estop=self._estop, fault=bool(self._fault),
-                                watchdog_tripped=self._watchdog_tripped)
+            return SafetyOutput(0.0, estop="estop" in self._latched,
+                                fault=any(k not in ("estop", SOFT_LIMIT) for k in self._latched),
+                                watchdog_tripped=self._watchdog_tripped,
+                                position_limited=SOFT_LIMIT in self._latched)
         stale = self._command is None or self.command_age(now) > lim.watchdog_timeout
         if stale:
             if not self._watchdog_tripped and self._command is not None:
@@ -213,17 +281,6 @@ class SafetySupervisor:
         if clamped:
             target = math.copysign(lim.torque_limit, target)
             self.counters.torque_clamped += 1
-        position_limited = False
-        if not math.isfinite(position):
-            # No trustworthy angle: the position limits cannot be checked, so no torque.
-            target, position_limited = 0.0, True
-        elif (position > lim.position_max and target > 0.0) or (position < lim.position_min and target < 0.0):
-            target, position_limited = 0.0, True
-        if position_limited:
-            # Refusing torque is a safety action: immediate, not rate-limited.
-            self.counters.position_limited += 1
-            self._last_output = 0.0
-            return SafetyOutput(0.0, torque_clamped=clamped, position_limited=True)
         max_step = lim.torque_rate_limit * dt
         step = target - self._last_output
         rate_limited = abs(step) > max_step + 1e-12  # tolerance: float round-off of the bound
@@ -231,5 +288,4 @@ class SafetySupervisor:
             target = self._last_output + math.copysign(max_step, step)
             self.counters.rate_limited += 1
         self._last_output = target
-        return SafetyOutput(target, torque_clamped=clamped, position_limited=position_limited,
-                            rate_limited=rate_limited)
+        return SafetyOutput(target, torque_clamped=clamped, rate_limited=rate_limited)

@@ -38,7 +38,7 @@ class RawSample:
     strain_volts : float
         Strain gauge amplifier output [V].
     status : int
-        Device status bits (:mod:`flexlink_hw.udp_protocol` ``STATUS_*``; 0 when not reported).
+        Device status bits (the device protocol's ``STATUS_*`` bits; 0 when not reported).
     fault : str
         Non-empty when the device reports a fault that makes this sample or the drive unusable.
     seq : int

@@ -1,0 +1,152 @@
+"""Faults that latch, and no stale torque after a stall: hw_bridge_node + udp_emulator as real
+processes over real UDP and real ROS, each test with its own rig (a latched stop must not leak
+into other tests). Asserted on what the emulator received (its command log)."""
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from test_hw_bridge import CONTROLLER
+from test_hw_support import (STARTUP_TIMEOUT_S, BridgeTestNode, commands, read_log,
+                             start_bridge, start_emulator, stop, wait_for)
+
+pytestmark = [pytest.mark.ros, pytest.mark.timeout(180)]
+
+TORQUE_LIMIT = 2.0
+WATCHDOG = 0.05
+POS_LIMIT = 0.1             # rad
+
+
+def test_soft_limit_violation_latches_until_reset(tmp_path):
+    """Pushing the link past +0.1 rad latches the stop: from then on (after the bridge's reaction
+    time) the device gets zero torque with the drive disabled, whatever is commanded, until a
+    reset succeeds; the reset is refused, naming the soft limit, while the link is outside."""
+    log = tmp_path / "emulator.jsonl"
+    emu, port = start_emulator(log, "--log-steps", "1")
+    bridge = start_bridge(port, tmp_path / "bridge.out", torque_limit=TORQUE_LIMIT,
+                          watchdog_timeout=WATCHDOG, position_min=-POS_LIMIT,
+                          position_max=POS_LIMIT)
+    node = BridgeTestNode("hw_test_soft_limit")
+    try:
+        wait_for(lambda: node.joint_states, STARTUP_TIMEOUT_S, "joint_states from the bridge")
+        t0 = time.monotonic()
+        node.command_for(TORQUE_LIMIT, 1.5)       # pushes the link up and out past +0.1 rad
+        steps = [e for e in read_log(log) if e["event"] == "step" and e["t"] >= t0]
+        crossed = next((e["t"] for e in steps if e["q"] > POS_LIMIT), None)
+        assert crossed is not None, "the link never left the soft limit"
+        # The bridge decides on a sample one or two periods old and a process can be starved for
+        # tens of ms on a loaded 2-core machine: 50 ms after the crossing, all must be zero.
+        LATENCY_ALLOWANCE = 0.05
+        after = [c for c in commands(log) if c["t"] > crossed + LATENCY_ALLOWANCE]
+        assert len(after) > 50, "too few commands after the crossing to judge"
+        assert all(c["torque"] == 0.0 and not c["enabled"] for c in after), \
+            [c for c in after if c["torque"] != 0.0 or c["enabled"]][:3]
+        assert wait_for(lambda: node.diag_level == 2 and "soft_limit" in node.diag_message, 5,
+                        "an ERROR diagnostic naming the soft limit")
+        assert node.diag_value("safety.position_limited") > 0
+        # The link swings freely, damped by gravity and its own damping; while it is outside,
+        # the reset is refused and says why. Try until it is accepted (link back inside).
+        refusals = []
+
+        calls = []
+
+        def reset_accepted():
+            calls.append(time.monotonic())
+            reply = node.call_trigger("reset_estop")
+            if not reply.success:
+                refusals.append(reply.message)
+            return reply.success
+        wait_for(reset_accepted, 60, "reset_estop accepted once the link is back inside")
+        assert all("soft_limit" in m for m in refusals), refusals
+        # Enabled again after the accepted reset (from the last call on: the link may swing out
+        # once more later, which latches again).
+        node.command_for(0.0, 0.1)
+        assert any(c["enabled"] for c in commands(log) if c["t"] > calls[-1])
+    finally:
+        node.close()
+        stop(bridge)
+        stop(emu)
+
+
+def test_device_silence_latches_until_reset(tmp_path):
+    """The emulator goes silent for 1.5 s, 12 s after its start, while the drive is enabled: zero
+    torque at once, and once the error lasted device_silence_latch (0.5 s) the stop latches. The
+    reset is refused while the device is silent, naming it; when it answers again, commands still
+    give zero torque until a reset succeeds."""
+    log = tmp_path / "emulator.jsonl"
+    # 12 s: start-up (bias, discovery) takes several seconds on a loaded machine.
+    emu, port = start_emulator(log, "--silence-after", "12.0", "--silence-for", "1.5")
+    bridge = start_bridge(port, tmp_path / "bridge.out", device_silence_latch=0.5)
+    node = BridgeTestNode("hw_test_silent")
+    try:
+        wait_for(lambda: node.joint_states, STARTUP_TIMEOUT_S, "joint_states")
+        ready = next(e for e in read_log(log) if e["event"] == "ready")["t"]
+        assert time.monotonic() < ready + 11.0, "start-up took too long to command before the silence"
+        node.command_for(0.3, 0.5)                 # drive enabled before the silence
+        assert any(abs(c["torque"] - 0.3) < 1e-6 for c in commands(log))
+        wait_for(lambda: time.monotonic() > ready + 12.9, 30, "silence longer than the latch time")
+        node.command_for(0.3, 0.1)
+        assert wait_for(lambda: node.diag_level == 2 and "not answering" in node.diag_message,
+                        5, "an ERROR diagnostic saying the device is not answering")
+        reply = node.call_trigger("reset_estop")
+        assert not reply.success and "device" in reply.message and "not answering" in reply.message
+        assert bridge.poll() is None, "the bridge must keep running"
+        wait_for(lambda: time.monotonic() > ready + 14.0, 30, "end of silence")
+        node.command_for(0.3, 0.5)                 # answering again, still latched
+        back = [c for c in commands(log) if c["t"] > ready + 13.8]
+        assert back and all(c["torque"] == 0.0 and not c["enabled"] for c in back), back[-3:]
+        assert wait_for(lambda: "latched" in node.diag_message, 5, "the latched stop reported")
+        reply = node.call_trigger("reset_estop")
+        assert reply.success and "device" in reply.message
+        t_reset = time.monotonic()
+        node.command_for(0.3, 0.5)
+        assert any(abs(c["torque"] - 0.3) < 1e-6 for c in commands(log) if c["t"] > t_reset)
+    finally:
+        node.close()
+        stop(bridge)
+        stop(emu)
+
+
+def test_no_stale_torque_after_the_bridge_was_stopped(tmp_path):
+    """The way it failed: the bridge is stopped (SIGSTOP) for 0.8 s, the commander is SIGKILLed
+    0.3 s into the stop, then the bridge continues (SIGCONT). The commander's last torque waits in
+    the bridge's queue and looked fresh on arrival; it was published before the loop resumed, so
+    it must be discarded: the device receives no nonzero torque after SIGCONT."""
+    log = tmp_path / "emulator.jsonl"
+    emu, port = start_emulator(log)
+    bridge = start_bridge(port, tmp_path / "bridge.out", watchdog_timeout=WATCHDOG)
+    stamps = tmp_path / "controller_publish_times.txt"
+    controller = None
+    node = BridgeTestNode("hw_test_stall")    # a joint_states subscriber: the loop starts
+    try:
+        controller = subprocess.Popen([sys.executable, "-c", CONTROLLER, "0.3", str(stamps)])
+        wait_for(lambda: any(abs(c["torque"] - 0.3) < 1e-6 and c["enabled"] for c in commands(log)),
+                 STARTUP_TIMEOUT_S, "the controller's torque reaching the emulator")
+        bridge.send_signal(signal.SIGSTOP)
+        # The stall itself is the stimulus: its length is what the test is about, not a wait.
+        time.sleep(0.3)
+        controller.send_signal(signal.SIGKILL)
+        controller.wait(5)
+        time.sleep(0.5)
+        t_cont = time.monotonic()
+        bridge.send_signal(signal.SIGCONT)
+        # Watch what the device receives for 1 s after the resume (1000 periods).
+        wait_for(lambda: any(c["t"] > t_cont + 1.0 for c in commands(log)), 20,
+                 "a second of commands after SIGCONT")
+        after = [c for c in commands(log) if c["t"] > t_cont]
+        nonzero = [c for c in after if c["torque"] != 0.0]
+        assert not nonzero, f"{len(nonzero)} nonzero torques after SIGCONT, first {nonzero[:3]}"
+        # Not vacuous: the bridge did write after the resume (a loaded machine delivers far
+        # fewer than the nominal 1000 in that second).
+        assert len(after) > 20, "too few commands after the resume to judge"
+        assert bridge.poll() is None
+    finally:
+        if controller is not None and controller.poll() is None:
+            controller.kill()
+        if bridge.poll() is None:
+            bridge.send_signal(signal.SIGCONT)
+        node.close()
+        stop(bridge)
+        stop(emu)

@@ -1,0 +1,161 @@
+"""Both plants, the same bad commands, the same outcome.
+
+``sim_node`` (real-time mode) and ``hw_bridge_node`` over the UDP emulator, as real processes
+over the real middleware (and real UDP for the bridge), get the same command sequence: a valid
+torque, then NaN, +inf, -inf, 1e6 and a value just outside the accepted range (each rejected and
+counted; the applied torque stays the last valid one), a value just inside it (accepted, clamped
+to the actuator limit), then valid commands again (the diagnostics go back to OK). Then
+``estop`` / ``reset_estop`` on both: zero torque while latched, a reset that asks for a new
+command, and torque again after it.
+"""
+import math
+import time
+from pathlib import Path
+
+import pytest
+from ros_process import NodeProcess, RosProbe
+from test_hw_support import start_emulator, stop
+
+pytestmark = [pytest.mark.ros, pytest.mark.timeout(300)]
+
+START_TIMEOUT_S = 60.0
+TORQUE_LIMIT = 0.5        # N m: 3.3 deg of static deflection against gravity, far from any limit
+REJECT_LIMIT = 2.0        # N m
+VALID = 0.2               # N m
+# Long enough that the watchdog never trips between the commands of the sequence (a loaded
+# machine can starve the probe for hundreds of ms), so every zero torque is a safety decision.
+WATCHDOG = 5.0
+BAD = [math.nan, math.inf, -math.inf, 1e6, REJECT_LIMIT * 1.0005]
+JUST_INSIDE = REJECT_LIMIT * 0.9995
+
+
+def _link_file(tmp_path: Path) -> Path:
+    text = (Path(__file__).parent.parent / "config" / "link_table1.yaml").read_text()
+    assert "torque_limit: 10.0" in text
+    path = tmp_path / "link.yaml"
+    path.write_text(text.replace("torque_limit: 10.0", f"torque_limit: {TORQUE_LIMIT}"))
+    return path
+
+
+def _exercise(probe: RosProbe, node_name: str) -> dict:
+    """Drive one plant through the sequence; return what was observed."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+    from std_srvs.srv import Trigger
+
+    from flexlink_ros import qos, topics
+
+    efforts, diag = [], {}
+
+    def on_diag(msg):
+        for status in msg.status:
+            if status.name.rstrip("/").endswith(node_name):
+                diag.clear()
+                diag.update({kv.key: kv.value for kv in status.values})
+                diag["_level"] = status.level[0] if isinstance(status.level, bytes) else status.level
+                diag["_message"] = status.message
+                diag["_seq"] = diag_seq[0] = diag_seq[0] + 1
+
+    diag_seq = [0]
+    node = probe.node
+    node.create_subscription(JointState, topics.JOINT_STATES,
+                             lambda m: efforts.append(m.effort[0]), qos.SAMPLES)
+    node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, qos.DIAGNOSTICS)
+    command = node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
+
+    def hold(value, predicate, what):
+        """Publish ``value`` about every 2 ms until ``predicate()``; fail after START_TIMEOUT_S."""
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while not predicate():
+            assert time.monotonic() < deadline, \
+                f"{node_name}: timed out waiting for {what}; last efforts {efforts[-5:]}"
+            command.publish(Float64(data=value))
+            probe.executor.spin_once(timeout_sec=0.002)
+
+    def fresh_diag(predicate, what):
+        seq = diag_seq[0]
+        assert probe.spin_until(lambda: diag_seq[0] > seq + 1 and predicate(), START_TIMEOUT_S), \
+            f"{node_name}: timed out waiting for {what}: {diag}"
+
+    def call(service):
+        client = node.create_client(Trigger, service)
+        assert client.wait_for_service(timeout_sec=START_TIMEOUT_S), service
+        future = client.call_async(Trigger.Request())
+        assert probe.spin_until(future.done, START_TIMEOUT_S), service
+        return future.result()
+
+    out = {}
+    assert probe.spin_until(lambda: efforts, START_TIMEOUT_S), f"{node_name}: no joint_states"
+    hold(VALID, lambda: efforts[-1] == pytest.approx(VALID, abs=1e-6), "the valid torque applied")
+    for bad in BAD:
+        command.publish(Float64(data=bad))
+        probe.spin_for(0.05)        # < WATCHDOG: the last valid command still holds
+    n = len(efforts)
+    probe.spin_until(lambda: len(efforts) > n + 20, START_TIMEOUT_S)
+    out["effort_after_bad"] = efforts[-1]
+    fresh_diag(lambda: diag.get("safety.rejected_out_of_range") == "2", "the rejections counted")
+    out["level_after_bad"] = diag["_level"]
+    out["message_after_bad"] = diag["_message"]
+    out["rejected_nonfinite"] = int(diag["safety.rejected_nonfinite"])
+    out["rejected_out_of_range"] = int(diag["safety.rejected_out_of_range"])
+    hold(JUST_INSIDE, lambda: efforts[-1] != VALID, "the just-inside command applied")
+    n = len(efforts)
+    probe.spin_until(lambda: len(efforts) > n + 20, START_TIMEOUT_S)
+    out["effort_just_inside"] = efforts[-1]
+    hold(VALID, lambda: efforts[-1] == pytest.approx(VALID, abs=1e-6), "the valid torque again")
+    fresh_diag(lambda: True, "a status after valid commands returned")
+    out["level_after_valid"] = diag["_level"]
+    # e-stop: zero torque while latched, whatever is commanded
+    out["estop"] = call("estop")
+    hold(VALID, lambda: len(efforts) > 0 and efforts[-1] == 0.0, "zero torque under e-stop")
+    n = len(efforts)
+    hold(VALID, lambda: len(efforts) > n + 50, "samples while latched")
+    out["efforts_latched"] = set(efforts[n:])
+    fresh_diag(lambda: True, "a status while latched")
+    out["level_latched"] = diag["_level"]
+    out["reset"] = call("reset_estop")
+    hold(VALID, lambda: efforts[-1] == pytest.approx(VALID, abs=1e-6), "torque after the reset")
+    out["reset_again"] = call("reset_estop")
+    return out
+
+
+def _check(name: str, out: dict) -> None:
+    assert out["effort_after_bad"] == pytest.approx(VALID, abs=1e-6), (name, out)
+    assert out["rejected_nonfinite"] == 3 and out["rejected_out_of_range"] == 2, (name, out)
+    assert out["level_after_bad"] == 1 and "rejected" in out["message_after_bad"], (name, out)
+    assert out["effort_just_inside"] == pytest.approx(TORQUE_LIMIT, abs=1e-6), (name, out)
+    assert out["level_after_valid"] == 0, (name, out)
+    assert out["estop"].success and out["efforts_latched"] == {0.0}, (name, out)
+    assert out["level_latched"] == 2, (name, out)
+    assert out["reset"].success and "new torque command" in out["reset"].message, (name, out)
+    assert out["reset_again"].success and "nothing was latched" in out["reset_again"].message
+
+
+def test_both_plants_treat_bad_commands_and_estop_the_same(tmp_path):
+    link = _link_file(tmp_path)
+    common = ["-p", f"watchdog_timeout:={WATCHDOG}", "-p", f"command_reject_limit:={REJECT_LIMIT}",
+              "-p", "torque_rate_limit:=1000000.0"]
+    results = {}
+    with NodeProcess(["sim_node", "--ros-args", "-r", "__ns:=/parity_sim",
+                      "-p", f"link_parameters_file:={link}", *common]) as sim, \
+            RosProbe("parity_sim_probe", namespace="/parity_sim") as probe:
+        results["sim"] = _exercise(probe, "parity_sim/sim_node")
+        assert sim.proc.poll() is None, sim.output
+
+    emu, port = start_emulator(tmp_path / "emulator.jsonl", "--params", str(link))
+    bridge = NodeProcess(["hw_bridge_node", "--ros-args", "-r", "__ns:=/parity_hw",
+                          "-p", f"udp.device_port:={port}", "-p", f"torque_limit:={TORQUE_LIMIT}",
+                          *common])
+    try:
+        with RosProbe("parity_hw_probe", namespace="/parity_hw") as probe:
+            results["hw"] = _exercise(probe, "parity_hw/hw_bridge_node")
+        assert bridge.proc.poll() is None, bridge.output
+    finally:
+        bridge.stop()
+        stop(emu)
+    for name, out in results.items():
+        _check(name, out)
+    same = ("effort_after_bad", "rejected_nonfinite", "rejected_out_of_range", "level_after_bad",
+            "effort_just_inside", "level_after_valid", "efforts_latched", "level_latched")
+    assert {k: results["sim"][k] for k in same} == {k: results["hw"][k] for k in same}
