@@ -36,7 +36,6 @@ import rclpy
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
-from std_srvs.srv import Trigger
 
 from flexlink_ros import node_main, qos, topics
 from flexlink_ros.diagnostics import ERROR, WARN, DiagnosticsPublisher, LoopStatistics
@@ -48,6 +47,7 @@ from flexlink_ros.throttle import Throttle
 from .bridge_parameters import BRIDGE_PARAMETERS
 from flexlink_ros.driver import Driver, DriverError
 from .encoder import EncoderConfig, EncoderDecoder
+from flexlink_ros.estop_services import create_estop_services
 from flexlink_ros.message_info import with_message_info
 from flexlink_ros.plant_loop import PlantSafety
 from flexlink_ros.safety import SafetyLimits
@@ -135,8 +135,8 @@ class HwBridgeNode(Node):
                                                qos.COMMAND_LATEST)
         self._start_gate = LoopStartGate(self, self._js_pub, command_sub,
                                          p["start_min_subscribers"], p["start_delay"])
-        self.create_service(Trigger, "estop", self._on_estop)
-        self.create_service(Trigger, "reset_estop", self._on_reset_estop)
+        create_estop_services(self, self.plant, self._lock,
+                              after_estop=lambda: self._write_locked(0.0))
         self.diagnostics = DiagnosticsPublisher(self, self._status, hardware_id=self.driver.name)
 
         try:
@@ -166,19 +166,6 @@ class HwBridgeNode(Node):
                 return
             self._answered_since_sample = True
             self._write_locked(self.safety.output(self._position, now).torque)
-
-    def _on_estop(self, _request, response):
-        with self._lock:
-            response.success, response.message = self.plant.estop()
-            self._write_locked(0.0)
-        self.get_logger().error("EMERGENCY STOP latched: zero torque until reset_estop")
-        return response
-
-    def _on_reset_estop(self, _request, response):
-        with self._lock:
-            response.success, response.message = self.plant.reset()
-        self.get_logger().warning(f"reset_estop: {response.message}")
-        return response
 
     # -- loop thread --------------------------------------------------------------------------
     def _write_locked(self, torque: float) -> None:

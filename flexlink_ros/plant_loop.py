@@ -18,6 +18,8 @@ ROS-free: the nodes pass in the clocks and the message's source stamp.
 """
 from __future__ import annotations
 
+import dataclasses
+
 from .diagnostics import ERROR, OK, WARN
 from .safety import CommandVerdict, SafetyLimits, SafetyOutput, SafetySupervisor
 from .stale_command import StaleCommandGate
@@ -41,6 +43,11 @@ class PlantSafety:
     @property
     def limits(self) -> SafetyLimits:
         return self.supervisor.limits
+
+    def set_watchdog_timeout(self, seconds: float) -> None:
+        """Change the watchdog (and stall) timeout [s] of a running plant."""
+        self.supervisor.limits = dataclasses.replace(self.limits, watchdog_timeout=float(seconds))
+        self.gate.stall_timeout = self.limits.watchdog_timeout
 
     def take_command(self, torque, published_wall_ns: int | None, steady: float) -> CommandVerdict:
         """A command arrived at steady time ``steady`` [s], published at ``published_wall_ns``."""

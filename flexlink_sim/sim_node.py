@@ -67,9 +67,9 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
-from std_srvs.srv import Trigger
 
 from flexlink_ros import qos, topics
+from flexlink_ros.estop_services import create_estop_services
 from flexlink_ros.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, LoopStatistics
 from flexlink_ros.node_main import run
 from flexlink_ros.pacer import Pacer, lower_timer_slack, shorten_gil_switch_interval
@@ -104,7 +104,7 @@ PARAMETERS = [
                   read_only=True),
     ParameterSpec("watchdog_timeout", 0.05,
                   "real-time mode: no valid command for this long -> zero torque [s]",
-                  min_value=1.0e-3, max_value=10.0, read_only=True),
+                  min_value=1.0e-3, max_value=10.0),
     ParameterSpec("command_reject_limit", 100.0,
                   "commands with |torque| above this [N m] are implausible: rejected and "
                   "counted, not clamped (must be >= the link's torque_limit)",
@@ -202,8 +202,7 @@ class SimNode(Node):
         self._pacer = Pacer(self._period)
         self._loop_stop = threading.Event()
         self._diagnostics = DiagnosticsPublisher(self, self._status)
-        self.create_service(Trigger, "estop", self._on_estop)
-        self.create_service(Trigger, "reset_estop", self._on_reset_estop)
+        create_estop_services(self, self._plant, self._lock)
 
         if self._lockstep:
             # Wall-clock (steady) timer: polls the start condition, then watches for a stall.
@@ -223,6 +222,10 @@ class SimNode(Node):
 
     # ------------------------------------------------------------------ parameters
     def _on_parameters_changed(self, changed):
+        if "watchdog_timeout" in changed:
+            with self._lock:
+                self._watchdog_timeout = changed["watchdog_timeout"]
+                self._plant.set_watchdog_timeout(self._watchdog_timeout)
         self._max_duration = changed.get("max_duration", self._max_duration)
         self._lockstep_timeout = changed.get("lockstep_timeout", self._lockstep_timeout)
 
@@ -250,18 +253,6 @@ class SimNode(Node):
             # The rig saturates at the actuator limit exactly as the supervisor's clamp would,
             # so the applied torque is the offline run's; a latched stop applies zero.
             self._step_and_publish(0.0 if self._safety.estop_latched else float(msg.data))
-
-    def _on_estop(self, _request, response):
-        with self._lock:
-            response.success, response.message = self._plant.estop()
-        self.get_logger().error("EMERGENCY STOP latched: zero torque until reset_estop")
-        return response
-
-    def _on_reset_estop(self, _request, response):
-        with self._lock:
-            response.success, response.message = self._plant.reset()
-        self.get_logger().warning(f"reset_estop: {response.message}")
-        return response
 
     # ------------------------------------------------------------------ real-time mode
     def _realtime_loop(self) -> None:

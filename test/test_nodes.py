@@ -525,8 +525,9 @@ def test_realtime_sim_warns_of_a_missed_deadline_and_restarts_its_schedule():
                                        lambda m: samples.append(time.monotonic()), qos.SAMPLES)
         probe.node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
         diag = _diagnostics_listener(probe, "sim_node")
-        # A status from the running loop (one from before the loop started counts nothing).
-        assert probe.spin_until(lambda: len(samples) > 200 and _count(diag, "period.count") > 0,
+        # A status from the running loop with enough periods for the ratio below to mean
+        # something (one from the first few ticks, slow while the process warms up, does not).
+        assert probe.spin_until(lambda: len(samples) > 200 and _count(diag, "period.count") >= 100,
                                 START_TIMEOUT_S), sim.output
         lost_before = float(diag["lost_periods"])
         restarts_before = _count(diag, "schedule_restarts")   # start-up may have had one

@@ -27,7 +27,7 @@ def test_soft_limit_violation_latches_until_reset(tmp_path):
     emu, port = start_emulator(log, "--log-steps", "1")
     bridge = start_bridge(port, tmp_path / "bridge.out", torque_limit=TORQUE_LIMIT,
                           watchdog_timeout=WATCHDOG, position_min=-POS_LIMIT,
-                          position_max=POS_LIMIT)
+                          position_max=POS_LIMIT, device_silence_latch=10.0)   # only the soft limit
     node = BridgeTestNode("hw_test_soft_limit")
     try:
         wait_for(lambda: node.joint_states, STARTUP_TIMEOUT_S, "joint_states from the bridge")
@@ -116,7 +116,8 @@ def test_no_stale_torque_after_the_bridge_was_stopped(tmp_path):
     it must be discarded: the device receives no nonzero torque after SIGCONT."""
     log = tmp_path / "emulator.jsonl"
     emu, port = start_emulator(log)
-    bridge = start_bridge(port, tmp_path / "bridge.out", watchdog_timeout=WATCHDOG)
+    bridge = start_bridge(port, tmp_path / "bridge.out", watchdog_timeout=WATCHDOG,
+                          device_silence_latch=10.0)   # the stop itself must not latch a fault
     stamps = tmp_path / "controller_publish_times.txt"
     controller = None
     node = BridgeTestNode("hw_test_stall")    # a joint_states subscriber: the loop starts

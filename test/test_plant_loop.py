@@ -80,3 +80,12 @@ def test_soft_limit_is_a_latched_error(position):
     assert not plant.reset()[0]
     step(plant, 0.002, 1.0, position=0.0)
     assert plant.reset()[0]
+
+
+def test_watchdog_timeout_can_change_at_run_time():
+    plant = PlantSafety(LIMITS)
+    step(plant, 0.0, 1.0)
+    assert step(plant, 0.04).torque == 1.0                  # 40 ms old: inside 50 ms
+    plant.set_watchdog_timeout(0.02)
+    assert step(plant, 0.041).torque == 0.0                 # now beyond 20 ms
+    assert plant.gate.stall_timeout == 0.02

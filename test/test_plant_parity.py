@@ -69,7 +69,8 @@ def _exercise(probe: RosProbe, node_name: str) -> dict:
         deadline = time.monotonic() + START_TIMEOUT_S
         while not predicate():
             assert time.monotonic() < deadline, \
-                f"{node_name}: timed out waiting for {what}; last efforts {efforts[-5:]}"
+                (f"{node_name}: timed out waiting for {what}; last efforts {efforts[-5:]}; "
+                 f"diagnostics {diag.get('_message')!r} {diag}")
             command.publish(Float64(data=value))
             probe.executor.spin_once(timeout_sec=0.002)
 
@@ -146,7 +147,9 @@ def test_both_plants_treat_bad_commands_and_estop_the_same(tmp_path):
     emu, port = start_emulator(tmp_path / "emulator.jsonl", "--params", str(link))
     bridge = NodeProcess(["hw_bridge_node", "--ros-args", "-r", "__ns:=/parity_hw",
                           "-p", f"udp.device_port:={port}", "-p", f"torque_limit:={TORQUE_LIMIT}",
-                          *common])
+                          # the emulator, starved for a moment on a loaded machine, must not
+                          # latch a device fault here: this test is about commands, not faults
+                          "-p", "device_silence_latch:=10.0", *common])
     try:
         with RosProbe("parity_hw_probe", namespace="/parity_hw") as probe:
             results["hw"] = _exercise(probe, "parity_hw/hw_bridge_node")
