@@ -68,9 +68,9 @@ class SafetyLimits:
             raise ValueError(
                 f"command_reject_limit ({self.command_reject_limit}) must be >= torque_limit "
                 f"({self.torque_limit}): commands between the two are clamped, beyond rejected")
-        for name in ("position_min", "position_max"):
-            if not math.isfinite(getattr(self, name)):
-                raise ValueError(f"{name} must be finite, got {getattr(self, name)!r}")
+        for name in ("position_min", "position_max"):   # +-inf: no limit on that side
+            if math.isnan(getattr(self, name)):
+                raise ValueError(f"{name} must be a number (+-inf for none), got nan")
         if not self.position_min < self.position_max:
             raise ValueError(
                 f"position_min ({self.position_min}) must be below position_max ({self.position_max})")

@@ -41,8 +41,8 @@ link's ``torque_limit``; the effort published is the torque actually applied). T
 ``reset_estop`` services (std_srvs/Trigger) mean what they mean on the bridge: zero torque until
 a reset succeeds, then a new command is needed (in lock-step the simulated time still advances,
 one sample per command, with zero torque). In real-time mode the watchdog, the torque-rate
-limit, the soft position limits (``position_min`` / ``position_max``, latching) and the
-no-stale-command rule after a stall apply as on the bridge; lock-step has none of them, so it
+limit and the no-stale-command rule after a stall apply as on the bridge (soft position limits
+do not: the simulated rig has no end stops to protect); lock-step has none of them, so it
 stays the offline run (:mod:`flexlink_sim.experiment`) bit for bit. ``max_duration`` > 0 stops the node (exit
 code 0) when the simulated time reaches it; a diverging simulation stops it with an error, a
 final ``diagnostics`` status at ERROR level saying so (waited for until acknowledged, up to 1 s,
@@ -109,12 +109,6 @@ PARAMETERS = [
                   "commands with |torque| above this [N m] are implausible: rejected and "
                   "counted, not clamped (must be >= the link's torque_limit)",
                   min_value=0.0, max_value=1.0e6, read_only=True),
-    ParameterSpec("position_min", -math.pi,
-                  "real-time mode: soft lower hub angle limit [rad]; outside: latched stop",
-                  min_value=-math.pi, max_value=math.pi, read_only=True),
-    ParameterSpec("position_max", math.pi,
-                  "real-time mode: soft upper hub angle limit [rad]; outside: latched stop",
-                  min_value=-math.pi, max_value=math.pi, read_only=True),
     ParameterSpec("torque_rate_limit", 1000.0,
                   "real-time mode: hub torque rate limit [N m/s], as the hardware bridge applies "
                   "it (a drop to zero by the watchdog is not limited)", min_value=1.0,
@@ -160,9 +154,10 @@ class SimNode(Node):
         try:
             self._plant = PlantSafety(SafetyLimits(
                 torque_limit=self._rig.torque_limit, torque_rate_limit=p["torque_rate_limit"],
-                command_reject_limit=p["command_reject_limit"], position_min=p["position_min"],
-                position_max=p["position_max"], watchdog_timeout=p["watchdog_timeout"],
-                period=self._period))
+                command_reject_limit=p["command_reject_limit"],
+                # The simulated rig has no end stops to protect: no soft position limits.
+                position_min=-math.inf, position_max=math.inf,
+                watchdog_timeout=p["watchdog_timeout"], period=self._period))
         except ValueError as exc:
             raise ParameterConfigError(f"sim_node parameters: {exc}") from None
         self._safety = self._plant.supervisor
