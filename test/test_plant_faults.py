@@ -71,13 +71,14 @@ def test_soft_limit_violation_latches_until_reset(tmp_path):
 
 
 def test_device_silence_latches_until_reset(tmp_path):
-    """The emulator goes silent for 1.5 s, 12 s after its start, while the drive is enabled: zero
+    """The emulator goes silent for 3 s, 12 s after its start, while the drive is enabled: zero
     torque at once, and once the error lasted device_silence_latch (0.5 s) the stop latches. The
     reset is refused while the device is silent, naming it; when it answers again, commands still
     give zero torque until a reset succeeds."""
     log = tmp_path / "emulator.jsonl"
     # 12 s: start-up (bias, discovery) takes several seconds on a loaded machine.
-    emu, port = start_emulator(log, "--silence-after", "12.0", "--silence-for", "1.5")
+    # 3 s of silence against a 0.5 s latch time: a starved bridge sees less of it.
+    emu, port = start_emulator(log, "--silence-after", "12.0", "--silence-for", "3.0")
     bridge = start_bridge(port, tmp_path / "bridge.out", device_silence_latch=0.5)
     node = BridgeTestNode("hw_test_silent")
     try:
@@ -93,9 +94,9 @@ def test_device_silence_latches_until_reset(tmp_path):
         reply = node.call_trigger("reset_estop")
         assert not reply.success and "device" in reply.message and "not answering" in reply.message
         assert bridge.poll() is None, "the bridge must keep running"
-        wait_for(lambda: time.monotonic() > ready + 14.0, 30, "end of silence")
+        wait_for(lambda: time.monotonic() > ready + 16.0, 30, "end of silence")
         node.command_for(0.3, 0.5)                 # answering again, still latched
-        back = [c for c in commands(log) if c["t"] > ready + 13.8]
+        back = [c for c in commands(log) if c["t"] > ready + 15.8]
         assert back and all(c["torque"] == 0.0 and not c["enabled"] for c in back), back[-3:]
         assert wait_for(lambda: "latched" in node.diag_message, 5, "the latched stop reported")
         reply = node.call_trigger("reset_estop")
