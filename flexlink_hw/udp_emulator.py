@@ -23,7 +23,8 @@ Evidence for tests: ``--log FILE`` writes one JSON line per event, with ``t`` th
 ``time.monotonic()`` (CLOCK_MONOTONIC is system-wide, so a test process can compare it with its
 own clock)::
 
-    {"event": "command", "t": ..., "seq": 12, "torque": 0.5, "enabled": true}  every valid command
+    {"event": "command", "t": ..., "seq": 12, "torque": 0.5, "enabled": true, "sent": ...}
+        every valid command; ``sent`` is the host's steady clock when it sent it [s]
     {"event": "malformed", "t": ..., "reason": "packet has 3 bytes ..."}  every malformed packet
     {"event": "rejected", "t": ..., "why": "unauthenticated"}  also replayed, stale_session, foreign
     {"event": "step", "t": ..., "k": 100, "q": 0.01, "applied": 0.5, "status": 1}  every
@@ -213,7 +214,8 @@ def main(argv=None) -> int:
                 holding = holding and not enabled
                 commanded = max(-torque_limit, min(torque_limit, cmd.torque)) if enabled else 0.0
                 last_cmd_seq, last_cmd_time = cmd.seq, time.monotonic()
-                log.write("command", seq=cmd.seq, torque=cmd.torque, enabled=enabled)
+                log.write("command", seq=cmd.seq, torque=cmd.torque, enabled=enabled,
+                          sent=cmd.host_time_us * 1e-6)
             # 2. device watchdog, then one plant step with the torque in force now.
             status = proto.STATUS_DRIVE_ENABLED
             timed_out = args.device_timeout > 0 and (

@@ -135,9 +135,12 @@ def test_no_stale_torque_after_the_bridge_was_stopped(tmp_path):
         t_cont = time.monotonic()
         bridge.send_signal(signal.SIGCONT)
         # Watch what the device receives for 1 s after the resume (1000 periods).
-        wait_for(lambda: any(c["t"] > t_cont + 1.0 for c in commands(log)), 20,
+        wait_for(lambda: any(c["sent"] > t_cont + 1.0 for c in commands(log)), 20,
                  "a second of commands after SIGCONT")
-        after = [c for c in commands(log) if c["t"] > t_cont]
+        # Judged by when the bridge sent each command (its steady clock, in the packet; the
+        # same CLOCK_MONOTONIC as ours), not by when the device read it: a device starved on a
+        # loaded machine reads packets sent before the stop after it.
+        after = [c for c in commands(log) if c["sent"] > t_cont]
         nonzero = [c for c in after if c["torque"] != 0.0]
         assert not nonzero, f"{len(nonzero)} nonzero torques after SIGCONT, first {nonzero[:3]}"
         # Not vacuous: the bridge did write after the resume (a loaded machine delivers far

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 from ros_process import NodeProcess, RosProbe
-from test_hw_support import start_emulator, stop
+from test_hw_support import key_file, start_emulator, stop
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(300)]
 
@@ -147,6 +147,7 @@ def test_both_plants_treat_bad_commands_and_estop_the_same(tmp_path):
     emu, port = start_emulator(tmp_path / "emulator.jsonl", "--params", str(link))
     bridge = NodeProcess(["hw_bridge_node", "--ros-args", "-r", "__ns:=/parity_hw",
                           "-p", f"udp.device_port:={port}", "-p", f"torque_limit:={TORQUE_LIMIT}",
+                          "-p", f"udp.key_file:={key_file(tmp_path)}",
                           # the emulator, starved for a moment on a loaded machine, must not
                           # latch a device fault here: this test is about commands, not faults
                           "-p", "device_silence_latch:=10.0", *common])
