@@ -3,7 +3,8 @@
 Benchmarks print numbers; they never pass or fail on time. This module holds what every bench
 needs: robust statistics (percentiles, not means), one-line JSON output, the middleware
 environment a bench runs in, the QoS the loop uses, CPU accounting of child processes read from
-``/proc`` (no psutil), and start-up/shut-down of the child processes a bench measures.
+``/proc`` (no psutil), and start-up/shut-down of the child processes a bench measures (on
+:mod:`flexlink_ros.child_process`, the runner the tests and the bring-up use).
 
 Child processes talk to their harness with lines ``@@ {json}`` on stdout, so their ordinary log
 output can be shown or ignored without confusing the protocol.
@@ -15,12 +16,9 @@ import os
 import platform
 import queue
 import random
-import signal
-import subprocess
 import sys
-import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Iterable, Optional
 
 import numpy as np
@@ -227,28 +225,34 @@ def self_cpu_seconds() -> float:
     return ru.ru_utime + ru.ru_stime
 
 
-@dataclass
 class Child:
-    """A measured child process whose ``@@`` protocol lines are collected by a reader thread."""
+    """A measured child process whose ``@@`` protocol lines are collected as events.
 
-    name: str
-    proc: subprocess.Popen
-    events: "queue.Queue[dict]" = field(default_factory=queue.Queue)
-    log: list = field(default_factory=list)
-    echo: bool = False
+    Runs on :class:`flexlink_ros.child_process.ChildProcess` (the runner tests and the bring-up
+    use); other output lines go to :attr:`log` (and to stderr with ``echo``).
+    """
 
-    def _reader(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            if line.startswith(MARK):
-                try:
-                    self.events.put(json.loads(line[len(MARK):]))
-                except json.JSONDecodeError:
-                    self.log.append(line.rstrip())
-            else:
-                self.log.append(line.rstrip())
-                if self.echo:
-                    sys.stderr.write(f"[{self.name}] {line}")
+    def __init__(self, name: str, argv: list[str], env: dict[str, str], echo: bool = False):
+        from flexlink_ros.child_process import ChildProcess
+
+        self.name = name
+        self.echo = echo
+        self.events: "queue.Queue[dict]" = queue.Queue()
+        self.log: list[str] = []
+        self.runner = ChildProcess(argv, env=env, replace_env=True, on_line=self._on_line,
+                                   keep_lines=False)
+        self.proc = self.runner.proc
+
+    def _on_line(self, line: str) -> None:
+        if line.startswith(MARK):
+            try:
+                self.events.put(json.loads(line[len(MARK):]))
+                return
+            except json.JSONDecodeError:
+                pass
+        self.log.append(line)
+        if self.echo:
+            sys.stderr.write(f"[{self.name}] {line}\n")
 
     def wait_event(self, event: str, timeout: float) -> dict:
         """Block until the child reports ``event``; raise with the child's log if it does not."""
@@ -261,8 +265,8 @@ class Child:
             try:
                 ev = self.events.get(timeout=min(remaining, 0.2))
             except queue.Empty:
-                if self.proc.poll() is not None and self.events.empty():
-                    time.sleep(0.2)  # let the reader drain the last lines
+                if self.proc.poll() is not None:
+                    self.runner.wait(5.0)       # the reader has taken the last lines
                     if self.events.empty():
                         raise RuntimeError(f"{self.name} exited with {self.proc.returncode} before "
                                            f"'{event}'; log tail: {self.log[-15:]}")
@@ -278,21 +282,9 @@ class Child:
 
     def stop(self, timeout: float = 5.0) -> int:
         """SIGINT, then SIGTERM, then SIGKILL after timeouts, like launch does."""
-        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
-            if self.proc.poll() is not None:
-                break
-            self.proc.send_signal(sig)
-            try:
-                self.proc.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                continue
-        return self.proc.wait()
+        return self.runner.stop(timeouts=(timeout, timeout))
 
 
 def start_child(name: str, argv: list[str], env: dict[str, str], echo: bool = False) -> Child:
-    """Start ``argv`` with ``env``, collecting its protocol lines in a background thread."""
-    proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True, bufsize=1)
-    child = Child(name=name, proc=proc, echo=echo)
-    threading.Thread(target=child._reader, name=f"reader-{name}", daemon=True).start()
-    return child
+    """Start ``argv`` with ``env`` (the whole environment), collecting its protocol lines."""
+    return Child(name, argv, env, echo)

@@ -51,6 +51,10 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from _common import ProcCpu, bench_env, emit_event, emit_json, machine_info, start_child  # noqa: E402
+from flexlink_ros import diagnostics_keys as keys  # noqa: E402
+from flexlink_ros.diagnostics_keys import stat  # noqa: E402
+
+S, E, C = keys.SimNode, keys.EstimatorNode, keys.ControllerNode
 
 CHAINS = ("nodes", "relay", "composed")
 EXECUTORS = ("single", "events")
@@ -107,25 +111,25 @@ def run_composed_chain(args) -> int:
 
 # ------------------------------------------------------------------------------------- harness
 class DiagnosticsListener:
-    """Harness-side node: publishes the reference and keeps every diagnostics status it sees."""
+    """Harness-side node: publishes the reference and keeps every diagnostics status of the loop
+    nodes (:class:`flexlink_ros.diagnostics_tap.DiagnosticsTap`, with history)."""
+
+    NODES = ("sim_node", "estimator_node", "mpc_node")
 
     def __init__(self, namespace: str, env: dict):
         os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
         import rclpy
-        from diagnostic_msgs.msg import DiagnosticArray
         from std_msgs.msg import Float64
 
         from flexlink_ros import qos, topics
+        from flexlink_ros.diagnostics_tap import DiagnosticsTap
 
         self._rclpy = rclpy
         rclpy.init()
         self.node = rclpy.create_node("bench_loop_harness", namespace=namespace)
         self.reference_pub = self.node.create_publisher(Float64, topics.REFERENCE, qos.REFERENCE)
         self.reference_pub.publish(Float64(data=0.0))
-        self.lock = threading.Lock()
-        self.statuses: list[tuple[float, str, dict]] = []   # (wall time, node name, values)
-        self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag,
-                                      qos.DIAGNOSTICS)
+        self.taps = {name: DiagnosticsTap(self.node, name, history=True) for name in self.NODES}
         self._executor = rclpy.executors.SingleThreadedExecutor()
         self._executor.add_node(self.node)
         self._thread = threading.Thread(target=self._spin, daemon=True)
@@ -138,22 +142,15 @@ class DiagnosticsListener:
         except Exception:  # noqa: BLE001 - shutdown races end the thread
             pass
 
-    def _on_diag(self, msg) -> None:
-        now = time.monotonic()
-        with self.lock:
-            for st in msg.status:
-                self.statuses.append((now, st.name, {kv.key: kv.value for kv in st.values}))
+    def latest(self, name: str) -> dict | None:
+        tap = self.taps.get(name)
+        return tap.values if tap is not None and tap.received else None
 
-    def latest(self, name_suffix: str) -> dict | None:
-        with self.lock:
-            for t, name, values in reversed(self.statuses):
-                if name.endswith(name_suffix):
-                    return values
-        return None
-
-    def between(self, name_suffix: str, t0: float, t1: float) -> list[tuple[float, dict]]:
-        with self.lock:
-            return [(t, v) for t, n, v in self.statuses if n.endswith(name_suffix) and t0 <= t <= t1]
+    def between(self, name: str, t0: float, t1: float) -> list[tuple[float, dict]]:
+        tap = self.taps.get(name)
+        if tap is None:
+            return []
+        return [(t, v) for t, _level, _message, v in tap.history if t0 <= t <= t1]
 
     def close(self) -> None:
         self._rclpy.try_shutdown()
@@ -272,7 +269,7 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
         deadline = time.monotonic() + 180.0  # start-up takes minutes when the machine is swamped
         while True:
             v = harness.latest(sim_name)
-            if v is not None and int(_f(v, "commands") or 0) > 0 and v.get("watchdog_tripped") == "False":
+            if v is not None and int(_f(v, S.COMMANDS) or 0) > 0 and v.get(S.WATCHDOG_TRIPPED) == "False":
                 break
             for name, ch in children.items():
                 if ch.proc.poll() is not None:
@@ -306,19 +303,20 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
         raise RuntimeError(f"too few sim diagnostics in the window ({len(windows)})")
     first, last = windows[0][1], windows[-1][1]
     dt_wall = windows[-1][0] - windows[0][0]
-    d_periods = _f(last, "period.count") - _f(first, "period.count")
-    d_unanswered = _f(last, "unanswered_samples") - _f(first, "unanswered_samples")
-    d_lat = _f(last, "latency.count") - _f(first, "latency.count")
-    d_lat_over = _f(last, "latency.overruns") - _f(first, "latency.overruns")
-    d_per_over = _f(last, "period.overruns") - _f(first, "period.overruns")
-    d_sim_t = _f(last, "sim_time_s") - _f(first, "sim_time_s")
+    d_periods = _f(last, S.PERIOD_COUNT) - _f(first, S.PERIOD_COUNT)
+    d_unanswered = _f(last, S.UNANSWERED_SAMPLES) - _f(first, S.UNANSWERED_SAMPLES)
+    d_lat = _f(last, stat(S.LATENCY, "count")) - _f(first, stat(S.LATENCY, "count"))
+    d_lat_over = _f(last, stat(S.LATENCY, "overruns")) - _f(first, stat(S.LATENCY, "overruns"))
+    d_per_over = _f(last, S.PERIOD_OVERRUNS) - _f(first, S.PERIOD_OVERRUNS)
+    d_sim_t = _f(last, S.SIM_TIME_S) - _f(first, S.SIM_TIME_S)
     # Periods the plant never ran (its schedule restarted after a stall): they overran too, so
     # every overrun figure below is over the nominal periods, run + lost.
-    d_lost = _f(last, "lost_periods") - _f(first, "lost_periods")
+    d_lost = _f(last, S.LOST_PERIODS) - _f(first, S.LOST_PERIODS)
     run_share = d_periods / max(d_periods + d_lost, 1.0)
     lat_p50, lat_p99, lat_max, per_p99, per_max = (
         _windows_ms(windows, key) for key in
-        ("latency.p50", "latency.p99", "latency.max", "period.p99", "period.max"))
+        (stat(S.LATENCY, "p50"), stat(S.LATENCY, "p99"), stat(S.LATENCY, "max"),
+         stat(S.PERIOD, "p99"), stat(S.PERIOD, "max")))
     out.update({
         "loop_rate_hz": d_periods / dt_wall,
         "real_time_factor": d_sim_t / dt_wall,
@@ -340,8 +338,8 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
         "diagnostic_windows": len(windows) - 1,
     })
     if mpc_windows:
-        out["mpc_solve_p50_ms"] = float(np.nanmedian([_f(v, "solve_time.p50") for _, v in mpc_windows])) * 1e3
-        out["mpc_solve_p99_ms"] = float(np.nanmedian([_f(v, "solve_time.p99") for _, v in mpc_windows])) * 1e3
+        out["mpc_solve_p50_ms"] = float(np.nanmedian([_f(v, stat(C.SOLVE_TIME, "p50")) for _, v in mpc_windows])) * 1e3
+        out["mpc_solve_p99_ms"] = float(np.nanmedian([_f(v, stat(C.SOLVE_TIME, "p99")) for _, v in mpc_windows])) * 1e3
         # The headline numbers: exact per sample, from the controller, which knows the stamp
         # (the plant's clock as it published) of the sample each command answers. They end at
         # the command's publication; its delivery to the plant (one hop, ~transport_rtt/2) is
@@ -351,8 +349,8 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
         # The controller's counters span its own diagnostics windows, not the plant's: its
         # answers per second are compared with the plant's samples per second.
         m_first, m_last = mpc_windows[0][1], mpc_windows[-1][1]
-        d_ans = _f(m_last, "answer_latency.count") - _f(m_first, "answer_latency.count")
-        d_ans_over = _f(m_last, "answer_latency.overruns") - _f(m_first, "answer_latency.overruns")
+        d_ans = _f(m_last, C.ANSWER_LATENCY_COUNT) - _f(m_first, C.ANSWER_LATENCY_COUNT)
+        d_ans_over = _f(m_last, stat(C.ANSWER_LATENCY, "overruns")) - _f(m_first, stat(C.ANSWER_LATENCY, "overruns"))
         answered = (d_ans / max(mpc_windows[-1][0] - mpc_windows[0][0], 1e-9)) / out["loop_rate_hz"]
         answered = min(answered, 1.0)    # the two window spans differ by a fraction of a sample
         on_time = answered * (1.0 - d_ans_over / max(d_ans, 1.0))
@@ -364,22 +362,22 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
             "answered_late_pct": 100.0 * d_ans_over / max(d_ans, 1.0),
             # Estimates older than stale_after_periods on arrival (observed, never answered),
             # per answered estimate, like answered_late_pct.
-            "stale_pct": 100.0 * (_f(m_last, "stale_estimates") - _f(m_first, "stale_estimates"))
+            "stale_pct": 100.0 * (_f(m_last, C.STALE_ESTIMATES) - _f(m_first, C.STALE_ESTIMATES))
                          / max(d_ans, 1.0),
-            "latency_p50_ms": float(np.nanmedian(ans("answer_latency.p50"))),
-            "latency_p99_ms": float(np.nanmedian(ans("answer_latency.p99"))),
-            "latency_p99_worst_window_ms": float(np.nanmax(ans("answer_latency.p99"))),
-            "latency_max_ms": float(np.nanmax(ans("answer_latency.max"))),
+            "latency_p50_ms": float(np.nanmedian(ans(stat(C.ANSWER_LATENCY, "p50")))),
+            "latency_p99_ms": float(np.nanmedian(ans(stat(C.ANSWER_LATENCY, "p99")))),
+            "latency_p99_worst_window_ms": float(np.nanmax(ans(stat(C.ANSWER_LATENCY, "p99")))),
+            "latency_max_ms": float(np.nanmax(ans(stat(C.ANSWER_LATENCY, "max")))),
             # Where the latency goes (medians of the 1-s windows' p50 / p99): the sample's stamp
             # -> the estimator's callback (plant publish + one hop), -> the controller's
             # callback (+ estimator + one hop); the rest of latency_* is the controller.
-            "controller_receive_p50_ms": float(np.nanmedian(ans("receive_latency.p50"))),
-            "controller_receive_p99_ms": float(np.nanmedian(ans("receive_latency.p99"))),
+            "controller_receive_p50_ms": float(np.nanmedian(ans(stat(C.RECEIVE_LATENCY, "p50")))),
+            "controller_receive_p99_ms": float(np.nanmedian(ans(stat(C.RECEIVE_LATENCY, "p99")))),
         })
         if est_windows:
             est = lambda key: _windows_ms(est_windows, key)
-            out["estimator_receive_p50_ms"] = float(np.nanmedian(est("receive_latency.p50")))
-            out["estimator_receive_p99_ms"] = float(np.nanmedian(est("receive_latency.p99")))
+            out["estimator_receive_p50_ms"] = float(np.nanmedian(est(stat(E.RECEIVE_LATENCY, "p50"))))
+            out["estimator_receive_p99_ms"] = float(np.nanmedian(est(stat(E.RECEIVE_LATENCY, "p99"))))
     else:  # relay chain: no controller diagnostics, only the plant's (biased) view
         out.update({
             "latency_source": "plant: first command after the sample (biased low when late)",
@@ -392,11 +390,11 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
     for short, windows_of in (("sim", windows), ("estimator", est_windows), ("mpc", mpc_windows)):
         if windows_of:
             last_status = windows_of[-1][1]
-            out[f"sched_{short}"] = (f"{last_status.get('sched_policy')} "
-                                     f"{last_status.get('sched_priority')} cpus "
-                                     f"{last_status.get('cpus')} dma_latency "
-                                     f"{last_status.get('cpu_dma_latency_request_us')}")
-            out[f"gc_pause_max_{short}_ms"] = _f(last_status, "gc_pause_max_ms")
+            out[f"sched_{short}"] = (f"{last_status.get(keys.Common.SCHED_POLICY)} "
+                                     f"{last_status.get(keys.Common.SCHED_PRIORITY)} cpus "
+                                     f"{last_status.get(keys.Common.CPUS)} dma_latency "
+                                     f"{last_status.get(keys.Common.CPU_DMA_LATENCY_REQUEST_US)}")
+            out[f"gc_pause_max_{short}_ms"] = _f(last_status, keys.Common.GC_PAUSE_MAX_MS)
     if out.get("transport_rtt_p50_ms"):
         out["latency_p50_over_rtt"] = out["latency_p50_ms"] / out["transport_rtt_p50_ms"]
     for name in children:

@@ -1,7 +1,8 @@
 """Helpers for tests that start flexlink node processes and talk to them over ROS.
 
 - :class:`NodeProcess`: a child process (a console script from the venv, or any command) whose
-  merged stdout/stderr is collected by a thread, with ``wait_for_output`` and orderly stop.
+  merged stdout/stderr is collected by a thread, with ``wait_for_output`` and orderly stop
+  (:class:`flexlink_ros.child_process.ChildProcess`, the runner the bring-up and the benches use).
 - :class:`RosProbe`: an rclpy node *in the test process* (own context) with ``spin_until``.
 
 Timeouts are generous on purpose (rclpy start-up takes 1-2 s, more on a loaded 2-core machine);
@@ -10,13 +11,12 @@ they bound how long a failing test hangs, they are never used to measure speed.
 from __future__ import annotations
 
 import os
-import signal
-import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 from typing import Callable, Sequence
+
+from flexlink_ros.child_process import ChildProcess
 
 VENV_BIN = Path(sys.executable).parent
 START_TIMEOUT_S = 30.0
@@ -30,8 +30,8 @@ def executable(name: str) -> str:
     return str(path)
 
 
-class NodeProcess:
-    """A child process with collected output.
+class NodeProcess(ChildProcess):
+    """A child process with collected output (:class:`flexlink_ros.child_process.ChildProcess`).
 
     Parameters
     ----------
@@ -46,66 +46,18 @@ class NodeProcess:
         command = list(command)
         if os.sep not in command[0] and (VENV_BIN / command[0]).exists():
             command[0] = str(VENV_BIN / command[0])
-        self.command = command
-        self._lines: list[str] = []
-        self._cond = threading.Condition()
-        self.proc = subprocess.Popen(
-            command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1,
-            env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}, cwd=cwd,
-            start_new_session=True)
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        for line in self.proc.stdout:
-            with self._cond:
-                self._lines.append(line)
-                self._cond.notify_all()
-        with self._cond:
-            self._cond.notify_all()
-
-    @property
-    def output(self) -> str:
-        with self._cond:
-            return "".join(self._lines)
+        super().__init__(command, env=env, cwd=cwd)
 
     def wait_for_output(self, text: str, timeout: float = START_TIMEOUT_S) -> bool:
         """True once ``text`` appeared in the output; False on timeout or process exit."""
-        deadline = time.monotonic() + timeout
-        with self._cond:
-            while True:
-                if text in "".join(self._lines):
-                    return True
-                remaining = deadline - time.monotonic()
-                if remaining <= 0 or (self.proc.poll() is not None and not self._reader.is_alive()):
-                    return False
-                self._cond.wait(min(remaining, 0.2))
-
-    def send_signal(self, sig: int) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
+        return super().wait_for_output(text, timeout)
 
     def wait(self, timeout: float = START_TIMEOUT_S) -> int:
-        rc = self.proc.wait(timeout)
-        self._reader.join(5.0)
-        return rc
+        return super().wait(timeout)
 
     def stop(self, timeout: float = 10.0) -> int:
         """SIGINT, then SIGKILL of the whole process group if it does not end in ``timeout``."""
-        self.send_signal(signal.SIGINT)
-        try:
-            return self.wait(timeout)
-        except subprocess.TimeoutExpired:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-            return self.wait(timeout)
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        if self.proc.poll() is None:
-            self.stop()
-        return False
+        return super().stop(timeouts=(timeout,))
 
 
 class RosProbe:
@@ -195,11 +147,12 @@ def run_lockstep_loop(controller: str, scenario_file: Path, initial_angle: float
     what the nodes offer), so it gets every message from the first whatever the discovery
     timing; the sim waits for two ``joint_states`` subscribers (estimator + this probe).
     """
-    from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64, Float64MultiArray
 
+    from flexlink_ros import diagnostics_keys as keys
     from flexlink_ros import qos, topics
+    from flexlink_ros.diagnostics_tap import DiagnosticsTap
     from flexlink_ros.qos import publisher_profile
 
     samples_qos = publisher_profile(qos.SAMPLES)
@@ -225,13 +178,7 @@ def run_lockstep_loop(controller: str, scenario_file: Path, initial_angle: float
                                      lambda m: rec["estimated_strain"].append(m.data),
                                      estimate_qos)]
 
-        def on_diagnostics(msg):
-            for status in msg.status:
-                if status.name.endswith(node_name):
-                    rec["controller_diag"] = {kv.key: kv.value for kv in status.values}
-
-        node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diagnostics,
-                                 qos.DIAGNOSTICS)
+        controller_diag = DiagnosticsTap(node, node_name)
         procs = [
             NodeProcess(["estimator_node"]),
             NodeProcess([node_name, "--ros-args", "-p", f"settings_file:={settings_file}"]),
@@ -255,9 +202,13 @@ def run_lockstep_loop(controller: str, scenario_file: Path, initial_angle: float
             finished = probe.spin_until(lambda: sim.proc.poll() is not None, run_timeout_s)
             assert finished, "lock-step run did not finish\n" + "\n".join(p.output for p in procs)
             assert sim.proc.returncode == 0, sim.output
-            # Let the last messages and one more diagnostics round (1 Hz) arrive.
-            probe.spin_until(lambda: rec["controller_diag"].get("steps") == str(len(rec["torque"])),
-                             5.0)
+            # Wait for the controller's diagnostics (about 1 Hz, on its wall clock) to count every
+            # command this probe received, so the counts read below belong to the whole run. A
+            # condition, not a time: on a loaded machine the next status can be seconds away.
+            probe.spin_until(
+                lambda: controller_diag.count(keys.ControllerNode.STEPS) == len(rec["torque"]),
+                START_TIMEOUT_S)
+            rec["controller_diag"] = controller_diag.values
         finally:
             for proc in procs:
                 if proc.proc.poll() is None:

@@ -32,6 +32,8 @@ import time
 import numpy as np
 import pytest
 
+from flexlink_ros import diagnostics_keys as keys
+from flexlink_ros.diagnostics_tap import DiagnosticsTap
 from ros_process import NodeProcess, RosProbe, bag_diagnostics
 
 pytestmark = pytest.mark.ros
@@ -375,17 +377,8 @@ def _publish_strain(probe, n):
 
 def _recorded(probe, n, timeout=START_TIMEOUT_S):
     """Wait until the recorder's diagnostics say it wrote ``n`` strain messages."""
-    from diagnostic_msgs.msg import DiagnosticArray
-
-    from flexlink_ros import qos, topics
-    seen = {}
-
-    def on_diag(msg):
-        for status in msg.status:
-            if status.name.endswith("recorder_node"):
-                seen.update({kv.key: kv.value for kv in status.values})
-    probe.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, qos.DIAGNOSTICS)
-    return probe.spin_until(lambda: int(seen.get("count./strain", "0")) >= n, timeout)
+    tap = DiagnosticsTap(probe.node, keys.RecorderNode.NAME)
+    return probe.spin_until(lambda: tap.count(keys.RecorderNode.count("/strain")) >= n, timeout)
 
 
 @pytest.mark.timeout(300)
@@ -461,7 +454,6 @@ def test_diverging_simulation_reports_error_on_diagnostics_into_the_bag(tmp_path
     every sample before it. (The integrator going non-finite and the displacement check are
     both SimulationDiverged; which trips first depends on when the commands start, at
     t = 2.3-2.4 s.)"""
-    from diagnostic_msgs.msg import DiagnosticArray
     from rosbags.rosbag2 import Reader
     from std_msgs.msg import Float64
 
@@ -481,13 +473,8 @@ def test_diverging_simulation_reports_error_on_diagnostics_into_the_bag(tmp_path
         with RosProbe("divergence_probe") as probe:
             efforts = _Efforts(probe)
             live = []
-
-            def on_diag(msg):
-                live.extend((int.from_bytes(st.level, "little") if isinstance(st.level, bytes)
-                             else int(st.level), st.message)
-                            for st in msg.status if st.name.endswith("sim_node"))
-            probe.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag,
-                                           qos.DIAGNOSTICS)
+            DiagnosticsTap(probe.node, keys.SimNode.NAME,
+                           on_status=lambda level, message, _values: live.append((level, message)))
             command = probe.node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
             assert probe.spin_until(lambda: efforts.samples, START_TIMEOUT_S), sim.output
             # Hold 10 N m until the simulator stops by itself (bounded: 60 s of wall time).
@@ -523,7 +510,6 @@ def test_diverging_simulation_reports_error_on_diagnostics_into_the_bag(tmp_path
 # ----------------------------------------------------------------------------- storm
 @pytest.mark.timeout(300)
 def test_command_storm_is_counted_and_the_loop_keeps_running():
-    from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.qos import HistoryPolicy
     from std_msgs.msg import Float64
 
@@ -536,14 +522,7 @@ def test_command_storm_is_counted_and_the_loop_keeps_running():
     with NodeProcess(["sim_node", "--ros-args", "-p", "watchdog_timeout:=1.0"]) as sim, \
             RosProbe("storm_probe") as probe:
         efforts = _Efforts(probe)
-        seen = {}
-
-        def on_diag(msg):
-            for status in msg.status:
-                if status.name.endswith("sim_node"):
-                    seen.update({kv.key: kv.value for kv in status.values})
-        probe.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag,
-                                       qos.DIAGNOSTICS)
+        seen = DiagnosticsTap(probe.node, keys.SimNode.NAME)
         command = probe.node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
         assert probe.spin_until(lambda: efforts.samples, START_TIMEOUT_S), sim.output
         assert probe.wait_for_subscribers(command)
@@ -561,9 +540,9 @@ def test_command_storm_is_counted_and_the_loop_keeps_running():
         assert len(efforts.samples) > n_before + 100, "the sim loop stalled after the storm"
         # The sim counts every command it takes; under a storm the DDS KEEP_LAST history
         # (depth 1000) may drop the oldest unacknowledged ones: bounded memory, newest kept.
-        assert probe.spin_until(lambda: int(seen.get("commands", "0")) > 0, 30.0), seen
+        assert probe.spin_until(lambda: seen.count(keys.SimNode.COMMANDS) > 0, 30.0), seen
         probe.spin_for(1.5)                          # one more diagnostics period
-        counted = int(seen["commands"])
+        counted = seen.count(keys.SimNode.COMMANDS)
         assert 0 < counted <= sent, (counted, sent)
         applied = efforts.since(storm_index)[:, 1]
         assert np.any(applied == 0.25) and set(np.unique(applied)) <= {0.0, 0.25}
@@ -669,7 +648,6 @@ def test_stalled_controller_zeroes_the_torque_and_resumes_without_answering_its_
     answering (counted ``stale_estimates``: each is far more than 3 periods old), so no burst of
     commands computed for samples up to a second old reaches the plant, and then it commands
     again from the torque actually applied (zero), within its rate bound."""
-    from diagnostic_msgs.msg import DiagnosticArray
     from std_msgs.msg import Float64
 
     from flexlink_ros import qos, topics
@@ -683,13 +661,10 @@ def test_stalled_controller_zeroes_the_torque_and_resumes_without_answering_its_
         with RosProbe("stall_probe") as probe:
             efforts = _Efforts(probe)
 
-            def on_diag(msg):
-                for st in msg.status:
-                    if st.name.endswith("mpc_node"):
-                        stale.extend(int(kv.value) for kv in st.values
-                                     if kv.key == "stale_estimates")
-            probe.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag,
-                                           qos.DIAGNOSTICS)
+            def on_status(_level, _message, values):
+                if keys.MpcNode.STALE_ESTIMATES in values:
+                    stale.append(int(values[keys.MpcNode.STALE_ESTIMATES]))
+            DiagnosticsTap(probe.node, keys.MpcNode.NAME, on_status=on_status)
             reference = probe.node.create_publisher(Float64, topics.REFERENCE, qos.REFERENCE)
             reference.publish(Float64(data=Q_REF))
             assert probe.spin_until(lambda: _commanded_for(efforts, 1.0), START_TIMEOUT_S), \

@@ -84,23 +84,21 @@ class BridgeTestNode:
 
     def __init__(self, name="hw_test"):
         import rclpy
-        from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import SingleThreadedExecutor
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64
 
+        from flexlink_ros import diagnostics_keys as keys
         from flexlink_ros import qos, topics
+        from flexlink_ros.diagnostics_tap import DiagnosticsTap
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         self.node = rclpy.create_node(name, context=self.context)
         self.pub = self.node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
         self.joint_states = []
-        self.diag = {}
-        self.diag_level = None
-        self.diag_message = ""
         self._lock = threading.Lock()
         self.node.create_subscription(JointState, topics.JOINT_STATES, self._on_js, qos.SAMPLES)
-        self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diag, qos.DIAGNOSTICS)
+        self.tap = DiagnosticsTap(self.node, keys.HwBridgeNode.NAME)
         self._Float64 = Float64
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
@@ -116,13 +114,18 @@ class BridgeTestNode:
         with self._lock:
             self.joint_states.append((time.monotonic(), msg.position[0], msg.effort[0]))
 
-    def _on_diag(self, msg):
-        for status in msg.status:
-            if "hw_bridge_node" in status.name:
-                with self._lock:
-                    self.diag = {kv.key: kv.value for kv in status.values}
-                    self.diag_level = status.level[0] if isinstance(status.level, bytes) else status.level
-                    self.diag_message = status.message
+    @property
+    def diag(self) -> dict:
+        """The bridge's latest diagnostics key/values (empty before the first status)."""
+        return self.tap.values
+
+    @property
+    def diag_level(self):
+        return self.tap.level
+
+    @property
+    def diag_message(self) -> str:
+        return self.tap.message
 
     def publish(self, torque: float):
         self.pub.publish(self._Float64(data=float(torque)))
@@ -143,8 +146,7 @@ class BridgeTestNode:
         return future.result()
 
     def diag_value(self, key: str) -> float:
-        with self._lock:
-            return float(self.diag.get(key, "nan"))
+        return self.tap.number(key)
 
     def close(self):
         import rclpy

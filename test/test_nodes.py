@@ -24,29 +24,15 @@ START_TIMEOUT_S = 60.0   # generous: two cores shared with other test sessions
 
 
 # ----------------------------------------------------------------------------- helpers
-def _diagnostics_listener(probe: RosProbe, node_name: str) -> dict:
-    """Subscribe to ``diagnostics``; the returned dict always holds the latest key/values of
-    ``node_name`` (its DiagnosticStatus name is the fully qualified node name)."""
-    from diagnostic_msgs.msg import DiagnosticArray
-
-    from flexlink_ros import qos, topics
-
-    latest: dict = {}
-
-    def on_diagnostics(msg):
-        for status in msg.status:
-            if status.name.rstrip("/").endswith(node_name):
-                latest.clear()
-                latest.update({kv.key: kv.value for kv in status.values})
-                latest["_message"] = status.message
-
-    probe.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diagnostics,
-                                   qos.DIAGNOSTICS)
-    return latest
+def _diagnostics_listener(probe: RosProbe, node_name: str):
+    """The latest diagnostics of ``node_name`` (a :class:`DiagnosticsTap`: ``tap[key]``,
+    ``tap.get(key)``, ``tap.count(key)``, ``tap.message``)."""
+    from flexlink_ros.diagnostics_tap import DiagnosticsTap
+    return DiagnosticsTap(probe.node, node_name)
 
 
-def _count(diag: dict, key: str) -> int:
-    return int(diag.get(key, "0"))
+def _count(diag, key: str) -> int:
+    return diag.count(key)
 
 
 def _joint_state(stamp_s: float, name="hub", position=(0.1,), velocity=(0.0,), effort=(0.5,)):

@@ -187,37 +187,33 @@ def test_a_node_applies_the_environment_before_spinning_and_reports_it_on_diagno
     """A real estimator_node with FLEXLINK_RT_PRIORITY / FLEXLINK_CPUS: all its threads (rclpy's,
     Fast DDS's, Python's) carry the policy, and its diagnostics report the policy, the CPUs and
     that the start-up objects were frozen out of the garbage collector's reach."""
-    from diagnostic_msgs.msg import DiagnosticArray
-
-    from flexlink_ros import qos, topics
+    from flexlink_ros import diagnostics_keys as keys
+    from flexlink_ros.diagnostics_tap import DiagnosticsTap
 
     allowed = _fifo_allowed()
     cpu = str((os.cpu_count() or 1) - 1)
     env = {"FLEXLINK_RT_PRIORITY": "5", "FLEXLINK_CPUS": cpu}
-    statuses = []
     with NodeProcess(["estimator_node"], env=env) as node, RosProbe("rt_probe") as probe:
-        probe.node.create_subscription(
-            DiagnosticArray, topics.DIAGNOSTICS,
-            lambda m: statuses.extend(s for s in m.status if s.name.endswith("estimator_node")),
-            qos.DIAGNOSTICS)
+        tap = DiagnosticsTap(probe.node, keys.EstimatorNode.NAME)
         assert node.wait_for_output("real-time set-up" if allowed else "not (fully) applied",
                                     START_TIMEOUT_S), node.output
-        assert probe.spin_until(lambda: statuses, START_TIMEOUT_S), node.output
+        assert probe.spin_until(lambda: tap.received, START_TIMEOUT_S), node.output
         tids = [int(t) for t in os.listdir(f"/proc/{node.proc.pid}/task")]
         policies = {t: (os.sched_getscheduler(t), sorted(os.sched_getaffinity(t))) for t in tids}
-    values = {kv.key: kv.value for kv in statuses[-1].values}
+    values = tap.values
+    K = keys.EstimatorNode
     assert len(tids) >= 4, "rclpy + Fast DDS run several threads"
     if allowed:
         assert all(p == (os.SCHED_FIFO, [int(cpu)]) for p in policies.values()), policies
-        assert (values["sched_policy"], values["sched_priority"]) == ("SCHED_FIFO", "5")
+        assert (values[K.SCHED_POLICY], values[K.SCHED_PRIORITY]) == ("SCHED_FIFO", "5")
     else:
-        assert values["sched_policy"] == "SCHED_OTHER"
+        assert values[K.SCHED_POLICY] == "SCHED_OTHER"
         assert all(p == (os.SCHED_OTHER, [int(cpu)]) for p in policies.values()), policies
-    assert values["cpus"] == cpu           # affinity needs no privilege
+    assert values[K.CPUS] == cpu           # affinity needs no privilege
     # numpy, scipy, rclpy and the model leave tens of thousands of objects after start-up; a
     # process that froze none reports 0.
-    assert int(values["gc_frozen_objects"]) > 10_000
-    assert set(values) >= {"gc_collections", "gc_pause_max_ms", "cpu_dma_latency_request_us"}
+    assert int(values[K.GC_FROZEN_OBJECTS]) > 10_000
+    assert set(values) >= {K.GC_COLLECTIONS, K.GC_PAUSE_MAX_MS, K.CPU_DMA_LATENCY_REQUEST_US}
 
 
 @pytest.mark.ros

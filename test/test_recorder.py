@@ -19,22 +19,14 @@ N = 300          # messages per sample topic; < qos depth so nothing can be over
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
 
-def _diag_total(msg):
-    for status in msg.status:
-        if status.name.endswith("recorder_node"):
-            for kv in status.values:
-                if kv.key == "total":
-                    return int(kv.value)
-    return None
-
-
 def _publish_and_wait(probe, expected_total):
     """Publish N joint states / strains / torques + 1 reference; wait until the recorder has them."""
-    from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
 
+    from flexlink_ros import diagnostics_keys as keys
     from flexlink_ros import qos, topics
+    from flexlink_ros.diagnostics_tap import DiagnosticsTap
     node = probe.node
     # The contract's publisher QoS (transient-local), as every rig node uses.
     js_pub = node.create_publisher(JointState, topics.JOINT_STATES, qos.publisher_profile(qos.SAMPLES))
@@ -42,9 +34,7 @@ def _publish_and_wait(probe, expected_total):
     torque_pub = node.create_publisher(Float64, topics.TORQUE_COMMAND,
                                        qos.publisher_profile(qos.COMMAND))
     ref_pub = node.create_publisher(Float64, topics.REFERENCE, qos.REFERENCE)
-    totals = []
-    node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS,
-                             lambda m: totals.append(_diag_total(m)), qos.DIAGNOSTICS)
+    tap = DiagnosticsTap(node, keys.RecorderNode.NAME)
     for pub in (js_pub, strain_pub, torque_pub, ref_pub):
         assert probe.wait_for_subscribers(pub), "recorder never subscribed"
     ref_pub.publish(Float64(data=0.25))
@@ -56,8 +46,8 @@ def _publish_and_wait(probe, expected_total):
         torque_pub.publish(Float64(data=float(i)))
     # The recorder reports its count on diagnostics about once a second; wait until all arrived
     # (it also counts its own diagnostics, hence >=).
-    assert probe.spin_until(lambda: totals and totals[-1] is not None
-                            and totals[-1] >= expected_total, timeout=60), totals[-3:]
+    assert probe.spin_until(lambda: tap.count(keys.RecorderNode.TOTAL) >= expected_total,
+                            timeout=60), tap
 
 
 def _read(bag):
