@@ -360,7 +360,26 @@ class SimNode(Node):
             self._last_command_time = None
         if not self._lockstep:
             self._loop_thread.join(timeout=1.0)
+        self._wait_for_delivery(self.DELIVERY_TIMEOUT_S)
         self.get_logger().info(f"shutting down at t = {self._sample.t:.3f} s: torque zeroed")
+
+    #: How long shutting down waits for reliable subscribers to acknowledge the last samples.
+    DELIVERY_TIMEOUT_S = 5.0
+
+    def _wait_for_delivery(self, timeout_s: float) -> None:
+        """Wait until every reliable subscriber acknowledged what was published: a subscriber
+        that fell behind (a recorder on a loaded machine) would otherwise lose the samples still
+        in flight when this process, their only writer, goes away."""
+        from rclpy.duration import Duration
+        deadline = time.monotonic() + timeout_s
+        for pub in (self._joint_pub, self._strain_pub, self._clock_pub):
+            if pub is None:
+                continue
+            left = max(0.0, deadline - time.monotonic())
+            if not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+                self.get_logger().warning(f"{pub.topic_name}: not every subscriber acknowledged "
+                                          f"the last samples within {timeout_s:g} s")
+                return
 
     def _status(self):
         with self._lock:

@@ -10,6 +10,7 @@ they bound how long a failing test hangs, they are never used to measure speed.
 """
 from __future__ import annotations
 
+import math
 import os
 import sys
 import time
@@ -134,6 +135,17 @@ def header_stamp(msg) -> float:
     return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
 
 
+#: The shortest control period a lock-step run in the tests uses [s] (the default, 1 kHz).
+LOCKSTEP_MIN_PERIOD_S = 1e-3
+
+
+def _with_depth(profile, depth: int):
+    import copy
+    out = copy.copy(profile)
+    out.depth = int(depth)
+    return out
+
+
 def run_lockstep_loop(controller: str, scenario_file: Path, initial_angle: float,
                       duration_s: float, settings_file: str, run_timeout_s: float = 240.0,
                       probe_name: str = "closed_loop_probe") -> dict:
@@ -155,9 +167,15 @@ def run_lockstep_loop(controller: str, scenario_file: Path, initial_angle: float
     from flexlink_ros.diagnostics_tap import DiagnosticsTap
     from flexlink_ros.qos import publisher_profile
 
-    samples_qos = publisher_profile(qos.SAMPLES)
-    command_qos = publisher_profile(qos.COMMAND)
-    estimate_qos = publisher_profile(qos.ESTIMATE)
+    # The probe's reader histories hold the whole run. The lock-step sim waits for the
+    # controller's answer, not for this probe: on a loaded machine the probe's Python executor
+    # can fall more than the contract's depth (1000, one second at 1 kHz) behind the loop, and a
+    # full KEEP_LAST reader history drops the oldest message. Sized from the run: one message
+    # per sample per topic, plus a re-publication for every sample at worst.
+    depth = 2 * int(math.ceil(duration_s / LOCKSTEP_MIN_PERIOD_S)) + qos.SAMPLE_DEPTH
+    samples_qos = _with_depth(publisher_profile(qos.SAMPLES), depth)
+    command_qos = _with_depth(publisher_profile(qos.COMMAND), depth)
+    estimate_qos = _with_depth(publisher_profile(qos.ESTIMATE), depth)
     node_name = f"{controller}_node"
     with RosProbe(probe_name) as probe:
         rec = {"joint_states": [], "strain": [], "torque": [], "estimate_stamps": [],
@@ -205,9 +223,18 @@ def run_lockstep_loop(controller: str, scenario_file: Path, initial_angle: float
             # Wait for the controller's diagnostics (about 1 Hz, on its wall clock) to count every
             # command this probe received, so the counts read below belong to the whole run. A
             # condition, not a time: on a loaded machine the next status can be seconds away.
-            probe.spin_until(
-                lambda: controller_diag.count(keys.ControllerNode.STEPS) == len(rec["torque"]),
-                START_TIMEOUT_S)
+            # In lock-step every published sample is answered by one estimate and one command
+            # (the sample at max_duration is never published), so the probe has taken the
+            # whole run once it holds as many of each as the controller counted steps.
+            def complete() -> bool:
+                steps = controller_diag.count(keys.ControllerNode.STEPS)
+                return (steps == len(rec["torque"]) and len(rec["joint_states"]) >= steps
+                        and len(rec["strain"]) >= steps
+                        and len(set(rec["estimate_stamps"])) >= steps
+                        and len(rec["estimated_strain"]) >= len(rec["estimate_stamps"]))
+            assert probe.spin_until(complete, run_timeout_s), (
+                f"the probe did not get the whole run: controller {controller_diag}, probe "
+                f"{ {k: len(v) for k, v in rec.items() if isinstance(v, list)} }")
             rec["controller_diag"] = controller_diag.values
         finally:
             for proc in procs:
