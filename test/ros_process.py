@@ -135,6 +135,15 @@ def header_stamp(msg) -> float:
     return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
 
 
+#: Environment for the loop nodes (plant, estimator, controller) of a test that runs the loop in
+#: *real time* and judges its behaviour (a watchdog, a restart): the real-time set-up the docs
+#: recommend for a real-time loop (SCHED_FIFO, flexlink_ros.realtime). Under SCHED_OTHER a
+#: loaded 2-core machine starves the three Python processes: estimates arrive seconds late,
+#: the controllers (rightly) answer none of them, and the behaviour cannot be observed at all.
+#: Without the privilege the node logs a warning and runs as before (the test stays
+#: load-sensitive there: docs/testing.md).
+REALTIME_LOOP_ENV = {"FLEXLINK_RT_PRIORITY": "50"}
+
 #: The shortest control period a lock-step run in the tests uses [s] (the default, 1 kHz).
 LOCKSTEP_MIN_PERIOD_S = 1e-3
 

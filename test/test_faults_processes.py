@@ -23,6 +23,7 @@ for a loaded machine stated where they are used.
 """
 from __future__ import annotations
 
+import copy
 import math
 import signal
 import re
@@ -34,7 +35,7 @@ import pytest
 
 from flexlink_ros import diagnostics_keys as keys
 from flexlink_ros.diagnostics_tap import DiagnosticsTap
-from ros_process import NodeProcess, RosProbe, bag_diagnostics
+from ros_process import REALTIME_LOOP_ENV, NodeProcess, RosProbe, bag_diagnostics
 
 pytestmark = pytest.mark.ros
 
@@ -51,6 +52,8 @@ REACTION_MARGIN_S = 0.5
 STALE_BACKLOG_S = 3 * 1000 * 1e-3
 RATE_LIMIT_NM = 0.5
 Q_REF = 0.05      # rad; holding torque ~0.43 N m: a visible, steady command
+# The longest a test here listens to the plant (its waits are bounded by START_TIMEOUT_S each).
+PROBE_HISTORY_S = 4 * START_TIMEOUT_S
 
 
 def _stamp(msg) -> float:
@@ -72,8 +75,14 @@ class _Efforts:
             self.samples.append((stamp, msg.effort[0]))
             if positions:
                 self.positions[round(stamp, 9)] = msg.position[0]
-        # One subscription per topic, and little work in it: the probe must keep up with 1 kHz.
-        probe.node.create_subscription(JointState, topics.JOINT_STATES, on_sample, qos.SAMPLES)
+        # One subscription per topic, and little work in it. Its reader history holds a whole
+        # test (PROBE_HISTORY_S of 1 kHz samples): on a loaded machine the probe's executor
+        # falls seconds behind the plant, and with the contract's depth (1000, one second) a
+        # full KEEP_LAST history drops the oldest samples, which broke the runs of consecutive
+        # samples the rate checks judge. Fast DDS takes them in on its own thread meanwhile.
+        profile = copy.copy(qos.SAMPLES)
+        profile.depth = int(PROBE_HISTORY_S / 1e-3)
+        probe.node.create_subscription(JointState, topics.JOINT_STATES, on_sample, profile)
 
     def since(self, index: int) -> np.ndarray:
         return np.asarray(self.samples[index:]).reshape(-1, 2)
@@ -132,16 +141,17 @@ def test_killed_controller_or_estimator_zero_the_torque(victim):
 
     from flexlink_ros import qos, topics
 
-    sim = NodeProcess(["sim_node", "--ros-args", "-p", f"watchdog_timeout:={WATCHDOG_S}"])
-    nodes = {"estimator_node": NodeProcess(["estimator_node"]),
-             "mpc_node": NodeProcess(["mpc_node"])}
+    sim = NodeProcess(["sim_node", "--ros-args", "-p", f"watchdog_timeout:={WATCHDOG_S}"],
+                      env=REALTIME_LOOP_ENV)
+    nodes = {"estimator_node": NodeProcess(["estimator_node"], env=REALTIME_LOOP_ENV),
+             "mpc_node": NodeProcess(["mpc_node"], env=REALTIME_LOOP_ENV)}
     procs = [sim, *nodes.values()]
     try:
         with RosProbe("fault_probe") as probe:
             efforts = _Efforts(probe)
             reference = probe.node.create_publisher(Float64, topics.REFERENCE, qos.REFERENCE)
             reference.publish(Float64(data=Q_REF))       # transient-local: late joiners get it
-            assert probe.spin_until(lambda: _commanded_for(efforts, 1.0), START_TIMEOUT_S), \
+            assert probe.spin_until(_throttled(lambda: _commanded_for(efforts, 1.0)), START_TIMEOUT_S), \
                 nodes["mpc_node"].output[-2000:]
             # SIGKILL: no on_shutdown, no last message. The plant must cut the torque by itself.
             kill_index, kill_time = len(efforts.samples), time.time()
@@ -172,8 +182,9 @@ def test_restarted_controller_resumes_without_a_torque_jump():
     # two commands can land in one period, so only the plant can promise a per-period bound; the
     # restarted controller itself starts from the applied torque (carried in the estimate).
     sim = NodeProcess(["sim_node", "--ros-args", "-p", f"watchdog_timeout:={WATCHDOG_S}",
-                       "-p", f"torque_rate_limit:={RATE_LIMIT_NM / 1e-3}"])
-    procs = [sim, NodeProcess(["estimator_node"]), NodeProcess(["mpc_node"])]
+                       "-p", f"torque_rate_limit:={RATE_LIMIT_NM / 1e-3}"], env=REALTIME_LOOP_ENV)
+    procs = [sim, NodeProcess(["estimator_node"], env=REALTIME_LOOP_ENV),
+             NodeProcess(["mpc_node"], env=REALTIME_LOOP_ENV)]
     controller = procs[-1]
     try:
         with RosProbe("restart_probe") as probe:
@@ -186,7 +197,7 @@ def test_restarted_controller_resumes_without_a_torque_jump():
             assert probe.spin_until(lambda: efforts.samples[-1][1] == 0.0, START_TIMEOUT_S)
             # Restart it while the rest runs: it must resume with no jump beyond the rate limit.
             restart_index = len(efforts.samples)
-            controller = NodeProcess(["mpc_node"])
+            controller = NodeProcess(["mpc_node"], env=REALTIME_LOOP_ENV)
             procs.append(controller)
             assert probe.spin_until(_throttled(lambda: _commanded_for(efforts, 1.0)),
                                     START_TIMEOUT_S), controller.output[-2000:]
@@ -278,10 +289,12 @@ def test_restarted_estimator_resynchronises_and_the_controller_resumes_smoothly(
 
     period = ["-p", f"control_period:={PERIOD_S}"]
     sim = NodeProcess(["sim_node", "--ros-args", *period, "-p", f"watchdog_timeout:={WATCHDOG_S}",
-                       "-p", f"torque_rate_limit:={RATE_LIMIT_NM / PERIOD_S}"])
+                       "-p", f"torque_rate_limit:={RATE_LIMIT_NM / PERIOD_S}"],
+                      env=REALTIME_LOOP_ENV)
     estimator_cmd = ["estimator_node", "--ros-args", *period, "-p", "strain_zero:=angle",
                      "-p", "strain_zero_angle:=0.0"]      # as flexlink-bringup starts it
-    procs = [sim, NodeProcess(estimator_cmd), NodeProcess(["lq_node", "--ros-args", *period])]
+    procs = [sim, NodeProcess(estimator_cmd, env=REALTIME_LOOP_ENV),
+             NodeProcess(["lq_node", "--ros-args", *period], env=REALTIME_LOOP_ENV)]
     controller = procs[2]
     try:
         with RosProbe("estimator_restart_probe") as probe:
@@ -298,7 +311,7 @@ def test_restarted_estimator_resynchronises_and_the_controller_resumes_smoothly(
             assert efforts.samples[-1][1] == 0.0
             last_command, gap_commands = seen.commands[-1], len(seen.commands)
             restart_index, first_new = len(efforts.samples), len(seen.estimates)
-            estimator = NodeProcess(estimator_cmd)
+            estimator = NodeProcess(estimator_cmd, env=REALTIME_LOOP_ENV)
             procs.append(estimator)
 
             def long_enough():
@@ -519,7 +532,8 @@ def test_command_storm_is_counted_and_the_loop_keeps_running():
     for profile in (qos.COMMAND, qos.SAMPLES, qos.ESTIMATE, qos.DIAGNOSTICS):
         assert profile.history == HistoryPolicy.KEEP_LAST and 0 < profile.depth <= 1000
 
-    with NodeProcess(["sim_node", "--ros-args", "-p", "watchdog_timeout:=1.0"]) as sim, \
+    with NodeProcess(["sim_node", "--ros-args", "-p", "watchdog_timeout:=1.0"],
+                     env=REALTIME_LOOP_ENV) as sim, \
             RosProbe("storm_probe") as probe:
         efforts = _Efforts(probe)
         seen = DiagnosticsTap(probe.node, keys.SimNode.NAME)
@@ -653,8 +667,9 @@ def test_stalled_controller_zeroes_the_torque_and_resumes_without_answering_its_
     from flexlink_ros import qos, topics
 
     sim = NodeProcess(["sim_node", "--ros-args", "-p", f"watchdog_timeout:={WATCHDOG_S}",
-                       "-p", f"torque_rate_limit:={RATE_LIMIT_NM / 1e-3}"])
-    procs = [sim, NodeProcess(["estimator_node"]), NodeProcess(["mpc_node"])]
+                       "-p", f"torque_rate_limit:={RATE_LIMIT_NM / 1e-3}"], env=REALTIME_LOOP_ENV)
+    procs = [sim, NodeProcess(["estimator_node"], env=REALTIME_LOOP_ENV),
+             NodeProcess(["mpc_node"], env=REALTIME_LOOP_ENV)]
     controller = procs[2]
     stale = []
     try:
@@ -667,7 +682,7 @@ def test_stalled_controller_zeroes_the_torque_and_resumes_without_answering_its_
             DiagnosticsTap(probe.node, keys.MpcNode.NAME, on_status=on_status)
             reference = probe.node.create_publisher(Float64, topics.REFERENCE, qos.REFERENCE)
             reference.publish(Float64(data=Q_REF))
-            assert probe.spin_until(lambda: _commanded_for(efforts, 1.0), START_TIMEOUT_S), \
+            assert probe.spin_until(_throttled(lambda: _commanded_for(efforts, 1.0)), START_TIMEOUT_S), \
                 controller.output[-2000:]
             stall_time = time.time()
             controller.proc.send_signal(signal.SIGSTOP)

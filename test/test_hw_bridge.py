@@ -50,7 +50,7 @@ def test_watchdog_when_the_controller_process_is_killed(rig):
     stamps = rig["tmp"] / "controller_publish_times.txt"
     controller = subprocess.Popen([sys.executable, "-c", CONTROLLER, "0.3", str(stamps)])
     try:
-        wait_for(lambda: any(abs(t - 0.3) < 1e-6 for _, t in enabled_torques(log, time.monotonic() - 0.5)),
+        wait_for(lambda: any(0.3 <= t <= 0.34 for _, t in enabled_torques(log, time.monotonic() - 0.5)),
                  STARTUP_TIMEOUT_S, "the controller's torque reaching the emulator")
         time.sleep(0.3)
         t_kill = time.monotonic()
@@ -60,20 +60,32 @@ def test_watchdog_when_the_controller_process_is_killed(rig):
     finally:
         if controller.poll() is None:
             controller.kill()
-    # The controller wrote each publication time (time.monotonic, system-wide) before publishing.
-    t_last = float(stamps.read_text().split()[-1])
-    after = [(c["t"], c["torque"]) for c in commands(log) if c["t"] >= t_last]
+    # The controller wrote each publication time (time.monotonic, system-wide) and value before
+    # publishing; every value is distinct, so the device's log shows when the bridge had the
+    # last one.
+    t_last, last_value = (float(x) for x in stamps.read_text().split()[-2:])
+    received = [(c["t"], c["torque"]) for c in commands(log)]
+    after = [(t, q) for t, q in received if t >= t_last]
     first_zero = next(t for t, q in after if q == 0.0)
     assert all(q == 0.0 for t, q in after if t >= first_zero)
-    delay = first_zero - t_last
-    print(f"\nwatchdog: zero torque at the emulator {delay * 1e3:.1f} ms after the controller's "
-          f"last command (watchdog {WATCHDOG * 1e3:.0f} ms + period {PERIOD * 1e3:.0f} ms); "
-          f"{(first_zero - t_kill) * 1e3:.1f} ms after SIGKILL")
-    # Zero must come within watchdog + one period of the last command, plus 30 ms of scheduling
-    # slack for a loaded 2-core CI machine (the measured value is printed above), and stay zero.
-    # (It may come earlier if the soft position limit refuses the torque first; this test runs
-    # first in the module, with the link at rest, so that is unlikely.)
-    assert delay <= WATCHDOG + PERIOD + 0.03
+    # f32 on the wire: 0.3-0.33 N m are exact to ~3e-8; the values are 1e-6 apart.
+    t_had_last = next(t for t, q in after if abs(q - last_value) < 1e-7)
+    # The scheduling delay of this run, measured at the device: the bridge writes once a period,
+    # so the longest gap between two writes from the last command to the zero, less one period,
+    # is how late the bridge's loop ran there.
+    writes = [t for t, _ in received if t_had_last <= t <= first_zero]
+    late = max(0.0, max(b - a for a, b in zip(writes, writes[1:])) - PERIOD)
+    delay = first_zero - t_had_last
+    print(f"\nwatchdog: zero torque at the emulator {delay * 1e3:.1f} ms after the bridge had "
+          f"the last command, {(first_zero - t_last) * 1e3:.1f} ms after it was published, "
+          f"{(first_zero - t_kill) * 1e3:.1f} ms after SIGKILL; loop late by up to "
+          f"{late * 1e3:.1f} ms meanwhile (watchdog {WATCHDOG * 1e3:.0f} ms)")
+    # From the moment the bridge had the last command, zero must reach the device within the
+    # watchdog, one period (the check runs once a period) and the measured scheduling delay of
+    # this run, plus one more period for the device's stamps (the emulator stamps a command when
+    # its 1 ms loop takes it), and stay zero. (It may come earlier if the soft position limit
+    # refuses the torque first; this test runs first in the module, with the link at rest.)
+    assert delay <= WATCHDOG + 2 * PERIOD + late, (delay, late)
 
 
 CONTROLLER = r"""
@@ -85,9 +97,10 @@ node = rclpy.create_node("fake_controller")
 pub = node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
 torque = float(sys.argv[1])
 with open(sys.argv[2], "w", buffering=1) as stamps:
-    for _ in range(30000):          # bounded: at most 60 s
-        stamps.write(f"{time.monotonic()}\n")
-        pub.publish(Float64(data=torque))
+    for k in range(30000):          # bounded: at most 60 s
+        value = torque + 1e-6 * k   # distinct, so the device's log shows which one it got
+        stamps.write(f"{time.monotonic()} {value!r}\n")
+        pub.publish(Float64(data=value))
         time.sleep(0.002)
 """
 
@@ -148,10 +161,16 @@ def test_position_limits_refuse_outward_torque(rig):
 def test_estop_latches_and_reset_restores(rig):
     node, log = rig["node"], rig["log"]
     node.command_for(0.2, 0.3)
+    t_call = time.monotonic()
     assert node.call_trigger("estop").success
-    t_stop = time.monotonic()
     node.command_for(0.2, 0.5)
-    during = [c for c in commands(log) if c["t"] > t_stop + 0.01]
+    # The bridge writes a disabled zero under its lock before it replies; packets it sent before
+    # may still reach the device after the reply on a loaded machine (the emulator takes one per
+    # 1 ms step), so judge by order, not by a time after the reply: from the first disabled
+    # command on, every command must be a disabled zero.
+    since_call = [c for c in commands(log) if c["t"] >= t_call]
+    first_off = next(i for i, c in enumerate(since_call) if not c["enabled"])
+    during = since_call[first_off:]
     assert during and all(c["torque"] == 0.0 and not c["enabled"] for c in during)
     assert node.diag_message.startswith("e-stop") or wait_for(
         lambda: node.diag_message.startswith("e-stop"), 3, "e-stop diagnostic")

@@ -14,7 +14,8 @@ import time
 from pathlib import Path
 
 BIN = Path(sys.executable).parent
-STARTUP_TIMEOUT_S = 30.0   # rclpy + model start-up on a loaded 2-core machine takes seconds
+# Bounds a hang only: rclpy + model start-up took more than 30 s at load average ~20 on 2 cores.
+STARTUP_TIMEOUT_S = 120.0
 
 
 def start_emulator(log_path: Path, *extra: str) -> tuple[subprocess.Popen, int]:
