@@ -33,6 +33,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Sequence, TextIO
 
+from flexlink_ros.child_process import ChildProcess
 from flexlink_ros.node_main import CONFIG_ERROR_EXIT
 
 __all__ = ["ChildSpec", "Supervisor", "RunResult"]
@@ -100,30 +101,25 @@ class _Child:
         self.ready_line: str | None = None
         self._watch = tuple(watch)       # texts later children wait for (start_after)
         self.seen: set = set()
-        self.proc = subprocess.Popen(
-            command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-            bufsize=1, start_new_session=True,
-            env={**os.environ, "PYTHONUNBUFFERED": "1", **spec.env})
-        self._thread = threading.Thread(target=self._pump, args=(out, lock), daemon=True)
-        self._thread.start()
+        self._out, self._lock = out, lock
+        self.runner = ChildProcess(command, env=spec.env, on_line=self._pump, keep_lines=False)
+        self.proc = self.runner.proc
         self.signalled = False      # we asked it to stop
         self.escalated = False      # it needed SIGTERM or SIGKILL
 
-    def _pump(self, out: TextIO, lock: threading.Lock) -> None:
-        for line in self.proc.stdout:
-            if self.spec.ready_text and self.spec.ready_text in line and not self.ready.is_set():
-                self.ready_line = line.rstrip("\n")
-                self.ready.set()
-            for text in self._watch:
-                if text in line:
-                    self.seen.add(text)
-            with lock:
-                out.write(f"[{self.spec.name}] {line}" if line.endswith("\n")
-                          else f"[{self.spec.name}] {line}\n")
-                out.flush()
+    def _pump(self, line: str) -> None:
+        if self.spec.ready_text and self.spec.ready_text in line and not self.ready.is_set():
+            self.ready_line = line
+            self.ready.set()
+        for text in self._watch:
+            if text in line:
+                self.seen.add(text)
+        with self._lock:
+            self._out.write(f"[{self.spec.name}] {line}\n")
+            self._out.flush()
 
     def join_output(self, timeout: float = 2.0) -> None:
-        self._thread.join(timeout)
+        self.runner.join_reader(timeout)
 
 
 class Supervisor:

@@ -120,6 +120,11 @@ class ChildProcess:
         """True once a line containing ``text`` was printed; False on timeout or exit."""
         return self.wait_for_line(lambda line: text in line, timeout) is not None
 
+    def join_reader(self, timeout: float) -> bool:
+        """Wait (up to ``timeout``) until all output of an exited child was read; True if so."""
+        self._reader.join(timeout)
+        return not self._reader.is_alive()
+
     # ------------------------------------------------------------------ life cycle
     def poll(self) -> int | None:
         return self.proc.poll()

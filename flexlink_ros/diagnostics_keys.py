@@ -224,18 +224,18 @@ class HwBridgeNode(Common):
     @classmethod
     def safety(cls, field: str) -> str:
         """The key of a safety counter (``"safety.<field>"``)."""
-        if field not in cls.SAFETY_FIELDS:
-            raise ValueError(f"unknown safety counter {field!r}; "
-                             f"allowed: {', '.join(cls.SAFETY_FIELDS)}")
-        return f"safety.{field}"
+        return _prefixed("safety", field, cls.SAFETY_FIELDS, "safety counter")
 
     @classmethod
     def driver(cls, field: str) -> str:
         """The key of a driver statistic (``"driver.<field>"``)."""
-        if field not in cls.DRIVER_FIELDS:
-            raise ValueError(f"unknown driver statistic {field!r}; "
-                             f"allowed: {', '.join(cls.DRIVER_FIELDS)}")
-        return f"driver.{field}"
+        return _prefixed("driver", field, cls.DRIVER_FIELDS, "driver statistic")
+
+
+def _prefixed(prefix: str, field: str, allowed: tuple, what: str) -> str:
+    if field not in allowed:
+        raise ValueError(f"unknown {what} {field!r}; allowed: {', '.join(allowed)}")
+    return f"{prefix}.{field}"
 
 
 class RecorderNode:
