@@ -61,15 +61,18 @@ def test_watchdog_when_the_controller_process_is_killed(rig):
         if controller.poll() is None:
             controller.kill()
     # The controller wrote each publication time (time.monotonic, system-wide) and value before
-    # publishing; every value is distinct, so the device's log shows when the bridge had the
-    # last one.
-    t_last, last_value = (float(x) for x in stamps.read_text().split()[-2:])
+    # publishing (the kill may cut its last line, or fall between writing and publishing).
+    published = [tuple(map(float, line.split())) for line in stamps.read_text().splitlines()
+                 if len(line.split()) == 2]
+    t_last = published[-1][0]
     received = [(c["t"], c["torque"]) for c in commands(log)]
     after = [(t, q) for t, q in received if t >= t_last]
     first_zero = next(t for t, q in after if q == 0.0)
     assert all(q == 0.0 for t, q in after if t >= first_zero)
-    # f32 on the wire: 0.3-0.33 N m are exact to ~3e-8; the values are 1e-6 apart.
-    t_had_last = next(t for t, q in after if abs(q - last_value) < 1e-7)
+    # Every value is distinct (1e-6 apart; f32 on the wire is exact to ~3e-8 here), so the
+    # device's log shows the last command the bridge got, and when it first applied it.
+    last_value = next(q for t, q in reversed(received) if t < first_zero and q != 0.0)
+    t_had_last = next(t for t, q in received if abs(q - last_value) < 1e-7)
     # The scheduling delay of this run, measured at the device: the bridge writes once a period,
     # so the longest gap between two writes from the last command to the zero, less one period,
     # is how late the bridge's loop ran there.
