@@ -41,6 +41,9 @@ def strain_of(model, states):
 
 
 @pytest.mark.slow
+# CPU-bound (~13 s on a quiet machine); the session's 300 s hang guard was exceeded at load
+# average ~15 on 2 cores, where it gets a small share of a CPU. Still bounds a hang.
+@pytest.mark.timeout(1800)
 def test_fixed_step_agrees_with_radau_over_two_seconds(model, record_property, capsys):
     """Radau IIA (rtol 1e-8, restarted at each 10 ms sample so the torque steps are hit
     exactly; ~13 s) against the fixed-step integrator at 1, 0.5 and 0.25 ms, sampled every 10 ms.

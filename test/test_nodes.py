@@ -16,7 +16,7 @@ import time
 import numpy as np
 import pytest
 
-from ros_process import NodeProcess, RosProbe
+from ros_process import REALTIME_LOOP_ENV, NodeProcess, RosProbe
 
 pytestmark = pytest.mark.ros
 
@@ -505,7 +505,10 @@ def test_realtime_sim_warns_of_a_missed_deadline_and_restarts_its_schedule():
 
     from flexlink_ros import qos, topics
 
-    with NodeProcess(["sim_node"]) as sim, RosProbe("stall_probe") as probe:
+    # The real-time set-up, as for a real-time loop: the baseline (< 10 % overruns before the
+    # stall) is otherwise the machine's load, not the sim's (29 % measured at load ~15).
+    with NodeProcess(["sim_node"], env=REALTIME_LOOP_ENV) as sim, \
+            RosProbe("stall_probe") as probe:
         samples = []
         probe.node.create_subscription(JointState, topics.JOINT_STATES,
                                        lambda m: samples.append(time.monotonic()), qos.SAMPLES)
