@@ -28,7 +28,8 @@ own clock)::
 Fault injection (deterministic, by sample index k >= 1): ``--drop-every N`` (never send sample
 k when k % N == 0), ``--duplicate-every N``, ``--reorder-every N`` (hold sample k back and send
 it after k+1), ``--corrupt-every N`` (flip a byte), ``--silence-after S --silence-for D`` (send
-nothing for D seconds, keep receiving), ``--stop-after S`` (exit after S seconds).
+nothing for D seconds, keep receiving), SIGUSR1 (start a silence; the next SIGUSR1 ends it; logged
+as ``{"event": "silence", "on": ...}``), ``--stop-after S`` (exit after S seconds).
 
 It binds to 127.0.0.1 unless ``--bind`` says otherwise; ``--port 0`` picks a free port, which is
 printed on stdout as ``udp_emulator listening on HOST:PORT`` and logged in the ``ready`` event.
@@ -119,6 +120,11 @@ def main(argv=None) -> int:
     stop = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda s, _f: stop.append(s))
+    # SIGUSR1 starts a silence, the next one ends it: a test triggers it once the loop runs,
+    # where a silence on the emulator's clock may be over before a slow start-up ends.
+    toggles = []
+    signal.signal(signal.SIGUSR1, lambda _s, _f: toggles.append(time.monotonic()))
+    silenced_by_signal = False
 
     rig, params = _make_rig(args)
     torque_limit = params.torque_limit if args.torque_limit is None else args.torque_limit
@@ -211,8 +217,12 @@ def main(argv=None) -> int:
                 encoder_count=(int(sample.encoder_count) + args.encoder_start) % counter_mod,
                 strain_volts=float(sample.strain_volts), status=status,
                 last_command_seq=last_cmd_seq, applied_torque=float(sample.effort)))
-            silent = (args.silence_after is not None
-                      and args.silence_after <= now - t0 < args.silence_after + args.silence_for)
+            if (len(toggles) % 2 == 1) != silenced_by_signal:
+                silenced_by_signal = not silenced_by_signal
+                log.write("silence", on=silenced_by_signal, k=k)
+            silent = silenced_by_signal or (
+                args.silence_after is not None
+                and args.silence_after <= now - t0 < args.silence_after + args.silence_for)
             if peer is not None and not silent:
                 outgoing = _inject(packet, k, args)
                 if held is not None:

@@ -228,26 +228,36 @@ def test_packet_faults_counted_and_sigint_zeroes(tmp_path):
 
 def test_device_not_answering_zero_torque_and_recovery(tmp_path):
     log = tmp_path / "emulator.jsonl"
-    emu, port = start_emulator(log, "--silence-after", "4.0", "--silence-for", "1.5")
+    emu, port = start_emulator(log)
     bridge = start_bridge(port, tmp_path / "bridge.out")
     node = BridgeTestNode("hw_test_silent")
     try:
         wait_for(lambda: node.joint_states, STARTUP_TIMEOUT_S, "joint_states")
-        ready = next(e for e in read_log(log) if e["event"] == "ready")["t"]
-        # Command through the silence (the emulator starts it 4 s after its start).
-        wait_for(lambda: time.monotonic() > ready + 4.6, 20, "silence")
         node.command_for(0.3, 0.3)
+        # The silence starts on a signal once the loop runs and lasts until the bridge has
+        # reported it (a silence on the emulator's clock could be over before a slow start-up
+        # ends, or before a late 1 Hz diagnostics status shows it).
+        emu.send_signal(signal.SIGUSR1)
+        node.command_for(0.3, 0.3)          # command through the silence
         assert wait_for(lambda: node.diag_level == 2 and "not answering" in node.diag_message,
-                        5, "an ERROR diagnostic saying the device is not answering")
-        silent = [c for c in commands(log) if ready + 4.3 < c["t"] < ready + 5.4]
+                        STARTUP_TIMEOUT_S, "an ERROR diagnostic saying the device is not answering")
+        t_error = time.monotonic()
+        node.command_for(0.3, 0.3)
+        # Once the bridge has said the device is not answering, it sends it nothing but zero.
+        silent = [c for c in commands(log) if c["t"] >= t_error]
         assert silent and all(c["torque"] == 0.0 for c in silent)
         assert bridge.poll() is None, "the bridge must keep running"
-        wait_for(lambda: time.monotonic() > ready + 5.8, 20, "end of silence")
-        node.command_for(0.3, 0.5)
-        assert any(abs(c["torque"] - 0.3) < 1e-6 for c in commands(log) if c["t"] > ready + 5.6)
+        emu.send_signal(signal.SIGUSR1)
+        assert [e["on"] for e in read_log(log) if e["event"] == "silence"][:1] == [True]
+        wait_for(lambda: [e["on"] for e in read_log(log) if e["event"] == "silence"] == [True, False],
+                 STARTUP_TIMEOUT_S, "the end of the silence")
+        t_back = time.monotonic()
+        wait_for(lambda: (node.command_for(0.3, 0.1) or True) and any(
+            abs(c["torque"] - 0.3) < 1e-6 for c in commands(log) if c["t"] > t_back),
+            STARTUP_TIMEOUT_S, "torque at the device again")
         # Recovered: no longer ERROR (WARN is fine: the watchdog trips once commands stop).
         wait_for(lambda: node.diag_level in (0, 1) and "not answering" not in node.diag_message,
-                 5, "the driver error to clear")
+                 STARTUP_TIMEOUT_S, "the driver error to clear")
     finally:
         node.close()
         stop(bridge)
