@@ -587,7 +587,7 @@ def test_hw_bridge_command_storm_keeps_its_loop_and_applies_only_valid_commands(
         wait_for(lambda: node.joint_states, HW_START_S, "joint_states from the bridge")
         wait_for(lambda: node.pub.get_subscription_count() > 0, HW_START_S, "the bridge")
         wait_for(lambda: node.diag, HW_START_S, "bridge diagnostics")
-        published_before = node.diag_value("samples_published")
+        published_before = node.diag_value(keys.HwBridgeNode.SAMPLES_PUBLISHED)
         sent = {"valid": 0, "nonfinite": 0, "out_of_range": 0}
         t0 = time.monotonic()
         for k in range(10_000):
@@ -607,10 +607,10 @@ def test_hw_bridge_command_storm_keeps_its_loop_and_applies_only_valid_commands(
         got = [c for c in commands(log) if t0 <= c["t"] <= t_last]
         before = [c for c in commands(log) if t0 - 0.5 <= c["t"] < t0]
         after = [c for c in commands(log) if c["t"] > t_last]
-        counted = {"valid": node.diag_value("safety.commands_accepted"),
-                   "nonfinite": node.diag_value("safety.rejected_nonfinite"),
-                   "out_of_range": node.diag_value("safety.rejected_out_of_range")}
-        published = node.diag_value("samples_published") - published_before
+        counted = {"valid": node.diag_value(keys.HwBridgeNode.SAFETY_COMMANDS_ACCEPTED),
+                   "nonfinite": node.diag_value(keys.HwBridgeNode.SAFETY_REJECTED_NONFINITE),
+                   "out_of_range": node.diag_value(keys.HwBridgeNode.SAFETY_REJECTED_OUT_OF_RANGE)}
+        published = node.diag_value(keys.HwBridgeNode.SAMPLES_PUBLISHED) - published_before
     finally:
         node.close()
         stop(bridge)
