@@ -180,9 +180,12 @@ def test_estop_latches_and_reset_restores(rig):
     reply = node.call_trigger("reset_estop")
     assert reply.success and "new torque command" in reply.message
     t_reset = time.monotonic()
-    node.command_for(0.2, 0.3)
-    # Torque flows again (not necessarily 0.2 every time: the link may swing past the soft limit).
-    assert any(t != 0.0 for _, t in enabled_torques(log, t_reset))
+    # Torque flows again (not necessarily 0.2 every time: the link may still be past the soft
+    # limit from the test before, where outward torque is refused until it swings back in):
+    # command until some reaches the device, bounded only as a hang guard.
+    wait_for(lambda: (node.command_for(0.2, 0.1) or True) and any(
+        t != 0.0 for _, t in enabled_torques(log, t_reset)), STARTUP_TIMEOUT_S,
+        "torque at the device after reset_estop")
 
 
 def test_sigterm_leaves_zero_torque(rig):

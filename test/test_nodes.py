@@ -8,6 +8,7 @@ a failing test hangs (start-up takes 1-2 s, more on a loaded machine); nothing i
 """
 from __future__ import annotations
 
+import copy
 import re
 import math
 import textwrap
@@ -509,9 +510,15 @@ def test_realtime_sim_warns_of_a_missed_deadline_and_restarts_its_schedule():
     # stall) is otherwise the machine's load, not the sim's (29 % measured at load ~15).
     with NodeProcess(["sim_node"], env=REALTIME_LOOP_ENV) as sim, \
             RosProbe("stall_probe") as probe:
+        # The samples' own stamps (the sim's clock, the system clock in real time), not their
+        # arrival: this probe runs at normal priority and receives late and in bunches on a
+        # loaded machine. Its history holds the test (5 s at 1 kHz) so none is dropped.
         samples = []
-        probe.node.create_subscription(JointState, topics.JOINT_STATES,
-                                       lambda m: samples.append(time.monotonic()), qos.SAMPLES)
+        history = copy.copy(qos.SAMPLES)
+        history.depth = 5000
+        probe.node.create_subscription(
+            JointState, topics.JOINT_STATES,
+            lambda m: samples.append(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec), history)
         probe.node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
         diag = _diagnostics_listener(probe, "sim_node")
         # A status from the running loop (one from before the loop started counts nothing).
@@ -527,7 +534,7 @@ def test_realtime_sim_warns_of_a_missed_deadline_and_restarts_its_schedule():
         sim.send_signal(signal.SIGSTOP)
         time.sleep(0.3)
         sim.send_signal(signal.SIGCONT)
-        resumed = time.monotonic()
+        resumed = time.time()
         pattern = r"missed deadline: \d+ sample period\(s\) over 1\.500 ms since the last report, " \
                   r"worst (\d+\.\d+) ms \(period 1\.000 ms\)"
         assert probe.spin_until(lambda: any(float(v) >= 250.0 for v in re.findall(
@@ -542,9 +549,10 @@ def test_realtime_sim_warns_of_a_missed_deadline_and_restarts_its_schedule():
         lost = float(diag["lost_periods"]) - lost_before
         assert 250.0 <= lost <= worst_ms + 20.0, (lost, worst_ms, lost_before)
         assert _count(diag, "period.overruns") > missed_before, diag   # the stall was one
-        # No burst of the missed ticks: in the second after the stall about 1000 samples
-        # arrive, not 1300 (the 300 missed ones on top); 1150 leaves room for delivery jitter,
-        # 500 for a loaded machine.
-        probe.spin_for(1.2)
+        # No burst of the missed ticks: the second after the stall holds about 1000 samples,
+        # not 1300 (the 300 missed ones on top, stamped at once); 1150 leaves room for the
+        # sim's own jitter, 500 for its lost periods (it runs with the real-time set-up).
+        assert probe.spin_until(lambda: samples and samples[-1] >= resumed + 1.0,
+                                START_TIMEOUT_S), sim.output[-2000:]
         after = [t for t in samples if resumed <= t < resumed + 1.0]
         assert 500 <= len(after) <= 1150, len(after)
