@@ -141,10 +141,9 @@ def test_killed_controller_or_estimator_zero_the_torque(victim):
 
     from flexlink_ros import qos, topics
 
-    sim = NodeProcess(["sim_node", "--ros-args", "-p", f"watchdog_timeout:={WATCHDOG_S}"],
-                      env=REALTIME_LOOP_ENV)
-    nodes = {"estimator_node": NodeProcess(["estimator_node"], env=REALTIME_LOOP_ENV),
-             "mpc_node": NodeProcess(["mpc_node"], env=REALTIME_LOOP_ENV)}
+    sim = NodeProcess(["sim_node", "--ros-args", "-p", f"watchdog_timeout:={WATCHDOG_S}"])
+    nodes = {"estimator_node": NodeProcess(["estimator_node"]),
+             "mpc_node": NodeProcess(["mpc_node"])}
     procs = [sim, *nodes.values()]
     try:
         with RosProbe("fault_probe") as probe:
@@ -667,9 +666,8 @@ def test_stalled_controller_zeroes_the_torque_and_resumes_without_answering_its_
     from flexlink_ros import qos, topics
 
     sim = NodeProcess(["sim_node", "--ros-args", "-p", f"watchdog_timeout:={WATCHDOG_S}",
-                       "-p", f"torque_rate_limit:={RATE_LIMIT_NM / 1e-3}"], env=REALTIME_LOOP_ENV)
-    procs = [sim, NodeProcess(["estimator_node"], env=REALTIME_LOOP_ENV),
-             NodeProcess(["mpc_node"], env=REALTIME_LOOP_ENV)]
+                       "-p", f"torque_rate_limit:={RATE_LIMIT_NM / 1e-3}"])
+    procs = [sim, NodeProcess(["estimator_node"]), NodeProcess(["mpc_node"])]
     controller = procs[2]
     stale = []
     try:
@@ -688,9 +686,13 @@ def test_stalled_controller_zeroes_the_torque_and_resumes_without_answering_its_
             controller.proc.send_signal(signal.SIGSTOP)
             probe.spin_for(1.0)
             controller.proc.send_signal(signal.SIGCONT)
+            resumed = time.time()
             resume_index = len(efforts.samples)
-            assert probe.spin_until(_throttled(lambda: _commanded_for(efforts, 1.0)),
-                                    START_TIMEOUT_S), controller.output[-2000:]
+            # The probe may be seconds behind the plant (its history holds them): wait until it
+            # has taken samples from after the stall, then for a second of commands again.
+            assert probe.spin_until(_throttled(
+                lambda: efforts.samples[-1][0] >= resumed and _commanded_for(efforts, 1.0)),
+                START_TIMEOUT_S), controller.output[-2000:]
             probe.spin_for(1.5)                         # a diagnostics period or more
             assert sim.proc.poll() is None and controller.proc.poll() is None
     finally:
