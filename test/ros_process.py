@@ -1,7 +1,8 @@
 """Helpers for tests that start flexlink node processes and talk to them over ROS.
 
 - :class:`NodeProcess`: a child process (a console script from the venv, or any command) whose
-  merged stdout/stderr is collected by a thread, with ``wait_for_output`` and orderly stop.
+  merged stdout/stderr is collected by a thread, with ``wait_for_output`` and orderly stop
+  (:class:`flexlink_ros.child_process.ChildProcess`, the runner the bring-up and the benches use).
 - :class:`RosProbe`: an rclpy node *in the test process* (own context) with ``spin_until``.
 
 Timeouts are generous on purpose (rclpy start-up takes 1-2 s, more on a loaded 2-core machine);
@@ -9,14 +10,14 @@ they bound how long a failing test hangs, they are never used to measure speed.
 """
 from __future__ import annotations
 
+import math
 import os
-import signal
-import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 from typing import Callable, Sequence
+
+from flexlink_ros.child_process import ChildProcess
 
 VENV_BIN = Path(sys.executable).parent
 START_TIMEOUT_S = 30.0
@@ -30,8 +31,8 @@ def executable(name: str) -> str:
     return str(path)
 
 
-class NodeProcess:
-    """A child process with collected output.
+class NodeProcess(ChildProcess):
+    """A child process with collected output (:class:`flexlink_ros.child_process.ChildProcess`).
 
     Parameters
     ----------
@@ -46,66 +47,18 @@ class NodeProcess:
         command = list(command)
         if os.sep not in command[0] and (VENV_BIN / command[0]).exists():
             command[0] = str(VENV_BIN / command[0])
-        self.command = command
-        self._lines: list[str] = []
-        self._cond = threading.Condition()
-        self.proc = subprocess.Popen(
-            command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1,
-            env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}, cwd=cwd,
-            start_new_session=True)
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        for line in self.proc.stdout:
-            with self._cond:
-                self._lines.append(line)
-                self._cond.notify_all()
-        with self._cond:
-            self._cond.notify_all()
-
-    @property
-    def output(self) -> str:
-        with self._cond:
-            return "".join(self._lines)
+        super().__init__(command, env=env, cwd=cwd)
 
     def wait_for_output(self, text: str, timeout: float = START_TIMEOUT_S) -> bool:
         """True once ``text`` appeared in the output; False on timeout or process exit."""
-        deadline = time.monotonic() + timeout
-        with self._cond:
-            while True:
-                if text in "".join(self._lines):
-                    return True
-                remaining = deadline - time.monotonic()
-                if remaining <= 0 or (self.proc.poll() is not None and not self._reader.is_alive()):
-                    return False
-                self._cond.wait(min(remaining, 0.2))
-
-    def send_signal(self, sig: int) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
+        return super().wait_for_output(text, timeout)
 
     def wait(self, timeout: float = START_TIMEOUT_S) -> int:
-        rc = self.proc.wait(timeout)
-        self._reader.join(5.0)
-        return rc
+        return super().wait(timeout)
 
     def stop(self, timeout: float = 10.0) -> int:
         """SIGINT, then SIGKILL of the whole process group if it does not end in ``timeout``."""
-        self.send_signal(signal.SIGINT)
-        try:
-            return self.wait(timeout)
-        except subprocess.TimeoutExpired:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-            return self.wait(timeout)
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        if self.proc.poll() is None:
-            self.stop()
-        return False
+        return super().stop(timeouts=(timeout,))
 
 
 class RosProbe:
@@ -182,6 +135,26 @@ def header_stamp(msg) -> float:
     return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
 
 
+#: Environment for the loop nodes (plant, estimator, controller) of a test that runs the loop in
+#: *real time* and judges its behaviour (a watchdog, a restart): the real-time set-up the docs
+#: recommend for a real-time loop (SCHED_FIFO, flexlink_ros.realtime). Under SCHED_OTHER a
+#: loaded 2-core machine starves the three Python processes: estimates arrive seconds late,
+#: the controllers (rightly) answer none of them, and the behaviour cannot be observed at all.
+#: Without the privilege the node logs a warning and runs as before (the test stays
+#: load-sensitive there: docs/testing.md).
+REALTIME_LOOP_ENV = {"FLEXLINK_RT_PRIORITY": "50"}
+
+#: The shortest control period a lock-step run in the tests uses [s] (the default, 1 kHz).
+LOCKSTEP_MIN_PERIOD_S = 1e-3
+
+
+def _with_depth(profile, depth: int):
+    import copy
+    out = copy.copy(profile)
+    out.depth = int(depth)
+    return out
+
+
 def run_lockstep_loop(controller: str, scenario_file: Path, initial_angle: float,
                       duration_s: float, settings_file: str, run_timeout_s: float = 240.0,
                       probe_name: str = "closed_loop_probe") -> dict:
@@ -195,16 +168,23 @@ def run_lockstep_loop(controller: str, scenario_file: Path, initial_angle: float
     what the nodes offer), so it gets every message from the first whatever the discovery
     timing; the sim waits for two ``joint_states`` subscribers (estimator + this probe).
     """
-    from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64, Float64MultiArray
 
+    from flexlink_ros import diagnostics_keys as keys
     from flexlink_ros import qos, topics
+    from flexlink_ros.diagnostics_tap import DiagnosticsTap
     from flexlink_ros.qos import publisher_profile
 
-    samples_qos = publisher_profile(qos.SAMPLES)
-    command_qos = publisher_profile(qos.COMMAND)
-    estimate_qos = publisher_profile(qos.ESTIMATE)
+    # The probe's reader histories hold the whole run. The lock-step sim waits for the
+    # controller's answer, not for this probe: on a loaded machine the probe's Python executor
+    # can fall more than the contract's depth (1000, one second at 1 kHz) behind the loop, and a
+    # full KEEP_LAST reader history drops the oldest message. Sized from the run: one message
+    # per sample per topic, plus a re-publication for every sample at worst.
+    depth = 2 * int(math.ceil(duration_s / LOCKSTEP_MIN_PERIOD_S)) + qos.SAMPLE_DEPTH
+    samples_qos = _with_depth(publisher_profile(qos.SAMPLES), depth)
+    command_qos = _with_depth(publisher_profile(qos.COMMAND), depth)
+    estimate_qos = _with_depth(publisher_profile(qos.ESTIMATE), depth)
     node_name = f"{controller}_node"
     with RosProbe(probe_name) as probe:
         rec = {"joint_states": [], "strain": [], "torque": [], "estimate_stamps": [],
@@ -225,13 +205,7 @@ def run_lockstep_loop(controller: str, scenario_file: Path, initial_angle: float
                                      lambda m: rec["estimated_strain"].append(m.data),
                                      estimate_qos)]
 
-        def on_diagnostics(msg):
-            for status in msg.status:
-                if status.name.endswith(node_name):
-                    rec["controller_diag"] = {kv.key: kv.value for kv in status.values}
-
-        node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diagnostics,
-                                 qos.DIAGNOSTICS)
+        controller_diag = DiagnosticsTap(node, node_name)
         procs = [
             NodeProcess(["estimator_node"]),
             NodeProcess([node_name, "--ros-args", "-p", f"settings_file:={settings_file}"]),
@@ -255,9 +229,22 @@ def run_lockstep_loop(controller: str, scenario_file: Path, initial_angle: float
             finished = probe.spin_until(lambda: sim.proc.poll() is not None, run_timeout_s)
             assert finished, "lock-step run did not finish\n" + "\n".join(p.output for p in procs)
             assert sim.proc.returncode == 0, sim.output
-            # Let the last messages and one more diagnostics round (1 Hz) arrive.
-            probe.spin_until(lambda: rec["controller_diag"].get("steps") == str(len(rec["torque"])),
-                             5.0)
+            # Wait for the controller's diagnostics (about 1 Hz, on its wall clock) to count every
+            # command this probe received, so the counts read below belong to the whole run. A
+            # condition, not a time: on a loaded machine the next status can be seconds away.
+            # In lock-step every published sample is answered by one estimate and one command
+            # (the sample at max_duration is never published), so the probe has taken the
+            # whole run once it holds as many of each as the controller counted steps.
+            def complete() -> bool:
+                steps = controller_diag.count(keys.ControllerNode.STEPS)
+                return (steps == len(rec["torque"]) and len(rec["joint_states"]) >= steps
+                        and len(rec["strain"]) >= steps
+                        and len(set(rec["estimate_stamps"])) >= steps
+                        and len(rec["estimated_strain"]) >= len(rec["estimate_stamps"]))
+            assert probe.spin_until(complete, run_timeout_s), (
+                f"the probe did not get the whole run: controller {controller_diag}, probe "
+                f"{ {k: len(v) for k, v in rec.items() if isinstance(v, list)} }")
+            rec["controller_diag"] = controller_diag.values
         finally:
             for proc in procs:
                 if proc.proc.poll() is None:

@@ -23,6 +23,7 @@ for a loaded machine stated where they are used.
 """
 from __future__ import annotations
 
+import copy
 import math
 import signal
 import re
@@ -32,7 +33,9 @@ import time
 import numpy as np
 import pytest
 
-from ros_process import NodeProcess, RosProbe, bag_diagnostics
+from flexlink_ros import diagnostics_keys as keys
+from flexlink_ros.diagnostics_tap import DiagnosticsTap
+from ros_process import REALTIME_LOOP_ENV, NodeProcess, RosProbe, bag_diagnostics
 
 pytestmark = pytest.mark.ros
 
@@ -49,6 +52,8 @@ REACTION_MARGIN_S = 0.5
 STALE_BACKLOG_S = 3 * 1000 * 1e-3
 RATE_LIMIT_NM = 0.5
 Q_REF = 0.05      # rad; holding torque ~0.43 N m: a visible, steady command
+# The longest a test here listens to the plant (its waits are bounded by START_TIMEOUT_S each).
+PROBE_HISTORY_S = 4 * START_TIMEOUT_S
 
 
 def _stamp(msg) -> float:
@@ -70,8 +75,14 @@ class _Efforts:
             self.samples.append((stamp, msg.effort[0]))
             if positions:
                 self.positions[round(stamp, 9)] = msg.position[0]
-        # One subscription per topic, and little work in it: the probe must keep up with 1 kHz.
-        probe.node.create_subscription(JointState, topics.JOINT_STATES, on_sample, qos.SAMPLES)
+        # One subscription per topic, and little work in it. Its reader history holds a whole
+        # test (PROBE_HISTORY_S of 1 kHz samples): on a loaded machine the probe's executor
+        # falls seconds behind the plant, and with the contract's depth (1000, one second) a
+        # full KEEP_LAST history drops the oldest samples, which broke the runs of consecutive
+        # samples the rate checks judge. Fast DDS takes them in on its own thread meanwhile.
+        profile = copy.copy(qos.SAMPLES)
+        profile.depth = int(PROBE_HISTORY_S / 1e-3)
+        probe.node.create_subscription(JointState, topics.JOINT_STATES, on_sample, profile)
 
     def since(self, index: int) -> np.ndarray:
         return np.asarray(self.samples[index:]).reshape(-1, 2)
@@ -141,7 +152,7 @@ def test_killed_controller_or_estimator_zero_the_torque(victim):
             reference = probe.node.create_publisher(JointTrajectory, topics.REFERENCE_TRAJECTORY,
                                                      qos.REFERENCE_TRAJECTORY)
             reference.publish(reference_msg.constant_message(Q_REF))       # transient-local: late joiners get it
-            assert probe.spin_until(lambda: _commanded_for(efforts, 1.0), START_TIMEOUT_S), \
+            assert probe.spin_until(_throttled(lambda: _commanded_for(efforts, 1.0)), START_TIMEOUT_S), \
                 nodes["mpc_node"].output[-2000:]
             # SIGKILL: no on_shutdown, no last message. The plant must cut the torque by itself.
             kill_index, kill_time = len(efforts.samples), time.time()
@@ -173,8 +184,9 @@ def test_restarted_controller_resumes_without_a_torque_jump():
     # two commands can land in one period, so only the plant can promise a per-period bound; the
     # restarted controller itself starts from the applied torque (carried in the estimate).
     sim = NodeProcess(["sim_node", "--ros-args", "-p", f"watchdog_timeout:={WATCHDOG_S}",
-                       "-p", f"torque_rate_limit:={RATE_LIMIT_NM / 1e-3}"])
-    procs = [sim, NodeProcess(["estimator_node"]), NodeProcess(["mpc_node"])]
+                       "-p", f"torque_rate_limit:={RATE_LIMIT_NM / 1e-3}"], env=REALTIME_LOOP_ENV)
+    procs = [sim, NodeProcess(["estimator_node"], env=REALTIME_LOOP_ENV),
+             NodeProcess(["mpc_node"], env=REALTIME_LOOP_ENV)]
     controller = procs[-1]
     try:
         with RosProbe("restart_probe") as probe:
@@ -188,7 +200,7 @@ def test_restarted_controller_resumes_without_a_torque_jump():
             assert probe.spin_until(lambda: efforts.samples[-1][1] == 0.0, START_TIMEOUT_S)
             # Restart it while the rest runs: it must resume with no jump beyond the rate limit.
             restart_index = len(efforts.samples)
-            controller = NodeProcess(["mpc_node"])
+            controller = NodeProcess(["mpc_node"], env=REALTIME_LOOP_ENV)
             procs.append(controller)
             assert probe.spin_until(_throttled(lambda: _commanded_for(efforts, 1.0)),
                                     START_TIMEOUT_S), controller.output[-2000:]
@@ -281,10 +293,12 @@ def test_restarted_estimator_resynchronises_and_the_controller_resumes_smoothly(
 
     period = ["-p", f"control_period:={PERIOD_S}"]
     sim = NodeProcess(["sim_node", "--ros-args", *period, "-p", f"watchdog_timeout:={WATCHDOG_S}",
-                       "-p", f"torque_rate_limit:={RATE_LIMIT_NM / PERIOD_S}"])
+                       "-p", f"torque_rate_limit:={RATE_LIMIT_NM / PERIOD_S}"],
+                      env=REALTIME_LOOP_ENV)
     estimator_cmd = ["estimator_node", "--ros-args", *period, "-p", "strain_zero:=angle",
                      "-p", "strain_zero_angle:=0.0"]      # as flexlink-bringup starts it
-    procs = [sim, NodeProcess(estimator_cmd), NodeProcess(["lq_node", "--ros-args", *period])]
+    procs = [sim, NodeProcess(estimator_cmd, env=REALTIME_LOOP_ENV),
+             NodeProcess(["lq_node", "--ros-args", *period], env=REALTIME_LOOP_ENV)]
     controller = procs[2]
     try:
         with RosProbe("estimator_restart_probe") as probe:
@@ -302,7 +316,7 @@ def test_restarted_estimator_resynchronises_and_the_controller_resumes_smoothly(
             assert efforts.samples[-1][1] == 0.0
             last_command, gap_commands = seen.commands[-1], len(seen.commands)
             restart_index, first_new = len(efforts.samples), len(seen.estimates)
-            estimator = NodeProcess(estimator_cmd)
+            estimator = NodeProcess(estimator_cmd, env=REALTIME_LOOP_ENV)
             procs.append(estimator)
 
             def long_enough():
@@ -381,17 +395,8 @@ def _publish_strain(probe, n):
 
 def _recorded(probe, n, timeout=START_TIMEOUT_S):
     """Wait until the recorder's diagnostics say it wrote ``n`` strain messages."""
-    from diagnostic_msgs.msg import DiagnosticArray
-
-    from flexlink_ros import qos, topics
-    seen = {}
-
-    def on_diag(msg):
-        for status in msg.status:
-            if status.name.endswith("recorder_node"):
-                seen.update({kv.key: kv.value for kv in status.values})
-    probe.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, qos.DIAGNOSTICS)
-    return probe.spin_until(lambda: int(seen.get("count./strain", "0")) >= n, timeout)
+    tap = DiagnosticsTap(probe.node, keys.RecorderNode.NAME)
+    return probe.spin_until(lambda: tap.count(keys.RecorderNode.count("/strain")) >= n, timeout)
 
 
 @pytest.mark.timeout(300)
@@ -467,7 +472,6 @@ def test_diverging_simulation_reports_error_on_diagnostics_into_the_bag(tmp_path
     every sample before it. (The integrator going non-finite and the displacement check are
     both SimulationDiverged; which trips first depends on when the commands start, at
     t = 2.3-2.4 s.)"""
-    from diagnostic_msgs.msg import DiagnosticArray
     from rosbags.rosbag2 import Reader
     from std_msgs.msg import Float64
 
@@ -487,13 +491,8 @@ def test_diverging_simulation_reports_error_on_diagnostics_into_the_bag(tmp_path
         with RosProbe("divergence_probe") as probe:
             efforts = _Efforts(probe)
             live = []
-
-            def on_diag(msg):
-                live.extend((int.from_bytes(st.level, "little") if isinstance(st.level, bytes)
-                             else int(st.level), st.message)
-                            for st in msg.status if st.name.endswith("sim_node"))
-            probe.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag,
-                                           qos.DIAGNOSTICS)
+            DiagnosticsTap(probe.node, keys.SimNode.NAME,
+                           on_status=lambda level, message, _values: live.append((level, message)))
             command = probe.node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
             assert probe.spin_until(lambda: efforts.samples, START_TIMEOUT_S), sim.output
             # Hold 10 N m until the simulator stops by itself (bounded: 60 s of wall time).
@@ -529,7 +528,6 @@ def test_diverging_simulation_reports_error_on_diagnostics_into_the_bag(tmp_path
 # ----------------------------------------------------------------------------- storm
 @pytest.mark.timeout(300)
 def test_command_storm_is_counted_and_the_loop_keeps_running():
-    from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.qos import HistoryPolicy
     from std_msgs.msg import Float64
 
@@ -539,17 +537,11 @@ def test_command_storm_is_counted_and_the_loop_keeps_running():
     for profile in (qos.COMMAND, qos.SAMPLES, qos.ESTIMATE, qos.DIAGNOSTICS):
         assert profile.history == HistoryPolicy.KEEP_LAST and 0 < profile.depth <= 1000
 
-    with NodeProcess(["sim_node", "--ros-args", "-p", "watchdog_timeout:=1.0"]) as sim, \
+    with NodeProcess(["sim_node", "--ros-args", "-p", "watchdog_timeout:=1.0"],
+                     env=REALTIME_LOOP_ENV) as sim, \
             RosProbe("storm_probe") as probe:
         efforts = _Efforts(probe)
-        seen = {}
-
-        def on_diag(msg):
-            for status in msg.status:
-                if status.name.endswith("sim_node"):
-                    seen.update({kv.key: kv.value for kv in status.values})
-        probe.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag,
-                                       qos.DIAGNOSTICS)
+        seen = DiagnosticsTap(probe.node, keys.SimNode.NAME)
         command = probe.node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
         assert probe.spin_until(lambda: efforts.samples, START_TIMEOUT_S), sim.output
         assert probe.wait_for_subscribers(command)
@@ -567,9 +559,9 @@ def test_command_storm_is_counted_and_the_loop_keeps_running():
         assert len(efforts.samples) > n_before + 100, "the sim loop stalled after the storm"
         # The sim counts every command it takes; under a storm the DDS KEEP_LAST history
         # (depth 1000) may drop the oldest unacknowledged ones: bounded memory, newest kept.
-        assert probe.spin_until(lambda: int(seen.get("commands", "0")) > 0, 30.0), seen
+        assert probe.spin_until(lambda: seen.count(keys.SimNode.COMMANDS) > 0, 30.0), seen
         probe.spin_for(1.5)                          # one more diagnostics period
-        counted = int(seen["commands"])
+        counted = seen.count(keys.SimNode.COMMANDS)
         assert 0 < counted <= sent, (counted, sent)
         applied = efforts.since(storm_index)[:, 1]
         assert np.any(applied == 0.25) and set(np.unique(applied)) <= {0.0, 0.25}
@@ -600,7 +592,7 @@ def test_hw_bridge_command_storm_keeps_its_loop_and_applies_only_valid_commands(
         wait_for(lambda: node.joint_states, HW_START_S, "joint_states from the bridge")
         wait_for(lambda: node.pub.get_subscription_count() > 0, HW_START_S, "the bridge")
         wait_for(lambda: node.diag, HW_START_S, "bridge diagnostics")
-        published_before = node.diag_value("samples_published")
+        published_before = node.diag_value(keys.HwBridgeNode.SAMPLES_PUBLISHED)
         sent = {"valid": 0, "nonfinite": 0, "out_of_range": 0}
         t0 = time.monotonic()
         for k in range(10_000):
@@ -620,10 +612,10 @@ def test_hw_bridge_command_storm_keeps_its_loop_and_applies_only_valid_commands(
         got = [c for c in commands(log) if t0 <= c["t"] <= t_last]
         before = [c for c in commands(log) if t0 - 0.5 <= c["t"] < t0]
         after = [c for c in commands(log) if c["t"] > t_last]
-        counted = {"valid": node.diag_value("safety.commands_accepted"),
-                   "nonfinite": node.diag_value("safety.rejected_nonfinite"),
-                   "out_of_range": node.diag_value("safety.rejected_out_of_range")}
-        published = node.diag_value("samples_published") - published_before
+        counted = {"valid": node.diag_value(keys.HwBridgeNode.SAFETY_COMMANDS_ACCEPTED),
+                   "nonfinite": node.diag_value(keys.HwBridgeNode.SAFETY_REJECTED_NONFINITE),
+                   "out_of_range": node.diag_value(keys.HwBridgeNode.SAFETY_REJECTED_OUT_OF_RANGE)}
+        published = node.diag_value(keys.HwBridgeNode.SAMPLES_PUBLISHED) - published_before
     finally:
         node.close()
         stop(bridge)
@@ -675,7 +667,6 @@ def test_stalled_controller_zeroes_the_torque_and_resumes_without_answering_its_
     answering (counted ``stale_estimates``: each is far more than 3 periods old), so no burst of
     commands computed for samples up to a second old reaches the plant, and then it commands
     again from the torque actually applied (zero), within its rate bound."""
-    from diagnostic_msgs.msg import DiagnosticArray
     from std_msgs.msg import Float64
 
     from flexlink_ros import qos, reference_msg, topics
@@ -690,25 +681,26 @@ def test_stalled_controller_zeroes_the_torque_and_resumes_without_answering_its_
         with RosProbe("stall_probe") as probe:
             efforts = _Efforts(probe)
 
-            def on_diag(msg):
-                for st in msg.status:
-                    if st.name.endswith("mpc_node"):
-                        stale.extend(int(kv.value) for kv in st.values
-                                     if kv.key == "stale_estimates")
-            probe.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag,
-                                           qos.DIAGNOSTICS)
+            def on_status(_level, _message, values):
+                if keys.MpcNode.STALE_ESTIMATES in values:
+                    stale.append(int(values[keys.MpcNode.STALE_ESTIMATES]))
+            DiagnosticsTap(probe.node, keys.MpcNode.NAME, on_status=on_status)
             reference = probe.node.create_publisher(JointTrajectory, topics.REFERENCE_TRAJECTORY,
                                                      qos.REFERENCE_TRAJECTORY)
             reference.publish(reference_msg.constant_message(Q_REF))
-            assert probe.spin_until(lambda: _commanded_for(efforts, 1.0), START_TIMEOUT_S), \
+            assert probe.spin_until(_throttled(lambda: _commanded_for(efforts, 1.0)), START_TIMEOUT_S), \
                 controller.output[-2000:]
             stall_time = time.time()
             controller.proc.send_signal(signal.SIGSTOP)
             probe.spin_for(1.0)
             controller.proc.send_signal(signal.SIGCONT)
+            resumed = time.time()
             resume_index = len(efforts.samples)
-            assert probe.spin_until(_throttled(lambda: _commanded_for(efforts, 1.0)),
-                                    START_TIMEOUT_S), controller.output[-2000:]
+            # The probe may be seconds behind the plant (its history holds them): wait until it
+            # has taken samples from after the stall, then for a second of commands again.
+            assert probe.spin_until(_throttled(
+                lambda: efforts.samples[-1][0] >= resumed and _commanded_for(efforts, 1.0)),
+                START_TIMEOUT_S), controller.output[-2000:]
             probe.spin_for(1.5)                         # a diagnostics period or more
             assert sim.proc.poll() is None and controller.proc.poll() is None
     finally:

@@ -57,7 +57,7 @@ def test_watchdog_when_the_controller_process_is_killed(rig):
     stamps = rig["tmp"] / "controller_publish_times.txt"
     controller = subprocess.Popen([sys.executable, "-c", CONTROLLER, "0.3", str(stamps)])
     try:
-        wait_for(lambda: any(abs(t - 0.3) < 1e-6 for _, t in enabled_torques(log, time.monotonic() - 0.5)),
+        wait_for(lambda: any(0.3 <= t <= 0.34 for _, t in enabled_torques(log, time.monotonic() - 0.5)),
                  STARTUP_TIMEOUT_S, "the controller's torque reaching the emulator")
         time.sleep(0.3)
         t_kill = time.monotonic()
@@ -67,20 +67,35 @@ def test_watchdog_when_the_controller_process_is_killed(rig):
     finally:
         if controller.poll() is None:
             controller.kill()
-    # The controller wrote each publication time (time.monotonic, system-wide) before publishing.
-    t_last = float(stamps.read_text().split()[-1])
-    after = [(c["t"], c["torque"]) for c in commands(log) if c["t"] >= t_last]
+    # The controller wrote each publication time (time.monotonic, system-wide) and value before
+    # publishing (the kill may cut its last line, or fall between writing and publishing).
+    published = [tuple(map(float, line.split())) for line in stamps.read_text().splitlines()
+                 if len(line.split()) == 2]
+    t_last = published[-1][0]
+    received = [(c["t"], c["torque"]) for c in commands(log)]
+    after = [(t, q) for t, q in received if t >= t_last]
     first_zero = next(t for t, q in after if q == 0.0)
     assert all(q == 0.0 for t, q in after if t >= first_zero)
-    delay = first_zero - t_last
-    print(f"\nwatchdog: zero torque at the emulator {delay * 1e3:.1f} ms after the controller's "
-          f"last command (watchdog {WATCHDOG * 1e3:.0f} ms + period {PERIOD * 1e3:.0f} ms); "
-          f"{(first_zero - t_kill) * 1e3:.1f} ms after SIGKILL")
-    # Zero must come within watchdog + one period of the last command, plus 30 ms of scheduling
-    # slack for a loaded 2-core CI machine (the measured value is printed above), and stay zero.
-    # (It may come earlier if the soft position limit refuses the torque first; this test runs
-    # first in the module, with the link at rest, so that is unlikely.)
-    assert delay <= WATCHDOG + PERIOD + 0.03
+    # Every value is distinct (1e-6 apart; f32 on the wire is exact to ~3e-8 here), so the
+    # device's log shows the last command the bridge got, and when it first applied it.
+    last_value = next(q for t, q in reversed(received) if t < first_zero and q != 0.0)
+    t_had_last = next(t for t, q in received if abs(q - last_value) < 1e-7)
+    # The scheduling delay of this run, measured at the device: the bridge writes once a period,
+    # so the longest gap between two writes from the last command to the zero, less one period,
+    # is how late the bridge's loop ran there.
+    writes = [t for t, _ in received if t_had_last <= t <= first_zero]
+    late = max(0.0, max(b - a for a, b in zip(writes, writes[1:])) - PERIOD)
+    delay = first_zero - t_had_last
+    print(f"\nwatchdog: zero torque at the emulator {delay * 1e3:.1f} ms after the bridge had "
+          f"the last command, {(first_zero - t_last) * 1e3:.1f} ms after it was published, "
+          f"{(first_zero - t_kill) * 1e3:.1f} ms after SIGKILL; loop late by up to "
+          f"{late * 1e3:.1f} ms meanwhile (watchdog {WATCHDOG * 1e3:.0f} ms)")
+    # From the moment the bridge had the last command, zero must reach the device within the
+    # watchdog, one period (the check runs once a period) and the measured scheduling delay of
+    # this run, plus one more period for the device's stamps (the emulator stamps a command when
+    # its 1 ms loop takes it), and stay zero. (It may come earlier if the soft position limit
+    # refuses the torque first; this test runs first in the module, with the link at rest.)
+    assert delay <= WATCHDOG + 2 * PERIOD + late, (delay, late)
 
 
 CONTROLLER = r"""
@@ -92,9 +107,10 @@ node = rclpy.create_node("fake_controller")
 pub = node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
 torque = float(sys.argv[1])
 with open(sys.argv[2], "w", buffering=1) as stamps:
-    for _ in range(30000):          # bounded: at most 60 s
-        stamps.write(f"{time.monotonic()}\n")
-        pub.publish(Float64(data=torque))
+    for k in range(30000):          # bounded: at most 60 s
+        value = torque + 1e-6 * k   # distinct, so the device's log shows which one it got
+        stamps.write(f"{time.monotonic()} {value!r}\n")
+        pub.publish(Float64(data=value))
         time.sleep(0.002)
 """
 
@@ -130,18 +146,28 @@ def test_torque_and_rate_limits_and_bad_commands(rig):
 def test_estop_latches_and_reset_restores(rig):
     node, log = rig["node"], rig["log"]
     node.command_for(0.2, 0.3)
+    t_call = time.monotonic()
     assert node.call_trigger("estop").success
-    t_stop = time.monotonic()
     node.command_for(0.2, 0.5)
-    during = [c for c in commands(log) if c["t"] > t_stop + 0.01]
+    # The bridge writes a disabled zero under its lock before it replies; packets it sent before
+    # may still reach the device after the reply on a loaded machine (the emulator takes one per
+    # 1 ms step), so judge by order, not by a time after the reply: from the first disabled
+    # command on, every command must be a disabled zero.
+    since_call = [c for c in commands(log) if c["t"] >= t_call]
+    first_off = next(i for i, c in enumerate(since_call) if not c["enabled"])
+    during = since_call[first_off:]
     assert during and all(c["torque"] == 0.0 and not c["enabled"] for c in during)
     assert wait_for(lambda: node.diag_level == 2 and "estop" in node.diag_message, 3,
                     "an ERROR diagnostic naming the e-stop")
     reply = node.call_trigger("reset_estop")
     assert reply.success and "new torque command" in reply.message
     t_reset = time.monotonic()
-    node.command_for(0.2, 0.3)
-    assert any(t != 0.0 for _, t in enabled_torques(log, t_reset))
+    # Torque flows again (not necessarily 0.2 every time: the link may still be past the soft
+    # limit from the test before, where outward torque is refused until it swings back in):
+    # command until some reaches the device, bounded only as a hang guard.
+    wait_for(lambda: (node.command_for(0.2, 0.1) or True) and any(
+        t != 0.0 for _, t in enabled_torques(log, t_reset)), STARTUP_TIMEOUT_S,
+        "torque at the device after reset_estop")
 
 
 def test_sigterm_leaves_zero_torque(rig):

@@ -8,6 +8,7 @@ a failing test hangs (start-up takes 1-2 s, more on a loaded machine); nothing i
 """
 from __future__ import annotations
 
+import copy
 import re
 import math
 import textwrap
@@ -16,7 +17,7 @@ import time
 import numpy as np
 import pytest
 
-from ros_process import NodeProcess, RosProbe
+from ros_process import REALTIME_LOOP_ENV, NodeProcess, RosProbe
 
 pytestmark = pytest.mark.ros
 
@@ -24,29 +25,15 @@ START_TIMEOUT_S = 60.0   # generous: two cores shared with other test sessions
 
 
 # ----------------------------------------------------------------------------- helpers
-def _diagnostics_listener(probe: RosProbe, node_name: str) -> dict:
-    """Subscribe to ``diagnostics``; the returned dict always holds the latest key/values of
-    ``node_name`` (its DiagnosticStatus name is the fully qualified node name)."""
-    from diagnostic_msgs.msg import DiagnosticArray
-
-    from flexlink_ros import qos, topics
-
-    latest: dict = {}
-
-    def on_diagnostics(msg):
-        for status in msg.status:
-            if status.name.rstrip("/").endswith(node_name):
-                latest.clear()
-                latest.update({kv.key: kv.value for kv in status.values})
-                latest["_message"] = status.message
-
-    probe.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diagnostics,
-                                   qos.DIAGNOSTICS)
-    return latest
+def _diagnostics_listener(probe: RosProbe, node_name: str):
+    """The latest diagnostics of ``node_name`` (a :class:`DiagnosticsTap`: ``tap[key]``,
+    ``tap.get(key)``, ``tap.count(key)``, ``tap.message``)."""
+    from flexlink_ros.diagnostics_tap import DiagnosticsTap
+    return DiagnosticsTap(probe.node, node_name)
 
 
-def _count(diag: dict, key: str) -> int:
-    return int(diag.get(key, "0"))
+def _count(diag, key: str) -> int:
+    return diag.count(key)
 
 
 def _joint_state(stamp_s: float, name="hub", position=(0.1,), velocity=(0.0,), effort=(0.5,)):
@@ -519,10 +506,19 @@ def test_realtime_sim_warns_of_a_missed_deadline_and_restarts_its_schedule():
 
     from flexlink_ros import qos, topics
 
-    with NodeProcess(["sim_node"]) as sim, RosProbe("stall_probe") as probe:
+    # The real-time set-up, as for a real-time loop: the baseline (< 10 % overruns before the
+    # stall) is otherwise the machine's load, not the sim's (29 % measured at load ~15).
+    with NodeProcess(["sim_node"], env=REALTIME_LOOP_ENV) as sim, \
+            RosProbe("stall_probe") as probe:
+        # The samples' own stamps (the sim's clock, the system clock in real time), not their
+        # arrival: this probe runs at normal priority and receives late and in bunches on a
+        # loaded machine. Its history holds the test (5 s at 1 kHz) so none is dropped.
         samples = []
-        probe.node.create_subscription(JointState, topics.JOINT_STATES,
-                                       lambda m: samples.append(time.monotonic()), qos.SAMPLES)
+        history = copy.copy(qos.SAMPLES)
+        history.depth = 5000
+        probe.node.create_subscription(
+            JointState, topics.JOINT_STATES,
+            lambda m: samples.append(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec), history)
         probe.node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
         diag = _diagnostics_listener(probe, "sim_node")
         # A status from the running loop with enough periods for the ratio below to mean
@@ -539,7 +535,7 @@ def test_realtime_sim_warns_of_a_missed_deadline_and_restarts_its_schedule():
         sim.send_signal(signal.SIGSTOP)
         time.sleep(0.3)
         sim.send_signal(signal.SIGCONT)
-        resumed = time.monotonic()
+        resumed = time.time()
         pattern = r"missed deadline: \d+ sample period\(s\) over 1\.500 ms since the last report, " \
                   r"worst (\d+\.\d+) ms \(period 1\.000 ms\)"
         assert probe.spin_until(lambda: any(float(v) >= 250.0 for v in re.findall(
@@ -554,9 +550,10 @@ def test_realtime_sim_warns_of_a_missed_deadline_and_restarts_its_schedule():
         lost = float(diag["lost_periods"]) - lost_before
         assert 250.0 <= lost <= worst_ms + 20.0, (lost, worst_ms, lost_before)
         assert _count(diag, "period.overruns") > missed_before, diag   # the stall was one
-        # No burst of the missed ticks: in the second after the stall about 1000 samples
-        # arrive, not 1300 (the 300 missed ones on top); 1150 leaves room for delivery jitter,
-        # 500 for a loaded machine.
-        probe.spin_for(1.2)
+        # No burst of the missed ticks: the second after the stall holds about 1000 samples,
+        # not 1300 (the 300 missed ones on top, stamped at once); 1150 leaves room for the
+        # sim's own jitter, 500 for its lost periods (it runs with the real-time set-up).
+        assert probe.spin_until(lambda: samples and samples[-1] >= resumed + 1.0,
+                                START_TIMEOUT_S), sim.output[-2000:]
         after = [t for t in samples if resumed <= t < resumed + 1.0]
         assert 500 <= len(after) <= 1150, len(after)
