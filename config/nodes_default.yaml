@@ -16,6 +16,7 @@ sim_node:
     computation_delay: false       # apply each command one sample late
     watchdog_timeout: 0.05         # [s], 0.001 .. 10; real time: no valid command -> zero torque
     torque_rate_limit: 1000.0      # [N m/s], 1 .. 1e6; real time: plant-side rate limit, as the bridge
+    command_reject_limit: 100.0    # [N m], 0 .. 1e6; |command| above it is rejected and counted (>= torque_limit)
     max_duration: 0.0              # [s] of simulated time, then exit 0; 0 = until stopped
     lockstep_timeout: 0.5          # [s] wall clock; re-publish the sample if no command came
     true_state_rate: 0.0           # [Hz] wall clock, 0 .. 200; true state on true_state (visualiser); 0 = off

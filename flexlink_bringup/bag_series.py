@@ -83,13 +83,14 @@ def _find(topics: dict, name: str, namespace: str | None) -> str | None:
     return matches[0] if matches else None
 
 
-def _references(constant, trajectories) -> tuple[np.ndarray, np.ndarray]:
+def _references(constant, trajectories, seconds) -> tuple[np.ndarray, np.ndarray]:
     """Set-points in force from each time on: ``reference`` messages from their bag time, the
     points of each ``reference_trajectory`` from its stamp + time_from_start (a newer message
-    replaces the rest of an older schedule)."""
+    replaces the rest of an older schedule). ``trajectories``: [(bag time [ns], message)];
+    ``seconds`` maps a time in ns onto the series' time base."""
     events = [(t, "constant", q) for t, q in zip(*constant)]
     for t_bag, msg in trajectories:
-        events.append((t_bag, "schedule", msg))
+        events.append((seconds(t_bag), "schedule", msg))
     events.sort(key=lambda e: e[0])
     times: list[float] = []
     values: list[float] = []
@@ -97,8 +98,8 @@ def _references(constant, trajectories) -> tuple[np.ndarray, np.ndarray]:
         if kind == "constant":
             start_points = [(t_bag, float(item))]
         else:
-            start = _stamp(item.header.stamp)
-            start_points = [(start + _stamp(p.time_from_start), float(p.positions[0]))
+            start = seconds(_stamp_ns(item.header.stamp))
+            start_points = [(start + _stamp_ns(p.time_from_start) * 1e-9, float(p.positions[0]))
                             for p in item.points if len(p.positions) == 1]
             if start_points:
                 # A schedule holds its first set-point from the moment it is given.
@@ -172,7 +173,7 @@ def read_bag(path: str | Path, namespace: str | None = None) -> RunSeries:
     effort = np.array([m.effort[i] for _, m, i in js])
     strain_bag_t, strain = plain("strain")
     strain_t = t if strain.size == t.size else strain_bag_t
-    ref_t, ref = _references(plain("reference"), raw.get("reference_trajectory", []))
+    ref_t, ref = _references(plain("reference"), raw.get("reference_trajectory", []), seconds)
     cmd_bag_t, cmd = plain("torque_command")
     est = raw.get("estimated_state", [])
     # The stamp entry is the sample time in seconds (flexlink_ros.state_msg).

@@ -137,7 +137,7 @@ class EstimatorNode(Node):
         self._receive_latency = LoopStatistics(target_period=p["control_period"])
         self._period = LoopStatistics(target_period=p["control_period"])
         self._diagnostics = DiagnosticsPublisher(self, self._status,
-                                                 hardware_id=f"{p['estimator_type']} estimator")
+                                                 hardware_id=f"{p['estimator_type']} observer")
         self.get_logger().info(f"{type(self.observer).__name__} ready "
                                f"({len(self._names)} estimated entries)")
 

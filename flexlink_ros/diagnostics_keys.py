@@ -23,7 +23,7 @@ Examples
 """
 from __future__ import annotations
 
-__all__ = ["STAT_FIELDS", "REJECTION_REASONS", "stat", "rejected", "Common", "SimNode",
+__all__ = ["STAT_FIELDS", "REJECTION_REASONS", "stat", "rejected", "Common", "PlantSafety", "SimNode",
            "EstimatorNode", "ControllerNode", "MpcNode", "LqNode", "HwBridgeNode", "RecorderNode",
            "status_matches"]
 
@@ -91,7 +91,31 @@ class Common:
     STAT_PREFIXES: tuple = ()
 
 
-class SimNode(Common):
+class PlantSafety:
+    """The safety path both plants share (``flexlink_ros.plant_loop.PlantSafety``): its
+    counters under ``"safety."``, in place of the per-reason ``rejected.*`` of other nodes."""
+
+    #: ``flexlink_ros.safety.SafetyCounters`` fields and the stale-command gate's counters.
+    SAFETY_FIELDS = ("commands_accepted", "rejected_nonfinite", "rejected_out_of_range",
+                     "watchdog_trips", "torque_clamped", "position_limited", "rate_limited",
+                     "estop_triggers", "latches", "rejected_stale", "stalls")
+    SAFETY_COMMANDS_ACCEPTED = "safety.commands_accepted"
+    SAFETY_REJECTED_NONFINITE = "safety.rejected_nonfinite"
+    SAFETY_REJECTED_OUT_OF_RANGE = "safety.rejected_out_of_range"
+    SAFETY_WATCHDOG_TRIPS = "safety.watchdog_trips"
+    SAFETY_POSITION_LIMITED = "safety.position_limited"
+    #: Not published by a plant: its rejections are the safety counters.
+    REJECTED = REJECTED_NON_FINITE = REJECTED_MISSING_JOINT = REJECTED_WRONG_SIZE = None
+    REJECTED_OUT_OF_ORDER = None
+    CONDITIONAL: tuple = ()
+
+    @classmethod
+    def safety(cls, field: str) -> str:
+        """The key of a safety counter (``"safety.<field>"``)."""
+        return _prefixed("safety", field, cls.SAFETY_FIELDS, "safety counter")
+
+
+class SimNode(PlantSafety, Common):
     """``sim_node``."""
 
     NAME = "sim_node"
@@ -111,7 +135,7 @@ class SimNode(Common):
     PERIOD = "period"
     LATENCY = "latency"
     STAT_PREFIXES = (PERIOD, LATENCY)
-    CONDITIONAL = Common.CONDITIONAL + (FAULT,)
+    CONDITIONAL = (FAULT,)
     PERIOD_COUNT = "period.count"
     PERIOD_OVERRUNS = "period.overruns"
 
@@ -179,7 +203,7 @@ class LqNode(ControllerNode):
 
 
 
-class HwBridgeNode(Common):
+class HwBridgeNode(PlantSafety, Common):
     """``hw_bridge_node``."""
 
     NAME = "hw_bridge_node"
@@ -204,27 +228,13 @@ class HwBridgeNode(Common):
     #: Only with a host-paced driver (the UDP device paces itself).
     SCHEDULE_RESTARTS = "schedule_restarts"
     LOST_PERIODS = "lost_periods"
-    CONDITIONAL = Common.CONDITIONAL + (SCHEDULE_RESTARTS, LOST_PERIODS)
-    #: ``flexlink_hw.safety.SafetyCounters`` fields, under ``"safety."``.
-    SAFETY_FIELDS = ("commands_accepted", "rejected_nonfinite", "rejected_out_of_range",
-                     "watchdog_trips", "torque_clamped", "position_limited", "rate_limited",
-                     "estop_triggers")
+    CONDITIONAL = (SCHEDULE_RESTARTS, LOST_PERIODS)
     #: Driver statistics (UDP driver), under ``"driver."``.
     DRIVER_FIELDS = ("samples", "lost", "late", "duplicated", "malformed", "foreign", "timeouts")
-    SAFETY_COMMANDS_ACCEPTED = "safety.commands_accepted"
-    SAFETY_REJECTED_NONFINITE = "safety.rejected_nonfinite"
-    SAFETY_REJECTED_OUT_OF_RANGE = "safety.rejected_out_of_range"
-    SAFETY_WATCHDOG_TRIPS = "safety.watchdog_trips"
-    SAFETY_POSITION_LIMITED = "safety.position_limited"
     DRIVER_LOST = "driver.lost"
     DRIVER_LATE = "driver.late"
     DRIVER_DUPLICATED = "driver.duplicated"
     DRIVER_MALFORMED = "driver.malformed"
-
-    @classmethod
-    def safety(cls, field: str) -> str:
-        """The key of a safety counter (``"safety.<field>"``)."""
-        return _prefixed("safety", field, cls.SAFETY_FIELDS, "safety counter")
 
     @classmethod
     def driver(cls, field: str) -> str:

@@ -99,5 +99,5 @@ def test_unknown_key_in_a_params_file_is_refused(tmp_path):
     path.write_text("sim_node:\n  ros__parameters:\n    watchdog_timout: 0.1\n")
     with NodeProcess(["sim_node", "--ros-args", "--params-file", str(path)]) as sim:
         started = sim.wait_for_output("simulated rig:", START_TIMEOUT_S)
-        assert not started and sim.proc.poll() == 2, sim.output
+        assert not started and sim.wait(START_TIMEOUT_S) == 2, sim.output
         assert "watchdog_timout" in sim.output

@@ -13,19 +13,22 @@ CONFIG = Path(__file__).resolve().parent.parent / "config" / "nodes_default.yaml
 
 
 def _declared():
-    from flexlink_control import estimator_node, lq_node, mpc_node
+    from flexlink_control import estimator_node
+    from flexlink_control.construction import controller_kind
     from flexlink_control.controller_node_base import COMMON_PARAMETERS
     from flexlink_sim import sim_node
 
-    def controller(cls):
+    # The controllers' settings parameters take their defaults from settings_file (one of
+    # config/mpc_*.yaml, lq.yaml): this file documents only what precedes them.
+    def controller(name):
         return {**{s.name: s.default for s in COMMON_PARAMETERS},
-                "settings_file": cls.DEFAULT_SETTINGS}
+                "settings_file": controller_kind(name).default_settings}
 
     return {
         "sim_node": {s.name: s.default for s in sim_node.PARAMETERS},
         "estimator_node": {s.name: s.default for s in estimator_node.PARAMETERS},
-        "mpc_node": controller(mpc_node.MPCNode),
-        "lq_node": controller(lq_node.LQNode),
+        "mpc_node": controller("mpc"),
+        "lq_node": controller("lq"),
     }
 
 

@@ -20,9 +20,8 @@ START_TIMEOUT_S = 60.0   # bounds a failing test only: node start-up on two load
 
 def _published_keys(cls) -> set[str]:
     """Every key ``cls`` names that its node publishes at any time (not only after an event)."""
-    names = {v for k, v in vars(cls).items() if k.isupper() and isinstance(v, str)}
-    for base in cls.__mro__[1:]:
-        names |= {v for k, v in vars(base).items() if k.isupper() and isinstance(v, str)}
+    attrs = {k for base in cls.__mro__ for k in vars(base) if k.isupper()}
+    names = {getattr(cls, k) for k in attrs if isinstance(getattr(cls, k), str)}
     names -= {getattr(cls, "NAME", None), getattr(cls, "QP_STATUS", None)}
     names -= set(cls.STAT_PREFIXES) | set(cls.CONDITIONAL)
     names |= {keys.stat(prefix, f) for prefix in cls.STAT_PREFIXES for f in keys.STAT_FIELDS}
@@ -74,12 +73,14 @@ def test_key_families_refuse_what_no_node_publishes():
     assert not keys.status_matches("/my_sim_node", "sim_node")
 
 
-def test_the_flexlink_hw_safety_counters_are_the_named_ones():
-    """The bridge publishes ``safety.<field>`` for every SafetyCounters field (hw_bridge_node)."""
+def test_the_plant_safety_counters_are_the_named_ones():
+    """Both plants publish ``safety.<field>`` for every SafetyCounters field and the
+    stale-command gate's two counters (flexlink_ros.plant_loop.PlantSafety)."""
     from dataclasses import fields
 
-    from flexlink_hw.safety import SafetyCounters
-    assert {f.name for f in fields(SafetyCounters)} == set(keys.HwBridgeNode.SAFETY_FIELDS)
+    from flexlink_ros.safety import SafetyCounters
+    assert ({f.name for f in fields(SafetyCounters)} | {"rejected_stale", "stalls"}
+            == set(keys.PlantSafety.SAFETY_FIELDS))
 
 
 # ----------------------------------------------------------------------------- runner
