@@ -284,6 +284,7 @@ class SimNode(Node):
         if not self._started:
             if self._start_gate.ready():
                 self._started = True
+                self._holding_zero = True            # until the first valid command
                 self._pacer.resync()                 # the plant's periods count from here
                 self._publish_sample()               # sample 0: the initial state
             return
@@ -297,6 +298,9 @@ class SimNode(Node):
         # controller increments at once, so the plant limits the rate itself, like the bridge.
         # (Lock-step needs no such limit: one command per sample.)
         out = self._plant.output(self._sample.position, now)
+        if self._holding_zero and not out.watchdog_tripped:
+            self.get_logger().info("commands arriving: applying them")
+        self._holding_zero = out.watchdog_tripped
         if (out.watchdog_tripped and self._safety.counters.commands_accepted
                 and self._throttle.ready("watchdog", 1.0)):
             self.get_logger().warning(

@@ -124,7 +124,8 @@ def test_no_stale_torque_after_the_bridge_was_stopped(tmp_path):
     node = BridgeTestNode("hw_test_stall")    # a joint_states subscriber: the loop starts
     try:
         controller = subprocess.Popen([sys.executable, "-c", CONTROLLER, "0.3", str(stamps)])
-        wait_for(lambda: any(abs(c["torque"] - 0.3) < 1e-6 and c["enabled"] for c in commands(log)),
+        # The controller sends 0.3 + 1e-6 k (distinct values, k < 30000): any of them.
+        wait_for(lambda: any(abs(c["torque"] - 0.3) < 0.05 and c["enabled"] for c in commands(log)),
                  STARTUP_TIMEOUT_S, "the controller's torque reaching the emulator")
         bridge.send_signal(signal.SIGSTOP)
         # The stall itself is the stimulus: its length is what the test is about, not a wait.
