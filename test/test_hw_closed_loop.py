@@ -149,7 +149,7 @@ def _check_plumbing_and_safety(hw_run: dict) -> None:
     # How many of the 1750 periods (3.5 s at 500 Hz) made it depends on the machine's load (the bridge drops
     # backlogged samples rather than publish stale ones), so only "the loop ran" is asserted.
     assert counts["/joint_states"] > 0 and counts["/estimated_state"] > 0, counts
-    assert counts["/torque_command"] > 0 and counts["/reference"] == 2, counts
+    assert counts["/torque_command"] > 0 and counts["/reference_trajectory"] == 2, counts
     # The torque the bridge reports as applied never exceeds the limit, whatever the loop did.
     assert metrics["peak_torque_nm"] <= TORQUE_LIMIT_NM + 1e-9
     assert metrics["torque_limit_exceeded"] is False
