@@ -15,7 +15,7 @@ while the run is under way, at most ``max_restarts`` times per child; the next e
 stops the run as under ``"stop"``. Not restarted, whatever the policy: an exit with code 2 (a
 configuration error: it would fail again the same way), a death during start-up, and children
 not marked ``restartable``. A restarted child is not waited for (``ready_text``), and the run's
-result lists each restart (``RunResult.restarts``); the run itself succeeds if it then ends
+result lists each restart (``SupervisedRun.restarts``); the run itself succeeds if it then ends
 normally.
 
 Stopping is like ``ros2 launch``: for each child in ``stop_order``, SIGINT, then SIGTERM after
@@ -36,7 +36,7 @@ from typing import Sequence, TextIO
 from flexlink_ros.child_process import ChildProcess
 from flexlink_ros.node_main import CONFIG_ERROR_EXIT
 
-__all__ = ["ChildSpec", "Supervisor", "RunResult"]
+__all__ = ["ChildSpec", "Supervisor", "SupervisedRun"]
 
 
 @dataclass
@@ -76,7 +76,7 @@ class ChildSpec:
 
 
 @dataclass
-class RunResult:
+class SupervisedRun:
     reason: str          # "finished", "interrupted", "child-exited", "start-failed", "timeout"
     exit_codes: dict                   # name -> exit code (negative: killed by that signal)
     failed: list                       # names of children that failed
@@ -183,7 +183,7 @@ class Supervisor:
             self.out.write(f"[bringup] {text}\n")
             self.out.flush()
 
-    def run(self) -> RunResult:
+    def run(self) -> SupervisedRun:
         """Start the children, wait for the end of the run, stop them all; never raises on a
         child failure (it is in the result)."""
         previous = {s: signal.signal(s, lambda signum, _f: self._signals.append(signum))
@@ -319,7 +319,7 @@ class Supervisor:
             except subprocess.TimeoutExpired:
                 continue
 
-    def _stop_all(self, reason: str) -> RunResult:
+    def _stop_all(self, reason: str) -> SupervisedRun:
         first_exit = {n: c.proc.poll() for n, c in self._children.items()}
         for name in self.stop_order:
             child = self._children.get(name)
@@ -337,7 +337,7 @@ class Supervisor:
                 failed.append(name)
         killed = [n for n, c in self._children.items() if c.escalated]
         restarts = {n: list(codes_) for n, codes_ in self._restarts.items() if codes_}
-        result = RunResult(reason, codes, failed, killed, restarts)
+        result = SupervisedRun(reason, codes, failed, killed, restarts)
         self.say(f"stopped ({reason}); exit codes {codes}"
                  + (f"; failed: {', '.join(failed)}" if failed else "")
                  + (f"; restarted: " + ", ".join(f"{n} {len(c)}x (exit codes {c})"

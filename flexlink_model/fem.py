@@ -67,9 +67,6 @@ class LinkMatrices:
     def axial_dofs(self) -> np.ndarray:
         return np.arange(0, self.n, 3)
 
-    def transverse_dofs(self) -> np.ndarray:
-        return np.sort(np.concatenate([np.arange(1, self.n, 3), np.arange(2, self.n, 3)]))
-
 
 def _element_dofs(e: int) -> np.ndarray:
     """Global DOF indices (hub node included, 3 (N+1) in all) of element e."""
