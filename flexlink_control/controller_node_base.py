@@ -62,7 +62,7 @@ from . import construction
 from .estimate_gate import Age, EstimateGate, Order
 from .override_detector import OverrideDetector
 from .reference_schedule import ReferenceSchedule
-from .sample_period_check import SamplePeriodCheck
+from .sample_period_check import REALTIME_PERIOD_WINDOW, SamplePeriodCheck
 
 __all__ = ["ControllerNode", "COMMON_PARAMETERS", "settings_parameter_specs"]
 
@@ -184,8 +184,8 @@ class ControllerNode(Node):
         self._reference = ReferenceSchedule()
         self._gate = EstimateGate(p["stale_after_periods"] * p["control_period"])
         self._use_sim_time = bool(self.get_parameter("use_sim_time").value)
-        self._period_check = SamplePeriodCheck(p["control_period"],
-                                               window=1 if self._use_sim_time else 15)
+        self._period_check = SamplePeriodCheck(
+            p["control_period"], window=1 if self._use_sim_time else REALTIME_PERIOD_WINDOW)
         self._overrides = OverrideDetector()
         self._last_torque: float | None = None
         self._last_delivered = True          # the last command had a matched subscriber

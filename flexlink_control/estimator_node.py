@@ -56,7 +56,7 @@ from flexlink_ros.params import LINK_PARAMETERS_FILE, ParameterSpec, declare_par
 from . import construction
 from .estimate_gate import Age, EstimateGate, Order
 from .kalman import start_state
-from .sample_period_check import SamplePeriodCheck
+from .sample_period_check import REALTIME_PERIOD_WINDOW, SamplePeriodCheck
 
 
 __all__ = ["EstimatorNode", "PARAMETERS", "main"]
@@ -125,8 +125,8 @@ class EstimatorNode(Node):
         self._rejections = validation.RejectionCounter(self.get_logger())
         self._gate = EstimateGate(self.START_MAX_AGE_S)
         self._use_sim_time = bool(self.get_parameter("use_sim_time").value)
-        self._period_check = SamplePeriodCheck(p["control_period"],
-                                               window=1 if self._use_sim_time else 15)
+        self._period_check = SamplePeriodCheck(
+            p["control_period"], window=1 if self._use_sim_time else REALTIME_PERIOD_WINDOW)
         self._fault: str | None = None
         self.exit_code = None
         self._last_messages = None

@@ -3,15 +3,22 @@
 An estimator or controller built for 1 ms that is fed a 2 ms plant runs a model of the wrong
 discretisation: the loop still runs, overshoots and never settles, and nothing says why. The
 period is measured from the sample stamps: the median interval of the first ``window`` new
-samples (a median, so a stall or a burst on a loaded machine cannot decide it). In lock-step the
-stamps are exact, so the first interval decides.
+samples, a median so that stalls and late ticks on a loaded machine cannot decide it. In real
+time that is :data:`REALTIME_PERIOD_WINDOW` intervals: with 15, a loaded 2-core machine made the
+median of a 1 ms plant's first intervals more than 25 % long, and a correct loop was refused.
+In lock-step the stamps are exact, so the first interval decides.
 """
 from __future__ import annotations
 
 import math
 import statistics
 
-__all__ = ["SamplePeriodCheck"]
+__all__ = ["SamplePeriodCheck", "REALTIME_PERIOD_WINDOW"]
+
+#: Intervals judged in real time: more than half of them (100) must be off by more than the
+#: tolerance before a loop is refused, and a plant at twice the period is still refused within
+#: a fraction of a second (200 periods).
+REALTIME_PERIOD_WINDOW = 200
 
 
 class SamplePeriodCheck:
@@ -28,7 +35,8 @@ class SamplePeriodCheck:
         Intervals measured before judging (1 for exact lock-step stamps).
     """
 
-    def __init__(self, period: float, tolerance: float = 0.25, window: int = 15):
+    def __init__(self, period: float, tolerance: float = 0.25,
+                 window: int = REALTIME_PERIOD_WINDOW):
         if not (math.isfinite(period) and period > 0):
             raise ValueError(f"period must be a finite number > 0 s, got {period!r}")
         if not 0 < tolerance < 1 or window < 1:

@@ -160,3 +160,16 @@ def test_gate_admit_counts_malformed_and_out_of_order_messages():
     assert gate.admit(counter, check, None, "x") == (None, None)
     assert counter.total == 2
     assert set(counter.as_key_values()) >= {"rejected.out_of_order", "rejected.malformed"}
+
+
+def test_period_check_in_real_time_is_not_decided_by_a_slow_start():
+    """The failure seen under load: a correct 1 ms plant whose first 20 periods ran 1.5 ms late
+    each (a busy machine at start-up) was refused with a 15-interval window."""
+    from flexlink_control.sample_period_check import REALTIME_PERIOD_WINDOW
+
+    check = SamplePeriodCheck(T)
+    assert check.window == REALTIME_PERIOD_WINDOW
+    stamps = [k * 1.5 * T for k in range(21)]
+    stamps += [stamps[-1] + k * T for k in range(1, REALTIME_PERIOD_WINDOW)]
+    assert all(check.add(s) is None for s in stamps)
+    assert check.done and check.measured == pytest.approx(T)
