@@ -43,6 +43,15 @@ _DIAG = (topics.DIAGNOSTICS, topics.RIG_TOPICS[topics.DIAGNOSTICS], _PUB(qos.DIA
          "about 1 Hz status; name = the node's full name")
 _CLOCK = (topics.CLOCK, "rosgraph_msgs/msg/Clock")
 
+#: What every controller node subscribes and publishes (controller_node_base).
+_CONTROLLER_TOPICS = [
+    ("sub", *_EST, qos.ESTIMATE, "each estimate is answered by one command"),
+    ("sub", *_REF, qos.REFERENCE, "hub-angle set-point [rad], from the next estimate"),
+    ("sub", *_TRAJ, qos.REFERENCE_TRAJECTORY, "scheduled set-points, by sample stamp; "
+     "the newest of the two wins"),
+    ("pub", *_CMD, _PUB(qos.COMMAND), "requested hub torque [N m]"),
+    ("pub", *_DIAG)]
+
 #: node executable -> (module:class, what it is, [(direction, topic, type, qos, note)],
 #: [(service, type, meaning)])
 NODES = {
@@ -69,20 +78,8 @@ NODES = {
                            ("pub", *_EST, _PUB(qos.ESTIMATE), "layout in the message label"),
                            ("pub", *_EST_STRAIN, _PUB(qos.ESTIMATE), "strain from the estimate"),
                            ("pub", *_DIAG)], []),
-    "mpc_node": ("flexlink_control.mpc_node:MPCNode", "Incremental MPC (paper section IV).", [
-        ("sub", *_EST, qos.ESTIMATE, "each estimate is answered by one command"),
-        ("sub", *_REF, qos.REFERENCE, "hub-angle set-point [rad], from the next estimate"),
-        ("sub", *_TRAJ, qos.REFERENCE_TRAJECTORY, "scheduled set-points, by sample stamp; "
-         "the newest of the two wins"),
-        ("pub", *_CMD, _PUB(qos.COMMAND), "requested hub torque [N m]"),
-        ("pub", *_DIAG)], []),
-    "lq_node": ("flexlink_control.lq_node:LQNode", "LQ with integral action (paper eq. 26-30).", [
-        ("sub", *_EST, qos.ESTIMATE, "each estimate is answered by one command"),
-        ("sub", *_REF, qos.REFERENCE, "hub-angle set-point [rad], from the next estimate"),
-        ("sub", *_TRAJ, qos.REFERENCE_TRAJECTORY, "scheduled set-points, by sample stamp; "
-         "the newest of the two wins"),
-        ("pub", *_CMD, _PUB(qos.COMMAND), "requested hub torque [N m]"),
-        ("pub", *_DIAG)], []),
+    "mpc_node": ("flexlink_control.mpc_node:MPCNode", "Incremental MPC (paper section IV).", _CONTROLLER_TOPICS, []),
+    "lq_node": ("flexlink_control.lq_node:LQNode", "LQ with integral action (paper eq. 26-30).", _CONTROLLER_TOPICS, []),
     "scenario_node": ("flexlink_bringup.scenario_node:ScenarioNode", "Plays a scenario's timed "
                       "set-points; `set_point` sets one at run time.", [
                           ("pub", *_TRAJ, qos.REFERENCE_TRAJECTORY, "the whole schedule, once; "
