@@ -33,7 +33,7 @@ import yaml
 
 from flexlink_model import LinkParameters, ParameterError
 
-__all__ = ["RunSpec", "RunOutcome", "SweepResult", "run_spec", "run_sweep", "load_uncertainty",
+__all__ = ["RunSpec", "RunOutcome", "SweepResult", "run_spec", "run_sweep", "read_mapping", "load_uncertainty",
            "sample_parameters", "summarize", "TIMING_METRICS"]
 
 #: Metrics that measure the computer, not the loop: they differ from run to run and are left out
@@ -214,6 +214,35 @@ def _uncertain_fields() -> list[str]:
             if f.type in ("float", float) and f.name not in ("young_modulus",)]
 
 
+def read_mapping(source: str | Path | Mapping[str, Any], key: str,
+                 contents: str) -> tuple[str, Mapping[str, Any]]:
+    """``(where, mapping)`` of a settings file (YAML path) or a mapping given as it is.
+
+    A mapping whose only key is ``key`` is unwrapped. ``where`` names the source for messages.
+
+    Raises
+    ------
+    ValueError
+        If the file cannot be read or is not YAML, or the result is not a non-empty mapping
+        (the message says it should be one of ``contents``).
+    """
+    where = str(source) if isinstance(source, (str, Path)) else key
+    if isinstance(source, (str, Path)):
+        try:
+            data = yaml.safe_load(Path(source).read_text())
+        except OSError as exc:
+            raise ValueError(f"cannot read {key} file {source}: {exc.strerror}") from exc
+        except yaml.YAMLError as exc:
+            raise ValueError(f"{source}: not valid YAML: {exc}") from exc
+    else:
+        data = source
+    if isinstance(data, Mapping) and set(data) == {key}:
+        data = data[key]
+    if not isinstance(data, Mapping) or not data:
+        raise ValueError(f"{where}: expected a non-empty mapping of {contents}")
+    return where, data
+
+
 def load_uncertainty(source: str | Path | Mapping[str, Any]) -> dict[str, tuple[float, float]]:
     """Relative intervals per link parameter, from a YAML file or a mapping::
 
@@ -225,22 +254,8 @@ def load_uncertainty(source: str | Path | Mapping[str, Any]) -> dict[str, tuple[
     low <= high <= 10. ``young_modulus`` is not listed: it follows ``flexural_stiffness`` (the
     section fixes their ratio). A parameter whose nominal value is 0 stays 0.
     """
-    where = "uncertainty"
-    if isinstance(source, (str, Path)):
-        where = str(source)
-        try:
-            data = yaml.safe_load(Path(source).read_text())
-        except OSError as exc:
-            raise ValueError(f"cannot read uncertainty file {source}: {exc.strerror}") from exc
-        except yaml.YAMLError as exc:
-            raise ValueError(f"{source}: not valid YAML: {exc}") from exc
-    else:
-        data = source
-    if isinstance(data, Mapping) and set(data) == {"uncertainty"}:
-        data = data["uncertainty"]
-    if not isinstance(data, Mapping) or not data:
-        raise ValueError(f"{where}: expected a non-empty mapping of link parameter names to "
-                         f"relative intervals [low, high]")
+    where, data = read_mapping(source, "uncertainty",
+                               "link parameter names to relative intervals [low, high]")
     allowed = _uncertain_fields()
     out = {}
     for name, value in data.items():

@@ -16,11 +16,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-import yaml
 
 from flexlink_model import LinkParameters
 
-from .sweeps import RunSpec, run_sweep, sample_parameters
+from .sweeps import RunSpec, read_mapping, run_sweep, sample_parameters
 
 __all__ = ["SPEC_KEYS", "load_spec", "violations", "mpc_candidates", "lq_candidates", "tune",
            "TuneResult", "pareto_front", "plot_tradeoff"]
@@ -33,18 +32,7 @@ SPEC_KEYS = {"rise_time_s_max": "rise_time_s", "overshoot_pct_max": "overshoot_p
 
 def load_spec(source: str | Path | Mapping[str, Any]) -> dict[str, float]:
     """Read a spec (YAML file or mapping) of upper bounds, e.g. ``settling_time_s_max: 1.5``."""
-    where = str(source) if isinstance(source, (str, Path)) else "spec"
-    if isinstance(source, (str, Path)):
-        try:
-            data = yaml.safe_load(Path(source).read_text())
-        except OSError as exc:
-            raise ValueError(f"cannot read spec file {source}: {exc.strerror}") from exc
-    else:
-        data = source
-    if isinstance(data, Mapping) and set(data) == {"spec"}:
-        data = data["spec"]
-    if not isinstance(data, Mapping) or not data:
-        raise ValueError(f"{where}: expected a non-empty mapping of {sorted(SPEC_KEYS)} to bounds")
+    where, data = read_mapping(source, "spec", f"{sorted(SPEC_KEYS)} to bounds")
     out = {}
     for key, value in data.items():
         if key not in SPEC_KEYS:
