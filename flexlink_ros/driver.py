@@ -1,4 +1,4 @@
-"""The device driver interface the hardware bridge talks to.
+"""The device driver interface both plant loops talk to (simulated rig, UDP, NI-DAQmx).
 
 A driver hides one kind of DAQ hardware behind four calls::
 
@@ -58,6 +58,12 @@ class Driver(abc.ABC):
 
     #: Short name for diagnostics, e.g. "udp 127.0.0.1:47000".
     name: str = "driver"
+    #: True when the device's own sampling paces the loop (``read_sample`` blocks until the
+    #: next sample); False: the loop sleeps to absolute deadlines on the host's steady clock.
+    self_paced: bool = False
+    #: True when the device's time runs whether it is read or not (real hardware); False for a
+    #: simulation whose time advances only when read (it is not read before the loop starts).
+    free_running: bool = True
 
     @abc.abstractmethod
     def open(self) -> None:

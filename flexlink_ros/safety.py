@@ -61,9 +61,13 @@ class SafetyLimits:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
-        for name in ("torque_limit", "torque_rate_limit", "command_reject_limit",
-                     "watchdog_timeout", "period"):
+        for name in ("torque_limit", "command_reject_limit", "watchdog_timeout", "period"):
             positive(name)
+        # +inf: no rate limit (lock-step, where exactly one command arrives per sample)
+        if not (isinstance(self.torque_rate_limit, (int, float)) and self.torque_rate_limit > 0.0
+                and not math.isnan(self.torque_rate_limit)):
+            raise ValueError(f"torque_rate_limit must be a number > 0 (inf for none), got "
+                             f"{self.torque_rate_limit!r}")
         if self.command_reject_limit < self.torque_limit:
             raise ValueError(
                 f"command_reject_limit ({self.command_reject_limit}) must be >= torque_limit "
@@ -281,9 +285,10 @@ class SafetySupervisor:
         if clamped:
             target = math.copysign(lim.torque_limit, target)
             self.counters.torque_clamped += 1
-        max_step = lim.torque_rate_limit * dt
         step = target - self._last_output
-        rate_limited = abs(step) > max_step + 1e-12  # tolerance: float round-off of the bound
+        max_step = lim.torque_rate_limit * dt
+        rate_limited = (not math.isinf(lim.torque_rate_limit)
+                        and abs(step) > max_step + 1e-12)  # tolerance: round-off of the bound
         if rate_limited:
             target = self._last_output + math.copysign(max_step, step)
             self.counters.rate_limited += 1
