@@ -227,7 +227,9 @@ class PlantLoop:
             return
         start = self._steady()
         with self.lock:
-            self.safety.tick(start, self._wall_ns())
+            # Its own clock reading, under the lock: a stall that began after `start` must
+            # still count as one.
+            self.safety.tick(self._steady(), self._wall_ns())
         self.timing.warn_missed_tick(self.period_stats.tick(start), self.period)
         measurement = self._convert(raw)
         with self.lock:
@@ -306,7 +308,9 @@ class PlantLoop:
             self.controller_seen = True
             self._answered = True
             self.latency.add(self._perf() - self._published_at)
-            torque_out = self.safety.output(self.position, now).torque
+            # A fresh clock reading, not `now`: a process stopped (SIGSTOP, swap) between the
+            # two would otherwise write a command the watchdog has long expired.
+            torque_out = self.safety.output(self.position, self._steady()).torque
             if self.lockstep:
                 self._step_locked(torque_out)
             else:
