@@ -92,6 +92,3 @@ class SimDriver(Driver):
     def close(self) -> None:
         self._torque = 0.0
         self._open = False
-
-    def statistics(self) -> dict:
-        return {}

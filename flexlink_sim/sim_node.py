@@ -238,8 +238,7 @@ class SimNode(Node):
 
     def _publish_sample(self, sample) -> None:
         """PlantLoop's publisher (its lock held): the sample on joint_states and strain."""
-        if (self._max_duration > 0 and self._loop.started
-                and self._driver.sample.t >= self._max_duration - 1e-9):
+        if self._max_duration > 0 and self._driver.sample.t >= self._max_duration - 1e-9:
             self.get_logger().info(f"max_duration {self._max_duration:g} s of simulated time "
                                    "reached: stopping")
             self._loop.finish(exit_code=0)
