@@ -56,8 +56,10 @@ class PlantSafety:
         return self.supervisor.submit_command(torque, steady)
 
     def tick(self, steady: float, wall_ns: int) -> None:
-        """The loop runs now (call once per period, before :meth:`output`)."""
+        """The loop runs now (call once per period, before :meth:`output`): a period begins,
+        for the stale-command rule and the rate limit."""
         self.gate.tick(steady, wall_ns)
+        self.supervisor.begin_period()
 
     def output(self, position: float, steady: float) -> SafetyOutput:
         """The torque to apply, given the hub angle [rad]."""

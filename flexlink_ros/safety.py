@@ -21,10 +21,14 @@ Rules, in the order they are applied each period
 4. **Soft position limits**: a hub angle outside ``[position_min, position_max]`` (or not finite:
    the limits cannot be checked) is a violation: it latches the stop of rule 1. With the drive
    disabled gravity brings a hanging link back inside, and the reset is then accepted.
-5. **Torque-rate limit**: the change from the previous output is bounded by
-   ``torque_rate_limit * dt``, with dt the time since the previous output capped at ``period``
-   (the node may write twice in one period: once when the answering command arrives, once on the
-   tick; the bound holds between any two writes).
+5. **Torque-rate limit**: in a loop that marks its periods (:meth:`begin_period`, called at
+   each tick), every output stays within ``torque_rate_limit * period`` of the torque in force
+   when the period began: the loop writes twice in a period (on the tick, and when the
+   answering command arrives) and the torque the device holds over the next period is the
+   last write, so the bound is one of the applied torque from one period to the next, however
+   the writes fall in time. Without marked periods (lock-step, unit use) the change from the
+   previous output is bounded by ``torque_rate_limit * dt``, dt the time since the previous
+   output capped at ``period``.
 
 Commands that are NaN/Inf, or whose magnitude exceeds ``command_reject_limit`` (an implausible
 value, not a controller that saturates), are rejected, counted, and do not feed the watchdog;
@@ -129,6 +133,7 @@ class SafetySupervisor:
         self._command_time: float | None = None
         self._last_output = 0.0
         self._last_output_time: float | None = None
+        self._period_start_output: float | None = None   # see begin_period
         self._watchdog_tripped = True  # nothing commanded yet: zero torque
         self._present: dict[str, str] = {}   # conditions present now: name -> message
         self._latched: dict[str, str] = {}   # what latched the stop since the last reset
@@ -189,7 +194,19 @@ class SafetySupervisor:
         if not self._latched:
             self.counters.latches += 1
         self._latched[name] = message
+        self._zero_output()
+
+    def begin_period(self) -> None:
+        """A control period begins: until the next call, outputs stay within
+        ``torque_rate_limit * period`` of the torque in force now (rule 5)."""
+        self._period_start_output = self._last_output
+
+    def _zero_output(self) -> None:
+        """Torque to zero at once (removing torque is never rate limited); the ramp back up
+        starts from zero."""
         self._last_output = 0.0
+        if self._period_start_output is not None:
+            self._period_start_output = 0.0
 
     def reset_estop(self) -> tuple[bool, str]:
         """Release the latched stop, unless a condition is still present (then it says which).
@@ -266,7 +283,7 @@ class SafetySupervisor:
         if self._latched or self._present:
             if SOFT_LIMIT in self._present:
                 self.counters.position_limited += 1
-            self._last_output = 0.0
+            self._zero_output()
             return SafetyOutput(0.0, estop="estop" in self._latched,
                                 fault=any(k not in ("estop", SOFT_LIMIT) for k in self._latched),
                                 watchdog_tripped=self._watchdog_tripped,
@@ -276,7 +293,7 @@ class SafetySupervisor:
             if not self._watchdog_tripped and self._command is not None:
                 self.counters.watchdog_trips += 1
             self._watchdog_tripped = True
-            self._last_output = 0.0
+            self._zero_output()
             return SafetyOutput(0.0, watchdog_tripped=True)
         self._watchdog_tripped = False
 
@@ -285,12 +302,15 @@ class SafetySupervisor:
         if clamped:
             target = math.copysign(lim.torque_limit, target)
             self.counters.torque_clamped += 1
-        step = target - self._last_output
-        max_step = lim.torque_rate_limit * dt
+        if self._period_start_output is not None:
+            reference, max_step = self._period_start_output, lim.torque_rate_limit * lim.period
+        else:
+            reference, max_step = self._last_output, lim.torque_rate_limit * dt
+        step = target - reference
         rate_limited = (not math.isinf(lim.torque_rate_limit)
                         and abs(step) > max_step + 1e-12)  # tolerance: round-off of the bound
         if rate_limited:
-            target = self._last_output + math.copysign(max_step, step)
+            target = reference + math.copysign(max_step, step)
             self.counters.rate_limited += 1
         self._last_output = target
         return SafetyOutput(target, torque_clamped=clamped, rate_limited=rate_limited)

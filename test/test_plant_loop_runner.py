@@ -220,3 +220,27 @@ def test_lockstep_one_step_per_command_no_rate_limit_same_stamp_on_republish():
     assert len(published) == 3 and published[2] == published[1] and loop.republished == 1
     loop.take_command(-4.0, clock.wall_ns())
     assert driver.writes[-1] == (-2.0, True)        # clamped, not rate limited
+
+
+def test_rate_limit_bounds_the_applied_torque_from_one_period_to_the_next():
+    """Two writes per period (tick, answer), answers at uneven times: the torque the device
+    holds over each period (the period's last write) changes by at most rate * period."""
+    rate = 100.0                                     # N m/s: 0.1 N m per 1 ms period
+    limits = SafetyLimits(torque_limit=2.0, torque_rate_limit=rate, command_reject_limit=5.0,
+                          position_min=-0.4, position_max=0.4, watchdog_timeout=WATCHDOG,
+                          period=T)
+    loop, driver, clock, _ = make(limits=limits)
+    held = []
+    start = clock.t
+    for k in range(20):
+        # Reads every period; answers alternately early and late in it: between two answers
+        # up to 1.9 periods pass, which a bound per write (dt capped at one period) would let
+        # through as nearly two full steps.
+        clock.t = start + k * T
+        loop.run_period()
+        clock.t = start + (k + (0.05 if k % 2 == 0 else 0.95)) * T
+        loop.take_command(1.5, clock.wall_ns() - 100)
+        held.append(driver.writes[-1][0])
+    steps = [b - a for a, b in zip([0.0] + held, held)]
+    assert max(steps) <= rate * T + 1e-12           # round-off of the bound (see safety.py)
+    assert held[-1] == pytest.approx(min(1.5, 20 * rate * T))   # and it does ramp up
