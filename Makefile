@@ -4,16 +4,19 @@ SHELL := /bin/bash
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.flexlink-installed
+# message packages without a PyPI wheel, built from source into the venv (interfaces/build.sh)
+INTERFACES := interfaces/build.sh $(wildcard interfaces/*/package.xml interfaces/*/CMakeLists.txt interfaces/*/msg/*.msg)
 OUT ?= out/demo
 
 .PHONY: demo test bench venv clean
 
 venv: $(STAMP)
 
-$(STAMP): requirements.txt setup.py setup.cfg package.xml
+$(STAMP): requirements.txt requirements-interfaces.txt setup.py setup.cfg package.xml $(INTERFACES)
 	@test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -r requirements.txt
+	$(PY) -m pip install --quiet -r requirements.txt -r requirements-interfaces.txt
+	interfaces/build.sh $(VENV)
 	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
 	@touch $(STAMP)
 
