@@ -19,7 +19,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from flexlink_ros import qos, topics
 
 from .description_node import DESCRIPTION_QOS as _DESCRIPTION_QOS
-from .visualizer_node import _LATEST, DISPLAY_QOS as _DISPLAY_QOS
+from .visualizer_node import _LATEST, DISPLAY_QOS as _DISPLAY_QOS, TF_QOS, TF_STATIC_QOS
 
 __all__ = ["NODES", "render", "main"]
 
@@ -93,16 +93,17 @@ NODES = {
                               "a late subscriber gets it"),
                              ("pub", *_DIAG)], []),
     "visualizer_node": ("flexlink_bringup.visualizer_node:VisualizerNode", "The deflected link "
-                        "as markers and the hub transform, at a display rate, off the loop.", [
+                        "as markers and the hub TF, at a display rate, off the loop.", [
                             ("sub", *_EST, _LATEST, "newest only, taken on each display tick"),
                             ("sub", topics.TRUE_STATE, topics.DISPLAY_TOPICS[topics.TRUE_STATE],
                              _LATEST, "the simulator's true state (sim_node true_state_rate)"),
                             ("sub", *_JS, _LATEST, "newest only"),
                             ("pub", topics.LINK_MARKERS, topics.DISPLAY_TOPICS[topics.LINK_MARKERS],
                              _PUB(_DISPLAY_QOS), "namespaces `estimate` and `true`"),
-                            ("pub", topics.HUB_TRANSFORM,
-                             topics.DISPLAY_TOPICS[topics.HUB_TRANSFORM], _PUB(_DISPLAY_QOS),
-                             "base -> link, as robot_state_publisher would"),
+                            ("pub", topics.TF, topics.DISPLAY_TOPICS[topics.TF], TF_QOS,
+                             "base -> link at the hub angle, as robot_state_publisher would"),
+                            ("pub", topics.TF_STATIC, topics.DISPLAY_TOPICS[topics.TF_STATIC],
+                             TF_STATIC_QOS, "the URDF's fixed joints, once"),
                             ("pub", *_DIAG)], []),
     "recorder_node": ("flexlink_bringup.recorder_node:RecorderNode", "Records the rig's topics "
                       "to a rosbag2 (sqlite3 or mcap), matching each publisher's QoS.", [

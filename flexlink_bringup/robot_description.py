@@ -27,7 +27,8 @@ from flexlink_model.deflection import plane_axes
 from flexlink_model.parameters import LinkParameters
 
 __all__ = ["BASE_FRAME", "LINK_FRAME", "GAUGE_FRAME", "HUB_JOINT", "DescriptionSettings",
-           "make_urdf", "Transform", "hub_transform", "gauge_transform"]
+           "make_urdf", "Transform", "UrdfJoint", "urdf_joints", "MOVING_JOINTS",
+           "JOINT_TYPES"]
 
 BASE_FRAME = "base"
 LINK_FRAME = "link"
@@ -143,19 +144,74 @@ class Transform:
     rotation: np.ndarray
 
 
-def hub_transform(q: float, mounting: str) -> Transform:
-    """``base`` -> ``link`` at hub angle ``q`` [rad]: joint origin, then a turn q about z.
+#: Joint types whose transform this module computes; a URDF with others is refused.
+MOVING_JOINTS = ("revolute", "continuous")
+JOINT_TYPES = MOVING_JOINTS + ("fixed",)
 
-    This is what robot_state_publisher computes for a revolute joint from the URDF above.
+
+@dataclass(frozen=True)
+class UrdfJoint:
+    """One URDF joint, enough of it for robot_state_publisher's transform.
+
+    Attributes
+    ----------
+    name, kind, parent, child : str
+        Joint name, URDF type (one of :data:`JOINT_TYPES`), parent and child link (frame) names.
+    xyz : numpy.ndarray, shape (3,)
+        Origin translation in the parent frame [m].
+    origin : scipy.spatial.transform.Rotation
+        Origin rotation (URDF ``rpy``: fixed-axis roll, pitch, yaw, R = Rz Ry Rx).
+    axis : numpy.ndarray, shape (3,)
+        Unit rotation axis in the child frame (moving joints).
     """
-    if not math.isfinite(q):
-        raise ValueError(f"hub angle must be finite, got {q}")
-    r = Rotation.from_matrix(plane_axes(mounting)) * Rotation.from_rotvec([0.0, 0.0, float(q)])
-    return Transform(BASE_FRAME, LINK_FRAME, np.zeros(3), r.as_quat())
+
+    name: str
+    kind: str
+    parent: str
+    child: str
+    xyz: np.ndarray
+    origin: Rotation
+    axis: np.ndarray
+
+    def transform(self, position: float = 0.0) -> Transform:
+        """``parent`` -> ``child`` at joint ``position`` [rad]: the origin, then a turn about
+        ``axis``; a fixed joint takes no position."""
+        if self.kind == "fixed":
+            if position != 0.0:
+                raise ValueError(f"fixed joint {self.name!r} has no position, got {position}")
+            rotation = self.origin
+        else:
+            if not math.isfinite(position):
+                raise ValueError(f"joint {self.name!r} position must be finite, got {position}")
+            rotation = self.origin * Rotation.from_rotvec(self.axis * float(position))
+        return Transform(self.parent, self.child, self.xyz.copy(), rotation.as_quat())
 
 
-def gauge_transform(params: LinkParameters) -> Transform:
-    """``link`` -> ``gauge``, fixed (the static part of the tree)."""
-    return Transform(LINK_FRAME, GAUGE_FRAME,
-                     np.array([params.sensor_position, params.thickness / 2, 0.0]),
-                     np.array([0.0, 0.0, 0.0, 1.0]))
+def _floats(element, attribute: str, default: str) -> np.ndarray:
+    text = default if element is None else element.get(attribute, default)
+    values = np.array([float(v) for v in text.split()])
+    if values.shape != (3,):
+        raise ValueError(f"URDF {attribute}={text!r} must have 3 numbers")
+    return values
+
+
+def urdf_joints(urdf: str) -> dict[str, UrdfJoint]:
+    """The joints of a URDF (XML text) by name, as robot_state_publisher reads them.
+
+    Raises ValueError for a joint type other than :data:`JOINT_TYPES` or a zero axis.
+    """
+    joints = {}
+    for joint in ET.fromstring(urdf).iter("joint"):
+        name, kind = joint.get("name"), joint.get("type")
+        if kind not in JOINT_TYPES:
+            raise ValueError(f"joint {name!r}: type {kind!r} is not supported; allowed: "
+                             f"{', '.join(JOINT_TYPES)}")
+        origin = joint.find("origin")
+        axis = _floats(joint.find("axis"), "xyz", "1 0 0")
+        if kind in MOVING_JOINTS and not np.linalg.norm(axis) > 0.0:
+            raise ValueError(f"joint {name!r}: axis {axis.tolist()} is zero")
+        joints[name] = UrdfJoint(name, kind, joint.find("parent").get("link"),
+                                 joint.find("child").get("link"), _floats(origin, "xyz", "0 0 0"),
+                                 Rotation.from_euler("xyz", _floats(origin, "rpy", "0 0 0")),
+                                 axis / np.linalg.norm(axis) if kind in MOVING_JOINTS else axis)
+    return joints

@@ -1,4 +1,4 @@
-"""visualizer_node: the deflected link as markers, and the hub transform, at a display rate.
+"""visualizer_node: the deflected link as markers, and the rig's TF, at a display rate.
 
 Subscribes ``estimated_state`` (and, if a simulator publishes it, ``true_state``) and
 ``joint_states``; every 1 / ``display_rate`` seconds of wall time it publishes what arrived
@@ -9,10 +9,14 @@ since the last tick:
   (:class:`flexlink_bringup.link_display.LinkDisplay`), namespace ``estimate`` (id 0) from the
   estimate, namespace ``true`` (id 1) from the simulator's true state. Stamp: the sample time
   of the state drawn.
-- ``hub_transform`` (geometry_msgs/TransformStamped): ``base`` -> ``link`` at the latest
-  ``joint_states`` position of joint ``hub``, as robot_state_publisher computes it from the URDF
-  (:func:`flexlink_bringup.robot_description.hub_transform`). It is not on ``/tf``:
-  tf2_msgs has no PyPI wheel (docs/visualization.md).
+- ``/tf`` (tf2_msgs/TFMessage, volatile): ``base`` -> ``link`` at the latest ``joint_states``
+  position of joint ``hub``, stamped with that message's stamp, as robot_state_publisher
+  computes it from the URDF (:func:`flexlink_bringup.robot_description.urdf_joints`).
+- ``/tf_static`` (tf2_msgs/TFMessage, transient-local, depth 1): the URDF's fixed joints, once
+  at start-up, so a viewer that joins later still gets them.
+
+The URDF is the one description_node publishes, generated from the same link file. tf2_msgs
+has no PyPI wheel: ``make venv`` builds it (interfaces/tf2_msgs, docs/visualization.md).
 
 Off the control loop by construction: its own process, and nothing it publishes is read by the
 loop. The subscriptions are never spun: each tick takes the newest message (depth 1, CDR
@@ -30,6 +34,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import ColorRGBA, Float64MultiArray
+from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import Marker, MarkerArray
 
 from flexlink_ros import qos, topics
@@ -39,9 +44,10 @@ from flexlink_ros.params import LINK_PARAMETERS_FILE, ParameterSpec, declare_par
 from flexlink_ros.state_msg import StateLayoutError, decode_state, state_names
 
 from .link_display import LinkDisplay
-from .robot_description import BASE_FRAME, hub_transform
+from .robot_description import (BASE_FRAME, HUB_JOINT, MOVING_JOINTS, Transform, make_urdf,
+                                urdf_joints)
 
-__all__ = ["VisualizerNode", "PARAMETERS", "main"]
+__all__ = ["VisualizerNode", "PARAMETERS", "TF_QOS", "TF_STATIC_QOS", "main"]
 
 PARAMETERS = [
     LINK_PARAMETERS_FILE,
@@ -66,6 +72,14 @@ DISPLAY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=30,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
 
+#: tf2_ros's broadcaster profiles (DynamicBroadcasterQoS, StaticBroadcasterQoS), which
+#: robot_state_publisher uses: tf2 listeners subscribe with these.
+TF_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+TF_STATIC_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                           reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
 _COLOURS = {"estimate": (0.1, 0.8, 0.2), "true": (1.0, 0.6, 0.0)}
 
 
@@ -76,7 +90,7 @@ def _stamp_msg(seconds: float):
 
 
 class VisualizerNode(Node):
-    """Markers of the deflected link and the hub transform (see the module docstring)."""
+    """Markers of the deflected link and the rig's TF (see the module docstring)."""
 
     def __init__(self, **node_kwargs):
         super().__init__("visualizer_node", **node_kwargs)
@@ -95,8 +109,16 @@ class VisualizerNode(Node):
 
         self._markers_pub = self.create_publisher(MarkerArray, topics.LINK_MARKERS,
                                                   qos.publisher_profile(DISPLAY_QOS))
-        self._tf_pub = self.create_publisher(TransformStamped, topics.HUB_TRANSFORM,
-                                             qos.publisher_profile(DISPLAY_QOS))
+        joints = urdf_joints(make_urdf(self._link))
+        self._hub = joints[HUB_JOINT]
+        if self._hub.kind not in MOVING_JOINTS:
+            raise ValueError(f"URDF joint {HUB_JOINT!r} is {self._hub.kind}, not one of "
+                             f"{', '.join(MOVING_JOINTS)}")
+        self._tf_pub = self.create_publisher(TFMessage, topics.TF, TF_QOS)
+        self._tf_static_pub = self.create_publisher(TFMessage, topics.TF_STATIC, TF_STATIC_QOS)
+        self._tf_static_pub.publish(TFMessage(transforms=[
+            _transform_msg(self.get_clock().now().to_msg(), j.transform())
+            for j in joints.values() if j.kind == "fixed"]))
         # The subscriptions live on a second node that no executor spins: no callback runs per
         # message (at 1 kHz that was ~13 % of a core); each tick takes the newest one, raw.
         self._inbox = Node(f"{self.get_name()}_inbox", namespace=self.get_namespace(),
@@ -154,7 +176,8 @@ class VisualizerNode(Node):
             except (ValueError, IndexError) as exc:
                 self._reject(f"joint_states: {exc}")
             else:
-                self._tf_pub.publish(self._transform(msg.header.stamp, q))
+                self._tf_pub.publish(TFMessage(transforms=[
+                    _transform_msg(msg.header.stamp, self._hub.transform(q))]))
                 self._drawn["joint"] += 1
 
     def _reject(self, problem: str) -> None:
@@ -181,24 +204,24 @@ class VisualizerNode(Node):
         self._drawn[ns] += 1
         return m
 
-    def _transform(self, stamp, q: float) -> TransformStamped:
-        tf = hub_transform(q, self._link.mounting)
-        msg = TransformStamped()
-        msg.header.stamp = stamp
-        msg.header.frame_id = tf.parent
-        msg.child_frame_id = tf.child
-        msg.transform.translation.x, msg.transform.translation.y, msg.transform.translation.z = (
-            float(v) for v in tf.translation)
-        r = msg.transform.rotation
-        r.x, r.y, r.z, r.w = (float(v) for v in tf.rotation)
-        return msg
-
     def _status(self):
         values = {f"drawn.{k}": n for k, n in self._drawn.items()}
         values["rejected"] = self._rejected
         if self._rejected:
             return WARN, f"{self._rejected} states not drawn: {self._last_problem}", values
         return OK, "drawing", values
+
+
+def _transform_msg(stamp, tf: Transform) -> TransformStamped:
+    msg = TransformStamped()
+    msg.header.stamp = stamp
+    msg.header.frame_id = tf.parent
+    msg.child_frame_id = tf.child
+    msg.transform.translation.x, msg.transform.translation.y, msg.transform.translation.z = (
+        float(v) for v in tf.translation)
+    r = msg.transform.rotation
+    r.x, r.y, r.z, r.w = (float(v) for v in tf.rotation)
+    return msg
 
 
 def main(args=None) -> int:

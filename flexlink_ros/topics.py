@@ -1,8 +1,9 @@
 """Topic names of one rig (the contract in DESIGN.md).
 
 All names are relative, so ``--ros-args -r __ns:=/rig1`` puts a whole rig in a namespace and two
-rigs never see each other's data. Two names are absolute, because they belong to ROS, not to the
-rig: ``/clock`` (``flexlink-bringup --namespace`` remaps it for lock-step runs) and
+rigs never see each other's data. Some names are absolute, because they belong to ROS, not to the
+rig: ``/tf`` and ``/tf_static`` (where every tf2 listener looks, as robot_state_publisher
+publishes them), ``/clock`` (``flexlink-bringup --namespace`` remaps it for lock-step runs) and
 ``/diagnostics`` (where aggregators and ``rqt_robot_monitor`` look; each status name carries the
 node's fully qualified name, namespace included, so rigs stay apart).
 """
@@ -10,7 +11,7 @@ node's fully qualified name, namespace included, so rigs stay apart).
 __all__ = [
     "JOINT_STATES", "STRAIN", "TORQUE_COMMAND", "REFERENCE", "REFERENCE_TRAJECTORY", "ESTIMATED_STATE",
     "ESTIMATED_STRAIN", "DIAGNOSTICS", "CLOCK", "JOINT_NAME", "RIG_TOPICS",
-    "ROBOT_DESCRIPTION", "LINK_MARKERS", "HUB_TRANSFORM", "TRUE_STATE", "DISPLAY_TOPICS",
+    "ROBOT_DESCRIPTION", "LINK_MARKERS", "TF", "TF_STATIC", "TRUE_STATE", "DISPLAY_TOPICS",
 ]
 
 JOINT_STATES = "joint_states"        # sensor_msgs/JointState: joint 'hub' position [rad], velocity [rad/s], effort [N m] applied
@@ -40,11 +41,13 @@ RIG_TOPICS = {
 # Display topics (docs/visualization.md): not part of the loop; the recorder records them too.
 ROBOT_DESCRIPTION = "robot_description"  # std_msgs/String: the URDF, transient-local, depth 1
 LINK_MARKERS = "link_markers"        # visualization_msgs/MarkerArray: the deflected link (frame "base")
-HUB_TRANSFORM = "hub_transform"      # geometry_msgs/TransformStamped: base -> link at the hub angle
+TF = "/tf"                           # tf2_msgs/TFMessage: base -> link at the hub angle (absolute: tf2's)
+TF_STATIC = "/tf_static"             # tf2_msgs/TFMessage: the URDF's fixed joints, transient-local
 TRUE_STATE = "true_state"            # std_msgs/Float64MultiArray: the simulator's true state (optional)
 DISPLAY_TOPICS = {
     ROBOT_DESCRIPTION: "std_msgs/msg/String",
     LINK_MARKERS: "visualization_msgs/msg/MarkerArray",
-    HUB_TRANSFORM: "geometry_msgs/msg/TransformStamped",
+    TF: "tf2_msgs/msg/TFMessage",
+    TF_STATIC: "tf2_msgs/msg/TFMessage",
     TRUE_STATE: "std_msgs/msg/Float64MultiArray",
 }

@@ -12,6 +12,7 @@ Reference values are computed here, not by the code under test:
 from __future__ import annotations
 
 import math
+import re
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -19,8 +20,7 @@ import numpy as np
 import pytest
 
 from flexlink_bringup.link_display import LinkDisplay
-from flexlink_bringup.robot_description import (DescriptionSettings, gauge_transform,
-                                                hub_transform, make_urdf)
+from flexlink_bringup.robot_description import DescriptionSettings, make_urdf, urdf_joints
 from link_states import first_mode_state
 from flexlink_model import FlexibleLinkModel, LinkParameters, load_parameters
 from flexlink_model.deflection import LinkShape, plane_axes, tip_position, to_base_frame
@@ -206,7 +206,10 @@ def test_urdf_parses_and_matches_the_link_file(changes, tmp_path):
     assert gauge.get("type") == "fixed"
     xyz = [float(v) for v in gauge.find("origin").get("xyz").split()]
     assert xyz[0] == params.sensor_position
-    assert np.allclose(xyz, gauge_transform(params).translation)
+    static = urdf_joints(make_urdf(params))["gauge_mount"].transform()
+    assert (static.parent, static.child) == ("link", "gauge")
+    assert np.array_equal(static.translation, xyz)
+    assert np.array_equal(static.rotation, [0.0, 0.0, 0.0, 1.0])
 
 
 def _quat_rotate(quat, v):
@@ -234,7 +237,7 @@ def test_hub_transform_is_the_urdf_joint_turned_by_q(mounting, q):
     origin = _urdf_joint_rotation(urdf, "hub")
     rz = np.array([[math.cos(q), -math.sin(q), 0], [math.sin(q), math.cos(q), 0], [0, 0, 1]])
     expected = origin @ rz
-    tf = hub_transform(q, mounting)
+    tf = urdf_joints(urdf)["hub"].transform(q)
     assert tf.parent == "base" and tf.child == "link"
     assert np.allclose(tf.translation, 0.0)
     got = np.column_stack([_quat_rotate(tf.rotation, e) for e in np.eye(3)])
@@ -244,3 +247,14 @@ def test_hub_transform_is_the_urdf_joint_turned_by_q(mounting, q):
     x[12] = q
     tip = LinkDisplay(params, 2).points(x)[:, -1]
     assert np.max(np.abs(got @ [params.length, 0, 0] - tip)) < TOL
+
+
+@pytest.mark.parametrize("joint, problem", [
+    ('<joint name="slide" type="prismatic"><parent link="a"/><child link="b"/></joint>',
+     "type 'prismatic' is not supported; allowed: revolute, continuous, fixed"),
+    ('<joint name="hub" type="revolute"><parent link="a"/><child link="b"/>'
+     '<axis xyz="0 0 0"/></joint>', "axis [0.0, 0.0, 0.0] is zero"),
+])
+def test_urdf_joints_refuses_what_it_cannot_turn_into_a_transform(joint, problem):
+    with pytest.raises(ValueError, match=re.escape(problem)):
+        urdf_joints(f'<robot name="r">{joint}</robot>')
