@@ -3,8 +3,8 @@
 
 Runs ``bench_loop.run_loop`` (sim real time -> estimator -> MPC, separate processes) ``--repeats``
 times each way, alternating (off, on, off, on, ...) so a change in the machine's load hits both
-alike: "off" is the loop alone; "on" adds ``visualizer_node`` (``--display-rate``, markers and hub
-transform from ``estimated_state`` and ``joint_states``) and ``description_node`` in the loop's
+alike: "off" is the loop alone; "on" adds ``visualizer_node`` (``--display-rate``, markers and ``/tf``
+from ``estimated_state`` and ``joint_states``, ``/tf_static`` once) and ``description_node`` in the loop's
 namespace, and the simulator's ``true_state`` at the display rate, as ``flexlink-bringup
 --visualize`` runs them. Reported per run: latency p50/p99 (sample stamp -> answering command,
 the controller's count), overruns (periods without an answer within one period, lost periods
