@@ -21,6 +21,7 @@ NODES = {
     "udp_emulator": "flexlink_hw.udp_emulator:main",
     "description_node": "flexlink_bringup.description_node:main",
     "visualizer_node": "flexlink_bringup.visualizer_node:main",
+    "excitation_node": "flexlink_bringup.excitation_node:main",
 }
 
 COMMANDS = {

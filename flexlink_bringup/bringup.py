@@ -93,6 +93,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="; ".join(f"{k}: {v.description}" for k, v in ESTIMATORS.items()))
     p.add_argument("--scenario", default="test1",
                    help=f"preset ({', '.join(PRESETS)}) or a scenario YAML file")
+    p.add_argument("--experiment", metavar="NAME",
+                   help="instead of a scenario: run identification experiments, the preset "
+                        "'identify' or a YAML file (docs/your-rig.md), one bag each with "
+                        "--record; excitation_node replaces estimator and controller")
     p.add_argument("--params", nargs="+", default=[], metavar="FILE",
                    help="ROS parameter files for every node (--ros-args --params-file; "
                         "sections per node name or '/**')")
@@ -502,6 +506,8 @@ def main(argv=None) -> int:
               file=sys.stderr)
         return 2
     params_files = [f.resolve() for f in params_files]
+    if args.experiment:
+        return _run_experiments(args, params_files)
 
     run_dir = bag = None
     if args.record:
@@ -563,6 +569,22 @@ def main(argv=None) -> int:
         if not args.no_report:
             status = _write_report(bag, run_dir / "report") or status
     return status
+
+
+def _run_experiments(args, params_files: list[Path]) -> int:
+    from flexlink_sim.identification import experiments_from
+
+    from .experiment_runs import check_experiment_options, run_experiments
+    try:
+        experiments = experiments_from(args.experiment)
+    except ValueError as exc:
+        print(f"flexlink-bringup: --experiment: {exc}", file=sys.stderr)
+        return 2
+    problem = check_experiment_options(args)
+    if problem:
+        print(f"flexlink-bringup: {problem}", file=sys.stderr)
+        return 2
+    return run_experiments(args, experiments, args.experiment, params_files)
 
 
 def _write_report(bag: Path, out: Path) -> int:

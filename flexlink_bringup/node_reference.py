@@ -86,6 +86,11 @@ NODES = {
                            "a late subscriber gets it"),
                           ("sub", *_JS, qos.SAMPLES, "only with start_on_first_sample, until "
                            "the first sample")], []),
+    "excitation_node": ("flexlink_bringup.excitation_node:ExcitationNode", "An identification "
+                        "experiment (hold + excitation) in place of estimator and controller "
+                        "(`flexlink-bringup --experiment`, docs/your-rig.md).", [
+                            ("sub", *_JS, qos.SAMPLES, "each sample is answered by one command"),
+                            ("pub", *_CMD, _PUB(qos.COMMAND), "hold + excitation [N m]")], []),
     "description_node": ("flexlink_bringup.description_node:DescriptionNode", "Publishes the "
                          "rig's URDF, generated from the link file (docs/visualization.md).", [
                              ("pub", topics.ROBOT_DESCRIPTION,

@@ -20,7 +20,7 @@ inside the torque limit, which the rig (or the hardware bridge) enforces anyway.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Sequence
 
@@ -29,6 +29,7 @@ import numpy as np
 from flexlink_model import FlexibleLinkModel
 
 __all__ = ["Experiment", "IDENTIFY_PRESET", "HoldController", "excitation", "amplitude_for",
+           "ExcitationPolicy", "EXPERIMENT_PRESETS", "experiments_from", "distinct_samples",
            "run_experiment", "Recording", "write_bag", "read_bag", "HUB_LIMIT_DEG",
            "GAUGE_RANGE_VOLTS", "run_preset"]
 
@@ -95,6 +96,45 @@ IDENTIFY_PRESET: tuple[Experiment, ...] = (
     Experiment("chirp", q_op_deg=8.0, duration_s=8.0),
     Experiment("prbs", q_op_deg=-8.0, duration_s=6.0, f1_hz=100.0, seed=77),
 )
+
+
+#: Named sequences of experiments (``flexlink-bringup --experiment NAME``).
+EXPERIMENT_PRESETS: dict[str, tuple[Experiment, ...]] = {"identify": IDENTIFY_PRESET}
+
+
+def experiments_from(name_or_file: str | Path) -> tuple[Experiment, ...]:
+    """The experiments of a preset name (:data:`EXPERIMENT_PRESETS`) or of a YAML file
+    ``experiments: [{kind: chirp, q_op_deg: 8, duration_s: 8}, ...]`` (keys: the fields of
+    :class:`Experiment`)."""
+    if str(name_or_file) in EXPERIMENT_PRESETS:
+        return EXPERIMENT_PRESETS[str(name_or_file)]
+    path = Path(name_or_file)
+    if path.suffix not in (".yaml", ".yml"):
+        raise ValueError(f"experiment {str(name_or_file)!r}: expected a preset "
+                         f"({', '.join(EXPERIMENT_PRESETS)}) or a .yaml file")
+    import yaml
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ValueError(f"experiment file {path}: {exc.strerror}") from None
+    except yaml.YAMLError as exc:
+        raise ValueError(f"experiment file {path}: not valid YAML: {exc}") from None
+    items = data.get("experiments") if isinstance(data, dict) else None
+    if not isinstance(items, list) or not items:
+        raise ValueError(f"experiment file {path}: expected 'experiments:' with a non-empty "
+                         "list of experiments")
+    known = {f.name for f in fields(Experiment)}
+    out = []
+    for i, item in enumerate(items):
+        if not isinstance(item, dict) or set(item) - known:
+            extra = sorted(set(item) - known) if isinstance(item, dict) else item
+            raise ValueError(f"experiment file {path}, entry {i}: unknown {extra!r}; allowed "
+                             f"keys: {', '.join(sorted(known))}")
+        try:
+            out.append(Experiment(**item))
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"experiment file {path}, entry {i}: {exc}") from None
+    return tuple(out)
 
 
 class HoldController:
@@ -215,20 +255,60 @@ class Recording:
     meta: dict = field(default_factory=dict)
 
 
+class ExcitationPolicy:
+    """What answers the plant's samples during an experiment: hold + excitation, saturated.
+
+    The same policy runs offline (:func:`run_experiment`) and behind the rig's topics
+    (``excitation_node``), so a recorded run and an offline one command alike for alike
+    samples. Sample k is the one taken k periods after the experiment's first sample.
+
+    Parameters
+    ----------
+    model : FlexibleLinkModel
+        The link as the user knows it (nominal): it sets the hold and the amplitude.
+    exp : Experiment
+    dt : float
+        Sample period [s].
+    """
+
+    def __init__(self, model: FlexibleLinkModel, exp: Experiment, dt: float):
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt = {dt}: the sample period must be > 0")
+        self.experiment = exp
+        self.amplitude = (exp.amplitude_nm if exp.amplitude_nm is not None
+                          else amplitude_for(model, exp, dt))
+        self.signal = excitation(exp, dt, self.amplitude)
+        self.hold = HoldController(model, math.radians(exp.q_op_deg), dt=dt)
+        self.torque_limit = float(model.params.torque_limit)
+
+    @property
+    def samples(self) -> int:
+        """Number of samples the experiment answers."""
+        return len(self.signal)
+
+    def command(self, k: int, position: float, velocity: float) -> float | None:
+        """Torque [N m] answering sample ``k`` (hub angle [rad], speed [rad/s]); None once
+        the experiment is over (k >= :attr:`samples`)."""
+        if k < 0:
+            raise ValueError(f"sample index {k}: must be >= 0")
+        if k >= len(self.signal):
+            return None
+        u = self.hold.command(position, velocity) + self.signal[k]
+        return float(min(max(u, -self.torque_limit), self.torque_limit))
+
+
 def run_experiment(model: FlexibleLinkModel, exp: Experiment, *, rig_config=None) -> Recording:
     """Run ``exp`` on the simulated rig (hold + excitation) and record what the plant reports."""
     from .rig import RigConfig, SimulatedRig
     rig = SimulatedRig(model, rig_config if rig_config is not None else RigConfig())
     dt = rig.config.dt
-    q_op = math.radians(exp.q_op_deg)
-    amp = exp.amplitude_nm if exp.amplitude_nm is not None else amplitude_for(model, exp, dt)
-    sig = excitation(exp, dt, amp)
-    hold = HoldController(model, q_op, dt=dt)
-    s = rig.reset(q_op)
-    n = len(sig)
+    policy = ExcitationPolicy(model, exp, dt)
+    amp = policy.amplitude
+    s = rig.reset(math.radians(exp.q_op_deg))
+    n = policy.samples
     rec = np.empty((n, 5))
     for k in range(n):
-        cmd = rig.saturate(hold.command(s.position, s.velocity) + sig[k])
+        cmd = rig.saturate(policy.command(k, s.position, s.velocity))
         # The sample and the command that answers it: effort is the command held over the next
         # period (the plant reports it with the next sample; here it is aligned with its input).
         rec[k] = (s.t, s.position, s.velocity, cmd, s.strain)
@@ -296,13 +376,28 @@ def read_bag(path: str | Path) -> Recording:
                 eff.append(float(msg.effort[0]))
             else:
                 strain.append(float(msg.data))
-    if len(strain) != len(t) or len(t) < 10:
+    if len(strain) != len(t):
         raise ValueError(f"bag {path}: {len(t)} joint_states and {len(strain)} strain messages: "
-                         f"expected one strain per sample and at least 10 samples")
+                         f"expected one strain per sample")
+    keep = distinct_samples(np.array(t))
+    t, pos, vel, eff, strain = (list(np.asarray(a)[keep]) for a in (t, pos, vel, eff, strain))
+    if len(t) < 10:
+        raise ValueError(f"bag {path}: {len(t)} distinct samples: expected at least 10")
     eff = np.array(eff)
     command = np.concatenate([eff[1:], eff[-1:]])
     return Recording(np.array(t), np.array(pos), np.array(vel), command, np.array(strain),
                      meta={"bag": str(path)})
+
+
+def distinct_samples(stamps: np.ndarray) -> np.ndarray:
+    """Indices of the first message of each sample: a lock-step simulator that got no answer in
+    time publishes the same sample again (same stamp, with its strain), and a bag holds both."""
+    stamps = np.asarray(stamps, dtype=float)
+    if stamps.ndim != 1:
+        raise ValueError(f"stamps: expected a 1-D array, got shape {stamps.shape}")
+    if stamps.size == 0:
+        return np.arange(0)
+    return np.concatenate([[0], np.flatnonzero(np.diff(stamps) != 0) + 1])
 
 
 def run_preset(model: FlexibleLinkModel, out_dir: str | Path,
