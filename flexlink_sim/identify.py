@@ -186,7 +186,11 @@ def identify(recordings: Sequence[Recording], nominal: LinkParameters, *,
         return np.concatenate(out)
 
     theta0 = np.zeros(len(keys))
-    sol = scipy.optimize.least_squares(residuals, theta0, bounds=(lower, upper), method="trf",
+    # dogbox, not trf: the frictions start at 0, on their lower bound, and trf's scaling by
+    # the distance to the bound freezes a variable that starts there (a short recording's fit
+    # did not move from its start in 8 evaluations; dogbox converged in 6). On the long
+    # identify preset both reach the same optimum.
+    sol = scipy.optimize.least_squares(residuals, theta0, bounds=(lower, upper), method="dogbox",
                                        x_scale=1.0, diff_step=1e-4, max_nfev=max_nfev,
                                        verbose=verbose)
     best = to_params(sol.x)
