@@ -580,7 +580,7 @@ def _run_experiments(args, params_files: list[Path]) -> int:
     except ValueError as exc:
         print(f"flexlink-bringup: --experiment: {exc}", file=sys.stderr)
         return 2
-    problem = check_experiment_options(args)
+    problem = check_experiment_options(args, experiments)
     if problem:
         print(f"flexlink-bringup: {problem}", file=sys.stderr)
         return 2

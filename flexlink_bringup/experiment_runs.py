@@ -38,8 +38,15 @@ class _Start:
     mpc_preset: str = "mpc_test1"
 
 
-def check_experiment_options(args) -> str | None:
+def check_experiment_options(args, experiments=()) -> str | None:
     """What cannot go with ``--experiment`` (a message), or None."""
+    if args.plant == "hw" and not args.emulate and len(experiments) > 1:
+        # The bridge zeroes the incremental encoder at the start angle of each run, wherever
+        # the link is, and between two runs nobody puts the real link back at rest there.
+        return (f"--experiment on the rig: {len(experiments)} experiments, but each run zeroes "
+                "the encoder at its operating angle, so the link must rest there when the run "
+                "starts: run one experiment per bring-up (an experiment file with one entry), "
+                "the link put at rest at its q_op_deg first")
     if args.composed:
         return "--experiment runs the nodes as separate processes: run without --composed"
     if args.restart_policy == "restart":

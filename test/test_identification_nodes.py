@@ -114,3 +114,27 @@ def test_lockstep_experiments_through_the_nodes_are_identified(tmp_path):
     assert abs(found - ej) / ej < 0.02, found
     assert abs(report["parameters"]["torque_gain"]["value"] - 1.05) / 1.05 < 0.05
     assert report["validation"][0]["nrmse_q_pct"] < 5.0
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--plant", "hw"], "run one experiment per bring-up"),
+    (["--composed"], "separate processes"),
+    (["--restart-policy", "restart"], "nothing to restart|does not apply"),
+])
+def test_bringup_refuses_experiment_options_that_cannot_take_effect(extra, message, capsys):
+    from flexlink_bringup.bringup import main
+    assert main(["--experiment", "identify", "--dry-run", *extra]) == 2
+    assert re.search(message, capsys.readouterr().err)
+
+
+def test_bringup_plans_one_run_per_experiment_with_the_excitation_in_place_of_the_loop(capsys):
+    from flexlink_bringup.bringup import main
+    assert main(["--experiment", "identify", "--lockstep", "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    runs = out.split("# ")[1:]
+    assert len(runs) == 3
+    for run, exp in zip(runs, experiments_from("identify")):
+        assert f"kind:={exp.kind}" in run and f"q_op_deg:={exp.q_op_deg}" in run
+        assert f"initial_angle:={math.radians(exp.q_op_deg)!r}" in run
+        assert "estimator_node" not in run and "_node --ros-args" in run
+        assert "mpc_node" not in run and "scenario_node" not in run
