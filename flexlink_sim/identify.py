@@ -3,7 +3,8 @@
 Given recordings (hub angle, the torque commanded to the drive, the strain) and a nominal link
 whose geometry and mass per length are measured, :func:`identify` fits the parameters a ruler
 and a scale cannot give: flexural stiffness EJ, Rayleigh alpha and beta, hub inertia, viscous
-and Coulomb hub friction, torque gain and offset (optionally the tip mass). The model is the
+and Coulomb hub friction, torque gain and offset (optionally the tip mass, and the strain
+gauge's gain and bias: see :func:`identify`). The model is the
 nonlinear one, simulated with our integrator from rest at each recording's first angle under
 the recorded commands (output error: the model's own outputs, never the measured ones, feed
 its next step), and ``scipy.optimize.least_squares`` minimises the normalised errors of hub
@@ -106,6 +107,11 @@ class IdentificationResult:
     cost: float
     evaluations: int
     report: dict = field(default_factory=dict)
+    #: name -> name -> correlation of the two estimates (from the Jacobian): near +-1, the
+    #: recordings cannot tell the two apart.
+    correlation: dict = field(default_factory=dict)
+    #: (ratio, bias): the recorded strain is ratio * model strain + bias (1, 0 unless fitted).
+    strain_output: tuple = (1.0, 0.0)
 
 
 def _spectral_start(nominal: LinkParameters, recs: Sequence[Recording]) -> LinkParameters:
@@ -129,8 +135,18 @@ def _spectral_start(nominal: LinkParameters, recs: Sequence[Recording]) -> LinkP
 
 def identify(recordings: Sequence[Recording], nominal: LinkParameters, *,
              held_out: Sequence[Recording] = (), fit_tip_mass: bool = False,
+             fit_strain_gauge: bool = False,
              max_nfev: int = 60, verbose: int = 0) -> IdentificationResult:
-    """Fit the link to ``recordings``; report the fit on them and on ``held_out``."""
+    """Fit the link to ``recordings``; report the fit on them and on ``held_out``.
+
+    With ``fit_strain_gauge`` the strain channel's calibration is fitted too: the recorded
+    strain is the plant's volts divided by ``nominal.strain_gauge_gain``, so an amplifier whose
+    true gain is g records ``(g / nominal gain) * strain + bias`` (bias: what the start-up
+    zeroing left, in strain). ``strain_gauge_gain`` (estimate g, written to the link) and
+    ``strain_bias`` (reported only: the plant takes the bias anew at each start) join the
+    estimates; the geometry fixes how much strain a hub motion makes, so the scale is told
+    apart from EJ by the hub angle.
+    """
     if not recordings:
         raise ValueError("identify: at least one recording is needed")
     names = dict(FITTED)
@@ -139,10 +155,23 @@ def identify(recordings: Sequence[Recording], nominal: LinkParameters, *,
     start = _spectral_start(nominal, recordings)
     start_dict = start.to_dict()
     keys = list(names)
+    n_link = len(keys)
+    # The strain map's two unknowns follow the link's in theta: log of the gain ratio, and
+    # the bias in units of the recordings' strain spread.
+    strain_scale = max(float(np.std(r.strain)) for r in recordings) or 1e-6
+    if fit_strain_gauge:
+        keys += ["strain_gauge_gain", "strain_bias"]
+
+    def strain_map(theta: np.ndarray) -> tuple[float, float]:
+        if not fit_strain_gauge:
+            return 1.0, 0.0
+        return math.exp(theta[n_link]), strain_scale * theta[n_link + 1]
 
     def to_params(theta: np.ndarray) -> LinkParameters:
         changes = {}
-        for th, key in zip(theta, keys):
+        if fit_strain_gauge:
+            changes["strain_gauge_gain"] = start_dict["strain_gauge_gain"] * math.exp(theta[n_link])
+        for th, key in zip(theta[:n_link], keys):
             kind, scale = names[key]
             if kind == "log":
                 changes[key] = start_dict[key] * math.exp(th)
@@ -156,7 +185,7 @@ def identify(recordings: Sequence[Recording], nominal: LinkParameters, *,
         return start.replace(**{k: float(v) for k, v in changes.items()})
 
     lower, upper = [], []
-    for key in keys:
+    for key in keys[:n_link]:
         kind, scale = names[key]
         if kind == "log":
             lower.append(-3.0)
@@ -167,6 +196,9 @@ def identify(recordings: Sequence[Recording], nominal: LinkParameters, *,
         else:
             lower.append(-start_dict[key] / scale)
             upper.append(0.5 * nominal.torque_limit / scale)
+    if fit_strain_gauge:
+        lower += [-1.0, -10.0]      # gain within a factor e; bias within 10 strain spreads
+        upper += [1.0, 10.0]
     weights = [(1.0 / max(np.std(r.position), 1e-9), 1.0 / max(np.std(r.strain), 1e-12),
                 1.0 / math.sqrt(len(r.t))) for r in recordings]
 
@@ -175,6 +207,7 @@ def identify(recordings: Sequence[Recording], nominal: LinkParameters, *,
             p = to_params(theta)
         except ValueError:
             return np.full(sum(2 * len(r.t) for r in recordings), 1e3)
+        ratio, bias = strain_map(theta)
         out = []
         for r, (wq, ws, wn) in zip(recordings, weights):
             try:
@@ -182,7 +215,7 @@ def identify(recordings: Sequence[Recording], nominal: LinkParameters, *,
             except FloatingPointError:
                 return np.full(sum(2 * len(rr.t) for rr in recordings), 1e3)
             out.append(wn * wq * (q - r.position))
-            out.append(wn * ws * (s - r.strain))
+            out.append(wn * ws * (ratio * s + bias - r.strain))
         return np.concatenate(out)
 
     theta0 = np.zeros(len(keys))
@@ -194,6 +227,7 @@ def identify(recordings: Sequence[Recording], nominal: LinkParameters, *,
                                        x_scale=1.0, diff_step=1e-4, max_nfev=max_nfev,
                                        verbose=verbose)
     best = to_params(sol.x)
+    best_ratio, best_bias = strain_map(sol.x)
     m, n = sol.fun.size, len(keys)
     s2 = 2.0 * sol.cost / max(m - n, 1)
     try:
@@ -201,22 +235,26 @@ def identify(recordings: Sequence[Recording], nominal: LinkParameters, *,
     except np.linalg.LinAlgError:
         cov = np.full((n, n), np.nan)
     estimates = {}
-    best_dict = best.to_dict()
+    best_dict = {**best.to_dict(), "strain_bias": best_bias}
+    starts = {**start_dict, "strain_bias": 0.0}
+    nominals = {**nominal.to_dict(), "strain_bias": 0.0}
+    kinds = {**names, "strain_gauge_gain": ("log", None), "strain_bias": ("lin", strain_scale)}
     for i, key in enumerate(keys):
-        kind, scale = names[key]
+        kind, scale = kinds[key]
         sd_theta = math.sqrt(cov[i, i]) if cov[i, i] >= 0 else math.nan
         value = best_dict[key]
         sigma = value * sd_theta if kind == "log" else scale * sd_theta
         estimates[key] = {"value": value, "sigma": sigma, "ci95": [value - 1.96 * sigma,
                                                                    value + 1.96 * sigma],
-                          "start": start_dict[key], "nominal": nominal.to_dict()[key]}
+                          "start": starts[key], "nominal": nominals[key]}
 
     def scores(recs):
         out = []
         for r in recs:
             q, s = simulate_recording(best, r)
             out.append({"bag": r.meta.get("bag", r.meta.get("kind", "")),
-                        "nrmse_q_pct": nrmse(r.position, q), "nrmse_strain_pct": nrmse(r.strain, s)})
+                        "nrmse_q_pct": nrmse(r.position, q),
+                        "nrmse_strain_pct": nrmse(r.strain, best_ratio * s + best_bias)})
         return out
 
     measured = sorted(set(np.round(np.concatenate([strain_peaks(r, 3) for r in recordings]), 2)))
@@ -224,4 +262,17 @@ def identify(recordings: Sequence[Recording], nominal: LinkParameters, *,
     return IdentificationResult(best, estimates, scores(recordings), scores(held_out),
                                 {"measured_strain_peaks_hz": [float(x) for x in measured],
                                  "model_hub_free_bending_hz": [float(x) for x in model_modes]},
-                                float(sol.cost), int(sol.nfev))
+                                float(sol.cost), int(sol.nfev),
+                                correlation=_correlation(cov, keys),
+                                strain_output=(best_ratio, best_bias))
+
+
+def _correlation(cov: np.ndarray, keys: Sequence[str]) -> dict:
+    """``{a: {b: corr}}`` of an (n, n) covariance over ``keys`` (NaN where a variance is not
+    positive)."""
+    cov = np.asarray(cov, dtype=float)
+    if cov.shape != (len(keys), len(keys)):
+        raise ValueError(f"covariance of shape {cov.shape} for {len(keys)} parameters")
+    sd = np.sqrt(np.where(np.diag(cov) > 0, np.diag(cov), np.nan))
+    corr = cov / np.outer(sd, sd)
+    return {a: {b: float(corr[i, j]) for j, b in enumerate(keys)} for i, a in enumerate(keys)}

@@ -37,7 +37,8 @@ def _plot(result, recs, out_dir: Path) -> list[str]:
         ax[0].plot(r.t, np.degrees(r.position), "k", lw=0.8, label="measured")
         ax[0].plot(r.t, np.degrees(q), "tab:blue", lw=0.8, label="identified model")
         ax[1].plot(r.t, r.strain * 1e6, "k", lw=0.5, label="measured")
-        ax[1].plot(r.t, s * 1e6, "tab:blue", lw=0.6, label="identified model")
+        ratio, bias = result.strain_output
+        ax[1].plot(r.t, (ratio * s + bias) * 1e6, "tab:blue", lw=0.6, label="identified model")
         ax[0].set_ylabel("hub angle [deg]")
         ax[1].set_ylabel("strain [microstrain]")
         ax[1].set_xlabel("t [s]")
@@ -66,6 +67,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--output", metavar="LINK.yaml", help="write the identified link here")
     parser.add_argument("--plot", metavar="DIR", help="write overlay plots (PNG) here")
     parser.add_argument("--fit-tip-mass", action="store_true", help="also fit tip_mass")
+    parser.add_argument("--fit-strain-gauge", action="store_true",
+                        help="also fit the strain gauge's gain (written to the link) and the "
+                             "bias its start-up zeroing left (reported)")
     parser.add_argument("--max-evaluations", type=int, default=60,
                         help="limit of model simulations per parameter set tried")
     args = parser.parse_args(argv)
@@ -86,12 +90,14 @@ def main(argv: list[str] | None = None) -> int:
         fit_recs = [read_bag(b) for b in fit]
         held_recs = [read_bag(b) for b in held]
         result = identify(fit_recs, nominal, held_out=held_recs, fit_tip_mass=args.fit_tip_mass,
+                          fit_strain_gauge=args.fit_strain_gauge,
                           max_nfev=args.max_evaluations)
     except (ValueError, ParameterError, OSError) as exc:
         print(f"flexlink-identify: error: {exc}", file=sys.stderr)
         return 2
     report = {"parameters": result.estimates, "fit": result.fit, "validation": result.validation,
-              "modes": result.modes, "cost": result.cost, "evaluations": result.evaluations,
+              "modes": result.modes, "correlation": result.correlation,
+              "cost": result.cost, "evaluations": result.evaluations,
               "fitted_bags": fit, "held_out_bags": held}
     if args.plot:
         report["plots"] = _plot(result, fit_recs + held_recs, Path(args.plot))

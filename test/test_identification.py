@@ -144,3 +144,34 @@ def test_identify_cli_writes_report_link_and_plots(tmp_path, capsys):
     assert load_parameters(out).length == 1.5          # a link file the nodes accept
     assert main([str(tmp_path / "nope"), "--params", str(CONFIG / "link_table1.yaml")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_identification_fits_the_strain_gauge_gain_and_bias():
+    """A link file whose amplifier gain is 12 % low records strain 1.12 times too large (the
+    plant divides the volts by the file's gain), plus what the zeroing at start-up left: the
+    fit must find the true gain within 2 % and the bias within 10 % of its size, and without
+    the option report neither. Short records (1.5 s each, chirp and PRBS, EJ 6 % off the
+    nominal): the gain is fixed by the ratio of strain to hub motion, which every sample
+    shows; 12 evaluations, the fit converges in fewer."""
+    nominal = LinkParameters()
+    ej = nominal.flexural_stiffness * 0.94
+    truth = nominal.replace(flexural_stiffness=ej, young_modulus=nominal.young_modulus * 0.94,
+                            hub_coulomb_friction=0.05)
+    true_gain, bias = 1.12 * nominal.strain_gauge_gain, 3e-6
+    model = FlexibleLinkModel(truth)
+    recs = []
+    for i, exp in enumerate([Experiment("chirp", q_op_deg=5.0, duration_s=1.5),
+                             Experiment("prbs", q_op_deg=-5.0, duration_s=1.5, f1_hz=100.0,
+                                        seed=77)]):
+        rec = run_experiment(model, exp, rig_config=RigConfig(seed=i))
+        rec.strain = rec.strain * (true_gain / nominal.strain_gauge_gain) + bias
+        recs.append(rec)
+    res = identify(recs, nominal, fit_strain_gauge=True, max_nfev=12)
+    gain = res.estimates["strain_gauge_gain"]["value"]
+    assert abs(gain - true_gain) / true_gain < 0.02, gain
+    assert res.params.strain_gauge_gain == pytest.approx(gain)
+    assert abs(res.estimates["strain_bias"]["value"] - bias) < 0.1 * bias
+    assert abs(res.estimates["flexural_stiffness"]["value"] - ej) / ej < 0.02
+    assert res.fit[0]["nrmse_strain_pct"] < 10.0
+    plain = identify(recs, nominal, max_nfev=1)
+    assert "strain_gauge_gain" not in plain.estimates and "strain_bias" not in plain.estimates
