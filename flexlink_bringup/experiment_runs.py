@@ -47,6 +47,13 @@ def check_experiment_options(args, experiments=()) -> str | None:
                 "the encoder at its operating angle, so the link must rest there when the run "
                 "starts: run one experiment per bring-up (an experiment file with one entry), "
                 "the link put at rest at its q_op_deg first")
+    # The parser's defaults: anything else was asked for and would be silently ignored.
+    ignored = [f"--{name} {getattr(args, name)}" for name, default in
+               (("scenario", "test1"), ("controller", "mpc"), ("estimator", "kalman"))
+               if getattr(args, name) != default]
+    if ignored:
+        return (f"--experiment runs excitation_node in place of the scenario, estimator and "
+                f"controller: {', '.join(ignored)} would have no effect; leave it out")
     if args.composed:
         return "--experiment runs the nodes as separate processes: run without --composed"
     if args.restart_policy == "restart":

@@ -120,6 +120,8 @@ def test_lockstep_experiments_through_the_nodes_are_identified(tmp_path):
     (["--plant", "hw"], "run one experiment per bring-up"),
     (["--composed"], "separate processes"),
     (["--restart-policy", "restart"], "nothing to restart|does not apply"),
+    (["--controller", "lq"], "--controller lq would have no effect"),
+    (["--scenario", "test2"], "--scenario test2 would have no effect"),
 ])
 def test_bringup_refuses_experiment_options_that_cannot_take_effect(extra, message, capsys):
     from flexlink_bringup.bringup import main
