@@ -13,7 +13,9 @@ angle and strain.
 Why it converges: output error on a lightly damped link is not convex in EJ (a few percent off
 and the simulated vibration slips a half period within its decay time). The start is therefore
 not the nominal EJ but the one that puts the model's first bending mode where the strain's
-spectrum (Welch) has its peak; from there the fit is local.
+spectrum (Welch) has its peak; from there the fit is local. It runs in two stages: each
+recording's channels first weighted by their spread, then by their residual RMS at the first
+optimum (see :func:`identify`).
 
 Confidence intervals: from the Jacobian at the optimum, covariance s^2 (J^T J)^-1 with s^2 the
 residual variance; 95 % = +-1.96 sigma. They assume white residuals and are optimistic when the
@@ -135,9 +137,12 @@ def _spectral_start(nominal: LinkParameters, recs: Sequence[Recording]) -> LinkP
 
 def identify(recordings: Sequence[Recording], nominal: LinkParameters, *,
              held_out: Sequence[Recording] = (), fit_tip_mass: bool = False,
-             fit_strain_gauge: bool = False,
+             fit_strain_gauge: bool = False, reweight: bool = True,
              max_nfev: int = 60, verbose: int = 0) -> IdentificationResult:
     """Fit the link to ``recordings``; report the fit on them and on ``held_out``.
+
+    ``max_nfev`` bounds each of the two stages (the second, ``reweight``, re-fits from the
+    first's optimum with each channel of each recording weighted by its residual RMS there).
 
     With ``fit_strain_gauge`` the strain channel's calibration is fitted too: the recorded
     strain is the plant's volts divided by ``nominal.strain_gauge_gain``, so an amplifier whose
@@ -226,6 +231,25 @@ def identify(recordings: Sequence[Recording], nominal: LinkParameters, *,
     sol = scipy.optimize.least_squares(residuals, theta0, bounds=(lower, upper), method="dogbox",
                                        x_scale=1.0, diff_step=1e-4, max_nfev=max_nfev,
                                        verbose=verbose)
+    if reweight:
+        # Second stage, from the first optimum: each recording's channel weighted by its
+        # residual RMS there (the noise it shows, as maximum likelihood weights it), not by
+        # its spread. The first stage's spread weights converge from far (a start a few
+        # percent off in EJ), but a free decay moves the hub a few encoder counts, so its own
+        # spread is of the order of the quantisation, its quantisation error (a deterministic
+        # function of the angle, not noise) outweighs the other recordings' hub motion, and
+        # the friction came out biased (viscous -44 %; -11 % after this stage).
+        p1, (ratio, bias) = to_params(sol.x), strain_map(sol.x)
+        new_weights = []
+        for r, (_, _, wn) in zip(recordings, weights):
+            q, s = simulate_recording(p1, r)
+            new_weights.append((1.0 / max(float(np.sqrt(np.mean((q - r.position) ** 2))), 1e-9),
+                                1.0 / max(float(np.sqrt(np.mean((ratio * s + bias - r.strain) ** 2))), 1e-12),
+                                wn))
+        weights[:] = new_weights
+        sol = scipy.optimize.least_squares(residuals, sol.x, bounds=(lower, upper),
+                                           method="dogbox", x_scale=1.0, diff_step=1e-4,
+                                           max_nfev=max_nfev, verbose=verbose)
     best = to_params(sol.x)
     best_ratio, best_bias = strain_map(sol.x)
     m, n = sol.fun.size, len(keys)

@@ -115,12 +115,6 @@ def test_identification_recovers_a_simulated_rig(identified):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="found 44 % low, a bias (7 sigma; 40 % and 40 sigma with "
-                   "the strain noise off), not a lack of excitation: its correlations with the "
-                   "other estimates stay below 0.52 and the replay matches the rig to 1e-13 rad. "
-                   "The free decay's hub moves a few encoder counts, its own spread weights its "
-                   "hub residual, and that quantisation error prefers less friction; a common "
-                   "weight sent the fit to another optimum (docs/notes/2026-12-19-identification.md)")
 def test_identification_recovers_the_viscous_friction(identified):
     assert _rel(identified, "hub_viscous_friction") < 0.25
 
