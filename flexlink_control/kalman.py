@@ -141,7 +141,8 @@ class KalmanObserver:
         if self.settings.n_noise_states:
             names.append("measurement_noise")
         self.state_labels = tuple(names)
-        self._out = np.empty(self.n_augmented)
+        # x_e on the plant states, 0 on the extra ones: the estimate is the deviation plus this.
+        self._state_offset = np.concatenate([self.plant.x_e, np.zeros(self.n_augmented - self.n_state)])
         self.reset()
 
     def reset(self, x0: Any = None, torque_offset: float = 0.0) -> np.ndarray:
@@ -167,11 +168,7 @@ class KalmanObserver:
     @property
     def state(self) -> np.ndarray:
         """Current estimate: absolute plant state, then the extra states (see `state_labels`)."""
-        out = self._out
-        n = self.n_state
-        out[:n] = self._s[:n] + self.plant.x_e
-        out[n:] = self._s[n:]
-        return out.copy()
+        return self._s + self._state_offset
 
     def update(self, position: float, torque_applied: float) -> np.ndarray:
         """Take one sample and return the corrected estimate x_hat(k|k).
@@ -198,13 +195,17 @@ class KalmanObserver:
         if not (math.isfinite(position) and math.isfinite(torque_applied)):
             raise ValueError(f"position and torque_applied must be finite, got {position}, "
                              f"{torque_applied}; the estimate is unchanged")
-        s = self._s.copy()   # work on a copy: a refused sample must leave the estimate as it was
-        if not self._fresh:
-            s = self._F @ s
+        # Work on a new array: a refused sample must leave the estimate as it was.
+        if self._fresh:
+            s = self._s.copy()
+        else:
+            s = self._F @ self._s
             s += self._G * (torque_applied - self.plant.z_e)
         innovation = (position - self.plant.y_e[1]) - self._H @ s
         s += self.gain * innovation
-        if not np.all(np.isfinite(s)):
+        # A sum is finite when every entry is (NaN and inf propagate; the exact test runs only
+        # when the sum is not: it may also have overflowed on finite entries).
+        if not math.isfinite(s.sum()) and not np.all(np.isfinite(s)):
             # finite but absurd input (e.g. 1e308 rad) overflowed: refuse it like a NaN
             raise ValueError(f"position {position} / torque_applied {torque_applied} make the "
                              "estimate overflow; the estimate is unchanged")

@@ -13,7 +13,7 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["residual", "generalized_alpha_step", "pack", "run_held_torques"]
+__all__ = ["residual", "generalized_alpha_step", "pack", "run_held_torques", "hold_torque"]
 
 
 @numba.njit(cache=True, fastmath=False)
@@ -211,3 +211,25 @@ def run_held_torques(x, acc_n, a_n, previous_torque, torques, substeps, iteratio
         if not np.isfinite(x.sum()):
             break
     return q, strain, x
+
+
+@numba.njit(cache=True, fastmath=False)
+def hold_torque(x, acc_n, a_n, previous_torque, torque, substeps, iterations, iteration_inverse,
+                mass_inverse, matrices, vectors, constants, n_elastic):
+    """Hold ``torque`` for ``substeps`` steps from ``x``: the same steps as ``substeps`` calls of
+    ``generalized_alpha_step`` from Python (one control period of the simulated rig in one
+    call). Returns (state, acc, a_next, largest |elastic displacement| of the final state); it
+    stops early at a non-finite state."""
+    prev = previous_torque
+    for _ in range(substeps):
+        x, acc_n, a_n = generalized_alpha_step(x, acc_n, a_n, torque, torque - prev, iterations,
+                                               iteration_inverse, mass_inverse, matrices,
+                                               vectors, constants)
+        prev = torque
+        if not np.isfinite(x.sum()):
+            break
+    largest = 0.0
+    for i in range(n_elastic):
+        if abs(x[i]) > largest:
+            largest = abs(x[i])
+    return x, acc_n, a_n, largest

@@ -128,6 +128,40 @@ class FixedStepIntegrator:
         self._acc, self._acc_like, self._torque = acc, a_next, torque
         return state
 
+    def hold(self, x: np.ndarray, torque: float, substeps: int) -> tuple[np.ndarray, float]:
+        """Advance ``x`` by ``substeps`` steps under one held ``torque`` (one compiled call).
+
+        The same steps, bit for bit, as ``substeps`` calls of :meth:`step`; the simulated rig
+        takes one control period this way.
+
+        Returns
+        -------
+        state : ndarray, shape (n_state,)
+            A new array.
+        largest_displacement : float
+            The largest elastic displacement magnitude of ``state`` [m] (the rig's divergence
+            check, computed in the same pass).
+
+        Raises ``FloatingPointError`` if a step produced a non-finite state.
+        """
+        if x.shape != (self.model.n_state,):
+            raise ValueError(f"state must have shape ({self.model.n_state},), got {x.shape}")
+        torque = float(torque)
+        if not math.isfinite(x.sum() + torque):
+            raise FloatingPointError("the simulation diverged: hold was given a non-finite "
+                                     "state or torque")
+        if self._acc is None:
+            self.reset(x, torque)
+        state, acc, a_next, largest = _kernels.hold_torque(
+            x, self._acc, self._acc_like, self._torque, torque, int(substeps),
+            self.newton_iterations, self._iteration_inverse, self._mass_inverse, *self._packed,
+            self.model.n_elastic)
+        if not math.isfinite(state.sum()):
+            raise FloatingPointError("the simulation diverged: the integrator produced a "
+                                     "non-finite state")
+        self._acc, self._acc_like, self._torque = acc, a_next, torque
+        return state, largest
+
     def run(self, x: np.ndarray, torques: np.ndarray, substeps: int,
             strain_row: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Hold each of ``torques`` for ``substeps`` steps from state ``x``.

@@ -109,7 +109,7 @@ class SimulatedRig:
         # taken here on a throwaway integrator, so that a real-time run's first period is not.
         warm_up = FixedStepIntegrator(model, cfg.dt / cfg.substeps)
         warm_up.reset(self.true_state, 0.0)
-        warm_up.step(self.true_state.copy(), 0.0)
+        warm_up.hold(self.true_state.copy(), 0.0, cfg.substeps)
 
     def reset(self, q0: float = 0.0) -> Sample:
         """Start at rest in the gravity equilibrium at hub angle ``q0`` [rad], with the strain
@@ -163,14 +163,12 @@ class SimulatedRig:
         # the rig reports as effort, as the real bridge can only report what it asked for.
         drive_torque = self.model.applied_torque(self._applied)
         try:
-            for _ in range(self.config.substeps):
-                x = self.integrator.step(x, drive_torque)
+            x, largest = self.integrator.hold(x, drive_torque, self.config.substeps)
         except FloatingPointError as exc:
             raise SimulationDiverged(f"at t = {self.t:.4f} s: {exc}") from exc
-        if np.max(np.abs(x[:self.model.n_elastic])) > self.config.divergence_limit_m:
+        if largest > self.config.divergence_limit_m:
             raise SimulationDiverged(
-                f"at t = {self.t:.4f} s an elastic displacement reached "
-                f"{np.max(np.abs(x[:self.model.n_elastic])):.3g} m "
+                f"at t = {self.t:.4f} s an elastic displacement reached {largest:.3g} m "
                 f"(limit {self.config.divergence_limit_m} m): the simulation is not physical")
         self.true_state = x
         self.t += self.config.dt
