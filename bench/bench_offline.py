@@ -7,7 +7,11 @@ the other processes) and the runs per second both give; plus where a run's time 
 controller's share from the per-step solve times the run records).
 
     .venv/bin/python bench/bench_offline.py [--runs N] [--backend NAME] [--scenarios test1 ...]
-                                            [--json]
+                                            [--json] [--profile N]
+
+``--profile N`` also runs each scenario once under cProfile and prints the N functions with the
+most time of their own (where a run's time goes, by function; cProfile's own overhead inflates
+the small ones).
 
 Not a test: numbers, no pass/fail.
 """
@@ -31,6 +35,8 @@ def main() -> None:
                     help="MPC QP back-end (default: the scenario preset's qp_backend)")
     ap.add_argument("--scenarios", nargs="+", default=["test1"], choices=sorted(PRESETS))
     ap.add_argument("--json", action="store_true", help="one JSON line per scenario")
+    ap.add_argument("--profile", type=int, default=0, metavar="N",
+                    help="also profile one run per scenario and print its N costliest functions")
     args = ap.parse_args()
     run_closed_loop(PRESETS["test1"], "mpc", duration_s=0.2)   # imports, numba cache load
     for name in args.scenarios:
@@ -68,6 +74,19 @@ def main() -> None:
                   f"{out['runs_per_s_per_core_cpu']:.2f} (CPU); loop {out['loop_wall_s_median']:.3f} s, "
                   f"controller {100 * out['controller_share_of_loop']:.0f} % of it; "
                   f"QP failures {failures}")
+        if args.profile:
+            _profile(scenario, settings, args.profile)
+
+
+def _profile(scenario, settings, count: int) -> None:
+    """One run of ``scenario`` under cProfile: the ``count`` functions with most own time."""
+    import cProfile
+    import pstats
+
+    profiler = cProfile.Profile()
+    profiler.runcall(run_closed_loop, scenario, "mpc", mpc_settings=settings)
+    print(f"profile of one {scenario.name} run (own time, cumulative time per function):")
+    pstats.Stats(profiler).sort_stats("tottime").print_stats(count)
 
 
 if __name__ == "__main__":

@@ -203,9 +203,9 @@ class KalmanObserver:
             s += self._G * (torque_applied - self.plant.z_e)
         innovation = (position - self.plant.y_e[1]) - self._H @ s
         s += self.gain * innovation
-        # A sum is finite when every entry is (NaN and inf propagate; the exact test runs only
-        # when the sum is not: it may also have overflowed on finite entries).
-        if not math.isfinite(s.sum()) and not np.all(np.isfinite(s)):
+        # s.s is finite when every entry is (NaN and inf propagate), one BLAS call; the exact
+        # test runs only when it is not (it may also have overflowed on finite entries).
+        if not math.isfinite(s.dot(s)) and not np.all(np.isfinite(s)):
             # finite but absurd input (e.g. 1e308 rad) overflowed: refuse it like a NaN
             raise ValueError(f"position {position} / torque_applied {torque_applied} make the "
                              "estimate overflow; the estimate is unchanged")

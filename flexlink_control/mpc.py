@@ -49,7 +49,7 @@ from .control_result import ControlResult
 from .mpc_settings import MPCSettings
 from .plant_matrices import PlantMatrices, linear_equilibrium, plant_matrices
 from .qp_backends import QP_INFINITY, make_backend
-from .qp_certificate import is_certified
+from .mpc_step_kernels import NOT_FINITE, UNCONSTRAINED_OPTIMUM, certify_and_count, fill_and_check
 from .torque_resync import ResyncsAppliedTorque
 
 __all__ = ["IncrementalMPC", "linear_output_reference"]
@@ -197,15 +197,8 @@ class IncrementalMPC(ResyncsAppliedTorque):
         self._l[:hc] = s.torque_rate_min
         self._u[:hc] = s.torque_rate_max
         self._l[self._slices["slack"]] = 0.0
-        self._torque_rows = self._slices["torque"]
-        # Group of each row (0 rate, 1 slack, 2 torque, 3 output upper, 4 output lower), to count
-        # the active rows per group with one bincount.
-        self._row_group = np.repeat(np.arange(5), [hc, 2, hc, m_out, m_out])
-        self._u_out_upper = self._u[self._slices["output_upper"]]   # views, written in place
-        self._l_out_lower = self._l[self._slices["output_lower"]]
         self._xi = np.zeros(na)
         self._v_unc = np.zeros(nv)       # unconstrained optimum, slacks 0
-        self._A_v_unc = np.zeros(m_con)
         self._y_unc = np.zeros(m_con)    # its duals: only the s >= 0 rows active
         self._y_unc[self._slices["slack"]] = -s.slack_weight_linear
         self._solver_behind = False      # the back-end's warm start predates the last shortcut
@@ -219,6 +212,10 @@ class IncrementalMPC(ResyncsAppliedTorque):
         self._uncertified = 0
         self._qp_failures = 0
         self.reset(self.plant.z_e)
+        # Load (or compile) the step's kernels now, so that the first control step does not.
+        self.qp_vectors(np.zeros(na), self.plant.y_e, self.plant.z_e)
+        certify_and_count(P_full, self._q, A_con, self._l, self._u, self._v_unc, self._y_unc,
+                          _ACTIVE_DUAL_TOL)
 
     # ----------------------------------------------------------------- state
     def reset(self, z_prev: float, x_prev: Any = None) -> None:
@@ -250,6 +247,7 @@ class IncrementalMPC(ResyncsAppliedTorque):
         self.last_qp_move: float | None = None
         self._cached_q_ref: float | None = None
         self._cached_y_ref = self.plant.y_e.copy()
+        self._gradient_offset = self._F_r @ self._cached_y_ref   # F_r y_ref, eq. (15)
         # Warm start at "no move, no output bound active": the duals of the s >= 0 rows are then
         # -slack_weight_linear, not 0 (with 0, OSQP hit max_iter on the first step at rest).
         self._solver.warm_start(x=np.zeros(self._nv), y=self._y_unc)
@@ -281,6 +279,7 @@ class IncrementalMPC(ResyncsAppliedTorque):
                     raise ValueError(f"reference({q_ref}) must return 2 finite numbers [u_mid, q], "
                                      f"got {y_ref}")
             self._cached_y_ref = y_ref
+            self._gradient_offset = self._F_r @ y_ref
             self._cached_q_ref = q_ref
         return self._cached_y_ref
 
@@ -292,7 +291,9 @@ class IncrementalMPC(ResyncsAppliedTorque):
         x = x[: self.n_state]
         n = self.n_state
         xi = self._xi
-        if not np.all(np.isfinite(x)):
+        # x.x is finite when every entry is (NaN and inf propagate), one BLAS call; the exact
+        # test runs only when it is not (it may also have overflowed on finite entries).
+        if not math.isfinite(x.dot(x)) and not np.all(np.isfinite(x)):
             # Keep the last good estimate as the base of the next increment; the caller sees a
             # non-finite xi and takes the failure policy.
             xi[:] = np.nan
@@ -342,19 +343,13 @@ class IncrementalMPC(ResyncsAppliedTorque):
         self._z_prev = z
         return z
 
-    def _fill_qp(self, xi: np.ndarray, y_ref: np.ndarray, z_prev: float) -> None:
-        """Write the QP's gradient and bounds for this step into the preallocated q, l, u."""
+    def _fill_qp(self, xi: np.ndarray, gradient_offset: np.ndarray, z_prev: float) -> int:
+        """Write the QP's gradient and bounds for this step into the preallocated q, l, u, and
+        the unconstrained optimum into ``_v_unc``; returns `fill_and_check`'s outcome."""
         s = self.settings
-        hc = s.control_horizon
-        q = self._q
-        q[:hc] = self._F_x @ xi
-        q[:hc] -= self._F_r @ y_ref
-        g = self._Gamma_s @ xi
-        t = self._torque_rows
-        self._u[t] = s.torque_max - z_prev
-        self._l[t] = s.torque_min - z_prev
-        np.subtract(self._y_max_rows, g, out=self._u_out_upper)
-        np.subtract(self._y_min_rows, g, out=self._l_out_lower)
+        return fill_and_check(xi, self._F_x, gradient_offset, self._Gamma_s, z_prev, s.torque_min,
+                              s.torque_max, self._y_max_rows, self._y_min_rows, self._neg_H_inv,
+                              self._A_con, self._q, self._l, self._u, self._v_unc)
 
     def qp_vectors(self, xi: Any, y_ref: Any, z_prev: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The QP's gradient and bounds for an augmented state (copies; for tests and tools).
@@ -381,10 +376,12 @@ class IncrementalMPC(ResyncsAppliedTorque):
         if xi.shape != (self.n_state + 2,) or y_ref.shape != (2,):
             raise ValueError(f"qp_vectors: xi must have shape ({self.n_state + 2},) and y_ref (2,), "
                              f"got {xi.shape}, {y_ref.shape}")
-        saved = self._q.copy(), self._l.copy(), self._u.copy()
-        self._fill_qp(xi, y_ref, float(z_prev))
+        saved = self._q.copy(), self._l.copy(), self._u.copy(), self._v_unc.copy()
+        outcome = self._fill_qp(xi, self._F_r @ y_ref, float(z_prev))
         out = self._q.copy(), self._l.copy(), self._u.copy()
-        self._q[:], self._l[:], self._u[:] = saved
+        self._q[:], self._l[:], self._u[:], self._v_unc[:] = saved
+        if outcome == NOT_FINITE:
+            raise ValueError(f"qp_vectors: xi must be finite, got {xi}")
         return out
 
     def qp_matrices(self) -> tuple[np.ndarray, np.ndarray]:
@@ -418,23 +415,21 @@ class IncrementalMPC(ResyncsAppliedTorque):
         hc = s.control_horizon
         xi = self._augmented_state(x_hat)
         q_ref = float(q_ref)
-        finite = math.isfinite(q_ref) and bool(np.all(np.isfinite(xi)))
+        finite = math.isfinite(q_ref)
         qp_status = "not_run"
         iterations = 0
         diag: dict[str, Any] = {}
         if finite:
-            y_ref = self.output_reference(q_ref)
-            self._fill_qp(xi, y_ref, self._z_prev)
+            self.output_reference(q_ref)
+            outcome = self._fill_qp(xi, self._gradient_offset, self._z_prev)
+            finite = outcome != NOT_FINITE
+        if finite:
             q = self._q
-            sl = self._slices
             # The unconstrained optimum (slacks 0) solves the QP whenever it meets every bound:
             # the KKT conditions then hold with only the s >= 0 rows active. Checking costs a few
             # us, a solve more, and at rest (most of a run) no bound is active.
-            v = self._v_unc
-            np.dot(self._neg_H_inv, q[:hc], out=v[:hc])
-            np.dot(self._A_con, v, out=self._A_v_unc)
-            if (self._A_v_unc >= self._l).all() and (self._A_v_unc <= self._u).all():
-                x, y, solved = v, self._y_unc, True
+            if outcome == UNCONSTRAINED_OPTIMUM:
+                x, y, solved = self._v_unc, self._y_unc, True
                 qp_status = "unconstrained_optimum"
                 self._solver_behind = True
             else:
@@ -456,27 +451,21 @@ class IncrementalMPC(ResyncsAppliedTorque):
                 if not solved:
                     self._qp_failures += 1
             if solved:
-                certified, residual = is_certified(self._P, q, self._A_con, self._l, self._u,
-                                                   x, y, s.qp_certificate_tol)
+                # The certificate on every applied solution, the shortcut's included.
+                residual, rate, torque_n, output = certify_and_count(
+                    self._P, q, self._A_con, self._l, self._u, x, y, _ACTIVE_DUAL_TOL)
+                certified = residual <= s.qp_certificate_tol
                 if not certified:
                     self._uncertified += 1
-                diag["certified"] = certified
-                diag["kkt_residual"] = residual
                 self._plan[:] = x[:hc]
                 self._plan_index = 1
                 self._failures = 0
-                if y is self._y_unc:
-                    diag.update(active_rate=0, active_torque=0, active_output=0, max_slack=0.0)
-                else:
-                    rate, _, torque_n, upper, lower = np.bincount(
-                        self._row_group, weights=np.abs(y) > _ACTIVE_DUAL_TOL,
-                        minlength=5).astype(int).tolist()
-                    diag["active_rate"] = rate
-                    diag["active_torque"] = torque_n
-                    diag["active_output"] = upper + lower
-                    diag["max_slack"] = float(max(x[hc], x[hc + 1], 0.0))
-                self.last_qp_move = float(x[0])
-                torque = self._apply(float(x[0]))
+                move = float(x[0])
+                diag = {"certified": certified, "kkt_residual": float(residual),
+                        "active_rate": rate, "active_torque": torque_n, "active_output": output,
+                        "max_slack": float(max(x[hc], x[hc + 1], 0.0))}
+                self.last_qp_move = move
+                torque = self._apply(move)
                 status = "solved"
         else:
             qp_status = "invalid_input"
@@ -495,10 +484,7 @@ class IncrementalMPC(ResyncsAppliedTorque):
                 dz = 0.0
                 status = "hold"
             torque = self._apply(dz)
-        diag["qp_status"] = qp_status
-        diag["qp_backend"] = self.backend
-        diag["consecutive_failures"] = self._failures
-        diag["qp_failures_total"] = self._qp_failures
-        diag["uncertified_total"] = self._uncertified
-        diag["policy"] = status
+        diag.update(qp_status=qp_status, qp_backend=self.backend,
+                    consecutive_failures=self._failures, qp_failures_total=self._qp_failures,
+                    uncertified_total=self._uncertified, policy=status)
         return ControlResult(torque, status, time.perf_counter() - t0, iterations, diag)

@@ -218,8 +218,8 @@ def hold_torque(x, acc_n, a_n, previous_torque, torque, substeps, iterations, it
                 mass_inverse, matrices, vectors, constants, n_elastic):
     """Hold ``torque`` for ``substeps`` steps from ``x``: the same steps as ``substeps`` calls of
     ``generalized_alpha_step`` from Python (one control period of the simulated rig in one
-    call). Returns (state, acc, a_next, largest |elastic displacement| of the final state); it
-    stops early at a non-finite state."""
+    call). Returns (state, acc, a_next, largest |elastic displacement| of the final state, inf
+    when the state is not finite); it stops early at a non-finite state."""
     prev = previous_torque
     for _ in range(substeps):
         x, acc_n, a_n = generalized_alpha_step(x, acc_n, a_n, torque, torque - prev, iterations,
@@ -227,7 +227,7 @@ def hold_torque(x, acc_n, a_n, previous_torque, torque, substeps, iterations, it
                                                vectors, constants)
         prev = torque
         if not np.isfinite(x.sum()):
-            break
+            return x, acc_n, a_n, np.inf
     largest = 0.0
     for i in range(n_elastic):
         if abs(x[i]) > largest:

@@ -142,21 +142,23 @@ class FixedStepIntegrator:
             The largest elastic displacement magnitude of ``state`` [m] (the rig's divergence
             check, computed in the same pass).
 
-        Raises ``FloatingPointError`` if a step produced a non-finite state.
+        Raises ``FloatingPointError`` if the state or torque given, or a step, is not finite
+        (the kernel's own finiteness test covers both: a non-finite start gives a non-finite
+        first step).
         """
         if x.shape != (self.model.n_state,):
             raise ValueError(f"state must have shape ({self.model.n_state},), got {x.shape}")
         torque = float(torque)
-        if not math.isfinite(x.sum() + torque):
-            raise FloatingPointError("the simulation diverged: hold was given a non-finite "
-                                     "state or torque")
         if self._acc is None:
+            if not math.isfinite(x.sum() + torque):
+                raise FloatingPointError("the simulation diverged: hold was given a non-finite "
+                                         "state or torque")
             self.reset(x, torque)
         state, acc, a_next, largest = _kernels.hold_torque(
             x, self._acc, self._acc_like, self._torque, torque, int(substeps),
             self.newton_iterations, self._iteration_inverse, self._mass_inverse, *self._packed,
             self.model.n_elastic)
-        if not math.isfinite(state.sum()):
+        if not math.isfinite(largest):
             raise FloatingPointError("the simulation diverged: the integrator produced a "
                                      "non-finite state")
         self._acc, self._acc_like, self._torque = acc, a_next, torque
