@@ -49,7 +49,8 @@ from .control_result import ControlResult
 from .mpc_settings import MPCSettings
 from .plant_matrices import PlantMatrices, linear_equilibrium, plant_matrices
 from .qp_backends import QP_INFINITY, make_backend
-from .mpc_step_kernels import NOT_FINITE, UNCONSTRAINED_OPTIMUM, certify_and_count, fill_and_check
+from .mpc_step_kernels import (NOT_FINITE, UNCONSTRAINED_OPTIMUM, augmented_state,
+                               certify_and_count, fill_and_check)
 from .torque_resync import ResyncsAppliedTorque
 
 __all__ = ["IncrementalMPC", "linear_output_reference"]
@@ -214,6 +215,8 @@ class IncrementalMPC(ResyncsAppliedTorque):
         self.reset(self.plant.z_e)
         # Load (or compile) the step's kernels now, so that the first control step does not.
         self.qp_vectors(np.zeros(na), self.plant.y_e, self.plant.z_e)
+        augmented_state(self.plant.x_e, np.zeros(n), False, self.plant.y_e, self.plant.C,
+                        self.plant.x_e, np.zeros(na))
         certify_and_count(P_full, self._q, A_con, self._l, self._u, self._v_unc, self._y_unc,
                           _ACTIVE_DUAL_TOL)
 
@@ -234,13 +237,13 @@ class IncrementalMPC(ResyncsAppliedTorque):
         if not math.isfinite(z_prev):
             raise ValueError(f"z_prev: expected a finite torque, got {z_prev}")
         self._z_prev = z_prev
-        if x_prev is None:
-            self._x_prev = None
-        else:
+        self._x_prev = np.zeros(self.n_state)   # the base of the next state increment
+        self._has_prev = x_prev is not None
+        if x_prev is not None:
             x_prev = np.asarray(x_prev, dtype=float).reshape(-1)
             if x_prev.size < self.n_state:
                 raise ValueError(f"x_prev: expected at least {self.n_state} entries, got {x_prev.size}")
-            self._x_prev = x_prev[: self.n_state].copy()
+            self._x_prev[:] = x_prev[: self.n_state]
         self._plan = np.zeros(self.settings.control_horizon)
         self._plan_index = self.settings.control_horizon  # no plan yet
         self._failures = 0
@@ -288,25 +291,12 @@ class IncrementalMPC(ResyncsAppliedTorque):
         if x.ndim != 1 or x.size < self.n_state:
             raise ValueError(f"x_hat: expected shape ({self.n_state},) (extra trailing entries "
                              f"allowed), got {x.shape}")
-        x = x[: self.n_state]
-        n = self.n_state
-        xi = self._xi
-        # x.x is finite when every entry is (NaN and inf propagate), one BLAS call; the exact
-        # test runs only when it is not (it may also have overflowed on finite entries).
-        if not math.isfinite(x.dot(x)) and not np.all(np.isfinite(x)):
-            # Keep the last good estimate as the base of the next increment; the caller sees a
-            # non-finite xi and takes the failure policy.
-            xi[:] = np.nan
-            return xi
-        if self._x_prev is None:
-            xi[:n] = 0.0
-            self._x_prev = x.copy()
-        else:
-            np.subtract(x, self._x_prev, out=xi[:n])
-            self._x_prev[:] = x
-        # y = y_e + C (x - x_e)
-        xi[n:] = self.plant.y_e + self.plant.C @ (x - self.plant.x_e)
-        return xi
+        # A non-finite estimate leaves the last good one as the base of the next increment; the
+        # caller sees a non-finite xi and takes the failure policy.
+        p = self.plant
+        self._has_prev |= augmented_state(x, self._x_prev, self._has_prev, p.y_e, p.C, p.x_e,
+                                          self._xi)
+        return self._xi
 
     # ------------------------------------------------------------------ step
     def observe(self, x_hat: Any, q_ref: float) -> None:

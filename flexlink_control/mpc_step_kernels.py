@@ -4,8 +4,9 @@ At Hc = 10 and 102 constraint rows every piece of the step's bookkeeping is a fe
 multiply-adds, so in numpy its cost is the ~1-2 us overhead of each of the ~15 small array
 operations, not the arithmetic (a profile of the constrained step: gradient and bounds 5 us,
 unconstrained check 4 us, finiteness tests 4 us, active-row counts 4 us, against DAQP's 8 us).
-Two calls per step replace them:
+Three calls per step replace them:
 
+- `augmented_state`: the augmented state of eq. (8) from the absolute estimate;
 - `fill_and_check`: gradient and bounds of the QP for this step, then the unconstrained optimum
   and whether it meets every bound;
 - `certify_and_count`: the KKT certificate of a solution (`flexlink_control.qp_certificate`) and
@@ -21,10 +22,31 @@ import numpy as np
 
 from .qp_certificate import _residuals
 
-__all__ = ["fill_and_check", "certify_and_count"]
+__all__ = ["augmented_state", "fill_and_check", "certify_and_count"]
 
 #: fill_and_check's outcomes.
 NOT_FINITE, UNCONSTRAINED_OPTIMUM, NEEDS_SOLVE = 0, 1, 2
+
+
+@numba.njit(cache=True, fastmath=False)
+def augmented_state(x, x_prev, has_prev, y_e, C, x_e, xi):  # pragma: no cover - compiled
+    """Write ``xi = [x - x_prev; y_e + C (x - x_e)]`` (``x - x_prev`` = 0 without a previous
+    estimate) and move ``x_prev`` on to ``x``; returns True. For a non-finite ``x`` it fills
+    ``xi`` with NaN, leaves ``x_prev`` as it was and returns False."""
+    n = x_prev.shape[0]
+    for j in range(n):
+        if not np.isfinite(x[j]):
+            xi[:] = np.nan
+            return False
+    for j in range(n):
+        xi[j] = x[j] - x_prev[j] if has_prev else 0.0
+        x_prev[j] = x[j]
+    for r in range(C.shape[0]):
+        acc = 0.0
+        for j in range(n):
+            acc += C[r, j] * (x[j] - x_e[j])
+        xi[n + r] = y_e[r] + acc
+    return True
 
 
 @numba.njit(cache=True, fastmath=False)
