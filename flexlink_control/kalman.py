@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numba
 import numpy as np
 import scipy.linalg
 
@@ -101,6 +102,32 @@ def observer_model(plant, settings: KalmanSettings):
     return F, G, H, W, V
 
 
+@numba.njit(cache=True, fastmath=False)
+def _predict_correct(s, F, G, H, gain, input_deviation, measured_deviation,
+                     predict):  # pragma: no cover - compiled
+    """One step of eq. (17) into a new array: ``s_new = F s + G input_deviation`` (only when
+    ``predict``), then ``s_new += gain (measured_deviation - H s_new)``. Returns (s_new, the
+    innovation). Compiled: at ~28 states the five numpy operations cost their call overhead,
+    ~1 us each, not their arithmetic."""
+    na = s.shape[0]
+    out = np.empty(na)
+    if predict:
+        for i in range(na):
+            acc = 0.0
+            for j in range(na):
+                acc += F[i, j] * s[j]
+            out[i] = acc + G[i] * input_deviation
+    else:
+        out[:] = s
+    hs = 0.0
+    for i in range(na):
+        hs += H[i] * out[i]
+    innovation = measured_deviation - hs
+    for i in range(na):
+        out[i] += gain[i] * innovation
+    return out, innovation
+
+
 class KalmanObserver:
     """Stationary Kalman observer from hub angle and applied torque.
 
@@ -144,6 +171,8 @@ class KalmanObserver:
         # x_e on the plant states, 0 on the extra ones: the estimate is the deviation plus this.
         self._state_offset = np.concatenate([self.plant.x_e, np.zeros(self.n_augmented - self.n_state)])
         self.reset()
+        # Load (or compile) the update's kernel now, so that the first sample does not.
+        _predict_correct(self._s, F, G, H, self.gain, 0.0, 0.0, True)
 
     def reset(self, x0: Any = None, torque_offset: float = 0.0) -> np.ndarray:
         """Restart from the absolute state ``x0`` (default: the linearisation's equilibrium).
@@ -195,14 +224,10 @@ class KalmanObserver:
         if not (math.isfinite(position) and math.isfinite(torque_applied)):
             raise ValueError(f"position and torque_applied must be finite, got {position}, "
                              f"{torque_applied}; the estimate is unchanged")
-        # Work on a new array: a refused sample must leave the estimate as it was.
-        if self._fresh:
-            s = self._s.copy()
-        else:
-            s = self._F @ self._s
-            s += self._G * (torque_applied - self.plant.z_e)
-        innovation = (position - self.plant.y_e[1]) - self._H @ s
-        s += self.gain * innovation
+        # Into a new array: a refused sample must leave the estimate as it was.
+        s, innovation = _predict_correct(self._s, self._F, self._G, self._H, self.gain,
+                                         torque_applied - self.plant.z_e,
+                                         position - self.plant.y_e[1], not self._fresh)
         # s.s is finite when every entry is (NaN and inf propagate), one BLAS call; the exact
         # test runs only when it is not (it may also have overflowed on finite entries).
         if not math.isfinite(s.dot(s)) and not np.all(np.isfinite(s)):
