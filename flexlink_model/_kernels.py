@@ -202,13 +202,11 @@ def run_held_torques(x, acc_n, a_n, previous_torque, torques, substeps, iteratio
         for i in range(n):
             s += strain_row[i] * x[i]
         strain[k] = s
-        tk = torques[k]
-        for _ in range(substeps):
-            x, acc_n, a_n = generalized_alpha_step(x, acc_n, a_n, tk, tk - prev, iterations,
-                                                   iteration_inverse, mass_inverse, matrices,
-                                                   vectors, constants)
-            prev = tk
-        if not np.isfinite(x.sum()):
+        x, acc_n, a_n, largest = hold_torque(x, acc_n, a_n, prev, torques[k], substeps,
+                                             iterations, iteration_inverse, mass_inverse,
+                                             matrices, vectors, constants, n)
+        prev = torques[k]
+        if not np.isfinite(largest):
             break
     return q, strain, x
 
