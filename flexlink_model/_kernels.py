@@ -13,7 +13,7 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["residual", "generalized_alpha_step", "pack", "run_held_torques"]
+__all__ = ["residual", "generalized_alpha_step", "pack", "run_held_torques", "hold_torque"]
 
 
 @numba.njit(cache=True, fastmath=False)
@@ -202,12 +202,32 @@ def run_held_torques(x, acc_n, a_n, previous_torque, torques, substeps, iteratio
         for i in range(n):
             s += strain_row[i] * x[i]
         strain[k] = s
-        tk = torques[k]
-        for _ in range(substeps):
-            x, acc_n, a_n = generalized_alpha_step(x, acc_n, a_n, tk, tk - prev, iterations,
-                                                   iteration_inverse, mass_inverse, matrices,
-                                                   vectors, constants)
-            prev = tk
-        if not np.isfinite(x.sum()):
+        x, acc_n, a_n, largest = hold_torque(x, acc_n, a_n, prev, torques[k], substeps,
+                                             iterations, iteration_inverse, mass_inverse,
+                                             matrices, vectors, constants, n)
+        prev = torques[k]
+        if not np.isfinite(largest):
             break
     return q, strain, x
+
+
+@numba.njit(cache=True, fastmath=False)
+def hold_torque(x, acc_n, a_n, previous_torque, torque, substeps, iterations, iteration_inverse,
+                mass_inverse, matrices, vectors, constants, n_elastic):
+    """Hold ``torque`` for ``substeps`` steps from ``x``: the same steps as ``substeps`` calls of
+    ``generalized_alpha_step`` from Python (one control period of the simulated rig in one
+    call). Returns (state, acc, a_next, largest |elastic displacement| of the final state, inf
+    when the state is not finite); it stops early at a non-finite state."""
+    prev = previous_torque
+    for _ in range(substeps):
+        x, acc_n, a_n = generalized_alpha_step(x, acc_n, a_n, torque, torque - prev, iterations,
+                                               iteration_inverse, mass_inverse, matrices,
+                                               vectors, constants)
+        prev = torque
+        if not np.isfinite(x.sum()):
+            return x, acc_n, a_n, np.inf
+    largest = 0.0
+    for i in range(n_elastic):
+        if abs(x[i]) > largest:
+            largest = abs(x[i])
+    return x, acc_n, a_n, largest

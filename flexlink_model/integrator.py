@@ -128,6 +128,42 @@ class FixedStepIntegrator:
         self._acc, self._acc_like, self._torque = acc, a_next, torque
         return state
 
+    def hold(self, x: np.ndarray, torque: float, substeps: int) -> tuple[np.ndarray, float]:
+        """Advance ``x`` by ``substeps`` steps under one held ``torque`` (one compiled call).
+
+        The same steps, bit for bit, as ``substeps`` calls of :meth:`step`; the simulated rig
+        takes one control period this way.
+
+        Returns
+        -------
+        state : ndarray, shape (n_state,)
+            A new array.
+        largest_displacement : float
+            The largest elastic displacement magnitude of ``state`` [m] (the rig's divergence
+            check, computed in the same pass).
+
+        Raises ``FloatingPointError`` if the state or torque given, or a step, is not finite
+        (the kernel's own finiteness test covers both: a non-finite start gives a non-finite
+        first step).
+        """
+        if x.shape != (self.model.n_state,):
+            raise ValueError(f"state must have shape ({self.model.n_state},), got {x.shape}")
+        torque = float(torque)
+        if self._acc is None:
+            if not math.isfinite(x.sum() + torque):
+                raise FloatingPointError("the simulation diverged: hold was given a non-finite "
+                                         "state or torque")
+            self.reset(x, torque)
+        state, acc, a_next, largest = _kernels.hold_torque(
+            x, self._acc, self._acc_like, self._torque, torque, int(substeps),
+            self.newton_iterations, self._iteration_inverse, self._mass_inverse, *self._packed,
+            self.model.n_elastic)
+        if not math.isfinite(largest):
+            raise FloatingPointError("the simulation diverged: the integrator produced a "
+                                     "non-finite state")
+        self._acc, self._acc_like, self._torque = acc, a_next, torque
+        return state, largest
+
     def run(self, x: np.ndarray, torques: np.ndarray, substeps: int,
             strain_row: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Hold each of ``torques`` for ``substeps`` steps from state ``x``.
