@@ -68,10 +68,13 @@ class NodeLaunch:
     arguments: list = field(default_factory=list)   # before --ros-args (e.g. the bag path)
     parameters: dict = field(default_factory=dict)  # -p name:=value
     finishes_run: bool = False
-    ready_text: str | None = None
+    wait_ready: bool = False                          # start the next node once it is ready
     ros: bool = True                                  # a ROS node (False: udp_emulator)
-    start_after: tuple = ()                           # (child, text) printed before it starts
-    # Parameters whose value another child prints when it is ready: name -> (child, parse).
+    start_after: tuple = ()                           # nodes that must be ready before it starts
+    # Not a ROS node: the file it writes when it is ready (flexlink_ros.readiness).
+    ready_file: Path | None = None
+    # Parameters whose value another child reports when it is ready: name -> (child, parse),
+    # parse(readiness values) -> value.
     late_parameters: dict = field(default_factory=dict)
 
     def ros_args(self, common: list) -> list:
@@ -167,9 +170,11 @@ def plan_nodes(args, scenario, bag: Path | None) -> list[NodeLaunch]:
     Parameters set here are the system's wiring (modes, start angle, settings files); everything
     else comes from ``--params`` files.
 
-    Real time (no ``--lockstep``: the hardware, or the simulator's wall-clock mode): the
-    estimator and the controller must be up before the plant's first sample (they log
-    "... ready"; the MPC builds its QP matrices for seconds), and the scenario's clock starts
+    Start order rests on each node's readiness, its latched ``~/ready`` status
+    (:mod:`flexlink_ros.readiness`), never on log text. Real time (no ``--lockstep``: the
+    hardware, or the simulator's wall-clock mode): the estimator and the controller must be
+    ready before the plant's first sample (the MPC builds its QP matrices for seconds), so each
+    is waited for before the next node starts, and the scenario's clock starts
     with the plant's first sample (``start_on_first_sample``), since the hardware bridge
     publishes nothing while it measures the strain bias.
     """
@@ -180,8 +185,10 @@ def plan_nodes(args, scenario, bag: Path | None) -> list[NodeLaunch]:
     realtime = not args.lockstep
     nodes = []
     if bag is not None:
+        # The recorder is ready once it has matched the publishers of the nodes that start
+        # before the plant; the plant waits for that (below).
         nodes.append(NodeLaunch("recorder_node", [str(bag), "--storage", args.storage],
-                                dict(sim_time), ready_text="recording"))
+                                {"ready_topics": ",".join(UPSTREAM_TOPICS), **sim_time}))
     scenario_params = {"scenario": args.scenario, **sim_time}
     if realtime:
         scenario_params["start_on_first_sample"] = True
@@ -191,21 +198,21 @@ def plan_nodes(args, scenario, bag: Path | None) -> list[NodeLaunch]:
     # not to the estimator's first sample, so an estimator restarted mid-run keeps that zero.
     estimator = {"estimator_type": args.estimator, "strain_zero": "angle",
                  "strain_zero_angle": initial_angle, **sim_time, **period}
-    nodes.append(NodeLaunch("estimator_node", [], estimator,
-                            ready_text=" ready" if realtime else None))
+    nodes.append(NodeLaunch("estimator_node", [], estimator, wait_ready=realtime))
     controller = {**sim_time, **period}
     settings = controller_settings_file(args.controller, scenario)
     if settings is not None:
         controller["settings_file"] = str(settings)
     nodes.append(NodeLaunch(CONTROLLERS[args.controller].node, [], controller,
-                            ready_text=" ready" if realtime else None))
+                            wait_ready=realtime))
     # The plant's first sample waits for every joint_states subscriber of the system (its start
-    # gate), and for the controller to have matched the estimator (its log line): otherwise a
-    # real-time plant runs while Fast DDS still discovers a participant (seen: 1.9 s of a run
-    # with no command, the link held, when only the scenario and recorder counted).
+    # gate), and the plant starts only once the controller is ready, which it is when it has
+    # matched the estimator: otherwise a real-time plant runs while Fast DDS still discovers a
+    # participant (seen: 1.9 s of a run with no command, the link held, when only the scenario
+    # and recorder counted).
     joint_states_readers = 1 + (bag is not None) + realtime   # estimator, recorder, scenario
-    plant_after = _recorder_matched(args, bag is not None) + (
-        (CONTROLLERS[args.controller].node, "matched estimated_state ("),)
+    plant_after = (("recorder_node",) if bag is not None else ()) + (
+        CONTROLLERS[args.controller].node,)
     if args.plant == "sim":
         sim = {"lockstep": bool(args.lockstep), "initial_angle": initial_angle,
                "start_min_subscribers": joint_states_readers, **period}
@@ -227,11 +234,13 @@ def plan_nodes(args, scenario, bag: Path | None) -> list[NodeLaunch]:
             key_path = write_run_key_file()
             atexit.register(shutil.rmtree, key_path.parent, ignore_errors=True)
             hw["udp.key_file"] = str(key_path)
+            ready_file = key_path.parent / "udp_emulator.ready"
             nodes.append(NodeLaunch(
                 "udp_emulator", ["--bind", "127.0.0.1", "--port", "0", "--key-file", str(key_path),
+                                 "--ready-file", str(ready_file),
                                  "--initial-position", repr(initial_angle)]
                 + (["--period", repr(period["control_period"])] if period else []),
-                ready_text=EMULATOR_READY_TEXT, ros=False))
+                wait_ready=True, ros=False, ready_file=ready_file))
             hw["udp.device_host"] = "127.0.0.1"
             late["udp.device_port"] = ("udp_emulator", emulator_port)
         nodes.append(NodeLaunch("hw_bridge_node", [], hw, late_parameters=late,
@@ -259,10 +268,7 @@ def add_display_nodes(nodes: list, sim_time: dict) -> None:
     nodes[-1:-1] = [
         NodeLaunch("description_node", [], dict(sim_time)),
         NodeLaunch("visualizer_node", [], {"display_rate": DISPLAY_RATE_HZ, **sim_time},
-                   ready_text="visualizer ready")]
-
-
-EMULATOR_READY_TEXT = "udp_emulator listening on"
+                   wait_ready=True)]
 
 
 #: Topics published by the nodes that start before the plant; the recorder must have matched
@@ -272,21 +278,33 @@ EMULATOR_READY_TEXT = "udp_emulator listening on"
 UPSTREAM_TOPICS = ("reference_trajectory", "estimated_state", "estimated_strain", "torque_command")
 
 
-def _recorder_matched(args, recording: bool) -> tuple:
-    if not recording:
-        return ()
-    ns = "/" + args.namespace.strip("/") if getattr(args, "namespace", None) else ""
-    # recorder_node logs "matched /ns/topic (N publisher(s))"
-    return tuple(("recorder_node", f"matched {ns}/{t} (") for t in UPSTREAM_TOPICS)
-
-
-def emulator_port(ready_line: str) -> int:
-    """The port in the emulator's ``udp_emulator listening on HOST:PORT`` line."""
+def emulator_port(ready: dict) -> int:
+    """The port in the emulator's ready file (``udp_emulator --ready-file``)."""
     try:
-        return int(ready_line.rsplit(":", 1)[1])
-    except (AttributeError, IndexError, ValueError):
-        raise ValueError(f"cannot read the emulator's port from {ready_line!r} (expected "
-                         f"'{EMULATOR_READY_TEXT} HOST:PORT')") from None
+        return int(ready["port"])
+    except (KeyError, TypeError, ValueError):
+        raise ValueError(f"cannot read the emulator's port from its ready file {ready!r} "
+                         "(expected a JSON object with an integer 'port')") from None
+
+
+def readiness_conditions(nodes: list, namespace: str | None):
+    """``{name: ready(pid)}`` for the supervisor, and the listener to close after the run.
+
+    A ROS node is ready when its latched ``~/ready`` status from that very process has arrived
+    (a status left by an earlier process of the same name does not count); the emulator when
+    its ready file from that process exists.
+    """
+    from flexlink_ros.readiness import ReadinessListener, read_ready_file
+    ros_nodes = [n.name for n in nodes if n.ros]
+    listener = ReadinessListener(namespace) if ros_nodes else None
+    conditions = {}
+    for n in nodes:
+        if n.ros:
+            listener.watch(n.name)
+            conditions[n.name] = lambda pid, name=n.name: listener.status(name, pid)
+        elif n.ready_file is not None:
+            conditions[n.name] = lambda pid, path=n.ready_file: read_ready_file(path, pid)
+    return conditions, listener
 
 
 def check_restart_options(args) -> str | None:
@@ -465,17 +483,17 @@ def _run_composed(nodes: list[NodeLaunch], common: list, executor: str) -> int:
 
 
 def _command(n: NodeLaunch, executable: str, common: list):
-    """The command of one child: a list, or (``late_parameters``) a function of the ready lines
-    of the children started before it (see :class:`flexlink_bringup.supervisor.ChildSpec`)."""
+    """The command of one child: a list, or (``late_parameters``) a function of the readiness
+    values of the children started before it (see :class:`flexlink_bringup.supervisor.ChildSpec`)."""
     if not n.ros:
         return [executable, *n.arguments]
     if not n.late_parameters:
         return [executable, *n.arguments, *n.ros_args(common)]
 
-    def command(ready_lines: dict, dry_run: bool = False) -> list:
+    def command(ready_values: dict, dry_run: bool = False) -> list:
         params = dict(n.parameters)
         for name, (child, parse) in n.late_parameters.items():
-            params[name] = f"<port from {child}>" if dry_run else parse(ready_lines[child])
+            params[name] = f"<port from {child}>" if dry_run else parse(ready_values[child])
         return [executable, *n.arguments,
                 *NodeLaunch(n.name, n.arguments, params).ros_args(common)]
     return command
@@ -535,8 +553,7 @@ def main(argv=None) -> int:
         for n in nodes:
             cmd = commands[n.name]
             if callable(cmd):   # shown with what it will get from the earlier child
-                cmd = cmd({child: f"<{child} ready line>" for child, _ in
-                           n.late_parameters.values()}, dry_run=True)
+                cmd = cmd({}, dry_run=True)
             env = realtime_env if n.name in LOOP_NODES else {}
             print(" ".join([f"{k}={v}" for k, v in env.items()] + list(cmd)))
         return 0
@@ -547,16 +564,20 @@ def main(argv=None) -> int:
         os.environ.update(realtime_env)     # one process: the recorder shares its set-up
         status = _run_composed(nodes, common, args.executor)
     else:
-        supervisor = Supervisor(
-            [ChildSpec(n.name, commands[n.name], finishes_run=n.finishes_run,
-                       ready_text=n.ready_text, start_after=n.start_after,
-                       restartable=n.name in RESTARTABLE,
-                       env=realtime_env if n.name in LOOP_NODES else {}) for n in nodes],
-            stop_order=[name for name in STOP_ORDER if name in commands],
-            max_duration=args.timeout, restart_policy=args.restart_policy,
-            max_restarts=args.max_restarts)
-        result = supervisor.run()
-        status = result.exit_status
+        ready, listener = readiness_conditions(nodes, args.namespace)
+        try:
+            supervisor = Supervisor(
+                [ChildSpec(n.name, commands[n.name], finishes_run=n.finishes_run,
+                           ready=ready.get(n.name), wait_ready=n.wait_ready,
+                           start_after=n.start_after, restartable=n.name in RESTARTABLE,
+                           env=realtime_env if n.name in LOOP_NODES else {}) for n in nodes],
+                stop_order=[name for name in STOP_ORDER if name in commands],
+                max_duration=args.timeout, restart_policy=args.restart_policy,
+                max_restarts=args.max_restarts)
+            status = supervisor.run().exit_status
+        finally:
+            if listener is not None:
+                listener.close()
 
     if bag is not None:
         print(f"[bringup] bag: {bag}", flush=True)

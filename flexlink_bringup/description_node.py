@@ -15,6 +15,7 @@ from std_msgs.msg import String
 
 from flexlink_ros import topics
 from flexlink_ros.node_main import run
+from flexlink_ros.readiness import announce_ready
 from flexlink_ros.params import LINK_PARAMETERS_FILE, ParameterSpec, declare_parameters
 
 from .robot_description import RIG_RANGE_RAD, DescriptionSettings, make_urdf
@@ -49,6 +50,7 @@ class DescriptionNode(Node):
         self._pub = self.create_publisher(String, topics.ROBOT_DESCRIPTION, DESCRIPTION_QOS)
         self._pub.publish(String(data=self.urdf))
         self.get_logger().info(f"robot_description published ({len(self.urdf)} characters)")
+        announce_ready(self)
 
 
 def main(args=None) -> int:

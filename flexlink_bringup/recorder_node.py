@@ -29,8 +29,9 @@ or the parameters ``bag_path``, ``storage``, ``commit_period``, ``record_clock``
   the ROS graph when the topic's first message arrives; a topic with no message gets those
   known when the bag is closed).
 - When the first publisher of a rig topic is matched, the node logs
-  ``matched /ns/topic (N publisher(s))``; the bring-up waits for those lines before it starts
-  the plant.
+  ``matched /ns/topic (N publisher(s))`` (for people). Its readiness (``~/ready``,
+  :mod:`flexlink_ros.readiness`) goes out once it records and every topic of ``ready_topics``
+  has a matched publisher; the bring-up waits for it before it starts the plant.
 - ``record_clock`` adds ``/clock`` (lock-step runs). ``discover`` adds, once a second, any other
   topic in the namespace whose type the Jazzy typestore knows (e.g. hardware-bridge extras),
   with durability and reliability adapted to its publishers.
@@ -55,6 +56,7 @@ from flexlink_ros import topics
 from flexlink_ros.diagnostics import OK, DiagnosticsPublisher
 from flexlink_ros.node_main import run
 from flexlink_ros.params import ParameterSpec, declare_parameters
+from flexlink_ros.readiness import announce_ready
 
 from .bag_writer import STORAGES, RawBagWriter
 
@@ -72,6 +74,10 @@ PARAMETERS = [
     ParameterSpec("match_poll_period", 0.02,
                   "how often to look for the first matched publisher of each rig topic [s]",
                   min_value=0.001, max_value=10.0, read_only=True),
+    ParameterSpec("ready_topics", "",
+                  "comma-separated rig topics (relative names) whose first publisher must be "
+                  "matched before the node announces it is ready; empty: ready once recording",
+                  read_only=True),
     ParameterSpec("adapt_period", 0.25,
                   "how often to look for volatile or best-effort publishers to subscribe to [s]",
                   min_value=0.01, max_value=10.0, read_only=True),
@@ -166,6 +172,7 @@ class RecorderNode(Node):
     def __init__(self, **node_kwargs):
         super().__init__("recorder_node", **node_kwargs)
         values = declare_parameters(self, PARAMETERS)
+        self._ready_topics = self._resolve_ready_topics(values["ready_topics"])
         if not values["bag_path"]:
             raise ValueError("parameter 'bag_path' is empty: give the bag directory "
                              "(recorder_node BAG_DIR or -p bag_path:=DIR)")
@@ -201,6 +208,19 @@ class RecorderNode(Node):
         self._diagnostics = DiagnosticsPublisher(self, self._status, hardware_id="rosbag2 recorder")
         self.get_logger().info(f"recording {len(self._topics)} topics to "
                                f"{self.bag.path} ({self.bag.storage})")
+        self._announce_if_ready()
+
+    def _resolve_ready_topics(self, text: str) -> set:
+        names = [t.strip() for t in text.split(",") if t.strip()]
+        unknown = [t for t in names if t not in topics.RIG_TOPICS]
+        if unknown:
+            raise ValueError(f"parameter 'ready_topics': {', '.join(unknown)} not rig topics; "
+                             f"allowed: {', '.join(topics.RIG_TOPICS)}")
+        return {self.resolve_topic_name(t) for t in names}
+
+    def _announce_if_ready(self) -> None:
+        if not self._ready_topics & self._unmatched:
+            announce_ready(self, bag=self.bag.path)
 
     def _add_topic(self, name: str, msgtype: str, profile: QoSProfile) -> _Topic:
         topic = _Topic(name, msgtype, profile)
@@ -242,13 +262,14 @@ class RecorderNode(Node):
         return infos
 
     def _check_matches(self) -> None:
-        """Log each rig topic's first matched publisher (the bring-up waits for these lines)."""
+        """Log each rig topic's first matched publisher; announce readiness once ``ready_topics`` are."""
         for name in sorted(self._unmatched):
             matched = max(s.get_publisher_count()
                           for s in self._topics[name].subscriptions.values())
             if matched:
                 self._unmatched.discard(name)
                 self.get_logger().info(f"matched {name} ({matched} publisher(s))")
+        self._announce_if_ready()
         if not self._unmatched:
             self._match_timer.cancel()
 

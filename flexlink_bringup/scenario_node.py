@@ -41,6 +41,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from flexlink_ros import qos, reference_msg, topics
 from flexlink_ros.node_main import run
+from flexlink_ros.readiness import announce_ready
 from flexlink_ros.params import ParameterSpec, declare_parameters
 
 from flexlink_control.scenarios import PRESETS, get_scenario
@@ -101,6 +102,7 @@ class ScenarioNode(Node):
         else:
             self._publish_schedule(self._t0)
             self._advance()
+        announce_ready(self)
 
     def _publish_schedule(self, start: float) -> None:
         self._publisher.publish(reference_msg.schedule_message(start, self.scenario.steps))

@@ -14,9 +14,14 @@ Restart policy (``restart_policy``): ``"stop"`` (default) stops the run when a c
 while the run is under way, at most ``max_restarts`` times per child; the next exit after that
 stops the run as under ``"stop"``. Not restarted, whatever the policy: an exit with code 2 (a
 configuration error: it would fail again the same way), a death during start-up, and children
-not marked ``restartable``. A restarted child is not waited for (``ready_text``), and the run's
+not marked ``restartable``. A restarted child is not waited for (``wait_ready``), and the run's
 result lists each restart (``SupervisedRun.restarts``); the run itself succeeds if it then ends
 normally.
+
+Readiness is a condition the caller supplies per child (``ChildSpec.ready``, asked with the
+child's pid): for a ROS node its latched ``~/ready`` status, for the UDP emulator its ready file
+(:mod:`flexlink_ros.readiness`). The supervisor never reads meaning into a child's output; it
+only forwards it.
 
 Stopping is like ``ros2 launch``: for each child in ``stop_order``, SIGINT, then SIGTERM after
 ``sigint_timeout``, then SIGKILL after ``sigterm_timeout``. The result says why it stopped and
@@ -31,7 +36,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Sequence, TextIO
+from typing import Any, Callable, Sequence, TextIO
 
 from flexlink_ros.child_process import ChildProcess
 from flexlink_ros.node_main import CONFIG_ERROR_EXIT
@@ -48,28 +53,30 @@ class ChildSpec:
     name : str
         Output prefix and name in messages.
     command : list of str, or callable
-        The command, or a function ``command(ready_lines) -> list of str`` called just before the
-        child starts, with the ready line (the output line that held ``ready_text``) of each
-        child started so far: a child can then use what an earlier one printed (the UDP port
-        the emulator picked).
+        The command, or a function ``command(ready_values) -> list of str`` called just before
+        the child starts, with the readiness value (what ``ready`` returned) of each child found
+        ready so far: a child can then use what an earlier one reported (the UDP port the
+        emulator picked).
     finishes_run : bool
         Its exit with code 0 means "the run is complete" (the scenario node).
-    ready_text : str, optional
-        If given, ``start`` waits (up to ``ready_timeout``) for this text in the child's output
-        before starting the next child (the recorder must be listening before data flows).
-    start_after : tuple of (str, str)
-        Texts that earlier children must have printed before this one starts.
+    ready : callable, optional
+        ``ready(pid) -> value or None``: the child's readiness (any value but None) once the
+        process ``pid`` is ready, else None. Asked every ``poll_s``; must be quick.
+    wait_ready : bool
+        Start the next child only once this one is ready (up to ``ready_timeout``).
+    start_after : tuple of str
+        Names of earlier children that must be ready before this one starts (up to
+        ``ready_timeout``), e.g. the plant only once the recorder has matched the publishers of
+        the nodes already running.
     """
 
     name: str
     command: list
     finishes_run: bool = False
-    ready_text: str | None = None
+    ready: Callable[[int], Any] | None = None
+    wait_ready: bool = False
     ready_timeout: float = 30.0
     env: dict = field(default_factory=dict)
-    #: ``(child name, text)`` pairs: start this child only once each named child has printed its
-    #: text (up to ``ready_timeout``), e.g. the plant only once the recorder has subscribed the
-    #: topics of the nodes already running.
     start_after: tuple = ()
     #: With ``restart_policy="restart"``, start it again if it dies mid-run.
     restartable: bool = False
@@ -93,27 +100,24 @@ class SupervisedRun:
 
 
 class _Child:
-    def __init__(self, spec: ChildSpec, command: list, out: TextIO, lock: threading.Lock,
-                 watch: Sequence[str] = ()):
+    def __init__(self, spec: ChildSpec, command: list, out: TextIO, lock: threading.Lock):
         self.spec = spec
         self.command = command
-        self.ready = threading.Event()
-        self.ready_line: str | None = None
-        self._watch = tuple(watch)       # texts later children wait for (start_after)
-        self.seen: set = set()
+        self.ready_value: Any = None
+        self.reported_ready = False
         self._out, self._lock = out, lock
         self.runner = ChildProcess(command, env=spec.env, on_line=self._pump, keep_lines=False)
         self.proc = self.runner.proc
         self.signalled = False      # we asked it to stop
         self.escalated = False      # it needed SIGTERM or SIGKILL
 
+    def is_ready(self) -> bool:
+        """Ask the child's readiness condition (once it held, it holds)."""
+        if self.ready_value is None and self.spec.ready is not None:
+            self.ready_value = self.spec.ready(self.proc.pid)
+        return self.ready_value is not None
+
     def _pump(self, line: str) -> None:
-        if self.spec.ready_text and self.spec.ready_text in line and not self.ready.is_set():
-            self.ready_line = line
-            self.ready.set()
-        for text in self._watch:
-            if text in line:
-                self.seen.add(text)
         with self._lock:
             self._out.write(f"[{self.spec.name}] {line}\n")
             self._out.flush()
@@ -143,7 +147,8 @@ class Supervisor:
     Raises
     ------
     ValueError
-        Duplicate names, a ``stop_order`` that does not name each child once, an unknown
+        Duplicate names, a child waited for (``wait_ready``, ``start_after``) without a
+        ``ready`` condition, a ``stop_order`` that does not name each child once, an unknown
         ``restart_policy`` or a ``max_restarts`` that is not an integer >= 1.
     """
 
@@ -166,6 +171,12 @@ class Supervisor:
         names = [c.name for c in self.specs]
         if len(set(names)) != len(names):
             raise ValueError(f"child names must be unique, got {names}")
+        unready = sorted({c.name for c in self.specs if c.wait_ready and c.ready is None}
+                         | {n for c in self.specs for n in c.start_after
+                            if n in names and self.specs[names.index(n)].ready is None})
+        if unready:
+            raise ValueError(f"children {unready} are waited for but have no readiness "
+                             "condition (ChildSpec.ready)")
         self.stop_order = list(stop_order) if stop_order is not None else names[::-1]
         if sorted(self.stop_order) != sorted(names):
             raise ValueError(f"stop_order {self.stop_order} must name each child once ({names})")
@@ -201,7 +212,7 @@ class Supervisor:
         for spec in self.specs:
             if self._signals:
                 return "interrupted"
-            waited = self._wait_for_texts(spec)
+            waited = self._wait_for_earlier(spec)
             if waited is not None:
                 return waited
             try:
@@ -211,24 +222,40 @@ class Supervisor:
                 return "start-failed"
             self._children[spec.name] = child
             self.say(f"started {spec.name} (pid {child.proc.pid}): {' '.join(child.command)}")
-            if spec.ready_text:
-                deadline = time.monotonic() + spec.ready_timeout
-                while not child.ready.wait(self.poll_s):
-                    if child.proc.poll() is not None or self._signals:
-                        break
-                    if time.monotonic() > deadline:
-                        self.say(f"{spec.name} not ready after {spec.ready_timeout:g} s")
-                        return "start-failed"
-                if child.proc.poll() is not None:
-                    return "child-exited"
+            if spec.wait_ready:
+                waited = self._wait_until_ready(child, spec.ready_timeout,
+                                                f"{spec.name} not ready after "
+                                                f"{spec.ready_timeout:g} s")
+                if waited is not None:
+                    return waited
+        return None
+
+    def _wait_until_ready(self, child: _Child, timeout: float, late: str) -> str | None:
+        """Wait until ``child`` is ready; None, or why the start stops."""
+        deadline = time.monotonic() + timeout
+        while not child.is_ready():
+            if child.proc.poll() is not None:
+                return "child-exited"
+            if self._signals:
+                return "interrupted"
+            if time.monotonic() > deadline:
+                self.say(late)
+                return "start-failed"
+            time.sleep(self.poll_s)
+        if not child.reported_ready:
+            child.reported_ready = True
+            value = child.ready_value
+            details = (", ".join(f"{k}={v}" for k, v in value.items() if k != "pid")
+                       if isinstance(value, dict) else "")
+            self.say(f"{child.spec.name} ready (pid {child.proc.pid})"
+                     + (f": {details}" if details else ""))
         return None
 
     def _spawn(self, spec: ChildSpec) -> _Child:
-        command = (spec.command({n: c.ready_line for n, c in self._children.items()})
+        command = (spec.command({n: c.ready_value for n, c in self._children.items()
+                                 if c.ready_value is not None})
                    if callable(spec.command) else list(spec.command))
-        watch = [text for later in self.specs for name, text in later.start_after
-                 if name == spec.name]
-        return _Child(spec, command, self.out, self._lock, watch)
+        return _Child(spec, command, self.out, self._lock)
 
     def _restart(self, name: str, child: _Child, rc: int) -> bool:
         """Start ``name`` again if the policy allows it; False if the run must stop."""
@@ -255,23 +282,18 @@ class Supervisor:
                  f"{len(done)} of at most {self.max_restarts})")
         return True
 
-    def _wait_for_texts(self, spec: ChildSpec) -> str | None:
-        """Wait until the children named in ``spec.start_after`` printed their texts."""
+    def _wait_for_earlier(self, spec: ChildSpec) -> str | None:
+        """Wait until the children named in ``spec.start_after`` are ready."""
         deadline = time.monotonic() + spec.ready_timeout
-        for name, text in spec.start_after:
+        for name in spec.start_after:
             child = self._children.get(name)
             if child is None:
                 continue                  # not part of this run (e.g. no recorder)
-            while text not in child.seen:
-                if child.proc.poll() is not None:
-                    return "child-exited"
-                if self._signals:
-                    return "interrupted"
-                if time.monotonic() > deadline:
-                    self.say(f"{name} did not print {text!r} within {spec.ready_timeout:g} s; "
-                             f"not starting {spec.name}")
-                    return "start-failed"
-                time.sleep(self.poll_s)
+            waited = self._wait_until_ready(
+                child, deadline - time.monotonic(),
+                f"{name} not ready within {spec.ready_timeout:g} s; not starting {spec.name}")
+            if waited is not None:
+                return waited
         return None
 
     def _watch(self) -> str:

@@ -35,6 +35,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from flexlink_ros import qos, topics
 from flexlink_ros.diagnostics import OK, WARN, DiagnosticsPublisher
 from flexlink_ros.node_main import run
+from flexlink_ros.readiness import announce_ready
 from flexlink_ros.params import LINK_PARAMETERS_FILE, ParameterSpec, declare_parameters
 from flexlink_ros.state_msg import StateLayoutError, decode_state, state_names
 
@@ -113,6 +114,7 @@ class VisualizerNode(Node):
         self.get_logger().info(
             f"visualizer ready: {p['display_rate']:g} Hz, {self._display.shape.n_points} points, "
             f"magnification {p['magnification']:g}")
+        announce_ready(self)
 
     # ------------------------------------------------------------------ drawing
     def _take(self, key: str):

@@ -56,6 +56,7 @@ from trajectory_msgs.msg import JointTrajectory
 from flexlink_ros import qos, reference_msg, state_msg, topics, validation
 from flexlink_ros.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, LoopStatistics
 from flexlink_ros.params import LINK_PARAMETERS_FILE, ParameterSpec, declare_parameters
+from flexlink_ros.readiness import announce_ready
 from flexlink_ros.throttle import Throttle
 
 from . import construction
@@ -333,6 +334,7 @@ class ControllerNode(Node):
         publishers = self._estimate_sub.get_publisher_count()
         if publishers:
             self.get_logger().info(f"matched estimated_state ({publishers} publisher(s))")
+            announce_ready(self, controller=type(self.controller).__name__)
             self._match_timer.cancel()
 
     # ------------------------------------------------------------------ inputs

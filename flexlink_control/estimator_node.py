@@ -51,6 +51,7 @@ from std_msgs.msg import Float64, Float64MultiArray
 from flexlink_ros import qos, state_msg, topics, validation
 from flexlink_ros.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, LoopStatistics
 from flexlink_ros.node_main import run
+from flexlink_ros.readiness import announce_ready
 from flexlink_ros.params import LINK_PARAMETERS_FILE, ParameterSpec, declare_parameters
 
 from . import construction
@@ -140,6 +141,7 @@ class EstimatorNode(Node):
                                                  hardware_id=f"{p['estimator_type']} observer")
         self.get_logger().info(f"{type(self.observer).__name__} ready "
                                f"({len(self._names)} estimated entries)")
+        announce_ready(self, observer=type(self.observer).__name__)
 
     def _on_sample(self, msg: JointState) -> None:
         if self._fault is not None:

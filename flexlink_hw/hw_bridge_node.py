@@ -40,6 +40,7 @@ from std_msgs.msg import Float64
 from flexlink_ros import node_main, qos, topics
 from flexlink_ros.diagnostics import ERROR, WARN, DiagnosticsPublisher, LoopStatistics
 from flexlink_ros.params import ParameterConfigError, declare_parameters
+from flexlink_ros.readiness import announce_ready
 from flexlink_ros.pacer import Pacer, lower_timer_slack, shorten_gil_switch_interval
 from flexlink_ros.start_gate import LoopStartGate
 from flexlink_ros.throttle import Throttle
@@ -151,6 +152,7 @@ class HwBridgeNode(Node):
             f"{p['strain_bias_duration']:g} s with the link at rest, zero torque meanwhile")
         self._thread = threading.Thread(target=self._run_loop, name="hw_bridge_loop", daemon=True)
         self._thread.start()
+        announce_ready(self, driver=self.driver.name)
 
     # -- executor thread ----------------------------------------------------------------------
     def _on_command(self, msg: Float64, info) -> None:

@@ -44,7 +44,9 @@ sequence is not checked), ``--defect stream-to-sender`` (samples go to the sende
 datagram, even a forged one: the rule the contract forbids), and ``--device-timeout 0`` (no device-side timeout).
 
 It binds to 127.0.0.1 unless ``--bind`` says otherwise; ``--port 0`` picks a free port, which is
-printed on stdout as ``udp_emulator listening on HOST:PORT`` and logged in the ``ready`` event.
+printed on stdout as ``udp_emulator listening on HOST:PORT`` (for people), logged in the ``ready``
+event and, with ``--ready-file PATH``, written to PATH as JSON (``host``, ``port``, ``pid``) once
+the socket is bound: the file a program waits for (:mod:`flexlink_ros.readiness`).
 """
 from __future__ import annotations
 
@@ -57,6 +59,8 @@ import signal
 import socket
 import sys
 import time
+
+from flexlink_ros.readiness import write_ready_file
 
 from . import udp_protocol as proto
 from .key_file import KeyFileError, load_key
@@ -98,6 +102,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="deliberate protocol defect, for testing flexlink-device-check")
     ap.add_argument("--torque-limit", type=float, default=None,
                     help="device torque clamp [N m] (default: the model's torque_limit)")
+    ap.add_argument("--ready-file", default=None, metavar="PATH",
+                    help="once listening, write {\"host\", \"port\", \"pid\"} as JSON to PATH "
+                         "(atomically: a reader sees all of it or nothing)")
     ap.add_argument("--log", default=None, help="JSON-lines event log (see module doc)")
     ap.add_argument("--log-steps", type=int, default=0,
                     help="log every N-th plant step (0: none)")
@@ -173,6 +180,8 @@ def main(argv=None) -> int:
     log = _EventLog(args.log)
     log.write("ready", port=port, host=host)
     print(f"udp_emulator listening on {host}:{port}", flush=True)
+    if args.ready_file:
+        write_ready_file(args.ready_file, host=host, port=port)
 
     counter_mod = 1 << args.counter_bits
     sample = rig.reset(args.initial_position)

@@ -73,6 +73,7 @@ from flexlink_ros.estop_services import create_estop_services
 from flexlink_ros.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, LoopStatistics
 from flexlink_ros.node_main import run
 from flexlink_ros.pacer import Pacer, lower_timer_slack, shorten_gil_switch_interval
+from flexlink_ros.readiness import announce_ready
 from flexlink_ros.params import (LINK_PARAMETERS_FILE, ParameterConfigError, ParameterSpec,
                                  declare_parameters)
 from flexlink_ros.message_info import with_message_info
@@ -227,6 +228,7 @@ class SimNode(Node):
             f"simulated rig: {link.n_elements} elements, period {self._period * 1e3:g} ms, "
             f"{'lock-step' if self._lockstep else 'real-time'} mode, "
             f"initial angle {math.degrees(p['initial_angle']):g} deg")
+        announce_ready(self)
 
     # ------------------------------------------------------------------ parameters
     def _on_parameters_changed(self, changed):

@@ -6,7 +6,9 @@ the checker against it tests the document, not the emulator. It has no physics: 
 count and strain are constants, the torque it "applies" is only logged.
 
 Run: ``python contract_device.py --key-file K --port 0 --log FILE [--period S]
-[--stray-at K:JUMP] [--jump-at K:JUMP]``. It prints ``contract device listening on HOST:PORT``.
+[--stray-at K:JUMP] [--jump-at K:JUMP] [--ready-file PATH]``. It prints ``contract device
+listening on HOST:PORT`` and, with ``--ready-file``, writes ``{"host", "port", "pid"}`` as JSON to
+PATH (a temporary file renamed into place), the readiness a test waits for.
 ``--stray-at K:JUMP`` sends, right after the K-th sample sent, one extra authenticated sample
 with that sample's seq + JUMP (mod 2^32); ``--jump-at K:JUMP`` adds JUMP to every seq from the
 K-th sample sent on (a device that really jumped). Log: JSON lines ``{"t", "event": "command", "seq", "session", "torque",
@@ -18,6 +20,7 @@ import hashlib
 import hmac
 import json
 import math
+import os
 import select
 import signal
 import socket
@@ -41,6 +44,7 @@ def main():
     ap.add_argument("--log", required=True)
     ap.add_argument("--stray-at", default=None)
     ap.add_argument("--jump-at", default=None)
+    ap.add_argument("--ready-file", default=None)
     args = ap.parse_args()
     key = bytes.fromhex(open(args.key_file).read().strip())
     stray = tuple(int(v) for v in args.stray_at.split(":")) if args.stray_at else None
@@ -54,6 +58,11 @@ def main():
     sock.setblocking(False)
     log = open(args.log, "a", buffering=1)
     print(f"contract device listening on 127.0.0.1:{sock.getsockname()[1]}", flush=True)
+    if args.ready_file:
+        tmp = f"{args.ready_file}.tmp"
+        with open(tmp, "w") as f:
+            json.dump({"host": "127.0.0.1", "port": sock.getsockname()[1], "pid": os.getpid()}, f)
+        os.replace(tmp, args.ready_file)
 
     def write(event, **kw):
         log.write(json.dumps({"t": time.monotonic(), "event": event, **kw}) + "\n")

@@ -3,7 +3,9 @@
 - :class:`NodeProcess`: a child process (a console script from the venv, or any command) whose
   merged stdout/stderr is collected by a thread, with ``wait_for_output`` and orderly stop
   (:class:`flexlink_ros.child_process.ChildProcess`, the runner the bring-up and the benches use).
-- :class:`RosProbe`: an rclpy node *in the test process* (own context) with ``spin_until``.
+- :class:`RosProbe`: an rclpy node *in the test process* (own context) with ``spin_until``, and
+  ``wait_ready`` on a node's latched readiness (:mod:`flexlink_ros.readiness`): tests wait for a
+  node to be ready on that status, never on its log lines.
 
 Timeouts are generous on purpose (rclpy start-up takes 1-2 s, more on a loaded 2-core machine);
 they bound how long a failing test hangs, they are never used to measure speed.
@@ -76,6 +78,7 @@ class RosProbe:
         self.node = Node(name, **kwargs)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
+        self._readiness_subscriptions: list = []
 
     def spin_until(self, predicate: Callable[[], bool], timeout: float = START_TIMEOUT_S) -> bool:
         """Spin until ``predicate()`` is true; False on timeout."""
@@ -90,6 +93,25 @@ class RosProbe:
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
             self.executor.spin_once(timeout_sec=0.05)
+
+    def readiness(self, node_name: str, namespace: str | None = None) -> list:
+        """Subscribe the readiness of ``node_name``; the list collects every status received
+        (as key-value dicts, :func:`flexlink_ros.readiness.status_values`)."""
+        from diagnostic_msgs.msg import DiagnosticStatus
+
+        from flexlink_ros.readiness import ready_qos, ready_topic_of, status_values
+        got: list = []
+        self._readiness_subscriptions.append(self.node.create_subscription(
+            DiagnosticStatus, ready_topic_of(node_name, namespace),
+            lambda msg: got.append(status_values(msg)), ready_qos()))
+        return got
+
+    def wait_ready(self, node_name: str, pid: int | None = None, namespace: str | None = None,
+                   timeout: float = START_TIMEOUT_S) -> bool:
+        """True once ``node_name`` (of process ``pid`` if given) has announced it is ready."""
+        got = self.readiness(node_name, namespace)
+        return self.spin_until(
+            lambda: any(pid is None or v.get("pid") == str(pid) for v in got), timeout)
 
     def wait_for_subscribers(self, publisher, count: int = 1,
                              timeout: float = START_TIMEOUT_S) -> bool:

@@ -14,25 +14,37 @@ import pytest
 from rosbags.rosbag2 import Reader
 
 from flexlink_bringup.supervisor import ChildSpec, Supervisor
+from flexlink_ros.readiness import read_ready_file
 from ros_process import NodeProcess
 
-# A child that runs until SIGINT/SIGTERM, then says so and exits 0 (like our nodes).
+# A child that runs until SIGINT/SIGTERM, then says so and exits 0 (like our nodes). Once its
+# handlers are in place it is ready: it writes its ready file (argv[2]).
 POLITE = textwrap.dedent("""
     import signal, sys, time
+    from flexlink_ros.readiness import write_ready_file
     name = sys.argv[1]
     def stop(signum, frame):
         print("stopped", name, flush=True); sys.exit(0)
     signal.signal(signal.SIGINT, stop); signal.signal(signal.SIGTERM, stop)
     print("up", name, flush=True)
+    write_ready_file(sys.argv[2])
     while True: time.sleep(0.05)
 """)
-STUBBORN = "import signal, time\nsignal.signal(signal.SIGINT, signal.SIG_IGN)\n" \
-           "signal.signal(signal.SIGTERM, signal.SIG_IGN)\nprint('up', flush=True)\n" \
+STUBBORN = "import signal, sys, time\nfrom flexlink_ros.readiness import write_ready_file\n" \
+           "signal.signal(signal.SIGINT, signal.SIG_IGN)\n" \
+           "signal.signal(signal.SIGTERM, signal.SIG_IGN)\nwrite_ready_file(sys.argv[1])\n" \
            "while True: time.sleep(0.05)\n"
 
 
-def _polite(name):
-    return ChildSpec(name, [sys.executable, "-c", POLITE, name], ready_text="up")
+def _ready_file(path):
+    """The readiness condition of a child that writes ``path`` (flexlink_ros.readiness)."""
+    return lambda pid: read_ready_file(path, pid)
+
+
+def _polite(name, folder):
+    path = folder / f"{name}.ready"
+    return ChildSpec(name, [sys.executable, "-c", POLITE, name, str(path)],
+                     ready=_ready_file(path), wait_ready=True)
 
 
 class _Out:
@@ -46,9 +58,9 @@ class _Out:
         pass
 
 
-def test_finisher_ends_the_run_and_others_stop_in_order():
+def test_finisher_ends_the_run_and_others_stop_in_order(tmp_path):
     out = _Out()
-    children = [_polite("a"), _polite("b"),
+    children = [_polite("a", tmp_path), _polite("b", tmp_path),
                 ChildSpec("scenario", [sys.executable, "-c", "import time; time.sleep(0.5)"],
                           finishes_run=True)]
     result = Supervisor(children, stop_order=["b", "a", "scenario"], out=out).run()
@@ -56,32 +68,43 @@ def test_finisher_ends_the_run_and_others_stop_in_order():
     assert result.exit_codes == {"a": 0, "b": 0, "scenario": 0}
     # every output line carries its child's name; "b" was stopped before "a"
     assert "[a] up a" in out.text and "[b] stopped b" in out.text
+    # "b" started only once "a" was ready, and the supervisor said so
+    assert out.text.index("[bringup] a ready (pid") < out.text.index("[bringup] started b")
     assert out.text.index("[b] stopped b") < out.text.index("[a] stopped a")
 
 
-def test_a_child_starts_only_after_an_earlier_child_printed_its_texts():
-    """start_after: the plant must not start before the recorder subscribed the upstream topics.
-    'slow' prints its two texts 0.4 s and 0.8 s after it started; 'late' records when it began."""
+def test_a_child_starts_only_once_an_earlier_child_is_ready_whatever_it_prints(tmp_path):
+    """start_after: the plant must not start before the recorder is ready. 'slow' prints
+    "ready" at once but writes its ready file (with the time it wrote it) only 0.8 s later;
+    'late' records when it began: it must begin after the file, not after the text."""
     out = _Out()
-    slow = ("import time, sys; print('up', flush=True); time.sleep(0.4); "
-            "print('subscribed /a (', flush=True); time.sleep(0.4); "
-            "print('subscribed /b (', flush=True); time.sleep(60)")
+    ready_path = tmp_path / "slow.ready"
+    slow = ("import sys, time; from flexlink_ros.readiness import write_ready_file; "
+            "print('ready', flush=True); time.sleep(0.8); "
+            "write_ready_file(sys.argv[1], at=time.monotonic()); time.sleep(60)")
     late = "import time; print('began', time.monotonic(), flush=True)"
-    t0 = time.monotonic()
-    children = [ChildSpec("slow", [sys.executable, "-c", slow], ready_text="up"),
+    children = [ChildSpec("slow", [sys.executable, "-c", slow, str(ready_path)],
+                          ready=_ready_file(ready_path)),
                 ChildSpec("late", [sys.executable, "-c", late], finishes_run=True,
-                          start_after=(("slow", "subscribed /a ("), ("slow", "subscribed /b ("))),
-                ]
+                          start_after=("slow",))]
     result = Supervisor(children, out=out, sigint_timeout=2.0).run()
     assert result.reason == "finished", out.text
     began = float(re.search(r"\[late\] began (\S+)", out.text).group(1))
-    # 0.8 s after 'slow' started (which is after t0): the wait really happened.
-    assert began - t0 >= 0.8, out.text
+    # Both times are CLOCK_MONOTONIC of this machine, shared by all processes.
+    assert began > read_ready_file(ready_path)["at"], out.text
+    assert "[bringup] slow ready (pid" in out.text and "at=" in out.text
 
 
-def test_a_dying_child_stops_the_others_and_fails_the_run():
+def test_a_waited_for_child_without_a_readiness_condition_is_refused():
+    with pytest.raises(ValueError, match=r"\['a'\] are waited for but have no readiness"):
+        Supervisor([ChildSpec("a", ["true"], wait_ready=True)])
+    with pytest.raises(ValueError, match=r"\['a'\] are waited for"):
+        Supervisor([ChildSpec("a", ["true"]), ChildSpec("b", ["true"], start_after=("a",))])
+
+
+def test_a_dying_child_stops_the_others_and_fails_the_run(tmp_path):
     out = _Out()
-    children = [_polite("a"),
+    children = [_polite("a", tmp_path),
                 ChildSpec("crash", [sys.executable, "-c", "import time; time.sleep(0.3); exit(3)"]),
                 ChildSpec("scenario", [sys.executable, "-c", "import time; time.sleep(60)"],
                           finishes_run=True)]
@@ -92,9 +115,11 @@ def test_a_dying_child_stops_the_others_and_fails_the_run():
     assert result.exit_codes["scenario"] == -signal.SIGINT   # plain python: killed by SIGINT
 
 
-def test_stubborn_child_gets_sigterm_then_sigkill():
+def test_stubborn_child_gets_sigterm_then_sigkill(tmp_path):
     out = _Out()
-    children = [ChildSpec("stubborn", [sys.executable, "-c", STUBBORN], ready_text="up"),
+    ready = tmp_path / "stubborn.ready"
+    children = [ChildSpec("stubborn", [sys.executable, "-c", STUBBORN, str(ready)],
+                          ready=_ready_file(ready), wait_ready=True),
                 ChildSpec("scenario", [sys.executable, "-c", "pass"], finishes_run=True)]
     result = Supervisor(children, out=out, sigint_timeout=0.5, sigterm_timeout=0.5).run()
     assert result.exit_codes["stubborn"] == -signal.SIGKILL
@@ -119,7 +144,7 @@ DIES_ONCE = textwrap.dedent("""
 
 def test_restart_policy_starts_a_dead_restartable_child_again(tmp_path):
     out = _Out()
-    children = [_polite("plant"),
+    children = [_polite("plant", tmp_path),
                 ChildSpec("controller", [sys.executable, "-c", DIES_ONCE, str(tmp_path / "m")],
                           restartable=True),
                 ChildSpec("scenario", [sys.executable, "-c", "import time; time.sleep(1.5)"],
@@ -132,11 +157,11 @@ def test_restart_policy_starts_a_dead_restartable_child_again(tmp_path):
     assert result.exit_codes == {"plant": 0, "controller": 0, "scenario": 0}
 
 
-def test_restart_budget_then_stop_and_never_a_plant_or_a_configuration_error():
+def test_restart_budget_then_stop_and_never_a_plant_or_a_configuration_error(tmp_path):
     # Dies at once, every time: restarted max_restarts times, the next death stops the run.
     out = _Out()
     crash = [sys.executable, "-c", "import time; time.sleep(0.1); exit(1)"]
-    children = [_polite("plant"), ChildSpec("controller", crash, restartable=True),
+    children = [_polite("plant", tmp_path), ChildSpec("controller", crash, restartable=True),
                 ChildSpec("scenario", [sys.executable, "-c", "import time; time.sleep(60)"],
                           finishes_run=True)]
     result = Supervisor(children, out=out, sigint_timeout=2.0, restart_policy="restart",
@@ -168,9 +193,9 @@ def test_restart_budget_then_stop_and_never_a_plant_or_a_configuration_error():
     ({"max_restarts": 2.5}, "max_restarts must be an integer >= 1"),
     ({"max_restarts": True}, "max_restarts must be an integer >= 1"),
 ])
-def test_supervisor_refuses_bad_restart_settings(kwargs, message):
+def test_supervisor_refuses_bad_restart_settings(kwargs, message, tmp_path):
     with pytest.raises(ValueError, match=message):
-        Supervisor([_polite("a")], **kwargs)
+        Supervisor([_polite("a", tmp_path)], **kwargs)
 
 
 @pytest.mark.parametrize("argv,message", [

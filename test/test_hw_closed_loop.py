@@ -131,8 +131,10 @@ def _check_plumbing_and_safety(hw_run: dict) -> None:
     out = hw_run["output"]
     assert hw_run["rc"] == 0, out[-4000:]
     # The emulator picked a free loopback port and the bridge was pointed at exactly it, from the
-    # scenario's start angle on both sides (the encoder is incremental).
-    port = re.search(r"udp_emulator listening on 127\.0\.0\.1:(\d+)", out)
+    # scenario's start angle on both sides (the encoder is incremental). The port is the one of
+    # the emulator's ready file, as the supervisor reports it on reading it.
+    port = re.search(r"\[bringup\] udp_emulator ready \(pid \d+\): host=127\.0\.0\.1, port=(\d+)",
+                     out)
     assert port, out[-4000:]
     bridge_cmd = re.search(r"started hw_bridge_node \(pid \d+\): (.*)", out).group(1)
     emulator_cmd = re.search(r"started udp_emulator \(pid \d+\): (.*)", out).group(1)

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import os
-import select
 import signal
 import subprocess
 import sys
@@ -29,22 +28,20 @@ def key_file(folder: Path) -> Path:
 
 def start_emulator(log_path: Path, *extra: str) -> tuple[subprocess.Popen, int]:
     """Start `udp_emulator --port 0` on 127.0.0.1 with the key file beside ``log_path``; return
-    the process and its port."""
+    the process and its port (from its ready file, beside the log)."""
+    from flexlink_ros.readiness import wait_for_ready_file
+    ready_file = Path(log_path).with_suffix(".ready")
+    ready_file.unlink(missing_ok=True)
     proc = subprocess.Popen([str(BIN / "udp_emulator"), "--bind", "127.0.0.1", "--port", "0",
                              "--key-file", str(key_file(Path(log_path).parent)),
-                             "--log", str(log_path), *extra],
+                             "--log", str(log_path), "--ready-file", str(ready_file), *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    deadline = time.monotonic() + STARTUP_TIMEOUT_S
-    while time.monotonic() < deadline:
-        ready, _, _ = select.select([proc.stdout], [], [], 0.5)
-        if ready:
-            line = proc.stdout.readline()
-            if "listening on" in line:
-                return proc, int(line.rsplit(":", 1)[1])
-            if not line and proc.poll() is not None:
-                break
-    stop(proc)
-    raise RuntimeError("udp_emulator did not start")
+    ready = wait_for_ready_file(ready_file, STARTUP_TIMEOUT_S, pid=proc.pid,
+                                alive=lambda: proc.poll() is None)
+    if ready is None:
+        stop(proc)
+        raise RuntimeError(f"udp_emulator did not start: {proc.stdout.read()}")
+    return proc, int(ready["port"])
 
 
 def start_bridge(port: int, out_path: Path, **params) -> subprocess.Popen:

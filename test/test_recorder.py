@@ -64,8 +64,8 @@ def _read(bag):
 def test_every_message_recorded_and_bag_complete_after_signal(tmp_path, storage, stop_signal):
     bag = tmp_path / "bag"
     with NodeProcess(["recorder_node", str(bag), "--storage", storage]) as rec:
-        assert rec.wait_for_output("recording"), rec.output
         with RosProbe() as probe:
+            assert probe.wait_ready("recorder_node", rec.pid), rec.output
             _publish_and_wait(probe, expected_total=3 * N + 1)
         rec.send_signal(stop_signal)
         assert rec.wait() == 0, rec.output
@@ -102,8 +102,8 @@ def test_records_in_namespace(tmp_path):
     from flexlink_ros import qos, topics
     bag = tmp_path / "bag"
     with NodeProcess(["recorder_node", str(bag), "--ros-args", "-r", "__ns:=/rig7"]) as rec:
-        assert rec.wait_for_output("recording"), rec.output
         with RosProbe(namespace="/rig7") as probe, RosProbe("other") as other:
+            assert probe.wait_ready("recorder_node", rec.pid, namespace="rig7"), rec.output
             profile = qos.publisher_profile(qos.SAMPLES)
             pub = probe.node.create_publisher(Float64, topics.STRAIN, profile)
             stray = other.node.create_publisher(Float64, topics.STRAIN, profile)  # /strain
@@ -135,8 +135,11 @@ def test_samples_published_before_the_recorder_matched_are_recorded(tmp_path):
         pub = probe.node.create_publisher(Float64, topics.STRAIN, qos.publisher_profile(qos.SAMPLES))
         for i in range(500):
             pub.publish(Float64(data=float(i)))
-        with NodeProcess(["recorder_node", str(bag)]) as rec:
-            assert rec.wait_for_output("matched /strain ("), rec.output
+        # Ready only once it has matched our strain publisher (ready_topics).
+        with NodeProcess(["recorder_node", str(bag), "--ros-args", "-p",
+                          "ready_topics:=strain"]) as rec:
+            assert probe.wait_ready("recorder_node", rec.pid), rec.output
+            assert pub.get_subscription_count() >= 1
             for i in range(500, 600):
                 pub.publish(Float64(data=float(i)))
             probe.spin_for(1.5)   # > commit and delivery time of 100 messages on loopback
@@ -165,8 +168,8 @@ def test_default_qos_and_transient_local_publishers_both_recorded(tmp_path):
     bag = tmp_path / "bag"
     n = 50
     with NodeProcess(["recorder_node", str(bag)]) as rec:
-        assert rec.wait_for_output("recording"), rec.output
         with RosProbe() as probe:
+            assert probe.wait_ready("recorder_node", rec.pid), rec.output
             default_qos = QoSProfile(depth=10)          # what `ros2 topic pub` and most tools use
             user = probe.node.create_publisher(Float64, topics.TORQUE_COMMAND, default_qos)
             ours = probe.node.create_publisher(Float64, topics.TORQUE_COMMAND,

@@ -21,6 +21,7 @@ import pytest
 
 from flexlink_hw import udp_protocol as proto
 from flexlink_hw.key_file import write_key_file
+from flexlink_ros.readiness import wait_for_ready_file
 from test_hw_support import (BIN, STARTUP_TIMEOUT_S, key_file, read_log, run_device_check,
                              start_bridge, stop, wait_for)
 
@@ -65,13 +66,16 @@ def test_the_documented_test_vectors_match_the_implementation(name):
 
 
 def start_device(tmp: Path, *extra: str):
-    log = tmp / "device.jsonl"
+    log, ready_file = tmp / "device.jsonl", tmp / "device.ready"
+    ready_file.unlink(missing_ok=True)
     proc = subprocess.Popen([sys.executable, str(DEVICE), "--key-file", str(key_file(tmp)),
-                             "--period", repr(PERIOD), "--log", str(log), *extra],
+                             "--period", repr(PERIOD), "--log", str(log),
+                             "--ready-file", str(ready_file), *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    line = proc.stdout.readline()
-    assert "listening on" in line, line + proc.stdout.read()
-    return proc, int(line.rsplit(":", 1)[1]), log
+    ready = wait_for_ready_file(ready_file, STARTUP_TIMEOUT_S, pid=proc.pid,
+                                alive=lambda: proc.poll() is None)
+    assert ready is not None, proc.stdout.read() if proc.poll() is not None else "not ready"
+    return proc, ready["port"], log
 
 
 def test_the_checker_passes_a_device_written_from_the_contract(tmp_path):

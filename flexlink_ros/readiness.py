@@ -1,0 +1,205 @@
+"""Readiness: each node says once, on a latched topic, that it is ready.
+
+The contract (docs/ros.md):
+
+- topic ``~/ready`` (the node's private name, e.g. ``/rig1/estimator_node/ready``), type
+  ``diagnostic_msgs/msg/DiagnosticStatus``, QoS reliable, transient-local, depth 1: a subscriber
+  that comes later still gets it, as with ``robot_description``;
+- published exactly once per process, when the node can do its job (its inputs matched, its
+  loop able to start); what "ready" means per node is in docs/nodes.md;
+- the status: ``level`` OK, ``name`` the node's fully qualified name, ``message`` ``"ready"``,
+  ``values`` the key ``pid`` (the publishing process, so a supervisor can tell its child's status
+  from one left by an earlier process of the same name) plus what the node adds.
+
+A process that is not a node (the UDP device emulator, the device edge) says it is ready by
+writing a small JSON file (:func:`write_ready_file`, e.g. ``udp_emulator --ready-file PATH``):
+written to a temporary name and renamed, so a reader sees the whole file or none.
+
+The human log lines ("... ready") stay for people; nothing waits on them. ``rclpy`` is imported
+only by the functions that need it.
+"""
+from __future__ import annotations
+
+import json
+import os
+import threading
+import time
+from pathlib import Path
+from typing import Mapping
+
+__all__ = ["READY_TOPIC", "READY_TYPE", "ready_qos", "ready_topic_of", "announce_ready",
+           "status_values", "ReadinessListener", "write_ready_file", "read_ready_file", "wait_for_ready_file"]
+
+READY_TOPIC = "~/ready"
+READY_TYPE = "diagnostic_msgs/msg/DiagnosticStatus"
+PID_KEY = "pid"
+
+_PUBLISHER_ATTRIBUTE = "_flexlink_ready_publisher"
+
+
+def ready_qos():
+    """Reliable, transient-local, keep last 1: the one status reaches late subscribers."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def ready_topic_of(node_name: str, namespace: str | None = None) -> str:
+    """The absolute readiness topic of node ``node_name`` in ``namespace`` (None or "": root).
+
+    >>> ready_topic_of("estimator_node", "rig1")
+    '/rig1/estimator_node/ready'
+    """
+    ns = "/" + namespace.strip("/") if namespace and namespace.strip("/") else ""
+    return f"{ns}/{node_name}/ready"
+
+
+def announce_ready(node, **details) -> bool:
+    """Publish ``node``'s readiness on ``~/ready``, the first time only.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        The node; it keeps the publisher, so the latched status lives as long as the node.
+    **details
+        Extra key-values of the status (written with ``str``).
+
+    Returns
+    -------
+    bool
+        True if this call published it, False if the node had announced already.
+    """
+    if getattr(node, _PUBLISHER_ATTRIBUTE, None) is not None:
+        return False
+    from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+    publisher = node.create_publisher(DiagnosticStatus, READY_TOPIC, ready_qos())
+    setattr(node, _PUBLISHER_ATTRIBUTE, publisher)
+    values = {PID_KEY: os.getpid(), **details}
+    publisher.publish(DiagnosticStatus(
+        level=DiagnosticStatus.OK, name=node.get_fully_qualified_name(), message="ready",
+        values=[KeyValue(key=str(k), value=str(v)) for k, v in values.items()]))
+    return True
+
+
+def write_ready_file(path: str | Path, **values) -> None:
+    """Write ``values`` (and ``pid``) as JSON to ``path`` atomically (temporary file + rename).
+
+    Raises ``OSError`` if the folder is not writable; the temporary file is then removed.
+    """
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(json.dumps({PID_KEY: os.getpid(), **values}))
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def read_ready_file(path: str | Path, pid: int | None = None) -> dict | None:
+    """The values of a ready file (written by process ``pid`` if given), or None if not there."""
+    try:
+        values = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        return None
+    if pid is not None and values.get(PID_KEY) != pid:
+        return None
+    return values
+
+
+def wait_for_ready_file(path: str | Path, timeout: float, pid: int | None = None,
+                        alive=None, poll_s: float = 0.02) -> dict | None:
+    """Wait until :func:`read_ready_file` finds the file; its values, or None on timeout or
+    once ``alive()`` (e.g. "the writer still runs") is false."""
+    deadline = time.monotonic() + timeout
+    while True:
+        values = read_ready_file(path, pid)
+        if values is not None:
+            return values
+        if time.monotonic() > deadline or (alive is not None and not alive()):
+            return None
+        time.sleep(poll_s)
+
+
+def status_values(msg) -> dict[str, str]:
+    """The key-values of a readiness status as a dict."""
+    return {kv.key: kv.value for kv in msg.values}
+
+
+class ReadinessListener:
+    """Subscribes the readiness topics of named nodes, in its own context and spinning thread.
+
+    For a process that is not itself a node (the bring-up's supervisor). Every status received
+    is kept; :meth:`status` answers with the one from a given process.
+
+    Parameters
+    ----------
+    namespace : str, optional
+        The namespace of the nodes (``flexlink-bringup --namespace``).
+    """
+
+    def __init__(self, namespace: str | None = None):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        self.namespace = namespace
+        self._context = rclpy.Context()
+        rclpy.init(context=self._context)
+        self._node = Node("flexlink_readiness_listener", context=self._context,
+                          start_parameter_services=False)
+        self._executor = SingleThreadedExecutor(context=self._context)
+        self._executor.add_node(self._node)
+        self._lock = threading.Lock()
+        self._received: dict[str, list[dict[str, str]]] = {}
+        self._subscriptions: dict = {}
+        self._thread = threading.Thread(target=self._spin, daemon=True, name="readiness")
+        self._thread.start()
+
+    def _spin(self) -> None:
+        from rclpy.executors import ExternalShutdownException
+        try:
+            while self._context.ok():
+                self._executor.spin_once(timeout_sec=0.1)
+        except ExternalShutdownException:
+            pass
+
+    def watch(self, node_name: str) -> None:
+        """Subscribe the readiness of ``node_name`` (once per name)."""
+        from diagnostic_msgs.msg import DiagnosticStatus
+        with self._lock:
+            if node_name in self._subscriptions:
+                return
+            self._received[node_name] = []
+            self._subscriptions[node_name] = self._node.create_subscription(
+                DiagnosticStatus, ready_topic_of(node_name, self.namespace),
+                lambda msg, name=node_name: self._on_status(name, msg), ready_qos())
+
+    def _on_status(self, name: str, msg) -> None:
+        with self._lock:
+            self._received[name].append(status_values(msg))
+
+    def status(self, node_name: str, pid: int | None = None) -> Mapping[str, str] | None:
+        """The readiness values of ``node_name`` (from process ``pid`` if given), or None."""
+        with self._lock:
+            for values in self._received.get(node_name, ()):
+                if pid is None or values.get(PID_KEY) == str(pid):
+                    return dict(values)
+        return None
+
+    def received(self, node_name: str) -> list[dict[str, str]]:
+        """Every readiness status of ``node_name`` received so far (oldest first)."""
+        with self._lock:
+            return [dict(v) for v in self._received.get(node_name, ())]
+
+    def close(self) -> None:
+        self._context.try_shutdown()
+        self._thread.join(5.0)
+        self._executor.shutdown(timeout_sec=1.0)
+        self._node.destroy_node()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
