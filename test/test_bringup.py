@@ -15,7 +15,7 @@ from rosbags.rosbag2 import Reader
 
 from flexlink_bringup.supervisor import ChildSpec, Supervisor
 from flexlink_ros.readiness import read_ready_file
-from ros_process import NodeProcess
+from ros_process import START_TIMEOUT_S, NodeProcess
 
 # A child that runs until SIGINT/SIGTERM, then says so and exits 0 (like our nodes). Once its
 # handlers are in place it is ready: it writes its ready file (argv[2]).
@@ -367,6 +367,40 @@ def test_short_lockstep_run_records_a_consistent_bag_and_report(tmp_path):
     assert hardware[ns + "/sim_node"] == "simulated rig"
     assert hardware[ns + "/lq_node"].endswith(" controller"), hardware
     assert hardware[ns + "/estimator_node"].endswith(" observer"), hardware
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(300)
+def test_each_node_announces_ready_once_and_the_plant_starts_on_those_statuses(tmp_path):
+    """Every node of a run publishes its readiness exactly once, from the process the bring-up
+    started; a subscriber that comes later still gets it (latched); and the plant is started
+    only after the supervisor received the statuses it waits for (recorder, controller)."""
+    from ros_process import RosProbe
+    ns = "rig_ready"
+    nodes = ("recorder_node", "scenario_node", "estimator_node", "lq_node", "sim_node")
+    with RosProbe("readiness_early") as early:
+        got = {n: early.readiness(n, ns) for n in nodes}     # subscribed before any node runs
+        with _bringup(tmp_path, duration="60.0", extra=("--namespace", ns, "--no-report")) as run:
+            assert early.spin_until(lambda: all(got.values()) or run.poll() is not None, 240), \
+                run.output[-4000:]
+            assert run.poll() is None, run.output[-4000:]
+            pids = {n: re.search(rf"started {n} \(pid (\d+)\)", run.output).group(1)
+                    for n in nodes}
+            with RosProbe("readiness_late") as late:
+                got_late = {n: late.readiness(n, ns) for n in nodes}
+                assert late.spin_until(lambda: all(got_late.values()), START_TIMEOUT_S), got_late
+            run.send_signal(signal.SIGINT)
+            # Spin on while the run stops, so a second status from any node would arrive.
+            assert early.spin_until(lambda: run.poll() is not None, 120), run.output[-4000:]
+        assert run.wait(120) == 0, run.output[-4000:]
+    for n in nodes:
+        assert [v["pid"] for v in got[n]] == [pids[n]], (n, got[n], pids[n])
+        assert got_late[n] == got[n]
+    assert got["lq_node"][0]["controller"] == "LQIntegral"
+    out = run.output
+    plant_started = out.index("[bringup] started sim_node")
+    for n in ("recorder_node", "lq_node"):
+        assert out.index(f"[bringup] {n} ready (pid {pids[n]})") < plant_started, out[-4000:]
 
 
 @pytest.mark.ros
