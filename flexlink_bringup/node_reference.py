@@ -16,7 +16,7 @@ from pathlib import Path
 
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-from flexlink_ros import qos, topics
+from flexlink_ros import qos, readiness, topics
 
 from .description_node import DESCRIPTION_QOS as _DESCRIPTION_QOS
 from .visualizer_node import _LATEST, DISPLAY_QOS as _DISPLAY_QOS
@@ -43,6 +43,13 @@ _DIAG = (topics.DIAGNOSTICS, topics.RIG_TOPICS[topics.DIAGNOSTICS], _PUB(qos.DIA
          "about 1 Hz status; name = the node's full name")
 _CLOCK = (topics.CLOCK, "rosgraph_msgs/msg/Clock")
 
+
+def _ready(when: str, *keys: str) -> tuple:
+    """The node's readiness topic (flexlink_ros.readiness): when it is published, its keys."""
+    names = ", ".join(f"`{k}`" for k in (readiness.PID_KEY, *keys))
+    return ("pub", readiness.READY_TOPIC, readiness.READY_TYPE, readiness.ready_qos(),
+            f"once per process, {when}; keys {names} (docs/ros.md)")
+
 #: What every controller node subscribes and publishes (controller_node_base).
 _CONTROLLER_TOPICS = [
     ("sub", *_EST, qos.ESTIMATE, "each estimate is answered by one command"),
@@ -50,7 +57,9 @@ _CONTROLLER_TOPICS = [
     ("sub", *_TRAJ, qos.REFERENCE_TRAJECTORY, "scheduled set-points, by sample stamp; "
      "the newest of the two wins"),
     ("pub", *_CMD, _PUB(qos.COMMAND), "requested hub torque [N m]"),
-    ("pub", *_DIAG)]
+    ("pub", *_DIAG),
+    _ready("when its controller is built and it has matched an estimated_state publisher",
+           "controller")]
 
 #: node executable -> (module:class, what it is, [(direction, topic, type, qos, note)],
 #: [(service, type, meaning)])
@@ -62,14 +71,17 @@ NODES = {
                      ("pub", *_STRAIN, _PUB(qos.SAMPLES), "measured strain at the gauge"),
                      ("pub", *_CLOCK, _PUB(qos.CLOCK), "lock-step only"),
                      ("pub", *_DIAG),
-                     ("sub", *_CMD, qos.COMMAND_LATEST, "only the newest command is applied")],
+                     ("sub", *_CMD, qos.COMMAND_LATEST, "only the newest command is applied"),
+                     _ready("when its loop runs (the first sample still waits for the start "
+                            "gate)")],
                  []),
     "hw_bridge_node": ("flexlink_hw.hw_bridge_node:HwBridgeNode", "The bridge to the real rig "
                        "(UDP device or NI-DAQmx boards), same topics as the simulator.", [
                            ("pub", *_JS, _PUB(qos.SAMPLES), "joint `hub`; effort = applied torque"),
                            ("pub", *_STRAIN, _PUB(qos.SAMPLES), "strain, bias removed"),
                            ("pub", *_DIAG),
-                           ("sub", *_CMD, qos.COMMAND_LATEST, "only the newest is applied")],
+                           ("sub", *_CMD, qos.COMMAND_LATEST, "only the newest is applied"),
+                           _ready("when its driver is open and its loop runs", "driver")],
                        [("estop", "std_srvs/srv/Trigger", "latch zero torque"),
                         ("reset_estop", "std_srvs/srv/Trigger", "release the latch")]),
     "estimator_node": ("flexlink_control.estimator_node:EstimatorNode", "Kalman observer "
@@ -77,7 +89,8 @@ NODES = {
                            ("sub", *_JS, qos.SAMPLES, ""),
                            ("pub", *_EST, _PUB(qos.ESTIMATE), "layout in the message label"),
                            ("pub", *_EST_STRAIN, _PUB(qos.ESTIMATE), "strain from the estimate"),
-                           ("pub", *_DIAG)], []),
+                           ("pub", *_DIAG),
+                           _ready("when its observer is built", "observer")], []),
     "mpc_node": ("flexlink_control.mpc_node:MPCNode", "Incremental MPC (paper section IV).", _CONTROLLER_TOPICS, []),
     "lq_node": ("flexlink_control.lq_node:LQNode", "LQ with integral action (paper eq. 26-30).", _CONTROLLER_TOPICS, []),
     "scenario_node": ("flexlink_bringup.scenario_node:ScenarioNode", "Plays a scenario's timed "
@@ -85,13 +98,15 @@ NODES = {
                           ("pub", *_TRAJ, qos.REFERENCE_TRAJECTORY, "the whole schedule, once; "
                            "a late subscriber gets it"),
                           ("sub", *_JS, qos.SAMPLES, "only with start_on_first_sample, until "
-                           "the first sample")], []),
+                           "the first sample"),
+                          _ready("when the start set-point or the schedule is out")], []),
     "description_node": ("flexlink_bringup.description_node:DescriptionNode", "Publishes the "
                          "rig's URDF, generated from the link file (docs/visualization.md).", [
                              ("pub", topics.ROBOT_DESCRIPTION,
                               topics.DISPLAY_TOPICS[topics.ROBOT_DESCRIPTION], _DESCRIPTION_QOS,
                               "a late subscriber gets it"),
-                             ("pub", *_DIAG)], []),
+                             ("pub", *_DIAG),
+                             _ready("when robot_description is out")], []),
     "visualizer_node": ("flexlink_bringup.visualizer_node:VisualizerNode", "The deflected link "
                         "as markers and the hub transform, at a display rate, off the loop.", [
                             ("sub", *_EST, _LATEST, "newest only, taken on each display tick"),
@@ -103,13 +118,16 @@ NODES = {
                             ("pub", topics.HUB_TRANSFORM,
                              topics.DISPLAY_TOPICS[topics.HUB_TRANSFORM], _PUB(_DISPLAY_QOS),
                              "base -> link, as robot_state_publisher would"),
-                            ("pub", *_DIAG)], []),
+                            ("pub", *_DIAG),
+                            _ready("when its display timer runs")], []),
     "recorder_node": ("flexlink_bringup.recorder_node:RecorderNode", "Records the rig's topics "
                       "to a rosbag2 (sqlite3 or mcap), matching each publisher's QoS.", [
                           ("sub", "(every rig topic)", "", None, "transient-local, plus volatile "
                            "where a publisher offers it (see docs/recording.md)"),
                           ("sub", *_CLOCK, qos.CLOCK, "with record_clock"),
-                          ("pub", *_DIAG)], []),
+                          ("pub", *_DIAG),
+                          _ready("when it records and every topic of ready_topics has a matched "
+                                 "publisher", "bag")], []),
 }
 
 
