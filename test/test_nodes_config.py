@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from ros_process import NodeProcess
+from ros_process import NodeProcess, RosProbe
 
 CONFIG = Path(__file__).resolve().parent.parent / "config" / "nodes_default.yaml"
 
@@ -46,12 +46,13 @@ def test_defaults_file_lists_every_parameter_with_its_declared_default():
 
 @pytest.mark.ros
 def test_every_node_starts_with_the_defaults_file():
-    procs = [NodeProcess([node, "--ros-args", "--params-file", str(CONFIG)])
-             for node in ("sim_node", "estimator_node", "mpc_node", "lq_node")]
+    nodes = ("sim_node", "estimator_node", "mpc_node", "lq_node")
+    procs = [NodeProcess([node, "--ros-args", "--params-file", str(CONFIG)]) for node in nodes]
     try:
-        for proc, ready in zip(procs, ("simulated rig:", "ready", "ready", "ready")):
-            assert proc.wait_for_output(ready, 60.0), proc.output
-            assert proc.proc.poll() is None, proc.output
+        with RosProbe() as probe:
+            for node, proc in zip(nodes, procs):
+                assert probe.wait_ready(node, proc.pid, timeout=60.0), proc.output
+                assert proc.proc.poll() is None, proc.output
     finally:
         for proc in procs:
             assert proc.stop() == 0, proc.output   # SIGINT: an orderly stop is exit code 0

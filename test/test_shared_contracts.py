@@ -1,9 +1,11 @@
 """The shared contracts of tests and benches: the diagnostics keys, the diagnostics tap and the
 child-process runner (``flexlink_ros.diagnostics_keys``, ``.diagnostics_tap``, ``.child_process``).
+Readiness, the fourth shared contract, has its own tests (test_readiness.py).
 
 The keys are checked against what real node processes publish, so a node that renames a key
 fails here rather than leaving a reader to count a missing key as zero. The runner is checked
-with real child processes and real signals; waits are on the children's output, never on time.
+with real child processes and real signals; waits are on a condition (a ready file, an output
+line), never on time.
 """
 from __future__ import annotations
 
@@ -84,8 +86,10 @@ def test_the_plant_safety_counters_are_the_named_ones():
 
 
 # ----------------------------------------------------------------------------- runner
+# Ready (its signal handlers in place) when it has written its ready file, argv[2].
 _CHILD = r"""
 import os, signal, sys, time
+from flexlink_ros.readiness import write_ready_file
 mode = sys.argv[1]
 if mode in ("ignore_int", "ignore_both"):
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -97,7 +101,7 @@ if mode == "ignore_both":
         while True:
             time.sleep(1)
     print(f"grandchild {pid}", flush=True)
-print("ready", flush=True)
+write_ready_file(sys.argv[2])
 while True:
     time.sleep(1)
 """
@@ -108,15 +112,20 @@ while True:
     ("ignore_int", -signal.SIGTERM, [signal.SIGTERM]),
     ("ignore_both", -signal.SIGKILL, [signal.SIGTERM, signal.SIGKILL]),
 ])
-def test_runner_stops_in_order_and_reports_each_escalation(mode, expected_rc, escalations):
+def test_runner_stops_in_order_and_reports_each_escalation(mode, expected_rc, escalations,
+                                                           tmp_path):
     import os
+
+    from flexlink_ros.readiness import wait_for_ready_file
     # Python turns SIGINT into KeyboardInterrupt (exit 1 with a traceback), not a signal death,
     # unless it is ignored; the plain child restores the default action so the rc is exact.
     code = _CHILD.replace('mode = sys.argv[1]', 'mode = sys.argv[1]\n'
                           'signal.signal(signal.SIGINT, signal.SIG_DFL)')
     seen = []
-    with ChildProcess([sys.executable, "-c", code, mode]) as child:
-        assert child.wait_for_output("ready", START_TIMEOUT_S), child.output
+    ready = tmp_path / "child.ready"
+    with ChildProcess([sys.executable, "-c", code, mode, str(ready)]) as child:
+        assert wait_for_ready_file(ready, START_TIMEOUT_S, pid=child.pid,
+                                   alive=lambda: child.poll() is None), child.output
         # the short timeouts only bound how long a child that ignores a signal is given
         rc = child.stop(timeouts=(0.5, 0.5), on_escalate=seen.append)
     assert rc == expected_rc, child.output
