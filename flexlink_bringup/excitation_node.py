@@ -29,15 +29,13 @@ from std_msgs.msg import Float64
 
 from flexlink_ros import qos, topics
 from flexlink_ros.node_main import run
+from flexlink_ros.readiness import announce_ready
 from flexlink_ros.params import (LINK_PARAMETERS_FILE, ParameterConfigError, ParameterSpec,
                                  declare_parameters)
 
 from flexlink_sim.identification import HUB_LIMIT_DEG, KINDS, ExcitationPolicy, Experiment
 
-__all__ = ["ExcitationNode", "main", "READY_TEXT"]
-
-#: Logged once the node is subscribed and its policy built (the bring-up waits for it).
-READY_TEXT = "excitation ready"
+__all__ = ["ExcitationNode", "main"]
 
 PARAMETERS = [
     LINK_PARAMETERS_FILE,
@@ -90,8 +88,9 @@ class ExcitationNode(Node):
                                                 qos.publisher_profile(qos.COMMAND))
         self.create_subscription(JointState, topics.JOINT_STATES, self._on_sample, qos.SAMPLES)
         self.get_logger().info(
-            f"{READY_TEXT}: {exp.kind} at {exp.q_op_deg:g} deg for {exp.duration_s:g} s, "
+            f"excitation ready: {exp.kind} at {exp.q_op_deg:g} deg for {exp.duration_s:g} s, "
             f"amplitude {self._policy.amplitude:.4g} N m, {self._policy.samples} samples")
+        announce_ready(self, experiment=exp.kind)
 
     def _on_sample(self, msg: JointState) -> None:
         if self._done or not msg.position:

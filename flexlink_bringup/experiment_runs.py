@@ -15,8 +15,10 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from flexlink_ros import topics
+
 from .bringup import (LOOP_NODES, STOP_ORDER, NodeLaunch, _command, _common_ros_args,
-                      _recorder_matched, plan_nodes, realtime_environment, wiring_conflicts)
+                      plan_nodes, readiness_conditions, realtime_environment, wiring_conflicts)
 from .node_executables import find_executable
 from .supervisor import ChildSpec, Supervisor
 
@@ -70,7 +72,6 @@ def plan_experiment_nodes(args, exp, bag: Path | None) -> list[NodeLaunch]:
              if n.name in _KEPT]
     sim_time = {"use_sim_time": True} if args.lockstep else {}
     period = {"control_period": 1.0 / args.rate} if getattr(args, "rate", None) else {}
-    from .excitation_node import READY_TEXT
     excitation = {"kind": exp.kind, "q_op_deg": float(exp.q_op_deg),
                   "duration": float(exp.duration_s), "f0_hz": float(exp.f0_hz),
                   "f1_hz": float(exp.f1_hz), "pulse_s": float(exp.pulse_s),
@@ -78,14 +79,15 @@ def plan_experiment_nodes(args, exp, bag: Path | None) -> list[NodeLaunch]:
                   "seed": int(exp.seed), **sim_time, **period}
     first_plant_side = next(i for i, n in enumerate(nodes) if n.name != "recorder_node")
     nodes.insert(first_plant_side, NodeLaunch("excitation_node", [], excitation,
-                                              finishes_run=True, ready_text=READY_TEXT))
-    # The plant starts when the excitation node listens and the recorder has its commands'
-    # publisher: the bag then holds every sample and every command from the first.
-    recorder_matched = tuple(m for m in _recorder_matched(args, bag is not None)
-                             if m[1].split()[1].endswith("/torque_command"))
+                                              finishes_run=True))
+    # The plant starts when the excitation node listens and the recorder has matched its
+    # commands' publisher: the bag then holds every sample and every command from the first.
+    for n in nodes:
+        if n.name == "recorder_node":
+            n.parameters["ready_topics"] = topics.TORQUE_COMMAND
     plant = nodes[-1]
     plant.parameters["start_min_subscribers"] = 1 + (bag is not None)
-    plant.start_after = recorder_matched + (("excitation_node", READY_TEXT),)
+    plant.start_after = (("recorder_node",) if bag is not None else ()) + ("excitation_node",)
     return nodes
 
 
@@ -117,8 +119,7 @@ def run_experiments(args, experiments, name: str, params_files: list[Path]) -> i
             for n in nodes:
                 cmd = commands[n.name]
                 if callable(cmd):
-                    cmd = cmd({child: f"<{child} ready line>" for child, _ in
-                               n.late_parameters.values()}, dry_run=True)
+                    cmd = cmd({}, dry_run=True)
                 print(" ".join(cmd))
         return 0
     if base is not None:
@@ -127,12 +128,18 @@ def run_experiments(args, experiments, name: str, params_files: list[Path]) -> i
         print(f"[bringup] experiment {i + 1}/{len(plans)}: {exp.kind} at {exp.q_op_deg:g} deg "
               f"for {exp.duration_s:g} s, plant {args.plant}"
               f"{', lock-step' if args.lockstep else ''}", flush=True)
-        result = Supervisor(
-            [ChildSpec(n.name, commands[n.name], finishes_run=n.finishes_run,
-                       ready_text=n.ready_text, start_after=n.start_after,
-                       env=realtime_env if n.name in _LOOP_NODES else {}) for n in nodes],
-            stop_order=[n for n in _STOP_ORDER if n in commands],
-            max_duration=args.timeout).run()
+        ready, listener = readiness_conditions(nodes, args.namespace)
+        try:
+            result = Supervisor(
+                [ChildSpec(n.name, commands[n.name], finishes_run=n.finishes_run,
+                           ready=ready.get(n.name), wait_ready=n.wait_ready,
+                           start_after=n.start_after,
+                           env=realtime_env if n.name in _LOOP_NODES else {}) for n in nodes],
+                stop_order=[n for n in _STOP_ORDER if n in commands],
+                max_duration=args.timeout).run()
+        finally:
+            if listener is not None:
+                listener.close()
         if bag is not None:
             print(f"[bringup] bag: {bag}", flush=True)
         if result.exit_status != 0:

@@ -42,6 +42,7 @@ from std_msgs.msg import Float64
 from flexlink_ros import node_main, qos, topics
 from flexlink_ros.diagnostics import ERROR, WARN, DiagnosticsPublisher
 from flexlink_ros.params import ParameterConfigError, declare_parameters
+from flexlink_ros.readiness import announce_ready
 from flexlink_ros.start_gate import LoopStartGate
 
 from .bridge_parameters import BRIDGE_PARAMETERS
@@ -136,6 +137,7 @@ class HwBridgeNode(Node):
             f"driver {self.driver.name}; measuring the strain bias for "
             f"{p['strain_bias_duration']:g} s with the link at rest, zero torque meanwhile")
         self.loop.start_thread("hw_bridge_loop")
+        announce_ready(self, driver=self.driver.name)
 
     @property
     def exit_code(self) -> int | None:
