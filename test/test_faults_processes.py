@@ -1,11 +1,12 @@
 """Fault injection with real node processes over the real middleware (ROS_DOMAIN_ID isolated by
 conftest.py).
 
-- Closed loop in real-time mode (sim_node, estimator_node, mpc_node; the reference from the test):
+- Closed loop in real-time mode at a 5 ms period (PERIOD_S; sim_node, estimator_node, mpc_node;
+  the reference from the test):
   SIGKILL the controller -> the sim applies zero torque within its watchdog time (measured on
   the sim's own sample stamps in ``joint_states``); restart the controller -> it resumes
   without a torque jump beyond its rate limit; SIGKILL the estimator -> zero torque again.
-- Restart the estimator while sim and controller (lq_node, 500 Hz) run -> it resynchronises
+- Restart the estimator while sim and controller (lq_node) run -> it resynchronises
   (within 3 encoder counts from 1 s of sample time on) and the controller resumes within the
   rate limit. A subscriber that joins while a publisher runs may be handed up to the
   publisher's 1000-sample transient-local history although it subscribes VOLATILE (seen in 3 of
@@ -41,16 +42,26 @@ pytestmark = pytest.mark.ros
 
 START_TIMEOUT_S = 60.0
 WATCHDOG_S = 0.2
-# The watchdog is checked on every 1 ms tick of the sim; on two loaded cores a tick can be late
+# The watchdog is checked on every tick of the sim; on two loaded cores a tick can be late
 # by tens of ms, so the zero-torque reaction is allowed WATCHDOG_S + 0.5 s (it measured
 # 0.20-0.25 s). The rate bound of mpc_test1 is 0.5 N m per sample.
 REACTION_MARGIN_S = 0.5
 # Measured: the zero-torque reaction is the watchdog time only when the loop keeps up. On a
-# loaded machine the reliable KEEP_LAST 1000 queues (1 s at 1 kHz per hop) still hold samples,
-# estimates and commands when a node dies; they are processed after the kill and feed the
-# watchdog with stale commands. Worst case: 3 hops (sim -> estimator -> controller -> sim) x 1 s.
+# loaded machine the reliable KEEP_LAST 1000 queues still hold samples, estimates and commands
+# when a node dies; they are processed after the kill (about 1 ms each) and feed the watchdog
+# with stale commands. Worst case: 3 hops (sim -> estimator -> controller -> sim) x 1000 x 1 ms.
 STALE_BACKLOG_S = 3 * 1000 * 1e-3
 RATE_LIMIT_NM = 0.5
+# The real-time loops whose *fault behaviour* is judged here (kill, restart, stall) run at 5 ms,
+# not the default 1 ms: these tests are about the watchdog and the restarts, not 1 kHz timing
+# (that is bench/). A controller answers an estimate only while it is at most
+# ``stale_after_periods`` (3) periods old; on two loaded cores estimates arrived 3-7 ms after
+# their sample (docs/notes/2026-12-16-load.md), so at 1 kHz the controllers rightly answered
+# none of them and nothing could be judged. At 5 ms the bound is 15 ms, and each node needs a
+# fifth of the CPU. The estimator and the controllers are designed for the period they are
+# given (discretised model, Riccati gains, the MPC's horizons in samples).
+PERIOD_S = 5e-3
+PERIOD = ["-p", f"control_period:={PERIOD_S}"]
 Q_REF = 0.05      # rad; holding torque ~0.43 N m: a visible, steady command
 # The longest a test here listens to the plant (its waits are bounded by START_TIMEOUT_S each).
 PROBE_HISTORY_S = 4 * START_TIMEOUT_S
@@ -122,12 +133,12 @@ def _throttled(predicate, period_s: float = 0.05):
     return check
 
 
-def _rate_steps(efforts: _Efforts, index: int, period_s: float = 1e-3):
+def _rate_steps(efforts: _Efforts, index: int, period_s: float = PERIOD_S):
     """Changes of the applied torque between consecutive samples from ``index`` on, except drops
     to exactly zero (the watchdog removes torque at once, by design). Only pairs less than 1.5
     periods apart are judged: the probe may miss a sample on a loaded machine, and two steps
     seen as one would look like a jump (the sim's ticks are on a 1 ms grid, so a missed sample
-    shows as a 2 ms gap)."""
+    shows as a gap of two periods)."""
     s = efforts.since(index)
     consecutive = np.diff(s[:, 0]) < 1.5 * period_s
     to_nonzero = s[1:, 1] != 0.0
@@ -142,9 +153,11 @@ def test_killed_controller_or_estimator_zero_the_torque(victim):
     from flexlink_ros import qos, reference_msg, topics
     from trajectory_msgs.msg import JointTrajectory
 
-    sim = NodeProcess(["sim_node", "--ros-args", "-p", f"watchdog_timeout:={WATCHDOG_S}"])
-    nodes = {"estimator_node": NodeProcess(["estimator_node"]),
-             "mpc_node": NodeProcess(["mpc_node"])}
+    sim = NodeProcess(["sim_node", "--ros-args", *PERIOD, "-p", f"watchdog_timeout:={WATCHDOG_S}"],
+                      env=REALTIME_LOOP_ENV)
+    nodes = {"estimator_node": NodeProcess(["estimator_node", "--ros-args", *PERIOD],
+                                           env=REALTIME_LOOP_ENV),
+             "mpc_node": NodeProcess(["mpc_node", "--ros-args", *PERIOD], env=REALTIME_LOOP_ENV)}
     procs = [sim, *nodes.values()]
     try:
         with RosProbe("fault_probe") as probe:
@@ -160,7 +173,9 @@ def test_killed_controller_or_estimator_zero_the_torque(victim):
             assert probe.spin_until(lambda: efforts.samples[-1][1] == 0.0, START_TIMEOUT_S)
             probe.spin_for(1.0 + STALE_BACKLOG_S)   # long enough to see any torque come back
             reaction = _zero_reaction(efforts, kill_time)
-            assert efforts.since(kill_index)[-500:, 1].max() == 0.0, "torque came back"
+            # the last second of samples: no torque came back
+            assert efforts.since(kill_index)[-int(1.0 / PERIOD_S):, 1].max() == 0.0, \
+                "torque came back"
             print(f"watchdog reaction, {victim} killed: {reaction * 1e3:.0f} ms "
                   f"(watchdog_timeout {WATCHDOG_S * 1e3:.0f} ms)")
             assert reaction <= WATCHDOG_S + STALE_BACKLOG_S + REACTION_MARGIN_S, reaction
@@ -180,13 +195,14 @@ def test_restarted_controller_resumes_without_a_torque_jump():
     from flexlink_ros import qos, reference_msg, topics
     from trajectory_msgs.msg import JointTrajectory
 
-    # The plant's own rate limit set to the MPC's bound (0.5 N m per 1 ms sample): in real time
+    # The plant's own rate limit set to the MPC's bound (0.5 N m per sample): in real time
     # two commands can land in one period, so only the plant can promise a per-period bound; the
     # restarted controller itself starts from the applied torque (carried in the estimate).
-    sim = NodeProcess(["sim_node", "--ros-args", "-p", f"watchdog_timeout:={WATCHDOG_S}",
-                       "-p", f"torque_rate_limit:={RATE_LIMIT_NM / 1e-3}"], env=REALTIME_LOOP_ENV)
-    procs = [sim, NodeProcess(["estimator_node"], env=REALTIME_LOOP_ENV),
-             NodeProcess(["mpc_node"], env=REALTIME_LOOP_ENV)]
+    sim = NodeProcess(["sim_node", "--ros-args", *PERIOD, "-p", f"watchdog_timeout:={WATCHDOG_S}",
+                       "-p", f"torque_rate_limit:={RATE_LIMIT_NM / PERIOD_S}"],
+                      env=REALTIME_LOOP_ENV)
+    procs = [sim, NodeProcess(["estimator_node", "--ros-args", *PERIOD], env=REALTIME_LOOP_ENV),
+             NodeProcess(["mpc_node", "--ros-args", *PERIOD], env=REALTIME_LOOP_ENV)]
     controller = procs[-1]
     try:
         with RosProbe("restart_probe") as probe:
@@ -200,7 +216,7 @@ def test_restarted_controller_resumes_without_a_torque_jump():
             assert probe.spin_until(lambda: efforts.samples[-1][1] == 0.0, START_TIMEOUT_S)
             # Restart it while the rest runs: it must resume with no jump beyond the rate limit.
             restart_index = len(efforts.samples)
-            controller = NodeProcess(["mpc_node"], env=REALTIME_LOOP_ENV)
+            controller = NodeProcess(["mpc_node", "--ros-args", *PERIOD], env=REALTIME_LOOP_ENV)
             procs.append(controller)
             assert probe.spin_until(_throttled(lambda: _commanded_for(efforts, 1.0)),
                                     START_TIMEOUT_S), controller.output[-2000:]
@@ -213,7 +229,7 @@ def test_restarted_controller_resumes_without_a_torque_jump():
             print(f"largest torque step after the restart: {jumps.max():.3f} N m over "
                   f"{jumps.size} consecutive samples; watchdog drops to zero: "
                   f"{int(np.sum((resumed[1:] == 0.0) & (resumed[:-1] != 0.0)))}")
-            assert jumps.size > 500, jumps.size
+            assert jumps.size > 0.5 / PERIOD_S, jumps.size    # half of the second waited for
             assert jumps.max() <= RATE_LIMIT_NM + 1e-9, (
                 f"torque jump {jumps.max():.3f} N m after the restart (rate limit "
                 f"{RATE_LIMIT_NM} N m/sample)")
@@ -274,14 +290,10 @@ class _Estimates:
         return np.asarray(rows).reshape(-1, 4)
 
 
-# The controller is lq_node and the loop runs at 500 Hz: measured on this 2-core machine under
-# the load of other users (load average 3.5), neither mpc_node nor lq_node kept up with 1 kHz in
-# real time (700-900 and 500-1000 steps/s against 1000 samples/s): their queue of estimates grew
-# towards its 1000-deep history, the loop's delay with it, and the delayed loop oscillated, once
-# until the link spun round (47 rad), before or after the restart alike (docs/reliability.md).
-# At 500 Hz the three nodes need half the CPU. The estimator and LQ are designed for whatever
-# control_period they are given (discretised model, Riccati gains).
-PERIOD_S = 2e-3
+# The controller is lq_node, at PERIOD_S as the other real-time tests here: at 1 kHz a loaded
+# machine made the loop's queue of estimates grow towards its 1000-deep history, the loop's
+# delay with it, and the delayed loop oscillated, once until the link spun round (47 rad)
+# (docs/reliability.md).
 
 
 @pytest.mark.timeout(300)
@@ -291,7 +303,7 @@ def test_restarted_estimator_resynchronises_and_the_controller_resumes_smoothly(
     from flexlink_ros import qos, reference_msg, topics
     from trajectory_msgs.msg import JointTrajectory
 
-    period = ["-p", f"control_period:={PERIOD_S}"]
+    period = PERIOD
     sim = NodeProcess(["sim_node", "--ros-args", *period, "-p", f"watchdog_timeout:={WATCHDOG_S}",
                        "-p", f"torque_rate_limit:={RATE_LIMIT_NM / PERIOD_S}"],
                       env=REALTIME_LOOP_ENV)
@@ -320,13 +332,13 @@ def test_restarted_estimator_resynchronises_and_the_controller_resumes_smoothly(
             procs.append(estimator)
 
             def long_enough():
-                # the new estimator covered CONVERGENCE_S + 1 s of samples and the controller
+                # the new estimator covered CONVERGENCE_S + 2 s of samples and the controller
                 # answered 300 of them (watchdog drops on a loaded machine do not matter here):
                 # enough for the > 200 rate steps judged below even if the probe misses some.
                 # (It waited for 100 answers once, while that check asked for 200 steps: a run
                 # whose estimator was slow to catch up with its backlog failed with 102.)
                 new = seen.estimates[first_new:]
-                return (len(new) > 1 and new[-1][0] - new[0][0] >= CONVERGENCE_S + 1.0
+                return (len(new) > 1 and new[-1][0] - new[0][0] >= CONVERGENCE_S + 2.0
                         and len(seen.commands) > gap_commands + 300)
             assert probe.spin_until(_throttled(long_enough), START_TIMEOUT_S), (
                 len(seen.estimates) - first_new, len(seen.commands) - gap_commands,
@@ -659,22 +671,27 @@ def test_hw_bridge_command_storm_keeps_its_loop_and_applies_only_valid_commands(
 
 
 # ----------------------------------------------------------------------------- stalled publisher
+STALL_S = 2.0
+
+
 @pytest.mark.timeout(300)
 def test_stalled_controller_zeroes_the_torque_and_resumes_without_answering_its_backlog():
-    """The controller process stalls (SIGSTOP for 1 s) mid-run, then continues (SIGCONT): the
-    sim zeroes the torque within its watchdog; meanwhile about 1000 estimates queue up for the
+    """The controller process stalls (SIGSTOP for STALL_S) mid-run, then continues (SIGCONT): the
+    sim zeroes the torque within its watchdog; meanwhile STALL_S / PERIOD_S estimates queue up for the
     stopped controller (bounded by its KEEP_LAST depth); after SIGCONT it observes them without
     answering (counted ``stale_estimates``: each is far more than 3 periods old), so no burst of
-    commands computed for samples up to a second old reaches the plant, and then it commands
+    commands computed for samples up to STALL_S old reaches the plant, and then it commands
     again from the torque actually applied (zero), within its rate bound."""
     from std_msgs.msg import Float64
 
     from flexlink_ros import qos, reference_msg, topics
     from trajectory_msgs.msg import JointTrajectory
 
-    sim = NodeProcess(["sim_node", "--ros-args", "-p", f"watchdog_timeout:={WATCHDOG_S}",
-                       "-p", f"torque_rate_limit:={RATE_LIMIT_NM / 1e-3}"])
-    procs = [sim, NodeProcess(["estimator_node"]), NodeProcess(["mpc_node"])]
+    sim = NodeProcess(["sim_node", "--ros-args", *PERIOD, "-p", f"watchdog_timeout:={WATCHDOG_S}",
+                       "-p", f"torque_rate_limit:={RATE_LIMIT_NM / PERIOD_S}"],
+                      env=REALTIME_LOOP_ENV)
+    procs = [sim, NodeProcess(["estimator_node", "--ros-args", *PERIOD], env=REALTIME_LOOP_ENV),
+             NodeProcess(["mpc_node", "--ros-args", *PERIOD], env=REALTIME_LOOP_ENV)]
     controller = procs[2]
     stale = []
     try:
@@ -692,7 +709,7 @@ def test_stalled_controller_zeroes_the_torque_and_resumes_without_answering_its_
                 controller.output[-2000:]
             stall_time = time.time()
             controller.proc.send_signal(signal.SIGSTOP)
-            probe.spin_for(1.0)
+            probe.spin_for(STALL_S)
             controller.proc.send_signal(signal.SIGCONT)
             resumed = time.time()
             resume_index = len(efforts.samples)
@@ -717,11 +734,11 @@ def test_stalled_controller_zeroes_the_torque_and_resumes_without_answering_its_
           f"(watchdog {WATCHDOG_S * 1e3:.0f} ms); stale estimates observed {max(stale or [0])}")
     # The sim's watchdog, plus one diagnostics-free margin for a loaded machine.
     assert reaction <= WATCHDOG_S + REACTION_MARGIN_S, reaction
-    # The backlog was observed, not answered: hundreds of stale estimates (1 s at 1 kHz queued;
-    # at least a third of them, the rest may have been dropped by the history or answered
-    # before the stop took effect).
-    assert stale and max(stale) >= 300, stale[-3:]
+    # The backlog was observed, not answered: STALL_S / PERIOD_S estimates queued (at least a
+    # third of them: the rest may have been answered before the stop took effect or after the
+    # stop's own time was over).
+    assert stale and max(stale) >= STALL_S / PERIOD_S / 3, stale[-3:]
     # After the stall the applied torque never jumps beyond the rate bound (drops to zero by
     # the watchdog excepted): no burst of old commands, a restart from the applied torque.
     steps = _rate_steps(efforts, resume_index)
-    assert steps.size > 500 and steps.max() <= RATE_LIMIT_NM + 1e-9, steps.max()
+    assert steps.size > 0.5 / PERIOD_S and steps.max() <= RATE_LIMIT_NM + 1e-9, steps.max()

@@ -319,12 +319,20 @@ def test_estimator_starts_from_the_reported_velocity_and_keeps_the_plants_strain
         assert est.wait_for_output("ready", START_TIMEOUT_S), est.output
         probe.spin_for(0.5)                          # let discovery finish on the node's side
         # A sample 1 s old on the node's (wall) clock is history, not the present: skipped.
-        now = time.time()
-        samples.publish(_joint_state(now - 1.0, position=(-0.2,), effort=(0.0,)))
-        samples.publish(_joint_state(now, position=(q,), velocity=(velocity,), effort=(hold,)))
-        assert probe.spin_until(lambda: estimates and strains, START_TIMEOUT_S), est.output
-        assert len(estimates) == 1
-        assert est.wait_for_output("skipped 1 sample(s) older than 0.2 s", 10.0), est.output
+        samples.publish(_joint_state(time.time() - 1.0, position=(-0.2,), effort=(0.0,)))
+        # The present: a sample stamped when it is sent. On a loaded machine it can reach the
+        # node more than 0.2 s later, and then it is rightly skipped as well: send the same
+        # state, stamped anew, until the node starts (it only skips until then, so which copy
+        # it starts from does not matter; the first estimate answers it).
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while not (estimates and strains) and time.monotonic() < deadline:
+            samples.publish(_joint_state(time.time(), position=(q,), velocity=(velocity,),
+                                         effort=(hold,)))
+            probe.spin_until(lambda: estimates and strains, 1.0)
+        assert estimates and strains, est.output
+        assert est.wait_for_output("sample(s) older than 0.2 s", 10.0), est.output
+        skipped = int(re.search(r"skipped (\d+) sample\(s\) older", est.output).group(1))
+        assert skipped >= 1, est.output
         first = state_msg.decode_state(estimates[0])
         names = list(first.names)
         assert first.values[names.index("q")] == pytest.approx(q, abs=1e-12)
@@ -418,37 +426,53 @@ def test_controller_observes_but_does_not_answer_a_stale_estimate(controller):
     gets no command, counted as ``stale_estimates``: before the first command it is ignored (a
     restarted controller may be handed the estimator's history), afterwards it is observed; the
     next fresh one is answered. Stamps are on the wall clock, as a real-time plant stamps its
-    samples; stale ones are 0.5 s old (500 periods), fresh ones a few ms at most (loopback
-    latency, well under the 50 ms limit set here, see docs/performance.md)."""
+    samples.
+
+    No outcome depends on how fast the machine delivers (answer latency 0.21 s seen on two
+    loaded cores): the limit is switched at run time (``stale_after_periods`` is a run-time
+    parameter). A fresh estimate is judged against 10 s (fresh_limit); a stale one is 100 s old
+    (the first), or at least 0.5 s old against the default limit of 3 periods (3 ms): an
+    estimate's age only grows on its way."""
     import time
 
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
     from std_msgs.msg import Float64
 
     from flexlink_ros import state_msg
 
     _model, names, x_rest = _rest_estimate()
+    fresh_limit = 10_000.0                            # periods: 10 s at the default 1 ms
 
-    # 50 periods (50 ms) instead of the default 3: the fresh estimates must not be judged stale
-    # by a delivery hiccup of the loaded test machine (seen once with 3 ms); 0.5 s is still
-    # ten times the limit.
-    with NodeProcess([controller, "--ros-args", "-p", "stale_after_periods:=50.0"]) as ctrl, \
+    with NodeProcess([controller, "--ros-args", "-p",
+                      f"stale_after_periods:={fresh_limit}"]) as ctrl, \
             RosProbe(f"{controller}_stale_probe") as probe:
         commands, diag, estimate, reference = _controller_harness(probe, ctrl, controller)
+        client = AsyncParameterClient(probe.node, controller)
+        assert client.wait_for_services(timeout_sec=START_TIMEOUT_S)
+
+        def set_limit(periods):
+            future = client.set_parameters([Parameter("stale_after_periods", value=periods)])
+            assert probe.spin_until(future.done, START_TIMEOUT_S)
+            assert future.result().results[0].successful, future.result().results[0].reason
+
         reference.publish(Float64(data=0.05))
         probe.spin_for(0.5)
-        # Each stamp must be newer than the last (else it is out of order), so a stale one
-        # after a fresh one needs time to pass: 0.5 s between them.
-        estimate.publish(state_msg.encode_state(time.time() - 0.5, x_rest, names))   # stale, first
+        estimate.publish(state_msg.encode_state(time.time() - 100.0, x_rest, names))  # stale, first
         assert probe.spin_until(lambda: _count(diag, "stale_estimates") == 1, START_TIMEOUT_S), diag
         first_fresh = time.time()
         estimate.publish(state_msg.encode_state(first_fresh, x_rest, names))
         assert probe.spin_until(lambda: len(commands) == 1, START_TIMEOUT_S), ctrl.output
         # Seen here after the command arrived: an upper bound of its publication time.
         latency_bounds = [time.time() - first_fresh]
+        set_limit(3.0)
+        # Each stamp must be newer than the last (else it is out of order): this one is 1 ms
+        # after the fresh one, sent 0.5 s later, so at least 0.5 s old on arrival.
         probe.spin_for(0.5)
         estimate.publish(state_msg.encode_state(first_fresh + 0.001, x_rest, names))  # now stale
         assert probe.spin_until(lambda: _count(diag, "stale_estimates") == 2, START_TIMEOUT_S), diag
         assert len(commands) == 1, "a stale estimate must not be answered"
+        set_limit(fresh_limit)
         last_fresh = time.time()
         estimate.publish(state_msg.encode_state(last_fresh, x_rest, names))          # fresh
         assert probe.spin_until(lambda: len(commands) == 2, START_TIMEOUT_S), ctrl.output
@@ -460,9 +484,9 @@ def test_controller_observes_but_does_not_answer_a_stale_estimate(controller):
                                 START_TIMEOUT_S), diag
         assert 0.0 <= float(diag["answer_latency.max"]) <= max(latency_bounds), diag
         # receive_latency (stamp -> callback) covers every estimate judged by its age, stale
-        # or not (4); the stale ones were >= 0.5 s old when they were published.
+        # or not (4); the first stale one was 100 s old when it was published.
         assert _count(diag, "receive_latency.count") == 4, diag
-        assert float(diag["receive_latency.max"]) >= 0.5, diag
+        assert float(diag["receive_latency.max"]) >= 100.0, diag
 
 
 def test_realtime_sim_starts_only_when_the_loop_is_connected():
