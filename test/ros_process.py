@@ -234,11 +234,14 @@ def run_lockstep_loop(controller: str, scenario_file: Path, initial_angle: float
             # condition, not a time: on a loaded machine the next status can be seconds away.
             # In lock-step every published sample is answered by one estimate and one command
             # (the sample at max_duration is never published), so the probe has taken the
-            # whole run once it holds as many of each as the controller counted steps.
+            # whole run once it holds as many of each as the controller counted steps, and a
+            # strain for every joint_states it holds (published together, but on two topics: a
+            # re-published sample made 3001 joint_states, and the last strain was still on its
+            # way when 3000 of each were enough).
             def complete() -> bool:
                 steps = controller_diag.count(keys.ControllerNode.STEPS)
                 return (steps == len(rec["torque"]) and len(rec["joint_states"]) >= steps
-                        and len(rec["strain"]) >= steps
+                        and len(rec["strain"]) == len(rec["joint_states"])
                         and len(set(rec["estimate_stamps"])) >= steps
                         and len(rec["estimated_strain"]) >= len(rec["estimate_stamps"]))
             assert probe.spin_until(complete, run_timeout_s), (

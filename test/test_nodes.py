@@ -215,13 +215,21 @@ def test_sim_realtime_watchdog_zeroes_torque_and_bad_commands_are_not_applied():
         command = probe.node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
         assert probe.spin_until(lambda: efforts, START_TIMEOUT_S), sim.output
         assert probe.wait_for_subscribers(command)
+        # 1.5 N m, a bad value, 1.5 N m, another bad value, 1.5 N m. The plant keeps only the
+        # newest command (qos.COMMAND_LATEST): a bad value is followed by nothing until the
+        # plant has counted it, or on a loaded machine the next command replaces it unread.
+        def hold(seconds):
+            for _ in range(int(seconds / 0.01)):
+                command.publish(Float64(data=1.5))
+                probe.spin_for(0.01)
         n_bad = 0
-        for i in range(60):                       # ~0.6 s of 1.5 N m with bad values mixed in
-            command.publish(Float64(data=1.5))
-            if i % 10 == 5:
-                command.publish(Float64(data=math.nan if i % 20 == 5 else math.inf))
-                n_bad += 1
-            probe.spin_for(0.01)
+        for bad in (math.nan, math.inf):
+            hold(0.2)
+            command.publish(Float64(data=bad))
+            n_bad += 1
+            assert probe.spin_until(lambda: _count(diag, "safety.rejected_nonfinite") == n_bad,
+                                    START_TIMEOUT_S), diag
+        hold(0.2)
         assert probe.spin_until(lambda: efforts[-1] == 1.5, 5.0), efforts[-20:]
         applied = np.asarray(efforts)
         assert np.all(np.isfinite(applied))
