@@ -578,6 +578,10 @@ def test_realtime_sim_warns_of_a_missed_deadline_and_restarts_its_schedule():
         # least 250 (SIGSTOP/SIGCONT land within a few ms of the 0.3 s sleep; 50 ms leaves
         # room for a loaded machine) and no more than the worst period reported (in ms, i.e.
         # periods at 1 kHz) plus the small stalls of the second since (20 periods).
+        # Waited for, not read once: on a loaded machine a small stall of its own can restart
+        # the schedule first (lost_periods +2.4 in that status, the SIGSTOP's 300 a status later).
+        assert probe.spin_until(lambda: float(diag["lost_periods"]) - lost_before >= 250.0,
+                                START_TIMEOUT_S), (diag, lost_before)
         worst_ms = max(float(v) for v in re.findall(pattern, sim.output))
         lost = float(diag["lost_periods"]) - lost_before
         assert 250.0 <= lost <= worst_ms + 20.0, (lost, worst_ms, lost_before)
