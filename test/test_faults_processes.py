@@ -15,7 +15,7 @@ conftest.py).
 - The recorder killed with SIGTERM / SIGINT (bag complete) and with SIGKILL (what is left on
   disk, exactly: sqlite3 rows up to the last commit; mcap: see the test).
 - A diverging simulation (10 N m held): the sim's last diagnostics status, ERROR, is in the bag.
-- A torque_command storm at 10x the loop rate, into the sim and into the hardware bridge (UDP
+- A torque_command storm at 10 kHz, into the sim and into the hardware bridge (UDP
   emulator): the loop keeps running, only valid commands are applied, everything is counted,
   and the queues are bounded by the QoS depth.
 Timeouts bound how long a failing test hangs; what is timed (the watchdog reaction, the
@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import copy
 import math
+import os
 import signal
 import re
 import sqlite3
@@ -549,7 +550,10 @@ def test_command_storm_is_counted_and_the_loop_keeps_running():
     for profile in (qos.COMMAND, qos.SAMPLES, qos.ESTIMATE, qos.DIAGNOSTICS):
         assert profile.history == HistoryPolicy.KEEP_LAST and 0 < profile.depth <= 1000
 
-    with NodeProcess(["sim_node", "--ros-args", "-p", "watchdog_timeout:=1.0"],
+    # The sim at PERIOD_S, as the loops above: this normal-priority probe must take every
+    # sample to judge the applied torque, and beside two CPU-bound processes it fell ever
+    # further behind a 1 kHz stream (no sample from after the storm within 60 s).
+    with NodeProcess(["sim_node", "--ros-args", *PERIOD, "-p", "watchdog_timeout:=1.0"],
                      env=REALTIME_LOOP_ENV) as sim, \
             RosProbe("storm_probe") as probe:
         efforts = _Efforts(probe)
@@ -557,7 +561,7 @@ def test_command_storm_is_counted_and_the_loop_keeps_running():
         command = probe.node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
         assert probe.spin_until(lambda: efforts.samples, START_TIMEOUT_S), sim.output
         assert probe.wait_for_subscribers(command)
-        # 10 kHz for 1 s (10x the 1 kHz loop): 10 commands per millisecond, paced.
+        # 10 kHz for 1 s (50x the loop's rate): 10 commands per millisecond, paced.
         storm_index = len(efforts.samples)
         sent, t0 = 0, time.monotonic()
         while sent < 10_000:
@@ -566,9 +570,18 @@ def test_command_storm_is_counted_and_the_loop_keeps_running():
                 sent += 1
             while time.monotonic() < t0 + sent / 10_000:
                 probe.executor.spin_once(timeout_sec=0)
-        n_before = len(efforts.samples)
-        probe.spin_for(1.0)
-        assert len(efforts.samples) > n_before + 100, "the sim loop stalled after the storm"
+        # The loop kept running: judged on the samples' own stamps (the sim's clock, the system
+        # clock in real time), not on their arrival at this normal-priority probe, which a
+        # loaded machine starves (57 samples arrived in the second after a storm once). A
+        # running loop stamps 0.5 s / PERIOD_S samples in the 0.5 s after the storm, a stalled
+        # one none: at least a quarter of them.
+        storm_end = time.time()
+        assert probe.spin_until(_throttled(lambda: efforts.samples[-1][0] >= storm_end + 0.5),
+                                START_TIMEOUT_S), "no sample from after the storm"
+        stamps = efforts.since(storm_index)[:, 0]
+        after = np.count_nonzero((stamps >= storm_end) & (stamps < storm_end + 0.5))
+        assert after > 0.25 * 0.5 / PERIOD_S, \
+            f"the sim loop stalled after the storm ({after} samples in 0.5 s)"
         # The sim counts every command it takes; under a storm the DDS KEEP_LAST history
         # (depth 1000) may drop the oldest unacknowledged ones: bounded memory, newest kept.
         assert probe.spin_until(lambda: seen.count(keys.SimNode.COMMANDS) > 0, 30.0), seen
@@ -590,15 +603,28 @@ STORM_PATTERN = (0.2, math.nan, 0.2, 150.0, 0.2, math.inf, 0.2, -1e6, 0.2, 0.2)
 
 
 @pytest.mark.timeout(300)
-def test_hw_bridge_command_storm_keeps_its_loop_and_applies_only_valid_commands(tmp_path):
+def test_hw_bridge_command_storm_keeps_its_loop_and_applies_only_valid_commands(tmp_path,
+                                                                              monkeypatch):
     from test_hw_support import (STARTUP_TIMEOUT_S as HW_START_S, BridgeTestNode, commands,
                                  start_bridge, start_emulator, stop, wait_for)
 
     log = tmp_path / "emulator.jsonl"
     emu, port = start_emulator(log)
+    # The bridge and the device with the real-time set-up, as a real-time loop is run (the
+    # bridge inherits the environment; the emulator, a plain program, is given SCHED_FIFO on
+    # each of its threads): at normal priority two CPU-bound processes beside them left the
+    # loop 232 writes in the 1 s storm, and the writes per second judged below measured the
+    # machine's load.
+    for task in os.listdir(f"/proc/{emu.pid}/task"):
+        os.sched_setscheduler(int(task), os.SCHED_FIFO,
+                              os.sched_param(int(REALTIME_LOOP_ENV["FLEXLINK_RT_PRIORITY"])))
+    for name, value in REALTIME_LOOP_ENV.items():
+        monkeypatch.setenv(name, value)
     # The bridge's defaults (command_reject_limit 100 N m, torque_limit 10 N m, rate 1 N m per
     # ms) but the watchdog: WATCHDOG_S, as for the sim above, so the bounds are the same.
     bridge = start_bridge(port, tmp_path / "bridge.out", watchdog_timeout=WATCHDOG_S)
+    for name in REALTIME_LOOP_ENV:
+        monkeypatch.delenv(name)
     node = BridgeTestNode("hw_storm_probe")
     try:
         wait_for(lambda: node.joint_states, HW_START_S, "joint_states from the bridge")

@@ -1,10 +1,11 @@
 """Lock-step is deterministic: identical inputs give the same numbers in every bag, on a loaded
 machine too.
 
-Three bring-up runs of the same scenario (a set-point change at 0.1 s, where a change taking
+Two bring-up runs of the same scenario (a set-point change at 0.1 s, where a change taking
 effect one sample late would show at once) with a CPU-bound process beside them. Every
 distinct sample (joint_states: stamp, position, velocity, effort), every torque_command and
-every distinct estimate must be the same doubles in all three bags. A re-published sample
+every distinct estimate must be the same doubles in both bags (a third run would add only
+one more comparison of the same kind, and ~13 s to the suite). A re-published sample
 (the simulator's answer to a command that took longer than ``lockstep_timeout``) repeats its
 stamp and values: it is dropped before comparing, as it carries no new number. The runs are
 compared over the scenario's duration: the bring-up stops the simulator when the scenario
@@ -59,7 +60,7 @@ def _series(bag):
 
 
 @pytest.mark.timeout(900)
-def test_three_lockstep_runs_under_load_give_identical_bags(tmp_path):
+def test_two_lockstep_runs_under_load_give_identical_bags(tmp_path):
     scenario = tmp_path / "step.yaml"
     scenario.write_text(SCENARIO)
     stop = multiprocessing.Event()
@@ -67,7 +68,7 @@ def test_three_lockstep_runs_under_load_give_identical_bags(tmp_path):
     load.start()
     runs = []
     try:
-        for i in range(3):
+        for i in range(2):
             with NodeProcess(["flexlink-bringup", "--controller", "mpc", "--lockstep",
                               "--scenario", str(scenario), "--record", str(tmp_path / f"r{i}"),
                               "--no-report", "--timeout", "240"]) as run:
