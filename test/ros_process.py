@@ -237,10 +237,15 @@ def run_lockstep_loop(controller: str, scenario_file: Path, initial_angle: float
             # whole run once it holds as many of each as the controller counted steps, and a
             # strain for every joint_states it holds (published together, but on two topics: a
             # re-published sample made 3001 joint_states, and the last strain was still on its
-            # way when 3000 of each were enough).
+            # way when 3000 of each were enough). The status must count the whole run (one step
+            # per sample below max_duration): one from mid-run matched a probe that was as far
+            # behind (2808 of 3000 samples taken).
+            n_samples = int(round(duration_s / LOCKSTEP_MIN_PERIOD_S))
+
             def complete() -> bool:
                 steps = controller_diag.count(keys.ControllerNode.STEPS)
-                return (steps == len(rec["torque"]) and len(rec["joint_states"]) >= steps
+                return (steps >= n_samples and steps == len(rec["torque"])
+                        and len(rec["joint_states"]) >= steps
                         and len(rec["strain"]) == len(rec["joint_states"])
                         and len(set(rec["estimate_stamps"])) >= steps
                         and len(rec["estimated_strain"]) >= len(rec["estimate_stamps"]))
