@@ -138,7 +138,7 @@ def _rate_steps(efforts: _Efforts, index: int, period_s: float = PERIOD_S):
     """Changes of the applied torque between consecutive samples from ``index`` on, except drops
     to exactly zero (the watchdog removes torque at once, by design). Only pairs less than 1.5
     periods apart are judged: the probe may miss a sample on a loaded machine, and two steps
-    seen as one would look like a jump (the sim's ticks are on a 1 ms grid, so a missed sample
+    seen as one would look like a jump (the sim ticks on a grid of periods, so a missed sample
     shows as a gap of two periods)."""
     s = efforts.since(index)
     consecutive = np.diff(s[:, 0]) < 1.5 * period_s
