@@ -576,15 +576,19 @@ def test_realtime_sim_warns_of_a_missed_deadline_and_restarts_its_schedule():
                                 START_TIMEOUT_S), diag
         # The 300 periods the stall took are counted as lost, not hidden in a lower rate: at
         # least 250 (SIGSTOP/SIGCONT land within a few ms of the 0.3 s sleep; 50 ms leaves
-        # room for a loaded machine) and no more than the worst period reported (in ms, i.e.
-        # periods at 1 kHz) plus the small stalls of the second since (20 periods).
-        # Waited for, not read once: on a loaded machine a small stall of its own can restart
-        # the schedule first (lost_periods +2.4 in that status, the SIGSTOP's 300 a status later).
+        # room for a loaded machine). Waited for, not read once: on a loaded machine a small
+        # stall of its own can restart the schedule first (lost_periods +2.4 in that status,
+        # the SIGSTOP's 300 a status later). And no more than the samples' own stamps show
+        # missing up to that status (each gap over 1.5 periods counted as ceil(gap / T)
+        # periods, at least one more than it lost): the small stalls around it, which two
+        # busy processes beside it made 30 periods, are measured, not allowed for.
         assert probe.spin_until(lambda: float(diag["lost_periods"]) - lost_before >= 250.0,
                                 START_TIMEOUT_S), (diag, lost_before)
-        worst_ms = max(float(v) for v in re.findall(pattern, sim.output))
-        lost = float(diag["lost_periods"]) - lost_before
-        assert 250.0 <= lost <= worst_ms + 20.0, (lost, worst_ms, lost_before)
+        lost, status_seen = float(diag["lost_periods"]) - lost_before, time.time()
+        assert probe.spin_until(lambda: samples[-1] >= status_seen, START_TIMEOUT_S)
+        gaps = np.diff([t for t in samples if t <= status_seen])
+        missing = float(np.sum(np.ceil(gaps[gaps > 1.5e-3] / 1e-3)))
+        assert 250.0 <= lost <= missing, (lost, missing, lost_before)
         assert _count(diag, "period.overruns") > missed_before, diag   # the stall was one
         # No burst of the missed ticks: the second after the stall holds about 1000 samples,
         # not 1300 (the 300 missed ones on top, stamped at once); 1150 leaves room for the
