@@ -4,7 +4,10 @@ Runs bench_mpc's trajectory (2000 closed-loop states of a 25 deg move, Test 1 pr
 times with a fresh controller each, times every step, and, inside it, the back-end's ``solve``
 (update + solve + result); prints p50 / p90 / p99 of the constrained steps, the shortcut steps
 (unconstrained optimum, no solver call) and the back-end calls. What the constrained step costs
-beyond the shortcut path plus the solve is the step's own bookkeeping.
+beyond the shortcut path plus the solve is the step's own bookkeeping. For DAQP it also splits the
+back-end call into the Python wrapper's ``Model.update`` and ``Model.solve`` and, inside the
+latter, the C solver's own time (``info["solve_time"]``: the active-set iterations), per number of
+iterations: what the wrapper costs beyond the solver's own work.
 
     .venv/bin/python bench/bench_mpc_parts.py [--backend NAME] [--repeats N]
 
@@ -25,6 +28,37 @@ from flexlink_model import FlexibleLinkModel, LinkParameters
 from flexlink_ros.config_files import config_path
 
 
+class _TimedDAQPModel:
+    """Stands in for a ``daqp.Model``: times its ``update`` and ``solve`` calls and keeps the C
+    solver's own time and iteration count of every solve."""
+
+    def __init__(self, model):
+        self._model = model
+        self.updates, self.solves, self.c_solves, self.iterations = [], [], [], []
+
+    def update(self, **kw):
+        if "sense" in kw:     # the warm start after a shortcut step: not part of the split
+            return self._model.update(**kw)
+        t0 = time.perf_counter_ns()
+        flag = self._model.update(**kw)
+        self.updates.append(time.perf_counter_ns() - t0)
+        return flag
+
+    def solve(self):
+        t0 = time.perf_counter_ns()
+        out = self._model.solve()
+        self.solves.append(time.perf_counter_ns() - t0)
+        self.c_solves.append(out[3]["solve_time"] * 1e9)
+        self.iterations.append(out[3]["iterations"])
+        return out
+
+
+def _percentiles(label: str, values) -> str:
+    v = np.array(values or [np.nan]) / 1e3
+    return (f"{label:28s} n {len(values):6d}  p50 {np.median(v):7.2f}  p90 "
+            f"{np.percentile(v, 90):7.2f}  p99 {np.percentile(v, 99):7.2f} us")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--backend", choices=QP_BACKENDS, default=None,
@@ -38,9 +72,13 @@ def main() -> None:
     d, xs, z0 = _trajectory(model, 2000)
     ref = lambda q: model.outputs(model.equilibrium(q).x)
     constrained, shortcut, solves = [], [], []
+    daqp_parts = []
     for _ in range(args.repeats):
         mpc = IncrementalMPC(d, settings, reference=ref)
         mpc.reset(z0)
+        if settings.qp_backend == "daqp":
+            daqp_parts.append(_TimedDAQPModel(mpc._solver._model))
+            mpc._solver._model = daqp_parts[-1]
         solve = mpc._solver.solve
 
         def timed_solve(q, l, u, solve=solve):
@@ -59,9 +97,17 @@ def main() -> None:
     print(f"back-end {settings.qp_backend}, {args.repeats} x {len(xs)} steps:")
     for label, values in (("constrained step", constrained), ("shortcut step", shortcut),
                           ("back-end solve", solves)):
-        v = np.array(values or [np.nan]) / 1e3
-        print(f"{label:18s} n {len(values):6d}  p50 {np.median(v):7.1f}  p90 "
-              f"{np.percentile(v, 90):7.1f}  p99 {np.percentile(v, 99):7.1f} us")
+        print(_percentiles(label, values))
+    if daqp_parts:
+        pool = {key: [v for part in daqp_parts for v in getattr(part, key)]
+                for key in ("updates", "solves", "c_solves", "iterations")}
+        print(_percentiles("  daqp Model.update", pool["updates"]))
+        print(_percentiles("  daqp Model.solve", pool["solves"]))
+        print(_percentiles("    of it DAQP's C solve", pool["c_solves"]))
+        iterations = np.array(pool["iterations"])
+        c_solves = np.array(pool["c_solves"])
+        for k in np.unique(iterations):
+            print(_percentiles(f"    C solve, {k} iteration(s)", list(c_solves[iterations == k])))
 
 
 if __name__ == "__main__":

@@ -153,7 +153,6 @@ class DAQPBackend(QPBackend):
         if self.time_limit_s > 0:
             settings["time_limit"] = self.time_limit_s
         self._model.settings = settings
-        self._y = np.zeros(self.m)
 
     def warm_start(self, x: np.ndarray, y: np.ndarray) -> None:
         # Working set from the sign of the duals (DAQP's own rule for dual_start): sense bit 1
@@ -167,10 +166,10 @@ class DAQPBackend(QPBackend):
     def solve(self, q, l, u) -> QPResult:
         self._model.update(f=q, bupper=u, blower=l)
         x, _, flag, info = self._model.solve()
-        lam = info["lam"]
-        self._y[:] = lam
+        # DAQP's duals already follow OSQP's sign convention, and Model.solve returns fresh
+        # copies of x and lam on every call, so they are used as they are (no third copy).
         return QPResult(flag in self._OPTIMAL, self._FLAGS.get(flag, f"exitflag_{flag}"),
-                        int(info["iterations"]), x, self._y)
+                        info["iterations"], x, info["lam"])
 
 
 class OSQPBackend(QPBackend):
