@@ -117,10 +117,24 @@ with open(sys.argv[2], "w", buffering=1) as stamps:
 
 def test_torque_and_rate_limits_and_bad_commands(rig):
     node, log = rig["node"], rig["log"]
+    # Bad commands are counted: each is sent alone and the next only after the bridge counted it.
+    # The bridge keeps only the newest command (qos.COMMAND_LATEST, depth 1), so a command sent
+    # while it has not yet taken the one before replaces that one unread; on a loaded machine its
+    # executor may lag by many 2 ms steps. Nothing before this test sent a bad command.
+    nonfinite, out_of_range = "safety.rejected_nonfinite", "safety.rejected_out_of_range"
+    wait_for(lambda: nonfinite in node.diag, STARTUP_TIMEOUT_S, "the bridge's first diagnostics")
+    expected = {nonfinite: node.diag_value(nonfinite), out_of_range: node.diag_value(out_of_range)}
+    for value, key in ((float("nan"), nonfinite), (float("inf"), nonfinite),
+                       (float("-inf"), nonfinite), (1000.0, out_of_range),
+                       (-1000.0, out_of_range)):
+        expected[key] += 1
+        node.publish(value)
+        # Diagnostics come once a second of the bridge's clock: the timeout only bounds a hang.
+        wait_for(lambda: node.diag_value(key) >= expected[key], 30, f"{value!r} counted")
+        assert node.diag_value(key) == expected[key], f"{value!r} counted more than once"
     t0 = time.monotonic()
-    # 0.8 s: a huge request, NaN, Inf and an absurd value, 2 ms apart each: the bridge keeps only
-    # the newest command (qos.COMMAND_LATEST), so commands sent back to back would reach it as
-    # the last of each burst only.
+    # 0.8 s: a huge request, NaN, Inf and an absurd value, 2 ms apart each: whichever of them the
+    # bridge takes, the device must only ever get finite torque within the limits.
     for _ in range(100):
         for value in (20.0, float("nan"), float("inf"), 1000.0):
             node.publish(value)
@@ -136,10 +150,6 @@ def test_torque_and_rate_limits_and_bad_commands(rig):
     # exactly zero (position limit / watchdog remove torque at once by design).
     steps = [abs(b - a) for a, b in zip(torques, torques[1:]) if b != 0.0]
     assert max(steps) <= RATE_LIMIT * PERIOD + 1e-6
-    # 200 NaN/Inf and 100 absurd values were sent; one is missed only if the bridge's executor
-    # stalls for the 2 ms until the next replaces it: at least three quarters must be counted.
-    wait_for(lambda: node.diag_value("safety.rejected_nonfinite") >= 150, 5, "NaN/Inf counted")
-    assert node.diag_value("safety.rejected_out_of_range") >= 75
     assert rig["bridge"].poll() is None
 
 
