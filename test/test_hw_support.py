@@ -44,6 +44,14 @@ def start_emulator(log_path: Path, *extra: str) -> tuple[subprocess.Popen, int]:
     return proc, int(ready["port"])
 
 
+def give_realtime_priority(proc: subprocess.Popen, priority: int = 50) -> None:
+    """SCHED_FIFO at ``priority`` for every thread of ``proc`` (a plain program such as the
+    emulator, which does not read FLEXLINK_RT_PRIORITY): a device keeps its own time whatever
+    else runs, so a test that judges the device's timing gives it the CPU it needs (root)."""
+    for task in os.listdir(f"/proc/{proc.pid}/task"):
+        os.sched_setscheduler(int(task), os.SCHED_FIFO, os.sched_param(priority))
+
+
 def start_bridge(port: int, out_path: Path, **params) -> subprocess.Popen:
     """Start hw_bridge_node on ``port`` with the key file beside ``out_path`` (as the emulator's)."""
     params.setdefault("udp.key_file", key_file(Path(out_path).parent))

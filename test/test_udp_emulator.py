@@ -17,26 +17,33 @@ import pytest
 
 from flexlink_hw import udp_protocol as proto
 from flexlink_hw.key_file import load_key
-from test_hw_support import key_file, read_log, start_emulator, stop
+from test_hw_support import give_realtime_priority, key_file, read_log, start_emulator, stop
 
 PERIOD_S = 1e-3
 STALL_S = 0.3
 
 
-def _receive_all(sock, seconds, key):
-    """Every sample packet that arrives within ``seconds`` (decoded), in arrival order."""
-    out, deadline = [], time.monotonic() + seconds
-    while time.monotonic() < deadline:
+def _receive_until(sock, key, done, timeout):
+    """``(arrival time, sample)`` of every sample packet, in arrival order, until ``done(those)``
+    holds (``timeout`` bounds a hang only)."""
+    out, deadline = [], time.monotonic() + timeout
+    while not done(out):
+        assert time.monotonic() < deadline, f"timed out after {timeout} s: {len(out)} samples"
         try:
-            out.append(proto.decode_sample(sock.recv(2048), key))
+            data = sock.recv(2048)
         except socket.timeout:
-            pass
+            continue
+        out.append((time.monotonic(), proto.decode_sample(data, key)))
     return out
 
 
 def test_a_stalled_emulator_catches_up_on_the_wall_clock(tmp_path):
     log = tmp_path / "emulator.jsonl"
     emulator, port = start_emulator(log, "--device-timeout", "0")
+    # Real time for the device, as firmware has: at normal priority beside busy processes it
+    # waited for a CPU for most of a second after the resume, close to MAX_CATCH_UP_S (beyond
+    # which it rightly restarts its schedule). The bound below still measures the delay.
+    give_realtime_priority(emulator)
     key = load_key(key_file(tmp_path))
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
@@ -51,28 +58,40 @@ def test_a_stalled_emulator_catches_up_on_the_wall_clock(tmp_path):
 
     try:
         command()                                   # the emulator streams to its host's port
-        before = _receive_all(sock, 0.5, key)
-        assert len(before) > 100, "the emulator did not stream"
+        before = _receive_until(sock, key, lambda got: len(got) > 100, 30)
         os.kill(emulator.pid, signal.SIGSTOP)
-        time.sleep(STALL_S)
+        time.sleep(STALL_S)       # the stall is the stimulus: its length is what is tested
         os.kill(emulator.pid, signal.SIGCONT)
-        after = _receive_all(sock, 0.5, key)
+        # Samples queued in the socket before the stop arrive first; wait for the first one
+        # the emulator sent after it resumed (device time past the stall).
+        last_before_us = before[-1][1].device_time_us
+        after = _receive_until(sock, key, lambda got: any(
+            p.device_time_us - last_before_us >= STALL_S * 1e6 for _, p in got), 30)
         command()
     finally:
         stop(emulator)
         sock.close()
-    # Samples queued in the socket before the stop arrive first; find the jump in device time.
     samples = before + after
     gaps = [(b.device_time_us - a.device_time_us, b.seq - a.seq, i)
-            for i, (a, b) in enumerate(zip(samples, samples[1:]))]
-    dt_us, dseq, _ = max(gaps)
-    # The stall is 0.3 s of wall clock plus signal delivery and rescheduling (a few ms, up to
-    # tens on a loaded machine): device time must advance by at least the stall (it would
-    # advance by one period if the emulator had just resumed its schedule) and the sequence by
-    # as many periods (1 ms each, rounding of the period count: +-2).
+            for i, ((_, a), (_, b)) in enumerate(zip(samples, samples[1:]))]
+    dt_us, dseq, i = max(gaps)
+    # Device time must advance by at least the stall (it would advance by one period if the
+    # emulator had just resumed its schedule) and the sequence by as many periods (1 ms each,
+    # rounding of the period count: +-2).
     assert dt_us >= STALL_S * 1e6, gaps[-5:]
-    assert dt_us <= (STALL_S + 0.2) * 1e6, "more than the stall went missing"
     assert abs(dseq - dt_us / (PERIOD_S * 1e6)) <= 2
+    # And by no more than the wall clock: the stall plus however long the emulator then waited
+    # for a CPU (this run's scheduling delay), measured on our clock. The device's clock is
+    # placed on ours by the sample that arrived soonest after its device time (the smallest
+    # arrival - device time); the sample after the gap was sent no later than it arrived. So the
+    # jump is at most (its arrival) - (the sample before it, placed on our clock), plus one
+    # period for the emulator's rounding of the due periods and one for its stamp.
+    offset_s = min(t - p.device_time_us * 1e-6 for t, p in samples[:i + 1])
+    wall_s = samples[i + 1][0] - (samples[i][1].device_time_us * 1e-6 + offset_s)
+    print(f"\ndevice time jumped {dt_us / 1e3:.1f} ms over a {STALL_S * 1e3:.0f} ms stall; "
+          f"{wall_s * 1e3:.1f} ms of wall clock")
+    assert dt_us <= (wall_s + 2 * PERIOD_S) * 1e6, ("more than the wall clock went missing",
+                                                     dt_us, wall_s)
     stopped = [e for e in read_log(log) if e["event"] == "stopped"][-1]
     assert stopped["late_steps"] >= 0.9 * STALL_S / PERIOD_S, stopped
     assert not [e for e in read_log(log) if e["event"] == "stall"], "0.3 s is below MAX_CATCH_UP_S"
