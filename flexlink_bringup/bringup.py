@@ -55,8 +55,10 @@ RESTARTABLE = ("estimator_node", *_CONTROLLER_NODES)
 
 #: Nodes on the sample's path, which ``--rt-priority`` / ``--cpu-dma-latency`` apply to. The
 #: recorder and the scenario player stay normal processes: at a real-time priority a recorder
-#: writing a burst would hold a CPU the loop needs; it catches up from its queue instead.
-LOOP_NODES = ("sim_node", "hw_bridge_node", "estimator_node", *_CONTROLLER_NODES)
+#: writing a burst would hold a CPU the loop needs; it catches up from its queue instead. The
+#: UDP emulator (--emulate) is the device that paces the hardware loop.
+LOOP_NODES = ("sim_node", "udp_emulator", "hw_bridge_node", "estimator_node",
+              *_CONTROLLER_NODES)
 DEFAULT_MAX_RESTARTS = 3
 
 

@@ -61,6 +61,7 @@ import sys
 import time
 
 from flexlink_ros.readiness import write_ready_file
+from flexlink_ros.realtime import apply_realtime, request_from_environment
 
 from . import udp_protocol as proto
 from .key_file import KeyFileError, load_key
@@ -158,6 +159,15 @@ def main(argv=None) -> int:
               file=sys.stderr)
         return 2
     defects = set(args.defect)
+    # A device keeps its own time: with the loop nodes' real-time set-up (flexlink-bringup
+    # --rt-priority sets it for the emulator too), the device pacing the loop gets it as well.
+    try:
+        request = request_from_environment()
+    except ValueError as exc:
+        print(f"udp_emulator: {exc}", file=sys.stderr)
+        return 2
+    for error in apply_realtime(request).errors:
+        print(f"udp_emulator: {error}; running as a normal process", file=sys.stderr)
     stop = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda s, _f: stop.append(s))

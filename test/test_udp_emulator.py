@@ -155,3 +155,30 @@ def test_a_bridge_killed_with_sigkill_leaves_no_torque_past_the_device_timeout(t
     assert all(e["applied"] == 0.0 for e in later), "torque came back with nobody commanding"
     assert all(e["status"] & proto.STATUS_COMMAND_TIMEOUT
                and not e["status"] & proto.STATUS_DRIVE_ENABLED for e in later)
+
+
+def test_the_emulator_takes_the_loop_nodes_real_time_set_up(tmp_path, monkeypatch, capsys):
+    """The device pacing the hardware loop gets the loop nodes' real-time set-up: the
+    environment flexlink-bringup --rt-priority gives the loop nodes (and, with --emulate, the
+    emulator) puts it at SCHED_FIFO; a malformed value is refused, naming the variable."""
+    import subprocess
+
+    from flexlink_bringup import bringup
+    from flexlink_ros.realtime import PRIORITY_ENV
+    assert bringup.main(["--plant", "hw", "--driver", "udp", "--emulate", "--rt-priority", "40",
+                         "--dry-run"]) == 0
+    emulator_line = next(line for line in capsys.readouterr().out.splitlines()
+                         if "udp_emulator" in line)
+    assert emulator_line.startswith(f"{PRIORITY_ENV}=40 "), emulator_line
+    monkeypatch.setenv(PRIORITY_ENV, "40")
+    emulator, _ = start_emulator(tmp_path / "emulator.jsonl")
+    try:
+        assert os.sched_getscheduler(emulator.pid) == os.SCHED_FIFO
+        assert os.sched_getparam(emulator.pid).sched_priority == 40
+    finally:
+        stop(emulator)
+    monkeypatch.setenv(PRIORITY_ENV, "fast")
+    from test_hw_support import BIN
+    refused = subprocess.run([str(BIN / "udp_emulator"), "--key-file", str(key_file(tmp_path))],
+                             capture_output=True, text=True, timeout=60)
+    assert refused.returncode == 2 and PRIORITY_ENV in refused.stderr, refused.stderr
