@@ -25,11 +25,13 @@ Tolerances (see ``test_metrics_close_to_the_offline_run``) are what a few such o
 events can change and nothing like what an unstable or badly delayed loop does (measured
 while writing this: a starved loop overshoots > 30 % and ends tens of degrees off).
 
-Whether the loop kept up is decided from the nodes' own diagnostics in the bag, from the three
-signs of a stalled process: a watchdog trip of the bridge, samples the bridge dropped as backlog
-(it publishes only the newest after a stall), and estimates that reached the MPC more than 3
-periods late. Measured on a quiet machine (2026-12-13, five runs): 0 trips, 10-19 backlog drops
-(while the loop connects), 0-14 late estimates of ~1750 samples; in runs with a stall of some
+The loop (emulator, bridge, estimator, MPC) runs with the real-time set-up (``--rt-priority``),
+as a real-time loop is run. Whether it kept up is decided from the nodes' own diagnostics in the
+bag, from the three signs of a stalled process: a watchdog trip of the bridge, samples the bridge
+dropped as backlog once it publishes (it publishes only the newest after a stall), and estimates
+that reached the MPC more than 3 periods late. Measured on a quiet machine (2026-12-13, five
+runs): 0 trips, 10-19 backlog drops in all (while the loop connects, before it publishes: not
+counted now), 0-14 late estimates of ~1750 samples; in runs with a stall of some
 process: 130-486 drops or late estimates, or watchdog trips. So a run counts as disturbed at any
 trip or above 1 % drops or late estimates. The bring-up is then run again, up to
 ``MAX_ATTEMPTS`` times, and the metrics are compared on the first undisturbed run; if none is,
@@ -46,7 +48,7 @@ from pathlib import Path
 
 import pytest
 
-from ros_process import NodeProcess, bag_diagnostics
+from ros_process import REALTIME_LOOP_ENV, NodeProcess, bag_diagnostics
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(300)]
 
@@ -54,6 +56,7 @@ RUN_TIMEOUT_S = 180.0       # bounds a hang; the run itself takes ~15 s of wall 
 MAX_ATTEMPTS = 3            # bring-ups until one runs undisturbed (see the module docstring)
 DISTURBED_FRACTION = 0.01   # backlog drops or late estimates above this share of the samples
 RATE_HZ = 500.0
+RT_PRIORITY = REALTIME_LOOP_ENV["FLEXLINK_RT_PRIORITY"]
 DURATION_S = 3.5
 STEP_TIME_S = 0.5
 TORQUE_LIMIT_NM = 10.0
@@ -69,8 +72,11 @@ def _last_status(bag_dir, node_suffix):
 
 
 def _bringup(folder: Path, scenario_file: Path) -> dict:
+    # The loop (emulator, bridge, estimator, MPC) with the real-time set-up, as a real-time
+    # loop is run (docs/testing.md, rule 5): at normal priority beside two busy processes the
+    # bridge sampled every 4 ms instead of 2 and the estimator rightly refused to run.
     with NodeProcess(["flexlink-bringup", "--plant", "hw", "--driver", "udp", "--emulate",
-                      "--rate", str(RATE_HZ), "--scenario", str(scenario_file), "--record", str(folder / "runs"),
+                      "--rt-priority", RT_PRIORITY, "--rate", str(RATE_HZ), "--scenario", str(scenario_file), "--record", str(folder / "runs"),
                       "--timeout", str(RUN_TIMEOUT_S - 30)]) as bringup:
         rc = bringup.wait(RUN_TIMEOUT_S)
     out = bringup.output
@@ -81,14 +87,25 @@ def _bringup(folder: Path, scenario_file: Path) -> dict:
 
 
 def _loop_health(run: dict) -> tuple[bool, str]:
-    """(disturbed, a one-line account) from the bridge's and the MPC's last diagnostics."""
-    bridge = _last_status(run["bag"], "hw_bridge_node")
+    """(disturbed, a one-line account) from the bridge's and the MPC's diagnostics.
+
+    The bridge's drops count from its last status before it published a sample: drops while
+    it measures the strain bias and waits for its subscribers (start-up, discovery: 90-280 of
+    them beside two busy processes, 2026-12-19) happen before the scenario's clock starts and
+    say nothing about the run.
+    """
+    statuses = [{kv.key: kv.value for kv in s.values}
+                for s in bag_diagnostics(run["bag"], "hw_bridge_node")]
+    bridge = statuses[-1]
+    start = next((s for s in reversed(statuses) if s["samples_published"] == "0"),
+                 {"driver.samples": "0", "driver.skipped_backlog": "0"})
     mpc = _last_status(run["bag"], "mpc_node")
     trips = int(bridge["safety.watchdog_trips"])
     stale = int(mpc.get("stale_estimates", "0"))
-    samples = int(bridge["driver.samples"])
-    skipped = int(bridge["driver.skipped_backlog"])
-    text = (f"watchdog trips {trips}, samples dropped as backlog {skipped}/{samples}, "
+    samples = int(bridge["driver.samples"]) - int(start["driver.samples"])
+    skipped = int(bridge["driver.skipped_backlog"]) - int(start["driver.skipped_backlog"])
+    text = (f"watchdog trips {trips}, samples dropped as backlog {skipped}/{samples} (since "
+            f"the start-up's {start['driver.skipped_backlog']}), "
             f"estimates the MPC got too late to answer {stale}, torque resyncs "
             f"{mpc.get('torque_resyncs', '0')}, bridge period p99 "
             f"{float(bridge['period.p99']) * 1e3:.2f} ms, MPC solve p99 "
