@@ -13,8 +13,8 @@ import time
 from pathlib import Path
 
 import pytest
-from ros_process import NodeProcess, RosProbe
-from test_hw_support import key_file, start_emulator, stop
+from ros_process import REALTIME_LOOP_ENV, NodeProcess, RosProbe
+from test_hw_support import give_realtime_priority, key_file, start_emulator, stop
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(300)]
 
@@ -74,6 +74,9 @@ def _exercise(probe: RosProbe, node_name: str) -> dict:
             command.publish(Float64(data=value))
             probe.executor.spin_once(timeout_sec=0.002)
 
+    def count(key):
+        return int(diag.get(key, "0"))
+
     def fresh_diag(predicate, what):
         seq = diag_seq[0]
         assert probe.spin_until(lambda: diag_seq[0] > seq + 1 and predicate(), START_TIMEOUT_S), \
@@ -89,13 +92,24 @@ def _exercise(probe: RosProbe, node_name: str) -> dict:
     out = {}
     assert probe.spin_until(lambda: efforts, START_TIMEOUT_S), f"{node_name}: no joint_states"
     hold(VALID, lambda: efforts[-1] == pytest.approx(VALID, abs=1e-6), "the valid torque applied")
+    # Each bad command alone, the next only once the plant counted it: a plant keeps only the
+    # newest command (qos.COMMAND_LATEST, depth 1), so one sent before the plant took the one
+    # before replaces it unread, which a loaded machine does even 50 ms apart. A valid command
+    # (taken: counted as accepted) between them keeps the watchdog fed, so every zero torque
+    # would be a safety decision.
     for bad in BAD:
+        accepted = count("safety.commands_accepted")
+        hold(VALID, lambda: count("safety.commands_accepted") > accepted, "a valid command taken")
+        rejected = count("safety.rejected_nonfinite") + count("safety.rejected_out_of_range")
         command.publish(Float64(data=bad))
-        probe.spin_for(0.05)        # < WATCHDOG: the last valid command still holds
-    n = len(efforts)
-    probe.spin_until(lambda: len(efforts) > n + 20, START_TIMEOUT_S)
+        assert probe.spin_until(lambda: count("safety.rejected_nonfinite")
+                                + count("safety.rejected_out_of_range") > rejected,
+                                START_TIMEOUT_S), f"{node_name}: {bad!r} not counted: {diag}"
+        n = len(efforts)        # samples from after the rejection: the valid torque holds
+        probe.spin_until(lambda: len(efforts) > n + 20, START_TIMEOUT_S)
+        assert all(e == pytest.approx(VALID, abs=1e-6) for e in efforts[n:]), \
+            (node_name, bad, efforts[n:])
     out["effort_after_bad"] = efforts[-1]
-    fresh_diag(lambda: diag.get("safety.rejected_out_of_range") == "2", "the rejections counted")
     out["level_after_bad"] = diag["_level"]
     out["message_after_bad"] = diag["_message"]
     out["rejected_nonfinite"] = int(diag["safety.rejected_nonfinite"])
@@ -134,23 +148,28 @@ def _check(name: str, out: dict) -> None:
 
 
 def test_both_plants_treat_bad_commands_and_estop_the_same(tmp_path):
+    # Both plants and the device with the real-time set-up (docs/testing.md, rule 5): at normal
+    # priority beside busy processes the emulator starved, the bridge reported the device not
+    # answering (ERROR) after valid commands and its loop restarted its schedule again and again.
     link = _link_file(tmp_path)
     common = ["-p", f"watchdog_timeout:={WATCHDOG}", "-p", f"command_reject_limit:={REJECT_LIMIT}",
               "-p", "torque_rate_limit:=1000000.0"]
     results = {}
     with NodeProcess(["sim_node", "--ros-args", "-r", "__ns:=/parity_sim",
-                      "-p", f"link_parameters_file:={link}", *common]) as sim, \
+                      "-p", f"link_parameters_file:={link}", *common],
+                     env=REALTIME_LOOP_ENV) as sim, \
             RosProbe("parity_sim_probe", namespace="/parity_sim") as probe:
         results["sim"] = _exercise(probe, "parity_sim/sim_node")
         assert sim.proc.poll() is None, sim.output
 
     emu, port = start_emulator(tmp_path / "emulator.jsonl", "--params", str(link))
+    give_realtime_priority(emu)
     bridge = NodeProcess(["hw_bridge_node", "--ros-args", "-r", "__ns:=/parity_hw",
                           "-p", f"udp.device_port:={port}", "-p", f"torque_limit:={TORQUE_LIMIT}",
                           "-p", f"udp.key_file:={key_file(tmp_path)}",
                           # the emulator, starved for a moment on a loaded machine, must not
                           # latch a device fault here: this test is about commands, not faults
-                          "-p", "device_silence_latch:=10.0", *common])
+                          "-p", "device_silence_latch:=10.0", *common], env=REALTIME_LOOP_ENV)
     try:
         with RosProbe("parity_hw_probe", namespace="/parity_hw") as probe:
             results["hw"] = _exercise(probe, "parity_hw/hw_bridge_node")
