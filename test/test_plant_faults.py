@@ -8,9 +8,10 @@ import time
 
 import pytest
 
+from ros_process import REALTIME_LOOP_ENV
 from test_hw_bridge import CONTROLLER
-from test_hw_support import (STARTUP_TIMEOUT_S, BridgeTestNode, commands, read_log,
-                             start_bridge, start_emulator, stop, wait_for)
+from test_hw_support import (STARTUP_TIMEOUT_S, BridgeTestNode, commands, give_realtime_priority,
+                             read_log, start_bridge, start_emulator, stop, wait_for)
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(180)]
 
@@ -70,40 +71,61 @@ def test_soft_limit_violation_latches_until_reset(tmp_path):
         stop(emu)
 
 
-def test_device_silence_latches_until_reset(tmp_path):
-    """The emulator goes silent for 3 s, 12 s after its start, while the drive is enabled: zero
-    torque at once, and once the error lasted device_silence_latch (0.5 s) the stop latches. The
-    reset is refused while the device is silent, naming it; when it answers again, commands still
-    give zero torque until a reset succeeds."""
+def test_device_silence_latches_until_reset(tmp_path, monkeypatch):
+    """The emulator goes silent (SIGUSR1) while the drive is enabled: zero torque at once, and
+    once the error lasted device_silence_latch (0.5 s) the stop latches. The reset is refused
+    while the device is silent, naming it; when it answers again (the next SIGUSR1), commands
+    still give zero torque until a reset succeeds."""
     log = tmp_path / "emulator.jsonl"
-    # 12 s: start-up (bias, discovery) takes several seconds on a loaded machine.
-    # 3 s of silence against a 0.5 s latch time: a starved bridge sees less of it.
-    emu, port = start_emulator(log, "--silence-after", "12.0", "--silence-for", "3.0")
+    emu, port = start_emulator(log)
+    # The device and the bridge with the real-time set-up (docs/testing.md, rule 5): the latch
+    # is a matter of time (0.5 s of silence on the bridge's clock), and a starved emulator or
+    # bridge read or sent packets long after their time.
+    give_realtime_priority(emu)
+    for name, value in REALTIME_LOOP_ENV.items():
+        monkeypatch.setenv(name, value)
     bridge = start_bridge(port, tmp_path / "bridge.out", device_silence_latch=0.5)
+    for name in REALTIME_LOOP_ENV:
+        monkeypatch.delenv(name)
     node = BridgeTestNode("hw_test_silent")
+
+    def silences():
+        return [e for e in read_log(log) if e["event"] == "silence"]
     try:
         wait_for(lambda: node.joint_states, STARTUP_TIMEOUT_S, "joint_states")
-        ready = next(e for e in read_log(log) if e["event"] == "ready")["t"]
-        assert time.monotonic() < ready + 11.0, "start-up took too long to command before the silence"
         node.command_for(0.3, 0.5)                 # drive enabled before the silence
-        assert any(abs(c["torque"] - 0.3) < 1e-6 for c in commands(log))
-        wait_for(lambda: time.monotonic() > ready + 12.9, 30, "silence longer than the latch time")
-        node.command_for(0.3, 0.1)
-        assert wait_for(lambda: node.diag_level == 2 and "not answering" in node.diag_message,
-                        5, "an ERROR diagnostic saying the device is not answering")
+        wait_for(lambda: (node.command_for(0.3, 0.05) or True) and any(
+            abs(c["torque"] - 0.3) < 1e-6 and c["enabled"] for c in commands(log)),
+            STARTUP_TIMEOUT_S, "0.3 N m applied at the device before the silence")
+        emu.send_signal(signal.SIGUSR1)
+        wait_for(lambda: silences(), STARTUP_TIMEOUT_S, "the emulator's silence")
+        # Whatever is commanded meanwhile, the bridge latches once the silence lasted 0.5 s on
+        # its clock; the condition waited for is the ERROR saying so (the timeout bounds a hang).
+        assert wait_for(lambda: (node.command_for(0.3, 0.05) or True) and node.diag_level == 2
+                        and "not answering" in node.diag_message
+                        and node.diag.get("estop") == "True", 30, "an ERROR diagnostic saying the device is not answering, stop latched")
         reply = node.call_trigger("reset_estop")
         assert not reply.success and "device" in reply.message and "not answering" in reply.message
         assert bridge.poll() is None, "the bridge must keep running"
-        wait_for(lambda: time.monotonic() > ready + 16.0, 30, "end of silence")
-        node.command_for(0.3, 0.5)                 # answering again, still latched
-        back = [c for c in commands(log) if c["t"] > ready + 15.8]
-        assert back and all(c["torque"] == 0.0 and not c["enabled"] for c in back), back[-3:]
-        assert wait_for(lambda: "latched" in node.diag_message, 5, "the latched stop reported")
+        emu.send_signal(signal.SIGUSR1)
+        wait_for(lambda: len(silences()) >= 2, STARTUP_TIMEOUT_S, "the end of the silence")
+        t_answering = silences()[1]["t"]
+        # Answering again, still latched: wait until the bridge has the device back (no driver
+        # error in its status) while commanding torque.
+        wait_for(lambda: (node.command_for(0.3, 0.05) or True) and "latched" in node.diag_message
+                 and node.diag.get("driver_ok") == "True", 30, "the latched stop reported")
+        node.command_for(0.3, 0.5)
+        # Judged by when the bridge sent each command (its steady clock, in the packet; ours too).
+        back = [c for c in commands(log) if c["sent"] > t_answering]
+        assert len(back) > 20, "too few commands after the device answered again to judge"
+        assert all(c["torque"] == 0.0 and not c["enabled"] for c in back), \
+            [c for c in back if c["torque"] != 0.0 or c["enabled"]][:3]
         reply = node.call_trigger("reset_estop")
         assert reply.success and "device" in reply.message
         t_reset = time.monotonic()
-        node.command_for(0.3, 0.5)
-        assert any(abs(c["torque"] - 0.3) < 1e-6 for c in commands(log) if c["t"] > t_reset)
+        wait_for(lambda: (node.command_for(0.3, 0.05) or True) and any(
+            abs(c["torque"] - 0.3) < 1e-6 and c["enabled"] for c in commands(log)
+            if c["sent"] > t_reset), STARTUP_TIMEOUT_S, "0.3 N m at the device after the reset")
     finally:
         node.close()
         stop(bridge)
