@@ -122,15 +122,22 @@ def test_torque_and_rate_limits_and_bad_commands(rig):
     # while it has not yet taken the one before replaces that one unread; on a loaded machine its
     # executor may lag by many 2 ms steps. Nothing before this test sent a bad command.
     nonfinite, out_of_range = "safety.rejected_nonfinite", "safety.rejected_out_of_range"
+    stale = "safety.rejected_stale"
     wait_for(lambda: nonfinite in node.diag, STARTUP_TIMEOUT_S, "the bridge's first diagnostics")
     expected = {nonfinite: node.diag_value(nonfinite), out_of_range: node.diag_value(out_of_range)}
     for value, key in ((float("nan"), nonfinite), (float("inf"), nonfinite),
                        (float("-inf"), nonfinite), (1000.0, out_of_range),
                        (-1000.0, out_of_range)):
         expected[key] += 1
-        node.publish(value)
-        # Diagnostics come once a second of the bridge's clock: the timeout only bounds a hang.
-        wait_for(lambda: node.diag_value(key) >= expected[key], 30, f"{value!r} counted")
+        # A command published while the bridge's loop was held off longer than the watchdog (a
+        # starved process) is rightly discarded as stale, before it is judged (rejected_stale):
+        # then it is sent again, stamped anew. Diagnostics come once a second of the bridge's
+        # clock: the timeout only bounds a hang.
+        while node.diag_value(key) < expected[key]:
+            stale_before = node.diag_value(stale)
+            node.publish(value)
+            wait_for(lambda: node.diag_value(key) >= expected[key]
+                     or node.diag_value(stale) > stale_before, 30, f"{value!r} counted")
         assert node.diag_value(key) == expected[key], f"{value!r} counted more than once"
     t0 = time.monotonic()
     # 0.8 s: a huge request, NaN, Inf and an absurd value, 2 ms apart each: whichever of them the
