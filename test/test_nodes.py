@@ -375,8 +375,40 @@ def _controller_harness(probe, ctrl, controller):
     reference = probe.node.create_publisher(Float64, topics.REFERENCE, qos.REFERENCE)
     assert probe.wait_for_subscribers(estimate, timeout=START_TIMEOUT_S), ctrl.output
     assert probe.wait_for_subscribers(reference, timeout=START_TIMEOUT_S), ctrl.output
-    assert ctrl.wait_for_output("ready", START_TIMEOUT_S), ctrl.output
+    # Ready means the controller has matched an estimated_state publisher from its side: a
+    # volatile reader that has not yet matched the writer drops what the writer sends.
+    assert probe.wait_ready(controller, pid=ctrl.proc.pid), ctrl.output
     return commands, diag, estimate, reference
+
+
+def _set_point_latched(probe, q_ref: float):
+    """Set ``q_ref`` on ``reference_trajectory`` (transient-local): unlike the volatile
+    ``reference``, it reaches the controller however late its reader matches ours."""
+    from trajectory_msgs.msg import JointTrajectory
+
+    from flexlink_ros import qos, reference_msg, topics
+    publisher = probe.node.create_publisher(JointTrajectory, topics.REFERENCE_TRAJECTORY,
+                                            qos.REFERENCE_TRAJECTORY)
+    publisher.publish(reference_msg.constant_message(q_ref))
+    return publisher
+
+
+def _publish_judged(probe, diag, estimate, encode, stamp: float, judged) -> float:
+    """Publish ``encode(stamp)`` until ``judged()``; returns the stamp that was judged.
+
+    The set-point and the estimate travel on different topics, so the estimate may arrive
+    first: it is then counted as ``waiting_for_reference`` (no command, no other count) and
+    sent again 1 us later (a stamp must be newer than the last one taken)."""
+    for _ in range(20):
+        waiting = _count(diag, "waiting_for_reference")
+        estimate.publish(encode(stamp))
+        assert probe.spin_until(
+            lambda: judged() or _count(diag, "waiting_for_reference") > waiting,
+            START_TIMEOUT_S), diag
+        if judged():
+            return stamp
+        stamp += 1e-6
+    raise AssertionError(f"the set-point never reached the controller: {diag}")
 
 
 @pytest.mark.parametrize("controller", ["mpc_node", "lq_node"])
@@ -411,15 +443,15 @@ def test_controller_rejects_bad_estimates_and_answers_each_sample_once(controlle
         assert _count(diag, "rejected.non_finite") == 2, diag        # NaN reference + NaN state
         assert commands == [], "a rejected message must not produce a command"
 
-        reference.publish(Float64(data=0.05))
-        probe.spin_for(0.5)                       # let the reference arrive before the estimate
-        estimate.publish(state_msg.encode_state(0.010, x_rest, names))
-        assert probe.spin_until(lambda: len(commands) == 1, START_TIMEOUT_S), ctrl.output
+        _set_point = _set_point_latched(probe, 0.05)
+        answered = _publish_judged(probe, diag, estimate,
+                                   lambda t: state_msg.encode_state(t, x_rest, names), 0.010,
+                                   lambda: len(commands) == 1)
         # At rest in the equilibrium of the set-point, the answer is about the holding torque.
         assert math.isfinite(commands[0])
         assert commands[0] == pytest.approx(model.equilibrium(0.05).torque, abs=0.5)
-        estimate.publish(state_msg.encode_state(0.010, x_rest, names))    # same stamp
-        estimate.publish(state_msg.encode_state(0.008, x_rest, names))    # older
+        estimate.publish(state_msg.encode_state(answered, x_rest, names))   # same stamp
+        estimate.publish(state_msg.encode_state(0.008, x_rest, names))      # older
         assert probe.spin_until(lambda: _count(diag, "duplicate_estimates") == 1
                                 and _count(diag, "rejected.out_of_order") == 1,
                                 START_TIMEOUT_S), diag
@@ -464,10 +496,10 @@ def test_controller_observes_but_does_not_answer_a_stale_estimate(controller):
             assert probe.spin_until(future.done, START_TIMEOUT_S)
             assert future.result().results[0].successful, future.result().results[0].reason
 
-        reference.publish(Float64(data=0.05))
-        probe.spin_for(0.5)
-        estimate.publish(state_msg.encode_state(time.time() - 100.0, x_rest, names))  # stale, first
-        assert probe.spin_until(lambda: _count(diag, "stale_estimates") == 1, START_TIMEOUT_S), diag
+        _set_point = _set_point_latched(probe, 0.05)
+        _publish_judged(probe, diag, estimate,                                     # stale, first
+                        lambda t: state_msg.encode_state(t, x_rest, names), time.time() - 100.0,
+                        lambda: _count(diag, "stale_estimates") == 1)
         first_fresh = time.time()
         estimate.publish(state_msg.encode_state(first_fresh, x_rest, names))
         assert probe.spin_until(lambda: len(commands) == 1, START_TIMEOUT_S), ctrl.output
