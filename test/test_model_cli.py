@@ -10,6 +10,7 @@ import pytest
 
 from flexlink_model import LinkParameters
 from flexlink_model.parameters import REQUIRED_IN_FILE
+from flexlink_model import modes_cli
 from flexlink_sim import simulate_cli
 
 BIN = Path(sys.executable).parent
@@ -72,26 +73,32 @@ def test_modes_of_another_link_have_no_paper_column_and_their_own_analytic_value
     (("--elements", 0), "--elements must be an integer >= 1, got 0"),
     (("--elements", "x"), "--elements must be an integer >= 1, got 'x'"),
 ])
-def test_modes_bad_arguments_exit_2(args, message):
-    res = run("flexlink-modes", *args)
-    assert res.returncode == 2
-    assert message in res.stderr
+def test_modes_bad_arguments_exit_2(args, message, capsys):
+    """In-process, as for flexlink-simulate (a subprocess per case costs ~2 s of start-up);
+    the next test runs the real script to its exit code 2."""
+    with pytest.raises(SystemExit) as exit_info:
+        modes_cli.main([str(a) for a in args])
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
 
 
-def test_modes_bad_parameter_file_exits_2(tmp_path):
+def test_modes_bad_parameter_file_exits_2(tmp_path, capsys):
     bad = tmp_path / "bad.yaml"
     bad.write_text("length: -1\n")
     res = run("flexlink-modes", "--params", bad)
     assert res.returncode == 2
     assert "length = -1 m is out of range: allowed 0.0 < value <= 20.0" in res.stderr
-    res = run("flexlink-modes", "--params", tmp_path / "missing.yaml")
-    assert res.returncode == 2 and "cannot read parameter file" in res.stderr
+    assert modes_cli.main(["--params", str(tmp_path / "missing.yaml")]) == 2
+    assert "cannot read parameter file" in capsys.readouterr().err
 
 
-def test_modes_reads_the_shipped_config():
+def test_modes_reads_the_shipped_config(capsys):
+    """In-process: the script's own start-up is proven by the tests above."""
     config = Path(__file__).resolve().parent.parent / "config" / "link_table1.yaml"
-    a = json.loads(run("flexlink-modes", "--json", "--params", config).stdout)
-    b = json.loads(run("flexlink-modes", "--json").stdout)
+    assert modes_cli.main(["--json", "--params", str(config)]) == 0
+    a = json.loads(capsys.readouterr().out)
+    assert modes_cli.main(["--json"]) == 0
+    b = json.loads(capsys.readouterr().out)
     assert a == b
 
 

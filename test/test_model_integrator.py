@@ -41,12 +41,15 @@ def strain_of(model, states):
 
 
 @pytest.mark.slow
-# CPU-bound (~13 s on a quiet machine); the session's 300 s hang guard was exceeded at load
+# CPU-bound (~7 s on a quiet machine); the session's 300 s hang guard was exceeded at load
 # average ~15 on 2 cores, where it gets a small share of a CPU. Still bounds a hang.
 @pytest.mark.timeout(1800)
 def test_fixed_step_agrees_with_radau_over_two_seconds(model, record_property, capsys):
-    """Radau IIA (rtol 1e-8, restarted at each 10 ms sample so the torque steps are hit
-    exactly; ~13 s) against the fixed-step integrator at 1, 0.5 and 0.25 ms, sampled every 10 ms.
+    """Radau IIA (restarted at each 10 ms sample so the torque steps are hit exactly) against
+    the fixed-step integrator at 1, 0.5 and 0.25 ms, sampled every 10 ms. The reference runs at
+    rtol 1e-6, atol 1e-9: against rtol 1e-8, atol 1e-10 (twice the run time) it differs by
+    1.3e-8 deg in hub angle and 2.9e-8 of the strain range, five orders below the smallest
+    error asserted here (0.0017 deg, 0.67 %), so the reference's own error does not show.
     Measured hub-angle error 0.023 / 0.0073 / 0.0017 deg over a 13.8 deg range, strain error
     12.6 / 2.8 / 0.67 % of its (10 ms sampled) range; tolerances 1.5 x those. Halving the step
     divides the hub-angle error by 3.1 and 4.3 (second order): asserted > 3."""
@@ -54,7 +57,7 @@ def test_fixed_step_agrees_with_radau_over_two_seconds(model, record_property, c
     n = 2000
     t = np.arange(0, n + 1, 10) * TS
     ref = simulate_reference(model, eq.x, lambda tt: pulse_torque(eq.torque, int(round(tt / TS))),
-                             t, rtol=1e-8, atol=1e-10)
+                             t, rtol=1e-6, atol=1e-9)
     q_ref, s_ref = ref[:, model.q_index], strain_of(model, ref)
     q_range, s_range = np.ptp(q_ref), np.ptp(s_ref)
     assert 13.0 < math.degrees(q_range) < 15.0
