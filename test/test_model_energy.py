@@ -41,16 +41,18 @@ def motion_energy_scale(model, x0):
 
 @pytest.mark.parametrize("gravity, q0_deg", [(0.0, 0.0), (9.81, 20.0)])
 def test_reference_integration_conserves_energy(gravity, q0_deg):
-    """Tight-tolerance reference (rtol 1e-10) over 0.08 s (1.3 periods of the first mode, 7 of
-    the 91 Hz mode): drift bound 1e-9 of the motion energy (measured 1e-14). DOP853 is used, not
-    Radau: undamped, the kHz axial modes keep ringing and Radau needed 28 s (215 000 calls) for
-    0.2 s; DOP853 takes ~3 s here. A wrong sign or a missing term in any of the coupling
-    terms shows up as a drift of order 1e-3 or more."""
+    """Tight-tolerance reference (rtol 1e-8, atol 1e-10) over 0.08 s (1.3 periods of the first
+    mode, 7 of the 91 Hz mode): drift bound 1e-9 of the motion energy (measured 4e-14 without
+    gravity, 4e-13 with; 7e-15 and 5e-15 at rtol 1e-10, which costs 40 % more calls: the step
+    is set by the stability of the kHz axial modes as much as by the tolerance). DOP853 is used,
+    not Radau: undamped, the kHz axial modes keep ringing and Radau needed 28 s (215 000 calls)
+    for 0.2 s. A wrong sign or a missing term in any of the coupling terms shows up as a drift
+    of order 1e-3 or more."""
     model = FlexibleLinkModel(LinkParameters(gravity=gravity, **UNDAMPED))
     x0 = initial_state(model, q0_deg)
     e0 = total(model, x0)
     sol = solve_ivp(lambda t, y: model.state_derivative(y, 0.0), (0.0, 0.08), x0,
-                    method="DOP853", rtol=1e-10, atol=1e-12, t_eval=np.linspace(0, 0.08, 41))
+                    method="DOP853", rtol=1e-8, atol=1e-10, t_eval=np.linspace(0, 0.08, 41))
     assert sol.success
     energies = np.array([total(model, sol.y[:, k]) for k in range(sol.y.shape[1])])
     drift = np.max(np.abs(energies - e0)) / motion_energy_scale(model, x0)
