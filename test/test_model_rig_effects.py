@@ -195,13 +195,19 @@ def test_coulomb_friction_on_the_table_one_hub_matches_the_reference_solution():
     the Newton iteration must still converge in its three iterations. A free swing from 15 deg
     with Coulomb and viscous friction, fixed step (0.5 ms) vs Radau at tight tolerances: the
     same comparison without friction differs by 6.9e-5 rad (the scheme's second-order error);
-    with friction it must stay within twice that (a fixed iteration matrix gave 7.5e-4)."""
-    from flexlink_model import simulate_reference
+    with friction it must stay within twice that (a fixed iteration matrix gave 7.5e-4).
+    The torque is constant, so Radau runs in one go (no restart at each sample) at rtol 1e-6,
+    atol 1e-9: 5e-11 rad from a run restarted every 1 ms at rtol 1e-8 (a third of its time),
+    six orders below the bound."""
+    from scipy.integrate import solve_ivp
     p = LinkParameters(hub_coulomb_friction=0.5, hub_viscous_friction=0.05)
     model = FlexibleLinkModel(p)
     x0 = model.equilibrium(math.radians(15)).x
     t = np.arange(0, 0.3 + 1e-9, 1e-3)
-    ref = simulate_reference(model, x0, 0.0, t, rtol=1e-8, atol=1e-10)
+    sol = solve_ivp(lambda _t, y: model.state_derivative(y, 0.0), (0.0, t[-1]), x0,
+                    method="Radau", rtol=1e-6, atol=1e-9, t_eval=t)
+    assert sol.success, sol.message
+    ref = sol.y.T
     xs = _run(model, x0, 0.0, 0.3)[::2]
     assert np.max(np.abs(xs[:, model.q_index] - ref[:, model.q_index])) < 1.4e-4
 
