@@ -94,7 +94,10 @@ def identified():
             for i, e in enumerate(IDENTIFY_PRESET)]
     held = run_experiment(model, Experiment("prbs", q_op_deg=3.0, duration_s=4.0, f1_hz=50.0,
                                             seed=200), rig_config=RigConfig(seed=9))
-    res = identify(recs, nominal, held_out=[held], max_nfev=30)
+    # 20 evaluations per stage: the fit has converged there (relative errors EJ 1.1e-4, J 1.6e-4,
+    # gain 6e-6, damping 3e-3, Coulomb 1e-2, viscous 0.11; held-out NRMSE 0.29 %), the same as
+    # with 30 to two digits; 12 stop short (viscous friction 100 % off, Coulomb 64 %).
+    res = identify(recs, nominal, held_out=[held], max_nfev=20)
     return res, truth.to_dict()
 
 
