@@ -41,12 +41,12 @@ def test_modes_json_lists_flexible_modes_ascending():
     assert data["paper_hz"] == [23.0, 63.0, 124.0, 206.0]     # Table I: the paper's rod
 
 
-def test_modes_elements_option_and_table():
+def test_modes_elements_option_and_table(capsys):
     res = run("flexlink-modes", "--elements", 8, "--json")
     assert res.returncode == 0 and json.loads(res.stdout)["n_elements"] == 8
-    table = run("flexlink-modes")
-    assert table.returncode == 0
-    assert "clamped [Hz]" in table.stdout and "23.00" in table.stdout   # the paper column
+    assert modes_cli.main([]) == 0          # the table in-process: one script start suffices
+    table = capsys.readouterr().out
+    assert "clamped [Hz]" in table and "23.00" in table   # the paper column
 
 
 def test_modes_of_another_link_have_no_paper_column_and_their_own_analytic_values(tmp_path):
@@ -156,15 +156,17 @@ def test_simulate_console_script_rejects_bad_duration():
     assert res.returncode == 2 and "--duration must be in (0, 3600], got '0'" in res.stderr
 
 
-def test_simulate_bad_parameter_file_and_divergence(tmp_path):
+def test_simulate_bad_parameter_file_and_divergence(tmp_path, capsys):
+    """In-process: main()'s return value is the script's exit code (its start-up is run for
+    real above)."""
     bad = tmp_path / "bad.yaml"
     bad.write_text("mounting: sideways\n")
-    res = run("flexlink-simulate", "--params", bad)
-    assert res.returncode == 2
-    assert "mounting = 'sideways' is not allowed: one of 'below', 'above', 'horizontal'" in res.stderr
+    assert simulate_cli.main(["--params", str(bad)]) == 2
+    assert ("mounting = 'sideways' is not allowed: one of 'below', 'above', 'horizontal'"
+            in capsys.readouterr().err)
     absurd = tmp_path / "absurd.yaml"
     table_one = "".join(f"{k}: {getattr(LinkParameters(), k)!r}\n" for k in REQUIRED_IN_FILE)
     absurd.write_text(table_one + "torque_limit: 1.0e6\n")
-    res = run("flexlink-simulate", "--params", absurd, "--torque-pulse", 1e6, 2, "--duration", 2)
-    assert res.returncode == 1
-    assert "the simulation diverged" in res.stderr
+    assert simulate_cli.main(["--params", str(absurd), "--torque-pulse", "1e6", "2",
+                              "--duration", "2"]) == 1
+    assert "the simulation diverged" in capsys.readouterr().err
