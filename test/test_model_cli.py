@@ -1,4 +1,5 @@
-"""The model's command-line tools, run as the real console scripts in subprocesses."""
+"""The model's command-line tools: each started as the real console script in a subprocess
+(to exit 0 and exit 2); the other cases call the same main() in-process."""
 import csv
 import json
 import math
@@ -8,9 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from flexlink_model import LinkParameters
+from flexlink_model import LinkParameters, modes_cli
 from flexlink_model.parameters import REQUIRED_IN_FILE
-from flexlink_model import modes_cli
 from flexlink_sim import simulate_cli
 
 BIN = Path(sys.executable).parent

@@ -41,7 +41,7 @@ def strain_of(model, states):
 
 
 @pytest.mark.slow
-# CPU-bound (~7 s on a quiet machine); the session's 300 s hang guard was exceeded at load
+# CPU-bound (3.4 s at load average 3); the session's 300 s hang guard was exceeded at load
 # average ~15 on 2 cores, where it gets a small share of a CPU. Still bounds a hang.
 @pytest.mark.timeout(1800)
 def test_fixed_step_agrees_with_radau_over_two_seconds(model, record_property, capsys):

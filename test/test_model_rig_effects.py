@@ -197,7 +197,7 @@ def test_coulomb_friction_on_the_table_one_hub_matches_the_reference_solution():
     same comparison without friction differs by 6.9e-5 rad (the scheme's second-order error);
     with friction it must stay within twice that (a fixed iteration matrix gave 7.5e-4).
     The torque is constant, so Radau runs in one go (no restart at each sample) at rtol 1e-6,
-    atol 1e-9: 5e-11 rad from a run restarted every 1 ms at rtol 1e-8 (a third of its time),
+    atol 1e-9: 5e-11 rad from a run restarted every 1 ms at rtol 1e-8, in a third of its time,
     six orders below the bound."""
     from scipy.integrate import solve_ivp
     p = LinkParameters(hub_coulomb_friction=0.5, hub_viscous_friction=0.05)
