@@ -1,4 +1,5 @@
-"""The model's command-line tools, run as the real console scripts in subprocesses."""
+"""The model's command-line tools: each started as the real console script in a subprocess
+(to exit 0 and exit 2); the other cases call the same main() in-process."""
 import csv
 import json
 import math
@@ -8,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from flexlink_model import LinkParameters
+from flexlink_model import LinkParameters, modes_cli
 from flexlink_model.parameters import REQUIRED_IN_FILE
 from flexlink_sim import simulate_cli
 
@@ -40,12 +41,12 @@ def test_modes_json_lists_flexible_modes_ascending():
     assert data["paper_hz"] == [23.0, 63.0, 124.0, 206.0]     # Table I: the paper's rod
 
 
-def test_modes_elements_option_and_table():
+def test_modes_elements_option_and_table(capsys):
     res = run("flexlink-modes", "--elements", 8, "--json")
     assert res.returncode == 0 and json.loads(res.stdout)["n_elements"] == 8
-    table = run("flexlink-modes")
-    assert table.returncode == 0
-    assert "clamped [Hz]" in table.stdout and "23.00" in table.stdout   # the paper column
+    assert modes_cli.main([]) == 0          # the table in-process: one script start suffices
+    table = capsys.readouterr().out
+    assert "clamped [Hz]" in table and "23.00" in table   # the paper column
 
 
 def test_modes_of_another_link_have_no_paper_column_and_their_own_analytic_values(tmp_path):
@@ -72,26 +73,32 @@ def test_modes_of_another_link_have_no_paper_column_and_their_own_analytic_value
     (("--elements", 0), "--elements must be an integer >= 1, got 0"),
     (("--elements", "x"), "--elements must be an integer >= 1, got 'x'"),
 ])
-def test_modes_bad_arguments_exit_2(args, message):
-    res = run("flexlink-modes", *args)
-    assert res.returncode == 2
-    assert message in res.stderr
+def test_modes_bad_arguments_exit_2(args, message, capsys):
+    """In-process, as for flexlink-simulate (a subprocess per case costs ~2 s of start-up);
+    the next test runs the real script to its exit code 2."""
+    with pytest.raises(SystemExit) as exit_info:
+        modes_cli.main([str(a) for a in args])
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
 
 
-def test_modes_bad_parameter_file_exits_2(tmp_path):
+def test_modes_bad_parameter_file_exits_2(tmp_path, capsys):
     bad = tmp_path / "bad.yaml"
     bad.write_text("length: -1\n")
     res = run("flexlink-modes", "--params", bad)
     assert res.returncode == 2
     assert "length = -1 m is out of range: allowed 0.0 < value <= 20.0" in res.stderr
-    res = run("flexlink-modes", "--params", tmp_path / "missing.yaml")
-    assert res.returncode == 2 and "cannot read parameter file" in res.stderr
+    assert modes_cli.main(["--params", str(tmp_path / "missing.yaml")]) == 2
+    assert "cannot read parameter file" in capsys.readouterr().err
 
 
-def test_modes_reads_the_shipped_config():
+def test_modes_reads_the_shipped_config(capsys):
+    """In-process: the script's own start-up is proven by the tests above."""
     config = Path(__file__).resolve().parent.parent / "config" / "link_table1.yaml"
-    a = json.loads(run("flexlink-modes", "--json", "--params", config).stdout)
-    b = json.loads(run("flexlink-modes", "--json").stdout)
+    assert modes_cli.main(["--json", "--params", str(config)]) == 0
+    a = json.loads(capsys.readouterr().out)
+    assert modes_cli.main(["--json"]) == 0
+    b = json.loads(capsys.readouterr().out)
     assert a == b
 
 
@@ -149,15 +156,17 @@ def test_simulate_console_script_rejects_bad_duration():
     assert res.returncode == 2 and "--duration must be in (0, 3600], got '0'" in res.stderr
 
 
-def test_simulate_bad_parameter_file_and_divergence(tmp_path):
+def test_simulate_bad_parameter_file_and_divergence(tmp_path, capsys):
+    """In-process: main()'s return value is the script's exit code (its start-up is run for
+    real above)."""
     bad = tmp_path / "bad.yaml"
     bad.write_text("mounting: sideways\n")
-    res = run("flexlink-simulate", "--params", bad)
-    assert res.returncode == 2
-    assert "mounting = 'sideways' is not allowed: one of 'below', 'above', 'horizontal'" in res.stderr
+    assert simulate_cli.main(["--params", str(bad)]) == 2
+    assert ("mounting = 'sideways' is not allowed: one of 'below', 'above', 'horizontal'"
+            in capsys.readouterr().err)
     absurd = tmp_path / "absurd.yaml"
     table_one = "".join(f"{k}: {getattr(LinkParameters(), k)!r}\n" for k in REQUIRED_IN_FILE)
     absurd.write_text(table_one + "torque_limit: 1.0e6\n")
-    res = run("flexlink-simulate", "--params", absurd, "--torque-pulse", 1e6, 2, "--duration", 2)
-    assert res.returncode == 1
-    assert "the simulation diverged" in res.stderr
+    assert simulate_cli.main(["--params", str(absurd), "--torque-pulse", "1e6", "2",
+                              "--duration", "2"]) == 1
+    assert "the simulation diverged" in capsys.readouterr().err
