@@ -443,6 +443,13 @@ class ControllerNode(Node):
         self._publisher.publish(Float64(data=torque))
         self._last_delivered = self._publisher.get_subscription_count() > 0
 
+    def on_shutdown(self) -> None:
+        """The last status, acknowledged by its subscribers (a recorder is stopped after the
+        controllers): a bag then holds counts that cover every step of the run, where the
+        periodic status may be up to a second of wall time old."""
+        if self._fault is None:                 # _refuse published its final status already
+            self._diagnostics.publish_final(timeout_s=1.0)
+
     # ------------------------------------------------------------------ diagnostics
     def _status(self):
         q_now = self._applied_q_ref

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import signal
 import sys
+import time
 
 import pytest
 
@@ -133,12 +134,19 @@ def test_runner_stops_in_order_and_reports_each_escalation(mode, expected_rc, es
     for line in child.lines:
         if line.startswith("grandchild"):
             pid = int(line.split()[1])
-            # killed with its group: gone, or a zombie waiting for init to reap it
-            try:
-                with open(f"/proc/{pid}/stat") as f:
-                    assert f.read().split(")")[1].split()[0] == "Z"
-            except FileNotFoundError:
-                pass
+            # Killed with its group: gone, or a zombie waiting for init to reap it. SIGKILL is
+            # acted on when the kernel next schedules the process, which on a loaded machine
+            # can be after the runner returned: wait for that state, bounded.
+            def dead() -> bool:
+                try:
+                    with open(f"/proc/{pid}/stat") as f:
+                        return f.read().split(")")[1].split()[0] == "Z"
+                except FileNotFoundError:
+                    return True
+            deadline = time.monotonic() + START_TIMEOUT_S
+            while not dead() and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert dead(), f"grandchild {pid} still alive after its group was killed"
             break
     else:
         assert mode != "ignore_both", child.output

@@ -45,6 +45,12 @@ def _last_status_counts(bag, node):
     return last
 
 
+def _message_count(bag, topic):
+    from rosbags.rosbag2 import Reader
+    with Reader(bag) as reader:
+        return sum(c.msgcount for c in reader.connections if c.topic == topic)
+
+
 @pytest.mark.ros
 @pytest.mark.timeout(600)
 def test_mpc_tuned_for_the_rig_meets_its_spec_through_the_nodes(tmp_path, capsys):
@@ -80,10 +86,10 @@ def test_mpc_tuned_for_the_rig_meets_its_spec_through_the_nodes(tmp_path, capsys
     metrics = json.loads(open(os.path.join(os.path.dirname(bag), "report",
                                            "metrics.json")).read())
     assert metrics["qp_failures"] == 0
-    # ... counted from the MPC's own QP status counts in the bag (its last diagnostics): every
-    # step solved, none failed. The status comes about once a second of wall time, so the last
-    # one may miss the run's last few hundred of its ~2700 answers: at least 2000 counted.
+    # ... counted from the MPC's own QP status counts in the bag: its last status (published
+    # and acknowledged as it stops, before the recorder stops) counts every step, one per
+    # command in the bag, and every one solved.
     status = _last_status_counts(bag, "mpc_node")
-    assert status.get("status.solved", 0) >= 2000, status
+    assert sum(status.values()) == _message_count(bag, "/torque_command") > 2000, status
     assert {k: v for k, v in status.items() if k != "status.solved" and v} == {}, status
     assert violations(metrics, load_spec(tmp_path / "spec.yaml")) == [], metrics
