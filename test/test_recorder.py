@@ -44,9 +44,13 @@ def _publish_and_wait(probe, expected_total):
         js_pub.publish(js)
         strain_pub.publish(Float64(data=1e-6 * i))
         torque_pub.publish(Float64(data=float(i)))
-    # The recorder reports its count on diagnostics about once a second; wait until all arrived
-    # (it also counts its own diagnostics, hence >=).
-    assert probe.spin_until(lambda: tap.count(keys.RecorderNode.TOTAL) >= expected_total,
+    # The recorder reports its counts on diagnostics about once a second; wait until all
+    # arrived (its total also counts its own diagnostics and the nodes' readiness statuses,
+    # hence >=), and until it has recorded one of its own statuses: it subscribes
+    # /diagnostics when its periodic discovery finds it, which on a loaded machine can come
+    # after the test's messages.
+    assert probe.spin_until(lambda: tap.count(keys.RecorderNode.TOTAL) >= expected_total
+                            and tap.count(keys.RecorderNode.count("/diagnostics")) >= 1,
                             timeout=60), tap
 
 
