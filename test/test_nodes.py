@@ -443,7 +443,7 @@ def test_controller_rejects_bad_estimates_and_answers_each_sample_once(controlle
         assert _count(diag, "rejected.non_finite") == 2, diag        # NaN reference + NaN state
         assert commands == [], "a rejected message must not produce a command"
 
-        _set_point = _set_point_latched(probe, 0.05)
+        _set_point = _set_point_latched(probe, 0.05)   # kept alive: it holds the latched sample
         answered = _publish_judged(probe, diag, estimate,
                                    lambda t: state_msg.encode_state(t, x_rest, names), 0.010,
                                    lambda: len(commands) == 1)
@@ -496,7 +496,7 @@ def test_controller_observes_but_does_not_answer_a_stale_estimate(controller):
             assert probe.spin_until(future.done, START_TIMEOUT_S)
             assert future.result().results[0].successful, future.result().results[0].reason
 
-        _set_point = _set_point_latched(probe, 0.05)
+        _set_point = _set_point_latched(probe, 0.05)   # kept alive: it holds the latched sample
         _publish_judged(probe, diag, estimate,                                     # stale, first
                         lambda t: state_msg.encode_state(t, x_rest, names), time.time() - 100.0,
                         lambda: _count(diag, "stale_estimates") == 1)
