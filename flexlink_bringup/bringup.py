@@ -313,6 +313,30 @@ def readiness_conditions(nodes: list, namespace: str | None):
     return conditions, listener
 
 
+def supervise(nodes: list, commands: dict, namespace: str | None, realtime_env: dict, *,
+              loop_nodes=LOOP_NODES, stop_order=STOP_ORDER, restartable=(),
+              **supervisor_options) -> int:
+    """Run the planned nodes under one :class:`~flexlink_bringup.supervisor.Supervisor`.
+
+    Each child starts once the children it waits for are ready (:func:`readiness_conditions`);
+    the nodes in ``loop_nodes`` get ``realtime_env``; they stop in ``stop_order`` (the plant
+    first: it zeroes its torque). ``supervisor_options`` go to the Supervisor as they are.
+    Returns the run's exit status.
+    """
+    ready, listener = readiness_conditions(nodes, namespace)
+    try:
+        return Supervisor(
+            [ChildSpec(n.name, commands[n.name], finishes_run=n.finishes_run,
+                       ready=ready.get(n.name), wait_ready=n.wait_ready,
+                       start_after=n.start_after, restartable=n.name in restartable,
+                       env=realtime_env if n.name in loop_nodes else {}) for n in nodes],
+            stop_order=[name for name in stop_order if name in commands],
+            **supervisor_options).run().exit_status
+    finally:
+        if listener is not None:
+            listener.close()
+
+
 def check_restart_options(args) -> str | None:
     """What is wrong with ``--restart-policy`` / ``--max-restarts`` (a message), or None; sets
     ``args.max_restarts`` to the default when it was not given."""
@@ -572,20 +596,9 @@ def main(argv=None) -> int:
         os.environ.update(realtime_env)     # one process: the recorder shares its set-up
         status = _run_composed(nodes, common, args.executor)
     else:
-        ready, listener = readiness_conditions(nodes, args.namespace)
-        try:
-            supervisor = Supervisor(
-                [ChildSpec(n.name, commands[n.name], finishes_run=n.finishes_run,
-                           ready=ready.get(n.name), wait_ready=n.wait_ready,
-                           start_after=n.start_after, restartable=n.name in RESTARTABLE,
-                           env=realtime_env if n.name in LOOP_NODES else {}) for n in nodes],
-                stop_order=[name for name in STOP_ORDER if name in commands],
-                max_duration=args.timeout, restart_policy=args.restart_policy,
-                max_restarts=args.max_restarts)
-            status = supervisor.run().exit_status
-        finally:
-            if listener is not None:
-                listener.close()
+        status = supervise(nodes, commands, args.namespace, realtime_env,
+                           restartable=RESTARTABLE, max_duration=args.timeout,
+                           restart_policy=args.restart_policy, max_restarts=args.max_restarts)
 
     if bag is not None:
         print(f"[bringup] bag: {bag}", flush=True)

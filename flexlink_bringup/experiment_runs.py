@@ -18,9 +18,8 @@ from pathlib import Path
 from flexlink_ros import topics
 
 from .bringup import (LOOP_NODES, STOP_ORDER, NodeLaunch, _command, _common_ros_args,
-                      plan_nodes, readiness_conditions, realtime_environment, wiring_conflicts)
+                      plan_nodes, realtime_environment, supervise, wiring_conflicts)
 from .node_executables import find_executable
-from .supervisor import ChildSpec, Supervisor
 
 __all__ = ["plan_experiment_nodes", "run_experiments", "check_experiment_options"]
 
@@ -128,22 +127,13 @@ def run_experiments(args, experiments, name: str, params_files: list[Path]) -> i
         print(f"[bringup] experiment {i + 1}/{len(plans)}: {exp.kind} at {exp.q_op_deg:g} deg "
               f"for {exp.duration_s:g} s, plant {args.plant}"
               f"{', lock-step' if args.lockstep else ''}", flush=True)
-        ready, listener = readiness_conditions(nodes, args.namespace)
-        try:
-            result = Supervisor(
-                [ChildSpec(n.name, commands[n.name], finishes_run=n.finishes_run,
-                           ready=ready.get(n.name), wait_ready=n.wait_ready,
-                           start_after=n.start_after,
-                           env=realtime_env if n.name in _LOOP_NODES else {}) for n in nodes],
-                stop_order=[n for n in _STOP_ORDER if n in commands],
-                max_duration=args.timeout).run()
-        finally:
-            if listener is not None:
-                listener.close()
+        status = supervise(nodes, commands, args.namespace, realtime_env,
+                           loop_nodes=_LOOP_NODES, stop_order=_STOP_ORDER,
+                           max_duration=args.timeout)
         if bag is not None:
             print(f"[bringup] bag: {bag}", flush=True)
-        if result.exit_status != 0:
-            print(f"[bringup] experiment {exp.kind} failed (status {result.exit_status}); "
+        if status != 0:
+            print(f"[bringup] experiment {exp.kind} failed (status {status}); "
                   "the later ones were not run", file=sys.stderr)
-            return result.exit_status
+            return status
     return 0

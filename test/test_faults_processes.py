@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import copy
 import math
-import os
 import signal
 import re
 import sqlite3
@@ -606,7 +605,8 @@ STORM_PATTERN = (0.2, math.nan, 0.2, 150.0, 0.2, math.inf, 0.2, -1e6, 0.2, 0.2)
 def test_hw_bridge_command_storm_keeps_its_loop_and_applies_only_valid_commands(tmp_path,
                                                                               monkeypatch):
     from test_hw_support import (STARTUP_TIMEOUT_S as HW_START_S, BridgeTestNode, commands,
-                                 start_bridge, start_emulator, stop, wait_for)
+                                 give_realtime_priority, start_bridge, start_emulator, stop,
+                                 wait_for)
 
     log = tmp_path / "emulator.jsonl"
     emu, port = start_emulator(log)
@@ -615,9 +615,7 @@ def test_hw_bridge_command_storm_keeps_its_loop_and_applies_only_valid_commands(
     # each of its threads): at normal priority two CPU-bound processes beside them left the
     # loop 232 writes in the 1 s storm, and the writes per second judged below measured the
     # machine's load.
-    for task in os.listdir(f"/proc/{emu.pid}/task"):
-        os.sched_setscheduler(int(task), os.SCHED_FIFO,
-                              os.sched_param(int(REALTIME_LOOP_ENV["FLEXLINK_RT_PRIORITY"])))
+    give_realtime_priority(emu, int(REALTIME_LOOP_ENV["FLEXLINK_RT_PRIORITY"]))
     for name, value in REALTIME_LOOP_ENV.items():
         monkeypatch.setenv(name, value)
     # The bridge's defaults (command_reject_limit 100 N m, torque_limit 10 N m, rate 1 N m per
