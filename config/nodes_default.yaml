@@ -22,6 +22,7 @@ sim_node:
     true_state_rate: 0.0           # [Hz] wall clock, 0 .. 200; true state on true_state (visualiser); 0 = off
     start_delay: 0.5               # [s] wall clock between the loop matched and sample 0 (both modes)
     start_min_subscribers: 1       # joint_states subscribers needed before sample 0 (2 with a recorder)
+    diagnostic_updater.period: 1.0 # [s] wall clock, 0.01 .. 60; status on /diagnostics (every node has it)
 
 estimator_node:
   ros__parameters:
@@ -32,6 +33,7 @@ estimator_node:
     settings_file: kalman          # preset in config/ or a YAML path (KalmanSettings)
     strain_zero: first_sample      # first_sample | angle: zero of estimated_strain (angle: a restart keeps the plant's)
     strain_zero_angle: 0.0         # [rad], -pi .. pi; with strain_zero angle: the plant's initial_angle
+    diagnostic_updater.period: 1.0
 
 mpc_node:
   ros__parameters:
@@ -40,6 +42,7 @@ mpc_node:
     linearization_angle: 0.0
     settings_file: mpc_test1       # mpc_test1 | mpc_test2 (paper Table II) or a YAML path
     stale_after_periods: 3.0       # an estimate older than this (in periods) on arrival is observed, not answered
+    diagnostic_updater.period: 1.0
 
 lq_node:
   ros__parameters:
@@ -48,4 +51,5 @@ lq_node:
     linearization_angle: 0.0
     settings_file: lq              # preset in config/ or a YAML path (LQSettings)
     stale_after_periods: 3.0       # an estimate older than this (in periods) on arrival is observed, not answered
+    diagnostic_updater.period: 1.0
 

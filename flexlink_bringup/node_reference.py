@@ -40,7 +40,7 @@ _TRAJ = (topics.REFERENCE_TRAJECTORY, topics.RIG_TOPICS[topics.REFERENCE_TRAJECT
 _EST = (topics.ESTIMATED_STATE, topics.RIG_TOPICS[topics.ESTIMATED_STATE])
 _EST_STRAIN = (topics.ESTIMATED_STRAIN, topics.RIG_TOPICS[topics.ESTIMATED_STRAIN])
 _DIAG = (topics.DIAGNOSTICS, topics.RIG_TOPICS[topics.DIAGNOSTICS], _PUB(qos.DIAGNOSTICS),
-         "about 1 Hz status; name = the node's full name")
+         "status every diagnostic_updater.period (1 s); name = the node's full name")
 _CLOCK = (topics.CLOCK, "rosgraph_msgs/msg/Clock")
 
 

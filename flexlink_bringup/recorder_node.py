@@ -55,7 +55,7 @@ from flexlink_ros import qos as rig_qos
 from flexlink_ros import topics
 from flexlink_ros.diagnostics import OK, DiagnosticsPublisher
 from flexlink_ros.node_main import run
-from flexlink_ros.params import ParameterSpec, declare_parameters
+from flexlink_ros.params import DIAGNOSTICS_PERIOD, ParameterSpec, declare_parameters
 from flexlink_ros.readiness import announce_ready
 
 from .bag_writer import STORAGES, RawBagWriter
@@ -81,6 +81,7 @@ PARAMETERS = [
     ParameterSpec("adapt_period", 0.25,
                   "how often to look for volatile or best-effort publishers to subscribe to [s]",
                   min_value=0.01, max_value=10.0, read_only=True),
+    DIAGNOSTICS_PERIOD,
 ]
 
 _QOS_OF = {topics.REFERENCE: rig_qos.REFERENCE, topics.DIAGNOSTICS: rig_qos.DIAGNOSTICS,
@@ -205,7 +206,8 @@ class RecorderNode(Node):
         self._commit_timer = self.create_timer(values["commit_period"], self.bag.commit, clock=wall)
         if values["discover"]:
             self._discover_timer = self.create_timer(1.0, self._discover, clock=wall)
-        self._diagnostics = DiagnosticsPublisher(self, self._status, hardware_id="rosbag2 recorder")
+        self._diagnostics = DiagnosticsPublisher(self, self._status, values[DIAGNOSTICS_PERIOD.name],
+                                                 hardware_id="rosbag2 recorder")
         self.get_logger().info(f"recording {len(self._topics)} topics to "
                                f"{self.bag.path} ({self.bag.storage})")
         self._announce_if_ready()

@@ -41,7 +41,8 @@ from flexlink_ros import qos, topics
 from flexlink_ros.diagnostics import OK, WARN, DiagnosticsPublisher
 from flexlink_ros.node_main import run
 from flexlink_ros.readiness import announce_ready
-from flexlink_ros.params import LINK_PARAMETERS_FILE, ParameterSpec, declare_parameters
+from flexlink_ros.params import (DIAGNOSTICS_PERIOD, LINK_PARAMETERS_FILE, ParameterSpec,
+                                 declare_parameters)
 from flexlink_ros.state_msg import StateLayoutError, decode_state, state_names
 
 from .link_display import LinkDisplay
@@ -63,6 +64,7 @@ PARAMETERS = [
                   min_value=0.0, max_value=1.0, read_only=True),
     ParameterSpec("line_width", 0.01, "line strip width [m]", min_value=1.0e-4, max_value=1.0,
                   read_only=True),
+    DIAGNOSTICS_PERIOD,
 ]
 
 #: Latest-only subscriptions: a display needs the newest message, never a queue.
@@ -132,7 +134,7 @@ class VisualizerNode(Node):
                                          ("joint", JointState, topics.JOINT_STATES))}
         wall = Clock(clock_type=ClockType.STEADY_TIME)
         self._timer = self.create_timer(1.0 / p["display_rate"], self._tick, clock=wall)
-        self._diagnostics = DiagnosticsPublisher(self, self._status)
+        self._diagnostics = DiagnosticsPublisher(self, self._status, p[DIAGNOSTICS_PERIOD.name])
         self.get_logger().info(
             f"visualizer ready: {p['display_rate']:g} Hz, {self._display.shape.n_points} points, "
             f"magnification {p['magnification']:g}")

@@ -55,7 +55,8 @@ from trajectory_msgs.msg import JointTrajectory
 
 from flexlink_ros import qos, reference_msg, state_msg, topics, validation
 from flexlink_ros.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, LoopStatistics
-from flexlink_ros.params import LINK_PARAMETERS_FILE, ParameterSpec, declare_parameters
+from flexlink_ros.params import (DIAGNOSTICS_PERIOD, LINK_PARAMETERS_FILE, ParameterSpec,
+                                 declare_parameters)
 from flexlink_ros.readiness import announce_ready
 from flexlink_ros.throttle import Throttle
 
@@ -80,6 +81,7 @@ COMMON_PARAMETERS = [
     ParameterSpec("linearization_angle", 0.0,
                   "hub angle of the equilibrium the linear model is taken at [rad]",
                   min_value=-math.pi, max_value=math.pi, read_only=True),
+    DIAGNOSTICS_PERIOD,
 ]
 
 
@@ -214,6 +216,7 @@ class ControllerNode(Node):
         self._reference_changes: deque[tuple[float, float]] = deque(maxlen=20)
         self._applied_q_ref: float | None = None
         self._diagnostics = DiagnosticsPublisher(self, self._status,
+                                                 first[DIAGNOSTICS_PERIOD.name],
                                                  hardware_id=f"{controller} controller")
         self.get_logger().info(f"{type(self.controller).__name__} ready "
                                f"(linearised at {math.degrees(p['linearization_angle']):g} deg)")

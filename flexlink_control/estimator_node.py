@@ -52,7 +52,8 @@ from flexlink_ros import qos, state_msg, topics, validation
 from flexlink_ros.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, LoopStatistics
 from flexlink_ros.node_main import run
 from flexlink_ros.readiness import announce_ready
-from flexlink_ros.params import LINK_PARAMETERS_FILE, ParameterSpec, declare_parameters
+from flexlink_ros.params import (DIAGNOSTICS_PERIOD, LINK_PARAMETERS_FILE, ParameterSpec,
+                                 declare_parameters)
 
 from . import construction
 from .estimate_gate import Age, EstimateGate, Order
@@ -86,6 +87,7 @@ PARAMETERS = [
                   "with strain_zero 'angle': hub angle at which the plant took its strain bias "
                   "(its initial_angle) [rad]", min_value=-math.pi, max_value=math.pi,
                   read_only=True),
+    DIAGNOSTICS_PERIOD,
 ]
 
 
@@ -137,7 +139,7 @@ class EstimatorNode(Node):
         self._update_time = LoopStatistics(target_period=p["control_period"])
         self._receive_latency = LoopStatistics(target_period=p["control_period"])
         self._period = LoopStatistics(target_period=p["control_period"])
-        self._diagnostics = DiagnosticsPublisher(self, self._status,
+        self._diagnostics = DiagnosticsPublisher(self, self._status, p[DIAGNOSTICS_PERIOD.name],
                                                  hardware_id=f"{p['estimator_type']} observer")
         self.get_logger().info(f"{type(self.observer).__name__} ready "
                                f"({len(self._names)} estimated entries)")

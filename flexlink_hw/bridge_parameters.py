@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 
-from flexlink_ros.params import ParameterSpec
+from flexlink_ros.params import DIAGNOSTICS_PERIOD, ParameterSpec
 from flexlink_ros.start_gate import START_PARAMETERS
 
 __all__ = ["BRIDGE_PARAMETERS"]
@@ -93,4 +93,5 @@ BRIDGE_PARAMETERS = [
                   "[V] (drive offset)", -10.0, 10.0),
     _spec("nidaqmx.ao_limit_volts", 10.0, "analog output clamp +-V (the drive input "
                   "range)", 0.1, 10.0),
+    DIAGNOSTICS_PERIOD,
 ]

@@ -41,7 +41,7 @@ from std_msgs.msg import Float64
 
 from flexlink_ros import node_main, qos, topics
 from flexlink_ros.diagnostics import ERROR, WARN, DiagnosticsPublisher
-from flexlink_ros.params import ParameterConfigError, declare_parameters
+from flexlink_ros.params import DIAGNOSTICS_PERIOD, ParameterConfigError, declare_parameters
 from flexlink_ros.readiness import announce_ready
 from flexlink_ros.start_gate import LoopStartGate
 
@@ -125,7 +125,8 @@ class HwBridgeNode(Node):
             ros_now_ns=lambda: self.get_clock().now().nanoseconds)
         create_estop_services(self, self.plant, self.loop.lock,
                               after_estop=self.loop.estop_written)
-        self.diagnostics = DiagnosticsPublisher(self, self._status, hardware_id=self.driver.name)
+        self.diagnostics = DiagnosticsPublisher(self, self._status, p[DIAGNOSTICS_PERIOD.name],
+                                                hardware_id=self.driver.name)
         self.loop.timing = self.diagnostics
 
         try:

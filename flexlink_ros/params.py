@@ -165,6 +165,15 @@ LINK_PARAMETERS_FILE = ParameterSpec(
     read_only=True)
 
 
+#: How often a node publishes its status on /diagnostics: the name and default of ROS's
+#: diagnostic_updater, so a parameter file written for other drivers means the same here. Fixed at
+#: start-up (the status timer is made once).
+DIAGNOSTICS_PERIOD = ParameterSpec(
+    "diagnostic_updater.period", 1.0,
+    "period of this node's status on /diagnostics [s], wall clock",
+    min_value=0.01, max_value=60.0, read_only=True)
+
+
 def check_value(spec: ParameterSpec, value: Any) -> None:
     """Raise :class:`ParameterConfigError` if ``value`` is not allowed for ``spec``."""
     problem = _problem(spec, value)

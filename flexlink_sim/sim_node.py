@@ -76,8 +76,8 @@ from flexlink_ros.estop_services import create_estop_services
 from flexlink_ros.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher
 from flexlink_ros.node_main import run
 from flexlink_ros.readiness import announce_ready
-from flexlink_ros.params import (LINK_PARAMETERS_FILE, ParameterConfigError, ParameterSpec,
-                                 declare_parameters)
+from flexlink_ros.params import (DIAGNOSTICS_PERIOD, LINK_PARAMETERS_FILE, ParameterConfigError,
+                                 ParameterSpec, declare_parameters)
 from flexlink_ros.message_info import with_message_info
 from flexlink_ros.plant_loop import PlantSafety
 from flexlink_ros.plant_loop_runner import PlantLoop
@@ -128,6 +128,7 @@ PARAMETERS = [
                   "loop (for the visualiser); 0 = off", min_value=0.0, max_value=200.0,
                   read_only=True),
     *START_PARAMETERS,
+    DIAGNOSTICS_PERIOD,
 ]
 
 
@@ -189,7 +190,7 @@ class SimNode(Node):
             ros_now_ns=lambda: self.get_clock().now().nanoseconds,
             on_failure=self._on_loop_failure)
         self._diagnostics = DiagnosticsPublisher(
-            self, self._status, hardware_id=self._driver.name,
+            self, self._status, p[DIAGNOSTICS_PERIOD.name], hardware_id=self._driver.name,
             stamp_ns=(lambda: round(self._driver.sample.t * 1e9)) if self._lockstep else None)
         self._loop.timing = self._diagnostics
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)

@@ -95,3 +95,30 @@ def test_scenario_player_parameters_take_effect_at_run_time(tmp_path):
         assert set_param("exit_at_end", True).successful        # after the end: exit now
         assert node.wait(30) == 0, node.output
     assert len(schedules) == 2                                  # nothing else was published
+
+
+def test_diagnostics_period_sets_the_status_rate_and_is_fixed_at_start_up():
+    """``diagnostic_updater.period`` (every node; the name diagnostic_updater uses) sets how
+    often the node's status comes. Judged on the statuses' own header stamps (the node's wall
+    clock when each was made): rclpy keeps a timer on its schedule when a callback runs late,
+    so the median gap stays at the period on a loaded machine; the default (1 s) would put it
+    at 1 s, beyond the 0.3 s bound. A change at run time cannot re-make the timer: refused."""
+    import numpy as np
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from flexlink_ros import qos, topics
+    stamps = []
+
+    def on_diag(msg):
+        if any(s.name.rstrip("/").endswith("estimator_node") for s in msg.status):
+            stamps.append(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
+
+    with NodeProcess(["estimator_node", "--ros-args", "-p", "diagnostic_updater.period:=0.1"]) \
+            as node, RosProbe() as probe:
+        probe.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag,
+                                       qos.DIAGNOSTICS)
+        assert probe.spin_until(lambda: len(stamps) >= 11, 60.0), (stamps, node.output)
+        gap = float(np.median(np.diff(stamps[-11:])))
+        assert 0.05 <= gap <= 0.3, stamps
+        result = _param_setter(probe, "estimator_node")("diagnostic_updater.period", 0.5)
+        assert not result.successful and "read-only" in result.reason.lower(), result.reason
