@@ -22,7 +22,7 @@ sim_node:
     true_state_rate: 0.0           # [Hz] wall clock, 0 .. 200; true state on true_state (visualiser); 0 = off
     start_delay: 0.5               # [s] wall clock between the loop matched and sample 0 (both modes)
     start_min_subscribers: 1       # joint_states subscribers needed before sample 0 (2 with a recorder)
-    diagnostic_updater.period: 1.0 # [s] wall clock, 0.01 .. 60; status on /diagnostics (every node has it)
+    diagnostic_updater.period: 1.0 # [s] wall clock, 0.01 .. 60; status on /diagnostics (every node that publishes one)
 
 estimator_node:
   ros__parameters:
