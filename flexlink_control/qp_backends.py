@@ -17,7 +17,8 @@ Back-ends (``BACKENDS``):
 ``daqp``
     DAQP, a dual active-set solver for small dense QPs (made for MPC). Exact up to round-off when
     it reports optimal. Warm start: its workspace keeps the working set of the last solve, which
-    is where the next step's optimum usually is.
+    is where the next step's optimum usually is. Driven through its C API
+    (`flexlink_control.daqp_capi`) when DAQP 0.11.0 is installed, else through ``daqp.Model``.
 ``osqp``
     OSQP (ADMM, first order), through `flexlink_control.warm_qp.WarmQP`; warm-started from the
     last primal/dual iterate, solutions polished.
@@ -32,6 +33,7 @@ them on every step cost ~6 us.
 """
 from __future__ import annotations
 
+import logging
 from typing import Any
 
 import numpy as np
@@ -127,7 +129,20 @@ class QPBackend:
 
 
 class DAQPBackend(QPBackend):
-    """DAQP (dual active set, dense), its workspace set up once and reused."""
+    """DAQP (dual active set, dense), its workspace set up once and reused.
+
+    The workspace is driven through DAQP's C API (`flexlink_control.daqp_capi`: no Python
+    wrapper per solve, and the MPC can call it from its compiled step kernel). That mirror is
+    for DAQP 0.11.0 only; with any other installed version the back-end logs why and uses
+    ``daqp.Model`` instead (same C solver, ~8 us more per solve). ``direct`` tells which.
+
+    Attributes
+    ----------
+    direct : bool
+        The C API is used.
+    workspace : CWorkspace or None
+        The C workspace when ``direct``.
+    """
 
     name = "daqp"
     # DAQP exit flags that mean an optimal solution (1 optimal, 2 soft-optimal).
@@ -138,14 +153,31 @@ class DAQPBackend(QPBackend):
 
     def __init__(self, P, A, l, u, **kw: Any) -> None:
         super().__init__(P, A, l, u, **kw)
-        import daqp
+        from . import daqp_capi
 
         self._A_gen = np.ascontiguousarray(self.A[self.n_simple:])
         bu = np.clip(np.asarray(u, dtype=float), -QP_INFINITY, QP_INFINITY)
         bl = np.clip(np.asarray(l, dtype=float), -QP_INFINITY, QP_INFINITY)
+        self._sense = np.zeros(self.m, dtype=np.intc)
+        self.workspace = None
+        self._model = None
+        try:
+            self.workspace = daqp_capi.CWorkspace(self.P, np.zeros(self.n), self._A_gen, bu, bl,
+                                                  self._sense, iter_limit=self.max_iter,
+                                                  time_limit=self.time_limit_s)
+        except daqp_capi.DAQPVersionError as exc:
+            logging.getLogger(__name__).warning("daqp: using daqp.Model, not the C API: %s", exc)
+            self._setup_model(bu, bl)
+        self.direct = self.workspace is not None
+        if self.direct:
+            self._sense = self.workspace.sense   # the array the problem points to
+
+    def _setup_model(self, bu: np.ndarray, bl: np.ndarray) -> None:
+        import daqp
+
         self._model = daqp.Model()
         flag, _ = self._model.setup(np.ascontiguousarray(self.P), np.zeros(self.n), self._A_gen,
-                                    bu, bl, np.zeros(self.m, dtype=np.int32))
+                                    bu, bl, self._sense.copy())
         if flag < 0:
             raise ValueError(f"daqp: set-up failed (exit flag {flag}): the Hessian must be "
                              "positive definite")
@@ -154,22 +186,50 @@ class DAQPBackend(QPBackend):
             settings["time_limit"] = self.time_limit_s
         self._model.settings = settings
 
+    @staticmethod
+    def warm_sense(y: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """DAQP's working set from the sign of the duals (its own rule for dual_start), into
+        ``out``: sense bit 1 marks a row active, bit 2 its lower bound."""
+        out[:] = 0
+        out[y > 0] = 1
+        out[y < 0] = 3
+        return out
+
     def warm_start(self, x: np.ndarray, y: np.ndarray) -> None:
-        # Working set from the sign of the duals (DAQP's own rule for dual_start): sense bit 1
-        # marks a row active, bit 2 its lower bound.
         y = np.asarray(y, dtype=float)
-        sense = np.zeros(self.m, dtype=np.int32)
-        sense[y > 0] = 1
-        sense[y < 0] = 3
-        self._model.update(sense=sense)
+        if y.shape != (self.m,):
+            raise ValueError(f"daqp: y must have shape ({self.m},), got {y.shape}")
+        if self.direct:
+            from .daqp_capi import UPDATE_SENSE
+
+            self.warm_sense(y, self._sense)
+            self.workspace.update(UPDATE_SENSE)
+        else:
+            self._model.update(sense=self.warm_sense(y, np.zeros(self.m, dtype=np.intc)))
+
+    def status_name(self, flag: int) -> str:
+        """The shared status name of a DAQP exit flag."""
+        return self._FLAGS.get(flag, f"exitflag_{flag}")
 
     def solve(self, q, l, u) -> QPResult:
+        if self.direct:
+            from .daqp_capi import UPDATE_D, UPDATE_V
+
+            w = self.workspace
+            w.f[:] = q
+            w.bupper[:] = u
+            w.blower[:] = l
+            w.update(UPDATE_V | UPDATE_D)
+            flag, iterations = w.solve()
+            # DAQP's duals already follow OSQP's sign convention. x and lam are the
+            # workspace's own arrays: valid until the next solve, as QPResult says.
+            return QPResult(flag in self._OPTIMAL, self.status_name(flag), iterations, w.x,
+                            w.lam)
         self._model.update(f=q, bupper=u, blower=l)
         x, _, flag, info = self._model.solve()
-        # DAQP's duals already follow OSQP's sign convention, and Model.solve returns fresh
-        # copies of x and lam on every call, so they are used as they are (no third copy).
-        return QPResult(flag in self._OPTIMAL, self._FLAGS.get(flag, f"exitflag_{flag}"),
-                        info["iterations"], x, info["lam"])
+        # Model.solve returns fresh copies of x and lam on every call: used as they are.
+        return QPResult(flag in self._OPTIMAL, self.status_name(flag), info["iterations"], x,
+                        info["lam"])
 
 
 class OSQPBackend(QPBackend):
