@@ -48,9 +48,11 @@ import numpy as np
 from .control_result import ControlResult
 from .mpc_settings import MPCSettings
 from .plant_matrices import PlantMatrices, linear_equilibrium, plant_matrices
+from . import daqp_capi
+from .daqp_capi import RESULT_EXITFLAG, RESULT_ITER
 from .qp_backends import QP_INFINITY, make_backend
 from .mpc_step_kernels import (NOT_FINITE, UNCONSTRAINED_OPTIMUM, augmented_state,
-                               certify_and_count, fill_and_check)
+                               certify_and_count, daqp_step, fill_and_check)
 from .torque_resync import ResyncsAppliedTorque
 
 __all__ = ["IncrementalMPC", "linear_output_reference"]
@@ -210,6 +212,18 @@ class IncrementalMPC(ResyncsAppliedTorque):
                                     time_limit_s=s.solver_time_limit_s,
                                     eps_abs=s.solver_eps_abs, eps_rel=s.solver_eps_rel)
         self.backend = s.qp_backend
+        # DAQP on its C API: the step's compiled kernel calls it directly (mpc_step_kernels.
+        # daqp_step); its extra arguments, fixed for the controller's life.
+        self._fused = None
+        if getattr(self._solver, "direct", False):
+            w = self._solver.workspace
+            warm_sense = self._solver.warm_sense(self._y_unc, np.zeros(m_con, dtype=np.intc))
+            self._fused = (warm_sense, (w.f, w.bupper, w.blower, w.x, w.lam), w.sense,
+                           w.result_words, np.array([RESULT_EXITFLAG, RESULT_ITER]),
+                           np.array([daqp_capi.load().update_ldp_address,
+                                     daqp_capi.load().solve_address, w.work_address,
+                                     w.problem_address, w.result_address], dtype=np.int64))
+            self._fused_x = w.x
         self._uncertified = 0
         self._qp_failures = 0
         self.reset(self.plant.z_e)
@@ -219,6 +233,14 @@ class IncrementalMPC(ResyncsAppliedTorque):
                         self.plant.x_e, np.zeros(na))
         certify_and_count(P_full, self._q, A_con, self._l, self._u, self._v_unc, self._y_unc,
                           _ACTIVE_DUAL_TOL)
+        if self._fused is not None:
+            # Loaded with every bound at "none", so the unconstrained optimum meets them and
+            # DAQP is not called (its working set stays the reset's).
+            big = np.full(m_con, QP_INFINITY)
+            daqp_step(np.zeros(na), self._F_x, self._gradient_offset, self._Gamma_s,
+                      self._z_prev, -QP_INFINITY, QP_INFINITY, big[:m_out], -big[:m_out],
+                      self._neg_H_inv, A_con, self._q.copy(), -big, big.copy(), np.zeros(nv),
+                      P_full, self._y_unc, _ACTIVE_DUAL_TOL, False, *self._fused)
 
     # ----------------------------------------------------------------- state
     def reset(self, z_prev: float, x_prev: Any = None) -> None:
@@ -379,6 +401,25 @@ class IncrementalMPC(ResyncsAppliedTorque):
         (copies). Row order of ``A``: rate bounds, s >= 0, torque, output upper, output lower."""
         return self._P.copy(), self._A_con.copy()
 
+    def _accept(self, x: np.ndarray, residual: float, rate: int, torque_n: int,
+                output: int) -> tuple[dict[str, Any], float]:
+        """Apply a solution ``x`` (certificate ``residual``, active-row counts): count it if it
+        fails the certificate, keep its plan, move; returns the diagnostics and the torque."""
+        s = self.settings
+        hc = s.control_horizon
+        certified = residual <= s.qp_certificate_tol
+        if not certified:
+            self._uncertified += 1
+        self._plan[:] = x[:hc]
+        self._plan_index = 1
+        self._failures = 0
+        move = float(x[0])
+        diag = {"certified": certified, "kkt_residual": float(residual), "active_rate": rate,
+                "active_torque": torque_n, "active_output": output,
+                "max_slack": float(max(x[hc], x[hc + 1], 0.0))}
+        self.last_qp_move = move
+        return diag, self._apply(move)
+
     def step(self, x_hat: Any, q_ref: float) -> ControlResult:
         """Compute the torque for this sample.
 
@@ -411,9 +452,31 @@ class IncrementalMPC(ResyncsAppliedTorque):
         diag: dict[str, Any] = {}
         if finite:
             self.output_reference(q_ref)
+        if finite and self._fused is not None:
+            # DAQP on its C API: fill, solve and certify in one compiled call.
+            (outcome, flag, iterations, solved, residual, rate, torque_n,
+             output) = daqp_step(xi, self._F_x, self._gradient_offset, self._Gamma_s,
+                                 self._z_prev, s.torque_min, s.torque_max, self._y_max_rows,
+                                 self._y_min_rows, self._neg_H_inv, self._A_con, self._q,
+                                 self._l, self._u, self._v_unc, self._P, self._y_unc,
+                                 _ACTIVE_DUAL_TOL, self._solver_behind, *self._fused)
+            finite = outcome != NOT_FINITE
+            if finite:
+                if outcome == UNCONSTRAINED_OPTIMUM:
+                    x, qp_status = self._v_unc, "unconstrained_optimum"
+                    self._solver_behind = True
+                else:
+                    x, qp_status = self._fused_x, self._solver.status_name(flag)
+                    self._solver_behind = False
+                    if not solved:
+                        self._qp_failures += 1
+                if solved:
+                    diag, torque = self._accept(x, residual, rate, torque_n, output)
+                    status = "solved"
+        elif finite:
             outcome = self._fill_qp(xi, self._gradient_offset, self._z_prev)
             finite = outcome != NOT_FINITE
-        if finite:
+        if finite and self._fused is None:
             q = self._q
             # The unconstrained optimum (slacks 0) solves the QP whenever it meets every bound:
             # the KKT conditions then hold with only the s >= 0 rows active. Checking costs a few
@@ -444,20 +507,9 @@ class IncrementalMPC(ResyncsAppliedTorque):
                 # The certificate on every applied solution, the shortcut's included.
                 residual, rate, torque_n, output = certify_and_count(
                     self._P, q, self._A_con, self._l, self._u, x, y, _ACTIVE_DUAL_TOL)
-                certified = residual <= s.qp_certificate_tol
-                if not certified:
-                    self._uncertified += 1
-                self._plan[:] = x[:hc]
-                self._plan_index = 1
-                self._failures = 0
-                move = float(x[0])
-                diag = {"certified": certified, "kkt_residual": float(residual),
-                        "active_rate": rate, "active_torque": torque_n, "active_output": output,
-                        "max_slack": float(max(x[hc], x[hc + 1], 0.0))}
-                self.last_qp_move = move
-                torque = self._apply(move)
+                diag, torque = self._accept(x, residual, rate, torque_n, output)
                 status = "solved"
-        else:
+        if not finite:
             qp_status = "invalid_input"
             solved = False
         if not solved:

@@ -12,6 +12,11 @@ Three calls per step replace them:
 - `certify_and_count`: the KKT certificate of a solution (`flexlink_control.qp_certificate`) and
   the active constraints per group, for the diagnostics.
 
+With DAQP driven through its C API (`flexlink_control.daqp_capi`) one call does the whole
+constrained step: `daqp_step` = `fill_and_check`, then (when the unconstrained optimum breaks a
+bound) DAQP's ``daqp_update_ldp`` and ``daqp_solve``, then `certify_and_count`, with no Python
+in between.
+
 Constraint row layout (``IncrementalMPC``): ``[0, hc)`` rate bounds, ``[hc, hc + 2)`` s >= 0,
 ``[hc + 2, 2 hc + 2)`` torque bounds, then ``m_out`` output-upper and ``m_out`` output-lower rows.
 """
@@ -20,9 +25,10 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from .daqp_capi import UPDATE_D, UPDATE_SENSE, UPDATE_V, call_solve, call_update_ldp
 from .qp_certificate import _residuals
 
-__all__ = ["augmented_state", "fill_and_check", "certify_and_count"]
+__all__ = ["augmented_state", "fill_and_check", "certify_and_count", "daqp_step"]
 
 #: fill_and_check's outcomes.
 NOT_FINITE, UNCONSTRAINED_OPTIMUM, NEEDS_SOLVE = 0, 1, 2
@@ -112,3 +118,72 @@ def certify_and_count(P, q, A, l, u, x, y, active_tol):  # pragma: no cover - co
             elif i >= 2 * hc + 2:
                 output += 1
     return worst, rate, torque, output
+
+
+@numba.njit(cache=True, fastmath=False)
+def daqp_step(xi, F_x, gradient_offset, Gamma_s, z_prev, torque_min, torque_max, y_max_rows,
+              y_min_rows, neg_H_inv, A_con, q, l, u, v_unc, P, y_unc, active_tol, behind,
+              warm_sense, daqp_arrays, sense, result_words, result_index, addresses
+              ):  # pragma: no cover - compiled
+    """One MPC step's QP: `fill_and_check`, DAQP on the C API when needed, `certify_and_count`.
+
+    Parameters
+    ----------
+    xi ... v_unc
+        As for `fill_and_check`.
+    P, active_tol
+        As for `certify_and_count` (``A`` is ``A_con``).
+    y_unc : ndarray, shape (m,)
+        Duals of the unconstrained optimum (certified when that is the solution).
+    behind : bool
+        Reset DAQP's working set to ``warm_sense`` (``daqp_update_ldp(UPDATE_SENSE)``) before
+        the solve, as ``DAQPBackend.warm_start`` does.
+    warm_sense : ndarray of int32, shape (m,)
+    daqp_arrays : tuple of 5 ndarray
+        The C workspace's (``CWorkspace``) ``f`` (nv), ``bupper``, ``blower`` (m) the problem
+        points to, and ``x`` (nv), ``lam`` (m) the result points to.
+    sense : ndarray of int32, shape (m,)
+        The sense array the DAQP problem points to.
+    result_words : ndarray of int32
+        The DAQPResult struct (``CWorkspace.result_words``); ``result_index`` = (exit flag,
+        iterations) word indices.
+    addresses : ndarray of int64, shape (5,)
+        daqp_update_ldp, daqp_solve, the workspace, the problem, the result.
+
+    Returns
+    -------
+    outcome : int
+        `fill_and_check`'s outcome.
+    exitflag, iterations : int
+        DAQP's (0, 0 without a solve).
+    solved : bool
+        There is a solution: the unconstrained optimum, or DAQP reports optimal and its ``x``
+        is finite (``DAQPBackend``'s and ``IncrementalMPC.step``'s rule).
+    residual : float
+        Largest scaled KKT residual of the solution (``inf`` when there is none).
+    rate, torque, output : int
+        Active rows per group (`certify_and_count`; 0 when there is no solution).
+    """
+    outcome = fill_and_check(xi, F_x, gradient_offset, Gamma_s, z_prev, torque_min, torque_max,
+                             y_max_rows, y_min_rows, neg_H_inv, A_con, q, l, u, v_unc)
+    if outcome == NOT_FINITE:
+        return outcome, 0, 0, False, np.inf, 0, 0, 0
+    if outcome == UNCONSTRAINED_OPTIMUM:
+        worst, rate, torque, output = certify_and_count(P, q, A_con, l, u, v_unc, y_unc,
+                                                        active_tol)
+        return outcome, 0, 0, True, worst, rate, torque, output
+    if behind:
+        sense[:] = warm_sense
+        call_update_ldp(addresses[0], UPDATE_SENSE, addresses[2], addresses[3])
+    f, bupper, blower, x, lam = daqp_arrays
+    f[:] = q
+    bupper[:] = u
+    blower[:] = l
+    call_update_ldp(addresses[0], UPDATE_V | UPDATE_D, addresses[2], addresses[3])
+    call_solve(addresses[1], addresses[4], addresses[2])
+    exitflag = result_words[result_index[0]]
+    iterations = result_words[result_index[1]]
+    if (exitflag != 1 and exitflag != 2) or not np.isfinite(x.sum()):
+        return outcome, exitflag, iterations, False, np.inf, 0, 0, 0
+    worst, rate, torque, output = certify_and_count(P, q, A_con, l, u, x, lam, active_tol)
+    return outcome, exitflag, iterations, True, worst, rate, torque, output
