@@ -181,6 +181,7 @@ class CWorkspace:
 
     def __init__(self, H, f, A, bupper, blower, sense, *, iter_limit: int,
                  time_limit: float = 0.0) -> None:
+        self._open = False   # nothing of DAQP's to free yet (close() and __del__ check it)
         self._lib = lib = load()
         self.H = np.array(H, dtype=np.float64, order="C")
         self.A = np.array(A, dtype=np.float64, order="C")
@@ -212,7 +213,6 @@ class CWorkspace:
         self.result.x, self.result.lam = self.x.ctypes.data, ptr(self.lam)
         # Zeroed, owned by Python; DAQP allocates (and free_daqp_* frees) what it points to.
         self.work = DAQPWorkspace()
-        self._open = False
         lib.allocate_daqp_settings(self.work)
         setup_time = c_double(0.0)
         flag = lib.setup_daqp_main(self.problem, self.work, ctypes.byref(setup_time), 0)
