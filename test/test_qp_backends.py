@@ -28,6 +28,7 @@ import numpy as np
 import pytest
 
 import flexlink_sim.experiment as experiment
+from flexlink_control import daqp_capi
 from flexlink_control import mpc as mpc_module
 from flexlink_control.mpc import IncrementalMPC
 from flexlink_control.mpc_settings import QP_BACKENDS, MPCSettings
@@ -114,6 +115,18 @@ def _backends(mpc):
     return out
 
 
+def _daqp_model_backend(mpc):
+    """The DAQP back-end on daqp.Model (the wrapper), as with another DAQP release installed."""
+    def refuse():
+        raise daqp_capi.DAQPVersionError("test: wrapper only")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(daqp_capi, "load", refuse)
+        be = make_backend("daqp", mpc._P, mpc._A_con, mpc._l.copy(), mpc._u.copy(),
+                          n_simple=mpc._nv, max_iter=mpc.settings.solver_max_iter)
+    assert not be.direct
+    return be
+
+
 def test_backend_lists_agree():
     assert tuple(sorted(BACKENDS)) == tuple(sorted(QP_BACKENDS))
 
@@ -140,7 +153,7 @@ def test_closed_loop_runs_have_no_qp_failure_and_every_solution_is_certified(rec
 @pytest.mark.parametrize("scenario", list(SCENARIOS))
 def test_every_backend_matches_the_independent_formulation(recorded, scenario):
     """Every back-end solves every constrained QP of the run (the solver always called) and passes
-    the KKT certificate; on 120 of them, evenly spread, and on every 200th shortcut step, its
+    the KKT certificate (DAQP on its C API with daqp.Model's results bit for bit); on 120 of them, evenly spread, and on every 200th shortcut step, its
     moves match the independent formulation to 1e-6 N m. (A cvxpy solve costs ~10-100 ms, so
     not all ~500-1500 constrained QPs per run go through it.)"""
     settings, dlin, records, _ = recorded[scenario]
@@ -151,9 +164,17 @@ def test_every_backend_matches_the_independent_formulation(recorded, scenario):
     hc = settings.control_horizon
     constrained = [r for r in records if not r["shortcut"]]
     unsolved = {name: 0 for name in backends}
+    assert backends["daqp"].direct
+    wrapper = _daqp_model_backend(mpc)
     for r in constrained:
         for name, be in backends.items():
             res = be.solve(r["q"].copy(), r["l"].copy(), r["u"].copy())
+            if name == "daqp":
+                # The C API and daqp.Model: the same C solver on the same sequence of QPs, so
+                # the same numbers, bit for bit (a layout error in the mirror would differ).
+                via_model = wrapper.solve(r["q"].copy(), r["l"].copy(), r["u"].copy())
+                assert (res.status, res.iterations) == (via_model.status, via_model.iterations)
+                assert np.array_equal(res.x, via_model.x) and np.array_equal(res.y, via_model.y)
             if not res.solved:
                 unsolved[name] += 1
                 continue
