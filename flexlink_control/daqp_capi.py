@@ -26,7 +26,7 @@ from numba.extending import intrinsic
 
 __all__ = ["SUPPORTED_VERSION", "DAQPVersionError", "DAQPProblem", "DAQPSettings",
            "DAQPResult", "DAQPWorkspace", "CLibrary", "CWorkspace", "load", "call_update_ldp",
-           "call_solve", "RESULT_EXITFLAG", "RESULT_ITER", "UPDATE_RINV", "UPDATE_M", "UPDATE_V", "UPDATE_D", "UPDATE_SENSE"]
+           "call_solve", "RESULT_EXITFLAG", "RESULT_ITER", "RESULT_WORDS", "UPDATE_RINV", "UPDATE_M", "UPDATE_V", "UPDATE_D", "UPDATE_SENSE"]
 
 #: The DAQP release whose struct layout this module mirrors.
 SUPPORTED_VERSION = "0.11.0"
@@ -71,6 +71,8 @@ class DAQPResult(ctypes.Structure):
 #: Indices of the result's exit flag and iteration count in `CWorkspace.result_words`.
 RESULT_EXITFLAG = DAQPResult.exitflag.offset // 4
 RESULT_ITER = DAQPResult.iter.offset // 4
+#: Length of the result struct in int32 words (it is a multiple of 8 bytes).
+RESULT_WORDS = ctypes.sizeof(DAQPResult) // 4
 
 _P = c_void_p  # pointers this module never follows
 
@@ -185,31 +187,35 @@ class CWorkspace:
         self._lib = lib = load()
         self.H = np.array(H, dtype=np.float64, order="C")
         self.A = np.array(A, dtype=np.float64, order="C")
-        self.f = np.array(f, dtype=np.float64)
-        self.bupper = np.array(bupper, dtype=np.float64)
-        self.blower = np.array(blower, dtype=np.float64)
-        self.sense = np.array(sense, dtype=np.intc)
+        f, bupper, blower = (np.asarray(v, dtype=np.float64) for v in (f, bupper, blower))
+        sense = np.asarray(sense)
         n = self.H.shape[0] if self.H.ndim == 2 else -1
-        if self.H.shape != (n, n) or self.f.shape != (n,):
-            raise ValueError(f"daqp: H must be (n, n) and f (n,), got {self.H.shape}, "
-                             f"{self.f.shape}")
-        m = self.bupper.shape[0] if self.bupper.ndim == 1 else -1
+        if self.H.shape != (n, n) or f.shape != (n,):
+            raise ValueError(f"daqp: H must be (n, n) and f (n,), got {self.H.shape}, {f.shape}")
+        m = bupper.shape[0] if bupper.ndim == 1 else -1
         if self.A.ndim != 2 or self.A.shape[1] != n or not 0 <= m - self.A.shape[0] <= n:
             raise ValueError(f"daqp: A must be (m - ms, {n}) with 0 <= ms <= n, got "
                              f"{self.A.shape} for m = {m}")
-        if self.blower.shape != (m,) or self.sense.shape != (m,):
+        if blower.shape != (m,) or sense.shape != (m,):
             raise ValueError(f"daqp: blower and sense must have shape ({m},), got "
-                             f"{self.blower.shape}, {self.sense.shape}")
+                             f"{blower.shape}, {sense.shape}")
+        # The per-solve data in two buffers (compiled code takes them as two arguments):
+        # floats = [f (n), bupper (m), blower (m), x (n), lam (m)], ints =
+        # [the DAQPResult struct (RESULT_WORDS words), sense (m)].
+        self.floats = np.zeros(2 * n + 3 * m)
+        self.f, self.bupper, self.blower, self.x, self.lam = np.split(
+            self.floats, np.cumsum([n, m, m, n]))
+        self.f[:], self.bupper[:], self.blower[:] = f, bupper, blower
+        self.ints = np.zeros(RESULT_WORDS + m, dtype=np.int32)
+        self.result_words, self.sense = self.ints[:RESULT_WORDS], self.ints[RESULT_WORDS:]
+        self.sense[:] = sense
         self.n, self.m, self.ms = n, m, m - self.A.shape[0]
-        self.x = np.zeros(n)
-        self.lam = np.zeros(m)
         ptr = lambda a: a.ctypes.data if a.size else None  # noqa: E731 - DAQP takes NULL for empty
         self.problem = DAQPProblem(n, m, self.ms, ptr(self.H), ptr(self.f), ptr(self.A),
                                    ptr(self.bupper), ptr(self.blower), ptr(self.sense), None, 0, 0)
-        # The result struct lives in an int32 array, so that compiled code reads its exit flag
-        # and iteration count (at RESULT_EXITFLAG and RESULT_ITER) without ctypes.
-        self.result_words = np.zeros(ctypes.sizeof(DAQPResult) // 4, dtype=np.int32)
-        self.result = DAQPResult.from_buffer(self.result_words)
+        # The result struct lives at the start of `ints`, so that compiled code reads its exit
+        # flag and iteration count (words RESULT_EXITFLAG, RESULT_ITER) without ctypes.
+        self.result = DAQPResult.from_buffer(self.ints)
         self.result.x, self.result.lam = self.x.ctypes.data, ptr(self.lam)
         # Zeroed, owned by Python; DAQP allocates (and free_daqp_* frees) what it points to.
         self.work = DAQPWorkspace()

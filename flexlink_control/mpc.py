@@ -49,10 +49,10 @@ from .control_result import ControlResult
 from .mpc_settings import MPCSettings
 from .plant_matrices import PlantMatrices, linear_equilibrium, plant_matrices
 from . import daqp_capi
-from .daqp_capi import RESULT_EXITFLAG, RESULT_ITER
+from .daqp_capi import RESULT_EXITFLAG, RESULT_ITER, RESULT_WORDS
 from .qp_backends import QP_INFINITY, make_backend
 from .mpc_step_kernels import (NOT_FINITE, UNCONSTRAINED_OPTIMUM, augmented_state,
-                               certify_and_count, daqp_step, fill_and_check)
+                               LAYOUT, certify_and_count, daqp_step, fill_and_check)
 from .torque_resync import ResyncsAppliedTorque
 
 __all__ = ["IncrementalMPC", "linear_output_reference"]
@@ -190,18 +190,20 @@ class IncrementalMPC(ResyncsAppliedTorque):
         self._y_max_rows = np.tile(np.asarray(s.output_max), steps.size)
         self._y_min_rows = np.tile(np.asarray(s.output_min), steps.size)
 
-        # Preallocated per-step vectors.
-        self._q = np.zeros(nv)
+        # Preallocated per-step vectors, views of one buffer (daqp_step takes it as one
+        # argument; mpc_step_kernels.STATE is the order).
+        self._state = np.zeros(na + n + nv + 2 * m_con + nv)
+        self._xi, self._x_prev, self._q, self._l, self._u, self._v_unc = np.split(
+            self._state, np.cumsum([na, n, nv, m_con, m_con]))
         self._q[hc:] = s.slack_weight_linear
         # "No bound" is the back-ends' +-QP_INFINITY, not inf: then they take these arrays as
         # they are, with no clipping per step (two np.clip calls cost ~6 us).
-        self._l = np.full(m_con, -QP_INFINITY)
-        self._u = np.full(m_con, QP_INFINITY)
+        self._l[:] = -QP_INFINITY
+        self._u[:] = QP_INFINITY
         self._l[:hc] = s.torque_rate_min
         self._u[:hc] = s.torque_rate_max
         self._l[self._slices["slack"]] = 0.0
-        self._xi = np.zeros(na)
-        self._v_unc = np.zeros(nv)       # unconstrained optimum, slacks 0
+        # unconstrained optimum in _v_unc (slacks 0)
         self._y_unc = np.zeros(m_con)    # its duals: only the s >= 0 rows active
         self._y_unc[self._slices["slack"]] = -s.slack_weight_linear
         self._solver_behind = False      # the back-end's warm start predates the last shortcut
@@ -213,16 +215,21 @@ class IncrementalMPC(ResyncsAppliedTorque):
                                     eps_abs=s.solver_eps_abs, eps_rel=s.solver_eps_rel)
         self.backend = s.qp_backend
         # DAQP on its C API: the step's compiled kernel calls it directly (mpc_step_kernels.
-        # daqp_step); its extra arguments, fixed for the controller's life.
+        # daqp_step); its arguments that are fixed for the controller's life.
         self._fused = None
         if getattr(self._solver, "direct", False):
             w = self._solver.workspace
+            lib = daqp_capi.load()
+            consts = np.concatenate([np.ravel(getattr(self, name)) for name in ("_F_x", "_Gamma_s", "_neg_H_inv", "_A_con",
+                                                  "_P", "_y_max_rows", "_y_min_rows", "_y_unc")]
+                                    + [self.plant.C.ravel(), self.plant.x_e, self.plant.y_e,
+                                       [s.torque_min, s.torque_max, _ACTIVE_DUAL_TOL]])
+            layout = np.array([n, hc, m_out, m_con, RESULT_EXITFLAG, RESULT_ITER, RESULT_WORDS,
+                               lib.update_ldp_address, lib.solve_address, w.work_address,
+                               w.problem_address, w.result_address], dtype=np.int64)
+            assert len(layout) == len(LAYOUT)
             warm_sense = self._solver.warm_sense(self._y_unc, np.zeros(m_con, dtype=np.intc))
-            self._fused = (warm_sense, (w.f, w.bupper, w.blower, w.x, w.lam), w.sense,
-                           w.result_words, np.array([RESULT_EXITFLAG, RESULT_ITER]),
-                           np.array([daqp_capi.load().update_ldp_address,
-                                     daqp_capi.load().solve_address, w.work_address,
-                                     w.problem_address, w.result_address], dtype=np.int64))
+            self._fused = (consts, layout, self._state, w.floats, w.ints, warm_sense)
             self._fused_x = w.x
         self._uncertified = 0
         self._qp_failures = 0
@@ -234,13 +241,11 @@ class IncrementalMPC(ResyncsAppliedTorque):
         certify_and_count(P_full, self._q, A_con, self._l, self._u, self._v_unc, self._y_unc,
                           _ACTIVE_DUAL_TOL)
         if self._fused is not None:
-            # Loaded with every bound at "none", so the unconstrained optimum meets them and
-            # DAQP is not called (its working set stays the reset's).
-            big = np.full(m_con, QP_INFINITY)
-            daqp_step(np.zeros(na), self._F_x, self._gradient_offset, self._Gamma_s,
-                      self._z_prev, -QP_INFINITY, QP_INFINITY, big[:m_out], -big[:m_out],
-                      self._neg_H_inv, A_con, self._q.copy(), -big, big.copy(), np.zeros(nv),
-                      P_full, self._y_unc, _ACTIVE_DUAL_TOL, False, *self._fused)
+            # A non-finite set-point: only the augmented state is formed (on a copy), DAQP's
+            # working set stays the reset's.
+            c, lay, state, floats, ints, warm = self._fused
+            daqp_step(self.plant.x_e, False, False, self._z_prev, False, self._gradient_offset,
+                      c, lay, state.copy(), floats, ints, warm)
 
     # ----------------------------------------------------------------- state
     def reset(self, z_prev: float, x_prev: Any = None) -> None:
@@ -259,7 +264,7 @@ class IncrementalMPC(ResyncsAppliedTorque):
         if not math.isfinite(z_prev):
             raise ValueError(f"z_prev: expected a finite torque, got {z_prev}")
         self._z_prev = z_prev
-        self._x_prev = np.zeros(self.n_state)   # the base of the next state increment
+        self._x_prev[:] = 0.0   # the base of the next state increment
         self._has_prev = x_prev is not None
         if x_prev is not None:
             x_prev = np.asarray(x_prev, dtype=float).reshape(-1)
@@ -444,22 +449,25 @@ class IncrementalMPC(ResyncsAppliedTorque):
         t0 = time.perf_counter()
         s = self.settings
         hc = s.control_horizon
-        xi = self._augmented_state(x_hat)
         q_ref = float(q_ref)
         finite = math.isfinite(q_ref)
         qp_status = "not_run"
         iterations = 0
         diag: dict[str, Any] = {}
-        if finite:
-            self.output_reference(q_ref)
-        if finite and self._fused is not None:
-            # DAQP on its C API: fill, solve and certify in one compiled call.
-            (outcome, flag, iterations, solved, residual, rate, torque_n,
-             output) = daqp_step(xi, self._F_x, self._gradient_offset, self._Gamma_s,
-                                 self._z_prev, s.torque_min, s.torque_max, self._y_max_rows,
-                                 self._y_min_rows, self._neg_H_inv, self._A_con, self._q,
-                                 self._l, self._u, self._v_unc, self._P, self._y_unc,
-                                 _ACTIVE_DUAL_TOL, self._solver_behind, *self._fused)
+        if self._fused is not None:
+            # DAQP on its C API: augmented state, QP, solve and certificate in one compiled
+            # call. (The set-point's reference is looked up first: it is the call's input.)
+            x = np.asarray(x_hat, dtype=float)
+            if x.ndim != 1 or x.size < self.n_state:
+                raise ValueError(f"x_hat: expected shape ({self.n_state},) (extra trailing "
+                                 f"entries allowed), got {x.shape}")
+            if finite:
+                self.output_reference(q_ref)
+            (moved, outcome, flag, iterations, solved, residual, rate, torque_n,
+             output) = daqp_step(x, self._has_prev, finite, self._z_prev, self._solver_behind,
+                                 self._gradient_offset, *self._fused)
+            self._has_prev |= moved
+            xi = self._xi
             finite = outcome != NOT_FINITE
             if finite:
                 if outcome == UNCONSTRAINED_OPTIMUM:
@@ -473,7 +481,10 @@ class IncrementalMPC(ResyncsAppliedTorque):
                 if solved:
                     diag, torque = self._accept(x, residual, rate, torque_n, output)
                     status = "solved"
-        elif finite:
+        else:
+            xi = self._augmented_state(x_hat)
+        if finite and self._fused is None:
+            self.output_reference(q_ref)
             outcome = self._fill_qp(xi, self._gradient_offset, self._z_prev)
             finite = outcome != NOT_FINITE
         if finite and self._fused is None:

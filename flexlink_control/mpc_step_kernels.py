@@ -28,7 +28,8 @@ import numpy as np
 from .daqp_capi import UPDATE_D, UPDATE_SENSE, UPDATE_V, call_solve, call_update_ldp
 from .qp_certificate import _residuals
 
-__all__ = ["augmented_state", "fill_and_check", "certify_and_count", "daqp_step"]
+__all__ = ["augmented_state", "fill_and_check", "certify_and_count", "daqp_step", "CONSTS",
+           "STATE", "LAYOUT"]
 
 #: fill_and_check's outcomes.
 NOT_FINITE, UNCONSTRAINED_OPTIMUM, NEEDS_SOLVE = 0, 1, 2
@@ -120,70 +121,134 @@ def certify_and_count(P, q, A, l, u, x, y, active_tol):  # pragma: no cover - co
     return worst, rate, torque, output
 
 
+#: Order of the constant matrices and vectors in `daqp_step`'s ``consts`` (each flattened, row
+#: major), then the scalars torque_min, torque_max, active_tol.
+CONSTS = ("F_x", "Gamma_s", "neg_H_inv", "A_con", "P", "y_max_rows", "y_min_rows", "y_unc", "C",
+          "x_e", "y_e")
+#: Order of the step's vectors in `daqp_step`'s ``state`` (views of one buffer in the MPC).
+STATE = ("xi", "x_prev", "q", "l", "u", "v_unc")
+#: Entries of `daqp_step`'s ``layout``: sizes, then word indices into the DAQP ints, then the
+#: addresses of daqp_update_ldp, daqp_solve, the workspace, the problem and the result.
+LAYOUT = ("n", "hc", "m_out", "m", "exitflag_word", "iter_word", "sense_word", "update_ldp",
+          "solve", "work", "problem", "result")
+
+
 @numba.njit(cache=True, fastmath=False)
-def daqp_step(xi, F_x, gradient_offset, Gamma_s, z_prev, torque_min, torque_max, y_max_rows,
-              y_min_rows, neg_H_inv, A_con, q, l, u, v_unc, P, y_unc, active_tol, behind,
-              warm_sense, daqp_arrays, sense, result_words, result_index, addresses
-              ):  # pragma: no cover - compiled
-    """One MPC step's QP: `fill_and_check`, DAQP on the C API when needed, `certify_and_count`.
+def daqp_step(x, has_prev, q_ref_finite, z_prev, behind, gradient_offset, consts, layout, state,
+              daqp_floats, daqp_ints, warm_sense):  # pragma: no cover - compiled
+    """One constrained-MPC step's arithmetic and QP, DAQP called on its C API:
+    `augmented_state`, then `fill_and_check`, then (when the unconstrained optimum breaks a
+    bound) ``daqp_update_ldp`` and ``daqp_solve``, then `certify_and_count`.
+
+    Its arrays are packed (one Python-to-compiled call per step: each array argument costs
+    ~0.1 us to pass).
 
     Parameters
     ----------
-    xi ... v_unc
-        As for `fill_and_check`.
-    P, active_tol
-        As for `certify_and_count` (``A`` is ``A_con``).
-    y_unc : ndarray, shape (m,)
-        Duals of the unconstrained optimum (certified when that is the solution).
+    x : ndarray, shape (>= n,)
+        Absolute state estimate.
+    has_prev : bool
+        As for `augmented_state`.
+    q_ref_finite : bool
+        The set-point is finite (else only the augmented state is formed: invalid input).
+    z_prev : float
     behind : bool
         Reset DAQP's working set to ``warm_sense`` (``daqp_update_ldp(UPDATE_SENSE)``) before
         the solve, as ``DAQPBackend.warm_start`` does.
+    gradient_offset : ndarray, shape (hc,)
+        ``F_r y_ref``.
+    consts : ndarray
+        `CONSTS` flattened and concatenated, then torque_min, torque_max, active_tol.
+    layout : ndarray of int64
+        `LAYOUT`.
+    state : ndarray
+        `STATE` concatenated: xi (n + 2), x_prev (n), q (hc + 2), l (m), u (m), v_unc (hc + 2);
+        written in place.
+    daqp_floats, daqp_ints : ndarray
+        ``CWorkspace.floats`` and ``CWorkspace.ints``.
     warm_sense : ndarray of int32, shape (m,)
-    daqp_arrays : tuple of 5 ndarray
-        The C workspace's (``CWorkspace``) ``f`` (nv), ``bupper``, ``blower`` (m) the problem
-        points to, and ``x`` (nv), ``lam`` (m) the result points to.
-    sense : ndarray of int32, shape (m,)
-        The sense array the DAQP problem points to.
-    result_words : ndarray of int32
-        The DAQPResult struct (``CWorkspace.result_words``); ``result_index`` = (exit flag,
-        iterations) word indices.
-    addresses : ndarray of int64, shape (5,)
-        daqp_update_ldp, daqp_solve, the workspace, the problem, the result.
 
     Returns
     -------
+    moved : bool
+        `augmented_state`'s result (x was finite).
     outcome : int
-        `fill_and_check`'s outcome.
+        `fill_and_check`'s (`NOT_FINITE` for a non-finite x or set-point).
     exitflag, iterations : int
         DAQP's (0, 0 without a solve).
     solved : bool
         There is a solution: the unconstrained optimum, or DAQP reports optimal and its ``x``
-        is finite (``DAQPBackend``'s and ``IncrementalMPC.step``'s rule).
+        is finite (``IncrementalMPC.step``'s rule).
     residual : float
         Largest scaled KKT residual of the solution (``inf`` when there is none).
     rate, torque, output : int
         Active rows per group (`certify_and_count`; 0 when there is no solution).
     """
+    n, hc, m_out, m = layout[0], layout[1], layout[2], layout[3]
+    na, nv = n + 2, hc + 2
+    o = 0
+    F_x = consts[o:o + hc * na].reshape((hc, na))
+    o += hc * na
+    Gamma_s = consts[o:o + m_out * na].reshape((m_out, na))
+    o += m_out * na
+    neg_H_inv = consts[o:o + hc * hc].reshape((hc, hc))
+    o += hc * hc
+    A_con = consts[o:o + m * nv].reshape((m, nv))
+    o += m * nv
+    P = consts[o:o + nv * nv].reshape((nv, nv))
+    o += nv * nv
+    y_max_rows = consts[o:o + m_out]
+    o += m_out
+    y_min_rows = consts[o:o + m_out]
+    o += m_out
+    y_unc = consts[o:o + m]
+    o += m
+    C = consts[o:o + 2 * n].reshape((2, n))
+    o += 2 * n
+    x_e = consts[o:o + n]
+    o += n
+    y_e = consts[o:o + 2]
+    o += 2
+    torque_min, torque_max, active_tol = consts[o], consts[o + 1], consts[o + 2]
+    o = 0
+    xi = state[o:o + na]
+    o += na
+    x_prev = state[o:o + n]
+    o += n
+    q = state[o:o + nv]
+    o += nv
+    l = state[o:o + m]
+    o += m
+    u = state[o:o + m]
+    o += m
+    v_unc = state[o:o + nv]
+
+    moved = augmented_state(x, x_prev, has_prev, y_e, C, x_e, xi)
+    if not q_ref_finite:
+        return moved, NOT_FINITE, 0, 0, False, np.inf, 0, 0, 0
     outcome = fill_and_check(xi, F_x, gradient_offset, Gamma_s, z_prev, torque_min, torque_max,
                              y_max_rows, y_min_rows, neg_H_inv, A_con, q, l, u, v_unc)
     if outcome == NOT_FINITE:
-        return outcome, 0, 0, False, np.inf, 0, 0, 0
+        return moved, outcome, 0, 0, False, np.inf, 0, 0, 0
     if outcome == UNCONSTRAINED_OPTIMUM:
         worst, rate, torque, output = certify_and_count(P, q, A_con, l, u, v_unc, y_unc,
                                                         active_tol)
-        return outcome, 0, 0, True, worst, rate, torque, output
+        return moved, outcome, 0, 0, True, worst, rate, torque, output
+    update_ldp, solve, work, problem, result = layout[7], layout[8], layout[9], layout[10], \
+        layout[11]
     if behind:
-        sense[:] = warm_sense
-        call_update_ldp(addresses[0], UPDATE_SENSE, addresses[2], addresses[3])
-    f, bupper, blower, x, lam = daqp_arrays
-    f[:] = q
-    bupper[:] = u
-    blower[:] = l
-    call_update_ldp(addresses[0], UPDATE_V | UPDATE_D, addresses[2], addresses[3])
-    call_solve(addresses[1], addresses[4], addresses[2])
-    exitflag = result_words[result_index[0]]
-    iterations = result_words[result_index[1]]
-    if (exitflag != 1 and exitflag != 2) or not np.isfinite(x.sum()):
-        return outcome, exitflag, iterations, False, np.inf, 0, 0, 0
-    worst, rate, torque, output = certify_and_count(P, q, A_con, l, u, x, lam, active_tol)
-    return outcome, exitflag, iterations, True, worst, rate, torque, output
+        daqp_ints[layout[6]:layout[6] + m] = warm_sense
+        call_update_ldp(update_ldp, UPDATE_SENSE, work, problem)
+    daqp_floats[:nv] = q
+    daqp_floats[nv:nv + m] = u
+    daqp_floats[nv + m:nv + 2 * m] = l
+    call_update_ldp(update_ldp, UPDATE_V | UPDATE_D, work, problem)
+    call_solve(solve, result, work)
+    exitflag = daqp_ints[layout[4]]
+    iterations = daqp_ints[layout[5]]
+    xs = daqp_floats[nv + 2 * m:2 * nv + 2 * m]
+    if (exitflag != 1 and exitflag != 2) or not np.isfinite(xs.sum()):
+        return moved, outcome, exitflag, iterations, False, np.inf, 0, 0, 0
+    lam = daqp_floats[2 * nv + 2 * m:2 * nv + 3 * m]
+    worst, rate, torque, output = certify_and_count(P, q, A_con, l, u, xs, lam, active_tol)
+    return moved, outcome, exitflag, iterations, True, worst, rate, torque, output
