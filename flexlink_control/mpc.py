@@ -192,9 +192,9 @@ class IncrementalMPC(ResyncsAppliedTorque):
 
         # Preallocated per-step vectors, views of one buffer (daqp_step takes it as one
         # argument; mpc_step_kernels.STATE is the order).
-        self._state = np.zeros(na + n + nv + 2 * m_con + nv)
-        self._xi, self._x_prev, self._q, self._l, self._u, self._v_unc = np.split(
-            self._state, np.cumsum([na, n, nv, m_con, m_con]))
+        self._state = np.zeros(na + n + nv + 2 * m_con + nv + hc)
+        self._xi, self._x_prev, self._q, self._l, self._u, self._v_unc, self._plan = np.split(
+            self._state, np.cumsum([na, n, nv, m_con, m_con, nv]))
         self._q[hc:] = s.slack_weight_linear
         # "No bound" is the back-ends' +-QP_INFINITY, not inf: then they take these arrays as
         # they are, with no clipping per step (two np.clip calls cost ~6 us).
@@ -230,7 +230,6 @@ class IncrementalMPC(ResyncsAppliedTorque):
             assert len(layout) == len(LAYOUT)
             warm_sense = self._solver.warm_sense(self._y_unc, np.zeros(m_con, dtype=np.intc))
             self._fused = (consts, layout, self._state, w.floats, w.ints, warm_sense)
-            self._fused_x = w.x
         self._uncertified = 0
         self._qp_failures = 0
         self.reset(self.plant.z_e)
@@ -271,7 +270,7 @@ class IncrementalMPC(ResyncsAppliedTorque):
             if x_prev.size < self.n_state:
                 raise ValueError(f"x_prev: expected at least {self.n_state} entries, got {x_prev.size}")
             self._x_prev[:] = x_prev[: self.n_state]
-        self._plan = np.zeros(self.settings.control_horizon)
+        self._plan[:] = 0.0
         self._plan_index = self.settings.control_horizon  # no plan yet
         self._failures = 0
         self.last_qp_move: float | None = None
@@ -463,23 +462,33 @@ class IncrementalMPC(ResyncsAppliedTorque):
                                  f"entries allowed), got {x.shape}")
             if finite:
                 self.output_reference(q_ref)
-            (moved, outcome, flag, iterations, solved, residual, rate, torque_n,
-             output) = daqp_step(x, self._has_prev, finite, self._z_prev, self._solver_behind,
-                                 self._gradient_offset, *self._fused)
+            (moved, outcome, flag, iterations, solved, residual, rate, torque_n, output, move,
+             max_slack) = daqp_step(x, self._has_prev, finite, self._z_prev, self._solver_behind,
+                                    self._gradient_offset, *self._fused)
             self._has_prev |= moved
             xi = self._xi
             finite = outcome != NOT_FINITE
             if finite:
                 if outcome == UNCONSTRAINED_OPTIMUM:
-                    x, qp_status = self._v_unc, "unconstrained_optimum"
+                    qp_status = "unconstrained_optimum"
                     self._solver_behind = True
                 else:
-                    x, qp_status = self._fused_x, self._solver.status_name(flag)
+                    qp_status = self._solver.status_name(flag)
                     self._solver_behind = False
                     if not solved:
                         self._qp_failures += 1
                 if solved:
-                    diag, torque = self._accept(x, residual, rate, torque_n, output)
+                    # As _accept, with the plan already written by the kernel.
+                    certified = residual <= s.qp_certificate_tol
+                    if not certified:
+                        self._uncertified += 1
+                    self._plan_index = 1
+                    self._failures = 0
+                    diag = {"certified": certified, "kkt_residual": residual,
+                            "active_rate": rate, "active_torque": torque_n,
+                            "active_output": output, "max_slack": max_slack}
+                    self.last_qp_move = move
+                    torque = self._apply(move)
                     status = "solved"
         else:
             xi = self._augmented_state(x_hat)

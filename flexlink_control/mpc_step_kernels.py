@@ -126,7 +126,7 @@ def certify_and_count(P, q, A, l, u, x, y, active_tol):  # pragma: no cover - co
 CONSTS = ("F_x", "Gamma_s", "neg_H_inv", "A_con", "P", "y_max_rows", "y_min_rows", "y_unc", "C",
           "x_e", "y_e")
 #: Order of the step's vectors in `daqp_step`'s ``state`` (views of one buffer in the MPC).
-STATE = ("xi", "x_prev", "q", "l", "u", "v_unc")
+STATE = ("xi", "x_prev", "q", "l", "u", "v_unc", "plan")
 #: Entries of `daqp_step`'s ``layout``: sizes, then word indices into the DAQP ints, then the
 #: addresses of daqp_update_ldp, daqp_solve, the workspace, the problem and the result.
 LAYOUT = ("n", "hc", "m_out", "m", "exitflag_word", "iter_word", "sense_word", "update_ldp",
@@ -162,8 +162,8 @@ def daqp_step(x, has_prev, q_ref_finite, z_prev, behind, gradient_offset, consts
     layout : ndarray of int64
         `LAYOUT`.
     state : ndarray
-        `STATE` concatenated: xi (n + 2), x_prev (n), q (hc + 2), l (m), u (m), v_unc (hc + 2);
-        written in place.
+        `STATE` concatenated: xi (n + 2), x_prev (n), q (hc + 2), l (m), u (m), v_unc (hc + 2),
+        plan (hc); written in place (the plan only when there is a solution: its moves).
     daqp_floats, daqp_ints : ndarray
         ``CWorkspace.floats`` and ``CWorkspace.ints``.
     warm_sense : ndarray of int32, shape (m,)
@@ -183,6 +183,8 @@ def daqp_step(x, has_prev, q_ref_finite, z_prev, behind, gradient_offset, consts
         Largest scaled KKT residual of the solution (``inf`` when there is none).
     rate, torque, output : int
         Active rows per group (`certify_and_count`; 0 when there is no solution).
+    move, max_slack : float
+        The solution's first move and max(slacks, 0) (0 when there is none).
     """
     n, hc, m_out, m = layout[0], layout[1], layout[2], layout[3]
     na, nv = n + 2, hc + 2
@@ -222,18 +224,22 @@ def daqp_step(x, has_prev, q_ref_finite, z_prev, behind, gradient_offset, consts
     u = state[o:o + m]
     o += m
     v_unc = state[o:o + nv]
+    o += nv
+    plan = state[o:o + hc]
 
     moved = augmented_state(x, x_prev, has_prev, y_e, C, x_e, xi)
     if not q_ref_finite:
-        return moved, NOT_FINITE, 0, 0, False, np.inf, 0, 0, 0
+        return moved, NOT_FINITE, 0, 0, False, np.inf, 0, 0, 0, 0.0, 0.0
     outcome = fill_and_check(xi, F_x, gradient_offset, Gamma_s, z_prev, torque_min, torque_max,
                              y_max_rows, y_min_rows, neg_H_inv, A_con, q, l, u, v_unc)
     if outcome == NOT_FINITE:
-        return moved, outcome, 0, 0, False, np.inf, 0, 0, 0
+        return moved, outcome, 0, 0, False, np.inf, 0, 0, 0, 0.0, 0.0
     if outcome == UNCONSTRAINED_OPTIMUM:
         worst, rate, torque, output = certify_and_count(P, q, A_con, l, u, v_unc, y_unc,
                                                         active_tol)
-        return moved, outcome, 0, 0, True, worst, rate, torque, output
+        plan[:] = v_unc[:hc]
+        return (moved, outcome, 0, 0, True, worst, rate, torque, output, v_unc[0],
+                max(v_unc[hc], v_unc[hc + 1], 0.0))
     update_ldp, solve, work, problem, result = layout[7], layout[8], layout[9], layout[10], \
         layout[11]
     if behind:
@@ -248,7 +254,9 @@ def daqp_step(x, has_prev, q_ref_finite, z_prev, behind, gradient_offset, consts
     iterations = daqp_ints[layout[5]]
     xs = daqp_floats[nv + 2 * m:2 * nv + 2 * m]
     if (exitflag != 1 and exitflag != 2) or not np.isfinite(xs.sum()):
-        return moved, outcome, exitflag, iterations, False, np.inf, 0, 0, 0
+        return moved, outcome, exitflag, iterations, False, np.inf, 0, 0, 0, 0.0, 0.0
     lam = daqp_floats[2 * nv + 2 * m:2 * nv + 3 * m]
     worst, rate, torque, output = certify_and_count(P, q, A_con, l, u, xs, lam, active_tol)
-    return moved, outcome, exitflag, iterations, True, worst, rate, torque, output
+    plan[:] = xs[:hc]
+    return (moved, outcome, exitflag, iterations, True, worst, rate, torque, output, xs[0],
+            max(xs[hc], xs[hc + 1], 0.0))
