@@ -5,6 +5,11 @@ MPC), over several runs.
 
     .venv/bin/python bench/bench_mpc.py [--backend NAME | --all-backends] [--json]
                                         [--steps N] [--repeats N] [--offline-runs N] [--sweep]
+                                        [--daqp-model]
+
+DAQP runs on its C API (one compiled call per step, `flexlink_control.daqp_capi`) when DAQP
+0.11.0 is installed; ``--daqp-model`` runs it through its Python wrapper ``daqp.Model`` instead
+(as with another DAQP release), for an A/B of the two. The JSON's ``daqp_path`` says which.
 
 "Constrained steps" are the steps whose unconstrained optimum breaks a bound, so the back-end is
 called; their percentiles are pooled over all repeats. ``--json`` prints one JSON line per back-end
@@ -130,7 +135,15 @@ def main() -> None:
     ap.add_argument("--sweep-repeats", type=int, default=3)
     ap.add_argument("--offline-runs", type=int, default=7,
                     help="repetitions of the 10 s offline Test 1 (median, min, max reported)")
+    ap.add_argument("--daqp-model", action="store_true",
+                    help="DAQP through daqp.Model, not its C API")
     args = ap.parse_args()
+    if args.daqp_model:
+        from flexlink_control import daqp_capi
+
+        def refuse():
+            raise daqp_capi.DAQPVersionError("--daqp-model")
+        daqp_capi.load = refuse
     model = FlexibleLinkModel(LinkParameters())
     preset = MPCSettings.from_yaml(config_path("mpc_test1"))
     backends = sorted(BACKENDS) if args.all_backends else [args.backend or preset.qp_backend]
@@ -146,6 +159,8 @@ def main() -> None:
         if args.json:
             print(json.dumps({
                 "backend": backend, "states": len(xs), "repeats": args.repeats,
+                **({"daqp_path": "model" if args.daqp_model else "c_api"}
+                   if backend == "daqp" else {}),
                 "constrained_steps": con["constrained_steps"],
                 "constrained_step_p50_us": round(con["osqp_median_us"], 2),
                 "constrained_step_p99_us": round(con["osqp_p99_us"], 2),
