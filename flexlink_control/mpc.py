@@ -460,7 +460,7 @@ class IncrementalMPC(ResyncsAppliedTorque):
             if x.ndim != 1 or x.size < self.n_state:
                 raise ValueError(f"x_hat: expected shape ({self.n_state},) (extra trailing "
                                  f"entries allowed), got {x.shape}")
-            if finite:
+            if finite and q_ref != self._cached_q_ref:
                 self.output_reference(q_ref)
             (moved, outcome, flag, iterations, solved, residual, rate, torque_n, output, move,
              max_slack) = daqp_step(x, self._has_prev, finite, self._z_prev, self._solver_behind,
@@ -478,18 +478,22 @@ class IncrementalMPC(ResyncsAppliedTorque):
                     if not solved:
                         self._qp_failures += 1
                 if solved:
-                    # As _accept, with the plan already written by the kernel.
+                    # As _accept (the plan is already written by the kernel) and the common
+                    # tail below, in one go: this is the path of every step that has a solution.
                     certified = residual <= s.qp_certificate_tol
                     if not certified:
                         self._uncertified += 1
                     self._plan_index = 1
                     self._failures = 0
-                    diag = {"certified": certified, "kkt_residual": residual,
-                            "active_rate": rate, "active_torque": torque_n,
-                            "active_output": output, "max_slack": max_slack}
                     self.last_qp_move = move
                     torque = self._apply(move)
-                    status = "solved"
+                    return ControlResult(torque, "solved", time.perf_counter() - t0, iterations, {
+                        "certified": certified, "kkt_residual": residual, "active_rate": rate,
+                        "active_torque": torque_n, "active_output": output,
+                        "max_slack": max_slack, "qp_status": qp_status,
+                        "qp_backend": self.backend, "consecutive_failures": 0,
+                        "qp_failures_total": self._qp_failures,
+                        "uncertified_total": self._uncertified, "policy": "solved"})
         else:
             xi = self._augmented_state(x_hat)
         if finite and self._fused is None:
