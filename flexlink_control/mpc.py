@@ -191,7 +191,8 @@ class IncrementalMPC(ResyncsAppliedTorque):
         self._y_min_rows = np.tile(np.asarray(s.output_min), steps.size)
 
         # Preallocated per-step vectors, views of one buffer (daqp_step takes it as one
-        # argument; mpc_step_kernels.STATE is the order).
+        # argument; mpc_step_kernels.STATE is the order). _v_unc: the unconstrained optimum
+        # (slacks 0).
         self._state = np.zeros(na + n + nv + 2 * m_con + nv + hc)
         self._xi, self._x_prev, self._q, self._l, self._u, self._v_unc, self._plan = np.split(
             self._state, np.cumsum([na, n, nv, m_con, m_con, nv]))
@@ -203,7 +204,6 @@ class IncrementalMPC(ResyncsAppliedTorque):
         self._l[:hc] = s.torque_rate_min
         self._u[:hc] = s.torque_rate_max
         self._l[self._slices["slack"]] = 0.0
-        # unconstrained optimum in _v_unc (slacks 0)
         self._y_unc = np.zeros(m_con)    # its duals: only the s >= 0 rows active
         self._y_unc[self._slices["slack"]] = -s.slack_weight_linear
         self._solver_behind = False      # the back-end's warm start predates the last shortcut
@@ -220,10 +220,12 @@ class IncrementalMPC(ResyncsAppliedTorque):
         if getattr(self._solver, "direct", False):
             w = self._solver.workspace
             lib = daqp_capi.load()
-            consts = np.concatenate([np.ravel(getattr(self, name)) for name in ("_F_x", "_Gamma_s", "_neg_H_inv", "_A_con",
-                                                  "_P", "_y_max_rows", "_y_min_rows", "_y_unc")]
-                                    + [self.plant.C.ravel(), self.plant.x_e, self.plant.y_e,
-                                       [s.torque_min, s.torque_max, _ACTIVE_DUAL_TOL]])
+            # In the order of mpc_step_kernels.CONSTS, then the scalars.
+            consts = np.concatenate(
+                [np.ravel(a) for a in (self._F_x, self._Gamma_s, self._neg_H_inv, A_con, P_full,
+                                       self._y_max_rows, self._y_min_rows, self._y_unc,
+                                       self.plant.C, self.plant.x_e, self.plant.y_e)]
+                + [[s.torque_min, s.torque_max, _ACTIVE_DUAL_TOL]])
             layout = np.array([n, hc, m_out, m_con, RESULT_EXITFLAG, RESULT_ITER, RESULT_WORDS,
                                lib.update_ldp_address, lib.solve_address, w.work_address,
                                w.problem_address, w.result_address], dtype=np.int64)
