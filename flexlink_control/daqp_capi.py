@@ -26,7 +26,8 @@ from numba.extending import intrinsic
 
 __all__ = ["SUPPORTED_VERSION", "DAQPVersionError", "DAQPProblem", "DAQPSettings",
            "DAQPResult", "DAQPWorkspace", "CLibrary", "CWorkspace", "load", "call_update_ldp",
-           "call_solve", "RESULT_EXITFLAG", "RESULT_ITER", "RESULT_WORDS", "UPDATE_RINV", "UPDATE_M", "UPDATE_V", "UPDATE_D", "UPDATE_SENSE"]
+           "call_solve", "RESULT_EXITFLAG", "RESULT_ITER", "RESULT_WORDS", "UPDATE_RINV",
+           "UPDATE_M", "UPDATE_V", "UPDATE_D", "UPDATE_SENSE"]
 
 #: The DAQP release whose struct layout this module mirrors.
 SUPPORTED_VERSION = "0.11.0"
