@@ -16,7 +16,9 @@ constraint matrix, the gradient's linear maps) are built once in the constructor
 writes the gradient vector and the bounds into preallocated arrays. If the unconstrained optimum
 meets every bound it is the solution (``qp_status`` ``unconstrained_optimum``, no solver call);
 otherwise the QP back-end chosen by ``MPCSettings.qp_backend`` (`flexlink_control.qp_backends`:
-DAQP or OSQP), set up once, solves it warm-started from the last step.
+DAQP or OSQP), set up once, solves it warm-started from the last step. With DAQP on its C API
+(`flexlink_control.daqp_capi`) the whole step's arithmetic and the solve are one compiled call
+(`flexlink_control.mpc_step_kernels.daqp_step`).
 
 Every solution that is applied is certified first (`flexlink_control.qp_certificate`): primal
 feasibility, stationarity and complementarity to ``qp_certificate_tol``. A solution that fails the
