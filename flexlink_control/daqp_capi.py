@@ -32,6 +32,8 @@ __all__ = ["SUPPORTED_VERSION", "DAQPVersionError", "DAQPProblem", "DAQPSettings
 #: The DAQP release whose struct layout this module mirrors.
 SUPPORTED_VERSION = "0.11.0"
 
+# constants.h: default settings the layout check reads back.
+_DEFAULT_ITER_LIMIT, _DEFAULT_CYCLE_TOL = 10000, 10
 # constants.h: the parts of the LDP that daqp_update_ldp recomputes.
 UPDATE_RINV, UPDATE_M, UPDATE_V, UPDATE_D, UPDATE_SENSE = 1, 2, 4, 8, 16
 
@@ -179,7 +181,8 @@ class CWorkspace:
         On bad shapes, or when DAQP's set-up fails (e.g. a Hessian that is not positive
         definite).
     DAQPVersionError
-        See `load`.
+        See `load`; also when the set-up workspace does not read back as the mirrored layout
+        (its sizes, DAQP's default settings).
     """
 
     def __init__(self, H, f, A, bupper, blower, sense, *, iter_limit: int,
@@ -229,6 +232,14 @@ class CWorkspace:
                              "positive definite")
         self._open = True
         s = self.settings
+        # A cheap check of the layout on top of the version guard: DAQP wrote the sizes where
+        # the mirror reads them, and the settings read as DAQP's defaults.
+        if ((self.work.n, self.work.m, self.work.ms) != (n, m, self.ms)
+                or (s.iter_limit, s.cycle_tol) != (_DEFAULT_ITER_LIMIT, _DEFAULT_CYCLE_TOL)):
+            self.close()
+            raise DAQPVersionError("daqp: the workspace does not read as the 0.11.0 layout "
+                                   f"(n, m, ms = {self.work.n}, {self.work.m}, {self.work.ms}; "
+                                   f"expected {n}, {m}, {self.ms})")
         s.iter_limit = int(iter_limit)
         if time_limit > 0:
             s.time_limit = float(time_limit)

@@ -162,3 +162,15 @@ def test_the_mpc_step_on_the_c_api_equals_the_step_on_daqp_model(dlin, monkeypat
         assert {"previous_plan", "fallback"} & {st for _, st, _, _ in got}
     assert direct.qp_failures == wrapped.qp_failures
     assert direct.uncertified_solutions == wrapped.uncertified_solutions == 0
+
+
+def test_a_workspace_that_does_not_read_as_the_layout_is_refused(monkeypatch, caplog):
+    """The read-back check after set-up (sizes, default settings): with an expected default
+    that DAQP does not write, the workspace is refused and the back-end falls back."""
+    monkeypatch.setattr(daqp_capi, "_DEFAULT_ITER_LIMIT", 9999)
+    with pytest.raises(daqp_capi.DAQPVersionError, match="layout"):
+        daqp_capi.CWorkspace(np.eye(2), np.zeros(2), np.zeros((0, 2)), np.ones(2), -np.ones(2),
+                             np.zeros(2, dtype=np.intc), iter_limit=10)
+    with caplog.at_level(logging.WARNING):
+        be = DAQPBackend(np.eye(2), np.eye(2), -np.ones(2), np.ones(2), n_simple=2)
+    assert not be.direct and "layout" in caplog.text
