@@ -16,7 +16,9 @@ constraint matrix, the gradient's linear maps) are built once in the constructor
 writes the gradient vector and the bounds into preallocated arrays. If the unconstrained optimum
 meets every bound it is the solution (``qp_status`` ``unconstrained_optimum``, no solver call);
 otherwise the QP back-end chosen by ``MPCSettings.qp_backend`` (`flexlink_control.qp_backends`:
-DAQP or OSQP), set up once, solves it warm-started from the last step.
+DAQP or OSQP), set up once, solves it warm-started from the last step. With DAQP on its C API
+(`flexlink_control.daqp_capi`) the whole step's arithmetic and the solve are one compiled call
+(`flexlink_control.mpc_step_kernels.daqp_step`).
 
 Every solution that is applied is certified first (`flexlink_control.qp_certificate`): primal
 feasibility, stationarity and complementarity to ``qp_certificate_tol``. A solution that fails the
@@ -48,9 +50,11 @@ import numpy as np
 from .control_result import ControlResult
 from .mpc_settings import MPCSettings
 from .plant_matrices import PlantMatrices, linear_equilibrium, plant_matrices
+from . import daqp_capi
+from .daqp_capi import RESULT_EXITFLAG, RESULT_ITER, RESULT_WORDS
 from .qp_backends import QP_INFINITY, make_backend
 from .mpc_step_kernels import (NOT_FINITE, UNCONSTRAINED_OPTIMUM, augmented_state,
-                               certify_and_count, fill_and_check)
+                               LAYOUT, certify_and_count, daqp_step, fill_and_check)
 from .torque_resync import ResyncsAppliedTorque
 
 __all__ = ["IncrementalMPC", "linear_output_reference"]
@@ -188,18 +192,20 @@ class IncrementalMPC(ResyncsAppliedTorque):
         self._y_max_rows = np.tile(np.asarray(s.output_max), steps.size)
         self._y_min_rows = np.tile(np.asarray(s.output_min), steps.size)
 
-        # Preallocated per-step vectors.
-        self._q = np.zeros(nv)
+        # Preallocated per-step vectors, views of one buffer (daqp_step takes it as one
+        # argument; mpc_step_kernels.STATE is the order). _v_unc: the unconstrained optimum
+        # (slacks 0).
+        self._state = np.zeros(na + n + nv + 2 * m_con + nv + hc)
+        self._xi, self._x_prev, self._q, self._l, self._u, self._v_unc, self._plan = np.split(
+            self._state, np.cumsum([na, n, nv, m_con, m_con, nv]))
         self._q[hc:] = s.slack_weight_linear
         # "No bound" is the back-ends' +-QP_INFINITY, not inf: then they take these arrays as
         # they are, with no clipping per step (two np.clip calls cost ~6 us).
-        self._l = np.full(m_con, -QP_INFINITY)
-        self._u = np.full(m_con, QP_INFINITY)
+        self._l[:] = -QP_INFINITY
+        self._u[:] = QP_INFINITY
         self._l[:hc] = s.torque_rate_min
         self._u[:hc] = s.torque_rate_max
         self._l[self._slices["slack"]] = 0.0
-        self._xi = np.zeros(na)
-        self._v_unc = np.zeros(nv)       # unconstrained optimum, slacks 0
         self._y_unc = np.zeros(m_con)    # its duals: only the s >= 0 rows active
         self._y_unc[self._slices["slack"]] = -s.slack_weight_linear
         self._solver_behind = False      # the back-end's warm start predates the last shortcut
@@ -210,6 +216,24 @@ class IncrementalMPC(ResyncsAppliedTorque):
                                     time_limit_s=s.solver_time_limit_s,
                                     eps_abs=s.solver_eps_abs, eps_rel=s.solver_eps_rel)
         self.backend = s.qp_backend
+        # DAQP on its C API: the step's compiled kernel calls it directly (mpc_step_kernels.
+        # daqp_step); its arguments that are fixed for the controller's life.
+        self._fused = None
+        if getattr(self._solver, "direct", False):
+            w = self._solver.workspace
+            lib = daqp_capi.load()
+            # In the order of mpc_step_kernels.CONSTS, then the scalars.
+            consts = np.concatenate(
+                [np.ravel(a) for a in (self._F_x, self._Gamma_s, self._neg_H_inv, A_con, P_full,
+                                       self._y_max_rows, self._y_min_rows, self._y_unc,
+                                       self.plant.C, self.plant.x_e, self.plant.y_e)]
+                + [[s.torque_min, s.torque_max, _ACTIVE_DUAL_TOL]])
+            layout = np.array([n, hc, m_out, m_con, RESULT_EXITFLAG, RESULT_ITER, RESULT_WORDS,
+                               lib.update_ldp_address, lib.solve_address, w.work_address,
+                               w.problem_address, w.result_address], dtype=np.int64)
+            assert len(layout) == len(LAYOUT)
+            warm_sense = self._solver.warm_sense(self._y_unc, np.zeros(m_con, dtype=np.intc))
+            self._fused = (consts, layout, self._state, w.floats, w.ints, warm_sense)
         self._uncertified = 0
         self._qp_failures = 0
         self.reset(self.plant.z_e)
@@ -219,6 +243,12 @@ class IncrementalMPC(ResyncsAppliedTorque):
                         self.plant.x_e, np.zeros(na))
         certify_and_count(P_full, self._q, A_con, self._l, self._u, self._v_unc, self._y_unc,
                           _ACTIVE_DUAL_TOL)
+        if self._fused is not None:
+            # A non-finite set-point: only the augmented state is formed (on a copy), DAQP's
+            # working set stays the reset's.
+            c, lay, state, floats, ints, warm = self._fused
+            daqp_step(self.plant.x_e, False, False, self._z_prev, False, self._gradient_offset,
+                      c, lay, state.copy(), floats, ints, warm)
 
     # ----------------------------------------------------------------- state
     def reset(self, z_prev: float, x_prev: Any = None) -> None:
@@ -237,14 +267,14 @@ class IncrementalMPC(ResyncsAppliedTorque):
         if not math.isfinite(z_prev):
             raise ValueError(f"z_prev: expected a finite torque, got {z_prev}")
         self._z_prev = z_prev
-        self._x_prev = np.zeros(self.n_state)   # the base of the next state increment
+        self._x_prev[:] = 0.0   # the base of the next state increment
         self._has_prev = x_prev is not None
         if x_prev is not None:
             x_prev = np.asarray(x_prev, dtype=float).reshape(-1)
             if x_prev.size < self.n_state:
                 raise ValueError(f"x_prev: expected at least {self.n_state} entries, got {x_prev.size}")
             self._x_prev[:] = x_prev[: self.n_state]
-        self._plan = np.zeros(self.settings.control_horizon)
+        self._plan[:] = 0.0
         self._plan_index = self.settings.control_horizon  # no plan yet
         self._failures = 0
         self.last_qp_move: float | None = None
@@ -379,6 +409,25 @@ class IncrementalMPC(ResyncsAppliedTorque):
         (copies). Row order of ``A``: rate bounds, s >= 0, torque, output upper, output lower."""
         return self._P.copy(), self._A_con.copy()
 
+    def _accept(self, x: np.ndarray, residual: float, rate: int, torque_n: int,
+                output: int) -> tuple[dict[str, Any], float]:
+        """Apply a solution ``x`` (certificate ``residual``, active-row counts): count it if it
+        fails the certificate, keep its plan, move; returns the diagnostics and the torque."""
+        s = self.settings
+        hc = s.control_horizon
+        certified = residual <= s.qp_certificate_tol
+        if not certified:
+            self._uncertified += 1
+        self._plan[:] = x[:hc]
+        self._plan_index = 1
+        self._failures = 0
+        move = float(x[0])
+        diag = {"certified": certified, "kkt_residual": float(residual), "active_rate": rate,
+                "active_torque": torque_n, "active_output": output,
+                "max_slack": float(max(x[hc], x[hc + 1], 0.0))}
+        self.last_qp_move = move
+        return diag, self._apply(move)
+
     def step(self, x_hat: Any, q_ref: float) -> ControlResult:
         """Compute the torque for this sample.
 
@@ -403,17 +452,59 @@ class IncrementalMPC(ResyncsAppliedTorque):
         t0 = time.perf_counter()
         s = self.settings
         hc = s.control_horizon
-        xi = self._augmented_state(x_hat)
         q_ref = float(q_ref)
         finite = math.isfinite(q_ref)
         qp_status = "not_run"
         iterations = 0
         diag: dict[str, Any] = {}
-        if finite:
+        if self._fused is not None:
+            # DAQP on its C API: augmented state, QP, solve and certificate in one compiled
+            # call. (The set-point's reference is looked up first: it is the call's input.)
+            x = np.asarray(x_hat, dtype=float)
+            if x.ndim != 1 or x.size < self.n_state:
+                raise ValueError(f"x_hat: expected shape ({self.n_state},) (extra trailing "
+                                 f"entries allowed), got {x.shape}")
+            if finite and q_ref != self._cached_q_ref:
+                self.output_reference(q_ref)
+            (moved, outcome, flag, iterations, solved, residual, rate, torque_n, output, move,
+             max_slack) = daqp_step(x, self._has_prev, finite, self._z_prev, self._solver_behind,
+                                    self._gradient_offset, *self._fused)
+            self._has_prev |= moved
+            xi = self._xi
+            finite = outcome != NOT_FINITE
+            if finite:
+                if outcome == UNCONSTRAINED_OPTIMUM:
+                    qp_status = "unconstrained_optimum"
+                    self._solver_behind = True
+                else:
+                    qp_status = self._solver.status_name(flag)
+                    self._solver_behind = False
+                    if not solved:
+                        self._qp_failures += 1
+                if solved:
+                    # As _accept (the plan is already written by the kernel) and the common
+                    # tail below, in one go: this is the path of every step that has a solution.
+                    certified = residual <= s.qp_certificate_tol
+                    if not certified:
+                        self._uncertified += 1
+                    self._plan_index = 1
+                    self._failures = 0
+                    self.last_qp_move = move
+                    torque = self._apply(move)
+                    return ControlResult(torque, "solved", time.perf_counter() - t0, iterations, {
+                        "certified": certified, "kkt_residual": residual, "active_rate": rate,
+                        "active_torque": torque_n, "active_output": output,
+                        "max_slack": max_slack, "qp_status": qp_status,
+                        "qp_backend": self.backend, "consecutive_failures": 0,
+                        "qp_failures_total": self._qp_failures,
+                        "uncertified_total": self._uncertified, "policy": "solved"})
+        else:
+            xi = self._augmented_state(x_hat)
+        if finite and self._fused is None:
             self.output_reference(q_ref)
             outcome = self._fill_qp(xi, self._gradient_offset, self._z_prev)
             finite = outcome != NOT_FINITE
-        if finite:
+        if finite and self._fused is None:
             q = self._q
             # The unconstrained optimum (slacks 0) solves the QP whenever it meets every bound:
             # the KKT conditions then hold with only the s >= 0 rows active. Checking costs a few
@@ -444,20 +535,9 @@ class IncrementalMPC(ResyncsAppliedTorque):
                 # The certificate on every applied solution, the shortcut's included.
                 residual, rate, torque_n, output = certify_and_count(
                     self._P, q, self._A_con, self._l, self._u, x, y, _ACTIVE_DUAL_TOL)
-                certified = residual <= s.qp_certificate_tol
-                if not certified:
-                    self._uncertified += 1
-                self._plan[:] = x[:hc]
-                self._plan_index = 1
-                self._failures = 0
-                move = float(x[0])
-                diag = {"certified": certified, "kkt_residual": float(residual),
-                        "active_rate": rate, "active_torque": torque_n, "active_output": output,
-                        "max_slack": float(max(x[hc], x[hc + 1], 0.0))}
-                self.last_qp_move = move
-                torque = self._apply(move)
+                diag, torque = self._accept(x, residual, rate, torque_n, output)
                 status = "solved"
-        else:
+        if not finite:
             qp_status = "invalid_input"
             solved = False
         if not solved:
