@@ -131,6 +131,42 @@ class RosProbe:
         return False
 
 
+# ---------------------------------------------------------------- ROS domains for concurrent runs
+#: Fast DDS's port mapping (RTPS 2.x, section 9.6.1.1): domain d owns the UDP ports
+#: ``PB + DG * d`` to ``PB + DG * (d + 1) - 1`` (discovery and user traffic, every participant).
+_FASTDDS_PORT_BASE, _FASTDDS_DOMAIN_GAIN = 7400, 250
+
+
+def _bound_udp_ports() -> set[int]:
+    ports = set()
+    for table in ("/proc/net/udp", "/proc/net/udp6"):
+        try:
+            lines = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        ports.update(int(line.split()[1].rsplit(":", 1)[1], 16) for line in lines)
+    return ports
+
+
+def free_domain_ids(count: int) -> list[int]:
+    """``count`` distinct ROS domain ids for child runs that must not see each other or this
+    session, drawn as ``test/conftest.py`` draws the session's (1-100): never the session's
+    own, and none that a participant on this machine uses now (a bound UDP port in the
+    domain's Fast DDS port range). A run started with ``env={"ROS_DOMAIN_ID": str(d)}`` and
+    all its children then live in domain ``d``.
+    """
+    import random
+    if count < 1:
+        raise ValueError(f"free_domain_ids: count must be >= 1, got {count}")
+    own = int(os.environ.get("ROS_DOMAIN_ID", "0"))
+    used = {(port - _FASTDDS_PORT_BASE) // _FASTDDS_DOMAIN_GAIN for port in _bound_udp_ports()
+            if port >= _FASTDDS_PORT_BASE}
+    free = [d for d in range(1, 101) if d != own and d not in used]
+    if len(free) < count:
+        raise RuntimeError(f"free_domain_ids: only {len(free)} free domain ids, {count} asked")
+    return random.Random(os.getpid() ^ int.from_bytes(os.urandom(4), "little")).sample(free, count)
+
+
 # ---------------------------------------------------------------- lock-step closed loop
 def parse_reference_changes(text: str) -> list[tuple[float, float]]:
     """The controller's ``reference_changes`` diagnostic ("stamp:q_ref;...") as (stamp, q_ref)."""

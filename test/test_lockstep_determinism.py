@@ -2,10 +2,13 @@
 machine too.
 
 Two bring-up runs of the same scenario (a set-point change at 0.1 s, where a change taking
-effect one sample late would show at once) with a CPU-bound process beside them. Every
+effect one sample late would show at once), at the same time, each in its own ROS domain (they
+must not hear each other), with a CPU-bound process beside them: the two runs and the load
+compete for the cores, so each run is slowed and interrupted at other moments than the other
+(more so than two runs one after the other), which lock-step must not show. Every
 distinct sample (joint_states: stamp, position, velocity, effort), every torque_command and
 every distinct estimate must be the same doubles in both bags (a third run would add only
-one more comparison of the same kind, and ~13 s to the suite). A re-published sample
+one more comparison of the same kind, and load to the machine). A re-published sample
 (the simulator's answer to a command that took longer than ``lockstep_timeout``) repeats its
 stamp and values: it is dropped before comparing, as it carries no new number. The runs are
 compared over the scenario's duration: the bring-up stops the simulator when the scenario
@@ -19,7 +22,7 @@ import re
 import numpy as np
 import pytest
 
-from ros_process import NodeProcess
+from ros_process import NodeProcess, free_domain_ids
 
 pytestmark = pytest.mark.ros
 
@@ -66,17 +69,22 @@ def test_two_lockstep_runs_under_load_give_identical_bags(tmp_path):
     stop = multiprocessing.Event()
     load = multiprocessing.Process(target=_spin, args=(stop,), daemon=True)
     load.start()
-    runs = []
+    procs = []
     try:
-        for i in range(2):
-            with NodeProcess(["flexlink-bringup", "--controller", "mpc", "--lockstep",
-                              "--scenario", str(scenario), "--record", str(tmp_path / f"r{i}"),
-                              "--no-report", "--timeout", "240"]) as run:
-                assert run.wait(260) == 0, run.output[-3000:]
-            runs.append(_series(re.search(r"\[bringup\] bag: (\S+)", run.output).group(1)))
+        for i, domain in enumerate(free_domain_ids(2)):
+            procs.append(NodeProcess(["flexlink-bringup", "--controller", "mpc", "--lockstep",
+                                      "--scenario", str(scenario), "--record", str(tmp_path / f"r{i}"),
+                                      "--no-report", "--timeout", "240"],
+                                     env={"ROS_DOMAIN_ID": str(domain)}))
+        for run in procs:
+            assert run.wait(260) == 0, run.output[-3000:]
     finally:
+        for run in procs:
+            if run.proc.poll() is None:
+                run.stop()
         stop.set()
         load.join(timeout=5)
+    runs = [_series(re.search(r"\[bringup\] bag: (\S+)", run.output).group(1)) for run in procs]
     first = runs[0]
     for run in runs:
         assert all(run[topic].shape[0] == N_SAMPLES for topic in run), \
