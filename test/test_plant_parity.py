@@ -10,6 +10,7 @@ command, and torque again after it.
 """
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -27,6 +28,7 @@ VALID = 0.2               # N m
 WATCHDOG = 5.0
 BAD = [math.nan, math.inf, -math.inf, 1e6, REJECT_LIMIT * 1.0005]
 JUST_INSIDE = REJECT_LIMIT * 0.9995
+DIAGNOSTICS_PERIOD = 0.1  # s
 
 
 def _link_file(tmp_path: Path) -> Path:
@@ -153,28 +155,35 @@ def test_both_plants_treat_bad_commands_and_estop_the_same(tmp_path):
     # answering (ERROR) after valid commands and its loop restarted its schedule again and again.
     link = _link_file(tmp_path)
     common = ["-p", f"watchdog_timeout:={WATCHDOG}", "-p", f"command_reject_limit:={REJECT_LIMIT}",
-              "-p", "torque_rate_limit:=1000000.0"]
-    results = {}
-    with NodeProcess(["sim_node", "--ros-args", "-r", "__ns:=/parity_sim",
-                      "-p", f"link_parameters_file:={link}", *common],
-                     env=REALTIME_LOOP_ENV) as sim, \
-            RosProbe("parity_sim_probe", namespace="/parity_sim") as probe:
-        results["sim"] = _exercise(probe, "parity_sim/sim_node")
-        assert sim.proc.poll() is None, sim.output
-
+              "-p", "torque_rate_limit:=1000000.0",
+              # every step of the sequence waits for a counter on /diagnostics: a status every
+              # 0.1 s instead of every 1 s; nothing here is judged over a diagnostics period
+              "-p", f"diagnostic_updater.period:={DIAGNOSTICS_PERIOD}"]
+    # The two plants are independent (own namespaces, own probes, own contexts), so they run
+    # at the same time, each driven from its own thread; every step waits on a condition.
     emu, port = start_emulator(tmp_path / "emulator.jsonl", "--params", str(link))
     give_realtime_priority(emu)
+    sim = NodeProcess(["sim_node", "--ros-args", "-r", "__ns:=/parity_sim",
+                       "-p", f"link_parameters_file:={link}", *common], env=REALTIME_LOOP_ENV)
     bridge = NodeProcess(["hw_bridge_node", "--ros-args", "-r", "__ns:=/parity_hw",
                           "-p", f"udp.device_port:={port}", "-p", f"torque_limit:={TORQUE_LIMIT}",
                           "-p", f"udp.key_file:={key_file(tmp_path)}",
                           # the emulator, starved for a moment on a loaded machine, must not
                           # latch a device fault here: this test is about commands, not faults
                           "-p", "device_silence_latch:=10.0", *common], env=REALTIME_LOOP_ENV)
+
+    def run(ns, node_name):
+        with RosProbe(f"{ns}_probe", namespace=f"/{ns}") as probe:
+            return _exercise(probe, f"{ns}/{node_name}")
     try:
-        with RosProbe("parity_hw_probe", namespace="/parity_hw") as probe:
-            results["hw"] = _exercise(probe, "parity_hw/hw_bridge_node")
+        with ThreadPoolExecutor(max_workers=2) as pool:
+            futures = {"sim": pool.submit(run, "parity_sim", "sim_node"),
+                       "hw": pool.submit(run, "parity_hw", "hw_bridge_node")}
+            results = {name: future.result() for name, future in futures.items()}
+        assert sim.proc.poll() is None, sim.output
         assert bridge.proc.poll() is None, bridge.output
     finally:
+        sim.stop()
         bridge.stop()
         stop(emu)
     for name, out in results.items():
