@@ -183,7 +183,9 @@ def generalized_alpha_step(x, acc_n, a_n, torque, torque_jump, iterations, itera
     return state, acc, a_next
 
 
-@numba.njit(cache=True, fastmath=False)
+# nogil: an output-error fit simulates its recordings in threads, one per recording
+# (flexlink_sim.identify); the loop touches no Python object.
+@numba.njit(cache=True, fastmath=False, nogil=True)
 def run_held_torques(x, acc_n, a_n, previous_torque, torques, substeps, iterations,
                      iteration_inverse, mass_inverse, matrices, vectors, constants, strain_row):
     """Step through a sequence of torques, each held for ``substeps`` steps; returns the hub

@@ -24,6 +24,8 @@ model error dominates the noise (report them as such).
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Sequence
 
@@ -213,43 +215,50 @@ def identify(recordings: Sequence[Recording], nominal: LinkParameters, *,
         except ValueError:
             return np.full(sum(2 * len(r.t) for r in recordings), 1e3)
         ratio, bias = strain_map(theta)
+        try:
+            simulated = list(pool.map(lambda r: simulate_recording(p, r), recordings))
+        except FloatingPointError:
+            return np.full(sum(2 * len(rr.t) for rr in recordings), 1e3)
         out = []
-        for r, (wq, ws, wn) in zip(recordings, weights):
-            try:
-                q, s = simulate_recording(p, r)
-            except FloatingPointError:
-                return np.full(sum(2 * len(rr.t) for rr in recordings), 1e3)
+        for r, (wq, ws, wn), (q, s) in zip(recordings, weights, simulated):
             out.append(wn * wq * (q - r.position))
             out.append(wn * ws * (ratio * s + bias - r.strain))
         return np.concatenate(out)
 
     theta0 = np.zeros(len(keys))
-    # dogbox, not trf: the frictions start at 0, on their lower bound, and trf's scaling by
-    # the distance to the bound freezes a variable that starts there (a short recording's fit
-    # did not move from its start in 8 evaluations; dogbox converged in 6). On the long
-    # identify preset both reach the same optimum.
-    sol = scipy.optimize.least_squares(residuals, theta0, bounds=(lower, upper), method="dogbox",
-                                       x_scale=1.0, diff_step=1e-4, max_nfev=max_nfev,
-                                       verbose=verbose)
-    if reweight:
-        # Second stage, from the first optimum: each recording's channel weighted by its
-        # residual RMS there (the noise it shows, as maximum likelihood weights it), not by
-        # its spread. The first stage's spread weights converge from far (a start a few
-        # percent off in EJ), but a free decay moves the hub a few encoder counts, so its own
-        # spread is of the order of the quantisation, its quantisation error (a deterministic
-        # function of the angle, not noise) outweighs the other recordings' hub motion, and
-        # the friction came out biased (viscous -44 %; -11 % after this stage).
-        p1, (ratio, bias) = to_params(sol.x), strain_map(sol.x)
-        new_weights = []
-        for r, (_, _, wn) in zip(recordings, weights):
-            q, s = simulate_recording(p1, r)
-            new_weights.append((1.0 / max(float(np.sqrt(np.mean((q - r.position) ** 2))), 1e-9),
-                                1.0 / max(float(np.sqrt(np.mean((ratio * s + bias - r.strain) ** 2))), 1e-12),
-                                wn))
-        weights[:] = new_weights
-        sol = scipy.optimize.least_squares(residuals, sol.x, bounds=(lower, upper),
+    # The recordings are simulated at the same time, one thread each (the integrator's loop
+    # releases the GIL): the same numbers as one after the other, in a fraction of the time
+    # on a multi-core machine.
+    pool = ThreadPoolExecutor(max_workers=max(1, min(len(recordings), os.cpu_count() or 1)))
+    try:
+        # dogbox, not trf: the frictions start at 0, on their lower bound, and trf's scaling by
+        # the distance to the bound freezes a variable that starts there (a short recording's fit
+        # did not move from its start in 8 evaluations; dogbox converged in 6). On the long
+        # identify preset both reach the same optimum.
+        sol = scipy.optimize.least_squares(residuals, theta0, bounds=(lower, upper),
                                            method="dogbox", x_scale=1.0, diff_step=1e-4,
                                            max_nfev=max_nfev, verbose=verbose)
+        if reweight:
+            # Second stage, from the first optimum: each recording's channel weighted by its
+            # residual RMS there (the noise it shows, as maximum likelihood weights it), not by
+            # its spread. The first stage's spread weights converge from far (a start a few
+            # percent off in EJ), but a free decay moves the hub a few encoder counts, so its own
+            # spread is of the order of the quantisation, its quantisation error (a deterministic
+            # function of the angle, not noise) outweighs the other recordings' hub motion, and
+            # the friction came out biased (viscous -44 %; -11 % after this stage).
+            p1, (ratio, bias) = to_params(sol.x), strain_map(sol.x)
+            new_weights = []
+            for r, (_, _, wn) in zip(recordings, weights):
+                q, s = simulate_recording(p1, r)
+                new_weights.append((1.0 / max(float(np.sqrt(np.mean((q - r.position) ** 2))), 1e-9),
+                                    1.0 / max(float(np.sqrt(np.mean((ratio * s + bias - r.strain) ** 2))), 1e-12),
+                                    wn))
+            weights[:] = new_weights
+            sol = scipy.optimize.least_squares(residuals, sol.x, bounds=(lower, upper),
+                                               method="dogbox", x_scale=1.0, diff_step=1e-4,
+                                               max_nfev=max_nfev, verbose=verbose)
+    finally:
+        pool.shutdown()
     best = to_params(sol.x)
     best_ratio, best_bias = strain_map(sol.x)
     m, n = sol.fun.size, len(keys)
