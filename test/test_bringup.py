@@ -369,35 +369,58 @@ def test_short_lockstep_run_records_a_consistent_bag_and_report(tmp_path):
     assert hardware[ns + "/estimator_node"].endswith(" observer"), hardware
 
 
-@pytest.mark.ros
-@pytest.mark.timeout(300)
-def test_each_node_announces_ready_once_and_the_plant_starts_on_those_statuses(tmp_path):
-    """Every node of a run publishes its readiness exactly once, from the process the bring-up
-    started; a subscriber that comes later still gets it (latched); and the plant is started
-    only after the supervisor received the statuses it waits for (recorder, controller)."""
+READY_NODES = ("recorder_node", "scenario_node", "estimator_node", "lq_node", "sim_node")
+
+
+@pytest.fixture(scope="module")
+def interrupted_run(tmp_path_factory):
+    """One lock-step run with a 60 s scenario, interrupted with SIGINT mid-run (after the
+    scenario's step at t = 0.1 s, 3 deg = 0.05236 rad), shared by the readiness test and the
+    SIGINT test: they read different things from the same run (the statuses received by two
+    probes; the exit and the bag). A probe subscribed before any node ran ("early") spins from
+    the start until the bring-up has exited, so a second readiness status from any node, sent
+    at start, mid-run or while stopping, would be in ``early``; one subscribed once the run is
+    up ("late") must still get each node's status (latched)."""
     from ros_process import RosProbe
+    tmp_path = tmp_path_factory.mktemp("interrupted")
     ns = "rig_ready"
-    nodes = ("recorder_node", "scenario_node", "estimator_node", "lq_node", "sim_node")
     with RosProbe("readiness_early") as early:
-        got = {n: early.readiness(n, ns) for n in nodes}     # subscribed before any node runs
+        got = {n: early.readiness(n, ns) for n in READY_NODES}
         with _bringup(tmp_path, duration="60.0", extra=("--namespace", ns, "--no-report")) as run:
             assert early.spin_until(lambda: all(got.values()) or run.poll() is not None, 240), \
                 run.output[-4000:]
             assert run.poll() is None, run.output[-4000:]
             pids = {n: re.search(rf"started {n} \(pid (\d+)\)", run.output).group(1)
-                    for n in nodes}
+                    for n in READY_NODES}
             with RosProbe("readiness_late") as late:
-                got_late = {n: late.readiness(n, ns) for n in nodes}
+                got_late = {n: late.readiness(n, ns) for n in READY_NODES}
                 assert late.spin_until(lambda: all(got_late.values()), START_TIMEOUT_S), got_late
+            assert run.wait_for_output("publishing the first sample", 120), run.output[-4000:]
+            # mid-run: after the scenario's step (the early probe spins meanwhile)
+            assert early.spin_until(lambda: "reference +0.05236 rad" in run.output
+                                    or run.poll() is not None, 120), run.output[-4000:]
+            assert run.poll() is None, run.output[-4000:]
             run.send_signal(signal.SIGINT)
             # Spin on while the run stops, so a second status from any node would arrive.
             assert early.spin_until(lambda: run.poll() is not None, 120), run.output[-4000:]
-        assert run.wait(120) == 0, run.output[-4000:]
-    for n in nodes:
+        code = run.wait(120)
+    return {"namespace": ns, "got": got, "got_late": got_late, "pids": pids, "code": code,
+            "output": run.output}
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(300)
+def test_each_node_announces_ready_once_and_the_plant_starts_on_those_statuses(interrupted_run):
+    """Every node of a run publishes its readiness exactly once, from the process the bring-up
+    started; a subscriber that comes later still gets it (latched); and the plant is started
+    only after the supervisor received the statuses it waits for (recorder, controller)."""
+    got, got_late, pids = (interrupted_run[k] for k in ("got", "got_late", "pids"))
+    out = interrupted_run["output"]
+    assert interrupted_run["code"] == 0, out[-4000:]
+    for n in READY_NODES:
         assert [v["pid"] for v in got[n]] == [pids[n]], (n, got[n], pids[n])
         assert got_late[n] == got[n]
     assert got["lq_node"][0]["controller"] == "LQIntegral"
-    out = run.output
     plant_started = out.index("[bringup] started sim_node")
     for n in ("recorder_node", "lq_node"):
         assert out.index(f"[bringup] {n} ready (pid {pids[n]})") < plant_started, out[-4000:]
@@ -405,16 +428,14 @@ def test_each_node_announces_ready_once_and_the_plant_starts_on_those_statuses(t
 
 @pytest.mark.ros
 @pytest.mark.timeout(300)
-def test_sigint_mid_run_stops_cleanly_with_readable_bag(tmp_path):
-    with _bringup(tmp_path, duration="60.0") as run:
-        assert run.wait_for_output("publishing the first sample", 120), run.output[-4000:]
-        # mid-run: after the scenario's step at t = 0.1 s (3 deg = 0.05236 rad)
-        assert run.wait_for_output("reference +0.05236 rad", 120), run.output[-4000:]
-        run.send_signal(signal.SIGINT)
-        assert run.wait(120) == 0, run.output[-4000:]
-    assert "stopped (interrupted)" in run.output
-    counts = _counts(_bag_dir(run.output))
-    assert counts["/joint_states"] >= 1 and counts["/torque_command"] >= 1
+def test_sigint_mid_run_stops_cleanly_with_readable_bag(interrupted_run):
+    out, ns = interrupted_run["output"], interrupted_run["namespace"]
+    assert interrupted_run["code"] == 0, out[-4000:]
+    assert "stopped (interrupted)" in out
+    # SIGINT came after the step, long before the scenario's end (60 s)
+    assert out.index("reference +0.05236 rad") < out.index("stopped (interrupted)")
+    counts = _counts(_bag_dir(out))
+    assert counts[f"/{ns}/joint_states"] >= 1 and counts[f"/{ns}/torque_command"] >= 1
 
 
 @pytest.mark.ros
@@ -450,17 +471,34 @@ def _efforts(bag):
 @pytest.mark.timeout(300)
 def test_restart_policy_restarts_a_killed_controller_and_the_bag_shows_the_gap(tmp_path):
     """Real time (the plant's watchdog acts only there), LQ controller (it keeps up with 1 kHz
-    on this machine; see test_faults_processes.py). The controller is SIGKILLed ~1 s into a
-    10 s run; the bring-up starts it again, the run completes (exit 0), and the bag holds the
-    whole run: torque applied, then exactly zero while no controller ran (the watchdog), then
-    applied again. 10 s leaves room for a restart (measured 2.0 s) on a loaded machine."""
+    on this machine; see test_faults_processes.py). The controller is SIGKILLed as soon as
+    its torque has reached the plant (a probe sees it on joint_states), early in a 10 s run;
+    the bring-up starts it again, the run completes (exit 0), and the bag holds the whole run:
+    torque applied, then exactly zero while no controller ran (the watchdog), then applied
+    again. The scenario's clock starts with the plant's first sample, so nearly all of the
+    10 s is left for the restart (measured 2.0 s quiet, seconds more on a loaded machine)."""
+    from sensor_msgs.msg import JointState
+
+    from flexlink_ros import qos, topics
+    from flexlink_ros.qos import publisher_profile
+    from ros_process import RosProbe
     scenario = tmp_path / "restart.yaml"
     scenario.write_text(SCENARIO % "10.0")
     with NodeProcess(["flexlink-bringup", "--controller", "lq", "--scenario", str(scenario),
                       "--record", str(tmp_path / "runs"), "--no-report", "--timeout", "240",
                       "--restart-policy", "restart", "--max-restarts", "1"]) as run:
         assert run.wait_for_output("commands arriving", 120), run.output[-4000:]
-        time.sleep(1.0)
+        # Subscribed only now: the plant's start gate counts joint_states readers, and this
+        # probe must not stand in for one of the system's. The kill comes once a sample with
+        # the controller's torque was published (so the bag has one before the kill).
+        with RosProbe("restart_probe") as probe:
+            applied = []
+            probe.node.create_subscription(
+                JointState, topics.JOINT_STATES,
+                lambda m: applied.append(m.effort[0] != 0.0), publisher_profile(qos.SAMPLES))
+            assert probe.spin_until(lambda: any(applied) or run.poll() is not None, 60), \
+                run.output[-4000:]
+        assert run.poll() is None, run.output[-4000:]
         pid = int(re.search(r"started lq_node \(pid (\d+)\)", run.output).group(1))
         kill_time = time.time()       # the real-time sim stamps samples with the system clock
         os.kill(pid, signal.SIGKILL)
