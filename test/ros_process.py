@@ -33,6 +33,19 @@ def executable(name: str) -> str:
     return str(path)
 
 
+def other_domain_ids(count: int) -> list[int]:
+    """``count`` distinct ROS domain ids for child processes that run concurrently with this
+    session's and must not see its nodes nor each other (give each ``{"ROS_DOMAIN_ID": id}`` as
+    its env). Drawn like conftest.py's session id (1-100), never the session's own.
+    """
+    import random
+    own = os.environ["ROS_DOMAIN_ID"]
+    free = [str(i) for i in range(1, 101) if str(i) != own]
+    if not 0 <= count <= len(free):
+        raise ValueError(f"count must be 0..{len(free)}, got {count}")
+    return random.Random(os.getpid() ^ int.from_bytes(os.urandom(4), "little")).sample(free, count)
+
+
 class NodeProcess(ChildProcess):
     """A child process with collected output (:class:`flexlink_ros.child_process.ChildProcess`).
 

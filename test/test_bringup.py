@@ -282,12 +282,43 @@ def test_bringup_gives_the_real_time_set_up_to_the_loop_nodes_only(capsys):
 SCENARIO = "steps:\n  - {t: 0.0, q_ref_deg: 0.0}\n  - {t: 0.1, q_ref_deg: 3.0}\nduration_s: %s\n"
 
 
-def _bringup(tmp_path, duration="0.6", extra=()):
+def _bringup(tmp_path, duration="0.6", extra=(), env=None):
     scenario = tmp_path / "short.yaml"
     scenario.write_text(SCENARIO % duration)
     return NodeProcess(["flexlink-bringup", "--controller", "lq", "--lockstep",
                         "--scenario", str(scenario), "--record", str(tmp_path / "runs"),
-                        "--timeout", "240", *extra])
+                        "--timeout", "240", *extra], env=env)
+
+
+@pytest.fixture(scope="module")
+def concurrent_runs(tmp_path_factory):
+    """Three lock-step bring-ups at once: the short run (namespace /rig_a), the composed run,
+    and a 60 s run whose estimator is SIGKILLed once the plant publishes its first sample.
+    Each runs in a ROS domain of its own, so they never see each other's nodes. They are
+    lock-step, so the load each puts on the machine changes when things happen, never what
+    happens (every sample waits for its command; docs/testing.md). Returns, per run, its exit
+    status and output (the killed run also whether its first sample came)."""
+    from ros_process import other_domain_ids
+    plans = {"lockstep": dict(extra=("--namespace", "/rig_a")),
+             "composed": dict(duration="0.3", extra=("--composed",)),
+             "killed": dict(duration="60.0", extra=("--no-report",))}
+    runs, result = {}, {}
+    try:
+        for (name, plan), domain in zip(plans.items(), other_domain_ids(len(plans))):
+            folder = tmp_path_factory.mktemp(name)
+            runs[name] = _bringup(folder, env={"ROS_DOMAIN_ID": domain}, **plan)
+        killed = runs["killed"]
+        result["first_sample"] = killed.wait_for_output("publishing the first sample", 120)
+        if result["first_sample"]:
+            pid = int(re.search(r"started estimator_node \(pid (\d+)\)", killed.output).group(1))
+            os.kill(pid, signal.SIGKILL)
+        for name, run in runs.items():
+            result[name] = (run.wait(240), run.output)
+    finally:
+        for run in runs.values():
+            if run.poll() is None:
+                run.stop()
+    return result
 
 
 def _bag_dir(output):
@@ -325,12 +356,12 @@ def _counts(bag):
 
 @pytest.mark.ros
 @pytest.mark.timeout(300)
-def test_short_lockstep_run_records_a_consistent_bag_and_report(tmp_path):
+def test_short_lockstep_run_records_a_consistent_bag_and_report(concurrent_runs):
     from flexlink_control.metrics import METRIC_FIELDS
     ns = "/rig_a"
-    with _bringup(tmp_path, extra=("--namespace", ns)) as run:
-        assert run.wait(240) == 0, run.output[-4000:]
-    bag = _bag_dir(run.output)
+    code, output = concurrent_runs["lockstep"]
+    assert code == 0, output[-4000:]
+    bag = _bag_dir(output)
     counts = _counts(bag)
     # Lock-step: every sample is answered by exactly one estimate and one command, except the
     # last sample (published when the run stopped). At 1 ms, 0.6 s is about 600 samples.
@@ -351,7 +382,7 @@ def test_short_lockstep_run_records_a_consistent_bag_and_report(tmp_path):
     assert set(METRIC_FIELDS) <= set(metrics)
     assert metrics["step_to_deg"] == pytest.approx(3.0)
     assert os.path.getsize(os.path.join(report, "response.png")) > 10_000
-    assert "[bringup] report:" in run.output
+    assert "[bringup] report:" in output
     # Diagnostics: on the absolute /diagnostics, named by node and namespace, each with what
     # it is about, and in lock-step every node stamps with sim time: no later than the last
     # sample (+ one 1 ms period: the simulator's current sample may not be out yet); a
@@ -440,19 +471,17 @@ def test_sigint_mid_run_stops_cleanly_with_readable_bag(interrupted_run):
 
 @pytest.mark.ros
 @pytest.mark.timeout(300)
-def test_killing_one_node_stops_the_rest_and_fails(tmp_path):
-    with _bringup(tmp_path, duration="60.0", extra=("--no-report",)) as run:
-        assert run.wait_for_output("publishing the first sample", 120), run.output[-4000:]
-        pid = int(re.search(r"started estimator_node \(pid (\d+)\)", run.output).group(1))
-        os.kill(pid, signal.SIGKILL)
-        assert run.wait(120) == 1, run.output[-4000:]
-    assert "estimator_node exited with code -9" in run.output
-    codes = re.search(r"exit codes (\{.*\})", run.output).group(1)
+def test_killing_one_node_stops_the_rest_and_fails(concurrent_runs):
+    code, output = concurrent_runs["killed"]
+    assert concurrent_runs["first_sample"], output[-4000:]
+    assert code == 1, output[-4000:]
+    assert "estimator_node exited with code -9" in output
+    codes = re.search(r"exit codes (\{.*\})", output).group(1)
     for node in ("sim_node", "mpc_node", "lq_node", "recorder_node", "scenario_node"):
         if node in codes:
             assert f"'{node}': 0" in codes, codes     # the others stopped in order, cleanly
     # the bag of the failed run is still complete and readable
-    assert _counts(_bag_dir(run.output))["/joint_states"] >= 1
+    assert _counts(_bag_dir(output))["/joint_states"] >= 1
 
 
 def _efforts(bag):
@@ -533,10 +562,10 @@ def test_restart_policy_restarts_a_killed_controller_and_the_bag_shows_the_gap(t
 
 @pytest.mark.ros
 @pytest.mark.timeout(300)
-def test_composed_run_in_one_process(tmp_path):
-    with _bringup(tmp_path, duration="0.3", extra=("--composed",)) as run:
-        assert run.wait(240) == 0, run.output[-4000:]
-    assert "[bringup] started" not in run.output          # no child processes
-    counts = _counts(_bag_dir(run.output))
+def test_composed_run_in_one_process(concurrent_runs):
+    code, output = concurrent_runs["composed"]
+    assert code == 0, output[-4000:]
+    assert "[bringup] started" not in output          # no child processes
+    counts = _counts(_bag_dir(output))
     n = counts["/joint_states"]
     assert n >= 300 and n - 1 <= counts["/torque_command"] <= n, counts
