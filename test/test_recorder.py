@@ -152,13 +152,6 @@ def test_samples_published_before_the_recorder_matched_are_recorded(tmp_path):
     np.testing.assert_array_equal([m.data for m in data["/strain"]], np.arange(600.0))
 
 
-def _wait_acked(probe, pub):
-    from rclpy.duration import Duration
-    # A default-QoS writer keeps only 10 messages: wait for the recorder's acknowledgements
-    # before the next batch so no message is overwritten before it was delivered.
-    assert probe.spin_until(lambda: pub.wait_for_all_acked(Duration(seconds=0.05)), timeout=30)
-
-
 def test_default_qos_and_transient_local_publishers_both_recorded(tmp_path):
     """As rosbag2: a user's default-QoS (volatile, reliable, depth 10) publisher is recorded
     beside a transient-local one, on the same topic and alone on another, each message once,
@@ -168,11 +161,16 @@ def test_default_qos_and_transient_local_publishers_both_recorded(tmp_path):
     from rosbags.interfaces import QosDurability, QosReliability
     from std_msgs.msg import Float64
 
+    from flexlink_ros import diagnostics_keys as keys
     from flexlink_ros import qos, topics
+    from flexlink_ros.diagnostics_tap import DiagnosticsTap
     bag = tmp_path / "bag"
     n = 50
-    with NodeProcess(["recorder_node", str(bag)]) as rec:
+    # Statuses (with the recorder's per-topic counts) every 0.1 s: the test waits on them.
+    with NodeProcess(["recorder_node", str(bag), "--ros-args",
+                      "-p", "diagnostic_updater.period:=0.1"]) as rec:
         with RosProbe() as probe:
+            tap = DiagnosticsTap(probe.node, keys.RecorderNode.NAME)
             assert probe.wait_ready("recorder_node", rec.pid), rec.output
             default_qos = QoSProfile(depth=10)          # what `ros2 topic pub` and most tools use
             user = probe.node.create_publisher(Float64, topics.TORQUE_COMMAND, default_qos)
@@ -189,8 +187,14 @@ def test_default_qos_and_transient_local_publishers_both_recorded(tmp_path):
                     user.publish(Float64(data=float(i % 5)))
                     ours.publish(Float64(data=1000.0 + i if i % 2 else float(i % 5)))
                     user_only.publish(Float64(data=-float(i)))
-                for pub in (user, ours, user_only):
-                    _wait_acked(probe, pub)
+                # A default-QoS writer keeps only 10 messages: wait until the recorder has
+                # recorded this batch before the next, so none is overwritten before it was
+                # delivered. Recorded copies are counted once each (the bag's check below says
+                # whether they are the right ones); a lost message never lets this pass.
+                sent = batch + 10
+                assert probe.spin_until(
+                    lambda: tap.count(keys.RecorderNode.count("/torque_command")) >= 2 * sent
+                    and tap.count(keys.RecorderNode.count("/strain")) >= sent, timeout=30), tap
         assert rec.stop() == 0, rec.output
     with AnyReader([bag]) as reader:
         conns = {c.topic: c for c in reader.connections}
