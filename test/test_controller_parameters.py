@@ -28,7 +28,9 @@ pytestmark = pytest.mark.ros
 Q_REF = 0.05            # rad; holding torque ~0.43 N m (Table I link, mounted below)
 RATE_BOUND = 0.5        # N m per sample: torque_rate_max of config/mpc_test1.yaml and lq.yaml
 PERIOD = 1e-3           # s: the nodes' default control_period
-NEVER_STALE = ("-p", "stale_after_periods:=1000000.0")
+# Estimates never stale (the probe stamps them ~100 s back), statuses every 0.1 s (default
+# 1 s): the tests wait on the controller's status counters.
+CONTROLLER_ARGS = ("-p", "stale_after_periods:=1000000.0", "-p", "diagnostic_updater.period:=0.1")
 
 
 def _rest_estimate(q=Q_REF):
@@ -115,7 +117,7 @@ class _Harness:
 def test_settings_change_at_run_time_within_the_rate_bound(node):
     from std_msgs.msg import Float64
 
-    with NodeProcess([node, "--ros-args", *NEVER_STALE]) as proc, \
+    with NodeProcess([node, "--ros-args", *CONTROLLER_ARGS]) as proc, \
             RosProbe(f"{node}_tuning_probe") as probe:
         h = _Harness(probe, node)
         h.wait_matched(proc)
@@ -150,7 +152,7 @@ def test_settings_change_at_run_time_within_the_rate_bound(node):
 
 
 def test_stale_after_periods_takes_effect_when_changed():
-    with NodeProcess(["lq_node", "--ros-args", *NEVER_STALE]) as proc, \
+    with NodeProcess(["lq_node", "--ros-args", *CONTROLLER_ARGS]) as proc, \
             RosProbe("lq_stale_change_probe") as probe:
         from std_msgs.msg import Float64
         h = _Harness(probe, "lq_node")
@@ -184,7 +186,7 @@ def test_a_controller_started_after_the_scenario_player_gets_the_set_point():
         with NodeProcess(["scenario_node", "--ros-args", "-p", f"scenario:={scenario}",
                           "-p", "exit_at_end:=false"]) as player:
             assert player.wait_for_output("set-points over", START_TIMEOUT_S), player.output
-            with NodeProcess(["lq_node", "--ros-args", *NEVER_STALE]) as proc, \
+            with NodeProcess(["lq_node", "--ros-args", *CONTROLLER_ARGS]) as proc, \
                     RosProbe("late_controller_probe") as probe:
                 h = _Harness(probe, "lq_node")
                 h.wait_matched(proc)
