@@ -62,16 +62,28 @@ ROS_NODES = ("sim_node", "estimator_node", "mpc_node", "lq_node", "scenario_node
              "recorder_node", "hw_bridge_node")
 
 
+@pytest.fixture(scope="module")
+def help_outputs():
+    """``{node: (exit status, output)}`` of ``<node> --help`` for every node, all run at once
+    (each is one short process that starts no node; they do not talk to each other)."""
+    procs = {node: NodeProcess([node, "--help"]) for node in ROS_NODES}
+    try:
+        return {node: (proc.wait(60), proc.output) for node, proc in procs.items()}
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.stop()
+
+
 @pytest.mark.ros
 @pytest.mark.parametrize("node", ROS_NODES)
-def test_every_node_answers_help_with_its_parameters_without_starting(node):
+def test_every_node_answers_help_with_its_parameters_without_starting(node, help_outputs):
     from flexlink_bringup.node_executables import node_class
     from flexlink_ros.node_main import node_parameters
     specs = node_parameters(node_class(node))
     assert specs, f"{node} declares no parameters?"
-    with NodeProcess([node, "--help"]) as proc:
-        assert proc.wait(60) == 0, proc.output
-    out = proc.output
+    code, out = help_outputs[node]
+    assert code == 0, out
     assert out.startswith(f"usage: {node}"), out
     for spec in specs:
         assert f"  {spec.name} (" in out, (spec.name, out)
