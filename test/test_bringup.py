@@ -7,6 +7,7 @@ import re
 import signal
 import sys
 import textwrap
+import threading
 import time
 
 import numpy as np
@@ -290,6 +291,13 @@ def _bringup(tmp_path, duration="0.6", extra=(), env=None):
                         "--timeout", "240", *extra], env=env)
 
 
+def _kill_estimator_at_first_sample(run, result):
+    result["first_sample"] = run.wait_for_output("publishing the first sample", 120)
+    if result["first_sample"]:
+        pid = int(re.search(r"started estimator_node \(pid (\d+)\)", run.output).group(1))
+        os.kill(pid, signal.SIGKILL)
+
+
 @pytest.fixture(scope="module")
 def concurrent_runs(tmp_path_factory):
     """Three lock-step bring-ups at once: the short run (namespace /rig_a), the composed run,
@@ -297,7 +305,8 @@ def concurrent_runs(tmp_path_factory):
     Each runs in a ROS domain of its own, so they never see each other's nodes. They are
     lock-step, so the load each puts on the machine changes when things happen, never what
     happens (every sample waits for its command; docs/testing.md). Returns, per run, its exit
-    status and output (the killed run also whether its first sample came)."""
+    status and output (the killed run also whether its first sample came), and, made
+    meanwhile, the interrupted run (:func:`_interrupted_run`)."""
     from ros_process import other_domain_ids
     plans = {"lockstep": dict(extra=("--namespace", "/rig_a")),
              "composed": dict(duration="0.3", extra=("--composed",)),
@@ -307,11 +316,16 @@ def concurrent_runs(tmp_path_factory):
         for (name, plan), domain in zip(plans.items(), other_domain_ids(len(plans))):
             folder = tmp_path_factory.mktemp(name)
             runs[name] = _bringup(folder, env={"ROS_DOMAIN_ID": domain}, **plan)
-        killed = runs["killed"]
-        result["first_sample"] = killed.wait_for_output("publishing the first sample", 120)
-        if result["first_sample"]:
-            pid = int(re.search(r"started estimator_node \(pid (\d+)\)", killed.output).group(1))
-            os.kill(pid, signal.SIGKILL)
+        killer = threading.Thread(target=_kill_estimator_at_first_sample,
+                                  args=(runs["killed"], result), daemon=True)
+        killer.start()
+        # Meanwhile the interrupted run, in this session's domain (its probes are in this
+        # process); a failure there is reported by the tests that read it.
+        try:
+            result["interrupted"] = _interrupted_run(tmp_path_factory)
+        except AssertionError as exc:
+            result["interrupted"] = exc
+        killer.join(240)
         for name, run in runs.items():
             result[name] = (run.wait(240), run.output)
     finally:
@@ -403,8 +417,7 @@ def test_short_lockstep_run_records_a_consistent_bag_and_report(concurrent_runs)
 READY_NODES = ("recorder_node", "scenario_node", "estimator_node", "lq_node", "sim_node")
 
 
-@pytest.fixture(scope="module")
-def interrupted_run(tmp_path_factory):
+def _interrupted_run(tmp_path_factory):
     """One lock-step run with a 60 s scenario, interrupted with SIGINT mid-run (after the
     scenario's step at t = 0.1 s, 3 deg = 0.05236 rad), shared by the readiness test and the
     SIGINT test: they read different things from the same run (the statuses received by two
@@ -437,6 +450,14 @@ def interrupted_run(tmp_path_factory):
         code = run.wait(120)
     return {"namespace": ns, "got": got, "got_late": got_late, "pids": pids, "code": code,
             "output": run.output}
+
+
+@pytest.fixture(scope="module")
+def interrupted_run(concurrent_runs):
+    """The interrupted run (:func:`_interrupted_run`), made while the concurrent runs ran."""
+    if isinstance(concurrent_runs["interrupted"], AssertionError):
+        raise concurrent_runs["interrupted"]
+    return concurrent_runs["interrupted"]
 
 
 @pytest.mark.ros
