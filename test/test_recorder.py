@@ -44,7 +44,7 @@ def _publish_and_wait(probe, expected_total):
         js_pub.publish(js)
         strain_pub.publish(Float64(data=1e-6 * i))
         torque_pub.publish(Float64(data=float(i)))
-    # The recorder reports its counts on diagnostics once a status period; wait until all
+    # The recorder reports its counts on diagnostics about once a second; wait until all
     # arrived (its total also counts its own diagnostics and the nodes' readiness statuses,
     # hence >=), and until it has recorded one of its own statuses: it subscribes
     # /diagnostics when its periodic discovery finds it, which on a loaded machine can come
@@ -67,9 +67,7 @@ def _read(bag):
                                                  ("mcap", signal.SIGTERM)])
 def test_every_message_recorded_and_bag_complete_after_signal(tmp_path, storage, stop_signal):
     bag = tmp_path / "bag"
-    # Statuses every 0.1 s (default 1 s): _publish_and_wait waits on the recorder's counts.
-    with NodeProcess(["recorder_node", str(bag), "--storage", storage, "--ros-args",
-                      "-p", "diagnostic_updater.period:=0.1"]) as rec:
+    with NodeProcess(["recorder_node", str(bag), "--storage", storage]) as rec:
         with RosProbe() as probe:
             assert probe.wait_ready("recorder_node", rec.pid), rec.output
             _publish_and_wait(probe, expected_total=3 * N + 1)
