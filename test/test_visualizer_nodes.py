@@ -186,33 +186,18 @@ def test_bad_display_parameters_are_refused():
     assert "display_rate" in viz.output
 
 
-@pytest.fixture(scope="module", autouse=True)
-def visualize_run(tmp_path_factory):
-    """The ``--visualize`` bring-up, started when this module's tests start and read by the last
-    one, so the other tests run while it does (they are independent of it). It runs in a ROS
-    domain of its own: its visualizer and description nodes must not meet the tests' ones, nor
-    their probes. Lock-step, so the load the other tests add changes when things happen, not
-    what the bag holds."""
-    from ros_process import other_domain_ids
-    tmp_path = tmp_path_factory.mktemp("visualize")
-    scenario = tmp_path / "short.yaml"
-    scenario.write_text("steps:\n  - {t: 0.0, q_ref_deg: 0.0}\n  - {t: 0.1, q_ref_deg: 3.0}\n"
-                        "duration_s: 1.0\n")
-    (domain,) = other_domain_ids(1)
-    with NodeProcess(["flexlink-bringup", "--controller", "lq", "--lockstep", "--visualize",
-                      "--scenario", str(scenario), "--record", str(tmp_path / "runs"),
-                      "--storage", "mcap", "--no-report", "--timeout", "240"],
-                     env={"ROS_DOMAIN_ID": domain}) as run:
-        yield run
-
-
 @pytest.mark.timeout(300)
-def test_bringup_with_visualize_records_markers_description_and_tf(visualize_run):
+def test_bringup_with_visualize_records_markers_description_and_tf(tmp_path):
     from rosbags.rosbag2 import Reader
     from rosbags.typesys import Stores, get_typestore
 
-    run = visualize_run
-    assert run.wait(260) == 0, run.output[-4000:]
+    scenario = tmp_path / "short.yaml"
+    scenario.write_text("steps:\n  - {t: 0.0, q_ref_deg: 0.0}\n  - {t: 0.1, q_ref_deg: 3.0}\n"
+                        "duration_s: 1.0\n")
+    with NodeProcess(["flexlink-bringup", "--controller", "lq", "--lockstep", "--visualize",
+                      "--scenario", str(scenario), "--record", str(tmp_path / "runs"),
+                      "--storage", "mcap", "--no-report", "--timeout", "240"]) as run:
+        assert run.wait(260) == 0, run.output[-4000:]
     bag = re.search(r"\[bringup\] bag: (\S+)", run.output).group(1)
     ts = get_typestore(Stores.ROS2_JAZZY)
     model = _model()
