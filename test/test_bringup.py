@@ -517,11 +517,19 @@ def _efforts(bag):
     return rows
 
 
+#: Loop rate of the restart test [Hz]: the watchdog (50 ms) is still 10 periods.
+RESTART_RATE_HZ = 200
+
+
 @pytest.mark.ros
 @pytest.mark.timeout(300)
 def test_restart_policy_restarts_a_killed_controller_and_the_bag_shows_the_gap(tmp_path):
-    """Real time (the plant's watchdog acts only there), LQ controller (it keeps up with 1 kHz
-    on this machine; see test_faults_processes.py). The controller is SIGKILLed as soon as
+    """Real time (the plant's watchdog acts only there), with the real-time set-up and at
+    RESTART_RATE_HZ (docs/testing.md, rule 5: the test is about the restart and the watchdog,
+    not 1 kHz timing). At 1 kHz and normal priority beside busy processes the plant sampled
+    every 2.2 ms, so the restarted controller refused it (its period check); with SCHED_FIFO at
+    1 kHz the loop nodes took the CPU the restarted controller needs to import (still
+    importing when the 10 s run ended). LQ controller. The controller is SIGKILLed as soon as
     its torque has reached the plant (a probe sees it on joint_states), early in a 10 s run;
     the bring-up starts it again, the run completes (exit 0), and the bag holds the whole run:
     torque applied, then exactly zero while no controller ran (the watchdog), then applied
@@ -536,7 +544,8 @@ def test_restart_policy_restarts_a_killed_controller_and_the_bag_shows_the_gap(t
     scenario.write_text(SCENARIO % "10.0")
     with NodeProcess(["flexlink-bringup", "--controller", "lq", "--scenario", str(scenario),
                       "--record", str(tmp_path / "runs"), "--no-report", "--timeout", "240",
-                      "--restart-policy", "restart", "--max-restarts", "1"]) as run:
+                      "--restart-policy", "restart", "--max-restarts", "1",
+                      "--rate", str(RESTART_RATE_HZ), "--rt-priority", "50"]) as run:
         assert run.wait_for_output("commands arriving", 120), run.output[-4000:]
         # Subscribed only now: the plant's start gate counts joint_states readers, and this
         # probe must not stand in for one of the system's. The kill comes once a sample with
