@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import os
+import random
 import sys
 import time
 from pathlib import Path
@@ -63,15 +64,35 @@ class NodeProcess(ChildProcess):
         return super().stop(timeouts=(timeout,))
 
 
+def spare_domain_id() -> int:
+    """A ROS domain id (1-100, the rule of conftest.py) other than this session's and than any
+    handed out before in this process: for a set-up that runs beside another one at the same
+    time and must not see it (pass it to the children as ``ROS_DOMAIN_ID`` and to
+    :class:`RosProbe`). Drawn at random like the session's, so concurrent sessions are unlikely
+    to collide."""
+    taken = {int(os.environ["ROS_DOMAIN_ID"]), *_HANDED_OUT}
+    free = [d for d in range(1, 101) if d not in taken]
+    if not free:
+        raise RuntimeError("no spare ROS domain id left in 1-100")
+    domain = random.SystemRandom().choice(free)
+    _HANDED_OUT.add(domain)
+    return domain
+
+
+_HANDED_OUT: set[int] = set()
+
+
 class RosProbe:
     """An rclpy node in the test process, on its own context, for publishing and listening."""
 
-    def __init__(self, name: str = "test_probe", namespace: str | None = None):
+    def __init__(self, name: str = "test_probe", namespace: str | None = None,
+                 domain_id: int | None = None):
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
         self.context = rclpy.Context()
-        rclpy.init(context=self.context)
+        # domain_id None: the session's (ROS_DOMAIN_ID, conftest.py)
+        rclpy.init(context=self.context, domain_id=domain_id)
         kwargs = {"context": self.context}
         if namespace:
             kwargs["namespace"] = namespace

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import copy
 import math
+import os
 import signal
 import re
 import sqlite3
@@ -36,7 +37,8 @@ import pytest
 
 from flexlink_ros import diagnostics_keys as keys
 from flexlink_ros.diagnostics_tap import DiagnosticsTap
-from ros_process import REALTIME_LOOP_ENV, NodeProcess, RosProbe, bag_diagnostics
+from ros_process import (REALTIME_LOOP_ENV, NodeProcess, RosProbe, bag_diagnostics,
+                         spare_domain_id)
 
 pytestmark = pytest.mark.ros
 
@@ -145,46 +147,62 @@ def _rate_steps(efforts: _Efforts, index: int, period_s: float = PERIOD_S):
     return np.abs(np.diff(s[:, 1]))[consecutive & to_nonzero]
 
 
-@pytest.mark.timeout(300)
-@pytest.mark.parametrize("victim", ["mpc_node", "estimator_node"])
-def test_killed_controller_or_estimator_zero_the_torque(victim):
-    from std_msgs.msg import Float64
-
+def _kill_and_watch(victim: str, domain_id: int) -> None:
+    """Run sim + estimator + MPC in ROS domain ``domain_id``, SIGKILL ``victim`` once the
+    controller commands, and judge the plant's zero-torque reaction (assertions raise)."""
     from flexlink_ros import qos, reference_msg, topics
     from trajectory_msgs.msg import JointTrajectory
 
+    env = {**REALTIME_LOOP_ENV, "ROS_DOMAIN_ID": str(domain_id)}
     sim = NodeProcess(["sim_node", "--ros-args", *PERIOD, "-p", f"watchdog_timeout:={WATCHDOG_S}"],
-                      env=REALTIME_LOOP_ENV)
-    nodes = {"estimator_node": NodeProcess(["estimator_node", "--ros-args", *PERIOD],
-                                           env=REALTIME_LOOP_ENV),
-             "mpc_node": NodeProcess(["mpc_node", "--ros-args", *PERIOD], env=REALTIME_LOOP_ENV)}
+                      env=env)
+    nodes = {"estimator_node": NodeProcess(["estimator_node", "--ros-args", *PERIOD], env=env),
+             "mpc_node": NodeProcess(["mpc_node", "--ros-args", *PERIOD], env=env)}
     procs = [sim, *nodes.values()]
     try:
-        with RosProbe("fault_probe") as probe:
+        with RosProbe(f"fault_probe_{victim}", domain_id=domain_id) as probe:
             efforts = _Efforts(probe)
             reference = probe.node.create_publisher(JointTrajectory, topics.REFERENCE_TRAJECTORY,
                                                      qos.REFERENCE_TRAJECTORY)
             reference.publish(reference_msg.constant_message(Q_REF))       # transient-local: late joiners get it
             assert probe.spin_until(_throttled(lambda: _commanded_for(efforts, 1.0)), START_TIMEOUT_S), \
-                nodes["mpc_node"].output[-2000:]
+                (victim, nodes["mpc_node"].output[-2000:])
             # SIGKILL: no on_shutdown, no last message. The plant must cut the torque by itself.
             kill_index, kill_time = len(efforts.samples), time.time()
             nodes[victim].proc.send_signal(signal.SIGKILL)
-            assert probe.spin_until(lambda: efforts.samples[-1][1] == 0.0, START_TIMEOUT_S)
+            assert probe.spin_until(lambda: efforts.samples[-1][1] == 0.0, START_TIMEOUT_S), victim
             probe.spin_for(1.0 + STALE_BACKLOG_S)   # long enough to see any torque come back
             reaction = _zero_reaction(efforts, kill_time)
             # the last second of samples: no torque came back
             assert efforts.since(kill_index)[-int(1.0 / PERIOD_S):, 1].max() == 0.0, \
-                "torque came back"
+                f"torque came back after {victim} was killed"
             print(f"watchdog reaction, {victim} killed: {reaction * 1e3:.0f} ms "
                   f"(watchdog_timeout {WATCHDOG_S * 1e3:.0f} ms)")
-            assert reaction <= WATCHDOG_S + STALE_BACKLOG_S + REACTION_MARGIN_S, reaction
+            assert reaction <= WATCHDOG_S + STALE_BACKLOG_S + REACTION_MARGIN_S, (victim, reaction)
             assert sim.proc.poll() is None, sim.output
     finally:
         for proc in procs:
             if proc.proc.poll() is None:
                 proc.stop()
     assert sim.proc.returncode == 0, sim.output     # the plant itself never failed
+
+
+# The two victims are two independent loops: they run at the same time, each in its own ROS
+# domain (the session's and a spare one) so neither sees the other's topics, each judged by its
+# own probe in its own thread. Each loop is 3 processes at a 5 ms period (a fifth of a core
+# each, see PERIOD_S) under the real-time set-up, so the two together fit on two cores; what is
+# judged (the reaction on the plant's own stamps, no torque for a second) does not depend on
+# the other loop.
+@pytest.mark.timeout(300)
+def test_killed_controller_or_estimator_zero_the_torque():
+    from concurrent.futures import ThreadPoolExecutor
+
+    domains = {"mpc_node": int(os.environ["ROS_DOMAIN_ID"]), "estimator_node": spare_domain_id()}
+    with ThreadPoolExecutor(max_workers=len(domains)) as pool:
+        runs = [pool.submit(_kill_and_watch, victim, domain) for victim, domain in domains.items()]
+        for run in runs:
+            run.result()                            # re-raises a failed assertion of that loop
+
 
 # A restarted controller starts from the torque actually applied (carried in the estimate), so
 # it resumes within its rate bound; before that fix it jumped 1.5-7.4 N m from 0.
