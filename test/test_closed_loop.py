@@ -3,11 +3,16 @@ over the real middleware) reproduces the offline experiment (:mod:`flexlink_sim.
 the same classes in one process) for the same scenario.
 
 Scenario: Test 1's angles and MPC preset (+15 deg, then -10 deg, ``config/mpc_test1.yaml``) on a
-shorter time base (step at 0.5 s, 3 s in all) so the test stays short: a lock-step round trip
+shorter time base (step at 0.5 s, 2 s in all) so the test stays short: a lock-step round trip
 through three processes costs about 2-3 ms of wall time on this machine, so the paper-length
-10 s run (10 000 round trips) would take ~25-30 s; 3000 round trips take ~8 s. The MPC settles
-well within the 2.5 s after the step (docs/control.md), so the metrics are those of a complete
-step response.
+10 s run (10 000 round trips) would take ~25-30 s; 2000 round trips take ~5 s. The run still
+holds what the comparison is about: the set-point change, the constrained steps (the torque at
+its 10 N m limit right after the step) and a complete step response. The offline run of this
+scenario settles 0.70 s after the step (2 % band; strain band 0.73 s), so the steady-state
+window of the metrics (the last 0.5 s, from 1.0 s after the step) lies after settling:
+``settling_time_s``, rise, overshoot and peak torque are those of the 3 s run to the last digit,
+only the steady-state error is averaged over a later or earlier window (measured 2026-12-19:
+0.0112 deg at 3 s, 0.0212 deg at 2 s, both within one encoder count of 0.0225 deg).
 
 What can differ between the two runs, and why the comparison is still nearly exact:
 
@@ -46,9 +51,9 @@ from ros_process import parse_reference_changes, run_lockstep_loop
 pytestmark = pytest.mark.ros
 
 START_TIMEOUT_S = 60.0
-RUN_TIMEOUT_S = 240.0        # 3000 lock-step round trips; bounds a hang, does not time anything
+RUN_TIMEOUT_S = 240.0        # 2000 lock-step round trips; bounds a hang, does not time anything
 DT = 1e-3
-DURATION_S = 3.0
+DURATION_S = 2.0            # see the module docstring: settled 0.70 s after the step
 STEP_TIME_S = 0.5
 ENCODER_COUNT_RAD = 2 * math.pi / 16000     # 4000 cpr, x4 decoding
 # Test 1 starts at +15 deg, 666.67 encoder counts. We start at count 667 (+15.0075 deg) so the
@@ -97,7 +102,7 @@ def offline_run(lockstep_run):
 
 
 def test_no_message_lost_or_duplicated(lockstep_run):
-    """Each of the 3000 samples (t = 0 .. 2.999 s) was seen once and answered by one command."""
+    """Each of the 2000 samples (t = 0 .. 1.999 s) was seen once and answered by one command."""
     stamps = np.array([s[0] for s in lockstep_run["joint_states"]])
     n = int(round(DURATION_S / DT))
     unique = np.unique(stamps)
