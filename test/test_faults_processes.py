@@ -409,6 +409,21 @@ def test_restarted_estimator_resynchronises_and_the_controller_resumes_smoothly(
 
 
 # ----------------------------------------------------------------------------- recorder
+# The stalled-controller loop (test_stalled_controller_..., right after the recorder tests) runs in a
+# spare ROS domain in a background thread while the recorder tests run: they time nothing (they
+# wait on the recorder's counts), it is judged on the plant's own stamps under the real-time
+# set-up, and a recorder with a 200-message probe is far lighter than the loops above. Started
+# by the first test that asks for it; the stalled test collects its result, before the
+# tests that judge a loop's pace under a storm.
+@pytest.fixture(scope="module")
+def stalled_controller_loop():
+    from concurrent.futures import ThreadPoolExecutor
+
+    pool = ThreadPoolExecutor(max_workers=1)
+    yield pool.submit(_stall_and_watch, spare_domain_id())
+    pool.shutdown(wait=True)        # bounded by the loop's own timeouts
+
+
 N = 200
 
 
@@ -430,6 +445,7 @@ def _recorded(probe, n, timeout=START_TIMEOUT_S):
 
 
 @pytest.mark.timeout(300)
+@pytest.mark.usefixtures("stalled_controller_loop")
 @pytest.mark.parametrize("storage,stop_signal", [("sqlite3", signal.SIGTERM),
                                                  ("mcap", signal.SIGINT)])
 def test_recorder_stopped_by_signal_leaves_a_complete_bag(tmp_path, storage, stop_signal):
@@ -451,6 +467,7 @@ def test_recorder_stopped_by_signal_leaves_a_complete_bag(tmp_path, storage, sto
 
 
 @pytest.mark.timeout(300)
+@pytest.mark.usefixtures("stalled_controller_loop")
 @pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
 def test_recorder_sigkill_what_is_recoverable(tmp_path, storage):
     """SIGKILL cannot be handled: no metadata.yaml is written (rosbags cannot open the bag).
@@ -490,6 +507,86 @@ def test_recorder_sigkill_what_is_recoverable(tmp_path, storage):
                 pass
         # Documented: nothing is recoverable from a short mcap recording killed with SIGKILL.
         assert recovered.count("/strain") == 0, "update docs/reliability.md: mcap kept data"
+
+
+# ----------------------------------------------------------------------------- stalled publisher
+STALL_S = 2.0
+
+
+def _stall_and_watch(domain_id: int) -> None:
+    """The loop of test_stalled_controller_... in ROS domain ``domain_id`` (assertions raise)."""
+    from std_msgs.msg import Float64
+
+    from flexlink_ros import qos, reference_msg, topics
+    from trajectory_msgs.msg import JointTrajectory
+
+    env = {**REALTIME_LOOP_ENV, "ROS_DOMAIN_ID": str(domain_id)}
+    sim = NodeProcess(["sim_node", "--ros-args", *PERIOD, "-p", f"watchdog_timeout:={WATCHDOG_S}",
+                       "-p", f"torque_rate_limit:={RATE_LIMIT_NM / PERIOD_S}"], env=env)
+    procs = [sim, NodeProcess(["estimator_node", "--ros-args", *PERIOD], env=env),
+             NodeProcess(["mpc_node", "--ros-args", *PERIOD], env=env)]
+    controller = procs[2]
+    stale = []
+    try:
+        with RosProbe("stall_probe", domain_id=domain_id) as probe:
+            efforts = _Efforts(probe)
+
+            def on_status(_level, _message, values):
+                if keys.MpcNode.STALE_ESTIMATES in values:
+                    stale.append(int(values[keys.MpcNode.STALE_ESTIMATES]))
+            DiagnosticsTap(probe.node, keys.MpcNode.NAME, on_status=on_status)
+            reference = probe.node.create_publisher(JointTrajectory, topics.REFERENCE_TRAJECTORY,
+                                                     qos.REFERENCE_TRAJECTORY)
+            reference.publish(reference_msg.constant_message(Q_REF))
+            assert probe.spin_until(_throttled(lambda: _commanded_for(efforts, 1.0)), START_TIMEOUT_S), \
+                controller.output[-2000:]
+            stall_time = time.time()
+            controller.proc.send_signal(signal.SIGSTOP)
+            probe.spin_for(STALL_S)
+            controller.proc.send_signal(signal.SIGCONT)
+            resumed = time.time()
+            resume_index = len(efforts.samples)
+            # The probe may be seconds behind the plant (its history holds them): wait until it
+            # has taken samples from after the stall, then for a second of commands again.
+            assert probe.spin_until(_throttled(
+                lambda: efforts.samples[-1][0] >= resumed and _commanded_for(efforts, 1.0)),
+                START_TIMEOUT_S), controller.output[-2000:]
+            probe.spin_for(1.5)                         # a diagnostics period or more
+            assert sim.proc.poll() is None and controller.proc.poll() is None
+    finally:
+        for proc in procs:
+            if proc.proc.poll() is None:
+                proc.proc.send_signal(signal.SIGCONT)
+                proc.stop()
+    s = efforts.since(0)
+    during = s[s[:, 0] >= stall_time]
+    zero = np.flatnonzero(during[:, 1] == 0.0)
+    assert zero.size, "the torque never went to zero while the controller was stopped"
+    reaction = float(during[zero[0], 0] - stall_time)
+    print(f"stalled controller: zero torque {reaction * 1e3:.0f} ms after SIGSTOP "
+          f"(watchdog {WATCHDOG_S * 1e3:.0f} ms); stale estimates observed {max(stale or [0])}")
+    # The sim's watchdog, plus one diagnostics-free margin for a loaded machine.
+    assert reaction <= WATCHDOG_S + REACTION_MARGIN_S, reaction
+    # The backlog was observed, not answered: STALL_S / PERIOD_S estimates queued (at least a
+    # third of them: the rest may have been answered before the stop took effect or after the
+    # stop's own time was over).
+    assert stale and max(stale) >= STALL_S / PERIOD_S / 3, stale[-3:]
+    # After the stall the applied torque never jumps beyond the rate bound (drops to zero by
+    # the watchdog excepted): no burst of old commands, a restart from the applied torque.
+    steps = _rate_steps(efforts, resume_index)
+    assert steps.size > 0.5 / PERIOD_S and steps.max() <= RATE_LIMIT_NM + 1e-9, steps.max()
+
+
+@pytest.mark.timeout(300)
+def test_stalled_controller_zeroes_the_torque_and_resumes_without_answering_its_backlog(
+        stalled_controller_loop):
+    """The controller process stalls (SIGSTOP for STALL_S) mid-run, then continues (SIGCONT): the
+    sim zeroes the torque within its watchdog; meanwhile STALL_S / PERIOD_S estimates queue up for the
+    stopped controller (bounded by its KEEP_LAST depth); after SIGCONT it observes them without
+    answering (counted ``stale_estimates``: each is far more than 3 periods old), so no burst of
+    commands computed for samples up to STALL_S old reaches the plant, and then it commands
+    again from the torque actually applied (zero), within its rate bound."""
+    stalled_controller_loop.result()               # re-raises a failed assertion of the loop
 
 
 # ----------------------------------------------------------------------------- divergence
@@ -709,78 +806,3 @@ def test_hw_bridge_command_storm_keeps_its_loop_and_applies_only_valid_commands(
     # (docs/reliability.md); the bound is the one used for the sim's backlog above.
     assert first_zero is not None
     assert first_zero - t_last <= WATCHDOG_S + STALE_BACKLOG_S + REACTION_MARGIN_S
-
-
-
-# ----------------------------------------------------------------------------- stalled publisher
-STALL_S = 2.0
-
-
-@pytest.mark.timeout(300)
-def test_stalled_controller_zeroes_the_torque_and_resumes_without_answering_its_backlog():
-    """The controller process stalls (SIGSTOP for STALL_S) mid-run, then continues (SIGCONT): the
-    sim zeroes the torque within its watchdog; meanwhile STALL_S / PERIOD_S estimates queue up for the
-    stopped controller (bounded by its KEEP_LAST depth); after SIGCONT it observes them without
-    answering (counted ``stale_estimates``: each is far more than 3 periods old), so no burst of
-    commands computed for samples up to STALL_S old reaches the plant, and then it commands
-    again from the torque actually applied (zero), within its rate bound."""
-    from std_msgs.msg import Float64
-
-    from flexlink_ros import qos, reference_msg, topics
-    from trajectory_msgs.msg import JointTrajectory
-
-    sim = NodeProcess(["sim_node", "--ros-args", *PERIOD, "-p", f"watchdog_timeout:={WATCHDOG_S}",
-                       "-p", f"torque_rate_limit:={RATE_LIMIT_NM / PERIOD_S}"],
-                      env=REALTIME_LOOP_ENV)
-    procs = [sim, NodeProcess(["estimator_node", "--ros-args", *PERIOD], env=REALTIME_LOOP_ENV),
-             NodeProcess(["mpc_node", "--ros-args", *PERIOD], env=REALTIME_LOOP_ENV)]
-    controller = procs[2]
-    stale = []
-    try:
-        with RosProbe("stall_probe") as probe:
-            efforts = _Efforts(probe)
-
-            def on_status(_level, _message, values):
-                if keys.MpcNode.STALE_ESTIMATES in values:
-                    stale.append(int(values[keys.MpcNode.STALE_ESTIMATES]))
-            DiagnosticsTap(probe.node, keys.MpcNode.NAME, on_status=on_status)
-            reference = probe.node.create_publisher(JointTrajectory, topics.REFERENCE_TRAJECTORY,
-                                                     qos.REFERENCE_TRAJECTORY)
-            reference.publish(reference_msg.constant_message(Q_REF))
-            assert probe.spin_until(_throttled(lambda: _commanded_for(efforts, 1.0)), START_TIMEOUT_S), \
-                controller.output[-2000:]
-            stall_time = time.time()
-            controller.proc.send_signal(signal.SIGSTOP)
-            probe.spin_for(STALL_S)
-            controller.proc.send_signal(signal.SIGCONT)
-            resumed = time.time()
-            resume_index = len(efforts.samples)
-            # The probe may be seconds behind the plant (its history holds them): wait until it
-            # has taken samples from after the stall, then for a second of commands again.
-            assert probe.spin_until(_throttled(
-                lambda: efforts.samples[-1][0] >= resumed and _commanded_for(efforts, 1.0)),
-                START_TIMEOUT_S), controller.output[-2000:]
-            probe.spin_for(1.5)                         # a diagnostics period or more
-            assert sim.proc.poll() is None and controller.proc.poll() is None
-    finally:
-        for proc in procs:
-            if proc.proc.poll() is None:
-                proc.proc.send_signal(signal.SIGCONT)
-                proc.stop()
-    s = efforts.since(0)
-    during = s[s[:, 0] >= stall_time]
-    zero = np.flatnonzero(during[:, 1] == 0.0)
-    assert zero.size, "the torque never went to zero while the controller was stopped"
-    reaction = float(during[zero[0], 0] - stall_time)
-    print(f"stalled controller: zero torque {reaction * 1e3:.0f} ms after SIGSTOP "
-          f"(watchdog {WATCHDOG_S * 1e3:.0f} ms); stale estimates observed {max(stale or [0])}")
-    # The sim's watchdog, plus one diagnostics-free margin for a loaded machine.
-    assert reaction <= WATCHDOG_S + REACTION_MARGIN_S, reaction
-    # The backlog was observed, not answered: STALL_S / PERIOD_S estimates queued (at least a
-    # third of them: the rest may have been answered before the stop took effect or after the
-    # stop's own time was over).
-    assert stale and max(stale) >= STALL_S / PERIOD_S / 3, stale[-3:]
-    # After the stall the applied torque never jumps beyond the rate bound (drops to zero by
-    # the watchdog excepted): no burst of old commands, a restart from the applied torque.
-    steps = _rate_steps(efforts, resume_index)
-    assert steps.size > 0.5 / PERIOD_S and steps.max() <= RATE_LIMIT_NM + 1e-9, steps.max()
