@@ -204,61 +204,6 @@ def test_killed_controller_or_estimator_zero_the_torque():
             run.result()                            # re-raises a failed assertion of that loop
 
 
-# A restarted controller starts from the torque actually applied (carried in the estimate), so
-# it resumes within its rate bound; before that fix it jumped 1.5-7.4 N m from 0.
-@pytest.mark.timeout(300)
-def test_restarted_controller_resumes_without_a_torque_jump():
-    from std_msgs.msg import Float64
-
-    from flexlink_ros import qos, reference_msg, topics
-    from trajectory_msgs.msg import JointTrajectory
-
-    # The plant's own rate limit set to the MPC's bound (0.5 N m per sample): in real time
-    # two commands can land in one period, so only the plant can promise a per-period bound; the
-    # restarted controller itself starts from the applied torque (carried in the estimate).
-    sim = NodeProcess(["sim_node", "--ros-args", *PERIOD, "-p", f"watchdog_timeout:={WATCHDOG_S}",
-                       "-p", f"torque_rate_limit:={RATE_LIMIT_NM / PERIOD_S}"],
-                      env=REALTIME_LOOP_ENV)
-    procs = [sim, NodeProcess(["estimator_node", "--ros-args", *PERIOD], env=REALTIME_LOOP_ENV),
-             NodeProcess(["mpc_node", "--ros-args", *PERIOD], env=REALTIME_LOOP_ENV)]
-    controller = procs[-1]
-    try:
-        with RosProbe("restart_probe") as probe:
-            efforts = _Efforts(probe)
-            reference = probe.node.create_publisher(JointTrajectory, topics.REFERENCE_TRAJECTORY,
-                                                     qos.REFERENCE_TRAJECTORY)
-            reference.publish(reference_msg.constant_message(Q_REF))
-            assert probe.spin_until(_throttled(lambda: _commanded_for(efforts, 1.0)),
-                                    START_TIMEOUT_S), controller.output[-2000:]
-            controller.proc.send_signal(signal.SIGKILL)
-            assert probe.spin_until(lambda: efforts.samples[-1][1] == 0.0, START_TIMEOUT_S)
-            # Restart it while the rest runs: it must resume with no jump beyond the rate limit.
-            restart_index = len(efforts.samples)
-            controller = NodeProcess(["mpc_node", "--ros-args", *PERIOD], env=REALTIME_LOOP_ENV)
-            procs.append(controller)
-            assert probe.spin_until(_throttled(lambda: _commanded_for(efforts, 1.0)),
-                                    START_TIMEOUT_S), controller.output[-2000:]
-            resumed = efforts.since(restart_index)[:, 1]
-            # A drop to exactly zero is the plant's watchdog (a late command on a loaded
-            # machine), which is deliberately not rate limited; every other change of the
-            # applied torque between consecutive samples must stay within the rate limit
-            # (_rate_steps: pairs the probe saw back to back; the probe may miss samples).
-            jumps = _rate_steps(efforts, restart_index)
-            print(f"largest torque step after the restart: {jumps.max():.3f} N m over "
-                  f"{jumps.size} consecutive samples; watchdog drops to zero: "
-                  f"{int(np.sum((resumed[1:] == 0.0) & (resumed[:-1] != 0.0)))}")
-            assert jumps.size > 0.5 / PERIOD_S, jumps.size    # half of the second waited for
-            assert jumps.max() <= RATE_LIMIT_NM + 1e-9, (
-                f"torque jump {jumps.max():.3f} N m after the restart (rate limit "
-                f"{RATE_LIMIT_NM} N m/sample)")
-            assert "ready" in controller.output
-
-    finally:
-        for proc in procs:
-            if proc.proc.poll() is None:
-                proc.stop()
-
-
 # A restarted estimator starts from the measured angle, the reported hub velocity and the applied
 # torque of its first sample (flexlink_control.kalman.start_state), so it resynchronises while the
 # plant runs on. Tolerance from the physics: with zero torque (the watchdog, while no estimator
@@ -589,8 +534,74 @@ def test_stalled_controller_zeroes_the_torque_and_resumes_without_answering_its_
     stalled_controller_loop.result()               # re-raises a failed assertion of the loop
 
 
+def _restart_controller_and_watch(domain_id: int) -> None:
+    """The loop of test_restarted_controller_... in ROS domain ``domain_id`` (assertions raise)."""
+    from std_msgs.msg import Float64
+
+    from flexlink_ros import qos, reference_msg, topics
+    from trajectory_msgs.msg import JointTrajectory
+
+    # The plant's own rate limit set to the MPC's bound (0.5 N m per sample): in real time
+    # two commands can land in one period, so only the plant can promise a per-period bound; the
+    # restarted controller itself starts from the applied torque (carried in the estimate).
+    env = {**REALTIME_LOOP_ENV, "ROS_DOMAIN_ID": str(domain_id)}
+    sim = NodeProcess(["sim_node", "--ros-args", *PERIOD, "-p", f"watchdog_timeout:={WATCHDOG_S}",
+                       "-p", f"torque_rate_limit:={RATE_LIMIT_NM / PERIOD_S}"], env=env)
+    procs = [sim, NodeProcess(["estimator_node", "--ros-args", *PERIOD], env=env),
+             NodeProcess(["mpc_node", "--ros-args", *PERIOD], env=env)]
+    controller = procs[-1]
+    try:
+        with RosProbe("restart_probe", domain_id=domain_id) as probe:
+            efforts = _Efforts(probe)
+            reference = probe.node.create_publisher(JointTrajectory, topics.REFERENCE_TRAJECTORY,
+                                                     qos.REFERENCE_TRAJECTORY)
+            reference.publish(reference_msg.constant_message(Q_REF))
+            assert probe.spin_until(_throttled(lambda: _commanded_for(efforts, 1.0)),
+                                    START_TIMEOUT_S), controller.output[-2000:]
+            controller.proc.send_signal(signal.SIGKILL)
+            assert probe.spin_until(lambda: efforts.samples[-1][1] == 0.0, START_TIMEOUT_S)
+            # Restart it while the rest runs: it must resume with no jump beyond the rate limit.
+            restart_index = len(efforts.samples)
+            controller = NodeProcess(["mpc_node", "--ros-args", *PERIOD], env=env)
+            procs.append(controller)
+            assert probe.spin_until(_throttled(lambda: _commanded_for(efforts, 1.0)),
+                                    START_TIMEOUT_S), controller.output[-2000:]
+            resumed = efforts.since(restart_index)[:, 1]
+            # A drop to exactly zero is the plant's watchdog (a late command on a loaded
+            # machine), which is deliberately not rate limited; every other change of the
+            # applied torque between consecutive samples must stay within the rate limit
+            # (_rate_steps: pairs the probe saw back to back; the probe may miss samples).
+            jumps = _rate_steps(efforts, restart_index)
+            print(f"largest torque step after the restart: {jumps.max():.3f} N m over "
+                  f"{jumps.size} consecutive samples; watchdog drops to zero: "
+                  f"{int(np.sum((resumed[1:] == 0.0) & (resumed[:-1] != 0.0)))}")
+            assert jumps.size > 0.5 / PERIOD_S, jumps.size    # half of the second waited for
+            assert jumps.max() <= RATE_LIMIT_NM + 1e-9, (
+                f"torque jump {jumps.max():.3f} N m after the restart (rate limit "
+                f"{RATE_LIMIT_NM} N m/sample)")
+            assert "ready" in controller.output
+
+    finally:
+        for proc in procs:
+            if proc.proc.poll() is None:
+                proc.stop()
+
+
+# The restarted-controller loop runs in a spare ROS domain in a background thread while the
+# divergence test runs (a sim driven into divergence: it times nothing, it waits for the sim to
+# stop and reads the bag); the test right after it collects the result, before the storm tests.
+@pytest.fixture(scope="module")
+def restarted_controller_loop():
+    from concurrent.futures import ThreadPoolExecutor
+
+    pool = ThreadPoolExecutor(max_workers=1)
+    yield pool.submit(_restart_controller_and_watch, spare_domain_id())
+    pool.shutdown(wait=True)        # bounded by the loop's own timeouts
+
+
 # ----------------------------------------------------------------------------- divergence
 @pytest.mark.timeout(300)
+@pytest.mark.usefixtures("restarted_controller_loop")
 def test_diverging_simulation_reports_error_on_diagnostics_into_the_bag(tmp_path):
     """A real input makes the real simulator diverge: 10 N m (the actuator's limit) held, which
     swings the link round until the elastic displacement passes the rig's 0.5 m plausibility
@@ -650,6 +661,13 @@ def test_diverging_simulation_reports_error_on_diagnostics_into_the_bag(tmp_path
         count = {c.topic: c.msgcount for c in reader.connections}["/joint_states"]
     assert count == round(t_stop / 1e-3) + 1, (count, t_stop)
     print(f"final sim status in the bag: {statuses[-1][1]}; {count} samples up to t = {t_stop} s")
+
+
+# A restarted controller starts from the torque actually applied (carried in the estimate), so
+# it resumes within its rate bound; before that fix it jumped 1.5-7.4 N m from 0.
+@pytest.mark.timeout(300)
+def test_restarted_controller_resumes_without_a_torque_jump(restarted_controller_loop):
+    restarted_controller_loop.result()             # re-raises a failed assertion of the loop
 
 
 # ----------------------------------------------------------------------------- storm
