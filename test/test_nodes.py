@@ -22,6 +22,11 @@ from ros_process import REALTIME_LOOP_ENV, NodeProcess, RosProbe
 pytestmark = pytest.mark.ros
 
 START_TIMEOUT_S = 60.0   # generous: two cores shared with other test sessions
+# The nodes whose /diagnostics counters a test waits for publish their status every 0.1 s
+# instead of every 1 s: each wait for a count is then a tenth as long. No test here judges
+# anything over a status period (the counters are cumulative, the period statistics a sliding
+# window of samples), so only the waiting changes.
+DIAG_PERIOD = ["-p", "diagnostic_updater.period:=0.1"]
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -161,7 +166,7 @@ def test_sim_lockstep_rejects_bad_commands_and_never_steps_on_them():
     from flexlink_ros import qos, topics
 
     with NodeProcess(["sim_node", "--ros-args", "-p", "lockstep:=true",
-                      "-p", "lockstep_timeout:=0.2"]) as sim, RosProbe("lockstep_probe") as probe:
+                      "-p", "lockstep_timeout:=0.2", *DIAG_PERIOD]) as sim, RosProbe("lockstep_probe") as probe:
         samples = []
         probe.node.create_subscription(JointState, topics.JOINT_STATES, samples.append,
                                        qos.SAMPLES)
@@ -206,7 +211,7 @@ def test_sim_realtime_watchdog_zeroes_torque_and_bad_commands_are_not_applied():
     # torque_rate_limit high enough that the plant's rate limiter lets each command through
     # in one period: this test is about which torques may ever be applied, not about slew.
     with NodeProcess(["sim_node", "--ros-args", "-p", "watchdog_timeout:=0.3",
-                      "-p", "torque_rate_limit:=1000000.0"]) as sim, \
+                      "-p", "torque_rate_limit:=1000000.0", *DIAG_PERIOD]) as sim, \
             RosProbe("watchdog_probe") as probe:
         efforts = []
         probe.node.create_subscription(JointState, topics.JOINT_STATES,
@@ -254,7 +259,8 @@ def test_estimator_rejects_malformed_samples_and_answers_duplicates_without_upda
 
     from flexlink_ros import qos, state_msg, topics
 
-    with NodeProcess(["estimator_node"]) as est, RosProbe("estimator_probe") as probe:
+    with NodeProcess(["estimator_node", "--ros-args", *DIAG_PERIOD]) as est, \
+            RosProbe("estimator_probe") as probe:
         estimates = []
         probe.node.create_subscription(Float64MultiArray, topics.ESTIMATED_STATE,
                                        estimates.append, qos.ESTIMATE)
@@ -423,7 +429,8 @@ def test_controller_rejects_bad_estimates_and_answers_each_sample_once(controlle
 
     model, names, x_rest = _rest_estimate()
 
-    with NodeProcess([controller]) as ctrl, RosProbe(f"{controller}_probe") as probe:
+    with NodeProcess([controller, "--ros-args", *DIAG_PERIOD]) as ctrl, \
+            RosProbe(f"{controller}_probe") as probe:
         commands, diag, estimate, reference = _controller_harness(probe, ctrl, controller)
 
         # No reference yet: a good estimate gets no command (the node does not invent one).
@@ -485,7 +492,7 @@ def test_controller_observes_but_does_not_answer_a_stale_estimate(controller):
     fresh_limit = 10_000.0                            # periods: 10 s at the default 1 ms
 
     with NodeProcess([controller, "--ros-args", "-p",
-                      f"stale_after_periods:={fresh_limit}"]) as ctrl, \
+                      f"stale_after_periods:={fresh_limit}", *DIAG_PERIOD]) as ctrl, \
             RosProbe(f"{controller}_stale_probe") as probe:
         commands, diag, estimate, reference = _controller_harness(probe, ctrl, controller)
         client = AsyncParameterClient(probe.node, controller)
@@ -503,9 +510,14 @@ def test_controller_observes_but_does_not_answer_a_stale_estimate(controller):
         first_fresh = time.time()
         estimate.publish(state_msg.encode_state(first_fresh, x_rest, names))
         assert probe.spin_until(lambda: len(commands) == 1, START_TIMEOUT_S), ctrl.output
-        # Seen here after the command arrived: an upper bound of its publication time.
-        latency_bounds = [time.time() - first_fresh]
+        # The node measures answer_latency right after it published the command, in the same
+        # callback, so the command can reach this probe before the measurement is taken (seen:
+        # 2.05 ms measured, command seen after 1.55 ms). An upper bound is a time after that
+        # callback ended: the node runs one callback at a time, and the command seen here proves
+        # the callback had begun before this parameter request was sent, so its answer comes
+        # after the measurement.
         set_limit(3.0)
+        latency_bounds = [time.time() - first_fresh]
         # Each stamp must be newer than the last (else it is out of order): this one is 1 ms
         # after the fresh one, sent 0.5 s later, so at least 0.5 s old on arrival.
         probe.spin_for(0.5)
@@ -516,12 +528,13 @@ def test_controller_observes_but_does_not_answer_a_stale_estimate(controller):
         last_fresh = time.time()
         estimate.publish(state_msg.encode_state(last_fresh, x_rest, names))          # fresh
         assert probe.spin_until(lambda: len(commands) == 2, START_TIMEOUT_S), ctrl.output
-        latency_bounds.append(time.time() - last_fresh)
         assert "observed, not answered" in ctrl.output
         # answer_latency (stamp -> command published) covers exactly the answered estimates,
-        # and each lies between 0 and the time the test saw the command (same machine clock).
+        # and each lies between 0 and a time after it was measured (same machine clock): for
+        # the second, when the status that counts it was seen (published after the measurement).
         assert probe.spin_until(lambda: _count(diag, "answer_latency.count") == 2,
                                 START_TIMEOUT_S), diag
+        latency_bounds.append(time.time() - last_fresh)
         assert 0.0 <= float(diag["answer_latency.max"]) <= max(latency_bounds), diag
         # receive_latency (stamp -> callback) covers every estimate judged by its age, stale
         # or not (4); the first stale one was 100 s old when it was published.
@@ -572,7 +585,7 @@ def test_realtime_sim_warns_of_a_missed_deadline_and_restarts_its_schedule():
 
     # The real-time set-up, as for a real-time loop: the baseline (< 10 % overruns before the
     # stall) is otherwise the machine's load, not the sim's (29 % measured at load ~15).
-    with NodeProcess(["sim_node"], env=REALTIME_LOOP_ENV) as sim, \
+    with NodeProcess(["sim_node", "--ros-args", *DIAG_PERIOD], env=REALTIME_LOOP_ENV) as sim, \
             RosProbe("stall_probe") as probe:
         # The samples' own stamps (the sim's clock, the system clock in real time), not their
         # arrival: this probe runs at normal priority and receives late and in bunches on a
