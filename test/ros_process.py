@@ -251,7 +251,11 @@ def run_lockstep_loop(controller: str, scenario_file: Path, initial_angle: float
         controller_diag = DiagnosticsTap(node, node_name)
         procs = [
             NodeProcess(["estimator_node"]),
-            NodeProcess([node_name, "--ros-args", "-p", f"settings_file:={settings_file}"]),
+            # Status every 0.1 s: the wait below for a status that counts the whole run is
+            # then at most a tenth of a second after the run (lock-step: the status timing
+            # changes no number of the run).
+            NodeProcess([node_name, "--ros-args", "-p", f"settings_file:={settings_file}",
+                         "-p", "diagnostic_updater.period:=0.1"]),
             NodeProcess(["scenario_node", "--ros-args", "-p", "use_sim_time:=true",
                          "-p", f"scenario:={scenario_file}"]),
         ]
@@ -272,7 +276,7 @@ def run_lockstep_loop(controller: str, scenario_file: Path, initial_angle: float
             finished = probe.spin_until(lambda: sim.proc.poll() is not None, run_timeout_s)
             assert finished, "lock-step run did not finish\n" + "\n".join(p.output for p in procs)
             assert sim.proc.returncode == 0, sim.output
-            # Wait for the controller's diagnostics (about 1 Hz, on its wall clock) to count every
+            # Wait for the controller's diagnostics (every 0.1 s, on its wall clock) to count every
             # command this probe received, so the counts read below belong to the whole run. A
             # condition, not a time: on a loaded machine the next status can be seconds away.
             # In lock-step every published sample is answered by one estimate and one command
