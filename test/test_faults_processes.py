@@ -685,7 +685,8 @@ def test_command_storm_is_counted_and_the_loop_keeps_running():
     # The sim at PERIOD_S, as the loops above: this normal-priority probe must take every
     # sample to judge the applied torque, and beside two CPU-bound processes it fell ever
     # further behind a 1 kHz stream (no sample from after the storm within 60 s).
-    with NodeProcess(["sim_node", "--ros-args", *PERIOD, "-p", "watchdog_timeout:=1.0"],
+    with NodeProcess(["sim_node", "--ros-args", *PERIOD, "-p", "watchdog_timeout:=1.0",
+                      "-p", "diagnostic_updater.period:=0.1"],     # the count is waited for
                      env=REALTIME_LOOP_ENV) as sim, \
             RosProbe("storm_probe") as probe:
         efforts = _Efforts(probe)
@@ -717,7 +718,8 @@ def test_command_storm_is_counted_and_the_loop_keeps_running():
         # The sim counts every command it takes; under a storm the DDS KEEP_LAST history
         # (depth 1000) may drop the oldest unacknowledged ones: bounded memory, newest kept.
         assert probe.spin_until(lambda: seen.count(keys.SimNode.COMMANDS) > 0, 30.0), seen
-        probe.spin_for(1.5)                          # one more diagnostics period
+        statuses = seen.received                     # then one more status: it counts them all
+        assert probe.spin_until(lambda: seen.received > statuses, START_TIMEOUT_S), seen
         counted = seen.count(keys.SimNode.COMMANDS)
         assert 0 < counted <= sent, (counted, sent)
         applied = efforts.since(storm_index)[:, 1]
@@ -753,7 +755,9 @@ def test_hw_bridge_command_storm_keeps_its_loop_and_applies_only_valid_commands(
         monkeypatch.setenv(name, value)
     # The bridge's defaults (command_reject_limit 100 N m, torque_limit 10 N m, rate 1 N m per
     # ms) but the watchdog: WATCHDOG_S, as for the sim above, so the bounds are the same.
-    bridge = start_bridge(port, tmp_path / "bridge.out", watchdog_timeout=WATCHDOG_S)
+    # Status every 0.1 s: the counts below are read from a status after the storm, waited for.
+    bridge = start_bridge(port, tmp_path / "bridge.out", watchdog_timeout=WATCHDOG_S,
+                          **{"diagnostic_updater.period": 0.1})
     for name in REALTIME_LOOP_ENV:
         monkeypatch.delenv(name)
     node = BridgeTestNode("hw_storm_probe")
@@ -773,9 +777,17 @@ def test_hw_bridge_command_storm_keeps_its_loop_and_applies_only_valid_commands(
             if ahead > 5e-4:                      # paced at 10 kHz, in bursts of ~0.5 ms
                 time.sleep(ahead)
         t_last = time.monotonic()
-        # Long enough for the backlog, the watchdog, one more diagnostics period and 0.5 s of
-        # quiet loop after that (the bound asserted below, plus 0.5 s).
-        time.sleep(WATCHDOG_S + STALE_BACKLOG_S + REACTION_MARGIN_S + 0.5)
+        # Wait for what is judged below: the device's zero torque after the storm (its bound is
+        # asserted below; the wait only bounds a hang), 0.5 s of quiet loop after it, then one
+        # more bridge status (its counts include the whole storm).
+        def quiet_half_second_logged():
+            log_after = [c for c in commands(log) if c["t"] > t_last]
+            zero = next((c["t"] for c in log_after if c["torque"] == 0.0), None)
+            return zero is not None and log_after[-1]["t"] > zero + 0.5
+        wait_for(quiet_half_second_logged, HW_START_S, "zero torque and 0.5 s of quiet loop",
+                 poll=0.1)
+        statuses = node.tap.received
+        wait_for(lambda: node.tap.received > statuses, HW_START_S, "a bridge status after it")
         assert bridge.poll() is None, (tmp_path / "bridge.out").read_text()[-3000:]
         storm_s = t_last - t0
         got = [c for c in commands(log) if t0 <= c["t"] <= t_last]
