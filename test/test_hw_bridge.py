@@ -37,7 +37,10 @@ def rig(tmp_path_factory):
     bridge = start_bridge(port, tmp / "bridge.out", torque_limit=TORQUE_LIMIT,
                           torque_rate_limit=RATE_LIMIT, watchdog_timeout=WATCHDOG,
                           position_min=-RIG_POS_LIMIT, position_max=RIG_POS_LIMIT,
-                          command_reject_limit=50.0, device_silence_latch=RIG_SILENCE_LATCH)
+                          command_reject_limit=50.0, device_silence_latch=RIG_SILENCE_LATCH,
+                          # status every 0.1 s: the tests wait for its counters (cumulative) and
+                          # levels; none judges anything over a status period
+                          **{"diagnostic_updater.period": 0.1})
     node = BridgeTestNode()
     try:
         wait_for(lambda: node.joint_states, STARTUP_TIMEOUT_S, "joint_states from the bridge")
@@ -131,8 +134,8 @@ def test_torque_and_rate_limits_and_bad_commands(rig):
         expected[key] += 1
         # A command published while the bridge's loop was held off longer than the watchdog (a
         # starved process) is rightly discarded as stale, before it is judged (rejected_stale):
-        # then it is sent again, stamped anew. Diagnostics come once a second of the bridge's
-        # clock: the timeout only bounds a hang.
+        # then it is sent again, stamped anew. Diagnostics come every 0.1 s of the bridge's clock
+        # here (diagnostic_updater.period): the timeout only bounds a hang.
         while node.diag_value(key) < expected[key]:
             stale_before = node.diag_value(stale)
             node.publish(value)
