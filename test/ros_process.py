@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import os
+import random
 import sys
 import time
 from pathlib import Path
@@ -76,15 +77,35 @@ class NodeProcess(ChildProcess):
         return super().stop(timeouts=(timeout,))
 
 
+def spare_domain_id() -> int:
+    """A ROS domain id (1-100, the rule of conftest.py) other than this session's and than any
+    handed out before in this process: for a set-up that runs beside another one at the same
+    time and must not see it (pass it to the children as ``ROS_DOMAIN_ID`` and to
+    :class:`RosProbe`). Drawn at random like the session's, so concurrent sessions are unlikely
+    to collide."""
+    taken = {int(os.environ["ROS_DOMAIN_ID"]), *_HANDED_OUT}
+    free = [d for d in range(1, 101) if d not in taken]
+    if not free:
+        raise RuntimeError("no spare ROS domain id left in 1-100")
+    domain = random.SystemRandom().choice(free)
+    _HANDED_OUT.add(domain)
+    return domain
+
+
+_HANDED_OUT: set[int] = set()
+
+
 class RosProbe:
     """An rclpy node in the test process, on its own context, for publishing and listening."""
 
-    def __init__(self, name: str = "test_probe", namespace: str | None = None):
+    def __init__(self, name: str = "test_probe", namespace: str | None = None,
+                 domain_id: int | None = None):
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
         self.context = rclpy.Context()
-        rclpy.init(context=self.context)
+        # domain_id None: the session's (ROS_DOMAIN_ID, conftest.py)
+        rclpy.init(context=self.context, domain_id=domain_id)
         kwargs = {"context": self.context}
         if namespace:
             kwargs["namespace"] = namespace
@@ -279,7 +300,11 @@ def run_lockstep_loop(controller: str, scenario_file: Path, initial_angle: float
         controller_diag = DiagnosticsTap(node, node_name)
         procs = [
             NodeProcess(["estimator_node"]),
-            NodeProcess([node_name, "--ros-args", "-p", f"settings_file:={settings_file}"]),
+            # Status every 0.1 s: the wait below for a status that counts the whole run is
+            # then at most a tenth of a second after the run (lock-step: the status timing
+            # changes no number of the run).
+            NodeProcess([node_name, "--ros-args", "-p", f"settings_file:={settings_file}",
+                         "-p", "diagnostic_updater.period:=0.1"]),
             NodeProcess(["scenario_node", "--ros-args", "-p", "use_sim_time:=true",
                          "-p", f"scenario:={scenario_file}"]),
         ]
@@ -300,7 +325,7 @@ def run_lockstep_loop(controller: str, scenario_file: Path, initial_angle: float
             finished = probe.spin_until(lambda: sim.proc.poll() is not None, run_timeout_s)
             assert finished, "lock-step run did not finish\n" + "\n".join(p.output for p in procs)
             assert sim.proc.returncode == 0, sim.output
-            # Wait for the controller's diagnostics (about 1 Hz, on its wall clock) to count every
+            # Wait for the controller's diagnostics (every 0.1 s, on its wall clock) to count every
             # command this probe received, so the counts read below belong to the whole run. A
             # condition, not a time: on a loaded machine the next status can be seconds away.
             # In lock-step every published sample is answered by one estimate and one command

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import copy
 import math
+import os
 import signal
 import re
 import sqlite3
@@ -36,7 +37,8 @@ import pytest
 
 from flexlink_ros import diagnostics_keys as keys
 from flexlink_ros.diagnostics_tap import DiagnosticsTap
-from ros_process import REALTIME_LOOP_ENV, NodeProcess, RosProbe, bag_diagnostics
+from ros_process import (REALTIME_LOOP_ENV, NodeProcess, RosProbe, bag_diagnostics,
+                         spare_domain_id)
 
 pytestmark = pytest.mark.ros
 
@@ -145,40 +147,38 @@ def _rate_steps(efforts: _Efforts, index: int, period_s: float = PERIOD_S):
     return np.abs(np.diff(s[:, 1]))[consecutive & to_nonzero]
 
 
-@pytest.mark.timeout(300)
-@pytest.mark.parametrize("victim", ["mpc_node", "estimator_node"])
-def test_killed_controller_or_estimator_zero_the_torque(victim):
-    from std_msgs.msg import Float64
-
+def _kill_and_watch(victim: str, domain_id: int) -> None:
+    """Run sim + estimator + MPC in ROS domain ``domain_id``, SIGKILL ``victim`` once the
+    controller commands, and judge the plant's zero-torque reaction (assertions raise)."""
     from flexlink_ros import qos, reference_msg, topics
     from trajectory_msgs.msg import JointTrajectory
 
+    env = {**REALTIME_LOOP_ENV, "ROS_DOMAIN_ID": str(domain_id)}
     sim = NodeProcess(["sim_node", "--ros-args", *PERIOD, "-p", f"watchdog_timeout:={WATCHDOG_S}"],
-                      env=REALTIME_LOOP_ENV)
-    nodes = {"estimator_node": NodeProcess(["estimator_node", "--ros-args", *PERIOD],
-                                           env=REALTIME_LOOP_ENV),
-             "mpc_node": NodeProcess(["mpc_node", "--ros-args", *PERIOD], env=REALTIME_LOOP_ENV)}
+                      env=env)
+    nodes = {"estimator_node": NodeProcess(["estimator_node", "--ros-args", *PERIOD], env=env),
+             "mpc_node": NodeProcess(["mpc_node", "--ros-args", *PERIOD], env=env)}
     procs = [sim, *nodes.values()]
     try:
-        with RosProbe("fault_probe") as probe:
+        with RosProbe(f"fault_probe_{victim}", domain_id=domain_id) as probe:
             efforts = _Efforts(probe)
             reference = probe.node.create_publisher(JointTrajectory, topics.REFERENCE_TRAJECTORY,
                                                      qos.REFERENCE_TRAJECTORY)
             reference.publish(reference_msg.constant_message(Q_REF))       # transient-local: late joiners get it
             assert probe.spin_until(_throttled(lambda: _commanded_for(efforts, 1.0)), START_TIMEOUT_S), \
-                nodes["mpc_node"].output[-2000:]
+                (victim, nodes["mpc_node"].output[-2000:])
             # SIGKILL: no on_shutdown, no last message. The plant must cut the torque by itself.
             kill_index, kill_time = len(efforts.samples), time.time()
             nodes[victim].proc.send_signal(signal.SIGKILL)
-            assert probe.spin_until(lambda: efforts.samples[-1][1] == 0.0, START_TIMEOUT_S)
+            assert probe.spin_until(lambda: efforts.samples[-1][1] == 0.0, START_TIMEOUT_S), victim
             probe.spin_for(1.0 + STALE_BACKLOG_S)   # long enough to see any torque come back
             reaction = _zero_reaction(efforts, kill_time)
             # the last second of samples: no torque came back
             assert efforts.since(kill_index)[-int(1.0 / PERIOD_S):, 1].max() == 0.0, \
-                "torque came back"
+                f"torque came back after {victim} was killed"
             print(f"watchdog reaction, {victim} killed: {reaction * 1e3:.0f} ms "
                   f"(watchdog_timeout {WATCHDOG_S * 1e3:.0f} ms)")
-            assert reaction <= WATCHDOG_S + STALE_BACKLOG_S + REACTION_MARGIN_S, reaction
+            assert reaction <= WATCHDOG_S + STALE_BACKLOG_S + REACTION_MARGIN_S, (victim, reaction)
             assert sim.proc.poll() is None, sim.output
     finally:
         for proc in procs:
@@ -186,59 +186,22 @@ def test_killed_controller_or_estimator_zero_the_torque(victim):
                 proc.stop()
     assert sim.proc.returncode == 0, sim.output     # the plant itself never failed
 
-# A restarted controller starts from the torque actually applied (carried in the estimate), so
-# it resumes within its rate bound; before that fix it jumped 1.5-7.4 N m from 0.
+
+# The two victims are two independent loops: they run at the same time, each in its own ROS
+# domain (the session's and a spare one) so neither sees the other's topics, each judged by its
+# own probe in its own thread. Each loop is 3 processes at a 5 ms period (a fifth of a core
+# each, see PERIOD_S) under the real-time set-up, so the two together fit on two cores; what is
+# judged (the reaction on the plant's own stamps, no torque for a second) does not depend on
+# the other loop.
 @pytest.mark.timeout(300)
-def test_restarted_controller_resumes_without_a_torque_jump():
-    from std_msgs.msg import Float64
+def test_killed_controller_or_estimator_zero_the_torque():
+    from concurrent.futures import ThreadPoolExecutor
 
-    from flexlink_ros import qos, reference_msg, topics
-    from trajectory_msgs.msg import JointTrajectory
-
-    # The plant's own rate limit set to the MPC's bound (0.5 N m per sample): in real time
-    # two commands can land in one period, so only the plant can promise a per-period bound; the
-    # restarted controller itself starts from the applied torque (carried in the estimate).
-    sim = NodeProcess(["sim_node", "--ros-args", *PERIOD, "-p", f"watchdog_timeout:={WATCHDOG_S}",
-                       "-p", f"torque_rate_limit:={RATE_LIMIT_NM / PERIOD_S}"],
-                      env=REALTIME_LOOP_ENV)
-    procs = [sim, NodeProcess(["estimator_node", "--ros-args", *PERIOD], env=REALTIME_LOOP_ENV),
-             NodeProcess(["mpc_node", "--ros-args", *PERIOD], env=REALTIME_LOOP_ENV)]
-    controller = procs[-1]
-    try:
-        with RosProbe("restart_probe") as probe:
-            efforts = _Efforts(probe)
-            reference = probe.node.create_publisher(JointTrajectory, topics.REFERENCE_TRAJECTORY,
-                                                     qos.REFERENCE_TRAJECTORY)
-            reference.publish(reference_msg.constant_message(Q_REF))
-            assert probe.spin_until(_throttled(lambda: _commanded_for(efforts, 1.0)),
-                                    START_TIMEOUT_S), controller.output[-2000:]
-            controller.proc.send_signal(signal.SIGKILL)
-            assert probe.spin_until(lambda: efforts.samples[-1][1] == 0.0, START_TIMEOUT_S)
-            # Restart it while the rest runs: it must resume with no jump beyond the rate limit.
-            restart_index = len(efforts.samples)
-            controller = NodeProcess(["mpc_node", "--ros-args", *PERIOD], env=REALTIME_LOOP_ENV)
-            procs.append(controller)
-            assert probe.spin_until(_throttled(lambda: _commanded_for(efforts, 1.0)),
-                                    START_TIMEOUT_S), controller.output[-2000:]
-            resumed = efforts.since(restart_index)[:, 1]
-            # A drop to exactly zero is the plant's watchdog (a late command on a loaded
-            # machine), which is deliberately not rate limited; every other change of the
-            # applied torque between consecutive samples must stay within the rate limit
-            # (_rate_steps: pairs the probe saw back to back; the probe may miss samples).
-            jumps = _rate_steps(efforts, restart_index)
-            print(f"largest torque step after the restart: {jumps.max():.3f} N m over "
-                  f"{jumps.size} consecutive samples; watchdog drops to zero: "
-                  f"{int(np.sum((resumed[1:] == 0.0) & (resumed[:-1] != 0.0)))}")
-            assert jumps.size > 0.5 / PERIOD_S, jumps.size    # half of the second waited for
-            assert jumps.max() <= RATE_LIMIT_NM + 1e-9, (
-                f"torque jump {jumps.max():.3f} N m after the restart (rate limit "
-                f"{RATE_LIMIT_NM} N m/sample)")
-            assert "ready" in controller.output
-
-    finally:
-        for proc in procs:
-            if proc.proc.poll() is None:
-                proc.stop()
+    domains = {"mpc_node": int(os.environ["ROS_DOMAIN_ID"]), "estimator_node": spare_domain_id()}
+    with ThreadPoolExecutor(max_workers=len(domains)) as pool:
+        runs = [pool.submit(_kill_and_watch, victim, domain) for victim, domain in domains.items()]
+        for run in runs:
+            run.result()                            # re-raises a failed assertion of that loop
 
 
 # A restarted estimator starts from the measured angle, the reported hub velocity and the applied
@@ -391,6 +354,21 @@ def test_restarted_estimator_resynchronises_and_the_controller_resumes_smoothly(
 
 
 # ----------------------------------------------------------------------------- recorder
+# The stalled-controller loop (test_stalled_controller_..., right after the recorder tests) runs in a
+# spare ROS domain in a background thread while the recorder tests run: they time nothing (they
+# wait on the recorder's counts), it is judged on the plant's own stamps under the real-time
+# set-up, and a recorder with a 200-message probe is far lighter than the loops above. Started
+# by the first test that asks for it; the stalled test collects its result, before the
+# tests that judge a loop's pace under a storm.
+@pytest.fixture(scope="module")
+def stalled_controller_loop():
+    from concurrent.futures import ThreadPoolExecutor
+
+    pool = ThreadPoolExecutor(max_workers=1)
+    yield pool.submit(_stall_and_watch, spare_domain_id())
+    pool.shutdown(wait=True)        # bounded by the loop's own timeouts
+
+
 N = 200
 
 
@@ -412,6 +390,7 @@ def _recorded(probe, n, timeout=START_TIMEOUT_S):
 
 
 @pytest.mark.timeout(300)
+@pytest.mark.usefixtures("stalled_controller_loop")
 @pytest.mark.parametrize("storage,stop_signal", [("sqlite3", signal.SIGTERM),
                                                  ("mcap", signal.SIGINT)])
 def test_recorder_stopped_by_signal_leaves_a_complete_bag(tmp_path, storage, stop_signal):
@@ -433,6 +412,7 @@ def test_recorder_stopped_by_signal_leaves_a_complete_bag(tmp_path, storage, sto
 
 
 @pytest.mark.timeout(300)
+@pytest.mark.usefixtures("stalled_controller_loop")
 @pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
 def test_recorder_sigkill_what_is_recoverable(tmp_path, storage):
     """SIGKILL cannot be handled: no metadata.yaml is written (rosbags cannot open the bag).
@@ -474,8 +454,154 @@ def test_recorder_sigkill_what_is_recoverable(tmp_path, storage):
         assert recovered.count("/strain") == 0, "update docs/reliability.md: mcap kept data"
 
 
+# ----------------------------------------------------------------------------- stalled publisher
+STALL_S = 2.0
+
+
+def _stall_and_watch(domain_id: int) -> None:
+    """The loop of test_stalled_controller_... in ROS domain ``domain_id`` (assertions raise)."""
+    from std_msgs.msg import Float64
+
+    from flexlink_ros import qos, reference_msg, topics
+    from trajectory_msgs.msg import JointTrajectory
+
+    env = {**REALTIME_LOOP_ENV, "ROS_DOMAIN_ID": str(domain_id)}
+    sim = NodeProcess(["sim_node", "--ros-args", *PERIOD, "-p", f"watchdog_timeout:={WATCHDOG_S}",
+                       "-p", f"torque_rate_limit:={RATE_LIMIT_NM / PERIOD_S}"], env=env)
+    procs = [sim, NodeProcess(["estimator_node", "--ros-args", *PERIOD], env=env),
+             NodeProcess(["mpc_node", "--ros-args", *PERIOD], env=env)]
+    controller = procs[2]
+    stale = []
+    try:
+        with RosProbe("stall_probe", domain_id=domain_id) as probe:
+            efforts = _Efforts(probe)
+
+            def on_status(_level, _message, values):
+                if keys.MpcNode.STALE_ESTIMATES in values:
+                    stale.append(int(values[keys.MpcNode.STALE_ESTIMATES]))
+            DiagnosticsTap(probe.node, keys.MpcNode.NAME, on_status=on_status)
+            reference = probe.node.create_publisher(JointTrajectory, topics.REFERENCE_TRAJECTORY,
+                                                     qos.REFERENCE_TRAJECTORY)
+            reference.publish(reference_msg.constant_message(Q_REF))
+            assert probe.spin_until(_throttled(lambda: _commanded_for(efforts, 1.0)), START_TIMEOUT_S), \
+                controller.output[-2000:]
+            stall_time = time.time()
+            controller.proc.send_signal(signal.SIGSTOP)
+            probe.spin_for(STALL_S)
+            controller.proc.send_signal(signal.SIGCONT)
+            resumed = time.time()
+            resume_index = len(efforts.samples)
+            # The probe may be seconds behind the plant (its history holds them): wait until it
+            # has taken samples from after the stall, then for a second of commands again.
+            assert probe.spin_until(_throttled(
+                lambda: efforts.samples[-1][0] >= resumed and _commanded_for(efforts, 1.0)),
+                START_TIMEOUT_S), controller.output[-2000:]
+            probe.spin_for(1.5)                         # a diagnostics period or more
+            assert sim.proc.poll() is None and controller.proc.poll() is None
+    finally:
+        for proc in procs:
+            if proc.proc.poll() is None:
+                proc.proc.send_signal(signal.SIGCONT)
+                proc.stop()
+    s = efforts.since(0)
+    during = s[s[:, 0] >= stall_time]
+    zero = np.flatnonzero(during[:, 1] == 0.0)
+    assert zero.size, "the torque never went to zero while the controller was stopped"
+    reaction = float(during[zero[0], 0] - stall_time)
+    print(f"stalled controller: zero torque {reaction * 1e3:.0f} ms after SIGSTOP "
+          f"(watchdog {WATCHDOG_S * 1e3:.0f} ms); stale estimates observed {max(stale or [0])}")
+    # The sim's watchdog, plus one diagnostics-free margin for a loaded machine.
+    assert reaction <= WATCHDOG_S + REACTION_MARGIN_S, reaction
+    # The backlog was observed, not answered: STALL_S / PERIOD_S estimates queued (at least a
+    # third of them: the rest may have been answered before the stop took effect or after the
+    # stop's own time was over).
+    assert stale and max(stale) >= STALL_S / PERIOD_S / 3, stale[-3:]
+    # After the stall the applied torque never jumps beyond the rate bound (drops to zero by
+    # the watchdog excepted): no burst of old commands, a restart from the applied torque.
+    steps = _rate_steps(efforts, resume_index)
+    assert steps.size > 0.5 / PERIOD_S and steps.max() <= RATE_LIMIT_NM + 1e-9, steps.max()
+
+
+@pytest.mark.timeout(300)
+def test_stalled_controller_zeroes_the_torque_and_resumes_without_answering_its_backlog(
+        stalled_controller_loop):
+    """The controller process stalls (SIGSTOP for STALL_S) mid-run, then continues (SIGCONT): the
+    sim zeroes the torque within its watchdog; meanwhile STALL_S / PERIOD_S estimates queue up for the
+    stopped controller (bounded by its KEEP_LAST depth); after SIGCONT it observes them without
+    answering (counted ``stale_estimates``: each is far more than 3 periods old), so no burst of
+    commands computed for samples up to STALL_S old reaches the plant, and then it commands
+    again from the torque actually applied (zero), within its rate bound."""
+    stalled_controller_loop.result()               # re-raises a failed assertion of the loop
+
+
+def _restart_controller_and_watch(domain_id: int) -> None:
+    """The loop of test_restarted_controller_... in ROS domain ``domain_id`` (assertions raise)."""
+    from std_msgs.msg import Float64
+
+    from flexlink_ros import qos, reference_msg, topics
+    from trajectory_msgs.msg import JointTrajectory
+
+    # The plant's own rate limit set to the MPC's bound (0.5 N m per sample): in real time
+    # two commands can land in one period, so only the plant can promise a per-period bound; the
+    # restarted controller itself starts from the applied torque (carried in the estimate).
+    env = {**REALTIME_LOOP_ENV, "ROS_DOMAIN_ID": str(domain_id)}
+    sim = NodeProcess(["sim_node", "--ros-args", *PERIOD, "-p", f"watchdog_timeout:={WATCHDOG_S}",
+                       "-p", f"torque_rate_limit:={RATE_LIMIT_NM / PERIOD_S}"], env=env)
+    procs = [sim, NodeProcess(["estimator_node", "--ros-args", *PERIOD], env=env),
+             NodeProcess(["mpc_node", "--ros-args", *PERIOD], env=env)]
+    controller = procs[-1]
+    try:
+        with RosProbe("restart_probe", domain_id=domain_id) as probe:
+            efforts = _Efforts(probe)
+            reference = probe.node.create_publisher(JointTrajectory, topics.REFERENCE_TRAJECTORY,
+                                                     qos.REFERENCE_TRAJECTORY)
+            reference.publish(reference_msg.constant_message(Q_REF))
+            assert probe.spin_until(_throttled(lambda: _commanded_for(efforts, 1.0)),
+                                    START_TIMEOUT_S), controller.output[-2000:]
+            controller.proc.send_signal(signal.SIGKILL)
+            assert probe.spin_until(lambda: efforts.samples[-1][1] == 0.0, START_TIMEOUT_S)
+            # Restart it while the rest runs: it must resume with no jump beyond the rate limit.
+            restart_index = len(efforts.samples)
+            controller = NodeProcess(["mpc_node", "--ros-args", *PERIOD], env=env)
+            procs.append(controller)
+            assert probe.spin_until(_throttled(lambda: _commanded_for(efforts, 1.0)),
+                                    START_TIMEOUT_S), controller.output[-2000:]
+            resumed = efforts.since(restart_index)[:, 1]
+            # A drop to exactly zero is the plant's watchdog (a late command on a loaded
+            # machine), which is deliberately not rate limited; every other change of the
+            # applied torque between consecutive samples must stay within the rate limit
+            # (_rate_steps: pairs the probe saw back to back; the probe may miss samples).
+            jumps = _rate_steps(efforts, restart_index)
+            print(f"largest torque step after the restart: {jumps.max():.3f} N m over "
+                  f"{jumps.size} consecutive samples; watchdog drops to zero: "
+                  f"{int(np.sum((resumed[1:] == 0.0) & (resumed[:-1] != 0.0)))}")
+            assert jumps.size > 0.5 / PERIOD_S, jumps.size    # half of the second waited for
+            assert jumps.max() <= RATE_LIMIT_NM + 1e-9, (
+                f"torque jump {jumps.max():.3f} N m after the restart (rate limit "
+                f"{RATE_LIMIT_NM} N m/sample)")
+            assert "ready" in controller.output
+
+    finally:
+        for proc in procs:
+            if proc.proc.poll() is None:
+                proc.stop()
+
+
+# The restarted-controller loop runs in a spare ROS domain in a background thread while the
+# divergence test runs (a sim driven into divergence: it times nothing, it waits for the sim to
+# stop and reads the bag); the test right after it collects the result, before the storm tests.
+@pytest.fixture(scope="module")
+def restarted_controller_loop():
+    from concurrent.futures import ThreadPoolExecutor
+
+    pool = ThreadPoolExecutor(max_workers=1)
+    yield pool.submit(_restart_controller_and_watch, spare_domain_id())
+    pool.shutdown(wait=True)        # bounded by the loop's own timeouts
+
+
 # ----------------------------------------------------------------------------- divergence
 @pytest.mark.timeout(300)
+@pytest.mark.usefixtures("restarted_controller_loop")
 def test_diverging_simulation_reports_error_on_diagnostics_into_the_bag(tmp_path):
     """A real input makes the real simulator diverge: 10 N m (the actuator's limit) held, which
     swings the link round until the elastic displacement passes the rig's 0.5 m plausibility
@@ -537,6 +663,13 @@ def test_diverging_simulation_reports_error_on_diagnostics_into_the_bag(tmp_path
     print(f"final sim status in the bag: {statuses[-1][1]}; {count} samples up to t = {t_stop} s")
 
 
+# A restarted controller starts from the torque actually applied (carried in the estimate), so
+# it resumes within its rate bound; before that fix it jumped 1.5-7.4 N m from 0.
+@pytest.mark.timeout(300)
+def test_restarted_controller_resumes_without_a_torque_jump(restarted_controller_loop):
+    restarted_controller_loop.result()             # re-raises a failed assertion of the loop
+
+
 # ----------------------------------------------------------------------------- storm
 @pytest.mark.timeout(300)
 def test_command_storm_is_counted_and_the_loop_keeps_running():
@@ -552,7 +685,8 @@ def test_command_storm_is_counted_and_the_loop_keeps_running():
     # The sim at PERIOD_S, as the loops above: this normal-priority probe must take every
     # sample to judge the applied torque, and beside two CPU-bound processes it fell ever
     # further behind a 1 kHz stream (no sample from after the storm within 60 s).
-    with NodeProcess(["sim_node", "--ros-args", *PERIOD, "-p", "watchdog_timeout:=1.0"],
+    with NodeProcess(["sim_node", "--ros-args", *PERIOD, "-p", "watchdog_timeout:=1.0",
+                      "-p", "diagnostic_updater.period:=0.1"],     # the count is waited for
                      env=REALTIME_LOOP_ENV) as sim, \
             RosProbe("storm_probe") as probe:
         efforts = _Efforts(probe)
@@ -584,7 +718,8 @@ def test_command_storm_is_counted_and_the_loop_keeps_running():
         # The sim counts every command it takes; under a storm the DDS KEEP_LAST history
         # (depth 1000) may drop the oldest unacknowledged ones: bounded memory, newest kept.
         assert probe.spin_until(lambda: seen.count(keys.SimNode.COMMANDS) > 0, 30.0), seen
-        probe.spin_for(1.5)                          # one more diagnostics period
+        statuses = seen.received                     # then one more status: it counts them all
+        assert probe.spin_until(lambda: seen.received > statuses, START_TIMEOUT_S), seen
         counted = seen.count(keys.SimNode.COMMANDS)
         assert 0 < counted <= sent, (counted, sent)
         applied = efforts.since(storm_index)[:, 1]
@@ -620,7 +755,9 @@ def test_hw_bridge_command_storm_keeps_its_loop_and_applies_only_valid_commands(
         monkeypatch.setenv(name, value)
     # The bridge's defaults (command_reject_limit 100 N m, torque_limit 10 N m, rate 1 N m per
     # ms) but the watchdog: WATCHDOG_S, as for the sim above, so the bounds are the same.
-    bridge = start_bridge(port, tmp_path / "bridge.out", watchdog_timeout=WATCHDOG_S)
+    # Status every 0.1 s: the counts below are read from a status after the storm, waited for.
+    bridge = start_bridge(port, tmp_path / "bridge.out", watchdog_timeout=WATCHDOG_S,
+                          **{"diagnostic_updater.period": 0.1})
     for name in REALTIME_LOOP_ENV:
         monkeypatch.delenv(name)
     node = BridgeTestNode("hw_storm_probe")
@@ -640,9 +777,17 @@ def test_hw_bridge_command_storm_keeps_its_loop_and_applies_only_valid_commands(
             if ahead > 5e-4:                      # paced at 10 kHz, in bursts of ~0.5 ms
                 time.sleep(ahead)
         t_last = time.monotonic()
-        # Long enough for the backlog, the watchdog, one more diagnostics period and 0.5 s of
-        # quiet loop after that (the bound asserted below, plus 0.5 s).
-        time.sleep(WATCHDOG_S + STALE_BACKLOG_S + REACTION_MARGIN_S + 0.5)
+        # Wait for what is judged below: the device's zero torque after the storm (its bound is
+        # asserted below; the wait only bounds a hang), 0.5 s of quiet loop after it, then one
+        # more bridge status (its counts include the whole storm).
+        def quiet_half_second_logged():
+            log_after = [c for c in commands(log) if c["t"] > t_last]
+            zero = next((c["t"] for c in log_after if c["torque"] == 0.0), None)
+            return zero is not None and log_after[-1]["t"] > zero + 0.5
+        wait_for(quiet_half_second_logged, HW_START_S, "zero torque and 0.5 s of quiet loop",
+                 poll=0.1)
+        statuses = node.tap.received
+        wait_for(lambda: node.tap.received > statuses, HW_START_S, "a bridge status after it")
         assert bridge.poll() is None, (tmp_path / "bridge.out").read_text()[-3000:]
         storm_s = t_last - t0
         got = [c for c in commands(log) if t0 <= c["t"] <= t_last]
@@ -691,78 +836,3 @@ def test_hw_bridge_command_storm_keeps_its_loop_and_applies_only_valid_commands(
     # (docs/reliability.md); the bound is the one used for the sim's backlog above.
     assert first_zero is not None
     assert first_zero - t_last <= WATCHDOG_S + STALE_BACKLOG_S + REACTION_MARGIN_S
-
-
-
-# ----------------------------------------------------------------------------- stalled publisher
-STALL_S = 2.0
-
-
-@pytest.mark.timeout(300)
-def test_stalled_controller_zeroes_the_torque_and_resumes_without_answering_its_backlog():
-    """The controller process stalls (SIGSTOP for STALL_S) mid-run, then continues (SIGCONT): the
-    sim zeroes the torque within its watchdog; meanwhile STALL_S / PERIOD_S estimates queue up for the
-    stopped controller (bounded by its KEEP_LAST depth); after SIGCONT it observes them without
-    answering (counted ``stale_estimates``: each is far more than 3 periods old), so no burst of
-    commands computed for samples up to STALL_S old reaches the plant, and then it commands
-    again from the torque actually applied (zero), within its rate bound."""
-    from std_msgs.msg import Float64
-
-    from flexlink_ros import qos, reference_msg, topics
-    from trajectory_msgs.msg import JointTrajectory
-
-    sim = NodeProcess(["sim_node", "--ros-args", *PERIOD, "-p", f"watchdog_timeout:={WATCHDOG_S}",
-                       "-p", f"torque_rate_limit:={RATE_LIMIT_NM / PERIOD_S}"],
-                      env=REALTIME_LOOP_ENV)
-    procs = [sim, NodeProcess(["estimator_node", "--ros-args", *PERIOD], env=REALTIME_LOOP_ENV),
-             NodeProcess(["mpc_node", "--ros-args", *PERIOD], env=REALTIME_LOOP_ENV)]
-    controller = procs[2]
-    stale = []
-    try:
-        with RosProbe("stall_probe") as probe:
-            efforts = _Efforts(probe)
-
-            def on_status(_level, _message, values):
-                if keys.MpcNode.STALE_ESTIMATES in values:
-                    stale.append(int(values[keys.MpcNode.STALE_ESTIMATES]))
-            DiagnosticsTap(probe.node, keys.MpcNode.NAME, on_status=on_status)
-            reference = probe.node.create_publisher(JointTrajectory, topics.REFERENCE_TRAJECTORY,
-                                                     qos.REFERENCE_TRAJECTORY)
-            reference.publish(reference_msg.constant_message(Q_REF))
-            assert probe.spin_until(_throttled(lambda: _commanded_for(efforts, 1.0)), START_TIMEOUT_S), \
-                controller.output[-2000:]
-            stall_time = time.time()
-            controller.proc.send_signal(signal.SIGSTOP)
-            probe.spin_for(STALL_S)
-            controller.proc.send_signal(signal.SIGCONT)
-            resumed = time.time()
-            resume_index = len(efforts.samples)
-            # The probe may be seconds behind the plant (its history holds them): wait until it
-            # has taken samples from after the stall, then for a second of commands again.
-            assert probe.spin_until(_throttled(
-                lambda: efforts.samples[-1][0] >= resumed and _commanded_for(efforts, 1.0)),
-                START_TIMEOUT_S), controller.output[-2000:]
-            probe.spin_for(1.5)                         # a diagnostics period or more
-            assert sim.proc.poll() is None and controller.proc.poll() is None
-    finally:
-        for proc in procs:
-            if proc.proc.poll() is None:
-                proc.proc.send_signal(signal.SIGCONT)
-                proc.stop()
-    s = efforts.since(0)
-    during = s[s[:, 0] >= stall_time]
-    zero = np.flatnonzero(during[:, 1] == 0.0)
-    assert zero.size, "the torque never went to zero while the controller was stopped"
-    reaction = float(during[zero[0], 0] - stall_time)
-    print(f"stalled controller: zero torque {reaction * 1e3:.0f} ms after SIGSTOP "
-          f"(watchdog {WATCHDOG_S * 1e3:.0f} ms); stale estimates observed {max(stale or [0])}")
-    # The sim's watchdog, plus one diagnostics-free margin for a loaded machine.
-    assert reaction <= WATCHDOG_S + REACTION_MARGIN_S, reaction
-    # The backlog was observed, not answered: STALL_S / PERIOD_S estimates queued (at least a
-    # third of them: the rest may have been answered before the stop took effect or after the
-    # stop's own time was over).
-    assert stale and max(stale) >= STALL_S / PERIOD_S / 3, stale[-3:]
-    # After the stall the applied torque never jumps beyond the rate bound (drops to zero by
-    # the watchdog excepted): no burst of old commands, a restart from the applied torque.
-    steps = _rate_steps(efforts, resume_index)
-    assert steps.size > 0.5 / PERIOD_S and steps.max() <= RATE_LIMIT_NM + 1e-9, steps.max()
