@@ -34,19 +34,6 @@ def executable(name: str) -> str:
     return str(path)
 
 
-def other_domain_ids(count: int) -> list[int]:
-    """``count`` distinct ROS domain ids for child processes that run concurrently with this
-    session's and must not see its nodes nor each other (give each ``{"ROS_DOMAIN_ID": id}`` as
-    its env). Drawn like conftest.py's session id (1-100), never the session's own.
-    """
-    import random
-    own = os.environ["ROS_DOMAIN_ID"]
-    free = [str(i) for i in range(1, 101) if str(i) != own]
-    if not 0 <= count <= len(free):
-        raise ValueError(f"count must be 0..{len(free)}, got {count}")
-    return random.Random(os.getpid() ^ int.from_bytes(os.urandom(4), "little")).sample(free, count)
-
-
 class NodeProcess(ChildProcess):
     """A child process with collected output (:class:`flexlink_ros.child_process.ChildProcess`).
 
@@ -77,13 +64,33 @@ class NodeProcess(ChildProcess):
         return super().stop(timeouts=(timeout,))
 
 
+# ---------------------------------------------------------------- ROS domains for concurrent runs
+#: Fast DDS's port mapping (RTPS 2.x, section 9.6.1.1): domain d owns the UDP ports
+#: ``PB + DG * d`` to ``PB + DG * (d + 1) - 1`` (discovery and user traffic, every participant).
+_FASTDDS_PORT_BASE, _FASTDDS_DOMAIN_GAIN = 7400, 250
+
+
+def _bound_udp_ports() -> set[int]:
+    ports = set()
+    for table in ("/proc/net/udp", "/proc/net/udp6"):
+        try:
+            lines = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        ports.update(int(line.split()[1].rsplit(":", 1)[1], 16) for line in lines)
+    return ports
+
+
 def spare_domain_id() -> int:
-    """A ROS domain id (1-100, the rule of conftest.py) other than this session's and than any
-    handed out before in this process: for a set-up that runs beside another one at the same
-    time and must not see it (pass it to the children as ``ROS_DOMAIN_ID`` and to
-    :class:`RosProbe`). Drawn at random like the session's, so concurrent sessions are unlikely
-    to collide."""
-    taken = {int(os.environ["ROS_DOMAIN_ID"]), *_HANDED_OUT}
+    """A ROS domain id (1-100, the rule of conftest.py) other than this session's, than any
+    handed out before in this process and than any a participant on this machine uses now (a
+    bound UDP port in the domain's Fast DDS port range): for a set-up that runs beside another
+    one at the same time and must not see it (pass it to the children as ``ROS_DOMAIN_ID`` and
+    to :class:`RosProbe`). Drawn at random like the session's, so concurrent sessions are
+    unlikely to collide."""
+    used = {(port - _FASTDDS_PORT_BASE) // _FASTDDS_DOMAIN_GAIN for port in _bound_udp_ports()
+            if port >= _FASTDDS_PORT_BASE}
+    taken = {int(os.environ["ROS_DOMAIN_ID"]), *_HANDED_OUT, *used}
     free = [d for d in range(1, 101) if d not in taken]
     if not free:
         raise RuntimeError("no spare ROS domain id left in 1-100")
@@ -163,42 +170,6 @@ class RosProbe:
     def __exit__(self, *exc):
         self.close()
         return False
-
-
-# ---------------------------------------------------------------- ROS domains for concurrent runs
-#: Fast DDS's port mapping (RTPS 2.x, section 9.6.1.1): domain d owns the UDP ports
-#: ``PB + DG * d`` to ``PB + DG * (d + 1) - 1`` (discovery and user traffic, every participant).
-_FASTDDS_PORT_BASE, _FASTDDS_DOMAIN_GAIN = 7400, 250
-
-
-def _bound_udp_ports() -> set[int]:
-    ports = set()
-    for table in ("/proc/net/udp", "/proc/net/udp6"):
-        try:
-            lines = Path(table).read_text().splitlines()[1:]
-        except OSError:
-            continue
-        ports.update(int(line.split()[1].rsplit(":", 1)[1], 16) for line in lines)
-    return ports
-
-
-def free_domain_ids(count: int) -> list[int]:
-    """``count`` distinct ROS domain ids for child runs that must not see each other or this
-    session, drawn as ``test/conftest.py`` draws the session's (1-100): never the session's
-    own, and none that a participant on this machine uses now (a bound UDP port in the
-    domain's Fast DDS port range). A run started with ``env={"ROS_DOMAIN_ID": str(d)}`` and
-    all its children then live in domain ``d``.
-    """
-    import random
-    if count < 1:
-        raise ValueError(f"free_domain_ids: count must be >= 1, got {count}")
-    own = int(os.environ.get("ROS_DOMAIN_ID", "0"))
-    used = {(port - _FASTDDS_PORT_BASE) // _FASTDDS_DOMAIN_GAIN for port in _bound_udp_ports()
-            if port >= _FASTDDS_PORT_BASE}
-    free = [d for d in range(1, 101) if d != own and d not in used]
-    if len(free) < count:
-        raise RuntimeError(f"free_domain_ids: only {len(free)} free domain ids, {count} asked")
-    return random.Random(os.getpid() ^ int.from_bytes(os.urandom(4), "little")).sample(free, count)
 
 
 # ---------------------------------------------------------------- lock-step closed loop

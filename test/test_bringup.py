@@ -307,15 +307,15 @@ def concurrent_runs(tmp_path_factory):
     happens (every sample waits for its command; docs/testing.md). Returns, per run, its exit
     status and output (the killed run also whether its first sample came), and, made
     meanwhile, the interrupted run (:func:`_interrupted_run`)."""
-    from ros_process import other_domain_ids
+    from ros_process import spare_domain_id
     plans = {"lockstep": dict(extra=("--namespace", "/rig_a")),
              "composed": dict(duration="0.3", extra=("--composed",)),
              "killed": dict(duration="60.0", extra=("--no-report",))}
     runs, result = {}, {}
     try:
-        for (name, plan), domain in zip(plans.items(), other_domain_ids(len(plans))):
+        for name, plan in plans.items():
             folder = tmp_path_factory.mktemp(name)
-            runs[name] = _bringup(folder, env={"ROS_DOMAIN_ID": domain}, **plan)
+            runs[name] = _bringup(folder, env={"ROS_DOMAIN_ID": str(spare_domain_id())}, **plan)
         killer = threading.Thread(target=_kill_estimator_at_first_sample,
                                   args=(runs["killed"], result), daemon=True)
         killer.start()

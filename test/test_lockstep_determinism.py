@@ -22,7 +22,7 @@ import re
 import numpy as np
 import pytest
 
-from ros_process import NodeProcess, free_domain_ids
+from ros_process import NodeProcess, spare_domain_id
 
 pytestmark = pytest.mark.ros
 
@@ -71,7 +71,7 @@ def test_two_lockstep_runs_under_load_give_identical_bags(tmp_path):
     load.start()
     procs = []
     try:
-        for i, domain in enumerate(free_domain_ids(2)):
+        for i, domain in enumerate(spare_domain_id() for _ in range(2)):
             procs.append(NodeProcess(["flexlink-bringup", "--controller", "mpc", "--lockstep",
                                       "--scenario", str(scenario), "--record", str(tmp_path / f"r{i}"),
                                       "--no-report", "--timeout", "240"],
