@@ -261,8 +261,6 @@ class _Estimates:
 
 @pytest.mark.timeout(300)
 def test_restarted_estimator_resynchronises_and_the_controller_resumes_smoothly():
-    from std_msgs.msg import Float64
-
     from flexlink_ros import qos, reference_msg, topics
     from trajectory_msgs.msg import JointTrajectory
 
@@ -458,19 +456,24 @@ def test_recorder_sigkill_what_is_recoverable(tmp_path, storage):
 STALL_S = 2.0
 
 
+def _rate_limited_loop(env: dict) -> list:
+    """sim (watchdog, and the plant's own rate limit set to the MPC's bound: in real time two
+    commands can land in one period, so only the plant can promise a per-period bound),
+    estimator and MPC, started with ``env``; returns ``[sim, estimator, controller]``."""
+    sim = NodeProcess(["sim_node", "--ros-args", *PERIOD, "-p", f"watchdog_timeout:={WATCHDOG_S}",
+                       "-p", f"torque_rate_limit:={RATE_LIMIT_NM / PERIOD_S}"], env=env)
+    return [sim, NodeProcess(["estimator_node", "--ros-args", *PERIOD], env=env),
+            NodeProcess(["mpc_node", "--ros-args", *PERIOD], env=env)]
+
+
 def _stall_and_watch(domain_id: int) -> None:
     """The loop of test_stalled_controller_... in ROS domain ``domain_id`` (assertions raise)."""
-    from std_msgs.msg import Float64
-
     from flexlink_ros import qos, reference_msg, topics
     from trajectory_msgs.msg import JointTrajectory
 
     env = {**REALTIME_LOOP_ENV, "ROS_DOMAIN_ID": str(domain_id)}
-    sim = NodeProcess(["sim_node", "--ros-args", *PERIOD, "-p", f"watchdog_timeout:={WATCHDOG_S}",
-                       "-p", f"torque_rate_limit:={RATE_LIMIT_NM / PERIOD_S}"], env=env)
-    procs = [sim, NodeProcess(["estimator_node", "--ros-args", *PERIOD], env=env),
-             NodeProcess(["mpc_node", "--ros-args", *PERIOD], env=env)]
-    controller = procs[2]
+    procs = _rate_limited_loop(env)
+    sim, controller = procs[0], procs[2]
     stale = []
     try:
         with RosProbe("stall_probe", domain_id=domain_id) as probe:
@@ -536,19 +539,13 @@ def test_stalled_controller_zeroes_the_torque_and_resumes_without_answering_its_
 
 def _restart_controller_and_watch(domain_id: int) -> None:
     """The loop of test_restarted_controller_... in ROS domain ``domain_id`` (assertions raise)."""
-    from std_msgs.msg import Float64
-
     from flexlink_ros import qos, reference_msg, topics
     from trajectory_msgs.msg import JointTrajectory
 
-    # The plant's own rate limit set to the MPC's bound (0.5 N m per sample): in real time
-    # two commands can land in one period, so only the plant can promise a per-period bound; the
-    # restarted controller itself starts from the applied torque (carried in the estimate).
+    # The plant's own rate limit is the MPC's bound (0.5 N m per sample, _rate_limited_loop);
+    # the restarted controller itself starts from the applied torque (carried in the estimate).
     env = {**REALTIME_LOOP_ENV, "ROS_DOMAIN_ID": str(domain_id)}
-    sim = NodeProcess(["sim_node", "--ros-args", *PERIOD, "-p", f"watchdog_timeout:={WATCHDOG_S}",
-                       "-p", f"torque_rate_limit:={RATE_LIMIT_NM / PERIOD_S}"], env=env)
-    procs = [sim, NodeProcess(["estimator_node", "--ros-args", *PERIOD], env=env),
-             NodeProcess(["mpc_node", "--ros-args", *PERIOD], env=env)]
+    procs = _rate_limited_loop(env)
     controller = procs[-1]
     try:
         with RosProbe("restart_probe", domain_id=domain_id) as probe:
