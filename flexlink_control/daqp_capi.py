@@ -292,7 +292,7 @@ def call_update_ldp(typingctx, fn_address, mask, work_address, problem_address):
     sig = nbtypes.int32(fn_address, mask, work_address, problem_address)
 
     def codegen(context, builder, signature, args):
-        i32, i64, vp = ir.IntType(32), ir.IntType(64), ir.IntType(8).as_pointer()
+        i32, vp = ir.IntType(32), ir.IntType(8).as_pointer()
         fn_t = ir.FunctionType(i32, [i32, vp, vp])
         a = signature.args
         fn = builder.inttoptr(_as_int(context, builder, args[0], a[0], 64), fn_t.as_pointer())

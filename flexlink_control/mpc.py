@@ -500,11 +500,11 @@ class IncrementalMPC(ResyncsAppliedTorque):
                         "uncertified_total": self._uncertified, "policy": "solved"})
         else:
             xi = self._augmented_state(x_hat)
-        if finite and self._fused is None:
-            self.output_reference(q_ref)
-            outcome = self._fill_qp(xi, self._gradient_offset, self._z_prev)
-            finite = outcome != NOT_FINITE
-        if finite and self._fused is None:
+            if finite:
+                self.output_reference(q_ref)
+                outcome = self._fill_qp(xi, self._gradient_offset, self._z_prev)
+                finite = outcome != NOT_FINITE
+        if finite and self._fused is None:      # the fused call has solved (or failed) it
             q = self._q
             # The unconstrained optimum (slacks 0) solves the QP whenever it meets every bound:
             # the KKT conditions then hold with only the s >= 0 rows active. Checking costs a few
