@@ -526,10 +526,10 @@ RESTART_RATE_HZ = 200
 def test_restart_policy_restarts_a_killed_controller_and_the_bag_shows_the_gap(tmp_path):
     """Real time (the plant's watchdog acts only there), with the real-time set-up and at
     RESTART_RATE_HZ (docs/testing.md, rule 5: the test is about the restart and the watchdog,
-    not 1 kHz timing). At 1 kHz and normal priority beside busy processes the plant sampled
-    every 2.2 ms, so the restarted controller refused it (its period check); with SCHED_FIFO at
-    1 kHz the loop nodes took the CPU the restarted controller needs to import (still
-    importing when the 10 s run ended). LQ controller. The controller is SIGKILLed as soon as
+    not 1 kHz timing). On two loaded cores a 1 kHz plant at normal priority cannot keep its
+    period (the restarted controller's period check would rightly refuse it), and a 1 kHz
+    SCHED_FIFO loop leaves the restarted controller too little CPU to start within the run.
+    LQ controller. The controller is SIGKILLed as soon as
     its torque has reached the plant (a probe sees it on joint_states), early in a 10 s run;
     the bring-up starts it again, the run completes (exit 0), and the bag holds the whole run:
     torque applied, then exactly zero while no controller ran (the watchdog), then applied
