@@ -11,13 +11,13 @@ from setuptools import find_packages, setup
 PACKAGE = "flexlink"
 
 NODES = {
-    "sim_node": "flexlink_sim.sim_node:main",
-    "estimator_node": "flexlink_control.estimator_node:main",
-    "mpc_node": "flexlink_control.mpc_node:main",
-    "lq_node": "flexlink_control.lq_node:main",
+    "sim_node": "flexlink_ros.sim_node:main",
+    "estimator_node": "flexlink_ros.estimator_node:main",
+    "mpc_node": "flexlink_ros.mpc_node:main",
+    "lq_node": "flexlink_ros.lq_node:main",
     "scenario_node": "flexlink_bringup.scenario_node:main",
     "recorder_node": "flexlink_bringup.recorder_node:main",
-    "hw_bridge_node": "flexlink_hw.hw_bridge_node:main",
+    "hw_bridge_node": "flexlink_ros.hw_bridge_node:main",
     "udp_emulator": "flexlink_hw.udp_emulator:main",
     "description_node": "flexlink_bringup.description_node:main",
     "visualizer_node": "flexlink_bringup.visualizer_node:main",

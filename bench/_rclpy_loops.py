@@ -89,7 +89,7 @@ def spin(node: Node, kind: str, until: Callable[[], bool], poll_s: float = 0.05,
     nodes.
     """
     from flexlink_ros.gc_pauses import freeze_startup_objects
-    from flexlink_ros.realtime import apply_realtime, request_from_environment
+    from flexlink_plant.realtime import apply_realtime, request_from_environment
 
     if kind not in EXECUTOR_KINDS:
         raise ValueError(f"executor kind must be one of {EXECUTOR_KINDS}, got {kind!r}")

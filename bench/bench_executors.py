@@ -7,7 +7,7 @@ CLOCK_MONOTONIC time of every tick:
 
 ``single-timer``   an rclpy timer (steady clock) on the SingleThreadedExecutor
 ``events-timer``   an rclpy timer (steady clock) on the experimental EventsExecutor
-``thread-sleep``   a dedicated thread sleeping to absolute deadlines, ``flexlink_ros.pacer.Pacer``
+``thread-sleep``   a dedicated thread sleeping to absolute deadlines, ``flexlink_plant.pacer.Pacer``
                    with the thread's timer slack lowered (what ``sim_node`` and
                    ``hw_bridge_node`` run), while the main thread spins an EventsExecutor for
                    the subscription
@@ -70,7 +70,7 @@ def run_variant(variant: str, rate: float, duration: float) -> dict:
         node.create_timer(period, tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
         spin(node, "single" if variant == "single-timer" else "events", until=done, poll_s=0.05)
     elif variant == "thread-sleep":
-        from flexlink_ros.pacer import Pacer, lower_timer_slack
+        from flexlink_plant.pacer import Pacer, lower_timer_slack
 
         def loop() -> None:
             lower_timer_slack()

@@ -68,7 +68,8 @@ def run_relay(args) -> int:
     from std_msgs.msg import Float64, Float64MultiArray
 
     from _rclpy_loops import spin
-    from flexlink_ros import qos, state_msg, topics
+    from flexlink_ros import qos, state_msg
+    from flexlink_common import topics
 
     rclpy.init()
     node = rclpy.create_node(f"relay_{args.role}", namespace=args.namespace)
@@ -121,7 +122,8 @@ class DiagnosticsListener:
         import rclpy
         from std_msgs.msg import Float64
 
-        from flexlink_ros import qos, reference_msg, topics
+        from flexlink_ros import qos, reference_msg
+        from flexlink_common import topics
         from flexlink_ros.diagnostics_tap import DiagnosticsTap
         from trajectory_msgs.msg import JointTrajectory
 

@@ -31,7 +31,7 @@ from flexlink_control.mpc_settings import MPCSettings
 from flexlink_model import FlexibleLinkModel, LinkParameters
 from flexlink_model.integrator import FixedStepIntegrator
 from flexlink_sim.experiment import run_closed_loop
-from flexlink_ros.config_files import config_path
+from flexlink_common.config_files import config_path
 from flexlink_control.scenarios import PRESETS
 
 

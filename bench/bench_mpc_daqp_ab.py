@@ -19,7 +19,7 @@ from flexlink_control import daqp_capi
 from flexlink_control.mpc import IncrementalMPC
 from flexlink_control.mpc_settings import MPCSettings
 from flexlink_model import FlexibleLinkModel, LinkParameters
-from flexlink_ros.config_files import config_path
+from flexlink_common.config_files import config_path
 
 model = FlexibleLinkModel(LinkParameters())
 rounds = int(sys.argv[1]) if len(sys.argv) > 1 else 6

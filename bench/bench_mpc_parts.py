@@ -32,7 +32,7 @@ from flexlink_control import mpc as mpc_module
 from flexlink_control.mpc import IncrementalMPC
 from flexlink_control.mpc_settings import QP_BACKENDS, MPCSettings
 from flexlink_model import FlexibleLinkModel, LinkParameters
-from flexlink_ros.config_files import config_path
+from flexlink_common.config_files import config_path
 
 
 class _TimedDAQPModel:

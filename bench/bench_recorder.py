@@ -32,7 +32,8 @@ def run_publisher(args) -> int:
     import rclpy
     from sensor_msgs.msg import JointState
 
-    from flexlink_ros import qos, topics
+    from flexlink_ros import qos
+    from flexlink_common import topics
 
     rclpy.init()
     node = rclpy.create_node("bench_recorder_source", namespace=args.namespace)

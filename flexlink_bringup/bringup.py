@@ -26,7 +26,7 @@ from pathlib import Path
 
 from .node_executables import find_executable, node_class
 from flexlink_control.construction import CONTROLLERS, ESTIMATORS
-from flexlink_ros.config_files import config_path
+from flexlink_common.config_files import config_path
 from flexlink_control.scenarios import PRESETS, get_scenario
 from .supervisor import ChildSpec, Supervisor
 
@@ -300,7 +300,8 @@ def readiness_conditions(nodes: list, namespace: str | None):
     (a status left by an earlier process of the same name does not count); the emulator when
     its ready file from that process exists.
     """
-    from flexlink_ros.readiness import ReadinessListener, read_ready_file
+    from flexlink_common.ready_file import read_ready_file
+    from flexlink_ros.readiness import ReadinessListener
     ros_nodes = [n.name for n in nodes if n.ros]
     listener = ReadinessListener(namespace) if ros_nodes else None
     conditions = {}
@@ -359,7 +360,7 @@ RATE_RANGE_HZ = (10.0, 10000.0)
 
 def realtime_environment(args) -> dict[str, str]:
     """The environment that asks ``node_main`` for the real-time set-up of ``args``."""
-    from flexlink_ros import realtime
+    from flexlink_plant import realtime
     env = {}
     if args.rt_priority:
         env[realtime.PRIORITY_ENV] = str(args.rt_priority)
@@ -370,7 +371,7 @@ def realtime_environment(args) -> dict[str, str]:
 
 def check_realtime_options(args) -> str | None:
     """What is wrong with ``--rt-priority`` / ``--cpu-dma-latency`` (a message), or None."""
-    from flexlink_ros.realtime import RealtimeRequest
+    from flexlink_plant.realtime import RealtimeRequest
     try:
         RealtimeRequest(priority=args.rt_priority, cpu_dma_latency_us=args.cpu_dma_latency)
     except ValueError as exc:
@@ -403,7 +404,7 @@ def check_plant_options(args) -> str | None:
         return ("--emulate with --composed is not supported (the emulator is a separate process, "
                 "not a node): run without --composed")
     if args.driver == "nidaqmx":
-        from flexlink_ros.driver import DriverError
+        from flexlink_plant.driver import DriverError
         from flexlink_hw.nidaqmx_driver import _import_nidaqmx
         try:
             _import_nidaqmx()

@@ -27,7 +27,8 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
-from flexlink_ros import qos, topics
+from flexlink_ros import qos
+from flexlink_common import topics
 from flexlink_ros.node_main import run
 from flexlink_ros.readiness import announce_ready
 from flexlink_ros.params import (LINK_PARAMETERS_FILE, ParameterConfigError, ParameterSpec,

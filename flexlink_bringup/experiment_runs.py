@@ -15,7 +15,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from flexlink_ros import topics
+from flexlink_common import topics
 
 from .bringup import (LOOP_NODES, STOP_ORDER, NodeLaunch, _command, _common_ros_args,
                       plan_nodes, realtime_environment, supervise, wiring_conflicts)

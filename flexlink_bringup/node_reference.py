@@ -2,7 +2,7 @@
 
 The parameter tables come from what each node declares (its ``declare_parameters`` call, read
 without running the node: :func:`flexlink_ros.node_main.node_parameters`), so they cannot drift
-from the code; the topic and service tables are written here from :mod:`flexlink_ros.topics` and
+from the code; the topic and service tables are written here from :mod:`flexlink_common.topics` and
 :mod:`flexlink_ros.qos`. ``test_node_reference.py`` fails when docs/nodes.md differs from what
 this module writes; after changing a node's parameters run::
 
@@ -16,7 +16,8 @@ from pathlib import Path
 
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-from flexlink_ros import qos, readiness, topics
+from flexlink_ros import qos, readiness
+from flexlink_common import topics
 
 from .description_node import DESCRIPTION_QOS as _DESCRIPTION_QOS
 from .visualizer_node import _LATEST, DISPLAY_QOS as _DISPLAY_QOS, TF_QOS, TF_STATIC_QOS
@@ -64,7 +65,7 @@ _CONTROLLER_TOPICS = [
 #: node executable -> (module:class, what it is, [(direction, topic, type, qos, note)],
 #: [(service, type, meaning)])
 NODES = {
-    "sim_node": ("flexlink_sim.sim_node:SimNode", "The simulated rig (nonlinear model, sensors, "
+    "sim_node": ("flexlink_ros.sim_node:SimNode", "The simulated rig (nonlinear model, sensors, "
                  "actuator). Real-time mode paces itself on the wall clock; lock-step mode "
                  "publishes `/clock` and steps once per command.", [
                      ("pub", *_JS, _PUB(qos.SAMPLES), "joint `hub`; effort = applied torque"),
@@ -75,7 +76,7 @@ NODES = {
                      _ready("when its loop runs (the first sample still waits for the start "
                             "gate)")],
                  []),
-    "hw_bridge_node": ("flexlink_hw.hw_bridge_node:HwBridgeNode", "The bridge to the real rig "
+    "hw_bridge_node": ("flexlink_ros.hw_bridge_node:HwBridgeNode", "The bridge to the real rig "
                        "(UDP device or NI-DAQmx boards), same topics as the simulator.", [
                            ("pub", *_JS, _PUB(qos.SAMPLES), "joint `hub`; effort = applied torque"),
                            ("pub", *_STRAIN, _PUB(qos.SAMPLES), "strain, bias removed"),
@@ -84,15 +85,15 @@ NODES = {
                            _ready("when its driver is open and its loop runs", "driver")],
                        [("estop", "std_srvs/srv/Trigger", "latch zero torque"),
                         ("reset_estop", "std_srvs/srv/Trigger", "release the latch")]),
-    "estimator_node": ("flexlink_control.estimator_node:EstimatorNode", "Kalman observer "
+    "estimator_node": ("flexlink_ros.estimator_node:EstimatorNode", "Kalman observer "
                        "(steady-state or extended) from hub angle and applied torque.", [
                            ("sub", *_JS, qos.SAMPLES, ""),
                            ("pub", *_EST, _PUB(qos.ESTIMATE), "layout in the message label"),
                            ("pub", *_EST_STRAIN, _PUB(qos.ESTIMATE), "strain from the estimate"),
                            ("pub", *_DIAG),
                            _ready("when its observer is built", "observer")], []),
-    "mpc_node": ("flexlink_control.mpc_node:MPCNode", "Incremental MPC (paper section IV).", _CONTROLLER_TOPICS, []),
-    "lq_node": ("flexlink_control.lq_node:LQNode", "LQ with integral action (paper eq. 26-30).", _CONTROLLER_TOPICS, []),
+    "mpc_node": ("flexlink_ros.mpc_node:MPCNode", "Incremental MPC (paper section IV).", _CONTROLLER_TOPICS, []),
+    "lq_node": ("flexlink_ros.lq_node:LQNode", "LQ with integral action (paper eq. 26-30).", _CONTROLLER_TOPICS, []),
     "scenario_node": ("flexlink_bringup.scenario_node:ScenarioNode", "Plays a scenario's timed "
                       "set-points; `set_point` sets one at run time.", [
                           ("pub", *_TRAJ, qos.REFERENCE_TRAJECTORY, "the whole schedule, once; "

@@ -6,9 +6,9 @@ Usage::
 
 or the parameters ``bag_path``, ``storage``, ``commit_period``, ``record_clock``, ``discover``.
 
-- Records the rig topics of :data:`flexlink_ros.topics.RIG_TOPICS` (relative names, so in the
+- Records the rig topics of :data:`flexlink_common.topics.RIG_TOPICS` (relative names, so in the
   node's namespace, plus the absolute ``/diagnostics``) and, when someone publishes them, the
-  display topics of :data:`flexlink_ros.topics.DISPLAY_TOPICS` with ``raw=True`` and writes the CDR
+  display topics of :data:`flexlink_common.topics.DISPLAY_TOPICS` with ``raw=True`` and writes the CDR
   bytes as received, stamped with the node's clock at reception (sim time when
   ``use_sim_time``).
 - QoS follows what the publishers offer, as rosbag2's recorder does
@@ -52,8 +52,9 @@ from rclpy.utilities import remove_ros_args
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
 from flexlink_ros import qos as rig_qos
-from flexlink_ros import topics
-from flexlink_ros.diagnostics import OK, DiagnosticsPublisher
+from flexlink_common import topics
+from flexlink_plant.loop_statistics import OK
+from flexlink_ros.diagnostics import DiagnosticsPublisher
 from flexlink_ros.node_main import run
 from flexlink_ros.params import DIAGNOSTICS_PERIOD, ParameterSpec, declare_parameters
 from flexlink_ros.readiness import announce_ready

@@ -33,7 +33,7 @@ __all__ = ["BASE_FRAME", "LINK_FRAME", "GAUGE_FRAME", "HUB_JOINT", "DescriptionS
 BASE_FRAME = "base"
 LINK_FRAME = "link"
 GAUGE_FRAME = "gauge"
-HUB_JOINT = "hub"          # the joint name of joint_states (flexlink_ros.topics.JOINT_NAME)
+HUB_JOINT = "hub"          # the joint name of joint_states (flexlink_common.topics.JOINT_NAME)
 
 #: The rig's range from the vertical (paper section III); the link file does not carry it.
 RIG_RANGE_RAD = math.radians(25.0)

@@ -39,7 +39,8 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from flexlink_ros import qos, reference_msg, topics
+from flexlink_ros import qos, reference_msg
+from flexlink_common import topics
 from flexlink_ros.node_main import run
 from flexlink_ros.readiness import announce_ready
 from flexlink_ros.params import ParameterSpec, declare_parameters

@@ -37,8 +37,10 @@ from std_msgs.msg import ColorRGBA, Float64MultiArray
 from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import Marker, MarkerArray
 
-from flexlink_ros import qos, topics
-from flexlink_ros.diagnostics import OK, WARN, DiagnosticsPublisher
+from flexlink_ros import qos
+from flexlink_common import topics
+from flexlink_plant.loop_statistics import OK, WARN
+from flexlink_ros.diagnostics import DiagnosticsPublisher
 from flexlink_ros.node_main import run
 from flexlink_ros.readiness import announce_ready
 from flexlink_ros.params import (DIAGNOSTICS_PERIOD, LINK_PARAMETERS_FILE, ParameterSpec,

@@ -1,4 +1,4 @@
-"""flexlink_control: estimation and control algorithms (ROS-free), plus thin ROS nodes."""
+"""flexlink_control: estimation and control algorithms, ROS-free (their nodes are in flexlink_ros)."""
 from .control_result import ControlResult
 from .ekf import ExtendedKalmanFilter
 from .kalman import KalmanObserver

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
-from flexlink_ros.config_files import config_path
+from flexlink_common.config_files import config_path
 
 __all__ = ["ControllerKind", "EstimatorKind", "CONTROLLERS", "ESTIMATORS",
            "load_controller_settings", "load_estimator_settings", "build_controller",

@@ -70,9 +70,9 @@ class EstimateGate:
     def admit(self, rejections, check, msg, what: str):
         """Decode ``msg`` with ``check`` and order it: ``(decoded, Order.NEW or
         Order.DUPLICATE)``, or ``(None, None)`` when it was rejected (malformed, or out of
-        order), counted by ``rejections`` (a :class:`flexlink_ros.validation.RejectionCounter`).
+        order), counted by ``rejections`` (a :class:`flexlink_common.validation.RejectionCounter`).
         ``decoded`` must have a ``stamp`` [s]."""
-        from flexlink_ros.validation import MessageRejected
+        from flexlink_common.validation import MessageRejected
         decoded = rejections.accept(check, msg, what=what)
         if decoded is None:
             return None, None

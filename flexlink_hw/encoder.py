@@ -11,7 +11,7 @@ first-order low-pass filter ``v[k] = a v[k-1] + (1 - a) (q[k] - q[k-1]) / dt`` w
 discretised pole ``a = exp(-2 pi f_c T)``. A raw difference at 1 kHz is quantised in steps of
 ``0.0225 deg / 1 ms = 0.39 rad/s``, larger than most of the motion; the low-pass (default corner
 50 Hz) trades that noise for a small lag. This is the one filter both plants use
-(:class:`flexlink_ros.velocity_filter.VelocityFilter`), so ``joint_states`` means the same thing from the
+(:class:`flexlink_plant.velocity_filter.VelocityFilter`), so ``joint_states`` means the same thing from the
 simulator and from the rig; in addition ``dt`` follows the device's time stamps, so a lost packet
 (dt = 2 T) does not double the apparent velocity.
 
@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from flexlink_ros.velocity_filter import VelocityFilter
+from flexlink_plant.velocity_filter import VelocityFilter
 
 __all__ = ["EncoderConfig", "EncoderDecoder", "EncoderReading"]
 

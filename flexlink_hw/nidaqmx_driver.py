@@ -13,7 +13,7 @@ host's steady clock (``self_paced = False``). That is what LabVIEW RT did on the
 for jitter below a few hundred microseconds use a real-time kernel or the UDP microcontroller.
 
 ``nidaqmx`` is an optional extra, imported only by :meth:`NidaqmxDriver.open`; a missing package or
-a missing NI-DAQmx driver raises :class:`~flexlink_ros.driver.DriverError` saying how to install it.
+a missing NI-DAQmx driver raises :class:`~flexlink_plant.driver.DriverError` saying how to install it.
 """
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ import math
 import time
 from dataclasses import dataclass, field
 
-from flexlink_ros.driver import Driver, DriverError, RawSample
+from flexlink_plant.driver import Driver, DriverError, RawSample
 
 __all__ = ["DriveScaling", "NidaqmxConfig", "NidaqmxDriver", "INSTALL_HINT"]
 

@@ -30,7 +30,7 @@ diagnostics) and never fatal:
 
 :meth:`UdpDriver.read_sample` blocks until the next accepted sample, at most ``timeout_s``; the
 device's sampling is what paces the bridge loop (``self_paced = True``). No sample within the
-timeout raises :class:`~flexlink_ros.driver.DriverError` saying the device is not answering.
+timeout raises :class:`~flexlink_plant.driver.DriverError` saying the device is not answering.
 """
 from __future__ import annotations
 
@@ -42,7 +42,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-from flexlink_ros.driver import Driver, DriverError, RawSample
+from flexlink_plant.driver import Driver, DriverError, RawSample
 from . import udp_protocol as proto
 
 __all__ = ["UdpConfig", "UdpDriver", "SEQ_WINDOW", "RESYNC_AFTER"]

@@ -60,8 +60,8 @@ import socket
 import sys
 import time
 
-from flexlink_ros.readiness import write_ready_file
-from flexlink_ros.realtime import apply_realtime, request_from_environment
+from flexlink_common.ready_file import write_ready_file
+from flexlink_plant.realtime import apply_realtime, request_from_environment
 
 from . import udp_protocol as proto
 from .key_file import KeyFileError, load_key

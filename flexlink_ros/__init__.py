@@ -1,14 +1,18 @@
-"""flexlink_ros: the small shared helpers every flexlink node uses.
+"""flexlink_ros: the ROS plumbing, the node runtime and the nodes of the loop.
 
-One concept per module:
+The nodes: ``sim_node``, ``hw_bridge_node`` (the plants, over ``flexlink_plant.PlantLoop``),
+``estimator_node``, ``mpc_node``, ``lq_node`` (over ``controller_node_base``). The plumbing,
+one concept per module:
 
-- :mod:`flexlink_ros.topics`      relative topic names and the joint name (the topic contract).
 - :mod:`flexlink_ros.qos`         QoS profiles per kind of data, and why.
 - :mod:`flexlink_ros.params`      declared parameters with descriptors and range checks.
-- :mod:`flexlink_ros.validation`  checks for incoming messages and a per-reason rejection counter.
 - :mod:`flexlink_ros.state_msg`   the estimated state in a labelled ``Float64MultiArray``.
-- :mod:`flexlink_ros.diagnostics` ROS-free loop statistics and a ~1 Hz diagnostics publisher.
+- :mod:`flexlink_ros.diagnostics` a ~1 Hz diagnostics publisher.
+- :mod:`flexlink_ros.readiness`   each node's latched ``~/ready``.
 - :mod:`flexlink_ros.node_main`   ``run(node_factory)``: init, spin, clean shutdown, exit code.
+
+The topic names (:mod:`flexlink_common.topics`) and message checks
+(:mod:`flexlink_common.validation`) are ROS-free and live below every package that uses them.
 
 Conventions for node modules (so ``flexlink-bringup --composed`` can compose them):
 a module ``<pkg>/<name>_node.py`` defines one ``rclpy.node.Node`` subclass whose ``__init__``

@@ -1,6 +1,6 @@
-"""Loop statistics (ROS-free) and a ~1 Hz ``diagnostic_msgs/DiagnosticArray`` publisher.
+"""A ~1 Hz ``diagnostic_msgs/DiagnosticArray`` publisher (the loop statistics and levels it
+publishes are ROS-free, in :mod:`flexlink_plant.loop_statistics`).
 
-:class:`LoopStatistics` is plain Python/numpy so benches and tests use it without ROS.
 :class:`DiagnosticsPublisher` imports ROS lazily; it publishes on a *steady* (wall-clock) timer,
 so diagnostics keep coming about once a second whether the node runs on sim time in lock-step
 (where sim time may run much faster than the wall clock, or stand still) or on the wall clock.
@@ -14,117 +14,10 @@ from __future__ import annotations
 
 from typing import Callable, Mapping
 
-import numpy as np
+from flexlink_common.throttle import Throttle
+from flexlink_plant.loop_statistics import MISSED_TICK_FACTOR
 
-from .throttle import Throttle
-
-__all__ = ["LoopStatistics", "percentiles", "DiagnosticsPublisher", "OK", "WARN", "ERROR"]
-
-OK, WARN, ERROR = 0, 1, 2     # diagnostic_msgs/DiagnosticStatus levels (bytes in the message)
-
-
-def percentiles(values: np.ndarray, q) -> np.ndarray:
-    """``np.percentile(values, q)`` (its default, linear interpolation) by partial sorting.
-
-    Parameters
-    ----------
-    values : ndarray, shape (n,), n >= 1
-    q : sequence of float
-        Percentiles in [0, 100].
-
-    Returns
-    -------
-    ndarray, shape (len(q),)
-
-    Why: np.percentile sorts its input, ~31 us for 1000 values here; partitioning around the
-    two ranks needed costs ~5 us. Equal to np.percentile to rounding (test_ros_common.py).
-    """
-    values = np.asarray(values, dtype=float)
-    if values.ndim != 1 or values.size == 0:
-        raise ValueError(f"values must be a non-empty 1-D array, got shape {values.shape}")
-    q = np.asarray(q, dtype=float)
-    if np.any((q < 0.0) | (q > 100.0)):
-        raise ValueError(f"percentiles must be in [0, 100], got {q.tolist()}")
-    position = q / 100.0 * (values.size - 1)
-    below = np.floor(position).astype(int)
-    above = np.minimum(below + 1, values.size - 1)
-    ranked = np.partition(values, np.unique(np.concatenate([below, above])))
-    return ranked[below] + (position - below) * (ranked[above] - ranked[below])
-
-
-class LoopStatistics:
-    """Sliding-window statistics of a loop's period or of a duration (e.g. a solve time).
-
-    Parameters
-    ----------
-    target_period : float
-        The deadline [s]; a value above it counts as an overrun.
-    window : int
-        Number of most recent values kept for mean / p50 / p99 / max.
-
-    Examples
-    --------
-    >>> stats = LoopStatistics(target_period=1e-3)
-    >>> for t in (0.0, 0.001, 0.002, 0.0045):
-    ...     _ = stats.tick(t)
-    >>> stats.overruns
-    1
-    """
-
-    def __init__(self, target_period: float, window: int = 1000):
-        if not target_period > 0:
-            raise ValueError(f"target_period must be > 0 s, got {target_period!r}")
-        if int(window) < 1:
-            raise ValueError(f"window must be >= 1, got {window!r}")
-        self.target_period = float(target_period)
-        # A numpy ring (order is irrelevant to the statistics): summary() then reads it without
-        # converting 1000 Python floats. summary() runs on the loop's executor thread once a
-        # second, so its cost is a pause of the loop.
-        self._values = np.empty(int(window))
-        self._filled = 0
-        self._next = 0
-        self._last_tick: float | None = None
-        self.count = 0        # values recorded since start (not only in the window)
-        self.overruns = 0     # values above target_period since start
-
-    def tick(self, now: float) -> float | None:
-        """Record the time [s] of one loop iteration; returns the period, None on the first."""
-        last, self._last_tick = self._last_tick, float(now)
-        if last is None:
-            return None
-        period = self._last_tick - last
-        self.add(period)
-        return period
-
-    def add(self, value: float) -> bool:
-        """Record one period or duration [s]; returns True if it overran the target."""
-        value = float(value)
-        self._values[self._next] = value
-        self._next = (self._next + 1) % self._values.size
-        self._filled = min(self._filled + 1, self._values.size)
-        self.count += 1
-        overrun = value > self.target_period
-        self.overruns += overrun
-        return overrun
-
-    def summary(self) -> dict[str, float]:
-        """``mean``, ``p50``, ``p99``, ``max`` over the window [s], plus ``count``, ``overruns``.
-
-        Statistics are nan while the window is empty.
-        """
-        v = self._values[:self._filled]
-        if v.size:
-            mean, p50, p99, vmax = v.mean(), *percentiles(v, (50.0, 99.0)), v.max()
-        else:
-            mean = p50 = p99 = vmax = float("nan")
-        return {"mean": float(mean), "p50": float(p50), "p99": float(p99), "max": float(vmax),
-                "count": self.count, "overruns": self.overruns,
-                "target": self.target_period}
-
-    def as_key_values(self, prefix: str) -> dict[str, str]:
-        """Summary as diagnostics key/values: ``"<prefix>.p99": "0.00123"`` ..."""
-        return {f"{prefix}.{k}": (f"{v:.6g}" if isinstance(v, float) else str(v))
-                for k, v in self.summary().items()}
+__all__ = ["DiagnosticsPublisher"]
 
 
 class DiagnosticsPublisher:
@@ -151,7 +44,8 @@ class DiagnosticsPublisher:
                  stamp_ns: Callable[[], int] | None = None):
         from rclpy.clock import Clock, ClockType
 
-        from . import qos, topics
+        from flexlink_ros import qos
+        from flexlink_common import topics
         from diagnostic_msgs.msg import DiagnosticArray
         self._node = node
         self._throttle = Throttle()
@@ -174,7 +68,7 @@ class DiagnosticsPublisher:
         """Publish the current status (also called by the timer)."""
         from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
         from .gc_pauses import pause_summary
-        from .realtime import current_scheduling
+        from flexlink_plant.realtime import current_scheduling
         level, message, values = self._status_fn()
         # How the process was scheduled and what the collector cost, in the bag with the rest.
         values = {**values, **current_scheduling(), **pause_summary()}
@@ -206,9 +100,7 @@ class DiagnosticsPublisher:
         return bool(self._publisher.wait_for_all_acked(
             Duration(nanoseconds=int(max(0.0, timeout_s) * 1e9))))
 
-    #: A loop period counts as a missed deadline (a lost tick) above this many target periods:
-    #: scheduling jitter of a few microseconds puts half of all periods just above 1 T.
-    MISSED_TICK_FACTOR = 1.5
+    MISSED_TICK_FACTOR = MISSED_TICK_FACTOR
 
     def warn_missed_tick(self, period_s: float | None, target_s: float) -> None:
         """Count a loop period above ``MISSED_TICK_FACTOR`` target periods; warn (at most once

@@ -6,10 +6,10 @@ time in every reader instead of silently reading ``"0"``. ROS-free (plain string
 
 Families of keys are built by functions:
 
-- :func:`stat` for the summaries of :class:`flexlink_ros.diagnostics.LoopStatistics`
+- :func:`stat` for the summaries of :class:`flexlink_plant.loop_statistics.LoopStatistics`
   (``"answer_latency.count"``, ``"period.p99"`` ...);
 - :func:`rejected` for the per-reason counters of
-  :class:`flexlink_ros.validation.RejectionCounter` (``"rejected.non_finite"``);
+  :class:`flexlink_common.validation.RejectionCounter` (``"rejected.non_finite"``);
 - :meth:`HwBridgeNode.safety` / :meth:`HwBridgeNode.driver` for the bridge's prefixed counters;
 - :meth:`RecorderNode.count` for the recorder's per-topic message counts.
 
@@ -30,7 +30,7 @@ __all__ = ["STAT_FIELDS", "REJECTION_REASONS", "stat", "rejected", "Common", "Pl
 #: The fields of ``LoopStatistics.as_key_values(prefix)``: ``"<prefix>.<field>"``.
 STAT_FIELDS = ("mean", "p50", "p99", "max", "count", "overruns", "target")
 
-#: The reasons ``flexlink_ros.validation`` rejects a message for.
+#: The reasons ``flexlink_common.validation`` rejects a message for.
 REJECTION_REASONS = ("non_finite", "missing_joint", "wrong_size", "out_of_order")
 
 
@@ -92,10 +92,10 @@ class Common:
 
 
 class PlantSafety:
-    """The safety path both plants share (``flexlink_ros.plant_loop.PlantSafety``): its
+    """The safety path both plants share (``flexlink_plant.plant_safety.PlantSafety``): its
     counters under ``"safety."``, in place of the per-reason ``rejected.*`` of other nodes."""
 
-    #: ``flexlink_ros.safety.SafetyCounters`` fields and the stale-command gate's counters.
+    #: ``flexlink_plant.safety.SafetyCounters`` fields and the stale-command gate's counters.
     SAFETY_FIELDS = ("commands_accepted", "rejected_nonfinite", "rejected_out_of_range",
                      "watchdog_trips", "torque_clamped", "position_limited", "rate_limited",
                      "estop_triggers", "latches", "rejected_stale", "stalls")

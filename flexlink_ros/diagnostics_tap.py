@@ -51,7 +51,8 @@ class DiagnosticsTap:
                  on_status: Callable[[int, str, dict], None] | None = None):
         from diagnostic_msgs.msg import DiagnosticArray
 
-        from . import qos, topics
+        from flexlink_ros import qos
+        from flexlink_common import topics
 
         if not node_name or not isinstance(node_name, str):
             raise ValueError(f"node_name must be a non-empty node name, got {node_name!r}")
@@ -95,7 +96,7 @@ class DiagnosticsTap:
 
     @property
     def level(self) -> int | None:
-        """The latest level (``flexlink_ros.diagnostics.OK`` / ``WARN`` / ``ERROR``), or None."""
+        """The latest level (``flexlink_plant.loop_statistics.OK`` / ``WARN`` / ``ERROR``), or None."""
         with self._lock:
             return self._level
 

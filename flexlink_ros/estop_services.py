@@ -1,6 +1,6 @@
 """The ``estop`` / ``reset_estop`` services (std_srvs/Trigger) of both plants, in one place.
 
-``estop`` latches the stop of :class:`flexlink_ros.plant_loop.PlantSafety` (zero torque, drive
+``estop`` latches the stop of :class:`flexlink_plant.plant_safety.PlantSafety` (zero torque, drive
 disabled); ``reset_estop`` releases it, or refuses with a message naming what still persists.
 """
 from __future__ import annotations

@@ -16,7 +16,7 @@ What it does, in order:
    Before it spins, it freezes the start-up objects out of the garbage collector's reach
    (:mod:`flexlink_ros.gc_pauses`) and applies the real-time set-up asked for by
    ``FLEXLINK_RT_PRIORITY``, ``FLEXLINK_CPUS`` and ``FLEXLINK_CPU_DMA_LATENCY_US``
-   (:mod:`flexlink_ros.realtime`): a malformed value is a configuration error (exit 2), a
+   (:mod:`flexlink_plant.realtime`): a malformed value is a configuration error (exit 2), a
    refusal by the kernel a warning.
 4. Stops when a signal arrived, when a node sets ``node.exit_code`` (a node that finishes by
    itself, like the scenario player), or when a callback raises (exit code 1).
@@ -169,7 +169,7 @@ def run_composed(factories: Sequence[tuple[Callable[..., object], dict]],
     from rclpy.signals import SignalHandlerOptions
 
     from . import gc_pauses
-    from .realtime import apply_realtime, request_from_environment
+    from flexlink_plant.realtime import apply_realtime, request_from_environment
 
     argv = list(sys.argv if args is None else args)
     if len(factories) == 1 and _wants_help(argv):

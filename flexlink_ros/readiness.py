@@ -12,27 +12,24 @@ The contract (docs/ros.md):
   from one left by an earlier process of the same name) plus what the node adds.
 
 A process that is not a node (the UDP device emulator, the device edge) says it is ready by
-writing a small JSON file (:func:`write_ready_file`, e.g. ``udp_emulator --ready-file PATH``):
-written to a temporary name and renamed, so a reader sees the whole file or none.
+writing a small JSON file (:mod:`flexlink_common.ready_file`).
 
 The human log lines ("... ready") stay for people; nothing waits on them. ``rclpy`` is imported
 only by the functions that need it.
 """
 from __future__ import annotations
 
-import json
 import os
 import threading
-import time
-from pathlib import Path
 from typing import Mapping
 
+from flexlink_common.ready_file import PID_KEY
+
 __all__ = ["READY_TOPIC", "READY_TYPE", "ready_qos", "ready_topic_of", "announce_ready",
-           "status_values", "ReadinessListener", "write_ready_file", "read_ready_file", "wait_for_ready_file"]
+           "status_values", "ReadinessListener"]
 
 READY_TOPIC = "~/ready"
 READY_TYPE = "diagnostic_msgs/msg/DiagnosticStatus"
-PID_KEY = "pid"
 
 _PUBLISHER_ATTRIBUTE = "_flexlink_ready_publisher"
 
@@ -80,45 +77,6 @@ def announce_ready(node, **details) -> bool:
         level=DiagnosticStatus.OK, name=node.get_fully_qualified_name(), message="ready",
         values=[KeyValue(key=str(k), value=str(v)) for k, v in values.items()]))
     return True
-
-
-def write_ready_file(path: str | Path, **values) -> None:
-    """Write ``values`` (and ``pid``) as JSON to ``path`` atomically (temporary file + rename).
-
-    Raises ``OSError`` if the folder is not writable; the temporary file is then removed.
-    """
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(json.dumps({PID_KEY: os.getpid(), **values}))
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
-def read_ready_file(path: str | Path, pid: int | None = None) -> dict | None:
-    """The values of a ready file (written by process ``pid`` if given), or None if not there."""
-    try:
-        values = json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        return None
-    if pid is not None and values.get(PID_KEY) != pid:
-        return None
-    return values
-
-
-def wait_for_ready_file(path: str | Path, timeout: float, pid: int | None = None,
-                        alive=None, poll_s: float = 0.02) -> dict | None:
-    """Wait until :func:`read_ready_file` finds the file; its values, or None on timeout or
-    once ``alive()`` (e.g. "the writer still runs") is false."""
-    deadline = time.monotonic() + timeout
-    while True:
-        values = read_ready_file(path, pid)
-        if values is not None:
-            return values
-        if time.monotonic() > deadline or (alive is not None and not alive()):
-            return None
-        time.sleep(poll_s)
 
 
 def status_values(msg) -> dict[str, str]:

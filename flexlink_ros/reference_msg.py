@@ -14,8 +14,8 @@ from typing import Sequence
 from builtin_interfaces.msg import Duration, Time
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from .topics import JOINT_NAME
-from .validation import MessageRejected
+from flexlink_common.topics import JOINT_NAME
+from flexlink_common.validation import MessageRejected
 
 __all__ = ["schedule_message", "constant_message", "decode_schedule"]
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 import time
 
 from .params import ParameterSpec
-from .throttle import Throttle
+from flexlink_common.throttle import Throttle
 
 __all__ = ["LoopStartGate", "START_PARAMETERS"]
 

@@ -13,7 +13,7 @@ from typing import NamedTuple, Sequence
 import numpy as np
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from .validation import MessageRejected
+from flexlink_common.validation import MessageRejected
 
 __all__ = ["StateLayoutError", "EstimatedState", "APPLIED_TORQUE", "state_names", "encode_state",
            "decode_state"]
@@ -24,7 +24,7 @@ STAMP = "stamp"
 class StateLayoutError(MessageRejected):
     """An estimated-state message does not have the expected labels or size.
 
-    A :class:`~flexlink_ros.validation.MessageRejected`, so ``RejectionCounter.accept`` counts it.
+    A :class:`~flexlink_common.validation.MessageRejected`, so ``RejectionCounter.accept`` counts it.
     """
 
     def __init__(self, detail: str, reason: str = "bad_layout"):

@@ -4,7 +4,7 @@
   (0.0225 deg per count); the angle is the count times the resolution (truncation, as a counter
   does).
 - Velocity: not measured; the filtered difference of the encoder angle that the hardware bridge
-  publishes too (:class:`flexlink_ros.velocity_filter.VelocityFilter`, re-exported here).
+  publishes too (:class:`flexlink_plant.velocity_filter.VelocityFilter`, re-exported here).
 - Strain gauge: the amplifier gives gain * strain volts plus white noise and, every 1.2 s, a
   decaying burst from the motor's power electronics (paper section VII: "a periodic disturbance
   which occurs every 1.2 seconds"). The bias is removed at start-up with the link at rest, so the
@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flexlink_ros.velocity_filter import VelocityFilter
+from flexlink_plant.velocity_filter import VelocityFilter
 
 __all__ = ["COUNTS_PER_REV", "EncoderModel", "VelocityFilter", "StrainNoise", "StrainGaugeModel"]
 

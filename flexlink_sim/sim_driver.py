@@ -1,7 +1,7 @@
 """``SimDriver``: the simulated rig (:mod:`flexlink_sim.rig`) as a plant :class:`Driver`.
 
 It stands where the UDP and NI-DAQmx drivers stand, so ``sim_node`` runs the same
-:class:`flexlink_ros.plant_loop_runner.PlantLoop` as ``hw_bridge_node``:
+:class:`flexlink_plant.plant_loop.PlantLoop` as ``hw_bridge_node``:
 
 - ``write_torque`` sets the command the rig applies over the next period (``enable=False``:
   zero torque, the drive disabled);
@@ -24,8 +24,8 @@ from __future__ import annotations
 
 import time
 
-from flexlink_ros.driver import Driver, DriverError, RawSample
-from flexlink_ros.plant_loop_runner import Measurement
+from flexlink_plant.driver import Driver, DriverError, RawSample
+from flexlink_plant.plant_loop import Measurement
 
 from .rig import Sample, SimulatedRig
 

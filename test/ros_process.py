@@ -200,7 +200,7 @@ def header_stamp(msg) -> float:
 
 #: Environment for the loop nodes (plant, estimator, controller) of a test that runs the loop in
 #: *real time* and judges its behaviour (a watchdog, a restart): the real-time set-up the docs
-#: recommend for a real-time loop (SCHED_FIFO, flexlink_ros.realtime). Under SCHED_OTHER a
+#: recommend for a real-time loop (SCHED_FIFO, flexlink_plant.realtime). Under SCHED_OTHER a
 #: loaded 2-core machine starves the three Python processes: estimates arrive seconds late,
 #: the controllers (rightly) answer none of them, and the behaviour cannot be observed at all.
 #: Without the privilege the node logs a warning and runs as before (the test stays
@@ -235,7 +235,8 @@ def run_lockstep_loop(controller: str, scenario_file: Path, initial_angle: float
     from std_msgs.msg import Float64, Float64MultiArray
 
     from flexlink_ros import diagnostics_keys as keys
-    from flexlink_ros import qos, topics
+    from flexlink_ros import qos
+    from flexlink_common import topics
     from flexlink_ros.diagnostics_tap import DiagnosticsTap
     from flexlink_ros.qos import publisher_profile
 

@@ -15,14 +15,14 @@ import pytest
 from rosbags.rosbag2 import Reader
 
 from flexlink_bringup.supervisor import ChildSpec, Supervisor
-from flexlink_ros.readiness import read_ready_file
+from flexlink_common.ready_file import read_ready_file
 from ros_process import START_TIMEOUT_S, NodeProcess
 
 # A child that runs until SIGINT/SIGTERM, then says so and exits 0 (like our nodes). Once its
 # handlers are in place it is ready: it writes its ready file (argv[2]).
 POLITE = textwrap.dedent("""
     import signal, sys, time
-    from flexlink_ros.readiness import write_ready_file
+    from flexlink_common.ready_file import write_ready_file
     name = sys.argv[1]
     def stop(signum, frame):
         print("stopped", name, flush=True); sys.exit(0)
@@ -31,7 +31,7 @@ POLITE = textwrap.dedent("""
     write_ready_file(sys.argv[2])
     while True: time.sleep(0.05)
 """)
-STUBBORN = "import signal, sys, time\nfrom flexlink_ros.readiness import write_ready_file\n" \
+STUBBORN = "import signal, sys, time\nfrom flexlink_common.ready_file import write_ready_file\n" \
            "signal.signal(signal.SIGINT, signal.SIG_IGN)\n" \
            "signal.signal(signal.SIGTERM, signal.SIG_IGN)\nwrite_ready_file(sys.argv[1])\n" \
            "while True: time.sleep(0.05)\n"
@@ -80,7 +80,7 @@ def test_a_child_starts_only_once_an_earlier_child_is_ready_whatever_it_prints(t
     'late' records when it began: it must begin after the file, not after the text."""
     out = _Out()
     ready_path = tmp_path / "slow.ready"
-    slow = ("import sys, time; from flexlink_ros.readiness import write_ready_file; "
+    slow = ("import sys, time; from flexlink_common.ready_file import write_ready_file; "
             "print('ready', flush=True); time.sleep(0.8); "
             "write_ready_file(sys.argv[1], at=time.monotonic()); time.sleep(60)")
     late = "import time; print('began', time.monotonic(), flush=True)"
@@ -537,7 +537,8 @@ def test_restart_policy_restarts_a_killed_controller_and_the_bag_shows_the_gap(t
     10 s is left for the restart (measured 2.0 s quiet, seconds more on a loaded machine)."""
     from sensor_msgs.msg import JointState
 
-    from flexlink_ros import qos, topics
+    from flexlink_ros import qos
+    from flexlink_common import topics
     from flexlink_ros.qos import publisher_profile
     from ros_process import RosProbe
     scenario = tmp_path / "restart.yaml"

@@ -50,7 +50,8 @@ class _Harness:
         from rcl_interfaces.srv import SetParameters
         from std_msgs.msg import Float64, Float64MultiArray
 
-        from flexlink_ros import qos, topics
+        from flexlink_ros import qos
+        from flexlink_common import topics
 
         self.probe, self.node = probe, node
         self.commands: list[float] = []

@@ -18,7 +18,7 @@ from flexlink_control.mpc import IncrementalMPC
 from flexlink_control.mpc_settings import MPCSettings
 from flexlink_model import FlexibleLinkModel, LinkParameters
 from flexlink_sim.rig import RigConfig, SimulatedRig, SimulationDiverged
-from flexlink_ros.config_files import config_path
+from flexlink_common.config_files import config_path
 
 MODEL = FlexibleLinkModel(LinkParameters())
 DLIN = MODEL.linearize(0.0).discretize(1e-3)

@@ -66,7 +66,8 @@ def _params_file(tmp_path, node, body):
 def test_every_node_refuses_a_bad_params_file(tmp_path):
     from sensor_msgs.msg import JointState
 
-    from flexlink_ros import qos, topics
+    from flexlink_ros import qos
+    from flexlink_common import topics
 
     with RosProbe("params_probe") as probe:
         samples = []

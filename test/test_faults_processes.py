@@ -79,7 +79,8 @@ class _Efforts:
     def __init__(self, probe, positions: bool = False):
         from sensor_msgs.msg import JointState
 
-        from flexlink_ros import qos, topics
+        from flexlink_ros import qos
+        from flexlink_common import topics
         self.samples: list[tuple[float, float]] = []
         self.positions: dict[float, float] = {}     # stamp (rounded to 1 ns) -> encoder angle
 
@@ -150,7 +151,8 @@ def _rate_steps(efforts: _Efforts, index: int, period_s: float = PERIOD_S):
 def _kill_and_watch(victim: str, domain_id: int) -> None:
     """Run sim + estimator + MPC in ROS domain ``domain_id``, SIGKILL ``victim`` once the
     controller commands, and judge the plant's zero-torque reaction (assertions raise)."""
-    from flexlink_ros import qos, reference_msg, topics
+    from flexlink_ros import qos, reference_msg
+    from flexlink_common import topics
     from trajectory_msgs.msg import JointTrajectory
 
     env = {**REALTIME_LOOP_ENV, "ROS_DOMAIN_ID": str(domain_id)}
@@ -227,7 +229,8 @@ class _Estimates:
     def __init__(self, probe):
         from std_msgs.msg import Float64, Float64MultiArray
 
-        from flexlink_ros import qos, state_msg, topics
+        from flexlink_ros import qos, state_msg
+        from flexlink_common import topics
         self.estimates: list[tuple[float, float, float]] = []
         self.commands: list[float] = []
         index = {}
@@ -261,7 +264,8 @@ class _Estimates:
 
 @pytest.mark.timeout(300)
 def test_restarted_estimator_resynchronises_and_the_controller_resumes_smoothly():
-    from flexlink_ros import qos, reference_msg, topics
+    from flexlink_ros import qos, reference_msg
+    from flexlink_common import topics
     from trajectory_msgs.msg import JointTrajectory
 
     period = PERIOD
@@ -373,7 +377,8 @@ N = 200
 def _publish_strain(probe, n):
     from std_msgs.msg import Float64
 
-    from flexlink_ros import qos, topics
+    from flexlink_ros import qos
+    from flexlink_common import topics
     pub = probe.node.create_publisher(Float64, topics.STRAIN, qos.publisher_profile(qos.SAMPLES))
     assert probe.wait_for_subscribers(pub)
     for i in range(n):
@@ -468,7 +473,8 @@ def _rate_limited_loop(env: dict) -> list:
 
 def _stall_and_watch(domain_id: int) -> None:
     """The loop of test_stalled_controller_... in ROS domain ``domain_id`` (assertions raise)."""
-    from flexlink_ros import qos, reference_msg, topics
+    from flexlink_ros import qos, reference_msg
+    from flexlink_common import topics
     from trajectory_msgs.msg import JointTrajectory
 
     env = {**REALTIME_LOOP_ENV, "ROS_DOMAIN_ID": str(domain_id)}
@@ -539,7 +545,8 @@ def test_stalled_controller_zeroes_the_torque_and_resumes_without_answering_its_
 
 def _restart_controller_and_watch(domain_id: int) -> None:
     """The loop of test_restarted_controller_... in ROS domain ``domain_id`` (assertions raise)."""
-    from flexlink_ros import qos, reference_msg, topics
+    from flexlink_ros import qos, reference_msg
+    from flexlink_common import topics
     from trajectory_msgs.msg import JointTrajectory
 
     # The plant's own rate limit is the MPC's bound (0.5 N m per sample, _rate_limited_loop);
@@ -610,8 +617,9 @@ def test_diverging_simulation_reports_error_on_diagnostics_into_the_bag(tmp_path
     from rosbags.rosbag2 import Reader
     from std_msgs.msg import Float64
 
-    from flexlink_ros import qos, topics
-    from flexlink_ros.diagnostics import ERROR
+    from flexlink_ros import qos
+    from flexlink_common import topics
+    from flexlink_plant.loop_statistics import ERROR
 
     bag = tmp_path / "bag"
     rec = NodeProcess(["recorder_node", str(bag)])
@@ -673,7 +681,8 @@ def test_command_storm_is_counted_and_the_loop_keeps_running():
     from rclpy.qos import HistoryPolicy
     from std_msgs.msg import Float64
 
-    from flexlink_ros import qos, topics
+    from flexlink_ros import qos
+    from flexlink_common import topics
 
     # Every queue on the command path is bounded: KEEP_LAST with a finite depth.
     for profile in (qos.COMMAND, qos.SAMPLES, qos.ESTIMATE, qos.DIAGNOSTICS):

@@ -104,7 +104,8 @@ def test_watchdog_when_the_controller_process_is_killed(rig):
 CONTROLLER = r"""
 import sys, time, rclpy
 from std_msgs.msg import Float64
-from flexlink_ros import qos, topics
+from flexlink_ros import qos
+from flexlink_common import topics
 rclpy.init()
 node = rclpy.create_node("fake_controller")
 pub = node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
@@ -261,7 +262,8 @@ def test_bridge_streams_and_enables_the_drive_only_once_the_loop_is_connected(tm
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
 
-    from flexlink_ros import qos, topics
+    from flexlink_ros import qos
+    from flexlink_common import topics
 
     log = tmp_path / "emulator.jsonl"
     emu, port = start_emulator(log)

@@ -3,7 +3,7 @@ import sys
 
 import pytest
 
-from flexlink_ros.driver import DriverError
+from flexlink_plant.driver import DriverError
 from flexlink_hw.nidaqmx_driver import DriveScaling, NidaqmxConfig, NidaqmxDriver
 
 

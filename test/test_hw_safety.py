@@ -4,7 +4,7 @@ import math
 import pytest
 
 from flexlink_hw.encoder import EncoderConfig, EncoderDecoder
-from flexlink_ros.safety import SafetyLimits, SafetySupervisor
+from flexlink_plant.safety import SafetyLimits, SafetySupervisor
 from flexlink_hw.strain import StrainBiasEstimator, strain_from_volts
 
 T = 1e-3

@@ -29,7 +29,7 @@ def key_file(folder: Path) -> Path:
 def start_emulator(log_path: Path, *extra: str) -> tuple[subprocess.Popen, int]:
     """Start `udp_emulator --port 0` on 127.0.0.1 with the key file beside ``log_path``; return
     the process and its port (from its ready file, beside the log)."""
-    from flexlink_ros.readiness import wait_for_ready_file
+    from flexlink_common.ready_file import wait_for_ready_file
     ready_file = Path(log_path).with_suffix(".ready")
     ready_file.unlink(missing_ok=True)
     proc = subprocess.Popen([str(BIN / "udp_emulator"), "--bind", "127.0.0.1", "--port", "0",
@@ -119,7 +119,8 @@ class BridgeTestNode:
         from std_msgs.msg import Float64
 
         from flexlink_ros import diagnostics_keys as keys
-        from flexlink_ros import qos, topics
+        from flexlink_ros import qos
+        from flexlink_common import topics
         from flexlink_ros.diagnostics_tap import DiagnosticsTap
         self.context = rclpy.Context()
         rclpy.init(context=self.context)

@@ -145,7 +145,7 @@ def test_bad_schedules_are_refused(offsets, values, match):
 def test_gate_admit_counts_malformed_and_out_of_order_messages():
     from types import SimpleNamespace
 
-    from flexlink_ros.validation import MessageRejected, RejectionCounter
+    from flexlink_common.validation import MessageRejected, RejectionCounter
 
     def check(msg):
         if msg is None:

@@ -2,7 +2,7 @@
 import pytest
 
 from flexlink_control.mpc_settings import MPCSettings
-from flexlink_ros.config_files import config_path
+from flexlink_common.config_files import config_path
 
 
 def test_table_ii_presets_load_with_the_paper_values():

@@ -105,7 +105,8 @@ def test_bad_parameters_at_run_time_are_refused_and_the_node_keeps_running():
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
 
-    from flexlink_ros import qos, topics
+    from flexlink_ros import qos
+    from flexlink_common import topics
 
     with NodeProcess(["sim_node"]) as sim, RosProbe("param_probe") as probe:
         samples = []
@@ -163,7 +164,8 @@ def test_sim_lockstep_rejects_bad_commands_and_never_steps_on_them():
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
 
-    from flexlink_ros import qos, topics
+    from flexlink_ros import qos
+    from flexlink_common import topics
 
     with NodeProcess(["sim_node", "--ros-args", "-p", "lockstep:=true",
                       "-p", "lockstep_timeout:=0.2", *DIAG_PERIOD]) as sim, RosProbe("lockstep_probe") as probe:
@@ -206,7 +208,8 @@ def test_sim_realtime_watchdog_zeroes_torque_and_bad_commands_are_not_applied():
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
 
-    from flexlink_ros import qos, topics
+    from flexlink_ros import qos
+    from flexlink_common import topics
 
     # torque_rate_limit high enough that the plant's rate limiter lets each command through
     # in one period: this test is about which torques may ever be applied, not about slew.
@@ -257,7 +260,8 @@ def test_estimator_rejects_malformed_samples_and_answers_duplicates_without_upda
     from std_msgs.msg import Float64MultiArray
     from sensor_msgs.msg import JointState
 
-    from flexlink_ros import qos, state_msg, topics
+    from flexlink_ros import qos, state_msg
+    from flexlink_common import topics
 
     with NodeProcess(["estimator_node", "--ros-args", *DIAG_PERIOD]) as est, \
             RosProbe("estimator_probe") as probe:
@@ -314,7 +318,8 @@ def test_estimator_starts_from_the_reported_velocity_and_keeps_the_plants_strain
     from sensor_msgs.msg import JointState
 
     from flexlink_model import FlexibleLinkModel, LinkParameters
-    from flexlink_ros import qos, state_msg, topics
+    from flexlink_ros import qos, state_msg
+    from flexlink_common import topics
 
     model = FlexibleLinkModel(LinkParameters())
     q, velocity = 0.05, 0.3                          # mid-swing, as after a restart
@@ -371,7 +376,8 @@ def _controller_harness(probe, ctrl, controller):
     publisher, reference publisher), once the controller is ready and both are matched."""
     from std_msgs.msg import Float64, Float64MultiArray
 
-    from flexlink_ros import qos, topics
+    from flexlink_ros import qos
+    from flexlink_common import topics
     commands = []
     probe.node.create_subscription(Float64, topics.TORQUE_COMMAND,
                                    lambda m: commands.append(m.data), qos.COMMAND)
@@ -392,7 +398,8 @@ def _set_point_latched(probe, q_ref: float):
     ``reference``, it reaches the controller however late its reader matches ours."""
     from trajectory_msgs.msg import JointTrajectory
 
-    from flexlink_ros import qos, reference_msg, topics
+    from flexlink_ros import qos, reference_msg
+    from flexlink_common import topics
     publisher = probe.node.create_publisher(JointTrajectory, topics.REFERENCE_TRAJECTORY,
                                             qos.REFERENCE_TRAJECTORY)
     publisher.publish(reference_msg.constant_message(q_ref))
@@ -549,7 +556,8 @@ def test_realtime_sim_starts_only_when_the_loop_is_connected():
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
 
-    from flexlink_ros import qos, topics
+    from flexlink_ros import qos
+    from flexlink_common import topics
 
     q0 = 0.2
     with NodeProcess(["sim_node", "--ros-args", "-p", f"initial_angle:={q0}"]) as sim, \
@@ -581,7 +589,8 @@ def test_realtime_sim_warns_of_a_missed_deadline_and_restarts_its_schedule():
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
 
-    from flexlink_ros import qos, topics
+    from flexlink_ros import qos
+    from flexlink_common import topics
 
     # The real-time set-up, as for a real-time loop: the baseline (< 10 % overruns before the
     # stall) is otherwise the machine's load, not the sim's (29 % measured at load ~15).

@@ -13,10 +13,10 @@ CONFIG = Path(__file__).resolve().parent.parent / "config" / "nodes_default.yaml
 
 
 def _declared():
-    from flexlink_control import estimator_node
+    from flexlink_ros import estimator_node
     from flexlink_control.construction import controller_kind
-    from flexlink_control.controller_node_base import COMMON_PARAMETERS
-    from flexlink_sim import sim_node
+    from flexlink_ros.controller_node_base import COMMON_PARAMETERS
+    from flexlink_ros import sim_node
 
     # The controllers' settings parameters take their defaults from settings_file (one of
     # config/mpc_*.yaml, lq.yaml): this file documents only what precedes them.
@@ -94,9 +94,9 @@ def test_every_node_answers_help_with_its_parameters_without_starting(node, help
 
 def test_help_lists_what_the_module_declares():
     """Two paths to one list: the module's own PARAMETERS and what the constructor declares."""
-    from flexlink_control import estimator_node
+    from flexlink_ros import estimator_node
     from flexlink_ros.node_main import node_parameters
-    from flexlink_sim import sim_node
+    from flexlink_ros import sim_node
     assert node_parameters(sim_node.SimNode) == list(sim_node.PARAMETERS)
     assert node_parameters(estimator_node.EstimatorNode) == list(estimator_node.PARAMETERS)
 

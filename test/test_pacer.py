@@ -1,8 +1,8 @@
-"""flexlink_ros.pacer.Pacer on a simulated clock: deadlines keep their phase whatever an
+"""flexlink_plant.pacer.Pacer on a simulated clock: deadlines keep their phase whatever an
 iteration costs, a small delay is made up, a large one restarts the schedule (counted)."""
 import pytest
 
-from flexlink_ros.pacer import Pacer, lower_timer_slack
+from flexlink_plant.pacer import Pacer, lower_timer_slack
 
 
 class FakeClock:
@@ -104,7 +104,7 @@ def test_timer_slack_is_lowered_on_linux_and_harmless_elsewhere():
     import sys
     # In a fresh process, on its main thread: /proc/self/timerslack_ns shows that thread's
     # slack (Linux default 50000 ns).
-    code = ("from flexlink_ros.pacer import lower_timer_slack; ok = lower_timer_slack(1); "
+    code = ("from flexlink_plant.pacer import lower_timer_slack; ok = lower_timer_slack(1); "
             "import sys; slack = open('/proc/self/timerslack_ns').read().strip() "
             "if sys.platform.startswith('linux') else '-'; print(ok, slack)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
@@ -116,7 +116,7 @@ def test_timer_slack_is_lowered_on_linux_and_harmless_elsewhere():
 
 _GIL_PROBE = """
 import statistics, sys, threading, time
-from flexlink_ros.pacer import shorten_gil_switch_interval
+from flexlink_plant.pacer import shorten_gil_switch_interval
 if sys.argv[1] == "short":
     shorten_gil_switch_interval()
 def busy(stop):                  # pure Python: holds the GIL until forced to drop it
@@ -161,7 +161,7 @@ def test_a_short_gil_switch_interval_lets_a_waking_loop_thread_in_while_another_
 
 def test_the_gil_switch_interval_is_never_raised_and_a_bad_value_is_refused():
     import sys
-    from flexlink_ros.pacer import shorten_gil_switch_interval
+    from flexlink_plant.pacer import shorten_gil_switch_interval
     before = sys.getswitchinterval()
     try:
         sys.setswitchinterval(1e-4)

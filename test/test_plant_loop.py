@@ -3,9 +3,9 @@ import math
 
 import pytest
 
-from flexlink_ros.diagnostics import ERROR, OK, WARN
-from flexlink_ros.plant_loop import PlantSafety
-from flexlink_ros.safety import SafetyLimits
+from flexlink_plant.loop_statistics import ERROR, OK, WARN
+from flexlink_plant.plant_safety import PlantSafety
+from flexlink_plant.safety import SafetyLimits
 
 T = 1e-3
 LIMITS = SafetyLimits(torque_limit=2.0, torque_rate_limit=1e6, command_reject_limit=5.0,

@@ -7,10 +7,10 @@ import math
 
 import pytest
 
-from flexlink_ros.driver import Driver, DriverError, RawSample
-from flexlink_ros.plant_loop import PlantSafety
-from flexlink_ros.plant_loop_runner import Measurement, PlantLoop
-from flexlink_ros.safety import SafetyLimits
+from flexlink_plant.driver import Driver, DriverError, RawSample
+from flexlink_plant.plant_safety import PlantSafety
+from flexlink_plant.plant_loop import Measurement, PlantLoop
+from flexlink_plant.safety import SafetyLimits
 
 T = 1e-3
 WATCHDOG = 0.05

@@ -46,7 +46,8 @@ def _exercise(probe: RosProbe, node_name: str) -> dict:
     from std_msgs.msg import Float64
     from std_srvs.srv import Trigger
 
-    from flexlink_ros import qos, topics
+    from flexlink_ros import qos
+    from flexlink_common import topics
 
     efforts, diag = [], {}
 

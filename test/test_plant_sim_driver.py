@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from flexlink_model import FlexibleLinkModel, LinkParameters
-from flexlink_ros.plant_loop import PlantSafety
-from flexlink_ros.plant_loop_runner import PlantLoop
-from flexlink_ros.safety import SafetyLimits
+from flexlink_plant.plant_safety import PlantSafety
+from flexlink_plant.plant_loop import PlantLoop
+from flexlink_plant.safety import SafetyLimits
 from flexlink_sim import RigConfig, SimulatedRig
 from flexlink_sim.sim_driver import SimDriver
 

@@ -30,7 +30,7 @@ from flexlink_control.lq import LQIntegral, LQSettings
 from flexlink_control.mpc import IncrementalMPC
 from flexlink_control.mpc_settings import MPCSettings
 from flexlink_model import FlexibleLinkModel, LinkParameters
-from flexlink_ros.config_files import config_path
+from flexlink_common.config_files import config_path
 
 PROPERTY = settings(max_examples=60, deadline=None)
 DT = 1e-3

@@ -1,5 +1,5 @@
 """Property-based tests (hypothesis) of message decoding: the estimated-state layout
-(``flexlink_ros.state_msg``), the incoming-message checks (``flexlink_ros.validation``) and the
+(``flexlink_ros.state_msg``), the incoming-message checks (``flexlink_common.validation``) and the
 UDP device protocol (``flexlink_hw.udp_protocol``).
 
 The property: any content decodes to plain finite values or is refused with the module's own
@@ -24,7 +24,8 @@ from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 from flexlink_hw import udp_protocol as proto
 
 KEY = bytes(range(32))   # any 32 bytes: the properties hold for every key
-from flexlink_ros import state_msg, validation
+from flexlink_ros import state_msg
+from flexlink_common import validation
 
 PROPERTY = settings(max_examples=150, deadline=None)
 

@@ -37,7 +37,7 @@ from flexlink_control.qp_backends import BACKENDS, make_backend
 from flexlink_control.qp_certificate import kkt_residuals
 from flexlink_model import FlexibleLinkModel, LinkParameters
 from flexlink_control.scenarios import PRESETS, Scenario
-from flexlink_ros.config_files import config_path
+from flexlink_common.config_files import config_path
 from qp_reference import ReferenceQP
 
 TOL = 1e-6

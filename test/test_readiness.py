@@ -12,8 +12,8 @@ import threading
 
 import pytest
 
-from flexlink_ros.readiness import (ready_topic_of, read_ready_file, wait_for_ready_file,
-                                    write_ready_file)
+from flexlink_common.ready_file import read_ready_file, wait_for_ready_file, write_ready_file
+from flexlink_ros.readiness import ready_topic_of
 
 START_TIMEOUT_S = 60.0   # bounds a failing test only
 

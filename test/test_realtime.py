@@ -1,4 +1,4 @@
-"""Real-time set-up of a node's process (flexlink_ros.realtime, flexlink_ros.gc_pauses):
+"""Real-time set-up of a node's process (flexlink_plant.realtime, flexlink_ros.gc_pauses):
 SCHED_FIFO priority, CPU affinity and the CPU wake-up latency request, applied for real in
 child processes, and read back from the kernel (``/proc``, ``sched_getscheduler``,
 ``/dev/cpu_dma_latency``), not from our own bookkeeping.
@@ -20,7 +20,7 @@ import time
 
 import pytest
 
-from flexlink_ros import realtime
+from flexlink_plant import realtime
 from ros_process import NodeProcess, RosProbe
 
 START_TIMEOUT_S = 60.0
@@ -76,7 +76,7 @@ def test_an_empty_environment_requests_nothing_and_changes_nothing():
 # --------------------------------------------------------------- applied, read back from the kernel
 APPLY_AND_REPORT = """
     import json, os, threading
-    from flexlink_ros import realtime
+    from flexlink_plant import realtime
     # A thread that exists before (like Fast DDS's) and one started after (like a node's loop).
     before = threading.Thread(target=threading.Event().wait, args=(5,), daemon=True)
     before.start()
@@ -147,7 +147,7 @@ def test_cpu_dma_latency_holds_while_the_process_lives_and_ends_with_it_even_on_
     holder = subprocess.Popen(
         [sys.executable, "-c", textwrap.dedent("""
             import sys, time
-            from flexlink_ros import realtime
+            from flexlink_plant import realtime
             outcome = realtime.apply_realtime(realtime.request_from_environment())
             print("errors" if outcome.errors else "held", outcome.errors, flush=True)
             time.sleep(60)
@@ -168,7 +168,7 @@ def test_cpu_dma_latency_holds_while_the_process_lives_and_ends_with_it_even_on_
 @pytest.mark.skipif(shutil.which("setpriv") is None, reason="needs setpriv (util-linux)")
 def test_cpu_dma_latency_refused_for_an_unprivileged_user_says_what_it_needs():
     res = _child("""
-        from flexlink_ros import realtime
+        from flexlink_plant import realtime
         outcome = realtime.apply_realtime(realtime.RealtimeRequest(cpu_dma_latency_us=0))
         print(outcome.errors)
         print(realtime.current_scheduling()["cpu_dma_latency_request_us"])

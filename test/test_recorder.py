@@ -25,7 +25,8 @@ def _publish_and_wait(probe, expected_total):
     from std_msgs.msg import Float64
 
     from flexlink_ros import diagnostics_keys as keys
-    from flexlink_ros import qos, topics
+    from flexlink_ros import qos
+    from flexlink_common import topics
     from flexlink_ros.diagnostics_tap import DiagnosticsTap
     node = probe.node
     # The contract's publisher QoS (transient-local), as every rig node uses.
@@ -103,7 +104,8 @@ def test_existing_bag_and_bad_storage_rejected(tmp_path):
 def test_records_in_namespace(tmp_path):
     from std_msgs.msg import Float64
 
-    from flexlink_ros import qos, topics
+    from flexlink_ros import qos
+    from flexlink_common import topics
     bag = tmp_path / "bag"
     with NodeProcess(["recorder_node", str(bag), "--ros-args", "-r", "__ns:=/rig7"]) as rec:
         with RosProbe(namespace="/rig7") as probe, RosProbe("other") as other:
@@ -133,7 +135,8 @@ def test_samples_published_before_the_recorder_matched_are_recorded(tmp_path):
     """
     from std_msgs.msg import Float64
 
-    from flexlink_ros import qos, topics
+    from flexlink_ros import qos
+    from flexlink_common import topics
     bag = tmp_path / "bag"
     with RosProbe() as probe:
         pub = probe.node.create_publisher(Float64, topics.STRAIN, qos.publisher_profile(qos.SAMPLES))
@@ -162,7 +165,8 @@ def test_default_qos_and_transient_local_publishers_both_recorded(tmp_path):
     from std_msgs.msg import Float64
 
     from flexlink_ros import diagnostics_keys as keys
-    from flexlink_ros import qos, topics
+    from flexlink_ros import qos
+    from flexlink_common import topics
     from flexlink_ros.diagnostics_tap import DiagnosticsTap
     bag = tmp_path / "bag"
     n = 50

@@ -7,8 +7,9 @@ import pytest
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
 
-from flexlink_ros import state_msg, validation
-from flexlink_ros.diagnostics import LoopStatistics, percentiles
+from flexlink_ros import state_msg
+from flexlink_common import validation
+from flexlink_plant.loop_statistics import LoopStatistics, percentiles
 from flexlink_ros.params import ParameterConfigError, ParameterSpec, check_value
 
 

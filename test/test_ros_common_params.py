@@ -72,7 +72,8 @@ def test_scenario_player_parameters_take_effect_at_run_time(tmp_path):
     rest); exit_at_end and duration change when the node ends."""
     from trajectory_msgs.msg import JointTrajectory
 
-    from flexlink_ros import qos, reference_msg, topics
+    from flexlink_ros import qos, reference_msg
+    from flexlink_common import topics
     scenario = tmp_path / "long.yaml"
     scenario.write_text(LONG_SCENARIO)
     with NodeProcess(["scenario_node", "--ros-args", "-p", f"scenario:={scenario}",
@@ -106,7 +107,8 @@ def test_diagnostics_period_sets_the_status_rate_and_is_fixed_at_start_up():
     import numpy as np
     from diagnostic_msgs.msg import DiagnosticArray
 
-    from flexlink_ros import qos, topics
+    from flexlink_ros import qos
+    from flexlink_common import topics
     stamps = []
 
     def on_diag(msg):

@@ -78,10 +78,10 @@ def test_key_families_refuse_what_no_node_publishes():
 
 def test_the_plant_safety_counters_are_the_named_ones():
     """Both plants publish ``safety.<field>`` for every SafetyCounters field and the
-    stale-command gate's two counters (flexlink_ros.plant_loop.PlantSafety)."""
+    stale-command gate's two counters (flexlink_plant.plant_safety.PlantSafety)."""
     from dataclasses import fields
 
-    from flexlink_ros.safety import SafetyCounters
+    from flexlink_plant.safety import SafetyCounters
     assert ({f.name for f in fields(SafetyCounters)} | {"rejected_stale", "stalls"}
             == set(keys.PlantSafety.SAFETY_FIELDS))
 
@@ -90,7 +90,7 @@ def test_the_plant_safety_counters_are_the_named_ones():
 # Ready (its signal handlers in place) when it has written its ready file, argv[2].
 _CHILD = r"""
 import os, signal, sys, time
-from flexlink_ros.readiness import write_ready_file
+from flexlink_common.ready_file import write_ready_file
 mode = sys.argv[1]
 if mode in ("ignore_int", "ignore_both"):
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -117,7 +117,7 @@ def test_runner_stops_in_order_and_reports_each_escalation(mode, expected_rc, es
                                                            tmp_path):
     import os
 
-    from flexlink_ros.readiness import wait_for_ready_file
+    from flexlink_common.ready_file import wait_for_ready_file
     # Python turns SIGINT into KeyboardInterrupt (exit 1 with a traceback), not a signal death,
     # unless it is ignored; the plain child restores the default action so the rc is exact.
     code = _CHILD.replace('mode = sys.argv[1]', 'mode = sys.argv[1]\n'

@@ -1,7 +1,7 @@
 """The no-stale-command rule on fake clocks (steady seconds, wall nanoseconds)."""
 import pytest
 
-from flexlink_ros.stale_command import StaleCommandGate
+from flexlink_plant.stale_command import StaleCommandGate
 
 TIMEOUT = 0.05
 T = 1e-3

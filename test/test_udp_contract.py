@@ -21,7 +21,7 @@ import pytest
 
 from flexlink_hw import udp_protocol as proto
 from flexlink_hw.key_file import write_key_file
-from flexlink_ros.readiness import wait_for_ready_file
+from flexlink_common.ready_file import wait_for_ready_file
 from test_hw_support import (BIN, STARTUP_TIMEOUT_S, key_file, read_log, run_device_check,
                              start_bridge, stop, wait_for)
 

@@ -164,7 +164,7 @@ def test_the_emulator_takes_the_loop_nodes_real_time_set_up(tmp_path, monkeypatc
     import subprocess
 
     from flexlink_bringup import bringup
-    from flexlink_ros.realtime import PRIORITY_ENV
+    from flexlink_plant.realtime import PRIORITY_ENV
     assert bringup.main(["--plant", "hw", "--driver", "udp", "--emulate", "--rt-priority", "40",
                          "--dry-run"]) == 0
     emulator_line = next(line for line in capsys.readouterr().out.splitlines()

@@ -14,7 +14,7 @@ import time
 import pytest
 
 from flexlink_hw import udp_protocol as proto
-from flexlink_ros.driver import DriverError
+from flexlink_plant.driver import DriverError
 from flexlink_hw.key_file import KeyFileError, load_key, write_key_file
 from flexlink_hw.udp_driver import RESYNC_AFTER, SEQ_WINDOW, UdpConfig, UdpDriver
 

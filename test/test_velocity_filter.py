@@ -6,7 +6,7 @@ import pytest
 from scipy import signal
 
 from flexlink_hw.encoder import EncoderConfig, EncoderDecoder
-from flexlink_ros.velocity_filter import VelocityFilter
+from flexlink_plant.velocity_filter import VelocityFilter
 from flexlink_sim.sensors import VelocityFilter as SimVelocityFilter
 
 

@@ -37,7 +37,7 @@ from flexlink_control.metrics import DETECTION_BAND_VOLTS
 from flexlink_sim.experiment import run_closed_loop
 from flexlink_sim.rig import RigConfig
 from flexlink_control.scenarios import Scenario
-from flexlink_ros.config_files import config_path
+from flexlink_common.config_files import config_path
 
 DEG2 = (180.0 / math.pi) ** 2      # a weight on degrees^2 is DEG2 times that weight on rad^2
 #: Integrator step of the rig [s]: the 0.5 ms the default rig uses (2 substeps of 1 ms).

@@ -4,9 +4,9 @@
 a UDP / NI-DAQmx driver), but every command passes the same :class:`PlantSafety`, so a command
 means the same thing to both:
 
-- :class:`~flexlink_ros.stale_command.StaleCommandGate`: after a stall, commands published before
+- :class:`~flexlink_plant.stale_command.StaleCommandGate`: after a stall, commands published before
   the loop resumed are discarded (counted as ``rejected_stale``);
-- :class:`~flexlink_ros.safety.SafetySupervisor`: NaN/Inf and values beyond
+- :class:`~flexlink_plant.safety.SafetySupervisor`: NaN/Inf and values beyond
   ``command_reject_limit`` rejected and counted, values inside clamped to the actuator limit,
   the torque-rate limit, the watchdog, soft position limits, and the latched stop (e-stop and
   faults) that only a successful reset releases;
@@ -20,9 +20,9 @@ from __future__ import annotations
 
 import dataclasses
 
-from .diagnostics import ERROR, OK, WARN
-from .safety import CommandVerdict, SafetyLimits, SafetyOutput, SafetySupervisor
-from .stale_command import StaleCommandGate
+from flexlink_plant.loop_statistics import ERROR, OK, WARN
+from flexlink_plant.safety import CommandVerdict, SafetyLimits, SafetyOutput, SafetySupervisor
+from flexlink_plant.stale_command import StaleCommandGate
 
 __all__ = ["PlantSafety"]
 

@@ -9,13 +9,13 @@ from __future__ import annotations
 
 from flexlink_ros.node_main import run
 
-from .controller_node_base import ControllerNode
+from flexlink_ros.controller_node_base import ControllerNode
 
 __all__ = ["LQNode", "main"]
 
 
 class LQNode(ControllerNode):
-    """``LQIntegral`` as a node (parameters: see :mod:`flexlink_control.controller_node_base`)."""
+    """``LQIntegral`` as a node (parameters: see :mod:`flexlink_ros.controller_node_base`)."""
 
     def __init__(self, **node_kwargs):
         super().__init__("lq_node", "lq", **node_kwargs)

@@ -10,13 +10,13 @@ from __future__ import annotations
 
 from flexlink_ros.node_main import run
 
-from .controller_node_base import ControllerNode
+from flexlink_ros.controller_node_base import ControllerNode
 
 __all__ = ["MPCNode", "main"]
 
 
 class MPCNode(ControllerNode):
-    """``IncrementalMPC`` as a node (parameters: see :mod:`flexlink_control.controller_node_base`)."""
+    """``IncrementalMPC`` as a node (parameters: see :mod:`flexlink_ros.controller_node_base`)."""
 
     def __init__(self, **node_kwargs):
         super().__init__("mpc_node", "mpc", **node_kwargs)

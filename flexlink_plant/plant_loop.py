@@ -1,23 +1,23 @@
-"""``PlantLoop``: the one loop both plants run, over a :class:`~flexlink_ros.driver.Driver`.
+"""``PlantLoop``: the one loop both plants run, over a :class:`~flexlink_plant.driver.Driver`.
 
 As ros2_control separates a hardware interface from its loop, the plant nodes only choose a
 driver, declare its parameters and publish; this ROS-free class does the rest, the same way for
 the simulated rig (:class:`flexlink_sim.sim_driver.SimDriver`) and for the real one
 (:mod:`flexlink_hw.udp_driver`, :mod:`flexlink_hw.nidaqmx_driver`):
 
-- **pacing**: a dedicated thread on absolute deadlines (:class:`~flexlink_ros.pacer.Pacer`),
+- **pacing**: a dedicated thread on absolute deadlines (:class:`~flexlink_plant.pacer.Pacer`),
   unless the device paces itself (``driver.self_paced``: the UDP device's sampling);
 - **start gate**: nothing is published and the drive stays disabled until ``ready()`` (the
   node's :class:`~flexlink_ros.start_gate.LoopStartGate`) says the loop is connected. A
   free-running device (``driver.free_running``: real hardware, whose time runs anyway) is read
   meanwhile, so its conversion can calibrate (the strain bias); a simulation is not, so its time
   does not run before the loop is connected;
-- **safety**: every command and every torque passes :class:`~flexlink_ros.plant_loop.PlantSafety`
+- **safety**: every command and every torque passes :class:`~flexlink_plant.plant_safety.PlantSafety`
   (validation, limits, watchdog, e-stop latch, no stale command after a stall); a device error
   gives zero torque at once and latches the stop once it lasted ``device_silence_latch`` with the
   drive enabled before; an unexpected exception zeroes the torque, closes the driver and stops
   the loop (``exit_code`` 1);
-- **stamping**: :class:`~flexlink_ros.sample_stamp.SampleStamper`.
+- **stamping**: :class:`~flexlink_plant.sample_stamp.SampleStamper`.
 
 Each real-time period: ``read_sample`` -> safety tick -> convert -> stamp -> ``publish`` ->
 ``safety.output`` -> ``write_torque``. The command that answers a sample is written at once
@@ -42,12 +42,12 @@ import traceback
 from dataclasses import dataclass
 from typing import Callable
 
-from .diagnostics import DiagnosticsPublisher, LoopStatistics
-from .driver import Driver, DriverError, RawSample
-from .pacer import Pacer, lower_timer_slack, shorten_gil_switch_interval
-from .plant_loop import PlantSafety
-from .sample_stamp import SampleStamper
-from .throttle import Throttle
+from flexlink_plant.loop_statistics import MISSED_TICK_FACTOR, LoopStatistics
+from flexlink_plant.driver import Driver, DriverError, RawSample
+from flexlink_plant.pacer import Pacer, lower_timer_slack, shorten_gil_switch_interval
+from flexlink_plant.plant_safety import PlantSafety
+from flexlink_plant.sample_stamp import SampleStamper
+from flexlink_common.throttle import Throttle
 
 __all__ = ["Measurement", "PlantSample", "PlantLoop", "TimingWarnings"]
 
@@ -88,7 +88,8 @@ class PlantSample:
 
 
 class TimingWarnings:
-    """Where the loop reports late periods; :class:`DiagnosticsPublisher` implements both."""
+    """Where the loop reports late periods; ``flexlink_ros.diagnostics.DiagnosticsPublisher``
+    implements both."""
 
     def warn_missed_tick(self, period_s: float | None, target_s: float) -> None:
         pass
@@ -181,7 +182,7 @@ class PlantLoop:
         self.republished = 0           # lock-step: samples published again
         self.unexpected_commands = 0   # lock-step: a command while none was awaited
         self.period_stats = LoopStatistics(
-            target_period=DiagnosticsPublisher.MISSED_TICK_FACTOR * self.period)
+            target_period=MISSED_TICK_FACTOR * self.period)
         self.compute_stats = LoopStatistics(target_period=self.period)
         self.latency = LoopStatistics(target_period=self.period)   # sample -> its command
 
@@ -289,7 +290,7 @@ class PlantLoop:
     def take_command(self, torque, published_wall_ns: int | None):
         """A ``torque_command`` arrived, published at ``published_wall_ns`` (its source stamp).
 
-        Returns the :class:`~flexlink_ros.safety.CommandVerdict`.
+        Returns the :class:`~flexlink_plant.safety.CommandVerdict`.
         """
         with self.lock:
             now = self._steady()

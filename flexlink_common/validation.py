@@ -19,8 +19,8 @@ from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
-from .throttle import Throttle
-from .topics import JOINT_NAME
+from flexlink_common.throttle import Throttle
+from flexlink_common.topics import JOINT_NAME
 
 __all__ = ["MessageRejected", "RejectionCounter", "HubSample", "finite_float",
            "hub_joint_state", "float_array"]

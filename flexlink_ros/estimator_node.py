@@ -48,17 +48,20 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
 
-from flexlink_ros import qos, state_msg, topics, validation
-from flexlink_ros.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, LoopStatistics
+from flexlink_ros import qos, state_msg
+from flexlink_common import validation
+from flexlink_common import topics
+from flexlink_plant.loop_statistics import ERROR, OK, WARN, LoopStatistics
+from flexlink_ros.diagnostics import DiagnosticsPublisher
 from flexlink_ros.node_main import run
 from flexlink_ros.readiness import announce_ready
 from flexlink_ros.params import (DIAGNOSTICS_PERIOD, LINK_PARAMETERS_FILE, ParameterSpec,
                                  declare_parameters)
 
-from . import construction
-from .estimate_gate import Age, EstimateGate, Order
-from .kalman import start_state
-from .sample_period_check import REALTIME_PERIOD_WINDOW, SamplePeriodCheck
+from flexlink_control import construction
+from flexlink_control.estimate_gate import Age, EstimateGate, Order
+from flexlink_control.kalman import start_state
+from flexlink_control.sample_period_check import REALTIME_PERIOD_WINDOW, SamplePeriodCheck
 
 
 __all__ = ["EstimatorNode", "PARAMETERS", "main"]

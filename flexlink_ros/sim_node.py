@@ -5,7 +5,7 @@ velocity [rad/s], effort = torque actually applied [N m]; header stamp = sample 
 ``strain``, subscribes ``torque_command``. All the physics is in
 :class:`flexlink_sim.rig.SimulatedRig`, wrapped as a device driver
 (:class:`flexlink_sim.sim_driver.SimDriver`); the loop is the one ``hw_bridge_node`` runs too
-(:class:`flexlink_ros.plant_loop_runner.PlantLoop`: pacing, start gate, safety, stamping). This
+(:class:`flexlink_plant.plant_loop.PlantLoop`: pacing, start gate, safety, stamping). This
 node only chooses that driver, declares its parameters and publishes.
 
 Two modes (parameter ``lockstep``):
@@ -16,7 +16,7 @@ connected (:class:`flexlink_ros.start_gate.LoopStartGate`: ``start_min_subscribe
 
 Real-time
     A dedicated loop thread on absolute deadlines every ``control_period`` of the steady clock
-    (:class:`flexlink_ros.pacer.Pacer`; a tick more than a period late restarts the schedule,
+    (:class:`flexlink_plant.pacer.Pacer`; a tick more than a period late restarts the schedule,
     counted as ``schedule_restarts``, and the periods that never ran as ``lost_periods``, both
     from the moment the loop starts); commands arrive on the executor thread. Each tick steps
     the rig one period (``SimulatedRig.step``) under the torque written last and publishes the
@@ -38,7 +38,7 @@ Lock-step
     controller is gone the sim waits (and says so, throttled) until stopped.
 
 In both modes every command passes the safety path the hardware bridge uses
-(:class:`flexlink_ros.plant_loop.PlantSafety`): NaN/Inf and values beyond
+(:class:`flexlink_plant.plant_safety.PlantSafety`): NaN/Inf and values beyond
 ``command_reject_limit`` are rejected and counted (``safety.*`` on ``diagnostics``, WARN until a
 valid command arrives), never applied; values inside it are clamped to the actuator limit (the
 link's ``torque_limit``; the effort published is the torque actually applied). The ``estop`` /
@@ -71,21 +71,23 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
 
-from flexlink_ros import qos, topics
+from flexlink_ros import qos
+from flexlink_common import topics
 from flexlink_ros.estop_services import create_estop_services
-from flexlink_ros.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher
+from flexlink_plant.loop_statistics import ERROR, OK, WARN
+from flexlink_ros.diagnostics import DiagnosticsPublisher
 from flexlink_ros.node_main import run
 from flexlink_ros.readiness import announce_ready
 from flexlink_ros.params import (DIAGNOSTICS_PERIOD, LINK_PARAMETERS_FILE, ParameterConfigError,
                                  ParameterSpec, declare_parameters)
 from flexlink_ros.message_info import with_message_info
-from flexlink_ros.plant_loop import PlantSafety
-from flexlink_ros.plant_loop_runner import PlantLoop
-from flexlink_ros.safety import SafetyLimits
+from flexlink_plant.plant_safety import PlantSafety
+from flexlink_plant.plant_loop import PlantLoop
+from flexlink_plant.safety import SafetyLimits
 from flexlink_ros.start_gate import START_PARAMETERS, LoopStartGate
 
-from .rig import SimulationDiverged
-from .sim_driver import SimDriver
+from flexlink_sim.rig import SimulationDiverged
+from flexlink_sim.sim_driver import SimDriver
 
 __all__ = ["SimNode", "PARAMETERS", "main"]
 
@@ -138,13 +140,13 @@ def _time_msg(stamp_ns: int) -> Time:
 
 class SimNode(Node):
     """The simulated plant as a ROS node: a :class:`SimDriver` under the shared
-    :class:`~flexlink_ros.plant_loop_runner.PlantLoop` (see the module docstring)."""
+    :class:`~flexlink_plant.plant_loop.PlantLoop` (see the module docstring)."""
 
     def __init__(self, **node_kwargs):
         super().__init__("sim_node", **node_kwargs)
         from flexlink_model import FlexibleLinkModel, link_parameters
 
-        from .rig import RigConfig, SimulatedRig
+        from flexlink_sim.rig import RigConfig, SimulatedRig
 
         p = declare_parameters(self, PARAMETERS, on_change=self._on_parameters_changed)
         self._period = p["control_period"]
@@ -214,7 +216,7 @@ class SimNode(Node):
                 clock=self._steady)
         else:
             # A dedicated thread on absolute deadlines, not an rclpy timer: the tick then waits
-            # behind no other callback (the gain measured in the loop is in flexlink_ros/pacer.py).
+            # behind no other callback (the gain measured in the loop is in flexlink_plant/pacer.py).
             self._loop.start_thread("sim_loop")
         self.get_logger().info(
             f"simulated rig: {link.n_elements} elements, period {self._period * 1e3:g} ms, "

@@ -9,7 +9,7 @@ Loop
 ----
 This node only chooses the driver (:func:`make_driver`), declares its parameters, converts raw
 device values (:mod:`flexlink_hw.encoder`, strain bias and gain) and publishes; the loop is the
-one ``sim_node`` runs too (:class:`flexlink_ros.plant_loop_runner.PlantLoop`): a dedicated
+one ``sim_node`` runs too (:class:`flexlink_plant.plant_loop.PlantLoop`): a dedicated
 thread owns the device and, for each sample, publishes it and writes the safe torque. The UDP
 device paces the loop with its own fixed-rate sampling; the NI-DAQmx board is read on the host's
 steady clock (absolute deadlines). The executor thread handles commands and services; when the
@@ -21,8 +21,8 @@ Start: the strain bias is measured first (zero torque); then, like ``sim_node``,
 published and the drive stays disabled until the loop is connected
 (:class:`flexlink_ros.start_gate.LoopStartGate`).
 
-Safety (rules in :mod:`flexlink_ros.safety`, shared with ``sim_node``): watchdog, limits, NaN/Inf
-rejection, no stale command after a stall (:mod:`flexlink_ros.stale_command`), and a latched stop
+Safety (rules in :mod:`flexlink_plant.safety`, shared with ``sim_node``): watchdog, limits, NaN/Inf
+rejection, no stale command after a stall (:mod:`flexlink_plant.stale_command`), and a latched stop
 (zero torque, drive disabled) on e-stop, a drive fault, a device error (e.g. silent longer than
 ``udp.timeout``) lasting ``device_silence_latch``, or a soft-limit violation, released only by a successful ``reset_estop`` (refused,
 naming the condition, while it persists). Zero torque too while the strain bias is measured, on
@@ -39,21 +39,23 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
-from flexlink_ros import node_main, qos, topics
-from flexlink_ros.diagnostics import ERROR, WARN, DiagnosticsPublisher
+from flexlink_ros import node_main, qos
+from flexlink_common import topics
+from flexlink_plant.loop_statistics import ERROR, WARN
+from flexlink_ros.diagnostics import DiagnosticsPublisher
 from flexlink_ros.params import DIAGNOSTICS_PERIOD, ParameterConfigError, declare_parameters
 from flexlink_ros.readiness import announce_ready
 from flexlink_ros.start_gate import LoopStartGate
 
-from .bridge_parameters import BRIDGE_PARAMETERS
-from flexlink_ros.driver import Driver, DriverError
-from .encoder import EncoderConfig, EncoderDecoder
+from flexlink_ros.hw_bridge_parameters import BRIDGE_PARAMETERS
+from flexlink_plant.driver import Driver, DriverError
+from flexlink_hw.encoder import EncoderConfig, EncoderDecoder
 from flexlink_ros.estop_services import create_estop_services
 from flexlink_ros.message_info import with_message_info
-from flexlink_ros.plant_loop import PlantSafety
-from flexlink_ros.plant_loop_runner import Measurement, PlantLoop
-from flexlink_ros.safety import SafetyLimits
-from .strain import StrainBiasEstimator, strain_from_volts
+from flexlink_plant.plant_safety import PlantSafety
+from flexlink_plant.plant_loop import Measurement, PlantLoop
+from flexlink_plant.safety import SafetyLimits
+from flexlink_hw.strain import StrainBiasEstimator, strain_from_volts
 
 __all__ = ["HwBridgeNode", "main", "make_driver"]
 
@@ -61,13 +63,13 @@ __all__ = ["HwBridgeNode", "main", "make_driver"]
 def make_driver(p: dict) -> Driver:
     """Build the driver named by parameter ``driver`` from the declared parameter values."""
     if p["driver"] == "udp":
-        from .key_file import load_key
-        from .udp_driver import UdpConfig, UdpDriver
+        from flexlink_hw.key_file import load_key
+        from flexlink_hw.udp_driver import UdpConfig, UdpDriver
         return UdpDriver(UdpConfig(device_host=p["udp.device_host"], device_port=p["udp.device_port"],
                                    local_host=p["udp.local_host"], local_port=p["udp.local_port"],
                                    timeout_s=p["udp.timeout"],
                                    key=load_key(p["udp.key_file"])))   # KeyFileError: ValueError
-    from .nidaqmx_driver import DriveScaling, NidaqmxConfig, NidaqmxDriver
+    from flexlink_hw.nidaqmx_driver import DriveScaling, NidaqmxConfig, NidaqmxDriver
     return NidaqmxDriver(NidaqmxConfig(
         ao_channel=p["nidaqmx.ao_channel"], ai_channel=p["nidaqmx.ai_channel"],
         counter_channel=p["nidaqmx.counter_channel"], ai_terminal=p["nidaqmx.ai_terminal"],
@@ -80,7 +82,7 @@ def make_driver(p: dict) -> Driver:
 
 class HwBridgeNode(Node):
     """A hardware :class:`Driver` under the shared
-    :class:`~flexlink_ros.plant_loop_runner.PlantLoop` (see the module docstring)."""
+    :class:`~flexlink_plant.plant_loop.PlantLoop` (see the module docstring)."""
 
     def __init__(self, **node_kwargs):
         super().__init__("hw_bridge_node", **node_kwargs)

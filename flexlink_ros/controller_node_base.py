@@ -53,18 +53,21 @@ from rcl_interfaces.msg import SetParametersResult
 from std_msgs.msg import Float64, Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
-from flexlink_ros import qos, reference_msg, state_msg, topics, validation
-from flexlink_ros.diagnostics import ERROR, OK, WARN, DiagnosticsPublisher, LoopStatistics
+from flexlink_ros import qos, reference_msg, state_msg
+from flexlink_common import validation
+from flexlink_common import topics
+from flexlink_plant.loop_statistics import ERROR, OK, WARN, LoopStatistics
+from flexlink_ros.diagnostics import DiagnosticsPublisher
 from flexlink_ros.params import (DIAGNOSTICS_PERIOD, LINK_PARAMETERS_FILE, ParameterSpec,
                                  declare_parameters)
 from flexlink_ros.readiness import announce_ready
-from flexlink_ros.throttle import Throttle
+from flexlink_common.throttle import Throttle
 
-from . import construction
-from .estimate_gate import Age, EstimateGate, Order
-from .override_detector import OverrideDetector
-from .reference_schedule import ReferenceSchedule
-from .sample_period_check import REALTIME_PERIOD_WINDOW, SamplePeriodCheck
+from flexlink_control import construction
+from flexlink_control.estimate_gate import Age, EstimateGate, Order
+from flexlink_control.override_detector import OverrideDetector
+from flexlink_control.reference_schedule import ReferenceSchedule
+from flexlink_control.sample_period_check import REALTIME_PERIOD_WINDOW, SamplePeriodCheck
 
 __all__ = ["ControllerNode", "COMMON_PARAMETERS", "settings_parameter_specs"]
 
