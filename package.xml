@@ -16,6 +16,7 @@
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>tf2_msgs</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>trajectory_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
@@ -25,12 +26,22 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-pil</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
+  <exec_depend>python3-llvmlite</exec_depend>
+  <exec_depend>python3-dask</exec_depend>
+  <exec_depend>python3-distributed</exec_depend>
   <!-- Not in rosdep's base keys; installed from PyPI via requirements.txt. -->
   <exec_depend>python3-osqp-pip</exec_depend>
+  <exec_depend>python3-daqp-pip</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
+  <!-- The NI boards' nidaqmx (setup.py extra "hardware") needs NI's driver: not a rosdep key. -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
+  <test_depend>python3-pytest-timeout-pip</test_depend>
+  <test_depend>python3-control-pip</test_depend>
+  <test_depend>python3-cvxpy-pip</test_depend>
+  <test_depend>python3-mcap-pip</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

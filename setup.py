@@ -37,6 +37,30 @@ COMMANDS = {
     "flexlink-node-reference": "flexlink_bringup.node_reference:main",
 }
 
+# What the code imports (test/test_dependencies.py checks it against the imports and against the
+# pinned set in requirements.txt, which `make venv` installs). Names only: the versions known to
+# work together are the pins.
+INSTALL_REQUIRES = [
+    "setuptools", "numpy", "scipy", "numba", "llvmlite", "daqp", "osqp", "PyYAML", "rosbags",
+    "tqdm",
+]
+EXTRAS_REQUIRE = {
+    # ROS 2 Jazzy from PyPI wheels, for a machine without a ROS install (package.xml declares the
+    # same for rosdep); tf2_msgs has no wheel and is built from interfaces/ (interfaces/build.sh).
+    "ros": ["ros-jazzy-rclpy", "ros-jazzy-common-interfaces", "ros-jazzy-rmw-fastrtps-cpp",
+            "ros-jazzy-std-srvs", "ros-jazzy-ament-index-python"],
+    # The NI boards need NI-DAQmx (the driver from NI) and its Python API (requirements-hardware.txt).
+    "hardware": ["nidaqmx"],
+    # Sweeps on a Dask cluster (flexlink_sim.sweeps, --scheduler).
+    "dask": ["dask", "distributed"],
+    # Plots, the report's figures and animations.
+    "plots": ["matplotlib", "pillow"],
+    # colcon test runs pytest when the package declares it as a test dependency.
+    "test": ["pytest", "pytest-timeout", "hypothesis", "control", "cvxpy", "mcap"],
+    # bench/: the sampling profiler (docs/performance.md).
+    "bench": ["py-spy"],
+}
+
 setup(
     name=PACKAGE,
     version="0.1.0",
@@ -46,10 +70,8 @@ setup(
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", sorted(glob.glob("config/*.yaml"))),
     ],
-    install_requires=["setuptools"],
-    # The NI boards need NI-DAQmx (the driver from NI) and its Python API; optional.
-    # "test": colcon test runs pytest when the package declares it as a test dependency.
-    extras_require={"nidaqmx": ["nidaqmx==1.7.0"], "test": ["pytest"]},
+    install_requires=INSTALL_REQUIRES,
+    extras_require=EXTRAS_REQUIRE,
     zip_safe=False,
     maintainer="flexlink developers",
     maintainer_email="flexlink@example.org",

@@ -14,6 +14,8 @@ counts as much as one at the top of a module:
 from __future__ import annotations
 
 import ast
+import functools
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -67,7 +69,8 @@ def _modules() -> dict[str, Path]:
 MODULES = _modules()
 
 
-def _imported_names(module: str, path: Path) -> set[str]:
+@functools.lru_cache(maxsize=None)
+def _imported_names(module: str, path: Path) -> frozenset[str]:
     """Every dotted name ``module`` imports, at the top or inside a function."""
     is_package = path.name == "__init__.py"
     names = set()
@@ -86,7 +89,7 @@ def _imported_names(module: str, path: Path) -> set[str]:
                 # already when P is the importer's own package); of any other name, P.
                 submodule = f"{source}.{alias.name}"
                 names.add(submodule if submodule in MODULES else source)
-    return names
+    return frozenset(names)
 
 
 def _graph() -> dict[str, set[str]]:
@@ -212,17 +215,25 @@ def test_the_cycle_finder_finds_a_cycle():
     assert _strongly_connected(graph) == [["b", "c", "d"]]
 
 
-@pytest.mark.parametrize("package", ROS_FREE)
-def test_ros_free_package_imports_without_rclpy(package):
-    # Every module of the package in a fresh interpreter: what a notebook or an offline tool
-    # pays. Lazy imports inside functions are not run here; the ast test above covers them.
-    modules = sorted(m for m in MODULES if m.split(".")[0] == package)
-    code = ("import importlib, sys\n"
-            f"for m in {modules!r}: importlib.import_module(m)\n"
-            "bad = sorted(m for m in sys.modules if m.split('.')[0].startswith(('rclpy', 'rcl_',"
+def test_ros_free_packages_import_without_rclpy():
+    # Every module of every ROS-free package in one fresh interpreter, lowest layer first: what a
+    # notebook or an offline tool pays. The first package after whose import a ROS module is in
+    # sys.modules is the one that pulled it in (the packages below it were clean). Lazy imports
+    # inside functions are not run here; the ast tests above cover them.
+    order = sorted(ROS_FREE, key=lambda p: LAYERS[p])
+    modules = {p: sorted(m for m in MODULES if m.split(".")[0] == p) for p in order}
+    code = ("import importlib, json, sys\n"
+            "def ros():\n"
+            "    return sorted(m for m in sys.modules if m.split('.')[0].startswith(('rclpy', 'rcl_',"
             " 'rmw', 'rosidl')) or m.split('.')[0].endswith(('_msgs', '_srvs', '_interfaces')))\n"
-            "print(' '.join(bad))\n")
+            "found = {}\n"
+            f"for package, modules in {modules!r}.items():\n"
+            "    for m in modules: importlib.import_module(m)\n"
+            "    found[package] = ros()\n"
+            "print(json.dumps(found))\n")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           cwd=ROOT, timeout=300)
     assert done.returncode == 0, done.stderr
-    assert done.stdout.strip() == "", f"{package} pulled in: {done.stdout.strip()}"
+    found = json.loads(done.stdout)
+    assert list(found) == order
+    assert {p: ros for p, ros in found.items() if ros} == {}
