@@ -1,4 +1,4 @@
-"""Topic names of one rig (the contract in DESIGN.md).
+"""Topic names of one rig (the contract in docs/design.md).
 
 All names are relative, so ``--ros-args -r __ns:=/rig1`` puts a whole rig in a namespace and two
 rigs never see each other's data. Some names are absolute, because they belong to ROS, not to the

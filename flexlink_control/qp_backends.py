@@ -25,7 +25,7 @@ Back-ends (``BACKENDS``):
 
 ProxQP (proxsuite 0.8.0, dense) was tried and left out: on the MPC's QP (bounds at +-1e30) its
 first solve ran 69 s to its iteration limit, and a bench run ended in a segmentation fault
-(docs/notes/2026-12-16-qp-backends.md).
+(docs/notes/daqp-is-the-default-qp-backend.md).
 
 "No bound" is +-``QP_INFINITY`` (1e30, what both solvers take as none). The bounds given to
 ``solve`` must already lie within +-``QP_INFINITY`` (the MPC keeps its arrays that way): clipping
@@ -251,7 +251,7 @@ class OSQPBackend(QPBackend):
             verbose=False, warm_starting=True, polishing=True, max_iter=self.max_iter,
             eps_abs=self.eps_abs, eps_rel=self.eps_rel, check_termination=5,
             # rho adapted every 25 iterations rather than OSQP's default rule: fewer iterations
-            # at the p99 on bench_mpc's trajectory (docs/notes/2026-12-performance-history.md).
+            # at the p99 on bench_mpc's trajectory (docs/notes/daqp-is-the-default-qp-backend.md).
             adaptive_rho=True, adaptive_rho_interval=25,
         )
         if self.time_limit_s > 0:

@@ -8,7 +8,7 @@ did not move by more than a tolerance. The gain (V per unit strain) comes from a
 
 With the link at rest under gravity the beam is already deflected, so the strain at rest is not
 zero; like on the rig, the published strain is the change from the rest value ("bias removed", as
-DESIGN.md defines the ``strain`` topic).
+docs/design.md defines the ``strain`` topic).
 """
 from __future__ import annotations
 

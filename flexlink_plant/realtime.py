@@ -7,7 +7,7 @@ loop, so every thread of the process gets the policy. Threads are created with t
 policy, so threads started later (a node's loop thread, Fast DDS's threads for a new peer)
 inherit it.
 
-What it buys on the 2-core test machine: docs/notes/2026-12-13-realtime-performance.md, section 0.
+What it buys on the 2-core test machine: docs/notes/realtime-setup-is-opt-in-per-process.md, section 0.
 
 Requested through the environment (so it works the same for every node, composed or not, and
 ``flexlink-bringup --rt-priority`` only has to set it for its children):

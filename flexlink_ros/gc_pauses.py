@@ -47,7 +47,7 @@ def freeze_startup_objects() -> None:
     gc.freeze()
     # Counted once, here: gc.get_freeze_count() walks the whole permanent generation. Called
     # for every diagnostics status, it held the GIL for 1.6-5.4 ms each time, and the composed
-    # loop lost 3 % of its ticks (docs/notes/2026-12-13-realtime-performance.md, section 0).
+    # loop lost 3 % of its ticks (docs/notes/realtime-setup-is-opt-in-per-process.md, section 0).
     _counter.frozen = gc.get_freeze_count()
     if _counter not in gc.callbacks:
         gc.callbacks.append(_counter)

@@ -213,7 +213,7 @@ def run_composed(factories: Sequence[tuple[Callable[..., object], dict]],
         # Everything built so far (modules, models, matrices, nodes) lives as long as the
         # process: move it out of the collector's reach. A full collection otherwise walks
         # 80 000-96 000 objects and took 29-34 ms, about once a minute in each node: the longest
-        # pause of the 1 kHz loop (docs/notes/2026-12-13-realtime-performance.md, section 0).
+        # pause of the 1 kHz loop (docs/notes/realtime-setup-is-opt-in-per-process.md, section 0).
         gc_pauses.freeze_startup_objects()
         ex = _make_executor(executor, context, default_executor)
         for node in nodes:

@@ -58,7 +58,7 @@ RATE_LIMIT_NM = 0.5
 # not the default 1 ms: these tests are about the watchdog and the restarts, not 1 kHz timing
 # (that is bench/). A controller answers an estimate only while it is at most
 # ``stale_after_periods`` (3) periods old; on two loaded cores estimates arrived 3-7 ms after
-# their sample (docs/notes/2026-12-16-load.md), so at 1 kHz the controllers rightly answered
+# their sample (measured under load; docs/testing.md rule 5), so at 1 kHz the controllers rightly answered
 # none of them and nothing could be judged. At 5 ms the bound is 15 ms, and each node needs a
 # fifth of the CPU. The estimator and the controllers are designed for the period they are
 # given (discretised model, Riccati gains, the MPC's horizons in samples).

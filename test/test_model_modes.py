@@ -1,4 +1,4 @@
-"""Modal analysis vs the analytic Euler-Bernoulli beam (DESIGN.md anchors).
+"""Modal analysis vs the analytic Euler-Bernoulli beam (the anchors of docs/model.md).
 
 Gravity is off for the comparisons (the analytic values have none); a separate test shows what
 gravity does to the linearised model's flexible frequencies.
@@ -34,7 +34,7 @@ def rel_error(fe, exact):
 
 
 def test_analytic_anchors_match_design_values():
-    """The closed-form values themselves (DESIGN.md): 3.88, 24.3, 68.1, 133.4 / 17.0, 55.1, 115.0."""
+    """The closed-form values themselves (docs/model.md): 3.88, 24.3, 68.1, 133.4 / 17.0, 55.1, 115.0."""
     assert np.allclose(CLAMPED, [3.879, 24.31, 68.07, 133.38], rtol=1e-3)
     assert np.allclose(PINNED_FREE, [17.01, 55.12, 115.01], rtol=1e-3)
 

@@ -193,7 +193,7 @@ def test_every_backend_matches_the_independent_formulation(recorded, scenario):
             worst[name] = max(worst[name], float(np.abs(res.x[:hc] - dz_ref).max()))
     assert unsolved["daqp"] == 0 and worst["daqp"] <= TOL, (worst, unsolved)
     if scenario == "aluminium" and (worst["osqp"] > TOL or unsolved["osqp"]):
-        # Measured 2026-12-16 (docs/notes/2026-12-16-qp-backends.md): on the aluminium link,
+        # Measured 2026-12-16 (docs/notes/daqp-is-the-default-qp-backend.md): on the aluminium link,
         # whose reduced Hessian has a condition number of 5e5 (eigenvalues 2 .. 1.1e6), OSQP at
         # eps 1e-9 stops with scaled KKT residuals of 1e-11..1e-10 that still leave its moves
         # ~1.3e-6 N m off, and warm-started from a distant QP of this subsample some solves run

@@ -14,7 +14,7 @@ plus the combinations that come closest, and writes a JSON of the metrics and pa
 figures (hub angle, strain gauge signal, torque, as the paper's Fig. 9-11).
 
     .venv/bin/python tools/test1_sensitivity.py --out docs/figures \
-        --json docs/notes/2026-12-16-test1-sensitivity.json
+        --json bench/results/test1_sensitivity.json
 
 Each case is a full offline closed-loop run (`flexlink_sim.experiment.run_closed_loop`: the
 nonlinear plant with encoder and noisy strain gauge, the Kalman observer, the MPC).
@@ -165,7 +165,11 @@ def main(argv=None) -> int:
               file=sys.stderr, flush=True)
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(table, indent=2) + "\n", encoding="utf-8")
+        # bench/results convention: the command that made the data travels with it.
+        command = " ".join([".venv/bin/python tools/test1_sensitivity.py", *sys.argv[1:]]
+                           if argv is None else ["tools/test1_sensitivity.py", *argv])
+        Path(args.json).write_text(json.dumps({"command": command, "cases": table}, indent=2)
+                                   + "\n", encoding="utf-8")
     if args.out is None and args.only:
         return 0
     out = Path(args.out or "docs/figures")
