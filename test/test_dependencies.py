@@ -99,10 +99,10 @@ def _product_imports() -> set[str]:
 
 def _test_and_bench_imports() -> set[str]:
     std = set(sys.stdlib_module_names) | {"__future__"}
-    local = {p.stem for folder in ("test", "bench", "tools") for p in (ROOT / folder).glob("*.py")}
+    local = {p.stem for folder in ("test", "bench", "tools") for p in (ROOT / folder).rglob("*.py")}
     found = set()
     for folder in ("test", "bench", "tools"):
-        for path in (ROOT / folder).glob("*.py"):
+        for path in (ROOT / folder).rglob("*.py"):
             for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
                 if isinstance(node, ast.Import):
                     found.update(alias.name.split(".")[0] for alias in node.names)

@@ -32,7 +32,7 @@ DIAGNOSTICS_PERIOD = 0.1  # s
 
 
 def _link_file(tmp_path: Path) -> Path:
-    text = (Path(__file__).parent.parent / "config" / "link_table1.yaml").read_text()
+    text = (Path(__file__).resolve().parents[2] / "config" / "link_table1.yaml").read_text()
     assert "torque_limit: 10.0" in text
     path = tmp_path / "link.yaml"
     path.write_text(text.replace("torque_limit: 10.0", f"torque_limit: {TORQUE_LIMIT}"))

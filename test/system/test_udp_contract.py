@@ -25,8 +25,8 @@ from flexlink_common.ready_file import wait_for_ready_file
 from test_hw_support import (BIN, STARTUP_TIMEOUT_S, key_file, read_log, run_device_check,
                              start_bridge, stop, wait_for)
 
-DOC = Path(__file__).resolve().parent.parent / "docs" / "hardware.md"
-DEVICE = Path(__file__).resolve().parent / "contract_device.py"
+DOC = Path(__file__).resolve().parents[2] / "docs" / "hardware.md"
+DEVICE = Path(__file__).resolve().parents[1] / "contract_device.py"
 PERIOD = 0.01          # the contract device's period: 10 ms, so one period is well above the
                        # ~8 ms a loaded VM takes a vCPU away (docs/performance.md, "Limits you cannot set away")
 RESYNC_BOUND_PERIODS = 5   # the contract: one jump costs the loop at most 5 periods

@@ -94,7 +94,7 @@ def test_modes_bad_parameter_file_exits_2(tmp_path, capsys):
 
 def test_modes_reads_the_shipped_config(capsys):
     """In-process: the script's own start-up is proven by the tests above."""
-    config = Path(__file__).resolve().parent.parent / "config" / "link_table1.yaml"
+    config = Path(__file__).resolve().parents[2] / "config" / "link_table1.yaml"
     assert modes_cli.main(["--json", "--params", str(config)]) == 0
     a = json.loads(capsys.readouterr().out)
     assert modes_cli.main(["--json"]) == 0

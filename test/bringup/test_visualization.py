@@ -27,7 +27,7 @@ from flexlink_model.deflection import LinkShape, plane_axes, tip_position, to_ba
 from flexlink_model.dynamics import gravity_vector
 from flexlink_model.fem import displacement_field
 
-LINK_FILE = Path(__file__).resolve().parents[1] / "config" / "link_table1.yaml"
+LINK_FILE = Path(__file__).resolve().parents[2] / "config" / "link_table1.yaml"
 # Positions are O(1 m) built from O(10) floating-point operations: rounding is ~1e-15 m, so
 # 1e-9 m (the bound) leaves six orders of margin and still catches any wrong term
 # (the smallest displacement here, the axial stretch, is ~1e-7 m).

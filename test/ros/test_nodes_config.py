@@ -9,7 +9,7 @@ import yaml
 
 from ros_process import NodeProcess, RosProbe
 
-CONFIG = Path(__file__).resolve().parent.parent / "config" / "nodes_default.yaml"
+CONFIG = Path(__file__).resolve().parents[2] / "config" / "nodes_default.yaml"
 
 
 def _declared():

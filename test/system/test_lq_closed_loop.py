@@ -2,7 +2,7 @@
 processes over the real middleware) reproduces the offline experiment
 ``run_closed_loop(..., controller="lq")`` for the same scenario.
 
-Same set-up and reasoning as test/test_closed_loop.py (the MPC one), whose helpers this reuses
+Same set-up and reasoning as test/system/test_closed_loop.py (the MPC one), whose helpers this reuses
 (:func:`ros_process.run_lockstep_loop`): Test 1's angles (+15 deg at encoder count 667, where the
 measured and true start angles are the same number, then -10 deg) on a shortened time base (step at
 0.5 s, 3 s in all), the LQ settings of ``config/lq.yaml`` in both runs, and the offline run given

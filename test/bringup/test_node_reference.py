@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-DOC = Path(__file__).resolve().parent.parent / "docs" / "nodes.md"
+DOC = Path(__file__).resolve().parents[2] / "docs" / "nodes.md"
 
 
 @pytest.mark.ros

@@ -14,7 +14,7 @@ from flexlink_model.parameters import MOUNTINGS
 
 from pathlib import Path
 
-CONFIG = Path(__file__).resolve().parent.parent / "config" / "link_table1.yaml"
+CONFIG = Path(__file__).resolve().parents[2] / "config" / "link_table1.yaml"
 
 
 def test_defaults_are_table_one():

@@ -18,7 +18,7 @@ from flexlink_control.lq import LQIntegral, LQSettings
 from flexlink_control.plant_matrices import plant_matrices
 from flexlink_model import FlexibleLinkModel, LinkParameters
 
-CONFIG = Path(__file__).resolve().parent.parent / "config"
+CONFIG = Path(__file__).resolve().parents[2] / "config"
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,7 @@ import pytest
 
 from ros_process import NodeProcess
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 VENV_BIN = Path(sys.executable).parent
 NODES = ("sim_node", "estimator_node", "mpc_node", "lq_node", "scenario_node", "recorder_node",
          "hw_bridge_node", "udp_emulator")
@@ -77,7 +77,7 @@ def test_colcon_test_runs_the_pytest_suite(colcon_install):
     proc = subprocess.run(
         [str(VENV_BIN / "colcon"), "--log-base", str(colcon_install.parent / "log"), "test",
          "--base-paths", str(REPO), "--build-base", str(build),
-         "--install-base", str(colcon_install), "--pytest-args", "test/test_report.py"],
+         "--install-base", str(colcon_install), "--pytest-args", "test/bringup/test_report.py"],
         cwd=colcon_install.parent, env=env, capture_output=True, text=True, timeout=280)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     result = subprocess.run(
@@ -86,7 +86,7 @@ def test_colcon_test_runs_the_pytest_suite(colcon_install):
     summary = result.stdout.strip().splitlines()[-1]
     tests = int(summary.split("Summary: ")[1].split(" tests")[0])
     collected = subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-q",
-                                "test/test_report.py"], cwd=REPO, capture_output=True,
+                                "test/bringup/test_report.py"], cwd=REPO, capture_output=True,
                                text=True, timeout=120)
     # The count colcon reports is the count pytest collects in the same file.
     assert f"{tests} tests collected" in collected.stdout, (summary, collected.stdout[-500:])

@@ -18,7 +18,7 @@ from flexlink_sim.identification import (GAUGE_RANGE_VOLTS, HUB_LIMIT_DEG, IDENT
 from flexlink_sim.identify import identify, nrmse, simulate_recording
 from flexlink_sim.rig import RigConfig
 
-CONFIG = Path(__file__).resolve().parent.parent / "config"
+CONFIG = Path(__file__).resolve().parents[2] / "config"
 
 
 @pytest.mark.parametrize("link", ["table1", "aluminium"])
