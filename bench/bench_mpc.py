@@ -112,8 +112,8 @@ def sweep(d, settings, ref, xs, z0, repeats: int) -> None:
 
 def offline_test1(runs: int, settings) -> np.ndarray:
     """Wall time [s] of ``runs`` 10 s offline Test 1 runs (after one short warm-up run)."""
-    run_closed_loop(PRESETS["test1"], "mpc", mpc_settings=settings, duration_s=0.2)
-    return np.array([run_closed_loop(PRESETS["test1"], "mpc", mpc_settings=settings).wall_time_s
+    run_closed_loop(PRESETS["test1"], "mpc", settings=settings, duration_s=0.2)
+    return np.array([run_closed_loop(PRESETS["test1"], "mpc", settings=settings).wall_time_s
                      for _ in range(runs)])
 
 

@@ -24,7 +24,8 @@ import time
 import numpy as np
 
 from flexlink_control.mpc_settings import QP_BACKENDS
-from flexlink_sim.experiment import load_mpc_settings, run_closed_loop
+from flexlink_control.construction import load_controller_settings
+from flexlink_sim.experiment import run_closed_loop
 from flexlink_control.scenarios import PRESETS
 
 
@@ -41,13 +42,13 @@ def main() -> None:
     run_closed_loop(PRESETS["test1"], "mpc", duration_s=0.2)   # imports, numba cache load
     for name in args.scenarios:
         scenario = PRESETS[name]
-        settings = load_mpc_settings(scenario.mpc_preset)
+        settings = load_controller_settings("mpc", scenario.settings_for("mpc"))
         if args.backend:
             settings = settings.replace(qp_backend=args.backend)
         walls, cpus, loops, ctrl, failures = [], [], [], [], 0
         for _ in range(args.runs):
             w0, c0 = time.perf_counter(), time.process_time()
-            res = run_closed_loop(scenario, "mpc", mpc_settings=settings)
+            res = run_closed_loop(scenario, "mpc", settings=settings)
             walls.append(time.perf_counter() - w0)
             cpus.append(time.process_time() - c0)
             loops.append(res.wall_time_s)
@@ -84,7 +85,7 @@ def _profile(scenario, settings, count: int) -> None:
     import pstats
 
     profiler = cProfile.Profile()
-    profiler.runcall(run_closed_loop, scenario, "mpc", mpc_settings=settings)
+    profiler.runcall(run_closed_loop, scenario, "mpc", settings=settings)
     print(f"profile of one {scenario.name} run (own time, cumulative time per function):")
     pstats.Stats(profiler).sort_stats("tottime").print_stats(count)
 

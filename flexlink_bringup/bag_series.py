@@ -9,7 +9,8 @@ match, else their bag (reception) times.
 
 Every time counts from the first ``joint_states`` sample (``t[0] == 0``), in both modes: a
 lock-step bag is stamped with sim time, a real-time one with the wall clock (epoch seconds).
-``start_time_s`` keeps that first stamp. Diagnostics come from the absolute ``/diagnostics``
+``start_time_s`` keeps that first stamp. :func:`read_run` gives the run as the result type the
+offline experiment returns too (:class:`flexlink_control.run_data.RunData`). Diagnostics come from the absolute ``/diagnostics``
 (older bags: ``<namespace>/diagnostics``), only the statuses of the rig's namespace.
 """
 from __future__ import annotations
@@ -21,7 +22,7 @@ import numpy as np
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
-__all__ = ["RunSeries", "read_bag", "REQUIRED_TOPICS"]
+__all__ = ["RunSeries", "read_bag", "read_run", "run_data", "REQUIRED_TOPICS"]
 
 
 @dataclass
@@ -196,3 +197,75 @@ def read_bag(path: str | Path, namespace: str | None = None) -> RunSeries:
     return RunSeries(t, position, effort, strain, strain_t, ref_t, ref, cmd_t, cmd, est_t,
                      est_strain, est_strain_t, diagnostics, counts, rig_ns or "/",
                      start_time_s=t0_ns * 1e-9)
+
+
+def read_run(path: str | Path, namespace: str | None = None, link=None):
+    """A recorded run as :class:`flexlink_control.run_data.RunData`, what the offline experiment
+    returns (:func:`run_data` of :func:`read_bag`).
+
+    Parameters
+    ----------
+    path : str or Path
+        The bag directory.
+    namespace : str, optional
+        The rig's namespace, when the bag holds several.
+    link : LinkParameters, optional
+        The rig's parameters (torque limit, gauge gain); default Table I.
+    """
+    return run_data(read_bag(path, namespace), link, source=str(path))
+
+
+def controller_diagnostics(series: RunSeries) -> tuple[str | None, str | None, dict]:
+    """(controller registry name, its node's status name, its diagnostics) of the run, or
+    (None, None, {}) when no controller node reported."""
+    from flexlink_control.construction import controller_for_node
+    for name, values in series.diagnostics.items():
+        kind = controller_for_node(name.rsplit("/", 1)[-1])
+        if kind is not None:
+            return kind.name, name, values
+    return None, None, {}
+
+
+def run_data(series: RunSeries, link=None, source: str = "bag"):
+    """``series`` as :class:`flexlink_control.run_data.RunData`: one row per distinct sample (a
+    re-published lock-step sample counts once), the strain, command and estimate held onto the
+    sample times (lock-step: one each per sample, exactly); step outcomes and solve-time
+    summaries from the controller's diagnostics, the bag's counts in ``metrics["bag"]``."""
+    import math
+
+    from flexlink_control.metrics import DETECTION_BAND_VOLTS
+    from flexlink_control.run_data import RunData
+    from flexlink_model import LinkParameters
+
+    if series.t.size < 2:
+        raise ValueError(f"only {series.t.size} samples in the bag: nothing to evaluate")
+    params = link if link is not None else LinkParameters()
+    order = np.argsort(series.t, kind="stable")
+    keep = np.concatenate([[True], np.diff(series.t[order]) > 0])
+    idx = order[keep]
+    t = series.t[idx]
+    strain = (series.strain[idx] if series.strain.size == series.t.size
+              else series.on_samples(series.strain_t, series.strain)[idx])
+    command = series.on_samples(series.command_t, series.command)[idx]
+    estimate = series.on_samples(series.estimated_strain_t, series.estimated_strain)[idx]
+    controller, node, diag = controller_diagnostics(series)
+    status_counts = {key.split(".", 1)[1]: int(vals[-1][1]) for key, vals in diag.items()
+                     if key.startswith("status.") and vals}
+    extra: dict = {}
+    p50 = [v for _, v in diag.get("solve_time.p50", []) if math.isfinite(v)]
+    p99 = [v for _, v in diag.get("solve_time.p99", []) if math.isfinite(v)]
+    if p50:   # from the 1 Hz diagnostics summaries, not from every step
+        extra["solve_time_us_median"] = float(np.median(p50) * 1e6)
+        extra["solve_time_us_p99"] = float(max(p99) * 1e6)
+    extra["bag"] = {"namespace": series.namespace, "samples": int(t.size),
+                    "start_time_s": series.start_time_s,
+                    "duplicate_samples": int(series.t.size - t.size),
+                    "message_counts": series.counts}
+    extra["controller_diagnostics"] = {
+        "node": node, **{k: v[-1][1] for k, v in diag.items() if k.startswith("solve_time.")}}
+    return RunData(t, series.position[idx], series.reference_at(t), command, series.effort[idx],
+                   strain, estimate, torque_limit=params.torque_limit,
+                   strain_band=DETECTION_BAND_VOLTS / params.strain_gauge_gain,
+                   controller=controller, source=source, status_counts=status_counts,
+                   extra_metrics=extra, diagnostics=series.diagnostics,
+                   start_time_s=series.start_time_s)

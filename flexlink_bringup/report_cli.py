@@ -25,56 +25,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .bag_series import RunSeries, read_bag
+from .bag_series import RunSeries, controller_diagnostics, read_bag, run_data
 
 __all__ = ["make_report", "compute_metrics", "main"]
 
 
-def _controller_diagnostics(series: RunSeries) -> tuple[str | None, dict]:
-    from flexlink_control.construction import controller_for_node
-    for name, values in series.diagnostics.items():
-        if controller_for_node(name.rsplit("/", 1)[-1]) is not None:
-            return name, values
-    return None, {}
-
-
 def compute_metrics(series: RunSeries, link_parameters=None) -> dict:
-    """The metrics JSON content for ``series`` (see the module docstring)."""
-    from flexlink_control.metrics import DETECTION_BAND_VOLTS, step_metrics
-    from flexlink_model import LinkParameters
-    params = link_parameters or LinkParameters()
-    if series.t.size < 2:
-        raise ValueError(f"only {series.t.size} samples in the bag: nothing to evaluate")
-    order = np.argsort(series.t, kind="stable")
-    t = series.t[order]
-    keep = np.concatenate([[True], np.diff(t) > 0])   # a re-published sample has the same stamp
-    idx = order[keep]
-    series_t = series.t[idx]
-    q_ref = series.reference_at(series_t)
-    strain = (series.strain[idx] if series.strain.size == series.t.size
-              else series.on_samples(series.strain_t, series.strain)[idx])
-    est = series.on_samples(series.estimated_strain_t, series.estimated_strain)[idx]
-    name, diag = _controller_diagnostics(series)
-    p50 = [v for _, v in diag.get("solve_time.p50", []) if math.isfinite(v)]
-    p99 = [v for _, v in diag.get("solve_time.p99", []) if math.isfinite(v)]
-    failures = sum(int(vals[-1][1]) for key, vals in diag.items()
-                   if key.startswith("status.") and key != "status.solved" and vals)
-    metrics = step_metrics(
-        series_t, series.position[idx], q_ref, series.effort[idx],
-        None if np.isnan(strain).all() else strain,
-        strain_estimate=None if np.isnan(est).any() else est,
-        solve_times_s=None, qp_failures=failures, torque_limit=params.torque_limit,
-        strain_band=DETECTION_BAND_VOLTS / params.strain_gauge_gain)
-    if p50:
-        metrics["solve_time_us_median"] = float(np.median(p50) * 1e6)
-        metrics["solve_time_us_p99"] = float(max(p99) * 1e6)
-    metrics["bag"] = {"namespace": series.namespace, "samples": int(series_t.size),
-                      "start_time_s": series.start_time_s,
-                      "duplicate_samples": int(series.t.size - series_t.size),
-                      "message_counts": series.counts}
-    metrics["controller_diagnostics"] = {
-        "node": name, **{k: v[-1][1] for k, v in diag.items() if k.startswith("solve_time.")}}
-    return metrics
+    """The metrics JSON content for ``series`` (see the module docstring): the metrics of the
+    run as :class:`flexlink_control.run_data.RunData` has them, the offline experiment's path."""
+    return dict(run_data(series, link_parameters).metrics)
 
 
 def _plots(series: RunSeries, out: Path) -> list[Path]:
@@ -105,7 +64,7 @@ def _plots(series: RunSeries, out: Path) -> list[Path]:
     files.append(out / "response.png")
     fig.savefig(files[-1], dpi=100)
     plt.close(fig)
-    name, diag = _controller_diagnostics(series)
+    _, name, diag = controller_diagnostics(series)
     keys = [k for k in ("solve_time.p50", "solve_time.p99", "solve_time.max") if diag.get(k)]
     if keys:
         fig, ax = plt.subplots(figsize=(9, 4))

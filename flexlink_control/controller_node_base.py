@@ -20,8 +20,8 @@ start-up values, explicit parameters override it. A run-time change is validated
 keeps commanding, and it takes over between two steps from the torque last commanded, so the
 torque moves on within the rate bound.
 
-Policies (ROS-free, :mod:`flexlink_control.estimate_gate`,
-:mod:`flexlink_control.override_detector`, :mod:`flexlink_control.sample_period_check`):
+Policies (ROS-free, :class:`flexlink_control.controller_policy.ControllerPolicy`, which the
+offline run calls the same way):
 
 - No set-point yet: no command (counted as ``waiting_for_reference``). The plant's watchdog
   holds zero torque; the lock-step simulator re-publishes the sample.
@@ -44,7 +44,7 @@ import re
 import signal
 import threading
 import time
-from collections import Counter, deque
+from collections import Counter
 from dataclasses import fields
 
 from rclpy.clock import Clock, ClockType
@@ -61,10 +61,9 @@ from flexlink_ros.readiness import announce_ready
 from flexlink_ros.throttle import Throttle
 
 from . import construction
-from .estimate_gate import Age, EstimateGate, Order
-from .override_detector import OverrideDetector
-from .reference_schedule import ReferenceSchedule
-from .sample_period_check import REALTIME_PERIOD_WINDOW, SamplePeriodCheck
+from .controller_policy import STALE_AFTER_PERIODS, Answer, ControllerPolicy
+from .estimate_gate import Age, Order
+from .sample_period_check import REALTIME_PERIOD_WINDOW
 
 __all__ = ["ControllerNode", "COMMON_PARAMETERS", "settings_parameter_specs"]
 
@@ -75,7 +74,7 @@ COMMON_PARAMETERS = [
     LINK_PARAMETERS_FILE,
     ParameterSpec("control_period", 1.0e-3, "sample and control period [s] (same as the plant's)",
                   min_value=1.0e-4, max_value=0.1, read_only=True),
-    ParameterSpec("stale_after_periods", 3.0,
+    ParameterSpec("stale_after_periods", STALE_AFTER_PERIODS,
                   "an estimate older than this many control periods on arrival is observed, "
                   "not answered (the node is behind)", min_value=1.0, max_value=1.0e6),
     ParameterSpec("linearization_angle", 0.0,
@@ -184,22 +183,15 @@ class ControllerNode(Node):
 
         self._rejections = validation.RejectionCounter(self.get_logger())
         self._throttle = Throttle()
-        self._reference = ReferenceSchedule()
-        self._gate = EstimateGate(p["stale_after_periods"] * p["control_period"])
         self._use_sim_time = bool(self.get_parameter("use_sim_time").value)
-        self._period_check = SamplePeriodCheck(
-            p["control_period"], window=1 if self._use_sim_time else REALTIME_PERIOD_WINDOW)
-        self._overrides = OverrideDetector()
-        self._last_torque: float | None = None
+        model = self.model
+        self.policy = ControllerPolicy(
+            self.controller, p["control_period"], p["stale_after_periods"] * p["control_period"],
+            window=1 if self._use_sim_time else REALTIME_PERIOD_WINDOW,
+            equilibrium_torque=lambda x: model.equilibrium(float(x[model.n_elastic])).torque)
         self._last_delivered = True          # the last command had a matched subscriber
-        self._initialised = False
         self.exit_code = None
         self._fault: str | None = None
-        self._steps = 0
-        self._duplicates = 0
-        self._stale = 0
-        self._waiting_for_reference = 0
-        self._status_counts: Counter[str] = Counter()
         self._qp_status_counts: Counter[str] = Counter()
         self._solve_time = LoopStatistics(target_period=p["control_period"])
         self._period = LoopStatistics(target_period=p["control_period"])
@@ -211,10 +203,6 @@ class ControllerNode(Node):
         # is the node's own share of the loop's latency.
         self._receive_latency = LoopStatistics(target_period=p["control_period"])
         self._last_diagnostics: dict = {}
-        # (sample stamp, q_ref) each time a new set-point was first used: shows exactly which
-        # sample a set-point change took effect at, bounded so diagnostics stay small.
-        self._reference_changes: deque[tuple[float, float]] = deque(maxlen=20)
-        self._applied_q_ref: float | None = None
         self._diagnostics = DiagnosticsPublisher(self, self._status,
                                                  first[DIAGNOSTICS_PERIOD.name],
                                                  hardware_id=f"{controller} controller")
@@ -224,7 +212,7 @@ class ControllerNode(Node):
     # ------------------------------------------------------------------ settings
     def _on_common_changed(self, changed: dict) -> None:
         if "stale_after_periods" in changed:
-            self._gate.max_age_s = changed["stale_after_periods"] * self.params["control_period"]
+            self.policy.gate.max_age_s = changed["stale_after_periods"] * self.params["control_period"]
 
     def _settings_from(self, base, values: dict):
         changes = {k: (tuple(v) if isinstance(getattr(base, k), tuple) else v)
@@ -274,57 +262,22 @@ class ControllerNode(Node):
         if pending is None:
             return
         settings, ctrl = pending
-        start = self._last_torque
-        if start is None:
-            ctrl.reset()
-        elif hasattr(self.controller, "integral"):
-            ctrl.reset(start, integral=self.controller.integral)
-        else:
-            ctrl.reset(start)
+        self.policy.replace_controller(ctrl)
         self.controller, self.settings = ctrl, settings
         self._settings_changes += 1
         self.get_logger().info("new settings in use")
 
     # ------------------------------------------------------------------ helpers
-    def reset_controller(self, estimate) -> None:
-        """Start from the torque the plant is applying (the estimate's ``applied_torque`` entry),
-        so a controller started or restarted mid-run moves on from it within its rate bound; if
-        the estimator does not send it, from the equilibrium torque at the estimated angle."""
-        if state_msg.APPLIED_TORQUE in estimate.names:
-            z_prev = float(estimate.values[estimate.names.index(state_msg.APPLIED_TORQUE)])
-        else:
-            z_prev = self.model.equilibrium(float(estimate.values[self.model.n_elastic])).torque
-        self.controller.reset(z_prev)
-
-    def _resync_if_overridden(self, estimate) -> None:
-        if state_msg.APPLIED_TORQUE not in estimate.names:
-            return
-        applied = float(estimate.values[estimate.names.index(state_msg.APPLIED_TORQUE)])
-        resync = self._overrides.check(applied)
-        if resync is not None:
-            self.controller.resync_torque(resync)
-            if self._throttle.ready("resync", 1.0):
-                self.get_logger().warning(
-                    f"the plant applied {applied:.4g} N m, not our command: continuing from it "
-                    "(plant-side watchdog, limit or e-stop)")
-
-    def _is_stale(self, stamp: float, arrival: float) -> bool:
-        age = self._gate.age(stamp, arrival)
-        if age is Age.OTHER_CLOCK:
-            if self._throttle.ready("clock_mismatch", 10.0):
-                self.get_logger().error(
-                    f"estimate stamps are {arrival - stamp:.0f} s from this node's clock: not "
-                    "the same clock (use_sim_time must match the plant's mode); staleness not "
-                    "checked")
-            return False
-        if age is Age.FRESH:
-            return False
-        self._stale += 1
-        if self._throttle.ready("stale", 1.0):
+    def _log_age(self, age: Age, stamp: float, arrival: float) -> None:
+        if age is Age.OTHER_CLOCK and self._throttle.ready("clock_mismatch", 10.0):
+            self.get_logger().error(
+                f"estimate stamps are {arrival - stamp:.0f} s from this node's clock: not "
+                "the same clock (use_sim_time must match the plant's mode); staleness not "
+                "checked")
+        elif age is Age.OLD and self._throttle.ready("stale", 1.0):
             self.get_logger().warning(
                 f"estimate {(arrival - stamp) * 1e3:.1f} ms old on arrival: observed, not "
                 "answered (the node is behind; the plant holds the previous torque)")
-        return True
 
     def _refuse(self, message: str) -> None:
         """Stop commanding for good: ERROR on diagnostics, exit code 2."""
@@ -345,7 +298,7 @@ class ControllerNode(Node):
         q_ref = self._rejections.accept(validation.finite_float, msg, what="reference")
         if q_ref is None:
             return
-        self._reference.set_constant(q_ref)
+        self.policy.reference.set_constant(q_ref)
         self.get_logger().info(f"reference {math.degrees(q_ref):.4g} deg")
 
     def _on_reference_trajectory(self, msg: JointTrajectory) -> None:
@@ -354,7 +307,7 @@ class ControllerNode(Node):
         if schedule is None:
             return
         try:
-            self._reference.set_schedule(*schedule)
+            self.policy.reference.set_schedule(*schedule)
         except ValueError as exc:
             self._rejections.reject("reference_trajectory",
                                     validation.MessageRejected("bad_schedule", str(exc)))
@@ -373,63 +326,50 @@ class ControllerNode(Node):
     def _on_estimate(self, msg: Float64MultiArray) -> None:
         if self._fault is not None:
             return
-        estimate, order = self._gate.admit(self._rejections, self._decode, msg, "estimated_state")
+        estimate, order = self.policy.gate.admit(self._rejections, self._decode, msg,
+                                                 "estimated_state")
         if estimate is None:
             return                                    # rejected: counted, never acted on
-        if order is Order.DUPLICATE:
-            self._duplicates += 1
-            if not self._last_delivered and self._last_torque is not None:
-                self._publish(self._last_torque)       # it may have been lost: send it again
+        if order is Order.NEW:
+            self._take_pending_controller()
+        arrival = None
+        if not self._use_sim_time:
+            arrival = self.get_clock().now().nanoseconds * 1e-9
+        applied = (float(estimate.values[estimate.names.index(state_msg.APPLIED_TORQUE)])
+                   if state_msg.APPLIED_TORQUE in estimate.names else None)
+        policy = self.policy
+        decision = policy.answer(estimate.stamp, estimate.values, applied, arrival)
+        answer = decision.answer
+        if answer is Answer.DUPLICATE:
+            if not self._last_delivered and policy.last_torque is not None:
+                self._publish(policy.last_torque)       # it may have been lost: send it again
             return
-        q_ref = self._reference.at(estimate.stamp)
-        if q_ref is None:
-            self._waiting_for_reference += 1
+        if answer is Answer.NO_REFERENCE:
             if self._throttle.ready("no_reference", 2.0):
                 self.get_logger().warning("estimate received but no reference yet: no command")
             return
-        error = self._period_check.add(estimate.stamp)
-        if error is not None:
-            self._refuse(error)
+        if answer is Answer.FAULT:
+            self._refuse(policy.fault)
             return
-        arrival = self.get_clock().now().nanoseconds * 1e-9
-        if not self._use_sim_time:
+        if arrival is not None:
             self._receive_latency.add(arrival - estimate.stamp)
-        x_hat = estimate.values
-        if self._is_stale(estimate.stamp, arrival):
-            if self._initialised:
-                self.controller.observe(x_hat, q_ref)
-            # else: not even a start from it (a restarted node may be handed the estimator's
-            # history, seconds old): the controller starts on the first fresh estimate.
-            self._gate.take(estimate.stamp)
+            self._log_age(decision.age, estimate.stamp, arrival)
+        if answer is Answer.STALE:
             return
-        self._take_pending_controller()
-        reference_changed = q_ref != self._applied_q_ref
-        if reference_changed:
-            self._applied_q_ref = q_ref
-            self._reference_changes.append((estimate.stamp, q_ref))
-        if not self._initialised:
-            self.reset_controller(estimate)
-            self._initialised = True
-        else:
-            self._resync_if_overridden(estimate)
+        if decision.resynced is not None and self._throttle.ready("resync", 1.0):
+            self.get_logger().warning(
+                f"the plant applied {decision.resynced:.4g} N m, not our command: continuing "
+                "from it (plant-side watchdog, limit or e-stop)")
         self._period.tick(time.perf_counter())
-        result = self.controller.step(x_hat, q_ref)
-        torque = float(result.torque)
-        if not math.isfinite(torque):
-            # The controllers promise a finite, limited torque; if that were ever broken, send
-            # nothing (the plant's watchdog zeroes the torque) rather than pass it on.
+        result = decision.result
+        if answer is Answer.NON_FINITE:
             self._rejections.reject("controller output", validation.MessageRejected(
-                "non_finite_output", f"controller returned torque {torque!r}"))
+                "non_finite_output", f"controller returned torque {result.torque!r}"))
         else:
-            self._publish(torque)             # first: the plant is waiting; bookkeeping after
-            if not self._use_sim_time:
+            self._publish(decision.torque)    # first: the plant is waiting; bookkeeping after
+            if arrival is not None:
                 self._answer_latency.add(self.get_clock().now().nanoseconds * 1e-9 - estimate.stamp)
-            self._gate.take(estimate.stamp)
-            self._last_torque = torque
-            self._overrides.commanded(torque)
-        self._steps += 1
         self._solve_time.add(result.solve_time_s)
-        self._status_counts[result.status] += 1
         qp_status = result.diagnostics.get("qp_status")
         if qp_status is not None:
             self._qp_status_counts[str(qp_status)] += 1
@@ -439,7 +379,7 @@ class ControllerNode(Node):
                 # is gone, so the node stops in order instead of waiting for SIGTERM.
                 signal.raise_signal(signal.SIGINT)
         self._last_diagnostics = result.diagnostics
-        if reference_changed:
+        if decision.reference_changed:
             self._diagnostics.publish_now()
 
     def _publish(self, torque: float) -> None:
@@ -455,36 +395,37 @@ class ControllerNode(Node):
 
     # ------------------------------------------------------------------ diagnostics
     def _status(self):
-        q_now = self._applied_q_ref
+        policy = self.policy
+        q_now = policy.applied_q_ref
         values = {
-            "steps": self._steps,
+            "steps": policy.steps,
             "reference_rad": "none" if q_now is None else f"{q_now:.6g}",
-            "last_torque_nm": "none" if self._last_torque is None else f"{self._last_torque:.6g}",
-            "duplicate_estimates": self._duplicates,
-            "stale_estimates": self._stale,
-            "torque_resyncs": self._overrides.overrides,
-            "waiting_for_reference": self._waiting_for_reference,
+            "last_torque_nm": "none" if policy.last_torque is None else f"{policy.last_torque:.6g}",
+            "duplicate_estimates": policy.duplicates,
+            "stale_estimates": policy.stale,
+            "torque_resyncs": policy.overrides.overrides,
+            "waiting_for_reference": policy.waiting_for_reference,
             "settings_changes": self._settings_changes,
             "settings_refused": self._settings_refused,
-            "plant_period_s": ("unknown" if self._period_check.measured is None
-                               else f"{self._period_check.measured:.6g}"),
+            "plant_period_s": ("unknown" if policy.period_check.measured is None
+                               else f"{policy.period_check.measured:.6g}"),
             # "stamp:q_ref;..." [s]:[rad], full precision (repr) so a test can replay it exactly.
-            "reference_changes": ";".join(f"{t!r}:{q!r}" for t, q in self._reference_changes),
+            "reference_changes": ";".join(f"{t!r}:{q!r}" for t, q in policy.reference_changes),
         }
         values.update(self._solve_time.as_key_values("solve_time"))
         values.update(self._period.as_key_values("period"))
         values.update(self._answer_latency.as_key_values("answer_latency"))
         values.update(self._receive_latency.as_key_values("receive_latency"))
-        values.update({f"status.{k}": v for k, v in sorted(self._status_counts.items())})
+        values.update({f"status.{k}": v for k, v in sorted(policy.status_counts.items())})
         values.update({f"qp_status.{k}": v for k, v in sorted(self._qp_status_counts.items())})
         values.update({f"last.{k}": v for k, v in self._last_diagnostics.items()
                        if isinstance(v, (int, float, str, bool))})
         values.update(self._rejections.as_key_values())
         level, message = OK, "running"
-        failures = sum(v for k, v in self._status_counts.items() if k != "solved")
+        failures = sum(v for k, v in policy.status_counts.items() if k != "solved")
         if self._fault is not None:
             level, message = ERROR, self._fault
-        elif self._reference.empty:
+        elif self.policy.reference.empty:
             level, message = WARN, "waiting for a reference"
         elif failures:
             level, message = WARN, f"{failures} step(s) used the failure policy"

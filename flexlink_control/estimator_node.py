@@ -8,7 +8,8 @@ built as the offline experiment builds it), and the estimate is published on ``e
 layout, first entry the sample stamp, see :mod:`flexlink_ros.state_msg`) with the strain at the
 gauge computed from it on ``estimated_strain``. Event-driven: no timer in the chain.
 
-Policies (why):
+Policies (why; ROS-free in :class:`flexlink_control.estimator_policy.EstimatorPolicy`, which the
+offline run calls the same way):
 
 - The first sample resets the observer to the gravity equilibrium at the measured angle with the
   hub velocity the plant reports (:func:`flexlink_control.kalman.start_state`: zero when the
@@ -43,7 +44,6 @@ from __future__ import annotations
 import math
 import time
 
-import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
@@ -56,9 +56,9 @@ from flexlink_ros.params import (DIAGNOSTICS_PERIOD, LINK_PARAMETERS_FILE, Param
                                  declare_parameters)
 
 from . import construction
-from .estimate_gate import Age, EstimateGate, Order
-from .kalman import start_state
-from .sample_period_check import REALTIME_PERIOD_WINDOW, SamplePeriodCheck
+from .estimate_gate import Order
+from .estimator_policy import START_MAX_AGE_S, EstimatorPolicy
+from .sample_period_check import REALTIME_PERIOD_WINDOW
 
 
 __all__ = ["EstimatorNode", "PARAMETERS", "main"]
@@ -95,9 +95,7 @@ class EstimatorNode(Node):
     """Kalman observer as a node (see the module docstring)."""
 
     #: A first sample older than this [s] is history, not the plant's present (module docstring).
-    #: 0.2 s: far above the transport latency of a live sample (a few ms) and below the age of
-    #: the history a new subscriber can be handed (seconds).
-    START_MAX_AGE_S = 0.2
+    START_MAX_AGE_S = START_MAX_AGE_S
 
     def __init__(self, **node_kwargs):
         super().__init__("estimator_node", **node_kwargs)
@@ -109,9 +107,6 @@ class EstimatorNode(Node):
         self.observer = construction.build_estimator(
             p["estimator_type"], self.model, p["settings_file"], p["control_period"],
             linearization_angle=p["linearization_angle"])
-        # The strain the plant's zero stands for; None: take it at the first sample.
-        self._strain_zero = (self.model.strain(self.model.equilibrium(p["strain_zero_angle"]).x)
-                             if p["strain_zero"] == "angle" else None)
         n = self.model.n_state
         extra = tuple(getattr(self.observer, "state_labels", ())[n:])
         # The torque the plant applied at the sample goes with the estimate, so a controller that
@@ -126,16 +121,15 @@ class EstimatorNode(Node):
         self.create_subscription(JointState, topics.JOINT_STATES, self._on_sample, qos.SAMPLES)
 
         self._rejections = validation.RejectionCounter(self.get_logger())
-        self._gate = EstimateGate(self.START_MAX_AGE_S)
         self._use_sim_time = bool(self.get_parameter("use_sim_time").value)
-        self._period_check = SamplePeriodCheck(
-            p["control_period"], window=1 if self._use_sim_time else REALTIME_PERIOD_WINDOW)
+        self.policy = EstimatorPolicy(
+            self.model, self.observer, p["control_period"],
+            window=1 if self._use_sim_time else REALTIME_PERIOD_WINDOW,
+            strain_zero_angle=p["strain_zero_angle"] if p["strain_zero"] == "angle" else None,
+            start_max_age_s=self.START_MAX_AGE_S)
         self._fault: str | None = None
         self.exit_code = None
         self._last_messages = None
-        self._updates = 0
-        self._duplicates = 0
-        self._skipped_at_start = 0
         self._update_time = LoopStatistics(target_period=p["control_period"])
         self._receive_latency = LoopStatistics(target_period=p["control_period"])
         self._period = LoopStatistics(target_period=p["control_period"])
@@ -148,70 +142,57 @@ class EstimatorNode(Node):
     def _on_sample(self, msg: JointState) -> None:
         if self._fault is not None:
             return
-        sample, order = self._gate.admit(self._rejections, validation.hub_joint_state, msg,
-                                         "joint_states")
+        policy = self.policy
+        sample, order = policy.gate.admit(self._rejections, validation.hub_joint_state, msg,
+                                          "joint_states")
         if sample is None:
             return                                  # rejected: counted, never fed to the observer
         if order is Order.DUPLICATE:
-            self._duplicates += 1                   # re-delivery: answer, do not update
+            policy.take(sample.stamp, sample.position, sample.velocity, sample.effort)
             for publisher, message in zip((self._state_pub, self._strain_pub),
                                           self._last_messages):
-                publisher.publish(message)
+                publisher.publish(message)          # re-delivery: answer, do not update
             return
-        if self._gate.last_stamp is None and self._is_history(sample.stamp):
-            self._skipped_at_start += 1
-            return
-        error = self._period_check.add(sample.stamp)
-        if error is not None:
-            self._fault = error
-            self.get_logger().error(f"{error}; not estimating")
-            self.exit_code = 2
-            self._diagnostics.publish_final(timeout_s=1.0)
-            return
+        first = policy.gate.last_stamp is None
+        now = None if self._use_sim_time else self.get_clock().now().nanoseconds * 1e-9
         t0 = time.perf_counter()
-        self._period.tick(t0)
-        if not self._use_sim_time:
-            # The plant's stamp -> this callback: the first hop of the loop's latency.
-            self._receive_latency.add(self.get_clock().now().nanoseconds * 1e-9 - sample.stamp)
-        if self._gate.last_stamp is None:
-            if self._skipped_at_start:
-                self.get_logger().info(
-                    f"skipped {self._skipped_at_start} sample(s) older than "
-                    f"{self.START_MAX_AGE_S:g} s at start (a publisher's history): starting at "
-                    "the plant's present")
-            start = start_state(self.model, sample.position, sample.velocity)
-            self.observer.reset(start)
-            if self._strain_zero is None:
-                # `strain` is relative to the start-up rest configuration (bias removed there),
-                # so the estimate is published relative to the same zero.
-                self._strain_zero = self.model.strain(self.model.equilibrium(sample.position).x)
         try:
-            x_hat = self.observer.update(sample.position, sample.effort)
+            estimate = policy.take(sample.stamp, sample.position, sample.velocity, sample.effort,
+                                   now=now)
         except ValueError as exc:                   # the observer refused it: state unchanged
             self._rejections.reject("joint_states", validation.MessageRejected("observer", str(exc)))
             return
-        state = state_msg.encode_state(sample.stamp, np.append(x_hat, sample.effort), self._names)
+        if estimate is None:
+            if policy.fault is not None:
+                self._fault = policy.fault
+                self.get_logger().error(f"{policy.fault}; not estimating")
+                self.exit_code = 2
+                self._diagnostics.publish_final(timeout_s=1.0)
+            return                                  # else skipped: history
+        self._period.tick(t0)
+        if now is not None:
+            # The plant's stamp -> this callback: the first hop of the loop's latency.
+            self._receive_latency.add(now - sample.stamp)
+        if first and policy.skipped_at_start:
+            self.get_logger().info(
+                f"skipped {policy.skipped_at_start} sample(s) older than "
+                f"{self.START_MAX_AGE_S:g} s at start (a publisher's history): starting at "
+                "the plant's present")
+        state = state_msg.encode_state(estimate.stamp, estimate.values, self._names)
         self._state_pub.publish(state)         # first: the controller is waiting for it
-        messages = (state, Float64(data=float(self.observer.strain_estimate() - self._strain_zero)))
+        messages = (state, Float64(data=estimate.strain))
         self._strain_pub.publish(messages[1])
-        self._gate.take(sample.stamp)
         self._last_messages = messages
-        self._updates += 1
         self._update_time.add(time.perf_counter() - t0)
 
-    def _is_history(self, stamp: float) -> bool:
-        """True for a sample that is too old to start from (see ``START_MAX_AGE_S``)."""
-        if self._use_sim_time:
-            return False
-        return self._gate.age(stamp, self.get_clock().now().nanoseconds * 1e-9) is Age.OLD
-
     def _status(self):
-        values = {"updates": self._updates, "duplicate_samples": self._duplicates,
-                  "skipped_at_start": self._skipped_at_start,
-                  "last_stamp_s": ("none" if self._gate.last_stamp is None
-                                   else f"{self._gate.last_stamp:.6f}"),
-                  "plant_period_s": ("unknown" if self._period_check.measured is None
-                                     else f"{self._period_check.measured:.6g}")}
+        policy = self.policy
+        values = {"updates": policy.updates, "duplicate_samples": policy.duplicates,
+                  "skipped_at_start": policy.skipped_at_start,
+                  "last_stamp_s": ("none" if policy.gate.last_stamp is None
+                                   else f"{policy.gate.last_stamp:.6f}"),
+                  "plant_period_s": ("unknown" if policy.period_check.measured is None
+                                     else f"{policy.period_check.measured:.6g}")}
         values.update(self._update_time.as_key_values("update_time"))
         values.update(self._receive_latency.as_key_values("receive_latency"))
         values.update(self._period.as_key_values("period"))
@@ -219,7 +200,7 @@ class EstimatorNode(Node):
         level, message = OK, "running"
         if self._fault is not None:
             level, message = ERROR, self._fault
-        elif self._updates == 0:
+        elif policy.updates == 0:
             level, message = WARN, "no sample yet"
         elif self._rejections.total:
             level, message = WARN, f"{self._rejections.total} sample(s) rejected"

@@ -156,6 +156,14 @@ class LQIntegral(ResyncsAppliedTorque):
         """The integral of the angle error w [rad s] (handed to a re-tuned controller)."""
         return self._w
 
+    def carry_over(self) -> dict[str, float]:
+        """What a successor built with new settings continues from: the integral."""
+        return {"integral": self._w}
+
+    def run_metrics(self) -> dict:
+        """No run metrics of its own."""
+        return {}
+
     def reset(self, z_prev: float | None = None, integral: float = 0.0) -> None:
         """Start a new run with the integral ``integral`` and the previous torque ``z_prev``."""
         self._w = float(integral)
@@ -178,11 +186,6 @@ class LQIntegral(ResyncsAppliedTorque):
             self._x_ref, self._z_ref = x_ref, float(z_ref)
             self._cached_q_ref = q_ref
         return self._x_ref, self._z_ref
-
-    @property
-    def integral(self) -> float:
-        """Current integral of the angle error w [rad s]."""
-        return self._w
 
     def observe(self, x_hat: Any, q_ref: float) -> None:
         """A sample that gets no command (it came too late to answer): the plant holds the

@@ -286,6 +286,16 @@ class IncrementalMPC(ResyncsAppliedTorque):
         self._solver.warm_start(x=np.zeros(self._nv), y=self._y_unc)
         self._solver_behind = False
 
+    def carry_over(self) -> dict:
+        """What a successor built with new settings continues from, besides the torque:
+        nothing (its plan and warm start belong to the old settings)."""
+        return {}
+
+    def run_metrics(self) -> dict[str, int]:
+        """``qp_uncertified``: applied QP solutions that failed the KKT certificate
+        (docs/control.md)."""
+        return {"qp_uncertified": self._uncertified}
+
     @property
     def uncertified_solutions(self) -> int:
         """Applied QP solutions that failed the KKT certificate since construction."""

@@ -52,9 +52,11 @@ class OverrideDetector:
         if len(self._commands) < 2:
             return None
         # Newest first: the match is nearly always the newest command or the one before it.
-        if any(abs(applied - c) <= self.tolerance_nm for c in reversed(self._commands)):
-            self._unmatched = 0
-            return None
+        tolerance = self.tolerance_nm
+        for c in reversed(self._commands):
+            if abs(applied - c) <= tolerance:
+                self._unmatched = 0
+                return None
         self._unmatched += 1
         # Zero is what every override applies (watchdog, e-stop, disabled drive): taken at once.
         if applied == 0.0 or self._unmatched >= self.persistence:

@@ -2,12 +2,14 @@
 
 A scenario is a list of (time [s], hub-angle set-point [rad]) steps starting at t = 0 (the first
 entry is also the angle the rig starts at, at rest), a duration, the controllers to run and the
-MPC preset to use. Custom files are YAML or JSON, with angles in degrees because people write
-them::
+settings each controller runs with (a preset per controller name; a controller not named there
+runs its default preset). Custom files are YAML or JSON, with angles in degrees because people
+write them::
 
     duration_s: 6.0            # optional, default: last step + 5 s
     controllers: [mpc, lq]     # optional, default [mpc]
-    mpc_preset: mpc_test1      # optional, a name in config/ or a path
+    controller_settings:       # optional, a name in config/ or a path per controller
+      mpc: mpc_test1
     steps:                     # or the file is just this list
       - {t: 0.0, q_ref_deg: 0.0}
       - {t: 0.5, q_ref_deg: 5.0}
@@ -16,9 +18,9 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
 import yaml
 
@@ -32,7 +34,7 @@ __all__ = ["Scenario", "PRESETS", "HUB_RANGE_DEG", "load_scenario", "get_scenari
 MIN_STEP_SPACING_S = 1e-6
 
 _STEP_KEYS = {"t", "q_ref_deg"}
-_FILE_KEYS = {"steps", "duration_s", "controllers", "mpc_preset"}
+_FILE_KEYS = {"steps", "duration_s", "controllers", "controller_settings", "mpc_preset"}
 
 
 @dataclass(frozen=True)
@@ -48,15 +50,16 @@ class Scenario:
         Length of the run [s], after the last step.
     controllers : tuple of str
         Controllers to run: keys of :data:`flexlink_control.construction.CONTROLLERS`.
-    mpc_preset : str
-        MPC settings preset: a file name in ``config/`` (without ``.yaml``) or a path.
+    controller_settings : mapping of str to str
+        Settings preset per controller name: a file name in ``config/`` (without ``.yaml``) or
+        a path. A controller not in it runs its default preset.
     """
 
     name: str
     steps: tuple[tuple[float, float], ...]
     duration_s: float
     controllers: tuple[str, ...] = ("mpc",)
-    mpc_preset: str = "mpc_test1"
+    controller_settings: Mapping[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not self.steps:
@@ -81,10 +84,24 @@ class Scenario:
                              f"{times[-1]} s, got {self.duration_s}")
         if self.duration_s > 600:
             raise ValueError(f"scenario {self.name!r}: duration_s must be <= 600 s, got {self.duration_s}")
+        unknown = sorted(set(self.controller_settings) - set(CONTROLLERS))
+        if unknown or not all(isinstance(v, str) for v in self.controller_settings.values()):
+            raise ValueError(f"scenario {self.name!r}: controller_settings: expected a preset name "
+                             f"or path per controller of {sorted(CONTROLLERS)}, got "
+                             f"{dict(self.controller_settings)}")
         bad = [c for c in self.controllers if c not in CONTROLLERS]
         if not self.controllers or bad:
             raise ValueError(f"scenario {self.name!r}: controllers: expected a non-empty list from "
                              f"{sorted(CONTROLLERS)}, got {list(self.controllers)}")
+
+    def settings_for(self, controller: str) -> str | None:
+        """The settings preset of ``controller`` in this scenario (None: its default)."""
+        return self.controller_settings.get(controller)
+
+    @property
+    def mpc_preset(self) -> str:
+        """Deprecated: ``settings_for("mpc")`` (the bring-up reads it until it uses that)."""
+        return self.settings_for("mpc") or CONTROLLERS["mpc"].default_settings
 
     @property
     def initial_angle(self) -> float:
@@ -108,12 +125,14 @@ def _deg_steps(pairs) -> tuple[tuple[float, float], ...]:
 
 PRESETS: dict[str, Scenario] = {
     # Table II Test 1: +15 -> -10 deg.
-    "test1": Scenario("test1", _deg_steps([(0.0, 15.0), (0.5, -10.0)]), 10.0, ("mpc",), "mpc_test1"),
+    "test1": Scenario("test1", _deg_steps([(0.0, 15.0), (0.5, -10.0)]), 10.0, ("mpc",),
+                      {"mpc": "mpc_test1"}),
     # Table II Test 2: -15 -> +10 deg.
-    "test2": Scenario("test2", _deg_steps([(0.0, -15.0), (0.5, 10.0)]), 10.0, ("mpc",), "mpc_test2"),
+    "test2": Scenario("test2", _deg_steps([(0.0, -15.0), (0.5, 10.0)]), 10.0, ("mpc",),
+                      {"mpc": "mpc_test2"}),
     # Section VII: a 5 deg step, MPC and LQ tuned to the same rise time.
     "lq-vs-mpc": Scenario("lq-vs-mpc", _deg_steps([(0.0, 0.0), (0.5, 5.0)]), 8.0, ("mpc", "lq"),
-                          "mpc_test1"),
+                          {"mpc": "mpc_test1"}),
 }
 
 
@@ -163,11 +182,18 @@ def load_scenario(path: str | Path) -> Scenario:
         controllers = [controllers]
     if not isinstance(controllers, list):
         raise ValueError(f"{path}: controllers: expected a list from {sorted(CONTROLLERS)}")
-    preset = data.get("mpc_preset", "mpc_test1")
-    if not isinstance(preset, str):
-        raise ValueError(f"{path}: mpc_preset: expected a preset name or path, got {preset!r}")
+    settings = data.get("controller_settings", {})
+    if not isinstance(settings, dict):
+        raise ValueError(f"{path}: controller_settings: expected a mapping controller -> preset "
+                         f"name or path, got {settings!r}")
+    settings = dict(settings)
+    if "mpc_preset" in data:        # the older spelling of controller_settings: {mpc: ...}
+        if "mpc" in settings:
+            raise ValueError(f"{path}: mpc_preset and controller_settings.mpc both given; keep "
+                             "controller_settings")
+        settings["mpc"] = data["mpc_preset"]
     try:
-        return Scenario(path.stem, steps, float(duration), tuple(controllers), preset)
+        return Scenario(path.stem, steps, float(duration), tuple(controllers), settings)
     except ValueError as exc:
         raise ValueError(f"{path}: {exc}") from None
 

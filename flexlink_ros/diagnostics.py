@@ -99,9 +99,13 @@ class LoopStatistics:
     def add(self, value: float) -> bool:
         """Record one period or duration [s]; returns True if it overran the target."""
         value = float(value)
-        self._values[self._next] = value
-        self._next = (self._next + 1) % self._values.size
-        self._filled = min(self._filled + 1, self._values.size)
+        values, i = self._values, self._next
+        values[i] = value
+        i += 1
+        size = values.shape[0]
+        self._next = 0 if i == size else i
+        if self._filled < size:
+            self._filled += 1
         self.count += 1
         overrun = value > self.target_period
         self.overruns += overrun

@@ -15,12 +15,23 @@ ROS-free: the caller passes the clocks.
 """
 from __future__ import annotations
 
-__all__ = ["SampleStamper", "OFFSET_RESET_S", "MIN_STAMP_STEP_NS"]
+__all__ = ["SampleStamper", "OFFSET_RESET_S", "MIN_STAMP_STEP_NS", "split_stamp_ns", "stamp_seconds"]
 
 #: A sample stamped this much [s] before its arrival means the device clock jumped.
 OFFSET_RESET_S = 0.05
 #: Consecutive real-time stamps differ by at least this [ns].
 MIN_STAMP_STEP_NS = 1000
+
+
+def split_stamp_ns(stamp_ns: int) -> tuple[int, int]:
+    """A stamp [ns] as a header's ``(sec, nanosec)``."""
+    return stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000
+
+
+def stamp_seconds(sec: int, nanosec: int) -> float:
+    """A header stamp in seconds, as every subscriber reads it (and the offline run, so both
+    look set-points up at the same float)."""
+    return sec + 1e-9 * nanosec
 
 
 class SampleStamper:

@@ -19,6 +19,7 @@ from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
+from .sample_stamp import stamp_seconds
 from .throttle import Throttle
 from .topics import JOINT_NAME
 
@@ -83,7 +84,7 @@ def hub_joint_state(msg, joint_name: str = JOINT_NAME) -> HubSample:
                               f"effort = {effort!r}, both must be finite")
     if len(msg.velocity) and not math.isfinite(velocity):
         raise MessageRejected("non_finite", f"{joint_name}: velocity = {velocity!r} is not finite")
-    stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+    stamp = stamp_seconds(msg.header.stamp.sec, msg.header.stamp.nanosec)
     return HubSample(stamp, position, velocity, effort)
 
 

@@ -1,56 +1,40 @@
-"""Closed-loop experiments in one process: simulated rig + observer + controller (no ROS).
+"""Closed-loop experiments in one process: the loop the ROS nodes run, without ROS.
 
-The loop is the one the ROS nodes run, in the same order: the rig publishes a sample (encoder
-angle, torque actually applied, strain), the observer takes angle and torque, the controller takes
-the estimate and the set-point, and its torque goes to the rig for the next period.
+:func:`run_closed_loop` runs the very pieces the nodes run, in the order the messages take
+between them in lock-step: the simulated rig as a plant driver
+(:class:`~flexlink_sim.sim_driver.SimDriver`) under the plant loop
+(:class:`~flexlink_ros.plant_loop_runner.PlantLoop`, with its safety path), the estimator's rules
+(:class:`~flexlink_control.estimator_policy.EstimatorPolicy`) and the controller's
+(:class:`~flexlink_control.controller_policy.ControllerPolicy`). Where the nodes pass messages,
+this module passes the same values in memory: sample k goes to the estimator, its estimate to
+the controller, whose command the plant loop validates, applies and answers with sample k+1. A
+lock-step run through topics therefore gives the same numbers (``test/test_closed_loop.py``).
 """
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from collections import Counter
 from typing import Any, Sequence
 
 import numpy as np
 
 from flexlink_control import construction
-from flexlink_control.control_result import ControlResult
-from flexlink_control.kalman_settings import KalmanSettings
+from flexlink_control.controller_policy import STALE_AFTER_PERIODS, Answer, ControllerPolicy
+from flexlink_control.estimator_policy import EstimatorPolicy
 from flexlink_control.lq import LQSettings
-from flexlink_control.metrics import DETECTION_BAND_VOLTS, HUB_RANGE_DEG, step_metrics
-from flexlink_control.mpc_settings import MPCSettings
+from flexlink_control.metrics import DETECTION_BAND_VOLTS
+from flexlink_control.run_data import RunData
 from flexlink_control.scenarios import Scenario
 from flexlink_model import FlexibleLinkModel, LinkParameters
+from flexlink_ros.plant_loop import PlantSafety
+from flexlink_ros.plant_loop_runner import PlantLoop
+from flexlink_ros.sample_stamp import split_stamp_ns, stamp_seconds
 
 from .rig import RigConfig, SimulatedRig
+from .sim_driver import SimDriver, sim_safety_limits
 
-__all__ = ["ClosedLoopRun", "run_closed_loop", "run_scenario", "tune_lq_rise_time",
-           "load_mpc_settings", "load_lq_settings"]
-
-
-@dataclass
-class ClosedLoopRun:
-    """Recorded signals of one closed-loop run (one row per control period) and its metrics."""
-
-    controller: str
-    t: np.ndarray
-    q: np.ndarray               # true hub angle [rad]
-    position: np.ndarray        # encoder angle [rad]
-    q_ref: np.ndarray
-    torque: np.ndarray          # torque command (already inside the limits) [N m]
-    strain_true: np.ndarray      # relative to the start-up rest configuration, like the others
-    strain_measured: np.ndarray  # bias removed at the start, as the bridge does
-    strain_estimate: np.ndarray  # relative to the strain of the start-up equilibrium
-    solve_time_s: np.ndarray
-    statuses: list[str]
-    wall_time_s: float
-    metrics: dict[str, Any] = field(default_factory=dict)
-    states: np.ndarray | None = None   # (N, n_state) true states, one row per period (animation)
-
-
-def load_mpc_settings(preset: str | MPCSettings | None) -> MPCSettings:
-    """MPC settings from a preset name, a YAML path or an object (None: the default preset)."""
-    return construction.load_controller_settings("mpc", preset)
+__all__ = ["run_closed_loop", "run_scenario", "tune_lq_rise_time", "load_lq_settings"]
 
 
 def load_lq_settings(preset: str | LQSettings | None) -> LQSettings:
@@ -65,27 +49,33 @@ def _progress(total: int, enabled: bool, label: str):
     return tqdm(total=total, desc=label, unit="step", mininterval=0.5, leave=False)
 
 
-def run_closed_loop(scenario: Scenario, controller: str = "mpc", *, model: FlexibleLinkModel | None = None,
-                    mpc_settings: str | MPCSettings | None = None, lq_settings: str | LQSettings | None = None,
-                    kalman_settings: KalmanSettings | None = None, estimator: str = "kalman",
+class OfflineLoopError(RuntimeError):
+    """The offline loop could not answer a sample (e.g. the period check failed)."""
+
+
+def run_closed_loop(scenario: Scenario, controller: Any = "mpc", *, settings: Any = None,
+                    estimator: Any = "kalman", estimator_settings: Any = None,
+                    model: FlexibleLinkModel | None = None,
                     controller_model: FlexibleLinkModel | None = None,
                     rig_config: RigConfig | None = None, linearization_angle: float = 0.0,
-                    duration_s: float | None = None, progress: bool = False) -> ClosedLoopRun:
-    """Run ``scenario`` with one controller on the simulated rig and compute its metrics.
+                    duration_s: float | None = None, progress: bool = False) -> RunData:
+    """Run ``scenario`` with one controller on the simulated rig (see the module docstring).
 
     Parameters
     ----------
     scenario : Scenario
-    controller : str
-        A key of :data:`flexlink_control.construction.CONTROLLERS`.
+    controller : str or Controller
+        A key of :data:`flexlink_control.construction.CONTROLLERS`, or a controller object
+        (:class:`flexlink_control.protocols.Controller`) built for the rig's period.
+    settings : preset name, path, mapping or settings object, optional
+        The controller's settings (with a name). Default: the scenario's settings for that
+        controller (:meth:`Scenario.settings_for`), else the controller's default preset.
+    estimator : str or Estimator
+        A key of :data:`flexlink_control.construction.ESTIMATORS`, or an observer object.
+    estimator_settings : optional
+        The estimator's settings (with a name); default its preset (``config/kalman.yaml``).
     model : FlexibleLinkModel, optional
         The plant (the simulated rig). Default: Table I parameters.
-    mpc_settings, lq_settings : preset name, path or settings object, optional
-        Default: the scenario's MPC preset and ``config/lq.yaml``.
-    kalman_settings : KalmanSettings, optional
-        Default: ``config/kalman.yaml``.
-    estimator : str
-        A key of :data:`flexlink_control.construction.ESTIMATORS`.
     controller_model : FlexibleLinkModel, optional
         The model the observer and controller are built on. Default: ``model`` (no mismatch);
         a different one simulates model error (e.g. a wrong hub inertia or stiffness).
@@ -96,81 +86,97 @@ def run_closed_loop(scenario: Scenario, controller: str = "mpc", *, model: Flexi
         Override of the scenario's duration.
     progress : bool
         Show a tqdm progress bar.
+
+    Returns
+    -------
+    RunData
+        One row per sample, with the simulation's truth and each step's solve time.
     """
-    construction.controller_kind(controller)          # a clear error for an unknown name
-    construction.estimator_kind(estimator)
-    model = model if model is not None else FlexibleLinkModel(LinkParameters())
-    rig = SimulatedRig(model, rig_config if rig_config is not None else RigConfig())
+    plant_model = model if model is not None else FlexibleLinkModel(LinkParameters())
+    rig = SimulatedRig(plant_model, rig_config if rig_config is not None else RigConfig())
     dt = rig.config.dt
-    plant_model = model
     model = controller_model if controller_model is not None else plant_model
-    dlin = model.linearize(linearization_angle).discretize(dt)
-    observer = construction.build_estimator(estimator, model, kalman_settings, dt, dlin=dlin)
-    if controller == "mpc":
-        settings: Any = mpc_settings or scenario.mpc_preset
+    dlin = None
+    if isinstance(controller, str) or isinstance(estimator, str):
+        dlin = model.linearize(linearization_angle).discretize(dt)
+    if isinstance(estimator, str):
+        observer = construction.build_estimator(estimator, model, estimator_settings, dt, dlin=dlin)
     else:
-        settings = lq_settings
-    ctrl: Any = construction.build_controller(controller, model, settings, dt, dlin=dlin)
-    limit = ctrl.settings.torque_max
+        observer = estimator
+    if isinstance(controller, str):
+        name = controller
+        construction.controller_kind(name)          # a clear error for an unknown name
+        ctrl = construction.build_controller(
+            name, model, settings if settings is not None else scenario.settings_for(name), dt,
+            dlin=dlin)
+    else:
+        name, ctrl = type(controller).__name__, controller
 
     duration = scenario.duration_s if duration_s is None else float(duration_s)
     n_steps = int(round(duration / dt))
-    q0 = scenario.initial_angle
-    sample = rig.reset(q0)
-    # Start the observer and controller from what the sensors say, as the nodes must: the rest
-    # equilibrium at the measured (encoder-quantised) angle.
-    eq0 = model.equilibrium(sample.position)
-    observer.reset(eq0.x)
-    ctrl.reset(sample.effort)          # the torque actually applied, as the nodes do
-    # Strain is reported relative to the start-up rest configuration (the gauge's bias is removed
-    # there), so the estimate is referred to the same zero: the strain of that equilibrium.
-    strain_zero = model.strain(eq0.x)
-    true_strain_zero = sample.true_strain
+    driver = SimDriver(rig, scenario.initial_angle, lockstep=True)
+    driver.open()
+    estimation = EstimatorPolicy(model, observer, dt, window=1)
+    control = ControllerPolicy(ctrl, dt, STALE_AFTER_PERIODS * dt, window=1)
+    # What the scenario player publishes on reference_trajectory: the whole schedule from t = 0.
+    control.reference.set_schedule(0.0, [t for t, _ in scenario.steps],
+                                   [q for _, q in scenario.steps])
 
-    rec = np.empty((n_steps, 9))
-    states = np.empty((n_steps, model.n_state))
-    statuses: list[str] = []
+    rec = np.empty((n_steps, 10))
+    states = np.empty((n_steps, plant_model.n_state))
     q_index = plant_model.q_index
-    bar = _progress(n_steps, progress, f"{scenario.name}/{controller}")
+    published = []
+
+    def publish(sample) -> None:
+        # sim_node's max_duration: the sample at the end is not published, the run ends.
+        if driver.reached(duration):
+            loop.finish(exit_code=0)
+        else:
+            published.append(sample)
+
+    loop = PlantLoop(driver, PlantSafety(sim_safety_limits(rig, lockstep=True)), dt,
+                     convert=driver.measure, publish=publish, ready=lambda: True, lockstep=True)
+    bar = _progress(n_steps, progress, f"{scenario.name}/{name}")
+    statuses: list[str] = []
     wall0 = time.perf_counter()
-    times = [s[0] for s in scenario.steps]
-    values = [s[1] for s in scenario.steps]
-    step_i = 0
-    for k in range(n_steps):
-        t_k = sample.t
-        while step_i + 1 < len(times) and t_k + 1e-9 >= times[step_i + 1]:
-            step_i += 1
-        q_ref = values[step_i]
-        x_hat = observer.update(sample.position, sample.effort)
-        result: ControlResult = ctrl.step(x_hat, q_ref)
-        rec[k] = (t_k, sample.true_state[q_index], sample.position, q_ref, result.torque,
-                  sample.true_strain - true_strain_zero, sample.strain,
-                  observer.strain_estimate() - strain_zero, result.solve_time_s)
+    loop.poll_lockstep()                   # the loop is connected: sample 0
+    k = 0
+    while published:
+        sample = published.pop()
+        truth = driver.sample
+        stamp = stamp_seconds(*split_stamp_ns(sample.stamp_ns))
+        estimate = estimation.take(stamp, sample.position, sample.velocity, sample.effort)
+        decision = control.answer(stamp, estimate.values, sample.effort) if estimate else None
+        if decision is None or decision.answer is not Answer.COMMAND:
+            raise OfflineLoopError(
+                f"sample {k} (t = {stamp:.6f} s) got no command: "
+                f"{estimation.fault or control.fault or (decision and decision.answer.value)}")
+        result = decision.result
+        rec[k] = (stamp, truth.true_state[q_index], sample.position, control.applied_q_ref,
+                  decision.torque, truth.true_strain, sample.strain, estimate.strain,
+                  result.solve_time_s, sample.effort)
+        states[k] = truth.true_state
         statuses.append(result.status)
-        states[k] = sample.true_state
-        sample = rig.step(result.torque)
+        k += 1
         if bar is not None and k % 500 == 0:
-            bar.update(min(500, n_steps - k))
+            bar.update(500)
+        loop.take_command(decision.torque, None)
     wall = time.perf_counter() - wall0
     if bar is not None:
         bar.close()
-    res = ClosedLoopRun(controller, rec[:, 0], rec[:, 1], rec[:, 2], rec[:, 3], rec[:, 4], rec[:, 5],
-                    rec[:, 6], rec[:, 7], rec[:, 8], statuses, wall, states=states)
-    band = DETECTION_BAND_VOLTS / plant_model.params.strain_gauge_gain
-    # Measured angle and strain, as the paper's figures show them; the truth beside them.
-    res.metrics = step_metrics(
-        res.t, res.position, res.q_ref, res.torque, res.strain_measured,
-        strain_estimate=res.strain_estimate, q_true=res.q, strain_true=res.strain_true,
-        solve_times_s=res.solve_time_s, qp_failures=sum(s != "solved" for s in statuses),
-        torque_limit=min(limit, plant_model.params.torque_limit), strain_band=band,
-        hub_range_deg=HUB_RANGE_DEG)
-    res.metrics["wall_time_s"] = wall
-    if controller == "mpc":   # KKT certificate failures of applied QP solutions (docs/control.md)
-        res.metrics["qp_uncertified"] = ctrl.uncertified_solutions
-    return res
+    if loop.failure:
+        raise OfflineLoopError(f"the plant loop failed at sample {k}: {loop.failure}")
+    rec, states = rec[:k], states[:k]
+    extra = {"wall_time_s": wall, **ctrl.run_metrics()}
+    return RunData(rec[:, 0], rec[:, 2], rec[:, 3], rec[:, 4], rec[:, 9], rec[:, 6], rec[:, 7],
+                   torque_limit=plant_model.params.torque_limit,
+                   strain_band=DETECTION_BAND_VOLTS / plant_model.params.strain_gauge_gain,
+                   controller=name, source="offline", q_true=rec[:, 1],
+                   strain_true=rec[:, 5] - rec[0, 5], states=states, solve_time_s=rec[:, 8],
+                   status_counts=dict(Counter(statuses)), wall_time_s=wall, extra_metrics=extra)
 
 
-def run_scenario(scenario: Scenario, controllers: Sequence[str] | None = None, **kwargs: Any) -> dict[str, ClosedLoopRun]:
+def run_scenario(scenario: Scenario, controllers: Sequence[str] | None = None, **kwargs: Any) -> dict[str, RunData]:
     """Run every controller of the scenario (or ``controllers``); keyword arguments go to
     `run_closed_loop`."""
     return {c: run_closed_loop(scenario, c, **kwargs) for c in (controllers or scenario.controllers)}
@@ -203,7 +209,7 @@ def tune_lq_rise_time(target_rise_s: float, scenario: Scenario, base: LQSettings
         scale = math.exp(mid)
         trial = LQSettings(**{**base.to_dict(), "q_weights": (base.q_weights[0] * scale, base.q_weights[1] * scale),
                               "integral_weight": base.integral_weight * scale})
-        res = run_closed_loop(scenario, "lq", model=model, lq_settings=trial, **kwargs)
+        res = run_closed_loop(scenario, "lq", model=model, settings=trial, **kwargs)
         rise = res.metrics["rise_time_s"]
         rise = math.inf if rise is None else rise
         if abs(rise - target_rise_s) < best[2]:

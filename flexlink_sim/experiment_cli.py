@@ -23,12 +23,14 @@ from flexlink_control.scenarios import PRESETS, get_scenario
 from flexlink_model import FlexibleLinkModel
 from flexlink_model.parameters import link_parameters
 
-from .experiment import ClosedLoopRun, load_lq_settings, run_closed_loop, tune_lq_rise_time
+from flexlink_control.run_data import RunData
+
+from .experiment import load_lq_settings, run_closed_loop, tune_lq_rise_time
 
 __all__ = ["main", "plot_runs"]
 
 
-def plot_runs(runs: dict[str, ClosedLoopRun], path: str | Path, title: str, gauge_gain: float) -> None:
+def plot_runs(runs: dict[str, RunData], path: str | Path, title: str, gauge_gain: float) -> None:
     """Hub angle, strain (measured and estimated) and torque, one colour per controller."""
     import matplotlib
     matplotlib.use("Agg")
@@ -41,7 +43,7 @@ def plot_runs(runs: dict[str, ClosedLoopRun], path: str | Path, title: str, gaug
     for name, r in runs.items():
         c = colours.get(name, None)
         axes[0].plot(r.t, np.degrees(r.q), color=c, label=f"{name.upper()} hub angle")
-        axes[1].plot(r.t, r.strain_measured * gauge_gain, color=c, alpha=0.35, lw=0.7,
+        axes[1].plot(r.t, r.strain * gauge_gain, color=c, alpha=0.35, lw=0.7,
                      label=f"{name.upper()} measured")
         est = (r.strain_estimate - r.strain_estimate[0]) * gauge_gain  # same bias removal as the gauge
         axes[1].plot(r.t, est, color=c, lw=1.2, label=f"{name.upper()} estimated")
@@ -73,7 +75,7 @@ def _jsonable(value):
     return value
 
 
-def _animate(runs: dict[str, ClosedLoopRun], path: Path) -> None:
+def _animate(runs: dict[str, RunData], path: Path) -> None:
     """One animation per run, of its true states (flexlink_bringup.animation)."""
     from .link_animation import AnimationInput, write_animation
     from flexlink_model import LinkParameters
@@ -141,9 +143,9 @@ def main(argv: list[str] | None = None) -> int:
                             if args.model_params else None)
         common = dict(estimator=args.estimator, duration_s=args.duration, progress=not args.no_progress,
                       model=plant, controller_model=controller_model)
-        runs: dict[str, ClosedLoopRun] = {}
+        runs: dict[str, RunData] = {}
         if "mpc" in controllers:
-            runs["mpc"] = run_closed_loop(scenario, "mpc", mpc_settings=args.mpc_settings, **common)
+            runs["mpc"] = run_closed_loop(scenario, "mpc", settings=args.mpc_settings, **common)
         if "lq" in controllers:
             lq = load_lq_settings(args.lq_settings)
             if args.tune_lq:
@@ -154,7 +156,7 @@ def main(argv: list[str] | None = None) -> int:
                                              estimator=args.estimator, duration_s=args.duration,
                                              model=plant, controller_model=controller_model)
                 print(f"LQ tuned to rise time {rise:.3f} s: {lq.to_dict()}", file=sys.stderr)
-            runs["lq"] = run_closed_loop(scenario, "lq", lq_settings=lq, **common)
+            runs["lq"] = run_closed_loop(scenario, "lq", settings=lq, **common)
     except (ValueError, OSError) as exc:
         print(f"flexlink-experiment: error: {exc}", file=sys.stderr)
         return 2
@@ -210,8 +212,8 @@ def _monte_carlo(args) -> int:
         links = sample_parameters(nominal, load_uncertainty(args.uncertainty), args.monte_carlo,
                                   seed=args.seed)
         controllers = args.controllers or list(scenario.controllers)
-        specs = [RunSpec(scenario, c, link=p.to_dict(), mpc_settings=args.mpc_settings,
-                         lq_settings=args.lq_settings, seed=args.seed + i,
+        given = {"mpc": args.mpc_settings, "lq": args.lq_settings}
+        specs = [RunSpec(scenario, c, link=p.to_dict(), settings=given.get(c), seed=args.seed + i,
                          duration_s=args.duration, tag={"sample": i})
                  for c in controllers for i, p in enumerate(links)]
         result = run_sweep(specs, scheduler=args.scheduler, workers=args.workers,

@@ -10,8 +10,7 @@ It stands where the UDP and NI-DAQmx drivers stand, so ``sim_node`` runs the sam
   (:meth:`SimulatedRig.step`). Its time therefore runs only while it is read
   (``free_running = False``): the loop does not read it before the loop is connected;
 - :meth:`measure` gives the rig's own physical values for the sample just read (the rig's
-  encoder, velocity filter and strain bias), so a lock-step run publishes exactly what the
-  offline run (:mod:`flexlink_sim.experiment`) feeds its estimator.
+  encoder, velocity filter and strain bias).
 
 Lock-step is this driver's mode (``lockstep=True``): a sample's time is the simulated time, the
 stamp of the sample and of ``/clock``. In real time a sample's time is the host's steady clock
@@ -22,14 +21,36 @@ diverged cannot recover, so the loop stops (zero torque, exit code 1).
 """
 from __future__ import annotations
 
+import math
 import time
 
 from flexlink_ros.driver import Driver, DriverError, RawSample
+from flexlink_ros.safety import SafetyLimits
 from flexlink_ros.plant_loop_runner import Measurement
 
 from .rig import Sample, SimulatedRig
 
-__all__ = ["SimDriver"]
+__all__ = ["SimDriver", "sim_safety_limits", "WATCHDOG_TIMEOUT", "TORQUE_RATE_LIMIT",
+           "COMMAND_REJECT_LIMIT"]
+
+#: The simulated plant's safety defaults (``sim_node``'s parameters; the offline run uses them).
+WATCHDOG_TIMEOUT = 0.05         # [s]
+TORQUE_RATE_LIMIT = 1000.0      # [N m/s], real time only
+COMMAND_REJECT_LIMIT = 100.0    # [N m]
+
+
+def sim_safety_limits(rig: SimulatedRig, lockstep: bool, *, watchdog_timeout: float = WATCHDOG_TIMEOUT,
+                      torque_rate_limit: float = TORQUE_RATE_LIMIT,
+                      command_reject_limit: float = COMMAND_REJECT_LIMIT) -> SafetyLimits:
+    """The safety limits of the simulated plant: the rig's actuator limit; no soft position
+    limits (the simulated rig has no end stops to protect); in lock-step no rate limit (one
+    command per sample, nothing to ramp between). Raises ValueError on inconsistent limits."""
+    return SafetyLimits(
+        torque_limit=rig.torque_limit,
+        torque_rate_limit=math.inf if lockstep else torque_rate_limit,
+        command_reject_limit=command_reject_limit,
+        position_min=-math.inf, position_max=math.inf,
+        watchdog_timeout=watchdog_timeout, period=rig.config.dt)
 
 
 class SimDriver(Driver):
@@ -85,6 +106,11 @@ class SimDriver(Driver):
             raise ValueError("SimDriver.measure: not the sample read last")
         return Measurement(position=float(s.position), velocity=float(s.velocity),
                            strain=float(s.strain), effort=float(s.effort))
+
+    def reached(self, max_duration: float) -> bool:
+        """True once the sample just read is at or past ``max_duration`` [s] of simulated time
+        (0: never): the run ends before that sample is published."""
+        return max_duration > 0 and self.sample.t >= max_duration - 1e-9
 
     def write_torque(self, torque_nm: float, enable: bool = True) -> None:
         self._torque = float(torque_nm) if enable else 0.0

@@ -81,11 +81,12 @@ from flexlink_ros.params import (DIAGNOSTICS_PERIOD, LINK_PARAMETERS_FILE, Param
 from flexlink_ros.message_info import with_message_info
 from flexlink_ros.plant_loop import PlantSafety
 from flexlink_ros.plant_loop_runner import PlantLoop
-from flexlink_ros.safety import SafetyLimits
+from flexlink_ros.sample_stamp import split_stamp_ns
 from flexlink_ros.start_gate import START_PARAMETERS, LoopStartGate
 
 from .rig import SimulationDiverged
-from .sim_driver import SimDriver
+from .sim_driver import (COMMAND_REJECT_LIMIT, TORQUE_RATE_LIMIT, WATCHDOG_TIMEOUT, SimDriver,
+                         sim_safety_limits)
 
 __all__ = ["SimNode", "PARAMETERS", "main"]
 
@@ -106,14 +107,14 @@ PARAMETERS = [
     ParameterSpec("computation_delay", False,
                   "apply each command one sample late (the rig's one-sample computation delay)",
                   read_only=True),
-    ParameterSpec("watchdog_timeout", 0.05,
+    ParameterSpec("watchdog_timeout", WATCHDOG_TIMEOUT,
                   "real-time mode: no valid command for this long -> zero torque [s]",
                   min_value=1.0e-3, max_value=10.0),
-    ParameterSpec("command_reject_limit", 100.0,
+    ParameterSpec("command_reject_limit", COMMAND_REJECT_LIMIT,
                   "commands with |torque| above this [N m] are implausible: rejected and "
                   "counted, not clamped (must be >= the link's torque_limit)",
                   min_value=0.0, max_value=1.0e6, read_only=True),
-    ParameterSpec("torque_rate_limit", 1000.0,
+    ParameterSpec("torque_rate_limit", TORQUE_RATE_LIMIT,
                   "real-time mode: hub torque rate limit [N m/s], as the hardware bridge applies "
                   "it (a drop to zero by the watchdog is not limited)", min_value=1.0,
                   max_value=1.0e6, read_only=True),
@@ -133,7 +134,8 @@ PARAMETERS = [
 
 
 def _time_msg(stamp_ns: int) -> Time:
-    return Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
+    sec, nanosec = split_stamp_ns(stamp_ns)
+    return Time(sec=sec, nanosec=nanosec)
 
 
 class SimNode(Node):
@@ -159,14 +161,10 @@ class SimNode(Node):
         self._driver = SimDriver(rig, p["initial_angle"], lockstep=self._lockstep)
         self._driver.open()
         try:
-            self._plant = PlantSafety(SafetyLimits(
-                torque_limit=rig.torque_limit,
-                # Lock-step: one command per sample, so no rate limit (the offline run has none).
-                torque_rate_limit=math.inf if self._lockstep else p["torque_rate_limit"],
-                command_reject_limit=p["command_reject_limit"],
-                # The simulated rig has no end stops to protect: no soft position limits.
-                position_min=-math.inf, position_max=math.inf,
-                watchdog_timeout=p["watchdog_timeout"], period=self._period))
+            self._plant = PlantSafety(sim_safety_limits(
+                rig, self._lockstep, watchdog_timeout=p["watchdog_timeout"],
+                torque_rate_limit=p["torque_rate_limit"],
+                command_reject_limit=p["command_reject_limit"]))
         except ValueError as exc:
             raise ParameterConfigError(f"sim_node parameters: {exc}") from None
         self._safety = self._plant.supervisor
@@ -241,7 +239,7 @@ class SimNode(Node):
 
     def _publish_sample(self, sample) -> None:
         """PlantLoop's publisher (its lock held): the sample on joint_states and strain."""
-        if self._max_duration > 0 and self._driver.sample.t >= self._max_duration - 1e-9:
+        if self._driver.reached(self._max_duration):
             self.get_logger().info(f"max_duration {self._max_duration:g} s of simulated time "
                                    "reached: stopping")
             self._loop.finish(exit_code=0)

@@ -48,11 +48,13 @@ class RunSpec:
     Attributes
     ----------
     scenario : Scenario
-    controller : {"mpc", "lq"}
+    controller : str
+        A key of :data:`flexlink_control.construction.CONTROLLERS`.
     link : dict
         Link parameters (``LinkParameters.to_dict()``).
-    mpc_settings, lq_settings : str or dict or None
-        A preset name / path, or a settings mapping (``to_dict()``); None: the defaults.
+    settings : str or dict or None
+        The controller's settings: a preset name / path, or a settings mapping (``to_dict()``);
+        None: the scenario's for that controller, else its default.
     seed : int
         Seed of the rig's sensor noise.
     duration_s : float or None
@@ -64,8 +66,7 @@ class RunSpec:
     scenario: Any
     controller: str = "mpc"
     link: Mapping[str, Any] = field(default_factory=lambda: LinkParameters().to_dict())
-    mpc_settings: Any = None
-    lq_settings: Any = None
+    settings: Any = None
     seed: int = 0
     duration_s: float | None = None
     tag: Mapping[str, Any] = field(default_factory=dict)
@@ -99,16 +100,6 @@ class SweepResult:
         return len(self.outcomes) / self.wall_time_s if self.wall_time_s > 0 else math.inf
 
 
-def _settings(kind: str, value):
-    if value is None or isinstance(value, str):
-        return value
-    if kind == "mpc":
-        from flexlink_control.mpc_settings import MPCSettings
-        return value if isinstance(value, MPCSettings) else MPCSettings.from_dict(value)
-    from flexlink_control.lq import LQSettings
-    return value if isinstance(value, LQSettings) else LQSettings.from_dict(value)
-
-
 def run_spec(spec: RunSpec, index: int = 0) -> RunOutcome:
     """Run one spec (in whatever process calls it) and condense it to a :class:`RunOutcome`."""
     from flexlink_model import FlexibleLinkModel
@@ -117,14 +108,12 @@ def run_spec(spec: RunSpec, index: int = 0) -> RunOutcome:
     from .rig import RigConfig, SimulationDiverged
     try:
         model = FlexibleLinkModel(LinkParameters.from_dict(spec.link))
-        res = run_closed_loop(spec.scenario, spec.controller, model=model,
-                              mpc_settings=_settings("mpc", spec.mpc_settings),
-                              lq_settings=_settings("lq", spec.lq_settings),
+        res = run_closed_loop(spec.scenario, spec.controller, model=model, settings=spec.settings,
                               rig_config=RigConfig(seed=int(spec.seed)), duration_s=spec.duration_s)
     except (SimulationDiverged, ParameterError, ValueError, FloatingPointError) as exc:
         return RunOutcome(index, {}, "", f"{type(exc).__name__}: {exc}", dict(spec.tag))
     h = hashlib.sha256()
-    for arr in (res.q, res.torque, res.strain_true, res.strain_measured):
+    for arr in (res.q_true, res.torque, res.strain_true, res.strain):
         h.update(np.ascontiguousarray(arr).tobytes())
     metrics = {k: (float(v) if isinstance(v, (np.floating, float)) else v)
                for k, v in res.metrics.items()}

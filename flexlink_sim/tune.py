@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 
+from flexlink_control import construction
 from flexlink_model import LinkParameters
 
 from .sweeps import RunSpec, read_mapping, run_sweep, sample_parameters
@@ -114,8 +115,7 @@ def tune(controller: str, link: LinkParameters, spec: Mapping[str, float], scena
          seed: int = 0, scheduler=None, workers: int | None = None, duration_s=None,
          progress: bool = True) -> TuneResult:
     """Run every candidate on the nominal link and ``samples`` links drawn from ``uncertainty``."""
-    if controller not in ("mpc", "lq"):
-        raise ValueError(f"controller: expected 'mpc' or 'lq', got {controller!r}")
+    construction.controller_kind(controller)          # a clear error for an unknown name
     if not candidates:
         raise ValueError("tune: no candidates given")
     if samples and not uncertainty:
@@ -124,9 +124,9 @@ def tune(controller: str, link: LinkParameters, spec: Mapping[str, float], scena
     specs = []
     for ci, cand in enumerate(candidates):
         for li, p in enumerate(links):
-            settings = {"mpc_settings": dict(cand)} if controller == "mpc" else {"lq_settings": dict(cand)}
-            specs.append(RunSpec(scenario, controller, link=p.to_dict(), seed=seed + li,
-                                 duration_s=duration_s, tag={"candidate": ci, "link": li}, **settings))
+            specs.append(RunSpec(scenario, controller, link=p.to_dict(), settings=dict(cand),
+                                 seed=seed + li, duration_s=duration_s,
+                                 tag={"candidate": ci, "link": li}))
     sweep = run_sweep(specs, scheduler=scheduler, workers=workers, progress=progress, label="tune")
     worst, broken = [], []
     for ci in range(len(candidates)):

@@ -42,7 +42,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     from flexlink_model import ParameterError, link_parameters
 
-    from .experiment import load_lq_settings, load_mpc_settings
+    from flexlink_control.construction import load_controller_settings
     from flexlink_control.scenarios import get_scenario
     from .sweeps import load_uncertainty
     from .tune import load_spec, lq_candidates, mpc_candidates, plot_tradeoff, tune
@@ -53,13 +53,13 @@ def main(argv: list[str] | None = None) -> int:
         if any(s <= 0 for s in args.angle_scales + args.vibration_scales) and args.controller == "mpc":
             raise ValueError("--angle-scales and --vibration-scales must be > 0")
         if args.controller == "mpc":
-            base = load_mpc_settings(args.base).to_dict()
+            base = load_controller_settings("mpc", args.base).to_dict()
             if any(h < base["control_horizon"] for h in args.horizons):
                 raise ValueError(f"--horizons must be >= the control horizon "
                                  f"{base['control_horizon']}")
             cands = mpc_candidates(base, args.angle_scales, args.vibration_scales, args.horizons)
         else:
-            base = load_lq_settings(args.base).to_dict()
+            base = load_controller_settings("lq", args.base).to_dict()
             cands = lq_candidates(base, args.angle_scales, args.vibration_scales)
         unc = load_uncertainty(args.uncertainty) if args.uncertainty else None
         result = tune(args.controller, link, spec, scenario, cands, uncertainty=unc,

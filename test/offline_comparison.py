@@ -9,7 +9,6 @@ in floating point, ~1e-13 s).
 from __future__ import annotations
 
 import math
-from collections import Counter
 
 import numpy as np
 import pytest
@@ -44,14 +43,13 @@ def assert_signals_equal_offline(sig: dict, offline, t_step: float, q0_deg: floa
     dz = np.abs(torque - offline.torque)
     assert dz.max() == 0.0, f"max torque difference {dz.max():.3g} N m at t = {t[dz.argmax()]:.3f} s"
     np.testing.assert_array_equal(sig["position"], offline.position)
-    np.testing.assert_array_equal(sig["strain"], offline.strain_measured)
+    np.testing.assert_array_equal(sig["strain"], offline.strain)
     np.testing.assert_array_equal(sig["estimated"], offline.strain_estimate)
     # The node counts its step outcomes on diagnostics ("status.solved", ...): they must be
     # those of the offline run, step for step the same controller.
     online_status = {k.split(".", 1)[1]: int(v) for k, v in controller_diag.items()
                      if k.startswith("status.")}
-    assert online_status == dict(Counter(offline.statuses)), (online_status,
-                                                              Counter(offline.statuses))
+    assert online_status == offline.status_counts, (online_status, offline.status_counts)
     return q_ref, online_status
 
 

@@ -1,6 +1,6 @@
 """The closed loop through topics (sim in lock-step + estimator + MPC + scenario, four processes
-over the real middleware) reproduces the offline experiment (:mod:`flexlink_sim.experiment`,
-the same classes in one process) for the same scenario.
+over the real middleware) reproduces the offline experiment (:mod:`flexlink_sim.experiment`:
+the same plant loop, estimator and controller policies, in one process) for the same scenario.
 
 Scenario: Test 1's angles and MPC preset (+15 deg, then -10 deg, ``config/mpc_test1.yaml``) on a
 shorter time base (step at 0.5 s, 2 s in all) so the test stays short: a lock-step round trip
@@ -16,12 +16,11 @@ only the steady-state error is averaged over a later or earlier window (measured
 
 What can differ between the two runs, and why the comparison is still nearly exact:
 
-- *When* the set-point change takes effect. The scenario node publishes it when ``/clock``
-  passes 0.5 s; it reaches the controller on another path than the sample it should go with,
-  so it may take effect one or a few samples late. The MPC node reports the stamp of the sample
-  at which each new set-point was first used (``reference_changes`` on ``diagnostics``); the
-  offline run is given the step at exactly that sample, so this difference is removed, not
-  tolerated.
+- *When* the set-point change takes effect. The scenario node publishes the whole schedule once
+  (transient-local) and the controller looks each set-point up by the sample's stamp, as the
+  offline run does, so the change takes effect at the 0.5 s sample in both; the MPC node reports
+  the stamp of the sample at which each new set-point was first used (``reference_changes`` on
+  ``diagnostics``) and the test checks it is that sample.
 - The start. The nodes initialise from what a real rig can know: the observer from the
   equilibrium at the first *measured* (encoder-quantised, 4000 cpr x4 = 0.0225 deg) angle and the
   MPC from the equilibrium torque at the estimated angle; the offline loop uses the true start
@@ -69,7 +68,7 @@ def lockstep_run(tmp_path_factory):
     scenario_file = folder / "short_test1.yaml"
     scenario_file.write_text(textwrap.dedent(f"""\
         duration_s: {DURATION_S}
-        mpc_preset: mpc_test1
+        controller_settings: {{mpc: mpc_test1}}
         steps:
           - {{t: 0.0, q_ref_deg: {Q0_DEG}}}
           - {{t: {STEP_TIME_S}, q_ref_deg: {Q1_DEG}}}
@@ -83,22 +82,18 @@ def lockstep_run(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def offline_run(lockstep_run):
-    """The offline experiment, with the set-point change at the sample where the MPC node used it."""
+    """The offline experiment of the same scenario file, and the stamp of the set-point change."""
     from flexlink_sim.experiment import run_closed_loop
-    from flexlink_control.scenarios import Scenario, load_scenario
+    from flexlink_control.scenarios import load_scenario
 
     changes = parse_reference_changes(lockstep_run["mpc_diag"].get("reference_changes", ""))
     assert len(changes) == 2, f"expected the start set-point and one change, got {changes}"
     (t0, q0), (t1, q1) = changes
     assert t0 == 0.0 and q0 == Q0_RAD, "the scenario's start set-point must be count 667 exactly"
     assert q1 == pytest.approx(math.radians(Q1_DEG), abs=1e-12)
-    # The set-point is published when /clock passes 0.5 s; it can only take effect then or later.
-    assert STEP_TIME_S - 1e-9 <= t1 < STEP_TIME_S + 0.2, t1
-    base = load_scenario(lockstep_run["scenario_file"])
-    # Half a period before the stamp: the first sample with t >= the step time is that sample.
-    scenario = Scenario(base.name, ((0.0, q0), (t1 - DT / 2, q1)), base.duration_s,
-                        mpc_preset=base.mpc_preset)
-    return run_closed_loop(scenario, "mpc"), t1
+    # The schedule is looked up by the sample stamps: the change takes effect at its own sample.
+    assert t1 == STEP_TIME_S, t1
+    return run_closed_loop(load_scenario(lockstep_run["scenario_file"]), "mpc"), t1
 
 
 def test_no_message_lost_or_duplicated(lockstep_run):
@@ -137,8 +132,9 @@ def test_lockstep_loop_reproduces_the_offline_experiment(lockstep_run, offline_r
                             qp_failures=sum(v for k, v in online_status.items() if k != "solved"),
                             **kwargs)
     offline_m = step_metrics(offline.t, offline.position, offline.q_ref, offline.torque,
-                             offline.strain_measured, strain_estimate=offline.strain_estimate,
-                             qp_failures=sum(s != "solved" for s in offline.statuses), **kwargs)
+                             offline.strain, strain_estimate=offline.strain_estimate,
+                             qp_failures=sum(v for k, v in offline.status_counts.items()
+                                             if k != "solved"), **kwargs)
     print("\nmetrics through topics:", online_m)
     print("same, offline:         ", offline_m)
     print("offline experiment:    ", offline.metrics)
@@ -150,7 +146,7 @@ def test_lockstep_loop_reproduces_the_offline_experiment(lockstep_run, offline_r
     # A threshold crossing of the quantised angle can be up to one count away from that of the
     # true angle: in time, one count divided by the hub's speed at the crossing (slow near the
     # end of settling), plus one sample for the sampling of the crossing itself.
-    speed = np.abs(np.gradient(offline.q, offline.t))
+    speed = np.abs(np.gradient(offline.q_true, offline.t))
     for key in ("rise_time_s", "settling_time_s"):
         k = int(np.searchsorted(offline.t, t_step + truth[key]))
         hub_speed = speed[max(k - 5, 0):k + 5].mean()

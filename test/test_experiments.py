@@ -20,7 +20,7 @@ def lq_vs_mpc():
     preset tuned to the MPC's rise time with --tune-lq."""
     sc = PRESETS["lq-vs-mpc"]
     out = {c: run_closed_loop(sc, c).metrics for c in ("mpc", "lq")}
-    out["lq_angle_only"] = run_closed_loop(sc, "lq", lq_settings="lq_angle_only").metrics
+    out["lq_angle_only"] = run_closed_loop(sc, "lq", settings="lq_angle_only").metrics
     return out
 
 
@@ -71,7 +71,7 @@ def test_a_multi_step_run_reports_every_step_and_a_hub_that_left_the_range(tmp_p
     assert [round(s["step_to_deg"], 6) for s in m["steps"]] == [20.0, -22.0, 3.0]
     assert [round(s["step_from_deg"], 6) for s in m["steps"]] == [0.0, 20.0, -22.0]
     assert m["steps"][-1]["rise_time_s"] == m["rise_time_s"]
-    true_max = float(np.degrees(np.abs(res.q)).max())
+    true_max = float(np.degrees(np.abs(res.q_true)).max())
     assert true_max > 25.0 and m["range_exceeded"] is True
     assert m["max_abs_angle_deg"] >= true_max
 
@@ -137,7 +137,7 @@ def test_tune_lq_scales_all_weights_by_one_factor(tmp_path, base_weights):
                      "  - {t: 0.2, q_ref_deg: 3.0}\n")
     scenario = load_scenario(steps)
     base = LQSettings(q_weights=base_weights, integral_weight=3000.0)
-    base_rise = run_closed_loop(scenario, "lq", lq_settings=base).metrics["rise_time_s"]
+    base_rise = run_closed_loop(scenario, "lq", settings=base).metrics["rise_time_s"]
     target = 0.6 * base_rise
     tuned, rise = tune_lq_rise_time(target, scenario, base, iterations=3)
     scale = tuned.q_weights[1] / base.q_weights[1]

@@ -5,8 +5,8 @@ processes over the real middleware) reproduces the offline experiment
 Same set-up and reasoning as test/test_closed_loop.py (the MPC one), whose helpers this reuses
 (:func:`ros_process.run_lockstep_loop`): Test 1's angles (+15 deg at encoder count 667, where the
 measured and true start angles are the same number, then -10 deg) on a shortened time base (step at
-0.5 s, 3 s in all), the LQ settings of ``config/lq.yaml`` in both runs, and the offline run given
-the set-point change at the sample where lq_node reports it took effect (``reference_changes``).
+0.5 s, 3 s in all), the LQ settings of ``config/lq.yaml`` in both runs, the set-point change at
+the 0.5 s sample in both (lq_node reports where it took effect, ``reference_changes``).
 Then model, rig, noise seed, observer, controller and loop order are the same code with the same
 inputs, so the tolerance is *none* on the signals: any difference is a bug in the nodes (a lost or
 duplicated message, a sample answered twice, a conversion). The LQ's rise is slower than the MPC's
@@ -39,12 +39,12 @@ Q0_DEG, Q1_DEG = math.degrees(Q0_RAD), -10.0
 @pytest.fixture(scope="module")
 def lq_runs(tmp_path_factory):
     from flexlink_sim.experiment import run_closed_loop
-    from flexlink_control.scenarios import Scenario, load_scenario
+    from flexlink_control.scenarios import load_scenario
 
     scenario_file = tmp_path_factory.mktemp("lq_closed_loop") / "short_test1.yaml"
     scenario_file.write_text(textwrap.dedent(f"""\
         duration_s: {DURATION_S}
-        mpc_preset: mpc_test1
+        controller_settings: {{mpc: mpc_test1}}
         steps:
           - {{t: 0.0, q_ref_deg: {Q0_DEG}}}
           - {{t: {STEP_TIME_S}, q_ref_deg: {Q1_DEG}}}
@@ -56,13 +56,9 @@ def lq_runs(tmp_path_factory):
     (t0, q0), (t1, q1) = changes
     assert t0 == 0.0 and q0 == Q0_RAD
     assert q1 == pytest.approx(math.radians(Q1_DEG), abs=1e-12)
-    # Published when /clock passes 0.5 s: it can only take effect then or a few samples later.
-    assert STEP_TIME_S - 1e-9 <= t1 < STEP_TIME_S + 0.2, t1
-    base = load_scenario(scenario_file)
-    # Half a period before the stamp: the first sample with t >= the step time is that sample.
-    scenario = Scenario(base.name, ((0.0, q0), (t1 - DT / 2, q1)), base.duration_s,
-                        mpc_preset=base.mpc_preset)
-    return online, run_closed_loop(scenario, "lq"), t1
+    # The schedule is looked up by the sample stamps: the change takes effect at its own sample.
+    assert t1 == STEP_TIME_S, t1
+    return online, run_closed_loop(load_scenario(scenario_file), "lq"), t1
 
 
 def test_lq_loop_through_topics_reproduces_the_offline_experiment(lq_runs):
@@ -86,7 +82,7 @@ def test_lq_loop_through_topics_reproduces_the_offline_experiment(lq_runs):
     kwargs = dict(torque_limit=10.0, strain_band=band)
     online_m = step_metrics(t, position, q_ref, torque, strain, strain_estimate=estimated, **kwargs)
     offline_m = step_metrics(offline.t, offline.position, offline.q_ref, offline.torque,
-                             offline.strain_measured, strain_estimate=offline.strain_estimate,
+                             offline.strain, strain_estimate=offline.strain_estimate,
                              **kwargs)
     print("\nLQ metrics through topics:", online_m)
     print("LQ offline experiment:    ", offline.metrics)

@@ -97,7 +97,7 @@ def recorded(request):
             _Recorder.records = []
             model = FlexibleLinkModel(params if params is not None else LinkParameters())
             res = experiment.run_closed_loop(scenario, "mpc", model=model)
-            settings = MPCSettings.from_yaml(config_path(scenario.mpc_preset))
+            settings = MPCSettings.from_yaml(config_path(scenario.settings_for("mpc")))
             out[name] = (settings, model.linearize(0.0).discretize(1e-3), _Recorder.records, res)
     finally:
         mp.undo()

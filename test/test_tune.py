@@ -38,7 +38,7 @@ def test_tune_cli_lq_picks_a_candidate_that_meets_the_spec(tmp_path, capsys):
     from flexlink_ros.config_files import config_path
     base = LQSettings.from_yaml(config_path("lq"))
     assert chosen.q_weights[1] == pytest.approx(base.q_weights[1])   # the fast candidate (x1)
-    res = run_closed_loop(SHORT, "lq", model=FlexibleLinkModel(LinkParameters()), lq_settings=chosen)
+    res = run_closed_loop(SHORT, "lq", model=FlexibleLinkModel(LinkParameters()), settings=chosen)
     assert not violations(res.metrics, load_spec(spec))
     assert "overshoot_pct = " in err and "meets the spec" in err
 

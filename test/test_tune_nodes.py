@@ -73,7 +73,7 @@ def test_mpc_tuned_for_the_rig_meets_its_spec_through_the_nodes(tmp_path, capsys
     assert rc == 0, err
     MPCSettings.from_yaml(preset)                       # a preset the MPC node reads
 
-    (tmp_path / "run.yaml").write_text(SCENARIO + f"mpc_preset: {preset}\n")
+    (tmp_path / "run.yaml").write_text(SCENARIO + f"controller_settings: {{mpc: {preset}}}\n")
     (tmp_path / "nodes.yaml").write_text("".join(
         f"{node}:\n  ros__parameters:\n    link_parameters_file: {link}\n"
         for node in ("sim_node", "estimator_node", "mpc_node")))

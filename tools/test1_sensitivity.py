@@ -95,7 +95,7 @@ def run_case(case: Case, model: FlexibleLinkModel, duration: float):
     substeps = max(1, int(round(case.dt / INTEGRATOR_STEP_S)))
     scenario = Scenario(case.name, ((0.0, math.radians(15.0)), (0.5, math.radians(case.target_deg))),
                         duration, ("mpc",), "mpc_test1")
-    return run_closed_loop(scenario, "mpc", model=model, mpc_settings=settings,
+    return run_closed_loop(scenario, "mpc", model=model, settings=settings,
                            rig_config=RigConfig(dt=case.dt, substeps=substeps,
                                                 velocity_cutoff_hz=min(50.0, 0.2 / case.dt)))
 
@@ -109,7 +109,7 @@ def _figure_group(results, names, title, path, gain):
         case, res = results[name]
         t = res.t - 0.5
         axes[0].plot(t, np.degrees(res.position), lw=1.2, label=case.label)
-        axes[1].plot(t, res.strain_measured * gain, lw=0.6, alpha=0.7)
+        axes[1].plot(t, res.strain * gain, lw=0.6, alpha=0.7)
         axes[2].plot(t, res.torque, lw=1.0)
     # The paper's description of its Fig. 9: the movement done in ~2 s, very small overshoot.
     axes[0].axvspan(1.8, 2.2, color="grey", alpha=0.2, label="paper: movement done in ~2 s")

@@ -1,0 +1,193 @@
+"""What a controller does with each estimate, without ROS (the controller nodes and the offline
+run both call it).
+
+Rules (why, see :mod:`flexlink_control.controller_node_base`):
+
+- no set-point in force at the estimate's stamp: no command (``waiting_for_reference``);
+- each stamp is answered at most once (a re-delivery is :attr:`Decision.DUPLICATE`), an older
+  stamp is out of order (:class:`~flexlink_control.estimate_gate.EstimateGate`);
+- the sample period measured from the stamps must be ``period``, else :attr:`fault` is set and
+  nothing more is commanded;
+- an estimate older than ``max_age_s`` on arrival is observed, not answered;
+- the first estimate answered resets the controller with the torque the plant applied at it;
+- an applied torque that is none of our recent commands is the plant overriding us: continue
+  from it (:class:`~flexlink_control.override_detector.OverrideDetector`);
+- a controller built with new settings takes over between two steps from the torque last
+  commanded (:meth:`ControllerPolicy.replace_controller`);
+- a non-finite torque is never commanded.
+"""
+from __future__ import annotations
+
+import enum
+import math
+from collections import Counter, deque
+from typing import NamedTuple
+
+from .control_result import ControlResult
+from .estimate_gate import Age, EstimateGate, Order
+from .override_detector import OverrideDetector
+from .reference_schedule import ReferenceSchedule
+from .sample_period_check import SamplePeriodCheck
+
+__all__ = ["Answer", "Decision", "ControllerPolicy", "STALE_AFTER_PERIODS"]
+
+#: Default age, in control periods, beyond which an estimate is observed, not answered.
+STALE_AFTER_PERIODS = 3.0
+
+
+class Answer(enum.Enum):
+    """What became of an estimate."""
+
+    COMMAND = "command"              # a torque to publish
+    DUPLICATE = "duplicate"          # a stamp already answered
+    NO_REFERENCE = "no_reference"    # no set-point yet: no command
+    FAULT = "fault"                  # the period check failed (``policy.fault``)
+    STALE = "stale"                  # observed, not answered
+    NON_FINITE = "non_finite"        # the controller returned a non-finite torque: not sent
+
+
+class Decision(NamedTuple):
+    """The policy's answer to one estimate.
+
+    Attributes
+    ----------
+    answer : Answer
+    torque : float or None
+        With :attr:`Answer.COMMAND`: the torque to command [N m].
+    result : ControlResult or None
+        The controller's step, when it stepped.
+    age : Age or None
+        How old the estimate was on arrival (None: not judged).
+    reference_changed : bool
+        A new set-point was used for the first time.
+    resynced : float or None
+        The applied torque the controller continued from after an override [N m].
+    """
+
+    answer: Answer
+    torque: float | None = None
+    result: ControlResult | None = None
+    age: Age | None = None
+    reference_changed: bool = False
+    resynced: float | None = None
+
+
+_NO_REFERENCE = Decision(Answer.NO_REFERENCE)
+_DUPLICATE = Decision(Answer.DUPLICATE)
+_FAULT = Decision(Answer.FAULT)
+
+
+class ControllerPolicy:
+    """A controller behind the controller nodes' rules (see the module docstring).
+
+    Parameters
+    ----------
+    controller : Controller
+        A :class:`flexlink_control.protocols.Controller`.
+    period : float
+        Expected sample period [s].
+    max_age_s : float
+        An estimate older than this on arrival is observed, not answered [s].
+    window : int
+        Sample intervals judged by the period check (1 for exact lock-step stamps).
+    equilibrium_torque : callable, optional
+        ``equilibrium_torque(q) -> float``: the start torque when an estimate carries no applied
+        torque.
+    """
+
+    def __init__(self, controller, period: float, max_age_s: float, window: int,
+                 equilibrium_torque=None):
+        self.controller = controller
+        self.reference = ReferenceSchedule()
+        self.gate = EstimateGate(max_age_s)
+        self.period_check = SamplePeriodCheck(period, window=window)
+        self.overrides = OverrideDetector()
+        self._equilibrium_torque = equilibrium_torque
+        self.initialised = False
+        self.fault: str | None = None
+        self.last_torque: float | None = None
+        self.applied_q_ref: float | None = None
+        # (sample stamp, q_ref) each time a new set-point was first used: shows exactly which
+        # sample a set-point change took effect at, bounded so diagnostics stay small.
+        self.reference_changes: deque[tuple[float, float]] = deque(maxlen=20)
+        self.steps = 0
+        self.duplicates = 0
+        self.stale = 0
+        self.waiting_for_reference = 0
+        self.status_counts: Counter[str] = Counter()
+
+    def replace_controller(self, controller) -> None:
+        """Hand over to ``controller`` (built with new settings) before the next step: it starts
+        from the torque last commanded and what the old one hands on (``carry_over``)."""
+        if self.last_torque is not None:
+            controller.reset(self.last_torque, **self.controller.carry_over())
+        self.controller = controller
+
+    def answer(self, stamp: float, x_hat, applied_torque: float | None,
+               arrival: float | None = None) -> Decision:
+        """Decide on the estimate ``x_hat`` of the sample stamped ``stamp`` [s].
+
+        ``applied_torque``: the torque the plant applied at that sample (None: not sent).
+        ``arrival``: the arrival time [s] on the stamps' clock, None when unknown (lock-step).
+        Raises ValueError for an out-of-order stamp (the caller counts it).
+        """
+        if self.fault is not None:
+            return _FAULT
+        order = self.gate.order(stamp)
+        if order is Order.DUPLICATE:
+            self.duplicates += 1
+            return _DUPLICATE
+        if order is Order.OUT_OF_ORDER:
+            raise ValueError(f"stamp {stamp:.6f} s is older than the last one taken, "
+                             f"{self.gate.last_stamp:.6f} s")
+        q_ref = self.reference.at(stamp)
+        if q_ref is None:
+            self.waiting_for_reference += 1
+            return _NO_REFERENCE
+        self.fault = self.period_check.add(stamp)
+        if self.fault is not None:
+            return _FAULT
+        controller = self.controller
+        age = None if arrival is None else self.gate.age(stamp, arrival)
+        if age is Age.OLD:
+            self.stale += 1
+            if self.initialised:
+                controller.observe(x_hat, q_ref)
+            # else: not even a start from it (a restarted node may be handed the estimator's
+            # history, seconds old): the controller starts on the first fresh estimate.
+            self.gate.take(stamp)
+            return Decision(Answer.STALE, age=age)
+        reference_changed = q_ref != self.applied_q_ref
+        if reference_changed:
+            self.applied_q_ref = q_ref
+            self.reference_changes.append((stamp, q_ref))
+        resynced = None
+        if not self.initialised:
+            controller.reset(self._start_torque(x_hat, applied_torque))
+            self.initialised = True
+        elif applied_torque is not None:
+            resynced = self.overrides.check(applied_torque)
+            if resynced is not None:
+                controller.resync_torque(resynced)
+        result = controller.step(x_hat, q_ref)
+        torque = float(result.torque)
+        self.steps += 1
+        self.status_counts[result.status] += 1
+        if not math.isfinite(torque):
+            # The controllers promise a finite, limited torque; if that were ever broken, send
+            # nothing (the plant's watchdog zeroes the torque) rather than pass it on.
+            return Decision(Answer.NON_FINITE, None, result, age, reference_changed, resynced)
+        self.gate.take(stamp)
+        self.last_torque = torque
+        self.overrides.commanded(torque)
+        return Decision(Answer.COMMAND, torque, result, age, reference_changed, resynced)
+
+    def _start_torque(self, x_hat, applied_torque: float | None) -> float:
+        """The torque the plant applies (a controller started mid-run moves on from it within
+        its rate bound); without it, the equilibrium torque at the estimated angle."""
+        if applied_torque is not None:
+            return float(applied_torque)
+        if self._equilibrium_torque is None:
+            raise ValueError("the estimate carries no applied torque and no equilibrium_torque "
+                             "was given to start from")
+        return float(self._equilibrium_torque(x_hat))
