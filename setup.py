@@ -40,7 +40,7 @@ COMMANDS = {
 setup(
     name=PACKAGE,
     version="0.1.0",
-    packages=find_packages(exclude=["test", "test.*", "bench", "bench.*"]),
+    packages=find_packages(exclude=["test", "test.*", "bench", "bench.*"]),  # flexlink/ (the Python API) included
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
@@ -49,7 +49,8 @@ setup(
     install_requires=["setuptools"],
     # The NI boards need NI-DAQmx (the driver from NI) and its Python API; optional.
     # "test": colcon test runs pytest when the package declares it as a test dependency.
-    extras_require={"nidaqmx": ["nidaqmx==1.7.0"], "test": ["pytest"]},
+    # "pandas": RunData.to_pandas (flexlink/ and docs/python-api.md); optional.
+    extras_require={"nidaqmx": ["nidaqmx==1.7.0"], "test": ["pytest"], "pandas": ["pandas==2.3.3"]},
     zip_safe=False,
     maintainer="flexlink developers",
     maintainer_email="flexlink@example.org",

@@ -7,7 +7,7 @@ from typing import Any
 __all__ = ["ControlResult"]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class ControlResult:
     """Outcome of one controller step.
 
@@ -33,6 +33,15 @@ class ControlResult:
     solve_time_s: float
     iterations: int = 0
     diagnostics: dict[str, Any] = field(default_factory=dict)
+
+    # Written into __dict__, not through the frozen dataclass's __setattr__: built once per
+    # step in the loop, where that halves its cost (still frozen to everyone else).
+    def __init__(self, torque: float, status: str, solve_time_s: float, iterations: int = 0,
+                 diagnostics: dict[str, Any] | None = None):
+        d = self.__dict__
+        d["torque"], d["status"], d["solve_time_s"], d["iterations"] = (
+            torque, status, solve_time_s, iterations)
+        d["diagnostics"] = {} if diagnostics is None else diagnostics
 
     @property
     def ok(self) -> bool:

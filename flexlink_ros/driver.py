@@ -25,7 +25,7 @@ class DriverError(RuntimeError):
     """A device problem: missing package or board, no answer, I/O error. The message says which."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class RawSample:
     """One sample as the device delivered it.
 
@@ -51,6 +51,14 @@ class RawSample:
     status: int = 0
     fault: str = ""
     seq: int = 0
+
+    # Written into __dict__, not through the frozen dataclass's __setattr__: built once per
+    # sample in the loop, where that halves its cost (still frozen to everyone else).
+    def __init__(self, time_s: float, encoder_count: int, strain_volts: float, status: int = 0,
+                 fault: str = "", seq: int = 0):
+        d = self.__dict__
+        d["time_s"], d["encoder_count"], d["strain_volts"] = time_s, encoder_count, strain_volts
+        d["status"], d["fault"], d["seq"] = status, fault, seq
 
 
 class Driver(abc.ABC):

@@ -52,7 +52,7 @@ from .throttle import Throttle
 __all__ = ["Measurement", "PlantSample", "PlantLoop", "TimingWarnings"]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class Measurement:
     """A sample in physical units.
 
@@ -74,8 +74,15 @@ class Measurement:
     strain: float
     effort: float | None = None
 
+    # Written into __dict__, not through the frozen dataclass's __setattr__: built once per
+    # sample in the loop, where that halves its cost (still frozen to everyone else).
+    def __init__(self, position: float, velocity: float, strain: float,
+                 effort: float | None = None):
+        d = self.__dict__
+        d["position"], d["velocity"], d["strain"], d["effort"] = position, velocity, strain, effort
 
-@dataclass(frozen=True)
+
+@dataclass(frozen=True, init=False)
 class PlantSample:
     """What the node publishes: a measurement with its stamp [ns] and applied torque [N m]."""
 
@@ -85,6 +92,14 @@ class PlantSample:
     effort: float
     strain: float
     raw: RawSample
+
+    # Written into __dict__, not through the frozen dataclass's __setattr__: built once per
+    # sample in the loop, where that halves its cost (still frozen to everyone else).
+    def __init__(self, stamp_ns: int, position: float, velocity: float, effort: float,
+                 strain: float, raw: RawSample):
+        d = self.__dict__
+        d["stamp_ns"], d["position"], d["velocity"] = stamp_ns, position, velocity
+        d["effort"], d["strain"], d["raw"] = effort, strain, raw
 
 
 class TimingWarnings:
@@ -333,9 +348,11 @@ class PlantLoop:
     def _take_device_state(self, raw: RawSample, measurement: Measurement | None) -> None:
         if self.driver_error:
             self._log.info("driver answering again")
+            self._set_driver_error("")
+        if raw.fault or self.device_fault:     # a fault reported now, or one that just ended
+            self.safety.supervisor.set_condition("drive_fault", raw.fault,
+                                                 latch=self.controller_seen)
         self.device_fault = raw.fault
-        self.safety.supervisor.set_condition("drive_fault", raw.fault, latch=self.controller_seen)
-        self._set_driver_error("")
         if measurement is not None:
             self.position = measurement.position
 

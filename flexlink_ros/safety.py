@@ -92,7 +92,11 @@ class CommandVerdict:
     reason: str = ""
 
 
-@dataclass(frozen=True)
+#: The verdict of every accepted command (one object: it is built for each command otherwise).
+ACCEPTED = CommandVerdict(True)
+
+
+@dataclass(frozen=True, init=False)
 class SafetyOutput:
     """The torque to send this period and which rules shaped it."""
 
@@ -103,6 +107,16 @@ class SafetyOutput:
     torque_clamped: bool = False
     position_limited: bool = False
     rate_limited: bool = False
+
+    # Written into __dict__, not through the frozen dataclass's __setattr__: built once per
+    # sample in the loop, where that halves its cost (still frozen to everyone else).
+    def __init__(self, torque: float, estop: bool = False, fault: bool = False,
+                 watchdog_tripped: bool = False, torque_clamped: bool = False,
+                 position_limited: bool = False, rate_limited: bool = False):
+        d = self.__dict__
+        d["torque"], d["estop"], d["fault"] = torque, estop, fault
+        d["watchdog_tripped"], d["torque_clamped"] = watchdog_tripped, torque_clamped
+        d["position_limited"], d["rate_limited"] = position_limited, rate_limited
 
 
 @dataclass
@@ -156,7 +170,7 @@ class SafetySupervisor:
         self._command_time = float(now)
         self._last_rejection = ""
         self.counters.commands_accepted += 1
-        return CommandVerdict(True)
+        return ACCEPTED
 
     def _reject(self, kind: str, reason: str) -> CommandVerdict:
         if kind == "nonfinite":

@@ -116,7 +116,10 @@ def run_closed_loop(scenario: Scenario, controller: Any = "mpc", *, settings: An
     n_steps = int(round(duration / dt))
     driver = SimDriver(rig, scenario.initial_angle, lockstep=True)
     driver.open()
-    estimation = EstimatorPolicy(model, observer, dt, window=1)
+    # The plant removes its strain bias at rest at the initial angle: the estimate's zero is the
+    # rest configuration there (what flexlink-bringup gives the estimator node).
+    estimation = EstimatorPolicy(model, observer, dt, window=1,
+                                 strain_zero_angle=scenario.initial_angle)
     control = ControllerPolicy(ctrl, dt, STALE_AFTER_PERIODS * dt, window=1)
     # What the scenario player publishes on reference_trajectory: the whole schedule from t = 0.
     control.reference.set_schedule(0.0, [t for t, _ in scenario.steps],
@@ -134,8 +137,10 @@ def run_closed_loop(scenario: Scenario, controller: Any = "mpc", *, settings: An
         else:
             published.append(sample)
 
+    failures: list[BaseException] = []
     loop = PlantLoop(driver, PlantSafety(sim_safety_limits(rig, lockstep=True)), dt,
-                     convert=driver.measure, publish=publish, ready=lambda: True, lockstep=True)
+                     convert=driver.measure, publish=publish, ready=lambda: True, lockstep=True,
+                     on_failure=failures.append)
     bar = _progress(n_steps, progress, f"{scenario.name}/{name}")
     statuses: list[str] = []
     wall0 = time.perf_counter()
@@ -152,7 +157,8 @@ def run_closed_loop(scenario: Scenario, controller: Any = "mpc", *, settings: An
                 f"sample {k} (t = {stamp:.6f} s) got no command: "
                 f"{estimation.fault or control.fault or (decision and decision.answer.value)}")
         result = decision.result
-        rec[k] = (stamp, truth.true_state[q_index], sample.position, control.applied_q_ref,
+        # t as a bag reader computes it from the stamp, the set-point looked up as the nodes do
+        rec[k] = (sample.stamp_ns * 1e-9, truth.true_state[q_index], sample.position, control.applied_q_ref,
                   decision.torque, truth.true_strain, sample.strain, estimate.strain,
                   result.solve_time_s, sample.effort)
         states[k] = truth.true_state
@@ -164,8 +170,8 @@ def run_closed_loop(scenario: Scenario, controller: Any = "mpc", *, settings: An
     wall = time.perf_counter() - wall0
     if bar is not None:
         bar.close()
-    if loop.failure:
-        raise OfflineLoopError(f"the plant loop failed at sample {k}: {loop.failure}")
+    if failures:    # the loop made the plant safe and stopped: the run ends with its cause
+        raise failures[0]
     rec, states = rec[:k], states[:k]
     extra = {"wall_time_s": wall, **ctrl.run_metrics()}
     return RunData(rec[:, 0], rec[:, 2], rec[:, 3], rec[:, 4], rec[:, 9], rec[:, 6], rec[:, 7],

@@ -42,7 +42,7 @@ def plot_runs(runs: dict[str, RunData], path: str | Path, title: str, gauge_gain
     axes[0].plot(first.t, np.degrees(first.q_ref), "k--", lw=1, label="reference")
     for name, r in runs.items():
         c = colours.get(name, None)
-        axes[0].plot(r.t, np.degrees(r.q), color=c, label=f"{name.upper()} hub angle")
+        axes[0].plot(r.t, np.degrees(r.q_true), color=c, label=f"{name.upper()} hub angle")
         axes[1].plot(r.t, r.strain * gauge_gain, color=c, alpha=0.35, lw=0.7,
                      label=f"{name.upper()} measured")
         est = (r.strain_estimate - r.strain_estimate[0]) * gauge_gain  # same bias removal as the gauge
@@ -143,20 +143,21 @@ def main(argv: list[str] | None = None) -> int:
                             if args.model_params else None)
         common = dict(estimator=args.estimator, duration_s=args.duration, progress=not args.no_progress,
                       model=plant, controller_model=controller_model)
+        given = {"mpc": args.mpc_settings, "lq": args.lq_settings}
         runs: dict[str, RunData] = {}
-        if "mpc" in controllers:
-            runs["mpc"] = run_closed_loop(scenario, "mpc", settings=args.mpc_settings, **common)
-        if "lq" in controllers:
-            lq = load_lq_settings(args.lq_settings)
-            if args.tune_lq:
+        # --tune-lq tunes the LQ to the MPC's rise time: the MPC runs first then.
+        for name in sorted(controllers, key=lambda c: args.tune_lq and c == "lq"):
+            settings = given.get(name)
+            if args.tune_lq and name == "lq":
                 if runs["mpc"].metrics["rise_time_s"] is None:
                     raise ValueError("--tune-lq: the MPC's response has no rise time to tune to "
                                      "(the last step is zero or never reached 90 %)")
-                lq, rise = tune_lq_rise_time(runs["mpc"].metrics["rise_time_s"], scenario, lq,
-                                             estimator=args.estimator, duration_s=args.duration,
-                                             model=plant, controller_model=controller_model)
-                print(f"LQ tuned to rise time {rise:.3f} s: {lq.to_dict()}", file=sys.stderr)
-            runs["lq"] = run_closed_loop(scenario, "lq", settings=lq, **common)
+                settings, rise = tune_lq_rise_time(
+                    runs["mpc"].metrics["rise_time_s"], scenario, load_lq_settings(settings),
+                    estimator=args.estimator, duration_s=args.duration, model=plant,
+                    controller_model=controller_model)
+                print(f"LQ tuned to rise time {rise:.3f} s: {settings.to_dict()}", file=sys.stderr)
+            runs[name] = run_closed_loop(scenario, name, settings=settings, **common)
     except (ValueError, OSError) as exc:
         print(f"flexlink-experiment: error: {exc}", file=sys.stderr)
         return 2

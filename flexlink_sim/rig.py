@@ -67,7 +67,7 @@ class RigConfig:
             raise ValueError(f"divergence_limit_m must be > 0, got {self.divergence_limit_m!r}")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class Sample:
     """What the rig's sensors report at the end of a period (and the truth, for evaluation)."""
 
@@ -80,6 +80,16 @@ class Sample:
     strain_volts: float
     true_state: np.ndarray  # the integrator returns a fresh array each period: never mutated
     true_strain: float
+
+    # Written into __dict__, not through the frozen dataclass's __setattr__: built once per
+    # sample in the loop, where that halves its cost (still frozen to everyone else).
+    def __init__(self, t: float, encoder_count: int, position: float, velocity: float,
+                 effort: float, strain: float, strain_volts: float, true_state: np.ndarray,
+                 true_strain: float):
+        d = self.__dict__
+        d["t"], d["encoder_count"], d["position"], d["velocity"] = t, encoder_count, position, velocity
+        d["effort"], d["strain"], d["strain_volts"] = effort, strain, strain_volts
+        d["true_state"], d["true_strain"] = true_state, true_strain
 
 
 class SimulatedRig:

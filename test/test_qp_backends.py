@@ -29,15 +29,15 @@ import pytest
 
 import flexlink_sim.experiment as experiment
 from flexlink_control import daqp_capi
+from flexlink_control.construction import load_controller_settings
 from flexlink_control import mpc as mpc_module
 from flexlink_control.mpc import IncrementalMPC
-from flexlink_control.mpc_settings import QP_BACKENDS, MPCSettings
+from flexlink_control.mpc_settings import QP_BACKENDS
 from flexlink_control.plant_matrices import plant_matrices
 from flexlink_control.qp_backends import BACKENDS, make_backend
 from flexlink_control.qp_certificate import kkt_residuals
 from flexlink_model import FlexibleLinkModel, LinkParameters
 from flexlink_control.scenarios import PRESETS, Scenario
-from flexlink_ros.config_files import config_path
 from qp_reference import ReferenceQP
 
 TOL = 1e-6
@@ -97,7 +97,7 @@ def recorded(request):
             _Recorder.records = []
             model = FlexibleLinkModel(params if params is not None else LinkParameters())
             res = experiment.run_closed_loop(scenario, "mpc", model=model)
-            settings = MPCSettings.from_yaml(config_path(scenario.settings_for("mpc")))
+            settings = load_controller_settings("mpc", scenario.settings_for("mpc"))
             out[name] = (settings, model.linearize(0.0).discretize(1e-3), _Recorder.records, res)
     finally:
         mp.undo()
