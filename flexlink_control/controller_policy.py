@@ -1,7 +1,7 @@
 """What a controller does with each estimate, without ROS (the controller nodes and the offline
 run both call it).
 
-Rules (why, see :mod:`flexlink_control.controller_node_base`):
+Rules (why, see :mod:`flexlink_ros.controller_node_base`):
 
 - no set-point in force at the estimate's stamp: no command (``waiting_for_reference``);
 - each stamp is answered at most once (a re-delivery is :attr:`Decision.DUPLICATE`), an older

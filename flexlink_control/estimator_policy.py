@@ -1,7 +1,7 @@
 """What the estimator does with each plant sample, without ROS (``estimator_node`` and the
 offline run both call it).
 
-Rules (why, see :mod:`flexlink_control.estimator_node`):
+Rules (why, see :mod:`flexlink_ros.estimator_node`):
 
 - the first sample resets the observer to the gravity equilibrium at the measured angle with the
   reported hub velocity (:func:`flexlink_control.kalman.start_state`), then updates it;

@@ -60,7 +60,7 @@ class Estimator(Protocol):
 
 @runtime_checkable
 class Driver(Protocol):
-    """A plant device: :class:`flexlink_ros.driver.Driver` is the abstract base the drivers
+    """A plant device: :class:`flexlink_plant.driver.Driver` is the abstract base the drivers
     derive from; this is the same interface, for type checks."""
 
     name: str

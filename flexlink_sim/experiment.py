@@ -3,7 +3,7 @@
 :func:`run_closed_loop` runs the very pieces the nodes run, in the order the messages take
 between them in lock-step: the simulated rig as a plant driver
 (:class:`~flexlink_sim.sim_driver.SimDriver`) under the plant loop
-(:class:`~flexlink_ros.plant_loop_runner.PlantLoop`, with its safety path), the estimator's rules
+(:class:`~flexlink_plant.plant_loop.PlantLoop`, with its safety path), the estimator's rules
 (:class:`~flexlink_control.estimator_policy.EstimatorPolicy`) and the controller's
 (:class:`~flexlink_control.controller_policy.ControllerPolicy`). Where the nodes pass messages,
 this module passes the same values in memory: sample k goes to the estimator, its estimate to
@@ -19,6 +19,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from flexlink_common.stamps import split_stamp_ns, stamp_seconds
 from flexlink_control import construction
 from flexlink_control.controller_policy import STALE_AFTER_PERIODS, Answer, ControllerPolicy
 from flexlink_control.estimator_policy import EstimatorPolicy
@@ -27,9 +28,8 @@ from flexlink_control.metrics import DETECTION_BAND_VOLTS
 from flexlink_control.run_data import RunData
 from flexlink_control.scenarios import Scenario
 from flexlink_model import FlexibleLinkModel, LinkParameters
-from flexlink_ros.plant_loop import PlantSafety
-from flexlink_ros.plant_loop_runner import PlantLoop
-from flexlink_ros.sample_stamp import split_stamp_ns, stamp_seconds
+from flexlink_plant.plant_loop import PlantLoop
+from flexlink_plant.plant_safety import PlantSafety
 
 from .rig import RigConfig, SimulatedRig
 from .sim_driver import SimDriver, sim_safety_limits

@@ -19,9 +19,9 @@ from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
-from .sample_stamp import stamp_seconds
-from .throttle import Throttle
-from .topics import JOINT_NAME
+from flexlink_common.stamps import stamp_seconds
+from flexlink_common.throttle import Throttle
+from flexlink_common.topics import JOINT_NAME
 
 __all__ = ["MessageRejected", "RejectionCounter", "HubSample", "finite_float",
            "hub_joint_state", "float_array"]
