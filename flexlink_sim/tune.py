@@ -22,7 +22,8 @@ from flexlink_model import LinkParameters
 
 from .sweeps import RunSpec, read_mapping, run_sweep, sample_parameters
 
-__all__ = ["SPEC_KEYS", "load_spec", "violations", "mpc_candidates", "lq_candidates", "tune",
+__all__ = ["SPEC_KEYS", "load_spec", "violations", "mpc_candidates", "lq_candidates",
+           "CANDIDATE_GRIDS", "candidates", "tune",
            "TuneResult", "pareto_front", "plot_tradeoff"]
 
 #: Spec keys: the metric each bounds from above.
@@ -80,6 +81,33 @@ def lq_candidates(base: Mapping[str, Any], angle_scales: Sequence[float],
         out.append({**base, "q_weights": [float(qv), float(base["q_weights"][1] * sa)],
                     "integral_weight": float(base["integral_weight"] * sa)})
     return out
+
+
+def _mpc_grid(base, angle_scales, vibration_scales, horizons) -> list[dict]:
+    if any(s <= 0 for s in (*angle_scales, *vibration_scales)):
+        raise ValueError("--angle-scales and --vibration-scales must be > 0")
+    if any(h < base["control_horizon"] for h in horizons):
+        raise ValueError(f"--horizons must be >= the control horizon {base['control_horizon']}")
+    return mpc_candidates(base, angle_scales, vibration_scales, horizons)
+
+
+def _lq_grid(base, angle_scales, vibration_scales, horizons) -> list[dict]:
+    return lq_candidates(base, angle_scales, vibration_scales)    # no horizon to vary
+
+
+#: The candidate grid of each controller that can be tuned here:
+#: ``grid(base settings dict, angle_scales, vibration_scales, horizons) -> [settings dict]``.
+CANDIDATE_GRIDS = {"mpc": _mpc_grid, "lq": _lq_grid}
+
+
+def candidates(controller: str, base: Mapping[str, Any], angle_scales: Sequence[float],
+               vibration_scales: Sequence[float], horizons: Sequence[int]) -> list[dict]:
+    """The grid of ``controller`` around ``base`` (:data:`CANDIDATE_GRIDS`); a ValueError for a
+    controller without one or for scales and horizons it cannot take."""
+    if controller not in CANDIDATE_GRIDS:
+        raise ValueError(f"controller {controller!r} has no candidate grid; tunable: "
+                         f"{sorted(CANDIDATE_GRIDS)}")
+    return CANDIDATE_GRIDS[controller](base, angle_scales, vibration_scales, horizons)
 
 
 @dataclass

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import yaml
 
+from .tune import CANDIDATE_GRIDS
+
 __all__ = ["main"]
 
 
@@ -22,7 +24,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--spec", required=True, help="YAML of bounds: rise_time_s_max, "
                         "overshoot_pct_max, settling_time_s_max, vibration_settling_time_s_max")
     parser.add_argument("--output", required=True, help="write the chosen preset YAML here")
-    parser.add_argument("--controller", choices=["mpc", "lq"], default="mpc")
+    parser.add_argument("--controller", choices=sorted(CANDIDATE_GRIDS), default="mpc")
     parser.add_argument("--base", help="preset the search starts from (default: mpc_test1 / lq)")
     parser.add_argument("--scenario", default="lq-vs-mpc", help="scenario preset or file")
     parser.add_argument("--duration", type=float, help="override the scenario duration [s]")
@@ -45,22 +47,14 @@ def main(argv: list[str] | None = None) -> int:
     from flexlink_control.construction import load_controller_settings
     from flexlink_control.scenarios import get_scenario
     from .sweeps import load_uncertainty
-    from .tune import load_spec, lq_candidates, mpc_candidates, plot_tradeoff, tune
+    from .tune import candidates, load_spec, plot_tradeoff, tune
     try:
         link = link_parameters(args.params)
         spec = load_spec(args.spec)
         scenario = get_scenario(args.scenario)
-        if any(s <= 0 for s in args.angle_scales + args.vibration_scales) and args.controller == "mpc":
-            raise ValueError("--angle-scales and --vibration-scales must be > 0")
-        if args.controller == "mpc":
-            base = load_controller_settings("mpc", args.base).to_dict()
-            if any(h < base["control_horizon"] for h in args.horizons):
-                raise ValueError(f"--horizons must be >= the control horizon "
-                                 f"{base['control_horizon']}")
-            cands = mpc_candidates(base, args.angle_scales, args.vibration_scales, args.horizons)
-        else:
-            base = load_controller_settings("lq", args.base).to_dict()
-            cands = lq_candidates(base, args.angle_scales, args.vibration_scales)
+        base = load_controller_settings(args.controller, args.base).to_dict()
+        cands = candidates(args.controller, base, args.angle_scales, args.vibration_scales,
+                           args.horizons)
         unc = load_uncertainty(args.uncertainty) if args.uncertainty else None
         result = tune(args.controller, link, spec, scenario, cands, uncertainty=unc,
                       samples=args.samples, seed=args.seed, scheduler=args.scheduler,
