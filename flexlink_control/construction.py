@@ -42,8 +42,8 @@ class ControllerKind:
     settings_type : type
         Settings class with ``from_yaml(path)``, ``from_dict(d)`` and ``to_dict()``.
     make : callable
-        ``make(model, dlin, settings) -> controller`` with ``reset``, ``step``, ``observe``,
-        ``resync_torque``.
+        ``make(model, dlin, settings) -> controller`` meeting
+        :class:`flexlink_control.protocols.Controller`.
     """
 
     name: str
