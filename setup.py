@@ -57,6 +57,8 @@ EXTRAS_REQUIRE = {
     "plots": ["matplotlib", "pillow"],
     # colcon test runs pytest when the package declares it as a test dependency.
     "test": ["pytest", "pytest-timeout", "hypothesis", "control", "cvxpy", "mcap"],
+    # RunData.to_pandas (flexlink/, docs/python-api.md).
+    "pandas": ["pandas"],
     # bench/: the sampling profiler (docs/performance.md).
     "bench": ["py-spy"],
 }

@@ -17,11 +17,13 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 
+from flexlink_control import construction
 from flexlink_model import LinkParameters
 
 from .sweeps import RunSpec, read_mapping, run_sweep, sample_parameters
 
-__all__ = ["SPEC_KEYS", "load_spec", "violations", "mpc_candidates", "lq_candidates", "tune",
+__all__ = ["SPEC_KEYS", "load_spec", "violations", "mpc_candidates", "lq_candidates",
+           "CANDIDATE_GRIDS", "candidates", "tune",
            "TuneResult", "pareto_front", "plot_tradeoff"]
 
 #: Spec keys: the metric each bounds from above.
@@ -81,6 +83,33 @@ def lq_candidates(base: Mapping[str, Any], angle_scales: Sequence[float],
     return out
 
 
+def _mpc_grid(base, angle_scales, vibration_scales, horizons) -> list[dict]:
+    if any(s <= 0 for s in (*angle_scales, *vibration_scales)):
+        raise ValueError("--angle-scales and --vibration-scales must be > 0")
+    if any(h < base["control_horizon"] for h in horizons):
+        raise ValueError(f"--horizons must be >= the control horizon {base['control_horizon']}")
+    return mpc_candidates(base, angle_scales, vibration_scales, horizons)
+
+
+def _lq_grid(base, angle_scales, vibration_scales, horizons) -> list[dict]:
+    return lq_candidates(base, angle_scales, vibration_scales)    # no horizon to vary
+
+
+#: The candidate grid of each controller that can be tuned here:
+#: ``grid(base settings dict, angle_scales, vibration_scales, horizons) -> [settings dict]``.
+CANDIDATE_GRIDS = {"mpc": _mpc_grid, "lq": _lq_grid}
+
+
+def candidates(controller: str, base: Mapping[str, Any], angle_scales: Sequence[float],
+               vibration_scales: Sequence[float], horizons: Sequence[int]) -> list[dict]:
+    """The grid of ``controller`` around ``base`` (:data:`CANDIDATE_GRIDS`); a ValueError for a
+    controller without one or for scales and horizons it cannot take."""
+    if controller not in CANDIDATE_GRIDS:
+        raise ValueError(f"controller {controller!r} has no candidate grid; tunable: "
+                         f"{sorted(CANDIDATE_GRIDS)}")
+    return CANDIDATE_GRIDS[controller](base, angle_scales, vibration_scales, horizons)
+
+
 @dataclass
 class TuneResult:
     candidates: list[dict]
@@ -114,8 +143,7 @@ def tune(controller: str, link: LinkParameters, spec: Mapping[str, float], scena
          seed: int = 0, scheduler=None, workers: int | None = None, duration_s=None,
          progress: bool = True) -> TuneResult:
     """Run every candidate on the nominal link and ``samples`` links drawn from ``uncertainty``."""
-    if controller not in ("mpc", "lq"):
-        raise ValueError(f"controller: expected 'mpc' or 'lq', got {controller!r}")
+    construction.controller_kind(controller)          # a clear error for an unknown name
     if not candidates:
         raise ValueError("tune: no candidates given")
     if samples and not uncertainty:
@@ -124,9 +152,9 @@ def tune(controller: str, link: LinkParameters, spec: Mapping[str, float], scena
     specs = []
     for ci, cand in enumerate(candidates):
         for li, p in enumerate(links):
-            settings = {"mpc_settings": dict(cand)} if controller == "mpc" else {"lq_settings": dict(cand)}
-            specs.append(RunSpec(scenario, controller, link=p.to_dict(), seed=seed + li,
-                                 duration_s=duration_s, tag={"candidate": ci, "link": li}, **settings))
+            specs.append(RunSpec(scenario, controller, link=p.to_dict(), settings=dict(cand),
+                                 seed=seed + li, duration_s=duration_s,
+                                 tag={"candidate": ci, "link": li}))
     sweep = run_sweep(specs, scheduler=scheduler, workers=workers, progress=progress, label="tune")
     worst, broken = [], []
     for ci in range(len(candidates)):
