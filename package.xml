@@ -30,6 +30,7 @@
   <exec_depend>python3-llvmlite</exec_depend>
   <exec_depend>python3-dask</exec_depend>
   <exec_depend>python3-distributed</exec_depend>
+  <exec_depend>python3-pandas</exec_depend>
   <!-- Not in rosdep's base keys; installed from PyPI via requirements.txt. -->
   <exec_depend>python3-osqp-pip</exec_depend>
   <exec_depend>python3-daqp-pip</exec_depend>

@@ -35,6 +35,7 @@ IMPORTS = {
     "PIL": ("pillow", "python3-pil"),
     "distributed": ("distributed", "python3-distributed"),
     "dask": ("dask", "python3-dask"),
+    "pandas": ("pandas", "python3-pandas"),
     "nidaqmx": ("nidaqmx", None),                   # NI's driver: no rosdep key (package.xml says so)
     "rclpy": ("ros-jazzy-rclpy", "rclpy"),
     "rcl_interfaces": ("ros-jazzy-rclpy", "rcl_interfaces"),          # a dependency of the wheel
