@@ -24,7 +24,8 @@ from typing import Any
 import numpy as np
 
 __all__ = ["step_metrics", "METRIC_FIELDS", "STEP_FIELDS", "ENCODER_HALF_COUNT_DEG",
-           "HUB_RANGE_DEG", "DETECTION_BAND_VOLTS"]
+           "HUB_RANGE_DEG", "DETECTION_BAND_VOLTS", "STRAIN_NOISE_VOLTS", "sustained_oscillation",
+           "OSCILLATION_FIELDS"]
 
 #: Half a count of a 4000 cpr encoder with x4 decoding [deg]: 360 / 16000 / 2.
 ENCODER_HALF_COUNT_DEG = 360.0 / 16000.0 / 2.0
@@ -39,13 +40,31 @@ STEP_FIELDS = (
 )
 #: Half-width of the strain signal's detection band [V] (paper section VII: +-70 mV).
 DETECTION_BAND_VOLTS = 0.070
+#: White-noise floor of the strain channel [V rms]: the simulated gauge's (the paper gives none;
+#: it reads vibration against a band that sits above its noise). The oscillation metric's floor.
+STRAIN_NOISE_VOLTS = 0.012
+#: A sinusoid in the final window counts as an oscillation when its amplitude is above this many
+#: noise standard deviations: the largest least-squares sinusoid amplitude that white noise of
+#: std sigma gives over N = 500 samples and ~250 frequencies is ~0.22 sigma, so 3 sigma is far
+#: above chance, and below the +-70 mV band (5.8 sigma): an oscillation can be flagged before it
+#: shows in the band.
+OSCILLATION_FLOOR_SIGMAS = 3.0
+#: Amplitude ratio (second half of the window over the first) at or above which the oscillation
+#: is sustained rather than decaying: a 16 Hz mode damped 2.7 % (the least-damped slow mode of
+#: the Table I link) decays to 0.5 over 0.25 s; a limit cycle keeps 1.
+OSCILLATION_SUSTAINED_RATIO = 0.8
 
 METRIC_FIELDS = (
     "rise_time_s", "overshoot_pct", "settling_time_s", "steady_state_error_deg", "peak_torque_nm",
     "torque_limit_exceeded", "vibration_settling_time_s", "strain_rms", "estimation_error_rms",
     "solve_time_us_median", "solve_time_us_p99", "qp_failures", "steps", "range_exceeded",
-    "max_abs_angle_deg", "encoder_resolution_floor_deg",
+    "max_abs_angle_deg", "encoder_resolution_floor_deg", "oscillating",
+    "oscillation_frequency_hz", "oscillation_strain_amplitude", "oscillation_torque_amplitude_nm",
 )
+#: Fields of `sustained_oscillation` (also at the top level of `step_metrics`).
+OSCILLATION_FIELDS = ("oscillating", "oscillation_frequency_hz", "oscillation_strain_amplitude",
+                      "oscillation_torque_amplitude_nm", "oscillation_growth",
+                      "oscillation_floor", "oscillation_judged_on")
 
 
 def _vector(name: str, value: Any, n: int | None) -> np.ndarray:
@@ -81,6 +100,77 @@ def _vibration(ta: np.ndarray, strain: np.ndarray, window: np.ndarray, band: flo
     dev = strain - centre
     settle = _clean(_first_time_inside_for_good(ta, np.abs(dev) <= band))
     return settle, float(np.sqrt(np.mean(dev ** 2))), dev
+
+
+def _sine_amplitude(t: np.ndarray, x: np.ndarray, f: float) -> float:
+    """Amplitude of the least-squares sinusoid at ``f`` [Hz] in ``x`` (offset and trend fitted
+    with it, so a slow drift does not count)."""
+    w = 2.0 * math.pi * f * (t - t[0])
+    M = np.column_stack([np.sin(w), np.cos(w), np.ones_like(t), t - t[0]])
+    c = np.linalg.lstsq(M, x, rcond=None)[0]
+    return float(math.hypot(c[0], c[1]))
+
+
+def sustained_oscillation(t: Any, strain: Any, torque: Any, *, noise_std: float,
+                          window_s: float = 0.5) -> dict[str, Any]:
+    """Whether a run ends in a sustained oscillation, judged on its last ``window_s``.
+
+    The dominant frequency is the peak of the strain's Hann-windowed spectrum (offset and trend
+    removed), refined to a tenth of a bin by least-squares sinusoid fits. The run oscillates when
+    the strain's sinusoid there is above ``OSCILLATION_FLOOR_SIGMAS`` noise standard deviations
+    and does not decay: its amplitude over the second half of the window is at least
+    ``OSCILLATION_SUSTAINED_RATIO`` of the first half's.
+
+    Parameters
+    ----------
+    t : array_like, shape (N,)
+        Sample times [s], uniformly spaced.
+    strain : array_like, shape (N,)
+        Strain at the gauge [-]: the noise-free one in simulation, the measured one on a rig.
+    torque : array_like, shape (N,)
+        Applied torque [N m]: its amplitude at the same frequency is reported.
+    noise_std : float
+        Standard deviation of the strain sensor's white noise [-] (the floor), > 0.
+    window_s : float
+        Length of the final window [s]; at least 20 samples.
+
+    Returns
+    -------
+    dict
+        ``oscillating`` (bool), ``oscillation_frequency_hz``, ``oscillation_strain_amplitude``
+        [-], ``oscillation_torque_amplitude_nm``, ``oscillation_growth`` (second-half over
+        first-half amplitude), ``oscillation_floor`` (the amplitude threshold [-]).
+    """
+    t = _vector("t", t, None)
+    strain = _vector("strain", strain, t.size)
+    torque = _vector("torque", torque, t.size)
+    if not noise_std > 0:
+        raise ValueError(f"noise_std: must be > 0, got {noise_std}")
+    keep = t >= t[-1] - window_s
+    tw, sw, uw = t[keep], strain[keep], torque[keep]
+    n = tw.size
+    if n < 20:
+        raise ValueError(f"window_s: {window_s} s holds {n} samples; at least 20 are needed")
+    dt = float(np.median(np.diff(tw)))
+    detrended = sw - np.polyval(np.polyfit(tw - tw[0], sw, 1), tw - tw[0])
+    spectrum = np.abs(np.fft.rfft(detrended * np.hanning(n)))
+    freqs = np.fft.rfftfreq(n, dt)
+    spectrum[:2] = 0.0                 # DC and the first bin: the trend's leakage, not a cycle
+    k = int(np.argmax(spectrum))
+    df = freqs[1]
+    candidates = np.clip(freqs[k] + df * np.linspace(-1.0, 1.0, 21), df, freqs[-1])
+    amps = [_sine_amplitude(tw, sw, f) for f in candidates]
+    f = float(candidates[int(np.argmax(amps))])
+    amplitude = float(max(amps))
+    half = n // 2
+    a1 = _sine_amplitude(tw[:half], sw[:half], f)
+    a2 = _sine_amplitude(tw[half:], sw[half:], f)
+    growth = a2 / a1 if a1 > 0 else math.inf
+    floor = OSCILLATION_FLOOR_SIGMAS * noise_std
+    return {"oscillating": bool(amplitude > floor and growth >= OSCILLATION_SUSTAINED_RATIO),
+            "oscillation_frequency_hz": f, "oscillation_strain_amplitude": amplitude,
+            "oscillation_torque_amplitude_nm": _sine_amplitude(tw, uw, f),
+            "oscillation_growth": float(growth), "oscillation_floor": floor}
 
 
 def _one_step(t, q, q_ref, torque, k0, k1, r_from, *, q_true, strain, strain_true,
@@ -128,7 +218,8 @@ def step_metrics(t: Any, q: Any, q_ref: Any, torque: Any, strain: Any = None, *,
                  torque_limit: float = math.inf, strain_band: float = 1.4e-5,
                  settle_band: float = 0.02, steady_window_s: float = 0.5,
                  q_true: Any = None, strain_true: Any = None,
-                 hub_range_deg: float = HUB_RANGE_DEG) -> dict[str, Any]:
+                 hub_range_deg: float = HUB_RANGE_DEG,
+                 strain_noise_std: float | None = None) -> dict[str, Any]:
     """Metrics of every set-point step of a run; the top level holds the last step's.
 
     Parameters
@@ -167,6 +258,10 @@ def step_metrics(t: Any, q: Any, q_ref: Any, torque: Any, strain: Any = None, *,
         ``strain_rms_true``.
     hub_range_deg : float
         Mechanical range [deg]: ``range_exceeded`` when ``|q|`` (and ``|q_true|``) left it.
+    strain_noise_std : float, optional
+        The strain sensor's white-noise std [-], the floor of the oscillation metric. Default:
+        ``STRAIN_NOISE_VOLTS`` scaled as ``strain_band`` is (``strain_band *
+        STRAIN_NOISE_VOLTS / DETECTION_BAND_VOLTS``).
 
     Returns
     -------
@@ -180,8 +275,10 @@ def step_metrics(t: Any, q: Any, q_ref: Any, torque: Any, strain: Any = None, *,
         ``torque_limit_exceeded``, ``range_exceeded``, ``max_abs_angle_deg``,
         ``encoder_resolution_floor_deg`` (half a count), ``estimation_error_rms`` (RMS of
         estimate - true over RMS of the true strain deviation, after the last step),
-        ``solve_time_us_median``, ``solve_time_us_p99``, ``qp_failures``. Times are measured
-        from the step; a value is None when the response never got there.
+        ``solve_time_us_median``, ``solve_time_us_p99``, ``qp_failures``, and the
+        `sustained_oscillation` fields over the last ``steady_window_s`` of the run (on
+        ``strain_true`` if given, else ``strain``; ``oscillating`` None without a strain).
+        Times are measured from the step; a value is None when the response never got there.
     """
     t = _vector("t", t, None)
     n = t.size
@@ -240,5 +337,14 @@ def step_metrics(t: Any, q: Any, q_ref: Any, torque: Any, strain: Any = None, *,
         out["solve_time_us_median"] = None
         out["solve_time_us_p99"] = None
     out["qp_failures"] = int(qp_failures)
+    judged = (strain_true, "strain_true") if strain_true is not None else (strain, "strain")
+    if judged[0] is not None and t.size >= 20:
+        noise = (strain_noise_std if strain_noise_std is not None
+                 else strain_band * STRAIN_NOISE_VOLTS / DETECTION_BAND_VOLTS)
+        out.update(sustained_oscillation(t, judged[0], torque, noise_std=noise,
+                                         window_s=max(steady_window_s, 20.5 * float(t[1] - t[0]))))
+        out["oscillation_judged_on"] = judged[1]
+    else:
+        out.update(dict.fromkeys(OSCILLATION_FIELDS))
     out["steps"] = steps
     return out

@@ -48,6 +48,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .control_result import ControlResult
+from .model_reduction import modal_truncation
 from .mpc_settings import MPCSettings
 from .plant_matrices import PlantMatrices, linear_equilibrium, plant_matrices
 from . import daqp_capi
@@ -116,19 +117,32 @@ class IncrementalMPC(ResyncsAppliedTorque):
         self.n_state = n
         na = n + 2
         A, B, C = self.plant.A, self.plant.B, self.plant.C
+        # The prediction model: the full model, or its modes up to prediction_max_frequency_hz
+        # (flexlink_control.model_reduction); project maps xi = [dx; y] onto its coordinates.
+        project = np.eye(na)
+        if s.prediction_max_frequency_hz > 0:
+            if self.plant.Ts is None:
+                raise ValueError("prediction_max_frequency_hz needs the linear model's sample "
+                                 "time Ts")
+            A, B, C, W = modal_truncation(A, B, C, self.plant.Ts, s.prediction_max_frequency_hz)
+            project = np.zeros((W.shape[0] + 2, na))
+            project[:-2, :n] = W
+            project[-2:, n:] = np.eye(2)
+        n_p = A.shape[0]
+        self.prediction_states = n_p
 
         # Incremental model, eq. (8).
-        Aa = np.zeros((na, na))
-        Aa[:n, :n] = A
-        Aa[n:, :n] = C @ A
-        Aa[n:, n:] = np.eye(2)
+        Aa = np.zeros((n_p + 2, n_p + 2))
+        Aa[:n_p, :n_p] = A
+        Aa[n_p:, :n_p] = C @ A
+        Aa[n_p:, n_p:] = np.eye(2)
         Ba = np.concatenate([B, C @ B])
 
         # Prediction matrices, eq. (14): Gamma_j = C' A'^j, Phi_{j,i} = C' A'^(j-1-i) B'.
-        gamma = np.empty((hp, 2, na))
+        gamma = np.empty((hp, 2, n_p + 2))
         markov = np.empty((hp, 2))
-        M = np.zeros((2, na))
-        M[:, n:] = np.eye(2)  # C' = [0 I]
+        M = np.zeros((2, n_p + 2))
+        M[:, n_p:] = np.eye(2)  # C' = [0 I]
         for j in range(hp):
             markov[j] = M @ Ba
             M = M @ Aa
@@ -136,7 +150,7 @@ class IncrementalMPC(ResyncsAppliedTorque):
         phi = np.zeros((hp, 2, hc))
         for i in range(hc):
             phi[i:, :, i] = markov[: hp - i]
-        Gamma = gamma.reshape(2 * hp, na)
+        Gamma = gamma.reshape(2 * hp, n_p + 2) @ project
         Phi = phi.reshape(2 * hp, hc)
         self.Gamma, self.Phi = Gamma, Phi
 
@@ -295,6 +309,13 @@ class IncrementalMPC(ResyncsAppliedTorque):
     def qp_failures(self) -> int:
         """Solver calls without an optimal solution since construction (invalid input excluded)."""
         return self._qp_failures
+
+    @property
+    def unconstrained_gain(self) -> np.ndarray:
+        """Gain of the unconstrained first move on the augmented state, shape (n + 2,): with no
+        bound active ``dz = unconstrained_gain @ xi + (set-point term)`` (the linear controller
+        of `flexlink_control.robustness`)."""
+        return self._K_x[0].copy()
 
     @property
     def last_torque(self) -> float:

@@ -46,6 +46,10 @@ class MPCSettings:
         Hp, number of predicted samples (Table II: 400 in Test 1, 500 in Test 2).
     control_horizon : int
         Hc, number of free torque increments, 1 <= Hc <= Hp (Table II: 10).
+    prediction_max_frequency_hz : float
+        Reduced-order prediction model: only the modes of the linear model up to this natural
+        frequency [Hz] predict (modal truncation, `flexlink_control.model_reduction`); the
+        observer keeps the full model. 0 (the default, the paper's) predicts with every mode.
     q_weights : tuple of 2 float
         Diagonal of Q on y = [u_mid, q]. Note the paper's Q(1,1) is on the angle q and Q(2,2) on
         the vibration u6, so Table II Test 1 is ``q_weights = (3000, 300)`` here.
@@ -87,6 +91,7 @@ class MPCSettings:
 
     prediction_horizon: int = 400
     control_horizon: int = 10
+    prediction_max_frequency_hz: float = 0.0
     q_weights: tuple[float, float] = (3000.0, 300.0)
     r_weight: float = 1.0
     torque_min: float = -10.0
@@ -142,6 +147,9 @@ class MPCSettings:
             raise ValueError(f"prediction_horizon: must be in [1, 5000], got {hp}")
         if not 1 <= hc <= hp:
             raise ValueError(f"control_horizon: must be in [1, prediction_horizon={hp}], got {hc}")
+        if not 0 <= self.prediction_max_frequency_hz <= 1e6:
+            raise ValueError(f"prediction_max_frequency_hz: must be in [0, 1e6] Hz (0 = every "
+                             f"mode), got {self.prediction_max_frequency_hz}")
         if any(w < 0 for w in self.q_weights):
             raise ValueError(f"q_weights: must be >= 0, got {self.q_weights}")
         if not self.r_weight > 0:
