@@ -31,6 +31,7 @@ COMMANDS = {
     "flexlink-identify": "flexlink_sim.identify_cli:main",
     "flexlink-identify-runs": "flexlink_sim.identify_cli:main_runs",
     "flexlink-tune": "flexlink_sim.tune_cli:main",
+    "flexlink-robustness": "flexlink_sim.robustness_cli:main",
     "flexlink-bringup": "flexlink_bringup.bringup:main",
     "flexlink-report": "flexlink_bringup.report_cli:main",
     "flexlink-device-check": "flexlink_hw.device_check:main",

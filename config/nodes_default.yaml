@@ -40,7 +40,7 @@ mpc_node:
     link_parameters_file: ""
     control_period: 0.001
     linearization_angle: 0.0
-    settings_file: mpc_test1       # mpc_test1 | mpc_test2 (paper Table II) or a YAML path
+    settings_file: mpc_robust      # mpc_robust (robust to model error) | mpc_test1 | mpc_test2 (paper Table II) or a YAML path
     stale_after_periods: 3.0       # an estimate older than this (in periods) on arrival is observed, not answered
     diagnostic_updater.period: 1.0
 

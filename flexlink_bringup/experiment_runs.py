@@ -36,7 +36,7 @@ class _Start:
     """What :func:`flexlink_bringup.bringup.plan_nodes` reads of a scenario."""
 
     initial_angle: float
-    mpc_preset: str = "mpc_test1"
+    mpc_preset: str = "mpc_robust"
 
 
 def check_experiment_options(args, experiments=()) -> str | None:

@@ -106,7 +106,7 @@ _MPC_SETTINGS, _LQ_SETTINGS, _KALMAN_SETTINGS = _settings_types()
 
 #: Every controller, by registry key.
 CONTROLLERS: dict[str, ControllerKind] = {
-    "mpc": ControllerKind("mpc", "mpc_node", "mpc_test1",
+    "mpc": ControllerKind("mpc", "mpc_node", "mpc_robust",
                           "incremental MPC with output, torque and torque-rate constraints "
                           "(paper section IV)", _MPC_SETTINGS, _make_mpc),
     "lq": ControllerKind("lq", "lq_node", "lq",

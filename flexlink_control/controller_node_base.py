@@ -147,7 +147,7 @@ class ControllerNode(Node):
         settings_spec = ParameterSpec(
             "settings_file", self.kind.default_settings,
             "start-up values of the controller settings: a preset name in config/ (e.g. "
-            "'mpc_test1', 'mpc_test2', 'lq') or a YAML file path", read_only=True)
+            "'mpc_robust', 'mpc_test1', 'mpc_test2', 'lq') or a YAML file path", read_only=True)
         first = declare_parameters(self, list(COMMON_PARAMETERS) + [settings_spec],
                                    on_change=self._on_common_changed, refuse_unknown=False)
         file_settings = construction.load_controller_settings(controller, first["settings_file"])

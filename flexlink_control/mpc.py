@@ -157,8 +157,11 @@ class IncrementalMPC(ResyncsAppliedTorque):
         # Condensed cost 1/2 v'Pv + q'v, eq. (15): P = 2(Phi'Q Phi + R I), q = F_x xi - F_r r.
         qdiag = np.tile(np.asarray(s.q_weights), hp)
         PhiQ = Phi.T * qdiag
-        H = 2.0 * (PhiQ @ Phi + s.r_weight * np.eye(hc))
-        self._F_x = 2.0 * PhiQ @ Gamma
+        # einsum, not @: OpenBLAS splits a product of this shape (Hc x 2Hp times 2Hp x n+2)
+        # differently with 1 thread than with several, and the last bits then depend on the
+        # process's thread count (a Dask worker runs with 1): sweeps must not.
+        H = 2.0 * (np.einsum("ij,jk->ik", PhiQ, Phi) + s.r_weight * np.eye(hc))
+        self._F_x = 2.0 * np.einsum("ij,jk->ik", PhiQ, Gamma)
         self._F_r = 2.0 * PhiQ @ np.tile(np.eye(2), (hp, 1))
         self._H = H
         # Closed-form unconstrained move (the floor of the bench and the fallback law).

@@ -1,7 +1,7 @@
 """mpc_node: the incremental MPC (paper section IV) behind ``estimated_state`` -> ``torque_command``.
 
 Thin: the controller is built by :mod:`flexlink_control.construction` (as the offline
-experiment builds it) from ``settings_file`` (default preset ``mpc_test1``) and the setting
+experiment builds it) from ``settings_file`` (default preset ``mpc_robust``) and the setting
 parameters; :class:`ControllerNode` does the message handling. The output reference at a
 set-point is the nonlinear gravity equilibrium ``[u_mid_e(q_ref), q_ref]``, so the hub reaches
 the set-point without steady-state error.

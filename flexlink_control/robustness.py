@@ -42,7 +42,8 @@ from .kalman import observer_model
 from .plant_matrices import plant_matrices
 
 __all__ = ["DiscreteSystem", "mpc_controller", "lq_controller", "plant_system", "closed_loop",
-           "loop_response", "analyze_loop", "LoopAnalysis", "frequency_grid"]
+           "loop_response", "analyze_loop", "LoopAnalysis", "frequency_grid", "controller_system",
+           "link_plant"]
 
 
 @dataclass(frozen=True)
@@ -396,3 +397,36 @@ def analyze_loop(plant: DiscreteSystem, controller: DiscreteSystem,
         phase_margin_hz=None if pm is None else pm[1] * hz,
         disk_margin=dm, disk_gain_margin=dgm, disk_phase_margin_deg=dpm,
         disk_margin_hz=w_dm * hz, eigenvalues=eig)
+
+
+def controller_system(controller: str, model, settings=None, kalman_settings=None,
+                      period: float = 1e-3, linearization_angle: float = 0.0) -> DiscreteSystem:
+    """The LTI controller (stationary Kalman observer + ``controller``) as the nodes build it.
+
+    Parameters
+    ----------
+    controller : {"mpc", "lq"}
+    model : FlexibleLinkModel
+        The model the observer and controller are built on.
+    settings, kalman_settings : preset name, path, mapping or settings object, optional
+        As `flexlink_control.construction.load_controller_settings` (None: the defaults).
+    period : float
+        Control period [s].
+    linearization_angle : float
+        Angle [rad] of the linearisation both are built on.
+    """
+    from . import construction
+    makers = {"mpc": mpc_controller, "lq": lq_controller}
+    if controller not in makers:
+        raise ValueError(f"controller: expected one of {sorted(makers)}, got {controller!r}")
+    dlin = model.linearize(linearization_angle).discretize(period)
+    observer = construction.build_estimator("kalman", model, kalman_settings, period, dlin=dlin)
+    ctrl = construction.build_controller(controller, model, settings, period, dlin=dlin)
+    return makers[controller](observer, ctrl)
+
+
+def link_plant(params, period: float = 1e-3, angle: float = 0.0) -> DiscreteSystem:
+    """`plant_system` of a link (``LinkParameters``) linearised at hub angle ``angle`` [rad]."""
+    from flexlink_model import FlexibleLinkModel
+    model = FlexibleLinkModel(params)
+    return plant_system(model.linearize(angle).discretize(period), params.torque_gain)

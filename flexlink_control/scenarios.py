@@ -7,7 +7,7 @@ them::
 
     duration_s: 6.0            # optional, default: last step + 5 s
     controllers: [mpc, lq]     # optional, default [mpc]
-    mpc_preset: mpc_test1      # optional, a name in config/ or a path
+    mpc_preset: mpc_robust     # optional, a name in config/ or a path (default mpc_robust)
     steps:                     # or the file is just this list
       - {t: 0.0, q_ref_deg: 0.0}
       - {t: 0.5, q_ref_deg: 5.0}
@@ -56,7 +56,7 @@ class Scenario:
     steps: tuple[tuple[float, float], ...]
     duration_s: float
     controllers: tuple[str, ...] = ("mpc",)
-    mpc_preset: str = "mpc_test1"
+    mpc_preset: str = "mpc_robust"
 
     def __post_init__(self) -> None:
         if not self.steps:
@@ -163,7 +163,7 @@ def load_scenario(path: str | Path) -> Scenario:
         controllers = [controllers]
     if not isinstance(controllers, list):
         raise ValueError(f"{path}: controllers: expected a list from {sorted(CONTROLLERS)}")
-    preset = data.get("mpc_preset", "mpc_test1")
+    preset = data.get("mpc_preset", "mpc_robust")
     if not isinstance(preset, str):
         raise ValueError(f"{path}: mpc_preset: expected a preset name or path, got {preset!r}")
     try:

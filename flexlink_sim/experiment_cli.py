@@ -116,17 +116,23 @@ def main(argv: list[str] | None = None) -> int:
     # -- Monte Carlo robustness check (flexlink_sim.sweeps) --
     mc = parser.add_argument_group("Monte Carlo robustness check")
     mc.add_argument("--monte-carlo", type=int, metavar="N",
-                    help="run N closed loops per controller on links drawn from --uncertainty")
+                    help="run N closed loops per controller on plants drawn from --uncertainty "
+                         "around --params; the observer's and controllers' model stays at "
+                         "--model-params (default: the --params link itself), so each run has "
+                         "model error. Exit code 1 when a run diverges or oscillates")
     mc.add_argument("--uncertainty", metavar="FILE",
                     help="YAML of relative intervals per link parameter (see docs/your-rig.md)")
+    mc.add_argument("--corners", action="store_true",
+                    help="also run the 2^k corners of the --uncertainty intervals")
     mc.add_argument("--scheduler", metavar="ADDRESS",
                     help="run the sweep on this Dask scheduler (tcp://host:8786) instead of a "
                          "local process pool")
     mc.add_argument("--workers", type=int, help="processes of the local pool (default: CPUs)")
     mc.add_argument("--seed", type=int, default=0, help="seed of the parameter draws and noise")
     args = parser.parse_args(argv)
-    if args.monte_carlo is not None or args.uncertainty or args.scheduler or args.workers:
-        return _monte_carlo(args)
+    if (args.monte_carlo is not None or args.uncertainty or args.scheduler or args.workers
+            or args.corners):
+        return _monte_carlo(args, argv)
     try:
         scenario = get_scenario(args.scenario)
         controllers = args.controllers or list(scenario.controllers)
@@ -183,14 +189,19 @@ def main(argv: list[str] | None = None) -> int:
               f"noise-free, {len(m['steps'])} step(s)"
               f"{', LEFT THE HUB RANGE' if m['range_exceeded'] else ''}, wall {r.wall_time_s:.2f} s",
               file=sys.stderr)
-    return 0
+        if m["oscillating"]:
+            print(f"{name}: ENDS IN A SUSTAINED OSCILLATION at {m['oscillation_frequency_hz']:.1f} "
+                  f"Hz (torque +-{m['oscillation_torque_amplitude_nm']:.2g} N m, strain "
+                  f"+-{m['oscillation_strain_amplitude']:.2g})", file=sys.stderr)
+    return 1 if any(r.metrics["oscillating"] for r in runs.values()) else 0
 
 
-def _monte_carlo(args) -> int:
+def _monte_carlo(args, argv) -> int:
     """--monte-carlo N --uncertainty FILE: N seeded runs per controller, summary JSON."""
     from flexlink_model import link_parameters
 
-    from .sweeps import RunSpec, load_uncertainty, run_sweep, sample_parameters, summarize
+    from .sweeps import (RunSpec, corner_parameters, load_uncertainty, relative_change,
+                         run_sweep, sample_parameters, summarize)
     try:
         if args.monte_carlo is None or args.uncertainty is None:
             raise ValueError("--monte-carlo N and --uncertainty FILE go together (and "
@@ -207,12 +218,21 @@ def _monte_carlo(args) -> int:
             raise ValueError("--monte-carlo runs the stationary Kalman filter only "
                              "(--estimator kalman)")
         nominal = link_parameters(args.params)
-        links = sample_parameters(nominal, load_uncertainty(args.uncertainty), args.monte_carlo,
-                                  seed=args.seed)
+        # The plant is drawn; the controllers' model is fixed: the runs test model error.
+        model = link_parameters(args.model_params) if args.model_params else nominal
+        uncertainty = load_uncertainty(args.uncertainty)
+        links = sample_parameters(nominal, uncertainty, args.monte_carlo, seed=args.seed)
+        labels = list(range(len(links)))
+        if args.corners:
+            corners = corner_parameters(nominal, uncertainty)
+            links += corners
+            labels += [f"corner-{j}" for j in range(len(corners))]
         controllers = args.controllers or list(scenario.controllers)
-        specs = [RunSpec(scenario, c, link=p.to_dict(), mpc_settings=args.mpc_settings,
-                         lq_settings=args.lq_settings, seed=args.seed + i,
-                         duration_s=args.duration, tag={"sample": i})
+        specs = [RunSpec(scenario, c, link=p.to_dict(), model_link=model.to_dict(),
+                         mpc_settings=args.mpc_settings, lq_settings=args.lq_settings,
+                         seed=args.seed + i, duration_s=args.duration,
+                         tag={"sample": labels[i],
+                              "draw": relative_change(nominal, p, sorted(uncertainty))})
                  for c in controllers for i, p in enumerate(links)]
         result = run_sweep(specs, scheduler=args.scheduler, workers=args.workers,
                            progress=not args.no_progress, label="monte-carlo")
@@ -220,11 +240,16 @@ def _monte_carlo(args) -> int:
         print(f"flexlink-experiment: error: {exc}", file=sys.stderr)
         return 2
     report = {"engine": result.engine, "runs_per_second": result.runs_per_second,
-              "wall_time_s": result.wall_time_s, "seed": args.seed, "samples": args.monte_carlo}
+              "wall_time_s": result.wall_time_s, "seed": args.seed, "samples": args.monte_carlo,
+              "plant_nominal": args.params or "Table I",
+              "model": args.model_params or args.params or "Table I",
+              "mpc_settings": args.mpc_settings or scenario.mpc_preset,
+              "command": "flexlink-experiment " + " ".join(sys.argv[1:] if argv is None else argv)}
     for c in controllers:
         outs = [o for o, s in zip(result.outcomes, specs) if s.controller == c]
         report[c] = summarize(outs)
-        report[c]["runs_detail"] = [{"sample": o.tag.get("sample"), "error": o.error,
+        report[c]["runs_detail"] = [{"sample": o.tag.get("sample"), "draw": o.tag.get("draw"),
+                                     "error": o.error, "digest": o.digest,
                                      **{k: _jsonable(v) for k, v in o.metrics.items()}}
                                     for o in outs]
     text = json.dumps(report, indent=2, default=_jsonable)
@@ -235,13 +260,17 @@ def _monte_carlo(args) -> int:
         print(text)
     for c in controllers:
         r = report[c]
-        print(f"{c}: {r['runs']} runs, {r['failed_runs']} failed; overshoot max "
+        print(f"{c}: {r['runs']} runs, {r['failure_count']} failed ({r['failed_runs']} "
+              f"diverged, {r['oscillating_runs']} oscillating); overshoot max "
               f"{r['overshoot_pct']['max']} %, settling max {r['settling_time_s']['max']} s "
               f"({r['settling_time_s']['unmet']} unsettled), QP failures max "
               f"{r['qp_failures']['max']}", file=sys.stderr)
+        for f in r["failures"]:
+            draw = ", ".join(f"{k} {v:+.1%}" for k, v in f["draw"].items())
+            print(f"  FAILED sample {f['sample']} ({draw}): {f['reason']}", file=sys.stderr)
     print(f"{len(specs)} runs on {result.engine} in {result.wall_time_s:.1f} s: "
           f"{result.runs_per_second:.2f} runs/s", file=sys.stderr)
-    return 0
+    return 1 if any(report[c]["failure_count"] for c in controllers) else 0
 
 
 if __name__ == "__main__":

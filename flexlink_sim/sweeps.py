@@ -20,6 +20,7 @@ from __future__ import annotations
 import concurrent.futures
 import dataclasses
 import hashlib
+import itertools
 import math
 import os
 import sys
@@ -34,7 +35,8 @@ import yaml
 from flexlink_model import LinkParameters, ParameterError
 
 __all__ = ["RunSpec", "RunOutcome", "SweepResult", "run_spec", "run_sweep", "read_mapping", "load_uncertainty",
-           "sample_parameters", "summarize", "TIMING_METRICS"]
+           "sample_parameters", "corner_parameters", "relative_change", "summarize",
+           "run_failure", "TIMING_METRICS"]
 
 #: Metrics that measure the computer, not the loop: they differ from run to run and are left out
 #: of the comparison of engines (and reported apart).
@@ -50,7 +52,10 @@ class RunSpec:
     scenario : Scenario
     controller : {"mpc", "lq"}
     link : dict
-        Link parameters (``LinkParameters.to_dict()``).
+        Link parameters of the plant, the simulated rig (``LinkParameters.to_dict()``).
+    model_link : dict or None
+        Link parameters of the observer's and controller's model; None: the plant's ``link``
+        (no model error). A Monte Carlo draws ``link`` and keeps this one fixed.
     mpc_settings, lq_settings : str or dict or None
         A preset name / path, or a settings mapping (``to_dict()``); None: the defaults.
     seed : int
@@ -69,6 +74,7 @@ class RunSpec:
     seed: int = 0
     duration_s: float | None = None
     tag: Mapping[str, Any] = field(default_factory=dict)
+    model_link: Mapping[str, Any] | None = None
 
 
 @dataclass(frozen=True)
@@ -117,7 +123,10 @@ def run_spec(spec: RunSpec, index: int = 0) -> RunOutcome:
     from .rig import RigConfig, SimulationDiverged
     try:
         model = FlexibleLinkModel(LinkParameters.from_dict(spec.link))
+        controller_model = (None if spec.model_link is None
+                            else FlexibleLinkModel(LinkParameters.from_dict(spec.model_link)))
         res = run_closed_loop(spec.scenario, spec.controller, model=model,
+                              controller_model=controller_model,
                               mpc_settings=_settings("mpc", spec.mpc_settings),
                               lq_settings=_settings("lq", spec.lq_settings),
                               rig_config=RigConfig(seed=int(spec.seed)), duration_s=spec.duration_s)
@@ -277,6 +286,33 @@ def load_uncertainty(source: str | Path | Mapping[str, Any]) -> dict[str, tuple[
     return out
 
 
+def corner_parameters(nominal: LinkParameters,
+                      uncertainty: Mapping[str, tuple[float, float]]) -> list[LinkParameters]:
+    """The 2^k corners of the relative intervals around ``nominal`` (k uncertain parameters),
+    in a fixed order (the last parameter, sorted by name, changes fastest)."""
+    names = sorted(uncertainty)
+    out = []
+    for corner in itertools.product(*(uncertainty[name] for name in names)):
+        out.append(_relative(nominal, dict(zip(names, corner))))
+    return out
+
+
+def relative_change(nominal: LinkParameters, link: LinkParameters,
+                    names: Sequence[str]) -> dict[str, float]:
+    """``link``'s relative difference from ``nominal`` per parameter of ``names`` (a draw's name)."""
+    a, b = nominal.to_dict(), link.to_dict()
+    return {n: (b[n] / a[n] - 1.0 if a[n] else 0.0) for n in names}
+
+
+def _relative(nominal: LinkParameters, relative: Mapping[str, float]) -> LinkParameters:
+    base = nominal.to_dict()
+    changes = {name: base[name] * (1.0 + r) for name, r in relative.items()}
+    if "flexural_stiffness" in changes:
+        changes["young_modulus"] = (base["young_modulus"] * changes["flexural_stiffness"]
+                                    / base["flexural_stiffness"])
+    return nominal.replace(**changes)
+
+
 def sample_parameters(nominal: LinkParameters, uncertainty: Mapping[str, tuple[float, float]],
                       n: int, seed: int = 0) -> list[LinkParameters]:
     """``n`` links drawn uniformly from the relative intervals around ``nominal`` (seeded).
@@ -306,18 +342,39 @@ def sample_parameters(nominal: LinkParameters, uncertainty: Mapping[str, tuple[f
     return out
 
 
+def run_failure(outcome: RunOutcome) -> str | None:
+    """Why a run failed (it diverged or stopped with an error, or it ends in a sustained
+    oscillation: an instability the torque limits hold to a limit cycle), or None."""
+    if outcome.error is not None:
+        return outcome.error
+    if outcome.metrics.get("oscillating"):
+        m = outcome.metrics
+        return (f"sustained oscillation at {m['oscillation_frequency_hz']:.1f} Hz, torque "
+                f"+-{m['oscillation_torque_amplitude_nm']:.2g} N m")
+    return None
+
+
 def summarize(outcomes: Sequence[RunOutcome], keys: Sequence[str] = (
         "rise_time_s", "overshoot_pct", "settling_time_s", "steady_state_error_deg",
-        "vibration_settling_time_s", "qp_failures", "peak_torque_nm")) -> dict[str, Any]:
-    """Min / median / max of each metric over the runs that finished, and how many did not
-    (a metric that is None, e.g. never settled, counts in ``unmet``)."""
+        "steady_state_error_true_deg", "vibration_settling_time_s",
+        "vibration_settling_time_true_s", "qp_failures", "peak_torque_nm")) -> dict[str, Any]:
+    """Spread (min, 5th percentile, median, 95th percentile, max) of each metric over the runs
+    that finished, and how many did not (a metric that is None, e.g. never settled, counts in
+    ``unmet``). ``failures`` lists every run that diverged or oscillates (`run_failure`) with
+    its tag (the draw), and counts them in ``failure_count``."""
     done = [o for o in outcomes if o.error is None]
+    failures = [{**dict(o.tag), "reason": run_failure(o)} for o in outcomes if run_failure(o)]
     out: dict[str, Any] = {"runs": len(outcomes), "failed_runs": len(outcomes) - len(done),
-                           "errors": sorted({o.error for o in outcomes if o.error})}
+                           "errors": sorted({o.error for o in outcomes if o.error}),
+                           "oscillating_runs": sum(bool(o.metrics.get("oscillating"))
+                                                   for o in done),
+                           "failure_count": len(failures), "failures": failures}
     for key in keys:
         vals = [o.metrics.get(key) for o in done]
         nums = [float(v) for v in vals if isinstance(v, (int, float)) and math.isfinite(v)]
         out[key] = {"min": min(nums) if nums else None,
+                    "p05": float(np.percentile(nums, 5)) if nums else None,
                     "median": float(np.median(nums)) if nums else None,
+                    "p95": float(np.percentile(nums, 95)) if nums else None,
                     "max": max(nums) if nums else None, "unmet": len(vals) - len(nums)}
     return out

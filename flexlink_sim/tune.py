@@ -112,8 +112,12 @@ def pareto_front(points: Sequence[tuple[float, float]]) -> list[int]:
 def tune(controller: str, link: LinkParameters, spec: Mapping[str, float], scenario,
          candidates: Sequence[Mapping[str, Any]], *, uncertainty=None, samples: int = 0,
          seed: int = 0, scheduler=None, workers: int | None = None, duration_s=None,
-         progress: bool = True) -> TuneResult:
-    """Run every candidate on the nominal link and ``samples`` links drawn from ``uncertainty``."""
+         progress: bool = True, model: LinkParameters | None = None) -> TuneResult:
+    """Run every candidate on the nominal link and ``samples`` links drawn from ``uncertainty``.
+
+    The drawn links are plants; the observer and controller are always built on ``model``
+    (default: ``link``), so the worst case is over plants that differ from the model.
+    """
     if controller not in ("mpc", "lq"):
         raise ValueError(f"controller: expected 'mpc' or 'lq', got {controller!r}")
     if not candidates:
@@ -126,6 +130,7 @@ def tune(controller: str, link: LinkParameters, spec: Mapping[str, float], scena
         for li, p in enumerate(links):
             settings = {"mpc_settings": dict(cand)} if controller == "mpc" else {"lq_settings": dict(cand)}
             specs.append(RunSpec(scenario, controller, link=p.to_dict(), seed=seed + li,
+                                 model_link=(model if model is not None else link).to_dict(),
                                  duration_s=duration_s, tag={"candidate": ci, "link": li}, **settings))
     sweep = run_sweep(specs, scheduler=scheduler, workers=workers, progress=progress, label="tune")
     worst, broken = [], []

@@ -18,12 +18,16 @@ __all__ = ["main"]
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="flexlink-tune", description=__doc__.splitlines()[0])
-    parser.add_argument("--params", help="link file (default: Table I)")
+    parser.add_argument("--params", help="link file of the plant; the links drawn with "
+                        "--uncertainty are around it (default: Table I)")
+    parser.add_argument("--model-params", help="link file of the observer's and controller's "
+                        "model, when it differs from --params (default: --params); the drawn "
+                        "plants always differ from it")
     parser.add_argument("--spec", required=True, help="YAML of bounds: rise_time_s_max, "
                         "overshoot_pct_max, settling_time_s_max, vibration_settling_time_s_max")
     parser.add_argument("--output", required=True, help="write the chosen preset YAML here")
     parser.add_argument("--controller", choices=["mpc", "lq"], default="mpc")
-    parser.add_argument("--base", help="preset the search starts from (default: mpc_test1 / lq)")
+    parser.add_argument("--base", help="preset the search starts from (default: mpc_robust / lq)")
     parser.add_argument("--scenario", default="lq-vs-mpc", help="scenario preset or file")
     parser.add_argument("--duration", type=float, help="override the scenario duration [s]")
     parser.add_argument("--angle-scales", type=float, nargs="+", default=[0.5, 1.0, 2.0],
@@ -48,6 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     from .tune import load_spec, lq_candidates, mpc_candidates, plot_tradeoff, tune
     try:
         link = link_parameters(args.params)
+        model = link_parameters(args.model_params) if args.model_params else None
         spec = load_spec(args.spec)
         scenario = get_scenario(args.scenario)
         if any(s <= 0 for s in args.angle_scales + args.vibration_scales) and args.controller == "mpc":
@@ -65,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
         result = tune(args.controller, link, spec, scenario, cands, uncertainty=unc,
                       samples=args.samples, seed=args.seed, scheduler=args.scheduler,
                       workers=args.workers, duration_s=args.duration,
-                      progress=not args.no_progress)
+                      progress=not args.no_progress, model=model)
     except (ValueError, ParameterError, OSError) as exc:
         print(f"flexlink-tune: error: {exc}", file=sys.stderr)
         return 2
