@@ -2,9 +2,12 @@
 
 Each candidate (a settings mapping: MPC weights and horizon, or LQ weights) runs the scenario on
 the nominal link and on links drawn from the uncertainty set, as one sweep
-(:mod:`flexlink_sim.sweeps`: local pool or Dask). A candidate's score is its worst case over the
-links; it meets the spec when the worst case does, with the torque inside its limits and no QP
-failure always required. The trade-off printed and plotted is worst settling time against worst
+(:mod:`flexlink_sim.sweeps`: local pool or Dask). The links are plants: the observer and the
+controller are always built on the model link, so the worst case is over model error. A
+candidate's score is its worst case over the links; it meets the spec when the worst case does,
+with the torque inside its limits, no QP failure, no run ending in a sustained oscillation, and
+a stable loop with a positive disk margin on every link by the linear check
+(:mod:`flexlink_control.robustness`) always required. The trade-off printed and plotted is worst settling time against worst
 vibration settling time, with its Pareto front; the chosen candidate is the feasible one that
 settles first.
 """
@@ -57,6 +60,8 @@ def violations(metrics: Mapping[str, Any], spec: Mapping[str, float]) -> list[st
         out.append("torque outside its limits")
     if metrics.get("qp_failures"):
         out.append(f"{metrics['qp_failures']} QP failures")
+    if metrics.get("oscillating"):
+        out.append("ends in a sustained oscillation")
     return out
 
 
@@ -100,7 +105,24 @@ def _worst(outcomes) -> dict:
         vals = [o.metrics.get(key) for o in outcomes]
         worst[key] = None if any(v is None for v in vals) else max(vals)
     worst["torque_limit_exceeded"] = any(o.metrics.get("torque_limit_exceeded") for o in outcomes)
+    worst["oscillating"] = any(o.metrics.get("oscillating") for o in outcomes)
     return worst
+
+
+def linear_check(controller: str, candidate: Mapping[str, Any], model: LinkParameters,
+                 links: Sequence[LinkParameters], period: float = 1e-3) -> list[str]:
+    """The linear robustness check (flexlink_control.robustness) of a candidate built on
+    ``model``, on every plant of ``links``: what fails (an unstable loop, or no disk margin)."""
+    from flexlink_control.robustness import analyze_loop, controller_system, link_plant
+    from flexlink_model import FlexibleLinkModel
+    K = controller_system(controller, FlexibleLinkModel(model), dict(candidate), period=period)
+    out = []
+    for i, p in enumerate(links):
+        a = analyze_loop(link_plant(p, period), K)
+        if not a.margins_positive:
+            out.append(f"linear check: link {i} unstable (spectral radius "
+                       f"{a.spectral_radius:.4f}, least-damped mode {a.least_damped_hz:.0f} Hz)")
+    return out
 
 
 def pareto_front(points: Sequence[tuple[float, float]]) -> list[int]:
@@ -137,7 +159,9 @@ def tune(controller: str, link: LinkParameters, spec: Mapping[str, float], scena
     for ci in range(len(candidates)):
         w = _worst([o for o in sweep.outcomes if o.tag["candidate"] == ci])
         worst.append(w)
-        broken.append([w["error"]] if "error" in w else violations(w, spec))
+        broken.append(([w["error"]] if "error" in w else violations(w, spec))
+                      + linear_check(controller, candidates[ci],
+                                     model if model is not None else link, links))
     inf = math.inf
     points = [(w.get("settling_time_s") if w.get("settling_time_s") is not None else inf,
                w.get("vibration_settling_time_s") if w.get("vibration_settling_time_s") is not None

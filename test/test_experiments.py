@@ -90,21 +90,31 @@ def test_cli_writes_json_and_plot(tmp_path):
 
 def test_cli_params_and_model_params_run_another_link_and_a_mismatched_model(tmp_path):
     """--params sets the plant and the controllers' model; --model-params only the model. A
-    heavier hub in the plant than in the controller's model must change the response."""
+    heavier hub in the plant than in the controller's model must change the response; a hub
+    ten times the model's destabilises the default preset (flexlink-robustness: spectral radius
+    1.01 at 13 Hz), and the run says so in its exit code."""
     steps = tmp_path / "steps.yaml"
     steps.write_text("duration_s: 1.5\nsteps:\n  - {t: 0.0, q_ref_deg: 0.0}\n"
                      "  - {t: 0.2, q_ref_deg: 3.0}\n")
     nominal, heavy = tmp_path / "nominal.yaml", tmp_path / "heavy.yaml"
     save_parameters(LinkParameters(), nominal)
-    save_parameters(LinkParameters(hub_inertia=0.05), heavy)
+    # +50 %: inside what the default preset (mpc_robust) holds with a disk margin of 0.5.
+    save_parameters(LinkParameters(hub_inertia=0.0075), heavy)
     results = {}
     for name, args in {"nominal": ["--params", nominal],
                        "mismatch": ["--params", heavy, "--model-params", nominal]}.items():
         out = tmp_path / f"{name}.json"
         assert main(["--scenario", str(steps), "--json", str(out), "--no-progress", *map(str, args)]) == 0
         results[name] = json.loads(out.read_text())["mpc"]
-    # The same controller on a hub ten times heavier than it thinks: a different response.
+    # The same controller on a hub heavier than it thinks: a different response.
     assert results["mismatch"]["rise_time_s"] != results["nominal"]["rise_time_s"]
+    assert not results["mismatch"]["oscillating"]
+    far = tmp_path / "far.yaml"
+    save_parameters(LinkParameters(hub_inertia=0.05), far)
+    out = tmp_path / "far.json"
+    assert main(["--scenario", str(steps), "--json", str(out), "--no-progress", "--params",
+                 str(far), "--model-params", str(nominal)]) == 1
+    assert json.loads(out.read_text())["mpc"]["oscillating"] is True
     assert main(["--scenario", str(steps), "--no-progress", "--params", str(tmp_path / "no.yaml")]) == 2
 
 

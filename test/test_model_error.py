@@ -93,3 +93,18 @@ def test_tune_cli_refuses_a_model_file_that_does_not_exist(tmp_path, capsys):
     assert main(["--spec", str(spec), "--output", str(tmp_path / "o.yaml"),
                  "--model-params", str(tmp_path / "missing.yaml")]) == 2
     assert "missing.yaml" in capsys.readouterr().err
+
+
+def test_tunes_linear_check_rejects_the_paper_preset_on_the_issues_plant():
+    """flexlink-tune's stability check: Table II Test 1 built on Table I is unstable on EJ -5 %,
+    Jh +10 % (the issue's limit cycle); mpc_robust is not."""
+    from flexlink_control.mpc_settings import MPCSettings
+    from flexlink_ros.config_files import config_path
+    from flexlink_sim.tune import linear_check
+    nominal = LinkParameters()
+    bad = nominal.replace(flexural_stiffness=191.67 * 0.95, young_modulus=230e9 * 0.95,
+                          hub_inertia=0.0055)
+    broken = linear_check("mpc", MPCSettings().to_dict(), nominal, [nominal, bad])
+    assert len(broken) == 1 and broken[0].startswith("linear check: link 1 unstable")
+    robust = MPCSettings.from_yaml(config_path("mpc_robust")).to_dict()
+    assert linear_check("mpc", robust, nominal, [nominal, bad]) == []
