@@ -35,7 +35,7 @@ import yaml
 from flexlink_model import LinkParameters, ParameterError
 
 __all__ = ["RunSpec", "RunOutcome", "SweepResult", "run_spec", "run_sweep", "read_mapping", "load_uncertainty",
-           "sample_parameters", "corner_parameters", "relative_change", "summarize",
+           "sample_parameters", "corner_parameters", "relative_change", "relative_link", "summarize",
            "run_failure", "TIMING_METRICS"]
 
 #: Metrics that measure the computer, not the loop: they differ from run to run and are left out
@@ -293,7 +293,7 @@ def corner_parameters(nominal: LinkParameters,
     names = sorted(uncertainty)
     out = []
     for corner in itertools.product(*(uncertainty[name] for name in names)):
-        out.append(_relative(nominal, dict(zip(names, corner))))
+        out.append(relative_link(nominal, dict(zip(names, corner))))
     return out
 
 
@@ -304,7 +304,9 @@ def relative_change(nominal: LinkParameters, link: LinkParameters,
     return {n: (b[n] / a[n] - 1.0 if a[n] else 0.0) for n in names}
 
 
-def _relative(nominal: LinkParameters, relative: Mapping[str, float]) -> LinkParameters:
+def relative_link(nominal: LinkParameters, relative: Mapping[str, float]) -> LinkParameters:
+    """``nominal`` with each parameter of ``relative`` changed by that fraction (E follows EJ:
+    the section is unchanged)."""
     base = nominal.to_dict()
     changes = {name: base[name] * (1.0 + r) for name, r in relative.items()}
     if "flexural_stiffness" in changes:

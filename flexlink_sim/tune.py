@@ -77,11 +77,13 @@ def mpc_candidates(base: Mapping[str, Any], angle_scales: Sequence[float],
 
 
 def lq_candidates(base: Mapping[str, Any], angle_scales: Sequence[float],
-                  vibration_weights: Sequence[float]) -> list[dict]:
-    """Grid of LQ settings: angle and integral weights scaled together, and Q(u_mid)."""
+                  vibration_scales: Sequence[float]) -> list[dict]:
+    """Grid of LQ settings relative to ``base``: its angle and integral weights scaled together,
+    and its Q(u_mid) scaled (a factor 0 drops the vibration weight)."""
     out = []
-    for sa, qv in itertools.product(angle_scales, vibration_weights):
-        out.append({**base, "q_weights": [float(qv), float(base["q_weights"][1] * sa)],
+    for sa, sv in itertools.product(angle_scales, vibration_scales):
+        out.append({**base, "q_weights": [float(base["q_weights"][0] * sv),
+                                          float(base["q_weights"][1] * sa)],
                     "integral_weight": float(base["integral_weight"] * sa)})
     return out
 

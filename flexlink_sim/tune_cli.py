@@ -33,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--angle-scales", type=float, nargs="+", default=[0.5, 1.0, 2.0],
                         help="factors on the angle weight (LQ: and on the integral weight)")
     parser.add_argument("--vibration-scales", type=float, nargs="+", default=[0.5, 1.0, 2.0],
-                        help="MPC: factors on Q(u_mid); LQ: values of Q(u_mid)")
+                        help="factors on the base preset's Q(u_mid) (LQ: 0 drops it)")
     parser.add_argument("--horizons", type=int, nargs="+", default=[200, 400],
                         help="MPC prediction horizons Hp to try")
     parser.add_argument("--uncertainty", help="uncertainty YAML (as for --monte-carlo)")

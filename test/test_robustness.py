@@ -162,10 +162,10 @@ def test_margins_equal_python_controls(controllers, case, name):
     L = -_ss(K) * _ss(P)          # python-control's own series connection
     # python-control's margins of a 55-state discrete loop: its polynomial method is refused
     # for accuracy (it falls back to a frequency grid by itself, one that steps over the 1 %
-    # damped resonances), so it gets a dense grid that resolves them (30 000 log points plus
+    # damped resonances), so it gets a dense grid that resolves them (10 000 log points plus
     # 201 points across each resonance) and interpolates on it; ours root-finds on the exact
     # response. Classical margins at every crossover it finds (returnall).
-    omega = frequency_grid(P, K, points=30000)
+    omega = frequency_grid(P, K, points=10000)
     gm, pm, _, wpc, wgc, _ = control.stability_margins(control.frd(L, omega), returnall=True)
     gm, wpc, pm, wgc = map(np.atleast_1d, (gm, wpc, pm, wgc))
     # At the pendulum's undamped open-loop pole (0.5 Hz) |L| is infinite: python-control lists

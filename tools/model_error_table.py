@@ -17,6 +17,7 @@ from pathlib import Path
 from flexlink_control.scenarios import get_scenario
 from flexlink_model import FlexibleLinkModel, LinkParameters
 from flexlink_sim.experiment import run_closed_loop
+from flexlink_sim.sweeps import relative_link
 
 PLANTS = {
     "Table I (no error)": {},
@@ -35,15 +36,6 @@ PLANTS = {
 }
 
 
-def plant(relative):
-    nominal = LinkParameters()
-    d = nominal.to_dict()
-    changes = {k: d[k] * (1.0 + v) for k, v in relative.items()}
-    if "flexural_stiffness" in relative:
-        changes["young_modulus"] = d["young_modulus"] * (1.0 + relative["flexural_stiffness"])
-    return nominal.replace(**changes)
-
-
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--presets", nargs="+", default=["mpc_robust", "mpc_test1"])
@@ -54,7 +46,7 @@ def main(argv=None) -> int:
     rows = []
     for name, rel in PLANTS.items():
         for preset in args.presets:
-            m = run_closed_loop(scenario, "mpc", model=FlexibleLinkModel(plant(rel)),
+            m = run_closed_loop(scenario, "mpc", model=FlexibleLinkModel(relative_link(LinkParameters(), rel)),
                                 controller_model=model, mpc_settings=preset).metrics
             rows.append({"plant": name, "relative": rel, "preset": preset, **{
                 k: m[k] for k in ("rise_time_s", "overshoot_pct", "settling_time_s",
