@@ -139,7 +139,8 @@ def sustained_oscillation(t: Any, strain: Any, torque: Any, *, noise_std: float,
     dict
         ``oscillating`` (bool), ``oscillation_frequency_hz``, ``oscillation_strain_amplitude``
         [-], ``oscillation_torque_amplitude_nm``, ``oscillation_growth`` (second-half over
-        first-half amplitude), ``oscillation_floor`` (the amplitude threshold [-]).
+        first-half amplitude; None when the first half has nothing at that frequency),
+        ``oscillation_floor`` (the amplitude threshold [-]).
     """
     t = _vector("t", t, None)
     strain = _vector("strain", strain, t.size)
@@ -165,12 +166,13 @@ def sustained_oscillation(t: Any, strain: Any, torque: Any, *, noise_std: float,
     half = n // 2
     a1 = _sine_amplitude(tw[:half], sw[:half], f)
     a2 = _sine_amplitude(tw[half:], sw[half:], f)
-    growth = a2 / a1 if a1 > 0 else math.inf
+    growth = a2 / a1 if a1 > 0 else None          # None: nothing at f in the first half
     floor = OSCILLATION_FLOOR_SIGMAS * noise_std
-    return {"oscillating": bool(amplitude > floor and growth >= OSCILLATION_SUSTAINED_RATIO),
+    sustained = growth is not None and growth >= OSCILLATION_SUSTAINED_RATIO
+    return {"oscillating": bool(amplitude > floor and sustained),
             "oscillation_frequency_hz": f, "oscillation_strain_amplitude": amplitude,
             "oscillation_torque_amplitude_nm": _sine_amplitude(tw, uw, f),
-            "oscillation_growth": float(growth), "oscillation_floor": floor}
+            "oscillation_growth": growth, "oscillation_floor": floor}
 
 
 def _one_step(t, q, q_ref, torque, k0, k1, r_from, *, q_true, strain, strain_true,

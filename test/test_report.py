@@ -81,6 +81,8 @@ def test_metrics_equal_step_metrics_of_the_recorded_signals(tmp_path, storage, t
                 continue
             if value is None:
                 assert got[key] is None, key
+            elif isinstance(value, str):          # oscillation_judged_on: a signal's name
+                assert got[key] == value, key
             else:
                 assert got[key] == pytest.approx(value, rel=1e-9, abs=1e-9), key
     assert metrics["overshoot_pct"] > 0 and metrics["rise_time_s"] > 0   # a real step was seen
