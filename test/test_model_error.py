@@ -99,7 +99,7 @@ def test_tunes_linear_check_rejects_the_paper_preset_on_the_issues_plant():
     """flexlink-tune's stability check: Table II Test 1 built on Table I is unstable on EJ -5 %,
     Jh +10 % (the issue's limit cycle); mpc_robust is not."""
     from flexlink_control.mpc_settings import MPCSettings
-    from flexlink_ros.config_files import config_path
+    from flexlink_common.config_files import config_path
     from flexlink_sim.tune import linear_check
     nominal = LinkParameters()
     bad = nominal.replace(flexural_stiffness=191.67 * 0.95, young_modulus=230e9 * 0.95,
