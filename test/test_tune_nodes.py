@@ -64,7 +64,9 @@ def test_mpc_tuned_for_the_rig_meets_its_spec_through_the_nodes(tmp_path, capsys
     (tmp_path / "spec.yaml").write_text(SPEC)
     (tmp_path / "step.yaml").write_text(SCENARIO)
     preset = tmp_path / "mpc_tuned.yaml"
-    rc = tune_main(["--controller", "mpc", "--params", str(link), "--spec",
+    # The Test 1 preset named: the default base is mpc_robust, whose numbers this spec was not
+    # written for.
+    rc = tune_main(["--controller", "mpc", "--base", "mpc_test1", "--params", str(link), "--spec",
                     str(tmp_path / "spec.yaml"), "--output", str(preset), "--scenario",
                     str(tmp_path / "step.yaml"), "--angle-scales", "0.5", "1.0",
                     "--vibration-scales", "1.0", "--horizons", "200", "--workers", "2",
