@@ -271,7 +271,7 @@ class LoopAnalysis:
         Balanced disk margin alpha = min over omega of 2 |1 + L| / |1 - L| (0 when unstable).
     disk_gain_margin : float
         The gain factor range [1/g, g] it guarantees (g = (2 + alpha) / (2 - alpha), inf if
-        alpha >= 2).
+        alpha >= 2; None in `to_dict`).
     disk_phase_margin_deg : float
         The simultaneous phase variation it guarantees, 2 atan(alpha / 2).
     disk_margin_hz : float
@@ -302,8 +302,9 @@ class LoopAnalysis:
     def to_dict(self) -> dict[str, Any]:
         out = {k: v for k, v in self.__dict__.items() if k != "eigenvalues"}
         out["margins_positive"] = self.margins_positive
-        return {k: (None if isinstance(v, float) and not math.isfinite(v) and v != math.inf
-                    else v) for k, v in out.items()}
+        # JSON has no inf: an unbounded disk gain margin (alpha >= 2) is written as None.
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                for k, v in out.items()}
 
 
 def _mode(lam: complex, Ts: float) -> tuple[float, float]:
