@@ -9,7 +9,7 @@ write them::
     duration_s: 6.0            # optional, default: last step + 5 s
     controllers: [mpc, lq]     # optional, default [mpc]
     controller_settings:       # optional, a name in config/ or a path per controller
-      mpc: mpc_test1
+      mpc: mpc_robust          #   (a controller not named runs its default: mpc_robust, lq)
     steps:                     # or the file is just this list
       - {t: 0.0, q_ref_deg: 0.0}
       - {t: 0.5, q_ref_deg: 5.0}

@@ -2,9 +2,12 @@
 
 Each candidate (a settings mapping: MPC weights and horizon, or LQ weights) runs the scenario on
 the nominal link and on links drawn from the uncertainty set, as one sweep
-(:mod:`flexlink_sim.sweeps`: local pool or Dask). A candidate's score is its worst case over the
-links; it meets the spec when the worst case does, with the torque inside its limits and no QP
-failure always required. The trade-off printed and plotted is worst settling time against worst
+(:mod:`flexlink_sim.sweeps`: local pool or Dask). The links are plants: the observer and the
+controller are always built on the model link, so the worst case is over model error. A
+candidate's score is its worst case over the links; it meets the spec when the worst case does,
+with the torque inside its limits, no QP failure, no run ending in a sustained oscillation, and
+a stable loop with a positive disk margin on every link by the linear check
+(:mod:`flexlink_control.robustness`) always required. The trade-off printed and plotted is worst settling time against worst
 vibration settling time, with its Pareto front; the chosen candidate is the feasible one that
 settles first.
 """
@@ -59,6 +62,8 @@ def violations(metrics: Mapping[str, Any], spec: Mapping[str, float]) -> list[st
         out.append("torque outside its limits")
     if metrics.get("qp_failures"):
         out.append(f"{metrics['qp_failures']} QP failures")
+    if metrics.get("oscillating"):
+        out.append("ends in a sustained oscillation")
     return out
 
 
@@ -74,11 +79,13 @@ def mpc_candidates(base: Mapping[str, Any], angle_scales: Sequence[float],
 
 
 def lq_candidates(base: Mapping[str, Any], angle_scales: Sequence[float],
-                  vibration_weights: Sequence[float]) -> list[dict]:
-    """Grid of LQ settings: angle and integral weights scaled together, and Q(u_mid)."""
+                  vibration_scales: Sequence[float]) -> list[dict]:
+    """Grid of LQ settings relative to ``base``: its angle and integral weights scaled together,
+    and its Q(u_mid) scaled (a factor 0 drops the vibration weight)."""
     out = []
-    for sa, qv in itertools.product(angle_scales, vibration_weights):
-        out.append({**base, "q_weights": [float(qv), float(base["q_weights"][1] * sa)],
+    for sa, sv in itertools.product(angle_scales, vibration_scales):
+        out.append({**base, "q_weights": [float(base["q_weights"][0] * sv),
+                                          float(base["q_weights"][1] * sa)],
                     "integral_weight": float(base["integral_weight"] * sa)})
     return out
 
@@ -129,7 +136,24 @@ def _worst(outcomes) -> dict:
         vals = [o.metrics.get(key) for o in outcomes]
         worst[key] = None if any(v is None for v in vals) else max(vals)
     worst["torque_limit_exceeded"] = any(o.metrics.get("torque_limit_exceeded") for o in outcomes)
+    worst["oscillating"] = any(o.metrics.get("oscillating") for o in outcomes)
     return worst
+
+
+def linear_check(controller: str, candidate: Mapping[str, Any], model: LinkParameters,
+                 links: Sequence[LinkParameters], period: float = 1e-3) -> list[str]:
+    """The linear robustness check (flexlink_control.robustness) of a candidate built on
+    ``model``, on every plant of ``links``: what fails (an unstable loop, or no disk margin)."""
+    from flexlink_control.robustness import analyze_loop, controller_system, link_plant
+    from flexlink_model import FlexibleLinkModel
+    K = controller_system(controller, FlexibleLinkModel(model), dict(candidate), period=period)
+    out = []
+    for i, p in enumerate(links):
+        a = analyze_loop(link_plant(p, period), K)
+        if not a.margins_positive:
+            out.append(f"linear check: link {i} unstable (spectral radius "
+                       f"{a.spectral_radius:.4f}, least-damped mode {a.least_damped_hz:.0f} Hz)")
+    return out
 
 
 def pareto_front(points: Sequence[tuple[float, float]]) -> list[int]:
@@ -141,8 +165,12 @@ def pareto_front(points: Sequence[tuple[float, float]]) -> list[int]:
 def tune(controller: str, link: LinkParameters, spec: Mapping[str, float], scenario,
          candidates: Sequence[Mapping[str, Any]], *, uncertainty=None, samples: int = 0,
          seed: int = 0, scheduler=None, workers: int | None = None, duration_s=None,
-         progress: bool = True) -> TuneResult:
-    """Run every candidate on the nominal link and ``samples`` links drawn from ``uncertainty``."""
+         progress: bool = True, model: LinkParameters | None = None) -> TuneResult:
+    """Run every candidate on the nominal link and ``samples`` links drawn from ``uncertainty``.
+
+    The drawn links are plants; the observer and controller are always built on ``model``
+    (default: ``link``), so the worst case is over plants that differ from the model.
+    """
     construction.controller_kind(controller)          # a clear error for an unknown name
     if not candidates:
         raise ValueError("tune: no candidates given")
@@ -153,6 +181,7 @@ def tune(controller: str, link: LinkParameters, spec: Mapping[str, float], scena
     for ci, cand in enumerate(candidates):
         for li, p in enumerate(links):
             specs.append(RunSpec(scenario, controller, link=p.to_dict(), settings=dict(cand),
+                                 model_link=(model if model is not None else link).to_dict(),
                                  seed=seed + li, duration_s=duration_s,
                                  tag={"candidate": ci, "link": li}))
     sweep = run_sweep(specs, scheduler=scheduler, workers=workers, progress=progress, label="tune")
@@ -160,7 +189,9 @@ def tune(controller: str, link: LinkParameters, spec: Mapping[str, float], scena
     for ci in range(len(candidates)):
         w = _worst([o for o in sweep.outcomes if o.tag["candidate"] == ci])
         worst.append(w)
-        broken.append([w["error"]] if "error" in w else violations(w, spec))
+        broken.append(([w["error"]] if "error" in w else violations(w, spec))
+                      + linear_check(controller, candidates[ci],
+                                     model if model is not None else link, links))
     inf = math.inf
     points = [(w.get("settling_time_s") if w.get("settling_time_s") is not None else inf,
                w.get("vibration_settling_time_s") if w.get("vibration_settling_time_s") is not None

@@ -20,18 +20,23 @@ __all__ = ["main"]
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="flexlink-tune", description=__doc__.splitlines()[0])
-    parser.add_argument("--params", help="link file (default: Table I)")
+    parser.add_argument("--params", help="link file of the plant; the links drawn with "
+                        "--uncertainty are around it (default: Table I)")
+    parser.add_argument("--model-params", help="link file of the observer's and controller's "
+                        "model, when it differs from --params (default: --params); the drawn "
+                        "plants always differ from it")
     parser.add_argument("--spec", required=True, help="YAML of bounds: rise_time_s_max, "
                         "overshoot_pct_max, settling_time_s_max, vibration_settling_time_s_max")
     parser.add_argument("--output", required=True, help="write the chosen preset YAML here")
     parser.add_argument("--controller", choices=sorted(CANDIDATE_GRIDS), default="mpc")
-    parser.add_argument("--base", help="preset the search starts from (default: mpc_test1 / lq)")
+    parser.add_argument("--base", help="preset the search starts from (default: the controller's "
+                        "default preset: mpc_robust / lq)")
     parser.add_argument("--scenario", default="lq-vs-mpc", help="scenario preset or file")
     parser.add_argument("--duration", type=float, help="override the scenario duration [s]")
     parser.add_argument("--angle-scales", type=float, nargs="+", default=[0.5, 1.0, 2.0],
                         help="factors on the angle weight (LQ: and on the integral weight)")
     parser.add_argument("--vibration-scales", type=float, nargs="+", default=[0.5, 1.0, 2.0],
-                        help="MPC: factors on Q(u_mid); LQ: values of Q(u_mid)")
+                        help="factors on the base preset's Q(u_mid) (LQ: 0 drops it)")
     parser.add_argument("--horizons", type=int, nargs="+", default=[200, 400],
                         help="MPC prediction horizons Hp to try")
     parser.add_argument("--uncertainty", help="uncertainty YAML (as for --monte-carlo)")
@@ -50,6 +55,7 @@ def main(argv: list[str] | None = None) -> int:
     from .tune import candidates, load_spec, plot_tradeoff, tune
     try:
         link = link_parameters(args.params)
+        model = link_parameters(args.model_params) if args.model_params else None
         spec = load_spec(args.spec)
         scenario = get_scenario(args.scenario)
         base = load_controller_settings(args.controller, args.base).to_dict()
@@ -59,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
         result = tune(args.controller, link, spec, scenario, cands, uncertainty=unc,
                       samples=args.samples, seed=args.seed, scheduler=args.scheduler,
                       workers=args.workers, duration_s=args.duration,
-                      progress=not args.no_progress)
+                      progress=not args.no_progress, model=model)
     except (ValueError, ParameterError, OSError) as exc:
         print(f"flexlink-tune: error: {exc}", file=sys.stderr)
         return 2
