@@ -10,19 +10,21 @@ from setuptools import find_packages, setup
 
 PACKAGE = "flexlink"
 
-NODES = {
-    "sim_node": "flexlink_sim.sim_node:main",
-    "estimator_node": "flexlink_control.estimator_node:main",
-    "mpc_node": "flexlink_control.mpc_node:main",
-    "lq_node": "flexlink_control.lq_node:main",
-    "scenario_node": "flexlink_bringup.scenario_node:main",
-    "recorder_node": "flexlink_bringup.recorder_node:main",
-    "hw_bridge_node": "flexlink_hw.hw_bridge_node:main",
-    "udp_emulator": "flexlink_hw.udp_emulator:main",
-    "description_node": "flexlink_bringup.description_node:main",
-    "visualizer_node": "flexlink_bringup.visualizer_node:main",
-    "excitation_node": "flexlink_bringup.excitation_node:main",
-}
+def _node_entry_points() -> dict:
+    """The node executables, from the node-role table (flexlink_bringup/node_roles.py), loaded
+    by path: setup.py runs before the package (or its dependencies) is importable."""
+    import importlib.util
+    import pathlib
+    import sys
+    path = pathlib.Path(__file__).resolve().parent / "flexlink_bringup" / "node_roles.py"
+    spec = importlib.util.spec_from_file_location("_flexlink_node_roles", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module.entry_points()
+
+
+NODES = _node_entry_points()
 
 COMMANDS = {
     "flexlink-modes": "flexlink_model.modes_cli:main",

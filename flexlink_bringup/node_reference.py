@@ -18,6 +18,8 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from flexlink_ros import qos, readiness, topics
 
+from .node_roles import module_of
+
 from .description_node import DESCRIPTION_QOS as _DESCRIPTION_QOS
 from .visualizer_node import _LATEST, DISPLAY_QOS as _DISPLAY_QOS, TF_QOS, TF_STATIC_QOS
 
@@ -61,10 +63,11 @@ _CONTROLLER_TOPICS = [
     _ready("when its controller is built and it has matched an estimated_state publisher",
            "controller")]
 
-#: node executable -> (module:class, what it is, [(direction, topic, type, qos, note)],
+#: node executable -> (node class in the module of its entry point (flexlink_bringup.node_roles),
+#: what it is, [(direction, topic, type, qos, note)],
 #: [(service, type, meaning)])
 NODES = {
-    "sim_node": ("flexlink_sim.sim_node:SimNode", "The simulated rig (nonlinear model, sensors, "
+    "sim_node": ("SimNode", "The simulated rig (nonlinear model, sensors, "
                  "actuator). Real-time mode paces itself on the wall clock; lock-step mode "
                  "publishes `/clock` and steps once per command.", [
                      ("pub", *_JS, _PUB(qos.SAMPLES), "joint `hub`; effort = applied torque"),
@@ -75,7 +78,7 @@ NODES = {
                      _ready("when its loop runs (the first sample still waits for the start "
                             "gate)")],
                  []),
-    "hw_bridge_node": ("flexlink_hw.hw_bridge_node:HwBridgeNode", "The bridge to the real rig "
+    "hw_bridge_node": ("HwBridgeNode", "The bridge to the real rig "
                        "(UDP device or NI-DAQmx boards), same topics as the simulator.", [
                            ("pub", *_JS, _PUB(qos.SAMPLES), "joint `hub`; effort = applied torque"),
                            ("pub", *_STRAIN, _PUB(qos.SAMPLES), "strain, bias removed"),
@@ -84,36 +87,36 @@ NODES = {
                            _ready("when its driver is open and its loop runs", "driver")],
                        [("estop", "std_srvs/srv/Trigger", "latch zero torque"),
                         ("reset_estop", "std_srvs/srv/Trigger", "release the latch")]),
-    "estimator_node": ("flexlink_control.estimator_node:EstimatorNode", "Kalman observer "
+    "estimator_node": ("EstimatorNode", "Kalman observer "
                        "(steady-state or extended) from hub angle and applied torque.", [
                            ("sub", *_JS, qos.SAMPLES, ""),
                            ("pub", *_EST, _PUB(qos.ESTIMATE), "layout in the message label"),
                            ("pub", *_EST_STRAIN, _PUB(qos.ESTIMATE), "strain from the estimate"),
                            ("pub", *_DIAG),
                            _ready("when its observer is built", "observer")], []),
-    "mpc_node": ("flexlink_control.mpc_node:MPCNode", "Incremental MPC (paper section IV).", _CONTROLLER_TOPICS, []),
-    "lq_node": ("flexlink_control.lq_node:LQNode", "LQ with integral action (paper eq. 26-30).", _CONTROLLER_TOPICS, []),
-    "scenario_node": ("flexlink_bringup.scenario_node:ScenarioNode", "Plays a scenario's timed "
+    "mpc_node": ("MPCNode", "Incremental MPC (paper section IV).", _CONTROLLER_TOPICS, []),
+    "lq_node": ("LQNode", "LQ with integral action (paper eq. 26-30).", _CONTROLLER_TOPICS, []),
+    "scenario_node": ("ScenarioNode", "Plays a scenario's timed "
                       "set-points; `set_point` sets one at run time.", [
                           ("pub", *_TRAJ, qos.REFERENCE_TRAJECTORY, "the whole schedule, once; "
                            "a late subscriber gets it"),
                           ("sub", *_JS, qos.SAMPLES, "only with start_on_first_sample, until "
                            "the first sample"),
                           _ready("when the start set-point or the schedule is out")], []),
-    "excitation_node": ("flexlink_bringup.excitation_node:ExcitationNode", "An identification "
+    "excitation_node": ("ExcitationNode", "An identification "
                         "experiment (hold + excitation) in place of estimator and controller "
                         "(`flexlink-bringup --experiment`, docs/your-rig.md).", [
                             ("sub", *_JS, qos.SAMPLES, "each sample is answered by one command"),
                             ("pub", *_CMD, _PUB(qos.COMMAND), "hold + excitation [N m]"),
                             _ready("when it listens for samples", "experiment")], []),
-    "description_node": ("flexlink_bringup.description_node:DescriptionNode", "Publishes the "
+    "description_node": ("DescriptionNode", "Publishes the "
                          "rig's URDF, generated from the link file (docs/visualization.md).", [
                              ("pub", topics.ROBOT_DESCRIPTION,
                               topics.DISPLAY_TOPICS[topics.ROBOT_DESCRIPTION], _DESCRIPTION_QOS,
                               "a late subscriber gets it"),
                              ("pub", *_DIAG),
                              _ready("when robot_description is out")], []),
-    "visualizer_node": ("flexlink_bringup.visualizer_node:VisualizerNode", "The deflected link "
+    "visualizer_node": ("VisualizerNode", "The deflected link "
                         "as markers and the hub TF, at a display rate, off the loop.", [
                             ("sub", *_EST, _LATEST, "newest only, taken on each display tick"),
                             ("sub", topics.TRUE_STATE, topics.DISPLAY_TOPICS[topics.TRUE_STATE],
@@ -127,7 +130,7 @@ NODES = {
                              TF_STATIC_QOS, "the URDF's fixed joints, once"),
                             ("pub", *_DIAG),
                             _ready("when its display timer runs")], []),
-    "recorder_node": ("flexlink_bringup.recorder_node:RecorderNode", "Records the rig's topics "
+    "recorder_node": ("RecorderNode", "Records the rig's topics "
                       "to a rosbag2 (sqlite3 or mcap), matching each publisher's QoS.", [
                           ("sub", "(every rig topic)", "", None, "transient-local, plus volatile "
                            "where a publisher offers it (see docs/recording.md)"),
@@ -172,9 +175,8 @@ def render() -> str:
            "outside its range stops the node at start-up with exit code 2, and is refused "
            "with a reason at run time.",
            ""]
-    for name, (target, about, endpoints, services) in NODES.items():
-        module, _, cls = target.partition(":")
-        specs = node_parameters(getattr(importlib.import_module(module), cls))
+    for name, (cls, about, endpoints, services) in NODES.items():
+        specs = node_parameters(getattr(importlib.import_module(module_of(name)), cls))
         out += [f"## {name}", "", about, "", "| | topic | type | QoS | note |", "|---|---|---|---|---|"]
         for direction, topic, msgtype, profile, note in endpoints:
             out.append(f"| {direction} | `{topic}` | {msgtype and f'`{msgtype}`'} | "

@@ -21,7 +21,23 @@ normally.
 Readiness is a condition the caller supplies per child (``ChildSpec.ready``, asked with the
 child's pid): for a ROS node its latched ``~/ready`` status, for the UDP emulator its ready file
 (:mod:`flexlink_ros.readiness`). The supervisor never reads meaning into a child's output; it
-only forwards it.
+only forwards it (and keeps each child's last lines, to name a failure with the child's own
+message). Waiting for readiness is on progress, not on a fixed time: a child still starting
+(using CPU: importing, compiling numba kernels, building QP matrices) is waited for; a child
+that exited (any child, not only the one waited for) fails the start at once, named with its
+exit code and last line; a child idle and not ready for ``ready_timeout`` fails it too.
+
+No orphans: every child is started with ``PR_SET_PDEATHSIG`` (SIGTERM when the supervisor's
+thread dies, by any signal, SIGKILL included) and gets the read end of a pipe only the
+supervisor writes to (end-of-file when it is gone); a flexlink node stops in order on either
+(the plant zeroes its torque first) and kills itself if that has not ended it within
+:data:`flexlink_ros.node_main.ORPHAN_EXIT_BOUND_S` (5 s). The children are started from the
+thread that calls :meth:`Supervisor.run`, which returns only once they have all stopped.
+
+Signals: SIGINT and SIGTERM stop the run (``reason`` "interrupted"); the run's exit status is
+then 128 + the signal (130, 143), as a shell reports a command ended by it. A caller that runs
+several supervised runs in a row (an experiment sequence) passes its own ``stop_signals`` list,
+filled by its own handlers, so a signal between two runs is not lost.
 
 Stopping is like ``ros2 launch``: for each child in ``stop_order``, SIGINT, then SIGTERM after
 ``sigint_timeout``, then SIGKILL after ``sigterm_timeout``. The result says why it stopped and
@@ -35,6 +51,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence, TextIO
 
@@ -63,10 +80,13 @@ class ChildSpec:
         ``ready(pid) -> value or None``: the child's readiness (any value but None) once the
         process ``pid`` is ready, else None. Asked every ``poll_s``; must be quick.
     wait_ready : bool
-        Start the next child only once this one is ready (up to ``ready_timeout``).
+        Start the next child only once this one is ready.
+    ready_timeout : float
+        How long [s] a child waited for may go without progress (CPU time) and without being
+        ready before the start fails; a child busy starting is waited for up to
+        :attr:`Supervisor.READY_CEILING_S`.
     start_after : tuple of str
-        Names of earlier children that must be ready before this one starts (up to
-        ``ready_timeout``), e.g. the plant only once the recorder has matched the publishers of
+        Names of earlier children that must be ready before this one starts, e.g. the plant only once the recorder has matched the publishers of
         the nodes already running.
     """
 
@@ -89,25 +109,39 @@ class SupervisedRun:
     failed: list                       # names of children that failed
     killed: list                       # names that needed SIGTERM/SIGKILL
     restarts: dict = field(default_factory=dict)   # name -> exit codes of the replaced processes
+    signal: int | None = None          # the signal that interrupted the run
+    started: bool = False              # every child was started (the run got under way)
+    message: str = ""                  # why it stopped, for people (the failing child's words)
+    first_exit: tuple = ()             # (name, exit code) of the child whose exit ended the run
 
     @property
     def ok(self) -> bool:
-        return not self.failed and self.reason in ("finished", "interrupted")
+        return not self.failed and self.reason == "finished"
 
     @property
     def exit_status(self) -> int:
+        """0 finished, 128 + signal when interrupted (130 SIGINT, 143 SIGTERM), else 1."""
+        if self.reason == "interrupted" and self.signal is not None:
+            return 128 + int(self.signal)
         return 0 if self.ok else 1
 
 
 class _Child:
-    def __init__(self, spec: ChildSpec, command: list, out: TextIO, lock: threading.Lock):
+    #: Output lines kept per child, to quote its own message when it fails.
+    LAST_LINES = 20
+
+    def __init__(self, spec: ChildSpec, command: list, out: TextIO, lock: threading.Lock,
+                 parent_pipe: int | None = None):
         self.spec = spec
         self.command = command
         self.ready_value: Any = None
         self.reported_ready = False
         self._out, self._lock = out, lock
-        self.runner = ChildProcess(command, env=spec.env, on_line=self._pump, keep_lines=False)
+        self.last_lines: deque = deque(maxlen=self.LAST_LINES)
+        self.runner = ChildProcess(command, env=spec.env, on_line=self._pump, keep_lines=False,
+                                   die_with_parent=True, parent_pipe=parent_pipe)
         self.proc = self.runner.proc
+        self._cpu_mark = (time.monotonic(), 0.0)
         self.signalled = False      # we asked it to stop
         self.escalated = False      # it needed SIGTERM or SIGKILL
 
@@ -117,7 +151,33 @@ class _Child:
             self.ready_value = self.spec.ready(self.proc.pid)
         return self.ready_value is not None
 
+    def cpu_seconds(self) -> float:
+        """CPU time the child has used [s] (its /proc stat; 0 once it is gone)."""
+        try:
+            with open(f"/proc/{self.proc.pid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        except (OSError, IndexError, ValueError):
+            return 0.0
+
+    def idle_for(self, now: float) -> float:
+        """Seconds since the child last made progress (used 50 ms of CPU since the mark)."""
+        mark_time, mark_cpu = self._cpu_mark
+        cpu = self.cpu_seconds()
+        if cpu - mark_cpu >= 0.05:
+            self._cpu_mark = (now, cpu)
+            return 0.0
+        return now - mark_time
+
+    def last_message(self) -> str:
+        """Its last non-empty output line (its own words about why it stopped)."""
+        for line in reversed(self.last_lines):
+            if line.strip():
+                return line.strip()
+        return ""
+
     def _pump(self, line: str) -> None:
+        self.last_lines.append(line)
         with self._lock:
             self._out.write(f"[{self.spec.name}] {line}\n")
             self._out.flush()
@@ -153,12 +213,14 @@ class Supervisor:
     """
 
     RESTART_POLICIES = ("stop", "restart")
+    #: The longest a child busy starting (using CPU) is waited for [s].
+    READY_CEILING_S = 600.0
 
     def __init__(self, children: Sequence[ChildSpec], stop_order: Sequence[str] | None = None,
                  sigint_timeout: float = 5.0, sigterm_timeout: float = 5.0,
                  out: TextIO | None = None, poll_s: float = 0.05,
                  max_duration: float | None = None, restart_policy: str = "stop",
-                 max_restarts: int = 3):
+                 max_restarts: int = 3, stop_signals: list | None = None):
         if restart_policy not in self.RESTART_POLICIES:
             raise ValueError(f"restart_policy must be one of {self.RESTART_POLICIES}, got "
                              f"{restart_policy!r}")
@@ -187,7 +249,11 @@ class Supervisor:
         self.max_duration = max_duration
         self._lock = threading.Lock()
         self._children: dict[str, _Child] = {}
-        self._signals: list[int] = []
+        self._own_signals = stop_signals is None
+        self._signals: list[int] = [] if stop_signals is None else stop_signals
+        self._pipe: tuple[int, int] | None = None
+        self._message = ""
+        self._first_exit: tuple = ()
 
     def say(self, text: str) -> None:
         with self._lock:
@@ -197,14 +263,20 @@ class Supervisor:
     def run(self) -> SupervisedRun:
         """Start the children, wait for the end of the run, stop them all; never raises on a
         child failure (it is in the result)."""
-        previous = {s: signal.signal(s, lambda signum, _f: self._signals.append(signum))
-                    for s in (signal.SIGINT, signal.SIGTERM)}
+        previous = ({s: signal.signal(s, lambda signum, _f: self._signals.append(signum))
+                     for s in (signal.SIGINT, signal.SIGTERM)} if self._own_signals else {})
+        self._pipe = os.pipe()      # the children get the read end; EOF once we are gone
+        os.set_inheritable(self._pipe[0], False)
+        os.set_inheritable(self._pipe[1], False)
         try:
             reason = self._start_all()
+            started = reason is None
             if reason is None:
                 reason = self._watch()
-            return self._stop_all(reason)
+            return self._stop_all(reason, started)
         finally:
+            for fd in self._pipe:
+                os.close(fd)
             for s, handler in previous.items():
                 signal.signal(s, handler)
 
@@ -224,21 +296,44 @@ class Supervisor:
             self.say(f"started {spec.name} (pid {child.proc.pid}): {' '.join(child.command)}")
             if spec.wait_ready:
                 waited = self._wait_until_ready(child, spec.ready_timeout,
-                                                f"{spec.name} not ready after "
+                                                f"{spec.name} not ready and idle for "
                                                 f"{spec.ready_timeout:g} s")
                 if waited is not None:
                     return waited
         return None
 
-    def _wait_until_ready(self, child: _Child, timeout: float, late: str) -> str | None:
-        """Wait until ``child`` is ready; None, or why the start stops."""
-        deadline = time.monotonic() + timeout
-        while not child.is_ready():
-            if child.proc.poll() is not None:
+    def _exited_child(self) -> str | None:
+        """``"child-exited"`` if any started child has exited (named, with its last words)."""
+        for name, child in self._children.items():
+            rc = child.proc.poll()
+            if rc is not None:
+                child.join_output()
+                self._record_exit(name, child, rc, "while the system was starting")
                 return "child-exited"
+        return None
+
+    def _record_exit(self, name: str, child: _Child, rc: int, when: str) -> None:
+        what = (" (configuration error)" if rc == CONFIG_ERROR_EXIT else
+                f" (killed by {signal.Signals(-rc).name})" if rc < 0 else "")
+        words = child.last_message()
+        self._first_exit = (name, rc)
+        self._message = f"{name} exited with code {rc}{what} {when}" + (
+            f": {words}" if words else "")
+        self.say(self._message + ", stopping the others")
+
+    def _wait_until_ready(self, child: _Child, idle_timeout: float, late: str) -> str | None:
+        """Wait until ``child`` is ready, as long as it makes progress; None, or why the start
+        stops (a child exited, a signal, ``child`` idle and not ready for ``idle_timeout``)."""
+        ceiling = time.monotonic() + self.READY_CEILING_S
+        while not child.is_ready():
+            exited = self._exited_child()
+            if exited is not None:
+                return exited
             if self._signals:
                 return "interrupted"
-            if time.monotonic() > deadline:
+            now = time.monotonic()
+            if child.idle_for(now) > idle_timeout or now > ceiling:
+                self._message = late
                 self.say(late)
                 return "start-failed"
             time.sleep(self.poll_s)
@@ -255,7 +350,8 @@ class Supervisor:
         command = (spec.command({n: c.ready_value for n, c in self._children.items()
                                  if c.ready_value is not None})
                    if callable(spec.command) else list(spec.command))
-        return _Child(spec, command, self.out, self._lock)
+        return _Child(spec, command, self.out, self._lock,
+                      parent_pipe=self._pipe[0] if self._pipe else None)
 
     def _restart(self, name: str, child: _Child, rc: int) -> bool:
         """Start ``name`` again if the policy allows it; False if the run must stop."""
@@ -284,14 +380,14 @@ class Supervisor:
 
     def _wait_for_earlier(self, spec: ChildSpec) -> str | None:
         """Wait until the children named in ``spec.start_after`` are ready."""
-        deadline = time.monotonic() + spec.ready_timeout
         for name in spec.start_after:
             child = self._children.get(name)
             if child is None:
                 continue                  # not part of this run (e.g. no recorder)
             waited = self._wait_until_ready(
-                child, deadline - time.monotonic(),
-                f"{name} not ready within {spec.ready_timeout:g} s; not starting {spec.name}")
+                child, spec.ready_timeout,
+                f"{name} not ready and idle for {spec.ready_timeout:g} s; not starting "
+                f"{spec.name}")
             if waited is not None:
                 return waited
         return None
@@ -303,6 +399,7 @@ class Supervisor:
                 self.say(f"run exceeded {self.max_duration:g} s, stopping")
                 return "timeout"
             if self._signals:
+                self._message = f"interrupted by {signal.Signals(self._signals[0]).name}"
                 self.say(f"got signal {signal.Signals(self._signals[0]).name}, stopping")
                 return "interrupted"
             for name, child in list(self._children.items()):
@@ -314,7 +411,8 @@ class Supervisor:
                     return "finished"
                 if self._restart(name, child, rc):
                     continue
-                self.say(f"{name} exited with code {rc}, stopping the others")
+                child.join_output()
+                self._record_exit(name, child, rc, "mid-run")
                 return "child-exited"
             time.sleep(self.poll_s)
 
@@ -341,7 +439,7 @@ class Supervisor:
             except subprocess.TimeoutExpired:
                 continue
 
-    def _stop_all(self, reason: str) -> SupervisedRun:
+    def _stop_all(self, reason: str, started: bool = True) -> SupervisedRun:
         first_exit = {n: c.proc.poll() for n, c in self._children.items()}
         for name in self.stop_order:
             child = self._children.get(name)
@@ -359,7 +457,12 @@ class Supervisor:
                 failed.append(name)
         killed = [n for n, c in self._children.items() if c.escalated]
         restarts = {n: list(codes_) for n, codes_ in self._restarts.items() if codes_}
-        result = SupervisedRun(reason, codes, failed, killed, restarts)
+        if reason == "interrupted" and not self._message:
+            self._message = f"interrupted by {signal.Signals(self._signals[0]).name}"
+        result = SupervisedRun(reason, codes, failed, killed, restarts,
+                               signal=self._signals[0] if self._signals else None,
+                               started=started, message=self._message,
+                               first_exit=self._first_exit)
         self.say(f"stopped ({reason}); exit codes {codes}"
                  + (f"; failed: {', '.join(failed)}" if failed else "")
                  + (f"; restarted: " + ", ".join(f"{n} {len(c)}x (exit codes {c})"

@@ -15,6 +15,7 @@ import math
 
 from flexlink_ros.params import DIAGNOSTICS_PERIOD, ParameterSpec
 from flexlink_ros.start_gate import START_PARAMETERS
+from flexlink_ros.deadline_budget import DEADLINE_PARAMETERS
 
 __all__ = ["BRIDGE_PARAMETERS"]
 
@@ -45,6 +46,7 @@ BRIDGE_PARAMETERS = [
     _spec("position_max", _DEG25, "soft upper hub angle limit [rad]: above it positive "
                   "torque is refused", -math.pi, math.pi),
     *START_PARAMETERS,            # as sim_node: stream only once the loop is connected
+    *DEADLINE_PARAMETERS,
     _spec("initial_angle", 0.0, "hub angle [rad] of the link at rest at start-up "
                   "(the incremental encoder is zeroed there)", -math.pi, math.pi),
     # strain

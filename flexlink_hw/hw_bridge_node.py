@@ -44,6 +44,7 @@ from flexlink_ros.diagnostics import ERROR, WARN, DiagnosticsPublisher
 from flexlink_ros.params import DIAGNOSTICS_PERIOD, ParameterConfigError, declare_parameters
 from flexlink_ros.readiness import announce_ready
 from flexlink_ros.start_gate import LoopStartGate
+from flexlink_ros.deadline_budget import budget_from_parameters
 
 from .bridge_parameters import BRIDGE_PARAMETERS
 from flexlink_ros.driver import Driver, DriverError
@@ -122,7 +123,8 @@ class HwBridgeNode(Node):
             self.driver, self.plant, self.period, convert=self._measure,
             publish=self._publish_sample, ready=start_gate.ready,
             device_silence_latch=p["device_silence_latch"], log=self.get_logger(),
-            ros_now_ns=lambda: self.get_clock().now().nanoseconds)
+            ros_now_ns=lambda: self.get_clock().now().nanoseconds,
+            deadline=budget_from_parameters(p, self.period))
         create_estop_services(self, self.plant, self.loop.lock,
                               after_estop=self.loop.estop_written)
         self.diagnostics = DiagnosticsPublisher(self, self._status, p[DIAGNOSTICS_PERIOD.name],
@@ -198,6 +200,8 @@ class HwBridgeNode(Node):
         if loop.pacer is not None:
             values["schedule_restarts"] = loop.pacer.restarts
             values["lost_periods"] = f"{loop.pacer.lost_periods:.1f}"
+        if loop.deadline is not None:
+            values.update(loop.deadline.key_values())
         values.update(self.plant.key_values())
         values.update({f"driver.{k}": v for k, v in self.driver.statistics().items()})
         if loop.driver_error:

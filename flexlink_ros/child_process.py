@@ -10,6 +10,7 @@ only bounds how long a failing caller hangs.
 """
 from __future__ import annotations
 
+import ctypes
 import os
 import signal
 import subprocess
@@ -18,7 +19,30 @@ import time
 from pathlib import Path
 from typing import Callable, Mapping, Sequence
 
-__all__ = ["ChildProcess"]
+__all__ = ["ChildProcess", "PARENT_PIPE_ENV"]
+
+#: Environment variable naming the file descriptor of a pipe whose other end only the parent
+#: holds: it reads end-of-file when the parent is gone (:mod:`flexlink_ros.node_main` watches it).
+PARENT_PIPE_ENV = "FLEXLINK_PARENT_PIPE_FD"
+_PR_SET_PDEATHSIG = 1
+_libc = None
+
+
+def _death_signal_setter(parent_pid: int, sig: int):
+    """A ``preexec_fn``: the kernel sends ``sig`` to the child when the parent's forking thread
+    dies (by any signal, SIGKILL included); if the parent died before this ran, send it now.
+    ctypes is loaded here, before the fork: the child runs only the prctl call."""
+    global _libc
+    if _libc is None:
+        _libc = ctypes.CDLL(None, use_errno=True)
+    prctl = _libc.prctl
+
+    def set_death_signal():
+        prctl(_PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
+        if os.getppid() != parent_pid:
+            os.kill(os.getpid(), sig)
+    return set_death_signal
+
 
 class ChildProcess:
     """A child process whose merged stdout/stderr is read line by line by a thread.
@@ -40,6 +64,14 @@ class ChildProcess:
         whose output is only forwarded may turn this off.
     replace_env : bool
         Use ``env`` as the whole environment instead of adding it to this process's.
+    die_with_parent : bool
+        Orphans never outlive us: the child gets SIGTERM (its orderly stop) as soon as the
+        thread that started it dies, whatever killed it (``PR_SET_PDEATHSIG``). Start such
+        children from a thread that lives as long as they should (the supervisor's run loop).
+    parent_pipe : int, optional
+        A second way for the same: the read end of a pipe whose write end only this process
+        holds, passed to the child and named in ``FLEXLINK_PARENT_PIPE_FD``; the child reads
+        end-of-file when this process is gone.
 
     Raises
     ------
@@ -49,7 +81,8 @@ class ChildProcess:
 
     def __init__(self, command: Sequence[str], env: Mapping[str, str] | None = None,
                  cwd: str | Path | None = None, on_line: Callable[[str], None] | None = None,
-                 keep_lines: bool = True, replace_env: bool = False):
+                 keep_lines: bool = True, replace_env: bool = False,
+                 die_with_parent: bool = False, parent_pipe: int | None = None):
         command = [str(c) for c in command]
         if not command:
             raise ValueError("command must name a program, got an empty sequence")
@@ -59,10 +92,16 @@ class ChildProcess:
         self._lines: list[str] = []
         self._cond = threading.Condition()
         base = {} if replace_env else dict(os.environ)
+        extra = {"PYTHONUNBUFFERED": "1"}
+        if parent_pipe is not None:
+            extra[PARENT_PIPE_ENV] = str(parent_pipe)
         self.proc = subprocess.Popen(
             command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1,
-            env={**base, **{k: str(v) for k, v in (env or {}).items()}, "PYTHONUNBUFFERED": "1"},
-            cwd=cwd, start_new_session=True)
+            env={**base, **{k: str(v) for k, v in (env or {}).items()}, **extra},
+            cwd=cwd, start_new_session=True,
+            pass_fds=() if parent_pipe is None else (parent_pipe,),
+            preexec_fn=(_death_signal_setter(os.getpid(), signal.SIGTERM) if die_with_parent
+                        else None))
         self._reader = threading.Thread(target=self._read, daemon=True,
                                         name=f"reader-{Path(command[0]).name}")
         self._reader.start()

@@ -20,6 +20,11 @@ What it does, in order:
    refusal by the kernel a warning.
 4. Stops when a signal arrived, when a node sets ``node.exit_code`` (a node that finishes by
    itself, like the scenario player), or when a callback raises (exit code 1).
+   It also stops when its supervisor is gone (orphaned): the supervisor starts it with
+   ``PR_SET_PDEATHSIG`` (SIGTERM at the supervisor's death, any signal, SIGKILL included) and a
+   pipe (``FLEXLINK_PARENT_PIPE_FD``) whose end-of-file a thread here waits for; either stops
+   the node in order (a plant zeroes its torque first), and if that has not ended the process
+   within :data:`ORPHAN_EXIT_BOUND_S`, it kills itself.
 5. Calls each node's optional ``on_shutdown()`` hook (make outputs safe, close files), destroys
    the nodes, shuts rclpy down, and returns the exit code: 0 after a signal (an orderly stop
    is a success), the node's ``exit_code`` if it set one, 1 if a callback raised, 2 for a
@@ -39,6 +44,7 @@ from __future__ import annotations
 import os
 import signal
 import sys
+import threading
 import traceback
 from typing import Callable, Sequence
 
@@ -47,6 +53,49 @@ __all__ = ["run", "run_composed", "CONFIG_ERROR_EXIT", "node_parameters", "help_
 CONFIG_ERROR_EXIT = 2
 SPIN_TIMEOUT_S = 0.1
 _STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+#: An orphaned node (its supervisor gone) has this long [s] for its orderly stop, then it
+#: SIGKILLs itself: no node outlives its supervisor by more.
+ORPHAN_EXIT_BOUND_S = 5.0
+
+
+def _is_pipe(fd: int) -> bool:
+    import stat
+    try:
+        return stat.S_ISFIFO(os.fstat(fd).st_mode)
+    except OSError:
+        return False
+
+
+def _orphan_watch(received: list):
+    """Stop (``received``) when the parent is gone; returns ``is_orphan() -> bool`` for the
+    signal handler, which arms the self-kill bound when SIGTERM came from PR_SET_PDEATHSIG."""
+    from .child_process import PARENT_PIPE_ENV
+    parent = os.getppid()
+    armed = []
+
+    def arm_bound():
+        if not armed:
+            armed.append(threading.Timer(ORPHAN_EXIT_BOUND_S, os.kill,
+                                         (os.getpid(), signal.SIGKILL)))
+            armed[0].daemon = True
+            armed[0].start()
+
+    fd = os.environ.pop(PARENT_PIPE_ENV, None)    # ours only: not passed on to any child
+    if fd and fd.isdigit() and _is_pipe(int(fd)):
+        def wait_for_eof():
+            try:
+                while os.read(int(fd), 1):
+                    pass
+            except OSError:
+                return           # not our pipe (the variable was inherited from elsewhere)
+            arm_bound()
+            received.append(signal.SIGTERM)
+        threading.Thread(target=wait_for_eof, name="parent-pipe", daemon=True).start()
+
+    def on_signal():
+        if os.getppid() != parent:
+            arm_bound()
+    return on_signal
 
 
 def _configuration_errors():
@@ -185,7 +234,10 @@ def run_composed(factories: Sequence[tuple[Callable[..., object], dict]],
     received: list[int] = []
 
     def _on_signal(signum, _frame):
+        orphan_check()
         received.append(signum)
+
+    orphan_check = _orphan_watch(received)
 
     previous = {s: signal.signal(s, _on_signal) for s in _STOP_SIGNALS}
     context = rclpy.Context()

@@ -42,6 +42,7 @@ import traceback
 from dataclasses import dataclass
 from typing import Callable
 
+from .deadline_budget import DEADLINE_EXIT, DeadlineBudget
 from .diagnostics import DiagnosticsPublisher, LoopStatistics
 from .driver import Driver, DriverError, RawSample
 from .pacer import Pacer, lower_timer_slack, shorten_gil_switch_interval
@@ -96,6 +97,10 @@ class TimingWarnings:
     def warn_deadline_miss(self, what: str, value_s: float, target_s: float) -> None:
         pass
 
+    def publish_final(self, timeout_s: float) -> bool:
+        """Publish the node's status now and wait for its delivery (True: acknowledged)."""
+        return True
+
 
 class PlantLoop:
     """The plant loop over ``driver`` (see the module docstring).
@@ -126,6 +131,10 @@ class PlantLoop:
         Late-period warnings.
     on_failure : callable, optional
         ``on_failure(exc)`` after :meth:`fail` made the plant safe (e.g. a final status).
+    deadline : DeadlineBudget, optional
+        Real time: the budget of missed periods; beyond it the loop stops at zero torque
+        (``exit_code`` :data:`~flexlink_ros.deadline_budget.DEADLINE_EXIT`) rather than go on
+        commanding from late estimates.
     steady, wall_ns, ros_now_ns, perf : callable, optional
         Clocks: steady [s], wall [ns] (the command source stamps' clock), ROS time [ns] (for the
         stamps), and the fine clock for latencies [s]. ``time.*`` unless given.
@@ -137,7 +146,7 @@ class PlantLoop:
                  lockstep: bool = False, lockstep_timeout: float = 0.5,
                  device_silence_latch: float = 0.0, log=None, timing: TimingWarnings | None = None,
                  on_failure: Callable[[BaseException], None] | None = None,
-                 steady=time.monotonic, wall_ns=time.time_ns, ros_now_ns=time.time_ns,
+                 deadline: DeadlineBudget | None = None, steady=time.monotonic, wall_ns=time.time_ns, ros_now_ns=time.time_ns,
                  perf=time.perf_counter, sleep=time.sleep):
         if not period > 0:
             raise ValueError(f"period must be > 0 s, got {period!r}")
@@ -151,6 +160,7 @@ class PlantLoop:
         self._steady, self._wall_ns, self._ros_now_ns, self._perf = steady, wall_ns, ros_now_ns, perf
         self._sleep = sleep
         self._on_failure = on_failure
+        self.deadline = deadline
         self.stamper = SampleStamper(device_time_is_ros_time=self.lockstep)
         self.pacer = (None if self.lockstep or driver.self_paced
                       else Pacer(self.period, clock=steady, sleep=sleep))
@@ -231,6 +241,9 @@ class PlantLoop:
             # still count as one.
             self.safety.tick(self._steady(), self._wall_ns())
         self.timing.warn_missed_tick(self.period_stats.tick(start), self.period)
+        if self._deadline_exceeded(start):
+            self.timing.publish_final(timeout_s=1.0)   # outside the lock: the status takes it
+            return
         measurement = self._convert(raw)
         with self.lock:
             self._take_device_state(raw, measurement)
@@ -307,6 +320,8 @@ class PlantLoop:
                 return verdict
             self.controller_seen = True
             self._answered = True
+            if self.deadline is not None:
+                self.deadline.command_arrived(now)
             self.latency.add(self._perf() - self._published_at)
             # A fresh clock reading, not `now`: a process stopped (SIGSTOP, swap) between the
             # two would otherwise write a command the watchdog has long expired.
@@ -392,6 +407,21 @@ class PlantLoop:
         if out.position_limited and self._throttle.ready("position_limit", 1.0):
             self._log.error(f"soft limit: {s.latched.get('soft_limit', '')}: zero torque, "
                             "drive disabled until reset_estop")
+
+    def _deadline_exceeded(self, now: float) -> bool:
+        """Account the period that ends at ``now``; past the budget, stop at zero torque (True)."""
+        with self.lock:
+            if self.deadline is None or not self.started or self.stopped:
+                return False
+            self.deadline.period_ended(now, self._answered)
+            reason = self.deadline.exceeded
+            if reason is None:
+                return False
+            self.failure = reason
+            self.safety.supervisor.set_fault(reason)
+            self.finish(exit_code=DEADLINE_EXIT)
+        self._log.error(f"{reason}: zero torque, stopping; the run is not valid")
+        return True
 
     # -- ending ---------------------------------------------------------------------------------
     def finish(self, exit_code: int = 0) -> None:

@@ -83,6 +83,7 @@ from flexlink_ros.plant_loop import PlantSafety
 from flexlink_ros.plant_loop_runner import PlantLoop
 from flexlink_ros.safety import SafetyLimits
 from flexlink_ros.start_gate import START_PARAMETERS, LoopStartGate
+from flexlink_ros.deadline_budget import DEADLINE_PARAMETERS, budget_from_parameters
 
 from .rig import SimulationDiverged
 from .sim_driver import SimDriver
@@ -128,6 +129,7 @@ PARAMETERS = [
                   "loop (for the visualiser); 0 = off", min_value=0.0, max_value=200.0,
                   read_only=True),
     *START_PARAMETERS,
+    *DEADLINE_PARAMETERS,
     DIAGNOSTICS_PERIOD,
 ]
 
@@ -188,7 +190,8 @@ class SimNode(Node):
             publish=self._publish_sample, ready=start_gate.ready, lockstep=self._lockstep,
             lockstep_timeout=p["lockstep_timeout"], log=self.get_logger(),
             ros_now_ns=lambda: self.get_clock().now().nanoseconds,
-            on_failure=self._on_loop_failure)
+            on_failure=self._on_loop_failure,
+            deadline=None if self._lockstep else budget_from_parameters(p, self._period))
         self._diagnostics = DiagnosticsPublisher(
             self, self._status, p[DIAGNOSTICS_PERIOD.name], hardware_id=self._driver.name,
             stamp_ns=(lambda: round(self._driver.sample.t * 1e9)) if self._lockstep else None)
@@ -320,11 +323,13 @@ class SimNode(Node):
         }
         values.update(loop.period_stats.as_key_values("period"))
         values.update(loop.latency.as_key_values("latency"))
+        if loop.deadline is not None:
+            values.update(loop.deadline.key_values())
         values.update(self._plant.key_values())
         level, message = self._plant.level(watchdog=loop.started and not self._lockstep)
         if self._lockstep and not loop.started and level == OK:
             level, message = WARN, "lock-step: waiting for subscribers"
-        if loop.stopped:
+        if loop.stopped and not loop.failure:
             level, message = OK, "stopped, torque zero"
         if self._fault is not None:
             level, message = ERROR, self._fault

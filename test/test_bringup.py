@@ -255,17 +255,17 @@ def test_bringup_refuses_params_that_its_own_wiring_would_override(tmp_path, sec
 
 
 def test_bringup_marks_only_estimator_and_controllers_restartable(capsys):
-    from flexlink_bringup import bringup
+    from flexlink_bringup import bringup, node_roles
     assert bringup.main(["--restart-policy", "restart", "--dry-run"]) == 0
     assert "restart policy restart (at most 3 per node)" in capsys.readouterr().out
-    assert set(bringup.RESTARTABLE) == {"estimator_node", "mpc_node", "lq_node"}
+    assert set(node_roles.RESTARTABLE) == {"estimator_node", "mpc_node", "lq_node"}
 
 
 def test_bringup_gives_the_real_time_set_up_to_the_loop_nodes_only(capsys):
     """The plant, estimator and controller get the environment that node_main applies
     (test_realtime.py checks that a node does); the scenario player and the recorder stay
     normal processes."""
-    from flexlink_bringup import bringup
+    from flexlink_bringup import bringup, node_roles
     assert bringup.main(["--rt-priority", "40", "--cpu-dma-latency", "0", "--record", "/tmp/x",
                          "--dry-run"]) == 0
     lines = [line for line in capsys.readouterr().out.splitlines() if "/" in line.split()[0]
@@ -276,7 +276,7 @@ def test_bringup_gives_the_real_time_set_up_to_the_loop_nodes_only(capsys):
                             "recorder_node"}
     for name, line in by_node.items():
         tuned = line.startswith("FLEXLINK_RT_PRIORITY=40 FLEXLINK_CPU_DMA_LATENCY_US=0 ")
-        assert tuned == (name in bringup.LOOP_NODES), line
+        assert tuned == (name in node_roles.LOOP_NODES), line
 
 
 # ------------------------------------------------------------------------- the real system

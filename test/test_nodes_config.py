@@ -2,6 +2,7 @@
 check that it says what the code declares (no ROS needed), and that the nodes accept it."""
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -32,8 +33,13 @@ def _declared():
     }
 
 
+def _documented() -> dict:
+    """The file with its commented-out keys (those flexlink-bringup sets) put back."""
+    return yaml.safe_load(re.sub(r"^(    )# (?=[a-z_.]+: )", r"\1", CONFIG.read_text(), flags=re.M))
+
+
 def test_defaults_file_lists_every_parameter_with_its_declared_default():
-    data = yaml.safe_load(CONFIG.read_text())
+    data = _documented()
     declared = _declared()
     assert set(data) == set(declared)
     for node, defaults in declared.items():
@@ -42,6 +48,25 @@ def test_defaults_file_lists_every_parameter_with_its_declared_default():
         for name, value in documented.items():
             # A params file integer for a double parameter is refused by rclpy at start-up.
             assert type(value) is type(defaults[name]), f"{node}.{name}: {value!r}"
+
+
+def test_the_bring_up_accepts_the_defaults_file_as_shipped_and_sets_what_it_comments_out(capsys):
+    """The template is the file to copy for --params: the bring-up accepts it as it is in every
+    mode, and the keys it comments out are exactly those the bring-up sets (so a copy that
+    uncomments one is refused, naming it, rather than silently overridden)."""
+    from flexlink_bringup.bringup import main
+    shipped = yaml.safe_load(CONFIG.read_text())
+    commented = {node: set(values["ros__parameters"]) - set(shipped[node]["ros__parameters"])
+                 for node, values in _documented().items()}
+    wired = {node: set() for node in commented}
+    for argv in ([], ["--lockstep"], ["--rate", "500", "--visualize"], ["--controller", "lq", "--rate", "200"],
+                 ["--estimator", "ekf", "--lockstep", "--record", "/tmp/unused"]):
+        assert main([*argv, "--params", str(CONFIG), "--dry-run"]) == 0, capsys.readouterr().err
+        for line in capsys.readouterr().out.splitlines():
+            node = line.split(" ", 1)[0].rsplit("/", 1)[-1]
+            if node in wired:
+                wired[node] |= set(re.findall(r"-p ([\w.]+):=", line)) - {"use_sim_time"}
+    assert commented == wired
 
 
 @pytest.mark.ros

@@ -1,0 +1,116 @@
+"""Launch planned nodes: commands, readiness conditions, the real-time environment, and one
+:class:`~flexlink_bringup.supervisor.Supervisor` run (or all nodes in this process with
+``composed``). Stop order, loop nodes and restartable nodes come from the node-role table
+(:mod:`flexlink_bringup.node_roles`).
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from .node_executables import find_executable, node_class
+from .node_roles import LOOP_NODES, RESTARTABLE, STOP_ORDER
+from .planner import NodeLaunch, common_ros_args, node_command
+from .supervisor import ChildSpec, SupervisedRun, Supervisor
+from .system import SystemDescription
+
+__all__ = ["commands_for", "realtime_environment", "readiness_conditions", "supervise",
+           "run_composed_nodes", "dry_run_lines"]
+
+
+def realtime_environment(system: SystemDescription) -> dict[str, str]:
+    """The environment that asks ``node_main`` for the real-time set-up of ``system``."""
+    from flexlink_ros import realtime
+    env = {}
+    if system.rt_priority:
+        env[realtime.PRIORITY_ENV] = str(system.rt_priority)
+    if system.cpu_dma_latency is not None:
+        env[realtime.DMA_LATENCY_ENV] = str(system.cpu_dma_latency)
+    return env
+
+
+def commands_for(nodes: list[NodeLaunch], system: SystemDescription,
+                 params_files: list[Path]) -> dict:
+    """``{name: command}`` of the planned nodes; FileNotFoundError names a missing executable."""
+    common = common_ros_args(system, params_files)
+    return {n.name: node_command(n, find_executable(n.name), common) for n in nodes}
+
+
+def dry_run_lines(nodes: list[NodeLaunch], commands: dict, realtime_env: dict) -> list[str]:
+    """The command lines ``--dry-run`` prints (a late parameter shown as where it comes from)."""
+    lines = []
+    for n in nodes:
+        cmd = commands[n.name]
+        if callable(cmd):
+            cmd = cmd({}, dry_run=True)
+        env = realtime_env if n.name in LOOP_NODES else {}
+        lines.append(" ".join([f"{k}={v}" for k, v in env.items()] + list(cmd)))
+    return lines
+
+
+def readiness_conditions(nodes: list, namespace: str | None):
+    """``{name: ready(pid)}`` for the supervisor, and the listener to close after the run.
+
+    A ROS node is ready when its latched ``~/ready`` status from that very process has arrived
+    (a status left by an earlier process of the same name does not count); the emulator when
+    its ready file from that process exists.
+    """
+    from flexlink_ros.readiness import ReadinessListener, read_ready_file
+    ros_nodes = [n.name for n in nodes if n.ros]
+    listener = ReadinessListener(namespace) if ros_nodes else None
+    conditions = {}
+    for n in nodes:
+        if n.ros:
+            listener.watch(n.name)
+            conditions[n.name] = lambda pid, name=n.name: listener.status(name, pid)
+        elif n.ready_file is not None:
+            conditions[n.name] = lambda pid, path=n.ready_file: read_ready_file(path, pid)
+    return conditions, listener
+
+
+def supervise(nodes: list, commands: dict, system: SystemDescription, *,
+              stop_signals: list | None = None) -> SupervisedRun:
+    """Run the planned nodes under one :class:`~flexlink_bringup.supervisor.Supervisor`.
+
+    Each child starts once the children it waits for are ready (:func:`readiness_conditions`);
+    the loop nodes get the real-time environment; they stop in the table's stop order (the
+    plant first: it zeroes its torque). ``stop_signals``: the caller's list of received
+    SIGINT/SIGTERM (an experiment sequence keeps one for all its runs).
+    """
+    realtime_env = realtime_environment(system)
+    ready, listener = readiness_conditions(nodes, system.namespace)
+    try:
+        return Supervisor(
+            [ChildSpec(n.name, commands[n.name], finishes_run=n.finishes_run,
+                       ready=ready.get(n.name), wait_ready=n.wait_ready,
+                       start_after=n.start_after, restartable=n.name in RESTARTABLE,
+                       env=realtime_env if n.name in LOOP_NODES else {}) for n in nodes],
+            stop_order=[name for name in STOP_ORDER if name in commands],
+            max_duration=system.timeout, restart_policy=system.restart_policy,
+            max_restarts=system.max_restarts or 1, stop_signals=stop_signals).run()
+    finally:
+        if listener is not None:
+            listener.close()
+
+
+def run_composed_nodes(nodes: list[NodeLaunch], system: SystemDescription,
+                       params_files: list[Path]) -> int:
+    """All nodes in this process on one executor (``composed``); the exit code."""
+    from flexlink_ros.node_main import run_composed
+    os.environ.update(realtime_environment(system))   # one process: the recorder shares it
+    common = common_ros_args(system, params_files)
+    factories = []
+    for n in nodes:
+        if not n.ros:
+            raise ValueError(f"{n.name} is not a node and cannot be composed")
+        launch = n
+        if n.name == "recorder_node":   # positional arguments become parameters
+            launch = NodeLaunch(n.name, [], {"bag_path": n.arguments[0], "storage":
+                                             n.arguments[2], **n.parameters})
+        factories.append((node_class(n.name), {"cli_args": launch.ros_args(common)}))
+    # Shutdown hooks run in list order: plant first, recorder last (as in STOP_ORDER).
+    order = {name: i for i, name in enumerate(STOP_ORDER)}
+    factories_stop_first = [f for _, f in sorted(zip([order[n.name] for n in nodes], factories),
+                                                 key=lambda p: p[0])]
+    return run_composed(factories_stop_first, args=["flexlink-bringup"],
+                        executor=system.executor)

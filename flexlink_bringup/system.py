@@ -1,0 +1,189 @@
+"""``SystemDescription``: what a flexlink system is made of, filled by the CLI or by Python code.
+
+The bottom of the bring-up (it imports no other bring-up module but the node-role table)::
+
+    system (this)  ->  planner (nodes to start)  ->  launch (supervised processes)
+                   ->  runner (run_system: one run or an experiment sequence, status, report)
+                   ->  bringup (the flexlink-bringup CLI: argparse into a SystemDescription)
+
+Example (Python)::
+
+    from flexlink_bringup.system import SystemDescription
+    from flexlink_bringup.runner import run_system
+    result = run_system(SystemDescription(controller="lq", lockstep=True, record="out/runs"))
+    result.exit_status, result.run_dir
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from flexlink_ros.deadline_budget import DEFAULT_MAX_GAP_S, DEFAULT_MAX_MISSED_SHARE
+
+__all__ = ["SystemDescription", "DEFAULT_MAX_RESTARTS", "RATE_RANGE_HZ", "TUNED_RATE_HZ"]
+
+DEFAULT_MAX_RESTARTS = 3
+#: Allowed rate [Hz]: the nodes' control_period range is 1e-4 .. 0.1 s.
+RATE_RANGE_HZ = (10.0, 10000.0)
+#: The rate the shipped controller presets (config/mpc_test1.yaml, mpc_test2.yaml, lq.yaml) were
+#: tuned at: the nodes' default control_period, 1 ms. Their horizons count samples.
+TUNED_RATE_HZ = 1000.0
+
+
+@dataclass
+class SystemDescription:
+    """One flexlink system: plant, estimator, controller, scenario and how to run them.
+
+    The fields are the ``flexlink-bringup`` options of the same name (``--help`` says what each
+    does). ``experiment`` set: run identification experiments (``excitation_node`` in place of
+    estimator, controller and scenario). ``params`` are ROS parameter files for every node;
+    ``record`` the folder in which each run gets its own run folder. ``deadline_share`` /
+    ``deadline_gap`` are the real-time deadline budget
+    (:class:`flexlink_ros.deadline_budget.DeadlineBudget`): beyond it the run is invalid.
+    """
+
+    plant: str = "sim"
+    controller: str = "mpc"
+    estimator: str = "kalman"
+    scenario: str = "test1"
+    experiment: str | None = None
+    params: list = field(default_factory=list)
+    record: str | Path | None = None
+    storage: str = "sqlite3"
+    namespace: str | None = None
+    rate: float | None = None
+    lockstep: bool = False
+    composed: bool = False
+    executor: str = "events"
+    rt_priority: int = 0
+    cpu_dma_latency: int | None = None
+    driver: str | None = None
+    emulate: bool = False
+    restart_policy: str = "stop"
+    max_restarts: int | None = None
+    timeout: float | None = None
+    visualize: bool = False
+    report: bool = True
+    deadline_share: float = DEFAULT_MAX_MISSED_SHARE
+    deadline_gap: float = DEFAULT_MAX_GAP_S
+
+    @property
+    def realtime(self) -> bool:
+        """Runs on the wall clock (everything but the simulator's lock-step mode)."""
+        return not self.lockstep
+
+    @property
+    def period_parameters(self) -> dict:
+        """``{"control_period": 1/rate}`` when a rate is set, else ``{}`` (the nodes' own)."""
+        return {"control_period": 1.0 / self.rate} if self.rate else {}
+
+    @property
+    def sim_time_parameters(self) -> dict:
+        return {"use_sim_time": True} if self.lockstep else {}
+
+    def params_files(self) -> list[Path]:
+        """The ``params`` files, resolved; FileNotFoundError names the missing ones."""
+        files = [Path(f) for f in self.params]
+        missing = [str(f) for f in files if not f.is_file()]
+        if missing:
+            raise FileNotFoundError(f"parameter file(s) not found: {', '.join(missing)}")
+        return [f.resolve() for f in files]
+
+    def problem(self) -> str | None:
+        """The first thing wrong with the description (a message for the user), or None.
+
+        Sets ``max_restarts`` to its default when it was not given.
+        """
+        return (check_namespace(self) or check_plant_options(self) or check_rate_option(self)
+                or check_restart_options(self) or check_realtime_options(self)
+                or check_deadline_options(self))
+
+
+def check_restart_options(s: SystemDescription) -> str | None:
+    """What is wrong with ``restart_policy`` / ``max_restarts``, or None."""
+    if s.restart_policy not in ("stop", "restart"):
+        return f"--restart-policy {s.restart_policy!r}: must be 'stop' or 'restart'"
+    if s.max_restarts is not None and s.restart_policy != "restart":
+        return ("--max-restarts needs --restart-policy restart (with the default policy 'stop' "
+                "nothing is restarted)")
+    if s.max_restarts is None:
+        s.max_restarts = DEFAULT_MAX_RESTARTS
+    if not 1 <= s.max_restarts <= 100:
+        return f"--max-restarts {s.max_restarts}: must be an integer in 1..100"
+    if s.restart_policy == "restart" and s.composed:
+        return ("--restart-policy restart needs separate processes: with --composed every node "
+                "runs in one process, which cannot restart one of them")
+    return None
+
+
+def check_realtime_options(s: SystemDescription) -> str | None:
+    """What is wrong with ``rt_priority`` / ``cpu_dma_latency``, or None."""
+    from flexlink_ros.realtime import RealtimeRequest
+    try:
+        RealtimeRequest(priority=s.rt_priority, cpu_dma_latency_us=s.cpu_dma_latency)
+    except ValueError as exc:
+        return f"--rt-priority / --cpu-dma-latency: {exc}"
+    return None
+
+
+def check_deadline_options(s: SystemDescription) -> str | None:
+    """What is wrong with the deadline budget, or None."""
+    if not (math.isfinite(s.deadline_share) and 0.0 <= s.deadline_share <= 1.0):
+        return (f"--deadline-share {s.deadline_share:g}: must be a share of the periods in "
+                "0..1 (1: off)")
+    if not (math.isfinite(s.deadline_gap) and 0.0 <= s.deadline_gap <= 60.0):
+        return f"--deadline-gap {s.deadline_gap:g}: must be 0..60 s (0: off)"
+    return None
+
+
+def check_rate_option(s: SystemDescription) -> str | None:
+    """What is wrong with ``rate``, or None."""
+    if s.rate is None:
+        return None
+    low, high = RATE_RANGE_HZ
+    if not (math.isfinite(s.rate) and low <= s.rate <= high):
+        return f"--rate {s.rate:g}: must be a sample rate in {low:g}..{high:g} Hz"
+    return None
+
+
+def check_plant_options(s: SystemDescription) -> str | None:
+    """What is wrong with the plant/driver options, or None."""
+    if s.plant not in ("sim", "hw"):
+        return f"--plant {s.plant!r}: must be 'sim' or 'hw'"
+    if s.plant != "hw":
+        if s.driver or s.emulate:
+            return "--driver/--emulate need --plant hw"
+        return None
+    if s.lockstep:
+        return "--lockstep is a simulator mode; the hardware (--plant hw) runs in real time"
+    if s.emulate and s.driver not in (None, "udp"):
+        return f"--emulate starts a UDP device emulator; it cannot stand in for --driver {s.driver}"
+    if s.emulate and s.composed:
+        return ("--emulate with --composed is not supported (the emulator is a separate process, "
+                "not a node): run without --composed")
+    if s.driver == "nidaqmx":
+        from flexlink_ros.driver import DriverError
+        from flexlink_hw.nidaqmx_driver import _import_nidaqmx
+        try:
+            _import_nidaqmx()
+        except DriverError as exc:
+            return f"--driver nidaqmx: {exc}"
+    return None
+
+
+def check_namespace(s: SystemDescription) -> str | None:
+    """What is wrong with ``namespace`` as a ROS namespace, or None."""
+    if not s.namespace:
+        return None
+    from rclpy.exceptions import InvalidNamespaceException
+    from rclpy.validate_namespace import validate_namespace
+    ns = "/" + s.namespace.strip("/")
+    try:
+        validate_namespace(ns)
+    except InvalidNamespaceException as exc:
+        reason = str(exc).splitlines()[0]
+        return (f"--namespace {s.namespace!r} is not a valid ROS namespace ({reason}); use "
+                "letters, digits and '_', tokens separated by '/', none starting with a digit, "
+                "e.g. rig_1")
+    return None
