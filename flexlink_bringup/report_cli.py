@@ -4,10 +4,14 @@ Reads any flexlink bag (:mod:`flexlink_bringup.bag_series`), computes the same m
 offline experiment with :func:`flexlink_control.metrics.step_metrics`, and writes
 
 - ``metrics.json``: the ``step_metrics`` fields (times from the first sample, in lock-step and
-  real-time bags alike), plus ``bag`` (path, namespace, message counts, samples, the first
+  real-time bags alike), plus ``run`` (how the run ended, from the bag's metadata:
+  :mod:`flexlink_bringup.run_status`; ``valid`` false for an interrupted, failed or invalid run,
+  with the ``reason``), ``bag`` (path, namespace, message counts, samples, the first
   sample's absolute stamp ``start_time_s``) and ``controller_diagnostics`` (last solve-time statistics the controller reported),
-- ``response.png``: hub angle and set-point, torque, strain (measured and estimated),
-- ``solve_time.png``: the controller's solve-time p50/p99/max over the run (if reported).
+- ``response.png``: hub angle and set-point, torque, strain (measured and estimated), titled
+  with the scenario, controller, estimator and plant, and with the run's state if not finished,
+- ``solve_time.png``: the controller's solve-time p50/p99/max over the run (if reported), with
+  the control period as the target line (a solve must end within it).
 
 Differences from the offline experiment, by necessity: the bag has what the rig publishes, so
 the angle is the encoder's (quantised) and the strain the measured one (noisy); the offline run
@@ -26,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from .bag_series import RunSeries, read_bag
+from .run_status import RunStatus, read_bag_status
 
 __all__ = ["make_report", "compute_metrics", "main"]
 
@@ -77,12 +82,31 @@ def compute_metrics(series: RunSeries, link_parameters=None) -> dict:
     return metrics
 
 
-def _plots(series: RunSeries, out: Path) -> list[Path]:
+#: ``metrics.json`` ``run`` of a bag without a run status (not recorded by flexlink-bringup).
+_UNKNOWN_RUN = {"state": "unknown", "valid": None,
+                "reason": "the bag holds no run status (not recorded by flexlink-bringup)"}
+
+
+def _title(status: RunStatus | None) -> tuple[str, str]:
+    """The plots' title (what ran) and, for a run that did not finish, what happened to it."""
+    if status is None:
+        return "flexlink run", ""
+    sys_ = status.system
+    what = ", ".join(f"{k} {sys_[k]}" for k in ("controller", "estimator", "plant")
+                     if sys_.get(k))
+    title = f"{sys_.get('scenario', 'run')}: {what}" if what else sys_.get("scenario", "run")
+    return title, "" if status.valid else status.headline()
+
+
+def _plots(series: RunSeries, out: Path, status: RunStatus | None = None) -> list[Path]:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     files = []
+    title, warning = _title(status)
     fig, ax = plt.subplots(3, 1, sharex=True, figsize=(9, 8))
+    fig.suptitle(title + (f"\n{warning}" if warning else ""),
+                 color="black" if not warning else "firebrick")
     ax[0].plot(series.t, np.degrees(series.position), label="hub angle q")
     if series.reference.size:
         ax[0].step(series.t, np.degrees(series.reference_at(series.t)), where="post",
@@ -112,9 +136,14 @@ def _plots(series: RunSeries, out: Path) -> list[Path]:
         for k in keys:
             tt, vv = zip(*diag[k])
             ax.plot(tt, np.array(vv) * 1e3, marker=".", label=k.split(".")[1])
+        target = [v for _, v in diag.get("solve_time.target", []) if math.isfinite(v)]
+        if target:
+            ax.axhline(target[-1] * 1e3, color="firebrick", linestyle="--",
+                       label=f"control period {target[-1] * 1e3:g} ms (the deadline)")
         ax.set_ylabel("solve time [ms]")
         ax.set_xlabel("time since the first sample [s]")
-        ax.set_title(f"{name}: solve time (1 s windows)")
+        ax.set_title(f"{title}\n{name}: solve time (1 s windows)"
+                     + (f"\n{warning}" if warning else ""))
         ax.legend(loc="best")
         fig.tight_layout()
         files.append(out / "solve_time.png")
@@ -129,12 +158,14 @@ def make_report(bag: str | Path, out: str | Path | None = None, namespace: str |
     bag = Path(bag)
     out = Path(out) if out is not None else bag.parent / "report"
     series = read_bag(bag, namespace)
+    status = read_bag_status(bag)
     out.mkdir(parents=True, exist_ok=True)
     metrics = compute_metrics(series, link_parameters)
     metrics["bag"]["path"] = str(bag.resolve())
+    metrics["run"] = status.as_dict() if status is not None else dict(_UNKNOWN_RUN)
     path = out / "metrics.json"
     path.write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
-    return [path, *_plots(series, out)]
+    return [path, *_plots(series, out, status)]
 
 
 def main(argv=None) -> int:
@@ -153,13 +184,25 @@ def main(argv=None) -> int:
             from flexlink_model import load_parameters
             link = load_parameters(args.link_params)
         files = make_report(args.bag, args.out, args.namespace, link)
+        status = read_bag_status(Path(args.bag))
+        if status is not None and not status.valid:
+            print(f"flexlink-report: {status.headline()}", file=sys.stderr)
         if args.animate:
             from flexlink_model import LinkParameters
 
             from .animation import animation_from_bag
             out = Path(args.out) if args.out else Path(args.bag).parent / "report"
-            info = animation_from_bag(args.bag, out / f"animation.{args.animate}",
-                                      link or LinkParameters(), args.namespace)
+            target = out / f"animation.{args.animate}"
+            try:
+                info = animation_from_bag(args.bag, target, link or LinkParameters(),
+                                          args.namespace)
+            except KeyboardInterrupt:   # Ctrl-C: keep the report, drop the half-written file
+                target.unlink(missing_ok=True)
+                for f in files:
+                    print(f)
+                print("flexlink-report: interrupted while writing the animation; the report "
+                      "above is complete, the animation was not written", file=sys.stderr)
+                return 130
             print(f"animation: {info['frames']} frames, deflection x{info['magnification']:g}, "
                   f"{info['bytes'] / 1e6:.1f} MB", file=sys.stderr)
             files.append(Path(info["path"]))

@@ -13,6 +13,7 @@ import argparse
 import json
 import math
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -214,15 +215,25 @@ def _monte_carlo(args) -> int:
                          lq_settings=args.lq_settings, seed=args.seed + i,
                          duration_s=args.duration, tag={"sample": i})
                  for c in controllers for i, p in enumerate(links)]
-        result = run_sweep(specs, scheduler=args.scheduler, workers=args.workers,
-                           progress=not args.no_progress, label="monte-carlo")
+        done, started = [], time.perf_counter()
+        try:
+            result = run_sweep(specs, scheduler=args.scheduler, workers=args.workers,
+                               progress=not args.no_progress, label="monte-carlo",
+                               on_outcome=done.append)
+            interrupted = False
+        except KeyboardInterrupt:     # Ctrl-C: keep (and write) the runs that completed
+            from .sweeps import SweepResult
+            result = SweepResult(sorted(done, key=lambda o: o.index),
+                                 time.perf_counter() - started, "dask" if args.scheduler else "local")
+            interrupted = True
     except (ValueError, OSError) as exc:
         print(f"flexlink-experiment: error: {exc}", file=sys.stderr)
         return 2
     report = {"engine": result.engine, "runs_per_second": result.runs_per_second,
-              "wall_time_s": result.wall_time_s, "seed": args.seed, "samples": args.monte_carlo}
+              "wall_time_s": result.wall_time_s, "seed": args.seed, "samples": args.monte_carlo,
+              "interrupted": interrupted, "runs_completed": len(result.outcomes)}
     for c in controllers:
-        outs = [o for o, s in zip(result.outcomes, specs) if s.controller == c]
+        outs = [o for o in result.outcomes if specs[o.index].controller == c]
         report[c] = summarize(outs)
         report[c]["runs_detail"] = [{"sample": o.tag.get("sample"), "error": o.error,
                                      **{k: _jsonable(v) for k, v in o.metrics.items()}}
@@ -239,6 +250,10 @@ def _monte_carlo(args) -> int:
               f"{r['overshoot_pct']['max']} %, settling max {r['settling_time_s']['max']} s "
               f"({r['settling_time_s']['unmet']} unsettled), QP failures max "
               f"{r['qp_failures']['max']}", file=sys.stderr)
+    if interrupted:
+        print(f"interrupted: {len(result.outcomes)} of {len(specs)} runs completed, kept in the "
+              "summary", file=sys.stderr)
+        return 130
     print(f"{len(specs)} runs on {result.engine} in {result.wall_time_s:.1f} s: "
           f"{result.runs_per_second:.2f} runs/s", file=sys.stderr)
     return 0

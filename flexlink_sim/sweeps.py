@@ -143,6 +143,13 @@ def _progress_bar(total: int, enabled: bool, label: str):
     return tqdm(total=total, desc=label, unit="run", file=sys.stderr, leave=False)
 
 
+def _leave_sigint_to_parent() -> None:
+    """Pool workers ignore SIGINT: a terminal's Ctrl-C reaches the whole process group, and the
+    parent alone decides (it stops submitting and keeps what completed)."""
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def run_sweep(specs: Sequence[RunSpec], *, scheduler: Any = None, workers: int | None = None,
               progress: bool = True, label: str = "sweep",
               on_outcome: Callable[[RunOutcome], None] | None = None) -> SweepResult:
@@ -187,10 +194,15 @@ def run_sweep(specs: Sequence[RunSpec], *, scheduler: Any = None, workers: int |
         if scheduler is None:
             engine = "local"
             n = workers or min(len(specs), os.cpu_count() or 1)
-            with concurrent.futures.ProcessPoolExecutor(max_workers=n) as pool:
+            with concurrent.futures.ProcessPoolExecutor(max_workers=n,
+                                                        initializer=_leave_sigint_to_parent) as pool:
                 futures = [pool.submit(_indexed, (i, s)) for i, s in enumerate(specs)]
-                for fut in concurrent.futures.as_completed(futures):
-                    collect(fut.result())
+                try:
+                    for fut in concurrent.futures.as_completed(futures):
+                        collect(fut.result())
+                except KeyboardInterrupt:   # Ctrl-C: run nothing more (the caller keeps
+                    pool.shutdown(wait=False, cancel_futures=True)   # what on_outcome got)
+                    raise
         else:
             from distributed import Client, as_completed
             engine = "dask"

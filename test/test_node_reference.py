@@ -15,16 +15,34 @@ def test_nodes_md_is_up_to_date():
 
 
 @pytest.mark.ros
-def test_every_node_executable_is_in_the_reference():
-    """An independent list (setup.py's console scripts) against the reference's nodes."""
-    import ast
+def test_every_node_executable_is_in_the_reference_and_installed():
+    """The node-role table (flexlink_bringup.node_roles) against the reference's nodes and the
+    installed distribution's console scripts (what setup.py made of the table)."""
+    from importlib.metadata import distribution
+
     from flexlink_bringup.node_reference import NODES
-    setup = (DOC.parent.parent / "setup.py").read_text()
-    tree = ast.parse(setup)
-    nodes = next(ast.literal_eval(n.value) for n in ast.walk(tree)
-                 if isinstance(n, ast.Assign) and getattr(n.targets[0], "id", "") == "NODES")
-    ros_nodes = set(nodes) - {"udp_emulator"}        # a device emulator, not a ROS node
+    from flexlink_bringup.node_roles import NODE_ROLES
+    ros_nodes = {r.executable for r in NODE_ROLES if r.ros}
     assert set(NODES) == ros_nodes
+    scripts = {ep.name: ep.value for ep in distribution("flexlink").entry_points
+               if ep.group == "console_scripts"}
+    for r in NODE_ROLES:
+        assert scripts.get(r.executable) == r.entry_point, r
     text = DOC.read_text()
     for name in ros_nodes:
         assert f"## {name}\n" in text
+
+
+def test_the_node_roles_cover_every_controller_and_stop_the_plant_first():
+    """Every registered controller has a row with role "controller", loop and restartable;
+    the plants stop before anything that commands them, the recorder last."""
+    from flexlink_bringup.node_roles import NODE_ROLES, STOP_ORDER, role
+    from flexlink_control.construction import CONTROLLERS
+    for kind in CONTROLLERS.values():
+        r = role(kind.node)
+        assert (r.kind, r.loop, r.restartable) == ("controller", True, True), r
+    plants = [i for i, r in enumerate(NODE_ROLES) if r.kind == "plant"]
+    commanders = [i for i, r in enumerate(NODE_ROLES)
+                  if r.kind in ("controller", "excitation", "estimator")]
+    assert max(plants) < min(commanders)
+    assert STOP_ORDER[-1] == "recorder_node"
