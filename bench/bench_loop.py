@@ -12,9 +12,10 @@ Before the loop, the transport floor is measured in the same run (``bench_transp
 JointState/Float64 ping-pong between two fresh processes with the same executor and QoS), so the
 loop latency can be given as a ratio to the middleware's own round trip.
 
-Output (``--json``: one line) includes ``loop_rate_hz``, ``overrun_pct`` (periods whose sample got
-no answer within one period, or that never ran: ``lost_periods_pct``, the plant's schedule
-restarted after a stall), ``latency_p50_ms`` / ``latency_p99_ms`` (sample published ->
+Output (``--json``: one line) includes ``loop_rate_hz``, ``overrun_pct`` (the plant's deadline
+account, :func:`deadline_overrun_pct`: the share of the nominal periods that got no command in
+time or never ran; 0..100 by construction), ``lost_periods_pct`` (the plant's schedule restarted
+after a stall), ``latency_p50_ms`` / ``latency_p99_ms`` (sample published ->
 answering command published), ``transport_rtt_p50_ms`` and CPU per node (percent of one core,
 from /proc).
 
@@ -24,7 +25,8 @@ late answer to sample k-1 arriving in period k passes for k's answer (reported h
 ``plant_*``, biased low once answers are late: at 1 kHz it showed p99 0.85 ms while 17 % of the
 answers were in fact later than a period). The controller knows the stamp of the sample it
 answers, so ``mpc_node``'s ``answer_latency.*`` (stamp -> command published, real time only) is
-exact per sample and is what ``latency_*`` and ``overrun_pct`` report for ``--chain nodes``. It
+exact per sample and is what ``latency_*`` and ``controller_overrun_pct`` (answers later than a
+period, from the controller's view) report for ``--chain nodes``. It
 ends at the publication: the command's delivery to the plant, one hop (about half of
 ``transport_rtt_p50_ms``), is not in it. The relay chain has no controller diagnostics and
 reports the plant's view.
@@ -157,6 +159,19 @@ class DiagnosticsListener:
     def close(self) -> None:
         self._rclpy.try_shutdown()
         self._thread.join(timeout=2.0)
+
+
+def deadline_overrun_pct(first: dict, last: dict) -> float:
+    """Overrun share [%] between two sim_node statuses: the periods, out of the nominal periods
+    of the window, that went without an answer in time or never ran (the plant's deadline
+    account, flexlink_ros.deadline_budget, one entry per nominal period). Both counts come from
+    the same counter pair of the same node, so the result is in 0..100 by construction (the
+    ratio of counters from different nodes and windows that gave 908 % is gone)."""
+    periods = _f(last, S.DEADLINE_PERIODS) - _f(first, S.DEADLINE_PERIODS)
+    missed = _f(last, S.DEADLINE_MISSED) - _f(first, S.DEADLINE_MISSED)
+    if not periods > 0:
+        raise ValueError(f"no periods in the window (deadline.periods {periods})")
+    return 100.0 * missed / periods
 
 
 def _f(values: dict, key: str) -> float:
@@ -321,6 +336,7 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
     # every overrun figure below is over the nominal periods, run + lost.
     d_lost = _f(last, S.LOST_PERIODS) - _f(first, S.LOST_PERIODS)
     run_share = d_periods / max(d_periods + d_lost, 1.0)
+    deadline_pct = deadline_overrun_pct(first, last)
     lat_p50, lat_p99, lat_max, per_p99, per_max = (
         _windows_ms(windows, key) for key in
         (stat(S.LATENCY, "p50"), stat(S.LATENCY, "p99"), stat(S.LATENCY, "max"),
@@ -365,7 +381,8 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
         ans = lambda key: _windows_ms(mpc_windows, key)
         out.update({
             "latency_source": "controller: sample stamp -> answering command published",
-            "overrun_pct": 100.0 * (1.0 - on_time * run_share),
+            "overrun_pct": deadline_pct,
+            "controller_overrun_pct": 100.0 * (1.0 - on_time * run_share),
             "answered_pct": 100.0 * answered,
             "answered_late_pct": 100.0 * d_ans_over / max(d_ans, 1.0),
             # Estimates older than stale_after_periods on arrival (observed, never answered),
@@ -389,7 +406,7 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
     else:  # relay chain: no controller diagnostics, only the plant's (biased) view
         out.update({
             "latency_source": "plant: first command after the sample (biased low when late)",
-            "overrun_pct": 100.0 * (1.0 - (1.0 - out["plant_unanswered_pct"] / 100.0) * run_share),
+            "overrun_pct": deadline_pct,
             "latency_p50_ms": out["plant_first_command_latency_p50_ms"],
             "latency_p99_ms": out["plant_first_command_latency_p99_ms"],
             "latency_max_ms": out["plant_first_command_latency_max_ms"],

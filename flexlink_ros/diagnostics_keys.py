@@ -135,9 +135,16 @@ class SimNode(PlantSafety, Common):
     PERIOD = "period"
     LATENCY = "latency"
     STAT_PREFIXES = (PERIOD, LATENCY)
-    CONDITIONAL = (FAULT,)
     PERIOD_COUNT = "period.count"
     PERIOD_OVERRUNS = "period.overruns"
+    #: Real time only: the deadline account (flexlink_ros.deadline_budget), one entry per
+    #: nominal period, so missed <= periods.
+    DEADLINE_PERIODS = "deadline.periods"
+    DEADLINE_MISSED = "deadline.missed"
+    DEADLINE_MISSED_PCT = "deadline.missed_pct"
+    DEADLINE_LONGEST_GAP_S = "deadline.longest_gap_s"
+    CONDITIONAL = (FAULT, DEADLINE_PERIODS, DEADLINE_MISSED, DEADLINE_MISSED_PCT,
+                   DEADLINE_LONGEST_GAP_S)
 
 
 class EstimatorNode(Common):

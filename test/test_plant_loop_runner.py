@@ -244,3 +244,97 @@ def test_rate_limit_bounds_the_applied_torque_from_one_period_to_the_next():
     steps = [b - a for a, b in zip([0.0] + held, held)]
     assert max(steps) <= rate * T + 1e-12           # round-off of the bound (see safety.py)
     assert held[-1] == pytest.approx(min(1.5, 20 * rate * T))   # and it does ramp up
+
+
+# -------------------------------------------------------------- the deadline budget (real time)
+def _with_budget(share, gap):
+    from flexlink_ros.deadline_budget import DeadlineBudget
+    loop, driver, clock, published = make()
+    loop.deadline = DeadlineBudget(T, max_missed_share=share, max_gap_s=gap, min_periods=100)
+    return loop, driver, clock, published
+
+
+def test_a_loop_beyond_its_missed_share_stops_at_zero_torque_with_exit_code_3():
+    """Every other period unanswered (50 %) against a 10 % budget: judged from period 100 on,
+    the loop stops there (not earlier: the share is not judged before min_periods), writes zero
+    torque, and says why."""
+    from flexlink_ros.deadline_budget import DEADLINE_EXIT
+    loop, driver, clock, _ = _with_budget(0.10, 0.0)
+    k = 0
+    while not loop.stopped and k < 1000:
+        period(loop, clock, 1.0 if k % 2 == 0 else None)
+        k += 1
+    assert loop.stopped and loop.exit_code == DEADLINE_EXIT
+    # Period k is judged when sample k+1 is due; 100 periods are judged at k = 100.
+    assert k == 101, k
+    assert driver.writes[-1] == (0.0, False)
+    assert "did not keep up" in loop.failure and "10 %" in loop.failure
+    assert loop.safety.supervisor.present    # ERROR on the plant's diagnostics
+    # Commands after the stop are not applied.
+    loop.take_command(1.0, clock.wall_ns())
+    assert driver.writes[-1][0] == 0.0
+
+
+def test_a_stall_of_the_loop_itself_counts_its_lost_periods_and_the_gap_trips():
+    """The loop thread stalls 0.3 s (300 periods that never ran): they count as periods and as
+    missed (so the share stays a share), and the 0.25 s gap budget stops the run."""
+    loop, driver, clock, _ = _with_budget(1.0, 0.25)
+    for _ in range(10):
+        period(loop, clock, 0.5)
+    clock.t += 0.3
+    period(loop, clock, 0.5)
+    budget = loop.deadline
+    assert loop.stopped and "s without a fresh command" in loop.failure
+    # The first period opens the start gate (not judged); 9 answered periods, then one that
+    # ends 0.3 s + T after the last: 301 periods, of which 300 never ran.
+    assert (budget.periods, budget.missed) == (9 + 301, 300)
+    assert 0.0 <= budget.missed_pct <= 100.0
+    assert driver.writes[-1] == (0.0, False)
+
+
+def test_the_missed_share_is_a_share_of_the_periods_by_construction():
+    """Any sequence of answered / unanswered periods and stalls: missed <= periods, so the
+    percentage is never above 100 (bench_loop.py once printed 908 %)."""
+    import random
+
+    from flexlink_ros.deadline_budget import DeadlineBudget
+    rng = random.Random(1)
+    budget = DeadlineBudget(T, max_missed_share=1.0, max_gap_s=0.0)
+    t, reference_periods, reference_missed = 0.0, 0, 0
+    for _ in range(5000):
+        # A period of 1 T, or a stall of several T (the periods between never ran).
+        elapsed = 1 if rng.random() < 0.9 else rng.randint(2, 50)
+        t += elapsed * T
+        answered = rng.random() < 0.5
+        budget.period_ended(t, answered)
+        reference_periods += elapsed
+        reference_missed += (elapsed - 1) + (not answered)
+        assert budget.missed <= budget.periods
+    # An independent count of the same sequence.
+    assert (budget.periods, budget.missed) == (reference_periods, reference_missed)
+    assert 0.0 <= budget.missed_pct <= 100.0
+
+
+def test_bench_loop_overrun_is_the_plants_deadline_account_within_0_and_100():
+    """bench/bench_loop.py's overrun_pct: the missed periods between two sim_node statuses,
+    over the periods between them (the same counter pair), so never above 100 %."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    bench = Path(__file__).resolve().parent.parent / "bench"
+    sys.path.insert(0, str(bench))
+    try:
+        spec = importlib.util.spec_from_file_location("bench_loop_under_test",
+                                                      bench / "bench_loop.py")
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+    finally:
+        sys.path.remove(str(bench))
+    first = {"deadline.periods": "1000", "deadline.missed": "40"}
+    last = {"deadline.periods": "16000", "deadline.missed": "15040"}   # every period missed
+    assert module.deadline_overrun_pct(first, last) == 100.0
+    last["deadline.missed"] = "1540"
+    assert module.deadline_overrun_pct(first, last) == 10.0
+    with pytest.raises(ValueError, match="no periods"):
+        module.deadline_overrun_pct(first, first)
