@@ -18,6 +18,10 @@ $(STAMP): requirements.txt requirements-interfaces.txt setup.py setup.cfg packag
 	$(PY) -m pip install --quiet -r requirements.txt -r requirements-interfaces.txt
 	interfaces/build.sh $(VENV)
 	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
+	# Compile the numba kernels now (cache=True writes them next to their modules): a short
+	# offline run of both controllers calls every kernel the nodes call, so no node of the first
+	# run spends its start-up compiling (a minute on a loaded machine).
+	$(VENV)/bin/flexlink-experiment --scenario test1 --controllers mpc lq --duration 0.6 --no-progress --json /dev/null 2>/dev/null
 	@touch $(STAMP)
 
 demo: $(STAMP)

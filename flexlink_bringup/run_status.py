@@ -28,7 +28,7 @@ __all__ = ["RunStatus", "STATUS_FILE", "BAG_KEYS", "read_bag_status", "mark_bag"
 STATUS_FILE = "status.json"
 _PREFIX = "flexlink."
 #: The custom_data keys in the bag's metadata.yaml.
-BAG_KEYS = ("state", "reason", "scenario", "controller", "estimator", "plant")
+BAG_KEYS = ("state", "reason", "exit_status", "scenario", "controller", "estimator", "plant")
 STATES = ("finished", "interrupted", "invalid", "failed")
 
 
@@ -76,7 +76,8 @@ def mark_bag(bag: Path, status: RunStatus) -> bool:
     data = yaml.safe_load(path.read_text())
     info = data["rosbag2_bagfile_information"]
     custom = dict(info.get("custom_data") or {})
-    values = {"state": status.state, "reason": status.reason, **status.system}
+    values = {"state": status.state, "reason": status.reason,
+              "exit_status": status.exit_status, **status.system}
     custom.update({_PREFIX + k: str(values.get(k, "")) for k in BAG_KEYS})
     info["custom_data"] = custom
     tmp = path.with_suffix(".yaml.tmp")
@@ -95,6 +96,10 @@ def read_bag_status(bag: Path) -> RunStatus | None:
     custom = info.get("custom_data") or {}
     if _PREFIX + "state" not in custom:
         return None
-    system = {k: custom.get(_PREFIX + k, "") for k in BAG_KEYS[2:]}
+    system = {k: custom.get(_PREFIX + k, "") for k in BAG_KEYS[3:]}
+    try:
+        exit_status = int(custom.get(_PREFIX + "exit_status", 0))
+    except ValueError:
+        exit_status = 0
     return RunStatus(custom[_PREFIX + "state"], custom.get(_PREFIX + "reason", ""),
-                     system={k: v for k, v in system.items() if v})
+                     exit_status, {k: v for k, v in system.items() if v})

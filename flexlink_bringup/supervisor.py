@@ -170,11 +170,11 @@ class _Child:
         return now - mark_time
 
     def last_message(self) -> str:
-        """Its last non-empty output line (its own words about why it stopped)."""
-        for line in reversed(self.last_lines):
-            if line.strip():
-                return line.strip()
-        return ""
+        """Its own words about why it stopped: its last line that reports an error, else its
+        last non-empty line (a node logs the error, then its orderly shutdown)."""
+        lines = [line.strip() for line in self.last_lines if line.strip()]
+        errors = [line for line in lines if "error" in line.lower()]
+        return (errors or lines or [""])[-1]
 
     def _pump(self, line: str) -> None:
         self.last_lines.append(line)
