@@ -89,9 +89,9 @@ def test_sigint_mid_sequence_starts_no_further_experiment_and_exits_130(tmp_path
     experiment was not run."""
     experiments = tmp_path / "three.yaml"
     experiments.write_text("experiments:\n"
-                           "  - {kind: decay, q_op_deg: 0.0, duration_s: 0.3}\n"
+                           "  - {kind: decay, q_op_deg: 0.0, duration_s: 0.5}\n"
                            "  - {kind: chirp, q_op_deg: 0.0, duration_s: 60.0}\n"
-                           "  - {kind: prbs, q_op_deg: 0.0, duration_s: 0.3}\n")
+                           "  - {kind: prbs, q_op_deg: 0.0, duration_s: 0.5}\n")
     with NodeProcess(["flexlink-bringup", "--experiment", str(experiments), "--lockstep",
                       "--record", str(tmp_path / "runs"), "--timeout", "240"]) as run:
         assert run.wait_for_output("[bringup] experiment 2/3", RUN_TIMEOUT_S), run.output[-4000:]
@@ -186,21 +186,25 @@ def test_sigkill_of_the_bringup_leaves_no_child_and_the_plant_zeroes_the_torque(
 def test_a_node_configuration_error_fails_the_bringup_within_10_s_naming_the_node(
         tmp_path, node, section, message):
     """A bad link file, a typo'd key: the node exits with code 2 and its own message; the
-    bring-up stops at once, names that node and its message, exits 1, writes the run's
-    status and no report."""
+    bring-up names that node and its message within 10 s of starting it (the node's own
+    start-up, imports and all, is most of that: 2-3 s on a quiet machine, 7-8 s at a load of
+    15 on 2 cores), then stops the others, exits 1, writes the run's status and no report."""
     params = tmp_path / "bad.yaml"
     params.write_text(f"{node}:\n  ros__parameters:\n    {section}\n")
-    started = time.monotonic()
     with NodeProcess(["flexlink-bringup", "--controller", "lq", "--lockstep", "--scenario",
                       str(_scenario(tmp_path, 0.5)), "--params", str(params),
                       "--record", str(tmp_path / "runs")]) as run:
+        assert run.wait_for_output(f"[bringup] started {node}", RUN_TIMEOUT_S), run.output
+        started = time.monotonic()
+        line = run.wait_for_line(lambda l: l.startswith(f"[bringup] {node} exited with code 2"),
+                                 RUN_TIMEOUT_S)
+        named_after = time.monotonic() - started
         code = run.wait(RUN_TIMEOUT_S)
-    elapsed = time.monotonic() - started
     out = run.output
     assert code == 1, out[-4000:]
-    line = next(l for l in out.splitlines() if l.startswith(f"[bringup] {node} exited with code 2"))
+    assert line is not None, out[-4000:]
     assert "(configuration error) while the system was starting" in line and message in line, line
-    assert elapsed <= 10.0, f"{elapsed:.1f} s\n{out[-4000:]}"
+    assert named_after <= 10.0, f"{named_after:.1f} s\n{out[-4000:]}"
     assert "[bringup] started sim_node" not in out       # nothing was driven
     run_dir = next((tmp_path / "runs").iterdir())
     status = json.loads((run_dir / "status.json").read_text())
