@@ -95,14 +95,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-restarts", type=int, default=None, metavar="N",
                    help=f"with --restart-policy restart: restarts per node, 1..100 (default "
                         f"{DEFAULT_MAX_RESTARTS}); one more death stops the run")
-    p.add_argument("--deadline-share", type=float, default=DEFAULT_MAX_MISSED_SHARE,
-                   metavar="SHARE",
+    p.add_argument("--deadline-share", type=float, default=None, metavar="SHARE",
                    help="real time: the run is invalid (stopped at zero torque, exit 1) once "
                         "more than this share of the periods went without a command in time "
-                        f"(default {DEFAULT_MAX_MISSED_SHARE:g}; 1: off; docs/reliability.md)")
-    p.add_argument("--deadline-gap", type=float, default=DEFAULT_MAX_GAP_S, metavar="S",
+                        f"(default {DEFAULT_MAX_MISSED_SHARE:g}, off with --restart-policy "
+                        "restart; 1: off; docs/reliability.md)")
+    p.add_argument("--deadline-gap", type=float, default=None, metavar="S",
                    help="real time: ... or after S seconds without a fresh command (default "
-                        f"{DEFAULT_MAX_GAP_S:g}; 0: off)")
+                        f"{DEFAULT_MAX_GAP_S:g}, off with --restart-policy restart; 0: off)")
     p.add_argument("--timeout", type=float, default=None, metavar="S",
                    help="stop (as a failure) if the run takes longer than S wall-clock seconds")
     p.add_argument("--visualize", action="store_true",

@@ -79,8 +79,9 @@ def plan_nodes(system: SystemDescription, scenario, bag: Path | None) -> list[No
     realtime = system.realtime
     # Real time: the plant judges every period against the deadline budget and stops the run
     # (zero torque, exit code 3) once the loop did not keep up.
-    deadline = ({"deadline.max_missed_share": float(system.deadline_share),
-                 "deadline.max_gap": float(system.deadline_gap)} if realtime else {})
+    share, gap = system.deadline_budget()
+    deadline = ({"deadline.max_missed_share": float(share), "deadline.max_gap": float(gap)}
+                if realtime else {})
     nodes = []
     if bag is not None:
         # The recorder is ready once it has matched the publishers of the nodes that start

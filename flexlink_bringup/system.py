@@ -40,7 +40,8 @@ class SystemDescription:
     estimator, controller and scenario). ``params`` are ROS parameter files for every node;
     ``record`` the folder in which each run gets its own run folder. ``deadline_share`` /
     ``deadline_gap`` are the real-time deadline budget
-    (:class:`flexlink_ros.deadline_budget.DeadlineBudget`): beyond it the run is invalid.
+    (:class:`flexlink_ros.deadline_budget.DeadlineBudget`): beyond it the run is invalid; None
+    is the default (:meth:`deadline_budget`).
     """
 
     plant: str = "sim"
@@ -65,13 +66,24 @@ class SystemDescription:
     timeout: float | None = None
     visualize: bool = False
     report: bool = True
-    deadline_share: float = DEFAULT_MAX_MISSED_SHARE
-    deadline_gap: float = DEFAULT_MAX_GAP_S
+    deadline_share: float | None = None
+    deadline_gap: float | None = None
 
     @property
     def realtime(self) -> bool:
         """Runs on the wall clock (everything but the simulator's lock-step mode)."""
         return not self.lockstep
+
+    def deadline_budget(self) -> tuple[float, float]:
+        """``(max missed share, max gap [s])`` of a real-time run. Defaults: 10 % and 0.25 s;
+        with ``restart_policy="restart"`` both off (1, 0), since a restart is a gap by design
+        (seconds held at zero torque by the plant's watchdog) that the run is meant to ride
+        out; the restarts are in the run's output. A value given is used as it is."""
+        restart = self.restart_policy == "restart"
+        share = self.deadline_share
+        gap = self.deadline_gap
+        return ((1.0 if restart else DEFAULT_MAX_MISSED_SHARE) if share is None else share,
+                (0.0 if restart else DEFAULT_MAX_GAP_S) if gap is None else gap)
 
     @property
     def period_parameters(self) -> dict:
@@ -129,11 +141,14 @@ def check_realtime_options(s: SystemDescription) -> str | None:
 
 def check_deadline_options(s: SystemDescription) -> str | None:
     """What is wrong with the deadline budget, or None."""
-    if not (math.isfinite(s.deadline_share) and 0.0 <= s.deadline_share <= 1.0):
-        return (f"--deadline-share {s.deadline_share:g}: must be a share of the periods in "
-                "0..1 (1: off)")
-    if not (math.isfinite(s.deadline_gap) and 0.0 <= s.deadline_gap <= 60.0):
-        return f"--deadline-gap {s.deadline_gap:g}: must be 0..60 s (0: off)"
+    share, gap = s.deadline_budget()
+    if not (math.isfinite(share) and 0.0 <= share <= 1.0):
+        return f"--deadline-share {share:g}: must be a share of the periods in 0..1 (1: off)"
+    if not (math.isfinite(gap) and 0.0 <= gap <= 60.0):
+        return f"--deadline-gap {gap:g}: must be 0..60 s (0: off)"
+    if s.lockstep and (s.deadline_share is not None or s.deadline_gap is not None):
+        return ("--deadline-share / --deadline-gap apply to real-time runs; a lock-step run "
+                "waits for every answer (drop them or --lockstep)")
     return None
 
 

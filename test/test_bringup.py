@@ -9,6 +9,7 @@ import sys
 import textwrap
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -430,7 +431,7 @@ def _interrupted_run(tmp_path_factory):
     ns = "rig_ready"
     with RosProbe("readiness_early") as early:
         got = {n: early.readiness(n, ns) for n in READY_NODES}
-        with _bringup(tmp_path, duration="60.0", extra=("--namespace", ns, "--no-report")) as run:
+        with _bringup(tmp_path, duration="60.0", extra=("--namespace", ns)) as run:
             assert early.spin_until(lambda: all(got.values()) or run.poll() is not None, 240), \
                 run.output[-4000:]
             assert run.poll() is None, run.output[-4000:]
@@ -468,7 +469,7 @@ def test_each_node_announces_ready_once_and_the_plant_starts_on_those_statuses(i
     only after the supervisor received the statuses it waits for (recorder, controller)."""
     got, got_late, pids = (interrupted_run[k] for k in ("got", "got_late", "pids"))
     out = interrupted_run["output"]
-    assert interrupted_run["code"] == 0, out[-4000:]
+    assert interrupted_run["code"] == 130, out[-4000:]
     for n in READY_NODES:
         assert [v["pid"] for v in got[n]] == [pids[n]], (n, got[n], pids[n])
         assert got_late[n] == got[n]
@@ -480,14 +481,29 @@ def test_each_node_announces_ready_once_and_the_plant_starts_on_those_statuses(i
 
 @pytest.mark.ros
 @pytest.mark.timeout(300)
-def test_sigint_mid_run_stops_cleanly_with_readable_bag(interrupted_run):
+def test_sigint_mid_run_stops_cleanly_with_readable_bag_marked_interrupted(interrupted_run):
+    """SIGINT: every node stopped in order, exit 130, and the run is marked interrupted in its
+    run folder (status.json), in the bag's metadata (custom_data) and in the report
+    (metrics.json 'run', and printed)."""
     out, ns = interrupted_run["output"], interrupted_run["namespace"]
-    assert interrupted_run["code"] == 0, out[-4000:]
+    assert interrupted_run["code"] == 130, out[-4000:]
     assert "stopped (interrupted)" in out
+    codes = re.search(r"exit codes (\{.*\})", out).group(1)
+    assert codes.count(": 0") == len(READY_NODES), codes      # each stopped cleanly
     # SIGINT came after the step, long before the scenario's end (60 s)
     assert out.index("reference +0.05236 rad") < out.index("stopped (interrupted)")
-    counts = _counts(_bag_dir(out))
+    bag = Path(_bag_dir(out))
+    counts = _counts(bag)
     assert counts[f"/{ns}/joint_states"] >= 1 and counts[f"/{ns}/torque_command"] >= 1
+    status = json.loads((bag.parent / "status.json").read_text())
+    assert (status["state"], status["valid"], status["exit_status"]) == ("interrupted", False, 130)
+    assert "SIGINT" in status["reason"]
+    import yaml
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["custom_data"]["flexlink.state"] == "interrupted"
+    metrics = json.loads((bag.parent / "report" / "metrics.json").read_text())
+    assert metrics["run"]["state"] == "interrupted" and metrics["run"]["valid"] is False
+    assert "[bringup] run INTERRUPTED (not a valid run): interrupted by SIGINT" in out
 
 
 @pytest.mark.ros
