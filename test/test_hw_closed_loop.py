@@ -82,8 +82,12 @@ def _bringup(folder: Path, scenario_file: Path) -> dict:
     out = bringup.output
     bag = re.search(r"\[bringup\] bag: (\S+)", out)
     report = re.search(r"\[bringup\] report: (\S+)", out)
+    # A loop that did not keep up beyond the deadline budget ends as an invalid run (exit 1,
+    # the plant stopped at zero torque): a disturbed run, told apart from a failure.
+    invalid = re.search(r"\[bringup\] run INVALID \(not a valid run\): (.*)", out)
     return {"rc": rc, "output": out, "scenario_file": scenario_file,
-            "bag": bag.group(1) if bag else None, "report": report.group(1) if report else None}
+            "bag": bag.group(1) if bag else None, "report": report.group(1) if report else None,
+            "invalid": invalid.group(1) if invalid else None}
 
 
 def _loop_health(run: dict) -> tuple[bool, str]:
@@ -130,6 +134,10 @@ def hw_runs(tmp_path_factory):
     for attempt in range(MAX_ATTEMPTS):
         run = _bringup(folder / f"attempt{attempt}", scenario_file)
         runs.append(run)
+        if run["invalid"] and run["report"] is not None:
+            run["disturbed"], run["health"] = True, f"invalid run: {run['invalid']}"
+            print(f"\nattempt {attempt + 1}: {run['health']}")
+            continue
         if run["rc"] != 0 or run["report"] is None:
             break                        # a failure, not a disturbance: the first test shows it
         run["disturbed"], run["health"] = _loop_health(run)
@@ -146,7 +154,7 @@ def test_bringup_runs_the_hardware_path_and_stays_safe(hw_runs):
 
 def _check_plumbing_and_safety(hw_run: dict) -> None:
     out = hw_run["output"]
-    assert hw_run["rc"] == 0, out[-4000:]
+    assert hw_run["rc"] == 0 or (hw_run["rc"] == 1 and hw_run["invalid"]), out[-4000:]
     # The emulator picked a free loopback port and the bridge was pointed at exactly it, from the
     # scenario's start angle on both sides (the encoder is incremental). The port is the one of
     # the emulator's ready file, as the supervisor reports it on reading it.
@@ -160,8 +168,9 @@ def _check_plumbing_and_safety(hw_run: dict) -> None:
     assert f"initial_angle:={start}" in bridge_cmd and float(start) == pytest.approx(Q0_RAD)
     # Real time: the scenario's clock starts with the plant's first sample, i.e. after the
     # bridge has measured the strain bias (it publishes nothing before).
-    assert out.index("strain bias") < out.index("first plant sample: scenario clock started") \
-        < out.index("reference -0.17453 rad")
+    assert out.index("strain bias") < out.index("first plant sample: scenario clock started")
+    if not hw_run["invalid"]:            # an invalid run may have stopped before the step
+        assert out.index("first plant sample") < out.index("reference -0.17453 rad")
     assert hw_run["report"], out[-4000:]
     metrics = json.loads((Path(hw_run["report"]) / "metrics.json").read_text())
     counts = metrics["bag"]["message_counts"]
@@ -184,7 +193,7 @@ def test_metrics_close_to_the_offline_run(hw_runs):
     from flexlink_control.scenarios import load_scenario
 
     hw_run = hw_runs[-1]
-    if hw_run["rc"] != 0 or hw_run["report"] is None:
+    if (hw_run["rc"] != 0 and not hw_run["invalid"]) or hw_run["report"] is None:
         pytest.fail(f"bring-up exit code {hw_run['rc']}: " + hw_run["output"][-3000:])
     if hw_run["disturbed"]:
         accounts = "; ".join(f"run {i + 1}: {r['health']}" for i, r in enumerate(hw_runs))
