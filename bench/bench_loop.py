@@ -70,7 +70,8 @@ def run_relay(args) -> int:
     from std_msgs.msg import Float64, Float64MultiArray
 
     from _rclpy_loops import spin
-    from flexlink_ros import qos, state_msg, topics
+    from flexlink_ros import qos, state_msg
+    from flexlink_common import topics
 
     rclpy.init()
     node = rclpy.create_node(f"relay_{args.role}", namespace=args.namespace)
@@ -123,7 +124,8 @@ class DiagnosticsListener:
         import rclpy
         from std_msgs.msg import Float64
 
-        from flexlink_ros import qos, reference_msg, topics
+        from flexlink_ros import qos, reference_msg
+        from flexlink_common import topics
         from flexlink_ros.diagnostics_tap import DiagnosticsTap
         from trajectory_msgs.msg import JointTrajectory
 
@@ -164,7 +166,7 @@ class DiagnosticsListener:
 def deadline_overrun_pct(first: dict, last: dict) -> float:
     """Overrun share [%] between two sim_node statuses: the periods, out of the nominal periods
     of the window, that went without an answer in time or never ran (the plant's deadline
-    account, flexlink_ros.deadline_budget, one entry per nominal period). Both counts come from
+    account, flexlink_plant.deadline_budget, one entry per nominal period). Both counts come from
     the same counter pair of the same node, so the result is in 0..100 by construction (the
     ratio of counters from different nodes and windows that gave 908 % is gone)."""
     periods = _f(last, S.DEADLINE_PERIODS) - _f(first, S.DEADLINE_PERIODS)

@@ -31,7 +31,7 @@ from dataclasses import fields
 
 from flexlink_control.construction import CONTROLLERS, ESTIMATORS
 from flexlink_control.scenarios import PRESETS
-from flexlink_ros.deadline_budget import DEFAULT_MAX_GAP_S, DEFAULT_MAX_MISSED_SHARE
+from flexlink_plant.deadline_budget import DEFAULT_MAX_GAP_S, DEFAULT_MAX_MISSED_SHARE
 
 from .runner import run_system
 from .system import DEFAULT_MAX_RESTARTS, SystemDescription

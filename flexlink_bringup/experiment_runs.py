@@ -14,7 +14,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from flexlink_ros import topics
+from flexlink_common import topics
 
 from .planner import NodeLaunch, plan_nodes
 from .system import SystemDescription

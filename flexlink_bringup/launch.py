@@ -20,7 +20,7 @@ __all__ = ["commands_for", "realtime_environment", "readiness_conditions", "supe
 
 def realtime_environment(system: SystemDescription) -> dict[str, str]:
     """The environment that asks ``node_main`` for the real-time set-up of ``system``."""
-    from flexlink_ros import realtime
+    from flexlink_plant import realtime
     env = {}
     if system.rt_priority:
         env[realtime.PRIORITY_ENV] = str(system.rt_priority)
@@ -55,7 +55,8 @@ def readiness_conditions(nodes: list, namespace: str | None):
     (a status left by an earlier process of the same name does not count); the emulator when
     its ready file from that process exists.
     """
-    from flexlink_ros.readiness import ReadinessListener, read_ready_file
+    from flexlink_common.ready_file import read_ready_file
+    from flexlink_ros.readiness import ReadinessListener
     ros_nodes = [n.name for n in nodes if n.ros]
     listener = ReadinessListener(namespace) if ros_nodes else None
     conditions = {}

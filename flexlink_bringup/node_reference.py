@@ -2,7 +2,7 @@
 
 The parameter tables come from what each node declares (its ``declare_parameters`` call, read
 without running the node: :func:`flexlink_ros.node_main.node_parameters`), so they cannot drift
-from the code; the topic and service tables are written here from :mod:`flexlink_ros.topics` and
+from the code; the topic and service tables are written here from :mod:`flexlink_common.topics` and
 :mod:`flexlink_ros.qos`. ``test_node_reference.py`` fails when docs/nodes.md differs from what
 this module writes; after changing a node's parameters run::
 
@@ -16,7 +16,8 @@ from pathlib import Path
 
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-from flexlink_ros import qos, readiness, topics
+from flexlink_ros import qos, readiness
+from flexlink_common import topics
 
 from .node_roles import module_of
 

@@ -45,12 +45,12 @@ class NodeRole(NamedTuple):
 
 #: In stop order (module docstring).
 NODE_ROLES: tuple[NodeRole, ...] = (
-    NodeRole("sim_node", "flexlink_sim.sim_node:main", "plant", True, False),
-    NodeRole("hw_bridge_node", "flexlink_hw.hw_bridge_node:main", "plant", True, False),
+    NodeRole("sim_node", "flexlink_ros.sim_node:main", "plant", True, False),
+    NodeRole("hw_bridge_node", "flexlink_ros.hw_bridge_node:main", "plant", True, False),
     NodeRole("excitation_node", "flexlink_bringup.excitation_node:main", "excitation", True, False),
-    NodeRole("mpc_node", "flexlink_control.mpc_node:main", "controller", True, True),
-    NodeRole("lq_node", "flexlink_control.lq_node:main", "controller", True, True),
-    NodeRole("estimator_node", "flexlink_control.estimator_node:main", "estimator", True, True),
+    NodeRole("mpc_node", "flexlink_ros.mpc_node:main", "controller", True, True),
+    NodeRole("lq_node", "flexlink_ros.lq_node:main", "controller", True, True),
+    NodeRole("estimator_node", "flexlink_ros.estimator_node:main", "estimator", True, True),
     NodeRole("scenario_node", "flexlink_bringup.scenario_node:main", "scenario", False, False),
     NodeRole("udp_emulator", "flexlink_hw.udp_emulator:main", "device", True, False, ros=False),
     NodeRole("visualizer_node", "flexlink_bringup.visualizer_node:main", "display", False, False),

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from flexlink_control.construction import CONTROLLERS
-from flexlink_ros.config_files import config_path
+from flexlink_common.config_files import config_path
 
 from .system import TUNED_RATE_HZ, SystemDescription
 

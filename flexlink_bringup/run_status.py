@@ -5,7 +5,7 @@ A run is one of
 - ``finished``: the scenario (or experiment) ran to its end; exit status 0;
 - ``interrupted``: SIGINT / SIGTERM cut it short; exit status 130 / 143;
 - ``invalid``: the real-time loop did not keep up (the plant's deadline budget,
-  :mod:`flexlink_ros.deadline_budget`): the plant stopped at zero torque; exit status 1;
+  :mod:`flexlink_plant.deadline_budget`): the plant stopped at zero torque; exit status 1;
 - ``failed``: a node died or failed to start, or the run timed out; exit status 1.
 
 Where it is written:

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
-from flexlink_ros.deadline_budget import DEADLINE_EXIT
+from flexlink_plant.deadline_budget import DEADLINE_EXIT
 
 from .launch import commands_for, dry_run_lines, realtime_environment, run_composed_nodes, supervise
 from .node_roles import role

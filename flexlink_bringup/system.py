@@ -19,7 +19,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from flexlink_ros.deadline_budget import DEFAULT_MAX_GAP_S, DEFAULT_MAX_MISSED_SHARE
+from flexlink_plant.deadline_budget import DEFAULT_MAX_GAP_S, DEFAULT_MAX_MISSED_SHARE
 
 __all__ = ["SystemDescription", "DEFAULT_MAX_RESTARTS", "RATE_RANGE_HZ", "TUNED_RATE_HZ"]
 
@@ -40,7 +40,7 @@ class SystemDescription:
     estimator, controller and scenario). ``params`` are ROS parameter files for every node;
     ``record`` the folder in which each run gets its own run folder. ``deadline_share`` /
     ``deadline_gap`` are the real-time deadline budget
-    (:class:`flexlink_ros.deadline_budget.DeadlineBudget`): beyond it the run is invalid; None
+    (:class:`flexlink_plant.deadline_budget.DeadlineBudget`): beyond it the run is invalid; None
     is the default (:meth:`deadline_budget`).
     """
 
@@ -131,7 +131,7 @@ def check_restart_options(s: SystemDescription) -> str | None:
 
 def check_realtime_options(s: SystemDescription) -> str | None:
     """What is wrong with ``rt_priority`` / ``cpu_dma_latency``, or None."""
-    from flexlink_ros.realtime import RealtimeRequest
+    from flexlink_plant.realtime import RealtimeRequest
     try:
         RealtimeRequest(priority=s.rt_priority, cpu_dma_latency_us=s.cpu_dma_latency)
     except ValueError as exc:
@@ -178,7 +178,7 @@ def check_plant_options(s: SystemDescription) -> str | None:
         return ("--emulate with --composed is not supported (the emulator is a separate process, "
                 "not a node): run without --composed")
     if s.driver == "nidaqmx":
-        from flexlink_ros.driver import DriverError
+        from flexlink_plant.driver import DriverError
         from flexlink_hw.nidaqmx_driver import _import_nidaqmx
         try:
             _import_nidaqmx()

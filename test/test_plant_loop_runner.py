@@ -7,10 +7,10 @@ import math
 
 import pytest
 
-from flexlink_ros.driver import Driver, DriverError, RawSample
-from flexlink_ros.plant_loop import PlantSafety
-from flexlink_ros.plant_loop_runner import Measurement, PlantLoop
-from flexlink_ros.safety import SafetyLimits
+from flexlink_plant.driver import Driver, DriverError, RawSample
+from flexlink_plant.plant_safety import PlantSafety
+from flexlink_plant.plant_loop import Measurement, PlantLoop
+from flexlink_plant.safety import SafetyLimits
 
 T = 1e-3
 WATCHDOG = 0.05
@@ -248,7 +248,7 @@ def test_rate_limit_bounds_the_applied_torque_from_one_period_to_the_next():
 
 # -------------------------------------------------------------- the deadline budget (real time)
 def _with_budget(share, gap):
-    from flexlink_ros.deadline_budget import DeadlineBudget
+    from flexlink_plant.deadline_budget import DeadlineBudget
     loop, driver, clock, published = make()
     loop.deadline = DeadlineBudget(T, max_missed_share=share, max_gap_s=gap, min_periods=100)
     return loop, driver, clock, published
@@ -258,7 +258,7 @@ def test_a_loop_beyond_its_missed_share_stops_at_zero_torque_with_exit_code_3():
     """Every other period unanswered (50 %) against a 10 % budget: judged from period 100 on,
     the loop stops there (not earlier: the share is not judged before min_periods), writes zero
     torque, and says why."""
-    from flexlink_ros.deadline_budget import DEADLINE_EXIT
+    from flexlink_plant.deadline_budget import DEADLINE_EXIT
     loop, driver, clock, _ = _with_budget(0.10, 0.0)
     k = 0
     while not loop.stopped and k < 1000:
@@ -297,7 +297,7 @@ def test_the_missed_share_is_a_share_of_the_periods_by_construction():
     percentage is never above 100 (bench_loop.py once printed 908 %)."""
     import random
 
-    from flexlink_ros.deadline_budget import DeadlineBudget
+    from flexlink_plant.deadline_budget import DeadlineBudget
     rng = random.Random(1)
     budget = DeadlineBudget(T, max_missed_share=1.0, max_gap_s=0.0)
     t, reference_periods, reference_missed = 0.0, 0, 0

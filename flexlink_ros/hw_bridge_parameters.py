@@ -15,7 +15,7 @@ import math
 
 from flexlink_ros.params import DIAGNOSTICS_PERIOD, ParameterSpec
 from flexlink_ros.start_gate import START_PARAMETERS
-from flexlink_ros.deadline_budget import DEADLINE_PARAMETERS
+from flexlink_ros.deadline_parameters import DEADLINE_PARAMETERS
 
 __all__ = ["BRIDGE_PARAMETERS"]
 

@@ -15,16 +15,15 @@ The budget (``flexlink-bringup`` sets it for every real-time run, docs/reliabili
 
 A run beyond either is not a valid run: the plant stops at zero torque (``PlantLoop``), reports
 ERROR on diagnostics and exits with :data:`DEADLINE_EXIT`, and the bring-up marks the run invalid.
-ROS-free, no clock of its own (the caller passes its steady time).
+ROS-free, no clock of its own (the caller passes its steady time). The plants' ROS parameters
+for it are in :mod:`flexlink_ros.deadline_parameters`.
 """
 from __future__ import annotations
 
 import math
 
-from .params import ParameterSpec
 
-__all__ = ["DeadlineBudget", "DEADLINE_EXIT", "DEFAULT_MAX_MISSED_SHARE", "DEFAULT_MAX_GAP_S",
-           "DEADLINE_PARAMETERS", "budget_from_parameters"]
+__all__ = ["DeadlineBudget", "DEADLINE_EXIT", "DEFAULT_MAX_MISSED_SHARE", "DEFAULT_MAX_GAP_S"]
 
 #: Exit code of a plant that stopped the run because the loop did not keep up.
 DEADLINE_EXIT = 3
@@ -130,22 +129,3 @@ class DeadlineBudget:
                 "deadline.longest_gap_s": f"{self.longest_gap_s:.6g}",
                 "deadline.exceeded": self.exceeded or ""}
 
-
-#: The plants' parameters (sim_node, hw_bridge_node). Off by default, so a node started by hand
-#: or by a test that stalls its controller on purpose runs on; the bring-up sets both for every
-#: real-time run (``--deadline-share``, ``--deadline-gap``).
-DEADLINE_PARAMETERS = [
-    ParameterSpec("deadline.max_missed_share", 1.0,
-                  "real time: stop the run (zero torque, exit code 3) once more than this share "
-                  "of the periods went without a command in time; 1 = off",
-                  min_value=0.0, max_value=1.0, read_only=True),
-    ParameterSpec("deadline.max_gap", 0.0,
-                  "real time: stop the run (zero torque, exit code 3) after this long without a "
-                  "fresh command [s]; 0 = off", min_value=0.0, max_value=60.0, read_only=True),
-]
-
-
-def budget_from_parameters(p, period: float) -> DeadlineBudget:
-    """The budget the ``deadline.*`` parameters ask for. With both off it still keeps the
-    account (the ``deadline.*`` diagnostics values: the overrun share of every real-time run)."""
-    return DeadlineBudget(period, p["deadline.max_missed_share"], p["deadline.max_gap"])
