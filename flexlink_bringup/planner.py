@@ -186,44 +186,6 @@ def emulator_port(ready: dict) -> int:
                          "(expected a JSON object with an integer 'port')") from None
 
 
-
-# ---------------------------------------------------------------- display (visualizer) nodes
-#: Display rate of the markers and of the simulator's true state [Hz] (wall clock).
-DISPLAY_RATE_HZ = 30.0
-
-
-def add_display_nodes(nodes: list, sim_time: dict) -> None:
-    """Put description_node and visualizer_node in front of the plant (``--visualize``).
-
-    Off the loop: the plant does not wait for them (they are not in its start gate) and nothing
-    in the loop reads what they publish. With the simulator, its ``true_state_rate`` is set so
-    the visualiser draws the true link beside the estimate.
-    """
-    plant = nodes[-1]
-    if plant.name == "sim_node":
-        plant.parameters["true_state_rate"] = DISPLAY_RATE_HZ
-    nodes[-1:-1] = [
-        NodeLaunch("description_node", [], dict(sim_time)),
-        NodeLaunch("visualizer_node", [], {"display_rate": DISPLAY_RATE_HZ, **sim_time},
-                   wait_ready=True)]
-
-
-#: Topics published by the nodes that start before the plant; the recorder must have matched
-#: their publishers before the plant starts. Fast DDS sometimes discovers a participant only
-#: after > 1 s, and the scenario player's schedule is published once, so without this wait a
-#: bag could miss the set-points.
-UPSTREAM_TOPICS = ("reference_trajectory", "estimated_state", "estimated_strain", "torque_command")
-
-
-def emulator_port(ready: dict) -> int:
-    """The port in the emulator's ready file (``udp_emulator --ready-file``)."""
-    try:
-        return int(ready["port"])
-    except (KeyError, TypeError, ValueError):
-        raise ValueError(f"cannot read the emulator's port from its ready file {ready!r} "
-                         "(expected a JSON object with an integer 'port')") from None
-
-
 def _params_file_values(path: Path) -> dict:
     """``{section: {name: value}}`` of a ROS params file (flattened names, dots for groups)."""
     import yaml

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import signal
 import sys
+import threading
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -87,7 +88,6 @@ def status_of(run: SupervisedRun, system_info: dict) -> RunStatus:
 def _stop_signals():
     """SIGINT / SIGTERM into a list for as long as the command runs (main thread only)."""
     received: list[int] = []
-    import threading
     if threading.current_thread() is not threading.main_thread():
         yield received          # signals go to the main thread; nothing to catch here
         return
@@ -98,6 +98,22 @@ def _stop_signals():
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
+
+
+def _checked_commands(nodes: list, system: SystemDescription, params_files: list):
+    """The planned nodes' commands, or the refusal (a :class:`RunResult`, exit 2): a
+    ``--params`` file that sets what the bring-up wires, an unreadable one, a missing node."""
+    try:
+        conflicts = wiring_conflicts(nodes, params_files, system.namespace)
+        commands = commands_for(nodes, system, params_files)
+    except (OSError, ValueError) as exc:
+        return RunResult(USAGE_EXIT, message=str(exc))
+    if conflicts:
+        return RunResult(USAGE_EXIT, message=(
+            "--params conflicts with the bring-up's own settings (from --scenario, --lockstep, "
+            "--rate, --controller, --experiment, ...); remove these keys from the file or "
+            "change the option:\n  " + "\n  ".join(conflicts)))
+    return commands
 
 
 def _say(out: TextIO, text: str, error: bool = False) -> None:
@@ -143,16 +159,9 @@ def run_system(system: SystemDescription, dry_run: bool = False,
         run_dir = Path(system.record) / f"{time.strftime('%Y%m%d-%H%M%S')}-{scenario.name}"
         bag = run_dir / "bag"
     nodes = plan_nodes(system, scenario, bag)
-    try:
-        conflicts = wiring_conflicts(nodes, params_files, system.namespace)
-        commands = commands_for(nodes, system, params_files)
-    except (OSError, ValueError) as exc:
-        return RunResult(USAGE_EXIT, message=str(exc))
-    if conflicts:
-        return RunResult(USAGE_EXIT, message=(
-            "--params conflicts with the bring-up's own settings (from --scenario, "
-            "--lockstep, --rate, --controller, ...); remove these keys from the file or change "
-            "the option:\n  " + "\n  ".join(conflicts)))
+    commands = _checked_commands(nodes, system, params_files)
+    if isinstance(commands, RunResult):
+        return commands
     restart = (f", restart policy restart (at most {system.max_restarts} per node)"
                if system.restart_policy == "restart" else "")
     _say(out, f"[bringup] scenario {scenario.name!r} ({scenario.duration_s:g} s), plant "
@@ -242,15 +251,9 @@ def _run_experiments(system: SystemDescription, params_files: list, dry_run: boo
     for i, exp in enumerate(experiments):
         bag = base / f"{i:02d}-{exp.kind}" if base is not None else None
         nodes = plan_experiment_nodes(system, exp, bag)
-        try:
-            conflicts = wiring_conflicts(nodes, params_files, system.namespace)
-            commands = commands_for(nodes, system, params_files)
-        except (OSError, ValueError) as exc:
-            return RunResult(USAGE_EXIT, message=str(exc))
-        if conflicts:
-            return RunResult(USAGE_EXIT, message=(
-                "--params conflicts with the experiment's own settings:\n  "
-                + "\n  ".join(conflicts)))
+        commands = _checked_commands(nodes, system, params_files)
+        if isinstance(commands, RunResult):
+            return commands
         plans.append((exp, bag, nodes, commands))
     if dry_run:
         for exp, _, nodes, commands in plans:

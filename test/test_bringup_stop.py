@@ -164,6 +164,7 @@ def test_sigkill_of_the_bringup_leaves_no_child_and_the_plant_zeroes_the_torque(
             elapsed = time.monotonic() - killed_at
             alive = {n: p for n, p in children.items() if _alive(p)}
             assert gone, f"still alive {elapsed:.1f} s after the SIGKILL: {alive}"
+            print(f"\nall {len(children)} children gone {elapsed:.2f} s after the SIGKILL")
         finally:
             for pid in _started_pids(run.output).values():
                 if _alive(pid):
@@ -254,3 +255,27 @@ def test_a_starved_real_time_run_fails_and_its_report_says_it_is_invalid(tmp_pat
     assert metrics["run"]["valid"] is False and metrics["run"]["state"] == "invalid"
     assert "did not keep up" in metrics["run"]["reason"]
     assert "[bringup] run INVALID (not a valid run)" in out
+
+
+# ------------------------------------------------------------------ from Python
+def test_a_system_starts_from_python_with_a_description_and_reports_its_run(tmp_path, capsys):
+    """run_system(SystemDescription(...)) in this process: the same lock-step run as the CLI,
+    its result naming the run folder, whose status, bag and report say it finished."""
+    from flexlink_bringup.runner import run_system
+    from flexlink_bringup.system import SystemDescription
+    system = SystemDescription(controller="lq", lockstep=True, scenario=str(_scenario(tmp_path, 0.5)),
+                               record=tmp_path / "runs", timeout=240.0)
+    result = run_system(system)
+    out = capsys.readouterr().out
+    assert result.exit_status == 0, out[-4000:]
+    assert result.status.state == "finished" and result.status.valid
+    assert result.run_dir.parent == tmp_path / "runs"
+    assert json.loads((result.run_dir / "status.json").read_text())["state"] == "finished"
+    assert _bag_custom(result.run_dir / "bag")["flexlink.controller"] == "lq"
+    assert {p.name for p in result.report} >= {"metrics.json", "response.png"}
+    metrics = json.loads((result.run_dir / "report" / "metrics.json").read_text())
+    assert metrics["run"]["system"] == {"scenario": "scenario", "controller": "lq",
+                                        "estimator": "kalman", "plant": "sim"}
+    # A description that cannot run is refused before anything starts, with the reason.
+    refused = run_system(SystemDescription(plant="hw", lockstep=True))
+    assert refused.exit_status == 2 and "--lockstep is a simulator mode" in refused.message
