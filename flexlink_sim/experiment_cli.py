@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import signal
 import sys
 import time
 from pathlib import Path
@@ -216,6 +217,9 @@ def _monte_carlo(args) -> int:
                          duration_s=args.duration, tag={"sample": i})
                  for c in controllers for i, p in enumerate(links)]
         done, started = [], time.perf_counter()
+        # Ctrl-C ends the sweep even when this process inherited SIGINT ignored (a background
+        # job of a script): as the bring-up and the nodes, it handles SIGINT itself.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         try:
             result = run_sweep(specs, scheduler=args.scheduler, workers=args.workers,
                                progress=not args.no_progress, label="monte-carlo",

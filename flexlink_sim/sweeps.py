@@ -200,8 +200,12 @@ def run_sweep(specs: Sequence[RunSpec], *, scheduler: Any = None, workers: int |
                 try:
                     for fut in concurrent.futures.as_completed(futures):
                         collect(fut.result())
-                except KeyboardInterrupt:   # Ctrl-C: run nothing more (the caller keeps
-                    pool.shutdown(wait=False, cancel_futures=True)   # what on_outcome got)
+                except KeyboardInterrupt:   # Ctrl-C: run nothing more; the caller keeps
+                    # what on_outcome got. The runs under way are dropped too: a worker would
+                    # otherwise go on with the calls already queued to it and hold the exit.
+                    for worker in list((getattr(pool, "_processes", None) or {}).values()):
+                        worker.terminate()
+                    pool.shutdown(wait=False, cancel_futures=True)
                     raise
         else:
             from distributed import Client, as_completed

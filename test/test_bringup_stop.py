@@ -279,3 +279,30 @@ def test_a_system_starts_from_python_with_a_description_and_reports_its_run(tmp_
     # A description that cannot run is refused before anything starts, with the reason.
     refused = run_system(SystemDescription(plant="hw", lockstep=True))
     assert refused.exit_status == 2 and "--lockstep is a simulator mode" in refused.message
+
+
+# ------------------------------------------------------------------ Ctrl-C in a sweep
+@pytest.mark.timeout(300)
+def test_ctrl_c_in_a_monte_carlo_sweep_keeps_the_completed_runs_and_exits_130(tmp_path):
+    """A terminal's Ctrl-C (SIGINT to the whole process group: the command and its pool
+    workers) once at least one run completed: no traceback, exit 130, and the summary JSON
+    holds the completed runs, marked interrupted."""
+    out = tmp_path / "mc.json"
+    total = 200          # far more than complete before the signal (each run takes ~1 s)
+    with NodeProcess(["flexlink-experiment", "--scenario", "test1", "--controllers", "lq",
+                      "--duration", "1.0", "--monte-carlo", str(total), "--workers", "1",
+                      "--uncertainty", str(Path(__file__).resolve().parent.parent / "config"
+                                           / "uncertainty_default.yaml"),
+                      "--json", str(out)]) as run:
+        # tqdm redraws its bar with '\r', which the reader takes as a line end.
+        assert run.wait_for_line(lambda l: re.search(rf"monte-carlo:.*\b[1-9]\d*/{total}\b", l),
+                                 240), run.output[-3000:]
+        os.killpg(run.pid, signal.SIGINT)
+        code = run.wait(120)
+    assert code == 130, run.output[-3000:]
+    assert "Traceback" not in run.output, run.output[-3000:]
+    summary = json.loads(out.read_text())
+    assert summary["interrupted"] is True
+    assert 1 <= summary["runs_completed"] < total
+    assert summary["lq"]["runs"] == summary["runs_completed"]
+    assert len(summary["lq"]["runs_detail"]) == summary["runs_completed"]
