@@ -39,8 +39,9 @@ then 128 + the signal (130, 143), as a shell reports a command ended by it. A ca
 several supervised runs in a row (an experiment sequence) passes its own ``stop_signals`` list,
 filled by its own handlers, so a signal between two runs is not lost.
 
-Stopping is like ``ros2 launch``: for each child in ``stop_order``, SIGINT, then SIGTERM after
-``sigint_timeout``, then SIGKILL after ``sigterm_timeout``. The result says why it stopped and
+Stopping is like ``ros2 launch``: for each child in ``stop_order``, SIGINT, then SIGTERM once it
+was idle (no CPU progress) for ``sigint_timeout`` without exiting (a child busy with its orderly
+stop is waited for, up to ``STOP_CEILING_S``), then SIGKILL after ``sigterm_timeout``. The result says why it stopped and
 whether every child ended cleanly (exit code 0 after our SIGINT or by itself).
 """
 from __future__ import annotations
@@ -160,6 +161,10 @@ class _Child:
         except (OSError, IndexError, ValueError):
             return 0.0
 
+    def mark_progress(self, now: float) -> None:
+        """Count idle time from ``now`` on."""
+        self._cpu_mark = (now, self.cpu_seconds())
+
     def idle_for(self, now: float) -> float:
         """Seconds since the child last made progress (used 50 ms of CPU since the mark)."""
         mark_time, mark_cpu = self._cpu_mark
@@ -215,6 +220,8 @@ class Supervisor:
     RESTART_POLICIES = ("stop", "restart")
     #: The longest a child busy starting (using CPU) is waited for [s].
     READY_CEILING_S = 600.0
+    #: The longest a child busy stopping after SIGINT is waited for before SIGTERM [s].
+    STOP_CEILING_S = 120.0
 
     def __init__(self, children: Sequence[ChildSpec], stop_order: Sequence[str] | None = None,
                  sigint_timeout: float = 5.0, sigterm_timeout: float = 5.0,
@@ -433,11 +440,30 @@ class Supervisor:
                     child.proc.send_signal(sig)
             except ProcessLookupError:
                 return
+            if sig == signal.SIGINT:
+                if self._wait_while_busy(child, timeout):
+                    return
+                continue
             try:
                 child.proc.wait(timeout)
                 return
             except subprocess.TimeoutExpired:
                 continue
+
+    def _wait_while_busy(self, child: _Child, idle_timeout: float) -> bool:
+        """After SIGINT: wait for the exit as long as the child works on its orderly stop (a
+        recorder closing a large bag on a loaded machine), up to :attr:`STOP_CEILING_S`; False
+        once it was idle (no CPU progress) for ``idle_timeout``."""
+        ceiling = time.monotonic() + self.STOP_CEILING_S
+        child.mark_progress(time.monotonic())     # idle time counts from the signal on
+        while True:
+            try:
+                child.proc.wait(min(self.poll_s * 4, idle_timeout))
+                return True
+            except subprocess.TimeoutExpired:
+                now = time.monotonic()
+                if child.idle_for(now) > idle_timeout or now > ceiling:
+                    return False
 
     def _stop_all(self, reason: str, started: bool = True) -> SupervisedRun:
         first_exit = {n: c.proc.poll() for n, c in self._children.items()}

@@ -140,8 +140,13 @@ DIES_ONCE = textwrap.dedent("""
         print("stopped again", flush=True); sys.exit(0)
     signal.signal(signal.SIGINT, stop); signal.signal(signal.SIGTERM, stop)
     print("up again", flush=True)
+    open(marker + ".again", "w").close()
     while True: time.sleep(0.05)
 """)
+# Finishes the run once the restarted child is up (its ".again" marker): whatever the load,
+# the restart happens within the run.
+AFTER_RESTART = ("import os, sys, time\n"
+                 "while not os.path.exists(sys.argv[1] + '.again'): time.sleep(0.05)")
 
 
 def test_restart_policy_starts_a_dead_restartable_child_again(tmp_path):
@@ -149,7 +154,7 @@ def test_restart_policy_starts_a_dead_restartable_child_again(tmp_path):
     children = [_polite("plant", tmp_path),
                 ChildSpec("controller", [sys.executable, "-c", DIES_ONCE, str(tmp_path / "m")],
                           restartable=True),
-                ChildSpec("scenario", [sys.executable, "-c", "import time; time.sleep(1.5)"],
+                ChildSpec("scenario", [sys.executable, "-c", AFTER_RESTART, str(tmp_path / "m")],
                           finishes_run=True)]
     result = Supervisor(children, out=out, sigint_timeout=2.0, restart_policy="restart").run()
     assert result.reason == "finished" and result.ok and result.exit_status == 0, out.text
