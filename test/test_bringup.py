@@ -621,3 +621,39 @@ def test_composed_run_in_one_process(concurrent_runs):
     counts = _counts(_bag_dir(output))
     n = counts["/joint_states"]
     assert n >= 300 and n - 1 <= counts["/torque_command"] <= n, counts
+
+
+def test_a_preset_tuned_at_1_khz_run_at_another_rate_is_warned_about_in_seconds(capsys):
+    """Horizons count samples: at 500 Hz the MPC preset's 400-sample prediction horizon is
+    400 / 500 = 0.8 s instead of 400 / 1000 = 0.4 s; the bring-up says so. At the tuned rate,
+    or without --rate, nothing is said."""
+    from flexlink_bringup.bringup import main
+    assert main(["--rate", "500", "--dry-run"]) == 0
+    err = capsys.readouterr().err
+    assert "tuned at 1000 Hz and runs at 500 Hz" in err
+    assert "prediction horizon 400 samples = 0.8 s (tuned: 0.4 s)" in err
+    for argv in ([], ["--rate", "1000"]):
+        assert main([*argv, "--dry-run"]) == 0
+        assert "tuned at" not in capsys.readouterr().err
+
+
+def test_a_child_that_exits_while_another_is_awaited_fails_the_start_at_once(tmp_path):
+    """The plant waits for a 'recorder' that never gets ready (it idles); meanwhile another
+    child exits with code 2 and its message: the start stops at once, naming that child and
+    quoting its words, not after the recorder's idle timeout (60 s here)."""
+    out = _Out()
+    idle = ChildSpec("recorder", [sys.executable, "-c", "import time; time.sleep(600)"],
+                     ready=lambda pid: None, ready_timeout=60.0)
+    bad = ChildSpec("estimator", [sys.executable, "-c",
+                                  "import sys; print('EstimatorNode: configuration error: bad "
+                                  "link file', flush=True); sys.exit(2)"])
+    plant = ChildSpec("plant", [sys.executable, "-c", "pass"], start_after=("recorder",))
+    started = time.monotonic()
+    result = Supervisor([idle, bad, plant], out=out, sigint_timeout=2.0).run()
+    assert time.monotonic() - started < 60.0, out.text
+    assert result.reason == "child-exited" and not result.started, out.text
+    assert result.first_exit == ("estimator", 2)
+    assert result.message == ("estimator exited with code 2 (configuration error) while the "
+                              "system was starting: EstimatorNode: configuration error: bad "
+                              "link file")
+    assert "started plant" not in out.text
