@@ -147,7 +147,8 @@ class PlantLoop:
                  lockstep: bool = False, lockstep_timeout: float = 0.5,
                  device_silence_latch: float = 0.0, log=None, timing: TimingWarnings | None = None,
                  on_failure: Callable[[BaseException], None] | None = None,
-                 deadline: DeadlineBudget | None = None, steady=time.monotonic, wall_ns=time.time_ns, ros_now_ns=time.time_ns,
+                 deadline: DeadlineBudget | None = None,
+                 steady=time.monotonic, wall_ns=time.time_ns, ros_now_ns=time.time_ns,
                  perf=time.perf_counter, sleep=time.sleep):
         if not period > 0:
             raise ValueError(f"period must be > 0 s, got {period!r}")
