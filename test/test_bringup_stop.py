@@ -57,15 +57,6 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def _wait_for(predicate, timeout: float, poll: float = 0.02) -> bool:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(poll)
-    return True
-
-
 def _nth_line(run: NodeProcess, text: str, n: int, timeout: float) -> bool:
     """True once the ``n``-th output line containing ``text`` was printed."""
     seen = [0]
@@ -126,7 +117,7 @@ def test_sigkill_of_the_bringup_leaves_no_child_and_the_plant_zeroes_the_torque(
     within ORPHAN_EXIT_BOUND_S (5 s: an orphaned node's orderly stop, then it kills itself) and
     the last command the device received from the bridge is zero torque."""
     from flexlink_ros.node_main import ORPHAN_EXIT_BOUND_S
-    from test_hw_support import give_realtime_priority, key_file, start_emulator, stop
+    from test_hw_support import give_realtime_priority, key_file, start_emulator, stop, wait_for
 
     log = tmp_path / "device.jsonl"
     device, port = start_emulator(log, "--period", "0.005")
@@ -148,8 +139,8 @@ def test_sigkill_of_the_bringup_leaves_no_child_and_the_plant_zeroes_the_torque(
                     return False
                 return any(e.get("event") == "command" and e.get("enabled") and e["torque"] != 0.0
                            for e in map(json.loads, log.read_text().splitlines()[-200:]) if e)
-            assert _wait_for(lambda: torque_applied() or run.poll() is not None, RUN_TIMEOUT_S,
-                             poll=0.2), run.output[-4000:]
+            wait_for(lambda: torque_applied() or run.poll() is not None, RUN_TIMEOUT_S,
+                     "the device applying a torque", poll=0.2)
             assert run.poll() is None, run.output[-4000:]
             children = _started_pids(run.output)
             assert set(children) == {"recorder_node", "scenario_node", "estimator_node",
@@ -159,11 +150,9 @@ def test_sigkill_of_the_bringup_leaves_no_child_and_the_plant_zeroes_the_torque(
             assert run.wait(30) == -signal.SIGKILL
             # The bound is by construction (each node's self-kill timer); the 1 s on top covers
             # the wake-up of that timer thread and the kernel's teardown on a loaded machine.
-            gone = _wait_for(lambda: not any(_alive(p) for p in children.values()),
-                             ORPHAN_EXIT_BOUND_S + 1.0)
+            wait_for(lambda: not any(_alive(p) for p in children.values()),
+                     ORPHAN_EXIT_BOUND_S + 1.0, f"every child of {children} to exit")
             elapsed = time.monotonic() - killed_at
-            alive = {n: p for n, p in children.items() if _alive(p)}
-            assert gone, f"still alive {elapsed:.1f} s after the SIGKILL: {alive}"
             print(f"\nall {len(children)} children gone {elapsed:.2f} s after the SIGKILL")
         finally:
             for pid in _started_pids(run.output).values():
