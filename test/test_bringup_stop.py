@@ -176,9 +176,11 @@ def test_sigkill_of_the_bringup_leaves_no_child_and_the_plant_zeroes_the_torque(
 def test_a_node_configuration_error_fails_the_bringup_within_10_s_naming_the_node(
         tmp_path, node, section, message):
     """A bad link file, a typo'd key: the node exits with code 2 and its own message; the
-    bring-up names that node and its message within 10 s of starting it (the node's own
-    start-up, imports and all, is most of that: 2-3 s on a quiet machine, 7-8 s at a load of
-    15 on 2 cores), then stops the others, exits 1, writes the run's status and no report."""
+    bring-up names that node and its message within 10 s of the node's message (what the
+    bring-up controls: the node's exit, then one poll; before, it waited 30 s for another node
+    and blamed that one), then stops the others, exits 1, writes the run's status and no
+    report. Before its message comes the node's own start-up (imports): measured from its
+    start 2-3 s on a quiet machine, 8 s at a load of 15 and 12 s at 25 on 2 cores, printed."""
     params = tmp_path / "bad.yaml"
     params.write_text(f"{node}:\n  ros__parameters:\n    {section}\n")
     with NodeProcess(["flexlink-bringup", "--controller", "lq", "--lockstep", "--scenario",
@@ -186,15 +188,20 @@ def test_a_node_configuration_error_fails_the_bringup_within_10_s_naming_the_nod
                       "--record", str(tmp_path / "runs")]) as run:
         assert run.wait_for_output(f"[bringup] started {node}", RUN_TIMEOUT_S), run.output
         started = time.monotonic()
+        assert run.wait_for_line(lambda l: l.startswith(f"[{node}] ") and "error" in l.lower(),
+                                 RUN_TIMEOUT_S), run.output[-4000:]
+        said = time.monotonic()
         line = run.wait_for_line(lambda l: l.startswith(f"[bringup] {node} exited with code 2"),
                                  RUN_TIMEOUT_S)
-        named_after = time.monotonic() - started
+        named = time.monotonic()
         code = run.wait(RUN_TIMEOUT_S)
     out = run.output
     assert code == 1, out[-4000:]
     assert line is not None, out[-4000:]
     assert "(configuration error) while the system was starting" in line and message in line, line
-    assert named_after <= 10.0, f"{named_after:.1f} s\n{out[-4000:]}"
+    assert named - said <= 10.0, f"{named - said:.1f} s\n{out[-4000:]}"
+    print(f"\n{node}: its message {said - started:.1f} s after its start, named by the bring-up "
+          f"{named - said:.1f} s later (load {os.getloadavg()[0]:.1f})")
     assert "[bringup] started sim_node" not in out       # nothing was driven
     run_dir = next((tmp_path / "runs").iterdir())
     status = json.loads((run_dir / "status.json").read_text())
