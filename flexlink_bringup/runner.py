@@ -75,9 +75,16 @@ def status_of(run: SupervisedRun, system_info: dict) -> RunStatus:
         return RunStatus("finished", "", 0, system_info)
     if run.reason == "interrupted":
         return RunStatus("interrupted", run.message, run.exit_status, system_info)
-    name, code = run.first_exit or ("", None)
-    if code == DEADLINE_EXIT and name and role(name).kind == "plant":
-        return RunStatus("invalid", run.message, 1, system_info)
+    # A plant that stopped on its deadline budget makes the run invalid, whichever exit the
+    # supervisor saw first (the scenario may end in the same poll).
+    out_of_budget = [n for n, c in run.exit_codes.items()
+                     if c == DEADLINE_EXIT and role(n).kind == "plant"]
+    if out_of_budget:
+        name = out_of_budget[0]
+        reason = (run.message if run.first_exit and run.first_exit[0] == name else
+                  f"{name} exited with code {DEADLINE_EXIT}: the loop did not keep up "
+                  f"(its deadline budget; its message is above and on its diagnostics)")
+        return RunStatus("invalid", reason, 1, system_info)
     reason = run.message or f"stopped ({run.reason}); failed: {', '.join(run.failed)}"
     if run.failed and run.message:
         reason += f" (failed: {', '.join(run.failed)})"

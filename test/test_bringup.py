@@ -657,3 +657,20 @@ def test_a_child_that_exits_while_another_is_awaited_fails_the_start_at_once(tmp
                               "system was starting: EstimatorNode: configuration error: bad "
                               "link file")
     assert "started plant" not in out.text
+
+
+def test_a_plant_out_of_its_deadline_budget_makes_the_run_invalid_whatever_ended_it_first():
+    """The scenario may end in the same poll in which the plant stopped on its budget (exit
+    code 3): the run is still invalid (exit 1), not finished and not a plain failure."""
+    from flexlink_bringup.runner import status_of
+    from flexlink_bringup.supervisor import SupervisedRun
+    from flexlink_plant.deadline_budget import DEADLINE_EXIT
+    run = SupervisedRun("finished", {"scenario_node": 0, "hw_bridge_node": DEADLINE_EXIT},
+                        ["hw_bridge_node"], [])
+    status = status_of(run, {"plant": "hw"})
+    assert (status.state, status.valid, status.exit_status) == ("invalid", False, 1)
+    assert "hw_bridge_node" in status.reason and "did not keep up" in status.reason
+    # The same exit code from a node that is not a plant is a plain failure.
+    other = status_of(SupervisedRun("child-exited", {"lq_node": DEADLINE_EXIT}, ["lq_node"], [],
+                                    first_exit=("lq_node", DEADLINE_EXIT)), {})
+    assert other.state == "failed"
