@@ -12,7 +12,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import signal
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -237,8 +239,20 @@ def _monte_carlo(args, argv) -> int:
                          tag={"sample": labels[i],
                               "draw": relative_change(nominal, p, sorted(uncertainty))})
                  for c in controllers for i, p in enumerate(links)]
-        result = run_sweep(specs, scheduler=args.scheduler, workers=args.workers,
-                           progress=not args.no_progress, label="monte-carlo")
+        done, started = [], time.perf_counter()
+        # Ctrl-C ends the sweep even when this process inherited SIGINT ignored (a background
+        # job of a script): as the bring-up and the nodes, it handles SIGINT itself.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        try:
+            result = run_sweep(specs, scheduler=args.scheduler, workers=args.workers,
+                               progress=not args.no_progress, label="monte-carlo",
+                               on_outcome=done.append)
+            interrupted = False
+        except KeyboardInterrupt:     # Ctrl-C: keep (and write) the runs that completed
+            from .sweeps import SweepResult
+            result = SweepResult(sorted(done, key=lambda o: o.index),
+                                 time.perf_counter() - started, "dask" if args.scheduler else "local")
+            interrupted = True
     except (ValueError, OSError) as exc:
         print(f"flexlink-experiment: error: {exc}", file=sys.stderr)
         return 2
@@ -247,9 +261,10 @@ def _monte_carlo(args, argv) -> int:
               "plant_nominal": args.params or "Table I",
               "model": args.model_params or args.params or "Table I",
               "mpc_settings": args.mpc_settings or scenario.mpc_preset,
-              "command": "flexlink-experiment " + " ".join(sys.argv[1:] if argv is None else argv)}
+              "command": "flexlink-experiment " + " ".join(sys.argv[1:] if argv is None else argv),
+              "interrupted": interrupted, "runs_completed": len(result.outcomes)}
     for c in controllers:
-        outs = [o for o, s in zip(result.outcomes, specs) if s.controller == c]
+        outs = [o for o in result.outcomes if specs[o.index].controller == c]
         report[c] = summarize(outs)
         report[c]["runs_detail"] = [{"sample": o.tag.get("sample"), "draw": o.tag.get("draw"),
                                      "error": o.error, "digest": o.digest,
@@ -271,6 +286,10 @@ def _monte_carlo(args, argv) -> int:
         for f in r["failures"]:
             draw = ", ".join(f"{k} {v:+.1%}" for k, v in f["draw"].items())
             print(f"  FAILED sample {f['sample']} ({draw}): {f['reason']}", file=sys.stderr)
+    if interrupted:
+        print(f"interrupted: {len(result.outcomes)} of {len(specs)} runs completed, kept in the "
+              "summary", file=sys.stderr)
+        return 130
     print(f"{len(specs)} runs on {result.engine} in {result.wall_time_s:.1f} s: "
           f"{result.runs_per_second:.2f} runs/s", file=sys.stderr)
     return 1 if any(report[c]["failure_count"] for c in controllers) else 0

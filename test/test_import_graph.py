@@ -184,12 +184,6 @@ def test_rosbags_only_where_runs_are_read_back():
     assert bad == [], bad
 
 
-#: The one cycle left at the package move: the bring-up's CLI module imports the experiment
-#: runner lazily, which imports the CLI module's private helpers back. The bring-up split of
-#: issue 26 removes it; test_the_bringup_cycle_is_gone then passes and this entry goes.
-BRINGUP_CYCLE = ["flexlink_bringup.bringup", "flexlink_bringup.experiment_runs"]
-
-
 def _cycles() -> list[list[str]]:
     graph = _graph()
     assert sum(map(len, graph.values())) > 100, "the import graph came out empty: parser broken"
@@ -197,15 +191,9 @@ def _cycles() -> list[list[str]]:
 
 
 def test_no_import_cycle():
-    cycles = [c for c in _cycles() if c != BRINGUP_CYCLE]
+    cycles = _cycles()
     assert cycles == [], "import cycles (strongly connected modules):\n" + "\n".join(
         " <-> ".join(c) for c in cycles)
-
-
-@pytest.mark.xfail(strict=True, reason="the bring-up split (issue 26) removes this cycle; "
-                   "when it passes, delete BRINGUP_CYCLE and this marker")
-def test_the_bringup_cycle_is_gone():
-    assert BRINGUP_CYCLE not in _cycles()
 
 
 def test_the_cycle_finder_finds_a_cycle():

@@ -9,6 +9,7 @@ import sys
 import textwrap
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -139,8 +140,13 @@ DIES_ONCE = textwrap.dedent("""
         print("stopped again", flush=True); sys.exit(0)
     signal.signal(signal.SIGINT, stop); signal.signal(signal.SIGTERM, stop)
     print("up again", flush=True)
+    open(marker + ".again", "w").close()
     while True: time.sleep(0.05)
 """)
+# Finishes the run once the restarted child is up (its ".again" marker): whatever the load,
+# the restart happens within the run.
+AFTER_RESTART = ("import os, sys, time\n"
+                 "while not os.path.exists(sys.argv[1] + '.again'): time.sleep(0.05)")
 
 
 def test_restart_policy_starts_a_dead_restartable_child_again(tmp_path):
@@ -148,7 +154,7 @@ def test_restart_policy_starts_a_dead_restartable_child_again(tmp_path):
     children = [_polite("plant", tmp_path),
                 ChildSpec("controller", [sys.executable, "-c", DIES_ONCE, str(tmp_path / "m")],
                           restartable=True),
-                ChildSpec("scenario", [sys.executable, "-c", "import time; time.sleep(1.5)"],
+                ChildSpec("scenario", [sys.executable, "-c", AFTER_RESTART, str(tmp_path / "m")],
                           finishes_run=True)]
     result = Supervisor(children, out=out, sigint_timeout=2.0, restart_policy="restart").run()
     assert result.reason == "finished" and result.ok and result.exit_status == 0, out.text
@@ -255,17 +261,17 @@ def test_bringup_refuses_params_that_its_own_wiring_would_override(tmp_path, sec
 
 
 def test_bringup_marks_only_estimator_and_controllers_restartable(capsys):
-    from flexlink_bringup import bringup
+    from flexlink_bringup import bringup, node_roles
     assert bringup.main(["--restart-policy", "restart", "--dry-run"]) == 0
     assert "restart policy restart (at most 3 per node)" in capsys.readouterr().out
-    assert set(bringup.RESTARTABLE) == {"estimator_node", "mpc_node", "lq_node"}
+    assert set(node_roles.RESTARTABLE) == {"estimator_node", "mpc_node", "lq_node"}
 
 
 def test_bringup_gives_the_real_time_set_up_to_the_loop_nodes_only(capsys):
     """The plant, estimator and controller get the environment that node_main applies
     (test_realtime.py checks that a node does); the scenario player and the recorder stay
     normal processes."""
-    from flexlink_bringup import bringup
+    from flexlink_bringup import bringup, node_roles
     assert bringup.main(["--rt-priority", "40", "--cpu-dma-latency", "0", "--record", "/tmp/x",
                          "--dry-run"]) == 0
     lines = [line for line in capsys.readouterr().out.splitlines() if "/" in line.split()[0]
@@ -276,7 +282,7 @@ def test_bringup_gives_the_real_time_set_up_to_the_loop_nodes_only(capsys):
                             "recorder_node"}
     for name, line in by_node.items():
         tuned = line.startswith("FLEXLINK_RT_PRIORITY=40 FLEXLINK_CPU_DMA_LATENCY_US=0 ")
-        assert tuned == (name in bringup.LOOP_NODES), line
+        assert tuned == (name in node_roles.LOOP_NODES), line
 
 
 # ------------------------------------------------------------------------- the real system
@@ -430,7 +436,7 @@ def _interrupted_run(tmp_path_factory):
     ns = "rig_ready"
     with RosProbe("readiness_early") as early:
         got = {n: early.readiness(n, ns) for n in READY_NODES}
-        with _bringup(tmp_path, duration="60.0", extra=("--namespace", ns, "--no-report")) as run:
+        with _bringup(tmp_path, duration="60.0", extra=("--namespace", ns)) as run:
             assert early.spin_until(lambda: all(got.values()) or run.poll() is not None, 240), \
                 run.output[-4000:]
             assert run.poll() is None, run.output[-4000:]
@@ -468,7 +474,7 @@ def test_each_node_announces_ready_once_and_the_plant_starts_on_those_statuses(i
     only after the supervisor received the statuses it waits for (recorder, controller)."""
     got, got_late, pids = (interrupted_run[k] for k in ("got", "got_late", "pids"))
     out = interrupted_run["output"]
-    assert interrupted_run["code"] == 0, out[-4000:]
+    assert interrupted_run["code"] == 130, out[-4000:]
     for n in READY_NODES:
         assert [v["pid"] for v in got[n]] == [pids[n]], (n, got[n], pids[n])
         assert got_late[n] == got[n]
@@ -480,14 +486,29 @@ def test_each_node_announces_ready_once_and_the_plant_starts_on_those_statuses(i
 
 @pytest.mark.ros
 @pytest.mark.timeout(300)
-def test_sigint_mid_run_stops_cleanly_with_readable_bag(interrupted_run):
+def test_sigint_mid_run_stops_cleanly_with_readable_bag_marked_interrupted(interrupted_run):
+    """SIGINT: every node stopped in order, exit 130, and the run is marked interrupted in its
+    run folder (status.json), in the bag's metadata (custom_data) and in the report
+    (metrics.json 'run', and printed)."""
     out, ns = interrupted_run["output"], interrupted_run["namespace"]
-    assert interrupted_run["code"] == 0, out[-4000:]
+    assert interrupted_run["code"] == 130, out[-4000:]
     assert "stopped (interrupted)" in out
+    codes = re.search(r"exit codes (\{.*\})", out).group(1)
+    assert codes.count(": 0") == len(READY_NODES), codes      # each stopped cleanly
     # SIGINT came after the step, long before the scenario's end (60 s)
     assert out.index("reference +0.05236 rad") < out.index("stopped (interrupted)")
-    counts = _counts(_bag_dir(out))
+    bag = Path(_bag_dir(out))
+    counts = _counts(bag)
     assert counts[f"/{ns}/joint_states"] >= 1 and counts[f"/{ns}/torque_command"] >= 1
+    status = json.loads((bag.parent / "status.json").read_text())
+    assert (status["state"], status["valid"], status["exit_status"]) == ("interrupted", False, 130)
+    assert "SIGINT" in status["reason"]
+    import yaml
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["custom_data"]["flexlink.state"] == "interrupted"
+    metrics = json.loads((bag.parent / "report" / "metrics.json").read_text())
+    assert metrics["run"]["state"] == "interrupted" and metrics["run"]["valid"] is False
+    assert "[bringup] run INTERRUPTED (not a valid run): interrupted by SIGINT" in out
 
 
 @pytest.mark.ros
@@ -600,3 +621,56 @@ def test_composed_run_in_one_process(concurrent_runs):
     counts = _counts(_bag_dir(output))
     n = counts["/joint_states"]
     assert n >= 300 and n - 1 <= counts["/torque_command"] <= n, counts
+
+
+def test_a_preset_tuned_at_1_khz_run_at_another_rate_is_warned_about_in_seconds(capsys):
+    """Horizons count samples: at 500 Hz the MPC preset's 400-sample prediction horizon is
+    400 / 500 = 0.8 s instead of 400 / 1000 = 0.4 s; the bring-up says so. At the tuned rate,
+    or without --rate, nothing is said."""
+    from flexlink_bringup.bringup import main
+    assert main(["--rate", "500", "--dry-run"]) == 0
+    err = capsys.readouterr().err
+    assert "tuned at 1000 Hz and runs at 500 Hz" in err
+    assert "prediction horizon 400 samples = 0.8 s (tuned: 0.4 s)" in err
+    for argv in ([], ["--rate", "1000"]):
+        assert main([*argv, "--dry-run"]) == 0
+        assert "tuned at" not in capsys.readouterr().err
+
+
+def test_a_child_that_exits_while_another_is_awaited_fails_the_start_at_once(tmp_path):
+    """The plant waits for a 'recorder' that never gets ready (it idles); meanwhile another
+    child exits with code 2 and its message: the start stops at once, naming that child and
+    quoting its words, not after the recorder's idle timeout (60 s here)."""
+    out = _Out()
+    idle = ChildSpec("recorder", [sys.executable, "-c", "import time; time.sleep(600)"],
+                     ready=lambda pid: None, ready_timeout=60.0)
+    bad = ChildSpec("estimator", [sys.executable, "-c",
+                                  "import sys; print('EstimatorNode: configuration error: bad "
+                                  "link file', flush=True); sys.exit(2)"])
+    plant = ChildSpec("plant", [sys.executable, "-c", "pass"], start_after=("recorder",))
+    started = time.monotonic()
+    result = Supervisor([idle, bad, plant], out=out, sigint_timeout=2.0).run()
+    assert time.monotonic() - started < 60.0, out.text
+    assert result.reason == "child-exited" and not result.started, out.text
+    assert result.first_exit == ("estimator", 2)
+    assert result.message == ("estimator exited with code 2 (configuration error) while the "
+                              "system was starting: EstimatorNode: configuration error: bad "
+                              "link file")
+    assert "started plant" not in out.text
+
+
+def test_a_plant_out_of_its_deadline_budget_makes_the_run_invalid_whatever_ended_it_first():
+    """The scenario may end in the same poll in which the plant stopped on its budget (exit
+    code 3): the run is still invalid (exit 1), not finished and not a plain failure."""
+    from flexlink_bringup.runner import status_of
+    from flexlink_bringup.supervisor import SupervisedRun
+    from flexlink_plant.deadline_budget import DEADLINE_EXIT
+    run = SupervisedRun("finished", {"scenario_node": 0, "hw_bridge_node": DEADLINE_EXIT},
+                        ["hw_bridge_node"], [])
+    status = status_of(run, {"plant": "hw"})
+    assert (status.state, status.valid, status.exit_status) == ("invalid", False, 1)
+    assert "hw_bridge_node" in status.reason and "did not keep up" in status.reason
+    # The same exit code from a node that is not a plant is a plain failure.
+    other = status_of(SupervisedRun("child-exited", {"lq_node": DEADLINE_EXIT}, ["lq_node"], [],
+                                    first_exit=("lq_node", DEADLINE_EXIT)), {})
+    assert other.state == "failed"
