@@ -30,7 +30,10 @@ class _Start:
     """What :func:`flexlink_bringup.planner.plan_nodes` reads of a scenario."""
 
     initial_angle: float
-    mpc_preset: str = "mpc_robust"
+
+    def settings_for(self, controller: str) -> None:
+        """No preset named: each controller runs its default (as a scenario naming none)."""
+        return None
 
 
 def check_experiment_options(args: SystemDescription, experiments=()) -> str | None:

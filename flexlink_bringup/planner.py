@@ -44,11 +44,11 @@ class NodeLaunch:
 
 
 def controller_settings_file(controller: str, scenario) -> Path | None:
-    """The shipped settings file of the controller for this scenario (MPC: the scenario's Table II
-    preset; LQ: ``config/lq.yaml``), or None if it is not there (the node then uses its defaults)."""
+    """The settings file of the controller for this scenario (the scenario's preset for it, e.g.
+    Table II for the paper's tests; else the controller's default preset), or None if it is not
+    there (the node then uses its defaults)."""
     try:
-        preset = (scenario.mpc_preset if controller == "mpc"
-                  else CONTROLLERS[controller].default_settings)
+        preset = scenario.settings_for(controller) or CONTROLLERS[controller].default_settings
         return config_path(preset).resolve()
     except ValueError:
         return None

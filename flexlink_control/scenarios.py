@@ -99,11 +99,6 @@ class Scenario:
         return self.controller_settings.get(controller)
 
     @property
-    def mpc_preset(self) -> str:
-        """Deprecated: ``settings_for("mpc")`` (the bring-up reads it until it uses that)."""
-        return self.settings_for("mpc") or CONTROLLERS["mpc"].default_settings
-
-    @property
     def initial_angle(self) -> float:
         """Start angle [rad] (the first set-point)."""
         return self.steps[0][1]

@@ -260,7 +260,7 @@ def _monte_carlo(args, argv) -> int:
               "wall_time_s": result.wall_time_s, "seed": args.seed, "samples": args.monte_carlo,
               "plant_nominal": args.params or "Table I",
               "model": args.model_params or args.params or "Table I",
-              "mpc_settings": args.mpc_settings or scenario.mpc_preset,
+              "mpc_settings": args.mpc_settings or scenario.settings_for("mpc") or CONTROLLERS["mpc"].default_settings,
               "command": "flexlink-experiment " + " ".join(sys.argv[1:] if argv is None else argv),
               "interrupted": interrupted, "runs_completed": len(result.outcomes)}
     for c in controllers:
