@@ -3,8 +3,8 @@ SCHED_FIFO priority, CPU affinity and the CPU wake-up latency request, applied f
 child processes, and read back from the kernel (``/proc``, ``sched_getscheduler``,
 ``/dev/cpu_dma_latency``), not from our own bookkeeping.
 
-The refusals are real too: the child runs under ``setpriv`` without CAP_SYS_NICE, or as the
-unprivileged user ``nobody``. Where this machine itself does not grant SCHED_FIFO (a container
+The refusals are real too: the child runs under ``setpriv`` without CAP_SYS_NICE, or drops to
+the unprivileged user ``nobody`` after its imports. Where this machine itself does not grant SCHED_FIFO (a container
 without CAP_SYS_NICE), the tests that need it check the refusal path instead.
 """
 from __future__ import annotations
@@ -165,18 +165,37 @@ def test_cpu_dma_latency_holds_while_the_process_lives_and_ends_with_it_even_on_
     assert _read_pm_qos() == before
 
 
-@pytest.mark.skipif(shutil.which("setpriv") is None, reason="needs setpriv (util-linux)")
+NOBODY_UID = 65534     # the conventional unprivileged user (and group) on Linux
+
+
 def test_cpu_dma_latency_refused_for_an_unprivileged_user_says_what_it_needs():
-    res = _child("""
+    """A process of an unprivileged user cannot write the PM QoS device: the refusal says what
+    it needs and nothing is held. The child imports the module first and only then drops to
+    user ``nobody`` (setgroups/setgid/setuid), so the test needs no file that user can read: the
+    checkout may live in a private folder (``mktemp -d``, mode 0700). Run as a normal user, the
+    child already is unprivileged and stays who it is."""
+    res = _child(f"""
+        import os
         from flexlink_ros import realtime
+        if os.getuid() == 0:
+            try:
+                os.setgroups([])
+                os.setgid({NOBODY_UID})
+                os.setuid({NOBODY_UID})
+            except PermissionError:
+                raise SystemExit("no CAP_SETUID")
+        print(os.access(realtime.PM_QOS_DEVICE, os.W_OK))
         outcome = realtime.apply_realtime(realtime.RealtimeRequest(cpu_dma_latency_us=0))
         print(outcome.errors)
         print(realtime.current_scheduling()["cpu_dma_latency_request_us"])
-    """, prefix=("setpriv", "--reuid", "65534", "--regid", "65534", "--clear-groups"))
-    if res.returncode != 0 and "Permission denied" in res.stderr:
-        pytest.skip("user nobody cannot read the project's files here")
+    """)
+    if res.returncode == 1 and res.stderr.strip() == "no CAP_SETUID":
+        pytest.skip("root without CAP_SETUID (a container) cannot become an unprivileged user")
     assert res.returncode == 0, res.stderr
-    errors, held = res.stdout.splitlines()
+    writable, errors, held = res.stdout.splitlines()
+    if writable == "True":
+        pytest.skip(f"{PM_QOS} is writable by an unprivileged user on this machine: "
+                    "there is no refusal to check")
     assert f"CPU DMA latency 0 us refused: {PM_QOS}" in errors
     assert held == "none"
 
