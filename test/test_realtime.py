@@ -4,8 +4,9 @@ child processes, and read back from the kernel (``/proc``, ``sched_getscheduler`
 ``/dev/cpu_dma_latency``), not from our own bookkeeping.
 
 The refusals are real too: the child runs under ``setpriv`` without CAP_SYS_NICE, or drops to
-the unprivileged user ``nobody`` after its imports. Where this machine itself does not grant SCHED_FIFO (a container
-without CAP_SYS_NICE), the tests that need it check the refusal path instead.
+the unprivileged user ``nobody`` after its imports. Where this machine itself does not grant
+SCHED_FIFO (a container without CAP_SYS_NICE), the tests that need it check the refusal path
+instead.
 """
 from __future__ import annotations
 
