@@ -468,6 +468,7 @@ class ControllerNode(Node):
             "settings_refused": self._settings_refused,
             "plant_period_s": ("unknown" if self._period_check.measured is None
                                else f"{self._period_check.measured:.6g}"),
+            "plant_period_overloaded_windows": self._period_check.overloaded_windows,
             # "stamp:q_ref;..." [s]:[rad], full precision (repr) so a test can replay it exactly.
             "reference_changes": ";".join(f"{t!r}:{q!r}" for t, q in self._reference_changes),
         }

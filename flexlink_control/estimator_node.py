@@ -32,9 +32,10 @@ Policies (why):
   and the observer is *not* updated, so re-publication cannot change the estimate. A sample
   older than the previous one is out of order: rejected and counted
   (:class:`flexlink_control.estimate_gate.EstimateGate`, shared with the controllers).
-- The plant's sample period, measured from the stamps, must equal ``control_period``
-  (:class:`flexlink_control.sample_period_check.SamplePeriodCheck`): otherwise the node stops
-  publishing estimates, reports ERROR and exits with code 2.
+- A plant whose stamps are regular at another period than ``control_period``
+  (:class:`flexlink_control.sample_period_check.SamplePeriodCheck`) is refused: the node stops
+  publishing estimates, reports ERROR and exits with code 2. Irregular stamps (a starved loop)
+  are overload, not a period: counted in ``plant_period_overloaded_windows``.
 - Malformed samples (wrong joint name, sizes that do not match the names, NaN/Inf) are rejected
   and counted, never fed to the observer.
 """
@@ -211,7 +212,8 @@ class EstimatorNode(Node):
                   "last_stamp_s": ("none" if self._gate.last_stamp is None
                                    else f"{self._gate.last_stamp:.6f}"),
                   "plant_period_s": ("unknown" if self._period_check.measured is None
-                                     else f"{self._period_check.measured:.6g}")}
+                                     else f"{self._period_check.measured:.6g}"),
+                  "plant_period_overloaded_windows": self._period_check.overloaded_windows}
         values.update(self._update_time.as_key_values("update_time"))
         values.update(self._receive_latency.as_key_values("receive_latency"))
         values.update(self._period.as_key_values("period"))

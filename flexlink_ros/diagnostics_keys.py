@@ -148,6 +148,8 @@ class EstimatorNode(Common):
     DUPLICATE_SAMPLES = "duplicate_samples"
     SKIPPED_AT_START = "skipped_at_start"
     LAST_STAMP_S = "last_stamp_s"
+    PLANT_PERIOD_S = "plant_period_s"
+    PLANT_PERIOD_OVERLOADED_WINDOWS = "plant_period_overloaded_windows"
     #: LoopStatistics prefixes.
     UPDATE_TIME = "update_time"
     RECEIVE_LATENCY = "receive_latency"
@@ -169,6 +171,8 @@ class ControllerNode(Common):
     TORQUE_RESYNCS = "torque_resyncs"
     WAITING_FOR_REFERENCE = "waiting_for_reference"
     REFERENCE_CHANGES = "reference_changes"
+    PLANT_PERIOD_S = "plant_period_s"
+    PLANT_PERIOD_OVERLOADED_WINDOWS = "plant_period_overloaded_windows"
     #: LoopStatistics prefixes.
     SOLVE_TIME = "solve_time"
     PERIOD = "period"

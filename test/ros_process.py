@@ -173,6 +173,19 @@ class RosProbe:
 
 
 # ---------------------------------------------------------------- lock-step closed loop
+def throttled(predicate: Callable[[], bool], period_s: float = 0.05) -> Callable[[], bool]:
+    """``predicate`` evaluated at most every ``period_s``: spin_until calls it after every
+    callback, and an O(n) check there makes the probe fall behind a 1 kHz loop."""
+    state = {"next": 0.0, "value": False}
+
+    def check():
+        now = time.monotonic()
+        if now >= state["next"]:
+            state["next"], state["value"] = now + period_s, bool(predicate())
+        return state["value"]
+    return check
+
+
 def parse_reference_changes(text: str) -> list[tuple[float, float]]:
     """The controller's ``reference_changes`` diagnostic ("stamp:q_ref;...") as (stamp, q_ref)."""
     pairs = [item.split(":") for item in text.split(";") if item]

@@ -39,6 +39,7 @@ from flexlink_ros import diagnostics_keys as keys
 from flexlink_ros.diagnostics_tap import DiagnosticsTap
 from ros_process import (REALTIME_LOOP_ENV, NodeProcess, RosProbe, bag_diagnostics,
                          spare_domain_id)
+from ros_process import throttled as _throttled
 
 pytestmark = pytest.mark.ros
 
@@ -120,19 +121,6 @@ def _zero_reaction(efforts: _Efforts, kill_time: float) -> float:
     start = 0 if nonzero.size == 0 else nonzero[-1] + 1
     assert start < s.shape[0], "torque never went to zero"
     return float(s[start, 0] - kill_time)
-
-
-def _throttled(predicate, period_s: float = 0.05):
-    """``predicate`` evaluated at most every ``period_s``: spin_until calls it after every
-    callback, and an O(n) check there makes the probe fall behind a 1 kHz loop."""
-    state = {"next": 0.0, "value": False}
-
-    def check():
-        now = time.monotonic()
-        if now >= state["next"]:
-            state["next"], state["value"] = now + period_s, bool(predicate())
-        return state["value"]
-    return check
 
 
 def _rate_steps(efforts: _Efforts, index: int, period_s: float = PERIOD_S):

@@ -6,13 +6,14 @@ statement (docstrings of the classes), not from running the class twice.
 from __future__ import annotations
 
 import math
+import re
 
 import pytest
 
 from flexlink_control.estimate_gate import CLOCK_MISMATCH_S, Age, EstimateGate, Order
 from flexlink_control.override_detector import OverrideDetector
 from flexlink_control.reference_schedule import ReferenceSchedule
-from flexlink_control.sample_period_check import SamplePeriodCheck
+from flexlink_control.sample_period_check import REALTIME_PERIOD_WINDOW, SamplePeriodCheck
 
 T = 1e-3
 
@@ -107,6 +108,78 @@ def test_period_check_is_not_fooled_by_one_stall():
     assert all(check.add(s) is None for s in stamps) and check.error is None
 
 
+def _judge(check: SamplePeriodCheck, stamps) -> list:
+    """Feed ``stamps``; the errors returned (None while accepted or undecided)."""
+    return [check.add(s) for s in stamps]
+
+
+def test_period_check_accepts_a_grid_with_gaps_whatever_the_median_interval():
+    """A plant stamped on its own schedule (a device clock) loses samples while the host
+    stalls, in bursts: here more than half the intervals of each window are 2-6 periods long
+    (median 2 periods), yet every stamp lies on the 1 ms grid. Lost samples are not a period."""
+    import random
+    rng = random.Random(3)
+    ticks, k = [], 0
+    while len(ticks) < 5 * REALTIME_PERIOD_WINDOW:
+        k += 1 if rng.random() < 0.35 else rng.choice([2, 2, 2, 3, 4, 6])
+        ticks.append(k)
+    check = SamplePeriodCheck(T)
+    assert all(e is None for e in _judge(check, [t * T for t in ticks]))
+    assert check.error is None
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_period_check_never_refuses_a_starved_host_clock_plant(seed):
+    """A host-paced 1 ms plant stamped by a starved host: each interval one period plus a random
+    wait for the CPU, 1 ms on average (the real-time simulator at load ~10: intervals 0.2-19 ms,
+    median 1.8 ms). Its median interval (1.7 ms) is far from 1 ms, but its intervals are
+    irregular: overload, never "set the same control_period"."""
+    import random
+    rng = random.Random(seed)
+    stamps, t = [], 0.0
+    for _ in range(5 * REALTIME_PERIOD_WINDOW):
+        t += T * (1.0 + rng.expovariate(1.0))
+        stamps.append(t)
+    check = SamplePeriodCheck(T)
+    assert all(e is None for e in _judge(check, stamps))
+    assert check.overloaded_windows >= 1   # the median alone (before) refused this plant
+
+
+@pytest.mark.parametrize("ratio", [0.5, 1.5, 2.0, 3.0])
+def test_period_check_refuses_a_plant_regular_at_another_period(ratio):
+    """A plant at another period, with jitter (+-10 %) and one long stall in the window: refused
+    within the first window, and the message names both periods."""
+    import random
+    rng = random.Random(1)
+    P = ratio * T
+    stamps = [k * P + rng.uniform(-0.1, 0.1) * P for k in range(REALTIME_PERIOD_WINDOW)]
+    stamps.append(stamps[-1] + 30 * P)                             # a stall
+    stamps += [stamps[-1] + k * P for k in range(1, 10)]
+    check = SamplePeriodCheck(T)
+    errors = _judge(check, stamps)
+    first = next(i for i, e in enumerate(errors) if e is not None)
+    assert first == REALTIME_PERIOD_WINDOW                         # the window's last stamp
+    said = re.search(r"samples every ([0-9.]+) ms .* control_period is 1 ms", errors[first])
+    # the median of the jittered intervals: within the jitter (10 %) of the plant's period
+    assert said and float(said.group(1)) * 1e-3 == pytest.approx(P, rel=0.1), errors[first]
+    assert check.measured == pytest.approx(P, rel=0.1)
+
+
+def test_period_check_judges_the_next_window_after_an_overloaded_one():
+    """A starved start-up (irregular) does not decide; the plant's period shows once it runs
+    freely, and a plant at 2 ms is then refused."""
+    import random
+    rng = random.Random(5)
+    stamps, t = [], 0.0
+    for _ in range(REALTIME_PERIOD_WINDOW + 1):
+        t += T * rng.uniform(0.3, 6.0)
+        stamps.append(t)
+    stamps += [t + k * 2 * T for k in range(1, REALTIME_PERIOD_WINDOW + 1)]
+    check = SamplePeriodCheck(T)
+    errors = _judge(check, stamps)
+    assert check.overloaded_windows == 1 and errors[-1] is not None and "every 2 ms" in errors[-1]
+
+
 def test_period_check_in_lock_step_decides_on_the_first_interval():
     check = SamplePeriodCheck(T, window=1)
     assert check.add(0.0) is None
@@ -165,8 +238,6 @@ def test_gate_admit_counts_malformed_and_out_of_order_messages():
 def test_period_check_in_real_time_is_not_decided_by_a_slow_start():
     """The failure seen under load: a correct 1 ms plant whose first 20 periods ran 1.5 ms late
     each (a busy machine at start-up) was refused with a 15-interval window."""
-    from flexlink_control.sample_period_check import REALTIME_PERIOD_WINDOW
-
     check = SamplePeriodCheck(T)
     assert check.window == REALTIME_PERIOD_WINDOW
     stamps = [k * 1.5 * T for k in range(21)]
