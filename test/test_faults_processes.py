@@ -286,9 +286,13 @@ def test_restarted_estimator_resynchronises_and_the_controller_resumes_smoothly(
                 # enough for the > 200 rate steps judged below even if the probe misses some.
                 # (It waited for 100 answers once, while that check asked for 200 steps: a run
                 # whose estimator was slow to catch up with its backlog failed with 102.)
+                # And the probe holds the samples of those estimates: its executor may be
+                # behind on joint_states while it is up to date on the estimates (at load ~18,
+                # only 143 estimates had their sample at the probe when this was not waited for).
                 new = seen.estimates[first_new:]
                 return (len(new) > 1 and new[-1][0] - new[0][0] >= CONVERGENCE_S + 2.0
-                        and len(seen.commands) > gap_commands + 300)
+                        and len(seen.commands) > gap_commands + 300
+                        and efforts.samples[-1][0] >= new[-1][0])
             assert probe.spin_until(_throttled(long_enough), START_TIMEOUT_S), (
                 len(seen.estimates) - first_new, len(seen.commands) - gap_commands,
                 estimator.output[-2000:], controller.output[-2000:])
@@ -607,8 +611,10 @@ def test_diverging_simulation_reports_error_on_diagnostics_into_the_bag(tmp_path
     # joint_states subscribers (the probe and the recorder) before the first sample, as the
     # bring-up does: with the default 1 the probe alone opened the gate, and on a loaded machine
     # the recorder matched after the run (1000 or 259 of ~2300 samples in the bag).
+    # Statuses every 0.1 s: more running statuses judged, and the periodic status after the
+    # divergence (below) is not left to chance.
     sim = NodeProcess(["sim_node", "--ros-args", "-p", "watchdog_timeout:=1.0",
-                       "-p", "start_min_subscribers:=2"])
+                       "-p", "start_min_subscribers:=2", "-p", "diagnostic_updater.period:=0.1"])
     try:
         assert rec.wait_for_output("recording", START_TIMEOUT_S), rec.output
         with RosProbe("divergence_probe") as probe:
@@ -635,10 +641,15 @@ def test_diverging_simulation_reports_error_on_diagnostics_into_the_bag(tmp_path
     assert "simulation diverged, stopping" in sim.output
     assert "at t = 2." in live[-1][1]       # it says when (10 N m diverges after ~2.3 s)
     statuses = [(int(s.level), s.message) for s in bag_diagnostics(bag, "sim_node")]
-    # The bag has the simulator's running statuses and, last, the ERROR that it diverged.
+    # The bag has the simulator's running statuses and, last, the ERROR that it diverged. A
+    # status says the node's state when it is sent, so the periodic one may go out between the
+    # divergence and the final one: from the first ERROR on, every status is that ERROR (it
+    # was there twice in a run at load 9-13, and every time with statuses every 10 ms).
     assert len(statuses) >= 2 and statuses[-1][0] == ERROR, statuses[-3:]
     assert "simulation diverged" in statuses[-1][1] and "torque zero" in statuses[-1][1]
-    assert all(level != ERROR for level, _ in statuses[:-1])
+    first_error = next(i for i, (level, _) in enumerate(statuses) if level == ERROR)
+    assert first_error >= 1 and statuses[first_error:] == [statuses[-1]] * (
+        len(statuses) - first_error), statuses[first_error - 1:]
     # ... and the bag is complete: every sample, t = 0, 1 ms, ..., up to the last one before
     # the divergence (the diverged step itself is not published).
     t_stop = float(re.search(r"shutting down at t = (\d+\.\d+) s", sim.output).group(1))
