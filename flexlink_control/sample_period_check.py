@@ -28,6 +28,10 @@ of intervals is judged in three ways (:meth:`SamplePeriodCheck.add`):
 
 In real time a window is :data:`REALTIME_PERIOD_WINDOW` intervals; in lock-step the stamps are
 exact, so the first interval decides.
+
+What it cannot tell apart: a host-clock plant starved in a steady rhythm (a CPU quota such as a
+container's ``cpu.max`` that lets it run one step every 1.6 ms) is regular at that longer period
+and is refused as if it were configured so.
 """
 from __future__ import annotations
 
