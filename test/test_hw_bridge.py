@@ -193,13 +193,19 @@ def test_estop_latches_and_reset_restores(rig):
 def test_sigterm_leaves_zero_torque(rig):
     node, log = rig["node"], rig["log"]
     t0 = time.monotonic()
-    node.command_for(0.05, 1.0)
-    assert any(t != 0.0 for _, t in enabled_torques(log, t0))
+
+    def torque_applied():
+        # commanded until the torque is at the emulator (at load ~25, 50 ms of commands were
+        # not there yet when the log was read right after them)
+        node.command_for(0.05, 1.0)
+        return any(t != 0.0 for _, t in enabled_torques(log, t0))
+    wait_for(torque_applied, STARTUP_TIMEOUT_S, "the commanded torque at the emulator")
     stop(rig["bridge"], signal.SIGTERM)
     assert rig["bridge"].returncode == 0
-    time.sleep(0.1)
-    last = commands(log)[-1]
-    assert last["torque"] == 0.0 and not last["enabled"]
+    # The bridge is gone, so nothing is sent any more; the emulator logs its last packets when
+    # it gets to them (a loaded machine delays it): wait for the log to end in its zero.
+    wait_for(lambda: (lambda last: last["torque"] == 0.0 and not last["enabled"])(commands(log)[-1]),
+             STARTUP_TIMEOUT_S, "the bridge's last command, a disabled zero, at the emulator")
 
 
 def test_packet_faults_counted_and_sigint_zeroes(tmp_path):
@@ -215,15 +221,18 @@ def test_packet_faults_counted_and_sigint_zeroes(tmp_path):
         wait_for(lambda: node.diag_value("driver.unauthenticated") > 0, 5, "diagnostics with counters")
         for key in ("driver.lost", "driver.late", "driver.duplicated", "driver.unauthenticated"):
             assert node.diag_value(key) > 0, key
-        n = len(node.joint_states)
-        time.sleep(0.5)
-        # A loaded machine may deliver far fewer than 500 samples in 0.5 s to a Python subscriber;
-        # the point is that samples keep coming after the faults.
-        assert len(node.joint_states) > n + 20, "the bridge stopped publishing"
+        # The point is that samples keep coming after the faults, judged on the samples' own
+        # stamps: how many is the machine's speed, not the bridge's behaviour (at load ~25 the
+        # bridge itself stamped 16 in that half second; 16 reached the test in 0.5 s of its own
+        # time at load ~22, where the test asked for 20).
+        n, t_faults = len(node.joint_stamps), node.joint_stamps[-1]
+        wait_for(lambda: node.joint_stamps[-1] >= t_faults + 0.5, STARTUP_TIMEOUT_S,
+                 "samples stamped half a second after the faults")
+        assert len(node.joint_stamps) - n >= 2, "the bridge stopped publishing"
         assert stop(bridge, signal.SIGINT) == 0
-        time.sleep(0.1)
-        last = commands(log)[-1]
-        assert last["torque"] == 0.0 and not last["enabled"]
+        wait_for(lambda: (lambda last: last["torque"] == 0.0 and not last["enabled"])(
+            commands(log)[-1]), STARTUP_TIMEOUT_S,
+            "the bridge's last command, a disabled zero, at the emulator")
     finally:
         node.close()
         stop(bridge)
@@ -237,8 +246,11 @@ def test_no_device_at_all_is_an_error_not_a_crash_loop(tmp_path):
     s.bind(("127.0.0.1", 0))
     port = s.getsockname()[1]
     s.close()
-    bridge = start_bridge(port, tmp_path / "bridge.out")
-    node = BridgeTestNode("hw_test_nodevice")
+    # In a namespace of its own, judged on its own status: the module's rig bridge may still run
+    # beside it, and at load ~25 its ERROR (its starved emulator "not answering") was taken for
+    # this one's while this one was still importing (then killed there by the SIGINT: exit -2).
+    bridge = start_bridge(port, tmp_path / "bridge.out", namespace="/nodevice")
+    node = BridgeTestNode("hw_test_nodevice", bridge="/nodevice/hw_bridge_node")
     try:
         wait_for(lambda: node.diag_level == 2, STARTUP_TIMEOUT_S, "an ERROR diagnostic")
         assert "not answering" in node.diag_message

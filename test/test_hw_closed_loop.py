@@ -111,7 +111,9 @@ def _loop_health(run: dict) -> tuple[bool, str]:
             f"{float(bridge['period.p99']) * 1e3:.2f} ms, MPC solve p99 "
             f"{float(mpc.get('solve_time.p99', 'nan')) * 1e3:.2f} ms")
     limit = DISTURBED_FRACTION * samples
-    return trips > 0 or skipped > limit or stale > limit, text
+    # No bridge status from after the start in the bag (seen at load ~25: "0/0"): nothing
+    # says the loop kept up, so it is not taken as undisturbed (that run ended 1.8 deg off).
+    return samples == 0 or trips > 0 or skipped > limit or stale > limit, text
 
 
 @pytest.fixture(scope="module")

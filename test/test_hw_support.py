@@ -52,10 +52,14 @@ def give_realtime_priority(proc: subprocess.Popen, priority: int = 50) -> None:
         os.sched_setscheduler(int(task), os.SCHED_FIFO, os.sched_param(priority))
 
 
-def start_bridge(port: int, out_path: Path, **params) -> subprocess.Popen:
-    """Start hw_bridge_node on ``port`` with the key file beside ``out_path`` (as the emulator's)."""
+def start_bridge(port: int, out_path: Path, namespace: str | None = None,
+                 **params) -> subprocess.Popen:
+    """Start hw_bridge_node on ``port`` with the key file beside ``out_path`` (as the emulator's),
+    in ``namespace`` if given."""
     params.setdefault("udp.key_file", key_file(Path(out_path).parent))
     args = [str(BIN / "hw_bridge_node"), "--ros-args", "-p", f"udp.device_port:={port}"]
+    if namespace:
+        args += ["-r", f"__ns:={namespace}"]
     for name, value in params.items():
         args += ["-p", f"{name}:={value!r}" if isinstance(value, float) else f"{name}:={value}"]
     return subprocess.Popen(args, stdout=open(out_path, "w"), stderr=subprocess.STDOUT)
@@ -72,8 +76,10 @@ def run_device_check(device: subprocess.Popen, port: int, folder: Path) -> subpr
         stop(device)
 
 
-def stop(proc: subprocess.Popen, sig=signal.SIGINT, timeout=10.0) -> int:
-    """Signal a process we started and wait for it (SIGKILL only as a last resort)."""
+def stop(proc: subprocess.Popen, sig=signal.SIGINT, timeout=60.0) -> int:
+    """Signal a process we started and wait for it (SIGKILL only as a last resort). The timeout
+    bounds a hang: a node's orderly exit (acknowledgements, executor shutdown) took more than
+    10 s at load ~25."""
     if proc.poll() is None:
         proc.send_signal(sig)
         try:
@@ -112,7 +118,7 @@ def wait_for(predicate, timeout: float, what: str, poll: float = 0.02):
 class BridgeTestNode:
     """A test-side node on its own context and executor thread."""
 
-    def __init__(self, name="hw_test"):
+    def __init__(self, name="hw_test", bridge: str | None = None):
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from sensor_msgs.msg import JointState
@@ -126,9 +132,11 @@ class BridgeTestNode:
         self.node = rclpy.create_node(name, context=self.context)
         self.pub = self.node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
         self.joint_states = []
+        self.joint_stamps = []      # the samples' header stamps [s], in arrival order
         self._lock = threading.Lock()
         self.node.create_subscription(JointState, topics.JOINT_STATES, self._on_js, qos.SAMPLES)
-        self.tap = DiagnosticsTap(self.node, keys.HwBridgeNode.NAME)
+        # ``bridge``: the tapped bridge's qualified name, when another bridge may run beside it
+        self.tap = DiagnosticsTap(self.node, bridge or keys.HwBridgeNode.NAME)
         self._Float64 = Float64
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
@@ -143,6 +151,7 @@ class BridgeTestNode:
     def _on_js(self, msg):
         with self._lock:
             self.joint_states.append((time.monotonic(), msg.position[0], msg.effort[0]))
+            self.joint_stamps.append(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
 
     @property
     def diag(self) -> dict:
