@@ -54,8 +54,9 @@ def test_a_cpu_starved_loop_with_equal_periods_is_not_refused():
 
     from flexlink_control.sample_period_check import REALTIME_PERIOD_WINDOW
     from flexlink_ros import diagnostics_keys as keys
-    from flexlink_ros import qos, topics
-    from flexlink_ros.diagnostics import ERROR
+    from flexlink_ros import qos
+    from flexlink_common import topics
+    from flexlink_plant.loop_statistics import ERROR
     from flexlink_ros.diagnostics_tap import DiagnosticsTap
 
     fast_status = ["-p", "diagnostic_updater.period:=0.1"]
