@@ -1,42 +1,65 @@
-"""``flexlink-device-check HOST:PORT --key-file F``: does a device keep the protocol-v2 contract?
+"""``flexlink-device-check``: does a device keep the protocol-v3 contract?
 
-A conformance checker for firmware developers (docs/hardware.md, "The device protocol"). It acts
-as a host on the device's configured host address: it starts a session, then sends valid,
-forged, replayed, earlier-session and malformed commands, datagrams from a second port, a host
-restart, and finally stops commanding. It judges each case by what the device answers in its
-samples (``session``, ``last_command_seq``, ``status``, ``applied_torque``) and by where the
-samples go, prints one PASS/FAIL line per check, and exits 0 only if every check passed (1 if
-one failed, 2 on bad arguments or an unusable key file).
+A conformance checker for firmware developers (docs/hardware.md, "The device protocol
+(version 3)"). It acts as the device's host: it opens sessions by handshake, then sends valid,
+forged, replayed, earlier-session, unknown-session and malformed commands, commands above the
+device's torque limit, datagrams from a second port and from a foreign address, a host restart,
+stops commanding (the timeout), and finally restarts the device and replays a recording of its
+first session to the fresh boot. It judges each case by what the device answers: its challenges
+and its samples (``session``, ``last_command_seq``, ``status``, ``applied_torque``, where they
+go). One PASS/FAIL line per check; exit 0 only if every check passed (1 if one failed, 2 on bad
+arguments or an unusable key file).
 
-Every command it sends that a correct device must refuse has the drive-enable flag clear and
-zero torque, so a faulty device that accepts one disables its drive rather than moving the link;
-the valid commands request ``--torque`` (default 0 N m) with the drive enabled.
+The device is given either by address (``HOST:PORT``; its restart by ``--restart-command``) or
+as a program the checker starts itself (``--spawn CMD``: it runs ``CMD --port P --key-file K
+--ready-file F`` and restarts it by killing and starting it again on the same port): the
+emulator and the C reference device take these flags.
+
+Every command a correct device must refuse has the drive-enable flag clear and zero torque, so
+a faulty device that accepts one disables its drive rather than moving the link; the valid
+commands request ``--torque`` (default 0 N m); the clamp check requests +-(L + 2) N m, L the
+limit the device reports, until a sample acknowledges it (a few periods), once each way.
 """
 from __future__ import annotations
 
 import argparse
 import ipaddress
 import math
+import os
+import secrets
 import select
+import shlex
+import signal
 import socket
 import struct
+import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 
 from . import udp_protocol as proto
 from .key_file import KeyFileError, load_key
 
-__all__ = ["main", "build_parser", "run_checks", "CheckResult", "TIMEOUT_MARGIN_S"]
+__all__ = ["main", "build_parser", "run_checks", "CheckResult", "Target", "TIMEOUT_MARGIN_S",
+           "CLAMP_EXCESS_NM"]
 
 #: Allowed lateness [s] of the device-side timeout beyond the contract's value, on the device's
 #: clock: the device notices at its next period and the acknowledging sample may come one period
 #: after the command arrived, so a few periods of a 1-10 ms device; 50 ms leaves room for a
 #: device that checks its timeout at a slower, 10-20 ms housekeeping rate.
 TIMEOUT_MARGIN_S = 0.05
+#: How far above the device's limit the clamp check asks [N m]: clearly beyond any rounding of
+#: the f32 limit, small enough that a device without a clamp is not asked for much more.
+CLAMP_EXCESS_NM = 2.0
 #: How many samples after a refused packet the device must keep showing it was refused.
 _JUDGE_SAMPLES = 5
-_FIRST_SAMPLE_TIMEOUT_S = 2.0
+_ANSWER_TIMEOUT_S = 2.0
+#: How long a datagram that must stay unanswered is waited for [s]: the device's answer to a
+#: hello or a command comes within a period or two (1-10 ms); 0.5 s is a loaded host's worth.
+_QUIET_S = 0.5
+#: The foreign sender's address on loopback (the whole 127/8 is local on Linux).
+_LOOPBACK_FOREIGN = "127.0.0.2"
 
 
 @dataclass(frozen=True)
@@ -46,16 +69,94 @@ class CheckResult:
     detail: str
 
 
-class _Host:
-    """The checker's side of the link: two sockets (the host's port and a second one)."""
+class Target:
+    """The device under test: its address, and how to restart it (None: the checker cannot)."""
 
-    def __init__(self, device: tuple[str, int], key: bytes, bind: str):
+    def __init__(self, address: tuple[str, int], restart_command: str | None = None):
+        self.address = address
+        self._restart_command = restart_command
+
+    @property
+    def can_restart(self) -> bool:
+        return self._restart_command is not None
+
+    def restart(self) -> None:
+        """Restart the device; returns once it may be listening again."""
+        subprocess.run(self._restart_command, shell=True, check=True, timeout=120)
+
+    def close(self) -> None:
+        pass
+
+
+class SpawnedTarget(Target):
+    """A host build of a device, started by the checker (``--spawn``)."""
+
+    def __init__(self, command: list[str], key_file: str, startup_timeout_s: float = 30.0):
+        self._command, self._key_file, self._timeout = command, key_file, startup_timeout_s
+        self._folder = tempfile.mkdtemp(prefix="flexlink-device-check-")
+        self._proc: subprocess.Popen | None = None
+        super().__init__(("127.0.0.1", self._start(0)))
+
+    @property
+    def can_restart(self) -> bool:
+        return True
+
+    def _start(self, port: int) -> int:
+        ready = os.path.join(self._folder, "ready.json")
+        if os.path.exists(ready):
+            os.unlink(ready)
+        out = open(os.path.join(self._folder, "device.out"), "ab")
+        self._proc = subprocess.Popen([*self._command, "--port", str(port), "--key-file",
+                                       self._key_file, "--ready-file", ready],
+                                      stdout=out, stderr=subprocess.STDOUT)
+        out.close()
+        from flexlink_ros.readiness import wait_for_ready_file
+        info = wait_for_ready_file(ready, self._timeout, pid=self._proc.pid,
+                                   alive=lambda: self._proc.poll() is None)
+        if info is None:
+            with open(os.path.join(self._folder, "device.out"), errors="replace") as f:
+                text = f.read()[-2000:]
+            self.close()
+            raise RuntimeError(f"the device {shlex.join(self._command)} did not write its ready "
+                               f"file within {self._timeout:g} s; its output:\n{text}")
+        return int(info["port"])
+
+    def restart(self) -> None:
+        self._proc.send_signal(signal.SIGKILL)     # a power cut: nothing saved on the way out
+        self._proc.wait(10)
+        self._start(self.address[1])
+
+    def close(self) -> None:
+        if self._proc is not None and self._proc.poll() is None:
+            self._proc.send_signal(signal.SIGINT)
+            try:
+                self._proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+                self._proc.wait(5)
+
+
+@dataclass
+class _Session:
+    number: int
+    key: bytes
+    boot_nonce: bytes
+    torque_limit: float
+    timeout_us: int
+
+
+class _Host:
+    """The checker's side of the link: the host's socket, a second port, a foreign address."""
+
+    def __init__(self, device: tuple[str, int], key: bytes, bind: str, foreign_bind: str | None):
         self.device, self.key = device, key
         self.main = self._socket(bind)
         self.other = self._socket(bind)
-        self.session = time.time_ns() // 1000
+        self.foreign = self._socket(foreign_bind) if foreign_bind else None
+        self.session: _Session | None = None
         self.seq = 0
-        self.bad_macs = 0
+        self.bad = 0
+        self.recording: list[bytes] | None = None   # datagrams sent, while recording
 
     @staticmethod
     def _socket(bind: str) -> socket.socket:
@@ -65,197 +166,337 @@ class _Host:
         return s
 
     def close(self):
-        self.main.close()
-        self.other.close()
-
-    def command(self, torque: float, enable: bool, seq: int | None = None,
-                session: int | None = None) -> bytes:
-        """A signed command (next seq unless given)."""
-        if seq is None:
-            self.seq += 1
-            seq = self.seq
-        return proto.encode_command(proto.CommandPacket(
-            seq, time.monotonic_ns() // 1000, torque, proto.COMMAND_ENABLE if enable else 0,
-            self.session if session is None else session), self.key)
+        for s in (self.main, self.other, self.foreign):
+            if s is not None:
+                s.close()
 
     def send(self, data: bytes, sock: socket.socket | None = None) -> None:
         (sock or self.main).sendto(data, self.device)
+        if self.recording is not None and (sock or self.main) is self.main:
+            self.recording.append(data)
 
-    def drain(self, sock: socket.socket | None = None) -> int:
-        n = 0
-        while True:
-            try:
-                (sock or self.main).recvfrom(2048)
-                n += 1
-            except (BlockingIOError, InterruptedError, ConnectionRefusedError):
-                return n
+    def command(self, torque: float, enable: bool, seq: int | None = None,
+                session: _Session | None = None) -> bytes:
+        """A command of the current session (next seq unless given)."""
+        if seq is None:
+            self.seq = (self.seq + 1) % (1 << 32)
+            seq = self.seq
+        s = session or self.session
+        return proto.encode_command(proto.CommandPacket(
+            seq, time.monotonic_ns() // 1000, torque, proto.COMMAND_ENABLE if enable else 0,
+            s.number), s.key)
 
-    def samples(self, count: int, timeout: float, sock: socket.socket | None = None):
-        """Up to ``count`` authenticated samples from the device within ``timeout`` s."""
+    def receive(self, timeout: float, sock: socket.socket | None = None):
+        """The next datagram from the device within ``timeout`` s: (time, data) or None."""
         sock = sock or self.main
-        out, deadline = [], time.monotonic() + timeout
-        while len(out) < count:
+        deadline = time.monotonic() + timeout
+        while True:
             remaining = deadline - time.monotonic()
             if remaining <= 0 or not select.select([sock], [], [], remaining)[0]:
-                break
+                return None
             try:
                 data, addr = sock.recvfrom(2048)
             except (BlockingIOError, InterruptedError, ConnectionRefusedError):
                 continue
-            if addr != self.device:
-                continue
+            if addr == self.device:
+                return time.monotonic(), data
+
+    def drain(self, sock: socket.socket | None = None) -> None:
+        while self.receive(0.0, sock) is not None:
+            pass
+
+    def samples(self, count: int, timeout: float, sock: socket.socket | None = None,
+                session: _Session | None = None):
+        """Up to ``count`` samples of ``session`` (the current one) within ``timeout`` s."""
+        s = session or self.session
+        out, deadline = [], time.monotonic() + timeout
+        while len(out) < count:
+            got = self.receive(deadline - time.monotonic(), sock)
+            if got is None:
+                break
+            t, data = got
             try:
-                out.append((time.monotonic(), proto.decode_sample(data, self.key)))
-            except proto.AuthenticationError:
-                self.bad_macs += 1
+                if proto.packet_session(data, proto.KIND_SAMPLE) != s.number:
+                    continue
+                out.append((t, proto.decode_sample(data, s.key)))
             except proto.ProtocolError:
-                self.bad_macs += 1
+                self.bad += 1
         return out
 
-    def first(self, predicate, timeout: float):
-        """The first sample within ``timeout`` s for which ``predicate`` holds, or None."""
+    def first(self, predicate, timeout: float, sock=None):
+        """The first sample of the session within ``timeout`` s for which ``predicate`` holds."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            for t, s in self.samples(1, deadline - time.monotonic()):
+            for t, s in self.samples(1, deadline - time.monotonic(), sock):
                 if predicate(s):
                     return t, s
         return None
+
+    def challenge(self, host_nonce: bytes, timeout: float, sock=None) -> proto.Challenge | None:
+        """The device's authenticated challenge answering ``host_nonce`` within ``timeout``."""
+        deadline = time.monotonic() + timeout
+        while True:
+            got = self.receive(deadline - time.monotonic(), sock)
+            if got is None:
+                return None
+            try:
+                ch = proto.decode_challenge(got[1], self.key)
+            except proto.ProtocolError:
+                continue
+            if ch.host_nonce == host_nonce:
+                return ch
+
+    def handshake(self, sock=None, hello: bytes | None = None) -> proto.Challenge | None:
+        """Hello -> challenge -> the session's first command (seq 1, disabled). None: no answer."""
+        nonce = secrets.token_bytes(proto.NONCE_SIZE)
+        data = hello or proto.encode_hello(proto.Hello(nonce), self.key)
+        if hello is not None:
+            nonce = proto.decode_hello(hello, self.key).host_nonce
+        self.drain(sock)
+        self.send(data, sock)
+        ch = self.challenge(nonce, _ANSWER_TIMEOUT_S, sock)
+        if ch is None:
+            return None
+        self.session = _Session(ch.session, proto.session_key(self.key, ch.boot_nonce, ch.session,
+                                                              nonce),
+                                ch.boot_nonce, ch.torque_limit, ch.timeout_us)
+        self.seq = 0
+        self.send(self.command(0.0, False), sock)
+        return ch
 
 
 def _resign(key: bytes, data: bytes) -> bytes:
     return data[:-proto.MAC_SIZE] + proto.mac(key, data[:-proto.MAC_SIZE])
 
 
-def run_checks(device: tuple[str, int], key: bytes, bind: str = "0.0.0.0",
-               torque: float = 0.0) -> list[CheckResult]:
-    """Run every check against the device at ``device``; return the results in order."""
-    host = _Host(device, key, bind)
+def run_checks(target: Target, key: bytes, bind: str = "127.0.0.1",
+               foreign_bind: str | None = None, torque: float = 0.0) -> list[CheckResult]:
+    """Run every check against ``target``; return the results in order."""
+    host = _Host(target.address, key, bind, foreign_bind)
     results: list[CheckResult] = []
 
     def record(name, passed, detail):
         results.append(CheckResult(name, bool(passed), detail))
 
-    def feed():
+    def feed(value=torque, sock=None):
         """A valid enabled command (keeps the device's timeout from firing); returns its seq."""
-        host.drain()
-        host.send(host.command(torque, True))
+        host.drain(sock)
+        host.send(host.command(value, True), sock)
         return host.seq
 
-    def refused(name, data, marker_seq, sock=None, what=""):
-        """Send ``data`` (a command a correct device drops) and judge the next samples."""
+    def acked(seq, sock=None, timeout=1.0):
+        return host.first(lambda s: s.last_command_seq == seq, timeout, sock)
+
+    def refused(name, make, sock=None, what="", ahead=2):
+        """Send ``make(marker)`` (a command a correct device drops, seq ``marker`` = ``ahead``
+        past the last valid one), then a valid command with seq ``marker - 1``: a device that
+        took the marker refuses that one as older, so it is never acknowledged."""
         last = feed()
-        got = host.first(lambda s: s.last_command_seq == last, 1.0)
-        if got is None:
+        if acked(last) is None:
             record(name, False, f"the valid command before it (seq {last}) was never acknowledged")
             return
-        host.send(data, sock)
+        marker = (last + ahead) % (1 << 32)
+        host.send(make(marker), sock)
         window = host.samples(_JUDGE_SAMPLES, 1.0)
-        bad = [s for _, s in window if s.last_command_seq == marker_seq or s.session != host.session]
-        if not window:
-            record(name, False, f"{what}: the device stopped streaming after it")
-        elif bad:
-            record(name, False, f"{what}: accepted (last_command_seq {bad[0].last_command_seq}, "
-                                f"session {bad[0].session:#x})")
+        host.seq = (marker - 2) % (1 << 32)
+        fence = feed()
+        fenced = acked(fence)
+        bad = [s for _, s in window if s.last_command_seq == marker]
+        if bad:
+            record(name, False, f"{what}: accepted (last_command_seq {marker})")
+        elif fenced is None:
+            record(name, False, f"{what}: the next valid command (seq {fence}) was never "
+                                f"acknowledged: the device took the refused one, or stopped "
+                                f"streaming to the host")
         else:
-            record(name, True, f"{what}: dropped; {len(window)} samples after it still show "
-                               f"seq {window[-1][1].last_command_seq}")
+            record(name, True, f"{what}: dropped; the next valid command (seq {fence}) acknowledged")
+        host.seq = marker      # the next valid command is ahead of the marker either way
+
+    def disabled(edit=lambda d: d, session=None):
+        """``make`` for :func:`refused`: a disabling command with the marker seq, edited."""
+        return lambda m: edit(host.command(0.0, False, seq=m, session=session))
 
     try:
-        # 1. session start: a disabled, zero-torque first command.
-        host.send(host.command(0.0, False))
-        got = host.first(lambda s: s.session == host.session and s.last_command_seq == 1,
-                         _FIRST_SAMPLE_TIMEOUT_S)
-        if got is None:
-            record("session start", False, f"no authenticated sample with session "
-                   f"{host.session:#x} and last_command_seq 1 within {_FIRST_SAMPLE_TIMEOUT_S:g} s "
-                   f"({host.bad_macs} packets failed the MAC or were malformed)")
+        # 1. the handshake and the session's first samples.
+        host.recording = []
+        ch = host.handshake()
+        if ch is None:
+            record("handshake", False, f"no authenticated challenge answering the hello within "
+                   f"{_ANSWER_TIMEOUT_S:g} s (wrong key, wrong address, or not protocol v3)")
             return results
+        first_session = host.session
+        record("handshake", ch.timeout_us == round(proto.DEVICE_TIMEOUT_S * 1e6)
+               and ch.torque_limit > 0 and ch.session >= 1,
+               f"session {ch.session}, boot nonce {ch.boot_nonce[:4].hex()}..., torque limit "
+               f"{ch.torque_limit:g} N m, timeout {ch.timeout_us / 1000:g} ms (contract "
+               f"{proto.DEVICE_TIMEOUT_S * 1e3:g} ms)")
+        got = acked(1, timeout=_ANSWER_TIMEOUT_S)
+        if got is None:
+            record("session start", False, "no sample of the new session acknowledged its first "
+                   f"command within {_ANSWER_TIMEOUT_S:g} s ({host.bad} failed the MAC or were "
+                   f"malformed)")
+            return results
+        record("session start", not got[1].status & proto.STATUS_DRIVE_ENABLED
+               and got[1].applied_torque == 0.0,
+               f"samples of session {ch.session} acknowledge seq 1; drive "
+               f"{'ENABLED' if got[1].status & proto.STATUS_DRIVE_ENABLED else 'disabled'}, "
+               f"applied {got[1].applied_torque:g} N m")
         stream = host.samples(50, 1.0)
         seqs = [s.seq for _, s in stream]
         steps = [proto.seq_delta(b, a) for a, b in zip(seqs, seqs[1:])]
-        dts = [(b.device_time_us - a.device_time_us) for (_, a), (_, b) in zip(stream, stream[1:])]
+        dts = [b.device_time_us - a.device_time_us for (_, a), (_, b) in zip(stream, stream[1:])]
         period_us = sorted(dts)[len(dts) // 2] if dts else 0
-        record("session start", True, f"samples echo session {host.session:#x}, "
-               f"period {period_us / 1000:.3g} ms")
-        record("sample stream", bool(stream) and all(d >= 1 for d in steps) and host.bad_macs == 0,
+        record("sample stream", len(stream) > 1 and all(d >= 1 for d in steps)
+               and all(d > 0 for d in dts) and host.bad == 0,
                f"{len(stream)} authenticated samples, seq steps {sorted(set(steps))[:4]}, "
-               f"{host.bad_macs} failed the MAC")
+               f"device time steps {min(dts, default=0)}..{max(dts, default=0)} us (period "
+               f"{period_us / 1000:.3g} ms), {host.bad} failed the MAC")
 
-        # 2. a valid enabled command is applied.
+        # 2. a valid enabled command is applied; beyond the limit it is clamped.
         seq = feed()
-        got = host.first(lambda s: s.last_command_seq == seq, 1.0)
+        got = acked(seq)
         ok = (got is not None and got[1].status & proto.STATUS_DRIVE_ENABLED
               and abs(got[1].applied_torque - torque) <= 1e-3 + 1e-6 * abs(torque))
         record("valid command applied", ok, "no sample acknowledged it" if got is None else
                f"last_command_seq {got[1].last_command_seq}, status {got[1].status:#06x}, "
                f"applied {got[1].applied_torque:.4g} N m (requested {torque:g})")
+        for _ in range(5):           # a short recording of this session, for the restart check
+            feed()
+        acked(host.seq)
+        recording, host.recording = host.recording, None
+        limit = ch.torque_limit
+        seen = []
+        for sign in (1.0, -1.0):
+            seq = feed(sign * (limit + CLAMP_EXCESS_NM))
+            got = acked(seq)
+            seen.append(got[1] if got else None)
+        seq = feed()
+        acked(seq)
+        # The f32 limit, to its rounding.
+        ok = all(s is not None and abs(abs(s.applied_torque) - limit) <= 1e-5 * limit
+                 and math.copysign(1.0, s.applied_torque) == sign
+                 and s.status & proto.STATUS_TORQUE_SATURATED
+                 for s, sign in zip(seen, (1.0, -1.0)))
+        record("torque clamp", ok, "; ".join(
+            f"requested {sign * (limit + CLAMP_EXCESS_NM):+g} N m: " +
+            ("never acknowledged" if s is None else
+             f"applied {s.applied_torque:+.4g} N m, TORQUE_SATURATED "
+             f"{'set' if s.status & proto.STATUS_TORQUE_SATURATED else 'clear'}")
+            for s, sign in zip(seen, (1.0, -1.0))) + f" (limit {limit:g} N m)")
 
-        # 3. forged: right layout, wrong MAC.
-        marker = host.seq + 2
-        forged = bytearray(host.command(0.0, False, seq=marker))
-        forged[-1] ^= 0x01
-        refused("forged MAC", bytes(forged), marker, what="a command with one MAC bit flipped")
-        marker = host.seq + 2
+        # 3. forged: right layout, wrong MAC; another pre-shared key.
+        flip = lambda d: d[:-1] + bytes([d[-1] ^ 0x01])     # noqa: E731
+        refused("forged MAC", disabled(flip), what="a command with one MAC bit flipped")
         other_key = bytes(b ^ 0x5A for b in key)
-        refused("wrong key", proto.encode_command(proto.CommandPacket(
-            marker, 0, 0.0, 0, host.session), other_key), marker, what="a command under another key")
+        other = _Session(host.session.number, proto.session_key(
+            other_key, host.session.boot_nonce, host.session.number, b"\0" * proto.NONCE_SIZE),
+            b"", 0.0, 0)
+        refused("wrong key", disabled(session=other),
+                what="a command under a session key from another pre-shared key")
 
-        # 4. replay: an earlier, disabling command sent again after a newer one.
+        # 4. replays and the sequence rule.
         host.drain()
         old = host.command(0.0, False)
         old_seq = host.seq
         host.send(old)
-        refused("replayed command", old, old_seq, what=f"command seq {old_seq} sent again")
+        acked(old_seq)
+        last = feed()
+        acked(last)
+        host.send(old)
+        window = host.samples(_JUDGE_SAMPLES, 1.0)
+        record("replayed command", window and all(s.last_command_seq == last for _, s in window),
+               f"command seq {old_seq} sent again after seq {last}: " +
+               ("the device stopped streaming" if not window else
+                f"samples then show last_command_seq {window[-1][1].last_command_seq}"))
+        refused("seq jump of 2^31", disabled(), ahead=2**31,
+                what="a command 2^31 ahead of the last one")
 
-        # 5. malformed packets, each with a marker seq and the drive disabled.
-        def marked(edit):
-            m = host.seq + 2
-            return m, edit(host.command(0.0, False, seq=m))
+        # 5. malformed packets (valid MACs under the session key where there is one).
+        sk = host.session.key
         cases = [
             ("short packet", lambda d: d[:-1]),
-            ("bad magic", lambda d: _resign(key, b"XF" + d[2:])),
-            ("version 1", lambda d: _resign(key, d[:2] + b"\x01" + d[3:])),
-            ("wrong kind", lambda d: _resign(key, d[:3] + b"\x01" + d[4:])),
-            ("NaN torque", lambda d: _resign(key, d[:24] + struct.pack("<f", math.nan) + d[28:])),
-            ("infinite torque", lambda d: _resign(key, d[:24] + struct.pack("<f", math.inf) + d[28:])),
+            ("bad magic", lambda d: _resign(sk, b"XF" + d[2:])),
+            ("version 2", lambda d: _resign(sk, d[:2] + b"\x02" + d[3:])),
+            ("wrong kind", lambda d: _resign(sk, d[:3] + b"\x01" + d[4:])),
+            ("NaN torque", lambda d: _resign(sk, d[:20] + struct.pack("<f", math.nan) + d[24:])),
+            ("infinite torque", lambda d: _resign(sk, d[:20] + struct.pack("<f", math.inf) + d[24:])),
         ]
         for label, edit in cases:
-            m, data = marked(edit)
-            refused(f"malformed: {label}", data, m, what=label + " (valid MAC)" if "short" not in label
-                    else label)
+            refused(f"malformed: {label}", disabled(edit),
+                    what=label if label == "short packet" else label + " (valid MAC)")
+        unknown = _Session(host.session.number + 7, proto.session_key(
+            key, host.session.boot_nonce, host.session.number + 7, b"\1" * proto.NONCE_SIZE),
+            b"", 0.0, 0)
+        refused("unknown session", disabled(session=unknown),
+                what=f"session {unknown.number}, never opened")
 
-        # 6. samples go to the host's port only, never to the sender of a refused datagram.
+        # 6. only the configured host address is served.
+        if host.foreign is None:
+            record("foreign address", False, "not run: give --foreign-bind ADDR, a second local "
+                   "address that is not the device's configured host")
+        else:
+            nonce = secrets.token_bytes(proto.NONCE_SIZE)
+            host.send(proto.encode_hello(proto.Hello(nonce), key), host.foreign)
+            answered = host.challenge(nonce, _QUIET_S, host.foreign)
+            before = len(results)
+            refused("foreign address", disabled(), sock=host.foreign,
+                    what=f"a valid command from {host.foreign.getsockname()[0]}")
+            strays = host.samples(1, 0.05, sock=host.foreign)
+            if answered is not None or strays:
+                results[before] = CheckResult("foreign address", False, (
+                    "a hello from the foreign address was answered" if answered is not None
+                    else "samples went to the foreign address"))
+            elif results[before].passed:
+                results[before] = CheckResult("foreign address", True,
+                                              results[before].detail + "; its hello unanswered")
+
+        # 7. samples go to the host's port only, never to the sender of a refused datagram.
         feed()
         host.drain(host.other)
-        m = host.seq + 2
-        forged = bytearray(host.command(0.0, False, seq=m))
-        forged[-1] ^= 0x01
-        host.send(bytes(forged), host.other)
-        host.send(b"FX\x02\x02", host.other)
+        host.send(disabled(flip)(host.seq + 2), host.other)
+        host.send(b"FX\x03\x02", host.other)
         strays = host.samples(1, 0.1, sock=host.other)
         main = host.samples(_JUDGE_SAMPLES, 1.0)
         record("stream destination", not strays and main,
                f"{'samples went to the sender of a forged command' if strays else 'none to the other port'}"
                f", {len(main)} to the host's port")
 
-        # 7. host restart: a larger session, seq 1, is taken at once.
-        feed()
-        old_session = host.session
-        host.session += 1
-        host.seq = 0
-        seq = feed()
-        got = host.first(lambda s: s.session == host.session and s.last_command_seq == seq, 1.0)
-        record("host restart", got is not None, f"new session {host.session:#x} seq 1 " +
-               ("accepted" if got else "never acknowledged"))
-        # 8. ... and the earlier session is then refused, even with a seq far ahead.
-        m = 1000
-        refused("earlier session", host.command(0.0, False, seq=m, session=old_session), m,
-                what=f"session {old_session:#x} seq {m} after the restart")
+        # 8. host restart: a new handshake opens a new session of the same boot ...
+        previous = host.session
+        host.recording = []          # this session is the one recorded for the restart check
+        ch = host.handshake()
+        last_recording, host.recording = host.recording, None
+        last_session = host.session
+        got = acked(1) if ch is not None else None
+        record("host restart", got is not None and ch.session > previous.number
+               and ch.boot_nonce == previous.boot_nonce,
+               "no challenge" if ch is None else
+               f"new session {ch.session} (was {previous.number}), boot nonce "
+               f"{'unchanged' if ch.boot_nonce == previous.boot_nonce else 'CHANGED'}, "
+               + ("seq 1 acknowledged" if got else "its first command never acknowledged"))
+        # ... the earlier session is then refused, even with a seq far ahead ...
+        refused("earlier session", disabled(session=previous), ahead=1000,
+                what=f"session {previous.number}, 1000 ahead, after the new handshake")
+        # ... and a replayed hello and commands of the first session open nothing.
+        last = feed()
+        acked(last)
+        for data in recording:
+            host.send(data)
+        window = host.samples(_JUDGE_SAMPLES, 1.0)
+        old = host.samples(1, 0.05, session=first_session)
+        record("replayed handshake", window and not old
+               and all(s.last_command_seq == last for _, s in window),
+               f"the first session's hello and {len(recording) - 1} commands sent again: " +
+               ("samples of that session came back" if old else
+                "the device stopped streaming" if not window else
+                f"ignored, samples still acknowledge seq {window[-1][1].last_command_seq}"))
 
         # 9. the device-side timeout: stop commanding and time the zero.
         t_last = time.monotonic()    # just before the last command is sent: the bound's start
+        host.recording = last_recording
         seq = feed()
-        got = host.first(lambda s: s.last_command_seq == seq, 1.0)
+        host.recording = None
+        got = acked(seq)
         if got is None:
             record("device timeout", False, "the last command was never acknowledged")
         else:
@@ -277,13 +518,64 @@ def run_checks(device: tuple[str, int], key: bytes, bind: str = "0.0.0.0",
                        f"{(hit[0] - t_last) * 1e3:.0f} ms here) after the last command "
                        f"(contract {proto.DEVICE_TIMEOUT_S * 1e3:.0f} ms + "
                        f"{TIMEOUT_MARGIN_S * 1e3:.0f} ms margin)")
+
+        # 10. a restart: the recording of the last session is replayed to the fresh boot.
+        _restart_checks(target, host, last_recording, last_session, record)
     finally:
         try:
-            host.send(host.command(0.0, False))      # leave the drive disabled
+            if host.session is not None:
+                host.send(host.command(0.0, False))      # leave the drive disabled
         except OSError:
             pass
         host.close()
     return results
+
+
+def _restart_checks(target, host, recording, recorded, record) -> None:
+    """Restart the device, replay ``recording`` (the hello and commands of session
+    ``recorded``, the last one before the restart) to the fresh boot, then handshake anew."""
+    names = ("replay after restart", "restart behaviour")
+    if not target.can_restart:
+        for name in names:
+            record(name, False, "not run: give --restart-command CMD (a command that restarts "
+                   "the device) or --spawn")
+        return
+    before = host.session
+    host.drain()
+    target.restart()
+    # Nothing may come before a handshake of the new boot.
+    early = host.receive(_QUIET_S)
+    # The recording (hello + commands) sent again to the fresh boot.
+    for data in recording:
+        host.send(data)
+    replayed = host.samples(1, _QUIET_S, session=recorded)
+    seqs = sorted({proto.decode_command(d, recorded.key).seq for d in recording[1:]})
+    record(names[0], not replayed,
+           (f"samples of the recorded session came back (last_command_seq "
+            f"{replayed[0][1].last_command_seq}, applied {replayed[0][1].applied_torque:g} N m)"
+            if replayed else f"the recorded hello and commands seq {seqs[0]}..{seqs[-1]} opened "
+            f"nothing"))
+    host.drain()
+    ch = host.handshake()
+    got = host.first(lambda s: s.last_command_seq == 1, 1.0) if ch is not None else None
+    problems = []
+    if early is not None:
+        problems.append("it sent a datagram before any handshake")
+    if ch is None:
+        problems.append("no challenge after the restart")
+    else:
+        if ch.boot_nonce == before.boot_nonce:
+            problems.append("the same boot nonce as before the restart")
+        if ch.session != 2:       # the replayed hello was the boot's first (session 1)
+            problems.append(f"session {ch.session} for the second hello of the boot, not 2")
+        if got is None:
+            problems.append("the new session's first command never acknowledged")
+        elif got[1].status & proto.STATUS_DRIVE_ENABLED or got[1].applied_torque != 0.0:
+            problems.append("the drive enabled before any enabling command")
+    record(names[1], not problems, "; ".join(problems) if problems else
+           f"silent until the handshake; new boot nonce {ch.boot_nonce[:4].hex()}... (was "
+           f"{before.boot_nonce[:4].hex()}...), session 2 (the replayed hello had 1), drive "
+           f"disabled")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -291,12 +583,22 @@ def build_parser() -> argparse.ArgumentParser:
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
                                  epilog="Exit status: 0 every check passed, 1 a check failed, "
                                         "2 bad arguments or key file.")
-    ap.add_argument("device", metavar="HOST:PORT", help="the device's IPv4 address and UDP port")
+    ap.add_argument("device", metavar="HOST:PORT", nargs="?",
+                    help="the device's IPv4 address and UDP port (or --spawn)")
+    ap.add_argument("--spawn", metavar="CMD", default=None,
+                    help="start the device here: CMD --port P --key-file K --ready-file F "
+                         "(a host build: udp_emulator, build/firmware/flexlink_device)")
     ap.add_argument("--key-file", required=True,
                     help="the pre-shared key file (64 hex characters, mode 0600)")
-    ap.add_argument("--bind", default="0.0.0.0",
+    ap.add_argument("--bind", default=None,
                     help="local IPv4 address to send from: the device's configured host address "
-                         "(default: chosen by the system)")
+                         "(default 127.0.0.1 for a loopback device, else chosen by the system)")
+    ap.add_argument("--foreign-bind", default=None,
+                    help="a second local IPv4 address, not the device's host, for the foreign "
+                         f"address check (default {_LOOPBACK_FOREIGN} for a loopback device)")
+    ap.add_argument("--restart-command", default=None, metavar="CMD",
+                    help="shell command that restarts the device (power cycle), for the restart "
+                         "checks; it must return once the device may be listening again")
     ap.add_argument("--torque", type=float, default=0.0,
                     help="torque [N m] the valid commands request (default 0)")
     return ap
@@ -317,8 +619,20 @@ def _parse_device(text: str) -> tuple[str, int]:
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        device = _parse_device(args.device)
-        ipaddress.IPv4Address(args.bind)
+        if (args.device is None) == (args.spawn is None):
+            raise ValueError("give the device as HOST:PORT or as --spawn CMD (one of them)")
+        if args.spawn is not None and args.restart_command is not None:
+            raise ValueError("--restart-command is for a device given by address; a --spawn "
+                             "device is restarted by the checker")
+        device = _parse_device(args.device) if args.device else ("127.0.0.1", 0)
+        loopback = ipaddress.IPv4Address(device[0]).is_loopback
+        bind = args.bind or ("127.0.0.1" if loopback else "0.0.0.0")
+        foreign = args.foreign_bind or (_LOOPBACK_FOREIGN if loopback else None)
+        for value in (bind, foreign):
+            if value is not None:
+                ipaddress.IPv4Address(value)
+        if foreign is not None and foreign == bind:
+            raise ValueError(f"--foreign-bind must differ from the host address {bind}")
         if not math.isfinite(args.torque) or abs(args.torque) > 1.0:
             raise ValueError(f"--torque must be finite and within +-1 N m (a check, not a test "
                              f"of the drive), got {args.torque}")
@@ -326,9 +640,18 @@ def main(argv=None) -> int:
     except (ValueError, KeyFileError) as exc:
         print(f"flexlink-device-check: {exc}", file=sys.stderr)
         return 2
-    results = run_checks(device, key, args.bind, args.torque)
+    try:
+        target = (SpawnedTarget(shlex.split(args.spawn), args.key_file) if args.spawn
+                  else Target(device, args.restart_command))
+    except (RuntimeError, OSError) as exc:
+        print(f"flexlink-device-check: {exc}", file=sys.stderr)
+        return 2
+    try:
+        results = run_checks(target, key, bind, foreign, args.torque)
+    finally:
+        target.close()
     width = max(len(r.name) for r in results)
-    print(f"flexlink-device-check {device[0]}:{device[1]} (protocol v{proto.VERSION})")
+    print(f"flexlink-device-check {target.address[0]}:{target.address[1]} (protocol v{proto.VERSION})")
     for r in results:
         print(f"  {'PASS' if r.passed else 'FAIL'}  {r.name:<{width}}  {r.detail}")
     failed = [r.name for r in results if not r.passed]

@@ -1,9 +1,17 @@
 """``hw_bridge_node``: the real rig behind the same topics as ``sim_node``.
 
-Publishes ``joint_states`` (joint ``hub``: position [rad], velocity [rad/s], effort = torque
-actually sent after the safety limits [N m]; header stamp = sample time) and ``strain`` (bias
-removed), subscribes ``torque_command``, offers the ``estop`` and ``reset_estop`` services
-(std_srvs/Trigger) and reports on ``diagnostics``.
+Publishes ``joint_states`` (joint ``hub``: position [rad], velocity [rad/s], effort = the torque
+the device reports applying, ``applied_torque`` of its samples [N m] (the NI board reports none:
+there it is the torque sent); header stamp = sample time) and ``strain`` (bias removed),
+subscribes ``torque_command``, offers the ``estop``, ``reset_estop`` and ``acknowledge_rehome``
+services (std_srvs/Trigger) and reports on ``diagnostics`` (``torque_sent``: the torque commanded
+after the bridge's limits; ``torque_applied``: the device's).
+
+Device restart: the UDP driver sees a device restart (a new boot nonce) and the bridge latches
+a stop named ``device_restart``: zero torque, drive disabled, nothing published, ``reset_estop``
+refused, until the operator has moved the link to ``initial_angle`` and called
+``acknowledge_rehome`` (the encoder is incremental: the restarted device's count starts again
+wherever the link was).
 
 Loop
 ----
@@ -125,6 +133,9 @@ class HwBridgeNode(Node):
             ros_now_ns=lambda: self.get_clock().now().nanoseconds)
         create_estop_services(self, self.plant, self.loop.lock,
                               after_estop=self.loop.estop_written)
+        from std_srvs.srv import Trigger
+        self._encoder_config = self.encoder.config
+        self.create_service(Trigger, "acknowledge_rehome", self._on_acknowledge_rehome)
         self.diagnostics = DiagnosticsPublisher(self, self._status, p[DIAGNOSTICS_PERIOD.name],
                                                 hardware_id=self.driver.name)
         self.loop.timing = self.diagnostics
@@ -149,7 +160,15 @@ class HwBridgeNode(Node):
         self.loop.take_command(msg.data, info.get("source_timestamp"))
 
     def _measure(self, raw) -> Measurement | None:
-        """Raw device values -> physical units; None while the strain bias is measured."""
+        """Raw device values -> physical units; None while the strain bias is measured and
+        while a device restart waits for its re-home."""
+        restart = getattr(self.driver, "restart_reason", "")
+        if restart:
+            with self.loop.lock:
+                if "device_restart" not in self.safety.present:
+                    self.get_logger().error(f"{restart}: stop latched")
+                self.safety.set_condition("device_restart", restart, latch=True)
+            return None
         dt = None
         if self._last_device_time is not None:
             dt = raw.time_s - self._last_device_time
@@ -163,7 +182,8 @@ class HwBridgeNode(Node):
             return None
         return Measurement(position=reading.position, velocity=reading.velocity,
                            strain=strain_from_volts(raw.strain_volts, self.bias.bias_volts,
-                                                    self.params["strain_gauge_gain"]))
+                                                    self.params["strain_gauge_gain"]),
+                           effort=raw.applied_torque)
 
     def _publish_sample(self, sample) -> None:
         js = JointState()
@@ -176,6 +196,23 @@ class HwBridgeNode(Node):
         self._js_pub.publish(js)
         self._strain_pub.publish(Float64(data=sample.strain))
 
+    def _on_acknowledge_rehome(self, _request, response):
+        """The operator put the link at ``initial_angle`` after a device restart."""
+        with self.loop.lock:
+            reason = getattr(self.driver, "acknowledge_restart", lambda: "")()
+            if not reason:
+                response.success, response.message = False, "no device restart to acknowledge"
+                return response
+            # The next count is initial_angle again; the velocity filter starts afresh.
+            self.encoder = EncoderDecoder(self._encoder_config)
+            self._last_device_time = None
+            self.safety.set_condition("device_restart", "")
+        response.success = True
+        response.message = (f"re-homed: the link is taken to be at initial_angle "
+                            f"{self._encoder_config.offset_rad:g} rad; call reset_estop to run")
+        self.get_logger().warning(f"acknowledge_rehome: {response.message}")
+        return response
+
     # -- diagnostics and shutdown -------------------------------------------------------------
     def _status(self):
         with self.loop.lock:
@@ -184,7 +221,9 @@ class HwBridgeNode(Node):
     def _status_locked(self):
         now = time.monotonic()
         s, loop = self.safety, self.loop
+        applied = loop.last_sample.effort if loop.last_sample is not None else math.nan
         values = {"driver": self.driver.name, "torque_sent": f"{loop.torque_sent:.6g}",
+                  "torque_applied": f"{applied:.6g}",
                   "estop": s.estop_latched, "watchdog_tripped": s.watchdog_tripped,
                   "command_age_s": f"{s.command_age(now):.4g}", "driver_ok": not loop.driver_error,
                   "driver_error": loop.driver_error, "driver_errors": loop.driver_errors,
@@ -200,6 +239,9 @@ class HwBridgeNode(Node):
             values["lost_periods"] = f"{loop.pacer.lost_periods:.1f}"
         values.update(self.plant.key_values())
         values.update({f"driver.{k}": v for k, v in self.driver.statistics().items()})
+        restart = s.present.get("device_restart")
+        if restart:
+            return ERROR, f"device_restart: {restart}", values
         if loop.driver_error:
             return ERROR, f"driver error, zero torque: {loop.driver_error}", values
         if loop.device_fault:

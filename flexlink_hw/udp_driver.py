@@ -1,41 +1,55 @@
-"""UDP driver: the host side of the flexlink UDP device protocol v2 (:mod:`flexlink_hw.udp_protocol`).
+"""UDP driver: the host side of the flexlink UDP device protocol v3 (:mod:`flexlink_hw.udp_protocol`).
 
-At :meth:`UdpDriver.open` the host picks its **session** (the wall clock in microseconds, so a
-restarted host has a larger one than any before it) and sends a zero-torque command with the
-drive disabled: the device switches to the new session, restarts its command sequence, and
-streams samples that echo the session to its configured host. Every packet is authenticated with
-HMAC-SHA256 under the pre-shared key (``UdpConfig.key``, read from the key file; it is never
-printed).
+**Handshake.** The driver sends a *hello* with a fresh random host nonce (at :meth:`UdpDriver.open`,
+and again every ``timeout_s`` while it has no session or hears no authenticated sample); the
+device answers with a *challenge* carrying its per-boot random nonce and a session number. Both
+sides derive the session key (:func:`~flexlink_hw.udp_protocol.session_key`), and the driver sends
+the session's first command (seq 1, drive disabled, zero torque). Commands and samples are MAC'd
+with the session key, so nothing recorded in another session or boot is accepted. The pre-shared
+key (``UdpConfig.key``, from the key file) only signs hellos and challenges; it is never printed.
+
+**Restart detection.** A challenge with another boot nonce than the session's means the device
+restarted: its encoder counter, clock and sequence started again. The driver then sets
+:attr:`UdpDriver.restart_reason` (kept until :meth:`UdpDriver.acknowledge_restart`) and counts it
+in ``restarts``; the bridge latches a stop on it until the operator re-homes the link.
+
+**Windows: strictly forward within a session.** A sample is accepted only if its seq is ahead of
+the last accepted one (``(seq - last) mod 2**32`` in [1, 2**31 - 1]; exactly 2**31 is behind), its
+``device_time_us`` is later, and its ``last_command_seq`` is neither behind the last accepted
+sample's nor ahead of the last command sent. A forward jump of any size is followed at once: it
+is authenticated under this session's key, so only the device can have sent it. There is no
+resynchronisation backwards.
 
 Packet checks, each counted in :meth:`UdpDriver.statistics` (``driver.*`` on the bridge's
 diagnostics) and never fatal:
 
 - ``foreign``: a datagram from any address other than the configured device address and port;
 - ``malformed``: wrong size, magic, version or kind, or a non-finite value;
-- ``unauthenticated``: the MAC does not match the key (forged, corrupted, another key);
-- ``wrong_session``: authenticated, but for another host session (a sample sent before the device
-  saw this host's first command, or a replay from an earlier run);
-- ``duplicated``: the sequence number of the last accepted sample (a network duplicate or a
-  replay);
-- ``late``: up to ``SEQ_WINDOW`` behind the last accepted sample (reordered or replayed): dropped,
-  the newer sample has been used;
-- ``out_of_window``: more than ``SEQ_WINDOW`` ahead of or behind the last accepted sample: dropped,
-  so one stray sample far ahead cannot make the real ones look late;
-- ``resyncs``: ``RESYNC_AFTER`` consecutive out-of-window samples, each 1..``SEQ_WINDOW`` ahead
-  of the one before, and nothing accepted in between (the device rebooted, or caught up on a long stall of
-  its own): the driver follows them. The loop then misses at most ``RESYNC_AFTER`` periods;
+- ``unauthenticated``: the MAC does not match (forged, corrupted, another key);
+- ``wrong_session``: a sample of another session than the driver's (a replay from an earlier
+  session, or samples still in flight from before a new handshake);
+- ``stale_challenge``: an authenticated challenge that does not answer the latest hello;
+- ``duplicated``: the seq of the last accepted sample; ``behind``: an older one (late, reordered
+  or replayed); ``time_behind``: device time not later; ``ack_invalid``: ``last_command_seq``
+  behind or ahead: all dropped;
 - ``lost``: gaps in the sequence numbers of accepted samples;
 - ``skipped_backlog``: valid samples passed over because a newer one was already queued (the
-  host fell behind): the bridge always acts on the newest sample.
+  host fell behind): the bridge always acts on the newest sample;
+- ``hellos``, ``handshakes``, ``restarts``; ``commands_unsent``: torques written while there was
+  no session (nothing can reach the device; it holds its drive disabled).
 
 :meth:`UdpDriver.read_sample` blocks until the next accepted sample, at most ``timeout_s``; the
 device's sampling is what paces the bridge loop (``self_paced = True``). No sample within the
 timeout raises :class:`~flexlink_ros.driver.DriverError` saying the device is not answering.
+Each sample reports ``silence_s``: the device-clock time since the previous accepted sample (the
+bridge latches a silence longer than ``device_silence_latch`` on it, however short its own
+ticks), and ``applied_torque``, the torque the device reports applying.
 """
 from __future__ import annotations
 
 import ipaddress
 import math
+import secrets
 import select
 import socket
 import threading
@@ -45,16 +59,7 @@ from dataclasses import dataclass, field
 from flexlink_ros.driver import Driver, DriverError, RawSample
 from . import udp_protocol as proto
 
-__all__ = ["UdpConfig", "UdpDriver", "SEQ_WINDOW", "RESYNC_AFTER"]
-
-#: Largest sequence distance [samples] from the last accepted sample that is judged normally
-#: (accepted ahead, ``late`` behind); beyond it a sample is ``out_of_window``.
-SEQ_WINDOW = 256
-#: Consecutive out-of-window samples, each 1..SEQ_WINDOW ahead of the one before, that make the
-#: driver resynchronise on them (the bound on how many periods one jump of the device can cost).
-#: Not "+1 each": a device that falls behind (the emulator on a loaded host) sends only its
-#: newest sample, so its own sequence has gaps.
-RESYNC_AFTER = 3
+__all__ = ["UdpConfig", "UdpDriver"]
 
 
 @dataclass(frozen=True)
@@ -65,16 +70,14 @@ class UdpConfig:
     ----------
     device_host, device_port : str, int
         The device's address; only packets from exactly this address and port are accepted, and
-        commands go there.
+        commands and hellos go there.
     local_host, local_port : str, int
         Where the host socket binds (port 0: any free port; the device answers to the sender).
     timeout_s : float
         How long :meth:`UdpDriver.read_sample` waits for a sample before reporting the device as
-        not answering.
+        not answering; also the hello interval while there is no session.
     key : bytes
         The 32-byte pre-shared key (:func:`flexlink_hw.key_file.load_key`); not shown in repr.
-    session : int or None
-        The host session (u64, > 0); None: the wall clock in microseconds at :meth:`UdpDriver.open`.
     """
 
     device_host: str = "127.0.0.1"
@@ -83,7 +86,6 @@ class UdpConfig:
     local_port: int = 0
     timeout_s: float = 0.1
     key: bytes = field(default=b"", repr=False)
-    session: int | None = None
 
     def __post_init__(self):
         for name in ("device_host", "local_host"):
@@ -100,9 +102,19 @@ class UdpConfig:
             raise ValueError(f"timeout_s must be in (0, 10] s, got {self.timeout_s!r}")
         if not isinstance(self.key, bytes) or len(self.key) != proto.KEY_SIZE:
             raise ValueError(f"key must be the {proto.KEY_SIZE}-byte pre-shared key from the key "
-                             f"file (protocol v2 authenticates every packet)")
-        if self.session is not None and not 0 < int(self.session) < 1 << 64:
-            raise ValueError(f"session must be in [1, 2**64), got {self.session!r}")
+                             f"file (protocol v3 authenticates every packet)")
+
+
+@dataclass(frozen=True)
+class HostSession:
+    """What the driver holds of one session: its number, key, and the device's boot nonce and
+    limits from the challenge."""
+
+    number: int
+    key: bytes = field(repr=False)
+    boot_nonce: bytes
+    device_torque_limit: float
+    device_timeout_us: int
 
 
 class UdpDriver(Driver):
@@ -118,12 +130,22 @@ class UdpDriver(Driver):
         self._send_lock = threading.Lock()
         self._key = config.key
         self._cmd_seq = 0
-        self.session = 0
-        self._last_seq: int | None = None
-        self._candidate: tuple[int, int] | None = None   # (seq, run length) of out-of-window samples
-        self._stats = dict(samples=0, lost=0, late=0, duplicated=0, malformed=0, foreign=0,
-                           unauthenticated=0, wrong_session=0, out_of_window=0, resyncs=0,
-                           commands_sent=0, send_errors=0, timeouts=0, skipped_backlog=0)
+        self.session: HostSession | None = None
+        self._hello_nonce: bytes | None = None
+        self._hello_at = -math.inf
+        self._boot_nonce: bytes | None = None      # of the device boot the driver has known
+        self.restart_reason = ""
+        self._last_seq: int | None = None          # window state of the current session
+        self._last_time_us = 0
+        self._last_ack = 0
+        self._silence_ref_us: int | None = None    # device time of the last accepted sample (this boot)
+        self._silence_s = 0.0                      # largest device-clock gap since the last return
+        self._last_accepted_at = -math.inf         # host steady time of the last accepted sample
+        self._stats = dict(samples=0, lost=0, duplicated=0, behind=0, time_behind=0,
+                           ack_invalid=0, malformed=0, foreign=0, unauthenticated=0,
+                           wrong_session=0, stale_challenge=0, hellos=0, handshakes=0,
+                           restarts=0, commands_sent=0, commands_unsent=0, send_errors=0,
+                           timeouts=0, skipped_backlog=0)
         self.last_malformed_reason = ""
         self.last_sample: proto.SamplePacket | None = None
 
@@ -139,11 +161,7 @@ class UdpDriver(Driver):
             raise DriverError(f"cannot bind UDP socket to {self.config.local_host}:"
                               f"{self.config.local_port}: {exc}") from exc
         self._sock = sock
-        self.session = (int(self.config.session) if self.config.session is not None
-                        else time.time_ns() // 1000)
-        self._cmd_seq, self._last_seq, self._candidate = 0, None, None
-        # Start the session, drive disabled: a command nobody can object to.
-        self.write_torque(0.0, enable=False)
+        self._send_hello(time.monotonic())
 
     @property
     def local_address(self) -> tuple[str, int]:
@@ -151,18 +169,40 @@ class UdpDriver(Driver):
             raise DriverError("UDP driver is not open")
         return self._sock.getsockname()
 
+    @property
+    def device_torque_limit(self) -> float | None:
+        """The device's torque limit [N m] from its challenge (None before the first session)."""
+        return None if self.session is None else self.session.device_torque_limit
+
+    def acknowledge_restart(self) -> str:
+        """The operator re-homed the link after a device restart: forget the restart. Returns the
+        reason that was pending ("" if none)."""
+        reason, self.restart_reason = self.restart_reason, ""
+        return reason
+
     def read_sample(self) -> RawSample:
         sock = self._require_open()
         deadline = time.monotonic() + self.config.timeout_s
         while True:
-            remaining = deadline - time.monotonic()
+            now = time.monotonic()
+            if (now - self._hello_at >= self.config.timeout_s
+                    and (self.session is None or now - self._last_accepted_at >= self.config.timeout_s)
+                    and not select.select([sock], [], [], 0.0)[0]):
+                # Nothing heard for a timeout and nothing queued (after a stall of this process
+                # the queue holds the answer): ask the device for a (new) session.
+                self._send_hello(now)
+            remaining = deadline - now
             if remaining <= 0.0:
                 self._stats["timeouts"] += 1
                 raise DriverError(
                     f"device {self._device[0]}:{self._device[1]} not answering: no valid sample "
-                    f"for {self.config.timeout_s * 1e3:.0f} ms ({self._stats['samples']} samples so "
-                    f"far, {self._stats['malformed']} malformed, {self._stats['foreign']} from other "
-                    f"addresses). Check that the device (or `udp_emulator`) runs and streams to this host.")
+                    f"for {self.config.timeout_s * 1e3:.0f} ms ("
+                    + ("no handshake yet" if self.session is None else
+                       f"session {self.session.number}") +
+                    f", {self._stats['samples']} samples so far, {self._stats['malformed']} "
+                    f"malformed, {self._stats['unauthenticated']} unauthenticated, "
+                    f"{self._stats['foreign']} from other addresses). Check that the device (or "
+                    f"`udp_emulator`) runs, holds the same key, and streams to this host.")
             ready, _, _ = select.select([sock], [], [], remaining)
             if not ready:
                 continue
@@ -178,23 +218,13 @@ class UdpDriver(Driver):
             if (addr[0], addr[1]) != self._device:
                 self._stats["foreign"] += 1
                 continue
-            try:
-                packet = proto.decode_sample(data, self._key)
-            except proto.AuthenticationError:
-                self._stats["unauthenticated"] += 1
+            if len(data) >= 4 and data[3] == proto.KIND_CHALLENGE:
+                self._take_challenge(data)
                 continue
-            except proto.ProtocolError as exc:
-                self._stats["malformed"] += 1
-                self.last_malformed_reason = str(exc)
+            packet = self._authenticate(data)
+            if packet is None or not self._in_window(packet):
                 continue
-            if packet.session != self.session:
-                self._stats["wrong_session"] += 1
-                continue
-            if not self._in_sequence(packet.seq):
-                continue
-            self._last_seq = packet.seq
-            self._stats["samples"] += 1
-            self.last_sample = packet
+            self._accept(packet)
             if select.select([sock], [], [], 0.0)[0]:
                 # More datagrams queued: the host fell behind (a starved process). Acting on old
                 # samples would delay every safety decision by the backlog, so skip to the
@@ -202,51 +232,125 @@ class UdpDriver(Driver):
                 self._stats["skipped_backlog"] += 1
                 deadline = time.monotonic() + self.config.timeout_s
                 continue
+            silence, self._silence_s = self._silence_s, 0.0
             return RawSample(time_s=packet.device_time_us * 1e-6,
                              encoder_count=packet.encoder_count,
                              strain_volts=packet.strain_volts,
                              status=packet.status,
                              fault=_status_fault(packet.status),
-                             seq=packet.seq)
+                             seq=packet.seq,
+                             applied_torque=packet.applied_torque,
+                             silence_s=silence)
 
-    def _in_sequence(self, seq: int) -> bool:
-        """Apply the sequence window and the resynchronisation rule; count what is dropped."""
+    # -- the protocol's steps -----------------------------------------------------------------
+    def _send_hello(self, now: float) -> None:
+        self._hello_nonce = secrets.token_bytes(proto.NONCE_SIZE)
+        self._hello_at = now
+        try:
+            self._sock.sendto(proto.encode_hello(proto.Hello(self._hello_nonce), self._key), self._device)
+            self._stats["hellos"] += 1
+        except OSError:
+            self._stats["send_errors"] += 1    # no route yet: the next hello tries again
+
+    def _take_challenge(self, data: bytes) -> None:
+        try:
+            ch = proto.decode_challenge(data, self._key)
+        except proto.AuthenticationError:
+            self._stats["unauthenticated"] += 1
+            return
+        except proto.ProtocolError as exc:
+            self._stats["malformed"] += 1
+            self.last_malformed_reason = str(exc)
+            return
+        if self._hello_nonce is None or ch.host_nonce != self._hello_nonce:
+            self._stats["stale_challenge"] += 1     # a replayed one, or one we no longer wait for
+            return
+        self._hello_nonce = None
+        if self._boot_nonce is not None and ch.boot_nonce != self._boot_nonce:
+            self._stats["restarts"] += 1
+            self.restart_reason = (
+                f"device restarted (boot nonce {self._boot_nonce[:4].hex()}... -> "
+                f"{ch.boot_nonce[:4].hex()}...): its encoder count, clock and sequence started "
+                f"again, the hub angle is not known; move the link to initial_angle, call "
+                f"acknowledge_rehome, then reset_estop")
+            self._silence_ref_us = None
+        self._boot_nonce = ch.boot_nonce
+        session = HostSession(ch.session, proto.session_key(self._key, ch.boot_nonce, ch.session,
+                                                            ch.host_nonce),
+                              ch.boot_nonce, ch.torque_limit, ch.timeout_us)
+        with self._send_lock:
+            self.session, self._cmd_seq = session, 0
+            self._last_seq, self._last_time_us, self._last_ack = None, 0, 0
+            self._stats["handshakes"] += 1
+        # Open it with a command nobody can object to: drive disabled, zero torque.
+        self.write_torque(0.0, enable=False)
+
+    def _authenticate(self, data: bytes) -> proto.SamplePacket | None:
+        try:
+            number = proto.packet_session(data, proto.KIND_SAMPLE)
+            session = self.session
+            if session is None or number != session.number:
+                self._stats["wrong_session"] += 1
+                return None
+            return proto.decode_sample(data, session.key)
+        except proto.AuthenticationError:
+            self._stats["unauthenticated"] += 1
+        except proto.ProtocolError as exc:
+            self._stats["malformed"] += 1
+            self.last_malformed_reason = str(exc)
+        return None
+
+    def _in_window(self, p: proto.SamplePacket) -> bool:
+        """The contract's windows, strictly forward; count what is dropped."""
+        if proto.seq_delta(self._cmd_seq, p.last_command_seq) < 0:
+            self._stats["ack_invalid"] += 1     # acknowledges a command never sent
+            return False
         if self._last_seq is None:
             return True
-        delta = proto.seq_delta(seq, self._last_seq)
-        if 0 < delta <= SEQ_WINDOW:
-            self._stats["lost"] += delta - 1
-            self._candidate = None
-            return True
+        delta = proto.seq_delta(p.seq, self._last_seq)
         if delta == 0:
             self._stats["duplicated"] += 1
             return False
-        if -SEQ_WINDOW <= delta < 0:
-            self._stats["late"] += 1
+        if delta < 0:
+            self._stats["behind"] += 1
             return False
-        self._stats["out_of_window"] += 1
-        run = 1
-        if (self._candidate is not None
-                and 0 < proto.seq_delta(seq, self._candidate[0]) <= SEQ_WINDOW):
-            run = self._candidate[1] + 1
-        if run < RESYNC_AFTER:
-            self._candidate = (seq, run)
+        if p.device_time_us <= self._last_time_us:
+            self._stats["time_behind"] += 1
             return False
-        self._candidate = None
-        self._stats["resyncs"] += 1
+        if proto.seq_delta(p.last_command_seq, self._last_ack) < 0:
+            self._stats["ack_invalid"] += 1
+            return False
+        self._stats["lost"] += delta - 1
         return True
 
+    def _accept(self, p: proto.SamplePacket) -> None:
+        if self._silence_ref_us is not None:
+            self._silence_s = max(self._silence_s, (p.device_time_us - self._silence_ref_us) * 1e-6)
+        self._silence_ref_us = p.device_time_us
+        self._last_seq, self._last_time_us, self._last_ack = p.seq, p.device_time_us, p.last_command_seq
+        self._last_accepted_at = time.monotonic()
+        self._stats["samples"] += 1
+        self.last_sample = p
+
     def write_torque(self, torque_nm: float, enable: bool = True) -> None:
-        """Send a torque [N m]; ``enable=False`` keeps the drive disabled (no torque at all)."""
+        """Send a torque [N m]; ``enable=False`` keeps the drive disabled (no torque at all).
+
+        Without a session (before the handshake) nothing can reach the device, which then holds
+        its drive disabled: counted in ``commands_unsent``, not an error."""
         sock = self._require_open()
         with self._send_lock:
-            self._cmd_seq = (self._cmd_seq + 1) % (1 << 32)
+            session = self.session
+            if session is None:
+                self._stats["commands_unsent"] += 1
+                return
+            seq = (self._cmd_seq + 1) % (1 << 32)
             try:
                 data = proto.encode_command(proto.CommandPacket(
-                    self._cmd_seq, time.monotonic_ns() // 1000, float(torque_nm),
-                    proto.COMMAND_ENABLE if enable else 0, self.session), self._key)
+                    seq, time.monotonic_ns() // 1000, float(torque_nm),
+                    proto.COMMAND_ENABLE if enable else 0, session.number), session.key)
             except proto.ProtocolError as exc:
                 raise DriverError(f"refusing to send torque {torque_nm!r}: {exc}") from exc
+            self._cmd_seq = seq
             try:
                 sock.sendto(data, self._device)
             except OSError as exc:

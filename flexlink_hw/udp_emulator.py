@@ -4,9 +4,12 @@ It behaves like the microcontroller of a real rig: it samples the plant (``Simul
 nonlinear model with encoder quantisation, strain noise and torque saturation) at its own fixed
 rate on the steady clock, streams one sample packet per period to its configured host, and
 applies the latest accepted torque in the next period. It implements the device side of protocol
-v2 (docs/hardware.md, "The device protocol"): every packet authenticated with HMAC-SHA256 under
-the key in ``--key-file``, host sessions, the command sequence rule, the device-side command
-timeout and position limit.
+v3 (docs/hardware.md, "The device protocol (version 3)") with
+:class:`flexlink_hw.udp_device.DeviceProtocol`: a fresh boot nonce at every boot, the handshake,
+session keys, the command sequence rule, the device-side command timeout, torque clamp and
+position limit. SIGHUP reboots it in place (a new boot nonce, no session, drive disabled, the
+encoder counter and the device clock start again while the link stays where it is: a
+re-zeroing restart); logged as ``{"event": "boot", ...}``.
 
 The plant's time is the wall clock, as a real link's is: when this process is descheduled for a
 few periods (a loaded host), it integrates every period it missed with the torque in force (the
@@ -15,7 +18,8 @@ to the host like lost packets (a gap in the sequence numbers), never like a link
 down. Only a stall longer than ``MAX_CATCH_UP_S`` (the machine was suspended) restarts the
 schedule, logged as a ``stall`` event. Like firmware should, it has its own command timeout
 (``--device-timeout``, the contract's 0.1 s): no accepted command for that long -> zero torque,
-drive disabled and ``STATUS_COMMAND_TIMEOUT``; it clamps to its own torque limit, refuses torque
+drive disabled and ``STATUS_COMMAND_TIMEOUT``; it clamps to its own torque limit (``--torque-limit``,
+the contract's 10 N m; ``applied_torque`` in its samples is what it tells the drive), refuses torque
 pushing beyond ``--position-limit``, and only accepts commands from, and streams only to,
 ``--allow-host`` (the configured host; the port is that of the latest accepted command).
 
@@ -23,10 +27,13 @@ Evidence for tests: ``--log FILE`` writes one JSON line per event, with ``t`` th
 ``time.monotonic()`` (CLOCK_MONOTONIC is system-wide, so a test process can compare it with its
 own clock)::
 
-    {"event": "command", "t": ..., "seq": 12, "torque": 0.5, "enabled": true, "sent": ...}
-        every valid command; ``sent`` is the host's steady clock when it sent it [s]
+    {"event": "command", "t": ..., "seq": 12, "session": 1, "torque": 0.5, "enabled": true,
+        "sent": ...}  every accepted command; ``sent`` is the host's steady clock when sent [s]
+    {"event": "challenge", "t": ..., "session": 2, "port": ...}  every hello answered
+    {"event": "session", "t": ..., "session": 2}  a handshake completed
+    {"event": "boot", "t": ..., "boots": 2, "q": 0.17}  a reboot (SIGHUP)
     {"event": "malformed", "t": ..., "reason": "packet has 3 bytes ..."}  every malformed packet
-    {"event": "rejected", "t": ..., "why": "unauthenticated"}  also replayed, stale_session, foreign
+    {"event": "rejected", "t": ..., "why": "unauthenticated"}  also replayed, wrong_session, foreign
     {"event": "step", "t": ..., "k": 100, "q": 0.01, "applied": 0.5, "status": 1}  every
         --log-steps-th step
     {"event": "stall", "t": ..., "k": 100, "behind_s": 2.5}  a stall beyond MAX_CATCH_UP_S
@@ -39,9 +46,10 @@ nothing for D seconds, keep receiving), SIGUSR1 (start a silence; the next SIGUS
 as ``{"event": "silence", "on": ...}``), ``--stop-after S`` (exit after S seconds).
 
 Deliberate defects, to show that ``flexlink-device-check`` catches them (never on a rig):
-``--defect accept-bad-mac`` (MACs are not checked), ``--defect accept-replay`` (the command
-sequence is not checked), ``--defect stream-to-sender`` (samples go to the sender of the latest
-datagram, even a forged one: the rule the contract forbids), and ``--device-timeout 0`` (no device-side timeout).
+``--defect NAME``, one rule each (:data:`flexlink_hw.udp_device.DEFECTS`): ``accept-bad-mac``,
+``accept-replay``, ``stream-to-sender`` (protocol v2's), ``no-timeout`` (also
+``--device-timeout 0``), ``no-clamp``, ``any-address``, ``replay-after-restart`` (the session is
+kept in ``--nvram`` across restarts), ``no-restart-detection`` (a constant boot nonce).
 
 It binds to 127.0.0.1 unless ``--bind`` says otherwise; ``--port 0`` picks a free port, which is
 printed on stdout as ``udp_emulator listening on HOST:PORT`` (for people), logged in the ``ready``
@@ -65,11 +73,9 @@ from flexlink_ros.realtime import apply_realtime, request_from_environment
 
 from . import udp_protocol as proto
 from .key_file import KeyFileError, load_key
+from .udp_device import DEFECTS, DeviceProtocol
 
 __all__ = ["main", "build_parser", "MAX_CATCH_UP_S", "DEFECTS"]
-
-#: Names accepted by ``--defect``.
-DEFECTS = ("accept-bad-mac", "accept-replay", "stream-to-sender")
 
 #: Longest stall [s] the emulated plant catches up on; beyond it the schedule restarts (a
 #: suspended machine, not a busy one: catching up on it would integrate for seconds in a burst).
@@ -99,10 +105,14 @@ def build_parser() -> argparse.ArgumentParser:
                          "0 disables it, a deliberate defect)")
     ap.add_argument("--position-limit", type=float, default=proto.DEVICE_POSITION_LIMIT_RAD,
                     help="device-side hub angle limit [rad] (default: the contract's value)")
-    ap.add_argument("--defect", action="append", default=[], choices=DEFECTS,
-                    help="deliberate protocol defect, for testing flexlink-device-check")
+    ap.add_argument("--defect", action="append", default=[], choices=sorted(DEFECTS),
+                    help="deliberate protocol defect, for testing flexlink-device-check: "
+                         + "; ".join(f"{k}: {v}" for k, v in DEFECTS.items()))
+    ap.add_argument("--nvram", default=None, metavar="PATH",
+                    help="where --defect replay-after-restart keeps its session across "
+                         "restarts (default: KEY_FILE.nvram)")
     ap.add_argument("--torque-limit", type=float, default=None,
-                    help="device torque clamp [N m] (default: the model's torque_limit)")
+                    help="device torque clamp L [N m] (default: the contract's 10 N m)")
     ap.add_argument("--ready-file", default=None, metavar="PATH",
                     help="once listening, write {\"host\", \"port\", \"pid\"} as JSON to PATH "
                          "(atomically: a reader sees all of it or nothing)")
@@ -178,7 +188,7 @@ def main(argv=None) -> int:
     silenced_by_signal = False
 
     rig, params = _make_rig(args)
-    torque_limit = params.torque_limit if args.torque_limit is None else args.torque_limit
+    torque_limit = proto.DEVICE_TORQUE_LIMIT_NM if args.torque_limit is None else args.torque_limit
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         sock.bind((args.bind, args.port))
@@ -187,6 +197,13 @@ def main(argv=None) -> int:
         return 2
     sock.setblocking(False)
     host, port = sock.getsockname()
+    device = DeviceProtocol(key, args.allow_host, torque_limit,
+                            0.0 if args.device_timeout == 0 else args.device_timeout,
+                            args.position_limit, frozenset(defects),
+                            nvram=args.nvram or f"{args.key_file}.nvram")
+    # SIGHUP reboots the device in place: the link stays where it is, the device forgets it.
+    reboots = []
+    signal.signal(signal.SIGHUP, lambda _s, _f: reboots.append(time.monotonic()))
     log = _EventLog(args.log)
     log.write("ready", port=port, host=host)
     print(f"udp_emulator listening on {host}:{port}", flush=True)
@@ -195,14 +212,14 @@ def main(argv=None) -> int:
 
     counter_mod = 1 << args.counter_bits
     sample = rig.reset(args.initial_position)
-    peer = None
+    # The device's view at its last boot: the counter reads --encoder-start there, its clock 0,
+    # and its own angle (for the position limit) is the home angle --initial-position.
+    boot_count, boot_t, boot_q = int(sample.encoder_count), sample.t, float(sample.position)
     # Like sim_node, the link starts at rest at the initial angle, held there (by the start-up
     # torque SimulatedRig.reset applies) until the host first enables the drive.
-    hold_torque, holding, enabled = rig.applied_torque, True, False
-    commanded, applied = 0.0, 0.0
-    session, last_cmd_seq, last_cmd_time = 0, 0, None
+    hold_torque, holding = rig.applied_torque, True
     late_steps = 0   # integrated in a catch-up, not sent
-    rejected = dict(malformed=0, foreign=0, unauthenticated=0, replayed=0, stale_session=0)
+    rejected = {}
     held = None     # a sample packet held back for reordering
     t0 = time.monotonic()
     next_deadline = t0
@@ -212,7 +229,14 @@ def main(argv=None) -> int:
             now = time.monotonic()
             if args.stop_after is not None and now - t0 >= args.stop_after:
                 break
-            # 1. receive every pending command (never block: the plant does not wait).
+            if reboots:
+                reboots.clear()
+                device.boot()
+                boot_count, boot_t, boot_q = int(sample.encoder_count), sample.t, float(sample.position)
+                held = None
+                log.write("boot", k=k, boots=device.boots, q=boot_q)
+            device_time = sample.t - boot_t
+            # 1. receive every pending datagram (never block: the plant does not wait).
             while True:
                 try:
                     data, addr = sock.recvfrom(2048)
@@ -220,51 +244,32 @@ def main(argv=None) -> int:
                     break
                 except ConnectionRefusedError:
                     continue   # ICMP from a host that went away
-                if "stream-to-sender" in defects:
-                    peer = addr
-                why, cmd = _accept(data, addr, key, args.allow_host, session, last_cmd_seq, defects)
-                if cmd is None:
-                    rejected[why] += 1
-                    if why == "malformed":
-                        log.write("malformed", reason=_malformed_reason(data, key))
+                got = device.receive(data, addr, device_time)
+                if got.reply is not None:
+                    try:
+                        sock.sendto(*got.reply)
+                    except OSError:
+                        pass
+                    log.write("challenge", session=device.handshakes, port=addr[1])
+                if got.why:
+                    rejected[got.why] = rejected.get(got.why, 0) + 1
+                    if got.why == "malformed":
+                        log.write("malformed", reason=got.reason)
                     else:
-                        log.write("rejected", why=why)
+                        log.write("rejected", why=got.why)
                     continue
-                if cmd.session != session:
-                    log.write("session", session=cmd.session, previous=session)
-                    session = cmd.session
-                if "stream-to-sender" not in defects:
-                    peer = (args.allow_host, addr[1])
-                enabled = cmd.enabled
-                holding = holding and not enabled
-                commanded = max(-torque_limit, min(torque_limit, cmd.torque)) if enabled else 0.0
-                last_cmd_seq, last_cmd_time = cmd.seq, time.monotonic()
-                log.write("command", seq=cmd.seq, torque=cmd.torque, enabled=enabled,
-                          sent=cmd.host_time_us * 1e-6)
-            # 2. device watchdog, then one plant step with the torque in force now.
-            status = proto.STATUS_DRIVE_ENABLED
-            timed_out = args.device_timeout > 0 and (
-                last_cmd_time is None or time.monotonic() - last_cmd_time > args.device_timeout)
-            if holding:
-                applied = hold_torque
-            elif timed_out or not enabled:
-                applied = 0.0
-                if timed_out:
-                    # The contract: zero torque and the drive disabled until a new command
-                    # enables it, not just until any datagram arrives.
-                    status |= proto.STATUS_COMMAND_TIMEOUT
-                    commanded = 0.0
-                    enabled = False
-            else:
-                applied = commanded
-            if not enabled:
-                status &= ~proto.STATUS_DRIVE_ENABLED
-            q = float(sample.position)
-            if args.position_limit > 0 and abs(q) > args.position_limit and applied * q > 0:
-                applied = 0.0     # the device's own limit: no torque pushing further out
-                status |= proto.STATUS_POSITION_LIMIT
-            if abs(applied) >= torque_limit:
-                status |= proto.STATUS_TORQUE_SATURATED
+                cmd = got.command
+                if cmd is None:
+                    continue
+                if got.new_session:
+                    log.write("session", session=cmd.session)
+                holding = holding and not cmd.enabled
+                log.write("command", seq=cmd.seq, session=cmd.session, torque=cmd.torque,
+                          enabled=cmd.enabled, sent=cmd.host_time_us * 1e-6)
+            # 2. the device's rules, then one plant step with the torque in force now.
+            q_device = float(sample.position) - boot_q + args.initial_position
+            out = device.drive(device_time, q_device)
+            applied = hold_torque if holding else out.applied
             # The periods that are due by now (more than one after a stall of this process):
             # the link kept moving under the held torque, so integrate them all.
             due = 1 + max(0, int((time.monotonic() - next_deadline) / args.period))
@@ -275,24 +280,22 @@ def main(argv=None) -> int:
                 sample = rig.step(applied)
                 k += 1
                 if args.log_steps and k % args.log_steps == 0:
-                    log.write("step", k=k, q=float(sample.position),
-                              applied=applied, commanded=commanded, status=status)
+                    log.write("step", k=k, q=float(sample.position), applied=out.applied,
+                              commanded=device.requested, status=out.status)
             late_steps += due - 1
             next_deadline += (due - 1) * args.period
-            # 3. stream the sample (with fault injection) to whoever commands us.
-            packet = proto.encode_sample(proto.SamplePacket(
-                seq=k % (1 << 32), device_time_us=int(round(sample.t * 1e6)),
-                encoder_count=(int(sample.encoder_count) + args.encoder_start) % counter_mod,
-                strain_volts=float(sample.strain_volts), status=status,
-                last_command_seq=last_cmd_seq, applied_torque=float(sample.effort),
-                session=session), key)
+            # 3. stream the sample (with fault injection) to the host of the session.
+            packet = device.sample(
+                device_time_us=int(round((sample.t - boot_t) * 1e6)),
+                encoder_count=(int(sample.encoder_count) - boot_count + args.encoder_start) % counter_mod,
+                strain_volts=float(sample.strain_volts), out=out)
             if (len(toggles) % 2 == 1) != silenced_by_signal:
                 silenced_by_signal = not silenced_by_signal
                 log.write("silence", on=silenced_by_signal, k=k)
             silent = silenced_by_signal or (
                 args.silence_after is not None
                 and args.silence_after <= now - t0 < args.silence_after + args.silence_for)
-            if peer is not None and not silent:
+            if packet is not None and device.peer is not None and not silent:
                 outgoing = _inject(packet, k, args)
                 if held is not None:
                     outgoing = outgoing + [held]
@@ -301,7 +304,7 @@ def main(argv=None) -> int:
                     held, outgoing = packet, []
                 for data in outgoing:
                     try:
-                        sock.sendto(data, peer)
+                        sock.sendto(data, device.peer)
                     except OSError:
                         pass   # host gone: keep sampling, like a device would
             # 4. wait for the next period on the steady clock (absolute deadlines).
@@ -314,36 +317,6 @@ def main(argv=None) -> int:
         log.close()
         sock.close()
     return 0
-
-
-def _accept(data: bytes, addr, key: bytes, host: str, session: int, last_seq: int, defects):
-    """The contract's acceptance rule for one datagram: ``(reason, None)`` or ``("", command)``."""
-    if addr[0] != host:
-        return "foreign", None
-    try:
-        cmd = proto.decode_command(data, key)
-    except proto.AuthenticationError:
-        if "accept-bad-mac" not in defects:
-            return "unauthenticated", None
-        body = data[:-proto.MAC_SIZE]
-        cmd = proto.decode_command(body + proto.mac(key, body), key)
-    except proto.ProtocolError:
-        return "malformed", None
-    if cmd.session > session:
-        return "", cmd              # a new (restarted) host: its sequence starts afresh
-    if cmd.session < session:
-        return "stale_session", None
-    if proto.seq_delta(cmd.seq, last_seq) <= 0 and "accept-replay" not in defects:
-        return "replayed", None
-    return "", cmd
-
-
-def _malformed_reason(data: bytes, key: bytes) -> str:
-    try:
-        proto.decode_command(data, key)
-    except proto.ProtocolError as exc:
-        return str(exc)
-    return ""
 
 
 def _inject(packet: bytes, k: int, args) -> list[bytes]:

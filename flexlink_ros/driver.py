@@ -43,6 +43,11 @@ class RawSample:
         Non-empty when the device reports a fault that makes this sample or the drive unusable.
     seq : int
         Device sequence number (0 when the device has none).
+    applied_torque : float or None
+        The torque the device reports applying [N m]; None when it does not report one.
+    silence_s : float
+        How long the device was silent before this sample, on its own clock [s] (the time since
+        the previous sample it delivered); 0 when the driver cannot tell.
     """
 
     time_s: float
@@ -51,6 +56,8 @@ class RawSample:
     status: int = 0
     fault: str = ""
     seq: int = 0
+    applied_torque: float | None = None
+    silence_s: float = 0.0
 
 
 class Driver(abc.ABC):

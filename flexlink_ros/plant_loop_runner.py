@@ -173,6 +173,7 @@ class PlantLoop:
         self._holding_zero = True
         self.driver_error = ""
         self._driver_error_since = 0.0
+        self._last_sample_at: float | None = None   # steady time of the last sample read
         self.driver_errors = 0
         self.device_fault = ""
         self._closed = False
@@ -335,6 +336,13 @@ class PlantLoop:
             self._log.info("driver answering again")
         self.device_fault = raw.fault
         self.safety.supervisor.set_condition("drive_fault", raw.fault, latch=self.controller_seen)
+        # A silence that ended between two of this loop's checks still latches: the driver
+        # measured it on the device's clock, from the previous sample it delivered.
+        if self.controller_seen and 0 < self.device_silence_latch < raw.silence_s:
+            self.safety.supervisor.set_condition(
+                "device", f"device silent for {raw.silence_s:.3f} s (device clock) > "
+                f"device_silence_latch {self.device_silence_latch:g} s", latch=True)
+        self._last_sample_at = self._steady()
         self._set_driver_error("")
         if measurement is not None:
             self.position = measurement.position
@@ -374,8 +382,14 @@ class PlantLoop:
         # Zero torque at once while it lasts; it latches once it lasted device_silence_latch
         # with the drive enabled before (a device still starting needs no reset, and a host
         # starved for a moment on a loaded machine looks like a short silence).
+        # Measured from the last sample, not from the first error the loop noticed (errors come
+        # one per driver timeout, so that would add up to a timeout to the latch).
+        since = self._driver_error_since if self._last_sample_at is None else self._last_sample_at
         latch = (self.controller_seen and bool(message)
-                 and now - self._driver_error_since >= self.device_silence_latch)
+                 and now - since >= self.device_silence_latch)
+        if latch:
+            message = (f"no sample for {now - since:.3f} s >= device_silence_latch "
+                       f"{self.device_silence_latch:g} s: {message}")
         self.safety.supervisor.set_condition("device", message, latch=latch)
 
     def _report_output(self, out) -> None:
