@@ -1,19 +1,23 @@
-"""A minimal protocol-v2 device written from docs/hardware.md ("The device protocol") alone.
+"""A minimal protocol-v3 device written from docs/hardware.md ("The device protocol (version 3)")
+alone.
 
-It deliberately shares no code with ``flexlink_hw`` (no imports from it): its packet layout, MAC
-and acceptance rules are typed in from the contract's tables, so a test that runs the bridge or
-the checker against it tests the document, not the emulator. It has no physics: the encoder
-count and strain are constants, the torque it "applies" is only logged.
+It deliberately shares no code with ``flexlink_hw`` (no imports from it): its packet layouts,
+MACs, session key, state machine and limits are typed in from the contract's tables and rules, so
+a test that runs the bridge or the checker against it tests the document, not the emulator. It
+has no physics: the encoder count and strain are constants, the torque it "applies" is only
+reported and logged.
 
-Run: ``python contract_device.py --key-file K --port 0 --log FILE [--period S]
-[--stray-at K:JUMP] [--jump-at K:JUMP] [--ready-file PATH]``. It prints ``contract device
-listening on HOST:PORT`` and, with ``--ready-file``, writes ``{"host", "port", "pid"}`` as JSON to
-PATH (a temporary file renamed into place), the readiness a test waits for.
-``--stray-at K:JUMP`` sends, right after the K-th sample sent, one extra authenticated sample
-with that sample's seq + JUMP (mod 2^32); ``--jump-at K:JUMP`` adds JUMP to every seq from the
-K-th sample sent on (a device that really jumped). Log: JSON lines ``{"t", "event": "command", "seq", "session", "torque",
-"enabled"}`` for every accepted command, ``{"event": "drop", "why"}`` for every dropped datagram,
-``{"event": "sample", "seq", "applied"}`` for every sample sent.
+Run: ``python contract_device.py --key-file K --port 0 [--log FILE] [--period S]
+[--stray-at K:JUMP] [--jump-at K:JUMP] [--ready-file PATH] [--bind ADDR] [--allow-host ADDR]``.
+It prints ``contract device listening on HOST:PORT`` and, with ``--ready-file``, writes
+``{"host", "port", "pid"}`` as JSON to PATH (a temporary file renamed into place), the readiness
+a test waits for; these are the contract's flags for host builds, so ``flexlink-device-check
+--spawn`` can start it. ``--stray-at K:JUMP`` sends, right after the K-th sample sent, one extra
+authenticated sample with that sample's seq + JUMP (mod 2^32); ``--jump-at K:JUMP`` adds JUMP to
+every seq from the K-th sample sent on. Log: JSON lines ``{"t", "event": "command", "seq",
+"session", "torque", "enabled"}`` for every accepted command, ``{"event": "challenge",
+"session"}`` for every hello answered, ``{"event": "drop", "why"}`` for every dropped datagram,
+``{"event": "sample", "seq", "applied", "status"}`` for every sample sent.
 """
 import argparse
 import hashlib
@@ -28,20 +32,34 @@ import struct
 import sys
 import time
 
-SAMPLE = struct.Struct("<2sBBQIQIfHHIf")       # offsets 0..43 of the sample table
-COMMAND = struct.Struct("<2sBBQIQfHH")          # offsets 0..31 of the command table
-MAC_LEN = 32
-TIMEOUT_S = 0.100                               # "Command timeout: 100 ms"
-DRIVE_ENABLED, COMMAND_TIMEOUT = 1 << 0, 1 << 4
+HELLO = struct.Struct("<2sBB16sI")                 # offsets 0..23 of the hello table
+CHALLENGE = struct.Struct("<2sBB16sI16sfI")        # offsets 0..47 of the challenge table
+COMMAND = struct.Struct("<2sBBIIQfHH")             # offsets 0..27 of the command table
+SAMPLE = struct.Struct("<2sBBIIQIfHHIf")           # offsets 0..39 of the sample table
+MAC_LEN = 16                                       # "the first 16 bytes of HMAC(k, ...)"
+LABEL = b"flexlink v3 session key"
+TIMEOUT_S = 0.100                                  # "Command timeout: 100 ms"
+TORQUE_LIMIT = 10.0                                # "Torque limit: L = 10 N m"
+DRIVE_ENABLED, COMMAND_TIMEOUT, TORQUE_SATURATED = 1 << 0, 1 << 4, 1 << 5
+
+
+def tag(key, body):
+    return hmac.new(key, body, hashlib.sha256).digest()[:MAC_LEN]
+
+
+def forward(new, last):
+    """The command seq rule: (seq - last) mod 2^32 in [1, 2^31 - 1]."""
+    return 1 <= (new - last) % 2**32 <= 2**31 - 1
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--key-file", required=True)
-    ap.add_argument("--host", default="127.0.0.1")
+    ap.add_argument("--allow-host", "--host", dest="host", default="127.0.0.1")
+    ap.add_argument("--bind", default="127.0.0.1")
     ap.add_argument("--port", type=int, default=0)
     ap.add_argument("--period", type=float, default=0.01)
-    ap.add_argument("--log", required=True)
+    ap.add_argument("--log", default=None)
     ap.add_argument("--stray-at", default=None)
     ap.add_argument("--jump-at", default=None)
     ap.add_argument("--ready-file", default=None)
@@ -54,25 +72,32 @@ def main():
     signal.signal(signal.SIGINT, lambda *_: stop.append(1))
 
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.bind(("127.0.0.1", args.port))
+    sock.bind((args.bind, args.port))
     sock.setblocking(False)
-    log = open(args.log, "a", buffering=1)
-    print(f"contract device listening on 127.0.0.1:{sock.getsockname()[1]}", flush=True)
+    log = open(args.log, "a", buffering=1) if args.log else None
+    port = sock.getsockname()[1]
+    print(f"contract device listening on {args.bind}:{port}", flush=True)
     if args.ready_file:
         tmp = f"{args.ready_file}.tmp"
         with open(tmp, "w") as f:
-            json.dump({"host": "127.0.0.1", "port": sock.getsockname()[1], "pid": os.getpid()}, f)
+            json.dump({"host": args.bind, "port": port, "pid": os.getpid()}, f)
         os.replace(tmp, args.ready_file)
 
     def write(event, **kw):
-        log.write(json.dumps({"t": time.monotonic(), "event": event, **kw}) + "\n")
+        if log:
+            log.write(json.dumps({"t": time.monotonic(), "event": event, **kw}) + "\n")
 
-    session, last_seq, dest = 0, 0, None          # power-up: session 0, last seq 0, no host
-    torque, enabled, last_accept = 0.0, False, None
-    k, sent, t0 = 0, 0, time.monotonic()
-    next_t = t0
+    # Boot: a fresh random boot nonce, handshakes = 0, no pending, no active session, drive off.
+    boot_nonce = os.urandom(16)
+    t_boot = time.monotonic()
+    handshakes = 0
+    pending = None          # dict(number, key)
+    active = None           # dict(number, key, last, next, port)
+    torque, enabled, last_accept, timed_out = 0.0, False, None, False
+    sent = 0
+    next_t = time.monotonic()
     while not stop:
-        while True:                               # every pending command
+        while True:                               # every pending datagram
             try:
                 data, addr = sock.recvfrom(2048)
             except (BlockingIOError, InterruptedError, ConnectionRefusedError):
@@ -80,45 +105,78 @@ def main():
             why = None
             if addr[0] != args.host:
                 why = "foreign"
-            elif len(data) != COMMAND.size + MAC_LEN or data[0:2] != b"FX" or data[2] != 2 or data[3] != 2:
+            elif len(data) == HELLO.size + MAC_LEN and data[0:2] == b"FX" and data[2] == 3 and data[3] == 3:
+                if not hmac.compare_digest(tag(key, data[:-MAC_LEN]), data[-MAC_LEN:]):
+                    why = "unauthenticated"
+                else:
+                    host_nonce = HELLO.unpack_from(data)[3]
+                    handshakes += 1
+                    pending = {"number": handshakes, "key": hmac.new(
+                        key, LABEL + boot_nonce + struct.pack("<I", handshakes) + host_nonce,
+                        hashlib.sha256).digest()}
+                    body = CHALLENGE.pack(b"FX", 3, 4, boot_nonce, handshakes, host_nonce,
+                                          TORQUE_LIMIT, int(TIMEOUT_S * 1e6))
+                    sock.sendto(body + tag(key, body), addr)
+                    write("challenge", session=handshakes)
+                    continue
+            elif len(data) != COMMAND.size + MAC_LEN or data[0:2] != b"FX" or data[2] != 3 or data[3] != 2:
                 why = "malformed"
-            elif not hmac.compare_digest(hmac.new(key, data[:-MAC_LEN], hashlib.sha256).digest(),
-                                         data[-MAC_LEN:]):
-                why = "unauthenticated"
-            else:
-                _, _, _, c_session, c_seq, _, c_torque, c_flags, _ = COMMAND.unpack_from(data)
-                if not math.isfinite(c_torque):
-                    why = "malformed"
-                elif c_session < session:
-                    why = "earlier session"
-                elif c_session == session and not 1 <= (c_seq - last_seq) % 2**32 < 2**31:
-                    why = "replay"
+            if why is None:
+                number = struct.unpack_from("<I", data, 4)[0]
+                session = next((s for s in (active, pending) if s and s["number"] == number), None)
+                if session is None:
+                    why = "wrong session"
+                elif not hmac.compare_digest(tag(session["key"], data[:-MAC_LEN]), data[-MAC_LEN:]):
+                    why = "unauthenticated"
+                else:
+                    _, _, _, _, c_seq, _, c_torque, c_flags, _ = COMMAND.unpack_from(data)
+                    last = session.get("last", 0)
+                    if not math.isfinite(c_torque):
+                        why = "malformed"
+                    elif not forward(c_seq, last):
+                        why = "replay"
             if why:
                 write("drop", why=why)
                 continue
-            session, last_seq, dest = c_session, c_seq, (args.host, addr[1])
+            if session is pending:                # the handshake's first command: activate
+                active, pending = {**pending, "next": 1}, None
+                session = active
+            session["last"], session["port"] = c_seq, addr[1]
             enabled = bool(c_flags & 1)
             torque = c_torque if enabled else 0.0
             last_accept = time.monotonic()
-            write("command", seq=c_seq, session=c_session, torque=c_torque, enabled=enabled)
-        status = DRIVE_ENABLED if enabled else 0
-        if last_accept is not None and time.monotonic() - last_accept > TIMEOUT_S:
-            enabled, torque, status = False, 0.0, COMMAND_TIMEOUT
-        k += 1
-        seq = (k + (jump[1] if jump and sent >= jump[0] else 0)) % 2**32
+            if enabled:
+                timed_out = False
+            write("command", seq=c_seq, session=number, torque=c_torque, enabled=enabled)
+        if active is not None:
+            # Order each period: timeout, then enable, then fault (none here), then clamp.
+            if last_accept is not None and time.monotonic() - last_accept > TIMEOUT_S:
+                timed_out, enabled, torque = True, False, 0.0
+            status = COMMAND_TIMEOUT if timed_out else 0
+            applied = 0.0
+            if enabled:
+                status |= DRIVE_ENABLED
+                applied = torque
+                if abs(applied) > TORQUE_LIMIT:
+                    applied = math.copysign(TORQUE_LIMIT, applied)
+                    status |= TORQUE_SATURATED
+            seq = active["next"]
+            active["next"] = (seq + 1) % 2**32
+            if jump and sent >= jump[0]:
+                seq = (seq + jump[1]) % 2**32
 
-        def sample(s):
-            body = SAMPLE.pack(b"FX", 2, 1, session, s, int((time.monotonic() - t0) * 1e6),
-                               1000, 0.0, status, 0, last_seq, torque)
-            return body + hmac.new(key, body, hashlib.sha256).digest()
+            def sample(s):
+                body = SAMPLE.pack(b"FX", 3, 1, active["number"], s,
+                                   int((time.monotonic() - t_boot) * 1e6), 1000, 0.0, status, 0,
+                                   active["last"], applied)
+                return body + tag(active["key"], body)
 
-        if dest is not None:
             try:
-                sock.sendto(sample(seq), dest)
+                sock.sendto(sample(seq), (args.host, active["port"]))
                 sent += 1
-                write("sample", seq=seq, applied=torque)
+                write("sample", seq=seq, applied=applied, status=status)
                 if stray and sent == stray[0]:
-                    sock.sendto(sample((seq + stray[1]) % 2**32), dest)
+                    sock.sendto(sample((seq + stray[1]) % 2**32), (args.host, active["port"]))
                     write("stray", seq=(seq + stray[1]) % 2**32)
             except OSError:
                 pass
@@ -128,7 +186,8 @@ def main():
             select.select([], [], [], delay)
         else:
             next_t = time.monotonic()             # behind: restart the schedule
-    log.close()
+    if log:
+        log.close()
     return 0
 
 

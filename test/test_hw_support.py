@@ -61,15 +61,13 @@ def start_bridge(port: int, out_path: Path, **params) -> subprocess.Popen:
     return subprocess.Popen(args, stdout=open(out_path, "w"), stderr=subprocess.STDOUT)
 
 
-def run_device_check(device: subprocess.Popen, port: int, folder: Path) -> subprocess.CompletedProcess:
-    """Run `flexlink-device-check` against the device process on ``port`` (key file in
-    ``folder``), then stop the device; return the checker's completed process."""
-    try:
-        return subprocess.run([str(BIN / "flexlink-device-check"), f"127.0.0.1:{port}",
-                               "--key-file", str(key_file(folder))],
-                              capture_output=True, text=True, timeout=120)
-    finally:
-        stop(device)
+def run_device_check(device: list[str], folder: Path) -> subprocess.CompletedProcess:
+    """Run `flexlink-device-check --spawn` on the device program ``device`` (the checker starts
+    and restarts it; key file in ``folder``); return the checker's completed process."""
+    import shlex
+    return subprocess.run([str(BIN / "flexlink-device-check"), "--spawn", shlex.join(device),
+                           "--key-file", str(key_file(folder))],
+                          capture_output=True, text=True, timeout=150)
 
 
 def stop(proc: subprocess.Popen, sig=signal.SIGINT, timeout=10.0) -> int:

@@ -1,20 +1,20 @@
 """The firmware contract in docs/hardware.md, tested as a document.
 
-- Its test vectors are checked against the implementation (``flexlink_hw.udp_protocol``) and
-  against an HMAC computed here with the standard library from the documented rule.
+- Its test vectors (handshake, session key, MACs of given packets, window decisions) are checked
+  against the implementation (``flexlink_hw.udp_protocol``) and against HMACs computed here with
+  the standard library from the documented rules.
 - ``test/contract_device.py``, a device written from the document alone (no flexlink_hw code),
   passes ``flexlink-device-check`` and drives the real ``hw_bridge_node`` over real UDP.
-- Stray samples far ahead (+1000) or half the sequence space away (+2^31), and a device that
-  really jumps, do not stop the bridge's loop for more than the contract's 5 periods: judged on
-  the commands the device received, one per accepted sample.
+- A device that breaks the sequence rule (a stray sample far ahead, a jump back) costs the
+  bridge's loop at most one new handshake; a forward jump costs nothing.
 """
 import hashlib
 import hmac
 import os
 import re
+import struct
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -29,40 +29,93 @@ DOC = Path(__file__).resolve().parent.parent / "docs" / "hardware.md"
 DEVICE = Path(__file__).resolve().parent / "contract_device.py"
 PERIOD = 0.01          # the contract device's period: 10 ms, so one period is well above the
                        # ~8 ms a loaded VM takes a vCPU away (DESIGN.md, measured floors)
-RESYNC_BOUND_PERIODS = 5   # the contract: one jump costs the loop at most 5 periods
+
+
+def _block(name: str) -> str:
+    block = re.search(rf"```text {name}\n(.*?)```", DOC.read_text(), re.S)
+    assert block, f"docs/hardware.md has no {name} block"
+    return block.group(1).strip()
 
 
 def _vectors() -> dict[str, str]:
-    block = re.search(r"```text test-vectors\n(.*?)```", DOC.read_text(), re.S)
-    assert block, "docs/hardware.md has no test-vectors block"
     return dict(re.match(r"(\S+)\s*=\s*(.*)$", line).groups()
-                for line in block.group(1).strip().splitlines())
+                for line in _block("test-vectors").splitlines())
 
 
 def _fields(text: str) -> dict:
-    return {k: float(v) if "." in v else int(v) for k, v in (f.split("=") for f in text.split())}
+    return {k: (float(v) if "." in v else int(v, 0)) for k, v in
+            (f.split("=") for f in text.split() if "=" in f)}
+
+
+def _tag(key: bytes, body: bytes) -> bytes:
+    """The document's MAC rule, with the standard library: HMAC-SHA256, first 16 bytes."""
+    return hmac.new(key, body, hashlib.sha256).digest()[:16]
+
+
+def test_the_documented_handshake_and_session_key():
+    v = _vectors()
+    key, boot, host = (bytes.fromhex(v[n]) for n in ("key", "boot_nonce", "host_nonce"))
+    hello = bytes.fromhex(v["hello.body"]) + bytes.fromhex(v["hello.mac"])
+    assert _tag(key, hello[:-16]) == hello[-16:]
+    assert proto.encode_hello(proto.Hello(host), key) == hello
+    challenge = bytes.fromhex(v["challenge.body"]) + bytes.fromhex(v["challenge.mac"])
+    assert _tag(key, challenge[:-16]) == challenge[-16:]
+    f = _fields(v["challenge"])
+    assert proto.decode_challenge(challenge, key) == proto.Challenge(
+        boot, f["session"], host, f["torque_limit"], f["timeout_us"])
+    # The session key from its documented input, both computed here and by the implementation.
+    sk_input = bytes.fromhex(v["sk.input"])
+    assert sk_input == b"flexlink v3 session key" + boot + struct.pack("<I", 1) + host
+    sk = bytes.fromhex(v["session_key"])
+    assert hmac.new(key, sk_input, hashlib.sha256).digest() == sk
+    assert proto.session_key(key, boot, 1, host) == sk
+    boot2 = bytes.fromhex(v["boot2_nonce"])
+    assert proto.session_key(key, boot2, 1, host).hex() == v["boot2.session_key"]
 
 
 @pytest.mark.parametrize("name", ["command1", "command2", "sample1"])
-def test_the_documented_test_vectors_match_the_implementation(name):
+def test_the_documented_packets_match_the_implementation(name):
     v = _vectors()
-    key = bytes.fromhex(v["key"])
+    key, sk = bytes.fromhex(v["key"]), bytes.fromhex(v["session_key"])
     body, mac = bytes.fromhex(v[f"{name}.body"]), bytes.fromhex(v[f"{name}.mac"])
-    # The MAC rule of the document, computed here with the standard library.
-    assert hmac.new(key, body, hashlib.sha256).digest() == mac
+    assert _tag(sk, body) == mac
     fields = _fields(v[name])
     if name.startswith("command"):
         packet = proto.CommandPacket(**fields)
-        assert proto.encode_command(packet, key) == body + mac
-        assert proto.decode_command(body + mac, key) == packet
+        assert proto.encode_command(packet, sk) == body + mac
+        assert proto.decode_command(body + mac, sk) == packet
+        size = proto.COMMAND_SIZE
     else:
         packet = proto.SamplePacket(**fields)
-        assert proto.encode_sample(packet, key) == body + mac
-        assert proto.decode_sample(body + mac, key) == packet
-    # Byte offsets in the document's tables: session at 4, seq at 12 (both kinds).
-    assert int.from_bytes(body[4:12], "little") == fields["session"]
-    assert int.from_bytes(body[12:16], "little") == fields["seq"]
-    assert len(body) + len(mac) == (proto.COMMAND_SIZE if name.startswith("command") else proto.SAMPLE_SIZE)
+        assert proto.encode_sample(packet, sk) == body + mac
+        assert proto.decode_sample(body + mac, sk) == packet
+        size = proto.SAMPLE_SIZE
+    # Byte offsets in the document's tables: session at 4, seq at 8 (both kinds).
+    assert int.from_bytes(body[4:8], "little") == fields["session"]
+    assert int.from_bytes(body[8:12], "little") == fields["seq"]
+    assert len(body) + len(mac) == size
+    # Under the pre-shared key, or under the key of another boot, the same packet is refused.
+    for other in (key, bytes.fromhex(v["boot2.session_key"])):
+        with pytest.raises(proto.AuthenticationError):
+            (proto.decode_command if name.startswith("command") else proto.decode_sample)(
+                body + mac, other)
+    if name == "command1":
+        assert _tag(bytes.fromhex(v["boot2.session_key"]), body).hex() == v["boot2.command1.mac"]
+
+
+def test_the_documented_window_decisions():
+    lines = _block("window-vectors").splitlines()
+    assert len(lines) >= 10
+    for line in lines:
+        m = re.match(r"(seq|time) last=(\d+) new=(\d+) -> (accept|drop)$", line)
+        assert m, line
+        kind, last, new, verdict = m.group(1), int(m.group(2)), int(m.group(3)), m.group(4)
+        # The rule as the document states it, written here ...
+        doc_rule = (1 <= (new - last) % 2**32 <= 2**31 - 1) if kind == "seq" else new > last
+        assert doc_rule == (verdict == "accept"), line
+        # ... and the implementation's.
+        if kind == "seq":
+            assert proto.is_forward(new, last) == (verdict == "accept"), line
 
 
 def start_device(tmp: Path, *extra: str):
@@ -78,11 +131,11 @@ def start_device(tmp: Path, *extra: str):
     return proc, ready["port"], log
 
 
+@pytest.mark.timeout(180)
 def test_the_checker_passes_a_device_written_from_the_contract(tmp_path):
-    device, port, _ = start_device(tmp_path)
-    out = run_device_check(device, port, tmp_path)
+    out = run_device_check([sys.executable, str(DEVICE), "--period", repr(PERIOD)], tmp_path)
     assert out.returncode == 0, out.stdout + out.stderr
-    assert "FAIL" not in out.stdout and "16 of 16 checks passed" in out.stdout
+    assert "FAIL" not in out.stdout and "24 of 24 checks passed" in out.stdout
 
 
 def _max_unanswered(events: list[dict], t_from: float, t_to: float) -> int:
@@ -95,11 +148,19 @@ def _max_unanswered(events: list[dict], t_from: float, t_to: float) -> int:
     return max(sum(a < t < b for t in sent) - 1 for a, b in zip(commands, commands[1:]))
 
 
+UDP_TIMEOUT_S = 0.1    # the bridge's udp.timeout (default): how long it waits before a new hello
+
+
 @pytest.mark.ros
 @pytest.mark.timeout(120)
-@pytest.mark.parametrize("option, jump", [("--stray-at", 1000), ("--stray-at", 2**31),
-                                          ("--jump-at", 1000), ("--jump-at", -5000)])
-def test_a_far_sample_or_a_real_jump_stops_the_bridge_loop_at_most_5_periods(tmp_path, option, jump):
+@pytest.mark.parametrize("option, jump, sessions", [
+    ("--stray-at", 2**31, 1),       # behind (exactly 2^31): dropped, costs nothing
+    ("--jump-at", 1000, 1),         # a forward jump: followed at once
+    ("--stray-at", 1000, 2),        # followed (authenticated), then the real ones are behind
+    ("--jump-at", -5000, 2),        # a device that went back: never followed within a session
+])
+def test_a_device_breaking_the_sequence_costs_the_loop_at_most_a_new_handshake(
+        tmp_path, option, jump, sessions):
     at = 150   # samples sent before the event: the bridge is in its strain-bias phase or
                # past it, writing one (zero, disabled) command per accepted sample either way
     device, port, log = start_device(tmp_path, option, f"{at}:{jump}")
@@ -119,16 +180,17 @@ def test_a_far_sample_or_a_real_jump_stops_the_bridge_loop_at_most_5_periods(tmp
     events = read_log(log)
     samples = [e for e in events if e["event"] == "sample"]
     t_event = samples[at - 1]["t"]
-    sessions = {e["session"] for e in events if e["event"] == "command"}
-    assert len(sessions) == 1, f"one bridge, one session: {sessions}"
+    seen = {e["session"] for e in events if e["event"] == "command"}
+    assert len(seen) == sessions, f"sessions {seen}"
     down = _max_unanswered(events, t_event - 0.2, samples[at + 80]["t"])
-    # Without the event a command answers each sample; protocol v1 left 999 samples unanswered
-    # at +1000 and every one after +2^31. Bound: the contract's 5 periods plus 10 (100 ms: the
-    # bridge process alone reported stalls of up to 88 ms on this loaded 2-core machine, with
-    # nothing injected). The exact cost (0 samples for a stray one, RESYNC_AFTER for a real
-    # jump) is asserted in lock-step on the driver, in test_udp_protocol.py.
-    print(f"\n{option} {jump}: at most {down} samples in a row unanswered")
-    assert down <= RESYNC_BOUND_PERIODS + 10
+    # A sequence the bridge can follow costs nothing; one it cannot (samples behind within the
+    # session) costs the bridge's udp.timeout until its next hello, plus the handshake's round
+    # trip (2 periods). Plus 10 periods (100 ms: the bridge process alone reported stalls of
+    # up to 88 ms on this loaded 2-core machine, with nothing injected). The exact rules are
+    # asserted in lock-step on the driver, in test_udp_protocol.py.
+    bound = (UDP_TIMEOUT_S / PERIOD + 2 if sessions == 2 else 0) + 10
+    print(f"\n{option} {jump}: at most {down} samples in a row unanswered (bound {bound:g})")
+    assert down <= bound
     # And the loop runs on after it: commands keep arriving to the end of the window.
     assert any(e["event"] == "command" and e["t"] > samples[at + 90]["t"] for e in events)
 
@@ -157,7 +219,8 @@ def test_the_bridge_refuses_to_start_without_a_key_file(tmp_path):
 def test_a_restarted_bridge_is_recognised_by_its_new_session(tmp_path):
     """The v1 failure: a restarted host began again at sequence 1 and a device that drops
     non-newer sequences ignored it. Bridge A is SIGKILLed, bridge B starts: the device (written
-    from the contract) must take B's larger session, B's sequence from 1, and stream to B."""
+    from the contract) must open a new session for B's hello, take B's sequence from 1, and
+    stream to B."""
     device, port, log = start_device(tmp_path)
     params = dict(control_period=PERIOD, **{"encoder.velocity_cutoff_hz": 20.0})
 
@@ -180,10 +243,10 @@ def test_a_restarted_bridge_is_recognised_by_its_new_session(tmp_path):
     finally:
         stop(device)
     later = [c for c in commands_of() if c["session"] != session_a]
-    assert later[0]["session"] > session_a
+    assert later[0]["session"] > session_a        # the device's next handshake number
     assert [c["seq"] for c in later[:50]] == list(range(1, 51))   # every one accepted, from 1
     # Commands 2..50 answer samples: the device streamed to B (it sends to the port of the latest
-    # accepted command), so B's hello was enough to move the stream to it.
+    # accepted command), so B's handshake was enough to move the stream to it.
     assert sum(e["event"] == "sample" and e["t"] > later[0]["t"] for e in read_log(log)) >= 49
 
 
