@@ -229,6 +229,11 @@ class DeviceProtocol:
             status |= proto.STATUS_POSITION_LIMIT
         return DriveOutput(applied, status)
 
+    def skip_samples(self, periods: int) -> None:
+        """Periods that passed without a sample (the device was late): the seq counts them."""
+        if self.active is not None and periods > 0:
+            self.active.next_sample_seq = (self.active.next_sample_seq + periods) % (1 << 32)
+
     def sample(self, device_time_us: int, encoder_count: int, strain_volts: float,
                out: DriveOutput) -> bytes | None:
         """The sample packet of this period (None without a session); advances the sample seq."""

@@ -1,7 +1,8 @@
 """UDP driver: the host side of the flexlink UDP device protocol v3 (:mod:`flexlink_hw.udp_protocol`).
 
 **Handshake.** The driver sends a *hello* with a fresh random host nonce (at :meth:`UdpDriver.open`,
-and again every ``timeout_s`` while it has no session or hears no authenticated sample); the
+again every ``timeout_s`` while it has no session, and once its session has been silent for
+``rehandshake_after_s``); the
 device answers with a *challenge* carrying its per-boot random nonce and a session number. Both
 sides derive the session key (:func:`~flexlink_hw.udp_protocol.session_key`), and the driver sends
 the session's first command (seq 1, drive disabled, zero torque). Commands and samples are MAC'd
@@ -61,6 +62,9 @@ from . import udp_protocol as proto
 
 __all__ = ["UdpConfig", "UdpDriver"]
 
+#: Hellos whose challenge is still taken (the newest ones).
+_OUTSTANDING_HELLOS = 8
+
 
 @dataclass(frozen=True)
 class UdpConfig:
@@ -78,6 +82,12 @@ class UdpConfig:
         not answering; also the hello interval while there is no session.
     key : bytes
         The 32-byte pre-shared key (:func:`flexlink_hw.key_file.load_key`); not shown in repr.
+    rehandshake_after_s : float
+        With a session, how long without an accepted sample before the driver asks the device
+        for a new one (a restarted device has none; its challenge then shows the restart).
+        Shorter silences keep the session: a stall of either process on a loaded machine
+        (100-500 ms seen at load 18) must not cost a handshake. The bridge's stop latches after
+        ``device_silence_latch`` (0.5 s) of silence anyway.
     """
 
     device_host: str = "127.0.0.1"
@@ -86,6 +96,7 @@ class UdpConfig:
     local_port: int = 0
     timeout_s: float = 0.1
     key: bytes = field(default=b"", repr=False)
+    rehandshake_after_s: float = 0.5
 
     def __post_init__(self):
         for name in ("device_host", "local_host"):
@@ -100,6 +111,9 @@ class UdpConfig:
             raise ValueError(f"local_port must be in [0, 65535] (0 = any free port), got {self.local_port!r}")
         if not (math.isfinite(self.timeout_s) and 0.0 < self.timeout_s <= 10.0):
             raise ValueError(f"timeout_s must be in (0, 10] s, got {self.timeout_s!r}")
+        if not (math.isfinite(self.rehandshake_after_s) and self.rehandshake_after_s >= self.timeout_s):
+            raise ValueError(f"rehandshake_after_s must be >= timeout_s ({self.timeout_s} s), got "
+                             f"{self.rehandshake_after_s!r}")
         if not isinstance(self.key, bytes) or len(self.key) != proto.KEY_SIZE:
             raise ValueError(f"key must be the {proto.KEY_SIZE}-byte pre-shared key from the key "
                              f"file (protocol v3 authenticates every packet)")
@@ -131,7 +145,7 @@ class UdpDriver(Driver):
         self._key = config.key
         self._cmd_seq = 0
         self.session: HostSession | None = None
-        self._hello_nonce: bytes | None = None
+        self._nonces: list[bytes] = []            # hellos not answered yet, newest last
         self._hello_at = -math.inf
         self._boot_nonce: bytes | None = None      # of the device boot the driver has known
         self.restart_reason = ""
@@ -186,7 +200,8 @@ class UdpDriver(Driver):
         while True:
             now = time.monotonic()
             if (now - self._hello_at >= self.config.timeout_s
-                    and (self.session is None or now - self._last_accepted_at >= self.config.timeout_s)
+                    and (self.session is None
+                         or now - self._last_accepted_at >= self.config.rehandshake_after_s)
                     and not select.select([sock], [], [], 0.0)[0]):
                 # Nothing heard for a timeout and nothing queued (after a stall of this process
                 # the queue holds the answer): ask the device for a (new) session.
@@ -244,10 +259,13 @@ class UdpDriver(Driver):
 
     # -- the protocol's steps -----------------------------------------------------------------
     def _send_hello(self, now: float) -> None:
-        self._hello_nonce = secrets.token_bytes(proto.NONCE_SIZE)
+        nonce = secrets.token_bytes(proto.NONCE_SIZE)
+        # A slow device may answer an earlier hello after the next was sent: any of the last
+        # few is taken.
+        self._nonces = self._nonces[-(_OUTSTANDING_HELLOS - 1):] + [nonce]
         self._hello_at = now
         try:
-            self._sock.sendto(proto.encode_hello(proto.Hello(self._hello_nonce), self._key), self._device)
+            self._sock.sendto(proto.encode_hello(proto.Hello(nonce), self._key), self._device)
             self._stats["hellos"] += 1
         except OSError:
             self._stats["send_errors"] += 1    # no route yet: the next hello tries again
@@ -262,10 +280,10 @@ class UdpDriver(Driver):
             self._stats["malformed"] += 1
             self.last_malformed_reason = str(exc)
             return
-        if self._hello_nonce is None or ch.host_nonce != self._hello_nonce:
+        if ch.host_nonce not in self._nonces:
             self._stats["stale_challenge"] += 1     # a replayed one, or one we no longer wait for
             return
-        self._hello_nonce = None
+        self._nonces = []
         if self._boot_nonce is not None and ch.boot_nonce != self._boot_nonce:
             self._stats["restarts"] += 1
             self.restart_reason = (
@@ -329,6 +347,7 @@ class UdpDriver(Driver):
         self._silence_ref_us = p.device_time_us
         self._last_seq, self._last_time_us, self._last_ack = p.seq, p.device_time_us, p.last_command_seq
         self._last_accepted_at = time.monotonic()
+        self._nonces = []     # the session answers again: a late challenge opens nothing
         self._stats["samples"] += 1
         self.last_sample = p
 

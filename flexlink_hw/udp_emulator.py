@@ -283,6 +283,7 @@ def main(argv=None) -> int:
                     log.write("step", k=k, q=float(sample.position), applied=out.applied,
                               commanded=device.requested, status=out.status)
             late_steps += due - 1
+            device.skip_samples(due - 1)
             next_deadline += (due - 1) * args.period
             # 3. stream the sample (with fault injection) to the host of the session.
             packet = device.sample(

@@ -44,6 +44,28 @@ def start_emulator(log_path: Path, *extra: str) -> tuple[subprocess.Popen, int]:
     return proc, int(ready["port"])
 
 
+def raw_session(sock, key: bytes, port: int, timeout: float = 10.0) -> tuple[int, bytes]:
+    """Open a protocol-v3 session with the device on 127.0.0.1:``port`` from the bare UDP socket
+    ``sock`` (hello, challenge): returns (session number, session key). The caller sends the
+    session's first command."""
+    import secrets
+
+    from flexlink_hw import udp_protocol as proto
+    nonce = secrets.token_bytes(proto.NONCE_SIZE)
+    sock.sendto(proto.encode_hello(proto.Hello(nonce), key), ("127.0.0.1", port))
+    deadline = time.monotonic() + timeout
+    while True:
+        assert time.monotonic() < deadline, "no challenge from the device"
+        try:
+            data = sock.recv(2048)
+        except OSError:        # socket.timeout
+            continue
+        if len(data) == proto.CHALLENGE_SIZE:
+            ch = proto.decode_challenge(data, key)
+            if ch.host_nonce == nonce:
+                return ch.session, proto.session_key(key, ch.boot_nonce, ch.session, nonce)
+
+
 def give_realtime_priority(proc: subprocess.Popen, priority: int = 50) -> None:
     """SCHED_FIFO at ``priority`` for every thread of ``proc`` (a plain program such as the
     emulator, which does not read FLEXLINK_RT_PRIORITY): a device keeps its own time whatever

@@ -135,20 +135,22 @@ def test_decode_state_any_message(dims, data, expect_names):
 @PROPERTY
 @given(st.binary(max_size=96))
 def test_decode_random_bytes(data):
-    for decode in (proto.decode_sample, proto.decode_command):
+    for decode in (proto.decode_sample, proto.decode_command, proto.decode_hello,
+                   proto.decode_challenge):
         try:
             packet = decode(data, KEY)
         except proto.ProtocolError as exc:
             assert str(exc)
             continue
         # A random packet that passes the MAC and header checks is still internally valid.
-        assert len(data) in (proto.SAMPLE_SIZE, proto.COMMAND_SIZE) and packet is not None
+        assert len(data) in (proto.SAMPLE_SIZE, proto.COMMAND_SIZE, proto.HELLO_SIZE,
+                             proto.CHALLENGE_SIZE) and packet is not None
 
 
 u32 = st.integers(0, 2**32 - 1)
 f32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
 samples = st.builds(proto.SamplePacket, u32, st.integers(0, 2**64 - 1), u32, f32,
-                    st.integers(0, 0xFFFF), u32, f32, st.integers(0, 2**64 - 1))
+                    st.integers(0, 0xFFFF), u32, f32, u32)
 
 
 @PROPERTY
@@ -162,7 +164,8 @@ def test_sample_roundtrip_and_any_bit_flip_is_rejected(packet, bit):
         proto.decode_sample(bytes(corrupted), KEY)
     except proto.ProtocolError:
         return
-    raise AssertionError("HMAC-SHA256 over every byte detects every single-bit error; this one passed")
+    raise AssertionError("HMAC-SHA256 (16 bytes kept) over every byte detects every single-bit "
+                         "error; this one passed")
 
 
 F32_MAX = 3.4028234663852886e38
@@ -193,9 +196,9 @@ def test_seq_delta_is_the_signed_modular_distance(old, delta):
 
 def test_valid_mac_with_nan_payload_is_rejected():
     """A packet with a *correct* MAC but a NaN torque (a buggy host) is still refused."""
-    body = struct.pack("<2sBBQIQfHH", proto.MAGIC, proto.VERSION, proto.KIND_COMMAND, 1, 1, 0,
+    body = struct.pack("<2sBBIIQfHH", proto.MAGIC, proto.VERSION, proto.KIND_COMMAND, 1, 1, 0,
                        math.nan, proto.COMMAND_ENABLE, 0)
-    data = body + hmac.new(KEY, body, hashlib.sha256).digest()
+    data = body + hmac.new(KEY, body, hashlib.sha256).digest()[:16]
     try:
         proto.decode_command(data, KEY)
     except proto.ProtocolError as exc:

@@ -17,7 +17,8 @@ import pytest
 
 from flexlink_hw import udp_protocol as proto
 from flexlink_hw.key_file import load_key
-from test_hw_support import give_realtime_priority, key_file, read_log, start_emulator, stop
+from test_hw_support import (give_realtime_priority, key_file, raw_session, read_log,
+                             start_emulator, stop)
 
 PERIOD_S = 1e-3
 STALL_S = 0.3
@@ -49,23 +50,24 @@ def test_a_stalled_emulator_catches_up_on_the_wall_clock(tmp_path):
     sock.bind(("127.0.0.1", 0))
     sock.settimeout(0.01)
     seq = 0
+    number, session_key = raw_session(sock, key, port)
 
     def command():
         nonlocal seq
         seq += 1
-        sock.sendto(proto.encode_command(proto.CommandPacket(seq=seq, host_time_us=0, torque=0.0,
-                                                             session=1), key), ("127.0.0.1", port))
+        sock.sendto(proto.encode_command(proto.CommandPacket(
+            seq=seq, host_time_us=0, torque=0.0, session=number), session_key), ("127.0.0.1", port))
 
     try:
         command()                                   # the emulator streams to its host's port
-        before = _receive_until(sock, key, lambda got: len(got) > 100, 30)
+        before = _receive_until(sock, session_key, lambda got: len(got) > 100, 30)
         os.kill(emulator.pid, signal.SIGSTOP)
         time.sleep(STALL_S)       # the stall is the stimulus: its length is what is tested
         os.kill(emulator.pid, signal.SIGCONT)
         # Samples queued in the socket before the stop arrive first; wait for the first one
         # the emulator sent after it resumed (device time past the stall).
         last_before_us = before[-1][1].device_time_us
-        after = _receive_until(sock, key, lambda got: any(
+        after = _receive_until(sock, session_key, lambda got: any(
             p.device_time_us - last_before_us >= STALL_S * 1e6 for _, p in got), 30)
         command()
     finally:

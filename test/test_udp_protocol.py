@@ -191,7 +191,8 @@ def device():
 @pytest.fixture
 def link(device):
     """An open driver whose hello the device answered (session SESSION): (driver, send)."""
-    drv = UdpDriver(UdpConfig(device_port=device.port, timeout_s=1.0, key=KEY))
+    drv = UdpDriver(UdpConfig(device_port=device.port, timeout_s=1.0, rehandshake_after_s=1.0,
+                              key=KEY))
     drv.open()
     device.answer_hello()
     yield drv, device.send
