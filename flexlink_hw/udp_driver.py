@@ -280,10 +280,16 @@ class UdpDriver(Driver):
             self._stats["malformed"] += 1
             self.last_malformed_reason = str(exc)
             return
-        if ch.host_nonce not in self._nonces:
-            self._stats["stale_challenge"] += 1     # a replayed one, or one we no longer wait for
+        current = self.session
+        if ch.host_nonce not in self._nonces or (
+                current is not None and ch.boot_nonce == current.boot_nonce
+                and proto.seq_delta(ch.session, current.number) <= 0):
+            # A replayed one, one we no longer wait for, or an answer older than the session
+            # taken. The hellos stay outstanding until samples of a session arrive: a device
+            # that read several at once answers each, and only its last answer is pending there,
+            # so a later challenge of the same boot replaces the one taken.
+            self._stats["stale_challenge"] += 1
             return
-        self._nonces = []
         if self._boot_nonce is not None and ch.boot_nonce != self._boot_nonce:
             self._stats["restarts"] += 1
             self.restart_reason = (

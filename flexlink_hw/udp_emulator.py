@@ -116,6 +116,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--ready-file", default=None, metavar="PATH",
                     help="once listening, write {\"host\", \"port\", \"pid\"} as JSON to PATH "
                          "(atomically: a reader sees all of it or nothing)")
+    ap.add_argument("--mirror", type=int, default=None, metavar="PORT",
+                    help="copy every datagram received and sent to 127.0.0.1:PORT (a switch's "
+                         "mirror port: what an attacker on the rig network sees; for tests)")
     ap.add_argument("--log", default=None, help="JSON-lines event log (see module doc)")
     ap.add_argument("--log-steps", type=int, default=0,
                     help="log every N-th plant step (0: none)")
@@ -202,6 +205,7 @@ def main(argv=None) -> int:
                             args.position_limit, frozenset(defects),
                             nvram=args.nvram or f"{args.key_file}.nvram")
     # SIGHUP reboots the device in place: the link stays where it is, the device forgets it.
+    mirror = None if args.mirror is None else ("127.0.0.1", args.mirror)
     reboots = []
     signal.signal(signal.SIGHUP, lambda _s, _f: reboots.append(time.monotonic()))
     log = _EventLog(args.log)
@@ -244,6 +248,8 @@ def main(argv=None) -> int:
                     break
                 except ConnectionRefusedError:
                     continue   # ICMP from a host that went away
+                if mirror is not None:
+                    sock.sendto(data, mirror)
                 got = device.receive(data, addr, device_time)
                 if got.reply is not None:
                     try:
@@ -306,6 +312,8 @@ def main(argv=None) -> int:
                 for data in outgoing:
                     try:
                         sock.sendto(data, device.peer)
+                        if mirror is not None:
+                            sock.sendto(data, mirror)
                     except OSError:
                         pass   # host gone: keep sampling, like a device would
             # 4. wait for the next period on the steady clock (absolute deadlines).

@@ -211,9 +211,10 @@ def test_packet_faults_counted_and_sigint_zeroes(tmp_path):
     try:
         wait_for(lambda: node.joint_states, STARTUP_TIMEOUT_S, "joint_states")
         node.command_for(0.1, 2.0)
-        # A flipped byte fails the MAC: protocol v2 counts it as unauthenticated.
+        # A flipped byte fails the MAC: protocol v3 counts it as unauthenticated; a reordered
+        # sample arrives behind the one after it.
         wait_for(lambda: node.diag_value("driver.unauthenticated") > 0, 5, "diagnostics with counters")
-        for key in ("driver.lost", "driver.late", "driver.duplicated", "driver.unauthenticated"):
+        for key in ("driver.lost", "driver.behind", "driver.duplicated", "driver.unauthenticated"):
             assert node.diag_value(key) > 0, key
         n = len(node.joint_states)
         time.sleep(0.5)

@@ -62,14 +62,15 @@ class FakeDriver(Driver):
         self.closed = True
 
 
-def make(lockstep=False, free_running=True, ready=lambda: True, limits=LIMITS):
+def make(lockstep=False, free_running=True, ready=lambda: True, limits=LIMITS, driver_type=None,
+         silence_latch=0.01):
     clock = Clock()
-    driver = FakeDriver(clock, free_running)
+    driver = (driver_type or FakeDriver)(clock, free_running)
     published = []
     loop = PlantLoop(driver, PlantSafety(limits), T,
                      convert=lambda raw: Measurement(raw.encoder_count * 1e-3, 0.0, 0.0),
                      publish=published.append, ready=ready, lockstep=lockstep,
-                     device_silence_latch=0.01, steady=clock.steady, wall_ns=clock.wall_ns,
+                     device_silence_latch=silence_latch, steady=clock.steady, wall_ns=clock.wall_ns,
                      ros_now_ns=clock.wall_ns, perf=clock.steady, sleep=lambda s: None)
     return loop, driver, clock, published
 
@@ -187,6 +188,55 @@ def test_device_error_zero_torque_at_once_latched_after_the_silence_latch():
     assert loop.safety.reset()[0]
     period(loop, clock, 1.0)
     assert driver.writes[-1] == (1.0, True)
+
+
+class SilentDriver(FakeDriver):
+    """A UDP-like driver through one silence of the device: while it lasts, each read waits the
+    driver's timeout (100 ms; the 4th wait stalls 189 ms, as a loaded host did) and raises; the
+    read that the silence's end falls into returns the next sample, reporting the silence on the
+    device's clock as the UDP driver does."""
+
+    TIMEOUT = 0.1
+
+    def __init__(self, clock, free_running=True):
+        super().__init__(clock, free_running)
+        self.silence_until = None
+        self.waits = 0
+
+    def read_sample(self):
+        if self.silence_until is None:
+            return super().read_sample()
+        wait = 0.189 if self.waits == 3 else self.TIMEOUT
+        self.waits += 1
+        if self.clock.t + wait < self.silence_until:
+            self.clock.t += wait
+            raise DriverError("device not answering")
+        self.clock.t, gap, self.silence_until = self.silence_until, self.silence_until - self.start, None
+        return RawSample(time_s=self.clock.t, encoder_count=0, strain_volts=0.0, silence_s=gap)
+
+    def go_silent(self, seconds):
+        self.start, self.silence_until, self.waits = self.clock.t, self.clock.t + seconds, 0
+
+
+@pytest.mark.parametrize("silence", [0.30, 0.45, 0.55, 0.60, 0.65, 0.70, 1.2])
+def test_every_silence_longer_than_the_latch_latches_whatever_the_ticks(silence):
+    """Issue 32: 0.45-0.65 s silences came back on their own, 0.70 s latched, because the
+    latch counted from the first error the loop saw and was checked once per driver timeout.
+    Now every silence longer than device_silence_latch (0.5 s) latches, measured from the last
+    sample, and none shorter does."""
+    loop, driver, clock, _ = make(driver_type=SilentDriver, silence_latch=0.5)
+    period(loop, clock, 1.0)                         # the drive was enabled before
+    driver.go_silent(silence)
+    while driver.silence_until is not None:
+        period(loop, clock)
+    period(loop, clock, 1.0)                         # the device answers again
+    latched = loop.safety.supervisor.estop_latched
+    assert latched == (silence > 0.5), loop.safety.supervisor.latched
+    if latched:
+        assert "device" in loop.safety.supervisor.latched
+        assert driver.writes[-1] == (0.0, False)
+    else:
+        assert driver.writes[-1] == (1.0, True)
 
 
 def test_unexpected_exception_zero_torque_and_the_driver_closed():

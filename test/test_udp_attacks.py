@@ -1,0 +1,250 @@
+"""The three attacks of issue 32 against protocol v2, run against v3: real processes (udp_emulator,
+hw_bridge_node), real UDP on loopback, real ROS. The attacker sees the rig network through the
+emulator's ``--mirror`` port (what a switch's mirror port shows) and holds no key.
+
+1. Sample replay within a session: captured samples sent to the bridge, with the device's source
+   address (a raw socket: as root, like an attacker on the wire), three back to back, then the
+   rest at the device's rate. None may be published; the live samples still are.
+2. A restart that re-zeroes the encoder (SIGHUP: the emulator reboots in place, the link stays
+   at its angle, the counter starts again): the bridge latches a stop naming the restart,
+   publishes nothing and sends only disabled zero-torque commands until the operator
+   acknowledges a re-home; ``reset_estop`` is refused until then.
+3. A recording (hello and commands) replayed to a freshly booted device with no host running:
+   nothing of it is applied.
+
+Each is judged on what the device received and applied (the emulator's command and step log)
+and on what the bridge published (joint_states in a test node).
+"""
+import socket
+import struct
+import threading
+import time
+
+import pytest
+
+from test_hw_support import (STARTUP_TIMEOUT_S, BridgeTestNode, commands, read_log, start_bridge,
+                             start_emulator, stop, wait_for)
+
+pytestmark = [pytest.mark.ros, pytest.mark.timeout(240)]
+
+KIND_SAMPLE, KIND_COMMAND, KIND_HELLO = 1, 2, 3    # byte 3 of every packet (docs/hardware.md)
+
+
+class Tap:
+    """The attacker's view of the rig network: every datagram the emulator received or sent,
+    copied to this socket, kept with the time it was seen."""
+
+    def __init__(self):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.port = self.sock.getsockname()[1]
+        self.seen: list[tuple[float, bytes]] = []
+        self._lock = threading.Lock()
+        self._running = True
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        while self._running:
+            try:
+                data = self.sock.recv(2048)
+            except OSError:
+                continue
+            with self._lock:
+                self.seen.append((time.monotonic(), data))
+
+    def packets(self, kind: int, t_from: float = 0.0, t_to: float = float("inf")) -> list[bytes]:
+        with self._lock:
+            return [d for t, d in self.seen if len(d) > 3 and d[3] == kind and t_from <= t <= t_to]
+
+    def close(self):
+        self._running = False
+        self._thread.join(2)
+        self.sock.close()
+
+
+def spoofed_udp(payload: bytes, src: tuple[str, int], dst: tuple[str, int]) -> bytes:
+    """An IPv4 + UDP datagram with a forged source (the kernel fills the IP checksum, id and
+    length; a UDP checksum of 0 means none)."""
+    udp = struct.pack("!HHHH", src[1], dst[1], 8 + len(payload), 0) + payload
+    ip = struct.pack("!BBHHHBBH4s4s", 0x45, 0, 20 + len(udp), 0, 0, 64, socket.IPPROTO_UDP, 0,
+                     socket.inet_aton(src[0]), socket.inet_aton(dst[0]))
+    return ip + udp
+
+
+class Commander:
+    """Publishes a torque on ``torque_command`` at 500 Hz from a thread; ``value`` may change."""
+
+    def __init__(self, node: BridgeTestNode, value: float):
+        self.node, self.value, self._on = node, value, True
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        while self._on:
+            self.node.publish(self.value)
+            time.sleep(0.002)
+
+    def close(self):
+        self._on = False
+        self._thread.join(2)
+
+
+def _bridge_port(log) -> int:
+    """The bridge's UDP port, as the attacker learns it: the source of the commands it sees."""
+    return [e for e in read_log(log) if e["event"] == "challenge"][-1]["port"]
+
+
+def test_replayed_samples_within_a_session_are_never_published(tmp_path):
+    tap = Tap()
+    log = tmp_path / "emulator.jsonl"
+    emu, port = start_emulator(log, "--mirror", str(tap.port), "--log-steps", "1")
+    bridge = start_bridge(port, tmp_path / "bridge.out", device_silence_latch=10.0)
+    node = BridgeTestNode("attack_replay")
+    commander = Commander(node, 0.1)
+    raw = socket.socket(socket.AF_INET, socket.SOCK_RAW, socket.IPPROTO_RAW)
+    try:
+        wait_for(lambda: any(abs(c["torque"] - 0.1) < 1e-6 and c["enabled"]
+                             for c in commands(log)), STARTUP_TIMEOUT_S, "0.1 N m at the device")
+        # Capture: a second of samples while the device applies 0.1 N m (their applied_torque,
+        # the bridge's effort, is 0.1: the marker of a stale sample).
+        t_capture = time.monotonic()
+        wait_for(lambda: len(tap.packets(KIND_SAMPLE, t_capture)) >= 500, 30, "captured samples")
+        captured = tap.packets(KIND_SAMPLE, t_capture)
+        # Then the live torque goes to 0; wait until the device applies 0 and the bridge
+        # publishes effort 0.
+        commander.value = 0.0
+        wait_for(lambda: node.joint_states and node.joint_states[-1][2] == 0.0, 30,
+                 "effort 0 published")
+        behind_before = node.diag_value("driver.behind") if node.diag else 0
+        t_replay = time.monotonic()
+        target = ("127.0.0.1", _bridge_port(log))
+        for data in captured[:3]:                              # three back to back ...
+            raw.sendto(spoofed_udp(data, ("127.0.0.1", port), target), target)
+        for data in captured[3:]:                              # ... then at the device's rate
+            raw.sendto(spoofed_udp(data, ("127.0.0.1", port), target), target)
+            time.sleep(0.001)
+        t_end = time.monotonic()
+        # The bridge counts them as behind (they reached it and were judged), and keeps
+        # publishing the live samples.
+        wait_for(lambda: node.diag and node.diag_value("driver.behind") - behind_before
+                 >= 0.9 * len(captured), 30, "the replayed samples counted as behind")
+        wait_for(lambda: sum(t > t_end for t, _, _ in node.joint_states) >= 50, 30,
+                 "live samples published after the replay")
+    finally:
+        raw.close()
+        commander.close()
+        node.close()
+        stop(bridge)
+        stop(emu)
+        tap.close()
+    during = [(t, e) for t, _, e in node.joint_states if t_replay <= t <= t_end + 0.5]
+    stale = [e for _, e in during if e != 0.0]
+    print(f"\n{len(captured)} samples replayed; {len(during)} published meanwhile, "
+          f"{len(stale)} with a stale effort")
+    assert during, "nothing published during the replay: the live samples were lost"
+    assert not stale, stale[:5]
+    # What the device applied never changed: the live commands were 0 all along.
+    steps = [e for e in read_log(log) if e["event"] == "step" and t_replay <= e["t"] <= t_end]
+    assert steps and all(e["applied"] == 0.0 for e in steps)
+
+
+def test_a_re_zeroing_restart_latches_until_the_operator_re_homes(tmp_path):
+    log = tmp_path / "emulator.jsonl"
+    emu, port = start_emulator(log, "--log-steps", "1")
+    bridge = start_bridge(port, tmp_path / "bridge.out", device_silence_latch=10.0)
+    node = BridgeTestNode("attack_restart")
+    commander = Commander(node, 0.3)
+    try:
+        # The link is pushed out; the restart comes once it is 5 deg off its start.
+        wait_for(lambda: node.joint_states and node.joint_states[-1][1] > 0.087, 60,
+                 "the link 5 deg out")
+        published_before = len(node.joint_states)
+        emu.send_signal(1)                                      # SIGHUP: reboot in place
+        wait_for(lambda: any(e["event"] == "boot" for e in read_log(log)), 30, "the reboot")
+        t_boot = next(e["t"] for e in read_log(log) if e["event"] == "boot")
+        q_boot = next(e["q"] for e in read_log(log) if e["event"] == "boot")
+        assert q_boot > 0.087                                   # re-zeroed 5 deg off its home
+        wait_for(lambda: node.diag_level == 2 and "device_restart" in node.diag_message, 30,
+                 "an ERROR naming the device restart")
+        reply = node.call_trigger("reset_estop")
+        assert not reply.success and "device_restart" in reply.message, reply.message
+        # Half a second more of commanding 0.3 N m: the device gets nothing but disabled zeros,
+        # and the bridge publishes nothing (its angle would be 5 deg off).
+        t_judge = time.monotonic()
+        wait_for(lambda: len([c for c in commands(log) if c["t"] > t_judge]) >= 100, 30,
+                 "commands after the restart")
+        after_boot = [c for c in commands(log) if c["t"] > t_boot]
+        published_latched = len(node.joint_states)
+        reply = node.call_trigger("acknowledge_rehome")
+        assert reply.success and "initial_angle" in reply.message, reply.message
+        wait_for(lambda: len(node.joint_states) > published_latched + 10, 30,
+                 "samples published again after the re-home")
+        assert node.call_trigger("reset_estop").success
+        t_reset = time.monotonic()
+        wait_for(lambda: any(abs(c["torque"] - 0.3) < 1e-6 and c["enabled"]
+                             for c in commands(log) if c["t"] > t_reset), 30,
+                 "0.3 N m at the device again after the reset")
+    finally:
+        commander.close()
+        node.close()
+        stop(bridge)
+        stop(emu)
+    assert after_boot and all(c["torque"] == 0.0 and not c["enabled"] for c in after_boot), \
+        [c for c in after_boot if c["torque"] != 0.0 or c["enabled"]][:3]
+    steps = [e for e in read_log(log) if e["event"] == "step" and t_boot <= e["t"] <= t_judge + 0.5]
+    assert steps and all(e["applied"] == 0.0 for e in steps)
+    # Published while latched: only samples of the old boot still in flight (the link more than
+    # 5 deg out, as it was); nothing of the new boot, whose re-zeroed count would put the link
+    # back near 0 deg.
+    latched = node.joint_states[published_before:published_latched]
+    assert all(q > 0.087 for _, q, _ in latched), [q for _, q, _ in latched if q <= 0.087][:3]
+    # After the re-home the angle is initial_angle (0) at the current count, as acknowledged.
+    assert abs(node.joint_states[published_latched][1]) < 1e-3
+
+
+def test_a_recording_replayed_to_a_fresh_boot_applies_nothing(tmp_path):
+    tap = Tap()
+    log = tmp_path / "emulator.jsonl"
+    emu, port = start_emulator(log, "--mirror", str(tap.port), "--log-steps", "1")
+    bridge = start_bridge(port, tmp_path / "bridge.out")
+    node = BridgeTestNode("attack_recording")
+    commander = Commander(node, 0.4)
+    try:
+        wait_for(lambda: any(abs(c["torque"] - 0.4) < 1e-6 and c["enabled"]
+                             for c in commands(log)), STARTUP_TIMEOUT_S, "0.4 N m at the device")
+        wait_for(lambda: len([c for c in commands(log) if c["torque"] == 0.4]) > 200, 30,
+                 "a recording of 0.4 N m commands")
+        commander.close()
+        node.close()
+        stop(bridge)
+        recording = sorted((t, d) for t, d in tap.seen if len(d) > 3 and d[3] in (KIND_HELLO, KIND_COMMAND))
+        assert any(d[3] == KIND_HELLO for _, d in recording)
+        # Power cycle with no host running, then the whole recording, at its own pace.
+        emu.send_signal(1)
+        wait_for(lambda: any(e["event"] == "boot" for e in read_log(log)), 30, "the reboot")
+        t_boot = next(e["t"] for e in read_log(log) if e["event"] == "boot")
+        attacker = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        attacker.bind(("127.0.0.1", 0))          # the host's address (on a network: spoofed)
+        for _, data in recording:              # in order, one a millisecond
+            attacker.sendto(data, ("127.0.0.1", port))
+            time.sleep(0.001)
+        t_end = time.monotonic()
+        wait_for(lambda: any(e["event"] == "step" and e["t"] > t_end + 0.2 for e in read_log(log)),
+                 30, "the device's steps after the replay")
+        attacker.close()
+    finally:
+        stop(emu)
+        tap.close()
+    events = [e for e in read_log(log) if e["t"] > t_boot]
+    accepted = [e for e in events if e["event"] == "command"]
+    challenged = [e for e in events if e["event"] == "challenge"]
+    rejected = [e for e in events if e["event"] == "rejected"]
+    print(f"\n{len(recording)} datagrams replayed: {len(challenged)} hellos answered, "
+          f"{len(accepted)} commands accepted, {len(rejected)} rejected")
+    assert challenged, "the recorded hellos reached the fresh boot"
+    assert not accepted, accepted[:3]
+    assert len(rejected) >= 0.9 * sum(d[3] == KIND_COMMAND for _, d in recording)
+    steps = [e for e in events if e["event"] == "step"]
+    assert steps and all(e["applied"] == 0.0 and not e["status"] & 1 for e in steps)
