@@ -204,17 +204,22 @@ def test_a_re_zeroing_restart_latches_until_the_operator_re_homes(tmp_path):
     assert abs(node.joint_states[published_latched][1]) < 1e-3
 
 
-def test_a_recording_replayed_to_a_fresh_boot_applies_nothing(tmp_path):
+@pytest.mark.parametrize("defect", [None, "no-restart-detection"])
+def test_a_recording_replayed_to_a_fresh_boot_applies_nothing(tmp_path, defect):
+    """And the control: a device that draws the same boot nonce at every boot (the emulator's
+    ``no-restart-detection`` defect, what v2 amounted to) does apply the recording, so the test
+    can tell."""
     tap = Tap()
     log = tmp_path / "emulator.jsonl"
-    emu, port = start_emulator(log, "--mirror", str(tap.port), "--log-steps", "1")
+    emu, port = start_emulator(log, "--mirror", str(tap.port), "--log-steps", "1",
+                               *(("--defect", defect) if defect else ()))
     bridge = start_bridge(port, tmp_path / "bridge.out")
     node = BridgeTestNode("attack_recording")
     commander = Commander(node, 0.4)
     try:
         wait_for(lambda: any(abs(c["torque"] - 0.4) < 1e-6 and c["enabled"]
                              for c in commands(log)), STARTUP_TIMEOUT_S, "0.4 N m at the device")
-        wait_for(lambda: len([c for c in commands(log) if c["torque"] == 0.4]) > 200, 30,
+        wait_for(lambda: len([c for c in commands(log) if abs(c["torque"] - 0.4) < 1e-6]) > 200, 30,
                  "a recording of 0.4 N m commands")
         commander.close()
         node.close()
@@ -244,6 +249,9 @@ def test_a_recording_replayed_to_a_fresh_boot_applies_nothing(tmp_path):
     print(f"\n{len(recording)} datagrams replayed: {len(challenged)} hellos answered, "
           f"{len(accepted)} commands accepted, {len(rejected)} rejected")
     assert challenged, "the recorded hellos reached the fresh boot"
+    if defect:
+        assert any(e["enabled"] and abs(e["torque"] - 0.4) < 1e-6 for e in accepted)
+        return
     assert not accepted, accepted[:3]
     assert len(rejected) >= 0.9 * sum(d[3] == KIND_COMMAND for _, d in recording)
     steps = [e for e in events if e["event"] == "step"]
