@@ -77,13 +77,16 @@ NODES = {
                  []),
     "hw_bridge_node": ("flexlink_hw.hw_bridge_node:HwBridgeNode", "The bridge to the real rig "
                        "(UDP device or NI-DAQmx boards), same topics as the simulator.", [
-                           ("pub", *_JS, _PUB(qos.SAMPLES), "joint `hub`; effort = applied torque"),
+                           ("pub", *_JS, _PUB(qos.SAMPLES), "joint `hub`; effort = applied torque "
+                            "(the device's; the commanded one is `torque_sent` on diagnostics)"),
                            ("pub", *_STRAIN, _PUB(qos.SAMPLES), "strain, bias removed"),
                            ("pub", *_DIAG),
                            ("sub", *_CMD, qos.COMMAND_LATEST, "only the newest is applied"),
                            _ready("when its driver is open and its loop runs", "driver")],
                        [("estop", "std_srvs/srv/Trigger", "latch zero torque"),
-                        ("reset_estop", "std_srvs/srv/Trigger", "release the latch")]),
+                        ("reset_estop", "std_srvs/srv/Trigger", "release the latch"),
+                        ("acknowledge_rehome", "std_srvs/srv/Trigger", "after a device restart: "
+                         "the link is at initial_angle again (docs/hardware.md)")]),
     "estimator_node": ("flexlink_control.estimator_node:EstimatorNode", "Kalman observer "
                        "(steady-state or extended) from hub angle and applied torque.", [
                            ("sub", *_JS, qos.SAMPLES, ""),

@@ -71,14 +71,14 @@ BRIDGE_PARAMETERS = [
     _spec("udp.device_port", 47000, "device UDP port", 1, 65535),
     _spec("udp.local_host", "127.0.0.1", "local IPv4 address to bind"),
     _spec("udp.local_port", 0, "local UDP port (0 = any free port)", 0, 65535),
-    _spec("udp.key_file", "", "path of the pre-shared key file of protocol v2 (64 hex "
+    _spec("udp.key_file", "", "path of the pre-shared key file of protocol v3 (64 hex "
                   "characters on one line, mode 0600; required with driver udp). Only the path "
                   "is a parameter, never the key"),
     _spec("udp.timeout", 0.1, "no sample for this long [s] -> device not answering: "
                   "zero torque and an ERROR diagnostic", 1e-3, 10.0),
-    _spec("device_silence_latch", 0.5, "a device error (not answering, I/O) lasting this "
-                  "long [s] once the drive was enabled latches the stop: zero torque, drive "
-                  "disabled until reset_estop", 1e-3, 60.0),
+    _spec("device_silence_latch", 0.5, "a device silence (no sample) or error longer than "
+                  "this [s], from the last sample, once the drive was enabled latches the stop: "
+                  "zero torque, drive disabled until reset_estop", 1e-3, 60.0),
     # NI-DAQmx
     _spec("nidaqmx.ao_channel", "Dev1/ao0", "PCI-6259 analog output: drive torque "
                   "reference"),

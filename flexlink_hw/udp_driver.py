@@ -146,6 +146,7 @@ class UdpDriver(Driver):
         self._cmd_seq = 0
         self.session: HostSession | None = None
         self._nonces: list[bytes] = []            # hellos not answered yet, newest last
+        self._hello_interval = config.timeout_s
         self._hello_at = -math.inf
         self._boot_nonce: bytes | None = None      # of the device boot the driver has known
         self.restart_reason = ""
@@ -199,7 +200,7 @@ class UdpDriver(Driver):
         deadline = time.monotonic() + self.config.timeout_s
         while True:
             now = time.monotonic()
-            if (now - self._hello_at >= self.config.timeout_s
+            if (now - self._hello_at >= self._hello_interval
                     and (self.session is None
                          or now - self._last_accepted_at >= self.config.rehandshake_after_s)
                     and not select.select([sock], [], [], 0.0)[0]):
@@ -263,6 +264,10 @@ class UdpDriver(Driver):
         # A slow device may answer an earlier hello after the next was sent: any of the last
         # few is taken.
         self._nonces = self._nonces[-(_OUTSTANDING_HELLOS - 1):] + [nonce]
+        # Unanswered hellos back off (timeout_s, doubling, up to rehandshake_after_s): a device
+        # stalled for seconds finds a few queued, not dozens, each replacing its pending one.
+        self._hello_interval = (self.config.timeout_s if self._hello_at == -math.inf
+                                else min(2.0 * self._hello_interval, self.config.rehandshake_after_s))
         self._hello_at = now
         try:
             self._sock.sendto(proto.encode_hello(proto.Hello(nonce), self._key), self._device)
@@ -306,6 +311,10 @@ class UdpDriver(Driver):
             self.session, self._cmd_seq = session, 0
             self._last_seq, self._last_time_us, self._last_ack = None, 0, 0
             self._stats["handshakes"] += 1
+        # No further hello while this handshake completes (another one would replace the
+        # device's pending session before the first command lands); the backoff starts over.
+        self._last_accepted_at = time.monotonic()
+        self._hello_at, self._hello_interval = -math.inf, self.config.timeout_s
         # Open it with a command nobody can object to: drive disabled, zero torque.
         self.write_torque(0.0, enable=False)
 
