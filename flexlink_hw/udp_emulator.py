@@ -61,7 +61,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import select
 import signal
 import socket
