@@ -110,7 +110,7 @@ class SpawnedTarget(Target):
                                        self._key_file, "--ready-file", ready],
                                       stdout=out, stderr=subprocess.STDOUT)
         out.close()
-        from flexlink_ros.readiness import wait_for_ready_file
+        from flexlink_common.ready_file import wait_for_ready_file
         info = wait_for_ready_file(ready, self._timeout, pid=self._proc.pid,
                                    alive=lambda: self._proc.poll() is None)
         if info is None:

@@ -41,7 +41,7 @@ diagnostics) and never fatal:
 
 :meth:`UdpDriver.read_sample` blocks until the next accepted sample, at most ``timeout_s``; the
 device's sampling is what paces the bridge loop (``self_paced = True``). No sample within the
-timeout raises :class:`~flexlink_ros.driver.DriverError` saying the device is not answering.
+timeout raises :class:`~flexlink_plant.driver.DriverError` saying the device is not answering.
 Each sample reports ``silence_s``: the device-clock time since the previous accepted sample (the
 bridge latches a silence longer than ``device_silence_latch`` on it, however short its own
 ticks), and ``applied_torque``, the torque the device reports applying.
@@ -57,7 +57,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-from flexlink_ros.driver import Driver, DriverError, RawSample
+from flexlink_plant.driver import Driver, DriverError, RawSample
 from . import udp_protocol as proto
 
 __all__ = ["UdpConfig", "UdpDriver"]
