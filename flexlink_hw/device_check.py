@@ -54,9 +54,12 @@ TIMEOUT_MARGIN_S = 0.05
 CLAMP_EXCESS_NM = 2.0
 #: How many samples after a refused packet the device must keep showing it was refused.
 _JUDGE_SAMPLES = 5
-_ANSWER_TIMEOUT_S = 2.0
-#: How long a datagram that must stay unanswered is waited for [s]: the device's answer to a
-#: hello or a command comes within a period or two (1-10 ms); 0.5 s is a loaded host's worth.
+#: How long an answer the device owes is waited for [s]: it comes within a period or two
+#: (1-10 ms); this only bounds a hang (host builds of a device were starved for 1-3.6 s at a
+#: time at load 23-30 on the 2-core development machine).
+_ANSWER_TIMEOUT_S = 10.0
+#: How long a datagram that must stay unanswered is waited for [s] where no later answer can
+#: stand in as a fence (the foreign address's hello, the second port).
 _QUIET_S = 0.5
 #: The foreign sender's address on loopback (the whole 127/8 is local on Linux).
 _LOOPBACK_FOREIGN = "127.0.0.2"
@@ -80,8 +83,10 @@ class Target:
     def can_restart(self) -> bool:
         return self._restart_command is not None
 
-    def restart(self) -> None:
-        """Restart the device; returns once it may be listening again."""
+    def restart(self, while_off=lambda: None) -> None:
+        """Restart the device; returns once it may be listening again. ``while_off`` runs once
+        the old boot sends no more (here: before the command; a power cut is immediate)."""
+        while_off()
         subprocess.run(self._restart_command, shell=True, check=True, timeout=120)
 
     def close(self) -> None:
@@ -121,9 +126,10 @@ class SpawnedTarget(Target):
                                f"file within {self._timeout:g} s; its output:\n{text}")
         return int(info["port"])
 
-    def restart(self) -> None:
+    def restart(self, while_off=lambda: None) -> None:
         self._proc.send_signal(signal.SIGKILL)     # a power cut: nothing saved on the way out
         self._proc.wait(10)
+        while_off()
         self._start(self.address[1])
 
     def close(self) -> None:
@@ -284,7 +290,7 @@ def run_checks(target: Target, key: bytes, bind: str = "127.0.0.1",
         host.send(host.command(value, True), sock)
         return host.seq
 
-    def acked(seq, sock=None, timeout=1.0):
+    def acked(seq, sock=None, timeout=_ANSWER_TIMEOUT_S):
         return host.first(lambda s: s.last_command_seq == seq, timeout, sock)
 
     def refused(name, make, sock=None, what="", ahead=2):
@@ -297,7 +303,7 @@ def run_checks(target: Target, key: bytes, bind: str = "127.0.0.1",
             return
         marker = (last + ahead) % (1 << 32)
         host.send(make(marker), sock)
-        window = host.samples(_JUDGE_SAMPLES, 1.0)
+        window = host.samples(_JUDGE_SAMPLES, _ANSWER_TIMEOUT_S)
         host.seq = (marker - 2) % (1 << 32)
         fence = feed()
         fenced = acked(fence)
@@ -330,7 +336,7 @@ def run_checks(target: Target, key: bytes, bind: str = "127.0.0.1",
                f"session {ch.session}, boot nonce {ch.boot_nonce[:4].hex()}..., torque limit "
                f"{ch.torque_limit:g} N m, timeout {ch.timeout_us / 1000:g} ms (contract "
                f"{proto.DEVICE_TIMEOUT_S * 1e3:g} ms)")
-        got = acked(1, timeout=_ANSWER_TIMEOUT_S)
+        got = acked(1)
         if got is None:
             record("session start", False, "no sample of the new session acknowledged its first "
                    f"command within {_ANSWER_TIMEOUT_S:g} s ({host.bad} failed the MAC or were "
@@ -341,7 +347,7 @@ def run_checks(target: Target, key: bytes, bind: str = "127.0.0.1",
                f"samples of session {ch.session} acknowledge seq 1; drive "
                f"{'ENABLED' if got[1].status & proto.STATUS_DRIVE_ENABLED else 'disabled'}, "
                f"applied {got[1].applied_torque:g} N m")
-        stream = host.samples(50, 1.0)
+        stream = host.samples(50, _ANSWER_TIMEOUT_S)
         seqs = [s.seq for _, s in stream]
         steps = [proto.seq_delta(b, a) for a, b in zip(seqs, seqs[1:])]
         dts = [b.device_time_us - a.device_time_us for (_, a), (_, b) in zip(stream, stream[1:])]
@@ -403,7 +409,7 @@ def run_checks(target: Target, key: bytes, bind: str = "127.0.0.1",
         last = feed()
         acked(last)
         host.send(old)
-        window = host.samples(_JUDGE_SAMPLES, 1.0)
+        window = host.samples(_JUDGE_SAMPLES, _ANSWER_TIMEOUT_S)
         record("replayed command", window and all(s.last_command_seq == last for _, s in window),
                f"command seq {old_seq} sent again after seq {last}: " +
                ("the device stopped streaming" if not window else
@@ -456,7 +462,7 @@ def run_checks(target: Target, key: bytes, bind: str = "127.0.0.1",
         host.send(disabled(flip)(host.seq + 2), host.other)
         host.send(b"FX\x03\x02", host.other)
         strays = host.samples(1, 0.1, sock=host.other)
-        main = host.samples(_JUDGE_SAMPLES, 1.0)
+        main = host.samples(_JUDGE_SAMPLES, _ANSWER_TIMEOUT_S)
         record("stream destination", not strays and main,
                f"{'samples went to the sender of a forged command' if strays else 'none to the other port'}"
                f", {len(main)} to the host's port")
@@ -482,7 +488,7 @@ def run_checks(target: Target, key: bytes, bind: str = "127.0.0.1",
         acked(last)
         for data in recording:
             host.send(data)
-        window = host.samples(_JUDGE_SAMPLES, 1.0)
+        window = host.samples(_JUDGE_SAMPLES, _ANSWER_TIMEOUT_S)
         old = host.samples(1, 0.05, session=first_session)
         record("replayed handshake", window and not old
                and all(s.last_command_seq == last for _, s in window),
@@ -504,10 +510,10 @@ def run_checks(target: Target, key: bytes, bind: str = "127.0.0.1",
                 return (s.status & proto.STATUS_COMMAND_TIMEOUT
                         and not s.status & proto.STATUS_DRIVE_ENABLED and s.applied_torque == 0.0)
             bound = proto.DEVICE_TIMEOUT_S + TIMEOUT_MARGIN_S
-            hit = host.first(timed_out, bound + 1.0)
+            hit = host.first(timed_out, bound + _ANSWER_TIMEOUT_S)
             if hit is None:
                 record("device timeout", False, f"no COMMAND_TIMEOUT with zero torque and the drive "
-                       f"disabled within {(bound + 1.0) * 1e3:.0f} ms of the last command")
+                       f"disabled within {bound + _ANSWER_TIMEOUT_S:g} s of the last command")
             else:
                 # Judged on the device's own clock, from the first sample that acknowledged the
                 # last command to the first that shows the timeout, so the checking host's
@@ -533,7 +539,10 @@ def run_checks(target: Target, key: bytes, bind: str = "127.0.0.1",
 
 def _restart_checks(target, host, recording, recorded, record) -> None:
     """Restart the device, replay ``recording`` (the hello and commands of session
-    ``recorded``, the last one before the restart) to the fresh boot, then handshake anew."""
+    ``recorded``, the last one before the restart) to the fresh boot, then handshake anew.
+
+    Judged by order, not by quiet time: the device reads the replay before the new hello, so
+    anything it does with the replay reaches the host before the new session's first sample."""
     names = ("replay after restart", "restart behaviour")
     if not target.can_restart:
         for name in names:
@@ -541,26 +550,62 @@ def _restart_checks(target, host, recording, recorded, record) -> None:
                    "the device) or --spawn")
         return
     before = host.session
-    host.drain()
-    target.restart()
-    # Nothing may come before a handshake of the new boot.
-    early = host.receive(_QUIET_S)
-    # The recording (hello + commands) sent again to the fresh boot.
+    target.restart(while_off=host.drain)     # what the old boot sent is not the new one's
     for data in recording:
         host.send(data)
-    replayed = host.samples(1, _QUIET_S, session=recorded)
+    nonce = secrets.token_bytes(proto.NONCE_SIZE)
+    ch, got, seen = None, None, []
+    deadline = time.monotonic() + _ANSWER_TIMEOUT_S
+    hello_at = -math.inf
+    while got is None and time.monotonic() < deadline:
+        if ch is None and time.monotonic() - hello_at > 1.0:    # a device still booting
+            host.send(proto.encode_hello(proto.Hello(nonce), host.key))
+            hello_at = time.monotonic()
+        r = host.receive(min(1.0, max(0.0, deadline - time.monotonic())))
+        if r is None:
+            continue
+        data = r[1]
+        if ch is None:
+            try:
+                answer = proto.decode_challenge(data, host.key)
+            except proto.ProtocolError:
+                seen.append(data)
+                continue
+            if answer.host_nonce != nonce:
+                continue             # the answer to the replayed hello
+            ch = answer
+            host.session = _Session(ch.session, proto.session_key(
+                host.key, ch.boot_nonce, ch.session, nonce), ch.boot_nonce, ch.torque_limit,
+                ch.timeout_us)
+            host.seq = 0
+            host.send(host.command(0.0, False))
+            continue
+        try:
+            if proto.packet_session(data, proto.KIND_SAMPLE) == ch.session:
+                s = proto.decode_sample(data, host.session.key)
+                if s.last_command_seq == 1:
+                    got = s
+                continue
+        except proto.ProtocolError:
+            pass
+        seen.append(data)
+    samples_seen = [d for d in seen if len(d) > 3 and d[3] == proto.KIND_SAMPLE]
+    replayed = []
+    for d in samples_seen:
+        try:
+            if proto.packet_session(d, proto.KIND_SAMPLE) == recorded.number:
+                replayed.append(proto.decode_sample(d, recorded.key))
+        except proto.ProtocolError:
+            pass
     seqs = sorted({proto.decode_command(d, recorded.key).seq for d in recording[1:]})
     record(names[0], not replayed,
            (f"samples of the recorded session came back (last_command_seq "
-            f"{replayed[0][1].last_command_seq}, applied {replayed[0][1].applied_torque:g} N m)"
+            f"{replayed[-1].last_command_seq}, applied {replayed[-1].applied_torque:g} N m)"
             if replayed else f"the recorded hello and commands seq {seqs[0]}..{seqs[-1]} opened "
             f"nothing"))
-    host.drain()
-    ch = host.handshake()
-    got = host.first(lambda s: s.last_command_seq == 1, 1.0) if ch is not None else None
     problems = []
-    if early is not None:
-        problems.append("it sent a datagram before any handshake")
+    if samples_seen:
+        problems.append(f"it sent {len(samples_seen)} samples before a handshake of the new boot")
     if ch is None:
         problems.append("no challenge after the restart")
     else:
@@ -570,7 +615,7 @@ def _restart_checks(target, host, recording, recorded, record) -> None:
             problems.append(f"session {ch.session} for the second hello of the boot, not 2")
         if got is None:
             problems.append("the new session's first command never acknowledged")
-        elif got[1].status & proto.STATUS_DRIVE_ENABLED or got[1].applied_torque != 0.0:
+        elif got.status & proto.STATUS_DRIVE_ENABLED or got.applied_torque != 0.0:
             problems.append("the drive enabled before any enabling command")
     record(names[1], not problems, "; ".join(problems) if problems else
            f"silent until the handshake; new boot nonce {ch.boot_nonce[:4].hex()}... (was "
