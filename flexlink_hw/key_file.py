@@ -31,7 +31,7 @@ def load_key(path: str | os.PathLike) -> bytes:
         With a message naming the file and the problem (never the key).
     """
     if not os.fspath(path):
-        raise KeyFileError("no key file given: protocol v2 authenticates every packet with a "
+        raise KeyFileError("no key file given: protocol v3 authenticates every packet with a "
                            "pre-shared key; give the path of a file holding 64 hex characters, "
                            "mode 0600")
     path = Path(path)
