@@ -15,15 +15,20 @@ emulator's ``--mirror`` port (what a switch's mirror port shows) and holds no ke
 Each is judged on what the device received and applied (the emulator's command and step log)
 and on what the bridge published (joint_states in a test node).
 """
+import signal
 import socket
 import struct
+import subprocess
+import sys
 import threading
 import time
 
 import pytest
 
-from test_hw_support import (STARTUP_TIMEOUT_S, BridgeTestNode, commands, read_log, start_bridge,
-                             start_emulator, stop, wait_for)
+from ros_process import REALTIME_LOOP_ENV
+from test_hw_bridge import CONTROLLER
+from test_hw_support import (STARTUP_TIMEOUT_S, BridgeTestNode, commands, give_realtime_priority,
+                             read_log, start_bridge, start_emulator, stop, wait_for)
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(240)]
 
@@ -73,22 +78,27 @@ def spoofed_udp(payload: bytes, src: tuple[str, int], dst: tuple[str, int]) -> b
     return ip + udp
 
 
-class Commander:
-    """Publishes a torque on ``torque_command`` at 500 Hz from a thread; ``value`` may change."""
+def real_time_rig(tmp_path, monkeypatch, *emulator_args, **bridge_params):
+    """Emulator and bridge with the real-time set-up (docs/testing.md, rule 5): these tests
+    need the link to move under a commanded torque, and at load 23-26 the bridge was held off
+    for up to 2.8 s at a time at normal priority (21 commands in 60 s reached the device)."""
+    log = tmp_path / "emulator.jsonl"
+    emu, port = start_emulator(log, "--log-steps", "1", *emulator_args)
+    give_realtime_priority(emu)
+    for name, value in REALTIME_LOOP_ENV.items():
+        monkeypatch.setenv(name, value)
+    bridge = start_bridge(port, tmp_path / "bridge.out", **bridge_params)
+    for name in REALTIME_LOOP_ENV:
+        monkeypatch.delenv(name)
+    return log, emu, port, bridge
 
-    def __init__(self, node: BridgeTestNode, value: float):
-        self.node, self.value, self._on = node, value, True
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
 
-    def _run(self):
-        while self._on:
-            self.node.publish(self.value)
-            time.sleep(0.002)
-
-    def close(self):
-        self._on = False
-        self._thread.join(2)
+def commander(torque: float, stamps) -> subprocess.Popen:
+    """A controller process publishing ``torque + 1e-6 k`` every 2 ms (distinct values), at
+    real-time priority like the loop it stands in for."""
+    proc = subprocess.Popen([sys.executable, "-c", CONTROLLER, repr(torque), str(stamps)])
+    give_realtime_priority(proc)
+    return proc
 
 
 def _bridge_port(log) -> int:
@@ -96,27 +106,32 @@ def _bridge_port(log) -> int:
     return [e for e in read_log(log) if e["event"] == "challenge"][-1]["port"]
 
 
-def test_replayed_samples_within_a_session_are_never_published(tmp_path):
+STALE = 0.05     # phase A commands 0.1 + 1e-6 k N m, phase B -0.05 + 1e-6 k: effort above is old
+
+
+def test_replayed_samples_within_a_session_are_never_published(tmp_path, monkeypatch):
     tap = Tap()
-    log = tmp_path / "emulator.jsonl"
-    emu, port = start_emulator(log, "--mirror", str(tap.port), "--log-steps", "1")
-    bridge = start_bridge(port, tmp_path / "bridge.out", device_silence_latch=10.0)
+    log, emu, port, bridge = real_time_rig(tmp_path, monkeypatch, "--mirror", str(tap.port),
+                                           device_silence_latch=10.0)
     node = BridgeTestNode("attack_replay")
-    commander = Commander(node, 0.1)
+    ctl = commander(0.1, tmp_path / "a.txt")
     raw = socket.socket(socket.AF_INET, socket.SOCK_RAW, socket.IPPROTO_RAW)
     try:
-        wait_for(lambda: any(abs(c["torque"] - 0.1) < 1e-6 and c["enabled"]
-                             for c in commands(log)), STARTUP_TIMEOUT_S, "0.1 N m at the device")
-        # Capture: a second of samples while the device applies 0.1 N m (their applied_torque,
-        # the bridge's effort, is 0.1: the marker of a stale sample).
+        wait_for(lambda: any(c["torque"] > STALE and c["enabled"] for c in commands(log)),
+                 STARTUP_TIMEOUT_S, "phase A torque at the device")
+        # Capture: 500 samples while the device applies phase A's torque (their
+        # applied_torque, the bridge's effort, is above STALE: the marker of a stale sample).
         t_capture = time.monotonic()
         wait_for(lambda: len(tap.packets(KIND_SAMPLE, t_capture)) >= 500, 30, "captured samples")
         captured = tap.packets(KIND_SAMPLE, t_capture)
-        # Then the live torque goes to 0; wait until the device applies 0 and the bridge
-        # publishes effort 0.
-        commander.value = 0.0
-        wait_for(lambda: node.joint_states and node.joint_states[-1][2] == 0.0, 30,
-                 "effort 0 published")
+        # Phase B: another controller, negative torque. Once one sample with phase B's effort
+        # is published, no live sample can carry phase A's again (the bridge takes commands in
+        # order, and the device reports what it applies).
+        stop(ctl, signal.SIGKILL)
+        ctl = commander(-0.05, tmp_path / "b.txt")
+        wait_for(lambda: any(e < -0.01 for _, _, e in node.joint_states), STARTUP_TIMEOUT_S,
+                 "phase B's effort published")
+        first_b = next(i for i, (_, _, e) in enumerate(node.joint_states) if e < -0.01)
         behind_before = node.diag_value("driver.behind") if node.diag else 0
         t_replay = time.monotonic()
         target = ("127.0.0.1", _bridge_port(log))
@@ -134,28 +149,27 @@ def test_replayed_samples_within_a_session_are_never_published(tmp_path):
                  "live samples published after the replay")
     finally:
         raw.close()
-        commander.close()
+        stop(ctl, signal.SIGKILL)
         node.close()
         stop(bridge)
         stop(emu)
         tap.close()
-    during = [(t, e) for t, _, e in node.joint_states if t_replay <= t <= t_end + 0.5]
-    stale = [e for _, e in during if e != 0.0]
+    after = [e for _, _, e in node.joint_states[first_b:]]
+    during = [t for t, _, _ in node.joint_states[first_b:] if t_replay <= t <= t_end + 0.5]
+    stale = [e for e in after if e > STALE]
     print(f"\n{len(captured)} samples replayed; {len(during)} published meanwhile, "
           f"{len(stale)} with a stale effort")
     assert during, "nothing published during the replay: the live samples were lost"
     assert not stale, stale[:5]
-    # What the device applied never changed: the live commands were 0 all along.
+    # And the device never applied phase A's torque again.
     steps = [e for e in read_log(log) if e["event"] == "step" and t_replay <= e["t"] <= t_end]
-    assert steps and all(e["applied"] == 0.0 for e in steps)
+    assert steps and all(e["applied"] <= STALE for e in steps)
 
 
-def test_a_re_zeroing_restart_latches_until_the_operator_re_homes(tmp_path):
-    log = tmp_path / "emulator.jsonl"
-    emu, port = start_emulator(log, "--log-steps", "1")
-    bridge = start_bridge(port, tmp_path / "bridge.out", device_silence_latch=10.0)
+def test_a_re_zeroing_restart_latches_until_the_operator_re_homes(tmp_path, monkeypatch):
+    log, emu, port, bridge = real_time_rig(tmp_path, monkeypatch, device_silence_latch=10.0)
     node = BridgeTestNode("attack_restart")
-    commander = Commander(node, 0.3)
+    ctl = commander(0.3, tmp_path / "ctl.txt")
     try:
         # The link is pushed out; the restart comes once it is 5 deg off its start.
         wait_for(lambda: node.joint_states and node.joint_states[-1][1] > 0.087, 60,
@@ -183,11 +197,11 @@ def test_a_re_zeroing_restart_latches_until_the_operator_re_homes(tmp_path):
                  "samples published again after the re-home")
         assert node.call_trigger("reset_estop").success
         t_reset = time.monotonic()
-        wait_for(lambda: any(abs(c["torque"] - 0.3) < 1e-6 and c["enabled"]
+        wait_for(lambda: any(abs(c["torque"] - 0.3) < 0.05 and c["enabled"]
                              for c in commands(log) if c["t"] > t_reset), 30,
-                 "0.3 N m at the device again after the reset")
+                 "the controller's torque at the device again after the reset")
     finally:
-        commander.close()
+        stop(ctl, signal.SIGKILL)
         node.close()
         stop(bridge)
         stop(emu)
@@ -214,14 +228,12 @@ def test_a_recording_replayed_to_a_fresh_boot_applies_nothing(tmp_path, defect):
     emu, port = start_emulator(log, "--mirror", str(tap.port), "--log-steps", "1",
                                *(("--defect", defect) if defect else ()))
     bridge = start_bridge(port, tmp_path / "bridge.out")
-    node = BridgeTestNode("attack_recording")
-    commander = Commander(node, 0.4)
+    node = BridgeTestNode("attack_recording")     # a joint_states subscriber: the loop starts
+    ctl = commander(0.4, tmp_path / "ctl.txt")
     try:
-        wait_for(lambda: any(abs(c["torque"] - 0.4) < 1e-6 and c["enabled"]
-                             for c in commands(log)), STARTUP_TIMEOUT_S, "0.4 N m at the device")
-        wait_for(lambda: len([c for c in commands(log) if abs(c["torque"] - 0.4) < 1e-6]) > 200, 30,
-                 "a recording of 0.4 N m commands")
-        commander.close()
+        wait_for(lambda: len([c for c in commands(log) if c["torque"] >= 0.4 and c["enabled"]])
+                 > 200, STARTUP_TIMEOUT_S, "a recording of 0.4 N m commands")
+        stop(ctl, signal.SIGKILL)
         node.close()
         stop(bridge)
         recording = sorted((t, d) for t, d in tap.seen if len(d) > 3 and d[3] in (KIND_HELLO, KIND_COMMAND))
@@ -240,6 +252,7 @@ def test_a_recording_replayed_to_a_fresh_boot_applies_nothing(tmp_path, defect):
                  30, "the device's steps after the replay")
         attacker.close()
     finally:
+        stop(ctl, signal.SIGKILL)
         stop(emu)
         tap.close()
     events = [e for e in read_log(log) if e["t"] > t_boot]
@@ -250,7 +263,7 @@ def test_a_recording_replayed_to_a_fresh_boot_applies_nothing(tmp_path, defect):
           f"{len(accepted)} commands accepted, {len(rejected)} rejected")
     assert challenged, "the recorded hellos reached the fresh boot"
     if defect:
-        assert any(e["enabled"] and abs(e["torque"] - 0.4) < 1e-6 for e in accepted)
+        assert any(e["enabled"] and e["torque"] >= 0.4 for e in accepted)
         return
     assert not accepted, accepted[:3]
     assert len(rejected) >= 0.9 * sum(d[3] == KIND_COMMAND for _, d in recording)
