@@ -197,8 +197,8 @@ class _Host:
         sock = sock or self.main
         deadline = time.monotonic() + timeout
         while True:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0 or not select.select([sock], [], [], remaining)[0]:
+            remaining = max(0.0, deadline - time.monotonic())   # 0: poll once (drain)
+            if not select.select([sock], [], [], remaining)[0]:
                 return None
             try:
                 data, addr = sock.recvfrom(2048)
@@ -206,6 +206,8 @@ class _Host:
                 continue
             if addr == self.device:
                 return time.monotonic(), data
+            if time.monotonic() > deadline:
+                return None
 
     def drain(self, sock: socket.socket | None = None) -> None:
         while self.receive(0.0, sock) is not None:
@@ -218,7 +220,7 @@ class _Host:
         out, deadline = [], time.monotonic() + timeout
         while len(out) < count:
             got = self.receive(deadline - time.monotonic(), sock)
-            if got is None:
+            if got is None or got[0] > deadline:
                 break
             t, data = got
             try:
@@ -243,7 +245,7 @@ class _Host:
         deadline = time.monotonic() + timeout
         while True:
             got = self.receive(deadline - time.monotonic(), sock)
-            if got is None:
+            if got is None or got[0] > deadline:
                 return None
             try:
                 ch = proto.decode_challenge(got[1], self.key)
