@@ -7,8 +7,9 @@ emulator's ``--mirror`` port (what a switch's mirror port shows) and holds no ke
    rest at the device's rate. None may be published; the live samples still are.
 2. A restart that re-zeroes the encoder (SIGHUP: the emulator reboots in place, the link stays
    at its angle, the counter starts again): the bridge latches a stop naming the restart,
-   publishes nothing and sends only disabled zero-torque commands until the operator
-   acknowledges a re-home; ``reset_estop`` is refused until then.
+   publishes nothing (its own count stays put while it takes the new boot's samples) and sends
+   only disabled zero-torque commands until the operator acknowledges a re-home;
+   ``reset_estop`` is refused until then.
 3. A recording (hello and commands) replayed to a freshly booted device with no host running:
    nothing of it is applied.
 
@@ -167,21 +168,26 @@ def test_replayed_samples_within_a_session_are_never_published(tmp_path, monkeyp
 
 
 def test_a_re_zeroing_restart_latches_until_the_operator_re_homes(tmp_path, monkeypatch):
-    log, emu, port, bridge = real_time_rig(tmp_path, monkeypatch, device_silence_latch=10.0)
+    log, emu, port, bridge = real_time_rig(tmp_path, monkeypatch, device_silence_latch=10.0,
+                                           **{"diagnostic_updater.period": 0.1})
     node = BridgeTestNode("attack_restart")
-    ctl = commander(0.3, tmp_path / "ctl.txt")
+    # 1 N m moves the hanging link's equilibrium about 7 deg out (0.3 N m: 2 deg, measured).
+    ctl = commander(1.0, tmp_path / "ctl.txt")
     try:
         # The link is pushed out; the restart comes once it is 5 deg off its start.
         wait_for(lambda: node.joint_states and node.joint_states[-1][1] > 0.087, 60,
                  "the link 5 deg out")
-        published_before = len(node.joint_states)
         emu.send_signal(1)                                      # SIGHUP: reboot in place
         wait_for(lambda: any(e["event"] == "boot" for e in read_log(log)), 30, "the reboot")
         t_boot = next(e["t"] for e in read_log(log) if e["event"] == "boot")
         q_boot = next(e["q"] for e in read_log(log) if e["event"] == "boot")
-        assert q_boot > 0.087                                   # re-zeroed 5 deg off its home
+        assert q_boot > 0.02                # re-zeroed off its home (the link swings meanwhile)
         wait_for(lambda: node.diag_level == 2 and "device_restart" in node.diag_message, 30,
                  "an ERROR naming the device restart")
+        # Latched: everything of the old boot was published before the new boot's challenge
+        # came; from here the bridge's own count must not move while the new boot streams.
+        published_latched = node.diag_value("samples_published")
+        accepted_latched = node.diag_value("driver.samples")
         reply = node.call_trigger("reset_estop")
         assert not reply.success and "device_restart" in reply.message, reply.message
         # Half a second more of commanding 0.3 N m: the device gets nothing but disabled zeros,
@@ -190,14 +196,18 @@ def test_a_re_zeroing_restart_latches_until_the_operator_re_homes(tmp_path, monk
         wait_for(lambda: len([c for c in commands(log) if c["t"] > t_judge]) >= 100, 30,
                  "commands after the restart")
         after_boot = [c for c in commands(log) if c["t"] > t_boot]
-        published_latched = len(node.joint_states)
+        # A status from after those commands: the bridge took 100 more samples by then.
+        wait_for(lambda: node.diag_value("driver.samples") >= accepted_latched + 100, 30,
+                 "the bridge's status after 100 samples of the new boot")
+        assert node.diag_value("samples_published") == published_latched
+        received_latched = len(node.joint_states)
         reply = node.call_trigger("acknowledge_rehome")
         assert reply.success and "initial_angle" in reply.message, reply.message
-        wait_for(lambda: len(node.joint_states) > published_latched + 10, 30,
+        wait_for(lambda: len(node.joint_states) > received_latched + 10, 30,
                  "samples published again after the re-home")
         assert node.call_trigger("reset_estop").success
         t_reset = time.monotonic()
-        wait_for(lambda: any(abs(c["torque"] - 0.3) < 0.05 and c["enabled"]
+        wait_for(lambda: any(abs(c["torque"] - 1.0) < 0.05 and c["enabled"]
                              for c in commands(log) if c["t"] > t_reset), 30,
                  "the controller's torque at the device again after the reset")
     finally:
@@ -209,13 +219,8 @@ def test_a_re_zeroing_restart_latches_until_the_operator_re_homes(tmp_path, monk
         [c for c in after_boot if c["torque"] != 0.0 or c["enabled"]][:3]
     steps = [e for e in read_log(log) if e["event"] == "step" and t_boot <= e["t"] <= t_judge + 0.5]
     assert steps and all(e["applied"] == 0.0 for e in steps)
-    # Published while latched: only samples of the old boot still in flight (the link more than
-    # 5 deg out, as it was); nothing of the new boot, whose re-zeroed count would put the link
-    # back near 0 deg.
-    latched = node.joint_states[published_before:published_latched]
-    assert all(q > 0.087 for _, q, _ in latched), [q for _, q, _ in latched if q <= 0.087][:3]
     # After the re-home the angle is initial_angle (0) at the current count, as acknowledged.
-    assert abs(node.joint_states[published_latched][1]) < 1e-3
+    assert abs(node.joint_states[received_latched][1]) < 1e-3
 
 
 @pytest.mark.parametrize("defect", [None, "no-restart-detection"])
