@@ -207,8 +207,10 @@ def test_a_re_zeroing_restart_latches_until_the_operator_re_homes(tmp_path, monk
                  "samples published again after the re-home")
         assert node.call_trigger("reset_estop").success
         t_reset = time.monotonic()
+        stop(ctl, signal.SIGKILL)           # a fresh controller: the first publishes for 60 s only
+        ctl = commander(1.0, tmp_path / "ctl2.txt")
         wait_for(lambda: any(abs(c["torque"] - 1.0) < 0.05 and c["enabled"]
-                             for c in commands(log) if c["t"] > t_reset), 30,
+                             for c in commands(log) if c["t"] > t_reset), STARTUP_TIMEOUT_S,
                  "the controller's torque at the device again after the reset")
     finally:
         stop(ctl, signal.SIGKILL)
