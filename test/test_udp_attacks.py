@@ -221,8 +221,10 @@ def test_a_re_zeroing_restart_latches_until_the_operator_re_homes(tmp_path, monk
         [c for c in after_boot if c["torque"] != 0.0 or c["enabled"]][:3]
     steps = [e for e in read_log(log) if e["event"] == "step" and t_boot <= e["t"] <= t_judge + 0.5]
     assert steps and all(e["applied"] == 0.0 for e in steps)
-    # After the re-home the angle is initial_angle (0) at the current count, as acknowledged.
-    assert abs(node.joint_states[received_latched][1]) < 1e-3
+    # After the re-home the angle is initial_angle (0) at the current count, as acknowledged
+    # (the link was 5-12 deg out: only the re-homed decoder gives 0; the test node may still
+    # receive old samples late, so not necessarily the first one it got).
+    assert any(abs(q) < 1e-3 for _, q, _ in node.joint_states[received_latched:])
 
 
 @pytest.mark.parametrize("defect", [None, "no-restart-detection"])
