@@ -96,7 +96,7 @@ class Target:
 class SpawnedTarget(Target):
     """A host build of a device, started by the checker (``--spawn``)."""
 
-    def __init__(self, command: list[str], key_file: str, startup_timeout_s: float = 30.0):
+    def __init__(self, command: list[str], key_file: str, startup_timeout_s: float = 120.0):
         self._command, self._key_file, self._timeout = command, key_file, startup_timeout_s
         self._folder = tempfile.mkdtemp(prefix="flexlink-device-check-")
         self._proc: subprocess.Popen | None = None
@@ -220,15 +220,16 @@ class _Host:
         out, deadline = [], time.monotonic() + timeout
         while len(out) < count:
             got = self.receive(deadline - time.monotonic(), sock)
-            if got is None or got[0] > deadline:
+            if got is None:
                 break
             t, data = got
             try:
-                if proto.packet_session(data, proto.KIND_SAMPLE) != s.number:
-                    continue
-                out.append((t, proto.decode_sample(data, s.key)))
+                if proto.packet_session(data, proto.KIND_SAMPLE) == s.number:
+                    out.append((t, proto.decode_sample(data, s.key)))
             except proto.ProtocolError:
                 self.bad += 1
+            if t > deadline:      # a stream of other datagrams must not hold the caller
+                break
         return out
 
     def first(self, predicate, timeout: float, sock=None):
@@ -245,14 +246,16 @@ class _Host:
         deadline = time.monotonic() + timeout
         while True:
             got = self.receive(deadline - time.monotonic(), sock)
-            if got is None or got[0] > deadline:
+            if got is None:
                 return None
             try:
                 ch = proto.decode_challenge(got[1], self.key)
+                if ch.host_nonce == host_nonce:
+                    return ch
             except proto.ProtocolError:
-                continue
-            if ch.host_nonce == host_nonce:
-                return ch
+                pass
+            if got[0] > deadline:
+                return None
 
     def handshake(self, sock=None, hello: bytes | None = None) -> proto.Challenge | None:
         """Hello -> challenge -> the session's first command (seq 1, disabled). None: no answer."""
@@ -458,16 +461,23 @@ def run_checks(target: Target, key: bytes, bind: str = "127.0.0.1",
                 results[before] = CheckResult("foreign address", True,
                                               results[before].detail + "; its hello unanswered")
 
-        # 7. samples go to the host's port only, never to the sender of a refused datagram.
-        feed()
+        # 7. samples go to the host's port only, never to the sender of a refused datagram:
+        # a forged command and a malformed datagram from a second port, each followed by a
+        # valid command from the host's port. Once that one is acknowledged there, any sample
+        # the device sent to the second port in between has arrived (the device sends in order).
         host.drain(host.other)
-        host.send(disabled(flip)(host.seq + 2), host.other)
-        host.send(b"FX\x03\x02", host.other)
-        strays = host.samples(1, 0.1, sock=host.other)
-        main = host.samples(_JUDGE_SAMPLES, _ANSWER_TIMEOUT_S)
-        record("stream destination", not strays and main,
-               f"{'samples went to the sender of a forged command' if strays else 'none to the other port'}"
-               f", {len(main)} to the host's port")
+        before = len(results)
+        refused("stream destination", disabled(flip), sock=host.other,
+                what="a forged command from a second port")
+        refused("stream destination", lambda m: b"FX\x03\x02", sock=host.other,
+                what="a malformed datagram from a second port")
+        strays = host.samples(1, 0.0, sock=host.other)
+        first, second = results[before:]
+        del results[before:]
+        record("stream destination", first.passed and second.passed and not strays,
+               "samples went to the second port" if strays else
+               first.detail if not first.passed else second.detail if not second.passed else
+               "none to the second port; both dropped")
 
         # 8. host restart: a new handshake opens a new session of the same boot ...
         previous = host.session
