@@ -44,6 +44,28 @@ def start_emulator(log_path: Path, *extra: str) -> tuple[subprocess.Popen, int]:
     return proc, int(ready["port"])
 
 
+def raw_session(sock, key: bytes, port: int, timeout: float = 10.0) -> tuple[int, bytes]:
+    """Open a protocol-v3 session with the device on 127.0.0.1:``port`` from the bare UDP socket
+    ``sock`` (hello, challenge): returns (session number, session key). The caller sends the
+    session's first command."""
+    import secrets
+
+    from flexlink_hw import udp_protocol as proto
+    nonce = secrets.token_bytes(proto.NONCE_SIZE)
+    sock.sendto(proto.encode_hello(proto.Hello(nonce), key), ("127.0.0.1", port))
+    deadline = time.monotonic() + timeout
+    while True:
+        assert time.monotonic() < deadline, "no challenge from the device"
+        try:
+            data = sock.recv(2048)
+        except OSError:        # socket.timeout
+            continue
+        if len(data) == proto.CHALLENGE_SIZE:
+            ch = proto.decode_challenge(data, key)
+            if ch.host_nonce == nonce:
+                return ch.session, proto.session_key(key, ch.boot_nonce, ch.session, nonce)
+
+
 def give_realtime_priority(proc: subprocess.Popen, priority: int = 50) -> None:
     """SCHED_FIFO at ``priority`` for every thread of ``proc`` (a plain program such as the
     emulator, which does not read FLEXLINK_RT_PRIORITY): a device keeps its own time whatever
@@ -65,15 +87,13 @@ def start_bridge(port: int, out_path: Path, namespace: str | None = None,
     return subprocess.Popen(args, stdout=open(out_path, "w"), stderr=subprocess.STDOUT)
 
 
-def run_device_check(device: subprocess.Popen, port: int, folder: Path) -> subprocess.CompletedProcess:
-    """Run `flexlink-device-check` against the device process on ``port`` (key file in
-    ``folder``), then stop the device; return the checker's completed process."""
-    try:
-        return subprocess.run([str(BIN / "flexlink-device-check"), f"127.0.0.1:{port}",
-                               "--key-file", str(key_file(folder))],
-                              capture_output=True, text=True, timeout=120)
-    finally:
-        stop(device)
+def run_device_check(device: list[str], folder: Path) -> subprocess.CompletedProcess:
+    """Run `flexlink-device-check --spawn` on the device program ``device`` (the checker starts
+    and restarts it; key file in ``folder``); return the checker's completed process."""
+    import shlex
+    return subprocess.run([str(BIN / "flexlink-device-check"), "--spawn", shlex.join(device),
+                           "--key-file", str(key_file(folder))],
+                          capture_output=True, text=True, timeout=150)
 
 
 def stop(proc: subprocess.Popen, sig=signal.SIGINT, timeout=60.0) -> int:
