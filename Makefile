@@ -8,7 +8,7 @@ STAMP := $(VENV)/.flexlink-installed
 INTERFACES := interfaces/build.sh $(wildcard interfaces/*/package.xml interfaces/*/CMakeLists.txt interfaces/*/msg/*.msg)
 OUT ?= out/demo
 
-.PHONY: demo test bench venv clean
+.PHONY: demo test bench venv clean firmware
 
 venv: $(STAMP)
 
@@ -28,6 +28,10 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) bench/run_all.py
+
+# The reference device library in C (docs/firmware.md): the system gcc, no venv needed.
+firmware:
+	$(MAKE) -C firmware O=$(CURDIR)/build/firmware
 
 clean:
 	rm -rf build install log out .pytest_cache

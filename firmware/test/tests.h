@@ -1,0 +1,23 @@
+/* Every unit test of the reference device (run by test_main.c, in this order). */
+#ifndef FL_TESTS_H
+#define FL_TESTS_H
+
+#define FL_TEST_LIST(X) \
+    X(test_sha256_fips_examples) \
+    X(test_sha256_split_updates) \
+    X(test_hmac_rfc4231) \
+    X(test_hmac_two_part_and_compare) \
+    X(test_safety_config_refused) \
+    X(test_safety_start_disabled) \
+    X(test_safety_timeout_elapsed_time) \
+    X(test_safety_timeout_defect) \
+    X(test_safety_clamp) \
+    X(test_safety_non_finite_command) \
+    X(test_safety_position_limit) \
+    X(test_safety_fault_latch)
+
+#define FL_DECLARE(name) void name(void);
+FL_TEST_LIST(FL_DECLARE)
+#undef FL_DECLARE
+
+#endif
