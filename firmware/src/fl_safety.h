@@ -1,4 +1,5 @@
-/* The device's own torque path: command timeout, torque clamp, position limit, fault latch.
+/* The device's own torque path: command timeout, enable, faults, torque clamp, position limit
+ * (docs/hardware.md, "What the device must enforce on its own"; in that order each period).
  *
  * Pure logic (no hardware, no protocol): fl_device feeds it every accepted command and asks it,
  * once per period, for the torque to write and the status bits to report. Unit-tested on its
@@ -21,6 +22,7 @@
 /* Deliberate defects, only to show that flexlink-device-check catches each (never on a rig). */
 #define FL_DEFECT_NO_CLAMP         (1u << 0)  /* the torque is not clamped */
 #define FL_DEFECT_NO_TIMEOUT       (1u << 1)  /* the command timeout never fires */
+/* (the protocol's defects, FL_DEFECT_* bits 8 and up, are in fl_device.h) */
 
 typedef struct fl_safety_config {
     float torque_limit_nm;      /* |torque| applied never exceeds it (> 0) */
@@ -49,8 +51,8 @@ typedef struct fl_safety {
     int have_command;          /* a command was accepted since start (or since the last stop) */
     uint64_t last_command_us;  /* when the latest command was accepted */
     float requested_nm;        /* its torque */
-    int enable;                /* its ENABLE flag; cleared by a timeout or a fault */
-    int fault_latched;         /* a drive fault was seen: held until fl_safety_clear_fault */
+    int enable;                /* its ENABLE flag; cleared by a timeout or a fault, so the
+                                  drive stays off until a command with ENABLE is accepted */
 } fl_safety;
 
 /* 0 on success, -1 if a limit is not a finite positive value. */
@@ -60,8 +62,8 @@ void fl_safety_command(fl_safety *s, uint64_t now_us, float torque_nm, int enabl
 /* Drop the command in force: zero torque, drive disabled, until the next accepted command
  * (a new session, a host that said stop). */
 void fl_safety_stop(fl_safety *s);
-/* Clear the drive-fault latch; refused (returns -1, latch kept) while the fault persists. */
-int fl_safety_clear_fault(fl_safety *s, int drive_fault_now);
+/* A fault seen between decisions: the drive stays off until a command with ENABLE. */
+void fl_safety_disable(fl_safety *s);
 /* The period's decision. */
 fl_safety_output fl_safety_step(fl_safety *s, const fl_safety_inputs *in);
 

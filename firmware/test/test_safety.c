@@ -136,39 +136,29 @@ void test_safety_position_limit(void)
     CHECK(o.torque_nm == 0.0f && (o.status & FL_STATUS_POSITION_LIMIT));
 }
 
-void test_safety_fault_latch(void)
+void test_safety_faults(void)
 {
-    /* A drive fault zeroes and disables at once and stays latched after it goes; clearing is
-     * refused while it persists; after clearing, a new enabling command is needed. An encoder
-     * error zeroes while it lasts (the angle, so the limit, is unknown). */
-    fl_safety s = make(0);
-    fl_safety_output o;
-    fl_safety_inputs in;
-    fl_safety_command(&s, 0u, 1.0f, 1);
-    in.now_us = 1u;
-    in.position_rad = 0.0f;
-    in.encoder_error = 0;
-    in.drive_fault = 1;
-    o = fl_safety_step(&s, &in);
-    CHECK(o.torque_nm == 0.0f && !o.drive_enable && (o.status & FL_STATUS_DRIVE_FAULT));
-    in.drive_fault = 0;
-    in.now_us = 2u;
-    fl_safety_command(&s, 2u, 1.0f, 1);   /* the host keeps commanding: still latched */
-    o = fl_safety_step(&s, &in);
-    CHECK(o.torque_nm == 0.0f && !o.drive_enable && (o.status & FL_STATUS_DRIVE_FAULT));
-    CHECK(fl_safety_clear_fault(&s, 1) == -1);
-    CHECK(fl_safety_clear_fault(&s, 0) == 0);
-    o = at(&s, 3u, 0.0f);
-    CHECK(!(o.status & FL_STATUS_DRIVE_FAULT));
-    fl_safety_command(&s, 4u, 1.0f, 1);
-    o = at(&s, 5u, 0.0f);
-    CHECK(o.torque_nm == 1.0f && o.drive_enable);
-    in.now_us = 6u;
-    in.encoder_error = 1;
-    o = fl_safety_step(&s, &in);
-    CHECK(o.torque_nm == 0.0f && !o.drive_enable && (o.status & FL_STATUS_ENCODER_ERROR));
-    in.encoder_error = 0;
-    in.now_us = 7u;
-    o = fl_safety_step(&s, &in);
-    CHECK(o.torque_nm == 1.0f && o.drive_enable);
+    /* A drive fault or an encoder error zeroes and disables at once; after it clears the drive
+     * stays disabled, even under the old enabling command, until a new command with ENABLE is
+     * accepted (the host latches the fault). */
+    int kind;
+    for (kind = 0; kind < 2; ++kind) {
+        fl_safety s = make(0);
+        fl_safety_output o;
+        fl_safety_inputs in;
+        uint16_t bit = kind ? FL_STATUS_ENCODER_ERROR : FL_STATUS_DRIVE_FAULT;
+        fl_safety_command(&s, 0u, 8.0f, 1);
+        in.now_us = 1u;
+        in.position_rad = 0.0f;
+        in.encoder_error = kind;
+        in.drive_fault = !kind;
+        o = fl_safety_step(&s, &in);
+        /* no TORQUE_SATURATED: the 8 N m are not applied at all */
+        CHECK(o.torque_nm == 0.0f && !o.drive_enable && o.status == bit);
+        o = at(&s, 2u, 0.0f);
+        CHECK(o.torque_nm == 0.0f && !o.drive_enable && o.status == 0);
+        fl_safety_command(&s, 3u, 1.0f, 1);
+        o = at(&s, 4u, 0.0f);
+        CHECK(o.torque_nm == 1.0f && o.drive_enable && o.status == FL_STATUS_DRIVE_ENABLED);
+    }
 }

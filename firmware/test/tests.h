@@ -7,6 +7,12 @@
     X(test_sha256_split_updates) \
     X(test_hmac_rfc4231) \
     X(test_hmac_two_part_and_compare) \
+    X(test_vector_hello_challenge) \
+    X(test_vector_session_keys) \
+    X(test_vector_commands_sample) \
+    X(test_vector_bit_flips) \
+    X(test_window_vectors) \
+    X(test_wire_fields) \
     X(test_safety_config_refused) \
     X(test_safety_start_disabled) \
     X(test_safety_timeout_elapsed_time) \
@@ -14,7 +20,7 @@
     X(test_safety_clamp) \
     X(test_safety_non_finite_command) \
     X(test_safety_position_limit) \
-    X(test_safety_fault_latch)
+    X(test_safety_faults)
 
 #define FL_DECLARE(name) void name(void);
 FL_TEST_LIST(FL_DECLARE)
