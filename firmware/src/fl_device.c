@@ -206,6 +206,9 @@ void fl_device_tick(fl_device *dev, uint32_t periods)
                                                 | FL_STATUS_POSITION_LIMIT))
                                 | FL_STATUS_ENCODER_ERROR);
     } else {
+        /* The status is of this instant: the previous read's error (which kept the torque
+         * at zero this period) is over. */
+        out.status = (uint16_t)(out.status & ~FL_STATUS_ENCODER_ERROR);
         dev->position_rad = angle_of(dev, count);
     }
     strain = dev->hal.read_strain(dev->hal.ctx, &volts);

@@ -20,7 +20,14 @@
     X(test_safety_clamp) \
     X(test_safety_non_finite_command) \
     X(test_safety_position_limit) \
-    X(test_safety_faults)
+    X(test_safety_faults) \
+    X(test_device_boot) \
+    X(test_device_session) \
+    X(test_device_refusals) \
+    X(test_device_new_session_and_restart) \
+    X(test_device_hello_exhausted) \
+    X(test_device_limits_in_samples) \
+    X(test_device_defects)
 
 #define FL_DECLARE(name) void name(void);
 FL_TEST_LIST(FL_DECLARE)
