@@ -14,8 +14,9 @@ The exchange (fixed-size little-endian records, no framing beyond their size):
   more than 1 after the device fell behind, as the Python emulator integrates every period it
   missed), ``f32`` the torque written [N m], ``u32`` flags (bit 0: drive enabled); and this
   process integrates that many periods with that torque and answers with a **sample**
-  (8 bytes): ``u32`` the raw encoder count (``--encoder-start`` added, modulo
-  2^``--counter-bits``), ``f32`` the strain amplifier output [V].
+  (8 bytes): ``u32`` the raw encoder count (the counter of an incremental encoder: 0 at the
+  initial position, plus ``--encoder-start``, modulo 2^``--counter-bits``), ``f32`` the
+  strain amplifier output [V].
 
 A step with 0 periods, or the end of the input, ends the process (exit 0).
 
@@ -92,7 +93,7 @@ def main(argv=None) -> int:
     params = link_parameters(args.params)
     rig = SimulatedRig(FlexibleLinkModel(params), RigConfig(
         dt=args.period, seed=args.seed, strain_noise=not args.no_sensor_noise))
-    rig.reset(args.initial_position)
+    count0 = int(rig.reset(args.initial_position).encoder_count)
     hold_torque, holding = rig.applied_torque, True
     counter_mod = 1 << args.counter_bits
     out, inp = sys.stdout.buffer, sys.stdin.buffer
@@ -112,7 +113,7 @@ def main(argv=None) -> int:
         applied = hold_torque if holding else float(torque)
         for _ in range(periods):
             sample = rig.step(applied)
-        out.write(SAMPLE.pack((int(sample.encoder_count) + args.encoder_start) % counter_mod,
+        out.write(SAMPLE.pack((int(sample.encoder_count) - count0 + args.encoder_start) % counter_mod,
                               float(sample.strain_volts)))
         out.flush()
 
