@@ -32,7 +32,7 @@
 #define MAX_CATCH_UP_US 1000000u   /* a longer stall restarts the schedule (as udp_emulator) */
 
 typedef struct options {
-    const char *bind, *allow_host, *key_file, *ready_file, *log, *python, *params;
+    const char *bind, *allow_host, *key_file, *ready_file, *log, *python, *params, *nvram;
     long port;
     double period, initial_position, device_timeout, position_limit, torque_limit, stop_after;
     long seed, counter_bits, encoder_start;
@@ -70,7 +70,8 @@ static const struct { const char *name; uint32_t bit; } DEFECTS[] = {
     {"accept-replay", FL_DEFECT_ACCEPT_REPLAY},
     {"accept-bad-mac", FL_DEFECT_ACCEPT_BAD_MAC},
     {"stream-to-sender", FL_DEFECT_STREAM_TO_SENDER},
-    {"fixed-nonce", FL_DEFECT_FIXED_NONCE},
+    {"no-restart-detection", FL_DEFECT_NO_RESTART_DETECTION},
+    {"replay-after-restart", FL_DEFECT_REPLAY_AFTER_RESTART},
 };
 
 /* ---------------------------------------------------------------- the board's callbacks */
@@ -173,9 +174,11 @@ static int usage(const char *why)
         "       [--ready-file F] [--period S] [--initial-position RAD] [--torque-limit NM]\n"
         "       [--device-timeout S] [--position-limit RAD] [--params YAML] [--seed N]\n"
         "       [--no-sensor-noise] [--counter-bits N] [--encoder-start N] [--python PATH]\n"
-        "       [--log FILE] [--stop-after S] [--defect NAME]...\n"
+        "       [--log FILE] [--stop-after S] [--defect NAME]... [--nvram PATH]\n"
         "defects (never on a rig): no-clamp no-timeout any-address accept-replay\n"
-        "       accept-bad-mac stream-to-sender fixed-nonce\n", why);
+        "       accept-bad-mac stream-to-sender no-restart-detection replay-after-restart\n"
+        "       (replay-after-restart keeps its session in --nvram PATH, default KEY_FILE.nvram)\n",
+        why);
     return 2;
 }
 
@@ -227,6 +230,7 @@ static int parse_args(int argc, char **argv, options *o, char *why, size_t why_l
         else if (strcmp(a, "--log") == 0) o->log = v;
         else if (strcmp(a, "--python") == 0) o->python = v;
         else if (strcmp(a, "--params") == 0) o->params = v;
+        else if (strcmp(a, "--nvram") == 0) o->nvram = v;
         else if (strcmp(a, "--port") == 0) bad = parse_long(v, &o->port) || o->port < 0 || o->port > 65535;
         else if (strcmp(a, "--period") == 0) bad = parse_double(v, &o->period) || o->period < 1e-4 || o->period > 0.1;
         else if (strcmp(a, "--initial-position") == 0) bad = parse_double(v, &o->initial_position);
@@ -408,6 +412,41 @@ static void set_realtime(void)
     }
 }
 
+/* --defect replay-after-restart: the session in a file, as a device that kept it in
+ * non-volatile memory would (a raw dump: only this build reads it back). */
+static void nvram_path(const options *o, char *path, size_t n)
+{
+    if (o->nvram != NULL) snprintf(path, n, "%s", o->nvram);
+    else snprintf(path, n, "%s.nvram", o->key_file);
+}
+
+static void nvram_save(const options *o, const fl_device *dev)
+{
+    char path[4096];
+    fl_saved_session saved;
+    FILE *f;
+    if (!(o->defects & FL_DEFECT_REPLAY_AFTER_RESTART) || !fl_device_save_session(dev, &saved)) return;
+    nvram_path(o, path, sizeof path);
+    f = fopen(path, "wb");
+    if (f != NULL) {
+        fwrite(&saved, sizeof saved, 1, f);
+        fclose(f);
+    }
+}
+
+static void nvram_restore(const options *o, fl_device *dev)
+{
+    char path[4096];
+    fl_saved_session saved;
+    FILE *f;
+    if (!(o->defects & FL_DEFECT_REPLAY_AFTER_RESTART)) return;
+    nvram_path(o, path, sizeof path);
+    f = fopen(path, "rb");
+    if (f == NULL) return;
+    if (fread(&saved, sizeof saved, 1, f) == 1) (void)fl_device_restore_session(dev, &saved);
+    fclose(f);
+}
+
 static void log_event(FILE *log, const char *json)
 {
     if (log != NULL) {
@@ -492,6 +531,7 @@ int main(int argc, char **argv)
         rc = 2;
         goto done;
     }
+    nvram_restore(&o, &dev);
     if (o.log != NULL && (log = fopen(o.log, "a")) == NULL) {
         fprintf(stderr, "flexlink_device: cannot open --log %s: %s\n", o.log, strerror(errno));
         rc = 2;
@@ -530,6 +570,7 @@ int main(int argc, char **argv)
             next_deadline += due * period_us;
             if (dev.counters.sessions != k) {
                 k = dev.counters.sessions;
+                nvram_save(&o, &dev);
                 snprintf(why, sizeof why, "\"event\": \"session\", \"session\": %lu",
                          (unsigned long)dev.active_session);
                 log_event(log, why);

@@ -43,7 +43,7 @@ int fl_device_boot(fl_device *dev, const fl_device_config *cfg, const fl_hal *ha
     dev->counters.hellos = dev->counters.sessions = dev->counters.commands = 0;
     dev->counters.samples = 0;
     dev->hal.write_drive(dev->hal.ctx, 0.0f, 0);
-    if (cfg->defects & FL_DEFECT_FIXED_NONCE) {
+    if (cfg->defects & FL_DEFECT_NO_RESTART_DETECTION) {
         for (i = 0; i < FL_NONCE_SIZE; ++i) {
             dev->boot_nonce[i] = 0;
         }
@@ -237,6 +237,31 @@ void fl_device_tick(fl_device *dev, uint32_t periods)
     fl_encode_sample(&dev->active_sk, &s, packet);
     dev->hal.send(dev->hal.ctx, packet, sizeof packet, dev->sample_port);
     dev->counters.samples += 1u;
+}
+
+int fl_device_save_session(const fl_device *dev, fl_saved_session *out)
+{
+    if (!dev->has_active) {
+        return 0;
+    }
+    out->number = dev->active_session;
+    out->port = dev->sample_port;
+    out->sk = dev->active_sk;
+    return 1;
+}
+
+int fl_device_restore_session(fl_device *dev, const fl_saved_session *saved)
+{
+    if (!(dev->cfg.defects & FL_DEFECT_REPLAY_AFTER_RESTART)) {
+        return -1;
+    }
+    dev->active_session = saved->number;
+    dev->active_sk = saved->sk;
+    dev->sample_port = saved->port;
+    dev->has_active = 1;
+    dev->last_command_seq = 0;
+    dev->sent_sample = 0;
+    return 0;
 }
 
 void fl_device_halt(fl_device *dev)

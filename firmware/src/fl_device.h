@@ -22,7 +22,9 @@
 #define FL_DEFECT_ACCEPT_REPLAY   (1u << 9)   /* the command seq rule is not checked */
 #define FL_DEFECT_ACCEPT_BAD_MAC  (1u << 10)  /* command MACs are not checked */
 #define FL_DEFECT_STREAM_TO_SENDER (1u << 11) /* samples go to the sender of any datagram */
-#define FL_DEFECT_FIXED_NONCE     (1u << 12)  /* the same boot nonce every boot (zeros) */
+#define FL_DEFECT_NO_RESTART_DETECTION (1u << 12) /* the same boot nonce every boot (zeros) */
+#define FL_DEFECT_REPLAY_AFTER_RESTART (1u << 13) /* the session survives a reboot (see
+                                                     fl_device_restore_session) */
 
 /* The hardware, as callbacks. Every pointer must be set; ctx is passed back to each. */
 typedef struct fl_hal {
@@ -102,6 +104,19 @@ fl_verdict fl_device_receive(fl_device *dev, const uint8_t *data, size_t len, ui
  * application missed ticks: the sample seq then skips, as the contract says). Writes the
  * drive, reads the sensors and, in a session, sends the sample. */
 void fl_device_tick(fl_device *dev, uint32_t periods);
+/* What the FL_DEFECT_REPLAY_AFTER_RESTART defect keeps in "non-volatile memory". */
+typedef struct fl_saved_session {
+    uint32_t number;
+    uint16_t port;
+    fl_hmac_key sk;
+} fl_saved_session;
+/* 1 and the active session in *out, or 0 if there is none. */
+int fl_device_save_session(const fl_device *dev, fl_saved_session *out);
+/* Only with FL_DEFECT_REPLAY_AFTER_RESTART (else -1, nothing changed): after boot, take a
+ * session saved by an earlier boot as active, with its sequence state lost (last command seq
+ * 0), so that boot's recorded commands are accepted again. The defect a correct device never
+ * has: its session keys live in RAM only. */
+int fl_device_restore_session(fl_device *dev, const fl_saved_session *saved);
 /* Zero torque, drive disabled (the application's shutdown path). */
 void fl_device_halt(fl_device *dev);
 

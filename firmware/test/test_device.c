@@ -253,11 +253,11 @@ void test_device_new_session_and_restart(void)
     CHECK(fl_device_receive(&dev, rec_cmd1, sizeof rec_cmd1, HOST_IP, 8000) == FL_UNAUTHENTICATED);
     CHECK(fl_device_receive(&dev, rec_cmd2, sizeof rec_cmd2, HOST_IP, 8000) == FL_UNAUTHENTICATED);
     CHECK(tick(&dev, &b, &sk1, 1, &s) == 0 && !b.enable && b.torque == 0.0f);
-    /* with the fixed-nonce defect the same replay of a recording takes the drive */
-    CHECK(boot(&dev, &b, FL_DEFECT_FIXED_NONCE) == 0);
+    /* with the no-restart-detection defect the same replay of a recording takes the drive */
+    CHECK(boot(&dev, &b, FL_DEFECT_NO_RESTART_DETECTION) == 0);
     n1 = handshake(&dev, &b, &sk1, 0x77, 8000, NULL);
     CHECK(command(&dev, &sk1, n1, 1, 2.0f, 1, HOST_IP, 8000, rec_cmd1) == FL_OK);
-    CHECK(boot(&dev, &b, FL_DEFECT_FIXED_NONCE) == 0);
+    CHECK(boot(&dev, &b, FL_DEFECT_NO_RESTART_DETECTION) == 0);
     CHECK(fl_device_receive(&dev, rec_hello, sizeof rec_hello, HOST_IP, 8000) == FL_OK);
     CHECK(fl_device_receive(&dev, rec_cmd1, sizeof rec_cmd1, HOST_IP, 8000) == FL_OK);
     CHECK(tick(&dev, &b, &sk1, 1, &s) == 1 && b.enable && b.torque == 2.0f);
@@ -354,6 +354,23 @@ void test_device_defects(void)
     pkt[43] ^= 1u;
     CHECK(fl_device_receive(&dev, pkt, sizeof pkt, HOST_IP, 9200) == FL_UNAUTHENTICATED);
     CHECK(tick(&dev, &b, &sk, 1, &s) == 1 && b.sent_port == 9200);
-    CHECK(boot(&dev, &b, FL_DEFECT_FIXED_NONCE) == 0);
+    CHECK(boot(&dev, &b, FL_DEFECT_NO_RESTART_DETECTION) == 0);
     CHECK(dev.boot_nonce[0] == 0 && dev.boot_nonce[15] == 0);
+    /* the saved session: refused without the defect, replayable with it */
+    {
+        fl_saved_session saved;
+        uint8_t rec[FL_COMMAND_SIZE];
+        CHECK(boot(&dev, &b, 0) == 0);
+        CHECK(fl_device_save_session(&dev, &saved) == 0);
+        n = handshake(&dev, &b, &sk, 0x13, 9300, NULL);
+        CHECK(command(&dev, &sk, n, 1, 3.0f, 1, HOST_IP, 9300, rec) == FL_OK);
+        CHECK(fl_device_save_session(&dev, &saved) == 1 && saved.number == n);
+        CHECK(boot(&dev, &b, 0) == 0);
+        CHECK(fl_device_restore_session(&dev, &saved) == -1);
+        CHECK(fl_device_receive(&dev, rec, sizeof rec, HOST_IP, 9300) == FL_WRONG_SESSION);
+        CHECK(boot(&dev, &b, FL_DEFECT_REPLAY_AFTER_RESTART) == 0);
+        CHECK(fl_device_restore_session(&dev, &saved) == 0);
+        CHECK(fl_device_receive(&dev, rec, sizeof rec, HOST_IP, 9300) == FL_OK);
+        CHECK(tick(&dev, &b, &sk, 1, &s) == 1 && s.applied_torque == 3.0f);
+    }
 }
