@@ -78,6 +78,7 @@ class NodeLaunch:
     # Parameters whose value another child reports when it is ready: name -> (child, parse),
     # parse(readiness values) -> value.
     late_parameters: dict = field(default_factory=dict)
+    executable: str | None = None                     # the program, if not the console script `name`
 
     def ros_args(self, common: list) -> list:
         """``--ros-args`` part: remaps / params files common to all nodes, then this node's -p."""
@@ -137,6 +138,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--emulate", action="store_true",
                    help="with --plant hw --driver udp: also start udp_emulator (a software rig "
                         "on 127.0.0.1, free port); without it only the configured device is used")
+    p.add_argument("--device", choices=("python", "c"), default="python",
+                   help="with --emulate: the emulated device, udp_emulator (python) or the C "
+                        "reference device's host build (c; `make firmware`, docs/firmware.md)")
     p.add_argument("--restart-policy", choices=("stop", "restart"), default="stop",
                    help="when a node dies mid-run: stop everything (default, the safe choice) "
                         "or start the estimator / controller again (never the plant, recorder, "
@@ -236,8 +240,10 @@ def plan_nodes(args, scenario, bag: Path | None) -> list[NodeLaunch]:
             # its path (the key never appears on a command line or in a parameter).
             import atexit
             import shutil
+            from flexlink_hw.c_device import c_device_path
             from flexlink_hw.key_file import write_run_key_file
             key_path = write_run_key_file()
+            c_device = getattr(args, "device", "python") == "c"
             atexit.register(shutil.rmtree, key_path.parent, ignore_errors=True)
             hw["udp.key_file"] = str(key_path)
             ready_file = key_path.parent / "udp_emulator.ready"
@@ -245,8 +251,10 @@ def plan_nodes(args, scenario, bag: Path | None) -> list[NodeLaunch]:
                 "udp_emulator", ["--bind", "127.0.0.1", "--port", "0", "--key-file", str(key_path),
                                  "--ready-file", str(ready_file),
                                  "--initial-position", repr(initial_angle)]
-                + (["--period", repr(period["control_period"])] if period else []),
-                wait_ready=True, ros=False, ready_file=ready_file))
+                + (["--period", repr(period["control_period"])] if period else [])
+                + (["--python", sys.executable] if c_device else []),
+                wait_ready=True, ros=False, ready_file=ready_file,
+                executable=str(c_device_path()) if c_device else None))
             hw["udp.device_host"] = "127.0.0.1"
             late["udp.device_port"] = ("udp_emulator", emulator_port)
         nodes.append(NodeLaunch("hw_bridge_node", [], hw, late_parameters=late,
@@ -399,6 +407,14 @@ def check_plant_options(args) -> str | None:
         return "--lockstep is a simulator mode; the hardware (--plant hw) runs in real time"
     if args.emulate and args.driver not in (None, "udp"):
         return f"--emulate starts a UDP device emulator; it cannot stand in for --driver {args.driver}"
+    if getattr(args, "device", "python") == "c":
+        if not args.emulate:
+            return "--device chooses the emulated device: it needs --emulate"
+        from flexlink_hw.c_device import c_device_path
+        try:
+            c_device_path()
+        except FileNotFoundError as exc:
+            return str(exc)
     if args.emulate and args.composed:
         return ("--emulate with --composed is not supported (the emulator is a separate process, "
                 "not a node): run without --composed")
@@ -570,7 +586,8 @@ def main(argv=None) -> int:
         return 2
     common = _common_ros_args(args, params_files)
     try:
-        commands = {n.name: _command(n, find_executable(n.name), common) for n in nodes}
+        commands = {n.name: _command(n, n.executable or find_executable(n.name), common)
+                    for n in nodes}
     except FileNotFoundError as exc:
         print(f"flexlink-bringup: {exc}", file=sys.stderr)
         return 2

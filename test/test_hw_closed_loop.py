@@ -1,7 +1,8 @@
 """The hardware path end to end: ``flexlink-bringup --plant hw --driver udp --emulate`` (UDP
 emulator + hw_bridge_node + estimator + MPC + scenario + recorder, real processes, UDP on
 127.0.0.1) completes a shortened Test 1 and its metrics (from the bag, via flexlink-report) are
-close to the simulator's offline run of the same scenario.
+close to the simulator's offline run of the same scenario. It runs twice: over the Python
+emulator, and over the C reference device's host build (``--device c``, docs/firmware.md).
 
 Scenario: Test 1's angles and MPC preset (+15 deg at encoder count 667, then -10 deg) on a shorter
 time base: step at 0.5 s, 3.5 s in all (the paper's is 10 s; at 500 Hz the MPC settles within
@@ -71,12 +72,12 @@ def _last_status(bag_dir, node_suffix):
     return {kv.key: kv.value for kv in statuses[-1].values} if statuses else {}
 
 
-def _bringup(folder: Path, scenario_file: Path) -> dict:
+def _bringup(folder: Path, scenario_file: Path, device: str) -> dict:
     # The loop (emulator, bridge, estimator, MPC) with the real-time set-up, as a real-time
     # loop is run (docs/testing.md, rule 5): at normal priority beside two busy processes the
     # bridge sampled every 4 ms instead of 2 and the estimator rightly refused to run.
     with NodeProcess(["flexlink-bringup", "--plant", "hw", "--driver", "udp", "--emulate",
-                      "--rt-priority", RT_PRIORITY, "--rate", str(RATE_HZ), "--scenario", str(scenario_file), "--record", str(folder / "runs"),
+                      "--device", device, "--rt-priority", RT_PRIORITY, "--rate", str(RATE_HZ), "--scenario", str(scenario_file), "--record", str(folder / "runs"),
                       "--timeout", str(RUN_TIMEOUT_S - 30)]) as bringup:
         rc = bringup.wait(RUN_TIMEOUT_S)
     out = bringup.output
@@ -114,10 +115,19 @@ def _loop_health(run: dict) -> tuple[bool, str]:
     return trips > 0 or skipped > limit or stale > limit, text
 
 
-@pytest.fixture(scope="module")
-def hw_runs(tmp_path_factory):
-    """The bring-up, run until one run is undisturbed (at most MAX_ATTEMPTS); every run."""
-    folder = tmp_path_factory.mktemp("hw_closed_loop")
+@pytest.fixture(scope="module", params=["python", "c"])
+def hw_runs(request, tmp_path_factory):
+    """The bring-up, run until one run is undisturbed (at most MAX_ATTEMPTS); every run. Once
+    over the Python emulator, once over the C reference device (``--device c``, built here with
+    ``make firmware``: the same metrics are asked of both)."""
+    if request.param == "c":
+        import shutil
+        import subprocess
+        if shutil.which("gcc") is None:
+            pytest.skip("gcc is not installed: the C reference device cannot be built")
+        subprocess.run(["make", "firmware"], cwd=Path(__file__).resolve().parents[1], check=True,
+                       capture_output=True, timeout=300)
+    folder = tmp_path_factory.mktemp(f"hw_closed_loop_{request.param}")
     scenario_file = folder / "short_test1.yaml"
     scenario_file.write_text(textwrap.dedent(f"""\
         duration_s: {DURATION_S}
@@ -128,7 +138,7 @@ def hw_runs(tmp_path_factory):
         """))
     runs = []
     for attempt in range(MAX_ATTEMPTS):
-        run = _bringup(folder / f"attempt{attempt}", scenario_file)
+        run = _bringup(folder / f"attempt{attempt}", scenario_file, request.param)
         runs.append(run)
         if run["rc"] != 0 or run["report"] is None:
             break                        # a failure, not a disturbance: the first test shows it
@@ -239,6 +249,7 @@ def test_without_emulate_only_the_configured_device_is_used(capsys):
     (["--driver", "nidaqmx", "--emulate"], "cannot stand in for --driver nidaqmx"),
     (["--lockstep"], "runs in real time"),
     (["--driver", "udp", "--emulate", "--composed"], "--emulate with --composed"),
+    (["--driver", "udp", "--device", "c"], "it needs --emulate"),
 ])
 def test_impossible_hardware_options_fail_before_starting_anything(argv, message, capsys,
                                                                    monkeypatch):
