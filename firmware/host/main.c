@@ -199,6 +199,32 @@ static int parse_long(const char *text, long *out)
     return errno == 0 && end != text && *end == '\0' ? 0 : -1;
 }
 
+/* The interpreter for the rig process: $FLEXLINK_PYTHON, else the source tree's venv beside
+ * this binary (build/firmware/flexlink_device -> .venv/bin/python), else python3 on PATH. */
+static const char *default_python(void)
+{
+    static char path[4096];
+    ssize_t n;
+    char *cut;
+    int up;
+    if (getenv("FLEXLINK_PYTHON") != NULL && *getenv("FLEXLINK_PYTHON") != '\0') {
+        return getenv("FLEXLINK_PYTHON");
+    }
+    n = readlink("/proc/self/exe", path, sizeof path - 32);
+    if (n > 0) {
+        path[n] = '\0';
+        for (up = 0, cut = path; up < 3 && cut != NULL; ++up) {
+            cut = strrchr(path, '/');
+            if (cut != NULL) *cut = '\0';
+        }
+        if (cut != NULL) {
+            strcat(path, "/.venv/bin/python");
+            if (access(path, X_OK) == 0) return path;
+        }
+    }
+    return "python3";
+}
+
 static int parse_args(int argc, char **argv, options *o, char *why, size_t why_len)
 {
     int i;
@@ -212,7 +238,7 @@ static int parse_args(int argc, char **argv, options *o, char *why, size_t why_l
     o->torque_limit = -1.0;                    /* the rig's (the model's torque_limit) */
     o->stop_after = -1.0;
     o->counter_bits = 32;
-    o->python = getenv("FLEXLINK_PYTHON") != NULL ? getenv("FLEXLINK_PYTHON") : "python3";
+    o->python = default_python();
     for (i = 1; i < argc; ++i) {
         const char *a = argv[i];
         const char *v = i + 1 < argc ? argv[i + 1] : NULL;
