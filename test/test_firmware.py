@@ -274,3 +274,49 @@ def test_host_build_foreign_address_and_reboot_replay(build, key_path, tmp_path)
     # the 3 recorded commands: the session they name is pending, under a key nobody holds
     assert stopped["unauthenticated"] == 3 and stopped["commands"] == 0
     assert stopped["sessions"] == 0 and stopped["samples"] == 0
+
+
+# ---------------------------------------------------------------- flexlink-device-check
+def _checker_speaks_v3() -> bool:
+    from flexlink_hw import device_check
+    return hasattr(device_check, "SpawnedTarget")
+
+
+#: The C library's deliberate defects (``flexlink_device --defect``), and the checks that must
+#: fail for each: its own, and only those its rule implies. None: the correct device.
+C_DEFECTS = {
+    None: set(),
+    "no-clamp": {"torque clamp"},
+    "no-timeout": {"device timeout"},
+    "any-address": {"foreign address"},
+    "accept-replay": {"replayed command", "seq jump of 2^31"},
+    # The MAC is not checked, but the session still is (the key is chosen by it first), so
+    # unknown and earlier sessions stay refused; a forged command from another port is taken
+    # and redirects the stream.
+    "accept-bad-mac": {"forged MAC", "wrong key", "stream destination"},
+    # Any sender from the host address gets the stream (other addresses are still refused).
+    "stream-to-sender": {"stream destination"},
+    "no-restart-detection": {"restart behaviour"},
+    # The restored session streams right after the boot, before any handshake.
+    "replay-after-restart": {"replay after restart", "restart behaviour"},
+}
+
+
+@pytest.mark.timeout(200)
+@pytest.mark.parametrize("defect", list(C_DEFECTS), ids=lambda d: d or "correct")
+def test_device_check_on_the_c_device(build, key_path, defect):
+    """``flexlink-device-check --spawn`` (it starts, and restarts, the device itself) passes the
+    C device and fails each deliberate defect on exactly its checks."""
+    import shlex
+    if not _checker_speaks_v3():
+        pytest.skip("needs flexlink-device-check for protocol v3 (--spawn), from the proto branch")
+    device = [str(build / "flexlink_device"), "--python", sys.executable]
+    if defect is not None:
+        device += ["--defect", defect, "--nvram", str(key_path.parent / "nvram")]
+    checker = Path(sys.executable).parent / "flexlink-device-check"
+    out = subprocess.run([str(checker), "--spawn", shlex.join(device), "--key-file",
+                          str(key_path)], capture_output=True, text=True, timeout=180)
+    failed = {line.split("  ")[2].strip() for line in out.stdout.splitlines()
+              if line.strip().startswith("FAIL")}
+    assert out.returncode == (1 if defect else 0), out.stdout + out.stderr
+    assert failed == C_DEFECTS[defect], out.stdout
