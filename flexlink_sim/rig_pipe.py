@@ -79,7 +79,7 @@ def main(argv=None) -> int:
         print(f"rig_pipe: --counter-bits must be in [8, 32], got {args.counter_bits}",
               file=sys.stderr)
         return 2
-    from flexlink_ros.realtime import apply_realtime, request_from_environment
+    from flexlink_plant.realtime import apply_realtime, request_from_environment
     from flexlink_model import FlexibleLinkModel, link_parameters
     from . import RigConfig, SimulatedRig
     # The device's plant paces the loop with it: the same real-time set-up (the environment

@@ -31,7 +31,7 @@ from pathlib import Path
 import pytest
 
 from flexlink_ros.child_process import ChildProcess
-from flexlink_ros.readiness import wait_for_ready_file
+from flexlink_common.ready_file import wait_for_ready_file
 
 REPO = Path(__file__).resolve().parents[1]
 GCC = shutil.which("gcc")
