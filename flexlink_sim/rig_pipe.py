@@ -18,7 +18,8 @@ The exchange (fixed-size little-endian records, no framing beyond their size):
   initial position, plus ``--encoder-start``, modulo 2^``--counter-bits``), ``f32`` the
   strain amplifier output [V].
 
-A step with 0 periods, or the end of the input, ends the process (exit 0).
+A step with 0 periods, the end of the input or a closed output (the device process is gone,
+e.g. killed: a power cut) ends the process (exit 0).
 
 Like ``udp_emulator``, the link is held at its initial angle (the torque
 :meth:`SimulatedRig.reset` applies) until the device first enables the drive, and the model is
@@ -30,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import struct
 import sys
 
@@ -93,11 +95,20 @@ def main(argv=None) -> int:
     params = link_parameters(args.params)
     rig = SimulatedRig(FlexibleLinkModel(params), RigConfig(
         dt=args.period, seed=args.seed, strain_noise=not args.no_sensor_noise))
+    try:
+        return _serve(rig, args, sys.stdin.buffer, sys.stdout.buffer, float(params.torque_limit))
+    except BrokenPipeError:
+        # Python's own flush at exit would report the closed pipe again (its docs' recipe).
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+
+
+def _serve(rig, args, inp, out, torque_limit: float) -> int:
+    """The hello, then one sample per step until the device ends the exchange."""
     count0 = int(rig.reset(args.initial_position).encoder_count)
     hold_torque, holding = rig.applied_torque, True
     counter_mod = 1 << args.counter_bits
-    out, inp = sys.stdout.buffer, sys.stdin.buffer
-    out.write(HELLO.pack(MAGIC, VERSION, float(params.torque_limit), rig.encoder.counts_per_rev, 0))
+    out.write(HELLO.pack(MAGIC, VERSION, torque_limit, rig.encoder.counts_per_rev, 0))
     out.flush()
     while True:
         data = _read_exact(inp, STEP.size)

@@ -203,6 +203,9 @@ def test_host_build_session_clamp_and_timeout(build, key_path, tmp_path):
         assert stream[0]["seq"] == 1 and stream[0]["ack"] == first
         assert all(b["seq"] > a["seq"] and b["t_us"] > a["t_us"] for a, b in zip(stream, stream[1:]))
         assert all(s["applied"] == 0.0 and not s["status"] & STATUS_DRIVE_ENABLED for s in stream)
+        # the encoder counter starts at 0 at boot, and the link is held at rest until the
+        # drive is first enabled
+        assert all(s["count"] == 0 for s in stream)
         # the clamp: 12.5 N m requested, the device applies its limit L = 10 N m
         seq = host.command(12.5, True)
         got = host.samples_until(lambda s: s and s[-1]["ack"] == seq)[-1]
