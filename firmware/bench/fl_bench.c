@@ -83,7 +83,7 @@ static int cmp(const void *a, const void *b)
 }
 
 typedef void (*op_fn)(int i);
-static uint8_t msg[64], hello_pkt[FL_HELLO_SIZE], cmd_pkt[FL_COMMAND_SIZE];
+static uint8_t msg[64], hello_pkt[FL_HELLO_SIZE];
 static void op_compress(int i) { uint8_t d[32]; msg[0] = (uint8_t)i; fl_sha256(msg, 55, d); sink = d[0]; }
 static void op_tick(int i) { (void)i; clock_us += 1000; fl_device_tick(&dev, 1); }
 static void op_period(int i) { op_tick(i); command(); }
@@ -118,7 +118,6 @@ int main(int argc, char **argv)
     setup();
     memset(nonce, 4, 16);
     fl_encode_hello(&k, nonce, hello_pkt);
-    (void)cmd_pkt;
     /* The operations take turns in every round, so a change of the machine's load during the
      * run reaches all of them alike, the baseline too. */
     for (r = 0; r < repeats; ++r) {

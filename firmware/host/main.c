@@ -79,9 +79,10 @@ static uint64_t b_now_us(void *ctx)
 {
     board *b = (board *)ctx;
     struct timespec t;
+    int64_t ns;
     clock_gettime(CLOCK_MONOTONIC, &t);
-    return (uint64_t)(t.tv_sec - b->boot.tv_sec) * 1000000u
-         + (uint64_t)((t.tv_nsec - b->boot.tv_nsec) / 1000) ;
+    ns = (int64_t)(t.tv_sec - b->boot.tv_sec) * 1000000000 + (int64_t)(t.tv_nsec - b->boot.tv_nsec);
+    return (uint64_t)(ns / 1000);
 }
 
 static int write_all(int fd, const uint8_t *p, size_t n)
@@ -495,7 +496,7 @@ int main(int argc, char **argv)
     socklen_t alen = sizeof addr;
     struct in_addr host;
     double rig_limit;
-    uint32_t counts_per_rev, k, period_us;
+    uint32_t counts_per_rev, sessions_seen, period_us;
     uint64_t next_deadline, stop_at;
     struct sigaction sa;
     FILE *log = NULL;
@@ -579,7 +580,7 @@ int main(int argc, char **argv)
     period_us = (uint32_t)(o.period * 1e6 + 0.5);
     next_deadline = b_now_us(&b);
     stop_at = o.stop_after >= 0 ? next_deadline + (uint64_t)(o.stop_after * 1e6) : UINT64_MAX;
-    k = dev.counters.sessions;
+    sessions_seen = dev.counters.sessions;
     while (!stop_requested && !b.rig_failed) {
         uint64_t now = b_now_us(&b);
         if (now >= stop_at) break;
@@ -594,8 +595,8 @@ int main(int argc, char **argv)
             b.periods = (uint32_t)due;
             fl_device_tick(&dev, (uint32_t)due);
             next_deadline += due * period_us;
-            if (dev.counters.sessions != k) {
-                k = dev.counters.sessions;
+            if (dev.counters.sessions != sessions_seen) {
+                sessions_seen = dev.counters.sessions;
                 nvram_save(&o, &dev);
                 snprintf(why, sizeof why, "\"event\": \"session\", \"session\": %lu",
                          (unsigned long)dev.active_session);
