@@ -323,3 +323,23 @@ def test_device_check_on_the_c_device(build, key_path, defect):
               if line.strip().startswith("FAIL")}
     assert out.returncode == (1 if defect else 0), out.stdout + out.stderr
     assert failed == C_DEFECTS[defect], out.stdout
+
+
+def test_bringup_plans_the_c_device_in_the_emulators_place(build, monkeypatch, capsys):
+    """``--emulate --device c``: the C host build is started where udp_emulator would be, with
+    the emulator's flags and this interpreter for its rig process; the bridge is wired to its
+    ready file as to the emulator's."""
+    from flexlink_bringup.bringup import main
+    monkeypatch.setenv("FLEXLINK_C_DEVICE", str(build / "flexlink_device"))
+    assert main(["--plant", "hw", "--driver", "udp", "--emulate", "--device", "c",
+                 "--rate", "500", "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    device = next(line for line in out.splitlines() if str(build / "flexlink_device") in line)
+    for flag in ("--port 0", "--key-file", "--ready-file", "--initial-position",
+                 "--period 0.002", f"--python {sys.executable}"):
+        assert flag in device, device
+    assert not any("bin/udp_emulator" in line for line in out.splitlines()), out
+    monkeypatch.setenv("FLEXLINK_C_DEVICE", str(build / "missing"))
+    assert main(["--plant", "hw", "--driver", "udp", "--emulate", "--device", "c",
+                 "--dry-run"]) == 2
+    assert "make firmware" in capsys.readouterr().err
