@@ -123,8 +123,12 @@ def hw_runs(request, tmp_path_factory):
     if request.param == "c":
         import shutil
         import subprocess
+        from flexlink_hw import udp_protocol
         if shutil.which("gcc") is None:
             pytest.skip("gcc is not installed: the C reference device cannot be built")
+        if udp_protocol.VERSION < 3:
+            pytest.skip("the C reference device speaks protocol v3; this bridge speaks "
+                        f"v{udp_protocol.VERSION} (the proto branch brings v3)")
         subprocess.run(["make", "firmware"], cwd=Path(__file__).resolve().parents[1], check=True,
                        capture_output=True, timeout=300)
     folder = tmp_path_factory.mktemp(f"hw_closed_loop_{request.param}")

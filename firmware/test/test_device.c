@@ -223,7 +223,7 @@ void test_device_new_session_and_restart(void)
     fl_hmac_key sk1, sk2, k;
     fl_sample s;
     uint8_t rec_hello[FL_HELLO_SIZE], rec_cmd1[FL_COMMAND_SIZE], rec_cmd2[FL_COMMAND_SIZE];
-    uint8_t nonce1[16], nonce2[16], host_nonce[16];
+    uint8_t nonce1[16], host_nonce[16];
     uint32_t n1, n2;
     memset(&b, 0, sizeof b);
     b.nonce_byte = 0x20;
@@ -248,7 +248,6 @@ void test_device_new_session_and_restart(void)
     fl_encode_hello(&k, host_nonce, rec_hello);
     CHECK(fl_device_receive(&dev, rec_hello, sizeof rec_hello, HOST_IP, 8000) == FL_OK);
     CHECK(memcmp(b.sent + 4, nonce1, 16) != 0);
-    memcpy(nonce2, b.sent + 4, 16);
     CHECK(fl_get_u32(b.sent + 20) == 1u);          /* the same session number as boot 1's */
     CHECK(fl_device_receive(&dev, rec_cmd1, sizeof rec_cmd1, HOST_IP, 8000) == FL_UNAUTHENTICATED);
     CHECK(fl_device_receive(&dev, rec_cmd2, sizeof rec_cmd2, HOST_IP, 8000) == FL_UNAUTHENTICATED);
@@ -261,7 +260,6 @@ void test_device_new_session_and_restart(void)
     CHECK(fl_device_receive(&dev, rec_hello, sizeof rec_hello, HOST_IP, 8000) == FL_OK);
     CHECK(fl_device_receive(&dev, rec_cmd1, sizeof rec_cmd1, HOST_IP, 8000) == FL_OK);
     CHECK(tick(&dev, &b, &sk1, 1, &s) == 1 && b.enable && b.torque == 2.0f);
-    (void)nonce2;
 }
 
 void test_device_hello_exhausted(void)
