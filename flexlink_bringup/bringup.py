@@ -88,6 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--emulate", action="store_true",
                    help="with --plant hw --driver udp: also start udp_emulator (a software rig "
                         "on 127.0.0.1, free port); without it only the configured device is used")
+    p.add_argument("--device", choices=("python", "c"), default="python",
+                   help="with --emulate: the emulated device, udp_emulator (python) or the C "
+                        "reference device's host build (c; `make firmware`, docs/firmware.md)")
     p.add_argument("--restart-policy", choices=("stop", "restart"), default="stop",
                    help="when a node dies mid-run: stop everything (default, the safe choice) "
                         "or start the estimator / controller again (never the plant, recorder, "

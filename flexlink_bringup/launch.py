@@ -33,7 +33,7 @@ def commands_for(nodes: list[NodeLaunch], system: SystemDescription,
                  params_files: list[Path]) -> dict:
     """``{name: command}`` of the planned nodes; FileNotFoundError names a missing executable."""
     common = common_ros_args(system, params_files)
-    return {n.name: node_command(n, find_executable(n.name), common) for n in nodes}
+    return {n.name: node_command(n, n.executable or find_executable(n.name), common) for n in nodes}
 
 
 def dry_run_lines(nodes: list[NodeLaunch], commands: dict, realtime_env: dict) -> list[str]:

@@ -5,6 +5,7 @@ start (:class:`NodeLaunch`, in start order), their command lines, and the checks
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -33,6 +34,7 @@ class NodeLaunch:
     # Parameters whose value another child reports when it is ready: name -> (child, parse),
     # parse(readiness values) -> value.
     late_parameters: dict = field(default_factory=dict)
+    executable: str | None = None                     # the program, if not the console script `name`
 
     def ros_args(self, common: list) -> list:
         """``--ros-args`` part: remaps / params files common to all nodes, then this node's -p."""
@@ -129,8 +131,10 @@ def plan_nodes(system: SystemDescription, scenario, bag: Path | None) -> list[No
             # its path (the key never appears on a command line or in a parameter).
             import atexit
             import shutil
+            from flexlink_hw.c_device import c_device_path
             from flexlink_hw.key_file import write_run_key_file
             key_path = write_run_key_file()
+            c_device = system.device == "c"
             atexit.register(shutil.rmtree, key_path.parent, ignore_errors=True)
             hw["udp.key_file"] = str(key_path)
             ready_file = key_path.parent / "udp_emulator.ready"
@@ -138,8 +142,10 @@ def plan_nodes(system: SystemDescription, scenario, bag: Path | None) -> list[No
                 "udp_emulator", ["--bind", "127.0.0.1", "--port", "0", "--key-file", str(key_path),
                                  "--ready-file", str(ready_file),
                                  "--initial-position", repr(initial_angle)]
-                + (["--period", repr(period["control_period"])] if period else []),
-                wait_ready=True, ros=False, ready_file=ready_file))
+                + (["--period", repr(period["control_period"])] if period else [])
+                + (["--python", sys.executable] if c_device else []),
+                wait_ready=True, ros=False, ready_file=ready_file,
+                executable=str(c_device_path()) if c_device else None))
             hw["udp.device_host"] = "127.0.0.1"
             late["udp.device_port"] = ("udp_emulator", emulator_port)
         nodes.append(NodeLaunch("hw_bridge_node", [], hw, late_parameters=late,

@@ -61,6 +61,7 @@ class SystemDescription:
     cpu_dma_latency: int | None = None
     driver: str | None = None
     emulate: bool = False
+    device: str = "python"          # with emulate: udp_emulator ("python") or the C device ("c")
     restart_policy: str = "stop"
     max_restarts: int | None = None
     timeout: float | None = None
@@ -174,6 +175,16 @@ def check_plant_options(s: SystemDescription) -> str | None:
         return "--lockstep is a simulator mode; the hardware (--plant hw) runs in real time"
     if s.emulate and s.driver not in (None, "udp"):
         return f"--emulate starts a UDP device emulator; it cannot stand in for --driver {s.driver}"
+    if s.device not in ("python", "c"):
+        return f"--device {s.device!r}: must be 'python' or 'c'"
+    if s.device == "c":
+        if not s.emulate:
+            return "--device chooses the emulated device: it needs --emulate"
+        from flexlink_hw.c_device import c_device_path
+        try:
+            c_device_path()
+        except FileNotFoundError as exc:
+            return str(exc)
     if s.emulate and s.composed:
         return ("--emulate with --composed is not supported (the emulator is a separate process, "
                 "not a node): run without --composed")
