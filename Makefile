@@ -27,7 +27,7 @@ $(STAMP): requirements.txt requirements-interfaces.txt setup.py setup.cfg packag
 demo: $(STAMP)
 	$(VENV)/bin/flexlink-bringup --plant sim --controller mpc --estimator kalman --scenario test1 --lockstep --record $(OUT)
 
-test: $(STAMP)
+test: $(STAMP) firmware
 	$(PY) -m pytest
 
 bench: $(STAMP)
