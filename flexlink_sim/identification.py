@@ -9,8 +9,9 @@ and adds an excitation torque to the hold's command:
 
 The amplitudes come from the link: each signal is first run through the linear model with the
 hold closed around it (``amplitude_for``) and scaled so that the hub stays within ``+-q_margin_deg``
-of +-20 deg and the strain within half of the gauge's range; the torque (hold + excitation) stays
-inside the torque limit, which the rig (or the hardware bridge) enforces anyway.
+of +-20 deg and the strain within half of the gauge's range; the whole command
+(hold feed-forward, the hold's feedback to the motion, and excitation) within 80 % of the torque
+limit, which the rig (or the hardware bridge) enforces anyway.
 
 :func:`run_experiment` runs one on the simulated rig and returns the recorded samples;
 :func:`write_bag` stores them as a rosbag2 with the topics the plant publishes (``joint_states``,
@@ -206,39 +207,49 @@ def excitation(exp: Experiment, dt: float, amplitude: float = 1.0) -> np.ndarray
     return amplitude * sig
 
 
-def _linear_peaks(model: FlexibleLinkModel, exp: Experiment, dt: float) -> tuple[float, float]:
-    """Peak |q - q_op| [rad] and peak |strain change| for a unit excitation, through the
-    linear model at q_op with the PD hold closed around it."""
+def _linear_peaks(model: FlexibleLinkModel, exp: Experiment, dt: float) -> tuple[float, float, float]:
+    """Peak |q - q_op| [rad], peak |strain change| and peak |torque - hold's feed-forward| [N m]
+    for a unit excitation, through the linear model at q_op with the PD hold closed around it.
+    The torque counts the hold's own feedback (its answer to the motion the excitation makes),
+    not only the excitation: that feedback is what drove the PRBS into saturation."""
     q_op = math.radians(exp.q_op_deg)
     lin = model.linearize(q_op).discretize(dt)
     hold = HoldController(model, q_op, dt=dt)
     nq = model.q_index
     x = np.zeros(lin.A.shape[0])
     sig = excitation(exp, dt, 1.0)
-    peak_q = peak_s = 0.0
+    peak_q = peak_s = peak_u = 0.0
     for u_ex in sig:
         u = -hold.kp * x[nq] - hold.kd * x[-1] + u_ex
+        peak_u = max(peak_u, abs(u))
         x = lin.A @ x + lin.B[:, 0] * u
         peak_q = max(peak_q, abs(x[nq]))
         peak_s = max(peak_s, abs(float(lin.C_strain[0] @ x)))
-    return peak_q, peak_s
+    return peak_q, peak_s, peak_u
+
+
+#: Share of the torque limit the experiments plan for (hold + its feedback + excitation); the
+#: rest is room for what the linear model misses (friction, quantised speed, nonlinearity).
+TORQUE_SHARE = 0.8
 
 
 def amplitude_for(model: FlexibleLinkModel, exp: Experiment, dt: float = 1e-3) -> float:
     """Excitation amplitude [N m] for ``exp`` on this link: the largest that keeps, in the
     linear model with the hold, the hub within half the room to +-20 deg, the strain within
-    half the gauge's range, and hold + excitation within 80 % of the torque limit. The halves
-    leave room for what the linear model misses (friction, calibration, nonlinearity)."""
+    half the gauge's range, and the whole command (the hold's feed-forward, its feedback and
+    the excitation) within :data:`TORQUE_SHARE` of the torque limit. The halves leave room for
+    what the linear model misses (friction, calibration, nonlinearity)."""
     p = model.params
-    peak_q, peak_s = _linear_peaks(model, exp, dt)
+    peak_q, peak_s, peak_u = _linear_peaks(model, exp, dt)
     room_q = 0.5 * (math.radians(HUB_LIMIT_DEG) - abs(math.radians(exp.q_op_deg)))
     strain_range = GAUGE_RANGE_VOLTS / p.strain_gauge_gain
     hold = abs(model.equilibrium(math.radians(exp.q_op_deg)).torque)
-    room_torque = 0.8 * p.torque_limit - hold
+    room_torque = TORQUE_SHARE * p.torque_limit - hold
     if room_torque <= 0:
         raise ValueError(f"holding {exp.q_op_deg} deg takes {hold:.3g} N m, too close to the "
                          f"torque limit {p.torque_limit} N m to add an excitation")
-    limits = [room_torque, room_q / peak_q if peak_q > 0 else math.inf,
+    limits = [room_torque / peak_u if peak_u > 0 else room_torque,
+              room_q / peak_q if peak_q > 0 else math.inf,
               0.5 * strain_range / peak_s if peak_s > 0 else math.inf]
     return float(min(limits))
 

@@ -17,12 +17,20 @@ spectrum (Welch) has its peak; from there the fit is local. It runs in two stage
 recording's channels first weighted by their spread, then by their residual RMS at the first
 optimum (see :func:`identify`).
 
-Confidence intervals: from the Jacobian at the optimum, covariance s^2 (J^T J)^-1 with s^2 the
-residual variance; 95 % = +-1.96 sigma. They assume white residuals and are optimistic when the
-model error dominates the noise (report them as such).
+Confidence intervals: the block sandwich covariance at the optimum (:func:`_covariance`): the
+Jacobian's rows summed with their residuals over blocks of :data:`BLOCK_S`, so the residuals'
+own size and correlation (quantisation, the drive's burst, model error) set the width, not an
+assumed white noise. Their coverage on synthetic rigs is measured by
+``tools/identification_coverage.py`` (docs/identification-uncertainty.md). The white-noise
+interval s^2 (J^T J)^-1 of earlier versions is reported beside them (``ci95_white``): it covered
+none of 16 true values in the study that prompted the change.
+
+Quality gates (:func:`quality_gates`): NRMSE thresholds, estimates on a bound, convergence, and
+a stiffness or drive gain the measured file contradicts.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from concurrent.futures import ThreadPoolExecutor
@@ -36,10 +44,11 @@ import scipy.signal
 from flexlink_model import FixedStepIntegrator, FlexibleLinkModel, LinkParameters
 from flexlink_model.modes import hub_free_modes
 
-from .identification import Recording
+from .identification import HoldController, Recording
 
 __all__ = ["FITTED", "OPTIONAL", "simulate_recording", "identify", "IdentificationResult", "nrmse",
-           "strain_peaks"]
+           "strain_peaks", "strain_spectrum", "sensor_noise", "score", "merged_peaks", "spectrum_check", "QualityThresholds",
+           "quality_gates", "held_modes", "BLOCK_S", "CORRELATION_WARN"]
 
 #: Fitted parameters: name -> (kind, scale). "log": fitted as log(value / start), positive;
 #: "lin": fitted as (value - start) / scale, bounded below by the parameter's range.
@@ -56,12 +65,14 @@ FITTED = {
 OPTIONAL = {"tip_mass": ("lin", 0.01)}
 
 
-def simulate_recording(params: LinkParameters, rec: Recording, substeps: int = 2) -> tuple[np.ndarray, np.ndarray]:
-    """Hub angle and strain (relative to the start) of ``params`` under ``rec``'s commands."""
+def simulate_recording(params: LinkParameters, rec: Recording, substeps: int = 2,
+                       q0: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Hub angle and strain (relative to the start) of ``params`` under ``rec``'s commands,
+    from rest at ``q0`` [rad] (default: the first recorded angle)."""
     model = FlexibleLinkModel(params)
     dt = float(np.median(np.diff(rec.t)))
     integ = FixedStepIntegrator(model, dt / substeps)
-    x = model.equilibrium(float(rec.position[0])).x
+    x = model.equilibrium(float(rec.position[0]) if q0 is None else float(q0)).x
     strain_row = model.matrices.strain_row
     n = model.n_elastic
     strain0 = float(strain_row @ x[:n])
@@ -79,19 +90,69 @@ def nrmse(measured: np.ndarray, simulated: np.ndarray) -> float:
     return 100.0 * float(np.sqrt(np.mean((simulated - measured) ** 2))) / spread if spread > 0 else math.inf
 
 
-def strain_peaks(rec: Recording, count: int = 3, f_min: float = 2.0) -> np.ndarray:
-    """The ``count`` largest peaks [Hz] of the strain's Welch spectrum above ``f_min``, ascending,
-    each refined by a parabola through the log-power of its three bins."""
+#: The spectrum check's rules: a peak counts when it stands PEAK_PROMINENCE_DB above the
+#: spectrum around it (10 dB: ten times the power, far above the scatter of a Welch estimate
+#: with 8 or more averaged segments, about +-2 dB), and peaks closer than PEAK_MERGE (relative
+#: frequency) are one (the sidelobes of a damped mode, a mode seen in two recordings).
+PEAK_PROMINENCE_DB = 10.0
+PEAK_MERGE = 0.08
+#: A model mode is matched to a measured peak within this relative distance.
+MODE_MATCH = 0.15
+
+
+def sensor_noise(rec: Recording) -> tuple[float, float]:
+    """RMS of what the sensors add to ``rec``, estimated from the data alone: the hub angle's
+    quantisation (its smallest step over sqrt 12) and the strain's white noise (the spread of
+    its second difference, over sqrt 6, which a vibration below a tenth of the sample rate
+    barely reaches)."""
+    steps = np.diff(np.unique(rec.position))
+    q_noise = float(steps.min()) / math.sqrt(12.0) if steps.size else 0.0
+    s_noise = float(np.std(np.diff(rec.strain, 2))) / math.sqrt(6.0) if len(rec.strain) > 2 else 0.0
+    return q_noise, s_noise
+
+
+def score(rec: Recording, q: np.ndarray, s: np.ndarray) -> dict:
+    """NRMSE of a simulated hub angle ``q`` and strain ``s`` against ``rec``: as measured
+    (``nrmse_q_pct``, ``nrmse_strain_pct``) and beyond the sensors' noise
+    (``..._model_pct``: sqrt(max(mse - noise^2, 0)) / std, the error the model makes; a free
+    decay moves the hub a few encoder counts, so its raw NRMSE is mostly quantisation)."""
+    out = {"bag": _label(rec)}
+    for name, meas, sim, noise in zip(("q", "strain"), (rec.position, rec.strain), (q, s),
+                                      sensor_noise(rec)):
+        mse = float(np.mean((sim - meas) ** 2))
+        spread = float(np.std(meas))
+        out[f"nrmse_{name}_pct"] = 100.0 * math.sqrt(mse) / spread if spread > 0 else math.inf
+        out[f"nrmse_{name}_model_pct"] = (100.0 * math.sqrt(max(mse - noise ** 2, 0.0)) / spread
+                                          if spread > 0 else math.inf)
+    return out
+
+
+def strain_spectrum(rec: Recording) -> tuple[np.ndarray, np.ndarray]:
+    """Welch power spectral density of ``rec``'s strain: (frequencies [Hz], PSD [1/Hz])."""
     dt = float(np.median(np.diff(rec.t)))
-    nper = min(len(rec.strain), 4096)
-    f, pxx = scipy.signal.welch(rec.strain - np.mean(rec.strain), fs=1.0 / dt, nperseg=nper,
-                                nfft=4 * nper)
+    nper = min(len(rec.strain), 2048)
+    return scipy.signal.welch(rec.strain - np.mean(rec.strain), fs=1.0 / dt, nperseg=nper,
+                              nfft=4 * nper)
+
+
+def strain_peaks(rec: Recording, count: int = 6, f_min: float = 2.0) -> np.ndarray:
+    """Resonance peaks [Hz] of the strain's Welch spectrum above ``f_min``, ascending: at most
+    ``count`` (the strongest), each at least :data:`PEAK_PROMINENCE_DB` above its
+    surroundings, peaks within :data:`PEAK_MERGE` of a stronger one dropped, each refined by a
+    parabola through the log-power of its three bins."""
+    f, pxx = strain_spectrum(rec)
     logp = np.log(pxx + 1e-300)
-    idx, _ = scipy.signal.find_peaks(logp, prominence=2.0)
-    idx = idx[f[idx] >= f_min]
-    idx = idx[np.argsort(pxx[idx])[::-1][:count]]
+    idx, props = scipy.signal.find_peaks(logp, prominence=PEAK_PROMINENCE_DB / 10 * math.log(10))
+    keep = f[idx] >= f_min
+    idx, prom = idx[keep], props["prominences"][keep]
+    chosen: list[int] = []
+    for i in idx[np.argsort(prom)[::-1]]:          # the most prominent first
+        if all(abs(f[i] - f[j]) > PEAK_MERGE * f[j] for j in chosen):
+            chosen.append(int(i))
+        if len(chosen) == count:
+            break
     out = []
-    for i in idx:
+    for i in chosen:
         if 0 < i < len(f) - 1:
             a, b, c = logp[i - 1], logp[i], logp[i + 1]
             shift = 0.5 * (a - c) / (a - 2 * b + c) if (a - 2 * b + c) != 0 else 0.0
@@ -101,13 +162,79 @@ def strain_peaks(rec: Recording, count: int = 3, f_min: float = 2.0) -> np.ndarr
     return np.sort(np.array(out))
 
 
+def merged_peaks(recs: Sequence[Recording]) -> list[dict]:
+    """The peaks of every recording (:func:`strain_peaks`) merged across recordings: one entry
+    per cluster within :data:`PEAK_MERGE`, its median frequency and how many recordings show it."""
+    found = sorted(float(x) for r in recs for x in strain_peaks(r))
+    clusters: list[list[float]] = []
+    for x in found:
+        if clusters and x - clusters[-1][0] <= PEAK_MERGE * clusters[-1][0]:
+            clusters[-1].append(x)
+        else:
+            clusters.append([x])
+    return [{"hz": float(np.median(c)), "recordings": len(c)} for c in clusters]
+
+
+def held_modes(params: LinkParameters, q_op: float, dt: float, count: int = 4) -> list[float]:
+    """Damped frequencies [Hz] of the lightly damped (damping ratio < 0.3) modes above 2 Hz of the
+    link with the identification's PD hold closed around it at ``q_op`` [rad], sampled at
+    ``dt``: what the strain spectrum of an identification run shows. The hold acts on the hub,
+    so on a link whose hub inertia is small its modes sit well away from the hub-free ones."""
+    model = FlexibleLinkModel(params)
+    lin = model.linearize(q_op).discretize(dt)
+    hold = HoldController(model, q_op, dt=dt)
+    gain = np.zeros(lin.A.shape[0])
+    gain[model.q_index], gain[-1] = hold.kp, hold.kd
+    z = np.linalg.eigvals(lin.A - np.outer(lin.B[:, 0], gain))
+    z = z[np.imag(z) > 0]
+    s = np.log(z) / dt
+    zeta = -np.real(s) / np.abs(s)
+    # the damped frequency, at which a tap rings (the hold's damping on a light hub gives the
+    # modes zeta ~ 0.1-0.2, and the spectrum's broad peak sits within a few % of it)
+    hz = np.imag(s) / (2 * math.pi)
+    keep = np.sort(hz[(zeta < 0.3) & (hz > 2.0)])
+    return [float(x) for x in keep[:count]]
+
+
+def spectrum_check(recs: Sequence[Recording], params: LinkParameters, n_modes: int = 4) -> dict:
+    """The strain's peaks beside the model's modes.
+
+    Returns ``measured_strain_peaks_hz`` (merged, :func:`merged_peaks`), ``model_held_hz``
+    (the first ``n_modes`` with the hold of the first recording's angle, :func:`held_modes`:
+    what the runs show), ``model_hub_free_bending_hz`` (for reference), and ``pairs``: per
+    held mode below the Nyquist frequency, the nearest measured peak within
+    :data:`MODE_MATCH` (or None) and the relative difference; ``unmatched_peaks_hz``: measured
+    peaks no mode explains (a disturbance such as the drive's burst, or a mode the model lacks).
+    """
+    peaks = merged_peaks(recs)
+    dt = float(np.median(np.diff(recs[0].t)))
+    model_hz = held_modes(params, float(recs[0].position[0]), dt, n_modes)
+    pairs, used = [], set()
+    for fm in model_hz:
+        if fm >= 0.5 / dt:
+            break
+        near = [(abs(p["hz"] - fm), i) for i, p in enumerate(peaks)
+                if abs(p["hz"] - fm) <= MODE_MATCH * fm]
+        if near:
+            _, i = min(near)
+            used.add(i)
+            pairs.append({"model_hz": fm, "measured_hz": peaks[i]["hz"],
+                          "difference_pct": 100.0 * (peaks[i]["hz"] - fm) / fm})
+        else:
+            pairs.append({"model_hz": fm, "measured_hz": None, "difference_pct": None})
+    free = hub_free_modes(FlexibleLinkModel(params)).bending_hz[:n_modes]
+    return {"measured_strain_peaks_hz": [p["hz"] for p in peaks], "model_held_hz": model_hz,
+            "model_hub_free_bending_hz": [float(x) for x in free], "pairs": pairs,
+            "unmatched_peaks_hz": [p["hz"] for i, p in enumerate(peaks) if i not in used]}
+
+
 @dataclass
 class IdentificationResult:
     params: LinkParameters
     estimates: dict[str, dict]          # name -> value, sigma, ci95 low/high, start
     fit: list[dict]                     # per fitting recording: NRMSE % of q and strain
-    validation: list[dict]              # per held-out recording
-    modes: dict                         # measured strain peaks and the model's frequencies
+    validation: list[dict]              # per recording, predicted by the fit on the others
+    modes: dict                         # the spectrum check (spectrum_check)
     cost: float
     evaluations: int
     report: dict = field(default_factory=dict)
@@ -116,13 +243,24 @@ class IdentificationResult:
     correlation: dict = field(default_factory=dict)
     #: (ratio, bias): the recorded strain is ratio * model strain + bias (1, 0 unless fitted).
     strain_output: tuple = (1.0, 0.0)
+    #: per recording the user kept out of the fit (``held_out``)
+    held_out: list = field(default_factory=list)
+    #: the solver stopped on a tolerance (True), not on its evaluation limit
+    converged: bool = True
+    solver_message: str = ""
+    #: parameters on a bound of the search: [{parameter, side, value, physical}]
+    at_bound: list = field(default_factory=list)
+    #: measured keys the identified link changes: {key: {file, written, why}}
+    rewritten: dict = field(default_factory=dict)
+    #: pairs the experiments cannot separate: [{a, b, correlation}]
+    inseparable: list = field(default_factory=list)
 
 
 def _spectral_start(nominal: LinkParameters, recs: Sequence[Recording]) -> LinkParameters:
     """Scale EJ so the model's first hub-free bending mode sits at the strain spectrum's peak
     closest to it (frequencies scale as sqrt(EJ) at fixed mass and geometry)."""
     f_model = float(hub_free_modes(FlexibleLinkModel(nominal)).bending_hz[0])
-    peaks = np.concatenate([strain_peaks(r, 4) for r in recs])
+    peaks = np.array([p["hz"] for p in merged_peaks(recs)])
     near = peaks[(peaks > 0.6 * f_model) & (peaks < 1.6 * f_model)]
     if near.size == 0:
         return nominal
@@ -137,14 +275,226 @@ def _spectral_start(nominal: LinkParameters, recs: Sequence[Recording]) -> LinkP
     return start
 
 
+class _Problem:
+    """The output-error problem on a set of recordings: the parameter map theta -> link, its
+    bounds, the weighted residuals, and the solver run. ``weights`` (per recording: hub angle,
+    strain, 1 / sqrt(samples)) may be replaced between solves (the second stage)."""
+
+    def __init__(self, recordings: Sequence[Recording], start: LinkParameters, names: dict,
+                 fit_strain_gauge: bool, strain_scale: float, torque_limit: float, weights=None):
+        self.recordings = list(recordings)
+        self.torque_limit = torque_limit
+        self.start = start
+        self.start_dict = start.to_dict()
+        self.names = names
+        self.keys = list(names) + (["strain_gauge_gain", "strain_bias"] if fit_strain_gauge else [])
+        self.n_link = len(names)
+        # Nuisance parameters after the keys: each recording's true start angle, in encoder
+        # steps from its first (quantised) sample. The replay runs open loop under the recorded
+        # commands, so a start half a count off swings through the whole record; the fit
+        # bent the frictions and the offset to absorb it (viscous friction 20-40 % low).
+        self.resolution = [max(sensor_noise(r)[0] * math.sqrt(12.0), 1e-12)
+                           for r in self.recordings]
+        self.n_theta = len(self.keys) + len(self.recordings)
+        self.fit_strain_gauge = fit_strain_gauge
+        self.strain_scale = strain_scale
+        self.lower, self.upper = _bounds(names, self.start_dict, torque_limit)
+        if fit_strain_gauge:
+            self.lower += [-1.0, -10.0]      # gain within a factor e; bias within 10 strain spreads
+            self.upper += [1.0, 10.0]
+        self.lower += [-1.0] * len(self.recordings)      # within a count of the first sample
+        self.upper += [1.0] * len(self.recordings)
+        self.weights = weights if weights is not None else [
+            (1.0 / max(np.std(r.position), 1e-9), 1.0 / max(np.std(r.strain), 1e-12),
+             1.0 / math.sqrt(len(r.t))) for r in self.recordings]
+        self._size = sum(2 * len(r.t) for r in self.recordings)
+
+    def strain_map(self, theta: np.ndarray) -> tuple[float, float]:
+        if not self.fit_strain_gauge:
+            return 1.0, 0.0
+        return math.exp(theta[self.n_link]), self.strain_scale * theta[self.n_link + 1]
+
+    def to_params(self, theta: np.ndarray) -> LinkParameters:
+        sd = self.start_dict
+        changes = {}
+        if self.fit_strain_gauge:
+            changes["strain_gauge_gain"] = sd["strain_gauge_gain"] * math.exp(theta[self.n_link])
+        for th, key in zip(theta[:self.n_link], self.keys):
+            kind, scale = self.names[key]
+            if kind == "log":
+                changes[key] = sd[key] * math.exp(th)
+            else:
+                changes[key] = max(0.0, sd[key] + scale * th) if key != "torque_offset" \
+                    else sd[key] + scale * th
+        if "flexural_stiffness" in changes:
+            # E follows EJ so the file's section check (E a b^3 / 12 = EJ) holds: the
+            # geometry is measured, so a changed EJ says the material is not what the file
+            # claims (reported to the user as a rewritten measured key)
+            changes["young_modulus"] = (sd["young_modulus"] * changes["flexural_stiffness"]
+                                        / sd["flexural_stiffness"])
+        # plain floats: the link is written to YAML, which does not know numpy scalars
+        return self.start.replace(**{k: float(v) for k, v in changes.items()})
+
+    def start_angles(self, theta: np.ndarray) -> list[float]:
+        k = len(self.keys)
+        return [float(r.position[0]) + res * float(th) for r, res, th in
+                zip(self.recordings, self.resolution, theta[k:k + len(self.recordings)])]
+
+    def simulate(self, theta: np.ndarray, pool) -> list[tuple[np.ndarray, np.ndarray]]:
+        p = self.to_params(theta)
+        return list(pool.map(lambda args: simulate_recording(p, args[0], q0=args[1]),
+                             zip(self.recordings, self.start_angles(theta))))
+
+    def residuals(self, theta: np.ndarray, pool) -> np.ndarray:
+        try:
+            simulated = self.simulate(theta, pool)
+        except (ValueError, FloatingPointError):
+            return np.full(self._size, 1e3)
+        ratio, bias = self.strain_map(theta)
+        out = []
+        for r, (wq, ws, wn), (q, s) in zip(self.recordings, self.weights, simulated):
+            out.append(wn * wq * (q - r.position))
+            out.append(wn * ws * (ratio * s + bias - r.strain))
+        return np.concatenate(out)
+
+    def solve(self, theta0: np.ndarray, max_nfev: int, pool, verbose: int = 0):
+        # dogbox, not trf: the frictions start at 0, on their lower bound, and trf's scaling by
+        # the distance to the bound freezes a variable that starts there (a short recording's fit
+        # did not move from its start in 8 evaluations; dogbox converged in 6). On the long
+        # identify preset both reach the same optimum.
+        return scipy.optimize.least_squares(lambda th: self.residuals(th, pool), theta0,
+                                            bounds=(self.lower, self.upper), method="dogbox",
+                                            x_scale=1.0, diff_step=1e-4, max_nfev=max_nfev,
+                                            verbose=verbose)
+
+    def residual_weights(self, theta: np.ndarray, pool) -> list[tuple]:
+        """Each recording's channels weighted by 1 / their residual RMS at ``theta``."""
+        ratio, bias = self.strain_map(theta)
+        out = []
+        for r, (_, _, wn), (q, s) in zip(self.recordings, self.weights, self.simulate(theta, pool)):
+            out.append((1.0 / max(float(np.sqrt(np.mean((q - r.position) ** 2))), 1e-9),
+                        1.0 / max(float(np.sqrt(np.mean((ratio * s + bias - r.strain) ** 2))), 1e-12),
+                        wn))
+        return out
+
+    def segments(self) -> list[tuple]:
+        """Per recording, the (start, stop) of its hub-angle and strain residuals."""
+        out, base = [], 0
+        for r in self.recordings:
+            n = len(r.t)
+            out.append(((base, base + n), (base + n, base + 2 * n)))
+            base += 2 * n
+        return out
+
+    def block_index(self, block_s: float) -> np.ndarray:
+        """For each residual, the number of its block: ``block_s`` of one recording, both
+        channels together (their errors at one time are correlated too)."""
+        out, base = [], 0
+        for r in self.recordings:
+            dt = float(np.median(np.diff(r.t)))
+            per = max(1, int(round(block_s / dt)))
+            b = np.arange(len(r.t)) // per
+            out += [base + b, base + b]
+            base += int(b[-1]) + 1
+        return np.concatenate(out)
+
+
+def _bounds(names: dict, start: dict, torque_limit: float) -> tuple[list, list]:
+    """The search box in theta: log parameters within a factor e^3 of the start and inside
+    the parameter's validated range; linear ones from their physical 0 (frictions) or
+    -torque_limit / 2 (offset) up to torque_limit / 2."""
+    specs = {f.name: f.metadata for f in dataclasses.fields(LinkParameters)}
+    lower, upper = [], []
+    for key, (kind, scale) in names.items():
+        if kind == "log":
+            high = specs[key].get("high")
+            up = 3.0 if high is None else min(3.0, math.log(0.999 * high / start[key]))
+            lower.append(-3.0)
+            upper.append(up)
+        elif key == "torque_offset":
+            lower.append(-0.5 * torque_limit / scale)
+            upper.append(0.5 * torque_limit / scale)
+        else:
+            lower.append(-start[key] / scale)
+            upper.append(0.5 * torque_limit / scale)
+    return lower, upper
+
+
+#: Length of the residual blocks the interval method sums over [s]: longer than the errors'
+#: correlation (a hub resting in one encoder count for tens of ms, the drive's 50 Hz burst
+#: ringing for 0.05 s, a model error that follows the motion), short enough that a 4-8 s
+#: recording gives 20-40 blocks. The coverage study (docs/identification-uncertainty.md)
+#: measured the intervals with this value.
+BLOCK_S = 0.25
+#: The covariance the intervals come from (``white``, ``block`` or ``shift``, :func:`_covariance`);
+#: the others are reported beside it (``ci95_white`` ...).
+INTERVAL_METHOD = "block"
+#: Random lags drawn for the ``shift`` covariance (:func:`_covariance`).
+SHIFT_REPLICATES = 400
+#: Correlation beyond which two estimates are reported as not separable by the experiments.
+CORRELATION_WARN = 0.9
+
+
+def _covariance(jac: np.ndarray, fun: np.ndarray, blocks: np.ndarray, segments: Sequence[tuple],
+                replicates: int = SHIFT_REPLICATES, seed: int = 0) -> dict[str, np.ndarray]:
+    """Covariances of theta at the optimum, each of shape (n, n).
+
+    ``white``: s^2 (J^T J)^-1, valid only for white residuals of one variance.
+    ``block``: the block sandwich (J^T J)^-1 (sum_b g_b g_b^T) (J^T J)^-1, g_b = J_b^T r_b over
+    blocks of consecutive samples (``blocks``: each residual's block), times B / (B - n).
+    ``shift``: the linearised estimate's spread when each recording's residuals (both channels
+    together, ``segments``: per recording the (start, stop) of its channels in ``fun``) are
+    shifted circularly by a random lag: the whole error process (noise, quantisation, the
+    drive's periodic burst, model error) with its correlation at every lag, taken as
+    stationary with a random phase to the excitation; ``replicates`` draws, seeded.
+    """
+    m, n = jac.shape
+    if fun.shape != (m,) or blocks.shape != (m,):
+        raise ValueError(f"jacobian {jac.shape}, residuals {fun.shape}, blocks {blocks.shape}")
+    try:
+        bread = np.linalg.inv(jac.T @ jac)
+    except np.linalg.LinAlgError:
+        nan = np.full((n, n), np.nan)
+        return {"white": nan, "block": nan, "shift": nan}
+    white = float(fun @ fun) / max(m - n, 1) * bread
+    n_blocks = int(blocks.max()) + 1
+    g = np.zeros((n_blocks, n))
+    np.add.at(g, blocks, jac * fun[:, None])
+    block = bread @ (g.T @ g * n_blocks / max(n_blocks - n, 1)) @ bread
+    gain = bread @ jac.T                        # (n, m): residual -> linearised step
+    rng = np.random.default_rng(seed)
+    deltas = np.empty((replicates, n))
+    shifted = np.empty_like(fun)
+    for k in range(replicates):
+        for channels in segments:
+            length = channels[0][1] - channels[0][0]
+            lag = int(rng.integers(length))
+            for a, b in channels:
+                shifted[a:b] = np.roll(fun[a:b], lag)
+        deltas[k] = gain @ shifted
+    return {"white": white, "block": block, "shift": deltas.T @ deltas / replicates}
+
+
 def identify(recordings: Sequence[Recording], nominal: LinkParameters, *,
              held_out: Sequence[Recording] = (), fit_tip_mass: bool = False,
              fit_strain_gauge: bool = False, reweight: bool = True,
-             max_nfev: int = 60, verbose: int = 0) -> IdentificationResult:
-    """Fit the link to ``recordings``; report the fit on them and on ``held_out``.
+             max_nfev: int = 60, cross_validate: bool = True, cross_nfev: int = 12,
+             verbose: int = 0) -> IdentificationResult:
+    """Fit the link to all ``recordings``; validate leaving each out in turn; score
+    ``held_out`` (recordings the user keeps apart, none by default).
 
     ``max_nfev`` bounds each of the two stages (the second, ``reweight``, re-fits from the
     first's optimum with each channel of each recording weighted by its residual RMS there).
+    The result says whether the solver converged within it (``converged``) and which
+    parameters ended on a bound of the search (``at_bound``).
+
+    Validation (``cross_validate``, with two recordings or more): for each recording, the fit
+    on the others (from the full fit's optimum, at most ``cross_nfev`` evaluations) predicts it;
+    ``validation`` holds its NRMSE per recording and how far each estimate moved.
+
+    Intervals: the block sandwich covariance (:func:`_covariance`, blocks of :data:`BLOCK_S`),
+    whose coverage the study in docs/identification-uncertainty.md measured; the white-noise
+    interval of earlier versions stays in each estimate as ``ci95_white`` for comparison.
 
     With ``fit_strain_gauge`` the strain channel's calibration is fitted too: the recorded
     strain is the plant's volts divided by ``nominal.strain_gauge_gain``, so an amplifier whose
@@ -160,84 +510,17 @@ def identify(recordings: Sequence[Recording], nominal: LinkParameters, *,
     if fit_tip_mass:
         names.update(OPTIONAL)
     start = _spectral_start(nominal, recordings)
-    start_dict = start.to_dict()
-    keys = list(names)
-    n_link = len(keys)
-    # The strain map's two unknowns follow the link's in theta: log of the gain ratio, and
-    # the bias in units of the recordings' strain spread.
     strain_scale = max(float(np.std(r.strain)) for r in recordings) or 1e-6
-    if fit_strain_gauge:
-        keys += ["strain_gauge_gain", "strain_bias"]
-
-    def strain_map(theta: np.ndarray) -> tuple[float, float]:
-        if not fit_strain_gauge:
-            return 1.0, 0.0
-        return math.exp(theta[n_link]), strain_scale * theta[n_link + 1]
-
-    def to_params(theta: np.ndarray) -> LinkParameters:
-        changes = {}
-        if fit_strain_gauge:
-            changes["strain_gauge_gain"] = start_dict["strain_gauge_gain"] * math.exp(theta[n_link])
-        for th, key in zip(theta[:n_link], keys):
-            kind, scale = names[key]
-            if kind == "log":
-                changes[key] = start_dict[key] * math.exp(th)
-            else:
-                changes[key] = max(0.0, start_dict[key] + scale * th) if key != "torque_offset" \
-                    else start_dict[key] + scale * th
-        if "flexural_stiffness" in changes:
-            changes["young_modulus"] = (start_dict["young_modulus"] * changes["flexural_stiffness"]
-                                        / start_dict["flexural_stiffness"])
-        # plain floats: the link is written to YAML, which does not know numpy scalars
-        return start.replace(**{k: float(v) for k, v in changes.items()})
-
-    lower, upper = [], []
-    for key in keys[:n_link]:
-        kind, scale = names[key]
-        if kind == "log":
-            lower.append(-3.0)
-            upper.append(3.0)
-        elif key == "torque_offset":
-            lower.append(-0.5 * nominal.torque_limit / scale)
-            upper.append(0.5 * nominal.torque_limit / scale)
-        else:
-            lower.append(-start_dict[key] / scale)
-            upper.append(0.5 * nominal.torque_limit / scale)
-    if fit_strain_gauge:
-        lower += [-1.0, -10.0]      # gain within a factor e; bias within 10 strain spreads
-        upper += [1.0, 10.0]
-    weights = [(1.0 / max(np.std(r.position), 1e-9), 1.0 / max(np.std(r.strain), 1e-12),
-                1.0 / math.sqrt(len(r.t))) for r in recordings]
-
-    def residuals(theta):
-        try:
-            p = to_params(theta)
-        except ValueError:
-            return np.full(sum(2 * len(r.t) for r in recordings), 1e3)
-        ratio, bias = strain_map(theta)
-        try:
-            simulated = list(pool.map(lambda r: simulate_recording(p, r), recordings))
-        except FloatingPointError:
-            return np.full(sum(2 * len(rr.t) for rr in recordings), 1e3)
-        out = []
-        for r, (wq, ws, wn), (q, s) in zip(recordings, weights, simulated):
-            out.append(wn * wq * (q - r.position))
-            out.append(wn * ws * (ratio * s + bias - r.strain))
-        return np.concatenate(out)
-
-    theta0 = np.zeros(len(keys))
+    problem = _Problem(recordings, start, names, fit_strain_gauge, strain_scale,
+                       nominal.torque_limit)
+    keys = problem.keys
     # The recordings are simulated at the same time, one thread each (the integrator's loop
     # releases the GIL): the same numbers as one after the other, in a fraction of the time
     # on a multi-core machine.
     pool = ThreadPoolExecutor(max_workers=max(1, min(len(recordings), os.cpu_count() or 1)))
     try:
-        # dogbox, not trf: the frictions start at 0, on their lower bound, and trf's scaling by
-        # the distance to the bound freezes a variable that starts there (a short recording's fit
-        # did not move from its start in 8 evaluations; dogbox converged in 6). On the long
-        # identify preset both reach the same optimum.
-        sol = scipy.optimize.least_squares(residuals, theta0, bounds=(lower, upper),
-                                           method="dogbox", x_scale=1.0, diff_step=1e-4,
-                                           max_nfev=max_nfev, verbose=verbose)
+        sol = problem.solve(np.zeros(problem.n_theta), max_nfev, pool, verbose)
+        nfev = int(sol.nfev)
         if reweight:
             # Second stage, from the first optimum: each recording's channel weighted by its
             # residual RMS there (the noise it shows, as maximum likelihood weights it), not by
@@ -246,58 +529,131 @@ def identify(recordings: Sequence[Recording], nominal: LinkParameters, *,
             # spread is of the order of the quantisation, its quantisation error (a deterministic
             # function of the angle, not noise) outweighs the other recordings' hub motion, and
             # the friction came out biased (viscous -44 %; -11 % after this stage).
-            p1, (ratio, bias) = to_params(sol.x), strain_map(sol.x)
-            new_weights = []
-            for r, (_, _, wn) in zip(recordings, weights):
-                q, s = simulate_recording(p1, r)
-                new_weights.append((1.0 / max(float(np.sqrt(np.mean((q - r.position) ** 2))), 1e-9),
-                                    1.0 / max(float(np.sqrt(np.mean((ratio * s + bias - r.strain) ** 2))), 1e-12),
-                                    wn))
-            weights[:] = new_weights
-            sol = scipy.optimize.least_squares(residuals, sol.x, bounds=(lower, upper),
-                                               method="dogbox", x_scale=1.0, diff_step=1e-4,
-                                               max_nfev=max_nfev, verbose=verbose)
+            problem.weights = problem.residual_weights(sol.x, pool)
+            sol = problem.solve(sol.x, max_nfev, pool, verbose)
+            nfev += int(sol.nfev)
+        validation = []
+        if cross_validate and len(recordings) >= 2:
+            validation = _leave_one_out(problem, sol.x, cross_nfev, pool)
     finally:
         pool.shutdown()
-    best = to_params(sol.x)
-    best_ratio, best_bias = strain_map(sol.x)
-    m, n = sol.fun.size, len(keys)
-    s2 = 2.0 * sol.cost / max(m - n, 1)
-    try:
-        cov = s2 * np.linalg.inv(sol.jac.T @ sol.jac)
-    except np.linalg.LinAlgError:
-        cov = np.full((n, n), np.nan)
+    best = problem.to_params(sol.x)
+    best_ratio, best_bias = problem.strain_map(sol.x)
+    covs = _covariance(sol.jac, sol.fun, problem.block_index(BLOCK_S), problem.segments())
+    # the link's estimates only (the marginal of the start angles' nuisance)
+    covs = {k: v[:len(keys), :len(keys)] for k, v in covs.items()}
+    cov = covs[INTERVAL_METHOD]
     estimates = {}
+    start_dict = problem.start_dict
     best_dict = {**best.to_dict(), "strain_bias": best_bias}
     starts = {**start_dict, "strain_bias": 0.0}
     nominals = {**nominal.to_dict(), "strain_bias": 0.0}
     kinds = {**names, "strain_gauge_gain": ("log", None), "strain_bias": ("lin", strain_scale)}
     for i, key in enumerate(keys):
         kind, scale = kinds[key]
-        sd_theta = math.sqrt(cov[i, i]) if cov[i, i] >= 0 else math.nan
         value = best_dict[key]
-        sigma = value * sd_theta if kind == "log" else scale * sd_theta
-        estimates[key] = {"value": value, "sigma": sigma, "ci95": [value - 1.96 * sigma,
-                                                                   value + 1.96 * sigma],
-                          "start": starts[key], "nominal": nominals[key]}
+        row = {"value": value, "start": starts[key], "nominal": nominals[key]}
+        for suffix, c in (("", cov), *((f"_{k}", v) for k, v in covs.items())):
+            sd_theta = math.sqrt(c[i, i]) if c[i, i] >= 0 else math.nan
+            if kind == "log":
+                # an interval in log(value) (where the fit works), mapped back: positive
+                lo, hi = value * math.exp(-1.96 * sd_theta), value * math.exp(1.96 * sd_theta)
+                sigma = value * sd_theta
+            else:
+                sigma = scale * sd_theta
+                lo, hi = value - 1.96 * sigma, value + 1.96 * sigma
+            row[f"sigma{suffix}"] = sigma
+            row[f"ci95{suffix}"] = [lo, hi]
+        estimates[key] = row
+    at_bound = []
+    span = np.asarray(problem.upper) - np.asarray(problem.lower)
+    for i, key in enumerate(keys):
+        for side, b in (("lower", problem.lower[i]), ("upper", problem.upper[i])):
+            if abs(sol.x[i] - b) <= 1e-3 * span[i]:
+                # a friction at 0 is a physical bound (the data show none of it), not the edge
+                # of the search box
+                at_bound.append({"parameter": key, "side": side, "value": best_dict[key],
+                                 "physical": side == "lower" and names.get(key, ("",))[0] == "lin"
+                                 and key != "torque_offset"})
 
-    def scores(recs):
-        out = []
-        for r in recs:
-            q, s = simulate_recording(best, r)
-            out.append({"bag": r.meta.get("bag", r.meta.get("kind", "")),
-                        "nrmse_q_pct": nrmse(r.position, q),
-                        "nrmse_strain_pct": nrmse(r.strain, best_ratio * s + best_bias)})
-        return out
+    fit_scores = [score(r, q, best_ratio * s + best_bias) for r, (q, s) in
+                  zip(recordings, problem.simulate(sol.x, _Serial()))]
 
-    measured = sorted(set(np.round(np.concatenate([strain_peaks(r, 3) for r in recordings]), 2)))
-    model_modes = hub_free_modes(FlexibleLinkModel(best)).bending_hz[:4]
-    return IdentificationResult(best, estimates, scores(recordings), scores(held_out),
-                                {"measured_strain_peaks_hz": [float(x) for x in measured],
-                                 "model_hub_free_bending_hz": [float(x) for x in model_modes]},
-                                float(sol.cost), int(sol.nfev),
-                                correlation=_correlation(cov, keys),
-                                strain_output=(best_ratio, best_bias))
+    modes = spectrum_check(recordings, best)
+    rewritten = {}
+    if best.young_modulus != nominal.young_modulus:
+        rewritten["young_modulus"] = {"file": nominal.young_modulus, "written": best.young_modulus,
+                                      "why": "so that EJ = E a b^3 / 12 holds for the fitted EJ "
+                                             "and the measured section"}
+    correlation = _correlation(cov, keys)
+    return IdentificationResult(best, estimates, fit_scores, validation, modes,
+                                float(sol.cost), nfev, correlation=correlation,
+                                strain_output=(best_ratio, best_bias),
+                                held_out=[_predict(best, r, best_ratio, best_bias)
+                                          for r in held_out], converged=bool(sol.status > 0),
+                                solver_message=str(sol.message), at_bound=at_bound,
+                                rewritten=rewritten, inseparable=_inseparable(correlation))
+
+
+def _label(rec: Recording) -> str:
+    return str(rec.meta.get("bag", rec.meta.get("kind", "")))
+
+
+def _leave_one_out(problem: _Problem, theta: np.ndarray, max_nfev: int, pool) -> list[dict]:
+    """Each recording predicted by the fit on the others (warm from ``theta``, the full fit's
+    optimum, with its weights): NRMSE per recording and each estimate's relative shift."""
+    out = []
+    full = problem.to_params(theta).to_dict()
+    for i, rec in enumerate(problem.recordings):
+        rest = _Problem([r for j, r in enumerate(problem.recordings) if j != i], problem.start,
+                        problem.names, problem.fit_strain_gauge, problem.strain_scale,
+                        problem.torque_limit,
+                        weights=[w for j, w in enumerate(problem.weights) if j != i])
+        warm = np.delete(np.asarray(theta, dtype=float), len(problem.keys) + i)
+        sol = rest.solve(warm, max_nfev, pool)
+        p = rest.to_params(sol.x)
+        ratio, bias = rest.strain_map(sol.x)
+        pd = p.to_dict()
+        out.append({**_predict(p, rec, ratio, bias), "left_out": i,
+                    "converged": bool(sol.status > 0), "evaluations": int(sol.nfev),
+                    "relative_shift": {k: (pd[k] - full[k]) / full[k] if full[k] else
+                                       pd[k] - full[k] for k in problem.names}})
+    return out
+
+
+class _Serial:
+    """``map`` in the calling thread (the pool interface of :meth:`_Problem.simulate`)."""
+
+    @staticmethod
+    def map(fn, items):
+        return [fn(x) for x in items]
+
+
+def _predict(params: LinkParameters, rec: Recording, ratio: float, bias: float) -> dict:
+    """Score ``params`` on a recording it was not fitted to: only the start angle (an initial
+    condition, within a count of the first sample) is fitted to it, then the NRMSE."""
+    res = max(sensor_noise(rec)[0] * math.sqrt(12.0), 1e-12)
+
+    def cost(shift: float) -> float:
+        q, _ = simulate_recording(params, rec, q0=float(rec.position[0]) + res * shift)
+        return float(np.mean((q - rec.position) ** 2))
+
+    best = scipy.optimize.minimize_scalar(cost, bounds=(-1.0, 1.0), method="bounded",
+                                          options={"xatol": 0.02})
+    q, s = simulate_recording(params, rec, q0=float(rec.position[0]) + res * best.x)
+    return score(rec, q, ratio * s + bias)
+
+
+def _inseparable(correlation: dict) -> list[dict]:
+    """Pairs of estimates whose correlation is beyond :data:`CORRELATION_WARN` in size."""
+    keys = list(correlation)
+    out = []
+    for i, a in enumerate(keys):
+        for b in keys[i + 1:]:
+            r = correlation[a][b]
+            if math.isfinite(r) and abs(r) >= CORRELATION_WARN:
+                out.append({"a": a, "b": b, "correlation": r})
+    return out
 
 
 def _correlation(cov: np.ndarray, keys: Sequence[str]) -> dict:
@@ -309,3 +665,120 @@ def _correlation(cov: np.ndarray, keys: Sequence[str]) -> dict:
     sd = np.sqrt(np.where(np.diag(cov) > 0, np.diag(cov), np.nan))
     corr = cov / np.outer(sd, sd)
     return {a: {b: float(corr[i, j]) for j, b in enumerate(keys)} for i, a in enumerate(keys)}
+
+
+@dataclass(frozen=True)
+class QualityThresholds:
+    """What ``flexlink-identify`` accepts (docs/your-rig.md, "Quality gates").
+
+    Attributes
+    ----------
+    nrmse_q_pct : float
+        Largest NRMSE of the hub angle beyond the encoder's quantisation (:func:`score`), in
+        the fit and in validation [%]. 5 %: a model whose
+        hub response is off by more than that misplaces the rigid motion a controller is
+        designed on (the identified synthetic rigs reach 0.1-0.5 %).
+    nrmse_strain_pct : float
+        Largest NRMSE of the strain beyond its white noise [%]. 30 %: the drive's periodic
+        burst stays in it (the simulated gauge gives 2-10 % on the identify preset), but a
+        model whose vibration is off by a third has its modes wrong.
+    stiffness_ratio : float
+        The fitted EJ may differ from the file's E a b^3 / 12 by at most this factor. 1.3: a
+        handbook modulus is good to about +-10 % for metals and +-20 % for composites, the
+        thickness enters cubed (a 3 % calliper error is 9 %); beyond, the geometry, the mass or
+        the material in the file is not the rig's.
+    torque_gain_ratio : float
+        The fitted torque gain may differ from 1 by at most this factor. The gravity moment
+        (from length and mass) calibrates the drive; a gain 30 % off says the mass or length is
+        wrong, or the drive's scaling is set wrong (check it before identifying).
+    """
+
+    nrmse_q_pct: float = 5.0
+    nrmse_strain_pct: float = 30.0
+    stiffness_ratio: float = 1.3
+    torque_gain_ratio: float = 1.3
+
+
+def quality_gates(result: IdentificationResult, measured: LinkParameters,
+                  thresholds: QualityThresholds = QualityThresholds()) -> tuple[list[dict], list[dict]]:
+    """Judge an identification: (failures, notes), each a list of ``{gate, message, hint}``.
+
+    Gates: ``nrmse`` (fit or validation beyond the thresholds), ``bound`` (an estimate on the
+    edge of the search; a friction at its physical 0 is a note), ``convergence`` (the solver
+    stopped on its evaluation limit, or a leave-one-out refit did), ``geometry`` (stiffness or
+    torque gain beyond what the measured file allows). Notes: measured keys the link file
+    changes, pairs of estimates the experiments cannot separate.
+    """
+    fail, notes = [], []
+    t = thresholds
+    for label, rows in (("fit", result.fit), ("validation (left out of the fit)", result.validation),
+                        ("held out", result.held_out)):
+        for r in rows:
+            bad = [f"{name} NRMSE beyond the sensor noise {r[key]:.1f} % > {lim:g} %"
+                   for name, key, lim in
+                   (("hub angle", "nrmse_q_model_pct", t.nrmse_q_pct),
+                    ("strain", "nrmse_strain_model_pct", t.nrmse_strain_pct))
+                   if not (r[key] <= lim)]
+            if bad:
+                fail.append({"gate": "nrmse", "message": f"{label}: {r['bag']}: " + ", ".join(bad),
+                             "hint": "look at the overlay plots; check the link file's geometry "
+                                     "and mass, that the bag is an identification run at rest "
+                                     "at its start, and the strain gauge's gain "
+                                     "(--fit-strain-gauge)"})
+    if not result.converged:
+        fail.append({"gate": "convergence",
+                     "message": f"the fit stopped on its evaluation limit ({result.evaluations} "
+                                f"evaluations): {result.solver_message}",
+                     "hint": "raise --max-evaluations; if it still does not converge, the start "
+                             "(the link file) is too far from the rig"})
+    for v in result.validation:
+        if not v["converged"]:
+            fail.append({"gate": "convergence",
+                         "message": f"the fit without {v['bag']} did not converge in "
+                                    f"{v['evaluations']} evaluations",
+                         "hint": "raise --max-evaluations; a fit that moves far without one "
+                                 "recording depends on that recording alone"})
+    for b in result.at_bound:
+        entry = {"gate": "bound", "message": f"{b['parameter']} = {b['value']:.4g} ends on the "
+                                             f"{b['side']} bound of the search",
+                 "hint": "the data cannot place it inside a physical range: the model or the "
+                         "link file does not describe this rig (check geometry, mass, mounting)"}
+        if b["physical"]:
+            notes.append({**entry, "message": f"{b['parameter']} = 0: the data show none of it "
+                                              "(its physical lower bound)",
+                          "hint": "fine if the hub runs freely; otherwise add a run with more "
+                                  "hub motion"})
+        else:
+            fail.append(entry)
+    ej_file = measured.young_modulus * measured.width * measured.thickness ** 3 / 12.0
+    ej = result.params.flexural_stiffness
+    ratio = ej / ej_file
+    if not (1 / t.stiffness_ratio <= ratio <= t.stiffness_ratio):
+        fail.append({"gate": "geometry",
+                     "message": f"the fitted EJ = {ej:.4g} N m^2 is {ratio:.3g} times the file's "
+                                f"E a b^3 / 12 = {ej_file:.4g} N m^2 (E {measured.young_modulus:.4g} "
+                                f"Pa would have to be {measured.young_modulus * ratio:.4g} Pa; "
+                                f"allowed factor {t.stiffness_ratio:g})",
+                     "hint": "the file's geometry (length, width, thickness), mass per length or "
+                             "material is not the rig's: measure them again (docs/your-rig.md "
+                             "step 1) and start from that file"})
+    gain = result.params.torque_gain
+    if not (1 / t.torque_gain_ratio <= gain <= t.torque_gain_ratio):
+        fail.append({"gate": "geometry",
+                     "message": f"the fitted torque gain {gain:.4g} is beyond a factor "
+                                f"{t.torque_gain_ratio:g} of 1",
+                     "hint": "the gravity moment, from the file's length and mass, calibrates "
+                             "the drive: check length, mass per length, tip mass and mounting, "
+                             "and the drive's torque scaling"})
+    for key, r in result.rewritten.items():
+        notes.append({"gate": "rewritten", "message": f"{key} written as {r['written']:.4g} "
+                                                      f"(the file has {r['file']:.4g}): {r['why']}",
+                      "hint": "if you trust the file's value, the geometry is what differs"})
+    for pair in result.inseparable:
+        notes.append({"gate": "correlation",
+                      "message": f"{pair['a']} and {pair['b']} correlate at "
+                                 f"{pair['correlation']:+.2f}: the experiments cannot separate "
+                                 "them, each interval alone means little",
+                      "hint": "add an experiment that moves them differently (for the "
+                              "frictions: a run with faster and slower hub motion)"})
+    return fail, notes

@@ -97,7 +97,7 @@ def identified():
     # 20 evaluations per stage: the fit has converged there (relative errors EJ 1.1e-4, J 1.6e-4,
     # gain 6e-6, damping 3e-3, Coulomb 1e-2, viscous 0.11; held-out NRMSE 0.29 %), the same as
     # with 30 to two digits; 12 stop short (viscous friction 100 % off, Coulomb 64 %).
-    res = identify(recs, nominal, held_out=[held], max_nfev=20)
+    res = identify(recs, nominal, held_out=[held], max_nfev=20, cross_validate=False)
     return res, truth.to_dict()
 
 
@@ -114,7 +114,7 @@ def test_identification_recovers_a_simulated_rig(identified):
     for key in ("rayleigh_alpha", "rayleigh_beta", "hub_coulomb_friction"):
         assert _rel(identified, key) < 0.25, key
     res, _ = identified
-    assert res.validation[0]["nrmse_q_pct"] < 5.0
+    assert res.held_out[0]["nrmse_q_pct"] < 5.0
 
 
 @pytest.mark.slow
@@ -122,7 +122,10 @@ def test_identification_recovers_the_viscous_friction(identified):
     assert _rel(identified, "hub_viscous_friction") < 0.25
 
 
-def test_identify_cli_writes_report_link_and_plots(tmp_path, capsys):
+def test_identify_cli_refuses_an_unconverged_fit_and_writes_it_only_when_forced(tmp_path, capsys):
+    """One evaluation cannot converge: exit 1, the report says which gate and what to try, no
+    link file; with --force the file is written, marked as failed in its first lines, and
+    still a link file the nodes accept. Every bag is fitted and validated by leaving it out."""
     import json
 
     from flexlink_sim.identify_cli import main
@@ -133,14 +136,26 @@ def test_identify_cli_writes_report_link_and_plots(tmp_path, capsys):
         write_bag(run_experiment(model, exp, rig_config=RigConfig(seed=i)), tmp_path / f"b{i}")
         bags.append(str(tmp_path / f"b{i}"))
     out = tmp_path / "link.yaml"
-    rc = main(bags + ["--params", str(CONFIG / "link_table1.yaml"), "--max-evaluations", "1",
-                      "--json", str(tmp_path / "id.json"), "--output", str(out),
-                      "--plot", str(tmp_path / "plots")])
-    assert rc == 0
+    args = bags + ["--params", str(CONFIG / "link_table1.yaml"), "--max-evaluations", "1",
+                   "--json", str(tmp_path / "id.json"), "--output", str(out),
+                   "--plot", str(tmp_path / "plots")]
+    assert main(args) == 1
+    err = capsys.readouterr().err
+    assert "FAILED (convergence)" in err and "raise --max-evaluations" in err
+    assert "no link file written" in err and not out.exists()
     report = json.loads((tmp_path / "id.json").read_text())
+    assert not report["passed"] and report["link_file"] is None
+    assert "convergence" in {f["gate"] for f in report["failures"]}
     assert set(report["parameters"]) >= {"flexural_stiffness", "torque_gain", "hub_coulomb_friction"}
-    assert report["held_out_bags"] == bags[-1:] and len(report["validation"]) == 1
+    assert report["held_out_bags"] == [] and report["fitted_bags"] == bags
+    assert [v["bag"] for v in report["validation"]] == bags      # each left out once
     assert all(Path(p).exists() for p in report["plots"])
+    assert any(p.endswith("spectrum.png") for p in report["plots"])
+
+    assert main(args + ["--force"]) == 1
+    assert "marked as failed" in capsys.readouterr().err
+    text = out.read_text()
+    assert text.startswith("# FAILED the identification's quality gates")
     assert load_parameters(out).length == 1.5          # a link file the nodes accept
     assert main([str(tmp_path / "nope"), "--params", str(CONFIG / "link_table1.yaml")]) == 2
     assert "does not exist" in capsys.readouterr().err
@@ -166,12 +181,12 @@ def test_identification_fits_the_strain_gauge_gain_and_bias():
         rec = run_experiment(model, exp, rig_config=RigConfig(seed=i))
         rec.strain = rec.strain * (true_gain / nominal.strain_gauge_gain) + bias
         recs.append(rec)
-    res = identify(recs, nominal, fit_strain_gauge=True, max_nfev=12)
+    res = identify(recs, nominal, fit_strain_gauge=True, max_nfev=12, cross_validate=False)
     gain = res.estimates["strain_gauge_gain"]["value"]
     assert abs(gain - true_gain) / true_gain < 0.02, gain
     assert res.params.strain_gauge_gain == pytest.approx(gain)
     assert abs(res.estimates["strain_bias"]["value"] - bias) < 0.1 * bias
     assert abs(res.estimates["flexural_stiffness"]["value"] - ej) / ej < 0.02
     assert res.fit[0]["nrmse_strain_pct"] < 10.0
-    plain = identify(recs, nominal, max_nfev=1)
+    plain = identify(recs, nominal, max_nfev=1, cross_validate=False)
     assert "strain_gauge_gain" not in plain.estimates and "strain_bias" not in plain.estimates
