@@ -55,7 +55,8 @@ PARAMETERS = [
     ParameterSpec("pulse_s", 0.01, "decay: length of the tap [s]", min_value=1e-4,
                   max_value=600.0, read_only=True),
     ParameterSpec("amplitude", -1.0, "excitation amplitude [N m]; -1: chosen from the link "
-                  "(hub within +-20 deg, strain within the gauge's range)", min_value=-1.0,
+                  "(hub within +-20 deg, strain within the gauge's range, hold + its feedback + "
+                  "excitation within 80 % of the torque limit)", min_value=-1.0,
                   max_value=1e3, read_only=True),
     ParameterSpec("seed", 1, "PRBS start state", min_value=1, max_value=511, read_only=True),
     ParameterSpec("exit_at_end", True, "exit with code 0 after the experiment's last sample"),

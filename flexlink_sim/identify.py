@@ -47,8 +47,9 @@ from flexlink_model.modes import hub_free_modes
 from .identification import HoldController, Recording
 
 __all__ = ["FITTED", "OPTIONAL", "simulate_recording", "identify", "IdentificationResult", "nrmse",
-           "strain_peaks", "strain_spectrum", "sensor_noise", "score", "merged_peaks", "spectrum_check", "QualityThresholds",
-           "quality_gates", "held_modes", "BLOCK_S", "CORRELATION_WARN"]
+           "strain_peaks", "strain_spectrum", "sensor_noise", "score", "merged_peaks",
+           "spectrum_check", "held_modes", "QualityThresholds", "quality_gates", "BLOCK_S",
+           "CORRELATION_WARN"]
 
 #: Fitted parameters: name -> (kind, scale). "log": fitted as log(value / start), positive;
 #: "lin": fitted as (value - start) / scale, bounded below by the parameter's range.

@@ -22,7 +22,7 @@ from ros_process import NodeProcess
 
 # Short on purpose (the run is about 40 s of process start-up and 3 s of lock-step): 1.5 s at
 # 1 kHz still holds ~25 periods of the first bending mode (~16 Hz), which is what fixes the
-# stiffness, and the PRBS bag is held out.
+# stiffness.
 EXPERIMENTS = (Experiment("chirp", q_op_deg=5.0, duration_s=1.5),
                Experiment("prbs", q_op_deg=-5.0, duration_s=1.5, f1_hz=100.0, seed=77))
 DT = 1e-3
@@ -102,18 +102,20 @@ def test_lockstep_experiments_through_the_nodes_are_identified(tmp_path):
         np.testing.assert_allclose(rec.effort[:n], expected, rtol=0, atol=1e-12)
         np.testing.assert_allclose(_torque_commands(bag), expected, rtol=0, atol=1e-12)
 
-    # 8 evaluations: the fit from the nominal start converges in about 6 on these bags (each
-    # evaluation simulates 3 s of data once per fitted parameter).
+    # Both bags fitted, each validated by the fit on the other. 30 evaluations per stage: the
+    # fit from the nominal start converges in about 6-15 on these bags (each evaluation
+    # simulates 3 s of data once per fitted parameter); the quality gates judge convergence.
     out = tmp_path / "id.json"
     save_parameters(nominal, tmp_path / "nominal.yaml")
     assert identify_main([*bags, "--params", str(tmp_path / "nominal.yaml"), "--json", str(out),
-                          "--max-evaluations", "8"]) == 0
+                          "--max-evaluations", "30"]) == 0
     report = json.loads(out.read_text())
-    assert report["held_out_bags"] == bags[-1:]
+    assert report["passed"] and report["fitted_bags"] == bags and report["held_out_bags"] == []
     found = report["parameters"]["flexural_stiffness"]["value"]
     assert abs(found - ej) / ej < 0.02, found
     assert abs(report["parameters"]["torque_gain"]["value"] - 1.05) / 1.05 < 0.05
-    assert report["validation"][0]["nrmse_q_pct"] < 5.0
+    assert [v["bag"] for v in report["validation"]] == bags
+    assert all(v["nrmse_q_pct"] < 5.0 for v in report["validation"])
 
 
 @pytest.mark.parametrize("extra, message", [

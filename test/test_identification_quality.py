@@ -67,8 +67,8 @@ def test_spectrum_check_finds_the_modes_the_model_with_the_hold_has():
     (found by its frequency response, :func:`_response_peaks`) must be among the merged peaks
     within 5 %: the hold's damping gives the mode a damping ratio of about 0.15 on this light
     hub, a half-power band of +-15 %, and the chirp's 1/f spectrum tilts that broad peak down
-    by a few percent (seen: 2.3 %); Welch bins are 0.12 Hz. Paired by the check with the model's mode, and no two peaks of one recording
-    may lie within the merge distance (main listed 48.4 / 50.9 / 52.6 Hz and missed a mode).
+    by a few percent (seen: 2.3 %); Welch bins are 0.12 Hz. Each must be paired by the check
+    with the model's mode, and no two peaks of one recording may lie within the merge distance (main listed 48.4 / 50.9 / 52.6 Hz and missed a mode).
     The hub-free modes (16.6 and 49.6 Hz) are not what a held run shows: they are reported
     for reference only."""
     params = LinkParameters()

@@ -125,16 +125,49 @@ def summarise(runs: list[dict]) -> dict:
             "passed_gates": sum(r["passed"] for r in runs)}
 
 
+SHORT = {"flexural_stiffness": "EJ", "rayleigh_alpha": "alpha", "rayleigh_beta": "beta",
+         "hub_inertia": "J_hub", "hub_viscous_friction": "viscous", "hub_coulomb_friction": "Coulomb",
+         "torque_gain": "gain", "torque_offset": "offset"}
+
+
+def markdown(runs: list[dict]) -> str:
+    """One row per rig: each parameter's error (%; the offset in mN m, its truth can be ~0)
+    and whether its interval covers the truth (a cross when not)."""
+    keys = list(runs[0]["parameters"])
+    head = "| rig | " + " | ".join(SHORT.get(k, k) for k in keys) + " | gates | covered |"
+    rows = [head, "|---" * (len(keys) + 3) + "|"]
+    for r in runs:
+        cells = []
+        for k in keys:
+            p = r["parameters"][k]
+            text = (f"{1e3 * (p['value'] - p['true']):+.2f} mN m" if k == "torque_offset"
+                    else f"{100 * p['relative_error']:+.2f} %")
+            cells.append(text + ("" if p["covered"] else " x"))
+        covered = sum(p["covered"] for p in r["parameters"].values())
+        rows.append(f"| {r['rig']} | " + " | ".join(cells)
+                    + f" | {'passed' if r['passed'] else 'failed'} | {covered}/{len(keys)} |")
+    return "\n".join(rows)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--render", metavar="JSON", help="print a results JSON as a markdown table "
+                    "and its summary, run nothing")
     ap.add_argument("--rigs", choices=("random", "named"), default="random")
     ap.add_argument("--count", type=int, default=20, help="random rigs (seeds 1000..)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--max-evaluations", type=int, default=60)
     ap.add_argument("--cross-validation", action="store_true",
                     help="also run the leave-one-experiment-out validation (default for named)")
-    ap.add_argument("--json", required=True)
+    ap.add_argument("--json")
     args = ap.parse_args(argv)
+    if args.render:
+        data = json.loads(Path(args.render).read_text())
+        print(markdown(data["runs"]))
+        print(json.dumps(summarise(data["runs"]), indent=1))
+        return 0
+    if not args.json:
+        ap.error("--json is required (where the results go)")
     nominal = LinkParameters()
     if args.rigs == "random":
         tasks = [(f"random-{1000 + i}", random_rig(nominal, 1000 + i).to_dict(), i,
