@@ -96,17 +96,18 @@ def test_spectrum_check_finds_the_modes_the_model_with_the_hold_has():
         assert np.all(np.diff(own) / own[:-1] > 0.08), own
 
 
-def test_block_and_shift_covariances_cover_correlated_noise_the_white_one_does_not():
+def test_block_covariance_covers_correlated_noise_the_white_one_does_not():
     """Linear regression y = X theta + e with AR(1) noise (rho 0.95, the correlation of a
     quantised, slowly moving hub): the estimate's covariance is (X^T X)^-1 X^T S X (X^T X)^-1
     with S_ij = s^2 rho^|i-j| / (1 - rho^2), computed here in closed form. The white-noise
     formula underestimates the spread by about sqrt((1 + rho) / (1 - rho)) = 6x; the block
-    sandwich (blocks of 250 samples, 25 times the correlation length) and the random-shift
-    estimate must be within a factor 1.6 of the truth in standard deviation (each is
-    estimated from one noise draw of 8 blocks per regressor sign change: a spread of about
-    +-30 %, so 1.6 is a 2-sigma bound), the white one below half of it."""
+    sandwich (blocks of 200 samples, 10 times the correlation length 1 / (1 - rho)) must be
+    within a factor 1.6 of the truth in standard deviation (each
+    is estimated from one noise draw of 20 blocks: a relative spread of about 1 / sqrt(20) =
+    22 % in variance terms, so 1.6 in standard deviation is beyond 2 sigma), the white one
+    below half of it."""
     rng = np.random.default_rng(5)
-    n, rho = 8000, 0.95
+    n, rho = 4000, 0.95
     t = np.arange(n) / 1000.0
     X = np.column_stack([np.sin(2 * math.pi * 0.7 * t), np.cos(2 * math.pi * 1.3 * t), np.ones(n)])
     lag = np.abs(np.subtract.outer(np.arange(n), np.arange(n)))
@@ -119,11 +120,15 @@ def test_block_and_shift_covariances_cover_correlated_noise_the_white_one_does_n
         e[k] = rho * e[k - 1] + rng.standard_normal()
     theta = bread @ X.T @ e
     fun = e - X @ theta                       # the residual at the optimum
-    covs = _covariance(X, fun, np.arange(n) // 250, [((0, n),)], replicates=400)
-    for name in ("block", "shift"):
-        ratio = np.sqrt(np.diag(covs[name])) / true_sd
-        assert np.all((ratio > 1 / 1.6) & (ratio < 1.6)), (name, ratio)
+    covs = _covariance(X, fun, np.arange(n) // 200, [((0, n),)], replicates=400)
+    ratio = np.sqrt(np.diag(covs["block"])) / true_sd
+    assert np.all((ratio > 1 / 1.6) & (ratio < 1.6)), ratio
     assert np.all(np.sqrt(np.diag(covs["white"])) / true_sd < 0.5)
+    # The shift estimate's known blind spot (why it is not the reported one): a residual
+    # shifted in time keeps its sum, which the fit made zero, so a parameter whose Jacobian
+    # column is constant (here the mean; in the link, the torque offset) gets almost no spread.
+    shift = np.sqrt(np.diag(covs["shift"])) / true_sd
+    assert shift[2] < 0.2, shift
 
 
 def test_inseparable_pairs_are_reported_from_the_correlation():
