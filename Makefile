@@ -21,7 +21,7 @@ $(STAMP): requirements.txt requirements-interfaces.txt setup.py setup.cfg packag
 	# Compile the numba kernels now (cache=True writes them next to their modules): a short
 	# offline run of both controllers calls every kernel the nodes call, so no node of the first
 	# run spends its start-up compiling (a minute on a loaded machine).
-	$(VENV)/bin/flexlink-experiment --scenario test1 --controllers mpc lq --duration 0.6 --no-progress --json /dev/null 2>/dev/null
+	$(VENV)/bin/flexlink-experiment --scenario test1 --controllers mpc lq --duration 0.6 --no-progress --json /dev/null > $(VENV)/numba-warmup.log 2>&1 || { cat $(VENV)/numba-warmup.log; exit 1; }
 	@touch $(STAMP)
 
 demo: $(STAMP)

@@ -25,7 +25,7 @@ import numpy as np
 
 __all__ = ["step_metrics", "METRIC_FIELDS", "STEP_FIELDS", "ENCODER_HALF_COUNT_DEG",
            "HUB_RANGE_DEG", "DETECTION_BAND_VOLTS", "STRAIN_NOISE_VOLTS", "sustained_oscillation",
-           "OSCILLATION_FIELDS"]
+           "OSCILLATION_FIELDS", "OSCILLATION_MIN_CYCLES"]
 
 #: Half a count of a 4000 cpr encoder with x4 decoding [deg]: 360 / 16000 / 2.
 ENCODER_HALF_COUNT_DEG = 360.0 / 16000.0 / 2.0
@@ -53,6 +53,12 @@ OSCILLATION_FLOOR_SIGMAS = 3.0
 #: is sustained rather than decaying: a 16 Hz mode damped 2.7 % (the least-damped slow mode of
 #: the Table I link) decays to 0.5 over 0.25 s; a limit cycle keeps 1.
 OSCILLATION_SUSTAINED_RATIO = 0.8
+#: Cycles the window must hold at the dominant frequency before it is judged: the decay test
+#: compares the two halves' sinusoid fits, and a fit over less than two cycles cannot tell a
+#: cycle from a slow transient's curvature (a run cut short mid-step shows a "2 Hz oscillation"
+#: in a 0.5 s window: that is the step response, not a limit cycle). With 0.5 s, the slowest
+#: oscillation judged is 8 Hz, below every mode of the link with the hub held (16 Hz and up).
+OSCILLATION_MIN_CYCLES = 4.0
 
 METRIC_FIELDS = (
     "rise_time_s", "overshoot_pct", "settling_time_s", "steady_state_error_deg", "peak_torque_nm",
@@ -119,7 +125,9 @@ def sustained_oscillation(t: Any, strain: Any, torque: Any, *, noise_std: float,
     removed), refined to a tenth of a bin by least-squares sinusoid fits. The run oscillates when
     the strain's sinusoid there is above ``OSCILLATION_FLOOR_SIGMAS`` noise standard deviations
     and does not decay: its amplitude over the second half of the window is at least
-    ``OSCILLATION_SUSTAINED_RATIO`` of the first half's.
+    ``OSCILLATION_SUSTAINED_RATIO`` of the first half's. A dominant frequency with fewer than
+    ``OSCILLATION_MIN_CYCLES`` cycles in the window is not judged (a slow transient, not a
+    cycle): ``oscillating`` is then False.
 
     Parameters
     ----------
@@ -168,7 +176,8 @@ def sustained_oscillation(t: Any, strain: Any, torque: Any, *, noise_std: float,
     a2 = _sine_amplitude(tw[half:], sw[half:], f)
     growth = a2 / a1 if a1 > 0 else None          # None: nothing at f in the first half
     floor = OSCILLATION_FLOOR_SIGMAS * noise_std
-    sustained = growth is not None and growth >= OSCILLATION_SUSTAINED_RATIO
+    enough_cycles = f * (tw[-1] - tw[0]) >= OSCILLATION_MIN_CYCLES
+    sustained = enough_cycles and growth is not None and growth >= OSCILLATION_SUSTAINED_RATIO
     return {"oscillating": bool(amplitude > floor and sustained),
             "oscillation_frequency_hz": f, "oscillation_strain_amplitude": amplitude,
             "oscillation_torque_amplitude_nm": _sine_amplitude(tw, uw, f),

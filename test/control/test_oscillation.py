@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from flexlink_control.metrics import (DETECTION_BAND_VOLTS, OSCILLATION_FLOOR_SIGMAS,
+from flexlink_control.metrics import (DETECTION_BAND_VOLTS, OSCILLATION_FLOOR_SIGMAS, OSCILLATION_MIN_CYCLES,
                                       STRAIN_NOISE_VOLTS, step_metrics, sustained_oscillation)
 from flexlink_control.scenarios import get_scenario
 from flexlink_model import FlexibleLinkModel, LinkParameters
@@ -61,6 +61,18 @@ def test_a_decaying_vibration_is_not_sustained():
     out = sustained_oscillation(t, strain, 0 * t, noise_std=SIGMA)
     assert out["oscillation_strain_amplitude"] > out["oscillation_floor"]
     assert out["oscillation_growth"] == pytest.approx(0.51, abs=0.05)
+    assert out["oscillating"] is False
+
+
+def test_a_slow_transient_in_the_window_is_not_an_oscillation():
+    # A run cut short mid-step: the last 0.5 s is the rise of a 0.7 s-period response (a ramp
+    # bending over), far above the floor and "growing", but a single slow swing: the dominant
+    # frequency (~2 Hz) gives one cycle in the window, below OSCILLATION_MIN_CYCLES.
+    t = _t(0.6)
+    strain = 2e-4 * np.sin(2 * math.pi * 1.4 * t) * t
+    out = sustained_oscillation(t, strain, 0 * t, noise_std=SIGMA)
+    assert out["oscillation_strain_amplitude"] > out["oscillation_floor"]
+    assert out["oscillation_frequency_hz"] * 0.5 < OSCILLATION_MIN_CYCLES
     assert out["oscillating"] is False
 
 
