@@ -62,10 +62,12 @@ class RawSample:
     # Written into __dict__, not through the frozen dataclass's __setattr__: built once per
     # sample in the loop, where that halves its cost (still frozen to everyone else).
     def __init__(self, time_s: float, encoder_count: int, strain_volts: float, status: int = 0,
-                 fault: str = "", seq: int = 0):
+                 fault: str = "", seq: int = 0, applied_torque: float | None = None,
+                 silence_s: float = 0.0):
         d = self.__dict__
         d["time_s"], d["encoder_count"], d["strain_volts"] = time_s, encoder_count, strain_volts
         d["status"], d["fault"], d["seq"] = status, fault, seq
+        d["applied_torque"], d["silence_s"] = applied_torque, silence_s
 
 
 class Driver(abc.ABC):

@@ -33,7 +33,7 @@ import pytest
 from flexlink_ros.child_process import ChildProcess
 from flexlink_common.ready_file import wait_for_ready_file
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 GCC = shutil.which("gcc")
 pytestmark = pytest.mark.skipif(GCC is None, reason="gcc is not installed: the C reference "
                                 "device cannot be built (docs/firmware.md needs a C99 compiler)")

@@ -372,7 +372,7 @@ def test_bench_loop_overrun_is_the_plants_deadline_account_within_0_and_100():
     import sys
     from pathlib import Path
 
-    bench = Path(__file__).resolve().parent.parent / "bench"
+    bench = Path(__file__).resolve().parents[2] / "bench"
     sys.path.insert(0, str(bench))
     try:
         spec = importlib.util.spec_from_file_location("bench_loop_under_test",

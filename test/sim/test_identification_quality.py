@@ -20,7 +20,7 @@ from flexlink_sim.identification import (IDENTIFY_PRESET, Experiment, HoldContro
 from flexlink_sim.identify import _covariance, _inseparable, spectrum_check, strain_peaks
 from flexlink_sim.rig import RigConfig
 
-CONFIG = Path(__file__).resolve().parent.parent / "config"
+CONFIG = Path(__file__).resolve().parents[2] / "config"
 
 
 @pytest.mark.parametrize("ej_factor", [1.0, 1.5, 0.6], ids=["nominal", "stiffer", "softer"])

@@ -287,7 +287,7 @@ def test_ctrl_c_in_a_monte_carlo_sweep_keeps_the_completed_runs_and_exits_130(tm
     total = 200          # far more than complete before the signal (each run takes ~1 s)
     with NodeProcess(["flexlink-experiment", "--scenario", "test1", "--controllers", "lq",
                       "--duration", "1.0", "--monte-carlo", str(total), "--workers", "1",
-                      "--uncertainty", str(Path(__file__).resolve().parent.parent / "config"
+                      "--uncertainty", str(Path(__file__).resolve().parents[2] / "config"
                                            / "uncertainty_default.yaml"),
                       "--json", str(out)]) as run:
         # tqdm redraws its bar with '\r', which the reader takes as a line end.

@@ -15,7 +15,7 @@ from test_hw_support import BIN, key_file, run_device_check
 pytestmark = pytest.mark.timeout(180)
 
 ALL_CHECKS = 24
-C_DEVICE = Path(__file__).resolve().parent.parent / "build" / "firmware" / "flexlink_device"
+C_DEVICE = Path(__file__).resolve().parents[2] / "build" / "firmware" / "flexlink_device"
 
 
 def check(tmp_path, *program):

@@ -135,7 +135,7 @@ def hw_runs(request, tmp_path_factory):
         if udp_protocol.VERSION < 3:
             pytest.skip("the C reference device speaks protocol v3; this bridge speaks "
                         f"v{udp_protocol.VERSION} (the proto branch brings v3)")
-        subprocess.run(["make", "firmware"], cwd=Path(__file__).resolve().parents[1], check=True,
+        subprocess.run(["make", "firmware"], cwd=Path(__file__).resolve().parents[2], check=True,
                        capture_output=True, timeout=300)
     folder = tmp_path_factory.mktemp(f"hw_closed_loop_{request.param}")
     scenario_file = folder / "short_test1.yaml"

@@ -19,7 +19,7 @@ from ros_process import NodeProcess
 
 pytestmark = pytest.mark.ros
 
-PAGE = Path(__file__).resolve().parent.parent / "docs" / "python-api.md"
+PAGE = Path(__file__).resolve().parents[2] / "docs" / "python-api.md"
 RUN_TIMEOUT_S = 240.0     # bounds a hang: 1500 lock-step round trips and the start-up
 
 
