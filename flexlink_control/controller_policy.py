@@ -72,6 +72,7 @@ class Decision(NamedTuple):
     resynced: float | None = None
 
 
+_new_tuple = tuple.__new__
 _NO_REFERENCE = Decision(Answer.NO_REFERENCE)
 _DUPLICATE = Decision(Answer.DUPLICATE)
 _FAULT = Decision(Answer.FAULT)
@@ -133,13 +134,14 @@ class ControllerPolicy:
         """
         if self.fault is not None:
             return _FAULT
-        order = self.gate.order(stamp)
-        if order is Order.DUPLICATE:
-            self.duplicates += 1
-            return _DUPLICATE
-        if order is Order.OUT_OF_ORDER:
+        gate = self.gate
+        order = gate.order(stamp)
+        if order is not Order.NEW:
+            if order is Order.DUPLICATE:
+                self.duplicates += 1
+                return _DUPLICATE
             raise ValueError(f"stamp {stamp:.6f} s is older than the last one taken, "
-                             f"{self.gate.last_stamp:.6f} s")
+                             f"{gate.last_stamp:.6f} s")
         q_ref = self.reference.at(stamp)
         if q_ref is None:
             self.waiting_for_reference += 1
@@ -148,14 +150,14 @@ class ControllerPolicy:
         if self.fault is not None:
             return _FAULT
         controller = self.controller
-        age = None if arrival is None else self.gate.age(stamp, arrival)
+        age = None if arrival is None else gate.age(stamp, arrival)
         if age is Age.OLD:
             self.stale += 1
             if self.initialised:
                 controller.observe(x_hat, q_ref)
             # else: not even a start from it (a restarted node may be handed the estimator's
             # history, seconds old): the controller starts on the first fresh estimate.
-            self.gate.take(stamp)
+            gate.take(stamp)
             return Decision(Answer.STALE, age=age)
         reference_changed = q_ref != self.applied_q_ref
         if reference_changed:
@@ -177,10 +179,12 @@ class ControllerPolicy:
             # The controllers promise a finite, limited torque; if that were ever broken, send
             # nothing (the plant's watchdog zeroes the torque) rather than pass it on.
             return Decision(Answer.NON_FINITE, None, result, age, reference_changed, resynced)
-        self.gate.take(stamp)
+        gate.take(stamp)
         self.last_torque = torque
         self.overrides.commanded(torque)
-        return Decision(Answer.COMMAND, torque, result, age, reference_changed, resynced)
+        # tuple.__new__: Decision(...) without the named tuple's Python-level __new__ (per sample)
+        return _new_tuple(Decision, (Answer.COMMAND, torque, result, age, reference_changed,
+                                     resynced))
 
     def _start_torque(self, x_hat, applied_torque: float | None) -> float:
         """The torque the plant applies (a controller started mid-run moves on from it within

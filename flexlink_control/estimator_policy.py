@@ -35,6 +35,9 @@ __all__ = ["Estimate", "EstimatorPolicy", "OutOfOrder", "START_MAX_AGE_S"]
 START_MAX_AGE_S = 0.2
 
 
+_new_tuple = tuple.__new__
+
+
 class OutOfOrder(ValueError):
     """A stamp older than the last one taken."""
 
@@ -98,15 +101,16 @@ class EstimatorPolicy:
         observer refuses the sample (its state unchanged); the caller counts it."""
         if self.fault is not None:
             return None
-        order = self.gate.order(stamp)
-        if order is Order.OUT_OF_ORDER:
-            raise OutOfOrder(f"stamp {stamp:.6f} s is older than the last one taken, "
-                             f"{self.gate.last_stamp:.6f} s")
-        if order is Order.DUPLICATE:
+        gate = self.gate
+        order = gate.order(stamp)
+        if order is not Order.NEW:
+            if order is Order.OUT_OF_ORDER:
+                raise OutOfOrder(f"stamp {stamp:.6f} s is older than the last one taken, "
+                                 f"{gate.last_stamp:.6f} s")
             self.duplicates += 1
             return self.last
-        first = self.gate.last_stamp is None
-        if first and now is not None and self.gate.age(stamp, now) is Age.OLD:
+        first = gate.last_stamp is None
+        if first and now is not None and gate.age(stamp, now) is Age.OLD:
             self.skipped_at_start += 1
             return None
         self.fault = self.period_check.add(stamp)
@@ -122,8 +126,10 @@ class EstimatorPolicy:
         values = np.empty(x_hat.shape[0] + 1)     # np.append, without its generic overhead
         values[:-1] = x_hat
         values[-1] = effort
-        estimate = Estimate(stamp, values, float(observer.strain_estimate() - self.strain_zero))
-        self.gate.take(stamp)
+        # tuple.__new__: Estimate(...) without the named tuple's Python-level __new__ (per sample)
+        estimate = _new_tuple(Estimate, (stamp, values,
+                                         float(observer.strain_estimate() - self.strain_zero)))
+        gate.take(stamp)
         self.last = estimate
         self.updates += 1
         return estimate

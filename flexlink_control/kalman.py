@@ -237,7 +237,7 @@ class KalmanObserver:
         self._fresh = False
         self._s = s
         self.last_innovation = innovation
-        return self.state
+        return s + self._state_offset      # `self.state`, without the property call
 
     def strain_estimate(self) -> float:
         """Surface strain at the gauge computed from the estimate (model's C_strain row)."""

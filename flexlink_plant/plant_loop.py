@@ -359,9 +359,9 @@ class PlantLoop:
 
     def _publish_sample(self, raw: RawSample, m: Measurement, steady_now: float) -> None:
         stamp = self.stamper.stamp(raw.time_s, steady_now, self._ros_now_ns())
-        sample = PlantSample(stamp_ns=stamp, position=m.position, velocity=m.velocity,
-                             effort=self.torque_sent if m.effort is None else m.effort,
-                             strain=m.strain, raw=raw)
+        effort = m.effort
+        sample = PlantSample(stamp, m.position, m.velocity,
+                             self.torque_sent if effort is None else effort, m.strain, raw)
         self._publish(sample)
         if self.stopped:           # the node ended the run (e.g. max_duration) instead
             return

@@ -284,7 +284,13 @@ class SafetySupervisor:
         """Torque [N m] to send this period, given the hub angle [rad] and the steady time [s]."""
         lim = self.limits
         now = float(now)
-        dt = lim.period if self._last_output_time is None else min(max(now - self._last_output_time, 0.0), lim.period)
+        last = self._last_output_time
+        if last is None:
+            dt = lim.period
+        else:   # min(max(now - last, 0), period) without two builtin calls: it runs every sample
+            dt = now - last
+            dt = 0.0 if dt < 0.0 else dt
+            dt = lim.period if dt > lim.period else dt
         self._last_output_time = now
         if not math.isfinite(position):
             self.set_condition(SOFT_LIMIT, "hub angle unknown (not finite)")
@@ -302,7 +308,7 @@ class SafetySupervisor:
                                 fault=any(k not in ("estop", SOFT_LIMIT) for k in self._latched),
                                 watchdog_tripped=self._watchdog_tripped,
                                 position_limited=SOFT_LIMIT in self._latched)
-        stale = self._command is None or self.command_age(now) > lim.watchdog_timeout
+        stale = self._command is None or now - self._command_time > lim.watchdog_timeout
         if stale:
             if not self._watchdog_tripped and self._command is not None:
                 self.counters.watchdog_trips += 1
@@ -327,4 +333,4 @@ class SafetySupervisor:
             target = reference + math.copysign(max_step, step)
             self.counters.rate_limited += 1
         self._last_output = target
-        return SafetyOutput(target, torque_clamped=clamped, rate_limited=rate_limited)
+        return SafetyOutput(target, False, False, False, clamped, False, rate_limited)

@@ -143,30 +143,36 @@ def run_closed_loop(scenario: Scenario, controller: Any = "mpc", *, settings: An
                      on_failure=failures.append)
     bar = _progress(n_steps, progress, f"{scenario.name}/{name}")
     statuses: list[str] = []
+    # Bound once: the loop below runs once per sample.
+    take, answer, take_command, pop = (estimation.take, control.answer, loop.take_command,
+                                       published.pop)
+    command = Answer.COMMAND
     wall0 = time.perf_counter()
     loop.poll_lockstep()                   # the loop is connected: sample 0
     k = 0
     while published:
-        sample = published.pop()
+        sample = pop()
         truth = driver.sample
         stamp = stamp_seconds(*split_stamp_ns(sample.stamp_ns))
-        estimate = estimation.take(stamp, sample.position, sample.velocity, sample.effort)
-        decision = control.answer(stamp, estimate.values, sample.effort) if estimate else None
-        if decision is None or decision.answer is not Answer.COMMAND:
+        effort = sample.effort
+        estimate = take(stamp, sample.position, sample.velocity, effort)
+        decision = answer(stamp, estimate.values, effort) if estimate else None
+        if decision is None or decision.answer is not command:
             raise OfflineLoopError(
                 f"sample {k} (t = {stamp:.6f} s) got no command: "
                 f"{estimation.fault or control.fault or (decision and decision.answer.value)}")
         result = decision.result
         # t as a bag reader computes it from the stamp, the set-point looked up as the nodes do
-        rec[k] = (sample.stamp_ns * 1e-9, truth.true_state[q_index], sample.position, control.applied_q_ref,
+        true_state = truth.true_state
+        rec[k] = (sample.stamp_ns * 1e-9, true_state[q_index], sample.position, control.applied_q_ref,
                   decision.torque, truth.true_strain, sample.strain, estimate.strain,
-                  result.solve_time_s, sample.effort)
-        states[k] = truth.true_state
+                  result.solve_time_s, effort)
+        states[k] = true_state
         statuses.append(result.status)
         k += 1
         if bar is not None and k % 500 == 0:
             bar.update(500)
-        loop.take_command(decision.torque, None)
+        take_command(decision.torque, None)
     wall = time.perf_counter() - wall0
     if bar is not None:
         bar.close()

@@ -199,7 +199,7 @@ class SimulatedRig:
         true_strain = float(self._strain_row @ x[:self.model.n_elastic])
         volts = self.strain_gauge.volts(true_strain, self.t)
         gain = self.model.params.strain_gauge_gain
-        return Sample(t=self.t, encoder_count=count, position=position,
-                      velocity=self.velocity_filter.update(position), effort=self._applied,
-                      strain=(volts - self._bias_volts) / gain, strain_volts=volts,
-                      true_state=x, true_strain=true_strain)
+        # positional (t, encoder_count, position, velocity, effort, strain, strain_volts,
+        # true_state, true_strain): keyword parsing costs as much as the rest, every sample
+        return Sample(self.t, count, position, self.velocity_filter.update(position),
+                      self._applied, (volts - self._bias_volts) / gain, volts, x, true_strain)

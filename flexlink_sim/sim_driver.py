@@ -96,8 +96,8 @@ class SimDriver(Driver):
         else:
             self.sample = self.rig.step(self._torque)
         s = self.sample
-        return RawSample(time_s=s.t if self.lockstep else self._steady(),
-                         encoder_count=s.encoder_count, strain_volts=s.strain_volts)
+        return RawSample(s.t if self.lockstep else self._steady(), s.encoder_count,
+                         s.strain_volts)
 
     def measure(self, raw: RawSample) -> Measurement:
         """Physical values of the sample just read (``raw`` must be it)."""
