@@ -243,4 +243,6 @@ class KalmanObserver:
         """Surface strain at the gauge computed from the estimate (model's C_strain row)."""
         if self.plant.C_strain is None:
             raise ValueError("the linear model has no C_strain row, so no strain estimate")
-        return float(self.plant.strain_e + self.plant.C_strain @ self._s[: self.n_state])
+        # ndarray.dot: the same BLAS dot as @ on 1-D arrays, without the matmul ufunc's
+        # dispatch overhead (this runs every sample)
+        return float(self.plant.strain_e + self.plant.C_strain.dot(self._s[: self.n_state]))

@@ -324,13 +324,15 @@ class PlantLoop:
             self.controller_seen = True
             self._answered = True
             self.latency.add(self._perf() - self._published_at)
-            # A fresh clock reading, not `now`: a process stopped (SIGSTOP, swap) between the
-            # two would otherwise write a command the watchdog has long expired.
-            torque_out = self.safety.output(self.position, self._steady()).torque
             if self.lockstep:
-                self._step_locked(torque_out)
+                # `now`: the command is applied at once and the simulation does not run
+                # meanwhile, so no real time passes between the two (a stall of the process in
+                # between must not let the watchdog zero a lock-step command).
+                self._step_locked(self.safety.output(self.position, now).torque)
             else:
-                self._write(torque_out)
+                # A fresh clock reading, not `now`: a process stopped (SIGSTOP, swap) between
+                # the two would otherwise write a command the watchdog has long expired.
+                self._write(self.safety.output(self.position, self._steady()).torque)
             return verdict
 
     def estop_written(self) -> None:

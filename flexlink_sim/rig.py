@@ -195,8 +195,10 @@ class SimulatedRig:
         q = float(x[self.model.q_index])
         count = self.encoder.counts(q)
         position = self.encoder.angle(count)
-        # strain_row @ u directly: this runs every sample, model.strain's checks cost as much
-        true_strain = float(self._strain_row @ x[:self.model.n_elastic])
+        # strain_row . u directly: this runs every sample, model.strain's checks cost as much
+        # (and ndarray.dot, the same BLAS dot as @ on 1-D arrays, without the matmul ufunc's
+        # dispatch overhead)
+        true_strain = float(self._strain_row.dot(x[:self.model.n_elastic]))
         volts = self.strain_gauge.volts(true_strain, self.t)
         gain = self.model.params.strain_gauge_gain
         # positional (t, encoder_count, position, velocity, effort, strain, strain_volts,
