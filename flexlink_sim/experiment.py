@@ -125,8 +125,11 @@ def run_closed_loop(scenario: Scenario, controller: Any = "mpc", *, settings: An
     control.reference.set_schedule(0.0, [t for t, _ in scenario.steps],
                                    [q for _, q in scenario.steps])
 
-    rec = np.empty((n_steps, 10))
-    states = np.empty((n_steps, plant_model.n_state))
+    # Rows collected in lists, made arrays once at the end: writing a tuple into a numpy row
+    # every sample costs more than the rest of the recording.
+    rows: list[tuple] = []
+    true_states: list[np.ndarray] = []   # the rig's fresh array per period, never mutated
+    add_row, add_state = rows.append, true_states.append
     q_index = plant_model.q_index
     published = []
 
@@ -164,10 +167,10 @@ def run_closed_loop(scenario: Scenario, controller: Any = "mpc", *, settings: An
         result = decision.result
         # t as a bag reader computes it from the stamp, the set-point looked up as the nodes do
         true_state = truth.true_state
-        rec[k] = (sample.stamp_ns * 1e-9, true_state[q_index], sample.position, control.applied_q_ref,
-                  decision.torque, truth.true_strain, sample.strain, estimate.strain,
-                  result.solve_time_s, effort)
-        states[k] = true_state
+        add_row((sample.stamp_ns * 1e-9, true_state[q_index], sample.position, control.applied_q_ref,
+                 decision.torque, truth.true_strain, sample.strain, estimate.strain,
+                 result.solve_time_s, effort))
+        add_state(true_state)
         statuses.append(result.status)
         k += 1
         if bar is not None and k % 500 == 0:
@@ -178,7 +181,8 @@ def run_closed_loop(scenario: Scenario, controller: Any = "mpc", *, settings: An
         bar.close()
     if failures:    # the loop made the plant safe and stopped: the run ends with its cause
         raise failures[0]
-    rec, states = rec[:k], states[:k]
+    rec = np.array(rows, dtype=float).reshape(k, 10)
+    states = np.array(true_states, dtype=float).reshape(k, plant_model.n_state)
     extra = {"wall_time_s": wall, **ctrl.run_metrics()}
     return RunData(rec[:, 0], rec[:, 2], rec[:, 3], rec[:, 4], rec[:, 9], rec[:, 6], rec[:, 7],
                    torque_limit=plant_model.params.torque_limit,
