@@ -57,7 +57,7 @@ class SamplePeriodCheck:
     def add(self, stamp: float) -> str | None:
         """Take the stamp [s] of a new sample; returns the error message once a mismatch is
         found (and on every later call), else None."""
-        if self.measured is None:       # not `self.done`: a property call on every sample
+        if not self.done:
             if self._last is not None:
                 self._intervals.append(stamp - self._last)
             self._last = stamp
