@@ -341,13 +341,15 @@ class PlantLoop:
             if self.deadline is not None:
                 self.deadline.command_arrived(now)
             self.latency.add(self._perf() - self._published_at)
-            # A fresh clock reading, not `now`: a process stopped (SIGSTOP, swap) between the
-            # two would otherwise write a command the watchdog has long expired.
-            torque_out = self.safety.output(self.position, self._steady()).torque
             if self.lockstep:
-                self._step_locked(torque_out)
+                # `now`: the command is applied at once and the simulation does not run
+                # meanwhile, so no real time passes between the two (a stall of the process in
+                # between must not let the watchdog zero a lock-step command).
+                self._step_locked(self.safety.output(self.position, now).torque)
             else:
-                self._write(torque_out)
+                # A fresh clock reading, not `now`: a process stopped (SIGSTOP, swap) between
+                # the two would otherwise write a command the watchdog has long expired.
+                self._write(self.safety.output(self.position, self._steady()).torque)
             return verdict
 
     def estop_written(self) -> None:
@@ -382,9 +384,9 @@ class PlantLoop:
 
     def _publish_sample(self, raw: RawSample, m: Measurement, steady_now: float) -> None:
         stamp = self.stamper.stamp(raw.time_s, steady_now, self._ros_now_ns())
-        sample = PlantSample(stamp_ns=stamp, position=m.position, velocity=m.velocity,
-                             effort=self.torque_sent if m.effort is None else m.effort,
-                             strain=m.strain, raw=raw)
+        effort = m.effort
+        sample = PlantSample(stamp, m.position, m.velocity,
+                             self.torque_sent if effort is None else effort, m.strain, raw)
         self._publish(sample)
         if self.stopped:           # the node ended the run (e.g. max_duration) instead
             return
