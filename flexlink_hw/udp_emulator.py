@@ -69,6 +69,7 @@ import time
 
 from flexlink_common.ready_file import write_ready_file
 from flexlink_plant.realtime import apply_realtime, request_from_environment
+from flexlink_sim.rig_pipe import add_rig_arguments
 
 from . import udp_protocol as proto
 from .key_file import KeyFileError, load_key
@@ -91,14 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--allow-host", "--host", dest="allow_host", default="127.0.0.1",
                     help="the configured host (IPv4): only its commands are accepted and only it "
                          "gets samples")
-    ap.add_argument("--period", type=float, default=1e-3, help="sample period [s]")
-    ap.add_argument("--params", default=None, help="link parameter YAML (default: Table I)")
-    ap.add_argument("--initial-position", type=float, default=0.0, help="hub angle at rest [rad]")
-    ap.add_argument("--seed", type=int, default=0, help="sensor noise seed")
-    ap.add_argument("--no-sensor-noise", action="store_true", help="strain noise off")
-    ap.add_argument("--counter-bits", type=int, default=32, help="encoder counter width")
-    ap.add_argument("--encoder-start", type=int, default=0,
-                    help="counter value at the initial position (to exercise wrap-around)")
+    add_rig_arguments(ap)
     ap.add_argument("--device-timeout", type=float, default=proto.DEVICE_TIMEOUT_S,
                     help="device-side command timeout [s] (default: the contract's value; "
                          "0 disables it, a deliberate defect)")

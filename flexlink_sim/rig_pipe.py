@@ -48,9 +48,9 @@ FLAG_ENABLED = 1
 MAX_STEPS = 100_000
 
 
-def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="python -m flexlink_sim.rig_pipe",
-                                 description=__doc__.split("\n\n")[0])
+def add_rig_arguments(ap: argparse.ArgumentParser) -> None:
+    """The simulated rig's options, shared by every program that runs one behind a device
+    (this pipe for the C device, and ``udp_emulator``), so both take the same flags."""
     ap.add_argument("--period", type=float, default=1e-3, help="sample period [s]")
     ap.add_argument("--params", default=None, help="link parameter YAML (default: Table I)")
     ap.add_argument("--initial-position", type=float, default=0.0, help="hub angle at rest [rad]")
@@ -58,7 +58,13 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--no-sensor-noise", action="store_true", help="strain noise off")
     ap.add_argument("--counter-bits", type=int, default=32, help="encoder counter width")
     ap.add_argument("--encoder-start", type=int, default=0,
-                    help="counter value at the initial position")
+                    help="counter value at the initial position (to exercise wrap-around)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m flexlink_sim.rig_pipe",
+                                 description=__doc__.split("\n\n")[0])
+    add_rig_arguments(ap)
     return ap
 
 
