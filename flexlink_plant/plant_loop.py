@@ -368,17 +368,22 @@ class PlantLoop:
     def _take_device_state(self, raw: RawSample, measurement: Measurement | None) -> None:
         if self.driver_error:
             self._log.info("driver answering again")
-            self._set_driver_error("")
         if raw.fault or self.device_fault:     # a fault reported now, or one that just ended
             self.safety.supervisor.set_condition("drive_fault", raw.fault,
                                                  latch=self.controller_seen)
         self.device_fault = raw.fault
         # A silence that ended between two of this loop's checks still latches: the driver
         # measured it on the device's clock, from the previous sample it delivered.
-        if self.controller_seen and 0 < self.device_silence_latch < raw.silence_s:
+        silence_latched = self.controller_seen and 0 < self.device_silence_latch < raw.silence_s
+        if silence_latched:
             self.safety.supervisor.set_condition(
                 "device", f"device silent for {raw.silence_s:.3f} s (device clock) > "
                 f"device_silence_latch {self.device_silence_latch:g} s", latch=True)
+        self._last_sample_at = self._steady()
+        # The device answers: its condition is no longer present (a latch stays until reset).
+        # Only then: on every sample this would cost a call in the loop's hot path.
+        if self.driver_error or silence_latched:
+            self._set_driver_error("")
         if measurement is not None:
             self.position = measurement.position
 

@@ -117,7 +117,10 @@ def _exercise(probe: RosProbe, node_name: str) -> dict:
     out["message_after_bad"] = diag["_message"]
     out["rejected_nonfinite"] = int(diag["safety.rejected_nonfinite"])
     out["rejected_out_of_range"] = int(diag["safety.rejected_out_of_range"])
-    hold(JUST_INSIDE, lambda: efforts[-1] != VALID, "the just-inside command applied")
+    # Not "!= VALID": the bridge's effort is the device's applied torque, an f32 on the wire
+    # (0.2 comes back as 0.20000000298), so an exact comparison ends this hold at once.
+    hold(JUST_INSIDE, lambda: efforts[-1] != pytest.approx(VALID, abs=1e-6),
+         "the just-inside command applied")
     n = len(efforts)
     probe.spin_until(lambda: len(efforts) > n + 20, START_TIMEOUT_S)
     out["effort_just_inside"] = efforts[-1]
@@ -191,4 +194,10 @@ def test_both_plants_treat_bad_commands_and_estop_the_same(tmp_path):
         _check(name, out)
     same = ("effort_after_bad", "rejected_nonfinite", "rejected_out_of_range", "level_after_bad",
             "effort_just_inside", "level_after_valid", "efforts_latched", "level_latched")
-    assert {k: results["sim"][k] for k in same} == {k: results["hw"][k] for k in same}
+    # The bridge's efforts are f32 on the wire (the device's applied torque): equal to the
+    # simulator's to f32 resolution (6e-8 relative, 1e-6 N m is far above it), the rest exactly.
+    efforts = ("effort_after_bad", "effort_just_inside")
+    assert {k: results["sim"][k] for k in efforts} == pytest.approx(
+        {k: results["hw"][k] for k in efforts}, abs=1e-6)
+    assert ({k: results["sim"][k] for k in same if k not in efforts}
+            == {k: results["hw"][k] for k in same if k not in efforts})

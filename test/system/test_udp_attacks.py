@@ -205,6 +205,7 @@ def test_a_re_zeroing_restart_latches_until_the_operator_re_homes(tmp_path, monk
         assert reply.success and "initial_angle" in reply.message, reply.message
         wait_for(lambda: len(node.joint_states) > received_latched + 10, 30,
                  "samples published again after the re-home")
+        t_reset_asked = time.monotonic()    # the bridge may apply commands before the reply
         assert node.call_trigger("reset_estop").success
         t_reset = time.monotonic()
         stop(ctl, signal.SIGKILL)           # a fresh controller: the first publishes for 60 s only
@@ -219,8 +220,12 @@ def test_a_re_zeroing_restart_latches_until_the_operator_re_homes(tmp_path, monk
         stop(emu)
     assert after_boot and all(c["torque"] == 0.0 and not c["enabled"] for c in after_boot), \
         [c for c in after_boot if c["torque"] != 0.0 or c["enabled"]][:3]
-    steps = [e for e in read_log(log) if e["event"] == "step" and t_boot <= e["t"] <= t_judge + 0.5]
-    assert steps and all(e["applied"] == 0.0 for e in steps)
+    # Every step of the new boot until the operator asked for the reset applied nothing (not a
+    # fixed span after t_judge: on a quiet machine the re-home and the reset come within half a
+    # second, and the steps after the reset rightly apply the controller's torque).
+    steps = [e for e in read_log(log) if e["event"] == "step" and t_boot <= e["t"] < t_reset_asked]
+    assert steps and all(e["applied"] == 0.0 for e in steps), \
+        [(e["t"] - t_boot, e["applied"]) for e in steps if e["applied"] != 0.0][:3]
     # After the re-home the angle is initial_angle (0) at the current count, as acknowledged
     # (the link was 5-12 deg out: only the re-homed decoder gives 0; the test node may still
     # receive old samples late, so not necessarily the first one it got).
