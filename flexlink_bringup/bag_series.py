@@ -102,10 +102,12 @@ def _references(constant, trajectories, seconds) -> tuple[np.ndarray, np.ndarray
             start = seconds(_stamp_ns(item.header.stamp))
             start_points = [(start + _stamp_ns(p.time_from_start) * 1e-9, float(p.positions[0]))
                             for p in item.points if len(p.positions) == 1]
-            if start_points:
-                # A schedule holds its first set-point from the moment it is given.
+            if start_points and not times:
+                # Given when no set-point was in force: the start set-point, from its arrival.
                 start_points[0] = (min(start_points[0][0], t_bag), start_points[0][1])
-        first = start_points[0][0] if start_points else t_bag
+        # A message replaces what was to come from its arrival on; before a schedule's first
+        # point the set-point in force holds (flexlink_control.reference_schedule).
+        first = min(start_points[0][0], t_bag) if start_points else t_bag
         while times and times[-1] >= first:
             times.pop()
             values.pop()
@@ -147,8 +149,10 @@ def read_bag(path: str | Path, namespace: str | None = None) -> RunSeries:
                     f"{' and '.join(' or '.join(a) for a in REQUIRED_TOPICS)}; topics in the "
                     "bag: " + ", ".join(f"{t} ({counts.get(t, 0)})" for t in sorted(types)))
         rig_ns = names["joint_states"].rsplit("/", 1)[0]
-        names["diagnostics"] = ("/diagnostics" if "/diagnostics" in types
-                                else _find(types, "diagnostics", rig_ns or "/"))
+        # A namespaced rig's statuses are on its namespace's diagnostics (flexlink_ros.node_main);
+        # bags of earlier versions have them on /diagnostics.
+        names["diagnostics"] = (_find(types, "diagnostics", rig_ns or "/")
+                                or ("/diagnostics" if "/diagnostics" in types else None))
         wanted = {v: k for k, v in names.items() if v is not None}
         conns = [c for c in reader.connections if c.topic in wanted]
         for conn, t_ns, data in reader.messages(connections=conns):

@@ -3,7 +3,8 @@
 The URDF is generated from the link file (:func:`flexlink_bringup.robot_description.make_urdf`)
 and published once, reliable and transient-local with depth 1, as robot_state_publisher does:
 a viewer or recorder that joins later still gets it. The node then only stays alive (a
-transient-local message lives as long as its writer).
+transient-local message lives as long as its writer). In a namespace the link (frame) names
+carry it as a prefix (``rig1/base``; robot_state_publisher's ``frame_prefix`` convention).
 """
 from __future__ import annotations
 
@@ -46,7 +47,8 @@ class DescriptionNode(Node):
         p = declare_parameters(self, PARAMETERS)
         self.exit_code = None
         link = link_parameters(p["link_parameters_file"])
-        self.urdf = make_urdf(link, DescriptionSettings(p["angle_limit"], p["velocity_limit"]))
+        self.urdf = make_urdf(link, DescriptionSettings(p["angle_limit"], p["velocity_limit"]),
+                              frame_prefix=topics.frame_prefix_of(self.get_namespace()))
         self._pub = self.create_publisher(String, topics.ROBOT_DESCRIPTION, DESCRIPTION_QOS)
         self._pub.publish(String(data=self.urdf))
         self.get_logger().info(f"robot_description published ({len(self.urdf)} characters)")

@@ -15,6 +15,7 @@ from flexlink_common.config_files import config_path
 from .system import TUNED_RATE_HZ, SystemDescription
 
 __all__ = ["NodeLaunch", "plan_nodes", "node_command", "common_ros_args", "wiring_conflicts",
+           "unknown_shared_keys",
            "controller_settings_file", "horizon_warning", "UPSTREAM_TOPICS"]
 
 
@@ -223,6 +224,37 @@ def _same_value(a, b) -> bool:
     return str(a) == str(b)
 
 
+_SHARED_SECTIONS = ("/**", "**")
+
+
+def unknown_shared_keys(nodes: list, params_files: list[Path]) -> list[str]:
+    """The keys of the ``/**`` (``**``) sections of ``params_files`` that no planned node
+    declares: a typo there would be silently ignored by every node (each node refuses unknown
+    keys only in its own section, since a shared key may be another node's). Reads each node's
+    declared parameters without running it (:func:`flexlink_ros.node_main.node_parameters`),
+    only when a shared section exists."""
+    shared = [(f, key) for f in params_files
+              for section, params in _params_file_values(f).items() if section in _SHARED_SECTIONS
+              for key in params]
+    if not shared:
+        return []
+    import importlib
+
+    from flexlink_ros.node_main import node_parameters
+    from flexlink_ros.params import BUILTIN_PARAMETERS
+
+    from .node_reference import NODES
+    from .node_roles import module_of
+    declared = set(BUILTIN_PARAMETERS)
+    for n in nodes:
+        if n.ros and n.name in NODES:
+            factory = getattr(importlib.import_module(module_of(n.name)), NODES[n.name][0])
+            declared |= {spec.name for spec in node_parameters(factory)}
+    return [f"{f} [/**] sets {key!r}, which none of the nodes "
+            f"({', '.join(n.name for n in nodes if n.ros)}) declares"
+            for f, key in shared if key not in declared and not key.startswith("qos_overrides.")]
+
+
 def wiring_conflicts(nodes: list, params_files: list[Path], namespace: str | None) -> list[str]:
     """Where a ``--params`` file sets a parameter that the bring-up wires itself to another
     value (its ``-p`` would silently win). Sections that apply to a node: its name, its fully
@@ -248,13 +280,11 @@ def wiring_conflicts(nodes: list, params_files: list[Path], namespace: str | Non
 
 
 def common_ros_args(system: SystemDescription, params_files: list[Path]) -> list[str]:
-    """The ``--ros-args`` part every node gets: namespace (and clock) remaps, params files."""
+    """The ``--ros-args`` part every node gets: the namespace remap, params files. (A node in a
+    namespace moves ``/clock`` and ``/diagnostics`` into it itself: flexlink_ros.node_main.)"""
     common = []
     if system.namespace:
-        ns = "/" + system.namespace.strip("/")
-        common += ["-r", f"__ns:={ns}"]
-        if system.lockstep:
-            common += ["-r", f"/clock:={ns}/clock"]   # two lock-step rigs must not share a clock
+        common += ["-r", f"__ns:=/{system.namespace.strip('/')}"]
     for f in params_files:
         common += ["--params-file", str(f)]
     return common

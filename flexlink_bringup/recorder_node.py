@@ -7,10 +7,14 @@ Usage::
 or the parameters ``bag_path``, ``storage``, ``commit_period``, ``record_clock``, ``discover``.
 
 - Records the rig topics of :data:`flexlink_common.topics.RIG_TOPICS` (relative names, so in the
-  node's namespace, plus the absolute ``/diagnostics``) and, when someone publishes them, the
+  node's namespace; ``/diagnostics`` too, which a namespaced node moves into its namespace:
+  :mod:`flexlink_ros.node_main`) and, when someone publishes them, the
   display topics of :data:`flexlink_common.topics.DISPLAY_TOPICS` with ``raw=True`` and writes the CDR
   bytes as received, stamped with the node's clock at reception (sim time when
-  ``use_sim_time``).
+  ``use_sim_time``). In a namespace, ``/tf`` and ``/tf_static`` (shared by every rig, as tf2
+  wants) keep only the messages whose every frame carries the rig's prefix (``rig1/``,
+  :func:`flexlink_common.topics.frame_prefix_of`): each rig's bag holds its own
+  frames.
 - QoS follows what the publishers offer, as rosbag2's recorder does
   (``rosbag2_transport/qos.cpp``): reliability and history depth are those of
   :mod:`flexlink_ros.qos`, durability is TRANSIENT_LOCAL for transient-local publishers (our
@@ -43,7 +47,9 @@ from __future__ import annotations
 
 import argparse
 import collections
+import functools
 import sys
+from typing import Callable
 
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -130,6 +136,17 @@ def bag_qos(profile: QoSProfile) -> Qos:
                bool(profile.avoid_ros_namespace_conventions))
 
 
+def _frames_carry(prefix: str, cdr: bytes) -> bool:
+    """True if every frame of the TFMessage ``cdr`` starts with ``prefix`` (a few per message,
+    at the display rate: decoding them costs nothing next to the 1 kHz topics)."""
+    from rclpy.serialization import deserialize_message
+    from tf2_msgs.msg import TFMessage
+    msg = deserialize_message(cdr, TFMessage)
+    return bool(msg.transforms) and all(
+        t.header.frame_id.startswith(prefix) and t.child_frame_id.startswith(prefix)
+        for t in msg.transforms)
+
+
 class _Topic:
     """One recorded topic: its subscriptions (by durability) and the duplicate check."""
 
@@ -139,6 +156,7 @@ class _Topic:
         self.profile = profile             # reliability and depth of its subscriptions
         self.subscriptions = {}            # DurabilityPolicy -> Subscription
         self.offered = {}                  # publisher endpoint gid -> rosbags Qos
+        self.keep: Callable[[bytes], bool] | None = None   # a filter on the raw message
         self._pending = {}                 # durability -> Counter of bytes written from it
         self._order = collections.deque()  # (durability, bytes), oldest first, for expiry
 
@@ -190,9 +208,12 @@ class RecorderNode(Node):
                 self._subscribe(topic, DurabilityPolicy.VOLATILE)
             self._unmatched.add(topic.name)
         # Display topics: recorded when someone publishes them; the start-up waits for none.
+        frame_prefix = topics.frame_prefix_of(self.get_namespace())
         for name, msgtype in topics.DISPLAY_TOPICS.items():
             topic = self._add_topic(self.resolve_topic_name(name), msgtype,
                                     _QOS_OF.get(name, rig_qos.SAMPLES))
+            if frame_prefix and name in (topics.TF, topics.TF_STATIC):
+                topic.keep = functools.partial(_frames_carry, frame_prefix)
             self._subscribe(topic, DurabilityPolicy.TRANSIENT_LOCAL)
         if values["record_clock"]:
             topic = self._add_topic(self.resolve_topic_name(topics.CLOCK),
@@ -240,6 +261,8 @@ class RecorderNode(Node):
                              durability=durability)
 
         def on_message(cdr):
+            if topic.keep is not None and not topic.keep(cdr):
+                return                         # another rig's transforms
             if topic.is_duplicate(durability, cdr):
                 return
             if not self.bag.has_topic(topic.name):

@@ -10,6 +10,12 @@ Frames (z up, as ROS expects):
   it; its angle is the ``joint_states`` position of joint ``hub``.
 - ``gauge``: fixed on ``link`` at the strain gauge (sensor_position along x, on the surface).
 
+A rig in a namespace prefixes its frames (link names) with it, as robot_state_publisher's
+``frame_prefix`` does: ``rig1/base``, ``rig1/link``, ``rig1/gauge``
+(:func:`flexlink_common.topics.frame_prefix_of`),
+so two rigs share one ``/tf`` without their frames colliding. Joint names stay (``hub`` is the
+``joint_states`` joint).
+
 The link is drawn rigid here (a box along ``link``'s x); its deflection is what the visualiser's
 markers add. The URDF names the mesh nothing: only boxes and a cylinder, so any viewer renders it.
 """
@@ -77,8 +83,11 @@ def _joint_rpy(mounting: str) -> np.ndarray:
 
 
 def make_urdf(params: LinkParameters, settings: DescriptionSettings | None = None,
-              name: str = "flexlink") -> str:
+              name: str = "flexlink", frame_prefix: str = "") -> str:
     """The URDF (XML text) of the rig described by ``params``.
+
+    ``frame_prefix`` goes in front of every link (frame) name
+    (:func:`flexlink_common.topics.frame_prefix_of`).
 
     Joint ``hub``: revolute about the ``link`` frame's z, limits ``lower``/``upper`` from
     ``settings.angle_limit``, ``effort`` = ``params.torque_limit`` (the link file's actuator
@@ -90,9 +99,11 @@ def make_urdf(params: LinkParameters, settings: DescriptionSettings | None = Non
     settings = settings if settings is not None else DescriptionSettings()
     length, a, b = params.length, params.width, params.thickness
     mass = params.mass_per_length * length
+    base_frame, link_frame, gauge_frame = (frame_prefix + f for f in (BASE_FRAME, LINK_FRAME,
+                                                                      GAUGE_FRAME))
     robot = ET.Element("robot", name=name)
 
-    base = ET.SubElement(robot, "link", name=BASE_FRAME)
+    base = ET.SubElement(robot, "link", name=base_frame)
     visual = ET.SubElement(base, "visual")
     ET.SubElement(visual, "origin", xyz=_fmt(0, 0, 0), rpy=_fmt(*_joint_rpy(params.mounting)))
     geometry = ET.SubElement(visual, "geometry")
@@ -101,7 +112,7 @@ def make_urdf(params: LinkParameters, settings: DescriptionSettings | None = Non
     material = ET.SubElement(visual, "material", name="motor")
     ET.SubElement(material, "color", rgba="0.3 0.3 0.3 1")
 
-    link = ET.SubElement(robot, "link", name=LINK_FRAME)
+    link = ET.SubElement(robot, "link", name=link_frame)
     inertial = ET.SubElement(link, "inertial")
     ET.SubElement(inertial, "origin", xyz=_fmt(length / 2, 0, 0), rpy=_fmt(0, 0, 0))
     ET.SubElement(inertial, "mass", value=repr(mass))
@@ -117,17 +128,17 @@ def make_urdf(params: LinkParameters, settings: DescriptionSettings | None = Non
     ET.SubElement(material, "color", rgba="0.7 0.7 0.75 0.4")
 
     joint = ET.SubElement(robot, "joint", name=HUB_JOINT, type="revolute")
-    ET.SubElement(joint, "parent", link=BASE_FRAME)
-    ET.SubElement(joint, "child", link=LINK_FRAME)
+    ET.SubElement(joint, "parent", link=base_frame)
+    ET.SubElement(joint, "child", link=link_frame)
     ET.SubElement(joint, "origin", xyz=_fmt(0, 0, 0), rpy=_fmt(*_joint_rpy(params.mounting)))
     ET.SubElement(joint, "axis", xyz=_fmt(0, 0, 1))
     ET.SubElement(joint, "limit", lower=repr(-settings.angle_limit), upper=repr(settings.angle_limit),
                   effort=repr(float(params.torque_limit)), velocity=repr(settings.velocity_limit))
 
-    ET.SubElement(robot, "link", name=GAUGE_FRAME)
+    ET.SubElement(robot, "link", name=gauge_frame)
     fixed = ET.SubElement(robot, "joint", name="gauge_mount", type="fixed")
-    ET.SubElement(fixed, "parent", link=LINK_FRAME)
-    ET.SubElement(fixed, "child", link=GAUGE_FRAME)
+    ET.SubElement(fixed, "parent", link=link_frame)
+    ET.SubElement(fixed, "child", link=gauge_frame)
     ET.SubElement(fixed, "origin", xyz=_fmt(params.sensor_position, b / 2, 0), rpy=_fmt(0, 0, 0))
 
     ET.indent(robot)

@@ -29,7 +29,7 @@ from flexlink_plant.deadline_budget import DEADLINE_EXIT
 
 from .launch import commands_for, dry_run_lines, realtime_environment, run_composed_nodes, supervise
 from .node_roles import role
-from .planner import horizon_warning, plan_nodes, wiring_conflicts
+from .planner import horizon_warning, plan_nodes, unknown_shared_keys, wiring_conflicts
 from .run_status import RunStatus, mark_bag
 from .supervisor import SupervisedRun
 from .system import SystemDescription
@@ -112,9 +112,14 @@ def _checked_commands(nodes: list, system: SystemDescription, params_files: list
     ``--params`` file that sets what the bring-up wires, an unreadable one, a missing node."""
     try:
         conflicts = wiring_conflicts(nodes, params_files, system.namespace)
+        unknown = unknown_shared_keys(nodes, params_files)
         commands = commands_for(nodes, system, params_files)
     except (OSError, ValueError) as exc:
         return RunResult(USAGE_EXIT, message=str(exc))
+    if unknown:
+        return RunResult(USAGE_EXIT, message=(
+            "--params: unknown parameter(s) in a section for every node (a typo would silently "
+            "leave the default in force):\n  " + "\n  ".join(unknown)))
     if conflicts:
         return RunResult(USAGE_EXIT, message=(
             "--params conflicts with the bring-up's own settings (from --scenario, --lockstep, "

@@ -15,7 +15,9 @@ since the last tick:
 - ``/tf_static`` (tf2_msgs/TFMessage, transient-local, depth 1): the URDF's fixed joints, once
   at start-up, so a viewer that joins later still gets them.
 
-The URDF is the one description_node publishes, generated from the same link file. tf2_msgs
+The URDF is the one description_node publishes, generated from the same link file; in a
+namespace every frame carries it as a prefix (``rig1/base``, robot_state_publisher's
+``frame_prefix`` convention), on the one shared ``/tf``. tf2_msgs
 has no PyPI wheel: ``make venv`` builds it (interfaces/tf2_msgs, docs/visualization.md).
 
 Off the control loop by construction: its own process, and nothing it publishes is read by the
@@ -114,7 +116,8 @@ class VisualizerNode(Node):
 
         self._markers_pub = self.create_publisher(MarkerArray, topics.LINK_MARKERS,
                                                   qos.publisher_profile(DISPLAY_QOS))
-        joints = urdf_joints(make_urdf(self._link))
+        self.frame_prefix = topics.frame_prefix_of(self.get_namespace())
+        joints = urdf_joints(make_urdf(self._link, frame_prefix=self.frame_prefix))
         self._hub = joints[HUB_JOINT]
         if self._hub.kind not in MOVING_JOINTS:
             raise ValueError(f"URDF joint {HUB_JOINT!r} is {self._hub.kind}, not one of "
@@ -194,7 +197,7 @@ class VisualizerNode(Node):
 
     def _marker(self, ns: str, marker_id: int, stamp: float, x) -> Marker:
         m = Marker()
-        m.header.frame_id = BASE_FRAME
+        m.header.frame_id = self.frame_prefix + BASE_FRAME
         m.header.stamp = _stamp_msg(stamp)
         m.ns, m.id = ns, marker_id
         m.type, m.action = Marker.LINE_STRIP, Marker.ADD

@@ -3,15 +3,18 @@
 All names are relative, so ``--ros-args -r __ns:=/rig1`` puts a whole rig in a namespace and two
 rigs never see each other's data. Some names are absolute, because they belong to ROS, not to the
 rig: ``/tf`` and ``/tf_static`` (where every tf2 listener looks, as robot_state_publisher
-publishes them), ``/clock`` (``flexlink-bringup --namespace`` remaps it for lock-step runs) and
+publishes them; a namespaced rig prefixes its frames, :func:`frame_prefix_of`), ``/clock`` and
 ``/diagnostics`` (where aggregators and ``rqt_robot_monitor`` look; each status name carries the
-node's fully qualified name, namespace included, so rigs stay apart).
+node's fully qualified name). A node of ours started in a namespace moves ``/clock`` and
+``/diagnostics`` into it (``/rig1/clock``, ``/rig1/diagnostics``: flexlink_ros.node_main), so two
+lock-step rigs keep their own sim time and each rig's statuses stay its own.
 """
 
 __all__ = [
     "JOINT_STATES", "STRAIN", "TORQUE_COMMAND", "REFERENCE", "REFERENCE_TRAJECTORY", "ESTIMATED_STATE",
     "ESTIMATED_STRAIN", "DIAGNOSTICS", "CLOCK", "JOINT_NAME", "RIG_TOPICS",
     "ROBOT_DESCRIPTION", "LINK_MARKERS", "TF", "TF_STATIC", "TRUE_STATE", "DISPLAY_TOPICS",
+    "frame_prefix_of",
 ]
 
 JOINT_STATES = "joint_states"        # sensor_msgs/JointState: joint 'hub' position [rad], velocity [rad/s], effort [N m] applied
@@ -51,3 +54,11 @@ DISPLAY_TOPICS = {
     TF_STATIC: "tf2_msgs/msg/TFMessage",
     TRUE_STATE: "std_msgs/msg/Float64MultiArray",
 }
+
+
+def frame_prefix_of(namespace: str | None) -> str:
+    """The frame prefix of a rig in ``namespace`` (robot_state_publisher's ``frame_prefix``
+    convention): ``"rig1/"`` for ``/rig1``, ``"lab/rig_1/"`` for ``/lab/rig_1``, ``""`` at the
+    root (the frames keep their plain names)."""
+    ns = (namespace or "").strip("/")
+    return f"{ns}/" if ns else ""

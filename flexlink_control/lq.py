@@ -56,6 +56,11 @@ class LQSettings:
         Add the equilibrium torque at the set-point (gravity compensation).
     """
 
+    #: The closed range of each field: [low, high] (None: open), published as the parameters'
+    #: ranges (flexlink_ros); open bounds and torque_min < torque_max are ``__post_init__``'s.
+    PARAMETER_RANGES = {"integral_weight": (0.0, None), "r_weight": (0.0, None),
+                        "torque_rate_max": (0.0, None)}
+
     q_weights: tuple[float, float] = (16946.0, 1694.6)
     integral_weight: float = 5648.7
     r_weight: float = 1.0

@@ -89,6 +89,20 @@ class MPCSettings:
         ``docs/control.md``, failure policy).
     """
 
+    #: The closed range each field lies in whatever the others are: [low, high] (None: open),
+    #: published as the parameters' FloatingPointRange / IntegerRange (flexlink_ros). The
+    #: coupled rules (Hc <= Hp, torque_min < torque_max, ...) and the open bounds (r_weight > 0)
+    #: are checked by ``__post_init__``; test_mpc_settings checks the two agree.
+    PARAMETER_RANGES = {
+        "prediction_horizon": (1, 5000), "control_horizon": (1, 5000),
+        "prediction_max_frequency_hz": (0.0, 1e6), "r_weight": (0.0, None),
+        "torque_rate_min": (None, 0.0), "torque_rate_max": (0.0, None),
+        "output_constraint_stride": (1, 5000), "slack_weight_linear": (0.0, None),
+        "slack_weight_quadratic": (0.0, None), "qp_certificate_tol": (0.0, 1e-2),
+        "solver_max_iter": (1, 100000), "solver_time_limit_s": (0.0, 1.0),
+        "solver_eps_abs": (0.0, 1.0), "solver_eps_rel": (0.0, 1.0),
+        "fallback_after_failures": (1, 10000)}
+
     prediction_horizon: int = 400
     control_horizon: int = 10
     prediction_max_frequency_hz: float = 0.0

@@ -7,6 +7,11 @@ Two sources, the newest one given wins:
   set-points, each in force from ``start + time_from_start`` on, looked up by the sample's
   stamp. The scenario player publishes its scenario this way, so in lock-step a set-point
   change takes effect at the same sample in every run, whatever order the messages arrive in.
+  Before a schedule's first time the set-point in force when it was given holds (the last one
+  looked up): a point at ``header.stamp + 1 s`` takes effect 1 s later, not at once. Only a
+  schedule given when no set-point was in force has its first set-point in force before its
+  time: it is the start set-point (a scenario's first step, at its t = 0), and waiting for it
+  would leave the loop without a command (in lock-step: sim time standing at 0).
 """
 from __future__ import annotations
 
@@ -27,6 +32,8 @@ class ReferenceSchedule:
         self._constant: float | None = None
         self._times: list[float] = []
         self._values: list[float] = []
+        self._before: float | None = None    # in force before the schedule's first time
+        self._last: float | None = None      # the value of the last look-up of this source
 
     @property
     def empty(self) -> bool:
@@ -38,6 +45,7 @@ class ReferenceSchedule:
             raise ValueError(f"set-point must be finite, got {value!r}")
         self._constant = float(value)
         self._times, self._values = [], []
+        self._before = self._last = None
 
     def set_schedule(self, start: float, offsets: Sequence[float], values: Sequence[float]) -> None:
         """Set-points ``values`` [rad] from ``start + offsets`` [s] on (replaces what was given).
@@ -55,21 +63,32 @@ class ReferenceSchedule:
             raise ValueError("schedule: times and values must be finite")
         if any(b <= a for a, b in zip(offsets, offsets[1:])):
             raise ValueError(f"schedule: times must increase, got {list(offsets)}")
+        before = self._in_force()
         self._constant = None
         self._times = [float(start) + float(o) for o in offsets]
         self._values = [float(v) for v in values]
+        self._before, self._last = before, None
+
+    def _in_force(self) -> float | None:
+        """The set-point in force now: the constant, else the last one looked up in the
+        schedule, else what held before it."""
+        if self._constant is not None:
+            return self._constant
+        return self._last if self._last is not None else self._before
 
     def at(self, stamp: float) -> float | None:
         """The set-point in force at ``stamp`` [s], or None if none was given. Before a
-        schedule's first time its first value holds (it is the start set-point)."""
+        schedule's first time the set-point in force when the schedule was given holds (its
+        first set-point if none was)."""
         if self._constant is not None:
             return self._constant
         if not self._times:
             return None
-        value = self._values[0]
+        value = self._before if self._before is not None else self._values[0]
         for t, v in zip(self._times, self._values):
             if stamp + LOOKUP_TOLERANCE_S >= t:
                 value = v
             else:
                 break
+        self._last = value
         return value

@@ -113,10 +113,12 @@ def _field_docs(cls) -> dict[str, str]:
 
 def settings_parameter_specs(settings) -> list[ParameterSpec]:
     """One writable parameter per field of a settings dataclass, named like its YAML key, with
-    the value of ``settings`` as default (tuples become double arrays) and the description
-    from the class's docstring."""
+    the value of ``settings`` as default (tuples become double arrays), the description
+    from the class's docstring and the range of the class's ``PARAMETER_RANGES`` (so
+    ``ros2 param describe`` shows it)."""
     specs = []
     described = _field_docs(type(settings))
+    ranges = getattr(type(settings), "PARAMETER_RANGES", {})
     for f in fields(settings):
         value = getattr(settings, f.name)
         if isinstance(value, tuple):
@@ -125,7 +127,8 @@ def settings_parameter_specs(settings) -> list[ParameterSpec]:
             value = float(value)
         doc = (f"{described.get(f.name, f'controller setting {f.name!r}')} (a setting: "
                "validated with the others, in force from the next step)")
-        specs.append(ParameterSpec(f.name, value, doc))
+        low, high = ranges.get(f.name, (None, None))
+        specs.append(ParameterSpec(f.name, value, doc, min_value=low, max_value=high))
     return specs
 
 

@@ -21,7 +21,19 @@ from typing import Callable
 
 from .diagnostics_keys import status_matches
 
-__all__ = ["DiagnosticsTap", "level_of"]
+__all__ = ["DiagnosticsTap", "level_of", "diagnostics_topic_of"]
+
+
+def diagnostics_topic_of(node, node_name: str) -> str:
+    """Where ``node_name`` publishes its statuses: a node in a namespace on the namespace's
+    ``diagnostics`` (flexlink_ros.node_main), a root node on ``/diagnostics``. A qualified name
+    (``/rig1/sim_node``) says its namespace; a bare one is taken to share ``node``'s."""
+    from flexlink_common import topics
+    if node_name.startswith("/"):
+        namespace = node_name.rsplit("/", 1)[0]
+    else:
+        namespace = node.get_namespace().rstrip("/")
+    return f"{namespace}{topics.DIAGNOSTICS}" if namespace else topics.DIAGNOSTICS
 
 
 def level_of(status) -> int:
@@ -38,8 +50,9 @@ class DiagnosticsTap:
     node : rclpy.node.Node
         The node that subscribes (its executor must spin for the tap to update).
     node_name : str
-        The tapped node: a bare name (``"sim_node"``) matches that node in any namespace, a
-        qualified one (``"/rig1/sim_node"``) only there.
+        The tapped node: a bare name (``"sim_node"``) is that node in ``node``'s namespace, a
+        qualified one (``"/rig1/sim_node"``) in its own (each namespace has its diagnostics
+        topic: :func:`diagnostics_topic_of`).
     history : bool
         Also keep every status received, in order, as ``(t, level, message, values)`` with
         ``t`` the ``time.monotonic()`` of its arrival.
@@ -64,8 +77,8 @@ class DiagnosticsTap:
         self._received = 0
         self._history: list[tuple[float, int, str, dict]] | None = [] if history else None
         self._on_status = on_status
-        self.subscription = node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS,
-                                                     self._on_array, qos.DIAGNOSTICS)
+        self.subscription = node.create_subscription(
+            DiagnosticArray, diagnostics_topic_of(node, node_name), self._on_array, qos.DIAGNOSTICS)
 
     def _on_array(self, msg) -> None:
         for status in msg.status:

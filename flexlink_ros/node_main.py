@@ -38,6 +38,13 @@ allowed values, read-only or not, description; :func:`node_parameters`) and exit
 constructor stops at its ``declare_parameters`` call, before it opens a device or starts a loop,
 in a context with discovery off. A bad ``__ns`` / ``__node`` remap is a configuration error
 (exit 2, one line) rather than an rcl traceback.
+
+A node started in a namespace (``-r __ns:=/rig2``) gets the two topics ROS names absolutely,
+``/clock`` and ``/diagnostics``, remapped into it (``/rig2/clock``, ``/rig2/diagnostics``;
+:func:`namespace_remaps`): two lock-step rigs in one domain must not share a clock (the second
+one's sim time would jump back to the first one's), and a per-robot diagnostics topic is what a
+per-robot ``diagnostic_aggregator`` and a per-rig bag expect. An explicit remap of either given
+on the command line comes first and wins.
 """
 from __future__ import annotations
 
@@ -48,7 +55,8 @@ import threading
 import traceback
 from typing import Callable, Sequence
 
-__all__ = ["run", "run_composed", "CONFIG_ERROR_EXIT", "node_parameters", "help_text"]
+__all__ = ["run", "run_composed", "CONFIG_ERROR_EXIT", "node_parameters", "help_text",
+           "namespace_remaps", "NAMESPACED_ABSOLUTE_TOPICS"]
 
 CONFIG_ERROR_EXIT = 2
 SPIN_TIMEOUT_S = 0.1
@@ -96,6 +104,41 @@ def _orphan_watch(received: list):
         if os.getppid() != parent:
             arm_bound()
     return on_signal
+
+
+#: The absolute topics a namespaced node moves into its namespace (see the module doc).
+NAMESPACED_ABSOLUTE_TOPICS = ("/clock", "/diagnostics")
+
+
+def _ros_args_namespace(argv: Sequence[str]) -> str | None:
+    """The namespace an ``-r __ns:=NS`` / ``--remap __ns:=NS`` of the ``--ros-args`` sections
+    of ``argv`` sets for every node (the last one given), or None."""
+    namespace, in_ros = None, False
+    argv = list(argv)
+    for i, arg in enumerate(argv):
+        if arg == "--ros-args":
+            in_ros = True
+        elif arg == "--":
+            in_ros = False
+        elif in_ros and arg in ("-r", "--remap") and i + 1 < len(argv):
+            name, sep, value = argv[i + 1].partition(":=")
+            if sep and name == "__ns":
+                namespace = value
+    return namespace
+
+
+def namespace_remaps(argv: Sequence[str]) -> list[str]:
+    """``--ros-args -r /clock:=NS/clock -r /diagnostics:=NS/diagnostics`` for a namespace set
+    in ``argv`` (nothing at the root). Appended after the user's arguments: rcl applies the
+    first matching rule, so a remap the user gave for either topic stays in force."""
+    namespace = _ros_args_namespace(argv)
+    if namespace is None or not namespace.strip("/"):
+        return []
+    ns = "/" + namespace.strip("/")
+    remaps = ["--ros-args"]
+    for topic in NAMESPACED_ABSOLUTE_TOPICS:
+        remaps += ["-r", f"{topic}:={ns}{topic}"]
+    return remaps
 
 
 def _configuration_errors():
@@ -225,6 +268,8 @@ def run_composed(factories: Sequence[tuple[Callable[..., object], dict]],
         prog = os.path.basename(argv[0]) if argv else "node"
         print(help_text(factories[0][0], prog), end="", flush=True)
         return 0
+    user_argv = argv
+    argv = argv + namespace_remaps(argv)
 
     try:
         realtime = request_from_environment()
@@ -244,7 +289,7 @@ def run_composed(factories: Sequence[tuple[Callable[..., object], dict]],
     try:
         rclpy.init(args=argv, context=context, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:   # rcl refused the arguments (e.g. a malformed remap)
-        print(f"configuration error: bad ROS arguments {argv[1:]}: {exc}", file=sys.stderr,
+        print(f"configuration error: bad ROS arguments {user_argv[1:]}: {exc}", file=sys.stderr,
               flush=True)
         for s_, handler in previous.items():
             signal.signal(s_, handler)

@@ -29,7 +29,7 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 
 __all__ = ["ParameterSpec", "ParameterConfigError", "declare_parameters", "check_value",
            "LINK_PARAMETERS_FILE", "ParametersDescribed", "describing", "format_parameters",
-           "command_line_parameters"]
+           "command_line_parameters", "BUILTIN_PARAMETERS"]
 
 _INT64_MIN, _INT64_MAX = -2**63, 2**63 - 1
 
@@ -317,6 +317,7 @@ def declare_parameters(node, specs: Iterable[ParameterSpec],
         _refuse_unknown_keys(node, declared)
         _refuse_unknown_command_line(node, declared)
     node.add_on_set_parameters_callback(_on_set)
+    _answer_set_parameters_all_or_nothing(node)
     if on_change is not None:
         def _post_set(params):
             changed = {p.name: p.value for p in params if p.name in by_name}
@@ -326,8 +327,38 @@ def declare_parameters(node, specs: Iterable[ParameterSpec],
     return values
 
 
+def _answer_set_parameters_all_or_nothing(node) -> None:
+    """Make the node's ``~/set_parameters`` service apply a request all or nothing.
+
+    rclpy answers SetParameters one parameter at a time, each through every on-set callback
+    on its own: a request with both torque bounds applied the first (whose change then blocked
+    the second) and left a half-applied pair. Here the whole request goes through
+    ``set_parameters_atomically``, as ``~/set_parameters_atomically`` does, and every entry of
+    the response carries that one result. (Idempotent: a node may declare in several calls.)"""
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.exceptions import ParameterNotDeclaredException
+    from rclpy.parameter import Parameter
+
+    def all_or_nothing(request, response):
+        params = [Parameter.from_parameter_msg(p) for p in request.parameters]
+        try:
+            result = node.set_parameters_atomically(params)
+        except ParameterNotDeclaredException as exc:
+            result = SetParametersResult(successful=False, reason=f"nothing applied: {exc}")
+        else:
+            if not result.successful and len(params) > 1:
+                result = SetParametersResult(successful=False,
+                                             reason=f"nothing applied: {result.reason}")
+        response.results = [result] * len(params)
+        return response
+
+    for service in getattr(node, "services", ()):
+        if service.srv_type is SetParameters and service.srv_name.endswith("/set_parameters"):
+            service.callback = all_or_nothing
+
+
 #: Parameters rclpy declares on every node by itself.
-_BUILTIN = ("use_sim_time", "start_type_description_service")
+BUILTIN_PARAMETERS = ("use_sim_time", "start_type_description_service")
 
 
 def _params_files(argv: Sequence[str]) -> list[str]:
@@ -347,7 +378,9 @@ def _refuse_unknown_keys(node, declared: set[str], argv: Sequence[str] | None = 
 
     rclpy silently ignores such overrides, so a typo ('watchdog_timout') would leave a safety
     parameter at its default. Only the node's own section is checked: ``/**`` sections are
-    shared by all nodes (``flexlink-bringup --params``), so keys there may belong to another.
+    shared by all nodes (``flexlink-bringup --params``), so keys there may belong to another;
+    the bring-up refuses a ``/**`` key that none of its nodes declares
+    (:func:`flexlink_bringup.planner.unknown_shared_keys`).
     """
     argv = sys.argv if argv is None else argv
     own = {node.get_name(), node.get_fully_qualified_name().lstrip("/")}
@@ -365,7 +398,7 @@ def _refuse_unknown_keys(node, declared: set[str], argv: Sequence[str] | None = 
             if not isinstance(params, Mapping):
                 continue
             unknown = sorted(k for k in _flatten(params) if k not in declared
-                             and k not in _BUILTIN and not k.startswith("qos_overrides."))
+                             and k not in BUILTIN_PARAMETERS and not k.startswith("qos_overrides."))
             if unknown:
                 raise ParameterConfigError(
                     f"{path}: unknown parameter(s) {unknown} for node '{node.get_name()}' "
@@ -379,7 +412,7 @@ def _refuse_unknown_command_line(node, declared: set[str], argv: Sequence[str] |
     typo would leave the default in force, as in a params file)."""
     argv = sys.argv if argv is None else argv
     unknown = sorted({name for name, _ in command_line_parameters(argv)
-                      if name not in declared and name not in _BUILTIN
+                      if name not in declared and name not in BUILTIN_PARAMETERS
                       and not name.startswith("qos_overrides.")})
     if unknown:
         raise ParameterConfigError(

@@ -103,7 +103,10 @@ class ReadinessListener:
         self.namespace = namespace
         self._context = rclpy.Context()
         rclpy.init(context=self._context)
-        self._node = Node("flexlink_readiness_listener", context=self._context,
+        # One per supervisor process: two bring-ups (two rigs) must not make two nodes of one
+        # name, so the name carries the pid, and the node sits in the rig's namespace.
+        self._node = Node(f"flexlink_readiness_listener_{os.getpid()}", context=self._context,
+                          namespace="/" + (namespace or "").strip("/"),
                           start_parameter_services=False)
         self._executor = SingleThreadedExecutor(context=self._context)
         self._executor.add_node(self._node)

@@ -191,11 +191,26 @@ def test_schedule_is_looked_up_by_stamp_with_the_experiments_tolerance():
     ref = ReferenceSchedule()
     assert ref.empty and ref.at(0.0) is None
     ref.set_schedule(10.0, [0.0, 0.5], [0.2, -0.1])
-    assert ref.at(5.0) == 0.2                       # before the start: the start set-point
+    assert ref.at(5.0) == 0.2             # none in force before it: the start set-point
+    assert ref.at(10.0) == 0.2
     assert ref.at(10.4999) == 0.2
     assert ref.at(10.5 - 0.5e-9) == -0.1            # within 1 ns of the step: in force
     assert ref.at(10.5 - 2e-9) == 0.2
     assert ref.at(1e6) == -0.1
+
+
+def test_before_a_schedules_first_point_the_previous_set_point_holds():
+    """A point at stamp + 1 s takes effect at its time (issue 30): until then the set-point
+    in force when the schedule came holds, whether a constant or a schedule's step."""
+    ref = ReferenceSchedule()
+    ref.set_constant(0.1)
+    ref.set_schedule(3.0, [1.0], [0.2])
+    assert ref.at(3.5) == 0.1 and ref.at(4.0 - 2e-9) == 0.1
+    assert ref.at(4.0) == 0.2 and ref.at(9.0) == 0.2
+    ref.set_schedule(10.0, [1.0, 2.0], [0.3, 0.4])     # given while 0.2 (looked up) is in force
+    assert ref.at(10.5) == 0.2 and ref.at(11.0) == 0.3 and ref.at(12.0) == 0.4
+    ref.set_schedule(20.0, [0.5], [0.5])   # not looked up since: 0.4, the last in force, holds
+    assert ref.at(20.2) == 0.4 and ref.at(20.5) == 0.5
 
 
 def test_newest_source_wins():

@@ -42,6 +42,7 @@ def _link_file(tmp_path: Path) -> Path:
 def _exercise(probe: RosProbe, node_name: str) -> dict:
     """Drive one plant through the sequence; return what was observed."""
     from diagnostic_msgs.msg import DiagnosticArray
+    from flexlink_ros.diagnostics_tap import diagnostics_topic_of
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
     from std_srvs.srv import Trigger
@@ -64,7 +65,8 @@ def _exercise(probe: RosProbe, node_name: str) -> dict:
     node = probe.node
     node.create_subscription(JointState, topics.JOINT_STATES,
                              lambda m: efforts.append(m.effort[0]), qos.SAMPLES)
-    node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, qos.DIAGNOSTICS)
+    node.create_subscription(DiagnosticArray, diagnostics_topic_of(node, node_name), on_diag,
+                             qos.DIAGNOSTICS)   # the plant's namespace's diagnostics
     command = node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
 
     def hold(value, predicate, what):
