@@ -71,10 +71,12 @@ class ReferenceSchedule:
 
     def _in_force(self) -> float | None:
         """The set-point in force now: the constant, else the last one looked up in the
-        schedule, else what held before it."""
+        schedule, else (not looked up yet) what is in force before its first time."""
         if self._constant is not None:
             return self._constant
-        return self._last if self._last is not None else self._before
+        if self._last is not None or not self._times:
+            return self._last
+        return self._before if self._before is not None else self._values[0]
 
     def at(self, stamp: float) -> float | None:
         """The set-point in force at ``stamp`` [s], or None if none was given. Before a

@@ -211,6 +211,10 @@ def test_before_a_schedules_first_point_the_previous_set_point_holds():
     assert ref.at(10.5) == 0.2 and ref.at(11.0) == 0.3 and ref.at(12.0) == 0.4
     ref.set_schedule(20.0, [0.5], [0.5])   # not looked up since: 0.4, the last in force, holds
     assert ref.at(20.2) == 0.4 and ref.at(20.5) == 0.5
+    fresh = ReferenceSchedule()             # a start set-point never looked up, then a step
+    fresh.set_schedule(0.0, [0.0], [0.1])
+    fresh.set_schedule(0.2, [0.3], [0.2])
+    assert fresh.at(0.0) == 0.1 and fresh.at(0.5 - 2e-9) == 0.1 and fresh.at(0.5) == 0.2
 
 
 def test_newest_source_wins():

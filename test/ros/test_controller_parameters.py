@@ -198,3 +198,76 @@ def test_a_controller_started_after_the_scenario_player_gets_the_set_point():
                 # torque within its rate bound from the start torque (the equilibrium torque at
                 # the estimated angle, the same one here).
                 assert torque == pytest.approx(holding, abs=1e-6)
+
+
+def _call(probe, node_name: str, srv_type, service: str, request):
+    client = probe.node.create_client(srv_type, f"/{node_name}/{service}")
+    assert client.wait_for_service(timeout_sec=START_TIMEOUT_S)
+    future = client.call_async(request)
+    assert probe.spin_until(future.done, START_TIMEOUT_S)
+    return future.result()
+
+
+def test_a_request_with_several_values_is_applied_all_or_nothing_and_ranges_are_described():
+    """Issue 30: both torque bounds in one SetParameters request were half applied (the first
+    in force, the second refused while the first was being built in, leaving [-10, 1]). Both
+    services now apply a request as a whole: a valid pair is in force together, a pair with one
+    bad value changes nothing. The settings' ranges are in the descriptors (a plain rclpy
+    client, what `ros2 param describe` calls). lq_node: the same base class as mpc_node."""
+    from rcl_interfaces.msg import ParameterType
+    from rcl_interfaces.srv import DescribeParameters, GetParameters, SetParametersAtomically
+    from rclpy.parameter import Parameter
+    from std_msgs.msg import Float64
+
+    node = "lq_node"
+    with NodeProcess([node, "--ros-args", *CONTROLLER_ARGS]) as proc, \
+            RosProbe("all_or_nothing_probe") as probe:
+        h = _Harness(probe, node)
+        h.wait_matched(proc)
+        h.reference.publish(Float64(data=Q_REF))
+        h.first_command()
+
+        def bounds():
+            reply = _call(probe, node, GetParameters, "get_parameters",
+                          GetParameters.Request(names=["torque_min", "torque_max"]))
+            return [v.double_value for v in reply.values]
+
+        def set_atomically(**values):
+            request = SetParametersAtomically.Request(parameters=[
+                Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
+            return _call(probe, node, SetParametersAtomically, "set_parameters_atomically",
+                         request).result
+
+        # One request, two values: both in force, one settings change.
+        results = h.set(torque_min=-1.0, torque_max=1.0)
+        assert [r.successful for r in results] == [True, True], [r.reason for r in results]
+        assert bounds() == [-1.0, 1.0]
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while int(h.diag.get("settings_changes", "0")) < 1 and time.monotonic() < deadline:
+            h.step()
+        assert int(h.diag.get("settings_changes", "0")) == 1, h.diag
+
+        # One bad value (torque_max below the new torque_min): nothing applied, both refused
+        # with the reason; the same through SetParametersAtomically.
+        results = h.set(torque_min=-0.5, torque_max=-2.0)
+        assert not any(r.successful for r in results), [r.reason for r in results]
+        assert all("nothing applied" in r.reason and "torque_min" in r.reason
+                   for r in results), [r.reason for r in results]
+        assert bounds() == [-1.0, 1.0]
+        atomic = set_atomically(torque_min=-0.5, torque_max=-2.0)
+        assert not atomic.successful and "torque_min" in atomic.reason, atomic.reason
+        assert bounds() == [-1.0, 1.0]
+        atomic = set_atomically(torque_min=-2.0, torque_max=2.0)
+        assert atomic.successful, atomic.reason
+        assert bounds() == [-2.0, 2.0]
+        # An unknown name in the request: nothing applied either.
+        results = h.set(torque_min=-3.0, torque_maxx=3.0)
+        assert not any(r.successful for r in results), [r.reason for r in results]
+        assert bounds() == [-2.0, 2.0]
+
+        described = _call(probe, node, DescribeParameters, "describe_parameters",
+                          DescribeParameters.Request(names=["r_weight", "torque_rate_max"]))
+        for d in described.descriptors:
+            assert d.type == ParameterType.PARAMETER_DOUBLE
+            (rng,) = d.floating_point_range
+            assert rng.from_value == 0.0 and math.isinf(rng.to_value), (d.name, rng)
