@@ -314,14 +314,22 @@ def concurrent_runs(tmp_path_factory):
     status and output (the killed run also whether its first sample came), and, made
     meanwhile, the interrupted run (:func:`_interrupted_run`)."""
     from ros_process import spare_domain_id
-    plans = {"lockstep": dict(extra=("--namespace", "/rig_a")),
+    # rig1 and rig2: two namespaced rigs side by side in one domain (issue 30), each the same
+    # run as "lockstep" (rig_a), which runs alone in its own.
+    two_rigs = str(spare_domain_id())
+    plans = {"lockstep": dict(extra=("--namespace", "/rig_a", "--visualize")),
              "composed": dict(duration="0.3", extra=("--composed",)),
-             "killed": dict(duration="60.0", extra=("--no-report",))}
+             "killed": dict(duration="60.0", extra=("--no-report",)),
+             "rig1": dict(extra=("--namespace", "rig1", "--visualize", "--no-report"),
+                          domain=two_rigs),
+             "rig2": dict(extra=("--namespace", "rig2", "--visualize", "--no-report"),
+                          domain=two_rigs)}
     runs, result = {}, {}
     try:
         for name, plan in plans.items():
             folder = tmp_path_factory.mktemp(name)
-            runs[name] = _bringup(folder, env={"ROS_DOMAIN_ID": str(spare_domain_id())}, **plan)
+            domain = plan.pop("domain", None) or str(spare_domain_id())
+            runs[name] = _bringup(folder, env={"ROS_DOMAIN_ID": domain}, **plan)
         killer = threading.Thread(target=_kill_estimator_at_first_sample,
                                   args=(runs["killed"], result), daemon=True)
         killer.start()
@@ -355,13 +363,13 @@ def _joint_state_stamps(bag):
                           for c, _t, raw in reader.messages(connections=conns))]
 
 
-def _diagnostics_with_stamps(bag):
-    """(header stamp [s], status) of every status on the bag's /diagnostics."""
+def _diagnostics_with_stamps(bag, topic="/diagnostics"):
+    """(header stamp [s], status) of every status on the bag's ``topic``."""
     from rosbags.typesys import Stores, get_typestore
     ts = get_typestore(Stores.ROS2_JAZZY)
     out = []
     with Reader(bag) as reader:
-        conns = [c for c in reader.connections if c.topic == "/diagnostics"]
+        conns = [c for c in reader.connections if c.topic == topic]
         for conn, _t, raw in reader.messages(connections=conns):
             msg = ts.deserialize_cdr(raw, conn.msgtype)
             stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
@@ -403,13 +411,13 @@ def test_short_lockstep_run_records_a_consistent_bag_and_report(concurrent_runs)
     assert metrics["step_to_deg"] == pytest.approx(3.0)
     assert os.path.getsize(os.path.join(report, "response.png")) > 10_000
     assert "[bringup] report:" in output
-    # Diagnostics: on the absolute /diagnostics, named by node and namespace, each with what
-    # it is about, and in lock-step every node stamps with sim time: no later than the last
-    # sample (+ one 1 ms period: the simulator's current sample may not be out yet); a
-    # wall-clock stamp would be ~1.8e9 s.
+    # Diagnostics: on the rig's namespace's diagnostics, named by node and namespace, each
+    # with what it is about, and in lock-step every node stamps with sim time: no later than
+    # the last sample (+ one 1 ms period: the simulator's current sample may not be out yet);
+    # a wall-clock stamp would be ~1.8e9 s.
     last_sample = max(sec + 1e-9 * nsec for sec, nsec in stamps)
-    statuses = _diagnostics_with_stamps(bag)
-    assert counts["/diagnostics"] >= 4, counts
+    statuses = _diagnostics_with_stamps(bag, ns + "/diagnostics")
+    assert counts[ns + "/diagnostics"] >= 4 and "/diagnostics" not in counts, counts
     hardware = {}
     for stamp, status in statuses:
         assert status.name.startswith(ns + "/"), status.name
@@ -418,6 +426,71 @@ def test_short_lockstep_run_records_a_consistent_bag_and_report(concurrent_runs)
     assert hardware[ns + "/sim_node"] == "simulated rig"
     assert hardware[ns + "/lq_node"].endswith(" controller"), hardware
     assert hardware[ns + "/estimator_node"].endswith(" observer"), hardware
+
+
+#: The loop's topics, bit for bit the same in every lock-step run of one scenario.
+LOOP_TOPICS = ("joint_states", "strain", "torque_command", "estimated_state", "estimated_strain")
+
+
+def _raw_messages(bag) -> dict:
+    """``{topic: [raw CDR bytes, ...]}`` of a bag, in recorded order."""
+    out = {}
+    with Reader(bag) as reader:
+        for conn, _t, raw in reader.messages():
+            out.setdefault(conn.topic, []).append(bytes(raw))
+    return out
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(300)
+def test_two_namespaced_rigs_in_one_domain_each_record_their_own_run(concurrent_runs):
+    """Issue 30: flexlink-bringup --namespace rig1 and rig2 at once in one ROS domain, lock-step
+    with --visualize. Each bag equals the same run alone (rig_a, alone in its domain) bit for
+    bit on the loop's topics (lock-step: the other rig's load changes when things happen,
+    never what), its /clock is its own (a shared clock would have mixed the two rigs' sim
+    times, or deadlocked the second), and it holds only its own rig's frames (the URDF's link
+    names, /tf, /tf_static, markers: prefix ``rigN/``) and statuses (``/rigN/diagnostics``,
+    every status named ``/rigN/...``). Shares the fixture's concurrent runs: two bring-ups
+    more beside the three, about 20 s more of the fixture at load 20."""
+    from rosbags.typesys import Stores, get_typestore
+    from flexlink_bringup.robot_description import urdf_joints
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    code, output = concurrent_runs["lockstep"]
+    assert code == 0, output[-3000:]
+    alone = _raw_messages(_bag_dir(output))
+    for rig in ("rig1", "rig2"):
+        code, output = concurrent_runs[rig]
+        assert code == 0, output[-3000:]
+        ns, prefix = f"/{rig}", f"{rig}/"
+        bag = _raw_messages(_bag_dir(output))
+        for topic in LOOP_TOPICS:
+            # The scenario ends at 0.6 s of sim time; the plant stops once the bring-up has
+            # seen that, a wall-clock matter: the runs' last few samples are a tail of
+            # different lengths. Everything both hold is compared, at least the scenario.
+            ours, theirs = bag[f"{ns}/{topic}"], alone[f"/rig_a/{topic}"]
+            n = min(len(ours), len(theirs))
+            assert n >= 600, (rig, topic, len(ours), len(theirs))
+            assert ours[:n] == theirs[:n], (rig, topic)
+        assert f"{ns}/clock" in bag and "/clock" not in bag, sorted(bag)
+        assert "/diagnostics" not in bag, sorted(bag)
+        for raw in bag[f"{ns}/diagnostics"]:
+            for status in ts.deserialize_cdr(raw, "diagnostic_msgs/msg/DiagnosticArray").status:
+                assert status.name.startswith(ns + "/"), (rig, status.name)
+        frames = []
+        for topic in ("/tf", "/tf_static"):
+            assert bag.get(topic), (rig, topic, sorted(bag))
+            for raw in bag[topic]:
+                for t in ts.deserialize_cdr(raw, "tf2_msgs/msg/TFMessage").transforms:
+                    frames += [t.header.frame_id, t.child_frame_id]
+        assert {f"{prefix}base", f"{prefix}link", f"{prefix}gauge"} == set(frames), (rig, frames)
+        (urdf,) = [ts.deserialize_cdr(raw, "std_msgs/msg/String").data
+                   for raw in bag[f"{ns}/robot_description"]]
+        links = {j.parent for j in urdf_joints(urdf).values()} | {
+            j.child for j in urdf_joints(urdf).values()}
+        assert links == {f"{prefix}base", f"{prefix}link", f"{prefix}gauge"}, links
+        markers = [m for raw in bag[f"{ns}/link_markers"]
+                   for m in ts.deserialize_cdr(raw, "visualization_msgs/msg/MarkerArray").markers]
+        assert markers and {m.header.frame_id for m in markers} == {f"{prefix}base"}
 
 
 READY_NODES = ("recorder_node", "scenario_node", "estimator_node", "lq_node", "sim_node")
