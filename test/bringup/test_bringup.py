@@ -260,6 +260,21 @@ def test_bringup_refuses_params_that_its_own_wiring_would_override(tmp_path, sec
                  "--dry-run"]) == 0
 
 
+def test_bringup_refuses_a_key_in_a_shared_section_that_no_node_declares(tmp_path, capsys):
+    """Issue 30: a typo in a /** section was ignored by every node (each node checks only its
+    own section: a shared key may be another node's). The bring-up knows all its nodes."""
+    from flexlink_bringup.bringup import main
+    params = tmp_path / "p.yaml"
+    params.write_text("'/**':\n  ros__parameters:\n    watchdog_timout: 0.02\n"
+                      "    r_weight: 20.0\n    seed: 3\n")
+    assert main(["--scenario", "test1", "--params", str(params), "--dry-run"]) == 2
+    err = capsys.readouterr().err
+    assert "[/**] sets 'watchdog_timout', which none of the nodes" in err, err
+    assert "r_weight" not in err and "'seed'" not in err, err     # the MPC's, the sim's
+    params.write_text("'/**':\n  ros__parameters:\n    r_weight: 20.0\n    seed: 3\n")
+    assert main(["--scenario", "test1", "--params", str(params), "--dry-run"]) == 0
+
+
 def test_bringup_marks_only_estimator_and_controllers_restartable(capsys):
     from flexlink_bringup import bringup, node_roles
     assert bringup.main(["--restart-policy", "restart", "--dry-run"]) == 0

@@ -61,3 +61,35 @@ def test_osqp_tolerances_are_refused_with_daqp():
 def test_certificate_tolerance_range(tol):
     with pytest.raises(ValueError, match="qp_certificate_tol"):
         MPCSettings(qp_certificate_tol=tol)
+
+
+def _nudged(settings_cls, base: dict, name: str, bound, inward: float):
+    """Settings with ``name`` at ``bound``; if the settings refuse that (an open bound, such
+    as r_weight > 0), a hair inside it."""
+    try:
+        return settings_cls(**{**base, name: bound})
+    except ValueError:
+        nudge = type(bound)(inward * max(1e-9 * abs(bound), 1e-12)) if isinstance(bound, float) \
+            else int(inward)
+        return settings_cls(**{**base, name: bound + nudge})
+
+
+@pytest.mark.parametrize("which", ["mpc", "lq"])
+def test_published_parameter_ranges_never_refuse_what_the_settings_accept(which):
+    """The ranges in the parameter descriptors (PARAMETER_RANGES) agree with the settings'
+    own validation: each finite bound (or a hair inside an open one) is accepted, and a
+    value beyond it refused, so a descriptor neither refuses a valid value nor says less
+    than the settings enforce."""
+    from flexlink_control.lq import LQSettings
+    from flexlink_control.mpc_settings import MPCSettings
+    cls, base = ((MPCSettings, dict(prediction_horizon=5000, control_horizon=1,
+                                    output_constraint_stride=1, qp_backend="osqp"))
+                 if which == "mpc" else (LQSettings, {}))
+    for name, (low, high) in cls.PARAMETER_RANGES.items():
+        for bound, inward in ((low, 1), (high, -1)):
+            if bound is None:
+                continue
+            _nudged(cls, base, name, bound, inward)       # raises if refused
+            beyond = bound - inward * (1 if isinstance(bound, int) else max(abs(bound), 1.0))
+            with pytest.raises(ValueError):
+                cls(**{**base, name: beyond})
