@@ -113,18 +113,9 @@ NAMESPACED_ABSOLUTE_TOPICS = ("/clock", "/diagnostics")
 def _ros_args_namespace(argv: Sequence[str]) -> str | None:
     """The namespace an ``-r __ns:=NS`` / ``--remap __ns:=NS`` of the ``--ros-args`` sections
     of ``argv`` sets for every node (the last one given), or None."""
-    namespace, in_ros = None, False
-    argv = list(argv)
-    for i, arg in enumerate(argv):
-        if arg == "--ros-args":
-            in_ros = True
-        elif arg == "--":
-            in_ros = False
-        elif in_ros and arg in ("-r", "--remap") and i + 1 < len(argv):
-            name, sep, value = argv[i + 1].partition(":=")
-            if sep and name == "__ns":
-                namespace = value
-    return namespace
+    from .params import ros_assignments
+    given = [value for name, value in ros_assignments(argv, ("-r", "--remap")) if name == "__ns"]
+    return given[-1] if given else None
 
 
 def namespace_remaps(argv: Sequence[str]) -> list[str]:

@@ -29,7 +29,7 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 
 __all__ = ["ParameterSpec", "ParameterConfigError", "declare_parameters", "check_value",
            "LINK_PARAMETERS_FILE", "ParametersDescribed", "describing", "format_parameters",
-           "command_line_parameters", "BUILTIN_PARAMETERS"]
+           "command_line_parameters", "ros_assignments", "BUILTIN_PARAMETERS"]
 
 _INT64_MIN, _INT64_MAX = -2**63, 2**63 - 1
 
@@ -231,9 +231,9 @@ def format_parameters(specs: Sequence[ParameterSpec]) -> str:
     return "\n".join(lines)
 
 
-def command_line_parameters(argv: Sequence[str]) -> list[tuple[str, str]]:
-    """``(name, value)`` of every ``-p name:=value`` / ``--param name:=value`` in the
-    ``--ros-args`` sections of ``argv``."""
+def ros_assignments(argv: Sequence[str], flags: Sequence[str]) -> list[tuple[str, str]]:
+    """``(name, value)`` of every ``FLAG name:=value`` (``flags`` e.g. ``("-r", "--remap")``)
+    in the ``--ros-args`` sections of ``argv``, in order."""
     out, in_ros = [], False
     argv = list(argv)
     for i, arg in enumerate(argv):
@@ -241,11 +241,17 @@ def command_line_parameters(argv: Sequence[str]) -> list[tuple[str, str]]:
             in_ros = True
         elif arg == "--":
             in_ros = False
-        elif in_ros and arg in ("-p", "--param") and i + 1 < len(argv):
+        elif in_ros and arg in flags and i + 1 < len(argv):
             name, sep, value = argv[i + 1].partition(":=")
             if sep:
                 out.append((name, value))
     return out
+
+
+def command_line_parameters(argv: Sequence[str]) -> list[tuple[str, str]]:
+    """``(name, value)`` of every ``-p name:=value`` / ``--param name:=value`` in the
+    ``--ros-args`` sections of ``argv``."""
+    return ros_assignments(argv, ("-p", "--param"))
 
 
 def declare_parameters(node, specs: Iterable[ParameterSpec],
