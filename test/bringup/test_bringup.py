@@ -707,8 +707,11 @@ def test_composed_run_in_one_process(concurrent_runs):
     assert code == 0, output[-4000:]
     assert "[bringup] started" not in output          # no child processes
     counts = _counts(_bag_dir(output))
-    n = counts["/joint_states"]
-    assert n >= 300 and n - 1 <= counts["/torque_command"] <= n, counts
+    # Commands against the distinct sample stamps: a sample the sim re-publishes (no command
+    # within lockstep_timeout on a loaded machine) repeats its stamp and gets no second command
+    # (as in the short lock-step run's test).
+    n = len(set(_joint_state_stamps(_bag_dir(output))))
+    assert n >= 300 and n - 1 <= counts["/torque_command"] <= n, (n, counts)
 
 
 def test_a_preset_tuned_at_1_khz_run_at_another_rate_is_warned_about_in_seconds(capsys):
