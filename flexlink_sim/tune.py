@@ -1,15 +1,18 @@
 """Controller tuning on a given link against a spec, robust over an uncertainty set (ROS-free).
 
-Each candidate (a settings mapping: MPC weights and horizon, or LQ weights) runs the scenario on
-the nominal link and on links drawn from the uncertainty set, as one sweep
-(:mod:`flexlink_sim.sweeps`: local pool or Dask). The links are plants: the observer and the
-controller are always built on the model link, so the worst case is over model error. A
-candidate's score is its worst case over the links; it meets the spec when the worst case does,
-with the torque inside its limits, no QP failure, no run ending in a sustained oscillation, and
-a stable loop with a positive disk margin on every link by the linear check
-(:mod:`flexlink_control.robustness`) always required. The trade-off printed and plotted is worst settling time against worst
-vibration settling time, with its Pareto front; the chosen candidate is the feasible one that
-settles first.
+Each candidate (a settings mapping: MPC weights and horizon, or LQ weights) runs every move (a
+scenario: by default :data:`DEFAULT_MOVES`, Test 1 and a large and a small step) on the nominal
+link and on links drawn from the uncertainty set, as one sweep (:mod:`flexlink_sim.sweeps`:
+local pool or Dask). The links are plants: the observer and the controller are always built on
+the model link, so the worst case is over model error. A candidate's score is its worst step:
+each metric's worst over every step of every move on every link. It meets the spec when that
+worst case does, with the torque inside its limits, no QP failure, no run ending in a sustained
+oscillation, and a stable loop with a positive disk margin by the linear check
+(:mod:`flexlink_control.robustness`) on every plant of the set: the nominal link, the 2^k
+corners of the uncertainty intervals, and the drawn links (the simulated ones and
+``linear_draws`` more; the check costs a fraction of a second per plant, a simulation seconds).
+The trade-off printed and plotted is worst settling time against worst vibration settling time,
+with its Pareto front; the chosen candidate is the feasible one that settles first.
 """
 from __future__ import annotations
 
@@ -21,13 +24,27 @@ from typing import Any, Mapping, Sequence
 
 
 from flexlink_control import construction
+from flexlink_control.scenarios import Scenario, get_scenario
 from flexlink_model import LinkParameters
 
-from .sweeps import RunSpec, read_mapping, run_sweep, sample_parameters
+from .sweeps import (RunSpec, corner_parameters, read_mapping, relative_change, run_sweep,
+                     sample_parameters)
 
-__all__ = ["SPEC_KEYS", "load_spec", "violations", "mpc_candidates", "lq_candidates",
-           "CANDIDATE_GRIDS", "candidates", "tune",
-           "TuneResult", "pareto_front", "plot_tradeoff"]
+__all__ = ["SPEC_KEYS", "DEFAULT_MOVES", "load_spec", "violations", "mpc_candidates",
+           "lq_candidates", "CANDIDATE_GRIDS", "candidates", "tune", "worst_step",
+           "linear_check", "TuneResult", "pareto_front", "plot_tradeoff"]
+
+#: The moves a candidate is judged on when none is named: the paper's Test 1 (+15 -> -10 deg),
+#: a large step (-20 -> +20 deg: the torque and its rate saturate for longest) and a small one
+#: (0 -> 2 deg: nothing saturates, the linear loop alone sets the overshoot). A preset tuned on
+#: one step size can miss its spec on another (issue 29: 2 % overshoot met on the 5 deg step,
+#: 2.21 % on Test 1).
+DEFAULT_MOVES: tuple = (
+    "test1",
+    Scenario("large-step", ((0.0, math.radians(-20.0)), (0.5, math.radians(20.0))), 4.0,
+             ("mpc", "lq")),
+    Scenario("small-step", ((0.0, 0.0), (0.5, math.radians(2.0))), 4.0, ("mpc", "lq")),
+)
 
 #: Spec keys: the metric each bounds from above.
 SPEC_KEYS = {"rise_time_s_max": "rise_time_s", "overshoot_pct_max": "overshoot_pct",
@@ -54,10 +71,13 @@ def violations(metrics: Mapping[str, Any], spec: Mapping[str, float]) -> list[st
     """What in ``metrics`` breaks ``spec`` (empty: it meets it). A metric that is None (never
     rose, never settled) breaks its bound."""
     out = []
+    where = metrics.get("worst_at", {})
     for key, bound in spec.items():
         value = metrics.get(SPEC_KEYS[key])
         if value is None or not (value <= bound):
-            out.append(f"{SPEC_KEYS[key]} = {value} > {bound}")
+            at = where.get(SPEC_KEYS[key])
+            shown = "never" if value is None else f"{value:.4g}"
+            out.append(f"{SPEC_KEYS[key]} = {shown} > {bound:.4g}" + (f" on {at}" if at else ""))
     if metrics.get("torque_limit_exceeded"):
         out.append("torque outside its limits")
     if metrics.get("qp_failures"):
@@ -120,40 +140,94 @@ def candidates(controller: str, base: Mapping[str, Any], angle_scales: Sequence[
 @dataclass
 class TuneResult:
     candidates: list[dict]
-    worst: list[dict]            # worst-case metrics of each candidate over the links
+    worst: list[dict]            # worst-step metrics of each candidate over moves and links
     broken: list[list[str]]      # spec violations of each (empty: meets the spec)
     chosen: int | None
     front: list[int]
     runs_per_second: float
     engine: str
+    moves: list[str] = None      # names of the moves every candidate ran
+    linear_plants: int = 0       # plants of the linear check of each candidate
 
 
-def _worst(outcomes) -> dict:
+#: Per-step metrics whose worst (largest) value over the steps judges a candidate.
+_STEP_KEYS = tuple(SPEC_KEYS.values())
+
+
+def worst_step(outcomes, places: Sequence[str] | None = None) -> dict:
+    """Worst case of runs over every step of every run.
+
+    For each per-step metric of :data:`SPEC_KEYS` its largest value over the entries of each
+    run's ``metrics["steps"]`` (None when a step never reached it), with ``worst_at`` naming
+    where (``places[i]`` of the run, and the step's set-point change); over the runs the most QP
+    failures, the largest peak torque, and whether any run left the torque limits or ends in a
+    sustained oscillation. A run that stopped with an error makes the whole case that error.
+    """
     if any(o.error for o in outcomes):
         return {"error": next(o.error for o in outcomes if o.error), "qp_failures": 1}
-    worst: dict[str, Any] = {}
-    for key in set(SPEC_KEYS.values()) | {"qp_failures", "peak_torque_nm"}:
+    worst: dict[str, Any] = {key: -math.inf for key in _STEP_KEYS}
+    worst_at: dict[str, str] = {}
+    for i, o in enumerate(outcomes):
+        place = places[i] if places is not None else f"run {i}"
+        for step in o.metrics.get("steps", []):
+            what = (f"{place}, step {step['step_from_deg']:+.0f} -> "
+                    f"{step['step_to_deg']:+.0f} deg")
+            for key in _STEP_KEYS:
+                value = step.get(key)
+                if worst[key] is None:
+                    continue
+                if value is None:
+                    worst[key], worst_at[key] = None, what
+                elif value > worst[key]:
+                    worst[key], worst_at[key] = value, what
+    for key in _STEP_KEYS:
+        if worst[key] == -math.inf:       # no step in any run (a scenario without a change)
+            worst[key] = None
+    for key in ("qp_failures", "peak_torque_nm"):
         vals = [o.metrics.get(key) for o in outcomes]
         worst[key] = None if any(v is None for v in vals) else max(vals)
     worst["torque_limit_exceeded"] = any(o.metrics.get("torque_limit_exceeded") for o in outcomes)
     worst["oscillating"] = any(o.metrics.get("oscillating") for o in outcomes)
+    worst["worst_at"] = worst_at
     return worst
 
 
+def _plants(links: Sequence[LinkParameters], period: float) -> list:
+    from flexlink_control.robustness import link_plant
+    return [link_plant(p, period) for p in links]
+
+
 def linear_check(controller: str, candidate: Mapping[str, Any], model: LinkParameters,
-                 links: Sequence[LinkParameters], period: float = 1e-3) -> list[str]:
+                 links: Sequence[LinkParameters], period: float = 1e-3, *,
+                 labels: Sequence[str] | None = None, plants: Sequence | None = None) -> list[str]:
     """The linear robustness check (flexlink_control.robustness) of a candidate built on
-    ``model``, on every plant of ``links``: what fails (an unstable loop, or no disk margin)."""
-    from flexlink_control.robustness import analyze_loop, controller_system, link_plant
+    ``model``, on every plant of ``links`` (named by ``labels``, default ``link i``; ``plants``:
+    their linearisations, when already built): what fails, one entry per plant whose loop is
+    unstable or has no disk margin."""
+    from flexlink_control.robustness import analyze_loop, controller_system
     from flexlink_model import FlexibleLinkModel
     K = controller_system(controller, FlexibleLinkModel(model), dict(candidate), period=period)
     out = []
-    for i, p in enumerate(links):
-        a = analyze_loop(link_plant(p, period), K)
+    for i, p in enumerate(plants if plants is not None else _plants(links, period)):
+        a = analyze_loop(p, K)
         if not a.margins_positive:
-            out.append(f"linear check: link {i} unstable (spectral radius "
+            name = labels[i] if labels is not None else f"link {i}"
+            why = (f"stable but disk margin {a.disk_margin:.3g}" if a.stable else "unstable")
+            out.append(f"linear check: {name} {why} (spectral radius "
                        f"{a.spectral_radius:.4f}, least-damped mode {a.least_damped_hz:.0f} Hz)")
     return out
+
+
+def _short_linear(failures: list[str], plants: int, shown: int = 3) -> list[str]:
+    """The linear check's failures, the first ``shown`` named and the rest counted."""
+    if len(failures) <= shown:
+        return failures
+    return failures[:shown] + [f"linear check: {len(failures) - shown} more of {plants} plants "
+                               f"fail"]
+
+
+def _draw_label(nominal: LinkParameters, link: LinkParameters, names: Sequence[str]) -> str:
+    return ", ".join(f"{n} {v:+.1%}" for n, v in relative_change(nominal, link, names).items())
 
 
 def pareto_front(points: Sequence[tuple[float, float]]) -> list[int]:
@@ -162,36 +236,78 @@ def pareto_front(points: Sequence[tuple[float, float]]) -> list[int]:
             if not any((c <= a and d <= b) and (c < a or d < b) for c, d in points)]
 
 
+def _moves(scenario) -> list[Scenario]:
+    """``scenario`` (a Scenario, a preset name or file, or a sequence of them; None: the
+    :data:`DEFAULT_MOVES`) as a list of Scenarios."""
+    if scenario is None:
+        scenario = DEFAULT_MOVES
+    if isinstance(scenario, (Scenario, str)):
+        scenario = [scenario]
+    moves = [s if isinstance(s, Scenario) else get_scenario(s) for s in scenario]
+    if not moves:
+        raise ValueError("tune: no moves (scenarios) given")
+    names = [m.name for m in moves]
+    if len(set(names)) != len(names):
+        raise ValueError(f"tune: moves named twice: {names}; give each scenario once")
+    return moves
+
+
 def tune(controller: str, link: LinkParameters, spec: Mapping[str, float], scenario,
          candidates: Sequence[Mapping[str, Any]], *, uncertainty=None, samples: int = 0,
          seed: int = 0, scheduler=None, workers: int | None = None, duration_s=None,
-         progress: bool = True, model: LinkParameters | None = None) -> TuneResult:
-    """Run every candidate on the nominal link and ``samples`` links drawn from ``uncertainty``.
+         progress: bool = True, model: LinkParameters | None = None, corners: bool = False,
+         linear_draws: int = 0) -> TuneResult:
+    """Run every candidate on every move, on the nominal link and ``samples`` links drawn from
+    ``uncertainty`` (and its corners with ``corners``), and judge it by its worst step.
 
-    The drawn links are plants; the observer and controller are always built on ``model``
-    (default: ``link``), so the worst case is over plants that differ from the model.
+    ``scenario`` is one move or a sequence of them (Scenarios, preset names or files; None:
+    :data:`DEFAULT_MOVES`); ``duration_s`` overrides every move's duration. The drawn links are
+    plants; the observer and controller are always built on ``model`` (default: ``link``), so
+    the worst case is over plants that differ from the model. The linear check runs on the
+    nominal link, on the corners of ``uncertainty`` (always, when it is given) and on the first
+    ``max(samples, linear_draws)`` seeded draws, of which the first ``samples`` are simulated.
     """
     construction.controller_kind(controller)          # a clear error for an unknown name
     if not candidates:
         raise ValueError("tune: no candidates given")
-    if samples and not uncertainty:
-        raise ValueError("tune: samples > 0 needs an uncertainty set")
-    links = [link] + (sample_parameters(link, uncertainty, samples, seed=seed) if samples else [])
+    if (samples or corners or linear_draws) and not uncertainty:
+        raise ValueError("tune: samples, corners and linear draws need an uncertainty set")
+    for name, n in (("samples", samples), ("linear_draws", linear_draws)):
+        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+            raise ValueError(f"tune: {name} must be an integer >= 0, got {n!r}")
+    moves = _moves(scenario)
+    names = sorted(uncertainty) if uncertainty else []
+    draws = (sample_parameters(link, uncertainty, max(samples, linear_draws), seed=seed)
+             if max(samples, linear_draws) else [])
+    corner_links = corner_parameters(link, uncertainty) if uncertainty else []
+    named_draws = [(f"draw {j} ({_draw_label(link, p, names)})", p) for j, p in enumerate(draws)]
+    named_corners = [(f"corner {j} ({_draw_label(link, p, names)})", p)
+                     for j, p in enumerate(corner_links)]
+    simulated = [("nominal", link)] + named_draws[:samples] + (named_corners if corners else [])
+    link_names, links = [n for n, _ in simulated], [p for _, p in simulated]
+    checked = [("nominal", link)] + named_corners + named_draws
+    linear_names, linear_links = [n for n, _ in checked], [p for _, p in checked]
+    model_link = model if model is not None else link
     specs = []
     for ci, cand in enumerate(candidates):
-        for li, p in enumerate(links):
-            specs.append(RunSpec(scenario, controller, link=p.to_dict(), settings=dict(cand),
-                                 model_link=(model if model is not None else link).to_dict(),
-                                 seed=seed + li, duration_s=duration_s,
-                                 tag={"candidate": ci, "link": li}))
+        for mi, move in enumerate(moves):
+            for li, p in enumerate(links):
+                specs.append(RunSpec(move, controller, link=p.to_dict(), settings=dict(cand),
+                                     model_link=model_link.to_dict(), seed=seed + li,
+                                     duration_s=duration_s,
+                                     tag={"candidate": ci, "move": mi, "link": li}))
     sweep = run_sweep(specs, scheduler=scheduler, workers=workers, progress=progress, label="tune")
+    plants = _plants(linear_links, 1e-3)
     worst, broken = [], []
     for ci in range(len(candidates)):
-        w = _worst([o for o in sweep.outcomes if o.tag["candidate"] == ci])
+        outs = [o for o in sweep.outcomes if o.tag["candidate"] == ci]
+        w = worst_step(outs, [f"{moves[o.tag['move']].name} on {link_names[o.tag['link']]}"
+                              for o in outs])
         worst.append(w)
+        linear = linear_check(controller, candidates[ci], model_link, linear_links,
+                              labels=linear_names, plants=plants)
         broken.append(([w["error"]] if "error" in w else violations(w, spec))
-                      + linear_check(controller, candidates[ci],
-                                     model if model is not None else link, links))
+                      + _short_linear(linear, len(linear_links)))
     inf = math.inf
     points = [(w.get("settling_time_s") if w.get("settling_time_s") is not None else inf,
                w.get("vibration_settling_time_s") if w.get("vibration_settling_time_s") is not None
@@ -199,7 +315,8 @@ def tune(controller: str, link: LinkParameters, spec: Mapping[str, float], scena
     feasible = [i for i, b in enumerate(broken) if not b]
     chosen = min(feasible, key=lambda i: points[i]) if feasible else None
     return TuneResult(list(map(dict, candidates)), worst, broken, chosen, pareto_front(points),
-                      sweep.runs_per_second, sweep.engine)
+                      sweep.runs_per_second, sweep.engine, [m.name for m in moves],
+                      len(linear_links))
 
 
 def plot_tradeoff(result: TuneResult, path: str | Path, title: str) -> None:
