@@ -13,6 +13,11 @@ offline experiment with :func:`flexlink_control.metrics.step_metrics`, and write
 - ``solve_time.png``: the controller's solve-time p50/p99/max over the run (if reported), with
   the control period as the target line (a solve must end within it).
 
+Exit status: 0; 1 when the run ends in a sustained oscillation (the metrics' ``oscillating``,
+:func:`flexlink_control.metrics.sustained_oscillation` on the measured strain: a limit cycle
+that no QP failure or range check flags), said on stderr and in the plots' titles; 2 on a bag
+that cannot be read.
+
 Differences from the offline experiment, by necessity: the bag has what the rig publishes, so
 the angle is the encoder's (quantised) and the strain the measured one (noisy); the offline run
 can use the true values. ``estimation_error_rms`` compares the estimate with the *measured*
@@ -28,6 +33,8 @@ import sys
 from pathlib import Path
 
 import numpy as np
+
+from flexlink_control.metrics import oscillation_headline
 
 from .bag_series import RunSeries, controller_diagnostics, read_bag, run_data
 from .run_status import RunStatus, read_bag_status
@@ -57,12 +64,14 @@ def _title(status: RunStatus | None) -> tuple[str, str]:
     return title, "" if status.valid else status.headline()
 
 
-def _plots(series: RunSeries, out: Path, status: RunStatus | None = None) -> list[Path]:
+def _plots(series: RunSeries, out: Path, status: RunStatus | None = None,
+           oscillation: str = "") -> list[Path]:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     files = []
     title, warning = _title(status)
+    warning = "\n".join(w for w in (warning, oscillation) if w)
     fig, ax = plt.subplots(3, 1, sharex=True, figsize=(9, 8))
     fig.suptitle(title + (f"\n{warning}" if warning else ""),
                  color="black" if not warning else "firebrick")
@@ -124,7 +133,7 @@ def make_report(bag: str | Path, out: str | Path | None = None, namespace: str |
     metrics["run"] = status.as_dict() if status is not None else dict(_UNKNOWN_RUN)
     path = out / "metrics.json"
     path.write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
-    return [path, *_plots(series, out, status)]
+    return [path, *_plots(series, out, status, oscillation_headline(metrics))]
 
 
 def main(argv=None) -> int:
@@ -146,6 +155,9 @@ def main(argv=None) -> int:
         status = read_bag_status(Path(args.bag))
         if status is not None and not status.valid:
             print(f"flexlink-report: {status.headline()}", file=sys.stderr)
+        oscillation = oscillation_headline(json.loads(files[0].read_text()))
+        if oscillation:
+            print(f"flexlink-report: the run {oscillation}", file=sys.stderr)
         if args.animate:
             from flexlink_model import LinkParameters
 
@@ -170,7 +182,7 @@ def main(argv=None) -> int:
         return 2
     for f in files:
         print(f)
-    return 0
+    return 1 if oscillation else 0
 
 
 if __name__ == "__main__":

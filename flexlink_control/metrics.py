@@ -25,7 +25,7 @@ import numpy as np
 
 __all__ = ["step_metrics", "METRIC_FIELDS", "STEP_FIELDS", "ENCODER_HALF_COUNT_DEG",
            "HUB_RANGE_DEG", "DETECTION_BAND_VOLTS", "STRAIN_NOISE_VOLTS", "sustained_oscillation",
-           "OSCILLATION_FIELDS", "OSCILLATION_MIN_CYCLES"]
+           "OSCILLATION_FIELDS", "OSCILLATION_MIN_CYCLES", "oscillation_headline"]
 
 #: Half a count of a 4000 cpr encoder with x4 decoding [deg]: 360 / 16000 / 2.
 ENCODER_HALF_COUNT_DEG = 360.0 / 16000.0 / 2.0
@@ -182,6 +182,17 @@ def sustained_oscillation(t: Any, strain: Any, torque: Any, *, noise_std: float,
             "oscillation_frequency_hz": f, "oscillation_strain_amplitude": amplitude,
             "oscillation_torque_amplitude_nm": _sine_amplitude(tw, uw, f),
             "oscillation_growth": growth, "oscillation_floor": floor}
+
+
+def oscillation_headline(metrics: Any) -> str:
+    """What a report prints for a run that ends in a sustained oscillation (the
+    :func:`sustained_oscillation` fields of ``metrics``): ``ENDS IN A SUSTAINED OSCILLATION at
+    f Hz (torque, strain amplitudes)``; empty when it does not."""
+    if not metrics.get("oscillating"):
+        return ""
+    return (f"ENDS IN A SUSTAINED OSCILLATION at {metrics['oscillation_frequency_hz']:.1f} Hz "
+            f"(torque +-{metrics['oscillation_torque_amplitude_nm']:.2g} N m, strain "
+            f"+-{metrics['oscillation_strain_amplitude']:.2g})")
 
 
 def _one_step(t, q, q_ref, torque, k0, k1, r_from, *, q_true, strain, strain_true,

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from flexlink_control.construction import CONTROLLERS, ESTIMATORS
-from flexlink_control.metrics import DETECTION_BAND_VOLTS
+from flexlink_control.metrics import DETECTION_BAND_VOLTS, oscillation_headline
 from flexlink_control.scenarios import PRESETS, get_scenario
 from flexlink_model import FlexibleLinkModel
 from flexlink_model.parameters import link_parameters
@@ -195,9 +195,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{', LEFT THE HUB RANGE' if m['range_exceeded'] else ''}, wall {r.wall_time_s:.2f} s",
               file=sys.stderr)
         if m["oscillating"]:
-            print(f"{name}: ENDS IN A SUSTAINED OSCILLATION at {m['oscillation_frequency_hz']:.1f} "
-                  f"Hz (torque +-{m['oscillation_torque_amplitude_nm']:.2g} N m, strain "
-                  f"+-{m['oscillation_strain_amplitude']:.2g})", file=sys.stderr)
+            print(f"{name}: {oscillation_headline(m)}", file=sys.stderr)
     return 1 if any(r.metrics["oscillating"] for r in runs.values()) else 0
 
 
@@ -260,6 +258,8 @@ def _monte_carlo(args, argv) -> int:
               "wall_time_s": result.wall_time_s, "seed": args.seed, "samples": args.monte_carlo,
               "plant_nominal": args.params or "Table I",
               "model": args.model_params or args.params or "Table I",
+              # what every run's observer and controller were built on (the plants are drawn)
+              "model_link": model.to_dict(),
               "mpc_settings": args.mpc_settings or scenario.settings_for("mpc") or CONTROLLERS["mpc"].default_settings,
               "command": "flexlink-experiment " + " ".join(sys.argv[1:] if argv is None else argv),
               "interrupted": interrupted, "runs_completed": len(result.outcomes)}
@@ -267,6 +267,7 @@ def _monte_carlo(args, argv) -> int:
         outs = [o for o in result.outcomes if specs[o.index].controller == c]
         report[c] = summarize(outs)
         report[c]["runs_detail"] = [{"sample": o.tag.get("sample"), "draw": o.tag.get("draw"),
+                                     "plant_link": specs[o.index].link,
                                      "error": o.error, "digest": o.digest,
                                      **{k: _jsonable(v) for k, v in o.metrics.items()}}
                                     for o in outs]

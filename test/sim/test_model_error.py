@@ -53,6 +53,7 @@ def test_monte_carlo_draws_the_plant_and_keeps_the_model_on_a_dask_cluster(tmp_p
                    "--seed", "5", "--no-progress", "--json", str(out)])
     report = json.loads(out.read_text())
     assert rc == 0 and report["engine"] == "dask" and report["model"] == str(model_file)
+    assert report["model_link"] == model.to_dict()         # the JSON names the held model
     runs = report["mpc"]["runs_detail"]
     draws = sample_parameters(LinkParameters(), load_uncertainty(unc), 3, seed=5)
     assert [r["sample"] for r in runs] == [0, 1, 2]
@@ -60,6 +61,7 @@ def test_monte_carlo_draws_the_plant_and_keeps_the_model_on_a_dask_cluster(tmp_p
     for r, plant in zip(runs, draws):
         # The draw is named by its relative change, as the summary lists failures.
         assert r["draw"]["hub_inertia"] == pytest.approx(plant.hub_inertia / 0.005 - 1.0)
+        assert r["plant_link"] == plant.to_dict()            # ... and each run's drawn plant
         seeded = RigConfig(seed=5 + r["sample"])
         kept = run_closed_loop(SHORT, "mpc", model=FlexibleLinkModel(plant),
                                controller_model=FlexibleLinkModel(model), rig_config=seeded)
