@@ -6,6 +6,7 @@ MPC), over several runs.
     .venv/bin/python bench/bench_mpc.py [--backend NAME | --all-backends] [--json]
                                         [--steps N] [--repeats N] [--offline-runs N] [--sweep]
                                         [--daqp-model]
+    .venv/bin/python bench/bench_mpc.py --presets mpc_test1 mpc_robust [--repeats N] [--out F]
 
 DAQP runs on its C API (one compiled call per step, `flexlink_control.daqp_capi`) when DAQP
 0.11.0 is installed; ``--daqp-model`` runs it through its Python wrapper ``daqp.Model`` instead
@@ -35,10 +36,11 @@ from flexlink_common.config_files import config_path
 from flexlink_control.scenarios import PRESETS
 
 
-def _trajectory(model, steps):
-    """Closed-loop states of a 25 deg move (so the bench sees saturated and quiet phases)."""
+def _trajectory(model, steps, preset="mpc_test1"):
+    """Closed-loop states of a 25 deg move under ``preset`` (so the bench sees saturated and
+    quiet phases, the ones that preset's own loop visits)."""
     d = model.linearize(0.0).discretize(1e-3)
-    mpc = IncrementalMPC(d, MPCSettings.from_yaml(config_path("mpc_test1")),
+    mpc = IncrementalMPC(d, MPCSettings.from_yaml(config_path(preset)),
                          reference=lambda q: model.outputs(model.equilibrium(q).x))
     eq = model.equilibrium(math.radians(15))
     x, integ, xs = eq.x.copy(), FixedStepIntegrator(model, 1e-3), []
@@ -90,6 +92,7 @@ def time_steps(d, settings, ref, xs, z0, repeats: int, fn: str = "step") -> dict
             # CPU time of this thread per step: not inflated by preemption on a loaded machine
             "cpu_p50_us": float(np.percentile(all_cpu, 50)) / 1e3,
             "cpu_p99_us": float(np.percentile(all_cpu, 99)) / 1e3,
+            "cpu_max_us": float(np.max(all_cpu)) / 1e3,
             "osqp_cpu_p50_us": float(np.percentile(osqp_cpu or [np.nan], 50)) / 1e3,
             "osqp_cpu_p99_us": float(np.percentile(osqp_cpu or [np.nan], 99)) / 1e3}
 
@@ -108,6 +111,53 @@ def sweep(d, settings, ref, xs, z0, repeats: int) -> None:
                 print(f"{hp:4d} {hc:3d} {'yes' if outputs else 'no':>13} {r['median_us']:10.1f} "
                       f"{r['p99_us']:8.1f} {np.percentile(r['iterations'], 99):8.0f} "
                       f"{r['shortcut_pct']:9.1f}")
+
+
+def compare_presets(presets, steps: int, rounds: int, offline_runs: int) -> dict:
+    """Step cost of each preset on the states of its own 25 deg move, in rounds that take the
+    presets in turn (so a change of the machine's load reaches every preset alike), and the
+    wall time of its offline Test 1. Per preset: medians over the rounds of each round's
+    figures (median and p99 of every step, of the constrained steps, and of CPU time)."""
+    model = FlexibleLinkModel(LinkParameters())
+    ref = lambda q: model.outputs(model.equilibrium(q).x)
+    loops = {p: _trajectory(model, steps, p) for p in presets}
+    settings = {p: MPCSettings.from_yaml(config_path(p)) for p in presets}
+    per_round = {p: [] for p in presets}
+    walls = {p: [] for p in presets}
+    run_closed_loop(PRESETS["test1"], "mpc", settings=presets[0], duration_s=0.2)   # warm-up
+    for _ in range(rounds):
+        for p in presets:
+            d, xs, z0 = loops[p]
+            per_round[p].append(time_steps(d, settings[p], ref, xs, z0, 1, "step"))
+    for _ in range(offline_runs):
+        for p in presets:
+            walls[p].append(run_closed_loop(PRESETS["test1"], "mpc", settings=p).wall_time_s)
+    out = {}
+    for p in presets:
+        r = per_round[p]
+        med = lambda key: round(float(np.median([x[key] for x in r])), 2)
+        out[p] = {"prediction_horizon": settings[p].prediction_horizon,
+                  "control_horizon": settings[p].control_horizon, "states": steps,
+                  "rounds": rounds, "step_p50_us": med("median_us"), "step_p99_us": med("p99_us"),
+                  "step_cpu_p50_us": med("cpu_p50_us"), "step_cpu_p99_us": med("cpu_p99_us"),
+                  "constrained_steps_per_round": int(np.median([x["constrained_steps"] for x in r])),
+                  "constrained_step_p50_us": med("osqp_median_us"),
+                  "constrained_step_p99_us": med("osqp_p99_us"),
+                  "constrained_step_cpu_p99_us": med("osqp_cpu_p99_us"),
+                  "constrained_step_max_us": round(max(x["osqp_max_us"] for x in r), 1),
+                  "step_cpu_max_us": round(max(x["cpu_max_us"] for x in r), 1),
+                  "iterations_p99": float(np.percentile(np.concatenate(
+                      [x["iterations"] for x in r]), 99)),
+                  "iterations_max": int(max(x["iterations"].max() for x in r)),
+                  "qp_failures": sum(x["qp_failures"] for x in r),
+                  "uncertified": sum(x["uncertified"] for x in r),
+                  "offline_test1_wall_s_median": (round(float(np.median(walls[p])), 3)
+                                                  if walls[p] else None)}
+    base = presets[0]
+    for p in presets[1:]:
+        out[p]["step_p50_over_" + base] = round(out[p]["step_p50_us"] / out[base]["step_p50_us"], 2)
+        out[p]["step_p99_over_" + base] = round(out[p]["step_p99_us"] / out[base]["step_p99_us"], 2)
+    return out
 
 
 def offline_test1(runs: int, settings) -> np.ndarray:
@@ -137,7 +187,24 @@ def main() -> None:
                     help="repetitions of the 10 s offline Test 1 (median, min, max reported)")
     ap.add_argument("--daqp-model", action="store_true",
                     help="DAQP through daqp.Model, not its C API")
+    ap.add_argument("--presets", nargs="+", metavar="PRESET",
+                    help="compare these MPC presets instead (e.g. mpc_test1 mpc_robust): each on "
+                         "its own move, in interleaved rounds (--repeats), ratios to the first")
+    ap.add_argument("--out", help="with --presets: also write the comparison JSON here")
     args = ap.parse_args()
+    if args.presets:
+        import os
+        import sys
+        result = {"command": "bench/bench_mpc.py " + " ".join(sys.argv[1:]),
+                  "load_average_1min_before": os.getloadavg()[0],
+                  **compare_presets(args.presets, args.steps, args.repeats, args.offline_runs)}
+        result["load_average_1min_after"] = os.getloadavg()[0]
+        text = json.dumps(result, indent=2)
+        print(text)
+        if args.out:
+            with open(args.out, "w") as f:
+                f.write(text + "\n")
+        return
     if args.daqp_model:
         from flexlink_control import daqp_capi
 
