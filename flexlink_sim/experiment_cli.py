@@ -237,6 +237,9 @@ def _monte_carlo(args, argv) -> int:
                          tag={"sample": labels[i],
                               "draw": relative_change(nominal, p, sorted(uncertainty))})
                  for c in controllers for i, p in enumerate(links)]
+        # The corners first (each keeps its seed): the worst cases come first, so a sweep cut
+        # short (Ctrl-C keeps what completed) has them.
+        specs.sort(key=lambda s: not str(s.tag["sample"]).startswith("corner"))
         done, started = [], time.perf_counter()
         # Ctrl-C ends the sweep even when this process inherited SIGINT ignored (a background
         # job of a script): as the bring-up and the nodes, it handles SIGINT itself.
