@@ -146,7 +146,7 @@ class TuneResult:
     front: list[int]
     runs_per_second: float
     engine: str
-    moves: list[str] = None      # names of the moves every candidate ran
+    moves: list[str] | None = None    # names of the moves every candidate ran
     linear_plants: int = 0       # plants of the linear check of each candidate
 
 
