@@ -24,10 +24,10 @@ from collections import Counter, deque
 from typing import NamedTuple
 
 from .control_result import ControlResult
-from .estimate_gate import Age, EstimateGate, Order
+from .estimate_gate import Age
 from .override_detector import OverrideDetector
 from .reference_schedule import ReferenceSchedule
-from .sample_period_check import SamplePeriodCheck
+from .stamped_policy import StampedPolicy
 
 __all__ = ["Answer", "Decision", "ControllerPolicy", "STALE_AFTER_PERIODS"]
 
@@ -78,7 +78,7 @@ _DUPLICATE = Decision(Answer.DUPLICATE)
 _FAULT = Decision(Answer.FAULT)
 
 
-class ControllerPolicy:
+class ControllerPolicy(StampedPolicy):
     """A controller behind the controller nodes' rules (see the module docstring).
 
     Parameters
@@ -98,21 +98,18 @@ class ControllerPolicy:
 
     def __init__(self, controller, period: float, max_age_s: float, window: int,
                  equilibrium_torque=None):
+        super().__init__(max_age_s, period, window)
         self.controller = controller
         self.reference = ReferenceSchedule()
-        self.gate = EstimateGate(max_age_s)
-        self.period_check = SamplePeriodCheck(period, window=window)
         self.overrides = OverrideDetector()
         self._equilibrium_torque = equilibrium_torque
         self.initialised = False
-        self.fault: str | None = None
         self.last_torque: float | None = None
         self.applied_q_ref: float | None = None
         # (sample stamp, q_ref) each time a new set-point was first used: shows exactly which
         # sample a set-point change took effect at, bounded so diagnostics stay small.
         self.reference_changes: deque[tuple[float, float]] = deque(maxlen=20)
         self.steps = 0
-        self.duplicates = 0
         self.stale = 0
         self.waiting_for_reference = 0
         self.status_counts: Counter[str] = Counter()
@@ -130,25 +127,20 @@ class ControllerPolicy:
 
         ``applied_torque``: the torque the plant applied at that sample (None: not sent).
         ``arrival``: the arrival time [s] on the stamps' clock, None when unknown (lock-step).
-        Raises ValueError for an out-of-order stamp (the caller counts it).
+        Raises :class:`~flexlink_control.stamped_policy.OutOfOrder` (a ValueError) for an
+        out-of-order stamp (the caller counts it).
         """
         if self.fault is not None:
             return _FAULT
-        gate = self.gate
-        order = gate.order(stamp)
-        if order is not Order.NEW:
-            if order is Order.DUPLICATE:
-                self.duplicates += 1
-                return _DUPLICATE
-            raise ValueError(f"stamp {stamp:.6f} s is older than the last one taken, "
-                             f"{gate.last_stamp:.6f} s")
+        if not self._is_new(stamp):
+            return _DUPLICATE
         q_ref = self.reference.at(stamp)
         if q_ref is None:
             self.waiting_for_reference += 1
             return _NO_REFERENCE
-        self.fault = self.period_check.add(stamp)
-        if self.fault is not None:
+        if self._period_refused(stamp):
             return _FAULT
+        gate = self.gate
         controller = self.controller
         age = None if arrival is None else gate.age(stamp, arrival)
         if age is Age.OLD:

@@ -23,9 +23,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .estimate_gate import Age, EstimateGate, Order
+from .estimate_gate import Age
 from .kalman import start_state
-from .sample_period_check import SamplePeriodCheck
+from .stamped_policy import OutOfOrder, StampedPolicy
 
 __all__ = ["Estimate", "EstimatorPolicy", "OutOfOrder", "START_MAX_AGE_S"]
 
@@ -36,10 +36,6 @@ START_MAX_AGE_S = 0.2
 
 
 _new_tuple = tuple.__new__
-
-
-class OutOfOrder(ValueError):
-    """A stamp older than the last one taken."""
 
 
 class Estimate(NamedTuple):
@@ -64,7 +60,7 @@ class Estimate(NamedTuple):
         return float(self.values[-1])
 
 
-class EstimatorPolicy:
+class EstimatorPolicy(StampedPolicy):
     """An observer behind the estimator's rules (see the module docstring).
 
     Parameters
@@ -82,15 +78,12 @@ class EstimatorPolicy:
 
     def __init__(self, model, observer, period: float, window: int, *,
                  strain_zero_angle: float | None = None, start_max_age_s: float = START_MAX_AGE_S):
+        super().__init__(start_max_age_s, period, window)
         self.model, self.observer = model, observer
-        self.gate = EstimateGate(start_max_age_s)
-        self.period_check = SamplePeriodCheck(period, window=window)
         self.strain_zero = (None if strain_zero_angle is None
                             else model.strain(model.equilibrium(strain_zero_angle).x))
-        self.fault: str | None = None
         self.last: Estimate | None = None
         self.updates = 0
-        self.duplicates = 0
         self.skipped_at_start = 0
 
     def take(self, stamp: float, position: float, velocity: float, effort: float,
@@ -101,20 +94,14 @@ class EstimatorPolicy:
         observer refuses the sample (its state unchanged); the caller counts it."""
         if self.fault is not None:
             return None
-        gate = self.gate
-        order = gate.order(stamp)
-        if order is not Order.NEW:
-            if order is Order.OUT_OF_ORDER:
-                raise OutOfOrder(f"stamp {stamp:.6f} s is older than the last one taken, "
-                                 f"{gate.last_stamp:.6f} s")
-            self.duplicates += 1
+        if not self._is_new(stamp):
             return self.last
+        gate = self.gate
         first = gate.last_stamp is None
         if first and now is not None and gate.age(stamp, now) is Age.OLD:
             self.skipped_at_start += 1
             return None
-        self.fault = self.period_check.add(stamp)
-        if self.fault is not None:
+        if self._period_refused(stamp):
             return None
         observer = self.observer
         if first:

@@ -49,11 +49,16 @@ class OverrideDetector:
 
     def check(self, applied: float) -> float | None:
         """The torque to continue from if ``applied`` [N m] shows an override, else None."""
-        if len(self._commands) < 2:
+        commands = self._commands
+        if len(commands) < 2:
             return None
-        # Newest first: the match is nearly always the newest command or the one before it.
+        # Newest first: the match is nearly always the newest command (tried before the loop:
+        # this runs every sample) or the one before it.
         tolerance = self.tolerance_nm
-        for c in reversed(self._commands):
+        if abs(applied - commands[-1]) <= tolerance:
+            self._unmatched = 0
+            return None
+        for c in reversed(commands):
             if abs(applied - c) <= tolerance:
                 self._unmatched = 0
                 return None

@@ -27,6 +27,7 @@ class ReferenceSchedule:
         self._constant: float | None = None
         self._times: list[float] = []
         self._values: list[float] = []
+        self._index = 0     # the schedule entry the last look-up found (stamps mostly increase)
 
     @property
     def empty(self) -> bool:
@@ -38,6 +39,7 @@ class ReferenceSchedule:
             raise ValueError(f"set-point must be finite, got {value!r}")
         self._constant = float(value)
         self._times, self._values = [], []
+        self._index = 0
 
     def set_schedule(self, start: float, offsets: Sequence[float], values: Sequence[float]) -> None:
         """Set-points ``values`` [rad] from ``start + offsets`` [s] on (replaces what was given).
@@ -58,6 +60,7 @@ class ReferenceSchedule:
         self._constant = None
         self._times = [float(start) + float(o) for o in offsets]
         self._values = [float(v) for v in values]
+        self._index = 0
 
     def at(self, stamp: float) -> float | None:
         """The set-point in force at ``stamp`` [s], or None if none was given. Before a
@@ -66,10 +69,14 @@ class ReferenceSchedule:
             return self._constant
         if not self._times:
             return None
-        value = self._values[0]
-        for t, v in zip(self._times, self._values):
-            if stamp + LOOKUP_TOLERANCE_S >= t:
-                value = v
-            else:
-                break
-        return value
+        # The last entry whose time has come (the first before any has): searched on from the
+        # entry the previous look-up found, since the controller asks once per sample, in order.
+        reached = stamp + LOOKUP_TOLERANCE_S
+        times, i = self._times, self._index
+        if i and reached < times[i]:
+            i = 0                    # earlier than the previous look-up: search from the start
+        last = len(times) - 1
+        while i < last and reached >= times[i + 1]:
+            i += 1
+        self._index = i
+        return self._values[i]

@@ -16,7 +16,7 @@ same whichever driver is used.
 from __future__ import annotations
 
 import abc
-from dataclasses import dataclass
+from typing import NamedTuple
 
 __all__ = ["Driver", "DriverError", "RawSample"]
 
@@ -25,8 +25,7 @@ class DriverError(RuntimeError):
     """A device problem: missing package or board, no answer, I/O error. The message says which."""
 
 
-@dataclass(frozen=True, init=False)
-class RawSample:
+class RawSample(NamedTuple):
     """One sample as the device delivered it.
 
     Attributes
@@ -58,16 +57,6 @@ class RawSample:
     seq: int = 0
     applied_torque: float | None = None
     silence_s: float = 0.0
-
-    # Written into __dict__, not through the frozen dataclass's __setattr__: built once per
-    # sample in the loop, where that halves its cost (still frozen to everyone else).
-    def __init__(self, time_s: float, encoder_count: int, strain_volts: float, status: int = 0,
-                 fault: str = "", seq: int = 0, applied_torque: float | None = None,
-                 silence_s: float = 0.0):
-        d = self.__dict__
-        d["time_s"], d["encoder_count"], d["strain_volts"] = time_s, encoder_count, strain_volts
-        d["status"], d["fault"], d["seq"] = status, fault, seq
-        d["applied_torque"], d["silence_s"] = applied_torque, silence_s
 
 
 class Driver(abc.ABC):

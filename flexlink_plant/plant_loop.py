@@ -39,8 +39,7 @@ import math
 import threading
 import time
 import traceback
-from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, NamedTuple
 
 from flexlink_plant.deadline_budget import DEADLINE_EXIT, DeadlineBudget
 from flexlink_plant.loop_statistics import MISSED_TICK_FACTOR, LoopStatistics
@@ -52,9 +51,12 @@ from flexlink_common.throttle import Throttle
 
 __all__ = ["Measurement", "PlantSample", "PlantLoop", "TimingWarnings"]
 
+#: A named tuple built without its Python-level ``__new__`` (all fields given): the loop builds
+#: one per sample.
+_new_tuple = tuple.__new__
 
-@dataclass(frozen=True, init=False)
-class Measurement:
+
+class Measurement(NamedTuple):
     """A sample in physical units.
 
     Attributes
@@ -75,16 +77,8 @@ class Measurement:
     strain: float
     effort: float | None = None
 
-    # Written into __dict__, not through the frozen dataclass's __setattr__: built once per
-    # sample in the loop, where that halves its cost (still frozen to everyone else).
-    def __init__(self, position: float, velocity: float, strain: float,
-                 effort: float | None = None):
-        d = self.__dict__
-        d["position"], d["velocity"], d["strain"], d["effort"] = position, velocity, strain, effort
 
-
-@dataclass(frozen=True, init=False)
-class PlantSample:
+class PlantSample(NamedTuple):
     """What the node publishes: a measurement with its stamp [ns] and applied torque [N m]."""
 
     stamp_ns: int
@@ -93,14 +87,6 @@ class PlantSample:
     effort: float
     strain: float
     raw: RawSample
-
-    # Written into __dict__, not through the frozen dataclass's __setattr__: built once per
-    # sample in the loop, where that halves its cost (still frozen to everyone else).
-    def __init__(self, stamp_ns: int, position: float, velocity: float, effort: float,
-                 strain: float, raw: RawSample):
-        d = self.__dict__
-        d["stamp_ns"], d["position"], d["velocity"] = stamp_ns, position, velocity
-        d["effort"], d["strain"], d["raw"] = effort, strain, raw
 
 
 class TimingWarnings:
@@ -264,7 +250,7 @@ class PlantLoop:
             return
         measurement = self._convert(raw)
         with self.lock:
-            self._take_device_state(raw, measurement)
+            self._take_device_state(raw, measurement, start)
             if measurement is None or (not self.started and not self._open_gate()):
                 self._write(0.0)     # calibrating, or the loop not connected: drive disabled
                 return
@@ -311,7 +297,7 @@ class PlantLoop:
             start = self._steady()
             self.period_stats.tick(start)
             measurement = self._convert(raw)
-            self._take_device_state(raw, measurement)
+            self._take_device_state(raw, measurement, start)
             self._publish_sample(raw, measurement, start)
         except Exception as exc:
             self.fail(exc)
@@ -365,7 +351,9 @@ class PlantLoop:
             self.pacer.resync()    # the plant's periods count from here
         return True
 
-    def _take_device_state(self, raw: RawSample, measurement: Measurement | None) -> None:
+    def _take_device_state(self, raw: RawSample, measurement: Measurement | None,
+                           read_at: float) -> None:
+        """The device's state from the sample ``raw`` read at steady time ``read_at`` [s]."""
         if self.driver_error:
             self._log.info("driver answering again")
         if raw.fault or self.device_fault:     # a fault reported now, or one that just ended
@@ -379,7 +367,7 @@ class PlantLoop:
             self.safety.supervisor.set_condition(
                 "device", f"device silent for {raw.silence_s:.3f} s (device clock) > "
                 f"device_silence_latch {self.device_silence_latch:g} s", latch=True)
-        self._last_sample_at = self._steady()
+        self._last_sample_at = read_at
         # The device answers: its condition is no longer present (a latch stays until reset).
         # Only then: on every sample this would cost a call in the loop's hot path.
         if self.driver_error or silence_latched:
@@ -390,8 +378,9 @@ class PlantLoop:
     def _publish_sample(self, raw: RawSample, m: Measurement, steady_now: float) -> None:
         stamp = self.stamper.stamp(raw.time_s, steady_now, self._ros_now_ns())
         effort = m.effort
-        sample = PlantSample(stamp, m.position, m.velocity,
-                             self.torque_sent if effort is None else effort, m.strain, raw)
+        sample = _new_tuple(PlantSample, (stamp, m.position, m.velocity,
+                                          self.torque_sent if effort is None else effort,
+                                          m.strain, raw))
         self._publish(sample)
         if self.stopped:           # the node ended the run (e.g. max_duration) instead
             return

@@ -39,6 +39,8 @@ class PlantSafety:
     def __init__(self, limits: SafetyLimits):
         self.supervisor = SafetySupervisor(limits)
         self.gate = StaleCommandGate(limits.watchdog_timeout)
+        # The supervisor's own method, not a wrapper calling it: this runs every sample.
+        self.output = self.supervisor.output
 
     @property
     def limits(self) -> SafetyLimits:
@@ -62,7 +64,8 @@ class PlantSafety:
         self.supervisor.begin_period()
 
     def output(self, position: float, steady: float) -> SafetyOutput:
-        """The torque to apply, given the hub angle [rad]."""
+        """The torque to apply, given the hub angle [rad] (the supervisor's
+        :meth:`~flexlink_plant.safety.SafetySupervisor.output`; ``__init__`` binds it)."""
         return self.supervisor.output(position, steady)
 
     def estop(self, reason: str = "e-stop service called") -> tuple[bool, str]:

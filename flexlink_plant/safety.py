@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 __all__ = ["SafetyLimits", "SafetySupervisor", "SafetyOutput", "CommandVerdict", "SOFT_LIMIT"]
 
@@ -96,8 +97,7 @@ class CommandVerdict:
 ACCEPTED = CommandVerdict(True)
 
 
-@dataclass(frozen=True, init=False)
-class SafetyOutput:
+class SafetyOutput(NamedTuple):
     """The torque to send this period and which rules shaped it."""
 
     torque: float
@@ -108,15 +108,10 @@ class SafetyOutput:
     position_limited: bool = False
     rate_limited: bool = False
 
-    # Written into __dict__, not through the frozen dataclass's __setattr__: built once per
-    # sample in the loop, where that halves its cost (still frozen to everyone else).
-    def __init__(self, torque: float, estop: bool = False, fault: bool = False,
-                 watchdog_tripped: bool = False, torque_clamped: bool = False,
-                 position_limited: bool = False, rate_limited: bool = False):
-        d = self.__dict__
-        d["torque"], d["estop"], d["fault"] = torque, estop, fault
-        d["watchdog_tripped"], d["torque_clamped"] = watchdog_tripped, torque_clamped
-        d["position_limited"], d["rate_limited"] = position_limited, rate_limited
+
+#: ``SafetyOutput(...)`` without the named tuple's Python-level ``__new__``: the output is built
+#: every sample (all seven fields given).
+_new_output = tuple.__new__
 
 
 @dataclass
@@ -333,4 +328,4 @@ class SafetySupervisor:
             target = reference + math.copysign(max_step, step)
             self.counters.rate_limited += 1
         self._last_output = target
-        return SafetyOutput(target, False, False, False, clamped, False, rate_limited)
+        return _new_output(SafetyOutput, (target, False, False, False, clamped, False, rate_limited))

@@ -72,7 +72,8 @@ class StaleCommandGate:
         timeout it is held off, and nothing is admitted: the resume instant, and with it what
         counts as new, is only known at the loop's next tick.
         """
-        if self._held_off(steady) or (
+        last = self._last_tick     # _held_off inlined: this runs for every command
+        if (last is not None and steady - last > self.stall_timeout) or (
                 self._resumed_wall_ns is not None
                 and (not published_wall_ns or int(published_wall_ns) < self._resumed_wall_ns)):
             self.discarded += 1

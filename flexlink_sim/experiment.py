@@ -14,12 +14,11 @@ from __future__ import annotations
 
 import math
 import time
-from collections import Counter
 from typing import Any, Sequence
 
 import numpy as np
 
-from flexlink_common.stamps import split_stamp_ns, stamp_seconds
+from flexlink_common.stamps import stamp_ns_seconds
 from flexlink_control import construction
 from flexlink_control.controller_policy import STALE_AFTER_PERIODS, Answer, ControllerPolicy
 from flexlink_control.estimator_policy import EstimatorPolicy
@@ -145,7 +144,6 @@ def run_closed_loop(scenario: Scenario, controller: Any = "mpc", *, settings: An
                      convert=driver.measure, publish=publish, ready=lambda: True, lockstep=True,
                      on_failure=failures.append)
     bar = _progress(n_steps, progress, f"{scenario.name}/{name}")
-    statuses: list[str] = []
     # Bound once: the loop below runs once per sample.
     take, answer, take_command, pop = (estimation.take, control.answer, loop.take_command,
                                        published.pop)
@@ -156,7 +154,7 @@ def run_closed_loop(scenario: Scenario, controller: Any = "mpc", *, settings: An
     while published:
         sample = pop()
         truth = driver.sample
-        stamp = stamp_seconds(*split_stamp_ns(sample.stamp_ns))
+        stamp = stamp_ns_seconds(sample.stamp_ns)
         effort = sample.effort
         estimate = take(stamp, sample.position, sample.velocity, effort)
         decision = answer(stamp, estimate.values, effort) if estimate else None
@@ -171,7 +169,6 @@ def run_closed_loop(scenario: Scenario, controller: Any = "mpc", *, settings: An
                  decision.torque, truth.true_strain, sample.strain, estimate.strain,
                  result.solve_time_s, effort))
         add_state(true_state)
-        statuses.append(result.status)
         k += 1
         if bar is not None and k % 500 == 0:
             bar.update(500)
@@ -189,7 +186,8 @@ def run_closed_loop(scenario: Scenario, controller: Any = "mpc", *, settings: An
                    strain_band=DETECTION_BAND_VOLTS / plant_model.params.strain_gauge_gain,
                    controller=name, source="offline", q_true=rec[:, 1],
                    strain_true=rec[:, 5] - rec[0, 5], states=states, solve_time_s=rec[:, 8],
-                   status_counts=dict(Counter(statuses)), wall_time_s=wall, extra_metrics=extra)
+                   status_counts=dict(control.status_counts), wall_time_s=wall,
+                   extra_metrics=extra)
 
 
 def run_scenario(scenario: Scenario, controllers: Sequence[str] | None = None, **kwargs: Any) -> dict[str, RunData]:

@@ -30,6 +30,8 @@ from flexlink_plant.safety import SafetyLimits
 
 from .rig import Sample, SimulatedRig
 
+_new_tuple = tuple.__new__
+
 __all__ = ["SimDriver", "sim_safety_limits", "WATCHDOG_TIMEOUT", "TORQUE_RATE_LIMIT",
            "COMMAND_REJECT_LIMIT"]
 
@@ -96,16 +98,18 @@ class SimDriver(Driver):
         else:
             self.sample = self.rig.step(self._torque)
         s = self.sample
-        return RawSample(s.t if self.lockstep else self._steady(), s.encoder_count,
-                         s.strain_volts)
+        # tuple.__new__: RawSample(...) without the named tuple's Python-level __new__
+        return _new_tuple(RawSample, (s.t if self.lockstep else self._steady(), s.encoder_count,
+                                      s.strain_volts, 0, "", 0, None, 0.0))
 
     def measure(self, raw: RawSample) -> Measurement:
         """Physical values of the sample just read (``raw`` must be it)."""
         s = self.sample
         if raw.encoder_count != s.encoder_count or raw.strain_volts != s.strain_volts:
             raise ValueError("SimDriver.measure: not the sample read last")
-        return Measurement(position=float(s.position), velocity=float(s.velocity),
-                           strain=float(s.strain), effort=float(s.effort))
+        # (position, velocity, strain, effort), built as read_sample's RawSample is
+        return _new_tuple(Measurement, (float(s.position), float(s.velocity), float(s.strain),
+                                        float(s.effort)))
 
     def reached(self, max_duration: float) -> bool:
         """True once the sample just read is at or past ``max_duration`` [s] of simulated time
