@@ -17,17 +17,19 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from flexlink_control.construction import CONTROLLERS, ESTIMATORS
+from flexlink_control.construction import CONTROLLERS, ESTIMATORS, ControllerKind
 from flexlink_control.control_result import ControlResult
 from flexlink_control.protocols import Controller, ControllerBase, Driver, Estimator
 from flexlink_control.run_data import RunData
 from flexlink_control.scenarios import PRESETS as SCENARIOS
 from flexlink_control.scenarios import Scenario, get_scenario
+from flexlink_control.settings_io import SettingsFile
 from flexlink_model import FlexibleLinkModel, LinkParameters, link_parameters
 
 __all__ = ["simulate", "read_bag", "RunData", "Scenario", "SCENARIOS", "get_scenario",
            "LinkParameters", "FlexibleLinkModel", "link_parameters", "CONTROLLERS", "ESTIMATORS",
            "Controller", "ControllerBase", "Estimator", "Driver", "ControlResult",
+           "ControllerKind", "SettingsFile",
            "IncrementalMPC", "LQIntegral", "KalmanObserver", "ExtendedKalmanFilter"]
 
 #: Loaded on first use (their modules compile kernels and load solvers).

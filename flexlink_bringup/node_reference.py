@@ -100,6 +100,10 @@ NODES = {
                            _ready("when its observer is built", "observer")], []),
     "mpc_node": ("MPCNode", "Incremental MPC (paper section IV).", _CONTROLLER_TOPICS, []),
     "lq_node": ("LQNode", "LQ with integral action (paper eq. 26-30).", _CONTROLLER_TOPICS, []),
+    "controller_node": ("PluginControllerNode", "A controller from outside the package, named "
+                        "by `controller` (docs/extending.md); also `settings_file` (default: its "
+                        "settings class's defaults) and one parameter per settings field, as "
+                        "for `mpc_node`.", _CONTROLLER_TOPICS, []),
     "scenario_node": ("ScenarioNode", "Plays a scenario's timed "
                       "set-points; `set_point` sets one at run time.", [
                           ("pub", *_TRAJ, qos.REFERENCE_TRAJECTORY, "the whole schedule, once; "

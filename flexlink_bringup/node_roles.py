@@ -50,6 +50,7 @@ NODE_ROLES: tuple[NodeRole, ...] = (
     NodeRole("excitation_node", "flexlink_bringup.excitation_node:main", "excitation", True, False),
     NodeRole("mpc_node", "flexlink_ros.mpc_node:main", "controller", True, True),
     NodeRole("lq_node", "flexlink_ros.lq_node:main", "controller", True, True),
+    NodeRole("controller_node", "flexlink_ros.controller_node:main", "controller", True, True),
     NodeRole("estimator_node", "flexlink_ros.estimator_node:main", "estimator", True, True),
     NodeRole("scenario_node", "flexlink_bringup.scenario_node:main", "scenario", False, False),
     NodeRole("udp_emulator", "flexlink_hw.udp_emulator:main", "device", True, False, ros=False),

@@ -15,7 +15,10 @@ Examples
 """
 from __future__ import annotations
 
+import dataclasses
+import importlib
 from dataclasses import dataclass
+from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any, Callable
 
@@ -23,7 +26,14 @@ from flexlink_common.config_files import config_path
 
 __all__ = ["ControllerKind", "EstimatorKind", "CONTROLLERS", "ESTIMATORS",
            "load_controller_settings", "load_estimator_settings", "build_controller",
-           "build_estimator", "controller_kind", "estimator_kind", "controller_for_node"]
+           "build_estimator", "controller_kind", "estimator_kind", "controller_for_node",
+           "CONTROLLER_ENTRY_POINTS", "GENERIC_CONTROLLER_NODE"]
+
+#: The entry-point group where an installed package registers its controllers: each entry
+#: point, named like the controller, refers to a :class:`ControllerKind`.
+CONTROLLER_ENTRY_POINTS = "flexlink.controllers"
+#: The node that runs a controller from outside the package (its parameter ``controller``).
+GENERIC_CONTROLLER_NODE = "controller_node"
 
 
 @dataclass(frozen=True)
@@ -37,13 +47,18 @@ class ControllerKind:
     node : str
         Executable and node name that runs it.
     default_settings : str
-        Preset in ``config/`` used when no settings are given.
+        Preset in ``config/`` used when no settings are given; ``""``: the settings class's
+        defaults (``settings_type()``).
     description : str
     settings_type : type
         Settings class with ``from_yaml(path)``, ``from_dict(d)`` and ``to_dict()``.
     make : callable
         ``make(model, dlin, settings) -> controller`` meeting
         :class:`flexlink_control.protocols.Controller`.
+    candidate_grid : callable, optional
+        ``candidate_grid(base, angle_scales, vibration_scales, horizons) -> list of settings
+        mappings``: what ``flexlink-tune`` searches (None: the tuner's own grid for the built-in
+        controllers, else not tunable).
     """
 
     name: str
@@ -52,6 +67,7 @@ class ControllerKind:
     description: str
     settings_type: type
     make: Callable[[Any, Any, Any], Any]
+    candidate_grid: Callable[..., list] | None = None
 
 
 @dataclass(frozen=True)
@@ -124,11 +140,44 @@ ESTIMATORS: dict[str, EstimatorKind] = {
 
 
 def controller_kind(name: str) -> ControllerKind:
-    """The registry entry ``name``; a ValueError lists the choices otherwise."""
+    """The controller ``name``: a key of :data:`CONTROLLERS`, an entry point of the group
+    :data:`CONTROLLER_ENTRY_POINTS` (an installed plugin), or ``"package.module:ATTRIBUTE"``
+    naming a :class:`ControllerKind` in a module on the Python path (imported here, so a node
+    process or a sweep worker reaches it by the name alone). A ValueError says what is allowed."""
+    kind = CONTROLLERS.get(name) if isinstance(name, str) else None
+    if kind is not None:
+        return kind
+    if isinstance(name, str) and ":" in name:
+        kind = _import_kind(name)
+    else:
+        found = (entry_points(group=CONTROLLER_ENTRY_POINTS, name=name)
+                 if isinstance(name, str) else ())
+        if not found:
+            plugins = sorted(ep.name for ep in entry_points(group=CONTROLLER_ENTRY_POINTS))
+            raise ValueError(f"unknown controller {name!r}: expected one of {sorted(CONTROLLERS)}"
+                             f"{', the installed ' + ', '.join(plugins) if plugins else ''}, or "
+                             "'package.module:ATTRIBUTE' naming a ControllerKind")
+        kind = next(iter(found)).load()
+        where = f"entry point {name!r} of {CONTROLLER_ENTRY_POINTS}"
+        if not isinstance(kind, ControllerKind):
+            raise ValueError(f"{where} is a {type(kind).__name__}, not a ControllerKind")
+    return kind
+
+
+def _import_kind(spec: str) -> ControllerKind:
+    module_name, _, attribute = spec.partition(":")
     try:
-        return CONTROLLERS[name]
-    except (KeyError, TypeError):
-        raise ValueError(f"unknown controller {name!r}: expected one of {sorted(CONTROLLERS)}") from None
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise ValueError(f"controller {spec!r}: cannot import {module_name!r} ({exc}); it must "
+                         "be on the Python path (PYTHONPATH) of every process that runs it") from None
+    kind = getattr(module, attribute, None)
+    if not isinstance(kind, ControllerKind):
+        raise ValueError(f"controller {spec!r}: {module_name}.{attribute} is "
+                         f"{'missing' if kind is None else 'a ' + type(kind).__name__}, "
+                         "expected a ControllerKind")
+    # Named by the spec: the name every process, node parameter and report then passes on.
+    return dataclasses.replace(kind, name=spec)
 
 
 def estimator_kind(name: str) -> EstimatorKind:
@@ -148,6 +197,8 @@ def _load(settings_type, default: str, source):
     if isinstance(source, settings_type):
         return source
     if source is None or source == "":
+        if not default:
+            return settings_type()
         source = default
     if isinstance(source, dict):
         return settings_type.from_dict(source)

@@ -400,6 +400,10 @@ def analyze_loop(plant: DiscreteSystem, controller: DiscreteSystem,
         disk_margin_hz=w_dm * hz, eigenvalues=eig)
 
 
+#: The controllers with a linear form here (the check needs it).
+LINEAR_FORMS = ("mpc", "lq")
+
+
 def controller_system(controller: str, model, settings=None, kalman_settings=None,
                       period: float = 1e-3, linearization_angle: float = 0.0) -> DiscreteSystem:
     """The LTI controller (stationary Kalman observer + ``controller``) as the nodes build it.
@@ -418,8 +422,8 @@ def controller_system(controller: str, model, settings=None, kalman_settings=Non
     """
     from . import construction
     makers = {"mpc": mpc_controller, "lq": lq_controller}
-    if controller not in makers:
-        raise ValueError(f"controller: expected one of {sorted(makers)}, got {controller!r}")
+    if controller not in LINEAR_FORMS:
+        raise ValueError(f"controller: expected one of {sorted(LINEAR_FORMS)}, got {controller!r}")
     dlin = model.linearize(linearization_angle).discretize(period)
     observer = construction.build_estimator("kalman", model, kalman_settings, period, dlin=dlin)
     ctrl = construction.build_controller(controller, model, settings, period, dlin=dlin)

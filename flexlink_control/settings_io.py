@@ -11,7 +11,8 @@ from typing import Any, Mapping, TypeVar
 
 import yaml
 
-__all__ = ["settings_from_mapping", "settings_from_yaml", "settings_to_dict", "require"]
+__all__ = ["settings_from_mapping", "settings_from_yaml", "settings_to_dict", "require",
+           "SettingsFile"]
 
 T = TypeVar("T")
 
@@ -71,3 +72,20 @@ def require(name: str, value: Any, *, low: float | None = None, high: float | No
     if high is not None and value > high:
         raise ValueError(f"{name}: must be in {rng}, got {value}")
     return value
+
+
+class SettingsFile:
+    """``from_dict``, ``from_yaml`` and ``to_dict`` for a flat settings dataclass that derives
+    from it (what :class:`flexlink_control.construction.ControllerKind` needs of a settings
+    class): unknown keys are refused with the allowed ones, tuples become lists."""
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]):
+        return settings_from_mapping(cls, data, f"{cls.__name__}")
+
+    @classmethod
+    def from_yaml(cls, path: str | Path):
+        return settings_from_yaml(cls, path, f"{cls.__name__}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return settings_to_dict(self)

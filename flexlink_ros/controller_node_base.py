@@ -59,7 +59,7 @@ from flexlink_common import topics
 from flexlink_plant.loop_statistics import ERROR, OK, WARN, LoopStatistics
 from flexlink_ros.diagnostics import DiagnosticsPublisher
 from flexlink_ros.params import (DIAGNOSTICS_PERIOD, LINK_PARAMETERS_FILE, ParameterSpec,
-                                 declare_parameters)
+                                 declare_parameters, describing_active)
 from flexlink_ros.readiness import announce_ready
 from flexlink_common.throttle import Throttle
 
@@ -68,7 +68,7 @@ from flexlink_control.controller_policy import STALE_AFTER_PERIODS, Answer, Cont
 from flexlink_control.estimate_gate import Age, Order
 from flexlink_control.sample_period_check import REALTIME_PERIOD_WINDOW
 
-__all__ = ["ControllerNode", "COMMON_PARAMETERS", "settings_parameter_specs"]
+__all__ = ["ControllerNode", "COMMON_PARAMETERS", "CONTROLLER_PARAMETER", "settings_parameter_specs"]
 
 #: Exit code of a node that refuses to run as configured (as node_main's configuration errors).
 MISCONFIGURED_EXIT = 2
@@ -85,6 +85,14 @@ COMMON_PARAMETERS = [
                   min_value=-math.pi, max_value=math.pi, read_only=True),
     DIAGNOSTICS_PERIOD,
 ]
+
+
+#: ``controller_node``'s controller (the built-in nodes name theirs).
+CONTROLLER_PARAMETER = ParameterSpec(
+    "controller", "", "the controller to run: a name of flexlink_control.construction.CONTROLLERS, "
+    f"an entry point of the group {construction.CONTROLLER_ENTRY_POINTS}, or "
+    "'package.module:ATTRIBUTE' naming a ControllerKind on the node's Python path",
+    read_only=True)
 
 
 def _field_docs(cls) -> dict[str, str]:
@@ -135,17 +143,30 @@ class ControllerNode(Node):
     Parameters
     ----------
     node_name : str
-    controller : str
-        Key of :data:`flexlink_control.construction.CONTROLLERS`.
+    controller : str or None
+        Key of :data:`flexlink_control.construction.CONTROLLERS` (or any name
+        :func:`~flexlink_control.construction.controller_kind` resolves); None: the read-only
+        parameter ``controller`` names it (``controller_node``).
     **node_kwargs
         Passed to ``rclpy.node.Node`` (``context``, ``cli_args``, ``namespace``...).
     """
 
-    def __init__(self, node_name: str, controller: str, **node_kwargs):
+    def __init__(self, node_name: str, controller: str | None, **node_kwargs):
         super().__init__(node_name, **node_kwargs)
         from flexlink_model import FlexibleLinkModel, link_parameters
 
+        if controller is None:
+            controller = declare_parameters(self, [CONTROLLER_PARAMETER],
+                                            refuse_unknown=False)["controller"]
+            if not controller:
+                if describing_active():
+                    # The reference lists what every controller takes; the settings parameters
+                    # are the named controller's.
+                    declare_parameters(self, COMMON_PARAMETERS)
+                raise ValueError(f"{node_name}: set the parameter controller: "
+                                 f"{CONTROLLER_PARAMETER.description}")
         self.kind = construction.controller_kind(controller)
+        controller = self.kind.name
         settings_spec = ParameterSpec(
             "settings_file", self.kind.default_settings,
             "start-up values of the controller settings: a preset name in config/ (e.g. "

@@ -28,7 +28,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 
 __all__ = ["ParameterSpec", "ParameterConfigError", "declare_parameters", "check_value",
-           "LINK_PARAMETERS_FILE", "ParametersDescribed", "describing", "format_parameters",
+           "LINK_PARAMETERS_FILE", "ParametersDescribed", "describing", "describing_active", "format_parameters",
            "command_line_parameters"]
 
 _INT64_MIN, _INT64_MAX = -2**63, 2**63 - 1
@@ -191,6 +191,11 @@ class ParametersDescribed(Exception):
 
 
 _DESCRIBING = []
+
+
+def describing_active() -> bool:
+    """True inside :func:`describing` (the node is only being described)."""
+    return bool(_DESCRIBING)
 
 
 class describing:

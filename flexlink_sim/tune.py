@@ -111,10 +111,12 @@ def candidates(controller: str, base: Mapping[str, Any], angle_scales: Sequence[
                vibration_scales: Sequence[float], horizons: Sequence[int]) -> list[dict]:
     """The grid of ``controller`` around ``base`` (:data:`CANDIDATE_GRIDS`); a ValueError for a
     controller without one or for scales and horizons it cannot take."""
-    if controller not in CANDIDATE_GRIDS:
-        raise ValueError(f"controller {controller!r} has no candidate grid; tunable: "
-                         f"{sorted(CANDIDATE_GRIDS)}")
-    return CANDIDATE_GRIDS[controller](base, angle_scales, vibration_scales, horizons)
+    grid = CANDIDATE_GRIDS.get(controller) or construction.controller_kind(controller).candidate_grid
+    if grid is None:
+        raise ValueError(f"controller {controller!r} has no candidate grid (its ControllerKind's "
+                         f"candidate_grid); tunable: {sorted(CANDIDATE_GRIDS)} and controllers "
+                         "that give one")
+    return grid(base, angle_scales, vibration_scales, horizons)
 
 
 @dataclass
@@ -143,9 +145,14 @@ def _worst(outcomes) -> dict:
 def linear_check(controller: str, candidate: Mapping[str, Any], model: LinkParameters,
                  links: Sequence[LinkParameters], period: float = 1e-3) -> list[str]:
     """The linear robustness check (flexlink_control.robustness) of a candidate built on
-    ``model``, on every plant of ``links``: what fails (an unstable loop, or no disk margin)."""
-    from flexlink_control.robustness import analyze_loop, controller_system, link_plant
+    ``model``, on every plant of ``links``: what fails (an unstable loop, or no disk margin).
+    A controller with no linear form there (one from outside the package) is not checked:
+    see :data:`NO_LINEAR_CHECK`."""
+    from flexlink_control.robustness import (LINEAR_FORMS, analyze_loop, controller_system,
+                                             link_plant)
     from flexlink_model import FlexibleLinkModel
+    if controller not in LINEAR_FORMS:
+        return []
     K = controller_system(controller, FlexibleLinkModel(model), dict(candidate), period=period)
     out = []
     for i, p in enumerate(links):
@@ -154,6 +161,11 @@ def linear_check(controller: str, candidate: Mapping[str, Any], model: LinkParam
             out.append(f"linear check: link {i} unstable (spectral radius "
                        f"{a.spectral_radius:.4f}, least-damped mode {a.least_damped_hz:.0f} Hz)")
     return out
+
+
+#: What ``flexlink-tune`` says of a controller :func:`linear_check` cannot judge.
+NO_LINEAR_CHECK = ("linear check: not available for {controller} (no linear form in "
+                   "flexlink_control.robustness): candidates judged on the simulated runs only")
 
 
 def pareto_front(points: Sequence[tuple[float, float]]) -> list[int]:

@@ -28,7 +28,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--spec", required=True, help="YAML of bounds: rise_time_s_max, "
                         "overshoot_pct_max, settling_time_s_max, vibration_settling_time_s_max")
     parser.add_argument("--output", required=True, help="write the chosen preset YAML here")
-    parser.add_argument("--controller", choices=sorted(CANDIDATE_GRIDS), default="mpc")
+    parser.add_argument("--controller", default="mpc",
+                        help=f"{', '.join(sorted(CANDIDATE_GRIDS))}, or a controller from outside "
+                        "the package with a candidate grid: an entry point of "
+                        "flexlink.controllers or package.module:ATTRIBUTE (docs/extending.md)")
     parser.add_argument("--base", help="preset the search starts from (default: the controller's "
                         "default preset: mpc_robust / lq)")
     parser.add_argument("--scenario", default="lq-vs-mpc", help="scenario preset or file")
@@ -69,6 +72,10 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, ParameterError, OSError) as exc:
         print(f"flexlink-tune: error: {exc}", file=sys.stderr)
         return 2
+    from flexlink_control.robustness import LINEAR_FORMS
+    from .tune import NO_LINEAR_CHECK
+    if args.controller not in LINEAR_FORMS:
+        print(NO_LINEAR_CHECK.format(controller=args.controller), file=sys.stderr)
     for i, (c, w, b) in enumerate(zip(result.candidates, result.worst, result.broken)):
         mark = "*" if i == result.chosen else ("P" if i in result.front else " ")
         knobs = {k: c[k] for k in ("q_weights", "prediction_horizon", "integral_weight") if k in c}

@@ -232,11 +232,15 @@ def _with_depth(profile, depth: int):
 
 
 def run_lockstep_loop(controller: str, scenario_file: Path, initial_angle: float,
-                      duration_s: float, settings_file: str, run_timeout_s: float = 240.0,
-                      probe_name: str = "closed_loop_probe") -> dict:
+                      duration_s: float, settings_file: str | None, run_timeout_s: float = 240.0,
+                      probe_name: str = "closed_loop_probe", node: str | None = None,
+                      node_env: dict | None = None) -> dict:
     """Run sim (lock-step) + estimator + ``<controller>_node`` + scenario as four processes and
     record, in this process, every sample, strain, command and estimate, and the controller's
-    last diagnostics. Returns a dict: ``joint_states`` [(stamp, position, effort)], ``strain``,
+    last diagnostics. ``node``: the controller's executable (default ``<controller>_node``;
+    ``controller_node`` is given ``controller`` as its parameter), ``node_env`` its extra
+    environment (e.g. a PYTHONPATH for a controller from outside the package); no
+    ``settings_file``: the controller's default. Returns a dict: ``joint_states`` [(stamp, position, effort)], ``strain``,
     ``torque``, ``estimate_stamps``, ``estimated_strain``, ``controller_diag`` (key -> value),
     ``outputs`` (node -> output text).
 
@@ -262,7 +266,10 @@ def run_lockstep_loop(controller: str, scenario_file: Path, initial_angle: float
     samples_qos = _with_depth(publisher_profile(qos.SAMPLES), depth)
     command_qos = _with_depth(publisher_profile(qos.COMMAND), depth)
     estimate_qos = _with_depth(publisher_profile(qos.ESTIMATE), depth)
-    node_name = f"{controller}_node"
+    node_name = node or f"{controller}_node"
+    node_params = [] if settings_file is None else ["-p", f"settings_file:={settings_file}"]
+    if node == "controller_node":
+        node_params += ["-p", f"controller:={controller}"]
     with RosProbe(probe_name) as probe:
         rec = {"joint_states": [], "strain": [], "torque": [], "estimate_stamps": [],
                "estimated_strain": [], "controller_diag": {}}
@@ -284,12 +291,16 @@ def run_lockstep_loop(controller: str, scenario_file: Path, initial_angle: float
 
         controller_diag = DiagnosticsTap(node, node_name)
         procs = [
-            NodeProcess(["estimator_node"]),
+            # The estimated strain's zero where the plant took its bias, as flexlink-bringup
+            # and the offline run give it (the rest at initial_angle, not at the first measured
+            # angle, which is an encoder count below it unless initial_angle is one).
+            NodeProcess(["estimator_node", "--ros-args", "-p", "strain_zero:=angle",
+                         "-p", f"strain_zero_angle:={initial_angle!r}"]),
             # Status every 0.1 s: the wait below for a status that counts the whole run is
             # then at most a tenth of a second after the run (lock-step: the status timing
             # changes no number of the run).
-            NodeProcess([node_name, "--ros-args", "-p", f"settings_file:={settings_file}",
-                         "-p", "diagnostic_updater.period:=0.1"]),
+            NodeProcess([node_name, "--ros-args", *node_params,
+                         "-p", "diagnostic_updater.period:=0.1"], env=node_env),
             NodeProcess(["scenario_node", "--ros-args", "-p", "use_sim_time:=true",
                          "-p", f"scenario:={scenario_file}"]),
         ]
