@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import math
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -66,3 +68,16 @@ def assert_metrics_equal(online_m: dict, offline_m: dict) -> None:
             assert value == pytest.approx(offline_m[key], rel=1e-9, abs=1e-9), key
         else:
             assert value == offline_m[key], key
+
+
+def write_step_scenario(path, duration_s: float, q0_deg: float, step_time_s: float,
+                        q1_deg: float, controller_settings: str = "") -> Path:
+    """A scenario file like Test 1 on a shortened time base (``q0_deg`` from 0, ``q1_deg`` from
+    ``step_time_s``; ``controller_settings`` a YAML mapping, e.g. ``"{mpc: mpc_test1}"``), for
+    a lock-step run and its offline run of the same scenario; returns ``path``."""
+    path = Path(path)
+    settings = f"controller_settings: {controller_settings}\n" if controller_settings else ""
+    path.write_text(f"duration_s: {duration_s}\n{settings}steps:\n"
+                    f"  - {{t: 0.0, q_ref_deg: {q0_deg}}}\n"
+                    f"  - {{t: {step_time_s}, q_ref_deg: {q1_deg}}}\n")
+    return path

@@ -9,7 +9,6 @@ import math
 import os
 import subprocess
 import sys
-import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -143,19 +142,14 @@ def test_the_toy_through_the_nodes_in_lockstep_equals_the_offline_run(tmp_path):
     controllers (test/system/test_closed_loop.py: same code, same inputs, same order)."""
     from flexlink_control.scenarios import load_scenario
     from flexlink_sim.experiment import run_closed_loop
-    from offline_comparison import assert_signals_equal_offline, lockstep_signals
+    from offline_comparison import (assert_signals_equal_offline, lockstep_signals,
+                                    write_step_scenario)
     from ros_process import run_lockstep_loop
 
     duration, step = 2.0, 0.5
     q0 = 667 * 2 * math.pi / 16000        # an encoder count: measured = true start angle
     q0_deg, q1_deg = math.degrees(q0), -10.0
-    scenario_file = tmp_path / "toy_test1.yaml"
-    scenario_file.write_text(textwrap.dedent(f"""\
-        duration_s: {duration}
-        steps:
-          - {{t: 0.0, q_ref_deg: {q0_deg}}}
-          - {{t: {step}, q_ref_deg: {q1_deg}}}
-        """))
+    scenario_file = write_step_scenario(tmp_path / "toy_test1.yaml", duration, q0_deg, step, q1_deg)
     online = run_lockstep_loop(TOY, scenario_file, q0, duration, None, node="controller_node",
                                node_env=_toy_env(), probe_name="toy_loop_probe")
     offline = run_closed_loop(load_scenario(scenario_file), TOY)

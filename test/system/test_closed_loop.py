@@ -38,13 +38,12 @@ message, a sample answered twice, a wrong conversion).
 from __future__ import annotations
 
 import math
-import textwrap
 
 import numpy as np
 import pytest
 
 from offline_comparison import (assert_metrics_equal, assert_signals_equal_offline,
-                                lockstep_signals)
+                                lockstep_signals, write_step_scenario)
 from ros_process import parse_reference_changes, run_lockstep_loop
 
 pytestmark = pytest.mark.ros
@@ -65,14 +64,8 @@ Q0_DEG, Q1_DEG = math.degrees(Q0_RAD), -10.0
 def lockstep_run(tmp_path_factory):
     """Run the loop through topics once; return what the test process recorded."""
     folder = tmp_path_factory.mktemp("closed_loop")
-    scenario_file = folder / "short_test1.yaml"
-    scenario_file.write_text(textwrap.dedent(f"""\
-        duration_s: {DURATION_S}
-        controller_settings: {{mpc: mpc_test1}}
-        steps:
-          - {{t: 0.0, q_ref_deg: {Q0_DEG}}}
-          - {{t: {STEP_TIME_S}, q_ref_deg: {Q1_DEG}}}
-        """))
+    scenario_file = write_step_scenario(folder / "short_test1.yaml", DURATION_S, Q0_DEG,
+                                        STEP_TIME_S, Q1_DEG, "{mpc: mpc_test1}")
     rec = run_lockstep_loop("mpc", scenario_file, Q0_RAD, DURATION_S, "mpc_test1",
                             run_timeout_s=RUN_TIMEOUT_S)
     rec["mpc_diag"] = rec["controller_diag"]

@@ -17,12 +17,11 @@ then both runs must say so (None) alike.
 from __future__ import annotations
 
 import math
-import textwrap
 
 import pytest
 
 from offline_comparison import (assert_metrics_equal, assert_signals_equal_offline,
-                                lockstep_signals)
+                                lockstep_signals, write_step_scenario)
 from ros_process import parse_reference_changes, run_lockstep_loop
 
 pytestmark = pytest.mark.ros
@@ -41,14 +40,8 @@ def lq_runs(tmp_path_factory):
     from flexlink_sim.experiment import run_closed_loop
     from flexlink_control.scenarios import load_scenario
 
-    scenario_file = tmp_path_factory.mktemp("lq_closed_loop") / "short_test1.yaml"
-    scenario_file.write_text(textwrap.dedent(f"""\
-        duration_s: {DURATION_S}
-        controller_settings: {{mpc: mpc_test1}}
-        steps:
-          - {{t: 0.0, q_ref_deg: {Q0_DEG}}}
-          - {{t: {STEP_TIME_S}, q_ref_deg: {Q1_DEG}}}
-        """))
+    scenario_file = write_step_scenario(tmp_path_factory.mktemp("lq_closed_loop") / "short_test1.yaml", DURATION_S, Q0_DEG,
+                                        STEP_TIME_S, Q1_DEG, "{mpc: mpc_test1}")
     online = run_lockstep_loop("lq", scenario_file, Q0_RAD, DURATION_S, "lq",
                                run_timeout_s=RUN_TIMEOUT_S, probe_name="lq_loop_probe")
     changes = parse_reference_changes(online["controller_diag"].get("reference_changes", ""))
