@@ -1,6 +1,6 @@
 """One runner for child processes: start, collect output line by line, wait on it, stop in order.
 
-The bring-up's supervisor, the tests (``test/ros_process.py``) and the benches (``bench/_common.py``)
+The bring-up's supervisor, the tests (``test/support/ros_process.py``) and the benches (``bench/_common.py``)
 all start node processes the same way: merged stdout/stderr read by a thread, unbuffered Python,
 the child in its own session (so a SIGKILL can take its whole process group), and an orderly stop
 that escalates SIGINT -> SIGTERM -> SIGKILL. ROS-free (only the standard library).

@@ -101,6 +101,7 @@ def _product_imports() -> set[str]:
 def _test_and_bench_imports() -> set[str]:
     std = set(sys.stdlib_module_names) | {"__future__"}
     local = {p.stem for folder in ("test", "bench", "tools") for p in (ROOT / folder).rglob("*.py")}
+    local |= {p.parent.name for p in (ROOT / "test").rglob("__init__.py")}   # test/support
     found = set()
     for folder in ("test", "bench", "tools"):
         for path in (ROOT / folder).rglob("*.py"):

@@ -142,9 +142,9 @@ def test_the_toy_through_the_nodes_in_lockstep_equals_the_offline_run(tmp_path):
     controllers (test/system/test_closed_loop.py: same code, same inputs, same order)."""
     from flexlink_control.scenarios import load_scenario
     from flexlink_sim.experiment import run_closed_loop
-    from offline_comparison import (assert_signals_equal_offline, lockstep_signals,
+    from support.offline_comparison import (assert_signals_equal_offline, lockstep_signals,
                                     write_step_scenario)
-    from ros_process import run_lockstep_loop
+    from support.ros_process import run_lockstep_loop
 
     duration, step = 2.0, 0.5
     q0 = 667 * 2 * math.pi / 16000        # an encoder count: measured = true start angle

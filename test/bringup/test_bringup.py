@@ -17,7 +17,7 @@ from rosbags.rosbag2 import Reader
 
 from flexlink_bringup.supervisor import ChildSpec, Supervisor
 from flexlink_common.ready_file import read_ready_file
-from ros_process import START_TIMEOUT_S, NodeProcess
+from support.ros_process import START_TIMEOUT_S, NodeProcess
 
 # A child that runs until SIGINT/SIGTERM, then says so and exits 0 (like our nodes). Once its
 # handlers are in place it is ready: it writes its ready file (argv[2]).
@@ -313,7 +313,7 @@ def concurrent_runs(tmp_path_factory):
     happens (every sample waits for its command; docs/testing.md). Returns, per run, its exit
     status and output (the killed run also whether its first sample came), and, made
     meanwhile, the interrupted run (:func:`_interrupted_run`)."""
-    from ros_process import spare_domain_id
+    from support.ros_process import spare_domain_id
     plans = {"lockstep": dict(extra=("--namespace", "/rig_a")),
              "composed": dict(duration="0.3", extra=("--composed",)),
              "killed": dict(duration="60.0", extra=("--no-report",))}
@@ -431,7 +431,7 @@ def _interrupted_run(tmp_path_factory):
     the start until the bring-up has exited, so a second readiness status from any node, sent
     at start, mid-run or while stopping, would be in ``early``; one subscribed once the run is
     up ("late") must still get each node's status (latched)."""
-    from ros_process import RosProbe
+    from support.ros_process import RosProbe
     tmp_path = tmp_path_factory.mktemp("interrupted")
     ns = "rig_ready"
     with RosProbe("readiness_early") as early:
@@ -561,7 +561,7 @@ def test_restart_policy_restarts_a_killed_controller_and_the_bag_shows_the_gap(t
     from flexlink_ros import qos
     from flexlink_common import topics
     from flexlink_ros.qos import publisher_profile
-    from ros_process import RosProbe
+    from support.ros_process import RosProbe
     scenario = tmp_path / "restart.yaml"
     scenario.write_text(SCENARIO % "10.0")
     with NodeProcess(["flexlink-bringup", "--controller", "lq", "--scenario", str(scenario),

@@ -11,7 +11,7 @@ import pytest
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
-from ros_process import NodeProcess, RosProbe
+from support.ros_process import NodeProcess, RosProbe
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(120)]
 

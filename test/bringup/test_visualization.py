@@ -21,7 +21,7 @@ import pytest
 
 from flexlink_bringup.link_display import LinkDisplay
 from flexlink_bringup.robot_description import DescriptionSettings, make_urdf, urdf_joints
-from link_states import first_mode_state
+from support.link_states import first_mode_state
 from flexlink_model import FlexibleLinkModel, LinkParameters, load_parameters
 from flexlink_model.deflection import LinkShape, plane_axes, tip_position, to_base_frame
 from flexlink_model.dynamics import gravity_vector

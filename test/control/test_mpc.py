@@ -8,7 +8,7 @@ from flexlink_control.mpc import IncrementalMPC
 from flexlink_control.mpc_settings import MPCSettings
 from flexlink_control.plant_matrices import plant_matrices
 from flexlink_model import FlexibleLinkModel, LinkParameters
-from qp_reference import ReferenceQP
+from support.qp_reference import ReferenceQP
 
 
 @pytest.fixture(scope="module")

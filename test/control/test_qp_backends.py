@@ -7,7 +7,7 @@ bounds. Each QP is recorded as the MPC's augmented state xi = [x(k) - x(k-1); y(
 reference and the torque before the step, and re-solved:
 
 - by every back-end (`flexlink_control.qp_backends`), always calling the solver (no shortcut);
-- by an independent formulation of eq. 12-16 (test/qp_reference.py), solved by cvxpy with HiGHS
+- by an independent formulation of eq. 12-16 (test/support/qp_reference.py), solved by cvxpy with HiGHS
   (an active-set QP solver, none of the back-ends). Its prediction is not the MPC's Gamma/Phi: the
   forced response of move i is the torque *step* response of the absolute model (A, B, C) started
   at sample i, the free response sums A^t dx(k); cost and bounds are written out as the paper
@@ -38,7 +38,7 @@ from flexlink_control.qp_backends import BACKENDS, make_backend
 from flexlink_control.qp_certificate import kkt_residuals
 from flexlink_model import FlexibleLinkModel, LinkParameters
 from flexlink_control.scenarios import PRESETS, Scenario
-from qp_reference import ReferenceQP
+from support.qp_reference import ReferenceQP
 
 TOL = 1e-6
 

@@ -22,7 +22,7 @@ import time
 import pytest
 
 from flexlink_plant import realtime
-from ros_process import NodeProcess, RosProbe
+from support.ros_process import NodeProcess, RosProbe
 
 START_TIMEOUT_S = 60.0
 PM_QOS = realtime.PM_QOS_DEVICE

@@ -21,7 +21,7 @@ import time
 import numpy as np
 import pytest
 
-from ros_process import START_TIMEOUT_S, NodeProcess, RosProbe
+from support.ros_process import START_TIMEOUT_S, NodeProcess, RosProbe
 
 pytestmark = pytest.mark.ros
 

@@ -3,7 +3,7 @@ bad parameters and bad messages are rejected with clear messages, counted, never
 the nodes keep running.
 
 Every node here is started as its console script in its own process; the test talks to it from
-an rclpy node in the test process (:class:`ros_process.RosProbe`). Timeouts only bound how long
+an rclpy node in the test process (:class:`support.ros_process.RosProbe`). Timeouts only bound how long
 a failing test hangs (start-up takes 1-2 s, more on a loaded machine); nothing is timed.
 """
 from __future__ import annotations
@@ -17,7 +17,7 @@ import time
 import numpy as np
 import pytest
 
-from ros_process import REALTIME_LOOP_ENV, NodeProcess, RosProbe
+from support.ros_process import REALTIME_LOOP_ENV, NodeProcess, RosProbe
 
 pytestmark = pytest.mark.ros
 

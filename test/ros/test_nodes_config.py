@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from ros_process import NodeProcess, RosProbe
+from support.ros_process import NodeProcess, RosProbe
 
 CONFIG = Path(__file__).resolve().parents[2] / "config" / "nodes_default.yaml"
 

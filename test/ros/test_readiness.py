@@ -57,7 +57,7 @@ def test_wait_for_ready_file_returns_when_written_or_when_the_writer_died(tmp_pa
 def test_a_node_announces_once_and_a_late_subscriber_still_gets_it():
     import rclpy
     from rclpy.node import Node
-    from ros_process import RosProbe
+    from support.ros_process import RosProbe
 
     from flexlink_ros.readiness import ReadinessListener, announce_ready, ready_qos
 

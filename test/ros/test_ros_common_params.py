@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from ros_process import NodeProcess, RosProbe
+from support.ros_process import NodeProcess, RosProbe
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(120)]
 

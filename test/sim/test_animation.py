@@ -15,7 +15,7 @@ from rosbags.rosbag2 import Writer
 from rosbags.typesys import Stores, get_typestore
 
 from flexlink_bringup.report_cli import main as report_main
-from link_states import first_mode_state
+from support.link_states import first_mode_state
 from flexlink_model import FlexibleLinkModel, LinkParameters
 from flexlink_model.deflection import LinkShape
 from flexlink_sim.experiment_cli import main as experiment_main

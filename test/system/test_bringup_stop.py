@@ -28,7 +28,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from ros_process import REALTIME_LOOP_ENV, NodeProcess, bag_diagnostics
+from support.ros_process import REALTIME_LOOP_ENV, NodeProcess, bag_diagnostics
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(400)]
 

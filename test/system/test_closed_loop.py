@@ -42,9 +42,9 @@ import math
 import numpy as np
 import pytest
 
-from offline_comparison import (assert_metrics_equal, assert_signals_equal_offline,
+from support.offline_comparison import (assert_metrics_equal, assert_signals_equal_offline,
                                 lockstep_signals, write_step_scenario)
-from ros_process import parse_reference_changes, run_lockstep_loop
+from support.ros_process import parse_reference_changes, run_lockstep_loop
 
 pytestmark = pytest.mark.ros
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from ros_process import NodeProcess
+from support.ros_process import NodeProcess
 
 REPO = Path(__file__).resolve().parents[2]
 VENV_BIN = Path(sys.executable).parent

@@ -13,7 +13,7 @@ import textwrap
 
 import pytest
 
-from ros_process import NodeProcess, RosProbe
+from support.ros_process import NodeProcess, RosProbe
 
 pytestmark = pytest.mark.ros
 

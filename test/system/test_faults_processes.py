@@ -37,9 +37,9 @@ import pytest
 
 from flexlink_ros import diagnostics_keys as keys
 from flexlink_ros.diagnostics_tap import DiagnosticsTap
-from ros_process import (REALTIME_LOOP_ENV, NodeProcess, RosProbe, bag_diagnostics,
+from support.ros_process import (REALTIME_LOOP_ENV, NodeProcess, RosProbe, bag_diagnostics,
                          spare_domain_id)
-from ros_process import throttled as _throttled
+from support.ros_process import throttled as _throttled
 
 pytestmark = pytest.mark.ros
 

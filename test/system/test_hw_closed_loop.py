@@ -49,7 +49,7 @@ from pathlib import Path
 
 import pytest
 
-from ros_process import REALTIME_LOOP_ENV, NodeProcess, bag_diagnostics
+from support.ros_process import REALTIME_LOOP_ENV, NodeProcess, bag_diagnostics
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(300)]
 

@@ -18,7 +18,7 @@ from rosbags.typesys import Stores, get_typestore
 from flexlink_model import FlexibleLinkModel, LinkParameters, save_parameters
 from flexlink_sim.identification import (Experiment, HoldController, amplitude_for, excitation,
                                          experiments_from, read_bag)
-from ros_process import NodeProcess
+from support.ros_process import NodeProcess
 
 # Short on purpose (the run is about 40 s of process start-up and 3 s of lock-step): 1.5 s at
 # 1 kHz still holds ~25 periods of the first bending mode (~16 Hz), which is what fixes the

@@ -22,7 +22,7 @@ import re
 import numpy as np
 import pytest
 
-from ros_process import NodeProcess, spare_domain_id
+from support.ros_process import NodeProcess, spare_domain_id
 
 pytestmark = pytest.mark.ros
 

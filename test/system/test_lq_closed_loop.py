@@ -3,7 +3,7 @@ processes over the real middleware) reproduces the offline experiment
 ``run_closed_loop(..., controller="lq")`` for the same scenario.
 
 Same set-up and reasoning as test/system/test_closed_loop.py (the MPC one), whose helpers this reuses
-(:func:`ros_process.run_lockstep_loop`): Test 1's angles (+15 deg at encoder count 667, where the
+(:func:`support.ros_process.run_lockstep_loop`): Test 1's angles (+15 deg at encoder count 667, where the
 measured and true start angles are the same number, then -10 deg) on a shortened time base (step at
 0.5 s, 3 s in all), the LQ settings of ``config/lq.yaml`` in both runs, the set-point change at
 the 0.5 s sample in both (lq_node reports where it took effect, ``reference_changes``).
@@ -20,9 +20,9 @@ import math
 
 import pytest
 
-from offline_comparison import (assert_metrics_equal, assert_signals_equal_offline,
+from support.offline_comparison import (assert_metrics_equal, assert_signals_equal_offline,
                                 lockstep_signals, write_step_scenario)
-from ros_process import parse_reference_changes, run_lockstep_loop
+from support.ros_process import parse_reference_changes, run_lockstep_loop
 
 pytestmark = pytest.mark.ros
 

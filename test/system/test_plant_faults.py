@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from ros_process import REALTIME_LOOP_ENV
+from support.ros_process import REALTIME_LOOP_ENV
 from test_hw_bridge import CONTROLLER
 from test_hw_support import (STARTUP_TIMEOUT_S, BridgeTestNode, commands, give_realtime_priority,
                              read_log, start_bridge, start_emulator, stop, wait_for)

@@ -14,7 +14,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
-from ros_process import REALTIME_LOOP_ENV, NodeProcess, RosProbe
+from support.ros_process import REALTIME_LOOP_ENV, NodeProcess, RosProbe
 from test_hw_support import give_realtime_priority, key_file, start_emulator, stop
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(300)]

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from ros_process import NodeProcess
+from support.ros_process import NodeProcess
 
 pytestmark = pytest.mark.ros
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from ros_process import NodeProcess
+from support.ros_process import NodeProcess
 
 pytestmark = pytest.mark.ros
 

@@ -34,7 +34,7 @@ def _published_keys(cls) -> set[str]:
 @pytest.mark.ros
 @pytest.mark.timeout(300)
 def test_every_named_key_is_in_the_status_each_node_publishes():
-    from ros_process import NodeProcess, RosProbe
+    from support.ros_process import NodeProcess, RosProbe
 
     from flexlink_ros.diagnostics_tap import DiagnosticsTap
 

@@ -22,7 +22,7 @@ import pytest
 from flexlink_control.mpc_settings import MPCSettings
 from flexlink_model import LinkParameters, save_parameters
 from flexlink_sim.tune import load_spec, violations
-from ros_process import NodeProcess
+from support.ros_process import NodeProcess
 
 SPEC = "settling_time_s_max: 1.2\novershoot_pct_max: 16\n"
 SCENARIO = ("duration_s: 2.5\ncontrollers: [mpc]\nsteps:\n  - {t: 0.0, q_ref_deg: 0.0}\n"

@@ -3,7 +3,7 @@
 - Its test vectors (handshake, session key, MACs of given packets, window decisions) are checked
   against the implementation (``flexlink_hw.udp_protocol``) and against HMACs computed here with
   the standard library from the documented rules.
-- ``test/contract_device.py``, a device written from the document alone (no flexlink_hw code),
+- ``test/support/contract_device.py``, a device written from the document alone (no flexlink_hw code),
   passes ``flexlink-device-check`` and drives the real ``hw_bridge_node`` over real UDP.
 - A device that breaks the sequence rule (a stray sample far ahead, a jump back) costs the
   bridge's loop at most one new handshake; a forward jump costs nothing.
@@ -26,7 +26,7 @@ from test_hw_support import (BIN, STARTUP_TIMEOUT_S, key_file, read_log, run_dev
                              start_bridge, stop, wait_for)
 
 DOC = Path(__file__).resolve().parents[2] / "docs" / "hardware.md"
-DEVICE = Path(__file__).resolve().parents[1] / "contract_device.py"
+DEVICE = Path(__file__).resolve().parents[1] / "support" / "contract_device.py"
 PERIOD = 0.01          # the contract device's period: 10 ms, so one period is well above the
                        # ~8 ms a loaded VM takes a vCPU away (docs/performance.md, "Limits you cannot set away")
 

@@ -16,8 +16,8 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
-from link_states import first_mode_state
-from ros_process import NodeProcess, RosProbe
+from support.link_states import first_mode_state
+from support.ros_process import NodeProcess, RosProbe
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(240)]
 

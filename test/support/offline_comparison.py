@@ -18,7 +18,7 @@ import pytest
 
 def lockstep_signals(run: dict) -> dict:
     """t, position, effort, strain (per distinct sample), torque, estimated strain (per distinct
-    estimate) of a :func:`ros_process.run_lockstep_loop` record. A re-published lock-step sample
+    estimate) of a :func:`support.ros_process.run_lockstep_loop` record. A re-published lock-step sample
     (and the estimator's re-sent answer) repeats its stamp: the first of each is kept; the i-th
     strain / estimated_strain message goes with the i-th joint_states / estimated_state message
     (published together, and each topic keeps its order)."""
