@@ -91,6 +91,16 @@ def _animate(runs: dict[str, RunData], path: Path) -> None:
               f"x{info['magnification']:g}, {info['bytes'] / 1e6:.1f} MB", file=sys.stderr)
 
 
+def _settings_dest(controller: str) -> str:
+    """The argparse destination of ``--<controller>-settings`` (and its report key)."""
+    return f"{controller.replace('-', '_')}_settings"
+
+
+def _settings_given(args) -> dict:
+    """Each registered controller's ``--<name>-settings`` (None where not given)."""
+    return {name: getattr(args, _settings_dest(name)) for name in CONTROLLERS}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="flexlink-experiment", description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", required=True,
@@ -101,8 +111,12 @@ def main(argv: list[str] | None = None) -> int:
                         help="override the scenario's controllers")
     parser.add_argument("--estimator", choices=sorted(ESTIMATORS), default="kalman",
                         help="; ".join(f"{k}: {v.description}" for k, v in ESTIMATORS.items()))
-    parser.add_argument("--mpc-settings", help="MPC preset name in config/ or YAML path")
-    parser.add_argument("--lq-settings", help="LQ preset name in config/ or YAML path")
+    # One settings flag per registered controller (--mpc-settings, --lq-settings, ...): a new
+    # entry in CONTROLLERS gets its flag without an edit here.
+    for name, kind in CONTROLLERS.items():
+        parser.add_argument(f"--{name}-settings", dest=_settings_dest(name),
+                            help=f"{name} settings: a preset name in config/ or a YAML path "
+                            f"(default: the scenario's, else {kind.default_settings or 'the defaults'})")
     parser.add_argument("--duration", type=float, help="override the scenario duration [s]")
     parser.add_argument("--params", help="link parameter YAML of the plant, and (unless "
                         "--model-params is given) of the observer's and controllers' model "
@@ -151,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
                             if args.model_params else None)
         common = dict(estimator=args.estimator, duration_s=args.duration, progress=not args.no_progress,
                       model=plant, controller_model=controller_model)
-        given = {"mpc": args.mpc_settings, "lq": args.lq_settings}
+        given = _settings_given(args)
         runs: dict[str, RunData] = {}
         # --tune-lq tunes the LQ to the MPC's rise time: the MPC runs first then.
         for name in sorted(controllers, key=lambda c: args.tune_lq and c == "lq"):
@@ -233,7 +247,7 @@ def _monte_carlo(args, argv) -> int:
             links += corners
             labels += [f"corner-{j}" for j in range(len(corners))]
         controllers = args.controllers or list(scenario.controllers)
-        given = {"mpc": args.mpc_settings, "lq": args.lq_settings}
+        given = _settings_given(args)
         specs = [RunSpec(scenario, c, link=p.to_dict(), model_link=model.to_dict(),
                          settings=given.get(c), seed=args.seed + i, duration_s=args.duration,
                          tag={"sample": labels[i],
@@ -260,7 +274,9 @@ def _monte_carlo(args, argv) -> int:
               "wall_time_s": result.wall_time_s, "seed": args.seed, "samples": args.monte_carlo,
               "plant_nominal": args.params or "Table I",
               "model": args.model_params or args.params or "Table I",
-              "mpc_settings": args.mpc_settings or scenario.settings_for("mpc") or CONTROLLERS["mpc"].default_settings,
+              **{_settings_dest(name): (_settings_given(args)[name] or scenario.settings_for(name)
+                                        or kind.default_settings)
+                 for name, kind in CONTROLLERS.items()},
               "command": "flexlink-experiment " + " ".join(sys.argv[1:] if argv is None else argv),
               "interrupted": interrupted, "runs_completed": len(result.outcomes)}
     for c in controllers:

@@ -161,3 +161,30 @@ def test_cli_refuses_tune_lq_without_both_controllers(capsys):
     """--tune-lq without an MPC to tune to, or without an LQ to tune, could not take effect."""
     assert main(["--scenario", "lq-vs-mpc", "--controllers", "lq", "--tune-lq", "--no-progress"]) == 2
     assert "needs both mpc and lq" in capsys.readouterr().err
+
+
+def test_cli_settings_flags_come_from_the_controller_registry(tmp_path, monkeypatch, capsys):
+    """Each registered controller has its --<name>-settings flag (a new entry gets one without
+    an edit of the CLI), and the flag reaches that controller's run: the LQ run with its
+    angle-only preset (no weight on the elastic displacement) differs from the default one's."""
+    import dataclasses
+
+    from flexlink_sim import experiment_cli
+    extra = dataclasses.replace(experiment_cli.CONTROLLERS["lq"], name="lq-copy")
+    monkeypatch.setitem(experiment_cli.CONTROLLERS, "lq-copy", extra)
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    assert "--lq-copy-settings" in capsys.readouterr().out
+    monkeypatch.delitem(experiment_cli.CONTROLLERS, "lq-copy")
+    steps = tmp_path / "steps.yaml"
+    steps.write_text("duration_s: 0.6\ncontrollers: [lq]\nsteps:\n"
+                     "  - {t: 0.0, q_ref_deg: 0.0}\n  - {t: 0.1, q_ref_deg: 3.0}\n")
+    runs = {}
+    for preset in ("lq", "lq_angle_only"):
+        out = tmp_path / f"{preset}.json"
+        assert main(["--scenario", str(steps), "--json", str(out), "--no-progress",
+                     "--lq-settings", preset]) == 0
+        runs[preset] = json.loads(out.read_text())["lq"]
+    # The whole metrics differ (the angle metrics alone may not: the encoder quantises the hub
+    # angle to 0.0225 deg, and a 3 deg step can peak at the same count with both presets).
+    assert runs["lq"] != runs["lq_angle_only"]
