@@ -34,6 +34,7 @@ class ReferenceSchedule:
         self._values: list[float] = []
         self._before: float | None = None    # in force before the schedule's first time
         self._last: float | None = None      # the value of the last look-up of this source
+        self._index = -1    # the schedule entry the last look-up found (-1: before the first)
 
     @property
     def empty(self) -> bool:
@@ -46,6 +47,7 @@ class ReferenceSchedule:
         self._constant = float(value)
         self._times, self._values = [], []
         self._before = self._last = None
+        self._index = -1
 
     def set_schedule(self, start: float, offsets: Sequence[float], values: Sequence[float]) -> None:
         """Set-points ``values`` [rad] from ``start + offsets`` [s] on (replaces what was given).
@@ -68,6 +70,7 @@ class ReferenceSchedule:
         self._times = [float(start) + float(o) for o in offsets]
         self._values = [float(v) for v in values]
         self._before, self._last = before, None
+        self._index = -1
 
     def _in_force(self) -> float | None:
         """The set-point in force now: the constant, else the last one looked up in the
@@ -86,11 +89,19 @@ class ReferenceSchedule:
             return self._constant
         if not self._times:
             return None
-        value = self._before if self._before is not None else self._values[0]
-        for t, v in zip(self._times, self._values):
-            if stamp + LOOKUP_TOLERANCE_S >= t:
-                value = v
-            else:
-                break
+        # The last entry whose time has come, searched on from the entry the previous look-up
+        # found, since the controller asks once per sample, in order.
+        reached = stamp + LOOKUP_TOLERANCE_S
+        times, i = self._times, self._index
+        if i >= 0 and reached < times[i]:
+            i = -1                   # earlier than the previous look-up: search from the start
+        last = len(times) - 1
+        while i < last and reached >= times[i + 1]:
+            i += 1
+        self._index = i
+        if i >= 0:
+            value = self._values[i]
+        else:
+            value = self._before if self._before is not None else self._values[0]
         self._last = value
         return value

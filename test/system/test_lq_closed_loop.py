@@ -3,7 +3,7 @@ processes over the real middleware) reproduces the offline experiment
 ``run_closed_loop(..., controller="lq")`` for the same scenario.
 
 Same set-up and reasoning as test/system/test_closed_loop.py (the MPC one), whose helpers this reuses
-(:func:`ros_process.run_lockstep_loop`): Test 1's angles (+15 deg at encoder count 667, where the
+(:func:`support.ros_process.run_lockstep_loop`): Test 1's angles (+15 deg at encoder count 667, where the
 measured and true start angles are the same number, then -10 deg) on a shortened time base (step at
 0.5 s, 3 s in all), the LQ settings of ``config/lq.yaml`` in both runs, the set-point change at
 the 0.5 s sample in both (lq_node reports where it took effect, ``reference_changes``).
@@ -17,13 +17,12 @@ then both runs must say so (None) alike.
 from __future__ import annotations
 
 import math
-import textwrap
 
 import pytest
 
-from offline_comparison import (assert_metrics_equal, assert_signals_equal_offline,
-                                lockstep_signals)
-from ros_process import parse_reference_changes, run_lockstep_loop
+from support.offline_comparison import (assert_metrics_equal, assert_signals_equal_offline,
+                                lockstep_signals, write_step_scenario)
+from support.ros_process import parse_reference_changes, run_lockstep_loop
 
 pytestmark = pytest.mark.ros
 
@@ -41,14 +40,8 @@ def lq_runs(tmp_path_factory):
     from flexlink_sim.experiment import run_closed_loop
     from flexlink_control.scenarios import load_scenario
 
-    scenario_file = tmp_path_factory.mktemp("lq_closed_loop") / "short_test1.yaml"
-    scenario_file.write_text(textwrap.dedent(f"""\
-        duration_s: {DURATION_S}
-        controller_settings: {{mpc: mpc_test1}}
-        steps:
-          - {{t: 0.0, q_ref_deg: {Q0_DEG}}}
-          - {{t: {STEP_TIME_S}, q_ref_deg: {Q1_DEG}}}
-        """))
+    scenario_file = write_step_scenario(tmp_path_factory.mktemp("lq_closed_loop") / "short_test1.yaml", DURATION_S, Q0_DEG,
+                                        STEP_TIME_S, Q1_DEG, "{mpc: mpc_test1}")
     online = run_lockstep_loop("lq", scenario_file, Q0_RAD, DURATION_S, "lq",
                                run_timeout_s=RUN_TIMEOUT_S, probe_name="lq_loop_probe")
     changes = parse_reference_changes(online["controller_diag"].get("reference_changes", ""))

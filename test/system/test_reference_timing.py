@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import pytest
 
-from ros_process import (START_TIMEOUT_S, NodeProcess, RosProbe, parse_reference_changes,
+from support.ros_process import (START_TIMEOUT_S, NodeProcess, RosProbe, parse_reference_changes,
                          spare_domain_id)
 
 pytestmark = pytest.mark.ros

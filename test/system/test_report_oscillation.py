@@ -18,7 +18,7 @@ import pytest
 
 from flexlink_bringup.report_cli import main as report_main
 from flexlink_model import LinkParameters, save_parameters
-from ros_process import NodeProcess
+from support.ros_process import NodeProcess
 
 SCENARIO = ("duration_s: 1.7\ncontrollers: [mpc]\nsteps:\n  - {t: 0.0, q_ref_deg: 0.0}\n"
             "  - {t: 0.2, q_ref_deg: 20.0}\ncontroller_settings: {mpc: PRESET}\n")
