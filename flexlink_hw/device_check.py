@@ -232,6 +232,28 @@ class _Host:
                 break
         return out
 
+    def window(self, count: int, timeout: float, decisive, elsewhere=None):
+        """Up to ``count`` samples of the current session on the host's port within
+        ``timeout`` s, ending early at the first that is ``decisive`` or at the first sample
+        from the device on ``elsewhere`` (a socket that must get none): (samples, that
+        datagram or None). A verdict needs no more samples than the one that decides it."""
+        out = []
+        socks = [self.main] + ([elsewhere] if elsewhere not in (None, self.main) else [])
+        deadline = time.monotonic() + timeout
+        while len(out) < count:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0 or not select.select(socks, [], [], remaining)[0]:
+                break
+            if len(socks) > 1:
+                got = self.receive(0.0, elsewhere)
+                if got is not None and len(got[1]) > 3 and got[1][3] == proto.KIND_SAMPLE:
+                    return out, got
+            for t, s in self.samples(1, 0.0):
+                out.append((t, s))
+                if decisive(s):
+                    return out, None
+        return out, None
+
     def first(self, predicate, timeout: float, sock=None):
         """The first sample of the session within ``timeout`` s for which ``predicate`` holds."""
         deadline = time.monotonic() + timeout
@@ -308,14 +330,21 @@ def run_checks(target: Target, key: bytes, bind: str = "127.0.0.1",
             return
         marker = (last + ahead) % (1 << 32)
         host.send(make(marker), sock)
-        window = host.samples(_JUDGE_SAMPLES, _ANSWER_TIMEOUT_S)
+        # A sample acknowledging the marker, or one sent to the marker's sender, is a failure
+        # at once: no fence is needed then (it would only time out).
+        window, stray = host.window(_JUDGE_SAMPLES, _ANSWER_TIMEOUT_S,
+                                    lambda s: s.last_command_seq == marker, elsewhere=sock)
+        bad = [s for _, s in window if s.last_command_seq == marker]
+        if bad or stray:
+            record(name, False, f"{what}: accepted (last_command_seq {marker})" if bad else
+                   f"{what}: samples went to its sender {sock.getsockname()[0]}:"
+                   f"{sock.getsockname()[1]}")
+            host.seq = marker
+            return
         host.seq = (marker - 2) % (1 << 32)
         fence = feed()
         fenced = acked(fence)
-        bad = [s for _, s in window if s.last_command_seq == marker]
-        if bad:
-            record(name, False, f"{what}: accepted (last_command_seq {marker})")
-        elif fenced is None:
+        if fenced is None:
             record(name, False, f"{what}: the next valid command (seq {fence}) was never "
                                 f"acknowledged: the device took the refused one, or stopped "
                                 f"streaming to the host")
@@ -522,10 +551,16 @@ def run_checks(target: Target, key: bytes, bind: str = "127.0.0.1",
                 return (s.status & proto.STATUS_COMMAND_TIMEOUT
                         and not s.status & proto.STATUS_DRIVE_ENABLED and s.applied_torque == 0.0)
             bound = proto.DEVICE_TIMEOUT_S + TIMEOUT_MARGIN_S
-            hit = host.first(timed_out, bound + _ANSWER_TIMEOUT_S)
-            if hit is None:
+
+            def past_bound(s):       # on the device's clock: the verdict is in
+                return (s.device_time_us - got[1].device_time_us) * 1e-6 > bound
+            hit = host.first(lambda s: timed_out(s) or past_bound(s), bound + _ANSWER_TIMEOUT_S)
+            if hit is None or not timed_out(hit[1]):
                 record("device timeout", False, f"no COMMAND_TIMEOUT with zero torque and the drive "
-                       f"disabled within {bound + _ANSWER_TIMEOUT_S:g} s of the last command")
+                       + (f"disabled within {bound + _ANSWER_TIMEOUT_S:g} s of the last command"
+                          if hit is None else f"disabled {bound * 1e3:.0f} ms (device clock) "
+                          f"after the last command (contract {proto.DEVICE_TIMEOUT_S * 1e3:.0f} "
+                          f"ms + {TIMEOUT_MARGIN_S * 1e3:.0f} ms margin)"))
             else:
                 # Judged on the device's own clock, from the first sample that acknowledged the
                 # last command to the first that shows the timeout, so the checking host's
