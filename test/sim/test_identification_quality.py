@@ -161,12 +161,17 @@ def glass_bags(tmp_path_factory):
 def test_glass_fibre_link_started_from_table1_is_refused(glass_bags, capsys):
     """Started from the steel rod's file (1.5 m, EJ 191.67), the fit of the glass-fibre data
     must not be written as a success: exit 1, no link file, and the message names the
-    geometry gate and what to try; Young's modulus is never rewritten silently."""
+    geometry gate and what to try; Young's modulus is never rewritten silently.
+
+    Without the leave-one-out validation: the geometry gate judges the full fit's EJ and
+    torque gain only, and the validation's refits can add failures but never remove one, so
+    the refusal asked for here is the same with or without them (three more fits of up to
+    60 evaluations each, from a start the data contradict)."""
     from flexlink_sim.identify_cli import main
     root, bags = glass_bags
     out = root / "from-table1.yaml"
     rc = main(bags + ["--params", str(CONFIG / "link_table1.yaml"), "--output", str(out),
-                      "--json", str(root / "from-table1.json")])
+                      "--json", str(root / "from-table1.json"), "--no-cross-validation"])
     err = capsys.readouterr().err
     assert rc == 1, err
     assert not out.exists()
