@@ -67,7 +67,7 @@ def run_relay(args) -> int:
     """A zero-computation stand-in for the estimator or the controller (same topics, same QoS)."""
     import rclpy
     from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64, Float64MultiArray
+    from std_msgs.msg import Float64
 
     from _rclpy_loops import spin
     from flexlink_ros import qos, state_msg
@@ -78,7 +78,7 @@ def run_relay(args) -> int:
     if args.role == "estimator":
         names = state_msg.state_names(12)
         zeros = np.zeros(len(names))
-        pub = node.create_publisher(Float64MultiArray, topics.ESTIMATED_STATE, qos.ESTIMATE)
+        pub = node.create_publisher(state_msg.LinkState, topics.ESTIMATED_STATE, qos.ESTIMATE)
 
         def on_sample(msg: JointState) -> None:
             stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
@@ -88,7 +88,7 @@ def run_relay(args) -> int:
     else:
         pub = node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
         zero = Float64(data=0.0)
-        node.create_subscription(Float64MultiArray, topics.ESTIMATED_STATE,
+        node.create_subscription(state_msg.LinkState, topics.ESTIMATED_STATE,
                                  lambda _msg: pub.publish(zero), qos.ESTIMATE)
     emit_event("ready")
     spin(node, args.executor, until=lambda: False)

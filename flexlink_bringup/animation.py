@@ -18,21 +18,24 @@ __all__ = ["animation_from_bag"]
 
 def _states_from_bag(bag: Path, topic_name: str, namespace: str | None, n_state: int):
     from rosbags.rosbag2 import Reader
-    from rosbags.typesys import Stores, get_typestore
+
+    from flexlink_common.stamps import stamp_seconds
 
     from .bag_series import _find
+    from .bag_types import typestore
 
-    ts = get_typestore(Stores.ROS2_JAZZY)
+    ts = typestore()
     with Reader(bag) as reader:
         topic = _find({c.topic: c.msgtype for c in reader.connections}, topic_name, namespace)
         if topic is None:
             return np.empty(0), np.empty((0, n_state))
         conns = [c for c in reader.connections if c.topic == topic]
-        rows = [ts.deserialize_cdr(raw, c.msgtype).data for c, _t, raw in reader.messages(connections=conns)]
-    rows = [r for r in rows if r.shape[0] >= n_state + 1]
+        msgs = [ts.deserialize_cdr(raw, c.msgtype) for c, _t, raw in reader.messages(connections=conns)]
+    rows = [np.concatenate(([stamp_seconds(m.header.stamp.sec, m.header.stamp.nanosec)],
+                            m.state[:n_state])) for m in msgs if m.state.shape[0] >= n_state]
     if not rows:
         return np.empty(0), np.empty((0, n_state))
-    arr = np.array([r[:n_state + 1] for r in rows], dtype=float)
+    arr = np.array(rows, dtype=float)
     order = np.argsort(arr[:, 0], kind="stable")
     return arr[order, 0], arr[order, 1:]
 

@@ -1,8 +1,9 @@
 """Time series of a flexlink run read back from a rosbag2 (ROS-free: ``rosbags`` only).
 
-Any of our bags (sqlite3 or mcap, any namespace) is read with the Jazzy typestore. Sample times
+Any of our bags (sqlite3 or mcap, any namespace) is read with the Jazzy typestore and our
+``flexlink_msgs`` (:mod:`flexlink_bringup.bag_types`). Sample times
 come from the messages themselves where they carry one (``joint_states`` header stamp,
-``estimated_state`` stamp entry); topics without a stamp that are published once per sample by
+``estimated_state`` header stamp); topics without a stamp that are published once per sample by
 the same node (``strain`` with ``joint_states``; ``estimated_strain`` and, in lock-step,
 ``torque_command`` with ``estimated_state``) get the stamps of their partner when the counts
 match, else their bag (reception) times.
@@ -20,7 +21,9 @@ from pathlib import Path
 
 import numpy as np
 from rosbags.rosbag2 import Reader
-from rosbags.typesys import Stores, get_typestore
+
+from flexlink_bringup import bag_types
+from flexlink_common.stamps import stamp_seconds
 
 __all__ = ["RunSeries", "read_bag", "read_run", "run_data", "REQUIRED_TOPICS"]
 
@@ -127,7 +130,7 @@ def read_bag(path: str | Path, namespace: str | None = None) -> RunSeries:
     path = Path(path)
     if not (path / "metadata.yaml").is_file():
         raise FileNotFoundError(f"{path} is not a complete rosbag2 (no metadata.yaml)")
-    typestore = get_typestore(Stores.ROS2_JAZZY)
+    typestore = bag_types.typestore()
     raw: dict[str, list] = {}
     with Reader(path) as reader:
         types = {c.topic: c.msgtype for c in reader.connections}
@@ -177,8 +180,9 @@ def read_bag(path: str | Path, namespace: str | None = None) -> RunSeries:
     ref_t, ref = _references(plain("reference"), raw.get("reference_trajectory", []), seconds)
     cmd_bag_t, cmd = plain("torque_command")
     est = raw.get("estimated_state", [])
-    # The stamp entry is the sample time in seconds (flexlink_ros.state_msg).
-    est_t = np.array([m.data[0] for _, m in est], dtype=float) - t0_ns * 1e-9
+    # The header stamp is the sample's (flexlink_ros.state_msg), read as a subscriber reads it.
+    est_t = np.array([stamp_seconds(m.header.stamp.sec, m.header.stamp.nanosec) for _, m in est],
+                     dtype=float) - t0_ns * 1e-9
     est_strain_bag_t, est_strain = plain("estimated_strain")
     est_strain_t = est_t if est_strain.size == est_t.size else est_strain_bag_t
     cmd_t = est_t if cmd.size == est_t.size else cmd_bag_t

@@ -2,8 +2,9 @@
 
 Wraps ``rosbags.rosbag2.Writer(path, version=9)`` with what a recorder needs:
 
-- connections registered lazily per topic with message definitions from the Jazzy typestore
-  (``get_typestore(Stores.ROS2_JAZZY)``), so any reader can deserialise the bag;
+- connections registered lazily per topic with their message definitions
+  (Jazzy's and ours: :func:`flexlink_bringup.bag_types.typestore`), so any reader can
+  deserialise the bag;
 - raw CDR bytes written as they were received (no deserialise/serialise round trip);
 - per-topic message counts;
 - :meth:`commit` for sqlite3: rosbags commits the sqlite transaction only on ``close()``, so a
@@ -20,7 +21,8 @@ from typing import Sequence
 
 from rosbags.interfaces import Qos
 from rosbags.rosbag2 import StoragePlugin, Writer
-from rosbags.typesys import Stores, get_typestore
+
+from flexlink_bringup import bag_types
 
 __all__ = ["RawBagWriter", "STORAGES"]
 
@@ -46,7 +48,7 @@ class RawBagWriter:
                                   "overwrite, choose a new path")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.storage = storage
-        self.typestore = get_typestore(Stores.ROS2_JAZZY)
+        self.typestore = bag_types.typestore()
         self._writer = Writer(self.path, version=9, storage_plugin=STORAGES[storage])
         self._writer.open()
         self._connections = {}
@@ -66,7 +68,8 @@ class RawBagWriter:
         if topic in self._connections:
             return
         if not self.knows_type(msgtype):
-            raise KeyError(f"message type {msgtype!r} of {topic} is not in the Jazzy typestore")
+            raise KeyError(f"message type {msgtype!r} of {topic} is neither a Jazzy type nor ours "
+                           "(flexlink_bringup.bag_types)")
         self._connections[topic] = self._writer.add_connection(
             topic, msgtype, typestore=self.typestore, offered_qos_profiles=list(qos))
         self.counts[topic] = 0

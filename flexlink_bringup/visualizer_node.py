@@ -33,7 +33,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
-from std_msgs.msg import ColorRGBA, Float64MultiArray
+from std_msgs.msg import ColorRGBA
 from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -45,7 +45,7 @@ from flexlink_ros.node_main import run
 from flexlink_ros.readiness import announce_ready
 from flexlink_ros.params import (DIAGNOSTICS_PERIOD, LINK_PARAMETERS_FILE, ParameterSpec,
                                  declare_parameters)
-from flexlink_ros.state_msg import StateLayoutError, decode_state, state_names
+from flexlink_ros.state_msg import LinkState, StateLayoutError, decode_state, state_names
 
 from .link_display import LinkDisplay
 from .robot_description import (BASE_FRAME, HUB_JOINT, MOVING_JOINTS, Transform, make_urdf,
@@ -131,8 +131,8 @@ class VisualizerNode(Node):
         self._subs = {
             key: self._inbox.create_subscription(msg_type, topic, lambda _m: None, _LATEST,
                                                  raw=True)
-            for key, msg_type, topic in (("estimate", Float64MultiArray, topics.ESTIMATED_STATE),
-                                         ("true", Float64MultiArray, topics.TRUE_STATE),
+            for key, msg_type, topic in (("estimate", LinkState, topics.ESTIMATED_STATE),
+                                         ("true", LinkState, topics.TRUE_STATE),
                                          ("joint", JointState, topics.JOINT_STATES))}
         wall = Clock(clock_type=ClockType.STEADY_TIME)
         self._timer = self.create_timer(1.0 / p["display_rate"], self._tick, clock=wall)
@@ -161,7 +161,7 @@ class VisualizerNode(Node):
             if data is None:
                 continue
             try:
-                est = decode_state(deserialize_message(data, Float64MultiArray))
+                est = decode_state(deserialize_message(data, LinkState))
                 x = est.state(self._display.n_state)
                 if est.names[:len(self._names)] != self._names:
                     raise StateLayoutError(f"labels {','.join(est.names[:4])}... are not "

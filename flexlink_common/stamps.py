@@ -1,7 +1,7 @@
 """Header stamps: nanoseconds <-> ``(sec, nanosec)`` <-> seconds, one way for every reader."""
 from __future__ import annotations
 
-__all__ = ["split_stamp_ns", "stamp_seconds"]
+__all__ = ["split_stamp_ns", "stamp_seconds", "split_stamp_seconds"]
 
 
 def split_stamp_ns(stamp_ns: int) -> tuple[int, int]:
@@ -13,3 +13,27 @@ def stamp_seconds(sec: int, nanosec: int) -> float:
     """A header stamp in seconds, as every subscriber reads it (and the offline run, so both
     look set-points up at the same float)."""
     return sec + 1e-9 * nanosec
+
+
+def split_stamp_seconds(stamp: float) -> tuple[int, int]:
+    """A stamp [s] as a header's ``(sec, nanosec)`` that :func:`stamp_seconds` reads back as the
+    same float, bit for bit (a message re-stamped from a float, e.g. the estimate of a sample,
+    then pairs with the sample exactly).
+
+    Raises
+    ------
+    ValueError
+        ``stamp`` negative, not finite or past 2**31 s (a header's ``int32 sec``).
+
+    A float that is no header's stamp (not made by :func:`stamp_seconds`) gets the nearest
+    nanosecond.
+    """
+    if not (stamp >= 0.0 and stamp < 2.0 ** 31):
+        raise ValueError(f"stamp must be a finite time in [0, 2**31) s, got {stamp!r}")
+    nearest = round(stamp * 1e9)
+    # Rounding stamp * 1e9 can miss by a nanosecond; the neighbours cover that.
+    for ns in (nearest, nearest - 1, nearest + 1):
+        sec, nanosec = split_stamp_ns(ns)
+        if ns >= 0 and stamp_seconds(sec, nanosec) == stamp:
+            return sec, nanosec
+    return split_stamp_ns(nearest)      # a float between two stamps: the nearest nanosecond

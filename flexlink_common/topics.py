@@ -19,7 +19,7 @@ STRAIN = "strain"                    # std_msgs/Float64: measured strain at the 
 TORQUE_COMMAND = "torque_command"    # std_msgs/Float64: requested hub torque [N m]
 REFERENCE = "reference"              # std_msgs/Float64: hub angle set-point [rad]
 REFERENCE_TRAJECTORY = "reference_trajectory"  # trajectory_msgs/JointTrajectory: scheduled set-points of joint 'hub'
-ESTIMATED_STATE = "estimated_state"  # std_msgs/Float64MultiArray: see flexlink_ros.state_msg
+ESTIMATED_STATE = "estimated_state"  # flexlink_msgs/LinkState: see flexlink_ros.state_msg
 ESTIMATED_STRAIN = "estimated_strain"  # std_msgs/Float64: strain at the gauge from the estimate
 DIAGNOSTICS = "/diagnostics"         # diagnostic_msgs/DiagnosticArray, absolute as ROS tools expect
 CLOCK = "/clock"                     # rosgraph_msgs/Clock, published by the simulator in lock-step mode
@@ -33,7 +33,7 @@ RIG_TOPICS = {
     TORQUE_COMMAND: "std_msgs/msg/Float64",
     REFERENCE: "std_msgs/msg/Float64",
     REFERENCE_TRAJECTORY: "trajectory_msgs/msg/JointTrajectory",
-    ESTIMATED_STATE: "std_msgs/msg/Float64MultiArray",
+    ESTIMATED_STATE: "flexlink_msgs/msg/LinkState",
     ESTIMATED_STRAIN: "std_msgs/msg/Float64",
     DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
 }
@@ -43,11 +43,11 @@ ROBOT_DESCRIPTION = "robot_description"  # std_msgs/String: the URDF, transient-
 LINK_MARKERS = "link_markers"        # visualization_msgs/MarkerArray: the deflected link (frame "base")
 TF = "/tf"                           # tf2_msgs/TFMessage: base -> link at the hub angle (absolute: tf2's)
 TF_STATIC = "/tf_static"             # tf2_msgs/TFMessage: the URDF's fixed joints, transient-local
-TRUE_STATE = "true_state"            # std_msgs/Float64MultiArray: the simulator's true state (optional)
+TRUE_STATE = "true_state"            # flexlink_msgs/LinkState: the simulator's true state (optional)
 DISPLAY_TOPICS = {
     ROBOT_DESCRIPTION: "std_msgs/msg/String",
     LINK_MARKERS: "visualization_msgs/msg/MarkerArray",
     TF: "tf2_msgs/msg/TFMessage",
     TF_STATIC: "tf2_msgs/msg/TFMessage",
-    TRUE_STATE: "std_msgs/msg/Float64MultiArray",
+    TRUE_STATE: "flexlink_msgs/msg/LinkState",
 }

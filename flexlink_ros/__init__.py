@@ -6,7 +6,7 @@ one concept per module:
 
 - :mod:`flexlink_ros.qos`         QoS profiles per kind of data, and why.
 - :mod:`flexlink_ros.params`      declared parameters with descriptors and range checks.
-- :mod:`flexlink_ros.state_msg`   the estimated state in a labelled ``Float64MultiArray``.
+- :mod:`flexlink_ros.state_msg`   the link's state as ``flexlink_msgs/msg/LinkState``.
 - :mod:`flexlink_ros.diagnostics` a ~1 Hz diagnostics publisher.
 - :mod:`flexlink_ros.readiness`   each node's latched ``~/ready``.
 - :mod:`flexlink_ros.node_main`   ``run(node_factory)``: init, spin, clean shutdown, exit code.

@@ -50,7 +50,7 @@ from dataclasses import fields
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rcl_interfaces.msg import SetParametersResult
-from std_msgs.msg import Float64, Float64MultiArray
+from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory
 
 from flexlink_ros import qos, reference_msg, state_msg
@@ -58,6 +58,7 @@ from flexlink_common import validation
 from flexlink_common import topics
 from flexlink_plant.loop_statistics import ERROR, OK, WARN, LoopStatistics
 from flexlink_ros.diagnostics import DiagnosticsPublisher
+from flexlink_ros.trajectory_action import TrajectoryAction
 from flexlink_ros.params import (DIAGNOSTICS_PERIOD, LINK_PARAMETERS_FILE, ParameterSpec,
                                  declare_parameters)
 from flexlink_ros.readiness import announce_ready
@@ -84,6 +85,10 @@ COMMON_PARAMETERS = [
                   "hub angle of the equilibrium the linear model is taken at [rad]",
                   min_value=-math.pi, max_value=math.pi, read_only=True),
     DIAGNOSTICS_PERIOD,
+    ParameterSpec("goal_position_limit", math.radians(25.0),
+                  "a FollowJointTrajectory goal with a point beyond +-this hub angle is refused "
+                  "(INVALID_GOAL) [rad]; default 25 deg, the hardware bridge's soft limits",
+                  min_value=1.0e-3, max_value=math.pi),
 ]
 
 
@@ -175,7 +180,7 @@ class ControllerNode(Node):
         self._publisher = self.create_publisher(Float64, topics.TORQUE_COMMAND,
                                                 qos.publisher_profile(qos.COMMAND))
         self._estimate_sub = self.create_subscription(
-            Float64MultiArray, topics.ESTIMATED_STATE, self._on_estimate, qos.ESTIMATE)
+            state_msg.LinkState, topics.ESTIMATED_STATE, self._on_estimate, qos.ESTIMATE)
         # Say once when the estimator is matched: the bring-up starts the plant only then
         # (Fast DDS may discover the estimator seconds late; the plant must not run meanwhile).
         self._match_timer = self.create_timer(0.02, self._log_estimator_matched,
@@ -192,6 +197,9 @@ class ControllerNode(Node):
             self.controller, p["control_period"], p["stale_after_periods"] * p["control_period"],
             window=1 if self._use_sim_time else REALTIME_PERIOD_WINDOW,
             equilibrium_torque=lambda x: model.equilibrium(float(x[model.n_elastic])).torque)
+        self._hub_index = (model.n_elastic, model.n_state - 1)     # q, dq in the state
+        self._trajectory = TrajectoryAction(
+            self, self.policy.reference, lambda: self.get_parameter("goal_position_limit").value)
         self._last_delivered = True          # the last command had a matched subscriber
         self.exit_code = None
         self._fault: str | None = None
@@ -301,6 +309,7 @@ class ControllerNode(Node):
         q_ref = self._rejections.accept(validation.finite_float, msg, what="reference")
         if q_ref is None:
             return
+        self._trajectory.preempt("the set-point was replaced by a reference message")
         self.policy.reference.set_constant(q_ref)
         self.get_logger().info(f"reference {math.degrees(q_ref):.4g} deg")
 
@@ -309,6 +318,7 @@ class ControllerNode(Node):
                                            what="reference_trajectory")
         if schedule is None:
             return
+        self._trajectory.preempt("the set-point was replaced by a reference_trajectory message")
         try:
             self.policy.reference.set_schedule(*schedule)
         except ValueError as exc:
@@ -326,7 +336,7 @@ class ControllerNode(Node):
                 reason="wrong_layout")
         return estimate
 
-    def _on_estimate(self, msg: Float64MultiArray) -> None:
+    def _on_estimate(self, msg: state_msg.LinkState) -> None:
         if self._fault is not None:
             return
         estimate, order = self.policy.gate.admit(self._rejections, self._decode, msg,
@@ -335,13 +345,14 @@ class ControllerNode(Node):
             return                                    # rejected: counted, never acted on
         if order is Order.NEW:
             self._take_pending_controller()
+            q, dq = self._hub_index
+            self._trajectory.on_estimate(estimate.stamp, float(estimate.values[q]),
+                                         float(estimate.values[dq]))
         arrival = None
         if not self._use_sim_time:
             arrival = self.get_clock().now().nanoseconds * 1e-9
-        applied = (float(estimate.values[estimate.names.index(state_msg.APPLIED_TORQUE)])
-                   if state_msg.APPLIED_TORQUE in estimate.names else None)
         policy = self.policy
-        decision = policy.answer(estimate.stamp, estimate.values, applied, arrival)
+        decision = policy.answer(estimate.stamp, estimate.values, estimate.applied_torque, arrival)
         answer = decision.answer
         if answer is Answer.DUPLICATE:
             if not self._last_delivered and policy.last_torque is not None:
@@ -421,6 +432,7 @@ class ControllerNode(Node):
         values.update(self._answer_latency.as_key_values("answer_latency"))
         values.update(self._receive_latency.as_key_values("receive_latency"))
         values.update({f"status.{k}": v for k, v in sorted(policy.status_counts.items())})
+        values.update({f"trajectory_goals.{k}": v for k, v in self._trajectory.goals.items()})
         values.update({f"qp_status.{k}": v for k, v in sorted(self._qp_status_counts.items())})
         values.update({f"last.{k}": v for k, v in self._last_diagnostics.items()
                        if isinstance(v, (int, float, str, bool))})

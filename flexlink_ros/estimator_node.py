@@ -4,9 +4,10 @@ Thin: each ``joint_states`` sample (joint ``hub``; only the measured angle and t
 actually applied are used, as in the paper) goes to the ROS-free observer, steady-state
 :class:`flexlink_control.kalman.KalmanObserver` or :class:`flexlink_control.ekf.ExtendedKalmanFilter`
 (parameter ``estimator_type``, a key of :data:`flexlink_control.construction.ESTIMATORS`,
-built as the offline experiment builds it), and the estimate is published on ``estimated_state`` (labelled
-layout, first entry the sample stamp, see :mod:`flexlink_ros.state_msg`) with the strain at the
-gauge computed from it on ``estimated_strain``. Event-driven: no timer in the chain.
+built as the offline experiment builds it), and the estimate is published on ``estimated_state``
+(``flexlink_msgs/msg/LinkState``: the sample's stamp in the header, named state entries, the
+applied torque and the strain, see :mod:`flexlink_ros.state_msg`) with the strain at the gauge
+also on ``estimated_strain``. Event-driven: no timer in the chain.
 
 Policies (why; ROS-free in :class:`flexlink_control.estimator_policy.EstimatorPolicy`, which the
 offline run calls the same way):
@@ -47,7 +48,7 @@ import time
 
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64, Float64MultiArray
+from std_msgs.msg import Float64
 
 from flexlink_ros import qos, state_msg
 from flexlink_common import validation
@@ -113,12 +114,10 @@ class EstimatorNode(Node):
             linearization_angle=p["linearization_angle"])
         n = self.model.n_state
         extra = tuple(getattr(self.observer, "state_labels", ())[n:])
-        # The torque the plant applied at the sample goes with the estimate, so a controller that
-        # (re)starts mid-run continues from the torque actually applied, not from a guess.
-        self._names = state_msg.state_names(self.model.n_elastic, extra + (state_msg.APPLIED_TORQUE,))
+        self._names = state_msg.state_names(self.model.n_elastic, extra)
 
         # Transient-local so a recorder that joins late still gets the first estimates.
-        self._state_pub = self.create_publisher(Float64MultiArray, topics.ESTIMATED_STATE,
+        self._state_pub = self.create_publisher(state_msg.LinkState, topics.ESTIMATED_STATE,
                                                 qos.publisher_profile(qos.ESTIMATE))
         self._strain_pub = self.create_publisher(Float64, topics.ESTIMATED_STRAIN,
                                                  qos.publisher_profile(qos.ESTIMATE))
@@ -182,7 +181,10 @@ class EstimatorNode(Node):
                 f"skipped {policy.skipped_at_start} sample(s) older than "
                 f"{self.START_MAX_AGE_S:g} s at start (a publisher's history): starting at "
                 "the plant's present")
-        state = state_msg.encode_state(estimate.stamp, estimate.values, self._names)
+        # The torque the plant applied at the sample goes with the estimate, so a controller that
+        # (re)starts mid-run continues from the torque actually applied, not from a guess.
+        state = state_msg.encode_state(estimate.stamp, estimate.values[:-1], self._names,
+                                       estimate.applied_torque, estimate.strain)
         self._state_pub.publish(state)         # first: the controller is waiting for it
         messages = (state, Float64(data=estimate.strain))
         self._strain_pub.publish(messages[1])

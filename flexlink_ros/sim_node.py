@@ -69,7 +69,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64, Float64MultiArray
+from std_msgs.msg import Float64
 
 from flexlink_ros import qos
 from flexlink_common import topics
@@ -199,14 +199,16 @@ class SimNode(Node):
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         if p["true_state_rate"] > 0:
             # A timer on the executor, not in the loop: it reads the latest sample (immutable).
-            from flexlink_ros.state_msg import encode_state, state_names
+            from flexlink_ros.state_msg import LinkState, encode_state, state_names
             names = state_names(rig.model.n_elastic)
-            pub = self.create_publisher(Float64MultiArray, topics.TRUE_STATE,
+            pub = self.create_publisher(LinkState, topics.TRUE_STATE,
                                         qos.publisher_profile(qos.DIAGNOSTICS))
-            self._true_state_timer = self.create_timer(
-                1.0 / p["true_state_rate"], lambda: pub.publish(encode_state(
-                    self._driver.sample.t, self._driver.sample.true_state, names)),
-                clock=self._steady)
+
+            def publish_true_state():
+                s = self._driver.sample
+                pub.publish(encode_state(s.t, s.true_state, names, s.effort, s.true_strain))
+            self._true_state_timer = self.create_timer(1.0 / p["true_state_rate"],
+                                                       publish_true_state, clock=self._steady)
         create_estop_services(self, self._plant, self._loop.lock,
                               after_estop=self._loop.estop_written)
 

@@ -1,28 +1,33 @@
-"""The estimated state as a labelled ``std_msgs/Float64MultiArray``.
+"""The link's state as ``flexlink_msgs/msg/LinkState`` (``estimated_state``, ``true_state``).
 
-Layout: one dimension; ``layout.dim[0].label`` is the comma-separated list of entry names and
-``layout.dim[0].size`` their number, e.g. ``"stamp,u1,...,u12,q,du1,...,du12,dq"``. The first
-entry is always ``stamp``: the sample time [s] of the measurement that produced this estimate,
-so latency through the loop can be traced from the bag. Extra observer states (disturbance
-estimates) may follow the physical state with their own names.
+The message (``interfaces/flexlink_msgs/msg/LinkState.msg``, built into the venv by
+``make venv``): ``header.stamp`` = the sample time of the measurement behind the state (so an
+estimate pairs with its sample exactly, :func:`flexlink_common.stamps.split_stamp_seconds`),
+``hub_angle`` / ``hub_velocity`` (the entries ``q`` / ``dq``), ``applied_torque`` (the plant's
+torque at that sample, NaN when not known), ``strain`` (at the gauge, NaN when not computed),
+and the full state as ``state`` with one name per entry in ``state_names``
+(``u1,...,u12,q,du1,...,du12,dq``, then extra observer states such as ``torque_offset``).
 """
 from __future__ import annotations
 
+import math
 from typing import NamedTuple, Sequence
 
 import numpy as np
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from builtin_interfaces.msg import Time
+from flexlink_msgs.msg import LinkState
 
+from flexlink_common.stamps import split_stamp_seconds, stamp_seconds
 from flexlink_common.validation import MessageRejected
 
-__all__ = ["StateLayoutError", "EstimatedState", "APPLIED_TORQUE", "state_names", "encode_state",
+__all__ = ["StateLayoutError", "EstimatedState", "LinkState", "state_names", "encode_state",
            "decode_state"]
 
-STAMP = "stamp"
+HUB_ANGLE, HUB_VELOCITY = "q", "dq"
 
 
 class StateLayoutError(MessageRejected):
-    """An estimated-state message does not have the expected labels or size.
+    """A state message does not have the expected names or size, or non-finite entries.
 
     A :class:`~flexlink_common.validation.MessageRejected`, so ``RejectionCounter.accept`` counts it.
     """
@@ -33,8 +38,10 @@ class StateLayoutError(MessageRejected):
 
 class EstimatedState(NamedTuple):
     stamp: float            # sample time [s] of the measurement behind the estimate
-    values: np.ndarray      # (len(names),) everything after the stamp
-    names: tuple            # entry names after the stamp
+    values: np.ndarray      # (len(names),) the state entries
+    names: tuple            # one name per entry
+    applied_torque: float | None = None   # [N m] at that sample; None: not known
+    strain: float | None = None           # at the gauge; None: not computed
 
     def state(self, n_state: int) -> np.ndarray:
         """The first ``n_state`` entries (the physical state x), with a size check."""
@@ -43,56 +50,67 @@ class EstimatedState(NamedTuple):
         return self.values[:n_state]
 
 
-#: Name of the trailing entry the estimator adds: the torque the plant applied at that sample.
-APPLIED_TORQUE = "applied_torque"
-
-
 def state_names(n_elastic: int, extra: Sequence[str] = ()) -> list[str]:
-    """Entry names of x = [u1..un, q, du1..dun, dq] followed by ``extra`` (without the stamp)."""
+    """Entry names of x = [u1..un, q, du1..dun, dq] followed by ``extra``."""
     if n_elastic < 1:
         raise ValueError(f"n_elastic must be >= 1, got {n_elastic}")
     u = [f"u{i}" for i in range(1, n_elastic + 1)]
-    return u + ["q"] + [f"d{n}" for n in u] + ["dq"] + list(extra)
+    return u + [HUB_ANGLE] + [f"d{n}" for n in u] + [HUB_VELOCITY] + list(extra)
 
 
-def encode_state(stamp: float, values, names: Sequence[str]) -> Float64MultiArray:
-    """Build the message; ``values`` has shape ``(len(names),)``."""
+def _optional(value) -> float:
+    return math.nan if value is None else float(value)
+
+
+def encode_state(stamp: float, values, names: Sequence[str], applied_torque: float | None = None,
+                 strain: float | None = None) -> LinkState:
+    """Build the message; ``values`` has shape ``(len(names),)`` and names ``q`` and ``dq``."""
     values = np.asarray(values, dtype=float).reshape(-1)
     names = list(names)
     if values.shape != (len(names),):
         raise StateLayoutError(f"{values.shape[0]} values for {len(names)} names")
-    if any("," in n for n in names):
-        raise StateLayoutError("entry names must not contain commas")
-    msg = Float64MultiArray()
-    label = ",".join([STAMP] + names)
-    msg.layout.dim = [MultiArrayDimension(label=label, size=len(names) + 1, stride=len(names) + 1)]
-    msg.data = [float(stamp)] + values.tolist()
+    if HUB_ANGLE not in names or HUB_VELOCITY not in names:
+        raise StateLayoutError(f"names must include {HUB_ANGLE!r} and {HUB_VELOCITY!r}")
+    msg = LinkState()
+    sec, nanosec = split_stamp_seconds(float(stamp))
+    msg.header.stamp = Time(sec=sec, nanosec=nanosec)
+    msg.hub_angle = float(values[names.index(HUB_ANGLE)])
+    msg.hub_velocity = float(values[names.index(HUB_VELOCITY)])
+    msg.applied_torque = _optional(applied_torque)
+    msg.strain = _optional(strain)
+    msg.state_names = names
+    msg.state = values.tolist()
     return msg
 
 
 def decode_state(msg, expected_names: Sequence[str] | None = None) -> EstimatedState:
-    """Check the layout and return :class:`EstimatedState`.
+    """Check the message and return :class:`EstimatedState` (``msg``: a ``LinkState`` from rclpy
+    or from rosbags; the fields are the same).
 
     Raises
     ------
     StateLayoutError
-        No/invalid label, first entry not ``stamp``, size not matching the labels, names not
-        equal to ``expected_names`` (if given), or non-finite values.
+        ``state`` and ``state_names`` of different sizes, no ``q``/``dq`` entry, ``hub_angle`` /
+        ``hub_velocity`` not equal to them, names not equal to ``expected_names`` (if given),
+        or non-finite state entries.
     """
-    if len(msg.layout.dim) != 1:
-        raise StateLayoutError(f"expected 1 layout dimension, got {len(msg.layout.dim)}")
-    labels = msg.layout.dim[0].label.split(",")
-    if labels[0] != STAMP:
-        raise StateLayoutError(f"first label must be {STAMP!r}, got {labels[0]!r}")
-    data = np.asarray(msg.data, dtype=float)
-    if data.shape != (len(labels),) or msg.layout.dim[0].size != len(labels):
-        raise StateLayoutError(f"{data.shape[0]} values and size {msg.layout.dim[0].size} "
-                               f"for {len(labels)} labels")
-    names = tuple(labels[1:])
+    names = tuple(msg.state_names)
+    data = np.asarray(msg.state, dtype=float)
+    if data.shape != (len(names),):
+        raise StateLayoutError(f"{data.shape[0]} state values for {len(names)} state names")
     if expected_names is not None and tuple(expected_names) != names:
-        raise StateLayoutError(f"labels {','.join(names)!r} differ from the expected "
+        raise StateLayoutError(f"names {','.join(names)!r} differ from the expected "
                                f"{','.join(expected_names)!r}")
     if not np.all(np.isfinite(data)):
-        bad = [labels[i] for i in np.flatnonzero(~np.isfinite(data))[:5]]
+        bad = [names[i] for i in np.flatnonzero(~np.isfinite(data))[:5]]
         raise StateLayoutError(f"non-finite entries: {bad}", reason="non_finite")
-    return EstimatedState(float(data[0]), data[1:], names)
+    for name, field in ((HUB_ANGLE, msg.hub_angle), (HUB_VELOCITY, msg.hub_velocity)):
+        if name not in names:
+            raise StateLayoutError(f"no {name!r} entry in state_names")
+        if data[names.index(name)] != field:
+            raise StateLayoutError(f"hub field {field!r} differs from the state's {name!r} "
+                                   f"entry {data[names.index(name)]!r}")
+    applied, strain = float(msg.applied_torque), float(msg.strain)
+    stamp = stamp_seconds(msg.header.stamp.sec, msg.header.stamp.nanosec)
+    return EstimatedState(stamp, data, names, applied if math.isfinite(applied) else None,
+                          strain if math.isfinite(strain) else None)

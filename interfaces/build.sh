@@ -12,7 +12,7 @@ build_root="$venv/build/interfaces"
 # rosidl looks its typesupports up in the ament index of AMENT_PREFIX_PATH.
 export AMENT_PREFIX_PATH="$venv${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"
 export PATH="$venv/bin:$PATH"
-for package in tf2_msgs; do
+for package in tf2_msgs flexlink_msgs control_msgs; do
   build="$build_root/$package"
   rm -rf "$build" && mkdir -p "$build"
   log="$build/build.log"

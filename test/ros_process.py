@@ -245,10 +245,10 @@ def run_lockstep_loop(controller: str, scenario_file: Path, initial_angle: float
     timing; the sim waits for two ``joint_states`` subscribers (estimator + this probe).
     """
     from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64, Float64MultiArray
+    from std_msgs.msg import Float64
 
     from flexlink_ros import diagnostics_keys as keys
-    from flexlink_ros import qos
+    from flexlink_ros import qos, state_msg
     from flexlink_common import topics
     from flexlink_ros.diagnostics_tap import DiagnosticsTap
     from flexlink_ros.qos import publisher_profile
@@ -275,8 +275,8 @@ def run_lockstep_loop(controller: str, scenario_file: Path, initial_angle: float
         upstream = [
             node.create_subscription(Float64, topics.TORQUE_COMMAND,
                                      lambda m: rec["torque"].append(m.data), command_qos),
-            node.create_subscription(Float64MultiArray, topics.ESTIMATED_STATE,
-                                     lambda m: rec["estimate_stamps"].append(m.data[0]),
+            node.create_subscription(state_msg.LinkState, topics.ESTIMATED_STATE,
+                                     lambda m: rec["estimate_stamps"].append(header_stamp(m)),
                                      estimate_qos),
             node.create_subscription(Float64, topics.ESTIMATED_STRAIN,
                                      lambda m: rec["estimated_strain"].append(m.data),

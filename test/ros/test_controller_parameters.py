@@ -48,9 +48,9 @@ class _Harness:
     def __init__(self, probe: RosProbe, node: str):
         from diagnostic_msgs.msg import DiagnosticArray
         from rcl_interfaces.srv import SetParameters
-        from std_msgs.msg import Float64, Float64MultiArray
+        from std_msgs.msg import Float64
 
-        from flexlink_ros import qos
+        from flexlink_ros import qos, state_msg
         from flexlink_common import topics
 
         self.probe, self.node = probe, node
@@ -67,7 +67,7 @@ class _Harness:
                     self.diag["_message"] = status.message
 
         n.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, qos.DIAGNOSTICS)
-        self.estimates = n.create_publisher(Float64MultiArray, topics.ESTIMATED_STATE,
+        self.estimates = n.create_publisher(state_msg.LinkState, topics.ESTIMATED_STATE,
                                             qos.ESTIMATE)
         # The ROS default profile (reliable, volatile, depth 10), as a user's own tool has it.
         self.reference = n.create_publisher(Float64, topics.REFERENCE, 10)

@@ -257,7 +257,6 @@ def test_estimator_rejects_malformed_samples_and_answers_duplicates_without_upda
     no estimate published. A good sample gives one estimate with its stamp; the same stamp
     again re-sends that estimate unchanged (lock-step re-publication); an older stamp is
     rejected as out of order."""
-    from std_msgs.msg import Float64MultiArray
     from sensor_msgs.msg import JointState
 
     from flexlink_ros import qos, state_msg
@@ -266,7 +265,7 @@ def test_estimator_rejects_malformed_samples_and_answers_duplicates_without_upda
     with NodeProcess(["estimator_node", "--ros-args", *DIAG_PERIOD]) as est, \
             RosProbe("estimator_probe") as probe:
         estimates = []
-        probe.node.create_subscription(Float64MultiArray, topics.ESTIMATED_STATE,
+        probe.node.create_subscription(state_msg.LinkState, topics.ESTIMATED_STATE,
                                        estimates.append, qos.ESTIMATE)
         diag = _diagnostics_listener(probe, "estimator_node")
         samples = probe.node.create_publisher(JointState, topics.JOINT_STATES, qos.SAMPLES)
@@ -290,7 +289,7 @@ def test_estimator_rejects_malformed_samples_and_answers_duplicates_without_upda
 
         samples.publish(_joint_state(0.010, position=(0.3,)))   # same stamp: a re-delivery
         assert probe.spin_until(lambda: len(estimates) == 2, START_TIMEOUT_S)
-        assert list(estimates[1].data) == list(estimates[0].data), \
+        assert estimates[1] == estimates[0], \
             "a re-delivered sample must not update the observer"
         samples.publish(_joint_state(0.005, position=(0.1,)))   # older: out of order
         assert probe.spin_until(lambda: _count(diag, "rejected.out_of_order") == 1
@@ -314,7 +313,7 @@ def test_estimator_starts_from_the_reported_velocity_and_keeps_the_plants_strain
     already at the measured angle, so the estimated strain is the equilibrium strain at 0.05 rad
     minus the one at the plant's start (0 rad), 2.7e-6, exact but for round-off (the linear
     strain row is exact in the deflection; offline the difference was 6e-21)."""
-    from std_msgs.msg import Float64, Float64MultiArray
+    from std_msgs.msg import Float64
     from sensor_msgs.msg import JointState
 
     from flexlink_model import FlexibleLinkModel, LinkParameters
@@ -329,7 +328,7 @@ def test_estimator_starts_from_the_reported_velocity_and_keeps_the_plants_strain
                       "-p", "strain_zero_angle:=0.0"]) as est, \
             RosProbe("estimator_zero_probe") as probe:
         estimates, strains = [], []
-        probe.node.create_subscription(Float64MultiArray, topics.ESTIMATED_STATE,
+        probe.node.create_subscription(state_msg.LinkState, topics.ESTIMATED_STATE,
                                        estimates.append, qos.ESTIMATE)
         probe.node.create_subscription(Float64, topics.ESTIMATED_STRAIN,
                                        lambda m: strains.append(m.data), qos.ESTIMATE)
@@ -357,8 +356,9 @@ def test_estimator_starts_from_the_reported_velocity_and_keeps_the_plants_strain
         assert first.values[names.index("q")] == pytest.approx(q, abs=1e-12)
         # The velocity is the prior; the correction by an angle that matches it is zero.
         assert first.values[names.index("dq")] == pytest.approx(velocity, abs=1e-12)
-        assert first.values[names.index(state_msg.APPLIED_TORQUE)] == hold
+        assert first.applied_torque == hold
         assert strains[0] == pytest.approx(expected, abs=1e-12) and expected > 2e-6
+        assert first.strain == strains[0]            # the same value in both messages
 
 
 def _rest_estimate():
@@ -374,15 +374,15 @@ def _rest_estimate():
 def _controller_harness(probe, ctrl, controller):
     """Wire the probe to a controller process: (commands it sent, its diagnostics, estimate
     publisher, reference publisher), once the controller is ready and both are matched."""
-    from std_msgs.msg import Float64, Float64MultiArray
+    from std_msgs.msg import Float64
 
-    from flexlink_ros import qos
+    from flexlink_ros import qos, state_msg
     from flexlink_common import topics
     commands = []
     probe.node.create_subscription(Float64, topics.TORQUE_COMMAND,
                                    lambda m: commands.append(m.data), qos.COMMAND)
     diag = _diagnostics_listener(probe, controller)
-    estimate = probe.node.create_publisher(Float64MultiArray, topics.ESTIMATED_STATE,
+    estimate = probe.node.create_publisher(state_msg.LinkState, topics.ESTIMATED_STATE,
                                            qos.ESTIMATE)
     reference = probe.node.create_publisher(Float64, topics.REFERENCE, qos.REFERENCE)
     assert probe.wait_for_subscribers(estimate, timeout=START_TIMEOUT_S), ctrl.output
@@ -430,7 +430,7 @@ def test_controller_rejects_bad_estimates_and_answers_each_sample_once(controlle
     counted and produce no command; a good estimate produces exactly one finite command; the
     same stamp again produces none (at most one command per sample); an older stamp is
     rejected as out of order."""
-    from std_msgs.msg import Float64, Float64MultiArray
+    from std_msgs.msg import Float64
 
     from flexlink_ros import state_msg
 
@@ -446,11 +446,11 @@ def test_controller_rejects_bad_estimates_and_answers_each_sample_once(controlle
                                 START_TIMEOUT_S), diag
         reference.publish(Float64(data=math.nan))
         wrong_size = state_msg.encode_state(0.002, x_rest, names)
-        wrong_size.data = list(wrong_size.data)[:-3]
+        wrong_size.state = list(wrong_size.state)[:-3]
         wrong_labels = state_msg.encode_state(0.003, x_rest[::-1], names[::-1])
         nan_state = state_msg.encode_state(0.004, x_rest, names)
-        nan_state.data = [math.nan if i == 13 else v for i, v in enumerate(nan_state.data)]
-        unlabelled = Float64MultiArray(data=[0.005] + x_rest.tolist())
+        nan_state.state = [math.nan if i == 12 else v for i, v in enumerate(nan_state.state)]
+        unlabelled = state_msg.LinkState(state=x_rest.tolist())
         for msg in (wrong_size, wrong_labels, nan_state, unlabelled):
             estimate.publish(msg)
         assert probe.spin_until(lambda: _count(diag, "rejected") == 5, START_TIMEOUT_S), diag

@@ -19,13 +19,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
+from std_msgs.msg import Float64, Float64MultiArray
 
 from flexlink_hw import udp_protocol as proto
 
 KEY = bytes(range(32))   # any 32 bytes: the properties hold for every key
 from flexlink_ros import state_msg
 from flexlink_common import validation
+from flexlink_common.stamps import stamp_seconds
 
 PROPERTY = settings(max_examples=150, deadline=None)
 
@@ -95,41 +96,45 @@ N_ELASTIC = 12
 NAMES = state_msg.state_names(N_ELASTIC, ("torque_offset",))
 
 
+#: Header stamps as every subscriber reads them (stamp_seconds of an int32 sec, a nanosec).
+header_stamps = st.builds(stamp_seconds, st.integers(0, 2**31 - 1), st.integers(0, 10**9 - 1))
+
+
 @PROPERTY
-@given(any_float, st.lists(st.floats(-1e6, 1e6), min_size=len(NAMES), max_size=len(NAMES)))
-def test_state_roundtrip(stamp, values):
-    try:
-        msg = state_msg.encode_state(stamp, values, NAMES)
-    except state_msg.StateLayoutError:
-        raise AssertionError("encode must accept any values of the right size")
+@given(header_stamps, st.lists(any_float, min_size=len(NAMES), max_size=len(NAMES)),
+       any_float, any_float)
+def test_state_roundtrip(stamp, values, applied, strain):
+    """The sample's stamp comes back as the same float, bit for bit (an estimate then pairs
+    with its sample exactly, in lock-step at 1 ns or at epoch times alike)."""
+    msg = state_msg.encode_state(stamp, values, NAMES, applied, strain)
+    sec, nanosec = msg.header.stamp.sec, msg.header.stamp.nanosec
+    assert stamp_seconds(sec, nanosec) == stamp and 0 <= nanosec < 10**9
     try:
         decoded = state_msg.decode_state(msg, NAMES)
     except state_msg.StateLayoutError as exc:
-        assert exc.reason == "non_finite" and not math.isfinite(stamp)
+        assert exc.reason == "non_finite" and not np.all(np.isfinite(values))
         return
     assert decoded.stamp == stamp and decoded.names == tuple(NAMES)
     np.testing.assert_array_equal(decoded.values, values)
     np.testing.assert_array_equal(decoded.state(2 * N_ELASTIC + 2), values[:2 * N_ELASTIC + 2])
-
-
-labels = st.one_of(
-    st.just(",".join(["stamp"] + NAMES)), st.just("stamp"), st.just(""), st.text(max_size=20),
-    st.lists(st.sampled_from(["stamp", "q", "dq", "u1", ""]), max_size=5).map(",".join))
+    assert decoded.applied_torque == (applied if math.isfinite(applied) else None)
+    assert decoded.strain == (strain if math.isfinite(strain) else None)
 
 
 @PROPERTY
-@given(st.lists(st.tuples(labels, st.integers(0, 2**32 - 1)), max_size=2),
-       st.lists(any_float, max_size=len(NAMES) + 3), st.booleans())
-def test_decode_state_any_message(dims, data, expect_names):
-    msg = Float64MultiArray(data=data)
-    msg.layout.dim = [MultiArrayDimension(label=lab, size=size, stride=size) for lab, size in dims]
+@given(st.lists(st.sampled_from(["q", "dq", "u1", "torque_offset", ""]), max_size=5),
+       st.lists(any_float, max_size=6), any_float, any_float, any_float, st.booleans())
+def test_decode_state_any_message(names, data, hub_angle, hub_velocity, applied, expect_names):
+    msg = state_msg.LinkState(state_names=names, state=data, hub_angle=hub_angle,
+                              hub_velocity=hub_velocity, applied_torque=applied)
     try:
         decoded = state_msg.decode_state(msg, NAMES if expect_names else None)
     except validation.MessageRejected as exc:     # StateLayoutError is one
         assert exc.reason in REASONS and exc.detail
         return
     assert np.all(np.isfinite(decoded.values)) and math.isfinite(decoded.stamp)
-    assert len(decoded.names) == len(decoded.values) == len(data) - 1
+    assert len(decoded.names) == len(decoded.values) == len(data)
+    assert decoded.values[list(names).index("q")] == hub_angle
 
 
 # ----------------------------------------------------------------------------- UDP protocol

@@ -47,21 +47,30 @@ def test_float_array_size_and_finiteness():
 
 
 def test_state_message_round_trip_and_layout_errors():
-    names = state_msg.state_names(12)
-    assert names[:2] == ["u1", "u2"] and names[12] == "q" and names[-1] == "dq" and len(names) == 26
-    x = np.arange(26.0)
-    msg = state_msg.encode_state(1.234, x, names)
-    assert msg.layout.dim[0].label.startswith("stamp,u1,")
+    names = state_msg.state_names(12, ("torque_offset",))
+    assert names[:2] == ["u1", "u2"] and names[12] == "q" and names[25] == "dq" and len(names) == 27
+    x = np.arange(27.0)
+    msg = state_msg.encode_state(1.234, x, names, applied_torque=0.5, strain=2e-5)
+    assert type(msg).__name__ == "LinkState"
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (1, 234_000_000)
+    # The named fields are the state's own entries (q = x[12], dq = x[25]).
+    assert (msg.hub_angle, msg.hub_velocity, msg.applied_torque, msg.strain) == (12.0, 25.0, 0.5, 2e-5)
     est = state_msg.decode_state(msg, names)
-    assert est.stamp == 1.234
-    np.testing.assert_array_equal(est.state(26), x)
+    assert est.stamp == 1.234 and est.applied_torque == 0.5 and est.strain == 2e-5
+    np.testing.assert_array_equal(est.state(26), x[:26])
+    unknown = state_msg.decode_state(state_msg.encode_state(0.0, x, names))
+    assert unknown.applied_torque is None and unknown.strain is None     # NaN on the wire
     bad = state_msg.encode_state(0.0, x, names)
-    bad.data = bad.data[:-1]
-    with pytest.raises(state_msg.StateLayoutError, match="26 values"):
+    bad.state = bad.state[:-1]
+    with pytest.raises(state_msg.StateLayoutError, match="26 state values for 27"):
         state_msg.decode_state(bad)
     with pytest.raises(state_msg.StateLayoutError, match="differ"):
         state_msg.decode_state(msg, state_msg.state_names(8))
-    nan = state_msg.encode_state(0.0, np.full(26, np.nan), names)
+    moved = state_msg.encode_state(0.0, x, names)
+    moved.hub_angle = 0.0                        # disagrees with the state's q
+    with pytest.raises(state_msg.StateLayoutError, match="'q'"):
+        state_msg.decode_state(moved)
+    nan = state_msg.encode_state(0.0, np.full(27, np.nan), names)
     with pytest.raises(state_msg.StateLayoutError, match="non-finite") as err:
         state_msg.decode_state(nan)
     assert err.value.reason == "non_finite"     # counted like any other rejection

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from PIL import Image
 from rosbags.rosbag2 import Writer
-from rosbags.typesys import Stores, get_typestore
 
+from flexlink_bringup.bag_types import typestore
 from flexlink_bringup.report_cli import main as report_main
 from link_states import first_mode_state
 from flexlink_model import FlexibleLinkModel, LinkParameters
@@ -22,7 +22,7 @@ from flexlink_sim.experiment_cli import main as experiment_main
 from flexlink_sim.link_animation import (TIP_COLOUR, AnimationInput, LinkFigure,
                                          choose_magnification, write_animation)
 
-TS = get_typestore(Stores.ROS2_JAZZY)
+TS = typestore()
 
 
 def _run(model, duration, dt=1e-3):
@@ -103,15 +103,13 @@ def _write_bag(path, model, t, states):
     Header = TS.types["std_msgs/msg/Header"]
     JointState = TS.types["sensor_msgs/msg/JointState"]
     Float64 = TS.types["std_msgs/msg/Float64"]
-    Array = TS.types["std_msgs/msg/Float64MultiArray"]
-    Layout = TS.types["std_msgs/msg/MultiArrayLayout"]
-    Dim = TS.types["std_msgs/msg/MultiArrayDimension"]
+    LinkState = TS.types["flexlink_msgs/msg/LinkState"]
     from flexlink_ros.state_msg import state_names
-    label = ",".join(["stamp", *state_names(model.n_elastic)])
+    names = state_names(model.n_elastic)
     with Writer(path, version=9) as w:
         c_js = w.add_connection("/joint_states", "sensor_msgs/msg/JointState", typestore=TS)
         c_ref = w.add_connection("/reference", "std_msgs/msg/Float64", typestore=TS)
-        c_est = w.add_connection("/estimated_state", "std_msgs/msg/Float64MultiArray", typestore=TS)
+        c_est = w.add_connection("/estimated_state", "flexlink_msgs/msg/LinkState", typestore=TS)
         w.write(c_ref, 0, TS.serialize_cdr(Float64(data=0.1), "std_msgs/msg/Float64"))
         for tk, x in zip(t, states):
             ns = int(round(tk * 1e9))
@@ -120,9 +118,11 @@ def _write_bag(path, model, t, states):
                             name=["hub"], position=np.array([x[model.q_index]]),
                             velocity=np.array([0.0]), effort=np.array([0.0]))
             w.write(c_js, ns, TS.serialize_cdr(js, "sensor_msgs/msg/JointState"))
-            msg = Array(layout=Layout(dim=[Dim(label=label, size=len(x) + 1, stride=len(x) + 1)],
-                                      data_offset=0), data=np.concatenate([[tk], x]))
-            w.write(c_est, ns, TS.serialize_cdr(msg, "std_msgs/msg/Float64MultiArray"))
+            q, dq = x[model.q_index], x[-1]
+            msg = LinkState(header=Header(stamp=Time(sec=sec, nanosec=nsec), frame_id=""),
+                            hub_angle=q, hub_velocity=dq, applied_torque=0.0, strain=np.nan,
+                            state_names=names, state=np.asarray(x, dtype=float))
+            w.write(c_est, ns, TS.serialize_cdr(msg, "flexlink_msgs/msg/LinkState"))
 
 
 def test_report_animate_writes_the_animation_of_a_recorded_bag(tmp_path, capsys):

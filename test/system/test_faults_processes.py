@@ -215,23 +215,18 @@ class _Estimates:
     estimates are received even if discovery completes after they went out."""
 
     def __init__(self, probe):
-        from std_msgs.msg import Float64, Float64MultiArray
+        from std_msgs.msg import Float64
 
         from flexlink_ros import qos, state_msg
         from flexlink_common import topics
         self.estimates: list[tuple[float, float, float]] = []
         self.commands: list[float] = []
-        index = {}
 
         def on_estimate(msg):
-            if not index:                           # the layout is fixed: decode it once
-                names = state_msg.decode_state(msg).names
-                index.update(q=1 + names.index("q"),
-                             applied=1 + names.index(state_msg.APPLIED_TORQUE))
-            d = msg.data
-            self.estimates.append((d[0], d[index["q"]], d[index["applied"]]))
+            self.estimates.append((msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec,
+                                   msg.hub_angle, msg.applied_torque))
 
-        probe.node.create_subscription(Float64MultiArray, topics.ESTIMATED_STATE, on_estimate,
+        probe.node.create_subscription(state_msg.LinkState, topics.ESTIMATED_STATE, on_estimate,
                                        qos.publisher_profile(qos.ESTIMATE))
         probe.node.create_subscription(Float64, topics.TORQUE_COMMAND,
                                        lambda m: self.commands.append(m.data), qos.COMMAND)

@@ -39,8 +39,8 @@ def _spin(stop):
 
 def _series(bag):
     from rosbags.rosbag2 import Reader
-    from rosbags.typesys import Stores, get_typestore
-    ts = get_typestore(Stores.ROS2_JAZZY)
+    from flexlink_bringup.bag_types import typestore
+    ts = typestore()
     out = {"joint_states": [], "torque_command": [], "estimated_state": []}
     with Reader(bag) as reader:
         for conn, _t, raw in reader.messages():
@@ -54,7 +54,8 @@ def _series(bag):
             elif name == "torque_command":
                 out[name].append((msg.data,))
             else:
-                out[name].append(tuple(msg.data))
+                stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+                out[name].append((stamp, *msg.state, msg.applied_torque, msg.strain))
     samples = list(dict((row[0], row) for row in reversed(out["joint_states"])).values())
     estimates = list(dict((row[0], row) for row in reversed(out["estimated_state"])).values())
     return {"joint_states": np.array(sorted(samples))[:N_SAMPLES],

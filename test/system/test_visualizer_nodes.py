@@ -63,25 +63,24 @@ def test_markers_and_hub_tf_from_known_states():
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
     from tf2_msgs.msg import TFMessage
-    from std_msgs.msg import Float64MultiArray
     from visualization_msgs.msg import MarkerArray
 
     from flexlink_ros import qos
-    from flexlink_ros.state_msg import encode_state, state_names
+    from flexlink_ros.state_msg import LinkState, encode_state, state_names
 
     model = _model()
     estimate = model.equilibrium(math.radians(12.0)).x            # rest in gravity equilibrium
     true = first_mode_state(model, math.radians(-7.0), 0.04)      # first mode excited
-    names = state_names(model.n_elastic, ["applied_torque"])
+    names = state_names(model.n_elastic, ["torque_offset"])
     q_joint = 0.1234567
     markers, transforms = {}, []
     with NodeProcess(["visualizer_node", "--ros-args", "-p", "display_rate:=20.0"]) as viz, \
             RosProbe("viz_probe") as probe:
         assert viz.wait_for_output("visualizer ready"), viz.output
         node = probe.node
-        est_pub = node.create_publisher(Float64MultiArray, "estimated_state",
+        est_pub = node.create_publisher(LinkState, "estimated_state",
                                         qos.publisher_profile(qos.ESTIMATE))
-        true_pub = node.create_publisher(Float64MultiArray, "true_state",
+        true_pub = node.create_publisher(LinkState, "true_state",
                                          qos.publisher_profile(qos.DIAGNOSTICS))
         js_pub = node.create_publisher(JointState, "joint_states", qos.publisher_profile(qos.SAMPLES))
 
@@ -189,7 +188,8 @@ def test_bad_display_parameters_are_refused():
 @pytest.mark.timeout(300)
 def test_bringup_with_visualize_records_markers_description_and_tf(tmp_path):
     from rosbags.rosbag2 import Reader
-    from rosbags.typesys import Stores, get_typestore
+
+    from flexlink_bringup.bag_types import typestore
 
     scenario = tmp_path / "short.yaml"
     scenario.write_text("steps:\n  - {t: 0.0, q_ref_deg: 0.0}\n  - {t: 0.1, q_ref_deg: 3.0}\n"
@@ -199,7 +199,7 @@ def test_bringup_with_visualize_records_markers_description_and_tf(tmp_path):
                       "--storage", "mcap", "--no-report", "--timeout", "240"]) as run:
         assert run.wait(260) == 0, run.output[-4000:]
     bag = re.search(r"\[bringup\] bag: (\S+)", run.output).group(1)
-    ts = get_typestore(Stores.ROS2_JAZZY)
+    ts = typestore()
     model = _model()
     by_topic: dict = {}
     with Reader(bag) as reader:
@@ -211,7 +211,8 @@ def test_bringup_with_visualize_records_markers_description_and_tf(tmp_path):
     drawn = {m.ns for a in arrays for m in a.markers}
     assert drawn == {"estimate", "true"}, drawn
     # Each recorded marker's tip is the ERLS tip of a recorded estimate with the same stamp.
-    estimates = {round(m.data[0], 9): np.array(m.data[1:27]) for m in by_topic["/estimated_state"]}
+    estimates = {round(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, 9): m.state[:26]
+                 for m in by_topic["/estimated_state"]}
     checked = 0
     for a in arrays:
         for m in a.markers:
