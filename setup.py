@@ -49,7 +49,8 @@ INSTALL_REQUIRES = [
 ]
 EXTRAS_REQUIRE = {
     # ROS 2 Jazzy from PyPI wheels, for a machine without a ROS install (package.xml declares the
-    # same for rosdep); tf2_msgs has no wheel and is built from interfaces/ (interfaces/build.sh).
+    # same for rosdep); tf2_msgs, control_msgs and our flexlink_msgs have no wheel and are built
+    # from interfaces/ (interfaces/build.sh).
     "ros": ["ros-jazzy-rclpy", "ros-jazzy-common-interfaces", "ros-jazzy-rmw-fastrtps-cpp",
             "ros-jazzy-std-srvs", "ros-jazzy-ament-index-python"],
     # The NI boards need NI-DAQmx (the driver from NI) and its Python API (requirements-hardware.txt).

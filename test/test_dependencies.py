@@ -41,6 +41,7 @@ IMPORTS = {
     "rcl_interfaces": ("ros-jazzy-rclpy", "rcl_interfaces"),          # a dependency of the wheel
     "builtin_interfaces": ("ros-jazzy-rclpy", "builtin_interfaces"),  # likewise
     "rosgraph_msgs": ("ros-jazzy-rclpy", "rosgraph_msgs"),            # likewise
+    "action_msgs": ("ros-jazzy-rclpy", "action_msgs"),                # likewise (the tests)
     "ament_index_python": ("ros-jazzy-ament-index-python", "ament_index_python"),
     "std_msgs": ("ros-jazzy-common-interfaces", "std_msgs"),
     "sensor_msgs": ("ros-jazzy-common-interfaces", "sensor_msgs"),
@@ -50,6 +51,8 @@ IMPORTS = {
     "visualization_msgs": ("ros-jazzy-common-interfaces", "visualization_msgs"),
     "std_srvs": ("ros-jazzy-std-srvs", "std_srvs"),
     "tf2_msgs": (None, "tf2_msgs"),                 # no wheel: built by interfaces/build.sh
+    "control_msgs": (None, "control_msgs"),         # likewise
+    "flexlink_msgs": (None, "flexlink_msgs"),       # ours, in interfaces/, likewise
     # tests and benches
     "pytest": ("pytest", "python3-pytest"),
     "hypothesis": ("hypothesis", "python3-hypothesis"),
