@@ -50,6 +50,7 @@ mpc_node:
     # settings_file: mpc_robust     # mpc_robust (robust to model error) | mpc_test1 | mpc_test2 (paper Table II) or a YAML path
     stale_after_periods: 3.0       # an estimate older than this (in periods) on arrival is observed, not answered
     diagnostic_updater.period: 1.0
+    goal_position_limit: 0.4363323129985824   # [rad] (25 deg): FollowJointTrajectory goals beyond are refused
 
 lq_node:
   ros__parameters:
@@ -59,4 +60,5 @@ lq_node:
     # settings_file: lq              # preset in config/ or a YAML path (LQSettings)
     stale_after_periods: 3.0       # an estimate older than this (in periods) on arrival is observed, not answered
     diagnostic_updater.period: 1.0
+    goal_position_limit: 0.4363323129985824   # [rad] (25 deg): FollowJointTrajectory goals beyond are refused
 

@@ -64,6 +64,12 @@ _CONTROLLER_TOPICS = [
     _ready("when its controller is built and it has matched an estimated_state publisher",
            "controller")]
 
+#: The controllers' action server (flexlink_ros.trajectory_action), listed with the services.
+_CONTROLLER_ACTIONS = [
+    ("~/follow_joint_trajectory", "control_msgs/action/FollowJointTrajectory",
+     "action: move `hub` along a trajectory (tolerances, feedback, cancel holds the angle; "
+     "docs/ros.md)")]
+
 #: node executable -> (node class in the module of its entry point (flexlink_bringup.node_roles),
 #: what it is, [(direction, topic, type, qos, note)],
 #: [(service, type, meaning)])
@@ -94,12 +100,14 @@ NODES = {
     "estimator_node": ("EstimatorNode", "Kalman observer "
                        "(steady-state or extended) from hub angle and applied torque.", [
                            ("sub", *_JS, qos.SAMPLES, ""),
-                           ("pub", *_EST, _PUB(qos.ESTIMATE), "layout in the message label"),
+                           ("pub", *_EST, _PUB(qos.ESTIMATE), "header stamp = the sample's; named state entries (docs/ros.md)"),
                            ("pub", *_EST_STRAIN, _PUB(qos.ESTIMATE), "strain from the estimate"),
                            ("pub", *_DIAG),
                            _ready("when its observer is built", "observer")], []),
-    "mpc_node": ("MPCNode", "Incremental MPC (paper section IV).", _CONTROLLER_TOPICS, []),
-    "lq_node": ("LQNode", "LQ with integral action (paper eq. 26-30).", _CONTROLLER_TOPICS, []),
+    "mpc_node": ("MPCNode", "Incremental MPC (paper section IV).", _CONTROLLER_TOPICS,
+                 _CONTROLLER_ACTIONS),
+    "lq_node": ("LQNode", "LQ with integral action (paper eq. 26-30).", _CONTROLLER_TOPICS,
+                _CONTROLLER_ACTIONS),
     "scenario_node": ("ScenarioNode", "Plays a scenario's timed "
                       "set-points; `set_point` sets one at run time.", [
                           ("pub", *_TRAJ, qos.REFERENCE_TRAJECTORY, "the whole schedule, once; "
