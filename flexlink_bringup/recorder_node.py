@@ -33,7 +33,7 @@ or the parameters ``bag_path``, ``storage``, ``commit_period``, ``record_clock``
   :mod:`flexlink_ros.readiness`) goes out once it records and every topic of ``ready_topics``
   has a matched publisher; the bring-up waits for it before it starts the plant.
 - ``record_clock`` adds ``/clock`` (lock-step runs). ``discover`` adds, once a second, any other
-  topic in the namespace whose type the Jazzy typestore knows (e.g. hardware-bridge extras),
+  topic in the namespace whose type the bag writer knows (Jazzy's or ours; e.g. hardware-bridge extras),
   with durability and reliability adapted to its publishers.
 - Commits sqlite every ``commit_period`` seconds (bounded loss on SIGKILL, see
   :mod:`flexlink_bringup.bag_writer`) and closes the bag on SIGINT/SIGTERM and in ``finally``.

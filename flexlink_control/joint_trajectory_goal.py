@@ -34,9 +34,11 @@ JOINT = "hub"
 
 #: Spacing [s] of the set-points the controller is given along the path.
 SETPOINT_STEP_S = 0.02
-#: Goal tolerance when the goal gives none: 0.2 deg (the step-response settling band of a
-#: 10 deg step is 2 % = 0.2 deg) and no velocity check.
-DEFAULT_GOAL_TOLERANCE_RAD = math.radians(0.2)
+#: Goal tolerance when the goal gives none: 0.5 deg (0.0087 rad, near the 0.01 rad often given
+#: to ros2_controllers' trajectory controller; the LQ preset, linearised at 0 deg, is still
+#: 0.2 deg off at 10 deg 1.5 s after a move: its integral action takes that last part slowly)
+#: and no velocity check.
+DEFAULT_GOAL_TOLERANCE_RAD = math.radians(0.5)
 #: Time after the trajectory's end to get within the goal tolerance, when the goal gives none:
 #: the settling-time target of a step (1 s).
 DEFAULT_GOAL_TIME_TOLERANCE_S = 1.0

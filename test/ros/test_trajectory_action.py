@@ -112,10 +112,9 @@ def test_a_goal_to_10_deg_is_reached_within_its_tolerance(rig):
     from control_msgs.action import FollowJointTrajectory
 
     feedback = []
-    # 0.5 deg (0.0087 rad, about the 0.01 rad often given to ros2_controllers' trajectory
-    # controller): the LQ preset, linearised at 0 deg, takes its last 0.2 deg at 10 deg slowly
-    # through its integral action (0.21 deg off 1.5 s after the end, measured); 2 deg/s: the
-    # link nearly still, its first mode decayed.
+    # 0.5 deg: the default (flexlink_control.joint_trajectory_goal says why; the LQ preset was
+    # 0.21 deg off 1.5 s after the end, measured); 2 deg/s: the link nearly still, its first
+    # mode decayed.
     position_tol, velocity_tol = 0.5 * DEG, 2.0 * DEG
     goal = _goal(10 * DEG, 0.5, goal_tolerance=position_tol, goal_time_s=1.5)
     goal.goal_tolerance[0].velocity = velocity_tol
