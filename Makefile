@@ -5,7 +5,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.flexlink-installed
 # message packages without a PyPI wheel, built from source into the venv (interfaces/build.sh)
-INTERFACES := interfaces/build.sh $(wildcard interfaces/*/package.xml interfaces/*/CMakeLists.txt interfaces/*/msg/*.msg interfaces/*/action/*.action)
+INTERFACES := interfaces/build.sh interfaces/wheel_python_targets.cmake $(wildcard interfaces/*/package.xml interfaces/*/CMakeLists.txt interfaces/*/msg/*.msg interfaces/*/action/*.action)
 OUT ?= out/demo
 
 .PHONY: demo test bench venv clean firmware
