@@ -100,7 +100,8 @@ NODES = {
     "estimator_node": ("EstimatorNode", "Kalman observer "
                        "(steady-state or extended) from hub angle and applied torque.", [
                            ("sub", *_JS, qos.SAMPLES, ""),
-                           ("pub", *_EST, _PUB(qos.ESTIMATE), "header stamp = the sample's; named state entries (docs/ros.md)"),
+                           ("pub", *_EST, _PUB(qos.ESTIMATE), "header stamp = the sample's; "
+                            "named state entries (docs/ros.md)"),
                            ("pub", *_EST_STRAIN, _PUB(qos.ESTIMATE), "strain from the estimate"),
                            ("pub", *_DIAG),
                            _ready("when its observer is built", "observer")], []),
