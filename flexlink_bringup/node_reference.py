@@ -73,6 +73,12 @@ _ESTOP_SERVICES = [("estop", "std_srvs/srv/Trigger", "latch zero torque"),
                    ("reset_estop", "std_srvs/srv/Trigger", "release the latch (refused, with "
                     "the reason, while its cause persists)")]
 
+#: The controllers' action server (flexlink_ros.trajectory_action), listed with the services.
+_CONTROLLER_ACTIONS = [
+    ("~/follow_joint_trajectory", "control_msgs/action/FollowJointTrajectory",
+     "action: move `hub` along a trajectory (tolerances, feedback, cancel holds the angle; "
+     "docs/ros.md)")]
+
 #: node executable -> (node class in the module of its entry point (flexlink_bringup.node_roles),
 #: what it is, [(direction, topic, type, qos, note)],
 #: [(service, type, meaning)])
@@ -103,16 +109,19 @@ NODES = {
     "estimator_node": ("EstimatorNode", "Kalman observer "
                        "(steady-state or extended) from hub angle and applied torque.", [
                            ("sub", *_JS, qos.SAMPLES, ""),
-                           ("pub", *_EST, _PUB(qos.ESTIMATE), "layout in the message label"),
+                           ("pub", *_EST, _PUB(qos.ESTIMATE), "header stamp = the sample's; "
+                            "named state entries (docs/ros.md)"),
                            ("pub", *_EST_STRAIN, _PUB(qos.ESTIMATE), "strain from the estimate"),
                            ("pub", *_DIAG),
                            _ready("when its observer is built", "observer")], []),
-    "mpc_node": ("MPCNode", "Incremental MPC (paper section IV).", _CONTROLLER_TOPICS, []),
-    "lq_node": ("LQNode", "LQ with integral action (paper eq. 26-30).", _CONTROLLER_TOPICS, []),
+    "mpc_node": ("MPCNode", "Incremental MPC (paper section IV).", _CONTROLLER_TOPICS,
+                 _CONTROLLER_ACTIONS),
+    "lq_node": ("LQNode", "LQ with integral action (paper eq. 26-30).", _CONTROLLER_TOPICS,
+                _CONTROLLER_ACTIONS),
     "controller_node": ("PluginControllerNode", "A controller from outside the package, named "
                         "by `controller` (docs/extending.md); also `settings_file` (default: its "
                         "settings class's defaults) and one parameter per settings field, as "
-                        "for `mpc_node`.", _CONTROLLER_TOPICS, []),
+                        "for `mpc_node`.", _CONTROLLER_TOPICS, _CONTROLLER_ACTIONS),
     "scenario_node": ("ScenarioNode", "Plays a scenario's timed "
                       "set-points; `set_point` sets one at run time.", [
                           ("pub", *_TRAJ, qos.REFERENCE_TRAJECTORY, "the whole schedule, once; "
