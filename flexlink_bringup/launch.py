@@ -95,8 +95,9 @@ def supervise(nodes: list, commands: dict, system: SystemDescription, *,
 
 
 def run_composed_nodes(nodes: list[NodeLaunch], system: SystemDescription,
-                       params_files: list[Path]) -> int:
-    """All nodes in this process on one executor (``composed``); the exit code."""
+                       params_files: list[Path], stop_signals: list | None = None) -> int:
+    """All nodes in this process on one executor (``composed``); the exit code.
+    ``stop_signals``: the caller's list, to which a SIGINT / SIGTERM received is appended."""
     from flexlink_ros.node_main import run_composed
     os.environ.update(realtime_environment(system))   # one process: the recorder shares it
     common = common_ros_args(system, params_files)
@@ -114,4 +115,4 @@ def run_composed_nodes(nodes: list[NodeLaunch], system: SystemDescription,
     factories_stop_first = [f for _, f in sorted(zip([order[n.name] for n in nodes], factories),
                                                  key=lambda p: p[0])]
     return run_composed(factories_stop_first, args=["flexlink-bringup"],
-                        executor=system.executor)
+                        executor=system.executor, stop_signals=stop_signals)

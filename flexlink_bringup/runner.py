@@ -188,10 +188,8 @@ def run_system(system: SystemDescription, dry_run: bool = False,
         run_dir.mkdir(parents=True, exist_ok=False)
     with _stop_signals() as received:
         if system.composed:
-            code = run_composed_nodes(nodes, system, params_files)
-            status = (RunStatus("finished", "", 0, info) if code == 0 else
-                      RunStatus("failed", f"composed run exited with code {code}", 1, info))
-            started = True
+            code = run_composed_nodes(nodes, system, params_files, stop_signals=received)
+            status, started = _composed_status(code, received, info), True
         else:
             run = supervise(nodes, commands, system, stop_signals=received)
             status, started = status_of(run, info), run.started
@@ -200,6 +198,22 @@ def run_system(system: SystemDescription, dry_run: bool = False,
             # A signal while the report was written: the run itself had ended.
             result.exit_status = 128 + received[0]
     return result
+
+
+def _composed_status(code: int, received: list, info: dict) -> RunStatus:
+    """How a ``composed`` run ended: interrupted if a signal stopped it (its exit code is then
+    0, an orderly stop), invalid if the plant ran out of its deadline budget (code 3, the
+    largest of the nodes' codes: the scenario's 0 cannot hide it), else finished or failed."""
+    if received:
+        sig = signal.Signals(received[0]).name
+        return RunStatus("interrupted", f"interrupted by {sig}", 128 + received[0], info)
+    if code == 0:
+        return RunStatus("finished", "", 0, info)
+    if code == DEADLINE_EXIT:
+        return RunStatus("invalid", f"a node exited with code {DEADLINE_EXIT}: the loop did not "
+                         "keep up (the plant's deadline budget; its message is above and on its "
+                         "diagnostics)", 1, info)
+    return RunStatus("failed", f"composed run exited with code {code}", 1, info)
 
 
 def _record(status: RunStatus, started: bool, run_dir: Path | None, bag: Path | None,

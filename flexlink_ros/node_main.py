@@ -209,10 +209,13 @@ def run(node_factory: Callable[[], object], args: Sequence[str] | None = None,
 
 def run_composed(factories: Sequence[tuple[Callable[..., object], dict]],
                  args: Sequence[str] | None = None, executor: str | None = None,
-                 default_executor: str = "events") -> int:
+                 default_executor: str = "events", stop_signals: list | None = None) -> int:
     """Build ``factory(**kwargs)`` for each entry and spin them all on one executor.
 
     The process stops when any node sets ``exit_code`` (its value is returned) or on a signal.
+    ``stop_signals``: the caller's list, to which the SIGINT / SIGTERM received are appended
+    (the exit code after a signal is 0, an orderly stop; a caller that runs a whole system in
+    this process, ``flexlink-bringup --composed``, needs to know it was interrupted).
     """
     import rclpy
     from rclpy.signals import SignalHandlerOptions
@@ -231,7 +234,7 @@ def run_composed(factories: Sequence[tuple[Callable[..., object], dict]],
     except ValueError as exc:
         print(f"configuration error: {exc}", file=sys.stderr, flush=True)
         return CONFIG_ERROR_EXIT
-    received: list[int] = []
+    received: list[int] = stop_signals if stop_signals is not None else []
 
     def _on_signal(signum, _frame):
         orphan_check()

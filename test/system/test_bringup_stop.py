@@ -110,6 +110,32 @@ def test_sigint_mid_sequence_starts_no_further_experiment_and_exits_130(tmp_path
     assert status["system"]["experiments_not_run"] == "1"
 
 
+def test_sigint_of_a_composed_run_exits_130_and_marks_it_interrupted(tmp_path):
+    """``--composed`` (every node on one executor in the bring-up's own process), lock-step: a
+    SIGINT once the scenario's step (at 0.1 s of sim time: 100 samples recorded) is out stops
+    the run in order and the command exits 130 (it exited 0, "finished": the composed
+    executor's own signal handler took the signal and returned the orderly-stop code 0). The
+    run folder, the bag's metadata and the report say interrupted, by SIGINT."""
+    with NodeProcess(["flexlink-bringup", "--composed", "--controller", "lq", "--lockstep",
+                      "--scenario", str(_scenario(tmp_path, 120.0)),
+                      "--record", str(tmp_path / "runs"), "--timeout", "240"]) as run:
+        assert run.wait_for_output("t = 0.100 s: reference", RUN_TIMEOUT_S), run.output[-4000:]
+        assert run.poll() is None, run.output[-4000:]
+        run.send_signal(signal.SIGINT)
+        code = run.wait(RUN_TIMEOUT_S)
+    out = run.output
+    assert code == 130, out[-4000:]
+    assert "[bringup] run INTERRUPTED (not a valid run): interrupted by SIGINT" in out, out[-4000:]
+    run_dir = next((tmp_path / "runs").iterdir())
+    status = json.loads((run_dir / "status.json").read_text())
+    assert (status["state"], status["valid"], status["exit_status"]) == ("interrupted", False, 130)
+    custom = _bag_custom(run_dir / "bag")
+    assert custom["flexlink.state"] == "interrupted" and "SIGINT" in custom["flexlink.reason"]
+    metrics = json.loads((run_dir / "report" / "metrics.json").read_text())
+    assert (metrics["run"]["state"], metrics["run"]["valid"]) == ("interrupted", False)
+    assert metrics["bag"]["samples"] >= 100     # the samples up to the signal were recorded
+
+
 # ------------------------------------------------------------------ no orphans
 def test_sigkill_of_the_bringup_leaves_no_child_and_the_plant_zeroes_the_torque(tmp_path):
     """A real-time hardware run (the test's own UDP emulator as the device, so it outlives the
