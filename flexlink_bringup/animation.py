@@ -13,7 +13,7 @@ import numpy as np
 from flexlink_model.parameters import LinkParameters
 from flexlink_sim.link_animation import AnimationInput, write_animation
 
-__all__ = ["animation_from_bag"]
+__all__ = ["animation_from_bag", "animation_input"]
 
 
 def _states_from_bag(bag: Path, topic_name: str, namespace: str | None, n_state: int):
@@ -38,9 +38,19 @@ def _states_from_bag(bag: Path, topic_name: str, namespace: str | None, n_state:
 
 
 def animation_from_bag(bag: str | Path, path: str | Path, params: LinkParameters,
-                       namespace: str | None = None, dpi: int = 70) -> dict:
-    """Animate a recorded run: its ``estimated_state`` (and ``true_state`` if recorded)."""
-    from .bag_series import read_bag
+                       namespace: str | None = None) -> dict:
+    """Animate a recorded run into ``path`` (:func:`animation_input`); what
+    :func:`flexlink_sim.link_animation.write_animation` returns."""
+    return write_animation(path, params, animation_input(bag, params, namespace))
+
+
+def animation_input(bag: str | Path, params: LinkParameters,
+                    namespace: str | None = None) -> AnimationInput:
+    """What the animation of a recorded run shows: its ``estimated_state`` (and ``true_state``
+    if recorded), titled like the report's figures (scenario, controller, estimator, plant;
+    how a run that did not finish ended)."""
+    from .bag_series import controller_diagnostics, read_bag
+    from .run_status import read_bag_status, report_title
 
     bag = Path(bag)
     series = read_bag(bag, namespace)
@@ -55,6 +65,6 @@ def animation_from_bag(bag: str | Path, path: str | Path, params: LinkParameters
         # The true state is published at a display rate: hold the latest one at each estimate.
         k = np.clip(np.searchsorted(true_t, t, side="right") - 1, 0, true_t.size - 1)
         true_on_t = true_states[k]
-    data = AnimationInput(t, states, series.t, series.position, series.reference_t,
-                          series.reference, true_on_t)
-    return write_animation(path, params, data, dpi=dpi)
+    title, warning = report_title(read_bag_status(bag), controller_diagnostics(series)[0])
+    return AnimationInput(t, states, series.t, series.position, series.reference_t,
+                          series.reference, true_on_t, title=title, warning=warning)

@@ -8,8 +8,9 @@ offline experiment with :func:`flexlink_control.metrics.step_metrics`, and write
   :mod:`flexlink_bringup.run_status`; ``valid`` false for an interrupted, failed or invalid run,
   with the ``reason``), ``bag`` (path, namespace, message counts, samples, the first
   sample's absolute stamp ``start_time_s``) and ``controller_diagnostics`` (last solve-time statistics the controller reported),
-- ``response.png``: hub angle and set-point, torque, strain (measured and estimated), titled
-  with the scenario, controller, estimator and plant, and with the run's state if not finished,
+- ``response.png``: hub angle and set-point (with the last step's settling band), torque (with
+  the actuator limit), strain, measured and estimated (with the vibration band), titled with the
+  scenario, controller, estimator and plant, and with the run's state if not finished,
 - ``solve_time.png``: the controller's solve-time p50/p99/max over the run (if reported), with
   the control period as the target line (a solve must end within it).
 
@@ -30,9 +31,10 @@ from pathlib import Path
 import numpy as np
 
 from .bag_series import RunSeries, controller_diagnostics, read_bag, run_data
-from .run_status import RunStatus, read_bag_status
+from .run_status import RunStatus, read_bag_status, report_title
 
-__all__ = ["make_report", "compute_metrics", "main"]
+__all__ = ["make_report", "compute_metrics", "response_figure",
+           "solve_time_figure", "main"]
 
 
 def compute_metrics(series: RunSeries, link_parameters=None) -> dict:
@@ -46,66 +48,105 @@ _UNKNOWN_RUN = {"state": "unknown", "valid": None,
                 "reason": "the bag holds no run status (not recorded by flexlink-bringup)"}
 
 
-def _title(status: RunStatus | None) -> tuple[str, str]:
-    """The plots' title (what ran) and, for a run that did not finish, what happened to it."""
-    if status is None:
-        return "flexlink run", ""
-    sys_ = status.system
-    what = ", ".join(f"{k} {sys_[k]}" for k in ("controller", "estimator", "plant")
-                     if sys_.get(k))
-    title = f"{sys_.get('scenario', 'run')}: {what}" if what else sys_.get("scenario", "run")
-    return title, "" if status.valid else status.headline()
+def _suptitle(fig, title: str, warning: str) -> None:
+    fig.suptitle(title + (f"\n{warning}" if warning else ""),
+                 color="firebrick" if warning else "black")
 
 
-def _plots(series: RunSeries, out: Path, status: RunStatus | None = None) -> list[Path]:
+def _last_step(series: RunSeries) -> tuple[float, float] | None:
+    """(from, to) of the last set-point change [rad], or None if the set-point never changed."""
+    ref = series.reference
+    changes = np.flatnonzero(np.diff(ref) != 0.0) if ref.size > 1 else np.empty(0, int)
+    return None if changes.size == 0 else (float(ref[changes[-1]]), float(ref[changes[-1] + 1]))
+
+
+def response_figure(series: RunSeries, status: RunStatus | None = None, link=None):
+    """``response.png``'s figure: hub angle and set-point with the settling band of the last
+    step, applied and commanded torque with the actuator limit, measured and estimated strain
+    with the vibration band about the final mean (the bands ``step_metrics`` judges by)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    files = []
-    title, warning = _title(status)
+    from flexlink_control.metrics import DETECTION_BAND_VOLTS, SETTLE_BAND, STEADY_WINDOW_S
+    from flexlink_model import LinkParameters
+    link = link if link is not None else LinkParameters()
     fig, ax = plt.subplots(3, 1, sharex=True, figsize=(9, 8))
-    fig.suptitle(title + (f"\n{warning}" if warning else ""),
-                 color="black" if not warning else "firebrick")
+    _suptitle(fig, *report_title(status, controller_diagnostics(series)[0]))
     ax[0].plot(series.t, np.degrees(series.position), label="hub angle q")
     if series.reference.size:
         ax[0].step(series.t, np.degrees(series.reference_at(series.t)), where="post",
                    label="set-point", linestyle="--")
+        step = _last_step(series)
+        if step is not None:
+            half = np.degrees(SETTLE_BAND * abs(step[1] - step[0]))
+            ax[0].axhspan(np.degrees(step[1]) - half, np.degrees(step[1]) + half, color="green",
+                          alpha=0.15, label=f"settling band (±{SETTLE_BAND * 100:g} % of the last step)")
     ax[0].set_ylabel("angle [deg]")
-    ax[0].legend(loc="best")
     ax[1].plot(series.t, series.effort, label="applied")
     if series.command.size:
         ax[1].plot(series.command_t, series.command, label="commanded", alpha=0.6)
+    if np.isfinite(link.torque_limit):
+        for sign in (1, -1):
+            ax[1].axhline(sign * link.torque_limit, color="firebrick", linestyle=":",
+                          label=f"torque limit ±{link.torque_limit:g} N m" if sign > 0 else None)
     ax[1].set_ylabel("torque [N m]")
-    ax[1].legend(loc="best")
     if series.strain.size:
         ax[2].plot(series.strain_t, series.strain * 1e6, label="measured", alpha=0.6)
+        final = series.strain[series.strain_t >= series.strain_t[-1] - STEADY_WINDOW_S]
+        band = DETECTION_BAND_VOLTS / link.strain_gauge_gain * 1e6
+        ax[2].axhspan(final.mean() * 1e6 - band, final.mean() * 1e6 + band, color="green",
+                      alpha=0.15, label=f"vibration band (±{DETECTION_BAND_VOLTS * 1e3:g} mV = "
+                                        f"±{band:.1f} µε about the final mean)")
     if series.estimated_strain.size:
         ax[2].plot(series.estimated_strain_t, series.estimated_strain * 1e6, label="estimated")
     ax[2].set_ylabel("strain [µε]")
     ax[2].set_xlabel("time since the first sample [s]")
-    ax[2].legend(loc="best")
+    for a in ax:
+        if a.get_legend_handles_labels()[0]:
+            a.legend(loc="best", fontsize=8)
     fig.tight_layout()
-    files.append(out / "response.png")
-    fig.savefig(files[-1], dpi=100)
-    plt.close(fig)
-    _, name, diag = controller_diagnostics(series)
+    return fig
+
+
+def solve_time_figure(series: RunSeries, status: RunStatus | None = None):
+    """``solve_time.png``'s figure (None if the controller reported no solve times): p50 / p99
+    / max per 1 s diagnostics window, with the control period as the target line (a solve
+    must end within it)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    controller, name, diag = controller_diagnostics(series)
     keys = [k for k in ("solve_time.p50", "solve_time.p99", "solve_time.max") if diag.get(k)]
-    if keys:
-        fig, ax = plt.subplots(figsize=(9, 4))
-        for k in keys:
-            tt, vv = zip(*diag[k])
-            ax.plot(tt, np.array(vv) * 1e3, marker=".", label=k.split(".")[1])
-        target = [v for _, v in diag.get("solve_time.target", []) if math.isfinite(v)]
-        if target:
-            ax.axhline(target[-1] * 1e3, color="firebrick", linestyle="--",
-                       label=f"control period {target[-1] * 1e3:g} ms (the deadline)")
-        ax.set_ylabel("solve time [ms]")
-        ax.set_xlabel("time since the first sample [s]")
-        ax.set_title(f"{title}\n{name}: solve time (1 s windows)"
-                     + (f"\n{warning}" if warning else ""))
-        ax.legend(loc="best")
-        fig.tight_layout()
-        files.append(out / "solve_time.png")
+    if not keys:
+        return None
+    title, warning = report_title(status, controller)
+    fig, ax = plt.subplots(figsize=(9, 4))
+    for k in keys:
+        tt, vv = zip(*diag[k])
+        ax.plot(tt, np.array(vv) * 1e3, marker=".", label=k.split(".")[1])
+    target = [v for _, v in diag.get("solve_time.target", []) if math.isfinite(v)]
+    if target:
+        ax.axhline(target[-1] * 1e3, color="firebrick", linestyle="--",
+                   label=f"control period {target[-1] * 1e3:g} ms (the deadline)")
+    ax.set_ylabel("solve time [ms]")
+    ax.set_xlabel("time since the first sample [s]")
+    ax.set_title(f"{name}: solve time (1 s windows)", fontsize=10)
+    _suptitle(fig, title, warning)
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def _plots(series: RunSeries, out: Path, status: RunStatus | None = None,
+           link=None) -> list[Path]:
+    figures = (("response.png", response_figure(series, status, link)),
+               ("solve_time.png", solve_time_figure(series, status)))
+    import matplotlib.pyplot as plt
+    files = []
+    for name, fig in figures:
+        if fig is None:
+            continue
+        files.append(out / name)
         fig.savefig(files[-1], dpi=100)
         plt.close(fig)
     return files
@@ -124,7 +165,7 @@ def make_report(bag: str | Path, out: str | Path | None = None, namespace: str |
     metrics["run"] = status.as_dict() if status is not None else dict(_UNKNOWN_RUN)
     path = out / "metrics.json"
     path.write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
-    return [path, *_plots(series, out, status)]
+    return [path, *_plots(series, out, status, link_parameters)]
 
 
 def main(argv=None) -> int:

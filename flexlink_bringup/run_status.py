@@ -23,7 +23,7 @@ import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-__all__ = ["RunStatus", "STATUS_FILE", "BAG_KEYS", "read_bag_status", "mark_bag"]
+__all__ = ["RunStatus", "STATUS_FILE", "BAG_KEYS", "read_bag_status", "mark_bag", "report_title"]
 
 STATUS_FILE = "status.json"
 _PREFIX = "flexlink."
@@ -103,3 +103,18 @@ def read_bag_status(bag: Path) -> RunStatus | None:
         exit_status = 0
     return RunStatus(custom[_PREFIX + "state"], custom.get(_PREFIX + "reason", ""),
                      exit_status, {k: v for k, v in system.items() if v})
+
+
+def report_title(status: RunStatus | None, controller: str | None = None) -> tuple[str, str]:
+    """The report figures' title (scenario, controller, estimator, plant) and, for a run that
+    did not finish, what happened to it (drawn in red). A bag without a run status (not
+    recorded by flexlink-bringup) names the controller its diagnostics came from."""
+    if status is None:
+        return (f"flexlink run: controller {controller or 'unknown'}, plant unknown (the bag "
+                "holds no run status)"), ""
+    sys_ = status.system
+    what = ", ".join(f"{k} {sys_[k]}" for k in ("controller", "estimator", "plant")
+                     if sys_.get(k))
+    scenario = f"scenario {sys_.get('scenario', 'unknown')}"
+    return (f"{scenario}: {what}" if what else scenario), ("" if status.valid
+                                                           else status.headline())

@@ -40,6 +40,10 @@ STEP_FIELDS = (
 )
 #: Half-width of the strain signal's detection band [V] (paper section VII: +-70 mV).
 DETECTION_BAND_VOLTS = 0.070
+#: Settling band as a fraction of the step size (the 2 % band), and the final window [s] over
+#: which the steady state is judged: the defaults of `step_metrics` (the report draws them).
+SETTLE_BAND = 0.02
+STEADY_WINDOW_S = 0.5
 #: White-noise floor of the strain channel [V rms]: the simulated gauge's (the paper gives none;
 #: it reads vibration against a band that sits above its noise). The oscillation metric's floor.
 STRAIN_NOISE_VOLTS = 0.012
@@ -227,7 +231,7 @@ def _one_step(t, q, q_ref, torque, k0, k1, r_from, *, q_true, strain, strain_tru
 def step_metrics(t: Any, q: Any, q_ref: Any, torque: Any, strain: Any = None, *,
                  strain_estimate: Any = None, solve_times_s: Any = None, qp_failures: int = 0,
                  torque_limit: float = math.inf, strain_band: float = 1.4e-5,
-                 settle_band: float = 0.02, steady_window_s: float = 0.5,
+                 settle_band: float = SETTLE_BAND, steady_window_s: float = STEADY_WINDOW_S,
                  q_true: Any = None, strain_true: Any = None,
                  hub_range_deg: float = HUB_RANGE_DEG,
                  strain_noise_std: float | None = None) -> dict[str, Any]:

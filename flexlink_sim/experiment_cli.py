@@ -51,7 +51,9 @@ def plot_runs(runs: dict[str, RunData], path: str | Path, title: str, gauge_gain
         axes[1].plot(r.t, est, color=c, lw=1.2, label=f"{name.upper()} estimated")
         axes[2].plot(r.t, r.torque, color=c, label=f"{name.upper()} torque")
     for sign in (-1, 1):
-        axes[1].axhline(sign * DETECTION_BAND_VOLTS + 0 * 1, color="grey", ls=":", lw=1)
+        axes[1].axhline(sign * DETECTION_BAND_VOLTS, color="grey", ls=":", lw=1,
+                        label=f"vibration band ±{DETECTION_BAND_VOLTS * 1e3:g} mV"
+                        if sign > 0 else None)
     axes[0].set_ylabel("q [deg]")
     axes[1].set_ylabel("strain gauge [V]\n(bias removed)")
     axes[2].set_ylabel("torque [N m]")
@@ -77,7 +79,7 @@ def _jsonable(value):
     return value
 
 
-def _animate(runs: dict[str, RunData], path: Path) -> None:
+def _animate(runs: dict[str, RunData], path: Path, title: str) -> None:
     """One animation per run, of its true states (flexlink_bringup.animation)."""
     from .link_animation import AnimationInput, write_animation
     from flexlink_model import LinkParameters
@@ -85,7 +87,8 @@ def _animate(runs: dict[str, RunData], path: Path) -> None:
         out = path if len(runs) == 1 else path.with_name(f"{path.stem}_{name}{path.suffix}")
         changes = np.flatnonzero(np.diff(r.q_ref)) + 1
         ref_idx = np.concatenate([[0], changes])
-        data = AnimationInput(r.t, r.states, r.t, r.position, r.t[ref_idx], r.q_ref[ref_idx])
+        data = AnimationInput(r.t, r.states, r.t, r.position, r.t[ref_idx], r.q_ref[ref_idx],
+                              title=title.format(controller=name))
         info = write_animation(out, LinkParameters(), data)
         print(f"{name}: animation {info['path']}: {info['frames']} frames, deflection "
               f"x{info['magnification']:g}, {info['bytes'] / 1e6:.1f} MB", file=sys.stderr)
@@ -176,11 +179,14 @@ def main(argv: list[str] | None = None) -> int:
         Path(args.json_path).write_text(text + "\n", encoding="utf-8")
     else:
         print(text)
+    what = f"estimator {args.estimator}, plant simulated offline"
     if args.plot:
-        plot_runs(runs, args.plot, f"scenario {scenario.name}", plant_params.strain_gauge_gain)
+        plot_runs(runs, args.plot, f"scenario {scenario.name}: controller "
+                  f"{', '.join(runs)}, {what}", plant_params.strain_gauge_gain)
     if args.animate:
         try:
-            _animate(runs, Path(args.animate))
+            _animate(runs, Path(args.animate), f"scenario {scenario.name}: controller "
+                     f"{{controller}}, {what}")
         except ValueError as exc:
             print(f"flexlink-experiment: error: {exc}", file=sys.stderr)
             return 2

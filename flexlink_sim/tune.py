@@ -27,7 +27,7 @@ from .sweeps import RunSpec, read_mapping, run_sweep, sample_parameters
 
 __all__ = ["SPEC_KEYS", "load_spec", "violations", "mpc_candidates", "lq_candidates",
            "CANDIDATE_GRIDS", "candidates", "tune",
-           "TuneResult", "pareto_front", "plot_tradeoff"]
+           "TuneResult", "pareto_front", "plot_tradeoff", "tradeoff_figure"]
 
 #: Spec keys: the metric each bounds from above.
 SPEC_KEYS = {"rise_time_s_max": "rise_time_s", "overshoot_pct_max": "overshoot_pct",
@@ -202,33 +202,50 @@ def tune(controller: str, link: LinkParameters, spec: Mapping[str, float], scena
                       sweep.runs_per_second, sweep.engine)
 
 
-def plot_tradeoff(result: TuneResult, path: str | Path, title: str) -> None:
-    """Worst settling time against worst vibration settling time, feasible candidates filled,
-    the Pareto front joined, the chosen one ringed."""
+def tradeoff_figure(result: TuneResult, title: str, spec: Mapping[str, float] | None = None):
+    """The trade-off figure: worst settling time against worst vibration settling time, one
+    marker per candidate (filled green: meets the spec in its worst case; hollow red: breaks
+    it), the Pareto front joined, the chosen one ringed, the spec's two bounds as target
+    lines; every marker in the legend."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(7, 5))
+    fig, ax = plt.subplots(figsize=(8, 5.5))
     pts = [(w.get("settling_time_s"), w.get("vibration_settling_time_s")) for w in result.worst]
-    for i, (a, b) in enumerate(pts):
-        if a is None or b is None:
-            continue
-        ok = not result.broken[i]
-        ax.plot(a, b, "o", color="tab:green" if ok else "tab:red", mfc=None if ok else "none")
+    shown = [i for i, p in enumerate(pts) if None not in p]
+    for ok, style, label in ((True, dict(color="tab:green"), "meets the spec (worst case)"),
+                             (False, dict(color="tab:red", mfc="none"), "breaks the spec")):
+        group = [i for i in shown if (not result.broken[i]) == ok]
+        if group:
+            ax.plot([pts[i][0] for i in group], [pts[i][1] for i in group], "o", ls="none",
+                    label=f"candidate: {label} ({len(group)})", **style)
     front = sorted((pts[i] for i in result.front if None not in pts[i]), key=lambda p: p[0])
     if front:
         ax.plot([p[0] for p in front], [p[1] for p in front], "k--", lw=1, label="Pareto front")
     if result.chosen is not None and None not in pts[result.chosen]:
         ax.plot(*pts[result.chosen], "o", ms=14, mfc="none", mec="k", label="chosen")
+    for key, line in (("settling_time_s_max", ax.axvline), ("vibration_settling_time_s_max",
+                                                            ax.axhline)):
+        if spec and key in spec:
+            line(spec[key], color="firebrick", ls=":", label=f"spec: {SPEC_KEYS[key]} <= "
+                                                              f"{spec[key]:g} s")
     ax.set_xlabel("worst settling time [s]")
     ax.set_ylabel("worst vibration settling time [s]")
-    unsettled = sum(1 for a, b in pts if a is None or b is None)
-    ax.set_title(title + (f" ({unsettled} candidates never settled: not shown)" if unsettled else ""),
-                 fontsize=9)
+    unsettled = len(pts) - len(shown)
+    ax.set_title(title + (f"\n({unsettled} candidates never settled: not shown)" if unsettled
+                          else ""), fontsize=10)
     ax.grid(True, alpha=0.3)
     if ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=8, loc="best")
     fig.tight_layout()
+    return fig
+
+
+def plot_tradeoff(result: TuneResult, path: str | Path, title: str,
+                  spec: Mapping[str, float] | None = None) -> None:
+    """:func:`tradeoff_figure` written to ``path`` (PNG)."""
+    import matplotlib.pyplot as plt
+    fig = tradeoff_figure(result, title, spec)
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -78,7 +78,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{len(result.candidates)} candidates on {result.engine}: "
           f"{result.runs_per_second:.2f} runs/s", file=sys.stderr)
     if args.plot:
-        plot_tradeoff(result, args.plot, f"{args.controller} on {args.params or 'Table I'}")
+        plot_tradeoff(result, args.plot, f"scenario {scenario.name}: controller "
+                      f"{args.controller}, plant {args.params or 'Table I'} (simulated)"
+                      + (f", {args.samples} uncertain links" if args.samples else ""), spec)
     if result.chosen is None:
         print("flexlink-tune: no candidate meets the spec in its worst case; no preset written",
               file=sys.stderr)

@@ -132,3 +132,90 @@ def test_bag_without_a_required_topic_gets_a_clear_error(tmp_path, capsys):
     assert report_main([str(bag2)]) == 2
     err = capsys.readouterr().err
     assert "no reference or reference_trajectory topic (the set-point" in err
+
+
+# ------------------------------------------------------------------ the report's figures
+def _series_with_solve_times(period_s=1e-3):
+    """The signals of _signals as a RunSeries, with an LQ node's 1 Hz solve-time summaries."""
+    from flexlink_bringup.bag_series import RunSeries
+    t, q, q_ref, torque, strain = _signals()
+    diag = {"/lq_node": {"solve_time.p50": [(1.0, 20e-6), (2.0, 21e-6)],
+                         "solve_time.p99": [(1.0, 60e-6), (2.0, 70e-6)],
+                         "solve_time.max": [(1.0, 90e-6), (2.0, 95e-6)],
+                         "solve_time.target": [(1.0, period_s), (2.0, period_s)]}}
+    return RunSeries(t, q, torque, strain, t, np.array([0.0, 0.5]), np.array([0.0, q_ref[-1]]),
+                     t, torque, t, strain, t, diagnostics=diag)
+
+
+def _legend(ax):
+    return [text.get_text() for text in ax.get_legend().get_texts()]
+
+
+def _span(patch) -> tuple[float, float]:
+    """(lowest, highest) data y of an axhspan."""
+    ys = patch.get_patch_transform().transform(patch.get_path().vertices)[:, 1]
+    return float(ys.min()), float(ys.max())
+
+
+def test_the_report_figures_name_the_run_and_draw_every_target_with_a_legend(tmp_path):
+    """Both figures: the title names the scenario, controller, estimator and plant (and, in
+    red, what cut the run short); every line and band has a legend entry; the targets are
+    where the metrics put them: the settling band +-2 % of the last step (0 -> 5 deg: 4.9 to
+    5.1 deg), the actuator limit +-L, the vibration band +-70 mV / gauge gain about the final
+    mean, the control period as the solve-time deadline. Sizes read back from the PNGs."""
+    import matplotlib.pyplot as plt
+    from PIL import Image
+
+    from flexlink_bringup.report_cli import response_figure, solve_time_figure
+    from flexlink_bringup.run_status import RunStatus, mark_bag
+    link = LinkParameters()
+    series = _series_with_solve_times()
+    status = RunStatus("interrupted", "interrupted by SIGINT", 130,
+                       {"scenario": "test1", "controller": "lq", "estimator": "kalman",
+                        "plant": "sim"})
+    fig = response_figure(series, status, link)
+    try:
+        title = fig._suptitle.get_text()
+        assert "scenario test1" in title and "controller lq" in title
+        assert "estimator kalman" in title and "plant sim" in title
+        assert "INTERRUPTED" in title and fig._suptitle.get_color() == "firebrick"
+        angle, torque, strain = fig.axes
+        assert _legend(angle) == ["hub angle q", "set-point", "settling band (±2 % of the last step)"]
+        assert _span(angle.patches[0]) == pytest.approx((4.9, 5.1), abs=1e-9)
+        assert _legend(torque) == ["applied", "commanded", f"torque limit ±{link.torque_limit:g} N m"]
+        limits = sorted(line.get_ydata()[0] for line in torque.lines[2:])
+        assert limits == [-link.torque_limit, link.torque_limit]
+        assert _legend(strain)[0] == "measured" and _legend(strain)[2] == "estimated"
+        assert _legend(strain)[1].startswith("vibration band (±70 mV")
+        half = 0.070 / link.strain_gauge_gain * 1e6
+        final = series.strain[series.t >= series.t[-1] - 0.5].mean() * 1e6
+        assert _span(strain.patches[0]) == pytest.approx((final - half, final + half), rel=1e-9)
+    finally:
+        plt.close(fig)
+    fig = solve_time_figure(series, status)
+    try:
+        assert "controller lq" in fig._suptitle.get_text()
+        (ax,) = fig.axes
+        assert _legend(ax) == ["p50", "p99", "max", "control period 1 ms (the deadline)"]
+        assert list(ax.lines[-1].get_ydata()) == [1.0, 1.0]           # [ms]
+    finally:
+        plt.close(fig)
+    # Through make_report: the bag's own status gives the title, and the PNGs have their size.
+    bag = tmp_path / "bag"
+    _write_bag(bag)
+    mark_bag(bag, status)
+    files = make_report(bag, tmp_path / "report")
+    with Image.open(files[1]) as im:
+        assert im.size == (900, 800)           # 9 x 8 in at 100 dpi
+
+
+def test_a_bag_without_a_run_status_says_so_in_the_title():
+    import matplotlib.pyplot as plt
+
+    from flexlink_bringup.report_cli import response_figure
+    fig = response_figure(_series_with_solve_times())
+    try:
+        assert fig._suptitle.get_text() == ("flexlink run: controller lq, plant unknown (the bag "
+                                            "holds no run status)")
+    finally:
+        plt.close(fig)

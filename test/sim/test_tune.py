@@ -53,3 +53,34 @@ def test_spec_and_pareto():
     assert violations({"settling_time_s": 0.5, "qp_failures": 2}, spec) == ["2 QP failures"]
     assert not violations({"settling_time_s": 0.5, "qp_failures": 0}, spec)
     assert pareto_front([(1, 3), (2, 2), (3, 1), (2, 3), (math.inf, 0.5)]) == [0, 1, 2, 4]
+
+
+def test_the_tradeoff_figure_names_every_marker_and_draws_the_spec_bounds():
+    """Four candidates: two meet the spec, one breaks it, one never settled (not drawn, said in
+    the title); the legend names each kind of marker with its count, the Pareto front, the
+    chosen one and both spec bounds, and the bounds are drawn at the spec's values."""
+    import matplotlib.pyplot as plt
+
+    from flexlink_sim.tune import TuneResult, tradeoff_figure
+    worst = [{"settling_time_s": 0.5, "vibration_settling_time_s": 0.8},
+             {"settling_time_s": 0.7, "vibration_settling_time_s": 0.6},
+             {"settling_time_s": 1.4, "vibration_settling_time_s": 0.5},
+             {"settling_time_s": None, "vibration_settling_time_s": 0.5}]
+    result = TuneResult([{}] * 4, worst, [[], [], ["settling_time_s = 1.4 > 1.0"], ["never"]],
+                        0, [0, 1, 2], 1.0, "local")
+    spec = {"settling_time_s_max": 1.0, "vibration_settling_time_s_max": 0.9}
+    fig = tradeoff_figure(result, "scenario s: controller lq, plant Table I", spec)
+    try:
+        (ax,) = fig.axes
+        labels = [t.get_text() for t in ax.get_legend().get_texts()]
+        assert labels == ["candidate: meets the spec (worst case) (2)",
+                          "candidate: breaks the spec (1)", "Pareto front", "chosen",
+                          "spec: settling_time_s <= 1 s", "spec: vibration_settling_time_s <= 0.9 s"]
+        assert "1 candidates never settled" in ax.get_title()
+        assert "controller lq" in ax.get_title()
+        bounds = {line.get_label(): (list(line.get_xdata()), list(line.get_ydata()))
+                  for line in ax.lines if line.get_label().startswith("spec:")}
+        assert bounds["spec: settling_time_s <= 1 s"][0] == [1.0, 1.0]
+        assert bounds["spec: vibration_settling_time_s <= 0.9 s"][1] == [0.9, 0.9]
+    finally:
+        plt.close(fig)
