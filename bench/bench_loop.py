@@ -377,6 +377,7 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
         m_first, m_last = mpc_windows[0][1], mpc_windows[-1][1]
         d_ans = _f(m_last, C.ANSWER_LATENCY_COUNT) - _f(m_first, C.ANSWER_LATENCY_COUNT)
         d_ans_over = _f(m_last, stat(C.ANSWER_LATENCY, "overruns")) - _f(m_first, stat(C.ANSWER_LATENCY, "overruns"))
+        d_stale = _f(m_last, C.STALE_ESTIMATES) - _f(m_first, C.STALE_ESTIMATES)
         answered = (d_ans / max(mpc_windows[-1][0] - mpc_windows[0][0], 1e-9)) / out["loop_rate_hz"]
         answered = min(answered, 1.0)    # the two window spans differ by a fraction of a sample
         on_time = answered * (1.0 - d_ans_over / max(d_ans, 1.0))
@@ -388,9 +389,9 @@ def run_loop(rate: float, duration: float, chain: str = "nodes", executor: str =
             "answered_pct": 100.0 * answered,
             "answered_late_pct": 100.0 * d_ans_over / max(d_ans, 1.0),
             # Estimates older than stale_after_periods on arrival (observed, never answered),
-            # per answered estimate, like answered_late_pct.
-            "stale_pct": 100.0 * (_f(m_last, C.STALE_ESTIMATES) - _f(m_first, C.STALE_ESTIMATES))
-                         / max(d_ans, 1.0),
+            # out of every estimate the controller took (answered + stale): 0..100 % (it was
+            # per answered estimate, and went to 5349 % once nearly none were answered).
+            "stale_pct": 100.0 * d_stale / max(d_ans + d_stale, 1.0),
             "latency_p50_ms": float(np.nanmedian(ans(stat(C.ANSWER_LATENCY, "p50")))),
             "latency_p99_ms": float(np.nanmedian(ans(stat(C.ANSWER_LATENCY, "p99")))),
             "latency_p99_worst_window_ms": float(np.nanmax(ans(stat(C.ANSWER_LATENCY, "p99")))),
