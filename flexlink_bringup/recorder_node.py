@@ -372,6 +372,10 @@ def _argv_to_ros_args(argv: list[str]) -> list[str]:
 
 def main(args=None) -> int:
     argv = list(sys.argv if args is None else args)
+    if {"-h", "--help"} & set(remove_ros_args(argv)[1:]):
+        # node_main's help lists the parameters; the two shorthands for them come first.
+        print("usage: recorder_node [BAG_DIR] [--storage sqlite3|mcap] [--ros-args ...]\n"
+              "  BAG_DIR and --storage set the parameters bag_path and storage\n", flush=True)
     # The events executor: the recorder only takes messages in and is not in the control loop;
     # with it the recorder needs ~5x less CPU (bench_recorder: 15 % instead of 79 % at
     # 5000 msg/s), CPU the 1 kHz loop on a 2-core machine does not have to spare.

@@ -80,7 +80,8 @@ def response_figure(series: RunSeries, status: RunStatus | None = None, link=Non
         if step is not None:
             half = np.degrees(SETTLE_BAND * abs(step[1] - step[0]))
             ax[0].axhspan(np.degrees(step[1]) - half, np.degrees(step[1]) + half, color="green",
-                          alpha=0.15, label=f"settling band (±{SETTLE_BAND * 100:g} % of the last step)")
+                          alpha=0.15,
+                          label=f"settling band (±{SETTLE_BAND * 100:g} % of the last step)")
     ax[0].set_ylabel("angle [deg]")
     ax[1].plot(series.t, series.effort, label="applied")
     if series.command.size:

@@ -25,7 +25,8 @@ from concurrent.futures import ThreadPoolExecutor
 from functools import lru_cache
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+from test_docs_links import ROOT, _pages
+
 VENV_BIN = Path(sys.executable).parent
 FENCE = re.compile(r"^[ \t]*```(\w*)\n(.*?)^[ \t]*```", re.S | re.M)
 INLINE_ROS2 = re.compile(r"`(ros2 [^`\n]+)`")
@@ -35,10 +36,8 @@ ROS2_CONTEXT_LINES = 6
 #: --help of a Python program on a loaded 2-core machine takes 1-2 s of CPU (its imports) and up
 #: to ~10 s of wall time at a load of 30; the bound only catches a hang.
 HELP_TIMEOUT_S = 300.0
-
-
-def _pages() -> list[Path]:
-    return [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md")), ROOT / "bench" / "README.md"]
+#: Parameters rclpy declares on every node itself (a node's --help lists only its own).
+RCLPY_PARAMETERS = {"use_sim_time"}
 
 
 def _executables() -> set[str]:
@@ -46,7 +45,8 @@ def _executables() -> set[str]:
     node-role table's entry points)."""
     tree = ast.parse((ROOT / "setup.py").read_text())
     commands = next(ast.literal_eval(node.value) for node in ast.walk(tree)
-                    if isinstance(node, ast.Assign) and getattr(node.targets[0], "id", "") == "COMMANDS")
+                    if isinstance(node, ast.Assign)
+                    and getattr(node.targets[0], "id", "") == "COMMANDS")
     sys.path.insert(0, str(ROOT))
     try:
         from flexlink_bringup.node_roles import entry_points
@@ -155,7 +155,8 @@ def test_every_option_and_parameter_in_the_docs_is_accepted():
     uses = [(page, line, cmd, *_program(cmd)) for page, line, cmd, _ in _commands()]
     uses = [u for u in uses if u[3] is not None]
     scripts = [u for u in uses if u[3].endswith(".py")]
-    missing_scripts = [f"{p}:{n}: {c}" for p, n, c, prog, _ in scripts if not (ROOT / prog).is_file()]
+    missing_scripts = [f"{p}:{n}: {c}" for p, n, c, prog, _ in scripts
+                       if not (ROOT / prog).is_file()]
     assert missing_scripts == [], "\n".join(missing_scripts)
     executables = _executables()
     unknown = [f"{p}:{n}: {c}" for p, n, c, prog, _ in uses
@@ -171,5 +172,6 @@ def test_every_option_and_parameter_in_the_docs_is_accepted():
         refused += [f"{page}:{line}: {opt} (not in {prog} --help): {cmd}" for opt in options
                     if not re.search(rf"(?<![\w-]){re.escape(opt)}(?![\w-])", text)]
         refused += [f"{page}:{line}: parameter {name} (not declared by {prog}): {cmd}"
-                    for name in params if not re.search(rf"^\s+{re.escape(name)}\b", text, re.M)]
+                    for name in params if name not in RCLPY_PARAMETERS
+                    and not re.search(rf"^\s+{re.escape(name)}\b", text, re.M)]
     assert refused == [], "\n".join(refused)

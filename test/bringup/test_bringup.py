@@ -674,3 +674,23 @@ def test_a_plant_out_of_its_deadline_budget_makes_the_run_invalid_whatever_ended
     other = status_of(SupervisedRun("child-exited", {"lq_node": DEADLINE_EXIT}, ["lq_node"], [],
                                     first_exit=("lq_node", DEADLINE_EXIT)), {})
     assert other.state == "failed"
+
+
+def test_a_composed_run_is_judged_by_the_signals_it_got_and_its_exit_code():
+    """--composed has one exit code for all its nodes (the largest a node set) and a list of
+    the signals the bring-up received: a signal makes it interrupted (128 + the signal, even
+    though the executor's orderly stop returns 0), the plant's deadline code 3 invalid, any
+    other non-zero code failed."""
+    import signal
+
+    from flexlink_bringup.runner import _composed_status
+    from flexlink_plant.deadline_budget import DEADLINE_EXIT
+    info = {"plant": "sim"}
+    interrupted = _composed_status(0, [signal.SIGTERM], info)
+    assert (interrupted.state, interrupted.exit_status) == ("interrupted", 143)
+    assert interrupted.reason == "interrupted by SIGTERM"
+    assert _composed_status(0, [], info).state == "finished"
+    invalid = _composed_status(DEADLINE_EXIT, [], info)
+    assert (invalid.state, invalid.exit_status) == ("invalid", 1)
+    assert "did not keep up" in invalid.reason
+    assert _composed_status(1, [], info).state == "failed"
