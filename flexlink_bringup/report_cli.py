@@ -133,7 +133,7 @@ def solve_time_figure(series: RunSeries, status: RunStatus | None = None):
     ax.set_xlabel("time since the first sample [s]")
     ax.set_title(f"{name}: solve time (1 s windows)", fontsize=10)
     _suptitle(fig, title, warning)
-    ax.legend(loc="best", fontsize=8)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)   # off the curves
     fig.tight_layout()
     return fig
 
