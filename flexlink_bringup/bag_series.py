@@ -234,7 +234,7 @@ def run_data(series: RunSeries, link=None, source: str = "bag"):
     import math
 
     from flexlink_control.metrics import DETECTION_BAND_VOLTS
-    from flexlink_control.run_data import RunData
+    from flexlink_control.run_data import RunData, link_vibration_dwell_s
     from flexlink_model import LinkParameters
 
     if series.t.size < 2:
@@ -266,6 +266,7 @@ def run_data(series: RunSeries, link=None, source: str = "bag"):
     return RunData(t, series.position[idx], series.reference_at(t), command, series.effort[idx],
                    strain, estimate, torque_limit=params.torque_limit,
                    strain_band=DETECTION_BAND_VOLTS / params.strain_gauge_gain,
+                   vibration_dwell_s=link_vibration_dwell_s(params),
                    controller=controller, source=source, status_counts=status_counts,
                    extra_metrics=extra, diagnostics=series.diagnostics,
                    start_time_s=series.start_time_s)

@@ -12,9 +12,12 @@ What is measured, and against what (docs/fidelity.md):
   measured steady-state error says nothing about the controller.
 - The vibration metric uses ``strain``, the measured strain (noise and all), because the paper
   reads its +-70 mV band on the measured signal; ``strain_true`` (simulation only) gives the
-  same metric on the noise-free strain beside it.
-- Every set-point step of a multi-step run is reported in ``steps``; the top-level step fields
-  are those of the last step (as the report of a single-step run expects).
+  same metric on the noise-free strain beside it. Both follow one rule for isolated peaks
+  (`vibration_settling_time`): the vibration is over when the strain has stayed inside the band
+  for a dwell time, and a brief excursion with a dwell inside the band on both sides is noise.
+- Every set-point step of a multi-step run is reported in ``steps``; the top level gives, for
+  each step metric, the worst over the steps, and ``worst_step`` the index in ``steps`` it
+  came from (a spec bounds every step, so the worst is what it is judged on).
 """
 from __future__ import annotations
 
@@ -24,6 +27,8 @@ from typing import Any
 import numpy as np
 
 __all__ = ["step_metrics", "METRIC_FIELDS", "STEP_FIELDS", "ENCODER_HALF_COUNT_DEG",
+           "vibration_settling_time", "vibration_dwell_s", "VIBRATION_DWELL_PERIODS",
+           "DEFAULT_VIBRATION_DWELL_S", "WORST_STEP_FIELDS",
            "HUB_RANGE_DEG", "DETECTION_BAND_VOLTS", "STRAIN_NOISE_VOLTS", "sustained_oscillation",
            "OSCILLATION_FIELDS", "OSCILLATION_MIN_CYCLES"]
 
@@ -32,7 +37,7 @@ ENCODER_HALF_COUNT_DEG = 360.0 / 16000.0 / 2.0
 #: Default mechanical range of the hub around the vertical [deg] (paper section III: about +-25).
 HUB_RANGE_DEG = 25.0
 
-#: Fields of one set-point step (an entry of ``steps``, and the top level for the last step).
+#: Fields of one set-point step (an entry of ``steps``).
 STEP_FIELDS = (
     "step_time_s", "step_from_deg", "step_to_deg", "rise_time_s", "overshoot_pct",
     "settling_time_s", "steady_state_error_deg", "peak_torque_nm", "vibration_settling_time_s",
@@ -60,12 +65,34 @@ OSCILLATION_SUSTAINED_RATIO = 0.8
 #: oscillation judged is 8 Hz, below every mode of the link with the hub held (16 Hz and up).
 OSCILLATION_MIN_CYCLES = 4.0
 
+#: Periods of the link's first flexible mode with the hub clamped that the strain must stay
+#: inside the band before the vibration counts as over (`vibration_settling_time`). Why: a
+#: vibration whose envelope is above the band leaves it at least once per period of the mode it
+#: rings in (on the side its offset favours), so a stretch inside the band longer than that
+#: period means the envelope is inside. Under position control the hub is held, and the link
+#: rings at or below its hub-clamped first mode (Table I: clamped 3.88 Hz, and Test 1's strain
+#: rings at 3.2 Hz; the hub-free 16.55 Hz mode is the hub swinging freely, not what a held hub
+#: shows). Two clamped periods cover a loop that rings down to half the clamped frequency, and
+#: stay below the 1.2 s between the drive's noise bursts, so one burst's peak is judged alone.
+VIBRATION_DWELL_PERIODS = 2.0
+#: The dwell of Table I's link [s]: 2 periods of its first hub-clamped mode, 3.879 Hz
+#: (`flexlink-modes`), used when a caller gives no link.
+DEFAULT_VIBRATION_DWELL_S = VIBRATION_DWELL_PERIODS / 3.879
+#: Step metrics whose worst over the steps is the top level's value; larger is worse, and None
+#: (never rose, never settled) worse than any number.
+WORST_STEP_FIELDS = (
+    "rise_time_s", "overshoot_pct", "settling_time_s", "steady_state_error_deg",
+    "steady_state_error_true_deg", "vibration_settling_time_s", "vibration_settling_time_true_s",
+    "strain_rms", "strain_rms_true",
+)
+
 METRIC_FIELDS = (
     "rise_time_s", "overshoot_pct", "settling_time_s", "steady_state_error_deg", "peak_torque_nm",
     "torque_limit_exceeded", "vibration_settling_time_s", "strain_rms", "estimation_error_rms",
     "solve_time_us_median", "solve_time_us_p99", "qp_failures", "steps", "range_exceeded",
     "max_abs_angle_deg", "encoder_resolution_floor_deg", "oscillating",
     "oscillation_frequency_hz", "oscillation_strain_amplitude", "oscillation_torque_amplitude_nm",
+    "worst_step", "vibration_dwell_s",
 )
 #: Fields of `sustained_oscillation` (also at the top level of `step_metrics`).
 OSCILLATION_FIELDS = ("oscillating", "oscillation_frequency_hz", "oscillation_strain_amplitude",
@@ -100,11 +127,79 @@ def _clean(value: float | None) -> float | None:
     return float(value)
 
 
-def _vibration(ta: np.ndarray, strain: np.ndarray, window: np.ndarray, band: float):
-    """(settling time into the +-band around the final mean, RMS about that mean)."""
+def vibration_dwell_s(first_mode_hz: float) -> float:
+    """The dwell [s] of `vibration_settling_time` for a link whose first flexible mode with the
+    hub clamped (`flexlink_model.modes.hub_clamped_modes`) is at ``first_mode_hz``:
+    `VIBRATION_DWELL_PERIODS` of its periods."""
+    if not (math.isfinite(first_mode_hz) and first_mode_hz > 0):
+        raise ValueError(f"first_mode_hz: must be a finite frequency > 0, got {first_mode_hz}")
+    return VIBRATION_DWELL_PERIODS / float(first_mode_hz)
+
+
+def vibration_settling_time(t: Any, deviation: Any, band: float, dwell_s: float) -> float | None:
+    """When the vibration is over: the end of the last excursion of ``deviation`` from
+    ``+-band`` that is not an isolated peak, once the signal has stayed inside for ``dwell_s``.
+
+    The samples outside the band are grouped into excursions: two outside samples less than
+    ``dwell_s`` apart belong to one. An excursion is an isolated peak, and ignored, when it
+    lasts less than ``dwell_s`` and the signal stays inside the band for at least ``dwell_s``
+    before it (after ``t[0]``) and after it (before the end). A vibration above the band leaves
+    it once every period of the mode it rings in, so its exits form one excursion until the
+    envelope falls inside; an exit that comes after a dwell of several periods inside the band,
+    alone, is noise (a person reading the figure ignores it the same way).
+
+    Parameters
+    ----------
+    t : array_like, shape (N,)
+        Sample times [s], increasing; times are returned from ``t[0]``.
+    deviation : array_like, shape (N,)
+        The signal minus the centre of the band.
+    band : float
+        Half-width of the band, > 0.
+    dwell_s : float
+        The dwell [s], >= 0 (0: the last exit, with no rule for isolated peaks).
+
+    Returns
+    -------
+    float or None
+        Time after ``t[0]`` of the first sample after the last counted excursion (0 when none
+        counts); None when the signal has not stayed inside the band for ``dwell_s`` after the
+        last counted excursion before the record ends (the vibration is not shown to be over).
+    """
+    t = _vector("t", t, None)
+    dev = _vector("deviation", deviation, t.size)
+    if not band > 0:
+        raise ValueError(f"band: must be > 0, got {band}")
+    if not (math.isfinite(dwell_s) and dwell_s >= 0):
+        raise ValueError(f"dwell_s: must be a finite number >= 0, got {dwell_s}")
+    outside = np.flatnonzero(~(np.abs(dev) <= band))      # NaN counts as outside
+    if outside.size == 0:
+        return 0.0
+    gaps = np.flatnonzero(np.diff(t[outside]) >= dwell_s) if dwell_s > 0 else np.arange(0)
+    firsts = np.concatenate([[0], gaps + 1])
+    lasts = np.concatenate([gaps, [outside.size - 1]])
+    end = None                            # index of the last sample of the last counted one
+    for a, b in zip(firsts[::-1], lasts[::-1]):
+        i0, i1 = outside[a], outside[b]
+        quiet_before = t[i0] - t[0] >= dwell_s
+        quiet_after = i1 + 1 < t.size and t[-1] - t[i1 + 1] >= dwell_s
+        if dwell_s > 0 and t[i1] - t[i0] < dwell_s and quiet_before and quiet_after:
+            continue                      # an isolated peak
+        end = i1
+        break
+    if end is None:
+        return 0.0
+    if end + 1 >= t.size or t[-1] - t[end + 1] < dwell_s:
+        return None
+    return float(t[end + 1] - t[0])
+
+
+def _vibration(ta: np.ndarray, strain: np.ndarray, window: np.ndarray, band: float,
+               dwell_s: float):
+    """(vibration settling time in the +-band around the final mean, RMS about that mean)."""
     centre = float(np.mean(strain[window]))
     dev = strain - centre
-    settle = _clean(_first_time_inside_for_good(ta, np.abs(dev) <= band))
+    settle = _clean(vibration_settling_time(ta, dev, band, dwell_s))
     return settle, float(np.sqrt(np.mean(dev ** 2))), dev
 
 
@@ -185,7 +280,7 @@ def sustained_oscillation(t: Any, strain: Any, torque: Any, *, noise_std: float,
 
 
 def _one_step(t, q, q_ref, torque, k0, k1, r_from, *, q_true, strain, strain_true,
-              strain_band, settle_band, steady_window_s) -> dict[str, Any]:
+              strain_band, settle_band, steady_window_s, dwell_s) -> dict[str, Any]:
     """Metrics of the step at sample k0, over the samples [k0, k1) until the next step."""
     seg = slice(k0, k1)
     t_step = float(t[k0])
@@ -214,12 +309,12 @@ def _one_step(t, q, q_ref, torque, k0, k1, r_from, *, q_true, strain, strain_tru
             np.degrees(np.mean(np.abs(q_true[seg][window] - r_to))))
     out["peak_torque_nm"] = float(np.max(np.abs(torque[seg])))
     if strain is not None:
-        settle, rms, _ = _vibration(ta, strain[seg], window, strain_band)
+        settle, rms, _ = _vibration(ta, strain[seg], window, strain_band, dwell_s)
         out["vibration_settling_time_s"], out["strain_rms"] = settle, rms
     else:
         out["vibration_settling_time_s"] = out["strain_rms"] = None
     if strain_true is not None:
-        settle, rms, _ = _vibration(ta, strain_true[seg], window, strain_band)
+        settle, rms, _ = _vibration(ta, strain_true[seg], window, strain_band, dwell_s)
         out["vibration_settling_time_true_s"], out["strain_rms_true"] = settle, rms
     return out
 
@@ -230,8 +325,9 @@ def step_metrics(t: Any, q: Any, q_ref: Any, torque: Any, strain: Any = None, *,
                  settle_band: float = 0.02, steady_window_s: float = 0.5,
                  q_true: Any = None, strain_true: Any = None,
                  hub_range_deg: float = HUB_RANGE_DEG,
-                 strain_noise_std: float | None = None) -> dict[str, Any]:
-    """Metrics of every set-point step of a run; the top level holds the last step's.
+                 strain_noise_std: float | None = None,
+                 vibration_dwell_s: float = DEFAULT_VIBRATION_DWELL_S) -> dict[str, Any]:
+    """Metrics of every set-point step of a run; the top level holds the worst step's.
 
     Parameters
     ----------
@@ -273,16 +369,22 @@ def step_metrics(t: Any, q: Any, q_ref: Any, torque: Any, strain: Any = None, *,
         The strain sensor's white-noise std [-], the floor of the oscillation metric. Default:
         ``STRAIN_NOISE_VOLTS`` scaled as ``strain_band`` is (``strain_band *
         STRAIN_NOISE_VOLTS / DETECTION_BAND_VOLTS``).
+    vibration_dwell_s : float
+        The dwell of `vibration_settling_time` [s]: the link's `vibration_dwell_s` (default:
+        Table I's, `DEFAULT_VIBRATION_DWELL_S`).
 
     Returns
     -------
     dict
-        Per step (``STEP_FIELDS``, in the list ``steps`` and, for the last step, at the top level):
+        Per step (``STEP_FIELDS``, in the list ``steps``):
         ``rise_time_s`` (10-90 %), ``overshoot_pct`` (of the step size), ``settling_time_s``
         (2 % band), ``steady_state_error_deg`` (mean |error| of ``q`` over the final window;
         ``steady_state_error_true_deg`` of ``q_true``), ``peak_torque_nm`` (over the step),
-        ``vibration_settling_time_s`` (last exit of the measured strain from the band),
-        ``strain_rms`` (about the final value). Over the run: ``peak_torque_nm``,
+        ``vibration_settling_time_s`` (`vibration_settling_time` of the measured strain),
+        ``strain_rms`` (about the final value). At the top level, each of
+        `WORST_STEP_FIELDS` is the worst over the steps (the largest; None, never reached,
+        before any number) and ``worst_step`` maps it to its step's index in ``steps`` (the
+        first such step on a tie); ``vibration_dwell_s`` is the dwell used. Over the run: ``peak_torque_nm``,
         ``torque_limit_exceeded``, ``range_exceeded``, ``max_abs_angle_deg``,
         ``encoder_resolution_floor_deg`` (half a count), ``estimation_error_rms`` (RMS of
         estimate - true over RMS of the true strain deviation, after the last step),
@@ -309,6 +411,9 @@ def step_metrics(t: Any, q: Any, q_ref: Any, torque: Any, strain: Any = None, *,
         raise ValueError(f"steady_window_s: must be a finite number > 0, got {steady_window_s}")
     if not hub_range_deg > 0:
         raise ValueError(f"hub_range_deg: must be > 0, got {hub_range_deg}")
+    if not (math.isfinite(vibration_dwell_s) and vibration_dwell_s >= 0):
+        raise ValueError(f"vibration_dwell_s: must be a finite number >= 0, got "
+                         f"{vibration_dwell_s}")
 
     changes = np.flatnonzero(np.diff(q_ref) != 0) + 1
     starts = [int(k) for k in changes] if changes.size else [0]
@@ -318,9 +423,20 @@ def step_metrics(t: Any, q: Any, q_ref: Any, torque: Any, strain: Any = None, *,
         r_from = float(q_ref[k0 - 1]) if k0 > 0 else float(q[0])
         steps.append(_one_step(t, q, q_ref, torque, k0, k1, r_from, q_true=q_true, strain=strain,
                                strain_true=strain_true, strain_band=strain_band,
-                               settle_band=settle_band, steady_window_s=steady_window_s))
+                               settle_band=settle_band, steady_window_s=steady_window_s,
+                               dwell_s=vibration_dwell_s))
 
-    out: dict[str, Any] = dict(steps[-1])
+    out: dict[str, Any] = {}
+    worst_step: dict[str, int] = {}
+    for key in WORST_STEP_FIELDS:
+        if key not in steps[0]:
+            continue
+        # None (never got there) ranks above every number; the first of equals wins.
+        rank = [math.inf if s[key] is None else s[key] for s in steps]
+        i = int(np.argmax(rank))
+        out[key], worst_step[key] = steps[i][key], i
+    out["worst_step"] = worst_step
+    out["vibration_dwell_s"] = float(vibration_dwell_s)
     out["peak_torque_nm"] = float(np.max(np.abs(torque)))
     out["torque_limit_exceeded"] = bool(np.max(np.abs(torque)) > torque_limit + 1e-9)
     angles = np.abs(q) if q_true is None else np.maximum(np.abs(q), np.abs(q_true))

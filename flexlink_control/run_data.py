@@ -15,9 +15,17 @@ from typing import Any
 
 import numpy as np
 
-from .metrics import HUB_RANGE_DEG, step_metrics
+from .metrics import DEFAULT_VIBRATION_DWELL_S, HUB_RANGE_DEG, step_metrics, vibration_dwell_s
 
-__all__ = ["RunData"]
+__all__ = ["RunData", "link_vibration_dwell_s"]
+
+
+def link_vibration_dwell_s(params) -> float:
+    """The vibration metric's dwell [s] for a link (`LinkParameters`): a few periods of its
+    first flexible mode with the hub clamped (`flexlink_control.metrics.vibration_dwell_s`)."""
+    from flexlink_model import FlexibleLinkModel
+    from flexlink_model.modes import hub_clamped_modes
+    return vibration_dwell_s(float(hub_clamped_modes(FlexibleLinkModel(params)).bending_hz[0]))
 
 
 @dataclass
@@ -44,6 +52,8 @@ class RunData:
         The actuator limit [N m] (``torque_limit_exceeded``).
     strain_band : float
         Half-width of the vibration detection band [-].
+    vibration_dwell_s : float
+        The vibration metric's dwell [s] (`link_vibration_dwell_s` of the link).
     controller : str or None
         Registry name of the controller, when known.
     source : str
@@ -76,6 +86,7 @@ class RunData:
     strain_estimate: np.ndarray
     torque_limit: float = math.inf
     strain_band: float = 1.4e-5
+    vibration_dwell_s: float = DEFAULT_VIBRATION_DWELL_S
     controller: str | None = None
     source: str = "offline"
     q_true: np.ndarray | None = None
@@ -113,6 +124,7 @@ class RunData:
                 solve_times_s=self.solve_time_s,
                 qp_failures=sum(v for k, v in self.status_counts.items() if k != "solved"),
                 torque_limit=self.torque_limit, strain_band=self.strain_band,
+                vibration_dwell_s=self.vibration_dwell_s,
                 hub_range_deg=HUB_RANGE_DEG)
             self._metrics.update(self.extra_metrics)
         return self._metrics

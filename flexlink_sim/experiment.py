@@ -25,7 +25,7 @@ from flexlink_control.controller_policy import STALE_AFTER_PERIODS, Answer, Cont
 from flexlink_control.estimator_policy import EstimatorPolicy
 from flexlink_control.lq import LQSettings
 from flexlink_control.metrics import DETECTION_BAND_VOLTS
-from flexlink_control.run_data import RunData
+from flexlink_control.run_data import RunData, link_vibration_dwell_s
 from flexlink_control.scenarios import Scenario
 from flexlink_model import FlexibleLinkModel, LinkParameters
 from flexlink_plant.plant_loop import PlantLoop
@@ -187,6 +187,7 @@ def run_closed_loop(scenario: Scenario, controller: Any = "mpc", *, settings: An
     return RunData(rec[:, 0], rec[:, 2], rec[:, 3], rec[:, 4], rec[:, 9], rec[:, 6], rec[:, 7],
                    torque_limit=plant_model.params.torque_limit,
                    strain_band=DETECTION_BAND_VOLTS / plant_model.params.strain_gauge_gain,
+                   vibration_dwell_s=link_vibration_dwell_s(plant_model.params),
                    controller=name, source="offline", q_true=rec[:, 1],
                    strain_true=rec[:, 5] - rec[0, 5], states=states, solve_time_s=rec[:, 8],
                    status_counts=dict(Counter(statuses)), wall_time_s=wall, extra_metrics=extra)

@@ -27,7 +27,8 @@ from flexlink_model.parameters import link_parameters
 
 from flexlink_control.run_data import RunData
 
-from .experiment import load_lq_settings, run_closed_loop, tune_lq_rise_time
+from .experiment import OfflineLoopError, load_lq_settings, run_closed_loop, tune_lq_rise_time
+from .rig import SimulationDiverged
 
 __all__ = ["main", "plot_runs"]
 
@@ -153,32 +154,46 @@ def main(argv: list[str] | None = None) -> int:
                       model=plant, controller_model=controller_model)
         given = {"mpc": args.mpc_settings, "lq": args.lq_settings}
         runs: dict[str, RunData] = {}
+        # A controller's run that fails (the plant diverged, the loop could not answer) is
+        # that controller's result: the others' runs go on and are kept.
+        failed: dict[str, str] = {}
         # --tune-lq tunes the LQ to the MPC's rise time: the MPC runs first then.
         for name in sorted(controllers, key=lambda c: args.tune_lq and c == "lq"):
             settings = given.get(name)
-            if args.tune_lq and name == "lq":
-                if runs["mpc"].metrics["rise_time_s"] is None:
-                    raise ValueError("--tune-lq: the MPC's response has no rise time to tune to "
-                                     "(the last step is zero or never reached 90 %)")
-                settings, rise = tune_lq_rise_time(
-                    runs["mpc"].metrics["rise_time_s"], scenario, load_lq_settings(settings),
-                    estimator=args.estimator, duration_s=args.duration, model=plant,
-                    controller_model=controller_model)
-                print(f"LQ tuned to rise time {rise:.3f} s: {settings.to_dict()}", file=sys.stderr)
-            runs[name] = run_closed_loop(scenario, name, settings=settings, **common)
+            try:
+                if args.tune_lq and name == "lq":
+                    if "mpc" in failed:
+                        failed[name] = ("not run: --tune-lq tunes the LQ to the MPC's rise time, "
+                                        "and the MPC's run failed")
+                        continue
+                    if runs["mpc"].metrics["rise_time_s"] is None:
+                        raise ValueError("--tune-lq: the MPC's response has no rise time to tune "
+                                         "to (a step is zero or never reached 90 %)")
+                    settings, rise = tune_lq_rise_time(
+                        runs["mpc"].metrics["rise_time_s"], scenario, load_lq_settings(settings),
+                        estimator=args.estimator, duration_s=args.duration, model=plant,
+                        controller_model=controller_model)
+                    print(f"LQ tuned to rise time {rise:.3f} s: {settings.to_dict()}",
+                          file=sys.stderr)
+                runs[name] = run_closed_loop(scenario, name, settings=settings, **common)
+            except (SimulationDiverged, OfflineLoopError, FloatingPointError) as exc:
+                failed[name] = f"{type(exc).__name__}: {exc}"
+                print(f"{name}: FAILED: {failed[name]}", file=sys.stderr)
     except (ValueError, OSError) as exc:
         print(f"flexlink-experiment: error: {exc}", file=sys.stderr)
         return 2
-    metrics = {name: _jsonable(r.metrics) for name, r in runs.items()}
+    metrics = {name: ({"failed": True, "error": failed[name]} if name in failed
+                      else {"failed": False, **_jsonable(runs[name].metrics)})
+               for name in controllers}
     text = json.dumps(metrics, indent=2)
     if args.json_path:
         Path(args.json_path).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json_path).write_text(text + "\n", encoding="utf-8")
     else:
         print(text)
-    if args.plot:
+    if args.plot and runs:
         plot_runs(runs, args.plot, f"scenario {scenario.name}", plant_params.strain_gauge_gain)
-    if args.animate:
+    if args.animate and runs:
         try:
             _animate(runs, Path(args.animate))
         except ValueError as exc:
@@ -198,7 +213,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{name}: ENDS IN A SUSTAINED OSCILLATION at {m['oscillation_frequency_hz']:.1f} "
                   f"Hz (torque +-{m['oscillation_torque_amplitude_nm']:.2g} N m, strain "
                   f"+-{m['oscillation_strain_amplitude']:.2g})", file=sys.stderr)
-    return 1 if any(r.metrics["oscillating"] for r in runs.values()) else 0
+    if failed:
+        print(f"flexlink-experiment: {len(failed)} of {len(controllers)} controller run(s) "
+              f"failed: {', '.join(sorted(failed))} (the JSON has each one's reason)",
+              file=sys.stderr)
+    return 1 if failed or any(r.metrics["oscillating"] for r in runs.values()) else 0
 
 
 def _monte_carlo(args, argv) -> int:

@@ -400,7 +400,7 @@ def test_short_lockstep_run_records_a_consistent_bag_and_report(concurrent_runs)
     report = os.path.join(os.path.dirname(bag), "report")
     metrics = json.loads(open(os.path.join(report, "metrics.json")).read())
     assert set(METRIC_FIELDS) <= set(metrics)
-    assert metrics["step_to_deg"] == pytest.approx(3.0)
+    assert metrics["steps"][0]["step_to_deg"] == pytest.approx(3.0)
     assert os.path.getsize(os.path.join(report, "response.png")) > 10_000
     assert "[bringup] report:" in output
     # Diagnostics: on the absolute /diagnostics, named by node and namespace, each with what

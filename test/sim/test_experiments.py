@@ -1,6 +1,7 @@
 """The paper's experiments reproduced offline: plant (nonlinear, sensors) + observer + controller."""
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -61,7 +62,9 @@ def test_the_elastic_weight_is_what_damps_the_lq_vibration(lq_vs_mpc):
 def test_a_multi_step_run_reports_every_step_and_a_hub_that_left_the_range(tmp_path):
     """0 -> +20 -> -22 -> +3 deg: three steps reported; the LQ overshoots the -22 deg step by
     ~18 % of its 42 deg, past the rig's -25 deg stop, and the flag says so (checked against the
-    recorded true angle)."""
+    recorded true angle). The top level is the worst step of each metric, not the last: the
+    42 deg step (-22 deg) rises slowest (0.28 s against 0.24 s for the others: the torque
+    limit), and the first overshoots most."""
     steps = tmp_path / "multi.yaml"
     steps.write_text("duration_s: 6.0\ncontrollers: [lq]\nsteps:\n  - {t: 0.0, q_ref_deg: 0.0}\n"
                      "  - {t: 0.5, q_ref_deg: 20.0}\n  - {t: 2.5, q_ref_deg: -22.0}\n"
@@ -70,7 +73,12 @@ def test_a_multi_step_run_reports_every_step_and_a_hub_that_left_the_range(tmp_p
     m = res.metrics
     assert [round(s["step_to_deg"], 6) for s in m["steps"]] == [20.0, -22.0, 3.0]
     assert [round(s["step_from_deg"], 6) for s in m["steps"]] == [0.0, 20.0, -22.0]
-    assert m["steps"][-1]["rise_time_s"] == m["rise_time_s"]
+    assert m["worst_step"]["rise_time_s"] == 1 and m["worst_step"]["overshoot_pct"] == 0
+    assert m["rise_time_s"] == max(s["rise_time_s"] for s in m["steps"])
+    assert m["rise_time_s"] > m["steps"][-1]["rise_time_s"]
+    assert m["overshoot_pct"] == max(s["overshoot_pct"] for s in m["steps"])
+    for key, i in m["worst_step"].items():
+        assert m[key] == m["steps"][i][key], key
     true_max = float(np.degrees(np.abs(res.q_true)).max())
     assert true_max > 25.0 and m["range_exceeded"] is True
     assert m["max_abs_angle_deg"] >= true_max
@@ -161,3 +169,32 @@ def test_cli_refuses_tune_lq_without_both_controllers(capsys):
     """--tune-lq without an MPC to tune to, or without an LQ to tune, could not take effect."""
     assert main(["--scenario", "lq-vs-mpc", "--controllers", "lq", "--tune-lq", "--no-progress"]) == 2
     assert "needs both mpc and lq" in capsys.readouterr().err
+
+
+def test_a_controller_whose_run_diverges_is_reported_and_the_others_kept(tmp_path, capsys):
+    """On a glass-fibre link with almost no damping (alpha 0, beta 5e-6; the file's 0.3 and
+    2e-4 otherwise), an LQ with gains far beyond its preset's (r 1e-4, angle weight 1e8) pumps
+    the link's modes at the torque limit until an elastic displacement passes the simulator's
+    0.5 m (about 1.1 s after the step): SimulationDiverged. The MPC's run of the same command
+    is kept whole, the LQ's entry says why it failed, the exit code is 1 and the command ends
+    without a traceback (main returns)."""
+    from flexlink_model import load_parameters
+    link = tmp_path / "glass_light.yaml"
+    save_parameters(load_parameters(Path(__file__).resolve().parents[2] / "config"
+                                    / "link_glass_fibre.yaml").replace(
+        rayleigh_alpha=0.0, rayleigh_beta=5e-6), link)
+    wild = tmp_path / "lq_wild.yaml"
+    wild.write_text("q_weights: [1.0e+9, 1.0e+8]\nintegral_weight: 1.0e+8\nr_weight: 1.0e-4\n"
+                    "torque_min: -10.0\ntorque_max: 10.0\ntorque_rate_max: 10.0\n"
+                    "feedforward: true\n")
+    out = tmp_path / "m.json"
+    code = main(["--scenario", "test1", "--controllers", "mpc", "lq", "--params", str(link),
+                 "--lq-settings", str(wild), "--duration", "2", "--no-progress",
+                 "--json", str(out)])
+    assert code == 1
+    data = json.loads(out.read_text())
+    assert data["lq"]["failed"] is True and data["lq"]["error"].startswith("SimulationDiverged")
+    assert "elastic displacement" in data["lq"]["error"]
+    assert data["mpc"]["failed"] is False and data["mpc"]["rise_time_s"] is not None
+    assert len(data["mpc"]["steps"]) == 1
+    assert "1 of 2 controller run(s) failed: lq" in capsys.readouterr().err
