@@ -141,12 +141,13 @@ def vibration_settling_time(t: Any, deviation: Any, band: float, dwell_s: float)
     ``+-band`` that is not an isolated peak, once the signal has stayed inside for ``dwell_s``.
 
     The samples outside the band are grouped into excursions: two outside samples less than
-    ``dwell_s`` apart belong to one. An excursion is an isolated peak, and ignored, when it
-    lasts less than ``dwell_s`` and the signal stays inside the band for at least ``dwell_s``
-    before it (after ``t[0]``) and after it (before the end). A vibration above the band leaves
-    it once every period of the mode it rings in, so its exits form one excursion until the
-    envelope falls inside; an exit that comes after a dwell of several periods inside the band,
-    alone, is noise (a person reading the figure ignores it the same way).
+    ``dwell_s`` apart belong to one, so an excursion has at least ``dwell_s`` inside the band
+    on both sides (but at the ends of the record). An excursion is an isolated peak, and
+    ignored, when it lasts less than ``dwell_s`` and the signal stayed inside the band for at
+    least ``dwell_s`` before it (after ``t[0]``). A vibration above the band leaves it once
+    every period of the mode it rings in, so its exits form one excursion until the envelope
+    falls inside; an exit that comes after a dwell of several periods inside the band, alone,
+    is noise (a person reading the figure ignores it the same way, also at the record's end).
 
     Parameters
     ----------
@@ -181,9 +182,7 @@ def vibration_settling_time(t: Any, deviation: Any, band: float, dwell_s: float)
     end = None                            # index of the last sample of the last counted one
     for a, b in zip(firsts[::-1], lasts[::-1]):
         i0, i1 = outside[a], outside[b]
-        quiet_before = t[i0] - t[0] >= dwell_s
-        quiet_after = i1 + 1 < t.size and t[-1] - t[i1 + 1] >= dwell_s
-        if dwell_s > 0 and t[i1] - t[i0] < dwell_s and quiet_before and quiet_after:
+        if dwell_s > 0 and t[i1] - t[i0] < dwell_s and t[i0] - t[0] >= dwell_s:
             continue                      # an isolated peak
         end = i1
         break

@@ -11,6 +11,7 @@ from rosbags.typesys import Stores, get_typestore
 from flexlink_bringup.report_cli import main as report_main
 from flexlink_bringup.report_cli import make_report
 from flexlink_control.metrics import step_metrics
+from flexlink_control.run_data import link_vibration_dwell_s
 from flexlink_model import LinkParameters
 
 TS = get_typestore(Stores.ROS2_JAZZY)
@@ -70,7 +71,8 @@ def test_metrics_equal_step_metrics_of_the_recorded_signals(tmp_path, storage, t
     t, q, q_ref, torque, strain = _signals()
     p = LinkParameters()
     expected = step_metrics(t, q, q_ref, torque, strain, torque_limit=p.torque_limit,
-                            strain_band=0.070 / p.strain_gauge_gain)
+                            strain_band=0.070 / p.strain_gauge_gain,
+                            vibration_dwell_s=link_vibration_dwell_s(p))
     # Every step's fields too (one step here); the bag stores float64 and ns stamps: times
     # come back to 1 ns, values exactly.
     assert len(metrics["steps"]) == len(expected["steps"]) == 1

@@ -173,9 +173,9 @@ def test_a_slow_ringing_is_not_split_into_isolated_peaks():
 def test_the_dwell_rule_for_peaks_late_excursions_and_the_end_of_the_record():
     """Band 1, dwell 0.5 s, a signal inside but for what is placed: a lone peak with 1 s inside
     on both sides is ignored; a peak 0.3 s (within the dwell) after the last vibration exit
-    belongs to it; an excursion that lasts longer than the dwell counts wherever it is; a
-    peak in the last dwell of the record cannot be shown isolated, and a vibration not yet
-    inside for the dwell is not over (None)."""
+    belongs to it; an excursion that lasts longer than the dwell counts wherever it is; a lone
+    peak in the last dwell of the record is still a lone peak; a vibration not yet inside for
+    the dwell is not over (None)."""
     from flexlink_control.metrics import vibration_settling_time
     t = np.arange(0, 5, 1e-3)
     at = lambda s: int(round(s / 1e-3))   # noqa: E731
@@ -189,7 +189,7 @@ def test_the_dwell_rule_for_peaks_late_excursions_and_the_end_of_the_record():
     y = x.copy(); y[at(2.0):at(2.6)] = 2.0     # 0.6 s outside: a real excursion
     assert vibration_settling_time(t, y, 1.0, 0.5) == pytest.approx(2.6)
     y = x.copy(); y[at(4.8)] = 2.0             # a peak 0.2 s before the end
-    assert vibration_settling_time(t, y, 1.0, 0.5) is None
+    assert vibration_settling_time(t, y, 1.0, 0.5) == pytest.approx(0.4)
     y = x.copy(); y[:at(4.7)] = 2.0            # inside for only the last 0.3 s
     assert vibration_settling_time(t, y, 1.0, 0.5) is None
     y = np.zeros_like(t); y[at(0.1)] = 2.0     # a single peak 0.1 s after the step: the

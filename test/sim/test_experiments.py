@@ -28,6 +28,12 @@ def lq_vs_mpc():
 @pytest.mark.parametrize("name", ["test1", "test2"])
 def test_table_ii_tests_meet_the_paper_claims(name):
     m = run_closed_loop(PRESETS[name], "mpc", duration_s=5.0).metrics
+    # The simulated gauge (12 mV rms, the band 5.8 sigma above it): the measured vibration time
+    # lies within one dwell (0.52 s) of the noise-free one, the margin of the dwell rule (a
+    # noise exit within a dwell of the vibration's end belongs to it; a later lone one is not
+    # counted): 0.01-0.06 s later over 6 noise seeds of 10 s runs, 0.19 s in this 5 s run.
+    late = m["vibration_settling_time_s"] - m["vibration_settling_time_true_s"]
+    assert abs(late) <= m["vibration_dwell_s"]
     assert len(m["steps"]) == 1 and m["range_exceeded"] is False
     assert m["steady_state_error_deg"] < TWO_COUNTS_DEG          # measured (encoder)
     assert m["steady_state_error_true_deg"] < TWO_COUNTS_DEG
@@ -36,6 +42,31 @@ def test_table_ii_tests_meet_the_paper_claims(name):
     assert m["vibration_settling_time_s"] is not None and m["vibration_settling_time_s"] < 3.0
     assert m["estimation_error_rms"] < 0.3  # observer strain vs true strain, relative RMS
     assert m["qp_failures"] <= 5
+
+
+@pytest.mark.parametrize("name", ["test1", "test2"])
+def test_the_measured_vibration_time_ignores_isolated_noise_peaks_on_a_noisy_gauge(name):
+    """A gauge noisier than the simulated one (20 mV rms white, the +-70 mV band 3.5 sigma
+    above it: a white-noise sample outside the band every ~2 s, the bursts more often): the
+    last exit from the band (no dwell) is a noise peak seconds after the vibration ended,
+    while the dwell rule's measured time stays within one dwell (0.52 s) of the noise-free one.
+    One dwell is the margin: a noise exit within a dwell of the vibration's end belongs to it
+    (it cannot be told apart), a later lone one is ignored. Seed 0, the first tried (on seeds
+    1-3 the rule gave 0.06-0.32 s, but 1.4 s (Test 1) and 1.7 s (Test 2) on seed 3, where noise
+    exits chained less than a dwell apart: docs/fidelity.md)."""
+    from flexlink_control.metrics import vibration_settling_time
+    from flexlink_sim.rig import RigConfig
+    from flexlink_sim.sensors import StrainNoise
+    run = run_closed_loop(PRESETS[name], "mpc", duration_s=5.0,
+                          rig_config=RigConfig(seed=0, noise=StrainNoise(white_std_v=0.02)))
+    m = run.metrics
+    late = m["vibration_settling_time_s"] - m["vibration_settling_time_true_s"]
+    assert abs(late) <= m["vibration_dwell_s"]
+    k0 = int(np.flatnonzero(np.diff(run.q_ref))[-1]) + 1
+    t, strain = run.t[k0:] - run.t[k0], run.strain[k0:]
+    deviation = strain - strain[t >= t[-1] - 0.5].mean()
+    last_exit = vibration_settling_time(t, deviation, run.strain_band, 0.0)
+    assert last_exit - m["vibration_settling_time_true_s"] > 2.0
 
 
 @pytest.mark.parametrize("variant", ["lq", "lq_angle_only"])
