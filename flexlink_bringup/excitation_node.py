@@ -43,7 +43,8 @@ PARAMETERS = [
     ParameterSpec("control_period", 1.0e-3, "sample period [s] (same as the plant's)",
                   min_value=1.0e-4, max_value=0.1, read_only=True),
     ParameterSpec("kind", "chirp", "experiment: decay (a tap, then the hold alone), chirp "
-                  "(log sine sweep f0_hz..f1_hz) or prbs (bit rate f1_hz)", choices=KINDS,
+                  "(log sine sweep f0_hz..f1_hz), prbs (bit rate f1_hz) or ramps (the hold's set-point "
+                  "at two speeds each way)", choices=KINDS,
                   read_only=True),
     ParameterSpec("q_op_deg", 0.0, "operating angle the hold keeps [deg]",
                   min_value=-HUB_LIMIT_DEG, max_value=HUB_LIMIT_DEG, read_only=True),

@@ -14,7 +14,7 @@ What is measured, and against what (docs/fidelity.md):
   reads its +-70 mV band on the measured signal; ``strain_true`` (simulation only) gives the
   same metric on the noise-free strain beside it. Both follow one rule for isolated peaks
   (`vibration_settling_time`): the vibration is over when the strain has stayed inside the band
-  for a dwell time, and a brief excursion with a dwell inside the band on both sides is noise.
+  for a dwell time, and a brief excursion after a dwell inside the band is noise.
 - Every set-point step of a multi-step run is reported in ``steps``; the top level gives, for
   each step metric, the worst over the steps, and ``worst_step`` the index in ``steps`` it
   came from (a spec bounds every step, so the worst is what it is judged on).

@@ -5,7 +5,12 @@ and adds an excitation torque to the hold's command:
 
 - ``decay``: a short torque pulse (a tap), then the hold alone: the link rings down freely;
 - ``chirp``: a sine sweeping logarithmically from ``f0`` to ``f1``;
-- ``prbs``: a pseudo-random binary sequence (maximum-length, 9-bit LFSR, seeded start).
+- ``prbs``: a pseudo-random binary sequence (maximum-length, 9-bit LFSR, seeded start);
+- ``ramps``: the hold's set-point moves back and forth around the operating angle, each way
+  first slowly and then four times as fast (:data:`RAMPS_SEGMENTS`), the rigid link's inertia
+  torque fed forward: the hub turns at distinct constant speeds in both directions, so the
+  Coulomb friction (a constant torque against the motion) and the viscous one (proportional to
+  the speed) change apart.
 
 The amplitudes come from the link: each signal is first run through the linear model with the
 hold closed around it (``amplitude_for``) and scaled so that the hub stays within ``+-q_margin_deg``
@@ -27,18 +32,18 @@ from typing import Sequence
 
 import numpy as np
 
-from flexlink_model import FlexibleLinkModel
+from flexlink_model import FlexibleLinkModel, LinkParameters
 
 __all__ = ["Experiment", "IDENTIFY_PRESET", "HoldController", "excitation", "amplitude_for",
            "ExcitationPolicy", "EXPERIMENT_PRESETS", "experiments_from", "distinct_samples",
            "run_experiment", "Recording", "write_bag", "read_bag", "HUB_LIMIT_DEG",
-           "GAUGE_RANGE_VOLTS", "run_preset"]
+           "GAUGE_RANGE_VOLTS", "run_preset", "reference", "random_rig"]
 
 #: The identification runs keep the hub inside +-20 deg (the rig's range is +-25 deg).
 HUB_LIMIT_DEG = 20.0
 #: Output range of the strain amplifier [V] (HBM KWS 3073 class: +-10 V).
 GAUGE_RANGE_VOLTS = 10.0
-KINDS = ("decay", "chirp", "prbs")
+KINDS = ("decay", "chirp", "prbs", "ramps")
 
 
 @dataclass(frozen=True)
@@ -47,10 +52,11 @@ class Experiment:
 
     Attributes
     ----------
-    kind : {"decay", "chirp", "prbs"}
+    kind : {"decay", "chirp", "prbs", "ramps"}
     q_op_deg : float
-        Operating angle the hold keeps [deg], |q_op| < 20.
+        Operating angle the hold keeps [deg], |q_op| < 20 (ramps: the centre of the motion).
     duration_s : float
+        ramps: at least 3 s (0.2 s at rest, the segments, 0.8 s of ring-down).
     f0_hz, f1_hz : float
         Chirp band (chirp) or PRBS bit rate f1 (prbs, bit time 1 / f1).
     pulse_s : float
@@ -86,12 +92,18 @@ class Experiment:
                                                   and self.amplitude_nm > 0):
             raise ValueError(f"amplitude_nm = {self.amplitude_nm}: must be > 0 (or None: "
                              f"chosen from the link)")
+        if self.kind == "ramps" and self.duration_s < 3.0:
+            raise ValueError(f"duration_s = {self.duration_s}: ramps need at least 3 s (0.2 s "
+                             f"at rest, the segments, 0.8 s of ring-down)")
         if not (1 <= int(self.seed) <= 511):
             raise ValueError(f"seed = {self.seed}: the PRBS start state must be in 1..511")
 
 
 #: The preset ``identify``: a tap at one angle, then a chirp and a PRBS at two others, so that
 #: the gravity moment (known from geometry and mass) separates torque gain, offset and inertia.
+#: The ``ramps`` kind is not in it: added to it on the test rig (random_rig 2026) it leaves the
+#: frictions' linearised correlation at -0.96 (`tools/friction_separability.py`), and their
+#: error there is the fit's, not the data's (docs/identification-uncertainty.md).
 IDENTIFY_PRESET: tuple[Experiment, ...] = (
     Experiment("decay", q_op_deg=0.0, duration_s=4.0),
     Experiment("chirp", q_op_deg=8.0, duration_s=8.0),
@@ -187,10 +199,62 @@ def _prbs(n: int, bit_steps: int, seed: int) -> np.ndarray:
     return out
 
 
+#: Time the ramps spend at rest before the first segment and after the last [s].
+RAMPS_LEAD_S, RAMPS_TAIL_S = 0.2, 0.8
+
+
+#: The ramps' speed profile: (speed, share of the moving time) per segment. Each direction
+#: turns first slowly then four times as fast, with no reversal between the two: the Coulomb
+#: torque stays while the viscous one changes by a factor 4. (Measured on the test rig through
+#: the output-error fit's sensitivities, the two estimates from this run alone still correlate
+#: at -0.98: the hold's 1 Hz loop filters both torques alike; docs/identification-uncertainty.md.)
+RAMPS_SEGMENTS = ((-1.0, 0.2), (-4.0, 0.05), (1.0, 0.4), (4.0, 0.1), (-1.0, 0.2), (-4.0, 0.05))
+
+
+def _ramps_shape(exp: Experiment, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(angle, speed, acceleration) of the ramps' set-point, per sample, scaled so that the
+    acceleration peaks at 1: the speeds of :data:`RAMPS_SEGMENTS` between a rest of
+    ``RAMPS_LEAD_S`` and one of ``RAMPS_TAIL_S``, smoothed over 0.1 s (a Hann window) so the
+    corners ask a finite torque; the segments' constant-speed middles stay."""
+    n = int(round(exp.duration_s / dt))
+    moving = exp.duration_s - RAMPS_LEAD_S - RAMPS_TAIL_S
+    shares = np.array([share for _, share in RAMPS_SEGMENTS])
+    ends = RAMPS_LEAD_S + moving * np.cumsum(shares) / shares.sum()
+    t = np.arange(n) * dt
+    speed = np.zeros(n)
+    start = RAMPS_LEAD_S
+    for (v, _), end in zip(RAMPS_SEGMENTS, ends):
+        speed[(t >= start) & (t < end)] = v
+        start = end
+    width = max(3, int(round(0.1 / dt)) | 1)
+    window = np.hanning(width + 2)[1:-1]
+    speed = np.convolve(speed, window / window.sum(), mode="same")
+    angle = np.concatenate([[0.0], np.cumsum(speed[:-1]) * dt])
+    accel = np.gradient(speed, dt)
+    peak = float(np.max(np.abs(accel)))
+    return angle / peak, speed / peak, accel / peak
+
+
+def reference(exp: Experiment, dt: float, amplitude: float, inertia: float
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """(angle [rad], speed [rad/s]) the hold follows, relative to the operating angle, per
+    sample: zero but for ``ramps``, whose set-point moves so that a rigid link of ``inertia``
+    [kg m^2] needs ``amplitude`` [N m] at the peak of its acceleration (the excitation torque
+    of :func:`excitation`, fed forward)."""
+    n = int(round(exp.duration_s / dt))
+    if exp.kind != "ramps":
+        return np.zeros(n), np.zeros(n)
+    angle, speed, _ = _ramps_shape(exp, dt)
+    return amplitude * angle / inertia, amplitude * speed / inertia
+
+
 def excitation(exp: Experiment, dt: float, amplitude: float = 1.0) -> np.ndarray:
-    """The excitation torque [N m] at the samples k dt, k = 0 .. duration/dt - 1."""
+    """The excitation torque [N m] at the samples k dt, k = 0 .. duration/dt - 1 (ramps: the
+    feed-forward of the rigid link's inertia torque along :func:`reference`)."""
     n = int(round(exp.duration_s / dt))
     t = np.arange(n) * dt
+    if exp.kind == "ramps":
+        return amplitude * _ramps_shape(exp, dt)[2]
     if exp.kind == "decay":
         # The tap comes after 0.2 s of hold, so the record starts at rest.
         return np.where((t >= 0.2) & (t < 0.2 + exp.pulse_s), amplitude, 0.0)
@@ -218,9 +282,10 @@ def _linear_peaks(model: FlexibleLinkModel, exp: Experiment, dt: float) -> tuple
     nq = model.q_index
     x = np.zeros(lin.A.shape[0])
     sig = excitation(exp, dt, 1.0)
+    ref_q, ref_v = reference(exp, dt, 1.0, model.params.rigid_inertia)
     peak_q = peak_s = peak_u = 0.0
-    for u_ex in sig:
-        u = -hold.kp * x[nq] - hold.kd * x[-1] + u_ex
+    for u_ex, rq, rv in zip(sig, ref_q, ref_v):
+        u = -hold.kp * (x[nq] - rq) - hold.kd * (x[-1] - rv) + u_ex
         peak_u = max(peak_u, abs(u))
         x = lin.A @ x + lin.B[:, 0] * u
         peak_q = max(peak_q, abs(x[nq]))
@@ -289,6 +354,8 @@ class ExcitationPolicy:
         self.amplitude = (exp.amplitude_nm if exp.amplitude_nm is not None
                           else amplitude_for(model, exp, dt))
         self.signal = excitation(exp, dt, self.amplitude)
+        self.reference, self.reference_speed = reference(exp, dt, self.amplitude,
+                                                         model.params.rigid_inertia)
         self.hold = HoldController(model, math.radians(exp.q_op_deg), dt=dt)
         self.torque_limit = float(model.params.torque_limit)
 
@@ -304,7 +371,8 @@ class ExcitationPolicy:
             raise ValueError(f"sample index {k}: must be >= 0")
         if k >= len(self.signal):
             return None
-        u = self.hold.command(position, velocity) + self.signal[k]
+        u = (self.hold.command(position - self.reference[k], velocity - self.reference_speed[k])
+             + self.signal[k])
         return float(min(max(u, -self.torque_limit), self.torque_limit))
 
 
@@ -424,3 +492,21 @@ def run_preset(model: FlexibleLinkModel, out_dir: str | Path,
         write_bag(rec, p)
         paths.append(p)
     return paths
+
+
+def random_rig(nominal: LinkParameters, seed: int) -> LinkParameters:
+    """A synthetic rig of known truth around ``nominal``, drawn with ``seed``: EJ +-10 % (Young's
+    modulus with it, the section as measured), alpha and beta +-30 %, hub inertia +-30 %, torque
+    gain +-10 %, viscous friction 0.01-0.05 N m s, Coulomb friction 0.02-0.1 N m and torque
+    offset +-0.1 N m (the size a direct drive shows). The rigs of the identification tests
+    and of the coverage study (``tools/identification_coverage.py``)."""
+    rng = np.random.default_rng(seed)
+    f = lambda lo, hi: 1 + rng.uniform(lo, hi)  # noqa: E731
+    ej = nominal.flexural_stiffness * f(-0.1, 0.1)
+    return nominal.replace(
+        flexural_stiffness=ej, young_modulus=nominal.young_modulus * ej / nominal.flexural_stiffness,
+        rayleigh_alpha=nominal.rayleigh_alpha * f(-0.3, 0.3),
+        rayleigh_beta=nominal.rayleigh_beta * f(-0.3, 0.3),
+        hub_inertia=nominal.hub_inertia * f(-0.3, 0.3),
+        hub_viscous_friction=rng.uniform(0.01, 0.05), hub_coulomb_friction=rng.uniform(0.02, 0.1),
+        torque_gain=f(-0.1, 0.1), torque_offset=rng.uniform(-0.1, 0.1))

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from flexlink_model import FlexibleLinkModel, LinkParameters
+from flexlink_sim.identification import random_rig
 
 #: The covariances identify reports (flexlink_sim.identify._covariance).
 METHODS = ("white", "block", "shift")
@@ -45,20 +46,6 @@ NAMED = {
     "drive gain": {"torque_gain": 1.12, "torque_offset": 0.08, "hub_viscous_friction": 0.02,
                    "hub_coulomb_friction": 0.05},
 }
-
-
-def random_rig(nominal: LinkParameters, seed: int) -> LinkParameters:
-    """The rigs of test_identification._true_rig (same distribution)."""
-    rng = np.random.default_rng(seed)
-    f = lambda lo, hi: 1 + rng.uniform(lo, hi)  # noqa: E731
-    ej = nominal.flexural_stiffness * f(-0.1, 0.1)
-    return nominal.replace(
-        flexural_stiffness=ej, young_modulus=nominal.young_modulus * ej / nominal.flexural_stiffness,
-        rayleigh_alpha=nominal.rayleigh_alpha * f(-0.3, 0.3),
-        rayleigh_beta=nominal.rayleigh_beta * f(-0.3, 0.3),
-        hub_inertia=nominal.hub_inertia * f(-0.3, 0.3),
-        hub_viscous_friction=rng.uniform(0.01, 0.05), hub_coulomb_friction=rng.uniform(0.02, 0.1),
-        torque_gain=f(-0.1, 0.1), torque_offset=rng.uniform(-0.1, 0.1))
 
 
 def named_rig(nominal: LinkParameters, name: str) -> LinkParameters:

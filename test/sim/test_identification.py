@@ -14,7 +14,8 @@ import pytest
 
 from flexlink_model import FlexibleLinkModel, LinkParameters, load_parameters
 from flexlink_sim.identification import (GAUGE_RANGE_VOLTS, HUB_LIMIT_DEG, IDENTIFY_PRESET,
-                                         Experiment, read_bag, run_experiment, write_bag)
+                                         Experiment, random_rig, read_bag, run_experiment,
+                                         write_bag)
 from flexlink_sim.identify import identify, nrmse, simulate_recording
 from flexlink_sim.rig import RigConfig
 
@@ -35,6 +36,37 @@ def test_identify_preset_stays_inside_the_hub_range_and_the_gauge_range(link):
         # (4000 cpr x 4 = 0.0225 deg each) and the strain leaves the +-70 mV detection band.
         assert np.ptp(np.degrees(rec.position)) > 20 * 0.0225, exp.kind
         assert np.max(np.abs(rec.strain)) * params.strain_gauge_gain > 0.07, exp.kind
+
+
+@pytest.mark.parametrize("link", ["table1", "aluminium"])
+def test_ramps_turn_the_hub_at_distinct_constant_speeds_within_the_budget(link):
+    """The ramps experiment (not in the preset; an experiments file adds it), 8 s: on the
+    nonlinear rig the hub stays in range, the strain in the gauge's range and no command
+    reaches the torque limit; the hub turns at two distinct speeds in each direction: the
+    median speed over the middle half of each segment has the plan's sign, and the fast
+    segments are at least 3 times the slow ones of the same direction (planned 4: the hold, at
+    1 Hz, lags each change by about its 0.3 s time constant, and the short fast segments feel
+    it most)."""
+    from flexlink_sim.identification import RAMPS_LEAD_S, RAMPS_SEGMENTS, RAMPS_TAIL_S
+    params = (LinkParameters() if link == "table1"
+              else load_parameters(CONFIG / "link_aluminium_payload.yaml"))
+    exp = Experiment("ramps", q_op_deg=0.0, duration_s=8.0)
+    rec = run_experiment(FlexibleLinkModel(params), exp, rig_config=RigConfig(seed=3))
+    assert np.max(np.abs(np.degrees(rec.position))) < HUB_LIMIT_DEG
+    assert np.max(np.abs(rec.strain)) * params.strain_gauge_gain < GAUGE_RANGE_VOLTS
+    assert np.max(np.abs(rec.effort)) < params.torque_limit
+    shares = np.array([share for _, share in RAMPS_SEGMENTS])
+    moving = exp.duration_s - RAMPS_LEAD_S - RAMPS_TAIL_S
+    ends = RAMPS_LEAD_S + moving * np.cumsum(shares) / shares.sum()
+    starts = np.concatenate([[RAMPS_LEAD_S], ends[:-1]])
+    speeds = {}
+    for (v, _), a, b in zip(RAMPS_SEGMENTS, starts, ends):
+        middle = (rec.t > a + 0.25 * (b - a)) & (rec.t < b - 0.25 * (b - a))
+        speed = float(np.median(rec.velocity[middle]))
+        assert np.sign(speed) == np.sign(v), (v, speed)
+        speeds.setdefault(v, []).append(abs(speed))
+    for direction in (1.0, -1.0):
+        assert min(speeds[4.0 * direction]) >= 3.0 * max(speeds[direction]), speeds
 
 
 def test_bag_round_trip_and_replay(tmp_path):
@@ -70,25 +102,10 @@ def test_experiment_settings_are_validated(kwargs, match):
         Experiment(**kwargs)
 
 
-def _true_rig(nominal: LinkParameters, seed: int) -> LinkParameters:
-    """A rig that differs from the nominal: EJ +-10 %, alpha and beta +-30 %, hub inertia
-    +-30 %, torque gain +-10 %, friction and offset of the size a direct drive shows."""
-    rng = np.random.default_rng(seed)
-    f = lambda lo, hi: 1 + rng.uniform(lo, hi)  # noqa: E731
-    ej = nominal.flexural_stiffness * f(-0.1, 0.1)
-    return nominal.replace(
-        flexural_stiffness=ej, young_modulus=nominal.young_modulus * ej / nominal.flexural_stiffness,
-        rayleigh_alpha=nominal.rayleigh_alpha * f(-0.3, 0.3),
-        rayleigh_beta=nominal.rayleigh_beta * f(-0.3, 0.3),
-        hub_inertia=nominal.hub_inertia * f(-0.3, 0.3),
-        hub_viscous_friction=rng.uniform(0.01, 0.05), hub_coulomb_friction=rng.uniform(0.02, 0.1),
-        torque_gain=f(-0.1, 0.1), torque_offset=rng.uniform(-0.1, 0.1))
-
-
 @pytest.fixture(scope="module")
 def identified():
     nominal = LinkParameters()
-    truth = _true_rig(nominal, 2026)
+    truth = random_rig(nominal, 2026)
     model = FlexibleLinkModel(truth)
     recs = [run_experiment(model, e, rig_config=RigConfig(seed=i))
             for i, e in enumerate(IDENTIFY_PRESET)]
