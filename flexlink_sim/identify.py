@@ -276,20 +276,6 @@ def _spectral_start(nominal: LinkParameters, recs: Sequence[Recording]) -> LinkP
     return start
 
 
-#: Where the fit starts a friction that the link file leaves at 0 [N m s/rad, N m]: a direct
-#: drive's size (Coulomb 0.5 % of a 10 N m limit, viscous the same torque at 2.5 rad/s). From 0,
-#: on its bound, the solver left the Coulomb friction there (90-97 % low on the test rig, the
-#: residual at its answer 1e2-1e4 times the truth's); from here the same fit converged in 26
-#: evaluations with Coulomb +1.2 %, viscous -15 % (docs/identification-uncertainty.md).
-FRICTION_START = {"hub_viscous_friction": 0.02, "hub_coulomb_friction": 0.05}
-
-
-def _friction_start(start: LinkParameters) -> LinkParameters:
-    """``start`` with each friction it has at 0 moved to :data:`FRICTION_START` (the search box
-    still reaches 0)."""
-    return start.replace(**{k: v for k, v in FRICTION_START.items() if getattr(start, k) == 0.0})
-
-
 class _Problem:
     """The output-error problem on a set of recordings: the parameter map theta -> link, its
     bounds, the weighted residuals, and the solver run. ``weights`` (per recording: hub angle,
@@ -373,7 +359,7 @@ class _Problem:
         return np.concatenate(out)
 
     def solve(self, theta0: np.ndarray, max_nfev: int, pool, verbose: int = 0):
-        # dogbox, not trf: a friction may start at 0, on its lower bound, and trf's scaling by
+        # dogbox, not trf: the frictions start at 0, on their lower bound, and trf's scaling by
         # the distance to the bound freezes a variable that starts there (a short recording's fit
         # did not move from its start in 8 evaluations; dogbox converged in 6). On the long
         # identify preset both reach the same optimum.
@@ -524,7 +510,7 @@ def identify(recordings: Sequence[Recording], nominal: LinkParameters, *,
     names = dict(FITTED)
     if fit_tip_mass:
         names.update(OPTIONAL)
-    start = _friction_start(_spectral_start(nominal, recordings))
+    start = _spectral_start(nominal, recordings)
     strain_scale = max(float(np.std(r.strain)) for r in recordings) or 1e-6
     problem = _Problem(recordings, start, names, fit_strain_gauge, strain_scale,
                        nominal.torque_limit)

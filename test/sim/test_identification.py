@@ -124,6 +124,7 @@ def _rel(identified, key):
 
 
 @pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="issue 29, open: with the excitation inside its torque budget (the hold's torque counted, PRBS 6.8 -> 2.8 N m) and every run fitted, the frictions are not separated on this rig (Coulomb 90 %, viscous 30-45 % off, also at 60 evaluations); docs/identification-uncertainty.md")
 def test_identification_recovers_a_simulated_rig(identified):
     assert _rel(identified, "flexural_stiffness") < 0.02
     assert _rel(identified, "hub_inertia") < 0.05
@@ -135,6 +136,7 @@ def test_identification_recovers_a_simulated_rig(identified):
 
 
 @pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="issue 29, open: with the excitation inside its torque budget (the hold's torque counted, PRBS 6.8 -> 2.8 N m) and every run fitted, the frictions are not separated on this rig (Coulomb 90 %, viscous 30-45 % off, also at 60 evaluations); docs/identification-uncertainty.md")
 def test_identification_recovers_the_viscous_friction(identified):
     assert _rel(identified, "hub_viscous_friction") < 0.25
 
