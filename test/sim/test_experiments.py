@@ -1,6 +1,7 @@
 """The paper's experiments reproduced offline: plant (nonlinear, sensors) + observer + controller."""
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -27,6 +28,12 @@ def lq_vs_mpc():
 @pytest.mark.parametrize("name", ["test1", "test2"])
 def test_table_ii_tests_meet_the_paper_claims(name):
     m = run_closed_loop(PRESETS[name], "mpc", duration_s=5.0).metrics
+    # The simulated gauge (12 mV rms, the band 5.8 sigma above it): the measured vibration time
+    # lies within one dwell (0.52 s) of the noise-free one, the margin of the dwell rule (a
+    # noise exit within a dwell of the vibration's end belongs to it; a later lone one is not
+    # counted): 0.01-0.06 s later over 6 noise seeds of 10 s runs, 0.19 s in this 5 s run.
+    late = m["vibration_settling_time_s"] - m["vibration_settling_time_true_s"]
+    assert abs(late) <= m["vibration_dwell_s"]
     assert len(m["steps"]) == 1 and m["range_exceeded"] is False
     assert m["steady_state_error_deg"] < TWO_COUNTS_DEG          # measured (encoder)
     assert m["steady_state_error_true_deg"] < TWO_COUNTS_DEG
@@ -35,6 +42,31 @@ def test_table_ii_tests_meet_the_paper_claims(name):
     assert m["vibration_settling_time_s"] is not None and m["vibration_settling_time_s"] < 3.0
     assert m["estimation_error_rms"] < 0.3  # observer strain vs true strain, relative RMS
     assert m["qp_failures"] <= 5
+
+
+@pytest.mark.parametrize("name", ["test1", "test2"])
+def test_the_measured_vibration_time_ignores_isolated_noise_peaks_on_a_noisy_gauge(name):
+    """A gauge noisier than the simulated one (20 mV rms white, the +-70 mV band 3.5 sigma
+    above it: a white-noise sample outside the band every ~2 s, the bursts more often): the
+    last exit from the band (no dwell) is a noise peak seconds after the vibration ended,
+    while the dwell rule's measured time stays within one dwell (0.52 s) of the noise-free one.
+    One dwell is the margin: a noise exit within a dwell of the vibration's end belongs to it
+    (it cannot be told apart), a later lone one is ignored. Seed 0, the first tried (on seeds
+    1-3 the rule gave 0.06-0.32 s, but 1.4 s (Test 1) and 1.7 s (Test 2) on seed 3, where noise
+    exits chained less than a dwell apart: docs/fidelity.md)."""
+    from flexlink_control.metrics import vibration_settling_time
+    from flexlink_sim.rig import RigConfig
+    from flexlink_sim.sensors import StrainNoise
+    run = run_closed_loop(PRESETS[name], "mpc", duration_s=5.0,
+                          rig_config=RigConfig(seed=0, noise=StrainNoise(white_std_v=0.02)))
+    m = run.metrics
+    late = m["vibration_settling_time_s"] - m["vibration_settling_time_true_s"]
+    assert abs(late) <= m["vibration_dwell_s"]
+    k0 = int(np.flatnonzero(np.diff(run.q_ref))[-1]) + 1
+    t, strain = run.t[k0:] - run.t[k0], run.strain[k0:]
+    deviation = strain - strain[t >= t[-1] - 0.5].mean()
+    last_exit = vibration_settling_time(t, deviation, run.strain_band, 0.0)
+    assert last_exit - m["vibration_settling_time_true_s"] > 2.0
 
 
 @pytest.mark.parametrize("variant", ["lq", "lq_angle_only"])
@@ -61,7 +93,9 @@ def test_the_elastic_weight_is_what_damps_the_lq_vibration(lq_vs_mpc):
 def test_a_multi_step_run_reports_every_step_and_a_hub_that_left_the_range(tmp_path):
     """0 -> +20 -> -22 -> +3 deg: three steps reported; the LQ overshoots the -22 deg step by
     ~18 % of its 42 deg, past the rig's -25 deg stop, and the flag says so (checked against the
-    recorded true angle)."""
+    recorded true angle). The top level is the worst step of each metric, not the last: the
+    42 deg step (-22 deg) rises slowest (0.28 s against 0.24 s for the others: the torque
+    limit), and the first overshoots most."""
     steps = tmp_path / "multi.yaml"
     steps.write_text("duration_s: 6.0\ncontrollers: [lq]\nsteps:\n  - {t: 0.0, q_ref_deg: 0.0}\n"
                      "  - {t: 0.5, q_ref_deg: 20.0}\n  - {t: 2.5, q_ref_deg: -22.0}\n"
@@ -70,7 +104,12 @@ def test_a_multi_step_run_reports_every_step_and_a_hub_that_left_the_range(tmp_p
     m = res.metrics
     assert [round(s["step_to_deg"], 6) for s in m["steps"]] == [20.0, -22.0, 3.0]
     assert [round(s["step_from_deg"], 6) for s in m["steps"]] == [0.0, 20.0, -22.0]
-    assert m["steps"][-1]["rise_time_s"] == m["rise_time_s"]
+    assert m["worst_step"]["rise_time_s"] == 1 and m["worst_step"]["overshoot_pct"] == 0
+    assert m["rise_time_s"] == max(s["rise_time_s"] for s in m["steps"])
+    assert m["rise_time_s"] > m["steps"][-1]["rise_time_s"]
+    assert m["overshoot_pct"] == max(s["overshoot_pct"] for s in m["steps"])
+    for key, i in m["worst_step"].items():
+        assert m[key] == m["steps"][i][key], key
     true_max = float(np.degrees(np.abs(res.q_true)).max())
     assert true_max > 25.0 and m["range_exceeded"] is True
     assert m["max_abs_angle_deg"] >= true_max
@@ -188,3 +227,32 @@ def test_cli_settings_flags_come_from_the_controller_registry(tmp_path, monkeypa
     # The whole metrics differ (the angle metrics alone may not: the encoder quantises the hub
     # angle to 0.0225 deg, and a 3 deg step can peak at the same count with both presets).
     assert runs["lq"] != runs["lq_angle_only"]
+
+
+def test_a_controller_whose_run_diverges_is_reported_and_the_others_kept(tmp_path, capsys):
+    """On a glass-fibre link with almost no damping (alpha 0, beta 5e-6; the file's 0.3 and
+    2e-4 otherwise), an LQ with gains far beyond its preset's (r 1e-4, angle weight 1e8) pumps
+    the link's modes at the torque limit until an elastic displacement passes the simulator's
+    0.5 m (about 1.1 s after the step): SimulationDiverged. The MPC's run of the same command
+    is kept whole, the LQ's entry says why it failed, the exit code is 1 and the command ends
+    without a traceback (main returns)."""
+    from flexlink_model import load_parameters
+    link = tmp_path / "glass_light.yaml"
+    save_parameters(load_parameters(Path(__file__).resolve().parents[2] / "config"
+                                    / "link_glass_fibre.yaml").replace(
+        rayleigh_alpha=0.0, rayleigh_beta=5e-6), link)
+    wild = tmp_path / "lq_wild.yaml"
+    wild.write_text("q_weights: [1.0e+9, 1.0e+8]\nintegral_weight: 1.0e+8\nr_weight: 1.0e-4\n"
+                    "torque_min: -10.0\ntorque_max: 10.0\ntorque_rate_max: 10.0\n"
+                    "feedforward: true\n")
+    out = tmp_path / "m.json"
+    code = main(["--scenario", "test1", "--controllers", "mpc", "lq", "--params", str(link),
+                 "--lq-settings", str(wild), "--duration", "2", "--no-progress",
+                 "--json", str(out)])
+    assert code == 1
+    data = json.loads(out.read_text())
+    assert data["lq"]["failed"] is True and data["lq"]["error"].startswith("SimulationDiverged")
+    assert "elastic displacement" in data["lq"]["error"]
+    assert data["mpc"]["failed"] is False and data["mpc"]["rise_time_s"] is not None
+    assert len(data["mpc"]["steps"]) == 1
+    assert "1 of 2 controller run(s) failed: lq" in capsys.readouterr().err
