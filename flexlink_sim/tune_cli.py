@@ -108,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{len(result.candidates)} candidates on {result.engine}: "
           f"{result.runs_per_second:.2f} runs/s", file=sys.stderr)
     if args.plot:
-        plot_tradeoff(result, args.plot, f"scenario {scenario.name}: controller "
+        plot_tradeoff(result, args.plot, f"moves {', '.join(result.moves)}: controller "
                       f"{args.controller}, plant {args.params or 'Table I'} (simulated)"
                       + (f", {args.samples} uncertain links" if args.samples else ""), spec)
     if result.chosen is None:
