@@ -279,7 +279,7 @@ def test_bringup_marks_only_estimator_and_controllers_restartable(capsys):
     from flexlink_bringup import bringup, node_roles
     assert bringup.main(["--restart-policy", "restart", "--dry-run"]) == 0
     assert "restart policy restart (at most 3 per node)" in capsys.readouterr().out
-    assert set(node_roles.RESTARTABLE) == {"estimator_node", "mpc_node", "lq_node"}
+    assert set(node_roles.RESTARTABLE) == {"estimator_node", "mpc_node", "lq_node", "controller_node"}
 
 
 def test_bringup_gives_the_real_time_set_up_to_the_loop_nodes_only(capsys):

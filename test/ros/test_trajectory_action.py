@@ -9,6 +9,7 @@ base (``flexlink_ros.controller_node_base``), so mpc_node serves the same action
 from __future__ import annotations
 
 import math
+import re
 
 import pytest
 
@@ -159,6 +160,11 @@ def test_a_cancel_mid_move_holds_the_current_angle(rig):
     assert probe.spin_until(lambda: tap.get("trajectory_goals.canceled") == "1")
     hold = float(tap.get("reference_rad"))
     assert start - 3 * DEG > hold > -10 * DEG + 1 * DEG, (start, hold)
+    # The estimate the hold was taken from may reach this probe after the status that reports
+    # the cancel (two topics, no order between them): wait until the probe holds the sample the
+    # result names ("canceled at t = ... s", 4 decimals of a 1 ms grid).
+    t_cancel = float(re.search(r"canceled at t = ([0-9.]+) s", got.result.error_string).group(1))
+    assert probe.spin_until(lambda: estimates[-1][0] >= t_cancel - 1e-9, START_TIMEOUT_S)
     assert min(abs(q - hold) for _, q in estimates) <= 5e-6 * abs(hold)
     # One second of simulated time later the link is there.
     q = _wait_samples_past(rig, estimates[-1][0] + 1.0)
