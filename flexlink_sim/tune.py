@@ -160,8 +160,8 @@ _STEP_KEYS = tuple(SPEC_KEYS.values())
 def worst_step(outcomes, places: Sequence[str] | None = None) -> dict:
     """Worst case of runs over every step of every run.
 
-    For each per-step metric of :data:`SPEC_KEYS` its largest value over the entries of each
-    run's ``metrics["steps"]`` (None when a step never reached it), with ``worst_at`` naming
+    For each per-step metric of :data:`SPEC_KEYS` its largest value over the runs' worst steps
+    (each run's top level, ``step_metrics``; None when a step never reached it), with ``worst_at`` naming
     where (``places[i]`` of the run, and the step's set-point change); over the runs the most QP
     failures, the largest peak torque, and whether any run left the torque limits or ends in a
     sustained oscillation. A run that stopped with an error makes the whole case that error.
@@ -172,17 +172,18 @@ def worst_step(outcomes, places: Sequence[str] | None = None) -> dict:
     worst_at: dict[str, str] = {}
     for i, o in enumerate(outcomes):
         place = places[i] if places is not None else f"run {i}"
-        for step in o.metrics.get("steps", []):
-            what = (f"{place}, step {step['step_from_deg']:+.0f} -> "
-                    f"{step['step_to_deg']:+.0f} deg")
-            for key in _STEP_KEYS:
-                value = step.get(key)
-                if worst[key] is None:
-                    continue
-                if value is None:
-                    worst[key], worst_at[key] = None, what
-                elif value > worst[key]:
-                    worst[key], worst_at[key] = value, what
+        m = o.metrics
+        # A run's top level already holds its worst step per metric (step_metrics), with
+        # ``worst_step`` pointing into ``steps``: only the worst over the runs is left to find.
+        for key in _STEP_KEYS:
+            if worst[key] is None or key not in m.get("worst_step", {}):
+                continue
+            value = m[key]
+            if value is None or value > worst[key]:
+                step = m["steps"][m["worst_step"][key]]
+                worst[key] = value
+                worst_at[key] = (f"{place}, step {step['step_from_deg']:+.0f} -> "
+                                 f"{step['step_to_deg']:+.0f} deg")
     for key in _STEP_KEYS:
         if worst[key] == -math.inf:       # no step in any run (a scenario without a change)
             worst[key] = None
