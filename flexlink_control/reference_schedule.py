@@ -33,7 +33,6 @@ class ReferenceSchedule:
         self._times: list[float] = []
         self._values: list[float] = []
         self._before: float | None = None    # in force before the schedule's first time
-        self._last: float | None = None      # the value of the last look-up of this source
         self._index = -1    # the schedule entry the last look-up found (-1: before the first)
 
     @property
@@ -46,7 +45,7 @@ class ReferenceSchedule:
             raise ValueError(f"set-point must be finite, got {value!r}")
         self._constant = float(value)
         self._times, self._values = [], []
-        self._before = self._last = None
+        self._before = None
         self._index = -1
 
     def set_schedule(self, start: float, offsets: Sequence[float], values: Sequence[float]) -> None:
@@ -69,16 +68,18 @@ class ReferenceSchedule:
         self._constant = None
         self._times = [float(start) + float(o) for o in offsets]
         self._values = [float(v) for v in values]
-        self._before, self._last = before, None
+        self._before = before
         self._index = -1
 
     def _in_force(self) -> float | None:
-        """The set-point in force now: the constant, else the last one looked up in the
-        schedule, else (not looked up yet) what is in force before its first time."""
+        """The set-point in force now: the constant, else the schedule's entry the last
+        look-up found, else what is in force before its first time."""
         if self._constant is not None:
             return self._constant
-        if self._last is not None or not self._times:
-            return self._last
+        if not self._times:
+            return None
+        if self._index >= 0:
+            return self._values[self._index]
         return self._before if self._before is not None else self._values[0]
 
     def at(self, stamp: float) -> float | None:
@@ -100,8 +101,5 @@ class ReferenceSchedule:
             i += 1
         self._index = i
         if i >= 0:
-            value = self._values[i]
-        else:
-            value = self._before if self._before is not None else self._values[0]
-        self._last = value
-        return value
+            return self._values[i]
+        return self._before if self._before is not None else self._values[0]
