@@ -91,12 +91,12 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, ParameterError, OSError) as exc:
         print(f"flexlink-tune: error: {exc}", file=sys.stderr)
         return 2
-    print(f"worst step of each candidate over the moves {', '.join(result.moves)} and every "
-          f"simulated plant; linear check on {result.linear_plants} plants", file=sys.stderr)
     from flexlink_control.robustness import LINEAR_FORMS
     from .tune import NO_LINEAR_CHECK
-    if args.controller not in LINEAR_FORMS:
-        print(NO_LINEAR_CHECK.format(controller=args.controller), file=sys.stderr)
+    linear = (f"linear check on {result.linear_plants} plants" if args.controller in LINEAR_FORMS
+              else NO_LINEAR_CHECK.format(controller=args.controller))
+    print(f"worst step of each candidate over the moves {', '.join(result.moves)} and every "
+          f"simulated plant; {linear}", file=sys.stderr)
     for i, (c, w, b) in enumerate(zip(result.candidates, result.worst, result.broken)):
         mark = "*" if i == result.chosen else ("P" if i in result.front else " ")
         knobs = {k: c[k] for k in ("q_weights", "prediction_horizon", "integral_weight") if k in c}
