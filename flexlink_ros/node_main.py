@@ -56,7 +56,7 @@ import traceback
 from typing import Callable, Sequence
 
 __all__ = ["run", "run_composed", "CONFIG_ERROR_EXIT", "node_parameters", "help_text",
-           "namespace_remaps", "NAMESPACED_ABSOLUTE_TOPICS"]
+           "namespace_remaps", "composed_node_kwargs", "NAMESPACED_ABSOLUTE_TOPICS"]
 
 CONFIG_ERROR_EXIT = 2
 SPIN_TIMEOUT_S = 0.1
@@ -116,6 +116,17 @@ def _ros_args_namespace(argv: Sequence[str]) -> str | None:
     from .params import ros_assignments
     given = [value for name, value in ros_assignments(argv, ("-r", "--remap")) if name == "__ns"]
     return given[-1] if given else None
+
+
+def composed_node_kwargs(kwargs: dict) -> dict:
+    """A composed node's constructor arguments with the :func:`namespace_remaps` of its own
+    ``cli_args``: in one process each node carries its namespace in its own arguments (the
+    process has none), so without them a composed rig in a namespace would publish on the
+    root's ``/clock`` and ``/diagnostics``, shared with every other rig of the domain."""
+    cli_args = kwargs.get("cli_args")
+    if not cli_args:
+        return kwargs
+    return {**kwargs, "cli_args": list(cli_args) + namespace_remaps(["node", *cli_args])}
 
 
 def namespace_remaps(argv: Sequence[str]) -> list[str]:
@@ -293,7 +304,7 @@ def run_composed(factories: Sequence[tuple[Callable[..., object], dict]],
     try:
         try:
             for factory, kwargs in factories:
-                nodes.append(factory(context=context, **kwargs))
+                nodes.append(factory(context=context, **composed_node_kwargs(kwargs)))
         except _configuration_errors() as exc:
             name = getattr(factory, "__name__", str(factory))
             msg = f"{name}: configuration error: {exc}"
