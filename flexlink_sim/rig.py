@@ -114,6 +114,11 @@ class SimulatedRig:
         self._pending_torque = 0.0
         self._applied = 0.0
         self._bias_volts = 0.0
+        # Read once here, not per sample through their attribute chains and properties: step
+        # and _sample run every period (model and config are immutable).
+        self._q_index, self._n_elastic = model.q_index, model.n_elastic
+        self._gauge_gain = model.params.strain_gauge_gain
+        self._drive = model.params.applied_torque
         self.reset(0.0)
         # The first integrator step in a process loads (or compiles) the numba kernel, ~170 ms:
         # taken here on a throwaway integrator, so that a real-time run's first period is not.
@@ -161,7 +166,8 @@ class SimulatedRig:
         such messages before they get here; this is the last line of defence).
         """
         if math.isfinite(torque_command):
-            command = self.saturate(torque_command)
+            limit = self.torque_limit     # self.saturate, inline (this runs every period)
+            command = float(min(max(torque_command, -limit), limit))
         else:
             command = self._pending_torque
         if self.config.computation_delay:
@@ -171,17 +177,18 @@ class SimulatedRig:
         x = self.true_state
         # The drive turns the command into torque through its calibration; the command is what
         # the rig reports as effort, as the real bridge can only report what it asked for.
-        drive_torque = self.model.applied_torque(self._applied)
+        drive_torque = self._drive(self._applied)      # model.applied_torque
+        cfg = self.config
         try:
-            x, largest = self.integrator.hold(x, drive_torque, self.config.substeps)
+            x, largest = self.integrator.hold(x, drive_torque, cfg.substeps)
         except FloatingPointError as exc:
             raise SimulationDiverged(f"at t = {self.t:.4f} s: {exc}") from exc
-        if largest > self.config.divergence_limit_m:
+        if largest > cfg.divergence_limit_m:
             raise SimulationDiverged(
                 f"at t = {self.t:.4f} s an elastic displacement reached {largest:.3g} m "
                 f"(limit {self.config.divergence_limit_m} m): the simulation is not physical")
         self.true_state = x
-        self.t += self.config.dt
+        self.t += cfg.dt
         return self._sample()
 
     @property
@@ -192,15 +199,16 @@ class SimulatedRig:
 
     def _sample(self) -> Sample:
         x = self.true_state
-        q = float(x[self.model.q_index])
-        count = self.encoder.counts(q)
-        position = self.encoder.angle(count)
+        q = float(x[self._q_index])
+        encoder = self.encoder
+        count = encoder.counts(q)
+        position = encoder.angle(count)
         # strain_row . u directly: this runs every sample, model.strain's checks cost as much
         # (and ndarray.dot, the same BLAS dot as @ on 1-D arrays, without the matmul ufunc's
         # dispatch overhead)
-        true_strain = float(self._strain_row.dot(x[:self.model.n_elastic]))
+        true_strain = float(self._strain_row.dot(x[:self._n_elastic]))
         volts = self.strain_gauge.volts(true_strain, self.t)
-        gain = self.model.params.strain_gauge_gain
+        gain = self._gauge_gain
         # positional (t, encoder_count, position, velocity, effort, strain, strain_volts,
         # true_state, true_strain): keyword parsing costs as much as the rest, every sample
         return Sample(self.t, count, position, self.velocity_filter.update(position),

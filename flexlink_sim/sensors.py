@@ -41,6 +41,10 @@ class EncoderModel:
         return counts * self.resolution
 
 
+#: White-noise values a strain gauge model draws at once (see StrainGaugeModel).
+NOISE_BLOCK = 1024
+
+
 @dataclass(frozen=True)
 class StrainNoise:
     """Strain-channel disturbances, all in amplifier volts.
@@ -65,14 +69,23 @@ class StrainGaugeModel:
         self.gain = float(gain_v_per_strain)
         self.noise = noise
         self.rng = rng
+        # White noise drawn NOISE_BLOCK values at a time: the same sequence as one draw per
+        # sample (a Generator fills an array with the draws one call each would give), without
+        # a Generator call per sample (volts runs every sample). ``rng`` is this model's alone.
+        self._white: list[float] = []
+        if noise is not None:
+            self._burst_omega = 2.0 * math.pi * noise.burst_frequency_hz   # as in volts' product
 
     def volts(self, strain: float, t: float) -> float:
         v = self.gain * strain
         if self.noise is None:
             return v
         n = self.noise
-        v += n.white_std_v * self.rng.standard_normal()
+        white = self._white
+        if not white:
+            white.extend(reversed(self.rng.standard_normal(NOISE_BLOCK).tolist()))
+        v += n.white_std_v * white.pop()
         phase = t % n.burst_period_s
         v += (n.burst_amplitude_v * math.exp(-phase / n.burst_decay_s)
-              * math.sin(2.0 * math.pi * n.burst_frequency_hz * phase))
+              * math.sin(self._burst_omega * phase))
         return v
