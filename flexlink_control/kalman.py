@@ -103,12 +103,12 @@ def observer_model(plant, settings: KalmanSettings):
 
 
 @numba.njit(cache=True, fastmath=False)
-def _predict_correct(s, F, G, H, gain, input_deviation, measured_deviation,
-                     predict):  # pragma: no cover - compiled
+def _predict_correct(s, F, G, H, gain, input_deviation, measured_deviation, predict,
+                     offset):  # pragma: no cover - compiled
     """One step of eq. (17) into a new array: ``s_new = F s + G input_deviation`` (only when
-    ``predict``), then ``s_new += gain (measured_deviation - H s_new)``. Returns (s_new, the
-    innovation). Compiled: at ~28 states the five numpy operations cost their call overhead,
-    ~1 us each, not their arithmetic."""
+    ``predict``), then ``s_new += gain (measured_deviation - H s_new)``. Returns (s_new,
+    s_new + offset, the innovation, whether every entry of s_new is finite). Compiled: at ~28
+    states the numpy operations cost their call overhead, ~1 us each, not their arithmetic."""
     na = s.shape[0]
     out = np.empty(na)
     if predict:
@@ -123,9 +123,13 @@ def _predict_correct(s, F, G, H, gain, input_deviation, measured_deviation,
     for i in range(na):
         hs += H[i] * out[i]
     innovation = measured_deviation - hs
+    shifted = np.empty(na)
+    finite = True
     for i in range(na):
         out[i] += gain[i] * innovation
-    return out, innovation
+        shifted[i] = out[i] + offset[i]
+        finite = finite and math.isfinite(out[i])
+    return out, shifted, innovation, finite
 
 
 class KalmanObserver:
@@ -172,7 +176,7 @@ class KalmanObserver:
         self._state_offset = np.concatenate([self.plant.x_e, np.zeros(self.n_augmented - self.n_state)])
         self.reset()
         # Load (or compile) the update's kernel now, so that the first sample does not.
-        _predict_correct(self._s, F, G, H, self.gain, 0.0, 0.0, True)
+        _predict_correct(self._s, F, G, H, self.gain, 0.0, 0.0, True, self._state_offset)
 
     def reset(self, x0: Any = None, torque_offset: float = 0.0) -> np.ndarray:
         """Restart from the absolute state ``x0`` (default: the linearisation's equilibrium).
@@ -225,19 +229,17 @@ class KalmanObserver:
             raise ValueError(f"position and torque_applied must be finite, got {position}, "
                              f"{torque_applied}; the estimate is unchanged")
         # Into a new array: a refused sample must leave the estimate as it was.
-        s, innovation = _predict_correct(self._s, self._F, self._G, self._H, self.gain,
-                                         torque_applied - self.plant.z_e,
-                                         position - self.plant.y_e[1], not self._fresh)
-        # s.s is finite when every entry is (NaN and inf propagate), one BLAS call; the exact
-        # test runs only when it is not (it may also have overflowed on finite entries).
-        if not math.isfinite(s.dot(s)) and not np.all(np.isfinite(s)):
+        s, estimate, innovation, finite = _predict_correct(
+            self._s, self._F, self._G, self._H, self.gain, torque_applied - self.plant.z_e,
+            position - self.plant.y_e[1], not self._fresh, self._state_offset)
+        if not finite:
             # finite but absurd input (e.g. 1e308 rad) overflowed: refuse it like a NaN
             raise ValueError(f"position {position} / torque_applied {torque_applied} make the "
                              "estimate overflow; the estimate is unchanged")
         self._fresh = False
         self._s = s
         self.last_innovation = innovation
-        return s + self._state_offset      # `self.state`, without the property call
+        return estimate      # `self.state`, computed in the kernel's pass
 
     def strain_estimate(self) -> float:
         """Surface strain at the gauge computed from the estimate (model's C_strain row)."""
