@@ -107,9 +107,9 @@ class SimDriver(Driver):
         s = self.sample
         if raw.encoder_count != s.encoder_count or raw.strain_volts != s.strain_volts:
             raise ValueError("SimDriver.measure: not the sample read last")
-        # (position, velocity, strain, effort), built as read_sample's RawSample is
-        return _new_tuple(Measurement, (float(s.position), float(s.velocity), float(s.strain),
-                                        float(s.effort)))
+        # (position, velocity, strain, effort), built as read_sample's RawSample is; the rig's
+        # values are Python floats already
+        return _new_tuple(Measurement, (s.position, s.velocity, s.strain, s.effort))
 
     def reached(self, max_duration: float) -> bool:
         """True once the sample just read is at or past ``max_duration`` [s] of simulated time
