@@ -21,6 +21,17 @@ def residual(n, pos, vel, acc, torque, K, Cd, G, M, D, c, b, d0, inertia0, g, vi
              coulomb=0.0, coulomb_velocity=1.0):
     """M(u) acc - h(pos, vel, torque), shape (n + 1,); hub friction viscous * q' +
     coulomb * tanh(q' / coulomb_velocity) as ``FlexibleLinkModel.hub_friction``."""
+    out = np.empty(n + 1)
+    residual_into(out, n, pos, vel, acc, torque, K, Cd, G, M, D, c, b, d0, inertia0, g, viscous,
+                  coulomb, coulomb_velocity)
+    return out
+
+
+@numba.njit(cache=True, fastmath=False)
+def residual_into(out, n, pos, vel, acc, torque, K, Cd, G, M, D, c, b, d0, inertia0, g, viscous,
+                  coulomb, coulomb_velocity):
+    """`residual` written into ``out`` (shape (n + 1,)): the integrator's steps allocate nothing
+    per Newton iteration."""
     u = pos[:n]
     q = pos[n]
     du = vel[:n]
@@ -31,7 +42,6 @@ def residual(n, pos, vel, acc, torque, K, Cd, G, M, D, c, b, d0, inertia0, g, vi
     # gravity in the rotating frame: R(q)^T g
     gx = cq * g[0] + sq * g[1]
     gy = -sq * g[0] + cq * g[1]
-    out = np.empty(n + 1)
     cu = 0.0
     cdu = 0.0
     mu_du = 0.0
@@ -72,7 +82,6 @@ def residual(n, pos, vel, acc, torque, K, Cd, G, M, D, c, b, d0, inertia0, g, vi
     hq = (torque - 2.0 * dq * (cdu + mu_du) + (-gx * sy + gy * sx)
           - (viscous * dq + coulomb * math.tanh(dq / coulomb_velocity)))
     out[n] = coup_ddu + inertia * ddq - hq
-    return out
 
 
 def pack(model, hhbeta, hgamma, scale, h, beta, gamma, alpha_m, alpha_f):
@@ -93,7 +102,7 @@ def pack(model, hhbeta, hgamma, scale, h, beta, gamma, alpha_m, alpha_f):
 @numba.njit(cache=True, fastmath=False)
 def generalized_alpha_step(x, acc_n, a_n, torque, torque_jump, iterations, iteration_inverse,
                            mass_inverse, matrices, vectors, constants):
-    """One generalised-alpha step with modified Newton; returns (state, acc, a_next).
+    """One generalised-alpha step with modified Newton; returns (state, acc, a_next), new arrays.
 
     ``x`` = [pos, vel] at the start, ``acc_n`` the true and ``a_n`` the acceleration-like
     variable there (see ``FixedStepIntegrator``). ``torque_jump`` is the change of the held
@@ -102,6 +111,29 @@ def generalized_alpha_step(x, acc_n, a_n, torque, torque_jump, iterations, itera
     at the discontinuity; without it a zero-order-hold input costs the scheme its second order).
     ``mass_inverse`` is the inverse of the constant elastic block M.
     """
+    nd = acc_n.shape[0]
+    state = np.empty(2 * nd)
+    acc = np.empty(nd)
+    a_next = np.empty(nd)
+    alpha_step_into(x, acc_n, a_n, torque, torque_jump, iterations, iteration_inverse,
+                    mass_inverse, matrices, vectors, constants, state, acc, a_next,
+                    np.empty((STEP_WORK_ROWS, nd)))
+    return state, acc, a_next
+
+
+#: Rows of `alpha_step_into`'s scratch array ``work`` (each of length n_dof).
+STEP_WORK_ROWS = 9
+
+
+@numba.njit(cache=True, fastmath=False)
+def alpha_step_into(x, acc_n, a_n, torque, torque_jump, iterations, iteration_inverse,
+                    mass_inverse, matrices, vectors, constants, state, acc, a_next,
+                    work):
+    """`generalized_alpha_step` into the arrays ``state`` (2 n_dof), ``acc`` and ``a_next``
+    (n_dof), with ``work`` (STEP_WORK_ROWS, n_dof) as scratch: a period's substeps and Newton
+    iterations allocate nothing (each allocation costs about as much as a row of arithmetic).
+    The outputs may be the inputs' arrays (``state`` is ``x``, ...): every input is read before
+    its output is written."""
     nd = acc_n.shape[0]
     n = nd - 1
     K, Cd, G, M = matrices[0], matrices[1], matrices[2], matrices[3]
@@ -113,8 +145,10 @@ def generalized_alpha_step(x, acc_n, a_n, torque, torque_jump, iterations, itera
                                                      constants[8], constants[9], constants[10],
                                                      constants[11], constants[12])
     viscous, coulomb, coulomb_velocity = constants[13], constants[14], constants[15]
-    acc_n = acc_n.copy()
-    a_n = a_n.copy()
+    # The inputs' histories, copied: the torque jump shifts them.
+    acc_h, a_h = work[0], work[1]
+    acc_h[:] = acc_n
+    a_h[:] = a_n
     if torque_jump != 0.0:
         # Schur complement of the mass matrix [[M, m], [m^T, J(u)]] for the unit hub torque.
         u = x[:n]
@@ -133,30 +167,24 @@ def generalized_alpha_step(x, acc_n, a_n, torque, torque_jump, iterations, itera
             inertia += 2.0 * c[i] * u[i] + mu * u[i]
         ddq = torque_jump / (inertia - coupling @ minv_m)
         for i in range(n):
-            acc_n[i] -= minv_m[i] * ddq
-            a_n[i] -= minv_m[i] * ddq
-        acc_n[n] += ddq
-        a_n[n] += ddq
-    pos_base = np.empty(nd)
-    vel_base = np.empty(nd)
-    a_base = np.empty(nd)
+            acc_h[i] -= minv_m[i] * ddq
+            a_h[i] -= minv_m[i] * ddq
+        acc_h[n] += ddq
+        a_h[n] += ddq
+    pos_base, vel_base, a_base = work[2], work[3], work[4]
     for i in range(nd):
-        pos_base[i] = x[i] + h * x[nd + i] + h * h * (0.5 - beta) * a_n[i]
-        vel_base[i] = x[nd + i] + h * (1.0 - gamma) * a_n[i]
-        a_base[i] = (af * acc_n[i] - am * a_n[i]) / (1.0 - am)
-    pos = np.empty(nd)
-    vel = np.empty(nd)
-    a_next = np.empty(nd)
-    acc = acc_n.copy()
+        pos_base[i] = x[i] + h * x[nd + i] + h * h * (0.5 - beta) * a_h[i]
+        vel_base[i] = x[nd + i] + h * (1.0 - gamma) * a_h[i]
+        a_base[i] = (af * acc_h[i] - am * a_h[i]) / (1.0 - am)
+    pos, vel, r, step = work[5], work[6], work[7], work[8]
+    acc[:] = acc_h
     for _ in range(iterations):
         for i in range(nd):
             a_next[i] = a_base[i] + scale * acc[i]
             pos[i] = pos_base[i] + hhbeta * a_next[i]
             vel[i] = vel_base[i] + hgamma * a_next[i]
-        r = residual(n, pos, vel, acc, torque, K, Cd, G, M, D, c, b, d0, inertia0, g, viscous,
-                     coulomb, coulomb_velocity)
-        new_acc = np.empty(nd)
-        step = np.empty(nd)
+        residual_into(r, n, pos, vel, acc, torque, K, Cd, G, M, D, c, b, d0, inertia0, g,
+                      viscous, coulomb, coulomb_velocity)
         for i in range(nd):
             s = 0.0
             for j in range(nd):
@@ -173,14 +201,11 @@ def generalized_alpha_step(x, acc_n, a_n, torque, torque_jump, iterations, itera
             for i in range(nd):
                 step[i] -= factor * iteration_inverse[i, n]
         for i in range(nd):
-            new_acc[i] = acc[i] - step[i]
-        acc = new_acc
-    state = np.empty(2 * nd)
+            acc[i] = acc[i] - step[i]
     for i in range(nd):
         a_next[i] = a_base[i] + scale * acc[i]
         state[i] = pos_base[i] + hhbeta * a_next[i]
         state[nd + i] = vel_base[i] + hgamma * a_next[i]
-    return state, acc, a_next
 
 
 # nogil: an output-error fit simulates its recordings in threads, one per recording
@@ -221,10 +246,17 @@ def hold_torque(x, acc_n, a_n, previous_torque, torque, substeps, iterations, it
     call). Returns (state, acc, a_next, largest |elastic displacement| of the final state, inf
     when the state is not finite); it stops early at a non-finite state."""
     prev = previous_torque
+    nd = acc_n.shape[0]
+    # New arrays once per call (the caller keeps each period's state), stepped in place
+    # from the second substep on.
+    state = np.empty(2 * nd)
+    acc = np.empty(nd)
+    a_next = np.empty(nd)
+    work = np.empty((STEP_WORK_ROWS, nd))
     for _ in range(substeps):
-        x, acc_n, a_n = generalized_alpha_step(x, acc_n, a_n, torque, torque - prev, iterations,
-                                               iteration_inverse, mass_inverse, matrices,
-                                               vectors, constants)
+        alpha_step_into(x, acc_n, a_n, torque, torque - prev, iterations, iteration_inverse,
+                        mass_inverse, matrices, vectors, constants, state, acc, a_next, work)
+        x, acc_n, a_n = state, acc, a_next
         prev = torque
         if not np.isfinite(x.sum()):
             return x, acc_n, a_n, np.inf
