@@ -60,6 +60,8 @@ class FixedStepIntegrator:
         if int(newton_iterations) != newton_iterations or newton_iterations < 1:
             raise ValueError(f"newton_iterations must be an integer >= 1, got {newton_iterations!r}")
         self.model = model
+        # Read once: hold runs every period of the simulated rig (the model is immutable).
+        self._state_shape, self._n_elastic = (model.n_state,), model.n_elastic
         self.dt = float(dt)
         self.newton_iterations = int(newton_iterations)
         self.alpha_m = (2.0 * rho_inf - 1.0) / (rho_inf + 1.0)
@@ -146,7 +148,7 @@ class FixedStepIntegrator:
         (the kernel's own finiteness test covers both: a non-finite start gives a non-finite
         first step).
         """
-        if x.shape != (self.model.n_state,):
+        if x.shape != self._state_shape:
             raise ValueError(f"state must have shape ({self.model.n_state},), got {x.shape}")
         torque = float(torque)
         if self._acc is None:
@@ -154,10 +156,11 @@ class FixedStepIntegrator:
                 raise FloatingPointError("the simulation diverged: hold was given a non-finite "
                                          "state or torque")
             self.reset(x, torque)
+        matrices, vectors, constants = self._packed
         state, acc, a_next, largest = _kernels.hold_torque(
             x, self._acc, self._acc_like, self._torque, torque, int(substeps),
-            self.newton_iterations, self._iteration_inverse, self._mass_inverse, *self._packed,
-            self.model.n_elastic)
+            self.newton_iterations, self._iteration_inverse, self._mass_inverse, matrices,
+            vectors, constants, self._n_elastic)
         if not math.isfinite(largest):
             raise FloatingPointError("the simulation diverged: the integrator produced a "
                                      "non-finite state")
