@@ -101,6 +101,22 @@ class FixedStepIntegrator:
         self._acc_like = acc.copy()
         self._torque = float(torque)
 
+    @property
+    def accelerations(self) -> np.ndarray | None:
+        """True accelerations [u'', q''] at the current state (None before the first step)."""
+        return self._acc
+
+    def restart(self, accelerations: np.ndarray) -> None:
+        """Restart the history from ``accelerations`` of a state changed from outside, under
+        the torque held over the last step: :meth:`reset` when the caller knows them (a
+        filter's correction moves them to first order), without computing them."""
+        accelerations = np.array(accelerations, dtype=float)
+        if accelerations.shape != (self.model.n_dof,):
+            raise ValueError(f"accelerations must have shape ({self.model.n_dof},), "
+                             f"got {accelerations.shape}")
+        self._acc = accelerations
+        self._acc_like = accelerations.copy()
+
     def step(self, x: np.ndarray, torque: float) -> np.ndarray:
         """Advance the state ``x`` by one step ``dt`` under the constant hub torque ``torque``.
 

@@ -178,3 +178,19 @@ def test_rig_stops_on_a_link_too_soft_to_hold_itself():
     with pytest.raises(SimulationDiverged, match="elastic displacement reached"):
         for _ in range(5000):
             rig.step(5.0)
+
+
+def test_restart_from_known_accelerations_is_reset(model):
+    """``restart(acc)`` with the accelerations ``reset`` would compute (at the torque held over
+    the last step) continues exactly as ``reset`` does: the same float operations from the same
+    history, so equal to the last bit. A wrong shape is refused."""
+    held, moved = 0.4, model.equilibrium(0.1).x + 1e-4
+    a = FixedStepIntegrator(model, 5e-4)
+    a.hold(model.equilibrium(0.0).x, held, 3)
+    a.restart(model.accelerations(moved, held))
+    b = FixedStepIntegrator(model, 5e-4)
+    b.reset(moved, held)
+    np.testing.assert_array_equal(a.accelerations, b.accelerations)
+    np.testing.assert_array_equal(a.hold(moved, -0.3, 4)[0], b.hold(moved, -0.3, 4)[0])
+    with pytest.raises(ValueError, match="accelerations must have shape"):
+        a.restart(np.zeros(3))
