@@ -9,7 +9,8 @@ are of medians over the rounds of the same run. Per run:
 - ``update_us_median``: median wall time of one observer update (``time.perf_counter`` around
   it; the median is what preemption on a loaded machine does not move);
 - ``run_cpu_s``: CPU time of the whole closed-loop run (``time.process_time``: plant, observer
-  and MPC), the cost a user sees in a run.
+  and MPC), the cost a user sees in a run; the observer's construction is not in it (the EKF's
+  71 cached linearisations take about 0.7 s once, at start-up).
 
 ``--ekf-substeps`` lists the EKF's prediction steps per period to compare (1 was the EKF before
 it took two, the simulated rig's count).
