@@ -8,9 +8,9 @@ commands as a user runs them (issue 29).
 3. ``flexlink-tune`` on the identified link, over its default move set (Test 1, a -20 -> +20 deg
    and a 0 -> 2 deg step), worst step -> preset.
 4. ``flexlink-bringup --lockstep --record``: the simulator plays the TRUE rig again, the
-   estimator and the MPC run on the identified link with the tuned preset, on Test 1 and on a
-   multi-step scenario the tuner never saw; every step of both reports meets the spec, with no
-   QP failure (counted from the MPC's own status in the bag).
+   estimator and the MPC run on the identified link with the tuned preset, on Test 1 followed
+   by two steps the tuner never saw (see VERIFY); every step of the report meets the spec,
+   with no QP failure (counted from the MPC's own status in the bag).
 
 The rig is the "stiffer" named rig of tools/identification_coverage.py (EJ x1.15, damping
 alpha 0.5 / beta 3.8e-5, viscous 0.02, Coulomb 0.05 N m), one the identification recovers
@@ -58,17 +58,20 @@ DT = 1e-3
 SPEC = ("rise_time_s_max: 0.5\novershoot_pct_max: 16\nsettling_time_s_max: 1.2\n"
         "vibration_settling_time_s_max: 1.2\n")
 
-#: Test 1's steps (+15 deg, then -10 deg at 0.5 s) on a 3 s time base instead of 10 s: the
-#: spec's settling bounds are 1.2 s after the step, so 3 s keeps the whole response and more
-#: than one further second of rest inside the window (a later exit would show), at a third of
-#: the lock-step round trips.
-TEST1 = ("duration_s: 3.0\ncontrollers: [mpc]\nsteps:\n  - {t: 0.0, q_ref_deg: 15.0}\n"
-         "  - {t: 0.5, q_ref_deg: -10.0}\n")
-#: Not a move of the tuner's: three steps of other sizes and signs, each 1.6 s long (the
-#: settling bound plus 0.4 s), the last one 2 s.
-MULTI_STEP = ("duration_s: 5.3\ncontrollers: [mpc]\nsteps:\n  - {t: 0.0, q_ref_deg: -5.0}\n"
-              "  - {t: 0.1, q_ref_deg: 12.0}\n  - {t: 1.7, q_ref_deg: 4.0}\n"
-              "  - {t: 3.3, q_ref_deg: -18.0}\n")
+#: The verification: Test 1, then two steps of other sizes and signs that no move of the
+#: tuner's has (+22 deg and -30 deg), in one bring-up (one set of process start-ups). Step 0 is
+#: Test 1's move (+15 deg, -10 deg at 0.5 s); what comes after it cannot change its metrics, so
+#: its window is Test 1 ended 1.75 s after the step instead of 9.5 s. Each step's window is
+#: 1.75 s: the spec's settling bound plus the dwell of the vibration rule (2 periods of the
+#: hub-clamped first mode of the report's link, 0.52 s), so a step that has not settled, or
+#: leaves the band again, within its bounds is seen; a departure later than that at rest would
+#: not be: offline, the whole 10 s Test 1 on this rig with the preset chosen here gives the
+#: same settling (0.647 s) and vibration time (0.734 s) as the nodes in this window. Lock-step
+#: costs about 4 s of CPU per simulated second, so the 10 s of Test 1 alone would cost more
+#: than the rest of the test.
+VERIFY = ("duration_s: 5.75\ncontrollers: [mpc]\nsteps:\n  - {t: 0.0, q_ref_deg: 15.0}\n"
+          "  - {t: 0.5, q_ref_deg: -10.0}\n  - {t: 2.25, q_ref_deg: 12.0}\n"
+          "  - {t: 4.0, q_ref_deg: -18.0}\n")
 
 
 def _last_status_counts(bag, node):
@@ -167,8 +170,8 @@ def test_identified_and_tuned_mpc_meets_the_spec_on_the_true_rig_through_the_nod
     assert abs(identified.flexural_stiffness - ej) / ej < 0.02, identified.flexural_stiffness
 
     # 3. Tuned on the identified link over the default moves. Two candidates (the Test 1
-    # preset and its vibration weight doubled, horizon 200; see SPEC). Every move at 3 s (see
-    # TEST1): 6 offline runs of 3 s in all.
+    # preset and its vibration weight doubled, horizon 200; see SPEC). Every move at 3 s (2.5 s
+    # after its step: the 1.75 s a step needs, see VERIFY, with margin): 6 offline runs of 3 s.
     (tmp_path / "spec.yaml").write_text(SPEC)
     preset = tmp_path / "mpc_tuned.yaml"
     rc, out = _run(["flexlink-tune", "--controller", "mpc", "--base", "mpc_test1", "--params",
@@ -192,24 +195,23 @@ def test_identified_and_tuned_mpc_meets_the_spec_on_the_true_rig_through_the_nod
                      + "".join(f"{node}:\n  ros__parameters:\n    link_parameters_file: {link}\n"
                                for node in ("estimator_node", "mpc_node")))
     spec = load_spec(tmp_path / "spec.yaml")
-    for name, text in (("test1", TEST1), ("multi_step", MULTI_STEP)):
-        scenario = tmp_path / f"{name}.yaml"
-        scenario.write_text(text + f"controller_settings: {{mpc: {preset}}}\n")
-        rc, out = _run(["flexlink-bringup", "--controller", "mpc", "--lockstep", "--scenario",
-                        str(scenario), "--params", str(nodes), "--record",
-                        str(tmp_path / name), "--timeout", "400"], 480)
-        assert rc == 0, out[-4000:]
-        assert f"settings_file:={preset}" in out
-        bag = re.search(r"\[bringup\] bag: (\S+)", out).group(1)
-        metrics = json.loads(open(os.path.join(os.path.dirname(bag), "report",
-                                               "metrics.json")).read())
-        steps = metrics["steps"]
-        assert len(steps) == text.count("q_ref_deg") - 1, steps
-        for i, step in enumerate(steps):
-            assert violations(step, spec) == [], (name, i, step)
-        assert violations(metrics, spec) == [], (name, metrics)
-        # No QP failure, from the MPC's own counts: its last status (published as it stops,
-        # before the recorder stops) counts every step, one per command in the bag.
-        status = _last_status_counts(bag, "mpc_node")
-        assert sum(status.values()) == _message_count(bag, "/torque_command") > 2000, status
-        assert {k: v for k, v in status.items() if k != "status.solved" and v} == {}, status
+    scenario = tmp_path / "verify.yaml"
+    scenario.write_text(VERIFY + f"controller_settings: {{mpc: {preset}}}\n")
+    rc, out = _run(["flexlink-bringup", "--controller", "mpc", "--lockstep", "--scenario",
+                    str(scenario), "--params", str(nodes), "--record", str(tmp_path / "verify"),
+                    "--timeout", "400"], 480)
+    assert rc == 0, out[-4000:]
+    assert f"settings_file:={preset}" in out
+    bag = re.search(r"\[bringup\] bag: (\S+)", out).group(1)
+    metrics = json.loads(open(os.path.join(os.path.dirname(bag), "report",
+                                           "metrics.json")).read())
+    steps = metrics["steps"]
+    assert len(steps) == 3, steps          # Test 1's step, then the two the tuner never saw
+    for i, step in enumerate(steps):
+        assert violations(step, spec) == [], (i, step)
+    assert violations(metrics, spec) == [], metrics
+    # No QP failure, from the MPC's own counts: its last status (published as it stops,
+    # before the recorder stops) counts every step, one per command in the bag.
+    status = _last_status_counts(bag, "mpc_node")
+    assert sum(status.values()) == _message_count(bag, "/torque_command") > 5000, status
+    assert {k: v for k, v in status.items() if k != "status.solved" and v} == {}, status
