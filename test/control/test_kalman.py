@@ -98,9 +98,9 @@ def test_ekf_estimated_strain_follows_true_strain(model):
 def test_ekf_estimates_the_strain_at_least_as_well_as_the_kalman_filter(scenario, model):
     """Issue 29: on Test 1 and Test 2 (offline closed loop, MPC, the same seeded rig noise for
     both), the EKF's relative RMS strain error is at most the stationary KF's. Its prediction
-    integrates the period in the simulated rig's two steps (one step gave 4.5 % / 5.2 % against
-    the KF's 3.7 % / 4.2 %; docs/fidelity.md). The error is deterministic (seeded noise), so
-    no margin is taken: the claim is the order. Its cost (<= 2x) is measured in
+    integrates the period in the simulated rig's two steps (held to one, it is 27 % above the
+    KF's on Test 2; docs/fidelity.md). The error is deterministic (seeded noise), so no margin
+    is taken: the claim is the order. Its cost (<= 2x) is measured in
     bench/bench_estimators.py."""
     from flexlink_control.scenarios import get_scenario
     from flexlink_sim.experiment import run_closed_loop
