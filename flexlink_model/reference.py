@@ -8,7 +8,6 @@ from __future__ import annotations
 from typing import Callable
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 __all__ = ["simulate_reference"]
 
@@ -28,6 +27,11 @@ def simulate_reference(model, x0: np.ndarray, torque: Callable[[float], float] |
         ``t_eval`` so the discontinuities are hit exactly.
     t_eval : (k,) increasing times [s], starting at the initial time.
     """
+    # Imported here, not at module level: flexlink_model's package import brings this module
+    # into every node process, and scipy.integrate alone costs ~0.3 s of CPU per process start
+    # (python -X importtime); only offline verification ever calls this function.
+    from scipy.integrate import solve_ivp
+
     x0 = np.asarray(x0, dtype=float)
     t_eval = np.asarray(t_eval, dtype=float)
     if x0.shape != (model.n_state,):
