@@ -38,6 +38,26 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
 os.environ.setdefault("MPLBACKEND", "Agg")
 
+
+def _compile_project_bytecode() -> None:
+    """Every node process a test starts imports ~75 of the project's modules from this checkout
+    (an editable install: pip compiled the venv's packages, not these). Where
+    PYTHONDONTWRITEBYTECODE is set (some shells and CI images set it) no process ever caches
+    their bytecode, and each compiled them from source again: ~0.2 s of CPU of a node's ~1 s of
+    imports (``import flexlink_ros.mpc_node``: 1.05-1.28 s without, 0.89-0.96 s with the cache).
+    compileall writes the cache whatever that variable says, skips files whose cache is up to
+    date, and writes each file atomically (two xdist workers may run this at once). A checkout
+    it cannot write to is left as it is, silently (quiet=2): the processes then compile from
+    source, as before."""
+    import compileall
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    for package in sorted(root.glob("flexlink*/__init__.py")):
+        compileall.compile_dir(package.parent, quiet=2)
+
+
+_compile_project_bytecode()
+
 #: Every process started from this one inherits this variable naming it: how an orphan (re-parented
 #: to init once its parent died) is still found to be ours.
 OWNER_ENV = "FLEXLINK_TEST_OWNER"
