@@ -28,7 +28,7 @@ def simulate_reference(model, x0: np.ndarray, torque: Callable[[float], float] |
     t_eval : (k,) increasing times [s], starting at the initial time.
     """
     # Imported here, not at module level: flexlink_model's package import brings this module
-    # into every node process, and scipy.integrate alone costs ~0.3 s of CPU per process start
+    # into every node process, and scipy.integrate alone costs ~0.25 s of CPU per process start
     # (python -X importtime); only offline verification ever calls this function.
     from scipy.integrate import solve_ivp
 

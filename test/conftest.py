@@ -43,8 +43,9 @@ def _compile_project_bytecode() -> None:
     """Every node process a test starts imports ~75 of the project's modules from this checkout
     (an editable install: pip compiled the venv's packages, not these). Where
     PYTHONDONTWRITEBYTECODE is set (some shells and CI images set it) no process ever caches
-    their bytecode, and each compiled them from source again: ~0.2 s of CPU of a node's ~1 s of
-    imports (``import flexlink_ros.mpc_node``: 1.05-1.28 s without, 0.89-0.96 s with the cache).
+    their bytecode, and each compiled them from source again: ~0.08 s of CPU of a node's ~1 s of
+    imports (``import flexlink_ros.mpc_node, flexlink_ros.sim_node``: median of 7 runs 1.10 s
+    without, 1.02 s with the cache).
     compileall writes the cache whatever that variable says, skips files whose cache is up to
     date, and writes each file atomically (two xdist workers may run this at once). A checkout
     it cannot write to is left as it is, silently (quiet=2): the processes then compile from
