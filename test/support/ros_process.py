@@ -15,12 +15,13 @@ from __future__ import annotations
 import math
 import os
 import random
+import signal
 import sys
 import time
 from pathlib import Path
 from typing import Callable, Sequence
 
-from flexlink_ros.child_process import ChildProcess
+from flexlink_ros.child_process import ChildProcess, _death_signal_setter
 
 VENV_BIN = Path(sys.executable).parent
 START_TIMEOUT_S = 30.0
@@ -34,8 +35,19 @@ def executable(name: str) -> str:
     return str(path)
 
 
+def dies_with_this_thread(sig: int = signal.SIGTERM):
+    """A ``preexec_fn`` for a test's own ``subprocess.Popen``: the child gets ``sig`` when the
+    thread that started it dies, whatever killed it, SIGKILL included (``PR_SET_PDEATHSIG``, as
+    the bring-up starts its nodes), so a killed pytest leaves no emulator or node running.
+    SIGTERM by default: a node's orderly stop, bounded by node_main's ``ORPHAN_EXIT_BOUND_S``.
+    Start such a child from a thread that lives as long as it should (the test's own)."""
+    return _death_signal_setter(os.getpid(), sig)
+
+
 class NodeProcess(ChildProcess):
     """A child process with collected output (:class:`flexlink_ros.child_process.ChildProcess`).
+    It stops when the thread that started it dies (``die_with_parent``: SIGTERM by
+    ``PR_SET_PDEATHSIG``), so a killed pytest leaves no node behind.
 
     Parameters
     ----------
@@ -50,7 +62,7 @@ class NodeProcess(ChildProcess):
         command = list(command)
         if os.sep not in command[0] and (VENV_BIN / command[0]).exists():
             command[0] = str(VENV_BIN / command[0])
-        super().__init__(command, env=env, cwd=cwd)
+        super().__init__(command, env=env, cwd=cwd, die_with_parent=True)
 
     def wait_for_output(self, text: str, timeout: float = START_TIMEOUT_S) -> bool:
         """True once ``text`` appeared in the output; False on timeout or process exit."""

@@ -11,6 +11,7 @@ import time
 
 import pytest
 
+from support.ros_process import dies_with_this_thread
 from test_hw_support import (BIN, STARTUP_TIMEOUT_S, BridgeTestNode, commands, key_file, read_log,
                              start_bridge, start_emulator, stop, wait_for)
 
@@ -58,7 +59,8 @@ def enabled_torques(log, since):
 def test_watchdog_when_the_controller_process_is_killed(rig):
     log = rig["log"]
     stamps = rig["tmp"] / "controller_publish_times.txt"
-    controller = subprocess.Popen([sys.executable, "-c", CONTROLLER, "0.3", str(stamps)])
+    controller = subprocess.Popen([sys.executable, "-c", CONTROLLER, "0.3", str(stamps)],
+                                  preexec_fn=dies_with_this_thread())
     try:
         wait_for(lambda: any(0.3 <= t <= 0.34 for _, t in enabled_torques(log, time.monotonic() - 0.5)),
                  STARTUP_TIMEOUT_S, "the controller's torque reaching the emulator")
@@ -284,7 +286,8 @@ def test_bridge_streams_and_enables_the_drive_only_once_the_loop_is_connected(tm
     bridge = subprocess.Popen([str(BIN / "hw_bridge_node"), "--ros-args", "-r", "__ns:=/gate",
                                "-p", f"udp.device_port:={port}",
                                "-p", f"udp.key_file:={key_file(tmp_path)}"],
-                              stdout=open(out, "w"), stderr=subprocess.STDOUT)
+                              stdout=open(out, "w"), stderr=subprocess.STDOUT,
+                              preexec_fn=dies_with_this_thread())
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node("gate_listener", namespace="/gate", context=context)

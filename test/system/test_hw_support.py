@@ -12,6 +12,8 @@ import threading
 import time
 from pathlib import Path
 
+from support.ros_process import dies_with_this_thread
+
 BIN = Path(sys.executable).parent
 # Bounds a hang only: rclpy + model start-up took more than 30 s at load average ~20 on 2 cores.
 STARTUP_TIMEOUT_S = 120.0
@@ -35,7 +37,8 @@ def start_emulator(log_path: Path, *extra: str) -> tuple[subprocess.Popen, int]:
     proc = subprocess.Popen([str(BIN / "udp_emulator"), "--bind", "127.0.0.1", "--port", "0",
                              "--key-file", str(key_file(Path(log_path).parent)),
                              "--log", str(log_path), "--ready-file", str(ready_file), *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            preexec_fn=dies_with_this_thread())
     ready = wait_for_ready_file(ready_file, STARTUP_TIMEOUT_S, pid=proc.pid,
                                 alive=lambda: proc.poll() is None)
     if ready is None:
@@ -84,7 +87,8 @@ def start_bridge(port: int, out_path: Path, namespace: str | None = None,
         args += ["-r", f"__ns:={namespace}"]
     for name, value in params.items():
         args += ["-p", f"{name}:={value!r}" if isinstance(value, float) else f"{name}:={value}"]
-    return subprocess.Popen(args, stdout=open(out_path, "w"), stderr=subprocess.STDOUT)
+    return subprocess.Popen(args, stdout=open(out_path, "w"), stderr=subprocess.STDOUT,
+                            preexec_fn=dies_with_this_thread())
 
 
 def run_device_check(device: list[str], folder: Path) -> subprocess.CompletedProcess:
@@ -93,7 +97,8 @@ def run_device_check(device: list[str], folder: Path) -> subprocess.CompletedPro
     import shlex
     return subprocess.run([str(BIN / "flexlink-device-check"), "--spawn", shlex.join(device),
                            "--key-file", str(key_file(folder))],
-                          capture_output=True, text=True, timeout=150)
+                          capture_output=True, text=True, timeout=150,
+                          preexec_fn=dies_with_this_thread())
 
 
 def stop(proc: subprocess.Popen, sig=signal.SIGINT, timeout=60.0) -> int:

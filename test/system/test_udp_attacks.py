@@ -26,7 +26,7 @@ import time
 
 import pytest
 
-from support.ros_process import REALTIME_LOOP_ENV, udp_socket_drops
+from support.ros_process import REALTIME_LOOP_ENV, dies_with_this_thread, udp_socket_drops
 from test_hw_bridge import CONTROLLER
 from test_hw_support import (STARTUP_TIMEOUT_S, BridgeTestNode, commands, give_realtime_priority,
                              read_log, start_bridge, start_emulator, stop, wait_for)
@@ -99,7 +99,8 @@ def real_time_rig(tmp_path, monkeypatch, *emulator_args, **bridge_params):
 def commander(torque: float, stamps) -> subprocess.Popen:
     """A controller process publishing ``torque + 1e-6 k`` every 2 ms (distinct values), at
     real-time priority like the loop it stands in for."""
-    proc = subprocess.Popen([sys.executable, "-c", CONTROLLER, repr(torque), str(stamps)])
+    proc = subprocess.Popen([sys.executable, "-c", CONTROLLER, repr(torque), str(stamps)],
+                            preexec_fn=dies_with_this_thread())
     give_realtime_priority(proc)
     return proc
 

@@ -22,6 +22,7 @@ import pytest
 from flexlink_hw import udp_protocol as proto
 from flexlink_hw.key_file import write_key_file
 from flexlink_common.ready_file import wait_for_ready_file
+from support.ros_process import dies_with_this_thread
 from test_hw_support import (BIN, STARTUP_TIMEOUT_S, key_file, read_log, run_device_check,
                              start_bridge, stop, wait_for)
 
@@ -124,7 +125,8 @@ def start_device(tmp: Path, *extra: str):
     proc = subprocess.Popen([sys.executable, str(DEVICE), "--key-file", str(key_file(tmp)),
                              "--period", repr(PERIOD), "--log", str(log),
                              "--ready-file", str(ready_file), *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            preexec_fn=dies_with_this_thread())
     ready = wait_for_ready_file(ready_file, STARTUP_TIMEOUT_S, pid=proc.pid,
                                 alive=lambda: proc.poll() is None)
     assert ready is not None, proc.stdout.read() if proc.poll() is not None else "not ready"
