@@ -34,10 +34,18 @@ that reached the MPC more than 3 periods late. Measured on a quiet machine (2026
 runs): 0 trips, 10-19 backlog drops in all (while the loop connects, before it publishes: not
 counted now), 0-14 late estimates of ~1750 samples; in runs with a stall of some
 process: 130-486 drops or late estimates, or watchdog trips. So a run counts as disturbed at any
-trip or above 1 % drops or late estimates. The bring-up is then run again, up to
-``MAX_ATTEMPTS`` times, and the metrics are compared on the first undisturbed run; if none is,
-the comparison is skipped with every run's numbers, because it would measure the machine, not the
-code. The safety and plumbing checks of the first test hold on every run.
+trip or above 1 % drops or late estimates.
+
+Why a run is disturbed: the loop runs at SCHED_FIFO, so no normal-priority process (CPU hogs,
+the other xdist worker) can hold it off; under xdist no other real-time test of this session runs
+beside it (conftest.py). What can is a real-time task of another session on this machine, at
+the loop's priority or above (a FIFO task of equal priority runs until it blocks): each run
+watches for those (``RealtimeWatch``, once a second) and names them. A disturbed run beside
+such a task is run again, up to ``MAX_ATTEMPTS`` times, and the metrics are compared on the first
+undisturbed run; if every run was disturbed beside one, the comparison is skipped naming them
+(it would measure the other session's loop, not the code). A disturbed run with no such task
+on the machine is a failure: the loop did not keep up on its own. The safety and plumbing
+checks of the first test hold on every run.
 """
 from __future__ import annotations
 
@@ -50,6 +58,7 @@ from pathlib import Path
 import pytest
 
 from support.ros_process import REALTIME_LOOP_ENV, NodeProcess, bag_diagnostics
+from test_hw_support import RealtimeWatch
 
 # pytest.mark.realtime: SCHED_FIFO loops (docs/testing.md rule 5), never beside another real-time
 # test under xdist (test/conftest.py)
@@ -78,9 +87,10 @@ def _bringup(folder: Path, scenario_file: Path, device: str) -> dict:
     # The loop (emulator, bridge, estimator, MPC) with the real-time set-up, as a real-time
     # loop is run (docs/testing.md, rule 5): at normal priority beside two busy processes the
     # bridge sampled every 4 ms instead of 2 and the estimator rightly refused to run.
-    with NodeProcess(["flexlink-bringup", "--plant", "hw", "--driver", "udp", "--emulate",
-                      "--device", device, "--rt-priority", RT_PRIORITY, "--rate", str(RATE_HZ), "--scenario", str(scenario_file), "--record", str(folder / "runs"),
-                      "--timeout", str(RUN_TIMEOUT_S - 30)]) as bringup:
+    with RealtimeWatch(int(RT_PRIORITY)) as watch, NodeProcess(
+            ["flexlink-bringup", "--plant", "hw", "--driver", "udp", "--emulate",
+             "--device", device, "--rt-priority", RT_PRIORITY, "--rate", str(RATE_HZ), "--scenario", str(scenario_file), "--record", str(folder / "runs"),
+             "--timeout", str(RUN_TIMEOUT_S - 30)]) as bringup:
         rc = bringup.wait(RUN_TIMEOUT_S)
     out = bringup.output
     bag = re.search(r"\[bringup\] bag: (\S+)", out)
@@ -89,6 +99,7 @@ def _bringup(folder: Path, scenario_file: Path, device: str) -> dict:
     # the plant stopped at zero torque): a disturbed run, told apart from a failure.
     invalid = re.search(r"\[bringup\] run INVALID \(not a valid run\): (.*)", out)
     return {"rc": rc, "output": out, "scenario_file": scenario_file,
+            "foreign_realtime": sorted(watch.seen),
             "bag": bag.group(1) if bag else None, "report": report.group(1) if report else None,
             "invalid": invalid.group(1) if invalid else None}
 
@@ -154,14 +165,15 @@ def hw_runs(request, tmp_path_factory):
         runs.append(run)
         if run["invalid"] and run["report"] is not None:
             run["disturbed"], run["health"] = True, f"invalid run: {run['invalid']}"
-            print(f"\nattempt {attempt + 1}: {run['health']}")
-            continue
-        if run["rc"] != 0 or run["report"] is None:
+        elif run["rc"] != 0 or run["report"] is None:
             break                        # a failure, not a disturbance: the first test shows it
-        run["disturbed"], run["health"] = _loop_health(run)
+        else:
+            run["disturbed"], run["health"] = _loop_health(run)
+        run["health"] += (f"; real-time tasks of other sessions at priority >= {RT_PRIORITY}: "
+                          f"{run['foreign_realtime'] or 'none'}")
         print(f"\nattempt {attempt + 1}: {run['health']}")
-        if not run["disturbed"]:
-            break
+        if not run["disturbed"] or not run["foreign_realtime"]:
+            break                        # undisturbed, or disturbed with nothing to blame
     return runs
 
 
@@ -213,10 +225,14 @@ def test_metrics_close_to_the_offline_run(hw_runs):
     hw_run = hw_runs[-1]
     if (hw_run["rc"] != 0 and not hw_run["invalid"]) or hw_run["report"] is None:
         pytest.fail(f"bring-up exit code {hw_run['rc']}: " + hw_run["output"][-3000:])
+    accounts = "; ".join(f"run {i + 1}: {r['health']}" for i, r in enumerate(hw_runs))
+    if hw_run["disturbed"] and not hw_run["foreign_realtime"]:
+        pytest.fail(f"the real-time loop was disturbed with no other real-time task on the "
+                    f"machine: it did not keep up on its own ({accounts})")
     if hw_run["disturbed"]:
-        accounts = "; ".join(f"run {i + 1}: {r['health']}" for i, r in enumerate(hw_runs))
-        pytest.skip(f"the real-time loop was disturbed in all {len(hw_runs)} runs on this machine "
-                    f"({accounts}): the metrics would measure the machine's load, not the code")
+        pytest.skip(f"the real-time loop was disturbed in all {len(hw_runs)} runs, each beside "
+                    f"another session's real-time task ({accounts}): the metrics would measure "
+                    f"that task, not the code")
     print("\nloop health:", hw_run["health"])
     mpc = _last_status(hw_run["bag"], "mpc_node")
     print("MPC statuses:", {k: v for k, v in mpc.items() if k.startswith(("status.", "qp_status."))})

@@ -115,14 +115,33 @@ def stop(proc: subprocess.Popen, sig=signal.SIGINT, timeout=60.0) -> int:
     return proc.returncode
 
 
+#: path -> (inode, bytes parsed, events): what read_log parsed of each log so far.
+_PARSED_LOGS: dict[str, tuple[int, int, list[dict]]] = {}
+
+
 def read_log(path: Path) -> list[dict]:
-    events = []
-    for line in Path(path).read_text().splitlines():
+    """Every event of a JSON-lines log (the emulator's, the device's), in order.
+
+    Tests poll these logs every 20 ms while the device writes one line per period (500 a
+    second with ``--log-steps 1``): parsing the whole file at each poll cost more CPU than the
+    processes under test. So each call parses only the complete lines added since the last
+    one (a log written anew, another inode or shorter, is parsed from its start)."""
+    path = str(path)
+    with open(path, "rb") as f:
+        inode, size = os.fstat(f.fileno()).st_ino, os.fstat(f.fileno()).st_size
+        known_inode, offset, events = _PARSED_LOGS.get(path, (inode, 0, []))
+        if known_inode != inode or size < offset:
+            offset, events = 0, []
+        f.seek(offset)
+        data = f.read()
+    complete = data.rfind(b"\n") + 1        # a line being written right now waits for the next call
+    for line in data[:complete].splitlines():
         try:
             events.append(json.loads(line))
         except json.JSONDecodeError:
-            pass   # the line being written right now
-    return events
+            pass   # not an event
+    _PARSED_LOGS[path] = (inode, offset + complete, events)
+    return list(events)
 
 
 def commands(path: Path) -> list[dict]:
@@ -220,3 +239,76 @@ class BridgeTestNode:
         self.executor.shutdown()
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
+
+
+_PF_KTHREAD = 0x00200000      # /proc/<pid>/stat flags: a kernel thread (migration/N, ...)
+_KERNEL_THREADS: set[int] = set()
+
+
+def _is_kernel_thread(pid: int) -> bool:
+    if pid not in _KERNEL_THREADS:
+        with open(f"/proc/{pid}/stat") as f:
+            stat = f.read()
+        # the fields after the name: field k of proc(5) at k - 3; flags is field 9
+        if int(stat[stat.rindex(")") + 2:].split()[6]) & _PF_KTHREAD:
+            _KERNEL_THREADS.add(pid)
+            return True
+        return False
+    return True
+
+
+def foreign_realtime_tasks(priority: int) -> set[tuple[int, str, int]]:
+    """(pid, name, priority) of every user-space process, not this one nor one it started, that
+    has a thread at SCHED_FIFO or SCHED_RR at ``priority`` or above: what can hold a real-time
+    loop of that priority off its CPU (a task of the same priority runs until it blocks).
+    Normal-priority load cannot; another session's real-time loop on this machine can."""
+    import psutil
+    me = psutil.Process()
+    ours = {me.pid, *(p.pid for p in me.children(recursive=True))}
+    found = set()
+    for pid in map(int, filter(str.isdigit, os.listdir("/proc"))):
+        try:
+            if pid in ours or _is_kernel_thread(pid):
+                continue
+            for tid in map(int, os.listdir(f"/proc/{pid}/task")):
+                if (os.sched_getscheduler(tid) in (os.SCHED_FIFO, os.SCHED_RR)
+                        and os.sched_getparam(tid).sched_priority >= priority):
+                    with open(f"/proc/{pid}/comm") as f:
+                        found.add((pid, f.read().strip(), os.sched_getparam(tid).sched_priority))
+                    break
+        except (OSError, ValueError):
+            continue                           # exited meanwhile
+
+    def started_here(pid):                     # since the children were listed
+        try:
+            return me in psutil.Process(pid).parents()
+        except psutil.Error:
+            return True                        # exited: it cannot hold us off any more
+    return {task for task in found if not started_here(task[0])}
+
+
+class RealtimeWatch:
+    """Samples :func:`foreign_realtime_tasks` every ``period_s`` on a thread while a real-time
+    loop runs (``with RealtimeWatch(50) as watch: ...``; then ``watch.seen``). A sweep asks the
+    scheduler about every thread on the machine (a few ms of CPU): once a second catches any
+    loop that runs for seconds, as the ones that disturb ours do."""
+
+    def __init__(self, priority: int, period_s: float = 1.0):
+        self.priority, self.period_s = int(priority), period_s
+        self.seen: set[tuple[int, str, int]] = set()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True, name="realtime-watch")
+
+    def _run(self):
+        while True:
+            self.seen |= foreign_realtime_tasks(self.priority)
+            if self._stop.wait(self.period_s):
+                return
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join(10)

@@ -16,6 +16,7 @@ emulator's ``--mirror`` port (what a switch's mirror port shows) and holds no ke
 Each is judged on what the device received and applied (the emulator's command and step log)
 and on what the bridge published (joint_states in a test node).
 """
+import bisect
 import signal
 import socket
 import struct
@@ -26,6 +27,7 @@ import time
 
 import pytest
 
+from flexlink_hw import udp_protocol as proto
 from support.ros_process import REALTIME_LOOP_ENV, dies_with_this_thread, udp_socket_drops
 from test_hw_bridge import CONTROLLER
 from test_hw_support import (STARTUP_TIMEOUT_S, BridgeTestNode, commands, give_realtime_priority,
@@ -48,6 +50,7 @@ class Tap:
         self.sock.settimeout(0.05)
         self.port = self.sock.getsockname()[1]
         self.seen: list[tuple[float, bytes]] = []
+        self._times: list[float] = []     # seen's times (ascending): packets() starts at t_from
         self._lock = threading.Lock()
         self._running = True
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -60,11 +63,15 @@ class Tap:
             except OSError:
                 continue
             with self._lock:
-                self.seen.append((time.monotonic(), data))
+                now = time.monotonic()
+                self.seen.append((now, data))
+                self._times.append(now)
 
     def packets(self, kind: int, t_from: float = 0.0, t_to: float = float("inf")) -> list[bytes]:
+        # polled every 20 ms while ~1000 datagrams a second arrive: scan from t_from only
         with self._lock:
-            return [d for t, d in self.seen if len(d) > 3 and d[3] == kind and t_from <= t <= t_to]
+            first = bisect.bisect_left(self._times, t_from)
+            return [d for t, d in self.seen[first:] if len(d) > 3 and d[3] == kind and t <= t_to]
 
     def close(self):
         self._running = False
@@ -118,6 +125,15 @@ def _socket_drops(port: int) -> int:
     return drops[port]
 
 
+#: The bridge's verdicts on samples it did not publish (flexlink_hw.udp_driver), and its sessions.
+VERDICTS = ("behind", "wrong_session", "duplicated", "time_behind", "unauthenticated",
+            "skipped_backlog", "handshakes")
+
+
+def _verdicts(node) -> dict[str, int]:
+    return {name: node.tap.count(f"driver.{name}") for name in VERDICTS}
+
+
 STALE = 0.05     # phase A commands 0.1 + 1e-6 k N m, phase B -0.05 + 1e-6 k: effort above is old
 
 
@@ -134,6 +150,7 @@ def test_replayed_samples_within_a_session_are_never_published(tmp_path, monkeyp
         # Capture: 500 samples while the device applies phase A's torque (their
         # applied_torque, the bridge's effort, is above STALE: the marker of a stale sample).
         t_capture = time.monotonic()
+        at_capture = _verdicts(node)             # a status up to a diagnostics period old
         wait_for(lambda: len(tap.packets(KIND_SAMPLE, t_capture)) >= 500, 30, "captured samples")
         captured = tap.packets(KIND_SAMPLE, t_capture)
         # Phase B: another controller, negative torque. Once one sample with phase B's effort
@@ -158,9 +175,21 @@ def test_replayed_samples_within_a_session_are_never_published(tmp_path, monkeyp
         # publishing the live samples. A bridge starved of CPU while 500 datagrams arrive in
         # 0.5 s lets its socket's receive buffer fill: those the kernel dropped never reached
         # it (they are not published either) and are counted from the socket's drop counter.
-        wait_for(lambda: node.diag and node.diag_value("driver.behind") - behind_before
-                 + _socket_drops(target[1]) - drops_before >= 0.9 * len(captured), 30,
-                 "the replayed samples counted as behind (or dropped by the kernel)")
+        try:
+            wait_for(lambda: node.diag and node.diag_value("driver.behind") - behind_before
+                     + _socket_drops(target[1]) - drops_before >= 0.9 * len(captured), 30,
+                     "the replayed samples counted as behind (or dropped by the kernel)")
+        finally:
+            after_replay = _verdicts(node)
+            print(f"\nbridge verdicts at the capture {at_capture}, after the replay {after_replay}"
+                  f"; kernel drops {_socket_drops(target[1]) - drops_before}")
+        # Within a session: a new handshake since the capture (the bridge or the device held
+        # off past udp.timeout) makes the replay another session's samples, judged as such.
+        sessions = {proto.packet_session(d, KIND_SAMPLE) for d in captured}
+        live = {proto.packet_session(d, KIND_SAMPLE) for d in tap.packets(KIND_SAMPLE, t_end)}
+        assert sessions == live, \
+            f"the session changed between capture ({sessions}) and replay ({live}): not a replay " \
+            f"within a session"
         assert node.diag_value("driver.behind") - behind_before >= 0.5 * len(captured), \
             "most replayed samples never reached the bridge: the test did not test it"
         wait_for(lambda: sum(t > t_end for t, _, _ in node.joint_states) >= 50, 30,
