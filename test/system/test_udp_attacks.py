@@ -4,7 +4,8 @@ emulator's ``--mirror`` port (what a switch's mirror port shows) and holds no ke
 
 1. Sample replay within a session: captured samples sent to the bridge, with the device's source
    address (a raw socket: as root, like an attacker on the wire), three back to back, then the
-   rest at the device's rate. None may be published; the live samples still are.
+   rest at the device's rate (slower while the bridge's socket queue is half full, so the
+   kernel drops none). None may be published; the live samples still are.
 2. A restart that re-zeroes the encoder (SIGHUP: the emulator reboots in place, the link stays
    at its angle, the counter starts again): the bridge latches a stop naming the restart,
    publishes nothing (its own count stays put while it takes the new boot's samples) and sends
@@ -125,6 +126,23 @@ def _socket_drops(port: int) -> int:
     return drops[port]
 
 
+def _queued_bytes(port: int) -> int:
+    """Bytes waiting in the receive queue of the IPv4 UDP socket bound to ``port``
+    (/proc/net/udp's rx_queue, in the kernel's accounting: each datagram's buffer size)."""
+    with open("/proc/net/udp") as table:
+        for line in table.readlines()[1:]:
+            fields = line.split()
+            if int(fields[1].rsplit(":", 1)[1], 16) == port:
+                return int(fields[4].split(":")[1], 16)
+    raise AssertionError(f"no UDP socket bound to port {port}")
+
+
+#: Half the default receive buffer (net.core.rmem_default; the bridge does not change its own):
+#: the replay waits below it, so a bridge held off for a moment (its SCHED_FIFO peers, another
+#: session's real-time loops) finds the replayed samples queued, not dropped by the kernel.
+QUEUE_LIMIT_BYTES = int(open("/proc/sys/net/core/rmem_default").read()) // 2
+
+
 #: The bridge's verdicts on samples it did not publish (flexlink_hw.udp_driver), and its sessions.
 VERDICTS = ("behind", "wrong_session", "duplicated", "time_behind", "unauthenticated",
             "skipped_backlog", "handshakes")
@@ -168,6 +186,9 @@ def test_replayed_samples_within_a_session_are_never_published(tmp_path, monkeyp
         for data in captured[:3]:                              # three back to back ...
             raw.sendto(spoofed_udp(data, ("127.0.0.1", port), target), target)
         for data in captured[3:]:                              # ... then at the device's rate
+            deadline = time.monotonic() + 5.0                  # or slower, as the bridge reads
+            while _queued_bytes(target[1]) > QUEUE_LIMIT_BYTES and time.monotonic() < deadline:
+                time.sleep(0.001)
             raw.sendto(spoofed_udp(data, ("127.0.0.1", port), target), target)
             time.sleep(0.001)
         t_end = time.monotonic()
@@ -279,15 +300,15 @@ def test_a_re_zeroing_restart_latches_until_the_operator_re_homes(tmp_path, monk
 
 
 @pytest.mark.parametrize("defect", [None, "no-restart-detection"])
-def test_a_recording_replayed_to_a_fresh_boot_applies_nothing(tmp_path, defect):
+def test_a_recording_replayed_to_a_fresh_boot_applies_nothing(tmp_path, monkeypatch, defect):
     """And the control: a device that draws the same boot nonce at every boot (the emulator's
     ``no-restart-detection`` defect, what v2 amounted to) does apply the recording, so the test
     can tell."""
     tap = Tap()
-    log = tmp_path / "emulator.jsonl"
-    emu, port = start_emulator(log, "--mirror", str(tap.port), "--log-steps", "1",
-                               *(("--defect", defect) if defect else ()))
-    bridge = start_bridge(port, tmp_path / "bridge.out")
+    # The real-time set-up: at normal priority, at load 25-30 with a CPU-bound process beside
+    # it, the emulator and the bridge did not exchange 200 commands in 120 s.
+    log, emu, port, bridge = real_time_rig(tmp_path, monkeypatch, "--mirror", str(tap.port),
+                                           *(("--defect", defect) if defect else ()))
     node = BridgeTestNode("attack_recording")     # a joint_states subscriber: the loop starts
     ctl = commander(0.4, tmp_path / "ctl.txt")
     try:
@@ -313,6 +334,9 @@ def test_a_recording_replayed_to_a_fresh_boot_applies_nothing(tmp_path, defect):
         attacker.close()
     finally:
         stop(ctl, signal.SIGKILL)
+        if node.context.ok():                    # not closed yet: the recording failed
+            node.close()
+        stop(bridge)
         stop(emu)
         tap.close()
     events = [e for e in read_log(log) if e["t"] > t_boot]
