@@ -61,7 +61,8 @@ def test_a_killed_pytest_leaves_no_node_or_emulator_running(tmp_path):
     env = {"PYTHONPATH": os.pathsep.join([str(TEST_DIR), str(TEST_DIR / "system")]),
            "HOLDER_PIDS": str(pids_file), "ROS_DOMAIN_ID": str(spare_domain_id())}
     holder = NodeProcess([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
-                          "-p", "no:xdist", str(tmp_path / "test_holder.py")], env=env, cwd=tmp_path)
+                          "-p", "no:xdist", str(tmp_path / "test_holder.py")],
+                         env=env, cwd=tmp_path)
     try:
         deadline = time.monotonic() + 180
         while not pids_file.exists() or not pids_file.read_text():

@@ -82,10 +82,9 @@ class NodeProcess(ChildProcess):
 _FASTDDS_PORT_BASE, _FASTDDS_DOMAIN_GAIN = 7400, 250
 
 
-def udp_socket_drops() -> dict[int, int]:
-    """Every bound UDP port on this machine (IPv4 and IPv6) and the datagrams the kernel dropped
-    at its sockets (their receive buffers full; the tables' last column), summed per port."""
-    drops: dict[int, int] = {}
+def _udp_sockets():
+    """(port, bytes queued to receive, datagrams dropped) of every bound UDP socket on this
+    machine, IPv4 and IPv6 (the kernel's tables: rx_queue, and drops, the last column)."""
     for table in ("/proc/net/udp", "/proc/net/udp6"):
         try:
             lines = Path(table).read_text().splitlines()[1:]
@@ -93,9 +92,23 @@ def udp_socket_drops() -> dict[int, int]:
             continue
         for line in lines:
             fields = line.split()
-            port = int(fields[1].rsplit(":", 1)[1], 16)
-            drops[port] = drops.get(port, 0) + int(fields[-1])
+            yield (int(fields[1].rsplit(":", 1)[1], 16), int(fields[4].split(":")[1], 16),
+                   int(fields[-1]))
+
+
+def udp_socket_drops() -> dict[int, int]:
+    """Every bound UDP port on this machine (IPv4 and IPv6) and the datagrams the kernel dropped
+    at its sockets (their receive buffers full), summed per port."""
+    drops: dict[int, int] = {}
+    for port, _, dropped in _udp_sockets():
+        drops[port] = drops.get(port, 0) + dropped
     return drops
+
+
+def udp_queued_bytes(port: int) -> int:
+    """Bytes waiting to be read at the UDP sockets bound to ``port`` (in the kernel's accounting:
+    each datagram's buffer size), 0 if none is bound."""
+    return sum(queued for bound, queued, _ in _udp_sockets() if bound == port)
 
 
 def _bound_udp_ports() -> set[int]:

@@ -25,11 +25,13 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import pytest
 
 from flexlink_hw import udp_protocol as proto
-from support.ros_process import REALTIME_LOOP_ENV, dies_with_this_thread, udp_socket_drops
+from support.ros_process import (REALTIME_LOOP_ENV, dies_with_this_thread, udp_queued_bytes,
+                                 udp_socket_drops)
 from test_hw_bridge import CONTROLLER
 from test_hw_support import (STARTUP_TIMEOUT_S, BridgeTestNode, commands, give_realtime_priority,
                              read_log, start_bridge, start_emulator, stop, wait_for)
@@ -126,21 +128,10 @@ def _socket_drops(port: int) -> int:
     return drops[port]
 
 
-def _queued_bytes(port: int) -> int:
-    """Bytes waiting in the receive queue of the IPv4 UDP socket bound to ``port``
-    (/proc/net/udp's rx_queue, in the kernel's accounting: each datagram's buffer size)."""
-    with open("/proc/net/udp") as table:
-        for line in table.readlines()[1:]:
-            fields = line.split()
-            if int(fields[1].rsplit(":", 1)[1], 16) == port:
-                return int(fields[4].split(":")[1], 16)
-    raise AssertionError(f"no UDP socket bound to port {port}")
-
-
 #: Half the default receive buffer (net.core.rmem_default; the bridge does not change its own):
 #: the replay waits below it, so a bridge held off for a moment (its SCHED_FIFO peers, another
 #: session's real-time loops) finds the replayed samples queued, not dropped by the kernel.
-QUEUE_LIMIT_BYTES = int(open("/proc/sys/net/core/rmem_default").read()) // 2
+QUEUE_LIMIT_BYTES = int(Path("/proc/sys/net/core/rmem_default").read_text()) // 2
 
 
 #: The bridge's verdicts on samples it did not publish (flexlink_hw.udp_driver), and its sessions.
@@ -187,7 +178,8 @@ def test_replayed_samples_within_a_session_are_never_published(tmp_path, monkeyp
             raw.sendto(spoofed_udp(data, ("127.0.0.1", port), target), target)
         for data in captured[3:]:                              # ... then at the device's rate
             deadline = time.monotonic() + 5.0                  # or slower, as the bridge reads
-            while _queued_bytes(target[1]) > QUEUE_LIMIT_BYTES and time.monotonic() < deadline:
+            while (udp_queued_bytes(target[1]) > QUEUE_LIMIT_BYTES
+                   and time.monotonic() < deadline):
                 time.sleep(0.001)
             raw.sendto(spoofed_udp(data, ("127.0.0.1", port), target), target)
             time.sleep(0.001)
@@ -207,7 +199,9 @@ def test_replayed_samples_within_a_session_are_never_published(tmp_path, monkeyp
         # Within a session: a new handshake since the capture (the bridge or the device held
         # off past udp.timeout) makes the replay another session's samples, judged as such.
         sessions = {proto.packet_session(d, KIND_SAMPLE) for d in captured}
-        live = {proto.packet_session(d, KIND_SAMPLE) for d in tap.packets(KIND_SAMPLE, t_end)}
+        live = wait_for(lambda: {proto.packet_session(d, KIND_SAMPLE)
+                                 for d in tap.packets(KIND_SAMPLE, t_end)}, 30,
+                        "the device's samples after the replay, at the tap")
         assert sessions == live, \
             f"the session changed between capture ({sessions}) and replay ({live}): not a replay " \
             f"within a session"
