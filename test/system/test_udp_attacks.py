@@ -4,7 +4,8 @@ emulator's ``--mirror`` port (what a switch's mirror port shows) and holds no ke
 
 1. Sample replay within a session: captured samples sent to the bridge, with the device's source
    address (a raw socket: as root, like an attacker on the wire), three back to back, then the
-   rest at the device's rate. None may be published; the live samples still are.
+   rest at the device's rate (slower while the bridge's socket queue is half full, so the
+   kernel drops none). None may be published; the live samples still are.
 2. A restart that re-zeroes the encoder (SIGHUP: the emulator reboots in place, the link stays
    at its angle, the counter starts again): the bridge latches a stop naming the restart,
    publishes nothing (its own count stays put while it takes the new boot's samples) and sends
@@ -16,6 +17,7 @@ emulator's ``--mirror`` port (what a switch's mirror port shows) and holds no ke
 Each is judged on what the device received and applied (the emulator's command and step log)
 and on what the bridge published (joint_states in a test node).
 """
+import bisect
 import signal
 import socket
 import struct
@@ -23,10 +25,13 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import pytest
 
-from support.ros_process import REALTIME_LOOP_ENV, udp_socket_drops
+from flexlink_hw import udp_protocol as proto
+from support.ros_process import (REALTIME_LOOP_ENV, dies_with_this_thread, udp_queued_bytes,
+                                 udp_socket_drops)
 from test_hw_bridge import CONTROLLER
 from test_hw_support import (STARTUP_TIMEOUT_S, BridgeTestNode, commands, give_realtime_priority,
                              read_log, start_bridge, start_emulator, stop, wait_for)
@@ -48,6 +53,7 @@ class Tap:
         self.sock.settimeout(0.05)
         self.port = self.sock.getsockname()[1]
         self.seen: list[tuple[float, bytes]] = []
+        self._times: list[float] = []     # seen's times (ascending): packets() starts at t_from
         self._lock = threading.Lock()
         self._running = True
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -60,11 +66,15 @@ class Tap:
             except OSError:
                 continue
             with self._lock:
-                self.seen.append((time.monotonic(), data))
+                now = time.monotonic()
+                self.seen.append((now, data))
+                self._times.append(now)
 
     def packets(self, kind: int, t_from: float = 0.0, t_to: float = float("inf")) -> list[bytes]:
+        # polled every 20 ms while ~1000 datagrams a second arrive: scan from t_from only
         with self._lock:
-            return [d for t, d in self.seen if len(d) > 3 and d[3] == kind and t_from <= t <= t_to]
+            first = bisect.bisect_left(self._times, t_from)
+            return [d for t, d in self.seen[first:] if len(d) > 3 and d[3] == kind and t <= t_to]
 
     def close(self):
         self._running = False
@@ -99,7 +109,8 @@ def real_time_rig(tmp_path, monkeypatch, *emulator_args, **bridge_params):
 def commander(torque: float, stamps) -> subprocess.Popen:
     """A controller process publishing ``torque + 1e-6 k`` every 2 ms (distinct values), at
     real-time priority like the loop it stands in for."""
-    proc = subprocess.Popen([sys.executable, "-c", CONTROLLER, repr(torque), str(stamps)])
+    proc = subprocess.Popen([sys.executable, "-c", CONTROLLER, repr(torque), str(stamps)],
+                            preexec_fn=dies_with_this_thread())
     give_realtime_priority(proc)
     return proc
 
@@ -115,6 +126,21 @@ def _socket_drops(port: int) -> int:
     drops = udp_socket_drops()
     assert port in drops, f"no UDP socket bound to port {port}"
     return drops[port]
+
+
+#: Half the default receive buffer (net.core.rmem_default; the bridge does not change its own):
+#: the replay waits below it, so a bridge held off for a moment (its SCHED_FIFO peers, another
+#: session's real-time loops) finds the replayed samples queued, not dropped by the kernel.
+QUEUE_LIMIT_BYTES = int(Path("/proc/sys/net/core/rmem_default").read_text()) // 2
+
+
+#: The bridge's verdicts on samples it did not publish (flexlink_hw.udp_driver), and its sessions.
+VERDICTS = ("behind", "wrong_session", "duplicated", "time_behind", "unauthenticated",
+            "skipped_backlog", "handshakes")
+
+
+def _verdicts(node) -> dict[str, int]:
+    return {name: node.tap.count(f"driver.{name}") for name in VERDICTS}
 
 
 STALE = 0.05     # phase A commands 0.1 + 1e-6 k N m, phase B -0.05 + 1e-6 k: effort above is old
@@ -133,6 +159,7 @@ def test_replayed_samples_within_a_session_are_never_published(tmp_path, monkeyp
         # Capture: 500 samples while the device applies phase A's torque (their
         # applied_torque, the bridge's effort, is above STALE: the marker of a stale sample).
         t_capture = time.monotonic()
+        at_capture = _verdicts(node)             # a status up to a diagnostics period old
         wait_for(lambda: len(tap.packets(KIND_SAMPLE, t_capture)) >= 500, 30, "captured samples")
         captured = tap.packets(KIND_SAMPLE, t_capture)
         # Phase B: another controller, negative torque. Once one sample with phase B's effort
@@ -150,6 +177,10 @@ def test_replayed_samples_within_a_session_are_never_published(tmp_path, monkeyp
         for data in captured[:3]:                              # three back to back ...
             raw.sendto(spoofed_udp(data, ("127.0.0.1", port), target), target)
         for data in captured[3:]:                              # ... then at the device's rate
+            deadline = time.monotonic() + 5.0                  # or slower, as the bridge reads
+            while (udp_queued_bytes(target[1]) > QUEUE_LIMIT_BYTES
+                   and time.monotonic() < deadline):
+                time.sleep(0.001)
             raw.sendto(spoofed_udp(data, ("127.0.0.1", port), target), target)
             time.sleep(0.001)
         t_end = time.monotonic()
@@ -157,9 +188,23 @@ def test_replayed_samples_within_a_session_are_never_published(tmp_path, monkeyp
         # publishing the live samples. A bridge starved of CPU while 500 datagrams arrive in
         # 0.5 s lets its socket's receive buffer fill: those the kernel dropped never reached
         # it (they are not published either) and are counted from the socket's drop counter.
-        wait_for(lambda: node.diag and node.diag_value("driver.behind") - behind_before
-                 + _socket_drops(target[1]) - drops_before >= 0.9 * len(captured), 30,
-                 "the replayed samples counted as behind (or dropped by the kernel)")
+        try:
+            wait_for(lambda: node.diag and node.diag_value("driver.behind") - behind_before
+                     + _socket_drops(target[1]) - drops_before >= 0.9 * len(captured), 30,
+                     "the replayed samples counted as behind (or dropped by the kernel)")
+        finally:
+            after_replay = _verdicts(node)
+            print(f"\nbridge verdicts at the capture {at_capture}, after the replay {after_replay}"
+                  f"; kernel drops {_socket_drops(target[1]) - drops_before}")
+        # Within a session: a new handshake since the capture (the bridge or the device held
+        # off past udp.timeout) makes the replay another session's samples, judged as such.
+        sessions = {proto.packet_session(d, KIND_SAMPLE) for d in captured}
+        live = wait_for(lambda: {proto.packet_session(d, KIND_SAMPLE)
+                                 for d in tap.packets(KIND_SAMPLE, t_end)}, 30,
+                        "the device's samples after the replay, at the tap")
+        assert sessions == live, \
+            f"the session changed between capture ({sessions}) and replay ({live}): not a replay " \
+            f"within a session"
         assert node.diag_value("driver.behind") - behind_before >= 0.5 * len(captured), \
             "most replayed samples never reached the bridge: the test did not test it"
         wait_for(lambda: sum(t > t_end for t, _, _ in node.joint_states) >= 50, 30,
@@ -249,15 +294,15 @@ def test_a_re_zeroing_restart_latches_until_the_operator_re_homes(tmp_path, monk
 
 
 @pytest.mark.parametrize("defect", [None, "no-restart-detection"])
-def test_a_recording_replayed_to_a_fresh_boot_applies_nothing(tmp_path, defect):
+def test_a_recording_replayed_to_a_fresh_boot_applies_nothing(tmp_path, monkeypatch, defect):
     """And the control: a device that draws the same boot nonce at every boot (the emulator's
     ``no-restart-detection`` defect, what v2 amounted to) does apply the recording, so the test
     can tell."""
     tap = Tap()
-    log = tmp_path / "emulator.jsonl"
-    emu, port = start_emulator(log, "--mirror", str(tap.port), "--log-steps", "1",
-                               *(("--defect", defect) if defect else ()))
-    bridge = start_bridge(port, tmp_path / "bridge.out")
+    # The real-time set-up: at normal priority, at load 25-30 with a CPU-bound process beside
+    # it, the emulator and the bridge did not exchange 200 commands in 120 s.
+    log, emu, port, bridge = real_time_rig(tmp_path, monkeypatch, "--mirror", str(tap.port),
+                                           *(("--defect", defect) if defect else ()))
     node = BridgeTestNode("attack_recording")     # a joint_states subscriber: the loop starts
     ctl = commander(0.4, tmp_path / "ctl.txt")
     try:
@@ -283,6 +328,9 @@ def test_a_recording_replayed_to_a_fresh_boot_applies_nothing(tmp_path, defect):
         attacker.close()
     finally:
         stop(ctl, signal.SIGKILL)
+        if node.context.ok():                    # not closed yet: the recording failed
+            node.close()
+        stop(bridge)
         stop(emu)
         tap.close()
     events = [e for e in read_log(log) if e["t"] > t_boot]
