@@ -15,7 +15,8 @@ and the simulated vibration slips a half period within its decay time). The star
 not the nominal EJ but the one that puts the model's first bending mode where the strain's
 spectrum (Welch) has its peak, and the frictions where a coarse scan of the runs puts them
 (:func:`_friction_start`); from there the fit is local. The hub angle is compared as the
-encoder reads it (:func:`encoder_reading`). It runs in two stages: each
+encoder reads it: only by how far it lies outside the count read (:func:`outside_count`). It
+runs in two stages: each
 recording's channels first weighted by their spread, then by their residual RMS at the first
 optimum (see :func:`identify`).
 
@@ -50,7 +51,7 @@ from .identification import HoldController, Recording
 
 __all__ = ["FITTED", "OPTIONAL", "simulate_recording", "identify", "IdentificationResult", "nrmse",
            "strain_peaks", "strain_spectrum", "sensor_noise", "score", "merged_peaks",
-           "spectrum_check", "held_modes", "encoder_reading", "QualityThresholds", "quality_gates",
+           "spectrum_check", "held_modes", "encoder_reading", "outside_count", "QualityThresholds", "quality_gates",
            "decisive_geometry", "BLOCK_S",
            "CORRELATION_WARN"]
 
@@ -98,6 +99,22 @@ def encoder_reading(angle: np.ndarray, resolution: float) -> np.ndarray:
     return angle - 0.5 * resolution
 
 
+def outside_count(reading_error: np.ndarray, resolution: float) -> np.ndarray:
+    """How far [rad] a simulated angle lies outside the encoder count that was read, from
+    ``reading_error`` = :func:`encoder_reading` of the angle minus the reading: 0 inside the
+    count (|error| <= half a count), else the distance to its nearer edge, signed.
+
+    The fit's hub residual. A count says only that the angle is between its two edges, so every
+    angle inside fits it equally well; the half-count mean of :func:`encoder_reading` holds for a
+    hub that moves through many counts, not for one at rest, whose reading error is one constant
+    anywhere in +-half a count. Compared with the mean, a free decay's resting hub weighed as
+    much as the chirp's motion: the fit bent damping and viscous friction to place the resting
+    hub (heavier-hub rig: alpha -4.5 %, beta +6.5 %, viscous +48 %; friction rig: viscous
+    -10 %), and the truth's residual was 1.6 times the estimate's. Against the count's edges the
+    truth fits every sample exactly, so only motion that leaves a count informs the fit."""
+    return reading_error - np.clip(reading_error, -0.5 * resolution, 0.5 * resolution)
+
+
 def nrmse(measured: np.ndarray, simulated: np.ndarray) -> float:
     """Normalised RMS error in %: 100 rms(sim - meas) / std(meas)."""
     spread = float(np.std(measured))
@@ -127,16 +144,23 @@ def sensor_noise(rec: Recording) -> tuple[float, float]:
 
 def score(rec: Recording, q: np.ndarray, s: np.ndarray) -> dict:
     """NRMSE of a simulated hub angle ``q`` and strain ``s`` against ``rec``: as measured
-    (``nrmse_q_pct``, ``nrmse_strain_pct``) and beyond the sensors' noise
-    (``..._model_pct``: sqrt(max(mse - noise^2, 0)) / std, the error the model makes; a free
-    decay moves the hub a few encoder counts, so its raw NRMSE is mostly quantisation)."""
+    (``nrmse_q_pct``, ``nrmse_strain_pct``) and beyond the sensors (``..._model_pct``, the
+    error the model makes: the hub angle's RMS outside the count read, :func:`outside_count`;
+    the strain's sqrt(max(mse - noise^2, 0)); each over the measured std). A free decay moves
+    the hub a few encoder counts, so its raw NRMSE is mostly quantisation."""
     out = {"bag": _label(rec)}
-    for name, meas, sim, noise in zip(("q", "strain"), (rec.position, rec.strain), (q, s),
-                                      sensor_noise(rec)):
+    q_noise, s_noise = sensor_noise(rec)
+    for name, meas, sim in (("q", rec.position, q), ("strain", rec.strain, s)):
         mse = float(np.mean((sim - meas) ** 2))
         spread = float(np.std(meas))
+        if name == "q":
+            # beyond the count read (:func:`outside_count`): a resting hub's reading error is a
+            # constant up to half a count, which the noise's variance does not remove
+            beyond = float(np.mean(outside_count(sim - meas, q_noise * math.sqrt(12.0)) ** 2))
+        else:
+            beyond = max(mse - s_noise ** 2, 0.0)
         out[f"nrmse_{name}_pct"] = 100.0 * math.sqrt(mse) / spread if spread > 0 else math.inf
-        out[f"nrmse_{name}_model_pct"] = (100.0 * math.sqrt(max(mse - noise ** 2, 0.0)) / spread
+        out[f"nrmse_{name}_model_pct"] = (100.0 * math.sqrt(beyond) / spread
                                           if spread > 0 else math.inf)
     return out
 
@@ -402,10 +426,16 @@ class _Problem:
             return np.full(self._size, 1e3)
         ratio, bias = self.strain_map(theta)
         out = []
-        for r, (wq, ws, wn), (q, s) in zip(self.recordings, self.weights, simulated):
-            out.append(wn * wq * (q - r.position))
+        for r, (wq, ws, wn), (q, s), res in zip(self.recordings, self.weights, simulated,
+                                                self.resolution):
+            out.append(wn * wq * self.hub_residual(q, r, res))
             out.append(wn * ws * (ratio * s + bias - r.strain))
         return np.concatenate(out)
+
+    @staticmethod
+    def hub_residual(q: np.ndarray, rec: Recording, resolution: float) -> np.ndarray:
+        """How far the simulated angle lies outside the count ``rec`` reads (:func:`outside_count`)."""
+        return outside_count(q - rec.position, resolution)
 
     def solve(self, theta0: np.ndarray, max_nfev: int, pool, verbose: int = 0):
         # dogbox, not trf: a friction may start at 0 (the scan's lowest), on its lower bound,
@@ -413,18 +443,31 @@ class _Problem:
         # (a short recording's fit
         # did not move from its start in 8 evaluations; dogbox converged in 6). On the long
         # identify preset both reach the same optimum.
+        # ftol 1e-7 (scipy's 1e-8): the hub residual outside the count (outside_count) is
+        # piecewise linear, and the last steps gain ever less as samples enter their counts
+        # (heavier-hub rig: not converged in 20 evaluations at 1e-8, the estimates already
+        # within 2 %). A parameter one standard deviation off raises the cost by about its
+        # share 1 / (residuals per block x blocks) ~ 1e-4 of it, so stopping when a step gains
+        # under 1e-7 of the cost leaves an estimate a few hundredths of its sigma short.
         return scipy.optimize.least_squares(lambda th: self.residuals(th, pool), theta0,
                                             bounds=(self.lower, self.upper), method="dogbox",
                                             x_scale=1.0, diff_step=1e-4, max_nfev=max_nfev,
-                                            verbose=verbose)
+                                            ftol=1e-7, verbose=verbose)
 
     def residual_weights(self, theta: np.ndarray, pool) -> list[tuple]:
-        """Each recording's channels weighted by 1 / their residual RMS at ``theta``."""
+        """Each recording's channels weighted by 1 / their residual RMS at ``theta``, that RMS
+        taken no smaller than the sensor's own noise (:func:`sensor_noise`): the hub residual
+        outside the counts (:func:`outside_count`) can be near 0 on a run whose hub rests, and
+        1 / 0 would make that run's few samples outside their count outweigh all the others."""
         ratio, bias = self.strain_map(theta)
         out = []
-        for r, (_, _, wn), (q, s) in zip(self.recordings, self.weights, self.simulate(theta, pool)):
-            out.append((1.0 / max(float(np.sqrt(np.mean((q - r.position) ** 2))), 1e-9),
-                        1.0 / max(float(np.sqrt(np.mean((ratio * s + bias - r.strain) ** 2))), 1e-12),
+        for r, (_, _, wn), (q, s), res in zip(self.recordings, self.weights,
+                                              self.simulate(theta, pool), self.resolution):
+            q_noise, s_noise = sensor_noise(r)
+            out.append((1.0 / max(float(np.sqrt(np.mean(self.hub_residual(q, r, res) ** 2))),
+                                  q_noise, 1e-9),
+                        1.0 / max(float(np.sqrt(np.mean((ratio * s + bias - r.strain) ** 2))),
+                                  s_noise, 1e-12),
                         wn))
         return out
 
@@ -696,7 +739,7 @@ def _predict(params: LinkParameters, rec: Recording, ratio: float, bias: float) 
 
     def cost(shift: float) -> float:
         q, _ = simulate_recording(params, rec, q0=float(rec.position[0]) + res * shift)
-        return float(np.mean((encoder_reading(q, res) - rec.position) ** 2))
+        return float(np.mean(outside_count(encoder_reading(q, res) - rec.position, res) ** 2))
 
     best = scipy.optimize.minimize_scalar(cost, bounds=(-1.0, 1.0), method="bounded",
                                           options={"xatol": 0.02})
@@ -734,7 +777,7 @@ class QualityThresholds:
     Attributes
     ----------
     nrmse_q_pct : float
-        Largest NRMSE of the hub angle beyond the encoder's quantisation (:func:`score`), in
+        Largest NRMSE of the hub angle outside the encoder counts read (:func:`score`), in
         the fit and in validation [%]. 5 %: a model whose
         hub response is off by more than that misplaces the rigid motion a controller is
         designed on (the identified synthetic rigs reach 0.1-0.5 %).

@@ -2,9 +2,9 @@
 
 The experiments must keep the hub within +-20 deg and the strain within the gauge's range on
 the nonlinear rig, whatever the link; the bags they write are real rosbag2 files read back.
-The fit must recover a simulated rig whose parameters differ from the nominal ones (drawn with
-a fixed seed, not tuned to): every physical parameter but the viscous friction within 3 %
-(issue 29), the viscous friction within 25 %, held-out NRMSE of hub angle under 5 %.
+The fit must recover a simulated rig whose parameters differ from the nominal ones (the
+heavier-hub rig, which a fit once got wrong with every gate passed): every physical parameter
+within 3 %, the viscous friction within 10 % (issue 29), held-out NRMSE of hub angle under 5 %.
 """
 import math
 from pathlib import Path
@@ -14,7 +14,7 @@ import pytest
 
 from flexlink_model import FlexibleLinkModel, LinkParameters, load_parameters
 from flexlink_sim.identification import (GAUGE_RANGE_VOLTS, HUB_LIMIT_DEG, IDENTIFY_PRESET,
-                                         Experiment, random_rig, read_bag, run_experiment,
+                                         Experiment, read_bag, run_experiment,
                                          write_bag)
 from flexlink_sim.identify import identify, nrmse, simulate_recording
 from flexlink_sim.rig import RigConfig
@@ -102,46 +102,67 @@ def test_experiment_settings_are_validated(kwargs, match):
         Experiment(**kwargs)
 
 
+#: The heavier-hub rig of docs/identification-uncertainty.md (tools/identification_coverage.py,
+#: NAMED): Table I with a hub three times heavier and a direct drive's frictions. Identified
+#: before from the nominal start with alpha -4.5 %, beta +6.5 %, viscous +48 %, and every gate
+#: passed: the fit placed the decay's resting hub inside its encoder count by bending the
+#: damping (flexlink_sim.identify.outside_count).
+HEAVIER_HUB = {"hub_inertia": 0.015, "hub_viscous_friction": 0.02, "hub_coulomb_friction": 0.05}
+
+
 @pytest.fixture(scope="module")
-def identified():
-    nominal = LinkParameters()
-    truth = random_rig(nominal, 2026)
-    model = FlexibleLinkModel(truth)
-    recs = [run_experiment(model, e, rig_config=RigConfig(seed=i))
-            for i, e in enumerate(IDENTIFY_PRESET)]
-    held = run_experiment(model, Experiment("prbs", q_op_deg=3.0, duration_s=4.0, f1_hz=50.0,
-                                            seed=200), rig_config=RigConfig(seed=9))
-    # 20 evaluations per stage: the fit converges in 23 in all (relative errors EJ 2e-4, J 4e-4,
-    # gain 2e-4, alpha and beta 5e-3, Coulomb 1.2e-2, offset 9e-3, viscous 0.15), the same with
-    # 40 per stage and tolerances of 1e-12.
-    res = identify(recs, nominal, held_out=[held], max_nfev=20, cross_validate=False)
-    return res, truth.to_dict()
+def identified(tmp_path_factory):
+    """The heavier-hub rig identified as a user does it: ``flexlink-identify-runs`` records the
+    preset on the rig (noise seeds 20-22, the study's), ``flexlink-identify`` fits the bags from
+    Table I's file, a further PRBS bag held out. Without the leave-one-out validation (its three
+    refits would double the cost; the glass-fibre tests run it) and 30 evaluations per stage."""
+    import json
+
+    from flexlink_model import save_parameters
+    from flexlink_sim.identify_cli import main, main_runs
+    root = tmp_path_factory.mktemp("heavier_hub")
+    truth = LinkParameters().replace(**HEAVIER_HUB)
+    save_parameters(truth, root / "rig.yaml")
+    assert main_runs(["--params", str(root / "rig.yaml"), "--output", str(root / "bags"),
+                      "--seed", "20"]) == 0
+    held = root / "held-prbs"
+    write_bag(run_experiment(FlexibleLinkModel(truth),
+                             Experiment("prbs", q_op_deg=3.0, duration_s=4.0, f1_hz=50.0,
+                                        seed=200), rig_config=RigConfig(seed=9)), held)
+    bags = sorted(str(p) for p in (root / "bags").iterdir())
+    rc = main(bags + ["--params", str(CONFIG / "link_table1.yaml"), "--held-out", str(held),
+                      "--no-cross-validation", "--max-evaluations", "30",
+                      "--json", str(root / "id.json"), "--output", str(root / "link.yaml")])
+    report = json.loads((root / "id.json").read_text())
+    return rc, report, truth.to_dict(), root / "link.yaml"
 
 
 def _rel(identified, key):
-    res, true = identified
-    return abs(res.estimates[key]["value"] - true[key]) / true[key]
+    _, report, true, _ = identified
+    return abs(report["parameters"][key]["value"] - true[key]) / true[key]
 
 
 @pytest.mark.slow
 def test_identification_recovers_a_simulated_rig(identified):
-    """Issue 29's bound: every physical parameter within 3 % (the rig is in the model's family,
-    so only the sensors' noise, quantisation and the drive's burst stand between data and
-    truth; the fit reaches 0.02-1.2 %), the torque offset within 3 % of its size (0.9 %),
-    the held-out hub NRMSE under 5 %."""
+    """Issue 29's bound on the heavier-hub rig from the nominal start: the command passes its
+    gates (exit 0, link written), every physical parameter within 3 % (the rig is in the
+    model's family, so only the sensors' noise, quantisation and the drive's burst stand
+    between data and truth), the torque offset (truth 0) within 2 mN m (0.02 % of the torque
+    limit: a few times the interval's half-width, which the study puts at 0.2-0.5 mN m), the
+    held-out hub NRMSE under 5 %."""
+    rc, report, _, link = identified
+    assert rc == 0 and report["passed"] and link.exists(), report["failures"]
     for key in ("flexural_stiffness", "hub_inertia", "torque_gain", "rayleigh_alpha",
-                "rayleigh_beta", "hub_coulomb_friction", "torque_offset"):
+                "rayleigh_beta", "hub_coulomb_friction"):
         assert _rel(identified, key) < 0.03, key
-    res, _ = identified
-    assert res.held_out[0]["nrmse_q_pct"] < 5.0
+    assert abs(report["parameters"]["torque_offset"]["value"]) < 2e-3
+    assert report["held_out"][0]["nrmse_q_pct"] < 5.0
 
 
 @pytest.mark.slow
 def test_identification_recovers_the_viscous_friction(identified):
-    """Within 25 % (it comes out 15 % low: the preset turns the hub at few distinct speeds and
-    its block interval is about +-15 %; issue 29's 10 % is not met, docs/identification-
-    uncertainty.md)."""
-    assert _rel(identified, "hub_viscous_friction") < 0.25
+    """Within issue 29's 10 %."""
+    assert _rel(identified, "hub_viscous_friction") < 0.10
 
 
 def test_identify_cli_refuses_an_unconverged_fit_and_writes_it_only_when_forced(tmp_path, capsys):
