@@ -51,8 +51,8 @@ from .identification import HoldController, Recording
 
 __all__ = ["FITTED", "OPTIONAL", "simulate_recording", "identify", "IdentificationResult", "nrmse",
            "strain_peaks", "strain_spectrum", "sensor_noise", "score", "merged_peaks",
-           "spectrum_check", "held_modes", "encoder_reading", "outside_count", "QualityThresholds", "quality_gates",
-           "decisive_geometry", "BLOCK_S",
+           "spectrum_check", "held_modes", "encoder_reading", "outside_count", "QualityThresholds",
+           "quality_gates", "decisive_geometry", "BLOCK_S",
            "CORRELATION_WARN"]
 
 #: Fitted parameters: name -> (kind, scale). "log": fitted as log(value / start), positive;
@@ -428,14 +428,9 @@ class _Problem:
         out = []
         for r, (wq, ws, wn), (q, s), res in zip(self.recordings, self.weights, simulated,
                                                 self.resolution):
-            out.append(wn * wq * self.hub_residual(q, r, res))
+            out.append(wn * wq * outside_count(q - r.position, res))
             out.append(wn * ws * (ratio * s + bias - r.strain))
         return np.concatenate(out)
-
-    @staticmethod
-    def hub_residual(q: np.ndarray, rec: Recording, resolution: float) -> np.ndarray:
-        """How far the simulated angle lies outside the count ``rec`` reads (:func:`outside_count`)."""
-        return outside_count(q - rec.position, resolution)
 
     def solve(self, theta0: np.ndarray, max_nfev: int, pool, verbose: int = 0):
         # dogbox, not trf: a friction may start at 0 (the scan's lowest), on its lower bound,
@@ -464,7 +459,7 @@ class _Problem:
         for r, (_, _, wn), (q, s), res in zip(self.recordings, self.weights,
                                               self.simulate(theta, pool), self.resolution):
             q_noise, s_noise = sensor_noise(r)
-            out.append((1.0 / max(float(np.sqrt(np.mean(self.hub_residual(q, r, res) ** 2))),
+            out.append((1.0 / max(float(np.sqrt(np.mean(outside_count(q - r.position, res) ** 2))),
                                   q_noise, 1e-9),
                         1.0 / max(float(np.sqrt(np.mean((ratio * s + bias - r.strain) ** 2))),
                                   s_noise, 1e-12),

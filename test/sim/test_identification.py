@@ -90,6 +90,28 @@ def test_bag_round_trip_and_replay(tmp_path):
     assert nrmse(back.strain, s) < 20.0
 
 
+def test_the_hub_residual_is_zero_inside_the_count_read_and_the_distance_to_it_outside():
+    """The fit's hub residual (outside_count of encoder_reading): an encoder of resolution r
+    reads c = floor(angle / r) r, so a simulated angle b fits a reading c exactly when
+    c <= b < c + r, and otherwise misses it by its distance to the interval [c, c + r] (signed:
+    above positive). Reference written from that interval, not from the code's centred clip;
+    the truth's own angles (the readings' sources) must score 0 whatever their place in
+    the count, a resting hub's included."""
+    from flexlink_sim.identify import encoder_reading, outside_count
+    r = 2 * math.pi / 16000
+    rng = np.random.default_rng(4)
+    true = rng.uniform(-0.3, 0.3, 2000)
+    reading = np.floor(true / r) * r
+    np.testing.assert_allclose(outside_count(encoder_reading(true, r) - reading, r), 0.0,
+                               atol=1e-15)
+    simulated = true + rng.normal(0.0, 2 * r, true.size)
+    expected = np.where(simulated < reading, simulated - reading,
+                        np.where(simulated > reading + r, simulated - (reading + r), 0.0))
+    np.testing.assert_allclose(outside_count(encoder_reading(simulated, r) - reading, r),
+                               expected, atol=1e-15)
+    assert np.count_nonzero(expected) > 500          # both branches are exercised
+
+
 @pytest.mark.parametrize("kwargs, match", [
     ({"kind": "sweep"}, "expected one of"),
     ({"kind": "chirp", "q_op_deg": 21.0}, r"inside \+-20"),
@@ -147,15 +169,15 @@ def test_identification_recovers_a_simulated_rig(identified):
     """Issue 29's bound on the heavier-hub rig from the nominal start: the command passes its
     gates (exit 0, link written), every physical parameter within 3 % (the rig is in the
     model's family, so only the sensors' noise, quantisation and the drive's burst stand
-    between data and truth), the torque offset (truth 0) within 2 mN m (0.02 % of the torque
-    limit: a few times the interval's half-width, which the study puts at 0.2-0.5 mN m), the
-    held-out hub NRMSE under 5 %."""
+    between data and truth), the torque offset (truth 0) within 0.5 mN m (half of the 1.1 mN m
+    the fit against the count's middle left on this rig; the study's interval half-width is
+    0.02 mN m), the held-out hub NRMSE under 5 %."""
     rc, report, _, link = identified
     assert rc == 0 and report["passed"] and link.exists(), report["failures"]
     for key in ("flexural_stiffness", "hub_inertia", "torque_gain", "rayleigh_alpha",
                 "rayleigh_beta", "hub_coulomb_friction"):
         assert _rel(identified, key) < 0.03, key
-    assert abs(report["parameters"]["torque_offset"]["value"]) < 2e-3
+    assert abs(report["parameters"]["torque_offset"]["value"]) < 0.5e-3
     assert report["held_out"][0]["nrmse_q_pct"] < 5.0
 
 
