@@ -105,7 +105,7 @@ class Experiment:
 #: frictions' linearised correlation at -0.96 (`tools/friction_separability.py`), and their
 #: error there is the fit's, not the data's (docs/identification-uncertainty.md): with the hub
 #: compared against the counts read (identify.outside_count) the preset alone gives the viscous
-#: friction within 2.6 % on the five named rigs.
+#: friction within 4.4 % on the five named rigs.
 IDENTIFY_PRESET: tuple[Experiment, ...] = (
     Experiment("decay", q_op_deg=0.0, duration_s=4.0),
     Experiment("chirp", q_op_deg=8.0, duration_s=8.0),

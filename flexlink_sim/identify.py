@@ -15,8 +15,8 @@ and the simulated vibration slips a half period within its decay time). The star
 not the nominal EJ but the one that puts the model's first bending mode where the strain's
 spectrum (Welch) has its peak, and the frictions where a coarse scan of the runs puts them
 (:func:`_friction_start`); from there the fit is local. The hub angle is compared as the
-encoder reads it: only by how far it lies outside the count read (:func:`outside_count`). It
-runs in two stages: each
+encoder reads it: first by its distance to the count's middle, in the second stage only by
+how far it lies outside the count read (:func:`outside_count`). It runs in two stages: each
 recording's channels first weighted by their spread, then by their residual RMS at the first
 optimum (see :func:`identify`).
 
@@ -104,7 +104,8 @@ def outside_count(reading_error: np.ndarray, resolution: float) -> np.ndarray:
     ``reading_error`` = :func:`encoder_reading` of the angle minus the reading: 0 inside the
     count (|error| <= half a count), else the distance to its nearer edge, signed.
 
-    The fit's hub residual. A count says only that the angle is between its two edges, so every
+    The hub residual of the fit's second stage (the first, from far, uses the smooth
+    ``reading_error`` itself: see :func:`identify`). A count says only that the angle is between its two edges, so every
     angle inside fits it equally well; the half-count mean of :func:`encoder_reading` holds for a
     hub that moves through many counts, not for one at rest, whose reading error is one constant
     anywhere in +-half a count. Compared with the mean, a free decay's resting hub weighed as
@@ -375,6 +376,9 @@ class _Problem:
             self.upper += [1.0, 10.0]
         self.lower += [-1.0] * len(self.recordings)      # within a count of the first sample
         self.upper += [1.0] * len(self.recordings)
+        #: compare the hub outside the counts read (:func:`outside_count`; the second stage),
+        #: or with the count's middle (smooth; the friction scan and the first stage)
+        self.count_residual = False
         self.weights = weights if weights is not None else [
             (1.0 / max(np.std(r.position), 1e-9), 1.0 / max(np.std(r.strain), 1e-12),
              1.0 / math.sqrt(len(r.t))) for r in self.recordings]
@@ -428,9 +432,13 @@ class _Problem:
         out = []
         for r, (wq, ws, wn), (q, s), res in zip(self.recordings, self.weights, simulated,
                                                 self.resolution):
-            out.append(wn * wq * outside_count(q - r.position, res))
+            out.append(wn * wq * self.hub_error(q - r.position, res))
             out.append(wn * ws * (ratio * s + bias - r.strain))
         return np.concatenate(out)
+
+    def hub_error(self, reading_error: np.ndarray, resolution: float) -> np.ndarray:
+        return (outside_count(reading_error, resolution) if self.count_residual
+                else reading_error)
 
     def solve(self, theta0: np.ndarray, max_nfev: int, pool, verbose: int = 0):
         # dogbox, not trf: a friction may start at 0 (the scan's lowest), on its lower bound,
@@ -459,7 +467,8 @@ class _Problem:
         for r, (_, _, wn), (q, s), res in zip(self.recordings, self.weights,
                                               self.simulate(theta, pool), self.resolution):
             q_noise, s_noise = sensor_noise(r)
-            out.append((1.0 / max(float(np.sqrt(np.mean(outside_count(q - r.position, res) ** 2))),
+            out.append((1.0 / max(float(np.sqrt(np.mean(outside_count(q - r.position, res)
+                                                         ** 2))),
                                   q_noise, 1e-9),
                         1.0 / max(float(np.sqrt(np.mean((ratio * s + bias - r.strain) ** 2))),
                                   s_noise, 1e-12),
@@ -626,7 +635,13 @@ def identify(recordings: Sequence[Recording], nominal: LinkParameters, *,
             # spread is of the order of the quantisation, its quantisation error (a deterministic
             # function of the angle, not noise) outweighs the other recordings' hub motion, and
             # the friction came out biased (viscous -44 %; -11 % after this stage).
+            # The second stage compares the hub outside the counts read (outside_count):
+            # exact near the optimum, but from a far start (EJ 22 % off, the frictions 20x)
+            # a fit with it alone got lost (2 short runs: not converged in 60 evaluations, hub
+            # NRMSE 39 %); the first stage's smooth distance to the count's middle found the
+            # truth there in 17.
             problem.weights = problem.residual_weights(sol.x, pool)
+            problem.count_residual = True
             sol = problem.solve(sol.x, max_nfev, pool, verbose)
             nfev += int(sol.nfev)
         validation = []
@@ -707,6 +722,7 @@ def _leave_one_out(problem: _Problem, theta: np.ndarray, max_nfev: int, pool) ->
                         problem.names, problem.fit_strain_gauge, problem.strain_scale,
                         problem.torque_limit,
                         weights=[w for j, w in enumerate(problem.weights) if j != i])
+        rest.count_residual = problem.count_residual
         warm = np.delete(np.asarray(theta, dtype=float), len(problem.keys) + i)
         sol = rest.solve(warm, max_nfev, pool)
         p = rest.to_params(sol.x)
