@@ -15,7 +15,8 @@ and the simulated vibration slips a half period within its decay time). The star
 not the nominal EJ but the one that puts the model's first bending mode where the strain's
 spectrum (Welch) has its peak, and the frictions where a coarse scan of the runs puts them
 (:func:`_friction_start`); from there the fit is local. The hub angle is compared as the
-encoder reads it (:func:`encoder_reading`). It runs in two stages: each
+encoder reads it: first by its distance to the count's middle, in the second stage only by
+how far it lies outside the count read (:func:`outside_count`). It runs in two stages: each
 recording's channels first weighted by their spread, then by their residual RMS at the first
 optimum (see :func:`identify`).
 
@@ -50,8 +51,8 @@ from .identification import HoldController, Recording
 
 __all__ = ["FITTED", "OPTIONAL", "simulate_recording", "identify", "IdentificationResult", "nrmse",
            "strain_peaks", "strain_spectrum", "sensor_noise", "score", "merged_peaks",
-           "spectrum_check", "held_modes", "encoder_reading", "QualityThresholds", "quality_gates",
-           "decisive_geometry", "BLOCK_S",
+           "spectrum_check", "held_modes", "encoder_reading", "outside_count", "QualityThresholds",
+           "quality_gates", "decisive_geometry", "BLOCK_S",
            "CORRELATION_WARN"]
 
 #: Fitted parameters: name -> (kind, scale). "log": fitted as log(value / start), positive;
@@ -98,6 +99,23 @@ def encoder_reading(angle: np.ndarray, resolution: float) -> np.ndarray:
     return angle - 0.5 * resolution
 
 
+def outside_count(reading_error: np.ndarray, resolution: float) -> np.ndarray:
+    """How far [rad] a simulated angle lies outside the encoder count that was read, from
+    ``reading_error`` = :func:`encoder_reading` of the angle minus the reading: 0 inside the
+    count (|error| <= half a count), else the distance to its nearer edge, signed.
+
+    The hub residual of the fit's second stage (the first, from far, uses the smooth
+    ``reading_error`` itself: see :func:`identify`). A count says only that the angle is between its two edges, so every
+    angle inside fits it equally well; the half-count mean of :func:`encoder_reading` holds for a
+    hub that moves through many counts, not for one at rest, whose reading error is one constant
+    anywhere in +-half a count. Compared with the mean, a free decay's resting hub weighed as
+    much as the chirp's motion: the fit bent damping and viscous friction to place the resting
+    hub (heavier-hub rig: alpha -4.5 %, beta +6.5 %, viscous +48 %; friction rig: viscous
+    -10 %), and the truth's residual was 1.6 times the estimate's. Against the count's edges the
+    truth fits every sample exactly, so only motion that leaves a count informs the fit."""
+    return reading_error - np.clip(reading_error, -0.5 * resolution, 0.5 * resolution)
+
+
 def nrmse(measured: np.ndarray, simulated: np.ndarray) -> float:
     """Normalised RMS error in %: 100 rms(sim - meas) / std(meas)."""
     spread = float(np.std(measured))
@@ -127,16 +145,23 @@ def sensor_noise(rec: Recording) -> tuple[float, float]:
 
 def score(rec: Recording, q: np.ndarray, s: np.ndarray) -> dict:
     """NRMSE of a simulated hub angle ``q`` and strain ``s`` against ``rec``: as measured
-    (``nrmse_q_pct``, ``nrmse_strain_pct``) and beyond the sensors' noise
-    (``..._model_pct``: sqrt(max(mse - noise^2, 0)) / std, the error the model makes; a free
-    decay moves the hub a few encoder counts, so its raw NRMSE is mostly quantisation)."""
+    (``nrmse_q_pct``, ``nrmse_strain_pct``) and beyond the sensors (``..._model_pct``, the
+    error the model makes: the hub angle's RMS outside the count read, :func:`outside_count`;
+    the strain's sqrt(max(mse - noise^2, 0)); each over the measured std). A free decay moves
+    the hub a few encoder counts, so its raw NRMSE is mostly quantisation."""
     out = {"bag": _label(rec)}
-    for name, meas, sim, noise in zip(("q", "strain"), (rec.position, rec.strain), (q, s),
-                                      sensor_noise(rec)):
+    q_noise, s_noise = sensor_noise(rec)
+    for name, meas, sim in (("q", rec.position, q), ("strain", rec.strain, s)):
         mse = float(np.mean((sim - meas) ** 2))
         spread = float(np.std(meas))
+        if name == "q":
+            # beyond the count read (:func:`outside_count`): a resting hub's reading error is a
+            # constant up to half a count, which the noise's variance does not remove
+            beyond = float(np.mean(outside_count(sim - meas, q_noise * math.sqrt(12.0)) ** 2))
+        else:
+            beyond = max(mse - s_noise ** 2, 0.0)
         out[f"nrmse_{name}_pct"] = 100.0 * math.sqrt(mse) / spread if spread > 0 else math.inf
-        out[f"nrmse_{name}_model_pct"] = (100.0 * math.sqrt(max(mse - noise ** 2, 0.0)) / spread
+        out[f"nrmse_{name}_model_pct"] = (100.0 * math.sqrt(beyond) / spread
                                           if spread > 0 else math.inf)
     return out
 
@@ -351,6 +376,9 @@ class _Problem:
             self.upper += [1.0, 10.0]
         self.lower += [-1.0] * len(self.recordings)      # within a count of the first sample
         self.upper += [1.0] * len(self.recordings)
+        #: compare the hub outside the counts read (:func:`outside_count`; the second stage),
+        #: or with the count's middle (smooth; the friction scan and the first stage)
+        self.count_residual = False
         self.weights = weights if weights is not None else [
             (1.0 / max(np.std(r.position), 1e-9), 1.0 / max(np.std(r.strain), 1e-12),
              1.0 / math.sqrt(len(r.t))) for r in self.recordings]
@@ -402,10 +430,15 @@ class _Problem:
             return np.full(self._size, 1e3)
         ratio, bias = self.strain_map(theta)
         out = []
-        for r, (wq, ws, wn), (q, s) in zip(self.recordings, self.weights, simulated):
-            out.append(wn * wq * (q - r.position))
+        for r, (wq, ws, wn), (q, s), res in zip(self.recordings, self.weights, simulated,
+                                                self.resolution):
+            out.append(wn * wq * self.hub_error(q - r.position, res))
             out.append(wn * ws * (ratio * s + bias - r.strain))
         return np.concatenate(out)
+
+    def hub_error(self, reading_error: np.ndarray, resolution: float) -> np.ndarray:
+        return (outside_count(reading_error, resolution) if self.count_residual
+                else reading_error)
 
     def solve(self, theta0: np.ndarray, max_nfev: int, pool, verbose: int = 0):
         # dogbox, not trf: a friction may start at 0 (the scan's lowest), on its lower bound,
@@ -413,18 +446,32 @@ class _Problem:
         # (a short recording's fit
         # did not move from its start in 8 evaluations; dogbox converged in 6). On the long
         # identify preset both reach the same optimum.
+        # ftol 1e-7 (scipy's 1e-8): the hub residual outside the count (outside_count) is
+        # piecewise linear, and the last steps gain ever less as samples enter their counts
+        # (heavier-hub rig: not converged in 20 evaluations at 1e-8, the estimates already
+        # within 2 %). A parameter one standard deviation off raises the cost by about its
+        # share 1 / (residuals per block x blocks) ~ 1e-4 of it, so stopping when a step gains
+        # under 1e-7 of the cost leaves an estimate a few hundredths of its sigma short.
         return scipy.optimize.least_squares(lambda th: self.residuals(th, pool), theta0,
                                             bounds=(self.lower, self.upper), method="dogbox",
                                             x_scale=1.0, diff_step=1e-4, max_nfev=max_nfev,
-                                            verbose=verbose)
+                                            ftol=1e-7, verbose=verbose)
 
     def residual_weights(self, theta: np.ndarray, pool) -> list[tuple]:
-        """Each recording's channels weighted by 1 / their residual RMS at ``theta``."""
+        """Each recording's channels weighted by 1 / their residual RMS at ``theta``, that RMS
+        taken no smaller than the sensor's own noise (:func:`sensor_noise`): the hub residual
+        outside the counts (:func:`outside_count`) can be near 0 on a run whose hub rests, and
+        1 / 0 would make that run's few samples outside their count outweigh all the others."""
         ratio, bias = self.strain_map(theta)
         out = []
-        for r, (_, _, wn), (q, s) in zip(self.recordings, self.weights, self.simulate(theta, pool)):
-            out.append((1.0 / max(float(np.sqrt(np.mean((q - r.position) ** 2))), 1e-9),
-                        1.0 / max(float(np.sqrt(np.mean((ratio * s + bias - r.strain) ** 2))), 1e-12),
+        for r, (_, _, wn), (q, s), res in zip(self.recordings, self.weights,
+                                              self.simulate(theta, pool), self.resolution):
+            q_noise, s_noise = sensor_noise(r)
+            out.append((1.0 / max(float(np.sqrt(np.mean(outside_count(q - r.position, res)
+                                                         ** 2))),
+                                  q_noise, 1e-9),
+                        1.0 / max(float(np.sqrt(np.mean((ratio * s + bias - r.strain) ** 2))),
+                                  s_noise, 1e-12),
                         wn))
         return out
 
@@ -588,7 +635,13 @@ def identify(recordings: Sequence[Recording], nominal: LinkParameters, *,
             # spread is of the order of the quantisation, its quantisation error (a deterministic
             # function of the angle, not noise) outweighs the other recordings' hub motion, and
             # the friction came out biased (viscous -44 %; -11 % after this stage).
+            # The second stage compares the hub outside the counts read (outside_count):
+            # exact near the optimum, but from a far start (EJ 22 % off, the frictions 20x)
+            # a fit with it alone got lost (2 short runs: not converged in 60 evaluations, hub
+            # NRMSE 39 %); the first stage's smooth distance to the count's middle found the
+            # truth there in 17.
             problem.weights = problem.residual_weights(sol.x, pool)
+            problem.count_residual = True
             sol = problem.solve(sol.x, max_nfev, pool, verbose)
             nfev += int(sol.nfev)
         validation = []
@@ -669,6 +722,7 @@ def _leave_one_out(problem: _Problem, theta: np.ndarray, max_nfev: int, pool) ->
                         problem.names, problem.fit_strain_gauge, problem.strain_scale,
                         problem.torque_limit,
                         weights=[w for j, w in enumerate(problem.weights) if j != i])
+        rest.count_residual = problem.count_residual
         warm = np.delete(np.asarray(theta, dtype=float), len(problem.keys) + i)
         sol = rest.solve(warm, max_nfev, pool)
         p = rest.to_params(sol.x)
@@ -696,7 +750,7 @@ def _predict(params: LinkParameters, rec: Recording, ratio: float, bias: float) 
 
     def cost(shift: float) -> float:
         q, _ = simulate_recording(params, rec, q0=float(rec.position[0]) + res * shift)
-        return float(np.mean((encoder_reading(q, res) - rec.position) ** 2))
+        return float(np.mean(outside_count(encoder_reading(q, res) - rec.position, res) ** 2))
 
     best = scipy.optimize.minimize_scalar(cost, bounds=(-1.0, 1.0), method="bounded",
                                           options={"xatol": 0.02})
@@ -734,7 +788,7 @@ class QualityThresholds:
     Attributes
     ----------
     nrmse_q_pct : float
-        Largest NRMSE of the hub angle beyond the encoder's quantisation (:func:`score`), in
+        Largest NRMSE of the hub angle outside the encoder counts read (:func:`score`), in
         the fit and in validation [%]. 5 %: a model whose
         hub response is off by more than that misplaces the rigid motion a controller is
         designed on (the identified synthetic rigs reach 0.1-0.5 %).
