@@ -290,7 +290,8 @@ def test_a_re_zeroing_restart_latches_until_the_operator_re_homes(tmp_path, monk
     # After the re-home the angle is initial_angle (0) at the current count, as acknowledged
     # (the link was 5-12 deg out: only the re-homed decoder gives 0; the test node may still
     # receive old samples late, so not necessarily the first one it got).
-    assert any(abs(q) < 1e-3 for _, q, _ in node.joint_states[received_latched:])
+    after = [q for _, q, _ in node.joint_states[received_latched:]]
+    assert any(abs(q) < 1e-3 for q in after), (after[:8], node.diag_value("driver.skipped_backlog"))
 
 
 @pytest.mark.parametrize("defect", [None, "no-restart-detection"])
