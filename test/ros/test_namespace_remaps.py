@@ -6,15 +6,20 @@ from __future__ import annotations
 import pytest
 
 
-def _resolved(argv: list[str]) -> dict[str, str]:
+def _resolved(process_args: list[str], cli_args: list[str] | None = None) -> dict[str, str]:
+    """How a node resolves /clock and /diagnostics: in a process of its own (``process_args``
+    with node_main's remaps, as ``run`` starts it), or composed (``cli_args`` with
+    ``composed_node_kwargs``, as ``run_composed`` builds each node of one process)."""
     import rclpy
     from rclpy.node import Node
 
-    from flexlink_ros.node_main import NAMESPACED_ABSOLUTE_TOPICS, namespace_remaps
+    from flexlink_ros.node_main import (NAMESPACED_ABSOLUTE_TOPICS, composed_node_kwargs,
+                                        namespace_remaps)
     context = rclpy.Context()
-    rclpy.init(args=argv + namespace_remaps(argv), context=context)
+    rclpy.init(args=process_args + namespace_remaps(process_args), context=context)
     try:
-        node = Node("remap_probe", context=context, start_parameter_services=False)
+        kwargs = composed_node_kwargs({"cli_args": cli_args}) if cli_args else {}
+        node = Node("remap_probe", context=context, start_parameter_services=False, **kwargs)
         try:
             return {t: node.resolve_topic_name(t) for t in NAMESPACED_ABSOLUTE_TOPICS}
         finally:
@@ -38,26 +43,6 @@ def test_a_namespaced_node_resolves_clock_and_diagnostics_in_its_namespace(argv,
     assert _resolved(argv) == {"/clock": clock, "/diagnostics": diagnostics}
 
 
-def _resolved_composed(cli_args: list[str]) -> dict[str, str]:
-    """As ``run_composed`` builds a node: the process's own arguments carry no namespace (one
-    process holds every node), the node's ``cli_args`` do."""
-    import rclpy
-    from rclpy.node import Node
-
-    from flexlink_ros.node_main import NAMESPACED_ABSOLUTE_TOPICS, composed_node_kwargs
-    context = rclpy.Context()
-    rclpy.init(args=["flexlink-bringup"], context=context)
-    try:
-        kwargs = composed_node_kwargs({"cli_args": cli_args})
-        node = Node("remap_probe", context=context, start_parameter_services=False, **kwargs)
-        try:
-            return {t: node.resolve_topic_name(t) for t in NAMESPACED_ABSOLUTE_TOPICS}
-        finally:
-            node.destroy_node()
-    finally:
-        rclpy.try_shutdown(context=context)
-
-
 @pytest.mark.parametrize("cli_args, clock, diagnostics", [
     (["--ros-args", "-p", "x:=1"], "/clock", "/diagnostics"),
     (["--ros-args", "-r", "__ns:=/rig2", "-p", "x:=1"], "/rig2/clock", "/rig2/diagnostics"),
@@ -69,4 +54,4 @@ def test_a_composed_node_in_a_namespace_resolves_clock_and_diagnostics_in_it(cli
     """The bring-up's --composed mode (and bench_loop's composed chain) in a namespace: the
     remaps ride on each node's own arguments. Before, they were added to the process's arguments
     only, which hold no namespace, so a composed rig published on the root's /diagnostics."""
-    assert _resolved_composed(cli_args) == {"/clock": clock, "/diagnostics": diagnostics}
+    assert _resolved(["flexlink-bringup"], cli_args) == {"/clock": clock, "/diagnostics": diagnostics}
