@@ -37,8 +37,14 @@ def split_stamp_seconds(stamp: float) -> tuple[int, int]:
     """
     if not (stamp >= 0.0 and stamp < 2.0 ** 31):
         raise ValueError(f"stamp must be a finite time in [0, 2**31) s, got {stamp!r}")
-    nearest = round(stamp * 1e9)
-    # Rounding stamp * 1e9 can miss by a nanosecond; the neighbours cover that.
+    # The whole seconds apart first: stamp * 1e9 is a float of ~1e17-2e18 whose spacing is
+    # 16-256 ns (a wall-clock stamp, ~1.8e9 s, or a sim time past ~1e8 s), so its rounding missed
+    # the stamp's nanosecond by up to 128 and the neighbours below did not reach it. stamp - sec
+    # is exact (sec is a multiple of the stamp's spacing, which is at most 1 s below 2**31), and
+    # the fraction's product misses by well under a nanosecond.
+    sec = int(stamp)
+    nearest = sec * 1_000_000_000 + round((stamp - sec) * 1e9)
+    # Rounding the fraction can still miss by a nanosecond; the neighbours cover that.
     for ns in (nearest, nearest - 1, nearest + 1):
         sec, nanosec = split_stamp_ns(ns)
         if ns >= 0 and stamp_seconds(sec, nanosec) == stamp:

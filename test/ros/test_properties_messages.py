@@ -219,3 +219,19 @@ def test_command_encode_refuses_torque_beyond_f32_range():
         proto.encode_command(proto.CommandPacket(1, 0, 1e39, proto.COMMAND_ENABLE), KEY)
     # the largest f32 itself still fits
     proto.encode_command(proto.CommandPacket(1, 0, 3.4028234663852886e38, proto.COMMAND_ENABLE), KEY)
+
+
+def test_wall_clock_stamps_read_back_as_the_same_float():
+    """A real-time run's stamps are wall-clock times, ~1.8e9 s, where a float's spacing is
+    238 ns: every (sec, nanosec) a header can carry there must come back from
+    split_stamp_seconds as a pair that stamp_seconds reads as the same float (the estimate,
+    re-stamped from its sample's float stamp, then pairs with it exactly). Deterministic: a
+    stride of 9 973 ns over one second at each of three wall-clock seconds (100 000 stamps in
+    all) and the one a property run found. Before the fix 6.1 % of random wall-clock stamps came
+    back as a neighbouring float (stamp * 1e9 has a spacing of 256 ns there)."""
+    from flexlink_common.stamps import split_stamp_seconds
+    secs = (1_798_000_000, 1_798_086_399, 2**31 - 1)
+    stamps = [stamp_seconds(sec, ns) for sec in secs for ns in range(0, 10**9, 9_973)]
+    stamps.append(stamp_seconds(288230376, 532080352))
+    missed = [s for s in stamps if stamp_seconds(*split_stamp_seconds(s)) != s]
+    assert not missed, (len(missed), missed[:3])
