@@ -132,13 +132,19 @@ PEAK_MERGE = 0.08
 MODE_MATCH = 0.15
 
 
+def encoder_step(rec: Recording) -> float:
+    """The hub angle's smallest step in ``rec`` [rad]: the encoder's resolution, from the data
+    alone (0 for a hub that never moved)."""
+    steps = np.diff(np.unique(rec.position))
+    return float(steps.min()) if steps.size else 0.0
+
+
 def sensor_noise(rec: Recording) -> tuple[float, float]:
     """RMS of what the sensors add to ``rec``, estimated from the data alone: the hub angle's
     quantisation (its smallest step over sqrt 12) and the strain's white noise (the spread of
     its second difference, over sqrt 6, which a vibration below a tenth of the sample rate
     barely reaches)."""
-    steps = np.diff(np.unique(rec.position))
-    q_noise = float(steps.min()) / math.sqrt(12.0) if steps.size else 0.0
+    q_noise = encoder_step(rec) / math.sqrt(12.0)
     s_noise = float(np.std(np.diff(rec.strain, 2))) / math.sqrt(6.0) if len(rec.strain) > 2 else 0.0
     return q_noise, s_noise
 
@@ -150,14 +156,14 @@ def score(rec: Recording, q: np.ndarray, s: np.ndarray) -> dict:
     the strain's sqrt(max(mse - noise^2, 0)); each over the measured std). A free decay moves
     the hub a few encoder counts, so its raw NRMSE is mostly quantisation."""
     out = {"bag": _label(rec)}
-    q_noise, s_noise = sensor_noise(rec)
+    s_noise = sensor_noise(rec)[1]
     for name, meas, sim in (("q", rec.position, q), ("strain", rec.strain, s)):
         mse = float(np.mean((sim - meas) ** 2))
         spread = float(np.std(meas))
         if name == "q":
             # beyond the count read (:func:`outside_count`): a resting hub's reading error is a
             # constant up to half a count, which the noise's variance does not remove
-            beyond = float(np.mean(outside_count(sim - meas, q_noise * math.sqrt(12.0)) ** 2))
+            beyond = float(np.mean(outside_count(sim - meas, encoder_step(rec)) ** 2))
         else:
             beyond = max(mse - s_noise ** 2, 0.0)
         out[f"nrmse_{name}_pct"] = 100.0 * math.sqrt(mse) / spread if spread > 0 else math.inf
@@ -365,8 +371,7 @@ class _Problem:
         # steps from its first (quantised) sample. The replay runs open loop under the recorded
         # commands, so a start half a count off swings through the whole record; the fit
         # bent the frictions and the offset to absorb it (viscous friction 20-40 % low).
-        self.resolution = [max(sensor_noise(r)[0] * math.sqrt(12.0), 1e-12)
-                           for r in self.recordings]
+        self.resolution = [max(encoder_step(r), 1e-12) for r in self.recordings]
         self.n_theta = len(self.keys) + len(self.recordings)
         self.fit_strain_gauge = fit_strain_gauge
         self.strain_scale = strain_scale
