@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 from typing import Callable, Mapping, Sequence
 
-__all__ = ["ChildProcess", "PARENT_PIPE_ENV"]
+__all__ = ["ChildProcess", "PARENT_PIPE_ENV", "death_signal_setter"]
 
 #: Environment variable naming the file descriptor of a pipe whose other end only the parent
 #: holds: it reads end-of-file when the parent is gone (:mod:`flexlink_ros.node_main` watches it).
@@ -28,7 +28,7 @@ _PR_SET_PDEATHSIG = 1
 _libc = None
 
 
-def _death_signal_setter(parent_pid: int, sig: int):
+def death_signal_setter(parent_pid: int, sig: int):
     """A ``preexec_fn``: the kernel sends ``sig`` to the child when the parent's forking thread
     dies (by any signal, SIGKILL included); if the parent died before this ran, send it now.
     ctypes is loaded here, before the fork: the child runs only the prctl call."""
@@ -100,7 +100,7 @@ class ChildProcess:
             env={**base, **{k: str(v) for k, v in (env or {}).items()}, **extra},
             cwd=cwd, start_new_session=True,
             pass_fds=() if parent_pipe is None else (parent_pipe,),
-            preexec_fn=(_death_signal_setter(os.getpid(), signal.SIGTERM) if die_with_parent
+            preexec_fn=(death_signal_setter(os.getpid(), signal.SIGTERM) if die_with_parent
                         else None))
         self._reader = threading.Thread(target=self._read, daemon=True,
                                         name=f"reader-{Path(command[0]).name}")

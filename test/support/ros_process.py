@@ -12,16 +12,18 @@ they bound how long a failing test hangs, they are never used to measure speed.
 """
 from __future__ import annotations
 
+import fcntl
 import math
 import os
 import random
 import signal
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Callable, Sequence
 
-from flexlink_ros.child_process import ChildProcess, _death_signal_setter
+from flexlink_ros.child_process import ChildProcess, death_signal_setter
 
 VENV_BIN = Path(sys.executable).parent
 START_TIMEOUT_S = 30.0
@@ -41,7 +43,7 @@ def dies_with_this_thread(sig: int = signal.SIGTERM):
     the bring-up starts its nodes), so a killed pytest leaves no emulator or node running.
     SIGTERM by default: a node's orderly stop, bounded by node_main's ``ORPHAN_EXIT_BOUND_S``.
     Start such a child from a thread that lives as long as it should (the test's own)."""
-    return _death_signal_setter(os.getpid(), sig)
+    return death_signal_setter(os.getpid(), sig)
 
 
 class NodeProcess(ChildProcess):
@@ -139,27 +141,69 @@ def _domains_in_use() -> set[int]:
             if port >= _FASTDDS_PORT_BASE}
 
 
+#: Claims of domains by this process: domain -> the descriptor of its lock file, held (flock)
+#: until this process ends, so no other pytest process on this machine (another worker, another
+#: clone's session, another user's) is handed the same domain while this one may use it. A
+#: participant's bound ports only show a domain in use while its nodes run; between two tests a
+#: domain looks free although its session will use it again.
+_CLAIMED: dict[int, int] = {}
+
+
+def _claim(domain: int) -> bool:
+    """Take the machine-wide claim on ``domain`` (a non-blocking ``flock`` on
+    ``$TMPDIR/flexlink-ros-domain-<domain>.lock``); False if another live process holds it or
+    the lock file cannot be opened. The descriptor is not inherited by children (Python opens
+    it close-on-exec), so the claim ends with this process, however it ends."""
+    if domain in _CLAIMED:
+        return True
+    path = Path(tempfile.gettempdir()) / f"flexlink-ros-domain-{domain}.lock"
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_CREAT, 0o644)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        return False
+    _CLAIMED[domain] = fd
+    return True
+
+
+def _draw_domain(candidates: list[int]) -> int | None:
+    """A domain of ``candidates`` drawn at random and claimed; None if every one is claimed."""
+    candidates = list(candidates)
+    random.SystemRandom().shuffle(candidates)
+    return next((d for d in candidates if _claim(d)), None)
+
+
 def session_domain_id() -> int:
     """This pytest process's own domain (conftest.py): drawn at random from
-    :func:`worker_domains`, avoiding the domains in use on the machine, so concurrent sessions
-    (other clones, other users) rarely collide."""
+    :func:`worker_domains`, avoiding the domains in use on the machine, and claimed for this
+    process's lifetime (:func:`_claim`), so concurrent sessions (other clones, other users)
+    never share one. If every domain of the slice is claimed, one is drawn unclaimed (a
+    collision is then possible, as before claims existed)."""
     domains = worker_domains()
-    free = [d for d in domains if d not in _domains_in_use()] or list(domains)
-    return random.SystemRandom().choice(free)
+    in_use = _domains_in_use()
+    free = [d for d in domains if d not in in_use]
+    domain = _draw_domain(free)
+    return domain if domain is not None else random.SystemRandom().choice(free or list(domains))
 
 
 def spare_domain_id() -> int:
     """A ROS domain id of this process's :func:`worker_domains` other than this session's, than
-    any handed out before in this process and than any a participant on this machine uses now:
-    for a set-up that runs beside another one at the same time and must not see it (pass it to
-    the children as ``ROS_DOMAIN_ID`` and to :class:`RosProbe`). Drawn at random like the
-    session's, so concurrent sessions are unlikely to collide; never another xdist worker's."""
+    any handed out before in this process, than any a participant on this machine uses now and
+    than any another process claims: for a set-up that runs beside another one at the same time
+    and must not see it (pass it to the children as ``ROS_DOMAIN_ID`` and to
+    :class:`RosProbe`). Claimed for this process's lifetime like the session's; never another
+    xdist worker's."""
     taken = {int(os.environ["ROS_DOMAIN_ID"]), *_HANDED_OUT, *_domains_in_use()}
     domains = worker_domains()
-    free = [d for d in domains if d not in taken]
-    if not free:
-        raise RuntimeError(f"no spare ROS domain id left in {domains.start}-{domains.stop - 1}")
-    domain = random.SystemRandom().choice(free)
+    domain = _draw_domain([d for d in domains if d not in taken])
+    if domain is None:
+        raise RuntimeError(f"no spare ROS domain id left in {domains.start}-{domains.stop - 1}: "
+                           "every one is this process's already, in use or claimed by another "
+                           "process (flexlink-ros-domain-*.lock in the temporary folder)")
     _HANDED_OUT.add(domain)
     return domain
 
