@@ -26,7 +26,7 @@ from typing import Callable, Sequence
 from flexlink_ros.child_process import ChildProcess, death_signal_setter
 
 VENV_BIN = Path(sys.executable).parent
-START_TIMEOUT_S = 30.0
+START_TIMEOUT_S = 60.0   # bounds a failing test only: a node starts in ~2 s quiet, 20-30 s at load 15-20
 
 
 def executable(name: str) -> str:
