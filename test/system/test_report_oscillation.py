@@ -1,6 +1,9 @@
 """flexlink-report says, in its exit code and its report, when a recorded run ends in a
 sustained oscillation (issue 28): on real bags of lock-step runs through the nodes (sim,
-estimator, MPC, scenario, recorder as real processes over the middleware).
+estimator, MPC, scenario, recorder over the middleware). The runs are ``--composed`` (every node
+on one executor in one process): the claim is about the recorded loop, not about processes, and
+a composed run costs half the CPU of one with a process per node (5 start-ups fewer, no process
+switch per message).
 
 The plant is the issue's (Table I with EJ -5 % and Jh +10 %), the estimator and the MPC are
 built on Table I. With the paper's Test 1 weights (`mpc_test1`) that loop locks into a limit
@@ -36,8 +39,8 @@ def _lockstep_bag(tmp_path: Path, preset: str) -> str:
         f"sim_node:\n  ros__parameters:\n    link_parameters_file: {tmp_path / 'plant.yaml'}\n"
         + "".join(f"{node}:\n  ros__parameters:\n    link_parameters_file: "
                   f"{tmp_path / 'model.yaml'}\n" for node in ("estimator_node", "mpc_node")))
-    with NodeProcess(["flexlink-bringup", "--controller", "mpc", "--lockstep", "--scenario",
-                      str(tmp_path / "run.yaml"), "--params", str(tmp_path / "nodes.yaml"),
+    with NodeProcess(["flexlink-bringup", "--composed", "--controller", "mpc", "--lockstep",
+                      "--scenario", str(tmp_path / "run.yaml"), "--params", str(tmp_path / "nodes.yaml"),
                       "--record", str(tmp_path / "runs"), "--timeout", "400"]) as run:
         run.wait(480)
     bag = re.search(r"\[bringup\] bag: (\S+)", run.output)
