@@ -19,7 +19,9 @@ def test_bringup_refuses_a_plant_at_another_period(tmp_path):
     scenario.write_text(SCENARIO)
     params = tmp_path / "sim_2ms.yaml"
     params.write_text("sim_node:\n  ros__parameters:\n    control_period: 0.002\n")
-    with NodeProcess(["flexlink-bringup", "--controller", "lq", "--lockstep",
+    # --composed (every node on one executor in one process, over the middleware): the refusal
+    # is the estimator's own check of the sample stamps, not a matter of processes.
+    with NodeProcess(["flexlink-bringup", "--composed", "--controller", "lq", "--lockstep",
                       "--scenario", str(scenario), "--params", str(params),
                       "--no-report", "--timeout", "240"]) as run:
         code = run.wait(240)

@@ -194,7 +194,10 @@ def test_bringup_with_visualize_records_markers_description_and_tf(tmp_path):
     scenario = tmp_path / "short.yaml"
     scenario.write_text("steps:\n  - {t: 0.0, q_ref_deg: 0.0}\n  - {t: 0.1, q_ref_deg: 3.0}\n"
                         "duration_s: 1.0\n")
-    with NodeProcess(["flexlink-bringup", "--controller", "lq", "--lockstep", "--visualize",
+    # --composed (every node on one executor in one process, over the middleware): what is
+    # judged is what the bag holds, the same; half the CPU of a process per node.
+    with NodeProcess(["flexlink-bringup", "--composed", "--controller", "lq", "--lockstep",
+                      "--visualize",
                       "--scenario", str(scenario), "--record", str(tmp_path / "runs"),
                       "--storage", "mcap", "--no-report", "--timeout", "240"]) as run:
         assert run.wait(260) == 0, run.output[-4000:]
