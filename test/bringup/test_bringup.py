@@ -333,7 +333,8 @@ def concurrent_runs(tmp_path_factory):
     # run as "lockstep" (rig_a), which runs alone in its own.
     two_rigs = str(spare_domain_id())
     plans = {"lockstep": dict(extra=("--namespace", "/rig_a", "--visualize")),
-             "composed": dict(duration="0.3", extra=("--composed",)),
+             # no report: test_composed_run_in_one_process reads only the bag
+             "composed": dict(duration="0.3", extra=("--composed", "--no-report")),
              "killed": dict(duration="60.0", extra=("--no-report",)),
              "rig1": dict(extra=("--namespace", "rig1", "--visualize", "--no-report"),
                           domain=two_rigs),
