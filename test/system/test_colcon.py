@@ -69,6 +69,11 @@ def test_node_found_through_ament_index_and_started(colcon_install):
     assert "scenario 'test1' ended" in node.output
 
 
+#: The file `colcon test` runs: ROS-free, 22 tests in under a second (test_report.py, before,
+#: read bags for 15-35 s of the test's wall time).
+REPORTED_FILE = "test/bringup/test_visualization.py"
+
+
 def test_colcon_test_runs_the_pytest_suite(colcon_install):
     """`colcon test` picks pytest (setup.py's "test" extra) and reports its results; one ROS-free
     test file keeps this quick, `colcon test` without --pytest-args runs the whole suite."""
@@ -77,7 +82,7 @@ def test_colcon_test_runs_the_pytest_suite(colcon_install):
     proc = subprocess.run(
         [str(VENV_BIN / "colcon"), "--log-base", str(colcon_install.parent / "log"), "test",
          "--base-paths", str(REPO), "--build-base", str(build),
-         "--install-base", str(colcon_install), "--pytest-args", "test/bringup/test_report.py"],
+         "--install-base", str(colcon_install), "--pytest-args", REPORTED_FILE],
         cwd=colcon_install.parent, env=env, capture_output=True, text=True, timeout=280)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     result = subprocess.run(
@@ -86,7 +91,7 @@ def test_colcon_test_runs_the_pytest_suite(colcon_install):
     summary = result.stdout.strip().splitlines()[-1]
     tests = int(summary.split("Summary: ")[1].split(" tests")[0])
     collected = subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-q",
-                                "test/bringup/test_report.py"], cwd=REPO, capture_output=True,
+                                REPORTED_FILE], cwd=REPO, capture_output=True,
                                text=True, timeout=120)
     # The count colcon reports is the count pytest collects in the same file.
     assert f"{tests} tests collected" in collected.stdout, (summary, collected.stdout[-500:])

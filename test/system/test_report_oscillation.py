@@ -40,8 +40,9 @@ def _lockstep_bag(tmp_path: Path, preset: str) -> str:
         + "".join(f"{node}:\n  ros__parameters:\n    link_parameters_file: "
                   f"{tmp_path / 'model.yaml'}\n" for node in ("estimator_node", "mpc_node")))
     with NodeProcess(["flexlink-bringup", "--composed", "--controller", "mpc", "--lockstep",
-                      "--scenario", str(tmp_path / "run.yaml"), "--params", str(tmp_path / "nodes.yaml"),
-                      "--record", str(tmp_path / "runs"), "--timeout", "400"]) as run:
+                      "--scenario", str(tmp_path / "run.yaml"),
+                      "--params", str(tmp_path / "nodes.yaml"), "--record", str(tmp_path / "runs"),
+                      "--timeout", "400"]) as run:
         run.wait(480)
     bag = re.search(r"\[bringup\] bag: (\S+)", run.output)
     assert bag, run.output[-4000:]
