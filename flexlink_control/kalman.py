@@ -104,13 +104,14 @@ def observer_model(plant, settings: KalmanSettings):
 
 @numba.njit(cache=True, fastmath=False)
 def _predict_correct(s, F, G, H, gain, input_deviation, measured_deviation, predict,
-                     offset):  # pragma: no cover - compiled
-    """One step of eq. (17) into a new array: ``s_new = F s + G input_deviation`` (only when
-    ``predict``), then ``s_new += gain (measured_deviation - H s_new)``. Returns (s_new,
-    s_new + offset, the innovation, whether every entry of s_new is finite). Compiled: at ~28
-    states the numpy operations cost their call overhead, ~1 us each, not their arithmetic."""
+                     offset, out, shifted):  # pragma: no cover - compiled
+    """One step of eq. (17) into the array ``out`` (not ``s``): ``out = F s + G input_deviation``
+    (only when ``predict``), then ``out += gain (measured_deviation - H out)``, and
+    ``shifted = out + offset``. Returns (the innovation, whether every entry of ``out`` is
+    finite). Compiled: at ~28 states the numpy operations cost their call overhead, ~1 us each,
+    not their arithmetic; the arrays are the caller's, as every array a compiled function
+    returns costs a Python call to box."""
     na = s.shape[0]
-    out = np.empty(na)
     if predict:
         for i in range(na):
             acc = 0.0
@@ -123,13 +124,12 @@ def _predict_correct(s, F, G, H, gain, input_deviation, measured_deviation, pred
     for i in range(na):
         hs += H[i] * out[i]
     innovation = measured_deviation - hs
-    shifted = np.empty(na)
     finite = True
     for i in range(na):
         out[i] += gain[i] * innovation
         shifted[i] = out[i] + offset[i]
         finite = finite and math.isfinite(out[i])
-    return out, shifted, innovation, finite
+    return innovation, finite
 
 
 class KalmanObserver:
@@ -176,7 +176,8 @@ class KalmanObserver:
         self._state_offset = np.concatenate([self.plant.x_e, np.zeros(self.n_augmented - self.n_state)])
         self.reset()
         # Load (or compile) the update's kernel now, so that the first sample does not.
-        _predict_correct(self._s, F, G, H, self.gain, 0.0, 0.0, True, self._state_offset)
+        _predict_correct(self._s, F, G, H, self.gain, 0.0, 0.0, True, self._state_offset,
+                         self._spare, np.empty(self.n_augmented))
 
     def reset(self, x0: Any = None, torque_offset: float = 0.0) -> np.ndarray:
         """Restart from the absolute state ``x0`` (default: the linearisation's equilibrium).
@@ -195,6 +196,9 @@ class KalmanObserver:
                 raise ValueError(f"torque_offset: expected a finite number, got {torque_offset}")
             s[n] = torque_offset
         self._s = s
+        # update() writes the next estimate into this array and swaps it with `_s` only once
+        # the sample was taken: a refused sample leaves the estimate as it was.
+        self._spare = np.empty(self.n_augmented)
         self._fresh = True
         return self.state
 
@@ -228,16 +232,18 @@ class KalmanObserver:
         if not (math.isfinite(position) and math.isfinite(torque_applied)):
             raise ValueError(f"position and torque_applied must be finite, got {position}, "
                              f"{torque_applied}; the estimate is unchanged")
-        # Into a new array: a refused sample must leave the estimate as it was.
-        s, estimate, innovation, finite = _predict_correct(
+        # Into the spare array: a refused sample must leave the estimate as it was.
+        s = self._spare
+        estimate = np.empty(s.shape[0])
+        innovation, finite = _predict_correct(
             self._s, self._F, self._G, self._H, self.gain, torque_applied - self.plant.z_e,
-            position - self.plant.y_e[1], not self._fresh, self._state_offset)
+            position - self.plant.y_e[1], not self._fresh, self._state_offset, s, estimate)
         if not finite:
             # finite but absurd input (e.g. 1e308 rad) overflowed: refuse it like a NaN
             raise ValueError(f"position {position} / torque_applied {torque_applied} make the "
                              "estimate overflow; the estimate is unchanged")
         self._fresh = False
-        self._s = s
+        self._spare, self._s = self._s, s
         self.last_innovation = innovation
         return estimate      # `self.state`, computed in the kernel's pass
 

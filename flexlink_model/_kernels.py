@@ -13,7 +13,8 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["residual", "generalized_alpha_step", "pack", "run_held_torques", "hold_torque"]
+__all__ = ["residual", "generalized_alpha_step", "pack", "run_held_torques", "hold_torque",
+           "hold_torque_into"]
 
 
 @numba.njit(cache=True, fastmath=False)
@@ -244,24 +245,42 @@ def hold_torque(x, acc_n, a_n, previous_torque, torque, substeps, iterations, it
     """Hold ``torque`` for ``substeps`` steps from ``x``: the same steps as ``substeps`` calls of
     ``generalized_alpha_step`` from Python (one control period of the simulated rig in one
     call). Returns (state, acc, a_next, largest |elastic displacement| of the final state, inf
-    when the state is not finite); it stops early at a non-finite state."""
-    prev = previous_torque
+    when the state is not finite), new arrays; it stops early at a non-finite state."""
     nd = acc_n.shape[0]
-    # New arrays once per call (the caller keeps each period's state), stepped in place
-    # from the second substep on.
     state = np.empty(2 * nd)
     acc = np.empty(nd)
     a_next = np.empty(nd)
-    work = np.empty((STEP_WORK_ROWS, nd))
+    largest = hold_torque_into(x, acc_n, a_n, previous_torque, torque, substeps, iterations,
+                               iteration_inverse, mass_inverse, matrices, vectors, constants,
+                               n_elastic, state, acc, a_next, np.empty((STEP_WORK_ROWS, nd)))
+    return state, acc, a_next, largest
+
+
+@numba.njit(cache=True, fastmath=False)
+def hold_torque_into(x, acc_n, a_n, previous_torque, torque, substeps, iterations,
+                     iteration_inverse, mass_inverse, matrices, vectors, constants, n_elastic,
+                     state, acc, a_next, work):
+    """`hold_torque` into the caller's arrays ``state`` (2 n_dof), ``acc``, ``a_next`` (n_dof)
+    with ``work`` (STEP_WORK_ROWS, n_dof) as scratch; returns only the largest displacement
+    (inf: not finite). Why: every array a compiled function returns is boxed with its dtype
+    looked up through a Python call, so returning three cost ~1 us per period, about a tenth of
+    the period's arithmetic. ``state`` must not be ``x`` (the caller keeps each period's state);
+    ``acc``/``a_next`` may be ``acc_n``/``a_n`` (`alpha_step_into` reads before it writes)."""
+    prev = previous_torque
+    if substeps == 0:
+        state[:] = x
+        acc[:] = acc_n
+        a_next[:] = a_n
+    # The first substep from the inputs into the outputs, the later ones in place.
     for _ in range(substeps):
         alpha_step_into(x, acc_n, a_n, torque, torque - prev, iterations, iteration_inverse,
                         mass_inverse, matrices, vectors, constants, state, acc, a_next, work)
         x, acc_n, a_n = state, acc, a_next
         prev = torque
         if not np.isfinite(x.sum()):
-            return x, acc_n, a_n, np.inf
+            return np.inf
     largest = 0.0
     for i in range(n_elastic):
-        if abs(x[i]) > largest:
-            largest = abs(x[i])
-    return x, acc_n, a_n, largest
+        if abs(state[i]) > largest:
+            largest = abs(state[i])
+    return largest

@@ -92,6 +92,12 @@ class FixedStepIntegrator:
         self._torque = 0.0     # torque held over the previous step
         self._acc = None       # true acceleration at the current time
         self._acc_like = None  # the scheme's acceleration-like variable a_n
+        # hold() writes the next period's (acc, acc_like) into this pair and swaps it with the
+        # current one only once the period succeeded (a diverged period leaves the history as
+        # it was), so a period allocates only its new state.
+        nd = model.n_dof
+        self._spare = (np.empty(nd), np.empty(nd))
+        self._work = np.empty((_kernels.STEP_WORK_ROWS, nd))
 
     def reset(self, x: np.ndarray | None = None, torque: float = 0.0) -> None:
         """Forget the acceleration history; it restarts from the accelerations at ``x``."""
@@ -105,7 +111,8 @@ class FixedStepIntegrator:
 
     @property
     def accelerations(self) -> np.ndarray | None:
-        """True accelerations [u'', q''] at the current state (None before the first step)."""
+        """True accelerations [u'', q''] at the current state (None before the first step);
+        the integrator's own array, which a later :meth:`hold` overwrites: copy it to keep it."""
         return self._acc
 
     def restart(self, accelerations: np.ndarray) -> None:
@@ -173,13 +180,16 @@ class FixedStepIntegrator:
                                          "state or torque")
             self.reset(x, torque)
         matrices, vectors, constants = self._packed
-        state, acc, a_next, largest = _kernels.hold_torque(
+        state = np.empty(self._state_shape)
+        acc, a_next = self._spare
+        largest = _kernels.hold_torque_into(
             x, self._acc, self._acc_like, self._torque, torque, int(substeps),
             self.newton_iterations, self._iteration_inverse, self._mass_inverse, matrices,
-            vectors, constants, self._n_elastic)
+            vectors, constants, self._n_elastic, state, acc, a_next, self._work)
         if not math.isfinite(largest):
             raise FloatingPointError("the simulation diverged: the integrator produced a "
                                      "non-finite state")
+        self._spare = self._acc, self._acc_like
         self._acc, self._acc_like, self._torque = acc, a_next, torque
         return state, largest
 
