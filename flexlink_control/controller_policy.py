@@ -76,6 +76,9 @@ _new_tuple = tuple.__new__
 _NO_REFERENCE = Decision(Answer.NO_REFERENCE)
 _DUPLICATE = Decision(Answer.DUPLICATE)
 _FAULT = Decision(Answer.FAULT)
+#: Members read per sample from module globals: on Python 3.11 ``Answer.COMMAND`` goes through
+#: the enum's Python-level member descriptor, ~0.3 us a look-up, ten times a global's.
+_COMMAND, _OLD = Answer.COMMAND, Age.OLD
 
 
 class ControllerPolicy(StampedPolicy):
@@ -145,7 +148,7 @@ class ControllerPolicy(StampedPolicy):
             return _FAULT
         controller = self.controller
         age = None if arrival is None else gate.age(stamp, arrival)
-        if age is Age.OLD:
+        if age is _OLD:
             self.stale += 1
             if self.initialised:
                 controller.observe(x_hat, q_ref)
@@ -177,7 +180,7 @@ class ControllerPolicy(StampedPolicy):
         self.last_torque = torque
         self.overrides.commanded(torque)
         # tuple.__new__: Decision(...) without the named tuple's Python-level __new__ (per sample)
-        return _new_tuple(Decision, (Answer.COMMAND, torque, result, age, reference_changed,
+        return _new_tuple(Decision, (_COMMAND, torque, result, age, reference_changed,
                                      resynced))
 
     def _start_torque(self, x_hat, applied_torque: float | None) -> float:

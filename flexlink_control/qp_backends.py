@@ -209,7 +209,8 @@ class DAQPBackend(QPBackend):
 
     def status_name(self, flag: int) -> str:
         """The shared status name of a DAQP exit flag."""
-        return self._FLAGS.get(flag, f"exitflag_{flag}")
+        name = self._FLAGS.get(flag)    # not .get's default: an f-string built every step
+        return f"exitflag_{flag}" if name is None else name
 
     def solve(self, q, l, u) -> QPResult:
         if self.direct:
