@@ -1,0 +1,48 @@
+"""The integrator's period steps into its own spare arrays: what the caller keeps stays put.
+
+``FixedStepIntegrator.hold`` writes a period's accelerations into a spare pair and swaps it in
+only after a finite period; each period's state is a new array. The references below are a
+second integrator run without the event under test, so every comparison is exact (the same
+float operations in the same order).
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flexlink_model import FixedStepIntegrator, FlexibleLinkModel, LinkParameters
+
+
+@pytest.fixture(scope="module")
+def model():
+    return FlexibleLinkModel(LinkParameters())
+
+
+def test_a_diverged_period_leaves_the_history_as_it_was(model):
+    """A period that diverges raises and changes nothing: the next period from the same state
+    is, to the last bit, what an integrator that never took the diverging one computes."""
+    x0 = model.equilibrium(0.0).x
+    a = FixedStepIntegrator(model, 5e-4)
+    b = FixedStepIntegrator(model, 5e-4)
+    x_a, _ = a.hold(x0, 0.3, 2)
+    x_b, _ = b.hold(x0, 0.3, 2)
+    before = a.accelerations.copy()
+    with pytest.raises(FloatingPointError, match="diverged"):
+        a.hold(x_a, 1e305, 2)      # finite, but the accelerations overflow to inf
+    np.testing.assert_array_equal(a.accelerations, before)
+    np.testing.assert_array_equal(a.hold(x_a, -0.2, 3)[0], b.hold(x_b, -0.2, 3)[0])
+    np.testing.assert_array_equal(a.accelerations, b.accelerations)
+
+
+def test_each_period_gives_a_new_state_that_later_periods_do_not_touch(model):
+    """The simulated rig keeps every period's state (the offline run records them): later
+    periods, whose accelerations reuse the spare arrays, must leave it as returned."""
+    integrator = FixedStepIntegrator(model, 5e-4)
+    x = model.equilibrium(0.0).x
+    kept = []
+    for torque in (0.3, -0.1, 0.2, 0.0):
+        x, _ = integrator.hold(x, torque, 2)
+        kept.append((x, x.copy()))
+    assert len({id(state) for state, _ in kept}) == len(kept)
+    for state, copy in kept:
+        np.testing.assert_array_equal(state, copy)
