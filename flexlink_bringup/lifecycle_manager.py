@@ -14,19 +14,44 @@ stops the start at once: :meth:`LifecycleManager.ready` raises
 :class:`~flexlink_bringup.supervisor.ChildFailed` naming the node and the transition, and the
 supervisor quotes the node's own ``lifecycle <transition> failed: <reason>`` line.
 
+Only the nodes it started: every managed node announces, latched, the pid of its process on
+``~/process`` as it is made (:func:`flexlink_ros.readiness.announce_process`), before any
+transition. A node is asked to configure only once its ``~/process`` came from a child of this
+process and it is the only server of its ``change_state`` service in the graph. A node of one
+of the run's names from any other running process (a node started by hand in the same domain
+and namespace), or a second server of the service, fails the start at once, before any request
+reaches it: :class:`~flexlink_bringup.supervisor.ChildFailed` naming the node, the process and
+the domain. (A request would reach every server of the service, the stray node included.)
+
+No request waits for ever: one that the node's process neither answers nor works on (no CPU
+progress) for :data:`REQUEST_IDLE_S` fails the start, naming the node and the transition.
+
 Non-blocking: :meth:`LifecycleManager.ready` is the supervisor's readiness condition (asked
 every poll), and each call moves the transitions on. The clients live on the
 :class:`~flexlink_ros.readiness.ReadinessListener`'s node, spun by its thread.
 """
 from __future__ import annotations
 
+import os
 import threading
+import time
 
 from flexlink_ros.lifecycle_client import LifecycleClient
 
-from .supervisor import ChildFailed
+from .supervisor import ChildFailed, process_cpu_seconds, process_parent
 
-__all__ = ["LifecycleManager"]
+__all__ = ["LifecycleManager", "REQUEST_IDLE_S"]
+
+#: How long a request may go unanswered while the node's process makes no CPU progress [s]. A
+#: transition's step is computation (the MPC's QP build: CPU all along); its answer is one
+#: message on the loopback. A process that neither answers nor computes for this long has lost
+#: the request: on a 2-core machine at load 15 a runnable process still gets ~1/8 of a core,
+#: i.e. the 50 ms of CPU counted as progress within ~0.4 s, far below this.
+REQUEST_IDLE_S = 10.0
+
+
+def _our_child(pid: int) -> bool:
+    return process_parent(pid) == os.getpid()
 
 
 class LifecycleManager:
@@ -41,16 +66,22 @@ class LifecycleManager:
     client : callable, optional
         ``client(node, fully_qualified_name)`` -> a
         :class:`~flexlink_ros.lifecycle_client.LifecycleClient` (the default) or the like.
+    ours : callable, optional
+        ``ours(pid)``: process ``pid`` was started by this run (default: it is a child of this
+        process, as the supervisor's children are).
     """
 
-    def __init__(self, listener, names, client=LifecycleClient):
+    def __init__(self, listener, names, client=LifecycleClient, ours=_our_child):
         ns = "/" + (listener.namespace or "").strip("/")
         self._listener = listener
+        self._ours = ours
         self.order = tuple(names)
-        self._clients = {n: client(listener.node, f"{ns.rstrip('/')}/{n}")
-                         for n in self.order}
+        self._targets = {n: f"{ns.rstrip('/')}/{n}" for n in self.order}
+        self._clients = {n: client(listener.node, self._targets[n]) for n in self.order}
+        for n in self.order:
+            listener.watch_process(n)
         self.state = {n: "unconfigured" for n in self.order}
-        self._pending: dict = {}            # name -> (transition, future)
+        self._pending: dict = {}            # name -> (transition, future, pid, (time, cpu))
         self._failure: ChildFailed | None = None
         self._lock = threading.Lock()
 
@@ -63,29 +94,66 @@ class LifecycleManager:
                 return None
         return self._listener.status(name, pid)
 
+    def _fail(self, name: str, what: str, reason: str = "", marker: str = "") -> None:
+        self._failure = ChildFailed(name, what, marker=marker, reason=reason)
+        raise self._failure
+
+    def _own_process(self, name: str) -> int | None:
+        """The pid of this run's process of ``name``, once it announced itself; fails the start
+        if another running process carries the name, or a second server answers its service."""
+        pids = self._listener.process_pids(name)
+        stray = [p for p in pids if not self._ours(p) and process_parent(p) is not None]
+        domain = os.environ.get("ROS_DOMAIN_ID", "0")
+        if stray:
+            self._fail(name, "start", reason=(
+                f"a node {self._targets[name]} (pid {stray[0]}) already runs in domain "
+                f"{domain}, not started by this bring-up; stop it or use another --namespace "
+                "or ROS_DOMAIN_ID"))
+        servers = self._listener.node.count_services(f"{self._targets[name]}/change_state")
+        if servers > 1:
+            self._fail(name, "start", reason=(
+                f"{servers} nodes named {self._targets[name]} answer its lifecycle services in "
+                f"domain {domain}: another one runs, not started by this bring-up; stop it or "
+                "use another --namespace or ROS_DOMAIN_ID"))
+        own = [p for p in pids if self._ours(p)]
+        return own[-1] if own and servers == 1 else None
+
     def _advance(self) -> None:
         if self._failure is not None:
             raise self._failure
         for name in self.order:
+            if self.state[name] != "active":
+                pid = self._own_process(name)
             pending = self._pending.get(name)
             if pending is not None:
-                transition, future = pending
+                transition, future, pid, mark = pending
                 if not future.done():
+                    self._check_progress(name, transition, pid, mark)
                     continue
                 del self._pending[name]
                 response = future.result() if future.exception() is None else None
                 if response is None or not response.success:
-                    self._failure = ChildFailed(name, transition,
-                                                marker=f"lifecycle {transition} failed")
-                    raise self._failure
+                    self._fail(name, transition, marker=f"lifecycle {transition} failed")
                 self.state[name] = "inactive" if transition == "configure" else "active"
-            elif self.state[name] == "unconfigured" and self._clients[name].services_ready():
-                self._request(name, "configure")
+            elif (self.state[name] == "unconfigured" and pid is not None
+                  and self._clients[name].services_ready()):
+                self._request(name, "configure", pid)
         for i, name in enumerate(self.order):
             if (self.state[name] == "inactive" and name not in self._pending
                     and all(self.state[m] == "active" for m in self.order[:i])):
-                self._request(name, "activate")
+                self._request(name, "activate", self._own_process(name))
 
-    def _request(self, name: str, transition: str) -> None:
-        self._pending[name] = (transition, self._clients[name].change_async(transition))
+    def _check_progress(self, name: str, transition: str, pid, mark: list) -> None:
+        """Fail if ``name``'s process neither answered nor computed for REQUEST_IDLE_S."""
+        now, cpu = time.monotonic(), process_cpu_seconds(pid)
+        if cpu - mark[1] >= 0.05:
+            mark[:] = [now, cpu]
+        elif now - mark[0] > REQUEST_IDLE_S:
+            self._fail(name, transition, reason=(
+                f"no answer to its {transition} request from {self._targets[name]} (pid {pid}) "
+                f"while its process was idle for {REQUEST_IDLE_S:g} s"))
+
+    def _request(self, name: str, transition: str, pid) -> None:
+        self._pending[name] = (transition, self._clients[name].change_async(transition), pid,
+                               [time.monotonic(), process_cpu_seconds(pid)])
         self.state[name] = {"configure": "configuring", "activate": "activating"}[transition]

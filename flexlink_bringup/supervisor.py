@@ -59,7 +59,8 @@ from typing import Any, Callable, Sequence, TextIO
 from flexlink_ros.child_process import ChildProcess
 from flexlink_ros.node_main import CONFIG_ERROR_EXIT
 
-__all__ = ["ChildSpec", "ChildFailed", "Supervisor", "SupervisedRun"]
+__all__ = ["ChildSpec", "ChildFailed", "Supervisor", "SupervisedRun", "process_cpu_seconds",
+           "process_parent"]
 
 
 class ChildFailed(Exception):
@@ -67,9 +68,11 @@ class ChildFailed(Exception):
     lifecycle transition). ``what`` names the step that failed; ``marker`` is text of the line
     in which the child itself gives the reason (quoted in the run's message)."""
 
-    def __init__(self, name: str, what: str, marker: str = ""):
-        super().__init__(f"{name} failed to {what}")
+    def __init__(self, name: str, what: str, marker: str = "", reason: str = ""):
+        super().__init__(f"{name} failed to {what}" + (f": {reason}" if reason else ""))
         self.name, self.what, self.marker = name, what, marker
+        #: Why, when the child itself has no line for it (another process of its name).
+        self.reason = reason
 
 
 @dataclass
@@ -140,6 +143,30 @@ class SupervisedRun:
         return 0 if self.ok else 1
 
 
+def _proc_stat(pid: int) -> list:
+    """The fields of ``/proc/<pid>/stat`` after the command name (state first); [] if gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return []
+
+
+def process_cpu_seconds(pid: int) -> float:
+    """CPU time process ``pid`` has used [s] (0 once it is gone)."""
+    fields = _proc_stat(pid)
+    try:
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (IndexError, ValueError):
+        return 0.0
+
+
+def process_parent(pid: int) -> int | None:
+    """The parent pid of running process ``pid``; None if it is gone (or a zombie)."""
+    fields = _proc_stat(pid)
+    return int(fields[1]) if len(fields) > 1 and fields[0] != "Z" else None
+
+
 class _Child:
     #: Output lines kept per child, to quote its own message when it fails.
     LAST_LINES = 20
@@ -167,12 +194,7 @@ class _Child:
 
     def cpu_seconds(self) -> float:
         """CPU time the child has used [s] (its /proc stat; 0 once it is gone)."""
-        try:
-            with open(f"/proc/{self.proc.pid}/stat") as f:
-                fields = f.read().rsplit(")", 1)[1].split()
-            return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-        except (OSError, IndexError, ValueError):
-            return 0.0
+        return process_cpu_seconds(self.proc.pid)
 
     def mark_progress(self, now: float) -> None:
         """Count idle time from ``now`` on."""
@@ -349,8 +371,8 @@ class Supervisor:
         """A readiness condition reported that a child cannot become ready: say so with the
         child's own words, at once."""
         child = self._children.get(failed.name)
-        words = ""
-        if child is not None:
+        words = failed.reason
+        if child is not None and not words:
             until = time.monotonic() + self.WORDS_WAIT_S
             while not words and time.monotonic() < until:
                 words = next((line.strip() for line in reversed(child.last_lines)

@@ -39,6 +39,7 @@ from __future__ import annotations
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 
 from flexlink_ros.params import ParameterSpec, ParameterConfigError
+from flexlink_ros.readiness import announce_process
 
 __all__ = ["ManagedNode", "AUTOSTART", "MANAGED_STATES"]
 
@@ -56,6 +57,9 @@ class ManagedNode(LifecycleNode):
 
     def __init__(self, node_name: str, **node_kwargs):
         super().__init__(node_name, **node_kwargs)
+        # Which process carries this name, before any transition: a lifecycle client then
+        # drives only the node it started (flexlink_bringup.lifecycle_manager).
+        announce_process(self)
         self.transition_error = ""
         self.finalized = False       # node_main ends the process once the node is finalized
         self._ended = False

@@ -25,10 +25,14 @@ from typing import Mapping
 
 from flexlink_common.ready_file import PID_KEY
 
-__all__ = ["READY_TOPIC", "READY_TYPE", "ready_qos", "ready_topic_of", "announce_ready",
-           "status_values", "ReadinessListener"]
+__all__ = ["READY_TOPIC", "READY_TYPE", "PROCESS_TOPIC", "ready_qos", "ready_topic_of",
+           "announce_ready", "announce_process", "status_values", "ReadinessListener"]
 
 READY_TOPIC = "~/ready"
+#: Latched like ``~/ready``, but published by every managed node as it is made (before any
+#: transition): which process carries the name, so a lifecycle client can tell the node it
+#: started from another of the same name before it asks for a transition.
+PROCESS_TOPIC = "~/process"
 READY_TYPE = "diagnostic_msgs/msg/DiagnosticStatus"
 
 _PUBLISHER_ATTRIBUTE = "_flexlink_ready_publisher"
@@ -42,14 +46,26 @@ def ready_qos():
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
-def ready_topic_of(node_name: str, namespace: str | None = None) -> str:
-    """The absolute readiness topic of node ``node_name`` in ``namespace`` (None or "": root).
+def ready_topic_of(node_name: str, namespace: str | None = None, topic: str = "ready") -> str:
+    """The absolute readiness topic of node ``node_name`` in ``namespace`` (None or "": root);
+    ``topic="process"``: its :data:`PROCESS_TOPIC`.
 
     >>> ready_topic_of("estimator_node", "rig1")
     '/rig1/estimator_node/ready'
     """
     ns = "/" + namespace.strip("/") if namespace and namespace.strip("/") else ""
-    return f"{ns}/{node_name}/ready"
+    return f"{ns}/{node_name}/{topic}"
+
+
+def announce_process(node) -> None:
+    """Publish, latched on :data:`PROCESS_TOPIC`, that process ``os.getpid()`` carries
+    ``node`` (message ``"process"``, values ``pid``); the node keeps the publisher."""
+    from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+    publisher = node.create_publisher(DiagnosticStatus, PROCESS_TOPIC, ready_qos())
+    node._flexlink_process_publisher = publisher
+    publisher.publish(DiagnosticStatus(
+        level=DiagnosticStatus.OK, name=node.get_fully_qualified_name(), message="process",
+        values=[KeyValue(key=PID_KEY, value=str(os.getpid()))]))
 
 
 def announce_ready(node, **details) -> bool:
@@ -116,6 +132,7 @@ class ReadinessListener:
         self._lock = threading.Lock()
         self._received: dict[str, list[dict[str, str]]] = {}
         self._subscriptions: dict = {}
+        self._processes: dict[str, list[int]] = {}
         self._thread = threading.Thread(target=self._spin, daemon=True, name="readiness")
         self._thread.start()
 
@@ -137,6 +154,28 @@ class ReadinessListener:
             self._subscriptions[node_name] = self._node.create_subscription(
                 DiagnosticStatus, ready_topic_of(node_name, self.namespace),
                 lambda msg, name=node_name: self._on_status(name, msg), ready_qos())
+
+    def watch_process(self, node_name: str) -> None:
+        """Subscribe :data:`PROCESS_TOPIC` of ``node_name``: :meth:`process_pids` (once per name)."""
+        from diagnostic_msgs.msg import DiagnosticStatus
+        with self._lock:
+            if node_name in self._processes:
+                return
+            self._processes[node_name] = []
+            self._subscriptions[("process", node_name)] = self._node.create_subscription(
+                DiagnosticStatus, ready_topic_of(node_name, self.namespace, "process"),
+                lambda msg, name=node_name: self._on_process(name, msg), ready_qos())
+
+    def _on_process(self, name: str, msg) -> None:
+        pid = status_values(msg).get(PID_KEY, "")
+        with self._lock:
+            if pid.isdigit() and int(pid) not in self._processes[name]:
+                self._processes[name].append(int(pid))
+
+    def process_pids(self, node_name: str) -> list[int]:
+        """The pids that announced they carry ``node_name`` (:func:`announce_process`)."""
+        with self._lock:
+            return list(self._processes.get(node_name, ()))
 
     def _on_status(self, name: str, msg) -> None:
         with self._lock:

@@ -3,6 +3,7 @@ the order of the transitions and a refusal, with stand-in clients (no ROS). The 
 failing on a refused configure, named within 10 s: test/system/test_bringup_stop.py."""
 from __future__ import annotations
 
+import os
 from concurrent.futures import Future
 
 import pytest
@@ -12,9 +13,28 @@ from flexlink_bringup.node_roles import ACTIVATION_ORDER, STOP_ORDER
 from flexlink_bringup.supervisor import ChildFailed
 
 
+#: The pid each node's process announced on ~/process (children of the test).
+_PIDS = {"lq_node": [1], "estimator_node": [2], "sim_node": [3]}
+
+
+class _Graph:
+    servers = 1                                   # change_state servers of each name
+
+    def count_services(self, _name):
+        return self.servers
+
+
 class _Listener:
     namespace = "rig1"
-    node = None
+
+    def __init__(self):
+        self.node, self.pids = _Graph(), {k: list(v) for k, v in _PIDS.items()}
+
+    def watch_process(self, name):
+        pass
+
+    def process_pids(self, name):
+        return self.pids[name]
 
     def status(self, name, pid):
         return {"pid": str(pid)}
@@ -47,7 +67,8 @@ def _manager(names):
     def client(_node, name):
         clients[name] = _Client(log, name)
         return clients[name]
-    return LifecycleManager(_Listener(), names, client=client), clients, log
+    return LifecycleManager(_Listener(), names, client=client,
+                            ours=lambda pid: pid in (1, 2, 3)), clients, log
 
 
 def test_activation_order_is_the_stop_order_reversed_with_the_plant_last():
@@ -95,3 +116,33 @@ def test_a_refused_transition_fails_every_condition_naming_the_node():
             manager.ready(name, 1)
         assert failed.value.name == "estimator_node" and failed.value.what == "configure"
         assert failed.value.marker == "lifecycle configure failed"
+
+
+def test_a_node_of_the_same_name_from_another_process_fails_the_start_before_any_request():
+    """The stray is seen on ~/process (a running process not started by the run), or as a
+    second server of change_state: no request is sent, and the failure names it. The real
+    processes: test/bringup/test_bringup_stray_node.py."""
+    manager, clients, log = _manager(("estimator_node", "lq_node"))
+    for c in clients.values():
+        c.up = True
+    manager._listener.pids["estimator_node"] = [os.getpid(), 2]    # a running foreign process
+    with pytest.raises(ChildFailed) as failed:
+        manager.ready("lq_node", 1)
+    assert failed.value.name == "estimator_node" and log == []
+    assert f"/rig1/estimator_node (pid {os.getpid()}) already runs" in failed.value.reason
+    manager, clients, log = _manager(("estimator_node",))
+    clients["/rig1/estimator_node"].up = True
+    manager._listener.node.servers = 2
+    with pytest.raises(ChildFailed, match="2 nodes named /rig1/estimator_node"):
+        manager.ready("estimator_node", 2)
+    assert log == []
+
+
+def test_a_node_is_not_configured_before_its_own_process_announced_itself():
+    manager, clients, log = _manager(("estimator_node",))
+    clients["/rig1/estimator_node"].up = True     # services up: another process's, maybe
+    manager._listener.pids["estimator_node"] = []
+    assert manager.ready("estimator_node", 2) is None and log == []
+    manager._listener.pids["estimator_node"] = [2]
+    manager.ready("estimator_node", 2)
+    assert log == [("/rig1/estimator_node", "configure")]
