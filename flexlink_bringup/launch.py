@@ -35,14 +35,19 @@ def commands_for(nodes: list[NodeLaunch], system: SystemDescription,
     A managed node gets ``autostart:=false``: the bring-up drives its transitions
     (:mod:`flexlink_bringup.lifecycle_manager`)."""
     common = common_ros_args(system, params_files)
-    return {n.name: node_command(_not_autostarting(n), n.executable or find_executable(n.name),
+    managed = [n.name for n in nodes if n.name in ACTIVATION_ORDER]
+    return {n.name: node_command(_driven(n, managed), n.executable or find_executable(n.name),
                                  common) for n in nodes}
 
 
-def _not_autostarting(n: NodeLaunch) -> NodeLaunch:
+def _driven(n: NodeLaunch, managed: list) -> NodeLaunch:
+    """``n`` as the lifecycle manager drives it: a managed node with ``autostart:=false``, the
+    recorder subscribed to the managed nodes' ``transition_event`` from its start."""
+    from dataclasses import replace
+    if n.name == "recorder_node" and managed:
+        return replace(n, parameters={**n.parameters, "lifecycle_nodes": ",".join(managed)})
     if n.name not in ACTIVATION_ORDER:
         return n
-    from dataclasses import replace
     return replace(n, parameters={**n.parameters, "autostart": False})
 
 
@@ -79,7 +84,9 @@ def readiness_conditions(nodes: list, namespace: str | None):
     manager = None
     if managed:
         from .lifecycle_manager import LifecycleManager
-        manager = LifecycleManager(listener, managed)
+        manager = LifecycleManager(listener, managed,
+                                   recorder="recorder_node" if "recorder_node" in ros_nodes
+                                   else None)
     conditions = {}
     for n in nodes:
         if n.ros:

@@ -23,6 +23,10 @@ and namespace), or a second server of the service, fails the start at once, befo
 reaches it: :class:`~flexlink_bringup.supervisor.ChildFailed` naming the node, the process and
 the domain. (A request would reach every server of the service, the stray node included.)
 
+When the run records, a node is configured only once the graph shows the recorder's
+subscription of its ``transition_event`` (the recorder subscribes them from its start,
+``lifecycle_nodes``): the events are volatile, and the bag then has every transition.
+
 No request waits for ever: one that the node's process neither answers nor works on (no CPU
 progress) for :data:`REQUEST_IDLE_S` fails the start, naming the node and the transition.
 
@@ -69,12 +73,19 @@ class LifecycleManager:
     ours : callable, optional
         ``ours(pid)``: process ``pid`` was started by this run (default: it is a child of this
         process, as the supervisor's children are).
+    recorder : str, optional
+        The run's recorder node (when it records): a node is configured only once the graph
+        shows the recorder's subscription of its ``transition_event``, so the bag gets every
+        transition (those topics are volatile: an event before the match is lost).
     """
 
-    def __init__(self, listener, names, client=LifecycleClient, ours=_our_child):
+    def __init__(self, listener, names, client=LifecycleClient, ours=_our_child,
+                 recorder: str | None = None):
         ns = "/" + (listener.namespace or "").strip("/")
         self._listener = listener
         self._ours = ours
+        self._recorder = recorder
+        self._namespace = ns
         self.order = tuple(names)
         self._targets = {n: f"{ns.rstrip('/')}/{n}" for n in self.order}
         self._clients = {n: client(listener.node, self._targets[n]) for n in self.order}
@@ -136,12 +147,21 @@ class LifecycleManager:
                     self._fail(name, transition, marker=f"lifecycle {transition} failed")
                 self.state[name] = "inactive" if transition == "configure" else "active"
             elif (self.state[name] == "unconfigured" and pid is not None
-                  and self._clients[name].services_ready()):
+                  and self._clients[name].services_ready() and self._recorded(name)):
                 self._request(name, "configure", pid)
         for i, name in enumerate(self.order):
             if (self.state[name] == "inactive" and name not in self._pending
                     and all(self.state[m] == "active" for m in self.order[:i])):
                 self._request(name, "activate", self._own_process(name))
+
+    def _recorded(self, name: str) -> bool:
+        """No recorder, or the graph shows its subscription of ``name``'s transition_event."""
+        if self._recorder is None:
+            return True
+        infos = self._listener.node.get_subscriptions_info_by_topic(
+            f"{self._targets[name]}/transition_event")
+        return any(i.node_name == self._recorder and i.node_namespace == self._namespace
+                   for i in infos)
 
     def _check_progress(self, name: str, transition: str, pid, mark: list) -> None:
         """Fail if ``name``'s process neither answered nor computed for REQUEST_IDLE_S."""

@@ -36,6 +36,9 @@ or the parameters ``bag_path``, ``storage``, ``commit_period``, ``record_clock``
   ``matched /ns/topic (N publisher(s))`` (for people). Its readiness (``~/ready``,
   :mod:`flexlink_ros.readiness`) goes out once it records and every topic of ``ready_topics``
   has a matched publisher; the bring-up waits for it before it starts the plant.
+- ``lifecycle_nodes`` (set by ``flexlink-bringup``): each managed node's ``transition_event``
+  is subscribed at start-up, as the rig topics are; the bring-up's lifecycle manager asks a node
+  to configure only once this subscription is in the graph, so the bag has every transition.
 - ``record_clock`` adds ``/clock`` (lock-step runs). ``discover`` adds, once a second, any other
   topic in the namespace whose type the bag writer knows (Jazzy's or ours; e.g. hardware-bridge extras),
   with durability and reliability adapted to its publishers.
@@ -88,6 +91,10 @@ PARAMETERS = [
     ParameterSpec("adapt_period", 0.25,
                   "how often to look for volatile or best-effort publishers to subscribe to [s]",
                   min_value=0.01, max_value=10.0, read_only=True),
+    ParameterSpec("lifecycle_nodes", "",
+                  "comma-separated managed nodes (relative names) whose transition_event is "
+                  "subscribed from the start (flexlink-bringup sets it), so no transition "
+                  "after the recorder's start is lost to its 1 s discovery", read_only=True),
     DIAGNOSTICS_PERIOD,
 ]
 
@@ -101,6 +108,7 @@ _QOS_OF = {topics.REFERENCE: rig_qos.REFERENCE, topics.DIAGNOSTICS: rig_qos.DIAG
 #: at these rates; on the 1 kHz topics it would double the recorder's callbacks).
 _VOLATILE_FROM_START = {topics.REFERENCE, topics.DIAGNOSTICS}
 _IGNORED = {"/rosout", "/parameter_events"}
+TRANSITION_EVENT_TYPE = "lifecycle_msgs/msg/TransitionEvent"
 _ZERO = QosTime(0, 0)
 _HISTORY = {HistoryPolicy.KEEP_LAST: QosHistory.KEEP_LAST,
             HistoryPolicy.KEEP_ALL: QosHistory.KEEP_ALL,
@@ -215,6 +223,12 @@ class RecorderNode(Node):
             if frame_prefix and name in (topics.TF, topics.TF_STATIC):
                 topic.keep = functools.partial(frames_carry, frame_prefix)
             self._subscribe(topic, DurabilityPolicy.TRANSIENT_LOCAL)
+        # Volatile, as rcl_lifecycle publishes them (reliable, keep last 10): what a node
+        # published before this subscription matched is gone, hence from the start.
+        for node_name in filter(None, (n.strip() for n in values["lifecycle_nodes"].split(","))):
+            topic = self._add_topic(self.resolve_topic_name(f"{node_name}/transition_event"),
+                                    TRANSITION_EVENT_TYPE, QoSProfile(depth=10))
+            self._subscribe(topic, DurabilityPolicy.VOLATILE)
         if values["record_clock"]:
             topic = self._add_topic(self.resolve_topic_name(topics.CLOCK),
                                     "rosgraph_msgs/msg/Clock", rig_qos.CLOCK)

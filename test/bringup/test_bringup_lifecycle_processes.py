@@ -1,18 +1,25 @@
-"""A node of one of the bring-up's names that the bring-up did not start (issue 27).
+"""The bring-up's lifecycle manager against real processes (issue 27).
 
-A person left an ``estimator_node`` running by hand in the domain and namespace of a bring-up.
+- A node of one of the bring-up's names that the bring-up did not start. A person left an ``estimator_node`` running by hand in the domain and namespace of a bring-up.
 The bring-up must not drive it (a lifecycle request reaches every server of the service), must
 not hang, and must say which node is in the way: exit 1 naming the node, its process and the
 domain, no child left alive, the stray node untouched. Real processes over the real
 middleware: the stray node, then ``flexlink-bringup --lockstep`` (its real children).
+- Every managed node's transitions are in a ``--record`` bag, from the first: the recorder
+  subscribes their ``transition_event`` at its start and the manager configures a node only once
+  that subscription is in the graph (the events are volatile).
+
+The stand-in-client tests of the manager's order and refusals: test_bringup_lifecycle.py.
 """
 from __future__ import annotations
 
 import os
 import re
 import time
+from pathlib import Path
 
 import pytest
+from rosbags.highlevel import AnyReader
 
 from flexlink_ros.lifecycle_client import LifecycleClient
 from support.ros_process import NodeProcess, RosProbe
@@ -78,3 +85,34 @@ def test_a_stray_node_of_the_same_name_fails_the_bringup_naming_it_and_is_left_u
         assert stray.poll() is None
         assert _state(probe, target) == "unconfigured"
         assert "lifecycle" not in stray.output.replace("a lifecycle client", ""), stray.output
+
+
+#: What configure then activate publish on ~/transition_event (rcl_lifecycle: one event into
+#: the transition state, one out of it), in this order.
+CONFIGURE_ACTIVATE = [("unconfigured", "configuring"), ("configuring", "inactive"),
+                      ("inactive", "activating"), ("activating", "active")]
+
+
+def test_a_recorded_bringup_has_every_managed_nodes_transitions_in_order(tmp_path):
+    scenario = tmp_path / "scenario.yaml"
+    scenario.write_text("steps:\n  - {t: 0.0, q_ref_deg: 0.0}\n  - {t: 0.1, q_ref_deg: 3.0}\n"
+                        "duration_s: 0.5\n")
+    run = NodeProcess(["flexlink-bringup", "--lockstep", "--controller", "lq", "--scenario",
+                       str(scenario), "--record", str(tmp_path / "runs"), "--no-report"])
+    with run:
+        code = run.wait(HANG_S * 2)
+    assert code == 0, run.output[-3000:]
+    bag, = (tmp_path / "runs").glob("*/bag")
+    events: dict = {}
+    with AnyReader([Path(bag)]) as reader:
+        connections = [c for c in reader.connections if c.topic.endswith("/transition_event")]
+        for c, _, raw in reader.messages(connections=connections):
+            msg = reader.deserialize(raw, c.msgtype)
+            events.setdefault(c.topic, []).append((msg.start_state.label, msg.goal_state.label))
+    managed = ("estimator_node", "lq_node", "sim_node")
+    assert sorted(events) == [f"/{n}/transition_event" for n in managed], events
+    for topic, seen in events.items():
+        # The stop (SIGINT) ends the nodes without driving transitions; if it did, they would
+        # follow from "active" (deactivate, shutdown).
+        assert seen[:4] == CONFIGURE_ACTIVATE, (topic, seen)
+        assert all(start not in ("unconfigured", "configuring") for start, _ in seen[4:]), seen
