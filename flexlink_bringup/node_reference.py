@@ -79,7 +79,8 @@ _LIFECYCLE_SERVICES = [
      "cleanup, shutdown (docs/ros.md, \"Managed nodes\"); an invalid one is refused"),
     ("~/get_state", "lifecycle_msgs/srv/GetState", "the current state"),
     ("~/get_available_transitions", "lifecycle_msgs/srv/GetAvailableTransitions", "also "
-     "`~/get_available_states`, `~/get_transition_graph`; `~/transition_event` is published")]
+     "`~/get_available_states`, `~/get_transition_graph`; `~/transition_event` is published, "
+     "and `~/process` once, latched: the process's `pid` (docs/ros.md)")]
 
 #: The controllers' action server (flexlink_ros.trajectory_action), listed with the services.
 _CONTROLLER_ACTIONS = [
