@@ -210,13 +210,16 @@ class HwBridgeNode(ManagedNode):
     def _measure(self, raw) -> Measurement | None:
         """Raw device values -> physical units; None while the strain bias is measured and
         while a device restart waits for its re-home."""
-        restart = getattr(self.driver, "restart_reason", "")
-        if restart:
+        if getattr(self.driver, "restart_reason", ""):
             with self.loop.lock:
-                if "device_restart" not in self.safety.present:
-                    self.get_logger().error(f"{restart}: stop latched")
-                self.safety.set_condition("device_restart", restart, latch=True)
-            return None
+                # Again under the lock: an acknowledge_rehome that held it meanwhile cleared the
+                # condition, and setting it again would refuse every reset_estop for good.
+                restart = getattr(self.driver, "restart_reason", "")
+                if restart:
+                    if "device_restart" not in self.safety.present:
+                        self.get_logger().error(f"{restart}: stop latched")
+                    self.safety.set_condition("device_restart", restart, latch=True)
+                    return None
         dt = None
         if self._last_device_time is not None:
             dt = raw.time_s - self._last_device_time
@@ -250,13 +253,15 @@ class HwBridgeNode(ManagedNode):
             response.success, response.message = False, "not configured: no device open"
             return response
         with self.loop.lock:
-            reason = getattr(self.driver, "acknowledge_restart", lambda: "")()
-            if not reason:
+            if not getattr(self.driver, "restart_reason", ""):
                 response.success, response.message = False, "no device restart to acknowledge"
                 return response
-            # The next count is initial_angle again; the velocity filter starts afresh.
+            # The next count is initial_angle again; the velocity filter starts afresh. The
+            # decoder first, the restart after: the loop decodes without the lock once it finds
+            # no restart pending, so it must then find the new decoder.
             self.encoder = EncoderDecoder(self._encoder_config)
             self._last_device_time = None
+            self.driver.acknowledge_restart()
             self.safety.set_condition("device_restart", "")
         response.success = True
         response.message = (f"re-homed: the link is taken to be at initial_angle "
