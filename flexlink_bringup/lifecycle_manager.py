@@ -92,7 +92,8 @@ class LifecycleManager:
         for n in self.order:
             listener.watch_process(n)
         self.state = {n: "unconfigured" for n in self.order}
-        self._pending: dict = {}            # name -> (transition, future, pid, (time, cpu))
+        self._pending: dict = {}            # name -> (transition, future, pid, [time, cpu])
+        self._pids: dict = {}               # name -> the pid of this run's process of it
         self._failure: ChildFailed | None = None
         self._lock = threading.Lock()
 
@@ -133,8 +134,7 @@ class LifecycleManager:
         if self._failure is not None:
             raise self._failure
         for name in self.order:
-            if self.state[name] != "active":
-                pid = self._own_process(name)
+            pid = self._own_process(name) if self.state[name] != "active" else None
             pending = self._pending.get(name)
             if pending is not None:
                 transition, future, pid, mark = pending
@@ -152,7 +152,7 @@ class LifecycleManager:
         for i, name in enumerate(self.order):
             if (self.state[name] == "inactive" and name not in self._pending
                     and all(self.state[m] == "active" for m in self.order[:i])):
-                self._request(name, "activate", self._own_process(name))
+                self._request(name, "activate", self._pids[name])
 
     def _recorded(self, name: str) -> bool:
         """No recorder, or the graph shows its subscription of ``name``'s transition_event."""
@@ -173,7 +173,8 @@ class LifecycleManager:
                 f"no answer to its {transition} request from {self._targets[name]} (pid {pid}) "
                 f"while its process was idle for {REQUEST_IDLE_S:g} s"))
 
-    def _request(self, name: str, transition: str, pid) -> None:
+    def _request(self, name: str, transition: str, pid: int) -> None:
+        self._pids[name] = pid
         self._pending[name] = (transition, self._clients[name].change_async(transition), pid,
                                [time.monotonic(), process_cpu_seconds(pid)])
         self.state[name] = {"configure": "configuring", "activate": "activating"}[transition]

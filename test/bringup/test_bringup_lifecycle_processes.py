@@ -21,6 +21,7 @@ from pathlib import Path
 import pytest
 from rosbags.highlevel import AnyReader
 
+from flexlink_bringup.supervisor import process_parent
 from flexlink_ros.lifecycle_client import LifecycleClient
 from support.ros_process import NodeProcess, RosProbe
 
@@ -37,14 +38,6 @@ HANG_S = 120.0
 #: bring-up sent the stray its configure and waited for its children's words: 27 s on a quiet
 #: machine (and a hang when the stray did not answer).
 REFUSAL_BOUND_S = 45.0
-
-
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
 
 
 def _state(probe: RosProbe, target: str) -> str:
@@ -80,7 +73,8 @@ def test_a_stray_node_of_the_same_name_fails_the_bringup_naming_it_and_is_left_u
         children = {n: int(p) for n, p in re.findall(r"\[bringup\] started (\w+) \(pid (\d+)\)",
                                                       out)}
         assert "estimator_node" in children, out[-3000:]     # its own was started, then stopped
-        assert not [n for n, p in children.items() if _alive(p)]
+        # process_parent: None once a process is gone (or a zombie)
+        assert not [n for n, p in children.items() if process_parent(p) is not None]
         # Untouched: still running, still unconfigured, no request in its log.
         assert stray.poll() is None
         assert _state(probe, target) == "unconfigured"

@@ -27,9 +27,11 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from flexlink_hw import udp_protocol as proto
+from flexlink_hw.encoder import EncoderConfig
 from support.ros_process import (REALTIME_LOOP_ENV, dies_with_this_thread, udp_queued_bytes,
                                  udp_socket_drops)
 from test_hw_bridge import CONTROLLER
@@ -261,11 +263,23 @@ def test_a_re_zeroing_restart_latches_until_the_operator_re_homes(tmp_path, monk
         wait_for(lambda: node.diag_value("driver.samples") >= accepted_latched + 100, 30,
                  "the bridge's status after 100 samples of the new boot")
         assert node.diag_value("samples_published") == published_latched
-        received_latched = len(node.joint_states)
+        # Every sample of the old boot was published (and stamped: ROS time when it was taken,
+        # strictly increasing) before now; every one published from here on is of the new boot.
+        # The test node may still be working through old ones (its queue holds up to 1000, a
+        # second of samples), so the new ones are told by their stamp, not by arrival.
+        t_latched_ros = time.time()
+
+        def new_boot():
+            """(stamp [s, ROS time], angle) of the new boot's samples received so far."""
+            # One publisher's samples arrive in order, so the stamps received are increasing.
+            first = bisect.bisect_right(node.joint_stamps, t_latched_ros)
+            return [(stamp, q) for stamp, (_, q, _) in zip(node.joint_stamps[first:],
+                                                           node.joint_states[first:])]
+        t_rehome_asked = time.monotonic()
         reply = node.call_trigger("acknowledge_rehome")
+        t_rehome_replied = time.monotonic()
         assert reply.success and "initial_angle" in reply.message, reply.message
-        wait_for(lambda: len(node.joint_states) > received_latched + 10, 30,
-                 "samples published again after the re-home")
+        wait_for(lambda: len(new_boot()) > 10, 30, "samples published again after the re-home")
         t_reset_asked = time.monotonic()    # the bridge may apply commands before the reply
         assert node.call_trigger("reset_estop").success
         t_reset = time.monotonic()
@@ -287,11 +301,34 @@ def test_a_re_zeroing_restart_latches_until_the_operator_re_homes(tmp_path, monk
     steps = [e for e in read_log(log) if e["event"] == "step" and t_boot <= e["t"] < t_reset_asked]
     assert steps and all(e["applied"] == 0.0 for e in steps), \
         [(e["t"] - t_boot, e["applied"]) for e in steps if e["applied"] != 0.0][:3]
-    # After the re-home the angle is initial_angle (0) at the current count, as acknowledged
-    # (the link was 5-12 deg out: only the re-homed decoder gives 0; the test node may still
-    # receive old samples late, so not necessarily the first one it got).
-    after = [q for _, q, _ in node.joint_states[received_latched:]]
-    assert any(abs(q) < 1e-3 for q in after), (after[:8], node.diag_value("driver.skipped_backlog"))
+    # After the re-home the angle is initial_angle (0) at the count of the re-home, as
+    # acknowledged: a sample taken at t reads q_true(t) - q_true(t_h), t_h the first sample the
+    # bridge decoded after the request (between asking and the reply, plus a period). So
+    # every new-boot sample gives back one offset X = q_true(t) - q, and that X is the true
+    # angle (the emulator's, logged every period on the monotonic clock) at some instant
+    # between the request and the reply. Judged on every sample the test node got, not on the
+    # first one: at load 20 beside a CPU-bound process this node took ~1 sample in 20-50 while
+    # the bridge published all (its queue dropping the rest), and got old-boot samples late
+    # (told apart by stamp): the cause of this check's failures when it looked for the first.
+    steps = [e for e in read_log(log) if e["event"] == "step"]
+    t_true, q_true = np.array([e["t"] for e in steps]), np.array([e["q"] for e in steps])
+    wall_minus_monotonic = time.time() - time.monotonic()
+    after = new_boot()
+    assert after, "no sample of the new boot reached the test node"
+    t_after = np.array([stamp for stamp, _ in after]) - wall_minus_monotonic
+    offsets = np.interp(t_after, t_true, q_true) - np.array([q for _, q in after])
+    # The stamp's error (the device-to-host mapping of the least delayed packet): within 5
+    # periods (5 ms); the link moves at most its largest step of a period in each; plus a count
+    # of each of the two readings.
+    tolerance = 5 * np.max(np.abs(np.diff(q_true))) + 2 * EncoderConfig().rad_per_count
+    window = (t_true >= t_rehome_asked - 0.005) & (t_true <= t_rehome_replied + 0.005)
+    assert window.any(), "no emulator step between the re-home request and its reply"
+    low, high = q_true[window].min() - tolerance, q_true[window].max() + tolerance
+    outside = [(float(t - t_rehome_asked), float(x)) for t, x in zip(t_after, offsets)
+               if not low <= x <= high]
+    assert not outside, (f"re-homed offsets outside the true angle at the re-home "
+                         f"[{low:.4f}, {high:.4f}] rad (s after the request, offset):",
+                         outside[:5], len(outside), len(after))
 
 
 @pytest.mark.parametrize("defect", [None, "no-restart-detection"])
