@@ -23,9 +23,10 @@ and namespace), or a second server of the service, fails the start at once, befo
 reaches it: :class:`~flexlink_bringup.supervisor.ChildFailed` naming the node, the process and
 the domain. (A request would reach every server of the service, the stray node included.)
 
-When the run records, a node is configured only once the graph shows the recorder's
-subscription of its ``transition_event`` (the recorder subscribes them from its start,
-``lifecycle_nodes``): the events are volatile, and the bag then has every transition.
+When the run records, a node is configured only once its own ``~/process`` lists the recorder
+among the subscribers of its ``transition_event`` (the recorder subscribes them from its start,
+``lifecycle_nodes``; the node re-announces while unconfigured): the events are volatile, and
+the bag then has every transition.
 
 No request waits for ever: one that the node's process neither answers nor works on (no CPU
 progress) for :data:`REQUEST_IDLE_S` fails the start, naming the node and the transition.
@@ -74,9 +75,10 @@ class LifecycleManager:
         ``ours(pid)``: process ``pid`` was started by this run (default: it is a child of this
         process, as the supervisor's children are).
     recorder : str, optional
-        The run's recorder node (when it records): a node is configured only once the graph
-        shows the recorder's subscription of its ``transition_event``, so the bag gets every
-        transition (those topics are volatile: an event before the match is lost).
+        The run's recorder node (when it records): a node is configured only once it reports
+        the recorder's subscription of its ``transition_event`` (:meth:`_recorded`), so the
+        bag gets every transition (those topics are volatile: an event before the match is
+        lost).
     """
 
     def __init__(self, listener, names, client=LifecycleClient, ours=_our_child,
@@ -147,21 +149,23 @@ class LifecycleManager:
                     self._fail(name, transition, marker=f"lifecycle {transition} failed")
                 self.state[name] = "inactive" if transition == "configure" else "active"
             elif (self.state[name] == "unconfigured" and pid is not None
-                  and self._clients[name].services_ready() and self._recorded(name)):
+                  and self._clients[name].services_ready() and self._recorded(name, pid)):
                 self._request(name, "configure", pid)
         for i, name in enumerate(self.order):
             if (self.state[name] == "inactive" and name not in self._pending
                     and all(self.state[m] == "active" for m in self.order[:i])):
                 self._request(name, "activate", self._pids[name])
 
-    def _recorded(self, name: str) -> bool:
-        """No recorder, or the graph shows its subscription of ``name``'s transition_event."""
+    def _recorded(self, name: str, pid: int) -> bool:
+        """No recorder, or ``name``'s own process sees the recorder among the subscribers of
+        its transition_event (its ``~/process`` says so): then its writer has paired with the
+        recorder's reader. The graph of this process would not tell: it learns of the
+        recorder's subscription on its own, before or after the node's process does (seen:
+        1 run in 3 lost the controller's first event that way)."""
         if self._recorder is None:
             return True
-        infos = self._listener.node.get_subscriptions_info_by_topic(
-            f"{self._targets[name]}/transition_event")
-        return any(i.node_name == self._recorder and i.node_namespace == self._namespace
-                   for i in infos)
+        readers = self._listener.process_values(name, pid).get("transition_event_readers", "")
+        return f"{self._namespace.rstrip('/')}/{self._recorder}" in readers.split(",")
 
     def _check_progress(self, name: str, transition: str, pid, mark: list) -> None:
         """Fail if ``name``'s process neither answered nor computed for REQUEST_IDLE_S."""

@@ -36,6 +36,7 @@ and call :meth:`ManagedNode.start_lifecycle` as the last line of ``__init__``.
 """
 from __future__ import annotations
 
+from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 
 from flexlink_ros.params import ParameterSpec, ParameterConfigError
@@ -60,6 +61,14 @@ class ManagedNode(LifecycleNode):
         # Which process carries this name, before any transition: a lifecycle client then
         # drives only the node it started (flexlink_bringup.lifecycle_manager).
         announce_process(self)
+        # While unconfigured, say again whenever the subscribers of ~/transition_event change,
+        # as this process's graph shows them: a recording bring-up configures the node only
+        # once the recorder is among them (then this writer has paired with that reader, and a
+        # reliable writer delivers every event from there on; the events are volatile).
+        self._event_topic = self.get_fully_qualified_name().rstrip("/") + "/transition_event"
+        self._event_readers = ""
+        self._readers_timer = self.create_timer(0.02, self._announce_event_readers,
+                                                clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.transition_error = ""
         self.finalized = False       # node_main ends the process once the node is finalized
         self._ended = False
@@ -78,6 +87,17 @@ class ManagedNode(LifecycleNode):
                 return response
             return accepted(request, response)
         change_state.callback = refuse_invalid
+
+    def _announce_event_readers(self) -> None:
+        if self._state_machine.current_state[0] != 1:         # configured (or later): done
+            self._readers_timer.cancel()
+            return
+        readers = ",".join(sorted({
+            f"{i.node_namespace.rstrip('/')}/{i.node_name}"
+            for i in self.get_subscriptions_info_by_topic(self._event_topic)}))
+        if readers != self._event_readers:
+            self._event_readers = readers
+            announce_process(self, transition_event_readers=readers)
 
     # ------------------------------------------------------------------ for subclasses
     @property

@@ -57,15 +57,19 @@ def ready_topic_of(node_name: str, namespace: str | None = None, topic: str = "r
     return f"{ns}/{node_name}/{topic}"
 
 
-def announce_process(node) -> None:
+def announce_process(node, **details) -> None:
     """Publish, latched on :data:`PROCESS_TOPIC`, that process ``os.getpid()`` carries
-    ``node`` (message ``"process"``, values ``pid``); the node keeps the publisher."""
+    ``node`` (message ``"process"``, values ``pid`` and ``details``); the node keeps the
+    publisher, and a later call replaces the status."""
     from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
-    publisher = node.create_publisher(DiagnosticStatus, PROCESS_TOPIC, ready_qos())
-    node._flexlink_process_publisher = publisher
+    publisher = getattr(node, "_flexlink_process_publisher", None)
+    if publisher is None:
+        publisher = node.create_publisher(DiagnosticStatus, PROCESS_TOPIC, ready_qos())
+        node._flexlink_process_publisher = publisher
+    values = {PID_KEY: os.getpid(), **details}
     publisher.publish(DiagnosticStatus(
         level=DiagnosticStatus.OK, name=node.get_fully_qualified_name(), message="process",
-        values=[KeyValue(key=PID_KEY, value=str(os.getpid()))]))
+        values=[KeyValue(key=str(k), value=str(v)) for k, v in values.items()]))
 
 
 def announce_ready(node, **details) -> bool:
@@ -132,7 +136,7 @@ class ReadinessListener:
         self._lock = threading.Lock()
         self._received: dict[str, list[dict[str, str]]] = {}
         self._subscriptions: dict = {}
-        self._processes: dict[str, list[int]] = {}
+        self._processes: dict[str, dict[int, dict]] = {}    # name -> pid -> latest values
         self._thread = threading.Thread(target=self._spin, daemon=True, name="readiness")
         self._thread.start()
 
@@ -161,21 +165,27 @@ class ReadinessListener:
         with self._lock:
             if node_name in self._processes:
                 return
-            self._processes[node_name] = []
+            self._processes[node_name] = {}
             self._subscriptions[("process", node_name)] = self._node.create_subscription(
                 DiagnosticStatus, ready_topic_of(node_name, self.namespace, "process"),
                 lambda msg, name=node_name: self._on_process(name, msg), ready_qos())
 
     def _on_process(self, name: str, msg) -> None:
-        pid = status_values(msg).get(PID_KEY, "")
+        values = status_values(msg)
+        pid = values.get(PID_KEY, "")
         with self._lock:
-            if pid.isdigit() and int(pid) not in self._processes[name]:
-                self._processes[name].append(int(pid))
+            if pid.isdigit():
+                self._processes[name][int(pid)] = values
 
     def process_pids(self, node_name: str) -> list[int]:
         """The pids that announced they carry ``node_name`` (:func:`announce_process`)."""
         with self._lock:
-            return list(self._processes.get(node_name, ()))
+            return list(self._processes.get(node_name, {}))
+
+    def process_values(self, node_name: str, pid: int) -> dict[str, str]:
+        """The latest :func:`announce_process` values of ``node_name`` from process ``pid``."""
+        with self._lock:
+            return dict(self._processes.get(node_name, {}).get(pid, {}))
 
     def _on_status(self, name: str, msg) -> None:
         with self._lock:
