@@ -117,18 +117,14 @@ class LifecycleManager:
         if another running process carries the name, or a second server answers its service."""
         pids = self._listener.process_pids(name)
         stray = [p for p in pids if not self._ours(p) and process_parent(p) is not None]
-        domain = os.environ.get("ROS_DOMAIN_ID", "0")
-        if stray:
-            self._fail(name, "start", reason=(
-                f"a node {self._targets[name]} (pid {stray[0]}) already runs in domain "
-                f"{domain}, not started by this bring-up; stop it or use another --namespace "
-                "or ROS_DOMAIN_ID"))
         servers = self._listener.node.count_services(f"{self._targets[name]}/change_state")
-        if servers > 1:
+        if stray or servers > 1:
+            # Whichever the bring-up learnt first: the other's ~/process, or its services.
+            which = f"(pid {stray[0]})" if stray else f"({servers} servers of its services)"
             self._fail(name, "start", reason=(
-                f"{servers} nodes named {self._targets[name]} answer its lifecycle services in "
-                f"domain {domain}: another one runs, not started by this bring-up; stop it or "
-                "use another --namespace or ROS_DOMAIN_ID"))
+                f"a node {self._targets[name]} {which} already runs in domain "
+                f"{os.environ.get('ROS_DOMAIN_ID', '0')}, not started by this bring-up; stop "
+                "it or use another --namespace or ROS_DOMAIN_ID"))
         own = [p for p in pids if self._ours(p)]
         return own[-1] if own and servers == 1 else None
 

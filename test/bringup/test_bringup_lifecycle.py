@@ -133,7 +133,8 @@ def test_a_node_of_the_same_name_from_another_process_fails_the_start_before_any
     manager, clients, log = _manager(("estimator_node",))
     clients["/rig1/estimator_node"].up = True
     manager._listener.node.servers = 2
-    with pytest.raises(ChildFailed, match="2 nodes named /rig1/estimator_node"):
+    with pytest.raises(ChildFailed, match=r"a node /rig1/estimator_node \(2 servers of its "
+                                          r"services\) already runs"):
         manager.ready("estimator_node", 2)
     assert log == []
 

@@ -66,9 +66,10 @@ def test_a_stray_node_of_the_same_name_fails_the_bringup_naming_it_and_is_left_u
         out = run.output
         domain = os.environ["ROS_DOMAIN_ID"]
         assert code == 1, out[-3000:]
-        assert (f"a node {target} (pid {stray.pid}) already runs in domain {domain}, not "
-                f"started by this bring-up; stop it or use another --namespace or "
-                f"ROS_DOMAIN_ID") in out, out[-3000:]
+        # Named by its pid when its ~/process reached the bring-up first, else by its services.
+        assert re.search(rf"a node {target} \((pid {stray.pid}|2 servers of its services)\) "
+                         rf"already runs in domain {domain}, not started by this bring-up; stop "
+                         rf"it or use another --namespace or ROS_DOMAIN_ID", out), out[-3000:]
         assert took < REFUSAL_BOUND_S, (took, out[-3000:])
         children = {n: int(p) for n, p in re.findall(r"\[bringup\] started (\w+) \(pid (\d+)\)",
                                                       out)}
