@@ -80,7 +80,7 @@ _LIFECYCLE_SERVICES = [
     ("~/get_state", "lifecycle_msgs/srv/GetState", "the current state"),
     ("~/get_available_transitions", "lifecycle_msgs/srv/GetAvailableTransitions", "also "
      "`~/get_available_states`, `~/get_transition_graph`; `~/transition_event` is published, "
-     "and `~/process` once, latched: the process's `pid` (docs/ros.md)")]
+     "and `~/process`, latched: the process's `pid` (docs/ros.md)")]
 
 #: The controllers' action server (flexlink_ros.trajectory_action), listed with the services.
 _CONTROLLER_ACTIONS = [

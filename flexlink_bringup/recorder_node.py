@@ -38,7 +38,7 @@ or the parameters ``bag_path``, ``storage``, ``commit_period``, ``record_clock``
   has a matched publisher; the bring-up waits for it before it starts the plant.
 - ``lifecycle_nodes`` (set by ``flexlink-bringup``): each managed node's ``transition_event``
   is subscribed at start-up, as the rig topics are; the bring-up's lifecycle manager asks a node
-  to configure only once this subscription is in the graph, so the bag has every transition.
+  to configure only once the node itself sees this subscription, so the bag has every transition.
 - ``record_clock`` adds ``/clock`` (lock-step runs). ``discover`` adds, once a second, any other
   topic in the namespace whose type the bag writer knows (Jazzy's or ours; e.g. hardware-bridge extras),
   with durability and reliability adapted to its publishers.
