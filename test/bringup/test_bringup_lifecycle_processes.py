@@ -1,0 +1,113 @@
+"""The bring-up's lifecycle manager against real processes (issue 27).
+
+- A node of one of the bring-up's names that the bring-up did not start. A person left an ``estimator_node`` running by hand in the domain and namespace of a bring-up.
+The bring-up must not drive it (a lifecycle request reaches every server of the service), must
+not hang, and must say which node is in the way: exit 1 naming the node, its process and the
+domain, no child left alive, the stray node untouched. Real processes over the real
+middleware: the stray node, then ``flexlink-bringup --lockstep`` (its real children).
+- Every managed node's transitions are in a ``--record`` bag, from the first: the recorder
+  subscribes their ``transition_event`` at its start and the manager configures a node only once
+  that subscription is in the graph (the events are volatile).
+
+The stand-in-client tests of the manager's order and refusals: test_bringup_lifecycle.py.
+"""
+from __future__ import annotations
+
+import os
+import re
+import time
+from pathlib import Path
+
+import pytest
+from rosbags.highlevel import AnyReader
+
+from flexlink_bringup.supervisor import process_parent
+from flexlink_ros.lifecycle_client import LifecycleClient
+from support.ros_process import NodeProcess, RosProbe
+
+pytestmark = [pytest.mark.ros, pytest.mark.timeout(300)]
+
+#: Bounds a hang only (a stray node answering the wait for its transitions would be one).
+HANG_S = 120.0
+#: What the refusal may take [s]. It waits for nothing of its own: it comes at the supervisor's
+#: first poll after the stray's latched ~/process reached the bring-up's listener, while the
+#: bring-up's own children still import rclpy. What the run then costs is its orderly stop of
+#: the (at most 3) children it had started: each is signalled in turn and escalated after 5 s of
+#: idling under SIGINT and 5 s under SIGTERM (the supervisor's defaults), 30 s of waiting at
+#: worst, plus the bring-up's own start-up (~1 s of CPU, a few s at load 15). Before the fix the
+#: bring-up sent the stray its configure and waited for its children's words: 27 s on a quiet
+#: machine (and a hang when the stray did not answer).
+REFUSAL_BOUND_S = 45.0
+
+
+def _state(probe: RosProbe, target: str) -> str:
+    client = LifecycleClient(probe.node, target)
+    assert probe.spin_until(client.services_ready, 30), f"{target}'s lifecycle services"
+    future = client.state_async()
+    assert probe.spin_until(future.done, 30), f"{target}'s get_state"
+    return future.result().current_state.label
+
+
+def test_a_stray_node_of_the_same_name_fails_the_bringup_naming_it_and_is_left_untouched(tmp_path):
+    namespace = "rig_stray"
+    # The stray waits unconfigured (autostart false): a configure that reached it would show
+    # in its state (inactive), not only in its log.
+    stray = NodeProcess(["estimator_node", "--ros-args", "-r", f"__ns:=/{namespace}",
+                         "-p", "autostart:=false"])
+    with stray, RosProbe("stray_watch") as probe:
+        target = f"/{namespace}/estimator_node"
+        assert _state(probe, target) == "unconfigured"
+        t0 = time.monotonic()
+        run = NodeProcess(["flexlink-bringup", "--lockstep", "--controller", "lq",
+                           "--namespace", namespace])
+        with run:
+            code = run.wait(HANG_S)
+        took = time.monotonic() - t0
+        out = run.output
+        domain = os.environ["ROS_DOMAIN_ID"]
+        assert code == 1, out[-3000:]
+        # Named by its pid when its ~/process reached the bring-up first, else by its services.
+        assert re.search(rf"a node {target} \((pid {stray.pid}|2 servers of its services)\) "
+                         rf"already runs in domain {domain}, not started by this bring-up; stop "
+                         rf"it or use another --namespace or ROS_DOMAIN_ID", out), out[-3000:]
+        assert took < REFUSAL_BOUND_S, (took, out[-3000:])
+        children = {n: int(p) for n, p in re.findall(r"\[bringup\] started (\w+) \(pid (\d+)\)",
+                                                      out)}
+        assert "estimator_node" in children, out[-3000:]     # its own was started, then stopped
+        # process_parent: None once a process is gone (or a zombie)
+        assert not [n for n, p in children.items() if process_parent(p) is not None]
+        # Untouched: still running, still unconfigured, no request in its log.
+        assert stray.poll() is None
+        assert _state(probe, target) == "unconfigured"
+        assert "lifecycle" not in stray.output.replace("a lifecycle client", ""), stray.output
+
+
+#: What configure then activate publish on ~/transition_event (rcl_lifecycle: one event into
+#: the transition state, one out of it), in this order.
+CONFIGURE_ACTIVATE = [("unconfigured", "configuring"), ("configuring", "inactive"),
+                      ("inactive", "activating"), ("activating", "active")]
+
+
+def test_a_recorded_bringup_has_every_managed_nodes_transitions_in_order(tmp_path):
+    scenario = tmp_path / "scenario.yaml"
+    scenario.write_text("steps:\n  - {t: 0.0, q_ref_deg: 0.0}\n  - {t: 0.1, q_ref_deg: 3.0}\n"
+                        "duration_s: 0.5\n")
+    run = NodeProcess(["flexlink-bringup", "--lockstep", "--controller", "lq", "--scenario",
+                       str(scenario), "--record", str(tmp_path / "runs"), "--no-report"])
+    with run:
+        code = run.wait(HANG_S * 2)
+    assert code == 0, run.output[-3000:]
+    bag, = (tmp_path / "runs").glob("*/bag")
+    events: dict = {}
+    with AnyReader([Path(bag)]) as reader:
+        connections = [c for c in reader.connections if c.topic.endswith("/transition_event")]
+        for c, _, raw in reader.messages(connections=connections):
+            msg = reader.deserialize(raw, c.msgtype)
+            events.setdefault(c.topic, []).append((msg.start_state.label, msg.goal_state.label))
+    managed = ("estimator_node", "lq_node", "sim_node")
+    assert sorted(events) == [f"/{n}/transition_event" for n in managed], events
+    for topic, seen in events.items():
+        # The stop (SIGINT) ends the nodes without driving transitions; if it did, they would
+        # follow from "active" (deactivate, shutdown).
+        assert seen[:4] == CONFIGURE_ACTIVATE, (topic, seen)
+        assert all(start not in ("unconfigured", "configuring") for start, _ in seen[4:]), seen
