@@ -177,22 +177,43 @@ def pytest_runtest_teardown(item, nextitem):
                             pytrace=False)
 
 
+#: Each xdist group's wall seconds in a profiled run of the suite (written by
+#: ``test/support/schedule_report.py LOG --write-group-seconds``); a group it lacks counts 0.
+GROUP_SECONDS_FILE = os.path.join(os.path.dirname(__file__), "support", "group_seconds.json")
+
+
 def pytest_collection_modifyitems(config, items):
     """One xdist group per test file, and one for every test marked ``realtime`` (module
-    docstring); the groups take effect with ``--dist loadgroup`` (the Makefile's)."""
+    docstring); the groups take effect with ``--dist loadgroup`` (the Makefile's).
+
+    Under loadgroup the groups are also put in the order of their wall time, the longest first
+    (GROUP_SECONDS_FILE), each group's tests in their own order: xdist sends the groups in
+    collection order (pytest.ini turns its reorder by number of tests off), and a long group
+    sent last is the tail the other workers wait for."""
+    groups = {}
     for item in items:
         if item.get_closest_marker("realtime"):
             group = "realtime"
         else:
             group = str(item.path.relative_to(config.rootpath))
         item.add_marker(pytest.mark.xdist_group(group))
+        groups[item.nodeid] = group
+    if config.getoption("dist", "no") == "loadgroup" and os.path.exists(GROUP_SECONDS_FILE):
+        with open(GROUP_SECONDS_FILE) as f:
+            seconds = json.load(f)
+        first = {}
+        for i, item in enumerate(items):
+            first.setdefault(groups[item.nodeid], i)
+        items.sort(key=lambda item: (-seconds.get(groups[item.nodeid], 0.0),
+                                     first[groups[item.nodeid]]))
 
 
 # ------------------------------------------------------------- CPU seconds per test (optional)
-#: With FLEXLINK_TEST_CPU_LOG=<file>, every test appends one JSON line: its node id, its wall time
-#: and the CPU seconds (user + system) of this process and of every child it reaped (children's
-#: children included once they were reaped), set-up and teardown included.
-#: `test/support/cpu_report.py <file>` sums them per file.
+#: With FLEXLINK_TEST_CPU_LOG=<file>, every test appends one JSON line: its node id, its xdist
+#: group, its wall time and the CPU seconds (user + system) of this process and of every child it
+#: reaped (children's children included once they were reaped), set-up and teardown included.
+#: `test/support/cpu_report.py <file>` sums them per file, `test/support/schedule_report.py
+#: <file>` per xdist group, with the critical path.
 _CPU_LOG = os.environ.get("FLEXLINK_TEST_CPU_LOG")
 
 
@@ -209,7 +230,9 @@ def pytest_runtest_protocol(item, nextitem):
     try:
         return (yield)
     finally:
-        line = json.dumps({"test": item.nodeid, "wall_s": round(time.monotonic() - wall, 3),
+        line = json.dumps({"test": item.nodeid,
+                           "group": item.get_closest_marker("xdist_group").args[0],
+                           "wall_s": round(time.monotonic() - wall, 3),
                            "cpu_s": round(_cpu_seconds() - cpu, 3)})
         with open(_CPU_LOG, "a") as log:
             log.write(line + "\n")

@@ -21,6 +21,12 @@ from flexlink_sim.rig import RigConfig
 
 CONFIG = Path(__file__).resolve().parents[2] / "config"
 
+# The module fixture's fit is CPU-bound: 56 s of CPU in 198 s of wall in a two-worker run of the
+# suite, and in a three-worker run beside a busy process at load ~20 it got a tenth of a core
+# (31.6 s of CPU in 309 s) and ran into pytest-timeout's 300 s. The timeout only bounds a hang:
+# 1200 s (as test/control/test_qp_backends.py's module fixture has).
+pytestmark = pytest.mark.timeout(1200)
+
 
 @pytest.mark.parametrize("link", ["table1", "aluminium"])
 def test_identify_preset_stays_inside_the_hub_range_and_the_gauge_range(link):

@@ -22,6 +22,12 @@ from flexlink_sim.rig import RigConfig
 
 CONFIG = Path(__file__).resolve().parents[2] / "config"
 
+# The glass-fibre fits are CPU-bound (37 and 60 s of CPU in 122 and 220 s of wall in a
+# two-worker run of the suite); in a three-worker run beside a busy process at load ~20 the
+# refused one got a tenth of a core and ran into pytest-timeout's 300 s. The timeout only bounds
+# a hang: 1200 s (test_identification.py's).
+pytestmark = pytest.mark.timeout(1200)
+
 
 @pytest.mark.parametrize("ej_factor", [1.0, 1.5, 0.6], ids=["nominal", "stiffer", "softer"])
 def test_identify_preset_commands_saturate_on_under_one_percent_of_the_samples(ej_factor):
