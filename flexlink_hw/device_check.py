@@ -643,6 +643,11 @@ def _restart_checks(target, host, recording, recorded, record) -> None:
                 ch.timeout_us)
             host.seq = 0
             host.send(host.command(0.0, False))
+            # The acknowledgement is a second answer the device owes: its own bound, not what
+            # the boot and the challenge left of the first (a C device starved at load ~20
+            # answered the hello late and the command was judged unacknowledged).
+            challenged_after = _ANSWER_TIMEOUT_S - (deadline - time.monotonic())
+            deadline = time.monotonic() + _ANSWER_TIMEOUT_S
             continue
         try:
             if proto.packet_session(data, proto.KIND_SAMPLE) == ch.session:
@@ -678,7 +683,9 @@ def _restart_checks(target, host, recording, recorded, record) -> None:
         if ch.session != 2:       # the replayed hello was the boot's first (session 1)
             problems.append(f"session {ch.session} for the second hello of the boot, not 2")
         if got is None:
-            problems.append("the new session's first command never acknowledged")
+            problems.append(f"the new session's first command never acknowledged (within "
+                            f"{_ANSWER_TIMEOUT_S:g} s of the challenge, which came "
+                            f"{challenged_after:.1f} s after the replay)")
         elif got.status & proto.STATUS_DRIVE_ENABLED or got.applied_torque != 0.0:
             problems.append("the drive enabled before any enabling command")
     record(names[1], not problems, "; ".join(problems) if problems else
