@@ -644,8 +644,9 @@ def _restart_checks(target, host, recording, recorded, record) -> None:
             host.seq = 0
             host.send(host.command(0.0, False))
             # The acknowledgement is a second answer the device owes: its own bound, not what
-            # the boot and the challenge left of the first (a C device starved at load ~20
-            # answered the hello late and the command was judged unacknowledged).
+            # the boot and the challenge left of the first. (A C device's check at load ~20
+            # failed here, unacknowledged; how late its challenge came was not recorded, so
+            # the message below now says it.)
             challenged_after = _ANSWER_TIMEOUT_S - (deadline - time.monotonic())
             deadline = time.monotonic() + _ANSWER_TIMEOUT_S
             continue
