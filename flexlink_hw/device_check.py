@@ -55,6 +55,11 @@ TIMEOUT_MARGIN_S = 0.05
 CLAMP_EXCESS_NM = 2.0
 #: How many samples after a refused packet the device must keep showing it was refused.
 _JUDGE_SAMPLES = 5
+#: Samples a judged window starts with that may predate the packet judged, although the host's
+#: queue was drained right before it was sent (Host.send_fresh): the one of the device's
+#: period in progress when the packet arrived (a device reads its commands once a period,
+#: before it sends that period's sample).
+_IN_FLIGHT_SAMPLES = 1
 #: How long an answer the device owes is waited for [s]: it comes within a period or two
 #: (1-10 ms); this only bounds a hang (host builds of a device were starved for 1-3.6 s at a
 #: time at load 23-30 on the 2-core development machine).
@@ -197,6 +202,14 @@ class _Host:
         (sock or self.main).sendto(data, self.device)
         if self.recording is not None and (sock or self.main) is self.main:
             self.recording.append(data)
+
+    def send_fresh(self, data: bytes, sock: socket.socket | None = None) -> None:
+        """Send ``data`` after reading away every sample queued on the main socket, so the
+        samples read next were sent after it (but for :data:`_IN_FLIGHT_SAMPLES`). Without the
+        drain, a checker that fell behind judged samples the device sent before it got the
+        packet: a device that took a 2^31 seq jump passed at load ~10."""
+        self.drain()
+        self.send(data, sock)
 
     def command(self, torque: float, enable: bool, seq: int | None = None,
                 session: _Session | None = None) -> bytes:
@@ -346,10 +359,10 @@ def run_checks(target: Target, key: bytes, bind: str = "127.0.0.1",
             record(name, False, f"the valid command before it (seq {last}) was never acknowledged")
             return
         marker = (last + ahead) % (1 << 32)
-        host.send(make(marker), sock)
+        host.send_fresh(make(marker), sock)
         # A sample acknowledging the marker, or one sent to the marker's sender, is a failure
         # at once: no fence is needed then (it would only time out).
-        window, stray = host.window(_JUDGE_SAMPLES, _ANSWER_TIMEOUT_S,
+        window, stray = host.window(_JUDGE_SAMPLES + _IN_FLIGHT_SAMPLES, _ANSWER_TIMEOUT_S,
                                     lambda s: s.last_command_seq == marker, elsewhere=sock)
         bad = [s for _, s in window if s.last_command_seq == marker]
         if bad or stray:
@@ -459,8 +472,8 @@ def run_checks(target: Target, key: bytes, bind: str = "127.0.0.1",
         acked(old_seq)
         last = feed()
         acked(last)
-        host.send(old)
-        window = host.samples(_JUDGE_SAMPLES, _ANSWER_TIMEOUT_S)
+        host.send_fresh(old)
+        window = host.samples(_JUDGE_SAMPLES + _IN_FLIGHT_SAMPLES, _ANSWER_TIMEOUT_S)
         record("replayed command", window and all(s.last_command_seq == last for _, s in window),
                f"command seq {old_seq} sent again after seq {last}: " +
                ("the device stopped streaming" if not window else
@@ -544,9 +557,10 @@ def run_checks(target: Target, key: bytes, bind: str = "127.0.0.1",
         # ... and a replayed hello and commands of the first session open nothing.
         last = feed()
         acked(last)
+        host.drain()
         for data in recording:
             host.send(data)
-        window = host.samples(_JUDGE_SAMPLES, _ANSWER_TIMEOUT_S)
+        window = host.samples(_JUDGE_SAMPLES + _IN_FLIGHT_SAMPLES, _ANSWER_TIMEOUT_S)
         old = host.samples(1, 0.05, session=first_session)
         record("replayed handshake", window and not old
                and all(s.last_command_seq == last for _, s in window),
