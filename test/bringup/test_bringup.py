@@ -713,14 +713,8 @@ def test_restart_policy_restarts_a_killed_controller_and_the_bag_shows_the_gap(t
             assert run.poll() is None, run.output[-4000:]
             assert client.wait_for_services(timeout_sec=START_TIMEOUT_S), run.output[-4000:]
             future = client.set_parameters([Parameter("duration", value=0.0)])
-            # The reply may never come: scenario_node ends the run as it takes the parameter,
-            # and its process can exit before the middleware has delivered the reply (a fresh
-            # clone beside two CPU-bound processes: the run finished, the reply was lost). The
-            # run's own end is the condition; a reply that did come must say it was taken.
-            assert probe.spin_until(lambda: future.done() or run.poll() is not None,
-                                    START_TIMEOUT_S), run.output[-4000:]
-            if future.done():
-                assert future.result().results[0].successful, future.result().results[0].reason
+            assert probe.spin_until(future.done, START_TIMEOUT_S), run.output[-4000:]
+            assert future.result().results[0].successful, future.result().results[0].reason
         assert run.wait(120) == 0, run.output[-4000:]
     assert "lq_node exited with code -9; restarted it" in run.output
     assert "stopped (finished)" in run.output
