@@ -639,13 +639,8 @@ def _efforts(bag):
 
 #: Loop rate of the restart test [Hz]: the watchdog (50 ms) is still 10 periods.
 RESTART_RATE_HZ = 200
-#: The restart test's scenario length [s]: only a bound. The test ends the scenario itself
-#: (scenario_node's run-time ``duration``) once the restarted controller's torque is on the
-#: plant, so the run lasts as long as the restart takes, whatever the load.
-RESTART_RUN_S = 200.0
-#: How long the restart may take [s]: a process start-up, 2.0 s quiet, more than 9 s beside
-#: another test worker at load 5-9 (2026-12-23); this only bounds a failing test.
-RESTART_BOUND_S = 120.0
+#: Length of the restart test's run [s] (its docstring says why).
+RESTART_RUN_S = 30.0
 
 
 @pytest.mark.ros
@@ -661,20 +656,16 @@ def test_restart_policy_restarts_a_killed_controller_and_the_bag_shows_the_gap(t
     its torque has reached the plant (a probe sees it on joint_states), early in the run;
     the bring-up starts it again, the run completes (exit 0), and the bag holds the whole run:
     torque applied, then exactly zero while no controller ran (the watchdog), then applied
-    again. The run ends when the restart has happened, not at a time: once a probe has seen
-    the watchdog's zero torque after the kill and then the restarted controller's torque on
-    joint_states, the test ends the scenario through its run-time ``duration`` parameter (as
-    an operator would), so the bring-up finishes the run as at a scenario's end. A fixed
-    length had to cover the slowest restart (the restarted lq_node was still importing scipy
-    when a 10 s run ended beside another test worker, 2026-12-23) and cost it every time."""
-    from rclpy.parameter import Parameter
-    from rclpy.parameter_client import AsyncParameterClient
+    again. The scenario's clock starts with the plant's first sample, so nearly all of the
+    run is left for the restart: a process start-up, measured 2.0 s quiet and more than 9 s
+    beside another test worker at load 5-9 (the restarted lq_node was still importing scipy
+    when a 10 s run ended, 2026-12-23). The run is RESTART_RUN_S: 15 times the quiet start-up."""
     from sensor_msgs.msg import JointState
 
     from flexlink_ros import qos
     from flexlink_common import topics
     from flexlink_ros.qos import publisher_profile
-    from support.ros_process import RosProbe, _with_depth, header_stamp, throttled
+    from support.ros_process import RosProbe
     scenario = tmp_path / "restart.yaml"
     scenario.write_text(SCENARIO % RESTART_RUN_S)
     with NodeProcess(["flexlink-bringup", "--controller", "lq", "--scenario", str(scenario),
@@ -686,35 +677,16 @@ def test_restart_policy_restarts_a_killed_controller_and_the_bag_shows_the_gap(t
         # probe must not stand in for one of the system's. The kill comes once a sample with
         # the controller's torque was published (so the bag has one before the kill).
         with RosProbe("restart_probe") as probe:
-            # (stamp, torque) of every sample; the history holds the whole run, so the
-            # watchdog's zeros cannot be lost behind a slow spin (docs/testing.md rule 3).
-            seen = []
+            applied = []
             probe.node.create_subscription(
                 JointState, topics.JOINT_STATES,
-                lambda m: seen.append((header_stamp(m), m.effort[0])),
-                _with_depth(publisher_profile(qos.SAMPLES), RESTART_RUN_S * RESTART_RATE_HZ))
-            assert probe.spin_until(throttled(lambda: any(torque != 0.0 for _s, torque in seen)
-                                              or run.poll() is not None), 60), run.output[-4000:]
-            assert run.poll() is None, run.output[-4000:]
-            # made now, so that its services are discovered while the controller restarts
-            client = AsyncParameterClient(probe.node, "scenario_node")
-            pid = int(re.search(r"started lq_node \(pid (\d+)\)", run.output).group(1))
-            kill_time = time.time()   # the real-time sim stamps samples with the system clock
-            os.kill(pid, signal.SIGKILL)
-
-            def torque_again_after_the_gap():
-                after = [torque for stamp, torque in seen if stamp >= kill_time]
-                zero = after.index(0.0) if 0.0 in after else len(after)
-                return any(torque != 0.0 for torque in after[zero:])
-
-            assert probe.spin_until(throttled(lambda: torque_again_after_the_gap()
-                                              or run.poll() is not None), RESTART_BOUND_S), \
+                lambda m: applied.append(m.effort[0] != 0.0), publisher_profile(qos.SAMPLES))
+            assert probe.spin_until(lambda: any(applied) or run.poll() is not None, 60), \
                 run.output[-4000:]
-            assert run.poll() is None, run.output[-4000:]
-            assert client.wait_for_services(timeout_sec=START_TIMEOUT_S), run.output[-4000:]
-            future = client.set_parameters([Parameter("duration", value=0.0)])
-            assert probe.spin_until(future.done, START_TIMEOUT_S), run.output[-4000:]
-            assert future.result().results[0].successful, future.result().results[0].reason
+        assert run.poll() is None, run.output[-4000:]
+        pid = int(re.search(r"started lq_node \(pid (\d+)\)", run.output).group(1))
+        kill_time = time.time()       # the real-time sim stamps samples with the system clock
+        os.kill(pid, signal.SIGKILL)
         assert run.wait(120) == 0, run.output[-4000:]
     assert "lq_node exited with code -9; restarted it" in run.output
     assert "stopped (finished)" in run.output
