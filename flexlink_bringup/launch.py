@@ -14,8 +14,8 @@ from .planner import NodeLaunch, common_ros_args, node_command
 from .supervisor import ChildSpec, SupervisedRun, Supervisor
 from .system import SystemDescription
 
-__all__ = ["commands_for", "realtime_environment", "readiness_conditions", "supervise",
-           "run_composed_nodes", "dry_run_lines"]
+__all__ = ["child_environment", "commands_for", "realtime_environment", "readiness_conditions",
+           "supervise", "run_composed_nodes", "dry_run_lines"]
 
 
 def realtime_environment(system: SystemDescription) -> dict[str, str]:
@@ -27,6 +27,26 @@ def realtime_environment(system: SystemDescription) -> dict[str, str]:
     if system.cpu_dma_latency is not None:
         env[realtime.DMA_LATENCY_ENV] = str(system.cpu_dma_latency)
     return env
+
+
+#: How far below the loop nodes' ``--rt-priority`` the recorder runs (SCHED_FIFO, at least 1).
+#: At normal priority a loaded machine starved it past the writers' 1000-sample history and the
+#: bag lost samples (15 % of a 200 Hz run beside CPU-bound processes at load ~36, 2026-12-24);
+#: below the loop it can never take a CPU from a loop thread, which preempts it at once.
+RECORDER_PRIORITY_BELOW_LOOP = 10
+
+
+def child_environment(name: str, system: SystemDescription) -> dict[str, str]:
+    """The environment added to child ``name``'s: the real-time set-up for the loop nodes, a
+    lower SCHED_FIFO priority (and nothing else) for the recorder, nothing for the others."""
+    from flexlink_plant import realtime
+    env = realtime_environment(system)
+    if name in LOOP_NODES:
+        return env
+    if name == "recorder_node" and system.rt_priority:
+        return {realtime.PRIORITY_ENV:
+                str(max(1, system.rt_priority - RECORDER_PRIORITY_BELOW_LOOP))}
+    return {}
 
 
 def commands_for(nodes: list[NodeLaunch], system: SystemDescription,
@@ -56,14 +76,15 @@ def _driven(n: NodeLaunch, managed: list) -> NodeLaunch:
 RESTART_AUTOSTART = ["-p", "autostart:=true"]
 
 
-def dry_run_lines(nodes: list[NodeLaunch], commands: dict, realtime_env: dict) -> list[str]:
+def dry_run_lines(nodes: list[NodeLaunch], commands: dict,
+                  system: SystemDescription) -> list[str]:
     """The command lines ``--dry-run`` prints (a late parameter shown as where it comes from)."""
     lines = []
     for n in nodes:
         cmd = commands[n.name]
         if callable(cmd):
             cmd = cmd({}, dry_run=True)
-        env = realtime_env if n.name in LOOP_NODES else {}
+        env = child_environment(n.name, system)
         lines.append(" ".join([f"{k}={v}" for k, v in env.items()] + list(cmd)))
     return lines
 
@@ -104,11 +125,11 @@ def supervise(nodes: list, commands: dict, system: SystemDescription, *,
     """Run the planned nodes under one :class:`~flexlink_bringup.supervisor.Supervisor`.
 
     Each child starts once the children it waits for are ready (:func:`readiness_conditions`);
-    the loop nodes get the real-time environment; they stop in the table's stop order (the
+    the loop nodes get the real-time environment, the recorder a lower priority
+    (:func:`child_environment`); they stop in the table's stop order (the
     plant first: it zeroes its torque). ``stop_signals``: the caller's list of received
     SIGINT/SIGTERM (an experiment sequence keeps one for all its runs).
     """
-    realtime_env = realtime_environment(system)
     ready, listener = readiness_conditions(nodes, system.namespace)
     try:
         return Supervisor(
@@ -118,7 +139,7 @@ def supervise(nodes: list, commands: dict, system: SystemDescription, *,
                        restart_command=(commands[n.name] + RESTART_AUTOSTART
                                         if n.name in ACTIVATION_ORDER
                                         and isinstance(commands[n.name], list) else None),
-                       env=realtime_env if n.name in LOOP_NODES else {}) for n in nodes],
+                       env=child_environment(n.name, system)) for n in nodes],
             stop_order=[name for name in STOP_ORDER if name in commands],
             max_duration=system.timeout, restart_policy=system.restart_policy,
             max_restarts=system.max_restarts or 1, stop_signals=stop_signals).run()

@@ -27,7 +27,7 @@ from typing import TextIO
 
 from flexlink_plant.deadline_budget import DEADLINE_EXIT
 
-from .launch import commands_for, dry_run_lines, realtime_environment, run_composed_nodes, supervise
+from .launch import commands_for, dry_run_lines, run_composed_nodes, supervise
 from .node_roles import role
 from .planner import horizon_warning, plan_nodes, unknown_shared_keys, wiring_conflicts
 from .run_status import RunStatus, mark_bag
@@ -184,7 +184,7 @@ def run_system(system: SystemDescription, dry_run: bool = False,
     if warning:
         _say(out, f"[bringup] warning: {warning}", error=True)
     if dry_run:
-        for line in dry_run_lines(nodes, commands, realtime_environment(system)):
+        for line in dry_run_lines(nodes, commands, system):
             _say(out, line)
         return RunResult(0)
     info = {"scenario": scenario.name, "controller": system.controller,
@@ -284,7 +284,7 @@ def _run_experiments(system: SystemDescription, params_files: list, dry_run: boo
     if dry_run:
         for exp, _, nodes, commands in plans:
             _say(out, f"# {exp.kind} at {exp.q_op_deg:g} deg, {exp.duration_s:g} s")
-            for line in dry_run_lines(nodes, commands, realtime_environment(system)):
+            for line in dry_run_lines(nodes, commands, system):
                 _say(out, line)
         return RunResult(0)
     if base is not None:

@@ -126,6 +126,8 @@ class SimNode(PlantSafety, Common):
     WATCHDOG_TRIPPED = "watchdog_tripped"
     WATCHDOG_TRIPS = "watchdog_trips"
     UNANSWERED_SAMPLES = "unanswered_samples"
+    #: Samples published on joint_states since the start (a recording is checked against it).
+    SAMPLES_PUBLISHED = "samples_published"
     LOCKSTEP_REPUBLISHED = "lockstep_republished"
     UNEXPECTED_COMMANDS = "unexpected_commands"
     SCHEDULE_RESTARTS = "schedule_restarts"

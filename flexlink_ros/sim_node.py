@@ -382,6 +382,7 @@ class SimNode(ManagedNode):
             "watchdog_tripped": (not self._lockstep) and self._safety.watchdog_tripped,
             "watchdog_trips": self._safety.counters.watchdog_trips,
             "unanswered_samples": loop.unanswered,
+            "samples_published": loop.samples_published,
             "lockstep_republished": loop.republished,
             "unexpected_commands": loop.unexpected_commands,
             "schedule_restarts": pacer.restarts if pacer is not None else 0,

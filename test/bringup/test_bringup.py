@@ -282,10 +282,11 @@ def test_bringup_marks_only_estimator_and_controllers_restartable(capsys):
     assert set(node_roles.RESTARTABLE) == {"estimator_node", "mpc_node", "lq_node", "controller_node"}
 
 
-def test_bringup_gives_the_real_time_set_up_to_the_loop_nodes_only(capsys):
+def test_bringup_gives_the_real_time_set_up_to_the_loop_nodes_and_a_lower_priority_to_the_recorder(capsys):
     """The plant, estimator and controller get the environment that node_main applies
-    (test_realtime.py checks that a node does); the scenario player and the recorder stay
-    normal processes."""
+    (test_realtime.py checks that a node does); the recorder gets SCHED_FIFO priority 10 below
+    theirs and nothing else (a loaded machine must not starve it past the writers' history, and
+    it must never preempt a loop thread); the scenario player stays a normal process."""
     from flexlink_bringup import bringup, node_roles
     assert bringup.main(["--rt-priority", "40", "--cpu-dma-latency", "0", "--record", "/tmp/x",
                          "--dry-run"]) == 0
@@ -296,8 +297,16 @@ def test_bringup_gives_the_real_time_set_up_to_the_loop_nodes_only(capsys):
     assert set(by_node) == {"scenario_node", "estimator_node", "mpc_node", "sim_node",
                             "recorder_node"}
     for name, line in by_node.items():
-        tuned = line.startswith("FLEXLINK_RT_PRIORITY=40 FLEXLINK_CPU_DMA_LATENCY_US=0 ")
-        assert tuned == (name in node_roles.LOOP_NODES), line
+        env = [w for w in line.split() if w.startswith("FLEXLINK_")]
+        if name in node_roles.LOOP_NODES:
+            assert env == ["FLEXLINK_RT_PRIORITY=40", "FLEXLINK_CPU_DMA_LATENCY_US=0"], line
+        elif name == "recorder_node":
+            assert env == ["FLEXLINK_RT_PRIORITY=30"], line
+        else:
+            assert env == [], line
+    # Without --rt-priority nobody gets a priority, the recorder included.
+    assert bringup.main(["--record", "/tmp/x", "--dry-run"]) == 0
+    assert "FLEXLINK_" not in capsys.readouterr().out
 
 
 # ------------------------------------------------------------------------- the real system
@@ -625,6 +634,13 @@ def test_killing_one_node_stops_the_rest_and_fails(concurrent_runs):
     assert _counts(_bag_dir(output))["/joint_states"] >= 1
 
 
+def _log_stamp(line: str) -> float:
+    """The stamp [s, system clock] of a forwarded rclpy log line (``[node] [INFO] [t] ...``),
+    0 for a line without one."""
+    found = re.search(r"\] \[(?:DEBUG|INFO|WARN|ERROR|FATAL)\] \[(\d+\.\d+)\]", line)
+    return float(found.group(1)) if found else 0.0
+
+
 def _efforts(bag):
     """(stamp, applied torque) of every joint_states sample in the bag."""
     from rosbags.typesys import Stores, get_typestore
@@ -639,8 +655,13 @@ def _efforts(bag):
 
 #: Loop rate of the restart test [Hz]: the watchdog (50 ms) is still 10 periods.
 RESTART_RATE_HZ = 200
-#: Length of the restart test's run [s] (its docstring says why).
-RESTART_RUN_S = 30.0
+#: The restart test's scenario length [s]: only a bound. The test ends the scenario itself
+#: (scenario_node's run-time ``duration``) once the restarted controller's torque is on the
+#: plant, so the run lasts as long as the restart takes, whatever the load.
+RESTART_RUN_S = 200.0
+#: How long the restart may take [s]: a process start-up, 2.0 s quiet, more than 9 s beside
+#: another test worker at load 5-9 (2026-12-23); this only bounds a failing test.
+RESTART_BOUND_S = 120.0
 
 
 @pytest.mark.ros
@@ -656,16 +677,22 @@ def test_restart_policy_restarts_a_killed_controller_and_the_bag_shows_the_gap(t
     its torque has reached the plant (a probe sees it on joint_states), early in the run;
     the bring-up starts it again, the run completes (exit 0), and the bag holds the whole run:
     torque applied, then exactly zero while no controller ran (the watchdog), then applied
-    again. The scenario's clock starts with the plant's first sample, so nearly all of the
-    run is left for the restart: a process start-up, measured 2.0 s quiet and more than 9 s
-    beside another test worker at load 5-9 (the restarted lq_node was still importing scipy
-    when a 10 s run ended, 2026-12-23). The run is RESTART_RUN_S: 15 times the quiet start-up."""
+    again. The run ends when the restart has happened, not at a time: once the plant has
+    logged that its watchdog lets the restarted controller's commands through, the test ends
+    the scenario through its run-time ``duration`` parameter (as
+    an operator would), so the bring-up finishes the run as at a scenario's end. A fixed
+    length had to cover the slowest restart and cost it every time: the restarted lq_node
+    was still importing scipy when a 10 s run ended beside another test worker (2026-12-23);
+    a 30 s run ended 18-25 s after the kill with the restarted node still starting, at normal
+    priority beside two CPU-bound processes and another test worker (2026-12-24, CI too)."""
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
     from sensor_msgs.msg import JointState
 
     from flexlink_ros import qos
     from flexlink_common import topics
     from flexlink_ros.qos import publisher_profile
-    from support.ros_process import RosProbe
+    from support.ros_process import RosProbe, throttled
     scenario = tmp_path / "restart.yaml"
     scenario.write_text(SCENARIO % RESTART_RUN_S)
     with NodeProcess(["flexlink-bringup", "--controller", "lq", "--scenario", str(scenario),
@@ -677,16 +704,42 @@ def test_restart_policy_restarts_a_killed_controller_and_the_bag_shows_the_gap(t
         # probe must not stand in for one of the system's. The kill comes once a sample with
         # the controller's torque was published (so the bag has one before the kill).
         with RosProbe("restart_probe") as probe:
-            applied = []
-            probe.node.create_subscription(
+            applied_before = []
+            samples = probe.node.create_subscription(
                 JointState, topics.JOINT_STATES,
-                lambda m: applied.append(m.effort[0] != 0.0), publisher_profile(qos.SAMPLES))
-            assert probe.spin_until(lambda: any(applied) or run.poll() is not None, 60), \
-                run.output[-4000:]
-        assert run.poll() is None, run.output[-4000:]
-        pid = int(re.search(r"started lq_node \(pid (\d+)\)", run.output).group(1))
-        kill_time = time.time()       # the real-time sim stamps samples with the system clock
-        os.kill(pid, signal.SIGKILL)
+                lambda m: applied_before.append(m.effort[0] != 0.0), publisher_profile(qos.SAMPLES))
+            assert probe.spin_until(throttled(lambda: any(applied_before)
+                                              or run.poll() is not None), 60), run.output[-4000:]
+            assert run.poll() is None, run.output[-4000:]
+            probe.node.destroy_subscription(samples)
+            # made now, so that its services are discovered while the controller restarts
+            client = AsyncParameterClient(probe.node, "scenario_node")
+            pid = int(re.search(r"started lq_node \(pid (\d+)\)", run.output).group(1))
+            kill_time = time.time()   # the real-time sim stamps samples with the system clock
+            os.kill(pid, signal.SIGKILL)
+            # The restart is over when the plant itself says its watchdog let commands through
+            # again ("commands arriving", logged as the watchdog clears). Its log stamp must be
+            # more than 0.5 s after the kill, which no process start-up beats (rclpy and the
+            # model take ~1 s), so the line cannot be the killed controller's last command. Not
+            # a probe on joint_states: a probe in this (normal-priority) process starved by the
+            # machine falls more than the writer's 1000-sample history behind and loses the
+            # watchdog's zeros it would wait for (beside two CPU-bound processes and another
+            # test worker, 2026-12-24); the bag is checked for them below.
+            resumed_line = run.wait_for_line(
+                lambda line: "[sim_node]" in line and "commands arriving" in line
+                and _log_stamp(line) > kill_time + 0.5, RESTART_BOUND_S)
+            assert resumed_line is not None, run.output[-4000:]
+            assert run.poll() is None, run.output[-4000:]
+            assert client.wait_for_services(timeout_sec=START_TIMEOUT_S), run.output[-4000:]
+            future = client.set_parameters([Parameter("duration", value=0.0)])
+            # The reply may never come: scenario_node ends the run as it takes the parameter,
+            # and its process can exit before the middleware has delivered the reply (a fresh
+            # clone beside two CPU-bound processes: the run finished, the reply was lost). The
+            # run's own end is the condition; a reply that did come must say it was taken.
+            assert probe.spin_until(lambda: future.done() or run.poll() is not None,
+                                    START_TIMEOUT_S), run.output[-4000:]
+            if future.done():
+                assert future.result().results[0].successful, future.result().results[0].reason
         assert run.wait(120) == 0, run.output[-4000:]
     assert "lq_node exited with code -9; restarted it" in run.output
     assert "stopped (finished)" in run.output
@@ -703,17 +756,32 @@ def test_restart_policy_restarts_a_killed_controller_and_the_bag_shows_the_gap(t
     assert zero.any(), "no watchdog gap in the bag"
     gap_start = stamps[np.flatnonzero(zero)[0]]
     resumed = after & (stamps > gap_start) & (applied != 0.0)
-    assert resumed.any(), "the restarted controller's torque never reached the plant"
+    assert resumed.any(), ("the restarted controller's torque never reached the plant",
+                           run.output[-4000:])
     gap_end = stamps[np.flatnonzero(resumed)[0]]
     # ... as long as the restart took: more than 0.5 s (a node process cannot start faster:
     # rclpy and the model take ~1 s), and no torque in it at all ...
     assert gap_end - gap_start > 0.5, (gap_start - kill_time, gap_end - gap_start)
     assert np.all(applied[(stamps >= gap_start) & (stamps < gap_end)] == 0.0)
-    # ... and the samples kept coming through it (the plant ran on, recorded without a hole
-    # longer than 0.5 s: the sim's ticks are late by at most 0.24 s, docs/performance.md).
-    assert np.max(np.diff(stamps)) < 0.5
+    # ... and the samples kept coming through it (the plant ran on), every one recorded. Checked against the plant's own count, not against a
+    # bound on the stamps' gaps: a loaded machine can hold a SCHED_FIFO plant off for a second
+    # (a 1.32 s gap, 2026-12-24, beside two CPU-bound processes; the plant reports it as
+    # missed deadlines), and a gap the plant made is not a sample the bag lost. Between two
+    # of its recorded statuses the plant published B - A samples; the bag must hold exactly
+    # as many stamped in between, up to the one sample at each status that was stamped before
+    # the status and published after it.
+    counted = [(stamp, int(dict((kv.key, kv.value) for kv in status.values)["samples_published"]))
+               for stamp, status in _diagnostics_with_stamps(_bag_dir(run.output))
+               if status.name.endswith("sim_node")
+               and "samples_published" in {kv.key for kv in status.values}]
+    assert len(counted) >= 2, len(counted)
+    (t_a, n_a), (t_b, n_b) = counted[0], counted[-1]
+    in_bag = np.count_nonzero((stamps > t_a) & (stamps <= t_b))
+    assert abs(in_bag - (n_b - n_a)) <= 2, (in_bag, n_b - n_a, t_b - t_a)
     print(f"watchdog gap in the bag: from {gap_start - kill_time:.3f} s after the kill, "
-          f"{gap_end - gap_start:.2f} s long; {int(resumed.sum())} samples with torque after it")
+          f"{gap_end - gap_start:.2f} s long; {int(resumed.sum())} samples with torque after it; "
+          f"{in_bag} samples in the bag where the plant counted {n_b - n_a}; longest gap "
+          f"{np.max(np.diff(stamps)):.3f} s")
 
 
 @pytest.mark.ros
