@@ -16,7 +16,13 @@ each around a stand-in that does no work, so their cost is not hidden in the num
 Per layer: the best of ``--rounds`` rounds of ``--calls`` calls, CPU time per call [us]
 (``time.process_time``; the best round is the one least disturbed by other processes).
 
-    .venv/bin/python bench/bench_offline_glue.py [--calls N] [--rounds R] [--json OUT]
+``--ceiling`` also times ``take_command``'s lock-step path written out in one function body
+(every call it makes inlined, and only the branch a sound device and a valid command take: no
+stale-command gate, no latch, limit or rate checks), next to the real one on the same loop set
+up twice: what a rewrite of the layer in Python could save at most. Both loops must end in the
+same state (checked), so the written-out path does the work the real one does.
+
+    .venv/bin/python bench/bench_offline_glue.py [--calls N] [--rounds R] [--ceiling] [--json OUT]
 
 Not a test: numbers, no pass/fail.
 """
@@ -36,7 +42,7 @@ from flexlink_control.controller_policy import STALE_AFTER_PERIODS, ControllerPo
 from flexlink_control.estimator_policy import EstimatorPolicy
 from flexlink_model import FlexibleLinkModel, LinkParameters
 from flexlink_plant.driver import Driver, RawSample
-from flexlink_plant.plant_loop import Measurement, PlantLoop
+from flexlink_plant.plant_loop import Measurement, PlantLoop, PlantSample
 from flexlink_plant.plant_safety import PlantSafety
 from flexlink_plant.safety import SafetyLimits
 
@@ -107,7 +113,7 @@ def _best_us(call, calls: int, rounds: int) -> float:
     return best / calls * 1e6
 
 
-def plant_loop_layer(calls: int, rounds: int) -> float:
+def _plant_loop() -> tuple[PlantLoop, list]:
     driver = _FixedDriver()
     limits = SafetyLimits(torque_limit=5.0, torque_rate_limit=math.inf, command_reject_limit=100.0,
                           position_min=-math.inf, position_max=math.inf, watchdog_timeout=0.05,
@@ -116,6 +122,11 @@ def plant_loop_layer(calls: int, rounds: int) -> float:
     loop = PlantLoop(driver, PlantSafety(limits), PERIOD, convert=driver.measure,
                      publish=published.append, ready=lambda: True, lockstep=True)
     loop.poll_lockstep()
+    return loop, published
+
+
+def plant_loop_layer(calls: int, rounds: int) -> float:
+    loop, published = _plant_loop()
     take_command = loop.take_command
 
     def run(n: int) -> None:
@@ -123,6 +134,94 @@ def plant_loop_layer(calls: int, rounds: int) -> float:
         for _ in range(n):
             take_command(0.1, None)
     return _best_us(run, calls, rounds)
+
+
+def _take_command_written_out(loop: PlantLoop, torque: float) -> None:
+    """``loop.take_command(torque, None)`` in lock-step, for a sound device and a valid command
+    within every limit: the same state changes, each call it makes inlined (the two loop
+    statistics' ``add`` written out twice: a helper would be a call this removes). It reads the
+    loop's private state, so it follows the code only as long as ``plant_loop_ceiling``'s
+    end-state check passes."""
+    with loop.lock:
+        now = loop._steady()
+        supervisor = loop.safety.supervisor
+        limits = supervisor.limits
+        value = float(torque)
+        if not math.isfinite(value) or abs(value) > limits.command_reject_limit:
+            raise ValueError("the written-out path takes valid commands only")
+        supervisor._command, supervisor._command_time = value, now
+        supervisor._last_rejection = ""
+        supervisor.counters.commands_accepted += 1
+        loop.controller_seen = loop._answered = True
+        stats, value = loop.latency, loop._perf() - loop._published_at
+        i = stats._next
+        stats._values[i] = value
+        i += 1
+        stats._next = 0 if i == len(stats._values) else i
+        stats._filled += stats._filled < len(stats._values)
+        stats.count += 1
+        stats.overruns += value > stats.target_period
+        supervisor._last_output_time = now
+        target = supervisor._command
+        if abs(target) > limits.torque_limit:
+            raise ValueError("the written-out path takes commands within the torque limit")
+        supervisor._last_output = target
+        loop.driver.write_torque(target, enable=True)
+        loop.torque_sent = target
+        raw = loop.driver.read_sample()
+        start = loop._steady()
+        stats = loop.period_stats
+        last, stats._last_tick = stats._last_tick, start
+        value = start - last
+        i = stats._next
+        stats._values[i] = value
+        i += 1
+        stats._next = 0 if i == len(stats._values) else i
+        stats._filled += stats._filled < len(stats._values)
+        stats.count += 1
+        stats.overruns += value > stats.target_period
+        m = loop._convert(raw)
+        loop._last_sample_at, loop.position = start, m.position
+        stamp = loop.stamper.last_ns = int(round(raw.time_s * 1e9))
+        sample = tuple.__new__(PlantSample, (stamp, m.position, m.velocity,
+                                             loop.torque_sent if m.effort is None else m.effort,
+                                             m.strain, raw))
+        loop._publish(sample)
+        loop.last_sample = sample
+        loop.samples_published += 1
+        loop._published_at = loop._perf()
+        loop._answered = False
+
+
+def plant_loop_ceiling(calls: int, rounds: int) -> tuple[float, float]:
+    """(real, written out): ``take_command`` per call [us], the two timed alternately."""
+    real, real_published = _plant_loop()
+    written, written_published = _plant_loop()
+    take_command = real.take_command
+
+    def run_real(n: int) -> None:
+        real_published.clear()
+        for _ in range(n):
+            take_command(0.1, None)
+
+    def run_written(n: int) -> None:
+        written_published.clear()
+        for _ in range(n):
+            _take_command_written_out(written, 0.1)
+    best_real = best_written = math.inf
+    for _ in range(rounds):
+        best_real = min(best_real, _best_us(run_real, calls, 1))
+        best_written = min(best_written, _best_us(run_written, calls, 1))
+    for name in ("samples_published", "torque_sent", "position", "controller_seen", "_answered"):
+        if getattr(real, name) != getattr(written, name):
+            raise AssertionError(f"the written-out path left {name} different")
+    for name in ("latency", "period_stats"):
+        if getattr(real, name).count != getattr(written, name).count:
+            raise AssertionError(f"the written-out path left {name}.count different")
+    if (real.last_sample[:5] != written.last_sample[:5]
+            or real.safety.supervisor.counters != written.safety.supervisor.counters):
+        raise AssertionError("the written-out path left the last sample or the counters different")
+    return best_real, best_written
 
 
 def estimator_layer(calls: int, rounds: int) -> float:
@@ -155,6 +254,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--calls", type=int, default=20_000, help="calls per round")
     ap.add_argument("--rounds", type=int, default=9, help="rounds per layer (the best is kept)")
+    ap.add_argument("--ceiling", action="store_true",
+                    help="also time take_command's lock-step path written out in one function")
     ap.add_argument("--json", dest="json_path", help="write the results here")
     args = ap.parse_args()
     results = {
@@ -165,6 +266,12 @@ def main() -> int:
     for label, us in results.items():
         print(f"{label:<40s} {us:6.2f} us of CPU per call")
     print(f"{'all three':<40s} {sum(results.values()):6.2f} us")
+    if args.ceiling:
+        real, written = plant_loop_ceiling(args.calls, args.rounds)
+        results["ceiling: take_command, real (alternated)"] = real
+        results["ceiling: take_command, written out"] = written
+        print(f"take_command lock-step, alternated: real {real:.2f} us, written out in one "
+              f"function {written:.2f} us (at most {real - written:.2f} us to save)")
     if args.json_path:
         Path(args.json_path).write_text(json.dumps({
             "command": " ".join([Path(sys.executable).name, *sys.argv]),
