@@ -1,12 +1,30 @@
-"""flexlink_control: estimation and control algorithms, ROS-free (their nodes are in flexlink_ros)."""
-from .control_result import ControlResult
-from .ekf import ExtendedKalmanFilter
-from .kalman import KalmanObserver
-from .kalman_settings import KalmanSettings
-from .lq import LQIntegral, LQSettings
-from .metrics import step_metrics
-from .mpc import IncrementalMPC
-from .mpc_settings import MPCSettings
+"""flexlink_control: estimation and control algorithms, ROS-free (their nodes are in flexlink_ros).
+
+The names below are loaded on first use (PEP 562 ``__getattr__``), not when the package is
+imported: a process that needs one light module (``flexlink-bringup`` and ``scenario_node`` need
+``construction`` and ``scenarios``) would otherwise import ``kalman``, ``lq`` and ``mpc`` and with
+them scipy.linalg and numba, about 0.5 CPU s per process start (docs/performance.md, "Start-up").
+"""
+import importlib
+
+#: public name -> the submodule that defines it
+_EXPORTS = {
+    "ControlResult": "control_result", "ExtendedKalmanFilter": "ekf", "KalmanObserver": "kalman",
+    "KalmanSettings": "kalman_settings", "LQIntegral": "lq", "LQSettings": "lq",
+    "step_metrics": "metrics", "IncrementalMPC": "mpc", "MPCSettings": "mpc_settings",
+}
 
 __all__ = ["ControlResult", "ExtendedKalmanFilter", "KalmanObserver", "KalmanSettings", "LQIntegral",
            "LQSettings", "step_metrics", "IncrementalMPC", "MPCSettings"]
+
+
+def __getattr__(name):
+    if name not in _EXPORTS:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

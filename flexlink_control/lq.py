@@ -24,7 +24,6 @@ from pathlib import Path
 from typing import Any, Callable, Mapping
 
 import numpy as np
-import scipy.linalg
 
 from .control_result import ControlResult
 from .plant_matrices import PlantMatrices, linear_equilibrium, plant_matrices
@@ -149,6 +148,10 @@ class LQIntegral(ResyncsAppliedTorque):
         self.plant = plant_matrices(dlin)
         self.n_state = self.plant.n
         A_a, B_a, Q_a, R = lq_integral_problem(self.plant, self.settings)
+        # Imported here, not at the top: LQSettings is in the controller table
+        # (construction.py), which flexlink-bringup and scenario_node import; they never design
+        # a gain and need not pay scipy.linalg's import (docs/performance.md, "Start-up").
+        import scipy.linalg
         P = scipy.linalg.solve_discrete_are(A_a, B_a, Q_a, R)
         self.K = np.linalg.solve(R + B_a.T @ P @ B_a, B_a.T @ P @ A_a)
         self._K_x = self.K[0, : self.n_state].copy()

@@ -1,11 +1,32 @@
-"""flexlink_model: the physics of the flexible link (numpy/scipy only; never imports rclpy)."""
-from .parameters import (LinkParameters, ParameterError, link_parameters, load_parameters,
-                         save_parameters, MOUNTINGS)
-from .dynamics import FlexibleLinkModel, Equilibrium
-from .linearization import LinearModel, DiscreteLinearModel, linearize
-from .integrator import FixedStepIntegrator
-from .reference import simulate_reference
+"""flexlink_model: the physics of the flexible link (numpy/scipy only; never imports rclpy).
+
+The names below are loaded on first use (PEP 562 ``__getattr__``), not when the package is
+imported: a process that needs only ``parameters`` (a node reading a preset) would otherwise
+import the integrator's numba kernels and scipy.linalg (docs/performance.md, "Start-up").
+"""
+import importlib
+
+#: public name -> the submodule that defines it
+_EXPORTS = {
+    "LinkParameters": "parameters", "ParameterError": "parameters", "link_parameters": "parameters",
+    "load_parameters": "parameters", "save_parameters": "parameters", "MOUNTINGS": "parameters",
+    "FlexibleLinkModel": "dynamics", "Equilibrium": "dynamics", "LinearModel": "linearization",
+    "DiscreteLinearModel": "linearization", "linearize": "linearization",
+    "FixedStepIntegrator": "integrator", "simulate_reference": "reference",
+}
 
 __all__ = ["LinkParameters", "ParameterError", "link_parameters", "load_parameters", "save_parameters", "MOUNTINGS",
            "FlexibleLinkModel", "Equilibrium", "LinearModel", "DiscreteLinearModel", "linearize",
            "FixedStepIntegrator", "simulate_reference"]
+
+
+def __getattr__(name):
+    if name not in _EXPORTS:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))
