@@ -135,7 +135,8 @@ def main(argv=None) -> int:
                                 for key in ("cpu_s", "wall_s")}
                 print(f"{case:28s} this/baseline cpu {ratios[case]['cpu_s']:.2f} "
                       f"wall {ratios[case]['wall_s']:.2f}", file=sys.stderr)
-    result = {"bench": "node_startup", "runs": args.runs, "machine": info,
+    command = " ".join([".venv/bin/python", "bench/bench_node_startup.py", *(argv if argv is not None else sys.argv[1:])])
+    result = {"bench": "node_startup", "command": command, "runs": args.runs, "machine": info,
               "load_at_end": os.getloadavg(), "trees": {k: str(v) for k, v in trees.items()},
               "rows": rows, "ratio_p50_this_over_baseline": ratios}
     emit_json(result)

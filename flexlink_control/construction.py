@@ -18,7 +18,6 @@ from __future__ import annotations
 import dataclasses
 import importlib
 from dataclasses import dataclass
-from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any, Callable
 
@@ -150,6 +149,10 @@ def controller_kind(name: str) -> ControllerKind:
     if isinstance(name, str) and ":" in name:
         kind = _import_kind(name)
     else:
+        # Imported here: only a plugin name needs the installed distributions' entry points,
+        # and importlib.metadata costs every process that imports this table (flexlink-bringup,
+        # each controller node) its import at start-up (docs/performance.md, "Start-up").
+        from importlib.metadata import entry_points
         found = (entry_points(group=CONTROLLER_ENTRY_POINTS, name=name)
                  if isinstance(name, str) else ())
         if not found:
