@@ -5,6 +5,7 @@
 - :mod:`flexlink_common.throttle`     a log throttle decided before anything is formatted.
 - :mod:`flexlink_common.config_files` where preset files (``config/*.yaml``) are found.
 - :mod:`flexlink_common.ready_file`   readiness of a process that is not a node (a JSON file).
+- :mod:`flexlink_common.lazy_exports` a package's public names loaded on first use (PEP 562).
 
 They sit below both ``flexlink_control`` and ``flexlink_plant`` because both use them (the
 estimate gate rejects a message the same way a node does; the plant loop throttles its logs),

@@ -5,7 +5,7 @@ imported: a process that needs one light module (``flexlink-bringup`` and ``scen
 ``construction`` and ``scenarios``) would otherwise import ``kalman``, ``lq`` and ``mpc`` and with
 them scipy.linalg and numba, about 0.5 CPU s per process start (docs/performance.md, "Start-up").
 """
-import importlib
+from flexlink_common.lazy_exports import lazy_exports
 
 #: public name -> the submodule that defines it
 _EXPORTS = {
@@ -18,13 +18,4 @@ __all__ = ["ControlResult", "ExtendedKalmanFilter", "KalmanObserver", "KalmanSet
            "LQSettings", "step_metrics", "IncrementalMPC", "MPCSettings"]
 
 
-def __getattr__(name):
-    if name not in _EXPORTS:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())

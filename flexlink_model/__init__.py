@@ -4,7 +4,7 @@ The names below are loaded on first use (PEP 562 ``__getattr__``), not when the 
 imported: a process that needs only ``parameters`` (a node reading a preset) would otherwise
 import the integrator's numba kernels and scipy.linalg (docs/performance.md, "Start-up").
 """
-import importlib
+from flexlink_common.lazy_exports import lazy_exports
 
 #: public name -> the submodule that defines it
 _EXPORTS = {
@@ -20,13 +20,4 @@ __all__ = ["LinkParameters", "ParameterError", "link_parameters", "load_paramete
            "FixedStepIntegrator", "simulate_reference"]
 
 
-def __getattr__(name):
-    if name not in _EXPORTS:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())

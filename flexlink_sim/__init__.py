@@ -5,7 +5,7 @@ The names below are loaded on first use (PEP 562 ``__getattr__``), not when the 
 imported: a module that needs one light part of the package (a CLI's argument table, the
 sensors) does not pay for the rig and its model (docs/performance.md, "Start-up").
 """
-import importlib
+from flexlink_common.lazy_exports import lazy_exports
 
 #: public name -> the submodule that defines it
 _EXPORTS = {
@@ -18,13 +18,4 @@ __all__ = ["RigConfig", "Sample", "SimulatedRig", "SimulationDiverged", "COUNTS_
            "EncoderModel", "StrainGaugeModel", "StrainNoise", "VelocityFilter"]
 
 
-def __getattr__(name):
-    if name not in _EXPORTS:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())
