@@ -5,7 +5,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.flexlink-installed
 NUMBA_WARM := $(VENV)/.numba-warm
-NUMBA_MODULES := $(shell grep -l 'numba.njit' flexlink_*/*.py)
+NUMBA_MODULES := $(shell grep -lE '^(import|from) numba' flexlink_*/*.py)
 # message packages without a PyPI wheel, built from source into the venv (interfaces/build.sh)
 INTERFACES := interfaces/build.sh interfaces/wheel_python_targets.cmake $(wildcard interfaces/*/package.xml interfaces/*/CMakeLists.txt interfaces/*/msg/*.msg interfaces/*/action/*.action)
 OUT ?= out/demo

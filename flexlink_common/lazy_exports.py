@@ -3,7 +3,7 @@
 ``flexlink_model``, ``flexlink_control`` and ``flexlink_sim`` re-export their main classes at
 package level. Imported eagerly, those re-exports made every process that needs one light
 module of a package (a table of presets, the controller kinds) import all of it: the
-integrator's and the observer's numba kernels, scipy.linalg, ~1 CPU s per process start
+integrator's and the observer's numba kernels, scipy.linalg: 0.6-0.7 CPU s per process start
 (docs/performance.md, "Start-up").
 """
 from __future__ import annotations

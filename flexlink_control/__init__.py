@@ -3,7 +3,7 @@
 The names below are loaded on first use (PEP 562 ``__getattr__``), not when the package is
 imported: a process that needs one light module (``flexlink-bringup`` and ``scenario_node`` need
 ``construction`` and ``scenarios``) would otherwise import ``kalman``, ``lq`` and ``mpc`` and with
-them scipy.linalg and numba, about 0.5 CPU s per process start (docs/performance.md, "Start-up").
+them scipy.linalg and numba, 0.6-0.7 CPU s per process start (docs/performance.md, "Start-up").
 """
 from flexlink_common.lazy_exports import lazy_exports
 
