@@ -22,9 +22,14 @@ LIGHT = {
 }
 
 
+#: The bound only catches a hang: an import takes 1-2 CPU s, ~10 s of wall at load 30.
+IMPORT_TIMEOUT_S = 120.0
+
+
 def _imported(code: str) -> set[str]:
+    """The modules a fresh interpreter holds after running ``code``."""
     out = subprocess.run([sys.executable, "-c", f"{code}\nimport sys, json; print(json.dumps(sorted(sys.modules)))"],
-                         capture_output=True, text=True, timeout=120)
+                         capture_output=True, text=True, timeout=IMPORT_TIMEOUT_S)
     assert out.returncode == 0, out.stderr
     return set(json.loads(out.stdout.splitlines()[-1]))
 
