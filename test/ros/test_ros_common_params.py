@@ -32,7 +32,10 @@ def _param_setter(probe, node_name):
     client = probe.node.create_client(SetParameters, f"/{node_name}/set_parameters")
     assert probe.spin_until(lambda: client.service_is_ready())
 
-    def set_param(name, value):
+    def set_param(name, value, ends=None):
+        """The result of setting ``name``; with ``ends`` (the node's process), None when the
+        process ended before its reply came (it may: the change ends it, and the reply can
+        still be in flight when the process exits)."""
         if isinstance(value, bool):
             pv = ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=value)
         elif isinstance(value, float):
@@ -41,8 +44,9 @@ def _param_setter(probe, node_name):
             pv = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value)
         future = client.call_async(SetParameters.Request(
             parameters=[Parameter(name=name, value=pv)]))
-        assert probe.spin_until(future.done)
-        return future.result().results[0]
+        assert probe.spin_until(lambda: future.done()
+                                or (ends is not None and ends.poll() is not None))
+        return future.result().results[0] if future.done() else None
     return set_param
 
 
@@ -93,7 +97,11 @@ def test_scenario_player_parameters_take_effect_at_run_time(tmp_path):
         assert set_param("duration", 0.0).successful           # the end moves to now
         assert node.wait_for_output("ended at"), node.output
         assert node.proc.poll() is None                         # exit_at_end is false
-        assert set_param("exit_at_end", True).successful        # after the end: exit now
+        # After the end: exit now. The process can end before its reply has reached us (the
+        # reply lost with it: a fresh clone beside two CPU-bound processes, 2026-12-24), so the
+        # exit is the condition; a reply that did come must say the change was taken.
+        result = set_param("exit_at_end", True, ends=node.proc)
+        assert result is None or result.successful, result
         assert node.wait(30) == 0, node.output
     assert len(schedules) == 2                                  # nothing else was published
 
