@@ -125,6 +125,16 @@ def test_a_goal_to_10_deg_is_reached_within_its_tolerance(rig):
     assert got.status == GoalStatus.STATUS_SUCCEEDED, got.result.error_string
     assert got.result.error_code == FollowJointTrajectory.Result.SUCCESSFUL
     assert "within the goal tolerance" in got.result.error_string
+    # Feedback and result come on two channels with no order between them: a loaded probe got
+    # the result while its last feedback was still mid-move (2026-12-24). Judged once the probe
+    # holds the feedback up to the stamp the result names (feedback comes every 50 ms of
+    # simulated time while the goal runs, so the last one is at most 50 ms before it).
+    t_reached = float(re.search(r"within the goal tolerance at t = ([0-9.]+) s",
+                                got.result.error_string).group(1))
+    assert rig["probe"].spin_until(
+        lambda: feedback and header_stamp(feedback[-1]) >= t_reached - 0.05 - 1e-9,
+        START_TIMEOUT_S), \
+        (header_stamp(feedback[-1]), t_reached)
     first, last = feedback[0], feedback[-1]
     assert first.joint_names == ["hub"] and last.desired.positions[0] == pytest.approx(10 * DEG)
     assert first.error.positions[0] == pytest.approx(
@@ -132,9 +142,9 @@ def test_a_goal_to_10_deg_is_reached_within_its_tolerance(rig):
     # Feedback every 50 ms of simulated time (20 Hz), on the samples' stamps.
     stamps = [header_stamp(f) for f in feedback]
     assert all(b - a >= 0.05 - 1e-9 for a, b in zip(stamps, stamps[1:])) and len(stamps) >= 5
-    # The encoder 0.2 s of simulated time later agrees: within the tolerance plus its
-    # resolution of the goal, held there by the set-point.
-    q = _wait_samples_past(rig, stamps[-1] + 0.2)
+    # The encoder 0.2 s of simulated time after the goal was reached agrees: within the
+    # tolerance plus its resolution of the goal, held there by the set-point.
+    q = _wait_samples_past(rig, t_reached + 0.2)
     assert abs(q - 10 * DEG) < position_tol + ENCODER_RESOLUTION
 
 
