@@ -30,9 +30,9 @@ def realtime_environment(system: SystemDescription) -> dict[str, str]:
 
 
 #: How far below the loop nodes' ``--rt-priority`` the recorder runs (SCHED_FIFO, at least 1).
-#: At normal priority a loaded machine starved it past the writers' 1000-sample history and the
-#: bag lost samples (15 % of a 200 Hz run beside CPU-bound processes at load ~36, 2026-12-24);
-#: below the loop it can never take a CPU from a loop thread, which preempts it at once.
+#: At normal priority a loaded machine can starve it past the writers' 1000-sample history, and
+#: the bag then loses samples; below the loop it can never take a CPU from a loop thread, which
+#: preempts it at once.
 RECORDER_PRIORITY_BELOW_LOOP = 10
 
 

@@ -679,12 +679,10 @@ def test_restart_policy_restarts_a_killed_controller_and_the_bag_shows_the_gap(t
     torque applied, then exactly zero while no controller ran (the watchdog), then applied
     again. The run ends when the restart has happened, not at a time: once the plant has
     logged that its watchdog lets the restarted controller's commands through, the test ends
-    the scenario through its run-time ``duration`` parameter (as
-    an operator would), so the bring-up finishes the run as at a scenario's end. A fixed
-    length had to cover the slowest restart and cost it every time: the restarted lq_node
-    was still importing scipy when a 10 s run ended beside another test worker (2026-12-23);
-    a 30 s run ended 18-25 s after the kill with the restarted node still starting, at normal
-    priority beside two CPU-bound processes and another test worker (2026-12-24, CI too)."""
+    the scenario through its run-time ``duration`` parameter (as an operator would), so the
+    bring-up finishes the run as at a scenario's end. A fixed length would have to cover the
+    slowest restart and cost it every time: the restarted node starts at normal priority, and a
+    loaded machine stretches its start-up to tens of seconds."""
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
     from sensor_msgs.msg import JointState
@@ -723,8 +721,7 @@ def test_restart_policy_restarts_a_killed_controller_and_the_bag_shows_the_gap(t
             # model take ~1 s), so the line cannot be the killed controller's last command. Not
             # a probe on joint_states: a probe in this (normal-priority) process starved by the
             # machine falls more than the writer's 1000-sample history behind and loses the
-            # watchdog's zeros it would wait for (beside two CPU-bound processes and another
-            # test worker, 2026-12-24); the bag is checked for them below.
+            # watchdog's zeros it would wait for; the bag is checked for them below.
             resumed_line = run.wait_for_line(
                 lambda line: "[sim_node]" in line and "commands arriving" in line
                 and _log_stamp(line) > kill_time + 0.5, RESTART_BOUND_S)
@@ -763,10 +760,10 @@ def test_restart_policy_restarts_a_killed_controller_and_the_bag_shows_the_gap(t
     # rclpy and the model take ~1 s), and no torque in it at all ...
     assert gap_end - gap_start > 0.5, (gap_start - kill_time, gap_end - gap_start)
     assert np.all(applied[(stamps >= gap_start) & (stamps < gap_end)] == 0.0)
-    # ... and the samples kept coming through it (the plant ran on), every one recorded. Checked against the plant's own count, not against a
-    # bound on the stamps' gaps: a loaded machine can hold a SCHED_FIFO plant off for a second
-    # (a 1.32 s gap, 2026-12-24, beside two CPU-bound processes; the plant reports it as
-    # missed deadlines), and a gap the plant made is not a sample the bag lost. Between two
+    # ... and the samples kept coming through it (the plant ran on), every one recorded.
+    # Checked against the plant's own count, not against a bound on the stamps' gaps: a loaded
+    # machine can hold even a SCHED_FIFO plant off for a second (the plant reports it as missed
+    # deadlines), and a gap the plant made is not a sample the bag lost. Between two
     # of its recorded statuses the plant published B - A samples; the bag must hold exactly
     # as many stamped in between, up to the one sample at each status that was stamped before
     # the status and published after it.

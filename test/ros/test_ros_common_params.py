@@ -98,8 +98,8 @@ def test_scenario_player_parameters_take_effect_at_run_time(tmp_path):
         assert node.wait_for_output("ended at"), node.output
         assert node.proc.poll() is None                         # exit_at_end is false
         # After the end: exit now. The process can end before its reply has reached us (the
-        # reply lost with it: a fresh clone beside two CPU-bound processes, 2026-12-24), so the
-        # exit is the condition; a reply that did come must say the change was taken.
+        # reply is then lost with it), so the exit is the condition; a reply that did come must
+        # say the change was taken.
         result = set_param("exit_at_end", True, ends=node.proc)
         assert result is None or result.successful, result
         assert node.wait(30) == 0, node.output

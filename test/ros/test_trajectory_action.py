@@ -125,8 +125,8 @@ def test_a_goal_to_10_deg_is_reached_within_its_tolerance(rig):
     assert got.status == GoalStatus.STATUS_SUCCEEDED, got.result.error_string
     assert got.result.error_code == FollowJointTrajectory.Result.SUCCESSFUL
     assert "within the goal tolerance" in got.result.error_string
-    # Feedback and result come on two channels with no order between them: a loaded probe got
-    # the result while its last feedback was still mid-move (2026-12-24). Judged once the probe
+    # Feedback and result come on two channels with no order between them: a loaded probe can
+    # get the result while its last feedback is still mid-move. Judged once the probe
     # holds the feedback up to the stamp the result names (feedback comes every 50 ms of
     # simulated time while the goal runs, so the last one is at most 50 ms before it).
     t_reached = float(re.search(r"within the goal tolerance at t = ([0-9.]+) s",
