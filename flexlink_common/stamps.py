@@ -30,13 +30,15 @@ def split_stamp_seconds(stamp: float) -> tuple[int, int]:
     Raises
     ------
     ValueError
-        ``stamp`` negative, not finite or past 2**31 s (a header's ``int32 sec``).
+        ``stamp`` negative, not finite or past 2**31 s (a header's ``int32 sec``). 2**31 itself
+        is allowed: it is the float of the headers closest below it, e.g. ``(2**31 - 1,
+        999_999_999)`` (the float's spacing there is 477 ns).
 
     A float that is no header's stamp (not made by :func:`stamp_seconds`) gets the nearest
     nanosecond.
     """
-    if not (stamp >= 0.0 and stamp < 2.0 ** 31):
-        raise ValueError(f"stamp must be a finite time in [0, 2**31) s, got {stamp!r}")
+    if not (stamp >= 0.0 and stamp <= 2.0 ** 31):
+        raise ValueError(f"stamp must be a finite time in [0, 2**31] s, got {stamp!r}")
     # The whole seconds apart first: stamp * 1e9 is a float of ~1e17-2e18 whose spacing is
     # 16-256 ns (a wall-clock stamp, ~1.8e9 s, or a sim time past ~1e8 s), so its rounding missed
     # the stamp's nanosecond by up to 128 and the neighbours below did not reach it. stamp - sec
@@ -47,6 +49,6 @@ def split_stamp_seconds(stamp: float) -> tuple[int, int]:
     # Rounding the fraction can still miss by a nanosecond; the neighbours cover that.
     for ns in (nearest, nearest - 1, nearest + 1):
         sec, nanosec = split_stamp_ns(ns)
-        if ns >= 0 and stamp_seconds(sec, nanosec) == stamp:
+        if 0 <= ns < 2 ** 31 * 1_000_000_000 and stamp_seconds(sec, nanosec) == stamp:
             return sec, nanosec
     return split_stamp_ns(nearest)      # a float between two stamps: the nearest nanosecond

@@ -227,11 +227,17 @@ def test_wall_clock_stamps_read_back_as_the_same_float():
     split_stamp_seconds as a pair that stamp_seconds reads as the same float (the estimate,
     re-stamped from its sample's float stamp, then pairs with it exactly). Deterministic: a
     stride of 9 973 ns over one second at each of three wall-clock seconds (100 000 stamps in
-    all) and the one a property run found. Before the fix 6.1 % of random wall-clock stamps came
-    back as a neighbouring float (stamp * 1e9 has a spacing of 256 ns there)."""
+    all), the last microsecond a header can carry (its top ~240 ns read as 2**31 itself, the
+    float's spacing there being 477 ns: found by a property run) and one other a property run
+    found. Before the fix 6.1 % of random wall-clock stamps came back as a neighbouring float
+    (stamp * 1e9 has a spacing of 256 ns there). The pair must also fit the header (``int32 sec``)."""
     from flexlink_common.stamps import split_stamp_seconds
     secs = (1_798_000_000, 1_798_086_399, 2**31 - 1)
     stamps = [stamp_seconds(sec, ns) for sec in secs for ns in range(0, 10**9, 9_973)]
+    stamps += [stamp_seconds(2**31 - 1, ns) for ns in range(10**9 - 1000, 10**9)]
+    assert 2.0**31 in stamps
     stamps.append(stamp_seconds(288230376, 532080352))
-    missed = [s for s in stamps if stamp_seconds(*split_stamp_seconds(s)) != s]
+    pairs = [split_stamp_seconds(s) for s in stamps]
+    missed = [s for s, pair in zip(stamps, pairs) if stamp_seconds(*pair) != s]
     assert not missed, (len(missed), missed[:3])
+    assert all(0 <= sec < 2**31 and 0 <= ns < 10**9 for sec, ns in pairs)
