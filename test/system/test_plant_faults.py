@@ -2,6 +2,7 @@
 processes over real UDP and real ROS, each test with its own rig (a latched stop must not leak
 into other tests). Asserted on what the emulator received (its command log)."""
 import signal
+import struct
 import subprocess
 import sys
 import time
@@ -138,7 +139,15 @@ def test_no_stale_torque_after_the_bridge_was_stopped(tmp_path):
     """The way it failed: the bridge is stopped (SIGSTOP) for 0.8 s, the commander is SIGKILLed
     0.3 s into the stop, then the bridge continues (SIGCONT). The commander's last torque waits in
     the bridge's queue and looked fresh on arrival; it was published before the loop resumed, so
-    it must be discarded: the device receives no nonzero torque after SIGCONT."""
+    it must be discarded: no torque the bridge decides after SIGCONT is nonzero.
+
+    The one exception is physical, not a tolerance: the period in flight. A SIGSTOP that lands
+    between the bridge's safety decision and its send holds that packet, which goes out right
+    after the resume carrying the torque decided before the stop (the packet's host_time_us is
+    read as it is sent); the next period is the first decision after the resume. So the first
+    packet sent after SIGCONT may carry a torque only if it is the very next packet (seq + 1 of
+    the last one sent before) and the torque is one the controller published before the stop. A
+    command taken from the queue (published during the stop) is neither: that is the bug."""
     log = tmp_path / "emulator.jsonl"
     emu, port = start_emulator(log)
     bridge = start_bridge(port, tmp_path / "bridge.out", watchdog_timeout=WATCHDOG,
@@ -151,6 +160,7 @@ def test_no_stale_torque_after_the_bridge_was_stopped(tmp_path):
         # The controller sends 0.3 + 1e-6 k (distinct values, k < 30000): any of them.
         wait_for(lambda: any(abs(c["torque"] - 0.3) < 0.05 and c["enabled"] for c in commands(log)),
                  STARTUP_TIMEOUT_S, "the controller's torque reaching the emulator")
+        t_stop = time.monotonic()
         bridge.send_signal(signal.SIGSTOP)
         # The stall itself is the stimulus: its length is what the test is about, not a wait.
         time.sleep(0.3)
@@ -165,9 +175,22 @@ def test_no_stale_torque_after_the_bridge_was_stopped(tmp_path):
         # Judged by when the bridge sent each command (its steady clock, in the packet; the
         # same CLOCK_MONOTONIC as ours), not by when the device read it: a device starved on a
         # loaded machine reads packets sent before the stop after it.
-        after = [c for c in commands(log) if c["sent"] > t_cont]
-        nonzero = [c for c in after if c["torque"] != 0.0]
-        assert not nonzero, f"{len(nonzero)} nonzero torques after SIGCONT, first {nonzero[:3]}"
+        sent = commands(log)
+        after = sorted((c for c in sent if c["sent"] > t_cont), key=lambda c: c["seq"])
+        last_before = max(c["seq"] for c in sent if c["sent"] <= t_cont)
+        # The values published before the stop, as the packet carries them (float32). One the
+        # controller published after t_stop cannot have reached the bridge before the signal
+        # stopped it: a message takes far longer through the middleware than a SIGSTOP to land.
+        published_before_stop = set()
+        for line in stamps.read_text().splitlines():
+            t_pub, value = line.split()
+            if float(t_pub) < t_stop:
+                published_before_stop.add(struct.unpack("<f", struct.pack("<f", float(value)))[0])
+        in_flight = (after[:1] if after and after[0]["seq"] == last_before + 1
+                     and after[0]["torque"] in published_before_stop else [])
+        nonzero = [c for c in after if c["torque"] != 0.0 and c not in in_flight]
+        assert not nonzero, (f"{len(nonzero)} nonzero torques decided after SIGCONT, first "
+                             f"{nonzero[:3]} (the last packet before it: seq {last_before})")
         # Not vacuous: the bridge did write after the resume (a loaded machine delivers far
         # fewer than the nominal 1000 in that second).
         assert len(after) > 20, "too few commands after the resume to judge"
