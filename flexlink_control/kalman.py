@@ -104,13 +104,15 @@ def observer_model(plant, settings: KalmanSettings):
 
 @numba.njit(cache=True, fastmath=False)
 def _predict_correct(s, F, G, H, gain, input_deviation, measured_deviation, predict,
-                     offset, out, shifted):  # pragma: no cover - compiled
+                     offset, out, shifted, strain_row):  # pragma: no cover - compiled
     """One step of eq. (17) into the array ``out`` (not ``s``): ``out = F s + G input_deviation``
     (only when ``predict``), then ``out += gain (measured_deviation - H out)``, and
     ``shifted = out + offset``. Returns (the innovation, whether every entry of ``out`` is
-    finite). Compiled: at ~28 states the numpy operations cost their call overhead, ~1 us each,
-    not their arithmetic; the arrays are the caller's, as every array a compiled function
-    returns costs a Python call to box."""
+    finite, ``strain_row . out[:len(strain_row)]``: 0 for an empty row). Compiled: at ~28
+    states the numpy operations cost their call overhead, ~1 us each, not their arithmetic; the
+    arrays are the caller's, as every array a compiled function returns costs a Python call to
+    box. ``np.dot`` of contiguous 1-D arrays is the BLAS dot ``ndarray.dot`` calls: the strain
+    estimate is the one computed from Python, bit for bit."""
     na = s.shape[0]
     if predict:
         for i in range(na):
@@ -129,7 +131,9 @@ def _predict_correct(s, F, G, H, gain, input_deviation, measured_deviation, pred
         out[i] += gain[i] * innovation
         shifted[i] = out[i] + offset[i]
         finite = finite and math.isfinite(out[i])
-    return innovation, finite
+    n = strain_row.shape[0]
+    strain = np.dot(strain_row, out[:n]) if n else 0.0
+    return innovation, finite, strain
 
 
 class KalmanObserver:
@@ -174,10 +178,14 @@ class KalmanObserver:
         self.state_labels = tuple(names)
         # x_e on the plant states, 0 on the extra ones: the estimate is the deviation plus this.
         self._state_offset = np.concatenate([self.plant.x_e, np.zeros(self.n_augmented - self.n_state)])
+        # The strain row the update's kernel applies to its estimate (strain_estimate's dot,
+        # in the same compiled call: from Python it costs ~1 us per sample).
+        self._strain_row = (np.zeros(0) if self.plant.C_strain is None
+                            else np.ascontiguousarray(self.plant.C_strain))
         self.reset()
         # Load (or compile) the update's kernel now, so that the first sample does not.
         _predict_correct(self._s, F, G, H, self.gain, 0.0, 0.0, True, self._state_offset,
-                         self._spare, np.empty(self.n_augmented))
+                         self._spare, np.empty(self.n_augmented), self._strain_row)
 
     def reset(self, x0: Any = None, torque_offset: float = 0.0) -> np.ndarray:
         """Restart from the absolute state ``x0`` (default: the linearisation's equilibrium).
@@ -199,6 +207,7 @@ class KalmanObserver:
         # update() writes the next estimate into this array and swaps it with `_s` only once
         # the sample was taken: a refused sample leaves the estimate as it was.
         self._spare = np.empty(self.n_augmented)
+        self._strain_dot = None     # C_strain . (the plant part of _s), once update computed it
         self._fresh = True
         return self.state
 
@@ -235,15 +244,17 @@ class KalmanObserver:
         # Into the spare array: a refused sample must leave the estimate as it was.
         s = self._spare
         estimate = np.empty(s.shape[0])
-        innovation, finite = _predict_correct(
+        innovation, finite, strain_dot = _predict_correct(
             self._s, self._F, self._G, self._H, self.gain, torque_applied - self.plant.z_e,
-            position - self.plant.y_e[1], not self._fresh, self._state_offset, s, estimate)
+            position - self.plant.y_e[1], not self._fresh, self._state_offset, s, estimate,
+            self._strain_row)
         if not finite:
             # finite but absurd input (e.g. 1e308 rad) overflowed: refuse it like a NaN
             raise ValueError(f"position {position} / torque_applied {torque_applied} make the "
                              "estimate overflow; the estimate is unchanged")
         self._fresh = False
         self._spare, self._s = self._s, s
+        self._strain_dot = strain_dot
         self.last_innovation = innovation
         return estimate      # `self.state`, computed in the kernel's pass
 
@@ -253,4 +264,7 @@ class KalmanObserver:
             raise ValueError("the linear model has no C_strain row, so no strain estimate")
         # ndarray.dot: the same BLAS dot as @ on 1-D arrays, without the matmul ufunc's
         # dispatch overhead (this runs every sample)
-        return float(self.plant.strain_e + self.plant.C_strain.dot(self._s[: self.n_state]))
+        dot = self._strain_dot
+        if dot is None:      # no update since the reset
+            dot = self._strain_row.dot(self._s[: self.n_state])
+        return float(self.plant.strain_e + dot)

@@ -32,12 +32,14 @@ SOURCE_METRIC_KEYS = ("steady_state_error_true_deg", "strain_rms_true",
 TRUTH_STEP_KEYS = SOURCE_METRIC_KEYS[:3]
 
 
-def link_vibration_dwell_s(params) -> float:
-    """The vibration metric's dwell [s] for a link (`LinkParameters`): a few periods of its
-    first flexible mode with the hub clamped (`flexlink_control.metrics.vibration_dwell_s`)."""
+def link_vibration_dwell_s(link) -> float:
+    """The vibration metric's dwell [s] for a link (`LinkParameters`, or a `FlexibleLinkModel`
+    of them, used as it is: building one costs a few ms): a few periods of its first flexible
+    mode with the hub clamped (`flexlink_control.metrics.vibration_dwell_s`)."""
     from flexlink_model import FlexibleLinkModel
     from flexlink_model.modes import hub_clamped_modes
-    return vibration_dwell_s(float(hub_clamped_modes(FlexibleLinkModel(params)).bending_hz[0]))
+    model = link if isinstance(link, FlexibleLinkModel) else FlexibleLinkModel(link)
+    return vibration_dwell_s(float(hub_clamped_modes(model).bending_hz[0]))
 
 
 @dataclass

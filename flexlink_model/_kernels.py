@@ -14,7 +14,7 @@ import numba
 import numpy as np
 
 __all__ = ["residual", "generalized_alpha_step", "pack", "run_held_torques", "hold_torque",
-           "hold_torque_into"]
+           "hold_torque_into", "hold_torque_read"]
 
 
 @numba.njit(cache=True, fastmath=False)
@@ -284,3 +284,20 @@ def hold_torque_into(x, acc_n, a_n, previous_torque, torque, substeps, iteration
         if abs(state[i]) > largest:
             largest = abs(state[i])
     return largest
+
+
+@numba.njit(cache=True, fastmath=False)
+def hold_torque_read(x, acc_n, a_n, previous_torque, torque, substeps, iterations,
+                     iteration_inverse, mass_inverse, matrices, vectors, constants, n_elastic,
+                     state, acc, a_next, work, strain_row):
+    """`hold_torque_into`, then the new state's hub angle ``state[n_elastic]`` and gauge strain
+    ``strain_row . u`` in the same call; returns (largest displacement, angle, strain). Why:
+    the simulated rig samples both every period, and a separate dot from Python costs ~1 us,
+    more than the compiled arithmetic. ``np.dot`` of two contiguous 1-D arrays is the BLAS dot
+    that ``ndarray.dot`` calls, so the strain is the one the rig computed before, bit for bit."""
+    largest = hold_torque_into(x, acc_n, a_n, previous_torque, torque, substeps, iterations,
+                               iteration_inverse, mass_inverse, matrices, vectors, constants,
+                               n_elastic, state, acc, a_next, work)
+    if not np.isfinite(largest):
+        return largest, np.nan, np.nan
+    return largest, state[n_elastic], np.dot(strain_row, state[:n_elastic])

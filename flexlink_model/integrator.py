@@ -153,11 +153,18 @@ class FixedStepIntegrator:
         self._acc, self._acc_like, self._torque = acc, a_next, torque
         return state
 
-    def hold(self, x: np.ndarray, torque: float, substeps: int) -> tuple[np.ndarray, float]:
+    def hold(self, x: np.ndarray, torque: float, substeps: int,
+             strain_row: np.ndarray | None = None) -> tuple:
         """Advance ``x`` by ``substeps`` steps under one held ``torque`` (one compiled call).
 
         The same steps, bit for bit, as ``substeps`` calls of :meth:`step`; the simulated rig
         takes one control period this way.
+
+        Parameters
+        ----------
+        strain_row : ndarray, shape (n_elastic,), optional
+            Also read the new state's hub angle and gauge strain ``strain_row @ u`` in the same
+            compiled call (the simulated rig's sample; contiguous float64).
 
         Returns
         -------
@@ -166,6 +173,8 @@ class FixedStepIntegrator:
         largest_displacement : float
             The largest elastic displacement magnitude of ``state`` [m] (the rig's divergence
             check, computed in the same pass).
+        angle, strain : float
+            Only with ``strain_row``: the hub angle [rad] and ``strain_row @ u`` of ``state``.
 
         Raises ``FloatingPointError`` if the state or torque given, or a step, is not finite
         (the kernel's own finiteness test covers both: a non-finite start gives a non-finite
@@ -182,16 +191,24 @@ class FixedStepIntegrator:
         matrices, vectors, constants = self._packed
         state = np.empty(self._state_shape)
         acc, a_next = self._spare
-        largest = _kernels.hold_torque_into(
-            x, self._acc, self._acc_like, self._torque, torque, int(substeps),
-            self.newton_iterations, self._iteration_inverse, self._mass_inverse, matrices,
-            vectors, constants, self._n_elastic, state, acc, a_next, self._work)
+        args = (x, self._acc, self._acc_like, self._torque, torque, int(substeps),
+                self.newton_iterations, self._iteration_inverse, self._mass_inverse, matrices,
+                vectors, constants, self._n_elastic, state, acc, a_next, self._work)
+        if strain_row is None:
+            largest = _kernels.hold_torque_into(*args)
+        else:
+            if strain_row.shape != (self._n_elastic,):
+                raise ValueError(f"strain_row must have shape ({self._n_elastic},), "
+                                 f"got {strain_row.shape}")
+            largest, angle, strain = _kernels.hold_torque_read(*args, strain_row)
         if not math.isfinite(largest):
             raise FloatingPointError("the simulation diverged: the integrator produced a "
                                      "non-finite state")
         self._spare = self._acc, self._acc_like
         self._acc, self._acc_like, self._torque = acc, a_next, torque
-        return state, largest
+        if strain_row is None:
+            return state, largest
+        return state, largest, angle, strain
 
     def run(self, x: np.ndarray, torques: np.ndarray, substeps: int,
             strain_row: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -184,7 +184,7 @@ def run_closed_loop(scenario: Scenario, controller: Any = "mpc", *, settings: An
     return RunData(rec[:, 0], rec[:, 2], rec[:, 3], rec[:, 4], rec[:, 9], rec[:, 6], rec[:, 7],
                    torque_limit=plant_model.params.torque_limit,
                    strain_band=DETECTION_BAND_VOLTS / plant_model.params.strain_gauge_gain,
-                   vibration_dwell_s=link_vibration_dwell_s(plant_model.params),
+                   vibration_dwell_s=link_vibration_dwell_s(plant_model),
                    controller=name, source="offline", q_true=rec[:, 1],
                    strain_true=rec[:, 5] - rec[0, 5], states=states, solve_time_s=rec[:, 8],
                    status_counts=dict(control.status_counts), wall_time_s=wall,

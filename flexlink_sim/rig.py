@@ -124,7 +124,7 @@ class SimulatedRig:
         # taken here on a throwaway integrator, so that a real-time run's first period is not.
         warm_up = FixedStepIntegrator(model, cfg.dt / cfg.substeps)
         warm_up.reset(self.true_state, 0.0)
-        warm_up.hold(self.true_state.copy(), 0.0, cfg.substeps)
+        warm_up.hold(self.true_state.copy(), 0.0, cfg.substeps, self._strain_row)
 
     def reset(self, q0: float = 0.0) -> Sample:
         """Start at rest in the gravity equilibrium at hub angle ``q0`` [rad], with the strain
@@ -180,7 +180,9 @@ class SimulatedRig:
         drive_torque = self._drive(self._applied)      # model.applied_torque
         cfg = self.config
         try:
-            x, largest = self.integrator.hold(x, drive_torque, cfg.substeps)
+            # the sample's hub angle and true strain read in the period's compiled call
+            x, largest, q, true_strain = self.integrator.hold(x, drive_torque, cfg.substeps,
+                                                              self._strain_row)
         except FloatingPointError as exc:
             raise SimulationDiverged(f"at t = {self.t:.4f} s: {exc}") from exc
         if largest > cfg.divergence_limit_m:
@@ -189,7 +191,7 @@ class SimulatedRig:
                 f"(limit {self.config.divergence_limit_m} m): the simulation is not physical")
         self.true_state = x
         self.t += cfg.dt
-        return self._sample()
+        return self._reading(q, true_strain)
 
     @property
     def applied_torque(self) -> float:
@@ -199,17 +201,21 @@ class SimulatedRig:
 
     def _sample(self) -> Sample:
         x = self.true_state
-        q = float(x[self._q_index])
+        # strain_row . u directly: model.strain's checks cost as much (and ndarray.dot, the
+        # same BLAS dot as @ on 1-D arrays, without the matmul ufunc's dispatch overhead)
+        return self._reading(float(x[self._q_index]),
+                             float(self._strain_row.dot(x[:self._n_elastic])))
+
+    def _reading(self, q: float, true_strain: float) -> Sample:
+        """The sensors' sample of the current state, whose hub angle is ``q`` [rad] and gauge
+        strain ``true_strain``."""
         encoder = self.encoder
         count = encoder.counts(q)
         position = encoder.angle(count)
-        # strain_row . u directly: this runs every sample, model.strain's checks cost as much
-        # (and ndarray.dot, the same BLAS dot as @ on 1-D arrays, without the matmul ufunc's
-        # dispatch overhead)
-        true_strain = float(self._strain_row.dot(x[:self._n_elastic]))
         volts = self.strain_gauge.volts(true_strain, self.t)
         gain = self._gauge_gain
         # positional (t, encoder_count, position, velocity, effort, strain, strain_volts,
         # true_state, true_strain): keyword parsing costs as much as the rest, every sample
         return Sample(self.t, count, position, self.velocity_filter.update(position),
-                      self._applied, (volts - self._bias_volts) / gain, volts, x, true_strain)
+                      self._applied, (volts - self._bias_volts) / gain, volts, self.true_state,
+                      true_strain)

@@ -155,3 +155,31 @@ def test_gain_is_the_optimal_kalman_gain_of_an_independently_built_model(model):
         # Positive semi-definite up to the Lyapunov solver's rounding (1e-9 of |P|).
         assert np.trace(diff) > 0
         assert np.linalg.eigvalsh(0.5 * (diff + diff.T)).min() > -1e-9 * np.abs(P0).max()
+
+
+def test_the_strain_estimate_is_the_strain_row_of_the_current_estimate(model):
+    """`update` computes the strain estimate's dot in its compiled pass; it must be the
+    C_strain row applied to the estimate it returned (reference: the numpy product from the
+    linear model's own row, exact: the same BLAS dot), also right after a reset (no update
+    yet) and after a refused sample (the estimate, and so the strain, unchanged)."""
+    dlin = model.linearize(0.0).discretize(1e-3)
+    obs = KalmanObserver(dlin)
+    n = obs.n_state
+
+    def expected():
+        return float(dlin.strain_e + np.asarray(dlin.C_strain).reshape(-1).dot(
+            obs.state[:n] - np.asarray(dlin.x_e).reshape(-1)))
+
+    eq = model.equilibrium(0.0)
+    obs.reset(eq.x + 1e-3)
+    assert obs.strain_estimate() == pytest.approx(expected(), rel=0, abs=1e-15)
+    for k in range(5):
+        obs.update(1e-3 * k, eq.torque + 0.1)
+        # The reference rebuilds the stored deviation d as (x_e + d) - x_e: |x_e| < 1e-6 here
+        # and |C_strain| < 1.4, so that rounding stays far under 1e-15, while one sample moves
+        # the strain by 1e-7 to 3e-4 (a stale dot would fail).
+        assert obs.strain_estimate() == pytest.approx(expected(), rel=0, abs=1e-15)
+    before = obs.strain_estimate()
+    with pytest.raises(ValueError, match="finite"):
+        obs.update(float("nan"), 0.0)
+    assert obs.strain_estimate() == before

@@ -46,3 +46,23 @@ def test_each_period_gives_a_new_state_that_later_periods_do_not_touch(model):
     assert len({id(state) for state, _ in kept}) == len(kept)
     for state, copy in kept:
         np.testing.assert_array_equal(state, copy)
+
+
+def test_a_period_read_with_a_strain_row_is_the_same_period_and_its_reading(model):
+    """``hold(..., strain_row)`` (the simulated rig's period) takes the same steps as ``hold``
+    and reads the new state's hub angle and ``strain_row @ u`` in the same compiled call: the
+    reference is a second integrator without the row and the numpy product of the state it
+    returned, so the comparison is exact (the same BLAS dot)."""
+    row = model.matrices.strain_row
+    a = FixedStepIntegrator(model, 5e-4)
+    b = FixedStepIntegrator(model, 5e-4)
+    x_a = x_b = model.equilibrium(0.0).x
+    for torque in (0.3, -0.1, 0.2):
+        x_a, largest_a, angle, strain = a.hold(x_a, torque, 2, row)
+        x_b, largest_b = b.hold(x_b, torque, 2)
+        np.testing.assert_array_equal(x_a, x_b)
+        assert largest_a == largest_b
+        assert angle == x_b[model.q_index]
+        assert strain == row.dot(x_b[:model.n_elastic])
+    with pytest.raises(ValueError, match="strain_row must have shape"):
+        a.hold(x_a, 0.0, 2, row[:-1])
