@@ -291,7 +291,8 @@ def hold_torque_read(x, acc_n, a_n, previous_torque, torque, substeps, iteration
                      iteration_inverse, mass_inverse, matrices, vectors, constants, n_elastic,
                      state, acc, a_next, work, strain_row):
     """`hold_torque_into`, then the new state's hub angle ``state[n_elastic]`` and gauge strain
-    ``strain_row . u`` in the same call; returns (largest displacement, angle, strain). Why:
+    ``strain_row . u`` (0 for an empty ``strain_row``) in the same call; returns (largest
+    displacement, angle, strain). Why:
     the simulated rig samples both every period, and a separate dot from Python costs ~1 us,
     more than the compiled arithmetic. ``np.dot`` of two contiguous 1-D arrays is the BLAS dot
     that ``ndarray.dot`` calls, so the strain is the one the rig computed before, bit for bit."""
@@ -300,4 +301,5 @@ def hold_torque_read(x, acc_n, a_n, previous_torque, torque, substeps, iteration
                                n_elastic, state, acc, a_next, work)
     if not np.isfinite(largest):
         return largest, np.nan, np.nan
-    return largest, state[n_elastic], np.dot(strain_row, state[:n_elastic])
+    strain = np.dot(strain_row, state[:n_elastic]) if strain_row.shape[0] else 0.0
+    return largest, state[n_elastic], strain

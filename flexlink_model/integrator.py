@@ -28,6 +28,9 @@ from . import _kernels
 
 __all__ = ["FixedStepIntegrator"]
 
+#: hold's strain row when it reads none (the kernel then skips the reading).
+_NO_ROW = np.zeros(0)
+
 
 class FixedStepIntegrator:
     """Generalised-alpha stepping of ``FlexibleLinkModel`` at a fixed time step.
@@ -191,16 +194,14 @@ class FixedStepIntegrator:
         matrices, vectors, constants = self._packed
         state = np.empty(self._state_shape)
         acc, a_next = self._spare
-        args = (x, self._acc, self._acc_like, self._torque, torque, int(substeps),
-                self.newton_iterations, self._iteration_inverse, self._mass_inverse, matrices,
-                vectors, constants, self._n_elastic, state, acc, a_next, self._work)
-        if strain_row is None:
-            largest = _kernels.hold_torque_into(*args)
-        else:
-            if strain_row.shape != (self._n_elastic,):
-                raise ValueError(f"strain_row must have shape ({self._n_elastic},), "
-                                 f"got {strain_row.shape}")
-            largest, angle, strain = _kernels.hold_torque_read(*args, strain_row)
+        row = _NO_ROW if strain_row is None else strain_row
+        if row is not _NO_ROW and row.shape != (self._n_elastic,):
+            raise ValueError(f"strain_row must have shape ({self._n_elastic},), "
+                             f"got {row.shape}")
+        largest, angle, strain = _kernels.hold_torque_read(
+            x, self._acc, self._acc_like, self._torque, torque, int(substeps),
+            self.newton_iterations, self._iteration_inverse, self._mass_inverse, matrices,
+            vectors, constants, self._n_elastic, state, acc, a_next, self._work, row)
         if not math.isfinite(largest):
             raise FloatingPointError("the simulation diverged: the integrator produced a "
                                      "non-finite state")
