@@ -33,7 +33,7 @@ PIECES = [
     (sim_driver.SimDriver, "read_sample", "    SimDriver.read_sample"),
     (rig.SimulatedRig, "step", "      SimulatedRig.step"),
     (integrator.FixedStepIntegrator, "hold", "        FixedStepIntegrator.hold"),
-    (rig.SimulatedRig, "_sample", "        SimulatedRig._sample (sensors)"),
+    (rig.SimulatedRig, "_reading", "        SimulatedRig._reading (sensors)"),
     (sim_driver.SimDriver, "measure", "    SimDriver.measure"),
     (plant_loop.PlantLoop, "_publish_sample", "    PlantLoop._publish_sample"),
     (estimator_policy.EstimatorPolicy, "take", "EstimatorPolicy.take"),
