@@ -359,7 +359,8 @@ class _Problem:
     strain, 1 / sqrt(samples)) may be replaced between solves (the second stage)."""
 
     def __init__(self, recordings: Sequence[Recording], start: LinkParameters, names: dict,
-                 fit_strain_gauge: bool, strain_scale: float, torque_limit: float, weights=None):
+                 fit_strain_gauge: bool, strain_scale: float, torque_limit: float, weights=None,
+                 known: dict | None = None):
         self.recordings = list(recordings)
         self.torque_limit = torque_limit
         self.start = start
@@ -388,6 +389,12 @@ class _Problem:
             (1.0 / max(np.std(r.position), 1e-9), 1.0 / max(np.std(r.strain), 1e-12),
              1.0 / math.sqrt(len(r.t))) for r in self.recordings]
         self._size = sum(2 * len(r.t) for r in self.recordings)
+        #: the latest simulations, (recording's id, link, start angle) -> (angle, strain): two
+        #: Jacobians' worth (a Jacobian's points, and the trial steps the solver rejected after
+        #: it); ``known``: another problem's, on the same recordings, read only
+        self.simulations: dict = {}
+        self._simulations_kept = 2 * len(self.recordings) * (self.n_theta + 2)
+        self._known = known if known is not None else {}
 
     def strain_map(self, theta: np.ndarray) -> tuple[float, float]:
         if not self.fit_strain_gauge:
@@ -422,11 +429,27 @@ class _Problem:
 
     def simulate(self, theta: np.ndarray, pool) -> list[tuple[np.ndarray, np.ndarray]]:
         """Per recording, (the hub angle as the encoder reads it, :func:`encoder_reading`, and
-        the strain) simulated."""
+        the strain) simulated. A recording simulated lately with the same link and start angle
+        (:attr:`simulations`, or the ``known`` ones) is not simulated again, which the solver's
+        forward differences meet three ways: a start angle's column moves only its own
+        recording, so the others are the point's own simulations (per Jacobian one simulation
+        of every recording per link parameter, and one of each recording for its start angle);
+        the second stage starts where the first ended, and each leave-one-out refit where the
+        full fit ended, so their first residuals and Jacobian are the simulations of the last
+        Jacobian before (only the weights, or the recordings taken, differ). The numbers are
+        those of simulating anew: the same link and start give the same simulation."""
         p = self.to_params(theta)
-        return [(encoder_reading(q, res), s) for (q, s), res in
-                zip(pool.map(lambda args: simulate_recording(p, args[0], q0=args[1]),
-                             zip(self.recordings, self.start_angles(theta))), self.resolution)]
+        keys = [(id(r), p, q0) for r, q0 in zip(self.recordings, self.start_angles(theta))]
+        found = [self._known.get(k, self.simulations.get(k)) for k in keys]
+        todo = [i for i, f in enumerate(found) if f is None]
+        for i, (q, s) in zip(todo, pool.map(
+                lambda i: simulate_recording(p, self.recordings[i], q0=keys[i][2]), todo)):
+            q.setflags(write=False)         # shared by every later caller
+            s.setflags(write=False)
+            found[i] = self.simulations[keys[i]] = (q, s)
+        while len(self.simulations) > self._simulations_kept:
+            del self.simulations[next(iter(self.simulations))]      # the oldest
+        return [(encoder_reading(q, res), s) for (q, s), res in zip(found, self.resolution)]
 
     def residuals(self, theta: np.ndarray, pool) -> np.ndarray:
         try:
@@ -726,7 +749,8 @@ def _leave_one_out(problem: _Problem, theta: np.ndarray, max_nfev: int, pool) ->
         rest = _Problem([r for j, r in enumerate(problem.recordings) if j != i], problem.start,
                         problem.names, problem.fit_strain_gauge, problem.strain_scale,
                         problem.torque_limit,
-                        weights=[w for j, w in enumerate(problem.weights) if j != i])
+                        weights=[w for j, w in enumerate(problem.weights) if j != i],
+                        known=problem.simulations)
         rest.count_residual = problem.count_residual
         warm = np.delete(np.asarray(theta, dtype=float), len(problem.keys) + i)
         sol = rest.solve(warm, max_nfev, pool)

@@ -226,3 +226,74 @@ def test_the_first_stage_stops_the_fit_only_far_beyond_the_geometry_gate():
     assert stop_if(measured.replace(flexural_stiffness=ej * 1.6,
                                     young_modulus=measured.young_modulus * 1.6)) is None
     assert stop_if(measured) is None
+
+
+
+def test_the_fit_simulates_a_start_angles_column_on_its_recording_alone_and_a_refit_reuses_its_simulations(
+        monkeypatch):
+    """The fit keeps its latest simulations (:meth:`_Problem.simulate`). The reference is the
+    fit as it was, written here: ``least_squares`` with its forward differences on residuals
+    that simulate every recording anew at every point (the first stage's: the hub reading's
+    distance to the count's middle, the strain, with the problem's weights). The fit must end at
+    the reference's estimate exactly (the same simulations give the same numbers) in the same
+    evaluations, and simulate fewer recordings by exactly the start angles' columns: a start
+    angle moves only its own recording, so its column simulates that one (the others are the
+    point's own), 3 recordings x 2 fewer per Jacobian. A leave-one-out refit starts where the
+    fit ended: given the fit's simulations it simulates nothing for its first residuals and
+    Jacobian (its two recordings once at the point and once per link parameter, and each once
+    for its start angle: fewer by as many) and ends where the refit that simulates them anew ends, exactly."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    import scipy.optimize
+
+    import flexlink_sim.identify as fit
+    from flexlink_sim.identify import FITTED, _Problem, encoder_reading
+    truth = LinkParameters().replace(hub_inertia=0.015, hub_coulomb_friction=0.05)
+    model = FlexibleLinkModel(truth)
+    recs = [run_experiment(model, Experiment(kind, q_op_deg=q, duration_s=1.0),
+                           rig_config=RigConfig(seed=i))
+            for i, (kind, q) in enumerate((("decay", 0.0), ("chirp", 8.0), ("prbs", -8.0)))]
+    nominal = LinkParameters()
+    plain, calls = fit.simulate_recording, []
+    monkeypatch.setattr(fit, "simulate_recording",
+                        lambda *a, **k: calls.append(1) or plain(*a, **k))
+
+    def problem(runs, **kwargs):
+        return _Problem(runs, nominal, dict(FITTED), False, 1.0, nominal.torque_limit, **kwargs)
+
+    fitted = problem(recs)
+    k = len(fitted.keys)
+
+    def anew(theta):
+        p = fitted.to_params(theta)
+        out = []
+        for r, (wq, ws, wn), res, q0 in zip(recs, fitted.weights, fitted.resolution,
+                                            fitted.start_angles(theta)):
+            q, s = plain(p, r, q0=q0)
+            calls.append(1)
+            out += [wn * wq * (encoder_reading(q, res) - r.position), wn * ws * (s - r.strain)]
+        return np.concatenate(out)
+
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        theta0 = np.zeros(fitted.n_theta)
+        sol = fitted.solve(theta0, 8, pool)
+        fit_calls, calls[:] = len(calls), []
+        reference = scipy.optimize.least_squares(anew, theta0,
+                                                 bounds=(fitted.lower, fitted.upper),
+                                                 method="dogbox", x_scale=1.0, diff_step=1e-4,
+                                                 max_nfev=8, ftol=1e-7)
+        reference_calls, calls[:] = len(calls), []
+        # the leave-one-out refit of the first recording, with and without the fit's simulations
+        warm = np.delete(sol.x, k)
+        refits = []
+        for known in (fitted.simulations, None):
+            rest = problem(recs[1:], weights=fitted.weights[1:], known=known)
+            refits.append((rest.solve(warm, 2, pool).x, len(calls)))
+            calls[:] = []
+    np.testing.assert_array_equal(sol.x, reference.x)
+    assert sol.nfev == reference.nfev and sol.njev == reference.njev and sol.njev > 2
+    assert reference_calls - fit_calls == sol.njev * len(recs) * (len(recs) - 1), \
+        (reference_calls, fit_calls)
+    (x_known, calls_known), (x_anew, calls_anew) = refits
+    np.testing.assert_array_equal(x_known, x_anew)
+    assert calls_anew - calls_known == 2 * (1 + k) + 2, (calls_anew, calls_known)
