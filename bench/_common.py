@@ -288,3 +288,37 @@ class Child:
 def start_child(name: str, argv: list[str], env: dict[str, str], echo: bool = False) -> Child:
     """Start ``argv`` with ``env`` (the whole environment), collecting its protocol lines."""
     return Child(name, argv, env, echo)
+
+
+def paired_checkouts(checkouts: list, code: str, args: list[str], pairs: int) -> tuple[list, list]:
+    """Run ``code`` in one warmed worker per checkout and let them take turns.
+
+    Each worker is ``python -c code *args`` in its checkout (its own code on ``PYTHONPATH``,
+    BLAS single-threaded, at ``nice 15``); it prints ``ready`` once warm, then one JSON line per
+    ``run`` line it reads. Per pair every worker runs once, the order alternating from pair to
+    pair, so a load that drifts hits all alike. Returns (per checkout the parsed lines, the
+    1-minute load at each pair's start).
+    """
+    import subprocess
+    env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1",
+               PYTHONPATH=".")
+    workers = [subprocess.Popen(["nice", "-n", "15", sys.executable, "-c", code, *args], cwd=d,
+                                env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+               for d in checkouts]
+    try:
+        for d, w in zip(checkouts, workers):
+            if w.stdout.readline().strip() != "ready":
+                raise SystemExit(f"{d}: the worker did not start (see its error above)")
+        results: list[list] = [[] for _ in workers]
+        loads = []
+        for i in range(pairs):
+            loads.append(os.getloadavg()[0])
+            for j in (range(len(workers)) if i % 2 == 0 else reversed(range(len(workers)))):
+                workers[j].stdin.write("run\n")
+                workers[j].stdin.flush()
+                results[j].append(json.loads(workers[j].stdout.readline()))
+    finally:
+        for w in workers:
+            w.stdin.close()
+            w.wait()
+    return results, loads

@@ -15,7 +15,7 @@ in units of the reference's own standard deviation (0 when the fits agree to the
         [--cross-evaluations N] [--json OUT] CHECKOUT [CHECKOUT ...]
 
 The first checkout is the reference (for the code before a change: ``git archive REV | tar -x
--C DIR``). BLAS runs single-threaded and the workers at ``nice 15`` (as bench/bench_offline_ab.py).
+-C DIR``). BLAS runs single-threaded and the workers at ``nice 15`` (``_common.paired_checkouts``).
 
 Not a test: numbers, no pass/fail.
 """
@@ -25,10 +25,12 @@ import argparse
 import json
 import os
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _common import paired_checkouts  # noqa: E402
 
 #: What each worker runs: recordings, a warm-up, then one timed fit per line on stdin.
 WORKER = """
@@ -73,30 +75,9 @@ def main() -> int:
     ap.add_argument("--cross-evaluations", type=int, default=3, help="per leave-one-out refit")
     ap.add_argument("--json", dest="json_path", help="write the fits and the summary here")
     args = ap.parse_args()
-    env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1",
-               PYTHONPATH=".")
-    workers = [subprocess.Popen(["nice", "-n", "15", sys.executable, "-c", WORKER,
-                                 str(args.max_evaluations), str(args.cross_evaluations)],
-                                cwd=d, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                text=True)
-               for d in args.checkouts]
-    try:
-        for d, w in zip(args.checkouts, workers):
-            if w.stdout.readline().strip() != "ready":
-                raise SystemExit(f"{d}: the worker did not start (see its error above)")
-        fits: list[list[dict]] = [[] for _ in workers]
-        loads = []
-        for i in range(args.pairs):
-            loads.append(os.getloadavg()[0])
-            order = range(len(workers)) if i % 2 == 0 else reversed(range(len(workers)))
-            for j in order:
-                workers[j].stdin.write("run\n")
-                workers[j].stdin.flush()
-                fits[j].append(json.loads(workers[j].stdout.readline()))
-    finally:
-        for w in workers:
-            w.stdin.close()
-            w.wait()
+    fits, loads = paired_checkouts(args.checkouts, WORKER,
+                                   [str(args.max_evaluations), str(args.cross_evaluations)],
+                                   args.pairs)
     reference = fits[0][0]["estimates"]
     summary = {}
     for d, runs in zip(args.checkouts, fits):
