@@ -306,10 +306,12 @@ C_DEFECTS = {
 
 
 @pytest.mark.timeout(200)
+@pytest.mark.realtime    # the device under the real-time set-up (test_hw_support.run_device_check)
 @pytest.mark.parametrize("defect", list(C_DEFECTS), ids=lambda d: d or "correct")
 def test_device_check_on_the_c_device(build, key_path, defect):
     """``flexlink-device-check --spawn`` (it starts, and restarts, the device itself) passes the
     C device and fails each deliberate defect on exactly its checks."""
+    from support.ros_process import REALTIME_LOOP_ENV
     import shlex
     if not _checker_speaks_v3():
         pytest.skip("needs flexlink-device-check for protocol v3 (--spawn), from the proto branch")
@@ -318,7 +320,8 @@ def test_device_check_on_the_c_device(build, key_path, defect):
         device += ["--defect", defect, "--nvram", str(key_path.parent / "nvram")]
     checker = Path(sys.executable).parent / "flexlink-device-check"
     out = subprocess.run([str(checker), "--spawn", shlex.join(device), "--key-file",
-                          str(key_path)], capture_output=True, text=True, timeout=180)
+                          str(key_path)], capture_output=True, text=True, timeout=180,
+                         env={**os.environ, **REALTIME_LOOP_ENV})
     failed = {line.split("  ")[2].strip() for line in out.stdout.splitlines()
               if line.strip().startswith("FAIL")}
     assert out.returncode == (1 if defect else 0), out.stdout + out.stderr

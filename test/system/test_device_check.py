@@ -12,7 +12,9 @@ from flexlink_hw.key_file import write_key_file
 from flexlink_hw.udp_device import DEFECTS
 from test_hw_support import BIN, key_file, run_device_check
 
-pytestmark = pytest.mark.timeout(180)
+# realtime: the devices run under the real-time set-up (test_hw_support.run_device_check), so
+# never beside another real-time test (docs/testing.md)
+pytestmark = [pytest.mark.timeout(180), pytest.mark.realtime]
 
 ALL_CHECKS = 24
 C_DEVICE = Path(__file__).resolve().parents[2] / "build" / "firmware" / "flexlink_device"
@@ -75,8 +77,9 @@ def test_a_device_timeout_of_0_is_the_no_timeout_defect(tmp_path):
 def test_without_a_way_to_restart_the_restart_checks_fail_as_not_run(tmp_path):
     """A device given by address only: every other check runs, the two restart checks say they
     did not run, and the exit status says not every rule was checked."""
-    from test_hw_support import start_emulator, stop
+    from test_hw_support import give_realtime_priority, start_emulator, stop
     emulator, port = start_emulator(tmp_path / "emulator.jsonl")
+    give_realtime_priority(emulator)      # its device-timeout check runs too (run_device_check)
     try:
         out = subprocess.run([str(BIN / "flexlink-device-check"), f"127.0.0.1:{port}",
                               "--key-file", str(key_file(tmp_path))],

@@ -12,7 +12,7 @@ import threading
 import time
 from pathlib import Path
 
-from support.ros_process import dies_with_this_thread
+from support.ros_process import REALTIME_LOOP_ENV, dies_with_this_thread
 
 BIN = Path(sys.executable).parent
 # Bounds a hang only: rclpy + model start-up took more than 30 s at load average ~20 on 2 cores.
@@ -93,11 +93,20 @@ def start_bridge(port: int, out_path: Path, namespace: str | None = None,
 
 def run_device_check(device: list[str], folder: Path) -> subprocess.CompletedProcess:
     """Run `flexlink-device-check --spawn` on the device program ``device`` (the checker starts
-    and restarts it; key file in ``folder``); return the checker's completed process."""
+    and restarts it; key file in ``folder``); return the checker's completed process.
+
+    A device that reads FLEXLINK_RT_PRIORITY runs under the real-time set-up (SCHED_FIFO; the
+    C device applies it before it starts its rig process, which inherits it, and the Python
+    emulator applies it itself), so the tests that spawn one are marked ``realtime``. A real device keeps its own time on its own hardware; an
+    emulated one is a host process, and its device-timeout verdict (100 ms + 50 ms, on its own
+    clock) is only about the device if the host cannot hold its loop off: the C device waits on
+    its rig process every period, and at normal priority a fresh-clone suite held that pair off
+    80 ms past the bound."""
     import shlex
     return subprocess.run([str(BIN / "flexlink-device-check"), "--spawn", shlex.join(device),
                            "--key-file", str(key_file(folder))],
                           capture_output=True, text=True, timeout=150,
+                          env={**os.environ, **REALTIME_LOOP_ENV},
                           preexec_fn=dies_with_this_thread())
 
 
