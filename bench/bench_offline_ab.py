@@ -12,7 +12,8 @@ median of the per-pair ratios is what a loaded machine can still compare, where 
 The first checkout is the reference. A checkout is a source tree (``git worktree add`` or
 ``git archive REV | tar -x -C DIR``) whose ``flexlink_sim.experiment.run_closed_loop(scenario,
 "mpc")`` and ``flexlink_control.scenarios.PRESETS`` exist (main 940645b on). BLAS runs
-single-threaded (else its worker threads' CPU counts too) and the workers at ``nice 15``.
+single-threaded (else its worker threads' CPU counts too) and the workers at ``nice 15``
+(``_common.paired_checkouts``).
 
 Not a test: numbers, no pass/fail.
 """
@@ -22,10 +23,12 @@ import argparse
 import json
 import os
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _common import paired_checkouts  # noqa: E402
 
 #: What each worker runs: one warm-up, then one timed offline Test 1 per line on stdin.
 WORKER = """
@@ -48,28 +51,8 @@ def main() -> int:
     ap.add_argument("--pairs", type=int, default=10, help="timed runs per checkout")
     ap.add_argument("--json", dest="json_path", help="write the runs and the summary here")
     args = ap.parse_args()
-    env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1",
-               PYTHONPATH=".")
-    workers = [subprocess.Popen(["nice", "-n", "15", sys.executable, "-c", WORKER], cwd=d, env=env,
-                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-               for d in args.checkouts]
-    try:
-        for d, w in zip(args.checkouts, workers):
-            if w.stdout.readline().strip() != "ready":
-                raise SystemExit(f"{d}: the worker did not start (see its error above)")
-        cpu: list[list[float]] = [[] for _ in workers]
-        loads = []
-        for i in range(args.pairs):
-            loads.append(os.getloadavg()[0])
-            order = range(len(workers)) if i % 2 == 0 else reversed(range(len(workers)))
-            for j in order:
-                workers[j].stdin.write("run\n")
-                workers[j].stdin.flush()
-                cpu[j].append(float(workers[j].stdout.readline()))
-    finally:
-        for w in workers:
-            w.stdin.close()
-            w.wait()
+    # Each worker prints its run's CPU seconds, one JSON number per line.
+    cpu, loads = paired_checkouts(args.checkouts, WORKER, [], args.pairs)
     summary = {}
     for d, times in zip(args.checkouts, cpu):
         ratios = [t / r for t, r in zip(times, cpu[0])]
