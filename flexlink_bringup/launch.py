@@ -90,7 +90,8 @@ def dry_run_lines(nodes: list[NodeLaunch], commands: dict,
 
 
 def readiness_conditions(nodes: list, namespace: str | None):
-    """``{name: ready(pid)}`` for the supervisor, and the listener to close after the run.
+    """``{name: ready(pid)}`` for the supervisor, the run-wide condition (the lifecycle
+    manager's stray-node check, or None) and the listener to close after the run.
 
     A ROS node is ready when its latched ``~/ready`` status from that very process has arrived
     (a status left by an earlier process of the same name does not count), a managed node once
@@ -117,7 +118,7 @@ def readiness_conditions(nodes: list, namespace: str | None):
                                   else (lambda pid, name=n.name: listener.status(name, pid)))
         elif n.ready_file is not None:
             conditions[n.name] = lambda pid, path=n.ready_file: read_ready_file(path, pid)
-    return conditions, listener
+    return conditions, (manager.check_strays if manager is not None else None), listener
 
 
 def supervise(nodes: list, commands: dict, system: SystemDescription, *,
@@ -130,7 +131,7 @@ def supervise(nodes: list, commands: dict, system: SystemDescription, *,
     plant first: it zeroes its torque). ``stop_signals``: the caller's list of received
     SIGINT/SIGTERM (an experiment sequence keeps one for all its runs).
     """
-    ready, listener = readiness_conditions(nodes, system.namespace)
+    ready, watch, listener = readiness_conditions(nodes, system.namespace)
     try:
         return Supervisor(
             [ChildSpec(n.name, commands[n.name], finishes_run=n.finishes_run,
@@ -142,7 +143,8 @@ def supervise(nodes: list, commands: dict, system: SystemDescription, *,
                        env=child_environment(n.name, system)) for n in nodes],
             stop_order=[name for name in STOP_ORDER if name in commands],
             max_duration=system.timeout, restart_policy=system.restart_policy,
-            max_restarts=system.max_restarts or 1, stop_signals=stop_signals).run()
+            max_restarts=system.max_restarts or 1, stop_signals=stop_signals,
+            watch=watch).run()
     finally:
         if listener is not None:
             listener.close()

@@ -22,6 +22,11 @@ of the run's names from any other running process (a node started by hand in the
 and namespace), or a second server of the service, fails the start at once, before any request
 reaches it: :class:`~flexlink_bringup.supervisor.ChildFailed` naming the node, the process and
 the domain. (A request would reach every server of the service, the stray node included.)
+Discovery has no deadline, so a node that was already running can reach this process only
+after the run's own node of the name was configured (seen at load ~6: after its activation), and
+a node started by hand mid-run announces itself only then: :meth:`LifecycleManager.check_strays`
+(the supervisor's run-wide ``watch``, asked every poll to the end of the run) ends the run the
+moment such a node's ``~/process`` arrives.
 
 When the run records, a node is configured only once its own ``~/process`` lists the recorder
 among the subscribers of its ``transition_event`` (the recorder subscribes them from its start,
@@ -112,19 +117,41 @@ class LifecycleManager:
         self._failure = ChildFailed(name, what, marker=marker, reason=reason)
         raise self._failure
 
+    def check_strays(self) -> None:
+        """Raise ChildFailed if a running process this run did not start announced one of the
+        run's managed nodes (its ``~/process``), whatever their states (module docstring).
+
+        Only the announcements count here: a second server of a node's service is also what a
+        killed and restarted node leaves in the graph until its lease runs out, which is no
+        stray."""
+        with self._lock:
+            if self._failure is not None:
+                raise self._failure
+            for name in self.order:
+                stray = self._strays(self._listener.process_pids(name))
+                if stray:
+                    self._fail_stray(name, f"(pid {stray[0]})",
+                                     "start" if self.state[name] != "active" else "run alone")
+
+    def _strays(self, pids: list) -> list:
+        return [p for p in pids if not self._ours(p) and process_parent(p) is not None]
+
+    def _fail_stray(self, name: str, which: str, what: str = "start") -> None:
+        self._fail(name, what, reason=(
+            f"a node {self._targets[name]} {which} already runs in domain "
+            f"{os.environ.get('ROS_DOMAIN_ID', '0')}, not started by this bring-up; stop "
+            "it or use another --namespace or ROS_DOMAIN_ID"))
+
     def _own_process(self, name: str) -> int | None:
         """The pid of this run's process of ``name``, once it announced itself; fails the start
         if another running process carries the name, or a second server answers its service."""
         pids = self._listener.process_pids(name)
-        stray = [p for p in pids if not self._ours(p) and process_parent(p) is not None]
+        stray = self._strays(pids)
         servers = self._listener.node.count_services(f"{self._targets[name]}/change_state")
         if stray or servers > 1:
             # Whichever the bring-up learnt first: the other's ~/process, or its services.
-            which = f"(pid {stray[0]})" if stray else f"({servers} servers of its services)"
-            self._fail(name, "start", reason=(
-                f"a node {self._targets[name]} {which} already runs in domain "
-                f"{os.environ.get('ROS_DOMAIN_ID', '0')}, not started by this bring-up; stop "
-                "it or use another --namespace or ROS_DOMAIN_ID"))
+            self._fail_stray(name, f"(pid {stray[0]})" if stray
+                             else f"({servers} servers of its services)")
         own = [p for p in pids if self._ours(p)]
         return own[-1] if own and servers == 1 else None
 

@@ -18,6 +18,11 @@ not marked ``restartable``. A restarted child is not waited for (``wait_ready``)
 result lists each restart (``SupervisedRun.restarts``); the run itself succeeds if it then ends
 normally.
 
+A run-wide condition (``watch``, optional) is asked every poll from the first child's start to
+the end of the run; it raises :class:`ChildFailed` to stop the run (``reason`` "child-failed"
+mid-run, "start-failed" during the start): the bring-up's check that no process it did not
+start carries one of its nodes' names.
+
 Readiness is a condition the caller supplies per child (``ChildSpec.ready``, asked with the
 child's pid): for a ROS node its latched ``~/ready`` status, for the UDP emulator its ready file
 (:mod:`flexlink_ros.readiness`). The supervisor never reads meaning into a child's output; it
@@ -121,7 +126,8 @@ class ChildSpec:
 
 @dataclass
 class SupervisedRun:
-    reason: str          # "finished", "interrupted", "child-exited", "start-failed", "timeout"
+    reason: str          # "finished", "interrupted", "child-exited", "child-failed",
+    #                      "start-failed", "timeout"
     exit_codes: dict                   # name -> exit code (negative: killed by that signal)
     failed: list                       # names of children that failed
     killed: list                       # names that needed SIGTERM/SIGKILL
@@ -243,6 +249,9 @@ class Supervisor:
         What to do when a ``restartable`` child dies mid-run (module docstring).
     max_restarts : int
         With ``"restart"``: restarts allowed per child (>= 1).
+    watch : callable, optional
+        ``watch()``: the run-wide condition (module docstring); raises ChildFailed to stop the
+        run. Asked every ``poll_s``; must be quick.
 
     Raises
     ------
@@ -262,7 +271,8 @@ class Supervisor:
                  sigint_timeout: float = 5.0, sigterm_timeout: float = 5.0,
                  out: TextIO | None = None, poll_s: float = 0.05,
                  max_duration: float | None = None, restart_policy: str = "stop",
-                 max_restarts: int = 3, stop_signals: list | None = None):
+                 max_restarts: int = 3, stop_signals: list | None = None,
+                 watch: Callable[[], None] | None = None):
         if restart_policy not in self.RESTART_POLICIES:
             raise ValueError(f"restart_policy must be one of {self.RESTART_POLICIES}, got "
                              f"{restart_policy!r}")
@@ -270,6 +280,7 @@ class Supervisor:
             raise ValueError(f"max_restarts must be an integer >= 1, got {max_restarts!r}")
         self.restart_policy = restart_policy
         self.max_restarts = max_restarts
+        self._run_condition = watch
         self._restarts: dict[str, list] = {}
         self.specs = list(children)
         names = [c.name for c in self.specs]
@@ -367,9 +378,9 @@ class Supervisor:
     #: it answered, so only our output reader is behind; without it the message has no reason.
     WORDS_WAIT_S = 5.0
 
-    def _child_failed(self, failed: ChildFailed) -> str:
-        """A readiness condition reported that a child cannot become ready: say so with the
-        child's own words, at once."""
+    def _child_failed(self, failed: ChildFailed, reason: str = "start-failed") -> str:
+        """A readiness or run-wide condition reported that a child cannot become ready or go
+        on: say so with the child's own words, at once; ``reason`` is returned."""
         child = self._children.get(failed.name)
         words = failed.reason
         if child is not None and not words:
@@ -382,7 +393,7 @@ class Supervisor:
             words = words or child.last_message()
         self._message = f"{failed.name} failed to {failed.what}" + (f": {words}" if words else "")
         self.say(self._message + ", stopping the others")
-        return "start-failed"
+        return reason
 
     def _wait_until_ready(self, child: _Child, idle_timeout: float, late: str) -> str | None:
         """Wait until ``child`` is ready, as long as it makes progress; None, or why the start
@@ -391,6 +402,8 @@ class Supervisor:
         ceiling = time.monotonic() + self.READY_CEILING_S
         while True:
             try:
+                if self._run_condition is not None:
+                    self._run_condition()
                 if child.is_ready():
                     break
             except ChildFailed as failed:
@@ -474,6 +487,11 @@ class Supervisor:
                 self._message = f"interrupted by {signal.Signals(self._signals[0]).name}"
                 self.say(f"got signal {signal.Signals(self._signals[0]).name}, stopping")
                 return "interrupted"
+            if self._run_condition is not None:
+                try:
+                    self._run_condition()
+                except ChildFailed as failed:
+                    return self._child_failed(failed, "child-failed")
             for name, child in list(self._children.items()):
                 rc = child.proc.poll()
                 if rc is None:

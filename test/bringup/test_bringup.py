@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from rosbags.rosbag2 import Reader
 
-from flexlink_bringup.supervisor import ChildSpec, Supervisor
+from flexlink_bringup.supervisor import ChildFailed, ChildSpec, Supervisor
 from flexlink_common.ready_file import read_ready_file
 from support.ros_process import START_TIMEOUT_S, NodeProcess
 
@@ -115,6 +115,28 @@ def test_a_dying_child_stops_the_others_and_fails_the_run(tmp_path):
     assert result.exit_codes["crash"] == 3 and "crash" in result.failed
     assert result.exit_codes["a"] == 0 and "[a] stopped a" in out.text
     assert result.exit_codes["scenario"] == -signal.SIGINT   # plain python: killed by SIGINT
+
+
+def test_a_run_wide_condition_that_fails_mid_run_stops_it_with_its_reason(tmp_path):
+    """The bring-up's stray-node check (LifecycleManager.check_strays) is such a condition:
+    asked every poll to the end of the run, not only while a child is waited for."""
+    out, asked = _Out(), []
+    started = tmp_path / "started"
+
+    def watch():
+        asked.append(started.exists())
+        if started.exists():
+            raise ChildFailed("a", "run alone", reason="another a runs")
+    children = [ChildSpec("a", [sys.executable, "-c", f"open({str(started)!r}, 'w').close(); "
+                                "import time; time.sleep(60)"]),
+                ChildSpec("scenario", [sys.executable, "-c", "import time; time.sleep(60)"],
+                          finishes_run=True)]
+    result = Supervisor(children, out=out, sigint_timeout=2.0, watch=watch).run()
+    assert result.reason == "child-failed" and not result.ok and result.exit_status == 1
+    assert result.message == "a failed to run alone: another a runs", out.text
+    assert "[bringup] a failed to run alone: another a runs, stopping the others" in out.text
+    assert asked[-1] is True
+    assert all(code is not None for code in result.exit_codes.values())
 
 
 def test_stubborn_child_gets_sigterm_then_sigkill(tmp_path):

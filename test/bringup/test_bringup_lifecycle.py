@@ -121,7 +121,7 @@ def test_a_refused_transition_fails_every_condition_naming_the_node():
 def test_a_node_of_the_same_name_from_another_process_fails_the_start_before_any_request():
     """The stray is seen on ~/process (a running process not started by the run), or as a
     second server of change_state: no request is sent, and the failure names it. The real
-    processes: test/bringup/test_bringup_stray_node.py."""
+    processes: test/bringup/test_bringup_lifecycle_processes.py."""
     manager, clients, log = _manager(("estimator_node", "lq_node"))
     for c in clients.values():
         c.up = True
@@ -147,3 +147,28 @@ def test_a_node_is_not_configured_before_its_own_process_announced_itself():
     manager._listener.pids["estimator_node"] = [2]
     manager.ready("estimator_node", 2)
     assert log == [("/rig1/estimator_node", "configure")]
+
+
+def test_a_stray_announced_once_the_run_is_under_way_fails_the_run_check():
+    """Discovery has no deadline: a stray's ~/process can arrive after the run's own node of
+    the name is active (or the stray is started mid-run). check_strays, asked every poll to the
+    end of the run, fails then; a second server of a service alone does not (a killed and
+    restarted node leaves one in the graph until its lease runs out)."""
+    manager, clients, log = _manager(("estimator_node",))
+    est = clients["/rig1/estimator_node"]
+    est.up = True
+    manager.ready("estimator_node", 2)
+    est.futures["configure"].set_result(_Answer(True))
+    manager.ready("estimator_node", 2)
+    est.futures["activate"].set_result(_Answer(True))
+    assert manager.ready("estimator_node", 2) == {"pid": "2"}
+    manager._listener.node.servers = 2                  # the restarted node's predecessor
+    manager.check_strays()
+    manager._listener.pids["estimator_node"] = [2, os.getpid()]    # a running foreign process
+    with pytest.raises(ChildFailed) as failed:
+        manager.check_strays()
+    assert failed.value.name == "estimator_node" and failed.value.what == "run alone"
+    assert f"/rig1/estimator_node (pid {os.getpid()}) already runs" in failed.value.reason
+    assert log == [("/rig1/estimator_node", "configure"), ("/rig1/estimator_node", "activate")]
+    with pytest.raises(ChildFailed):                    # and every later condition fails too
+        manager.ready("estimator_node", 2)

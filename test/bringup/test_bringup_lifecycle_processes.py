@@ -1,10 +1,12 @@
 """The bring-up's lifecycle manager against real processes (issue 27).
 
-- A node of one of the bring-up's names that the bring-up did not start. A person left an ``estimator_node`` running by hand in the domain and namespace of a bring-up.
-The bring-up must not drive it (a lifecycle request reaches every server of the service), must
-not hang, and must say which node is in the way: exit 1 naming the node, its process and the
-domain, no child left alive, the stray node untouched. Real processes over the real
-middleware: the stray node, then ``flexlink-bringup --lockstep`` (its real children).
+- A node of one of the bring-up's names that the bring-up did not start. A person left an
+  ``estimator_node`` running by hand in the domain and namespace of a bring-up, or starts one
+  while the run goes. The bring-up must not drive it (a lifecycle request reaches every server
+  of the service), must not hang, and must say which node is in the way: exit 1 naming the
+  node, its process and the domain, no child left alive, the stray node untouched. Real
+  processes over the real middleware: the stray node and ``flexlink-bringup --lockstep`` (its
+  real children), in either order.
 - Every managed node's transitions are in a ``--record`` bag, from the first: the recorder
   subscribes their ``transition_event`` at its start and the manager configures a node only once
   that subscription is in the graph (the events are volatile).
@@ -16,6 +18,7 @@ from __future__ import annotations
 import os
 import re
 import time
+from contextlib import ExitStack
 from pathlib import Path
 
 import pytest
@@ -29,15 +32,20 @@ pytestmark = [pytest.mark.ros, pytest.mark.timeout(300)]
 
 #: Bounds a hang only (a stray node answering the wait for its transitions would be one).
 HANG_S = 120.0
-#: What the refusal may take [s]. It waits for nothing of its own: it comes at the supervisor's
-#: first poll after the stray's latched ~/process reached the bring-up's listener, while the
-#: bring-up's own children still import rclpy. What the run then costs is its orderly stop of
-#: the (at most 3) children it had started: each is signalled in turn and escalated after 5 s of
-#: idling under SIGINT and 5 s under SIGTERM (the supervisor's defaults), 30 s of waiting at
-#: worst, plus the bring-up's own start-up (~1 s of CPU, a few s at load 15). Before the fix the
-#: bring-up sent the stray its configure and waited for its children's words: 27 s on a quiet
-#: machine (and a hang when the stray did not answer).
-REFUSAL_BOUND_S = 45.0
+#: What the refusal may take [s], from the later of the two starts. It waits for nothing of its
+#: own: it comes at the supervisor's first poll after the stray's latched ~/process (or its
+#: services) reached the bring-up's listener. That is discovery, with no deadline of its own:
+#: the later process's start-up (~1 s of CPU, a few s at load 15) and a few Fast DDS
+#: announcements. Seen at load ~6 (a stray started before the bring-up): after the bring-up's
+#: own estimator_node was active, the run under way. What the run then costs is its orderly
+#: stop of the (at most 4) children it had started: each is signalled in turn and escalated
+#: after 5 s of idling under SIGINT and 5 s under SIGTERM (the supervisor's defaults), 40 s of
+#: waiting at worst. Before the fix the bring-up sent the stray its configure and waited for its
+#: children's words: 27 s on a quiet machine (and a hang when the stray did not answer).
+REFUSAL_BOUND_S = 60.0
+#: The bring-up's run [s of simulated time]: far longer than the refusal, so a run that ends on
+#: its own (exit 0) is a stray that was never noticed, whatever the load.
+RUN_S = 600.0
 
 
 def _state(probe: RosProbe, target: str) -> str:
@@ -48,28 +56,45 @@ def _state(probe: RosProbe, target: str) -> str:
     return future.result().current_state.label
 
 
-def test_a_stray_node_of_the_same_name_fails_the_bringup_naming_it_and_is_left_untouched(tmp_path):
+@pytest.mark.parametrize("stray_first", [True, False], ids=["stray-before", "stray-mid-run"])
+def test_a_stray_node_of_the_same_name_fails_the_bringup_naming_it_and_is_left_untouched(
+        tmp_path, stray_first):
     namespace = "rig_stray"
+    target = f"/{namespace}/estimator_node"
+    scenario = tmp_path / "long.yaml"
+    scenario.write_text(f"steps:\n  - {{t: 0.0, q_ref_deg: 0.0}}\n  - {{t: 0.1, q_ref_deg: 3.0}}\n"
+                        f"duration_s: {RUN_S}\n")
     # The stray waits unconfigured (autostart false): a configure that reached it would show
-    # in its state (inactive), not only in its log.
-    stray = NodeProcess(["estimator_node", "--ros-args", "-r", f"__ns:=/{namespace}",
-                         "-p", "autostart:=false"])
-    with stray, RosProbe("stray_watch") as probe:
-        target = f"/{namespace}/estimator_node"
-        assert _state(probe, target) == "unconfigured"
-        t0 = time.monotonic()
-        run = NodeProcess(["flexlink-bringup", "--lockstep", "--controller", "lq",
-                           "--namespace", namespace])
-        with run:
-            code = run.wait(HANG_S)
+    # in its state (inactive), not only in its log. A NodeProcess starts as it is made.
+    def start_stray():
+        return NodeProcess(["estimator_node", "--ros-args", "-r", f"__ns:=/{namespace}",
+                            "-p", "autostart:=false"])
+
+    def start_run():
+        return NodeProcess(["flexlink-bringup", "--lockstep", "--controller", "lq", "--scenario",
+                            str(scenario), "--namespace", namespace, "--no-report"])
+    with ExitStack() as started, RosProbe("stray_watch") as probe:
+        if stray_first:
+            stray = started.enter_context(start_stray())
+            assert _state(probe, target) == "unconfigured"
+            t0 = time.monotonic()
+            run = started.enter_context(start_run())
+        else:   # the run under way: its plant is the last node the bring-up waits for
+            run = started.enter_context(start_run())
+            assert run.wait_for_output("[bringup] sim_node ready", HANG_S), run.output[-3000:]
+            t0 = time.monotonic()
+            stray = started.enter_context(start_stray())
+        code = run.wait(HANG_S)
         took = time.monotonic() - t0
         out = run.output
         domain = os.environ["ROS_DOMAIN_ID"]
         assert code == 1, out[-3000:]
-        # Named by its pid when its ~/process reached the bring-up first, else by its services.
-        assert re.search(rf"a node {target} \((pid {stray.pid}|2 servers of its services)\) "
-                         rf"already runs in domain {domain}, not started by this bring-up; stop "
-                         rf"it or use another --namespace or ROS_DOMAIN_ID", out), out[-3000:]
+        # Named by its pid when its ~/process reached the bring-up first, else by its services;
+        # a run under way names it by its ~/process only (lifecycle_manager.check_strays).
+        named = f"pid {stray.pid}|2 servers of its services" if stray_first else f"pid {stray.pid}"
+        assert re.search(rf"a node {target} \(({named})\) already runs in domain {domain}, not "
+                         rf"started by this bring-up; stop it or use another --namespace or "
+                         rf"ROS_DOMAIN_ID", out), out[-3000:]
         assert took < REFUSAL_BOUND_S, (took, out[-3000:])
         children = {n: int(p) for n, p in re.findall(r"\[bringup\] started (\w+) \(pid (\d+)\)",
                                                       out)}
