@@ -25,6 +25,8 @@ import numba
 import numpy as np
 import scipy.linalg
 
+from flexlink_common.compiled_calls import compiled_for
+
 from .kalman_settings import KalmanSettings
 from .plant_matrices import plant_matrices
 
@@ -184,8 +186,15 @@ class KalmanObserver:
                             else np.ascontiguousarray(self.plant.C_strain))
         self.reset()
         # Load (or compile) the update's kernel now, so that the first sample does not.
-        _predict_correct(self._s, F, G, H, self.gain, 0.0, 0.0, True, self._state_offset,
-                         self._spare, np.empty(self.n_augmented), self._strain_row)
+        warm_up = (self._s, F, G, H, self.gain, 0.0, 0.0, True, self._state_offset,
+                   self._spare, np.empty(self.n_augmented), self._strain_row)
+        _predict_correct(*warm_up)
+        # update's kernel without numba's per-call type resolution (~0.5 us a sample): every
+        # array it is given is the observer's own (reset makes new ones of the same types),
+        # the gain while it is this array (a gain set from outside goes through numba's
+        # dispatcher), and the numbers are floats and a bool.
+        self._compiled_update = compiled_for(_predict_correct, warm_up)
+        self._compiled_gain = self.gain
 
     def reset(self, x0: Any = None, torque_offset: float = 0.0) -> np.ndarray:
         """Restart from the absolute state ``x0`` (default: the linearisation's equilibrium).
@@ -244,7 +253,8 @@ class KalmanObserver:
         # Into the spare array: a refused sample must leave the estimate as it was.
         s = self._spare
         estimate = np.empty(s.shape[0])
-        innovation, finite, strain_dot = _predict_correct(
+        kernel = self._compiled_update if self.gain is self._compiled_gain else _predict_correct
+        innovation, finite, strain_dot = kernel(
             self._s, self._F, self._G, self._H, self.gain, torque_applied - self.plant.z_e,
             position - self.plant.y_e[1], not self._fresh, self._state_offset, s, estimate,
             self._strain_row)

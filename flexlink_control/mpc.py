@@ -47,6 +47,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from flexlink_common.compiled_calls import compiled_for
+
 from .control_result import ControlResult
 from .model_reduction import modal_truncation
 from .mpc_settings import MPCSettings
@@ -266,6 +268,13 @@ class IncrementalMPC(ResyncsAppliedTorque):
             c, lay, state, floats, ints, warm = self._fused
             daqp_step(self.plant.x_e, False, False, self._z_prev, False, self._gradient_offset,
                       c, lay, state.copy(), floats, ints, warm)
+            # step's call without numba's per-call type resolution (~0.5 us a step), for an
+            # estimate that is a C-contiguous, aligned, writeable float array (step checks; any
+            # other goes through the dispatcher); the other arrays are the controller's own
+            # (the gradient offset always F_r @ y_ref), the numbers floats and bools.
+            self._compiled_step = compiled_for(daqp_step, (
+                np.zeros(n), False, False, self._z_prev, False, self._gradient_offset, c, lay,
+                state, floats, ints, warm))
 
     # ----------------------------------------------------------------- state
     def reset(self, z_prev: float, x_prev: Any = None) -> None:
@@ -501,8 +510,9 @@ class IncrementalMPC(ResyncsAppliedTorque):
             if finite and q_ref != self._cached_q_ref:
                 self.output_reference(q_ref)
             (moved, outcome, flag, iterations, solved, residual, rate, torque_n, output, move,
-             max_slack) = daqp_step(x, self._has_prev, finite, self._z_prev, self._solver_behind,
-                                    self._gradient_offset, *self._fused)
+             max_slack) = (self._compiled_step if x.flags.carray else daqp_step)(
+                x, self._has_prev, finite, self._z_prev, self._solver_behind,
+                self._gradient_offset, *self._fused)
             self._has_prev |= moved
             xi = self._xi
             finite = outcome != NOT_FINITE

@@ -24,6 +24,8 @@ import math
 import numpy as np
 import scipy.linalg
 
+from flexlink_common.compiled_calls import compiled_for
+
 from . import _kernels
 
 __all__ = ["FixedStepIntegrator"]
@@ -101,6 +103,11 @@ class FixedStepIntegrator:
         nd = model.n_dof
         self._spare = (np.empty(nd), np.empty(nd))
         self._work = np.empty((_kernels.STEP_WORK_ROWS, nd))
+        # hold's kernel called without numba's per-call type resolution (~0.4 us a period):
+        # valid while hold is given the state it returned last (its own array) and the strain
+        # row it was resolved with; every other argument is the integrator's own.
+        self._compiled_hold = None
+        self._compiled_state = self._compiled_row = None
 
     def reset(self, x: np.ndarray | None = None, torque: float = 0.0) -> None:
         """Forget the acceleration history; it restarts from the accelerations at ``x``."""
@@ -198,13 +205,27 @@ class FixedStepIntegrator:
         if row is not _NO_ROW and row.shape != (self._n_elastic,):
             raise ValueError(f"strain_row must have shape ({self._n_elastic},), "
                              f"got {row.shape}")
-        largest, angle, strain = _kernels.hold_torque_read(
-            x, self._acc, self._acc_like, self._torque, torque, int(substeps),
+        kernel = self._compiled_hold
+        resolve = kernel is None or x is not self._compiled_state or row is not self._compiled_row
+        if resolve:
+            kernel = _kernels.hold_torque_read
+        substeps = int(substeps)
+        largest, angle, strain = kernel(
+            x, self._acc, self._acc_like, self._torque, torque, substeps,
             self.newton_iterations, self._iteration_inverse, self._mass_inverse, matrices,
             vectors, constants, self._n_elastic, state, acc, a_next, self._work, row)
         if not math.isfinite(largest):
             raise FloatingPointError("the simulation diverged: the integrator produced a "
                                      "non-finite state")
+        if resolve:
+            # Resolved for the next call's x, `state` (np.empty, like every array after it),
+            # not for this call's x, which may be any float array.
+            self._compiled_hold = compiled_for(kernel, (
+                state, self._acc, self._acc_like, self._torque, torque, substeps,
+                self.newton_iterations, self._iteration_inverse, self._mass_inverse, matrices,
+                vectors, constants, self._n_elastic, state, acc, a_next, self._work, row))
+            self._compiled_row = row
+        self._compiled_state = state
         self._spare = self._acc, self._acc_like
         self._acc, self._acc_like, self._torque = acc, a_next, torque
         if strain_row is None:

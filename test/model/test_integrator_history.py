@@ -66,3 +66,59 @@ def test_a_period_read_with_a_strain_row_is_the_same_period_and_its_reading(mode
         assert strain == row.dot(x_b[:model.n_elastic])
     with pytest.raises(ValueError, match="strain_row must have shape"):
         a.hold(x_a, 0.0, 2, row[:-1])
+
+
+def test_periods_from_the_state_hold_returned_skip_the_dispatcher_and_equal_its_periods(
+        model, monkeypatch):
+    """After its first period, ``hold`` calls the kernel's compiled function directly (no
+    per-call type resolution) while it is given the state it returned last and the same strain
+    row; any other state goes through numba's dispatcher. Both take the same steps: the
+    reference integrator is given a copy of each state, so every one of its periods goes
+    through the dispatcher, and the states must be equal to the last bit."""
+    from flexlink_model import _kernels
+    dispatcher = _kernels.hold_torque_read
+    calls = []
+
+    class Counted:
+        """The dispatcher, counting the calls that go through it."""
+        get_overload = dispatcher.get_overload
+
+        def __call__(self, *args):
+            calls.append(args[0])
+            return dispatcher(*args)
+    monkeypatch.setattr(_kernels, "hold_torque_read", Counted())
+    row = model.matrices.strain_row
+    a = FixedStepIntegrator(model, 5e-4)
+    b = FixedStepIntegrator(model, 5e-4)
+    x_a = x_b = model.equilibrium(0.0).x
+    torques = (0.3, -0.1, 0.2, 0.05, -0.25)
+    for torque in torques:
+        x_a, _, q_a, strain_a = a.hold(x_a, torque, 2, row)
+    through_dispatcher = len(calls)
+    for torque in torques:
+        x_b, _, q_b, strain_b = b.hold(x_b.copy(), torque, 2, row)
+    assert through_dispatcher == 1      # the first period only
+    assert len(calls) == through_dispatcher + len(torques)
+    np.testing.assert_array_equal(x_a, x_b)
+    assert (q_a, strain_a) == (q_b, strain_b)
+    # another row object (even with the same values) goes through the dispatcher again
+    a.hold(x_a, 0.0, 2, row.copy())
+    assert len(calls) == through_dispatcher + len(torques) + 1
+
+
+def test_compiled_for_falls_back_to_the_dispatcher_when_it_has_no_function_for_the_types():
+    """`compiled_for` returns the compiled function only for types the kernel was compiled
+    for; for others (here: int arrays, never compiled) and for an object without numba's
+    ``get_overload`` it returns what it was given, so a call still works through it."""
+    from flexlink_common.compiled_calls import compiled_for
+    from flexlink_model import _kernels
+    model = FlexibleLinkModel(LinkParameters())
+    integrator = FixedStepIntegrator(model, 5e-4)
+    x = model.equilibrium(0.0).x
+    integrator.hold(x, 0.1, 2, model.matrices.strain_row)   # compiles (or loads) the kernel
+    entry = integrator._compiled_hold
+    assert entry is not _kernels.hold_torque_read and callable(entry)
+    ints = np.zeros(3, dtype=np.int64)
+    assert compiled_for(_kernels.hold_torque_read, (ints,) * 18) is _kernels.hold_torque_read
+    plain = object()
+    assert compiled_for(plain, (x,)) is plain
