@@ -183,3 +183,24 @@ def test_the_strain_estimate_is_the_strain_row_of_the_current_estimate(model):
     with pytest.raises(ValueError, match="finite"):
         obs.update(float("nan"), 0.0)
     assert obs.strain_estimate() == before
+
+
+def test_a_gain_set_from_outside_is_applied_whatever_its_memory_layout(model):
+    """`update` calls its kernel's compiled function directly only while the gain is the array
+    the observer made (any other goes through numba's dispatcher, which types it): a gain set
+    from outside as a strided view (a layout the compiled function would misread) must give
+    exactly what the same values in a contiguous array give (the same float operations in the
+    same order), and not what the original gain gives."""
+    dlin = model.linearize(0.0).discretize(1e-3)
+    strided, contiguous, original = (KalmanObserver(dlin) for _ in range(3))
+    gain = 0.5 * original.gain
+    strided.gain = np.repeat(gain, 2)[::2]
+    assert not strided.gain.flags.c_contiguous
+    contiguous.gain = gain.copy()
+    eq = model.equilibrium(0.0)
+    for observer in (strided, contiguous, original):
+        observer.reset(eq.x)
+    for position, torque in ((0.001, eq.torque), (0.003, eq.torque + 0.1), (0.002, eq.torque)):
+        x_strided = strided.update(position, torque)
+        np.testing.assert_array_equal(x_strided, contiguous.update(position, torque))
+        assert not np.array_equal(x_strided, original.update(position, torque))
