@@ -184,6 +184,9 @@ class KalmanObserver:
         # in the same compiled call: from Python it costs ~1 us per sample).
         self._strain_row = (np.zeros(0) if self.plant.C_strain is None
                             else np.ascontiguousarray(self.plant.C_strain))
+        # The equilibrium's torque and hub angle as floats, read once (update runs every sample;
+        # y_e[1] is a numpy scalar, whose arithmetic costs several times a float's).
+        self._torque_e, self._position_e = float(self.plant.z_e), float(self.plant.y_e[1])
         self.reset()
         # Load (or compile) the update's kernel now, so that the first sample does not.
         warm_up = (self._s, F, G, H, self.gain, 0.0, 0.0, True, self._state_offset,
@@ -255,8 +258,8 @@ class KalmanObserver:
         estimate = np.empty(s.shape[0])
         kernel = self._compiled_update if self.gain is self._compiled_gain else _predict_correct
         innovation, finite, strain_dot = kernel(
-            self._s, self._F, self._G, self._H, self.gain, torque_applied - self.plant.z_e,
-            position - self.plant.y_e[1], not self._fresh, self._state_offset, s, estimate,
+            self._s, self._F, self._G, self._H, self.gain, torque_applied - self._torque_e,
+            position - self._position_e, not self._fresh, self._state_offset, s, estimate,
             self._strain_row)
         if not finite:
             # finite but absurd input (e.g. 1e308 rad) overflowed: refuse it like a NaN

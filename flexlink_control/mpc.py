@@ -401,8 +401,15 @@ class IncrementalMPC(ResyncsAppliedTorque):
         s = self.settings
         if not math.isfinite(dz):
             dz = 0.0
-        dz = min(max(dz, s.torque_rate_min), s.torque_rate_max)
-        z = min(max(self._z_prev + dz, s.torque_min), s.torque_max)
+        # min(max(v, low), high) as comparisons, the same values (NaN excluded above) without
+        # four builtin calls: this runs every step.
+        low, high = s.torque_rate_min, s.torque_rate_max
+        dz = low if dz < low else dz
+        dz = high if dz > high else dz
+        z = self._z_prev + dz
+        low, high = s.torque_min, s.torque_max
+        z = low if z < low else z
+        z = high if z > high else z
         self._z_prev = z
         return z
 
