@@ -205,10 +205,10 @@ class FixedStepIntegrator:
         if row is not _NO_ROW and row.shape != (self._n_elastic,):
             raise ValueError(f"strain_row must have shape ({self._n_elastic},), "
                              f"got {row.shape}")
-        kernel = self._compiled_hold
-        resolve = kernel is None or x is not self._compiled_state or row is not self._compiled_row
-        if resolve:
-            kernel = _kernels.hold_torque_read
+        compiled = self._compiled_hold
+        same_row = row is self._compiled_row
+        kernel = (compiled if compiled is not None and same_row and x is self._compiled_state
+                  else _kernels.hold_torque_read)
         substeps = int(substeps)
         largest, angle, strain = kernel(
             x, self._acc, self._acc_like, self._torque, torque, substeps,
@@ -217,10 +217,10 @@ class FixedStepIntegrator:
         if not math.isfinite(largest):
             raise FloatingPointError("the simulation diverged: the integrator produced a "
                                      "non-finite state")
-        if resolve:
-            # Resolved for the next call's x, `state` (np.empty, like every array after it),
-            # not for this call's x, which may be any float array.
-            self._compiled_hold = compiled_for(kernel, (
+        if compiled is None or not same_row:
+            # Resolved once per row, for the next call's x, `state` (np.empty, like every
+            # array after it), not for this call's x, which may be any float array.
+            self._compiled_hold = compiled_for(_kernels.hold_torque_read, (
                 state, self._acc, self._acc_like, self._torque, torque, substeps,
                 self.newton_iterations, self._iteration_inverse, self._mass_inverse, matrices,
                 vectors, constants, self._n_elastic, state, acc, a_next, self._work, row))
