@@ -1,7 +1,7 @@
 """A numba kernel's compiled function for fixed argument types, called without its dispatcher.
 
 Why: a call of a numba dispatcher resolves its arguments' types every time (for the 12-18
-arguments of the closed loop's kernels, 0.4-0.6 us per call, each called every command). When
+arguments of the closed loop's kernels, 0.2-0.9 us per call, each called every command). When
 the caller's arguments cannot change type between calls (its own arrays, allocated once, and
 floats it converted itself), it can call the compiled function for those types directly
 (``Dispatcher.get_overload``, what numba hands a caller that holds a compiled function).
