@@ -25,6 +25,8 @@ import numba
 import numpy as np
 import scipy.linalg
 
+from flexlink_common.compiled_calls import compiled_for
+
 from .kalman_settings import KalmanSettings
 from .plant_matrices import plant_matrices
 
@@ -182,10 +184,20 @@ class KalmanObserver:
         # in the same compiled call: from Python it costs ~1 us per sample).
         self._strain_row = (np.zeros(0) if self.plant.C_strain is None
                             else np.ascontiguousarray(self.plant.C_strain))
+        # The equilibrium's torque and hub angle as floats, read once (update runs every sample;
+        # y_e[1] is a numpy scalar, whose arithmetic costs several times a float's).
+        self._torque_e, self._position_e = float(self.plant.z_e), float(self.plant.y_e[1])
         self.reset()
         # Load (or compile) the update's kernel now, so that the first sample does not.
-        _predict_correct(self._s, F, G, H, self.gain, 0.0, 0.0, True, self._state_offset,
-                         self._spare, np.empty(self.n_augmented), self._strain_row)
+        warm_up = (self._s, F, G, H, self.gain, 0.0, 0.0, True, self._state_offset,
+                   self._spare, np.empty(self.n_augmented), self._strain_row)
+        _predict_correct(*warm_up)
+        # update's kernel without numba's per-call type resolution (~0.5 us a sample): every
+        # array it is given is the observer's own (reset makes new ones of the same types),
+        # the gain while it is this array (a gain set from outside goes through numba's
+        # dispatcher), and the numbers are floats and a bool.
+        self._compiled_update = compiled_for(_predict_correct, warm_up)
+        self._compiled_gain = self.gain
 
     def reset(self, x0: Any = None, torque_offset: float = 0.0) -> np.ndarray:
         """Restart from the absolute state ``x0`` (default: the linearisation's equilibrium).
@@ -244,9 +256,10 @@ class KalmanObserver:
         # Into the spare array: a refused sample must leave the estimate as it was.
         s = self._spare
         estimate = np.empty(s.shape[0])
-        innovation, finite, strain_dot = _predict_correct(
-            self._s, self._F, self._G, self._H, self.gain, torque_applied - self.plant.z_e,
-            position - self.plant.y_e[1], not self._fresh, self._state_offset, s, estimate,
+        kernel = self._compiled_update if self.gain is self._compiled_gain else _predict_correct
+        innovation, finite, strain_dot = kernel(
+            self._s, self._F, self._G, self._H, self.gain, torque_applied - self._torque_e,
+            position - self._position_e, not self._fresh, self._state_offset, s, estimate,
             self._strain_row)
         if not finite:
             # finite but absurd input (e.g. 1e308 rad) overflowed: refuse it like a NaN
