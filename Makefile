@@ -34,9 +34,11 @@ $(NUMBA_WARM): $(STAMP) $(NUMBA_MODULES)
 demo: $(NUMBA_WARM)
 	$(VENV)/bin/flexlink-bringup --plant sim --controller mpc --estimator kalman --scenario test1 --lockstep --record $(OUT)
 
-# Two workers (pytest-xdist) use both cores of the 2-core CI machine; each file runs in one worker,
-# the real-time tests in one of their own (test/conftest.py). TEST_WORKERS=0 runs in one process.
-TEST_WORKERS ?= 2
+# Three workers (pytest-xdist) on the 2-core CI machine: the real-time tests run in one worker,
+# one at a time (test/conftest.py), and mostly wait on the wall clock (a 1 kHz loop, a device's
+# timeouts), so with two workers one core idled through much of that group (docs/testing.md,
+# "Three workers"). Each file runs in one worker. TEST_WORKERS=0 runs in one process.
+TEST_WORKERS ?= 3
 test: $(NUMBA_WARM) firmware
 	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadgroup
 
