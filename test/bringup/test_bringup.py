@@ -106,10 +106,17 @@ def test_a_waited_for_child_without_a_readiness_condition_is_refused():
 
 def test_a_dying_child_stops_the_others_and_fails_the_run(tmp_path):
     out = _Out()
+    # The crash comes once the scenario child runs its sleep: a SIGINT during a python's
+    # start-up ends it with a traceback of the import it broke (exit 1, seen at load ~17),
+    # in its sleep with an uncaught KeyboardInterrupt (killed by SIGINT).
+    sleeping = tmp_path / "sleeping"
     children = [_polite("a", tmp_path),
-                ChildSpec("crash", [sys.executable, "-c", "import time; time.sleep(0.3); exit(3)"]),
-                ChildSpec("scenario", [sys.executable, "-c", "import time; time.sleep(60)"],
-                          finishes_run=True)]
+                ChildSpec("crash", [sys.executable, "-c", "import os, sys, time\n"
+                                    "while not os.path.exists(sys.argv[1]): time.sleep(0.01)\n"
+                                    "exit(3)", str(sleeping)]),
+                ChildSpec("scenario", [sys.executable, "-c", "import pathlib, sys, time; "
+                                       "pathlib.Path(sys.argv[1]).touch(); time.sleep(60)",
+                                       str(sleeping)], finishes_run=True)]
     result = Supervisor(children, out=out, sigint_timeout=2.0).run()
     assert result.reason == "child-exited" and not result.ok and result.exit_status == 1
     assert result.exit_codes["crash"] == 3 and "crash" in result.failed

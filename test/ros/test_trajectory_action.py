@@ -174,8 +174,21 @@ def test_a_cancel_mid_move_holds_the_current_angle(rig):
     # the cancel (two topics, no order between them): wait until the probe holds the sample the
     # result names ("canceled at t = ... s", 4 decimals of a 1 ms grid).
     t_cancel = float(re.search(r"canceled at t = ([0-9.]+) s", got.result.error_string).group(1))
-    assert probe.spin_until(lambda: estimates[-1][0] >= t_cancel - 1e-9, START_TIMEOUT_S)
-    assert min(abs(q - hold) for _, q in estimates) <= 5e-6 * abs(hold)
+    assert probe.spin_until(lambda: estimates[-1][0] > t_cancel + 0.5e-3, START_TIMEOUT_S)
+    at = [q for t, q in estimates if abs(t - t_cancel) < 0.5e-3]
+    if at:
+        assert abs(at[-1] - hold) <= 5e-6 * abs(hold), (t_cancel, at[-1], hold)
+    else:
+        # This probe lost that estimate: the lock-step loop does not wait for it, and the
+        # estimator's writer keeps only its last SAMPLE_DEPTH estimates for a reader that fell
+        # behind (seen beside two CPU-bound processes, load ~17). The hold must then lie between
+        # the estimates either side of the gap: mid-move the hub goes one way, and a sample's
+        # step is far above 5e-6 relative.
+        before = [q for t, q in estimates if t < t_cancel][-1]
+        after = next(q for t, q in estimates if t > t_cancel)
+        slack = 5e-6 * abs(hold)
+        assert min(before, after) - slack <= hold <= max(before, after) + slack, \
+            (t_cancel, before, after, hold)
     # One second of simulated time later the link is there.
     q = _wait_samples_past(rig, estimates[-1][0] + 1.0)
     assert abs(q - hold) < 0.5 * DEG + ENCODER_RESOLUTION, (q / DEG, hold / DEG)
