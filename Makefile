@@ -34,11 +34,11 @@ $(NUMBA_WARM): $(STAMP) $(NUMBA_MODULES)
 demo: $(NUMBA_WARM)
 	$(VENV)/bin/flexlink-bringup --plant sim --controller mpc --estimator kalman --scenario test1 --lockstep --record $(OUT)
 
-# Three workers (pytest-xdist) on the 2-core CI machine: the real-time tests run in one worker,
-# one at a time (test/conftest.py), and mostly wait on the wall clock (a 1 kHz loop, a device's
-# timeouts), so with two workers one core idled through much of that group (docs/testing.md,
-# "Three workers"). Each file runs in one worker. TEST_WORKERS=0 runs in one process.
-TEST_WORKERS ?= 3
+# Two workers (pytest-xdist) use both cores of the 2-core CI machine; each file runs in one worker,
+# the real-time tests in one of their own (test/conftest.py). Three are faster but not yet safe
+# beside three CPU-bound processes (docs/testing.md, "Three workers"). TEST_WORKERS=0 runs in one
+# process.
+TEST_WORKERS ?= 2
 test: $(NUMBA_WARM) firmware
 	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadgroup
 
