@@ -17,7 +17,7 @@ import time
 import numpy as np
 import pytest
 
-from support.ros_process import REALTIME_LOOP_ENV, NodeProcess, RosProbe
+from support.ros_process import REALTIME_LOOP_ENV, NodeProcess, RosProbe, header_stamp
 
 pytestmark = pytest.mark.ros
 
@@ -578,8 +578,19 @@ def test_realtime_sim_starts_only_when_the_loop_is_connected():
         assert "publishing the first sample" in sim.output
 
 
+def _recorded_stamps(bag, topic: str) -> np.ndarray:
+    """The header stamps [s] of every message on ``topic`` in the bag, in recording order."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+    store = get_typestore(Stores.ROS2_JAZZY)
+    with Reader(bag) as reader:
+        conns = [c for c in reader.connections if c.topic == topic]
+        return np.array([header_stamp(store.deserialize_cdr(raw, conn.msgtype))
+                         for conn, _t, raw in reader.messages(connections=conns)])
+
+
 @pytest.mark.realtime
-def test_realtime_sim_warns_of_a_missed_deadline_and_restarts_its_schedule():
+def test_realtime_sim_warns_of_a_missed_deadline_and_restarts_its_schedule(tmp_path):
     """A stalled plant process (SIGSTOP 0.3 s, i.e. 300 periods) misses its deadlines: on
     resuming it says so (a warning at most once a second, with the worst period since the last
     one, so the stall shows even behind smaller misses), restarts its schedule
@@ -593,21 +604,30 @@ def test_realtime_sim_warns_of_a_missed_deadline_and_restarts_its_schedule():
     from flexlink_ros import qos
     from flexlink_common import topics
 
+    # What the sim published is judged on a recording made as flexlink-bringup makes one beside
+    # a real-time loop: recorder_node at SCHED_FIFO 10 below the loop. A normal-priority reader
+    # is not a witness of the sim: a reliable writer keeps only its history (SAMPLE_DEPTH, 1 s at
+    # 1 kHz) for a reader that falls behind, and this test's own probe, beside three CPU-bound
+    # processes and two other pytest workers, once received nothing for 7.6 s of samples the sim
+    # did publish (its loop reported no miss then); with that probe as the witness the second
+    # after the stall held 74 samples. The probe below only waits on conditions.
+    loop_priority = int(REALTIME_LOOP_ENV["FLEXLINK_RT_PRIORITY"])
+    bag = tmp_path / "bag"
     # The real-time set-up, as for a real-time loop: the baseline (< 10 % overruns before the
     # stall) is otherwise the machine's load, not the sim's (29 % measured at load ~15).
-    with NodeProcess(["sim_node", "--ros-args", *DIAG_PERIOD], env=REALTIME_LOOP_ENV) as sim, \
+    with NodeProcess(["recorder_node", str(bag), "--ros-args", "-p",
+                      "ready_topics:=joint_states"],
+                     env={"FLEXLINK_RT_PRIORITY": str(loop_priority - 10)}) as recorder, \
+            NodeProcess(["sim_node", "--ros-args", *DIAG_PERIOD], env=REALTIME_LOOP_ENV) as sim, \
             RosProbe("stall_probe") as probe:
-        # The samples' own stamps (the sim's clock, the system clock in real time), not their
-        # arrival: this probe runs at normal priority and receives late and in bunches on a
-        # loaded machine. Its history holds the test (5 s at 1 kHz) so none is dropped.
         samples = []
-        history = copy.copy(qos.SAMPLES)
-        history.depth = 5000
         probe.node.create_subscription(
             JointState, topics.JOINT_STATES,
-            lambda m: samples.append(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec), history)
+            lambda m: samples.append(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec),
+            qos.SAMPLES)
         probe.node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
         diag = _diagnostics_listener(probe, "sim_node")
+        assert probe.wait_ready("recorder_node", recorder.pid), recorder.output
         # A status from the running loop with enough periods for the ratio below to mean
         # something (one from the first few ticks, slow while the process warms up, does not).
         assert probe.spin_until(lambda: len(samples) > 200 and _count(diag, "period.count") >= 100,
@@ -633,22 +653,29 @@ def test_realtime_sim_warns_of_a_missed_deadline_and_restarts_its_schedule():
         # least 250 (SIGSTOP/SIGCONT land within a few ms of the 0.3 s sleep; 50 ms leaves
         # room for a loaded machine). Waited for, not read once: on a loaded machine a small
         # stall of its own can restart the schedule first (lost_periods +2.4 in that status,
-        # the SIGSTOP's 300 a status later). And no more than the samples' own stamps show
-        # missing up to that status (each gap over 1.5 periods counted as ceil(gap / T)
-        # periods, at least one more than it lost): the small stalls around it, which two
-        # busy processes beside it made 30 periods, are measured, not allowed for.
+        # the SIGSTOP's 300 a status later).
         assert probe.spin_until(lambda: float(diag["lost_periods"]) - lost_before >= 250.0,
                                 START_TIMEOUT_S), (diag, lost_before)
         lost, status_seen = float(diag["lost_periods"]) - lost_before, time.time()
-        assert probe.spin_until(lambda: samples[-1] >= status_seen, START_TIMEOUT_S)
-        gaps = np.diff([t for t in samples if t <= status_seen])
-        missing = float(np.sum(np.ceil(gaps[gaps > 1.5e-3] / 1e-3)))
-        assert 250.0 <= lost <= missing, (lost, missing, lost_before)
         assert _count(diag, "period.overruns") > missed_before, diag   # the stall was one
-        # No burst of the missed ticks: the second after the stall holds about 1000 samples,
-        # not 1300 (the 300 missed ones on top, stamped at once); 1150 leaves room for the
-        # sim's own jitter, 500 for its lost periods (it runs with the real-time set-up).
-        assert probe.spin_until(lambda: samples and samples[-1] >= resumed + 1.0,
-                                START_TIMEOUT_S), sim.output[-2000:]
-        after = [t for t in samples if resumed <= t < resumed + 1.0]
-        assert 500 <= len(after) <= 1150, len(after)
+        end = max(status_seen, resumed + 1.0)
+        assert probe.spin_until(lambda: samples and samples[-1] >= end, START_TIMEOUT_S), \
+            sim.output[-2000:]
+        # The recorder holds what the probe saw last, and more: let it close the bag.
+        sim.stop()
+        # 30 s only bounds a hang (the recorder closes a bag of a few s in well under 1 s).
+        assert recorder.stop(timeout=30.0) == 0, recorder.output[-2000:]
+    recorded = _recorded_stamps(bag, "/" + topics.JOINT_STATES)
+    assert recorded.size and recorded[-1] >= end, (recorded[-3:], end, recorder.output[-2000:])
+    # No more lost periods than the recording shows missing up to that status (each gap over
+    # 1.5 periods counted as ceil(gap / T) periods, at least one more than it lost): the small
+    # stalls around it, which two busy processes beside it made 30 periods, are measured, not
+    # allowed for.
+    gaps = np.diff(recorded[recorded <= status_seen])
+    missing = float(np.sum(np.ceil(gaps[gaps > 1.5e-3] / 1e-3)))
+    assert 250.0 <= lost <= missing, (lost, missing, lost_before)
+    # No burst of the missed ticks: the second after the stall holds about 1000 samples,
+    # not 1300 (the 300 missed ones on top, stamped at once); 1150 leaves room for the
+    # sim's own jitter, 500 for its lost periods (it runs with the real-time set-up).
+    after = recorded[(recorded >= resumed) & (recorded < resumed + 1.0)]
+    assert 500 <= len(after) <= 1150, (len(after), np.sort(np.diff(after))[-10:])
