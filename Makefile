@@ -34,11 +34,11 @@ $(NUMBA_WARM): $(STAMP) $(NUMBA_MODULES)
 demo: $(NUMBA_WARM)
 	$(VENV)/bin/flexlink-bringup --plant sim --controller mpc --estimator kalman --scenario test1 --lockstep --record $(OUT)
 
-# Two workers (pytest-xdist) use both cores of the 2-core CI machine; each file runs in one worker,
-# the real-time tests in one of their own (test/conftest.py). Three are faster but not yet safe
-# beside three CPU-bound processes (docs/testing.md, "Three workers"). TEST_WORKERS=0 runs in one
-# process.
-TEST_WORKERS ?= 2
+# Three workers (pytest-xdist) on the 2-core CI machine: the real-time tests spend about half their
+# time waiting on the wall clock, and the third worker fills the core they leave idle (docs/testing.md,
+# "Three workers"). Each file runs in one worker, the real-time tests in one of their own
+# (test/conftest.py). TEST_WORKERS=0 runs in one process.
+TEST_WORKERS ?= 3
 test: $(NUMBA_WARM) firmware
 	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadgroup
 

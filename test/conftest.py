@@ -3,7 +3,7 @@
 Every test session gets its own ROS 2 domain and localhost-only discovery, so parallel sessions
 (and other users of this machine) never see each other's nodes. The variables are set at import
 time, before any test starts a node process, and child processes inherit them. Under
-pytest-xdist (``make test`` runs two workers) each worker draws its domain from a slice of 1-100
+pytest-xdist (``make test`` runs three workers) each worker draws its domain from a slice of 1-100
 of its own (``support.ros_process.worker_domains``), so the workers never see each other's nodes
 either, and ``spare_domain_id()`` hands out only domains of that slice.
 
