@@ -8,7 +8,6 @@ a failing test hangs (start-up takes 1-2 s, more on a loaded machine); nothing i
 """
 from __future__ import annotations
 
-import copy
 import re
 import math
 import textwrap

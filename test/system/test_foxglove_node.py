@@ -25,6 +25,7 @@ import struct
 import threading
 import time
 import xml.etree.ElementTree as ET
+from collections import Counter
 from pathlib import Path
 
 import pytest
@@ -160,11 +161,12 @@ def _publish_another_rigs_transforms(probe) -> dict:
     return {k: tap.count(k) for k in keys}
 
 
-def _bag_messages(bag: Path, topic: str) -> set[bytes]:
+def _bag_messages(bag: Path, topic: str) -> Counter:
+    """How many times the bag holds each message (its CDR bytes) on ``topic``."""
     from rosbags.rosbag2 import Reader
     with Reader(bag) as reader:
         conns = [c for c in reader.connections if c.topic == topic]
-        return {bytes(raw) for _c, _t, raw in reader.messages(connections=conns)}
+        return Counter(bytes(raw) for _c, _t, raw in reader.messages(connections=conns))
 
 
 @pytest.fixture(scope="module")
@@ -250,20 +252,28 @@ def test_the_server_advertises_every_rig_topic_with_its_ros2msg_schema(live_run)
 @pytest.mark.timeout(400)
 def test_forwarded_samples_and_estimates_are_the_rigs_own_messages(live_run):
     """Every forwarded joint_states and estimated_state is byte for byte a message the rig
-    published (its bag holds it), and decodes from the advertised schema to what the loop
-    is: joint ``hub``, stamps in order, the estimate's named state (``q`` its hub angle)."""
+    published (its bag holds it, at least as many times as it was forwarded), and decodes from
+    the advertised schema to what the loop is: joint ``hub``, stamps in order, the estimate's
+    named state (``q`` its hub angle)."""
     early, subs, channels, bag = (live_run[k] for k in ("early", "subs", "channels", "bag"))
     for name in ("joint_states", "estimated_state"):
         topic = f"/{NS}/{name}"
         forwarded = early.payloads(subs, topic)
         recorded = _bag_messages(bag, topic)
-        assert forwarded and all(p in recorded for _t, p in forwarded), \
-            (topic, len(forwarded), len(recorded))
+        sent = Counter(p for _t, p in forwarded)
+        # The newest message per tick, each message DDS delivered once: a message goes out
+        # twice only where the rig published it twice. In lock-step the sim publishes a sample
+        # again with its stamp when no command answers it in time (sim_node's re-publish
+        # policy), and the estimator answers that with its previous estimate: on a machine
+        # starting three test workers the first sample (t = 0) went out twice, both in the bag.
+        assert forwarded and all(recorded[p] >= n for p, n in sent.items()), \
+            (topic, len(forwarded), sum(recorded.values()))
         decode = _decoder(channels[topic])
         msgs = [decode(p) for _t, p in forwarded]
         stamps = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in msgs]
-        # newest only per tick: in order, never the same sample twice
-        assert all(a < b for a, b in zip(stamps, stamps[1:])), stamps
+        # in order; a stamp repeats only with its message (the re-published sample itself)
+        assert all(a < b or (a == b and pa == pb) for a, b, (_, pa), (_, pb)
+                   in zip(stamps, stamps[1:], forwarded, forwarded[1:])), stamps
         if name == "joint_states":
             assert all(list(m.name) == ["hub"] and len(m.position) == 1 for m in msgs)
             angles = [m.position[0] for m in msgs]
