@@ -11,7 +11,8 @@ decodes them from the schema). What a client gets:
 
 - the sample-rate streams (``joint_states``, ``estimated_state``, ...): the newest message at
   each tick, ``publish_rate`` times a second of wall clock (a viewer draws at tens of Hz; a
-  bag has every sample);
+  bag has every sample), each message DDS delivered at most once (a sample the lock-step sim
+  publishes again with its stamp is a message of its own);
 - ``reference``, ``/diagnostics``, ``/tf``: every message;
 - ``robot_description``, ``/tf_static``, ``reference_trajectory`` (latched in ROS): the last one
   again when a client subscribes later, as a transient-local subscriber would get it;
