@@ -74,11 +74,23 @@ class _Harness:
         self.set_client = n.create_client(SetParameters, f"/{node}/set_parameters")
         self.model, self.names, self.x_rest = _rest_estimate()
         self.next_stamp = time.time() - 100.0
+        self.published = 0
 
     def _publish_estimate(self) -> None:
         from flexlink_ros import state_msg
         self.estimates.publish(state_msg.encode_state(self.next_stamp, self.x_rest, self.names))
         self.next_stamp += PERIOD
+        self.published += 1
+
+    def settled(self) -> bool:
+        """Whether the node's last status accounts for every estimate published (answered,
+        stale, repeated, or before any set-point) and the probe holds every command it sent."""
+        d = self.diag
+        if "steps" not in d:
+            return False
+        accounted = sum(int(d[k]) for k in ("steps", "stale_estimates", "duplicate_estimates",
+                                            "waiting_for_reference"))
+        return accounted == self.published and len(self.commands) == int(d["steps"])
 
     def wait_matched(self, proc: NodeProcess) -> None:
         assert self.probe.wait_for_subscribers(self.estimates, timeout=START_TIMEOUT_S), proc.output
@@ -87,14 +99,20 @@ class _Harness:
         assert self.set_client.wait_for_service(timeout_sec=START_TIMEOUT_S), proc.output
 
     def first_command(self) -> float:
-        """Publish estimates until one is answered: the set-point and the estimate travel on
-        different topics, so the first estimates may arrive before the set-point."""
+        """Publish estimates until one is answered (the set-point and the estimate travel on
+        different topics, so the first estimates may arrive before the set-point), then wait
+        until every one published is decided and its command here: several may be out before
+        the first answer comes back, and the rest of the answers still on the way (a fresh
+        clone's quiet run, three workers: two arrived after a later estimate's status). Returns
+        the first command."""
         deadline = time.monotonic() + START_TIMEOUT_S
         while not self.commands and time.monotonic() < deadline:
             self._publish_estimate()
             self.probe.spin_until(lambda: bool(self.commands), 0.05)
         assert self.commands, "no command within the start timeout"
-        return self.commands[-1]
+        assert self.probe.spin_until(self.settled, START_TIMEOUT_S), \
+            (self.diag, self.published, len(self.commands))
+        return self.commands[0]
 
     def step(self) -> float:
         """Publish the next estimate and wait for its command."""
@@ -165,8 +183,8 @@ def test_stale_after_periods_takes_effect_when_changed():
         assert ok.successful, ok.reason
         before = len(h.commands)
         h._publish_estimate()    # as old, now beyond 10 periods
-        assert probe.spin_until(lambda: int(h.diag.get("stale_estimates", "0")) == 1,
-                                START_TIMEOUT_S), h.diag
+        assert probe.spin_until(lambda: h.settled() and int(h.diag["stale_estimates"]) == 1,
+                                START_TIMEOUT_S), (h.diag, h.published, len(h.commands))
         assert len(h.commands) == before, "a 100 s old estimate is stale at 10 periods"
 
 
