@@ -102,9 +102,8 @@ class _Harness:
         """Publish estimates until one is answered (the set-point and the estimate travel on
         different topics, so the first estimates may arrive before the set-point), then wait
         until every one published is decided and its command here: several may be out before
-        the first answer comes back, and the rest of the answers still on the way (a fresh
-        clone's quiet run, three workers: two arrived after a later estimate's status). Returns
-        the first command."""
+        the first answer comes back, and the rest of the answers still on the way, which a
+        later count would take for answers to later estimates. Returns the first command."""
         deadline = time.monotonic() + START_TIMEOUT_S
         while not self.commands and time.monotonic() < deadline:
             self._publish_estimate()

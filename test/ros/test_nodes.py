@@ -606,10 +606,9 @@ def test_realtime_sim_warns_of_a_missed_deadline_and_restarts_its_schedule(tmp_p
     # What the sim published is judged on a recording made as flexlink-bringup makes one beside
     # a real-time loop: recorder_node at SCHED_FIFO 10 below the loop. A normal-priority reader
     # is not a witness of the sim: a reliable writer keeps only its history (SAMPLE_DEPTH, 1 s at
-    # 1 kHz) for a reader that falls behind, and this test's own probe, beside three CPU-bound
-    # processes and two other pytest workers, once received nothing for 7.6 s of samples the sim
-    # did publish (its loop reported no miss then); with that probe as the witness the second
-    # after the stall held 74 samples. The probe below only waits on conditions.
+    # 1 kHz) for a reader that falls behind, so on a loaded machine such a reader can miss
+    # seconds of samples the sim did publish (docs/testing.md, rule 5). The probe below only
+    # waits on conditions.
     loop_priority = int(REALTIME_LOOP_ENV["FLEXLINK_RT_PRIORITY"])
     bag = tmp_path / "bag"
     # The real-time set-up, as for a real-time loop: the baseline (< 10 % overruns before the
@@ -622,8 +621,7 @@ def test_realtime_sim_warns_of_a_missed_deadline_and_restarts_its_schedule(tmp_p
         samples = []
         probe.node.create_subscription(
             JointState, topics.JOINT_STATES,
-            lambda m: samples.append(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec),
-            qos.SAMPLES)
+            lambda m: samples.append(header_stamp(m)), qos.SAMPLES)
         probe.node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
         diag = _diagnostics_listener(probe, "sim_node")
         assert probe.wait_ready("recorder_node", recorder.pid), recorder.output

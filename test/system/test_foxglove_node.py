@@ -264,8 +264,8 @@ def test_forwarded_samples_and_estimates_are_the_rigs_own_messages(live_run):
         # The newest message per tick, each message DDS delivered once: a message goes out
         # twice only where the rig published it twice. In lock-step the sim publishes a sample
         # again with its stamp when no command answers it in time (sim_node's re-publish
-        # policy), and the estimator answers that with its previous estimate: on a machine
-        # starting three test workers the first sample (t = 0) went out twice, both in the bag.
+        # policy), and the estimator answers that with its previous estimate: on a slow start
+        # the first sample (t = 0) can be forwarded twice, both copies in the bag.
         assert forwarded and all(recorded[p] >= n for p, n in sent.items()), \
             (topic, len(forwarded), sum(recorded.values()))
         decode = _decoder(channels[topic])
