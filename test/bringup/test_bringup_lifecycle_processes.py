@@ -26,7 +26,7 @@ from rosbags.highlevel import AnyReader
 
 from flexlink_bringup.supervisor import process_parent
 from flexlink_ros.lifecycle_client import LifecycleClient
-from support.ros_process import NodeProcess, RosProbe
+from support.ros_process import START_TIMEOUT_S, NodeProcess, RosProbe, ask_until_answered
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(300)]
 
@@ -50,10 +50,10 @@ RUN_S = 600.0
 
 def _state(probe: RosProbe, target: str) -> str:
     client = LifecycleClient(probe.node, target)
-    assert probe.spin_until(client.services_ready, 30), f"{target}'s lifecycle services"
-    future = client.state_async()
-    assert probe.spin_until(future.done, 30), f"{target}'s get_state"
-    return future.result().current_state.label
+    assert probe.spin_until(client.services_ready, START_TIMEOUT_S), f"{target}'s lifecycle services"
+    response = ask_until_answered(client.state_async, probe.spin_until)
+    assert response is not None, f"no answer to {target}'s get_state"
+    return response.current_state.label
 
 
 @pytest.mark.parametrize("stray_first", [True, False], ids=["stray-before", "stray-mid-run"])

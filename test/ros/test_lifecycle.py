@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from support.ros_process import START_TIMEOUT_S, NodeProcess, RosProbe
+from support.ros_process import START_TIMEOUT_S, NodeProcess, RosProbe, ask_until_answered
 
 pytestmark = pytest.mark.ros
 
@@ -65,7 +65,9 @@ def _change(probe, client, transition: str) -> bool:
 
 
 def _state(probe, client) -> str:
-    return _result(probe, client.state_async(), "get_state").current_state.label
+    response = ask_until_answered(client.state_async, probe.spin_until)
+    assert response is not None, "no answer to get_state"
+    return response.current_state.label
 
 
 def test_sim_node_lifecycle_from_a_plain_client_with_the_torque_at_each_state():
@@ -220,10 +222,16 @@ def test_hw_bridge_lifecycle_judged_on_what_the_device_received(tmp_path):
         wait_for(future.done, START_TIMEOUT_S, f"the answer to {transition}")
         return future.result().success
 
+    def within(done, seconds):       # the node spins on its own thread
+        try:
+            return bool(wait_for(done, seconds, "an answer"))
+        except AssertionError:
+            return False
+
     def state():
-        future = client.state_async()
-        wait_for(future.done, START_TIMEOUT_S, "the answer to get_state")
-        return future.result().current_state.label
+        response = ask_until_answered(client.state_async, within)
+        assert response is not None, f"no answer to get_state; the bridge said: {output()[-2000:]}"
+        return response.current_state.label
 
     try:
         wait_for(client.services_ready, START_TIMEOUT_S, "the bridge's lifecycle services")

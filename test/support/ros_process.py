@@ -282,6 +282,30 @@ class RosProbe:
 
 
 # ---------------------------------------------------------------- lock-step closed loop
+#: How long an idempotent service request (a query: ``get_state``) waits before it is asked
+#: again [s]. rmw_fastrtps drops a response it cannot deliver: the server waits at most 100 ms
+#: for the client's reply reader to match, and its discovery of a client it has just met can
+#: lag the client's discovery of it (services_ready) by more than that on a loaded machine; the
+#: response is never sent again. An answer, when it is not lost, is one loopback message once
+#: the server's process runs; a query asked again costs nothing, and any answer will do.
+QUERY_RETRY_S = 2.0
+
+
+def ask_until_answered(ask: Callable[[], object], wait: Callable[[Callable[[], bool], float], bool],
+                       timeout: float = START_TIMEOUT_S):
+    """The response to an idempotent request: ``ask()`` (a service call's future) again every
+    :data:`QUERY_RETRY_S` until one of the futures is done, waiting with ``wait(predicate,
+    seconds)`` (e.g. :meth:`RosProbe.spin_until`); None when none is answered within
+    ``timeout``. Never for a request that changes the server's state (``change_state``)."""
+    futures = []
+    deadline = time.monotonic() + timeout
+    while (left := deadline - time.monotonic()) > 0:
+        futures.append(ask())
+        if wait(lambda: any(f.done() for f in futures), min(QUERY_RETRY_S, left)):
+            return next(f for f in futures if f.done()).result()
+    return None
+
+
 def throttled(predicate: Callable[[], bool], period_s: float = 0.05) -> Callable[[], bool]:
     """``predicate`` evaluated at most every ``period_s``: spin_until calls it after every
     callback, and an O(n) check there makes the probe fall behind a 1 kHz loop."""
