@@ -18,13 +18,17 @@ CPU is the child's user + system time (``getrusage(RUSAGE_CHILDREN)`` around one
 ``--baseline-tree DIR`` measures a second source tree (for example ``git archive main | tar -x
 -C DIR``) in the same run, interleaved with this one, run by run, in a random order per round, so
 both see the same machine load; the report gives the ratio of the medians. Both trees run
-with ``PYTHONPATH=<tree>`` from a neutral directory, in this venv.
+with ``PYTHONPATH=<tree>`` from a neutral directory, in this venv. ``--baseline-env KEY=VALUE``
+instead measures this tree twice the same way: with ``KEY`` unset ("baseline") and set
+("this"), e.g. ``OPENBLAS_NUM_THREADS=1``, which ``flexlink-bringup`` gives its children.
 
 Example
 -------
     .venv/bin/python bench/bench_node_startup.py --runs 7
     .venv/bin/python bench/bench_node_startup.py --runs 7 --baseline-tree /tmp/main-tree \\
         --json bench/results/node_startup.json
+    .venv/bin/python bench/bench_node_startup.py --runs 9 --baseline-env OPENBLAS_NUM_THREADS=1 \\
+        --json bench/results/node_startup_single_threaded_blas.json
 """
 from __future__ import annotations
 
@@ -86,21 +90,32 @@ def main(argv=None) -> int:
     parser.add_argument("--modes", nargs="+", choices=("import", "help"), default=["import", "help"])
     parser.add_argument("--executables", nargs="+", choices=sorted(EXECUTABLES), default=list(EXECUTABLES))
     parser.add_argument("--baseline-tree", type=Path, help="a second source tree to measure alongside")
+    parser.add_argument("--baseline-env", metavar="KEY=VALUE",
+                        help="measure this tree with KEY set (this) and unset (baseline)")
     parser.add_argument("--json", type=Path, help="also write the results to this file")
     args = parser.parse_args(argv)
     if args.runs < 5:
         parser.error(f"--runs {args.runs}: a median needs at least 5 runs")
+    env = bench_env()
     trees = {"this": ROOT}
+    envs = {"this": env}
+    if args.baseline_tree is not None and args.baseline_env is not None:
+        parser.error("--baseline-tree and --baseline-env: one baseline at a time")
     if args.baseline_tree is not None:
         if not (args.baseline_tree / "flexlink_ros" / "__init__.py").is_file():
             parser.error(f"--baseline-tree {args.baseline_tree}: no flexlink source tree there")
-        trees["baseline"] = args.baseline_tree.resolve()
+        trees["baseline"], envs["baseline"] = args.baseline_tree.resolve(), env
+    if args.baseline_env is not None:
+        key, sep, value = args.baseline_env.partition("=")
+        if not sep or not key:
+            parser.error(f"--baseline-env {args.baseline_env!r}: expected KEY=VALUE")
+        without = {k: v for k, v in env.items() if k != key}
+        trees["baseline"], envs = ROOT, {"this": {**without, key: value}, "baseline": without}
 
     cases = {f"floor:{name}": code for name, code in FLOORS.items()}
     for mode in args.modes:
         for exe in args.executables:
             cases[f"{mode}:{exe}"] = _code(EXECUTABLES[exe], mode)
-    env = bench_env()
     samples = {(case, tree): ([], []) for case in cases for tree in trees}
     rng = random.Random(31)
     info = machine_info()
@@ -109,9 +124,9 @@ def main(argv=None) -> int:
             order = [(case, tree) for case in cases for tree in trees]
             rng.shuffle(order)
             for case, tree in order:
-                if case.startswith("floor:") and tree != "this":
-                    continue  # the floor does not depend on the tree
-                cpu, wall = _run_once(cases[case], trees[tree], env, cwd)
+                if case.startswith("floor:") and tree != "this" and args.baseline_env is None:
+                    continue  # the floor does not depend on the tree (it may on the environment)
+                cpu, wall = _run_once(cases[case], trees[tree], envs[tree], cwd)
                 samples[case, tree][0].append(cpu)
                 samples[case, tree][1].append(wall)
 
@@ -138,6 +153,7 @@ def main(argv=None) -> int:
     command = " ".join([".venv/bin/python", "bench/bench_node_startup.py", *(argv if argv is not None else sys.argv[1:])])
     result = {"bench": "node_startup", "command": command, "runs": args.runs, "machine": info,
               "load_at_end": os.getloadavg(), "trees": {k: str(v) for k, v in trees.items()},
+              "baseline_env": args.baseline_env,
               "rows": rows, "ratio_p50_this_over_baseline": ratios}
     emit_json(result)
     if args.json:

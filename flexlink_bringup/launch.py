@@ -36,17 +36,25 @@ def realtime_environment(system: SystemDescription) -> dict[str, str]:
 RECORDER_PRIORITY_BELOW_LOOP = 10
 
 
+#: Every child's BLAS (numpy's and scipy's OpenBLAS) in one thread, unless the caller's own
+#: environment sets it: OpenBLAS starts a thread per core at import, ~0.1 CPU s in every process
+#: that imports numpy (docs/performance.md, "Start-up"), for matrices of a few tens of rows that
+#: gain nothing from a second thread; on a 2-core machine that thread's core is the other loop
+#: process's.
+SINGLE_THREADED_BLAS = {"OPENBLAS_NUM_THREADS": "1"}
+
+
 def child_environment(name: str, system: SystemDescription) -> dict[str, str]:
-    """The environment added to child ``name``'s: the real-time set-up for the loop nodes, a
-    lower SCHED_FIFO priority (and nothing else) for the recorder, nothing for the others."""
+    """The environment added to child ``name``'s: :data:`SINGLE_THREADED_BLAS` for every child
+    (where the caller has not set it), and the real-time set-up for the loop nodes, a lower
+    SCHED_FIFO priority (and nothing else of it) for the recorder."""
     from flexlink_plant import realtime
-    env = realtime_environment(system)
+    env = {k: v for k, v in SINGLE_THREADED_BLAS.items() if k not in os.environ}
     if name in LOOP_NODES:
-        return env
-    if name == "recorder_node" and system.rt_priority:
-        return {realtime.PRIORITY_ENV:
-                str(max(1, system.rt_priority - RECORDER_PRIORITY_BELOW_LOOP))}
-    return {}
+        env.update(realtime_environment(system))
+    elif name == "recorder_node" and system.rt_priority:
+        env[realtime.PRIORITY_ENV] = str(max(1, system.rt_priority - RECORDER_PRIORITY_BELOW_LOOP))
+    return env
 
 
 def commands_for(nodes: list[NodeLaunch], system: SystemDescription,

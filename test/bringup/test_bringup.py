@@ -311,21 +311,25 @@ def test_bringup_marks_only_estimator_and_controllers_restartable(capsys):
     assert set(node_roles.RESTARTABLE) == {"estimator_node", "mpc_node", "lq_node", "controller_node"}
 
 
-def test_bringup_gives_the_real_time_set_up_to_the_loop_nodes_and_a_lower_priority_to_the_recorder(capsys):
+def test_bringup_gives_the_real_time_set_up_to_the_loop_nodes_and_a_lower_priority_to_the_recorder(
+        capsys, monkeypatch):
     """The plant, estimator and controller get the environment that node_main applies
     (test_realtime.py checks that a node does); the recorder gets SCHED_FIFO priority 10 below
     theirs and nothing else (a loaded machine must not starve it past the writers' history, and
-    it must never preempt a loop thread); the scenario player stays a normal process."""
+    it must never preempt a loop thread); the scenario player stays a normal process. Every
+    child runs its BLAS in one thread (OPENBLAS_NUM_THREADS=1), unless the caller set it."""
     from flexlink_bringup import bringup, node_roles
+    monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
     assert bringup.main(["--rt-priority", "40", "--cpu-dma-latency", "0", "--record", "/tmp/x",
                          "--dry-run"]) == 0
-    lines = [line for line in capsys.readouterr().out.splitlines() if "/" in line.split()[0]
-             or line.startswith("FLEXLINK_")]
+    lines = [line for line in capsys.readouterr().out.splitlines()
+             if any(w.endswith("_node") for w in line.split())]
     by_node = {next(w for w in line.split() if w.endswith("_node")).rsplit("/", 1)[-1]: line
                for line in lines}
     assert set(by_node) == {"scenario_node", "estimator_node", "mpc_node", "sim_node",
                             "recorder_node"}
     for name, line in by_node.items():
+        assert line.startswith("OPENBLAS_NUM_THREADS=1 "), line
         env = [w for w in line.split() if w.startswith("FLEXLINK_")]
         if name in node_roles.LOOP_NODES:
             assert env == ["FLEXLINK_RT_PRIORITY=40", "FLEXLINK_CPU_DMA_LATENCY_US=0"], line
@@ -336,6 +340,10 @@ def test_bringup_gives_the_real_time_set_up_to_the_loop_nodes_and_a_lower_priori
     # Without --rt-priority nobody gets a priority, the recorder included.
     assert bringup.main(["--record", "/tmp/x", "--dry-run"]) == 0
     assert "FLEXLINK_" not in capsys.readouterr().out
+    # The caller's own setting is the children's (inherited), not overridden.
+    monkeypatch.setenv("OPENBLAS_NUM_THREADS", "2")
+    assert bringup.main(["--record", "/tmp/x", "--dry-run"]) == 0
+    assert "OPENBLAS_NUM_THREADS" not in capsys.readouterr().out
 
 
 # ------------------------------------------------------------------------- the real system

@@ -63,7 +63,8 @@ def test_the_bring_up_accepts_the_defaults_file_as_shipped_and_sets_what_it_comm
                  ["--estimator", "ekf", "--lockstep", "--record", "/tmp/unused"]):
         assert main([*argv, "--params", str(CONFIG), "--dry-run"]) == 0, capsys.readouterr().err
         for line in capsys.readouterr().out.splitlines():
-            node = line.split(" ", 1)[0].rsplit("/", 1)[-1]
+            # the executable: the first word of the line after its environment
+            node = next((w for w in line.split() if w.endswith("_node")), "").rsplit("/", 1)[-1]
             if node in wired:
                 wired[node] |= set(re.findall(r"-p ([\w.]+):=", line)) - {"use_sim_time"}
     assert commented == wired
