@@ -281,7 +281,6 @@ class RosProbe:
         return False
 
 
-# ---------------------------------------------------------------- lock-step closed loop
 #: How long an idempotent service request (a query: ``get_state``) waits before it is asked
 #: again [s]. rmw_fastrtps drops a response it cannot deliver: the server waits at most 100 ms
 #: for the client's reply reader to match, and its discovery of a client it has just met can
@@ -306,6 +305,7 @@ def ask_until_answered(ask: Callable[[], object], wait: Callable[[Callable[[], b
     return None
 
 
+# ---------------------------------------------------------------- lock-step closed loop
 def throttled(predicate: Callable[[], bool], period_s: float = 0.05) -> Callable[[], bool]:
     """``predicate`` evaluated at most every ``period_s``: spin_until calls it after every
     callback, and an O(n) check there makes the probe fall behind a 1 kHz loop."""
