@@ -37,9 +37,9 @@ RECORDER_PRIORITY_BELOW_LOOP = 10
 
 
 #: Every child's BLAS (numpy's and scipy's OpenBLAS) in one thread, unless the caller's own
-#: environment sets it: each OpenBLAS starts a thread per core as it loads, 0.1-0.35 CPU s of a
-#: node's start-up (docs/performance.md, "One BLAS thread per node process"), for matrices of a
-#: few tens of rows that gain nothing from a second thread; on a 2-core machine that thread's
+#: environment sets it: each OpenBLAS starts a thread per core as it loads, a measurable part of
+#: a node's start-up (docs/performance.md, "One BLAS thread per node process"), for matrices of
+#: a few tens of rows that gain nothing from a second thread; on a 2-core machine that thread's
 #: core is the other loop process's.
 SINGLE_THREADED_BLAS = {"OPENBLAS_NUM_THREADS": "1"}
 

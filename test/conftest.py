@@ -38,7 +38,7 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
 os.environ.setdefault("MPLBACKEND", "Agg")
 # The nodes' BLAS in one thread, as flexlink-bringup starts them (launch.SINGLE_THREADED_BLAS),
-# for the nodes a test starts itself too: 0.1-0.35 CPU s less at each process's start.
+# for the nodes a test starts itself too: every process start pays for the threads otherwise.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 
