@@ -35,6 +35,14 @@ the bag then has every transition.
 
 No request waits for ever: one that the node's process neither answers nor works on (no CPU
 progress) for :data:`REQUEST_IDLE_S` fails the start, naming the node and the transition.
+An answer that is lost does not fail it: rmw_fastrtps drops a service response when the
+client's reply reader has not matched the server within 100 ms, and sends it never again (a
+server can discover a client it has just met after the client discovered it). So while a
+request is unanswered the node's ``get_state`` is asked every :data:`STATE_QUERY_S` (a query
+changes nothing, so asking again is safe; a ``change_state`` is never sent twice), and a node
+that reports the transition's goal state (``inactive`` after configure, ``active`` after
+activate) has taken it. A refusal leaves the node in its start state, so only its own answer
+(``success: false``) or the idle limit ends the start.
 
 Non-blocking: :meth:`LifecycleManager.ready` is the supervisor's readiness condition (asked
 every poll), and each call moves the transitions on. The clients live on the
@@ -45,12 +53,13 @@ from __future__ import annotations
 import os
 import threading
 import time
+from dataclasses import dataclass, field
 
 from flexlink_ros.lifecycle_client import LifecycleClient
 
 from .supervisor import ChildFailed, process_cpu_seconds, process_parent
 
-__all__ = ["LifecycleManager", "REQUEST_IDLE_S"]
+__all__ = ["LifecycleManager", "REQUEST_IDLE_S", "STATE_QUERY_S"]
 
 #: How long a request may go unanswered while the node's process makes no CPU progress [s]. A
 #: transition's step is computation (the MPC's QP build: CPU all along); its answer is one
@@ -58,6 +67,27 @@ __all__ = ["LifecycleManager", "REQUEST_IDLE_S"]
 #: the request: on a 2-core machine at load 15 a runnable process still gets ~1/8 of a core,
 #: i.e. the 50 ms of CPU counted as progress within ~0.4 s, far below this.
 REQUEST_IDLE_S = 10.0
+
+#: How often an unanswered request's node is asked its state [s] (module docstring): a lost
+#: answer is then found within this, and a node busy with the transition (the MPC's QP build,
+#: ~1 s of CPU) gets a handful of queries, each one message on the loopback.
+STATE_QUERY_S = 2.0
+
+#: The state a node is in once it took the transition.
+_GOAL_STATE = {"configure": "inactive", "activate": "active"}
+
+
+@dataclass
+class _Request:
+    """A transition asked of one node and not answered yet."""
+
+    transition: str
+    answer: object                  # the change_state future
+    pid: int
+    progress: list                  # [time, CPU seconds] when the process last made progress
+    sent: float                     # time.monotonic() of the request
+    query: object = None            # the latest get_state future, while one is out
+    queried: float = field(default=-float("inf"))
 
 
 def _our_child(pid: int) -> bool:
@@ -99,7 +129,7 @@ class LifecycleManager:
         for n in self.order:
             listener.watch_process(n)
         self.state = {n: "unconfigured" for n in self.order}
-        self._pending: dict = {}            # name -> (transition, future, pid, [time, cpu])
+        self._pending: dict = {}            # name -> its _Request
         self._pids: dict = {}               # name -> the pid of this run's process of it
         self._failure: ChildFailed | None = None
         self._lock = threading.Lock()
@@ -160,17 +190,20 @@ class LifecycleManager:
             raise self._failure
         for name in self.order:
             pid = self._own_process(name) if self.state[name] != "active" else None
-            pending = self._pending.get(name)
-            if pending is not None:
-                transition, future, pid, mark = pending
-                if not future.done():
-                    self._check_progress(name, transition, pid, mark)
-                    continue
+            request = self._pending.get(name)
+            if request is not None:
+                if not request.answer.done():
+                    if not self._state_shows_taken(name, request):
+                        self._check_progress(name, request)
+                        continue
+                else:
+                    response = (request.answer.result() if request.answer.exception() is None
+                                else None)
+                    if response is None or not response.success:
+                        self._fail(name, request.transition,
+                                   marker=f"lifecycle {request.transition} failed")
                 del self._pending[name]
-                response = future.result() if future.exception() is None else None
-                if response is None or not response.success:
-                    self._fail(name, transition, marker=f"lifecycle {transition} failed")
-                self.state[name] = "inactive" if transition == "configure" else "active"
+                self.state[name] = _GOAL_STATE[request.transition]
             elif (self.state[name] == "unconfigured" and pid is not None
                   and self._clients[name].services_ready() and self._recorded(name, pid)):
                 self._request(name, "configure", pid)
@@ -190,18 +223,35 @@ class LifecycleManager:
         readers = self._listener.process_values(name, pid).get("transition_event_readers", "")
         return f"{self._namespace.rstrip('/')}/{self._recorder}" in readers.split(",")
 
-    def _check_progress(self, name: str, transition: str, pid, mark: list) -> None:
+    def _state_shows_taken(self, name: str, request: _Request) -> bool:
+        """Whether ``name``'s ``get_state`` reports the goal state of its unanswered request
+        (module docstring); asks it again every STATE_QUERY_S while it does not."""
+        query = request.query
+        if query is not None and query.done():
+            request.query = None
+            response = query.result() if query.exception() is None else None
+            if (response is not None
+                    and response.current_state.label == _GOAL_STATE[request.transition]):
+                return True
+        now = time.monotonic()
+        if request.query is None and now - max(request.sent, request.queried) >= STATE_QUERY_S:
+            request.query, request.queried = self._clients[name].state_async(), now
+        return False
+
+    def _check_progress(self, name: str, request: _Request) -> None:
         """Fail if ``name``'s process neither answered nor computed for REQUEST_IDLE_S."""
-        now, cpu = time.monotonic(), process_cpu_seconds(pid)
+        now, cpu = time.monotonic(), process_cpu_seconds(request.pid)
+        mark = request.progress
         if cpu - mark[1] >= 0.05:
             mark[:] = [now, cpu]
         elif now - mark[0] > REQUEST_IDLE_S:
-            self._fail(name, transition, reason=(
-                f"no answer to its {transition} request from {self._targets[name]} (pid {pid}) "
-                f"while its process was idle for {REQUEST_IDLE_S:g} s"))
+            self._fail(name, request.transition, reason=(
+                f"no answer to its {request.transition} request from {self._targets[name]} "
+                f"(pid {request.pid}) while its process was idle for {REQUEST_IDLE_S:g} s"))
 
     def _request(self, name: str, transition: str, pid: int) -> None:
         self._pids[name] = pid
-        self._pending[name] = (transition, self._clients[name].change_async(transition), pid,
-                               [time.monotonic(), process_cpu_seconds(pid)])
+        now = time.monotonic()
+        self._pending[name] = _Request(transition, self._clients[name].change_async(transition),
+                                       pid, [now, process_cpu_seconds(pid)], now)
         self.state[name] = {"configure": "configuring", "activate": "activating"}[transition]

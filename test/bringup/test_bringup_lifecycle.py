@@ -46,6 +46,7 @@ class _Client:
 
     def __init__(self, log, name):
         self.name, self.log, self.up, self.futures = name, log, False, {}
+        self.queries = []           # get_state futures, apart from the log of transitions
 
     def services_ready(self):
         return self.up
@@ -55,10 +56,21 @@ class _Client:
         self.futures[transition] = Future()
         return self.futures[transition]
 
+    def state_async(self):
+        self.queries.append(Future())
+        return self.queries[-1]
+
 
 class _Answer:
     def __init__(self, success):
         self.success = success
+
+
+class _State:
+    """A GetState response: ``current_state.label``."""
+
+    def __init__(self, label):
+        self.current_state = type("State", (), {"label": label})()
 
 
 def _manager(names):
@@ -116,6 +128,39 @@ def test_a_refused_transition_fails_every_condition_naming_the_node():
             manager.ready(name, 1)
         assert failed.value.name == "estimator_node" and failed.value.what == "configure"
         assert failed.value.marker == "lifecycle configure failed"
+
+
+def test_a_lost_answer_is_found_from_the_nodes_state_and_the_start_goes_on(monkeypatch):
+    """rmw_fastrtps can drop a service response for good (lifecycle_manager's docstring). While
+    a request is unanswered, the node's get_state is asked every STATE_QUERY_S (0 here: every
+    poll): a state short of the goal, or a lost query, is asked again, and never a second
+    change_state; the goal state counts as the answer, for configure and for activate alike."""
+    import flexlink_bringup.lifecycle_manager as lifecycle_manager
+    monkeypatch.setattr(lifecycle_manager, "STATE_QUERY_S", 0.0)
+    manager, clients, log = _manager(("estimator_node", "lq_node"))
+    est, lq = clients["/rig1/estimator_node"], clients["/rig1/lq_node"]
+    est.up = lq.up = True
+    manager.ready("lq_node", 1)
+    lq.futures["configure"].set_result(_Answer(True))
+    assert manager.ready("estimator_node", 2) is None     # no answer from the estimator yet
+    assert len(est.queries) == 1 and lq.queries == []
+    manager.ready("estimator_node", 2)
+    assert len(est.queries) == 1                           # one query out at a time
+    est.queries[0].set_result(_State("unconfigured"))      # still configuring
+    manager.ready("estimator_node", 2)
+    est.queries[1].set_exception(RuntimeError("the query was lost too"))
+    manager.ready("estimator_node", 2)
+    assert len(est.queries) == 3 and manager.state["estimator_node"] == "configuring"
+    est.queries[2].set_result(_State("inactive"))          # configured; its answer was lost
+    manager.ready("estimator_node", 2)
+    assert log[-1] == (est.name, "activate") and manager.state["estimator_node"] == "activating"
+    assert manager.ready("estimator_node", 2) is None
+    est.queries[-1].set_result(_State("active"))
+    assert manager.ready("estimator_node", 2) == {"pid": "2"}
+    assert log[-1] == (lq.name, "activate")               # the next node, in the order
+    assert log.count((est.name, "configure")) == 1 and log.count((est.name, "activate")) == 1
+    est.futures["configure"].set_result(_Answer(True))     # a late answer changes nothing
+    assert manager.ready("estimator_node", 2) == {"pid": "2"}
 
 
 def test_a_node_of_the_same_name_from_another_process_fails_the_start_before_any_request():
