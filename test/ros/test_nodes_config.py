@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from support.ros_process import NodeProcess, RosProbe
+from support.ros_process import VENV_BIN, NodeProcess, RosProbe
 
 CONFIG = Path(__file__).resolve().parents[2] / "config" / "nodes_default.yaml"
 
@@ -90,15 +90,29 @@ ROS_NODES = ("sim_node", "estimator_node", "mpc_node", "lq_node", "scenario_node
 
 @pytest.fixture(scope="module")
 def help_outputs():
-    """``{node: (exit status, output)}`` of ``<node> --help`` for every node, all run at once
-    (each is one short process that starts no node; they do not talk to each other)."""
-    procs = {node: NodeProcess([node, "--help"]) for node in ROS_NODES}
+    """``{node: (exit status, stdout, stderr)}`` of ``<node> --help`` for every node, all run at
+    once (each is one short process that starts no node; they do not talk to each other).
+
+    Apart: the help is the executable's stdout, while the middleware logs on stderr. Building
+    the node to read its parameters creates a DDS participant, and a dozen created at once in
+    one domain contend for Fast DDS's shared-memory port locks; on a loaded machine one waited
+    past Fast DDS's 2 s lock timeout and logged "[RTPS_TRANSPORT_SHM Error] Failed init_port
+    ...: open_and_lock_file failed" before the help (Fast DDS then goes on with the port)."""
+    import subprocess
+    procs = {node: subprocess.Popen([str(VENV_BIN / node), "--help"], stdout=subprocess.PIPE,
+                                    stderr=subprocess.PIPE, text=True)
+             for node in ROS_NODES}
     try:
-        return {node: (proc.wait(60), proc.output) for node, proc in procs.items()}
+        out = {}
+        for node, proc in procs.items():
+            stdout, stderr = proc.communicate(timeout=60)
+            out[node] = (proc.returncode, stdout, stderr)
+        return out
     finally:
         for proc in procs.values():
             if proc.poll() is None:
-                proc.stop()
+                proc.kill()
+                proc.wait()
 
 
 @pytest.mark.ros
@@ -108,14 +122,15 @@ def test_every_node_answers_help_with_its_parameters_without_starting(node, help
     from flexlink_ros.node_main import node_parameters
     specs = node_parameters(node_class(node))
     assert specs, f"{node} declares no parameters?"
-    code, out = help_outputs[node]
-    assert code == 0, out
-    assert out.startswith(f"usage: {node}"), out
+    code, out, err = help_outputs[node]
+    assert code == 0, out + err
+    assert out.startswith(f"usage: {node}"), out + err
     for spec in specs:
         assert f"  {spec.name} (" in out, (spec.name, out)
         assert ("read-only" if spec.read_only else "writable at run time") in out
     # Nothing started: no node logged (a started node logs through rcl: "[INFO] [...]").
-    assert "[INFO]" not in out and "Traceback" not in out, out
+    for text in (out, err):
+        assert "[INFO]" not in text and "Traceback" not in text, out + err
 
 
 def test_help_lists_what_the_module_declares():
