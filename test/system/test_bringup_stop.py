@@ -220,8 +220,11 @@ def test_a_node_configuration_error_fails_the_bringup_within_10_s_naming_the_nod
                       "--record", str(tmp_path / "runs")]) as run:
         assert run.wait_for_output(f"[bringup] started {node}", RUN_TIMEOUT_S), run.output
         started = time.monotonic()
-        assert run.wait_for_line(lambda l: l.startswith(f"[{node}] ") and "error" in l.lower(),
-                                 RUN_TIMEOUT_S), run.output[-4000:]
+        # The node's own message, not any line of the node's with "error" in it: the
+        # middleware can log one first (Fast DDS's "[RTPS_TRANSPORT_SHM Error] Failed
+        # init_port ..." when participants start at once on a loaded machine).
+        assert run.wait_for_line(lambda l: l.startswith(f"[{node}] ") and "error" in l.lower()
+                                 and message in l, RUN_TIMEOUT_S), run.output[-4000:]
         said = time.monotonic()
         line = run.wait_for_line(lambda l: l.startswith(f"[bringup] {node} {named_as}"),
                                  RUN_TIMEOUT_S)
