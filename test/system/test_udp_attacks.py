@@ -18,6 +18,7 @@ Each is judged on what the device received and applied (the emulator's command a
 and on what the bridge published (joint_states in a test node).
 """
 import bisect
+import math
 import signal
 import socket
 import struct
@@ -230,8 +231,20 @@ def test_replayed_samples_within_a_session_are_never_published(tmp_path, monkeyp
     assert steps and all(e["applied"] <= STALE for e in steps)
 
 
+#: The soft limits of the re-zeroing test [rad]. The device restarts wherever the swinging link
+#: is, at most the peak of its step response to 1 N m: twice the static 7 deg, 13.3 deg
+#: measured (a restart handled late at load ~20 came at 12.9 deg). Then, at zero torque, the
+#: lightly damped link swings about its true rest through as much again on the other side, and
+#: the restarted device, zeroed where it restarted, reads up to 2 x 13.3 = 26.6 deg, past the
+#: default 25 deg (which latched a soft-limit stop before the reset_estop under test). 45 deg
+#: leaves a margin; the limits are not what this test is about.
+RESTART_SOFT_LIMIT_RAD = math.radians(45.0)
+
+
 def test_a_re_zeroing_restart_latches_until_the_operator_re_homes(tmp_path, monkeypatch):
     log, emu, port, bridge = real_time_rig(tmp_path, monkeypatch, device_silence_latch=10.0,
+                                           position_min=-RESTART_SOFT_LIMIT_RAD,
+                                           position_max=RESTART_SOFT_LIMIT_RAD,
                                            **{"diagnostic_updater.period": 0.1})
     node = BridgeTestNode("attack_restart")
     # 1 N m moves the hanging link's equilibrium about 7 deg out (0.3 N m: 2 deg, measured).
