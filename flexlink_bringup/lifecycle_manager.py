@@ -53,7 +53,7 @@ from __future__ import annotations
 import os
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from flexlink_ros.lifecycle_client import LifecycleClient
 
@@ -85,9 +85,8 @@ class _Request:
     answer: object                  # the change_state future
     pid: int
     progress: list                  # [time, CPU seconds] when the process last made progress
-    sent: float                     # time.monotonic() of the request
+    queried: float                  # time.monotonic() of the request, then of the latest query
     query: object = None            # the latest get_state future, while one is out
-    queried: float = field(default=-float("inf"))
 
 
 def _our_child(pid: int) -> bool:
@@ -234,7 +233,7 @@ class LifecycleManager:
                     and response.current_state.label == _GOAL_STATE[request.transition]):
                 return True
         now = time.monotonic()
-        if request.query is None and now - max(request.sent, request.queried) >= STATE_QUERY_S:
+        if request.query is None and now - request.queried >= STATE_QUERY_S:
             request.query, request.queried = self._clients[name].state_async(), now
         return False
 

@@ -68,8 +68,8 @@ class RunStatus:
 
 def _yaml_c():
     """PyYAML's safe loader and dumper in C (libyaml, in PyYAML's wheels), else its pure ones:
-    the same mappings, and a bag's metadata.yaml (~20 kB, a QoS list per topic) in a tenth of
-    the time (~6 ms against ~55 ms to load, measured on a recorded test1 run)."""
+    the same mappings, and a bag's metadata.yaml (a QoS list per topic) is read back by every
+    report and test of a run (docs/performance.md, "Reading a recorded run back")."""
     import yaml
     return (yaml, getattr(yaml, "CSafeLoader", yaml.SafeLoader),
             getattr(yaml, "CSafeDumper", yaml.SafeDumper))

@@ -95,8 +95,8 @@ def help_outputs():
 
     Apart: the help is the executable's stdout, while the middleware logs on stderr. Building
     the node to read its parameters creates a DDS participant, and a dozen created at once in
-    one domain contend for Fast DDS's shared-memory port locks; on a loaded machine one waited
-    past Fast DDS's 2 s lock timeout and logged "[RTPS_TRANSPORT_SHM Error] Failed init_port
+    one domain contend for Fast DDS's shared-memory port locks; on a loaded machine one can wait
+    past Fast DDS's 2 s lock timeout and log "[RTPS_TRANSPORT_SHM Error] Failed init_port
     ...: open_and_lock_file failed" before the help (Fast DDS then goes on with the port)."""
     import subprocess
     procs = {node: subprocess.Popen([str(VENV_BIN / node), "--help"], stdout=subprocess.PIPE,

@@ -233,10 +233,10 @@ def test_replayed_samples_within_a_session_are_never_published(tmp_path, monkeyp
 
 #: The soft limits of the re-zeroing test [rad]. The device restarts wherever the swinging link
 #: is, at most the peak of its step response to 1 N m: twice the static 7 deg, 13.3 deg
-#: measured (a restart handled late at load ~20 came at 12.9 deg). Then, at zero torque, the
+#: in the emulator's log (a restart handled late comes near it). Then, at zero torque, the
 #: lightly damped link swings about its true rest through as much again on the other side, and
 #: the restarted device, zeroed where it restarted, reads up to 2 x 13.3 = 26.6 deg, past the
-#: default 25 deg (which latched a soft-limit stop before the reset_estop under test). 45 deg
+#: default 25 deg (which would latch a soft-limit stop before the reset_estop under test). 45 deg
 #: leaves a margin; the limits are not what this test is about.
 RESTART_SOFT_LIMIT_RAD = math.radians(45.0)
 
