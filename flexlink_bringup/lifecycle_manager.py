@@ -39,7 +39,8 @@ An answer that is lost does not fail it: rmw_fastrtps drops a service response w
 client's reply reader has not matched the server within 100 ms, and sends it never again (a
 server can discover a client it has just met after the client discovered it). So while a
 request is unanswered the node's ``get_state`` is asked every :data:`STATE_QUERY_S` (a query
-changes nothing, so asking again is safe; a ``change_state`` is never sent twice), and a node
+changes nothing, so asking again is safe, and a query unanswered by then is asked anew; a
+``change_state`` is never sent twice), and a node
 that reports the transition's goal state (``inactive`` after configure, ``active`` after
 activate) has taken it. A refusal leaves the node in its start state, so only its own answer
 (``success: false``) or the idle limit ends the start.
@@ -224,7 +225,9 @@ class LifecycleManager:
 
     def _state_shows_taken(self, name: str, request: _Request) -> bool:
         """Whether ``name``'s ``get_state`` reports the goal state of its unanswered request
-        (module docstring); asks it again every STATE_QUERY_S while it does not."""
+        (module docstring); asks it again every STATE_QUERY_S while it does not. A query
+        still unanswered then is taken for lost (its answer can be dropped like any other)
+        and replaced, so one query is out at a time."""
         query = request.query
         if query is not None and query.done():
             request.query = None
@@ -233,7 +236,9 @@ class LifecycleManager:
                     and response.current_state.label == _GOAL_STATE[request.transition]):
                 return True
         now = time.monotonic()
-        if request.query is None and now - request.queried >= STATE_QUERY_S:
+        if now - request.queried >= STATE_QUERY_S:
+            if request.query is not None:
+                self._clients[name].forget(request.query)
             request.query, request.queried = self._clients[name].state_async(), now
         return False
 

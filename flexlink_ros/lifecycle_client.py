@@ -48,3 +48,8 @@ class LifecycleClient:
         """A future of the ``GetState`` response (``current_state.label``)."""
         from lifecycle_msgs.srv import GetState
         return self._get.call_async(GetState.Request())
+
+    def forget(self, future) -> None:
+        """Stop waiting for the answer of ``future`` (from :meth:`state_async`): the client
+        drops its record of the request, so an answer that was lost leaves nothing behind."""
+        self._get.remove_pending_request(future)

@@ -47,6 +47,7 @@ class _Client:
     def __init__(self, log, name):
         self.name, self.log, self.up, self.futures = name, log, False, {}
         self.queries = []           # get_state futures, apart from the log of transitions
+        self.forgotten = []         # the queries the manager gave up on
 
     def services_ready(self):
         return self.up
@@ -59,6 +60,9 @@ class _Client:
     def state_async(self):
         self.queries.append(Future())
         return self.queries[-1]
+
+    def forget(self, future):
+        self.forgotten.append(future)
 
 
 class _Answer:
@@ -132,29 +136,49 @@ def test_a_refused_transition_fails_every_condition_naming_the_node():
 
 def test_a_lost_answer_is_found_from_the_nodes_state_and_the_start_goes_on(monkeypatch):
     """rmw_fastrtps can drop a service response for good (lifecycle_manager's docstring). While
-    a request is unanswered, the node's get_state is asked every STATE_QUERY_S (0 here: every
-    poll): a state short of the goal, or a lost query, is asked again, and never a second
-    change_state; the goal state counts as the answer, for configure and for activate alike."""
+    a request is unanswered, the node's get_state is asked every STATE_QUERY_S (on the
+    manager's clock, set by the test here): a state short of the goal, or a query that failed
+    or is still unanswered by then (lost too), is asked again, one query out at a time, and
+    never a second change_state; the goal state counts as the answer, for configure and for
+    activate alike."""
+    import types
+
     import flexlink_bringup.lifecycle_manager as lifecycle_manager
-    monkeypatch.setattr(lifecycle_manager, "STATE_QUERY_S", 0.0)
+    clock = [0.0]
+    monkeypatch.setattr(lifecycle_manager, "time", types.SimpleNamespace(monotonic=lambda: clock[0]))
+    every = lifecycle_manager.STATE_QUERY_S
     manager, clients, log = _manager(("estimator_node", "lq_node"))
     est, lq = clients["/rig1/estimator_node"], clients["/rig1/lq_node"]
     est.up = lq.up = True
     manager.ready("lq_node", 1)
     lq.futures["configure"].set_result(_Answer(True))
     assert manager.ready("estimator_node", 2) is None     # no answer from the estimator yet
+    assert est.queries == [] and lq.queries == []          # none before STATE_QUERY_S
+    clock[0] = every
+    manager.ready("estimator_node", 2)
     assert len(est.queries) == 1 and lq.queries == []
+    clock[0] = 1.5 * every
     manager.ready("estimator_node", 2)
     assert len(est.queries) == 1                           # one query out at a time
     est.queries[0].set_result(_State("unconfigured"))      # still configuring
     manager.ready("estimator_node", 2)
-    est.queries[1].set_exception(RuntimeError("the query was lost too"))
+    assert len(est.queries) == 1                           # asked again only STATE_QUERY_S on
+    clock[0] = 2 * every
     manager.ready("estimator_node", 2)
-    assert len(est.queries) == 3 and manager.state["estimator_node"] == "configuring"
-    est.queries[2].set_result(_State("inactive"))          # configured; its answer was lost
+    est.queries[1].set_exception(RuntimeError("the query failed"))
+    clock[0] = 3 * every
+    manager.ready("estimator_node", 2)
+    assert len(est.queries) == 3 and est.forgotten == []
+    clock[0] = 4 * every                                   # its answer never came: lost
+    manager.ready("estimator_node", 2)
+    assert len(est.queries) == 4 and est.forgotten == [est.queries[2]]
+    assert manager.state["estimator_node"] == "configuring"
+    est.queries[3].set_result(_State("inactive"))          # configured; its answer was lost
     manager.ready("estimator_node", 2)
     assert log[-1] == (est.name, "activate") and manager.state["estimator_node"] == "activating"
     assert manager.ready("estimator_node", 2) is None
+    clock[0] = 5 * every
+    manager.ready("estimator_node", 2)
     est.queries[-1].set_result(_State("active"))
     assert manager.ready("estimator_node", 2) == {"pid": "2"}
     assert log[-1] == (lq.name, "activate")               # the next node, in the order

@@ -10,6 +10,10 @@
 - Every managed node's transitions are in a ``--record`` bag, from the first: the recorder
   subscribes their ``transition_event`` at its start and the manager configures a node only once
   that subscription is in the graph (the events are volatile).
+- A node whose ``change_state`` answers never arrive (a response the middleware dropped), nor
+  the answer to the first ``get_state`` after each: the manager finds each transition taken
+  from a later ``get_state`` and the start goes on, without asking for a transition twice. The peer (test/support/silent_lifecycle_peer.py) is a
+  real process written from the lifecycle services' contract, not from flexlink's node.
 
 The stand-in-client tests of the manager's order and refusals: test_bringup_lifecycle.py.
 """
@@ -17,6 +21,7 @@ from __future__ import annotations
 
 import os
 import re
+import sys
 import time
 from contextlib import ExitStack
 from pathlib import Path
@@ -136,3 +141,44 @@ def test_a_recorded_bringup_has_every_managed_nodes_transitions_in_order(tmp_pat
         # follow from "active" (deactivate, shutdown).
         assert seen[:4] == CONFIGURE_ACTIVATE, (topic, seen)
         assert all(start not in ("unconfigured", "configuring") for start, _ in seen[4:]), seen
+
+
+PEER = Path(__file__).resolve().parents[1] / "support" / "silent_lifecycle_peer.py"
+
+
+def test_a_node_whose_transition_answers_never_come_is_configured_and_activated_from_its_state():
+    """The manager, as the bring-up runs it (its listener, the real clients), against a peer
+    that takes configure and activate at once and never answers them, nor the first get_state
+    after each: the node is active and its ~/ready arrives, each transition asked exactly once
+    and found through the get_state asked after the lost one (the peer, idle while it holds
+    the answers, would otherwise fail the start after REQUEST_IDLE_S)."""
+    from flexlink_bringup.lifecycle_manager import REQUEST_IDLE_S, LifecycleManager
+    from flexlink_ros.readiness import ReadinessListener
+    namespace, name = f"lost_answers_{os.getpid()}", "sim_node"
+    with NodeProcess([sys.executable, str(PEER), name, namespace]) as peer:
+        assert peer.wait_for_output("peer up"), peer.output
+        pid = peer.proc.pid
+        with ReadinessListener(namespace) as listener:
+            listener.watch(name)    # as the bring-up does for each node it waits for
+            manager = LifecycleManager(listener, [name], ours=lambda p: p == pid)
+            # The supervisor's poll (every 0.05 s, its default poll_s): each ready() moves the
+            # transitions on, and raises ChildFailed if the start fails, as it did before the
+            # manager asked get_state: no answer while the peer idled for REQUEST_IDLE_S. The
+            # bound covers discovery (START_TIMEOUT_S) and, per transition, the idle limit.
+            deadline = time.monotonic() + START_TIMEOUT_S + 2 * REQUEST_IDLE_S
+            status = None
+            while status is None and time.monotonic() < deadline:
+                status = manager.ready(name, pid)
+                time.sleep(0.05)
+            state = dict(manager.state)
+        peer_output = peer.output
+    assert status is not None and state == {name: "active"}, (state, peer_output[-2000:])
+    assert status["pid"] == str(pid)
+    requests = [line for line in peer_output.splitlines() if line.startswith(("change_state",
+                                                                                "get_state"))]
+    # each transition asked once; its first query lost too, so asked again, and answered
+    changes = [line for line in requests if line.startswith("change_state")]
+    assert changes == ["change_state configure", "change_state activate"], peer_output[-2000:]
+    for transition in ("configure", "activate"):
+        after = requests[requests.index(f"change_state {transition}") + 1:]
+        assert after[:2] == ["get_state held", "get_state"], (transition, requests)
