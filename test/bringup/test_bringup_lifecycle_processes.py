@@ -12,8 +12,9 @@
   that subscription is in the graph (the events are volatile).
 - A node whose ``change_state`` answers never arrive (a response the middleware dropped), nor
   the answer to the first ``get_state`` after each: the manager finds each transition taken
-  from a later ``get_state`` and the start goes on, without asking for a transition twice. The peer (test/support/silent_lifecycle_peer.py) is a
-  real process written from the lifecycle services' contract, not from flexlink's node.
+  from a later ``get_state`` and the start goes on, without asking for a transition twice.
+  The peer (test/support/silent_lifecycle_peer.py) is a real process written from the
+  lifecycle services' contract, not from flexlink's node.
 
 The stand-in-client tests of the manager's order and refusals: test_bringup_lifecycle.py.
 """
