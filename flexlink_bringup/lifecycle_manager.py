@@ -41,8 +41,9 @@ server can discover a client it has just met after the client discovered it). So
 request is unanswered the node's ``get_state`` is asked every :data:`STATE_QUERY_S` (a query
 changes nothing, so asking again is safe, and a query unanswered by then is asked anew; a
 ``change_state`` is never sent twice), and a node that reports the transition's goal state
-(``inactive`` after configure, ``active`` after activate) has taken it. A refusal leaves the node in its start state, so only its own answer
-(``success: false``) or the idle limit ends the start.
+(``inactive`` after configure, ``active`` after activate) has taken it. A refusal leaves the
+node in its start state, so only its own answer (``success: false``) or the idle limit ends
+the start.
 
 Non-blocking: :meth:`LifecycleManager.ready` is the supervisor's readiness condition (asked
 every poll), and each call moves the transitions on. The clients live on the

@@ -12,7 +12,8 @@ _PARENT = r"""
 import subprocess, sys
 spin = "import time\nt = time.process_time()\nwhile time.process_time() - t < 0.3: pass"
 subprocess.run([sys.executable, "-c", spin], check=True)
-killed = subprocess.Popen([sys.executable, "-c", "import os, signal; os.kill(os.getpid(), signal.SIGKILL)"])
+suicide = "import os, signal; os.kill(os.getpid(), signal.SIGKILL)"
+killed = subprocess.Popen([sys.executable, "-c", suicide])
 killed.wait()
 """
 
@@ -20,8 +21,9 @@ killed.wait()
 def test_each_python_process_is_logged_once_with_its_own_cpu_and_a_killed_one_is_not(tmp_path):
     out = tmp_path / "r.json"
     log = tmp_path / "p.jsonl"
-    run = subprocess.run([sys.executable, str(BENCH), "--log", str(log), "--json", str(out), "--",
-                          sys.executable, "-c", _PARENT], capture_output=True, text=True, timeout=120)
+    run = subprocess.run([sys.executable, str(BENCH), "--log", str(log), "--json", str(out),
+                          "--", sys.executable, "-c", _PARENT],
+                         capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stderr
     rows = [json.loads(line) for line in log.read_text().splitlines()]
     # the parent and the spinning child; the SIGKILLed child ran no exit hook

@@ -145,7 +145,8 @@ def test_a_lost_answer_is_found_from_the_nodes_state_and_the_start_goes_on(monke
 
     import flexlink_bringup.lifecycle_manager as lifecycle_manager
     clock = [0.0]
-    monkeypatch.setattr(lifecycle_manager, "time", types.SimpleNamespace(monotonic=lambda: clock[0]))
+    monkeypatch.setattr(lifecycle_manager, "time",
+                        types.SimpleNamespace(monotonic=lambda: clock[0]))
     every = lifecycle_manager.STATE_QUERY_S
     manager, clients, log = _manager(("estimator_node", "lq_node"))
     est, lq = clients["/rig1/estimator_node"], clients["/rig1/lq_node"]

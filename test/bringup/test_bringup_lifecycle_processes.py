@@ -163,9 +163,9 @@ def test_a_node_whose_transition_answers_never_come_is_configured_and_activated_
             listener.watch(name)    # as the bring-up does for each node it waits for
             manager = LifecycleManager(listener, [name], ours=lambda p: p == pid)
             # The supervisor's poll (every 0.05 s, its default poll_s): each ready() moves the
-            # transitions on, and raises ChildFailed if the start fails, as it did before the
-            # manager asked get_state: no answer while the peer idled for REQUEST_IDLE_S. The
-            # bound covers discovery (START_TIMEOUT_S) and, per transition, the idle limit.
+            # transitions on, and raises ChildFailed if the start fails (a request neither
+            # answered nor found taken while the peer idles for REQUEST_IDLE_S). The bound
+            # covers discovery (START_TIMEOUT_S) and, per transition, the idle limit.
             deadline = time.monotonic() + START_TIMEOUT_S + 2 * REQUEST_IDLE_S
             status = None
             while status is None and time.monotonic() < deadline:
