@@ -29,6 +29,8 @@ Example
         --json bench/results/node_startup.json
     .venv/bin/python bench/bench_node_startup.py --runs 9 --baseline-env OPENBLAS_NUM_THREADS=1 \\
         --json bench/results/node_startup_single_threaded_blas.json
+    .venv/bin/python bench/bench_node_startup.py --runs 9 --modes loop \\
+        --baseline-env FLEXLINK_KERNELS=jit --json bench/results/node_startup_kernels_ahead_of_time.json
 """
 from __future__ import annotations
 
@@ -60,6 +62,9 @@ EXECUTABLES = {
     "flexlink-bringup": "flexlink_bringup.bringup:main",
 }
 FLOORS = {"python": "pass", "rclpy.node": "import rclpy.node"}
+#: The ``loop`` mode's case: the loop nodes' parts, built and run for their first samples.
+LOOP = ("import flexlink; flexlink.simulate('test1', controller='mpc', estimator='kalman', "
+        "duration_s=0.6, progress=False)")
 
 
 def _code(target: str, mode: str) -> str:
@@ -87,7 +92,8 @@ def _run_once(code: str, tree: Path, env: dict, cwd: str) -> tuple[float, float]
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--runs", type=int, default=7, help="fresh processes per case and tree (>= 5)")
-    parser.add_argument("--modes", nargs="+", choices=("import", "help"), default=["import", "help"])
+    parser.add_argument("--modes", nargs="+", choices=("import", "help", "loop"),
+                        default=["import", "help"])
     parser.add_argument("--executables", nargs="+", choices=sorted(EXECUTABLES), default=list(EXECUTABLES))
     parser.add_argument("--baseline-tree", type=Path, help="a second source tree to measure alongside")
     parser.add_argument("--baseline-env", metavar="KEY=VALUE",
@@ -114,6 +120,9 @@ def main(argv=None) -> int:
 
     cases = {f"floor:{name}": code for name, code in FLOORS.items()}
     for mode in args.modes:
+        if mode == "loop":
+            cases["loop:sim+kalman+mpc"] = LOOP
+            continue
         for exe in args.executables:
             cases[f"{mode}:{exe}"] = _code(EXECUTABLES[exe], mode)
     samples = {(case, tree): ([], []) for case in cases for tree in trees}

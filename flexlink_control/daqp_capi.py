@@ -20,9 +20,8 @@ import importlib.metadata
 from ctypes import POINTER, c_double, c_int, c_void_p
 
 import numpy as np
-from llvmlite import ir
-from numba import types as nbtypes
-from numba.extending import intrinsic
+
+from flexlink_common.kernels import deferred
 
 __all__ = ["SUPPORTED_VERSION", "DAQPVersionError", "DAQPProblem", "DAQPSettings",
            "DAQPResult", "DAQPWorkspace", "CLibrary", "CWorkspace", "load", "call_update_ldp",
@@ -278,44 +277,61 @@ class CWorkspace:
         self.close()
 
 
-def _as_int(context, builder, value, fromty, bits):
-    return context.cast(builder, value, fromty, getattr(nbtypes, f"int{bits}"))
-
-
 # Calls through a function address given as an integer argument. Numba can call a ctypes
 # function object directly, but then the kernel embeds the address as a "dynamic global" and
 # cannot be cached (every process would compile it again); an address passed as an argument
 # keeps the kernel cacheable. On x86-64 and aarch64 a pointer is passed like a 64-bit integer.
-@intrinsic
-def call_update_ldp(typingctx, fn_address, mask, work_address, problem_address):
+# Both are numba intrinsics, made (importing numba) only when numba compiles a kernel that calls
+# them: a process running the kernels ahead of time never imports numba (flexlink_common.kernels).
+def _as_int(context, builder, value, fromty, bits):
+    from numba import types as nbtypes
+    return context.cast(builder, value, fromty, getattr(nbtypes, f"int{bits}"))
+
+
+@deferred
+def call_update_ldp():
     """``daqp_update_ldp(mask, work, qp)`` from compiled code; returns its int flag."""
-    sig = nbtypes.int32(fn_address, mask, work_address, problem_address)
+    from llvmlite import ir
+    from numba import types as nbtypes
+    from numba.extending import intrinsic
 
-    def codegen(context, builder, signature, args):
-        i32, vp = ir.IntType(32), ir.IntType(8).as_pointer()
-        fn_t = ir.FunctionType(i32, [i32, vp, vp])
-        a = signature.args
-        fn = builder.inttoptr(_as_int(context, builder, args[0], a[0], 64), fn_t.as_pointer())
-        work = builder.inttoptr(_as_int(context, builder, args[2], a[2], 64), vp)
-        qp = builder.inttoptr(_as_int(context, builder, args[3], a[3], 64), vp)
-        return builder.call(fn, [_as_int(context, builder, args[1], a[1], 32), work, qp])
+    @intrinsic
+    def call_update_ldp(typingctx, fn_address, mask, work_address, problem_address):
+        sig = nbtypes.int32(fn_address, mask, work_address, problem_address)
 
-    return sig, codegen
+        def codegen(context, builder, signature, args):
+            i32, vp = ir.IntType(32), ir.IntType(8).as_pointer()
+            fn_t = ir.FunctionType(i32, [i32, vp, vp])
+            a = signature.args
+            fn = builder.inttoptr(_as_int(context, builder, args[0], a[0], 64), fn_t.as_pointer())
+            work = builder.inttoptr(_as_int(context, builder, args[2], a[2], 64), vp)
+            qp = builder.inttoptr(_as_int(context, builder, args[3], a[3], 64), vp)
+            return builder.call(fn, [_as_int(context, builder, args[1], a[1], 32), work, qp])
+
+        return sig, codegen
+    return call_update_ldp
 
 
-@intrinsic
-def call_solve(typingctx, fn_address, result_address, work_address):
+@deferred
+def call_solve():
     """``daqp_solve(res, work)`` from compiled code."""
-    sig = nbtypes.none(fn_address, result_address, work_address)
+    from llvmlite import ir
+    from numba import types as nbtypes
+    from numba.extending import intrinsic
 
-    def codegen(context, builder, signature, args):
-        vp = ir.IntType(8).as_pointer()
-        fn_t = ir.FunctionType(ir.VoidType(), [vp, vp])
-        a = signature.args
-        fn = builder.inttoptr(_as_int(context, builder, args[0], a[0], 64), fn_t.as_pointer())
-        res = builder.inttoptr(_as_int(context, builder, args[1], a[1], 64), vp)
-        work = builder.inttoptr(_as_int(context, builder, args[2], a[2], 64), vp)
-        builder.call(fn, [res, work])
-        return context.get_dummy_value()
+    @intrinsic
+    def call_solve(typingctx, fn_address, result_address, work_address):
+        sig = nbtypes.none(fn_address, result_address, work_address)
 
-    return sig, codegen
+        def codegen(context, builder, signature, args):
+            vp = ir.IntType(8).as_pointer()
+            fn_t = ir.FunctionType(ir.VoidType(), [vp, vp])
+            a = signature.args
+            fn = builder.inttoptr(_as_int(context, builder, args[0], a[0], 64), fn_t.as_pointer())
+            res = builder.inttoptr(_as_int(context, builder, args[1], a[1], 64), vp)
+            work = builder.inttoptr(_as_int(context, builder, args[2], a[2], 64), vp)
+            builder.call(fn, [res, work])
+            return context.get_dummy_value()
+
+        return sig, codegen
+    return call_solve

@@ -21,11 +21,11 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import numba
 import numpy as np
 import scipy.linalg
 
 from flexlink_common.compiled_calls import compiled_for
+from flexlink_common.kernels import kernel
 
 from .kalman_settings import KalmanSettings
 from .plant_matrices import plant_matrices
@@ -104,7 +104,7 @@ def observer_model(plant, settings: KalmanSettings):
     return F, G, H, W, V
 
 
-@numba.njit(cache=True, fastmath=False)
+@kernel(cache=True, fastmath=False)
 def _predict_correct(s, F, G, H, gain, input_deviation, measured_deviation, predict,
                      offset, out, shifted, strain_row):  # pragma: no cover - compiled
     """One step of eq. (17) into the array ``out`` (not ``s``): ``out = F s + G input_deviation``

@@ -22,8 +22,9 @@ Constraint row layout (``IncrementalMPC``): ``[0, hc)`` rate bounds, ``[hc, hc +
 """
 from __future__ import annotations
 
-import numba
 import numpy as np
+
+from flexlink_common.kernels import kernel
 
 from .daqp_capi import UPDATE_D, UPDATE_SENSE, UPDATE_V, call_solve, call_update_ldp
 from .qp_certificate import _residuals
@@ -35,7 +36,7 @@ __all__ = ["augmented_state", "fill_and_check", "certify_and_count", "daqp_step"
 NOT_FINITE, UNCONSTRAINED_OPTIMUM, NEEDS_SOLVE = 0, 1, 2
 
 
-@numba.njit(cache=True, fastmath=False)
+@kernel(cache=True, fastmath=False)
 def augmented_state(x, x_prev, has_prev, y_e, C, x_e, xi):  # pragma: no cover - compiled
     """Write ``xi = [x - x_prev; y_e + C (x - x_e)]`` (``x - x_prev`` = 0 without a previous
     estimate) and move ``x_prev`` on to ``x``; returns True. For a non-finite ``x`` it fills
@@ -56,7 +57,7 @@ def augmented_state(x, x_prev, has_prev, y_e, C, x_e, xi):  # pragma: no cover -
     return True
 
 
-@numba.njit(cache=True, fastmath=False)
+@kernel(cache=True, fastmath=False)
 def fill_and_check(xi, F_x, gradient_offset, Gamma_s, z_prev, torque_min, torque_max, y_max_rows,
                    y_min_rows, neg_H_inv, A_con, q, l, u, v_unc):  # pragma: no cover - compiled
     """Write ``q[:hc]``, the torque and output bounds of ``l``/``u`` and ``v_unc[:hc]``.
@@ -103,7 +104,7 @@ def fill_and_check(xi, F_x, gradient_offset, Gamma_s, z_prev, torque_min, torque
     return UNCONSTRAINED_OPTIMUM
 
 
-@numba.njit(cache=True, fastmath=False)
+@kernel(cache=True, fastmath=False)
 def certify_and_count(P, q, A, l, u, x, y, active_tol):  # pragma: no cover - compiled
     """Largest scaled KKT residual of (x, y) (``inf`` if either is not finite) and the number
     of active rate, torque and output rows (|dual| > ``active_tol``)."""
@@ -133,7 +134,7 @@ LAYOUT = ("n", "hc", "m_out", "m", "exitflag_word", "iter_word", "sense_word", "
           "solve", "work", "problem", "result")
 
 
-@numba.njit(cache=True, fastmath=False)
+@kernel(cache=True, fastmath=False)
 def daqp_step(x, has_prev, q_ref_finite, z_prev, behind, gradient_offset, consts, layout, state,
               daqp_floats, daqp_ints, warm_sense):  # pragma: no cover - compiled
     """One constrained-MPC step's arithmetic and QP, DAQP called on its C API:

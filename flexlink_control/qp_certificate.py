@@ -27,8 +27,9 @@ solve of the MPC, so it is compiled (numba): a few microseconds on the 12 x 102 
 """
 from __future__ import annotations
 
-import numba
 import numpy as np
+
+from flexlink_common.kernels import kernel
 
 __all__ = ["kkt_residuals", "is_certified", "NO_BOUND"]
 
@@ -36,7 +37,7 @@ __all__ = ["kkt_residuals", "is_certified", "NO_BOUND"]
 NO_BOUND = 1.0e29
 
 
-@numba.njit(cache=True, fastmath=False)
+@kernel(cache=True, fastmath=False)
 def _residuals(P, q, A, l, u, x, y):  # pragma: no cover - compiled
     n, m = P.shape[0], A.shape[0]
     inf = np.inf

@@ -10,14 +10,15 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
+
+from flexlink_common.kernels import kernel
 
 __all__ = ["residual", "generalized_alpha_step", "pack", "run_held_torques", "hold_torque",
            "hold_torque_into", "hold_torque_read"]
 
 
-@numba.njit(cache=True, fastmath=False)
+@kernel(cache=True, fastmath=False)
 def residual(n, pos, vel, acc, torque, K, Cd, G, M, D, c, b, d0, inertia0, g, viscous=0.0,
              coulomb=0.0, coulomb_velocity=1.0):
     """M(u) acc - h(pos, vel, torque), shape (n + 1,); hub friction viscous * q' +
@@ -28,7 +29,7 @@ def residual(n, pos, vel, acc, torque, K, Cd, G, M, D, c, b, d0, inertia0, g, vi
     return out
 
 
-@numba.njit(cache=True, fastmath=False)
+@kernel(cache=True, fastmath=False)
 def residual_into(out, n, pos, vel, acc, torque, K, Cd, G, M, D, c, b, d0, inertia0, g, viscous,
                   coulomb, coulomb_velocity):
     """`residual` written into ``out`` (shape (n + 1,)): the integrator's steps allocate nothing
@@ -100,7 +101,7 @@ def pack(model, hhbeta, hgamma, scale, h, beta, gamma, alpha_m, alpha_f):
     return matrices, vectors, constants
 
 
-@numba.njit(cache=True, fastmath=False)
+@kernel(cache=True, fastmath=False)
 def generalized_alpha_step(x, acc_n, a_n, torque, torque_jump, iterations, iteration_inverse,
                            mass_inverse, matrices, vectors, constants):
     """One generalised-alpha step with modified Newton; returns (state, acc, a_next), new arrays.
@@ -126,7 +127,7 @@ def generalized_alpha_step(x, acc_n, a_n, torque, torque_jump, iterations, itera
 STEP_WORK_ROWS = 9
 
 
-@numba.njit(cache=True, fastmath=False)
+@kernel(cache=True, fastmath=False)
 def alpha_step_into(x, acc_n, a_n, torque, torque_jump, iterations, iteration_inverse,
                     mass_inverse, matrices, vectors, constants, state, acc, a_next,
                     work):
@@ -211,7 +212,7 @@ def alpha_step_into(x, acc_n, a_n, torque, torque_jump, iterations, iteration_in
 
 # nogil: an output-error fit simulates its recordings in threads, one per recording
 # (flexlink_sim.identify); the loop touches no Python object.
-@numba.njit(cache=True, fastmath=False, nogil=True)
+@kernel(cache=True, fastmath=False, nogil=True)
 def run_held_torques(x, acc_n, a_n, previous_torque, torques, substeps, iterations,
                      iteration_inverse, mass_inverse, matrices, vectors, constants, strain_row):
     """Step through a sequence of torques, each held for ``substeps`` steps; returns the hub
@@ -239,7 +240,7 @@ def run_held_torques(x, acc_n, a_n, previous_torque, torques, substeps, iteratio
     return q, strain, x
 
 
-@numba.njit(cache=True, fastmath=False)
+@kernel(cache=True, fastmath=False)
 def hold_torque(x, acc_n, a_n, previous_torque, torque, substeps, iterations, iteration_inverse,
                 mass_inverse, matrices, vectors, constants, n_elastic):
     """Hold ``torque`` for ``substeps`` steps from ``x``: the same steps as ``substeps`` calls of
@@ -256,7 +257,7 @@ def hold_torque(x, acc_n, a_n, previous_torque, torque, substeps, iterations, it
     return state, acc, a_next, largest
 
 
-@numba.njit(cache=True, fastmath=False)
+@kernel(cache=True, fastmath=False)
 def hold_torque_into(x, acc_n, a_n, previous_torque, torque, substeps, iterations,
                      iteration_inverse, mass_inverse, matrices, vectors, constants, n_elastic,
                      state, acc, a_next, work):
@@ -286,7 +287,7 @@ def hold_torque_into(x, acc_n, a_n, previous_torque, torque, substeps, iteration
     return largest
 
 
-@numba.njit(cache=True, fastmath=False)
+@kernel(cache=True, fastmath=False)
 def hold_torque_read(x, acc_n, a_n, previous_torque, torque, substeps, iterations,
                      iteration_inverse, mass_inverse, matrices, vectors, constants, n_elastic,
                      state, acc, a_next, work, strain_row):

@@ -1,5 +1,6 @@
 """What a process imports at start-up: the executables that never compute with the model do not
-import numba or scipy.linalg (docs/performance.md, "Start-up"), and the packages' public names
+import numba or scipy.linalg, and those of the loop do not import numba (their kernels run ahead
+of time) (docs/performance.md, "Start-up"), and the packages' public names
 still resolve, loaded on first use (flexlink_common.lazy_exports).
 
 Checked in a fresh interpreter (``sys.modules`` of this one holds whatever earlier tests loaded).
@@ -12,13 +13,18 @@ import sys
 
 import pytest
 
-#: module -> heavy modules it must not import: it only reads tables (presets, controller kinds).
+#: module -> heavy modules it must not import: it only reads tables (presets, controller kinds),
+#: or its kernels run ahead of time (flexlink_common.kernels).
 LIGHT = {
     "flexlink_bringup.bringup": ("numba", "scipy.linalg"),
     "flexlink_bringup.scenario_node": ("numba", "scipy.linalg"),
     "flexlink_bringup.recorder_node": ("numba", "scipy.linalg"),
     "flexlink_ros.lq_node": ("numba",),
     "flexlink_ros.mpc_node": ("numba",),
+    "flexlink_ros.sim_node": ("numba",),
+    "flexlink_ros.estimator_node": ("numba",),
+    "flexlink_sim.rig_pipe": ("numba",),
+    "flexlink_hw.udp_emulator": ("numba",),
 }
 
 

@@ -576,7 +576,7 @@ def _interrupted_run(tmp_path_factory):
     the start until the bring-up has exited, so a second readiness status from any node, sent
     at start, mid-run or while stopping, would be in ``early``; one subscribed once the run is
     up ("late") must still get each node's status (latched)."""
-    from support.ros_process import RosProbe
+    from support.ros_process import RosProbe, loaded_numba
     tmp_path = tmp_path_factory.mktemp("interrupted")
     ns = "rig_ready"
     with RosProbe("readiness_early") as early:
@@ -595,12 +595,14 @@ def _interrupted_run(tmp_path_factory):
             assert early.spin_until(lambda: "reference +0.05236 rad" in run.output
                                     or run.poll() is not None, 120), run.output[-4000:]
             assert run.poll() is None, run.output[-4000:]
+            # mid-run, every node alive: which loaded numba's compiler (seen from outside)
+            numba_loaded = {n: loaded_numba(int(pid)) for n, pid in pids.items()}
             run.send_signal(signal.SIGINT)
             # Spin on while the run stops, so a second status from any node would arrive.
             assert early.spin_until(lambda: run.poll() is not None, 120), run.output[-4000:]
         code = run.wait(120)
     return {"namespace": ns, "got": got, "got_late": got_late, "pids": pids, "code": code,
-            "output": run.output}
+            "output": run.output, "numba_loaded": numba_loaded}
 
 
 @pytest.fixture(scope="module")
@@ -631,6 +633,15 @@ def test_each_node_announces_ready_once_and_the_plant_starts_on_those_statuses(i
 
 @pytest.mark.ros
 @pytest.mark.timeout(300)
+def test_no_node_of_a_run_loads_numba_its_kernels_run_ahead_of_time(interrupted_run):
+    """Mid-run, after the set-point step (the simulator and the observer have run their
+    kernels on every sample since the start), no node process has numba's compiler loaded, seen
+    from outside it: the kernels ran ahead of time (flexlink_common.kernels; a node that loads
+    numba pays ~0.9 CPU s at its start)."""
+    assert not any(interrupted_run["numba_loaded"].values()), interrupted_run["numba_loaded"]
+    assert set(interrupted_run["numba_loaded"]) == set(READY_NODES)
+
+
 def test_sigint_mid_run_stops_cleanly_with_readable_bag_marked_interrupted(interrupted_run):
     """SIGINT: every node stopped in order, exit 130, and the run is marked interrupted in its
     run folder (status.json), in the bag's metadata (custom_data) and in the report

@@ -72,7 +72,7 @@ def test_periods_from_the_state_hold_returned_skip_the_dispatcher_and_equal_its_
         model, monkeypatch):
     """After its first period, ``hold`` calls the kernel's compiled function directly (no
     per-call type resolution) while it is given the state it returned last and the same strain
-    row; any other state goes through numba's dispatcher. Both take the same steps: the
+    row; any other state goes through the kernel itself. Both take the same steps: the
     reference integrator is given a copy of each state, so every one of its periods goes
     through the dispatcher, and the states must be equal to the last bit."""
     from flexlink_model import _kernels
@@ -80,8 +80,10 @@ def test_periods_from_the_state_hold_returned_skip_the_dispatcher_and_equal_its_
     calls = []
 
     class Counted:
-        """The dispatcher, counting the calls that go through it."""
+        """The kernel, counting the calls that go through it (its compiled functions, ahead of
+        time or numba's, are the kernel's)."""
         get_overload = dispatcher.get_overload
+        ahead_of_time = dispatcher.ahead_of_time
 
         def __call__(self, *args):
             calls.append(args[0])

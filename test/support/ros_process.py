@@ -319,6 +319,19 @@ def throttled(predicate: Callable[[], bool], period_s: float = 0.05) -> Callable
     return check
 
 
+def mapped_files(pid: int) -> set[str]:
+    """The files mapped into process ``pid`` (``/proc/<pid>/maps``): the shared libraries it has
+    loaded, seen from outside it. A process that imported numba has llvmlite's library mapped."""
+    with open(f"/proc/{pid}/maps") as maps:
+        return {parts[5] for parts in (line.split(maxsplit=5) for line in maps) if len(parts) == 6}
+
+
+def loaded_numba(pid: int) -> bool:
+    """Whether process ``pid`` has numba's compiler (llvmlite's library) loaded: a node whose
+    kernels run ahead of time never has (flexlink_common.kernels)."""
+    return any("llvmlite" in path for path in mapped_files(pid))
+
+
 def parse_reference_changes(text: str) -> list[tuple[float, float]]:
     """The controller's ``reference_changes`` diagnostic ("stamp:q_ref;...") as (stamp, q_ref)."""
     pairs = [item.split(":") for item in text.split(";") if item]
@@ -375,7 +388,8 @@ def run_lockstep_loop(controller: str, scenario_file: Path, initial_angle: float
     environment (e.g. a PYTHONPATH for a controller from outside the package); no
     ``settings_file``: the controller's default. Returns a dict: ``joint_states`` [(stamp, position, effort)], ``strain``,
     ``torque``, ``estimate_stamps``, ``estimated_strain``, ``controller_diag`` (key -> value),
-    ``outputs`` (node -> output text).
+    ``loaded_numba`` (node -> whether it had numba's compiler loaded at the end, the sim's
+    excepted: it has ended), ``outputs`` (node -> output text).
 
     The test's subscriptions are transient-local (:func:`flexlink_ros.qos.publisher_profile`,
     what the nodes offer), so it gets every message from the first whatever the discovery
@@ -478,6 +492,9 @@ def run_lockstep_loop(controller: str, scenario_file: Path, initial_angle: float
                 f"the probe did not get the whole run: controller {controller_diag}, probe "
                 f"{ {k: len(v) for k, v in rec.items() if isinstance(v, list)} }")
             rec["controller_diag"] = controller_diag.values
+            # Still running (the sim has ended): whether each loaded numba's compiler.
+            rec["loaded_numba"] = {p.command[0].rsplit("/", 1)[-1]: loaded_numba(p.proc.pid)
+                                   for p in procs if p is not sim}
         finally:
             for proc in procs:
                 if proc.proc.poll() is None:

@@ -105,6 +105,15 @@ def test_no_message_lost_or_duplicated(lockstep_run):
     assert lockstep_run["mpc_diag"].get("rejected") == "0"
 
 
+def test_the_estimator_and_the_mpc_ran_their_kernels_without_numba(lockstep_run):
+    """Both nodes ran their compiled kernels every sample, ahead of time (make venv builds
+    them, flexlink_common.kernels): neither process ever loaded numba's compiler, seen from
+    outside it (its mapped libraries). The same numbers as numba's JIT are the next test's
+    (the offline run's kernels) and test_kernels_ahead_of_time.py's."""
+    loaded = lockstep_run["loaded_numba"]
+    assert loaded["estimator_node"] is False and loaded["mpc_node"] is False, loaded
+
+
 def test_lockstep_loop_reproduces_the_offline_experiment(lockstep_run, offline_run):
     from flexlink_control.metrics import step_metrics
     from flexlink_control.metrics import DETECTION_BAND_VOLTS
