@@ -28,7 +28,8 @@ What it does, in order:
 5. Calls each node's optional ``on_shutdown()`` hook (make outputs safe, close files), destroys
    the nodes, shuts rclpy down, and returns the exit code: 0 after a signal (an orderly stop
    is a success), the node's ``exit_code`` if it set one, 1 if a callback raised, 2 for a
-   configuration error.
+   configuration error. Its signal handlers stay until the process exits, so a stop signal
+   that comes while it exits cannot replace that code.
 
 ``run_composed`` does the same for several nodes on one executor (``flexlink-bringup
 --composed``).
@@ -249,18 +250,25 @@ def run(node_factory: Callable[[], object], args: Sequence[str] | None = None,
         The node's own choice when neither says otherwise.
     """
     return run_composed([(node_factory, {})], args=args, executor=executor,
-                        default_executor=default_executor)
+                        default_executor=default_executor, keep_stop_handlers=True)
 
 
 def run_composed(factories: Sequence[tuple[Callable[..., object], dict]],
                  args: Sequence[str] | None = None, executor: str | None = None,
-                 default_executor: str = "events", stop_signals: list | None = None) -> int:
+                 default_executor: str = "events", stop_signals: list | None = None,
+                 keep_stop_handlers: bool = False) -> int:
     """Build ``factory(**kwargs)`` for each entry and spin them all on one executor.
 
     The process stops when any node sets ``exit_code`` (its value is returned) or on a signal.
     ``stop_signals``: the caller's list, to which the SIGINT / SIGTERM received are appended
     (the exit code after a signal is 0, an orderly stop; a caller that runs a whole system in
     this process, ``flexlink-bringup --composed``, needs to know it was interrupted).
+    ``keep_stop_handlers``: leave this function's SIGINT / SIGTERM handlers (which only record
+    the signal) in place when it returns, for a process that exits next (`run`): with the
+    previous ones back, a SIGINT in the last milliseconds of the process (a supervisor stopping
+    the run just as the node stops by itself) raised KeyboardInterrupt there, and the process
+    ended killed by SIGINT instead of with its code (a plant's 3, the run invalid, became a
+    failure).
     """
     import rclpy
     from rclpy.signals import SignalHandlerOptions
@@ -296,8 +304,9 @@ def run_composed(factories: Sequence[tuple[Callable[..., object], dict]],
     except Exception as exc:   # rcl refused the arguments (e.g. a malformed remap)
         print(f"configuration error: bad ROS arguments {user_argv[1:]}: {exc}", file=sys.stderr,
               flush=True)
-        for s_, handler in previous.items():
-            signal.signal(s_, handler)
+        if not keep_stop_handlers:
+            for s_, handler in previous.items():
+                signal.signal(s_, handler)
         return CONFIG_ERROR_EXIT
     nodes = []
     code = 0
@@ -355,5 +364,6 @@ def run_composed(factories: Sequence[tuple[Callable[..., object], dict]],
                 traceback.print_exc()
         if context.ok():
             rclpy.try_shutdown(context=context)
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+        if not keep_stop_handlers:
+            for s, handler in previous.items():
+                signal.signal(s, handler)

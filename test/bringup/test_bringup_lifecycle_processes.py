@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import os
 import re
+import subprocess
 import sys
 import time
 from contextlib import ExitStack
@@ -90,7 +91,12 @@ def test_a_stray_node_of_the_same_name_fails_the_bringup_naming_it_and_is_left_u
             assert run.wait_for_output("[bringup] sim_node ready", HANG_S), run.output[-3000:]
             t0 = time.monotonic()
             stray = started.enter_context(start_stray())
-        code = run.wait(HANG_S)
+        try:
+            code = run.wait(HANG_S)
+        except subprocess.TimeoutExpired:
+            # what the bring-up said, and what the stray did, is the diagnosis
+            pytest.fail(f"the bring-up neither refused the stray nor ended in {HANG_S} s:\n"
+                        f"{run.output[-4000:]}\n--- the stray:\n{stray.output[-2000:]}")
         took = time.monotonic() - t0
         out = run.output
         domain = os.environ["ROS_DOMAIN_ID"]
