@@ -118,7 +118,7 @@ def _table() -> tuple[dict[str, dict[tuple, Callable]], str]:
         raise ValueError(f"{MODE_VARIABLE}={mode!r}: must be one of {', '.join(MODES)}")
     if mode == "jit":
         return {}, f"numba's JIT ({MODE_VARIABLE}=jit)"
-    reason, stale = _why_not_current()
+    table, reason = _current_table()
     if reason is None:
         try:
             extension = importlib.import_module(EXTENSION_MODULE)
@@ -128,37 +128,35 @@ def _table() -> tuple[dict[str, dict[tuple, Callable]], str]:
         if mode == "aot":
             raise RuntimeError(f"{MODE_VARIABLE}=aot: the ahead-of-time kernels cannot be used: "
                                f"{reason}; `make venv` builds them")
-        if stale:
+        if table is not None:       # built, but not for these sources, this CPU or this Python
             warnings.warn(f"flexlink: the ahead-of-time kernels are not used, {reason}: numba "
                           "compiles them at start-up (~1 CPU s a process); `make venv` rebuilds "
                           "them", RuntimeWarning, stacklevel=3)
         return {}, f"numba's JIT ({reason})"
-    table = json.loads(TABLE_FILE.read_text())
     functions = {name: {tuple(key): getattr(extension, symbol) for symbol, key in exports}
                  for name, exports in table["kernels"].items()}
     return functions, "ahead of time"
 
 
-def _why_not_current() -> tuple[str | None, bool]:
-    """Why the build cannot be used (None if it can), and whether that is a stale build (one
-    made from other sources or for another CPU, which is warned about) rather than none."""
+def _current_table() -> tuple[dict | None, str | None]:
+    """The build's table (None if there is none) and why it cannot be used (None if it can:
+    made from these sources, for this CPU)."""
     try:
         table = json.loads(TABLE_FILE.read_text())
     except FileNotFoundError:
-        return "they are not built", False
+        return None, "they are not built"
     except (OSError, ValueError) as exc:
-        return f"its table {TABLE_FILE.name} is unreadable ({exc})", True
+        return {}, f"its table {TABLE_FILE.name} is unreadable ({exc})"
     for relative, digest in table.get("sources", {}).items():
-        path = _SOURCE_ROOT / relative
         try:
-            now = source_digest(path)
+            now = source_digest(_SOURCE_ROOT / relative)
         except OSError:
             now = None
         if now != digest:
-            return f"{relative} has changed since they were built", True
+            return table, f"{relative} has changed since they were built"
     if table.get("cpu") != cpu_signature():
-        return "they were built for another CPU", True
-    return None, False
+        return table, "they were built for another CPU"
+    return table, None
 
 
 def ahead_of_time_status() -> str:
