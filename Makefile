@@ -35,8 +35,8 @@ $(NUMBA_WARM): $(STAMP) $(NUMBA_MODULES)
 	@touch $(NUMBA_WARM)
 
 # The kernels the nodes call, compiled into an extension module (docs/performance.md, "Kernels
-# compiled ahead of time"): a node that finds them current never imports numba (~0.9 CPU s a
-# process start). Rebuilt whenever a kernel's module changes; until then the nodes warn and use
+# compiled ahead of time"): a node that finds them current never imports numba, most of its
+# start-up. Rebuilt whenever a kernel's module changes; until then the nodes warn and use
 # numba's JIT.
 $(AOT_KERNELS): $(STAMP) $(NUMBA_MODULES) tools/build_kernels.py
 	$(PY) tools/build_kernels.py > $(VENV)/kernels-build.log 2>&1 || { cat $(VENV)/kernels-build.log; exit 1; }

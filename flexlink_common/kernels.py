@@ -1,9 +1,8 @@
 """The numba kernels, compiled ahead of time where they can be, by numba's JIT where not.
 
-Why: a process that calls one cached numba kernel pays ~0.9 CPU s before its first call: numba's
-import (~0.35 s) and the registry refresh numba runs before it loads even a cached kernel
-(~0.55 s, scipy.linalg's import among it). A node's start-up is most of its CPU, and in the test
-suite ~165 node processes start (docs/testing.md, "Where the CPU goes"). ``make venv`` compiles
+Why: a process that calls one cached numba kernel first pays numba's import and the registry
+refresh numba runs before it loads even a cached kernel, most of a loop node's start-up
+(docs/performance.md, "Start-up"; docs/testing.md, "Where the CPU goes"). ``make venv`` compiles
 the kernels the nodes call, for the argument types they call them with, into one extension
 module (``tools/build_kernels.py``, numba's ``pycc``); a process that finds it calls those and
 never imports numba.
@@ -130,7 +129,7 @@ def _table() -> tuple[dict[str, dict[tuple, Callable]], str]:
                                f"{reason}; `make venv` builds them")
         if table is not None:       # built, but not for these sources, this CPU or this Python
             warnings.warn(f"flexlink: the ahead-of-time kernels are not used, {reason}: numba "
-                          "compiles them at start-up (~1 CPU s a process); `make venv` rebuilds "
+                          "compiles them at each process's start-up; `make venv` rebuilds "
                           "them", RuntimeWarning, stacklevel=3)
         return {}, f"numba's JIT ({reason})"
     functions = {name: {tuple(key): getattr(extension, symbol) for symbol, key in exports}

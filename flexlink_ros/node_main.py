@@ -265,9 +265,9 @@ def run_composed(factories: Sequence[tuple[Callable[..., object], dict]],
     this process, ``flexlink-bringup --composed``, needs to know it was interrupted).
     ``keep_stop_handlers``: leave this function's SIGINT / SIGTERM handlers (which only record
     the signal) in place when it returns, for a process that exits next (`run`): with the
-    previous ones back, a SIGINT in the last milliseconds of the process (a supervisor stopping
-    the run just as the node stops by itself) raised KeyboardInterrupt there, and the process
-    ended killed by SIGINT instead of with its code (a plant's 3, the run invalid, became a
+    previous ones back, a SIGINT in the process's last milliseconds (a supervisor stopping the
+    run just as the node stops by itself) would raise KeyboardInterrupt there and end the
+    process killed by SIGINT instead of with its code (a plant's 3, the run invalid, read as a
     failure).
     """
     import rclpy

@@ -62,10 +62,11 @@ def test_every_export_is_a_kernel_of_the_sources_the_build_hashes(capsys):
     ``tools/build_kernels.py --check`` says."""
     build = _build_tool()
     table = json.loads(kernels.TABLE_FILE.read_text())
+    assert sorted(table["sources"]) == build.kernel_sources()
     assert build.main(["--check"]) == 0
     assert capsys.readouterr().out == "build_kernels: ahead of time\n"
     for module, names in build.EXPORTS.items():
-        assert module.replace(".", "/") + ".py" in build.SOURCES
+        assert module.replace(".", "/") + ".py" in build.kernel_sources()
         for name, signatures in names.items():
             assert [key for _, key in table["kernels"][f"{module}.{name}"]] == \
                 [list(s) for s in signatures]

@@ -52,11 +52,17 @@ EXPORTS = {
         "certify_and_count": [(_A2, _A1, _A2, _A1, _A1, _A1, _A1, "f8")],
     },
 }
-#: The modules whose source the kernels are compiled from (a change to any makes the build
-#: stale): the exported kernels' modules and those of what they call.
-SOURCES = ("flexlink_common/kernels.py", "flexlink_model/_kernels.py", "flexlink_control/kalman.py",
-           "flexlink_control/mpc_step_kernels.py", "flexlink_control/qp_certificate.py",
-           "flexlink_control/daqp_capi.py")
+#: What marks a module that defines kernels (or what a kernel calls: daqp_capi's intrinsics).
+_KERNEL_IMPORT = "from flexlink_common.kernels import"
+
+
+def kernel_sources() -> list[str]:
+    """The modules the kernels are compiled from, relative to the root (a change to any makes
+    the build stale): this decorator's module and every module that imports it, the rule the
+    Makefile rebuilds by, so a kernel module added later is hashed without being listed."""
+    found = sorted(str(p.relative_to(ROOT)) for p in ROOT.glob("flexlink_*/*.py")
+                   if any(line.startswith(_KERNEL_IMPORT) for line in p.read_text().splitlines()))
+    return ["flexlink_common/kernels.py", *found]
 
 
 def numba_type(key: str):
@@ -92,18 +98,19 @@ def build(out_dir: Path) -> dict:
             if not isinstance(k, kernels.Kernel):
                 raise TypeError(f"{module}.{name} is not a flexlink_common.kernels.Kernel")
             exports = table.setdefault(k.name, [])
+            dispatcher = k.dispatcher
             for i, keys in enumerate(signatures):
                 args = tuple(numba_type(key) for key in keys)
                 # numba's JIT types it first: the return type, and its cache warmed
-                dispatcher = k.dispatcher
                 dispatcher.compile(args)
                 returns = dispatcher.overloads[args].signature.return_type
                 symbol = f"{module.replace('.', '_')}__{name}__{i}"
-                cc.export(symbol, returns(*args))(k.compilable())
+                # the function the dispatcher compiles (kernel.compilable's)
+                cc.export(symbol, returns(*args))(dispatcher.py_func)
                 exports.append([symbol, list(keys)])
     cc.compile()
     return {"format": 1, "extension": cc.output_file, "kernels": table,
-            "sources": {s: kernels.source_digest(ROOT / s) for s in SOURCES},
+            "sources": {s: kernels.source_digest(ROOT / s) for s in kernel_sources()},
             "cpu": kernels.cpu_signature()}
 
 

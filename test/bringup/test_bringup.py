@@ -636,8 +636,8 @@ def test_each_node_announces_ready_once_and_the_plant_starts_on_those_statuses(i
 def test_no_node_of_a_run_loads_numba_its_kernels_run_ahead_of_time(interrupted_run):
     """Mid-run, after the set-point step (the simulator and the observer have run their
     kernels on every sample since the start), no node process has numba's compiler loaded, seen
-    from outside it: the kernels ran ahead of time (flexlink_common.kernels; a node that loads
-    numba pays ~0.9 CPU s at its start)."""
+    from outside it: the kernels ran ahead of time (flexlink_common.kernels; loading numba is
+    most of a loop node's start-up)."""
     assert not any(interrupted_run["numba_loaded"].values()), interrupted_run["numba_loaded"]
     assert set(interrupted_run["numba_loaded"]) == set(READY_NODES)
 

@@ -4,9 +4,7 @@ A plant that runs out of its deadline budget stops by itself with exit code 3 (t
 invalid), and a supervisor that sees the scenario end at the same time sends every child SIGINT.
 A SIGINT in the process's last milliseconds, once ``node_main`` had put the previous handlers
 back, raised KeyboardInterrupt there: the process ended killed by SIGINT (-2), and the bring-up
-reported a failure instead of an invalid run (seen in a suite run beside a busy process: the
-hardware loop's run "FAILED ... failed: hw_bridge_node" with the bridge's "the run is not valid"
-above it).
+reported a failure instead of an invalid run.
 
 Checked on a real process: a node that sets its exit code gets a SIGINT in its shutdown hook and
 another once ``run`` has returned, before the process exits (where the supervisor's can land);
