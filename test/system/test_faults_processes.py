@@ -160,17 +160,27 @@ def _kill_and_watch(victim: str, domain_id: int) -> None:
             assert probe.spin_until(_throttled(lambda: _commanded_for(efforts, 1.0)), START_TIMEOUT_S), \
                 (victim, nodes["mpc_node"].output[-2000:])
             # SIGKILL: no on_shutdown, no last message. The plant must cut the torque by itself.
-            kill_index, kill_time = len(efforts.samples), time.time()
+            kill_time = time.time()
             nodes[victim].proc.send_signal(signal.SIGKILL)
-            assert probe.spin_until(lambda: efforts.samples[-1][1] == 0.0, START_TIMEOUT_S), victim
-            probe.spin_for(1.0 + STALE_BACKLOG_S)   # long enough to see any torque come back
+            # Judged on the sim's stamps (the clock of kill_time), never on what the probe has
+            # received by a given moment: its executor can fall seconds behind the plant, and
+            # its latest samples may still be the controller's steady torque from before the
+            # kill. Listen until the samples reach one second past the latest allowed zero.
+            bound = WATCHDOG_S + STALE_BACKLOG_S + REACTION_MARGIN_S
+            assert probe.spin_until(lambda: efforts.samples[-1][0] >= kill_time + bound + 1.0,
+                                    START_TIMEOUT_S), victim
             reaction = _zero_reaction(efforts, kill_time)
-            # the last second of samples: no torque came back
-            assert efforts.since(kill_index)[-int(1.0 / PERIOD_S):, 1].max() == 0.0, \
-                f"torque came back after {victim} was killed"
             print(f"watchdog reaction, {victim} killed: {reaction * 1e3:.0f} ms "
                   f"(watchdog_timeout {WATCHDOG_S * 1e3:.0f} ms)")
-            assert reaction <= WATCHDOG_S + STALE_BACKLOG_S + REACTION_MARGIN_S, (victim, reaction)
+            # Zero from kill + reaction to the last sample, at least a second: no torque came
+            # back. The message lists the torque the sim applied after the watchdog's time.
+            after = efforts.since(0)
+            after = after[(after[:, 0] >= kill_time + WATCHDOG_S) & (after[:, 1] != 0.0)]
+            assert reaction <= bound, (
+                f"{victim} killed: the torque stays zero only from {reaction:.3f} s after the "
+                f"kill (bound {bound:g} s); non-zero samples from the watchdog's time on "
+                f"(s after the kill, N m): {[(round(t - kill_time, 3), q) for t, q in after[:20]]}"
+                f"{' ...' if len(after) > 20 else ''} of {len(after)}")
             assert sim.proc.poll() is None, sim.output
     finally:
         for proc in procs:
@@ -290,16 +300,21 @@ def test_restarted_estimator_resynchronises_and_the_controller_resumes_smoothly(
                 # And the probe holds the samples of those estimates: its executor may be
                 # behind on joint_states while it is up to date on the estimates (at load ~18,
                 # only 143 estimates had their sample at the probe when this was not waited for).
+                # The rows judged below are waited for themselves, not a proxy: once, beside a
+                # CPU-bound process, 3 s of estimates and 300 commands had come while only 86
+                # estimates had their sample at the probe.
                 new = seen.estimates[first_new:]
                 return (len(new) > 1 and new[-1][0] - new[0][0] >= CONVERGENCE_S + 2.0
                         and len(seen.commands) > gap_commands + 300
-                        and efforts.samples[-1][0] >= new[-1][0])
+                        and efforts.samples[-1][0] >= new[-1][0]
+                        and seen.rows(first_new, efforts).shape[0] > 300)
             assert probe.spin_until(_throttled(long_enough), START_TIMEOUT_S), (
-                len(seen.estimates) - first_new, len(seen.commands) - gap_commands,
-                estimator.output[-2000:], controller.output[-2000:])
+                f"{len(seen.estimates) - first_new} estimates from the new estimator, "
+                f"{seen.rows(first_new, efforts).shape[0]} of them with their sample at the probe, "
+                f"{len(seen.commands) - gap_commands} commands; estimator: "
+                f"{estimator.output[-2000:]}; controller: {controller.output[-2000:]}")
 
             rows = seen.rows(first_new, efforts)
-            assert rows.shape[0] > 300, rows.shape
             # (That the first estimate sits at its sample's angle with its velocity and torque,
             # and that old samples are skipped, is checked deterministically in test_nodes.py;
             # here the probe may miss the first estimates if it discovers the new publisher

@@ -56,15 +56,34 @@ def enabled_torques(log, since):
     return [(c["t"], c["torque"]) for c in commands(log) if c["t"] >= since and c["enabled"]]
 
 
-def test_watchdog_when_the_controller_process_is_killed(rig):
+def _process_state(pid: int) -> str:
+    """The one-letter state of a process (``/proc/<pid>/stat``): "T" when stopped."""
+    with open(f"/proc/{pid}/stat") as f:
+        return f.read().rsplit(")", 1)[1].split()[0]
+
+
+@pytest.mark.parametrize("end", ["killed_while_publishing", "stopped_then_killed"])
+def test_watchdog_when_the_controller_process_is_killed(rig, end):
+    """The controller dies by SIGKILL; zero reaches the device within the watchdog of the last
+    command the bridge got, and stays zero. ``stopped_then_killed``: the controller is first
+    silent for twice the watchdog, then writes down a value and stops (SIGSTOP) before publishing
+    it, as a controller starved on a loaded machine does (seen in CI); the watchdog must act on
+    the silence, before the kill, and the unpublished value must never reach the device."""
     log = rig["log"]
-    stamps = rig["tmp"] / "controller_publish_times.txt"
-    controller = subprocess.Popen([sys.executable, "-c", CONTROLLER, "0.3", str(stamps)],
+    stamps = rig["tmp"] / f"controller_publish_times_{end}.txt"
+    t_start = time.monotonic()
+    controller = subprocess.Popen([sys.executable, "-c", CONTROLLER, "0.3", str(stamps),
+                                   str(2 * WATCHDOG)],
                                   preexec_fn=dies_with_this_thread())
     try:
-        wait_for(lambda: any(0.3 <= t <= 0.34 for _, t in enabled_torques(log, time.monotonic() - 0.5)),
+        wait_for(lambda: any(0.3 <= q <= 0.34 for _, q in enabled_torques(log, t_start)),
                  STARTUP_TIMEOUT_S, "the controller's torque reaching the emulator")
-        time.sleep(0.3)
+        if end == "stopped_then_killed":
+            controller.send_signal(signal.SIGUSR1)   # go silent, then stop at the next value
+            wait_for(lambda: _process_state(controller.pid) == "T", STARTUP_TIMEOUT_S,
+                     "the controller to stop itself")
+        else:
+            time.sleep(0.3)
         t_kill = time.monotonic()
         controller.send_signal(signal.SIGKILL)
         controller.wait(5)
@@ -72,39 +91,43 @@ def test_watchdog_when_the_controller_process_is_killed(rig):
     finally:
         if controller.poll() is None:
             controller.kill()
-    # The controller wrote each publication time (time.monotonic, system-wide) and value before
-    # publishing (the kill may cut its last line, or fall between writing and publishing).
-    published = [tuple(map(float, line.split())) for line in stamps.read_text().splitlines()
+    # The controller wrote each value (distinct, 1e-6 apart; f32 on the wire is exact to ~3e-8
+    # here) before publishing it; the kill, or its own stop, may fall between the two.
+    published = [float(line.split()[1]) for line in stamps.read_text().splitlines()
                  if len(line.split()) == 2]
-    t_last = published[-1][0]
-    received = [(c["t"], c["torque"]) for c in commands(log)]
-    after = [(t, q) for t, q in received if t >= t_last]
-    first_zero = next(t for t, q in after if q == 0.0)
-    assert all(q == 0.0 for t, q in after if t >= first_zero)
-    # Every value is distinct (1e-6 apart; f32 on the wire is exact to ~3e-8 here), so the
-    # device's log shows the last command the bridge got, and when it first applied it.
-    last_value = next(q for t, q in reversed(received) if t < first_zero and q != 0.0)
+    received = [(c["t"], c["torque"]) for c in commands(log) if c["t"] >= t_start]
+    # The last torque the device had must be one the controller published; where the bridge got
+    # it first is when the watchdog's time began. (Not "the first zero after the last value
+    # written down": a controller starved past the watchdog is zeroed before it dies, and the
+    # value it wrote down last may never have been published.)
+    last_value = next(q for _, q in reversed(received) if q != 0.0)
+    assert any(abs(last_value - v) < 1e-7 for v in published), last_value
     t_had_last = next(t for t, q in received if abs(q - last_value) < 1e-7)
+    first_zero = next(t for t, q in received if t > t_had_last and q == 0.0)
+    assert all(q == 0.0 for t, q in received if t >= first_zero), "torque came back after zero"
+    if end == "stopped_then_killed":
+        assert first_zero < t_kill, "the watchdog waited for the kill instead of the silence"
+        unpublished = published[-1]
+        assert not any(abs(q - unpublished) < 1e-7 for _, q in received), unpublished
     # The scheduling delay of this run, measured at the device: the bridge writes once a period,
     # so the longest gap between two writes from the last command to the zero, less one period,
     # is how late the bridge's loop ran there.
     writes = [t for t, _ in received if t_had_last <= t <= first_zero]
     late = max(0.0, max(b - a for a, b in zip(writes, writes[1:])) - PERIOD)
     delay = first_zero - t_had_last
-    print(f"\nwatchdog: zero torque at the emulator {delay * 1e3:.1f} ms after the bridge had "
-          f"the last command, {(first_zero - t_last) * 1e3:.1f} ms after it was published, "
-          f"{(first_zero - t_kill) * 1e3:.1f} ms after SIGKILL; loop late by up to "
-          f"{late * 1e3:.1f} ms meanwhile (watchdog {WATCHDOG * 1e3:.0f} ms)")
+    print(f"\nwatchdog ({end}): zero torque at the emulator {delay * 1e3:.1f} ms after the bridge "
+          f"had the last command, {(first_zero - t_kill) * 1e3:.1f} ms after SIGKILL; loop late "
+          f"by up to {late * 1e3:.1f} ms meanwhile (watchdog {WATCHDOG * 1e3:.0f} ms)")
     # From the moment the bridge had the last command, zero must reach the device within the
     # watchdog, one period (the check runs once a period) and the measured scheduling delay of
     # this run, plus one more period for the device's stamps (the emulator stamps a command when
-    # its 1 ms loop takes it), and stay zero. (It may come earlier if the soft position limit
-    # refuses the torque first; this test runs first in the module, with the link at rest.)
+    # its 1 ms loop takes it). (It may come earlier if the soft position limit refuses the
+    # torque first; the limits here are out of the pushes' reach.)
     assert delay <= WATCHDOG + 2 * PERIOD + late, (delay, late)
 
 
 CONTROLLER = r"""
-import sys, time, rclpy
+import os, signal, sys, time, rclpy
 from std_msgs.msg import Float64
 from flexlink_ros import qos
 from flexlink_common import topics
@@ -112,9 +135,15 @@ rclpy.init()
 node = rclpy.create_node("fake_controller")
 pub = node.create_publisher(Float64, topics.TORQUE_COMMAND, qos.COMMAND)
 torque = float(sys.argv[1])
+stop_asked = []
+signal.signal(signal.SIGUSR1, lambda *_: stop_asked.append(True))
 with open(sys.argv[2], "w", buffering=1) as stamps:
     for k in range(30000):          # bounded: at most 60 s
         value = torque + 1e-6 * k   # distinct, so the device's log shows which one it got
+        if stop_asked:
+            time.sleep(float(sys.argv[3]))   # silent, as if starved
+            stamps.write(f"{time.monotonic()} {value!r}\n")
+            os.kill(os.getpid(), signal.SIGSTOP)   # written down, never published
         stamps.write(f"{time.monotonic()} {value!r}\n")
         pub.publish(Float64(data=value))
         time.sleep(0.002)
