@@ -46,8 +46,9 @@ filled by its own handlers, so a signal between two runs is not lost.
 
 Stopping is like ``ros2 launch``: for each child in ``stop_order``, SIGINT, then SIGTERM once it
 was idle (no CPU progress) for ``sigint_timeout`` without exiting (a child busy with its orderly
-stop is waited for, up to ``STOP_CEILING_S``), then SIGKILL after ``sigterm_timeout``. The result says why it stopped and
-whether every child ended cleanly (exit code 0 after our SIGINT or by itself).
+stop is waited for, up to ``STOP_CEILING_S``), then SIGKILL after ``sigterm_timeout``; its last output
+is taken before the next child is signalled, so the log reads in the stop order. The result says
+why it stopped and whether every child ended cleanly (exit code 0 after our SIGINT or by itself).
 """
 from __future__ import annotations
 
@@ -554,8 +555,10 @@ class Supervisor:
             child = self._children.get(name)
             if child is not None:
                 self._stop_one(child)
-        for child in self._children.values():
-            child.join_output()
+                # Its last lines before the next child is signalled: the log then reads in the
+                # stop order (a reader thread left behind printed "[a] stopped" before "[b]
+                # stopped" when b was stopped first, on a loaded machine).
+                child.join_output()
         codes = {n: c.proc.returncode for n, c in self._children.items()}
         failed = []
         for name, child in self._children.items():

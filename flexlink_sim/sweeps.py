@@ -148,6 +148,11 @@ def _leave_sigint_to_parent() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+#: How long an interrupted local sweep waits for its pool's manager thread to end (it ends as
+#: soon as it sees the terminated workers: milliseconds).
+MANAGER_JOIN_TIMEOUT_S = 10.0
+
+
 def run_sweep(specs: Sequence[RunSpec], *, scheduler: Any = None, workers: int | None = None,
               progress: bool = True, label: str = "sweep",
               on_outcome: Callable[[RunOutcome], None] | None = None) -> SweepResult:
@@ -201,9 +206,16 @@ def run_sweep(specs: Sequence[RunSpec], *, scheduler: Any = None, workers: int |
                 except KeyboardInterrupt:   # Ctrl-C: run nothing more; the caller keeps
                     # what on_outcome got. The runs under way are dropped too: a worker would
                     # otherwise go on with the calls already queued to it and hold the exit.
+                    manager = getattr(pool, "_executor_manager_thread", None)
                     for worker in list((getattr(pool, "_processes", None) or {}).values()):
                         worker.terminate()
                     pool.shutdown(wait=False, cancel_futures=True)
+                    # With its workers gone the pool's manager thread ends at once; it is waited
+                    # for (bounded). Left running, it closed its wake-up pipe while the
+                    # interpreter's exit hook wrote to it, and the user's Ctrl-C ended in
+                    # "OSError: [Errno 9] Bad file descriptor" (a race in concurrent.futures).
+                    if manager is not None:
+                        manager.join(MANAGER_JOIN_TIMEOUT_S)
                     raise
         else:
             from distributed import Client, as_completed

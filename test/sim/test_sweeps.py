@@ -106,3 +106,23 @@ def test_experiment_cli_monte_carlo(tmp_path, capsys):
     # A sweep option without the sweep cannot take effect: refused.
     assert main(["--scenario", str(scen), "--workers", "2"]) == 2
     assert "go together" in capsys.readouterr().err
+
+
+def test_an_interrupted_local_sweep_leaves_no_pool_thread_behind():
+    """Ctrl-C in a local sweep (a KeyboardInterrupt, raised here from ``on_outcome`` after the
+    first run) is re-raised, and by then the pool's manager thread has ended. One left running
+    closed its wake-up pipe while the interpreter's exit hook wrote to it, so a user's Ctrl-C
+    ended in "OSError: [Errno 9] Bad file descriptor" (seen beside three CPU-bound processes)."""
+    import threading
+    from concurrent.futures.process import _ExecutorManagerThread
+
+    link = LinkParameters().to_dict()
+    specs = [RunSpec(SHORT, "lq", link=link, seed=i) for i in range(6)]
+
+    def interrupt(_outcome):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(specs, workers=1, progress=False, on_outcome=interrupt)
+    assert not [t for t in threading.enumerate()
+                if isinstance(t, _ExecutorManagerThread) and t.is_alive()]
