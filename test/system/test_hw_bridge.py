@@ -95,35 +95,42 @@ def test_watchdog_when_the_controller_process_is_killed(rig, end):
     # here) before publishing it; the kill, or its own stop, may fall between the two.
     published = [float(line.split()[1]) for line in stamps.read_text().splitlines()
                  if len(line.split()) == 2]
-    received = [(c["t"], c["torque"]) for c in commands(log) if c["t"] >= t_start]
+    # Each command the device took, with when it took it ("t") and when the bridge sent it
+    # ("sent", the packet's host_time_us): CLOCK_MONOTONIC, one clock for every process here.
+    cmds = [c for c in commands(log) if c["t"] >= t_start]
+    received = [(c["t"], c["torque"]) for c in cmds]
     # The last torque the device had must be one the controller published; where the bridge got
     # it first is when the watchdog's time began. (Not "the first zero after the last value
     # written down": a controller starved past the watchdog is zeroed before it dies, and the
     # value it wrote down last may never have been published.)
     last_value = next(q for _, q in reversed(received) if q != 0.0)
     assert any(abs(last_value - v) < 1e-7 for v in published), last_value
-    t_had_last = next(t for t, q in received if abs(q - last_value) < 1e-7)
-    first_zero = next(t for t, q in received if t > t_had_last and q == 0.0)
-    assert all(q == 0.0 for t, q in received if t >= first_zero), "torque came back after zero"
+    first_last = next(c for c in cmds if abs(c["torque"] - last_value) < 1e-7)
+    zero = next(c for c in cmds if c["t"] > first_last["t"] and c["torque"] == 0.0)
+    assert all(q == 0.0 for t, q in received if t >= zero["t"]), "torque came back after zero"
     if end == "stopped_then_killed":
-        assert first_zero < t_kill, "the watchdog waited for the kill instead of the silence"
+        assert zero["t"] < t_kill, "the watchdog waited for the kill instead of the silence"
         unpublished = published[-1]
         assert not any(abs(q - unpublished) < 1e-7 for _, q in received), unpublished
-    # The scheduling delay of this run, measured at the device: the bridge writes once a period,
-    # so the longest gap between two writes from the last command to the zero, less one period,
-    # is how late the bridge's loop ran there.
-    writes = [t for t, _ in received if t_had_last <= t <= first_zero]
-    late = max(0.0, max(b - a for a, b in zip(writes, writes[1:])) - PERIOD)
-    delay = first_zero - t_had_last
-    print(f"\nwatchdog ({end}): zero torque at the emulator {delay * 1e3:.1f} ms after the bridge "
-          f"had the last command, {(first_zero - t_kill) * 1e3:.1f} ms after SIGKILL; loop late "
-          f"by up to {late * 1e3:.1f} ms meanwhile (watchdog {WATCHDOG * 1e3:.0f} ms)")
-    # From the moment the bridge had the last command, zero must reach the device within the
-    # watchdog, one period (the check runs once a period) and the measured scheduling delay of
-    # this run, plus one more period for the device's stamps (the emulator stamps a command when
-    # its 1 ms loop takes it). (It may come earlier if the soft position limit refuses the
-    # torque first; the limits here are out of the pushes' reach.)
-    assert delay <= WATCHDOG + 2 * PERIOD + late, (delay, late)
+    # Judged on the bridge's own send stamps: it sent the last command at once when it took it
+    # (take_command writes), so its watchdog began at or before that send; the zero goes out at
+    # the first check of its 1 kHz loop past the watchdog. So the zero is sent within the
+    # watchdog plus one gap between two of the bridge's sends (one period plus how late its
+    # loop ran), plus the stretches between a check's clock reading and its packet's stamp:
+    # microseconds, unless the thread was preempted there, which then shows as a late send;
+    # bounded by a second longest gap. The device's own lag in taking the zero (the emulator
+    # process is starved too on a loaded machine) is measured and reported apart; it is not the
+    # bridge's: two starvations at different moments (bridge 4 ms, emulator 4 ms) added up past
+    # a bound made of one gap at the device (CI beside two CPU-bound processes: 59.9 > 59.4 ms).
+    sent = [c["sent"] for c in cmds if first_last["sent"] <= c["sent"] <= zero["sent"]]
+    gap = max(b - a for a, b in zip(sent, sent[1:]))
+    reaction = zero["sent"] - first_last["sent"]
+    print(f"\nwatchdog ({end}): the bridge sent zero torque {reaction * 1e3:.1f} ms after it sent "
+          f"the last command (longest gap between its sends meanwhile {gap * 1e3:.1f} ms); the "
+          f"device took it {(zero['t'] - zero['sent']) * 1e3:.1f} ms after, "
+          f"{(zero['t'] - first_last['t']) * 1e3:.1f} ms after it took the last command and "
+          f"{(zero['t'] - t_kill) * 1e3:.1f} ms after SIGKILL (watchdog {WATCHDOG * 1e3:.0f} ms)")
+    assert reaction <= WATCHDOG + 2 * gap, (reaction, gap)
 
 
 CONTROLLER = r"""
