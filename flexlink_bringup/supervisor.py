@@ -47,8 +47,10 @@ filled by its own handlers, so a signal between two runs is not lost.
 Stopping is like ``ros2 launch``: for each child in ``stop_order``, SIGINT, then SIGTERM once it
 was idle (no CPU progress) for ``sigint_timeout`` without exiting (a child busy with its orderly
 stop is waited for, up to ``STOP_CEILING_S``), then SIGKILL after ``sigterm_timeout``; its last output
-is taken before the next child is signalled, so the log reads in the stop order. The result says
-why it stopped and whether every child ended cleanly (exit code 0 after our SIGINT or by itself).
+is taken before the next child is signalled, so the log reads in the stop order. A child whose
+readiness condition has not held yet gets SIGTERM first instead (see :meth:`Supervisor._stop_one`).
+The result says why it stopped and whether every child ended cleanly (exit code 0 after our
+signal or by itself).
 """
 from __future__ import annotations
 
@@ -243,7 +245,8 @@ class Supervisor:
     stop_order : sequence of str, optional
         Names in the order to stop them (default: reverse start order).
     sigint_timeout, sigterm_timeout : float
-        Seconds to wait after SIGINT before SIGTERM, and after SIGTERM before SIGKILL.
+        Seconds of idling to wait after the first signal before the next (SIGTERM, or SIGKILL
+        for a child stopped with SIGTERM first), and after SIGTERM before SIGKILL.
     out : text stream
         Where prefixed output goes (default stdout).
     restart_policy : {"stop", "restart"}
@@ -265,7 +268,7 @@ class Supervisor:
     RESTART_POLICIES = ("stop", "restart")
     #: The longest a child busy starting (using CPU) is waited for [s].
     READY_CEILING_S = 600.0
-    #: The longest a child busy stopping after SIGINT is waited for before SIGTERM [s].
+    #: The longest a child busy stopping after its first signal is waited for [s].
     STOP_CEILING_S = 120.0
 
     def __init__(self, children: Sequence[ChildSpec], stop_order: Sequence[str] | None = None,
@@ -508,12 +511,26 @@ class Supervisor:
             time.sleep(self.poll_s)
 
     def _stop_one(self, child: _Child) -> None:
+        """Stop one child: its first signal, waited on while it is busy, then escalation.
+
+        The first signal is SIGINT, or SIGTERM for a child whose readiness condition has not
+        held: it may still be importing, before its own handlers are in place, and there Python
+        turns SIGINT into a KeyboardInterrupt that it can lose ("Exception ignored in ...
+        _get_module_lock", raised in importlib's weakref callback). The child then starts and
+        runs on, busy enough never to look idle (seen: a bring-up that refused a stray node
+        waited on such a node for two minutes). SIGTERM cannot be lost that way: it ends the
+        child at once, or, once its handlers are in place (``flexlink_ros.node_main``), asks
+        for the same orderly stop as SIGINT. A child without a readiness condition gets SIGINT.
+        """
         if child.proc.poll() is not None:
             return
         child.signalled = True
-        for sig, timeout in ((signal.SIGINT, self.sigint_timeout),
-                             (signal.SIGTERM, self.sigterm_timeout), (signal.SIGKILL, None)):
-            if sig != signal.SIGINT:
+        ladder = [(signal.SIGINT, self.sigint_timeout), (signal.SIGTERM, self.sigterm_timeout),
+                  (signal.SIGKILL, None)]
+        if child.spec.ready is not None and not self._ready_now(child):
+            ladder = [(signal.SIGTERM, self.sigint_timeout), (signal.SIGKILL, None)]
+        for step, (sig, timeout) in enumerate(ladder):
+            if step > 0:
                 child.escalated = True
                 self.say(f"{child.spec.name} did not stop, sending {sig.name}")
             try:
@@ -524,7 +541,7 @@ class Supervisor:
                     child.proc.send_signal(sig)
             except ProcessLookupError:
                 return
-            if sig == signal.SIGINT:
+            if step == 0:
                 if self._wait_while_busy(child, timeout):
                     return
                 continue
@@ -534,8 +551,15 @@ class Supervisor:
             except subprocess.TimeoutExpired:
                 continue
 
+    @staticmethod
+    def _ready_now(child: _Child) -> bool:
+        try:
+            return child.is_ready()
+        except ChildFailed:     # it cannot become ready: it is not ready now
+            return False
+
     def _wait_while_busy(self, child: _Child, idle_timeout: float) -> bool:
-        """After SIGINT: wait for the exit as long as the child works on its orderly stop (a
+        """After the first stop signal: wait for the exit as long as the child works on its orderly stop (a
         recorder closing a large bag on a loaded machine), up to :attr:`STOP_CEILING_S`; False
         once it was idle (no CPU progress) for ``idle_timeout``."""
         ceiling = time.monotonic() + self.STOP_CEILING_S

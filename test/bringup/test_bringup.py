@@ -75,6 +75,62 @@ def test_finisher_ends_the_run_and_others_stop_in_order(tmp_path):
     assert out.text.index("[b] stopped b") < out.text.index("[a] stopped a")
 
 
+AFTER_FILE = "import os, sys, time\nwhile not os.path.exists(sys.argv[1]): time.sleep(0.05)"
+
+
+# A child still starting (its readiness condition never holds) that loses SIGINT, as a node
+# does that gets it while still importing (Python swallows a KeyboardInterrupt raised in
+# importlib's weakref callback); it keeps using CPU, so the supervisor never finds it idle.
+# It writes argv[1] once its handlers are in place.
+STILL_STARTING = textwrap.dedent("""
+    import signal, sys, time
+    def lose(signum, frame):
+        print("lost", signal.Signals(signum).name, flush=True)
+    def stop(signum, frame):
+        print("stopped by", signal.Signals(signum).name, flush=True); sys.exit(0)
+    signal.signal(signal.SIGINT, lose); signal.signal(signal.SIGTERM, stop)
+    open(sys.argv[1], "w").close()
+    while True:
+        t = time.perf_counter()
+        while time.perf_counter() - t < 0.003:
+            pass
+        time.sleep(0.007)
+""")
+# Ready once its handlers are in place; says which signal stopped it.
+SAYS_ITS_SIGNAL = textwrap.dedent("""
+    import signal, sys, time
+    from flexlink_common.ready_file import write_ready_file
+    def stop(signum, frame):
+        print("stopped by", signal.Signals(signum).name, flush=True); sys.exit(0)
+    signal.signal(signal.SIGINT, stop); signal.signal(signal.SIGTERM, stop)
+    write_ready_file(sys.argv[1])
+    while True: time.sleep(0.05)
+""")
+
+
+class _ShortCeilingSupervisor(Supervisor):
+    STOP_CEILING_S = 15.0   # with SIGINT first, the still-starting child is waited on this long
+
+
+def test_a_child_not_yet_ready_is_stopped_with_sigterm_and_a_ready_one_with_sigint(tmp_path):
+    handlers = tmp_path / "starting.handlers"
+    ready = tmp_path / "up.ready"
+    children = [ChildSpec("up", [sys.executable, "-c", SAYS_ITS_SIGNAL, str(ready)],
+                          ready=_ready_file(ready), wait_ready=True),
+                ChildSpec("starting", [sys.executable, "-c", STILL_STARTING, str(handlers)],
+                          ready=lambda pid: None),
+                # Ends the run once the still-starting child's handlers are in place, so the
+                # test does not depend on how fast it gets there.
+                ChildSpec("scenario", [sys.executable, "-c", AFTER_FILE, str(handlers)],
+                          finishes_run=True)]
+    out = _Out()
+    result = _ShortCeilingSupervisor(children, out=out).run()
+    assert "[starting] stopped by SIGTERM" in out.text and "[starting] lost" not in out.text, out.text
+    assert "[up] stopped by SIGINT" in out.text, out.text
+    assert result.exit_codes == {"up": 0, "starting": 0, "scenario": 0}, out.text
+    assert result.killed == [] and result.ok and "did not stop" not in out.text, out.text
+
+
 def test_a_child_starts_only_once_an_earlier_child_is_ready_whatever_it_prints(tmp_path):
     """start_after: the plant must not start before the recorder is ready. 'slow' prints
     "ready" at once but writes its ready file (with the time it wrote it) only 0.8 s later;
