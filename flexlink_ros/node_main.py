@@ -236,7 +236,8 @@ def _report_realtime(node, request, outcome) -> None:
 
 def run(node_factory: Callable[[], object], args: Sequence[str] | None = None,
         executor: str | None = None, default_executor: str = "events") -> int:
-    """Run one node until it finishes or the process is signalled; return the exit code.
+    """Run one node until it finishes or the process is signalled; return the exit code, for
+    the process to exit with next (a node's console script: ``sys.exit(main())``).
 
     Parameters
     ----------
@@ -249,8 +250,16 @@ def run(node_factory: Callable[[], object], args: Sequence[str] | None = None,
     default_executor : {"single", "events"}
         The node's own choice when neither says otherwise.
     """
-    return run_composed([(node_factory, {})], args=args, executor=executor,
+    code = run_composed([(node_factory, {})], args=args, executor=executor,
                         default_executor=default_executor, keep_stop_handlers=True)
+    # The code is decided; a SIGINT now (a supervisor stopping the run as the node stops by
+    # itself) can only lose it. Python's finalization puts SIG_DFL back for the Python handlers
+    # before it frees the modules, and a SIGINT in that window ends the process killed by it
+    # (-2). SIG_IGN it keeps (a mask would not do: it is per thread, and the middleware's
+    # threads would take the signal). SIGTERM stays as it is: it is the supervisor's escalation
+    # and the parent-death signal, and must still end a process stuck in its exit.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return code
 
 
 def run_composed(factories: Sequence[tuple[Callable[..., object], dict]],
