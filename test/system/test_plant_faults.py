@@ -63,11 +63,23 @@ def test_soft_limit_violation_latches_until_reset(tmp_path):
                 refusals.append(reply.message)
             return reply.success
         wait_for(reset_accepted, 60, "reset_estop accepted once the link is back inside")
+        # Enabled again after an accepted reset, once a new command came: waited for, commanding
+        # zero, because the command, the bridge's packet and the device's log line can each be
+        # held up on a loaded machine (a fixed 0.1 s of commands was once not enough, in a
+        # quiet fresh-clone run). The link may swing out once more meanwhile, which latches the
+        # stop again: the reset is then asked again, and a refusal must name the soft limit.
+        accepted = [calls[-1]]
+
+        def enabled_since_the_accepted_reset():
+            node.command_for(0.0, 0.02)
+            if any(c["enabled"] for c in commands(log) if c["t"] > accepted[-1]):
+                return True
+            if node.diag_level == 2 and "soft_limit" in node.diag_message and reset_accepted():
+                accepted.append(calls[-1])
+            return False
+        wait_for(enabled_since_the_accepted_reset, 60,
+                 "the drive enabled at the device after an accepted reset")
         assert all("soft_limit" in m for m in refusals), refusals
-        # Enabled again after the accepted reset (from the last call on: the link may swing out
-        # once more later, which latches again).
-        node.command_for(0.0, 0.1)
-        assert any(c["enabled"] for c in commands(log) if c["t"] > calls[-1])
     finally:
         node.close()
         stop(bridge)
