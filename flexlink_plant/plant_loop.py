@@ -13,10 +13,10 @@ the simulated rig (:class:`flexlink_sim.sim_driver.SimDriver`) and for the real 
   meanwhile, so its conversion can calibrate (the strain bias); a simulation is not, so its time
   does not run before the loop is connected;
 - **safety**: every command and every torque passes :class:`~flexlink_plant.plant_safety.PlantSafety`
-  (validation, limits, watchdog, e-stop latch, no stale command after a stall); a device error
-  gives zero torque at once and latches the stop once it lasted ``device_silence_latch`` with the
-  drive enabled before; an unexpected exception zeroes the torque, closes the driver and stops
-  the loop (``exit_code`` 1);
+  (validation, limits, watchdog, e-stop latch, no stale command after a stall or a watchdog
+  trip); a device error gives zero torque at once and latches the stop once it lasted
+  ``device_silence_latch`` with the drive enabled before; an unexpected exception zeroes the
+  torque, closes the driver and stops the loop (``exit_code`` 1);
 - **stamping**: :class:`~flexlink_plant.sample_stamp.SampleStamper`.
 
 Each real-time period: ``read_sample`` -> safety tick -> convert -> stamp -> ``publish`` ->
@@ -259,7 +259,7 @@ class PlantLoop:
             self._publish_sample(raw, measurement, start)
             if self.stopped:
                 return
-            out = self.safety.output(measurement.position, self._steady())
+            out = self.safety.output(measurement.position, self._steady(), self._wall_ns())
             self._write(out.torque)
         self._report_output(out)
         duration = self._steady() - start
@@ -339,7 +339,8 @@ class PlantLoop:
             else:
                 # A fresh clock reading, not `now`: a process stopped (SIGSTOP, swap) between
                 # the two would otherwise write a command the watchdog has long expired.
-                self._write(self.safety.output(self.position, self._steady()).torque)
+                self._write(self.safety.output(self.position, self._steady(),
+                                               self._wall_ns()).torque)
             return verdict
 
     def close_gate(self) -> None:

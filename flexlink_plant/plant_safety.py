@@ -5,7 +5,8 @@ a UDP / NI-DAQmx driver), but every command passes the same :class:`PlantSafety`
 means the same thing to both:
 
 - :class:`~flexlink_plant.stale_command.StaleCommandGate`: after a stall, commands published before
-  the loop resumed are discarded (counted as ``rejected_stale``);
+  the loop resumed are discarded, and after a watchdog trip those published before the trip
+  (counted as ``rejected_stale``);
 - :class:`~flexlink_plant.safety.SafetySupervisor`: NaN/Inf and values beyond
   ``command_reject_limit`` rejected and counted, values inside clamped to the actuator limit,
   the torque-rate limit, the watchdog, soft position limits, and the latched stop (e-stop and
@@ -39,8 +40,7 @@ class PlantSafety:
     def __init__(self, limits: SafetyLimits):
         self.supervisor = SafetySupervisor(limits)
         self.gate = StaleCommandGate(limits.watchdog_timeout)
-        # The supervisor's own method, not a wrapper calling it: this runs every sample.
-        self.output = self.supervisor.output
+        self._trips_seen = 0   # the supervisor's watchdog trips the gate has been told of
 
     @property
     def limits(self) -> SafetyLimits:
@@ -54,7 +54,7 @@ class PlantSafety:
     def take_command(self, torque, published_wall_ns: int | None, steady: float) -> CommandVerdict:
         """A command arrived at steady time ``steady`` [s], published at ``published_wall_ns``."""
         if not self.gate.admit(published_wall_ns, steady):
-            return CommandVerdict(False, "published before the loop resumed from a stall")
+            return CommandVerdict(False, self.gate.last_discard)
         return self.supervisor.submit_command(torque, steady)
 
     def tick(self, steady: float, wall_ns: int) -> None:
@@ -63,10 +63,21 @@ class PlantSafety:
         self.gate.tick(steady, wall_ns)
         self.supervisor.begin_period()
 
-    def output(self, position: float, steady: float) -> SafetyOutput:
-        """The torque to apply, given the hub angle [rad] (the supervisor's
-        :meth:`~flexlink_plant.safety.SafetySupervisor.output`; ``__init__`` binds it)."""
-        return self.supervisor.output(position, steady)
+    def output(self, position: float, steady: float, wall_ns: int | None = None) -> SafetyOutput:
+        """The torque to apply, given the hub angle [rad] at steady time ``steady`` [s] (the
+        supervisor's :meth:`~flexlink_plant.safety.SafetySupervisor.output`).
+
+        ``wall_ns`` is the wall time now [ns], in real time: if the watchdog trips in this call,
+        commands published before it are stale from now on. None (lock-step, where the
+        watchdog never fires) skips that.
+        """
+        out = self.supervisor.output(position, steady)
+        if out.watchdog_tripped and wall_ns is not None:
+            trips = self.supervisor.counters.watchdog_trips
+            if trips != self._trips_seen:
+                self._trips_seen = trips
+                self.gate.watchdog_tripped(wall_ns)
+        return out
 
     def estop(self, reason: str = "e-stop service called") -> tuple[bool, str]:
         self.supervisor.trigger_estop(reason)

@@ -102,6 +102,31 @@ def test_answer_written_at_once_then_watchdog_zeroes_the_torque():
     assert driver.writes[-1] == (0.5, True)         # recovers as soon as commands return
 
 
+def test_a_command_published_before_a_watchdog_trip_and_taken_after_it_is_discarded():
+    """The executor was starved while the loop ran: the controller's last command, published
+    before its silence, is taken only after the watchdog zeroed the torque. It must not step
+    the torque back up (seen on the bridge: one rate-limited step, 0.2 N m, toward a dead
+    controller's value); a command published after the trip is taken."""
+    loop, driver, clock, _ = make()
+    period(loop, clock, 1.5)
+    published_before_silence = clock.wall_ns()          # sits in the executor's queue
+    while driver.writes[-1][0] != 0.0:                  # the loop runs on, without commands
+        period(loop, clock)
+    trips, accepted = (loop.safety.supervisor.counters.watchdog_trips,
+                       loop.safety.supervisor.counters.commands_accepted)
+    assert trips == 1
+    clock.t += T / 4
+    verdict = loop.take_command(1.5, published_before_silence)
+    assert not verdict.accepted and "before the watchdog zeroed the torque" in verdict.reason
+    assert driver.writes[-1][0] == 0.0
+    period(loop, clock)
+    assert driver.writes[-1][0] == 0.0                  # nor at the next tick
+    kv = loop.safety.key_values()
+    assert kv["safety.rejected_stale"] == 1 and kv["safety.commands_accepted"] == accepted
+    assert loop.take_command(0.5, clock.wall_ns() - 100).accepted   # published after the trip
+    assert driver.writes[-1] == (0.5, True)
+
+
 def test_reject_and_count_clamp_inside_and_the_last_valid_torque_holds():
     loop, driver, clock, _ = make()
     period(loop, clock, 1.0)

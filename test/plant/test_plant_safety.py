@@ -22,7 +22,7 @@ def step(plant, t, command=None, position=0.0):
     if command is not None:
         plant.take_command(command, wall(t) - 1000, t)
     plant.tick(t, wall(t))
-    return plant.output(position, t)
+    return plant.output(position, t, wall(t))
 
 
 def test_diagnostics_meaning_warn_while_rejected_then_ok_once_valid_commands_return():
@@ -69,6 +69,33 @@ def test_stall_discards_what_was_published_before_the_resume():
     assert step(plant, 0.802, 0.5).torque == 0.5            # published after the resume
     assert plant.key_values()["safety.rejected_stale"] == 2
     assert plant.key_values()["safety.stalls"] == 1
+
+
+def test_a_watchdog_trip_makes_earlier_commands_stale_in_real_time_only():
+    """The trip's barrier needs the wall time of the trip, which the real-time loop passes;
+    lock-step passes none (its watchdog never fires: a command is applied as it arrives)."""
+    plant = PlantSafety(LIMITS)
+    plant.take_command(1.0, wall(0.0) - 1000, 0.0)
+    plant.tick(0.0, wall(0.0))
+    assert plant.output(0.0, 0.0, wall(0.0)).torque == 1.0
+    plant.tick(0.051, wall(0.051))
+    out = plant.output(0.0, 0.051, wall(0.051))
+    assert out.torque == 0.0 and out.watchdog_tripped
+    verdict = plant.take_command(1.0, wall(0.001), 0.052)
+    assert not verdict.accepted
+    assert verdict.reason == "published before the watchdog zeroed the torque"
+    assert plant.level()[0] == WARN
+    plant.tick(0.0521, wall(0.0521))
+    assert plant.output(0.0, 0.0521, wall(0.0521)).torque == 0.0   # still tripped: no new barrier
+    assert plant.take_command(0.5, wall(0.0515), 0.0522).accepted
+    kv = plant.key_values()
+    assert kv["safety.rejected_stale"] == 1 and kv["safety.watchdog_trips"] == 1
+
+    lockstep = PlantSafety(LIMITS)
+    lockstep.take_command(1.0, None, 0.0)
+    assert lockstep.output(0.0, 0.0).torque == 1.0
+    assert lockstep.output(0.0, 0.051).watchdog_tripped      # no wall time: no barrier
+    assert lockstep.take_command(1.0, None, 0.052).accepted
 
 
 @pytest.mark.parametrize("position", [0.41, -0.41, math.nan])
