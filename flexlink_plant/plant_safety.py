@@ -40,7 +40,6 @@ class PlantSafety:
     def __init__(self, limits: SafetyLimits):
         self.supervisor = SafetySupervisor(limits)
         self.gate = StaleCommandGate(limits.watchdog_timeout)
-        self._trips_seen = 0   # the supervisor's watchdog trips the gate has been told of
 
     @property
     def limits(self) -> SafetyLimits:
@@ -71,12 +70,11 @@ class PlantSafety:
         commands published before it are stale from now on. None (lock-step, where the
         watchdog never fires) skips that.
         """
+        counters = self.supervisor.counters
+        trips = counters.watchdog_trips
         out = self.supervisor.output(position, steady)
-        if out.watchdog_tripped and wall_ns is not None:
-            trips = self.supervisor.counters.watchdog_trips
-            if trips != self._trips_seen:
-                self._trips_seen = trips
-                self.gate.watchdog_tripped(wall_ns)
+        if counters.watchdog_trips != trips and wall_ns is not None:   # it tripped just now
+            self.gate.watchdog_tripped(wall_ns)
         return out
 
     def estop(self, reason: str = "e-stop service called") -> tuple[bool, str]:
